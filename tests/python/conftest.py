@@ -1,0 +1,20 @@
+"""Shared pytest setup: the repository root on sys.path and the shared data location."""
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+SHARED_DATA = Path(os.environ.get("HEADMOTION_DATA", ROOT.parent / "shared" / "data"))
+
+
+@pytest.fixture
+def shared_data():
+    """The shared real data folder, or a skip with the reason when it is absent."""
+    if not (SHARED_DATA / "clips.tsv").is_file():
+        pytest.skip(f"shared data not found at {SHARED_DATA} (set HEADMOTION_DATA to a folder with clips.tsv)")
+    return SHARED_DATA
