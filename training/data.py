@@ -1,0 +1,792 @@
+"""The real head-motion dataset: extraction, cleaning, normalisation, splits, windows and statistics.
+
+One file for the whole path from video to training windows (docs/SPEC.md sections 1-3 are the contract):
+
+- ``extract``: video -> 68 dlib landmarks per frame, in the npz format of the shared reference
+  (``landmarks`` (T,68,2) float32 pixels with NaN where no face, ``detected`` int8, ``det_score`` float32,
+  ``fps``, ``size`` (w,h), ``repo``, ``path``, ``blob``);
+- ``load_clip`` / ``clean_clip`` / ``load_pieces``: npz -> cleaned 25 fps pieces (short glitches and gaps
+  interpolated, split at discontinuities and long gaps, short pieces dropped) for ANY folder of such npz;
+- ``fit_norm`` / ``normalise`` / ``denormalise``: the one causal, invertible pixel <-> model mapping
+  (SPEC.md section 2);
+- ``derivatives``: velocities and accelerations, THE function used for real and generated sequences;
+- ``flip`` / ``augment`` / ``WindowSampler`` / ``eval_windows``: training pairs and evaluation windows;
+- ``make_splits`` / ``stats``: person-disjoint splits and the per-split statistics report.
+
+Command line (``python -m training.data -h``): ``extract``, ``clean``, ``split``, ``stats``.
+
+Detected codes (same as the shared reference): 1 detected, 2 tracked from the last detection,
+0 detection ran and failed (box tracked), -1 no face (landmarks NaN).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import json
+import math
+import os
+import sys
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+# --------------------------------------------------------------------------------------------------
+# constants
+# --------------------------------------------------------------------------------------------------
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_DATA_DIR = Path(os.environ.get("HEADMOTION_DATA", ROOT.parent / "shared" / "data"))
+"""The shared real data folder: ``$HEADMOTION_DATA`` or ``<repo>/../shared/data``."""
+SPLITS_FILE = ROOT / "training" / "splits.json"
+"""The committed person-disjoint split of the shared data (``python -m training.data split``)."""
+FPS = 25
+"""Frame rate of every piece, window and model (SPEC.md section 1)."""
+N_POINTS = 68
+FACE_SIZE = 0.45
+"""Default normalised face size (SPEC.md section 2, weights metadata ``norm.face_size``)."""
+SPLIT_NAMES = ("train", "val", "test")
+SPLIT_FRACTIONS = {"train": 0.70, "val": 0.15, "test": 0.15}
+SPLIT_SEED = 0
+
+FPS_OVERRIDES = {
+    # Tagged 10 fps, but its per-frame motion (median mouth-opening change 0.011 IOD per frame, head
+    # centre 0.006 IOD per frame) matches the 25 fps clips (0.019 / 0.011) and would be 2.5x too slow as
+    # real 10 fps: it is VoxCeleb footage (25 fps) with a wrong container rate. Read it as 25 fps.
+    "wyhsirius+LIA/data/vox/driving1.mp4": 25.0,
+}
+"""Clips (as named in ``clips.tsv``) whose container frame rate is wrong: clip -> true fps."""
+
+REGIONS: dict[str, np.ndarray] = {
+    "jaw": np.arange(0, 17),
+    "right_brow": np.arange(17, 22),
+    "left_brow": np.arange(22, 27),
+    "nose_bridge": np.arange(27, 31),
+    "nose_base": np.arange(31, 36),
+    "right_eye": np.arange(36, 42),
+    "left_eye": np.arange(42, 48),
+    "outer_lips": np.arange(48, 60),
+    "inner_lips": np.arange(60, 68),
+}
+"""iBUG/dlib 68-point regions ("right" = the subject's right = image left), SPEC.md section 1."""
+
+
+def _mirror_permutation() -> np.ndarray:
+    """Point i of a horizontally flipped face is point ``MIRROR[i]`` of the original (an involution)."""
+    pairs = [(i, 16 - i) for i in range(8)]                       # jaw 0..16, chin 8 fixed
+    pairs += [(17 + i, 26 - i) for i in range(5)]                 # brows 17-21 <-> 26-22
+    pairs += [(31, 35), (32, 34)]                                 # nose base, 33 fixed; bridge fixed
+    pairs += [(36, 45), (37, 44), (38, 43), (39, 42), (40, 47), (41, 46)]  # eyes
+    pairs += [(48, 54), (49, 53), (50, 52), (55, 59), (56, 58)]   # outer lips, 51 and 57 fixed
+    pairs += [(60, 64), (61, 63), (65, 67)]                       # inner lips, 62 and 66 fixed
+    m = np.arange(N_POINTS)
+    for a, b in pairs:
+        m[a], m[b] = b, a
+    return m
+
+
+MIRROR: np.ndarray = _mirror_permutation()
+"""Mirror permutation (68,): a flipped face is ``x -> 1 - x`` then ``new[i] = old[MIRROR[i]]``."""
+
+NPZ_KEYS = ("landmarks", "detected", "det_score", "fps", "size", "repo", "path", "blob")
+
+
+class DataError(ValueError):
+    """Bad data or arguments: the message says what was wrong and how to fix it."""
+
+
+# --------------------------------------------------------------------------------------------------
+# clips and pieces
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class Clip:
+    """One extracted video, as stored in an npz (pixel coordinates, the clip's own frame rate)."""
+
+    name: str
+    landmarks: np.ndarray      # (T, 68, 2) float32 pixels, NaN where no face
+    detected: np.ndarray       # (T,) int8: 1 detected, 2 tracked, 0 detection failed (tracked), -1 none
+    det_score: np.ndarray      # (T,) float32, NaN on frames without a detection
+    fps: float
+    size: tuple[int, int]      # (width, height) pixels
+    repo: str = ""
+    path: str = ""
+    blob: str = ""
+
+
+@dataclass
+class Piece:
+    """A cleaned, continuous stretch of one clip at 25 fps (pixel coordinates)."""
+
+    name: str                  # "<clip>#<index>"
+    person: str
+    clip: str
+    start: int                 # index of the first frame in the clip's 25 fps timeline (t = start / 25 s)
+    landmarks: np.ndarray      # (T, 68, 2) float32 pixels, all finite
+
+    def __len__(self) -> int:
+        return int(self.landmarks.shape[0])
+
+
+def load_clip(path: str | os.PathLike, name: str | None = None) -> Clip:
+    """Read one npz in the shared format; a malformed file raises :class:`DataError` naming the problem."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            files = set(z.files)
+            if "landmarks" not in files:
+                raise DataError(f"{path}: no 'landmarks' array; re-extract it with "
+                                f"`python -m training.data extract`")
+            lm = np.asarray(z["landmarks"], dtype=np.float32)
+            if lm.ndim != 3 or lm.shape[1:] != (N_POINTS, 2):
+                raise DataError(f"{path}: landmarks have shape {lm.shape}, expected (T, 68, 2) "
+                                f"(68 dlib points per frame)")
+            t = lm.shape[0]
+            if "detected" in files:
+                det = np.asarray(z["detected"]).astype(np.int8)
+            else:
+                det = np.where(np.isfinite(lm).all(axis=(1, 2)), 1, -1).astype(np.int8)
+            score = (np.asarray(z["det_score"], dtype=np.float32) if "det_score" in files
+                     else np.full(t, np.nan, np.float32))
+            if det.shape != (t,) or score.shape != (t,):
+                raise DataError(f"{path}: 'detected'/'det_score' must have one value per frame ({t})")
+            fps = float(z["fps"]) if "fps" in files else float("nan")
+            if not (math.isfinite(fps) and 1.0 <= fps <= 1000.0):
+                raise DataError(f"{path}: fps {fps} is missing or implausible; store the video's frame "
+                                f"rate in 'fps'")
+            size = tuple(int(v) for v in np.asarray(z["size"]).ravel()[:2]) if "size" in files else (0, 0)
+            meta = {k: str(z[k]) if k in files else "" for k in ("repo", "path", "blob")}
+    except DataError:
+        raise
+    except Exception as e:  # zipfile / OSError / bad pickle flag ...
+        raise DataError(f"{path}: cannot read as npz ({e}); re-extract it with "
+                        f"`python -m training.data extract`") from e
+    lm = lm.copy()
+    bad = ~np.isfinite(lm).all(axis=(1, 2)) | (det < 0)
+    lm[bad] = np.nan
+    det = det.copy()
+    det[bad] = -1
+    return Clip(name=name if name is not None else path.name.removesuffix(".npz"), landmarks=lm,
+                detected=det, det_score=score, fps=fps, size=size, **meta)  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------------------------------
+# cleaning
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class CleanConfig:
+    """Thresholds of :func:`clean_clip` (motion in face sizes, durations in seconds)."""
+
+    jump: float = 0.15         # a frame-to-frame median point displacement above this (face sizes) is a jump
+    max_glitch: float = 0.2    # a jump away and back within this many seconds is a glitch (interpolated)
+    max_gap: float = 0.2       # missing runs up to this many seconds are interpolated, longer ones split
+    min_frames: int = 46       # pieces shorter than this (at 25 fps) are dropped
+
+
+@dataclass
+class CleanReport:
+    """What :func:`clean_clip` changed or removed (frame counts at the clip's own frame rate)."""
+
+    clips: int = 0
+    frames_in: int = 0
+    frames_missing: int = 0            # no face in the input
+    frames_glitch: int = 0             # valid but rejected as a detector glitch
+    frames_interpolated: int = 0       # filled by interpolation (short gaps and glitches)
+    frames_trimmed: int = 0            # missing at the start/end of a clip, or inside long gaps
+    splits_discontinuity: int = 0
+    splits_gap: int = 0
+    pieces_kept: int = 0
+    pieces_dropped: int = 0
+    frames_dropped_short: int = 0      # frames (25 fps) in pieces shorter than min_frames
+    seconds_in: float = 0.0
+    seconds_kept: float = 0.0
+    dropped: list[str] = field(default_factory=list)   # "<clip>: <why>" for removed stretches
+
+    def add(self, other: "CleanReport") -> None:
+        for k, v in asdict(other).items():
+            if k == "dropped":
+                self.dropped.extend(other.dropped)
+            else:
+                setattr(self, k, getattr(self, k) + v)
+
+    def summary(self) -> str:
+        return (f"{self.clips} clips, {self.seconds_in:.1f} s in, {self.seconds_kept:.1f} s kept in "
+                f"{self.pieces_kept} pieces; frames: {self.frames_missing} without face, "
+                f"{self.frames_glitch} glitches, {self.frames_interpolated} interpolated, "
+                f"{self.frames_trimmed} trimmed; splits: {self.splits_discontinuity} at discontinuities, "
+                f"{self.splits_gap} at missing runs; {self.pieces_dropped} short pieces dropped "
+                f"({self.frames_dropped_short} frames at 25 fps)")
+
+
+def face_size_px(lm: np.ndarray) -> np.ndarray:
+    """(..., 68, 2) -> (...): bounding-box size ``max(width, height)`` of each frame (NaN if missing)."""
+    return np.maximum(np.ptp(lm[..., 0], axis=-1), np.ptp(lm[..., 1], axis=-1))
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Half-open runs ``[a, b)`` where the boolean ``mask`` is true."""
+    m = np.concatenate([[False], mask.astype(bool), [False]])
+    d = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return list(zip(d[0::2].tolist(), d[1::2].tolist()))
+
+
+def _resample(lm: np.ndarray, fps: float, first: int) -> tuple[int, np.ndarray]:
+    """Linear resampling of frames ``first..first+T-1`` (times i/fps) to the 25 fps grid k/25 inside them.
+
+    Returns ``(k0, (T', 68, 2))`` with ``k0`` the first 25 fps index. Identity when fps == 25.
+    """
+    t_n = lm.shape[0]
+    if abs(fps - FPS) < 1e-6:
+        return first, lm.astype(np.float32)
+    t0, t1 = first / fps, (first + t_n - 1) / fps
+    k0, k1 = int(math.ceil(t0 * FPS - 1e-9)), int(math.floor(t1 * FPS + 1e-9))
+    if k1 < k0:
+        return k0, np.zeros((0, N_POINTS, 2), np.float32)
+    src = (np.arange(k0, k1 + 1) / FPS) * fps - first          # fractional source index
+    src = np.clip(src, 0.0, t_n - 1)
+    i0 = np.floor(src).astype(int)
+    i1 = np.minimum(i0 + 1, t_n - 1)
+    w = (src - i0)[:, None, None]
+    return k0, ((1.0 - w) * lm[i0] + w * lm[i1]).astype(np.float32)
+
+
+def clean_clip(clip: Clip, person: str = "", cfg: CleanConfig | None = None,
+               fps: float | None = None) -> tuple[list[Piece], CleanReport]:
+    """Clean one clip into 25 fps pieces.
+
+    At the clip's own rate (``fps`` overrides ``clip.fps``, see :data:`FPS_OVERRIDES`):
+    1. frames with NaN or ``detected == -1`` are missing;
+    2. jumps: ``j_t = median_i |p_t,i - p_t-1,i| / size_t-1`` between consecutive present frames; a jump
+       away followed within ``max_glitch`` s by a jump back to where it left (the frames after it are within
+       ``jump`` of the frame before it) is a glitch: those frames become missing; any other jump is a
+       discontinuity and the clip is split there;
+    3. missing runs of at most ``max_gap`` s between present frames are linearly interpolated, longer runs
+       split the clip, missing frames at either end are trimmed;
+    4. each piece is resampled to 25 fps (linear in time) and dropped if shorter than ``min_frames``.
+    """
+    cfg = cfg or CleanConfig()
+    fps = float(fps or clip.fps)
+    lm = clip.landmarks.astype(np.float64)
+    t_n = lm.shape[0]
+    rep = CleanReport(clips=1, frames_in=t_n, seconds_in=t_n / fps)
+    present = np.isfinite(lm).all(axis=(1, 2)) & (clip.detected >= 0)
+    rep.frames_missing = int((~present).sum())
+    size = face_size_px(lm)
+    present &= size > 1.0            # a degenerate (collapsed) face counts as missing
+    max_glitch = max(1, int(round(cfg.max_glitch * fps)))
+    max_gap = max(1, int(round(cfg.max_gap * fps)))
+
+    def jump(a: int, b: int) -> float:
+        return float(np.median(np.linalg.norm(lm[b] - lm[a], axis=-1)) / size[a])
+
+    # 2. glitches and discontinuities, walking present frames in order
+    cuts: list[int] = []             # a piece starts at each cut
+    idx = np.flatnonzero(present)
+    k = 1
+    while k < len(idx):
+        a, b = idx[k - 1], idx[k]
+        if b - a <= max_gap + 1 and jump(a, b) > cfg.jump:
+            back = None              # first present frame within max_glitch after b that returns near a
+            for kk in range(k + 1, len(idx)):
+                c = idx[kk]
+                if c - a > max_glitch + 1:
+                    break
+                if jump(a, c) <= cfg.jump:
+                    back = kk
+                    break
+            if back is not None:
+                glitch = idx[k:back]
+                present[glitch] = False
+                rep.frames_glitch += len(glitch)
+                rep.dropped.append(f"{clip.name}: glitch at frames {glitch[0]}-{glitch[-1]} interpolated")
+                k = back + 1
+                continue
+            cuts.append(int(b))
+            rep.splits_discontinuity += 1
+        k += 1
+
+    # 3. gaps: interpolate short interior runs (unless a discontinuity lies across them), split at long ones
+    cut_set = set(cuts)
+    merged: list[list[int]] = []
+    for a, b in _runs(present):
+        if merged:
+            e = merged[-1][1]                      # first missing frame after the previous run
+            if a - e <= max_gap and a not in cut_set:
+                left, right, n = lm[e - 1], lm[a], a - e + 1
+                for j, t in enumerate(range(e, a), start=1):
+                    lm[t] = left + (right - left) * (j / n)
+                rep.frames_interpolated += a - e
+                merged[-1][1] = b
+                continue
+            if a not in cut_set:
+                rep.splits_gap += 1
+                rep.dropped.append(f"{clip.name}: missing run of {a - e} frames at {e}-{a - 1}, split")
+        merged.append([a, b])
+    # discontinuities between adjacent present frames split inside a run
+    final: list[tuple[int, int]] = []
+    for a, b in merged:
+        edges = [a] + sorted(c for c in cut_set if a < c < b) + [b]
+        final.extend(zip(edges[:-1], edges[1:]))
+    rep.frames_trimmed = t_n - sum(b - a for a, b in final)
+
+    # 4. resample and drop short pieces
+    pieces: list[Piece] = []
+    for a, b in final:
+        k0, res = _resample(lm[a:b], fps, a)
+        if res.shape[0] < cfg.min_frames:
+            rep.pieces_dropped += 1
+            rep.frames_dropped_short += int(res.shape[0])
+            rep.dropped.append(f"{clip.name}: piece at frames {a}-{b - 1} is {res.shape[0]} frames at 25 fps "
+                               f"(< {cfg.min_frames}), dropped")
+            continue
+        pieces.append(Piece(name=f"{clip.name}#{len(pieces)}", person=person or clip.name, clip=clip.name,
+                            start=k0, landmarks=res))
+    rep.pieces_kept = len(pieces)
+    rep.seconds_kept = sum(len(p) for p in pieces) / FPS
+    return pieces, rep
+
+
+# --------------------------------------------------------------------------------------------------
+# data folders and splits
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class ClipEntry:
+    """One clip of a data folder: its name, npz path, person and duration."""
+
+    clip: str
+    npz: Path
+    person: str
+    seconds: float
+    fps: float | None = None   # override of the npz fps (FPS_OVERRIDES), None = trust the npz
+
+
+def list_clips(data_dir: str | os.PathLike | None = None) -> list[ClipEntry]:
+    """The clips of a data folder.
+
+    With ``clips.tsv`` (the shared layout): one entry per row, npz at ``landmarks/<clip>.npz`` (or
+    ``<clip>.npz`` directly below the folder). Without it: every ``*.npz`` below the folder is a clip named
+    by its relative path (minus ``.npz``) and its person is its file stem (``alice.mp4.npz`` -> ``alice``).
+    """
+    d = Path(data_dir) if data_dir is not None else DEFAULT_DATA_DIR
+    if not d.is_dir():
+        raise DataError(f"data folder {d} does not exist; pass --data DIR or set HEADMOTION_DATA")
+    tsv = d / "clips.tsv"
+    out: list[ClipEntry] = []
+    if tsv.is_file():
+        base = d / "landmarks" if (d / "landmarks").is_dir() else d
+        with open(tsv, newline="") as f:
+            rows = list(csv.DictReader(f, delimiter="\t"))
+        if not rows or "clip" not in rows[0] or "person" not in rows[0]:
+            raise DataError(f"{tsv}: needs a header with at least 'clip' and 'person' columns")
+        for r in rows:
+            npz = base / (r["clip"] + ".npz")
+            try:
+                sec = float(r.get("sec") or "nan")
+            except ValueError:
+                sec = float("nan")
+            fix = FPS_OVERRIDES.get(r["clip"])
+            if fix is not None:
+                sec = float("nan")      # recomputed below from the frame count at the true rate
+            out.append(ClipEntry(r["clip"], npz, r["person"] or r["clip"], sec, fix))
+    else:
+        for npz in sorted(d.rglob("*.npz")):
+            clip = npz.relative_to(d).as_posix().removesuffix(".npz")
+            person = Path(clip).name.split(".")[0] or clip
+            out.append(ClipEntry(clip, npz, person, float("nan")))
+    if not out:
+        raise DataError(f"no clips in {d}: expected clips.tsv or *.npz files "
+                        f"(make them with `python -m training.data extract VIDEO_DIR {d}`)")
+    for e in out:
+        if not math.isfinite(e.seconds) and e.npz.is_file():
+            try:
+                with np.load(e.npz, allow_pickle=False) as z:
+                    e.seconds = z["landmarks"].shape[0] / float(e.fps or z["fps"])
+            except Exception:
+                e.seconds = 0.0
+    return out
+
+
+def make_splits(entries: Sequence[ClipEntry], fractions: dict[str, float] | None = None,
+                seed: int = SPLIT_SEED) -> dict:
+    """Deterministic person-disjoint split of ``entries``, close to ``fractions`` of the seconds.
+
+    People are ordered by decreasing seconds (ties by ``sha256(f"{seed}:{person}")``, so the result does
+    not depend on file order) and each goes, in that order, to the split whose seconds are furthest below
+    its target (deficit relative to the target). Returns the split-file dict.
+    """
+    fractions = fractions or SPLIT_FRACTIONS
+    secs: dict[str, float] = {}
+    clips: dict[str, list[str]] = {}
+    for e in entries:
+        secs[e.person] = secs.get(e.person, 0.0) + (e.seconds if math.isfinite(e.seconds) else 0.0)
+        clips.setdefault(e.person, []).append(e.clip)
+    total = sum(secs.values())
+    order = sorted(secs, key=lambda p: (-secs[p], hashlib.sha256(f"{seed}:{p}".encode()).hexdigest()))
+    have = {s: 0.0 for s in fractions}
+    persons: dict[str, list[str]] = {s: [] for s in fractions}
+    for p in order:
+        best = max(fractions, key=lambda s: (fractions[s] * total - have[s]) / fractions[s])
+        persons[best].append(p)
+        have[best] += secs[p]
+    return {
+        "format": "headmotion-splits", "version": "1", "seed": seed,
+        "method": "people by decreasing seconds (ties by sha256(seed:person)), each to the split with "
+                  "the largest relative deficit of seconds",
+        "fractions": fractions,
+        "seconds": {s: round(have[s], 2) for s in fractions},
+        "persons": {s: sorted(v) for s, v in persons.items()},
+        "clips": {s: sorted(c for p in v for c in clips[p]) for s, v in persons.items()},
+    }
+
+
+def _split_for(entries: Sequence[ClipEntry], splits_file: Path | None) -> dict[str, str]:
+    """person -> split name, from the split file when it covers every person, else computed."""
+    people = {e.person for e in entries}
+    f = splits_file if splits_file is not None else SPLITS_FILE
+    if f.is_file():
+        try:
+            sp = json.loads(f.read_text())
+            table = {p: s for s, ps in sp["persons"].items() for p in ps}
+        except Exception as e:
+            raise DataError(f"{f}: unreadable split file ({e}); rebuild it with "
+                            f"`python -m training.data split`") from e
+        if people <= set(table):
+            return table
+        if people & set(table):
+            warnings.warn(f"{f} does not cover {len(people - set(table))} people of this folder; "
+                          f"computing a fresh split for it (run `python -m training.data split --data DIR`)")
+    sp = make_splits(entries)
+    return {p: s for s, ps in sp["persons"].items() for p in ps}
+
+
+def load_pieces(data_dir: str | os.PathLike | None = None, split: str | None = None, min_frames: int = 46,
+                cfg: CleanConfig | None = None, splits_file: str | os.PathLike | None = None,
+                report: CleanReport | None = None) -> list[Piece]:
+    """Cleaned 25 fps pieces of a data folder (see :func:`list_clips` and :func:`clean_clip`).
+
+    ``split`` in {"train", "val", "test", None}: None means every clip. The split comes from
+    ``training/splits.json`` when it covers every person of the folder, otherwise it is computed with
+    :func:`make_splits`. A clip whose npz is missing or unreadable is skipped with a warning (and listed in
+    ``report.dropped`` when a report is given); ``report`` accumulates what cleaning removed.
+    """
+    if split not in (None, *SPLIT_NAMES):
+        raise DataError(f"split {split!r} is not one of train, val, test (or None for all)")
+    if min_frames < 1:
+        raise DataError(f"min_frames must be >= 1, got {min_frames}")
+    entries = list_clips(data_dir)
+    if split is not None:
+        table = _split_for(entries, Path(splits_file) if splits_file else None)
+        entries = [e for e in entries if table.get(e.person) == split]
+    cfg = CleanConfig(**{**asdict(cfg or CleanConfig()), "min_frames": min_frames})
+    pieces: list[Piece] = []
+    for e in entries:
+        try:
+            clip = load_clip(e.npz, name=e.clip)
+        except (DataError, FileNotFoundError) as err:
+            warnings.warn(f"skipping {e.clip}: {err}")
+            if report is not None:
+                report.dropped.append(f"{e.clip}: unreadable ({err})")
+            continue
+        ps, rep = clean_clip(clip, person=e.person, cfg=cfg, fps=e.fps)
+        pieces.extend(ps)
+        if report is not None:
+            report.add(rep)
+    return pieces
+
+
+# --------------------------------------------------------------------------------------------------
+# normalisation (SPEC.md section 2)
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class NormParams:
+    """Constants of the causal normalisation: ``u = 0.5 + (x - cx) * scale`` (same for y with cy)."""
+
+    cx: float
+    cy: float
+    scale: float
+    face_size: float = FACE_SIZE
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def fit_norm(obs_px: np.ndarray, face_size: float = FACE_SIZE) -> NormParams:
+    """Fit the normalisation on the observed frames only.
+
+    obs_px (K, 68, 2) or (68, 2) pixels, K >= 1. Per frame the bounding box of the 68 points gives a centre
+    (bx, by) and size max(w, h); cx, cy = mean centre, s = mean size, scale = face_size / s.
+    """
+    obs = np.asarray(obs_px, dtype=np.float64)
+    if obs.ndim == 2:
+        obs = obs[None]
+    if obs.ndim != 3 or obs.shape[1:] != (N_POINTS, 2) or obs.shape[0] < 1:
+        raise DataError(f"fit_norm needs observed frames of shape (K>=1, 68, 2), got {obs.shape}")
+    if not np.isfinite(obs).all():
+        raise DataError("fit_norm: observed frames contain NaN/inf; clean the clip first (load_pieces)")
+    if not (math.isfinite(face_size) and face_size > 0):
+        raise DataError(f"face_size must be a positive number, got {face_size}")
+    lo, hi = obs.min(axis=1), obs.max(axis=1)            # (K, 2)
+    centre = (lo + hi) / 2.0
+    s = float(np.max(hi - lo, axis=1).mean())
+    if not s > 1e-9:
+        raise DataError("fit_norm: the observed face has zero size (all points equal); check the landmarks")
+    return NormParams(cx=float(centre[:, 0].mean()), cy=float(centre[:, 1].mean()), scale=face_size / s,
+                      face_size=float(face_size))
+
+
+def normalise(seq_px: np.ndarray, params: NormParams) -> np.ndarray:
+    """(..., 68, 2) pixels -> model space: ``0.5 + (p - c) * scale``. float32 out."""
+    seq = np.asarray(seq_px, dtype=np.float64)
+    c = np.array([params.cx, params.cy])
+    return (0.5 + (seq - c) * params.scale).astype(np.float32)
+
+
+def denormalise(seq_norm: np.ndarray, params: NormParams) -> np.ndarray:
+    """(..., 68, 2) model space -> pixels: ``c + (u - 0.5) / scale``. float32 out."""
+    seq = np.asarray(seq_norm, dtype=np.float64)
+    c = np.array([params.cx, params.cy])
+    return (c + (seq - 0.5) / params.scale).astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------------
+# derivatives (SPEC.md section 3)
+# --------------------------------------------------------------------------------------------------
+def derivatives(pos, vel0):
+    """Velocities and accelerations: THE function for real and generated sequences.
+
+    pos (..., T, 136), vel0 (..., 136) numpy arrays or torch tensors (the same type comes back):
+    ``vel_0 = vel0``, ``vel_t = pos_t - pos_{t-1}``; ``acc_0 = 0``, ``acc_t = vel_t - vel_{t-1}``.
+    """
+    if isinstance(pos, np.ndarray):
+        vel0 = np.asarray(vel0, dtype=pos.dtype)
+        vel = np.concatenate([vel0[..., None, :], pos[..., 1:, :] - pos[..., :-1, :]], axis=-2)
+        acc = np.concatenate([np.zeros_like(vel[..., :1, :]), vel[..., 1:, :] - vel[..., :-1, :]], axis=-2)
+        return vel, acc
+    import torch
+
+    if not isinstance(pos, torch.Tensor):
+        raise DataError(f"derivatives: pos must be a numpy array or a torch tensor, got {type(pos).__name__}")
+    vel0 = torch.as_tensor(vel0, dtype=pos.dtype, device=pos.device)
+    vel = torch.cat([vel0.unsqueeze(-2), pos[..., 1:, :] - pos[..., :-1, :]], dim=-2)
+    acc = torch.cat([torch.zeros_like(vel[..., :1, :]), vel[..., 1:, :] - vel[..., :-1, :]], dim=-2)
+    return vel, acc
+
+
+# --------------------------------------------------------------------------------------------------
+# flip, augmentation, windows
+# --------------------------------------------------------------------------------------------------
+def flip(seq):
+    """Mirror in normalised coordinates: ``x -> 1 - x`` then re-index with :data:`MIRROR`.
+
+    seq (..., 68, 2) or (..., 136), numpy or torch; the same shape and type come back.
+    """
+    flat = seq.shape[-1] == 2 * N_POINTS
+    if not flat and tuple(seq.shape[-2:]) != (N_POINTS, 2):
+        raise DataError(f"flip needs (..., 68, 2) or (..., 136), got {tuple(seq.shape)}")
+    s = seq.reshape(*seq.shape[:-1], N_POINTS, 2) if flat else seq
+    if isinstance(s, np.ndarray):
+        out = s[..., MIRROR, :].copy()
+    else:
+        import torch
+
+        out = s[..., torch.as_tensor(MIRROR, device=s.device), :].clone()
+    out[..., 0] = 1.0 - out[..., 0]
+    return out.reshape(seq.shape) if flat else out
+
+
+def _window_room(seq: np.ndarray, lim: float = 0.99) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis translation room (lo, hi) that keeps every point of seq (..., 68, 2) in [0, lim]."""
+    pts = seq.reshape(-1, 2)
+    mn, mx = pts.min(axis=0), pts.max(axis=0)
+    return -mn, lim - mx      # allowed offsets: [-mn, lim - mx] (empty where mn < 0 or mx > lim)
+
+
+def augment(seq: np.ndarray, rng: np.random.Generator, rescale: tuple[float, float] = (0.7, 1.0),
+            translate: bool = True, flip_prob: float = 0.5) -> np.ndarray:
+    """One augmentation, constant over the sequence (SUHMO.md section 2). seq (T, 68, 2) normalised.
+
+    1. rescale about (0.5, 0.5) by a factor uniform in ``rescale``;
+    2. mirror (:func:`flip`) with probability ``flip_prob``;
+    3. translate by an offset uniform, per axis, in the room that keeps the whole sequence inside
+       [0, 0.99]^2 (no translation on an axis where the sequence does not fit).
+    Flipping before translating (the brief lists it after) is the same distribution of faces and motions
+    and keeps the [0, 0.99] guarantee (x -> 1 - x would map 0.99 to 0.01 but 0 to 1).
+    """
+    lo, hi = float(rescale[0]), float(rescale[1])
+    if not (0 < lo <= hi) or not (0 <= flip_prob <= 1):
+        raise DataError(f"augment: need 0 < rescale[0] <= rescale[1] and 0 <= flip_prob <= 1, "
+                        f"got rescale={rescale}, flip_prob={flip_prob}")
+    out = np.asarray(seq, dtype=np.float64)
+    f = rng.uniform(lo, hi)
+    out = 0.5 + (out - 0.5) * f
+    if rng.random() < flip_prob:
+        out = flip(out)
+    if translate:
+        rlo, rhi = _window_room(out)
+        u = rng.random(2)
+        off = np.where(rhi >= rlo, rlo + u * (rhi - rlo), 0.0)
+        out = out + off
+    return out.astype(np.float32)
+
+
+class WindowSampler:
+    """Random training pairs of windows from cleaned pieces.
+
+    Each row: a piece chosen with probability proportional to its number of valid offsets, an offset
+    ``o >= 1`` (so that ``vel0 = pos_0 - pos_-1`` is real), frames ``o-1 .. o+K+horizon-1`` normalised by
+    :func:`fit_norm` on frames ``o .. o+K-1`` (its own observed frames), then :func:`augment` (when enabled)
+    applied to the whole stretch, so ``vel0`` is augmented consistently. Rows 2i and 2i+1 are a pair of
+    independent draws. Deterministic for a given seed (the sequence of calls included).
+    """
+
+    def __init__(self, pieces: Sequence[Piece], horizon: int = 40, observed: tuple[int, int] = (1, 5),
+                 augment: bool = True, face_size: float = FACE_SIZE, seed: int = 0,
+                 rescale: tuple[float, float] = (0.7, 1.0), flip_prob: float = 0.5, translate: bool = True):
+        if horizon < 1 or observed[0] < 1 or observed[1] < observed[0]:
+            raise DataError(f"WindowSampler: need horizon >= 1 and 1 <= observed[0] <= observed[1], "
+                            f"got horizon={horizon}, observed={observed}")
+        self.horizon, self.observed = int(horizon), (int(observed[0]), int(observed[1]))
+        self.augment, self.face_size = augment, face_size
+        self.rescale, self.flip_prob, self.translate = rescale, flip_prob, translate
+        need = 1 + self.observed[1] + self.horizon
+        self.pieces = [p for p in pieces if len(p) >= need]
+        if not self.pieces:
+            raise DataError(f"WindowSampler: no piece has the {need} frames a window needs "
+                            f"(1 + {self.observed[1]} observed + {self.horizon}); use a shorter horizon or "
+                            f"more data")
+        self.rng = np.random.default_rng(seed)
+
+    def _draw(self, k: int) -> tuple[int, int]:
+        n = np.array([len(p) - k - self.horizon for p in self.pieces], dtype=np.float64)  # offsets 1..n
+        i = int(self.rng.choice(len(self.pieces), p=n / n.sum()))
+        return i, int(self.rng.integers(1, int(n[i]) + 1))
+
+    def sample(self, n_pairs: int, observed: int | tuple[int, int] | None = None) -> dict:
+        """``dict(pos (2n, K+horizon, 136) f32, vel0 (2n, 136) f32, observed=K, piece (2n,), offset (2n,))``."""
+        if n_pairs < 1:
+            raise DataError(f"sample: n_pairs must be >= 1, got {n_pairs}")
+        rng_k = observed if observed is not None else self.observed
+        if isinstance(rng_k, (int, np.integer)):
+            rng_k = (int(rng_k), int(rng_k))
+        if rng_k[0] < 1 or rng_k[1] > self.observed[1] or rng_k[1] < rng_k[0]:
+            raise DataError(f"sample: observed must lie in 1..{self.observed[1]} (the sampler's maximum), "
+                            f"got {observed}")
+        k = int(self.rng.integers(rng_k[0], rng_k[1] + 1))
+        length = k + self.horizon
+        pos = np.empty((2 * n_pairs, length, 2 * N_POINTS), np.float32)
+        vel0 = np.empty((2 * n_pairs, 2 * N_POINTS), np.float32)
+        which = np.empty(2 * n_pairs, np.int64)
+        offs = np.empty(2 * n_pairs, np.int64)
+        for r in range(2 * n_pairs):
+            i, o = self._draw(k)
+            lm = self.pieces[i].landmarks
+            ext = normalise(lm[o - 1:o + length], fit_norm(lm[o:o + k], self.face_size))
+            if self.augment:
+                ext = augment(ext, self.rng, self.rescale, self.translate, self.flip_prob)
+            flat = ext.reshape(length + 1, 2 * N_POINTS)
+            pos[r], vel0[r] = flat[1:], flat[1] - flat[0]
+            which[r], offs[r] = i, o
+        return {"pos": pos, "vel0": vel0, "observed": k, "piece": which, "offset": offs}
+
+
+def eval_windows(pieces: Sequence[Piece], length: int, n: int, seed: int = 0,
+                 face_size: float = FACE_SIZE) -> tuple[np.ndarray, np.ndarray]:
+    """Deterministic evaluation windows: ``(windows (n, length, 68, 2) f32, vel0 (n, 136) f32)``.
+
+    Random piece (probability proportional to its number of offsets), random offset >= 1, normalised from
+    frame 0 of the window only (K = 1), no augmentation; ``vel0 = window_0 - frame_before`` (normalised).
+    """
+    if length < 1 or n < 1:
+        raise DataError(f"eval_windows: need length >= 1 and n >= 1, got length={length}, n={n}")
+    ok = [p for p in pieces if len(p) >= length + 1]
+    if not ok:
+        raise DataError(f"eval_windows: no piece has {length + 1} frames; use a shorter length")
+    rng = np.random.default_rng(seed)
+    counts = np.array([len(p) - length for p in ok], dtype=np.float64)
+    win = np.empty((n, length, N_POINTS, 2), np.float32)
+    vel0 = np.empty((n, 2 * N_POINTS), np.float32)
+    for r in range(n):
+        i = int(rng.choice(len(ok), p=counts / counts.sum()))
+        o = int(rng.integers(1, int(counts[i]) + 1))
+        lm = ok[i].landmarks
+        ext = normalise(lm[o - 1:o + length], fit_norm(lm[o], face_size))
+        win[r], vel0[r] = ext[1:], (ext[1] - ext[0]).reshape(-1)
+    return win, vel0
+
+
+# --------------------------------------------------------------------------------------------------
+# command line
+# --------------------------------------------------------------------------------------------------
+def _cmd_split(args: argparse.Namespace) -> int:
+    entries = list_clips(args.data)
+    sp = make_splits(entries, seed=args.seed)
+    sp["data"] = Path(args.data or DEFAULT_DATA_DIR).name
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(sp, indent=1) + "\n")
+    total = sum(sp["seconds"].values()) or 1.0
+    for s in sp["persons"]:
+        print(f"{s:5s}: {len(sp['persons'][s]):3d} people, {len(sp['clips'][s]):3d} clips, "
+              f"{sp['seconds'][s]:7.1f} s ({100 * sp['seconds'][s] / total:.1f}%)")
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_clean(args: argparse.Namespace) -> int:
+    rep = CleanReport()
+    cfg = CleanConfig(jump=args.jump, max_glitch=args.max_glitch, max_gap=args.max_gap,
+                      min_frames=args.min_frames)
+    pieces = load_pieces(args.data, split=args.split, min_frames=args.min_frames, cfg=cfg, report=rep)
+    print(rep.summary())
+    if args.verbose:
+        for line in rep.dropped:
+            print("  " + line)
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({"config": asdict(cfg), "report": asdict(rep),
+                                   "pieces": [{"name": p.name, "person": p.person, "start": p.start,
+                                               "frames": len(p)} for p in pieces]}, indent=1) + "\n")
+        print(f"wrote {out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m training.data", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    p = sub.add_parser("split", help="write the deterministic person-disjoint train/val/test split file")
+    p.add_argument("--data", default=None, help="data folder (clips.tsv + landmarks/, or any folder of npz); "
+                                                "default $HEADMOTION_DATA or ../shared/data")
+    p.add_argument("--out", default=str(SPLITS_FILE), help="split file to write (default training/splits.json)")
+    p.add_argument("--seed", type=int, default=SPLIT_SEED, help="seed of the person order (default 0)")
+    p.set_defaults(fn=_cmd_split)
+
+    p = sub.add_parser("clean", help="clean a data folder and report what was interpolated, split and removed")
+    p.add_argument("--data", default=None, help="data folder (default $HEADMOTION_DATA or ../shared/data)")
+    p.add_argument("--split", default=None, choices=SPLIT_NAMES, help="only this split (default all clips)")
+    p.add_argument("--min-frames", type=int, default=46, help="drop pieces shorter than this at 25 fps")
+    p.add_argument("--jump", type=float, default=CleanConfig.jump,
+                   help="frame-to-frame median point motion (face sizes) counted as a jump")
+    p.add_argument("--max-glitch", type=float, default=CleanConfig.max_glitch,
+                   help="a jump away and back within this many seconds is a glitch and is interpolated")
+    p.add_argument("--max-gap", type=float, default=CleanConfig.max_gap,
+                   help="missing runs up to this many seconds are interpolated, longer ones split the clip")
+    p.add_argument("--out", default=None, help="optional JSON file for the report and the list of pieces")
+    p.add_argument("-v", "--verbose", action="store_true", help="list every glitch, split and dropped piece")
+    p.set_defaults(fn=_cmd_clean)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.fn(args) or 0)
+    except DataError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
