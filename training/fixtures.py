@@ -1,0 +1,331 @@
+"""Golden fixtures for the Rust parity tests (SPEC.md section 8), written into ``tests/fixtures/``.
+
+``python -m training.fixtures [--out tests/fixtures] [--check]``
+
+For every entry of :data:`FIXTURES`: ``<name>.safetensors`` (a tiny, seeded, randomly initialised
+generator exported by ``training.export.save``; the final layer is scaled so that the faces move
+visibly and stay finite over 120 frames) and ``<name>.fixture.safetensors``: one
+:class:`training.models.ReferenceAnimator` run (K = 1: the reference face and its augmented partner as
+the two rows, the random draws as inputs), the labelled activations of steps 0 and 1, and the 120
+free-running frames of both rows. Some entries add ``<name>-k3.fixture.safetensors``: K = 3 teacher
+forcing (``output.recon`` too). The run uses the weights as READ BACK from the written file (so f16
+fixtures are computed from the f16-rounded weights, in f32).
+
+Determinism: fixed seeds, ``torch.manual_seed``, one torch thread, f32, our own deterministic
+safetensors writer, and a committed reference face (``reference_face.json``, made once from the shared
+data when present: the mean of the first clean frame of 16 clips, each normalised with SPEC.md section 2).
+``--check`` regenerates into a temporary folder and compares byte-for-byte; files that differ only by
+float rounding (|diff| <= 1e-5, as on another CPU) pass with a note. ``README.md`` is generated too.
+"""
+from __future__ import annotations
+
+import argparse
+import filecmp
+import json
+import sys
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from training import data, export, models
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_OUT = ROOT / "tests" / "fixtures"
+FORMAT = "headmotion-fixture"
+VERSION = "1"
+N_FRAMES = 120
+TRACE_STEPS = 2
+REFERENCE = "reference_face.json"
+
+
+@dataclass
+class FixtureSpec:
+    """One fixture: a tiny generator (``overrides`` on the ``tiny`` preset) and its run."""
+
+    name: str
+    kind: str
+    seed: int
+    overrides: dict = field(default_factory=dict)
+    dtype: str = "f32"
+    ablation: str = "none"
+    k3: bool = False
+    head_scale: float = 0.004     # multiplies the final layer's weight and bias
+
+
+FIXTURES = [
+    FixtureSpec("rnn-gan", "suhmo-rnn", 11, k3=True),
+    FixtureSpec("rnn-delta", "suhmo-rnn", 12, {"variant": "delta"}, head_scale=0.2),
+    FixtureSpec("rnn-nomix", "suhmo-rnn", 13, {"pair_mixing": False}, ablation="no-pair-g"),
+    FixtureSpec("rnn-f16", "suhmo-rnn", 14, dtype="f16"),
+    FixtureSpec("transformer-gan", "suhmo-transformer", 21, {"context": 130}, head_scale=0.003),
+    FixtureSpec("transformer-window", "suhmo-transformer", 22, {"context": 8}, k3=True, head_scale=0.003),
+    FixtureSpec("transformer-delta", "suhmo-transformer", 23, {"variant": "delta", "context": 8}, head_scale=0.2),
+]
+NOISE = models.NoiseSettings()
+
+
+class FixtureError(RuntimeError):
+    """Fixtures cannot be written or are not current; the message names the fix."""
+
+
+# --------------------------------------------------------------------------------------------------
+# reference face
+# --------------------------------------------------------------------------------------------------
+def mean_face_from_data(data_dir: Path, n_clips: int = 16) -> tuple[np.ndarray, list[str]]:
+    """Mean of the first fully detected frame of the first ``n_clips`` clips (clips.tsv order), each
+    normalised on itself (K = 1). ``(136,)`` float64 and the clip names used."""
+    rows = (data_dir / "clips.tsv").read_text().splitlines()[1:]
+    faces, used = [], []
+    for row in rows:
+        clip = row.split("\t")[0]
+        try:
+            c = data.load_clip(data_dir / "landmarks" / f"{clip}.npz", clip)
+        except data.DataError:
+            continue
+        ok = np.flatnonzero((c.detected == 1) & np.isfinite(c.landmarks).all(axis=(1, 2)))
+        if not len(ok):
+            continue
+        frame = c.landmarks[ok[0]]
+        faces.append(data.normalise(frame, data.fit_norm(frame)).astype(np.float64).reshape(-1))
+        used.append(clip)
+        if len(used) == n_clips:
+            break
+    if not faces:
+        raise FixtureError(f"no usable clip in {data_dir}: commit a tests/fixtures/{REFERENCE} instead")
+    return np.mean(faces, axis=0), used
+
+
+def reference_face(out: Path, data_dir: Path | None = None) -> np.ndarray:
+    """The committed reference face ``(136,)`` f32; created once from the shared data when missing."""
+    path = out / REFERENCE
+    if not path.is_file():
+        src = DEFAULT_OUT / REFERENCE
+        if src.is_file() and src.resolve() != path.resolve():
+            path.write_bytes(src.read_bytes())
+        else:
+            data_dir = Path(data_dir or data.DEFAULT_DATA_DIR)
+            if not (data_dir / "clips.tsv").is_file():
+                raise FixtureError(f"{path} is missing and no shared data at {data_dir} to make it: restore "
+                                   f"it from git (git checkout tests/fixtures/{REFERENCE})")
+            face, used = mean_face_from_data(data_dir)
+            doc = {"about": "mean face (normalised, SPEC.md section 2, face_size 0.45) of the first clean frame "
+                            "of these clips; the reference face of the parity fixtures",
+                   "clips": used, "face": [round(float(v), 6) for v in face]}
+            path.write_text(json.dumps(doc, indent=1) + "\n")
+    try:
+        face = np.asarray(json.loads(path.read_text())["face"], dtype=np.float32)
+    except (ValueError, KeyError, TypeError) as e:
+        raise FixtureError(f"{path} is not a reference face file ({e}): restore it from git") from e
+    if face.shape != (136,):
+        raise FixtureError(f"{path} holds {face.shape} values, expected 136: restore it from git")
+    return face
+
+
+# --------------------------------------------------------------------------------------------------
+# generation
+# --------------------------------------------------------------------------------------------------
+def _build(spec: FixtureSpec, path: Path) -> models.Generator:
+    """Seeded tiny generator, spectral norm folded, final layer scaled, written and read back."""
+    torch.manual_seed(spec.seed)
+    cfg = models.GenConfig.preset(spec.kind, "tiny", **spec.overrides)
+    trained = models.build_generator(cfg)                          # as training builds it (SN on)
+    gen = models.build_generator(cfg, spectral_norm=False)
+    gen.load_state_dict(trained.export_tensors())
+    last = gen.out.fc3 if spec.kind == "suhmo-rnn" else gen.head.fc2
+    with torch.no_grad():
+        last.weight.mul_(spec.head_scale)
+        last.bias.mul_(spec.head_scale)
+    info = {"purpose": "parity fixture (random init, not trained)", "preset": "tiny", "seed": spec.seed,
+            "head_scale": spec.head_scale}
+    export.save(gen, path, dtype=spec.dtype, ablation=spec.ablation, train_info=info)
+    return export.load(path)
+
+
+def _write_fixture(path: Path, weights: str, inputs: dict, trace: dict, recon: torch.Tensor | None,
+                   frames: torch.Tensor, observed: int, extra: dict) -> dict:
+    tensors = {"input.frames": inputs["frames"], "input.vel0": inputs["vel0"], **trace,
+               "output.frames": frames}
+    if recon is not None and recon.shape[1] > 0:
+        tensors["output.recon"] = recon
+    tensors = {k: v.detach().to(torch.float32).contiguous() for k, v in tensors.items()}
+    for k, v in tensors.items():
+        if not torch.isfinite(v).all():
+            raise FixtureError(f"fixture {path.name}: {k} is not finite; lower head_scale in FIXTURES")
+    meta = {"format": FORMAT, "version": VERSION, "weights": weights, "observed": str(observed),
+            "stages": json.dumps(list(trace)), **extra}
+    export.write_safetensors(path, tensors, meta)
+    return {k: tuple(v.shape) for k, v in tensors.items()}
+
+
+def _k1(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, weights: str) -> dict:
+    trace: dict = {}
+    anim = models.ReferenceAnimator(gen, ref, NOISE, seed=spec.seed, trace=trace, trace_steps=TRACE_STEPS)
+    frames = []
+    for _ in range(N_FRAMES):
+        anim.step()
+        frames.append(torch.from_numpy(anim.last_pair))
+    d = anim.draws
+    draws = {"flip": d["flip"], "rescale": float(d["rescale"]), "offset": [float(v) for v in d["offset"]],
+             "vel": [[float(v) for v in row] for row in d["vel"]]}
+    extra = {"seed": str(spec.seed), "noise": json.dumps(asdict(NOISE)), "draws": json.dumps(draws),
+             "about": "ReferenceAnimator run: row 0 the reference face, row 1 its augmented partner"}
+    return _write_fixture(path, weights, {"frames": anim.frames, "vel0": anim.vel0}, trace, None,
+                          torch.stack(frames, 1), 1, extra)
+
+
+def _k3(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, weights: str) -> dict:
+    pair, vel0, _ = models.make_pair(ref, NOISE, np.random.default_rng(spec.seed))
+    rng = np.random.default_rng(spec.seed + 1000)
+    obs = [pair]
+    for _ in range(2):                                             # two more observed frames: a drift + jitter
+        obs.append(obs[-1] + vel0 + rng.normal(0.0, 0.002, pair.shape))
+    frames_obs = torch.from_numpy(np.stack(obs, 1).astype(np.float32))    # (2,3,136)
+    v0 = torch.from_numpy(vel0)
+    trace: dict = {}
+    with torch.no_grad():
+        stream, recon = gen.begin(frames_obs, v0, trace, TRACE_STEPS)
+        frames = torch.stack([stream.advance() for _ in range(N_FRAMES)], 1)
+    extra = {"seed": str(spec.seed), "about": "K = 3 teacher forcing on a drifting, jittered copy of the pair"}
+    return _write_fixture(path, weights, {"frames": frames_obs, "vel0": v0}, trace, recon, frames, 3, extra)
+
+
+def write_all(out: Path, data_dir: Path | None = None, quiet: bool = False) -> list[str]:
+    """Write every fixture (and README.md) into ``out``; returns the file names written."""
+    out.mkdir(parents=True, exist_ok=True)
+    ref = reference_face(out, data_dir)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    written, table = [REFERENCE], []
+    try:
+        for spec in FIXTURES:
+            weights = f"{spec.name}.safetensors"
+            gen = _build(spec, out / weights)
+            written.append(weights)
+            cases = [(f"{spec.name}.fixture.safetensors", _k1)]
+            if spec.k3:
+                cases.append((f"{spec.name}-k3.fixture.safetensors", _k3))
+            for fname, fn in cases:
+                shapes = fn(gen, spec, ref, out / fname, weights)
+                written.append(fname)
+                table.append((spec, fname, shapes))
+                if not quiet:
+                    print(f"wrote {fname}", file=sys.stderr)
+    finally:
+        torch.set_num_threads(threads)
+    (out / "README.md").write_text(_readme(table, out))
+    written.append("README.md")
+    return written
+
+
+def _readme(table, out: Path) -> str:
+    lines = [
+        "# Parity fixtures (generated: do not edit)",
+        "",
+        "Written by `python -m training.fixtures` (check: `--check`); formats in `docs/SPEC.md` sections 7-8.",
+        "Each `<name>.safetensors` is a tiny randomly initialised generator (`headmotion-weights` v1); each",
+        "`*.fixture.safetensors` (`headmotion-fixture` v1) holds its inputs, the activations of steps 0 and 1",
+        "and the 120 free-running frames. The K = 1 fixtures are `training.models.ReferenceAnimator` runs:",
+        "row 0 is the reference face (`reference_face.json`), row 1 its augmented partner; the draws are in",
+        "the `draws` metadata and already applied in `input.frames` / `input.vel0`.",
+        "",
+        "Stage conventions: `step{t}.x` is the step input `[P_t, V_t]`; `head` the raw head output",
+        "(velocity or delta), `velocity` = `V_{t+1}`, `pos` = `P_{t+1}`. RNN: `step0.h0/c0/pool0` from the",
+        "init MLP, `pool` the pool fed to step t, `h`/`c` the new LSTM state, `out_ln*` are LayerNorm",
+        "outputs before the LeakyReLU. Transformer: `block{l}.*` values of the new token; `ff1` and",
+        "`head_ln` before the LeakyReLU. The `-k3` files (K = 3 teacher forcing) add `output.recon`",
+        "(2, 2, 136), the one-step predictions of observed frames 1 and 2; their steps 0 and 1 are teacher forced.",
+        "",
+        "| fixture | weights | kind | config | dtype | K |",
+        "|---|---|---|---|---|---|",
+    ]
+    for spec, fname, shapes in table:
+        cfg = models.GenConfig.preset(spec.kind, "tiny", **spec.overrides)
+        k = shapes["input.frames"][1]
+        lines.append(f"| `{fname}` | `{spec.name}.safetensors` | {spec.kind} {cfg.variant} | "
+                     f"`{json.dumps(cfg.to_meta())}` | {spec.dtype} | {k} |")
+    seen = set()
+    for spec, fname, shapes in table:
+        if spec.kind in seen:
+            continue
+        seen.add(spec.kind)
+        lines += ["", f"## Tensors of `{fname}` ({spec.kind})", "", "| tensor | shape |", "|---|---|"]
+        lines += [f"| `{k}` | {list(v)} |" for k, v in shapes.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _close(a: Path, b: Path, tol: float = 1e-5) -> str | None:
+    """None when the two safetensors files hold the same names, shapes, metadata and values within tol."""
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(a), framework="pt") as fa, safe_open(str(b), framework="pt") as fb:
+            if (fa.metadata() or {}) != (fb.metadata() or {}):
+                return "metadata differs"
+            if set(fa.keys()) != set(fb.keys()):
+                return "tensor names differ"
+            for k in fa.keys():
+                ta, tb = fa.get_tensor(k).float(), fb.get_tensor(k).float()
+                if ta.shape != tb.shape:
+                    return f"{k} shape differs"
+                diff = float((ta - tb).abs().max()) if ta.numel() else 0.0
+                if not diff <= tol:
+                    return f"{k} differs by {diff:.3g}"
+    except Exception as e:
+        return f"cannot compare ({e})"
+    return None
+
+
+def check(out: Path, data_dir: Path | None = None) -> list[str]:
+    """Regenerate into a temp folder and compare with ``out``; returns problems (empty: current)."""
+    problems, notes = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        if (out / REFERENCE).is_file():
+            (tmp / REFERENCE).write_bytes((out / REFERENCE).read_bytes())
+        names = write_all(tmp, data_dir, quiet=True)
+        for name in names:
+            have, want = out / name, tmp / name
+            if not have.is_file():
+                problems.append(f"{name} is missing")
+            elif not filecmp.cmp(have, want, shallow=False):
+                why = _close(have, want) if name.endswith(".safetensors") else "content differs"
+                if why is None:
+                    notes.append(f"{name} differs only by float rounding")
+                else:
+                    problems.append(f"{name}: {why}")
+    for n in notes:
+        print(f"note: {n} (fine on another CPU; regenerate to get exact bytes)", file=sys.stderr)
+    return problems
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="Write (or check) the Rust parity fixtures, deterministically.")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="fixture folder (default tests/fixtures)")
+    ap.add_argument("--check", action="store_true",
+                    help="regenerate into a temp folder and compare with --out instead of writing")
+    ap.add_argument("--data", type=Path, default=None,
+                    help="shared data folder, only used to make reference_face.json when it is missing")
+    args = ap.parse_args(argv)
+    try:
+        if args.check:
+            problems = check(args.out, args.data)
+            if problems:
+                print("fixtures are NOT current:\n  " + "\n  ".join(problems) +
+                      "\nregenerate with `python -m training.fixtures` and commit tests/fixtures/", file=sys.stderr)
+                return 1
+            print(f"fixtures in {args.out} are current")
+            return 0
+        names = write_all(args.out, args.data)
+    except (FixtureError, export.ExportError, models.ModelConfigError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    total = sum((args.out / n).stat().st_size for n in names)
+    print(f"wrote {len(names)} files to {args.out} ({total / 1024:.0f} KiB)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,849 @@
+"""SUHMo generators, discriminators and the reference inference (SPEC.md sections 4-6).
+
+Notation (shapes on tensor lines): ``B`` rows (pairs: rows ``2i, 2i+1`` are partners), ``K`` observed
+frames, ``T`` frames, ``P`` positions (136), ``V`` velocities (136), ``X = [P, V]`` (272) the step input,
+``F = [P, V, A]`` (408) the discriminator features (``training.data.derivatives``).
+
+Generators (``build_generator(GenConfig)``), both autoregressive, one frame per step:
+
+- :class:`SuhmoRNN`: init MLP on ``X_0`` -> ``h_0, c_0``; LSTM on ``[X_t, pool_t]``; pair max-pool
+  ``pool_{t+1} = max(h_{t+1}, h_{t+1}[partner])``; deep-output MLP (LayerNorm, spectral norm during
+  training) on ``[h_{t+1}, X_t]``.
+- :class:`SuhmoTransformer`: embedding, post-LN blocks of causal windowed self-attention, batch-cross
+  attention to the partner's post-ln1 states, feed-forward; no positional encoding; a KV cache per
+  layer bounded to ``context`` tokens equals the full recomputation (:meth:`SuhmoTransformer.full`).
+
+Head (``GenConfig.output``): ``velocity`` (``V_{t+1} = G``, ``P_{t+1} = P_t + V_{t+1}``) or ``delta``
+(``P_{t+1} = P_ref + G``, ``V_{t+1} = P_{t+1} - P_t``). Observed frames are teacher forced.
+
+Every generator exposes the same stepping API (used by training, the reference inference and the
+fixtures, so they cannot drift apart):
+
+- ``gen(frames_obs (B,K,136), vel0 (B,136), horizon) -> {"pos": (B,K+horizon,136), "recon": (B,K-1,136)}``
+- ``gen.begin(frames_obs, vel0, trace=None, trace_steps=0) -> (Stream, recon)``; ``Stream.advance()``
+  returns the next free-running frame ``(B,136)``, endlessly.
+
+Discriminators (sizes in :class:`DConfig`, presets :data:`D_PRESETS`), all taking ``features (B,T,408)``
+and the observed count ``K``: :class:`FrameD` -> ``(B,T)``, :class:`WindowD` (marginal multi-scale) ->
+``(B,)``, :class:`JointWindowD` (pairs, batch-pool) -> ``(B/2,)``.
+
+Reference inference (SPEC.md section 6): :class:`NoiseSettings`, :func:`make_pair`,
+:class:`ReferenceAnimator` (one reference, endless ``step()``), :func:`generate` (batched).
+
+``python -m training.models --bench`` times G forward+backward (32 pairs x 45 steps, 1 thread) per
+size, the measurement the ``cpu`` presets were chosen by.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from dataclasses import asdict, dataclass, field, fields, replace
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from training import data
+
+N_COORDS = 136
+STEP_IN = 2 * N_COORDS          # X = [P, V]
+FEAT = 3 * N_COORDS             # [P, V, A]
+KINDS = ("suhmo-rnn", "suhmo-transformer")
+VARIANTS = ("gan", "l2", "delta")
+
+#: Size presets per kind. ``paper``: the paper's sizes; ``cpu``: chosen by measurement
+#: (``python -m training.models --bench``, see the table in the report / README); ``tiny``: fixtures and
+#: tests. ``context`` (Transformer) is the bounded attention window in tokens; it is at least the
+#: training length (45 = 5 observed + 40 generated) so training sees exactly the unbounded model.
+PRESETS: dict[str, dict[str, dict[str, int]]] = {
+    "suhmo-rnn": {
+        "paper": {"hidden": 1024, "mlp": 1024},
+        "cpu": {"hidden": 256, "mlp": 256},
+        "tiny": {"hidden": 12, "mlp": 20},
+    },
+    "suhmo-transformer": {
+        "paper": {"embed": 272, "layers": 6, "heads": 8, "ff": 1024, "head_hidden": 1024, "context": 128},
+        "cpu": {"embed": 128, "layers": 3, "heads": 4, "ff": 256, "head_hidden": 256, "context": 64},
+        "tiny": {"embed": 16, "layers": 2, "heads": 2, "ff": 24, "head_hidden": 20, "context": 8},
+    },
+}
+
+_RNN_SIZES = ("hidden", "mlp")
+_TF_SIZES = ("embed", "layers", "heads", "ff", "head_hidden", "context")
+
+
+class ModelConfigError(ValueError):
+    """A model configuration or input that cannot work; the message names the fix."""
+
+
+# --------------------------------------------------------------------------------------------------
+# configuration
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class GenConfig:
+    """Generator hyperparameters. Sizes not used by ``kind`` are ignored (and not exported).
+
+    ``output`` is derived from ``variant`` (``delta`` -> ``"delta"``, else ``"velocity"``).
+    """
+
+    kind: str = "suhmo-rnn"
+    variant: str = "gan"
+    pair_mixing: bool = True
+    hidden: int = 256           # RNN: LSTM hidden H
+    mlp: int = 256              # RNN: deep-output width M
+    embed: int = 128            # Transformer: E
+    layers: int = 3             # Transformer: L
+    heads: int = 4              # Transformer: NH (E % NH == 0)
+    ff: int = 256               # Transformer: feed-forward width
+    head_hidden: int = 256      # Transformer: head width
+    context: int = 64           # Transformer: attention window W (tokens)
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ModelConfigError(f"unknown generator kind {self.kind!r}: use one of {', '.join(KINDS)}")
+        if self.variant not in VARIANTS:
+            raise ModelConfigError(f"unknown variant {self.variant!r}: use one of {', '.join(VARIANTS)}")
+        if not isinstance(self.pair_mixing, bool):
+            raise ModelConfigError(f"pair_mixing must be true or false, got {self.pair_mixing!r}")
+        for name in _RNN_SIZES + _TF_SIZES:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 65536:
+                raise ModelConfigError(f"size {name} must be an integer in 1..65536, got {v!r}")
+        if self.kind == "suhmo-transformer" and self.embed % self.heads:
+            raise ModelConfigError(f"embed ({self.embed}) must be a multiple of heads ({self.heads})")
+
+    @property
+    def output(self) -> str:
+        """``"delta"`` for the Delta-based baseline, else ``"velocity"``."""
+        return "delta" if self.variant == "delta" else "velocity"
+
+    def sizes(self) -> dict[str, int]:
+        """The sizes that matter for ``kind``."""
+        names = _RNN_SIZES if self.kind == "suhmo-rnn" else _TF_SIZES
+        return {n: getattr(self, n) for n in names}
+
+    def to_meta(self) -> dict:
+        """SPEC.md section 7 ``config`` object: every size of the kind, ``output``, ``pair_mixing``."""
+        return {**self.sizes(), "output": self.output, "pair_mixing": self.pair_mixing}
+
+    @classmethod
+    def from_meta(cls, meta: dict, kind: str | None = None, variant: str | None = None) -> "GenConfig":
+        """Inverse of :meth:`to_meta`. ``kind`` / ``variant`` come from the arguments or from the dict
+        (a training checkpoint stores them beside the config); a missing variant is ``delta`` for a delta
+        head and ``gan`` otherwise. Unknown keys (``ablation``, ...) are ignored."""
+        if not isinstance(meta, dict):
+            raise ModelConfigError(f"generator config must be a JSON object, got {type(meta).__name__}")
+        kind = kind or meta.get("kind")
+        if kind not in KINDS:
+            raise ModelConfigError(f"generator config has kind {kind!r}: expected one of {', '.join(KINDS)}")
+        output = meta.get("output", "velocity")
+        if output not in ("velocity", "delta"):
+            raise ModelConfigError(f"config output {output!r} is unknown: use velocity or delta")
+        variant = variant or meta.get("variant") or ("delta" if output == "delta" else "gan")
+        names = _RNN_SIZES if kind == "suhmo-rnn" else _TF_SIZES
+        missing = [n for n in names if n not in meta]
+        if missing:
+            raise ModelConfigError(f"generator config lacks {', '.join(missing)}: re-export the weights")
+        pm = meta.get("pair_mixing", True)
+        cfg = cls(kind=kind, variant=variant, pair_mixing=pm, **{n: meta[n] for n in names})
+        if cfg.output != output:
+            raise ModelConfigError(f"config says output {output!r} but variant {variant!r} implies "
+                                   f"{cfg.output!r}: fix the variant or the config")
+        return cfg
+
+    @classmethod
+    def preset(cls, kind: str, preset: str = "cpu", **overrides) -> "GenConfig":
+        """``GenConfig.preset("suhmo-rnn", "cpu", variant="delta")``."""
+        if kind not in PRESETS:
+            raise ModelConfigError(f"unknown generator kind {kind!r}: use one of {', '.join(KINDS)}")
+        if preset not in PRESETS[kind]:
+            raise ModelConfigError(f"unknown preset {preset!r}: use one of {', '.join(PRESETS[kind])}")
+        return cls(kind=kind, **{**PRESETS[kind][preset], **overrides})
+
+
+def partner_index(batch: int, pair_mixing: bool, device=None) -> torch.Tensor:
+    """``(B,)`` long: ``[1, 0, 3, 2, ...]`` with pair mixing, ``[0, 1, 2, ...]`` without."""
+    idx = torch.arange(batch, device=device)
+    if not pair_mixing:
+        return idx
+    if batch % 2:
+        raise ModelConfigError(f"pair mixing needs an even batch (rows 2i, 2i+1 are partners), got {batch} "
+                               "rows: pass pairs or use pair_mixing=False")
+    return idx ^ 1
+
+
+# --------------------------------------------------------------------------------------------------
+# generators: shared rollout
+# --------------------------------------------------------------------------------------------------
+class Stream:
+    """The autoregressive state of one batch of pairs: the last frame ``P (B,136)``, its velocity ``V``,
+    the reference frame ``P_ref`` (frame 0, for the delta head), the model state, the frame index ``t``.
+
+    ``advance(teacher=None)`` runs one step at frame ``t`` and returns the predicted frame ``t+1``; with
+    ``teacher`` (the real frame ``t+1``) the next input is the real frame (teacher forcing), else the
+    prediction. Labelled activations of the first ``trace_steps`` steps go into ``trace`` as
+    ``step{t}.{stage}``.
+    """
+
+    def __init__(self, gen: "Generator", p0: torch.Tensor, vel0: torch.Tensor,
+                 trace: dict | None = None, trace_steps: int = 0):
+        self.gen = gen
+        self.p_ref = p0
+        self.p, self.v = p0, vel0                                     # (B,136) each
+        self.t = 0
+        self.trace, self.trace_steps = trace, trace_steps
+        self.partner = partner_index(p0.shape[0], gen.cfg.pair_mixing, p0.device)
+        self.state = gen.start(torch.cat([self.p, self.v], -1), self.partner, self._tr())
+
+    def _tr(self) -> dict | None:
+        if self.trace is None or self.t >= self.trace_steps:
+            return None
+        return _Prefixed(self.trace, f"step{self.t}.")
+
+    def advance(self, teacher: torch.Tensor | None = None) -> torch.Tensor:
+        tr = self._tr()
+        x = torch.cat([self.p, self.v], -1)                           # (B,272)
+        if tr is not None:
+            tr["x"] = x
+        g, self.state = self.gen.step(x, self.state, self.partner, tr)    # (B,136)
+        if self.gen.cfg.output == "velocity":
+            v_next, p_next = g, self.p + g
+        else:
+            p_next = self.p_ref + g
+            v_next = p_next - self.p
+        if tr is not None:
+            tr["head"], tr["velocity"], tr["pos"] = g, v_next, p_next
+        if teacher is None:
+            self.p, self.v = p_next, v_next
+        else:
+            self.p, self.v = teacher, teacher - self.p
+        self.t += 1
+        return p_next
+
+
+class _Prefixed:
+    """dict view that prefixes keys (``trace["h"] = x`` stores ``step3.h``); values are detached copies."""
+
+    def __init__(self, target: dict, prefix: str):
+        self.target, self.prefix = target, prefix
+
+    def __setitem__(self, key: str, value: torch.Tensor):
+        self.target[self.prefix + key] = value.detach().clone()
+
+
+class Generator(nn.Module):
+    """Base of both generators: the rollout of SPEC.md section 4 over ``start`` / ``step``."""
+
+    cfg: GenConfig
+
+    def start(self, x0, partner, trace):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def step(self, x, state, partner, trace):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def tensor_names(self) -> list[str]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def export_tensors(self) -> dict[str, torch.Tensor]:
+        """The SPEC.md tensors by name, spectral norm folded (``W / sigma`` with the current power
+        iteration vectors, as in eval mode), detached f32 contiguous copies."""
+        was = self.training
+        self.eval()
+        try:
+            with torch.no_grad():
+                out = {}
+                for name in self.tensor_names():
+                    obj = self
+                    for part in name.split("."):
+                        obj = getattr(obj, part)
+                    out[name] = obj.detach().to(torch.float32).contiguous().clone()
+        finally:
+            self.train(was)
+        return out
+
+    def begin(self, frames_obs: torch.Tensor, vel0: torch.Tensor, trace: dict | None = None,
+              trace_steps: int = 0) -> tuple[Stream, torch.Tensor]:
+        """Teacher-force the observed frames: ``frames_obs (B,K,136)``, ``vel0 (B,136)`` ->
+        (a :class:`Stream` positioned at frame ``K-1``, ``recon (B,K-1,136)``)."""
+        _check_inputs(frames_obs, vel0)
+        b, k, _ = frames_obs.shape
+        s = Stream(self, frames_obs[:, 0], vel0, trace, trace_steps)
+        recon = [s.advance(teacher=frames_obs[:, t]) for t in range(1, k)]
+        rec = torch.stack(recon, 1) if recon else frames_obs.new_zeros(b, 0, N_COORDS)
+        return s, rec
+
+    def forward(self, frames_obs: torch.Tensor, vel0: torch.Tensor, horizon: int) -> dict[str, torch.Tensor]:
+        """``frames_obs (B,K,136)`` normalised, ``vel0 (B,136)`` -> ``pos (B,K+horizon,136)`` (the observed
+        frames then ``horizon`` free-running ones) and ``recon (B,K-1,136)`` (one-step predictions of
+        observed frames ``1..K-1``). Differentiable."""
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 0:
+            raise ModelConfigError(f"horizon must be an integer >= 0, got {horizon!r}")
+        s, rec = self.begin(frames_obs, vel0)
+        gen = [s.advance() for _ in range(horizon)]
+        pos = torch.cat([frames_obs, torch.stack(gen, 1)], 1) if gen else frames_obs
+        return {"pos": pos, "recon": rec}
+
+
+def _check_inputs(frames_obs, vel0):
+    if not isinstance(frames_obs, torch.Tensor) or frames_obs.dim() != 3 or frames_obs.shape[-1] != N_COORDS \
+            or frames_obs.shape[0] < 1 or frames_obs.shape[1] < 1:
+        shape = tuple(frames_obs.shape) if isinstance(frames_obs, torch.Tensor) else type(frames_obs).__name__
+        raise ModelConfigError(f"frames_obs must be a tensor (B>=1, K>=1, 136), got {shape}")
+    if not isinstance(vel0, torch.Tensor) or tuple(vel0.shape) != (frames_obs.shape[0], N_COORDS):
+        shape = tuple(vel0.shape) if isinstance(vel0, torch.Tensor) else type(vel0).__name__
+        raise ModelConfigError(f"vel0 must be a tensor ({frames_obs.shape[0]}, 136), got {shape}")
+
+
+def _lin(n_in: int, n_out: int) -> nn.Linear:
+    return nn.Linear(n_in, n_out)
+
+
+# --------------------------------------------------------------------------------------------------
+# SUHMo-RNN
+# --------------------------------------------------------------------------------------------------
+class SuhmoRNN(Generator):
+    """SUHMo-RNN (SPEC.md 4.1). Sizes ``hidden`` H, ``mlp`` M.
+
+    State: ``(h (B,H), c (B,H), pool (B,H))``. ``spectral_norm=True`` parametrizes ``out.fc1..fc3``
+    (training); exported weights are folded, so ``export.load`` builds with ``spectral_norm=False``.
+    Trace stages: ``step0.h0``, ``step0.c0``, ``step0.pool0`` then per step ``x``, ``pool`` (the pool fed
+    to this step), ``h``, ``c``, ``out_fc1``, ``out_ln1``, ``out_fc2``, ``out_ln2`` (LayerNorm outputs,
+    before the LeakyReLU), ``head``, ``velocity``, ``pos``.
+    """
+
+    def __init__(self, cfg: GenConfig, spectral_norm: bool = True):
+        super().__init__()
+        if cfg.kind != "suhmo-rnn":
+            raise ModelConfigError(f"SuhmoRNN needs kind suhmo-rnn, got {cfg.kind}")
+        self.cfg = cfg
+        h, m = cfg.hidden, cfg.mlp
+        self.init = nn.Module()
+        self.init.fc1 = _lin(STEP_IN, 2 * h)
+        self.init.fc2 = _lin(2 * h, 2 * h)
+        self.lstm = nn.LSTMCell(STEP_IN + h, h)
+        self.out = nn.Module()
+        self.out.fc1 = _lin(h + STEP_IN, m)
+        self.out.ln1 = nn.LayerNorm(m, eps=1e-5)
+        self.out.fc2 = _lin(m, m)
+        self.out.ln2 = nn.LayerNorm(m, eps=1e-5)
+        self.out.fc3 = _lin(m, N_COORDS)
+        if spectral_norm:
+            sn = torch.nn.utils.parametrizations.spectral_norm
+            for name in ("fc1", "fc2", "fc3"):
+                setattr(self.out, name, sn(getattr(self.out, name)))
+
+    def tensor_names(self) -> list[str]:
+        names = [f"init.{l}.{p}" for l in ("fc1", "fc2") for p in ("weight", "bias")]
+        names += ["lstm.weight_ih", "lstm.weight_hh", "lstm.bias_ih", "lstm.bias_hh"]
+        names += [f"out.{l}.{p}" for l in ("fc1", "ln1", "fc2", "ln2", "fc3") for p in ("weight", "bias")]
+        return names
+
+    def start(self, x0, partner, trace):
+        hd = self.cfg.hidden
+        z = self.init.fc2(F.relu(self.init.fc1(x0)))                  # (B,2H)
+        h, c = z[:, :hd], z[:, hd:]                                    # (B,H) each
+        pool = torch.maximum(h, h[partner])                            # (B,H)
+        if trace is not None:
+            trace["h0"], trace["c0"], trace["pool0"] = h, c, pool
+        return h, c, pool
+
+    def step(self, x, state, partner, trace):
+        h, c, pool = state
+        h, c = self.lstm(torch.cat([x, pool], -1), (h, c))             # (B,H) each
+        pool_next = torch.maximum(h, h[partner])
+        a1 = self.out.fc1(torch.cat([h, x], -1))                       # (B,M)
+        n1 = self.out.ln1(a1)
+        a2 = self.out.fc2(F.leaky_relu(n1, 0.01))                      # (B,M)
+        n2 = self.out.ln2(a2)
+        g = self.out.fc3(F.leaky_relu(n2, 0.01))                       # (B,136)
+        if trace is not None:
+            trace["pool"], trace["h"], trace["c"] = pool, h, c
+            trace["out_fc1"], trace["out_ln1"], trace["out_fc2"], trace["out_ln2"] = a1, n1, a2, n2
+        return g, (h, c, pool_next)
+
+
+# --------------------------------------------------------------------------------------------------
+# SUHMo-Transformer
+# --------------------------------------------------------------------------------------------------
+class Attention(nn.Module):
+    """Multi-head attention with explicit ``q, k, v, out`` Linear(E -> E) (no packed weights).
+
+    ``attend(q_in (B,Tq,E), k_in, v_in (B,Tk,E) already projected, mask (Tq,Tk) bool True = allowed)``:
+    heads split in order, ``softmax(q k^T / sqrt(E/NH))``, heads concatenated, ``out`` projection.
+    """
+
+    def __init__(self, embed: int, heads: int):
+        super().__init__()
+        self.heads, self.hd = heads, embed // heads
+        self.q, self.k, self.v, self.out = (_lin(embed, embed) for _ in range(4))
+
+    def split(self, x: torch.Tensor) -> torch.Tensor:
+        """(B,T,E) -> (B,NH,T,hd)."""
+        b, t, _ = x.shape
+        return x.view(b, t, self.heads, self.hd).transpose(1, 2)
+
+    def attend(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None):
+        """q (B,NH,Tq,hd), k, v (B,NH,Tk,hd) -> (B,Tq,E) after the out projection."""
+        s = q @ k.transpose(-1, -2) / math.sqrt(self.hd)               # (B,NH,Tq,Tk)
+        if mask is not None:
+            s = s.masked_fill(~mask, float("-inf"))
+        o = torch.softmax(s, -1) @ v                                   # (B,NH,Tq,hd)
+        b, _, tq, _ = o.shape
+        return self.out(o.transpose(1, 2).reshape(b, tq, self.heads * self.hd))
+
+
+class Block(nn.Module):
+    """Post-LN block: self-attention, batch-cross attention to the partner's post-ln1 states, FF."""
+
+    def __init__(self, cfg: GenConfig):
+        super().__init__()
+        e = cfg.embed
+        self.self_attn = Attention(e, cfg.heads)
+        self.ln1 = nn.LayerNorm(e, eps=1e-5)
+        self.cross_attn = Attention(e, cfg.heads)
+        self.ln2 = nn.LayerNorm(e, eps=1e-5)
+        self.ff1 = _lin(e, cfg.ff)
+        self.ff2 = _lin(cfg.ff, e)
+        self.ln3 = nn.LayerNorm(e, eps=1e-5)
+
+
+def band_mask(t_q: int, t_k: int, window: int, device=None) -> torch.Tensor:
+    """(Tq,Tk) bool: query ``i`` (absolute position ``Tk - Tq + i``) sees keys ``j`` with
+    ``pos - window < j <= pos`` (causal, bounded to ``window`` tokens)."""
+    qi = torch.arange(t_q, device=device)[:, None] + (t_k - t_q)
+    kj = torch.arange(t_k, device=device)[None, :]
+    return (kj <= qi) & (kj > qi - window)
+
+
+class SuhmoTransformer(Generator):
+    """SUHMo-Transformer (SPEC.md 4.2). Sizes ``embed`` E, ``layers`` L, ``heads`` NH, ``ff``,
+    ``head_hidden`` M, ``context`` W.
+
+    State: per layer a dict of the last ``W`` tokens' self keys/values ``sk, sv`` and cross keys/values
+    ``ck, cv`` (projections of the row's OWN post-ln1 states; a row reads its partner's), each
+    ``(B,NH,n,hd)``. Trace stages per step: ``x``, ``embed``, ``block{l}.self_attn``, ``block{l}.ln1``,
+    ``block{l}.cross_attn``, ``block{l}.ln2``, ``block{l}.ff1`` (before the LeakyReLU),
+    ``block{l}.ff2``, ``block{l}.ln3``, ``head_fc1``, ``head_ln`` (before the LeakyReLU), ``head``,
+    ``velocity``, ``pos``.
+    """
+
+    def __init__(self, cfg: GenConfig, spectral_norm: bool = True):
+        super().__init__()
+        del spectral_norm   # not used by this kind (accepted so both kinds build alike)
+        if cfg.kind != "suhmo-transformer":
+            raise ModelConfigError(f"SuhmoTransformer needs kind suhmo-transformer, got {cfg.kind}")
+        self.cfg = cfg
+        self.embed = _lin(STEP_IN, cfg.embed)
+        self.blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.layers))
+        self.head = nn.Module()
+        self.head.fc1 = _lin(cfg.embed, cfg.head_hidden)
+        self.head.ln = nn.LayerNorm(cfg.head_hidden, eps=1e-5)
+        self.head.fc2 = _lin(cfg.head_hidden, N_COORDS)
+
+    def tensor_names(self) -> list[str]:
+        wb = ("weight", "bias")
+        names = [f"embed.{p}" for p in wb]
+        for l in range(self.cfg.layers):
+            for a in ("self_attn", "cross_attn"):
+                names += [f"blocks.{l}.{a}.{m}.{p}" for m in ("q", "k", "v", "out") for p in wb]
+            names += [f"blocks.{l}.{m}.{p}" for m in ("ln1", "ln2", "ff1", "ff2", "ln3") for p in wb]
+        names += [f"head.{m}.{p}" for m in ("fc1", "ln", "fc2") for p in wb]
+        return names
+
+    def _head(self, x, trace):
+        a = self.head.fc1(x)
+        n = self.head.ln(a)
+        g = self.head.fc2(F.leaky_relu(n, 0.2))
+        if trace is not None:
+            trace["head_fc1"], trace["head_ln"] = a, n
+        return g
+
+    def full(self, xs: torch.Tensor) -> torch.Tensor:
+        """Full recomputation with the band mask: step inputs ``xs (B,T,272)`` -> head outputs
+        ``(B,T,136)``; row ``t`` is what :meth:`step` returns at frame ``t`` (the reference for the KV
+        cache, and the causality tests)."""
+        b, t, _ = xs.shape
+        partner = partner_index(b, self.cfg.pair_mixing, xs.device)
+        mask = band_mask(t, t, self.cfg.context, xs.device)
+        x = self.embed(xs)                                             # (B,T,E)
+        for blk in self.blocks:
+            sa = blk.self_attn
+            x = blk.ln1(x + sa.attend(sa.split(sa.q(x)), sa.split(sa.k(x)), sa.split(sa.v(x)), mask))
+            ca, xp = blk.cross_attn, x[partner]
+            y = blk.ln2(x + ca.attend(ca.split(ca.q(x)), ca.split(ca.k(xp)), ca.split(ca.v(xp)), mask))
+            x = blk.ln3(y + blk.ff2(F.leaky_relu(blk.ff1(y), 0.2)))
+        return self._head(x, None)
+
+    def start(self, x0, partner, trace):
+        return [None] * self.cfg.layers
+
+    def step(self, x, state, partner, trace):
+        w = self.cfg.context
+
+        def push(cache, key, new):                                     # keep the last W tokens
+            old = cache.get(key)
+            full = new if old is None else torch.cat([old, new], 2)
+            return full[:, :, -w:]
+
+        h = self.embed(x)[:, None]                                     # (B,1,E)
+        if trace is not None:
+            trace["embed"] = h[:, 0]
+        new_state = []
+        for l, blk in enumerate(self.blocks):
+            cache = state[l] or {}
+            sa, ca = blk.self_attn, blk.cross_attn
+            sk, sv = push(cache, "sk", sa.split(sa.k(h))), push(cache, "sv", sa.split(sa.v(h)))
+            a = sa.attend(sa.split(sa.q(h)), sk, sv, None)             # (B,1,E)
+            h1 = blk.ln1(h + a)
+            ck, cv = push(cache, "ck", ca.split(ca.k(h1))), push(cache, "cv", ca.split(ca.v(h1)))
+            c = ca.attend(ca.split(ca.q(h1)), ck[partner], cv[partner], None)
+            h2 = blk.ln2(h1 + c)
+            f1 = blk.ff1(h2)
+            f2 = blk.ff2(F.leaky_relu(f1, 0.2))
+            h = blk.ln3(h2 + f2)
+            new_state.append({"sk": sk, "sv": sv, "ck": ck, "cv": cv})
+            if trace is not None:
+                p = f"block{l}."
+                for name, val in (("self_attn", a), ("ln1", h1), ("cross_attn", c), ("ln2", h2),
+                                  ("ff1", f1), ("ff2", f2), ("ln3", h)):
+                    trace[p + name] = val[:, 0]
+        return self._head(h[:, 0], trace), new_state
+
+
+def build_generator(cfg: GenConfig, spectral_norm: bool = True) -> Generator:
+    """:class:`SuhmoRNN` or :class:`SuhmoTransformer` for ``cfg.kind`` (f32, CPU, train mode)."""
+    if not isinstance(cfg, GenConfig):
+        raise ModelConfigError(f"build_generator needs a GenConfig, got {type(cfg).__name__}")
+    cls = SuhmoRNN if cfg.kind == "suhmo-rnn" else SuhmoTransformer
+    return cls(cfg, spectral_norm=spectral_norm)
+
+
+# --------------------------------------------------------------------------------------------------
+# discriminators
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class DConfig:
+    """Discriminator sizes and window sampling.
+
+    ``feature_scale``: fixed multipliers of the ``(pos, vel, acc)`` blocks before every D (velocities
+    and accelerations are 100x smaller than positions; this is our choice, the paper feeds raw values).
+    Windows: widths ``scales`` clipped to ``T``; ``n_windows`` (start, width) pairs drawn per call from
+    discrete uniform distributions (paper); ``exhaustive=True`` enumerates every width with starts
+    ``0, w/2, 2(w/2), ...`` (authors' code); ``single_scale=True`` ("w/o window-based D") uses the one
+    window ``(0, T)``.
+    """
+
+    hidden: int = 128            # window D LSTM encoder width
+    frame_hidden: int = 128      # frame D MLP width
+    scales: tuple[int, ...] = (5, 10, 20, 40)
+    n_windows: int = 4
+    exhaustive: bool = False
+    single_scale: bool = False
+    feature_scale: tuple[float, float, float] = (1.0, 10.0, 10.0)
+
+    def __post_init__(self):
+        self.scales = tuple(int(s) for s in self.scales)
+        for name in ("hidden", "frame_hidden", "n_windows"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ModelConfigError(f"DConfig.{name} must be an integer >= 1, got {v!r}")
+        if not self.scales or min(self.scales) < 2:
+            raise ModelConfigError(f"DConfig.scales must be window widths >= 2, got {self.scales}")
+        if len(self.feature_scale) != 3 or not all(math.isfinite(f) and f > 0 for f in self.feature_scale):
+            raise ModelConfigError(f"DConfig.feature_scale needs 3 positive numbers, got {self.feature_scale}")
+
+    @classmethod
+    def preset(cls, preset: str = "cpu", **overrides) -> "DConfig":
+        if preset not in D_PRESETS:
+            raise ModelConfigError(f"unknown discriminator preset {preset!r}: use one of {', '.join(D_PRESETS)}")
+        return cls(**{**D_PRESETS[preset], **overrides})
+
+
+D_PRESETS: dict[str, dict[str, int]] = {
+    "paper": {"hidden": 1024, "frame_hidden": 1024},
+    "cpu": {"hidden": 128, "frame_hidden": 128},
+    "tiny": {"hidden": 16, "frame_hidden": 16},
+}
+
+
+def sample_windows(t: int, cfg: DConfig, generator: torch.Generator | None = None) -> list[tuple[int, int]]:
+    """(start, width) windows of a sequence of ``t`` frames, per :class:`DConfig` (see there)."""
+    if t < 1:
+        raise ModelConfigError(f"discriminator needs at least one frame, got T={t}")
+    if cfg.single_scale:
+        return [(0, t)]
+    widths = [w for w in cfg.scales if w <= t] or [t]
+    if cfg.exhaustive:
+        return [(s, w) for w in widths for s in range(0, t - w + 1, max(1, w // 2))]
+    out = []
+    for _ in range(cfg.n_windows):
+        w = widths[int(torch.randint(len(widths), (1,), generator=generator))]
+        s = int(torch.randint(t - w + 1, (1,), generator=generator))
+        out.append((s, w))
+    return out
+
+
+def _check_features(feats, observed: int, pairs: bool = False):
+    if not isinstance(feats, torch.Tensor) or feats.dim() != 3 or feats.shape[-1] != FEAT or feats.shape[1] < 1:
+        shape = tuple(feats.shape) if isinstance(feats, torch.Tensor) else type(feats).__name__
+        raise ModelConfigError(f"discriminator features must be (B, T>=1, 408) = cat(pos, vel, acc), got {shape}")
+    if isinstance(observed, bool) or not isinstance(observed, int) or not 1 <= observed <= feats.shape[1]:
+        raise ModelConfigError(f"observed count K must be an integer in 1..T={feats.shape[1]}, got {observed!r}")
+    if pairs and feats.shape[0] % 2:
+        raise ModelConfigError(f"the joint D needs pairs (an even batch), got {feats.shape[0]} rows")
+
+
+class _Scaled(nn.Module):
+    def __init__(self, cfg: DConfig):
+        super().__init__()
+        self.cfg = cfg
+        scale = torch.tensor(cfg.feature_scale, dtype=torch.float32).repeat_interleave(N_COORDS)
+        self.register_buffer("feature_scale", scale, persistent=False)
+
+
+class FrameD(_Scaled):
+    """Frame discriminator: MLP ``408 -> fh -> fh -> 1`` (LeakyReLU 0.2) on every frame: ``(B,T)``."""
+
+    def __init__(self, cfg: DConfig):
+        super().__init__(cfg)
+        fh = cfg.frame_hidden
+        self.net = nn.Sequential(_lin(FEAT, fh), nn.LeakyReLU(0.2), _lin(fh, fh), nn.LeakyReLU(0.2), _lin(fh, 1))
+
+    def forward(self, feats: torch.Tensor, observed: int) -> torch.Tensor:
+        _check_features(feats, observed)
+        return self.net(feats * self.feature_scale).squeeze(-1)       # (B,T)
+
+
+class WindowD(_Scaled):
+    """Marginal multi-scale window D ``D_S``: the mean of ``D_M`` over windows (one network, all scales).
+
+    ``D_M(slice s..s+w) = lin(e) + (s+1)^(-1/beta) * <e, proj(o)>`` with ``e`` the LSTM(408 -> hidden)
+    encoding (last hidden state, zero initial state) of the slice, ``o`` the encoding of the observed
+    frames ``0..K-1``, ``beta = softplus(beta_raw) > 0`` learned (SUHMO.md section 5; the start is
+    counted from 1 so that a slice starting at frame 0 has a finite weight 1).
+    """
+
+    pairs = False
+
+    def __init__(self, cfg: DConfig):
+        super().__init__(cfg)
+        self.encoder = nn.LSTM(FEAT, cfg.hidden, batch_first=True)
+        self.score = _lin(cfg.hidden, 1)
+        self.proj = _lin(cfg.hidden, cfg.hidden)
+        self.beta_raw = nn.Parameter(torch.tensor(0.5413))           # softplus -> beta = 1
+
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        """(N,w,408) scaled features -> (N,hidden)."""
+        _, (h, _) = self.encoder(x)
+        return h[-1]
+
+    def _pool(self, e: torch.Tensor) -> torch.Tensor:
+        return e
+
+    def forward(self, feats: torch.Tensor, observed: int,
+                windows: list[tuple[int, int]] | None = None) -> torch.Tensor:
+        """``feats (B,T,408)``, ``K`` -> ``(B,)`` (``(B/2,)`` for the joint D). ``windows`` overrides the
+        sampling (a list of ``(start, width)`` inside ``0..T``)."""
+        _check_features(feats, observed, self.pairs)
+        b, t, _ = feats.shape
+        windows = sample_windows(t, self.cfg) if windows is None else windows
+        if not windows or any(s < 0 or w < 1 or s + w > t for s, w in windows):
+            raise ModelConfigError(f"windows must be a non-empty list of (start, width) inside T={t}, got {windows}")
+        x = feats * self.feature_scale
+        obs = self._pool(self.encode(x[:, :observed]))                 # (B',hidden)
+        beta = F.softplus(self.beta_raw) + 1e-3
+        by_width: dict[int, list[int]] = {}
+        for s, w in windows:
+            by_width.setdefault(w, []).append(s)
+        total = feats.new_zeros(obs.shape[0])
+        for w, starts in by_width.items():
+            sl = torch.cat([x[:, s:s + w] for s in starts], 0)         # (n*B,w,408)
+            e = self._pool(self.encode(sl).view(len(starts) * b, -1))  # (n*B',hidden)
+            e = e.view(len(starts), -1, e.shape[-1])                   # (n,B',hidden)
+            weight = torch.tensor([s + 1.0 for s in starts], dtype=feats.dtype, device=feats.device)
+            weight = weight.pow(-1.0 / beta)[:, None]                  # (n,1)
+            proj = (e * self.proj(obs)[None]).sum(-1)                  # (n,B')
+            total = total + (self.score(e).squeeze(-1) + weight * proj).sum(0)
+        return total / len(windows)
+
+
+class JointWindowD(WindowD):
+    """Joint multi-scale window D ``D_S^j`` on pairs: the members' encodings (of each slice and of the
+    observed frames) are max-pooled (batch-pool) before ``D_M``: one score per pair ``(B/2,)``."""
+
+    pairs = True
+
+    def _pool(self, e: torch.Tensor) -> torch.Tensor:
+        return torch.maximum(e[0::2], e[1::2])
+
+
+# --------------------------------------------------------------------------------------------------
+# reference inference (SPEC.md section 6)
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class NoiseSettings:
+    """Augmentation noise of the reference inference (the viewer's controls)."""
+
+    flip_prob: float = 0.5      # probability that the partner is mirrored
+    rescale_min: float = 0.8    # partner rescale factor uniform in [rescale_min, 1]
+    translate: float = 1.0      # fraction of the free room used by the partner's translation
+    init_vel: float = 0.01      # initial velocity of each row uniform in [-init_vel, init_vel]^2
+
+    def __post_init__(self):
+        ok = (0.0 <= self.flip_prob <= 1.0 and 0.0 < self.rescale_min <= 1.0 and 0.0 <= self.translate <= 1.0
+              and 0.0 <= self.init_vel <= 1.0)
+        if not ok:
+            raise ModelConfigError(
+                f"noise settings out of range ({asdict(self)}): need flip_prob in [0,1], rescale_min in (0,1], "
+                "translate in [0,1], init_vel in [0,1]")
+
+
+def _check_ref(ref) -> np.ndarray:
+    r = np.asarray(ref, dtype=np.float32)
+    if r.shape != (N_COORDS,):
+        raise ModelConfigError(f"reference face must be 136 normalised coordinates, got shape {r.shape}")
+    if not np.isfinite(r).all():
+        raise ModelConfigError("reference face contains NaN/inf: clean the landmarks first")
+    if r.min() < -1.0 or r.max() > 2.0:
+        raise ModelConfigError("reference face is not normalised (coordinates outside [-1, 2]): "
+                               "normalise it first (SPEC.md section 2)")
+    return r
+
+
+def make_pair(ref, settings: NoiseSettings, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Draw the augmented partner and the initial velocities of one reference face.
+
+    Draw order (one ``numpy.random.Generator``): flip ``u < flip_prob``, rescale ``U[rescale_min, 1]``,
+    translation ``U[0,1)^2`` mapped per axis to ``[-translate*room_lo, translate*room_hi]`` (room of the
+    rescaled face inside [0, 0.99]^2, 0 where there is none), ``vel0`` of the reference row
+    ``U[-init_vel, init_vel]^2``, then of the partner row. Returns ``frames (2,136)`` f32 (reference,
+    partner), ``vel0 (2,136)`` f32 (each row's 2-vector repeated over the 68 points), and the draws.
+    """
+    r = _check_ref(ref).astype(np.float64).reshape(68, 2)
+    flip = bool(rng.random() < settings.flip_prob)
+    p = data.flip(r) if flip else r.copy()
+    factor = float(rng.uniform(settings.rescale_min, 1.0))
+    p = 0.5 + (p - 0.5) * factor
+    room_lo = np.maximum(p.min(axis=0), 0.0)                           # how far it may move towards 0
+    room_hi = np.maximum(0.99 - p.max(axis=0), 0.0)                    # ... and towards 0.99
+    u = rng.random(2)
+    offset = -settings.translate * room_lo + u * settings.translate * (room_lo + room_hi)
+    p = p + offset
+    vel = rng.uniform(-settings.init_vel, settings.init_vel, size=(2, 2))   # (row, xy)
+    frames = np.stack([r.reshape(-1), p.reshape(-1)]).astype(np.float32)
+    vel0 = np.tile(vel, (1, 68)).astype(np.float32)                    # (2,136) interleaved x,y
+    draws = {"flip": flip, "rescale": factor, "offset": offset.astype(np.float32),
+             "vel": vel.astype(np.float32), "partner": frames[1].copy(), "vel0": vel0.copy()}
+    return frames, vel0, draws
+
+
+class ReferenceAnimator:
+    """Endless animation of one reference face (SPEC.md section 6): the pair (reference, augmented
+    partner) with random initial velocities, K = 1, stepped one frame per :meth:`step` (KV-cached with
+    the bounded context for the Transformer). ``.draws``: the random draws (``partner``, ``vel0 (2,136)``,
+    ``flip``, ``rescale``, ``offset``, ``vel``). ``.frames (2,1,136)`` and ``.vel0 (2,136)``: the model
+    inputs. ``step()`` returns the reference row's next frame ``(136,)`` f32; ``last_pair`` both rows."""
+
+    def __init__(self, gen: Generator, ref, settings: NoiseSettings | None = None, seed: int = 0,
+                 trace: dict | None = None, trace_steps: int = 0):
+        settings = settings or NoiseSettings()
+        frames, vel0, self.draws = make_pair(ref, settings, np.random.default_rng(seed))
+        self.frames = torch.from_numpy(frames)[:, None]                # (2,1,136)
+        self.vel0 = torch.from_numpy(vel0)                             # (2,136)
+        self.gen = gen.eval()
+        with torch.no_grad():
+            self.stream, _ = gen.begin(self.frames, self.vel0, trace, trace_steps)
+        self.last_pair = frames
+
+    def step(self) -> np.ndarray:
+        with torch.no_grad():
+            p = self.stream.advance()                                  # (2,136)
+        self.last_pair = p.numpy().copy()
+        return self.last_pair[0].copy()
+
+
+def generate(gen: Generator, refs, n_frames: int, settings: NoiseSettings | None = None,
+             seed: int = 0) -> np.ndarray:
+    """Batched reference inference: ``refs (N,136)`` normalised -> ``(N, n_frames, 136)`` f32, the frames
+    ``1..n_frames`` generated after each reference (frame 0 itself is not included). Each reference gets
+    its own partner and initial velocities, drawn in order from one ``default_rng(seed)`` with
+    :func:`make_pair` (so reference ``0`` matches ``ReferenceAnimator(gen, refs[0], settings, seed)``)."""
+    settings = settings or NoiseSettings()
+    r = np.asarray(refs, dtype=np.float32)
+    if r.ndim != 2 or r.shape[1] != N_COORDS or r.shape[0] < 1:
+        raise ModelConfigError(f"refs must be (N>=1, 136) normalised faces, got shape {r.shape}")
+    if isinstance(n_frames, bool) or not isinstance(n_frames, int) or n_frames < 0:
+        raise ModelConfigError(f"n_frames must be an integer >= 0, got {n_frames!r}")
+    rng = np.random.default_rng(seed)
+    pairs = [make_pair(face, settings, rng) for face in r]
+    frames = torch.from_numpy(np.concatenate([p[0] for p in pairs]))[:, None]    # (2N,1,136)
+    vel0 = torch.from_numpy(np.concatenate([p[1] for p in pairs]))               # (2N,136)
+    was = gen.training
+    gen.eval()
+    try:
+        with torch.no_grad():
+            stream, _ = gen.begin(frames, vel0)
+            out = [stream.advance()[0::2] for _ in range(n_frames)]
+    finally:
+        gen.train(was)
+    if not out:
+        return np.zeros((r.shape[0], 0, N_COORDS), np.float32)
+    return torch.stack(out, 1).numpy()
+
+
+# --------------------------------------------------------------------------------------------------
+# measurement of the presets
+# --------------------------------------------------------------------------------------------------
+def count_params(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def bench(cfg: GenConfig, pairs: int = 32, steps: int = 45, observed: int = 5, repeats: int = 3) -> float:
+    """Median seconds of one G forward+backward on ``pairs`` pairs and ``steps`` frames (``observed``
+    teacher-forced) on the current torch thread count."""
+    torch.manual_seed(0)
+    gen = build_generator(cfg)
+    frames = 0.5 + 0.1 * torch.randn(2 * pairs, observed, N_COORDS)
+    vel0 = 0.01 * torch.randn(2 * pairs, N_COORDS)
+    times = []
+    for _ in range(repeats + 1):
+        t0 = time.perf_counter()
+        out = gen(frames, vel0, steps - observed)
+        (out["pos"].square().mean() + out["recon"].square().mean()).backward()
+        times.append(time.perf_counter() - t0)
+        gen.zero_grad(set_to_none=True)
+    return float(np.median(times[1:]))
+
+
+def _bench_cli(argv=None):
+    ap = argparse.ArgumentParser(description="Time generator forward+backward per size (the preset choice).")
+    ap.add_argument("--bench", action="store_true", help="run the timing table (the only action)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as the presets assume)")
+    ap.add_argument("--pairs", type=int, default=32, help="pairs per batch (default 32)")
+    ap.add_argument("--steps", type=int, default=45, help="frames per sequence (default 45 = 5 + 40)")
+    args = ap.parse_args(argv)
+    if not args.bench:
+        ap.print_help()
+        return
+    torch.set_num_threads(max(1, args.threads))
+    sizes = [
+        ("suhmo-rnn", {"hidden": 128, "mlp": 128}), ("suhmo-rnn", {"hidden": 192, "mlp": 192}),
+        ("suhmo-rnn", {"hidden": 256, "mlp": 256}), ("suhmo-rnn", {"hidden": 384, "mlp": 384}),
+        ("suhmo-transformer", {"embed": 64, "layers": 2, "heads": 4, "ff": 128, "head_hidden": 128}),
+        ("suhmo-transformer", {"embed": 96, "layers": 3, "heads": 4, "ff": 192, "head_hidden": 192}),
+        ("suhmo-transformer", {"embed": 128, "layers": 3, "heads": 4, "ff": 256, "head_hidden": 256}),
+        ("suhmo-transformer", {"embed": 128, "layers": 4, "heads": 4, "ff": 256, "head_hidden": 256}),
+    ]
+    print(f"G forward+backward, {args.pairs} pairs x {args.steps} frames, {torch.get_num_threads()} thread(s)")
+    print(f"{'kind':<18} {'sizes':<58} {'params':>9} {'seconds':>8}")
+    for kind, s in sizes:
+        cfg = GenConfig(kind=kind, **s)
+        sec = bench(cfg, args.pairs, args.steps)
+        print(f"{kind:<18} {str(s):<58} {count_params(build_generator(cfg)):>9} {sec:>8.3f}", flush=True)
+
+
+if __name__ == "__main__":
+    _bench_cli()
