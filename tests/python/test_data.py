@@ -346,3 +346,53 @@ def test_eval_windows_deterministic():
     assert np.allclose(centre0, 0.5, atol=1e-5)
     with pytest.raises(data.DataError):
         data.eval_windows(pieces, 1000, 3)
+
+
+# ---------------------------------------------------------------------------------------------- extraction
+# Two short shared clips with faces large enough that dlib's integer landmarks resolve 1% of the IOD.
+EXTRACT_CLIPS = ["tencent-ailab+V-Express/scripts/prepare_dataset/RD_Radio10_0_clip_0.mp4",   # 61 frames
+                 "KwaiVGI+LivePortrait/assets/examples/driving/d0.mp4"]                         # 78 frames
+
+
+def iod(lm):
+    return np.linalg.norm(lm[..., 36:42, :].mean(-2) - lm[..., 42:48, :].mean(-2), axis=-1)
+
+
+def test_extraction_matches_shared_reference(shared_data, tmp_path):
+    pytest.importorskip("dlib")
+    pytest.importorskip("av")
+    # the reference was made at each clip's own frame rate: compare like with like (fps=0)
+    cfg = data.ExtractConfig(fps=0)
+    rep = data.extract_folder(shared_data / "videos", tmp_path, cfg, videos=EXTRACT_CLIPS, progress=False)
+    assert rep.written == EXTRACT_CLIPS and not rep.failed
+    errs = []
+    for c in EXTRACT_CLIPS:
+        got = data.load_clip(tmp_path / (c + ".npz"))
+        ref = data.load_clip(shared_data / "landmarks" / (c + ".npz"))
+        assert got.landmarks.shape == ref.landmarks.shape
+        assert math.isclose(got.fps, ref.fps, rel_tol=1e-6) and got.size == ref.size
+        assert got.blob == ref.blob                 # git blob id of the video
+        assert np.array_equal(got.detected, ref.detected)
+        err = np.linalg.norm(got.landmarks - ref.landmarks, axis=-1).mean(-1) / iod(ref.landmarks)
+        errs.append(float(np.nanmean(err)))
+    print("mean error / IOD per clip:", errs)
+    assert max(errs) < 0.01
+
+
+def test_extraction_resamples_and_flags_bad_videos(shared_data, tmp_path):
+    pytest.importorskip("dlib")
+    pytest.importorskip("av")
+    vids = tmp_path / "videos"
+    vids.mkdir()
+    (vids / "broken.mp4").write_bytes(b"\x00" * 1000)      # unreadable: flagged, never aborts
+    src = shared_data / "videos" / EXTRACT_CLIPS[0]         # 29.97 fps, 61 frames (2.035 s)
+    (vids / "radio.mp4").write_bytes(src.read_bytes())
+    rep = data.extract_folder(vids, tmp_path / "out", data.ExtractConfig(fps=25), progress=False)
+    assert "broken.mp4" in rep.failed and rep.written == ["radio.mp4"]
+    assert json.loads((tmp_path / "out" / "extract_report.json").read_text())["failed"]
+    clip = data.load_clip(tmp_path / "out" / "radio.mp4.npz")
+    assert clip.fps == 25.0 and abs(clip.landmarks.shape[0] - 51) <= 1
+    assert (clip.detected[::4] == 1).all()
+    # the resampled clip loads like any folder of npz
+    pieces = data.load_pieces(tmp_path / "out")
+    assert len(pieces) == 1 and pieces[0].person == "radio"
