@@ -1,0 +1,828 @@
+"""Train SUHMo generators (and the L2-only / Delta baselines and the ablations) on CPU.
+
+``python -m training.train -h`` lists every flag. One run = one output folder (``--out``):
+
+- ``config.json``  the run's settings, generator / discriminator / loss configs;
+- ``log.jsonl``    one JSON object per line: ``{"type": "train", "iter", ...}`` (means over the last
+  ``--log-every`` iterations), ``{"type": "val", ...}`` (validation metrics), ``{"type": "nan", ...}``
+  (skipped steps, reloads), ``{"type": "start"|"end", ...}``;
+- ``last.pt`` / ``best.pt``  checkpoints (``best`` = lowest validation score); never written with
+  non-finite weights;
+- ``losses.png`` / ``metrics.png``  plots of the log (matplotlib, Agg);
+- the weights file of ``--export`` (of ``best.pt``, else ``last.pt``; SPEC.md section 7).
+
+One iteration = one D step then one G step on two different batches (D:G 1:1; the L2-only variant has
+only the G step). Adam betas (0.5, 0.999), gradient-norm clip 1.0 for each network.
+
+Default learning rates: the paper's (G 2e-5, D 1e-5) are tuned for 50k+ iterations at batch 50; our CPU
+budget gives ~2-5k iterations, so the defaults are G 1e-4, D 1e-4 (see the report for the short-run
+measurements that chose them).
+
+Validation (every ``--val-every`` iterations and at the end): ``--val-n`` fixed windows of the val
+split (``data.eval_windows``, normalised from their first frame), one reference frame each, rolled out
+``--val-frames`` frames with the reference inference of SPEC.md section 6 (``models.generate``: augmented
+partner, random initial velocity, default noise, fixed seed). Metrics, on the reference frame plus the
+roll-out, generated vs real:
+
+- ``speed_ratio`` = mean |p_t - p_{t-1}| (over points and frames) of generated / of real (ideal 1);
+- ``fd``: Frechet distance of per-window descriptors (``window_descriptors``: DCT-II coefficients 1..8
+  of the head-centre trajectory, 1..4 of the log face size, per-region log mean / log std of point speed
+  and log mean non-rigid speed), z-scored with the real windows' mean and std;
+- ``score = fd + |ln speed_ratio|`` (lower is better; ``inf`` when the roll-out is not finite) selects
+  ``best.pt``. ``fd_floor`` (logged once): the same FD between two disjoint halves of the real windows.
+
+NaN survival: a step whose loss or gradient norm is not finite is skipped (no optimiser update) and
+counted (``skip`` in the bar, ``nan`` lines in the log); after ``--nan-patience`` consecutive iterations
+with a skipped step the networks and optimisers are reloaded from the last good checkpoint (in memory)
+and both learning rates are halved (the iteration counter keeps counting).
+
+Resume (``--resume``): reads ``OUT/last.pt`` and continues its iteration count, RNG streams, optimiser
+states, learning-rate scale and best score; the model-defining settings (kind, variant, ablation,
+preset, horizon, seed, data) come from the checkpoint and must not contradict the flags. ``--minutes``
+is the budget of this invocation; ``--max-iters`` is the total iteration count.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import os
+import random
+import sys
+import time
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy import fft as sfft
+
+from training import data, losses, models
+
+KINDS = models.KINDS
+PRESETS = ("cpu", "paper", "tiny")
+MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data")
+"""Settings that define a run: fixed at the start, taken from the checkpoint on resume."""
+CKPT_VERSION = 1
+
+
+class TrainError(ValueError):
+    """A training setting or file that cannot work; the message names the fix."""
+
+
+# --------------------------------------------------------------------------------------------------
+# configuration
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class TrainConfig:
+    """Every setting of a run (the CLI flags; see ``build_parser`` for their help)."""
+
+    kind: str = "suhmo-rnn"
+    variant: str = "gan"
+    ablation: str = "none"
+    preset: str = "cpu"
+    data: str = ""                   # "" = data.DEFAULT_DATA_DIR
+    seed: int = 0
+    minutes: float = 25.0
+    max_iters: int = 0               # 0 = no limit (the wall-clock budget stops the run)
+    batch_pairs: int = 32
+    horizon: int = 40
+    observed_max: int = 5            # observed frames K uniform in 1..observed_max per batch
+    lr_g: float = 1e-4
+    lr_d: float = 1e-4
+    clip: float = 1.0
+    threads: int = 1
+    out: str = ""
+    resume: bool = False
+    val_every: int = 250
+    val_n: int = 256
+    val_frames: int = 80
+    log_every: int = 10
+    nan_patience: int = 10
+    export: str = ""
+    f16: bool = False
+    d_exhaustive: bool = False
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise TrainError(f"unknown --kind {self.kind!r}: use one of {', '.join(KINDS)}")
+        if self.preset not in PRESETS:
+            raise TrainError(f"unknown --preset {self.preset!r}: use one of {', '.join(PRESETS)}")
+        try:
+            lc = losses.LossConfig(variant=self.variant, ablation=self.ablation)
+        except losses.LossConfigError as e:
+            raise TrainError(str(e)) from e
+        self.ablation = losses.ablation_string(lc.ablation)
+        ints = {"batch_pairs": (1, 4096), "horizon": (1, 1000), "observed_max": (1, 50),
+                "threads": (1, 256), "val_every": (1, 10**9), "val_n": (4, 100000),
+                "val_frames": (2, 100000), "log_every": (1, 10**9), "nan_patience": (1, 10**6),
+                "max_iters": (0, 10**9)}
+        for name, (lo, hi) in ints.items():
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise TrainError(f"--{name.replace('_', '-')} must be an integer in {lo}..{hi}, got {v!r}")
+        for name in ("lr_g", "lr_d", "clip"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= 1e3):
+                raise TrainError(f"--{name.replace('_', '-')} must be a positive finite number, got {v!r}")
+        if not (isinstance(self.minutes, (int, float)) and math.isfinite(self.minutes) and self.minutes > 0):
+            raise TrainError(f"--minutes must be a positive number, got {self.minutes!r}")
+        if not self.out:
+            self.out = str(Path("runs") / f"{self.kind}-{self.variant}-{self.ablation}-{self.preset}-s{self.seed}")
+        if self.export and not self.export.endswith(".safetensors"):
+            raise TrainError(f"--export {self.export!r} must name a .safetensors file")
+
+    @property
+    def loss_config(self) -> losses.LossConfig:
+        return losses.LossConfig(variant=self.variant, ablation=self.ablation)
+
+    @property
+    def data_dir(self) -> Path:
+        return Path(self.data) if self.data else data.DEFAULT_DATA_DIR
+
+
+def gen_config(cfg: TrainConfig) -> models.GenConfig:
+    """The generator of a run: the ``kind``/``preset`` sizes, ``variant``, pair mixing per ablation."""
+    return models.GenConfig.preset(cfg.kind, cfg.preset, variant=cfg.variant,
+                                   pair_mixing=cfg.loss_config.pair_mixing)
+
+
+def d_config(cfg: TrainConfig) -> models.DConfig:
+    """The discriminators of a run: the ``preset`` sizes, single scale for ``no-window-d``."""
+    return models.DConfig.preset(cfg.preset, single_scale=cfg.loss_config.single_scale,
+                                 exhaustive=cfg.d_exhaustive)
+
+
+def build_discriminators(cfg: TrainConfig) -> losses.Discriminators | None:
+    """Frame D, marginal window D and (unless ``no-joint-d``) joint window D; None for ``l2``."""
+    lc = cfg.loss_config
+    if not lc.adversarial:
+        return None
+    dc = d_config(cfg)
+    return losses.Discriminators(models.FrameD(dc), models.WindowD(dc),
+                                 models.JointWindowD(dc) if lc.joint else None)
+
+
+# --------------------------------------------------------------------------------------------------
+# validation metrics (numpy)
+# --------------------------------------------------------------------------------------------------
+REGION_SLICES = {"jaw": slice(0, 17), "brows": slice(17, 27), "nose": slice(27, 36),
+                 "eyes": slice(36, 48), "mouth": slice(48, 68)}
+_EPS = 1e-5
+
+
+def window_descriptors(seq: np.ndarray) -> np.ndarray:
+    """Per-window motion descriptors: ``seq (N, T, 136 or 68x2)`` normalised -> ``(N, 35)`` float64.
+
+    - head centre ``c_t`` (mean of the 68 points) minus its window mean, orthonormal DCT-II along time,
+      coefficients 1..8 of x and y (16);
+    - ``log(size_t / mean size)`` (bounding-box ``max(w, h)``), DCT coefficients 1..4 (4);
+    - per region (jaw, brows, nose, eyes, mouth) of point speed ``|p_t - p_{t-1}|``: ``log(mean + eps)``,
+      ``log(std over time of the region mean + eps)``, and the log mean of the non-rigid speed (point
+      velocity minus the mean velocity of all 68 points) (15). ``eps = 1e-5``.
+    """
+    x = np.asarray(seq, dtype=np.float64)
+    n, t = x.shape[:2]
+    x = x.reshape(n, t, 68, 2)
+    kc = min(8, t - 1)
+    c = x.mean(2)
+    c = c - c.mean(1, keepdims=True)
+    dc = sfft.dct(c, type=2, norm="ortho", axis=1)[:, 1:1 + kc].reshape(n, -1)
+    dc = np.pad(dc, ((0, 0), (0, 16 - dc.shape[1])))
+    size = np.maximum(np.ptp(x[..., 0], axis=2), np.ptp(x[..., 1], axis=2))
+    ls = np.log(np.maximum(size, 1e-9))
+    ls = ls - ls.mean(1, keepdims=True)
+    ks = min(4, t - 1)
+    ds = sfft.dct(ls, type=2, norm="ortho", axis=1)[:, 1:1 + ks]
+    ds = np.pad(ds, ((0, 0), (0, 4 - ds.shape[1])))
+    v = np.diff(x, axis=1)                                   # (N, T-1, 68, 2)
+    sp = np.linalg.norm(v, axis=-1)                          # (N, T-1, 68)
+    nr = np.linalg.norm(v - v.mean(2, keepdims=True), axis=-1)
+    reg = []
+    for sl in REGION_SLICES.values():
+        r = sp[:, :, sl].mean(2)                             # (N, T-1)
+        reg += [np.log(r.mean(1) + _EPS), np.log(r.std(1) + _EPS), np.log(nr[:, :, sl].mean((1, 2)) + _EPS)]
+    return np.concatenate([dc, ds, np.stack(reg, 1)], 1)
+
+
+def frechet(a: np.ndarray, b: np.ndarray, eps: float = 1e-9) -> float:
+    """Frechet distance between the Gaussians fitted to rows of ``a (N, d)`` and ``b (M, d)`` (float64,
+    symmetric stable form: ``|mu_a - mu_b|^2 + tr Sa + tr Sb - 2 sum sqrt(eig(Sa^1/2 Sb Sa^1/2))``)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    mu = a.mean(0) - b.mean(0)
+    sa, sb = np.atleast_2d(np.cov(a, rowvar=False)), np.atleast_2d(np.cov(b, rowvar=False))
+    w, q = np.linalg.eigh(sa + eps * np.eye(len(sa)))
+    half = (q * np.sqrt(np.maximum(w, 0.0))) @ q.T
+    m = half @ sb @ half
+    tr = np.sqrt(np.maximum(np.linalg.eigvalsh((m + m.T) / 2), 0.0)).sum()
+    return float(mu @ mu + np.trace(sa) + np.trace(sb) - 2.0 * tr)
+
+
+class Validator:
+    """The fixed validation set of a run and its score (see the module doc)."""
+
+    def __init__(self, pieces, n: int, frames: int, seed: int):
+        win, _ = data.eval_windows(pieces, length=frames + 1, n=n, seed=seed + 1000)
+        self.real = win.reshape(n, frames + 1, 136)                # (N, 1+frames, 136)
+        self.refs = self.real[:, 0]
+        self.frames, self.seed = frames, seed + 2000
+        d = window_descriptors(self.real)
+        self.mu, self.sd = d.mean(0), d.std(0) + 1e-6
+        self.real_desc = (d - self.mu) / self.sd
+        self.real_speed = float(np.abs(np.diff(self.real.reshape(n, frames + 1, 68, 2), axis=1)).sum(-1).mean())
+        h = n // 2
+        self.fd_floor = frechet(self.real_desc[:h], self.real_desc[h:2 * h])
+
+    def score_sequences(self, gen_seq: np.ndarray) -> dict:
+        """``gen_seq (N, 1+frames, 136)`` -> ``{score, fd, speed_ratio, finite}``."""
+        n = gen_seq.shape[0]
+        if not np.isfinite(gen_seq).all():
+            return {"score": math.inf, "fd": math.inf, "speed_ratio": math.nan, "finite": 0.0}
+        g = gen_seq.reshape(n, -1, 68, 2)
+        speed = float(np.abs(np.diff(g, axis=1)).sum(-1).mean())
+        ratio = speed / max(self.real_speed, 1e-12)
+        desc = (window_descriptors(gen_seq) - self.mu) / self.sd
+        fd = frechet(desc, self.real_desc)
+        score = fd + abs(math.log(max(ratio, 1e-12)))
+        if not math.isfinite(score):
+            score = math.inf
+        return {"score": score, "fd": fd, "speed_ratio": ratio, "finite": 1.0}
+
+    def __call__(self, gen: models.Generator) -> dict:
+        out = models.generate(gen, self.refs, self.frames, models.NoiseSettings(), seed=self.seed)
+        seq = np.concatenate([self.refs[:, None], out], 1)
+        return self.score_sequences(seq)
+
+
+# --------------------------------------------------------------------------------------------------
+# the trainer
+# --------------------------------------------------------------------------------------------------
+def _finite_module(m: torch.nn.Module | None) -> bool:
+    if m is None:
+        return True
+    return all(torch.isfinite(t).all() for t in m.state_dict().values() if t.is_floating_point())
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None if math.isnan(obj) else (1e308 if obj > 0 else -1e308)
+    if isinstance(obj, (np.floating, np.integer)):
+        return _jsonable(obj.item())
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+class Trainer:
+    """Networks, optimisers, batches, validation, checkpoints and logs of one run.
+
+    ``Trainer(cfg)`` loads the data of ``cfg.data``; tests pass ``train_pieces`` / ``val_pieces`` (lists
+    of ``data.Piece``) directly. ``step()`` runs one iteration and returns its loss parts; ``run()`` the
+    whole loop; ``save`` / ``load`` the checkpoints.
+    """
+
+    def __init__(self, cfg: TrainConfig, train_pieces=None, val_pieces=None, validate: bool = True):
+        self.cfg = cfg
+        self.lc = cfg.loss_config
+        torch.set_num_threads(cfg.threads)
+        random.seed(cfg.seed)
+        torch.manual_seed(cfg.seed)
+        if train_pieces is None:
+            train_pieces = data.load_pieces(cfg.data_dir, split="train")
+        if not train_pieces:
+            raise TrainError(f"no training pieces in {cfg.data_dir}: point --data at a folder of landmark npz "
+                             f"(clips.tsv + landmarks/ or *.npz)")
+        self.gen_cfg = gen_config(cfg)
+        self.gen = models.build_generator(self.gen_cfg)
+        self.ds = build_discriminators(cfg)
+        betas = (0.5, 0.999)
+        self.opt_g = torch.optim.Adam(self.gen.parameters(), lr=cfg.lr_g, betas=betas)
+        self.opt_d = torch.optim.Adam(self.ds.parameters(), lr=cfg.lr_d, betas=betas) if self.ds else None
+        self.sampler = data.WindowSampler(train_pieces, horizon=cfg.horizon, observed=(1, cfg.observed_max),
+                                          augment=True, seed=cfg.seed)
+        self.validator = None
+        self.val_note = ""
+        if validate:
+            if val_pieces is None:
+                val_pieces = data.load_pieces(cfg.data_dir, split="val")
+            if not [p for p in val_pieces if len(p) >= cfg.val_frames + 2]:
+                self.val_note = (f"no val piece of {cfg.val_frames + 2} frames: validating on the train "
+                                 f"pieces (use a folder with more people or a smaller --val-frames)")
+                warnings.warn(self.val_note)
+                val_pieces = train_pieces
+            self.validator = Validator(val_pieces, cfg.val_n, cfg.val_frames, cfg.seed)
+        self.iter = 0
+        self.lr_scale = 1.0
+        self.best_score = math.inf
+        self.best_iter = -1
+        self.skipped = {"d": 0, "g": 0}
+        self.bad_streak = 0
+        self.reloads = 0
+        self.minutes_total = 0.0
+        self._good = self.state_dict()           # last good state (in memory), for NaN recovery
+        self.out = Path(cfg.out)
+
+    # ---------------------------------------------------------------- state
+    def state_dict(self) -> dict:
+        """The checkpoint dict (keys documented in the module doc of ``training.export``)."""
+        cfg = self.cfg
+        return {
+            "version": CKPT_VERSION,
+            "gen_config": {**self.gen_cfg.to_meta(), "kind": cfg.kind, "variant": cfg.variant,
+                           "ablation": cfg.ablation},
+            "gen": copy.deepcopy(self.gen.state_dict()),
+            "d": copy.deepcopy(self.ds.state_dict()) if self.ds else {},
+            "d_config": _jsonable(asdict(d_config(cfg))),
+            "opt": {"g": copy.deepcopy(self.opt_g.state_dict()),
+                    "d": copy.deepcopy(self.opt_d.state_dict()) if self.opt_d else {}},
+            "iter": self.iter,
+            "rng": {"torch": torch.get_rng_state(), "python": list(_py_state()),
+                    "sampler": _jsonable(self.sampler.rng.bit_generator.state)},
+            "lr_scale": self.lr_scale,
+            "best_score": self.best_score if math.isfinite(self.best_score) else 1e308,
+            "best_iter": self.best_iter,
+            "skipped": dict(self.skipped),
+            "reloads": self.reloads,
+            "train_config": _jsonable(asdict(cfg)),
+            "train_info": self.train_info(),
+        }
+
+    def train_info(self) -> dict:
+        cfg = self.cfg
+        return {"preset": cfg.preset, "seed": cfg.seed, "iterations": self.iter,
+                "minutes": round(self.minutes_total, 3), "data": str(cfg.data_dir.name or cfg.data_dir),
+                "split": "train", "val_split": "val" if not self.val_note else "train",
+                "best_val_score": self.best_score if math.isfinite(self.best_score) else None,
+                "best_iter": self.best_iter, "batch_pairs": cfg.batch_pairs, "horizon": cfg.horizon,
+                "lr_g": cfg.lr_g * self.lr_scale, "lr_d": cfg.lr_d * self.lr_scale,
+                "kind": cfg.kind, "variant": cfg.variant, "ablation": cfg.ablation}
+
+    def load_state_dict(self, ck: dict, rng: bool = True) -> None:
+        """Restore networks, optimisers and counters (and the RNG streams when ``rng``)."""
+        self.gen.load_state_dict(ck["gen"])
+        if self.ds is not None:
+            self.ds.load_state_dict(ck["d"])
+            self.opt_d.load_state_dict(ck["opt"]["d"])
+        self.opt_g.load_state_dict(ck["opt"]["g"])
+        self.lr_scale = float(ck.get("lr_scale", 1.0))
+        self._apply_lr()
+        if rng:
+            self.iter = int(ck["iter"])
+            torch.set_rng_state(ck["rng"]["torch"])
+            random.setstate(_py_unstate(ck["rng"]["python"]))
+            self.sampler.rng.bit_generator.state = ck["rng"]["sampler"]
+            b = float(ck.get("best_score", math.inf))
+            self.best_score = b if b < 1e300 else math.inf
+            self.best_iter = int(ck.get("best_iter", -1))
+            self.skipped = dict(ck.get("skipped", self.skipped))
+            self.reloads = int(ck.get("reloads", 0))
+            self.minutes_total = float(ck.get("train_info", {}).get("minutes", 0.0))
+
+    def _apply_lr(self):
+        for g in self.opt_g.param_groups:
+            g["lr"] = self.cfg.lr_g * self.lr_scale
+        if self.opt_d:
+            for g in self.opt_d.param_groups:
+                g["lr"] = self.cfg.lr_d * self.lr_scale
+
+    def finite(self) -> bool:
+        """True when every weight (and optimiser moment) is finite."""
+        return _finite_module(self.gen) and _finite_module(self.ds)
+
+    def save(self, path: Path) -> bool:
+        """Write a checkpoint atomically; refuses (returns False) when a weight is not finite."""
+        if not self.finite():
+            return False
+        ck = self.state_dict()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        torch.save(ck, tmp)
+        os.replace(tmp, path)
+        self._good = ck
+        return True
+
+    # ---------------------------------------------------------------- steps
+    def _batch(self):
+        b = self.sampler.sample(self.cfg.batch_pairs)
+        return torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"]), int(b["observed"])
+
+    def _update(self, loss: torch.Tensor, params, opt) -> bool:
+        """Backward, clip, step; False (and no update) when the loss or the gradient is not finite."""
+        opt.zero_grad(set_to_none=True)
+        if not torch.isfinite(loss):
+            return False
+        loss.backward()
+        norm = torch.nn.utils.clip_grad_norm_(params, self.cfg.clip)
+        if not torch.isfinite(norm):
+            opt.zero_grad(set_to_none=True)
+            return False
+        opt.step()
+        return True
+
+    def d_step(self, pos: torch.Tensor, vel0: torch.Tensor, k: int) -> dict | None:
+        """One discriminator update on a real batch; None when skipped (non-finite)."""
+        with torch.no_grad():
+            fake = self.gen(pos[:, :k], vel0, pos.shape[1] - k)["pos"]
+        loss, parts = losses.discriminator_loss(self.ds, losses.features(pos, vel0),
+                                                losses.features(fake, vel0), k, self.lc)
+        return parts if self._update(loss, list(self.ds.parameters()), self.opt_d) else None
+
+    def g_step(self, pos: torch.Tensor, vel0: torch.Tensor, k: int) -> dict | None:
+        """One generator update on a real batch; None when skipped (non-finite)."""
+        if self.ds is not None:
+            self.ds.requires_grad_(False)
+        try:
+            out = self.gen(pos[:, :k], vel0, pos.shape[1] - k)
+            loss, parts = losses.generator_loss(out, pos, vel0, k, self.ds, self.lc)
+            ok = self._update(loss, list(self.gen.parameters()), self.opt_g)
+        finally:
+            if self.ds is not None:
+                self.ds.requires_grad_(True)
+        return parts if ok else None
+
+    def step(self, batches=None) -> dict:
+        """One iteration (D step then G step, different batches). ``batches``: optional list of
+        ``(pos, vel0, K)`` to use instead of sampling (one per step; tests inject bad data this way).
+        Returns the loss parts plus ``skipped_d`` / ``skipped_g`` (0 or 1) and ``reloaded``."""
+        batches = list(batches) if batches is not None else None
+        nxt = (lambda: batches.pop(0)) if batches else self._batch
+        parts: dict = {"skipped_d": 0, "skipped_g": 0, "reloaded": 0}
+        bad = False
+        if self.ds is not None:
+            dp = self.d_step(*nxt())
+            if dp is None:
+                self.skipped["d"] += 1
+                parts["skipped_d"] = 1
+                bad = True
+            else:
+                parts.update(dp)
+        gp = self.g_step(*nxt())
+        if gp is None:
+            self.skipped["g"] += 1
+            parts["skipped_g"] = 1
+            bad = True
+        else:
+            parts.update(gp)
+        self.iter += 1
+        self.bad_streak = self.bad_streak + 1 if bad else 0
+        if self.bad_streak >= self.cfg.nan_patience:
+            self.recover()
+            parts["reloaded"] = 1
+        return parts
+
+    def recover(self) -> None:
+        """Reload the last good state and halve both learning rates (NaN survival)."""
+        keep = (self.iter, dict(self.skipped), self.best_score, self.best_iter)
+        self.load_state_dict(self._good, rng=False)
+        self.iter, self.skipped, self.best_score, self.best_iter = keep
+        self.lr_scale *= 0.5
+        self._apply_lr()
+        self.reloads += 1
+        self.bad_streak = 0
+        self._log({"type": "nan", "iter": self.iter, "action": "reload", "lr_scale": self.lr_scale,
+                   "skipped_d": self.skipped["d"], "skipped_g": self.skipped["g"]})
+
+    # ---------------------------------------------------------------- validation, logs, plots
+    def validate(self) -> dict:
+        if self.validator is None:
+            return {}
+        m = self.validator(self.gen)
+        m["fd_floor"] = self.validator.fd_floor
+        return m
+
+    def _log(self, rec: dict) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        with open(self.out / "log.jsonl", "a") as f:
+            f.write(json.dumps(_jsonable(rec)) + "\n")
+
+    def checkpoint(self, val: dict | None) -> None:
+        """Save ``last.pt`` (and ``best.pt`` when ``val`` improves the best score), log and plot."""
+        if val:
+            improved = val["score"] < self.best_score
+            if improved and self.finite():
+                self.best_score, self.best_iter = val["score"], self.iter
+            self._log({"type": "val", "iter": self.iter, **val, "best_score": self.best_score,
+                       "best_iter": self.best_iter})
+            if improved and self.best_iter == self.iter:
+                self.save(self.out / "best.pt")
+        if not self.save(self.out / "last.pt"):
+            self._log({"type": "nan", "iter": self.iter, "action": "checkpoint refused (non-finite weights)"})
+        plot_log(self.out)
+
+    def write_config(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        cfg = {"train": asdict(self.cfg), "gen_config": self.gen_cfg.to_meta(),
+               "d_config": asdict(d_config(self.cfg)) if self.ds else None,
+               "loss_config": asdict(self.lc), "data_dir": str(self.cfg.data_dir),
+               "train_pieces": len(self.sampler.pieces),
+               "gen_params": models.count_params(self.gen),
+               "d_params": models.count_params(self.ds) if self.ds else 0,
+               "torch": torch.__version__, "val_note": self.val_note}
+        (self.out / "config.json").write_text(json.dumps(_jsonable(cfg), indent=1) + "\n")
+
+    # ---------------------------------------------------------------- the loop
+    def run(self) -> dict:
+        """Train until ``max_iters`` or the wall-clock budget; save, plot, export. Returns a summary."""
+        cfg = self.cfg
+        self.write_config()
+        t_start = time.monotonic()
+        budget = cfg.minutes * 60.0
+        minutes0 = self.minutes_total
+        self._log({"type": "start", "iter": self.iter, "time": time.time(), "resume": cfg.resume,
+                   "gen_params": models.count_params(self.gen)})
+        if self.validator is not None and self.iter == 0:
+            self._log({"type": "val_floor", "iter": 0, "fd_floor": self.validator.fd_floor,
+                       "note": self.val_note})
+        from tqdm import tqdm
+
+        total = cfg.max_iters if cfg.max_iters else None
+        bar = tqdm(total=total, initial=self.iter, disable=not cfg.progress, dynamic_ncols=True,
+                   desc=f"{cfg.kind} {cfg.variant}", unit="it")
+        acc: dict[str, list[float]] = {}
+        t_log = time.monotonic()
+        n_log = 0
+        last_val: dict = {}
+        stop = "budget"
+        try:
+            while True:
+                if cfg.max_iters and self.iter >= cfg.max_iters:
+                    stop = "max_iters"
+                    break
+                if time.monotonic() - t_start > budget:
+                    break
+                parts = self.step()
+                n_log += 1
+                for k, v in parts.items():
+                    if isinstance(v, (int, float)) and math.isfinite(v):
+                        acc.setdefault(k, []).append(float(v))
+                self.minutes_total = minutes0 + (time.monotonic() - t_start) / 60.0
+                if self.iter % cfg.log_every == 0:
+                    now = time.monotonic()
+                    rec = {k: float(np.mean(v)) for k, v in acc.items()}
+                    rec.update({"type": "train", "iter": self.iter, "sec_per_iter": (now - t_log) / n_log,
+                                "minutes": self.minutes_total, "lr_g": cfg.lr_g * self.lr_scale,
+                                "lr_d": cfg.lr_d * self.lr_scale, "skipped_total_d": self.skipped["d"],
+                                "skipped_total_g": self.skipped["g"]})
+                    self._log(rec)
+                    acc, t_log, n_log = {}, now, 0
+                if self.iter % cfg.val_every == 0:
+                    last_val = self.validate()
+                    self.checkpoint(last_val)
+                post = {k: f"{parts[k]:.3g}" for k in ("d", "g", "adv", "mse") if k in parts}
+                post["skip"] = self.skipped["d"] + self.skipped["g"]
+                if last_val:
+                    post["val"] = f"{last_val['score']:.3g}"
+                    post["spd"] = f"{last_val['speed_ratio']:.2f}"
+                bar.set_postfix(post, refresh=False)
+                bar.update(1)
+        except KeyboardInterrupt:
+            stop = "interrupted"
+        finally:
+            bar.close()
+        self.minutes_total = minutes0 + (time.monotonic() - t_start) / 60.0
+        if not last_val or self.iter % cfg.val_every != 0:
+            last_val = self.validate()
+            self.checkpoint(last_val)
+        summary = {"type": "end", "iter": self.iter, "stop": stop, "minutes": self.minutes_total,
+                   "best_score": self.best_score, "best_iter": self.best_iter, "skipped": self.skipped,
+                   "reloads": self.reloads, **{f"final_{k}": v for k, v in last_val.items()}}
+        if cfg.export:
+            summary["export"] = self.export(cfg.export, "f16" if cfg.f16 else "f32")
+        self._log(summary)
+        plot_log(self.out)
+        return summary
+
+    def export(self, path: str, dtype: str = "f32") -> str:
+        """Export ``best.pt`` (else ``last.pt``) with ``training.export``; returns the checkpoint used."""
+        from training import export
+
+        src = self.out / "best.pt"
+        if not src.is_file():
+            src = self.out / "last.pt"
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        export.export_checkpoint(src, path, dtype=dtype)
+        return src.name
+
+
+def _py_state():
+    v, state, g = random.getstate()
+    return [v, list(state), g]
+
+
+def _py_unstate(s):
+    return (s[0], tuple(s[1]), s[2])
+
+
+# --------------------------------------------------------------------------------------------------
+# plots
+# --------------------------------------------------------------------------------------------------
+def read_log(out: str | os.PathLike) -> list[dict]:
+    """The records of ``OUT/log.jsonl`` (a torn last line is ignored)."""
+    p = Path(out) / "log.jsonl"
+    recs = []
+    if p.is_file():
+        for line in p.read_text().splitlines():
+            try:
+                recs.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return recs
+
+
+def plot_log(out: str | os.PathLike) -> list[Path]:
+    """Write ``losses.png`` (train records) and ``metrics.png`` (val records) of a run folder."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    recs = read_log(out)
+    written = []
+    tr = [r for r in recs if r.get("type") == "train"]
+    panels = [("discriminator", ["d", "d_frame", "d_window", "d_joint"], False),
+              ("generator", ["g", "adv", "g_frame", "g_window", "g_joint"], False),
+              ("reconstruction", ["mse", "recon"], True),
+              ("D scores (real / fake)", ["real_frame", "fake_frame", "real_window", "fake_window",
+                                          "real_joint", "fake_joint"], False)]
+    panels = [p for p in panels if any(k in r for r in tr for k in p[1])]
+    if tr and panels:
+        fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.6 * len(panels)), sharex=True, squeeze=False)
+        for ax, (title, keys, log) in zip(axes[:, 0], panels):
+            for k in keys:
+                pts = [(r["iter"], r[k]) for r in tr if isinstance(r.get(k), (int, float))]
+                if pts and (not log or all(v > 0 for _, v in pts)):
+                    ax.plot(*zip(*pts), label=k, lw=1)
+            if log and ax.lines:
+                ax.set_yscale("log")
+            ax.set_title(title, fontsize=9)
+            if ax.lines:
+                ax.legend(fontsize=7, ncol=3)
+            ax.grid(alpha=0.3)
+        axes[-1, 0].set_xlabel("iteration")
+        fig.tight_layout()
+        fig.savefig(out / "losses.png", dpi=90)
+        plt.close(fig)
+        written.append(out / "losses.png")
+    va = [r for r in recs if r.get("type") == "val"]
+    if va:
+        fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+        it = [r["iter"] for r in va]
+
+        def series(k):
+            return [r[k] if isinstance(r.get(k), (int, float)) and r[k] < 1e300 else np.nan for r in va]
+
+        axes[0].plot(it, series("score"), "o-", ms=3, label="score = fd + |ln speed_ratio|")
+        axes[1].plot(it, series("fd"), "o-", ms=3, label="fd")
+        floor = va[-1].get("fd_floor")
+        if isinstance(floor, (int, float)):
+            axes[1].axhline(floor, color="gray", ls="--", lw=1, label="real-vs-real floor")
+        axes[2].plot(it, series("speed_ratio"), "o-", ms=3, label="speed_ratio")
+        axes[2].axhline(1.0, color="gray", ls="--", lw=1, label="ideal")
+        for ax in axes:
+            ax.legend(fontsize=7)
+            ax.grid(alpha=0.3)
+        axes[0].set_yscale("symlog")
+        axes[1].set_yscale("symlog")
+        axes[2].set_xlabel("iteration")
+        fig.tight_layout()
+        fig.savefig(out / "metrics.png", dpi=90)
+        plt.close(fig)
+        written.append(out / "metrics.png")
+    return written
+
+
+# --------------------------------------------------------------------------------------------------
+# command line
+# --------------------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m training.train",
+                                 description="Train a SUHMo generator (or a baseline / ablation) on CPU.",
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    d = TrainConfig.__dataclass_fields__
+    ap.add_argument("--kind", choices=KINDS, default=None,
+                    help=f"generator kind (default {d['kind'].default}; on --resume: the checkpoint's)")
+    ap.add_argument("--variant", choices=losses.VARIANTS, default=None,
+                    help="gan = SUHMo (adversarial + 0.01 MSE + 0.001 recon), l2 = L2-only baseline, "
+                         "delta = Delta-based baseline (default gan)")
+    ap.add_argument("--ablation", default=None,
+                    help="none or a comma list of " + ", ".join(losses.ABLATIONS) + " (default none)")
+    ap.add_argument("--preset", choices=PRESETS, default=None,
+                    help="model sizes (generator and discriminators): cpu, paper or tiny (default cpu)")
+    ap.add_argument("--data", default=None,
+                    help=f"data folder: clips.tsv + landmarks/ or any folder of landmark npz "
+                         f"(default {data.DEFAULT_DATA_DIR})")
+    ap.add_argument("--seed", type=int, default=None, help="seed of every random stream (default 0)")
+    ap.add_argument("--minutes", type=float, default=d["minutes"].default,
+                    help="wall-clock budget of this invocation; stops cleanly, saves and exports")
+    ap.add_argument("--max-iters", type=int, default=d["max_iters"].default,
+                    help="stop at this total iteration count (0 = only the wall-clock budget)")
+    ap.add_argument("--batch-pairs", type=int, default=d["batch_pairs"].default,
+                    help="pairs per batch (rows = 2 x pairs)")
+    ap.add_argument("--horizon", type=int, default=None, help="generated frames per training window (default 40)")
+    ap.add_argument("--observed-max", type=int, default=d["observed_max"].default,
+                    help="observed frames K are drawn uniformly in 1..this per batch")
+    ap.add_argument("--lr-g", type=float, default=d["lr_g"].default, help="generator Adam learning rate")
+    ap.add_argument("--lr-d", type=float, default=d["lr_d"].default, help="discriminator Adam learning rate")
+    ap.add_argument("--clip", type=float, default=d["clip"].default, help="gradient-norm clip of each network")
+    ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")
+    ap.add_argument("--out", default=None,
+                    help="run folder (default runs/KIND-VARIANT-ABLATION-PRESET-sSEED)")
+    ap.add_argument("--resume", action="store_true", help="continue OUT/last.pt")
+    ap.add_argument("--val-every", type=int, default=d["val_every"].default,
+                    help="validate and checkpoint every N iterations")
+    ap.add_argument("--val-n", type=int, default=d["val_n"].default, help="validation windows")
+    ap.add_argument("--val-frames", type=int, default=d["val_frames"].default,
+                    help="frames generated after each validation reference")
+    ap.add_argument("--log-every", type=int, default=d["log_every"].default,
+                    help="write a log.jsonl train record every N iterations")
+    ap.add_argument("--nan-patience", type=int, default=d["nan_patience"].default,
+                    help="after N consecutive iterations with a skipped (non-finite) step, reload the last "
+                         "good checkpoint and halve the learning rates")
+    ap.add_argument("--export", default="", help="write the best checkpoint to this .safetensors at the end")
+    ap.add_argument("--f16", action="store_true", help="export float16 tensors (default float32)")
+    ap.add_argument("--d-exhaustive", action="store_true",
+                    help="window D enumerates every width and start (authors' code) instead of sampling")
+    ap.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+    return ap
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """TrainConfig from parsed flags; with ``--resume`` the run-defining settings come from the checkpoint."""
+    given = {k: getattr(args, k) for k in MODEL_KEYS}
+    if given["data"] is not None:
+        given["data"] = str(given["data"])
+    if given["ablation"] is not None:
+        try:
+            given["ablation"] = losses.ablation_string(losses.parse_ablation(given["ablation"]))
+        except losses.LossConfigError as e:
+            raise TrainError(str(e)) from e
+    defaults = TrainConfig.__dataclass_fields__
+    rest = dict(minutes=args.minutes, max_iters=args.max_iters, batch_pairs=args.batch_pairs,
+                observed_max=args.observed_max, lr_g=args.lr_g, lr_d=args.lr_d, clip=args.clip,
+                threads=args.threads, resume=args.resume, val_every=args.val_every, val_n=args.val_n,
+                val_frames=args.val_frames, log_every=args.log_every, nan_patience=args.nan_patience,
+                export=args.export, f16=args.f16, d_exhaustive=args.d_exhaustive,
+                progress=not args.no_progress)
+    if args.resume:
+        if not args.out:
+            raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")
+        ck = load_checkpoint(Path(args.out) / "last.pt")
+        saved = ck.get("train_config", {})
+        for k in MODEL_KEYS:
+            if given[k] is not None and str(given[k]) != str(saved.get(k)):
+                raise TrainError(f"--{k} {given[k]} contradicts the checkpoint ({saved.get(k)}): drop the flag "
+                                 f"or start a new run in another --out")
+            given[k] = saved.get(k, defaults[k].default)
+        rest["val_n"], rest["val_frames"] = saved.get("val_n", args.val_n), saved.get("val_frames", args.val_frames)
+    else:
+        given = {k: (v if v is not None else defaults[k].default) for k, v in given.items()}
+    return TrainConfig(out=args.out or "", **given, **rest)
+
+
+def load_checkpoint(path: Path) -> dict:
+    """A checkpoint written by :class:`Trainer` (``torch.load(weights_only=True)``)."""
+    if not path.is_file():
+        raise TrainError(f"no checkpoint at {path}: start without --resume or pass the run's --out")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise TrainError(f"cannot read {path} ({e}): it is not a training checkpoint; start a new run") from e
+    if not isinstance(ck, dict) or "gen" not in ck or "train_config" not in ck:
+        raise TrainError(f"{path} is not a checkpoint of training.train (no 'gen'/'train_config')")
+    return ck
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    os.environ.setdefault("OMP_NUM_THREADS", str(max(1, args.threads)))
+    try:
+        cfg = config_from_args(args)
+        trainer = Trainer(cfg)
+        if cfg.resume:
+            trainer.load_state_dict(load_checkpoint(Path(cfg.out) / "last.pt"))
+        summary = trainer.run()
+    except (TrainError, data.DataError, models.ModelConfigError, losses.LossConfigError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except Exception as e:  # export errors and friends, with the module's own message
+        from training import export
+
+        if isinstance(e, export.ExportError):
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        raise
+    fmt = {k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in summary.items() if k != "type"}
+    print("done: " + ", ".join(f"{k}={v}" for k, v in fmt.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
