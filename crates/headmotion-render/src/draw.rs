@@ -1,0 +1,331 @@
+//! Drawing faces into tiny-skia pixmaps: one face ([`draw_face`], [`render_face`]), crowds
+//! ([`render_grid`], [`render_scene`]) and strips of frames ([`render_strip`]).
+//!
+//! Per face: optional fills (outer lips, inner mouth, eyes), then one anti-aliased stroke per
+//! [`Part`] (all regions of a part in one path, so 5 stroke calls), then optional dots.
+//! Landmarks that are not finite break their polylines (the segments touching them are skipped,
+//! the rest is drawn); segments are clipped to the canvas grown by the ink's reach, so points far
+//! off the canvas draw the visible part of their segments and nothing else.
+
+use tiny_skia::{Color, FillRule, LineCap, LineJoin, Paint, PathBuilder, Pixmap, PixmapMut, Stroke, Transform};
+
+use crate::clip::{clip_polygon, clip_segment, lerp, Rect};
+use crate::mapping::{Coords, Mapping, Viewport};
+use crate::regions::{
+    regions, Part, Region, INNER_LIPS_REGION, LANDMARKS, LEFT_EYE_REGION, OUTER_LIPS_REGION,
+    RIGHT_EYE_REGION,
+};
+use crate::{Error, Style};
+
+/// Largest canvas side in pixels.
+pub const MAX_SIDE: u32 = 16384;
+/// Largest canvas area in pixels (2^26, a 256 MiB pixmap).
+pub const MAX_PIXELS: u64 = 1 << 26;
+
+fn check_size(width: u64, height: u64) -> Result<(), Error> {
+    if width == 0 || height == 0 {
+        Err(Error::EmptyCanvas { width, height })
+    } else if width > MAX_SIDE as u64 || height > MAX_SIDE as u64 || width * height > MAX_PIXELS {
+        Err(Error::CanvasTooLarge { width, height })
+    } else {
+        Ok(())
+    }
+}
+
+/// A `width` x `height` pixmap filled with `background`.
+///
+/// # Errors
+/// [`Error::EmptyCanvas`] for a zero side; [`Error::CanvasTooLarge`] above [`MAX_SIDE`] a side
+/// or [`MAX_PIXELS`] in all.
+pub fn new_canvas(width: u32, height: u32, background: Color) -> Result<Pixmap, Error> {
+    check_size(width as u64, height as u64)?;
+    let mut p = Pixmap::new(width, height)
+        .ok_or(Error::CanvasTooLarge { width: width as u64, height: height as u64 })?;
+    p.fill(background);
+    Ok(p)
+}
+
+/// Draws one face of 68 landmarks into `viewport` of `pixmap` (which is not cleared first;
+/// `style.background` is not painted, except inside the mouth when `fill_lips` is set).
+///
+/// Call it on an owned [`Pixmap`] with `draw_face(&mut pixmap.as_mut(), ...)`.
+///
+/// Points that are NaN or infinite break their polylines (touching segments are skipped, and
+/// a loop with such a point is not filled); points far off the canvas are clipped, never
+/// rejected. With [`Coords::Fit`] and no finite point, nothing is drawn.
+///
+/// # Errors
+/// [`Error::WrongPointCount`] unless `points.len() == 68`; [`Error::InvalidStyle`],
+/// [`Error::InvalidViewport`], [`Error::InvalidCoords`] for bad settings. Nothing is drawn on
+/// error.
+pub fn draw_face(
+    pixmap: &mut PixmapMut<'_>,
+    points: &[[f32; 2]],
+    coords: Coords,
+    viewport: Viewport,
+    style: &Style,
+) -> Result<(), Error> {
+    if points.len() != LANDMARKS {
+        return Err(Error::WrongPointCount { got: points.len() });
+    }
+    style.validate()?;
+    let Some(map) = Mapping::new(coords, viewport, points)? else {
+        return Ok(());
+    };
+    let mut mapped = [None; LANDMARKS];
+    for (m, &p) in mapped.iter_mut().zip(points) {
+        *m = map.map(p);
+    }
+    let reach = style.reach() as f64;
+    let guard = Rect {
+        x0: -reach,
+        y0: -reach,
+        x1: pixmap.width() as f64 + reach,
+        y1: pixmap.height() as f64 + reach,
+    };
+    let mut paint = Paint { anti_alias: true, ..Paint::default() };
+
+    if style.fill_lips {
+        fill_loop(pixmap, &mapped, &OUTER_LIPS_REGION, &guard, style.lips, &mut paint);
+        fill_loop(pixmap, &mapped, &INNER_LIPS_REGION, &guard, style.background, &mut paint);
+    }
+    if style.fill_eyes {
+        fill_loop(pixmap, &mapped, &RIGHT_EYE_REGION, &guard, style.eyes, &mut paint);
+        fill_loop(pixmap, &mapped, &LEFT_EYE_REGION, &guard, style.eyes, &mut paint);
+    }
+
+    let width = style.line_width;
+    let round = width > 0.0;
+    let stroke = Stroke {
+        width,
+        line_cap: if round { LineCap::Round } else { LineCap::Butt },
+        line_join: if round { LineJoin::Round } else { LineJoin::Miter },
+        ..Stroke::default()
+    };
+    let all = regions(style.join_nose);
+    for part in Part::ALL {
+        let mut pb = PathBuilder::new();
+        for r in all.iter().filter(|r| r.part == part) {
+            add_polyline(&mut pb, &mapped, r, &guard);
+        }
+        if let Some(path) = pb.finish() {
+            paint.set_color(style.color(part));
+            pixmap.stroke_path(&path, &paint, &stroke, Transform::identity(), None);
+        }
+    }
+
+    if let Some(radius) = style.markers.filter(|&r| r > 0.0) {
+        let mut pb = PathBuilder::new();
+        for p in mapped.iter().flatten() {
+            if guard.contains(*p) {
+                pb.push_circle(p[0] as f32, p[1] as f32, radius);
+            }
+        }
+        if let Some(path) = pb.finish() {
+            paint.set_color(style.marker_color);
+            pixmap.fill_path(&path, &paint, FillRule::Winding, Transform::identity(), None);
+        }
+    }
+    Ok(())
+}
+
+/// The landmarks of `region`, mapped (at most 17 points: the jaw).
+fn gather(mapped: &[Option<[f64; 2]>; LANDMARKS], region: &Region) -> ([Option<[f64; 2]>; 17], usize) {
+    let mut pts = [None; 17];
+    let n = region.indices.len().min(17);
+    for (p, &i) in pts.iter_mut().zip(&region.indices[..n]) {
+        *p = mapped[i];
+    }
+    (pts, n)
+}
+
+/// Appends `region` to `pb` as sub-paths: one closed or open sub-path when every point is
+/// finite and inside `guard`, else the clipped visible pieces.
+fn add_polyline(pb: &mut PathBuilder, mapped: &[Option<[f64; 2]>; LANDMARKS], region: &Region, guard: &Rect) {
+    let (pts, n) = gather(mapped, region);
+    if n < 2 {
+        return;
+    }
+    let pts = &pts[..n];
+    if pts.iter().all(|p| p.is_some_and(|p| guard.contains(p))) {
+        for (k, p) in pts.iter().flatten().enumerate() {
+            if k == 0 {
+                pb.move_to(p[0] as f32, p[1] as f32);
+            } else {
+                pb.line_to(p[0] as f32, p[1] as f32);
+            }
+        }
+        if region.closed {
+            pb.close();
+        }
+        return;
+    }
+    let segments = if region.closed { n } else { n - 1 };
+    // End of the sub-path being built, when it ends at an unclipped landmark.
+    let mut pen: Option<[f64; 2]> = None;
+    for s in 0..segments {
+        let (Some(a), Some(b)) = (pts[s], pts[(s + 1) % n]) else {
+            pen = None;
+            continue;
+        };
+        let Some((t0, t1)) = clip_segment(a, b, guard) else {
+            pen = None;
+            continue;
+        };
+        let ca = if t0 > 0.0 { lerp(a, b, t0) } else { a };
+        let cb = if t1 < 1.0 { lerp(a, b, t1) } else { b };
+        if t0 > 0.0 || pen != Some(a) {
+            pb.move_to(ca[0] as f32, ca[1] as f32);
+        }
+        pb.line_to(cb[0] as f32, cb[1] as f32);
+        pen = if t1 >= 1.0 { Some(b) } else { None };
+    }
+}
+
+/// Fills the closed loop `region` with `color` (even-odd), clipped to `guard`; skipped when a
+/// point is not finite.
+fn fill_loop(
+    pixmap: &mut PixmapMut<'_>,
+    mapped: &[Option<[f64; 2]>; LANDMARKS],
+    region: &Region,
+    guard: &Rect,
+    color: Color,
+    paint: &mut Paint<'_>,
+) {
+    let (pts, n) = gather(mapped, region);
+    let mut poly = [[0.0f64; 2]; 17];
+    for (q, p) in poly.iter_mut().zip(&pts[..n]) {
+        match p {
+            Some(p) => *q = *p,
+            None => return,
+        }
+    }
+    let poly = &poly[..n];
+    let mut pb = PathBuilder::new();
+    let mut push = |pts: &[[f64; 2]]| {
+        for (k, p) in pts.iter().enumerate() {
+            if k == 0 {
+                pb.move_to(p[0] as f32, p[1] as f32);
+            } else {
+                pb.line_to(p[0] as f32, p[1] as f32);
+            }
+        }
+        pb.close();
+    };
+    if poly.iter().all(|p| guard.contains(*p)) {
+        push(poly);
+    } else {
+        let mut clipped = Vec::new();
+        clip_polygon(poly, guard, &mut clipped);
+        if clipped.len() < 3 {
+            return;
+        }
+        push(&clipped);
+    }
+    if let Some(path) = pb.finish() {
+        paint.set_color(color);
+        pixmap.fill_path(&path, paint, FillRule::EvenOdd, Transform::identity(), None);
+    }
+}
+
+/// One face on a new `width` x `height` canvas of `style.background`.
+///
+/// # Errors
+/// As [`new_canvas`] and [`draw_face`].
+pub fn render_face(
+    width: u32,
+    height: u32,
+    points: &[[f32; 2]],
+    coords: Coords,
+    style: &Style,
+) -> Result<Pixmap, Error> {
+    let mut p = new_canvas(width, height, style.background)?;
+    draw_face(&mut p.as_mut(), points, coords, Viewport::full(width, height), style)?;
+    Ok(p)
+}
+
+/// A crowd: `faces` laid out row by row in a grid of equal cells on a `width` x `height`
+/// canvas. `cols` defaults to `ceil(sqrt(n))`; rows are `ceil(n / cols)`. Each face is mapped
+/// into its cell with `coords`. No faces give an empty canvas of the background colour.
+///
+/// # Errors
+/// As [`new_canvas`]; [`Error::InvalidGrid`] for `cols == Some(0)`; a face's error from
+/// [`draw_face`] wrapped in [`Error::Face`] with its index.
+pub fn render_grid(
+    width: u32,
+    height: u32,
+    faces: &[&[[f32; 2]]],
+    cols: Option<u32>,
+    coords: Coords,
+    style: &Style,
+) -> Result<Pixmap, Error> {
+    let cols = match cols {
+        Some(0) => return Err(Error::InvalidGrid),
+        Some(c) => c as usize,
+        None => (faces.len() as f64).sqrt().ceil().max(1.0) as usize,
+    };
+    let rows = faces.len().div_ceil(cols).max(1);
+    let mut p = new_canvas(width, height, style.background)?;
+    let cw = width as f32 / cols as f32;
+    let ch = height as f32 / rows as f32;
+    for (i, face) in faces.iter().enumerate() {
+        let (c, r) = (i % cols, i / cols);
+        let vp = Viewport::new(c as f32 * cw, r as f32 * ch, cw, ch);
+        draw_face(&mut p.as_mut(), face, coords, vp, style).map_err(|e| e.in_face(i))?;
+    }
+    Ok(p)
+}
+
+/// A crowd at explicit places: every face is drawn into its own viewport (which may overlap
+/// others or leave the canvas), in order, on a `width` x `height` canvas.
+///
+/// # Errors
+/// As [`new_canvas`]; a face's error from [`draw_face`] wrapped in [`Error::Face`].
+pub fn render_scene(
+    width: u32,
+    height: u32,
+    faces: &[(&[[f32; 2]], Viewport)],
+    coords: Coords,
+    style: &Style,
+) -> Result<Pixmap, Error> {
+    let mut p = new_canvas(width, height, style.background)?;
+    for (i, (face, vp)) in faces.iter().enumerate() {
+        draw_face(&mut p.as_mut(), face, coords, *vp, style).map_err(|e| e.in_face(i))?;
+    }
+    Ok(p)
+}
+
+/// Frames `0, every, 2 every, ...` side by side in one row, each in a `frame_size`
+/// (width, height) cell: a contact sheet of a sequence. Use a fixed `coords`
+/// ([`Coords::Normalised`], [`Coords::Pixels`] or [`Coords::fit_frames`]) to keep the motion
+/// visible; [`Coords::Fit`] re-fits every frame.
+///
+/// # Errors
+/// [`Error::NoFrames`] for no frames; [`Error::InvalidStep`] for `every == 0`;
+/// [`Error::EmptyCanvas`] / [`Error::CanvasTooLarge`] for the cell or the whole strip; a
+/// frame's error from [`draw_face`] wrapped in [`Error::Face`] with its index in `frames`.
+pub fn render_strip(
+    frames: &[&[[f32; 2]]],
+    frame_size: (u32, u32),
+    every: usize,
+    coords: Coords,
+    style: &Style,
+) -> Result<Pixmap, Error> {
+    if frames.is_empty() {
+        return Err(Error::NoFrames);
+    }
+    if every == 0 {
+        return Err(Error::InvalidStep);
+    }
+    let (fw, fh) = frame_size;
+    check_size(fw as u64, fh as u64)?;
+    let n = frames.len().div_ceil(every) as u64;
+    let total = n.saturating_mul(fw as u64);
+    check_size(total, fh as u64)?;
+    let mut p = new_canvas(total as u32, fh, style.background)?;
+    for (k, (i, face)) in frames.iter().enumerate().step_by(every).enumerate() {
+        let vp = Viewport::new(k as f32 * fw as f32, 0.0, fw as f32, fh as f32);
+        draw_face(&mut p.as_mut(), face, coords, vp, style).map_err(|e| e.in_face(i))?;
+    }
+    Ok(p)
+}

@@ -1,0 +1,424 @@
+//! Animated GIF export: a streaming [`GifEncoder`] (push frames, then finish) and
+//! [`write_gif`] for a whole sequence.
+//!
+//! Three palette modes ([`GifPalette`]):
+//! - [`GifPalette::Fixed`]: one global palette chosen up front, e.g. [`Palette::from_style`]
+//!   (the background, each style colour and anti-aliasing ramps between them). Each pixel maps to
+//!   its nearest palette entry through a lazily filled 18-bit (6 bits per channel) lookup table,
+//!   so a frame costs a table lookup per pixel. Fast, and colours never flicker.
+//! - [`GifPalette::FirstFrame`] (the default): the first frame's colours (exact when it has at
+//!   most 256, NeuQuant otherwise) become the fixed global palette of the whole animation.
+//! - [`GifPalette::PerFrame`]: every frame gets its own palette (exact or NeuQuant at the given
+//!   speed), as `image::codecs::gif::GifEncoder` does; best for arbitrary pictures, several times
+//!   slower (see the benchmark).
+//!
+//! GIF has no partial alpha: every pixel is composited over the opaque [`GifOptions::matte`]
+//! first. Delays are whole centiseconds: 25 fps gives 4 cs per frame exactly; other rates are
+//! rounded (`round(100 / fps)`, at least 1).
+
+use std::borrow::Borrow;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+use tiny_skia::{Pixmap, PixmapRef};
+
+use crate::{Error, Part, Style};
+
+/// The project's frame rate (SPEC.md section 1).
+pub const DEFAULT_FPS: u32 = 25;
+
+/// A GIF palette of 1 to 256 opaque RGB colours.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Palette {
+    colors: Vec<[u8; 3]>,
+}
+
+fn opaque_over(c: tiny_skia::Color, matte: [u8; 3]) -> [u8; 3] {
+    let c = c.to_color_u8();
+    let a = c.alpha() as u32;
+    let mix = |v: u8, m: u8| ((v as u32 * a + m as u32 * (255 - a) + 127) / 255) as u8;
+    [mix(c.red(), matte[0]), mix(c.green(), matte[1]), mix(c.blue(), matte[2])]
+}
+
+impl Palette {
+    /// A palette of these colours (duplicates are kept).
+    ///
+    /// # Errors
+    /// [`Error::InvalidPalette`] for no colours or more than 256.
+    pub fn new(colors: &[[u8; 3]]) -> Result<Palette, Error> {
+        if colors.is_empty() || colors.len() > 256 {
+            return Err(Error::InvalidPalette { len: colors.len() });
+        }
+        Ok(Palette { colors: colors.to_vec() })
+    }
+
+    /// The palette for frames drawn with `style` on its background: entry 0 is the
+    /// background, then for every distinct ink colour (the five parts and the markers when
+    /// shown) a ramp of `N` steps from the background to that colour, `N = min(32, 255 / inks)`.
+    /// Anti-aliased edges are blends of ink and background, so they land on the ramps.
+    pub fn from_style(style: &Style) -> Palette {
+        let bg = opaque_over(style.background, [0, 0, 0]);
+        let mut inks: Vec<[u8; 3]> = Vec::new();
+        let mut all: Vec<tiny_skia::Color> = Part::ALL.iter().map(|&p| style.color(p)).collect();
+        if style.markers.is_some_and(|r| r > 0.0) {
+            all.push(style.marker_color);
+        }
+        for c in all {
+            let c = opaque_over(c, bg);
+            if c != bg && !inks.contains(&c) {
+                inks.push(c);
+            }
+        }
+        let mut colors = vec![bg];
+        if !inks.is_empty() {
+            let steps = (255 / inks.len()).min(32);
+            for ink in &inks {
+                for k in 1..=steps {
+                    let t = k as f32 / steps as f32;
+                    let mix = |b: u8, i: u8| (b as f32 + (i as f32 - b as f32) * t).round() as u8;
+                    let c = [mix(bg[0], ink[0]), mix(bg[1], ink[1]), mix(bg[2], ink[2])];
+                    if !colors.contains(&c) {
+                        colors.push(c);
+                    }
+                }
+            }
+        }
+        Palette { colors }
+    }
+
+    /// The colours.
+    pub fn colors(&self) -> &[[u8; 3]] {
+        &self.colors
+    }
+
+    /// Index of the entry nearest to `rgb` (squared RGB distance, first wins ties).
+    pub fn nearest(&self, rgb: [u8; 3]) -> u8 {
+        let mut best = (u32::MAX, 0usize);
+        for (i, c) in self.colors.iter().enumerate() {
+            let d: u32 = (0..3).map(|k| (c[k] as i32 - rgb[k] as i32).pow(2) as u32).sum();
+            if d < best.0 {
+                best = (d, i);
+            }
+        }
+        best.1 as u8
+    }
+
+    fn flat(&self) -> Vec<u8> {
+        self.colors.iter().flatten().copied().collect()
+    }
+}
+
+/// How GIF colours are chosen; see the module documentation.
+#[derive(Clone, Debug, PartialEq)]
+pub enum GifPalette {
+    /// One palette for all frames, given up front.
+    Fixed(Palette),
+    /// The first frame's colours, reused for every frame.
+    FirstFrame,
+    /// A palette per frame; `speed` 1 (best) ..= 30 (fastest) for NeuQuant, 10 is a good
+    /// compromise.
+    PerFrame {
+        /// NeuQuant speed.
+        speed: i32,
+    },
+}
+
+/// Settings of a GIF.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GifOptions {
+    /// Frames per second, 1..=100 (default 25).
+    pub fps: u32,
+    /// Palette mode (default [`GifPalette::FirstFrame`]).
+    pub palette: GifPalette,
+    /// Loop forever (default) or play once.
+    pub repeat: bool,
+    /// Colour that partly transparent pixels are composited over (default black).
+    pub matte: [u8; 3],
+}
+
+impl Default for GifOptions {
+    fn default() -> Self {
+        GifOptions { fps: DEFAULT_FPS, palette: GifPalette::FirstFrame, repeat: true, matte: [0, 0, 0] }
+    }
+}
+
+impl GifOptions {
+    /// 25 fps, looping, the fixed palette of `style` and its background as matte: the fast
+    /// path for frames drawn with that style.
+    pub fn for_style(style: &Style) -> GifOptions {
+        GifOptions {
+            palette: GifPalette::Fixed(Palette::from_style(style)),
+            matte: opaque_over(style.background, [0, 0, 0]),
+            ..GifOptions::default()
+        }
+    }
+
+    /// Frame delay in centiseconds: `round(100 / fps)`, at least 1.
+    ///
+    /// # Errors
+    /// [`Error::InvalidFps`] outside 1..=100.
+    pub fn delay_cs(&self) -> Result<u16, Error> {
+        if !(1..=100).contains(&self.fps) {
+            return Err(Error::InvalidFps { fps: self.fps });
+        }
+        Ok(((100 + self.fps / 2) / self.fps).max(1) as u16)
+    }
+}
+
+/// Maps colours to the nearest palette entry, cached per 6-bit-per-channel cell.
+struct Indexer {
+    palette: Palette,
+    /// `lut[cell]` is the entry index, or `u16::MAX` when not looked up yet.
+    lut: Vec<u16>,
+}
+
+impl Indexer {
+    fn new(palette: Palette) -> Indexer {
+        Indexer { palette, lut: vec![u16::MAX; 1 << 18] }
+    }
+
+    /// Indices of straight RGB pixels (`rgb.len() == 3 n`) into `out`.
+    fn index(&mut self, rgb: &[u8], out: &mut Vec<u8>) {
+        out.clear();
+        let mut last = ([0u8; 3], None::<u8>);
+        for px in rgb.chunks_exact(3) {
+            let c = [px[0], px[1], px[2]];
+            if last.1.is_some() && last.0 == c {
+                out.push(last.1.unwrap_or(0));
+                continue;
+            }
+            let cell = ((c[0] as usize >> 2) << 12) | ((c[1] as usize >> 2) << 6) | (c[2] as usize >> 2);
+            let i = match self.lut[cell] {
+                u16::MAX => {
+                    let i = self.palette.nearest(c);
+                    self.lut[cell] = i as u16;
+                    i
+                }
+                i => i as u8,
+            };
+            last = (c, Some(i));
+            out.push(i);
+        }
+    }
+}
+
+enum Mode {
+    Fixed(Box<Indexer>),
+    FirstFrame(Option<Box<Indexer>>),
+    PerFrame(i32),
+}
+
+/// Streaming GIF writer: [`GifEncoder::push`] frames of one size, then
+/// [`GifEncoder::finish`]. The GIF header is written with the first frame, whose size fixes
+/// the animation's.
+pub struct GifEncoder<W: Write> {
+    writer: Option<W>,
+    encoder: Option<gif::Encoder<W>>,
+    mode: Mode,
+    delay: u16,
+    repeat: bool,
+    matte: [u8; 3],
+    size: (u32, u32),
+    frames: usize,
+    rgb: Vec<u8>,
+    indices: Vec<u8>,
+}
+
+impl GifEncoder<BufWriter<File>> {
+    /// Creates the file `path` and an encoder writing into it.
+    ///
+    /// # Errors
+    /// [`Error::Io`] when the file cannot be created; as [`GifEncoder::new`].
+    pub fn create(path: impl AsRef<Path>, options: &GifOptions) -> Result<Self, Error> {
+        let path = path.as_ref();
+        options.delay_cs()?;
+        let f = File::create(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+        GifEncoder::new(BufWriter::new(f), options)
+    }
+}
+
+impl<W: Write> GifEncoder<W> {
+    /// An encoder writing into `writer`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidFps`]; [`Error::InvalidSpeed`] for a `PerFrame` speed outside 1..=30.
+    pub fn new(writer: W, options: &GifOptions) -> Result<Self, Error> {
+        let delay = options.delay_cs()?;
+        let mode = match &options.palette {
+            GifPalette::Fixed(p) => Mode::Fixed(Box::new(Indexer::new(p.clone()))),
+            GifPalette::FirstFrame => Mode::FirstFrame(None),
+            GifPalette::PerFrame { speed } => {
+                if !(1..=30).contains(speed) {
+                    return Err(Error::InvalidSpeed { speed: *speed });
+                }
+                Mode::PerFrame(*speed)
+            }
+        };
+        Ok(GifEncoder {
+            writer: Some(writer),
+            encoder: None,
+            mode,
+            delay,
+            repeat: options.repeat,
+            matte: options.matte,
+            size: (0, 0),
+            frames: 0,
+            rgb: Vec::new(),
+            indices: Vec::new(),
+        })
+    }
+
+    /// Number of frames pushed so far.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    /// Appends one frame.
+    ///
+    /// # Errors
+    /// [`Error::GifTooLarge`] for a first frame above 65535 pixels a side;
+    /// [`Error::FrameSizeMismatch`] when the size differs from the first frame's;
+    /// [`Error::Gif`] when writing fails.
+    pub fn push(&mut self, frame: PixmapRef<'_>) -> Result<(), Error> {
+        let size = (frame.width(), frame.height());
+        if self.frames == 0 {
+            if size.0 > u16::MAX as u32 || size.1 > u16::MAX as u32 {
+                return Err(Error::GifTooLarge { width: size.0, height: size.1 });
+            }
+            self.size = size;
+        } else if size != self.size {
+            return Err(Error::FrameSizeMismatch { expected: self.size, got: size });
+        }
+        let (w, h) = (size.0 as u16, size.1 as u16);
+        composite_rgb(frame, self.matte, &mut self.rgb);
+
+        let mut local_palette = None;
+        let global: Option<Vec<u8>> = match &mut self.mode {
+            Mode::Fixed(ix) => {
+                ix.index(&self.rgb, &mut self.indices);
+                (self.encoder.is_none()).then(|| ix.palette.flat())
+            }
+            Mode::FirstFrame(slot) => {
+                let ix = match slot {
+                    Some(ix) => ix,
+                    None => {
+                        let mut rgba = rgba_of(&self.rgb);
+                        let f = gif::Frame::from_rgba_speed(w, h, &mut rgba, 10);
+                        let flat = f.palette.unwrap_or_else(|| vec![0, 0, 0]);
+                        let colors: Vec<[u8; 3]> = flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+                        slot.insert(Box::new(Indexer::new(Palette::new(&colors)?)))
+                    }
+                };
+                ix.index(&self.rgb, &mut self.indices);
+                (self.encoder.is_none()).then(|| ix.palette.flat())
+            }
+            Mode::PerFrame(speed) => {
+                let mut rgba = rgba_of(&self.rgb);
+                let f = gif::Frame::from_rgba_speed(w, h, &mut rgba, *speed);
+                self.indices.clear();
+                self.indices.extend_from_slice(&f.buffer);
+                local_palette = f.palette;
+                (self.encoder.is_none()).then(Vec::new)
+            }
+        };
+        if let Some(global) = global {
+            let writer = self.writer.take().ok_or(Error::NoFrames)?;
+            let mut enc = gif::Encoder::new(writer, w, h, &global).map_err(Error::Gif)?;
+            if self.repeat {
+                enc.set_repeat(gif::Repeat::Infinite).map_err(Error::Gif)?;
+            }
+            self.encoder = Some(enc);
+        }
+        let Some(enc) = self.encoder.as_mut() else {
+            return Err(Error::NoFrames);
+        };
+        let gf = gif::Frame {
+            width: w,
+            height: h,
+            delay: self.delay,
+            palette: local_palette,
+            buffer: std::borrow::Cow::Borrowed(&self.indices),
+            ..gif::Frame::default()
+        };
+        enc.write_frame(&gf).map_err(Error::Gif)?;
+        self.frames += 1;
+        Ok(())
+    }
+
+    /// Writes the trailer and returns the writer (flushed).
+    ///
+    /// # Errors
+    /// [`Error::NoFrames`] when no frame was pushed (nothing has been written then);
+    /// [`Error::Gif`] when writing fails.
+    pub fn finish(mut self) -> Result<W, Error> {
+        let enc = self.encoder.take().ok_or(Error::NoFrames)?;
+        let mut w = enc.into_inner().map_err(Error::Gif)?;
+        w.flush().map_err(|e| Error::Gif(e.into()))?;
+        Ok(w)
+    }
+}
+
+/// Straight RGB of `frame` composited over `matte`: `c + m (1 - a)` on premultiplied `c`.
+fn composite_rgb(frame: PixmapRef<'_>, matte: [u8; 3], out: &mut Vec<u8>) {
+    out.clear();
+    out.reserve(frame.pixels().len() * 3);
+    for p in frame.pixels() {
+        let a = p.alpha();
+        if a == 255 {
+            out.extend_from_slice(&[p.red(), p.green(), p.blue()]);
+        } else {
+            let k = 255 - a as u32;
+            let mix = |c: u8, m: u8| (c as u32 + (m as u32 * k + 127) / 255).min(255) as u8;
+            out.extend_from_slice(&[mix(p.red(), matte[0]), mix(p.green(), matte[1]), mix(p.blue(), matte[2])]);
+        }
+    }
+}
+
+fn rgba_of(rgb: &[u8]) -> Vec<u8> {
+    let mut v = Vec::with_capacity(rgb.len() / 3 * 4);
+    for c in rgb.chunks_exact(3) {
+        v.extend_from_slice(&[c[0], c[1], c[2], 255]);
+    }
+    v
+}
+
+/// Writes `frames` (owned [`Pixmap`]s or references) as a looping GIF at `fps` with the
+/// [`GifPalette::FirstFrame`] palette. For frames drawn with one [`Style`], [`write_gif_with`]
+/// and [`GifOptions::for_style`] are faster and exact on every frame.
+///
+/// # Errors
+/// As [`write_gif_with`].
+pub fn write_gif<I>(frames: I, path: impl AsRef<Path>, fps: u32) -> Result<(), Error>
+where
+    I: IntoIterator,
+    I::Item: Borrow<Pixmap>,
+{
+    write_gif_with(frames, path, &GifOptions { fps, ..GifOptions::default() })
+}
+
+/// Writes `frames` as a GIF with explicit options.
+///
+/// # Errors
+/// As [`GifEncoder::create`], [`GifEncoder::push`] and [`GifEncoder::finish`] (so no frames is
+/// [`Error::NoFrames`]). Settings are checked before the file is created.
+pub fn write_gif_with<I>(frames: I, path: impl AsRef<Path>, options: &GifOptions) -> Result<(), Error>
+where
+    I: IntoIterator,
+    I::Item: Borrow<Pixmap>,
+{
+    let mut frames = frames.into_iter().peekable();
+    if frames.peek().is_none() {
+        return Err(Error::NoFrames);
+    }
+    if let GifPalette::PerFrame { speed } = options.palette {
+        if !(1..=30).contains(&speed) {
+            return Err(Error::InvalidSpeed { speed });
+        }
+    }
+    let mut enc = GifEncoder::create(path, options)?;
+    for f in frames {
+        enc.push(f.borrow().as_ref())?;
+    }
+    enc.finish().map(|_| ())
+}
