@@ -989,6 +989,121 @@ def extract_folder(video_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg
 
 
 # --------------------------------------------------------------------------------------------------
+# statistics report
+# --------------------------------------------------------------------------------------------------
+def pose_features(lm: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-frame head descriptors of a (T, 68, 2) pixel sequence (image-plane proxies, no 3D fit).
+
+    - ``iod``: distance between eye centres (mean of 36-41 and of 42-47), pixels;
+    - ``roll``: angle of the right-eye -> left-eye vector, degrees (0 = level, positive = clockwise on screen);
+    - ``yaw``: horizontal offset of the nose tip (30) from the eye midpoint, in IOD (sign = direction);
+    - ``pitch``: vertical distance nose tip - eye midpoint, in IOD (smaller = head tilted back or forward);
+    - ``speed``: frame-to-frame speed of the face centre (mean of points 27-47), IOD per second at 25 fps.
+    """
+    re, le = lm[:, 36:42].mean(axis=1), lm[:, 42:48].mean(axis=1)
+    v = le - re
+    d = np.linalg.norm(v, axis=-1)
+    mid = (re + le) / 2
+    nose = lm[:, 30]
+    centre = lm[:, 27:48].mean(axis=1)
+    # rotate the nose offset into the eye frame so roll does not leak into yaw/pitch
+    c, s_ = v[:, 0] / d, v[:, 1] / d
+    off = nose - mid
+    along, across = off[:, 0] * c + off[:, 1] * s_, -off[:, 0] * s_ + off[:, 1] * c
+    speed = np.linalg.norm(np.diff(centre, axis=0), axis=-1) / d[1:] * FPS
+    return {"iod": d, "roll": np.degrees(np.arctan2(v[:, 1], v[:, 0])), "yaw": along / d, "pitch": across / d,
+            "speed": speed}
+
+
+def split_stats(pieces: Sequence[Piece]) -> tuple[dict, dict[str, np.ndarray]]:
+    """Summary numbers and the pooled per-frame features of a set of pieces."""
+    feats: dict[str, list[np.ndarray]] = {}
+    for p in pieces:
+        for k, v in pose_features(p.landmarks.astype(np.float64)).items():
+            feats.setdefault(k, []).append(v)
+    pooled = {k: np.concatenate(v) for k, v in feats.items()} if feats else {}
+    frames = sum(len(p) for p in pieces)
+    out = {"seconds": round(frames / FPS, 1), "frames": frames, "people": len({p.person for p in pieces}),
+           "clips": len({p.clip for p in pieces}), "pieces": len(pieces)}
+    for k in ("speed", "roll", "yaw", "pitch", "iod"):
+        if k in pooled and pooled[k].size:
+            q = np.percentile(pooled[k], [1, 5, 50, 95, 99])
+            out[k] = {"mean": round(float(pooled[k].mean()), 4), "std": round(float(pooled[k].std()), 4),
+                      **{f"p{n}": round(float(x), 4) for n, x in zip((1, 5, 50, 95, 99), q)}}
+    return out, pooled
+
+
+def write_stats(data_dir: str | os.PathLike | None, out_dir: str | os.PathLike, min_frames: int = 46) -> dict:
+    """Per-split statistics (seconds, people, head speed, pose ranges) as stats.json, stats.md and
+    histogram PNGs in ``out_dir``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rep = CleanReport()
+    allp = load_pieces(data_dir, min_frames=min_frames, report=rep)
+    table = _split_for(list_clips(data_dir), None)
+    per = {s: [p for p in allp if table.get(p.person) == s] for s in SPLIT_NAMES}
+    stats, pooled = {}, {}
+    for s in SPLIT_NAMES:
+        stats[s], pooled[s] = split_stats(per[s])
+    stats["all"], _ = split_stats(allp)
+    result = {"data": str(Path(data_dir or DEFAULT_DATA_DIR)), "min_frames": min_frames,
+              "cleaning": {k: v for k, v in asdict(rep).items() if k != "dropped"}, "splits": stats}
+    (out / "stats.json").write_text(json.dumps(result, indent=1) + "\n")
+
+    units = {"speed": "head-centre speed (IOD / s)", "roll": "roll (degrees)",
+             "yaw": "yaw proxy: nose offset along the eye line (IOD)",
+             "pitch": "pitch proxy: nose below the eye line (IOD)"}
+    pngs = []
+    for k, label in units.items():
+        fig, ax = plt.subplots(figsize=(6, 3.6), dpi=100)
+        vals = np.concatenate([pooled[s][k] for s in SPLIT_NAMES if k in pooled[s]])
+        lo, hi = np.percentile(vals, [0.5, 99.5])
+        bins = np.linspace(lo, hi, 60)
+        for s in SPLIT_NAMES:
+            if k in pooled[s]:
+                ax.hist(np.clip(pooled[s][k], lo, hi), bins=bins, density=True, histtype="step", linewidth=1.5,
+                        label=f"{s} ({stats[s]['seconds']:.0f} s)")
+        ax.set_xlabel(label)
+        ax.set_ylabel("density")
+        ax.legend()
+        ax.set_title(f"{label.split(' (')[0].split(':')[0]} per split (1 frame = 1 count, 25 fps)", fontsize=9)
+        fig.tight_layout()
+        name = f"hist_{k}.png"
+        fig.savefig(out / name)
+        plt.close(fig)
+        pngs.append(name)
+
+    lines = ["# Dataset statistics", "",
+             f"Data: `{Path(data_dir or DEFAULT_DATA_DIR)}`, cleaned 25 fps pieces of at least {min_frames} "
+             f"frames; split by person (`training/splits.json`). Regenerate with "
+             f"`python -m training.data stats`.", "",
+             "| split | seconds | people | clips | pieces | speed median (IOD/s) | speed p95 | roll p5..p95 (deg) "
+             "| yaw p5..p95 (IOD) | pitch p5..p95 (IOD) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for s in (*SPLIT_NAMES, "all"):
+        t = stats[s]
+        if "speed" not in t:
+            lines.append(f"| {s} | {t['seconds']} | {t['people']} | {t['clips']} | {t['pieces']} | | | | | |")
+            continue
+        lines.append(f"| {s} | {t['seconds']} | {t['people']} | {t['clips']} | {t['pieces']} | "
+                     f"{t['speed']['p50']:.3f} | {t['speed']['p95']:.3f} | "
+                     f"{t['roll']['p5']:.1f} .. {t['roll']['p95']:.1f} | {t['yaw']['p5']:.3f} .. {t['yaw']['p95']:.3f} | "
+                     f"{t['pitch']['p5']:.3f} .. {t['pitch']['p95']:.3f} |")
+    lines += ["", "## Cleaning", "", rep.summary() + ".", ""]
+    lines += [f"- {d}" for d in rep.dropped]
+    lines += ["", "## Histograms", ""] + [f"![{n}]({n})" for n in pngs] + [""]
+    lines += ["Pose values are image-plane proxies from the landmarks (no 3D fit): roll = angle of the eye line, "
+              "yaw = nose-tip offset along the eye line, pitch = nose-tip distance below it, both in IOD.", ""]
+    (out / "stats.md").write_text("\n".join(lines))
+    return result
+
+
+# --------------------------------------------------------------------------------------------------
 # command line
 # --------------------------------------------------------------------------------------------------
 def _cmd_split(args: argparse.Namespace) -> int:
@@ -1034,6 +1149,15 @@ def _cmd_extract(args: argparse.Namespace) -> int:
     return 1 if rep.failed and not rep.written else 0
 
 
+def _cmd_stats(args: argparse.Namespace) -> int:
+    res = write_stats(args.data, args.out, min_frames=args.min_frames)
+    for s in (*SPLIT_NAMES, "all"):
+        t = res["splits"][s]
+        print(f"{s:5s}: {t['seconds']:7.1f} s, {t['people']:3d} people, {t['clips']:3d} clips, {t['pieces']:3d} pieces")
+    print(f"wrote {Path(args.out) / 'stats.md'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m training.data", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -1059,6 +1183,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=str(SPLITS_FILE), help="split file to write (default training/splits.json)")
     p.add_argument("--seed", type=int, default=SPLIT_SEED, help="seed of the person order (default 0)")
     p.set_defaults(fn=_cmd_split)
+
+    p = sub.add_parser("stats", help="per-split statistics report (stats.md, stats.json, histogram PNGs)")
+    p.add_argument("--data", default=None, help="data folder (default $HEADMOTION_DATA or ../shared/data)")
+    p.add_argument("--out", default=str(ROOT / "reports" / "data"), help="output folder (default reports/data)")
+    p.add_argument("--min-frames", type=int, default=46, help="drop pieces shorter than this at 25 fps")
+    p.set_defaults(fn=_cmd_stats)
 
     p = sub.add_parser("clean", help="clean a data folder and report what was interpolated, split and removed")
     p.add_argument("--data", default=None, help="data folder (default $HEADMOTION_DATA or ../shared/data)")

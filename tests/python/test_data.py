@@ -396,3 +396,15 @@ def test_extraction_resamples_and_flags_bad_videos(shared_data, tmp_path):
     # the resampled clip loads like any folder of npz
     pieces = data.load_pieces(tmp_path / "out")
     assert len(pieces) == 1 and pieces[0].person == "radio"
+
+
+def test_stats_report_on_synthetic_folder(tmp_path):
+    rng = np.random.default_rng(13)
+    for i in range(6):
+        write_npz(tmp_path / "in" / f"person{i}.npz", synthetic_face(rng, t=60 + 10 * i))
+    res = data.write_stats(tmp_path / "in", tmp_path / "out")
+    assert res["splits"]["all"]["people"] == 6 and res["splits"]["all"]["frames"] == sum(60 + 10 * i for i in range(6))
+    assert sum(res["splits"][s]["people"] for s in data.SPLIT_NAMES) == 6
+    for name in ("stats.md", "stats.json", "hist_speed.png", "hist_roll.png", "hist_yaw.png", "hist_pitch.png"):
+        assert (tmp_path / "out" / name).stat().st_size > 0
+    assert json.loads((tmp_path / "out" / "stats.json").read_text())["splits"]["all"]["speed"]["p50"] > 0
