@@ -820,6 +820,24 @@ def _frames(path: Path, fps: float):
             yield k, prev[1].to_ndarray(format="rgb24")
 
 
+def _check_extract_config(cfg: ExtractConfig) -> int | None:
+    """Validate ``cfg``; returns the face id (None for "largest")."""
+    if cfg.detect_every < 1 or cfg.detect_width < 32 or cfg.upsample < 0:
+        raise DataError(f"need --detect-every >= 1, --detect-width >= 32 and --upsample >= 0, got "
+                        f"{cfg.detect_every}, {cfg.detect_width}, {cfg.upsample}")
+    if not (math.isfinite(cfg.fps) and 0 <= cfg.fps <= 240):
+        raise DataError(f"--fps must be 0 (keep the video's frames) or a rate up to 240, got {cfg.fps}")
+    if cfg.face == "largest":
+        return None
+    try:
+        face_id = int(cfg.face)
+    except ValueError as e:
+        raise DataError(f"--face must be 'largest' or a face number (0 = leftmost), got {cfg.face!r}") from e
+    if face_id < 0:
+        raise DataError(f"--face id must be >= 0, got {face_id}")
+    return face_id
+
+
 def extract_video(path: str | os.PathLike, cfg: ExtractConfig | None = None, progress: bool = False) -> dict:
     """68 landmarks per frame of one video, as the npz dict of the shared format.
 
@@ -834,17 +852,7 @@ def extract_video(path: str | os.PathLike, cfg: ExtractConfig | None = None, pro
     from PIL import Image
 
     cfg = cfg or ExtractConfig()
-    if cfg.detect_every < 1 or cfg.detect_width < 32:
-        raise DataError(f"need detect_every >= 1 and detect_width >= 32, got {cfg.detect_every}, "
-                        f"{cfg.detect_width}")
-    face_id = None
-    if cfg.face != "largest":
-        try:
-            face_id = int(cfg.face)
-        except ValueError as e:
-            raise DataError(f"--face must be 'largest' or a face number (0 = leftmost), got {cfg.face!r}") from e
-        if face_id < 0:
-            raise DataError(f"--face id must be >= 0, got {face_id}")
+    face_id = _check_extract_config(cfg)
     dlib, detector, predictor = _Models.get()
     path = Path(path)
     lms: list[np.ndarray] = []
@@ -954,7 +962,10 @@ def extract_folder(video_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg
     the returned report (also written to ``out_dir/extract_report.json``)."""
     cfg = cfg or ExtractConfig()
     vdir, odir = Path(video_dir), Path(out_dir)
+    _check_extract_config(cfg)
     files = [vdir / v for v in videos] if videos is not None else find_videos(vdir)
+    if not files:
+        raise DataError(f"no videos ({', '.join(VIDEO_EXTS)}) found below {vdir}")
     base = vdir if vdir.is_dir() else vdir.parent
     rep = ExtractReport()
     from tqdm import tqdm

@@ -408,3 +408,40 @@ def test_stats_report_on_synthetic_folder(tmp_path):
     for name in ("stats.md", "stats.json", "hist_speed.png", "hist_roll.png", "hist_yaw.png", "hist_pitch.png"):
         assert (tmp_path / "out" / name).stat().st_size > 0
     assert json.loads((tmp_path / "out" / "stats.json").read_text())["splits"]["all"]["speed"]["p50"] > 0
+
+
+def test_extraction_picks_faces_by_size_or_id(shared_data, tmp_path):
+    """Two faces side by side (a big one left, a small one right): largest / id 0 -> left, id 1 -> right."""
+    pytest.importorskip("dlib")
+    av = pytest.importorskip("av")
+    from PIL import Image
+
+    def frames(c, n=12):
+        with av.open(str(shared_data / "videos" / c)) as f:
+            return [fr.to_ndarray(format="rgb24") for _, fr in zip(range(n), f.decode(video=0))]
+
+    big, small = frames(EXTRACT_CLIPS[0]), frames(EXTRACT_CLIPS[1])
+    path = tmp_path / "two.mp4"
+    try:
+        out = av.open(str(path), "w")
+        st = out.add_stream("mpeg4", rate=25)
+    except Exception as e:  # pragma: no cover - encoder missing from this ffmpeg build
+        pytest.skip(f"no mpeg4 encoder: {e}")
+    st.width, st.height, st.pix_fmt, st.bit_rate = 768, 512, "yuv420p", 4_000_000
+    for a, b in zip(big, small):
+        canvas = np.zeros((512, 768, 3), np.uint8)
+        canvas[:, :512] = a
+        canvas[128:384, 512:] = np.asarray(Image.fromarray(b).resize((256, 256)))
+        for p in st.encode(av.VideoFrame.from_ndarray(canvas, format="rgb24")):
+            out.mux(p)
+    for p in st.encode():
+        out.mux(p)
+    out.close()
+    xs = {}
+    for face in ("largest", "0", "1"):
+        r = data.extract_video(path, data.ExtractConfig(face=face, detect_width=640))
+        assert (r["detected"] >= 1).all()
+        xs[face] = float(r["landmarks"][..., 0].mean())
+    assert xs["largest"] == xs["0"] and xs["0"] < 512 < xs["1"]
+    with pytest.raises(data.DataError, match="face"):
+        data.extract_video(path, data.ExtractConfig(face="left"))
