@@ -1,0 +1,284 @@
+//! The streaming API for games: [`Crowd`] steps N characters together through the same batched kernels;
+//! an [`Animator`] is a crowd of one.
+//!
+//! Each character is one pair of rows: its reference face and an augmented partner (SPEC 6, see
+//! [`noise`](crate::noise)). Every frame is returned in the character's own face coordinates (pixels if
+//! the face was given in pixels) and in model space. Frame 0 is the reference itself; each `step()`
+//! produces the next frame, endlessly. A character's frames depend only on the weights, its face, seed
+//! and settings: bit-identical on every run on the same CPU, whoever else shares the batch.
+
+use std::sync::Arc;
+
+use crate::error::Error;
+use crate::face::Face;
+use crate::generator::Generator;
+use crate::landmarks::{FRAME, N_POINTS};
+use crate::model::Model;
+use crate::noise::{Draws, NoiseSettings};
+
+/// One character of a [`Crowd`]: its reference face, seed and augmentation settings.
+#[derive(Clone, Debug)]
+pub struct CharacterSpec {
+    /// The reference face (frame 0).
+    pub face: Face,
+    /// Seed of the character's random draws.
+    pub seed: u64,
+    /// Augmentation settings (sanitized when used).
+    pub settings: NoiseSettings,
+}
+
+impl CharacterSpec {
+    /// A character with default settings.
+    pub fn new(face: Face, seed: u64) -> Self {
+        CharacterSpec { face, seed, settings: NoiseSettings::default() }
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Character {
+    face: Face,
+    seed: u64,
+    settings: NoiseSettings,
+    pending: NoiseSettings,
+    frame: [[f32; 2]; N_POINTS],
+    frame_model: [[f32; 2]; N_POINTS],
+    partner: [[f32; 2]; N_POINTS],
+    partner_model: [[f32; 2]; N_POINTS],
+}
+
+/// N characters stepped together (rows `2i, 2i+1` of one [`Generator`] are character `i` and its partner).
+///
+/// Construction allocates everything; [`Crowd::step`] allocates nothing. `Send`, so a game can step
+/// separate crowds on separate threads.
+#[derive(Clone, Debug)]
+pub struct Crowd {
+    gen: Generator,
+    chars: Vec<Character>,
+}
+
+fn to_points(f: &[f32]) -> [[f32; 2]; N_POINTS] {
+    let mut p = [[0.0; 2]; N_POINTS];
+    for (i, q) in p.iter_mut().enumerate() {
+        *q = [f[2 * i], f[2 * i + 1]];
+    }
+    p
+}
+
+impl Crowd {
+    /// Builds a crowd and draws each character's partner and initial velocities.
+    ///
+    /// Faces given in pixels are re-mapped to the model's `face_size`. Errors: [`Error::EmptyCrowd`],
+    /// [`Error::OutOfMemory`] (too many characters for the model's context).
+    pub fn new(model: Arc<Model>, specs: Vec<CharacterSpec>) -> Result<Crowd, Error> {
+        if specs.is_empty() {
+            return Err(Error::EmptyCrowd);
+        }
+        let face_size = model.info().face_size;
+        let gen = Generator::new(model, specs.len())?;
+        let chars = specs
+            .into_iter()
+            .map(|s| {
+                let settings = s.settings.sanitized();
+                Character {
+                    face: s.face.with_face_size(face_size),
+                    seed: s.seed,
+                    settings,
+                    pending: settings,
+                    frame: [[0.0; 2]; N_POINTS],
+                    frame_model: [[0.0; 2]; N_POINTS],
+                    partner: [[0.0; 2]; N_POINTS],
+                    partner_model: [[0.0; 2]; N_POINTS],
+                }
+            })
+            .collect();
+        let mut crowd = Crowd { gen, chars };
+        for i in 0..crowd.chars.len() {
+            crowd.restart(i);
+        }
+        Ok(crowd)
+    }
+
+    fn restart(&mut self, i: usize) {
+        let c = &mut self.chars[i];
+        c.settings = c.pending;
+        let reference = c.face.model_frame();
+        let d = Draws::new(&reference, c.seed, c.settings);
+        let vel = |v: [f32; 2]| {
+            let mut f = [0.0f32; FRAME];
+            for k in 0..N_POINTS {
+                f[2 * k] = v[0];
+                f[2 * k + 1] = v[1];
+            }
+            f
+        };
+        self.gen.start_pair(i, [&reference, &d.partner], [&vel(d.vel_ref), &vel(d.vel_partner)], None);
+        self.publish(i);
+    }
+
+    fn publish(&mut self, i: usize) {
+        let c = &mut self.chars[i];
+        c.frame_model = to_points(self.gen.position(2 * i));
+        c.partner_model = to_points(self.gen.position(2 * i + 1));
+        for k in 0..N_POINTS {
+            c.frame[k] = c.face.from_model(c.frame_model[k]);
+            c.partner[k] = c.face.from_model(c.partner_model[k]);
+        }
+    }
+
+    /// Advances every character by one frame (1/25 s).
+    pub fn step(&mut self) {
+        self.gen.step();
+        for i in 0..self.chars.len() {
+            self.publish(i);
+        }
+    }
+
+    /// Number of characters.
+    pub fn len(&self) -> usize {
+        self.chars.len()
+    }
+
+    /// Always false (a crowd has at least one character).
+    pub fn is_empty(&self) -> bool {
+        self.chars.is_empty()
+    }
+
+    /// Character `i`'s current frame in its face's coordinates. Panics if `i >= len()`.
+    pub fn frame(&self, i: usize) -> &[[f32; 2]; N_POINTS] {
+        &self.chars[i].frame
+    }
+
+    /// Character `i`'s current frame in model space.
+    pub fn frame_model(&self, i: usize) -> &[[f32; 2]; N_POINTS] {
+        &self.chars[i].frame_model
+    }
+
+    /// Character `i`'s partner (the augmented copy it is paired with), in the character's face coordinates.
+    pub fn partner(&self, i: usize) -> &[[f32; 2]; N_POINTS] {
+        &self.chars[i].partner
+    }
+
+    /// Character `i`'s partner in model space.
+    pub fn partner_model(&self, i: usize) -> &[[f32; 2]; N_POINTS] {
+        &self.chars[i].partner_model
+    }
+
+    /// Index of character `i`'s current frame (0 = the reference).
+    pub fn frame_index(&self, i: usize) -> u64 {
+        self.gen.frame_index(2 * i)
+    }
+
+    /// Character `i`'s face.
+    pub fn face(&self, i: usize) -> &Face {
+        &self.chars[i].face
+    }
+
+    /// Settings character `i` is running with.
+    pub fn settings(&self, i: usize) -> NoiseSettings {
+        self.chars[i].settings
+    }
+
+    /// Settings for character `i`'s next [`Crowd::reset`] (sanitized).
+    ///
+    /// Errors: [`Error::BadArgument`] if `i >= len()`.
+    pub fn set_settings(&mut self, i: usize, settings: NoiseSettings) -> Result<(), Error> {
+        self.check(i)?;
+        self.chars[i].pending = settings.sanitized();
+        Ok(())
+    }
+
+    /// Restarts character `i` from its reference face with a new seed (and any pending settings).
+    ///
+    /// Errors: [`Error::BadArgument`] if `i >= len()`.
+    pub fn reset(&mut self, i: usize, seed: u64) -> Result<(), Error> {
+        self.check(i)?;
+        self.chars[i].seed = seed;
+        self.restart(i);
+        Ok(())
+    }
+
+    /// The model.
+    pub fn model(&self) -> &Arc<Model> {
+        self.gen.model()
+    }
+
+    fn check(&self, i: usize) -> Result<(), Error> {
+        if i >= self.chars.len() {
+            return Err(Error::BadArgument(format!("character {i} does not exist, the crowd has {}", self.chars.len())));
+        }
+        Ok(())
+    }
+}
+
+/// One endless landmark stream from one reference face: a [`Crowd`] of one.
+#[derive(Clone, Debug)]
+pub struct Animator {
+    crowd: Crowd,
+}
+
+impl Animator {
+    /// An animator for `face` with its seed and augmentation settings (sanitized).
+    ///
+    /// Errors: [`Error::OutOfMemory`] if the model's state cannot be allocated.
+    pub fn new(model: Arc<Model>, face: &Face, seed: u64, settings: NoiseSettings) -> Result<Animator, Error> {
+        let crowd = Crowd::new(model, vec![CharacterSpec { face: face.clone(), seed, settings }])?;
+        Ok(Animator { crowd })
+    }
+
+    /// The next frame, in the face's own coordinates.
+    pub fn step(&mut self) -> &[[f32; 2]; N_POINTS] {
+        self.crowd.step();
+        self.crowd.frame(0)
+    }
+
+    /// The current frame in the face's coordinates (the reference before the first step).
+    pub fn frame(&self) -> &[[f32; 2]; N_POINTS] {
+        self.crowd.frame(0)
+    }
+
+    /// The current frame in model space.
+    pub fn frame_model(&self) -> &[[f32; 2]; N_POINTS] {
+        self.crowd.frame_model(0)
+    }
+
+    /// The partner's current frame (face coordinates).
+    pub fn partner(&self) -> &[[f32; 2]; N_POINTS] {
+        self.crowd.partner(0)
+    }
+
+    /// The partner's current frame in model space.
+    pub fn partner_model(&self) -> &[[f32; 2]; N_POINTS] {
+        self.crowd.partner_model(0)
+    }
+
+    /// Index of the current frame (0 = the reference).
+    pub fn frame_index(&self) -> u64 {
+        self.crowd.frame_index(0)
+    }
+
+    /// Restarts the stream from the reference with a new seed (and the settings of
+    /// [`Animator::set_settings`], if any).
+    pub fn reset(&mut self, seed: u64) {
+        let _ = self.crowd.reset(0, seed);
+    }
+
+    /// Settings for the next [`Animator::reset`] (sanitized).
+    pub fn set_settings(&mut self, settings: NoiseSettings) {
+        let _ = self.crowd.set_settings(0, settings);
+    }
+
+    /// Settings in use.
+    pub fn settings(&self) -> NoiseSettings {
+        self.crowd.settings(0)
+    }
+
+    /// The face (with the model's face size applied).
+    pub fn face(&self) -> &Face {
+        self.crowd.face(0)
+    }
+
+    /// The model.
+    pub fn model(&self) -> &Arc<Model> {
+        self.crowd.model()
+    }
+}

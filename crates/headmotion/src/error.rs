@@ -1,0 +1,166 @@
+//! The crate's one error type.
+
+use std::fmt;
+use std::path::PathBuf;
+
+/// How to regenerate a weights file; appended to every weights error.
+pub(crate) const REGENERATE: &str =
+    "re-export it with `python -m training.export` (see `python -m training.export --help`)";
+
+/// Everything that can go wrong in `headmotion`.
+///
+/// Each variant says when it happens; `Display` is a short lower-case message that names the fix.
+/// Kernels and the per-frame path never fail: all checks happen once, when weights are loaded or an
+/// animator / crowd is built.
+#[derive(Debug)]
+#[non_exhaustive]
+pub enum Error {
+    /// Reading a file failed (missing, unreadable).
+    Io {
+        /// The file that could not be read.
+        path: PathBuf,
+        /// The operating system's error.
+        source: std::io::Error,
+    },
+    /// The bytes are not a readable safetensors file (truncated, corrupt header, overlapping data).
+    Corrupt(String),
+    /// The safetensors metadata says this is not a `headmotion-weights` file (or has no metadata).
+    WrongFormat {
+        /// The `format` value found (empty when absent).
+        found: String,
+    },
+    /// The weights file has a format version this crate does not read.
+    WrongVersion {
+        /// The `version` value found.
+        found: String,
+    },
+    /// The metadata names a model kind this crate does not know, or the caller asked for another kind.
+    WrongKind {
+        /// The `kind` value found.
+        found: String,
+    },
+    /// A metadata entry is missing or malformed (`variant`, `config`, `norm`, sizes out of range...).
+    BadMetadata {
+        /// The metadata key.
+        key: &'static str,
+        /// What is wrong with it.
+        problem: String,
+    },
+    /// A tensor the model needs is not in the file.
+    MissingTensor {
+        /// The PyTorch state-dict name.
+        name: String,
+    },
+    /// The file holds a tensor the model does not define.
+    UnexpectedTensor {
+        /// The tensor's name.
+        name: String,
+    },
+    /// A tensor has the wrong shape for the sizes in the metadata.
+    WrongShape {
+        /// The tensor's name.
+        name: String,
+        /// The shape the metadata implies.
+        expected: Vec<usize>,
+        /// The shape in the file.
+        found: Vec<usize>,
+    },
+    /// A tensor is stored in a dtype other than F32 or F16.
+    WrongDtype {
+        /// The tensor's name.
+        name: String,
+        /// The dtype found.
+        found: String,
+    },
+    /// A tensor holds NaN or infinity.
+    NonFinite {
+        /// The tensor's name.
+        name: String,
+        /// Flat index of the first bad value.
+        index: usize,
+    },
+    /// A face (reference landmarks) cannot be used: non-finite, degenerate or out of range.
+    BadFace(String),
+    /// A crowd was built with no characters.
+    EmptyCrowd,
+    /// A character index or batch size is out of range, or an input slice has the wrong length.
+    BadArgument(String),
+    /// The scratch state (for example a long Transformer context for many characters) could not be allocated.
+    OutOfMemory {
+        /// Bytes requested.
+        bytes: usize,
+    },
+    /// A parity fixture file is malformed.
+    BadFixture(String),
+}
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Error::Io { path, source } => {
+                write!(f, "cannot read `{}`: {source}; check the path (weights are written by `python -m training.export`)", path.display())
+            }
+            Error::Corrupt(why) => write!(f, "not a readable safetensors file ({why}); the file is truncated or corrupt, {REGENERATE}"),
+            Error::WrongFormat { found } if found.is_empty() => {
+                write!(f, "the safetensors file has no `format` metadata, so it is not a headmotion weights file; {REGENERATE}")
+            }
+            Error::WrongFormat { found } => {
+                write!(f, "the file's format is `{found}`, expected `headmotion-weights`; {REGENERATE}")
+            }
+            Error::WrongVersion { found } => write!(
+                f,
+                "weights format version `{found}` is not supported (this crate reads version {}); {REGENERATE}",
+                crate::weights::FORMAT_VERSION
+            ),
+            Error::WrongKind { found } => write!(
+                f,
+                "model kind `{found}` is unknown or not the one asked for (expected `suhmo-rnn` or `suhmo-transformer`); {REGENERATE}"
+            ),
+            Error::BadMetadata { key, problem } => write!(f, "metadata `{key}` is invalid: {problem}; {REGENERATE}"),
+            Error::MissingTensor { name } => write!(f, "tensor `{name}` is missing from the weights file; {REGENERATE}"),
+            Error::UnexpectedTensor { name } => {
+                write!(f, "the weights file holds tensor `{name}` that the model does not define; {REGENERATE}")
+            }
+            Error::WrongShape { name, expected, found } => write!(
+                f,
+                "tensor `{name}` has shape {found:?} but the metadata sizes need {expected:?}; {REGENERATE}"
+            ),
+            Error::WrongDtype { name, found } => {
+                write!(f, "tensor `{name}` is stored as {found}, only F32 and F16 are supported; {REGENERATE}")
+            }
+            Error::NonFinite { name, index } => write!(
+                f,
+                "tensor `{name}` holds a NaN or infinite value at flat index {index}; the training diverged or the file is corrupt, {REGENERATE} from a finite checkpoint"
+            ),
+            Error::BadFace(why) => write!(f, "unusable face: {why}"),
+            Error::EmptyCrowd => write!(f, "a crowd needs at least one character; pass a non-empty list of `CharacterSpec`"),
+            Error::BadArgument(why) => write!(f, "bad argument: {why}"),
+            Error::OutOfMemory { bytes } => write!(
+                f,
+                "cannot allocate {bytes} bytes of generator state; use fewer characters or a model with a shorter context"
+            ),
+            Error::BadFixture(why) => write!(
+                f,
+                "bad parity fixture: {why}; regenerate the fixtures with `python -m training.fixtures`"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for Error {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            Error::Io { source, .. } => Some(source),
+            _ => None,
+        }
+    }
+}
+
+/// Allocates `n` zeroed floats, or `Error::OutOfMemory` instead of aborting.
+pub(crate) fn try_zeroed(n: usize) -> Result<Vec<f32>, Error> {
+    let bytes = n.saturating_mul(std::mem::size_of::<f32>());
+    let mut v = Vec::new();
+    v.try_reserve_exact(n).map_err(|_| Error::OutOfMemory { bytes })?;
+    v.resize(n, 0.0);
+    Ok(v)
+}

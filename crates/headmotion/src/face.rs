@@ -1,0 +1,170 @@
+//! [`Face`]: a reference face and its invertible mapping to model space (SPEC 2).
+//!
+//! From the face's 68 points (pixels or any units): bounding-box centre `(cx, cy)`, size
+//! `s = max(width, height)`, `scale = face_size / s`, and
+//! ```text
+//! to_model:   u = 0.5 + (x - cx) * scale        v = 0.5 + (y - cy) * scale
+//! from_model: x = cx + (u - 0.5) / scale        y = cy + (v - 0.5) / scale
+//! ```
+//! This is SPEC 2 with the reference face as the single observed frame (K = 1). A face built with
+//! [`Face::normalised`] is already in model space and uses the identity mapping.
+
+use crate::error::Error;
+use crate::landmarks::{FRAME, N_POINTS};
+
+/// The default model-space face size (`norm.face_size` of SPEC 7).
+pub const DEFAULT_FACE_SIZE: f32 = 0.45;
+
+/// 68 reference points plus the mapping between their coordinates and model space.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Face {
+    points: [[f32; 2]; N_POINTS],
+    centre: [f32; 2],
+    size: f32,
+    face_size: f32,
+    identity: bool,
+}
+
+fn validate(points: &[[f32; 2]; N_POINTS]) -> Result<([f32; 2], f32), Error> {
+    if let Some(i) = points.iter().position(|p| !p[0].is_finite() || !p[1].is_finite()) {
+        return Err(Error::BadFace(format!("point {i} is NaN or infinite; pass 68 finite (x, y) points")));
+    }
+    let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+    for p in points {
+        for a in 0..2 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    let (w, h) = (hi[0] - lo[0], hi[1] - lo[1]);
+    let size = w.max(h);
+    let magnitude = lo[0].abs().max(lo[1].abs()).max(hi[0].abs()).max(hi[1].abs()).max(1e-30);
+    if !size.is_finite() || !(DEFAULT_FACE_SIZE / size).is_normal() {
+        return Err(Error::BadFace(format!("the points span {size} units, too large to map; pass coordinates below 1e30")));
+    }
+    if size <= 1e-6 * magnitude || size < 1e-12 {
+        return Err(Error::BadFace(format!(
+            "the points span {size} units (all points nearly coincide); pass a real face of 68 distinct landmarks"
+        )));
+    }
+    let centre = [lo[0] * 0.5 + hi[0] * 0.5, lo[1] * 0.5 + hi[1] * 0.5];
+    Ok((centre, size))
+}
+
+impl Face {
+    /// A face in pixel (or any) coordinates, normalised with the default face size 0.45.
+    ///
+    /// Errors: [`Error::BadFace`] if a point is non-finite or all points (nearly) coincide.
+    pub fn from_points(points: &[[f32; 2]; N_POINTS]) -> Result<Face, Error> {
+        let (centre, size) = validate(points)?;
+        Ok(Face { points: *points, centre, size, face_size: DEFAULT_FACE_SIZE, identity: false })
+    }
+
+    /// A face already in model space (every coordinate in `[0, 1]`): the identity mapping.
+    ///
+    /// Errors: [`Error::BadFace`] if a point is non-finite, outside `[0, 1]` or all points coincide.
+    pub fn normalised(points: &[[f32; 2]; N_POINTS]) -> Result<Face, Error> {
+        let (centre, size) = validate(points)?;
+        if let Some(i) = points.iter().position(|p| !(0.0..=1.0).contains(&p[0]) || !(0.0..=1.0).contains(&p[1])) {
+            return Err(Error::BadFace(format!(
+                "point {i} = {:?} is outside [0, 1]; use `Face::from_points` for pixel coordinates",
+                points[i]
+            )));
+        }
+        Ok(Face { points: *points, centre, size, face_size: DEFAULT_FACE_SIZE, identity: true })
+    }
+
+    /// The same face mapped to a model whose faces have size `face_size` (no effect on normalised faces).
+    /// Non-finite or non-positive sizes keep the current one.
+    pub fn with_face_size(mut self, face_size: f32) -> Face {
+        if face_size.is_finite() && face_size > 0.0 {
+            self.face_size = face_size;
+        }
+        self
+    }
+
+    /// The points as given.
+    pub fn points(&self) -> &[[f32; 2]; N_POINTS] {
+        &self.points
+    }
+
+    /// True for a face built with [`Face::normalised`].
+    pub fn is_normalised(&self) -> bool {
+        self.identity
+    }
+
+    /// `(cx, cy, scale)` of the mapping (`(0.5, 0.5, 1)` for normalised faces).
+    pub fn mapping(&self) -> (f32, f32, f32) {
+        if self.identity {
+            (0.5, 0.5, 1.0)
+        } else {
+            (self.centre[0], self.centre[1], self.face_size / self.size)
+        }
+    }
+
+    /// A point in the face's coordinates to model space.
+    pub fn to_model(&self, p: [f32; 2]) -> [f32; 2] {
+        let (cx, cy, s) = self.mapping();
+        [0.5 + (p[0] - cx) * s, 0.5 + (p[1] - cy) * s]
+    }
+
+    /// A model-space point back to the face's coordinates (the inverse of [`Face::to_model`]).
+    pub fn from_model(&self, p: [f32; 2]) -> [f32; 2] {
+        let (cx, cy, s) = self.mapping();
+        [cx + (p[0] - 0.5) / s, cy + (p[1] - 0.5) / s]
+    }
+
+    /// The face in model space as one interleaved frame (136 floats).
+    pub fn model_frame(&self) -> [f32; FRAME] {
+        let mut f = [0.0; FRAME];
+        for (i, p) in self.points.iter().enumerate() {
+            let q = self.to_model(*p);
+            f[2 * i] = q[0];
+            f[2 * i + 1] = q[1];
+        }
+        f
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::landmarks::template_face;
+
+    #[test]
+    fn mapping_is_invertible_and_centres_the_face() {
+        let px: Vec<[f32; 2]> = template_face().iter().map(|p| [p[0] * 640.0 + 13.0, p[1] * 480.0 - 7.0]).collect();
+        let face = Face::from_points(&px.clone().try_into().unwrap()).unwrap();
+        let m = face.model_frame();
+        let (mut lo, mut hi) = ([9f32; 2], [-9f32; 2]);
+        for i in 0..N_POINTS {
+            for a in 0..2 {
+                lo[a] = lo[a].min(m[2 * i + a]);
+                hi[a] = hi[a].max(m[2 * i + a]);
+            }
+        }
+        assert!(((lo[0] + hi[0]) / 2.0 - 0.5).abs() < 1e-5 && ((lo[1] + hi[1]) / 2.0 - 0.5).abs() < 1e-5);
+        assert!(((hi[0] - lo[0]).max(hi[1] - lo[1]) - 0.45).abs() < 1e-5);
+        for p in &px {
+            let back = face.from_model(face.to_model(*p));
+            assert!((back[0] - p[0]).abs() < 1e-3 && (back[1] - p[1]).abs() < 1e-3);
+        }
+    }
+
+    #[test]
+    fn bad_faces_are_errors() {
+        let mut p = template_face();
+        assert!(Face::normalised(&p).is_ok());
+        p[3][1] = f32::NAN;
+        assert!(matches!(Face::from_points(&p), Err(Error::BadFace(_))));
+        assert!(matches!(Face::from_points(&[[5.0, 5.0]; N_POINTS]), Err(Error::BadFace(_))));
+        assert!(matches!(Face::from_points(&[[1e38, -1e38]; N_POINTS]), Err(Error::BadFace(_))));
+        let mut q = template_face();
+        q[0][0] = 1.5;
+        assert!(matches!(Face::normalised(&q), Err(Error::BadFace(_))));
+        let mut big = template_face();
+        big[0] = [-3e38, 0.0];
+        big[1] = [3e38, 0.0];
+        assert!(Face::from_points(&big).is_err(), "width overflows");
+    }
+}

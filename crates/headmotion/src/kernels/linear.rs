@@ -1,0 +1,459 @@
+//! Linear layer over batched rows: `y = x W^T + b`.
+//!
+//! Shapes: `x (rows, in)`, `W (out, in)` row-major exactly as PyTorch's `nn.Linear.weight`,
+//! `b (out)`, `y (rows, out)`; `y[r, o] = b[o] + sum_i x[r, i] * W[o, i]`.
+//!
+//! The optimised kernel works on weights packed once at load ([`PackedLinear`]): panels of 16 outputs,
+//! `panel[p][i][j] = W[16p + j, i]`, zero-padded past `out`. Its microkernel keeps an `MR x 32` tile of
+//! `y` in registers (AVX-512: 12 rows x 2 panels = 24 accumulators) and adds `x[r, i] * panel[i]` for
+//! `i = 0, 1, ...` in order, blocked BLIS-style over inputs (`KC`), outputs (`NC`) and rows (`MC`) so a weight
+//! sliver is reused across every row of a crowd from L1 while the batch streams through L2.
+//!
+//! **Bit-identity across batches.** Every output element is one chain of fused multiply-adds
+//! `acc = fma(x[r, i], W[o, i], acc)` for `i = 0..in` starting from `b[o]`, whatever the number of rows,
+//! the tile a row falls in or the blocking (partial sums are stored and reloaded as f32, which is exact).
+//! So a character's frames do not depend on who else shares the batch. The portable fallback (no
+//! AVX-512) uses the same order with separate multiply and add, so its bits differ from the AVX-512 path,
+//! but it is equally batch-independent.
+
+/// Output lanes per panel (one AVX-512 register of f32).
+pub const LANES: usize = 16;
+/// Rows per microkernel tile.
+pub const MR: usize = 12;
+/// Panels per microkernel tile (32 outputs).
+pub const NP: usize = 2;
+/// Inputs per cache block.
+pub const KC: usize = 256;
+/// Rows per cache block.
+pub const MC: usize = 96;
+/// Outputs per cache block (a multiple of `NP * LANES`).
+pub const NC: usize = 512;
+
+/// Weights and bias of one `nn.Linear`, packed for [`linear`].
+#[derive(Clone, Debug)]
+pub struct PackedLinear {
+    /// Input features.
+    pub inputs: usize,
+    /// Output features.
+    pub outputs: usize,
+    /// `ceil(outputs / 16)` panels of `inputs * 16` floats.
+    panels: Vec<f32>,
+    /// Bias padded with zeros to `panels * 16`.
+    bias: Vec<f32>,
+}
+
+impl PackedLinear {
+    /// Packs PyTorch-layout weights `w (outputs, inputs)` and bias `b (outputs)`.
+    ///
+    /// Panics if the slice lengths do not match the sizes (callers validate shapes at load).
+    pub fn pack(w: &[f32], b: &[f32], outputs: usize, inputs: usize) -> Self {
+        assert_eq!(w.len(), outputs * inputs, "weight length");
+        assert_eq!(b.len(), outputs, "bias length");
+        let np = outputs.div_ceil(LANES);
+        let mut panels = vec![0.0; np * inputs * LANES];
+        for o in 0..outputs {
+            let (p, j) = (o / LANES, o % LANES);
+            for i in 0..inputs {
+                panels[(p * inputs + i) * LANES + j] = w[o * inputs + i];
+            }
+        }
+        let mut bias = vec![0.0; np * LANES];
+        bias[..outputs].copy_from_slice(b);
+        PackedLinear { inputs, outputs, panels, bias }
+    }
+
+    /// Number of 16-output panels.
+    pub fn n_panels(&self) -> usize {
+        self.bias.len() / LANES
+    }
+
+    /// `W[o, i]` (PyTorch layout) read back from the packing.
+    pub fn weight(&self, o: usize, i: usize) -> f32 {
+        self.panels[((o / LANES) * self.inputs + i) * LANES + o % LANES]
+    }
+
+    /// `b[o]`.
+    pub fn bias(&self, o: usize) -> f32 {
+        self.bias[o]
+    }
+
+    /// Multiply-adds per row (`inputs * outputs`).
+    pub fn macs(&self) -> usize {
+        self.inputs * self.outputs
+    }
+}
+
+/// Reference: `y[r, o] = b[o] + sum_i x[r, i] * w[o, i]`, PyTorch layout, plain loops.
+///
+/// `x (rows, inputs)`, `w (outputs, inputs)`, `b (outputs)`, `y (rows, outputs)`.
+pub fn linear_naive(x: &[f32], rows: usize, w: &[f32], b: &[f32], outputs: usize, inputs: usize, y: &mut [f32]) {
+    for r in 0..rows {
+        for o in 0..outputs {
+            let mut acc = b[o];
+            for i in 0..inputs {
+                acc += x[r * inputs + i] * w[o * inputs + i];
+            }
+            y[r * outputs + o] = acc;
+        }
+    }
+}
+
+/// `y = x W^T + b` over `rows` rows, `x (rows, w.inputs)`, `y (rows, w.outputs)`; the fastest path this
+/// CPU supports (AVX-512 when detected at run time, else [`linear_portable`]).
+///
+/// Panics if the slices are shorter than the shapes (callers size their scratch once).
+pub fn linear(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32]) {
+    check(x, rows, w, y);
+    #[cfg(target_arch = "x86_64")]
+    {
+        if has_avx512() {
+            // SAFETY: AVX-512F was detected at run time; the slice lengths were checked above.
+            unsafe { blocked(x, rows, w, y, Backend::Avx512) };
+            return;
+        }
+    }
+    // SAFETY: the portable tile uses no special instructions; lengths checked above.
+    unsafe { blocked(x, rows, w, y, Backend::Portable) };
+}
+
+/// The portable fallback of [`linear`] (same blocking and summation order, no `std::arch`).
+pub fn linear_portable(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32]) {
+    check(x, rows, w, y);
+    // SAFETY: lengths checked above.
+    unsafe { blocked(x, rows, w, y, Backend::Portable) };
+}
+
+/// True when the AVX-512 kernels run on this CPU.
+pub fn has_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+fn check(x: &[f32], rows: usize, w: &PackedLinear, y: &[f32]) {
+    assert!(x.len() >= rows * w.inputs, "linear: x holds {} floats, needs {rows} x {}", x.len(), w.inputs);
+    assert!(y.len() >= rows * w.outputs, "linear: y holds {} floats, needs {rows} x {}", y.len(), w.outputs);
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Backend {
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+    Portable,
+}
+
+/// One microkernel call: rows `mr` starting at `a` (row stride `lda`), inputs `k0..k0+kc`, panels
+/// `p0..p0+np`, outputs `o0..o0+n` of `c` (row stride `ldc`). `first`: start from the bias, else from `c`.
+#[derive(Clone, Copy)]
+struct Tile {
+    a: *const f32,
+    lda: usize,
+    b: *const f32,
+    bstride: usize,
+    kc: usize,
+    c: *mut f32,
+    ldc: usize,
+    n: usize,
+    bias: *const f32,
+    first: bool,
+}
+
+/// BLIS-style loops: outputs in blocks of `NC`, inputs in blocks of `KC`, rows in blocks of `MC`, then
+/// `NP`-panel by `MR`-row tiles.
+///
+/// # Safety
+/// `x` and `y` must hold `rows * w.inputs` and `rows * w.outputs` floats; the backend must be supported.
+unsafe fn blocked(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32], backend: Backend) {
+    // SAFETY: the caller upholds this function's contract (see its doc).
+    unsafe {
+    let (inputs, outputs) = (w.inputs, w.outputs);
+    if rows == 0 || outputs == 0 {
+        return;
+    }
+    if inputs == 0 {
+        for r in 0..rows {
+            y[r * outputs..(r + 1) * outputs].copy_from_slice(&w.bias[..outputs]);
+        }
+        return;
+    }
+    let xp = x.as_ptr();
+    let yp = y.as_mut_ptr();
+    let bstride = inputs * LANES;
+    let mut oc = 0;
+    while oc < outputs {
+        let oc_end = (oc + NC).min(outputs);
+        let mut kb = 0;
+        while kb < inputs {
+            let kc = KC.min(inputs - kb);
+            let mut rb = 0;
+            while rb < rows {
+                let rb_end = (rb + MC).min(rows);
+                let mut o = oc;
+                while o < oc_end {
+                    let n = (NP * LANES).min(oc_end - o);
+                    let p = o / LANES;
+                    let mut r = rb;
+                    while r < rb_end {
+                        let mr = MR.min(rb_end - r);
+                        let t = Tile {
+                            a: xp.add(r * inputs + kb),
+                            lda: inputs,
+                            b: w.panels.as_ptr().add(p * bstride + kb * LANES),
+                            bstride,
+                            kc,
+                            c: yp.add(r * outputs + o),
+                            ldc: outputs,
+                            n,
+                            bias: w.bias.as_ptr().add(o),
+                            first: kb == 0,
+                        };
+                        dispatch(t, mr, backend);
+                        r += mr;
+                    }
+                    o += n;
+                }
+                rb = rb_end;
+            }
+            kb += kc;
+        }
+        oc = oc_end;
+    }
+}
+}
+
+unsafe fn dispatch(t: Tile, mr: usize, backend: Backend) {
+    // SAFETY: the caller upholds this function's contract (see its doc).
+    unsafe {
+    macro_rules! go {
+        ($f:ident) => {
+            match mr {
+                1 => $f::<1>(t),
+                2 => $f::<2>(t),
+                3 => $f::<3>(t),
+                4 => $f::<4>(t),
+                5 => $f::<5>(t),
+                6 => $f::<6>(t),
+                7 => $f::<7>(t),
+                8 => $f::<8>(t),
+                9 => $f::<9>(t),
+                10 => $f::<10>(t),
+                11 => $f::<11>(t),
+                _ => $f::<12>(t),
+            }
+        };
+    }
+    match backend {
+        #[cfg(target_arch = "x86_64")]
+        Backend::Avx512 => {
+            if t.n > LANES {
+                go!(tile_avx512_2)
+            } else {
+                go!(tile_avx512_1)
+            }
+        }
+        Backend::Portable => go!(tile_portable),
+    }
+}
+}
+
+/// Portable tile: `R` rows x up to 32 outputs, accumulators in `[f32; 16]` arrays.
+unsafe fn tile_portable<const R: usize>(t: Tile) {
+    // SAFETY: the caller upholds this function's contract (see its doc).
+    unsafe {
+    let np = t.n.div_ceil(LANES);
+    let mut acc = [[[0.0f32; LANES]; NP]; R];
+    for (r, accr) in acc.iter_mut().enumerate() {
+        for (p, accp) in accr.iter_mut().enumerate().take(np) {
+            for (j, a) in accp.iter_mut().enumerate() {
+                let o = p * LANES + j;
+                if o < t.n {
+                    *a = if t.first { *t.bias.add(o) } else { *t.c.add(r * t.ldc + o) };
+                }
+            }
+        }
+    }
+    for k in 0..t.kc {
+        for p in 0..np {
+            let bv = std::slice::from_raw_parts(t.b.add(p * t.bstride + k * LANES), LANES);
+            for (r, accr) in acc.iter_mut().enumerate() {
+                let xv = *t.a.add(r * t.lda + k);
+                for j in 0..LANES {
+                    accr[p][j] += xv * bv[j];
+                }
+            }
+        }
+    }
+    for (r, accr) in acc.iter().enumerate() {
+        for (p, accp) in accr.iter().enumerate().take(np) {
+            for (j, a) in accp.iter().enumerate() {
+                let o = p * LANES + j;
+                if o < t.n {
+                    *t.c.add(r * t.ldc + o) = *a;
+                }
+            }
+        }
+    }
+}
+}
+
+#[cfg(target_arch = "x86_64")]
+macro_rules! avx512_tile {
+    ($name:ident, $np:expr) => {
+        /// AVX-512 tile: `R` rows x `$np` panels held in zmm registers.
+        #[target_feature(enable = "avx512f")]
+        unsafe fn $name<const R: usize>(t: Tile) {
+    // SAFETY: the caller upholds this function's contract (see its doc).
+    unsafe {
+            use std::arch::x86_64::*;
+            const P: usize = $np;
+            // masks of valid outputs per panel
+            let mut mask = [0u16; P];
+            for (p, m) in mask.iter_mut().enumerate() {
+                let valid = t.n.saturating_sub(p * LANES).min(LANES);
+                *m = if valid == LANES { 0xFFFF } else { ((1u32 << valid) - 1) as u16 };
+            }
+            let mut acc = [[_mm512_setzero_ps(); P]; R];
+            for r in 0..R {
+                for p in 0..P {
+                    acc[r][p] = if t.first {
+                        _mm512_maskz_loadu_ps(mask[p], t.bias.add(p * LANES))
+                    } else {
+                        _mm512_maskz_loadu_ps(mask[p], t.c.add(r * t.ldc + p * LANES))
+                    };
+                }
+            }
+            let mut a = t.a;
+            let mut b = t.b;
+            for _ in 0..t.kc {
+                let mut bv = [_mm512_setzero_ps(); P];
+                for p in 0..P {
+                    bv[p] = _mm512_loadu_ps(b.add(p * t.bstride));
+                }
+                for r in 0..R {
+                    let xv = _mm512_set1_ps(*a.add(r * t.lda));
+                    for p in 0..P {
+                        acc[r][p] = _mm512_fmadd_ps(xv, bv[p], acc[r][p]);
+                    }
+                }
+                a = a.add(1);
+                b = b.add(LANES);
+            }
+            for r in 0..R {
+                for p in 0..P {
+                    _mm512_mask_storeu_ps(t.c.add(r * t.ldc + p * LANES), mask[p], acc[r][p]);
+                }
+            }
+        }
+}
+    };
+}
+
+#[cfg(target_arch = "x86_64")]
+avx512_tile!(tile_avx512_1, 1);
+#[cfg(target_arch = "x86_64")]
+avx512_tile!(tile_avx512_2, 2);
+
+/// Measures a single-core f32 FMA peak: the `MR x 32` AVX-512 tile (or the portable tile) over
+/// L1-resident data, repeated. Returns GFLOP/s (2 flops per multiply-add), median of `reps` timings.
+pub fn sgemm_peak_gflops(reps: usize) -> f64 {
+    let kc = KC;
+    let a = vec![0.5f32; MR * kc];
+    let mut w = PackedLinear::pack(&vec![0.25f32; 32 * kc], &[0.0; 32], 32, kc);
+    w.panels.iter_mut().enumerate().for_each(|(i, v)| *v = 1e-3 * (i % 7) as f32);
+    let mut c = vec![0.0f32; MR * 32];
+    let backend = if has_avx512() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            Backend::Avx512
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            Backend::Portable
+        }
+    } else {
+        Backend::Portable
+    };
+    let inner = 2000;
+    let mut times = Vec::with_capacity(reps);
+    for _ in 0..reps.max(1) {
+        let t0 = std::time::Instant::now();
+        for it in 0..inner {
+            let t = Tile {
+                a: a.as_ptr(),
+                lda: kc,
+                b: w.panels.as_ptr(),
+                bstride: kc * LANES,
+                kc,
+                c: c.as_mut_ptr(),
+                ldc: 32,
+                n: 32,
+                bias: w.bias.as_ptr(),
+                first: it == 0,
+            };
+            // SAFETY: every pointer addresses buffers sized for an MR x 32 x kc tile.
+            unsafe { dispatch(t, MR, backend) };
+        }
+        times.push(t0.elapsed().as_secs_f64());
+        std::hint::black_box(&c);
+    }
+    times.sort_by(f64::total_cmp);
+    let t = times[times.len() / 2];
+    (inner * MR * 32 * kc * 2) as f64 / t / 1e9
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::noise::SplitMix64;
+
+    fn random(n: usize, rng: &mut SplitMix64) -> Vec<f32> {
+        (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect()
+    }
+
+    #[test]
+    fn packed_kernels_match_the_naive_reference_on_random_shapes() {
+        let mut rng = SplitMix64::new(7);
+        let shapes = [(1, 1, 1), (2, 3, 5), (13, 17, 33), (25, 300, 40), (3, 272, 136), (97, 520, 31), (2, 16, 16)];
+        for &(rows, inputs, outputs) in &shapes {
+            let x = random(rows * inputs, &mut rng);
+            let w = random(outputs * inputs, &mut rng);
+            let b = random(outputs, &mut rng);
+            let mut want = vec![0.0; rows * outputs];
+            linear_naive(&x, rows, &w, &b, outputs, inputs, &mut want);
+            let p = PackedLinear::pack(&w, &b, outputs, inputs);
+            let mut got = vec![f32::NAN; rows * outputs];
+            linear(&x, rows, &p, &mut got);
+            let mut port = vec![f32::NAN; rows * outputs];
+            linear_portable(&x, rows, &p, &mut port);
+            let tol = 1e-5 * (inputs as f32).sqrt() * 4.0;
+            for i in 0..want.len() {
+                assert!((got[i] - want[i]).abs() <= tol, "{rows}x{inputs}->{outputs} at {i}: {} vs {}", got[i], want[i]);
+                assert!((port[i] - want[i]).abs() <= tol, "portable {rows}x{inputs}->{outputs} at {i}");
+            }
+            for o in 0..outputs.min(5) {
+                assert_eq!(p.weight(o, inputs - 1), w[o * inputs + inputs - 1]);
+            }
+        }
+    }
+
+    #[test]
+    fn each_row_is_bit_identical_whatever_the_batch() {
+        let mut rng = SplitMix64::new(3);
+        let (inputs, outputs) = (600, 70);
+        let w = PackedLinear::pack(&random(outputs * inputs, &mut rng), &random(outputs, &mut rng), outputs, inputs);
+        let rows = 131;
+        let x = random(rows * inputs, &mut rng);
+        let mut all = vec![0.0; rows * outputs];
+        linear(&x, rows, &w, &mut all);
+        for r in [0, 5, 12, 95, 96, 130] {
+            let mut one = vec![0.0; outputs];
+            linear(&x[r * inputs..(r + 1) * inputs], 1, &w, &mut one);
+            assert_eq!(one, all[r * outputs..(r + 1) * outputs], "row {r}");
+        }
+    }
+}

@@ -1,0 +1,117 @@
+//! LSTM cell, as `torch.nn.LSTMCell` (gate order i, f, g, o; two biases).
+//!
+//! ```text
+//! gates = x W_ih^T + b_ih + h W_hh^T + b_hh          (rows, 4H) = [i | f | g | o]
+//! i = sigmoid(gates_i)  f = sigmoid(gates_f)  g = tanh(gates_g)  o = sigmoid(gates_o)
+//! c' = f * c + i * g      h' = o * tanh(c')
+//! ```
+//! The models compute the gate pre-activations with one [`super::linear`] call over the concatenated
+//! input `[x, h]` and weights `[W_ih | W_hh]` (bias `b_ih + b_hh`), then [`lstm_pointwise`].
+
+use super::activations::sigmoid;
+
+/// Concatenates PyTorch's `weight_ih (4H, I)` and `weight_hh (4H, H)` into `(4H, I + H)` and sums the
+/// biases, so one linear over `[x, h]` gives the gate pre-activations.
+pub fn fuse_weights(w_ih: &[f32], w_hh: &[f32], b_ih: &[f32], b_hh: &[f32], hidden: usize, inputs: usize) -> (Vec<f32>, Vec<f32>) {
+    let g = 4 * hidden;
+    let mut w = vec![0.0; g * (inputs + hidden)];
+    for o in 0..g {
+        let row = &mut w[o * (inputs + hidden)..(o + 1) * (inputs + hidden)];
+        row[..inputs].copy_from_slice(&w_ih[o * inputs..(o + 1) * inputs]);
+        row[inputs..].copy_from_slice(&w_hh[o * hidden..(o + 1) * hidden]);
+    }
+    let b = b_ih.iter().zip(b_hh).map(|(a, c)| a + c).collect();
+    (w, b)
+}
+
+/// The pointwise part of the cell: from `gates (rows, 4H)` and `c (rows, H)` (updated in place) writes
+/// `h (rows, H)`.
+pub fn lstm_pointwise(gates: &[f32], rows: usize, hidden: usize, c: &mut [f32], h: &mut [f32]) {
+    let hh = hidden;
+    for r in 0..rows {
+        let g = &gates[r * 4 * hh..(r + 1) * 4 * hh];
+        let cr = &mut c[r * hh..(r + 1) * hh];
+        let hr = &mut h[r * hh..(r + 1) * hh];
+        for j in 0..hh {
+            let i = sigmoid(g[j]);
+            let f = sigmoid(g[hh + j]);
+            let gg = g[2 * hh + j].tanh();
+            let o = sigmoid(g[3 * hh + j]);
+            let cn = f * cr[j] + i * gg;
+            cr[j] = cn;
+            hr[j] = o * cn.tanh();
+        }
+    }
+}
+
+/// Reference LSTM cell straight from PyTorch's tensors: `x (rows, I)`, `h, c (rows, H)` updated in place.
+#[allow(clippy::too_many_arguments)]
+pub fn lstm_cell_naive(
+    x: &[f32],
+    rows: usize,
+    inputs: usize,
+    hidden: usize,
+    w_ih: &[f32],
+    w_hh: &[f32],
+    b_ih: &[f32],
+    b_hh: &[f32],
+    h: &mut [f32],
+    c: &mut [f32],
+) {
+    let g4 = 4 * hidden;
+    let mut gates = vec![0.0f32; g4];
+    for r in 0..rows {
+        for (o, gv) in gates.iter_mut().enumerate() {
+            let mut acc = b_ih[o] + b_hh[o];
+            for i in 0..inputs {
+                acc += w_ih[o * inputs + i] * x[r * inputs + i];
+            }
+            for i in 0..hidden {
+                acc += w_hh[o * hidden + i] * h[r * hidden + i];
+            }
+            *gv = acc;
+        }
+        for j in 0..hidden {
+            let sig = |v: f32| 1.0 / (1.0 + (-v).exp());
+            let (i, f, g, o) = (sig(gates[j]), sig(gates[hidden + j]), gates[2 * hidden + j].tanh(), sig(gates[3 * hidden + j]));
+            let cn = f * c[r * hidden + j] + i * g;
+            c[r * hidden + j] = cn;
+            h[r * hidden + j] = o * cn.tanh();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::linear::{linear, PackedLinear};
+    use crate::noise::SplitMix64;
+
+    #[test]
+    fn fused_lstm_matches_the_reference_cell() {
+        let mut rng = SplitMix64::new(9);
+        for &(rows, inputs, hidden) in &[(1, 3, 2), (4, 20, 17), (6, 272, 40)] {
+            let mut r = |n: usize| (0..n).map(|_| rng.uniform(-0.5, 0.5)).collect::<Vec<f32>>();
+            let (w_ih, w_hh, b_ih, b_hh) = (r(4 * hidden * inputs), r(4 * hidden * hidden), r(4 * hidden), r(4 * hidden));
+            let x = r(rows * inputs);
+            let h0 = r(rows * hidden);
+            let c0 = r(rows * hidden);
+            let (mut h_ref, mut c_ref) = (h0.clone(), c0.clone());
+            lstm_cell_naive(&x, rows, inputs, hidden, &w_ih, &w_hh, &b_ih, &b_hh, &mut h_ref, &mut c_ref);
+            let (w, b) = fuse_weights(&w_ih, &w_hh, &b_ih, &b_hh, hidden, inputs);
+            let p = PackedLinear::pack(&w, &b, 4 * hidden, inputs + hidden);
+            let mut xin = vec![0.0; rows * (inputs + hidden)];
+            for rr in 0..rows {
+                xin[rr * (inputs + hidden)..rr * (inputs + hidden) + inputs].copy_from_slice(&x[rr * inputs..(rr + 1) * inputs]);
+                xin[rr * (inputs + hidden) + inputs..(rr + 1) * (inputs + hidden)].copy_from_slice(&h0[rr * hidden..(rr + 1) * hidden]);
+            }
+            let mut gates = vec![0.0; rows * 4 * hidden];
+            linear(&xin, rows, &p, &mut gates);
+            let (mut h, mut c) = (vec![0.0; rows * hidden], c0.clone());
+            lstm_pointwise(&gates, rows, hidden, &mut c, &mut h);
+            for i in 0..h.len() {
+                assert!((h[i] - h_ref[i]).abs() < 1e-5 && (c[i] - c_ref[i]).abs() < 1e-5, "{rows},{inputs},{hidden} at {i}");
+            }
+        }
+    }
+}

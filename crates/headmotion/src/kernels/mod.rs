@@ -1,0 +1,16 @@
+//! Hand-written f32 CPU kernels: free functions over slices, no allocation inside, each with a naive
+//! reference beside it (`*_naive`) that the tests compare against on random shapes.
+//!
+//! | module | kernel | shapes |
+//! |---|---|---|
+//! | [`linear`] | `y = x W^T + b` over batched rows (AVX-512 with a portable fallback) | `x (rows, in)`, `W (out, in)` |
+//! | [`lstm`] | LSTM cell, PyTorch gate order i, f, g, o | `gates (rows, 4H)`, `h, c (rows, H)` |
+//! | [`attention`] | multi-head attention over a causal windowed KV cache | `q (E)`, cache `(W, E)` |
+//! | [`norm`] | LayerNorm (optionally fused with a residual add) | `x (rows, n)` |
+//! | [`activations`] | ReLU, LeakyReLU, sigmoid, pair max-pool | any |
+
+pub mod activations;
+pub mod attention;
+pub mod linear;
+pub mod lstm;
+pub mod norm;

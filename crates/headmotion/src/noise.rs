@@ -1,0 +1,171 @@
+//! Inference stochasticity (SPEC 6, SUHMO.md section 7): the partner is an augmented copy of the
+//! reference face and each row starts with a random velocity. These are the "augmentation noise" controls.
+//!
+//! Draw order for one character (one [`SplitMix64`] seeded with the character's seed), fixed so a seed
+//! always gives the same stream:
+//! 1. `flip = u < flip_prob`; 2. rescale factor `s ~ U[rescale_min, 1]`; 3. translation x, 4. translation y,
+//!    each `~ U[-translate * room_lo, translate * room_hi]`; 5-6. initial velocity of the reference row
+//!    `(vx, vy) ~ U[-init_vel, init_vel]^2`; 7-8. the partner row's.
+//!
+//! The partner: mirror (`x -> 1 - x`, re-indexed by [`MIRROR`](crate::landmarks::MIRROR)) if `flip`,
+//! rescale about (0.5, 0.5) by `s`, then translate; the room keeps the face inside `[0, 0.99]^2`
+//! (`room_lo = min coordinate`, `room_hi = 0.99 - max coordinate`, clamped at 0).
+
+use crate::landmarks::{mirror_frame, FRAME, N_POINTS};
+
+/// The augmentation settings of one character. `Default` is SPEC 6: `flip_prob 0.5, rescale_min 0.8,
+/// translate 1.0, init_vel 0.01`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NoiseSettings {
+    /// Probability that the partner is the mirrored reference, in `[0, 1]`.
+    pub flip_prob: f32,
+    /// Smallest rescale factor of the partner, in `[0.1, 1]` (the factor is uniform in `[rescale_min, 1]`).
+    pub rescale_min: f32,
+    /// Fraction of the free room used by the partner's random translation, in `[0, 1]`.
+    pub translate: f32,
+    /// Magnitude of the random initial velocity (normalised units per frame), in `[0, 0.05]`.
+    pub init_vel: f32,
+}
+
+impl Default for NoiseSettings {
+    fn default() -> Self {
+        NoiseSettings { flip_prob: 0.5, rescale_min: 0.8, translate: 1.0, init_vel: 0.01 }
+    }
+}
+
+impl NoiseSettings {
+    /// No randomness at all: no flip, no rescale, no translation, zero initial velocity.
+    pub const NONE: NoiseSettings = NoiseSettings { flip_prob: 0.0, rescale_min: 1.0, translate: 0.0, init_vel: 0.0 };
+
+    /// The settings clamped into their documented ranges; NaN fields take the default. Never panics.
+    pub fn sanitized(self) -> Self {
+        let d = NoiseSettings::default();
+        let fix = |v: f32, def: f32, lo: f32, hi: f32| if v.is_nan() { def } else { v.clamp(lo, hi) };
+        NoiseSettings {
+            flip_prob: fix(self.flip_prob, d.flip_prob, 0.0, 1.0),
+            rescale_min: fix(self.rescale_min, d.rescale_min, 0.1, 1.0),
+            translate: fix(self.translate, d.translate, 0.0, 1.0),
+            init_vel: fix(self.init_vel, d.init_vel, 0.0, 0.05),
+        }
+    }
+}
+
+/// SplitMix64: a tiny, fast, seedable generator (Steele, Lea, Flood 2014). Not cryptographic.
+#[derive(Clone, Debug)]
+pub struct SplitMix64 {
+    state: u64,
+}
+
+impl SplitMix64 {
+    /// A generator seeded with `seed`.
+    pub fn new(seed: u64) -> Self {
+        SplitMix64 { state: seed }
+    }
+
+    /// Next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in `[0, 1)` with 24 random bits.
+    pub fn next_f32(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 * (1.0 / (1u64 << 24) as f32)
+    }
+
+    /// Uniform in `[lo, hi)` (`lo` when `hi <= lo`).
+    pub fn uniform(&mut self, lo: f32, hi: f32) -> f32 {
+        let u = self.next_f32();
+        if hi > lo {
+            lo + (hi - lo) * u
+        } else {
+            lo
+        }
+    }
+}
+
+/// The random draws of one character: the partner face and both rows' initial velocities.
+#[derive(Clone, Debug)]
+pub struct Draws {
+    /// The partner's frame 0 (normalised, 136 floats).
+    pub partner: [f32; FRAME],
+    /// Whether the partner is mirrored.
+    pub flipped: bool,
+    /// The partner's rescale factor.
+    pub scale: f32,
+    /// The partner's translation.
+    pub shift: [f32; 2],
+    /// Initial velocity of the reference row (one 2-vector for all 68 points).
+    pub vel_ref: [f32; 2],
+    /// Initial velocity of the partner row.
+    pub vel_partner: [f32; 2],
+}
+
+impl Draws {
+    /// Draws the augmentation of `reference` (normalised frame) from `seed` with `settings` (sanitized first).
+    pub fn new(reference: &[f32; FRAME], seed: u64, settings: NoiseSettings) -> Self {
+        let s = settings.sanitized();
+        let mut rng = SplitMix64::new(seed);
+        let flipped = rng.next_f32() < s.flip_prob;
+        let scale = rng.uniform(s.rescale_min, 1.0);
+        let mut p = if flipped { mirror_frame(reference) } else { *reference };
+        for v in p.iter_mut() {
+            *v = 0.5 + (*v - 0.5) * scale;
+        }
+        let mut shift = [0.0f32; 2];
+        for (axis, sh) in shift.iter_mut().enumerate() {
+            let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+            for i in 0..N_POINTS {
+                lo = lo.min(p[2 * i + axis]);
+                hi = hi.max(p[2 * i + axis]);
+            }
+            let room_lo = lo.max(0.0);
+            let room_hi = (0.99 - hi).max(0.0);
+            *sh = rng.uniform(-s.translate * room_lo, s.translate * room_hi);
+        }
+        for i in 0..N_POINTS {
+            p[2 * i] += shift[0];
+            p[2 * i + 1] += shift[1];
+        }
+        let mut vel = || [rng.uniform(-s.init_vel, s.init_vel), rng.uniform(-s.init_vel, s.init_vel)];
+        let vel_ref = vel();
+        let vel_partner = vel();
+        Draws { partner: p, flipped, scale, shift, vel_ref, vel_partner }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::landmarks::template_face;
+
+    #[test]
+    fn sanitized_clamps_and_replaces_nan() {
+        let s = NoiseSettings { flip_prob: f32::NAN, rescale_min: -3.0, translate: 1e30, init_vel: f32::INFINITY }.sanitized();
+        assert_eq!(s, NoiseSettings { flip_prob: 0.5, rescale_min: 0.1, translate: 1.0, init_vel: 0.05 });
+    }
+
+    #[test]
+    fn draws_keep_the_partner_inside_the_frame_and_are_seeded() {
+        let mut r = [0.0f32; FRAME];
+        for (i, q) in template_face().iter().enumerate() {
+            r[2 * i] = q[0];
+            r[2 * i + 1] = q[1];
+        }
+        for seed in 0..200 {
+            let d = Draws::new(&r, seed, NoiseSettings::default());
+            assert!(d.partner.iter().all(|v| (-1e-6..=0.99 + 1e-6).contains(v)), "seed {seed}");
+            assert!(d.scale >= 0.8 && d.scale <= 1.0);
+            assert!(d.vel_ref.iter().chain(&d.vel_partner).all(|v| v.abs() <= 0.01));
+            assert_eq!(d.partner, Draws::new(&r, seed, NoiseSettings::default()).partner);
+        }
+        let none = Draws::new(&r, 1, NoiseSettings::NONE);
+        assert_eq!(none.partner, r);
+        assert_eq!(none.vel_ref, [0.0, 0.0]);
+        let flips = (0..1000).filter(|&s| Draws::new(&r, s, NoiseSettings::default()).flipped).count();
+        assert!((400..600).contains(&flips), "{flips}");
+    }
+}

@@ -1,0 +1,171 @@
+//! SUHMo-RNN (SPEC 4.1), port of `training.models.SuhmoRNN`.
+//!
+//! ```text
+//! init:  [h_0 | c_0] = fc2(ReLU(fc1(X_0)))              (rows, 272) -> (rows, 2H)
+//!        pool_0 = max(h_0[row], h_0[partner])
+//! step:  (h', c') = LSTMCell([X_t, pool_t], (h_t, c_t))  (rows, 272 + H) -> (rows, H)
+//!        pool' = max(h'[row], h'[partner])
+//!        y = LeakyReLU_0.01(LN1(fc1([h', X_t])))         (rows, H + 272) -> (rows, M)
+//!        y = LeakyReLU_0.01(LN2(fc2(y)))                 (rows, M) -> (rows, M)
+//!        out = fc3(y)                                    (rows, M) -> (rows, 136): velocity or delta
+//! ```
+//! The LSTM gates come from one linear over `[X_t, pool_t, h_t]` with `[W_ih | W_hh]` (see
+//! [`lstm`](crate::kernels::lstm)).
+
+use crate::error::{try_zeroed, Error};
+use crate::kernels::activations::{leaky_relu, pair_max, relu};
+use crate::kernels::linear::{linear, PackedLinear};
+use crate::kernels::lstm::{fuse_weights, lstm_pointwise};
+use crate::kernels::norm::{layer_norm, EPS};
+use crate::landmarks::{FRAME, TOKEN};
+use crate::weights::{RnnConfig, TensorSet};
+
+/// LeakyReLU slope of the deep-output MLP.
+pub const SLOPE: f32 = 0.01;
+
+/// Validated, packed weights of `training.models.SuhmoRNN`.
+#[derive(Clone, Debug)]
+pub struct RnnWeights {
+    /// Sizes.
+    pub config: RnnConfig,
+    init_fc1: PackedLinear,
+    init_fc2: PackedLinear,
+    lstm: PackedLinear,
+    out_fc1: PackedLinear,
+    ln1: (Vec<f32>, Vec<f32>),
+    out_fc2: PackedLinear,
+    ln2: (Vec<f32>, Vec<f32>),
+    out_fc3: PackedLinear,
+}
+
+pub(crate) fn lin(t: &TensorSet, name: &str) -> PackedLinear {
+    let (ws, w) = &t[&format!("{name}.weight")];
+    let (_, b) = &t[&format!("{name}.bias")];
+    PackedLinear::pack(w, b, ws[0], ws[1])
+}
+
+pub(crate) fn ln(t: &TensorSet, name: &str) -> (Vec<f32>, Vec<f32>) {
+    (t[&format!("{name}.weight")].1.clone(), t[&format!("{name}.bias")].1.clone())
+}
+
+impl RnnWeights {
+    /// Packs tensors already validated against `config.tensor_shapes()`.
+    pub(crate) fn from_tensors(config: RnnConfig, t: &TensorSet) -> Self {
+        let h = config.hidden;
+        let (w, b) = fuse_weights(&t["lstm.weight_ih"].1, &t["lstm.weight_hh"].1, &t["lstm.bias_ih"].1, &t["lstm.bias_hh"].1, h, TOKEN + h);
+        RnnWeights {
+            config,
+            init_fc1: lin(t, "init.fc1"),
+            init_fc2: lin(t, "init.fc2"),
+            lstm: PackedLinear::pack(&w, &b, 4 * h, TOKEN + 2 * h),
+            out_fc1: lin(t, "out.fc1"),
+            ln1: ln(t, "out.ln1"),
+            out_fc2: lin(t, "out.fc2"),
+            ln2: ln(t, "out.ln2"),
+            out_fc3: lin(t, "out.fc3"),
+        }
+    }
+}
+
+/// Preallocated recurrent state and scratch for `rows` rows.
+#[derive(Clone, Debug)]
+pub struct RnnState {
+    rows: usize,
+    h: Vec<f32>,
+    c: Vec<f32>,
+    pool: Vec<f32>,
+    lstm_in: Vec<f32>,
+    gates: Vec<f32>,
+    mlp_in: Vec<f32>,
+    m1: Vec<f32>,
+    m2: Vec<f32>,
+    init_a: Vec<f32>,
+    init_b: Vec<f32>,
+}
+
+impl RnnState {
+    /// Allocates everything for `rows` rows.
+    pub fn new(w: &RnnWeights, rows: usize) -> Result<Self, Error> {
+        let (h, m) = (w.config.hidden, w.config.mlp);
+        Ok(RnnState {
+            rows,
+            h: try_zeroed(rows * h)?,
+            c: try_zeroed(rows * h)?,
+            pool: try_zeroed(rows * h)?,
+            lstm_in: try_zeroed(rows * (TOKEN + 2 * h))?,
+            gates: try_zeroed(rows * 4 * h)?,
+            mlp_in: try_zeroed(rows * (h + TOKEN))?,
+            m1: try_zeroed(rows * m)?,
+            m2: try_zeroed(rows * m)?,
+            init_a: try_zeroed(rows * 2 * h)?,
+            init_b: try_zeroed(rows * 2 * h)?,
+        })
+    }
+
+    /// Initial state of rows `row0 .. row0 + n` (whole pairs) from their first tokens `x0 (n, 272)`.
+    pub fn init(&mut self, w: &RnnWeights, x0: &[f32], row0: usize, n: usize, tap: &mut Option<&mut dyn FnMut(&str, &[f32])>) {
+        let hh = w.config.hidden;
+        let a = &mut self.init_a[..n * 2 * hh];
+        linear(x0, n, &w.init_fc1, a);
+        relu(a);
+        let b = &mut self.init_b[..n * 2 * hh];
+        linear(a, n, &w.init_fc2, b);
+        for r in 0..n {
+            let src = &b[r * 2 * hh..(r + 1) * 2 * hh];
+            self.h[(row0 + r) * hh..(row0 + r + 1) * hh].copy_from_slice(&src[..hh]);
+            self.c[(row0 + r) * hh..(row0 + r + 1) * hh].copy_from_slice(&src[hh..]);
+        }
+        let range = row0 * hh..(row0 + n) * hh;
+        pair_max(&self.h[range.clone()], n, hh, w.config.pair_mixing, &mut self.pool[range.clone()]);
+        if let Some(t) = tap {
+            t("init_fc1", a);
+            t("init", b);
+            t("h", &self.h[range.clone()]);
+            t("c", &self.c[range.clone()]);
+            t("pool", &self.pool[range]);
+        }
+    }
+
+    /// One step over all rows: input tokens `x (rows, 272)`, writes the head output `out (rows, 136)`.
+    pub fn step(&mut self, w: &RnnWeights, x: &[f32], out: &mut [f32], tap: &mut Option<&mut dyn FnMut(&str, &[f32])>) {
+        let (rows, hh, m) = (self.rows, w.config.hidden, w.config.mlp);
+        let li = TOKEN + 2 * hh;
+        for r in 0..rows {
+            let dst = &mut self.lstm_in[r * li..(r + 1) * li];
+            dst[..TOKEN].copy_from_slice(&x[r * TOKEN..(r + 1) * TOKEN]);
+            dst[TOKEN..TOKEN + hh].copy_from_slice(&self.pool[r * hh..(r + 1) * hh]);
+            dst[TOKEN + hh..].copy_from_slice(&self.h[r * hh..(r + 1) * hh]);
+        }
+        linear(&self.lstm_in, rows, &w.lstm, &mut self.gates);
+        lstm_pointwise(&self.gates, rows, hh, &mut self.c, &mut self.h);
+        pair_max(&self.h, rows, hh, w.config.pair_mixing, &mut self.pool);
+        let mi = hh + TOKEN;
+        for r in 0..rows {
+            let dst = &mut self.mlp_in[r * mi..(r + 1) * mi];
+            dst[..hh].copy_from_slice(&self.h[r * hh..(r + 1) * hh]);
+            dst[hh..].copy_from_slice(&x[r * TOKEN..(r + 1) * TOKEN]);
+        }
+        linear(&self.mlp_in, rows, &w.out_fc1, &mut self.m1);
+        if let Some(t) = tap {
+            t("gates", &self.gates);
+            t("h", &self.h);
+            t("c", &self.c);
+            t("pool", &self.pool);
+            t("out_fc1", &self.m1);
+        }
+        layer_norm(&mut self.m1, None, rows, m, &w.ln1.0, &w.ln1.1, EPS);
+        leaky_relu(&mut self.m1, SLOPE);
+        linear(&self.m1, rows, &w.out_fc2, &mut self.m2);
+        if let Some(t) = tap {
+            t("out_act1", &self.m1);
+            t("out_fc2", &self.m2);
+        }
+        layer_norm(&mut self.m2, None, rows, m, &w.ln2.0, &w.ln2.1, EPS);
+        leaky_relu(&mut self.m2, SLOPE);
+        linear(&self.m2, rows, &w.out_fc3, &mut out[..rows * FRAME]);
+        if let Some(t) = tap {
+            t("out_act2", &self.m2);
+            t("out", &out[..rows * FRAME]);
+        }
+    }
+}

@@ -1,0 +1,307 @@
+//! SUHMo-Transformer (SPEC 4.2), port of `training.models.SuhmoTransformer`, stepped one token at a
+//! time with a KV cache.
+//!
+//! ```text
+//! x = embed(X_t)                                          (rows, 272) -> (rows, E), no positional encoding
+//! per block l (post-LN):
+//!   x = ln1(x + self_attn(x))                   q, k, v from the row's own tokens t-W+1 ..= t
+//!   x = ln2(x + cross_attn(x, x_partner))       q from the row, k, v from the partner's ln1 output
+//!   x = ln3(x + ff2(LeakyReLU_0.2(ff1(x))))     (rows, E) -> (rows, F) -> (rows, E)
+//! out = fc2(LeakyReLU_0.2(ln(fc1(x))))          (rows, E) -> (rows, M) -> (rows, 136)
+//! ```
+//! Per row and block the cache holds the self-attention keys/values of the row's last `W` block inputs and
+//! the cross-attention keys/values computed from its last `W` ln1 outputs (which the partner reads). Every
+//! sub-layer is causal and windowed and there is no positional encoding, so stepping with the cache gives
+//! the same numbers as recomputing the whole sequence with a banded causal mask (tested against
+//! [`full_recompute`]), and a frame costs the same at frame 100 and at frame 10,000.
+
+use crate::error::{try_zeroed, Error};
+use crate::kernels::activations::leaky_relu;
+use crate::kernels::attention::{attend_cached, attention_naive};
+use crate::kernels::linear::{linear, linear_naive, PackedLinear};
+use crate::kernels::norm::{layer_norm, layer_norm_naive, EPS};
+use crate::landmarks::{FRAME, TOKEN};
+use crate::rnn::{lin, ln};
+use crate::weights::{TensorSet, TransformerConfig};
+
+/// LeakyReLU slope of the feed-forward and head.
+pub const SLOPE: f32 = 0.2;
+
+/// One attention module: fused `[q; k; v]` projection `(3E, E)` and the output projection.
+#[derive(Clone, Debug)]
+struct Attn {
+    qkv: PackedLinear,
+    out: PackedLinear,
+}
+
+#[derive(Clone, Debug)]
+struct Block {
+    self_attn: Attn,
+    cross_attn: Attn,
+    ln1: (Vec<f32>, Vec<f32>),
+    ln2: (Vec<f32>, Vec<f32>),
+    ln3: (Vec<f32>, Vec<f32>),
+    ff1: PackedLinear,
+    ff2: PackedLinear,
+}
+
+/// Validated, packed weights of `training.models.SuhmoTransformer`.
+#[derive(Clone, Debug)]
+pub struct TransformerWeights {
+    /// Sizes.
+    pub config: TransformerConfig,
+    embed: PackedLinear,
+    blocks: Vec<Block>,
+    head_fc1: PackedLinear,
+    head_ln: (Vec<f32>, Vec<f32>),
+    head_fc2: PackedLinear,
+}
+
+fn attn(t: &TensorSet, p: &str, e: usize) -> Attn {
+    let mut w = Vec::with_capacity(3 * e * e);
+    let mut b = Vec::with_capacity(3 * e);
+    for k in ["q", "k", "v"] {
+        w.extend_from_slice(&t[&format!("{p}.{k}.weight")].1);
+        b.extend_from_slice(&t[&format!("{p}.{k}.bias")].1);
+    }
+    Attn { qkv: PackedLinear::pack(&w, &b, 3 * e, e), out: lin(t, &format!("{p}.out")) }
+}
+
+impl TransformerWeights {
+    /// Packs tensors already validated against `config.tensor_shapes()`.
+    pub(crate) fn from_tensors(config: TransformerConfig, t: &TensorSet) -> Self {
+        let e = config.embed;
+        let blocks = (0..config.layers)
+            .map(|l| Block {
+                self_attn: attn(t, &format!("blocks.{l}.self_attn"), e),
+                cross_attn: attn(t, &format!("blocks.{l}.cross_attn"), e),
+                ln1: ln(t, &format!("blocks.{l}.ln1")),
+                ln2: ln(t, &format!("blocks.{l}.ln2")),
+                ln3: ln(t, &format!("blocks.{l}.ln3")),
+                ff1: lin(t, &format!("blocks.{l}.ff1")),
+                ff2: lin(t, &format!("blocks.{l}.ff2")),
+            })
+            .collect();
+        TransformerWeights {
+            config,
+            embed: lin(t, "embed"),
+            blocks,
+            head_fc1: lin(t, "head.fc1"),
+            head_ln: ln(t, "head.ln"),
+            head_fc2: lin(t, "head.fc2"),
+        }
+    }
+}
+
+/// Preallocated KV caches and scratch for `rows` rows.
+#[derive(Clone, Debug)]
+pub struct TransformerState {
+    rows: usize,
+    /// Tokens seen per row (the position of the next token).
+    len: Vec<u64>,
+    /// `(rows, L, W, E)` each.
+    self_k: Vec<f32>,
+    self_v: Vec<f32>,
+    cross_k: Vec<f32>,
+    cross_v: Vec<f32>,
+    x: Vec<f32>,
+    qkv: Vec<f32>,
+    att: Vec<f32>,
+    tmp: Vec<f32>,
+    ff: Vec<f32>,
+    head: Vec<f32>,
+    scores: Vec<f32>,
+}
+
+impl TransformerState {
+    /// Allocates caches and scratch for `rows` rows (`OutOfMemory` if the context is too long for them).
+    pub fn new(w: &TransformerWeights, rows: usize) -> Result<Self, Error> {
+        let c = &w.config;
+        let cache = rows
+            .checked_mul(c.layers)
+            .and_then(|v| v.checked_mul(c.context))
+            .and_then(|v| v.checked_mul(c.embed))
+            .ok_or(Error::OutOfMemory { bytes: usize::MAX })?;
+        let e = c.embed;
+        Ok(TransformerState {
+            rows,
+            len: vec![0; rows],
+            self_k: try_zeroed(cache)?,
+            self_v: try_zeroed(cache)?,
+            cross_k: try_zeroed(cache)?,
+            cross_v: try_zeroed(cache)?,
+            x: try_zeroed(rows * e)?,
+            qkv: try_zeroed(rows * 3 * e)?,
+            att: try_zeroed(rows * e)?,
+            tmp: try_zeroed(rows * e)?,
+            ff: try_zeroed(rows * c.ff)?,
+            head: try_zeroed(rows * c.head_hidden)?,
+            scores: try_zeroed(c.context)?,
+        })
+    }
+
+    /// Empties the caches of rows `row0 .. row0 + n` (a new stream starts at position 0).
+    pub fn reset(&mut self, row0: usize, n: usize) {
+        self.len[row0..row0 + n].fill(0);
+    }
+
+    /// Tokens seen by `row` so far.
+    pub fn position(&self, row: usize) -> u64 {
+        self.len[row]
+    }
+
+    /// Pushes the k, v parts of `self.qkv` into cache `which` (0 self, 1 cross) of layer `l`.
+    fn push(&mut self, l: usize, cfg: &TransformerConfig, cross: bool) {
+        let (e, w, layers) = (cfg.embed, cfg.context, cfg.layers);
+        for r in 0..self.rows {
+            let slot = (self.len[r] % w as u64) as usize;
+            let base = ((r * layers + l) * w + slot) * e;
+            let src = &self.qkv[r * 3 * e..(r + 1) * 3 * e];
+            let (kc, vc) = if cross { (&mut self.cross_k, &mut self.cross_v) } else { (&mut self.self_k, &mut self.self_v) };
+            kc[base..base + e].copy_from_slice(&src[e..2 * e]);
+            vc[base..base + e].copy_from_slice(&src[2 * e..]);
+        }
+    }
+
+    /// Attention of every row's query (in `self.qkv`) over cache `cross` of layer `l` of row `source(r)`.
+    fn attend(&mut self, l: usize, cfg: &TransformerConfig, cross: bool) {
+        let (e, w, layers) = (cfg.embed, cfg.context, cfg.layers);
+        for r in 0..self.rows {
+            let src = if cross && cfg.pair_mixing { r ^ 1 } else { r };
+            let n = (self.len[src] + 1).min(w as u64) as usize;
+            let newest = (self.len[src] % w as u64) as usize;
+            let base = (src * layers + l) * w * e;
+            let (kc, vc) = if cross { (&self.cross_k, &self.cross_v) } else { (&self.self_k, &self.self_v) };
+            attend_cached(
+                &self.qkv[r * 3 * e..r * 3 * e + e],
+                &kc[base..base + w * e],
+                &vc[base..base + w * e],
+                w,
+                n,
+                newest,
+                cfg.heads,
+                &mut self.att[r * e..(r + 1) * e],
+                &mut self.scores,
+            );
+        }
+    }
+
+    /// One token per row: input tokens `x (rows, 272)`, writes the head output `out (rows, 136)`.
+    pub fn step(&mut self, w: &TransformerWeights, x: &[f32], out: &mut [f32], tap: &mut Option<&mut dyn FnMut(&str, &[f32])>) {
+        let cfg = w.config;
+        let (rows, e) = (self.rows, cfg.embed);
+        let mut xs = std::mem::take(&mut self.x);
+        linear(x, rows, &w.embed, &mut xs);
+        if let Some(t) = tap {
+            t("embed", &xs);
+        }
+        for (l, b) in w.blocks.iter().enumerate() {
+            linear(&xs, rows, &b.self_attn.qkv, &mut self.qkv);
+            self.push(l, &cfg, false);
+            self.attend(l, &cfg, false);
+            linear(&self.att, rows, &b.self_attn.out, &mut self.tmp);
+            if let Some(t) = tap {
+                t(&format!("block{l}.self_attn"), &self.tmp);
+            }
+            layer_norm(&mut xs, Some(&self.tmp), rows, e, &b.ln1.0, &b.ln1.1, EPS);
+            linear(&xs, rows, &b.cross_attn.qkv, &mut self.qkv);
+            self.push(l, &cfg, true);
+            self.attend(l, &cfg, true);
+            linear(&self.att, rows, &b.cross_attn.out, &mut self.tmp);
+            if let Some(t) = tap {
+                t(&format!("block{l}.ln1"), &xs);
+                t(&format!("block{l}.cross_attn"), &self.tmp);
+            }
+            layer_norm(&mut xs, Some(&self.tmp), rows, e, &b.ln2.0, &b.ln2.1, EPS);
+            linear(&xs, rows, &b.ff1, &mut self.ff);
+            leaky_relu(&mut self.ff, SLOPE);
+            linear(&self.ff, rows, &b.ff2, &mut self.tmp);
+            if let Some(t) = tap {
+                t(&format!("block{l}.ln2"), &xs);
+                t(&format!("block{l}.ff"), &self.tmp);
+            }
+            layer_norm(&mut xs, Some(&self.tmp), rows, e, &b.ln3.0, &b.ln3.1, EPS);
+            if let Some(t) = tap {
+                t(&format!("block{l}.ln3"), &xs);
+            }
+        }
+        let m = cfg.head_hidden;
+        linear(&xs, rows, &w.head_fc1, &mut self.head);
+        if let Some(t) = tap {
+            t("head_fc1", &self.head);
+        }
+        layer_norm(&mut self.head, None, rows, m, &w.head_ln.0, &w.head_ln.1, EPS);
+        leaky_relu(&mut self.head, SLOPE);
+        linear(&self.head, rows, &w.head_fc2, &mut out[..rows * FRAME]);
+        if let Some(t) = tap {
+            t("head_act", &self.head);
+            t("out", &out[..rows * FRAME]);
+        }
+        self.x = xs;
+        for v in self.len.iter_mut() {
+            *v += 1;
+        }
+    }
+}
+
+/// Reference: the whole graph recomputed over full sequences with naive kernels and a banded causal mask.
+///
+/// `tokens (rows, T, 272)` for `rows` rows (pairs `2i, 2i+1`); returns the head outputs `(rows, T, 136)`.
+/// Allocates; for tests only.
+pub fn full_recompute(w: &TransformerWeights, tokens: &[f32], rows: usize, t_len: usize) -> Vec<f32> {
+    let c = w.config;
+    let e = c.embed;
+    let naive = |p: &PackedLinear, x: &[f32], n: usize| {
+        let mut wt = vec![0.0; p.outputs * p.inputs];
+        let mut bs = vec![0.0; p.outputs];
+        for o in 0..p.outputs {
+            bs[o] = p.bias(o);
+            for i in 0..p.inputs {
+                wt[o * p.inputs + i] = p.weight(o, i);
+            }
+        }
+        let mut y = vec![0.0; n * p.outputs];
+        linear_naive(x, n, &wt, &bs, p.outputs, p.inputs, &mut y);
+        y
+    };
+    let n = rows * t_len;
+    let lnorm = |x: &[f32], add: &[f32], p: &(Vec<f32>, Vec<f32>), d: usize| {
+        let s: Vec<f32> = x.iter().zip(add).map(|(a, b)| a + b).collect();
+        let mut y = vec![0.0; s.len()];
+        layer_norm_naive(&s, s.len() / d, d, &p.0, &p.1, EPS, &mut y);
+        y
+    };
+    // attention per row over its own sequence (or the partner's for cross)
+    let attend = |qkv_q: &[f32], qkv_kv: &[f32], src_of: &dyn Fn(usize) -> usize| {
+        let mut out = vec![0.0; n * e];
+        for r in 0..rows {
+            let s = src_of(r);
+            let pick = |buf: &[f32], row: usize, part: usize| -> Vec<f32> {
+                (0..t_len).flat_map(|t| buf[(row * t_len + t) * 3 * e + part * e..(row * t_len + t) * 3 * e + (part + 1) * e].to_vec()).collect()
+            };
+            let (q, k, v) = (pick(qkv_q, r, 0), pick(qkv_kv, s, 1), pick(qkv_kv, s, 2));
+            attention_naive(&q, &k, &v, t_len, e, c.heads, c.context, &mut out[r * t_len * e..(r + 1) * t_len * e]);
+        }
+        out
+    };
+    let mut x = naive(&w.embed, tokens, n);
+    for b in &w.blocks {
+        let qkv = naive(&b.self_attn.qkv, &x, n);
+        let a = attend(&qkv, &qkv, &|r| r);
+        let o = naive(&b.self_attn.out, &a, n);
+        x = lnorm(&x, &o, &b.ln1, e);
+        let qkv = naive(&b.cross_attn.qkv, &x, n);
+        let a = attend(&qkv, &qkv, &|r| if c.pair_mixing { r ^ 1 } else { r });
+        let o = naive(&b.cross_attn.out, &a, n);
+        x = lnorm(&x, &o, &b.ln2, e);
+        let mut f = naive(&b.ff1, &x, n);
+        f.iter_mut().for_each(|v| *v = if *v > 0.0 { *v } else { *v * SLOPE });
+        let o = naive(&b.ff2, &f, n);
+        x = lnorm(&x, &o, &b.ln3, e);
+    }
+    let h = naive(&w.head_fc1, &x, n);
+    let mut h = lnorm(&h, &vec![0.0; h.len()], &w.head_ln, c.head_hidden);
+    h.iter_mut().for_each(|v| *v = if *v > 0.0 { *v } else { *v * SLOPE });
+    let _ = TOKEN;
+    naive(&w.head_fc2, &h, n)
+}

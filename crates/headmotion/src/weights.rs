@@ -1,0 +1,618 @@
+//! The versioned weights file (SPEC 7): a safetensors file with `format = "headmotion-weights"`,
+//! `version = "1"`, the model kind, variant, ablation, every size (`config` JSON), the normalisation
+//! constants (`norm` JSON) and free-form provenance (`train` JSON). Tensors are F32 or F16 and named
+//! exactly as the PyTorch state dict of `training.models` (SPEC 4).
+//!
+//! [`read`] validates everything once: header, metadata, the exact set of tensor names, every shape and
+//! dtype, and that every value is finite. [`write`] produces the same format (used by tests, benches and
+//! [`Model::random`](crate::Model::random)).
+
+use std::collections::BTreeMap;
+
+use serde_json::Value;
+
+use crate::error::Error;
+use crate::landmarks::{FRAME, N_POINTS, TOKEN};
+
+/// The `format` metadata value.
+pub const FORMAT_NAME: &str = "headmotion-weights";
+/// The `version` metadata value this crate reads and writes.
+pub const FORMAT_VERSION: &str = "1";
+
+/// Which generator graph (`kind` metadata).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ModelKind {
+    /// `suhmo-rnn`: LSTM generator with pair max-pooling (SPEC 4.1).
+    Rnn,
+    /// `suhmo-transformer`: post-LN Transformer with batch-cross attention (SPEC 4.2).
+    Transformer,
+}
+
+impl ModelKind {
+    /// The metadata spelling.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ModelKind::Rnn => "suhmo-rnn",
+            ModelKind::Transformer => "suhmo-transformer",
+        }
+    }
+
+    /// Parses the metadata spelling.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "suhmo-rnn" => Some(ModelKind::Rnn),
+            "suhmo-transformer" => Some(ModelKind::Transformer),
+            _ => None,
+        }
+    }
+}
+
+/// How the model was trained (`variant` metadata, SPEC 5).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Variant {
+    /// SUHMo: adversarial + MSE.
+    Gan,
+    /// L2-only baseline: same graph, MSE only.
+    L2,
+    /// Delta-based baseline: offsets from the reference frame.
+    Delta,
+}
+
+impl Variant {
+    /// The metadata spelling.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Variant::Gan => "gan",
+            Variant::L2 => "l2",
+            Variant::Delta => "delta",
+        }
+    }
+
+    fn parse(s: &str) -> Option<Self> {
+        match s {
+            "gan" => Some(Variant::Gan),
+            "l2" => Some(Variant::L2),
+            "delta" => Some(Variant::Delta),
+            _ => None,
+        }
+    }
+}
+
+/// What the final linear predicts (SPEC 4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum OutputHead {
+    /// `V_{t+1} = G(.)`, `P_{t+1} = P_t + V_{t+1}`.
+    Velocity,
+    /// `P_{t+1} = P_ref + G(.)` with `P_ref` the row's frame 0.
+    Delta,
+}
+
+impl OutputHead {
+    /// The config spelling.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            OutputHead::Velocity => "velocity",
+            OutputHead::Delta => "delta",
+        }
+    }
+}
+
+/// Sizes of SUHMo-RNN (`config` metadata of `kind = suhmo-rnn`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RnnConfig {
+    /// LSTM hidden size `H`.
+    pub hidden: usize,
+    /// Deep-output MLP width `M`.
+    pub mlp: usize,
+    /// Velocity or delta head.
+    pub output: OutputHead,
+    /// Pair max-pooling on (false: ablation "1-sample G").
+    pub pair_mixing: bool,
+}
+
+/// Sizes of SUHMo-Transformer (`config` metadata of `kind = suhmo-transformer`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TransformerConfig {
+    /// Model width `E`.
+    pub embed: usize,
+    /// Number of blocks `L`.
+    pub layers: usize,
+    /// Attention heads `NH` (divides `E`).
+    pub heads: usize,
+    /// Feed-forward width `F`.
+    pub ff: usize,
+    /// Head MLP width `M`.
+    pub head_hidden: usize,
+    /// Context window `W` in tokens: attention sees positions `t-W+1 ..= t`.
+    pub context: usize,
+    /// Velocity or delta head.
+    pub output: OutputHead,
+    /// Batch-cross attention to the partner on (false: each row is its own partner).
+    pub pair_mixing: bool,
+}
+
+/// The sizes of either kind.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ModelConfig {
+    /// SUHMo-RNN sizes.
+    Rnn(RnnConfig),
+    /// SUHMo-Transformer sizes.
+    Transformer(TransformerConfig),
+}
+
+impl ModelConfig {
+    /// The kind these sizes belong to.
+    pub fn kind(&self) -> ModelKind {
+        match self {
+            ModelConfig::Rnn(_) => ModelKind::Rnn,
+            ModelConfig::Transformer(_) => ModelKind::Transformer,
+        }
+    }
+
+    /// The output head.
+    pub fn output(&self) -> OutputHead {
+        match self {
+            ModelConfig::Rnn(c) => c.output,
+            ModelConfig::Transformer(c) => c.output,
+        }
+    }
+
+    /// Whether partners mix.
+    pub fn pair_mixing(&self) -> bool {
+        match self {
+            ModelConfig::Rnn(c) => c.pair_mixing,
+            ModelConfig::Transformer(c) => c.pair_mixing,
+        }
+    }
+
+    /// The `config` metadata JSON.
+    pub fn to_json(&self) -> String {
+        let v = match self {
+            ModelConfig::Rnn(c) => serde_json::json!({
+                "hidden": c.hidden, "mlp": c.mlp, "output": c.output.as_str(), "pair_mixing": c.pair_mixing
+            }),
+            ModelConfig::Transformer(c) => serde_json::json!({
+                "embed": c.embed, "layers": c.layers, "heads": c.heads, "ff": c.ff,
+                "head_hidden": c.head_hidden, "context": c.context, "output": c.output.as_str(),
+                "pair_mixing": c.pair_mixing
+            }),
+        };
+        v.to_string()
+    }
+
+    /// Every tensor name and shape this config implies, in a fixed order.
+    pub fn tensor_shapes(&self) -> Vec<(String, Vec<usize>)> {
+        let mut v: Vec<(String, Vec<usize>)> = Vec::new();
+        let lin = |v: &mut Vec<(String, Vec<usize>)>, name: &str, out: usize, inp: usize| {
+            v.push((format!("{name}.weight"), vec![out, inp]));
+            v.push((format!("{name}.bias"), vec![out]));
+        };
+        match self {
+            ModelConfig::Rnn(c) => {
+                let (h, m) = (c.hidden, c.mlp);
+                lin(&mut v, "init.fc1", 2 * h, TOKEN);
+                lin(&mut v, "init.fc2", 2 * h, 2 * h);
+                v.push(("lstm.weight_ih".into(), vec![4 * h, TOKEN + h]));
+                v.push(("lstm.weight_hh".into(), vec![4 * h, h]));
+                v.push(("lstm.bias_ih".into(), vec![4 * h]));
+                v.push(("lstm.bias_hh".into(), vec![4 * h]));
+                lin(&mut v, "out.fc1", m, h + TOKEN);
+                v.push(("out.ln1.weight".into(), vec![m]));
+                v.push(("out.ln1.bias".into(), vec![m]));
+                lin(&mut v, "out.fc2", m, m);
+                v.push(("out.ln2.weight".into(), vec![m]));
+                v.push(("out.ln2.bias".into(), vec![m]));
+                lin(&mut v, "out.fc3", FRAME, m);
+            }
+            ModelConfig::Transformer(c) => {
+                let e = c.embed;
+                lin(&mut v, "embed", e, TOKEN);
+                for l in 0..c.layers {
+                    for att in ["self_attn", "cross_attn"] {
+                        for p in ["q", "k", "v", "out"] {
+                            lin(&mut v, &format!("blocks.{l}.{att}.{p}"), e, e);
+                        }
+                    }
+                    for ln in ["ln1", "ln2", "ln3"] {
+                        v.push((format!("blocks.{l}.{ln}.weight"), vec![e]));
+                        v.push((format!("blocks.{l}.{ln}.bias"), vec![e]));
+                    }
+                    lin(&mut v, &format!("blocks.{l}.ff1"), c.ff, e);
+                    lin(&mut v, &format!("blocks.{l}.ff2"), e, c.ff);
+                }
+                lin(&mut v, "head.fc1", c.head_hidden, e);
+                v.push(("head.ln.weight".into(), vec![c.head_hidden]));
+                v.push(("head.ln.bias".into(), vec![c.head_hidden]));
+                lin(&mut v, "head.fc2", FRAME, c.head_hidden);
+            }
+        }
+        v
+    }
+
+    /// Multiply-adds per row per generated frame (the init MLP of the RNN is not counted).
+    pub fn macs_per_row_step(&self) -> usize {
+        match self {
+            ModelConfig::Rnn(c) => {
+                let (h, m) = (c.hidden, c.mlp);
+                4 * h * (TOKEN + 2 * h) + m * (h + TOKEN) + m * m + FRAME * m
+            }
+            ModelConfig::Transformer(c) => {
+                let e = c.embed;
+                // projections and feed-forward; attention over a full window counted too (q.k and a.v)
+                let per_layer = 8 * e * e + 2 * e * c.ff + 2 * 2 * c.context * e;
+                TOKEN * e + c.layers * per_layer + e * c.head_hidden + c.head_hidden * FRAME
+            }
+        }
+    }
+
+    /// Checks that the sizes are in range (positive, `heads` divides `embed`, bounded).
+    pub fn validate(&self) -> Result<(), Error> {
+        let bad = |problem: String| Err(Error::BadMetadata { key: "config", problem });
+        let check = |name: &str, v: usize, max: usize| -> Result<(), Error> {
+            if v == 0 || v > max {
+                return bad(format!("`{name}` = {v} is outside 1..={max}"));
+            }
+            Ok(())
+        };
+        match self {
+            ModelConfig::Rnn(c) => {
+                check("hidden", c.hidden, 8192)?;
+                check("mlp", c.mlp, 16384)?;
+            }
+            ModelConfig::Transformer(c) => {
+                check("embed", c.embed, 8192)?;
+                check("layers", c.layers, 64)?;
+                check("heads", c.heads, 256)?;
+                check("ff", c.ff, 65536)?;
+                check("head_hidden", c.head_hidden, 65536)?;
+                check("context", c.context, 1 << 20)?;
+                if c.embed % c.heads != 0 {
+                    return bad(format!("`heads` = {} does not divide `embed` = {}", c.heads, c.embed));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Storage dtype of the tensors in the file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Dtype {
+    /// 32-bit float.
+    F32,
+    /// IEEE half, widened to f32 at load (exactly).
+    F16,
+}
+
+/// Everything the metadata says about a model.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelInfo {
+    /// Generator graph.
+    pub kind: ModelKind,
+    /// Training variant.
+    pub variant: Variant,
+    /// Ablation switches (empty for `none`).
+    pub ablation: Vec<String>,
+    /// Every size.
+    pub config: ModelConfig,
+    /// Face size in model space (SPEC 2), from `norm`.
+    pub face_size: f32,
+    /// Provenance JSON (`train` metadata), verbatim.
+    pub train: String,
+    /// Storage dtype of the file's tensors.
+    pub dtype: Dtype,
+}
+
+impl ModelInfo {
+    /// Info for a model built in memory (`variant gan`, no ablation, `face_size 0.45`).
+    pub fn new(config: ModelConfig) -> Self {
+        ModelInfo {
+            kind: config.kind(),
+            variant: if config.output() == OutputHead::Delta { Variant::Delta } else { Variant::Gan },
+            ablation: if config.pair_mixing() { vec![] } else { vec!["no-pair-g".into()] },
+            config,
+            face_size: 0.45,
+            train: "{}".into(),
+            dtype: Dtype::F32,
+        }
+    }
+}
+
+/// Tensors by name: shape and f32 values (row-major).
+pub type TensorSet = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
+
+/// Widens an IEEE 754 half (bits) to f32, exactly (subnormals, infinities and NaN included).
+pub fn f16_to_f32(h: u16) -> f32 {
+    let sign = ((h >> 15) as u32) << 31;
+    let exp = ((h >> 10) & 0x1f) as u32;
+    let man = (h & 0x3ff) as u32;
+    let bits = if exp == 0 {
+        if man == 0 {
+            sign
+        } else {
+            // subnormal: value = man * 2^-24
+            let v = man as f32 * (1.0 / 16_777_216.0);
+            return if sign != 0 { -v } else { v };
+        }
+    } else if exp == 0x1f {
+        sign | 0x7f80_0000 | (man << 13)
+    } else {
+        sign | ((exp + 112) << 23) | (man << 13)
+    };
+    f32::from_bits(bits)
+}
+
+/// Rounds an f32 to the nearest half (ties to even); overflow gives infinity.
+pub fn f32_to_f16(v: f32) -> u16 {
+    let b = v.to_bits();
+    let sign = ((b >> 16) & 0x8000) as u16;
+    let exp = ((b >> 23) & 0xff) as i32;
+    let man = b & 0x7f_ffff;
+    if exp == 0xff {
+        return sign | 0x7c00 | if man != 0 { 0x200 } else { 0 };
+    }
+    let e = exp - 127 + 15;
+    if e >= 0x1f {
+        return sign | 0x7c00;
+    }
+    if e <= 0 {
+        if e < -10 {
+            return sign;
+        }
+        let m = man | 0x80_0000;
+        let shift = (14 - e) as u32;
+        let half = m >> shift;
+        let rem = m & ((1 << shift) - 1);
+        let mid = 1 << (shift - 1);
+        let round = rem > mid || (rem == mid && (half & 1) == 1);
+        return sign | (half as u16 + round as u16);
+    }
+    let half = ((e as u32) << 10) | (man >> 13);
+    let rem = man & 0x1fff;
+    let round = rem > 0x1000 || (rem == 0x1000 && (half & 1) == 1);
+    sign | (half + round as u32) as u16
+}
+
+fn meta<'a>(m: &'a std::collections::HashMap<String, String>, key: &'static str) -> Result<&'a str, Error> {
+    m.get(key).map(String::as_str).ok_or(Error::BadMetadata { key, problem: "missing".into() })
+}
+
+fn json_usize(v: &Value, key: &str) -> Result<usize, Error> {
+    v.get(key)
+        .and_then(Value::as_u64)
+        .and_then(|x| usize::try_from(x).ok())
+        .ok_or_else(|| Error::BadMetadata { key: "config", problem: format!("`{key}` must be a non-negative integer") })
+}
+
+fn parse_config(kind: ModelKind, s: &str) -> Result<ModelConfig, Error> {
+    let v: Value = serde_json::from_str(s).map_err(|e| Error::BadMetadata { key: "config", problem: format!("not JSON ({e})") })?;
+    if !v.is_object() {
+        return Err(Error::BadMetadata { key: "config", problem: "must be a JSON object".into() });
+    }
+    let output = match v.get("output").and_then(Value::as_str) {
+        Some("velocity") => OutputHead::Velocity,
+        Some("delta") => OutputHead::Delta,
+        other => {
+            return Err(Error::BadMetadata {
+                key: "config",
+                problem: format!("`output` must be \"velocity\" or \"delta\", found {other:?}"),
+            })
+        }
+    };
+    let pair_mixing = v
+        .get("pair_mixing")
+        .and_then(Value::as_bool)
+        .ok_or(Error::BadMetadata { key: "config", problem: "`pair_mixing` must be true or false".into() })?;
+    let c = match kind {
+        ModelKind::Rnn => ModelConfig::Rnn(RnnConfig { hidden: json_usize(&v, "hidden")?, mlp: json_usize(&v, "mlp")?, output, pair_mixing }),
+        ModelKind::Transformer => ModelConfig::Transformer(TransformerConfig {
+            embed: json_usize(&v, "embed")?,
+            layers: json_usize(&v, "layers")?,
+            heads: json_usize(&v, "heads")?,
+            ff: json_usize(&v, "ff")?,
+            head_hidden: json_usize(&v, "head_hidden")?,
+            context: json_usize(&v, "context")?,
+            output,
+            pair_mixing,
+        }),
+    };
+    c.validate()?;
+    Ok(c)
+}
+
+/// Parses and validates a weights file held in memory: metadata, tensor names, shapes, dtypes, finiteness.
+pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| Error::Corrupt(e.to_string()))?;
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| Error::Corrupt(e.to_string()))?;
+    let empty = std::collections::HashMap::new();
+    let m = header.metadata().as_ref().unwrap_or(&empty);
+    let format = m.get("format").cloned().unwrap_or_default();
+    if format != FORMAT_NAME {
+        return Err(Error::WrongFormat { found: format });
+    }
+    let version = m.get("version").cloned().unwrap_or_default();
+    if version != FORMAT_VERSION {
+        return Err(Error::WrongVersion { found: version });
+    }
+    let kind_s = meta(m, "kind")?;
+    let kind = ModelKind::parse(kind_s).ok_or_else(|| Error::WrongKind { found: kind_s.into() })?;
+    let variant_s = meta(m, "variant")?;
+    let variant = Variant::parse(variant_s).ok_or_else(|| Error::BadMetadata {
+        key: "variant",
+        problem: format!("`{variant_s}` is not one of gan, l2, delta"),
+    })?;
+    let ablation_s = m.get("ablation").map(String::as_str).unwrap_or("none");
+    let ablation = if ablation_s == "none" || ablation_s.is_empty() {
+        vec![]
+    } else {
+        ablation_s.split(',').map(|s| s.trim().to_string()).collect()
+    };
+    let config = parse_config(kind, meta(m, "config")?)?;
+    let norm: Value = serde_json::from_str(meta(m, "norm")?)
+        .map_err(|e| Error::BadMetadata { key: "norm", problem: format!("not JSON ({e})") })?;
+    let face_size = norm
+        .get("face_size")
+        .and_then(Value::as_f64)
+        .map(|f| f as f32)
+        .filter(|f| f.is_finite() && *f > 0.01 && *f <= 1.0)
+        .ok_or(Error::BadMetadata { key: "norm", problem: "`face_size` must be a number in (0.01, 1]".into() })?;
+    if let Some(l) = m.get("landmarks") {
+        if l.trim() != N_POINTS.to_string() {
+            return Err(Error::BadMetadata { key: "landmarks", problem: format!("`{l}`, this crate needs 68") });
+        }
+    }
+    if let Some(fps) = m.get("fps") {
+        if fps.trim().parse::<f32>().map(|f| (f - 25.0).abs() > 1e-3).unwrap_or(true) {
+            return Err(Error::BadMetadata { key: "fps", problem: format!("`{fps}`, the generators run at 25") });
+        }
+    }
+    let train = m.get("train").cloned().unwrap_or_else(|| "{}".into());
+
+    let expected = config.tensor_shapes();
+    let wanted: std::collections::HashSet<&str> = expected.iter().map(|(n, _)| n.as_str()).collect();
+    let mut names: Vec<String> = st.names().into_iter().map(|s| s.to_string()).collect();
+    names.sort();
+    for n in &names {
+        if !wanted.contains(n.as_str()) {
+            return Err(Error::UnexpectedTensor { name: n.clone() });
+        }
+    }
+    let mut dtype = None;
+    let mut set = TensorSet::new();
+    for (name, shape) in expected {
+        let t = st.tensor(&name).map_err(|_| Error::MissingTensor { name: name.clone() })?;
+        if t.shape() != shape.as_slice() {
+            return Err(Error::WrongShape { name, expected: shape, found: t.shape().to_vec() });
+        }
+        let data = t.data();
+        let values: Vec<f32> = match t.dtype() {
+            safetensors::Dtype::F32 => {
+                dtype.get_or_insert(Dtype::F32);
+                data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+            }
+            safetensors::Dtype::F16 => {
+                if dtype != Some(Dtype::F32) {
+                    dtype = Some(Dtype::F16);
+                }
+                data.chunks_exact(2).map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]]))).collect()
+            }
+            other => return Err(Error::WrongDtype { name, found: format!("{other:?}") }),
+        };
+        if let Some(index) = values.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite { name, index });
+        }
+        set.insert(name, (shape, values));
+    }
+    let info = ModelInfo { kind, variant, ablation, config, face_size, train, dtype: dtype.unwrap_or(Dtype::F32) };
+    Ok((info, set))
+}
+
+/// Serialises `tensors` with `info` as a `headmotion-weights` safetensors file, storing `dtype`.
+///
+/// Tensors are written in name order; no validation (so tests can write deliberately broken files).
+pub fn write(info: &ModelInfo, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
+    let mut meta = BTreeMap::new();
+    meta.insert("format", FORMAT_NAME.to_string());
+    meta.insert("version", FORMAT_VERSION.to_string());
+    meta.insert("kind", info.kind.as_str().to_string());
+    meta.insert("variant", info.variant.as_str().to_string());
+    meta.insert("ablation", if info.ablation.is_empty() { "none".into() } else { info.ablation.join(",") });
+    meta.insert("config", info.config.to_json());
+    meta.insert("norm", serde_json::json!({ "face_size": info.face_size }).to_string());
+    meta.insert("fps", "25".into());
+    meta.insert("landmarks", "68".into());
+    meta.insert("train", info.train.clone());
+    write_raw(&meta.into_iter().map(|(k, v)| (k.to_string(), v)).collect(), tensors, dtype)
+}
+
+/// Serialises tensors with arbitrary string metadata (the safetensors layout: 8-byte little-endian header
+/// length, JSON header padded with spaces to 8 bytes, then the data).
+pub fn write_raw(meta: &BTreeMap<String, String>, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
+    let mut header = serde_json::Map::new();
+    header.insert("__metadata__".into(), serde_json::to_value(meta).unwrap_or(Value::Null));
+    let mut data = Vec::new();
+    for (name, (shape, values)) in tensors {
+        let start = data.len();
+        match dtype {
+            Dtype::F32 => values.iter().for_each(|v| data.extend_from_slice(&v.to_le_bytes())),
+            Dtype::F16 => values.iter().for_each(|v| data.extend_from_slice(&f32_to_f16(*v).to_le_bytes())),
+        }
+        header.insert(
+            name.clone(),
+            serde_json::json!({
+                "dtype": if dtype == Dtype::F32 { "F32" } else { "F16" },
+                "shape": shape,
+                "data_offsets": [start, data.len()],
+            }),
+        );
+    }
+    let mut h = Value::Object(header).to_string().into_bytes();
+    while h.len() % 8 != 0 {
+        h.push(b' ');
+    }
+    let mut out = Vec::with_capacity(8 + h.len() + data.len());
+    out.extend_from_slice(&(h.len() as u64).to_le_bytes());
+    out.extend_from_slice(&h);
+    out.extend_from_slice(&data);
+    out
+}
+
+/// Random tensors of the right shapes for `config`, seeded: linears uniform in `+-1/sqrt(in)` (PyTorch's
+/// default init), LayerNorm weights in `[0.8, 1.2]` and biases in `+-0.1`.
+pub fn random_tensors(config: &ModelConfig, seed: u64) -> TensorSet {
+    let mut rng = crate::noise::SplitMix64::new(seed);
+    let shapes = config.tensor_shapes();
+    let mut set = TensorSet::new();
+    // fan-in of each tensor: the weight's second dim; biases take their weight's fan-in
+    let mut fan_in = BTreeMap::new();
+    for (n, s) in &shapes {
+        if s.len() == 2 {
+            fan_in.insert(n.rsplit_once('.').map(|x| x.0.to_string()).unwrap_or_default(), s[1]);
+        }
+    }
+    for (name, shape) in shapes {
+        let n: usize = shape.iter().product();
+        let prefix = name.rsplit_once('.').map(|x| x.0.to_string()).unwrap_or_default();
+        let is_ln = prefix.ends_with("ln") || prefix.ends_with("ln1") || prefix.ends_with("ln2") || prefix.ends_with("ln3");
+        let values: Vec<f32> = if is_ln && name.ends_with("weight") {
+            (0..n).map(|_| rng.uniform(0.8, 1.2)).collect()
+        } else if is_ln {
+            (0..n).map(|_| rng.uniform(-0.1, 0.1)).collect()
+        } else {
+            let fi = if name.starts_with("lstm.") { config_hidden(config) } else { *fan_in.get(&prefix).unwrap_or(&1) };
+            let a = 1.0 / (fi as f32).sqrt();
+            (0..n).map(|_| rng.uniform(-a, a)).collect()
+        };
+        set.insert(name, (shape, values));
+    }
+    set
+}
+
+fn config_hidden(c: &ModelConfig) -> usize {
+    match c {
+        ModelConfig::Rnn(r) => r.hidden,
+        ModelConfig::Transformer(t) => t.embed,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn f16_round_trips_and_special_values() {
+        for v in [0.0f32, -0.0, 1.0, -2.5, 65504.0, 6.1035156e-5, 5.9604645e-8, 0.33325195] {
+            assert_eq!(f16_to_f32(f32_to_f16(v)), v, "{v}");
+        }
+        assert!(f16_to_f32(0x7c00).is_infinite());
+        assert!(f16_to_f32(0x7e00).is_nan());
+        assert_eq!(f16_to_f32(0x3c00), 1.0);
+        assert_eq!(f16_to_f32(0xc000), -2.0);
+        assert_eq!(f16_to_f32(0x0001), 5.9604645e-8);
+        assert_eq!(f32_to_f16(1e6), 0x7c00);
+        // every half converts back to itself
+        for h in 0u16..0x7c00 {
+            assert_eq!(f32_to_f16(f16_to_f32(h)), h, "{h:#x}");
+        }
+    }
+}
