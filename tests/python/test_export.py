@@ -1,0 +1,212 @@
+"""Weights export (SPEC.md section 7) and the parity fixtures (section 8)."""
+import json
+
+import numpy as np
+import pytest
+import torch
+from safetensors import safe_open
+
+from training import export, fixtures, models
+
+
+def trained_like(kind, **kw):
+    """A generator as training leaves it: train mode, spectral norm on, a few power iterations done."""
+    torch.manual_seed(3)
+    gen = models.build_generator(models.GenConfig.preset(kind, "tiny", **kw))
+    frames = 0.5 + 0.1 * torch.randn(2, 2, 136)
+    vel0 = 0.01 * torch.randn(2, 136)
+    for _ in range(3):
+        gen(frames, vel0, 2)
+    return gen
+
+
+def run(gen, n=12, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    frames = 0.5 + 0.1 * torch.randn(4, 2, 136, generator=g)
+    vel0 = 0.01 * torch.randn(4, 136, generator=g)
+    gen.eval()
+    with torch.no_grad():
+        out = gen(frames, vel0, n)
+    return torch.cat([out["recon"], out["pos"]], 1)
+
+
+@pytest.mark.parametrize("kind", models.KINDS)
+@pytest.mark.parametrize("variant", ["gan", "delta"])
+def test_round_trip_f32(tmp_path, kind, variant):
+    gen = trained_like(kind, variant=variant)
+    meta = export.save(gen, tmp_path / "w.safetensors", train_info={"seed": 3, "preset": "tiny"})
+    back, meta2 = export.load_with_meta(tmp_path / "w.safetensors")
+    assert meta2 == meta
+    assert back.cfg == gen.cfg
+    assert torch.allclose(run(back), run(gen), atol=1e-6, rtol=0)
+    with safe_open(str(tmp_path / "w.safetensors"), framework="pt") as f:
+        assert sorted(f.keys()) == sorted(gen.tensor_names())
+        assert all(f.get_tensor(k).dtype == torch.float32 for k in f.keys())
+        m = f.metadata()
+    assert m["format"] == "headmotion-weights" and m["version"] == "1" and m["kind"] == kind
+    assert m["variant"] == variant and m["ablation"] == "none" and m["fps"] == "25" and m["landmarks"] == "68"
+    assert json.loads(m["config"]) == gen.cfg.to_meta()
+    assert json.loads(m["norm"]) == {"face_size": 0.45}
+    assert json.loads(m["train"]) == {"seed": 3, "preset": "tiny"}
+
+
+def test_spectral_norm_is_folded(tmp_path):
+    gen = trained_like("suhmo-rnn")
+    export.save(gen, tmp_path / "w.safetensors")
+    with safe_open(str(tmp_path / "w.safetensors"), framework="pt") as f:
+        for name in ("out.fc1.weight", "out.fc2.weight", "out.fc3.weight"):
+            sigma = torch.linalg.matrix_norm(f.get_tensor(name), ord=2)
+            assert abs(float(sigma) - 1.0) < 0.2, f"{name}: folded weights have spectral norm ~1, got {sigma}"
+        raw = gen.out.fc1.parametrizations.weight.original
+        assert not torch.allclose(f.get_tensor("out.fc1.weight"), raw)
+
+
+@pytest.mark.parametrize("kind", models.KINDS)
+def test_round_trip_f16(tmp_path, kind):
+    gen = trained_like(kind)
+    export.save(gen, tmp_path / "h.safetensors", dtype="f16")
+    with safe_open(str(tmp_path / "h.safetensors"), framework="pt") as f:
+        assert all(f.get_tensor(k).dtype == torch.float16 for k in f.keys())
+    back = export.load(tmp_path / "h.safetensors")
+    a, b = run(back), run(gen)
+    moved = (b - b[:, :1]).abs().max()                   # untrained tiny models move a lot per frame
+    diff = (a - b).abs().max()
+    assert diff < 5e-3 * moved, f"f16 export drifts by {diff} (motion {moved})"
+    size32 = export.save(gen, tmp_path / "f.safetensors") and (tmp_path / "f.safetensors").stat().st_size
+    assert (tmp_path / "h.safetensors").stat().st_size < 0.6 * size32
+
+
+def test_save_is_deterministic(tmp_path):
+    gen = trained_like("suhmo-transformer")
+    export.save(gen, tmp_path / "a.safetensors", train_info={"b": 1, "a": [1, 2]})
+    export.save(gen, tmp_path / "b.safetensors", train_info={"a": [1, 2], "b": 1})
+    assert (tmp_path / "a.safetensors").read_bytes() == (tmp_path / "b.safetensors").read_bytes()
+
+
+def test_ablation_metadata(tmp_path):
+    gen = trained_like("suhmo-rnn", pair_mixing=False)
+    meta = export.save(gen, tmp_path / "w.safetensors", ablation="no-pair-g,no-joint-d")
+    assert meta["ablation"] == "no-joint-d,no-pair-g"
+    assert json.loads(meta["config"])["pair_mixing"] is False
+    with pytest.raises(export.ExportError, match="pair_mixing"):
+        export.save(gen, tmp_path / "x.safetensors", ablation="none")
+    with pytest.raises(export.ExportError, match="unknown ablation"):
+        export.save(trained_like("suhmo-rnn"), tmp_path / "x.safetensors", ablation="no-frame-d")
+
+
+def test_save_refuses_bad_values(tmp_path):
+    gen = trained_like("suhmo-rnn")
+    with pytest.raises(export.ExportError, match="dtype"):
+        export.save(gen, tmp_path / "x.safetensors", dtype="bf16")
+    with pytest.raises(export.ExportError, match="variant"):
+        export.save(gen, tmp_path / "x.safetensors", variant="delta")
+    with torch.no_grad():
+        gen.lstm.weight_hh[0, 0] = float("nan")
+    with pytest.raises(export.ExportError, match="NaN"):
+        export.save(gen, tmp_path / "x.safetensors")
+    gen2 = trained_like("suhmo-rnn")
+    with torch.no_grad():
+        gen2.init.fc1.weight[0, 0] = 1e6
+    with pytest.raises(export.ExportError, match="f16"):
+        export.save(gen2, tmp_path / "x.safetensors", dtype="f16")
+    assert not (tmp_path / "x.safetensors").exists()
+
+
+def test_load_rejects_bad_files(tmp_path):
+    with pytest.raises(export.ExportError, match="not found"):
+        export.load(tmp_path / "missing.safetensors")
+    (tmp_path / "junk.safetensors").write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00not json at all!")
+    with pytest.raises(export.ExportError, match="not a readable"):
+        export.load(tmp_path / "junk.safetensors")
+    gen = trained_like("suhmo-rnn")
+    tensors = gen.export_tensors()
+    meta = export.save(gen, tmp_path / "ok.safetensors")
+    cases = {
+        "version": ({**meta, "version": "2"}, tensors, "version"),
+        "format": ({**meta, "format": "other"}, tensors, "format"),
+        "config": ({**meta, "config": "{"}, tensors, "JSON"),
+        "missing": (meta, {k: v for k, v in tensors.items() if k != "lstm.bias_hh"}, "missing"),
+        "extra": (meta, {**tensors, "spare": torch.zeros(2)}, "unexpected"),
+        "shape": (meta, {**tensors, "out.fc3.bias": torch.zeros(135)}, "shape"),
+        "size": ({**meta, "config": json.dumps({**json.loads(meta["config"]), "hidden": 0})}, tensors, "hidden"),
+    }
+    for name, (m, t, match) in cases.items():
+        export.write_safetensors(tmp_path / f"{name}.safetensors", t, m)
+        with pytest.raises(export.ExportError, match=match):
+            export.load(tmp_path / f"{name}.safetensors")
+
+
+def test_export_cli_from_checkpoint(tmp_path):
+    gen = trained_like("suhmo-rnn", variant="delta")
+    ck = {"gen_config": {**gen.cfg.to_meta(), "kind": "suhmo-rnn", "variant": "delta", "ablation": "none"},
+          "gen": gen.state_dict(), "train_info": {"iterations": 3, "preset": "tiny"}}
+    torch.save(ck, tmp_path / "ck.pt")
+    assert export.main([str(tmp_path / "ck.pt"), str(tmp_path / "out.safetensors")]) == 0
+    back, meta = export.load_with_meta(tmp_path / "out.safetensors")
+    assert meta["variant"] == "delta" and json.loads(meta["train"])["iterations"] == 3
+    assert torch.allclose(run(back), run(gen), atol=1e-6, rtol=0)
+    assert export.main([str(tmp_path / "ck.pt"), str(tmp_path / "h.safetensors"), "--f16"]) == 0
+    assert export.main([str(tmp_path / "nope.pt"), str(tmp_path / "x.safetensors")]) == 2
+    torch.save({"something": 1}, tmp_path / "bad.pt")
+    assert export.main([str(tmp_path / "bad.pt"), str(tmp_path / "x.safetensors")]) == 2
+
+
+# --------------------------------------------------------------------------------------------------
+# fixtures
+# --------------------------------------------------------------------------------------------------
+def test_fixtures_are_current():
+    problems = fixtures.check(fixtures.DEFAULT_OUT)
+    assert not problems, "run `python -m training.fixtures` and commit tests/fixtures/: " + "; ".join(problems)
+
+
+def _fixture_files():
+    return sorted(fixtures.DEFAULT_OUT.glob("*.fixture.safetensors"))
+
+
+def test_fixture_set_is_complete():
+    names = {p.name for p in _fixture_files()}
+    for spec in fixtures.FIXTURES:
+        assert f"{spec.name}.fixture.safetensors" in names
+        assert (fixtures.DEFAULT_OUT / f"{spec.name}.safetensors").is_file()
+    total = sum(p.stat().st_size for p in fixtures.DEFAULT_OUT.iterdir())
+    assert total < 2.5e6, f"fixture folder grew to {total / 1e6:.1f} MB"
+
+
+@pytest.mark.parametrize("path", _fixture_files(), ids=lambda p: p.name)
+def test_fixture_replays(path):
+    """Re-running each fixture's inputs through its weights (read back) gives its recorded outputs."""
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata()
+        t = {k: f.get_tensor(k) for k in f.keys()}
+    assert meta["format"] == "headmotion-fixture" and meta["version"] == "1"
+    k = int(meta["observed"])
+    assert t["input.frames"].shape == (2, k, 136) and t["input.vel0"].shape == (2, 136)
+    stages = json.loads(meta["stages"])
+    assert stages and all(s in t and t[s].dim() == 2 and t[s].shape[0] == 2 for s in stages)
+    assert {s.split(".")[0] for s in stages} == {"step0", "step1"}
+    gen = export.load(fixtures.DEFAULT_OUT / meta["weights"])
+    trace = {}
+    with torch.no_grad():
+        stream, recon = gen.begin(t["input.frames"], t["input.vel0"], trace, 2)
+        frames = torch.stack([stream.advance() for _ in range(120)], 1)
+    assert torch.allclose(frames, t["output.frames"], atol=1e-5, rtol=0)
+    assert set(trace) == set(stages)
+    for s in stages:
+        assert torch.allclose(trace[s], t[s], atol=1e-5, rtol=0), s
+    if k > 1:
+        assert torch.allclose(recon, t["output.recon"], atol=1e-5, rtol=0)
+    out = t["output.frames"]
+    assert torch.isfinite(out).all() and out.abs().max() < 3
+    assert (out[:, -1] - t["input.frames"][:, -1]).abs().max() > 0.02, "fixture motion must be visible"
+
+
+def test_fixture_partner_is_augmented_copy():
+    ref = fixtures.reference_face(fixtures.DEFAULT_OUT)
+    with safe_open(str(fixtures.DEFAULT_OUT / "rnn-gan.fixture.safetensors"), framework="pt") as f:
+        frames = f.get_tensor("input.frames").numpy()
+        meta = f.metadata()
+    draws = json.loads(meta["draws"])
+    assert np.array_equal(frames[0, 0], ref)
+    again, vel0, d = models.make_pair(ref, fixtures.NOISE, np.random.default_rng(int(meta["seed"])))
+    assert np.array_equal(again[1], frames[1, 0]) and d["flip"] == draws["flip"]
+    assert np.allclose(d["vel"], draws["vel"])
