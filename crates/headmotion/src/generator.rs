@@ -113,6 +113,9 @@ impl Generator {
 
     /// [`Generator::step`] reporting labelled intermediate activations to `tap`.
     pub fn step_tapped(&mut self, mut tap: Tap<'_>) {
+        if let Some(t) = tap.as_mut() {
+            t("x", &self.x);
+        }
         match (&mut self.state, &self.model.net) {
             (State::Rnn(s), Net::Rnn(w)) => s.step(w, &self.x, &mut self.out, &mut tap),
             (State::Transformer(s), Net::Transformer(w)) => s.step(w, &self.x, &mut self.out, &mut tap),
@@ -144,8 +147,16 @@ impl Generator {
             self.frame[r] += 1;
         }
         if let Some(t) = tap.as_mut() {
-            let head_name = if head == OutputHead::Velocity { "velocity" } else { "delta" };
-            t(head_name, &self.out);
+            for r in 0..self.rows {
+                let x = &self.x[r * TOKEN..(r + 1) * TOKEN];
+                self.out[r * FRAME..(r + 1) * FRAME].copy_from_slice(&x[FRAME..]);
+            }
+            t("velocity", &self.out);
+            for r in 0..self.rows {
+                let x = &self.x[r * TOKEN..(r + 1) * TOKEN];
+                self.out[r * FRAME..(r + 1) * FRAME].copy_from_slice(&x[..FRAME]);
+            }
+            t("pos", &self.out);
         }
     }
 

@@ -19,11 +19,11 @@ use crate::landmarks::{mirror_frame, FRAME, N_POINTS};
 pub struct NoiseSettings {
     /// Probability that the partner is the mirrored reference, in `[0, 1]`.
     pub flip_prob: f32,
-    /// Smallest rescale factor of the partner, in `[0.1, 1]` (the factor is uniform in `[rescale_min, 1]`).
+    /// Smallest rescale factor of the partner, in `[0.01, 1]` (the factor is uniform in `[rescale_min, 1]`).
     pub rescale_min: f32,
     /// Fraction of the free room used by the partner's random translation, in `[0, 1]`.
     pub translate: f32,
-    /// Magnitude of the random initial velocity (normalised units per frame), in `[0, 0.05]`.
+    /// Magnitude of the random initial velocity (normalised units per frame), in `[0, 1]`.
     pub init_vel: f32,
 }
 
@@ -43,9 +43,9 @@ impl NoiseSettings {
         let fix = |v: f32, def: f32, lo: f32, hi: f32| if v.is_nan() { def } else { v.clamp(lo, hi) };
         NoiseSettings {
             flip_prob: fix(self.flip_prob, d.flip_prob, 0.0, 1.0),
-            rescale_min: fix(self.rescale_min, d.rescale_min, 0.1, 1.0),
+            rescale_min: fix(self.rescale_min, d.rescale_min, 0.01, 1.0),
             translate: fix(self.translate, d.translate, 0.0, 1.0),
-            init_vel: fix(self.init_vel, d.init_vel, 0.0, 0.05),
+            init_vel: fix(self.init_vel, d.init_vel, 0.0, 1.0),
         }
     }
 }
@@ -145,7 +145,7 @@ mod tests {
     #[test]
     fn sanitized_clamps_and_replaces_nan() {
         let s = NoiseSettings { flip_prob: f32::NAN, rescale_min: -3.0, translate: 1e30, init_vel: f32::INFINITY }.sanitized();
-        assert_eq!(s, NoiseSettings { flip_prob: 0.5, rescale_min: 0.1, translate: 1.0, init_vel: 0.05 });
+        assert_eq!(s, NoiseSettings { flip_prob: 0.5, rescale_min: 0.01, translate: 1.0, init_vel: 1.0 });
     }
 
     #[test]

@@ -118,11 +118,9 @@ impl RnnState {
         let range = row0 * hh..(row0 + n) * hh;
         pair_max(&self.h[range.clone()], n, hh, w.config.pair_mixing, &mut self.pool[range.clone()]);
         if let Some(t) = tap {
-            t("init_fc1", a);
-            t("init", b);
-            t("h", &self.h[range.clone()]);
-            t("c", &self.c[range.clone()]);
-            t("pool", &self.pool[range]);
+            t("h0", &self.h[range.clone()]);
+            t("c0", &self.c[range.clone()]);
+            t("pool0", &self.pool[range]);
         }
     }
 
@@ -130,6 +128,9 @@ impl RnnState {
     pub fn step(&mut self, w: &RnnWeights, x: &[f32], out: &mut [f32], tap: &mut Option<&mut dyn FnMut(&str, &[f32])>) {
         let (rows, hh, m) = (self.rows, w.config.hidden, w.config.mlp);
         let li = TOKEN + 2 * hh;
+        if let Some(t) = tap {
+            t("pool", &self.pool);
+        }
         for r in 0..rows {
             let dst = &mut self.lstm_in[r * li..(r + 1) * li];
             dst[..TOKEN].copy_from_slice(&x[r * TOKEN..(r + 1) * TOKEN]);
@@ -147,25 +148,27 @@ impl RnnState {
         }
         linear(&self.mlp_in, rows, &w.out_fc1, &mut self.m1);
         if let Some(t) = tap {
-            t("gates", &self.gates);
             t("h", &self.h);
             t("c", &self.c);
-            t("pool", &self.pool);
             t("out_fc1", &self.m1);
         }
         layer_norm(&mut self.m1, None, rows, m, &w.ln1.0, &w.ln1.1, EPS);
+        if let Some(t) = tap {
+            t("out_ln1", &self.m1);
+        }
         leaky_relu(&mut self.m1, SLOPE);
         linear(&self.m1, rows, &w.out_fc2, &mut self.m2);
         if let Some(t) = tap {
-            t("out_act1", &self.m1);
             t("out_fc2", &self.m2);
         }
         layer_norm(&mut self.m2, None, rows, m, &w.ln2.0, &w.ln2.1, EPS);
+        if let Some(t) = tap {
+            t("out_ln2", &self.m2);
+        }
         leaky_relu(&mut self.m2, SLOPE);
         linear(&self.m2, rows, &w.out_fc3, &mut out[..rows * FRAME]);
         if let Some(t) = tap {
-            t("out_act2", &self.m2);
-            t("out", &out[..rows * FRAME]);
+            t("head", &out[..rows * FRAME]);
         }
     }
 }

@@ -214,11 +214,14 @@ impl TransformerState {
             }
             layer_norm(&mut xs, Some(&self.tmp), rows, e, &b.ln2.0, &b.ln2.1, EPS);
             linear(&xs, rows, &b.ff1, &mut self.ff);
+            if let Some(t) = tap {
+                t(&format!("block{l}.ln2"), &xs);
+                t(&format!("block{l}.ff1"), &self.ff);
+            }
             leaky_relu(&mut self.ff, SLOPE);
             linear(&self.ff, rows, &b.ff2, &mut self.tmp);
             if let Some(t) = tap {
-                t(&format!("block{l}.ln2"), &xs);
-                t(&format!("block{l}.ff"), &self.tmp);
+                t(&format!("block{l}.ff2"), &self.tmp);
             }
             layer_norm(&mut xs, Some(&self.tmp), rows, e, &b.ln3.0, &b.ln3.1, EPS);
             if let Some(t) = tap {
@@ -231,11 +234,13 @@ impl TransformerState {
             t("head_fc1", &self.head);
         }
         layer_norm(&mut self.head, None, rows, m, &w.head_ln.0, &w.head_ln.1, EPS);
+        if let Some(t) = tap {
+            t("head_ln", &self.head);
+        }
         leaky_relu(&mut self.head, SLOPE);
         linear(&self.head, rows, &w.head_fc2, &mut out[..rows * FRAME]);
         if let Some(t) = tap {
-            t("head_act", &self.head);
-            t("out", &out[..rows * FRAME]);
+            t("head", &out[..rows * FRAME]);
         }
         self.x = xs;
         for v in self.len.iter_mut() {
