@@ -422,3 +422,41 @@ where
     }
     enc.finish().map(|_| ())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dist(a: [u8; 3], b: [u8; 3]) -> f64 {
+        (0..3).map(|k| (a[k] as f64 - b[k] as f64).powi(2)).sum::<f64>().sqrt()
+    }
+
+    /// The cached indexer against the naive nearest search: a colour shares its 6-bit cell
+    /// with colours at most 3 away per channel, so its entry is at most `2 sqrt(27)` farther
+    /// than the true nearest.
+    #[test]
+    fn indexer_is_near_the_naive_nearest() {
+        let palette = Palette::from_style(&Style::debug());
+        let mut ix = Indexer::new(palette.clone());
+        let mut state = 12345u64;
+        let mut rgb = Vec::new();
+        for _ in 0..20000 {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            rgb.extend_from_slice(&(state >> 40).to_le_bytes()[..3]);
+        }
+        // palette colours themselves, first in a fresh indexer, are exact
+        let mut exact = Indexer::new(palette.clone());
+        let flat = palette.flat();
+        let mut out = Vec::new();
+        exact.index(&flat[..3], &mut out);
+        assert_eq!(out, [0]);
+        ix.index(&rgb, &mut out);
+        let bound = 2.0 * 27f64.sqrt() + 1e-9;
+        for (px, &i) in rgb.chunks_exact(3).zip(&out) {
+            let c = [px[0], px[1], px[2]];
+            let best = palette.colors()[palette.nearest(c) as usize];
+            let got = palette.colors()[i as usize];
+            assert!(dist(c, got) <= dist(c, best) + bound, "{c:?}: got {got:?}, nearest {best:?}");
+        }
+    }
+}
