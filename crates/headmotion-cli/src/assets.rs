@@ -1,0 +1,212 @@
+//! Finding the shipped models and reference faces.
+//!
+//! The project root is the first folder, among the current directory and its parents, the
+//! executable's folder and its parents, and this crate's `CARGO_MANIFEST_DIR/../..`, that holds an
+//! `assets/` or a `tests/fixtures/` folder. Models are every `*.safetensors` in `assets/models/`
+//! (baselines included); when there is none, the tiny random test models of `tests/fixtures/`
+//! are listed instead (parity fixtures `*.fixture.safetensors` excluded) with a note saying so.
+//! Faces are `assets/faces/*.json|npy`, else `tests/fixtures/reference_face.json`, plus the
+//! built-in mean face.
+
+use std::path::{Path, PathBuf};
+
+use crate::error::Error;
+use crate::faces::{self, Points};
+
+/// A model file that can be offered in a picker.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ModelEntry {
+    /// Display name: the file stem.
+    pub name: String,
+    /// The `.safetensors` file.
+    pub path: PathBuf,
+}
+
+/// The models found under a project root.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ModelCatalog {
+    /// Sorted by name, the default first.
+    pub models: Vec<ModelEntry>,
+    /// Set when the list is not the shipped models (the test fixtures stood in).
+    pub note: Option<String>,
+}
+
+/// Where a reference face comes from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum FaceSource {
+    /// A face file, read with [`faces::load_face`].
+    File(PathBuf),
+    /// [`faces::MEAN_FACE`].
+    BuiltinMean,
+}
+
+/// A reference face that can be offered in a picker.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FaceEntry {
+    /// Display name.
+    pub name: String,
+    /// Where it comes from.
+    pub source: FaceSource,
+}
+
+impl FaceEntry {
+    /// The built-in mean face.
+    pub fn mean() -> Self {
+        FaceEntry { name: "mean face (built-in)".into(), source: FaceSource::BuiltinMean }
+    }
+
+    /// Read the face's 68 points (the first face for a sequence file).
+    ///
+    /// # Errors
+    /// As [`faces::load_face`].
+    pub fn load(&self) -> Result<Points, Error> {
+        match &self.source {
+            FaceSource::File(p) => faces::load_face(p, None),
+            FaceSource::BuiltinMean => Ok(faces::MEAN_FACE),
+        }
+    }
+}
+
+fn is_root(dir: &Path) -> bool {
+    dir.join("assets").is_dir() || dir.join("tests").join("fixtures").is_dir()
+}
+
+/// Find the project root as described in the module doc.
+pub fn find_root() -> Option<PathBuf> {
+    let mut candidates: Vec<PathBuf> = Vec::new();
+    if let Ok(cwd) = std::env::current_dir() {
+        candidates.extend(cwd.ancestors().map(Path::to_path_buf));
+    }
+    if let Ok(exe) = std::env::current_exe() {
+        if let Some(dir) = exe.parent() {
+            candidates.extend(dir.ancestors().map(Path::to_path_buf));
+        }
+    }
+    candidates.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(".."));
+    candidates.into_iter().find(|d| is_root(d))
+}
+
+/// `*.ext` files directly in `dir`, sorted by path; an absent folder gives an empty list.
+fn files_with_ext(dir: &Path, exts: &[&str]) -> Vec<PathBuf> {
+    let Ok(read) = std::fs::read_dir(dir) else { return Vec::new() };
+    let mut out: Vec<PathBuf> = read
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file())
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| exts.iter().any(|x| e.eq_ignore_ascii_case(x)))
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+fn stem(p: &Path) -> String {
+    p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
+}
+
+/// How much a model name looks like the main shipped model (lower is better): `default` in the
+/// name first, then full SUHMo (not a baseline or ablation), the RNN before the Transformer,
+/// `gan`/`suhmo` in the name before other names.
+fn default_rank(name: &str) -> u32 {
+    let n = name.to_ascii_lowercase();
+    if n.contains("default") {
+        return 0;
+    }
+    let baseline = ["l2", "delta", "no-", "no_", "ablation", "baseline"].iter().any(|b| n.contains(b));
+    let rnn = n.contains("rnn") || n.contains("lstm");
+    let gan = n.contains("gan") || n.contains("suhmo");
+    1 + 4 * u32::from(baseline) + 2 * u32::from(!rnn) + u32::from(!gan)
+}
+
+/// List the models under `root` (see the module doc).
+///
+/// # Errors
+/// [`Error::NoModels`] when neither folder holds a model.
+pub fn list_models(root: &Path) -> Result<ModelCatalog, Error> {
+    let to_entries = |paths: Vec<PathBuf>| -> Vec<ModelEntry> {
+        let mut v: Vec<ModelEntry> = paths
+            .into_iter()
+            .filter(|p| !p.to_string_lossy().ends_with(".fixture.safetensors"))
+            .map(|p| ModelEntry { name: stem(&p), path: p })
+            .collect();
+        v.sort_by(|a, b| default_rank(&a.name).cmp(&default_rank(&b.name)).then(a.name.cmp(&b.name)));
+        v
+    };
+    let shipped = to_entries(files_with_ext(&root.join("assets").join("models"), &["safetensors"]));
+    if !shipped.is_empty() {
+        return Ok(ModelCatalog { models: shipped, note: None });
+    }
+    let fixtures = to_entries(files_with_ext(&root.join("tests").join("fixtures"), &["safetensors"]));
+    if fixtures.is_empty() {
+        return Err(Error::NoModels { root: root.to_path_buf() });
+    }
+    Ok(ModelCatalog {
+        models: fixtures,
+        note: Some(
+            "no trained model in assets/models: showing the tiny random test models of tests/fixtures \
+             (their motion is noise, not learned)"
+                .into(),
+        ),
+    })
+}
+
+/// List the reference faces under `root`: the shipped faces (or the test fixture face), then the
+/// built-in mean face. Never empty.
+pub fn list_faces(root: Option<&Path>) -> Vec<FaceEntry> {
+    let mut out = Vec::new();
+    if let Some(root) = root {
+        let shipped = files_with_ext(&root.join("assets").join("faces"), &["json", "npy"]);
+        if shipped.is_empty() {
+            let fx = root.join("tests").join("fixtures").join("reference_face.json");
+            if fx.is_file() {
+                out.push(FaceEntry { name: "reference_face (test fixture)".into(), source: FaceSource::File(fx) });
+            }
+        }
+        out.extend(shipped.into_iter().map(|p| FaceEntry { name: stem(&p), source: FaceSource::File(p) }));
+    }
+    // a shipped mean face goes first, the built-in one last
+    out.sort_by_key(|f| !f.name.to_ascii_lowercase().contains("mean"));
+    out.push(FaceEntry::mean());
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmpdir(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("hm-assets-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn models_prefer_assets_and_rank_default() {
+        let root = tmpdir("models");
+        assert!(matches!(list_models(&root), Err(Error::NoModels { .. })));
+        let fx = root.join("tests/fixtures");
+        std::fs::create_dir_all(&fx).unwrap();
+        for n in ["tiny_rnn.safetensors", "tiny_rnn.fixture.safetensors", "reference_face.json"] {
+            std::fs::write(fx.join(n), b"x").unwrap();
+        }
+        let cat = list_models(&root).unwrap();
+        assert_eq!(cat.models.len(), 1);
+        assert!(cat.note.is_some());
+        let am = root.join("assets/models");
+        std::fs::create_dir_all(&am).unwrap();
+        for n in ["suhmo-transformer.safetensors", "l2-rnn.safetensors", "suhmo-rnn.safetensors", "notes.txt"] {
+            std::fs::write(am.join(n), b"x").unwrap();
+        }
+        let cat = list_models(&root).unwrap();
+        let names: Vec<&str> = cat.models.iter().map(|m| m.name.as_str()).collect();
+        assert_eq!(names, ["suhmo-rnn", "suhmo-transformer", "l2-rnn"]);
+        assert!(cat.note.is_none());
+        let faces = list_faces(Some(&root));
+        assert_eq!(faces.len(), 2, "{faces:?}");
+        assert_eq!(faces.last().unwrap().source, FaceSource::BuiltinMean);
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+}

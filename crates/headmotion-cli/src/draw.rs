@@ -1,0 +1,92 @@
+//! Drawing generated streams with `headmotion-render`: the `.png` strip and the `.gif`.
+
+use std::path::Path;
+
+use headmotion_render::{render_grid, render_strip, save_png, Coords, GifEncoder, GifOptions, Style};
+
+use crate::error::Error;
+use crate::export::MAX_STRIP_FRAMES;
+use crate::faces::Points;
+
+/// Face size in model space (docs/SPEC.md section 2, the metadata default).
+pub const MODEL_FACE_SIZE: f32 = 0.45;
+
+/// The model-space unit square expressed in the face's own coordinates: the square of side
+/// `size / face_size` centred on the reference face's bounding-box centre (`size` = the box's
+/// larger side). Drawing every frame through it shows the motion at the model's scale, the
+/// reference face covering `face_size` of the side. Falls back to [`Coords::Normalised`] for a
+/// degenerate face.
+pub fn model_window(reference: &Points, face_size: f32) -> Coords {
+    let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
+    for p in reference {
+        for a in 0..2 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    let size = (hi[0] - lo[0]).max(hi[1] - lo[1]);
+    let side = size / face_size.max(1e-3);
+    if !(side.is_finite() && side > 0.0) {
+        return Coords::Normalised;
+    }
+    let (cx, cy) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
+    Coords::Source { x: cx - side / 2.0, y: cy - side / 2.0, width: side, height: side }
+}
+
+fn render_err(path: &Path, e: headmotion_render::Error) -> Error {
+    Error::Render { path: path.to_path_buf(), reason: e.to_string() }
+}
+
+/// A strip of at most [`MAX_STRIP_FRAMES`] evenly spaced frames, 128 px cells.
+pub(crate) fn write_strip(path: &Path, frames: &[Points]) -> Result<(), Error> {
+    let coords = model_window(&frames[0], MODEL_FACE_SIZE);
+    let every = frames.len().div_ceil(MAX_STRIP_FRAMES).max(1);
+    let refs: Vec<&[[f32; 2]]> = frames.iter().map(|f| f.as_slice()).collect();
+    let img = render_strip(&refs, (128, 128), every, coords, &Style::default()).map_err(|e| render_err(path, e))?;
+    save_png(img.as_ref(), path).map_err(|e| render_err(path, e))
+}
+
+/// Cell side in pixels of a GIF grid with `cols` columns (a 1-character GIF is 256 px).
+pub fn gif_cell(cols: usize) -> u32 {
+    (512 / cols.max(1) as u32).clamp(48, 256)
+}
+
+/// A 25 fps GIF; several characters are laid out in a grid.
+pub(crate) fn write_gif(path: &Path, streams: &[Vec<Points>]) -> Result<(), Error> {
+    let cols = (streams.len() as f64).sqrt().ceil().max(1.0) as usize;
+    let rows = streams.len().div_ceil(cols);
+    let cell = gif_cell(cols);
+    let style = if cell < 96 { Style::default().with_line_width(1.0) } else { Style::default() };
+    let coords = model_window(&streams[0][0], MODEL_FACE_SIZE);
+    let mut enc = GifEncoder::create(path, &GifOptions::for_style(&style)).map_err(|e| render_err(path, e))?;
+    for t in 0..streams[0].len() {
+        let faces: Vec<&[[f32; 2]]> = streams.iter().map(|s| s[t].as_slice()).collect();
+        let img = render_grid(cell * cols as u32, cell * rows as u32, &faces, Some(cols as u32), coords, &style)
+            .map_err(|e| render_err(path, e))?;
+        enc.push(img.as_ref()).map_err(|e| render_err(path, e))?;
+    }
+    enc.finish().map(|_| ()).map_err(|e| render_err(path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::faces::MEAN_FACE;
+
+    #[test]
+    fn window_of_a_normalised_face_is_the_unit_square() {
+        match model_window(&MEAN_FACE, MODEL_FACE_SIZE) {
+            Coords::Source { x, y, width, height } => {
+                assert!(x.abs() < 2e-3 && y.abs() < 2e-3, "{x} {y}");
+                assert!((width - 1.0).abs() < 3e-3 && (height - width).abs() < 1e-6);
+            }
+            other => panic!("{other:?}"),
+        }
+        let pixels: Points = MEAN_FACE.map(|p| [p[0] * 256.0 + 10.0, p[1] * 256.0]);
+        match model_window(&pixels, MODEL_FACE_SIZE) {
+            Coords::Source { width, .. } => assert!((width - 256.0).abs() < 1.0),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(model_window(&[[1.0, 1.0]; 68], MODEL_FACE_SIZE), Coords::Normalised);
+    }
+}

@@ -1,0 +1,196 @@
+//! The `generate` command as a library function: resolve the model and face, run the generator,
+//! write the frames.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use headmotion::{CharacterSpec, Crowd, Face, Model, NoiseSettings};
+
+use crate::assets::{self, FaceSource};
+use crate::error::Error;
+use crate::faces::{self, Points};
+
+/// Most frames per character.
+pub const MAX_FRAMES: usize = 1_000_000;
+/// Most characters.
+pub const MAX_CHARACTERS: usize = 256;
+/// Most frames over all characters (each frame is 544 bytes in memory).
+pub const MAX_TOTAL_FRAMES: usize = 1_000_000;
+
+/// What to generate.
+#[derive(Debug, Clone)]
+pub struct GenerateOptions {
+    /// Model path or shipped name; `None` = the default shipped model.
+    pub model: Option<String>,
+    /// Face path, shipped name or `mean`; `None` = the first shipped face.
+    pub face: Option<String>,
+    /// Frame of a sequence face file.
+    pub face_frame: Option<usize>,
+    /// Seed of character 0; character `k` uses `seed + k` (wrapping).
+    pub seed: u64,
+    /// Frames per character (at least 1).
+    pub frames: usize,
+    /// Characters (1 to [`MAX_CHARACTERS`]).
+    pub characters: usize,
+    /// Augmentation noise of every character.
+    pub settings: NoiseSettings,
+}
+
+/// The model file named by `arg`: an existing path, else the stem of a shipped model; `None`
+/// picks the default shipped model.
+///
+/// # Errors
+/// [`Error::NoAssets`] / [`Error::NoModels`] when nothing is shipped, [`Error::NotFound`] for an
+/// unknown name.
+pub fn resolve_model(arg: Option<&str>) -> Result<PathBuf, Error> {
+    if let Some(a) = arg {
+        let p = Path::new(a);
+        if p.is_file() || a.ends_with(".safetensors") {
+            return Ok(p.to_path_buf());
+        }
+    }
+    let root = assets::find_root().ok_or(Error::NoAssets)?;
+    let catalog = assets::list_models(&root)?;
+    match arg {
+        None => Ok(catalog.models[0].path.clone()),
+        Some(name) => catalog
+            .models
+            .iter()
+            .find(|m| m.name == name)
+            .map(|m| m.path.clone())
+            .ok_or_else(|| Error::NotFound {
+                what: "model",
+                name: name.to_string(),
+                available: catalog.models.iter().map(|m| m.name.as_str()).collect::<Vec<_>>().join(", "),
+            }),
+    }
+}
+
+/// The face named by `arg`: an existing path (or one with a face extension), `mean`, or the
+/// name of a shipped face; `None` picks the first shipped face (the mean face when none is
+/// shipped).
+///
+/// # Errors
+/// As [`faces::load_face`], and [`Error::NotFound`] for an unknown name.
+pub fn resolve_face(arg: Option<&str>, frame: Option<usize>) -> Result<Points, Error> {
+    if let Some(a) = arg {
+        let p = Path::new(a);
+        let has_ext = ["json", "npy", "npz"]
+            .iter()
+            .any(|e| p.extension().is_some_and(|x| x.eq_ignore_ascii_case(e)));
+        if p.is_file() || has_ext {
+            return faces::load_face(p, frame);
+        }
+        if a.eq_ignore_ascii_case("mean") {
+            return Ok(faces::MEAN_FACE);
+        }
+    }
+    let list = assets::list_faces(assets::find_root().as_deref());
+    let entry = match arg {
+        None => &list[0],
+        Some(name) => list.iter().find(|f| f.name == name).ok_or_else(|| Error::NotFound {
+            what: "face",
+            name: name.to_string(),
+            available: list
+                .iter()
+                .map(|f| if f.source == FaceSource::BuiltinMean { "mean" } else { f.name.as_str() })
+                .collect::<Vec<_>>()
+                .join(", "),
+        })?,
+    };
+    match &entry.source {
+        FaceSource::File(p) => faces::load_face(p, frame),
+        FaceSource::BuiltinMean => Ok(faces::MEAN_FACE),
+    }
+}
+
+/// Load a model file.
+///
+/// # Errors
+/// [`Error::Model`] with the generator's reason.
+pub fn load_model(path: &Path) -> Result<Arc<Model>, Error> {
+    Model::load(path)
+        .map(Arc::new)
+        .map_err(|source| Error::Model { path: path.to_path_buf(), source })
+}
+
+/// Run `model` on `face` for `frames` frames per character; character `k` has seed
+/// `seed + k`. Returns `streams[k][t]` in the face's own coordinates.
+///
+/// # Errors
+/// [`Error::Model`] when the face or the characters are refused by the generator.
+pub fn generate(
+    model: Arc<Model>,
+    model_path: &Path,
+    face: &Points,
+    seed: u64,
+    frames: usize,
+    characters: usize,
+    settings: NoiseSettings,
+) -> Result<Vec<Vec<Points>>, Error> {
+    let wrap = |source| Error::Model { path: model_path.to_path_buf(), source };
+    let face = Face::from_points(face).map_err(wrap)?;
+    let specs: Vec<CharacterSpec> = (0..characters as u64)
+        .map(|k| CharacterSpec { face: face.clone(), seed: seed.wrapping_add(k), settings })
+        .collect();
+    let mut crowd = Crowd::new(model, specs).map_err(wrap)?;
+    let mut streams: Vec<Vec<Points>> = (0..characters).map(|_| Vec::with_capacity(frames)).collect();
+    for _ in 0..frames {
+        crowd.step();
+        for (k, s) in streams.iter_mut().enumerate() {
+            s.push(*crowd.frame(k));
+        }
+    }
+    Ok(streams)
+}
+
+/// Everything `headmotion generate` does; returns a one-line summary for the terminal.
+///
+/// # Errors
+/// Any of [`resolve_model`], [`resolve_face`], [`load_model`], [`generate`],
+/// [`crate::export::write_streams`].
+pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<String, Error> {
+    crate::export::Format::from_path(out)?;
+    let model_path = resolve_model(opts.model.as_deref())?;
+    let model = load_model(&model_path)?;
+    let face = resolve_face(opts.face.as_deref(), opts.face_frame)?;
+    let t0 = std::time::Instant::now();
+    let streams = generate(model, &model_path, &face, opts.seed, opts.frames, opts.characters, opts.settings)?;
+    let secs = t0.elapsed().as_secs_f64();
+    crate::export::write_streams(out, &streams)?;
+    let steps = (opts.frames * opts.characters) as f64;
+    Ok(format!(
+        "wrote {} ({} character(s) x {} frames = {:.1} s at 25 fps) with {}; {:.1} us per character-frame",
+        out.display(),
+        opts.characters,
+        opts.frames,
+        opts.frames as f64 / 25.0,
+        model_path.display(),
+        secs * 1e6 / steps.max(1.0),
+    ))
+}
+
+/// A multi-line description of a model file's metadata.
+///
+/// # Errors
+/// [`Error::Model`] when the file cannot be loaded.
+pub fn model_info(path: &Path) -> Result<String, Error> {
+    let model = load_model(path)?;
+    let info = model.info();
+    let params: usize = info.config.tensor_shapes().iter().map(|(_, s)| s.iter().product::<usize>()).sum();
+    let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+    let ablation = if info.ablation.is_empty() { "none".to_string() } else { info.ablation.join(",") };
+    Ok(format!(
+        "file:        {}\nkind:        {}\nvariant:     {}\nablation:    {ablation}\nconfig:      {}\n\
+         face_size:   {}\ndtype:       {:?}\nparameters:  {params} ({bytes} bytes on disk)\n\
+         cost:        {} multiply-adds per character-frame (x2 rows)\ntrain:       {}",
+        path.display(),
+        info.kind.as_str(),
+        info.variant.as_str(),
+        info.config.to_json(),
+        info.face_size,
+        info.dtype,
+        info.config.macs_per_row_step(),
+        info.train,
+    ))
+}
