@@ -54,19 +54,28 @@ FEAT = 3 * N_COORDS             # [P, V, A]
 KINDS = ("suhmo-rnn", "suhmo-transformer")
 VARIANTS = ("gan", "l2", "delta")
 
-#: Size presets per kind. ``paper``: the paper's sizes; ``cpu``: chosen by measurement
-#: (``python -m training.models --bench``, see the table in the report / README); ``tiny``: fixtures and
-#: tests. ``context`` (Transformer) is the bounded attention window in tokens; it is at least the
-#: training length (45 = 5 observed + 40 generated) so training sees exactly the unbounded model.
+#: Size presets per kind. ``paper``: the paper's sizes; ``tiny``: fixtures and tests; ``cpu``: chosen by
+#: measurement (``python -m training.models --bench``: G forward+backward, 32 pairs x 45 frames, one
+#: thread, minimum of 3, on the shared 2-core dev box under load ~3-5, so absolute values are ~2-3x
+#: pessimistic)::
+#:
+#:     suhmo-rnn  H=12/M=20 (tiny) 0.11 s | 64/64 0.17 s | 128/128 0.29 s | 256/256 0.38-0.72 s | 384 1.4 s
+#:     suhmo-transformer E16 L2 (tiny) 0.42 s | E64 L2 F128 0.73-0.96 s | E96 L3 1.5 s | E128 L3 1.4-1.7 s
+#:
+#: Small sizes are bound by per-step Python/autograd overhead (45 sequential steps), not by FLOPs, so
+#: shrinking further buys little. The RNN at 128 and the Transformer at E=64, L=2 are the largest sizes
+#: near the floor; at inference they cost ~0.7 M and ~0.5 M multiply-adds per character per frame.
+#: ``context`` (Transformer) is the bounded attention window in tokens; it is at least the training
+#: length (45 = 5 observed + 40 generated), so training sees exactly the unbounded model.
 PRESETS: dict[str, dict[str, dict[str, int]]] = {
     "suhmo-rnn": {
         "paper": {"hidden": 1024, "mlp": 1024},
-        "cpu": {"hidden": 256, "mlp": 256},
+        "cpu": {"hidden": 128, "mlp": 128},
         "tiny": {"hidden": 12, "mlp": 20},
     },
     "suhmo-transformer": {
         "paper": {"embed": 272, "layers": 6, "heads": 8, "ff": 1024, "head_hidden": 1024, "context": 128},
-        "cpu": {"embed": 128, "layers": 3, "heads": 4, "ff": 256, "head_hidden": 256, "context": 64},
+        "cpu": {"embed": 64, "layers": 2, "heads": 4, "ff": 128, "head_hidden": 128, "context": 64},
         "tiny": {"embed": 16, "layers": 2, "heads": 2, "ff": 24, "head_hidden": 20, "context": 8},
     },
 }
@@ -854,8 +863,10 @@ def _bench_cli(argv=None):
         return
     torch.set_num_threads(max(1, args.threads))
     sizes = [
+        ("suhmo-rnn", PRESETS["suhmo-rnn"]["tiny"]), ("suhmo-rnn", {"hidden": 64, "mlp": 64}),
         ("suhmo-rnn", {"hidden": 128, "mlp": 128}), ("suhmo-rnn", {"hidden": 192, "mlp": 192}),
         ("suhmo-rnn", {"hidden": 256, "mlp": 256}), ("suhmo-rnn", {"hidden": 384, "mlp": 384}),
+        ("suhmo-transformer", {k: v for k, v in PRESETS["suhmo-transformer"]["tiny"].items() if k != "context"}),
         ("suhmo-transformer", {"embed": 64, "layers": 2, "heads": 4, "ff": 128, "head_hidden": 128}),
         ("suhmo-transformer", {"embed": 96, "layers": 3, "heads": 4, "ff": 192, "head_hidden": 192}),
         ("suhmo-transformer", {"embed": 128, "layers": 3, "heads": 4, "ff": 256, "head_hidden": 256}),

@@ -303,7 +303,7 @@ def test_window_d_explicit_windows_and_projection():
 
 def test_joint_d_pools_pairs():
     torch.manual_seed(0)
-    jd = models.JointWindowD(models.DConfig.preset("tiny"))
+    jd = models.JointWindowD(models.DConfig.preset("tiny")).requires_grad_(False)
     feats = features(0.5 + 0.1 * torch.randn(4, 10, 136), torch.zeros(4, 136))
     a = jd(feats, 1, windows=[(0, 10)])
     swapped = feats[[1, 0, 2, 3]]
