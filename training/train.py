@@ -93,6 +93,7 @@ class TrainConfig:
     lr_g: float = 1e-4
     lr_d: float = 1e-4
     clip: float = 1.0
+    head_gain: float = 0.005      # initial gain of the LayerNorm before the generator's head (see quiet_head)
     threads: int = 1
     out: str = ""
     resume: bool = False
@@ -280,6 +281,21 @@ def _jsonable(obj):
     return obj
 
 
+def quiet_head(gen: torch.nn.Module, gain: float) -> None:
+    """Start the generator's output small: LayerNorm feeding the head at ``gain``, head bias zero.
+
+    The head's linears carry spectral norm (gain <= 1), so with a unit LayerNorm the untrained model
+    outputs velocities of order 1 per frame (positions leave the image within a frame), while real
+    velocities are ~0.005 per frame in model units; Adam at lr 1e-4 would need ~10k steps to shrink the
+    gain. The graph is unchanged (the exported LayerNorm weight carries the value)."""
+    if not 0.0 < gain <= 1.0:
+        raise TrainError(f"--head-gain must be in (0, 1], got {gain}")
+    ln, last = (gen.out.ln2, gen.out.fc3) if hasattr(gen, "out") else (gen.head.ln, gen.head.fc2)
+    with torch.no_grad():
+        ln.weight.fill_(gain)
+        last.bias.zero_()   # default init is uniform +-1/sqrt(M): a constant drift of ~0.05 per frame
+
+
 class Trainer:
     """Networks, optimisers, batches, validation, checkpoints and logs of one run.
 
@@ -301,6 +317,7 @@ class Trainer:
                              f"(clips.tsv + landmarks/ or *.npz)")
         self.gen_cfg = gen_config(cfg)
         self.gen = models.build_generator(self.gen_cfg)
+        quiet_head(self.gen, cfg.head_gain)
         self.ds = build_discriminators(cfg)
         betas = (0.5, 0.999)
         self.opt_g = torch.optim.Adam(self.gen.parameters(), lr=cfg.lr_g, betas=betas)
@@ -732,6 +749,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--lr-g", type=float, default=d["lr_g"].default, help="generator Adam learning rate")
     ap.add_argument("--lr-d", type=float, default=d["lr_d"].default, help="discriminator Adam learning rate")
     ap.add_argument("--clip", type=float, default=d["clip"].default, help="gradient-norm clip of each network")
+    ap.add_argument("--head-gain", type=float, default=d["head_gain"].default,
+                    help="initial weight of the LayerNorm that feeds the generator head (0 < gain <= 1); a small "
+                         "gain makes the untrained model move like a real head (~0.005/frame) instead of ~1/frame")
     ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")
     ap.add_argument("--out", default=None,
                     help="run folder (default runs/KIND-VARIANT-ABLATION-PRESET-sSEED)")
@@ -751,6 +771,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--d-exhaustive", action="store_true",
                     help="window D enumerates every width and start (authors' code) instead of sampling")
     ap.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+    ap.add_argument("--mkldnn", action="store_true",
+                    help="keep PyTorch's oneDNN kernels on (default off: the native LSTM is faster here)")
     return ap
 
 
@@ -766,7 +788,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             raise TrainError(str(e)) from e
     defaults = TrainConfig.__dataclass_fields__
     rest = dict(minutes=args.minutes, max_iters=args.max_iters, batch_pairs=args.batch_pairs,
-                observed_max=args.observed_max, lr_g=args.lr_g, lr_d=args.lr_d, clip=args.clip,
+                observed_max=args.observed_max, lr_g=args.lr_g, lr_d=args.lr_d, clip=args.clip, head_gain=args.head_gain,
                 threads=args.threads, resume=args.resume, val_every=args.val_every, val_n=args.val_n,
                 val_frames=args.val_frames, log_every=args.log_every, nan_patience=args.nan_patience,
                 export=args.export, f16=args.f16, d_exhaustive=args.d_exhaustive,
@@ -803,6 +825,11 @@ def load_checkpoint(path: Path) -> dict:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", str(max(1, args.threads)))
+    # The discriminators' nn.LSTM is ~20% faster on 1 CPU thread through PyTorch's native kernels than
+    # through oneDNN (measured: D fwd+bwd 0.9 s vs 1.15 s at the cpu preset, 32 pairs). Process-wide,
+    # so only the CLI sets it; results stay deterministic for a given setting.
+    if not args.mkldnn:
+        torch.backends.mkldnn.enabled = False
     try:
         cfg = config_from_args(args)
         trainer = Trainer(cfg)
