@@ -121,25 +121,34 @@ impl ViewerApp {
             canvas_px: [0, 0],
             render_secs: 0.0,
         };
-        match root.as_deref().map(assets::list_models) {
+        let mut startup_error = match root.as_deref().map(assets::list_models) {
             Some(Ok(catalog)) => {
                 app.models = catalog.models;
                 app.model_note = catalog.note;
+                None
             }
-            Some(Err(e)) => app.error = Some(e.to_string()),
-            None => app.error = Some(headmotion_cli::Error::NoAssets.to_string()),
-        }
-        // the first face that loads
+            Some(Err(e)) => Some(e.to_string()),
+            None => Some(headmotion_cli::Error::NoAssets.to_string()),
+        };
+        // the first face that loads (the built-in mean face always does)
         for i in 0..app.faces.len() {
             if app.select_face(i) {
                 break;
             }
+            startup_error = startup_error.or(app.error.take());
         }
         // the first model that loads
         for i in 0..app.models.len() {
             if app.select_model(i) {
                 break;
             }
+            startup_error = startup_error.or(app.error.take());
+        }
+        if app.model.is_some() && app.face.is_some() {
+            // what failed on the way is still worth knowing
+            app.error = app.error.take().or(startup_error);
+        } else {
+            app.error = startup_error.or(app.error.take());
         }
         app
     }

@@ -1,0 +1,224 @@
+//! Headless UI tests of the viewer with egui_kittest: widgets are found by their accessible
+//! labels and driven like a user would (clicks, slider values, typed text). No display needed.
+
+use std::path::{Path, PathBuf};
+
+use egui::accesskit::Role;
+use egui_kittest::kittest::Queryable;
+use egui_kittest::Harness;
+use headmotion_viewer::ViewerApp;
+
+/// The repository root (holds `assets/` and `tests/fixtures/`).
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("..")
+}
+
+/// A harness whose clock advances one 25 fps frame per UI step.
+fn harness(app: ViewerApp) -> Harness<'static, ViewerApp> {
+    Harness::builder()
+        .with_size(egui::vec2(1100.0, 900.0))
+        .with_step_dt(1.0 / 25.0)
+        .build_ui_state(|ui, app: &mut ViewerApp| app.ui(ui), app)
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hm-viewer-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn opens_on_a_model_and_plays_at_a_fixed_step() {
+    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    assert!(h.state().model().is_some(), "a model loaded: {:?}", h.state().error());
+    assert!(h.state().is_playing());
+    assert!(h.state().frame_index() <= 1, "building the harness runs a frame or two");
+    // the clock has started; each UI step is 1/25 s = one frame, whatever the repaint rate
+    let f0 = h.state().frame_index();
+    h.run_steps(10);
+    let f = h.state().frame_index() - f0;
+    assert!((9..=11).contains(&f), "10 frame periods gave {f} frames");
+    let first = *h.state().frame(0).unwrap();
+    h.run_steps(5);
+    assert_ne!(first, *h.state().frame(0).unwrap(), "the face moves");
+    assert!(h.state().speed_history().len() >= 10);
+    assert!(h.state().canvas_size()[0] > 100, "drew into a canvas: {:?}", h.state().canvas_size());
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+}
+
+#[test]
+fn pause_stops_and_step_advances_exactly_one() {
+    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    h.run_steps(4);
+    h.get_by_label("Pause").click();
+    h.run();
+    assert!(!h.state().is_playing());
+    let f = h.state().frame_index();
+    h.run_steps(20);
+    assert_eq!(h.state().frame_index(), f, "paused: no frames");
+    h.get_by_label("Step").click();
+    h.run();
+    assert_eq!(h.state().frame_index(), f + 1, "one step is one frame");
+    h.get_by_label("Play").click();
+    h.run_steps(10);
+    assert!(h.state().frame_index() > f + 5);
+    h.get_by_label("Restart").click();
+    h.step();
+    assert!(h.state().frame_index() <= 1);
+}
+
+#[test]
+fn noise_sliders_change_the_animator_settings() {
+    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    assert_eq!(h.state().live_settings().unwrap().flip_prob, 0.5);
+    h.get_by_role_and_label(Role::Slider, "Partner flip probability").set_value_accesskit(0.25);
+    h.get_by_role_and_label(Role::Slider, "Translation range").set_value_accesskit(0.0);
+    h.get_by_role_and_label(Role::Slider, "Initial velocity").set_value_accesskit(0.03);
+    h.get_by_role_and_label(Role::Slider, "Rescale minimum").set_value_accesskit(0.5);
+    h.step();
+    let live = h.state().live_settings().unwrap();
+    assert_eq!(live.flip_prob, 0.25);
+    assert_eq!(live.translate, 0.0);
+    assert!((live.init_vel - 0.03).abs() < 1e-6, "{live:?}");
+    assert_eq!(live.rescale_min, 0.5);
+    assert_eq!(h.state().settings(), live);
+    h.get_by_label("Default noise").click();
+    h.step();
+    assert_eq!(h.state().live_settings().unwrap(), headmotion::NoiseSettings::default());
+}
+
+#[test]
+fn model_picker_switches_models() {
+    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    let names = h.state().model_names();
+    assert!(names.len() >= 2, "{names:?}");
+    let first = h.state().model_name().unwrap().to_string();
+    let other = names.iter().find(|n| **n != first).unwrap().clone();
+    h.get_by_role_and_label(Role::ComboBox, "Model").click();
+    h.run();
+    h.get_by_label(&other).click();
+    h.run_steps(3);
+    assert_eq!(h.state().model_name(), Some(other.as_str()));
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+    h.run_steps(5);
+    assert!(h.state().frame_index() >= 3, "the new model animates");
+}
+
+#[test]
+fn bad_files_show_an_error_and_do_not_crash() {
+    let dir = tmp("bad");
+    let garbage = dir.join("garbage.json");
+    std::fs::write(&garbage, "{ this is not json").unwrap();
+    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    let face_before = h.state().face_name().to_string();
+    for bad in [garbage.display().to_string(), "/no/such/face.npz".into(), dir.join("x.txt").display().to_string()] {
+        h.get_by_label("Face file").set_text_value_accesskit(&bad);
+        h.step();
+        h.get_by_label("Load face").click();
+        h.run_steps(2);
+        assert!(h.state().error().is_some(), "{bad}: no error");
+        assert!(h.query_by_label_contains("error:").is_some(), "{bad}: no error label shown");
+        assert_eq!(h.state().face_name(), face_before, "the old face stays");
+        h.get_by_label("Dismiss").click();
+        h.step();
+    }
+    let bad_model = dir.join("model.safetensors");
+    std::fs::write(&bad_model, [0u8; 64]).unwrap();
+    let model_before = h.state().model_name().map(str::to_string);
+    h.get_by_label("Model file").set_text_value_accesskit(&bad_model.display().to_string());
+    h.step();
+    h.get_by_label("Load model").click();
+    h.run_steps(2);
+    assert!(h.query_by_label_contains("error: cannot load model").is_some());
+    assert_eq!(h.state().model_name().map(str::to_string), model_before);
+    h.run_steps(3);
+    assert!(h.state().frame_index() > 0, "still animating");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_good_face_file_is_added_and_used() {
+    let dir = tmp("good");
+    let path = dir.join("pixels.json");
+    // the mean face in 640x480 pixel coordinates
+    let pts: Vec<[f32; 2]> = headmotion_cli::faces::MEAN_FACE.iter().map(|p| [p[0] * 400.0 + 100.0, p[1] * 400.0 + 40.0]).collect();
+    std::fs::write(&path, serde_json::to_string(&pts).unwrap()).unwrap();
+    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    h.get_by_label("Face file").set_text_value_accesskit(&path.display().to_string());
+    h.step();
+    h.get_by_label("Load face").click();
+    h.run_steps(4);
+    assert_eq!(h.state().face_name(), "pixels.json", "{:?}", h.state().error());
+    let f = h.state().frame(0).unwrap();
+    assert!(f[30][0] > 100.0 && f[30][0] < 500.0, "frames in the face's pixel coordinates: {:?}", f[30]);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn seed_crowd_partner_and_speed() {
+    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    let s0 = h.state().seed();
+    h.get_by_label("New seed").click();
+    h.step();
+    assert_ne!(h.state().seed(), s0);
+    h.get_by_role_and_label(Role::Slider, "Characters").set_value_accesskit(64.0);
+    h.run_steps(4);
+    assert_eq!(h.state().characters(), 64);
+    assert!(h.query_by_label_contains("ms per frame").is_some(), "step time shown");
+    assert_ne!(h.state().frame(0), h.state().frame(1), "characters differ (seeds s, s+1)");
+    h.get_by_label("Show partner").click();
+    h.run_steps(2);
+    let [w, hgt] = h.state().canvas_size();
+    assert!(w > hgt, "partners double the columns: {w}x{hgt}");
+    h.get_by_role_and_label(Role::Slider, "Characters").set_value_accesskit(256.0);
+    h.run_steps(3);
+    assert_eq!(h.state().characters(), 256);
+    assert!(h.state().frame(255).is_some());
+    h.get_by_role_and_label(Role::Slider, "Playback speed").set_value_accesskit(2.0);
+    h.get_by_label("Restart").click();
+    h.step();
+    h.run_steps(10);
+    let f = h.state().frame_index();
+    assert!((17..=20).contains(&f), "2x speed: {f} frames in 9-10 periods");
+}
+
+#[test]
+fn exports_the_next_seconds_as_gif() {
+    let dir = tmp("gif");
+    let path = dir.join("clip.gif");
+    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    h.get_by_label("GIF seconds").set_value_accesskit(0.4);
+    h.get_by_label("GIF path").set_text_value_accesskit(&path.display().to_string());
+    h.step();
+    h.get_by_label("Export GIF").click();
+    h.run_steps(14);
+    let msg = h.state_mut().wait_for_export().unwrap();
+    assert!(msg.contains("exported"), "{msg}");
+    assert!(msg.contains("10 frames"), "{msg}");
+    let bytes = std::fs::read(&path).unwrap();
+    assert_eq!(&bytes[..6], b"GIF89a");
+    // a folder that does not exist is an error in the window
+    h.get_by_label("GIF path").set_text_value_accesskit("/no/such/folder/x.gif");
+    h.step();
+    h.get_by_label("Export GIF").click();
+    h.run_steps(2);
+    assert!(h.state().error().unwrap().contains("does not exist"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn without_assets_the_window_says_so() {
+    let dir = tmp("empty");
+    let mut h = harness(ViewerApp::new(Some(dir.clone())));
+    h.run_steps(3);
+    assert!(h.state().model().is_none());
+    assert!(h.query_by_label_contains("error:").is_some());
+    assert!(h.query_by_label_contains("no animation").is_some());
+    h.get_by_label("Step").click();
+    h.get_by_label("Export GIF").click();
+    h.run_steps(2);
+    let mut none = harness(ViewerApp::new(None));
+    none.run_steps(2);
+    assert!(none.state().error().unwrap().contains("assets"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
