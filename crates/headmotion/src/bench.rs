@@ -1,1 +1,347 @@
-//! Benchmarks (being written).
+//! Benchmarks of the generator on this machine, single-threaded: per-frame step time for one pair and
+//! for crowds, both kinds, paper and cpu presets (random weights of the right shapes), achieved GFLOP/s
+//! next to a measured single-core sgemm peak, and the Transformer's frame cost early vs late in a stream.
+//!
+//! Used by `cargo bench -p headmotion` (`benches/step.rs`) and the CLI's `headmotion bench`. Times are
+//! medians over repeated steps; FLOPs count 2 per multiply-add of the per-frame graph
+//! ([`ModelConfig::macs_per_row_step`]).
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use crate::animator::{CharacterSpec, Crowd};
+use crate::error::Error;
+use crate::face::Face;
+use crate::kernels::linear::{has_avx512, sgemm_peak_gflops};
+use crate::landmarks::template_face;
+use crate::model::Model;
+use crate::weights::{ModelConfig, ModelKind};
+
+/// What to measure.
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Presets to run: `"cpu"`, `"paper"`.
+    pub presets: Vec<String>,
+    /// Kinds to run.
+    pub kinds: Vec<ModelKind>,
+    /// Crowd sizes in characters (1 = one pair).
+    pub characters: Vec<usize>,
+    /// Time spent stepping each case (after warm-up).
+    pub seconds_per_case: f64,
+    /// Frame at which the late Transformer cost is measured (default 10,000).
+    pub late_frame: u64,
+    /// Presets for the early/late Transformer comparison.
+    pub flat_presets: Vec<String>,
+    /// Where to write the JSON report (`None`: don't).
+    pub json: Option<PathBuf>,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            presets: vec!["cpu".into(), "paper".into()],
+            kinds: vec![ModelKind::Rnn, ModelKind::Transformer],
+            characters: vec![1, 64, 256],
+            seconds_per_case: 1.0,
+            late_frame: 10_000,
+            flat_presets: vec!["cpu".into()],
+            json: None,
+        }
+    }
+}
+
+impl Options {
+    /// A fast smoke run (cpu preset, small crowds, short timings).
+    pub fn quick() -> Self {
+        Options {
+            presets: vec!["cpu".into()],
+            characters: vec![1, 8],
+            seconds_per_case: 0.1,
+            late_frame: 1_000,
+            ..Options::default()
+        }
+    }
+}
+
+/// One timed case.
+#[derive(Clone, Debug)]
+pub struct Case {
+    /// `suhmo-rnn` or `suhmo-transformer`.
+    pub kind: ModelKind,
+    /// Preset name.
+    pub preset: String,
+    /// Characters (pairs); rows = 2x.
+    pub characters: usize,
+    /// Median seconds per crowd step.
+    pub step_s: f64,
+    /// Steps timed.
+    pub steps: usize,
+    /// Achieved GFLOP/s.
+    pub gflops: f64,
+    /// `gflops / sgemm peak`.
+    pub frac_peak: f64,
+    /// Characters one core animates at 25 fps (`characters / (25 * step_s)`).
+    pub chars_per_core_25fps: f64,
+}
+
+/// Transformer cost early and late in one pair's stream.
+#[derive(Clone, Debug)]
+pub struct Flat {
+    /// Preset name.
+    pub preset: String,
+    /// Context window W.
+    pub context: usize,
+    /// Median step seconds around frame 100.
+    pub early_s: f64,
+    /// Median step seconds around `late_frame`.
+    pub late_s: f64,
+    /// The late frame.
+    pub late_frame: u64,
+}
+
+/// Everything measured.
+#[derive(Clone, Debug)]
+pub struct Report {
+    /// CPU model name.
+    pub cpu: String,
+    /// Whether the AVX-512 kernels ran.
+    pub avx512: bool,
+    /// Single-core f32 FMA peak of the linear microkernel on L1-resident data.
+    pub sgemm_peak_gflops: f64,
+    /// Step timings.
+    pub cases: Vec<Case>,
+    /// Transformer early/late frame cost.
+    pub flat: Vec<Flat>,
+}
+
+fn config(kind: ModelKind, preset: &str) -> Result<ModelConfig, Error> {
+    match preset {
+        "paper" => Ok(ModelConfig::paper(kind)),
+        "cpu" => Ok(ModelConfig::cpu(kind)),
+        other => Err(Error::BadArgument(format!("unknown preset `{other}`; use `cpu` or `paper`"))),
+    }
+}
+
+/// A stopwatch over this thread's CPU time (Linux `CLOCK_THREAD_CPUTIME_ID`), so other processes sharing
+/// the cores do not inflate the numbers; wall time elsewhere.
+#[derive(Clone, Copy)]
+pub struct Clock {
+    wall: Instant,
+    cpu: Option<f64>,
+}
+
+#[cfg(target_os = "linux")]
+fn thread_cpu_seconds() -> Option<f64> {
+    #[repr(C)]
+    struct Timespec {
+        sec: i64,
+        nsec: i64,
+    }
+    extern "C" {
+        fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+    }
+    const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+    let mut ts = Timespec { sec: 0, nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec (two 64-bit fields on 64-bit Linux) into `ts`.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    (rc == 0).then(|| ts.sec as f64 + ts.nsec as f64 * 1e-9)
+}
+
+#[cfg(not(target_os = "linux"))]
+fn thread_cpu_seconds() -> Option<f64> {
+    None
+}
+
+impl Clock {
+    /// Starts the stopwatch.
+    pub fn start() -> Clock {
+        Clock { wall: Instant::now(), cpu: if cfg!(target_pointer_width = "64") { thread_cpu_seconds() } else { None } }
+    }
+
+    /// Seconds of this thread's CPU time since start (wall time where unavailable).
+    pub fn elapsed(&self) -> f64 {
+        match (self.cpu, thread_cpu_seconds()) {
+            (Some(a), Some(b)) if cfg!(target_pointer_width = "64") => b - a,
+            _ => self.wall.elapsed().as_secs_f64(),
+        }
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v[v.len() / 2]
+}
+
+fn crowd(model: Arc<Model>, n: usize) -> Result<Crowd, Error> {
+    let face = Face::normalised(&template_face())?;
+    Crowd::new(model, (0..n).map(|s| CharacterSpec::new(face.clone(), s as u64)).collect())
+}
+
+fn time_steps(c: &mut Crowd, seconds: f64, min_steps: usize) -> (f64, usize) {
+    let mut times = Vec::new();
+    let budget = Duration::from_secs_f64(seconds);
+    let t0 = Instant::now();
+    while times.len() < min_steps || (t0.elapsed() < budget && times.len() < 100_000) {
+        let t = Clock::start();
+        c.step();
+        times.push(t.elapsed());
+    }
+    let n = times.len();
+    (median(times), n)
+}
+
+/// Runs the benchmarks (prints nothing; see [`Report::table`]). Writes `opts.json` if set.
+///
+/// Errors: an unknown preset, an unwritable JSON path, or state that cannot be allocated.
+pub fn run(opts: &Options) -> Result<Report, Error> {
+    let peak = sgemm_peak_gflops(7);
+    let mut cases = Vec::new();
+    for preset in &opts.presets {
+        for &kind in &opts.kinds {
+            let cfg = config(kind, preset)?;
+            let model = Arc::new(Model::random(cfg, 1)?);
+            let macs = cfg.macs_per_row_step() as f64;
+            for &n in &opts.characters {
+                let mut c = crowd(model.clone(), n)?;
+                for _ in 0..2 {
+                    c.step();
+                }
+                let (step_s, steps) = time_steps(&mut c, opts.seconds_per_case, 3);
+                let gflops = 2.0 * macs * (2 * n) as f64 / step_s / 1e9;
+                cases.push(Case {
+                    kind,
+                    preset: preset.clone(),
+                    characters: n,
+                    step_s,
+                    steps,
+                    gflops,
+                    frac_peak: gflops / peak,
+                    chars_per_core_25fps: n as f64 / (25.0 * step_s),
+                });
+            }
+        }
+    }
+    let mut flat = Vec::new();
+    if opts.kinds.contains(&ModelKind::Transformer) {
+        for preset in &opts.flat_presets {
+            let cfg = config(ModelKind::Transformer, preset)?;
+            let context = match cfg {
+                ModelConfig::Transformer(t) => t.context,
+                ModelConfig::Rnn(_) => 0,
+            };
+            let model = Arc::new(Model::random(cfg, 2)?);
+            let mut c = crowd(model, 1)?;
+            let window = 50usize;
+            let at = |c: &mut Crowd, frame: u64| {
+                while c.frame_index(0) < frame {
+                    c.step();
+                }
+                let mut v = Vec::with_capacity(window);
+                for _ in 0..window {
+                    let t = Clock::start();
+                    c.step();
+                    v.push(t.elapsed());
+                }
+                median(v)
+            };
+            let early_s = at(&mut c, 100);
+            let late_frame = opts.late_frame.max(200);
+            let late_s = at(&mut c, late_frame);
+            flat.push(Flat { preset: preset.clone(), context, early_s, late_s, late_frame });
+        }
+    }
+    let report = Report { cpu: cpu_name(), avx512: has_avx512(), sgemm_peak_gflops: peak, cases, flat };
+    if let Some(path) = &opts.json {
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?;
+        }
+        std::fs::write(path, report.to_json()).map_err(|source| Error::Io { path: path.clone(), source })?;
+    }
+    Ok(report)
+}
+
+fn cpu_name() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|s| s.trim().to_string()))
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string())
+}
+
+impl Report {
+    /// The report as a plain-text table.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "cpu: {} | avx512: {} | single-core sgemm peak: {:.1} GFLOP/s (1 thread)",
+            self.cpu, self.avx512, self.sgemm_peak_gflops
+        );
+        let _ = writeln!(
+            s,
+            "{:<18} {:<6} {:>6} {:>11} {:>11} {:>9} {:>7} {:>14}",
+            "kind", "preset", "chars", "step ms", "us/char", "GFLOP/s", "% peak", "chars@25fps"
+        );
+        for c in &self.cases {
+            let _ = writeln!(
+                s,
+                "{:<18} {:<6} {:>6} {:>11.3} {:>11.2} {:>9.1} {:>6.1}% {:>14.0}",
+                c.kind.as_str(),
+                c.preset,
+                c.characters,
+                c.step_s * 1e3,
+                c.step_s * 1e6 / c.characters as f64,
+                c.gflops,
+                100.0 * c.frac_peak,
+                c.chars_per_core_25fps
+            );
+        }
+        for f in &self.flat {
+            let _ = writeln!(
+                s,
+                "transformer {} (context {}): one pair, frame 100: {:.3} ms, frame {}: {:.3} ms (x{:.2})",
+                f.preset,
+                f.context,
+                f.early_s * 1e3,
+                f.late_frame,
+                f.late_s * 1e3,
+                f.late_s / f.early_s
+            );
+        }
+        s
+    }
+
+    /// The report as JSON.
+    pub fn to_json(&self) -> String {
+        let cases: Vec<_> = self
+            .cases
+            .iter()
+            .map(|c| {
+                serde_json::json!({
+                    "kind": c.kind.as_str(), "preset": c.preset, "characters": c.characters, "rows": 2 * c.characters,
+                    "step_ms_median": c.step_s * 1e3, "steps_timed": c.steps, "gflops": c.gflops,
+                    "fraction_of_peak": c.frac_peak, "characters_per_core_at_25fps": c.chars_per_core_25fps,
+                })
+            })
+            .collect();
+        let flat: Vec<_> = self
+            .flat
+            .iter()
+            .map(|f| {
+                serde_json::json!({
+                    "preset": f.preset, "context": f.context, "frame_100_ms": f.early_s * 1e3,
+                    "late_frame": f.late_frame, "late_frame_ms": f.late_s * 1e3, "ratio": f.late_s / f.early_s,
+                })
+            })
+            .collect();
+        let v = serde_json::json!({
+            "cpu": self.cpu, "avx512": self.avx512, "threads": 1,
+            "sgemm_peak_gflops": self.sgemm_peak_gflops, "cases": cases, "transformer_flat": flat,
+        });
+        serde_json::to_string_pretty(&v).unwrap_or_default()
+    }
+}

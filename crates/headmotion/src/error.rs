@@ -156,11 +156,21 @@ impl std::error::Error for Error {
     }
 }
 
-/// Allocates `n` zeroed floats, or `Error::OutOfMemory` instead of aborting.
+/// Allocates `n` zeroed floats (lazily zeroed pages from the allocator), or `Error::OutOfMemory` instead
+/// of aborting when the allocation is refused.
 pub(crate) fn try_zeroed(n: usize) -> Result<Vec<f32>, Error> {
     let bytes = n.saturating_mul(std::mem::size_of::<f32>());
-    let mut v = Vec::new();
-    v.try_reserve_exact(n).map_err(|_| Error::OutOfMemory { bytes })?;
-    v.resize(n, 0.0);
-    Ok(v)
+    if n == 0 {
+        return Ok(Vec::new());
+    }
+    let layout = std::alloc::Layout::array::<f32>(n).map_err(|_| Error::OutOfMemory { bytes })?;
+    // SAFETY: the layout has a non-zero size; a non-null result is `n` zeroed, aligned f32s owned by the
+    // global allocator with exactly this layout, which is what `Vec::from_raw_parts` requires.
+    unsafe {
+        let p = std::alloc::alloc_zeroed(layout) as *mut f32;
+        if p.is_null() {
+            return Err(Error::OutOfMemory { bytes });
+        }
+        Ok(Vec::from_raw_parts(p, n, n))
+    }
 }

@@ -310,3 +310,71 @@ pub fn full_recompute(w: &TransformerWeights, tokens: &[f32], rows: usize, t_len
     let _ = TOKEN;
     naive(&w.head_fc2, &h, n)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::generator::Generator;
+    use crate::model::{Model, Net};
+    use crate::weights::{ModelConfig, OutputHead};
+    use std::sync::Arc;
+
+    fn model(context: usize, pair_mixing: bool) -> Arc<Model> {
+        let cfg = TransformerConfig { embed: 12, layers: 2, heads: 3, ff: 20, head_hidden: 16, context, output: OutputHead::Velocity, pair_mixing };
+        Arc::new(Model::random(ModelConfig::Transformer(cfg), 17).unwrap())
+    }
+
+    /// Steps 2 pairs with the KV cache, teacher-forcing a fixed random token sequence, and compares every
+    /// head output with the full banded recomputation, inside and beyond the window.
+    #[test]
+    fn kv_cache_equals_full_recomputation() {
+        for (context, mixing) in [(64, true), (5, true), (5, false)] {
+            let m = model(context, mixing);
+            let Net::Transformer(w) = &m.net else { unreachable!() };
+            let (rows, t_len) = (4, 23);
+            let mut rng = crate::noise::SplitMix64::new(3);
+            let pos: Vec<f32> = (0..rows * t_len * FRAME).map(|_| rng.uniform(0.3, 0.7)).collect();
+            let vel0: Vec<f32> = (0..rows * FRAME).map(|_| rng.uniform(-0.01, 0.01)).collect();
+            // tokens [P_t, V_t] with V_t = P_t - P_{t-1}, V_0 = vel0
+            let mut tokens = vec![0.0; rows * t_len * TOKEN];
+            for r in 0..rows {
+                for t in 0..t_len {
+                    let p = &pos[(r * t_len + t) * FRAME..(r * t_len + t + 1) * FRAME];
+                    let dst = &mut tokens[(r * t_len + t) * TOKEN..(r * t_len + t + 1) * TOKEN];
+                    dst[..FRAME].copy_from_slice(p);
+                    for i in 0..FRAME {
+                        dst[FRAME + i] = if t == 0 { vel0[r * FRAME + i] } else { p[i] - pos[(r * t_len + t - 1) * FRAME + i] };
+                    }
+                }
+            }
+            let want = full_recompute(w, &tokens, rows, t_len);
+            let mut g = Generator::new(m.clone(), rows / 2).unwrap();
+            for pair in 0..rows / 2 {
+                let f = |r: usize| -> [f32; FRAME] { pos[r * t_len * FRAME..(r * t_len + 1) * FRAME].try_into().unwrap() };
+                let v = |r: usize| -> [f32; FRAME] { vel0[r * FRAME..(r + 1) * FRAME].try_into().unwrap() };
+                g.start_pair(pair, [&f(2 * pair), &f(2 * pair + 1)], [&v(2 * pair), &v(2 * pair + 1)], None);
+            }
+            for t in 0..t_len {
+                let mut heads = vec![0.0f32; rows * FRAME];
+                {
+                    let mut tap = |stage: &str, v: &[f32]| {
+                        if stage == "head" {
+                            heads.copy_from_slice(v);
+                        }
+                    };
+                    g.step_tapped(Some(&mut tap));
+                }
+                for r in 0..rows {
+                    for i in 0..FRAME {
+                        let (a, b) = (heads[r * FRAME + i], want[(r * t_len + t) * FRAME + i]);
+                        assert!((a - b).abs() <= 2e-5 * (1.0 + b.abs()), "W{context} mix {mixing} row {r} t {t} i {i}: {a} vs {b}");
+                    }
+                }
+                if t + 1 < t_len {
+                    let real: Vec<f32> = (0..rows).flat_map(|r| pos[(r * t_len + t + 1) * FRAME..(r * t_len + t + 2) * FRAME].to_vec()).collect();
+                    g.teacher_force(&real).unwrap();
+                }
+            }
+        }
+    }
+}

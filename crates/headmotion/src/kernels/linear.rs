@@ -381,7 +381,7 @@ pub fn sgemm_peak_gflops(reps: usize) -> f64 {
     let inner = 2000;
     let mut times = Vec::with_capacity(reps);
     for _ in 0..reps.max(1) {
-        let t0 = std::time::Instant::now();
+        let t0 = crate::bench::Clock::start();
         for it in 0..inner {
             let t = Tile {
                 a: a.as_ptr(),
@@ -398,7 +398,7 @@ pub fn sgemm_peak_gflops(reps: usize) -> f64 {
             // SAFETY: every pointer addresses buffers sized for an MR x 32 x kc tile.
             unsafe { dispatch(t, MR, backend) };
         }
-        times.push(t0.elapsed().as_secs_f64());
+        times.push(t0.elapsed());
         std::hint::black_box(&c);
     }
     times.sort_by(f64::total_cmp);

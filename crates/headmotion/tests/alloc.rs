@@ -1,0 +1,54 @@
+//! After construction, stepping a crowd allocates nothing (counted by a wrapping global allocator).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+
+use headmotion::landmarks::template_face;
+use headmotion::{CharacterSpec, Crowd, Face, Model, ModelConfig, ModelKind};
+
+struct Counting;
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.alloc_zeroed(l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn stepping_allocates_nothing() {
+    for kind in [ModelKind::Rnn, ModelKind::Transformer] {
+        let mut cfg = ModelConfig::cpu(kind);
+        if let ModelConfig::Transformer(t) = &mut cfg {
+            t.context = 6;
+        }
+        let model = Arc::new(Model::random(cfg, 1).unwrap());
+        let face = Face::normalised(&template_face()).unwrap();
+        let mut crowd = Crowd::new(model, (0..5).map(|s| CharacterSpec::new(face.clone(), s)).collect()).unwrap();
+        crowd.step();
+        let before = ALLOCS.load(Ordering::SeqCst);
+        for _ in 0..20 {
+            crowd.step();
+        }
+        crowd.reset(2, 9).unwrap();
+        crowd.step();
+        let after = ALLOCS.load(Ordering::SeqCst);
+        assert_eq!(after - before, 0, "{kind:?}: {} allocations while stepping", after - before);
+    }
+}

@@ -1,0 +1,213 @@
+//! Behaviour of the public API: pair mixing is real, causality, determinism and batch independence,
+//! face coordinates, resets and settings, bad arguments.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use headmotion::landmarks::{template_face, FRAME};
+use headmotion::{Animator, CharacterSpec, Crowd, Error, Face, Generator, Model, ModelConfig, ModelKind, NoiseSettings};
+
+fn fixture(name: &str) -> Arc<Model> {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures").join(name);
+    Arc::new(Model::load(p).unwrap())
+}
+
+fn models() -> Vec<(&'static str, Arc<Model>)> {
+    let mut small_tf = ModelConfig::cpu(ModelKind::Transformer);
+    if let ModelConfig::Transformer(t) = &mut small_tf {
+        t.context = 8;
+    }
+    vec![
+        ("rnn fixture", fixture("rnn-gan.safetensors")),
+        ("transformer fixture", fixture("transformer-window.safetensors")),
+        ("rnn cpu random", Arc::new(Model::random(ModelConfig::cpu(ModelKind::Rnn), 5).unwrap())),
+        ("transformer cpu random W8", Arc::new(Model::random(small_tf, 6).unwrap())),
+    ]
+}
+
+fn pixel_face(shift: f32) -> Face {
+    let p = template_face().map(|q| [q[0] * 720.0 + 100.0 + shift, q[1] * 540.0 + 40.0]);
+    Face::from_points(&p).unwrap()
+}
+
+fn frame(f: &[f32]) -> [f32; FRAME] {
+    f.try_into().unwrap()
+}
+
+#[test]
+fn changing_the_partner_changes_the_output_only_with_pair_mixing() {
+    let face = Face::normalised(&template_face()).unwrap().model_frame();
+    let mut other = face;
+    for v in other.iter_mut().step_by(2) {
+        *v += 0.1;
+    }
+    for (name, model) in models().into_iter().chain([("rnn nomix", fixture("rnn-nomix.safetensors"))]) {
+        let mixing = model.config().pair_mixing();
+        let run = |partner: &[f32; FRAME]| {
+            let mut g = Generator::new(model.clone(), 1).unwrap();
+            g.start_pair(0, [&face, partner], [&[0.0; FRAME], &[0.0; FRAME]], None);
+            let mut out = Vec::new();
+            for _ in 0..5 {
+                g.step();
+                out.extend_from_slice(g.position(0));
+            }
+            out
+        };
+        let (a, b) = (run(&face), run(&other));
+        if mixing {
+            assert_ne!(a, b, "{name}: the partner has no influence");
+        } else {
+            assert_eq!(a, b, "{name}: without pair mixing the partner must not matter");
+        }
+    }
+}
+
+#[test]
+fn future_inputs_never_change_past_outputs() {
+    for (name, model) in models() {
+        let run = |perturb_at: usize| {
+            let mut g = Generator::new(model.clone(), 1).unwrap();
+            let f0 = Face::normalised(&template_face()).unwrap().model_frame();
+            g.start_pair(0, [&f0, &f0], [&[0.001; FRAME], &[-0.001; FRAME]], None);
+            let mut out = Vec::new();
+            for t in 0..20 {
+                g.step();
+                out.push(g.position(0).to_vec());
+                // teacher-force a slightly different "real" frame from `perturb_at` on
+                let mut real = Vec::new();
+                for r in 0..2 {
+                    let mut p = frame(g.position(r));
+                    if t >= perturb_at {
+                        p[7] += 0.05;
+                    }
+                    real.extend_from_slice(&p);
+                }
+                g.teacher_force(&real).unwrap();
+            }
+            out
+        };
+        let (a, b) = (run(usize::MAX), run(10));
+        assert_eq!(a[..11], b[..11], "{name}: outputs up to the perturbation changed");
+        assert_ne!(a[11..], b[11..], "{name}: the perturbation had no effect at all");
+    }
+}
+
+#[test]
+fn same_seed_same_frames_whatever_shares_the_batch() {
+    for (name, model) in models() {
+        let face = pixel_face(0.0);
+        let alone = {
+            let mut c = Crowd::new(model.clone(), vec![CharacterSpec::new(face.clone(), 42)]).unwrap();
+            (0..30).map(|_| {
+                c.step();
+                *c.frame(0)
+            }).collect::<Vec<_>>()
+        };
+        let specs = (0..13)
+            .map(|i| if i == 9 { CharacterSpec::new(face.clone(), 42) } else { CharacterSpec::new(pixel_face(i as f32 * 3.0), i) })
+            .collect();
+        let mut crowd = Crowd::new(model.clone(), specs).unwrap();
+        let mut shared = Vec::new();
+        for _ in 0..30 {
+            crowd.step();
+            shared.push(*crowd.frame(9));
+        }
+        assert_eq!(alone, shared, "{name}: a character's frames depend on its batch");
+        let mut a = Animator::new(model.clone(), &face, 42, NoiseSettings::default()).unwrap();
+        let again: Vec<_> = (0..30).map(|_| *a.step()).collect();
+        assert_eq!(alone, again, "{name}: animator differs from a crowd of one");
+        let mut b = Animator::new(model.clone(), &face, 43, NoiseSettings::default()).unwrap();
+        let other: Vec<_> = (0..30).map(|_| *b.step()).collect();
+        assert_ne!(alone, other, "{name}: the seed has no effect");
+    }
+}
+
+#[test]
+fn animator_streams_in_face_coordinates_and_resets() {
+    let model = fixture("rnn-gan.safetensors");
+    let face = pixel_face(0.0);
+    let mut a = Animator::new(model.clone(), &face, 1, NoiseSettings::default()).unwrap();
+    assert_eq!(a.frame_index(), 0);
+    for (p, q) in a.frame().iter().zip(face.points()) {
+        assert!((p[0] - q[0]).abs() < 1e-2 && (p[1] - q[1]).abs() < 1e-2, "frame 0 is the reference");
+    }
+    let first: Vec<_> = (0..50).map(|_| *a.step()).collect();
+    assert_eq!(a.frame_index(), 50);
+    for (f, m) in [(a.frame(), a.frame_model())] {
+        for (p, q) in f.iter().zip(m.iter()) {
+            let back = a.face().from_model(*q);
+            assert!((p[0] - back[0]).abs() < 1e-3 && (p[1] - back[1]).abs() < 1e-3);
+        }
+    }
+    // pixel output: the face stays near where it was (the tiny random model barely moves)
+    assert!(first.iter().flatten().all(|p| p[0].is_finite() && p[1].is_finite()));
+    a.reset(1);
+    assert_eq!(a.frame_index(), 0);
+    let again: Vec<_> = (0..50).map(|_| *a.step()).collect();
+    assert_eq!(first, again, "reset with the same seed replays the stream");
+    // settings apply at the next reset, sanitized
+    a.set_settings(NoiseSettings { flip_prob: 7.0, rescale_min: f32::NAN, translate: -1.0, init_vel: 0.0 });
+    assert_eq!(a.settings(), NoiseSettings::default());
+    a.reset(1);
+    assert_eq!(a.settings(), NoiseSettings { flip_prob: 1.0, rescale_min: 0.8, translate: 0.0, init_vel: 0.0 });
+    let partner_model = *a.partner_model();
+    // flipped partner with no translation: mirrored about x = 0.5 (then rescaled about the centre)
+    let mirrored = headmotion::landmarks::mirror_frame(&a.face().model_frame());
+    let cx = |f: &[[f32; 2]; 68]| f.iter().map(|p| p[0]).sum::<f32>() / 68.0;
+    let mx: f32 = mirrored.iter().step_by(2).sum::<f32>() / 68.0;
+    assert!((cx(&partner_model) - (0.5 + (mx - 0.5) * 0.9)).abs() < 0.05);
+}
+
+#[test]
+fn extreme_settings_and_long_streams_stay_finite() {
+    let model = fixture("transformer-window.safetensors");
+    let extreme = NoiseSettings { flip_prob: f32::INFINITY, rescale_min: -1e9, translate: 1e9, init_vel: 1e9 };
+    let mut a = Animator::new(model, &pixel_face(0.0), u64::MAX, extreme).unwrap();
+    for _ in 0..2000 {
+        let f = a.step();
+        assert!(f.iter().all(|p| p[0].is_finite() && p[1].is_finite()));
+    }
+    assert_eq!(a.frame_index(), 2000);
+}
+
+#[test]
+fn bad_arguments_are_errors() {
+    let model = fixture("rnn-gan.safetensors");
+    assert!(matches!(Crowd::new(model.clone(), vec![]), Err(Error::EmptyCrowd)));
+    let mut c = Crowd::new(model.clone(), vec![CharacterSpec::new(pixel_face(0.0), 0)]).unwrap();
+    assert!(matches!(c.reset(1, 0), Err(Error::BadArgument(_))));
+    assert!(matches!(c.set_settings(5, NoiseSettings::default()), Err(Error::BadArgument(_))));
+    assert!(matches!(Generator::new(model.clone(), 0), Err(Error::BadArgument(_))));
+    let mut g = Generator::new(model, 2).unwrap();
+    assert!(matches!(g.teacher_force(&[0.0; 3]), Err(Error::BadArgument(_))));
+    // a huge context for many characters is an allocation error, not an abort
+    let mut cfg = ModelConfig::cpu(ModelKind::Transformer);
+    if let ModelConfig::Transformer(t) = &mut cfg {
+        t.context = 1 << 20;
+    }
+    let huge = Arc::new(Model::random(cfg, 1).unwrap());
+    let specs = (0..4096).map(|s| CharacterSpec::new(pixel_face(0.0), s)).collect();
+    assert!(matches!(Crowd::new(huge, specs), Err(Error::OutOfMemory { .. })));
+}
+
+#[test]
+fn crowds_are_send_and_models_are_shareable() {
+    fn is_send<T: Send>() {}
+    fn is_send_sync<T: Send + Sync>() {}
+    is_send::<Crowd>();
+    is_send::<Animator>();
+    is_send_sync::<Model>();
+    let model = fixture("rnn-gan.safetensors");
+    let handles: Vec<_> = (0..2)
+        .map(|i| {
+            let m = model.clone();
+            std::thread::spawn(move || {
+                let mut c = Crowd::new(m, vec![CharacterSpec::new(pixel_face(0.0), i)]).unwrap();
+                c.step();
+                *c.frame(0)
+            })
+        })
+        .collect();
+    let frames: Vec<_> = handles.into_iter().map(|h| h.join().unwrap()).collect();
+    assert_ne!(frames[0], frames[1]);
+}
