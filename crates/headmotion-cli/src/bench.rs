@@ -1,29 +1,41 @@
-//! `headmotion bench`: step-time benchmark of a model through the public streaming API.
+//! `headmotion bench`: the generator crate's benchmarks ([`headmotion::bench::run`]: random
+//! weights of the `cpu` and `paper` presets, both kinds, crowds, sgemm peak, Transformer early
+//! vs late frame cost), or, with `--model M`, the step time of one model file through the public
+//! streaming API.
 //!
-//! For each crowd size, builds a [`Crowd`] on the mean face, warms up, then steps it for about
-//! `--seconds` and reports the median and the 95th percentile of the step time, the time per
-//! character and how many characters fit in the 40 ms budget of a 25 fps frame.
+//! With `--model`, for each crowd size a [`Crowd`] is built on the mean face, warmed up, then
+//! stepped for about `--seconds`; the table gives the median and 95th percentile step time, the
+//! time per character and how many characters fit in the 40 ms budget of a 25 fps frame.
 
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use headmotion::{CharacterSpec, Crowd, Face};
+use headmotion::{CharacterSpec, Crowd, Face, ModelKind};
 
 use crate::faces::MEAN_FACE;
 use crate::generate::{load_model, resolve_model};
 
 /// Help text of `headmotion bench`.
 pub const USAGE: &str = "\
-usage: headmotion bench [--model M] [--characters LIST] [--seconds S]
+usage: headmotion bench [--quick] [--presets LIST] [--kinds LIST] [--characters LIST]
+                        [--seconds S] [--late-frame N] [--json PATH]
+       headmotion bench --model M [--characters LIST] [--seconds S]
 
-Times Crowd::step of model M (a .safetensors file or a shipped name; default: the default
-shipped model) for each crowd size and prints median and p95 step time, the time per character
-and the characters that fit in one 25 fps frame (40 ms) on one core.
+Without --model: runs the generator's benchmarks (random weights of the cpu/paper presets, one
+thread): step time per crowd size, GFLOP/s against the measured single-core sgemm peak,
+characters animated per core at 25 fps, and the Transformer's cost early vs late in a stream.
+With --model: times Crowd::step of that model file (or shipped model name) per crowd size.
 
 options:
-  --model M            model to benchmark (default: the default shipped model)
-  --characters LIST    comma-separated crowd sizes, each 1 to 4096 (default 1,16,256)
-  --seconds S          measuring time per crowd size, 0.05 to 600 (default 1)
+  --quick              a fast smoke run (cpu preset, 1 and 8 characters, 0.1 s per case)
+  --presets LIST       comma-separated presets: cpu, paper (default cpu,paper)
+  --kinds LIST         comma-separated kinds: rnn, transformer (default both)
+  --characters LIST    comma-separated crowd sizes, each 1 to 4096 (default 1,64,256)
+  --seconds S          measuring time per case, 0.01 to 600 (default 1)
+  --late-frame N       frame of the late Transformer measurement, 200 to 1000000 (default 10000)
+  --json PATH          also write the report as JSON (crate benchmarks only)
+  --model M            benchmark this model file or shipped model instead
   -h, --help           print this help";
 
 /// Why `bench` stopped.
@@ -81,14 +93,21 @@ pub fn run_cli(args: &[String]) -> Result<(), BenchFailure> {
         return Ok(());
     }
     let mut model_arg: Option<String> = None;
-    let mut sizes = vec![1usize, 16, 256];
-    let mut seconds = 1.0f64;
+    let mut opts = headmotion::bench::Options::default();
+    let mut sizes: Option<Vec<usize>> = None;
+    let mut seconds: Option<f64> = None;
     let mut it = args.iter();
+    let usage = |m: String| BenchFailure::Usage(m);
     while let Some(a) = it.next() {
         let (name, inline) = match a.split_once('=') {
             Some((n, v)) => (n, Some(v.to_string())),
             None => (a.as_str(), None),
         };
+        if name == "--quick" {
+            let q = headmotion::bench::Options::quick();
+            opts = headmotion::bench::Options { json: opts.json.take(), ..q };
+            continue;
+        }
         let mut value = || {
             inline.clone().or_else(|| it.next().cloned()).ok_or_else(|| {
                 BenchFailure::Usage(format!("option `{name}` needs a value; see `headmotion bench --help`"))
@@ -98,30 +117,73 @@ pub fn run_cli(args: &[String]) -> Result<(), BenchFailure> {
             "--model" => model_arg = Some(value()?),
             "--characters" => {
                 let v = value()?;
-                sizes = v
-                    .split(',')
-                    .map(|s| s.trim().parse::<usize>().ok().filter(|n| (1..=4096).contains(n)))
-                    .collect::<Option<Vec<_>>>()
-                    .filter(|l| !l.is_empty())
-                    .ok_or_else(|| {
-                        BenchFailure::Usage(format!(
-                            "invalid --characters `{v}`: expected comma-separated whole numbers from 1 to 4096"
-                        ))
-                    })?;
+                sizes = Some(
+                    v.split(',')
+                        .map(|s| s.trim().parse::<usize>().ok().filter(|n| (1..=4096).contains(n)))
+                        .collect::<Option<Vec<_>>>()
+                        .filter(|l| !l.is_empty())
+                        .ok_or_else(|| {
+                            usage(format!(
+                                "invalid --characters `{v}`: expected comma-separated whole numbers from 1 to 4096"
+                            ))
+                        })?,
+                );
             }
             "--seconds" => {
                 let v = value()?;
-                seconds = v.trim().parse::<f64>().ok().filter(|s| (0.05..=600.0).contains(s)).ok_or_else(|| {
-                    BenchFailure::Usage(format!("invalid --seconds `{v}`: expected a number from 0.05 to 600"))
+                seconds = Some(v.trim().parse::<f64>().ok().filter(|s| (0.01..=600.0).contains(s)).ok_or_else(|| {
+                    usage(format!("invalid --seconds `{v}`: expected a number from 0.01 to 600"))
+                })?);
+            }
+            "--presets" => {
+                let v = value()?;
+                let list: Vec<String> = v.split(',').map(|s| s.trim().to_string()).collect();
+                if list.is_empty() || list.iter().any(|p| p != "cpu" && p != "paper") {
+                    return Err(usage(format!("invalid --presets `{v}`: use cpu, paper or cpu,paper")));
+                }
+                opts.flat_presets = vec![list[0].clone()];
+                opts.presets = list;
+            }
+            "--kinds" => {
+                let v = value()?;
+                opts.kinds = v
+                    .split(',')
+                    .map(|k| match k.trim() {
+                        "rnn" | "suhmo-rnn" => Some(ModelKind::Rnn),
+                        "transformer" | "suhmo-transformer" => Some(ModelKind::Transformer),
+                        _ => None,
+                    })
+                    .collect::<Option<Vec<_>>>()
+                    .ok_or_else(|| usage(format!("invalid --kinds `{v}`: use rnn, transformer or rnn,transformer")))?;
+            }
+            "--late-frame" => {
+                let v = value()?;
+                opts.late_frame = v.trim().parse::<u64>().ok().filter(|n| (200..=1_000_000).contains(n)).ok_or_else(|| {
+                    usage(format!("invalid --late-frame `{v}`: expected a whole number from 200 to 1000000"))
                 })?;
             }
+            "--json" => opts.json = Some(PathBuf::from(value()?)),
             other => {
-                return Err(BenchFailure::Usage(format!(
-                    "unknown option `{other}` for `bench`; see `headmotion bench --help`"
-                )))
+                return Err(usage(format!("unknown option `{other}` for `bench`; see `headmotion bench --help`")))
             }
         }
     }
+    if model_arg.is_none() {
+        if let Some(sz) = sizes {
+            opts.characters = sz;
+        }
+        if let Some(s) = seconds {
+            opts.seconds_per_case = s;
+        }
+        let report = headmotion::bench::run(&opts).map_err(|e| BenchFailure::Failed(e.to_string()))?;
+        print!("{}", report.table());
+        if let Some(p) = &opts.json {
+            println!("wrote {}", p.display());
+        }
+        return Ok(());
+    }
+    let sizes = sizes.unwrap_or_else(|| vec![1, 16, 256]);
+    let seconds = seconds.unwrap_or(1.0);
     let path = resolve_model(model_arg.as_deref()).map_err(|e| BenchFailure::Failed(e.to_string()))?;
     let model = load_model(&path).map_err(|e| BenchFailure::Failed(e.to_string()))?;
     let info = model.info();

@@ -1,0 +1,268 @@
+//! Runs the real `headmotion` binary: outputs, exit codes and error messages.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use headmotion_cli::faces::MEAN_FACE;
+use headmotion_cli::npy;
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("..")
+}
+
+fn run(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_headmotion"))
+        .args(args)
+        .current_dir(repo_root())
+        .output()
+        .expect("the binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hm-cli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// A landmark npz in the shared data format: `landmarks` (T, 68, 2) float32 plus `detected`.
+fn write_npz(path: &Path, frames: &[Option<[[f32; 2]; 68]>]) {
+    let mut data = Vec::new();
+    for f in frames {
+        match f {
+            Some(p) => data.extend(p.iter().flatten()),
+            None => data.extend(std::iter::repeat_n(f32::NAN, 136)),
+        }
+    }
+    let mut lm = Vec::new();
+    npy::write_f32(&mut lm, &[frames.len(), 68, 2], &data).unwrap();
+    let mut det = Vec::new();
+    let flags: Vec<f32> = frames.iter().map(|f| if f.is_some() { 1.0 } else { -1.0 }).collect();
+    npy::write_f32(&mut det, &[frames.len()], &flags).unwrap();
+    let file = std::fs::File::create(path).unwrap();
+    let mut zip = zip::ZipWriter::new(file);
+    let opts = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Deflated);
+    zip.start_file("landmarks.npy", opts).unwrap();
+    zip.write_all(&lm).unwrap();
+    zip.start_file("detected.npy", opts).unwrap();
+    zip.write_all(&det).unwrap();
+    zip.finish().unwrap();
+}
+
+fn read_npy(path: &Path) -> npy::NpyArray {
+    npy::parse(&std::fs::read(path).unwrap()).unwrap()
+}
+
+#[test]
+fn help_and_usage_errors() {
+    let o = run(&["--help"]);
+    assert!(o.status.success());
+    let out = String::from_utf8_lossy(&o.stdout);
+    for cmd in ["generate", "info", "list", "bench"] {
+        assert!(out.contains(cmd), "{out}");
+    }
+    for cmd in ["generate", "info", "list", "bench"] {
+        let o = run(&[cmd, "--help"]);
+        assert!(o.status.success(), "{cmd} --help");
+        assert!(String::from_utf8_lossy(&o.stdout).contains("usage: headmotion"), "{cmd}");
+    }
+    assert_eq!(run(&[]).status.code(), Some(2));
+    let o = run(&["dance"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("unknown command `dance`"), "{}", stderr(&o));
+}
+
+#[test]
+fn generate_npy_in_face_coordinates_and_deterministic() {
+    let dir = tmp("npy");
+    let a = dir.join("a.npy");
+    let o = run(&["generate", "--seed", "3", "--frames", "30", "--out", s(&a)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let arr = read_npy(&a);
+    assert_eq!(arr.shape, vec![30, 68, 2]);
+    assert!(arr.data.iter().all(|v| v.is_finite()));
+
+    let b = dir.join("b.npy");
+    assert!(run(&["generate", "--seed", "3", "--frames", "30", "--out", s(&b)]).status.success());
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "same seed, same frames");
+    let c = dir.join("c.npy");
+    assert!(run(&["generate", "--seed", "4", "--frames", "30", "--out", s(&c)]).status.success());
+    assert_ne!(read_npy(&a).data, read_npy(&c).data, "another seed, other frames");
+
+    // a face in pixels gives frames in pixels
+    let face = dir.join("pixels.json");
+    let px: Vec<[f32; 2]> = MEAN_FACE.iter().map(|p| [p[0] * 1000.0 + 50.0, p[1] * 1000.0 + 20.0]).collect();
+    std::fs::write(&face, serde_json::to_string(&px).unwrap()).unwrap();
+    let d = dir.join("d.npy");
+    let o = run(&["generate", "--face", s(&face), "--frames", "5", "--characters", "3", "--out", s(&d)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let arr = read_npy(&d);
+    assert_eq!(arr.shape, vec![3, 5, 68, 2]);
+    let nose_x = arr.data[30 * 2];
+    assert!((250.0..850.0).contains(&nose_x), "nose x {nose_x} is in the face's pixel frame");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn generate_every_format() {
+    let dir = tmp("formats");
+    for (ext, magic) in [("json", &b"{"[..]), ("csv", &b"character,frame,x0,y0"[..]), ("png", &b"\x89PNG"[..]), ("gif", &b"GIF89a"[..])] {
+        let out = dir.join(format!("o.{ext}"));
+        let o = run(&["generate", "--frames", "12", "--characters", "2", "--face", "mean", "--out", s(&out)]);
+        assert!(o.status.success(), "{ext}: {}", stderr(&o));
+        let bytes = std::fs::read(&out).unwrap();
+        assert!(bytes.starts_with(magic), "{ext}");
+        if ext == "json" {
+            let v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+            assert_eq!(v["frames"], 12);
+            assert_eq!(v["streams"].as_array().unwrap().len(), 2);
+            assert_eq!(v["streams"][1][11].as_array().unwrap().len(), 68);
+        }
+        if ext == "csv" {
+            assert_eq!(String::from_utf8_lossy(&bytes).lines().count(), 1 + 24);
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn npz_faces_use_the_first_frame_with_a_face() {
+    let dir = tmp("npz");
+    let npz = dir.join("clip.npz");
+    let big: [[f32; 2]; 68] = MEAN_FACE.map(|p| [p[0] * 300.0, p[1] * 300.0]);
+    write_npz(&npz, &[None, Some(big), Some(MEAN_FACE)]);
+    let out = dir.join("o.npy");
+    let o = run(&["generate", "--face", s(&npz), "--frames", "3", "--out", s(&out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(read_npy(&out).data[60] > 10.0, "frame 1 (pixels x300) was used");
+    let o = run(&["generate", "--face", s(&npz), "--face-frame", "2", "--frames", "3", "--out", s(&out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(read_npy(&out).data[60] < 1.5, "frame 2 (normalised) was used");
+    let o = run(&["generate", "--face", s(&npz), "--face-frame", "0", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("no face was found in that frame"), "{}", stderr(&o));
+    let o = run(&["generate", "--face", s(&npz), "--face-frame", "9", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("has 3 frames"), "{}", stderr(&o));
+    let empty = dir.join("empty.npz");
+    write_npz(&empty, &[None, None]);
+    let o = run(&["generate", "--face", s(&empty), "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("no frame has all 68 landmarks"), "{}", stderr(&o));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn shared_data_npz_when_present() {
+    let data = repo_root().join("..").join("shared").join("data").join("landmarks");
+    let Some(clip) = std::fs::read_dir(&data).ok().and_then(|mut d| {
+        d.find_map(|e| {
+            let p = e.ok()?.path();
+            if p.is_dir() {
+                std::fs::read_dir(&p).ok()?.find_map(|e| e.ok().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "npz")))
+            } else {
+                p.extension().is_some_and(|x| x == "npz").then_some(p)
+            }
+        })
+    }) else {
+        eprintln!("skipped: no ../shared/data/landmarks");
+        return;
+    };
+    let dir = tmp("shared");
+    let out = dir.join("o.npy");
+    let o = run(&["generate", "--face", s(&clip), "--frames", "10", "--out", s(&out)]);
+    assert!(o.status.success(), "{}: {}", clip.display(), stderr(&o));
+    let arr = read_npy(&out);
+    assert_eq!(arr.shape, vec![10, 68, 2]);
+    assert!(arr.data.iter().any(|v| *v > 2.0), "pixel coordinates of the clip");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_arguments_exit_2() {
+    let dir = tmp("args");
+    let out = dir.join("o.npy");
+    let o = s(&out);
+    for (args, needle) in [
+        (vec!["generate", "--frames", "0", "--out", o], "out of range"),
+        (vec!["generate", "--frames", "abc", "--out", o], "invalid value `abc` for --frames"),
+        (vec!["generate", "--frames", "-3", "--out", o], "--frames"),
+        (vec!["generate", "--out", "x.mp4"], "unsupported file extension"),
+        (vec!["generate", "--flip-prob", "2", "--out", o], "--flip-prob"),
+        (vec!["generate", "--init-vel", "nan", "--out", o], "--init-vel"),
+        (vec!["generate", "--characters", "1000", "--out", o], "--characters"),
+        (vec!["generate", "--frames", "10"], "missing --out"),
+        (vec!["generate", "--bogus", "1", "--out", o], "unknown option `--bogus`"),
+        (vec!["generate", "--out"], "needs a value"),
+        (vec!["generate", "--seed", "1", "--seed", "2", "--out", o], "given twice"),
+        (vec!["generate", "stray", "--out", o], "unexpected argument"),
+        (vec!["bench", "--presets", "gpu"], "--presets"),
+        (vec!["bench", "--characters", "0"], "--characters"),
+        (vec!["info", "a", "b"], "one model"),
+    ] {
+        let r = run(&args);
+        assert_eq!(r.status.code(), Some(2), "{args:?}: {}", stderr(&r));
+        assert!(stderr(&r).contains(needle), "{args:?}: {}", stderr(&r));
+    }
+    assert!(!out.exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_files_exit_1() {
+    let dir = tmp("files");
+    let out = dir.join("o.npy");
+    let garbage = dir.join("garbage.json");
+    std::fs::write(&garbage, "[[1, 2], [3").unwrap();
+    let short = dir.join("short.json");
+    std::fs::write(&short, "[[1, 2], [3, 4]]").unwrap();
+    let fake_npz = dir.join("fake.npz");
+    std::fs::write(&fake_npz, "not a zip").unwrap();
+    let fake_model = dir.join("m.safetensors");
+    std::fs::write(&fake_model, [7u8; 100]).unwrap();
+    for (args, needle) in [
+        (vec!["generate", "--face", "/no/such/face.json", "--out", s(&out)], "cannot access"),
+        (vec!["generate", "--face", s(&garbage), "--out", s(&out)], "not valid json"),
+        (vec!["generate", "--face", s(&short), "--out", s(&out)], "expected 68"),
+        (vec!["generate", "--face", s(&fake_npz), "--out", s(&out)], "not a valid .npz"),
+        (vec!["generate", "--face", "nobody", "--out", s(&out)], "no face file or shipped face named `nobody`"),
+        (vec!["generate", "--model", s(&fake_model), "--out", s(&out)], "cannot load model"),
+        (vec!["generate", "--model", "no-such-model", "--out", s(&out)], "no model file or shipped model"),
+        (vec!["generate", "--out", "/no/such/dir/o.npy"], "cannot access /no/such/dir/o.npy"),
+        (vec!["info", s(&fake_model)], "cannot load model"),
+    ] {
+        let r = run(&args);
+        assert_eq!(r.status.code(), Some(1), "{args:?}: {}", stderr(&r));
+        assert!(stderr(&r).contains(needle), "{args:?}: {}", stderr(&r));
+        assert!(!stderr(&r).contains("panicked"), "{args:?}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn info_list_and_model_bench() {
+    let o = run(&["info"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    for key in ["kind:", "variant:", "config:", "parameters:"] {
+        assert!(text.contains(key), "{text}");
+    }
+    let o = run(&["list"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("(default)") && text.contains("mean face"), "{text}");
+    let o = run(&["bench", "--model", "mean-is-not-a-model"]);
+    assert_eq!(o.status.code(), Some(1));
+    let default_model = text.lines().find(|l| l.contains("(default)")).unwrap().split_whitespace().next().unwrap().to_string();
+    let o = run(&["bench", "--model", &default_model, "--characters", "1,2", "--seconds", "0.02"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("fit in 40 ms"));
+}
