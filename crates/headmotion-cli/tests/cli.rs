@@ -160,19 +160,19 @@ fn npz_faces_use_the_first_frame_with_a_face() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// The first `.npz` below `dir` (sorted, at most `depth` folders down).
+fn find_npz(dir: &Path, depth: usize) -> Option<PathBuf> {
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir).ok()?.filter_map(|e| e.ok().map(|e| e.path())).collect();
+    entries.sort();
+    entries.iter().find(|p| p.is_file() && p.extension().is_some_and(|x| x == "npz")).cloned().or_else(|| {
+        (depth > 0).then(|| entries.iter().filter(|p| p.is_dir()).find_map(|d| find_npz(d, depth - 1))).flatten()
+    })
+}
+
 #[test]
 fn shared_data_npz_when_present() {
     let data = repo_root().join("..").join("shared").join("data").join("landmarks");
-    let Some(clip) = std::fs::read_dir(&data).ok().and_then(|mut d| {
-        d.find_map(|e| {
-            let p = e.ok()?.path();
-            if p.is_dir() {
-                std::fs::read_dir(&p).ok()?.find_map(|e| e.ok().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "npz")))
-            } else {
-                p.extension().is_some_and(|x| x == "npz").then_some(p)
-            }
-        })
-    }) else {
+    let Some(clip) = find_npz(&data, 4) else {
         eprintln!("skipped: no ../shared/data/landmarks");
         return;
     };
