@@ -178,16 +178,20 @@ impl Indexer {
         Indexer { palette, lut: vec![u16::MAX; 1 << 18] }
     }
 
-    /// Indices of straight RGB pixels (`rgb.len() == 3 n`) into `out`.
-    fn index(&mut self, rgb: &[u8], out: &mut Vec<u8>) {
-        out.clear();
-        let mut last = ([0u8; 3], None::<u8>);
-        for px in rgb.chunks_exact(3) {
-            let c = [px[0], px[1], px[2]];
-            if last.1.is_some() && last.0 == c {
-                out.push(last.1.unwrap_or(0));
-                continue;
+    /// Palette indices of `frame`'s pixels composited over `matte` into `out`. One pass; runs
+    /// of equal pixels (the background) skip the lookup.
+    fn index(&mut self, frame: PixmapRef<'_>, matte: [u8; 3], out: &mut Vec<u8>) {
+        let pixels = frame.pixels();
+        out.resize(pixels.len(), 0);
+        let mut last: Option<(tiny_skia::PremultipliedColorU8, u8)> = None;
+        for (o, &p) in out.iter_mut().zip(pixels) {
+            if let Some((lp, li)) = last {
+                if lp == p {
+                    *o = li;
+                    continue;
+                }
             }
+            let c = over_matte(p, matte);
             let cell = ((c[0] as usize >> 2) << 12) | ((c[1] as usize >> 2) << 6) | (c[2] as usize >> 2);
             let i = match self.lut[cell] {
                 u16::MAX => {
@@ -197,10 +201,22 @@ impl Indexer {
                 }
                 i => i as u8,
             };
-            last = (c, Some(i));
-            out.push(i);
+            last = Some((p, i));
+            *o = i;
         }
     }
+}
+
+/// Straight RGB of a premultiplied pixel composited over `matte`: `c + m (1 - a)`.
+#[inline]
+fn over_matte(p: tiny_skia::PremultipliedColorU8, matte: [u8; 3]) -> [u8; 3] {
+    let a = p.alpha();
+    if a == 255 {
+        return [p.red(), p.green(), p.blue()];
+    }
+    let k = 255 - a as u32;
+    let mix = |c: u8, m: u8| (c as u32 + (m as u32 * k + 127) / 255).min(255) as u8;
+    [mix(p.red(), matte[0]), mix(p.green(), matte[1]), mix(p.blue(), matte[2])]
 }
 
 enum Mode {
@@ -221,8 +237,11 @@ pub struct GifEncoder<W: Write> {
     matte: [u8; 3],
     size: (u32, u32),
     frames: usize,
-    rgb: Vec<u8>,
     indices: Vec<u8>,
+    /// The previous frame's indices.
+    prev: Vec<u8>,
+    /// The changed rectangle's indices.
+    crop: Vec<u8>,
 }
 
 impl GifEncoder<BufWriter<File>> {
@@ -264,8 +283,9 @@ impl<W: Write> GifEncoder<W> {
             matte: options.matte,
             size: (0, 0),
             frames: 0,
-            rgb: Vec::new(),
             indices: Vec::new(),
+            prev: Vec::new(),
+            crop: Vec::new(),
         })
     }
 
@@ -291,30 +311,29 @@ impl<W: Write> GifEncoder<W> {
             return Err(Error::FrameSizeMismatch { expected: self.size, got: size });
         }
         let (w, h) = (size.0 as u16, size.1 as u16);
-        composite_rgb(frame, self.matte, &mut self.rgb);
 
         let mut local_palette = None;
         let global: Option<Vec<u8>> = match &mut self.mode {
             Mode::Fixed(ix) => {
-                ix.index(&self.rgb, &mut self.indices);
+                ix.index(frame, self.matte, &mut self.indices);
                 (self.encoder.is_none()).then(|| ix.palette.flat())
             }
             Mode::FirstFrame(slot) => {
                 let ix = match slot {
                     Some(ix) => ix,
                     None => {
-                        let mut rgba = rgba_of(&self.rgb);
+                        let mut rgba = opaque_rgba(frame, self.matte);
                         let f = gif::Frame::from_rgba_speed(w, h, &mut rgba, 10);
                         let flat = f.palette.unwrap_or_else(|| vec![0, 0, 0]);
                         let colors: Vec<[u8; 3]> = flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
                         slot.insert(Box::new(Indexer::new(Palette::new(&colors)?)))
                     }
                 };
-                ix.index(&self.rgb, &mut self.indices);
+                ix.index(frame, self.matte, &mut self.indices);
                 (self.encoder.is_none()).then(|| ix.palette.flat())
             }
             Mode::PerFrame(speed) => {
-                let mut rgba = rgba_of(&self.rgb);
+                let mut rgba = opaque_rgba(frame, self.matte);
                 let f = gif::Frame::from_rgba_speed(w, h, &mut rgba, *speed);
                 self.indices.clear();
                 self.indices.extend_from_slice(&f.buffer);
@@ -333,15 +352,37 @@ impl<W: Write> GifEncoder<W> {
         let Some(enc) = self.encoder.as_mut() else {
             return Err(Error::NoFrames);
         };
+        // With one palette for all frames, only the rectangle that changed since the previous
+        // frame is written (the rest is kept), which shrinks the LZW work and the file.
+        let full = [0, 0, w, h];
+        let rect = if local_palette.is_none() && self.prev.len() == self.indices.len() {
+            changed_rect(&self.prev, &self.indices, w as usize)
+        } else {
+            full
+        };
+        let buffer = if rect == full {
+            std::borrow::Cow::Borrowed(self.indices.as_slice())
+        } else {
+            self.crop.clear();
+            let [x, y, cw, ch] = rect.map(usize::from);
+            for row in self.indices[y * w as usize..].chunks_exact(w as usize).take(ch) {
+                self.crop.extend_from_slice(&row[x..x + cw]);
+            }
+            std::borrow::Cow::Borrowed(self.crop.as_slice())
+        };
         let gf = gif::Frame {
-            width: w,
-            height: h,
+            left: rect[0],
+            top: rect[1],
+            width: rect[2],
+            height: rect[3],
             delay: self.delay,
+            dispose: gif::DisposalMethod::Keep,
             palette: local_palette,
-            buffer: std::borrow::Cow::Borrowed(&self.indices),
+            buffer,
             ..gif::Frame::default()
         };
         enc.write_frame(&gf).map_err(Error::Gif)?;
+        std::mem::swap(&mut self.prev, &mut self.indices);
         self.frames += 1;
         Ok(())
     }
@@ -359,26 +400,34 @@ impl<W: Write> GifEncoder<W> {
     }
 }
 
-/// Straight RGB of `frame` composited over `matte`: `c + m (1 - a)` on premultiplied `c`.
-fn composite_rgb(frame: PixmapRef<'_>, matte: [u8; 3], out: &mut Vec<u8>) {
-    out.clear();
-    out.reserve(frame.pixels().len() * 3);
-    for p in frame.pixels() {
-        let a = p.alpha();
-        if a == 255 {
-            out.extend_from_slice(&[p.red(), p.green(), p.blue()]);
-        } else {
-            let k = 255 - a as u32;
-            let mix = |c: u8, m: u8| (c as u32 + (m as u32 * k + 127) / 255).min(255) as u8;
-            out.extend_from_slice(&[mix(p.red(), matte[0]), mix(p.green(), matte[1]), mix(p.blue(), matte[2])]);
+/// `[left, top, width, height]` of the smallest rectangle holding every index that differs
+/// between `a` and `b` (rows of `w`); a 1x1 rectangle at the origin when nothing changed (a
+/// frame still has to be written for its delay).
+fn changed_rect(a: &[u8], b: &[u8], w: usize) -> [u16; 4] {
+    let (mut x0, mut x1, mut y0, mut y1) = (usize::MAX, 0, usize::MAX, 0);
+    for (y, (ra, rb)) in a.chunks_exact(w).zip(b.chunks_exact(w)).enumerate() {
+        if ra == rb {
+            continue;
         }
+        let first = ra.iter().zip(rb).position(|(p, q)| p != q).unwrap_or(0);
+        let last = w - 1 - ra.iter().rev().zip(rb.iter().rev()).position(|(p, q)| p != q).unwrap_or(0);
+        x0 = x0.min(first);
+        x1 = x1.max(last);
+        y0 = y0.min(y);
+        y1 = y;
     }
+    if y0 == usize::MAX {
+        return [0, 0, 1, 1];
+    }
+    [x0 as u16, y0 as u16, (x1 - x0 + 1) as u16, (y1 - y0 + 1) as u16]
 }
 
-fn rgba_of(rgb: &[u8]) -> Vec<u8> {
-    let mut v = Vec::with_capacity(rgb.len() / 3 * 4);
-    for c in rgb.chunks_exact(3) {
-        v.extend_from_slice(&[c[0], c[1], c[2], 255]);
+/// Opaque straight RGBA of `frame` composited over `matte`.
+fn opaque_rgba(frame: PixmapRef<'_>, matte: [u8; 3]) -> Vec<u8> {
+    let mut v = Vec::with_capacity(frame.pixels().len() * 4);
+    for &p in frame.pixels() {
+        let [r, g, b] = over_matte(p, matte);
+        v.extend_from_slice(&[r, g, b, 255]);
     }
     v
 }
@@ -431,6 +480,31 @@ mod tests {
         (0..3).map(|k| (a[k] as f64 - b[k] as f64).powi(2)).sum::<f64>().sqrt()
     }
 
+    /// The changed rectangle against a naive scan of every pixel.
+    #[test]
+    fn changed_rect_is_the_bounding_box_of_differences() {
+        let (w, h) = (13usize, 7usize);
+        let a = vec![3u8; w * h];
+        assert_eq!(changed_rect(&a, &a, w), [0, 0, 1, 1]);
+        let mut state = 99u64;
+        for _ in 0..200 {
+            let mut b = a.clone();
+            for _ in 0..(state % 4 + 1) {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                b[(state >> 33) as usize % (w * h)] = 9;
+            }
+            let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
+            for i in 0..w * h {
+                if a[i] != b[i] {
+                    let (x, y) = (i % w, i / w);
+                    (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+                }
+            }
+            let want = [x0 as u16, y0 as u16, (x1 - x0 + 1) as u16, (y1 - y0 + 1) as u16];
+            assert_eq!(changed_rect(&a, &b, w), want);
+        }
+    }
+
     /// The cached indexer against the naive nearest search: a colour shares its 6-bit cell
     /// with colours at most 3 away per channel, so its entry is at most `2 sqrt(27)` farther
     /// than the true nearest.
@@ -439,20 +513,24 @@ mod tests {
         let palette = Palette::from_style(&Style::debug());
         let mut ix = Indexer::new(palette.clone());
         let mut state = 12345u64;
-        let mut rgb = Vec::new();
+        let mut rgba = Vec::new();
         for _ in 0..20000 {
             state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            rgb.extend_from_slice(&(state >> 40).to_le_bytes()[..3]);
+            rgba.extend_from_slice(&(state >> 40).to_le_bytes()[..3]);
+            rgba.push(255);
         }
+        let size = tiny_skia::IntSize::from_wh(100, 200).unwrap();
+        let pix = Pixmap::from_vec(rgba.clone(), size).unwrap();
         // palette colours themselves, first in a fresh indexer, are exact
         let mut exact = Indexer::new(palette.clone());
-        let flat = palette.flat();
+        let c0 = palette.colors()[0];
+        let one = Pixmap::from_vec(vec![c0[0], c0[1], c0[2], 255], tiny_skia::IntSize::from_wh(1, 1).unwrap()).unwrap();
         let mut out = Vec::new();
-        exact.index(&flat[..3], &mut out);
+        exact.index(one.as_ref(), [0; 3], &mut out);
         assert_eq!(out, [0]);
-        ix.index(&rgb, &mut out);
+        ix.index(pix.as_ref(), [0; 3], &mut out);
         let bound = 2.0 * 27f64.sqrt() + 1e-9;
-        for (px, &i) in rgb.chunks_exact(3).zip(&out) {
+        for (px, &i) in rgba.chunks_exact(4).zip(&out) {
             let c = [px[0], px[1], px[2]];
             let best = palette.colors()[palette.nearest(c) as usize];
             let got = palette.colors()[i as usize];

@@ -28,8 +28,9 @@ pub struct Style {
     pub eyes: Color,
     /// Lip colour (outline and fill).
     pub lips: Color,
-    /// Stroke width in pixels; `0` draws anti-aliased hairlines (1 px wide, the fastest). Lines
-    /// of 1 px and more use round caps and joins.
+    /// Stroke width in pixels. Up to 1 px tiny-skia draws anti-aliased hairlines (its fast
+    /// path, about 3x cheaper than wider strokes; below 1 px they get fainter); `0` is a plain
+    /// hairline. Non-zero widths use round caps and joins.
     pub line_width: f32,
     /// Radius in pixels of a dot drawn on every landmark, or `None` for no dots.
     pub markers: Option<f32>,
@@ -50,8 +51,8 @@ fn rgb(r: u8, g: u8, b: u8) -> Color {
 }
 
 impl Default for Style {
-    /// Light lines on a dark background, 1.5-px round strokes (see the benchmark in the README
-    /// for the cost of each width), no markers, no fills.
+    /// Light lines on a dark background, 1-px anti-aliased lines (chosen by the benchmark: about
+    /// 40 us for a 256x256 face against about 110 us for 1.5 or 2 px), no markers, no fills.
     fn default() -> Self {
         Style {
             background: rgb(0x1c, 0x1f, 0x26),
@@ -60,7 +61,7 @@ impl Default for Style {
             nose: rgb(0xa8, 0xb4, 0xc4),
             eyes: rgb(0x7c, 0xc8, 0xf0),
             lips: rgb(0xe8, 0x7a, 0x7a),
-            line_width: 1.5,
+            line_width: 1.0,
             markers: None,
             marker_color: rgb(0xff, 0xff, 0xff),
             fill_eyes: false,

@@ -100,6 +100,29 @@ fn first_frame_and_per_frame_palettes_round_trip() {
     assert_eq!(decode(&std::fs::read(&path).unwrap()).len(), 6);
 }
 
+/// Unchanged frames are written as 1x1 updates but still decode to full frames with delays.
+#[test]
+fn static_and_partly_changing_sequences_decode_whole() {
+    let style = Style::default();
+    let still = frames(&style, 1, 64).remove(0);
+    let moving = frames(&style, 3, 64);
+    let seq = [&still, &still, &moving[1], &moving[1], &still];
+    let mut enc = GifEncoder::new(Vec::new(), &GifOptions::for_style(&style)).unwrap();
+    for f in seq {
+        enc.push(f.as_ref()).unwrap();
+    }
+    let bytes = enc.finish().unwrap();
+    let dec = decode(&bytes);
+    assert_eq!(dec.len(), 5);
+    for ((img, delay), s) in dec.iter().zip(seq) {
+        assert_eq!(*delay, 40);
+        assert!(error(s, img).1 < 0.5);
+    }
+    assert_eq!(dec[0].0, dec[1].0);
+    assert_eq!(dec[0].0, dec[4].0);
+    assert_ne!(dec[0].0, dec[2].0);
+}
+
 #[test]
 fn transparent_pixels_use_the_matte() {
     let mut p = Pixmap::new(8, 8).unwrap(); // fully transparent
