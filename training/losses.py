@@ -165,6 +165,16 @@ class Discriminators(nn.Module):
             out["joint"] = self.joint(feats, observed)
         return out
 
+    def scores_real_fake(self, real: torch.Tensor, fake: torch.Tensor,
+                         observed: int) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+        """Score real and generated ``(B, T, 408)`` in ONE call of each D (batch ``2B``: real rows then
+        fake rows, pairs kept), so both sides see the same sampled windows and the sequential LSTM
+        encoders run half as many steps. Returns ``(real_scores, fake_scores)`` as :meth:`scores`."""
+        b = real.shape[0]
+        both = self.scores(torch.cat([real, fake], 0), observed)
+        split = {"frame": b, "window": b, "joint": b // 2}
+        return ({k: v[:split[k]] for k, v in both.items()}, {k: v[split[k]:] for k, v in both.items()})
+
 
 def _weights(cfg: LossConfig) -> dict[str, float]:
     w = {"frame": cfg.w_frame, "window": cfg.w_window}
@@ -175,13 +185,13 @@ def _weights(cfg: LossConfig) -> dict[str, float]:
 
 def discriminator_loss(ds: Discriminators, real_feats: torch.Tensor, fake_feats: torch.Tensor,
                        observed: int, cfg: LossConfig) -> tuple[torch.Tensor, dict[str, float]]:
-    """``L_D = sum_D hinge_d(D(real), D(fake))``; ``fake_feats`` must be detached from G.
+    """``L_D = sum_D hinge_d(D(real), D(fake))``; ``fake_feats`` must be detached from G. Real and fake
+    go through each D in one batch (:meth:`Discriminators.scores_real_fake`: same windows for both).
 
     Returns the scalar loss and a dict of floats: ``d_frame``, ``d_window``, ``d_joint`` (when used),
     ``d`` (total) and the mean raw scores ``real_*`` / ``fake_*``, for the logs.
     """
-    real = ds.scores(real_feats, observed)
-    fake = ds.scores(fake_feats, observed)
+    real, fake = ds.scores_real_fake(real_feats, fake_feats, observed)
     total = real_feats.new_zeros(())
     parts: dict[str, float] = {}
     for name in _weights(cfg):

@@ -4,7 +4,8 @@
 
 - ``config.json``  the run's settings, generator / discriminator / loss configs;
 - ``log.jsonl``    one JSON object per line: ``{"type": "train", "iter", ...}`` (means over the last
-  ``--log-every`` iterations), ``{"type": "val", ...}`` (validation metrics), ``{"type": "nan", ...}``
+  ``--log-every`` iterations; ``sec_per_iter`` wall clock, ``cpu_per_iter`` process CPU time, the
+  uncontended single-thread cost), ``{"type": "val", ...}`` (validation metrics), ``{"type": "nan", ...}``
   (skipped steps, reloads), ``{"type": "start"|"end", ...}``;
 - ``last.pt`` / ``best.pt``  checkpoints (``best`` = lowest validation score); never written with
   non-finite weights;
@@ -374,7 +375,7 @@ class Trainer:
     def train_info(self) -> dict:
         cfg = self.cfg
         return {"preset": cfg.preset, "seed": cfg.seed, "iterations": self.iter,
-                "minutes": round(self.minutes_total, 3), "data": str(cfg.data_dir.name or cfg.data_dir),
+                "minutes": round(self.minutes_total, 3), "data": "/".join(cfg.data_dir.resolve().parts[-2:]),
                 "split": "train", "val_split": "val" if not self.val_note else "train",
                 "best_val_score": self.best_score if math.isfinite(self.best_score) else None,
                 "best_iter": self.best_iter, "batch_pairs": cfg.batch_pairs, "horizon": cfg.horizon,
@@ -475,15 +476,13 @@ class Trainer:
         if self.ds is not None:
             dp = self.d_step(*nxt())
             if dp is None:
-                self.skipped["d"] += 1
-                parts["skipped_d"] = 1
+                self._skip("d", parts)
                 bad = True
             else:
                 parts.update(dp)
         gp = self.g_step(*nxt())
         if gp is None:
-            self.skipped["g"] += 1
-            parts["skipped_g"] = 1
+            self._skip("g", parts)
             bad = True
         else:
             parts.update(gp)
@@ -493,6 +492,12 @@ class Trainer:
             self.recover()
             parts["reloaded"] = 1
         return parts
+
+    def _skip(self, net: str, parts: dict) -> None:
+        self.skipped[net] += 1
+        parts[f"skipped_{net}"] = 1
+        self._log({"type": "nan", "iter": self.iter + 1, "action": "skip", "net": net,
+                   "skipped_d": self.skipped["d"], "skipped_g": self.skipped["g"]})
 
     def recover(self) -> None:
         """Reload the last good state and halve both learning rates (NaN survival)."""
@@ -563,7 +568,7 @@ class Trainer:
         bar = tqdm(total=total, initial=self.iter, disable=not cfg.progress, dynamic_ncols=True,
                    desc=f"{cfg.kind} {cfg.variant}", unit="it")
         acc: dict[str, list[float]] = {}
-        t_log = time.monotonic()
+        t_log, c_log = time.monotonic(), time.process_time()
         n_log = 0
         last_val: dict = {}
         stop = "budget"
@@ -581,14 +586,15 @@ class Trainer:
                         acc.setdefault(k, []).append(float(v))
                 self.minutes_total = minutes0 + (time.monotonic() - t_start) / 60.0
                 if self.iter % cfg.log_every == 0:
-                    now = time.monotonic()
+                    now, cpu = time.monotonic(), time.process_time()
                     rec = {k: float(np.mean(v)) for k, v in acc.items()}
                     rec.update({"type": "train", "iter": self.iter, "sec_per_iter": (now - t_log) / n_log,
+                                "cpu_per_iter": (cpu - c_log) / n_log,
                                 "minutes": self.minutes_total, "lr_g": cfg.lr_g * self.lr_scale,
                                 "lr_d": cfg.lr_d * self.lr_scale, "skipped_total_d": self.skipped["d"],
                                 "skipped_total_g": self.skipped["g"]})
                     self._log(rec)
-                    acc, t_log, n_log = {}, now, 0
+                    acc, t_log, c_log, n_log = {}, now, cpu, 0
                 if self.iter % cfg.val_every == 0:
                     last_val = self.validate()
                     self.checkpoint(last_val)

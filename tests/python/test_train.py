@@ -135,6 +135,8 @@ def test_nan_batch_is_skipped_and_checkpoint_stays_finite(tmp_path, pieces):
     ck = train.load_checkpoint(tr.out / "last.pt")
     assert all(torch.isfinite(v).all() for v in ck["gen"].values() if v.is_floating_point())
     assert ck["skipped"] == {"d": 1, "g": 1} and ck["iter"] == 2
+    skips = [r for r in train.read_log(tr.out) if r["type"] == "nan" and r["action"] == "skip"]
+    assert [(r["iter"], r["net"]) for r in skips] == [(2, "d"), (2, "g")]
     # a good step afterwards trains again
     parts = tr.step()
     assert parts["skipped_g"] == 0 and not same(g0, params(tr.gen))
