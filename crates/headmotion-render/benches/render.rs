@@ -58,34 +58,82 @@ fn main() {
     for (name, style) in &styles {
         let (med, min) = time_us(n, || {
             pix.fill(style.background);
-            draw_face(&mut pix.as_mut(), &face, Coords::Normalised, Viewport::full(256, 256), style).unwrap();
+            draw_face(
+                &mut pix.as_mut(),
+                &face,
+                Coords::Normalised,
+                Viewport::full(256, 256),
+                style,
+            )
+            .unwrap();
         });
-        rows.push(Row { name: format!("face 256x256 {name}"), median_us: med, min_us: min, note: "clear + draw".into() });
+        rows.push(Row {
+            name: format!("face 256x256 {name}"),
+            median_us: med,
+            min_us: min,
+            note: "clear + draw".into(),
+        });
     }
     let style = Style::default();
     let (med, min) = time_us(n, || {
         std::hint::black_box(render_face(256, 256, &face, Coords::Normalised, &style).unwrap());
     });
-    rows.push(Row { name: "render_face 256x256 default".into(), median_us: med, min_us: min, note: "allocate + clear + draw".into() });
+    rows.push(Row {
+        name: "render_face 256x256 default".into(),
+        median_us: med,
+        min_us: min,
+        note: "allocate + clear + draw".into(),
+    });
 
     let crowd: Vec<Vec<[f32; 2]>> = (0..64).map(|t| common::moving_face(&face, t, 64)).collect();
     let refs: Vec<&[[f32; 2]]> = crowd.iter().map(|f| f.as_slice()).collect();
-    for (name, style) in [("hairline", Style::default().with_line_width(0.0)), ("1 px", Style::default().with_line_width(1.0))] {
+    for (name, style) in [
+        ("hairline", Style::default().with_line_width(0.0)),
+        ("1 px", Style::default().with_line_width(1.0)),
+    ] {
         let (med, min) = time_us(n / 20, || {
-            std::hint::black_box(render_grid(512, 512, &refs, None, Coords::Normalised, &style).unwrap());
+            std::hint::black_box(
+                render_grid(512, 512, &refs, None, Coords::Normalised, &style).unwrap(),
+            );
         });
-        rows.push(Row { name: format!("grid 64 faces 512x512 {name}"), median_us: med, min_us: min, note: "8x8 cells of 64 px".into() });
+        rows.push(Row {
+            name: format!("grid 64 faces 512x512 {name}"),
+            median_us: med,
+            min_us: min,
+            note: "8x8 cells of 64 px".into(),
+        });
     }
 
     // GIF: 250 frames (10 s at 25 fps) of 256x256.
     let frames: Vec<Pixmap> = (0..250)
-        .map(|t| render_face(256, 256, &common::moving_face(&face, t, 250), Coords::Normalised, &style).unwrap())
+        .map(|t| {
+            render_face(
+                256,
+                256,
+                &common::moving_face(&face, t, 250),
+                Coords::Normalised,
+                &style,
+            )
+            .unwrap()
+        })
         .collect();
     let modes = [
         ("fixed palette (for_style)", GifOptions::for_style(&style)),
         ("first-frame palette", GifOptions::default()),
-        ("per-frame, speed 30", GifOptions { palette: GifPalette::PerFrame { speed: 30 }, ..GifOptions::default() }),
-        ("per-frame, speed 10", GifOptions { palette: GifPalette::PerFrame { speed: 10 }, ..GifOptions::default() }),
+        (
+            "per-frame, speed 30",
+            GifOptions {
+                palette: GifPalette::PerFrame { speed: 30 },
+                ..GifOptions::default()
+            },
+        ),
+        (
+            "per-frame, speed 10",
+            GifOptions {
+                palette: GifPalette::PerFrame { speed: 10 },
+                ..GifOptions::default()
+            },
+        ),
     ];
     let reps = if quick { 1 } else { 3 };
     for (name, opts) in &modes {
@@ -107,7 +155,10 @@ fn main() {
 
     println!("{:<48} {:>14} {:>14}  note", "case", "median us", "min us");
     for r in &rows {
-        println!("{:<48} {:>14.1} {:>14.1}  {}", r.name, r.median_us, r.min_us, r.note);
+        println!(
+            "{:<48} {:>14.1} {:>14.1}  {}",
+            r.name, r.median_us, r.min_us, r.note
+        );
     }
 
     let json_rows: Vec<String> = rows
@@ -125,7 +176,8 @@ fn main() {
         json_rows.join(",\n")
     );
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../reports/bench");
-    match std::fs::create_dir_all(&dir).and_then(|_| std::fs::write(dir.join("render.json"), json)) {
+    match std::fs::create_dir_all(&dir).and_then(|_| std::fs::write(dir.join("render.json"), json))
+    {
         Ok(()) => println!("wrote {}", dir.join("render.json").display()),
         Err(e) => eprintln!("cannot write {}: {e}", dir.display()),
     }

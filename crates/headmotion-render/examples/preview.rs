@@ -9,7 +9,11 @@ use headmotion_render::{
 };
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let dir = std::path::PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "/tmp/headmotion-render".into()));
+    let dir = std::path::PathBuf::from(
+        std::env::args()
+            .nth(1)
+            .unwrap_or_else(|| "/tmp/headmotion-render".into()),
+    );
     std::fs::create_dir_all(&dir)?;
     let face = common::reference_face();
     let styles = [
@@ -31,7 +35,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let frames: Vec<Vec<[f32; 2]>> = (0..50).map(|t| common::moving_face(&face, t, 50)).collect();
     let refs: Vec<&[[f32; 2]]> = frames.iter().map(|f| f.as_slice()).collect();
     let style = Style::default();
-    let grid = render_grid(512, 512, &refs[..16], None, Coords::Normalised, &style.clone().with_line_width(1.0))?;
+    let grid = render_grid(
+        512,
+        512,
+        &refs[..16],
+        None,
+        Coords::Normalised,
+        &style.clone().with_line_width(1.0),
+    )?;
     save_png(grid.as_ref(), dir.join("grid.png"))?;
     let strip = render_strip(&refs, (96, 96), 5, Coords::Normalised, &style)?;
     save_png(strip.as_ref(), dir.join("strip.png"))?;
@@ -40,7 +51,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .iter()
             .map(|f| render_face(256, 256, f, Coords::Normalised, &style))
             .collect::<Result<Vec<_>, _>>()?;
-        write_gif_with(&pix, dir.join(format!("moving_{name}.gif")), &GifOptions::for_style(&style))?;
+        write_gif_with(
+            &pix,
+            dir.join(format!("moving_{name}.gif")),
+            &GifOptions::for_style(&style),
+        )?;
     }
     println!("wrote previews into {}", dir.display());
     Ok(())

@@ -28,7 +28,12 @@ impl Rect {
 pub(crate) fn clip_segment(a: [f64; 2], b: [f64; 2], r: &Rect) -> Option<(f64, f64)> {
     let d = [b[0] - a[0], b[1] - a[1]];
     let (mut t0, mut t1) = (0.0f64, 1.0f64);
-    let edges = [(-d[0], a[0] - r.x0), (d[0], r.x1 - a[0]), (-d[1], a[1] - r.y0), (d[1], r.y1 - a[1])];
+    let edges = [
+        (-d[0], a[0] - r.x0),
+        (d[0], r.x1 - a[0]),
+        (-d[1], a[1] - r.y0),
+        (d[1], r.y1 - a[1]),
+    ];
     for (p, q) in edges {
         if p == 0.0 {
             if q < 0.0 {
@@ -63,9 +68,20 @@ pub(crate) fn clip_polygon(poly: &[[f64; 2]], r: &Rect, out: &mut Vec<[f64; 2]>)
     out.extend_from_slice(poly);
     let mut tmp = Vec::with_capacity(poly.len() + 8);
     // (axis, bound, keep_greater)
-    for (axis, bound, keep_ge) in [(0, r.x0, true), (0, r.x1, false), (1, r.y0, true), (1, r.y1, false)] {
+    for (axis, bound, keep_ge) in [
+        (0, r.x0, true),
+        (0, r.x1, false),
+        (1, r.y0, true),
+        (1, r.y1, false),
+    ] {
         tmp.clear();
-        let inside = |p: &[f64; 2]| if keep_ge { p[axis] >= bound } else { p[axis] <= bound };
+        let inside = |p: &[f64; 2]| {
+            if keep_ge {
+                p[axis] >= bound
+            } else {
+                p[axis] <= bound
+            }
+        };
         for i in 0..out.len() {
             let cur = out[i];
             let prev = out[(i + out.len() - 1) % out.len()];
@@ -95,17 +111,29 @@ mod tests {
     struct Lcg(u64);
     impl Lcg {
         fn next(&mut self) -> f64 {
-            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (self.0 >> 11) as f64 / (1u64 << 53) as f64
         }
         fn coord(&mut self) -> f64 {
             let u = self.next();
             // mostly near the rectangle, sometimes very far away
-            if u < 0.1 { (self.next() - 0.5) * 1e30 } else { (self.next() - 0.5) * 40.0 }
+            if u < 0.1 {
+                (self.next() - 0.5) * 1e30
+            } else {
+                (self.next() - 0.5) * 40.0
+            }
         }
     }
 
-    const R: Rect = Rect { x0: -5.0, y0: -3.0, x1: 7.0, y1: 9.0 };
+    const R: Rect = Rect {
+        x0: -5.0,
+        y0: -3.0,
+        x1: 7.0,
+        y1: 9.0,
+    };
 
     /// Naive reference: sample the segment densely and compare with the clipped interval.
     #[test]
@@ -119,15 +147,32 @@ mod tests {
             for k in 0..=n {
                 let t = k as f64 / n as f64;
                 let p = lerp(a, b, t);
-                let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt().max(1.0);
+                let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2))
+                    .sqrt()
+                    .max(1.0);
                 let tol = 1e-9 * len.max(1e3);
-                let in_grown = Rect { x0: R.x0 - tol, y0: R.y0 - tol, x1: R.x1 + tol, y1: R.y1 + tol }.contains(p);
-                let in_shrunk = Rect { x0: R.x0 + tol, y0: R.y0 + tol, x1: R.x1 - tol, y1: R.y1 - tol }.contains(p);
+                let in_grown = Rect {
+                    x0: R.x0 - tol,
+                    y0: R.y0 - tol,
+                    x1: R.x1 + tol,
+                    y1: R.y1 + tol,
+                }
+                .contains(p);
+                let in_shrunk = Rect {
+                    x0: R.x0 + tol,
+                    y0: R.y0 + tol,
+                    x1: R.x1 - tol,
+                    y1: R.y1 - tol,
+                }
+                .contains(p);
                 match clip {
                     Some((t0, t1)) => {
                         let eps = 1e-9;
                         if t < t0 - eps || t > t1 + eps {
-                            assert!(!in_shrunk, "a={a:?} b={b:?} t={t} outside [{t0},{t1}] but inside");
+                            assert!(
+                                !in_shrunk,
+                                "a={a:?} b={b:?} t={t} outside [{t0},{t1}] but inside"
+                            );
                         } else {
                             assert!(in_grown, "a={a:?} b={b:?} t={t} in [{t0},{t1}] but outside");
                         }
@@ -144,7 +189,10 @@ mod tests {
         assert_eq!(clip_segment([100.0, 0.0], [101.0, 2.0], &R), None);
         // a vertical segment crossing the whole rectangle
         let (t0, t1) = clip_segment([0.0, -1e30], [0.0, 1e30], &R).unwrap();
-        let (a, b) = (lerp([0.0, -1e30], [0.0, 1e30], t0), lerp([0.0, -1e30], [0.0, 1e30], t1));
+        let (a, b) = (
+            lerp([0.0, -1e30], [0.0, 1e30], t0),
+            lerp([0.0, -1e30], [0.0, 1e30], t1),
+        );
         assert!((a[1] - R.y0).abs() < 1e-6 * 1e30 && (b[1] - R.y1).abs() < 1e-6 * 1e30);
     }
 
@@ -204,7 +252,10 @@ mod tests {
                 })
                 .sum();
             let tol = 0.5 * step * perimeter + 1e-9;
-            assert!((got - want).abs() <= tol, "got {got} want {want} tol {tol} poly {poly:?} out {out:?}");
+            assert!(
+                (got - want).abs() <= tol,
+                "got {got} want {want} tol {tol} poly {poly:?} out {out:?}"
+            );
         }
     }
 }

@@ -7,7 +7,9 @@
 //! the rest is drawn); segments are clipped to the canvas grown by the ink's reach, so points far
 //! off the canvas draw the visible part of their segments and nothing else.
 
-use tiny_skia::{Color, FillRule, LineCap, LineJoin, Paint, PathBuilder, Pixmap, PixmapMut, Stroke, Transform};
+use tiny_skia::{
+    Color, FillRule, LineCap, LineJoin, Paint, PathBuilder, Pixmap, PixmapMut, Stroke, Transform,
+};
 
 use crate::clip::{clip_polygon, clip_segment, lerp, Rect};
 use crate::mapping::{Coords, Mapping, Viewport};
@@ -39,8 +41,10 @@ fn check_size(width: u64, height: u64) -> Result<(), Error> {
 /// or [`MAX_PIXELS`] in all.
 pub fn new_canvas(width: u32, height: u32, background: Color) -> Result<Pixmap, Error> {
     check_size(width as u64, height as u64)?;
-    let mut p = Pixmap::new(width, height)
-        .ok_or(Error::CanvasTooLarge { width: width as u64, height: height as u64 })?;
+    let mut p = Pixmap::new(width, height).ok_or(Error::CanvasTooLarge {
+        width: width as u64,
+        height: height as u64,
+    })?;
     p.fill(background);
     Ok(p)
 }
@@ -83,15 +87,46 @@ pub fn draw_face(
         x1: pixmap.width() as f64 + reach,
         y1: pixmap.height() as f64 + reach,
     };
-    let mut paint = Paint { anti_alias: true, ..Paint::default() };
+    let mut paint = Paint {
+        anti_alias: true,
+        ..Paint::default()
+    };
 
     if style.fill_lips {
-        fill_loop(pixmap, &mapped, &OUTER_LIPS_REGION, &guard, style.lips, &mut paint);
-        fill_loop(pixmap, &mapped, &INNER_LIPS_REGION, &guard, style.background, &mut paint);
+        fill_loop(
+            pixmap,
+            &mapped,
+            &OUTER_LIPS_REGION,
+            &guard,
+            style.lips,
+            &mut paint,
+        );
+        fill_loop(
+            pixmap,
+            &mapped,
+            &INNER_LIPS_REGION,
+            &guard,
+            style.background,
+            &mut paint,
+        );
     }
     if style.fill_eyes {
-        fill_loop(pixmap, &mapped, &RIGHT_EYE_REGION, &guard, style.eyes, &mut paint);
-        fill_loop(pixmap, &mapped, &LEFT_EYE_REGION, &guard, style.eyes, &mut paint);
+        fill_loop(
+            pixmap,
+            &mapped,
+            &RIGHT_EYE_REGION,
+            &guard,
+            style.eyes,
+            &mut paint,
+        );
+        fill_loop(
+            pixmap,
+            &mapped,
+            &LEFT_EYE_REGION,
+            &guard,
+            style.eyes,
+            &mut paint,
+        );
     }
 
     let width = style.line_width;
@@ -99,7 +134,11 @@ pub fn draw_face(
     let stroke = Stroke {
         width,
         line_cap: if round { LineCap::Round } else { LineCap::Butt },
-        line_join: if round { LineJoin::Round } else { LineJoin::Miter },
+        line_join: if round {
+            LineJoin::Round
+        } else {
+            LineJoin::Miter
+        },
         ..Stroke::default()
     };
     let all = regions(style.join_nose);
@@ -123,14 +162,23 @@ pub fn draw_face(
         }
         if let Some(path) = pb.finish() {
             paint.set_color(style.marker_color);
-            pixmap.fill_path(&path, &paint, FillRule::Winding, Transform::identity(), None);
+            pixmap.fill_path(
+                &path,
+                &paint,
+                FillRule::Winding,
+                Transform::identity(),
+                None,
+            );
         }
     }
     Ok(())
 }
 
 /// The landmarks of `region`, mapped (at most 17 points: the jaw).
-fn gather(mapped: &[Option<[f64; 2]>; LANDMARKS], region: &Region) -> ([Option<[f64; 2]>; 17], usize) {
+fn gather(
+    mapped: &[Option<[f64; 2]>; LANDMARKS],
+    region: &Region,
+) -> ([Option<[f64; 2]>; 17], usize) {
     let mut pts = [None; 17];
     let n = region.indices.len().min(17);
     for (p, &i) in pts.iter_mut().zip(&region.indices[..n]) {
@@ -141,7 +189,12 @@ fn gather(mapped: &[Option<[f64; 2]>; LANDMARKS], region: &Region) -> ([Option<[
 
 /// Appends `region` to `pb` as sub-paths: one closed or open sub-path when every point is
 /// finite and inside `guard`, else the clipped visible pieces.
-fn add_polyline(pb: &mut PathBuilder, mapped: &[Option<[f64; 2]>; LANDMARKS], region: &Region, guard: &Rect) {
+fn add_polyline(
+    pb: &mut PathBuilder,
+    mapped: &[Option<[f64; 2]>; LANDMARKS],
+    region: &Region,
+    guard: &Rect,
+) {
     let (pts, n) = gather(mapped, region);
     if n < 2 {
         return;
@@ -240,7 +293,13 @@ pub fn render_face(
     style: &Style,
 ) -> Result<Pixmap, Error> {
     let mut p = new_canvas(width, height, style.background)?;
-    draw_face(&mut p.as_mut(), points, coords, Viewport::full(width, height), style)?;
+    draw_face(
+        &mut p.as_mut(),
+        points,
+        coords,
+        Viewport::full(width, height),
+        style,
+    )?;
     Ok(p)
 }
 

@@ -186,6 +186,9 @@ impl std::error::Error for Error {
 impl Error {
     /// Wraps `self` as the error of face `index` of a list.
     pub(crate) fn in_face(self, index: usize) -> Error {
-        Error::Face { index, source: Box::new(self) }
+        Error::Face {
+            index,
+            source: Box::new(self),
+        }
     }
 }

@@ -38,7 +38,11 @@ fn opaque_over(c: tiny_skia::Color, matte: [u8; 3]) -> [u8; 3] {
     let c = c.to_color_u8();
     let a = c.alpha() as u32;
     let mix = |v: u8, m: u8| ((v as u32 * a + m as u32 * (255 - a) + 127) / 255) as u8;
-    [mix(c.red(), matte[0]), mix(c.green(), matte[1]), mix(c.blue(), matte[2])]
+    [
+        mix(c.red(), matte[0]),
+        mix(c.green(), matte[1]),
+        mix(c.blue(), matte[2]),
+    ]
 }
 
 impl Palette {
@@ -50,7 +54,9 @@ impl Palette {
         if colors.is_empty() || colors.len() > 256 {
             return Err(Error::InvalidPalette { len: colors.len() });
         }
-        Ok(Palette { colors: colors.to_vec() })
+        Ok(Palette {
+            colors: colors.to_vec(),
+        })
     }
 
     /// The palette for frames drawn with `style` on its background: entry 0 is the
@@ -96,7 +102,9 @@ impl Palette {
     pub fn nearest(&self, rgb: [u8; 3]) -> u8 {
         let mut best = (u32::MAX, 0usize);
         for (i, c) in self.colors.iter().enumerate() {
-            let d: u32 = (0..3).map(|k| (c[k] as i32 - rgb[k] as i32).pow(2) as u32).sum();
+            let d: u32 = (0..3)
+                .map(|k| (c[k] as i32 - rgb[k] as i32).pow(2) as u32)
+                .sum();
             if d < best.0 {
                 best = (d, i);
             }
@@ -139,7 +147,12 @@ pub struct GifOptions {
 
 impl Default for GifOptions {
     fn default() -> Self {
-        GifOptions { fps: DEFAULT_FPS, palette: GifPalette::FirstFrame, repeat: true, matte: [0, 0, 0] }
+        GifOptions {
+            fps: DEFAULT_FPS,
+            palette: GifPalette::FirstFrame,
+            repeat: true,
+            matte: [0, 0, 0],
+        }
     }
 }
 
@@ -175,7 +188,10 @@ struct Indexer {
 
 impl Indexer {
     fn new(palette: Palette) -> Indexer {
-        Indexer { palette, lut: vec![u16::MAX; 1 << 18] }
+        Indexer {
+            palette,
+            lut: vec![u16::MAX; 1 << 18],
+        }
     }
 
     /// Palette indices of `frame`'s pixels composited over `matte` into `out`. One pass; runs
@@ -192,7 +208,8 @@ impl Indexer {
                 }
             }
             let c = over_matte(p, matte);
-            let cell = ((c[0] as usize >> 2) << 12) | ((c[1] as usize >> 2) << 6) | (c[2] as usize >> 2);
+            let cell =
+                ((c[0] as usize >> 2) << 12) | ((c[1] as usize >> 2) << 6) | (c[2] as usize >> 2);
             let i = match self.lut[cell] {
                 u16::MAX => {
                     let i = self.palette.nearest(c);
@@ -216,7 +233,11 @@ fn over_matte(p: tiny_skia::PremultipliedColorU8, matte: [u8; 3]) -> [u8; 3] {
     }
     let k = 255 - a as u32;
     let mix = |c: u8, m: u8| (c as u32 + (m as u32 * k + 127) / 255).min(255) as u8;
-    [mix(p.red(), matte[0]), mix(p.green(), matte[1]), mix(p.blue(), matte[2])]
+    [
+        mix(p.red(), matte[0]),
+        mix(p.green(), matte[1]),
+        mix(p.blue(), matte[2]),
+    ]
 }
 
 enum Mode {
@@ -252,7 +273,10 @@ impl GifEncoder<BufWriter<File>> {
     pub fn create(path: impl AsRef<Path>, options: &GifOptions) -> Result<Self, Error> {
         let path = path.as_ref();
         options.delay_cs()?;
-        let f = File::create(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+        let f = File::create(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         GifEncoder::new(BufWriter::new(f), options)
     }
 }
@@ -304,11 +328,17 @@ impl<W: Write> GifEncoder<W> {
         let size = (frame.width(), frame.height());
         if self.frames == 0 {
             if size.0 > u16::MAX as u32 || size.1 > u16::MAX as u32 {
-                return Err(Error::GifTooLarge { width: size.0, height: size.1 });
+                return Err(Error::GifTooLarge {
+                    width: size.0,
+                    height: size.1,
+                });
             }
             self.size = size;
         } else if size != self.size {
-            return Err(Error::FrameSizeMismatch { expected: self.size, got: size });
+            return Err(Error::FrameSizeMismatch {
+                expected: self.size,
+                got: size,
+            });
         }
         let (w, h) = (size.0 as u16, size.1 as u16);
 
@@ -325,7 +355,8 @@ impl<W: Write> GifEncoder<W> {
                         let mut rgba = opaque_rgba(frame, self.matte);
                         let f = gif::Frame::from_rgba_speed(w, h, &mut rgba, 10);
                         let flat = f.palette.unwrap_or_else(|| vec![0, 0, 0]);
-                        let colors: Vec<[u8; 3]> = flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+                        let colors: Vec<[u8; 3]> =
+                            flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
                         slot.insert(Box::new(Indexer::new(Palette::new(&colors)?)))
                     }
                 };
@@ -365,7 +396,10 @@ impl<W: Write> GifEncoder<W> {
         } else {
             self.crop.clear();
             let [x, y, cw, ch] = rect.map(usize::from);
-            for row in self.indices[y * w as usize..].chunks_exact(w as usize).take(ch) {
+            for row in self.indices[y * w as usize..]
+                .chunks_exact(w as usize)
+                .take(ch)
+            {
                 self.crop.extend_from_slice(&row[x..x + cw]);
             }
             std::borrow::Cow::Borrowed(self.crop.as_slice())
@@ -410,7 +444,13 @@ fn changed_rect(a: &[u8], b: &[u8], w: usize) -> [u16; 4] {
             continue;
         }
         let first = ra.iter().zip(rb).position(|(p, q)| p != q).unwrap_or(0);
-        let last = w - 1 - ra.iter().rev().zip(rb.iter().rev()).position(|(p, q)| p != q).unwrap_or(0);
+        let last = w
+            - 1
+            - ra.iter()
+                .rev()
+                .zip(rb.iter().rev())
+                .position(|(p, q)| p != q)
+                .unwrap_or(0);
         x0 = x0.min(first);
         x1 = x1.max(last);
         y0 = y0.min(y);
@@ -419,7 +459,12 @@ fn changed_rect(a: &[u8], b: &[u8], w: usize) -> [u16; 4] {
     if y0 == usize::MAX {
         return [0, 0, 1, 1];
     }
-    [x0 as u16, y0 as u16, (x1 - x0 + 1) as u16, (y1 - y0 + 1) as u16]
+    [
+        x0 as u16,
+        y0 as u16,
+        (x1 - x0 + 1) as u16,
+        (y1 - y0 + 1) as u16,
+    ]
 }
 
 /// Opaque straight RGBA of `frame` composited over `matte`.
@@ -443,7 +488,14 @@ where
     I: IntoIterator,
     I::Item: Borrow<Pixmap>,
 {
-    write_gif_with(frames, path, &GifOptions { fps, ..GifOptions::default() })
+    write_gif_with(
+        frames,
+        path,
+        &GifOptions {
+            fps,
+            ..GifOptions::default()
+        },
+    )
 }
 
 /// Writes `frames` as a GIF with explicit options.
@@ -451,7 +503,11 @@ where
 /// # Errors
 /// As [`GifEncoder::create`], [`GifEncoder::push`] and [`GifEncoder::finish`] (so no frames is
 /// [`Error::NoFrames`]). Settings are checked before the file is created.
-pub fn write_gif_with<I>(frames: I, path: impl AsRef<Path>, options: &GifOptions) -> Result<(), Error>
+pub fn write_gif_with<I>(
+    frames: I,
+    path: impl AsRef<Path>,
+    options: &GifOptions,
+) -> Result<(), Error>
 where
     I: IntoIterator,
     I::Item: Borrow<Pixmap>,
@@ -477,7 +533,10 @@ mod tests {
     use super::*;
 
     fn dist(a: [u8; 3], b: [u8; 3]) -> f64 {
-        (0..3).map(|k| (a[k] as f64 - b[k] as f64).powi(2)).sum::<f64>().sqrt()
+        (0..3)
+            .map(|k| (a[k] as f64 - b[k] as f64).powi(2))
+            .sum::<f64>()
+            .sqrt()
     }
 
     /// The changed rectangle against a naive scan of every pixel.
@@ -490,7 +549,9 @@ mod tests {
         for _ in 0..200 {
             let mut b = a.clone();
             for _ in 0..(state % 4 + 1) {
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 b[(state >> 33) as usize % (w * h)] = 9;
             }
             let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
@@ -500,7 +561,12 @@ mod tests {
                     (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
                 }
             }
-            let want = [x0 as u16, y0 as u16, (x1 - x0 + 1) as u16, (y1 - y0 + 1) as u16];
+            let want = [
+                x0 as u16,
+                y0 as u16,
+                (x1 - x0 + 1) as u16,
+                (y1 - y0 + 1) as u16,
+            ];
             assert_eq!(changed_rect(&a, &b, w), want);
         }
     }
@@ -515,7 +581,9 @@ mod tests {
         let mut state = 12345u64;
         let mut rgba = Vec::new();
         for _ in 0..20000 {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             rgba.extend_from_slice(&(state >> 40).to_le_bytes()[..3]);
             rgba.push(255);
         }
@@ -524,7 +592,11 @@ mod tests {
         // palette colours themselves, first in a fresh indexer, are exact
         let mut exact = Indexer::new(palette.clone());
         let c0 = palette.colors()[0];
-        let one = Pixmap::from_vec(vec![c0[0], c0[1], c0[2], 255], tiny_skia::IntSize::from_wh(1, 1).unwrap()).unwrap();
+        let one = Pixmap::from_vec(
+            vec![c0[0], c0[1], c0[2], 255],
+            tiny_skia::IntSize::from_wh(1, 1).unwrap(),
+        )
+        .unwrap();
         let mut out = Vec::new();
         exact.index(one.as_ref(), [0; 3], &mut out);
         assert_eq!(out, [0]);
@@ -534,7 +606,10 @@ mod tests {
             let c = [px[0], px[1], px[2]];
             let best = palette.colors()[palette.nearest(c) as usize];
             let got = palette.colors()[i as usize];
-            assert!(dist(c, got) <= dist(c, best) + bound, "{c:?}: got {got:?}, nearest {best:?}");
+            assert!(
+                dist(c, got) <= dist(c, best) + bound,
+                "{c:?}: got {got:?}, nearest {best:?}"
+            );
         }
     }
 }

@@ -40,8 +40,8 @@ pub use crate::gif::{
 pub use crate::mapping::{Coords, Viewport, FIT_MARGIN};
 pub use crate::png::{save_png, to_rgba8, write_png};
 pub use crate::regions::{
-    points_from_interleaved, regions, Part, Region, INNER_LIPS_REGION, LANDMARKS,
-    LEFT_EYE_REGION, OUTER_LIPS_REGION, RIGHT_EYE_REGION,
+    points_from_interleaved, regions, Part, Region, INNER_LIPS_REGION, LANDMARKS, LEFT_EYE_REGION,
+    OUTER_LIPS_REGION, RIGHT_EYE_REGION,
 };
 pub use crate::style::{Style, MAX_STYLE_PX};
 pub use tiny_skia;

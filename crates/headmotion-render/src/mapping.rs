@@ -83,12 +83,22 @@ pub struct Viewport {
 impl Viewport {
     /// A viewport from its left, top, width and height.
     pub fn new(x: f32, y: f32, width: f32, height: f32) -> Self {
-        Viewport { x, y, width, height }
+        Viewport {
+            x,
+            y,
+            width,
+            height,
+        }
     }
 
     /// The whole of a `width` x `height` canvas.
     pub fn full(width: u32, height: u32) -> Self {
-        Viewport { x: 0.0, y: 0.0, width: width as f32, height: height as f32 }
+        Viewport {
+            x: 0.0,
+            y: 0.0,
+            width: width as f32,
+            height: height as f32,
+        }
     }
 
     /// # Errors
@@ -111,8 +121,10 @@ pub(crate) struct Bounds {
 }
 
 impl Bounds {
-    pub(crate) const EMPTY: Bounds =
-        Bounds { lo: [f64::INFINITY; 2], hi: [f64::NEG_INFINITY; 2] };
+    pub(crate) const EMPTY: Bounds = Bounds {
+        lo: [f64::INFINITY; 2],
+        hi: [f64::NEG_INFINITY; 2],
+    };
 
     pub(crate) fn extend(&mut self, points: &[[f32; 2]]) {
         for p in points {
@@ -162,7 +174,12 @@ impl Mapping {
                 check_source([0.0, 0.0, width, height])?;
                 [0.0, 0.0, width as f64, height as f64]
             }
-            Coords::Source { x, y, width, height } => {
+            Coords::Source {
+                x,
+                y,
+                width,
+                height,
+            } => {
                 check_source([x, y, width, height])?;
                 [x as f64, y as f64, width as f64, height as f64]
             }
@@ -182,7 +199,10 @@ impl Mapping {
             // e.g. a Fit box spanning -f32::MAX..f32::MAX: nothing sensible to show.
             return Ok(None);
         }
-        let offset = [vx + 0.5 * (vw - sw * scale) - sx * scale, vy + 0.5 * (vh - sh * scale) - sy * scale];
+        let offset = [
+            vx + 0.5 * (vw - sw * scale) - sx * scale,
+            vy + 0.5 * (vh - sh * scale) - sy * scale,
+        ];
         Ok(Some(Mapping { scale, offset }))
     }
 
@@ -190,7 +210,10 @@ impl Mapping {
     #[inline]
     pub(crate) fn map(&self, p: [f32; 2]) -> Option<[f64; 2]> {
         if p[0].is_finite() && p[1].is_finite() {
-            Some([self.offset[0] + p[0] as f64 * self.scale, self.offset[1] + p[1] as f64 * self.scale])
+            Some([
+                self.offset[0] + p[0] as f64 * self.scale,
+                self.offset[1] + p[1] as f64 * self.scale,
+            ])
         } else {
             None
         }
@@ -211,9 +234,13 @@ mod tests {
 
     #[test]
     fn normalised_square_is_letterboxed_and_centred() {
-        let m = Mapping::new(Coords::Normalised, Viewport::new(10.0, 20.0, 200.0, 100.0), &[])
-            .unwrap()
-            .unwrap();
+        let m = Mapping::new(
+            Coords::Normalised,
+            Viewport::new(10.0, 20.0, 200.0, 100.0),
+            &[],
+        )
+        .unwrap()
+        .unwrap();
         assert_eq!(m.scale, 100.0);
         assert_eq!(m.map([0.0, 0.0]), Some([60.0, 20.0]));
         assert_eq!(m.map([1.0, 1.0]), Some([160.0, 120.0]));
@@ -223,7 +250,10 @@ mod tests {
     #[test]
     fn pixels_keep_aspect_ratio() {
         let m = Mapping::new(
-            Coords::Pixels { width: 640.0, height: 480.0 },
+            Coords::Pixels {
+                width: 640.0,
+                height: 480.0,
+            },
             Viewport::full(320, 320),
             &[],
         )
@@ -237,12 +267,24 @@ mod tests {
     #[test]
     fn fit_puts_the_box_inside_the_margin() {
         let pts = [[100.0, 50.0], [300.0, 150.0], [f32::NAN, 1e9]];
-        let m = Mapping::new(Coords::Fit, Viewport::full(100, 100), &pts).unwrap().unwrap();
+        let m = Mapping::new(Coords::Fit, Viewport::full(100, 100), &pts)
+            .unwrap()
+            .unwrap();
         let a = m.map(pts[0]).unwrap();
         let b = m.map(pts[1]).unwrap();
-        assert!((a[0] - 10.0).abs() < 1e-5 && (b[0] - 90.0).abs() < 1e-5, "{a:?} {b:?}");
-        assert!((a[1] - 30.0).abs() < 1e-5 && (b[1] - 70.0).abs() < 1e-5, "{a:?} {b:?}");
-        assert!(Mapping::new(Coords::Fit, Viewport::full(10, 10), &[[f32::NAN; 2]]).unwrap().is_none());
+        assert!(
+            (a[0] - 10.0).abs() < 1e-5 && (b[0] - 90.0).abs() < 1e-5,
+            "{a:?} {b:?}"
+        );
+        assert!(
+            (a[1] - 30.0).abs() < 1e-5 && (b[1] - 70.0).abs() < 1e-5,
+            "{a:?} {b:?}"
+        );
+        assert!(
+            Mapping::new(Coords::Fit, Viewport::full(10, 10), &[[f32::NAN; 2]])
+                .unwrap()
+                .is_none()
+        );
     }
 
     #[test]
@@ -259,9 +301,20 @@ mod tests {
             ));
         }
         for c in [
-            Coords::Pixels { width: 0.0, height: 10.0 },
-            Coords::Pixels { width: f32::NAN, height: 10.0 },
-            Coords::Source { x: 0.0, y: f32::INFINITY, width: 1.0, height: 1.0 },
+            Coords::Pixels {
+                width: 0.0,
+                height: 10.0,
+            },
+            Coords::Pixels {
+                width: f32::NAN,
+                height: 10.0,
+            },
+            Coords::Source {
+                x: 0.0,
+                y: f32::INFINITY,
+                width: 1.0,
+                height: 1.0,
+            },
         ] {
             assert!(matches!(
                 Mapping::new(c, Viewport::full(10, 10), &[]),
@@ -275,7 +328,12 @@ mod tests {
         let a = [[0.0f32, 0.0], [1.0, 1.0]];
         let b = [[2.0f32, 0.0], [3.0, 1.0]];
         match Coords::fit_frames(&[&a, &b]) {
-            Coords::Source { x, y, width, height } => {
+            Coords::Source {
+                x,
+                y,
+                width,
+                height,
+            } => {
                 assert_eq!(width, height);
                 assert!(x < 0.0 && x + width > 3.0 && y < 0.0 && y + height > 1.0);
             }

@@ -27,7 +27,12 @@ pub fn to_rgba8(pixmap: PixmapRef<'_>) -> Vec<u8> {
 pub fn write_png<W: Write>(pixmap: PixmapRef<'_>, w: W) -> Result<(), Error> {
     let rgba = to_rgba8(pixmap);
     PngEncoder::new_with_quality(w, CompressionType::Default, FilterType::Adaptive)
-        .write_image(&rgba, pixmap.width(), pixmap.height(), ExtendedColorType::Rgba8)
+        .write_image(
+            &rgba,
+            pixmap.width(),
+            pixmap.height(),
+            ExtendedColorType::Rgba8,
+        )
         .map_err(Error::Png)
 }
 
@@ -38,7 +43,10 @@ pub fn write_png<W: Write>(pixmap: PixmapRef<'_>, w: W) -> Result<(), Error> {
 /// [`Error::Io`] when the file cannot be created or written; [`Error::Png`] when encoding fails.
 pub fn save_png(pixmap: PixmapRef<'_>, path: impl AsRef<Path>) -> Result<(), Error> {
     let path = path.as_ref();
-    let io = |source| Error::Io { path: path.to_path_buf(), source };
+    let io = |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let mut w = BufWriter::new(File::create(path).map_err(io)?);
     write_png(pixmap, &mut w).map_err(|e| match e {
         Error::Png(image::ImageError::IoError(source)) => io(source),

@@ -56,31 +56,77 @@ const OUTER_LIPS: [usize; 12] = [48, 49, 50, 51, 52, 53, 54, 55, 56, 57, 58, 59]
 const INNER_LIPS: [usize; 8] = [60, 61, 62, 63, 64, 65, 66, 67];
 
 /// Right eye, a closed loop (36-41).
-pub const RIGHT_EYE_REGION: Region =
-    Region { name: "right_eye", part: Part::Eyes, indices: &RIGHT_EYE, closed: true };
+pub const RIGHT_EYE_REGION: Region = Region {
+    name: "right_eye",
+    part: Part::Eyes,
+    indices: &RIGHT_EYE,
+    closed: true,
+};
 /// Left eye, a closed loop (42-47).
-pub const LEFT_EYE_REGION: Region =
-    Region { name: "left_eye", part: Part::Eyes, indices: &LEFT_EYE, closed: true };
+pub const LEFT_EYE_REGION: Region = Region {
+    name: "left_eye",
+    part: Part::Eyes,
+    indices: &LEFT_EYE,
+    closed: true,
+};
 /// Outer lips, a closed loop (48-59).
-pub const OUTER_LIPS_REGION: Region =
-    Region { name: "outer_lips", part: Part::Lips, indices: &OUTER_LIPS, closed: true };
+pub const OUTER_LIPS_REGION: Region = Region {
+    name: "outer_lips",
+    part: Part::Lips,
+    indices: &OUTER_LIPS,
+    closed: true,
+};
 /// Inner lips, a closed loop (60-67).
-pub const INNER_LIPS_REGION: Region =
-    Region { name: "inner_lips", part: Part::Lips, indices: &INNER_LIPS, closed: true };
+pub const INNER_LIPS_REGION: Region = Region {
+    name: "inner_lips",
+    part: Part::Lips,
+    indices: &INNER_LIPS,
+    closed: true,
+};
 
 /// The nine drawn regions. With `join_nose` the nose base is the closed loop 30-31-...-35-30
 /// (the nostrils hang from the tip); without it the open polyline 31-35.
 pub fn regions(join_nose: bool) -> [Region; 9] {
     let nose_base = if join_nose {
-        Region { name: "nose_base", part: Part::Nose, indices: &NOSE_BASE_JOINED, closed: true }
+        Region {
+            name: "nose_base",
+            part: Part::Nose,
+            indices: &NOSE_BASE_JOINED,
+            closed: true,
+        }
     } else {
-        Region { name: "nose_base", part: Part::Nose, indices: &NOSE_BASE, closed: false }
+        Region {
+            name: "nose_base",
+            part: Part::Nose,
+            indices: &NOSE_BASE,
+            closed: false,
+        }
     };
     [
-        Region { name: "jaw", part: Part::Jaw, indices: &JAW, closed: false },
-        Region { name: "right_brow", part: Part::Brows, indices: &RIGHT_BROW, closed: false },
-        Region { name: "left_brow", part: Part::Brows, indices: &LEFT_BROW, closed: false },
-        Region { name: "nose_bridge", part: Part::Nose, indices: &NOSE_BRIDGE, closed: false },
+        Region {
+            name: "jaw",
+            part: Part::Jaw,
+            indices: &JAW,
+            closed: false,
+        },
+        Region {
+            name: "right_brow",
+            part: Part::Brows,
+            indices: &RIGHT_BROW,
+            closed: false,
+        },
+        Region {
+            name: "left_brow",
+            part: Part::Brows,
+            indices: &LEFT_BROW,
+            closed: false,
+        },
+        Region {
+            name: "nose_bridge",
+            part: Part::Nose,
+            indices: &NOSE_BRIDGE,
+            closed: false,
+        },
         nose_base,
         RIGHT_EYE_REGION,
         LEFT_EYE_REGION,
@@ -96,7 +142,9 @@ pub fn regions(join_nose: bool) -> [Region; 9] {
 /// [`crate::Error::WrongPointCount`] when `frame` does not hold exactly 136 numbers.
 pub fn points_from_interleaved(frame: &[f32]) -> Result<[[f32; 2]; LANDMARKS], crate::Error> {
     if frame.len() != 2 * LANDMARKS {
-        return Err(crate::Error::WrongPointCount { got: frame.len() / 2 });
+        return Err(crate::Error::WrongPointCount {
+            got: frame.len() / 2,
+        });
     }
     let mut out = [[0.0; 2]; LANDMARKS];
     for (p, xy) in out.iter_mut().zip(frame.chunks_exact(2)) {

@@ -93,7 +93,12 @@ impl Style {
 
     /// A cartoon style: 2-px strokes, filled eyes and lips.
     pub fn filled() -> Self {
-        Style { line_width: 2.0, fill_eyes: true, fill_lips: true, ..Style::default() }
+        Style {
+            line_width: 2.0,
+            fill_eyes: true,
+            fill_lips: true,
+            ..Style::default()
+        }
     }
 
     /// The same style with another line width (`0` = hairline).
@@ -121,11 +126,17 @@ impl Style {
     pub fn validate(&self) -> Result<(), Error> {
         let ok = |v: f32| v.is_finite() && (0.0..=MAX_STYLE_PX).contains(&v);
         if !ok(self.line_width) {
-            return Err(Error::InvalidStyle { field: "line_width", value: self.line_width });
+            return Err(Error::InvalidStyle {
+                field: "line_width",
+                value: self.line_width,
+            });
         }
         if let Some(r) = self.markers {
             if !ok(r) {
-                return Err(Error::InvalidStyle { field: "markers", value: r });
+                return Err(Error::InvalidStyle {
+                    field: "markers",
+                    value: r,
+                });
             }
         }
         Ok(())

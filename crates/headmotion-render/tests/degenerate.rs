@@ -17,7 +17,11 @@ fn background(style: &Style) -> Pixmap {
 
 fn inked_pixels(p: &Pixmap, style: &Style) -> usize {
     let bg = background(style);
-    p.pixels().iter().zip(bg.pixels()).filter(|(a, b)| a != b).count()
+    p.pixels()
+        .iter()
+        .zip(bg.pixels())
+        .filter(|(a, b)| a != b)
+        .count()
 }
 
 #[test]
@@ -26,19 +30,44 @@ fn wrong_point_counts_are_errors() {
     for n in [0, 1, 67, 69, 136] {
         let pts = vec![[0.5f32; 2]; n];
         let e = render_face(N, N, &pts, Coords::Normalised, &Style::default()).unwrap_err();
-        assert!(matches!(e, Error::WrongPointCount { got } if got == n), "{e}");
+        assert!(
+            matches!(e, Error::WrongPointCount { got } if got == n),
+            "{e}"
+        );
     }
     let short = &face[..60];
-    let e = render_grid(N, N, &[&face, short], None, Coords::Normalised, &Style::default()).unwrap_err();
-    assert!(matches!(&e, Error::Face { index: 1, source } if matches!(**source, Error::WrongPointCount { got: 60 })), "{e}");
-    assert!(e.to_string().starts_with("face 1: a face needs 68 landmarks"), "{e}");
+    let e = render_grid(
+        N,
+        N,
+        &[&face, short],
+        None,
+        Coords::Normalised,
+        &Style::default(),
+    )
+    .unwrap_err();
+    assert!(
+        matches!(&e, Error::Face { index: 1, source } if matches!(**source, Error::WrongPointCount { got: 60 })),
+        "{e}"
+    );
+    assert!(
+        e.to_string()
+            .starts_with("face 1: a face needs 68 landmarks"),
+        "{e}"
+    );
 }
 
 #[test]
 fn all_nan_draws_only_the_background() {
     let style = Style::filled();
     let pts = [[f32::NAN; 2]; 68];
-    for coords in [Coords::Normalised, Coords::Fit, Coords::Pixels { width: 10.0, height: 10.0 }] {
+    for coords in [
+        Coords::Normalised,
+        Coords::Fit,
+        Coords::Pixels {
+            width: 10.0,
+            height: 10.0,
+        },
+    ] {
         let p = render_face(N, N, &pts, coords, &style).unwrap();
         assert_eq!(inked_pixels(&p, &style), 0, "{coords:?}");
     }
@@ -78,14 +107,34 @@ fn far_points_are_clipped_not_dropped() {
 #[test]
 fn infinite_and_huge_points_do_not_panic() {
     let face = reference_face();
-    let values = [f32::INFINITY, f32::NEG_INFINITY, f32::MAX, f32::MIN, 1e20, -1e20, f32::MIN_POSITIVE];
-    for style in [Style::default(), Style::debug(), Style::filled(), Style::default().with_line_width(0.0)] {
+    let values = [
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        f32::MAX,
+        f32::MIN,
+        1e20,
+        -1e20,
+        f32::MIN_POSITIVE,
+    ];
+    for style in [
+        Style::default(),
+        Style::debug(),
+        Style::filled(),
+        Style::default().with_line_width(0.0),
+    ] {
         for (k, &v) in values.iter().enumerate() {
             let mut f = face.clone();
             for i in (k % 5..68).step_by(5) {
                 f[i] = if i % 2 == 0 { [v, 0.5] } else { [0.5, v] };
             }
-            for coords in [Coords::Normalised, Coords::Fit, Coords::Pixels { width: 1e-30, height: 1e-30 }] {
+            for coords in [
+                Coords::Normalised,
+                Coords::Fit,
+                Coords::Pixels {
+                    width: 1e-30,
+                    height: 1e-30,
+                },
+            ] {
                 render_face(N, N, &f, coords, &style).unwrap();
             }
         }
@@ -104,7 +153,10 @@ fn infinite_and_huge_points_do_not_panic() {
 #[test]
 fn face_entirely_off_canvas_draws_nothing() {
     let style = Style::filled();
-    let f: Vec<[f32; 2]> = reference_face().iter().map(|p| [p[0] + 50.0, p[1] - 3.0]).collect();
+    let f: Vec<[f32; 2]> = reference_face()
+        .iter()
+        .map(|p| [p[0] + 50.0, p[1] - 3.0])
+        .collect();
     let p = render_face(N, N, &f, Coords::Normalised, &style).unwrap();
     assert_eq!(inked_pixels(&p, &style), 0);
 }
@@ -116,7 +168,10 @@ fn collapsed_faces_render() {
     let mut f = [[f32::NAN; 2]; 68];
     f[30] = [3.0, 4.0];
     let p = render_face(N, N, &f, Coords::Fit, &style).unwrap();
-    assert!(inked_pixels(&p, &style) > 0, "the marker of the single point is drawn");
+    assert!(
+        inked_pixels(&p, &style) > 0,
+        "the marker of the single point is drawn"
+    );
     // all points equal
     let f = [[0.5f32, 0.5]; 68];
     render_face(N, N, &f, Coords::Fit, &style).unwrap();
@@ -131,7 +186,12 @@ fn canvas_sizes_are_checked_before_allocating() {
         let e = render_face(w, h, &face, Coords::Normalised, &s).unwrap_err();
         assert!(matches!(e, Error::EmptyCanvas { .. }), "{e}");
     }
-    for (w, h) in [(MAX_SIDE + 1, 1), (1, u32::MAX), (u32::MAX, u32::MAX), (MAX_SIDE, MAX_SIDE)] {
+    for (w, h) in [
+        (MAX_SIDE + 1, 1),
+        (1, u32::MAX),
+        (u32::MAX, u32::MAX),
+        (MAX_SIDE, MAX_SIDE),
+    ] {
         let e = render_face(w, h, &face, Coords::Normalised, &s).unwrap_err();
         assert!(matches!(e, Error::CanvasTooLarge { .. }), "{w}x{h}: {e}");
     }
@@ -189,9 +249,20 @@ fn viewports_are_checked_and_may_lie_anywhere() {
 fn bad_coords_and_styles_are_errors() {
     let face = reference_face();
     for c in [
-        Coords::Pixels { width: 0.0, height: 480.0 },
-        Coords::Pixels { width: 640.0, height: f32::NAN },
-        Coords::Source { x: 0.0, y: 0.0, width: -1.0, height: 1.0 },
+        Coords::Pixels {
+            width: 0.0,
+            height: 480.0,
+        },
+        Coords::Pixels {
+            width: 640.0,
+            height: f32::NAN,
+        },
+        Coords::Source {
+            x: 0.0,
+            y: 0.0,
+            width: -1.0,
+            height: 1.0,
+        },
     ] {
         let e = render_face(N, N, &face, c, &Style::default()).unwrap_err();
         assert!(matches!(e, Error::InvalidCoords { .. }), "{e}");
@@ -200,16 +271,28 @@ fn bad_coords_and_styles_are_errors() {
         Style::default().with_line_width(-1.0),
         Style::default().with_line_width(f32::NAN),
         Style::default().with_line_width(1e6),
-        Style { markers: Some(f32::INFINITY), ..Style::default() },
-        Style { markers: Some(-2.0), ..Style::default() },
+        Style {
+            markers: Some(f32::INFINITY),
+            ..Style::default()
+        },
+        Style {
+            markers: Some(-2.0),
+            ..Style::default()
+        },
     ] {
         let e = render_face(N, N, &face, Coords::Normalised, &s).unwrap_err();
         assert!(matches!(e, Error::InvalidStyle { .. }), "{e}");
     }
     // the extremes of the accepted range draw
-    let fat = Style { markers: Some(256.0), ..Style::default().with_line_width(256.0) };
+    let fat = Style {
+        markers: Some(256.0),
+        ..Style::default().with_line_width(256.0)
+    };
     render_face(N, N, &face, Coords::Normalised, &fat).unwrap();
-    let none = Style { markers: Some(0.0), ..Style::default() };
+    let none = Style {
+        markers: Some(0.0),
+        ..Style::default()
+    };
     render_face(N, N, &face, Coords::Normalised, &none).unwrap();
 }
 
@@ -243,16 +326,31 @@ fn draws_into_a_borrowed_buffer() {
 fn error_messages_are_lower_case_and_name_a_fix() {
     let errors = [
         Error::WrongPointCount { got: 3 },
-        Error::EmptyCanvas { width: 0, height: 1 },
-        Error::CanvasTooLarge { width: 1, height: 1 << 20 },
+        Error::EmptyCanvas {
+            width: 0,
+            height: 1,
+        },
+        Error::CanvasTooLarge {
+            width: 1,
+            height: 1 << 20,
+        },
         Error::InvalidViewport { rect: [0.0; 4] },
         Error::InvalidCoords { rect: [0.0; 4] },
-        Error::InvalidStyle { field: "line_width", value: -1.0 },
+        Error::InvalidStyle {
+            field: "line_width",
+            value: -1.0,
+        },
         Error::InvalidGrid,
         Error::InvalidStep,
         Error::NoFrames,
-        Error::FrameSizeMismatch { expected: (1, 1), got: (2, 2) },
-        Error::GifTooLarge { width: 70000, height: 1 },
+        Error::FrameSizeMismatch {
+            expected: (1, 1),
+            got: (2, 2),
+        },
+        Error::GifTooLarge {
+            width: 70000,
+            height: 1,
+        },
         Error::InvalidFps { fps: 0 },
         Error::InvalidPalette { len: 0 },
         Error::InvalidSpeed { speed: 0 },

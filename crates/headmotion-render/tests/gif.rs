@@ -20,7 +20,18 @@ fn tmp(name: &str) -> PathBuf {
 
 fn frames(style: &Style, n: usize, size: u32) -> Vec<Pixmap> {
     let face = reference_face();
-    (0..n).map(|t| render_face(size, size, &moving_face(&face, t, n), Coords::Normalised, style).unwrap()).collect()
+    (0..n)
+        .map(|t| {
+            render_face(
+                size,
+                size,
+                &moving_face(&face, t, n),
+                Coords::Normalised,
+                style,
+            )
+            .unwrap()
+        })
+        .collect()
 }
 
 /// Decoded frames (RGBA8) and their delays in milliseconds.
@@ -54,9 +65,11 @@ fn error(src: &Pixmap, dec: &image::RgbaImage) -> (u8, f64) {
 fn fixed_palette_round_trip_is_close() {
     // (style, largest channel error): where two inks overlap (debug: red dots on the lines)
     // the mix is on no ramp and maps to the nearest entry
-    for (name, style, max_err) in
-        [("default", Style::default(), 48), ("debug", Style::debug(), 96), ("filled", Style::filled(), 48)]
-    {
+    for (name, style, max_err) in [
+        ("default", Style::default(), 48),
+        ("debug", Style::debug(), 96),
+        ("filled", Style::filled(), 48),
+    ] {
         let src = frames(&style, 12, 64);
         let mut enc = GifEncoder::new(Vec::new(), &GifOptions::for_style(&style)).unwrap();
         for f in &src {
@@ -71,9 +84,20 @@ fn fixed_palette_round_trip_is_close() {
             assert_eq!((img.width(), img.height()), (64, 64));
             let (max, mean) = error(s, img);
             // background and pure ink are exact, anti-aliased edges land on the ramps
-            assert!(mean < 0.5 && max < max_err, "style {name}: max {max} mean {mean}");
+            assert!(
+                mean < 0.5 && max < max_err,
+                "style {name}: max {max} mean {mean}"
+            );
             // the background pixel (corner) is exact
-            assert_eq!(img.get_pixel(0, 0).0, [s.pixel(0, 0).unwrap().red(), s.pixel(0, 0).unwrap().green(), s.pixel(0, 0).unwrap().blue(), 255]);
+            assert_eq!(
+                img.get_pixel(0, 0).0,
+                [
+                    s.pixel(0, 0).unwrap().red(),
+                    s.pixel(0, 0).unwrap().green(),
+                    s.pixel(0, 0).unwrap().blue(),
+                    255
+                ]
+            );
         }
     }
 }
@@ -83,7 +107,11 @@ fn first_frame_and_per_frame_palettes_round_trip() {
     let style = Style::default();
     let src = frames(&style, 6, 48);
     for palette in [GifPalette::FirstFrame, GifPalette::PerFrame { speed: 10 }] {
-        let opts = GifOptions { palette: palette.clone(), fps: 10, ..GifOptions::default() };
+        let opts = GifOptions {
+            palette: palette.clone(),
+            fps: 10,
+            ..GifOptions::default()
+        };
         let path = tmp(&format!("{palette:?}.gif").replace([' ', '{', '}', ':'], ""));
         write_gif_with(&src, &path, &opts).unwrap();
         let dec = decode(&std::fs::read(&path).unwrap());
@@ -132,7 +160,10 @@ fn transparent_pixels_use_the_matte() {
         headmotion_render::tiny_skia::Transform::identity(),
         None,
     );
-    let opts = GifOptions { matte: [10, 200, 30], ..GifOptions::default() };
+    let opts = GifOptions {
+        matte: [10, 200, 30],
+        ..GifOptions::default()
+    };
     let mut enc = GifEncoder::new(Vec::new(), &opts).unwrap();
     enc.push(p.as_ref()).unwrap();
     let dec = decode(&enc.finish().unwrap());
@@ -143,12 +174,27 @@ fn transparent_pixels_use_the_matte() {
 #[test]
 fn frame_delays_follow_fps() {
     for (fps, cs) in [(25, 4), (30, 3), (50, 2), (100, 1), (1, 100), (7, 14)] {
-        assert_eq!(GifOptions { fps, ..GifOptions::default() }.delay_cs().unwrap(), cs, "fps {fps}");
+        assert_eq!(
+            GifOptions {
+                fps,
+                ..GifOptions::default()
+            }
+            .delay_cs()
+            .unwrap(),
+            cs,
+            "fps {fps}"
+        );
     }
     for fps in [0, 101, u32::MAX] {
-        let o = GifOptions { fps, ..GifOptions::default() };
+        let o = GifOptions {
+            fps,
+            ..GifOptions::default()
+        };
         assert!(matches!(o.delay_cs(), Err(Error::InvalidFps { .. })));
-        assert!(matches!(GifEncoder::new(Vec::new(), &o), Err(Error::InvalidFps { .. })));
+        assert!(matches!(
+            GifEncoder::new(Vec::new(), &o),
+            Err(Error::InvalidFps { .. })
+        ));
     }
 }
 
@@ -157,21 +203,42 @@ fn encoder_errors() {
     let style = Style::default();
     // frames of different sizes
     let mut enc = GifEncoder::new(Vec::new(), &GifOptions::for_style(&style)).unwrap();
-    enc.push(new_canvas(10, 10, style.background).unwrap().as_ref()).unwrap();
-    let e = enc.push(new_canvas(10, 11, style.background).unwrap().as_ref()).unwrap_err();
-    assert!(matches!(e, Error::FrameSizeMismatch { expected: (10, 10), got: (10, 11) }), "{e}");
+    enc.push(new_canvas(10, 10, style.background).unwrap().as_ref())
+        .unwrap();
+    let e = enc
+        .push(new_canvas(10, 11, style.background).unwrap().as_ref())
+        .unwrap_err();
+    assert!(
+        matches!(
+            e,
+            Error::FrameSizeMismatch {
+                expected: (10, 10),
+                got: (10, 11)
+            }
+        ),
+        "{e}"
+    );
     enc.finish().unwrap();
     // no frames
     let enc = GifEncoder::new(Vec::new(), &GifOptions::default()).unwrap();
     assert!(matches!(enc.finish(), Err(Error::NoFrames)));
     let path = tmp("never.gif");
     let _ = std::fs::remove_file(&path);
-    assert!(matches!(write_gif(Vec::<Pixmap>::new(), &path, 25), Err(Error::NoFrames)));
+    assert!(matches!(
+        write_gif(Vec::<Pixmap>::new(), &path, 25),
+        Err(Error::NoFrames)
+    ));
     assert!(!path.exists(), "nothing is created for no frames");
     // bad speed
     for speed in [0, 31, -5] {
-        let o = GifOptions { palette: GifPalette::PerFrame { speed }, ..GifOptions::default() };
-        assert!(matches!(GifEncoder::new(Vec::new(), &o), Err(Error::InvalidSpeed { .. })));
+        let o = GifOptions {
+            palette: GifPalette::PerFrame { speed },
+            ..GifOptions::default()
+        };
+        assert!(matches!(
+            GifEncoder::new(Vec::new(), &o),
+            Err(Error::InvalidSpeed { .. })
+        ));
     }
     // a folder that does not exist
     let e = write_gif(frames(&style, 1, 8), "/nonexistent-dir/x.gif", 25).unwrap_err();
@@ -180,20 +247,33 @@ fn encoder_errors() {
     // a frame too wide for gif (65536 x 1 fits the canvas limits)
     let wide = Pixmap::new(65536, 1).unwrap();
     let mut enc = GifEncoder::new(Vec::new(), &GifOptions::default()).unwrap();
-    assert!(matches!(enc.push(wide.as_ref()), Err(Error::GifTooLarge { .. })));
+    assert!(matches!(
+        enc.push(wide.as_ref()),
+        Err(Error::GifTooLarge { .. })
+    ));
 }
 
 #[test]
 fn palettes() {
-    assert!(matches!(Palette::new(&[]), Err(Error::InvalidPalette { len: 0 })));
-    assert!(matches!(Palette::new(&[[0; 3]; 257]), Err(Error::InvalidPalette { len: 257 })));
+    assert!(matches!(
+        Palette::new(&[]),
+        Err(Error::InvalidPalette { len: 0 })
+    ));
+    assert!(matches!(
+        Palette::new(&[[0; 3]; 257]),
+        Err(Error::InvalidPalette { len: 257 })
+    ));
     let p = Palette::new(&[[0, 0, 0], [255, 255, 255], [250, 0, 0]]).unwrap();
     assert_eq!(p.nearest([10, 10, 10]), 0);
     assert_eq!(p.nearest([200, 200, 200]), 1);
     assert_eq!(p.nearest([200, 20, 0]), 2);
     for style in [Style::default(), Style::debug(), Style::filled()] {
         let p = Palette::from_style(&style);
-        assert!(p.colors().len() <= 256 && p.colors().len() > 100, "{}", p.colors().len());
+        assert!(
+            p.colors().len() <= 256 && p.colors().len() > 100,
+            "{}",
+            p.colors().len()
+        );
         let bg = style.background.to_color_u8();
         assert_eq!(p.colors()[0], [bg.red(), bg.green(), bg.blue()]);
         let jaw = style.jaw.to_color_u8();
@@ -201,6 +281,13 @@ fn palettes() {
     }
     // a style whose inks all equal the background has a one-colour palette
     let c = Style::default().background;
-    let flat = Style { jaw: c, brows: c, nose: c, eyes: c, lips: c, ..Style::default() };
+    let flat = Style {
+        jaw: c,
+        brows: c,
+        nose: c,
+        eyes: c,
+        lips: c,
+        ..Style::default()
+    };
     assert_eq!(Palette::from_style(&flat).colors().len(), 1);
 }

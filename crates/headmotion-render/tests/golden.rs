@@ -31,8 +31,19 @@ fn check(name: &str, pixmap: &Pixmap) {
         "{name}: golden size differs"
     );
     if want.as_raw() != &got {
-        let diff = want.as_raw().iter().zip(&got).filter(|(a, b)| a != b).count();
-        let max = want.as_raw().iter().zip(&got).map(|(a, b)| a.abs_diff(*b)).max().unwrap_or(0);
+        let diff = want
+            .as_raw()
+            .iter()
+            .zip(&got)
+            .filter(|(a, b)| a != b)
+            .count();
+        let max = want
+            .as_raw()
+            .iter()
+            .zip(&got)
+            .map(|(a, b)| a.abs_diff(*b))
+            .max()
+            .unwrap_or(0);
         let actual = std::env::temp_dir().join(format!("headmotion-render-{name}-actual.png"));
         let _ = save_png(pixmap.as_ref(), &actual);
         panic!(
@@ -45,32 +56,62 @@ fn check(name: &str, pixmap: &Pixmap) {
 
 #[test]
 fn default_style() {
-    check("default", &render_face(96, 96, &reference_face(), Coords::Normalised, &Style::default()).unwrap());
+    check(
+        "default",
+        &render_face(
+            96,
+            96,
+            &reference_face(),
+            Coords::Normalised,
+            &Style::default(),
+        )
+        .unwrap(),
+    );
 }
 
 #[test]
 fn debug_style_fit() {
-    check("debug_fit", &render_face(96, 96, &reference_face(), Coords::Fit, &Style::debug()).unwrap());
+    check(
+        "debug_fit",
+        &render_face(96, 96, &reference_face(), Coords::Fit, &Style::debug()).unwrap(),
+    );
 }
 
 #[test]
 fn filled_style_fit() {
-    check("filled_fit", &render_face(96, 96, &reference_face(), Coords::Fit, &Style::filled()).unwrap());
+    check(
+        "filled_fit",
+        &render_face(96, 96, &reference_face(), Coords::Fit, &Style::filled()).unwrap(),
+    );
 }
 
 #[test]
 fn hairline_rotated() {
     let face = transform(&reference_face(), 0.4, 1.2, [0.0, 0.0]);
     let style = Style::default().with_line_width(0.0);
-    check("hairline_rotated", &render_face(96, 96, &face, Coords::Normalised, &style).unwrap());
+    check(
+        "hairline_rotated",
+        &render_face(96, 96, &face, Coords::Normalised, &style).unwrap(),
+    );
 }
 
 /// A face in pixel coordinates of a 640x480 frame, letterboxed into a 96x96 canvas.
 #[test]
 fn pixels_letterboxed() {
-    let face: Vec<[f32; 2]> =
-        reference_face().iter().map(|p| [p[0] * 480.0 + 200.0, p[1] * 480.0]).collect();
-    let img = render_face(96, 96, &face, Coords::Pixels { width: 640.0, height: 480.0 }, &Style::default());
+    let face: Vec<[f32; 2]> = reference_face()
+        .iter()
+        .map(|p| [p[0] * 480.0 + 200.0, p[1] * 480.0])
+        .collect();
+    let img = render_face(
+        96,
+        96,
+        &face,
+        Coords::Pixels {
+            width: 640.0,
+            height: 480.0,
+        },
+        &Style::default(),
+    );
     check("pixels_letterboxed", &img.unwrap());
 }
 
@@ -80,7 +121,10 @@ fn grid_of_four() {
     let faces: Vec<Vec<[f32; 2]>> = (0..4).map(|t| moving_face(&base, t * 3, 12)).collect();
     let refs: Vec<&[[f32; 2]]> = faces.iter().map(|f| f.as_slice()).collect();
     let style = Style::default().with_line_width(1.0);
-    check("grid4", &render_grid(96, 96, &refs, None, Coords::Normalised, &style).unwrap());
+    check(
+        "grid4",
+        &render_grid(96, 96, &refs, None, Coords::Normalised, &style).unwrap(),
+    );
 }
 
 #[test]
@@ -90,7 +134,10 @@ fn overlapping_scene() {
         (face.as_slice(), Viewport::new(-20.0, 0.0, 96.0, 96.0)),
         (face.as_slice(), Viewport::new(30.0, 20.0, 60.0, 60.0)),
     ];
-    check("scene", &render_scene(96, 64, &faces, Coords::Normalised, &Style::filled()).unwrap());
+    check(
+        "scene",
+        &render_scene(96, 64, &faces, Coords::Normalised, &Style::filled()).unwrap(),
+    );
 }
 
 #[test]
@@ -98,7 +145,10 @@ fn strip_every_third() {
     let base = reference_face();
     let frames: Vec<Vec<[f32; 2]>> = (0..9).map(|t| moving_face(&base, t, 9)).collect();
     let refs: Vec<&[[f32; 2]]> = frames.iter().map(|f| f.as_slice()).collect();
-    check("strip", &render_strip(&refs, (48, 48), 3, Coords::Normalised, &Style::default()).unwrap());
+    check(
+        "strip",
+        &render_strip(&refs, (48, 48), 3, Coords::Normalised, &Style::default()).unwrap(),
+    );
 }
 
 /// Bad points: NaN (the chin and an eye corner), one point far away (the jaw start, its
@@ -110,5 +160,8 @@ fn degenerate_points() {
     face[39] = [0.5, f32::NAN];
     face[0] = [-1e30, face[1][1]];
     face[26] = [f32::INFINITY, 0.3];
-    check("degenerate", &render_face(96, 96, &face, Coords::Normalised, &Style::filled()).unwrap());
+    check(
+        "degenerate",
+        &render_face(96, 96, &face, Coords::Normalised, &Style::filled()).unwrap(),
+    );
 }

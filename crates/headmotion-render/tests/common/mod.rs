@@ -5,7 +5,9 @@ use std::path::PathBuf;
 
 /// `crates/headmotion-render/tests/<rel>`.
 pub fn test_path(rel: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests").join(rel)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests")
+        .join(rel)
 }
 
 /// The committed reference face: one dlib frame normalised per SPEC.md section 2
@@ -18,7 +20,12 @@ pub fn reference_face() -> Vec<[f32; 2]> {
         .as_array()
         .expect("points array")
         .iter()
-        .map(|p| [p[0].as_f64().expect("x") as f32, p[1].as_f64().expect("y") as f32])
+        .map(|p| {
+            [
+                p[0].as_f64().expect("x") as f32,
+                p[1].as_f64().expect("y") as f32,
+            ]
+        })
         .collect();
     assert_eq!(pts.len(), 68);
     pts
@@ -30,7 +37,10 @@ pub fn transform(face: &[[f32; 2]], angle: f32, scale: f32, shift: [f32; 2]) -> 
     face.iter()
         .map(|p| {
             let (x, y) = (p[0] - 0.5, p[1] - 0.5);
-            [0.5 + shift[0] + scale * (c * x - s * y), 0.5 + shift[1] + scale * (s * x + c * y)]
+            [
+                0.5 + shift[0] + scale * (c * x - s * y),
+                0.5 + shift[1] + scale * (s * x + c * y),
+            ]
         })
         .collect()
 }
@@ -38,5 +48,10 @@ pub fn transform(face: &[[f32; 2]], angle: f32, scale: f32, shift: [f32; 2]) -> 
 /// Frame `t` of `n` of a smooth nod-and-sway loop of the reference face.
 pub fn moving_face(face: &[[f32; 2]], t: usize, n: usize) -> Vec<[f32; 2]> {
     let ph = t as f32 / n as f32 * std::f32::consts::TAU;
-    transform(face, 0.25 * ph.sin(), 1.0 + 0.1 * (2.0 * ph).sin(), [0.12 * ph.sin(), 0.06 * (2.0 * ph).cos()])
+    transform(
+        face,
+        0.25 * ph.sin(),
+        1.0 + 0.1 * (2.0 * ph).sin(),
+        [0.12 * ph.sin(), 0.06 * (2.0 * ph).cos()],
+    )
 }
