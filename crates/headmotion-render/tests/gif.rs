@@ -12,10 +12,9 @@ use headmotion_render::{
 };
 use image::AnimationDecoder;
 
+/// A file name in the temporary folder, unique to this test process.
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("headmotion-render-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    std::env::temp_dir().join(format!("headmotion-render-test-{}-{name}", std::process::id()))
 }
 
 fn frames(style: &Style, n: usize, size: u32) -> Vec<Pixmap> {
@@ -115,6 +114,7 @@ fn first_frame_and_per_frame_palettes_round_trip() {
         let path = tmp(&format!("{palette:?}.gif").replace([' ', '{', '}', ':'], ""));
         write_gif_with(&src, &path, &opts).unwrap();
         let dec = decode(&std::fs::read(&path).unwrap());
+        let _ = std::fs::remove_file(&path);
         assert_eq!(dec.len(), 6);
         for ((img, delay), s) in dec.iter().zip(&src) {
             assert_eq!(*delay, 100);
@@ -125,7 +125,9 @@ fn first_frame_and_per_frame_palettes_round_trip() {
     // write_gif: the default (first-frame) palette at the given rate, from owned frames
     let path = tmp("owned.gif");
     write_gif(src.clone(), &path, DEFAULT_FPS).unwrap();
-    assert_eq!(decode(&std::fs::read(&path).unwrap()).len(), 6);
+    let bytes = std::fs::read(&path).unwrap();
+    let _ = std::fs::remove_file(&path);
+    assert_eq!(decode(&bytes).len(), 6);
 }
 
 /// Unchanged frames are written as 1x1 updates but still decode to full frames with delays.
