@@ -709,11 +709,12 @@ def plot_log(out: str | os.PathLike) -> list[Path]:
             axes[1].axhline(floor, color="gray", ls="--", lw=1, label="real-vs-real floor")
         axes[2].plot(it, series("speed_ratio"), "o-", ms=3, label="speed_ratio")
         axes[2].axhline(1.0, color="gray", ls="--", lw=1, label="ideal")
-        for ax in axes:
+        for ax, k in zip(axes, ("score", "fd", "speed_ratio")):
+            vals = [v for v in series(k) if np.isfinite(v)]
+            if vals and min(vals) > 0:
+                ax.set_yscale("log")
             ax.legend(fontsize=7)
-            ax.grid(alpha=0.3)
-        axes[0].set_yscale("symlog")
-        axes[1].set_yscale("symlog")
+            ax.grid(alpha=0.3, which="both")
         axes[2].set_xlabel("iteration")
         fig.tight_layout()
         fig.savefig(out / "metrics.png", dpi=90)
@@ -725,10 +726,19 @@ def plot_log(out: str | os.PathLike) -> list[Path]:
 # --------------------------------------------------------------------------------------------------
 # command line
 # --------------------------------------------------------------------------------------------------
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows ``(default: X)`` except for flags whose default is resolved later (None) or empty."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, "", False) or action.default is argparse.SUPPRESS:
+            return action.help
+        return super()._get_help_string(action)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m training.train",
                                  description="Train a SUHMo generator (or a baseline / ablation) on CPU.",
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                 formatter_class=_Help)
     d = TrainConfig.__dataclass_fields__
     ap.add_argument("--kind", choices=KINDS, default=None,
                     help=f"generator kind (default {d['kind'].default}; on --resume: the checkpoint's)")
