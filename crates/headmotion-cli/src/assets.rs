@@ -5,8 +5,8 @@
 //! `assets/` or a `tests/fixtures/` folder. Models are every `*.safetensors` in `assets/models/`
 //! (baselines included); when there is none, the tiny random test models of `tests/fixtures/`
 //! are listed instead (parity fixtures `*.fixture.safetensors` excluded) with a note saying so.
-//! Faces are `assets/faces/*.json|npy`, else `tests/fixtures/reference_face.json`, plus the
-//! built-in mean face.
+//! Faces are `assets/faces/*.json|npy` (a shipped `mean*` face first), else
+//! `tests/fixtures/reference_face.json`, plus the built-in mean face when no mean face is shipped.
 
 use std::path::{Path, PathBuf};
 
@@ -52,7 +52,10 @@ pub struct FaceEntry {
 impl FaceEntry {
     /// The built-in mean face.
     pub fn mean() -> Self {
-        FaceEntry { name: "mean face (built-in)".into(), source: FaceSource::BuiltinMean }
+        FaceEntry {
+            name: "mean face (built-in)".into(),
+            source: FaceSource::BuiltinMean,
+        }
     }
 
     /// Read the face's 68 points (the first face for a sequence file).
@@ -88,7 +91,9 @@ pub fn find_root() -> Option<PathBuf> {
 
 /// `*.ext` files directly in `dir`, sorted by path; an absent folder gives an empty list.
 fn files_with_ext(dir: &Path, exts: &[&str]) -> Vec<PathBuf> {
-    let Ok(read) = std::fs::read_dir(dir) else { return Vec::new() };
+    let Ok(read) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
     let mut out: Vec<PathBuf> = read
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.is_file())
@@ -103,7 +108,9 @@ fn files_with_ext(dir: &Path, exts: &[&str]) -> Vec<PathBuf> {
 }
 
 fn stem(p: &Path) -> String {
-    p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
+    p.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
 }
 
 /// How much a model name looks like the main shipped model (lower is better): `default` in the
@@ -114,7 +121,9 @@ fn default_rank(name: &str) -> u32 {
     if n.contains("default") {
         return 0;
     }
-    let baseline = ["l2", "delta", "no-", "no_", "ablation", "baseline"].iter().any(|b| n.contains(b));
+    let baseline = ["l2", "delta", "no-", "no_", "ablation", "baseline"]
+        .iter()
+        .any(|b| n.contains(b));
     let rnn = n.contains("rnn") || n.contains("lstm");
     let gan = n.contains("gan") || n.contains("suhmo");
     1 + 4 * u32::from(baseline) + 2 * u32::from(!rnn) + u32::from(!gan)
@@ -129,18 +138,36 @@ pub fn list_models(root: &Path) -> Result<ModelCatalog, Error> {
         let mut v: Vec<ModelEntry> = paths
             .into_iter()
             .filter(|p| !p.to_string_lossy().ends_with(".fixture.safetensors"))
-            .map(|p| ModelEntry { name: stem(&p), path: p })
+            .map(|p| ModelEntry {
+                name: stem(&p),
+                path: p,
+            })
             .collect();
-        v.sort_by(|a, b| default_rank(&a.name).cmp(&default_rank(&b.name)).then(a.name.cmp(&b.name)));
+        v.sort_by(|a, b| {
+            default_rank(&a.name)
+                .cmp(&default_rank(&b.name))
+                .then(a.name.cmp(&b.name))
+        });
         v
     };
-    let shipped = to_entries(files_with_ext(&root.join("assets").join("models"), &["safetensors"]));
+    let shipped = to_entries(files_with_ext(
+        &root.join("assets").join("models"),
+        &["safetensors"],
+    ));
     if !shipped.is_empty() {
-        return Ok(ModelCatalog { models: shipped, note: None });
+        return Ok(ModelCatalog {
+            models: shipped,
+            note: None,
+        });
     }
-    let fixtures = to_entries(files_with_ext(&root.join("tests").join("fixtures"), &["safetensors"]));
+    let fixtures = to_entries(files_with_ext(
+        &root.join("tests").join("fixtures"),
+        &["safetensors"],
+    ));
     if fixtures.is_empty() {
-        return Err(Error::NoModels { root: root.to_path_buf() });
+        return Err(Error::NoModels {
+            root: root.to_path_buf(),
+        });
     }
     Ok(ModelCatalog {
         models: fixtures,
@@ -152,23 +179,37 @@ pub fn list_models(root: &Path) -> Result<ModelCatalog, Error> {
     })
 }
 
-/// List the reference faces under `root`: the shipped faces (or the test fixture face), then the
-/// built-in mean face. Never empty.
+/// List the reference faces under `root`: the shipped faces (or the test fixture face), a
+/// shipped mean face first, else the built-in mean face last. Never empty.
 pub fn list_faces(root: Option<&Path>) -> Vec<FaceEntry> {
     let mut out = Vec::new();
     if let Some(root) = root {
         let shipped = files_with_ext(&root.join("assets").join("faces"), &["json", "npy"]);
         if shipped.is_empty() {
-            let fx = root.join("tests").join("fixtures").join("reference_face.json");
+            let fx = root
+                .join("tests")
+                .join("fixtures")
+                .join("reference_face.json");
             if fx.is_file() {
-                out.push(FaceEntry { name: "reference_face (test fixture)".into(), source: FaceSource::File(fx) });
+                out.push(FaceEntry {
+                    name: "reference_face (test fixture)".into(),
+                    source: FaceSource::File(fx),
+                });
             }
         }
-        out.extend(shipped.into_iter().map(|p| FaceEntry { name: stem(&p), source: FaceSource::File(p) }));
+        out.extend(shipped.into_iter().map(|p| FaceEntry {
+            name: stem(&p),
+            source: FaceSource::File(p),
+        }));
     }
-    // a shipped mean face goes first, the built-in one last
+    // a shipped mean face goes first; the built-in one is added (last) only when none is shipped
     out.sort_by_key(|f| !f.name.to_ascii_lowercase().contains("mean"));
-    out.push(FaceEntry::mean());
+    if !out
+        .first()
+        .is_some_and(|f| f.name.to_ascii_lowercase().contains("mean"))
+    {
+        out.push(FaceEntry::mean());
+    }
     out
 }
 
@@ -189,7 +230,11 @@ mod tests {
         assert!(matches!(list_models(&root), Err(Error::NoModels { .. })));
         let fx = root.join("tests/fixtures");
         std::fs::create_dir_all(&fx).unwrap();
-        for n in ["tiny_rnn.safetensors", "tiny_rnn.fixture.safetensors", "reference_face.json"] {
+        for n in [
+            "tiny_rnn.safetensors",
+            "tiny_rnn.fixture.safetensors",
+            "reference_face.json",
+        ] {
             std::fs::write(fx.join(n), b"x").unwrap();
         }
         let cat = list_models(&root).unwrap();
@@ -197,7 +242,12 @@ mod tests {
         assert!(cat.note.is_some());
         let am = root.join("assets/models");
         std::fs::create_dir_all(&am).unwrap();
-        for n in ["suhmo-transformer.safetensors", "l2-rnn.safetensors", "suhmo-rnn.safetensors", "notes.txt"] {
+        for n in [
+            "suhmo-transformer.safetensors",
+            "l2-rnn.safetensors",
+            "suhmo-rnn.safetensors",
+            "notes.txt",
+        ] {
             std::fs::write(am.join(n), b"x").unwrap();
         }
         let cat = list_models(&root).unwrap();
@@ -207,6 +257,20 @@ mod tests {
         let faces = list_faces(Some(&root));
         assert_eq!(faces.len(), 2, "{faces:?}");
         assert_eq!(faces.last().unwrap().source, FaceSource::BuiltinMean);
+        let af = root.join("assets/faces");
+        std::fs::create_dir_all(&af).unwrap();
+        for n in ["alice.json", "mean.json", "notes.md"] {
+            std::fs::write(af.join(n), b"[]").unwrap();
+        }
+        let names: Vec<String> = list_faces(Some(&root))
+            .into_iter()
+            .map(|f| f.name)
+            .collect();
+        assert_eq!(
+            names,
+            ["mean", "alice"],
+            "shipped mean first, no built-in duplicate, fixture face not used"
+        );
         std::fs::remove_dir_all(&root).unwrap();
     }
 }

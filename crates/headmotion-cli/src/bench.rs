@@ -64,9 +64,15 @@ pub struct BenchRow {
 ///
 /// # Errors
 /// The generator's error when the crowd cannot be built.
-pub fn measure(model: Arc<headmotion::Model>, characters: usize, seconds: f64) -> Result<BenchRow, headmotion::Error> {
+pub fn measure(
+    model: Arc<headmotion::Model>,
+    characters: usize,
+    seconds: f64,
+) -> Result<BenchRow, headmotion::Error> {
     let face = Face::from_points(&MEAN_FACE)?;
-    let specs = (0..characters as u64).map(|s| CharacterSpec::new(face.clone(), s)).collect();
+    let specs = (0..characters as u64)
+        .map(|s| CharacterSpec::new(face.clone(), s))
+        .collect();
     let mut crowd = Crowd::new(model, specs)?;
     for _ in 0..3 {
         crowd.step();
@@ -80,7 +86,12 @@ pub fn measure(model: Arc<headmotion::Model>, characters: usize, seconds: f64) -
     }
     times.sort();
     let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
-    Ok(BenchRow { characters, steps: times.len(), median: pick(0.5), p95: pick(0.95) })
+    Ok(BenchRow {
+        characters,
+        steps: times.len(),
+        median: pick(0.5),
+        p95: pick(0.95),
+    })
 }
 
 /// Parse the arguments of `headmotion bench` and print the table.
@@ -105,13 +116,21 @@ pub fn run_cli(args: &[String]) -> Result<(), BenchFailure> {
         };
         if name == "--quick" {
             let q = headmotion::bench::Options::quick();
-            opts = headmotion::bench::Options { json: opts.json.take(), ..q };
+            opts = headmotion::bench::Options {
+                json: opts.json.take(),
+                ..q
+            };
             continue;
         }
         let mut value = || {
-            inline.clone().or_else(|| it.next().cloned()).ok_or_else(|| {
-                BenchFailure::Usage(format!("option `{name}` needs a value; see `headmotion bench --help`"))
-            })
+            inline
+                .clone()
+                .or_else(|| it.next().cloned())
+                .ok_or_else(|| {
+                    BenchFailure::Usage(format!(
+                        "option `{name}` needs a value; see `headmotion bench --help`"
+                    ))
+                })
         };
         match name {
             "--model" => model_arg = Some(value()?),
@@ -131,15 +150,25 @@ pub fn run_cli(args: &[String]) -> Result<(), BenchFailure> {
             }
             "--seconds" => {
                 let v = value()?;
-                seconds = Some(v.trim().parse::<f64>().ok().filter(|s| (0.01..=600.0).contains(s)).ok_or_else(|| {
-                    usage(format!("invalid --seconds `{v}`: expected a number from 0.01 to 600"))
-                })?);
+                seconds = Some(
+                    v.trim()
+                        .parse::<f64>()
+                        .ok()
+                        .filter(|s| (0.01..=600.0).contains(s))
+                        .ok_or_else(|| {
+                            usage(format!(
+                                "invalid --seconds `{v}`: expected a number from 0.01 to 600"
+                            ))
+                        })?,
+                );
             }
             "--presets" => {
                 let v = value()?;
                 let list: Vec<String> = v.split(',').map(|s| s.trim().to_string()).collect();
                 if list.is_empty() || list.iter().any(|p| p != "cpu" && p != "paper") {
-                    return Err(usage(format!("invalid --presets `{v}`: use cpu, paper or cpu,paper")));
+                    return Err(usage(format!(
+                        "invalid --presets `{v}`: use cpu, paper or cpu,paper"
+                    )));
                 }
                 opts.flat_presets = vec![list[0].clone()];
                 opts.presets = list;
@@ -154,7 +183,11 @@ pub fn run_cli(args: &[String]) -> Result<(), BenchFailure> {
                         _ => None,
                     })
                     .collect::<Option<Vec<_>>>()
-                    .ok_or_else(|| usage(format!("invalid --kinds `{v}`: use rnn, transformer or rnn,transformer")))?;
+                    .ok_or_else(|| {
+                        usage(format!(
+                            "invalid --kinds `{v}`: use rnn, transformer or rnn,transformer"
+                        ))
+                    })?;
             }
             "--late-frame" => {
                 let v = value()?;
@@ -164,7 +197,9 @@ pub fn run_cli(args: &[String]) -> Result<(), BenchFailure> {
             }
             "--json" => opts.json = Some(PathBuf::from(value()?)),
             other => {
-                return Err(usage(format!("unknown option `{other}` for `bench`; see `headmotion bench --help`")))
+                return Err(usage(format!(
+                    "unknown option `{other}` for `bench`; see `headmotion bench --help`"
+                )))
             }
         }
     }
@@ -175,7 +210,8 @@ pub fn run_cli(args: &[String]) -> Result<(), BenchFailure> {
         if let Some(s) = seconds {
             opts.seconds_per_case = s;
         }
-        let report = headmotion::bench::run(&opts).map_err(|e| BenchFailure::Failed(e.to_string()))?;
+        let report =
+            headmotion::bench::run(&opts).map_err(|e| BenchFailure::Failed(e.to_string()))?;
         print!("{}", report.table());
         if let Some(p) = &opts.json {
             println!("wrote {}", p.display());
@@ -184,7 +220,8 @@ pub fn run_cli(args: &[String]) -> Result<(), BenchFailure> {
     }
     let sizes = sizes.unwrap_or_else(|| vec![1, 16, 256]);
     let seconds = seconds.unwrap_or(1.0);
-    let path = resolve_model(model_arg.as_deref()).map_err(|e| BenchFailure::Failed(e.to_string()))?;
+    let path =
+        resolve_model(model_arg.as_deref()).map_err(|e| BenchFailure::Failed(e.to_string()))?;
     let model = load_model(&path).map_err(|e| BenchFailure::Failed(e.to_string()))?;
     let info = model.info();
     println!(
@@ -194,9 +231,13 @@ pub fn run_cli(args: &[String]) -> Result<(), BenchFailure> {
         info.variant.as_str(),
         model.macs_per_row_step()
     );
-    println!("{:>10} {:>8} {:>12} {:>12} {:>14} {:>16}", "characters", "steps", "median ms", "p95 ms", "us/character", "fit in 40 ms");
+    println!(
+        "{:>10} {:>8} {:>12} {:>12} {:>14} {:>16}",
+        "characters", "steps", "median ms", "p95 ms", "us/character", "fit in 40 ms"
+    );
     for n in sizes {
-        let row = measure(model.clone(), n, seconds).map_err(|e| BenchFailure::Failed(e.to_string()))?;
+        let row =
+            measure(model.clone(), n, seconds).map_err(|e| BenchFailure::Failed(e.to_string()))?;
         let med = row.median.as_secs_f64();
         let per = med / n as f64;
         println!(
@@ -206,7 +247,11 @@ pub fn run_cli(args: &[String]) -> Result<(), BenchFailure> {
             med * 1e3,
             row.p95.as_secs_f64() * 1e3,
             per * 1e6,
-            if per > 0.0 { 0.040 / per } else { f64::INFINITY }
+            if per > 0.0 {
+                0.040 / per
+            } else {
+                f64::INFINITY
+            }
         );
     }
     Ok(())

@@ -2,7 +2,9 @@
 
 use std::path::Path;
 
-use headmotion_render::{render_grid, render_strip, save_png, Coords, GifEncoder, GifOptions, Style};
+use headmotion_render::{
+    render_grid, render_strip, save_png, Coords, GifEncoder, GifOptions, Style,
+};
 
 use crate::error::Error;
 use crate::export::MAX_STRIP_FRAMES;
@@ -30,11 +32,19 @@ pub fn model_window(reference: &Points, face_size: f32) -> Coords {
         return Coords::Normalised;
     }
     let (cx, cy) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
-    Coords::Source { x: cx - side / 2.0, y: cy - side / 2.0, width: side, height: side }
+    Coords::Source {
+        x: cx - side / 2.0,
+        y: cy - side / 2.0,
+        width: side,
+        height: side,
+    }
 }
 
 fn render_err(path: &Path, e: headmotion_render::Error) -> Error {
-    Error::Render { path: path.to_path_buf(), reason: e.to_string() }
+    Error::Render {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    }
 }
 
 /// A strip of at most [`MAX_STRIP_FRAMES`] evenly spaced frames, 128 px cells.
@@ -42,7 +52,8 @@ pub(crate) fn write_strip(path: &Path, frames: &[Points]) -> Result<(), Error> {
     let coords = model_window(&frames[0], MODEL_FACE_SIZE);
     let every = frames.len().div_ceil(MAX_STRIP_FRAMES).max(1);
     let refs: Vec<&[[f32; 2]]> = frames.iter().map(|f| f.as_slice()).collect();
-    let img = render_strip(&refs, (128, 128), every, coords, &Style::default()).map_err(|e| render_err(path, e))?;
+    let img = render_strip(&refs, (128, 128), every, coords, &Style::default())
+        .map_err(|e| render_err(path, e))?;
     save_png(img.as_ref(), path).map_err(|e| render_err(path, e))
 }
 
@@ -56,13 +67,25 @@ pub(crate) fn write_gif(path: &Path, streams: &[Vec<Points>]) -> Result<(), Erro
     let cols = (streams.len() as f64).sqrt().ceil().max(1.0) as usize;
     let rows = streams.len().div_ceil(cols);
     let cell = gif_cell(cols);
-    let style = if cell < 96 { Style::default().with_line_width(1.0) } else { Style::default() };
+    let style = if cell < 96 {
+        Style::default().with_line_width(1.0)
+    } else {
+        Style::default()
+    };
     let coords = model_window(&streams[0][0], MODEL_FACE_SIZE);
-    let mut enc = GifEncoder::create(path, &GifOptions::for_style(&style)).map_err(|e| render_err(path, e))?;
+    let mut enc = GifEncoder::create(path, &GifOptions::for_style(&style))
+        .map_err(|e| render_err(path, e))?;
     for t in 0..streams[0].len() {
         let faces: Vec<&[[f32; 2]]> = streams.iter().map(|s| s[t].as_slice()).collect();
-        let img = render_grid(cell * cols as u32, cell * rows as u32, &faces, Some(cols as u32), coords, &style)
-            .map_err(|e| render_err(path, e))?;
+        let img = render_grid(
+            cell * cols as u32,
+            cell * rows as u32,
+            &faces,
+            Some(cols as u32),
+            coords,
+            &style,
+        )
+        .map_err(|e| render_err(path, e))?;
         enc.push(img.as_ref()).map_err(|e| render_err(path, e))?;
     }
     enc.finish().map(|_| ()).map_err(|e| render_err(path, e))
@@ -76,7 +99,12 @@ mod tests {
     #[test]
     fn window_of_a_normalised_face_is_the_unit_square() {
         match model_window(&MEAN_FACE, MODEL_FACE_SIZE) {
-            Coords::Source { x, y, width, height } => {
+            Coords::Source {
+                x,
+                y,
+                width,
+                height,
+            } => {
                 assert!(x.abs() < 2e-3 && y.abs() < 2e-3, "{x} {y}");
                 assert!((width - 1.0).abs() < 3e-3 && (height - width).abs() < 1e-6);
             }
@@ -87,6 +115,9 @@ mod tests {
             Coords::Source { width, .. } => assert!((width - 256.0).abs() < 1.0),
             other => panic!("{other:?}"),
         }
-        assert_eq!(model_window(&[[1.0, 1.0]; 68], MODEL_FACE_SIZE), Coords::Normalised);
+        assert_eq!(
+            model_window(&[[1.0, 1.0]; 68], MODEL_FACE_SIZE),
+            Coords::Normalised
+        );
     }
 }

@@ -129,10 +129,16 @@ impl std::error::Error for Error {
 
 /// Shorthand for an I/O error on `path`.
 pub(crate) fn io(path: &std::path::Path, source: std::io::Error) -> Error {
-    Error::Io { path: path.to_path_buf(), source }
+    Error::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 /// Shorthand for a content error on `path`.
 pub(crate) fn bad(path: &std::path::Path, reason: impl Into<String>) -> Error {
-    Error::BadFile { path: path.to_path_buf(), reason: reason.into() }
+    Error::BadFile {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
 }

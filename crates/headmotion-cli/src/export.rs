@@ -43,14 +43,20 @@ impl Format {
     /// # Errors
     /// [`Error::UnknownFormat`] for a missing or other extension.
     pub fn from_path(path: &Path) -> Result<Self, Error> {
-        let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase);
         match ext.as_deref() {
             Some("npy") => Ok(Format::Npy),
             Some("json") => Ok(Format::Json),
             Some("csv") => Ok(Format::Csv),
             Some("png") => Ok(Format::Png),
             Some("gif") => Ok(Format::Gif),
-            _ => Err(Error::UnknownFormat { path: path.to_path_buf(), expected: EXTENSIONS }),
+            _ => Err(Error::UnknownFormat {
+                path: path.to_path_buf(),
+                expected: EXTENSIONS,
+            }),
         }
     }
 }
@@ -59,7 +65,10 @@ impl Format {
 fn check(path: &Path, streams: &[Vec<Points>]) -> Result<usize, Error> {
     let n = streams.first().map_or(0, Vec::len);
     if n == 0 || streams.iter().any(|s| s.len() != n) {
-        return Err(crate::error::bad(path, "nothing to write: the streams are empty or of unequal length"));
+        return Err(crate::error::bad(
+            path,
+            "nothing to write: the streams are empty or of unequal length",
+        ));
     }
     Ok(n)
 }
@@ -75,13 +84,25 @@ pub fn write_streams(path: &Path, streams: &[Vec<Points>]) -> Result<(), Error> 
     match format {
         Format::Npy => {
             let k = streams.len();
-            let data: Vec<f32> = streams.iter().flatten().flatten().flatten().copied().collect();
-            let shape: Vec<usize> = if k == 1 { vec![n, 68, 2] } else { vec![k, n, 68, 2] };
+            let data: Vec<f32> = streams
+                .iter()
+                .flatten()
+                .flatten()
+                .flatten()
+                .copied()
+                .collect();
+            let shape: Vec<usize> = if k == 1 {
+                vec![n, 68, 2]
+            } else {
+                vec![k, n, 68, 2]
+            };
             with_file(path, |w| crate::npy::write_f32(w, &shape, &data))
         }
         Format::Json => {
-            let nested: Vec<Vec<&[[f32; 2]]>> =
-                streams.iter().map(|s| s.iter().map(|f| f.as_slice()).collect()).collect();
+            let nested: Vec<Vec<&[[f32; 2]]>> = streams
+                .iter()
+                .map(|s| s.iter().map(|f| f.as_slice()).collect())
+                .collect();
             let doc = serde_json::json!({
                 "fps": 25,
                 "landmarks": 68,
@@ -116,7 +137,10 @@ pub fn write_streams(path: &Path, streams: &[Vec<Points>]) -> Result<(), Error> 
     }
 }
 
-fn with_file(path: &Path, f: impl FnOnce(&mut BufWriter<std::fs::File>) -> std::io::Result<()>) -> Result<(), Error> {
+fn with_file(
+    path: &Path,
+    f: impl FnOnce(&mut BufWriter<std::fs::File>) -> std::io::Result<()>,
+) -> Result<(), Error> {
     let file = std::fs::File::create(path).map_err(|e| io(path, e))?;
     let mut w = BufWriter::new(file);
     f(&mut w).map_err(|e| io(path, e))?;
@@ -130,9 +154,15 @@ mod tests {
 
     #[test]
     fn format_by_extension() {
-        assert_eq!(Format::from_path(Path::new("a/b.NPY")).unwrap(), Format::Npy);
+        assert_eq!(
+            Format::from_path(Path::new("a/b.NPY")).unwrap(),
+            Format::Npy
+        );
         assert_eq!(Format::from_path(Path::new("x.gif")).unwrap(), Format::Gif);
-        assert!(matches!(Format::from_path(Path::new("x.mp4")), Err(Error::UnknownFormat { .. })));
+        assert!(matches!(
+            Format::from_path(Path::new("x.mp4")),
+            Err(Error::UnknownFormat { .. })
+        ));
         assert!(Format::from_path(Path::new("noext")).is_err());
     }
 
@@ -149,11 +179,17 @@ mod tests {
         assert_eq!(arr.shape, vec![2, 3, 68, 2]);
         assert_eq!(arr.data[136 + 7], 7.0);
         write_streams(&p, &streams[..1]).unwrap();
-        assert_eq!(crate::npy::parse(&std::fs::read(&p).unwrap()).unwrap().shape, vec![3, 68, 2]);
+        assert_eq!(
+            crate::npy::parse(&std::fs::read(&p).unwrap())
+                .unwrap()
+                .shape,
+            vec![3, 68, 2]
+        );
 
         let p = dir.join("o.json");
         write_streams(&p, &streams).unwrap();
-        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
         assert_eq!(v["frames"], 3);
         assert_eq!(v["streams"][1][0][3][1], 7.0);
 

@@ -23,6 +23,7 @@ pub type Points = [[f32; 2]; 68];
 /// section 2: bounding-box centre at (0.5, 0.5), size 0.45), averaged per clip, then averaged
 /// over the 138 clips and re-normalised. Model-space coordinates.
 #[rustfmt::skip]
+#[allow(clippy::approx_constant)] // 0.4342 is a coordinate, not log10(e)
 pub const MEAN_FACE: Points = [
     [0.2792, 0.3748], [0.2837, 0.4342], [0.2925, 0.4926], [0.3053, 0.5498], [0.3268, 0.6029],
     [0.3605, 0.6495], [0.4041, 0.6877], [0.4543, 0.7170], [0.5113, 0.7250], [0.5668, 0.7137],
@@ -71,7 +72,10 @@ pub fn load_face(path: &Path, frame: Option<usize>) -> Result<Points, Error> {
             let arr = read_npz_array(path, "landmarks")?;
             from_array(path, &arr, frame)
         }
-        _ => Err(Error::UnknownFormat { path: path.to_path_buf(), expected: ".json, .npy or .npz" }),
+        _ => Err(Error::UnknownFormat {
+            path: path.to_path_buf(),
+            expected: ".json, .npy or .npz",
+        }),
     }
 }
 
@@ -81,7 +85,10 @@ fn read_limited(path: &Path) -> Result<Vec<u8>, Error> {
         return Err(bad(path, "is not a regular file"));
     }
     if meta.len() > MAX_FILE_BYTES {
-        return Err(bad(path, "file is larger than 512 MB; this is not a face file"));
+        return Err(bad(
+            path,
+            "file is larger than 512 MB; this is not a face file",
+        ));
     }
     std::fs::read(path).map_err(|e| io(path, e))
 }
@@ -106,16 +113,23 @@ pub fn parse_json_face(text: &str) -> Result<Points, String> {
             .get("points")
             .or_else(|| map.get("landmarks"))
             .or_else(|| map.get("face"))
-            .ok_or("the json object has no \"points\" (or \"landmarks\" / \"face\") list of 68 [x, y]")?,
+            .ok_or(
+                "the json object has no \"points\" (or \"landmarks\" / \"face\") list of 68 [x, y]",
+            )?,
         other => other,
     };
-    let items = list.as_array().ok_or("expected a list of 68 [x, y] points")?;
+    let items = list
+        .as_array()
+        .ok_or("expected a list of 68 [x, y] points")?;
     let mut flat = Vec::with_capacity(136);
     if items.len() == 136 && items.iter().all(|v| v.is_number()) {
         flat.extend(items.iter().map(|v| v.as_f64().unwrap_or(f64::NAN)));
     } else {
         if items.len() != 68 {
-            return Err(format!("expected 68 [x, y] points, found {} entries", items.len()));
+            return Err(format!(
+                "expected 68 [x, y] points, found {} entries",
+                items.len()
+            ));
         }
         for (i, p) in items.iter().enumerate() {
             let xy = p
@@ -123,7 +137,10 @@ pub fn parse_json_face(text: &str) -> Result<Points, String> {
                 .filter(|a| a.len() == 2)
                 .ok_or_else(|| format!("point {i} is not an [x, y] pair"))?;
             for v in xy {
-                flat.push(v.as_f64().ok_or_else(|| format!("point {i} has a non-number"))?);
+                flat.push(
+                    v.as_f64()
+                        .ok_or_else(|| format!("point {i} has a non-number"))?,
+                );
             }
         }
     }
@@ -146,7 +163,8 @@ fn to_points(flat: &[f32]) -> Option<Points> {
 fn from_array(path: &Path, arr: &npy::NpyArray, frame: Option<usize>) -> Result<Points, Error> {
     match arr.shape.as_slice() {
         [68, 2] | [136] => {
-            let pts = to_points(&arr.data).ok_or_else(|| bad(path, "the points must be finite numbers"))?;
+            let pts = to_points(&arr.data)
+                .ok_or_else(|| bad(path, "the points must be finite numbers"))?;
             single(path, pts, frame)
         }
         [t, 68, 2] => {
@@ -166,7 +184,9 @@ fn from_array(path: &Path, arr: &npy::NpyArray, frame: Option<usize>) -> Result<
                 None => frames
                     .iter()
                     .find_map(|f| to_points(f))
-                    .ok_or_else(|| Error::NoFace { path: path.to_path_buf() }),
+                    .ok_or_else(|| Error::NoFace {
+                        path: path.to_path_buf(),
+                    }),
             }
         }
         other => Err(bad(
@@ -187,10 +207,16 @@ pub fn read_npz_array(path: &Path, name: &str) -> Result<npy::NpyArray, Error> {
         .map_err(|e| bad(path, format!("not a valid .npz (zip) file ({e})")))?;
     let member = format!("{name}.npy");
     let mut entry = zip.by_name(&member).map_err(|_| {
-        bad(path, format!("the .npz has no '{name}' array; expected the shared landmark format"))
+        bad(
+            path,
+            format!("the .npz has no '{name}' array; expected the shared landmark format"),
+        )
     })?;
     if entry.size() > MAX_FILE_BYTES {
-        return Err(bad(path, format!("the '{name}' array is larger than 512 MB")));
+        return Err(bad(
+            path,
+            format!("the '{name}' array is larger than 512 MB"),
+        ));
     }
     let mut bytes = Vec::with_capacity(entry.size() as usize);
     entry
@@ -201,7 +227,10 @@ pub fn read_npz_array(path: &Path, name: &str) -> Result<npy::NpyArray, Error> {
 
 /// Write 68 points as a json list of `[x, y]` pairs (the format [`load_face`] reads).
 pub fn face_to_json(points: &Points) -> String {
-    let list: Vec<serde_json::Value> = points.iter().map(|p| serde_json::json!([p[0], p[1]])).collect();
+    let list: Vec<serde_json::Value> = points
+        .iter()
+        .map(|p| serde_json::json!([p[0], p[1]]))
+        .collect();
     serde_json::Value::Array(list).to_string()
 }
 
@@ -233,12 +262,22 @@ mod tests {
         assert_eq!(parse_json_face(&list).unwrap(), MEAN_FACE);
         let obj = format!("{{\"points\": {list}}}");
         assert_eq!(parse_json_face(&obj).unwrap(), MEAN_FACE);
-        let flat_obj = format!("{{\"about\": \"x\", \"face\": {}}}", serde_json::to_string(&MEAN_FACE.iter().flatten().collect::<Vec<_>>()).unwrap());
+        let flat_obj = format!(
+            "{{\"about\": \"x\", \"face\": {}}}",
+            serde_json::to_string(&MEAN_FACE.iter().flatten().collect::<Vec<_>>()).unwrap()
+        );
         assert_eq!(parse_json_face(&flat_obj).unwrap(), MEAN_FACE);
         let flat: Vec<f32> = MEAN_FACE.iter().flatten().copied().collect();
         let flat = serde_json::to_string(&flat).unwrap();
         assert_eq!(parse_json_face(&flat).unwrap(), MEAN_FACE);
-        for bad in ["", "{}", "[1,2,3]", "[[1,2]]", "{\"points\": 3}", "[[1, \"a\"]]"] {
+        for bad in [
+            "",
+            "{}",
+            "[1,2,3]",
+            "[[1,2]]",
+            "{\"points\": 3}",
+            "[[1, \"a\"]]",
+        ] {
             assert!(parse_json_face(bad).is_err(), "{bad}");
         }
         let short = serde_json::to_string(&vec![[0.0, 0.0]; 67]).unwrap();
@@ -250,15 +289,39 @@ mod tests {
         let mut data = vec![f32::NAN; 136];
         data.extend(MEAN_FACE.iter().flatten().map(|v| v * 100.0));
         data.extend(MEAN_FACE.iter().flatten());
-        let arr = npy::NpyArray { shape: vec![3, 68, 2], data };
+        let arr = npy::NpyArray {
+            shape: vec![3, 68, 2],
+            data,
+        };
         let p = Path::new("x.npy");
-        assert_eq!(from_array(p, &arr, None).unwrap()[0][0], MEAN_FACE[0][0] * 100.0);
+        assert_eq!(
+            from_array(p, &arr, None).unwrap()[0][0],
+            MEAN_FACE[0][0] * 100.0
+        );
         assert_eq!(from_array(p, &arr, Some(2)).unwrap(), MEAN_FACE);
-        assert!(matches!(from_array(p, &arr, Some(0)), Err(Error::BadFaceFrame { .. })));
-        assert!(matches!(from_array(p, &arr, Some(3)), Err(Error::BadFaceFrame { .. })));
-        let empty = npy::NpyArray { shape: vec![1, 68, 2], data: vec![f32::NAN; 136] };
-        assert!(matches!(from_array(p, &empty, None), Err(Error::NoFace { .. })));
-        let wrong = npy::NpyArray { shape: vec![5, 2], data: vec![0.0; 10] };
-        assert!(matches!(from_array(p, &wrong, None), Err(Error::BadFile { .. })));
+        assert!(matches!(
+            from_array(p, &arr, Some(0)),
+            Err(Error::BadFaceFrame { .. })
+        ));
+        assert!(matches!(
+            from_array(p, &arr, Some(3)),
+            Err(Error::BadFaceFrame { .. })
+        ));
+        let empty = npy::NpyArray {
+            shape: vec![1, 68, 2],
+            data: vec![f32::NAN; 136],
+        };
+        assert!(matches!(
+            from_array(p, &empty, None),
+            Err(Error::NoFace { .. })
+        ));
+        let wrong = npy::NpyArray {
+            shape: vec![5, 2],
+            data: vec![0.0; 10],
+        };
+        assert!(matches!(
+            from_array(p, &wrong, None),
+            Err(Error::BadFile { .. })
+        ));
     }
 }

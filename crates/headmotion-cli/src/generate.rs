@@ -61,7 +61,12 @@ pub fn resolve_model(arg: Option<&str>) -> Result<PathBuf, Error> {
             .ok_or_else(|| Error::NotFound {
                 what: "model",
                 name: name.to_string(),
-                available: catalog.models.iter().map(|m| m.name.as_str()).collect::<Vec<_>>().join(", "),
+                available: catalog
+                    .models
+                    .iter()
+                    .map(|m| m.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
             }),
     }
 }
@@ -88,15 +93,24 @@ pub fn resolve_face(arg: Option<&str>, frame: Option<usize>) -> Result<Points, E
     let list = assets::list_faces(assets::find_root().as_deref());
     let entry = match arg {
         None => &list[0],
-        Some(name) => list.iter().find(|f| f.name == name).ok_or_else(|| Error::NotFound {
-            what: "face",
-            name: name.to_string(),
-            available: list
-                .iter()
-                .map(|f| if f.source == FaceSource::BuiltinMean { "mean" } else { f.name.as_str() })
-                .collect::<Vec<_>>()
-                .join(", "),
-        })?,
+        Some(name) => list
+            .iter()
+            .find(|f| f.name == name)
+            .ok_or_else(|| Error::NotFound {
+                what: "face",
+                name: name.to_string(),
+                available: list
+                    .iter()
+                    .map(|f| {
+                        if f.source == FaceSource::BuiltinMean {
+                            "mean"
+                        } else {
+                            f.name.as_str()
+                        }
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            })?,
     };
     match &entry.source {
         FaceSource::File(p) => faces::load_face(p, frame),
@@ -111,7 +125,10 @@ pub fn resolve_face(arg: Option<&str>, frame: Option<usize>) -> Result<Points, E
 pub fn load_model(path: &Path) -> Result<Arc<Model>, Error> {
     Model::load(path)
         .map(Arc::new)
-        .map_err(|source| Error::Model { path: path.to_path_buf(), source })
+        .map_err(|source| Error::Model {
+            path: path.to_path_buf(),
+            source,
+        })
 }
 
 /// Run `model` on `face` for `frames` frames per character; character `k` has seed
@@ -128,13 +145,22 @@ pub fn generate(
     characters: usize,
     settings: NoiseSettings,
 ) -> Result<Vec<Vec<Points>>, Error> {
-    let wrap = |source| Error::Model { path: model_path.to_path_buf(), source };
+    let wrap = |source| Error::Model {
+        path: model_path.to_path_buf(),
+        source,
+    };
     let face = Face::from_points(face).map_err(wrap)?;
     let specs: Vec<CharacterSpec> = (0..characters as u64)
-        .map(|k| CharacterSpec { face: face.clone(), seed: seed.wrapping_add(k), settings })
+        .map(|k| CharacterSpec {
+            face: face.clone(),
+            seed: seed.wrapping_add(k),
+            settings,
+        })
         .collect();
     let mut crowd = Crowd::new(model, specs).map_err(wrap)?;
-    let mut streams: Vec<Vec<Points>> = (0..characters).map(|_| Vec::with_capacity(frames)).collect();
+    let mut streams: Vec<Vec<Points>> = (0..characters)
+        .map(|_| Vec::with_capacity(frames))
+        .collect();
     for _ in 0..frames {
         crowd.step();
         for (k, s) in streams.iter_mut().enumerate() {
@@ -155,7 +181,15 @@ pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<String, Er
     let model = load_model(&model_path)?;
     let face = resolve_face(opts.face.as_deref(), opts.face_frame)?;
     let t0 = std::time::Instant::now();
-    let streams = generate(model, &model_path, &face, opts.seed, opts.frames, opts.characters, opts.settings)?;
+    let streams = generate(
+        model,
+        &model_path,
+        &face,
+        opts.seed,
+        opts.frames,
+        opts.characters,
+        opts.settings,
+    )?;
     let secs = t0.elapsed().as_secs_f64();
     crate::export::write_streams(out, &streams)?;
     let steps = (opts.frames * opts.characters) as f64;
@@ -177,9 +211,18 @@ pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<String, Er
 pub fn model_info(path: &Path) -> Result<String, Error> {
     let model = load_model(path)?;
     let info = model.info();
-    let params: usize = info.config.tensor_shapes().iter().map(|(_, s)| s.iter().product::<usize>()).sum();
+    let params: usize = info
+        .config
+        .tensor_shapes()
+        .iter()
+        .map(|(_, s)| s.iter().product::<usize>())
+        .sum();
     let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
-    let ablation = if info.ablation.is_empty() { "none".to_string() } else { info.ablation.join(",") };
+    let ablation = if info.ablation.is_empty() {
+        "none".to_string()
+    } else {
+        info.ablation.join(",")
+    };
     Ok(format!(
         "file:        {}\nkind:        {}\nvariant:     {}\nablation:    {ablation}\nconfig:      {}\n\
          face_size:   {}\ndtype:       {:?}\nparameters:  {params} ({bytes} bytes on disk)\n\

@@ -115,7 +115,9 @@ fn main() -> ExitCode {
 fn run(args: &[String]) -> Result<(), Failure> {
     let Some((cmd, rest)) = args.split_first() else {
         println!("{USAGE}");
-        return Err(Failure::Usage("no command given; see the usage above".into()));
+        return Err(Failure::Usage(
+            "no command given; see the usage above".into(),
+        ));
     };
     match cmd.as_str() {
         "-h" | "--help" | "help" => {
@@ -149,12 +151,15 @@ fn wants_help(args: &[String]) -> bool {
     args.iter().any(|a| a == "-h" || a == "--help")
 }
 
+/// Parsed `--name value` pairs, in command-line order.
+type Options = Vec<(String, String)>;
+
 /// Split `--name value` / `--name=value` options; positional arguments are returned apart.
 fn parse_options(
     cmd: &str,
     args: &[String],
     known: &[&str],
-) -> Result<(Vec<(String, String)>, Vec<String>), Failure> {
+) -> Result<(Options, Vec<String>), Failure> {
     let mut opts = Vec::new();
     let mut positional = Vec::new();
     let mut it = args.iter();
@@ -172,7 +177,9 @@ fn parse_options(
             let value = match inline {
                 Some(v) => v,
                 None => it.next().cloned().ok_or_else(|| {
-                    Failure::Usage(format!("option `--{name}` needs a value; see `headmotion {cmd} --help`"))
+                    Failure::Usage(format!(
+                        "option `--{name}` needs a value; see `headmotion {cmd} --help`"
+                    ))
                 })?,
             };
             if opts.iter().any(|(n, _): &(String, String)| n == name) {
@@ -191,30 +198,58 @@ fn parse_options(
 }
 
 fn get<'a>(opts: &'a [(String, String)], name: &str) -> Option<&'a str> {
-    opts.iter().find(|(n, _)| n == name).map(|(_, v)| v.as_str())
+    opts.iter()
+        .find(|(n, _)| n == name)
+        .map(|(_, v)| v.as_str())
 }
 
-fn parse_int(opts: &[(String, String)], name: &str, default: u64, lo: u64, hi: u64) -> Result<u64, Failure> {
-    let Some(text) = get(opts, name) else { return Ok(default) };
+fn parse_int(
+    opts: &[(String, String)],
+    name: &str,
+    default: u64,
+    lo: u64,
+    hi: u64,
+) -> Result<u64, Failure> {
+    let Some(text) = get(opts, name) else {
+        return Ok(default);
+    };
     let v: u64 = text.trim().parse().map_err(|_| {
-        Failure::Usage(format!("invalid value `{text}` for --{name}: expected a whole number from {lo} to {hi}"))
+        Failure::Usage(format!(
+            "invalid value `{text}` for --{name}: expected a whole number from {lo} to {hi}"
+        ))
     })?;
     if !(lo..=hi).contains(&v) {
-        return Err(Failure::Usage(format!("--{name} {v} is out of range: use {lo} to {hi}")));
+        return Err(Failure::Usage(format!(
+            "--{name} {v} is out of range: use {lo} to {hi}"
+        )));
     }
     Ok(v)
 }
 
-fn parse_float(opts: &[(String, String)], name: &str, default: f32, lo: f32, hi: f32) -> Result<f32, Failure> {
-    let Some(text) = get(opts, name) else { return Ok(default) };
+fn parse_float(
+    opts: &[(String, String)],
+    name: &str,
+    default: f32,
+    lo: f32,
+    hi: f32,
+) -> Result<f32, Failure> {
+    let Some(text) = get(opts, name) else {
+        return Ok(default);
+    };
     let v: f32 = text
         .trim()
         .parse()
         .ok()
         .filter(|v: &f32| v.is_finite())
-        .ok_or_else(|| Failure::Usage(format!("invalid value `{text}` for --{name}: expected a number from {lo} to {hi}")))?;
+        .ok_or_else(|| {
+            Failure::Usage(format!(
+                "invalid value `{text}` for --{name}: expected a number from {lo} to {hi}"
+            ))
+        })?;
     if !(lo..=hi).contains(&v) {
-        return Err(Failure::Usage(format!("--{name} {v} is out of range: use {lo} to {hi}")));
+        return Err(Failure::Usage(format!(
+            "--{name} {v} is out of range: use {lo} to {hi}"
+        )));
     }
     Ok(v)
 }
@@ -225,8 +260,17 @@ fn cmd_generate(args: &[String]) -> Result<(), Failure> {
         return Ok(());
     }
     let known = [
-        "model", "face", "face-frame", "seed", "frames", "characters", "flip-prob", "rescale-min", "translate",
-        "init-vel", "out",
+        "model",
+        "face",
+        "face-frame",
+        "seed",
+        "frames",
+        "characters",
+        "flip-prob",
+        "rescale-min",
+        "translate",
+        "init-vel",
+        "out",
     ];
     let (opts, positional) = parse_options("generate", args, &known)?;
     if let Some(p) = positional.first() {
@@ -234,13 +278,14 @@ fn cmd_generate(args: &[String]) -> Result<(), Failure> {
             "unexpected argument `{p}`; options are given as `--name value` (see `headmotion generate --help`)"
         )));
     }
-    let out = get(&opts, "out")
-        .map(PathBuf::from)
-        .ok_or_else(|| Failure::Usage("missing --out PATH (.npy, .json, .csv, .png or .gif)".into()))?;
+    let out = get(&opts, "out").map(PathBuf::from).ok_or_else(|| {
+        Failure::Usage("missing --out PATH (.npy, .json, .csv, .png or .gif)".into())
+    })?;
     headmotion_cli::export::Format::from_path(&out).map_err(|e| Failure::Usage(e.to_string()))?;
     let d = headmotion::NoiseSettings::default();
     let frames = parse_int(&opts, "frames", 250, 1, generate::MAX_FRAMES as u64)? as usize;
-    let characters = parse_int(&opts, "characters", 1, 1, generate::MAX_CHARACTERS as u64)? as usize;
+    let characters =
+        parse_int(&opts, "characters", 1, 1, generate::MAX_CHARACTERS as u64)? as usize;
     if frames * characters > generate::MAX_TOTAL_FRAMES {
         return Err(Failure::Usage(format!(
             "--frames {frames} x --characters {characters} is more than {} frames in all; ask for fewer",
@@ -278,7 +323,9 @@ fn cmd_info(args: &[String]) -> Result<(), Failure> {
     }
     let (_, positional) = parse_options("info", args, &[])?;
     if positional.len() > 1 {
-        return Err(Failure::Usage("`info` takes one model; see `headmotion info --help`".into()));
+        return Err(Failure::Usage(
+            "`info` takes one model; see `headmotion info --help`".into(),
+        ));
     }
     let path = generate::resolve_model(positional.first().map(String::as_str))?;
     println!("{}", generate::model_info(&path)?);
@@ -292,7 +339,9 @@ fn cmd_list(args: &[String]) -> Result<(), Failure> {
     }
     let (_, positional) = parse_options("list", args, &[])?;
     if let Some(p) = positional.first() {
-        return Err(Failure::Usage(format!("unexpected argument `{p}`; `list` takes no arguments")));
+        return Err(Failure::Usage(format!(
+            "unexpected argument `{p}`; `list` takes no arguments"
+        )));
     }
     let root = assets::find_root().ok_or(Error::NoAssets)?;
     let catalog = assets::list_models(&root)?;

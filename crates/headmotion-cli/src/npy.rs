@@ -61,7 +61,11 @@ pub fn parse(bytes: &[u8]) -> Result<NpyArray, String> {
                 12,
             )
         }
-        v => return Err(format!("unsupported .npy format version {v} (expected 1, 2 or 3)")),
+        v => {
+            return Err(format!(
+                "unsupported .npy format version {v} (expected 1, 2 or 3)"
+            ))
+        }
     };
     let data_start = header_start
         .checked_add(header_len)
@@ -79,7 +83,9 @@ pub fn parse(bytes: &[u8]) -> Result<NpyArray, String> {
         _ => (true, descr),
     };
     if !little && !matches!(code, "i1" | "u1" | "b1") {
-        return Err(format!("big-endian arrays ({descr}) are not supported; re-save as little-endian"));
+        return Err(format!(
+            "big-endian arrays ({descr}) are not supported; re-save as little-endian"
+        ));
     }
     let dtype = match code {
         "f4" => Dtype::F4,
@@ -90,11 +96,18 @@ pub fn parse(bytes: &[u8]) -> Result<NpyArray, String> {
         "i2" => Dtype::I2,
         "i4" => Dtype::I4,
         "i8" => Dtype::I8,
-        _ => return Err(format!("unsupported .npy dtype {descr:?}; save as float32 or float64")),
+        _ => {
+            return Err(format!(
+                "unsupported .npy dtype {descr:?}; save as float32 or float64"
+            ))
+        }
     };
-    let fortran = dict_value(header, "fortran_order").ok_or("the .npy header has no 'fortran_order'")?;
+    let fortran =
+        dict_value(header, "fortran_order").ok_or("the .npy header has no 'fortran_order'")?;
     if fortran.trim().starts_with("True") {
-        return Err("fortran-order arrays are not supported; save with np.ascontiguousarray".into());
+        return Err(
+            "fortran-order arrays are not supported; save with np.ascontiguousarray".into(),
+        );
     }
     let shape_text = dict_value(header, "shape").ok_or("the .npy header has no 'shape'")?;
     let shape = parse_shape(shape_text)?;
@@ -210,14 +223,21 @@ pub fn write_f32(mut out: impl Write, shape: &[usize], data: &[f32]) -> std::io:
     if count != data.len() {
         return Err(std::io::Error::new(
             std::io::ErrorKind::InvalidInput,
-            format!("npy shape {shape:?} holds {count} values, got {}", data.len()),
+            format!(
+                "npy shape {shape:?} holds {count} values, got {}",
+                data.len()
+            ),
         ));
     }
     let dims = match shape.len() {
         1 => format!("({},)", shape[0]),
         _ => format!(
             "({})",
-            shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")
+            shape
+                .iter()
+                .map(|d| d.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
         ),
     };
     let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {dims}, }}");
@@ -248,7 +268,11 @@ mod tests {
         let data: Vec<f32> = (0..24).map(|i| i as f32 * 0.5 - 3.0).collect();
         let mut bytes = Vec::new();
         write_f32(&mut bytes, &[2, 3, 4], &data).unwrap();
-        assert_eq!((bytes.len() - data.len() * 4) % 64, 0, "header is 64-aligned");
+        assert_eq!(
+            (bytes.len() - data.len() * 4) % 64,
+            0,
+            "header is 64-aligned"
+        );
         let arr = parse(&bytes).unwrap();
         assert_eq!(arr.shape, vec![2, 3, 4]);
         assert_eq!(arr.data, data);

@@ -45,11 +45,15 @@ fn write_npz(path: &Path, frames: &[Option<[[f32; 2]; 68]>]) {
     let mut lm = Vec::new();
     npy::write_f32(&mut lm, &[frames.len(), 68, 2], &data).unwrap();
     let mut det = Vec::new();
-    let flags: Vec<f32> = frames.iter().map(|f| if f.is_some() { 1.0 } else { -1.0 }).collect();
+    let flags: Vec<f32> = frames
+        .iter()
+        .map(|f| if f.is_some() { 1.0 } else { -1.0 })
+        .collect();
     npy::write_f32(&mut det, &[frames.len()], &flags).unwrap();
     let file = std::fs::File::create(path).unwrap();
     let mut zip = zip::ZipWriter::new(file);
-    let opts = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Deflated);
+    let opts = zip::write::SimpleFileOptions::default()
+        .compression_method(zip::CompressionMethod::Deflated);
     zip.start_file("landmarks.npy", opts).unwrap();
     zip.write_all(&lm).unwrap();
     zip.start_file("detected.npy", opts).unwrap();
@@ -72,12 +76,19 @@ fn help_and_usage_errors() {
     for cmd in ["generate", "info", "list", "bench"] {
         let o = run(&[cmd, "--help"]);
         assert!(o.status.success(), "{cmd} --help");
-        assert!(String::from_utf8_lossy(&o.stdout).contains("usage: headmotion"), "{cmd}");
+        assert!(
+            String::from_utf8_lossy(&o.stdout).contains("usage: headmotion"),
+            "{cmd}"
+        );
     }
     assert_eq!(run(&[]).status.code(), Some(2));
     let o = run(&["dance"]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("unknown command `dance`"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("unknown command `dance`"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 #[test]
@@ -91,32 +102,79 @@ fn generate_npy_in_face_coordinates_and_deterministic() {
     assert!(arr.data.iter().all(|v| v.is_finite()));
 
     let b = dir.join("b.npy");
-    assert!(run(&["generate", "--seed", "3", "--frames", "30", "--out", s(&b)]).status.success());
-    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "same seed, same frames");
+    assert!(
+        run(&["generate", "--seed", "3", "--frames", "30", "--out", s(&b)])
+            .status
+            .success()
+    );
+    assert_eq!(
+        std::fs::read(&a).unwrap(),
+        std::fs::read(&b).unwrap(),
+        "same seed, same frames"
+    );
     let c = dir.join("c.npy");
-    assert!(run(&["generate", "--seed", "4", "--frames", "30", "--out", s(&c)]).status.success());
-    assert_ne!(read_npy(&a).data, read_npy(&c).data, "another seed, other frames");
+    assert!(
+        run(&["generate", "--seed", "4", "--frames", "30", "--out", s(&c)])
+            .status
+            .success()
+    );
+    assert_ne!(
+        read_npy(&a).data,
+        read_npy(&c).data,
+        "another seed, other frames"
+    );
 
     // a face in pixels gives frames in pixels
     let face = dir.join("pixels.json");
-    let px: Vec<[f32; 2]> = MEAN_FACE.iter().map(|p| [p[0] * 1000.0 + 50.0, p[1] * 1000.0 + 20.0]).collect();
+    let px: Vec<[f32; 2]> = MEAN_FACE
+        .iter()
+        .map(|p| [p[0] * 1000.0 + 50.0, p[1] * 1000.0 + 20.0])
+        .collect();
     std::fs::write(&face, serde_json::to_string(&px).unwrap()).unwrap();
     let d = dir.join("d.npy");
-    let o = run(&["generate", "--face", s(&face), "--frames", "5", "--characters", "3", "--out", s(&d)]);
+    let o = run(&[
+        "generate",
+        "--face",
+        s(&face),
+        "--frames",
+        "5",
+        "--characters",
+        "3",
+        "--out",
+        s(&d),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let arr = read_npy(&d);
     assert_eq!(arr.shape, vec![3, 5, 68, 2]);
     let nose_x = arr.data[30 * 2];
-    assert!((250.0..850.0).contains(&nose_x), "nose x {nose_x} is in the face's pixel frame");
+    assert!(
+        (250.0..850.0).contains(&nose_x),
+        "nose x {nose_x} is in the face's pixel frame"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn generate_every_format() {
     let dir = tmp("formats");
-    for (ext, magic) in [("json", &b"{"[..]), ("csv", &b"character,frame,x0,y0"[..]), ("png", &b"\x89PNG"[..]), ("gif", &b"GIF89a"[..])] {
+    for (ext, magic) in [
+        ("json", &b"{"[..]),
+        ("csv", &b"character,frame,x0,y0"[..]),
+        ("png", &b"\x89PNG"[..]),
+        ("gif", &b"GIF89a"[..]),
+    ] {
         let out = dir.join(format!("o.{ext}"));
-        let o = run(&["generate", "--frames", "12", "--characters", "2", "--face", "mean", "--out", s(&out)]);
+        let o = run(&[
+            "generate",
+            "--frames",
+            "12",
+            "--characters",
+            "2",
+            "--face",
+            "mean",
+            "--out",
+            s(&out),
+        ]);
         assert!(o.status.success(), "{ext}: {}", stderr(&o));
         let bytes = std::fs::read(&out).unwrap();
         assert!(bytes.starts_with(magic), "{ext}");
@@ -140,49 +198,126 @@ fn npz_faces_use_the_first_frame_with_a_face() {
     let big: [[f32; 2]; 68] = MEAN_FACE.map(|p| [p[0] * 300.0, p[1] * 300.0]);
     write_npz(&npz, &[None, Some(big), Some(MEAN_FACE)]);
     let out = dir.join("o.npy");
-    let o = run(&["generate", "--face", s(&npz), "--frames", "3", "--out", s(&out)]);
+    let o = run(&[
+        "generate",
+        "--face",
+        s(&npz),
+        "--frames",
+        "3",
+        "--out",
+        s(&out),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(read_npy(&out).data[60] > 10.0, "frame 1 (pixels x300) was used");
-    let o = run(&["generate", "--face", s(&npz), "--face-frame", "2", "--frames", "3", "--out", s(&out)]);
+    assert!(
+        read_npy(&out).data[60] > 10.0,
+        "frame 1 (pixels x300) was used"
+    );
+    let o = run(&[
+        "generate",
+        "--face",
+        s(&npz),
+        "--face-frame",
+        "2",
+        "--frames",
+        "3",
+        "--out",
+        s(&out),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(read_npy(&out).data[60] < 1.5, "frame 2 (normalised) was used");
-    let o = run(&["generate", "--face", s(&npz), "--face-frame", "0", "--out", s(&out)]);
+    assert!(
+        read_npy(&out).data[60] < 1.5,
+        "frame 2 (normalised) was used"
+    );
+    let o = run(&[
+        "generate",
+        "--face",
+        s(&npz),
+        "--face-frame",
+        "0",
+        "--out",
+        s(&out),
+    ]);
     assert_eq!(o.status.code(), Some(1));
-    assert!(stderr(&o).contains("no face was found in that frame"), "{}", stderr(&o));
-    let o = run(&["generate", "--face", s(&npz), "--face-frame", "9", "--out", s(&out)]);
+    assert!(
+        stderr(&o).contains("no face was found in that frame"),
+        "{}",
+        stderr(&o)
+    );
+    let o = run(&[
+        "generate",
+        "--face",
+        s(&npz),
+        "--face-frame",
+        "9",
+        "--out",
+        s(&out),
+    ]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("has 3 frames"), "{}", stderr(&o));
     let empty = dir.join("empty.npz");
     write_npz(&empty, &[None, None]);
     let o = run(&["generate", "--face", s(&empty), "--out", s(&out)]);
     assert_eq!(o.status.code(), Some(1));
-    assert!(stderr(&o).contains("no frame has all 68 landmarks"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("no frame has all 68 landmarks"),
+        "{}",
+        stderr(&o)
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// The first `.npz` below `dir` (sorted, at most `depth` folders down).
 fn find_npz(dir: &Path, depth: usize) -> Option<PathBuf> {
-    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir).ok()?.filter_map(|e| e.ok().map(|e| e.path())).collect();
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
     entries.sort();
-    entries.iter().find(|p| p.is_file() && p.extension().is_some_and(|x| x == "npz")).cloned().or_else(|| {
-        (depth > 0).then(|| entries.iter().filter(|p| p.is_dir()).find_map(|d| find_npz(d, depth - 1))).flatten()
-    })
+    entries
+        .iter()
+        .find(|p| p.is_file() && p.extension().is_some_and(|x| x == "npz"))
+        .cloned()
+        .or_else(|| {
+            (depth > 0)
+                .then(|| {
+                    entries
+                        .iter()
+                        .filter(|p| p.is_dir())
+                        .find_map(|d| find_npz(d, depth - 1))
+                })
+                .flatten()
+        })
 }
 
 #[test]
 fn shared_data_npz_when_present() {
-    let data = repo_root().join("..").join("shared").join("data").join("landmarks");
+    let data = repo_root()
+        .join("..")
+        .join("shared")
+        .join("data")
+        .join("landmarks");
     let Some(clip) = find_npz(&data, 4) else {
         eprintln!("skipped: no ../shared/data/landmarks");
         return;
     };
     let dir = tmp("shared");
     let out = dir.join("o.npy");
-    let o = run(&["generate", "--face", s(&clip), "--frames", "10", "--out", s(&out)]);
+    let o = run(&[
+        "generate",
+        "--face",
+        s(&clip),
+        "--frames",
+        "10",
+        "--out",
+        s(&out),
+    ]);
     assert!(o.status.success(), "{}: {}", clip.display(), stderr(&o));
     let arr = read_npy(&out);
     assert_eq!(arr.shape, vec![10, 68, 2]);
-    assert!(arr.data.iter().any(|v| *v > 2.0), "pixel coordinates of the clip");
+    assert!(
+        arr.data.iter().any(|v| *v > 2.0),
+        "pixel coordinates of the clip"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -192,17 +327,41 @@ fn bad_arguments_exit_2() {
     let out = dir.join("o.npy");
     let o = s(&out);
     for (args, needle) in [
-        (vec!["generate", "--frames", "0", "--out", o], "out of range"),
-        (vec!["generate", "--frames", "abc", "--out", o], "invalid value `abc` for --frames"),
+        (
+            vec!["generate", "--frames", "0", "--out", o],
+            "out of range",
+        ),
+        (
+            vec!["generate", "--frames", "abc", "--out", o],
+            "invalid value `abc` for --frames",
+        ),
         (vec!["generate", "--frames", "-3", "--out", o], "--frames"),
-        (vec!["generate", "--out", "x.mp4"], "unsupported file extension"),
-        (vec!["generate", "--flip-prob", "2", "--out", o], "--flip-prob"),
-        (vec!["generate", "--init-vel", "nan", "--out", o], "--init-vel"),
-        (vec!["generate", "--characters", "1000", "--out", o], "--characters"),
+        (
+            vec!["generate", "--out", "x.mp4"],
+            "unsupported file extension",
+        ),
+        (
+            vec!["generate", "--flip-prob", "2", "--out", o],
+            "--flip-prob",
+        ),
+        (
+            vec!["generate", "--init-vel", "nan", "--out", o],
+            "--init-vel",
+        ),
+        (
+            vec!["generate", "--characters", "1000", "--out", o],
+            "--characters",
+        ),
         (vec!["generate", "--frames", "10"], "missing --out"),
-        (vec!["generate", "--bogus", "1", "--out", o], "unknown option `--bogus`"),
+        (
+            vec!["generate", "--bogus", "1", "--out", o],
+            "unknown option `--bogus`",
+        ),
         (vec!["generate", "--out"], "needs a value"),
-        (vec!["generate", "--seed", "1", "--seed", "2", "--out", o], "given twice"),
+        (
+            vec!["generate", "--seed", "1", "--seed", "2", "--out", o],
+            "given twice",
+        ),
         (vec!["generate", "stray", "--out", o], "unexpected argument"),
         (vec!["bench", "--presets", "gpu"], "--presets"),
         (vec!["bench", "--characters", "0"], "--characters"),
@@ -229,14 +388,38 @@ fn bad_files_exit_1() {
     let fake_model = dir.join("m.safetensors");
     std::fs::write(&fake_model, [7u8; 100]).unwrap();
     for (args, needle) in [
-        (vec!["generate", "--face", "/no/such/face.json", "--out", s(&out)], "cannot access"),
-        (vec!["generate", "--face", s(&garbage), "--out", s(&out)], "not valid json"),
-        (vec!["generate", "--face", s(&short), "--out", s(&out)], "expected 68"),
-        (vec!["generate", "--face", s(&fake_npz), "--out", s(&out)], "not a valid .npz"),
-        (vec!["generate", "--face", "nobody", "--out", s(&out)], "no face file or shipped face named `nobody`"),
-        (vec!["generate", "--model", s(&fake_model), "--out", s(&out)], "cannot load model"),
-        (vec!["generate", "--model", "no-such-model", "--out", s(&out)], "no model file or shipped model"),
-        (vec!["generate", "--out", "/no/such/dir/o.npy"], "cannot access /no/such/dir/o.npy"),
+        (
+            vec!["generate", "--face", "/no/such/face.json", "--out", s(&out)],
+            "cannot access",
+        ),
+        (
+            vec!["generate", "--face", s(&garbage), "--out", s(&out)],
+            "not valid json",
+        ),
+        (
+            vec!["generate", "--face", s(&short), "--out", s(&out)],
+            "expected 68",
+        ),
+        (
+            vec!["generate", "--face", s(&fake_npz), "--out", s(&out)],
+            "not a valid .npz",
+        ),
+        (
+            vec!["generate", "--face", "nobody", "--out", s(&out)],
+            "no face file or shipped face named `nobody`",
+        ),
+        (
+            vec!["generate", "--model", s(&fake_model), "--out", s(&out)],
+            "cannot load model",
+        ),
+        (
+            vec!["generate", "--model", "no-such-model", "--out", s(&out)],
+            "no model file or shipped model",
+        ),
+        (
+            vec!["generate", "--out", "/no/such/dir/o.npy"],
+            "cannot access /no/such/dir/o.npy",
+        ),
         (vec!["info", s(&fake_model)], "cannot load model"),
     ] {
         let r = run(&args);
@@ -258,11 +441,29 @@ fn info_list_and_model_bench() {
     let o = run(&["list"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = String::from_utf8_lossy(&o.stdout);
-    assert!(text.contains("(default)") && text.contains("mean face"), "{text}");
+    assert!(
+        text.contains("(default)") && text.contains("faces:") && text.contains("mean"),
+        "{text}"
+    );
     let o = run(&["bench", "--model", "mean-is-not-a-model"]);
     assert_eq!(o.status.code(), Some(1));
-    let default_model = text.lines().find(|l| l.contains("(default)")).unwrap().split_whitespace().next().unwrap().to_string();
-    let o = run(&["bench", "--model", &default_model, "--characters", "1,2", "--seconds", "0.02"]);
+    let default_model = text
+        .lines()
+        .find(|l| l.contains("(default)"))
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .to_string();
+    let o = run(&[
+        "bench",
+        "--model",
+        &default_model,
+        "--characters",
+        "1,2",
+        "--seconds",
+        "0.02",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(String::from_utf8_lossy(&o.stdout).contains("fit in 40 ms"));
 }

@@ -203,7 +203,9 @@ impl ViewerApp {
 
     /// Name of the selected face.
     pub fn face_name(&self) -> &str {
-        self.faces.get(self.face_idx).map_or("", |f| f.name.as_str())
+        self.faces
+            .get(self.face_idx)
+            .map_or("", |f| f.name.as_str())
     }
 
     /// Characters of the running animation.
@@ -261,7 +263,9 @@ impl ViewerApp {
     /// Pick model `i` of the picker; on failure the previous model stays and the error is shown.
     /// Returns whether the model is now in use.
     pub fn select_model(&mut self, i: usize) -> bool {
-        let Some(entry) = self.models.get(i).cloned() else { return false };
+        let Some(entry) = self.models.get(i).cloned() else {
+            return false;
+        };
         match self.load_model(&entry.path) {
             Ok(m) => {
                 self.model = Some(m);
@@ -282,7 +286,10 @@ impl ViewerApp {
         let path = PathBuf::from(path.trim());
         match self.load_model(&path) {
             Ok(_) => {
-                let name = path.file_stem().map_or_else(|| path.display().to_string(), |s| s.to_string_lossy().into());
+                let name = path.file_stem().map_or_else(
+                    || path.display().to_string(),
+                    |s| s.to_string_lossy().into(),
+                );
                 let i = match self.models.iter().position(|m| m.path == path) {
                     Some(i) => i,
                     None => {
@@ -303,16 +310,22 @@ impl ViewerApp {
         if let Some(m) = self.loaded.get(path) {
             return Ok(m.clone());
         }
-        let m = Arc::new(Model::load(path).map_err(|e| format!("cannot load model {}: {e}", path.display()))?);
+        let m = Arc::new(
+            Model::load(path).map_err(|e| format!("cannot load model {}: {e}", path.display()))?,
+        );
         self.loaded.insert(path.to_path_buf(), m.clone());
         Ok(m)
     }
 
     /// Pick face `i` of the picker; on failure the previous face stays and the error is shown.
     pub fn select_face(&mut self, i: usize) -> bool {
-        let Some(entry) = self.faces.get(i).cloned() else { return false };
+        let Some(entry) = self.faces.get(i).cloned() else {
+            return false;
+        };
         let loaded = entry.load().map_err(|e| e.to_string()).and_then(|pts| {
-            Face::from_points(&pts).map(|f| (pts, f)).map_err(|e| format!("{}: {e}", entry.name))
+            Face::from_points(&pts)
+                .map(|f| (pts, f))
+                .map_err(|e| format!("{}: {e}", entry.name))
         });
         match loaded {
             Ok((pts, face)) => {
@@ -338,11 +351,21 @@ impl ViewerApp {
             self.error = Some("type the path of a face file (.json, .npy or .npz) first".into());
             return false;
         }
-        let name = path.file_name().map_or_else(|| path.display().to_string(), |s| s.to_string_lossy().into());
-        if let Some(i) = self.faces.iter().position(|f| f.source == FaceSource::File(path.clone())) {
+        let name = path.file_name().map_or_else(
+            || path.display().to_string(),
+            |s| s.to_string_lossy().into(),
+        );
+        if let Some(i) = self
+            .faces
+            .iter()
+            .position(|f| f.source == FaceSource::File(path.clone()))
+        {
             return self.select_face(i);
         }
-        self.faces.push(FaceEntry { name, source: FaceSource::File(path) });
+        self.faces.push(FaceEntry {
+            name,
+            source: FaceSource::File(path),
+        });
         let i = self.faces.len() - 1;
         if self.select_face(i) {
             true
@@ -391,7 +414,11 @@ impl ViewerApp {
 
     /// Set the playback speed (0.1 to 4).
     pub fn set_speed(&mut self, speed: f32) {
-        self.speed = if speed.is_finite() { speed.clamp(0.1, 4.0) } else { 1.0 };
+        self.speed = if speed.is_finite() {
+            speed.clamp(0.1, 4.0)
+        } else {
+            1.0
+        };
     }
 
     /// Start recording the next `seconds` of the animation into a GIF at `path` (`.gif` added
@@ -411,19 +438,34 @@ impl ViewerApp {
             return;
         }
         let mut path = PathBuf::from(path);
-        if !path.extension().is_some_and(|e| e.eq_ignore_ascii_case("gif")) {
+        if !path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("gif"))
+        {
             path.as_mut_os_string().push(".gif");
         }
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             if !dir.is_dir() {
-                self.error = Some(format!("cannot write {}: folder {} does not exist", path.display(), dir.display()));
+                self.error = Some(format!(
+                    "cannot write {}: folder {} does not exist",
+                    path.display(),
+                    dir.display()
+                ));
                 return;
             }
         }
-        let seconds = if seconds.is_finite() { seconds.clamp(0.04, MAX_GIF_SECONDS) } else { 4.0 };
+        let seconds = if seconds.is_finite() {
+            seconds.clamp(0.04, MAX_GIF_SECONDS)
+        } else {
+            4.0
+        };
         let target = ((seconds as f64 * FPS).round() as usize).max(1);
         let k = self.characters().min(MAX_GIF_CHARACTERS);
-        self.export = ExportState::Recording(Recording { path, target, streams: vec![Vec::with_capacity(target); k] });
+        self.export = ExportState::Recording(Recording {
+            path,
+            target,
+            streams: vec![Vec::with_capacity(target); k],
+        });
         self.export_status = Some(format!("recording 0/{target} frames"));
     }
 
@@ -437,7 +479,9 @@ impl ViewerApp {
             self.export = ExportState::Idle;
             self.export_status = Some("GIF recording cancelled by the restart".into());
         }
-        let (Some(model), Some(face)) = (self.model.clone(), self.face.clone()) else { return };
+        let (Some(model), Some(face)) = (self.model.clone(), self.face.clone()) else {
+            return;
+        };
         let face = face.with_face_size(model.info().face_size);
         match Sim::new(model, &face, self.seed, self.settings, self.characters) {
             Ok(sim) => {
@@ -465,21 +509,34 @@ impl ViewerApp {
             }
             self.dirty = true;
         }
-        let done = matches!(&self.export, ExportState::Recording(r) if r.streams[0].len() >= r.target);
+        let done =
+            matches!(&self.export, ExportState::Recording(r) if r.streams[0].len() >= r.target);
         if let ExportState::Recording(rec) = &self.export {
             if !done {
-                self.export_status = Some(format!("recording {}/{} frames", rec.streams[0].len(), rec.target));
+                self.export_status = Some(format!(
+                    "recording {}/{} frames",
+                    rec.streams[0].len(),
+                    rec.target
+                ));
             }
         }
         if done {
-            if let ExportState::Recording(rec) = std::mem::replace(&mut self.export, ExportState::Idle) {
+            if let ExportState::Recording(rec) =
+                std::mem::replace(&mut self.export, ExportState::Idle)
+            {
                 let (tx, rx) = mpsc::channel();
                 self.export_status = Some(format!("writing {} ...", rec.path.display()));
                 std::thread::spawn(move || {
                     let result = headmotion_cli::export::write_streams(&rec.path, &rec.streams)
                         .map(|()| {
-                            let shown = std::fs::canonicalize(&rec.path).unwrap_or(rec.path.clone());
-                            format!("exported {} ({} frames, {} character(s))", shown.display(), rec.target, rec.streams.len())
+                            let shown =
+                                std::fs::canonicalize(&rec.path).unwrap_or(rec.path.clone());
+                            format!(
+                                "exported {} ({} frames, {} character(s))",
+                                shown.display(),
+                                rec.target,
+                                rec.streams.len()
+                            )
                         })
                         .map_err(|e| e.to_string());
                     let _ = tx.send(result);
@@ -538,17 +595,21 @@ impl ViewerApp {
         }
         self.poll_export();
 
-        egui::Panel::left("controls").default_size(300.0).show(ui, |ui| {
-            egui::ScrollArea::vertical().show(ui, |ui| self.controls(ui));
-        });
+        egui::Panel::left("controls")
+            .default_size(300.0)
+            .show(ui, |ui| {
+                egui::ScrollArea::vertical().show(ui, |ui| self.controls(ui));
+            });
         egui::CentralPanel::default_margins().show(ui, |ui| self.canvas(ui));
 
         if self.playing && self.sim.is_some() {
             let wait = self.clock.until_next(self.speed as f64);
-            ui.ctx().request_repaint_after(std::time::Duration::from_secs_f64(wait.max(0.002)));
+            ui.ctx()
+                .request_repaint_after(std::time::Duration::from_secs_f64(wait.max(0.002)));
         }
         if matches!(self.export, ExportState::Writing(_)) {
-            ui.ctx().request_repaint_after(std::time::Duration::from_millis(50));
+            ui.ctx()
+                .request_repaint_after(std::time::Duration::from_millis(50));
         }
     }
 
@@ -571,15 +632,20 @@ impl ViewerApp {
         ui.separator();
 
         // model picker
-        let current = self.models.get(self.model_idx).map_or("(none)".to_string(), |m| m.name.clone());
+        let current = self
+            .models
+            .get(self.model_idx)
+            .map_or("(none)".to_string(), |m| m.name.clone());
         let mut pick = None;
-        egui::ComboBox::from_label("Model").selected_text(current).show_ui(ui, |ui| {
-            for (i, m) in self.models.iter().enumerate() {
-                if ui.selectable_label(i == self.model_idx, &m.name).clicked() {
-                    pick = Some(i);
+        egui::ComboBox::from_label("Model")
+            .selected_text(current)
+            .show_ui(ui, |ui| {
+                for (i, m) in self.models.iter().enumerate() {
+                    if ui.selectable_label(i == self.model_idx, &m.name).clicked() {
+                        pick = Some(i);
+                    }
                 }
-            }
-        });
+            });
         if let Some(i) = pick {
             if i != self.model_idx || self.model.is_none() {
                 self.select_model(i);
@@ -587,12 +653,21 @@ impl ViewerApp {
         }
         if let Some(m) = &self.model {
             let info = m.info();
-            ui.small(format!("{} / {} ({} MACs per row-step)", info.kind.as_str(), info.variant.as_str(), m.macs_per_row_step()));
+            ui.small(format!(
+                "{} / {} ({} MACs per row-step)",
+                info.kind.as_str(),
+                info.variant.as_str(),
+                m.macs_per_row_step()
+            ));
         }
         ui.horizontal(|ui| {
             let label = ui.label("Model file");
-            ui.add(egui::TextEdit::singleline(&mut self.model_path).desired_width(120.0).hint_text("path.safetensors"))
-                .labelled_by(label.id);
+            ui.add(
+                egui::TextEdit::singleline(&mut self.model_path)
+                    .desired_width(120.0)
+                    .hint_text("path.safetensors"),
+            )
+            .labelled_by(label.id);
             if ui.button("Load model").clicked() {
                 let p = self.model_path.clone();
                 self.load_model_file(&p);
@@ -602,13 +677,15 @@ impl ViewerApp {
         // face picker
         ui.separator();
         let mut pick = None;
-        egui::ComboBox::from_label("Reference face").selected_text(self.face_name().to_string()).show_ui(ui, |ui| {
-            for (i, f) in self.faces.iter().enumerate() {
-                if ui.selectable_label(i == self.face_idx, &f.name).clicked() {
-                    pick = Some(i);
+        egui::ComboBox::from_label("Reference face")
+            .selected_text(self.face_name().to_string())
+            .show_ui(ui, |ui| {
+                for (i, f) in self.faces.iter().enumerate() {
+                    if ui.selectable_label(i == self.face_idx, &f.name).clicked() {
+                        pick = Some(i);
+                    }
                 }
-            }
-        });
+            });
         if let Some(i) = pick {
             if i != self.face_idx {
                 self.select_face(i);
@@ -616,8 +693,12 @@ impl ViewerApp {
         }
         ui.horizontal(|ui| {
             let label = ui.label("Face file");
-            ui.add(egui::TextEdit::singleline(&mut self.face_path).desired_width(120.0).hint_text(".json / .npy / .npz"))
-                .labelled_by(label.id);
+            ui.add(
+                egui::TextEdit::singleline(&mut self.face_path)
+                    .desired_width(120.0)
+                    .hint_text(".json / .npy / .npz"),
+            )
+            .labelled_by(label.id);
             if ui.button("Load face").clicked() {
                 let p = self.face_path.clone();
                 self.load_face_file(&p);
@@ -628,7 +709,11 @@ impl ViewerApp {
         ui.horizontal(|ui| {
             let label = ui.label("Seed");
             let mut seed = self.seed;
-            if ui.add(egui::DragValue::new(&mut seed).range(0..=u32::MAX as u64)).labelled_by(label.id).changed() {
+            if ui
+                .add(egui::DragValue::new(&mut seed).range(0..=u32::MAX as u64))
+                .labelled_by(label.id)
+                .changed()
+            {
                 self.set_seed(seed);
             }
             if ui.button("New seed").clicked() {
@@ -641,11 +726,21 @@ impl ViewerApp {
         ui.label("Augmentation noise (restarts the animation)");
         let mut s = self.settings;
         let mut changed = false;
-        changed |= ui.add(egui::Slider::new(&mut s.flip_prob, 0.0..=1.0).text("Partner flip probability")).changed();
-        changed |= ui.add(egui::Slider::new(&mut s.rescale_min, 0.1..=1.0).text("Rescale minimum")).changed();
-        changed |= ui.add(egui::Slider::new(&mut s.translate, 0.0..=1.0).text("Translation range")).changed();
         changed |= ui
-            .add(egui::Slider::new(&mut s.init_vel, 0.0..=0.05).text("Initial velocity").max_decimals(4))
+            .add(egui::Slider::new(&mut s.flip_prob, 0.0..=1.0).text("Partner flip probability"))
+            .changed();
+        changed |= ui
+            .add(egui::Slider::new(&mut s.rescale_min, 0.1..=1.0).text("Rescale minimum"))
+            .changed();
+        changed |= ui
+            .add(egui::Slider::new(&mut s.translate, 0.0..=1.0).text("Translation range"))
+            .changed();
+        changed |= ui
+            .add(
+                egui::Slider::new(&mut s.init_vel, 0.0..=0.05)
+                    .text("Initial velocity")
+                    .max_decimals(4),
+            )
             .changed();
         if ui.button("Default noise").clicked() {
             s = NoiseSettings::default();
@@ -673,16 +768,31 @@ impl ViewerApp {
             }
         });
         let mut speed = self.speed;
-        if ui.add(egui::Slider::new(&mut speed, 0.1..=4.0).text("Playback speed").logarithmic(true)).changed() {
+        if ui
+            .add(
+                egui::Slider::new(&mut speed, 0.1..=4.0)
+                    .text("Playback speed")
+                    .logarithmic(true),
+            )
+            .changed()
+        {
             self.set_speed(speed);
         }
-        ui.label(format!("frame {} ({:.1} s)", self.frame_index(), self.frame_index() as f64 / FPS));
+        ui.label(format!(
+            "frame {} ({:.1} s)",
+            self.frame_index(),
+            self.frame_index() as f64 / FPS
+        ));
 
         // crowd
         ui.separator();
         let mut n = self.characters;
         if ui
-            .add(egui::Slider::new(&mut n, 1..=MAX_CHARACTERS).text("Characters").logarithmic(true))
+            .add(
+                egui::Slider::new(&mut n, 1..=MAX_CHARACTERS)
+                    .text("Characters")
+                    .logarithmic(true),
+            )
             .changed()
         {
             self.set_characters(n);
@@ -707,20 +817,32 @@ impl ViewerApp {
         ui.separator();
         ui.horizontal(|ui| {
             let label = ui.label("GIF seconds");
-            ui.add(egui::DragValue::new(&mut self.gif_seconds).range(0.04..=MAX_GIF_SECONDS).speed(0.1))
-                .labelled_by(label.id);
+            ui.add(
+                egui::DragValue::new(&mut self.gif_seconds)
+                    .range(0.04..=MAX_GIF_SECONDS)
+                    .speed(0.1),
+            )
+            .labelled_by(label.id);
         });
         ui.horizontal(|ui| {
             let label = ui.label("GIF path");
-            ui.add(egui::TextEdit::singleline(&mut self.gif_path).desired_width(150.0)).labelled_by(label.id);
+            ui.add(egui::TextEdit::singleline(&mut self.gif_path).desired_width(150.0))
+                .labelled_by(label.id);
         });
         let busy = !matches!(self.export, ExportState::Idle);
-        if ui.add_enabled(!busy, egui::Button::new("Export GIF")).clicked() {
+        if ui
+            .add_enabled(!busy, egui::Button::new("Export GIF"))
+            .clicked()
+        {
             let (secs, path) = (self.gif_seconds, self.gif_path.clone());
             self.start_export(secs, &path);
         }
         if let Some(status) = &self.export_status {
-            let hint = if matches!(self.export, ExportState::Recording(_)) && !self.playing { " (press Play)" } else { "" };
+            let hint = if matches!(self.export, ExportState::Recording(_)) && !self.playing {
+                " (press Play)"
+            } else {
+                ""
+            };
             ui.small(format!("{status}{hint}"));
         }
 
@@ -733,16 +855,28 @@ impl ViewerApp {
 
     fn canvas(&mut self, ui: &mut egui::Ui) {
         let Some(sim) = &self.sim else {
-            ui.centered_and_justified(|ui| ui.label("no animation: pick a model and a face (see the error on the left)"));
+            ui.centered_and_justified(|ui| {
+                ui.label("no animation: pick a model and a face (see the error on the left)")
+            });
             return;
         };
         let n = sim.characters();
         let pair_cols = (n as f64).sqrt().ceil().max(1.0) as usize;
         let rows = n.div_ceil(pair_cols);
-        let cols = if self.show_partner { 2 * pair_cols } else { pair_cols };
+        let cols = if self.show_partner {
+            2 * pair_cols
+        } else {
+            pair_cols
+        };
         let avail = ui.available_size() - egui::vec2(0.0, 20.0);
-        let cell = (avail.x / cols as f32).min(avail.y / rows as f32).min(MAX_CANVAS / cols.max(rows) as f32).max(8.0);
-        let px = [(cell * cols as f32).floor().max(8.0) as u32, (cell * rows as f32).floor().max(8.0) as u32];
+        let cell = (avail.x / cols as f32)
+            .min(avail.y / rows as f32)
+            .min(MAX_CANVAS / cols.max(rows) as f32)
+            .max(8.0);
+        let px = [
+            (cell * cols as f32).floor().max(8.0) as u32,
+            (cell * rows as f32).floor().max(8.0) as u32,
+        ];
         if px != self.canvas_px {
             self.canvas_px = px;
             self.dirty = true;
@@ -754,7 +888,13 @@ impl ViewerApp {
             match draw_crowd(sim, px, cols, pair_cols, self.show_partner, coords) {
                 Ok(image) => match &mut self.texture {
                     Some(t) => t.set(image, egui::TextureOptions::LINEAR),
-                    None => self.texture = Some(ui.ctx().load_texture("animation", image, egui::TextureOptions::LINEAR)),
+                    None => {
+                        self.texture = Some(ui.ctx().load_texture(
+                            "animation",
+                            image,
+                            egui::TextureOptions::LINEAR,
+                        ))
+                    }
                 },
                 Err(e) => self.error = Some(format!("cannot draw the frame: {e}")),
             }
@@ -808,10 +948,19 @@ fn draw_crowd(
         draw_face(&mut canvas.as_mut(), sim.frame(i), coords, vp, &style)?;
         if partners {
             let vp = Viewport::new((c + 1) as f32 * cell, r as f32 * cell, cell, cell);
-            draw_face(&mut canvas.as_mut(), sim.partner(i), coords, vp, &partner_style)?;
+            draw_face(
+                &mut canvas.as_mut(),
+                sim.partner(i),
+                coords,
+                vp,
+                &partner_style,
+            )?;
         }
     }
-    Ok(egui::ColorImage::from_rgba_premultiplied([px[0] as usize, px[1] as usize], canvas.data()))
+    Ok(egui::ColorImage::from_rgba_premultiplied(
+        [px[0] as usize, px[1] as usize],
+        canvas.data(),
+    ))
 }
 
 /// One SplitMix64 output for `x` (a well-mixed hash; not cryptographic).

@@ -28,7 +28,12 @@ pub struct FixedStep {
 
 impl Default for FixedStep {
     fn default() -> Self {
-        FixedStep { dt: 1.0 / FPS, max_steps: 8, acc: 0.0, last: None }
+        FixedStep {
+            dt: 1.0 / FPS,
+            max_steps: 8,
+            acc: 0.0,
+            last: None,
+        }
     }
 }
 
@@ -37,7 +42,9 @@ impl FixedStep {
     /// (1 = real time). The first call only starts the clock. Non-finite or backwards time and a
     /// non-positive or non-finite speed take no step.
     pub fn advance(&mut self, now: f64, speed: f64) -> usize {
-        let Some(last) = self.last.replace(now) else { return 0 };
+        let Some(last) = self.last.replace(now) else {
+            return 0;
+        };
         let elapsed = now - last;
         if !elapsed.is_finite() || elapsed <= 0.0 || !speed.is_finite() || speed <= 0.0 {
             return 0;
@@ -45,7 +52,11 @@ impl FixedStep {
         self.acc += elapsed * speed;
         let steps = (self.acc / self.dt).floor();
         let taken = steps.min(self.max_steps as f64);
-        self.acc = if steps > taken { 0.0 } else { self.acc - taken * self.dt };
+        self.acc = if steps > taken {
+            0.0
+        } else {
+            self.acc - taken * self.dt
+        };
         taken as usize
     }
 
@@ -96,7 +107,11 @@ mod tests {
         assert_eq!(c.advance(100.0 + 0.5 / FPS, 1.0), 0, "backlog was dropped");
         assert_eq!(c.advance(f64::NAN, 1.0), 0);
         assert_eq!(c.advance(200.0, 0.0), 0);
-        assert_eq!(c.advance(150.0, 1.0), 0, "time going backwards takes no step");
+        assert_eq!(
+            c.advance(150.0, 1.0),
+            0,
+            "time going backwards takes no step"
+        );
     }
 
     #[test]

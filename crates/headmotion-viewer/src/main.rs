@@ -42,10 +42,16 @@ fn main() -> ExitCode {
         None => ViewerApp::discover(),
     };
     let options = eframe::NativeOptions {
-        viewport: egui::ViewportBuilder::default().with_inner_size([1100.0, 760.0]).with_title("headmotion viewer"),
+        viewport: egui::ViewportBuilder::default()
+            .with_inner_size([1100.0, 760.0])
+            .with_title("headmotion viewer"),
         ..Default::default()
     };
-    match eframe::run_native("headmotion viewer", options, Box::new(|_cc| Ok(Box::new(app)))) {
+    match eframe::run_native(
+        "headmotion viewer",
+        options,
+        Box::new(|_cc| Ok(Box::new(app))),
+    ) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: cannot open the window ({e}); a display (X11 or Wayland) is needed, e.g. run under Xvfb");

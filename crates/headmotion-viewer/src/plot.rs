@@ -23,7 +23,10 @@ impl SpeedHistory {
     /// An empty history keeping `capacity` values (at least 2).
     pub fn new(capacity: usize) -> Self {
         let capacity = capacity.max(2);
-        SpeedHistory { values: VecDeque::with_capacity(capacity), capacity }
+        SpeedHistory {
+            values: VecDeque::with_capacity(capacity),
+            capacity,
+        }
     }
 
     /// Most values kept.
@@ -72,20 +75,28 @@ impl SpeedHistory {
         let painter = ui.painter_at(rect);
         let visuals = ui.visuals();
         painter.rect_filled(rect, 2.0, visuals.extreme_bg_color);
-        let top = self.values.iter().copied().fold(min_top.max(1e-6), f32::max);
+        let top = self
+            .values
+            .iter()
+            .copied()
+            .fold(min_top.max(1e-6), f32::max);
         let n = self.capacity as f32 - 1.0;
         let points: Vec<egui::Pos2> = self
             .values
             .iter()
             .enumerate()
             .map(|(i, &v)| {
-                let x = rect.left() + rect.width() * (i as f32 + (self.capacity - self.values.len()) as f32) / n;
+                let x = rect.left()
+                    + rect.width() * (i as f32 + (self.capacity - self.values.len()) as f32) / n;
                 let y = rect.bottom() - rect.height() * (v / top).clamp(0.0, 1.0);
                 egui::pos2(x, y)
             })
             .collect();
         if points.len() >= 2 {
-            painter.add(egui::Shape::line(points, egui::Stroke::new(1.5, egui::Color32::from_rgb(0x7c, 0xc8, 0xf0))));
+            painter.add(egui::Shape::line(
+                points,
+                egui::Stroke::new(1.5, egui::Color32::from_rgb(0x7c, 0xc8, 0xf0)),
+            ));
         }
         let current = self.values.back().copied().unwrap_or(0.0);
         painter.text(
@@ -141,6 +152,10 @@ mod tests {
         }
         assert_eq!(h.values().collect::<Vec<_>>(), vec![2.0, 0.0, 4.0]);
         h.push_frames(&a, &b, 0.0);
-        assert_eq!(h.values().last(), Some(0.0), "zero face size gives inf, stored as 0");
+        assert_eq!(
+            h.values().last(),
+            Some(0.0),
+            "zero face size gives inf, stored as 0"
+        );
     }
 }

@@ -37,10 +37,21 @@ impl Sim {
     ) -> Result<Sim, headmotion::Error> {
         let characters = characters.clamp(1, MAX_CHARACTERS);
         let specs = (0..characters as u64)
-            .map(|i| CharacterSpec { face: face.clone(), seed: seed.wrapping_add(i), settings })
+            .map(|i| CharacterSpec {
+                face: face.clone(),
+                seed: seed.wrapping_add(i),
+                settings,
+            })
             .collect();
         let crowd = Crowd::new(model, specs)?;
-        Ok(Sim { crowd, settings, seed, characters, frame: 0, step_secs: None })
+        Ok(Sim {
+            crowd,
+            settings,
+            seed,
+            characters,
+            frame: 0,
+            step_secs: None,
+        })
     }
 
     /// Advance every character by one frame and time it.

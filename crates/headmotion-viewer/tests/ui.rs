@@ -30,9 +30,16 @@ fn tmp(name: &str) -> PathBuf {
 #[test]
 fn opens_on_a_model_and_plays_at_a_fixed_step() {
     let mut h = harness(ViewerApp::new(Some(repo_root())));
-    assert!(h.state().model().is_some(), "a model loaded: {:?}", h.state().error());
+    assert!(
+        h.state().model().is_some(),
+        "a model loaded: {:?}",
+        h.state().error()
+    );
     assert!(h.state().is_playing());
-    assert!(h.state().frame_index() <= 1, "building the harness runs a frame or two");
+    assert!(
+        h.state().frame_index() <= 1,
+        "building the harness runs a frame or two"
+    );
     // the clock has started; each UI step is 1/25 s = one frame, whatever the repaint rate
     let f0 = h.state().frame_index();
     h.run_steps(10);
@@ -42,7 +49,11 @@ fn opens_on_a_model_and_plays_at_a_fixed_step() {
     h.run_steps(5);
     assert_ne!(first, *h.state().frame(0).unwrap(), "the face moves");
     assert!(h.state().speed_history().len() >= 10);
-    assert!(h.state().canvas_size()[0] > 100, "drew into a canvas: {:?}", h.state().canvas_size());
+    assert!(
+        h.state().canvas_size()[0] > 100,
+        "drew into a canvas: {:?}",
+        h.state().canvas_size()
+    );
     assert!(h.state().error().is_none(), "{:?}", h.state().error());
 }
 
@@ -71,10 +82,14 @@ fn pause_stops_and_step_advances_exactly_one() {
 fn noise_sliders_change_the_animator_settings() {
     let mut h = harness(ViewerApp::new(Some(repo_root())));
     assert_eq!(h.state().live_settings().unwrap().flip_prob, 0.5);
-    h.get_by_role_and_label(Role::Slider, "Partner flip probability").set_value_accesskit(0.25);
-    h.get_by_role_and_label(Role::Slider, "Translation range").set_value_accesskit(0.0);
-    h.get_by_role_and_label(Role::Slider, "Initial velocity").set_value_accesskit(0.03);
-    h.get_by_role_and_label(Role::Slider, "Rescale minimum").set_value_accesskit(0.5);
+    h.get_by_role_and_label(Role::Slider, "Partner flip probability")
+        .set_value_accesskit(0.25);
+    h.get_by_role_and_label(Role::Slider, "Translation range")
+        .set_value_accesskit(0.0);
+    h.get_by_role_and_label(Role::Slider, "Initial velocity")
+        .set_value_accesskit(0.03);
+    h.get_by_role_and_label(Role::Slider, "Rescale minimum")
+        .set_value_accesskit(0.5);
     h.step();
     let live = h.state().live_settings().unwrap();
     assert_eq!(live.flip_prob, 0.25);
@@ -84,7 +99,10 @@ fn noise_sliders_change_the_animator_settings() {
     assert_eq!(h.state().settings(), live);
     h.get_by_label("Default noise").click();
     h.step();
-    assert_eq!(h.state().live_settings().unwrap(), headmotion::NoiseSettings::default());
+    assert_eq!(
+        h.state().live_settings().unwrap(),
+        headmotion::NoiseSettings::default()
+    );
 }
 
 #[test]
@@ -111,13 +129,20 @@ fn bad_files_show_an_error_and_do_not_crash() {
     std::fs::write(&garbage, "{ this is not json").unwrap();
     let mut h = harness(ViewerApp::new(Some(repo_root())));
     let face_before = h.state().face_name().to_string();
-    for bad in [garbage.display().to_string(), "/no/such/face.npz".into(), dir.join("x.txt").display().to_string()] {
+    for bad in [
+        garbage.display().to_string(),
+        "/no/such/face.npz".into(),
+        dir.join("x.txt").display().to_string(),
+    ] {
         h.get_by_label("Face file").set_text_value_accesskit(&bad);
         h.step();
         h.get_by_label("Load face").click();
         h.run_steps(2);
         assert!(h.state().error().is_some(), "{bad}: no error");
-        assert!(h.query_by_label_contains("error:").is_some(), "{bad}: no error label shown");
+        assert!(
+            h.query_by_label_contains("error:").is_some(),
+            "{bad}: no error label shown"
+        );
         assert_eq!(h.state().face_name(), face_before, "the old face stays");
         h.get_by_label("Dismiss").click();
         h.step();
@@ -125,11 +150,14 @@ fn bad_files_show_an_error_and_do_not_crash() {
     let bad_model = dir.join("model.safetensors");
     std::fs::write(&bad_model, [0u8; 64]).unwrap();
     let model_before = h.state().model_name().map(str::to_string);
-    h.get_by_label("Model file").set_text_value_accesskit(&bad_model.display().to_string());
+    h.get_by_label("Model file")
+        .set_text_value_accesskit(&bad_model.display().to_string());
     h.step();
     h.get_by_label("Load model").click();
     h.run_steps(2);
-    assert!(h.query_by_label_contains("error: cannot load model").is_some());
+    assert!(h
+        .query_by_label_contains("error: cannot load model")
+        .is_some());
     assert_eq!(h.state().model_name().map(str::to_string), model_before);
     h.run_steps(3);
     assert!(h.state().frame_index() > 0, "still animating");
@@ -141,16 +169,29 @@ fn a_good_face_file_is_added_and_used() {
     let dir = tmp("good");
     let path = dir.join("pixels.json");
     // the mean face in 640x480 pixel coordinates
-    let pts: Vec<[f32; 2]> = headmotion_cli::faces::MEAN_FACE.iter().map(|p| [p[0] * 400.0 + 100.0, p[1] * 400.0 + 40.0]).collect();
+    let pts: Vec<[f32; 2]> = headmotion_cli::faces::MEAN_FACE
+        .iter()
+        .map(|p| [p[0] * 400.0 + 100.0, p[1] * 400.0 + 40.0])
+        .collect();
     std::fs::write(&path, serde_json::to_string(&pts).unwrap()).unwrap();
     let mut h = harness(ViewerApp::new(Some(repo_root())));
-    h.get_by_label("Face file").set_text_value_accesskit(&path.display().to_string());
+    h.get_by_label("Face file")
+        .set_text_value_accesskit(&path.display().to_string());
     h.step();
     h.get_by_label("Load face").click();
     h.run_steps(4);
-    assert_eq!(h.state().face_name(), "pixels.json", "{:?}", h.state().error());
+    assert_eq!(
+        h.state().face_name(),
+        "pixels.json",
+        "{:?}",
+        h.state().error()
+    );
     let f = h.state().frame(0).unwrap();
-    assert!(f[30][0] > 100.0 && f[30][0] < 500.0, "frames in the face's pixel coordinates: {:?}", f[30]);
+    assert!(
+        f[30][0] > 100.0 && f[30][0] < 500.0,
+        "frames in the face's pixel coordinates: {:?}",
+        f[30]
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -161,25 +202,38 @@ fn seed_crowd_partner_and_speed() {
     h.get_by_label("New seed").click();
     h.step();
     assert_ne!(h.state().seed(), s0);
-    h.get_by_role_and_label(Role::Slider, "Characters").set_value_accesskit(64.0);
+    h.get_by_role_and_label(Role::Slider, "Characters")
+        .set_value_accesskit(64.0);
     h.run_steps(4);
     assert_eq!(h.state().characters(), 64);
-    assert!(h.query_by_label_contains("ms per frame").is_some(), "step time shown");
-    assert_ne!(h.state().frame(0), h.state().frame(1), "characters differ (seeds s, s+1)");
+    assert!(
+        h.query_by_label_contains("ms per frame").is_some(),
+        "step time shown"
+    );
+    assert_ne!(
+        h.state().frame(0),
+        h.state().frame(1),
+        "characters differ (seeds s, s+1)"
+    );
     h.get_by_label("Show partner").click();
     h.run_steps(2);
     let [w, hgt] = h.state().canvas_size();
     assert!(w > hgt, "partners double the columns: {w}x{hgt}");
-    h.get_by_role_and_label(Role::Slider, "Characters").set_value_accesskit(256.0);
+    h.get_by_role_and_label(Role::Slider, "Characters")
+        .set_value_accesskit(256.0);
     h.run_steps(3);
     assert_eq!(h.state().characters(), 256);
     assert!(h.state().frame(255).is_some());
-    h.get_by_role_and_label(Role::Slider, "Playback speed").set_value_accesskit(2.0);
+    h.get_by_role_and_label(Role::Slider, "Playback speed")
+        .set_value_accesskit(2.0);
     h.get_by_label("Restart").click();
     h.step();
     h.run_steps(10);
     let f = h.state().frame_index();
-    assert!((17..=20).contains(&f), "2x speed: {f} frames in 9-10 periods");
+    assert!(
+        (17..=20).contains(&f),
+        "2x speed: {f} frames in 9-10 periods"
+    );
 }
 
 #[test]
@@ -188,7 +242,8 @@ fn exports_the_next_seconds_as_gif() {
     let path = dir.join("clip.gif");
     let mut h = harness(ViewerApp::new(Some(repo_root())));
     h.get_by_label("GIF seconds").set_value_accesskit(0.4);
-    h.get_by_label("GIF path").set_text_value_accesskit(&path.display().to_string());
+    h.get_by_label("GIF path")
+        .set_text_value_accesskit(&path.display().to_string());
     h.step();
     h.get_by_label("Export GIF").click();
     h.run_steps(14);
@@ -198,7 +253,8 @@ fn exports_the_next_seconds_as_gif() {
     let bytes = std::fs::read(&path).unwrap();
     assert_eq!(&bytes[..6], b"GIF89a");
     // a folder that does not exist is an error in the window
-    h.get_by_label("GIF path").set_text_value_accesskit("/no/such/folder/x.gif");
+    h.get_by_label("GIF path")
+        .set_text_value_accesskit("/no/such/folder/x.gif");
     h.step();
     h.get_by_label("Export GIF").click();
     h.run_steps(2);
