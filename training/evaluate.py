@@ -168,6 +168,16 @@ def model_row(spec: str) -> Row:
     if meta.get("format") != "headmotion-weights":
         raise EvaluateError(f"{path} is not a headmotion-weights file (format={meta.get('format')!r}); "
                             "export it with training.export")
+    if meta.get("kind") in ("actor", "hitdvae"):  # the paper's comparison VAEs: training.vae, prior samples
+        from . import vae
+
+        try:
+            vmodel = vae.load(path)
+        except vae.VaeError as e:
+            raise EvaluateError(str(e)) from e
+        return Row(name or path.stem, "model", lambda refs, n, seed: vae.generate(vmodel, refs, int(n), seed),
+                   {"path": str(path), "sha256": M.sha256_file(path),
+                    **{k: meta.get(k, "") for k in ("kind", "variant", "ablation", "config")}})
     try:
         from . import export, models
     except ImportError as e:
