@@ -89,9 +89,10 @@ class MotionEncoder(nn.Module):
         return self.embed(torch.cat([h.mean(-1), h.amax(-1)], -1))
 
 
-def encoder_inputs(x: np.ndarray, frozen: M.FrozenTierA) -> np.ndarray:
-    """Landmark windows (N, T, 68, 2) -> float32 encoder inputs (N, T, 40) = [f_t, f_t - f_{t-1}]."""
-    f = frozen.features(M.as_sequences(x))
+def encoder_inputs(x: np.ndarray, frozen: M.FrozenTierA, f: np.ndarray | None = None) -> np.ndarray:
+    """Landmark windows (N, T, 68, 2) -> float32 encoder inputs (N, T, 40) = [f_t, f_t - f_{t-1}].
+    ``f``: the frozen features of x when already computed."""
+    f = frozen.features(M.as_sequences(x)) if f is None else f
     df = np.concatenate([np.zeros_like(f[:, :1]), np.diff(f, axis=1)], 1)
     return np.concatenate([f, df], -1).astype(np.float32)
 
@@ -302,15 +303,17 @@ class FrozenEncoder:
     sha256: str
     frozen: M.FrozenTierA
 
-    def embed(self, x: np.ndarray, batch: int = 1024) -> np.ndarray:
-        """Landmark windows (N, 40, 68, 2) -> embeddings (N, 64) float64; NaN rows for non-finite windows."""
-        x = M.as_sequences(x)
+    def embed(self, x, batch: int = 1024) -> np.ndarray:
+        """Landmark windows (N, 40, 68, 2) (or their ``metrics.Prepared``, whose features are reused) ->
+        embeddings (N, 64) float64; NaN rows for non-finite windows."""
+        f = x.f if isinstance(x, M.Prepared) else None
+        x = x.x if isinstance(x, M.Prepared) else M.as_sequences(x)
         if x.shape[1] != WINDOW:
             raise EncoderError(f"the motion encoder reads {WINDOW}-frame windows, got {x.shape[1]} frames")
         out = np.full((len(x), self.model.cfg.embed), np.nan)
         ok = np.isfinite(x).all((1, 2, 3))
         if ok.any():
-            inp = encoder_inputs(x[ok], self.frozen)
+            inp = encoder_inputs(x[ok], self.frozen, None if f is None else f[ok])
             with torch.no_grad():
                 out[ok] = np.concatenate([self.model(torch.from_numpy(inp[i:i + batch])).numpy()
                                           for i in range(0, len(inp), batch)]).astype(np.float64)
@@ -359,9 +362,10 @@ def load_frozen(path: str | Path = ENCODER_PATH, frozen: M.FrozenTierA | None = 
     return FrozenEncoder(model, M.sha256_file(path), frozen)
 
 
-def fmd_e(enc: FrozenEncoder, gen: np.ndarray, real_emb: np.ndarray, rng: np.random.Generator,
+def fmd_e(enc: FrozenEncoder, gen, real_emb: np.ndarray, rng: np.random.Generator,
           cap: int = 10000) -> float:
-    """FMD-E: FD between encoder embeddings of generated windows (N, 40, 68, 2) and real embeddings."""
+    """FMD-E: FD between encoder embeddings of generated windows (N, 40, 68, 2) (or their
+    ``metrics.Prepared``) and real embeddings."""
     g = enc.embed(gen)
     return M.frechet_distance(*M.equal_subsample(g, real_emb, cap, rng))
 

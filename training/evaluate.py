@@ -276,13 +276,16 @@ def evaluate(rows: list[Row], real: RealData, frozen: M.FrozenTierA, enc, st: Se
         gen_s += time.time() - tg
         for t in st.frames:
             sl = slice(t + 1 - min(SCORE, t), t + 1)
-            rs = M.real_stats(win[:, sl], refs, frozen, seed=rep, labels=who)
+            rp = M.prepare(win[:, sl], frozen)
+            rs = M.real_stats(rp, refs, frozen, seed=rep, labels=who)
             ref_vals[t].append(M.real_reference_values(rs))
-            remb = enc.embed(win[:, sl]) if enc is not None and min(SCORE, t) == E.WINDOW else None
+            remb = enc.embed(rp) if enc is not None and min(SCORE, t) == E.WINDOW else None
             for name, (x, lab) in sets.items():
                 sc = x[:, sl]
-                m = M.tier_a(sc, x[:, 0], rs, frozen, seed=rep, labels=lab)
-                m["fmd_e"] = (E.fmd_e(enc, sc, remb, np.random.default_rng(rep)) if remb is not None
+                fin = np.isfinite(sc).all()
+                pr = M.prepare(sc, frozen) if fin else sc
+                m = M.tier_a(pr, x[:, 0], rs, frozen, seed=rep, labels=lab)
+                m["fmd_e"] = (E.fmd_e(enc, pr, remb, np.random.default_rng(rep)) if remb is not None and fin
                               else float("nan"))
                 per[t][name].append(m)
                 if rep == 0:
@@ -303,6 +306,10 @@ def evaluate(rows: list[Row], real: RealData, frozen: M.FrozenTierA, enc, st: Se
     apd_refs, _ = draw_windows(real.test, 1, st.apd_refs, seed=777)
     drift_refs, _ = draw_windows(real.test, 1, st.drift_refs, seed=778)
     real_frames, _ = draw_windows(real.test, 41, 300, seed=779)
+    val_frames, _ = draw_windows(real.val, 41, 300, seed=780)
+    fa = frozen.features(val_frames.reshape(-1, 68, 2))[:, 4:]
+    fb = frozen.features(real_frames.reshape(-1, 68, 2))[:, 4:]
+    drift_floor = M.frechet_distance(*M.equal_subsample(fa, fb, 10000, np.random.default_rng(0)))
     for r in rows:
         gens = np.stack([safe_generate(r, apd_refs[:, 0], SCORE, seed=s, log=log) for s in range(st.apd_gens)])
         res[r.name]["apd"] = _apd_ci(gens)
@@ -318,7 +325,8 @@ def evaluate(rows: list[Row], real: RealData, frozen: M.FrozenTierA, enc, st: Se
         t0 = time.time()
         tc = tier_c(tc_sets, st.tier_c_clips, st.tier_c_stride, log=log)
         timing["tier_c_s"] = round(time.time() - t0, 1)
-    return {"rows": res, "reference": reference, "curves": curves, "timing": timing, "tier_c": tc}
+    return {"rows": res, "reference": reference, "curves": curves, "timing": timing, "tier_c": tc,
+            "drift_shape_fd_floor": drift_floor}
 
 
 def _apd_ci(gens: np.ndarray) -> dict:
@@ -458,7 +466,7 @@ def write_report(out: Path, result: dict, st: Settings, info: dict) -> None:
     frames = [str(t) for t in st.frames]
     js = {"meta": info, "settings": st.__dict__, "timing": result["timing"], "reference_real_test": result["reference"],
           "metrics": {k: {"kind": v[0], "about": v[1]} for k, v in METRIC_INFO.items()}, "rows": {},
-          "tier_c": result.get("tier_c")}
+          "tier_c": result.get("tier_c"), "drift_shape_fd_floor": result.get("drift_shape_fd_floor")}
     for name, r in rows.items():
         js["rows"][name] = {"kind": r["kind"], "meta": r.get("meta", {}), "frames": r["frames"],
                             "apd": r.get("apd"), "drift": r.get("drift")}
@@ -540,7 +548,9 @@ def write_report(out: Path, result: dict, st: Settings, info: dict) -> None:
                  f"{srs} | {'yes' if dr['pass'] else 'no: ' + ', '.join(fails)} |")
     L += ["", f"Drift: {st.drift_refs} references x {st.drift_seeds} seeds x {st.drift_frames} frames; pass = out-of-frame < 1%, "
           "95% of scales in [0.67, 1.5], shape FD at 60 s <= 2x the first bin, speed ratio in [0.5, 2]. "
-          "A static generator has no speed to compare (n/a fails that check).", "", "## Plots", ""]
+          "A static generator has no speed to compare (n/a fails that check). Shape-FD floor (real_val frames vs "
+          f"real_test frames, 16 PCA shape features): {result.get('drift_shape_fd_floor', float('nan')):.2f}.", "",
+          "## Plots", ""]
     L += [f"![{p.stem}]({p.name})" for p in plots]
     (out / "report.md").write_text("\n".join(L) + "\n")
 
@@ -785,20 +795,22 @@ def write_ladder(out: Path, lad: dict, info: dict) -> None:
                  f"{', '.join(nm) if nm else 'none'}")
     L += ["", "![ladder](ladder.png)"]
     (out / "report.md").write_text("\n".join(L) + "\n")
-    fig, axs = plt.subplots(1, len(lad), figsize=(5 * len(lad), 4.5), squeeze=False)
-    for ax, (kind, d) in zip(axs[0], lad.items()):
-        x = np.arange(len(d["levels"]))
-        for k in metrics:
+    # heat map per disturbance: rows = metrics, columns = levels, colour = distance from ideal scaled to
+    # [0, 1] per metric; the label marks metrics that do not rise
+    fig, axs = plt.subplots(1, len(lad), figsize=(3.2 * len(lad) + 2, 0.28 * len(metrics) + 1.5), squeeze=False)
+    for i, (ax, (kind, d)) in enumerate(zip(axs[0], lad.items())):
+        grid = np.full((len(metrics), len(d["levels"])), np.nan)
+        for r, k in enumerate(metrics):
             v = np.array(d["values"][k], float)
-            v = np.where(np.isfinite(v), v, np.nan)
-            if np.all(np.isnan(v)):
-                continue
-            span = np.nanmax(v) - np.nanmin(v)
-            ax.plot(x, (v - np.nanmin(v)) / (span if span > 0 else 1), marker=".", lw=1,
-                    ls="-" if d["monotone"][k] else ":", label=k)
-        ax.set_xticks(x, [str(l) for l in d["levels"]]); ax.set_title(kind, fontsize=9)
-        ax.set_ylabel("distance from ideal (min-max scaled)", fontsize=8)
-    axs[0, -1].legend(fontsize=6, loc="center left", bbox_to_anchor=(1, 0.5))
+            v[~np.isfinite(v)] = np.nan
+            if np.isfinite(v).any():
+                lo, hi = np.nanmin(v), np.nanmax(v)
+                grid[r] = (v - lo) / (hi - lo) if hi > lo else 0.0
+        ax.imshow(grid, aspect="auto", cmap="viridis", vmin=0, vmax=1)
+        ax.set_xticks(range(len(d["levels"])), [str(l) for l in d["levels"]], fontsize=7)
+        ax.set_yticks(range(len(metrics)), [("" if d["rises"][k] else "✗ ") + k for k in metrics] if i == 0 else
+                      ["" if d["rises"][k] else "✗" for k in metrics], fontsize=7)
+        ax.set_title(f"{kind} (✗ = does not rise)", fontsize=8)
     fig.tight_layout(); fig.savefig(out / "ladder.png", dpi=90); plt.close(fig)
 
 

@@ -126,7 +126,10 @@ class FrozenTierA:
 
     def features(self, x: np.ndarray) -> np.ndarray:
         """Landmarks (..., 68, 2) -> z-scored frame features f (..., 20) = [r (4), a (16)]."""
-        c, dist, roll, y = rigid_canonical(x)
+        return self.features_from(*rigid_canonical(x))
+
+    def features_from(self, c, dist, roll, y) -> np.ndarray:
+        """:meth:`features` from the outputs of :func:`rigid_canonical`."""
         a = (y.reshape(*y.shape[:-2], 2 * N_POINTS) - self.pca_mean) @ self.pca_components.T
         r = np.concatenate([c, np.log(dist)[..., None], roll[..., None]], -1)
         return (np.concatenate([r, a], -1) - self.feat_mean) / self.feat_std
@@ -193,6 +196,30 @@ def fit_frozen(train: np.ndarray, max_frames: int = 60000, seed: int = 0, source
         if x.shape[1] >= w:
             fz.ftd_std[w] = np.maximum(_ftd_raw(f, w).std(0), 1e-9)
     return fz
+
+
+@dataclass
+class Prepared:
+    """Per-frame geometry of one set of sequences, computed once and shared by every metric."""
+
+    x: np.ndarray  # (N, T, 68, 2)
+    c: np.ndarray  # (N, T, 2)
+    dist: np.ndarray  # (N, T) IOD
+    roll: np.ndarray  # (N, T)
+    y: np.ndarray  # (N, T, 68, 2) canonical shapes
+    f: np.ndarray  # (N, T, 20) frozen features
+
+    @property
+    def sig(self) -> np.ndarray:
+        """(N, T, 4) rigid signals: head centre x, y, log IOD, roll."""
+        return np.concatenate([self.c, np.log(self.dist)[..., None], self.roll[..., None]], -1)
+
+
+def prepare(x: np.ndarray, frozen: "FrozenTierA", min_frames: int = 8) -> Prepared:
+    """Sequences (N, T, 68, 2) -> their :class:`Prepared` geometry and features."""
+    x = as_sequences(x, min_frames=min_frames)
+    c, dist, roll, y = rigid_canonical(x)
+    return Prepared(x, c, dist, roll, y, frozen.features_from(c, dist, roll, y))
 
 
 # ------------------------------------------------------------------------------------ Frechet distance
@@ -370,10 +397,11 @@ def seq_iod(x: np.ndarray) -> np.ndarray:
     return np.maximum(np.median(iod(x), axis=1), 1e-12)
 
 
-def speed_stats(x: np.ndarray) -> dict:
+def speed_stats(x: np.ndarray, dist: np.ndarray | None = None) -> dict:
     """Per-sequence motion statistics in IOD units: mean speed, early/late speed, acceleration, jerk,
-    RMS displacement from the first frame. (N, T, 68, 2) -> dict of (N,) arrays."""
-    s = seq_iod(x)[:, None, None]
+    RMS displacement from the first frame. (N, T, 68, 2) -> dict of (N,) arrays. ``dist``: per-frame IODs
+    (N, T) when already computed."""
+    s = (seq_iod(x) if dist is None else np.maximum(np.median(dist, axis=1), 1e-12))[:, None, None]
     v = np.linalg.norm(np.diff(x, axis=1), axis=-1) / s  # (N, T-1, 68)
     half = v.shape[1] // 2
     a = np.diff(x, 2, axis=1)
@@ -388,9 +416,11 @@ def speed_stats(x: np.ndarray) -> dict:
     }
 
 
-def hf_nonrigid_share(x: np.ndarray, cut_hz: float = 6.0) -> float:
-    """Share of non-rigid (canonical shape) power above ``cut_hz`` (Welch, f > 0). NaN for no motion."""
-    _, _, _, y = rigid_canonical(x)
+def hf_nonrigid_share(x: np.ndarray, cut_hz: float = 6.0, y: np.ndarray | None = None) -> float:
+    """Share of non-rigid (canonical shape) power above ``cut_hz`` (Welch, f > 0). NaN for no motion.
+    ``y``: the canonical shapes of x when already computed."""
+    if y is None:
+        _, _, _, y = rigid_canonical(x)
     y = y.reshape(y.shape[0], y.shape[1], -1)
     f, p = mean_psd(y)
     p = p.sum(-1)
@@ -483,19 +513,20 @@ class RealStats:
     labels: np.ndarray | None = None
 
 
-def real_stats(x: np.ndarray, refs: np.ndarray, frozen: FrozenTierA, seed: int = 0,
+def real_stats(x, refs: np.ndarray, frozen: FrozenTierA, seed: int = 0,
                labels: np.ndarray | None = None) -> RealStats:
-    """Precomputes the real side of :func:`tier_a` (scored frames x (N, T, 68, 2), references (N, 68, 2))."""
-    x, refs = as_sequences(x, min_frames=8), as_points(refs)
-    f = frozen.features(x)
+    """Precomputes the real side of :func:`tier_a` (scored frames x (N, T, 68, 2) or their
+    :class:`Prepared`, references (N, 68, 2))."""
+    pr = x if isinstance(x, Prepared) else prepare(x, frozen)
+    x, refs, f = pr.x, as_points(refs), pr.f
     tf = tfld_descriptors(f)
-    sp = speed_stats(x)
-    sig = rigid_signals(x)
+    sp = speed_stats(x, pr.dist)
+    sig = pr.sig
     return RealStats(
         x=x, refs=refs, f=f, tfld=tf,
         ftd={w: ftd_descriptors(f, w, frozen) for w in FTD_WINDOWS if x.shape[1] >= w},
         fvmd=fvmd_descriptors(x), sig=sig, s2=structure_function(sig[..., :2]),
-        kurt=excess_kurtosis(np.diff(sig[..., 3], axis=1)), speed=sp, hf=hf_nonrigid_share(x),
+        kurt=excess_kurtosis(np.diff(sig[..., 3], axis=1)), speed=sp, hf=hf_nonrigid_share(x, y=pr.y),
         rms_p5=float(np.percentile(sp["rms_disp"], 5)),
         diversity=mean_pair_distance(tf, 300, np.random.default_rng(seed)),
         late_early=float(sp["speed_late"].mean() / max(sp["speed_early"].mean(), 1e-30)),
@@ -537,13 +568,15 @@ def tier_a(gen: np.ndarray, gen_refs: np.ndarray, real: RealStats, frozen: Froze
            max_frames: int = 10000, labels: np.ndarray | None = None) -> dict:
     """Every per-set Tier A metric of a generated set against one real set.
 
-    gen (N, T, 68, 2): the scored frames (for example the last 40 generated frames); gen_refs (N, 68, 2):
+    gen (N, T, 68, 2) or its :class:`Prepared`: the scored frames (for example the last 40 generated
+    frames); gen_refs (N, 68, 2):
     the reference frame each sequence started from; labels (N,): the person of each reference (for the
     retrieval metric). Compare at equal N and T with the real set.
     Returns {metric name: float} with the names of :data:`METRIC_INFO`; a set with NaN/inf frames gets
     NaN for every metric but ``nonfinite_share``.
     """
-    g = as_sequences(gen, min_frames=8)
+    pr = gen if isinstance(gen, Prepared) else None
+    g = pr.x if pr is not None else as_sequences(gen, min_frames=8)
     gen_refs = as_points(gen_refs)
     if g.shape[1:] != real.x.shape[1:]:
         raise MetricsError(f"generated frames {g.shape[1:]} and real frames {real.x.shape[1:]} differ: compare at equal T")
@@ -553,7 +586,8 @@ def tier_a(gen: np.ndarray, gen_refs: np.ndarray, real: RealStats, frozen: Froze
         out.update({k: float("nan") for k in METRIC_INFO})
         return out
     rng = np.random.default_rng(seed)
-    f = frozen.features(g)
+    pr = pr or prepare(g, frozen)
+    f = pr.f
     fa, fb = equal_subsample(f.reshape(-1, f.shape[-1]), real.f.reshape(-1, f.shape[-1]), max_frames, rng)
     out["fld_frame"] = frechet_distance(fa, fb)
     tf = tfld_descriptors(f)
@@ -562,7 +596,7 @@ def tier_a(gen: np.ndarray, gen_refs: np.ndarray, real: RealStats, frozen: Froze
         out[f"ftd_{w}"] = (frechet_distance(*equal_subsample(ftd_descriptors(f, w, frozen), real.ftd[w], max_frames, rng))
                            if w in real.ftd else float("nan"))
     out["fvmd_lm"] = frechet_distance(*equal_subsample(fvmd_descriptors(g), real.fvmd, max_frames, rng))
-    sig = rigid_signals(g)
+    sig = pr.sig
     spec, _ = spectrum_metrics(sig, real.sig)
     out.update(spec)
     s2 = structure_function(sig[..., :2])
@@ -573,14 +607,14 @@ def tier_a(gen: np.ndarray, gen_refs: np.ndarray, real: RealStats, frozen: Froze
     out["sf_slope"] = sf_slope(s2)
     out["roll_kurtosis"] = excess_kurtosis(np.diff(sig[..., 3], axis=1))
     out["diversity_ratio"] = mean_pair_distance(tf, 300, rng) / max(real.diversity, 1e-30)
-    sp = speed_stats(g)
+    sp = speed_stats(g, pr.dist)
     out["speed_ratio"] = float(sp["speed"].mean() / max(real.speed["speed"].mean(), 1e-30))
     out["frac_static"] = float(np.mean(sp["rms_disp"] < real.rms_p5))
     le = sp["speed_late"].mean() / sp["speed_early"].mean() if sp["speed_early"].mean() > 1e-30 else float("nan")
     out["late_early_ratio"] = float(le / real.late_early)
     out["accel_ratio"] = float(sp["accel"].mean() / max(real.speed["accel"].mean(), 1e-30))
     out["jerk_ratio"] = float(sp["jerk"].mean() / max(real.speed["jerk"].mean(), 1e-30))
-    out["hf_share"] = hf_nonrigid_share(g)
+    out["hf_share"] = hf_nonrigid_share(g, y=pr.y)
     out["identity_residual"] = float(procrustes_residual(g, gen_refs[:, None]).mean())
     out["retrieval_top1"] = retrieval_top1(g[:, -1], gen_refs, labels)
     return out

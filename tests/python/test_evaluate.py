@@ -155,3 +155,27 @@ def test_ladder_small_subset_rises(shared_data):
     assert lad["noise_iod"]["monotone"]["accel_ratio"] and lad["amplitude_shrink"]["monotone"]["speed_ratio"]
     v = lad["shuffle_block"]["values"]
     assert v["ftd_8"][-1] > 3 * v["ftd_8"][0] and v["accel_ratio"][-1] > v["accel_ratio"][0]
+
+
+def test_rasterise_one_pixel_per_point_by_region():
+    f = faces(1, seed=0, jitter=0.0)[0]
+    img = EV.rasterise(f[None, None])
+    assert img.shape == (1, 1, 3, 224, 224)
+    px = np.floor(f * 224).astype(int)
+    for ch, idx in ((0, range(0, 17)), (1, range(17, 48)), (2, range(48, 68))):
+        assert img[0, 0, ch].sum() == len({tuple(px[i]) for i in idx})
+        for i in idx:
+            assert img[0, 0, ch, px[i, 1], px[i, 0]] == 1.0
+    out = f.copy()
+    out[0] = [1.5, -0.2]  # outside the frame: dropped, not wrapped
+    assert EV.rasterise(out[None, None])[0, 0, 0].sum() == img[0, 0, 0].sum() - 1
+    nan = f.copy()
+    nan[5] = np.nan
+    assert np.isfinite(EV.rasterise(nan[None, None])).all()
+
+
+def test_tier_c_flag_without_package_names_the_fix(monkeypatch, tmp_path, shared_data, capsys):
+    monkeypatch.setattr(EV, "inception_path", lambda: None)
+    rc = EV.main(["--no-encoder", "--tier-c", "--data", str(shared_data), "--out", str(tmp_path / "o")])
+    assert rc == 2
+    assert "requirements-tierc.txt" in capsys.readouterr().err
