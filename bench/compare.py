@@ -1,0 +1,679 @@
+"""Side-by-side benchmark of one generated frame: the headmotion crate vs PyTorch eager, ONNX Runtime
+and candle, all on the SAME weights file, one thread, same batch (issue 9).
+
+Run from the repository root (about 5-10 minutes; the first run also builds candle, which takes many
+minutes on a small machine)::
+
+    .venv/bin/python bench/compare.py --out reports/bench            # everything
+    .venv/bin/python bench/compare.py --quick                        # smoke run (shipped sizes, 1 and 8)
+
+What it does, in order:
+
+1. exports seeded random-init generators with :func:`training.export.save` for both kinds at the paper
+   sizes and the shipped size (``training.models.PRESETS["..."]["paper"]`` and ``["cpu"]``) into
+   ``--cache`` (not committed); every runtime reads these files;
+2. writes one start file per model (``start.frames (R,136)``, ``start.vel0 (R,136)``, the rows of the
+   largest crowd, and ``torch.pos (S,2,136)``: PyTorch's first ``S`` free-running frames of pair 0) so
+   that the Rust side can check it computes the same motion before it is timed;
+3. PyTorch eager (``Stream.advance`` under ``torch.inference_mode``, ``torch.set_num_threads(1)``);
+4. ONNX Runtime: one generator step exported with ``torch.onnx.export`` (inputs: the token
+   ``x (R,272)``, ``partner (R,)`` and the state, RNN ``h, c, pool (R,H)``, Transformer ``sk{l}, sv{l},
+   ck{l}, cv{l} (R,NH,W,hd)`` full windows; outputs: the next token ``[P+V', V']`` and the new state),
+   run on ``CPUExecutionProvider`` with ``intra_op_num_threads=1`` through IOBinding (two bound buffer
+   sets swapped every step, so no copies in Python), and with 2 threads for one pair as a note; the
+   ORT outputs are checked against PyTorch on the same inputs;
+5. the crate and candle in ``bench/candle`` (a separate Cargo workspace, so the root ``cargo test``
+   never builds candle): ``headmotion::Generator::step`` and a candle port of the same graphs, with a
+   counting allocator (allocations per step, state bytes per character), the Transformer frame cost
+   at frames 100, 1,000, 10,000 and the crate's sgemm peak;
+6. the crate's own bench ``cargo bench -p headmotion --bench step`` (``--json <out>/generator.json``),
+   whose numbers are quoted next to ours;
+7. writes ``<out>/compare.json`` and ``<out>/compare.md`` and prints the table with ratios and targets.
+
+Conventions: a *character* is one pair = 2 rows (the crate's ``Crowd`` steps a character as a pair of
+rows, partners ``2i, 2i+1``); "1 pair" is ``R = 2`` rows, 64 characters ``R = 128``, 256 characters
+``R = 512``. Times are medians of per-step thread CPU time (robust to other processes on a shared
+machine; wall time is recorded beside it) after warm-up; the Transformer is timed in its steady state
+(full KV windows). Ratios are ``runtime time / crate time`` (above 1: the crate is faster).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from training import export, models  # noqa: E402
+
+#: Our preset names -> ``training.models.PRESETS`` keys ("shipped" is the size the shipped models are
+#: trained at, ``--preset cpu`` of ``training.train``).
+PRESET_KEYS = {"paper": "paper", "shipped": "cpu"}
+KIND_SHORT = {"suhmo-rnn": "rnn", "suhmo-transformer": "transformer"}
+RUNTIMES = ("crate", "torch", "onnxruntime", "candle")
+CHECK_STEPS = 8                 # free-running frames compared across runtimes before timing
+RUST_MANIFEST = ROOT / "bench" / "candle" / "Cargo.toml"
+RUST_BIN = ROOT / "bench" / "candle" / "target" / "release" / "headmotion-bench-rust"
+
+
+class BenchError(RuntimeError):
+    """A benchmark step that cannot run; the message names the fix."""
+
+
+@dataclass
+class BenchConfig:
+    """What to run. Defaults are the full benchmark of issue 9."""
+
+    out: Path = ROOT / "reports" / "bench"
+    cache: Path = ROOT / "target" / "headmotion-bench"
+    kinds: tuple[str, ...] = models.KINDS
+    presets: tuple[str, ...] = ("shipped", "paper")
+    characters: tuple[int, ...] = (1, 64, 256)
+    seconds: float = 1.0            # timing budget per case and runtime (after warm-up)
+    min_steps: int = 5
+    max_steps: int = 20000
+    seed: int = 0
+    runtimes: tuple[str, ...] = RUNTIMES
+    crate_bench: bool = True        # also run `cargo bench -p headmotion`
+    crate_bench_args: tuple[str, ...] = ()
+    late_frames: tuple[int, ...] = (100, 1000, 10000)
+    ort_two_threads: bool = True
+
+    def __post_init__(self):
+        bad = [k for k in self.kinds if k not in models.KINDS]
+        if bad:
+            raise BenchError(f"unknown kind {bad[0]!r}: use {', '.join(models.KINDS)}")
+        bad = [p for p in self.presets if p not in PRESET_KEYS]
+        if bad:
+            raise BenchError(f"unknown preset {bad[0]!r}: use {', '.join(PRESET_KEYS)}")
+        bad = [r for r in self.runtimes if r not in RUNTIMES]
+        if bad:
+            raise BenchError(f"unknown runtime {bad[0]!r}: use {', '.join(RUNTIMES)}")
+        if not self.characters or any(c < 1 or c > 4096 for c in self.characters):
+            raise BenchError(f"characters must be 1..4096 each, got {self.characters}")
+        if not 0.01 <= self.seconds <= 60:
+            raise BenchError(f"--seconds must be in 0.01..60, got {self.seconds}")
+
+
+@dataclass
+class ModelCase:
+    """One exported model: kind, preset name, sizes, file paths."""
+
+    kind: str
+    preset: str
+    sizes: dict
+    weights: Path
+    start: Path
+    onnx: Path
+    params: int = 0
+    macs_per_row: int = 0
+    window: int = 0                 # Transformer context W (0 for the RNN)
+
+    @property
+    def name(self) -> str:
+        return f"{KIND_SHORT[self.kind]}-{self.preset}"
+
+
+# --------------------------------------------------------------------------------------------------
+# timing helpers
+# --------------------------------------------------------------------------------------------------
+def time_steps(step, seconds: float, min_steps: int, max_steps: int) -> dict:
+    """Calls ``step()`` until ``seconds`` of wall time and ``min_steps`` calls have passed; returns the
+    median thread-CPU and wall microseconds per call."""
+    cpu, wall = [], []
+    t_end = time.perf_counter() + seconds
+    while len(cpu) < min_steps or (time.perf_counter() < t_end and len(cpu) < max_steps):
+        c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
+        step()
+        cpu.append(time.thread_time_ns() - c0)
+        wall.append(time.perf_counter_ns() - w0)
+    return {"us_cpu": float(np.median(cpu)) / 1e3, "us_wall": float(np.median(wall)) / 1e3, "steps": len(cpu)}
+
+
+def macs_per_row(kind: str, s: dict) -> int:
+    """Multiply-adds per row per generated frame of the step graph (steady state, full window)."""
+    if kind == "suhmo-rnn":
+        h, m, x = s["hidden"], s["mlp"], models.STEP_IN
+        return 4 * h * (x + h) + 4 * h * h + (h + x) * m + m * m + m * models.N_COORDS
+    e, f, w, m = s["embed"], s["ff"], s["context"], s["head_hidden"]
+    per_layer = 3 * e * e + e * e + 2 * w * e + 3 * e * e + 2 * w * e + 2 * e * f
+    return models.STEP_IN * e + s["layers"] * per_layer + e * m + m * models.N_COORDS
+
+
+# --------------------------------------------------------------------------------------------------
+# 1-2. weights and start files
+# --------------------------------------------------------------------------------------------------
+def mean_face() -> np.ndarray:
+    """The shipped mean face (136 normalised floats), or a plain oval when it is missing."""
+    p = ROOT / "assets" / "faces" / "mean.json"
+    try:
+        pts = np.asarray(json.loads(p.read_text())["points"], np.float32).reshape(-1)
+        if pts.shape == (136,) and np.isfinite(pts).all():
+            return pts
+    except (OSError, ValueError, KeyError):
+        pass
+    a = np.linspace(0, 2 * np.pi, 68, endpoint=False)
+    return np.stack([0.5 + 0.2 * np.cos(a), 0.5 + 0.22 * np.sin(a)], 1).reshape(-1).astype(np.float32)
+
+
+def start_inputs(rows: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``frames (rows,136)``: the mean face, each row shifted by up to 0.03; ``vel0 (rows,136)``: one
+    2-vector per row in [-0.01, 0.01]^2 (SPEC section 6 shapes, seeded)."""
+    rng = np.random.default_rng(seed)
+    face = mean_face()
+    shift = rng.uniform(-0.03, 0.03, (rows, 2)).astype(np.float32)
+    frames = face[None] + np.tile(shift, (1, 68))
+    vel = rng.uniform(-0.01, 0.01, (rows, 2)).astype(np.float32)
+    return frames.astype(np.float32), np.tile(vel, (1, 68)).astype(np.float32)
+
+
+def prepare_models(cfg: BenchConfig) -> list[ModelCase]:
+    """Exports every (kind, preset) model with ``export.save`` and writes its start file."""
+    from safetensors.numpy import save_file
+
+    cfg.cache.mkdir(parents=True, exist_ok=True)
+    rows = 2 * max(cfg.characters)
+    frames, vel0 = start_inputs(rows, cfg.seed)
+    out = []
+    for kind in cfg.kinds:
+        for preset in cfg.presets:
+            gcfg = models.GenConfig.preset(kind, PRESET_KEYS[preset])
+            stem = f"{KIND_SHORT[kind]}-{preset}"
+            case = ModelCase(kind, preset, gcfg.sizes(), cfg.cache / f"{stem}.safetensors",
+                             cfg.cache / f"{stem}.start.safetensors", cfg.cache / f"{stem}.onnx")
+            torch.manual_seed(cfg.seed)
+            export.save(models.build_generator(gcfg), case.weights,
+                        train_info={"purpose": "bench/compare.py random init", "seed": cfg.seed})
+            gen = export.load(case.weights)
+            case.params = models.count_params(gen)
+            case.macs_per_row = macs_per_row(kind, case.sizes)
+            case.window = case.sizes.get("context", 0)
+            with torch.inference_mode():
+                s, _ = gen.begin(torch.from_numpy(frames[:2, None]), torch.from_numpy(vel0[:2]))
+                pos = torch.stack([s.advance() for _ in range(CHECK_STEPS)]).numpy()    # (S,2,136)
+            save_file({"start.frames": frames, "start.vel0": vel0, "torch.pos": np.ascontiguousarray(pos)},
+                      str(case.start))
+            out.append(case)
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# 3. PyTorch eager
+# --------------------------------------------------------------------------------------------------
+def fill_windows(gen: models.Generator, stream: models.Stream, rows: int, seed: int) -> None:
+    """Transformer: replace the KV caches of ``stream`` by full windows ``(rows,NH,W,hd)`` of random
+    values (the steady state of an endless stream; their values do not change the cost)."""
+    if not isinstance(gen, models.SuhmoTransformer):
+        return
+    c = gen.cfg
+    g = torch.Generator().manual_seed(seed)
+    shape = (rows, c.heads, c.context, c.embed // c.heads)
+    for st in stream.state:
+        for key in ("sk", "sv", "ck", "cv"):
+            st[key] = torch.randn(shape, generator=g) * 0.5
+
+
+def torch_stream(case: ModelCase, rows: int, seed: int):
+    gen = export.load(case.weights)
+    frames, vel0 = start_inputs(rows, seed)
+    with torch.inference_mode():
+        stream, _ = gen.begin(torch.from_numpy(frames[:, None]), torch.from_numpy(vel0))
+        for _ in range(2):
+            stream.advance()
+        fill_windows(gen, stream, rows, seed)
+        stream.advance()
+    return gen, stream
+
+
+def time_torch(case: ModelCase, chars: int, cfg: BenchConfig) -> dict:
+    """Median time of ``Stream.advance`` (one frame for every row) in PyTorch eager, 1 thread."""
+    _, stream = torch_stream(case, 2 * chars, cfg.seed)
+    with torch.inference_mode():
+        return time_steps(stream.advance, cfg.seconds, cfg.min_steps, cfg.max_steps)
+
+
+# --------------------------------------------------------------------------------------------------
+# 4. ONNX Runtime
+# --------------------------------------------------------------------------------------------------
+class _RnnStep(torch.nn.Module):
+    """``(x, partner, h, c, pool) -> (x_next, h, c, pool)`` with ``x_next = [P + V', V']``."""
+
+    def __init__(self, gen):
+        super().__init__()
+        self.gen = gen
+
+    def forward(self, x, partner, h, c, pool):
+        g, (h, c, pool) = self.gen.step(x, (h, c, pool), partner, None)
+        return torch.cat([x[:, :models.N_COORDS] + g, g], -1), h, c, pool
+
+
+class _TransformerStep(torch.nn.Module):
+    """``(x, partner, sk0, sv0, ck0, cv0, sk1, ...) -> (x_next, sk0', ...)``, windows of W tokens."""
+
+    def __init__(self, gen):
+        super().__init__()
+        self.gen = gen
+
+    def forward(self, x, partner, *caches):
+        base = self.gen.start(None, None, None)                      # fused weights (constants)
+        state = [{**d, "sk": caches[4 * l], "sv": caches[4 * l + 1], "ck": caches[4 * l + 2],
+                  "cv": caches[4 * l + 3]} for l, d in enumerate(base)]
+        g, new = self.gen.step(x, state, partner, None)
+        out = [torch.cat([x[:, :models.N_COORDS] + g, g], -1)]
+        for d in new:
+            out += [d["sk"], d["sv"], d["ck"], d["cv"]]
+        return tuple(out)
+
+
+def step_module(gen) -> tuple[torch.nn.Module, list[str]]:
+    """The one-step wrapper of ``gen`` and its state names (inputs; outputs add ``_out``)."""
+    if isinstance(gen, models.SuhmoRNN):
+        return _RnnStep(gen).eval(), ["h", "c", "pool"]
+    names = [f"{n}{l}" for l in range(gen.cfg.layers) for n in ("sk", "sv", "ck", "cv")]
+    return _TransformerStep(gen).eval(), names
+
+
+def state_arrays(gen, stream: models.Stream) -> list[np.ndarray]:
+    if isinstance(gen, models.SuhmoRNN):
+        return [t.numpy().copy() for t in stream.state]
+    return [st[k].numpy().copy() for st in stream.state for k in ("sk", "sv", "ck", "cv")]
+
+
+def export_onnx(case: ModelCase) -> None:
+    """One generator step to ``case.onnx`` (opset 17, dynamic row count, constants folded)."""
+    gen = export.load(case.weights)
+    mod, names = step_module(gen)
+    _, stream = torch_stream(case, 2, 0)
+    x = torch.cat([stream.p, stream.v], -1).numpy().copy()                 # plain (not inference) tensors
+    args = (torch.from_numpy(x), torch.from_numpy(stream.partner.numpy().copy()),
+            *[torch.from_numpy(a) for a in state_arrays(gen, stream)])
+    ins, outs = ["x", "partner", *names], ["x_out", *[n + "_out" for n in names]]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(mod, args, str(case.onnx), input_names=ins, output_names=outs, opset_version=17,
+                          dynamic_axes={n: {0: "rows"} for n in ins + outs}, dynamo=False,
+                          do_constant_folding=True)
+
+
+def time_ort(case: ModelCase, chars: int, cfg: BenchConfig, threads: int = 1) -> dict:
+    """Median time of one ORT step for ``2 * chars`` rows; also the max abs difference of its outputs
+    from PyTorch eager on the same inputs."""
+    import onnxruntime as ort
+
+    rows = 2 * chars
+    gen, stream = torch_stream(case, rows, cfg.seed)
+    mod, names = step_module(gen)
+    x = torch.cat([stream.p, stream.v], -1).numpy().copy()
+    state = state_arrays(gen, stream)
+    partner = stream.partner.numpy().astype(np.int64)
+    with torch.inference_mode():
+        ref = mod(torch.from_numpy(x), stream.partner, *[torch.from_numpy(a) for a in state])
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    sess = ort.InferenceSession(str(case.onnx), so, providers=["CPUExecutionProvider"])
+    got = sess.run(None, {"x": x, "partner": partner, **dict(zip(names, state))})
+    diff = max(float(np.abs(a - b.numpy()).max()) for a, b in zip(got, ref))
+    # two buffer sets A, B: step even reads A writes B, odd reads B writes A
+    sets = [[ort.OrtValue.ortvalue_from_numpy(a.copy()) for a in [x, *state]] for _ in range(2)]
+    pv = ort.OrtValue.ortvalue_from_numpy(partner)
+    bindings = []
+    for src, dst in ((0, 1), (1, 0)):
+        b = sess.io_binding()
+        b.bind_ortvalue_input("partner", pv)
+        for n, v in zip(["x", *names], sets[src]):
+            b.bind_ortvalue_input(n, v)
+        for n, v in zip(["x", *names], sets[dst]):
+            b.bind_ortvalue_output(n + "_out", v)
+        bindings.append(b)
+    ro = ort.RunOptions()
+    i = [0]
+
+    def step():
+        sess.run_with_iobinding(bindings[i[0] & 1], ro)
+        i[0] += 1
+
+    for _ in range(3):
+        step()
+    r = time_steps(step, cfg.seconds, cfg.min_steps, cfg.max_steps)
+    r["max_abs_diff_vs_torch"] = diff
+    r["threads"] = threads
+    return r
+
+
+# --------------------------------------------------------------------------------------------------
+# 5. the crate and candle (bench/candle)
+# --------------------------------------------------------------------------------------------------
+def nice_prefix() -> list[str]:
+    return ["nice", "-n", "10"] if sys.platform.startswith("linux") else []
+
+
+def build_rust() -> None:
+    """``cargo build --release`` of bench/candle (candle takes many minutes the first time)."""
+    print("building bench/candle (cargo build --release; the first build of candle takes minutes)...", flush=True)
+    cmd = [*nice_prefix(), "cargo", "build", "--release", "--manifest-path", str(RUST_MANIFEST)]
+    r = subprocess.run(cmd, cwd=ROOT)
+    if r.returncode != 0 or not RUST_BIN.exists():
+        raise BenchError(f"`{' '.join(cmd)}` failed (exit {r.returncode}); fix the build or rerun with "
+                         "--runtimes crate,torch,onnxruntime without candle")
+
+
+def run_rust(case: ModelCase, cfg: BenchConfig, runtimes: list[str]) -> dict:
+    """Runs the Rust side for one model; returns its JSON report."""
+    cmd = [str(RUST_BIN), "--weights", str(case.weights), "--start", str(case.start),
+           "--chars", ",".join(map(str, cfg.characters)), "--seconds", str(cfg.seconds),
+           "--min-steps", str(cfg.min_steps), "--runtimes", ",".join(runtimes),
+           "--late-frames", ",".join(map(str, cfg.late_frames))]
+    env = {**os.environ, "RAYON_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise BenchError(f"{RUST_BIN.name} failed on {case.name} (exit {r.returncode}): {r.stderr.strip()[-800:]}")
+    try:
+        return json.loads(r.stdout)
+    except json.JSONDecodeError as e:
+        raise BenchError(f"{RUST_BIN.name} printed no JSON ({e}): {r.stdout[-300:]}") from e
+
+
+def run_crate_bench(cfg: BenchConfig) -> dict | None:
+    """``cargo bench -p headmotion --bench step -- --json <out>/generator.json``; its JSON, or None."""
+    path = cfg.out / "generator.json"
+    cmd = [*nice_prefix(), "cargo", "bench", "-p", "headmotion", "--bench", "step", "--", "--json", str(path),
+           *cfg.crate_bench_args]
+    print(f"running the crate's own bench: {' '.join(cmd)}", flush=True)
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    if r.returncode != 0:
+        print(f"warning: the crate bench failed (exit {r.returncode}): {r.stderr.strip()[-500:]}", file=sys.stderr)
+        return None
+    print(r.stdout)
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        print(f"warning: cannot read {path}: {e}", file=sys.stderr)
+        return None
+
+
+# --------------------------------------------------------------------------------------------------
+# 6-7. report
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class Results:
+    machine: dict
+    config: dict
+    models: list = field(default_factory=list)
+    cases: list = field(default_factory=list)       # {model, kind, preset, characters, rows, runtime, us_cpu, ...}
+    checks: list = field(default_factory=list)      # cross-runtime agreement
+    crate: dict = field(default_factory=dict)       # per model: allocations, memory, sgemm, late frames
+    crate_bench: dict | None = None
+    targets: list = field(default_factory=list)
+
+
+def case_time(res: Results, model: str, chars: int, runtime: str) -> float | None:
+    for c in res.cases:
+        if c["model"] == model and c["characters"] == chars and c["runtime"] == runtime:
+            return c["us_cpu"]
+    return None
+
+
+def evaluate_targets(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> None:
+    """The issue's targets, each with the measured value and whether it is met."""
+    t = res.targets
+    for m in mcases:
+        crate1 = case_time(res, m.name, 1, "crate")
+        if crate1 is None:
+            continue
+        for runtime, goal, label in (("torch", 10.0, ">= 10x faster than PyTorch eager"),
+                                     ("onnxruntime", 1.0, "faster than ONNX Runtime (aim 2x)"),
+                                     ("candle", 2.0, ">= 2x faster than candle")):
+            other = case_time(res, m.name, 1, runtime)
+            if other is not None:
+                ratio = other / crate1
+                t.append({"model": m.name, "target": f"1 pair: {label}", "goal": goal, "measured": ratio,
+                          "unit": "x", "met": ratio >= goal if runtime != "onnxruntime" else ratio > 1.0})
+        big = max(cfg.characters)
+        cb = case_time(res, m.name, big, "crate")
+        peak = res.crate.get(m.name, {}).get("sgemm_peak_gflops")
+        if cb is not None and peak:
+            gflops = 2.0 * m.macs_per_row * 2 * big / (cb * 1e-6) / 1e9
+            t.append({"model": m.name, "target": f"{big} characters: >= 70% of sgemm peak", "goal": 0.7,
+                      "measured": gflops / peak, "unit": "fraction", "met": gflops / peak >= 0.7,
+                      "gflops": gflops, "peak_gflops": peak})
+        if cb is not None and m.preset == "shipped":
+            chars = big / (25.0 * cb * 1e-6)
+            t.append({"model": m.name, "target": ">= 1,000 characters at 25 fps per core", "goal": 1000.0,
+                      "measured": chars, "unit": "characters", "met": chars >= 1000.0})
+
+
+def fmt_us(us: float | None) -> str:
+    if us is None:
+        return "-"
+    return f"{us / 1e3:.2f} ms" if us >= 10_000 else f"{us:.0f} us" if us >= 100 else f"{us:.1f} us"
+
+
+def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
+    L = []
+    mach = res.machine
+    L.append("# Side-by-side generator benchmark (issue 9)\n")
+    L.append(f"Command: `.venv/bin/python bench/compare.py {' '.join(res.config.get('argv', []))}`  ")
+    L.append(f"Machine: {mach['cpu']}, {mach['cores']} cores (shared), load average at start "
+             f"{mach['loadavg_start']}, one thread per runtime; torch {mach['torch']}, onnxruntime "
+             f"{mach['onnxruntime']}, candle {mach.get('candle', '-')}.  ")
+    L.append("Times: median thread CPU time of one generated frame for every row (a character = one pair = "
+             "2 rows), steady state; ratio = runtime / crate (above 1: the crate is faster).\n")
+    L.append("## Models (same safetensors file for every runtime)\n")
+    L.append("| model | sizes | params | MACs/row/frame | weights MiB (f32) |")
+    L.append("|---|---|---:|---:|---:|")
+    for m in mcases:
+        L.append(f"| {m.name} | {json.dumps(m.sizes)} | {m.params:,} | {m.macs_per_row:,} | "
+                 f"{4 * m.params / 2**20:.1f} |")
+    L.append("\n## One frame, 1 thread\n")
+    rts = [r for r in RUNTIMES if r in cfg.runtimes]
+    others = [r for r in rts if r != "crate"]
+    cols = ["model", "characters", *rts, *(f"{r}/crate" for r in others), "crate us/char", "crate GFLOP/s"]
+    L.append("| " + " | ".join(cols) + " |")
+    L.append("|---|" + "---:|" * (len(cols) - 1))
+    for m in mcases:
+        for ch in cfg.characters:
+            times = {r: case_time(res, m.name, ch, r) for r in rts}
+            c = times.get("crate")
+            ratios = [f"{times[r] / c:.1f}x" if c and times[r] else "-" for r in others]
+            gf = f"{2.0 * m.macs_per_row * 2 * ch / (c * 1e-6) / 1e9:.1f}" if c else "-"
+            per = f"{c / ch:.1f}" if c else "-"
+            L.append(f"| {m.name} | {ch} | " + " | ".join(fmt_us(times[r]) for r in rts) + " | "
+                     + " | ".join(ratios) + f" | {per} | {gf} |")
+    two = [c for c in res.cases if c["runtime"] == "onnxruntime-2t"]
+    if two:
+        L.append("\nONNX Runtime with 2 intra-op threads (wall time, 1 pair; the crate is single-threaded): "
+                 + ", ".join(f"{c['model']} {fmt_us(c['us_wall'])}" for c in two) + ".")
+    if res.targets:
+        L.append("\n## Targets\n")
+        L.append("| model | target | measured | met |")
+        L.append("|---|---|---:|:---:|")
+        for t in res.targets:
+            v = t["measured"]
+            s = f"{v:.2f}x" if t["unit"] == "x" else f"{100 * v:.0f}%" if t["unit"] == "fraction" else f"{v:,.0f}"
+            if t["unit"] == "fraction":
+                s += f" ({t['gflops']:.1f} of {t['peak_gflops']:.1f} GFLOP/s)"
+            L.append(f"| {t['model']} | {t['target']} | {s} | {'yes' if t['met'] else '**no**'} |")
+    if res.crate:
+        L.append("\n## The crate: allocations, memory, long streams\n")
+        L.append("| model | allocations/step | state bytes/character | weights bytes (packed) | "
+                 "Transformer 1 pair at frames " + ", ".join(f"{f:,}" for f in cfg.late_frames) + " |")
+        L.append("|---|---:|---:|---:|---|")
+        for name, c in res.crate.items():
+            late = c.get("late_frames_us") or {}
+            lt = ", ".join(f"{fmt_us(late[str(f)])}" for f in cfg.late_frames if str(f) in late) or "-"
+            L.append(f"| {name} | {c.get('allocations_per_step', '-')} | {c.get('state_bytes_per_character', 0):,.0f} | "
+                     f"{c.get('model_bytes', 0):,} | {lt} |")
+        cand = {n: c.get("candle_allocations_per_step") for n, c in res.crate.items() if c.get("candle_allocations_per_step")}
+        if cand:
+            L.append("\ncandle allocations per step (1 pair): " + ", ".join(f"{n} {v:.0f}" for n, v in cand.items()) + ".")
+    if res.checks:
+        L.append("\n## Same motion (checked before timing)\n")
+        L.append("| model | runtime | max abs diff vs PyTorch |")
+        L.append("|---|---|---:|")
+        for c in res.checks:
+            L.append(f"| {c['model']} | {c['runtime']} ({c['what']}) | {c['max_abs_diff']:.2e} |")
+    cb = res.crate_bench
+    if cb:
+        L.append("\n## The crate's own bench (`cargo bench -p headmotion`, random weights, Rust presets)\n")
+        L.append(f"sgemm peak {cb.get('sgemm_peak_gflops', 0):.1f} GFLOP/s (1 thread), avx512 {cb.get('avx512')}.\n")
+        L.append("| kind | preset | characters | step ms | GFLOP/s | % peak | characters at 25 fps |")
+        L.append("|---|---|---:|---:|---:|---:|---:|")
+        for c in cb.get("cases", []):
+            L.append(f"| {c['kind']} | {c['preset']} | {c['characters']} | {c['step_ms_median']:.3f} | "
+                     f"{c['gflops']:.1f} | {100 * c['fraction_of_peak']:.0f}% | {c['characters_per_core_at_25fps']:,.0f} |")
+        for f in cb.get("transformer_flat", []):
+            L.append(f"\nTransformer {f['preset']} (context {f['context']}), one pair: frame 100 "
+                     f"{f['frame_100_ms']:.3f} ms, frame {f['late_frame']:,} {f['late_frame_ms']:.3f} ms.")
+    return "\n".join(L) + "\n"
+
+
+def machine_info() -> dict:
+    import onnxruntime
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = float("nan")
+    return {"cpu": cpu, "cores": os.cpu_count(), "loadavg_start": round(load, 2), "torch": torch.__version__,
+            "onnxruntime": onnxruntime.__version__, "python": platform.python_version(), "threads": 1}
+
+
+def run(cfg: BenchConfig, argv: list[str]) -> Results:
+    torch.set_num_threads(1)
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:
+        pass
+    res = Results(machine=machine_info(), config={**{k: (str(v) if isinstance(v, Path) else v)
+                                                       for k, v in asdict(cfg).items()}, "argv": argv})
+    rust_rts = [r for r in ("crate", "candle") if r in cfg.runtimes]
+    if rust_rts:
+        build_rust()
+    print("exporting weights and start files...", flush=True)
+    mcases = prepare_models(cfg)
+    res.models = [{"name": m.name, "kind": m.kind, "preset": m.preset, "sizes": m.sizes, "params": m.params,
+                   "macs_per_row": m.macs_per_row, "weights": str(m.weights)} for m in mcases]
+    for m in mcases:
+        base = {"model": m.name, "kind": m.kind, "preset": m.preset}
+        if rust_rts:
+            print(f"[{m.name}] rust: {', '.join(rust_rts)}", flush=True)
+            rep = run_rust(m, cfg, rust_rts)
+            res.machine.setdefault("candle", rep.get("candle_version"))
+            for c in rep["cases"]:
+                res.cases.append({**base, **c, "rows": 2 * c["characters"]})
+            for ch in rep.get("checks", []):
+                res.checks.append({"model": m.name, **ch})
+            res.crate[m.name] = rep.get("crate", {})
+        if "torch" in cfg.runtimes:
+            for ch in tqdm(cfg.characters, desc=f"[{m.name}] torch", leave=False):
+                res.cases.append({**base, "runtime": "torch", "characters": ch, "rows": 2 * ch,
+                                  **time_torch(m, ch, cfg)})
+        if "onnxruntime" in cfg.runtimes:
+            export_onnx(m)
+            for ch in tqdm(cfg.characters, desc=f"[{m.name}] onnxruntime", leave=False):
+                r = time_ort(m, ch, cfg)
+                res.cases.append({**base, "runtime": "onnxruntime", "characters": ch, "rows": 2 * ch, **r})
+                if ch == min(cfg.characters):
+                    res.checks.append({"model": m.name, "runtime": "onnxruntime", "what": "one step, same inputs",
+                                       "max_abs_diff": r["max_abs_diff_vs_torch"]})
+            if cfg.ort_two_threads:
+                ch = min(cfg.characters)
+                res.cases.append({**base, "runtime": "onnxruntime-2t", "characters": ch, "rows": 2 * ch,
+                                  **time_ort(m, ch, cfg, threads=2)})
+        print(summary_lines(res, m, cfg), flush=True)
+    if cfg.crate_bench:
+        res.crate_bench = run_crate_bench(cfg)
+    evaluate_targets(res, mcases, cfg)
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    (cfg.out / "compare.json").write_text(json.dumps(asdict(res), indent=1, default=str) + "\n")
+    (cfg.out / "compare.md").write_text(markdown(res, mcases, cfg))
+    return res
+
+
+def summary_lines(res: Results, m: ModelCase, cfg: BenchConfig) -> str:
+    rts = [r for r in RUNTIMES if r in cfg.runtimes]
+    lines = []
+    for ch in cfg.characters:
+        t = {r: case_time(res, m.name, ch, r) for r in rts}
+        c = t.get("crate")
+        parts = [f"{r} {fmt_us(v)}" + (f" ({v / c:.1f}x)" if c and v and r != "crate" else "") for r, v in t.items()]
+        lines.append(f"  {m.name:<18} {ch:>4} chars: " + ", ".join(parts))
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    ap = argparse.ArgumentParser(description="Side-by-side benchmark of one generated frame: the headmotion "
+                                             "crate, PyTorch eager, ONNX Runtime and candle on the same weights.")
+    ap.add_argument("--out", type=Path, default=BenchConfig.out,
+                    help="folder for compare.json, compare.md and the crate bench's generator.json (default: %(default)s)")
+    ap.add_argument("--cache", type=Path, default=BenchConfig.cache,
+                    help="folder for the exported weights, start files and ONNX graphs (default: %(default)s)")
+    ap.add_argument("--kinds", default="rnn,transformer", help="comma list of rnn, transformer (default: %(default)s)")
+    ap.add_argument("--presets", default="shipped,paper", help="comma list of shipped, paper (default: %(default)s)")
+    ap.add_argument("--chars", default="1,64,256", help="crowd sizes in characters (pairs) (default: %(default)s)")
+    ap.add_argument("--seconds", type=float, default=1.0, help="timing budget per case and runtime, seconds (default: %(default)s)")
+    ap.add_argument("--runtimes", default=",".join(RUNTIMES), help="comma list of runtimes (default: %(default)s)")
+    ap.add_argument("--no-crate-bench", action="store_true", help="skip `cargo bench -p headmotion`")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke run: shipped sizes, 1 and 8 characters, 0.2 s per case, crate bench --quick")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random weights and start frames (default: %(default)s)")
+    args = ap.parse_args(argv)
+    kinds = {"rnn": "suhmo-rnn", "transformer": "suhmo-transformer", **{k: k for k in models.KINDS}}
+    try:
+        ks = tuple(kinds[k.strip()] for k in args.kinds.split(",") if k.strip())
+    except KeyError as e:
+        print(f"error: unknown kind {e}: use rnn, transformer", file=sys.stderr)
+        return 2
+    try:
+        chars = tuple(int(c) for c in args.chars.split(",") if c.strip())
+    except ValueError:
+        print(f"error: --chars {args.chars!r} is not a comma list of integers (e.g. 1,64,256)", file=sys.stderr)
+        return 2
+    try:
+        cfg = BenchConfig(out=args.out, cache=args.cache, kinds=ks,
+                          presets=tuple(p.strip() for p in args.presets.split(",") if p.strip()),
+                          characters=chars, seconds=args.seconds, seed=args.seed,
+                          runtimes=tuple(r.strip() for r in args.runtimes.split(",") if r.strip()),
+                          crate_bench=not args.no_crate_bench)
+        if args.quick:
+            cfg = BenchConfig(**{**asdict(cfg), "presets": ("shipped",), "characters": (1, 8), "seconds": 0.2,
+                                 "crate_bench_args": ("--quick",), "late_frames": (100, 1000)})
+        res = run(cfg, argv)
+    except BenchError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print((cfg.out / "compare.md").read_text())
+    print(f"wrote {cfg.out / 'compare.json'} and {cfg.out / 'compare.md'}")
+    del res
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
