@@ -132,7 +132,8 @@ pub fn load_model(path: &Path) -> Result<Arc<Model>, Error> {
 }
 
 /// Run `model` on `face` for `frames` frames per character; character `k` has seed
-/// `seed + k`. Returns `streams[k][t]` in the face's own coordinates.
+/// `seed + k`. Returns `streams[k][t]` in the face's own coordinates: `t = 0` is the first
+/// generated frame (the step after the reference face, which is not included).
 ///
 /// # Errors
 /// [`Error::Model`] when the face or the characters are refused by the generator.

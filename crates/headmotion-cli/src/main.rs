@@ -33,8 +33,9 @@ exit codes: 0 ok, 1 a file or model failed, 2 bad arguments.";
 const GENERATE_USAGE: &str = "\
 usage: headmotion generate [options] --out PATH
 
-Runs the model on the reference face and writes N frames per character, in the face's own
-coordinates (pixels if the face was given in pixels). The output format follows the extension of
+Runs the model on the reference face and writes the N generated frames per character (the 1/25 s
+steps after the face itself, which is frame 0 and not written), in the face's own coordinates
+(pixels if the face was given in pixels). The output format follows the extension of
 PATH: .npy (float32 (N,68,2), or (K,N,68,2) with --characters K > 1), .json, .csv, .png (a strip of
 frames of the first character) or .gif (25 fps, characters in a grid).
 

@@ -23,6 +23,8 @@ use crate::sim::{Sim, MAX_CHARACTERS};
 pub const MAX_GIF_CHARACTERS: usize = 16;
 /// Longest GIF export, seconds.
 pub const MAX_GIF_SECONDS: f32 = 60.0;
+/// Most wall time spent stepping the animation in one UI frame, seconds.
+const STEP_BUDGET_SECS: f64 = 0.035;
 /// Largest side of the animation canvas, pixels.
 const MAX_CANVAS: f32 = 1024.0;
 
@@ -232,6 +234,16 @@ impl ViewerApp {
     /// The head-speed history of character 0.
     pub fn speed_history(&self) -> &SpeedHistory {
         &self.history
+    }
+
+    /// Smoothed wall time of one step of the whole crowd, seconds (`None` before the first step).
+    pub fn step_secs(&self) -> Option<f64> {
+        self.sim.as_ref().and_then(Sim::step_secs)
+    }
+
+    /// Wall time of the last drawing of the animation canvas, seconds.
+    pub fn draw_secs(&self) -> f64 {
+        self.render_secs
     }
 
     /// Size in pixels of the last drawn animation canvas.
@@ -591,7 +603,16 @@ impl ViewerApp {
         let now = ui.input(|i| i.time);
         if self.playing {
             let steps = self.clock.advance(now, self.speed as f64);
-            self.step_sim(steps);
+            // keep the window responsive when a big crowd cannot keep up: stop stepping once a
+            // frame's budget is spent and let the animation run slower than real time
+            let t0 = std::time::Instant::now();
+            for _ in 0..steps {
+                self.step_sim(1);
+                if t0.elapsed().as_secs_f64() > STEP_BUDGET_SECS {
+                    self.clock.drop_backlog();
+                    break;
+                }
+            }
         }
         self.poll_export();
 

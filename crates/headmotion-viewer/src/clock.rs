@@ -50,7 +50,8 @@ impl FixedStep {
             return 0;
         }
         self.acc += elapsed * speed;
-        let steps = (self.acc / self.dt).floor();
+        // the epsilon keeps exact multiples of dt (a 50 Hz display: 0.02 + 0.02) from rounding down
+        let steps = (self.acc / self.dt + 1e-6).floor();
         let taken = steps.min(self.max_steps as f64);
         self.acc = if steps > taken {
             0.0
@@ -65,6 +66,13 @@ impl FixedStep {
     pub fn pause(&mut self) {
         self.acc = 0.0;
         self.last = None;
+    }
+
+    /// Drop the time accumulated so far but keep the clock running: used when the steps due
+    /// could not all be computed within a frame's budget, so the animation slows down instead
+    /// of piling up work.
+    pub fn drop_backlog(&mut self) {
+        self.acc = 0.0;
     }
 
     /// Seconds until the next step is due at playback `speed` (for scheduling a repaint).
@@ -112,6 +120,27 @@ mod tests {
             0,
             "time going backwards takes no step"
         );
+    }
+
+    #[test]
+    fn exact_periods_do_not_round_down() {
+        let mut c = FixedStep::default();
+        c.advance(0.0, 1.0);
+        let mut t = 0.0;
+        for i in 1..=1000 {
+            t += 1.0 / FPS;
+            assert_eq!(c.advance(t, 1.0), 1, "period {i}");
+        }
+    }
+
+    #[test]
+    fn dropped_backlog_is_not_replayed() {
+        let mut c = FixedStep::default();
+        c.advance(0.0, 1.0);
+        assert_eq!(c.advance(0.5 / FPS, 1.0), 0);
+        c.drop_backlog();
+        assert_eq!(c.advance(1.2 / FPS, 1.0), 0, "the half frame before the drop is gone");
+        assert_eq!(c.advance(1.7 / FPS, 1.0), 1);
     }
 
     #[test]

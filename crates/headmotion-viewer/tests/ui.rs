@@ -224,6 +224,14 @@ fn seed_crowd_partner_and_speed() {
     h.run_steps(3);
     assert_eq!(h.state().characters(), 256);
     assert!(h.state().frame(255).is_some());
+    let step = h.state().step_secs().unwrap();
+    eprintln!(
+        "256 characters + partners: step {:.3} ms, draw {:.2} ms ({:?} px)",
+        step * 1e3,
+        h.state().draw_secs() * 1e3,
+        h.state().canvas_size()
+    );
+    assert!(step > 0.0 && h.state().draw_secs() > 0.0);
     h.get_by_role_and_label(Role::Slider, "Playback speed")
         .set_value_accesskit(2.0);
     h.get_by_label("Restart").click();
