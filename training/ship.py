@@ -1,0 +1,119 @@
+"""Ship trained generators into ``assets/models/``: weights (f16 where the parity loss is negligible) and
+a model card per model.
+
+``python -m training.ship RUN_DIR NAME [--assets assets/models] [--f16-tolerance 0.01]``
+
+- reads ``RUN_DIR/best.pt`` (the checkpoint chosen on the validation split by ``training.train``) and
+  ``RUN_DIR/log.jsonl``;
+- exports it as f32 and as f16 (``training.export``), rolls both out from the same 64 validation
+  references for 200 frames (``models.generate``, same seed) and measures the f16 deviation in units of
+  the reference's inter-ocular distance (IOD). When the mean deviation over frames 1..40 is below
+  ``--f16-tolerance`` IOD the f16 file ships, otherwise the f32 one (autoregressive roll-outs amplify
+  rounding, so the tolerance is checked on the roll-out, not on single layers);
+- writes ``NAME.safetensors`` and ``NAME.md`` (data and split, preset and sizes, iterations, CPU training
+  time, validation metrics over training, the f16 check, licence note).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from training import data, export, models
+
+
+def _iod(frames: np.ndarray) -> np.ndarray:
+    """Inter-ocular distance of (..., 68, 2) frames."""
+    return np.linalg.norm(frames[..., 36:42, :].mean(-2) - frames[..., 42:48, :].mean(-2), axis=-1)
+
+
+def f16_deviation(f32_path: Path, f16_path: Path, refs: np.ndarray, frames: int = 200, seed: int = 0) -> dict:
+    """Mean and max |f16 - f32| point deviation in IOD units over the first 40 and all ``frames`` frames."""
+    a = models.generate(export.load(f32_path), refs, frames, models.NoiseSettings(), seed).reshape(len(refs), frames, 68, 2)
+    b = models.generate(export.load(f16_path), refs, frames, models.NoiseSettings(), seed).reshape(len(refs), frames, 68, 2)
+    iod = _iod(refs.reshape(-1, 68, 2))[:, None, None]
+    d = np.linalg.norm(a - b, axis=-1) / iod
+    return {"mean_iod_40": float(d[:, :40].mean()), "max_iod_40": float(d[:, :40].max()),
+            f"mean_iod_{frames}": float(d.mean()), f"max_iod_{frames}": float(d.max())}
+
+
+def _read_log(run: Path) -> list[dict]:
+    p = run / "log.jsonl"
+    return [json.loads(l) for l in p.read_text().splitlines() if l.strip()] if p.is_file() else []
+
+
+def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dtype: str) -> str:
+    info = ck.get("train_info", {})
+    tc = ck.get("train_config", {})
+    vals = [r for r in log if r.get("type") == "val"]
+    end = next((r for r in reversed(log) if r.get("type") == "end"), {})
+    cpu = [r.get("cpu_per_iter") for r in log if r.get("type") == "train" and r.get("cpu_per_iter")]
+    lines = [f"# {name}", "",
+             f"- kind: `{meta['kind']}`, variant: `{meta['variant']}`, ablation: `{meta['ablation']}`",
+             f"- sizes (`config`): `{meta['config']}`; preset `{info.get('preset', tc.get('preset'))}`",
+             f"- weights: `{name}.safetensors`, {shipped_dtype}, format `{meta['format']}` v{meta['version']}",
+             f"- data: `{tc.get('data') or '../shared/data (default)'}`, train split of "
+             f"`training/splits.json` (by person); checkpoint chosen on the val split",
+             f"- seed {info.get('seed', tc.get('seed'))}, batch {tc.get('batch_pairs')} pairs, horizon "
+             f"{tc.get('horizon')}, observed 1..{tc.get('observed_max')}, lr G {tc.get('lr_g')} / D {tc.get('lr_d')}",
+             f"- iterations: {end.get('iter', info.get('iterations'))} (best at {end.get('best_iter', info.get('best_iter'))}), "
+             f"wall-clock {end.get('minutes', info.get('minutes', 0)):.1f} min on a shared 2-core machine"
+             + (f", median CPU time per iteration {np.median(cpu):.2f} s" if cpu else ""),
+             f"- reproduce: `python -m training.train --kind {meta['kind']} --variant {meta['variant']} "
+             f"--preset {info.get('preset', tc.get('preset'))} --seed {info.get('seed', tc.get('seed'))} "
+             f"--minutes {tc.get('minutes')} --out runs/{name}` then `python -m training.ship runs/{name} {name}`",
+             f"- f16 check (200-frame roll-outs from 64 val references, f16 vs f32, IOD units): "
+             + ", ".join(f"{k} {v:.2e}" for k, v in f16.items()),
+             "", "## Validation during training", "",
+             "| iter | score | fd | speed_ratio |", "|---|---|---|---|"]
+    for r in vals:
+        lines.append(f"| {r['iter']} | {r['score']:.4g} | {r['fd']:.4g} | {r['speed_ratio']:.3f} |")
+    if vals:
+        lines.append(f"\nReal-vs-real floor of the fd score: {vals[0].get('fd_floor', float('nan')):.3g}.")
+    lines += ["", "## Licence", "",
+              "Trained on third-party research footage (see `../shared/data/README.md`): research and "
+              "non-commercial use only.", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="ship a trained run into assets/models with a model card")
+    ap.add_argument("run", type=Path, help="training run folder (holds best.pt and log.jsonl)")
+    ap.add_argument("name", help="shipped name, e.g. suhmo-rnn (writes NAME.safetensors and NAME.md)")
+    ap.add_argument("--assets", type=Path, default=Path("assets/models"), help="destination folder")
+    ap.add_argument("--checkpoint", default="best.pt", help="checkpoint file inside RUN (best.pt or last.pt)")
+    ap.add_argument("--f16-tolerance", type=float, default=0.01,
+                    help="ship f16 when the mean f16-vs-f32 roll-out deviation over 40 frames is below this (IOD units)")
+    ap.add_argument("--data", default=None, help="data folder for the validation references (default: shared data)")
+    args = ap.parse_args(argv)
+
+    ckpt = args.run / args.checkpoint
+    if not ckpt.is_file():
+        raise SystemExit(f"ship: {ckpt} not found; train first (python -m training.train --out {args.run})")
+    ck = torch.load(ckpt, map_location="cpu", weights_only=False)
+    args.assets.mkdir(parents=True, exist_ok=True)
+    val = data.load_pieces(args.data, split="val")
+    wins, _ = data.eval_windows(val, 2, 64, seed=0)
+    refs = wins[:, 0].reshape(64, 136)
+    with tempfile.TemporaryDirectory() as tmp:
+        p32, p16 = Path(tmp) / "f32.safetensors", Path(tmp) / "f16.safetensors"
+        export.export_checkpoint(ckpt, p32, dtype="f32")
+        export.export_checkpoint(ckpt, p16, dtype="f16")
+        dev = f16_deviation(p32, p16, refs)
+        use16 = dev["mean_iod_40"] < args.f16_tolerance
+        src = p16 if use16 else p32
+        out = args.assets / f"{args.name}.safetensors"
+        out.write_bytes(src.read_bytes())
+    _, meta = export.load_with_meta(out)
+    dtype = "f16" if use16 else "f32"
+    (args.assets / f"{args.name}.md").write_text(card(args.name, meta, ck, _read_log(args.run), dev, dtype))
+    print(f"ship: {out} ({dtype}, {out.stat().st_size / 1e6:.2f} MB); f16 deviation {dev}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
