@@ -595,11 +595,15 @@ def make_plots(out: Path, result: dict, st: Settings) -> list[Path]:
     real = cur["speed"].get(f"real_test|{t}")
     for ax, n in zip(axs.ravel(), names):
         sp = cur["speed"].get(f"{n}|{t}")
+        # share of frames per log bin (not a density: the first bin also holds the exact zeros)
         if real is not None:
-            ax.hist(np.maximum(real, 1e-4), bins=bins, density=True, histtype="step", color="k", label="real_test")
+            ax.hist(np.clip(real, 1e-4, 1), bins=bins, weights=np.full(len(real), 1 / len(real)), histtype="step",
+                    color="k", label="real_test")
         if sp is not None and n != "real_test":
-            ax.hist(np.maximum(sp, 1e-4), bins=bins, density=True, histtype="stepfilled", alpha=0.5, label=n)
-        ax.set_xscale("log"); ax.set_title(n, fontsize=9); ax.set_xlabel("head-centre speed (IOD / frame)", fontsize=8)
+            ax.hist(np.clip(sp, 1e-4, 1), bins=bins, weights=np.full(len(sp), 1 / len(sp)), histtype="stepfilled",
+                    alpha=0.5, label=n)
+        ax.set_xscale("log"); ax.set_title(n, fontsize=9); ax.set_ylabel("share of frames", fontsize=8)
+        ax.set_xlabel("head-centre speed (IOD / frame); first bin: < 1e-4 incl. 0", fontsize=7)
     for ax in axs.ravel()[len(names):]:
         ax.axis("off")
     fig.tight_layout(); paths.append(out / "head_speed_hist.png"); fig.savefig(paths[-1], dpi=90); plt.close(fig)
