@@ -68,7 +68,8 @@ KIND_SHORT = {"suhmo-rnn": "rnn", "suhmo-transformer": "transformer"}
 RUNTIMES = ("crate", "torch", "onnxruntime", "candle")
 CHECK_STEPS = 8                 # free-running frames compared across runtimes before timing
 RUST_MANIFEST = ROOT / "bench" / "candle" / "Cargo.toml"
-RUST_BIN = ROOT / "bench" / "candle" / "target" / "release" / "headmotion-bench-rust"
+RUST_TARGET = ROOT / "bench" / "candle" / "target"
+RUST_BIN_NAME = "headmotion-bench-rust"
 
 
 class BenchError(RuntimeError):
@@ -365,30 +366,36 @@ def nice_prefix() -> list[str]:
     return ["nice", "-n", "10"] if sys.platform.startswith("linux") else []
 
 
-def build_rust() -> None:
-    """``cargo build --release`` of bench/candle (candle takes many minutes the first time)."""
-    print("building bench/candle (cargo build --release; the first build of candle takes minutes)...", flush=True)
-    cmd = [*nice_prefix(), "cargo", "build", "--release", "--manifest-path", str(RUST_MANIFEST)]
+def build_rust(with_candle: bool) -> Path:
+    """``cargo build --release`` of bench/candle (candle takes many minutes the first time); without
+    candle, ``--no-default-features`` into ``target/crate-only`` (seconds). Returns the binary."""
+    target = RUST_TARGET if with_candle else RUST_TARGET / "crate-only"
+    cmd = [*nice_prefix(), "cargo", "build", "--release", "--manifest-path", str(RUST_MANIFEST),
+           "--target-dir", str(target), *([] if with_candle else ["--no-default-features"])]
+    print(f"building bench/candle: {' '.join(cmd)}" + (" (the first candle build takes many minutes)"
+                                                        if with_candle else ""), flush=True)
     r = subprocess.run(cmd, cwd=ROOT)
-    if r.returncode != 0 or not RUST_BIN.exists():
+    binary = target / "release" / RUST_BIN_NAME
+    if r.returncode != 0 or not binary.exists():
         raise BenchError(f"`{' '.join(cmd)}` failed (exit {r.returncode}); fix the build or rerun with "
-                         "--runtimes crate,torch,onnxruntime without candle")
+                         "--runtimes crate,torch,onnxruntime (no candle)")
+    return binary
 
 
-def run_rust(case: ModelCase, cfg: BenchConfig, runtimes: list[str]) -> dict:
+def run_rust(binary: Path, case: ModelCase, cfg: BenchConfig, runtimes: list[str]) -> dict:
     """Runs the Rust side for one model; returns its JSON report."""
-    cmd = [str(RUST_BIN), "--weights", str(case.weights), "--start", str(case.start),
+    cmd = [str(binary), "--weights", str(case.weights), "--start", str(case.start),
            "--chars", ",".join(map(str, cfg.characters)), "--seconds", str(cfg.seconds),
            "--min-steps", str(cfg.min_steps), "--runtimes", ",".join(runtimes),
            "--late-frames", ",".join(map(str, cfg.late_frames))]
     env = {**os.environ, "RAYON_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     if r.returncode != 0:
-        raise BenchError(f"{RUST_BIN.name} failed on {case.name} (exit {r.returncode}): {r.stderr.strip()[-800:]}")
+        raise BenchError(f"{binary.name} failed on {case.name} (exit {r.returncode}): {r.stderr.strip()[-800:]}")
     try:
         return json.loads(r.stdout)
     except json.JSONDecodeError as e:
-        raise BenchError(f"{RUST_BIN.name} printed no JSON ({e}): {r.stdout[-300:]}") from e
+        raise BenchError(f"{binary.name} printed no JSON ({e}): {r.stdout[-300:]}") from e
 
 
 def run_crate_bench(cfg: BenchConfig) -> dict | None:
@@ -573,8 +580,7 @@ def run(cfg: BenchConfig, argv: list[str]) -> Results:
     res = Results(machine=machine_info(), config={**{k: (str(v) if isinstance(v, Path) else v)
                                                        for k, v in asdict(cfg).items()}, "argv": argv})
     rust_rts = [r for r in ("crate", "candle") if r in cfg.runtimes]
-    if rust_rts:
-        build_rust()
+    binary = build_rust("candle" in rust_rts) if rust_rts else None
     print("exporting weights and start files...", flush=True)
     mcases = prepare_models(cfg)
     res.models = [{"name": m.name, "kind": m.kind, "preset": m.preset, "sizes": m.sizes, "params": m.params,
@@ -583,7 +589,7 @@ def run(cfg: BenchConfig, argv: list[str]) -> Results:
         base = {"model": m.name, "kind": m.kind, "preset": m.preset}
         if rust_rts:
             print(f"[{m.name}] rust: {', '.join(rust_rts)}", flush=True)
-            rep = run_rust(m, cfg, rust_rts)
+            rep = run_rust(binary, m, cfg, rust_rts)
             res.machine.setdefault("candle", rep.get("candle_version"))
             for c in rep["cases"]:
                 res.cases.append({**base, **c, "rows": 2 * c["characters"]})

@@ -1,0 +1,398 @@
+//! `headmotion-bench-rust --weights W.safetensors --start S.safetensors [--chars 1,64,256] [--seconds 1]
+//! [--min-steps 5] [--runtimes crate,candle] [--late-frames 100,1000,10000]`
+//!
+//! The Rust half of `bench/compare.py` (issue 9): times one generated frame for every row of a crowd
+//! (a character = one pair = 2 rows) in the headmotion crate (`Generator::step`) and in candle
+//! (`net.rs`, the same graphs written with candle ops) on the same weights file, one thread
+//! (`RAYON_NUM_THREADS=1` for candle), and prints one JSON object on stdout:
+//!
+//! - `cases`: `{runtime, characters, us_cpu, us_wall, steps}`: medians of per-step thread CPU time and
+//!   wall time after warm-up; the Transformer in its steady state (full KV windows: the crate steps `W`
+//!   warm-up frames, candle starts from full random windows);
+//! - `checks`: max abs difference of the first free-running frames of pair 0 from PyTorch's
+//!   (`torch.pos (S,2,136)` of the start file, same start `start.frames`, `start.vel0 (R,136)`);
+//! - `crate`: allocations per step (a counting global allocator), state bytes per character, bytes
+//!   held by the loaded model, the crate's sgemm peak, the Transformer's one-pair frame cost at the
+//!   `--late-frames`, and candle's allocations per step for comparison.
+
+#[cfg(feature = "candle")]
+mod net;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicIsize, AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+#[cfg(feature = "candle")]
+use candle_core::{Device, Tensor};
+use headmotion::bench::Clock;
+use headmotion::{Generator, Model};
+use serde_json::json;
+
+/// Counts allocations and live bytes of the whole process.
+struct Counting;
+
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+static LIVE: AtomicIsize = AtomicIsize::new(0);
+
+// SAFETY: forwards to the system allocator unchanged; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        LIVE.fetch_add(l.size() as isize, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        LIVE.fetch_sub(l.size() as isize, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        LIVE.fetch_add(l.size() as isize, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc_zeroed(l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        LIVE.fetch_add(new as isize - l.size() as isize, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(p, l, new) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// What can go wrong; each message names the fix.
+#[derive(Debug)]
+enum BenchError {
+    Args(String),
+    Crate(headmotion::Error),
+    #[cfg(feature = "candle")]
+    Candle(candle_core::Error),
+}
+
+impl std::fmt::Display for BenchError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            BenchError::Args(m) => write!(f, "{m}"),
+            BenchError::Crate(e) => write!(f, "headmotion: {e}"),
+            #[cfg(feature = "candle")]
+            BenchError::Candle(e) => write!(f, "candle: {e} (re-run bench/compare.py to rewrite the weights and start files)"),
+        }
+    }
+}
+
+impl From<headmotion::Error> for BenchError {
+    fn from(e: headmotion::Error) -> Self {
+        BenchError::Crate(e)
+    }
+}
+
+#[cfg(feature = "candle")]
+impl From<candle_core::Error> for BenchError {
+    fn from(e: candle_core::Error) -> Self {
+        BenchError::Candle(e)
+    }
+}
+
+struct Args {
+    weights: PathBuf,
+    start: PathBuf,
+    chars: Vec<usize>,
+    seconds: f64,
+    min_steps: usize,
+    runtimes: Vec<String>,
+    late_frames: Vec<u64>,
+}
+
+fn parse_args() -> Result<Args, BenchError> {
+    let argv: Vec<String> = std::env::args().skip(1).collect();
+    let value = |flag: &str| argv.iter().position(|a| a == flag).and_then(|i| argv.get(i + 1)).cloned();
+    let list = |flag: &str, default: &str| -> Result<Vec<u64>, BenchError> {
+        value(flag)
+            .unwrap_or_else(|| default.into())
+            .split(',')
+            .filter(|s| !s.is_empty())
+            .map(|s| s.trim().parse::<u64>().map_err(|_| BenchError::Args(format!("{flag} needs a comma list of integers, got `{s}`"))))
+            .collect()
+    };
+    let weights = value("--weights").ok_or_else(|| BenchError::Args("missing --weights FILE.safetensors".into()))?;
+    let start = value("--start").ok_or_else(|| BenchError::Args("missing --start FILE (written by bench/compare.py)".into()))?;
+    let chars: Vec<usize> = list("--chars", "1,64,256")?.into_iter().map(|c| c as usize).collect();
+    if chars.is_empty() || chars.iter().any(|&c| c == 0 || c > 4096) {
+        return Err(BenchError::Args("--chars needs crowd sizes in 1..=4096".into()));
+    }
+    let seconds: f64 = value("--seconds").unwrap_or_else(|| "1".into()).parse().map_err(|_| BenchError::Args("--seconds needs a number".into()))?;
+    if !(0.001..=600.0).contains(&seconds) {
+        return Err(BenchError::Args("--seconds must be in 0.001..=600".into()));
+    }
+    let min_steps = list("--min-steps", "5")?.first().copied().unwrap_or(5).max(1) as usize;
+    let runtimes: Vec<String> = value("--runtimes").unwrap_or_else(|| "crate,candle".into()).split(',').map(|s| s.trim().to_string()).collect();
+    if let Some(r) = runtimes.iter().find(|r| *r != "crate" && *r != "candle") {
+        return Err(BenchError::Args(format!("unknown runtime `{r}`: use crate, candle")));
+    }
+    let late_frames = list("--late-frames", "100,1000,10000")?;
+    Ok(Args { weights: weights.into(), start: start.into(), chars, seconds, min_steps, runtimes, late_frames })
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Times `step` like `bench/compare.py` does: at least `min_steps` calls and `seconds` of wall time.
+fn time_steps(mut step: impl FnMut() -> Result<(), BenchError>, seconds: f64, min_steps: usize) -> Result<(f64, f64, usize), BenchError> {
+    let (mut cpu, mut wall) = (Vec::new(), Vec::new());
+    let t0 = Instant::now();
+    while cpu.len() < min_steps || (t0.elapsed().as_secs_f64() < seconds && cpu.len() < 20_000) {
+        let (c, w) = (Clock::start(), Instant::now());
+        step()?;
+        cpu.push(c.elapsed() * 1e6);
+        wall.push(w.elapsed().as_secs_f64() * 1e6);
+    }
+    let n = cpu.len();
+    Ok((median(cpu), median(wall), n))
+}
+
+/// Allocations per call of `step`, averaged over `n` calls.
+fn allocs_per_step(mut step: impl FnMut() -> Result<(), BenchError>, n: usize) -> Result<f64, BenchError> {
+    let a0 = ALLOCS.load(Ordering::Relaxed);
+    for _ in 0..n {
+        step()?;
+    }
+    Ok((ALLOCS.load(Ordering::Relaxed) - a0) as f64 / n as f64)
+}
+
+/// The start rows: `frames`, `vel0` `(R, 136)` and PyTorch's first frames of pair 0 `(S, 2, 136)`.
+struct Start {
+    frames: Vec<Vec<f32>>,
+    vel0: Vec<Vec<f32>>,
+    torch_pos: Vec<f32>,
+    check_steps: usize,
+}
+
+impl Start {
+    fn load(path: &PathBuf) -> Result<Start, BenchError> {
+        let bad = |why: String| BenchError::Args(format!("{}: {why}; re-run bench/compare.py to rewrite it", path.display()));
+        let bytes = std::fs::read(path).map_err(|e| bad(format!("cannot read ({e})")))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("not safetensors ({e})")))?;
+        let get = |n: &str| -> Result<(Vec<usize>, Vec<f32>), BenchError> {
+            let t = st.tensor(n).map_err(|_| bad(format!("tensor `{n}` missing")))?;
+            if t.dtype() != safetensors::Dtype::F32 {
+                return Err(bad(format!("tensor `{n}` is not F32")));
+            }
+            let v = t.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            Ok((t.shape().to_vec(), v))
+        };
+        let rows = |n: &str| -> Result<Vec<Vec<f32>>, BenchError> {
+            let (shape, v) = get(n)?;
+            if shape.len() != 2 || shape[1] != 136 || shape[0] == 0 {
+                return Err(bad(format!("tensor `{n}` must be (R, 136), is {shape:?}")));
+            }
+            Ok(v.chunks_exact(136).map(<[f32]>::to_vec).collect())
+        };
+        let (frames, vel0) = (rows("start.frames")?, rows("start.vel0")?);
+        let (pshape, torch_pos) = get("torch.pos")?;
+        if frames.len() != vel0.len() || pshape.len() != 3 || pshape[1] != 2 || pshape[2] != 136 {
+            return Err(bad(format!("start.vel0 or torch.pos (S, 2, 136) has the wrong shape ({pshape:?})")));
+        }
+        Ok(Start { frames, vel0, torch_pos, check_steps: pshape[0] })
+    }
+
+    fn rows(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// Tokens `[P, V]` of the first `rows` rows as a candle tensor `(rows, 272)`.
+    #[cfg(feature = "candle")]
+    fn tokens(&self, rows: usize) -> Result<Tensor, BenchError> {
+        let mut v = Vec::with_capacity(rows * 272);
+        for r in 0..rows {
+            v.extend_from_slice(&self.frames[r]);
+            v.extend_from_slice(&self.vel0[r]);
+        }
+        Ok(Tensor::from_vec(v, (rows, 272), &Device::Cpu)?)
+    }
+
+    fn generator(&self, model: &Arc<Model>, chars: usize) -> Result<Generator, BenchError> {
+        let mut g = Generator::new(model.clone(), chars)?;
+        let arr = |v: &Vec<f32>| -> [f32; 136] {
+            let mut a = [0.0; 136];
+            a.copy_from_slice(v);
+            a
+        };
+        for p in 0..chars {
+            let (f0, f1) = (arr(&self.frames[2 * p]), arr(&self.frames[2 * p + 1]));
+            let (v0, v1) = (arr(&self.vel0[2 * p]), arr(&self.vel0[2 * p + 1]));
+            g.start_pair(p, [&f0, &f1], [&v0, &v1], None);
+        }
+        Ok(g)
+    }
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).fold(0.0, f64::max)
+}
+
+fn run() -> Result<serde_json::Value, BenchError> {
+    let args = parse_args()?;
+    let live0 = LIVE.load(Ordering::Relaxed);
+    let model = Arc::new(Model::load(&args.weights)?);
+    let model_bytes = LIVE.load(Ordering::Relaxed) - live0;
+    let start = Start::load(&args.start)?;
+    let max_chars = *args.chars.iter().max().unwrap_or(&1);
+    if 2 * max_chars > start.rows() {
+        return Err(BenchError::Args(format!("the start file has {} rows, --chars needs {}; re-run bench/compare.py with these --chars", start.rows(), 2 * max_chars)));
+    }
+    let window = match model.config() {
+        headmotion::ModelConfig::Transformer(c) => c.context,
+        _ => 0,
+    };
+    let macs = model.macs_per_row_step() as f64;
+    let want = |r: &str| args.runtimes.iter().any(|x| x == r);
+    let mut cases = Vec::new();
+    let mut checks = Vec::new();
+    let mut crate_info = serde_json::Map::new();
+    let s = start.check_steps;
+
+    if want("crate") {
+        // same motion as PyTorch
+        let mut g = start.generator(&model, 1)?;
+        let mut got = Vec::new();
+        for _ in 0..s {
+            g.step();
+            got.extend_from_slice(g.position(0));
+            got.extend_from_slice(g.position(1));
+        }
+        checks.push(json!({"runtime": "crate", "what": format!("{s} free-running frames"), "max_abs_diff": max_diff(&got, &start.torch_pos)}));
+        let peak = headmotion::kernels::linear::sgemm_peak_gflops(7);
+        crate_info.insert("sgemm_peak_gflops".into(), json!(peak));
+        crate_info.insert("avx512".into(), json!(headmotion::kernels::linear::has_avx512()));
+        crate_info.insert("model_bytes".into(), json!(model_bytes));
+        for &chars in &args.chars {
+            let live = LIVE.load(Ordering::Relaxed);
+            let mut g = start.generator(&model, chars)?;
+            let state_bytes = LIVE.load(Ordering::Relaxed) - live;
+            for _ in 0..window + 2 {
+                g.step();
+            }
+            let allocs = allocs_per_step(
+                || {
+                    g.step();
+                    Ok(())
+                },
+                10,
+            )?;
+            let (us_cpu, us_wall, steps) = time_steps(
+                || {
+                    g.step();
+                    Ok(())
+                },
+                args.seconds,
+                args.min_steps,
+            )?;
+            let gflops = 2.0 * macs * (2 * chars) as f64 / (us_cpu * 1e-6) / 1e9;
+            cases.push(json!({"runtime": "crate", "characters": chars, "us_cpu": us_cpu, "us_wall": us_wall, "steps": steps,
+                "allocations_per_step": allocs, "state_bytes": state_bytes, "gflops": gflops, "fraction_of_peak": gflops / peak,
+                "characters_per_core_at_25fps": chars as f64 / (25.0 * us_cpu * 1e-6)}));
+            if chars == max_chars {
+                crate_info.insert("allocations_per_step".into(), json!(allocs));
+                crate_info.insert("state_bytes_per_character".into(), json!(state_bytes as f64 / chars as f64));
+            }
+        }
+        if window > 0 {
+            let mut g = start.generator(&model, 1)?;
+            let mut late = BTreeMap::new();
+            for &f in &args.late_frames {
+                while g.frame_index(0) < f {
+                    g.step();
+                }
+                let mut v = Vec::with_capacity(50);
+                for _ in 0..50 {
+                    let c = Clock::start();
+                    g.step();
+                    v.push(c.elapsed() * 1e6);
+                }
+                late.insert(f.to_string(), median(v));
+            }
+            crate_info.insert("late_frames_us".into(), json!(late));
+        }
+    }
+
+    #[cfg(not(feature = "candle"))]
+    if want("candle") {
+        return Err(BenchError::Args("built without candle: build with the default features".into()));
+    }
+    #[cfg(feature = "candle")]
+    if want("candle") {
+        let net = net::Net::load(&args.weights, model.config())?;
+        let pm = model.config().pair_mixing();
+        // same motion as PyTorch (from frame 0, growing windows)
+        let p2 = net::partner(2, pm)?;
+        let mut x = start.tokens(2)?;
+        let mut st = net.start(&x, &p2)?;
+        let mut got = Vec::new();
+        for _ in 0..s {
+            x = net.step(&x, &mut st, &p2)?;
+            got.extend(net::positions(&x, 2)?);
+        }
+        checks.push(json!({"runtime": "candle", "what": format!("{s} free-running frames"), "max_abs_diff": max_diff(&got, &start.torch_pos)}));
+        for &chars in &args.chars {
+            let rows = 2 * chars;
+            let partner = net::partner(rows, pm)?;
+            let mut x = start.tokens(rows)?;
+            let mut st = net.start(&x, &partner)?;
+            for _ in 0..2 {
+                x = net.step(&x, &mut st, &partner)?;
+            }
+            if let (net::Net::Transformer(t), true) = (&net, net.window() > 0) {
+                st = net::State::Transformer(t.full_windows(rows)?);
+            }
+            let mut step = || -> Result<(), BenchError> {
+                x = net.step(&x, &mut st, &partner)?;
+                Ok(())
+            };
+            for _ in 0..2 {
+                step()?;
+            }
+            let allocs = allocs_per_step(&mut step, 5)?;
+            let (us_cpu, us_wall, steps) = time_steps(&mut step, args.seconds, args.min_steps)?;
+            cases.push(json!({"runtime": "candle", "characters": chars, "us_cpu": us_cpu, "us_wall": us_wall, "steps": steps,
+                "allocations_per_step": allocs}));
+            if chars == *args.chars.iter().min().unwrap_or(&1) {
+                crate_info.insert("candle_allocations_per_step".into(), json!(allocs));
+            }
+        }
+    }
+    Ok(json!({
+        "candle_version": "0.11",
+        "candle_threads": candle_threads(),
+        "window": window,
+        "macs_per_row": macs,
+        "cases": cases,
+        "checks": checks,
+        "crate": crate_info,
+    }))
+}
+
+fn candle_threads() -> usize {
+    #[cfg(feature = "candle")]
+    return candle_core::utils::get_num_threads();
+    #[cfg(not(feature = "candle"))]
+    0
+}
+
+fn main() {
+    match run() {
+        Ok(v) => println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default()),
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::exit(1);
+        }
+    }
+}

@@ -1,0 +1,319 @@
+//! The SUHMo generators (docs/SPEC.md section 4) written with candle ops, as a candle user would: the
+//! PyTorch state_dict names of the weights file, `candle_nn::Linear` (`y = x W^T + b`), the fused
+//! `candle_nn::ops` layer norm / softmax / activations, tensors allocated by every op.
+//!
+//! Ports `training.models.SuhmoRNN.step` and `training.models.SuhmoTransformer.step` (the KV-cached
+//! step, self q/k/v and cross k/v projections fused into one matmul each as the Python step does).
+//! Rows `2i, 2i+1` are partners; a step maps the tokens `x (R, 272) = [P, V]` to the next tokens
+//! `[P + V', V']` (velocity head) and updates the state.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{DType, Device, Module, Result, Tensor, D};
+use candle_nn::ops::{layer_norm, leaky_relu, sigmoid, softmax_last_dim};
+use candle_nn::Linear;
+use headmotion::{ModelConfig, RnnConfig, TransformerConfig};
+
+const FRAME: usize = 136;
+
+/// Loads every tensor of a safetensors file as f32 on the CPU.
+fn load(path: &Path) -> Result<HashMap<String, Tensor>> {
+    let mut t = candle_core::safetensors::load(path, &Device::Cpu)?;
+    for v in t.values_mut() {
+        *v = v.to_dtype(DType::F32)?;
+    }
+    Ok(t)
+}
+
+fn get(t: &HashMap<String, Tensor>, name: &str) -> Result<Tensor> {
+    t.get(name).cloned().ok_or_else(|| candle_core::Error::Msg(format!("tensor `{name}` missing: re-export the weights")))
+}
+
+fn linear(t: &HashMap<String, Tensor>, name: &str) -> Result<Linear> {
+    Ok(Linear::new(get(t, &format!("{name}.weight"))?, Some(get(t, &format!("{name}.bias"))?)))
+}
+
+/// LayerNorm weights (`eps = 1e-5`).
+struct Norm {
+    w: Tensor,
+    b: Tensor,
+}
+
+impl Norm {
+    fn new(t: &HashMap<String, Tensor>, name: &str) -> Result<Norm> {
+        Ok(Norm { w: get(t, &format!("{name}.weight"))?, b: get(t, &format!("{name}.bias"))? })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        layer_norm(x, &self.w, &self.b, 1e-5)
+    }
+}
+
+/// `[P + g, g]` for the velocity head.
+fn next_tokens(x: &Tensor, g: &Tensor) -> Result<Tensor> {
+    let p = (x.narrow(1, 0, FRAME)? + g)?;
+    Tensor::cat(&[&p, g], 1)
+}
+
+/// `(rows,)` u32: the partner of each row (`i ^ 1` with pair mixing, else `i`).
+pub fn partner(rows: usize, pair_mixing: bool) -> Result<Tensor> {
+    let idx: Vec<u32> = (0..rows as u32).map(|i| if pair_mixing { i ^ 1 } else { i }).collect();
+    Tensor::from_vec(idx, rows, &Device::Cpu)
+}
+
+/// Port of `training.models.SuhmoRNN`.
+pub struct Rnn {
+    c: RnnConfig,
+    init1: Linear,
+    init2: Linear,
+    ih: Linear,
+    hh: Linear,
+    fc1: Linear,
+    ln1: Norm,
+    fc2: Linear,
+    ln2: Norm,
+    fc3: Linear,
+}
+
+/// RNN state `(h, c, pool)`, each `(R, H)`.
+pub struct RnnState {
+    h: Tensor,
+    c: Tensor,
+    pool: Tensor,
+}
+
+impl Rnn {
+    fn new(c: RnnConfig, t: &HashMap<String, Tensor>) -> Result<Rnn> {
+        let ih = Linear::new(get(t, "lstm.weight_ih")?, Some(get(t, "lstm.bias_ih")?));
+        let hh = Linear::new(get(t, "lstm.weight_hh")?, Some(get(t, "lstm.bias_hh")?));
+        Ok(Rnn {
+            c,
+            init1: linear(t, "init.fc1")?,
+            init2: linear(t, "init.fc2")?,
+            ih,
+            hh,
+            fc1: linear(t, "out.fc1")?,
+            ln1: Norm::new(t, "out.ln1")?,
+            fc2: linear(t, "out.fc2")?,
+            ln2: Norm::new(t, "out.ln2")?,
+            fc3: linear(t, "out.fc3")?,
+        })
+    }
+
+    /// `init.fc2(relu(init.fc1(x0)))` split into `h_0, c_0`; `pool_0 = max(h_0, h_0[partner])`.
+    fn start(&self, x0: &Tensor, partner: &Tensor) -> Result<RnnState> {
+        let z = self.init2.forward(&self.init1.forward(x0)?.relu()?)?; // (R, 2H)
+        let hd = self.c.hidden;
+        let h = z.narrow(1, 0, hd)?.contiguous()?;
+        let c = z.narrow(1, hd, hd)?.contiguous()?;
+        let pool = h.maximum(&h.index_select(partner, 0)?)?;
+        Ok(RnnState { h, c, pool })
+    }
+
+    /// One frame: LSTMCell on `[x, pool]` (gates i, f, g, o), pair max-pool, deep-output MLP.
+    fn step(&self, x: &Tensor, s: &mut RnnState, partner: &Tensor) -> Result<Tensor> {
+        let gates = (self.ih.forward(&Tensor::cat(&[x, &s.pool], 1)?)? + self.hh.forward(&s.h)?)?; // (R, 4H)
+        let g4 = gates.chunk(4, 1)?;
+        let (i, f, g, o) = (sigmoid(&g4[0])?, sigmoid(&g4[1])?, g4[2].tanh()?, sigmoid(&g4[3])?);
+        let c = ((f * &s.c)? + (i * g)?)?;
+        let h = (o * c.tanh()?)?;
+        let pool = h.maximum(&h.index_select(partner, 0)?)?;
+        let a1 = self.fc1.forward(&Tensor::cat(&[&h, x], 1)?)?;
+        let l1 = leaky_relu(&self.ln1.forward(&a1)?, 0.01)?;
+        let l2 = leaky_relu(&self.ln2.forward(&self.fc2.forward(&l1)?)?, 0.01)?;
+        let out = self.fc3.forward(&l2)?;
+        *s = RnnState { h, c, pool };
+        next_tokens(x, &out)
+    }
+}
+
+/// One attention module: fused projections and the output projection.
+struct Block {
+    qkv: Linear,
+    self_out: Linear,
+    ln1: Norm,
+    cross_q: Linear,
+    cross_kv: Linear,
+    cross_out: Linear,
+    ln2: Norm,
+    ff1: Linear,
+    ff2: Linear,
+    ln3: Norm,
+}
+
+/// Port of `training.models.SuhmoTransformer` (KV-cached step).
+pub struct Transformer {
+    c: TransformerConfig,
+    embed: Linear,
+    blocks: Vec<Block>,
+    head_fc1: Linear,
+    head_ln: Norm,
+    head_fc2: Linear,
+}
+
+/// Per layer `[sk, sv, ck, cv]`, each `(R, NH, n <= W, hd)` (`None` before the first token).
+pub struct TransformerState {
+    caches: Vec<Option<[Tensor; 4]>>,
+}
+
+fn fused(t: &HashMap<String, Tensor>, prefix: &str, parts: &[&str]) -> Result<Linear> {
+    let w: Vec<Tensor> = parts.iter().map(|p| get(t, &format!("{prefix}.{p}.weight"))).collect::<Result<_>>()?;
+    let b: Vec<Tensor> = parts.iter().map(|p| get(t, &format!("{prefix}.{p}.bias"))).collect::<Result<_>>()?;
+    Ok(Linear::new(Tensor::cat(&w, 0)?, Some(Tensor::cat(&b, 0)?)))
+}
+
+impl Transformer {
+    fn new(c: TransformerConfig, t: &HashMap<String, Tensor>) -> Result<Transformer> {
+        let mut blocks = Vec::new();
+        for l in 0..c.layers {
+            let p = format!("blocks.{l}");
+            blocks.push(Block {
+                qkv: fused(t, &format!("{p}.self_attn"), &["q", "k", "v"])?,
+                self_out: linear(t, &format!("{p}.self_attn.out"))?,
+                ln1: Norm::new(t, &format!("{p}.ln1"))?,
+                cross_q: linear(t, &format!("{p}.cross_attn.q"))?,
+                cross_kv: fused(t, &format!("{p}.cross_attn"), &["k", "v"])?,
+                cross_out: linear(t, &format!("{p}.cross_attn.out"))?,
+                ln2: Norm::new(t, &format!("{p}.ln2"))?,
+                ff1: linear(t, &format!("{p}.ff1"))?,
+                ff2: linear(t, &format!("{p}.ff2"))?,
+                ln3: Norm::new(t, &format!("{p}.ln3"))?,
+            });
+        }
+        Ok(Transformer {
+            c,
+            embed: linear(t, "embed")?,
+            blocks,
+            head_fc1: linear(t, "head.fc1")?,
+            head_ln: Norm::new(t, "head.ln")?,
+            head_fc2: linear(t, "head.fc2")?,
+        })
+    }
+
+    /// `(R, E)` -> `(R, NH, 1, hd)`.
+    fn split(&self, x: &Tensor) -> Result<Tensor> {
+        let (r, _) = x.dims2()?;
+        x.reshape((r, self.c.heads, 1, self.c.embed / self.c.heads))
+    }
+
+    /// Appends `new (R,NH,1,hd)` to `old` and keeps the last W tokens.
+    fn push(&self, old: Option<&Tensor>, new: Tensor) -> Result<Tensor> {
+        let full = match old {
+            None => new,
+            Some(o) => Tensor::cat(&[o, &new], 2)?,
+        };
+        let n = full.dim(2)?;
+        if n > self.c.context {
+            full.narrow(2, n - self.c.context, self.c.context)?.contiguous()
+        } else {
+            Ok(full)
+        }
+    }
+
+    /// `softmax(q k^T / sqrt(hd)) v`, heads concatenated: q `(R,NH,1,hd)`, k, v `(R,NH,n,hd)` -> `(R, E)`.
+    fn attend(&self, q: &Tensor, k: &Tensor, v: &Tensor) -> Result<Tensor> {
+        let hd = self.c.embed / self.c.heads;
+        let s = (q.matmul(&k.transpose(2, 3)?)? * (1.0 / (hd as f64).sqrt()))?; // (R,NH,1,n)
+        let o = softmax_last_dim(&s)?.matmul(v)?; // (R,NH,1,hd)
+        o.reshape((q.dim(0)?, self.c.embed))
+    }
+
+    fn step(&self, x: &Tensor, s: &mut TransformerState, partner: &Tensor) -> Result<Tensor> {
+        let e = self.c.embed;
+        let mut h = self.embed.forward(x)?; // (R, E)
+        for (l, b) in self.blocks.iter().enumerate() {
+            let old = s.caches[l].as_ref();
+            let qkv = b.qkv.forward(&h)?; // (R, 3E)
+            let q = self.split(&qkv.narrow(1, 0, e)?.contiguous()?)?;
+            let sk = self.push(old.map(|c| &c[0]), self.split(&qkv.narrow(1, e, e)?.contiguous()?)?)?;
+            let sv = self.push(old.map(|c| &c[1]), self.split(&qkv.narrow(1, 2 * e, e)?.contiguous()?)?)?;
+            let a = b.self_out.forward(&self.attend(&q, &sk, &sv)?)?;
+            let h1 = b.ln1.forward(&(&h + a)?)?;
+            let kv = b.cross_kv.forward(&h1.index_select(partner, 0)?)?; // partner's keys/values (R, 2E)
+            let ck = self.push(old.map(|c| &c[2]), self.split(&kv.narrow(1, 0, e)?.contiguous()?)?)?;
+            let cv = self.push(old.map(|c| &c[3]), self.split(&kv.narrow(1, e, e)?.contiguous()?)?)?;
+            let cq = self.split(&b.cross_q.forward(&h1)?)?;
+            let c = b.cross_out.forward(&self.attend(&cq, &ck, &cv)?)?;
+            let h2 = b.ln2.forward(&(&h1 + c)?)?;
+            let f = b.ff2.forward(&leaky_relu(&b.ff1.forward(&h2)?, 0.2)?)?;
+            h = b.ln3.forward(&(&h2 + f)?)?;
+            s.caches[l] = Some([sk, sv, ck, cv]);
+        }
+        let n = self.head_ln.forward(&self.head_fc1.forward(&h)?)?;
+        let g = self.head_fc2.forward(&leaky_relu(&n, 0.2)?)?;
+        next_tokens(x, &g)
+    }
+
+    /// Full windows of random values (the steady state of an endless stream; values do not change the
+    /// cost), `rows` rows.
+    pub fn full_windows(&self, rows: usize) -> Result<TransformerState> {
+        let hd = self.c.embed / self.c.heads;
+        let shape = (rows, self.c.heads, self.c.context, hd);
+        let mut caches = Vec::new();
+        for _ in 0..self.c.layers {
+            let t = || Tensor::randn(0f32, 0.5, shape, &Device::Cpu);
+            caches.push(Some([t()?, t()?, t()?, t()?]));
+        }
+        Ok(TransformerState { caches })
+    }
+}
+
+/// Either generator.
+pub enum Net {
+    /// SUHMo-RNN.
+    Rnn(Rnn),
+    /// SUHMo-Transformer.
+    Transformer(Transformer),
+}
+
+/// Either state.
+pub enum State {
+    /// `(h, c, pool)`.
+    Rnn(RnnState),
+    /// KV caches.
+    Transformer(TransformerState),
+}
+
+impl Net {
+    /// Loads the weights file (the sizes come from the crate's parse of its metadata).
+    pub fn load(path: &Path, config: &ModelConfig) -> Result<Net> {
+        let t = load(path)?;
+        match config {
+            ModelConfig::Rnn(c) => Ok(Net::Rnn(Rnn::new(*c, &t)?)),
+            ModelConfig::Transformer(c) => Ok(Net::Transformer(Transformer::new(*c, &t)?)),
+            #[allow(unreachable_patterns)]
+            _ => candle_core::bail!("unknown model kind"),
+        }
+    }
+
+    /// The state at frame 0 for tokens `x0 (R, 272)`.
+    pub fn start(&self, x0: &Tensor, partner: &Tensor) -> Result<State> {
+        match self {
+            Net::Rnn(n) => Ok(State::Rnn(n.start(x0, partner)?)),
+            Net::Transformer(n) => Ok(State::Transformer(TransformerState { caches: (0..n.c.layers).map(|_| None).collect() })),
+        }
+    }
+
+    /// One frame for every row: returns the next tokens `(R, 272)`.
+    pub fn step(&self, x: &Tensor, s: &mut State, partner: &Tensor) -> Result<Tensor> {
+        match (self, s) {
+            (Net::Rnn(n), State::Rnn(s)) => n.step(x, s, partner),
+            (Net::Transformer(n), State::Transformer(s)) => n.step(x, s, partner),
+            _ => candle_core::bail!("state of the other kind"),
+        }
+    }
+
+    /// The context window (0 for the RNN).
+    pub fn window(&self) -> usize {
+        match self {
+            Net::Rnn(_) => 0,
+            Net::Transformer(n) => n.c.context,
+        }
+    }
+}
+
+/// Rows `0..2` of `t (R, 272)`'s positions, flattened.
+pub fn positions(t: &Tensor, rows: usize) -> Result<Vec<f32>> {
+    t.narrow(0, 0, rows)?.narrow(D::Minus1, 0, FRAME)?.flatten_all()?.to_vec1()
+}
