@@ -30,7 +30,11 @@ pub struct CharacterSpec {
 impl CharacterSpec {
     /// A character with default settings.
     pub fn new(face: Face, seed: u64) -> Self {
-        CharacterSpec { face, seed, settings: NoiseSettings::default() }
+        CharacterSpec {
+            face,
+            seed,
+            settings: NoiseSettings::default(),
+        }
     }
 }
 
@@ -111,7 +115,12 @@ impl Crowd {
             }
             f
         };
-        self.gen.start_pair(i, [&reference, &d.partner], [&vel(d.vel_ref), &vel(d.vel_partner)], None);
+        self.gen.start_pair(
+            i,
+            [&reference, &d.partner],
+            [&vel(d.vel_ref), &vel(d.vel_partner)],
+            None,
+        );
         self.publish(i);
     }
 
@@ -204,7 +213,10 @@ impl Crowd {
 
     fn check(&self, i: usize) -> Result<(), Error> {
         if i >= self.chars.len() {
-            return Err(Error::BadArgument(format!("character {i} does not exist, the crowd has {}", self.chars.len())));
+            return Err(Error::BadArgument(format!(
+                "character {i} does not exist, the crowd has {}",
+                self.chars.len()
+            )));
         }
         Ok(())
     }
@@ -220,8 +232,20 @@ impl Animator {
     /// An animator for `face` with its seed and augmentation settings (sanitized).
     ///
     /// Errors: [`Error::OutOfMemory`] if the model's state cannot be allocated.
-    pub fn new(model: Arc<Model>, face: &Face, seed: u64, settings: NoiseSettings) -> Result<Animator, Error> {
-        let crowd = Crowd::new(model, vec![CharacterSpec { face: face.clone(), seed, settings }])?;
+    pub fn new(
+        model: Arc<Model>,
+        face: &Face,
+        seed: u64,
+        settings: NoiseSettings,
+    ) -> Result<Animator, Error> {
+        let crowd = Crowd::new(
+            model,
+            vec![CharacterSpec {
+                face: face.clone(),
+                seed,
+                settings,
+            }],
+        )?;
         Ok(Animator { crowd })
     }
 

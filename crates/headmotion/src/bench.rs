@@ -120,7 +120,9 @@ fn config(kind: ModelKind, preset: &str) -> Result<ModelConfig, Error> {
     match preset {
         "paper" => Ok(ModelConfig::paper(kind)),
         "cpu" => Ok(ModelConfig::cpu(kind)),
-        other => Err(Error::BadArgument(format!("unknown preset `{other}`; use `cpu` or `paper`"))),
+        other => Err(Error::BadArgument(format!(
+            "unknown preset `{other}`; use `cpu` or `paper`"
+        ))),
     }
 }
 
@@ -132,7 +134,7 @@ pub struct Clock {
     cpu: Option<f64>,
 }
 
-#[cfg(target_os = "linux")]
+#[cfg(all(target_os = "linux", target_pointer_width = "64"))]
 fn thread_cpu_seconds() -> Option<f64> {
     #[repr(C)]
     struct Timespec {
@@ -149,7 +151,7 @@ fn thread_cpu_seconds() -> Option<f64> {
     (rc == 0).then(|| ts.sec as f64 + ts.nsec as f64 * 1e-9)
 }
 
-#[cfg(not(target_os = "linux"))]
+#[cfg(not(all(target_os = "linux", target_pointer_width = "64")))]
 fn thread_cpu_seconds() -> Option<f64> {
     None
 }
@@ -157,13 +159,16 @@ fn thread_cpu_seconds() -> Option<f64> {
 impl Clock {
     /// Starts the stopwatch.
     pub fn start() -> Clock {
-        Clock { wall: Instant::now(), cpu: if cfg!(target_pointer_width = "64") { thread_cpu_seconds() } else { None } }
+        Clock {
+            wall: Instant::now(),
+            cpu: thread_cpu_seconds(),
+        }
     }
 
     /// Seconds of this thread's CPU time since start (wall time where unavailable).
     pub fn elapsed(&self) -> f64 {
         match (self.cpu, thread_cpu_seconds()) {
-            (Some(a), Some(b)) if cfg!(target_pointer_width = "64") => b - a,
+            (Some(a), Some(b)) => b - a,
             _ => self.wall.elapsed().as_secs_f64(),
         }
     }
@@ -179,7 +184,12 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn crowd(model: Arc<Model>, n: usize) -> Result<Crowd, Error> {
     let face = Face::normalised(&template_face())?;
-    Crowd::new(model, (0..n).map(|s| CharacterSpec::new(face.clone(), s as u64)).collect())
+    Crowd::new(
+        model,
+        (0..n)
+            .map(|s| CharacterSpec::new(face.clone(), s as u64))
+            .collect(),
+    )
 }
 
 fn time_steps(c: &mut Crowd, seconds: f64, min_steps: usize) -> (f64, usize) {
@@ -252,15 +262,33 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
             let early_s = at(&mut c, 100);
             let late_frame = opts.late_frame.max(200);
             let late_s = at(&mut c, late_frame);
-            flat.push(Flat { preset: preset.clone(), context, early_s, late_s, late_frame });
+            flat.push(Flat {
+                preset: preset.clone(),
+                context,
+                early_s,
+                late_s,
+                late_frame,
+            });
         }
     }
-    let report = Report { cpu: cpu_name(), avx512: has_avx512(), sgemm_peak_gflops: peak, cases, flat };
+    let report = Report {
+        cpu: cpu_name(),
+        avx512: has_avx512(),
+        sgemm_peak_gflops: peak,
+        cases,
+        flat,
+    };
     if let Some(path) = &opts.json {
         if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?;
+            std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+                path: dir.to_path_buf(),
+                source,
+            })?;
         }
-        std::fs::write(path, report.to_json()).map_err(|source| Error::Io { path: path.clone(), source })?;
+        std::fs::write(path, report.to_json()).map_err(|source| Error::Io {
+            path: path.clone(),
+            source,
+        })?;
     }
     Ok(report)
 }
@@ -268,7 +296,12 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
 fn cpu_name() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|s| s.trim().to_string()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|s| s.trim().to_string())
+        })
         .unwrap_or_else(|| std::env::consts::ARCH.to_string())
 }
 

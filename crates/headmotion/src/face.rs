@@ -26,8 +26,13 @@ pub struct Face {
 }
 
 fn validate(points: &[[f32; 2]; N_POINTS]) -> Result<([f32; 2], f32), Error> {
-    if let Some(i) = points.iter().position(|p| !p[0].is_finite() || !p[1].is_finite()) {
-        return Err(Error::BadFace(format!("point {i} is NaN or infinite; pass 68 finite (x, y) points")));
+    if let Some(i) = points
+        .iter()
+        .position(|p| !p[0].is_finite() || !p[1].is_finite())
+    {
+        return Err(Error::BadFace(format!(
+            "point {i} is NaN or infinite; pass 68 finite (x, y) points"
+        )));
     }
     let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
     for p in points {
@@ -38,9 +43,16 @@ fn validate(points: &[[f32; 2]; N_POINTS]) -> Result<([f32; 2], f32), Error> {
     }
     let (w, h) = (hi[0] - lo[0], hi[1] - lo[1]);
     let size = w.max(h);
-    let magnitude = lo[0].abs().max(lo[1].abs()).max(hi[0].abs()).max(hi[1].abs()).max(1e-30);
+    let magnitude = lo[0]
+        .abs()
+        .max(lo[1].abs())
+        .max(hi[0].abs())
+        .max(hi[1].abs())
+        .max(1e-30);
     if !size.is_finite() || !(DEFAULT_FACE_SIZE / size).is_normal() {
-        return Err(Error::BadFace(format!("the points span {size} units, too large to map; pass coordinates below 1e30")));
+        return Err(Error::BadFace(format!(
+            "the points span {size} units, too large to map; pass coordinates below 1e30"
+        )));
     }
     if size <= 1e-6 * magnitude || size < 1e-12 {
         return Err(Error::BadFace(format!(
@@ -57,7 +69,13 @@ impl Face {
     /// Errors: [`Error::BadFace`] if a point is non-finite or all points (nearly) coincide.
     pub fn from_points(points: &[[f32; 2]; N_POINTS]) -> Result<Face, Error> {
         let (centre, size) = validate(points)?;
-        Ok(Face { points: *points, centre, size, face_size: DEFAULT_FACE_SIZE, identity: false })
+        Ok(Face {
+            points: *points,
+            centre,
+            size,
+            face_size: DEFAULT_FACE_SIZE,
+            identity: false,
+        })
     }
 
     /// A face already in model space (every coordinate in `[0, 1]`): the identity mapping.
@@ -65,13 +83,22 @@ impl Face {
     /// Errors: [`Error::BadFace`] if a point is non-finite, outside `[0, 1]` or all points coincide.
     pub fn normalised(points: &[[f32; 2]; N_POINTS]) -> Result<Face, Error> {
         let (centre, size) = validate(points)?;
-        if let Some(i) = points.iter().position(|p| !(0.0..=1.0).contains(&p[0]) || !(0.0..=1.0).contains(&p[1])) {
+        if let Some(i) = points
+            .iter()
+            .position(|p| !(0.0..=1.0).contains(&p[0]) || !(0.0..=1.0).contains(&p[1]))
+        {
             return Err(Error::BadFace(format!(
                 "point {i} = {:?} is outside [0, 1]; use `Face::from_points` for pixel coordinates",
                 points[i]
             )));
         }
-        Ok(Face { points: *points, centre, size, face_size: DEFAULT_FACE_SIZE, identity: true })
+        Ok(Face {
+            points: *points,
+            centre,
+            size,
+            face_size: DEFAULT_FACE_SIZE,
+            identity: true,
+        })
     }
 
     /// The same face mapped to a model whose faces have size `face_size` (no effect on normalised faces).
@@ -133,7 +160,10 @@ mod tests {
 
     #[test]
     fn mapping_is_invertible_and_centres_the_face() {
-        let px: Vec<[f32; 2]> = template_face().iter().map(|p| [p[0] * 640.0 + 13.0, p[1] * 480.0 - 7.0]).collect();
+        let px: Vec<[f32; 2]> = template_face()
+            .iter()
+            .map(|p| [p[0] * 640.0 + 13.0, p[1] * 480.0 - 7.0])
+            .collect();
         let face = Face::from_points(&px.clone().try_into().unwrap()).unwrap();
         let m = face.model_frame();
         let (mut lo, mut hi) = ([9f32; 2], [-9f32; 2]);
@@ -143,7 +173,10 @@ mod tests {
                 hi[a] = hi[a].max(m[2 * i + a]);
             }
         }
-        assert!(((lo[0] + hi[0]) / 2.0 - 0.5).abs() < 1e-5 && ((lo[1] + hi[1]) / 2.0 - 0.5).abs() < 1e-5);
+        assert!(
+            ((lo[0] + hi[0]) / 2.0 - 0.5).abs() < 1e-5
+                && ((lo[1] + hi[1]) / 2.0 - 0.5).abs() < 1e-5
+        );
         assert!(((hi[0] - lo[0]).max(hi[1] - lo[1]) - 0.45).abs() < 1e-5);
         for p in &px {
             let back = face.from_model(face.to_model(*p));
@@ -157,8 +190,14 @@ mod tests {
         assert!(Face::normalised(&p).is_ok());
         p[3][1] = f32::NAN;
         assert!(matches!(Face::from_points(&p), Err(Error::BadFace(_))));
-        assert!(matches!(Face::from_points(&[[5.0, 5.0]; N_POINTS]), Err(Error::BadFace(_))));
-        assert!(matches!(Face::from_points(&[[1e38, -1e38]; N_POINTS]), Err(Error::BadFace(_))));
+        assert!(matches!(
+            Face::from_points(&[[5.0, 5.0]; N_POINTS]),
+            Err(Error::BadFace(_))
+        ));
+        assert!(matches!(
+            Face::from_points(&[[1e38, -1e38]; N_POINTS]),
+            Err(Error::BadFace(_))
+        ));
         let mut q = template_face();
         q[0][0] = 1.5;
         assert!(matches!(Face::normalised(&q), Err(Error::BadFace(_))));

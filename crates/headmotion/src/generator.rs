@@ -51,7 +51,9 @@ impl Generator {
     /// Errors: [`Error::BadArgument`] for zero pairs, [`Error::OutOfMemory`] when the state does not fit.
     pub fn new(model: Arc<Model>, pairs: usize) -> Result<Generator, Error> {
         if pairs == 0 || pairs > (1 << 24) {
-            return Err(Error::BadArgument(format!("a generator needs 1..=16777216 pairs, got {pairs}")));
+            return Err(Error::BadArgument(format!(
+                "a generator needs 1..=16777216 pairs, got {pairs}"
+            )));
         }
         let rows = 2 * pairs;
         let state = match &model.net {
@@ -69,7 +71,12 @@ impl Generator {
             frame: vec![0; rows],
         };
         for p in 0..pairs {
-            g.start_pair(p, [&[0.0; FRAME], &[0.0; FRAME]], [&[0.0; FRAME], &[0.0; FRAME]], None);
+            g.start_pair(
+                p,
+                [&[0.0; FRAME], &[0.0; FRAME]],
+                [&[0.0; FRAME], &[0.0; FRAME]],
+                None,
+            );
         }
         Ok(g)
     }
@@ -88,7 +95,13 @@ impl Generator {
     /// `vel0[k]` (normalised, 136 floats each); the recurrent state / KV cache of the pair is reset.
     ///
     /// Panics if `pair >= rows / 2` (callers check their indices).
-    pub fn start_pair(&mut self, pair: usize, frames: [&[f32; FRAME]; 2], vel0: [&[f32; FRAME]; 2], mut tap: Tap<'_>) {
+    pub fn start_pair(
+        &mut self,
+        pair: usize,
+        frames: [&[f32; FRAME]; 2],
+        vel0: [&[f32; FRAME]; 2],
+        mut tap: Tap<'_>,
+    ) {
         let r0 = 2 * pair;
         for k in 0..2 {
             let r = r0 + k;
@@ -100,7 +113,9 @@ impl Generator {
             self.frame[r] = 0;
         }
         match (&mut self.state, &self.model.net) {
-            (State::Rnn(s), Net::Rnn(w)) => s.init(w, &self.x[r0 * TOKEN..(r0 + 2) * TOKEN], r0, 2, &mut tap),
+            (State::Rnn(s), Net::Rnn(w)) => {
+                s.init(w, &self.x[r0 * TOKEN..(r0 + 2) * TOKEN], r0, 2, &mut tap)
+            }
             (State::Transformer(s), _) => s.reset(r0, 2),
             _ => unreachable!("state built from this model"),
         }
@@ -118,7 +133,9 @@ impl Generator {
         }
         match (&mut self.state, &self.model.net) {
             (State::Rnn(s), Net::Rnn(w)) => s.step(w, &self.x, &mut self.out, &mut tap),
-            (State::Transformer(s), Net::Transformer(w)) => s.step(w, &self.x, &mut self.out, &mut tap),
+            (State::Transformer(s), Net::Transformer(w)) => {
+                s.step(w, &self.x, &mut self.out, &mut tap)
+            }
             _ => unreachable!("state built from this model"),
         }
         let head = self.model.info().config.output();
@@ -166,7 +183,11 @@ impl Generator {
     /// Errors: [`Error::BadArgument`] if `frames` is not `rows * 136` long.
     pub fn teacher_force(&mut self, frames: &[f32]) -> Result<(), Error> {
         if frames.len() != self.rows * FRAME {
-            return Err(Error::BadArgument(format!("teacher_force needs {} floats, got {}", self.rows * FRAME, frames.len())));
+            return Err(Error::BadArgument(format!(
+                "teacher_force needs {} floats, got {}",
+                self.rows * FRAME,
+                frames.len()
+            )));
         }
         for r in 0..self.rows {
             let x = &mut self.x[r * TOKEN..(r + 1) * TOKEN];

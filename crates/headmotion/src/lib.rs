@@ -47,4 +47,6 @@ pub use face::Face;
 pub use generator::Generator;
 pub use model::Model;
 pub use noise::NoiseSettings;
-pub use weights::{Dtype, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, TransformerConfig, Variant};
+pub use weights::{
+    Dtype, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, TransformerConfig, Variant,
+};

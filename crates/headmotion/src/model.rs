@@ -5,7 +5,9 @@ use std::path::Path;
 use crate::error::Error;
 use crate::rnn::RnnWeights;
 use crate::transformer::TransformerWeights;
-use crate::weights::{self, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, TransformerConfig};
+use crate::weights::{
+    self, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, TransformerConfig,
+};
 
 /// The packed weights of either generator.
 #[derive(Clone, Debug)]
@@ -28,7 +30,10 @@ impl Model {
     /// Errors: [`Error::Io`] if unreadable, then every error of [`Model::from_bytes`].
     pub fn load(path: impl AsRef<Path>) -> Result<Model, Error> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         Model::from_bytes(&bytes)
     }
 
@@ -80,7 +85,12 @@ impl ModelConfig {
     /// Paper sizes: RNN `H = M = 1024`; Transformer `E 272, L 6, NH 8, F 1024, M 1024`, context 64.
     pub fn paper(kind: ModelKind) -> ModelConfig {
         match kind {
-            ModelKind::Rnn => ModelConfig::Rnn(RnnConfig { hidden: 1024, mlp: 1024, output: OutputHead::Velocity, pair_mixing: true }),
+            ModelKind::Rnn => ModelConfig::Rnn(RnnConfig {
+                hidden: 1024,
+                mlp: 1024,
+                output: OutputHead::Velocity,
+                pair_mixing: true,
+            }),
             ModelKind::Transformer => ModelConfig::Transformer(TransformerConfig {
                 embed: 272,
                 layers: 6,
@@ -97,7 +107,12 @@ impl ModelConfig {
     /// The small CPU preset: RNN `H = M = 256`; Transformer `E 128, L 3, NH 4, F 256, M 256`, context 64.
     pub fn cpu(kind: ModelKind) -> ModelConfig {
         match kind {
-            ModelKind::Rnn => ModelConfig::Rnn(RnnConfig { hidden: 256, mlp: 256, output: OutputHead::Velocity, pair_mixing: true }),
+            ModelKind::Rnn => ModelConfig::Rnn(RnnConfig {
+                hidden: 256,
+                mlp: 256,
+                output: OutputHead::Velocity,
+                pair_mixing: true,
+            }),
             ModelKind::Transformer => ModelConfig::Transformer(TransformerConfig {
                 embed: 128,
                 layers: 3,

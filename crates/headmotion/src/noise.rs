@@ -29,18 +29,29 @@ pub struct NoiseSettings {
 
 impl Default for NoiseSettings {
     fn default() -> Self {
-        NoiseSettings { flip_prob: 0.5, rescale_min: 0.8, translate: 1.0, init_vel: 0.01 }
+        NoiseSettings {
+            flip_prob: 0.5,
+            rescale_min: 0.8,
+            translate: 1.0,
+            init_vel: 0.01,
+        }
     }
 }
 
 impl NoiseSettings {
     /// No randomness at all: no flip, no rescale, no translation, zero initial velocity.
-    pub const NONE: NoiseSettings = NoiseSettings { flip_prob: 0.0, rescale_min: 1.0, translate: 0.0, init_vel: 0.0 };
+    pub const NONE: NoiseSettings = NoiseSettings {
+        flip_prob: 0.0,
+        rescale_min: 1.0,
+        translate: 0.0,
+        init_vel: 0.0,
+    };
 
     /// The settings clamped into their documented ranges; NaN fields take the default. Never panics.
     pub fn sanitized(self) -> Self {
         let d = NoiseSettings::default();
-        let fix = |v: f32, def: f32, lo: f32, hi: f32| if v.is_nan() { def } else { v.clamp(lo, hi) };
+        let fix =
+            |v: f32, def: f32, lo: f32, hi: f32| if v.is_nan() { def } else { v.clamp(lo, hi) };
         NoiseSettings {
             flip_prob: fix(self.flip_prob, d.flip_prob, 0.0, 1.0),
             rescale_min: fix(self.rescale_min, d.rescale_min, 0.01, 1.0),
@@ -111,7 +122,11 @@ impl Draws {
         let mut rng = SplitMix64::new(seed);
         let flipped = rng.next_f32() < s.flip_prob;
         let scale = rng.uniform(s.rescale_min, 1.0);
-        let mut p = if flipped { mirror_frame(reference) } else { *reference };
+        let mut p = if flipped {
+            mirror_frame(reference)
+        } else {
+            *reference
+        };
         for v in p.iter_mut() {
             *v = 0.5 + (*v - 0.5) * scale;
         }
@@ -130,10 +145,22 @@ impl Draws {
             p[2 * i] += shift[0];
             p[2 * i + 1] += shift[1];
         }
-        let mut vel = || [rng.uniform(-s.init_vel, s.init_vel), rng.uniform(-s.init_vel, s.init_vel)];
+        let mut vel = || {
+            [
+                rng.uniform(-s.init_vel, s.init_vel),
+                rng.uniform(-s.init_vel, s.init_vel),
+            ]
+        };
         let vel_ref = vel();
         let vel_partner = vel();
-        Draws { partner: p, flipped, scale, shift, vel_ref, vel_partner }
+        Draws {
+            partner: p,
+            flipped,
+            scale,
+            shift,
+            vel_ref,
+            vel_partner,
+        }
     }
 }
 
@@ -144,8 +171,22 @@ mod tests {
 
     #[test]
     fn sanitized_clamps_and_replaces_nan() {
-        let s = NoiseSettings { flip_prob: f32::NAN, rescale_min: -3.0, translate: 1e30, init_vel: f32::INFINITY }.sanitized();
-        assert_eq!(s, NoiseSettings { flip_prob: 0.5, rescale_min: 0.01, translate: 1.0, init_vel: 1.0 });
+        let s = NoiseSettings {
+            flip_prob: f32::NAN,
+            rescale_min: -3.0,
+            translate: 1e30,
+            init_vel: f32::INFINITY,
+        }
+        .sanitized();
+        assert_eq!(
+            s,
+            NoiseSettings {
+                flip_prob: 0.5,
+                rescale_min: 0.01,
+                translate: 1.0,
+                init_vel: 1.0
+            }
+        );
     }
 
     #[test]
@@ -157,15 +198,27 @@ mod tests {
         }
         for seed in 0..200 {
             let d = Draws::new(&r, seed, NoiseSettings::default());
-            assert!(d.partner.iter().all(|v| (-1e-6..=0.99 + 1e-6).contains(v)), "seed {seed}");
+            assert!(
+                d.partner.iter().all(|v| (-1e-6..=0.99 + 1e-6).contains(v)),
+                "seed {seed}"
+            );
             assert!(d.scale >= 0.8 && d.scale <= 1.0);
-            assert!(d.vel_ref.iter().chain(&d.vel_partner).all(|v| v.abs() <= 0.01));
-            assert_eq!(d.partner, Draws::new(&r, seed, NoiseSettings::default()).partner);
+            assert!(d
+                .vel_ref
+                .iter()
+                .chain(&d.vel_partner)
+                .all(|v| v.abs() <= 0.01));
+            assert_eq!(
+                d.partner,
+                Draws::new(&r, seed, NoiseSettings::default()).partner
+            );
         }
         let none = Draws::new(&r, 1, NoiseSettings::NONE);
         assert_eq!(none.partner, r);
         assert_eq!(none.vel_ref, [0.0, 0.0]);
-        let flips = (0..1000).filter(|&s| Draws::new(&r, s, NoiseSettings::default()).flipped).count();
+        let flips = (0..1000)
+            .filter(|&s| Draws::new(&r, s, NoiseSettings::default()).flipped)
+            .count();
         assert!((400..600).contains(&flips), "{flips}");
     }
 }

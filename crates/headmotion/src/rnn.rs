@@ -45,14 +45,24 @@ pub(crate) fn lin(t: &TensorSet, name: &str) -> PackedLinear {
 }
 
 pub(crate) fn ln(t: &TensorSet, name: &str) -> (Vec<f32>, Vec<f32>) {
-    (t[&format!("{name}.weight")].1.clone(), t[&format!("{name}.bias")].1.clone())
+    (
+        t[&format!("{name}.weight")].1.clone(),
+        t[&format!("{name}.bias")].1.clone(),
+    )
 }
 
 impl RnnWeights {
     /// Packs tensors already validated against `config.tensor_shapes()`.
     pub(crate) fn from_tensors(config: RnnConfig, t: &TensorSet) -> Self {
         let h = config.hidden;
-        let (w, b) = fuse_weights(&t["lstm.weight_ih"].1, &t["lstm.weight_hh"].1, &t["lstm.bias_ih"].1, &t["lstm.bias_hh"].1, h, TOKEN + h);
+        let (w, b) = fuse_weights(
+            &t["lstm.weight_ih"].1,
+            &t["lstm.weight_hh"].1,
+            &t["lstm.bias_ih"].1,
+            &t["lstm.bias_hh"].1,
+            h,
+            TOKEN + h,
+        );
         RnnWeights {
             config,
             init_fc1: lin(t, "init.fc1"),
@@ -103,7 +113,14 @@ impl RnnState {
     }
 
     /// Initial state of rows `row0 .. row0 + n` (whole pairs) from their first tokens `x0 (n, 272)`.
-    pub fn init(&mut self, w: &RnnWeights, x0: &[f32], row0: usize, n: usize, tap: &mut Option<&mut dyn FnMut(&str, &[f32])>) {
+    pub fn init(
+        &mut self,
+        w: &RnnWeights,
+        x0: &[f32],
+        row0: usize,
+        n: usize,
+        tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
+    ) {
         let hh = w.config.hidden;
         let a = &mut self.init_a[..n * 2 * hh];
         linear(x0, n, &w.init_fc1, a);
@@ -116,7 +133,13 @@ impl RnnState {
             self.c[(row0 + r) * hh..(row0 + r + 1) * hh].copy_from_slice(&src[hh..]);
         }
         let range = row0 * hh..(row0 + n) * hh;
-        pair_max(&self.h[range.clone()], n, hh, w.config.pair_mixing, &mut self.pool[range.clone()]);
+        pair_max(
+            &self.h[range.clone()],
+            n,
+            hh,
+            w.config.pair_mixing,
+            &mut self.pool[range.clone()],
+        );
         if let Some(t) = tap {
             t("h0", &self.h[range.clone()]);
             t("c0", &self.c[range.clone()]);
@@ -125,7 +148,13 @@ impl RnnState {
     }
 
     /// One step over all rows: input tokens `x (rows, 272)`, writes the head output `out (rows, 136)`.
-    pub fn step(&mut self, w: &RnnWeights, x: &[f32], out: &mut [f32], tap: &mut Option<&mut dyn FnMut(&str, &[f32])>) {
+    pub fn step(
+        &mut self,
+        w: &RnnWeights,
+        x: &[f32],
+        out: &mut [f32],
+        tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
+    ) {
         let (rows, hh, m) = (self.rows, w.config.hidden, w.config.mlp);
         let li = TOKEN + 2 * hh;
         if let Some(t) = tap {

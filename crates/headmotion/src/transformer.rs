@@ -17,7 +17,7 @@
 
 use crate::error::{try_zeroed, Error};
 use crate::kernels::activations::leaky_relu;
-use crate::kernels::attention::{attend_cached, attention_naive};
+use crate::kernels::attention::{attend_cached, attention_naive, store_key_t};
 use crate::kernels::linear::{linear, linear_naive, PackedLinear};
 use crate::kernels::norm::{layer_norm, layer_norm_naive, EPS};
 use crate::landmarks::{FRAME, TOKEN};
@@ -64,7 +64,10 @@ fn attn(t: &TensorSet, p: &str, e: usize) -> Attn {
         w.extend_from_slice(&t[&format!("{p}.{k}.weight")].1);
         b.extend_from_slice(&t[&format!("{p}.{k}.bias")].1);
     }
-    Attn { qkv: PackedLinear::pack(&w, &b, 3 * e, e), out: lin(t, &format!("{p}.out")) }
+    Attn {
+        qkv: PackedLinear::pack(&w, &b, 3 * e, e),
+        out: lin(t, &format!("{p}.out")),
+    }
 }
 
 impl TransformerWeights {
@@ -99,7 +102,7 @@ pub struct TransformerState {
     rows: usize,
     /// Tokens seen per row (the position of the next token).
     len: Vec<u64>,
-    /// `(rows, L, W, E)` each.
+    /// `(rows, L, W, E)` each; keys stored transposed per row and layer, `(E, W)`.
     self_k: Vec<f32>,
     self_v: Vec<f32>,
     cross_k: Vec<f32>,
@@ -136,7 +139,7 @@ impl TransformerState {
             tmp: try_zeroed(rows * e)?,
             ff: try_zeroed(rows * c.ff)?,
             head: try_zeroed(rows * c.head_hidden)?,
-            scores: try_zeroed(c.context)?,
+            scores: try_zeroed(c.heads * c.context)?,
         })
     }
 
@@ -157,8 +160,13 @@ impl TransformerState {
             let slot = (self.len[r] % w as u64) as usize;
             let base = ((r * layers + l) * w + slot) * e;
             let src = &self.qkv[r * 3 * e..(r + 1) * 3 * e];
-            let (kc, vc) = if cross { (&mut self.cross_k, &mut self.cross_v) } else { (&mut self.self_k, &mut self.self_v) };
-            kc[base..base + e].copy_from_slice(&src[e..2 * e]);
+            let (kc, vc) = if cross {
+                (&mut self.cross_k, &mut self.cross_v)
+            } else {
+                (&mut self.self_k, &mut self.self_v)
+            };
+            let block = (r * layers + l) * w * e;
+            store_key_t(&mut kc[block..block + w * e], w, slot, &src[e..2 * e]);
             vc[base..base + e].copy_from_slice(&src[2 * e..]);
         }
     }
@@ -169,16 +177,18 @@ impl TransformerState {
         for r in 0..self.rows {
             let src = if cross && cfg.pair_mixing { r ^ 1 } else { r };
             let n = (self.len[src] + 1).min(w as u64) as usize;
-            let newest = (self.len[src] % w as u64) as usize;
             let base = (src * layers + l) * w * e;
-            let (kc, vc) = if cross { (&self.cross_k, &self.cross_v) } else { (&self.self_k, &self.self_v) };
+            let (kc, vc) = if cross {
+                (&self.cross_k, &self.cross_v)
+            } else {
+                (&self.self_k, &self.self_v)
+            };
             attend_cached(
                 &self.qkv[r * 3 * e..r * 3 * e + e],
                 &kc[base..base + w * e],
                 &vc[base..base + w * e],
                 w,
                 n,
-                newest,
                 cfg.heads,
                 &mut self.att[r * e..(r + 1) * e],
                 &mut self.scores,
@@ -187,7 +197,13 @@ impl TransformerState {
     }
 
     /// One token per row: input tokens `x (rows, 272)`, writes the head output `out (rows, 136)`.
-    pub fn step(&mut self, w: &TransformerWeights, x: &[f32], out: &mut [f32], tap: &mut Option<&mut dyn FnMut(&str, &[f32])>) {
+    pub fn step(
+        &mut self,
+        w: &TransformerWeights,
+        x: &[f32],
+        out: &mut [f32],
+        tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
+    ) {
         let cfg = w.config;
         let (rows, e) = (self.rows, cfg.embed);
         let mut xs = std::mem::take(&mut self.x);
@@ -233,7 +249,15 @@ impl TransformerState {
         if let Some(t) = tap {
             t("head_fc1", &self.head);
         }
-        layer_norm(&mut self.head, None, rows, m, &w.head_ln.0, &w.head_ln.1, EPS);
+        layer_norm(
+            &mut self.head,
+            None,
+            rows,
+            m,
+            &w.head_ln.0,
+            &w.head_ln.1,
+            EPS,
+        );
         if let Some(t) = tap {
             t("head_ln", &self.head);
         }
@@ -253,7 +277,12 @@ impl TransformerState {
 ///
 /// `tokens (rows, T, 272)` for `rows` rows (pairs `2i, 2i+1`); returns the head outputs `(rows, T, 136)`.
 /// Allocates; for tests only.
-pub fn full_recompute(w: &TransformerWeights, tokens: &[f32], rows: usize, t_len: usize) -> Vec<f32> {
+pub fn full_recompute(
+    w: &TransformerWeights,
+    tokens: &[f32],
+    rows: usize,
+    t_len: usize,
+) -> Vec<f32> {
     let c = w.config;
     let e = c.embed;
     let naive = |p: &PackedLinear, x: &[f32], n: usize| {
@@ -282,10 +311,25 @@ pub fn full_recompute(w: &TransformerWeights, tokens: &[f32], rows: usize, t_len
         for r in 0..rows {
             let s = src_of(r);
             let pick = |buf: &[f32], row: usize, part: usize| -> Vec<f32> {
-                (0..t_len).flat_map(|t| buf[(row * t_len + t) * 3 * e + part * e..(row * t_len + t) * 3 * e + (part + 1) * e].to_vec()).collect()
+                (0..t_len)
+                    .flat_map(|t| {
+                        buf[(row * t_len + t) * 3 * e + part * e
+                            ..(row * t_len + t) * 3 * e + (part + 1) * e]
+                            .to_vec()
+                    })
+                    .collect()
             };
             let (q, k, v) = (pick(qkv_q, r, 0), pick(qkv_kv, s, 1), pick(qkv_kv, s, 2));
-            attention_naive(&q, &k, &v, t_len, e, c.heads, c.context, &mut out[r * t_len * e..(r + 1) * t_len * e]);
+            attention_naive(
+                &q,
+                &k,
+                &v,
+                t_len,
+                e,
+                c.heads,
+                c.context,
+                &mut out[r * t_len * e..(r + 1) * t_len * e],
+            );
         }
         out
     };
@@ -300,13 +344,15 @@ pub fn full_recompute(w: &TransformerWeights, tokens: &[f32], rows: usize, t_len
         let o = naive(&b.cross_attn.out, &a, n);
         x = lnorm(&x, &o, &b.ln2, e);
         let mut f = naive(&b.ff1, &x, n);
-        f.iter_mut().for_each(|v| *v = if *v > 0.0 { *v } else { *v * SLOPE });
+        f.iter_mut()
+            .for_each(|v| *v = if *v > 0.0 { *v } else { *v * SLOPE });
         let o = naive(&b.ff2, &f, n);
         x = lnorm(&x, &o, &b.ln3, e);
     }
     let h = naive(&w.head_fc1, &x, n);
     let mut h = lnorm(&h, &vec![0.0; h.len()], &w.head_ln, c.head_hidden);
-    h.iter_mut().for_each(|v| *v = if *v > 0.0 { *v } else { *v * SLOPE });
+    h.iter_mut()
+        .for_each(|v| *v = if *v > 0.0 { *v } else { *v * SLOPE });
     let _ = TOKEN;
     naive(&w.head_fc2, &h, n)
 }
@@ -320,7 +366,16 @@ mod tests {
     use std::sync::Arc;
 
     fn model(context: usize, pair_mixing: bool) -> Arc<Model> {
-        let cfg = TransformerConfig { embed: 12, layers: 2, heads: 3, ff: 20, head_hidden: 16, context, output: OutputHead::Velocity, pair_mixing };
+        let cfg = TransformerConfig {
+            embed: 12,
+            layers: 2,
+            heads: 3,
+            ff: 20,
+            head_hidden: 16,
+            context,
+            output: OutputHead::Velocity,
+            pair_mixing,
+        };
         Arc::new(Model::random(ModelConfig::Transformer(cfg), 17).unwrap())
     }
 
@@ -330,11 +385,17 @@ mod tests {
     fn kv_cache_equals_full_recomputation() {
         for (context, mixing) in [(64, true), (5, true), (5, false)] {
             let m = model(context, mixing);
-            let Net::Transformer(w) = &m.net else { unreachable!() };
+            let Net::Transformer(w) = &m.net else {
+                unreachable!()
+            };
             let (rows, t_len) = (4, 23);
             let mut rng = crate::noise::SplitMix64::new(3);
-            let pos: Vec<f32> = (0..rows * t_len * FRAME).map(|_| rng.uniform(0.3, 0.7)).collect();
-            let vel0: Vec<f32> = (0..rows * FRAME).map(|_| rng.uniform(-0.01, 0.01)).collect();
+            let pos: Vec<f32> = (0..rows * t_len * FRAME)
+                .map(|_| rng.uniform(0.3, 0.7))
+                .collect();
+            let vel0: Vec<f32> = (0..rows * FRAME)
+                .map(|_| rng.uniform(-0.01, 0.01))
+                .collect();
             // tokens [P_t, V_t] with V_t = P_t - P_{t-1}, V_0 = vel0
             let mut tokens = vec![0.0; rows * t_len * TOKEN];
             for r in 0..rows {
@@ -343,16 +404,31 @@ mod tests {
                     let dst = &mut tokens[(r * t_len + t) * TOKEN..(r * t_len + t + 1) * TOKEN];
                     dst[..FRAME].copy_from_slice(p);
                     for i in 0..FRAME {
-                        dst[FRAME + i] = if t == 0 { vel0[r * FRAME + i] } else { p[i] - pos[(r * t_len + t - 1) * FRAME + i] };
+                        dst[FRAME + i] = if t == 0 {
+                            vel0[r * FRAME + i]
+                        } else {
+                            p[i] - pos[(r * t_len + t - 1) * FRAME + i]
+                        };
                     }
                 }
             }
             let want = full_recompute(w, &tokens, rows, t_len);
             let mut g = Generator::new(m.clone(), rows / 2).unwrap();
             for pair in 0..rows / 2 {
-                let f = |r: usize| -> [f32; FRAME] { pos[r * t_len * FRAME..(r * t_len + 1) * FRAME].try_into().unwrap() };
-                let v = |r: usize| -> [f32; FRAME] { vel0[r * FRAME..(r + 1) * FRAME].try_into().unwrap() };
-                g.start_pair(pair, [&f(2 * pair), &f(2 * pair + 1)], [&v(2 * pair), &v(2 * pair + 1)], None);
+                let f = |r: usize| -> [f32; FRAME] {
+                    pos[r * t_len * FRAME..(r * t_len + 1) * FRAME]
+                        .try_into()
+                        .unwrap()
+                };
+                let v = |r: usize| -> [f32; FRAME] {
+                    vel0[r * FRAME..(r + 1) * FRAME].try_into().unwrap()
+                };
+                g.start_pair(
+                    pair,
+                    [&f(2 * pair), &f(2 * pair + 1)],
+                    [&v(2 * pair), &v(2 * pair + 1)],
+                    None,
+                );
             }
             for t in 0..t_len {
                 let mut heads = vec![0.0f32; rows * FRAME];
@@ -367,11 +443,18 @@ mod tests {
                 for r in 0..rows {
                     for i in 0..FRAME {
                         let (a, b) = (heads[r * FRAME + i], want[(r * t_len + t) * FRAME + i]);
-                        assert!((a - b).abs() <= 2e-5 * (1.0 + b.abs()), "W{context} mix {mixing} row {r} t {t} i {i}: {a} vs {b}");
+                        assert!(
+                            (a - b).abs() <= 2e-5 * (1.0 + b.abs()),
+                            "W{context} mix {mixing} row {r} t {t} i {i}: {a} vs {b}"
+                        );
                     }
                 }
                 if t + 1 < t_len {
-                    let real: Vec<f32> = (0..rows).flat_map(|r| pos[(r * t_len + t + 1) * FRAME..(r * t_len + t + 2) * FRAME].to_vec()).collect();
+                    let real: Vec<f32> = (0..rows)
+                        .flat_map(|r| {
+                            pos[(r * t_len + t + 1) * FRAME..(r * t_len + t + 2) * FRAME].to_vec()
+                        })
+                        .collect();
                     g.teacher_force(&real).unwrap();
                 }
             }

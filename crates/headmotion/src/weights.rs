@@ -247,7 +247,12 @@ impl ModelConfig {
 
     /// Checks that the sizes are in range (positive, `heads` divides `embed`, bounded).
     pub fn validate(&self) -> Result<(), Error> {
-        let bad = |problem: String| Err(Error::BadMetadata { key: "config", problem });
+        let bad = |problem: String| {
+            Err(Error::BadMetadata {
+                key: "config",
+                problem,
+            })
+        };
         let check = |name: &str, v: usize, max: usize| -> Result<(), Error> {
             if v == 0 || v > max {
                 return bad(format!("`{name}` = {v} is outside 1..={max}"));
@@ -267,7 +272,10 @@ impl ModelConfig {
                 check("head_hidden", c.head_hidden, 65536)?;
                 check("context", c.context, 1 << 20)?;
                 if c.embed % c.heads != 0 {
-                    return bad(format!("`heads` = {} does not divide `embed` = {}", c.heads, c.embed));
+                    return bad(format!(
+                        "`heads` = {} does not divide `embed` = {}",
+                        c.heads, c.embed
+                    ));
                 }
             }
         }
@@ -308,8 +316,16 @@ impl ModelInfo {
     pub fn new(config: ModelConfig) -> Self {
         ModelInfo {
             kind: config.kind(),
-            variant: if config.output() == OutputHead::Delta { Variant::Delta } else { Variant::Gan },
-            ablation: if config.pair_mixing() { vec![] } else { vec!["no-pair-g".into()] },
+            variant: if config.output() == OutputHead::Delta {
+                Variant::Delta
+            } else {
+                Variant::Gan
+            },
+            ablation: if config.pair_mixing() {
+                vec![]
+            } else {
+                vec!["no-pair-g".into()]
+            },
             config,
             face_size: 0.45,
             train: "{}".into(),
@@ -373,21 +389,36 @@ pub fn f32_to_f16(v: f32) -> u16 {
     sign | (half + round as u32) as u16
 }
 
-fn meta<'a>(m: &'a std::collections::HashMap<String, String>, key: &'static str) -> Result<&'a str, Error> {
-    m.get(key).map(String::as_str).ok_or(Error::BadMetadata { key, problem: "missing".into() })
+fn meta<'a>(
+    m: &'a std::collections::HashMap<String, String>,
+    key: &'static str,
+) -> Result<&'a str, Error> {
+    m.get(key).map(String::as_str).ok_or(Error::BadMetadata {
+        key,
+        problem: "missing".into(),
+    })
 }
 
 fn json_usize(v: &Value, key: &str) -> Result<usize, Error> {
     v.get(key)
         .and_then(Value::as_u64)
         .and_then(|x| usize::try_from(x).ok())
-        .ok_or_else(|| Error::BadMetadata { key: "config", problem: format!("`{key}` must be a non-negative integer") })
+        .ok_or_else(|| Error::BadMetadata {
+            key: "config",
+            problem: format!("`{key}` must be a non-negative integer"),
+        })
 }
 
 fn parse_config(kind: ModelKind, s: &str) -> Result<ModelConfig, Error> {
-    let v: Value = serde_json::from_str(s).map_err(|e| Error::BadMetadata { key: "config", problem: format!("not JSON ({e})") })?;
+    let v: Value = serde_json::from_str(s).map_err(|e| Error::BadMetadata {
+        key: "config",
+        problem: format!("not JSON ({e})"),
+    })?;
     if !v.is_object() {
-        return Err(Error::BadMetadata { key: "config", problem: "must be a JSON object".into() });
+        return Err(Error::BadMetadata {
+            key: "config",
+            problem: "must be a JSON object".into(),
+        });
     }
     let output = match v.get("output").and_then(Value::as_str) {
         Some("velocity") => OutputHead::Velocity,
@@ -402,9 +433,17 @@ fn parse_config(kind: ModelKind, s: &str) -> Result<ModelConfig, Error> {
     let pair_mixing = v
         .get("pair_mixing")
         .and_then(Value::as_bool)
-        .ok_or(Error::BadMetadata { key: "config", problem: "`pair_mixing` must be true or false".into() })?;
+        .ok_or(Error::BadMetadata {
+            key: "config",
+            problem: "`pair_mixing` must be true or false".into(),
+        })?;
     let c = match kind {
-        ModelKind::Rnn => ModelConfig::Rnn(RnnConfig { hidden: json_usize(&v, "hidden")?, mlp: json_usize(&v, "mlp")?, output, pair_mixing }),
+        ModelKind::Rnn => ModelConfig::Rnn(RnnConfig {
+            hidden: json_usize(&v, "hidden")?,
+            mlp: json_usize(&v, "mlp")?,
+            output,
+            pair_mixing,
+        }),
         ModelKind::Transformer => ModelConfig::Transformer(TransformerConfig {
             embed: json_usize(&v, "embed")?,
             layers: json_usize(&v, "layers")?,
@@ -422,8 +461,10 @@ fn parse_config(kind: ModelKind, s: &str) -> Result<ModelConfig, Error> {
 
 /// Parses and validates a weights file held in memory: metadata, tensor names, shapes, dtypes, finiteness.
 pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
-    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| Error::Corrupt(e.to_string()))?;
-    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| Error::Corrupt(e.to_string()))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
+        .map_err(|e| Error::Corrupt(e.to_string()))?;
+    let st =
+        safetensors::SafeTensors::deserialize(bytes).map_err(|e| Error::Corrupt(e.to_string()))?;
     let empty = std::collections::HashMap::new();
     let m = header.metadata().as_ref().unwrap_or(&empty);
     let format = m.get("format").cloned().unwrap_or_default();
@@ -435,7 +476,9 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         return Err(Error::WrongVersion { found: version });
     }
     let kind_s = meta(m, "kind")?;
-    let kind = ModelKind::parse(kind_s).ok_or_else(|| Error::WrongKind { found: kind_s.into() })?;
+    let kind = ModelKind::parse(kind_s).ok_or_else(|| Error::WrongKind {
+        found: kind_s.into(),
+    })?;
     let variant_s = meta(m, "variant")?;
     let variant = Variant::parse(variant_s).ok_or_else(|| Error::BadMetadata {
         key: "variant",
@@ -445,31 +488,51 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
     let ablation = if ablation_s == "none" || ablation_s.is_empty() {
         vec![]
     } else {
-        ablation_s.split(',').map(|s| s.trim().to_string()).collect()
+        ablation_s
+            .split(',')
+            .map(|s| s.trim().to_string())
+            .collect()
     };
     let config = parse_config(kind, meta(m, "config")?)?;
-    let norm: Value = serde_json::from_str(meta(m, "norm")?)
-        .map_err(|e| Error::BadMetadata { key: "norm", problem: format!("not JSON ({e})") })?;
+    let norm: Value = serde_json::from_str(meta(m, "norm")?).map_err(|e| Error::BadMetadata {
+        key: "norm",
+        problem: format!("not JSON ({e})"),
+    })?;
     let face_size = norm
         .get("face_size")
         .and_then(Value::as_f64)
         .map(|f| f as f32)
         .filter(|f| f.is_finite() && *f > 0.01 && *f <= 1.0)
-        .ok_or(Error::BadMetadata { key: "norm", problem: "`face_size` must be a number in (0.01, 1]".into() })?;
+        .ok_or(Error::BadMetadata {
+            key: "norm",
+            problem: "`face_size` must be a number in (0.01, 1]".into(),
+        })?;
     if let Some(l) = m.get("landmarks") {
         if l.trim() != N_POINTS.to_string() {
-            return Err(Error::BadMetadata { key: "landmarks", problem: format!("`{l}`, this crate needs 68") });
+            return Err(Error::BadMetadata {
+                key: "landmarks",
+                problem: format!("`{l}`, this crate needs 68"),
+            });
         }
     }
     if let Some(fps) = m.get("fps") {
-        if fps.trim().parse::<f32>().map(|f| (f - 25.0).abs() > 1e-3).unwrap_or(true) {
-            return Err(Error::BadMetadata { key: "fps", problem: format!("`{fps}`, the generators run at 25") });
+        if fps
+            .trim()
+            .parse::<f32>()
+            .map(|f| (f - 25.0).abs() > 1e-3)
+            .unwrap_or(true)
+        {
+            return Err(Error::BadMetadata {
+                key: "fps",
+                problem: format!("`{fps}`, the generators run at 25"),
+            });
         }
     }
     let train = m.get("train").cloned().unwrap_or_else(|| "{}".into());
 
     let expected = config.tensor_shapes();
-    let wanted: std::collections::HashSet<&str> = expected.iter().map(|(n, _)| n.as_str()).collect();
+    let wanted: std::collections::HashSet<&str> =
+        expected.iter().map(|(n, _)| n.as_str()).collect();
     let mut names: Vec<String> = st.names().into_iter().map(|s| s.to_string()).collect();
     names.sort();
     for n in &names {
@@ -480,30 +543,53 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
     let mut dtype = None;
     let mut set = TensorSet::new();
     for (name, shape) in expected {
-        let t = st.tensor(&name).map_err(|_| Error::MissingTensor { name: name.clone() })?;
+        let t = st
+            .tensor(&name)
+            .map_err(|_| Error::MissingTensor { name: name.clone() })?;
         if t.shape() != shape.as_slice() {
-            return Err(Error::WrongShape { name, expected: shape, found: t.shape().to_vec() });
+            return Err(Error::WrongShape {
+                name,
+                expected: shape,
+                found: t.shape().to_vec(),
+            });
         }
         let data = t.data();
         let values: Vec<f32> = match t.dtype() {
             safetensors::Dtype::F32 => {
                 dtype.get_or_insert(Dtype::F32);
-                data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+                data.chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect()
             }
             safetensors::Dtype::F16 => {
                 if dtype != Some(Dtype::F32) {
                     dtype = Some(Dtype::F16);
                 }
-                data.chunks_exact(2).map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]]))).collect()
+                data.chunks_exact(2)
+                    .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
+                    .collect()
             }
-            other => return Err(Error::WrongDtype { name, found: format!("{other:?}") }),
+            other => {
+                return Err(Error::WrongDtype {
+                    name,
+                    found: format!("{other:?}"),
+                })
+            }
         };
         if let Some(index) = values.iter().position(|v| !v.is_finite()) {
             return Err(Error::NonFinite { name, index });
         }
         set.insert(name, (shape, values));
     }
-    let info = ModelInfo { kind, variant, ablation, config, face_size, train, dtype: dtype.unwrap_or(Dtype::F32) };
+    let info = ModelInfo {
+        kind,
+        variant,
+        ablation,
+        config,
+        face_size,
+        train,
+        dtype: dtype.unwrap_or(Dtype::F32),
+    };
     Ok((info, set))
 }
 
@@ -516,26 +602,47 @@ pub fn write(info: &ModelInfo, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
     meta.insert("version", FORMAT_VERSION.to_string());
     meta.insert("kind", info.kind.as_str().to_string());
     meta.insert("variant", info.variant.as_str().to_string());
-    meta.insert("ablation", if info.ablation.is_empty() { "none".into() } else { info.ablation.join(",") });
+    meta.insert(
+        "ablation",
+        if info.ablation.is_empty() {
+            "none".into()
+        } else {
+            info.ablation.join(",")
+        },
+    );
     meta.insert("config", info.config.to_json());
-    meta.insert("norm", serde_json::json!({ "face_size": info.face_size }).to_string());
+    meta.insert(
+        "norm",
+        serde_json::json!({ "face_size": info.face_size }).to_string(),
+    );
     meta.insert("fps", "25".into());
     meta.insert("landmarks", "68".into());
     meta.insert("train", info.train.clone());
-    write_raw(&meta.into_iter().map(|(k, v)| (k.to_string(), v)).collect(), tensors, dtype)
+    write_raw(
+        &meta.into_iter().map(|(k, v)| (k.to_string(), v)).collect(),
+        tensors,
+        dtype,
+    )
 }
 
 /// Serialises tensors with arbitrary string metadata (the safetensors layout: 8-byte little-endian header
 /// length, JSON header padded with spaces to 8 bytes, then the data).
 pub fn write_raw(meta: &BTreeMap<String, String>, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
     let mut header = serde_json::Map::new();
-    header.insert("__metadata__".into(), serde_json::to_value(meta).unwrap_or(Value::Null));
+    header.insert(
+        "__metadata__".into(),
+        serde_json::to_value(meta).unwrap_or(Value::Null),
+    );
     let mut data = Vec::new();
     for (name, (shape, values)) in tensors {
         let start = data.len();
         match dtype {
-            Dtype::F32 => values.iter().for_each(|v| data.extend_from_slice(&v.to_le_bytes())),
-            Dtype::F16 => values.iter().for_each(|v| data.extend_from_slice(&f32_to_f16(*v).to_le_bytes())),
+            Dtype::F32 => values
+                .iter()
+                .for_each(|v| data.extend_from_slice(&v.to_le_bytes())),
+            Dtype::F16 => values
+                .iter()
+                .for_each(|v| data.extend_from_slice(&f32_to_f16(*v).to_le_bytes())),
         }
         header.insert(
             name.clone(),
@@ -567,19 +674,34 @@ pub fn random_tensors(config: &ModelConfig, seed: u64) -> TensorSet {
     let mut fan_in = BTreeMap::new();
     for (n, s) in &shapes {
         if s.len() == 2 {
-            fan_in.insert(n.rsplit_once('.').map(|x| x.0.to_string()).unwrap_or_default(), s[1]);
+            fan_in.insert(
+                n.rsplit_once('.')
+                    .map(|x| x.0.to_string())
+                    .unwrap_or_default(),
+                s[1],
+            );
         }
     }
     for (name, shape) in shapes {
         let n: usize = shape.iter().product();
-        let prefix = name.rsplit_once('.').map(|x| x.0.to_string()).unwrap_or_default();
-        let is_ln = prefix.ends_with("ln") || prefix.ends_with("ln1") || prefix.ends_with("ln2") || prefix.ends_with("ln3");
+        let prefix = name
+            .rsplit_once('.')
+            .map(|x| x.0.to_string())
+            .unwrap_or_default();
+        let is_ln = prefix.ends_with("ln")
+            || prefix.ends_with("ln1")
+            || prefix.ends_with("ln2")
+            || prefix.ends_with("ln3");
         let values: Vec<f32> = if is_ln && name.ends_with("weight") {
             (0..n).map(|_| rng.uniform(0.8, 1.2)).collect()
         } else if is_ln {
             (0..n).map(|_| rng.uniform(-0.1, 0.1)).collect()
         } else {
-            let fi = if name.starts_with("lstm.") { config_hidden(config) } else { *fan_in.get(&prefix).unwrap_or(&1) };
+            let fi = if name.starts_with("lstm.") {
+                config_hidden(config)
+            } else {
+                *fan_in.get(&prefix).unwrap_or(&1)
+            };
             let a = 1.0 / (fi as f32).sqrt();
             (0..n).map(|_| rng.uniform(-a, a)).collect()
         };
@@ -601,7 +723,16 @@ mod tests {
 
     #[test]
     fn f16_round_trips_and_special_values() {
-        for v in [0.0f32, -0.0, 1.0, -2.5, 65504.0, 6.1035156e-5, 5.9604645e-8, 0.33325195] {
+        for v in [
+            0.0f32,
+            -0.0,
+            1.0,
+            -2.5,
+            65504.0,
+            6.1035156e-5,
+            5.9604645e-8,
+            0.33325195,
+        ] {
             assert_eq!(f16_to_f32(f32_to_f16(v)), v, "{v}");
         }
         assert!(f16_to_f32(0x7c00).is_infinite());

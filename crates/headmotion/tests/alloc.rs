@@ -40,7 +40,13 @@ fn stepping_allocates_nothing() {
         }
         let model = Arc::new(Model::random(cfg, 1).unwrap());
         let face = Face::normalised(&template_face()).unwrap();
-        let mut crowd = Crowd::new(model, (0..5).map(|s| CharacterSpec::new(face.clone(), s)).collect()).unwrap();
+        let mut crowd = Crowd::new(
+            model,
+            (0..5)
+                .map(|s| CharacterSpec::new(face.clone(), s))
+                .collect(),
+        )
+        .unwrap();
         crowd.step();
         let before = ALLOCS.load(Ordering::SeqCst);
         for _ in 0..20 {
@@ -49,6 +55,11 @@ fn stepping_allocates_nothing() {
         crowd.reset(2, 9).unwrap();
         crowd.step();
         let after = ALLOCS.load(Ordering::SeqCst);
-        assert_eq!(after - before, 0, "{kind:?}: {} allocations while stepping", after - before);
+        assert_eq!(
+            after - before,
+            0,
+            "{kind:?}: {} allocations while stepping",
+            after - before
+        );
     }
 }

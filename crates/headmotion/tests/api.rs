@@ -5,10 +5,15 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use headmotion::landmarks::{template_face, FRAME};
-use headmotion::{Animator, CharacterSpec, Crowd, Error, Face, Generator, Model, ModelConfig, ModelKind, NoiseSettings};
+use headmotion::{
+    Animator, CharacterSpec, Crowd, Error, Face, Generator, Model, ModelConfig, ModelKind,
+    NoiseSettings,
+};
 
 fn fixture(name: &str) -> Arc<Model> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures").join(name);
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures")
+        .join(name);
     Arc::new(Model::load(p).unwrap())
 }
 
@@ -19,9 +24,18 @@ fn models() -> Vec<(&'static str, Arc<Model>)> {
     }
     vec![
         ("rnn fixture", fixture("rnn-gan.safetensors")),
-        ("transformer fixture", fixture("transformer-window.safetensors")),
-        ("rnn cpu random", Arc::new(Model::random(ModelConfig::cpu(ModelKind::Rnn), 5).unwrap())),
-        ("transformer cpu random W8", Arc::new(Model::random(small_tf, 6).unwrap())),
+        (
+            "transformer fixture",
+            fixture("transformer-window.safetensors"),
+        ),
+        (
+            "rnn cpu random",
+            Arc::new(Model::random(ModelConfig::cpu(ModelKind::Rnn), 5).unwrap()),
+        ),
+        (
+            "transformer cpu random W8",
+            Arc::new(Model::random(small_tf, 6).unwrap()),
+        ),
     ]
 }
 
@@ -41,7 +55,10 @@ fn changing_the_partner_changes_the_output_only_with_pair_mixing() {
     for v in other.iter_mut().step_by(2) {
         *v += 0.1;
     }
-    for (name, model) in models().into_iter().chain([("rnn nomix", fixture("rnn-nomix.safetensors"))]) {
+    for (name, model) in models()
+        .into_iter()
+        .chain([("rnn nomix", fixture("rnn-nomix.safetensors"))])
+    {
         let mixing = model.config().pair_mixing();
         let run = |partner: &[f32; FRAME]| {
             let mut g = Generator::new(model.clone(), 1).unwrap();
@@ -57,7 +74,10 @@ fn changing_the_partner_changes_the_output_only_with_pair_mixing() {
         if mixing {
             assert_ne!(a, b, "{name}: the partner has no influence");
         } else {
-            assert_eq!(a, b, "{name}: without pair mixing the partner must not matter");
+            assert_eq!(
+                a, b,
+                "{name}: without pair mixing the partner must not matter"
+            );
         }
     }
 }
@@ -87,8 +107,16 @@ fn future_inputs_never_change_past_outputs() {
             out
         };
         let (a, b) = (run(usize::MAX), run(10));
-        assert_eq!(a[..11], b[..11], "{name}: outputs up to the perturbation changed");
-        assert_ne!(a[11..], b[11..], "{name}: the perturbation had no effect at all");
+        assert_eq!(
+            a[..11],
+            b[..11],
+            "{name}: outputs up to the perturbation changed"
+        );
+        assert_ne!(
+            a[11..],
+            b[11..],
+            "{name}: the perturbation had no effect at all"
+        );
     }
 }
 
@@ -97,14 +125,23 @@ fn same_seed_same_frames_whatever_shares_the_batch() {
     for (name, model) in models() {
         let face = pixel_face(0.0);
         let alone = {
-            let mut c = Crowd::new(model.clone(), vec![CharacterSpec::new(face.clone(), 42)]).unwrap();
-            (0..30).map(|_| {
-                c.step();
-                *c.frame(0)
-            }).collect::<Vec<_>>()
+            let mut c =
+                Crowd::new(model.clone(), vec![CharacterSpec::new(face.clone(), 42)]).unwrap();
+            (0..30)
+                .map(|_| {
+                    c.step();
+                    *c.frame(0)
+                })
+                .collect::<Vec<_>>()
         };
         let specs = (0..13)
-            .map(|i| if i == 9 { CharacterSpec::new(face.clone(), 42) } else { CharacterSpec::new(pixel_face(i as f32 * 3.0), i) })
+            .map(|i| {
+                if i == 9 {
+                    CharacterSpec::new(face.clone(), 42)
+                } else {
+                    CharacterSpec::new(pixel_face(i as f32 * 3.0), i)
+                }
+            })
             .collect();
         let mut crowd = Crowd::new(model.clone(), specs).unwrap();
         let mut shared = Vec::new();
@@ -112,7 +149,10 @@ fn same_seed_same_frames_whatever_shares_the_batch() {
             crowd.step();
             shared.push(*crowd.frame(9));
         }
-        assert_eq!(alone, shared, "{name}: a character's frames depend on its batch");
+        assert_eq!(
+            alone, shared,
+            "{name}: a character's frames depend on its batch"
+        );
         let mut a = Animator::new(model.clone(), &face, 42, NoiseSettings::default()).unwrap();
         let again: Vec<_> = (0..30).map(|_| *a.step()).collect();
         assert_eq!(alone, again, "{name}: animator differs from a crowd of one");
@@ -129,7 +169,10 @@ fn animator_streams_in_face_coordinates_and_resets() {
     let mut a = Animator::new(model.clone(), &face, 1, NoiseSettings::default()).unwrap();
     assert_eq!(a.frame_index(), 0);
     for (p, q) in a.frame().iter().zip(face.points()) {
-        assert!((p[0] - q[0]).abs() < 1e-2 && (p[1] - q[1]).abs() < 1e-2, "frame 0 is the reference");
+        assert!(
+            (p[0] - q[0]).abs() < 1e-2 && (p[1] - q[1]).abs() < 1e-2,
+            "frame 0 is the reference"
+        );
     }
     let first: Vec<_> = (0..50).map(|_| *a.step()).collect();
     assert_eq!(a.frame_index(), 50);
@@ -140,16 +183,32 @@ fn animator_streams_in_face_coordinates_and_resets() {
         }
     }
     // pixel output: the face stays near where it was (the tiny random model barely moves)
-    assert!(first.iter().flatten().all(|p| p[0].is_finite() && p[1].is_finite()));
+    assert!(first
+        .iter()
+        .flatten()
+        .all(|p| p[0].is_finite() && p[1].is_finite()));
     a.reset(1);
     assert_eq!(a.frame_index(), 0);
     let again: Vec<_> = (0..50).map(|_| *a.step()).collect();
     assert_eq!(first, again, "reset with the same seed replays the stream");
     // settings apply at the next reset, sanitized
-    a.set_settings(NoiseSettings { flip_prob: 7.0, rescale_min: f32::NAN, translate: -1.0, init_vel: 0.0 });
+    a.set_settings(NoiseSettings {
+        flip_prob: 7.0,
+        rescale_min: f32::NAN,
+        translate: -1.0,
+        init_vel: 0.0,
+    });
     assert_eq!(a.settings(), NoiseSettings::default());
     a.reset(1);
-    assert_eq!(a.settings(), NoiseSettings { flip_prob: 1.0, rescale_min: 0.8, translate: 0.0, init_vel: 0.0 });
+    assert_eq!(
+        a.settings(),
+        NoiseSettings {
+            flip_prob: 1.0,
+            rescale_min: 0.8,
+            translate: 0.0,
+            init_vel: 0.0
+        }
+    );
     let partner_model = *a.partner_model();
     // flipped partner with no translation: mirrored about x = 0.5 (then rescaled about the centre)
     let mirrored = headmotion::landmarks::mirror_frame(&a.face().model_frame());
@@ -161,7 +220,12 @@ fn animator_streams_in_face_coordinates_and_resets() {
 #[test]
 fn extreme_settings_and_long_streams_stay_finite() {
     let model = fixture("transformer-window.safetensors");
-    let extreme = NoiseSettings { flip_prob: f32::INFINITY, rescale_min: -1e9, translate: 1e9, init_vel: 1e9 };
+    let extreme = NoiseSettings {
+        flip_prob: f32::INFINITY,
+        rescale_min: -1e9,
+        translate: 1e9,
+        init_vel: 1e9,
+    };
     let mut a = Animator::new(model, &pixel_face(0.0), u64::MAX, extreme).unwrap();
     for _ in 0..2000 {
         let f = a.step();
@@ -173,21 +237,38 @@ fn extreme_settings_and_long_streams_stay_finite() {
 #[test]
 fn bad_arguments_are_errors() {
     let model = fixture("rnn-gan.safetensors");
-    assert!(matches!(Crowd::new(model.clone(), vec![]), Err(Error::EmptyCrowd)));
+    assert!(matches!(
+        Crowd::new(model.clone(), vec![]),
+        Err(Error::EmptyCrowd)
+    ));
     let mut c = Crowd::new(model.clone(), vec![CharacterSpec::new(pixel_face(0.0), 0)]).unwrap();
     assert!(matches!(c.reset(1, 0), Err(Error::BadArgument(_))));
-    assert!(matches!(c.set_settings(5, NoiseSettings::default()), Err(Error::BadArgument(_))));
-    assert!(matches!(Generator::new(model.clone(), 0), Err(Error::BadArgument(_))));
+    assert!(matches!(
+        c.set_settings(5, NoiseSettings::default()),
+        Err(Error::BadArgument(_))
+    ));
+    assert!(matches!(
+        Generator::new(model.clone(), 0),
+        Err(Error::BadArgument(_))
+    ));
     let mut g = Generator::new(model, 2).unwrap();
-    assert!(matches!(g.teacher_force(&[0.0; 3]), Err(Error::BadArgument(_))));
+    assert!(matches!(
+        g.teacher_force(&[0.0; 3]),
+        Err(Error::BadArgument(_))
+    ));
     // a huge context for many characters is an allocation error, not an abort
     let mut cfg = ModelConfig::cpu(ModelKind::Transformer);
     if let ModelConfig::Transformer(t) = &mut cfg {
         t.context = 1 << 20;
     }
     let huge = Arc::new(Model::random(cfg, 1).unwrap());
-    let specs = (0..4096).map(|s| CharacterSpec::new(pixel_face(0.0), s)).collect();
-    assert!(matches!(Crowd::new(huge, specs), Err(Error::OutOfMemory { .. })));
+    let specs = (0..4096)
+        .map(|s| CharacterSpec::new(pixel_face(0.0), s))
+        .collect();
+    assert!(matches!(
+        Crowd::new(huge, specs),
+        Err(Error::OutOfMemory { .. })
+    ));
 }
 
 #[test]

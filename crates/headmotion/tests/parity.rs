@@ -21,7 +21,13 @@ fn fixtures_dir() -> PathBuf {
 
 /// The one comparison helper: panics with the label, max abs diff, where, and the first values.
 fn assert_close(label: &str, got: &[f32], want: &[f32], tol: f32) -> f32 {
-    assert_eq!(got.len(), want.len(), "{label}: length {} vs {}", got.len(), want.len());
+    assert_eq!(
+        got.len(),
+        want.len(),
+        "{label}: length {} vs {}",
+        got.len(),
+        want.len()
+    );
     let (mut worst, mut at, mut max_abs) = (0.0f32, 0usize, 0.0f32);
     for (i, (g, w)) in got.iter().zip(want).enumerate() {
         let d = (g - w).abs();
@@ -53,10 +59,15 @@ struct Fixture {
 
 fn read_fixture(name: &str) -> Fixture {
     let path = fixtures_dir().join(format!("{name}.fixture.safetensors"));
-    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}; run `python -m training.fixtures`", path.display()));
+    let bytes = std::fs::read(&path)
+        .unwrap_or_else(|e| panic!("{}: {e}; run `python -m training.fixtures`", path.display()));
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).expect("fixture header");
     let meta = header.metadata().clone().unwrap_or_default();
-    assert_eq!(meta.get("format").map(String::as_str), Some("headmotion-fixture"), "{name}: not a fixture");
+    assert_eq!(
+        meta.get("format").map(String::as_str),
+        Some("headmotion-fixture"),
+        "{name}: not a fixture"
+    );
     assert_eq!(
         meta.get("version").map(String::as_str),
         Some("1"),
@@ -66,27 +77,48 @@ fn read_fixture(name: &str) -> Fixture {
     let mut tensors = BTreeMap::new();
     for (n, t) in st.tensors() {
         assert_eq!(t.dtype(), safetensors::Dtype::F32, "{name}: {n} is not F32");
-        let v = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let v = t
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
         tensors.insert(n, (t.shape().to_vec(), v));
     }
-    Fixture { name: name.to_string(), meta, tensors }
+    Fixture {
+        name: name.to_string(),
+        meta,
+        tensors,
+    }
 }
 
 /// Replays a fixture: returns (taps by `step{t}.{stage}`, recon (2, K-1, 136), frames (2, 120, 136)).
-fn replay(model: Arc<Model>, fx: &Fixture) -> (HashMap<String, Vec<f32>>, Vec<Vec<f32>>, Vec<Vec<f32>>) {
+fn replay(
+    model: Arc<Model>,
+    fx: &Fixture,
+) -> (HashMap<String, Vec<f32>>, Vec<Vec<f32>>, Vec<Vec<f32>>) {
     let k: usize = fx.meta["observed"].parse().expect("observed");
     let (fshape, frames) = &fx.tensors["input.frames"];
     assert_eq!(fshape, &vec![2, k, FRAME]);
     let vel0 = &fx.tensors["input.vel0"].1;
-    let frame = |row: usize, t: usize| -> [f32; FRAME] { frames[(row * k + t) * FRAME..(row * k + t + 1) * FRAME].try_into().unwrap() };
-    let vel = |row: usize| -> [f32; FRAME] { vel0[row * FRAME..(row + 1) * FRAME].try_into().unwrap() };
+    let frame = |row: usize, t: usize| -> [f32; FRAME] {
+        frames[(row * k + t) * FRAME..(row * k + t + 1) * FRAME]
+            .try_into()
+            .unwrap()
+    };
+    let vel =
+        |row: usize| -> [f32; FRAME] { vel0[row * FRAME..(row + 1) * FRAME].try_into().unwrap() };
     let mut taps: HashMap<String, Vec<f32>> = HashMap::new();
     let mut gen = Generator::new(model, 1).unwrap();
     {
         let mut tap = |stage: &str, v: &[f32]| {
             taps.insert(format!("step0.{stage}"), v.to_vec());
         };
-        gen.start_pair(0, [&frame(0, 0), &frame(1, 0)], [&vel(0), &vel(1)], Some(&mut tap));
+        gen.start_pair(
+            0,
+            [&frame(0, 0), &frame(1, 0)],
+            [&vel(0), &vel(1)],
+            Some(&mut tap),
+        );
     }
     let step = |gen: &mut Generator, t: usize, taps: &mut HashMap<String, Vec<f32>>| {
         if t < 2 {
@@ -121,21 +153,35 @@ fn replay(model: Arc<Model>, fx: &Fixture) -> (HashMap<String, Vec<f32>>, Vec<Ve
 
 fn check_fixture(name: &str) {
     let fx = read_fixture(name);
-    let model = Arc::new(Model::load(fixtures_dir().join(&fx.meta["weights"])).unwrap_or_else(|e| panic!("{name}: {e}")));
+    let model = Arc::new(
+        Model::load(fixtures_dir().join(&fx.meta["weights"]))
+            .unwrap_or_else(|e| panic!("{name}: {e}")),
+    );
     let (taps, recon, frames) = replay(model, &fx);
     let stages: Vec<String> = serde_json::from_str(&fx.meta["stages"]).expect("stages JSON");
     assert!(stages.len() >= 10, "{name}: only {} stages", stages.len());
     let mut worst = 0.0f32;
     for s in &stages {
-        let want = &fx.tensors.get(s).unwrap_or_else(|| panic!("{name}: stage {s} listed but absent")).1;
-        let got = taps.get(s).unwrap_or_else(|| panic!("{name}: the Rust generator has no stage `{s}`"));
+        let want = &fx
+            .tensors
+            .get(s)
+            .unwrap_or_else(|| panic!("{name}: stage {s} listed but absent"))
+            .1;
+        let got = taps
+            .get(s)
+            .unwrap_or_else(|| panic!("{name}: the Rust generator has no stage `{s}`"));
         worst = worst.max(assert_close(&format!("{name} {s}"), got, want, STAGE_TOL));
     }
     let k: usize = fx.meta["observed"].parse().unwrap();
     if k > 1 {
         let want = &fx.tensors["output.recon"].1;
         let got: Vec<f32> = recon.concat();
-        worst = worst.max(assert_close(&format!("{name} output.recon"), &got, want, STAGE_TOL));
+        worst = worst.max(assert_close(
+            &format!("{name} output.recon"),
+            &got,
+            want,
+            STAGE_TOL,
+        ));
     }
     let want = &fx.tensors["output.frames"].1;
     let got: Vec<f32> = frames.concat();
@@ -143,11 +189,20 @@ fn check_fixture(name: &str) {
     for t in [0usize, 1, 9, 39, 119] {
         for r in 0..2 {
             let o = (r * 120 + t) * FRAME;
-            assert_close(&format!("{name} output.frames row {r} frame {t}"), &got[o..o + FRAME], &want[o..o + FRAME], FRAMES_TOL);
+            assert_close(
+                &format!("{name} output.frames row {r} frame {t}"),
+                &got[o..o + FRAME],
+                &want[o..o + FRAME],
+                FRAMES_TOL,
+            );
         }
     }
     let w = assert_close(&format!("{name} output.frames"), &got, want, FRAMES_TOL);
-    eprintln!("{}: {} stages, worst stage error {worst:.2e}, 120-frame error {w:.2e}", fx.name, stages.len());
+    eprintln!(
+        "{}: {} stages, worst stage error {worst:.2e}, 120-frame error {w:.2e}",
+        fx.name,
+        stages.len()
+    );
 }
 
 #[test]
@@ -198,13 +253,23 @@ fn transformer_delta() {
 #[test]
 fn every_fixture_in_the_folder_is_tested() {
     let tested = [
-        "rnn-gan", "rnn-gan-k3", "rnn-delta", "rnn-nomix", "rnn-f16", "transformer-gan", "transformer-window",
-        "transformer-window-k3", "transformer-delta",
+        "rnn-gan",
+        "rnn-gan-k3",
+        "rnn-delta",
+        "rnn-nomix",
+        "rnn-f16",
+        "transformer-gan",
+        "transformer-window",
+        "transformer-window-k3",
+        "transformer-delta",
     ];
     for e in std::fs::read_dir(fixtures_dir()).unwrap() {
         let n = e.unwrap().file_name().to_string_lossy().to_string();
         if let Some(stem) = n.strip_suffix(".fixture.safetensors") {
-            assert!(tested.contains(&stem), "fixture {stem} has no parity test: add it to tests/parity.rs");
+            assert!(
+                tested.contains(&stem),
+                "fixture {stem} has no parity test: add it to tests/parity.rs"
+            );
         }
     }
 }
@@ -216,7 +281,9 @@ fn model_info_matches_the_fixture_metadata() {
     assert_eq!(m.info().kind, headmotion::ModelKind::Rnn);
     let t = Model::load(fixtures_dir().join("transformer-window.safetensors")).unwrap();
     match t.config() {
-        headmotion::ModelConfig::Transformer(c) => assert_eq!((c.embed, c.layers, c.heads, c.context), (16, 2, 2, 8)),
+        headmotion::ModelConfig::Transformer(c) => {
+            assert_eq!((c.embed, c.layers, c.heads, c.context), (16, 2, 2, 8))
+        }
         other => panic!("{other:?}"),
     }
     let nomix = Model::load(fixtures_dir().join("rnn-nomix.safetensors")).unwrap();

@@ -9,7 +9,12 @@ use headmotion::weights::{random_tensors, write, write_raw, TensorSet};
 use headmotion::{Dtype, Error, Model, ModelConfig, ModelInfo, ModelKind, RnnConfig};
 
 fn tiny_rnn() -> (ModelInfo, TensorSet) {
-    let cfg = ModelConfig::Rnn(RnnConfig { hidden: 6, mlp: 10, output: headmotion::OutputHead::Velocity, pair_mixing: true });
+    let cfg = ModelConfig::Rnn(RnnConfig {
+        hidden: 6,
+        mlp: 10,
+        output: headmotion::OutputHead::Velocity,
+        pair_mixing: true,
+    });
     (ModelInfo::new(cfg), random_tensors(&cfg, 3))
 }
 
@@ -74,7 +79,10 @@ fn valid_files_load_in_f32_and_f16_and_report_their_info() {
 fn missing_file_is_an_io_error_naming_the_path() {
     let e = Model::load("/nonexistent/dir/w.safetensors").unwrap_err();
     assert!(matches!(e, Error::Io { .. }), "{e:?}");
-    assert!(e.to_string().contains("/nonexistent/dir/w.safetensors"), "{e}");
+    assert!(
+        e.to_string().contains("/nonexistent/dir/w.safetensors"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -90,11 +98,16 @@ fn truncated_and_corrupt_files_are_errors_at_every_length() {
     let mut huge = bytes.clone();
     huge[..8].copy_from_slice(&(u64::MAX / 2).to_le_bytes());
     assert!(matches!(Model::from_bytes(&huge), Err(Error::Corrupt(_))));
-    let garbage: Vec<u8> = (0..5000u32).map(|i| (i.wrapping_mul(2654435761) >> 13) as u8).collect();
+    let garbage: Vec<u8> = (0..5000u32)
+        .map(|i| (i.wrapping_mul(2654435761) >> 13) as u8)
+        .collect();
     assert!(Model::from_bytes(&garbage).is_err());
     let mut not_json = 8u64.to_le_bytes().to_vec();
     not_json.extend_from_slice(b"[1,2,3] ");
-    assert!(matches!(Model::from_bytes(&not_json), Err(Error::Corrupt(_))));
+    assert!(matches!(
+        Model::from_bytes(&not_json),
+        Err(Error::Corrupt(_))
+    ));
     // flipping bytes anywhere never panics
     for i in (0..bytes.len()).step_by(97) {
         let mut b = bytes.clone();
@@ -109,24 +122,42 @@ fn wrong_format_version_kind_are_named() {
     let mut m = meta_of(&info);
     m.insert("version".into(), "2".into());
     let e = Model::from_bytes(&write_raw(&m, &t, Dtype::F32)).unwrap_err();
-    assert!(matches!(&e, Error::WrongVersion { found } if found == "2"), "{e:?}");
-    assert!(e.to_string().contains("version `2`") && e.to_string().contains("training.export"), "{e}");
+    assert!(
+        matches!(&e, Error::WrongVersion { found } if found == "2"),
+        "{e:?}"
+    );
+    assert!(
+        e.to_string().contains("version `2`") && e.to_string().contains("training.export"),
+        "{e}"
+    );
 
     let mut m = meta_of(&info);
     m.insert("format".into(), "something-else".into());
-    assert!(matches!(Model::from_bytes(&write_raw(&m, &t, Dtype::F32)), Err(Error::WrongFormat { .. })));
+    assert!(matches!(
+        Model::from_bytes(&write_raw(&m, &t, Dtype::F32)),
+        Err(Error::WrongFormat { .. })
+    ));
 
     let e = Model::from_bytes(&write_raw(&BTreeMap::new(), &t, Dtype::F32)).unwrap_err();
-    assert!(matches!(&e, Error::WrongFormat { found } if found.is_empty()), "{e:?}");
+    assert!(
+        matches!(&e, Error::WrongFormat { found } if found.is_empty()),
+        "{e:?}"
+    );
 
     let mut m = meta_of(&info);
     m.insert("kind".into(), "suhmo-gru".into());
-    assert!(matches!(Model::from_bytes(&write_raw(&m, &t, Dtype::F32)), Err(Error::WrongKind { .. })));
+    assert!(matches!(
+        Model::from_bytes(&write_raw(&m, &t, Dtype::F32)),
+        Err(Error::WrongKind { .. })
+    ));
 
     // RNN tensors under a transformer kind: the config no longer parses
     let mut m = meta_of(&info);
     m.insert("kind".into(), "suhmo-transformer".into());
-    assert!(matches!(Model::from_bytes(&write_raw(&m, &t, Dtype::F32)), Err(Error::BadMetadata { key: "config", .. })));
+    assert!(matches!(
+        Model::from_bytes(&write_raw(&m, &t, Dtype::F32)),
+        Err(Error::BadMetadata { key: "config", .. })
+    ));
 }
 
 #[test]
@@ -134,10 +165,26 @@ fn bad_metadata_values_are_named() {
     let (info, t) = tiny_transformer();
     let cases: Vec<(&str, &str, &str)> = vec![
         ("config", "not json", "config"),
-        ("config", r#"{"embed": 8, "layers": 1, "heads": 3, "ff": 12, "head_hidden": 10, "context": 4, "output": "velocity", "pair_mixing": true}"#, "config"),
-        ("config", r#"{"embed": 8, "layers": 1, "heads": 2, "ff": 12, "head_hidden": 10, "context": 0, "output": "velocity", "pair_mixing": true}"#, "config"),
-        ("config", r#"{"embed": 8, "layers": 1, "heads": 2, "ff": 12, "head_hidden": 10, "context": 4, "output": "position", "pair_mixing": true}"#, "config"),
-        ("config", r#"{"embed": -8, "layers": 1, "heads": 2, "ff": 12, "head_hidden": 10, "context": 4, "output": "velocity", "pair_mixing": true}"#, "config"),
+        (
+            "config",
+            r#"{"embed": 8, "layers": 1, "heads": 3, "ff": 12, "head_hidden": 10, "context": 4, "output": "velocity", "pair_mixing": true}"#,
+            "config",
+        ),
+        (
+            "config",
+            r#"{"embed": 8, "layers": 1, "heads": 2, "ff": 12, "head_hidden": 10, "context": 0, "output": "velocity", "pair_mixing": true}"#,
+            "config",
+        ),
+        (
+            "config",
+            r#"{"embed": 8, "layers": 1, "heads": 2, "ff": 12, "head_hidden": 10, "context": 4, "output": "position", "pair_mixing": true}"#,
+            "config",
+        ),
+        (
+            "config",
+            r#"{"embed": -8, "layers": 1, "heads": 2, "ff": 12, "head_hidden": 10, "context": 4, "output": "velocity", "pair_mixing": true}"#,
+            "config",
+        ),
         ("variant", "adversarial", "variant"),
         ("norm", r#"{"face_size": -1}"#, "norm"),
         ("norm", r#"{}"#, "norm"),
@@ -160,24 +207,40 @@ fn missing_extra_misshaped_and_non_finite_tensors_are_named() {
     let mut missing = t.clone();
     missing.remove("lstm.bias_hh");
     let e = Model::from_bytes(&write(&info, &missing, Dtype::F32)).unwrap_err();
-    assert!(matches!(&e, Error::MissingTensor { name } if name == "lstm.bias_hh"), "{e:?}");
+    assert!(
+        matches!(&e, Error::MissingTensor { name } if name == "lstm.bias_hh"),
+        "{e:?}"
+    );
 
     let mut extra = t.clone();
     extra.insert("out.fc4.weight".into(), (vec![2], vec![0.0, 1.0]));
     let e = Model::from_bytes(&write(&info, &extra, Dtype::F32)).unwrap_err();
-    assert!(matches!(&e, Error::UnexpectedTensor { name } if name == "out.fc4.weight"), "{e:?}");
+    assert!(
+        matches!(&e, Error::UnexpectedTensor { name } if name == "out.fc4.weight"),
+        "{e:?}"
+    );
 
     let mut shaped = t.clone();
     shaped.insert("out.fc2.weight".into(), (vec![10, 9], vec![0.0; 90]));
     let e = Model::from_bytes(&write(&info, &shaped, Dtype::F32)).unwrap_err();
-    assert!(matches!(&e, Error::WrongShape { name, expected, found } if name == "out.fc2.weight" && expected == &vec![10, 10] && found == &vec![10, 9]), "{e:?}");
+    assert!(
+        matches!(&e, Error::WrongShape { name, expected, found } if name == "out.fc2.weight" && expected == &vec![10, 10] && found == &vec![10, 9]),
+        "{e:?}"
+    );
     assert!(e.to_string().contains("[10, 9]"), "{e}");
 
-    for (dtype, bad) in [(Dtype::F32, f32::NAN), (Dtype::F16, f32::INFINITY), (Dtype::F16, 1e6)] {
+    for (dtype, bad) in [
+        (Dtype::F32, f32::NAN),
+        (Dtype::F16, f32::INFINITY),
+        (Dtype::F16, 1e6),
+    ] {
         let mut nan = t.clone();
         nan.get_mut("init.fc2.bias").unwrap().1[3] = bad;
         let e = Model::from_bytes(&write(&info, &nan, dtype)).unwrap_err();
-        assert!(matches!(&e, Error::NonFinite { name, index: 3 } if name == "init.fc2.bias"), "{dtype:?} {bad}: {e:?}");
+        assert!(
+            matches!(&e, Error::NonFinite { name, index: 3 } if name == "init.fc2.bias"),
+            "{dtype:?} {bad}: {e:?}"
+        );
     }
 }
 
@@ -188,7 +251,10 @@ fn unsupported_dtype_is_named() {
     // rewrite one tensor's dtype in the header from F32 to I32 (same size, so offsets stay valid)
     let hlen = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let header = String::from_utf8(bytes[8..8 + hlen].to_vec()).unwrap();
-    let at = header.find("\"init.fc1.bias\":{\"data_offsets\"").or_else(|| header.find("\"init.fc1.bias\"")).unwrap();
+    let at = header
+        .find("\"init.fc1.bias\":{\"data_offsets\"")
+        .or_else(|| header.find("\"init.fc1.bias\""))
+        .unwrap();
     let rel = header[at..].find("\"F32\"").unwrap();
     let mut h = header.clone();
     h.replace_range(at + rel..at + rel + 5, "\"I32\"");
@@ -196,24 +262,35 @@ fn unsupported_dtype_is_named() {
     b.extend_from_slice(h.as_bytes());
     b.extend_from_slice(&bytes[8 + hlen..]);
     let e = Model::from_bytes(&b).unwrap_err();
-    assert!(matches!(&e, Error::WrongDtype { name, .. } if name == "init.fc1.bias"), "{e:?}");
+    assert!(
+        matches!(&e, Error::WrongDtype { name, .. } if name == "init.fc1.bias"),
+        "{e:?}"
+    );
 }
 
 #[test]
 fn error_messages_are_lower_case_and_name_a_fix() {
     let errors = vec![
         Error::Corrupt("x".into()),
-        Error::WrongFormat { found: String::new() },
+        Error::WrongFormat {
+            found: String::new(),
+        },
         Error::WrongVersion { found: "9".into() },
         Error::WrongKind { found: "k".into() },
         Error::MissingTensor { name: "a".into() },
-        Error::NonFinite { name: "a".into(), index: 0 },
+        Error::NonFinite {
+            name: "a".into(),
+            index: 0,
+        },
         Error::EmptyCrowd,
         Error::OutOfMemory { bytes: 10 },
     ];
     for e in errors {
         let s = e.to_string();
         assert!(s.chars().next().unwrap().is_lowercase(), "{s}");
-        assert!(s.contains("re-export") || s.contains("use ") || s.contains("pass "), "no fix named: {s}");
+        assert!(
+            s.contains("re-export") || s.contains("use ") || s.contains("pass "),
+            "no fix named: {s}"
+        );
     }
 }

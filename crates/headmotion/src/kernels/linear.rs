@@ -7,7 +7,9 @@
 //! `panel[p][i][j] = W[16p + j, i]`, zero-padded past `out`. Its microkernel keeps an `MR x 32` tile of
 //! `y` in registers (AVX-512: 12 rows x 2 panels = 24 accumulators) and adds `x[r, i] * panel[i]` for
 //! `i = 0, 1, ...` in order, blocked BLIS-style over inputs (`KC`), outputs (`NC`) and rows (`MC`) so a weight
-//! sliver is reused across every row of a crowd from L1 while the batch streams through L2.
+//! sliver is reused across every row of a crowd from L1 while the batch streams through L2. Batches of at
+//! most [`SMALL_ROWS`] rows (one or two pairs: weight-streaming bound) use a `rows x 64` tile instead, for
+//! more independent FMA chains and memory streams.
 //!
 //! **Bit-identity across batches.** Every output element is one chain of fused multiply-adds
 //! `acc = fma(x[r, i], W[o, i], acc)` for `i = 0..in` starting from `b[o]`, whatever the number of rows,
@@ -26,8 +28,12 @@ pub const NP: usize = 2;
 pub const KC: usize = 256;
 /// Rows per cache block.
 pub const MC: usize = 96;
-/// Outputs per cache block (a multiple of `NP * LANES`).
+/// Outputs per cache block (a multiple of `NP_SMALL * LANES`).
 pub const NC: usize = 512;
+/// Batches of at most this many rows use the wide tile.
+pub const SMALL_ROWS: usize = 4;
+/// Panels per tile for small batches (64 outputs).
+pub const NP_SMALL: usize = 4;
 
 /// Weights and bias of one `nn.Linear`, packed for [`linear`].
 #[derive(Clone, Debug)]
@@ -59,7 +65,12 @@ impl PackedLinear {
         }
         let mut bias = vec![0.0; np * LANES];
         bias[..outputs].copy_from_slice(b);
-        PackedLinear { inputs, outputs, panels, bias }
+        PackedLinear {
+            inputs,
+            outputs,
+            panels,
+            bias,
+        }
     }
 
     /// Number of 16-output panels.
@@ -86,7 +97,15 @@ impl PackedLinear {
 /// Reference: `y[r, o] = b[o] + sum_i x[r, i] * w[o, i]`, PyTorch layout, plain loops.
 ///
 /// `x (rows, inputs)`, `w (outputs, inputs)`, `b (outputs)`, `y (rows, outputs)`.
-pub fn linear_naive(x: &[f32], rows: usize, w: &[f32], b: &[f32], outputs: usize, inputs: usize, y: &mut [f32]) {
+pub fn linear_naive(
+    x: &[f32],
+    rows: usize,
+    w: &[f32],
+    b: &[f32],
+    outputs: usize,
+    inputs: usize,
+    y: &mut [f32],
+) {
     for r in 0..rows {
         for o in 0..outputs {
             let mut acc = b[o];
@@ -136,8 +155,18 @@ pub fn has_avx512() -> bool {
 }
 
 fn check(x: &[f32], rows: usize, w: &PackedLinear, y: &[f32]) {
-    assert!(x.len() >= rows * w.inputs, "linear: x holds {} floats, needs {rows} x {}", x.len(), w.inputs);
-    assert!(y.len() >= rows * w.outputs, "linear: y holds {} floats, needs {rows} x {}", y.len(), w.outputs);
+    assert!(
+        x.len() >= rows * w.inputs,
+        "linear: x holds {} floats, needs {rows} x {}",
+        x.len(),
+        w.inputs
+    );
+    assert!(
+        y.len() >= rows * w.outputs,
+        "linear: y holds {} floats, needs {rows} x {}",
+        y.len(),
+        w.outputs
+    );
 }
 
 #[derive(Clone, Copy, PartialEq)]
@@ -171,134 +200,154 @@ struct Tile {
 unsafe fn blocked(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32], backend: Backend) {
     // SAFETY: the caller upholds this function's contract (see its doc).
     unsafe {
-    let (inputs, outputs) = (w.inputs, w.outputs);
-    if rows == 0 || outputs == 0 {
-        return;
-    }
-    if inputs == 0 {
-        for r in 0..rows {
-            y[r * outputs..(r + 1) * outputs].copy_from_slice(&w.bias[..outputs]);
+        let (inputs, outputs) = (w.inputs, w.outputs);
+        if rows == 0 || outputs == 0 {
+            return;
         }
-        return;
-    }
-    let xp = x.as_ptr();
-    let yp = y.as_mut_ptr();
-    let bstride = inputs * LANES;
-    let mut oc = 0;
-    while oc < outputs {
-        let oc_end = (oc + NC).min(outputs);
-        let mut kb = 0;
-        while kb < inputs {
-            let kc = KC.min(inputs - kb);
-            let mut rb = 0;
-            while rb < rows {
-                let rb_end = (rb + MC).min(rows);
-                let mut o = oc;
-                while o < oc_end {
-                    let n = (NP * LANES).min(oc_end - o);
-                    let p = o / LANES;
-                    let mut r = rb;
-                    while r < rb_end {
-                        let mr = MR.min(rb_end - r);
-                        let t = Tile {
-                            a: xp.add(r * inputs + kb),
-                            lda: inputs,
-                            b: w.panels.as_ptr().add(p * bstride + kb * LANES),
-                            bstride,
-                            kc,
-                            c: yp.add(r * outputs + o),
-                            ldc: outputs,
-                            n,
-                            bias: w.bias.as_ptr().add(o),
-                            first: kb == 0,
-                        };
-                        dispatch(t, mr, backend);
-                        r += mr;
-                    }
-                    o += n;
-                }
-                rb = rb_end;
+        if inputs == 0 {
+            for r in 0..rows {
+                y[r * outputs..(r + 1) * outputs].copy_from_slice(&w.bias[..outputs]);
             }
-            kb += kc;
+            return;
         }
-        oc = oc_end;
+        let xp = x.as_ptr();
+        let yp = y.as_mut_ptr();
+        let bstride = inputs * LANES;
+        let mut oc = 0;
+        while oc < outputs {
+            let oc_end = (oc + NC).min(outputs);
+            let mut kb = 0;
+            while kb < inputs {
+                let kc = KC.min(inputs - kb);
+                let mut rb = 0;
+                while rb < rows {
+                    let rb_end = (rb + MC).min(rows);
+                    // few rows (weight-streaming bound): 4 panels per tile for more independent FMA chains
+                    // and load streams; many rows: MR x 2 panels. Per-element arithmetic is the same either way.
+                    let tile_out = if rows <= SMALL_ROWS {
+                        NP_SMALL * LANES
+                    } else {
+                        NP * LANES
+                    };
+                    let mut o = oc;
+                    while o < oc_end {
+                        let n = tile_out.min(oc_end - o);
+                        let p = o / LANES;
+                        let mut r = rb;
+                        while r < rb_end {
+                            let mr = MR.min(rb_end - r);
+                            let t = Tile {
+                                a: xp.add(r * inputs + kb),
+                                lda: inputs,
+                                b: w.panels.as_ptr().add(p * bstride + kb * LANES),
+                                bstride,
+                                kc,
+                                c: yp.add(r * outputs + o),
+                                ldc: outputs,
+                                n,
+                                bias: w.bias.as_ptr().add(o),
+                                first: kb == 0,
+                            };
+                            dispatch(t, mr, backend);
+                            r += mr;
+                        }
+                        o += n;
+                    }
+                    rb = rb_end;
+                }
+                kb += kc;
+            }
+            oc = oc_end;
+        }
     }
-}
 }
 
 unsafe fn dispatch(t: Tile, mr: usize, backend: Backend) {
     // SAFETY: the caller upholds this function's contract (see its doc).
     unsafe {
-    macro_rules! go {
-        ($f:ident) => {
-            match mr {
-                1 => $f::<1>(t),
-                2 => $f::<2>(t),
-                3 => $f::<3>(t),
-                4 => $f::<4>(t),
-                5 => $f::<5>(t),
-                6 => $f::<6>(t),
-                7 => $f::<7>(t),
-                8 => $f::<8>(t),
-                9 => $f::<9>(t),
-                10 => $f::<10>(t),
-                11 => $f::<11>(t),
-                _ => $f::<12>(t),
-            }
-        };
-    }
-    match backend {
-        #[cfg(target_arch = "x86_64")]
-        Backend::Avx512 => {
-            if t.n > LANES {
-                go!(tile_avx512_2)
-            } else {
-                go!(tile_avx512_1)
-            }
+        macro_rules! go {
+            ($f:ident) => {
+                match mr {
+                    1 => $f::<1>(t),
+                    2 => $f::<2>(t),
+                    3 => $f::<3>(t),
+                    4 => $f::<4>(t),
+                    5 => $f::<5>(t),
+                    6 => $f::<6>(t),
+                    7 => $f::<7>(t),
+                    8 => $f::<8>(t),
+                    9 => $f::<9>(t),
+                    10 => $f::<10>(t),
+                    11 => $f::<11>(t),
+                    _ => $f::<12>(t),
+                }
+            };
         }
-        Backend::Portable => go!(tile_portable),
+        match backend {
+            #[cfg(target_arch = "x86_64")]
+            Backend::Avx512 => match t.n.div_ceil(LANES) {
+                1 => go!(tile_avx512_1),
+                2 => go!(tile_avx512_2),
+                3 => match mr {
+                    1 => tile_avx512_3::<1>(t),
+                    2 => tile_avx512_3::<2>(t),
+                    3 => tile_avx512_3::<3>(t),
+                    _ => tile_avx512_3::<4>(t),
+                },
+                _ => match mr {
+                    1 => tile_avx512_4::<1>(t),
+                    2 => tile_avx512_4::<2>(t),
+                    3 => tile_avx512_4::<3>(t),
+                    _ => tile_avx512_4::<4>(t),
+                },
+            },
+            Backend::Portable => go!(tile_portable),
+        }
     }
-}
 }
 
 /// Portable tile: `R` rows x up to 32 outputs, accumulators in `[f32; 16]` arrays.
 unsafe fn tile_portable<const R: usize>(t: Tile) {
     // SAFETY: the caller upholds this function's contract (see its doc).
     unsafe {
-    let np = t.n.div_ceil(LANES);
-    let mut acc = [[[0.0f32; LANES]; NP]; R];
-    for (r, accr) in acc.iter_mut().enumerate() {
-        for (p, accp) in accr.iter_mut().enumerate().take(np) {
-            for (j, a) in accp.iter_mut().enumerate() {
-                let o = p * LANES + j;
-                if o < t.n {
-                    *a = if t.first { *t.bias.add(o) } else { *t.c.add(r * t.ldc + o) };
+        let np = t.n.div_ceil(LANES);
+        let mut acc = [[[0.0f32; LANES]; NP_SMALL]; R];
+        for (r, accr) in acc.iter_mut().enumerate() {
+            for (p, accp) in accr.iter_mut().enumerate().take(np) {
+                for (j, a) in accp.iter_mut().enumerate() {
+                    let o = p * LANES + j;
+                    if o < t.n {
+                        *a = if t.first {
+                            *t.bias.add(o)
+                        } else {
+                            *t.c.add(r * t.ldc + o)
+                        };
+                    }
+                }
+            }
+        }
+        for k in 0..t.kc {
+            for p in 0..np {
+                let bv = std::slice::from_raw_parts(t.b.add(p * t.bstride + k * LANES), LANES);
+                for (r, accr) in acc.iter_mut().enumerate() {
+                    let xv = *t.a.add(r * t.lda + k);
+                    for j in 0..LANES {
+                        accr[p][j] += xv * bv[j];
+                    }
+                }
+            }
+        }
+        for (r, accr) in acc.iter().enumerate() {
+            for (p, accp) in accr.iter().enumerate().take(np) {
+                for (j, a) in accp.iter().enumerate() {
+                    let o = p * LANES + j;
+                    if o < t.n {
+                        *t.c.add(r * t.ldc + o) = *a;
+                    }
                 }
             }
         }
     }
-    for k in 0..t.kc {
-        for p in 0..np {
-            let bv = std::slice::from_raw_parts(t.b.add(p * t.bstride + k * LANES), LANES);
-            for (r, accr) in acc.iter_mut().enumerate() {
-                let xv = *t.a.add(r * t.lda + k);
-                for j in 0..LANES {
-                    accr[p][j] += xv * bv[j];
-                }
-            }
-        }
-    }
-    for (r, accr) in acc.iter().enumerate() {
-        for (p, accp) in accr.iter().enumerate().take(np) {
-            for (j, a) in accp.iter().enumerate() {
-                let o = p * LANES + j;
-                if o < t.n {
-                    *t.c.add(r * t.ldc + o) = *a;
-                }
-            }
-        }
-    }
-}
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -307,49 +356,53 @@ macro_rules! avx512_tile {
         /// AVX-512 tile: `R` rows x `$np` panels held in zmm registers.
         #[target_feature(enable = "avx512f")]
         unsafe fn $name<const R: usize>(t: Tile) {
-    // SAFETY: the caller upholds this function's contract (see its doc).
-    unsafe {
-            use std::arch::x86_64::*;
-            const P: usize = $np;
-            // masks of valid outputs per panel
-            let mut mask = [0u16; P];
-            for (p, m) in mask.iter_mut().enumerate() {
-                let valid = t.n.saturating_sub(p * LANES).min(LANES);
-                *m = if valid == LANES { 0xFFFF } else { ((1u32 << valid) - 1) as u16 };
-            }
-            let mut acc = [[_mm512_setzero_ps(); P]; R];
-            for r in 0..R {
-                for p in 0..P {
-                    acc[r][p] = if t.first {
-                        _mm512_maskz_loadu_ps(mask[p], t.bias.add(p * LANES))
+            // SAFETY: the caller upholds this function's contract (see its doc).
+            unsafe {
+                use std::arch::x86_64::*;
+                const P: usize = $np;
+                // masks of valid outputs per panel
+                let mut mask = [0u16; P];
+                for (p, m) in mask.iter_mut().enumerate() {
+                    let valid = t.n.saturating_sub(p * LANES).min(LANES);
+                    *m = if valid == LANES {
+                        0xFFFF
                     } else {
-                        _mm512_maskz_loadu_ps(mask[p], t.c.add(r * t.ldc + p * LANES))
+                        ((1u32 << valid) - 1) as u16
                     };
                 }
-            }
-            let mut a = t.a;
-            let mut b = t.b;
-            for _ in 0..t.kc {
-                let mut bv = [_mm512_setzero_ps(); P];
-                for p in 0..P {
-                    bv[p] = _mm512_loadu_ps(b.add(p * t.bstride));
-                }
+                let mut acc = [[_mm512_setzero_ps(); P]; R];
                 for r in 0..R {
-                    let xv = _mm512_set1_ps(*a.add(r * t.lda));
                     for p in 0..P {
-                        acc[r][p] = _mm512_fmadd_ps(xv, bv[p], acc[r][p]);
+                        acc[r][p] = if t.first {
+                            _mm512_maskz_loadu_ps(mask[p], t.bias.add(p * LANES))
+                        } else {
+                            _mm512_maskz_loadu_ps(mask[p], t.c.add(r * t.ldc + p * LANES))
+                        };
                     }
                 }
-                a = a.add(1);
-                b = b.add(LANES);
-            }
-            for r in 0..R {
-                for p in 0..P {
-                    _mm512_mask_storeu_ps(t.c.add(r * t.ldc + p * LANES), mask[p], acc[r][p]);
+                let mut a = t.a;
+                let mut b = t.b;
+                for _ in 0..t.kc {
+                    let mut bv = [_mm512_setzero_ps(); P];
+                    for p in 0..P {
+                        bv[p] = _mm512_loadu_ps(b.add(p * t.bstride));
+                    }
+                    for r in 0..R {
+                        let xv = _mm512_set1_ps(*a.add(r * t.lda));
+                        for p in 0..P {
+                            acc[r][p] = _mm512_fmadd_ps(xv, bv[p], acc[r][p]);
+                        }
+                    }
+                    a = a.add(1);
+                    b = b.add(LANES);
+                }
+                for r in 0..R {
+                    for p in 0..P {
+                        _mm512_mask_storeu_ps(t.c.add(r * t.ldc + p * LANES), mask[p], acc[r][p]);
+                    }
                 }
             }
         }
-}
     };
 }
 
@@ -357,6 +410,10 @@ macro_rules! avx512_tile {
 avx512_tile!(tile_avx512_1, 1);
 #[cfg(target_arch = "x86_64")]
 avx512_tile!(tile_avx512_2, 2);
+#[cfg(target_arch = "x86_64")]
+avx512_tile!(tile_avx512_3, 3);
+#[cfg(target_arch = "x86_64")]
+avx512_tile!(tile_avx512_4, 4);
 
 /// Measures a single-core f32 FMA peak: the `MR x 32` AVX-512 tile (or the portable tile) over
 /// L1-resident data, repeated. Returns GFLOP/s (2 flops per multiply-add), median of `reps` timings.
@@ -364,7 +421,10 @@ pub fn sgemm_peak_gflops(reps: usize) -> f64 {
     let kc = KC;
     let a = vec![0.5f32; MR * kc];
     let mut w = PackedLinear::pack(&vec![0.25f32; 32 * kc], &[0.0; 32], 32, kc);
-    w.panels.iter_mut().enumerate().for_each(|(i, v)| *v = 1e-3 * (i % 7) as f32);
+    w.panels
+        .iter_mut()
+        .enumerate()
+        .for_each(|(i, v)| *v = 1e-3 * (i % 7) as f32);
     let mut c = vec![0.0f32; MR * 32];
     let backend = if has_avx512() {
         #[cfg(target_arch = "x86_64")]
@@ -418,7 +478,15 @@ mod tests {
     #[test]
     fn packed_kernels_match_the_naive_reference_on_random_shapes() {
         let mut rng = SplitMix64::new(7);
-        let shapes = [(1, 1, 1), (2, 3, 5), (13, 17, 33), (25, 300, 40), (3, 272, 136), (97, 520, 31), (2, 16, 16)];
+        let shapes = [
+            (1, 1, 1),
+            (2, 3, 5),
+            (13, 17, 33),
+            (25, 300, 40),
+            (3, 272, 136),
+            (97, 520, 31),
+            (2, 16, 16),
+        ];
         for &(rows, inputs, outputs) in &shapes {
             let x = random(rows * inputs, &mut rng);
             let w = random(outputs * inputs, &mut rng);
@@ -432,8 +500,16 @@ mod tests {
             linear_portable(&x, rows, &p, &mut port);
             let tol = 1e-5 * (inputs as f32).sqrt() * 4.0;
             for i in 0..want.len() {
-                assert!((got[i] - want[i]).abs() <= tol, "{rows}x{inputs}->{outputs} at {i}: {} vs {}", got[i], want[i]);
-                assert!((port[i] - want[i]).abs() <= tol, "portable {rows}x{inputs}->{outputs} at {i}");
+                assert!(
+                    (got[i] - want[i]).abs() <= tol,
+                    "{rows}x{inputs}->{outputs} at {i}: {} vs {}",
+                    got[i],
+                    want[i]
+                );
+                assert!(
+                    (port[i] - want[i]).abs() <= tol,
+                    "portable {rows}x{inputs}->{outputs} at {i}"
+                );
             }
             for o in 0..outputs.min(5) {
                 assert_eq!(p.weight(o, inputs - 1), w[o * inputs + inputs - 1]);
@@ -445,7 +521,12 @@ mod tests {
     fn each_row_is_bit_identical_whatever_the_batch() {
         let mut rng = SplitMix64::new(3);
         let (inputs, outputs) = (600, 70);
-        let w = PackedLinear::pack(&random(outputs * inputs, &mut rng), &random(outputs, &mut rng), outputs, inputs);
+        let w = PackedLinear::pack(
+            &random(outputs * inputs, &mut rng),
+            &random(outputs, &mut rng),
+            outputs,
+            inputs,
+        );
         let rows = 131;
         let x = random(rows * inputs, &mut rng);
         let mut all = vec![0.0; rows * outputs];

@@ -8,11 +8,18 @@
 //! The models compute the gate pre-activations with one [`super::linear`] call over the concatenated
 //! input `[x, h]` and weights `[W_ih | W_hh]` (bias `b_ih + b_hh`), then [`lstm_pointwise`].
 
-use super::activations::sigmoid;
+use super::activations::{sigmoid, tanh_fast};
 
 /// Concatenates PyTorch's `weight_ih (4H, I)` and `weight_hh (4H, H)` into `(4H, I + H)` and sums the
 /// biases, so one linear over `[x, h]` gives the gate pre-activations.
-pub fn fuse_weights(w_ih: &[f32], w_hh: &[f32], b_ih: &[f32], b_hh: &[f32], hidden: usize, inputs: usize) -> (Vec<f32>, Vec<f32>) {
+pub fn fuse_weights(
+    w_ih: &[f32],
+    w_hh: &[f32],
+    b_ih: &[f32],
+    b_hh: &[f32],
+    hidden: usize,
+    inputs: usize,
+) -> (Vec<f32>, Vec<f32>) {
     let g = 4 * hidden;
     let mut w = vec![0.0; g * (inputs + hidden)];
     for o in 0..g {
@@ -25,21 +32,58 @@ pub fn fuse_weights(w_ih: &[f32], w_hh: &[f32], b_ih: &[f32], b_hh: &[f32], hidd
 }
 
 /// The pointwise part of the cell: from `gates (rows, 4H)` and `c (rows, H)` (updated in place) writes
-/// `h (rows, H)`.
+/// `h (rows, H)`. Uses the library-free [`sigmoid`] and [`tanh_fast`], vectorised with AVX-512 when the
+/// CPU has it (the same IEEE operations either way, so the same bits).
 pub fn lstm_pointwise(gates: &[f32], rows: usize, hidden: usize, c: &mut [f32], h: &mut [f32]) {
+    assert!(
+        gates.len() >= rows * 4 * hidden && c.len() >= rows * hidden && h.len() >= rows * hidden,
+        "lstm_pointwise: short slices"
+    );
+    #[cfg(target_arch = "x86_64")]
+    {
+        if super::linear::has_avx512() {
+            // SAFETY: AVX-512F was detected at run time.
+            unsafe { pointwise_avx512(gates, rows, hidden, c, h) };
+            return;
+        }
+    }
+    pointwise_impl(gates, rows, hidden, c, h);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn pointwise_avx512(
+    gates: &[f32],
+    rows: usize,
+    hidden: usize,
+    c: &mut [f32],
+    h: &mut [f32],
+) {
+    pointwise_impl(gates, rows, hidden, c, h);
+}
+
+#[inline(always)]
+fn pointwise_impl(gates: &[f32], rows: usize, hidden: usize, c: &mut [f32], h: &mut [f32]) {
     let hh = hidden;
-    for r in 0..rows {
-        let g = &gates[r * 4 * hh..(r + 1) * 4 * hh];
-        let cr = &mut c[r * hh..(r + 1) * hh];
-        let hr = &mut h[r * hh..(r + 1) * hh];
-        for j in 0..hh {
-            let i = sigmoid(g[j]);
-            let f = sigmoid(g[hh + j]);
-            let gg = g[2 * hh + j].tanh();
-            let o = sigmoid(g[3 * hh + j]);
-            let cn = f * cr[j] + i * gg;
-            cr[j] = cn;
-            hr[j] = o * cn.tanh();
+    for ((g, cr), hr) in gates
+        .chunks_exact(4 * hh)
+        .zip(c.chunks_exact_mut(hh))
+        .zip(h.chunks_exact_mut(hh))
+        .take(rows)
+    {
+        let (gi, rest) = g.split_at(hh);
+        let (gf, rest) = rest.split_at(hh);
+        let (gg, go) = rest.split_at(hh);
+        for ((((cv, hv), &i), &f), (&g, &o)) in cr
+            .iter_mut()
+            .zip(hr.iter_mut())
+            .zip(gi)
+            .zip(gf)
+            .zip(gg.iter().zip(go))
+        {
+            let cn = sigmoid(f) * *cv + sigmoid(i) * tanh_fast(g);
+            *cv = cn;
+            *hv = sigmoid(o) * tanh_fast(cn);
         }
     }
 }
@@ -73,7 +117,12 @@ pub fn lstm_cell_naive(
         }
         for j in 0..hidden {
             let sig = |v: f32| 1.0 / (1.0 + (-v).exp());
-            let (i, f, g, o) = (sig(gates[j]), sig(gates[hidden + j]), gates[2 * hidden + j].tanh(), sig(gates[3 * hidden + j]));
+            let (i, f, g, o) = (
+                sig(gates[j]),
+                sig(gates[hidden + j]),
+                gates[2 * hidden + j].tanh(),
+                sig(gates[3 * hidden + j]),
+            );
             let cn = f * c[r * hidden + j] + i * g;
             c[r * hidden + j] = cn;
             h[r * hidden + j] = o * cn.tanh();
@@ -92,25 +141,37 @@ mod tests {
         let mut rng = SplitMix64::new(9);
         for &(rows, inputs, hidden) in &[(1, 3, 2), (4, 20, 17), (6, 272, 40)] {
             let mut r = |n: usize| (0..n).map(|_| rng.uniform(-0.5, 0.5)).collect::<Vec<f32>>();
-            let (w_ih, w_hh, b_ih, b_hh) = (r(4 * hidden * inputs), r(4 * hidden * hidden), r(4 * hidden), r(4 * hidden));
+            let (w_ih, w_hh, b_ih, b_hh) = (
+                r(4 * hidden * inputs),
+                r(4 * hidden * hidden),
+                r(4 * hidden),
+                r(4 * hidden),
+            );
             let x = r(rows * inputs);
             let h0 = r(rows * hidden);
             let c0 = r(rows * hidden);
             let (mut h_ref, mut c_ref) = (h0.clone(), c0.clone());
-            lstm_cell_naive(&x, rows, inputs, hidden, &w_ih, &w_hh, &b_ih, &b_hh, &mut h_ref, &mut c_ref);
+            lstm_cell_naive(
+                &x, rows, inputs, hidden, &w_ih, &w_hh, &b_ih, &b_hh, &mut h_ref, &mut c_ref,
+            );
             let (w, b) = fuse_weights(&w_ih, &w_hh, &b_ih, &b_hh, hidden, inputs);
             let p = PackedLinear::pack(&w, &b, 4 * hidden, inputs + hidden);
             let mut xin = vec![0.0; rows * (inputs + hidden)];
             for rr in 0..rows {
-                xin[rr * (inputs + hidden)..rr * (inputs + hidden) + inputs].copy_from_slice(&x[rr * inputs..(rr + 1) * inputs]);
-                xin[rr * (inputs + hidden) + inputs..(rr + 1) * (inputs + hidden)].copy_from_slice(&h0[rr * hidden..(rr + 1) * hidden]);
+                xin[rr * (inputs + hidden)..rr * (inputs + hidden) + inputs]
+                    .copy_from_slice(&x[rr * inputs..(rr + 1) * inputs]);
+                xin[rr * (inputs + hidden) + inputs..(rr + 1) * (inputs + hidden)]
+                    .copy_from_slice(&h0[rr * hidden..(rr + 1) * hidden]);
             }
             let mut gates = vec![0.0; rows * 4 * hidden];
             linear(&xin, rows, &p, &mut gates);
             let (mut h, mut c) = (vec![0.0; rows * hidden], c0.clone());
             lstm_pointwise(&gates, rows, hidden, &mut c, &mut h);
             for i in 0..h.len() {
-                assert!((h[i] - h_ref[i]).abs() < 1e-5 && (c[i] - c_ref[i]).abs() < 1e-5, "{rows},{inputs},{hidden} at {i}");
+                assert!(
+                    (h[i] - h_ref[i]).abs() < 1e-5 && (c[i] - c_ref[i]).abs() < 1e-5,
+                    "{rows},{inputs},{hidden} at {i}"
+                );
             }
         }
     }

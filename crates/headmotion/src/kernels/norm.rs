@@ -7,7 +7,15 @@
 pub const EPS: f32 = 1e-5;
 
 /// Reference LayerNorm (two passes, plain sums in f64-free f32 order).
-pub fn layer_norm_naive(x: &[f32], rows: usize, n: usize, w: &[f32], b: &[f32], eps: f32, y: &mut [f32]) {
+pub fn layer_norm_naive(
+    x: &[f32],
+    rows: usize,
+    n: usize,
+    w: &[f32],
+    b: &[f32],
+    eps: f32,
+    y: &mut [f32],
+) {
     for r in 0..rows {
         let xr = &x[r * n..(r + 1) * n];
         let mean = xr.iter().sum::<f32>() / n as f32;
@@ -44,8 +52,19 @@ fn sum16(v: &[f32]) -> f32 {
 
 /// LayerNorm in place over `rows` rows of `n`, optionally adding a residual first:
 /// `x = LN(x + residual)` (`residual (rows, n)`), as the post-LN Transformer blocks do.
-pub fn layer_norm(x: &mut [f32], residual: Option<&[f32]>, rows: usize, n: usize, w: &[f32], b: &[f32], eps: f32) {
-    assert!(x.len() >= rows * n && w.len() >= n && b.len() >= n, "layer_norm: slices shorter than rows x n");
+pub fn layer_norm(
+    x: &mut [f32],
+    residual: Option<&[f32]>,
+    rows: usize,
+    n: usize,
+    w: &[f32],
+    b: &[f32],
+    eps: f32,
+) {
+    assert!(
+        x.len() >= rows * n && w.len() >= n && b.len() >= n,
+        "layer_norm: slices shorter than rows x n"
+    );
     for r in 0..rows {
         let xr = &mut x[r * n..(r + 1) * n];
         if let Some(res) = residual {
@@ -93,7 +112,12 @@ mod tests {
             let mut got = x.clone();
             layer_norm(&mut got, Some(&res), rows, n, &w, &b, EPS);
             for i in 0..want.len() {
-                assert!((got[i] - want[i]).abs() < 1e-4, "{rows}x{n} at {i}: {} vs {}", got[i], want[i]);
+                assert!(
+                    (got[i] - want[i]).abs() < 1e-4,
+                    "{rows}x{n} at {i}: {} vs {}",
+                    got[i],
+                    want[i]
+                );
             }
         }
     }
