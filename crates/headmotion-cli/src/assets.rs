@@ -3,7 +3,9 @@
 //! The project root is the first folder, among the current directory and its parents, the
 //! executable's folder and its parents, and this crate's `CARGO_MANIFEST_DIR/../..`, that holds an
 //! `assets/` or a `tests/fixtures/` folder. Models are every `*.safetensors` in `assets/models/`
-//! (baselines included); when there is none, the tiny random test models of `tests/fixtures/`
+//! (baselines included) whose metadata `kind` is a SUHMo generator (`suhmo-rnn`,
+//! `suhmo-transformer`; other kinds, such as the Python-only comparison models, are skipped
+//! with a note); when there is none, the tiny random test models of `tests/fixtures/`
 //! are listed instead (parity fixtures `*.fixture.safetensors` excluded) with a note saying so.
 //! Faces are `assets/faces/*.json|npy` (a shipped `mean*` face first), else
 //! `tests/fixtures/reference_face.json`, plus the built-in mean face when no mean face is shipped.
@@ -27,8 +29,32 @@ pub struct ModelEntry {
 pub struct ModelCatalog {
     /// Sorted by name, the default first.
     pub models: Vec<ModelEntry>,
-    /// Set when the list is not the shipped models (the test fixtures stood in).
+    /// Set when the list is not the shipped models (the test fixtures stood in), or when some
+    /// files were skipped.
     pub note: Option<String>,
+    /// Files left out because their metadata names another kind of model (for example the
+    /// Python-only comparison models): `(file name, kind)`.
+    pub skipped: Vec<(String, String)>,
+}
+
+/// Generator kinds this project's Rust crates run.
+const GENERATOR_KINDS: [&str; 2] = ["suhmo-rnn", "suhmo-transformer"];
+
+/// The `kind` of a safetensors file's `__metadata__`, read from the header only (the first
+/// `8 + n` bytes). `None` when the header cannot be read or has no `kind`.
+pub fn peek_kind(path: &Path) -> Option<String> {
+    use std::io::Read;
+    let mut f = std::fs::File::open(path).ok()?;
+    let mut len = [0u8; 8];
+    f.read_exact(&mut len).ok()?;
+    let n = u64::from_le_bytes(len);
+    if n > 100 * 1024 * 1024 {
+        return None;
+    }
+    let mut header = vec![0u8; n as usize];
+    f.read_exact(&mut header).ok()?;
+    let v: serde_json::Value = serde_json::from_slice(&header).ok()?;
+    v.get("__metadata__")?.get("kind")?.as_str().map(str::to_string)
 }
 
 /// Where a reference face comes from.
@@ -134,10 +160,20 @@ fn default_rank(name: &str) -> u32 {
 /// # Errors
 /// [`Error::NoModels`] when neither folder holds a model.
 pub fn list_models(root: &Path) -> Result<ModelCatalog, Error> {
-    let to_entries = |paths: Vec<PathBuf>| -> Vec<ModelEntry> {
+    let mut skipped = Vec::new();
+    let mut to_entries = |paths: Vec<PathBuf>| -> Vec<ModelEntry> {
         let mut v: Vec<ModelEntry> = paths
             .into_iter()
             .filter(|p| !p.to_string_lossy().ends_with(".fixture.safetensors"))
+            .filter(|p| match peek_kind(p) {
+                // unreadable headers stay listed: loading them shows the precise error
+                Some(kind) if !GENERATOR_KINDS.contains(&kind.as_str()) => {
+                    let file = p.file_name().map_or_else(String::new, |f| f.to_string_lossy().into_owned());
+                    skipped.push((file, kind));
+                    false
+                }
+                _ => true,
+            })
             .map(|p| ModelEntry {
                 name: stem(&p),
                 path: p,
@@ -154,28 +190,42 @@ pub fn list_models(root: &Path) -> Result<ModelCatalog, Error> {
         &root.join("assets").join("models"),
         &["safetensors"],
     ));
+    let fixtures = if shipped.is_empty() {
+        to_entries(files_with_ext(
+            &root.join("tests").join("fixtures"),
+            &["safetensors"],
+        ))
+    } else {
+        Vec::new()
+    };
+    let skipped_note = (!skipped.is_empty()).then(|| {
+        let list: Vec<String> = skipped.iter().map(|(f, k)| format!("{f} (kind {k})")).collect();
+        format!("skipped {}: not a SUHMo generator this viewer can run", list.join(", "))
+    });
     if !shipped.is_empty() {
         return Ok(ModelCatalog {
             models: shipped,
-            note: None,
+            note: skipped_note,
+            skipped,
         });
     }
-    let fixtures = to_entries(files_with_ext(
-        &root.join("tests").join("fixtures"),
-        &["safetensors"],
-    ));
     if fixtures.is_empty() {
         return Err(Error::NoModels {
             root: root.to_path_buf(),
         });
     }
+    let mut note = String::from(
+        "no trained model in assets/models: showing the tiny random test models of tests/fixtures \
+         (their motion is noise, not learned)",
+    );
+    if let Some(s) = skipped_note {
+        note.push_str("; ");
+        note.push_str(&s);
+    }
     Ok(ModelCatalog {
         models: fixtures,
-        note: Some(
-            "no trained model in assets/models: showing the tiny random test models of tests/fixtures \
-             (their motion is noise, not learned)"
-                .into(),
-        ),
+        note: Some(note),
+        skipped,
     })
 }
 
@@ -240,8 +290,18 @@ mod tests {
         let cat = list_models(&root).unwrap();
         assert_eq!(cat.models.len(), 1);
         assert!(cat.note.is_some());
+        // a comparison model of another kind in assets/models is skipped, with a note
         let am = root.join("assets/models");
         std::fs::create_dir_all(&am).unwrap();
+        let header = br#"{"__metadata__":{"format":"x","kind":"actor"}}"#;
+        let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+        bytes.extend_from_slice(header);
+        std::fs::write(am.join("actor.safetensors"), &bytes).unwrap();
+        assert_eq!(peek_kind(&am.join("actor.safetensors")).as_deref(), Some("actor"));
+        let cat = list_models(&root).unwrap();
+        assert_eq!(cat.models.len(), 1, "fell back to the fixtures");
+        assert_eq!(cat.skipped, vec![("actor.safetensors".to_string(), "actor".to_string())]);
+        assert!(cat.note.as_deref().unwrap().contains("skipped actor.safetensors"));
         for n in [
             "suhmo-transformer.safetensors",
             "l2-rnn.safetensors",
@@ -253,7 +313,7 @@ mod tests {
         let cat = list_models(&root).unwrap();
         let names: Vec<&str> = cat.models.iter().map(|m| m.name.as_str()).collect();
         assert_eq!(names, ["suhmo-rnn", "suhmo-transformer", "l2-rnn"]);
-        assert!(cat.note.is_none());
+        assert!(cat.note.unwrap().starts_with("skipped actor"), "only the skipped file is noted");
         let faces = list_faces(Some(&root));
         assert_eq!(faces.len(), 2, "{faces:?}");
         assert_eq!(faces.last().unwrap().source, FaceSource::BuiltinMean);

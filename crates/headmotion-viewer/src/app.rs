@@ -893,11 +893,9 @@ impl ViewerApp {
         let cell = (avail.x / cols as f32)
             .min(avail.y / rows as f32)
             .min(MAX_CANVAS / cols.max(rows) as f32)
-            .max(8.0);
-        let px = [
-            (cell * cols as f32).floor().max(8.0) as u32,
-            (cell * rows as f32).floor().max(8.0) as u32,
-        ];
+            .max(8.0)
+            .floor() as u32;
+        let px = [cell * cols as u32, cell * rows as u32];
         if px != self.canvas_px {
             self.canvas_px = px;
             self.dirty = true;
@@ -938,7 +936,9 @@ impl ViewerApp {
 }
 
 /// Draw every character (and its partner in the next cell when `partners`) into a canvas of
-/// `px` pixels with `cols` columns.
+/// `px` pixels with `cols` square cells per row. Each face is drawn into its own cell pixmap
+/// and copied in, so a face that wanders off (an untrained model) is clipped to its cell and
+/// never paints over, or slows down, the rest of the crowd.
 fn draw_crowd(
     sim: &Sim,
     px: [u32; 2],
@@ -948,10 +948,10 @@ fn draw_crowd(
     coords: Coords,
 ) -> Result<egui::ColorImage, headmotion_render::Error> {
     let n = sim.characters();
-    let cell = px[0] as f32 / cols as f32;
+    let cell = (px[0] / cols.max(1) as u32).max(1);
     let mut style = Style::default();
-    if cell < 96.0 {
-        style = style.with_line_width(if cell < 48.0 { 0.0 } else { 1.0 });
+    if cell < 96 {
+        style = style.with_line_width(if cell < 48 { 0.0 } else { 1.0 });
     }
     let partner_style = Style {
         jaw: dim(style.jaw),
@@ -962,20 +962,35 @@ fn draw_crowd(
         ..style.clone()
     };
     let mut canvas = new_canvas(px[0], px[1], style.background)?;
+    let mut tile = new_canvas(cell, cell, style.background)?;
+    let paint = tiny_skia::PixmapPaint::default();
+    let mut put =
+        |canvas: &mut tiny_skia::Pixmap, col: usize, row: usize, face: &Points, st: &Style| {
+            tile.fill(st.background);
+            draw_face(
+                &mut tile.as_mut(),
+                face,
+                coords,
+                Viewport::full(cell, cell),
+                st,
+            )?;
+            let (x, y) = ((col as u32 * cell) as i32, (row as u32 * cell) as i32);
+            canvas.draw_pixmap(
+                x,
+                y,
+                tile.as_ref(),
+                &paint,
+                tiny_skia::Transform::identity(),
+                None,
+            );
+            Ok::<(), headmotion_render::Error>(())
+        };
     for i in 0..n {
         let (c, r) = (i % pair_cols, i / pair_cols);
         let c = if partners { 2 * c } else { c };
-        let vp = Viewport::new(c as f32 * cell, r as f32 * cell, cell, cell);
-        draw_face(&mut canvas.as_mut(), sim.frame(i), coords, vp, &style)?;
+        put(&mut canvas, c, r, sim.frame(i), &style)?;
         if partners {
-            let vp = Viewport::new((c + 1) as f32 * cell, r as f32 * cell, cell, cell);
-            draw_face(
-                &mut canvas.as_mut(),
-                sim.partner(i),
-                coords,
-                vp,
-                &partner_style,
-            )?;
+            put(&mut canvas, c + 1, r, sim.partner(i), &partner_style)?;
         }
     }
     Ok(egui::ColorImage::from_rgba_premultiplied(

@@ -139,7 +139,11 @@ mod tests {
         c.advance(0.0, 1.0);
         assert_eq!(c.advance(0.5 / FPS, 1.0), 0);
         c.drop_backlog();
-        assert_eq!(c.advance(1.2 / FPS, 1.0), 0, "the half frame before the drop is gone");
+        assert_eq!(
+            c.advance(1.2 / FPS, 1.0),
+            0,
+            "the half frame before the drop is gone"
+        );
         assert_eq!(c.advance(1.7 / FPS, 1.0), 1);
     }
 

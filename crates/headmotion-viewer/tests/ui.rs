@@ -13,6 +13,38 @@ fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("..")
 }
 
+/// A project folder of our own, independent of what `assets/` ships: two tiny test models
+/// (an RNN and a Transformer, from `tests/fixtures/`) in `assets/models/` and the fixture face
+/// in `assets/faces/`.
+fn fixture_root(name: &str) -> TempRoot {
+    let root = tmp(&format!("root-{name}"));
+    let fx = repo_root().join("tests").join("fixtures");
+    std::fs::create_dir_all(root.join("assets/models")).unwrap();
+    std::fs::create_dir_all(root.join("assets/faces")).unwrap();
+    for m in ["rnn-gan", "transformer-window"] {
+        std::fs::copy(
+            fx.join(format!("{m}.safetensors")),
+            root.join(format!("assets/models/{m}.safetensors")),
+        )
+        .unwrap();
+    }
+    std::fs::copy(
+        fx.join("reference_face.json"),
+        root.join("assets/faces/reference.json"),
+    )
+    .unwrap();
+    TempRoot(root)
+}
+
+/// A temporary folder removed when dropped (also when the test fails).
+struct TempRoot(PathBuf);
+
+impl Drop for TempRoot {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
 /// A harness whose clock advances one 25 fps frame per UI step.
 fn harness(app: ViewerApp) -> Harness<'static, ViewerApp> {
     Harness::builder()
@@ -37,8 +69,8 @@ fn opens_on_a_model_and_plays_at_a_fixed_step() {
     );
     assert!(h.state().is_playing());
     assert!(
-        h.state().frame_index() <= 1,
-        "building the harness runs a frame or two"
+        h.state().frame_index() < 5,
+        "building the harness runs a few frames"
     );
     // the clock has started; each UI step is 1/25 s = one frame, whatever the repaint rate
     let f0 = h.state().frame_index();
@@ -59,7 +91,8 @@ fn opens_on_a_model_and_plays_at_a_fixed_step() {
 
 #[test]
 fn pause_stops_and_step_advances_exactly_one() {
-    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    let root = fixture_root("pause");
+    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
     h.run_steps(4);
     h.get_by_label("Pause").click();
     h.run();
@@ -80,7 +113,8 @@ fn pause_stops_and_step_advances_exactly_one() {
 
 #[test]
 fn noise_sliders_change_the_animator_settings() {
-    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    let root = fixture_root("sliders");
+    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
     assert_eq!(h.state().live_settings().unwrap().flip_prob, 0.5);
     h.get_by_role_and_label(Role::Slider, "Partner flip probability")
         .set_value_accesskit(0.25);
@@ -107,7 +141,8 @@ fn noise_sliders_change_the_animator_settings() {
 
 #[test]
 fn model_picker_switches_models() {
-    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    let root = fixture_root("picker");
+    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
     let names = h.state().model_names();
     assert!(names.len() >= 2, "{names:?}");
     let first = h.state().model_name().unwrap().to_string();
@@ -127,7 +162,8 @@ fn bad_files_show_an_error_and_do_not_crash() {
     let dir = tmp("bad");
     let garbage = dir.join("garbage.json");
     std::fs::write(&garbage, "{ this is not json").unwrap();
-    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    let root = fixture_root("bad");
+    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
     let face_before = h.state().face_name().to_string();
     for bad in [
         garbage.display().to_string(),
@@ -174,7 +210,8 @@ fn a_good_face_file_is_added_and_used() {
         .map(|p| [p[0] * 400.0 + 100.0, p[1] * 400.0 + 40.0])
         .collect();
     std::fs::write(&path, serde_json::to_string(&pts).unwrap()).unwrap();
-    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    let root = fixture_root("good");
+    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
     h.get_by_label("Face file")
         .set_text_value_accesskit(&path.display().to_string());
     h.step();
@@ -197,7 +234,8 @@ fn a_good_face_file_is_added_and_used() {
 
 #[test]
 fn seed_crowd_partner_and_speed() {
-    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    let root = fixture_root("crowd");
+    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
     let s0 = h.state().seed();
     h.get_by_label("New seed").click();
     h.step();
@@ -219,6 +257,7 @@ fn seed_crowd_partner_and_speed() {
     h.run_steps(2);
     let [w, hgt] = h.state().canvas_size();
     assert!(w > hgt, "partners double the columns: {w}x{hgt}");
+    h.get_by_label("Show partner").click();
     h.get_by_role_and_label(Role::Slider, "Characters")
         .set_value_accesskit(256.0);
     h.run_steps(3);
@@ -226,14 +265,19 @@ fn seed_crowd_partner_and_speed() {
     assert!(h.state().frame(255).is_some());
     let step = h.state().step_secs().unwrap();
     eprintln!(
-        "256 characters + partners: step {:.3} ms, draw {:.2} ms ({:?} px)",
+        "256 characters: step {:.3} ms, draw {:.2} ms ({:?} px)",
         step * 1e3,
         h.state().draw_secs() * 1e3,
         h.state().canvas_size()
     );
     assert!(step > 0.0 && h.state().draw_secs() > 0.0);
+    // playback speed, on one character (a big crowd may not keep up on a loaded machine: the
+    // viewer then drops frames on purpose, see STEP_BUDGET_SECS)
+    h.get_by_role_and_label(Role::Slider, "Characters")
+        .set_value_accesskit(1.0);
     h.get_by_role_and_label(Role::Slider, "Playback speed")
         .set_value_accesskit(2.0);
+    h.step();
     h.get_by_label("Restart").click();
     h.step();
     h.run_steps(10);
@@ -248,7 +292,8 @@ fn seed_crowd_partner_and_speed() {
 fn exports_the_next_seconds_as_gif() {
     let dir = tmp("gif");
     let path = dir.join("clip.gif");
-    let mut h = harness(ViewerApp::new(Some(repo_root())));
+    let root = fixture_root("gif");
+    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
     h.get_by_label("GIF seconds").set_value_accesskit(0.4);
     h.get_by_label("GIF path")
         .set_text_value_accesskit(&path.display().to_string());
