@@ -147,9 +147,9 @@ impl Generator {
             let (pos, vel) = x.split_at_mut(FRAME);
             match head {
                 OutputHead::Velocity => {
-                    for i in 0..FRAME {
-                        vel[i] = o[i];
-                        pos[i] += o[i];
+                    vel.copy_from_slice(o);
+                    for (p, v) in pos.iter_mut().zip(o) {
+                        *p += v;
                     }
                 }
                 OutputHead::Delta => {

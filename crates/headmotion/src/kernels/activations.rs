@@ -36,6 +36,7 @@ pub fn sigmoid_naive(x: f32) -> f32 {
 /// `e^r` by the degree-6 minimax polynomial of Cephes `expf`, times `2^n` built from bits. Input clamped
 /// to `[-87, 88]` (the result stays a normal f32); max relative error about 2e-7. NaN gives NaN.
 #[inline(always)]
+#[allow(clippy::excessive_precision)] // Cephes coefficients as published
 pub fn exp_fast(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const LN2_HI: f32 = 0.693_359_4;
@@ -64,6 +65,7 @@ pub fn sigmoid(x: f32) -> f32 {
 /// `tanh(x)` without library calls: the Cephes `tanhf` odd polynomial for `|x| < 0.625`, else
 /// `sign(x) (1 - 2 / (exp(2|x|) + 1))`. Max absolute error about 2e-7.
 #[inline(always)]
+#[allow(clippy::excessive_precision)] // Cephes coefficients as published
 pub fn tanh_fast(x: f32) -> f32 {
     let a = x.abs();
     let z = x * x;

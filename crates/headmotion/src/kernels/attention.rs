@@ -130,6 +130,7 @@ pub fn store_key_t(keys_t: &mut [f32], cap: usize, slot: usize, k: &[f32]) {
 ///
 /// `q (T, E)` queries; `k, v (T, E)` keys/values (the same row for self-attention, the partner's for
 /// cross attention); position `t` attends to `s` in `max(0, t-W+1) ..= t`. Writes `out (T, E)`.
+#[allow(clippy::too_many_arguments)]
 pub fn attention_naive(
     q: &[f32],
     k: &[f32],
