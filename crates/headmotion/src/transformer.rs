@@ -17,7 +17,7 @@
 
 use crate::error::{try_zeroed, Error};
 use crate::kernels::activations::leaky_relu;
-use crate::kernels::attention::{attend_cached, attention_naive, store_key_t};
+use crate::kernels::attention::{attend_cached, attention_naive};
 use crate::kernels::linear::{linear, linear_naive, PackedLinear};
 use crate::kernels::norm::{layer_norm, layer_norm_naive, EPS};
 use crate::landmarks::{FRAME, TOKEN};
@@ -102,7 +102,7 @@ pub struct TransformerState {
     rows: usize,
     /// Tokens seen per row (the position of the next token).
     len: Vec<u64>,
-    /// `(rows, L, W, E)` each; keys stored transposed per row and layer, `(E, W)`.
+    /// `(rows, L, W, E)` each.
     self_k: Vec<f32>,
     self_v: Vec<f32>,
     cross_k: Vec<f32>,
@@ -139,7 +139,7 @@ impl TransformerState {
             tmp: try_zeroed(rows * e)?,
             ff: try_zeroed(rows * c.ff)?,
             head: try_zeroed(rows * c.head_hidden)?,
-            scores: try_zeroed(c.heads * c.context)?,
+            scores: try_zeroed(c.context)?,
         })
     }
 
@@ -165,8 +165,7 @@ impl TransformerState {
             } else {
                 (&mut self.self_k, &mut self.self_v)
             };
-            let block = (r * layers + l) * w * e;
-            store_key_t(&mut kc[block..block + w * e], w, slot, &src[e..2 * e]);
+            kc[base..base + e].copy_from_slice(&src[e..2 * e]);
             vc[base..base + e].copy_from_slice(&src[2 * e..]);
         }
     }
@@ -177,6 +176,7 @@ impl TransformerState {
         for r in 0..self.rows {
             let src = if cross && cfg.pair_mixing { r ^ 1 } else { r };
             let n = (self.len[src] + 1).min(w as u64) as usize;
+            let newest = (self.len[src] % w as u64) as usize;
             let base = (src * layers + l) * w * e;
             let (kc, vc) = if cross {
                 (&self.cross_k, &self.cross_v)
@@ -189,6 +189,7 @@ impl TransformerState {
                 &vc[base..base + w * e],
                 w,
                 n,
+                newest,
                 cfg.heads,
                 &mut self.att[r * e..(r + 1) * e],
                 &mut self.scores,

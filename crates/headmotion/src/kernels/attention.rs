@@ -8,74 +8,21 @@
 //! heads concatenated in order. The same kernel serves self-attention (keys from the row itself) and the
 //! batch-cross attention of SUHMo-Transformer (keys/values from the partner row's cache of the same layer).
 //!
-//! The cache is a ring of `cap = W` slots per row and layer; position `t` lives in slot `t % cap`, so the
-//! valid slots are always `0..n` with `n = min(t + 1, W)`. Keys are stored transposed, `(E, cap)`, so the
-//! scores of one head are `d` broadcast-multiply-adds over contiguous slots (no horizontal sums); values
-//! are `(cap, E)`. Softmax and the weighted sum are order-free, so slots are visited in storage order.
+//! The cache is a ring of `cap = W` slots per row and layer, `(cap, E)` row-major; position `t` lives in
+//! slot `t % cap`. Keys are visited oldest first, so the cached result is bit-identical to recomputing
+//! the window from a list of the same keys.
 
-/// Attention of one query over the `n` valid slots `0..n` of a cache.
+/// Attention of one query over the `n` newest cached tokens, the newest in slot `newest`.
 ///
-/// `q (E)`, `keys_t (E, cap)` (transposed), `values (cap, E)`, `out (E)`, `scores (>= heads * cap)`
-/// scratch; `1 <= n <= cap`. Vectorised with AVX-512 when the CPU has it (the same IEEE operations, so
-/// the same bits either way).
+/// `q (E)`, `keys, values (cap, E)`, `out (E)`, `scores (>= cap)` scratch; `1 <= n <= cap`.
 #[allow(clippy::too_many_arguments)]
 pub fn attend_cached(
     q: &[f32],
-    keys_t: &[f32],
+    keys: &[f32],
     values: &[f32],
     cap: usize,
     n: usize,
-    heads: usize,
-    out: &mut [f32],
-    scores: &mut [f32],
-) {
-    let e = q.len();
-    assert!(
-        n >= 1 && n <= cap && heads >= 1 && e % heads == 0,
-        "attend_cached: bad sizes"
-    );
-    assert!(
-        keys_t.len() >= cap * e
-            && values.len() >= cap * e
-            && out.len() >= e
-            && scores.len() >= heads * cap,
-        "attend_cached: short slices"
-    );
-    #[cfg(target_arch = "x86_64")]
-    {
-        if super::linear::has_avx512() {
-            // SAFETY: AVX-512F was detected at run time.
-            unsafe { attend_avx512(q, keys_t, values, cap, n, heads, out, scores) };
-            return;
-        }
-    }
-    attend_impl(q, keys_t, values, cap, n, heads, out, scores);
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn attend_avx512(
-    q: &[f32],
-    keys_t: &[f32],
-    values: &[f32],
-    cap: usize,
-    n: usize,
-    heads: usize,
-    out: &mut [f32],
-    scores: &mut [f32],
-) {
-    attend_impl(q, keys_t, values, cap, n, heads, out, scores);
-}
-
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn attend_impl(
-    q: &[f32],
-    keys_t: &[f32],
-    values: &[f32],
-    cap: usize,
-    n: usize,
+    newest: usize,
     heads: usize,
     out: &mut [f32],
     scores: &mut [f32],
@@ -83,54 +30,58 @@ fn attend_impl(
     let e = q.len();
     let d = e / heads;
     let scale = 1.0 / (d as f32).sqrt();
+    let first = (newest + cap + 1 - n) % cap;
     for h in 0..heads {
-        let s = &mut scores[h * cap..h * cap + n];
-        s.fill(0.0);
-        for i in h * d..(h + 1) * d {
-            let qi = q[i] * scale;
-            for (sv, kv) in s.iter_mut().zip(&keys_t[i * cap..i * cap + n]) {
-                *sv += qi * kv;
-            }
+        let qh = &q[h * d..(h + 1) * d];
+        let mut m = f32::NEG_INFINITY;
+        for j in 0..n {
+            let slot = (first + j) % cap;
+            let kh = &keys[slot * e + h * d..slot * e + (h + 1) * d];
+            let s = dot(qh, kh) * scale;
+            scores[j] = s;
+            m = m.max(s);
         }
-        let m = s.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
         let mut sum = 0.0;
-        for v in s.iter_mut() {
-            *v = super::activations::exp_fast(*v - m);
-            sum += *v;
+        for s in scores[..n].iter_mut() {
+            *s = (*s - m).exp();
+            sum += *s;
         }
         let inv = 1.0 / sum;
-        for v in s.iter_mut() {
-            *v *= inv;
-        }
-    }
-    let out = &mut out[..e];
-    out.fill(0.0);
-    for j in 0..n {
-        let v = &values[j * e..(j + 1) * e];
-        for h in 0..heads {
-            let a = scores[h * cap + j];
-            for (o, x) in out[h * d..(h + 1) * d]
-                .iter_mut()
-                .zip(&v[h * d..(h + 1) * d])
-            {
-                *o += a * x;
+        let oh = &mut out[h * d..(h + 1) * d];
+        oh.fill(0.0);
+        for j in 0..n {
+            let slot = (first + j) % cap;
+            let a = scores[j] * inv;
+            let vh = &values[slot * e + h * d..slot * e + (h + 1) * d];
+            for (o, v) in oh.iter_mut().zip(vh) {
+                *o += a * v;
             }
         }
     }
 }
 
-/// Writes one token's key `k (E)` into slot `slot` of a transposed key cache `keys_t (E, cap)`.
-pub fn store_key_t(keys_t: &mut [f32], cap: usize, slot: usize, k: &[f32]) {
-    for (i, &v) in k.iter().enumerate() {
-        keys_t[i * cap + slot] = v;
+/// Dot product with 8 partial sums (vectorises), fixed reduction order.
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let mut ca = a.chunks_exact(8);
+    let mut cb = b.chunks_exact(8);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        for j in 0..8 {
+            acc[j] += x[j] * y[j];
+        }
     }
+    let mut tail = 0.0;
+    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
+        tail += x * y;
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
 }
 
 /// Reference: full recomputation over a whole sequence with a banded causal mask.
 ///
 /// `q (T, E)` queries; `k, v (T, E)` keys/values (the same row for self-attention, the partner's for
 /// cross attention); position `t` attends to `s` in `max(0, t-W+1) ..= t`. Writes `out (T, E)`.
-#[allow(clippy::too_many_arguments)]
 pub fn attention_naive(
     q: &[f32],
     k: &[f32],
@@ -184,11 +135,11 @@ mod tests {
             attention_naive(&q, &k, &v, t_len, e, heads, window, &mut want);
             let cap = window;
             let (mut kc, mut vc) = (vec![0.0; cap * e], vec![0.0; cap * e]);
-            let mut scores = vec![0.0; heads * cap];
+            let mut scores = vec![0.0; cap];
             let mut out = vec![0.0; e];
             for t in 0..t_len {
                 let slot = t % cap;
-                store_key_t(&mut kc, cap, slot, &k[t * e..(t + 1) * e]);
+                kc[slot * e..(slot + 1) * e].copy_from_slice(&k[t * e..(t + 1) * e]);
                 vc[slot * e..(slot + 1) * e].copy_from_slice(&v[t * e..(t + 1) * e]);
                 let n = (t + 1).min(cap);
                 attend_cached(
@@ -197,6 +148,7 @@ mod tests {
                     &vc,
                     cap,
                     n,
+                    slot,
                     heads,
                     &mut out,
                     &mut scores,
