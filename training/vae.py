@@ -60,8 +60,8 @@ and the tensors of the module's ``state_dict`` (F32). The Rust crate refuses the
 
 Command line (``python -m training.vae -h``)::
 
-    python -m training.vae train --kind actor --minutes 15 --out runs/actor --export assets/models/actor.safetensors
-    python -m training.vae sample assets/models/actor.safetensors --frames 80 --out runs/actor/sample.png
+    python -m training.vae train --kind actor --minutes 15 --out runs/actor --export assets/comparison/actor.safetensors
+    python -m training.vae sample assets/comparison/actor.safetensors --frames 80 --out runs/actor/sample.png
 """
 from __future__ import annotations
 
