@@ -7,6 +7,8 @@
 //! `suhmo-transformer`; other kinds, such as the Python-only comparison models, are skipped
 //! with a note); when there is none, the tiny random test models of `tests/fixtures/`
 //! are listed instead (parity fixtures `*.fixture.safetensors` excluded) with a note saying so.
+//! `assets/models/DEFAULT`, when present, names the default model (its file stem); otherwise the
+//! default is ranked by name (see `default_rank`).
 //! Faces are `assets/faces/*.json|npy` (a shipped `mean*` face first), else
 //! `tests/fixtures/reference_face.json`, plus the built-in mean face when no mean face is shipped.
 
@@ -139,6 +141,16 @@ fn stem(p: &Path) -> String {
         .unwrap_or_default()
 }
 
+/// The model stem named by `assets/models/DEFAULT` (first non-empty, non-`#` line), if any: the
+/// project's explicit choice of the default model, which wins over the name ranking below.
+fn default_model_name(models_dir: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(models_dir.join("DEFAULT")).ok()?;
+    text.lines()
+        .map(str::trim)
+        .find(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(|l| l.trim_end_matches(".safetensors").to_owned())
+}
+
 /// How much a model name looks like the main shipped model (lower is better): `default` in the
 /// name first, then full SUHMo (not a baseline or ablation), the RNN before the Transformer,
 /// `gan`/`suhmo` in the name before other names.
@@ -203,6 +215,13 @@ pub fn list_models(root: &Path) -> Result<ModelCatalog, Error> {
         format!("skipped {}: not a SUHMo generator this viewer can run", list.join(", "))
     });
     if !shipped.is_empty() {
+        let mut shipped = shipped;
+        if let Some(name) = default_model_name(&root.join("assets").join("models")) {
+            if let Some(i) = shipped.iter().position(|m| m.name == name) {
+                let entry = shipped.remove(i);
+                shipped.insert(0, entry);
+            }
+        }
         return Ok(ModelCatalog {
             models: shipped,
             note: skipped_note,
@@ -313,6 +332,13 @@ mod tests {
         let cat = list_models(&root).unwrap();
         let names: Vec<&str> = cat.models.iter().map(|m| m.name.as_str()).collect();
         assert_eq!(names, ["suhmo-rnn", "suhmo-transformer", "l2-rnn"]);
+        // assets/models/DEFAULT names the default explicitly; a name that is not listed is ignored
+        std::fs::write(am.join("DEFAULT"), "# the default model\nl2-rnn.safetensors\n").unwrap();
+        let first = |root: &Path| list_models(root).unwrap().models[0].name.clone();
+        assert_eq!(first(&root), "l2-rnn");
+        std::fs::write(am.join("DEFAULT"), "missing\n").unwrap();
+        assert_eq!(first(&root), "suhmo-rnn");
+        std::fs::remove_file(am.join("DEFAULT")).unwrap();
         assert!(cat.note.unwrap().starts_with("skipped actor"), "only the skipped file is noted");
         let faces = list_faces(Some(&root));
         assert_eq!(faces.len(), 2, "{faces:?}");
