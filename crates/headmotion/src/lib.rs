@@ -7,7 +7,7 @@
 //! use std::sync::Arc;
 //! use headmotion::{Animator, Crowd, CharacterSpec, Face, Model, NoiseSettings, landmarks};
 //!
-//! let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/fixtures/rnn-gan.safetensors");
+//! let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/models/suhmo-rnn.safetensors");
 //! let model = Arc::new(Model::load(path)?);
 //! let face = Face::from_points(&landmarks::template_face())?;
 //! let mut one = Animator::new(model.clone(), &face, 7, NoiseSettings::default())?;
