@@ -613,13 +613,20 @@ def run(cfg: BenchConfig, argv: list[str]) -> Results:
                 res.cases.append({**base, "runtime": "onnxruntime-2t", "characters": ch, "rows": 2 * ch,
                                   **time_ort(m, ch, cfg, threads=2)})
         print(summary_lines(res, m, cfg), flush=True)
+        write_report(res, mcases[:mcases.index(m) + 1], cfg)          # partial results survive a stop
     if cfg.crate_bench:
         res.crate_bench = run_crate_bench(cfg)
+    write_report(res, mcases, cfg)
+    return res
+
+
+def write_report(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> None:
+    """(Re)evaluates the targets and writes ``compare.json`` and ``compare.md``."""
+    res.targets = []
     evaluate_targets(res, mcases, cfg)
     cfg.out.mkdir(parents=True, exist_ok=True)
     (cfg.out / "compare.json").write_text(json.dumps(asdict(res), indent=1, default=str) + "\n")
     (cfg.out / "compare.md").write_text(markdown(res, mcases, cfg))
-    return res
 
 
 def summary_lines(res: Results, m: ModelCase, cfg: BenchConfig) -> str:
