@@ -82,7 +82,7 @@ impl Model {
 
 /// Named size presets (mirrors `training.models.PRESETS`).
 impl ModelConfig {
-    /// Paper sizes: RNN `H = M = 1024`; Transformer `E 272, L 6, NH 8, F 1024, M 1024`, context 64.
+    /// Paper sizes: RNN `H = M = 1024`; Transformer `E 272, L 6, NH 8, F 1024, M 1024`, context 128.
     pub fn paper(kind: ModelKind) -> ModelConfig {
         match kind {
             ModelKind::Rnn => ModelConfig::Rnn(RnnConfig {
@@ -97,28 +97,29 @@ impl ModelConfig {
                 heads: 8,
                 ff: 1024,
                 head_hidden: 1024,
-                context: 64,
+                context: 128,
                 output: OutputHead::Velocity,
                 pair_mixing: true,
             }),
         }
     }
 
-    /// The small CPU preset: RNN `H = M = 256`; Transformer `E 128, L 3, NH 4, F 256, M 256`, context 64.
+    /// The small CPU preset (the shipped size): RNN `H = M = 128`; Transformer `E 64, L 2, NH 4, F 128,
+    /// M 128`, context 64.
     pub fn cpu(kind: ModelKind) -> ModelConfig {
         match kind {
             ModelKind::Rnn => ModelConfig::Rnn(RnnConfig {
-                hidden: 256,
-                mlp: 256,
+                hidden: 128,
+                mlp: 128,
                 output: OutputHead::Velocity,
                 pair_mixing: true,
             }),
             ModelKind::Transformer => ModelConfig::Transformer(TransformerConfig {
-                embed: 128,
-                layers: 3,
+                embed: 64,
+                layers: 2,
                 heads: 4,
-                ff: 256,
-                head_hidden: 256,
+                ff: 128,
+                head_hidden: 128,
                 context: 64,
                 output: OutputHead::Velocity,
                 pair_mixing: true,
