@@ -257,6 +257,10 @@ class Generator(nn.Module):
     def tensor_names(self) -> list[str]:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def head_layers(self) -> tuple[nn.LayerNorm, nn.Module]:  # pragma: no cover - abstract
+        """The LayerNorm that feeds the output head and the head's final linear layer."""
+        raise NotImplementedError
+
     def export_tensors(self) -> dict[str, torch.Tensor]:
         """The SPEC.md tensors by name, spectral norm folded (``W / sigma`` with the current power
         iteration vectors, as in eval mode), detached f32 contiguous copies."""
@@ -351,6 +355,9 @@ class SuhmoRNN(Generator):
         names += ["lstm.weight_ih", "lstm.weight_hh", "lstm.bias_ih", "lstm.bias_hh"]
         names += [f"out.{l}.{p}" for l in ("fc1", "ln1", "fc2", "ln2", "fc3") for p in ("weight", "bias")]
         return names
+
+    def head_layers(self) -> tuple[nn.LayerNorm, nn.Module]:
+        return self.out.ln2, self.out.fc3
 
     def start(self, x0, partner, trace):
         hd = self.cfg.hidden
@@ -472,6 +479,9 @@ class SuhmoTransformer(Generator):
             names += [f"blocks.{l}.{m}.{p}" for m in ("ln1", "ln2", "ff1", "ff2", "ln3") for p in wb]
         names += [f"head.{m}.{p}" for m in ("fc1", "ln", "fc2") for p in wb]
         return names
+
+    def head_layers(self) -> tuple[nn.LayerNorm, nn.Module]:
+        return self.head.ln, self.head.fc2
 
     def _head(self, x, trace):
         a = self.head.fc1(x)

@@ -23,19 +23,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from training import data, export, models
-
-
-def _iod(frames: np.ndarray) -> np.ndarray:
-    """Inter-ocular distance of (..., 68, 2) frames."""
-    return np.linalg.norm(frames[..., 36:42, :].mean(-2) - frames[..., 42:48, :].mean(-2), axis=-1)
+from training import data, export, metrics, models
 
 
 def f16_deviation(f32_path: Path, f16_path: Path, refs: np.ndarray, frames: int = 200, seed: int = 0) -> dict:
     """Mean and max |f16 - f32| point deviation in IOD units over the first 40 and all ``frames`` frames."""
     a = models.generate(export.load(f32_path), refs, frames, models.NoiseSettings(), seed).reshape(len(refs), frames, 68, 2)
     b = models.generate(export.load(f16_path), refs, frames, models.NoiseSettings(), seed).reshape(len(refs), frames, 68, 2)
-    iod = _iod(refs.reshape(-1, 68, 2))[:, None, None]
+    iod = metrics.iod(refs.reshape(-1, 68, 2))[:, None, None]
     d = np.linalg.norm(a - b, axis=-1) / iod
     return {"mean_iod_40": float(d[:, :40].mean()), "max_iod_40": float(d[:, :40].max()),
             f"mean_iod_{frames}": float(d.mean()), f"max_iod_{frames}": float(d.max())}

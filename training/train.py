@@ -291,7 +291,7 @@ def quiet_head(gen: torch.nn.Module, gain: float) -> None:
     gain. The graph is unchanged (the exported LayerNorm weight carries the value)."""
     if not 0.0 < gain <= 1.0:
         raise TrainError(f"--head-gain must be in (0, 1], got {gain}")
-    ln, last = (gen.out.ln2, gen.out.fc3) if hasattr(gen, "out") else (gen.head.ln, gen.head.fc2)
+    ln, last = gen.head_layers()
     with torch.no_grad():
         ln.weight.fill_(gain)
         last.bias.zero_()   # default init is uniform +-1/sqrt(M): a constant drift of ~0.05 per frame
