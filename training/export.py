@@ -117,8 +117,12 @@ def save(gen: models.Generator, path, dtype: str = "f32", variant: str | None = 
     if ("no-pair-g" in abl.split(",")) == cfg.pair_mixing:
         raise ExportError(f"ablation {abl!r} disagrees with pair_mixing={cfg.pair_mixing}: no-pair-g is "
                           "exactly pair_mixing = false")
+    info = dict(train_info or {})
+    io = gen.io_meta()
+    if io != {"pos_centre": 0.0, "pos_std": 1.0, "vel_std": 1.0, "out_std": 1.0}:
+        info["standardisation_folded"] = io        # provenance only: the tensors already include it
     try:
-        train = json.dumps(train_info or {}, sort_keys=True, default=str)
+        train = json.dumps(info, sort_keys=True, default=str)
     except (TypeError, ValueError) as e:
         raise ExportError(f"train_info is not JSON-serialisable ({e}): pass plain numbers and strings") from e
     torch_dtype, _ = _DTYPES[dtype]
@@ -172,7 +176,7 @@ def load_with_meta(path) -> tuple[models.Generator, dict[str, str]]:
     except models.ModelConfigError as e:
         raise ExportError(f"{path}: {e}") from e
     gen = models.build_generator(cfg, spectral_norm=False)
-    expected = {k: tuple(v.shape) for k, v in gen.state_dict().items()}
+    expected = {k: tuple(v.shape) for k, v in gen.state_dict().items() if k not in models.IO_KEYS}
     names = set(tensors)
     if names != set(expected):
         missing, extra = sorted(set(expected) - names), sorted(names - set(expected))

@@ -205,7 +205,7 @@ class Stream:
         self.t = 0
         self.trace, self.trace_steps = trace, trace_steps
         self.partner = partner_index(p0.shape[0], gen.cfg.pair_mixing, p0.device)
-        self.state = gen.start(torch.cat([self.p, self.v], -1), self.partner, self._tr())
+        self.state = gen.start(gen.norm_in(torch.cat([self.p, self.v], -1)), self.partner, self._tr())
 
     def _tr(self) -> dict | None:
         if self.trace is None or self.t >= self.trace_steps:
@@ -217,7 +217,8 @@ class Stream:
         x = torch.cat([self.p, self.v], -1)                           # (B,272)
         if tr is not None:
             tr["x"] = x
-        g, self.state = self.gen.step(x, self.state, self.partner, tr)    # (B,136)
+        g, self.state = self.gen.step(self.gen.norm_in(x), self.state, self.partner, tr)
+        g = g * self.gen.out_scale                                    # (B,136)
         if self.gen.cfg.output == "velocity":
             v_next, p_next = g, self.p + g
         else:
@@ -243,10 +244,84 @@ class _Prefixed:
         self.target[self.prefix + key] = value.detach().clone()
 
 
+IO_KEYS = ("io_shift", "io_scale", "out_scale")
+
+
 class Generator(nn.Module):
-    """Base of both generators: the rollout of SPEC.md section 4 over ``start`` / ``step``."""
+    """Base of both generators: the rollout of SPEC.md section 4 over ``start`` / ``step``.
+
+    Input/output standardisation (training only, folded into the weights at export): the step input
+    ``X = [P, V]`` enters the network as ``(X - io_shift) * io_scale`` and the head output is multiplied
+    by ``out_scale``. Positions sit near 0.5 with a spread of ~0.17 while velocities are ~0.004, so
+    without it the network barely sees its own velocity and its head must emit values 100x smaller
+    than its activations. ``set_io`` sets them from data statistics; the identity (shift 0, scales 1)
+    is the default and is what :func:`training.export.load` builds, because :meth:`export_tensors`
+    folds the affine maps into the first layers and the head (exact algebra, so the SPEC.md graphs
+    and the Rust crate are unchanged).
+    """
 
     cfg: GenConfig
+
+    def _init_io(self) -> None:
+        self.register_buffer("io_shift", torch.zeros(STEP_IN))
+        self.register_buffer("io_scale", torch.ones(STEP_IN))
+        self.register_buffer("out_scale", torch.ones(()))
+
+    def norm_in(self, x: torch.Tensor) -> torch.Tensor:
+        """Raw step inputs ``(..., 272)`` -> what the first layers see."""
+        return (x - self.io_shift) * self.io_scale
+
+    def set_io(self, pos_centre: float, pos_std: float, vel_std: float, out_std: float) -> None:
+        """Standardise positions as ``(P - pos_centre) / pos_std``, velocities as ``V / vel_std``, and
+        emit head outputs in units of ``out_std`` (all positive finite except the centre)."""
+        vals = (pos_centre, pos_std, vel_std, out_std)
+        if not all(math.isfinite(v) for v in vals) or min(pos_std, vel_std, out_std) <= 0:
+            raise ModelConfigError(f"set_io needs finite statistics and positive spreads, got {vals}")
+        with torch.no_grad():
+            self.io_shift.zero_()
+            self.io_shift[:N_COORDS] = pos_centre
+            self.io_scale[:N_COORDS] = 1.0 / pos_std
+            self.io_scale[N_COORDS:] = 1.0 / vel_std
+            self.out_scale.fill_(out_std)
+
+    def io_meta(self) -> dict:
+        """The standardisation as plain numbers (recorded in the weights metadata)."""
+        return {"pos_centre": float(self.io_shift[0]), "pos_std": float(1 / self.io_scale[0]),
+                "vel_std": float(1 / self.io_scale[-1]), "out_std": float(self.out_scale)}
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        """As ``nn.Module.load_state_dict``; a state without the standardisation buffers (exported
+        weights, where they are folded, or checkpoints older than them) loads them as the identity."""
+        state = dict(state_dict)
+        for key in IO_KEYS:
+            if key not in state:
+                state[key] = torch.ones(()) if key == "out_scale" else (
+                    torch.zeros(STEP_IN) if key == "io_shift" else torch.ones(STEP_IN))
+        return super().load_state_dict(state, strict=strict, assign=assign)
+
+    def _input_layers(self) -> list[tuple[str, int]]:  # pragma: no cover - abstract
+        """(weight name, first input column of X) of every layer that reads the step input."""
+        raise NotImplementedError
+
+    def _fold_io(self, out: dict[str, torch.Tensor]) -> None:
+        """Fold ``norm_in`` into the layers reading ``X`` and ``out_scale`` into the head (in place):
+        ``W (x - m) s + b = (W diag(s)) x + (b - W (m s))``; ``o (W h + b) = (o W) h + o b``."""
+        shift = self.io_shift.double()
+        scale = self.io_scale.double()
+        if bool((shift == 0).all()) and bool((scale == 1).all()) and float(self.out_scale) == 1.0:
+            return
+        for wname, col in self._input_layers():
+            bname = wname.replace("weight_ih", "bias_ih").replace(".weight", ".bias")
+            w = out[wname].double()
+            wx = w[:, col:col + STEP_IN]
+            b = out[bname].double() - wx @ (shift * scale)
+            w = w.clone()
+            w[:, col:col + STEP_IN] = wx * scale[None, :]
+            out[wname], out[bname] = w.float().contiguous(), b.float().contiguous()
+        hw, hb = self._head_names()
+        o = float(self.out_scale)
+        out[hw] = (out[hw].double() * o).float().contiguous()
+        out[hb] = (out[hb].double() * o).float().contiguous()
 
     def start(self, x0, partner, trace):  # pragma: no cover - abstract
         raise NotImplementedError
@@ -263,7 +338,8 @@ class Generator(nn.Module):
 
     def export_tensors(self) -> dict[str, torch.Tensor]:
         """The SPEC.md tensors by name, spectral norm folded (``W / sigma`` with the current power
-        iteration vectors, as in eval mode), detached f32 contiguous copies."""
+        iteration vectors, as in eval mode) and the input/output standardisation folded
+        (:meth:`_fold_io`), detached f32 contiguous copies."""
         was = self.training
         self.eval()
         try:
@@ -274,6 +350,7 @@ class Generator(nn.Module):
                     for part in name.split("."):
                         obj = getattr(obj, part)
                     out[name] = obj.detach().to(torch.float32).contiguous().clone()
+                self._fold_io(out)
         finally:
             self.train(was)
         return out
@@ -345,6 +422,7 @@ class SuhmoRNN(Generator):
         self.out.fc2 = _lin(m, m)
         self.out.ln2 = nn.LayerNorm(m, eps=1e-5)
         self.out.fc3 = _lin(m, N_COORDS)
+        self._init_io()
         if spectral_norm:
             sn = torch.nn.utils.parametrizations.spectral_norm
             for name in ("fc1", "fc2", "fc3"):
@@ -358,6 +436,12 @@ class SuhmoRNN(Generator):
 
     def head_layers(self) -> tuple[nn.LayerNorm, nn.Module]:
         return self.out.ln2, self.out.fc3
+
+    def _head_names(self) -> tuple[str, str]:
+        return "out.fc3.weight", "out.fc3.bias"
+
+    def _input_layers(self) -> list[tuple[str, int]]:
+        return [("init.fc1.weight", 0), ("lstm.weight_ih", 0), ("out.fc1.weight", self.cfg.hidden)]
 
     def start(self, x0, partner, trace):
         hd = self.cfg.hidden
@@ -469,6 +553,7 @@ class SuhmoTransformer(Generator):
         self.head.fc1 = _lin(cfg.embed, cfg.head_hidden)
         self.head.ln = nn.LayerNorm(cfg.head_hidden, eps=1e-5)
         self.head.fc2 = _lin(cfg.head_hidden, N_COORDS)
+        self._init_io()
 
     def tensor_names(self) -> list[str]:
         wb = ("weight", "bias")
@@ -483,6 +568,12 @@ class SuhmoTransformer(Generator):
     def head_layers(self) -> tuple[nn.LayerNorm, nn.Module]:
         return self.head.ln, self.head.fc2
 
+    def _head_names(self) -> tuple[str, str]:
+        return "head.fc2.weight", "head.fc2.bias"
+
+    def _input_layers(self) -> list[tuple[str, int]]:
+        return [("embed.weight", 0)]
+
     def _head(self, x, trace):
         a = self.head.fc1(x)
         n = self.head.ln(a)
@@ -492,20 +583,20 @@ class SuhmoTransformer(Generator):
         return g
 
     def full(self, xs: torch.Tensor) -> torch.Tensor:
-        """Full recomputation with the band mask: step inputs ``xs (B,T,272)`` -> head outputs
-        ``(B,T,136)``; row ``t`` is what :meth:`step` returns at frame ``t`` (the reference for the KV
+        """Full recomputation with the band mask: raw step inputs ``xs (B,T,272)`` -> head outputs
+        ``(B,T,136)`` (after ``out_scale``); row ``t`` is what :meth:`step` returns at frame ``t`` (the reference for the KV
         cache, and the causality tests)."""
         b, t, _ = xs.shape
         partner = partner_index(b, self.cfg.pair_mixing, xs.device)
         mask = band_mask(t, t, self.cfg.context, xs.device)
-        x = self.embed(xs)                                             # (B,T,E)
+        x = self.embed(self.norm_in(xs))                               # (B,T,E)
         for blk in self.blocks:
             sa = blk.self_attn
             x = blk.ln1(x + sa.attend(sa.split(sa.q(x)), sa.split(sa.k(x)), sa.split(sa.v(x)), mask))
             ca, xp = blk.cross_attn, x[partner]
             y = blk.ln2(x + ca.attend(ca.split(ca.q(x)), ca.split(ca.k(xp)), ca.split(ca.v(xp)), mask))
             x = blk.ln3(y + blk.ff2(F.leaky_relu(blk.ff1(y), 0.2)))
-        return self._head(x, None)
+        return self._head(x, None) * self.out_scale
 
     def start(self, x0, partner, trace):
         # per layer: fused projection weights (one matmul for self q/k/v, one for cross k/v) and the cache
@@ -640,11 +731,43 @@ def _check_features(feats, observed: int, pairs: bool = False):
 
 
 class _Scaled(nn.Module):
+    """Feature standardisation in front of every D: ``(f - feat_mean) * feat_inv_std``.
+
+    Default (no statistics set): mean 0 and the fixed block multipliers ``DConfig.feature_scale``.
+    Training sets them from real windows (:meth:`set_feature_stats`): the per-channel mean and ONE
+    spread per block (positions, velocities, accelerations), so each block keeps its geometry. Raw
+    positions sit at ~0.5 with a spread of ~0.17 and velocities at ~0.004; an MLP on the raw values
+    learns the position offset first and stays blind to scale and shape (measured: a D trained on raw
+    features scored real faces enlarged 1.5x above real ones). Stored in the D state (persistent).
+    """
+
     def __init__(self, cfg: DConfig):
         super().__init__()
         self.cfg = cfg
         scale = torch.tensor(cfg.feature_scale, dtype=torch.float32).repeat_interleave(N_COORDS)
-        self.register_buffer("feature_scale", scale, persistent=False)
+        self.register_buffer("feat_mean", torch.zeros(FEAT))
+        self.register_buffer("feat_inv_std", scale)
+
+    def set_feature_stats(self, feats: torch.Tensor) -> None:
+        """``feats (N, T, 408)`` real features -> per-channel mean, per-block ``1 / std``."""
+        f = feats.reshape(-1, FEAT).double()
+        mean = f.mean(0)
+        blocks = (f - mean).view(-1, 3, N_COORDS)
+        std = blocks.pow(2).mean((0, 2)).sqrt().clamp_min(1e-6)        # (3,)
+        with torch.no_grad():
+            self.feat_mean.copy_(mean.float())
+            self.feat_inv_std.copy_((1.0 / std).float().repeat_interleave(N_COORDS))
+
+    def standardise(self, feats: torch.Tensor) -> torch.Tensor:
+        return (feats - self.feat_mean) * self.feat_inv_std
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
+                              unexpected_keys, error_msgs):
+        # checkpoints older than the standardisation buffers load them as the default
+        for key in ("feat_mean", "feat_inv_std"):
+            state_dict.setdefault(prefix + key, getattr(self, key).clone())
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
+                                      unexpected_keys, error_msgs)
 
 
 class FrameD(_Scaled):
@@ -657,7 +780,7 @@ class FrameD(_Scaled):
 
     def forward(self, feats: torch.Tensor, observed: int) -> torch.Tensor:
         _check_features(feats, observed)
-        return self.net(feats * self.feature_scale).squeeze(-1)       # (B,T)
+        return self.net(self.standardise(feats)).squeeze(-1)           # (B,T)
 
 
 class WindowD(_Scaled):
@@ -695,7 +818,7 @@ class WindowD(_Scaled):
         windows = sample_windows(t, self.cfg) if windows is None else windows
         if not windows or any(s < 0 or w < 1 or s + w > t for s, w in windows):
             raise ModelConfigError(f"windows must be a non-empty list of (start, width) inside T={t}, got {windows}")
-        x = feats * self.feature_scale
+        x = self.standardise(feats)
         obs = self._pool(self.encode(x[:, :observed]))                 # (B',hidden)
         beta = F.softplus(self.beta_raw) + 1e-3
         by_width: dict[int, list[int]] = {}

@@ -12,8 +12,10 @@
 - ``losses.png`` / ``metrics.png``  plots of the log (matplotlib, Agg);
 - the weights file of ``--export`` (of ``best.pt``, else ``last.pt``; SPEC.md section 7).
 
-One iteration = one D step then one G step on two different batches (D:G 1:1; the L2-only variant has
-only the G step). Adam betas (0.5, 0.999), gradient-norm clip 1.0 for each network.
+One iteration = ``--d-steps`` D steps then one G step, each on its own batch (default D:G 1:1; the
+L2-only variant has only the G step). G and the Ds see standardised coordinates (``standardise``:
+statistics of real training windows; folded into the exported weights; ``--no-standardise`` is the
+raw-coordinate behaviour of the first shipped models). Adam betas (0.5, 0.999), gradient-norm clip 1.0 for each network.
 
 Default learning rates: the paper's (G 2e-5, D 1e-5) are tuned for 50k+ iterations at batch 50; our CPU
 budget gives ~2-5k iterations, so the defaults are G 1e-4, D 1e-4 (see the report for the short-run
@@ -94,7 +96,9 @@ class TrainConfig:
     lr_g: float = 1e-4
     lr_d: float = 1e-4
     clip: float = 1.0
-    head_gain: float = 0.005      # initial gain of the LayerNorm before the generator's head (see quiet_head)
+    head_gain: float = 0.1        # initial gain of the LayerNorm before the generator's head (see quiet_head)
+    standardise: bool = True      # data-derived input/output standardisation of G and feature standardisation of D
+    d_steps: int = 1              # discriminator updates per generator update
     threads: int = 1
     out: str = ""
     resume: bool = False
@@ -121,7 +125,7 @@ class TrainConfig:
         ints = {"batch_pairs": (1, 4096), "horizon": (1, 1000), "observed_max": (1, 50),
                 "threads": (1, 256), "val_every": (1, 10**9), "val_n": (4, 100000),
                 "val_frames": (2, 100000), "log_every": (1, 10**9), "nan_patience": (1, 10**6),
-                "max_iters": (0, 10**9)}
+                "max_iters": (0, 10**9), "d_steps": (1, 100)}
         for name, (lo, hi) in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
@@ -297,6 +301,30 @@ def quiet_head(gen: torch.nn.Module, gain: float) -> None:
         last.bias.zero_()   # default init is uniform +-1/sqrt(M): a constant drift of ~0.05 per frame
 
 
+def standardise(gen: models.Generator, ds: losses.Discriminators | None, pieces, cfg: "TrainConfig") -> dict:
+    """Set G's input/output standardisation and every D's feature standardisation from real training
+    windows (512 rows of a sampler with its own seed, so the training batches are not disturbed).
+
+    G: positions ``(P - mean) / std`` and velocities ``V / std`` (scalars over all coordinates), head
+    output in units of the velocity spread (``delta`` head: the spread of ``P_t - P_0``). D: per-channel
+    mean and per-block spread of ``[P, V, A]`` (``models._Scaled``). Returns the numbers (logged)."""
+    sampler = data.WindowSampler(pieces, horizon=cfg.horizon, observed=(1, cfg.observed_max), augment=True,
+                                 seed=cfg.seed + 7919)
+    b = sampler.sample(256)
+    pos, vel0 = torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"])
+    vel, _ = data.derivatives(pos, vel0)
+    centre = float(pos.mean())
+    pos_std, vel_std = float(pos.std()), float(vel.std())
+    out_std = float((pos[:, 1:] - pos[:, :1]).std()) if gen.cfg.output == "delta" else vel_std
+    gen.set_io(centre, pos_std, vel_std, out_std)
+    if ds is not None:
+        feats = losses.features(pos, vel0)
+        for d in (ds.frame, ds.window, ds.joint):
+            if d is not None:
+                d.set_feature_stats(feats)
+    return gen.io_meta()
+
+
 class Trainer:
     """Networks, optimisers, batches, validation, checkpoints and logs of one run.
 
@@ -318,8 +346,9 @@ class Trainer:
                              f"(clips.tsv + landmarks/ or *.npz)")
         self.gen_cfg = gen_config(cfg)
         self.gen = models.build_generator(self.gen_cfg)
-        quiet_head(self.gen, cfg.head_gain)
         self.ds = build_discriminators(cfg)
+        self.io_stats = standardise(self.gen, self.ds, train_pieces, cfg) if cfg.standardise else {}
+        quiet_head(self.gen, cfg.head_gain)
         betas = (0.5, 0.999)
         self.opt_g = torch.optim.Adam(self.gen.parameters(), lr=cfg.lr_g, betas=betas)
         self.opt_d = torch.optim.Adam(self.ds.parameters(), lr=cfg.lr_d, betas=betas) if self.ds else None
@@ -474,12 +503,13 @@ class Trainer:
         parts: dict = {"skipped_d": 0, "skipped_g": 0, "reloaded": 0}
         bad = False
         if self.ds is not None:
-            dp = self.d_step(*nxt())
-            if dp is None:
-                self._skip("d", parts)
-                bad = True
-            else:
-                parts.update(dp)
+            for _ in range(self.cfg.d_steps):
+                dp = self.d_step(*nxt())
+                if dp is None:
+                    self._skip("d", parts)
+                    bad = True
+                else:
+                    parts.update(dp)
         gp = self.g_step(*nxt())
         if gp is None:
             self._skip("g", parts)
@@ -558,7 +588,7 @@ class Trainer:
         budget = cfg.minutes * 60.0
         minutes0 = self.minutes_total
         self._log({"type": "start", "iter": self.iter, "time": time.time(), "resume": cfg.resume,
-                   "gen_params": models.count_params(self.gen)})
+                   "gen_params": models.count_params(self.gen), "io": self.gen.io_meta()})
         if self.validator is not None and self.iter == 0:
             self._log({"type": "val_floor", "iter": 0, "fd_floor": self.validator.fd_floor,
                        "note": self.val_note})
@@ -768,6 +798,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--head-gain", type=float, default=d["head_gain"].default,
                     help="initial weight of the LayerNorm that feeds the generator head (0 < gain <= 1); a small "
                          "gain makes the untrained model move like a real head (~0.005/frame) instead of ~1/frame")
+    ap.add_argument("--no-standardise", action="store_true",
+                    help="feed G and the Ds raw coordinates (the behaviour before standardisation; see "
+                         "training.train.standardise)")
+    ap.add_argument("--d-steps", type=int, default=d["d_steps"].default,
+                    help="discriminator updates per generator update")
     ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")
     ap.add_argument("--out", default=None,
                     help="run folder (default runs/KIND-VARIANT-ABLATION-PRESET-sSEED)")
@@ -808,7 +843,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                 threads=args.threads, resume=args.resume, val_every=args.val_every, val_n=args.val_n,
                 val_frames=args.val_frames, log_every=args.log_every, nan_patience=args.nan_patience,
                 export=args.export, f16=args.f16, d_exhaustive=args.d_exhaustive,
-                progress=not args.no_progress)
+                progress=not args.no_progress, standardise=not args.no_standardise, d_steps=args.d_steps)
     if args.resume:
         if not args.out:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")

@@ -50,6 +50,30 @@ def test_round_trip_f32(tmp_path, kind, variant):
     assert json.loads(m["train"]) == {"seed": 3, "preset": "tiny"}
 
 
+@pytest.mark.parametrize("kind", models.KINDS)
+@pytest.mark.parametrize("variant", ["gan", "delta"])
+def test_standardisation_is_folded(tmp_path, kind, variant):
+    """Training-time input/output standardisation is folded into the exported tensors: the file loads
+    as a plain generator (identity standardisation) that computes the same frames."""
+    gen = trained_like(kind, variant=variant)
+    gen.set_io(0.48, 0.2, 0.0045, 0.027 if variant == "delta" else 0.0045)
+    ref = run(gen)
+    meta = export.save(gen, tmp_path / "w.safetensors")
+    back = export.load(tmp_path / "w.safetensors")
+    assert back.io_meta() == {"pos_centre": 0.0, "pos_std": 1.0, "vel_std": 1.0, "out_std": 1.0}
+    assert torch.allclose(run(back), ref, atol=2e-6, rtol=0)
+    assert json.loads(meta["train"])["standardisation_folded"]["vel_std"] == pytest.approx(0.0045)
+    plain = trained_like(kind, variant=variant)                      # same weights, identity standardisation
+    assert not torch.allclose(run(plain), ref, atol=1e-4)            # so the standardisation mattered
+
+
+def test_set_io_rejects_bad_statistics():
+    gen = trained_like("suhmo-rnn")
+    for bad in ((0.5, 0.0, 1.0, 1.0), (0.5, 1.0, -1.0, 1.0), (float("nan"), 1.0, 1.0, 1.0)):
+        with pytest.raises(models.ModelConfigError, match="set_io"):
+            gen.set_io(*bad)
+
+
 def test_spectral_norm_is_folded(tmp_path):
     gen = trained_like("suhmo-rnn")
     export.save(gen, tmp_path / "w.safetensors")
