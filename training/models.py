@@ -730,15 +730,30 @@ def _check_features(feats, observed: int, pairs: bool = False):
         raise ModelConfigError(f"the joint D needs pairs (an even batch), got {feats.shape[0]} rows")
 
 
-class _Scaled(nn.Module):
-    """Feature standardisation in front of every D: ``(f - feat_mean) * feat_inv_std``.
+def face_shape(pos: torch.Tensor) -> torch.Tensor:
+    """Per-frame shape of ``pos (..., 136)``: the 68 points minus their centroid, divided by their RMS
+    distance to it (translation and scale removed, rotation kept): ``(..., 136)``."""
+    p = pos.unflatten(-1, (68, 2))
+    c = p - p.mean(-2, keepdim=True)
+    r = c.pow(2).sum(-1).mean(-1, keepdim=True).clamp_min(1e-12).sqrt()
+    return (c / r[..., None]).flatten(-2)
 
-    Default (no statistics set): mean 0 and the fixed block multipliers ``DConfig.feature_scale``.
-    Training sets them from real windows (:meth:`set_feature_stats`): the per-channel mean and ONE
-    spread per block (positions, velocities, accelerations), so each block keeps its geometry. Raw
-    positions sit at ~0.5 with a spread of ~0.17 and velocities at ~0.004; an MLP on the raw values
-    learns the position offset first and stays blind to scale and shape (measured: a D trained on raw
-    features scored real faces enlarged 1.5x above real ones). Stored in the D state (persistent).
+
+D_IN = FEAT + N_COORDS          # what every D's first layer reads: standardised [P, V, A, shape(P)]
+
+
+class _Scaled(nn.Module):
+    """Feature standardisation in front of every D: ``[(f - feat_mean) * feat_inv_std, shape]`` (544).
+
+    ``f = [P, V, A]`` (408) gets the per-channel mean and ONE spread per block (positions, velocities,
+    accelerations), so each block keeps its geometry; ``shape = (face_shape(P) - shape_mean) *
+    shape_inv_std`` per channel. Raw positions sit at ~0.5 with a spread of ~0.17 (mostly the
+    translation augmentation) and velocities at ~0.004; an MLP on raw values learns the position
+    offset first and stays blind to scale and shape (measured: a D trained on raw features scored real
+    faces enlarged 1.5x above real ones). The shape block shows a deformation of the face directly, in
+    units of each landmark's natural variation. Default (no statistics set): means 0, the fixed block
+    multipliers ``DConfig.feature_scale`` and unit shape scale. Training sets them from real windows
+    (:meth:`set_feature_stats`); they are stored in the D state (persistent buffers).
     """
 
     def __init__(self, cfg: DConfig):
@@ -747,36 +762,37 @@ class _Scaled(nn.Module):
         scale = torch.tensor(cfg.feature_scale, dtype=torch.float32).repeat_interleave(N_COORDS)
         self.register_buffer("feat_mean", torch.zeros(FEAT))
         self.register_buffer("feat_inv_std", scale)
+        self.register_buffer("shape_mean", torch.zeros(N_COORDS))
+        self.register_buffer("shape_inv_std", torch.ones(N_COORDS))
 
     def set_feature_stats(self, feats: torch.Tensor) -> None:
-        """``feats (N, T, 408)`` real features -> per-channel mean, per-block ``1 / std``."""
+        """``feats (N, T, 408)`` real features -> per-channel means, per-block ``1 / std`` of ``[P, V, A]``,
+        per-channel ``1 / std`` of the shape."""
         f = feats.reshape(-1, FEAT).double()
         mean = f.mean(0)
         blocks = (f - mean).view(-1, 3, N_COORDS)
         std = blocks.pow(2).mean((0, 2)).sqrt().clamp_min(1e-6)        # (3,)
+        shp = face_shape(f[:, :N_COORDS])
         with torch.no_grad():
             self.feat_mean.copy_(mean.float())
             self.feat_inv_std.copy_((1.0 / std).float().repeat_interleave(N_COORDS))
+            self.shape_mean.copy_(shp.mean(0).float())
+            self.shape_inv_std.copy_((1.0 / shp.std(0).clamp_min(1e-4)).float())
 
     def standardise(self, feats: torch.Tensor) -> torch.Tensor:
-        return (feats - self.feat_mean) * self.feat_inv_std
-
-    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
-                              unexpected_keys, error_msgs):
-        # checkpoints older than the standardisation buffers load them as the default
-        for key in ("feat_mean", "feat_inv_std"):
-            state_dict.setdefault(prefix + key, getattr(self, key).clone())
-        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
-                                      unexpected_keys, error_msgs)
+        """``(B, T, 408)`` -> ``(B, T, 544)``."""
+        shp = (face_shape(feats[..., :N_COORDS]) - self.shape_mean) * self.shape_inv_std
+        return torch.cat([(feats - self.feat_mean) * self.feat_inv_std, shp], -1)
 
 
 class FrameD(_Scaled):
-    """Frame discriminator: MLP ``408 -> fh -> fh -> 1`` (LeakyReLU 0.2) on every frame: ``(B,T)``."""
+    """Frame discriminator: MLP ``544 -> fh -> fh -> 1`` (LeakyReLU 0.2) on the standardised features of
+    every frame (``_Scaled``): ``(B,T)``."""
 
     def __init__(self, cfg: DConfig):
         super().__init__(cfg)
         fh = cfg.frame_hidden
-        self.net = nn.Sequential(_lin(FEAT, fh), nn.LeakyReLU(0.2), _lin(fh, fh), nn.LeakyReLU(0.2), _lin(fh, 1))
+        self.net = nn.Sequential(_lin(D_IN, fh), nn.LeakyReLU(0.2), _lin(fh, fh), nn.LeakyReLU(0.2), _lin(fh, 1))
 
     def forward(self, feats: torch.Tensor, observed: int) -> torch.Tensor:
         _check_features(feats, observed)
@@ -786,7 +802,7 @@ class FrameD(_Scaled):
 class WindowD(_Scaled):
     """Marginal multi-scale window D ``D_S``: the mean of ``D_M`` over windows (one network, all scales).
 
-    ``D_M(slice s..s+w) = lin(e) + (s+1)^(-1/beta) * <e, proj(o)>`` with ``e`` the LSTM(408 -> hidden)
+    ``D_M(slice s..s+w) = lin(e) + (s+1)^(-1/beta) * <e, proj(o)>`` with ``e`` the LSTM(544 -> hidden)
     encoding (last hidden state, zero initial state) of the slice, ``o`` the encoding of the observed
     frames ``0..K-1``, ``beta = softplus(beta_raw) > 0`` learned (SUHMO.md section 5; the start is
     counted from 1 so that a slice starting at frame 0 has a finite weight 1).
@@ -796,13 +812,13 @@ class WindowD(_Scaled):
 
     def __init__(self, cfg: DConfig):
         super().__init__(cfg)
-        self.encoder = nn.LSTM(FEAT, cfg.hidden, batch_first=True)
+        self.encoder = nn.LSTM(D_IN, cfg.hidden, batch_first=True)
         self.score = _lin(cfg.hidden, 1)
         self.proj = _lin(cfg.hidden, cfg.hidden)
         self.beta_raw = nn.Parameter(torch.tensor(0.5413))           # softplus -> beta = 1
 
     def encode(self, x: torch.Tensor) -> torch.Tensor:
-        """(N,w,408) scaled features -> (N,hidden)."""
+        """(N,w,544) standardised features -> (N,hidden)."""
         _, (h, _) = self.encoder(x)
         return h[-1]
 
@@ -826,7 +842,7 @@ class WindowD(_Scaled):
             by_width.setdefault(w, []).append(s)
         total = feats.new_zeros(obs.shape[0])
         for w, starts in by_width.items():
-            sl = torch.cat([x[:, s:s + w] for s in starts], 0)         # (n*B,w,408)
+            sl = torch.cat([x[:, s:s + w] for s in starts], 0)         # (n*B,w,544)
             e = self._pool(self.encode(sl).view(len(starts) * b, -1))  # (n*B',hidden)
             e = e.view(len(starts), -1, e.shape[-1])                   # (n,B',hidden)
             weight = torch.tensor([s + 1.0 for s in starts], dtype=feats.dtype, device=feats.device)

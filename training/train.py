@@ -96,7 +96,7 @@ class TrainConfig:
     lr_g: float = 1e-4
     lr_d: float = 1e-4
     clip: float = 1.0
-    head_gain: float = 0.1        # initial gain of the LayerNorm before the generator's head (see quiet_head)
+    head_gain: float = 0.0        # initial gain of the LayerNorm before G's head (quiet_head); 0 = auto
     standardise: bool = True      # data-derived input/output standardisation of G and feature standardisation of D
     d_steps: int = 1              # discriminator updates per generator update
     threads: int = 1
@@ -287,14 +287,18 @@ def _jsonable(obj):
 
 
 def quiet_head(gen: torch.nn.Module, gain: float) -> None:
-    """Start the generator's output small: LayerNorm feeding the head at ``gain``, head bias zero.
+    """Set the LayerNorm feeding the generator's head to ``gain`` and zero the head bias.
 
-    The head's linears carry spectral norm (gain <= 1), so with a unit LayerNorm the untrained model
-    outputs velocities of order 1 per frame (positions leave the image within a frame), while real
-    velocities are ~0.005 per frame in model units; Adam at lr 1e-4 would need ~10k steps to shrink the
-    gain. The graph is unchanged (the exported LayerNorm weight carries the value)."""
+    The bias: PyTorch's default init (uniform +-1/sqrt(M)) is a constant velocity, i.e. a drift.
+    The gain (``--head-gain``, 0 = auto): with the standardised output (``standardise``) the head emits
+    velocities in units of the real velocity spread, so gain 1 (auto) starts at real-scale speeds. The
+    RNN head carries spectral norm (gain <= 1), which caps the per-frame output norm at about
+    ``gain * sqrt(M)``: a small gain caps the speed until Adam grows it (measured: gain 0.1 held the
+    speed ratio near 0.13 for 1,000 iterations). With raw coordinates (``--no-standardise``) a unit
+    gain moves faces ~1 per frame, so auto is 0.005 there. The graph is unchanged (the exported
+    LayerNorm weight carries the value)."""
     if not 0.0 < gain <= 1.0:
-        raise TrainError(f"--head-gain must be in (0, 1], got {gain}")
+        raise TrainError(f"--head-gain must be in (0, 1] (or 0 for auto), got {gain}")
     ln, last = gen.head_layers()
     with torch.no_grad():
         ln.weight.fill_(gain)
@@ -348,7 +352,7 @@ class Trainer:
         self.gen = models.build_generator(self.gen_cfg)
         self.ds = build_discriminators(cfg)
         self.io_stats = standardise(self.gen, self.ds, train_pieces, cfg) if cfg.standardise else {}
-        quiet_head(self.gen, cfg.head_gain)
+        quiet_head(self.gen, cfg.head_gain or (1.0 if cfg.standardise else 0.005))
         betas = (0.5, 0.999)
         self.opt_g = torch.optim.Adam(self.gen.parameters(), lr=cfg.lr_g, betas=betas)
         self.opt_d = torch.optim.Adam(self.ds.parameters(), lr=cfg.lr_d, betas=betas) if self.ds else None
@@ -796,8 +800,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--lr-d", type=float, default=d["lr_d"].default, help="discriminator Adam learning rate")
     ap.add_argument("--clip", type=float, default=d["clip"].default, help="gradient-norm clip of each network")
     ap.add_argument("--head-gain", type=float, default=d["head_gain"].default,
-                    help="initial weight of the LayerNorm that feeds the generator head (0 < gain <= 1); a small "
-                         "gain makes the untrained model move like a real head (~0.005/frame) instead of ~1/frame")
+                    help="initial weight of the LayerNorm that feeds the generator head (0 < gain <= 1, 0 = auto: "
+                         "1 with standardisation, 0.005 with --no-standardise); see training.train.quiet_head")
     ap.add_argument("--no-standardise", action="store_true",
                     help="feed G and the Ds raw coordinates (the behaviour before standardisation; see "
                          "training.train.standardise)")
