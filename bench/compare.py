@@ -11,7 +11,9 @@ What it does, in order:
 
 1. exports seeded random-init generators with :func:`training.export.save` for both kinds at the paper
    sizes and the shipped size (``training.models.PRESETS["..."]["paper"]`` and ``["cpu"]``) into
-   ``--cache`` (not committed); every runtime reads these files;
+   ``--cache`` (not committed), as f16 files by default like the shipped models (``--dtype f32`` for
+   f32 files); every runtime reads these files: the crate keeps f16 weights in half precision in
+   memory (widened exactly in registers), PyTorch, ONNX Runtime and candle widen them to f32 at load;
 2. writes one start file per model (``start.frames (R,136)``, ``start.vel0 (R,136)``, the rows of the
    largest crowd, and ``torch.pos (S,2,136)``: PyTorch's first ``S`` free-running frames of pair 0) so
    that the Rust side can check it computes the same motion before it is timed;
@@ -94,6 +96,7 @@ class BenchConfig:
     crate_bench_args: tuple[str, ...] = ()
     late_frames: tuple[int, ...] = (100, 1000, 10000)
     ort_two_threads: bool = True
+    dtype: str = "f16"              # weights file dtype (the shipped models are f16)
 
     def __post_init__(self):
         bad = [k for k in self.kinds if k not in models.KINDS]
@@ -102,6 +105,8 @@ class BenchConfig:
         bad = [p for p in self.presets if p not in PRESET_KEYS]
         if bad:
             raise BenchError(f"unknown preset {bad[0]!r}: use {', '.join(PRESET_KEYS)}")
+        if self.dtype not in ("f16", "f32"):
+            raise BenchError(f"unknown dtype {self.dtype!r}: use f16 or f32")
         bad = [r for r in self.runtimes if r not in RUNTIMES]
         if bad:
             raise BenchError(f"unknown runtime {bad[0]!r}: use {', '.join(RUNTIMES)}")
@@ -198,7 +203,7 @@ def prepare_models(cfg: BenchConfig) -> list[ModelCase]:
             case = ModelCase(kind, preset, gcfg.sizes(), cfg.cache / f"{stem}.safetensors",
                              cfg.cache / f"{stem}.start.safetensors", cfg.cache / f"{stem}.onnx")
             torch.manual_seed(cfg.seed)
-            export.save(models.build_generator(gcfg), case.weights,
+            export.save(models.build_generator(gcfg), case.weights, dtype=cfg.dtype,
                         train_info={"purpose": "bench/compare.py random init", "seed": cfg.seed})
             gen = export.load(case.weights)
             case.params = models.count_params(gen)
@@ -483,6 +488,9 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
              f"{mach['onnxruntime']}, candle {mach.get('candle', '-')}.  ")
     L.append("Times: median thread CPU time of one generated frame for every row (a character = one pair = "
              "2 rows), steady state; ratio = runtime / crate (above 1: the crate is faster).\n")
+    L.append(f"Weights files: {cfg.dtype}. " + ("The crate holds f16 weights in half precision in memory (widened "
+             "exactly in registers, so its frames equal f32 storage of the same values); PyTorch, ONNX Runtime "
+             "and candle widen them to f32 at load and compute in f32 as well.\n" if cfg.dtype == "f16" else "\n"))
     L.append("## Models (same safetensors file for every runtime)\n")
     L.append("| model | sizes | params | MACs/row/frame | weights MiB (f32) |")
     L.append("|---|---|---:|---:|---:|")
@@ -657,6 +665,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="smoke run: shipped sizes, 1 and 8 characters, 0.2 s per case, crate bench --quick")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random weights and start frames (default: %(default)s)")
+    ap.add_argument("--dtype", default="f16", choices=("f16", "f32"),
+                    help="dtype of the weights files every runtime reads (default: %(default)s, as the shipped "
+                         "models; the crate keeps f16 weights half in memory, the others widen them to f32)")
     args = ap.parse_args(argv)
     kinds = {"rnn": "suhmo-rnn", "transformer": "suhmo-transformer", **{k: k for k in models.KINDS}}
     try:
@@ -674,7 +685,7 @@ def main(argv: list[str] | None = None) -> int:
                           presets=tuple(p.strip() for p in args.presets.split(",") if p.strip()),
                           characters=chars, seconds=args.seconds, seed=args.seed,
                           runtimes=tuple(r.strip() for r in args.runtimes.split(",") if r.strip()),
-                          crate_bench=not args.no_crate_bench)
+                          crate_bench=not args.no_crate_bench, dtype=args.dtype)
         if args.quick:
             cfg = BenchConfig(**{**asdict(cfg), "presets": ("shipped",), "characters": (1, 8), "seconds": 0.2,
                                  "crate_bench_args": ("--quick",), "late_frames": (100, 1000)})

@@ -56,7 +56,10 @@ pub fn peek_kind(path: &Path) -> Option<String> {
     let mut header = vec![0u8; n as usize];
     f.read_exact(&mut header).ok()?;
     let v: serde_json::Value = serde_json::from_slice(&header).ok()?;
-    v.get("__metadata__")?.get("kind")?.as_str().map(str::to_string)
+    v.get("__metadata__")?
+        .get("kind")?
+        .as_str()
+        .map(str::to_string)
 }
 
 /// Where a reference face comes from.
@@ -180,7 +183,9 @@ pub fn list_models(root: &Path) -> Result<ModelCatalog, Error> {
             .filter(|p| match peek_kind(p) {
                 // unreadable headers stay listed: loading them shows the precise error
                 Some(kind) if !GENERATOR_KINDS.contains(&kind.as_str()) => {
-                    let file = p.file_name().map_or_else(String::new, |f| f.to_string_lossy().into_owned());
+                    let file = p
+                        .file_name()
+                        .map_or_else(String::new, |f| f.to_string_lossy().into_owned());
                     skipped.push((file, kind));
                     false
                 }
@@ -211,8 +216,14 @@ pub fn list_models(root: &Path) -> Result<ModelCatalog, Error> {
         Vec::new()
     };
     let skipped_note = (!skipped.is_empty()).then(|| {
-        let list: Vec<String> = skipped.iter().map(|(f, k)| format!("{f} (kind {k})")).collect();
-        format!("skipped {}: not a SUHMo generator this viewer can run", list.join(", "))
+        let list: Vec<String> = skipped
+            .iter()
+            .map(|(f, k)| format!("{f} (kind {k})"))
+            .collect();
+        format!(
+            "skipped {}: not a SUHMo generator this viewer can run",
+            list.join(", ")
+        )
     });
     if !shipped.is_empty() {
         let mut shipped = shipped;
@@ -316,11 +327,21 @@ mod tests {
         let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
         bytes.extend_from_slice(header);
         std::fs::write(am.join("actor.safetensors"), &bytes).unwrap();
-        assert_eq!(peek_kind(&am.join("actor.safetensors")).as_deref(), Some("actor"));
+        assert_eq!(
+            peek_kind(&am.join("actor.safetensors")).as_deref(),
+            Some("actor")
+        );
         let cat = list_models(&root).unwrap();
         assert_eq!(cat.models.len(), 1, "fell back to the fixtures");
-        assert_eq!(cat.skipped, vec![("actor.safetensors".to_string(), "actor".to_string())]);
-        assert!(cat.note.as_deref().unwrap().contains("skipped actor.safetensors"));
+        assert_eq!(
+            cat.skipped,
+            vec![("actor.safetensors".to_string(), "actor".to_string())]
+        );
+        assert!(cat
+            .note
+            .as_deref()
+            .unwrap()
+            .contains("skipped actor.safetensors"));
         for n in [
             "suhmo-transformer.safetensors",
             "l2-rnn.safetensors",
@@ -333,13 +354,20 @@ mod tests {
         let names: Vec<&str> = cat.models.iter().map(|m| m.name.as_str()).collect();
         assert_eq!(names, ["suhmo-rnn", "suhmo-transformer", "l2-rnn"]);
         // assets/models/DEFAULT names the default explicitly; a name that is not listed is ignored
-        std::fs::write(am.join("DEFAULT"), "# the default model\nl2-rnn.safetensors\n").unwrap();
+        std::fs::write(
+            am.join("DEFAULT"),
+            "# the default model\nl2-rnn.safetensors\n",
+        )
+        .unwrap();
         let first = |root: &Path| list_models(root).unwrap().models[0].name.clone();
         assert_eq!(first(&root), "l2-rnn");
         std::fs::write(am.join("DEFAULT"), "missing\n").unwrap();
         assert_eq!(first(&root), "suhmo-rnn");
         std::fs::remove_file(am.join("DEFAULT")).unwrap();
-        assert!(cat.note.unwrap().starts_with("skipped actor"), "only the skipped file is noted");
+        assert!(
+            cat.note.unwrap().starts_with("skipped actor"),
+            "only the skipped file is noted"
+        );
         let faces = list_faces(Some(&root));
         assert_eq!(faces.len(), 2, "{faces:?}");
         assert_eq!(faces.last().unwrap().source, FaceSource::BuiltinMean);

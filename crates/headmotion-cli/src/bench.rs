@@ -19,7 +19,7 @@ use crate::generate::{load_model, resolve_model};
 /// Help text of `headmotion bench`.
 pub const USAGE: &str = "\
 usage: headmotion bench [--quick] [--presets LIST] [--kinds LIST] [--characters LIST]
-                        [--seconds S] [--late-frame N] [--json PATH]
+                        [--seconds S] [--late-frame N] [--weights LIST] [--json PATH]
        headmotion bench --model M [--characters LIST] [--seconds S]
 
 Without --model: runs the generator's benchmarks (random weights of the cpu/paper presets, one
@@ -34,6 +34,8 @@ options:
   --characters LIST    comma-separated crowd sizes, each 1 to 4096 (default 1,64,256)
   --seconds S          measuring time per case, 0.01 to 600 (default 1)
   --late-frame N       frame of the late Transformer measurement, 200 to 1000000 (default 10000)
+  --weights LIST       weight storages to time: f32, f16 or f32,f16 (default f32,f16; f16 holds the
+                       weights as half floats, as the crate does for f16 model files)
   --json PATH          also write the report as JSON (crate benchmarks only)
   --model M            benchmark this model file or shipped model instead
   -h, --help           print this help";
@@ -195,6 +197,21 @@ pub fn run_cli(args: &[String]) -> Result<(), BenchFailure> {
                     usage(format!("invalid --late-frame `{v}`: expected a whole number from 200 to 1000000"))
                 })?;
             }
+            "--weights" => {
+                let v = value()?;
+                opts.storages = v
+                    .split(',')
+                    .map(|k| match k.trim() {
+                        "f32" => Some(headmotion::WeightStorage::F32),
+                        "f16" => Some(headmotion::WeightStorage::F16),
+                        _ => None,
+                    })
+                    .collect::<Option<Vec<_>>>()
+                    .filter(|l| !l.is_empty())
+                    .ok_or_else(|| {
+                        usage(format!("invalid --weights `{v}`: use f32, f16 or f32,f16"))
+                    })?;
+            }
             "--json" => opts.json = Some(PathBuf::from(value()?)),
             other => {
                 return Err(usage(format!(
@@ -225,11 +242,13 @@ pub fn run_cli(args: &[String]) -> Result<(), BenchFailure> {
     let model = load_model(&path).map_err(|e| BenchFailure::Failed(e.to_string()))?;
     let info = model.info();
     println!(
-        "model {} ({} / {}, {} multiply-adds per row-step), one thread",
+        "model {} ({} / {}, {} multiply-adds per row-step, weights held as {:?}, {:.1} MiB), one thread",
         path.display(),
         info.kind.as_str(),
         info.variant.as_str(),
-        model.macs_per_row_step()
+        model.macs_per_row_step(),
+        model.storage(),
+        model.weight_bytes() as f64 / (1 << 20) as f64
     );
     println!(
         "{:>10} {:>8} {:>12} {:>12} {:>14} {:>16}",

@@ -14,7 +14,10 @@ use image::AnimationDecoder;
 
 /// A file name in the temporary folder, unique to this test process.
 fn tmp(name: &str) -> PathBuf {
-    std::env::temp_dir().join(format!("headmotion-render-test-{}-{name}", std::process::id()))
+    std::env::temp_dir().join(format!(
+        "headmotion-render-test-{}-{name}",
+        std::process::id()
+    ))
 }
 
 fn frames(style: &Style, n: usize, size: u32) -> Vec<Pixmap> {

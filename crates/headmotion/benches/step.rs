@@ -1,5 +1,5 @@
 //! `cargo bench -p headmotion [-- --quick | --full] [--json PATH] [--preset cpu|paper] [--kind rnn|transformer]
-//! [--chars 1,64,256] [--seconds S]`: per-frame step times, GFLOP/s vs the
+//! [--chars 1,64,256] [--seconds S] [--weights f32|f16|both]`: per-frame step times (f32 and half weight storage), GFLOP/s vs the
 //! single-core sgemm peak, Transformer frame cost early vs late; table on stdout, JSON to
 //! `reports/bench/generator.json` (workspace root) unless `--json` says otherwise.
 
@@ -34,6 +34,13 @@ fn main() {
     }
     if let Some(c) = value("--chars") {
         opts.characters = c.split(',').filter_map(|v| v.parse().ok()).collect();
+    }
+    if let Some(w) = value("--weights") {
+        opts.storages = match w.as_str() {
+            "f32" => vec![headmotion::WeightStorage::F32],
+            "f16" => vec![headmotion::WeightStorage::F16],
+            _ => opts.storages,
+        };
     }
     if let Some(s) = value("--seconds") {
         opts.seconds_per_case = s.parse().unwrap_or(opts.seconds_per_case);

@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 use crate::animator::{CharacterSpec, Crowd};
 use crate::error::Error;
 use crate::face::Face;
+use crate::kernels::linear::WeightStorage;
 use crate::kernels::linear::{has_avx512, sgemm_peak_gflops};
 use crate::landmarks::template_face;
 use crate::model::Model;
@@ -36,6 +37,8 @@ pub struct Options {
     pub flat_presets: Vec<String>,
     /// Where to write the JSON report (`None`: don't).
     pub json: Option<PathBuf>,
+    /// Weight storages to time each case with (f32, and half as an f16 file is held).
+    pub storages: Vec<WeightStorage>,
 }
 
 impl Default for Options {
@@ -48,6 +51,7 @@ impl Default for Options {
             late_frame: 10_000,
             flat_presets: vec!["cpu".into()],
             json: None,
+            storages: vec![WeightStorage::F32, WeightStorage::F16],
         }
     }
 }
@@ -72,6 +76,8 @@ pub struct Case {
     pub kind: ModelKind,
     /// Preset name.
     pub preset: String,
+    /// How the weights were held.
+    pub storage: WeightStorage,
     /// Characters (pairs); rows = 2x.
     pub characters: usize,
     /// Median seconds per crowd step.
@@ -214,25 +220,29 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
     for preset in &opts.presets {
         for &kind in &opts.kinds {
             let cfg = config(kind, preset)?;
-            let model = Arc::new(Model::random(cfg, 1)?);
+            let base = Model::random(cfg, 1)?;
             let macs = cfg.macs_per_row_step() as f64;
-            for &n in &opts.characters {
-                let mut c = crowd(model.clone(), n)?;
-                for _ in 0..2 {
-                    c.step();
+            for &storage in &opts.storages {
+                let model = Arc::new(base.with_storage(storage));
+                for &n in &opts.characters {
+                    let mut c = crowd(model.clone(), n)?;
+                    for _ in 0..2 {
+                        c.step();
+                    }
+                    let (step_s, steps) = time_steps(&mut c, opts.seconds_per_case, 3);
+                    let gflops = 2.0 * macs * (2 * n) as f64 / step_s / 1e9;
+                    cases.push(Case {
+                        kind,
+                        preset: preset.clone(),
+                        storage,
+                        characters: n,
+                        step_s,
+                        steps,
+                        gflops,
+                        frac_peak: gflops / peak,
+                        chars_per_core_25fps: n as f64 / (25.0 * step_s),
+                    });
                 }
-                let (step_s, steps) = time_steps(&mut c, opts.seconds_per_case, 3);
-                let gflops = 2.0 * macs * (2 * n) as f64 / step_s / 1e9;
-                cases.push(Case {
-                    kind,
-                    preset: preset.clone(),
-                    characters: n,
-                    step_s,
-                    steps,
-                    gflops,
-                    frac_peak: gflops / peak,
-                    chars_per_core_25fps: n as f64 / (25.0 * step_s),
-                });
             }
         }
     }
@@ -293,6 +303,13 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
     Ok(report)
 }
 
+fn storage_name(s: WeightStorage) -> &'static str {
+    match s {
+        WeightStorage::F32 => "f32",
+        WeightStorage::F16 => "f16",
+    }
+}
+
 fn cpu_name() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
         .ok()
@@ -316,15 +333,24 @@ impl Report {
         );
         let _ = writeln!(
             s,
-            "{:<18} {:<6} {:>6} {:>11} {:>11} {:>9} {:>7} {:>14}",
-            "kind", "preset", "chars", "step ms", "us/char", "GFLOP/s", "% peak", "chars@25fps"
+            "{:<18} {:<6} {:<7} {:>6} {:>11} {:>11} {:>9} {:>7} {:>14}",
+            "kind",
+            "preset",
+            "weights",
+            "chars",
+            "step ms",
+            "us/char",
+            "GFLOP/s",
+            "% peak",
+            "chars@25fps"
         );
         for c in &self.cases {
             let _ = writeln!(
                 s,
-                "{:<18} {:<6} {:>6} {:>11.3} {:>11.2} {:>9.1} {:>6.1}% {:>14.0}",
+                "{:<18} {:<6} {:<7} {:>6} {:>11.3} {:>11.2} {:>9.1} {:>6.1}% {:>14.0}",
                 c.kind.as_str(),
                 c.preset,
+                storage_name(c.storage),
                 c.characters,
                 c.step_s * 1e3,
                 c.step_s * 1e6 / c.characters as f64,
@@ -355,7 +381,7 @@ impl Report {
             .iter()
             .map(|c| {
                 serde_json::json!({
-                    "kind": c.kind.as_str(), "preset": c.preset, "characters": c.characters, "rows": 2 * c.characters,
+                    "kind": c.kind.as_str(), "preset": c.preset, "weights": storage_name(c.storage), "characters": c.characters, "rows": 2 * c.characters,
                     "step_ms_median": c.step_s * 1e3, "steps_timed": c.steps, "gflops": c.gflops,
                     "fraction_of_peak": c.frac_peak, "characters_per_core_at_25fps": c.chars_per_core_25fps,
                 })

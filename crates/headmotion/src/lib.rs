@@ -45,6 +45,7 @@ pub use animator::{Animator, CharacterSpec, Crowd};
 pub use error::Error;
 pub use face::Face;
 pub use generator::Generator;
+pub use kernels::linear::WeightStorage;
 pub use model::Model;
 pub use noise::NoiseSettings;
 pub use weights::{

@@ -3,6 +3,7 @@
 use std::path::Path;
 
 use crate::error::Error;
+use crate::kernels::linear::{self, PackedLinear, WeightStorage};
 use crate::rnn::RnnWeights;
 use crate::transformer::TransformerWeights;
 use crate::weights::{
@@ -39,6 +40,11 @@ impl Model {
 
     /// Parses and validates weights held in memory.
     ///
+    /// Weight storage: an f16 file stays in half precision in memory when the CPU has AVX-512
+    /// (widened in registers, exactly, so frames are bit-identical to f32 storage at half the bytes
+    /// streamed per step); otherwise, and for f32 files, weights are f32. [`Model::with_storage`]
+    /// changes it.
+    ///
     /// Errors: [`Error::Corrupt`] (not safetensors, truncated), [`Error::WrongFormat`],
     /// [`Error::WrongVersion`], [`Error::WrongKind`], [`Error::BadMetadata`] (variant, config sizes, norm),
     /// [`Error::MissingTensor`], [`Error::UnexpectedTensor`], [`Error::WrongShape`], [`Error::WrongDtype`],
@@ -61,7 +67,52 @@ impl Model {
             ModelConfig::Rnn(c) => Net::Rnn(RnnWeights::from_tensors(c, t)),
             ModelConfig::Transformer(c) => Net::Transformer(TransformerWeights::from_tensors(c, t)),
         };
-        Model { info, net }
+        let model = Model { info, net };
+        if model.info.dtype == weights::Dtype::F16 && linear::has_avx512() {
+            model.with_storage(WeightStorage::F16)
+        } else {
+            model
+        }
+    }
+
+    fn layers(&self) -> Vec<&PackedLinear> {
+        match &self.net {
+            Net::Rnn(w) => w.layers(),
+            Net::Transformer(w) => w.layers(),
+        }
+    }
+
+    /// A copy whose weight matrices are held as `storage` (biases, LayerNorms and all arithmetic stay
+    /// f32). `F16` halves the bytes streamed per step, which is what bounds one or two characters of
+    /// the paper sizes; it is exact for weights loaded from an f16 file and rounds f32 weights to the
+    /// nearest half otherwise. Without AVX-512, half weights are widened in software (slower).
+    pub fn with_storage(&self, storage: WeightStorage) -> Model {
+        let mut m = self.clone();
+        let layers = match &mut m.net {
+            Net::Rnn(w) => w.layers_mut(),
+            Net::Transformer(w) => w.layers_mut(),
+        };
+        for l in layers {
+            *l = l.with_storage(storage);
+        }
+        m
+    }
+
+    /// How the weight matrices are held in memory (the storage of the first layer; all layers share it).
+    pub fn storage(&self) -> WeightStorage {
+        self.layers()
+            .first()
+            .map(|l| l.storage())
+            .unwrap_or(WeightStorage::F32)
+    }
+
+    /// Bytes held by the packed weights, biases and LayerNorm parameters.
+    pub fn weight_bytes(&self) -> usize {
+        let norms = match &self.net {
+            Net::Rnn(w) => w.norm_bytes(),
+            Net::Transformer(w) => w.norm_bytes(),
+        };
+        self.layers().iter().map(|l| l.bytes()).sum::<usize>() + norms
     }
 
     /// What the metadata says: kind, variant, ablation, sizes, face size, provenance, dtype.

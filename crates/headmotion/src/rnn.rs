@@ -52,6 +52,35 @@ pub(crate) fn ln(t: &TensorSet, name: &str) -> (Vec<f32>, Vec<f32>) {
 }
 
 impl RnnWeights {
+    /// Every packed layer, mutably (for [`crate::Model::with_storage`]).
+    pub(crate) fn layers_mut(&mut self) -> Vec<&mut PackedLinear> {
+        vec![
+            &mut self.init_fc1,
+            &mut self.init_fc2,
+            &mut self.lstm,
+            &mut self.out_fc1,
+            &mut self.out_fc2,
+            &mut self.out_fc3,
+        ]
+    }
+
+    /// Every packed layer.
+    pub(crate) fn layers(&self) -> Vec<&PackedLinear> {
+        vec![
+            &self.init_fc1,
+            &self.init_fc2,
+            &self.lstm,
+            &self.out_fc1,
+            &self.out_fc2,
+            &self.out_fc3,
+        ]
+    }
+
+    /// Bytes of the LayerNorm parameters (always f32).
+    pub(crate) fn norm_bytes(&self) -> usize {
+        4 * (self.ln1.0.len() + self.ln1.1.len() + self.ln2.0.len() + self.ln2.1.len())
+    }
+
     /// Packs tensors already validated against `config.tensor_shapes()`.
     pub(crate) fn from_tensors(config: RnnConfig, t: &TensorSet) -> Self {
         let h = config.hidden;

@@ -71,6 +71,49 @@ fn attn(t: &TensorSet, p: &str, e: usize) -> Attn {
 }
 
 impl TransformerWeights {
+    /// Every packed layer, mutably (for [`crate::Model::with_storage`]).
+    pub(crate) fn layers_mut(&mut self) -> Vec<&mut PackedLinear> {
+        let mut v = vec![&mut self.embed, &mut self.head_fc1, &mut self.head_fc2];
+        for b in &mut self.blocks {
+            v.extend([
+                &mut b.self_attn.qkv,
+                &mut b.self_attn.out,
+                &mut b.cross_attn.qkv,
+                &mut b.cross_attn.out,
+                &mut b.ff1,
+                &mut b.ff2,
+            ]);
+        }
+        v
+    }
+
+    /// Every packed layer.
+    pub(crate) fn layers(&self) -> Vec<&PackedLinear> {
+        let mut v = vec![&self.embed, &self.head_fc1, &self.head_fc2];
+        for b in &self.blocks {
+            v.extend([
+                &b.self_attn.qkv,
+                &b.self_attn.out,
+                &b.cross_attn.qkv,
+                &b.cross_attn.out,
+                &b.ff1,
+                &b.ff2,
+            ]);
+        }
+        v
+    }
+
+    /// Bytes of the LayerNorm parameters (always f32).
+    pub(crate) fn norm_bytes(&self) -> usize {
+        let ln = |l: &(Vec<f32>, Vec<f32>)| 4 * (l.0.len() + l.1.len());
+        ln(&self.head_ln)
+            + self
+                .blocks
+                .iter()
+                .map(|b| ln(&b.ln1) + ln(&b.ln2) + ln(&b.ln3))
+                .sum::<usize>()
+    }
+
     /// Packs tensors already validated against `config.tensor_shapes()`.
     pub(crate) fn from_tensors(config: TransformerConfig, t: &TensorSet) -> Self {
         let e = config.embed;

@@ -292,3 +292,39 @@ fn model_info_matches_the_fixture_metadata() {
     assert_eq!(delta.config().output(), headmotion::OutputHead::Delta);
     assert_eq!(delta.info().variant, headmotion::Variant::Delta);
 }
+
+#[test]
+fn half_weight_storage_is_exact_for_f16_files_and_close_for_f32_files() {
+    use headmotion::WeightStorage;
+    let f16 = Model::load(fixtures_dir().join("rnn-f16.safetensors")).unwrap();
+    if headmotion::kernels::linear::has_avx512() {
+        assert_eq!(
+            f16.storage(),
+            WeightStorage::F16,
+            "f16 files stay half in memory"
+        );
+    }
+    let as_f32 = f16.with_storage(WeightStorage::F32);
+    let as_f16 = f16.with_storage(WeightStorage::F16);
+    assert!(as_f16.weight_bytes() < as_f32.weight_bytes());
+    let fx = read_fixture("rnn-f16");
+    let (_, _, a) = replay(Arc::new(as_f32), &fx);
+    let (_, _, b) = replay(Arc::new(as_f16), &fx);
+    assert_eq!(a, b, "half storage of f16 weights must give the same bits");
+    for name in ["rnn-gan", "transformer-gan"] {
+        let m = Model::load(fixtures_dir().join(format!("{name}.safetensors"))).unwrap();
+        assert_eq!(
+            m.storage(),
+            WeightStorage::F32,
+            "f32 files stay f32 unless asked"
+        );
+        let fx = read_fixture(name);
+        let (_, _, want) = replay(Arc::new(m.clone()), &fx);
+        let (_, _, got) = replay(Arc::new(m.with_storage(WeightStorage::F16)), &fx);
+        let worst = assert_close(&format!("{name} half storage"), &got[0], &want[0], 5e-3);
+        assert!(
+            worst > 0.0,
+            "{name}: rounding f32 weights to half should change something"
+        );
+    }
+}

@@ -36,16 +36,35 @@ pub const SMALL_ROWS: usize = 4;
 pub const NP_SMALL: usize = 4;
 
 /// Weights and bias of one `nn.Linear`, packed for [`linear`].
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct PackedLinear {
     /// Input features.
     pub inputs: usize,
     /// Output features.
     pub outputs: usize,
-    /// `ceil(outputs / 16)` panels of `inputs * 16` floats.
-    panels: Vec<f32>,
+    /// `ceil(outputs / 16)` panels of `inputs * 16` weights, f32 or IEEE half.
+    panels: Panels,
     /// Bias padded with zeros to `panels * 16`.
     bias: Vec<f32>,
+}
+
+/// How [`PackedLinear`] holds its weights in memory.
+#[derive(Clone, Debug, PartialEq)]
+enum Panels {
+    F32(Vec<f32>),
+    /// IEEE half bit patterns; widened to f32 in registers (`vcvtph2ps`, exact), so the arithmetic is
+    /// the f32 kernel's on the same values: half the bytes streamed per step.
+    F16(Vec<u16>),
+}
+
+/// Storage precision of packed weights (the bias and all arithmetic stay f32).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum WeightStorage {
+    /// 4 bytes per weight.
+    F32,
+    /// 2 bytes per weight (IEEE half). Exact for weights that came from an f16 file; for f32 weights
+    /// each value is rounded to the nearest half (relative error <= 2^-11).
+    F16,
 }
 
 impl PackedLinear {
@@ -68,8 +87,61 @@ impl PackedLinear {
         PackedLinear {
             inputs,
             outputs,
-            panels,
+            panels: Panels::F32(panels),
             bias,
+        }
+    }
+
+    /// The same layer with its weights held as `storage` (a copy; rounding to half as documented on
+    /// [`WeightStorage::F16`], widening back to f32 is exact).
+    pub fn with_storage(&self, storage: WeightStorage) -> PackedLinear {
+        let panels = match (&self.panels, storage) {
+            (Panels::F32(v), WeightStorage::F16) => {
+                Panels::F16(v.iter().map(|&x| crate::weights::f32_to_f16(x)).collect())
+            }
+            (Panels::F16(v), WeightStorage::F32) => {
+                Panels::F32(v.iter().map(|&h| crate::weights::f16_to_f32(h)).collect())
+            }
+            (p, _) => p.clone(),
+        };
+        PackedLinear {
+            panels,
+            ..self.clone()
+        }
+    }
+
+    /// How the weights are held.
+    pub fn storage(&self) -> WeightStorage {
+        match self.panels {
+            Panels::F32(_) => WeightStorage::F32,
+            Panels::F16(_) => WeightStorage::F16,
+        }
+    }
+
+    /// Bytes of packed weights and bias.
+    pub fn bytes(&self) -> usize {
+        let w = match &self.panels {
+            Panels::F32(v) => 4 * v.len(),
+            Panels::F16(v) => 2 * v.len(),
+        };
+        w + 4 * self.bias.len()
+    }
+
+    /// True when every weight is exactly representable as an IEEE half (then F16 storage is lossless).
+    pub fn fits_f16(&self) -> bool {
+        match &self.panels {
+            Panels::F32(v) => v
+                .iter()
+                .all(|&x| crate::weights::f16_to_f32(crate::weights::f32_to_f16(x)) == x),
+            Panels::F16(_) => true,
+        }
+    }
+
+    /// Base pointer of the panels and bytes per weight.
+    fn panel_ptr(&self) -> (*const u8, usize) {
+        match &self.panels {
+            Panels::F32(v) => (v.as_ptr() as *const u8, 4),
+            Panels::F16(v) => (v.as_ptr() as *const u8, 2),
         }
     }
 
@@ -80,7 +152,11 @@ impl PackedLinear {
 
     /// `W[o, i]` (PyTorch layout) read back from the packing.
     pub fn weight(&self, o: usize, i: usize) -> f32 {
-        self.panels[((o / LANES) * self.inputs + i) * LANES + o % LANES]
+        let k = ((o / LANES) * self.inputs + i) * LANES + o % LANES;
+        match &self.panels {
+            Panels::F32(v) => v[k],
+            Panels::F16(v) => crate::weights::f16_to_f32(v[k]),
+        }
     }
 
     /// `b[o]`.
@@ -182,7 +258,9 @@ enum Backend {
 struct Tile {
     a: *const f32,
     lda: usize,
-    b: *const f32,
+    /// Panel data of the first panel at input `k0`: f32 or half (see `half`); strides in elements.
+    b: *const u8,
+    half: bool,
     bstride: usize,
     kc: usize,
     c: *mut f32,
@@ -213,6 +291,7 @@ unsafe fn blocked(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32], backe
         let xp = x.as_ptr();
         let yp = y.as_mut_ptr();
         let bstride = inputs * LANES;
+        let (bp, esize) = w.panel_ptr();
         let mut oc = 0;
         while oc < outputs {
             let oc_end = (oc + NC).min(outputs);
@@ -239,7 +318,8 @@ unsafe fn blocked(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32], backe
                             let t = Tile {
                                 a: xp.add(r * inputs + kb),
                                 lda: inputs,
-                                b: w.panels.as_ptr().add(p * bstride + kb * LANES),
+                                b: bp.add((p * bstride + kb * LANES) * esize),
+                                half: esize == 2,
                                 bstride,
                                 kc,
                                 c: yp.add(r * outputs + o),
@@ -285,7 +365,7 @@ unsafe fn dispatch(t: Tile, mr: usize, backend: Backend) {
         }
         match backend {
             #[cfg(target_arch = "x86_64")]
-            Backend::Avx512 => match t.n.div_ceil(LANES) {
+            Backend::Avx512 if !t.half => match t.n.div_ceil(LANES) {
                 1 => go!(tile_avx512_1),
                 2 => go!(tile_avx512_2),
                 3 => match mr {
@@ -299,6 +379,23 @@ unsafe fn dispatch(t: Tile, mr: usize, backend: Backend) {
                     2 => tile_avx512_4::<2>(t),
                     3 => tile_avx512_4::<3>(t),
                     _ => tile_avx512_4::<4>(t),
+                },
+            },
+            #[cfg(target_arch = "x86_64")]
+            Backend::Avx512 => match t.n.div_ceil(LANES) {
+                1 => go!(tile_avx512h_1),
+                2 => go!(tile_avx512h_2),
+                3 => match mr {
+                    1 => tile_avx512h_3::<1>(t),
+                    2 => tile_avx512h_3::<2>(t),
+                    3 => tile_avx512h_3::<3>(t),
+                    _ => tile_avx512h_3::<4>(t),
+                },
+                _ => match mr {
+                    1 => tile_avx512h_4::<1>(t),
+                    2 => tile_avx512h_4::<2>(t),
+                    3 => tile_avx512h_4::<3>(t),
+                    _ => tile_avx512h_4::<4>(t),
                 },
             },
             Backend::Portable => go!(tile_portable),
@@ -326,9 +423,21 @@ unsafe fn tile_portable<const R: usize>(t: Tile) {
                 }
             }
         }
+        let mut bv = [0.0f32; LANES];
         for k in 0..t.kc {
             for p in 0..np {
-                let bv = std::slice::from_raw_parts(t.b.add(p * t.bstride + k * LANES), LANES);
+                let off = p * t.bstride + k * LANES;
+                if t.half {
+                    let h = std::slice::from_raw_parts((t.b as *const u16).add(off), LANES);
+                    for j in 0..LANES {
+                        bv[j] = crate::weights::f16_to_f32(h[j]);
+                    }
+                } else {
+                    bv.copy_from_slice(std::slice::from_raw_parts(
+                        (t.b as *const f32).add(off),
+                        LANES,
+                    ));
+                }
                 for (r, accr) in acc.iter_mut().enumerate() {
                     let xv = *t.a.add(r * t.lda + k);
                     for j in 0..LANES {
@@ -352,8 +461,9 @@ unsafe fn tile_portable<const R: usize>(t: Tile) {
 
 #[cfg(target_arch = "x86_64")]
 macro_rules! avx512_tile {
-    ($name:ident, $np:expr) => {
-        /// AVX-512 tile: `R` rows x `$np` panels held in zmm registers.
+    ($name:ident, $np:expr, $half:expr) => {
+        /// AVX-512 tile: `R` rows x `$np` panels held in zmm registers (weights f32, or half widened
+        /// with `vcvtph2ps` when `$half`).
         #[target_feature(enable = "avx512f")]
         unsafe fn $name<const R: usize>(t: Tile) {
             // SAFETY: the caller upholds this function's contract (see its doc).
@@ -381,11 +491,18 @@ macro_rules! avx512_tile {
                     }
                 }
                 let mut a = t.a;
-                let mut b = t.b;
+                let mut b = t.b as *const f32;
+                let mut bh = t.b as *const u16;
                 for _ in 0..t.kc {
                     let mut bv = [_mm512_setzero_ps(); P];
                     for p in 0..P {
-                        bv[p] = _mm512_loadu_ps(b.add(p * t.bstride));
+                        bv[p] = if $half {
+                            _mm512_cvtph_ps(_mm256_loadu_si256(
+                                bh.add(p * t.bstride) as *const __m256i
+                            ))
+                        } else {
+                            _mm512_loadu_ps(b.add(p * t.bstride))
+                        };
                     }
                     for r in 0..R {
                         let xv = _mm512_set1_ps(*a.add(r * t.lda));
@@ -395,6 +512,7 @@ macro_rules! avx512_tile {
                     }
                     a = a.add(1);
                     b = b.add(LANES);
+                    bh = bh.add(LANES);
                 }
                 for r in 0..R {
                     for p in 0..P {
@@ -407,24 +525,30 @@ macro_rules! avx512_tile {
 }
 
 #[cfg(target_arch = "x86_64")]
-avx512_tile!(tile_avx512_1, 1);
+avx512_tile!(tile_avx512_1, 1, false);
 #[cfg(target_arch = "x86_64")]
-avx512_tile!(tile_avx512_2, 2);
+avx512_tile!(tile_avx512_2, 2, false);
 #[cfg(target_arch = "x86_64")]
-avx512_tile!(tile_avx512_3, 3);
+avx512_tile!(tile_avx512_3, 3, false);
 #[cfg(target_arch = "x86_64")]
-avx512_tile!(tile_avx512_4, 4);
+avx512_tile!(tile_avx512_4, 4, false);
+#[cfg(target_arch = "x86_64")]
+avx512_tile!(tile_avx512h_1, 1, true);
+#[cfg(target_arch = "x86_64")]
+avx512_tile!(tile_avx512h_2, 2, true);
+#[cfg(target_arch = "x86_64")]
+avx512_tile!(tile_avx512h_3, 3, true);
+#[cfg(target_arch = "x86_64")]
+avx512_tile!(tile_avx512h_4, 4, true);
 
 /// Measures a single-core f32 FMA peak: the `MR x 32` AVX-512 tile (or the portable tile) over
 /// L1-resident data, repeated. Returns GFLOP/s (2 flops per multiply-add), median of `reps` timings.
 pub fn sgemm_peak_gflops(reps: usize) -> f64 {
     let kc = KC;
     let a = vec![0.5f32; MR * kc];
-    let mut w = PackedLinear::pack(&vec![0.25f32; 32 * kc], &[0.0; 32], 32, kc);
-    w.panels
-        .iter_mut()
-        .enumerate()
-        .for_each(|(i, v)| *v = 1e-3 * (i % 7) as f32);
+    let vals: Vec<f32> = (0..32 * kc).map(|i| 1e-3 * (i % 7) as f32).collect();
+    let w = PackedLinear::pack(&vals, &[0.0; 32], 32, kc);
+    let (bp, _) = w.panel_ptr();
     let mut c = vec![0.0f32; MR * 32];
     let backend = if has_avx512() {
         #[cfg(target_arch = "x86_64")]
@@ -446,7 +570,8 @@ pub fn sgemm_peak_gflops(reps: usize) -> f64 {
             let t = Tile {
                 a: a.as_ptr(),
                 lda: kc,
-                b: w.panels.as_ptr(),
+                b: bp,
+                half: false,
                 bstride: kc * LANES,
                 kc,
                 c: c.as_mut_ptr(),
@@ -515,6 +640,48 @@ mod tests {
                 assert_eq!(p.weight(o, inputs - 1), w[o * inputs + inputs - 1]);
             }
         }
+    }
+
+    #[test]
+    fn half_storage_is_bit_identical_for_half_representable_weights() {
+        use crate::weights::{f16_to_f32, f32_to_f16};
+        let mut rng = SplitMix64::new(11);
+        for &(rows, inputs, outputs) in &[
+            (1, 7, 5),
+            (2, 300, 70),
+            (3, 272, 136),
+            (37, 520, 31),
+            (130, 64, 96),
+        ] {
+            // weights as an f16 file holds them
+            let w: Vec<f32> = random(outputs * inputs, &mut rng)
+                .into_iter()
+                .map(|v| f16_to_f32(f32_to_f16(v)))
+                .collect();
+            let p = PackedLinear::pack(&w, &random(outputs, &mut rng), outputs, inputs);
+            assert!(p.fits_f16());
+            let h = p.with_storage(WeightStorage::F16);
+            assert_eq!(h.storage(), WeightStorage::F16);
+            assert!(h.bytes() < p.bytes());
+            let x = random(rows * inputs, &mut rng);
+            let (mut a, mut b) = (vec![0.0; rows * outputs], vec![0.0; rows * outputs]);
+            linear(&x, rows, &p, &mut a);
+            linear(&x, rows, &h, &mut b);
+            assert_eq!(a, b, "{rows}x{inputs}->{outputs}");
+            linear_portable(&x, rows, &p, &mut a);
+            linear_portable(&x, rows, &h, &mut b);
+            assert_eq!(a, b, "portable {rows}x{inputs}->{outputs}");
+            assert_eq!(
+                h.weight(outputs - 1, inputs - 1),
+                p.weight(outputs - 1, inputs - 1)
+            );
+            assert_eq!(h.with_storage(WeightStorage::F32), p);
+        }
+        // f32 weights that are not halves round to the nearest half
+        let p = PackedLinear::pack(&[0.1, 1.0 / 3.0], &[0.0], 1, 2);
+        assert!(!p.fits_f16());
+        let h = p.with_storage(WeightStorage::F16);
+        assert!((h.weight(0, 0) - 0.1).abs() < 1e-4 && h.weight(0, 0) != 0.1);
     }
 
     #[test]
