@@ -405,7 +405,7 @@ def run_rust(binary: Path, case: ModelCase, cfg: BenchConfig, runtimes: list[str
 
 def run_crate_bench(cfg: BenchConfig) -> dict | None:
     """``cargo bench -p headmotion --bench step -- --json <out>/generator.json``; its JSON, or None."""
-    path = cfg.out / "generator.json"
+    path = (cfg.out / "generator.json").resolve()      # absolute: cargo runs the bench in the crate's folder
     cmd = [*nice_prefix(), "cargo", "bench", "-p", "headmotion", "--bench", "step", "--", "--json", str(path),
            *cfg.crate_bench_args]
     print(f"running the crate's own bench: {' '.join(cmd)}", flush=True)
@@ -549,10 +549,10 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
     if cb:
         L.append("\n## The crate's own bench (`cargo bench -p headmotion`, random weights, Rust presets)\n")
         L.append(f"sgemm peak {cb.get('sgemm_peak_gflops', 0):.1f} GFLOP/s (1 thread), avx512 {cb.get('avx512')}.\n")
-        L.append("| kind | preset | characters | step ms | GFLOP/s | % peak | characters at 25 fps |")
-        L.append("|---|---|---:|---:|---:|---:|---:|")
+        L.append("| kind | preset | weights in memory | characters | step ms | GFLOP/s | % peak | characters at 25 fps |")
+        L.append("|---|---|---|---:|---:|---:|---:|---:|")
         for c in cb.get("cases", []):
-            L.append(f"| {c['kind']} | {c['preset']} | {c['characters']} | {c['step_ms_median']:.3f} | "
+            L.append(f"| {c['kind']} | {c['preset']} | {c.get('weights', 'f32')} | {c['characters']} | {c['step_ms_median']:.3f} | "
                      f"{c['gflops']:.1f} | {100 * c['fraction_of_peak']:.0f}% | {c['characters_per_core_at_25fps']:,.0f} |")
         for f in cb.get("transformer_flat", []):
             L.append(f"\nTransformer {f['preset']} (context {f['context']}), one pair: frame 100 "

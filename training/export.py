@@ -119,7 +119,7 @@ def save(gen: models.Generator, path, dtype: str = "f32", variant: str | None = 
                           "exactly pair_mixing = false")
     info = dict(train_info or {})
     io = gen.io_meta()
-    if io != {"pos_centre": 0.0, "pos_std": 1.0, "vel_std": 1.0, "out_std": 1.0}:
+    if io != {"pos_centre": 0.0, "pos_std": 1.0, "vel_std": 1.0, "out_std": 1.0, "basis": 0}:
         info["standardisation_folded"] = io        # provenance only: the tensors already include it
     try:
         train = json.dumps(info, sort_keys=True, default=str)

@@ -109,6 +109,7 @@ class GenConfig:
     ff: int = 256               # Transformer: feed-forward width
     head_hidden: int = 256      # Transformer: head width
     context: int = 64           # Transformer: attention window W (tokens)
+    basis: int = 0              # training only: head emits this many motion-basis coefficients (0 = 136 coordinates)
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -121,6 +122,8 @@ class GenConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 65536:
                 raise ModelConfigError(f"size {name} must be an integer in 1..65536, got {v!r}")
+        if isinstance(self.basis, bool) or not isinstance(self.basis, int) or not 0 <= self.basis <= N_COORDS:
+            raise ModelConfigError(f"basis must be an integer in 0..{N_COORDS} (0 = no motion basis), got {self.basis!r}")
         if self.kind == "suhmo-transformer" and self.embed % self.heads:
             raise ModelConfigError(f"embed ({self.embed}) must be a multiple of heads ({self.heads})")
 
@@ -135,8 +138,14 @@ class GenConfig:
         return {n: getattr(self, n) for n in names}
 
     def to_meta(self) -> dict:
-        """SPEC.md section 7 ``config`` object: every size of the kind, ``output``, ``pair_mixing``."""
+        """SPEC.md section 7 ``config`` object: every size of the kind, ``output``, ``pair_mixing``.
+        (``basis`` is not part of it: the export folds the basis into the head, see ``Generator``.)"""
         return {**self.sizes(), "output": self.output, "pair_mixing": self.pair_mixing}
+
+    @property
+    def head_out(self) -> int:
+        """Width of the head's last linear layer during training (``basis`` or 136)."""
+        return self.basis or N_COORDS
 
     @classmethod
     def from_meta(cls, meta: dict, kind: str | None = None, variant: str | None = None) -> "GenConfig":
@@ -157,7 +166,8 @@ class GenConfig:
         if missing:
             raise ModelConfigError(f"generator config lacks {', '.join(missing)}: re-export the weights")
         pm = meta.get("pair_mixing", True)
-        cfg = cls(kind=kind, variant=variant, pair_mixing=pm, **{n: meta[n] for n in names})
+        cfg = cls(kind=kind, variant=variant, pair_mixing=pm, basis=int(meta.get("basis", 0)),
+                  **{n: meta[n] for n in names})
         if cfg.output != output:
             raise ModelConfigError(f"config says output {output!r} but variant {variant!r} implies "
                                    f"{cfg.output!r}: fix the variant or the config")
@@ -218,7 +228,7 @@ class Stream:
         if tr is not None:
             tr["x"] = x
         g, self.state = self.gen.step(self.gen.norm_in(x), self.state, self.partner, tr)
-        g = g * self.gen.out_scale                                    # (B,136)
+        g = self.gen.head_map(g)                                       # (B,136)
         if self.gen.cfg.output == "velocity":
             v_next, p_next = g, self.p + g
         else:
@@ -244,7 +254,7 @@ class _Prefixed:
         self.target[self.prefix + key] = value.detach().clone()
 
 
-IO_KEYS = ("io_shift", "io_scale", "out_scale")
+IO_KEYS = ("io_shift", "io_scale", "out_scale", "head_basis")
 
 
 class Generator(nn.Module):
@@ -258,6 +268,13 @@ class Generator(nn.Module):
     is the default and is what :func:`training.export.load` builds, because :meth:`export_tensors`
     folds the affine maps into the first layers and the head (exact algebra, so the SPEC.md graphs
     and the Rust crate are unchanged).
+
+    Motion basis (``GenConfig.basis = k > 0``, training only): the head's last linear layer emits ``k``
+    coefficients and the velocity is ``out_scale * head_basis @ g`` with ``head_basis (136, k)`` the
+    leading principal directions of real velocities (``set_basis``), so every generated frame moves
+    along coherent face motions (head translation, rotation, scale, mouth, brows, blinks) instead of
+    136 independent coordinates. The export folds it as well (``W <- head_basis @ W``): the file has
+    the ordinary ``(136, M)`` head.
     """
 
     cfg: GenConfig
@@ -266,6 +283,26 @@ class Generator(nn.Module):
         self.register_buffer("io_shift", torch.zeros(STEP_IN))
         self.register_buffer("io_scale", torch.ones(STEP_IN))
         self.register_buffer("out_scale", torch.ones(()))
+        if self.cfg.basis:
+            self.register_buffer("head_basis", torch.eye(N_COORDS)[:, :self.cfg.basis].clone())
+
+    def head_map(self, g: torch.Tensor) -> torch.Tensor:
+        """Head output ``(..., head_out)`` -> velocity (or delta) ``(..., 136)``: through the motion basis
+        when there is one, then times ``out_scale``."""
+        if self.cfg.basis:
+            g = g @ self.head_basis.T
+        return g * self.out_scale
+
+    def set_basis(self, basis: torch.Tensor) -> None:
+        """The motion basis ``(136, basis)``: column ``j`` is the velocity (in units of ``out_scale``)
+        that head output ``j = 1`` produces (``training.train.standardise``: principal directions of real
+        velocities scaled by their spread)."""
+        if not self.cfg.basis:
+            raise ModelConfigError("set_basis needs a generator built with GenConfig.basis > 0")
+        if tuple(basis.shape) != (N_COORDS, self.cfg.basis) or not torch.isfinite(basis).all():
+            raise ModelConfigError(f"motion basis must be finite (136, {self.cfg.basis}), got {tuple(basis.shape)}")
+        with torch.no_grad():
+            self.head_basis.copy_(basis.float())
 
     def norm_in(self, x: torch.Tensor) -> torch.Tensor:
         """Raw step inputs ``(..., 272)`` -> what the first layers see."""
@@ -287,13 +324,14 @@ class Generator(nn.Module):
     def io_meta(self) -> dict:
         """The standardisation as plain numbers (recorded in the weights metadata)."""
         return {"pos_centre": float(self.io_shift[0]), "pos_std": float(1 / self.io_scale[0]),
-                "vel_std": float(1 / self.io_scale[-1]), "out_std": float(self.out_scale)}
+                "vel_std": float(1 / self.io_scale[-1]), "out_std": float(self.out_scale),
+                "basis": self.cfg.basis}
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
         """As ``nn.Module.load_state_dict``; a state without the standardisation buffers (exported
         weights, where they are folded, or checkpoints older than them) loads them as the identity."""
         state = dict(state_dict)
-        for key in IO_KEYS:
+        for key in IO_KEYS[:3]:
             if key not in state:
                 state[key] = torch.ones(()) if key == "out_scale" else (
                     torch.zeros(STEP_IN) if key == "io_shift" else torch.ones(STEP_IN))
@@ -304,11 +342,12 @@ class Generator(nn.Module):
         raise NotImplementedError
 
     def _fold_io(self, out: dict[str, torch.Tensor]) -> None:
-        """Fold ``norm_in`` into the layers reading ``X`` and ``out_scale`` into the head (in place):
-        ``W (x - m) s + b = (W diag(s)) x + (b - W (m s))``; ``o (W h + b) = (o W) h + o b``."""
+        """Fold ``norm_in`` into the layers reading ``X`` and ``head_map`` into the head (in place):
+        ``W (x - m) s + b = (W diag(s)) x + (b - W (m s))``; ``o U (W h + b) = (o U W) h + o U b``."""
         shift = self.io_shift.double()
         scale = self.io_scale.double()
-        if bool((shift == 0).all()) and bool((scale == 1).all()) and float(self.out_scale) == 1.0:
+        if (bool((shift == 0).all()) and bool((scale == 1).all()) and float(self.out_scale) == 1.0
+                and not self.cfg.basis):
             return
         for wname, col in self._input_layers():
             bname = wname.replace("weight_ih", "bias_ih").replace(".weight", ".bias")
@@ -320,8 +359,11 @@ class Generator(nn.Module):
             out[wname], out[bname] = w.float().contiguous(), b.float().contiguous()
         hw, hb = self._head_names()
         o = float(self.out_scale)
-        out[hw] = (out[hw].double() * o).float().contiguous()
-        out[hb] = (out[hb].double() * o).float().contiguous()
+        w, b = out[hw].double(), out[hb].double()
+        if self.cfg.basis:                                            # (basis, M) -> (136, M)
+            w, b = self.head_basis.double() @ w, self.head_basis.double() @ b
+        out[hw] = (w * o).float().contiguous()
+        out[hb] = (b * o).float().contiguous()
 
     def start(self, x0, partner, trace):  # pragma: no cover - abstract
         raise NotImplementedError
@@ -421,7 +463,7 @@ class SuhmoRNN(Generator):
         self.out.ln1 = nn.LayerNorm(m, eps=1e-5)
         self.out.fc2 = _lin(m, m)
         self.out.ln2 = nn.LayerNorm(m, eps=1e-5)
-        self.out.fc3 = _lin(m, N_COORDS)
+        self.out.fc3 = _lin(m, cfg.head_out)
         self._init_io()
         if spectral_norm:
             sn = torch.nn.utils.parametrizations.spectral_norm
@@ -552,7 +594,7 @@ class SuhmoTransformer(Generator):
         self.head = nn.Module()
         self.head.fc1 = _lin(cfg.embed, cfg.head_hidden)
         self.head.ln = nn.LayerNorm(cfg.head_hidden, eps=1e-5)
-        self.head.fc2 = _lin(cfg.head_hidden, N_COORDS)
+        self.head.fc2 = _lin(cfg.head_hidden, cfg.head_out)
         self._init_io()
 
     def tensor_names(self) -> list[str]:
@@ -596,7 +638,7 @@ class SuhmoTransformer(Generator):
             ca, xp = blk.cross_attn, x[partner]
             y = blk.ln2(x + ca.attend(ca.split(ca.q(x)), ca.split(ca.k(xp)), ca.split(ca.v(xp)), mask))
             x = blk.ln3(y + blk.ff2(F.leaky_relu(blk.ff1(y), 0.2)))
-        return self._head(x, None) * self.out_scale
+        return self.head_map(self._head(x, None))
 
     def start(self, x0, partner, trace):
         # per layer: fused projection weights (one matmul for self q/k/v, one for cross k/v) and the cache

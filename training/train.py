@@ -66,7 +66,7 @@ from training import data, losses, models
 
 KINDS = models.KINDS
 PRESETS = ("cpu", "paper", "tiny")
-MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data")
+MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis")
 """Settings that define a run: fixed at the start, taken from the checkpoint on resume."""
 CKPT_VERSION = 1
 
@@ -99,6 +99,7 @@ class TrainConfig:
     head_gain: float = 0.0        # initial gain of the LayerNorm before G's head (quiet_head); 0 = auto
     standardise: bool = True      # data-derived input/output standardisation of G and feature standardisation of D
     d_steps: int = 1              # discriminator updates per generator update
+    basis: int = 32               # G head in a motion basis of this many principal velocity directions (0 = off)
     threads: int = 1
     out: str = ""
     resume: bool = False
@@ -125,7 +126,7 @@ class TrainConfig:
         ints = {"batch_pairs": (1, 4096), "horizon": (1, 1000), "observed_max": (1, 50),
                 "threads": (1, 256), "val_every": (1, 10**9), "val_n": (4, 100000),
                 "val_frames": (2, 100000), "log_every": (1, 10**9), "nan_patience": (1, 10**6),
-                "max_iters": (0, 10**9), "d_steps": (1, 100)}
+                "max_iters": (0, 10**9), "d_steps": (1, 100), "basis": (0, 136)}
         for name, (lo, hi) in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
@@ -136,6 +137,9 @@ class TrainConfig:
                 raise TrainError(f"--{name.replace('_', '-')} must be a positive finite number, got {v!r}")
         if not (isinstance(self.minutes, (int, float)) and math.isfinite(self.minutes) and self.minutes > 0):
             raise TrainError(f"--minutes must be a positive number, got {self.minutes!r}")
+        if self.basis and not self.standardise:
+            raise TrainError("--basis needs the data statistics of standardisation: drop --no-standardise "
+                             "or pass --basis 0")
         if not self.out:
             self.out = str(Path("runs") / f"{self.kind}-{self.variant}-{self.ablation}-{self.preset}-s{self.seed}")
         if self.export and not self.export.endswith(".safetensors"):
@@ -153,7 +157,7 @@ class TrainConfig:
 def gen_config(cfg: TrainConfig) -> models.GenConfig:
     """The generator of a run: the ``kind``/``preset`` sizes, ``variant``, pair mixing per ablation."""
     return models.GenConfig.preset(cfg.kind, cfg.preset, variant=cfg.variant,
-                                   pair_mixing=cfg.loss_config.pair_mixing)
+                                   pair_mixing=cfg.loss_config.pair_mixing, basis=cfg.basis)
 
 
 def d_config(cfg: TrainConfig) -> models.DConfig:
@@ -319,8 +323,15 @@ def standardise(gen: models.Generator, ds: losses.Discriminators | None, pieces,
     vel, _ = data.derivatives(pos, vel0)
     centre = float(pos.mean())
     pos_std, vel_std = float(pos.std()), float(vel.std())
-    out_std = float((pos[:, 1:] - pos[:, :1]).std()) if gen.cfg.output == "delta" else vel_std
+    target = (pos[:, 1:] - pos[:, :1]) if gen.cfg.output == "delta" else vel       # what the head emits
+    out_std = float(target.std())
     gen.set_io(centre, pos_std, vel_std, out_std)
+    if gen.cfg.basis:
+        # principal directions of the (uncentred) second moment, each scaled by its spread
+        t = target.reshape(-1, models.N_COORDS).double()
+        ev, vec = torch.linalg.eigh(t.T @ t / len(t))
+        top = torch.argsort(ev, descending=True)[:gen.cfg.basis]
+        gen.set_basis(vec[:, top] * ev[top].clamp_min(0).sqrt() / out_std)
     if ds is not None:
         feats = losses.features(pos, vel0)
         for d in (ds.frame, ds.window, ds.joint):
@@ -387,7 +398,7 @@ class Trainer:
         return {
             "version": CKPT_VERSION,
             "gen_config": {**self.gen_cfg.to_meta(), "kind": cfg.kind, "variant": cfg.variant,
-                           "ablation": cfg.ablation},
+                           "ablation": cfg.ablation, "basis": self.gen_cfg.basis},
             "gen": copy.deepcopy(self.gen.state_dict()),
             "d": copy.deepcopy(self.ds.state_dict()) if self.ds else {},
             "d_config": _jsonable(asdict(d_config(cfg))),
@@ -805,6 +816,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-standardise", action="store_true",
                     help="feed G and the Ds raw coordinates (the behaviour before standardisation; see "
                          "training.train.standardise)")
+    ap.add_argument("--basis", type=int, default=None,
+                    help="the generator head emits this many coefficients of a motion basis (principal "
+                         f"directions of real velocities; 0 = 136 free coordinates; default {d['basis'].default}); "
+                         "folded at export")
     ap.add_argument("--d-steps", type=int, default=d["d_steps"].default,
                     help="discriminator updates per generator update")
     ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")

@@ -60,11 +60,32 @@ def test_standardisation_is_folded(tmp_path, kind, variant):
     ref = run(gen)
     meta = export.save(gen, tmp_path / "w.safetensors")
     back = export.load(tmp_path / "w.safetensors")
-    assert back.io_meta() == {"pos_centre": 0.0, "pos_std": 1.0, "vel_std": 1.0, "out_std": 1.0}
+    assert back.io_meta() == {"pos_centre": 0.0, "pos_std": 1.0, "vel_std": 1.0, "out_std": 1.0, "basis": 0}
     assert torch.allclose(run(back), ref, atol=2e-6, rtol=0)
     assert json.loads(meta["train"])["standardisation_folded"]["vel_std"] == pytest.approx(0.0045)
     plain = trained_like(kind, variant=variant)                      # same weights, identity standardisation
     assert not torch.allclose(run(plain), ref, atol=1e-4)            # so the standardisation mattered
+
+
+@pytest.mark.parametrize("kind", models.KINDS)
+def test_motion_basis_is_folded(tmp_path, kind):
+    """A head in a motion basis exports as the ordinary (136, M) head computing the same frames."""
+    gen = trained_like(kind, basis=6)
+    torch.manual_seed(5)
+    gen.set_basis(torch.randn(136, 6) * 0.5)
+    gen.set_io(0.48, 0.2, 0.0045, 0.0045)
+    ref = run(gen)
+    export.save(gen, tmp_path / "w.safetensors")
+    back = export.load(tmp_path / "w.safetensors")
+    assert back.cfg.basis == 0 and back.cfg.to_meta() == gen.cfg.to_meta()
+    assert torch.allclose(run(back), ref, atol=2e-6, rtol=0)
+    with safe_open(str(tmp_path / "w.safetensors"), framework="pt") as f:
+        head = "out.fc3.weight" if kind == "suhmo-rnn" else "head.fc2.weight"
+        assert f.get_tensor(head).shape[0] == 136
+    with pytest.raises(models.ModelConfigError, match="basis"):
+        gen.set_basis(torch.randn(136, 5))
+    with pytest.raises(models.ModelConfigError, match="basis"):
+        models.GenConfig.preset(kind, "tiny", basis=137)
 
 
 def test_set_io_rejects_bad_statistics():
