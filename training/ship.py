@@ -63,7 +63,10 @@ def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dt
              + (f", median CPU time per iteration {np.median(cpu):.2f} s" if cpu else ""),
              f"- reproduce: `python -m training.train --kind {meta['kind']} --variant {meta['variant']} "
              f"--preset {info.get('preset', tc.get('preset'))} --seed {info.get('seed', tc.get('seed'))} "
-             f"--minutes {tc.get('minutes')} --out runs/{name}` then `python -m training.ship runs/{name} {name}`",
+             f"--minutes {tc.get('minutes')}"
+             + (f" --max-iters {tc['max_iters']}" if tc.get("max_iters") else "")
+             + (f" --val-every {tc['val_every']}" if tc.get("val_every", 250) != 250 else "")
+             + f" --out runs/{name}` then `python -m training.ship runs/{name} {name}`",
              f"- f16 check (200-frame roll-outs from 64 val references, f16 vs f32, IOD units): "
              + ", ".join(f"{k} {v:.2e}" for k, v in f16.items()),
              "", "## Validation during training", "",
