@@ -102,6 +102,7 @@ impl Generator {
         vel0: [&[f32; FRAME]; 2],
         mut tap: Tap<'_>,
     ) {
+        let _ftz = crate::kernels::fpenv::FlushDenormals::new();
         let r0 = 2 * pair;
         for k in 0..2 {
             let r = r0 + k;
@@ -128,6 +129,7 @@ impl Generator {
 
     /// [`Generator::step`] reporting labelled intermediate activations to `tap`.
     pub fn step_tapped(&mut self, mut tap: Tap<'_>) {
+        let _ftz = crate::kernels::fpenv::FlushDenormals::new(); // subnormals are slow; restored on return
         if let Some(t) = tap.as_mut() {
             t("x", &self.x);
         }

@@ -8,9 +8,11 @@
 //! | [`attention`] | multi-head attention over a causal windowed KV cache | `q (E)`, cache `(W, E)` |
 //! | [`norm`] | LayerNorm (optionally fused with a residual add) | `x (rows, n)` |
 //! | [`activations`] | ReLU, LeakyReLU, sigmoid, pair max-pool | any |
+//! | [`fpenv`] | flush-to-zero guard for a step (subnormals are slow on x86) | - |
 
 pub mod activations;
 pub mod attention;
+pub mod fpenv;
 pub mod linear;
 pub mod lstm;
 pub mod norm;
