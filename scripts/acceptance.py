@@ -1,0 +1,62 @@
+"""Issue 7's acceptance checks on an evaluation report, with the margins:
+``python scripts/acceptance.py reports/shipped/report.json > reports/shipped/acceptance.md``.
+
+For each SUHMo row: beats L2-only, Delta and the procedural head bob (every procedural row) on FTD-8,
+FTD-20 and FVMD-LM at 40 generated frames with non-overlapping 95% CIs; speed ratio in [0.8, 1.25];
+every 60-s drift check of METRICS.md."""
+import json
+import sys
+
+METRICS = ("ftd_8", "ftd_20", "fvmd_lm")
+MODELS = ("suhmo-rnn", "suhmo-transformer")
+RIVALS = ("l2-only", "delta", "procedural", "procedural+mouth", "procedural+mouth+jitter")
+
+
+def main(path: str, frames: str = "40") -> None:
+    r = json.load(open(path))
+    rows = r["rows"]
+    out = ["# Acceptance (issue 7)", "",
+           f"From `{path}` ({frames} generated frames, mean ± 95% CI over replicates). A win needs the "
+           "model's upper CI bound below the rival's lower bound. Margin = model mean - rival mean "
+           "(negative is better).", ""]
+    for m in MODELS:
+        if m not in rows:
+            continue
+        f = rows[m]["frames"][frames]
+        out += [f"## {m}", "", "| rival | " + " | ".join(METRICS) + " |", "|---|" + "---|" * len(METRICS)]
+        fails = []
+        for rv in RIVALS:
+            if rv not in rows:
+                continue
+            g = rows[rv]["frames"][frames]
+            cells = []
+            for k in METRICS:
+                a, b = f[k], g[k]
+                win = a["mean"] + a["ci95"] < b["mean"] - b["ci95"]
+                cells.append(f"{'win' if win else '**fail**'} ({a['mean'] - b['mean']:+.1f})")
+                if not win:
+                    fails.append(f"{k} vs {rv} ({a['mean']:.1f} vs {b['mean']:.1f})")
+            out.append(f"| {rv} | " + " | ".join(cells) + " |")
+        sp = f["speed_ratio"]["mean"]
+        drift = rows[m].get("drift", {})
+        checks = drift.get("checks", {})
+        out += ["", f"- speed ratio {sp:.3f}: {'pass' if 0.8 <= sp <= 1.25 else '**fail**'} (needs 0.8..1.25)",
+                f"- 60-s drift: {'pass' if drift.get('pass') else '**fail**'}"
+                + (": " + ", ".join(f"{k} {'ok' if v else 'FAIL'}" for k, v in checks.items()) if checks else ""),
+                f"- verdict: {'**accepted**' if not fails and 0.8 <= sp <= 1.25 and drift.get('pass') else 'not accepted'}"
+                + (f"; {len(fails)} comparisons fail" if fails else ""), ""]
+    from pathlib import Path
+    samples = Path(path).parent / "samples"
+    names = [m for m in MODELS + ("l2-only", "delta") if (samples / f"{m}.gif").is_file()]
+    if names:
+        out += ["## Samples", "",
+                "One character per model, the first shipped face, seed 3, 100 frames (4 s), made with",
+                "`headmotion generate --model assets/models/NAME.safetensors --characters 1 --seed 3 "
+                "--frames 100 --out reports/shipped/samples/NAME.gif`:", "",
+                "| " + " | ".join(names) + " |", "|" + "---|" * len(names),
+                "| " + " | ".join(f"![](samples/{n}.gif)" for n in names) + " |"]
+    print("\n".join(out))
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
