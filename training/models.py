@@ -254,7 +254,8 @@ class _Prefixed:
         self.target[self.prefix + key] = value.detach().clone()
 
 
-IO_KEYS = ("io_shift", "io_scale", "out_scale", "head_basis")
+IO_BUFFERS = ("io_shift", "io_scale", "out_scale")   # every generator has them (identity when unset)
+IO_KEYS = IO_BUFFERS + ("head_basis",)               # + the motion basis of GenConfig.basis > 0
 
 
 class Generator(nn.Module):
@@ -331,7 +332,7 @@ class Generator(nn.Module):
         """As ``nn.Module.load_state_dict``; a state without the standardisation buffers (exported
         weights, where they are folded, or checkpoints older than them) loads them as the identity."""
         state = dict(state_dict)
-        for key in IO_KEYS[:3]:
+        for key in IO_BUFFERS:
             if key not in state:
                 state[key] = torch.ones(()) if key == "out_scale" else (
                     torch.zeros(STEP_IN) if key == "io_shift" else torch.ones(STEP_IN))
@@ -784,6 +785,17 @@ def face_shape(pos: torch.Tensor) -> torch.Tensor:
 D_IN = FEAT + N_COORDS          # what every D's first layer reads: standardised [P, V, A, shape(P)]
 
 
+def feature_stats(feats: torch.Tensor) -> dict[str, torch.Tensor]:
+    """``feats (N, T, 408)`` real features -> the buffers of :class:`_Scaled`: per-channel means,
+    per-block ``1 / std`` of ``[P, V, A]``, per-channel mean and ``1 / std`` of the face shape."""
+    f = feats.reshape(-1, FEAT).double()
+    mean = f.mean(0)
+    std = (f - mean).view(-1, 3, N_COORDS).pow(2).mean((0, 2)).sqrt().clamp_min(1e-6)   # (3,)
+    shp = face_shape(f[:, :N_COORDS])
+    return {"feat_mean": mean.float(), "feat_inv_std": (1.0 / std).float().repeat_interleave(N_COORDS),
+            "shape_mean": shp.mean(0).float(), "shape_inv_std": (1.0 / shp.std(0).clamp_min(1e-4)).float()}
+
+
 class _Scaled(nn.Module):
     """Feature standardisation in front of every D: ``[(f - feat_mean) * feat_inv_std, shape]`` (544).
 
@@ -795,7 +807,7 @@ class _Scaled(nn.Module):
     faces enlarged 1.5x above real ones). The shape block shows a deformation of the face directly, in
     units of each landmark's natural variation. Default (no statistics set): means 0, the fixed block
     multipliers ``DConfig.feature_scale`` and unit shape scale. Training sets them from real windows
-    (:meth:`set_feature_stats`); they are stored in the D state (persistent buffers).
+    (:func:`feature_stats`, :meth:`load_feature_stats`); they are stored in the D state (persistent buffers).
     """
 
     def __init__(self, cfg: DConfig):
@@ -807,19 +819,11 @@ class _Scaled(nn.Module):
         self.register_buffer("shape_mean", torch.zeros(N_COORDS))
         self.register_buffer("shape_inv_std", torch.ones(N_COORDS))
 
-    def set_feature_stats(self, feats: torch.Tensor) -> None:
-        """``feats (N, T, 408)`` real features -> per-channel means, per-block ``1 / std`` of ``[P, V, A]``,
-        per-channel ``1 / std`` of the shape."""
-        f = feats.reshape(-1, FEAT).double()
-        mean = f.mean(0)
-        blocks = (f - mean).view(-1, 3, N_COORDS)
-        std = blocks.pow(2).mean((0, 2)).sqrt().clamp_min(1e-6)        # (3,)
-        shp = face_shape(f[:, :N_COORDS])
+    def load_feature_stats(self, stats: dict[str, torch.Tensor]) -> None:
+        """Copy :func:`feature_stats` output into the buffers (one computation shared by every D)."""
         with torch.no_grad():
-            self.feat_mean.copy_(mean.float())
-            self.feat_inv_std.copy_((1.0 / std).float().repeat_interleave(N_COORDS))
-            self.shape_mean.copy_(shp.mean(0).float())
-            self.shape_inv_std.copy_((1.0 / shp.std(0).clamp_min(1e-4)).float())
+            for name, value in stats.items():
+                getattr(self, name).copy_(value)
 
     def standardise(self, feats: torch.Tensor) -> torch.Tensor:
         """``(B, T, 408)`` -> ``(B, T, 544)``."""

@@ -295,11 +295,12 @@ def quiet_head(gen: torch.nn.Module, gain: float) -> None:
 
     The bias: PyTorch's default init (uniform +-1/sqrt(M)) is a constant velocity, i.e. a drift.
     The gain (``--head-gain``, 0 = auto): with the standardised output (``standardise``) the head emits
-    velocities in units of the real velocity spread, so gain 1 (auto) starts at real-scale speeds. The
-    RNN head carries spectral norm (gain <= 1), which caps the per-frame output norm at about
-    ``gain * sqrt(M)``: a small gain caps the speed until Adam grows it (measured: gain 0.1 held the
-    speed ratio near 0.13 for 1,000 iterations). With raw coordinates (``--no-standardise``) a unit
-    gain moves faces ~1 per frame, so auto is 0.005 there. The graph is unchanged (the exported
+    velocities in units of the real velocity spread, so gain 1 (auto) is the natural scale. The RNN
+    head carries spectral norm (gain <= 1), which bounds the per-frame output norm by about
+    ``gain * sqrt(M)``, so a small gain also bounds the initial speed. (Measured: gain 0.1 and gain 1
+    both stayed near speed ratio 0.13 for the first 300-1,000 iterations without the motion basis;
+    the basis, not the gain, is what got the speed up.) With raw coordinates (``--no-standardise``) a
+    unit gain moves faces ~1 per frame, so auto is 0.005 there. The graph is unchanged (the exported
     LayerNorm weight carries the value)."""
     if not 0.0 < gain <= 1.0:
         raise TrainError(f"--head-gain must be in (0, 1] (or 0 for auto), got {gain}")
@@ -333,10 +334,10 @@ def standardise(gen: models.Generator, ds: losses.Discriminators | None, pieces,
         top = torch.argsort(ev, descending=True)[:gen.cfg.basis]
         gen.set_basis(vec[:, top] * ev[top].clamp_min(0).sqrt() / out_std)
     if ds is not None:
-        feats = losses.features(pos, vel0)
+        stats = models.feature_stats(losses.features(pos, vel0))
         for d in (ds.frame, ds.window, ds.joint):
             if d is not None:
-                d.set_feature_stats(feats)
+                d.load_feature_stats(stats)
     return gen.io_meta()
 
 
@@ -516,21 +517,15 @@ class Trainer:
         batches = list(batches) if batches is not None else None
         nxt = (lambda: batches.pop(0)) if batches else self._batch
         parts: dict = {"skipped_d": 0, "skipped_g": 0, "reloaded": 0}
+        steps = [("d", self.d_step)] * (self.cfg.d_steps if self.ds is not None else 0) + [("g", self.g_step)]
         bad = False
-        if self.ds is not None:
-            for _ in range(self.cfg.d_steps):
-                dp = self.d_step(*nxt())
-                if dp is None:
-                    self._skip("d", parts)
-                    bad = True
-                else:
-                    parts.update(dp)
-        gp = self.g_step(*nxt())
-        if gp is None:
-            self._skip("g", parts)
-            bad = True
-        else:
-            parts.update(gp)
+        for net, step in steps:                                       # in order: the D steps, then G
+            res = step(*nxt())
+            if res is None:
+                self._skip(net, parts)
+                bad = True
+            else:
+                parts.update(res)
         self.iter += 1
         self.bad_streak = self.bad_streak + 1 if bad else 0
         if self.bad_streak >= self.cfg.nan_patience:

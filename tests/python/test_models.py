@@ -236,12 +236,12 @@ def test_band_mask():
 def test_tensor_names_are_the_spec_names():
     rnn = models.build_generator(tiny("suhmo-rnn"), spectral_norm=False)
     # the standardisation buffers are training state, folded at export (not SPEC tensors)
-    assert set(rnn.state_dict()) == set(rnn.tensor_names()) | set(models.IO_KEYS[:3])
+    assert set(rnn.state_dict()) == set(rnn.tensor_names()) | set(models.IO_BUFFERS)
     assert "out.fc1.weight" in rnn.tensor_names() and "lstm.weight_ih" in rnn.tensor_names()
     sn = models.build_generator(tiny("suhmo-rnn"))
     assert set(sn.export_tensors()) == set(rnn.tensor_names())
     tf = models.build_generator(tiny("suhmo-transformer"))
-    assert set(tf.state_dict()) == set(tf.tensor_names()) | set(models.IO_KEYS[:3])
+    assert set(tf.state_dict()) == set(tf.tensor_names()) | set(models.IO_BUFFERS)
     assert "blocks.1.cross_attn.out.weight" in tf.tensor_names()
     assert tf.state_dict()["blocks.0.self_attn.q.weight"].shape == (16, 16)
 

@@ -71,7 +71,9 @@ mod tests {
     fn flushes_inside_and_restores_after() {
         let before = read_mxcsr();
         // fresh black boxes each time, so the compiler cannot reuse a product computed under FTZ
-        let sub = || std::hint::black_box(std::hint::black_box(1e-30f32) * std::hint::black_box(1e-10f32));
+        let sub = || {
+            std::hint::black_box(std::hint::black_box(1e-30f32) * std::hint::black_box(1e-10f32))
+        };
         {
             let _g = FlushDenormals::new();
             assert_eq!(read_mxcsr() & FlushDenormals::BITS, FlushDenormals::BITS);
@@ -81,10 +83,7 @@ mod tests {
         }
         assert_eq!(read_mxcsr(), before);
         if before & FlushDenormals::BITS == 0 {
-            assert!(
-                sub() > 0.0,
-                "subnormals are back after the guard"
-            );
+            assert!(sub() > 0.0, "subnormals are back after the guard");
         }
     }
 }

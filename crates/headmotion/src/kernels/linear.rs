@@ -363,41 +363,41 @@ unsafe fn dispatch(t: Tile, mr: usize, backend: Backend) {
                 }
             };
         }
+        // AVX-512: the tile with as many panels as the outputs need (3 and 4 panels exist for <= 4 rows,
+        // the small-batch tiles); one set of tiles per weight storage
+        #[cfg(target_arch = "x86_64")]
+        macro_rules! by_panels {
+            ($p1:ident, $p2:ident, $p3:ident, $p4:ident) => {
+                match t.n.div_ceil(LANES) {
+                    1 => go!($p1),
+                    2 => go!($p2),
+                    3 => match mr {
+                        1 => $p3::<1>(t),
+                        2 => $p3::<2>(t),
+                        3 => $p3::<3>(t),
+                        _ => $p3::<4>(t),
+                    },
+                    _ => match mr {
+                        1 => $p4::<1>(t),
+                        2 => $p4::<2>(t),
+                        3 => $p4::<3>(t),
+                        _ => $p4::<4>(t),
+                    },
+                }
+            };
+        }
         match backend {
             #[cfg(target_arch = "x86_64")]
-            Backend::Avx512 if !t.half => match t.n.div_ceil(LANES) {
-                1 => go!(tile_avx512_1),
-                2 => go!(tile_avx512_2),
-                3 => match mr {
-                    1 => tile_avx512_3::<1>(t),
-                    2 => tile_avx512_3::<2>(t),
-                    3 => tile_avx512_3::<3>(t),
-                    _ => tile_avx512_3::<4>(t),
-                },
-                _ => match mr {
-                    1 => tile_avx512_4::<1>(t),
-                    2 => tile_avx512_4::<2>(t),
-                    3 => tile_avx512_4::<3>(t),
-                    _ => tile_avx512_4::<4>(t),
-                },
-            },
+            Backend::Avx512 if !t.half => {
+                by_panels!(tile_avx512_1, tile_avx512_2, tile_avx512_3, tile_avx512_4)
+            }
             #[cfg(target_arch = "x86_64")]
-            Backend::Avx512 => match t.n.div_ceil(LANES) {
-                1 => go!(tile_avx512h_1),
-                2 => go!(tile_avx512h_2),
-                3 => match mr {
-                    1 => tile_avx512h_3::<1>(t),
-                    2 => tile_avx512h_3::<2>(t),
-                    3 => tile_avx512h_3::<3>(t),
-                    _ => tile_avx512h_3::<4>(t),
-                },
-                _ => match mr {
-                    1 => tile_avx512h_4::<1>(t),
-                    2 => tile_avx512h_4::<2>(t),
-                    3 => tile_avx512h_4::<3>(t),
-                    _ => tile_avx512h_4::<4>(t),
-                },
-            },
+            Backend::Avx512 => by_panels!(
+                tile_avx512h_1,
+                tile_avx512h_2,
+                tile_avx512h_3,
+                tile_avx512h_4
+            ),
             Backend::Portable => go!(tile_portable),
         }
     }
