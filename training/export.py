@@ -2,7 +2,12 @@
 
 Format ``headmotion-weights``, version history:
 
-- **version 1** (current): one safetensors file. Tensors: exactly the SPEC.md section 4 names of the
+- **version 2** (SPEC.md section 9): semantic-state models. As version 1 plus metadata ``state``
+  (``semantic``), ``config`` with ``state`` and ``modes``, network widths ``D = 4 + K`` instead of 136,
+  and the face model tensors ``face.mean``, ``face.basis``, ``face.lambda``, ``bound.lo``, ``bound.hi``,
+  ``bound.margin`` (always F32; the F16 option applies to the network tensors). Landmark-state models
+  are still written as version 1, which every reader takes as ``state = landmarks``.
+- **version 1**: one safetensors file. Tensors: exactly the SPEC.md section 4 names of the
   generator kind (``SuhmoRNN.tensor_names()`` / ``SuhmoTransformer.tensor_names()``), all F32 or all F16,
   spectral norm folded into ``out.fc1..fc3``. ``__metadata__`` strings: ``format``, ``version``,
   ``kind``, ``variant``, ``ablation`` (``none`` or a sorted comma list), ``config`` (JSON, every size plus
@@ -32,9 +37,14 @@ from pathlib import Path
 import torch
 
 from training import models
+from training.state import FaceState
+
+FACE_EXPORT = FaceState.EXPORT
 
 FORMAT = "headmotion-weights"
 VERSION = "1"
+VERSION_SEMANTIC = "2"
+READ_VERSIONS = ("1", "2")
 FACE_SIZE = 0.45
 ABLATIONS = ("no-window-d", "no-joint-d", "no-pair-g")
 _DTYPES = {"f32": (torch.float32, "F32"), "f16": (torch.float16, "F16")}
@@ -119,6 +129,8 @@ def save(gen: models.Generator, path, dtype: str = "f32", variant: str | None = 
                           "exactly pair_mixing = false")
     info = dict(train_info or {})
     io = gen.io_meta()
+    if cfg.semantic:
+        info.setdefault("face_model", gen.face.model().meta or {"modes": cfg.modes})
     if io != {"pos_centre": 0.0, "pos_std": 1.0, "vel_std": 1.0, "out_std": 1.0, "basis": 0}:
         info["standardisation_folded"] = io        # provenance only: the tensors already include it
     try:
@@ -130,6 +142,9 @@ def save(gen: models.Generator, path, dtype: str = "f32", variant: str | None = 
     for name, t in gen.export_tensors().items():
         if not torch.isfinite(t).all():
             raise ExportError(f"tensor {name} has NaN/inf values: export an earlier (good) checkpoint")
+        if name.startswith(("face.", "bound.")):                     # the face model stays F32 (SPEC 9.2)
+            tensors[name] = t.to(torch.float32)
+            continue
         if dtype == "f16" and t.abs().max() > 65504.0:
             raise ExportError(f"tensor {name} exceeds the f16 range: export with f32")
         tensors[name] = t.to(torch_dtype)
@@ -138,6 +153,8 @@ def save(gen: models.Generator, path, dtype: str = "f32", variant: str | None = 
         "config": json.dumps(cfg.to_meta()), "norm": json.dumps({"face_size": FACE_SIZE}),
         "fps": "25", "landmarks": "68", "train": train,
     }
+    if cfg.semantic:
+        meta.update(version=VERSION_SEMANTIC, state="semantic")
     write_safetensors(path, tensors, meta)
     return meta
 
@@ -164,9 +181,13 @@ def load_with_meta(path) -> tuple[models.Generator, dict[str, str]]:
     if meta.get("format") != FORMAT:
         raise ExportError(f"{path}: format {meta.get('format')!r} is not {FORMAT!r}: export the weights "
                           "with `python -m training.export`")
-    if meta.get("version") != VERSION:
-        raise ExportError(f"{path}: weights version {meta.get('version')!r}, this code reads version "
-                          f"{VERSION}: re-export with `python -m training.export`")
+    if meta.get("version") not in READ_VERSIONS:
+        raise ExportError(f"{path}: weights version {meta.get('version')!r}, this code reads versions "
+                          f"{', '.join(READ_VERSIONS)}: re-export with `python -m training.export`")
+    st = meta.get("state", "landmarks")
+    if (st == "semantic") != (meta.get("version") == VERSION_SEMANTIC) or st not in ("landmarks", "semantic"):
+        raise ExportError(f"{path}: state {st!r} with version {meta.get('version')!r}: semantic models are "
+                          "version 2, landmark models version 1; re-export the weights")
     try:
         config = json.loads(meta.get("config", ""))
     except json.JSONDecodeError as e:
@@ -175,8 +196,13 @@ def load_with_meta(path) -> tuple[models.Generator, dict[str, str]]:
         cfg = models.GenConfig.from_meta(config, kind=meta.get("kind"), variant=meta.get("variant"))
     except models.ModelConfigError as e:
         raise ExportError(f"{path}: {e}") from e
+    if cfg.state != st:
+        raise ExportError(f"{path}: metadata state {st!r} but config state {cfg.state!r}: re-export the weights")
     gen = models.build_generator(cfg, spectral_norm=False)
     expected = {k: tuple(v.shape) for k, v in gen.state_dict().items() if k not in models.IO_KEYS}
+    if cfg.semantic:
+        for name, buf in FACE_EXPORT.items():
+            expected[name] = expected.pop(f"face.{buf}")
     names = set(tensors)
     if names != set(expected):
         missing, extra = sorted(set(expected) - names), sorted(names - set(expected))
@@ -190,6 +216,11 @@ def load_with_meta(path) -> tuple[models.Generator, dict[str, str]]:
             raise ExportError(f"{path}: tensor {k} has shape {tuple(t.shape)}, the config needs "
                               f"{expected[k]}: re-export the weights")
     gen.load_state_dict({k: t.to(torch.float32) for k, t in tensors.items()})
+    if cfg.semantic:
+        try:
+            gen.face.model().validate()
+        except Exception as e:
+            raise ExportError(f"{path}: {e}") from e
     return gen.eval(), meta
 
 

@@ -47,6 +47,7 @@ from torch import nn
 from torch.nn.utils import parametrize
 
 from training import data
+from training import state as face_state
 
 N_COORDS = 136
 STEP_IN = 2 * N_COORDS          # X = [P, V]
@@ -110,6 +111,8 @@ class GenConfig:
     head_hidden: int = 256      # Transformer: head width
     context: int = 64           # Transformer: attention window W (tokens)
     basis: int = 0              # training only: head emits this many motion-basis coefficients (0 = 136 coordinates)
+    state: str = "landmarks"    # "landmarks" (136 free coordinates, v1) or "semantic" (pose + modes, SPEC 9)
+    modes: int = 0              # semantic: K expression modes (state width 4 + K); 0 for landmarks
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -126,6 +129,26 @@ class GenConfig:
             raise ModelConfigError(f"basis must be an integer in 0..{N_COORDS} (0 = no motion basis), got {self.basis!r}")
         if self.kind == "suhmo-transformer" and self.embed % self.heads:
             raise ModelConfigError(f"embed ({self.embed}) must be a multiple of heads ({self.heads})")
+        if self.state not in face_state.STATE_KINDS:
+            raise ModelConfigError(f"unknown state {self.state!r}: use one of {', '.join(face_state.STATE_KINDS)}")
+        if isinstance(self.modes, bool) or not isinstance(self.modes, int) or not 0 <= self.modes <= N_COORDS:
+            raise ModelConfigError(f"modes must be an integer in 0..136, got {self.modes!r}")
+        if (self.state == "semantic") != (self.modes > 0):
+            raise ModelConfigError(f"state {self.state!r} with modes={self.modes}: a semantic state needs modes "
+                                   ">= 1 (K expression modes), the landmark state modes = 0")
+        if self.state == "semantic" and self.basis:
+            raise ModelConfigError("the motion basis (basis > 0) is for the landmark state; the semantic state "
+                                   "is its own basis: use basis 0")
+
+    @property
+    def semantic(self) -> bool:
+        """True for the pose + modes state (SPEC 9)."""
+        return self.state == "semantic"
+
+    @property
+    def width(self) -> int:
+        """State width D: 136 (landmarks) or 4 + K (semantic); the step input is 2 D wide."""
+        return face_state.POSE + self.modes if self.semantic else N_COORDS
 
     @property
     def output(self) -> str:
@@ -139,13 +162,17 @@ class GenConfig:
 
     def to_meta(self) -> dict:
         """SPEC.md section 7 ``config`` object: every size of the kind, ``output``, ``pair_mixing``.
-        (``basis`` is not part of it: the export folds the basis into the head, see ``Generator``.)"""
-        return {**self.sizes(), "output": self.output, "pair_mixing": self.pair_mixing}
+        (``basis`` is not part of it: the export folds the basis into the head, see ``Generator``.)
+        Semantic models (SPEC 9) add ``state`` and ``modes``."""
+        meta = {**self.sizes(), "output": self.output, "pair_mixing": self.pair_mixing}
+        if self.semantic:
+            meta.update(state=self.state, modes=self.modes)
+        return meta
 
     @property
     def head_out(self) -> int:
-        """Width of the head's last linear layer during training (``basis`` or 136)."""
-        return self.basis or N_COORDS
+        """Width of the head's last linear layer during training (``basis`` or the state width)."""
+        return self.basis or self.width
 
     @classmethod
     def from_meta(cls, meta: dict, kind: str | None = None, variant: str | None = None) -> "GenConfig":
@@ -167,6 +194,7 @@ class GenConfig:
             raise ModelConfigError(f"generator config lacks {', '.join(missing)}: re-export the weights")
         pm = meta.get("pair_mixing", True)
         cfg = cls(kind=kind, variant=variant, pair_mixing=pm, basis=int(meta.get("basis", 0)),
+                  state=meta.get("state", "landmarks"), modes=int(meta.get("modes", 0)),
                   **{n: meta[n] for n in names})
         if cfg.output != output:
             raise ModelConfigError(f"config says output {output!r} but variant {variant!r} implies "
@@ -198,48 +226,79 @@ def partner_index(batch: int, pair_mixing: bool, device=None) -> torch.Tensor:
 # generators: shared rollout
 # --------------------------------------------------------------------------------------------------
 class Stream:
-    """The autoregressive state of one batch of pairs: the last frame ``P (B,136)``, its velocity ``V``,
-    the reference frame ``P_ref`` (frame 0, for the delta head), the model state, the frame index ``t``.
+    """The autoregressive state of one batch of pairs: the current state ``S (B,D)``, its velocity ``V``,
+    the row's frame-0 state ``S_ref`` (delta head), the model state, the frame index ``t``. With the
+    landmark state ``S`` is the frame itself; with the semantic state (SPEC 9.5) the stream also holds
+    each row's reference pose ``ref_pose (B,4)``, identity ``ident (B,136)``, bound centre ``centre``
+    and the count of steps on which its bound engaged (``engaged (B,)``), and decodes every new state.
 
-    ``advance(teacher=None)`` runs one step at frame ``t`` and returns the predicted frame ``t+1``; with
-    ``teacher`` (the real frame ``t+1``) the next input is the real frame (teacher forcing), else the
-    prediction. Labelled activations of the first ``trace_steps`` steps go into ``trace`` as
-    ``step{t}.{stage}``.
+    ``advance(teacher=None)`` runs one step at frame ``t`` and returns the predicted frame ``t+1``
+    (landmarks ``(B,136)``; the new state is ``last_state``); with ``teacher`` (the real frame ``t+1``)
+    the next input is the real frame (teacher forcing), else the prediction. Labelled activations of
+    the first ``trace_steps`` steps go into ``trace`` as ``step{t}.{stage}`` (the semantic encoding of
+    the start as ``encode.{ref_pose,state0,vel0,identity}``).
     """
 
     def __init__(self, gen: "Generator", p0: torch.Tensor, vel0: torch.Tensor,
-                 trace: dict | None = None, trace_steps: int = 0):
+                 trace: dict | None = None, trace_steps: int = 0, ref: torch.Tensor | None = None):
         self.gen = gen
-        self.p_ref = p0
-        self.p, self.v = p0, vel0                                     # (B,136) each
         self.t = 0
         self.trace, self.trace_steps = trace, trace_steps
         self.partner = partner_index(p0.shape[0], gen.cfg.pair_mixing, p0.device)
-        self.state = gen.start(gen.norm_in(torch.cat([self.p, self.v], -1)), self.partner, self._tr())
+        self.engaged = torch.zeros(p0.shape[0], dtype=torch.long, device=p0.device)
+        if gen.cfg.semantic:
+            f = gen.face
+            self.ref_pose = f.pose(p0 if ref is None else ref)                 # (B,4)
+            s0 = f.encode(p0, self.ref_pose)                                   # (B,D)
+            self.ident = f.identity(p0)                                        # (B,136)
+            v0 = s0 - f.encode(p0 - vel0, self.ref_pose)
+            self.centre = torch.cat([s0[:, :face_state.POSE], torch.zeros_like(s0[:, face_state.POSE:])], -1)
+            if trace is not None:
+                for name, val in (("ref_pose", self.ref_pose), ("state0", s0), ("vel0", v0),
+                                  ("identity", self.ident)):
+                    trace[f"encode.{name}"] = val.detach().clone()
+        else:
+            s0, v0 = p0, vel0
+        self.s_ref = s0
+        self.s, self.v = s0, v0                                                 # (B,D) each
+        self.last_state = s0
+        self.state = gen.start(gen.norm_in(torch.cat([self.s, self.v], -1)), self.partner, self._tr())
 
     def _tr(self) -> dict | None:
         if self.trace is None or self.t >= self.trace_steps:
             return None
         return _Prefixed(self.trace, f"step{self.t}.")
 
+    def encode(self, frame: torch.Tensor) -> torch.Tensor:
+        """A real frame ``(B,136)`` in this stream's state coordinates."""
+        return self.gen.face.encode(frame, self.ref_pose) if self.gen.cfg.semantic else frame
+
     def advance(self, teacher: torch.Tensor | None = None) -> torch.Tensor:
         tr = self._tr()
-        x = torch.cat([self.p, self.v], -1)                           # (B,272)
+        x = torch.cat([self.s, self.v], -1)                           # (B,2D)
         if tr is not None:
             tr["x"] = x
         g, self.state = self.gen.step(self.gen.norm_in(x), self.state, self.partner, tr)
-        g = self.gen.head_map(g)                                       # (B,136)
-        if self.gen.cfg.output == "velocity":
-            v_next, p_next = g, self.p + g
+        g = self.gen.head_map(g)                                       # (B,D)
+        raw = self.s + g if self.gen.cfg.output == "velocity" else self.s_ref + g
+        if self.gen.cfg.semantic:
+            f = self.gen.face
+            s_next, eng = f.bound_state(raw, self.centre)
+            self.engaged = self.engaged + eng.long()
+            p_next = f.decode(s_next, self.ref_pose, self.ident)
         else:
-            p_next = self.p_ref + g
-            v_next = p_next - self.p
+            s_next, eng, p_next = raw, None, raw
+        v_next = s_next - self.s
         if tr is not None:
             tr["head"], tr["velocity"], tr["pos"] = g, v_next, p_next
+            if eng is not None:
+                tr["state"], tr["state_vel"], tr["engaged"] = s_next, v_next, eng.float()
         if teacher is None:
-            self.p, self.v = p_next, v_next
+            self.s, self.v = s_next, v_next
         else:
-            self.p, self.v = teacher, teacher - self.p
+            st = self.encode(teacher)
+            self.s, self.v = st, st - self.s
+        self.last_state = s_next
         self.t += 1
         return p_next
 
@@ -281,11 +340,21 @@ class Generator(nn.Module):
     cfg: GenConfig
 
     def _init_io(self) -> None:
-        self.register_buffer("io_shift", torch.zeros(STEP_IN))
-        self.register_buffer("io_scale", torch.ones(STEP_IN))
-        self.register_buffer("out_scale", torch.ones(()))
+        step_in = 2 * self.cfg.width
+        self.register_buffer("io_shift", torch.zeros(step_in))
+        self.register_buffer("io_scale", torch.ones(step_in))
+        # one output scale (landmarks) or one per state coordinate (semantic: pose and modes differ 10x)
+        self.register_buffer("out_scale", torch.ones(self.cfg.width) if self.cfg.semantic else torch.ones(()))
         if self.cfg.basis:
             self.register_buffer("head_basis", torch.eye(N_COORDS)[:, :self.cfg.basis].clone())
+        if self.cfg.semantic:
+            self.face = face_state.FaceState(self.cfg.modes)
+
+    def set_face_model(self, fm: "face_state.FaceModel") -> None:
+        """The semantic state's face model (SPEC 9.2): mean shape, modes, bounds."""
+        if not self.cfg.semantic:
+            raise ModelConfigError("set_face_model needs a generator built with state='semantic'")
+        self.face.load_model(fm)
 
     def head_map(self, g: torch.Tensor) -> torch.Tensor:
         """Head output ``(..., head_out)`` -> velocity (or delta) ``(..., 136)``: through the motion basis
@@ -309,21 +378,41 @@ class Generator(nn.Module):
         """Raw step inputs ``(..., 272)`` -> what the first layers see."""
         return (x - self.io_shift) * self.io_scale
 
+    def set_io_vectors(self, shift: torch.Tensor, std: torch.Tensor, out_std: torch.Tensor) -> None:
+        """Per-coordinate standardisation (semantic state): the step input ``[S, V] (2D)`` enters as
+        ``(X - shift) / std`` and the head emits ``out_std (D,)`` units."""
+        d = self.cfg.width
+        ok = (tuple(shift.shape) == (2 * d,) and tuple(std.shape) == (2 * d,)
+              and tuple(out_std.reshape(-1).shape) == (tuple(self.out_scale.reshape(-1).shape)[0],))
+        if not ok or not all(torch.isfinite(t).all() for t in (shift, std, out_std)) or \
+                float(std.min()) <= 0 or float(out_std.min()) <= 0:
+            raise ModelConfigError("set_io_vectors needs finite shift/std (2D,), out_std like out_scale, positive spreads")
+        with torch.no_grad():
+            self.io_shift.copy_(shift.float())
+            self.io_scale.copy_(1.0 / std.float())
+            self.out_scale.copy_(out_std.float().reshape(self.out_scale.shape))
+
     def set_io(self, pos_centre: float, pos_std: float, vel_std: float, out_std: float) -> None:
         """Standardise positions as ``(P - pos_centre) / pos_std``, velocities as ``V / vel_std``, and
         emit head outputs in units of ``out_std`` (all positive finite except the centre)."""
         vals = (pos_centre, pos_std, vel_std, out_std)
         if not all(math.isfinite(v) for v in vals) or min(pos_std, vel_std, out_std) <= 0:
             raise ModelConfigError(f"set_io needs finite statistics and positive spreads, got {vals}")
+        d = self.cfg.width
         with torch.no_grad():
             self.io_shift.zero_()
-            self.io_shift[:N_COORDS] = pos_centre
-            self.io_scale[:N_COORDS] = 1.0 / pos_std
-            self.io_scale[N_COORDS:] = 1.0 / vel_std
+            self.io_shift[:d] = pos_centre
+            self.io_scale[:d] = 1.0 / pos_std
+            self.io_scale[d:] = 1.0 / vel_std
             self.out_scale.fill_(out_std)
 
     def io_meta(self) -> dict:
         """The standardisation as plain numbers (recorded in the weights metadata)."""
+        if self.cfg.semantic:
+            d = self.cfg.width
+            return {"shift": self.io_shift[:d].tolist(), "state_std": (1 / self.io_scale[:d]).tolist(),
+                    "vel_std": (1 / self.io_scale[d:]).tolist(), "out_std": self.out_scale.tolist(),
+                    "basis": 0, "state": "semantic", "modes": self.cfg.modes}
         return {"pos_centre": float(self.io_shift[0]), "pos_std": float(1 / self.io_scale[0]),
                 "vel_std": float(1 / self.io_scale[-1]), "out_std": float(self.out_scale),
                 "basis": self.cfg.basis}
@@ -334,8 +423,11 @@ class Generator(nn.Module):
         state = dict(state_dict)
         for key in IO_BUFFERS:
             if key not in state:
-                state[key] = torch.ones(()) if key == "out_scale" else (
-                    torch.zeros(STEP_IN) if key == "io_shift" else torch.ones(STEP_IN))
+                state[key] = torch.ones_like(getattr(self, key)) if key != "io_shift" else torch.zeros_like(self.io_shift)
+        if self.cfg.semantic:                                         # exported names -> module buffers
+            for name, buf in face_state.FaceState.EXPORT.items():
+                if name in state:
+                    state[f"face.{buf}"] = state.pop(name)
         return super().load_state_dict(state, strict=strict, assign=assign)
 
     def _input_layers(self) -> list[tuple[str, int]]:  # pragma: no cover - abstract
@@ -347,23 +439,24 @@ class Generator(nn.Module):
         ``W (x - m) s + b = (W diag(s)) x + (b - W (m s))``; ``o U (W h + b) = (o U W) h + o U b``."""
         shift = self.io_shift.double()
         scale = self.io_scale.double()
-        if (bool((shift == 0).all()) and bool((scale == 1).all()) and float(self.out_scale) == 1.0
+        step_in = 2 * self.cfg.width
+        if (bool((shift == 0).all()) and bool((scale == 1).all()) and bool((self.out_scale == 1).all())
                 and not self.cfg.basis):
             return
         for wname, col in self._input_layers():
             bname = wname.replace("weight_ih", "bias_ih").replace(".weight", ".bias")
             w = out[wname].double()
-            wx = w[:, col:col + STEP_IN]
+            wx = w[:, col:col + step_in]
             b = out[bname].double() - wx @ (shift * scale)
             w = w.clone()
-            w[:, col:col + STEP_IN] = wx * scale[None, :]
+            w[:, col:col + step_in] = wx * scale[None, :]
             out[wname], out[bname] = w.float().contiguous(), b.float().contiguous()
         hw, hb = self._head_names()
-        o = float(self.out_scale)
+        o = self.out_scale.double().reshape(-1)                       # (1,) or (D,)
         w, b = out[hw].double(), out[hb].double()
         if self.cfg.basis:                                            # (basis, M) -> (136, M)
             w, b = self.head_basis.double() @ w, self.head_basis.double() @ b
-        out[hw] = (w * o).float().contiguous()
+        out[hw] = (w * o[:, None]).float().contiguous()
         out[hb] = (b * o).float().contiguous()
 
     def start(self, x0, partner, trace):  # pragma: no cover - abstract
@@ -394,32 +487,69 @@ class Generator(nn.Module):
                         obj = getattr(obj, part)
                     out[name] = obj.detach().to(torch.float32).contiguous().clone()
                 self._fold_io(out)
+                if self.cfg.semantic:
+                    out.update(self.face.export())
         finally:
             self.train(was)
         return out
 
     def begin(self, frames_obs: torch.Tensor, vel0: torch.Tensor, trace: dict | None = None,
-              trace_steps: int = 0) -> tuple[Stream, torch.Tensor]:
+              trace_steps: int = 0, ref: torch.Tensor | None = None) -> tuple[Stream, torch.Tensor]:
         """Teacher-force the observed frames: ``frames_obs (B,K,136)``, ``vel0 (B,136)`` ->
-        (a :class:`Stream` positioned at frame ``K-1``, ``recon (B,K-1,136)``)."""
+        (a :class:`Stream` positioned at frame ``K-1``, ``recon (B,K-1,136)``). ``ref (B,136)``: each
+        row's reference face for the semantic state's pose (SPEC 9.5; default frame 0; ignored by the
+        landmark state). The stream's ``states`` list holds the state of every frame so far."""
         _check_inputs(frames_obs, vel0)
         b, k, _ = frames_obs.shape
-        s = Stream(self, frames_obs[:, 0], vel0, trace, trace_steps)
-        recon = [s.advance(teacher=frames_obs[:, t]) for t in range(1, k)]
+        if ref is not None and tuple(ref.shape) != (b, N_COORDS):
+            raise ModelConfigError(f"ref must be ({b}, 136) reference faces, got {tuple(ref.shape)}")
+        s = Stream(self, frames_obs[:, 0], vel0, trace, trace_steps, ref=ref)
+        s.states = [s.s]
+        s.recon_states = []
+        recon = []
+        for t in range(1, k):
+            recon.append(s.advance(teacher=frames_obs[:, t]))
+            s.recon_states.append(s.last_state)
+            s.states.append(s.s)
         rec = torch.stack(recon, 1) if recon else frames_obs.new_zeros(b, 0, N_COORDS)
         return s, rec
 
-    def forward(self, frames_obs: torch.Tensor, vel0: torch.Tensor, horizon: int) -> dict[str, torch.Tensor]:
+    def forward(self, frames_obs: torch.Tensor, vel0: torch.Tensor, horizon: int,
+                ref: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """``frames_obs (B,K,136)`` normalised, ``vel0 (B,136)`` -> ``pos (B,K+horizon,136)`` (the observed
-        frames then ``horizon`` free-running ones) and ``recon (B,K-1,136)`` (one-step predictions of
-        observed frames ``1..K-1``). Differentiable."""
+        frames then ``horizon`` free-running ones), ``recon (B,K-1,136)`` (one-step predictions of
+        observed frames ``1..K-1``), ``state (B,K+horizon,D)`` (the state of every frame: the observed
+        ones encoded; equal to ``pos`` for the landmark state), ``state_vel0 (B,D)`` and
+        ``engaged (B,)`` (steps on which the bound engaged). ``ref``: see :meth:`begin`. Differentiable."""
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 0:
             raise ModelConfigError(f"horizon must be an integer >= 0, got {horizon!r}")
         with parametrize.cached():                                      # spectral norm once per rollout
-            s, rec = self.begin(frames_obs, vel0)
-            gen = [s.advance() for _ in range(horizon)]
+            s, rec = self.begin(frames_obs, vel0, ref=ref)
+            v0 = s.v if frames_obs.shape[1] == 1 else None
+            gen, states = [], list(s.states)
+            for _ in range(horizon):
+                gen.append(s.advance())
+                states.append(s.s)
         pos = torch.cat([frames_obs, torch.stack(gen, 1)], 1) if gen else frames_obs
-        return {"pos": pos, "recon": rec}
+        out = {"pos": pos, "recon": rec, "state": torch.stack(states, 1), "engaged": s.engaged}
+        out["state_vel0"] = v0 if v0 is not None else self.state_vel0(frames_obs[:, 0], vel0, ref)
+        return out
+
+    def state_vel0(self, p0: torch.Tensor, vel0: torch.Tensor, ref: torch.Tensor | None = None) -> torch.Tensor:
+        """The initial state velocity ``(B,D)`` of rows starting at ``p0`` with landmark velocity ``vel0``."""
+        if not self.cfg.semantic:
+            return vel0
+        rp = self.face.pose(p0 if ref is None else ref)
+        return self.face.encode(p0, rp) - self.face.encode(p0 - vel0, rp)
+
+    def encode_window(self, pos: torch.Tensor, vel0: torch.Tensor, ref: torch.Tensor | None = None
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Real windows ``pos (B,T,136)``, ``vel0 (B,136)`` -> their states ``(B,T,D)`` and initial state
+        velocity ``(B,D)`` (identity for the landmark state): the D's view of real data."""
+        if not self.cfg.semantic:
+            return pos, vel0
+        rp = self.face.pose(pos[:, 0] if ref is None else ref)
+        return self.face.encode(pos, rp[:, None]), self.state_vel0(pos[:, 0], vel0, ref)
 
 
 def _check_inputs(frames_obs, vel0):
@@ -455,12 +585,13 @@ class SuhmoRNN(Generator):
             raise ModelConfigError(f"SuhmoRNN needs kind suhmo-rnn, got {cfg.kind}")
         self.cfg = cfg
         h, m = cfg.hidden, cfg.mlp
+        step_in = 2 * cfg.width                                       # X = [S, V]
         self.init = nn.Module()
-        self.init.fc1 = _lin(STEP_IN, 2 * h)
+        self.init.fc1 = _lin(step_in, 2 * h)
         self.init.fc2 = _lin(2 * h, 2 * h)
-        self.lstm = nn.LSTMCell(STEP_IN + h, h)
+        self.lstm = nn.LSTMCell(step_in + h, h)
         self.out = nn.Module()
-        self.out.fc1 = _lin(h + STEP_IN, m)
+        self.out.fc1 = _lin(h + step_in, m)
         self.out.ln1 = nn.LayerNorm(m, eps=1e-5)
         self.out.fc2 = _lin(m, m)
         self.out.ln2 = nn.LayerNorm(m, eps=1e-5)
@@ -590,7 +721,7 @@ class SuhmoTransformer(Generator):
         if cfg.kind != "suhmo-transformer":
             raise ModelConfigError(f"SuhmoTransformer needs kind suhmo-transformer, got {cfg.kind}")
         self.cfg = cfg
-        self.embed = _lin(STEP_IN, cfg.embed)
+        self.embed = _lin(2 * cfg.width, cfg.embed)
         self.blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.layers))
         self.head = nn.Module()
         self.head.fc1 = _lin(cfg.embed, cfg.head_hidden)
@@ -720,9 +851,23 @@ class DConfig:
     exhaustive: bool = False
     single_scale: bool = False
     feature_scale: tuple[float, float, float] = (1.0, 10.0, 10.0)
+    width: int = N_COORDS        # state width D of the features [S, V, A] (136 landmarks, 4 + K semantic)
+
+    @property
+    def landmarks(self) -> bool:
+        """True for the landmark state: the features get the face-shape block (136 more channels)."""
+        return self.width == N_COORDS
+
+    @property
+    def d_in(self) -> int:
+        """What every D's first layer reads: ``3 D`` standardised features (+ 136 face-shape channels
+        for the landmark state)."""
+        return 3 * self.width + (N_COORDS if self.landmarks else 0)
 
     def __post_init__(self):
         self.scales = tuple(int(s) for s in self.scales)
+        if isinstance(self.width, bool) or not isinstance(self.width, int) or not 5 <= self.width <= N_COORDS:
+            raise ModelConfigError(f"DConfig.width must be an integer in 5..136, got {self.width!r}")
         for name in ("hidden", "frame_hidden", "n_windows"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -763,10 +908,11 @@ def sample_windows(t: int, cfg: DConfig, generator: torch.Generator | None = Non
     return out
 
 
-def _check_features(feats, observed: int, pairs: bool = False):
-    if not isinstance(feats, torch.Tensor) or feats.dim() != 3 or feats.shape[-1] != FEAT or feats.shape[1] < 1:
+def _check_features(feats, observed: int, pairs: bool = False, width: int = N_COORDS):
+    if not isinstance(feats, torch.Tensor) or feats.dim() != 3 or feats.shape[-1] != 3 * width or feats.shape[1] < 1:
         shape = tuple(feats.shape) if isinstance(feats, torch.Tensor) else type(feats).__name__
-        raise ModelConfigError(f"discriminator features must be (B, T>=1, 408) = cat(pos, vel, acc), got {shape}")
+        raise ModelConfigError(f"discriminator features must be (B, T>=1, {3 * width}) = cat(state, vel, acc), "
+                               f"got {shape}")
     if isinstance(observed, bool) or not isinstance(observed, int) or not 1 <= observed <= feats.shape[1]:
         raise ModelConfigError(f"observed count K must be an integer in 1..T={feats.shape[1]}, got {observed!r}")
     if pairs and feats.shape[0] % 2:
@@ -782,14 +928,19 @@ def face_shape(pos: torch.Tensor) -> torch.Tensor:
     return (c / r[..., None]).flatten(-2)
 
 
-D_IN = FEAT + N_COORDS          # what every D's first layer reads: standardised [P, V, A, shape(P)]
+D_IN = FEAT + N_COORDS          # landmark state: what every D's first layer reads, [P, V, A, shape(P)]
 
 
 def feature_stats(feats: torch.Tensor) -> dict[str, torch.Tensor]:
-    """``feats (N, T, 408)`` real features -> the buffers of :class:`_Scaled`: per-channel means,
-    per-block ``1 / std`` of ``[P, V, A]``, per-channel mean and ``1 / std`` of the face shape."""
-    f = feats.reshape(-1, FEAT).double()
+    """``feats (N, T, 3D)`` real features -> the buffers of :class:`_Scaled`: per-channel means; for the
+    landmark state (D = 136) per-block ``1 / std`` of ``[P, V, A]`` and the per-channel mean and
+    ``1 / std`` of the face shape; for the semantic state per-channel ``1 / std`` (pose and modes have
+    spreads 10x apart, and each coordinate is a meaning of its own)."""
+    d = feats.shape[-1] // 3
+    f = feats.reshape(-1, 3 * d).double()
     mean = f.mean(0)
+    if d != N_COORDS:
+        return {"feat_mean": mean.float(), "feat_inv_std": (1.0 / f.std(0).clamp_min(1e-6)).float()}
     std = (f - mean).view(-1, 3, N_COORDS).pow(2).mean((0, 2)).sqrt().clamp_min(1e-6)   # (3,)
     shp = face_shape(f[:, :N_COORDS])
     return {"feat_mean": mean.float(), "feat_inv_std": (1.0 / std).float().repeat_interleave(N_COORDS),
@@ -813,11 +964,13 @@ class _Scaled(nn.Module):
     def __init__(self, cfg: DConfig):
         super().__init__()
         self.cfg = cfg
-        scale = torch.tensor(cfg.feature_scale, dtype=torch.float32).repeat_interleave(N_COORDS)
-        self.register_buffer("feat_mean", torch.zeros(FEAT))
+        d = cfg.width
+        scale = torch.tensor(cfg.feature_scale, dtype=torch.float32).repeat_interleave(d)
+        self.register_buffer("feat_mean", torch.zeros(3 * d))
         self.register_buffer("feat_inv_std", scale)
-        self.register_buffer("shape_mean", torch.zeros(N_COORDS))
-        self.register_buffer("shape_inv_std", torch.ones(N_COORDS))
+        if cfg.landmarks:
+            self.register_buffer("shape_mean", torch.zeros(N_COORDS))
+            self.register_buffer("shape_inv_std", torch.ones(N_COORDS))
 
     def load_feature_stats(self, stats: dict[str, torch.Tensor]) -> None:
         """Copy :func:`feature_stats` output into the buffers (one computation shared by every D)."""
@@ -826,9 +979,12 @@ class _Scaled(nn.Module):
                 getattr(self, name).copy_(value)
 
     def standardise(self, feats: torch.Tensor) -> torch.Tensor:
-        """``(B, T, 408)`` -> ``(B, T, 544)``."""
+        """``(B, T, 408)`` -> ``(B, T, 544)`` (landmarks); ``(B, T, 3D)`` -> ``(B, T, 3D)`` (semantic)."""
+        z = (feats - self.feat_mean) * self.feat_inv_std
+        if not self.cfg.landmarks:
+            return z
         shp = (face_shape(feats[..., :N_COORDS]) - self.shape_mean) * self.shape_inv_std
-        return torch.cat([(feats - self.feat_mean) * self.feat_inv_std, shp], -1)
+        return torch.cat([z, shp], -1)
 
 
 class FrameD(_Scaled):
@@ -838,10 +994,10 @@ class FrameD(_Scaled):
     def __init__(self, cfg: DConfig):
         super().__init__(cfg)
         fh = cfg.frame_hidden
-        self.net = nn.Sequential(_lin(D_IN, fh), nn.LeakyReLU(0.2), _lin(fh, fh), nn.LeakyReLU(0.2), _lin(fh, 1))
+        self.net = nn.Sequential(_lin(cfg.d_in, fh), nn.LeakyReLU(0.2), _lin(fh, fh), nn.LeakyReLU(0.2), _lin(fh, 1))
 
     def forward(self, feats: torch.Tensor, observed: int) -> torch.Tensor:
-        _check_features(feats, observed)
+        _check_features(feats, observed, width=self.cfg.width)
         return self.net(self.standardise(feats)).squeeze(-1)           # (B,T)
 
 
@@ -858,7 +1014,7 @@ class WindowD(_Scaled):
 
     def __init__(self, cfg: DConfig):
         super().__init__(cfg)
-        self.encoder = nn.LSTM(D_IN, cfg.hidden, batch_first=True)
+        self.encoder = nn.LSTM(cfg.d_in, cfg.hidden, batch_first=True)
         self.score = _lin(cfg.hidden, 1)
         self.proj = _lin(cfg.hidden, cfg.hidden)
         self.beta_raw = nn.Parameter(torch.tensor(0.5413))           # softplus -> beta = 1
@@ -875,7 +1031,7 @@ class WindowD(_Scaled):
                 windows: list[tuple[int, int]] | None = None) -> torch.Tensor:
         """``feats (B,T,408)``, ``K`` -> ``(B,)`` (``(B/2,)`` for the joint D). ``windows`` overrides the
         sampling (a list of ``(start, width)`` inside ``0..T``)."""
-        _check_features(feats, observed, self.pairs)
+        _check_features(feats, observed, self.pairs, self.cfg.width)
         b, t, _ = feats.shape
         windows = sample_windows(t, self.cfg) if windows is None else windows
         if not windows or any(s < 0 or w < 1 or s + w > t for s, w in windows):
@@ -982,8 +1138,9 @@ class ReferenceAnimator:
         self.frames = torch.from_numpy(frames)[:, None]                # (2,1,136)
         self.vel0 = torch.from_numpy(vel0)                             # (2,136)
         self.gen = gen.eval()
+        self.ref = torch.from_numpy(np.stack([frames[0], frames[0]]))  # (2,136): R for both rows (SPEC 9.5)
         with torch.no_grad():
-            self.stream, _ = gen.begin(self.frames, self.vel0, trace, trace_steps)
+            self.stream, _ = gen.begin(self.frames, self.vel0, trace, trace_steps, ref=self.ref)
         self.last_pair = frames
 
     def step(self) -> np.ndarray:
@@ -1009,11 +1166,12 @@ def generate(gen: Generator, refs, n_frames: int, settings: NoiseSettings | None
     pairs = [make_pair(face, settings, rng) for face in r]
     frames = torch.from_numpy(np.concatenate([p[0] for p in pairs]))[:, None]    # (2N,1,136)
     vel0 = torch.from_numpy(np.concatenate([p[1] for p in pairs]))               # (2N,136)
+    ref = frames[0::2, 0].repeat_interleave(2, 0)                                # (2N,136): R, R
     was = gen.training
     gen.eval()
     try:
         with torch.no_grad(), parametrize.cached():
-            stream, _ = gen.begin(frames, vel0)
+            stream, _ = gen.begin(frames, vel0, ref=ref)
             out = [stream.advance()[0::2] for _ in range(n_frames)]
     finally:
         gen.train(was)

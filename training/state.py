@@ -45,7 +45,7 @@ DEFAULT_PATH = data.ROOT / "assets" / "state" / "face_model.safetensors"
 """The committed face model (fitted on the train split of the shared data)."""
 DEFAULT_MODES = 20
 """K chosen by measurement (``reports/state/report.md``)."""
-KNEE_WIDEN = 0.25
+KNEE_WIDEN = 0.4
 """Knees: the measured train range widened by this share of its half-width on each side."""
 MARGIN = 0.25
 """Bound softness: this share of the half-width of the knee range."""
@@ -261,6 +261,53 @@ class FaceModel:
         """Per-frame engagement of states ``(..., D)`` (any coordinate outside the knees)."""
         s = np.asarray(states)
         return ((s < self.lo) | (s > self.hi)).any(-1)
+
+
+class FaceState(torch.nn.Module):
+    """The face model as buffers of a generator (float32, saved in checkpoints and exported as the SPEC
+    9.2 tensors), with the batched operations the generators step with."""
+
+    EXPORT = {"face.mean": "mean", "face.basis": "basis", "face.lambda": "lam", "bound.lo": "lo",
+              "bound.hi": "hi", "bound.margin": "margin"}
+
+    def __init__(self, modes: int):
+        super().__init__()
+        d = POSE + modes
+        self.register_buffer("mean", torch.zeros(N_COORDS))
+        self.register_buffer("basis", torch.eye(N_COORDS)[:, :modes].clone())
+        self.register_buffer("lam", torch.ones(modes))
+        self.register_buffer("lo", -torch.ones(d))
+        self.register_buffer("hi", torch.ones(d))
+        self.register_buffer("margin", torch.ones(d))
+
+    def load_model(self, fm: FaceModel) -> None:
+        if fm.modes != self.basis.shape[1]:
+            raise StateError(f"face model has K={fm.modes} modes, the generator {self.basis.shape[1]}: "
+                             f"build the generator with modes={fm.modes}")
+        with torch.no_grad():
+            for name, buf in self.EXPORT.items():
+                getattr(self, buf).copy_(fm.tensors()[name])
+
+    def model(self) -> FaceModel:
+        return FaceModel.from_tensors(self.export())
+
+    def export(self) -> dict[str, torch.Tensor]:
+        return {name: getattr(self, buf).detach().float().contiguous().clone() for name, buf in self.EXPORT.items()}
+
+    def pose(self, x):
+        return pose(x, self.mean)
+
+    def encode(self, x, ref_pose):
+        return encode(x, ref_pose, self.mean, self.basis)
+
+    def identity(self, x0):
+        return identity(x0, self.mean, self.basis)
+
+    def decode(self, s, ref_pose, ident):
+        return decode(s, ref_pose, ident, self.basis)
+
+    def bound_state(self, s, centre):
+        return bound_state(s, centre, self.lo, self.hi, self.margin)
 
 
 # --------------------------------------------------------------------------------------------------
