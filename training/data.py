@@ -663,7 +663,9 @@ class WindowSampler:
         return i, int(self.rng.integers(1, int(n[i]) + 1))
 
     def sample(self, n_pairs: int, observed: int | tuple[int, int] | None = None) -> dict:
-        """``dict(pos (2n, K+horizon, 136) f32, vel0 (2n, 136) f32, observed=K, piece (2n,), offset (2n,))``."""
+        """``dict(pos (2n, K+horizon, 136) f32, vel0 (2n, 136) f32, observed=K, piece (2n,), offset (2n,),
+        ref (2n, 136) f32)``; ``ref`` is each row's window frame 0 before augmentation (the semantic
+        state's reference pose, SPEC 9.5)."""
         if n_pairs < 1:
             raise DataError(f"sample: n_pairs must be >= 1, got {n_pairs}")
         rng_k = observed if observed is not None else self.observed
@@ -676,18 +678,20 @@ class WindowSampler:
         length = k + self.horizon
         pos = np.empty((2 * n_pairs, length, 2 * N_POINTS), np.float32)
         vel0 = np.empty((2 * n_pairs, 2 * N_POINTS), np.float32)
+        ref = np.empty((2 * n_pairs, 2 * N_POINTS), np.float32)
         which = np.empty(2 * n_pairs, np.int64)
         offs = np.empty(2 * n_pairs, np.int64)
         for r in range(2 * n_pairs):
             i, o = self._draw(k)
             lm = self.pieces[i].landmarks
             ext = normalise(lm[o - 1:o + length], fit_norm(lm[o:o + k], self.face_size))
+            ref[r] = ext[1].reshape(-1)
             if self.augment:
                 ext = augment(ext, self.rng, self.rescale, self.translate, self.flip_prob)
             flat = ext.reshape(length + 1, 2 * N_POINTS)
             pos[r], vel0[r] = flat[1:], flat[1] - flat[0]
             which[r], offs[r] = i, o
-        return {"pos": pos, "vel0": vel0, "observed": k, "piece": which, "offset": offs}
+        return {"pos": pos, "vel0": vel0, "observed": k, "piece": which, "offset": offs, "ref": ref}
 
 
 def eval_windows(pieces: Sequence[Piece], length: int, n: int, seed: int = 0,

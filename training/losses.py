@@ -235,7 +235,8 @@ def generator_loss(out: dict[str, torch.Tensor], real_pos: torch.Tensor, vel0: t
     if cfg.adversarial:
         if ds is None:
             raise LossConfigError(f"variant {cfg.variant} needs discriminators: build them first")
-        fake = ds.scores(features(out["pos"], vel0), observed)
+        # the D sees the generator's state (the landmarks themselves for the landmark state)
+        fake = ds.scores(features(out.get("state", out["pos"]), out.get("state_vel0", vel0)), observed)
         adv = real_pos.new_zeros(())
         for name, w in _weights(cfg).items():
             term = hinge_g(fake[name])

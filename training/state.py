@@ -43,7 +43,7 @@ STATE_KINDS = ("landmarks", "semantic")
 TENSORS = ("face.mean", "face.basis", "face.lambda", "bound.lo", "bound.hi", "bound.margin")
 DEFAULT_PATH = data.ROOT / "assets" / "state" / "face_model.safetensors"
 """The committed face model (fitted on the train split of the shared data)."""
-DEFAULT_MODES = 20
+DEFAULT_MODES = 24
 """K chosen by measurement (``reports/state/report.md``)."""
 KNEE_WIDEN = 0.4
 """Knees: the measured train range widened by this share of its half-width on each side."""

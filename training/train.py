@@ -63,10 +63,11 @@ import torch
 from scipy import fft as sfft
 
 from training import data, losses, models
+from training import state as state_mod
 
 KINDS = models.KINDS
 PRESETS = ("cpu", "paper", "tiny")
-MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis")
+MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes")
 """Settings that define a run: fixed at the start, taken from the checkpoint on resume."""
 CKPT_VERSION = 1
 
@@ -99,7 +100,10 @@ class TrainConfig:
     head_gain: float = 0.0        # initial gain of the LayerNorm before G's head (quiet_head); 0 = auto
     standardise: bool = True      # data-derived input/output standardisation of G and feature standardisation of D
     d_steps: int = 1              # discriminator updates per generator update
-    basis: int = 32               # G head in a motion basis of this many principal velocity directions (0 = off)
+    basis: int = 32               # landmark state: G head in a motion basis of this many principal velocity directions (0 = off)
+    state: str = "semantic"       # generator state: semantic (pose + K modes, SPEC 9) or landmarks (136 coordinates)
+    modes: int = state_mod.DEFAULT_MODES   # semantic: expression modes K
+    face_model: str = ""          # semantic: a face model file (training.state fit); "" = fit on this run's train split
     threads: int = 1
     out: str = ""
     resume: bool = False
@@ -137,7 +141,17 @@ class TrainConfig:
                 raise TrainError(f"--{name.replace('_', '-')} must be a positive finite number, got {v!r}")
         if not (isinstance(self.minutes, (int, float)) and math.isfinite(self.minutes) and self.minutes > 0):
             raise TrainError(f"--minutes must be a positive number, got {self.minutes!r}")
-        if self.basis and not self.standardise:
+        if self.state not in state_mod.STATE_KINDS:
+            raise TrainError(f"unknown --state {self.state!r}: use one of {', '.join(state_mod.STATE_KINDS)}")
+        if isinstance(self.modes, bool) or not isinstance(self.modes, int) or not 1 <= self.modes <= 100:
+            raise TrainError(f"--modes must be an integer in 1..100, got {self.modes!r}")
+        if self.face_model and not Path(self.face_model).is_file():
+            raise TrainError(f"--face-model {self.face_model} not found: run python -m training.state fit, "
+                             "or drop the flag to fit on the run's train split")
+        if self.state == "semantic" and not self.standardise:
+            raise TrainError("the semantic state needs the data statistics of standardisation: drop "
+                             "--no-standardise or use --state landmarks")
+        if self.basis and not self.standardise and self.state == "landmarks":
             raise TrainError("--basis needs the data statistics of standardisation: drop --no-standardise "
                              "or pass --basis 0")
         if not self.out:
@@ -156,14 +170,16 @@ class TrainConfig:
 
 def gen_config(cfg: TrainConfig) -> models.GenConfig:
     """The generator of a run: the ``kind``/``preset`` sizes, ``variant``, pair mixing per ablation."""
+    semantic = cfg.state == "semantic"
     return models.GenConfig.preset(cfg.kind, cfg.preset, variant=cfg.variant,
-                                   pair_mixing=cfg.loss_config.pair_mixing, basis=cfg.basis)
+                                   pair_mixing=cfg.loss_config.pair_mixing, basis=0 if semantic else cfg.basis,
+                                   state=cfg.state, modes=cfg.modes if semantic else 0)
 
 
 def d_config(cfg: TrainConfig) -> models.DConfig:
     """The discriminators of a run: the ``preset`` sizes, single scale for ``no-window-d``."""
     return models.DConfig.preset(cfg.preset, single_scale=cfg.loss_config.single_scale,
-                                 exhaustive=cfg.d_exhaustive)
+                                 exhaustive=cfg.d_exhaustive, width=gen_config(cfg).width)
 
 
 def build_discriminators(cfg: TrainConfig) -> losses.Discriminators | None:
@@ -321,6 +337,8 @@ def standardise(gen: models.Generator, ds: losses.Discriminators | None, pieces,
                                  seed=cfg.seed + 7919)
     b = sampler.sample(256)
     pos, vel0 = torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"])
+    if gen.cfg.semantic:
+        return _standardise_state(gen, ds, pos, vel0, torch.from_numpy(b["ref"]))
     vel, _ = data.derivatives(pos, vel0)
     centre = float(pos.mean())
     pos_std, vel_std = float(pos.std()), float(vel.std())
@@ -338,6 +356,26 @@ def standardise(gen: models.Generator, ds: losses.Discriminators | None, pieces,
         for d in (ds.frame, ds.window, ds.joint):
             if d is not None:
                 d.load_feature_stats(stats)
+    return gen.io_meta()
+
+
+def _standardise_state(gen: models.Generator, ds, pos, vel0, ref) -> dict:
+    """Semantic state: per-coordinate statistics of real states ``S`` and velocities ``V`` (the step
+    input), of what the head emits (``V``, or ``S_t - S_0`` for the delta head), and of the D features."""
+    with torch.no_grad():
+        st, sv0 = gen.encode_window(pos, vel0, ref)                  # (N,T,D), (N,D)
+    vel, _ = data.derivatives(st, sv0)
+    d = gen.cfg.width
+    flat_s, flat_v = st.reshape(-1, d), vel.reshape(-1, d)
+    target = (st[:, 1:] - st[:, :1]).reshape(-1, d) if gen.cfg.output == "delta" else flat_v
+    shift = torch.cat([flat_s.mean(0), torch.zeros(d)])
+    std = torch.cat([flat_s.std(0), flat_v.std(0)]).clamp_min(1e-6)
+    gen.set_io_vectors(shift, std, target.std(0).clamp_min(1e-6))
+    if ds is not None:
+        stats = models.feature_stats(losses.features(st, sv0))
+        for dd in (ds.frame, ds.window, ds.joint):
+            if dd is not None:
+                dd.load_feature_stats(stats)
     return gen.io_meta()
 
 
@@ -362,6 +400,15 @@ class Trainer:
                              f"(clips.tsv + landmarks/ or *.npz)")
         self.gen_cfg = gen_config(cfg)
         self.gen = models.build_generator(self.gen_cfg)
+        self.face_note = ""
+        if self.gen_cfg.semantic:
+            if cfg.face_model:
+                fm = state_mod.FaceModel.load(cfg.face_model).with_modes(cfg.modes)
+                self.face_note = f"loaded {cfg.face_model}"
+            else:
+                fm = state_mod.fit(train_pieces, modes=cfg.modes, max_modes=max(cfg.modes, 40))
+                self.face_note = "fitted on the train split"
+            self.gen.set_face_model(fm)
         self.ds = build_discriminators(cfg)
         self.io_stats = standardise(self.gen, self.ds, train_pieces, cfg) if cfg.standardise else {}
         quiet_head(self.gen, cfg.head_gain or (1.0 if cfg.standardise else 0.005))
@@ -425,7 +472,9 @@ class Trainer:
                 "best_val_score": self.best_score if math.isfinite(self.best_score) else None,
                 "best_iter": self.best_iter, "batch_pairs": cfg.batch_pairs, "horizon": cfg.horizon,
                 "lr_g": cfg.lr_g * self.lr_scale, "lr_d": cfg.lr_d * self.lr_scale,
-                "kind": cfg.kind, "variant": cfg.variant, "ablation": cfg.ablation}
+                "kind": cfg.kind, "variant": cfg.variant, "ablation": cfg.ablation,
+                "state": cfg.state, **({"modes": cfg.modes, "face_model": self.face_note}
+                                       if cfg.state == "semantic" else {})}
 
     def load_state_dict(self, ck: dict, rng: bool = True) -> None:
         """Restore networks, optimisers and counters (and the RNG streams when ``rng``)."""
@@ -474,7 +523,8 @@ class Trainer:
     # ---------------------------------------------------------------- steps
     def _batch(self):
         b = self.sampler.sample(self.cfg.batch_pairs)
-        return torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"]), int(b["observed"])
+        return (torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"]), int(b["observed"]),
+                torch.from_numpy(b["ref"]))
 
     def _update(self, loss: torch.Tensor, params, opt) -> bool:
         """Backward, clip, step; False (and no update) when the loss or the gradient is not finite."""
@@ -489,20 +539,22 @@ class Trainer:
         opt.step()
         return True
 
-    def d_step(self, pos: torch.Tensor, vel0: torch.Tensor, k: int) -> dict | None:
-        """One discriminator update on a real batch; None when skipped (non-finite)."""
+    def d_step(self, pos: torch.Tensor, vel0: torch.Tensor, k: int, ref: torch.Tensor | None = None) -> dict | None:
+        """One discriminator update on a real batch; None when skipped (non-finite). ``ref``: each row's
+        window frame 0 before augmentation (the semantic state's reference pose; default frame 0)."""
         with torch.no_grad():
-            fake = self.gen(pos[:, :k], vel0, pos.shape[1] - k)["pos"]
-        loss, parts = losses.discriminator_loss(self.ds, losses.features(pos, vel0),
-                                                losses.features(fake, vel0), k, self.lc)
+            fake = self.gen(pos[:, :k], vel0, pos.shape[1] - k, ref=ref)
+            real_state, real_v0 = self.gen.encode_window(pos, vel0, ref)
+        loss, parts = losses.discriminator_loss(self.ds, losses.features(real_state, real_v0),
+                                                losses.features(fake["state"], fake["state_vel0"]), k, self.lc)
         return parts if self._update(loss, list(self.ds.parameters()), self.opt_d) else None
 
-    def g_step(self, pos: torch.Tensor, vel0: torch.Tensor, k: int) -> dict | None:
+    def g_step(self, pos: torch.Tensor, vel0: torch.Tensor, k: int, ref: torch.Tensor | None = None) -> dict | None:
         """One generator update on a real batch; None when skipped (non-finite)."""
         if self.ds is not None:
             self.ds.requires_grad_(False)
         try:
-            out = self.gen(pos[:, :k], vel0, pos.shape[1] - k)
+            out = self.gen(pos[:, :k], vel0, pos.shape[1] - k, ref=ref)
             loss, parts = losses.generator_loss(out, pos, vel0, k, self.ds, self.lc)
             ok = self._update(loss, list(self.gen.parameters()), self.opt_g)
         finally:
@@ -815,6 +867,15 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the generator head emits this many coefficients of a motion basis (principal "
                          f"directions of real velocities; 0 = 136 free coordinates; default {d['basis'].default}); "
                          "folded at export")
+    ap.add_argument("--state", choices=state_mod.STATE_KINDS, default=None,
+                    help="generator state: semantic = head pose + K expression modes with a fixed identity "
+                         "(docs/SPEC.md section 9), landmarks = 136 free coordinates (the paper; v1 files) "
+                         f"(default {d['state'].default})")
+    ap.add_argument("--modes", type=int, default=None,
+                    help=f"semantic state: expression modes K (default {d['modes'].default}, reports/state)")
+    ap.add_argument("--face-model", default=d["face_model"].default,
+                    help="semantic state: face model file (python -m training.state fit); default: fit on "
+                         "this run's train split")
     ap.add_argument("--d-steps", type=int, default=d["d_steps"].default,
                     help="discriminator updates per generator update")
     ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")
@@ -857,7 +918,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                 threads=args.threads, resume=args.resume, val_every=args.val_every, val_n=args.val_n,
                 val_frames=args.val_frames, log_every=args.log_every, nan_patience=args.nan_patience,
                 export=args.export, f16=args.f16, d_exhaustive=args.d_exhaustive,
-                progress=not args.no_progress, standardise=not args.no_standardise, d_steps=args.d_steps)
+                progress=not args.no_progress, standardise=not args.no_standardise, d_steps=args.d_steps,
+                face_model=args.face_model)
     if args.resume:
         if not args.out:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")
