@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from training import data, export, models
+from training import state
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "tests" / "fixtures"
@@ -53,6 +54,7 @@ class FixtureSpec:
     ablation: str = "none"
     k3: bool = False
     head_scale: float = 0.004     # multiplies the final layer's weight and bias
+    semantic: bool = False        # the semantic state (SPEC 9) with the committed face model
 
 
 FIXTURES = [
@@ -63,7 +65,16 @@ FIXTURES = [
     FixtureSpec("transformer-gan", "suhmo-transformer", 21, {"context": 130}, head_scale=0.003),
     FixtureSpec("transformer-window", "suhmo-transformer", 22, {"context": 8}, k3=True, head_scale=0.003),
     FixtureSpec("transformer-delta", "suhmo-transformer", 23, {"variant": "delta", "context": 8}, head_scale=0.2),
+    FixtureSpec("rnn-semantic", "suhmo-rnn", 31, k3=True, head_scale=0.003, semantic=True),
+    FixtureSpec("rnn-semantic-delta", "suhmo-rnn", 32, {"variant": "delta"}, head_scale=0.02, semantic=True),
+    FixtureSpec("rnn-semantic-f16", "suhmo-rnn", 33, dtype="f16", head_scale=0.003, semantic=True),
+    FixtureSpec("transformer-semantic", "suhmo-transformer", 41, {"context": 8}, k3=True, head_scale=0.003,
+                semantic=True),
+    FixtureSpec("transformer-semantic-delta", "suhmo-transformer", 42, {"variant": "delta", "context": 8},
+                head_scale=0.02, semantic=True),
 ]
+FACE_MODEL = ROOT / "assets" / "state" / "face_model.safetensors"
+"""The committed face model (``python -m training.state fit``) the semantic fixtures use."""
 NOISE = models.NoiseSettings()
 
 
@@ -130,8 +141,15 @@ def reference_face(out: Path, data_dir: Path | None = None) -> np.ndarray:
 def _build(spec: FixtureSpec, path: Path) -> models.Generator:
     """Seeded tiny generator, spectral norm folded, final layer scaled, written and read back."""
     torch.manual_seed(spec.seed)
-    cfg = models.GenConfig.preset(spec.kind, "tiny", **spec.overrides)
+    overrides = dict(spec.overrides)
+    fm = None
+    if spec.semantic:
+        fm = state.FaceModel.load(FACE_MODEL)
+        overrides.update(state="semantic", modes=fm.modes)
+    cfg = models.GenConfig.preset(spec.kind, "tiny", **overrides)
     trained = models.build_generator(cfg)                          # as training builds it (SN on)
+    if fm is not None:
+        trained.set_face_model(fm)
     gen = models.build_generator(cfg, spectral_norm=False)
     gen.load_state_dict(trained.export_tensors())
     last = gen.out.fc3 if spec.kind == "suhmo-rnn" else gen.head.fc2
@@ -145,9 +163,9 @@ def _build(spec: FixtureSpec, path: Path) -> models.Generator:
 
 
 def _write_fixture(path: Path, weights: str, inputs: dict, trace: dict, recon: torch.Tensor | None,
-                   frames: torch.Tensor, observed: int, extra: dict) -> dict:
+                   frames: torch.Tensor, observed: int, extra: dict, semantic: dict | None = None) -> dict:
     tensors = {"input.frames": inputs["frames"], "input.vel0": inputs["vel0"], **trace,
-               "output.frames": frames}
+               "output.frames": frames, **(semantic or {})}
     if recon is not None and recon.shape[1] > 0:
         tensors["output.recon"] = recon
     tensors = {k: v.detach().to(torch.float32).contiguous() for k, v in tensors.items()}
@@ -160,20 +178,40 @@ def _write_fixture(path: Path, weights: str, inputs: dict, trace: dict, recon: t
     return {k: tuple(v.shape) for k, v in tensors.items()}
 
 
+def _bound_probe(gen: models.Generator) -> dict:
+    """``bound.probe_in (N, D)``: values inside, at, just outside and far outside every knee; ``probe_out``
+    what :func:`training.state.bound` makes of them."""
+    f = gen.face
+    lo, hi, w = f.lo, f.hi, f.margin
+    rows = [lo + (hi - lo) * q for q in (0.0, 0.3, 0.5, 1.0)]
+    rows += [hi + w * q for q in (0.01, 0.5, 2.0, 50.0)] + [lo - w * q for q in (0.01, 0.5, 2.0, 50.0)]
+    probe = torch.stack(rows)
+    out, _ = state.bound(probe, lo, hi, w)
+    return {"bound.probe_in": probe, "bound.probe_out": out}
+
+
+def _semantic_outputs(gen: models.Generator, stream, states: list, ref: torch.Tensor) -> dict:
+    if not gen.cfg.semantic:
+        return {}
+    return {"input.ref": ref, "output.states": torch.stack(states, 1),
+            "output.engaged": stream.engaged.float(), **_bound_probe(gen)}
+
+
 def _k1(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, weights: str) -> dict:
     trace: dict = {}
     anim = models.ReferenceAnimator(gen, ref, NOISE, seed=spec.seed, trace=trace, trace_steps=TRACE_STEPS)
-    frames = []
+    frames, states = [], []
     for _ in range(N_FRAMES):
         anim.step()
         frames.append(torch.from_numpy(anim.last_pair))
+        states.append(anim.stream.s.clone())
     d = anim.draws
     draws = {"flip": d["flip"], "rescale": float(d["rescale"]), "offset": [float(v) for v in d["offset"]],
              "vel": [[float(v) for v in row] for row in d["vel"]]}
     extra = {"seed": str(spec.seed), "noise": json.dumps(asdict(NOISE)), "draws": json.dumps(draws),
              "about": "ReferenceAnimator run: row 0 the reference face, row 1 its augmented partner"}
     return _write_fixture(path, weights, {"frames": anim.frames, "vel0": anim.vel0}, trace, None,
-                          torch.stack(frames, 1), 1, extra)
+                          torch.stack(frames, 1), 1, extra, _semantic_outputs(gen, anim.stream, states, anim.ref))
 
 
 def _k3(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, weights: str) -> dict:
@@ -185,11 +223,75 @@ def _k3(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, w
     frames_obs = torch.from_numpy(np.stack(obs, 1).astype(np.float32))    # (2,3,136)
     v0 = torch.from_numpy(vel0)
     trace: dict = {}
+    ref_t = frames_obs[0:1, 0].repeat(2, 1)                        # (2,136): the reference face for both rows
     with torch.no_grad():
-        stream, recon = gen.begin(frames_obs, v0, trace, TRACE_STEPS)
-        frames = torch.stack([stream.advance() for _ in range(N_FRAMES)], 1)
+        stream, recon = gen.begin(frames_obs, v0, trace, TRACE_STEPS, ref=ref_t)
+        frames, states = [], []
+        for _ in range(N_FRAMES):
+            frames.append(stream.advance())
+            states.append(stream.s.clone())
+        frames = torch.stack(frames, 1)
     extra = {"seed": str(spec.seed), "about": "K = 3 teacher forcing on a drifting, jittered copy of the pair"}
-    return _write_fixture(path, weights, {"frames": frames_obs, "vel0": v0}, trace, recon, frames, 3, extra)
+    return _write_fixture(path, weights, {"frames": frames_obs, "vel0": v0}, trace, recon, frames, 3, extra,
+                          _semantic_outputs(gen, stream, states, ref_t))
+
+
+def _noise_pair(ref: np.ndarray, path: Path) -> dict:
+    """``noise-pair.fixture.safetensors``: Python's partner augmentation (SPEC 6) for given draws, so the
+    Rust augmentation can be compared with it draw for draw (the RNGs differ by design)."""
+    cases = [(s, models.NoiseSettings(flip_prob=fp, rescale_min=rm, translate=tr, init_vel=iv))
+             for s, (fp, rm, tr, iv) in enumerate([(0.5, 0.8, 1.0, 0.01), (1.0, 0.5, 1.0, 0.05),
+                                                   (0.0, 1.0, 0.0, 0.0), (1.0, 0.01, 0.3, 1.0),
+                                                   (0.5, 0.9, 0.7, 0.02), (1.0, 0.8, 1.0, 0.01)])]
+    out = {k: [] for k in ("draws.flip", "draws.rescale", "draws.u", "draws.offset", "draws.vel", "settings",
+                           "partner", "vel0")}
+    for seed, st in cases:
+        rng = np.random.default_rng(100 + seed)
+        frames, vel0, d = models.make_pair(ref, st, rng)
+        rng = np.random.default_rng(100 + seed)                    # replay to recover the translation uniforms
+        rng.random(); rng.uniform(st.rescale_min, 1.0)
+        u = rng.random(2)
+        out["draws.flip"].append(float(d["flip"]))
+        out["draws.rescale"].append(d["rescale"])
+        out["draws.u"].append(u)
+        out["draws.offset"].append(d["offset"])
+        out["draws.vel"].append(d["vel"])
+        out["settings"].append([st.flip_prob, st.rescale_min, st.translate, st.init_vel])
+        out["partner"].append(frames[1])
+        out["vel0"].append(vel0)
+    tensors = {"ref": torch.from_numpy(ref.astype(np.float32)),
+               **{k: torch.from_numpy(np.asarray(v, dtype=np.float32)) for k, v in out.items()}}
+    meta = {"format": FORMAT, "version": VERSION, "about": "training.models.make_pair: for case i, settings[i] "
+            "(flip_prob, rescale_min, translate, init_vel) and the draws flip (1/0), rescale factor, translation "
+            "uniforms u in [0,1)^2 (offset = -translate*room_lo + u*translate*(room_lo+room_hi)), the offset "
+            "and vel (row, xy) give partner (136) and vel0 (2,136)"}
+    export.write_safetensors(path, tensors, meta)
+    return {k: tuple(v.shape) for k, v in tensors.items()}
+
+
+def _face_norm(ref: np.ndarray, path: Path) -> dict:
+    """``face-norm.fixture.safetensors``: SPEC 2 normalisation of faces in pixel coordinates."""
+    rng = np.random.default_rng(7)
+    pix = []
+    for scale, cx, cy, rot in [(400.0, 320.0, 240.0, 0.0), (37.5, 12.0, -5.0, 0.3), (1.0, 0.0, 0.0, -0.2),
+                               (2000.0, 1e4, 5e3, 0.05)]:
+        p = ref.reshape(68, 2).astype(np.float64) - 0.5
+        c, s_ = np.cos(rot), np.sin(rot)
+        p = p @ np.array([[c, s_], [-s_, c]]) * scale + [cx, cy] + rng.normal(0, 0.002 * scale, p.shape)
+        pix.append(p)
+    pix = np.stack(pix)
+    norm, mapping = [], []
+    for p in pix:
+        prm = data.fit_norm(p)
+        norm.append(data.normalise(p, prm).reshape(-1))
+        mapping.append([prm.cx, prm.cy, prm.scale])
+    tensors = {"pixels": torch.from_numpy(pix.astype(np.float32)),
+               "normalised": torch.from_numpy(np.asarray(norm, np.float32)),
+               "mapping": torch.from_numpy(np.asarray(mapping, np.float32))}
+    meta = {"format": FORMAT, "version": VERSION, "about": "training.data.fit_norm / normalise (SPEC 2, "
+            "face_size 0.45): pixels (N,68,2) -> normalised (N,136), mapping (cx, cy, scale)"}
+    export.write_safetensors(path, tensors, meta)
+    return {k: tuple(v.shape) for k, v in tensors.items()}
 
 
 def write_all(out: Path, data_dir: Path | None = None, quiet: bool = False) -> list[str]:
@@ -213,6 +315,10 @@ def write_all(out: Path, data_dir: Path | None = None, quiet: bool = False) -> l
                 table.append((spec, fname, shapes))
                 if not quiet:
                     print(f"wrote {fname}", file=sys.stderr)
+        for fname, fn in (("noise-pair.fixture.safetensors", _noise_pair),
+                          ("face-norm.fixture.safetensors", _face_norm)):
+            fn(ref, out / fname)
+            written.append(fname)
     finally:
         torch.set_num_threads(threads)
     (out / "README.md").write_text(_readme(table, out))
@@ -238,11 +344,21 @@ def _readme(table, out: Path) -> str:
         "`head_ln` before the LeakyReLU. The `-k3` files (K = 3 teacher forcing) add `output.recon`",
         "(2, 2, 136), the one-step predictions of observed frames 1 and 2; their steps 0 and 1 are teacher forced.",
         "",
+        "Semantic fixtures (`*-semantic*`, `headmotion-weights` v2, docs/SPEC.md section 9, the committed",
+        "`assets/state/face_model.safetensors`): `input.ref` (both rows' reference face), `encode.*` (reference",
+        "pose, state and state velocity at the start, identity), per traced step `state` (after the bound),",
+        "`state_vel`, `engaged` (1/0 per row), `pos` (decoded); `x`/`head`/`velocity` are in state",
+        "coordinates; `output.states` (2, 120, D), `output.engaged` (steps with the bound engaged, per row),",
+        "`bound.probe_in/out` (the bound on values inside, near and far outside the knees).",
+        "`noise-pair.fixture.safetensors`: Python's partner augmentation for given draws;",
+        "`face-norm.fixture.safetensors`: SPEC 2 normalisation of faces in pixels (see their `about`).",
+        "",
         "| fixture | weights | kind | config | dtype | K |",
         "|---|---|---|---|---|---|",
     ]
     for spec, fname, shapes in table:
-        cfg = models.GenConfig.preset(spec.kind, "tiny", **spec.overrides)
+        ov = dict(spec.overrides, **({"state": "semantic", "modes": state.DEFAULT_MODES} if spec.semantic else {}))
+        cfg = models.GenConfig.preset(spec.kind, "tiny", **ov)
         k = shapes["input.frames"][1]
         lines.append(f"| `{fname}` | `{spec.name}.safetensors` | {spec.kind} {cfg.variant} | "
                      f"`{json.dumps(cfg.to_meta())}` | {spec.dtype} | {k} |")

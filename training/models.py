@@ -286,9 +286,10 @@ class Stream:
             s_next, eng = f.bound_state(raw, self.centre)
             self.engaged = self.engaged + eng.long()
             p_next = f.decode(s_next, self.ref_pose, self.ident)
+            v_next = s_next - self.s
         else:
             s_next, eng, p_next = raw, None, raw
-        v_next = s_next - self.s
+            v_next = g if self.gen.cfg.output == "velocity" else s_next - self.s     # SPEC 4 exactly
         if tr is not None:
             tr["head"], tr["velocity"], tr["pos"] = g, v_next, p_next
             if eng is not None:
