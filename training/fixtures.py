@@ -66,12 +66,12 @@ FIXTURES = [
     FixtureSpec("transformer-window", "suhmo-transformer", 22, {"context": 8}, k3=True, head_scale=0.003),
     FixtureSpec("transformer-delta", "suhmo-transformer", 23, {"variant": "delta", "context": 8}, head_scale=0.2),
     FixtureSpec("rnn-semantic", "suhmo-rnn", 31, k3=True, head_scale=0.003, semantic=True),
-    FixtureSpec("rnn-semantic-delta", "suhmo-rnn", 32, {"variant": "delta"}, head_scale=0.02, semantic=True),
+    FixtureSpec("rnn-semantic-delta", "suhmo-rnn", 32, {"variant": "delta"}, head_scale=0.04, semantic=True),
     FixtureSpec("rnn-semantic-f16", "suhmo-rnn", 33, dtype="f16", head_scale=0.003, semantic=True),
     FixtureSpec("transformer-semantic", "suhmo-transformer", 41, {"context": 8}, k3=True, head_scale=0.003,
                 semantic=True),
     FixtureSpec("transformer-semantic-delta", "suhmo-transformer", 42, {"variant": "delta", "context": 8},
-                head_scale=0.02, semantic=True),
+                head_scale=0.04, semantic=True),
 ]
 FACE_MODEL = ROOT / "assets" / "state" / "face_model.safetensors"
 """The committed face model (``python -m training.state fit``) the semantic fixtures use."""

@@ -6,7 +6,8 @@ import pytest
 import torch
 from safetensors import safe_open
 
-from training import export, fixtures, models
+from training import data, export, fixtures, models
+from training import state as face_state
 
 
 def trained_like(kind, **kw):
@@ -205,7 +206,9 @@ def test_fixtures_are_current():
 
 
 def _fixture_files():
-    return sorted(fixtures.DEFAULT_OUT.glob("*.fixture.safetensors"))
+    """The model-run fixtures (noise-pair and face-norm hold no model run; they have their own tests)."""
+    return sorted(p for p in fixtures.DEFAULT_OUT.glob("*.fixture.safetensors")
+                  if p.name not in ("noise-pair.fixture.safetensors", "face-norm.fixture.safetensors"))
 
 
 def test_fixture_set_is_complete():
@@ -214,7 +217,7 @@ def test_fixture_set_is_complete():
         assert f"{spec.name}.fixture.safetensors" in names
         assert (fixtures.DEFAULT_OUT / f"{spec.name}.safetensors").is_file()
     total = sum(p.stat().st_size for p in fixtures.DEFAULT_OUT.iterdir())
-    assert total < 2.5e6, f"fixture folder grew to {total / 1e6:.1f} MB"
+    assert total < 4e6, f"fixture folder grew to {total / 1e6:.1f} MB"
 
 
 @pytest.mark.parametrize("path", _fixture_files(), ids=lambda p: p.name)
@@ -227,13 +230,23 @@ def test_fixture_replays(path):
     k = int(meta["observed"])
     assert t["input.frames"].shape == (2, k, 136) and t["input.vel0"].shape == (2, 136)
     stages = json.loads(meta["stages"])
-    assert stages and all(s in t and t[s].dim() == 2 and t[s].shape[0] == 2 for s in stages)
-    assert {s.split(".")[0] for s in stages} == {"step0", "step1"}
+    assert stages and all(s in t and t[s].dim() in (1, 2) and t[s].shape[0] == 2 for s in stages)
     gen = export.load(fixtures.DEFAULT_OUT / meta["weights"])
+    expected = {"step0", "step1"} | ({"encode"} if gen.cfg.semantic else set())
+    assert {s.split(".")[0] for s in stages} == expected
     trace = {}
     with torch.no_grad():
-        stream, recon = gen.begin(t["input.frames"], t["input.vel0"], trace, 2)
-        frames = torch.stack([stream.advance() for _ in range(120)], 1)
+        stream, recon = gen.begin(t["input.frames"], t["input.vel0"], trace, 2, ref=t.get("input.ref"))
+        frames, states = [], []
+        for _ in range(120):
+            frames.append(stream.advance())
+            states.append(stream.s)
+        frames = torch.stack(frames, 1)
+    if gen.cfg.semantic:
+        assert torch.allclose(torch.stack(states, 1), t["output.states"], atol=1e-5, rtol=0)
+        assert torch.equal(stream.engaged.float(), t["output.engaged"])
+        probe, _ = face_state.bound(t["bound.probe_in"], gen.face.lo, gen.face.hi, gen.face.margin)
+        assert torch.allclose(probe, t["bound.probe_out"], atol=1e-6, rtol=0)
     assert torch.allclose(frames, t["output.frames"], atol=1e-5, rtol=0)
     assert set(trace) == set(stages)
     for s in stages:
@@ -255,3 +268,32 @@ def test_fixture_partner_is_augmented_copy():
     again, vel0, d = models.make_pair(ref, fixtures.NOISE, np.random.default_rng(int(meta["seed"])))
     assert np.array_equal(again[1], frames[1, 0]) and d["flip"] == draws["flip"]
     assert np.allclose(d["vel"], draws["vel"])
+
+
+def test_noise_pair_fixture_matches_make_pair():
+    """The partner-augmentation fixture (read by the Rust tests) is what make_pair computes from its draws."""
+    with safe_open(str(fixtures.DEFAULT_OUT / "noise-pair.fixture.safetensors"), framework="np") as f:
+        t = {k: f.get_tensor(k) for k in f.keys()}
+    ref = t["ref"]
+    for i, (fp, rm, tr, iv) in enumerate(t["settings"]):
+        p = ref.astype(np.float64).reshape(68, 2)
+        if t["draws.flip"][i]:
+            p = data.flip(p)
+        p = 0.5 + (p - 0.5) * float(t["draws.rescale"][i])
+        lo, hi = np.maximum(p.min(0), 0), np.maximum(0.99 - p.max(0), 0)
+        off = -tr * lo + t["draws.u"][i] * tr * (lo + hi)
+        assert np.allclose(off, t["draws.offset"][i], atol=1e-6)
+        assert np.allclose((p + off).reshape(-1), t["partner"][i], atol=1e-6)
+        assert np.allclose(t["vel0"][i], np.tile(t["draws.vel"][i], (1, 68)), atol=0)
+        assert np.abs(t["draws.vel"][i]).max() <= iv + 1e-7
+
+
+def test_face_norm_fixture_matches_spec2():
+    with safe_open(str(fixtures.DEFAULT_OUT / "face-norm.fixture.safetensors"), framework="np") as f:
+        t = {k: f.get_tensor(k) for k in f.keys()}
+    for pix, norm, (cx, cy, sc) in zip(t["pixels"], t["normalised"], t["mapping"]):
+        prm = data.fit_norm(pix)
+        assert np.allclose([prm.cx, prm.cy], [cx, cy], rtol=1e-6) and np.isclose(prm.scale, sc, rtol=1e-5)
+        assert np.allclose(data.normalise(pix, prm).reshape(-1), norm, atol=1e-5)
+        box = norm.reshape(68, 2)
+        assert np.isclose((box.max(0) - box.min(0)).max(), 0.45, atol=1e-5)
