@@ -45,7 +45,7 @@ def recon_errors(fm: state.FaceModel, pieces) -> np.ndarray:
 def engagement(fm: state.FaceModel, pieces, every: int = 125) -> dict:
     """Frames whose state (relative to a reference frame of the same piece) lies outside a knee: with the
     piece's first frame as reference, and with references every ``every`` frames."""
-    first, many, n_first, n_many, worst = 0, 0, 0, 0, 0.0
+    first, many, n_first, n_many, worst = 0, 0, 0, 0, -np.inf
     for p in pieces:
         x = _normalised(p)
         s = fm.encode_seq(x[None])[0]

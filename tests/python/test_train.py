@@ -125,9 +125,9 @@ def test_nan_batch_is_skipped_and_checkpoint_stays_finite(tmp_path, pieces):
     tr.step()
     assert tr.save(tr.out / "last.pt")
     g0, d0 = params(tr.gen), params(tr.ds)
-    pos, vel0, k = tr._batch()
+    pos, vel0, k, ref = tr._batch()
     pos[0, -1, 5] = float("nan")
-    parts = tr.step(batches=[(pos, vel0, k), (pos, vel0, k)])
+    parts = tr.step(batches=[(pos, vel0, k, ref), (pos, vel0, k, ref)])
     assert parts["skipped_d"] == 1 and parts["skipped_g"] == 1
     assert tr.skipped == {"d": 1, "g": 1}
     assert same(g0, params(tr.gen)) and same(d0, params(tr.ds))
@@ -160,10 +160,10 @@ def test_consecutive_bad_steps_reload_last_good_and_halve_lr(tmp_path, pieces):
     good = params(tr.gen)
     tr.step()                                           # moves away from the saved state
     assert not same(good, params(tr.gen))
-    pos, vel0, k = tr._batch()
+    pos, vel0, k, ref = tr._batch()
     pos[:] = float("nan")
-    assert tr.step(batches=[(pos, vel0, k)] * 2)["reloaded"] == 0
-    assert tr.step(batches=[(pos, vel0, k)] * 2)["reloaded"] == 1
+    assert tr.step(batches=[(pos, vel0, k, ref)] * 2)["reloaded"] == 0
+    assert tr.step(batches=[(pos, vel0, k, ref)] * 2)["reloaded"] == 1
     assert same(good, params(tr.gen))
     assert tr.lr_scale == 0.5 and tr.opt_g.param_groups[0]["lr"] == pytest.approx(0.5 * tr.cfg.lr_g)
     assert tr.opt_d.param_groups[0]["lr"] == pytest.approx(0.5 * tr.cfg.lr_d)

@@ -1,0 +1,253 @@
+"""The semantic state (docs/SPEC.md section 9): face model fit, encode/decode round trips, bounds, export."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from training import data, export, fixtures, models, state, train
+
+
+@pytest.fixture(scope="module")
+def fm():
+    return state.FaceModel.load(state.DEFAULT_PATH)
+
+
+@pytest.fixture(scope="module")
+def ref():
+    return fixtures.reference_face(fixtures.DEFAULT_OUT).astype(np.float64)
+
+
+def similarity(x: np.ndarray, scale: float, angle: float, shift) -> np.ndarray:
+    p = x.reshape(-1, 68, 2) - 0.5
+    c, s = math.cos(angle), math.sin(angle)
+    p = p @ np.array([[c, s], [-s, c]]) * scale + 0.5 + np.asarray(shift)
+    return p.reshape(x.shape)
+
+
+def synthetic_pieces(fm: state.FaceModel, ref: np.ndarray, n: int = 6, t: int = 200, seed: int = 0):
+    """Pieces in pixels: the reference face moved by a slow pose and the first 3 modes."""
+    rng = np.random.default_rng(seed)
+    out = []
+    tt = np.arange(t) / 25.0
+    for i in range(n):
+        base = ref.reshape(68, 2) + rng.normal(0, 0.004, (68, 2))             # a different identity
+        frames = []
+        for k in range(t):
+            a = np.zeros(fm.modes)
+            a[:3] = 0.03 * np.sin(2 * np.pi * (0.2 + 0.1 * np.arange(3)) * tt[k] + i)
+            y = base.reshape(-1) + fm.basis @ a
+            frames.append(similarity(y, 1.0 + 0.05 * np.sin(tt[k]), 0.05 * np.sin(0.5 * tt[k]),
+                                     (0.02 * np.sin(0.3 * tt[k]), 0.0)))
+        px = np.stack(frames).reshape(t, 68, 2) * 300.0 + 50.0
+        out.append(data.Piece(f"syn{i}#0", f"p{i}", f"syn{i}", 0, px.astype(np.float32)))
+    return out
+
+
+def tt(x):
+    return torch.from_numpy(np.asarray(x, dtype=np.float64))
+
+
+# ---------------------------------------------------------------------------------------------- kernels
+def test_pose_recovers_a_similarity(fm, ref):
+    t = fm.torch()
+    p0 = state.pose(tt(ref), t["mean"])
+    moved = similarity(ref, 1.3, 0.2, (0.05, -0.03))
+    p1 = state.pose(tt(moved), t["mean"])
+    assert float(p1[2] - p0[2]) == pytest.approx(math.log(1.3), abs=1e-9)
+    assert float(p1[3] - p0[3]) == pytest.approx(0.2, abs=1e-9)
+    # the aligned shape does not depend on the similarity
+    _, y0 = state.align(tt(ref), t["mean"])
+    _, y1 = state.align(tt(moved), t["mean"])
+    assert torch.allclose(y0, y1, atol=1e-9)
+
+
+def test_reference_decodes_to_itself_and_identity_is_fixed(fm, ref):
+    t = fm.torch()
+    x = tt(ref)
+    rp = state.pose(x, t["mean"])
+    s = state.encode(x, rp, t["mean"], t["basis"])
+    assert torch.allclose(s[:4], torch.zeros(4, dtype=s.dtype), atol=1e-12)
+    ident = state.identity(x, t["mean"], t["basis"])
+    assert torch.allclose(state.decode(s, rp, ident, t["basis"]), x, atol=1e-12)
+    # any state decodes to a face whose out-of-mode part is the identity's
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        sr = tt(np.r_[rng.normal(0, 0.05, 4), rng.normal(0, 1, fm.modes) * np.sqrt(fm.lam)])
+        xr = state.decode(sr, rp, ident, t["basis"])
+        _, y = state.align(xr, t["mean"])
+        perp = lambda v: v - (v @ t["basis"]) @ t["basis"].T  # noqa: E731
+        assert torch.allclose(perp(y), perp(ident), atol=1e-9)
+
+
+def test_encode_inverts_decode(fm, ref):
+    t = fm.torch()
+    x = tt(ref)
+    rp = state.pose(x, t["mean"])
+    ident = state.identity(x, t["mean"], t["basis"])
+    rng = np.random.default_rng(2)
+    s = tt(np.c_[rng.normal(0, 0.05, (50, 4)), rng.normal(0, 1, (50, fm.modes)) * np.sqrt(fm.lam)])
+    back = state.encode(state.decode(s, rp, ident, t["basis"]), rp, t["mean"], t["basis"])
+    # modes: exact; pose: the identity's own offset from the mean moves the centroid/scale only slightly
+    assert torch.allclose(back, s, atol=1e-9)
+
+
+def test_roll_is_wrapped():
+    a = torch.tensor([3.0, -3.0, 7.0, math.pi])
+    w = state.wrap(a)
+    assert (w > -math.pi - 1e-9).all() and (w <= math.pi + 1e-9).all()
+    assert float(w[2]) == pytest.approx(7.0 - 2 * math.pi)
+
+
+def test_bound_is_identity_inside_smooth_and_saturating():
+    lo, hi, w = torch.tensor([-1.0]), torch.tensor([2.0]), torch.tensor([0.5])
+    v = torch.linspace(-10, 10, 20001)[:, None]
+    b, eng = state.bound(v, lo, hi, w)
+    inside = (v >= lo) & (v <= hi)
+    assert torch.equal(b[inside], v[inside])
+    assert torch.equal(eng, (~inside).any(-1))
+    assert float(b.max()) <= 2.5 and float(b.min()) >= -1.5           # tanh saturates (to f32 rounding at v = 10)
+    d = torch.diff(b[:, 0]) / torch.diff(v[:, 0])
+    assert (d >= 0).all() and float(d.max()) <= 1 + 1e-4          # monotone, slope <= 1, no jump at the knee
+    assert float((b[1:, 0] - b[:-1, 0]).abs().max()) < 2e-3
+
+
+def test_bound_state_centres_on_the_rows_start():
+    lo, hi, w = -torch.ones(5), torch.ones(5), 0.1 * torch.ones(5)
+    centre = torch.tensor([[0.8, 0, 0, 0, 0.0]])
+    s = torch.tensor([[1.5, 0, 0, 0, 0.5]])                        # pose change 0.7 from its start: inside
+    out, eng = state.bound_state(s, centre, lo, hi, w)
+    assert torch.equal(out, s) and not bool(eng)
+    out, eng = state.bound_state(torch.tensor([[0.8, 0, 0, 0, 1.5]]), centre, lo, hi, w)
+    assert bool(eng) and float(out[0, 4]) < 1.1
+
+
+# ---------------------------------------------------------------------------------------------- the fit
+def test_fit_on_synthetic_pieces_finds_the_planted_modes(fm, ref):
+    pieces = synthetic_pieces(fm, ref)
+    fit = state.fit(pieces, modes=6, max_modes=12)
+    assert fit.modes == 6 and fit.width == 10
+    assert np.allclose(fit.basis.T @ fit.basis, np.eye(6), atol=1e-9)
+    # the planted 3-mode subspace (flipped copies add their mirror images) lies in the first 6 modes
+    planted = fm.basis[:, :3]
+    resid = planted - fit.basis @ (fit.basis.T @ planted)
+    assert np.linalg.norm(resid) / np.linalg.norm(planted) < 0.15
+    assert (fit.lo < 0).all() and (fit.hi > 0).all() and (fit.margin > 0).all()
+    # every training frame is inside the knees (relative to its piece's first frame)
+    for p in pieces:
+        x = data.normalise(p.landmarks, data.fit_norm(p.landmarks[0])).reshape(len(p), -1)
+        assert not fit.engaged(fit.encode_seq(x[None].astype(np.float64))[0]).any()
+
+
+def test_face_model_validation_names_the_fix(fm):
+    bad = state.FaceModel.from_tensors(fm.tensors())
+    with pytest.raises(state.StateError, match="orthonormal"):
+        state.FaceModel(bad.mean, bad.basis * 2, bad.lam, bad.lo, bad.hi, bad.margin)
+    with pytest.raises(state.StateError, match="lo < hi"):
+        state.FaceModel(bad.mean, bad.basis, bad.lam, bad.hi, bad.lo, bad.margin)
+    with pytest.raises(state.StateError, match="shape"):
+        state.FaceModel(bad.mean[:10], bad.basis, bad.lam, bad.lo, bad.hi, bad.margin)
+    with pytest.raises(state.StateError, match="python -m training.state fit"):
+        state.FaceModel.load("/nonexistent/face.safetensors")
+
+
+def test_committed_face_model_reconstructs_the_reference(fm, ref):
+    x = ref[None, None]                                            # one frame: exact
+    assert np.allclose(fm.roundtrip(np.repeat(x, 2, 1))[0], x[0], atol=1e-6)
+    assert fm.modes == state.DEFAULT_MODES
+
+
+# ---------------------------------------------------------------------------------------------- generators, export
+def _semantic_gen(fm, kind="suhmo-rnn", **kw):
+    cfg = models.GenConfig.preset(kind, "tiny", state="semantic", modes=fm.modes, **kw)
+    g = models.build_generator(cfg)
+    g.set_face_model(fm)
+    return g
+
+
+def test_gen_config_validates_the_state():
+    with pytest.raises(models.ModelConfigError, match="semantic state needs modes"):
+        models.GenConfig(state="semantic", modes=0)
+    with pytest.raises(models.ModelConfigError, match="unknown state"):
+        models.GenConfig(state="pixels")
+    with pytest.raises(models.ModelConfigError, match="basis 0"):
+        models.GenConfig(state="semantic", modes=4, basis=8)
+    cfg = models.GenConfig(state="semantic", modes=4)
+    assert cfg.width == 8 and models.GenConfig.from_meta(cfg.to_meta(), kind=cfg.kind) == cfg
+
+
+@pytest.mark.parametrize("kind", ["suhmo-rnn", "suhmo-transformer"])
+@pytest.mark.parametrize("variant", ["gan", "delta"])
+def test_semantic_rollout_keeps_the_identity(fm, ref, kind, variant):
+    g = _semantic_gen(fm, kind, variant=variant).eval()
+    seq = models.generate(g, ref[None].astype(np.float32), 60, seed=3)[0]
+    assert np.isfinite(seq).all()
+    t = fm.torch()
+    _, y = state.align(tt(np.r_[ref[None], seq]), t["mean"])
+    perp = y - (y @ t["basis"]) @ t["basis"].T
+    assert float((perp - perp[0]).abs().max()) < 1e-5            # who the face is never changes
+
+
+@pytest.mark.parametrize("kind", ["suhmo-rnn", "suhmo-transformer"])
+@pytest.mark.parametrize("dtype", ["f32", "f16"])
+def test_semantic_export_round_trip(tmp_path, fm, ref, kind, dtype):
+    g = _semantic_gen(fm, kind)
+    d = g.cfg.width
+    g.set_io_vectors(torch.linspace(-0.1, 0.1, 2 * d), torch.linspace(0.5, 2, 2 * d), torch.linspace(1e-3, 1e-2, d))
+    meta = export.save(g, tmp_path / "m.safetensors", dtype=dtype)
+    assert meta["version"] == "2" and meta["state"] == "semantic"
+    back, m2 = export.load_with_meta(tmp_path / "m.safetensors")
+    assert back.cfg == g.cfg and m2["state"] == "semantic"
+    from safetensors import safe_open
+    with safe_open(str(tmp_path / "m.safetensors"), "pt") as f:
+        assert f.get_tensor("face.basis").dtype == torch.float32      # the face model stays F32
+    a = models.generate(g.eval(), ref[None].astype(np.float32), 40, seed=5)
+    b = models.generate(back, ref[None].astype(np.float32), 40, seed=5)
+    assert np.abs(a - b).max() < (1e-5 if dtype == "f32" else 2e-3)
+
+
+def test_export_rejects_a_broken_face_model(tmp_path, fm):
+    g = _semantic_gen(fm)
+    path = tmp_path / "m.safetensors"
+    export.save(g, path)
+    tensors, meta = export._read(path)
+    tensors["face.basis"] = tensors["face.basis"] * 3
+    export.write_safetensors(path, tensors, meta)
+    with pytest.raises(export.ExportError, match="orthonormal"):
+        export.load(path)
+    tensors["face.basis"] = tensors["face.basis"] / 3
+    meta = dict(meta, version="1")
+    export.write_safetensors(path, tensors, meta)
+    with pytest.raises(export.ExportError, match="version"):
+        export.load(path)
+
+
+def test_noise_settings_change_the_motion(fm, ref):
+    """Inference noise keeps its meaning: seeds differ under the default noise; with no noise at all the
+    pair is the reference twice and seeds do not matter."""
+    g = _semantic_gen(fm).eval()
+    with torch.no_grad():
+        g.out.fc3.weight.mul_(0.05)
+    r = ref[None].astype(np.float32)
+    a = models.generate(g, r, 30, models.NoiseSettings(), seed=1)
+    b = models.generate(g, r, 30, models.NoiseSettings(), seed=2)
+    none = models.NoiseSettings(flip_prob=0, rescale_min=1, translate=0, init_vel=0)
+    c = models.generate(g, r, 30, none, seed=1)
+    d = models.generate(g, r, 30, none, seed=2)
+    assert np.abs(a - b).max() > 1e-3
+    assert np.array_equal(c, d)
+
+
+# ---------------------------------------------------------------------------------------------- training
+@pytest.mark.parametrize("st", ["semantic", "landmarks"])
+def test_trainer_runs_in_both_states(tmp_path, fm, ref, st):
+    pieces = synthetic_pieces(fm, ref, n=4, t=120)
+    cfg = train.TrainConfig(preset="tiny", batch_pairs=2, val_n=8, val_frames=10, out=str(tmp_path / "run"),
+                            progress=False, val_every=1000, log_every=1, state=st, modes=6, max_iters=2,
+                            horizon=10, export=str(tmp_path / "m.safetensors"))
+    tr = train.Trainer(cfg, pieces, pieces)
+    summary = tr.run()
+    assert summary["iter"] == 2
+    gen, meta = export.load_with_meta(tmp_path / "m.safetensors")
+    assert meta["version"] == ("2" if st == "semantic" else "1")
+    assert gen.cfg.state == st and gen.cfg.width == (10 if st == "semantic" else 136)
