@@ -55,13 +55,20 @@ def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dt
              f"`training/splits.json` (by person); checkpoint chosen on the val split",
              f"- seed {info.get('seed', tc.get('seed'))}, batch {tc.get('batch_pairs')} pairs, horizon "
              f"{tc.get('horizon')}, observed 1..{tc.get('observed_max')}, lr G {tc.get('lr_g')} / D {tc.get('lr_d')}",
+             (f"- state: semantic (docs/SPEC.md section 9): head pose + {tc.get('modes')} expression modes, identity "
+              f"fixed by construction; face model {info.get('face_model', 'fitted on the train split')}; bounds at "
+              f"the measured real ranges (reports/state)" if tc.get("state") == "semantic" else
+              "- state: landmarks (136 free coordinates, the paper)"),
              f"- recipe: standardised G inputs/outputs and D features {'on' if tc.get('standardise', False) else 'off'}, "
-             f"motion-basis head k = {tc.get('basis', 0) or 'off (136 coordinates)'}, D steps per G step "
+             + (f"motion-basis head k = {tc.get('basis', 0) or 'off (136 coordinates)'}, "
+                if tc.get("state", "landmarks") == "landmarks" else "per-coordinate state standardisation, ")
+             + f"D steps per G step "
              f"{tc.get('d_steps', 1)}, head gain {tc.get('head_gain') or 'auto'} (all folded into the exported weights)",
              f"- iterations: {end.get('iter', info.get('iterations'))} (best at {end.get('best_iter', info.get('best_iter'))}), "
              f"wall-clock {end.get('minutes', info.get('minutes', 0)):.1f} min on a shared 2-core machine"
              + (f", median CPU time per iteration {np.median(cpu):.2f} s" if cpu else ""),
              f"- reproduce: `python -m training.train --kind {meta['kind']} --variant {meta['variant']} "
+             f"--state {tc.get('state', 'landmarks')} "
              f"--preset {info.get('preset', tc.get('preset'))} --seed {info.get('seed', tc.get('seed'))} "
              f"--minutes {tc.get('minutes')}"
              + (f" --max-iters {tc['max_iters']}" if tc.get("max_iters") else "")
