@@ -93,8 +93,78 @@ def draw_modes(fm: state.FaceModel, path: Path, n: int = 8) -> None:
 
 
 MODE_NAMES = {
-    # filled in by looking at modes.png (see the report's table); keep in sync when the fit changes
+    # named by looking at modes.png (K = 24 fit of the committed face model); refit -> look again
+    1: "yaw (the head turns left/right: nose line and features shift sideways, the jaw outline goes asymmetric)",
+    2: "pitch (the head nods: nose length and the vertical spacing of brows, nose and mouth change)",
+    3: "mouth opening (jaw drop: lips part, chin goes down)",
+    4: "mouth width (stretched/smiling lips at +2 sd, narrow puckered lips at -2 sd)",
+    5: "eye opening against brow height (eyes wide at -2 sd, narrowed eyes and raised brows at +2 sd: blinks)",
+    6: "brows and upper lip together (subtle; brow lowering with lip press at -2 sd)",
+    7: "lip shape (flat, stretched lips at -2 sd, rounded at +2 sd) with a little yaw",
+    8: "face length with lip pucker (small mouth and lowered brows at -2 sd)",
 }
+
+
+def draw_state_figure(fm: state.FaceModel, ref: np.ndarray, path: Path) -> None:
+    """The README/SPEC figure: a reference face, what pose and modes do to it, and the bound."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = fm.torch()
+    x = torch_from(ref)
+    rp = state.pose(x, t["mean"])
+    ident = state.identity(x, t["mean"], t["basis"])
+    s0 = state.encode(x, rp, t["mean"], t["basis"])
+
+    def face(ds):
+        s = s0.clone()
+        for i, v in ds.items():
+            s[i] += v
+        return state.decode(s, rp, ident, t["basis"]).numpy().reshape(68, 2)
+
+    sd = np.sqrt(fm.lam)
+    panels = [("reference: state 0\n(decodes to itself)", {}),
+              ("pose: droll +0.2 rad,\ndlog_scale +0.1, dx +0.03", {3: 0.2, 2: 0.1, 0: 0.03}),
+              ("mode 1 +2 sd (yaw)", {4: 2 * sd[0]}),
+              ("mode 3 +2.5 sd (mouth open)", {6: 2.5 * sd[2]}),
+              ("mode 5 +2.5 sd (blink)", {8: 2.5 * sd[4]})]
+    fig, axes = plt.subplots(1, len(panels) + 1, figsize=(3.0 * (len(panels) + 1), 3.4))
+    base = face({})
+    for ax, (title, ds) in zip(axes, panels):
+        y = face(ds)
+        ax.plot(base[:, 0], base[:, 1], ".", ms=1.5, color="0.75")
+        for name, idx in data.REGIONS.items():
+            closed = name in ("right_eye", "left_eye", "outer_lips", "inner_lips")
+            pts = y[np.r_[idx, idx[:1]] if closed else idx]
+            ax.plot(pts[:, 0], pts[:, 1], "-", lw=1.2, color="k")
+        ax.set_xlim(0.2, 0.8)
+        ax.set_ylim(0.8, 0.2)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title(title, fontsize=9)
+    ax = axes[-1]
+    v = np.linspace(-3, 3, 400)
+    b, _ = state.bound(torch_from(v[:, None]), torch_from([-1.0]), torch_from([1.0]), torch_from([0.5]))
+    ax.plot(v, v, ":", color="0.6", label="no bound")
+    ax.plot(v, b.numpy()[:, 0], "-", color="tab:red", label="bound")
+    ax.axvspan(-1, 1, color="0.92")
+    ax.set_title("bound: identity inside the real\nrange (grey), tanh beyond", fontsize=9)
+    ax.set_xlabel("state coordinate (units of the knee)", fontsize=8)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.suptitle("The semantic state: s = [dx, dy, dlog_scale, droll, a_1..a_K]; "
+                 "x = T_pose(identity + B a)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def torch_from(a):
+    import torch
+
+    return torch.from_numpy(np.asarray(a, dtype=np.float64))
 
 
 def main(args) -> int:
@@ -118,6 +188,9 @@ def main(args) -> int:
     if fm.modes != args.modes:
         print(f"note: the committed face model has K={fm.modes}; the report describes it")
     draw_modes(fm, out / "modes.png")
+    from training import fixtures
+
+    draw_state_figure(fm, fixtures.reference_face(fixtures.DEFAULT_OUT).astype(np.float64), out / "state.png")
     reach = {}
     for name, ps in (("val", va), ("test", te)):
         s = np.concatenate([fm.encode_seq(_normalised(p)[None])[0] for p in ps])
