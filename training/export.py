@@ -246,7 +246,7 @@ def export_checkpoint(checkpoint, out, dtype: str = "f32") -> dict[str, str]:
         cfg = models.GenConfig.from_meta(gc)
     except models.ModelConfigError as e:
         raise ExportError(f"{checkpoint}: {e}") from e
-    state = ck["gen"]
+    state = ck.get("gen_ema") or ck["gen"]        # the EMA generator when the run kept one (what validation scored)
     sn = any("parametrizations" in k for k in state)
     gen = models.build_generator(cfg, spectral_norm=sn)
     try:
@@ -255,6 +255,8 @@ def export_checkpoint(checkpoint, out, dtype: str = "f32") -> dict[str, str]:
         raise ExportError(f"{checkpoint}: generator weights do not fit its config ({e})") from e
     info = dict(ck.get("train_info") or {})
     info.setdefault("checkpoint", checkpoint.name)
+    if ck.get("gen_ema"):
+        info.setdefault("weights", "EMA of the generator")
     return save(gen, out, dtype=dtype, variant=cfg.variant, ablation=gc.get("ablation", "none"), train_info=info)
 
 

@@ -63,6 +63,7 @@ import torch
 from scipy import fft as sfft
 
 from training import data, losses, models
+from training import horizon
 from training import state as state_mod
 
 KINDS = models.KINDS
@@ -104,6 +105,13 @@ class TrainConfig:
     state: str = "semantic"       # generator state: semantic (pose + K modes, SPEC 9) or landmarks (136 coordinates)
     modes: int = state_mod.DEFAULT_MODES   # semantic: expression modes K
     face_model: str = ""          # semantic: a face model file (training.state fit); "" = fit on this run's train split
+    streams: int = 0              # long horizon: persistent stream cohorts (0 = classic roll-outs from real windows)
+    stream_mean_s: float = 60.0   # long horizon: mean stream age at restart (s)
+    slow_d: bool = True           # long horizon: the slow window D (8 s at 5 fps)
+    augment_d: bool = True        # long horizon: mirror + similarity jitter of real and fake windows before the Ds
+    ema: float = 0.0              # EMA decay of G's weights (0 = off); validated, checkpointed and exported
+    r1: float = 0.0               # R1 penalty weight on real windows (lazy, every 8 D steps; 0 = off)
+    val_long_s: float = 0.0       # validation also scores the windows this many seconds into the roll-out
     threads: int = 1
     out: str = ""
     resume: bool = False
@@ -130,7 +138,7 @@ class TrainConfig:
         ints = {"batch_pairs": (1, 4096), "horizon": (1, 1000), "observed_max": (1, 50),
                 "threads": (1, 256), "val_every": (1, 10**9), "val_n": (4, 100000),
                 "val_frames": (2, 100000), "log_every": (1, 10**9), "nan_patience": (1, 10**6),
-                "max_iters": (0, 10**9), "d_steps": (1, 100), "basis": (0, 136)}
+                "max_iters": (0, 10**9), "d_steps": (1, 100), "basis": (0, 136), "streams": (0, 64)}
         for name, (lo, hi) in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
@@ -148,6 +156,14 @@ class TrainConfig:
         if self.face_model and not Path(self.face_model).is_file():
             raise TrainError(f"--face-model {self.face_model} not found: run python -m training.state fit, "
                              "or drop the flag to fit on the run's train split")
+        if self.streams and (self.state != "semantic" or self.variant == "l2"):
+            raise TrainError("--streams (persistent long-horizon streams) needs --state semantic and an "
+                             "adversarial variant (gan or delta): the L2 loss needs a real continuation")
+        if not (0.0 <= self.ema < 1.0) or not (0.0 <= self.r1 <= 1e3) or not (0.0 <= self.val_long_s <= 3600):
+            raise TrainError(f"need 0 <= --ema < 1, 0 <= --r1 <= 1000 and 0 <= --val-long-s <= 3600, got "
+                             f"{self.ema}, {self.r1}, {self.val_long_s}")
+        if not (1.0 <= self.stream_mean_s <= 3600):
+            raise TrainError(f"--stream-mean-s must be in 1..3600 seconds, got {self.stream_mean_s}")
         if self.state == "semantic" and not self.standardise:
             raise TrainError("the semantic state needs the data statistics of standardisation: drop "
                              "--no-standardise or use --state landmarks")
@@ -250,7 +266,8 @@ def frechet(a: np.ndarray, b: np.ndarray, eps: float = 1e-9) -> float:
 class Validator:
     """The fixed validation set of a run and its score (see the module doc)."""
 
-    def __init__(self, pieces, n: int, frames: int, seed: int):
+    def __init__(self, pieces, n: int, frames: int, seed: int, long_frames: int = 0):
+        self.long_frames = int(long_frames)
         win, _ = data.eval_windows(pieces, length=frames + 1, n=n, seed=seed + 1000)
         self.real = win.reshape(n, frames + 1, 136)                # (N, 1+frames, 136)
         self.refs = self.real[:, 0]
@@ -278,9 +295,15 @@ class Validator:
         return {"score": score, "fd": fd, "speed_ratio": ratio, "finite": 1.0}
 
     def __call__(self, gen: models.Generator) -> dict:
-        out = models.generate(gen, self.refs, self.frames, models.NoiseSettings(), seed=self.seed)
-        seq = np.concatenate([self.refs[:, None], out], 1)
-        return self.score_sequences(seq)
+        out = models.generate(gen, self.refs, self.frames + self.long_frames, models.NoiseSettings(), seed=self.seed)
+        seq = np.concatenate([self.refs[:, None], out[:, :self.frames]], 1)
+        res = self.score_sequences(seq)
+        if self.long_frames:
+            # the same scores on the windows long_frames into the stream (drift, growth, slowing down)
+            late = self.score_sequences(out[:, self.long_frames - 1:])
+            res.update({f"late_{k}": v for k, v in late.items()})
+            res["score"] = res["score"] + late["score"]
+        return res
 
 
 # --------------------------------------------------------------------------------------------------
@@ -414,9 +437,33 @@ class Trainer:
         quiet_head(self.gen, cfg.head_gain or (1.0 if cfg.standardise else 0.005))
         betas = (0.5, 0.999)
         self.opt_g = torch.optim.Adam(self.gen.parameters(), lr=cfg.lr_g, betas=betas)
-        self.opt_d = torch.optim.Adam(self.ds.parameters(), lr=cfg.lr_d, betas=betas) if self.ds else None
         self.sampler = data.WindowSampler(train_pieces, horizon=cfg.horizon, observed=(1, cfg.observed_max),
                                           augment=True, seed=cfg.seed)
+        self.hc = horizon.HorizonConfig(cohorts=cfg.streams, window=cfg.horizon, mean_s=cfg.stream_mean_s,
+                                        slow=cfg.slow_d, augment=cfg.augment_d, ema=cfg.ema, r1=cfg.r1)
+        self.ema = horizon.EMA(self.gen, cfg.ema) if cfg.ema else None
+        self.cohorts = None
+        self.ages: list[int] = []
+        self.d_count = 0
+        if cfg.streams:
+            self.cohorts = horizon.Cohorts(self.gen, self.sampler, cfg.batch_pairs, self.hc, cfg.seed)
+            self.real_sampler = horizon.LaggedSampler(train_pieces, cfg.horizon + 1,
+                                                      int(self.hc.max_lag_s * data.FPS), cfg.seed + 17)
+            self.augmenter = horizon.StateAugment(self.gen.face, self.hc) if cfg.augment_d else None
+            self.aug_gen = torch.Generator().manual_seed(cfg.seed + 99)
+            if cfg.slow_d:
+                dc = d_config(cfg)
+                sc = models.DConfig(hidden=dc.hidden, frame_hidden=dc.frame_hidden, scales=(10, 20, 40),
+                                    width=self.gen_cfg.width)
+                self.ds.slow = models.WindowD(sc)
+                self.slow_sampler = horizon.LaggedSampler(train_pieces, self.hc.slow_frames,
+                                                          int(self.hc.max_lag_s * data.FPS), cfg.seed + 23)
+                b = self.slow_sampler.sample(64)
+                with torch.no_grad():
+                    st, _ = self.gen.encode_window(torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"]),
+                                                   torch.from_numpy(b["ref"]))
+                self.ds.slow.load_feature_stats(models.feature_stats(horizon.slow_features(st, self.hc.slow_stride)))
+        self.opt_d = torch.optim.Adam(self.ds.parameters(), lr=cfg.lr_d, betas=betas) if self.ds else None
         self.validator = None
         self.val_note = ""
         if validate:
@@ -427,7 +474,8 @@ class Trainer:
                                  f"pieces (use a folder with more people or a smaller --val-frames)")
                 warnings.warn(self.val_note)
                 val_pieces = train_pieces
-            self.validator = Validator(val_pieces, cfg.val_n, cfg.val_frames, cfg.seed)
+            self.validator = Validator(val_pieces, cfg.val_n, cfg.val_frames, cfg.seed,
+                                       long_frames=int(cfg.val_long_s * data.FPS))
         self.iter = 0
         self.lr_scale = 1.0
         self.best_score = math.inf
@@ -448,6 +496,7 @@ class Trainer:
             "gen_config": {**self.gen_cfg.to_meta(), "kind": cfg.kind, "variant": cfg.variant,
                            "ablation": cfg.ablation, "basis": self.gen_cfg.basis},
             "gen": copy.deepcopy(self.gen.state_dict()),
+            **({"gen_ema": copy.deepcopy(self.ema.model.state_dict())} if self.ema else {}),
             "d": copy.deepcopy(self.ds.state_dict()) if self.ds else {},
             "d_config": _jsonable(asdict(d_config(cfg))),
             "opt": {"g": copy.deepcopy(self.opt_g.state_dict()),
@@ -479,6 +528,8 @@ class Trainer:
     def load_state_dict(self, ck: dict, rng: bool = True) -> None:
         """Restore networks, optimisers and counters (and the RNG streams when ``rng``)."""
         self.gen.load_state_dict(ck["gen"])
+        if self.ema is not None:
+            self.ema.model.load_state_dict(ck.get("gen_ema", ck["gen"]))
         if self.ds is not None:
             self.ds.load_state_dict(ck["d"])
             self.opt_d.load_state_dict(ck["opt"]["d"])
@@ -566,6 +617,8 @@ class Trainer:
         """One iteration (D step then G step, different batches). ``batches``: optional list of
         ``(pos, vel0, K)`` to use instead of sampling (one per step; tests inject bad data this way).
         Returns the loss parts plus ``skipped_d`` / ``skipped_g`` (0 or 1) and ``reloaded``."""
+        if self.cohorts is not None and batches is None:
+            return self.step_persistent()
         batches = list(batches) if batches is not None else None
         nxt = (lambda: batches.pop(0)) if batches else self._batch
         parts: dict = {"skipped_d": 0, "skipped_g": 0, "reloaded": 0}
@@ -578,6 +631,84 @@ class Trainer:
                 bad = True
             else:
                 parts.update(res)
+        self.iter += 1
+        self.bad_streak = self.bad_streak + 1 if bad else 0
+        if self.bad_streak >= self.cfg.nan_patience:
+            self.recover()
+            parts["reloaded"] = 1
+        return parts
+
+    def _aug(self, states: torch.Tensor, v0: torch.Tensor):
+        if self.augmenter is None:
+            return states, v0
+        return self.augmenter(states, v0, self.aug_gen)
+
+    def step_persistent(self) -> dict:
+        """One long-horizon iteration (training.horizon): a cohort of persistent streams advances a window
+        with gradients and G is updated against every D (the window Ds on it, the slow D on its last 8 s);
+        then the Ds are updated on lagged real windows against that window (detached)."""
+        parts: dict = {"skipped_d": 0, "skipped_g": 0, "reloaded": 0}
+        bad = False
+        ds = self.ds
+        ds.requires_grad_(False)
+        try:
+            fake = self.cohorts.advance()
+            fs, fv = self._aug(fake["state"], fake["state_vel0"])
+            sc = ds.scores(losses.features(fs, fv), 1)
+            adv = fs.new_zeros(())
+            for name, w in losses._weights(self.lc).items():
+                term = losses.hinge_g(sc[name])
+                adv = adv + w * term
+                parts[f"g_{name}"] = float(term.detach())
+            if fake["slow"] is not None:
+                sl, _ = self._aug(fake["slow"], fake["state_vel0"])
+                term = losses.hinge_g(ds.slow(horizon.slow_features(sl, self.hc.slow_stride), 1))
+                adv = adv + term
+                parts["g_slow"] = float(term.detach())
+            parts["adv"] = parts["g"] = float(adv.detach())
+            parts["engaged"] = fake["engaged"]
+            parts["age_s"] = fake["age"] / data.FPS
+            ok = self._update(adv, list(self.gen.parameters()), self.opt_g)
+        finally:
+            ds.requires_grad_(True)
+        if ok and self.ema is not None:
+            self.ema.update(self.gen)
+        if not ok:
+            self._skip("g", parts)
+            bad = True
+        self.ages.append(fake["age"])
+        # D: lagged real windows vs the window just generated (detached)
+        b = self.real_sampler.sample(self.cfg.batch_pairs)
+        with torch.no_grad():
+            rs, rv = self.gen.encode_window(torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"]),
+                                            torch.from_numpy(b["ref"]))
+            rs, rv = self._aug(rs, rv)
+            fs, fv = self._aug(fake["state"].detach(), fake["state_vel0"].detach())
+        real_f, fake_f = losses.features(rs, rv), losses.features(fs, fv)
+        loss, dparts = losses.discriminator_loss(ds, real_f, fake_f, 1, self.lc)
+        if fake["slow"] is not None:
+            bs = self.slow_sampler.sample(self.cfg.batch_pairs)
+            with torch.no_grad():
+                ss, sv = self.gen.encode_window(torch.from_numpy(bs["pos"]), torch.from_numpy(bs["vel0"]),
+                                                torch.from_numpy(bs["ref"]))
+                ss, _ = self._aug(ss, sv)
+                fsl, _ = self._aug(fake["slow"].detach(), fake["state_vel0"].detach())
+            both = ds.slow(horizon.slow_features(torch.cat([ss, fsl]), self.hc.slow_stride), 1)
+            n = ss.shape[0]
+            term = losses.hinge_d(both[:n], both[n:])
+            loss = loss + term
+            dparts.update(d_slow=float(term.detach()), real_slow=float(both[:n].mean()),
+                          fake_slow=float(both[n:].mean()))
+        self.d_count += 1
+        if self.hc.r1 and self.d_count % self.hc.r1_every == 0:
+            pen = horizon.r1_penalty(ds.window, real_f, 1)
+            loss = loss + self.hc.r1 * self.hc.r1_every * pen
+            dparts["r1"] = float(pen.detach())
+        if self._update(loss, list(ds.parameters()), self.opt_d):
+            parts.update(dparts)
+        else:
+            self._skip("d", parts)
+            bad = True
         self.iter += 1
         self.bad_streak = self.bad_streak + 1 if bad else 0
         if self.bad_streak >= self.cfg.nan_patience:
@@ -607,8 +738,11 @@ class Trainer:
     def validate(self) -> dict:
         if self.validator is None:
             return {}
-        m = self.validator(self.gen)
+        m = self.validator(self.ema.model if self.ema is not None else self.gen)
         m["fd_floor"] = self.validator.fd_floor
+        if self.ages:
+            m.update(horizon.age_histogram(self.ages))
+            self.ages = []
         return m
 
     def _log(self, rec: dict) -> None:
@@ -876,6 +1010,19 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--face-model", default=d["face_model"].default,
                     help="semantic state: face model file (python -m training.state fit); default: fit on "
                          "this run's train split")
+    ap.add_argument("--streams", type=int, default=d["streams"].default,
+                    help="long horizon: persistent stream cohorts carried across iterations (0 = the classic "
+                         "40-frame roll-outs from real windows; training.horizon)")
+    ap.add_argument("--stream-mean-s", type=float, default=d["stream_mean_s"].default,
+                    help="long horizon: mean stream age (s) at which a cohort restarts (exponential, capped at 300)")
+    ap.add_argument("--no-slow-d", action="store_true", help="long horizon: no slow window D (8 s at 5 fps)")
+    ap.add_argument("--no-augment-d", action="store_true",
+                    help="long horizon: no mirror/similarity augmentation of the D inputs")
+    ap.add_argument("--ema", type=float, default=d["ema"].default,
+                    help="EMA decay of G's weights (0 = off); the EMA generator is validated and exported")
+    ap.add_argument("--r1", type=float, default=d["r1"].default, help="R1 penalty weight on real windows (0 = off)")
+    ap.add_argument("--val-long-s", type=float, default=d["val_long_s"].default,
+                    help="validation also scores the windows this many seconds into each roll-out (0 = off)")
     ap.add_argument("--d-steps", type=int, default=d["d_steps"].default,
                     help="discriminator updates per generator update")
     ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")
@@ -919,7 +1066,9 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                 val_frames=args.val_frames, log_every=args.log_every, nan_patience=args.nan_patience,
                 export=args.export, f16=args.f16, d_exhaustive=args.d_exhaustive,
                 progress=not args.no_progress, standardise=not args.no_standardise, d_steps=args.d_steps,
-                face_model=args.face_model)
+                face_model=args.face_model, streams=args.streams, stream_mean_s=args.stream_mean_s,
+                slow_d=not args.no_slow_d, augment_d=not args.no_augment_d, ema=args.ema, r1=args.r1,
+                val_long_s=args.val_long_s)
     if args.resume:
         if not args.out:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")

@@ -1,0 +1,267 @@
+"""Long-horizon training (issue 16, ../shared/docs/STATE.md sections 3-4): persistent generator streams,
+the slow window discriminator, augmentation in state space and the EMA generator.
+
+- :class:`Cohorts`: ``C`` batches of generator streams carried across iterations. Each iteration one
+  cohort advances ``window`` frames WITH gradients (truncated back-propagation: the stream is detached
+  before the window), so the generator is trained on its own output at every age. A cohort restarts
+  from fresh real windows when it reaches its target age, drawn from an exponential distribution with
+  mean ``mean_s`` seconds, capped at ``max_s``: ages span 0 to several minutes. Each cohort keeps its
+  last ``slow_frames`` states (detached) for the slow D.
+- :class:`LaggedSampler`: real windows whose state reference is an EARLIER frame of the same piece (lag
+  0 .. ``max_lag``), normalised at that reference and augmented as one stretch, so the pose that the D
+  sees is "change since the reference" for real and generated windows alike (a generated window at
+  age 60 s is compared with real windows 0-20 s after their reference; real pose change is stationary
+  over those lags, STATE.md section 1).
+- :func:`subsample`: the slow D reads ``slow_frames`` (8 s) at ``slow_stride`` (5 fps) = 40 samples,
+  the band (0.1-2 Hz) where real head motion keeps most of its power.
+- :class:`StateAugment`: differentiable augmentation of real and fake state windows alike (mirror via
+  the face model's mode map, small similarity jitter).
+- :class:`EMA`: exponential moving average of G's parameters, evaluated and shipped.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.nn.utils import parametrize
+
+from training import data, models
+from training import state as face_state
+
+
+@dataclass
+class HorizonConfig:
+    """Settings of the long-horizon recipe (the ``training.train`` flags ``--streams`` ... ``--ema``)."""
+
+    cohorts: int = 4             # persistent stream batches (0 = off: the classic 40-frame roll-outs)
+    window: int = 40             # frames advanced with gradients per iteration
+    mean_s: float = 60.0         # mean stream age at restart (seconds, exponential)
+    max_s: float = 300.0         # cap of the target age
+    max_lag_s: float = 20.0      # real windows: largest lag between the reference frame and the window
+    slow: bool = True            # the slow window D on 8 s at 5 fps
+    slow_frames: int = 200
+    slow_stride: int = 5
+    augment: bool = True         # mirror + similarity jitter of real and fake state windows before every D
+    jitter: tuple[float, float, float, float] = (0.02, 0.02, 0.05, 0.05)   # dx, dy, dlog_scale, droll
+    ema: float = 0.999           # EMA decay of G's weights (0 = off)
+    r1: float = 0.0              # R1 penalty weight on real windows (lazy, every r1_every D steps; 0 = off)
+    r1_every: int = 8
+
+
+# --------------------------------------------------------------------------------------------------
+# real windows with a lagged reference
+# --------------------------------------------------------------------------------------------------
+class LaggedSampler:
+    """Pairs of real windows ``(2n, 1 + length, 136)`` (the frame before the window first), normalised at a
+    reference frame ``lag`` frames before the window start (``lag`` uniform in ``0..max_lag`` within the
+    piece) and augmented as one stretch; ``ref (2n, 136)`` is the un-augmented reference frame."""
+
+    def __init__(self, pieces, length: int, max_lag: int, seed: int, face_size: float = data.FACE_SIZE):
+        self.length, self.max_lag, self.face_size = int(length), int(max_lag), face_size
+        self.pieces = [p for p in pieces if len(p) >= self.length + 2]
+        if not self.pieces:
+            raise data.DataError(f"no piece has {self.length + 2} frames for {self.length}-frame windows; "
+                                 "use a shorter window or more data")
+        self.rng = np.random.default_rng(seed)
+        n = np.array([len(p) - self.length - 1 for p in self.pieces], dtype=np.float64)
+        self.p = n / n.sum()
+
+    def sample(self, n_pairs: int) -> dict:
+        rows = 2 * n_pairs
+        pos = np.empty((rows, self.length, 136), np.float32)
+        vel0 = np.empty((rows, 136), np.float32)
+        ref = np.empty((rows, 136), np.float32)
+        for r in range(rows):
+            pc = self.pieces[int(self.rng.choice(len(self.pieces), p=self.p))]
+            o = int(self.rng.integers(1, len(pc) - self.length))            # window frames o .. o+length-1
+            lag = int(self.rng.integers(0, min(self.max_lag, o - 1) + 1)) if o > 1 else 0
+            rf = o - lag
+            lm = pc.landmarks
+            stretch = data.normalise(lm[min(rf, o - 1):o + self.length], data.fit_norm(lm[rf], self.face_size))
+            ref[r] = stretch[rf - min(rf, o - 1)].reshape(-1)
+            aug = data.augment(stretch, self.rng)
+            flat = aug.reshape(len(aug), 136)
+            pos[r] = flat[-self.length:]
+            vel0[r] = flat[-self.length] - flat[-self.length - 1]
+        return {"pos": pos, "vel0": vel0, "ref": ref}
+
+
+def subsample(x: torch.Tensor, stride: int) -> torch.Tensor:
+    """``(B, T, F)`` -> every ``stride``-th frame counted from the last one (so the newest frame is kept)."""
+    t = x.shape[1]
+    idx = torch.arange(t - 1, -1, -stride, device=x.device).flip(0)
+    return x[:, idx]
+
+
+def slow_features(states: torch.Tensor, stride: int) -> torch.Tensor:
+    """Features of a slow window: the state subsampled, its velocity and acceleration at that rate."""
+    s = subsample(states, stride)
+    v = torch.cat([torch.zeros_like(s[:, :1]), s[:, 1:] - s[:, :-1]], 1)
+    a = torch.cat([torch.zeros_like(v[:, :1]), v[:, 1:] - v[:, :-1]], 1)
+    return torch.cat([s, v, a], -1)
+
+
+# --------------------------------------------------------------------------------------------------
+# persistent streams
+# --------------------------------------------------------------------------------------------------
+def detach_stream(s: models.Stream) -> None:
+    """Cut the graph of a stream in place (truncated back-propagation); the Transformer's fused projection
+    weights are rebuilt from the current parameters (they would otherwise hold the old ones)."""
+    for name in ("s", "v", "s_ref", "last_state", "ref_pose", "ident", "centre"):
+        if hasattr(s, name) and isinstance(getattr(s, name), torch.Tensor):
+            setattr(s, name, getattr(s, name).detach())
+    st = s.state
+    if isinstance(st, tuple):                                           # RNN (h, c, pool)
+        s.state = tuple(t.detach() for t in st)
+    else:                                                               # Transformer: caches + fused weights
+        fresh = s.gen.start(None, s.partner, None)
+        s.state = [{**f, **{k: v.detach() for k, v in old.items() if k in ("sk", "sv", "ck", "cv")}}
+                   for f, old in zip(fresh, st)]
+    s.engaged = s.engaged.detach()
+
+
+class Cohort:
+    """One batch of persistent streams: the stream, its age (frames), target age, slow-D history."""
+
+    def __init__(self):
+        self.stream: models.Stream | None = None
+        self.age = 0
+        self.target = 0
+        self.history: list[torch.Tensor] = []                           # detached states (B, D), oldest first
+        self.restarts = 0
+
+
+class Cohorts:
+    """``cfg.cohorts`` persistent stream batches, advanced round-robin (see the module doc)."""
+
+    def __init__(self, gen: models.Generator, sampler: data.WindowSampler, n_pairs: int, cfg: HorizonConfig,
+                 seed: int):
+        self.gen, self.sampler, self.n_pairs, self.cfg = gen, sampler, n_pairs, cfg
+        self.rng = np.random.default_rng(seed + 4242)
+        self.items = [Cohort() for _ in range(cfg.cohorts)]
+        self.turn = 0
+
+    def _target(self) -> int:
+        mean, cap = self.cfg.mean_s * data.FPS, self.cfg.max_s * data.FPS
+        return int(min(cap, max(self.cfg.window, self.rng.exponential(mean))))
+
+    def _restart(self, c: Cohort) -> None:
+        b = self.sampler.sample(self.n_pairs)
+        pos, vel0 = torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"])
+        k = int(b["observed"])
+        with torch.no_grad():
+            stream, _ = self.gen.begin(pos[:, :k], vel0, ref=torch.from_numpy(b["ref"]))
+        c.stream, c.age, c.target = stream, 0, self._target()
+        c.history = [st.detach() for st in stream.states]
+        c.restarts += 1
+
+    def advance(self) -> dict:
+        """Advance the next cohort ``window`` frames with gradients. Returns ``state (B, 1+W, D)`` (the
+        context frame, detached, then the window), ``state_vel0 (B, D)`` (velocity at the context),
+        ``slow`` (``(B, slow_frames, D)`` history + window, or None while the stream is younger), ``age``
+        (frames at the window start) and ``engaged`` (bound engagements in the window)."""
+        c = self.items[self.turn]
+        self.turn = (self.turn + 1) % len(self.items)
+        if c.stream is None or c.age >= c.target:
+            self._restart(c)
+        s = c.stream
+        s.gen = self.gen
+        detach_stream(s)
+        ctx, ctx_v = s.s, s.v
+        e0 = s.engaged.clone()
+        age = c.age
+        with parametrize.cached():
+            states = []
+            for _ in range(self.cfg.window):
+                s.advance()
+                states.append(s.s)
+        win = torch.stack(states, 1)                                    # (B,W,D)
+        full = torch.cat([ctx[:, None], win], 1)
+        slow = None
+        need = self.cfg.slow_frames - self.cfg.window
+        if self.cfg.slow and len(c.history) >= need:
+            slow = torch.cat([torch.stack(c.history[-need:], 1), win], 1)
+        c.history.extend(st.detach() for st in states)
+        c.history = c.history[-self.cfg.slow_frames:]
+        c.age += self.cfg.window
+        return {"state": full, "state_vel0": ctx_v, "slow": slow, "age": age,
+                "engaged": float((s.engaged - e0).float().mean())}
+
+
+# --------------------------------------------------------------------------------------------------
+# augmentation in state space
+# --------------------------------------------------------------------------------------------------
+class StateAugment:
+    """Mirror (with the point re-indexing, through the face model) and a small similarity jitter, drawn
+    per row and applied identically to a window's states (so velocities see the same map)."""
+
+    def __init__(self, face: face_state.FaceState, cfg: HorizonConfig):
+        fm = face.model()
+        m = fm.mean.reshape(68, 2)
+        b = fm.basis.reshape(68, 2, -1)
+        # mirror of an aligned shape: negate x, re-index (data.MIRROR): y' = P y
+        pb = b[data.MIRROR].copy()
+        pb[:, 0] *= -1
+        pm = m[data.MIRROR].copy()
+        pm[:, 0] *= -1
+        self.mode_map = torch.from_numpy(fm.basis.T @ pb.reshape(136, -1)).float()      # (K,K)
+        self.mode_off = torch.from_numpy(fm.basis.T @ (pm - m).reshape(-1)).float()      # (K,)
+        self.jitter = torch.tensor(cfg.jitter, dtype=torch.float32)
+
+    def __call__(self, states: torch.Tensor, v0: torch.Tensor, gen: torch.Generator | None = None):
+        """``states (B, T, D)``, ``v0 (B, D)`` -> augmented copies."""
+        b = states.shape[0]
+        flip = torch.rand(b, generator=gen) < 0.5
+        pose, modes = states[..., :4], states[..., 4:]
+        sign = torch.tensor([-1.0, 1.0, 1.0, -1.0])
+        fpose = pose * sign
+        fmodes = modes @ self.mode_map.T + self.mode_off
+        f = flip[:, None, None]
+        pose = torch.where(f, fpose, pose)
+        modes = torch.where(f, fmodes, modes)
+        vp, vm = v0[..., :4], v0[..., 4:]
+        vp = torch.where(flip[:, None], vp * sign, vp)
+        vm = torch.where(flip[:, None], vm @ self.mode_map.T, vm)
+        shift = (torch.rand(b, 4, generator=gen) * 2 - 1) * self.jitter
+        pose = pose + shift[:, None]
+        return torch.cat([pose, modes], -1), torch.cat([vp, vm], -1)
+
+
+# --------------------------------------------------------------------------------------------------
+# EMA
+# --------------------------------------------------------------------------------------------------
+class EMA:
+    """``p_ema <- decay p_ema + (1 - decay) p`` after each G update (buffers copied); ``model`` is a
+    deep copy of G in eval mode."""
+
+    def __init__(self, gen: torch.nn.Module, decay: float):
+        self.decay = float(decay)
+        self.model = copy.deepcopy(gen).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, gen: torch.nn.Module) -> None:
+        for pe, p in zip(self.model.parameters(), gen.parameters()):
+            pe.mul_(self.decay).add_(p.detach(), alpha=1.0 - self.decay)
+        for be, b in zip(self.model.buffers(), gen.buffers()):
+            be.copy_(b)
+
+
+def r1_penalty(d: torch.nn.Module, feats: torch.Tensor, observed: int) -> torch.Tensor:
+    """R1 (Mescheder et al. 2018): ``mean |grad_x D(x)|^2`` on real features."""
+    x = feats.detach().requires_grad_(True)
+    score = d(x, observed)
+    (g,) = torch.autograd.grad(score.sum(), x, create_graph=True)
+    return g.pow(2).sum(tuple(range(1, g.dim()))).mean()
+
+
+def age_histogram(ages: list[int]) -> dict:
+    """Share of windows per age band (seconds) for the logs."""
+    a = np.asarray(ages, dtype=np.float64) / data.FPS
+    bands = [(0, 10), (10, 30), (30, 60), (60, 120), (120, math.inf)]
+    return {f"age_{lo}_{hi if hi != math.inf else 'inf'}s": float(((a >= lo) & (a < hi)).mean()) if len(a) else 0.0
+            for lo, hi in bands}
