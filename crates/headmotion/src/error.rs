@@ -92,6 +92,53 @@ pub enum Error {
     },
     /// A parity fixture file is malformed.
     BadFixture(String),
+    /// A face-model tensor (`face.*`, `bound.*`, SPEC 9.2) is not stored as F32 (they stay F32 even in
+    /// an f16 file).
+    FaceModelDtype {
+        /// The tensor's name.
+        name: String,
+        /// The dtype found.
+        found: String,
+    },
+    /// `face.basis` is not orthonormal: `max |B^T B - I|` exceeds 1e-3 (SPEC 9.2).
+    BasisNotOrthonormal {
+        /// The largest deviation from the identity.
+        deviation: f32,
+        /// The entry `(i, j)` of `B^T B` where it occurs.
+        at: (usize, usize),
+    },
+    /// `face.mean` is not centred (`|sum x|` or `|sum y|` above 1e-3) or is degenerate (all zero).
+    BadMeanShape {
+        /// Sum of the mean's x coordinates.
+        sum_x: f32,
+        /// Sum of the mean's y coordinates.
+        sum_y: f32,
+        /// Sum of squared norms of its points (must be positive).
+        norm: f32,
+    },
+    /// A mode variance in `face.lambda` is not positive.
+    BadModeVariance {
+        /// The mode.
+        index: usize,
+        /// Its variance.
+        value: f32,
+    },
+    /// A bound's knees are not ordered (`bound.lo[j] < bound.hi[j]` fails).
+    BadBoundKnees {
+        /// The state coordinate.
+        index: usize,
+        /// The lower knee.
+        lo: f32,
+        /// The upper knee.
+        hi: f32,
+    },
+    /// A bound's softness `bound.margin[j]` is not positive.
+    BadBoundMargin {
+        /// The state coordinate.
+        index: usize,
+        /// The margin.
+        value: f32,
+    },
 }
 
 impl fmt::Display for Error {
@@ -109,8 +156,8 @@ impl fmt::Display for Error {
             }
             Error::WrongVersion { found } => write!(
                 f,
-                "weights format version `{found}` is not supported (this crate reads version {}); {REGENERATE}",
-                crate::weights::FORMAT_VERSION
+                "weights format version `{found}` is not supported (this crate reads versions {}); {REGENERATE}",
+                crate::weights::READ_VERSIONS.join(" and ")
             ),
             Error::WrongKind { found } => write!(
                 f,
@@ -142,6 +189,30 @@ impl fmt::Display for Error {
             Error::BadFixture(why) => write!(
                 f,
                 "bad parity fixture: {why}; regenerate the fixtures with `python -m training.fixtures`"
+            ),
+            Error::FaceModelDtype { name, found } => write!(
+                f,
+                "face-model tensor `{name}` is stored as {found}, but face and bound tensors must be F32 even in an f16 file; {REGENERATE}"
+            ),
+            Error::BasisNotOrthonormal { deviation, at } => write!(
+                f,
+                "`face.basis` is not orthonormal: |B^T B - I| = {deviation:.2e} at {at:?} (at most 1e-3 allowed); the face model fit or the export is broken, {REGENERATE}"
+            ),
+            Error::BadMeanShape { sum_x, sum_y, norm } => write!(
+                f,
+                "`face.mean` must be centred with a positive size (sum x {sum_x:.2e}, sum y {sum_y:.2e}, at most 1e-3; sum |m_i|^2 {norm:.2e}); {REGENERATE}"
+            ),
+            Error::BadModeVariance { index, value } => write!(
+                f,
+                "`face.lambda[{index}]` = {value} is not a positive variance; refit the face model (`training.state`) and {REGENERATE}"
+            ),
+            Error::BadBoundKnees { index, lo, hi } => write!(
+                f,
+                "bound knees of state coordinate {index} are not ordered (`bound.lo` {lo} >= `bound.hi` {hi}); {REGENERATE}"
+            ),
+            Error::BadBoundMargin { index, value } => write!(
+                f,
+                "`bound.margin[{index}]` = {value} is not positive; {REGENERATE}"
             ),
         }
     }
