@@ -6,8 +6,15 @@
 //! the face was given in pixels) and in model space. Frame 0 is the reference itself; each `step()`
 //! produces the next frame, endlessly. A character's frames depend only on the weights, its face, seed
 //! and settings: bit-identical on every run on the same CPU, whoever else shares the batch.
+//!
+//! Semantic models (SPEC 9.5): the partner's reference face is the character's reference too, so the
+//! partner starts at the pose offset its augmentation made; each character counts the steps on which
+//! the bound of the state engaged ([`Crowd::bound_engaged`]). Frames are also offered as
+//! [`glam::Vec2`] points ([`Crowd::frame_vec2`]).
 
 use std::sync::Arc;
+
+use glam::Vec2;
 
 use crate::error::Error;
 use crate::face::Face;
@@ -119,6 +126,7 @@ impl Crowd {
             i,
             [&reference, &d.partner],
             [&vel(d.vel_ref), &vel(d.vel_partner)],
+            [&reference, &reference],
             None,
         );
         self.publish(i);
@@ -160,6 +168,35 @@ impl Crowd {
     /// Character `i`'s current frame in model space.
     pub fn frame_model(&self, i: usize) -> &[[f32; 2]; N_POINTS] {
         &self.chars[i].frame_model
+    }
+
+    /// Character `i`'s current frame in its face's coordinates as glam points (the same values as
+    /// [`Crowd::frame`]). Panics if `i >= len()`.
+    pub fn frame_vec2(&self, i: usize) -> [Vec2; N_POINTS] {
+        self.chars[i].frame.map(Vec2::from_array)
+    }
+
+    /// Character `i`'s partner as glam points (the same values as [`Crowd::partner`]).
+    pub fn partner_vec2(&self, i: usize) -> [Vec2; N_POINTS] {
+        self.chars[i].partner.map(Vec2::from_array)
+    }
+
+    /// How many steps of character `i` engaged the bound of the semantic state since its last (re)start
+    /// (SPEC 9.4; always 0 for landmark models). A good model almost never engages it: a busy bound
+    /// is a defect of the model to report, not a feature. Panics if `i >= len()`.
+    pub fn bound_engaged(&self, i: usize) -> u64 {
+        self.gen.bound_engaged(2 * i)
+    }
+
+    /// The same count for character `i`'s partner row.
+    pub fn partner_bound_engaged(&self, i: usize) -> u64 {
+        self.gen.bound_engaged(2 * i + 1)
+    }
+
+    /// Character `i`'s current state (`D` floats: the model-space landmarks, or
+    /// `[dx, dy, dls, droll, a_1 .. a_K]` for semantic models, see [`state`](crate::state)).
+    pub fn state(&self, i: usize) -> &[f32] {
+        self.gen.state(2 * i)
     }
 
     /// Character `i`'s partner (the augmented copy it is paired with), in the character's face coordinates.
@@ -263,6 +300,22 @@ impl Animator {
     /// The current frame in model space.
     pub fn frame_model(&self) -> &[[f32; 2]; N_POINTS] {
         self.crowd.frame_model(0)
+    }
+
+    /// The current frame in the face's coordinates as glam points.
+    pub fn frame_vec2(&self) -> [Vec2; N_POINTS] {
+        self.crowd.frame_vec2(0)
+    }
+
+    /// Steps on which the bound of the semantic state engaged since the last reset (0 for landmark
+    /// models); see [`Crowd::bound_engaged`].
+    pub fn bound_engaged(&self) -> u64 {
+        self.crowd.bound_engaged(0)
+    }
+
+    /// The current state (see [`Crowd::state`]).
+    pub fn state(&self) -> &[f32] {
+        self.crowd.state(0)
     }
 
     /// The partner's current frame (face coordinates).

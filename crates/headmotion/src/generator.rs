@@ -1,25 +1,37 @@
-//! [`Generator`]: the low-level batched stepper in model space (SPEC 3-4), shared by [`Crowd`](crate::Crowd)
-//! and [`Animator`](crate::Animator) and used directly by the parity tests.
+//! [`Generator`]: the low-level batched stepper in model space (SPEC 3-4 and 9.5), shared by
+//! [`Crowd`](crate::Crowd) and [`Animator`](crate::Animator) and used directly by the parity tests.
 //!
-//! Rows `2i` and `2i+1` are partners. Each row holds its current token `X_t = [P_t, V_t]` (272 floats).
-//! [`Generator::step`] runs the network on every row's current token and replaces it by the next one:
-//! - velocity head: `V_{t+1} = G(.)`, `P_{t+1} = P_t + V_{t+1}`;
-//! - delta head: `P_{t+1} = P_ref + G(.)` (`P_ref` = the row's frame 0), `V_{t+1} = P_{t+1} - P_t`.
+//! Rows `2i` and `2i+1` are partners. Each row holds its current token `X_t = [S_t, V_t]` (`2D` floats,
+//! `D` the model's state width, SPEC 9.1) and the landmark frame it stands for.
+//! [`Generator::step`] runs the network on every row's current token (head output `g`, `D` floats) and
+//! replaces it by the next one.
+//!
+//! Landmark state (`D = 136`, `S` is the frame itself, SPEC 4):
+//! - velocity head: `V_{t+1} = g`, `S_{t+1} = S_t + V_{t+1}`;
+//! - delta head: `S_{t+1} = S_ref + g` (`S_ref` = the row's frame 0), `V_{t+1} = S_{t+1} - S_t`.
+//!
+//! Semantic state (`D = 4 + K`, SPEC 9.5, see [`state`](crate::state)): each row keeps the pose `P_r` of
+//! its reference face, its identity `I` (from its own frame 0) and `S_ref = S_0`;
+//! - velocity head: `S_{t+1} = bound(S_t + g)`; delta head: `S_{t+1} = bound(S_ref + g)`;
+//! - `V_{t+1} = S_{t+1} - S_t`; the frame is `decode(S_{t+1}; P_r, I)`;
+//! - every step on which the bound engaged is counted per row ([`Generator::bound_engaged`]).
 //!
 //! Observed frames are teacher-forced with [`Generator::teacher_force`] after a step: the prediction is
-//! replaced by the real frame `P`, with `V = P - P_t` (SPEC 3). Nothing allocates after [`Generator::new`].
+//! replaced by the real frame's state `S` (the frame itself, or `s(x; P_r)`), with `V = S - S_prev`
+//! (`S_prev` the state the step consumed). Nothing allocates after [`Generator::new`] (taps aside).
 
 use std::sync::Arc;
 
 use crate::error::{try_zeroed, Error};
-use crate::landmarks::{FRAME, TOKEN};
+use crate::landmarks::{template_face, FRAME};
 use crate::model::{Model, Net};
 use crate::rnn::RnnState;
+use crate::state::{FaceModel, Pose};
 use crate::transformer::TransformerState;
 use crate::weights::OutputHead;
 
 #[derive(Clone, Debug)]
-enum State {
+enum NetState {
     Rnn(RnnState),
     Transformer(TransformerState),
 }
@@ -32,21 +44,39 @@ pub type Tap<'a> = Option<&'a mut dyn FnMut(&str, &[f32])>;
 pub struct Generator {
     model: Arc<Model>,
     rows: usize,
-    state: State,
-    /// Current tokens `(rows, 272)`.
+    /// State width `D`.
+    d: usize,
+    net: NetState,
+    /// Current tokens `(rows, 2D)`: `[S_t, V_t]`.
     x: Vec<f32>,
-    /// Frame 0 of each row `(rows, 136)` (delta head).
-    p_ref: Vec<f32>,
-    /// Positions the last step consumed `(rows, 136)`.
-    p_prev: Vec<f32>,
-    /// Head output of the last step `(rows, 136)`.
+    /// State of each row's frame 0 `(rows, D)` (delta head).
+    s_ref: Vec<f32>,
+    /// States the last step consumed `(rows, D)`.
+    s_prev: Vec<f32>,
+    /// Head output of the last step `(rows, D)`; also tap scratch.
     out: Vec<f32>,
+    /// Current landmark frame of each row `(rows, 136)` (the decoded state for semantic models).
+    pos: Vec<f32>,
     /// Frame index of each row's current token.
     frame: Vec<u64>,
+    /// Semantic: the pose of each row's reference face `P_r`.
+    ref_pose: Vec<Pose>,
+    /// Semantic: each row's identity `I` `(rows, 136)`.
+    identity: Vec<f32>,
+    /// Semantic: steps on which the bound engaged, per row, since the row's start.
+    engaged: Vec<u64>,
+    /// Semantic: whether the bound engaged on the last step, per row.
+    engaged_last: Vec<bool>,
+}
+
+fn frame_ref(v: &[f32]) -> &[f32; FRAME] {
+    v.first_chunk::<FRAME>().expect("a 136-float frame")
 }
 
 impl Generator {
-    /// State for `pairs` pairs (`2 * pairs` rows), every row started at a zero frame with zero velocity.
+    /// State for `pairs` pairs (`2 * pairs` rows). Every row starts at a zero frame with zero velocity
+    /// (landmark models) or at the [`template_face`] with zero velocity (semantic models, whose encoder
+    /// needs a real face); call [`Generator::start_pair`] to start real streams.
     ///
     /// Errors: [`Error::BadArgument`] for zero pairs, [`Error::OutOfMemory`] when the state does not fit.
     pub fn new(model: Arc<Model>, pairs: usize) -> Result<Generator, Error> {
@@ -56,25 +86,39 @@ impl Generator {
             )));
         }
         let rows = 2 * pairs;
-        let state = match &model.net {
-            Net::Rnn(w) => State::Rnn(RnnState::new(w, rows)?),
-            Net::Transformer(w) => State::Transformer(TransformerState::new(w, rows)?),
+        let d = model.config().width();
+        let net = match &model.net {
+            Net::Rnn(w) => NetState::Rnn(RnnState::new(w, rows)?),
+            Net::Transformer(w) => NetState::Transformer(TransformerState::new(w, rows)?),
         };
+        let semantic = model.face_model().is_some();
         let mut g = Generator {
-            model,
             rows,
-            state,
-            x: try_zeroed(rows * TOKEN)?,
-            p_ref: try_zeroed(rows * FRAME)?,
-            p_prev: try_zeroed(rows * FRAME)?,
-            out: try_zeroed(rows * FRAME)?,
+            d,
+            net,
+            x: try_zeroed(rows * 2 * d)?,
+            s_ref: try_zeroed(rows * d)?,
+            s_prev: try_zeroed(rows * d)?,
+            out: try_zeroed(rows * d.max(4))?,
+            pos: try_zeroed(rows * FRAME)?,
             frame: vec![0; rows],
+            ref_pose: vec![Pose::from_array([0.0; 4]); if semantic { rows } else { 0 }],
+            identity: try_zeroed(if semantic { rows * FRAME } else { 0 })?,
+            engaged: vec![0; rows],
+            engaged_last: vec![false; rows],
+            model,
+        };
+        let start: [f32; FRAME] = if semantic {
+            std::array::from_fn(|r| template_face()[r / 2][r % 2])
+        } else {
+            [0.0; FRAME]
         };
         for p in 0..pairs {
             g.start_pair(
                 p,
-                [&[0.0; FRAME], &[0.0; FRAME]],
-                [&[0.0; FRAME], &[0.0; FRAME]],
+                [&start, &start],
+                [&[0.0; FRAME]; 2],
+                [&start, &start],
                 None,
             );
         }
@@ -86,13 +130,31 @@ impl Generator {
         self.rows
     }
 
+    /// The state width `D` (136 landmark coordinates, or `4 + K`).
+    pub fn width(&self) -> usize {
+        self.d
+    }
+
     /// The model.
     pub fn model(&self) -> &Arc<Model> {
         &self.model
     }
 
-    /// Starts pair `pair` anew: rows `2 pair` and `2 pair + 1` get frame 0 `frames[k]` and initial velocity
-    /// `vel0[k]` (normalised, 136 floats each); the recurrent state / KV cache of the pair is reset.
+    /// The face model of a semantic model (`None` for landmarks).
+    pub fn face_model(&self) -> Option<&FaceModel> {
+        self.model.face_model()
+    }
+
+    /// Starts pair `pair` anew: rows `2 pair` and `2 pair + 1` get frame 0 `frames[k]`, initial landmark
+    /// velocity `vel0[k]` and reference face `refs[k]` (normalised, 136 floats each); the recurrent
+    /// state / KV cache and the bound counters of the pair are reset.
+    ///
+    /// Landmark models ignore `refs`: `S_0 = frames[k]`, `V_0 = vel0[k]`. Semantic models (SPEC 9.5):
+    /// `P_r = P(refs[k])`, `S_0 = s(x_0; P_r)`, `V_0 = S_0 - s(x_0 - v_0; P_r)`, `I = y(x_0) - B a(x_0)`,
+    /// `S_ref = S_0`. At inference the partner row's reference is the character's reference face.
+    ///
+    /// Taps (semantic): `encode.ref_pose (2, 4)`, `encode.state0 (2, D)`, `encode.vel0 (2, D)`,
+    /// `encode.identity (2, 136)`; then the RNN's `h0`, `c0`, `pool0`.
     ///
     /// Panics if `pair >= rows / 2` (callers check their indices).
     pub fn start_pair(
@@ -100,24 +162,67 @@ impl Generator {
         pair: usize,
         frames: [&[f32; FRAME]; 2],
         vel0: [&[f32; FRAME]; 2],
+        refs: [&[f32; FRAME]; 2],
         mut tap: Tap<'_>,
     ) {
         let _ftz = crate::kernels::fpenv::FlushDenormals::new();
-        let r0 = 2 * pair;
+        let (r0, d) = (2 * pair, self.d);
+        let fm = self.model.face_model();
         for k in 0..2 {
             let r = r0 + k;
-            let x = &mut self.x[r * TOKEN..(r + 1) * TOKEN];
-            x[..FRAME].copy_from_slice(frames[k]);
-            x[FRAME..].copy_from_slice(vel0[k]);
-            self.p_ref[r * FRAME..(r + 1) * FRAME].copy_from_slice(frames[k]);
-            self.p_prev[r * FRAME..(r + 1) * FRAME].copy_from_slice(frames[k]);
-            self.frame[r] = 0;
-        }
-        match (&mut self.state, &self.model.net) {
-            (State::Rnn(s), Net::Rnn(w)) => {
-                s.init(w, &self.x[r0 * TOKEN..(r0 + 2) * TOKEN], r0, 2, &mut tap)
+            let x = &mut self.x[r * 2 * d..(r + 1) * 2 * d];
+            let (s, v) = x.split_at_mut(d);
+            match fm {
+                None => {
+                    s.copy_from_slice(frames[k]);
+                    v.copy_from_slice(vel0[k]);
+                }
+                Some(fm) => {
+                    let pr = fm.pose(refs[k]);
+                    fm.encode(frames[k], &pr, s);
+                    let before: [f32; FRAME] = std::array::from_fn(|i| frames[k][i] - vel0[k][i]);
+                    fm.encode(&before, &pr, v);
+                    for (vi, si) in v.iter_mut().zip(s.iter()) {
+                        *vi = si - *vi;
+                    }
+                    let id: &mut [f32; FRAME] = (&mut self.identity[r * FRAME..(r + 1) * FRAME])
+                        .try_into()
+                        .expect("a 136-float frame");
+                    fm.identity(frames[k], id);
+                    self.ref_pose[r] = pr;
+                }
             }
-            (State::Transformer(s), _) => s.reset(r0, 2),
+            self.s_ref[r * d..(r + 1) * d].copy_from_slice(&x[..d]);
+            self.s_prev[r * d..(r + 1) * d].copy_from_slice(&x[..d]);
+            self.pos[r * FRAME..(r + 1) * FRAME].copy_from_slice(frames[k]);
+            self.frame[r] = 0;
+            self.engaged[r] = 0;
+            self.engaged_last[r] = false;
+        }
+        if let (Some(t), Some(_)) = (tap.as_mut(), fm) {
+            let rows = |f: &dyn Fn(usize) -> Vec<f32>| [f(r0), f(r0 + 1)].concat();
+            t(
+                "encode.ref_pose",
+                &rows(&|r| self.ref_pose[r].to_array().to_vec()),
+            );
+            t(
+                "encode.state0",
+                &rows(&|r| self.x[r * 2 * d..r * 2 * d + d].to_vec()),
+            );
+            t(
+                "encode.vel0",
+                &rows(&|r| self.x[r * 2 * d + d..(r + 1) * 2 * d].to_vec()),
+            );
+            t(
+                "encode.identity",
+                &self.identity[r0 * FRAME..(r0 + 2) * FRAME],
+            );
+        }
+        match (&mut self.net, &self.model.net) {
+            (NetState::Rnn(s), Net::Rnn(w)) => {
+                s.init(w, &self.x[r0 * 2 * d..(r0 + 2) * 2 * d], r0, 2, &mut tap)
+            }
+            (NetState::Transformer(s), _) => s.reset(r0, 2),
             _ => unreachable!("state built from this model"),
         }
     }
@@ -127,60 +232,100 @@ impl Generator {
         self.step_tapped(None);
     }
 
-    /// [`Generator::step`] reporting labelled intermediate activations to `tap`.
+    /// [`Generator::step`] reporting labelled intermediate activations to `tap`: `x` (the tokens), the
+    /// network's stages, `head`, then `state (rows, D)` and `state_vel (rows, D)` (also under `velocity`),
+    /// `pos (rows, 136)` (the landmark frames) and, for semantic models, `engaged (rows)` (1 or 0).
     pub fn step_tapped(&mut self, mut tap: Tap<'_>) {
         let _ftz = crate::kernels::fpenv::FlushDenormals::new(); // subnormals are slow; restored on return
         if let Some(t) = tap.as_mut() {
             t("x", &self.x);
         }
-        match (&mut self.state, &self.model.net) {
-            (State::Rnn(s), Net::Rnn(w)) => s.step(w, &self.x, &mut self.out, &mut tap),
-            (State::Transformer(s), Net::Transformer(w)) => {
+        match (&mut self.net, &self.model.net) {
+            (NetState::Rnn(s), Net::Rnn(w)) => s.step(w, &self.x, &mut self.out, &mut tap),
+            (NetState::Transformer(s), Net::Transformer(w)) => {
                 s.step(w, &self.x, &mut self.out, &mut tap)
             }
             _ => unreachable!("state built from this model"),
         }
         let head = self.model.info().config.output();
+        let d = self.d;
+        let fm = self.model.face_model();
+        let semantic = fm.is_some();
         for r in 0..self.rows {
-            let x = &mut self.x[r * TOKEN..(r + 1) * TOKEN];
-            let o = &self.out[r * FRAME..(r + 1) * FRAME];
-            let prev = &mut self.p_prev[r * FRAME..(r + 1) * FRAME];
-            prev.copy_from_slice(&x[..FRAME]);
-            let (pos, vel) = x.split_at_mut(FRAME);
-            match head {
-                OutputHead::Velocity => {
+            let x = &mut self.x[r * 2 * d..(r + 1) * 2 * d];
+            let o = &self.out[r * d..(r + 1) * d];
+            let prev = &mut self.s_prev[r * d..(r + 1) * d];
+            prev.copy_from_slice(&x[..d]);
+            let (s, vel) = x.split_at_mut(d);
+            match (head, fm) {
+                (OutputHead::Velocity, None) => {
                     vel.copy_from_slice(o);
-                    for (p, v) in pos.iter_mut().zip(o) {
+                    for (p, v) in s.iter_mut().zip(o) {
                         *p += v;
                     }
                 }
-                OutputHead::Delta => {
-                    let pr = &self.p_ref[r * FRAME..(r + 1) * FRAME];
-                    for i in 0..FRAME {
-                        let p = pr[i] + o[i];
-                        vel[i] = p - pos[i];
-                        pos[i] = p;
+                (OutputHead::Delta, None) => {
+                    let sr = &self.s_ref[r * d..(r + 1) * d];
+                    for i in 0..d {
+                        let p = sr[i] + o[i];
+                        vel[i] = p - s[i];
+                        s[i] = p;
                     }
+                }
+                (head, Some(fm)) => {
+                    let base: &[f32] = match head {
+                        OutputHead::Velocity => prev,
+                        OutputHead::Delta => &self.s_ref[r * d..(r + 1) * d],
+                    };
+                    for i in 0..d {
+                        s[i] = base[i] + o[i];
+                    }
+                    let engaged = fm.bound(s);
+                    self.engaged_last[r] = engaged;
+                    self.engaged[r] += engaged as u64;
+                    for i in 0..d {
+                        vel[i] = s[i] - prev[i];
+                    }
+                }
+            }
+            let p = &mut self.pos[r * FRAME..(r + 1) * FRAME];
+            match fm {
+                None => p.copy_from_slice(s),
+                Some(fm) => {
+                    let id = frame_ref(&self.identity[r * FRAME..(r + 1) * FRAME]);
+                    let p: &mut [f32; FRAME] = p.try_into().expect("a 136-float frame");
+                    fm.decode(s, &self.ref_pose[r], id, p);
                 }
             }
             self.frame[r] += 1;
         }
         if let Some(t) = tap.as_mut() {
-            for r in 0..self.rows {
-                let x = &self.x[r * TOKEN..(r + 1) * TOKEN];
-                self.out[r * FRAME..(r + 1) * FRAME].copy_from_slice(&x[FRAME..]);
+            self.tap_token_half(0, "state", t);
+            self.tap_token_half(d, "state_vel", t);
+            t("velocity", &self.out[..self.rows * d]);
+            if semantic {
+                for r in 0..self.rows {
+                    self.out[r] = if self.engaged_last[r] { 1.0 } else { 0.0 };
+                }
+                t("engaged", &self.out[..self.rows]);
             }
-            t("velocity", &self.out);
-            for r in 0..self.rows {
-                let x = &self.x[r * TOKEN..(r + 1) * TOKEN];
-                self.out[r * FRAME..(r + 1) * FRAME].copy_from_slice(&x[..FRAME]);
-            }
-            t("pos", &self.out);
+            t("pos", &self.pos);
         }
     }
 
+    /// Copies `x[.., off..off + D]` of every row into the scratch `out` and taps it as `stage`.
+    fn tap_token_half(&mut self, off: usize, stage: &str, t: &mut &mut dyn FnMut(&str, &[f32])) {
+        let d = self.d;
+        for r in 0..self.rows {
+            let src = &self.x[r * 2 * d + off..r * 2 * d + off + d];
+            self.out[r * d..(r + 1) * d].copy_from_slice(src);
+        }
+        t(stage, &self.out[..self.rows * d]);
+    }
+
     /// Replaces the prediction of the last step by real frames `frames (rows, 136)` (teacher forcing):
-    /// `P = frames`, `V = P - P_prev` with `P_prev` the positions the last step consumed.
+    /// `S = frames` (landmarks) or `S = s(x; P_r)` (semantic), `V = S - S_prev` with `S_prev` the state
+    /// the last step consumed; the row's landmark frame becomes the real one.
     ///
     /// Errors: [`Error::BadArgument`] if `frames` is not `rows * 136` long.
     pub fn teacher_force(&mut self, frames: &[f32]) -> Result<(), Error> {
@@ -191,25 +336,67 @@ impl Generator {
                 frames.len()
             )));
         }
+        let d = self.d;
+        let fm = self.model.face_model();
         for r in 0..self.rows {
-            let x = &mut self.x[r * TOKEN..(r + 1) * TOKEN];
-            for i in 0..FRAME {
-                let p = frames[r * FRAME + i];
-                x[FRAME + i] = p - self.p_prev[r * FRAME + i];
-                x[i] = p;
+            let x = &mut self.x[r * 2 * d..(r + 1) * 2 * d];
+            let f = frame_ref(&frames[r * FRAME..(r + 1) * FRAME]);
+            let prev = &self.s_prev[r * d..(r + 1) * d];
+            let (s, v) = x.split_at_mut(d);
+            match fm {
+                None => {
+                    for i in 0..FRAME {
+                        v[i] = f[i] - prev[i];
+                        s[i] = f[i];
+                    }
+                }
+                Some(fm) => {
+                    fm.encode(f, &self.ref_pose[r], s);
+                    for i in 0..d {
+                        v[i] = s[i] - prev[i];
+                    }
+                }
             }
+            self.pos[r * FRAME..(r + 1) * FRAME].copy_from_slice(f);
         }
         Ok(())
     }
 
-    /// Current positions of row `r` (the last generated frame, or frame 0 after a start).
+    /// Current landmark frame of row `r` (136 floats: the last generated frame, decoded for semantic
+    /// models, or frame 0 after a start).
     pub fn position(&self, r: usize) -> &[f32] {
-        &self.x[r * TOKEN..r * TOKEN + FRAME]
+        &self.pos[r * FRAME..(r + 1) * FRAME]
     }
 
-    /// Current velocities of row `r`.
+    /// Current state `S` of row `r` (`D` floats; the landmark frame itself for landmark models).
+    pub fn state(&self, r: usize) -> &[f32] {
+        &self.x[r * 2 * self.d..r * 2 * self.d + self.d]
+    }
+
+    /// Current velocity `V` of row `r` in state coordinates (`D` floats; landmark velocities for
+    /// landmark models).
     pub fn velocity(&self, r: usize) -> &[f32] {
-        &self.x[r * TOKEN + FRAME..(r + 1) * TOKEN]
+        &self.x[r * 2 * self.d + self.d..(r + 1) * 2 * self.d]
+    }
+
+    /// The pose `P_r` of row `r`'s reference face (`None` for landmark models).
+    pub fn reference_pose(&self, r: usize) -> Option<Pose> {
+        self.ref_pose.get(r).copied()
+    }
+
+    /// Row `r`'s identity `I` (136 floats, aligned shape space; `None` for landmark models).
+    pub fn identity(&self, r: usize) -> Option<&[f32]> {
+        self.identity.get(r * FRAME..(r + 1) * FRAME)
+    }
+
+    /// How many steps of row `r` engaged the bound since its start (always 0 for landmark models).
+    pub fn bound_engaged(&self, r: usize) -> u64 {
+        self.engaged[r]
+    }
+
+    /// Whether the bound engaged on row `r`'s last step.
+    pub fn bound_engaged_last_step(&self, r: usize) -> bool {
+        self.engaged_last[r]
     }
 
     /// Frame index of row `r`'s current positions (0 after a start).

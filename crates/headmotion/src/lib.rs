@@ -38,6 +38,7 @@ pub mod landmarks;
 pub mod model;
 pub mod noise;
 pub mod rnn;
+pub mod state;
 pub mod transformer;
 pub mod weights;
 
@@ -45,9 +46,13 @@ pub use animator::{Animator, CharacterSpec, Crowd};
 pub use error::Error;
 pub use face::Face;
 pub use generator::Generator;
+/// The glam version the crate's `Vec2` points come from (re-exported so callers use the same one).
+pub use glam;
 pub use kernels::linear::WeightStorage;
 pub use model::Model;
 pub use noise::NoiseSettings;
+pub use state::{FaceModel, Pose};
 pub use weights::{
-    Dtype, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, TransformerConfig, Variant,
+    Dtype, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, StateKind, TransformerConfig,
+    Variant,
 };

@@ -5,9 +5,10 @@ use std::path::Path;
 use crate::error::Error;
 use crate::kernels::linear::{self, PackedLinear, WeightStorage};
 use crate::rnn::RnnWeights;
+use crate::state::FaceModel;
 use crate::transformer::TransformerWeights;
 use crate::weights::{
-    self, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, TransformerConfig,
+    self, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, StateKind, TransformerConfig,
 };
 
 /// The packed weights of either generator.
@@ -23,10 +24,12 @@ pub(crate) enum Net {
 pub struct Model {
     info: ModelInfo,
     pub(crate) net: Net,
+    /// The face model of a semantic model (SPEC 9.2); `None` for landmark models.
+    face: Option<FaceModel>,
 }
 
 impl Model {
-    /// Loads a `headmotion-weights` safetensors file (SPEC 7).
+    /// Loads a `headmotion-weights` safetensors file (SPEC 7; version 1 or 2, SPEC 9).
     ///
     /// Errors: [`Error::Io`] if unreadable, then every error of [`Model::from_bytes`].
     pub fn load(path: impl AsRef<Path>) -> Result<Model, Error> {
@@ -48,26 +51,29 @@ impl Model {
     /// Errors: [`Error::Corrupt`] (not safetensors, truncated), [`Error::WrongFormat`],
     /// [`Error::WrongVersion`], [`Error::WrongKind`], [`Error::BadMetadata`] (variant, config sizes, norm),
     /// [`Error::MissingTensor`], [`Error::UnexpectedTensor`], [`Error::WrongShape`], [`Error::WrongDtype`],
-    /// [`Error::NonFinite`].
+    /// [`Error::NonFinite`]; for semantic files also the face-model errors of [`FaceModel::new`]
+    /// ([`Error::FaceModelDtype`], [`Error::BasisNotOrthonormal`], [`Error::BadMeanShape`],
+    /// [`Error::BadModeVariance`], [`Error::BadBoundKnees`], [`Error::BadBoundMargin`]).
     pub fn from_bytes(bytes: &[u8]) -> Result<Model, Error> {
-        let (info, tensors) = weights::read(bytes)?;
-        Ok(Model::from_tensors(info, &tensors))
+        let (info, tensors, face) = weights::read_model(bytes)?;
+        Ok(Model::from_tensors(info, &tensors, face))
     }
 
     /// A model with seeded random weights of the right shapes (benchmarks and tests; it moves, but not
-    /// like a head).
+    /// like a head). A semantic config gets a random valid face model ([`FaceModel::random`]).
     pub fn random(config: ModelConfig, seed: u64) -> Result<Model, Error> {
         config.validate()?;
         let tensors = weights::random_tensors(&config, seed);
-        Ok(Model::from_tensors(ModelInfo::new(config), &tensors))
+        let face = weights::face_model_of(&config, &tensors)?;
+        Ok(Model::from_tensors(ModelInfo::new(config), &tensors, face))
     }
 
-    fn from_tensors(info: ModelInfo, t: &weights::TensorSet) -> Model {
+    fn from_tensors(info: ModelInfo, t: &weights::TensorSet, face: Option<FaceModel>) -> Model {
         let net = match info.config {
             ModelConfig::Rnn(c) => Net::Rnn(RnnWeights::from_tensors(c, t)),
             ModelConfig::Transformer(c) => Net::Transformer(TransformerWeights::from_tensors(c, t)),
         };
-        let model = Model { info, net };
+        let model = Model { info, net, face };
         if model.info.dtype == weights::Dtype::F16 && linear::has_avx512() {
             model.with_storage(WeightStorage::F16)
         } else {
@@ -125,6 +131,16 @@ impl Model {
         &self.info.config
     }
 
+    /// The state kind (landmarks or semantic with `K` modes, SPEC 9.1).
+    pub fn state(&self) -> StateKind {
+        self.info.config.state()
+    }
+
+    /// The face model (mean, basis, variances, bounds) of a semantic model; `None` for landmarks.
+    pub fn face_model(&self) -> Option<&FaceModel> {
+        self.face.as_ref()
+    }
+
     /// Multiply-adds per row per generated frame.
     pub fn macs_per_row_step(&self) -> usize {
         self.info.config.macs_per_row_step()
@@ -141,6 +157,7 @@ impl ModelConfig {
                 mlp: 1024,
                 output: OutputHead::Velocity,
                 pair_mixing: true,
+                state: StateKind::Landmarks,
             }),
             ModelKind::Transformer => ModelConfig::Transformer(TransformerConfig {
                 embed: 272,
@@ -151,6 +168,7 @@ impl ModelConfig {
                 context: 128,
                 output: OutputHead::Velocity,
                 pair_mixing: true,
+                state: StateKind::Landmarks,
             }),
         }
     }
@@ -164,6 +182,7 @@ impl ModelConfig {
                 mlp: 128,
                 output: OutputHead::Velocity,
                 pair_mixing: true,
+                state: StateKind::Landmarks,
             }),
             ModelKind::Transformer => ModelConfig::Transformer(TransformerConfig {
                 embed: 64,
@@ -174,6 +193,7 @@ impl ModelConfig {
                 context: 64,
                 output: OutputHead::Velocity,
                 pair_mixing: true,
+                state: StateKind::Landmarks,
             }),
         }
     }

@@ -1,14 +1,16 @@
 //! SUHMo-RNN (SPEC 4.1), port of `training.models.SuhmoRNN`.
 //!
 //! ```text
-//! init:  [h_0 | c_0] = fc2(ReLU(fc1(X_0)))              (rows, 272) -> (rows, 2H)
+//! init:  [h_0 | c_0] = fc2(ReLU(fc1(X_0)))              (rows, 2D) -> (rows, 2H)
 //!        pool_0 = max(h_0[row], h_0[partner])
-//! step:  (h', c') = LSTMCell([X_t, pool_t], (h_t, c_t))  (rows, 272 + H) -> (rows, H)
+//! step:  (h', c') = LSTMCell([X_t, pool_t], (h_t, c_t))  (rows, 2D + H) -> (rows, H)
 //!        pool' = max(h'[row], h'[partner])
-//!        y = LeakyReLU_0.01(LN1(fc1([h', X_t])))         (rows, H + 272) -> (rows, M)
+//!        y = LeakyReLU_0.01(LN1(fc1([h', X_t])))         (rows, H + 2D) -> (rows, M)
 //!        y = LeakyReLU_0.01(LN2(fc2(y)))                 (rows, M) -> (rows, M)
-//!        out = fc3(y)                                    (rows, M) -> (rows, 136): velocity or delta
+//!        out = fc3(y)                                    (rows, M) -> (rows, D): velocity or delta
 //! ```
+//! `D` is the state width (SPEC 9.1): 136 landmark coordinates, or `4 + K` for the semantic state; the
+//! token is `X = [S, V]` (`2D`).
 //! The LSTM gates come from one linear over `[X_t, pool_t, h_t]` with `[W_ih | W_hh]` (see
 //! [`lstm`](crate::kernels::lstm)).
 
@@ -17,7 +19,6 @@ use crate::kernels::activations::{leaky_relu, pair_max, relu};
 use crate::kernels::linear::{linear, PackedLinear};
 use crate::kernels::lstm::{fuse_weights, lstm_pointwise};
 use crate::kernels::norm::{layer_norm, EPS};
-use crate::landmarks::{FRAME, TOKEN};
 use crate::weights::{RnnConfig, TensorSet};
 
 /// LeakyReLU slope of the deep-output MLP.
@@ -84,19 +85,20 @@ impl RnnWeights {
     /// Packs tensors already validated against `config.tensor_shapes()`.
     pub(crate) fn from_tensors(config: RnnConfig, t: &TensorSet) -> Self {
         let h = config.hidden;
+        let token = 2 * config.state.width();
         let (w, b) = fuse_weights(
             &t["lstm.weight_ih"].1,
             &t["lstm.weight_hh"].1,
             &t["lstm.bias_ih"].1,
             &t["lstm.bias_hh"].1,
             h,
-            TOKEN + h,
+            token + h,
         );
         RnnWeights {
             config,
             init_fc1: lin(t, "init.fc1"),
             init_fc2: lin(t, "init.fc2"),
-            lstm: PackedLinear::pack(&w, &b, 4 * h, TOKEN + 2 * h),
+            lstm: PackedLinear::pack(&w, &b, 4 * h, token + 2 * h),
             out_fc1: lin(t, "out.fc1"),
             ln1: ln(t, "out.ln1"),
             out_fc2: lin(t, "out.fc2"),
@@ -126,14 +128,15 @@ impl RnnState {
     /// Allocates everything for `rows` rows.
     pub fn new(w: &RnnWeights, rows: usize) -> Result<Self, Error> {
         let (h, m) = (w.config.hidden, w.config.mlp);
+        let token = 2 * w.config.state.width();
         Ok(RnnState {
             rows,
             h: try_zeroed(rows * h)?,
             c: try_zeroed(rows * h)?,
             pool: try_zeroed(rows * h)?,
-            lstm_in: try_zeroed(rows * (TOKEN + 2 * h))?,
+            lstm_in: try_zeroed(rows * (token + 2 * h))?,
             gates: try_zeroed(rows * 4 * h)?,
-            mlp_in: try_zeroed(rows * (h + TOKEN))?,
+            mlp_in: try_zeroed(rows * (h + token))?,
             m1: try_zeroed(rows * m)?,
             m2: try_zeroed(rows * m)?,
             init_a: try_zeroed(rows * 2 * h)?,
@@ -141,7 +144,7 @@ impl RnnState {
         })
     }
 
-    /// Initial state of rows `row0 .. row0 + n` (whole pairs) from their first tokens `x0 (n, 272)`.
+    /// Initial state of rows `row0 .. row0 + n` (whole pairs) from their first tokens `x0 (n, 2D)`.
     pub fn init(
         &mut self,
         w: &RnnWeights,
@@ -176,7 +179,7 @@ impl RnnState {
         }
     }
 
-    /// One step over all rows: input tokens `x (rows, 272)`, writes the head output `out (rows, 136)`.
+    /// One step over all rows: input tokens `x (rows, 2D)`, writes the head output `out (rows, D)`.
     pub fn step(
         &mut self,
         w: &RnnWeights,
@@ -185,24 +188,26 @@ impl RnnState {
         tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
     ) {
         let (rows, hh, m) = (self.rows, w.config.hidden, w.config.mlp);
-        let li = TOKEN + 2 * hh;
+        let d = w.config.state.width();
+        let token = 2 * d;
+        let li = token + 2 * hh;
         if let Some(t) = tap {
             t("pool", &self.pool);
         }
         for r in 0..rows {
             let dst = &mut self.lstm_in[r * li..(r + 1) * li];
-            dst[..TOKEN].copy_from_slice(&x[r * TOKEN..(r + 1) * TOKEN]);
-            dst[TOKEN..TOKEN + hh].copy_from_slice(&self.pool[r * hh..(r + 1) * hh]);
-            dst[TOKEN + hh..].copy_from_slice(&self.h[r * hh..(r + 1) * hh]);
+            dst[..token].copy_from_slice(&x[r * token..(r + 1) * token]);
+            dst[token..token + hh].copy_from_slice(&self.pool[r * hh..(r + 1) * hh]);
+            dst[token + hh..].copy_from_slice(&self.h[r * hh..(r + 1) * hh]);
         }
         linear(&self.lstm_in, rows, &w.lstm, &mut self.gates);
         lstm_pointwise(&self.gates, rows, hh, &mut self.c, &mut self.h);
         pair_max(&self.h, rows, hh, w.config.pair_mixing, &mut self.pool);
-        let mi = hh + TOKEN;
+        let mi = hh + token;
         for r in 0..rows {
             let dst = &mut self.mlp_in[r * mi..(r + 1) * mi];
             dst[..hh].copy_from_slice(&self.h[r * hh..(r + 1) * hh]);
-            dst[hh..].copy_from_slice(&x[r * TOKEN..(r + 1) * TOKEN]);
+            dst[hh..].copy_from_slice(&x[r * token..(r + 1) * token]);
         }
         linear(&self.mlp_in, rows, &w.out_fc1, &mut self.m1);
         if let Some(t) = tap {
@@ -224,9 +229,9 @@ impl RnnState {
             t("out_ln2", &self.m2);
         }
         leaky_relu(&mut self.m2, SLOPE);
-        linear(&self.m2, rows, &w.out_fc3, &mut out[..rows * FRAME]);
+        linear(&self.m2, rows, &w.out_fc3, &mut out[..rows * d]);
         if let Some(t) = tap {
-            t("head", &out[..rows * FRAME]);
+            t("head", &out[..rows * d]);
         }
     }
 }

@@ -2,13 +2,14 @@
 //! time with a KV cache.
 //!
 //! ```text
-//! x = embed(X_t)                                          (rows, 272) -> (rows, E), no positional encoding
+//! x = embed(X_t)                                          (rows, 2D) -> (rows, E), no positional encoding
 //! per block l (post-LN):
 //!   x = ln1(x + self_attn(x))                   q, k, v from the row's own tokens t-W+1 ..= t
 //!   x = ln2(x + cross_attn(x, x_partner))       q from the row, k, v from the partner's ln1 output
 //!   x = ln3(x + ff2(LeakyReLU_0.2(ff1(x))))     (rows, E) -> (rows, F) -> (rows, E)
-//! out = fc2(LeakyReLU_0.2(ln(fc1(x))))          (rows, E) -> (rows, M) -> (rows, 136)
+//! out = fc2(LeakyReLU_0.2(ln(fc1(x))))          (rows, E) -> (rows, M) -> (rows, D)
 //! ```
+//! `D` is the state width (SPEC 9.1): 136 landmark coordinates, or `4 + K` for the semantic state.
 //! Per row and block the cache holds the self-attention keys/values of the row's last `W` block inputs and
 //! the cross-attention keys/values computed from its last `W` ln1 outputs (which the partner reads). Every
 //! sub-layer is causal and windowed and there is no positional encoding, so stepping with the cache gives
@@ -20,7 +21,6 @@ use crate::kernels::activations::leaky_relu;
 use crate::kernels::attention::{attend_cached, attention_naive};
 use crate::kernels::linear::{linear, linear_naive, PackedLinear};
 use crate::kernels::norm::{layer_norm, layer_norm_naive, EPS};
-use crate::landmarks::{FRAME, TOKEN};
 use crate::rnn::{lin, ln};
 use crate::weights::{TensorSet, TransformerConfig};
 
@@ -240,7 +240,7 @@ impl TransformerState {
         }
     }
 
-    /// One token per row: input tokens `x (rows, 272)`, writes the head output `out (rows, 136)`.
+    /// One token per row: input tokens `x (rows, 2D)`, writes the head output `out (rows, D)`.
     pub fn step(
         &mut self,
         w: &TransformerWeights,
@@ -249,7 +249,7 @@ impl TransformerState {
         tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
     ) {
         let cfg = w.config;
-        let (rows, e) = (self.rows, cfg.embed);
+        let (rows, e, d) = (self.rows, cfg.embed, cfg.state.width());
         let mut xs = std::mem::take(&mut self.x);
         linear(x, rows, &w.embed, &mut xs);
         if let Some(t) = tap {
@@ -306,9 +306,9 @@ impl TransformerState {
             t("head_ln", &self.head);
         }
         leaky_relu(&mut self.head, SLOPE);
-        linear(&self.head, rows, &w.head_fc2, &mut out[..rows * FRAME]);
+        linear(&self.head, rows, &w.head_fc2, &mut out[..rows * d]);
         if let Some(t) = tap {
-            t("head", &out[..rows * FRAME]);
+            t("head", &out[..rows * d]);
         }
         self.x = xs;
         for v in self.len.iter_mut() {
@@ -319,7 +319,7 @@ impl TransformerState {
 
 /// Reference: the whole graph recomputed over full sequences with naive kernels and a banded causal mask.
 ///
-/// `tokens (rows, T, 272)` for `rows` rows (pairs `2i, 2i+1`); returns the head outputs `(rows, T, 136)`.
+/// `tokens (rows, T, 2D)` for `rows` rows (pairs `2i, 2i+1`); returns the head outputs `(rows, T, D)`.
 /// Allocates; for tests only.
 pub fn full_recompute(
     w: &TransformerWeights,
@@ -397,7 +397,6 @@ pub fn full_recompute(
     let mut h = lnorm(&h, &vec![0.0; h.len()], &w.head_ln, c.head_hidden);
     h.iter_mut()
         .for_each(|v| *v = if *v > 0.0 { *v } else { *v * SLOPE });
-    let _ = TOKEN;
     naive(&w.head_fc2, &h, n)
 }
 
@@ -405,6 +404,7 @@ pub fn full_recompute(
 mod tests {
     use super::*;
     use crate::generator::Generator;
+    use crate::landmarks::{FRAME, TOKEN};
     use crate::model::{Model, Net};
     use crate::weights::{ModelConfig, OutputHead};
     use std::sync::Arc;
@@ -419,6 +419,7 @@ mod tests {
             context,
             output: OutputHead::Velocity,
             pair_mixing,
+            state: crate::weights::StateKind::Landmarks,
         };
         Arc::new(Model::random(ModelConfig::Transformer(cfg), 17).unwrap())
     }
@@ -471,6 +472,7 @@ mod tests {
                     pair,
                     [&f(2 * pair), &f(2 * pair + 1)],
                     [&v(2 * pair), &v(2 * pair + 1)],
+                    [&f(2 * pair), &f(2 * pair)],
                     None,
                 );
             }

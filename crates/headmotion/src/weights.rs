@@ -1,10 +1,15 @@
-//! The versioned weights file (SPEC 7): a safetensors file with `format = "headmotion-weights"`,
-//! `version = "1"`, the model kind, variant, ablation, every size (`config` JSON), the normalisation
-//! constants (`norm` JSON) and free-form provenance (`train` JSON). Tensors are F32 or F16 and named
-//! exactly as the PyTorch state dict of `training.models` (SPEC 4).
+//! The versioned weights file (SPEC 7 and 9): a safetensors file with `format = "headmotion-weights"`,
+//! `version = "1"` or `"2"`, the model kind, variant, ablation, the state kind (`state`, version 2:
+//! `landmarks` or `semantic`; a version-1 file is `landmarks`), every size (`config` JSON, with
+//! `state` and `modes` in version 2), the normalisation constants (`norm` JSON) and free-form provenance
+//! (`train` JSON). Network tensors are F32 or F16 and named exactly as the PyTorch state dict of
+//! `training.models` (SPEC 4), with the widths of SPEC 9.1 (`D = 136` for landmarks, `4 + K` for the
+//! semantic state); a semantic file also holds the six face-model tensors of SPEC 9.2 (`face.mean`,
+//! `face.basis`, `face.lambda`, `bound.lo`, `bound.hi`, `bound.margin`), always F32.
 //!
 //! [`read`] validates everything once: header, metadata, the exact set of tensor names, every shape and
-//! dtype, and that every value is finite. [`write`] produces the same format (used by tests, benches and
+//! dtype, that every value is finite, and the face model's invariants ([`FaceModel::new`]). [`write`]
+//! produces the same format, version 2 (used by tests, benches and
 //! [`Model::random`](crate::Model::random)).
 
 use std::collections::BTreeMap;
@@ -12,12 +17,74 @@ use std::collections::BTreeMap;
 use serde_json::Value;
 
 use crate::error::Error;
-use crate::landmarks::{FRAME, N_POINTS, TOKEN};
+use crate::landmarks::{FRAME, N_POINTS};
+use crate::state::{FaceModel, MAX_MODES, POSE};
 
 /// The `format` metadata value.
 pub const FORMAT_NAME: &str = "headmotion-weights";
-/// The `version` metadata value this crate reads and writes.
-pub const FORMAT_VERSION: &str = "1";
+/// The `version` metadata value this crate writes.
+pub const FORMAT_VERSION: &str = "2";
+/// Every `version` this crate reads (a version-1 file is a version-2 file with `state = "landmarks"`).
+pub const READ_VERSIONS: [&str; 2] = ["1", "2"];
+
+/// What a generator's state is (`state` metadata, SPEC 9.1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum StateKind {
+    /// `landmarks`: the 136 normalised coordinates (SPEC 3-6, every version-1 file). Width 136.
+    Landmarks,
+    /// `semantic`: pose relative to the reference plus `modes` expression coefficients,
+    /// `[dx, dy, dls, droll, a_1 .. a_K]`. Width `4 + K`.
+    Semantic {
+        /// Number of expression modes `K` (0..=132).
+        modes: usize,
+    },
+}
+
+impl StateKind {
+    /// The metadata spelling.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StateKind::Landmarks => "landmarks",
+            StateKind::Semantic { .. } => "semantic",
+        }
+    }
+
+    /// Width `D` of one state (the networks' `136` of SPEC 4): 136, or `4 + K`.
+    pub fn width(self) -> usize {
+        match self {
+            StateKind::Landmarks => FRAME,
+            StateKind::Semantic { modes } => POSE + modes,
+        }
+    }
+
+    /// `K` (0 for landmarks).
+    pub fn modes(self) -> usize {
+        match self {
+            StateKind::Landmarks => 0,
+            StateKind::Semantic { modes } => modes,
+        }
+    }
+
+    /// True for the semantic state.
+    pub fn is_semantic(self) -> bool {
+        matches!(self, StateKind::Semantic { .. })
+    }
+}
+
+/// Names of the face-model tensors of a semantic file (SPEC 9.2), in file order.
+pub const FACE_TENSORS: [&str; 6] = [
+    "face.mean",
+    "face.basis",
+    "face.lambda",
+    "bound.lo",
+    "bound.hi",
+    "bound.margin",
+];
+
+/// True for a face-model tensor name (always F32).
+pub fn is_face_tensor(name: &str) -> bool {
+    FACE_TENSORS.contains(&name)
+}
 
 /// Which generator graph (`kind` metadata).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -108,6 +175,8 @@ pub struct RnnConfig {
     pub output: OutputHead,
     /// Pair max-pooling on (false: ablation "1-sample G").
     pub pair_mixing: bool,
+    /// Landmark or semantic state (sets the width `D`).
+    pub state: StateKind,
 }
 
 /// Sizes of SUHMo-Transformer (`config` metadata of `kind = suhmo-transformer`).
@@ -129,6 +198,8 @@ pub struct TransformerConfig {
     pub output: OutputHead,
     /// Batch-cross attention to the partner on (false: each row is its own partner).
     pub pair_mixing: bool,
+    /// Landmark or semantic state (sets the width `D`).
+    pub state: StateKind,
 }
 
 /// The sizes of either kind.
@@ -165,24 +236,50 @@ impl ModelConfig {
         }
     }
 
-    /// The `config` metadata JSON.
+    /// The state kind.
+    pub fn state(&self) -> StateKind {
+        match self {
+            ModelConfig::Rnn(c) => c.state,
+            ModelConfig::Transformer(c) => c.state,
+        }
+    }
+
+    /// Width `D` of one state (136 for landmarks, `4 + K` semantic); a token `[S, V]` is `2 D`.
+    pub fn width(&self) -> usize {
+        self.state().width()
+    }
+
+    /// The same sizes with another state kind (for example `ModelConfig::cpu(kind).with_state(..)`).
+    pub fn with_state(mut self, state: StateKind) -> ModelConfig {
+        match &mut self {
+            ModelConfig::Rnn(c) => c.state = state,
+            ModelConfig::Transformer(c) => c.state = state,
+        }
+        self
+    }
+
+    /// The `config` metadata JSON (version 2: with `state` and `modes`).
     pub fn to_json(&self) -> String {
+        let (state, modes) = (self.state().as_str(), self.state().modes());
         let v = match self {
             ModelConfig::Rnn(c) => serde_json::json!({
-                "hidden": c.hidden, "mlp": c.mlp, "output": c.output.as_str(), "pair_mixing": c.pair_mixing
+                "hidden": c.hidden, "mlp": c.mlp, "output": c.output.as_str(), "pair_mixing": c.pair_mixing,
+                "state": state, "modes": modes
             }),
             ModelConfig::Transformer(c) => serde_json::json!({
                 "embed": c.embed, "layers": c.layers, "heads": c.heads, "ff": c.ff,
                 "head_hidden": c.head_hidden, "context": c.context, "output": c.output.as_str(),
-                "pair_mixing": c.pair_mixing
+                "pair_mixing": c.pair_mixing, "state": state, "modes": modes
             }),
         };
         v.to_string()
     }
 
-    /// Every tensor name and shape this config implies, in a fixed order.
+    /// Every tensor name and shape this config implies, in a fixed order: the network (SPEC 4 with the
+    /// widths of SPEC 9.1), then for the semantic state the face-model tensors (SPEC 9.2).
     pub fn tensor_shapes(&self) -> Vec<(String, Vec<usize>)> {
         let mut v: Vec<(String, Vec<usize>)> = Vec::new();
+        let (d, token) = (self.width(), 2 * self.width());
         let lin = |v: &mut Vec<(String, Vec<usize>)>, name: &str, out: usize, inp: usize| {
             v.push((format!("{name}.weight"), vec![out, inp]));
             v.push((format!("{name}.bias"), vec![out]));
@@ -190,23 +287,23 @@ impl ModelConfig {
         match self {
             ModelConfig::Rnn(c) => {
                 let (h, m) = (c.hidden, c.mlp);
-                lin(&mut v, "init.fc1", 2 * h, TOKEN);
+                lin(&mut v, "init.fc1", 2 * h, token);
                 lin(&mut v, "init.fc2", 2 * h, 2 * h);
-                v.push(("lstm.weight_ih".into(), vec![4 * h, TOKEN + h]));
+                v.push(("lstm.weight_ih".into(), vec![4 * h, token + h]));
                 v.push(("lstm.weight_hh".into(), vec![4 * h, h]));
                 v.push(("lstm.bias_ih".into(), vec![4 * h]));
                 v.push(("lstm.bias_hh".into(), vec![4 * h]));
-                lin(&mut v, "out.fc1", m, h + TOKEN);
+                lin(&mut v, "out.fc1", m, h + token);
                 v.push(("out.ln1.weight".into(), vec![m]));
                 v.push(("out.ln1.bias".into(), vec![m]));
                 lin(&mut v, "out.fc2", m, m);
                 v.push(("out.ln2.weight".into(), vec![m]));
                 v.push(("out.ln2.bias".into(), vec![m]));
-                lin(&mut v, "out.fc3", FRAME, m);
+                lin(&mut v, "out.fc3", d, m);
             }
             ModelConfig::Transformer(c) => {
                 let e = c.embed;
-                lin(&mut v, "embed", e, TOKEN);
+                lin(&mut v, "embed", e, token);
                 for l in 0..c.layers {
                     for att in ["self_attn", "cross_attn"] {
                         for p in ["q", "k", "v", "out"] {
@@ -223,30 +320,50 @@ impl ModelConfig {
                 lin(&mut v, "head.fc1", c.head_hidden, e);
                 v.push(("head.ln.weight".into(), vec![c.head_hidden]));
                 v.push(("head.ln.bias".into(), vec![c.head_hidden]));
-                lin(&mut v, "head.fc2", FRAME, c.head_hidden);
+                lin(&mut v, "head.fc2", d, c.head_hidden);
+            }
+        }
+        if let StateKind::Semantic { modes } = self.state() {
+            v.push(("face.mean".into(), vec![FRAME]));
+            v.push(("face.basis".into(), vec![FRAME, modes]));
+            v.push(("face.lambda".into(), vec![modes]));
+            for b in ["bound.lo", "bound.hi", "bound.margin"] {
+                v.push((b.into(), vec![d]));
             }
         }
         v
     }
 
     /// Multiply-adds per row per generated frame (the init MLP of the RNN is not counted).
+    /// The semantic state's encode/decode (`136 K` each) is not counted either.
     pub fn macs_per_row_step(&self) -> usize {
+        let (d, token) = (self.width(), 2 * self.width());
         match self {
             ModelConfig::Rnn(c) => {
                 let (h, m) = (c.hidden, c.mlp);
-                4 * h * (TOKEN + 2 * h) + m * (h + TOKEN) + m * m + FRAME * m
+                4 * h * (token + 2 * h) + m * (h + token) + m * m + d * m
             }
             ModelConfig::Transformer(c) => {
                 let e = c.embed;
                 // projections and feed-forward; attention over a full window counted too (q.k and a.v)
                 let per_layer = 8 * e * e + 2 * e * c.ff + 2 * 2 * c.context * e;
-                TOKEN * e + c.layers * per_layer + e * c.head_hidden + c.head_hidden * FRAME
+                token * e + c.layers * per_layer + e * c.head_hidden + c.head_hidden * d
             }
         }
     }
 
-    /// Checks that the sizes are in range (positive, `heads` divides `embed`, bounded).
+    /// Checks that the sizes are in range (positive, `heads` divides `embed`, bounded, `modes` at most
+    /// 132 = 136 minus the 4 similarity directions).
     pub fn validate(&self) -> Result<(), Error> {
+        if self.state().modes() > MAX_MODES {
+            return Err(Error::BadMetadata {
+                key: "config",
+                problem: format!(
+                    "`modes` = {} is above {MAX_MODES} (an aligned 68-point shape has 132 free directions)",
+                    self.state().modes()
+                ),
+            });
+        }
         let bad = |problem: String| {
             Err(Error::BadMetadata {
                 key: "config",
@@ -312,6 +429,16 @@ pub struct ModelInfo {
 }
 
 impl ModelInfo {
+    /// The state kind (landmarks or semantic with `K` modes).
+    pub fn state(&self) -> StateKind {
+        self.config.state()
+    }
+
+    /// `K`, the number of expression modes (0 for landmark models).
+    pub fn modes(&self) -> usize {
+        self.config.state().modes()
+    }
+
     /// Info for a model built in memory (`variant gan`, no ablation, `face_size 0.45`).
     pub fn new(config: ModelConfig) -> Self {
         ModelInfo {
@@ -409,7 +536,74 @@ fn json_usize(v: &Value, key: &str) -> Result<usize, Error> {
         })
 }
 
-fn parse_config(kind: ModelKind, s: &str) -> Result<ModelConfig, Error> {
+/// The state kind from the metadata `state` (may be absent: version 1, or an old writer) and the config
+/// JSON's `state` / `modes`; they must agree.
+fn parse_state(version: &str, meta_state: Option<&str>, v: &Value) -> Result<StateKind, Error> {
+    let bad = |key: &'static str, problem: String| Error::BadMetadata { key, problem };
+    let config_state = match v.get("state") {
+        None | Some(Value::Null) => None,
+        Some(Value::String(s)) => Some(s.as_str()),
+        Some(other) => {
+            return Err(bad(
+                "config",
+                format!("`state` must be \"landmarks\" or \"semantic\", found {other}"),
+            ))
+        }
+    };
+    let name = match (meta_state, config_state) {
+        (Some(a), Some(b)) if a != b => {
+            return Err(bad(
+                "state",
+                format!("metadata `state` is `{a}` but the config says `{b}`"),
+            ))
+        }
+        (Some(a), _) => a,
+        (None, Some(b)) => b,
+        (None, None) => "landmarks",
+    };
+    let modes = match v.get("modes") {
+        None | Some(Value::Null) => None,
+        Some(m) => Some(
+            m.as_u64()
+                .and_then(|x| usize::try_from(x).ok())
+                .ok_or_else(|| bad("config", "`modes` must be a non-negative integer".into()))?,
+        ),
+    };
+    match name {
+        "landmarks" => {
+            if modes.unwrap_or(0) != 0 {
+                return Err(bad(
+                    "config",
+                    format!(
+                        "`modes` = {} but the state is `landmarks` (0 modes)",
+                        modes.unwrap_or(0)
+                    ),
+                ));
+            }
+            Ok(StateKind::Landmarks)
+        }
+        "semantic" if version == "1" => Err(bad(
+            "state",
+            "`semantic` needs weights format version 2".into(),
+        )),
+        "semantic" => {
+            let modes = modes
+                .ok_or_else(|| bad("config", "the semantic state needs `modes` (K)".into()))?;
+            Ok(StateKind::Semantic { modes })
+        }
+        other => Err(bad(
+            "state",
+            format!("`{other}` is not one of landmarks, semantic"),
+        )),
+    }
+}
+
+fn parse_config(
+    kind: ModelKind,
+    s: &str,
+    version: &str,
+    meta_state: Option<&str>,
+) -> Result<ModelConfig, Error> {
     let v: Value = serde_json::from_str(s).map_err(|e| Error::BadMetadata {
         key: "config",
         problem: format!("not JSON ({e})"),
@@ -437,12 +631,14 @@ fn parse_config(kind: ModelKind, s: &str) -> Result<ModelConfig, Error> {
             key: "config",
             problem: "`pair_mixing` must be true or false".into(),
         })?;
+    let state = parse_state(version, meta_state, &v)?;
     let c = match kind {
         ModelKind::Rnn => ModelConfig::Rnn(RnnConfig {
             hidden: json_usize(&v, "hidden")?,
             mlp: json_usize(&v, "mlp")?,
             output,
             pair_mixing,
+            state,
         }),
         ModelKind::Transformer => ModelConfig::Transformer(TransformerConfig {
             embed: json_usize(&v, "embed")?,
@@ -453,6 +649,7 @@ fn parse_config(kind: ModelKind, s: &str) -> Result<ModelConfig, Error> {
             context: json_usize(&v, "context")?,
             output,
             pair_mixing,
+            state,
         }),
     };
     c.validate()?;
@@ -460,6 +657,10 @@ fn parse_config(kind: ModelKind, s: &str) -> Result<ModelConfig, Error> {
 }
 
 /// Parses and validates a weights file held in memory: metadata, tensor names, shapes, dtypes, finiteness.
+///
+/// The face-model tensors of a semantic file are checked for shape, F32 storage
+/// ([`Error::FaceModelDtype`]) and finiteness here; their invariants (orthonormal basis, centred mean,
+/// positive variances, ordered knees, positive margins) by [`read_model`] / [`FaceModel::new`].
 pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
     let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
         .map_err(|e| Error::Corrupt(e.to_string()))?;
@@ -472,7 +673,7 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         return Err(Error::WrongFormat { found: format });
     }
     let version = m.get("version").cloned().unwrap_or_default();
-    if version != FORMAT_VERSION {
+    if !READ_VERSIONS.contains(&version.as_str()) {
         return Err(Error::WrongVersion { found: version });
     }
     let kind_s = meta(m, "kind")?;
@@ -493,7 +694,12 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
             .map(|s| s.trim().to_string())
             .collect()
     };
-    let config = parse_config(kind, meta(m, "config")?)?;
+    let config = parse_config(
+        kind,
+        meta(m, "config")?,
+        &version,
+        m.get("state").map(String::as_str),
+    )?;
     let norm: Value = serde_json::from_str(meta(m, "norm")?).map_err(|e| Error::BadMetadata {
         key: "norm",
         problem: format!("not JSON ({e})"),
@@ -554,7 +760,18 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
             });
         }
         let data = t.data();
+        let face = is_face_tensor(&name);
+        if face && t.dtype() != safetensors::Dtype::F32 {
+            return Err(Error::FaceModelDtype {
+                name,
+                found: format!("{:?}", t.dtype()),
+            });
+        }
         let values: Vec<f32> = match t.dtype() {
+            safetensors::Dtype::F32 if face => data
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
             safetensors::Dtype::F32 => {
                 dtype.get_or_insert(Dtype::F32);
                 data.chunks_exact(4)
@@ -593,13 +810,47 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
     Ok((info, set))
 }
 
-/// Serialises `tensors` with `info` as a `headmotion-weights` safetensors file, storing `dtype`.
+/// [`read`], then the face model of a semantic file built and validated ([`FaceModel::new`]); `None`
+/// for landmark models.
+pub fn read_model(bytes: &[u8]) -> Result<(ModelInfo, TensorSet, Option<FaceModel>), Error> {
+    let (info, set) = read(bytes)?;
+    let face = face_model_of(&info.config, &set)?;
+    Ok((info, set, face))
+}
+
+/// The face model held in `set` for a semantic `config` (validated), `None` for landmarks.
+pub(crate) fn face_model_of(
+    config: &ModelConfig,
+    set: &TensorSet,
+) -> Result<Option<FaceModel>, Error> {
+    if !config.state().is_semantic() {
+        return Ok(None);
+    }
+    let get = |n: &str| -> Result<&[f32], Error> {
+        set.get(n)
+            .map(|t| t.1.as_slice())
+            .ok_or_else(|| Error::MissingTensor { name: n.into() })
+    };
+    FaceModel::new(
+        get("face.mean")?,
+        get("face.basis")?,
+        get("face.lambda")?,
+        get("bound.lo")?,
+        get("bound.hi")?,
+        get("bound.margin")?,
+    )
+    .map(Some)
+}
+
+/// Serialises `tensors` with `info` as a version-2 `headmotion-weights` safetensors file, storing the
+/// network tensors as `dtype` and the face-model tensors as F32.
 ///
 /// Tensors are written in name order; no validation (so tests can write deliberately broken files).
 pub fn write(info: &ModelInfo, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
     let mut meta = BTreeMap::new();
     meta.insert("format", FORMAT_NAME.to_string());
     meta.insert("version", FORMAT_VERSION.to_string());
+    meta.insert("state", info.config.state().as_str().to_string());
     meta.insert("kind", info.kind.as_str().to_string());
     meta.insert("variant", info.variant.as_str().to_string());
     meta.insert(
@@ -626,8 +877,25 @@ pub fn write(info: &ModelInfo, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
 }
 
 /// Serialises tensors with arbitrary string metadata (the safetensors layout: 8-byte little-endian header
-/// length, JSON header padded with spaces to 8 bytes, then the data).
+/// length, JSON header padded with spaces to 8 bytes, then the data). Network tensors are stored as
+/// `dtype`, face-model tensors ([`FACE_TENSORS`]) as F32.
 pub fn write_raw(meta: &BTreeMap<String, String>, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
+    write_raw_with(meta, tensors, &|name| {
+        if is_face_tensor(name) {
+            Dtype::F32
+        } else {
+            dtype
+        }
+    })
+}
+
+/// [`write_raw`] with the dtype of every tensor chosen by `dtype_of(name)` (tests write F16 face
+/// tensors with it).
+pub fn write_raw_with(
+    meta: &BTreeMap<String, String>,
+    tensors: &TensorSet,
+    dtype_of: &dyn Fn(&str) -> Dtype,
+) -> Vec<u8> {
     let mut header = serde_json::Map::new();
     header.insert(
         "__metadata__".into(),
@@ -636,6 +904,7 @@ pub fn write_raw(meta: &BTreeMap<String, String>, tensors: &TensorSet, dtype: Dt
     let mut data = Vec::new();
     for (name, (shape, values)) in tensors {
         let start = data.len();
+        let dtype = dtype_of(name);
         match dtype {
             Dtype::F32 => values
                 .iter()
@@ -665,10 +934,15 @@ pub fn write_raw(meta: &BTreeMap<String, String>, tensors: &TensorSet, dtype: Dt
 }
 
 /// Random tensors of the right shapes for `config`, seeded: linears uniform in `+-1/sqrt(in)` (PyTorch's
-/// default init), LayerNorm weights in `[0.8, 1.2]` and biases in `+-0.1`.
+/// default init), LayerNorm weights in `[0.8, 1.2]` and biases in `+-0.1`; for the semantic state a
+/// valid random face model ([`FaceModel::random`]).
 pub fn random_tensors(config: &ModelConfig, seed: u64) -> TensorSet {
     let mut rng = crate::noise::SplitMix64::new(seed);
-    let shapes = config.tensor_shapes();
+    let shapes: Vec<_> = config
+        .tensor_shapes()
+        .into_iter()
+        .filter(|(n, _)| !is_face_tensor(n))
+        .collect();
     let mut set = TensorSet::new();
     // fan-in of each tensor: the weight's second dim; biases take their weight's fan-in
     let mut fan_in = BTreeMap::new();
@@ -706,6 +980,9 @@ pub fn random_tensors(config: &ModelConfig, seed: u64) -> TensorSet {
             (0..n).map(|_| rng.uniform(-a, a)).collect()
         };
         set.insert(name, (shape, values));
+    }
+    if let StateKind::Semantic { modes } = config.state() {
+        FaceModel::random(modes, seed ^ 0x5eed_face).insert_tensors(&mut set);
     }
     set
 }

@@ -62,7 +62,13 @@ fn changing_the_partner_changes_the_output_only_with_pair_mixing() {
         let mixing = model.config().pair_mixing();
         let run = |partner: &[f32; FRAME]| {
             let mut g = Generator::new(model.clone(), 1).unwrap();
-            g.start_pair(0, [&face, partner], [&[0.0; FRAME], &[0.0; FRAME]], None);
+            g.start_pair(
+                0,
+                [&face, partner],
+                [&[0.0; FRAME], &[0.0; FRAME]],
+                [&face, &face],
+                None,
+            );
             let mut out = Vec::new();
             for _ in 0..5 {
                 g.step();
@@ -88,7 +94,13 @@ fn future_inputs_never_change_past_outputs() {
         let run = |perturb_at: usize| {
             let mut g = Generator::new(model.clone(), 1).unwrap();
             let f0 = Face::normalised(&template_face()).unwrap().model_frame();
-            g.start_pair(0, [&f0, &f0], [&[0.001; FRAME], &[-0.001; FRAME]], None);
+            g.start_pair(
+                0,
+                [&f0, &f0],
+                [&[0.001; FRAME], &[-0.001; FRAME]],
+                [&f0, &f0],
+                None,
+            );
             let mut out = Vec::new();
             for t in 0..20 {
                 g.step();

@@ -117,6 +117,7 @@ fn replay(
             0,
             [&frame(0, 0), &frame(1, 0)],
             [&vel(0), &vel(1)],
+            [&frame(0, 0), &frame(0, 0)],
             Some(&mut tap),
         );
     }

@@ -14,6 +14,7 @@ fn tiny_rnn() -> (ModelInfo, TensorSet) {
         mlp: 10,
         output: headmotion::OutputHead::Velocity,
         pair_mixing: true,
+        state: headmotion::StateKind::Landmarks,
     });
     (ModelInfo::new(cfg), random_tensors(&cfg, 3))
 }
@@ -120,14 +121,14 @@ fn truncated_and_corrupt_files_are_errors_at_every_length() {
 fn wrong_format_version_kind_are_named() {
     let (info, t) = tiny_rnn();
     let mut m = meta_of(&info);
-    m.insert("version".into(), "2".into());
+    m.insert("version".into(), "3".into());
     let e = Model::from_bytes(&write_raw(&m, &t, Dtype::F32)).unwrap_err();
     assert!(
-        matches!(&e, Error::WrongVersion { found } if found == "2"),
+        matches!(&e, Error::WrongVersion { found } if found == "3"),
         "{e:?}"
     );
     assert!(
-        e.to_string().contains("version `2`") && e.to_string().contains("training.export"),
+        e.to_string().contains("version `3`") && e.to_string().contains("training.export"),
         "{e}"
     );
 
