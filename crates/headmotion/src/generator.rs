@@ -12,7 +12,9 @@
 //!
 //! Semantic state (`D = 4 + K`, SPEC 9.5, see [`state`](crate::state)): each row keeps the pose `P_r` of
 //! its reference face, its identity `I` (from its own frame 0) and `S_ref = S_0`;
-//! - velocity head: `S_{t+1} = bound(S_t + g)`; delta head: `S_{t+1} = bound(S_ref + g)`;
+//! - velocity head: `S_{t+1} = C + bound(S_t + g - C)`; delta head: `S_{t+1} = C + bound(S_ref + g - C)`,
+//!   `C = [S_0[0..4], 0, .., 0]` the row's frame-0 pose offset (zero for a reference row, the
+//!   augmentation offset for a partner), so pose knees bound the change from the row's start;
 //! - `V_{t+1} = S_{t+1} - S_t`; the frame is `decode(S_{t+1}; P_r, I)`;
 //! - every step on which the bound engaged is counted per row ([`Generator::bound_engaged`]).
 //!
@@ -61,6 +63,8 @@ pub struct Generator {
     frame: Vec<u64>,
     /// Semantic: the pose of each row's reference face `P_r`.
     ref_pose: Vec<Pose>,
+    /// Semantic: each row's frame-0 pose offset `C = S_0[0..4]`, the centre of its pose bounds.
+    start_pose: Vec<[f32; 4]>,
     /// Semantic: each row's identity `I` `(rows, 136)`.
     identity: Vec<f32>,
     /// Semantic: steps on which the bound engaged, per row, since the row's start.
@@ -103,6 +107,7 @@ impl Generator {
             pos: try_zeroed(rows * FRAME)?,
             frame: vec![0; rows],
             ref_pose: vec![Pose::from_array([0.0; 4]); if semantic { rows } else { 0 }],
+            start_pose: vec![[0.0; 4]; if semantic { rows } else { 0 }],
             identity: try_zeroed(if semantic { rows * FRAME } else { 0 })?,
             engaged: vec![0; rows],
             engaged_last: vec![false; rows],
@@ -190,6 +195,7 @@ impl Generator {
                         .expect("a 136-float frame");
                     fm.identity(frames[k], id);
                     self.ref_pose[r] = pr;
+                    self.start_pose[r] = [s[0], s[1], s[2], s[3]];
                 }
             }
             self.s_ref[r * d..(r + 1) * d].copy_from_slice(&x[..d]);
@@ -280,7 +286,7 @@ impl Generator {
                     for i in 0..d {
                         s[i] = base[i] + o[i];
                     }
-                    let engaged = fm.bound(s);
+                    let engaged = fm.bound_about(s, &self.start_pose[r]);
                     self.engaged_last[r] = engaged;
                     self.engaged[r] += engaged as u64;
                     for i in 0..d {

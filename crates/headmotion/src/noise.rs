@@ -122,6 +122,33 @@ impl Draws {
         let mut rng = SplitMix64::new(seed);
         let flipped = rng.next_f32() < s.flip_prob;
         let scale = rng.uniform(s.rescale_min, 1.0);
+        let u = [rng.next_f32(), rng.next_f32()];
+        let mut vel = || {
+            [
+                rng.uniform(-s.init_vel, s.init_vel),
+                rng.uniform(-s.init_vel, s.init_vel),
+            ]
+        };
+        let vel_ref = vel();
+        let vel_partner = vel();
+        Draws::from_draws(reference, s, flipped, scale, u, [vel_ref, vel_partner])
+    }
+
+    /// The partner for given draws (what [`Draws::new`] does after drawing; `training.models.make_pair`
+    /// with the same draws gives the same partner, tested against `tests/fixtures/noise-pair`):
+    /// mirror if `flipped`, rescale about (0.5, 0.5) by `scale`, then translate each axis by
+    /// `lo + (hi - lo) u` with `lo = -translate * room_lo`, `hi = translate * room_hi` (`lo` when
+    /// `hi <= lo`), the room keeping the rescaled face inside `[0, 0.99]^2`. `vel` is the initial
+    /// velocity of the reference row and of the partner row. Only `settings.translate` is used.
+    pub fn from_draws(
+        reference: &[f32; FRAME],
+        settings: NoiseSettings,
+        flipped: bool,
+        scale: f32,
+        u: [f32; 2],
+        vel: [[f32; 2]; 2],
+    ) -> Self {
+        let s = settings.sanitized();
         let mut p = if flipped {
             mirror_frame(reference)
         } else {
@@ -139,27 +166,20 @@ impl Draws {
             }
             let room_lo = lo.max(0.0);
             let room_hi = (0.99 - hi).max(0.0);
-            *sh = rng.uniform(-s.translate * room_lo, s.translate * room_hi);
+            let (a, b) = (-s.translate * room_lo, s.translate * room_hi);
+            *sh = if b > a { a + (b - a) * u[axis] } else { a };
         }
         for i in 0..N_POINTS {
             p[2 * i] += shift[0];
             p[2 * i + 1] += shift[1];
         }
-        let mut vel = || {
-            [
-                rng.uniform(-s.init_vel, s.init_vel),
-                rng.uniform(-s.init_vel, s.init_vel),
-            ]
-        };
-        let vel_ref = vel();
-        let vel_partner = vel();
         Draws {
             partner: p,
             flipped,
             scale,
             shift,
-            vel_ref,
-            vel_partner,
+            vel_ref: vel[0],
+            vel_partner: vel[1],
         }
     }
 }

@@ -14,6 +14,7 @@
 //! identity   I = y_0 - B a_0                                     (from the row's frame 0)
 //! decode     y = I + B a,  k = exp(ls_r + dls),  t = th_r + dth,  x_i = (cx_r + dx, cy_r + dy) + k R(t) y_i
 //! bound      v in [lo, hi]: v;  v > hi: hi + w tanh((v - hi) / w);  v < lo: lo - w tanh((lo - v) / w)
+//!            applied to S - C, C = [S_0[0..4], 0, .., 0] (the row's frame-0 pose offset): S <- C + bound(S - C)
 //! ```
 //! `R(t) = [[cos t, -sin t], [sin t, cos t]]`, `wrap` maps into `(-pi, pi]`. A row's frame 0 decodes to
 //! itself (up to rounding) and no state changes its identity `I`, i.e. who the face is.
@@ -477,10 +478,24 @@ impl FaceModel {
     /// Applies the bound of SPEC 9.4 ([`bound_value`]) to every coordinate of the state `s` in place;
     /// returns whether it engaged (some coordinate lay outside its knees). Panics if `s.len() != D`.
     pub fn bound(&self, s: &mut [f32]) -> bool {
+        self.bound_about(s, &[0.0; POSE])
+    }
+
+    /// The bound of a row's state about its frame-0 pose offset `start = S_0[0..4]` (SPEC 9.4):
+    /// `S <- C + bound(S - C)` with `C = [start, 0, .., 0]`, so the pose knees bound the pose change
+    /// from the row's own start and the mode knees the coefficients. Returns whether it engaged (some
+    /// coordinate of `S - C` lay outside its knees). Panics if `s.len() != D`.
+    pub fn bound_about(&self, s: &mut [f32], start: &[f32; POSE]) -> bool {
         assert_eq!(s.len(), self.width(), "bound: s holds D = 4 + K floats");
         let mut engaged = false;
         for (j, v) in s.iter_mut().enumerate() {
-            let (b, e) = bound_value(*v, self.lo[j], self.hi[j], self.margin[j]);
+            let c = if j < POSE { start[j] } else { 0.0 };
+            let (b, e) = if j < POSE {
+                let (b, e) = bound_value(*v - c, self.lo[j], self.hi[j], self.margin[j]);
+                (b + c, e)
+            } else {
+                bound_value(*v, self.lo[j], self.hi[j], self.margin[j])
+            };
             *v = b;
             engaged |= e;
         }
@@ -688,6 +703,24 @@ mod tests {
         assert!(fm.bound(&mut out));
         assert!(out[5] <= fm.bound_hi()[5] + fm.bound_margin()[5]);
         assert_eq!(out[..5], copy[..5]);
+        // about a start offset: the pose knees move with the row's start, the mode knees do not
+        let start = [0.3f32, -0.2, 0.35, 0.45];
+        let mut s: Vec<f32> = start.iter().chain(&[0.0; 3]).copied().collect();
+        assert!(
+            !fm.bound_about(&mut s, &start),
+            "the start itself is inside"
+        );
+        s[0] += 0.2; // a change of 0.2 < 0.25
+        assert!(!fm.bound_about(&mut s, &start));
+        s[0] += 0.1; // 0.3 > 0.25 from the start
+        assert!(fm.bound_about(&mut s, &start));
+        assert!(s[0] < start[0] + fm.bound_hi()[0] + fm.bound_margin()[0]);
+        let mut plain = s.clone();
+        plain[0] = start[0] + 0.2;
+        assert!(
+            fm.bound(&mut plain),
+            "without the start 0.5 is outside the knee 0.25"
+        );
     }
 
     #[test]

@@ -1,6 +1,10 @@
 //! Parity with the PyTorch reference: every golden fixture in `tests/fixtures/` (written by
 //! `python -m training.fixtures`, SPEC 8) is replayed through [`headmotion::Generator`] and every labelled
 //! stage of steps 0 and 1, the one-step reconstructions and the 120 free-running frames are compared.
+//! Semantic fixtures (SPEC 9.6) add the encoder of the reference (`encode.*`), the states after the
+//! bound (`step{t}.state`, `output.states`), engagement (`step{t}.engaged`, `output.engaged`, exact) and
+//! the bound on probe values (`bound.probe_in/out`). `noise-pair` and `face-norm` compare the partner
+//! augmentation and the face normalisation with Python's for the same inputs.
 //!
 //! Tolerances (`|got - want| <= tol * (1 + |want|)`): 1e-5 per stage of the first steps, 1e-4 after 120
 //! frames (f32 rounding differs from PyTorch's summation order and compounds through the autoregression).
@@ -73,6 +77,7 @@ fn read_fixture(name: &str) -> Fixture {
         Some("1"),
         "{name}: fixture version changed; regenerate with `python -m training.fixtures` and update this test"
     );
+    // the weights version is checked by the loader (1 or 2)
     let st = safetensors::SafeTensors::deserialize(&bytes).expect("fixture tensors");
     let mut tensors = BTreeMap::new();
     for (n, t) in st.tensors() {
@@ -91,11 +96,23 @@ fn read_fixture(name: &str) -> Fixture {
     }
 }
 
-/// Replays a fixture: returns (taps by `step{t}.{stage}`, recon (2, K-1, 136), frames (2, 120, 136)).
-fn replay(
-    model: Arc<Model>,
-    fx: &Fixture,
-) -> (HashMap<String, Vec<f32>>, Vec<Vec<f32>>, Vec<Vec<f32>>) {
+/// What a replay produced.
+struct Replay {
+    /// Taps by `step{t}.{stage}` (and `encode.*` unprefixed).
+    taps: HashMap<String, Vec<f32>>,
+    /// `(2, K-1, 136)` one-step predictions of the observed frames.
+    recon: Vec<Vec<f32>>,
+    /// `(2, 120, 136)` free-running landmark frames.
+    frames: Vec<Vec<f32>>,
+    /// `(2, 120, D)` free-running states.
+    states: Vec<Vec<f32>>,
+    /// Steps with the bound engaged, per row, over the whole run.
+    engaged: [u64; 2],
+}
+
+/// Replays a fixture through the generator: the pair starts at `input.frames[:, 0]` with `input.vel0`
+/// and (semantic) the reference faces `input.ref`; observed frames 1..K-1 are teacher-forced.
+fn replay(model: Arc<Model>, fx: &Fixture) -> Replay {
     let k: usize = fx.meta["observed"].parse().expect("observed");
     let (fshape, frames) = &fx.tensors["input.frames"];
     assert_eq!(fshape, &vec![2, k, FRAME]);
@@ -107,17 +124,32 @@ fn replay(
     };
     let vel =
         |row: usize| -> [f32; FRAME] { vel0[row * FRAME..(row + 1) * FRAME].try_into().unwrap() };
+    let refs: [[f32; FRAME]; 2] = match fx.tensors.get("input.ref") {
+        Some((shape, r)) => {
+            assert_eq!(shape, &vec![2, FRAME], "{}: input.ref", fx.name);
+            [
+                r[..FRAME].try_into().unwrap(),
+                r[FRAME..].try_into().unwrap(),
+            ]
+        }
+        None => [frame(0, 0), frame(0, 0)],
+    };
     let mut taps: HashMap<String, Vec<f32>> = HashMap::new();
     let mut gen = Generator::new(model, 1).unwrap();
     {
         let mut tap = |stage: &str, v: &[f32]| {
-            taps.insert(format!("step0.{stage}"), v.to_vec());
+            let key = if stage.starts_with("encode.") {
+                stage.to_string()
+            } else {
+                format!("step0.{stage}")
+            };
+            taps.insert(key, v.to_vec());
         };
         gen.start_pair(
             0,
             [&frame(0, 0), &frame(1, 0)],
             [&vel(0), &vel(1)],
-            [&frame(0, 0), &frame(0, 0)],
+            [&refs[0], &refs[1]],
             Some(&mut tap),
         );
     }
@@ -143,13 +175,21 @@ fn replay(
         gen.teacher_force(&real).unwrap();
     }
     let mut out = vec![Vec::new(), Vec::new()];
+    let mut states = vec![Vec::new(), Vec::new()];
     for i in 0..120 {
         step(&mut gen, k - 1 + i, &mut taps);
-        for (r, o) in out.iter_mut().enumerate() {
-            o.extend_from_slice(gen.position(r));
+        for r in 0..2 {
+            out[r].extend_from_slice(gen.position(r));
+            states[r].extend_from_slice(gen.state(r));
         }
     }
-    (taps, recon, out)
+    Replay {
+        taps,
+        recon,
+        frames: out,
+        states,
+        engaged: [gen.bound_engaged(0), gen.bound_engaged(1)],
+    }
 }
 
 fn check_fixture(name: &str) {
@@ -158,7 +198,15 @@ fn check_fixture(name: &str) {
         Model::load(fixtures_dir().join(&fx.meta["weights"]))
             .unwrap_or_else(|e| panic!("{name}: {e}")),
     );
-    let (taps, recon, frames) = replay(model, &fx);
+    let semantic = model.face_model().is_some();
+    let probe = model.face_model().cloned();
+    let Replay {
+        taps,
+        recon,
+        frames,
+        states,
+        engaged,
+    } = replay(model, &fx);
     let stages: Vec<String> = serde_json::from_str(&fx.meta["stages"]).expect("stages JSON");
     assert!(stages.len() >= 10, "{name}: only {} stages", stages.len());
     let mut worst = 0.0f32;
@@ -199,8 +247,54 @@ fn check_fixture(name: &str) {
         }
     }
     let w = assert_close(&format!("{name} output.frames"), &got, want, FRAMES_TOL);
+    let mut extra = String::new();
+    if semantic {
+        for s in [
+            "encode.ref_pose",
+            "encode.state0",
+            "encode.vel0",
+            "encode.identity",
+        ] {
+            assert!(
+                stages.iter().any(|x| x == s),
+                "{name}: a semantic fixture must list stage {s}"
+            );
+        }
+        let (shape, want) = &fx.tensors["output.states"];
+        let d = shape[2];
+        assert_eq!(shape, &vec![2, 120, d], "{name}: output.states");
+        let ws = assert_close(
+            &format!("{name} output.states"),
+            &states.concat(),
+            want,
+            FRAMES_TOL,
+        );
+        let want_engaged = &fx.tensors["output.engaged"].1;
+        assert_eq!(
+            engaged.map(|e| e as f32).to_vec(),
+            *want_engaged,
+            "{name}: steps with the bound engaged per row"
+        );
+        let fm = probe.expect("semantic model");
+        let (pshape, pin) = &fx.tensors["bound.probe_in"];
+        let pout = &fx.tensors["bound.probe_out"].1;
+        assert_eq!(pshape[1], fm.width(), "{name}: bound probes are D wide");
+        let mut got = pin.clone();
+        let mut n_engaged = 0;
+        for row in got.chunks_exact_mut(fm.width()) {
+            n_engaged += fm.bound(row) as usize;
+        }
+        let wb = assert_close(&format!("{name} bound.probe_out"), &got, pout, STAGE_TOL);
+        assert!(
+            n_engaged > 0 && n_engaged < pshape[0],
+            "{name}: the probes should be partly inside ({n_engaged} of {} engaged)",
+            pshape[0]
+        );
+        extra =
+            format!(", 120-state error {ws:.2e}, bound probe error {wb:.2e}, engaged {engaged:?}");
+    }
     eprintln!(
-        "{}: {} stages, worst stage error {worst:.2e}, 120-frame error {w:.2e}",
+        "{}: {} stages, worst stage error {worst:.2e}, 120-frame error {w:.2e}{extra}",
         fx.name,
         stages.len()
     );
@@ -252,6 +346,159 @@ fn transformer_delta() {
 }
 
 #[test]
+fn rnn_semantic() {
+    check_fixture("rnn-semantic");
+}
+
+#[test]
+fn rnn_semantic_teacher_forced_k3() {
+    check_fixture("rnn-semantic-k3");
+}
+
+#[test]
+fn rnn_semantic_delta() {
+    check_fixture("rnn-semantic-delta");
+}
+
+#[test]
+fn rnn_semantic_f16_weights() {
+    check_fixture("rnn-semantic-f16");
+}
+
+#[test]
+fn transformer_semantic() {
+    check_fixture("transformer-semantic");
+}
+
+#[test]
+fn transformer_semantic_teacher_forced_k3() {
+    check_fixture("transformer-semantic-k3");
+}
+
+#[test]
+fn transformer_semantic_delta() {
+    check_fixture("transformer-semantic-delta");
+}
+
+/// Every fixture whose weights are semantic is replayed, including ones added after this list was
+/// written (so a new semantic fixture is compared stage by stage without editing this file).
+#[test]
+fn every_semantic_fixture_in_the_folder_matches() {
+    let mut n = 0;
+    for e in std::fs::read_dir(fixtures_dir()).unwrap() {
+        let f = e.unwrap().file_name().to_string_lossy().to_string();
+        let Some(stem) = f.strip_suffix(".fixture.safetensors") else {
+            continue;
+        };
+        let fx = read_fixture(stem);
+        let Some(w) = fx.meta.get("weights") else {
+            continue;
+        };
+        let m = Model::load(fixtures_dir().join(w)).unwrap_or_else(|e| panic!("{stem}: {e}"));
+        if m.state().is_semantic() {
+            check_fixture(stem);
+            n += 1;
+        }
+    }
+    assert!(n >= 7, "only {n} semantic fixtures found");
+}
+
+/// `training.models.make_pair` for given draws vs [`headmotion::noise::Draws::from_draws`]: the partner
+/// (mirror, rescale, translation with the room computed by each side) and the initial velocities.
+#[test]
+fn noise_pair_matches_python_make_pair() {
+    use headmotion::noise::Draws;
+    use headmotion::NoiseSettings;
+    let fx = read_fixture("noise-pair");
+    let t = |n: &str| &fx.tensors[n].1;
+    let reference: [f32; FRAME] = t("ref").as_slice().try_into().expect("ref (136)");
+    let cases = fx.tensors["draws.flip"].0[0];
+    assert!(cases >= 4, "only {cases} cases");
+    let mut flips = 0;
+    for i in 0..cases {
+        let st = &t("settings")[4 * i..4 * i + 4];
+        let settings = NoiseSettings {
+            flip_prob: st[0],
+            rescale_min: st[1],
+            translate: st[2],
+            init_vel: st[3],
+        };
+        let flipped = t("draws.flip")[i] > 0.5;
+        flips += flipped as usize;
+        let vel = &t("draws.vel")[4 * i..4 * i + 4];
+        let d = Draws::from_draws(
+            &reference,
+            settings,
+            flipped,
+            t("draws.rescale")[i],
+            [t("draws.u")[2 * i], t("draws.u")[2 * i + 1]],
+            [[vel[0], vel[1]], [vel[2], vel[3]]],
+        );
+        assert_close(
+            &format!("noise-pair case {i} offset"),
+            &d.shift,
+            &t("draws.offset")[2 * i..2 * i + 2],
+            1e-6,
+        );
+        assert_close(
+            &format!("noise-pair case {i} partner"),
+            &d.partner,
+            &t("partner")[i * FRAME..(i + 1) * FRAME],
+            1e-6,
+        );
+        let vel0: Vec<f32> = [d.vel_ref, d.vel_partner]
+            .iter()
+            .flat_map(|v| (0..FRAME).map(move |k| v[k % 2]))
+            .collect();
+        assert_close(
+            &format!("noise-pair case {i} vel0"),
+            &vel0,
+            &t("vel0")[2 * i * FRAME..2 * (i + 1) * FRAME],
+            0.0,
+        );
+    }
+    assert!(
+        flips > 0 && flips < cases,
+        "the cases should cover flipped and unflipped partners"
+    );
+}
+
+/// SPEC 2 normalisation: `training.data.fit_norm` / `normalise` vs [`headmotion::Face`].
+#[test]
+fn face_normalisation_matches_python() {
+    use headmotion::Face;
+    let fx = read_fixture("face-norm");
+    let (shape, pixels) = &fx.tensors["pixels"];
+    assert_eq!(&shape[1..], &[68, 2], "face-norm: pixels (N, 68, 2)");
+    let normalised = &fx.tensors["normalised"].1;
+    let mapping = &fx.tensors["mapping"].1;
+    for i in 0..shape[0] {
+        let pts: [[f32; 2]; 68] =
+            std::array::from_fn(|k| [pixels[(i * 68 + k) * 2], pixels[(i * 68 + k) * 2 + 1]]);
+        let face = Face::from_points(&pts).unwrap_or_else(|e| panic!("face-norm face {i}: {e}"));
+        let (cx, cy, scale) = face.mapping();
+        assert_close(
+            &format!("face-norm face {i} mapping (cx, cy)"),
+            &[cx, cy],
+            &mapping[3 * i..3 * i + 2],
+            1e-6,
+        );
+        // the scale is ~1e-3 per pixel: compare it relative to itself
+        let want = mapping[3 * i + 2];
+        assert!(
+            ((scale - want) / want).abs() < 1e-6,
+            "face-norm face {i} scale: {scale} vs {want}"
+        );
+        assert_close(
+            &format!("face-norm face {i} normalised"),
+            &face.model_frame(),
+            &normalised[i * FRAME..(i + 1) * FRAME],
+            1e-6,
+        );
+    }
+}
+
+#[test]
 fn every_fixture_in_the_folder_is_tested() {
     let tested = [
         "rnn-gan",
@@ -263,6 +510,15 @@ fn every_fixture_in_the_folder_is_tested() {
         "transformer-window",
         "transformer-window-k3",
         "transformer-delta",
+        "rnn-semantic",
+        "rnn-semantic-k3",
+        "rnn-semantic-delta",
+        "rnn-semantic-f16",
+        "transformer-semantic",
+        "transformer-semantic-k3",
+        "transformer-semantic-delta",
+        "noise-pair",
+        "face-norm",
     ];
     for e in std::fs::read_dir(fixtures_dir()).unwrap() {
         let n = e.unwrap().file_name().to_string_lossy().to_string();
@@ -309,8 +565,8 @@ fn half_weight_storage_is_exact_for_f16_files_and_close_for_f32_files() {
     let as_f16 = f16.with_storage(WeightStorage::F16);
     assert!(as_f16.weight_bytes() < as_f32.weight_bytes());
     let fx = read_fixture("rnn-f16");
-    let (_, _, a) = replay(Arc::new(as_f32), &fx);
-    let (_, _, b) = replay(Arc::new(as_f16), &fx);
+    let a = replay(Arc::new(as_f32), &fx).frames;
+    let b = replay(Arc::new(as_f16), &fx).frames;
     assert_eq!(a, b, "half storage of f16 weights must give the same bits");
     for name in ["rnn-gan", "transformer-gan"] {
         let m = Model::load(fixtures_dir().join(format!("{name}.safetensors"))).unwrap();
@@ -320,8 +576,8 @@ fn half_weight_storage_is_exact_for_f16_files_and_close_for_f32_files() {
             "f32 files stay f32 unless asked"
         );
         let fx = read_fixture(name);
-        let (_, _, want) = replay(Arc::new(m.clone()), &fx);
-        let (_, _, got) = replay(Arc::new(m.with_storage(WeightStorage::F16)), &fx);
+        let want = replay(Arc::new(m.clone()), &fx).frames;
+        let got = replay(Arc::new(m.with_storage(WeightStorage::F16)), &fx).frames;
         let worst = assert_close(&format!("{name} half storage"), &got[0], &want[0], 5e-3);
         assert!(
             worst > 0.0,
