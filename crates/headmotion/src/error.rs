@@ -196,15 +196,15 @@ impl fmt::Display for Error {
             ),
             Error::BasisNotOrthonormal { deviation, at } => write!(
                 f,
-                "`face.basis` is not orthonormal: |B^T B - I| = {deviation:.2e} at {at:?} (at most 1e-3 allowed); the face model fit or the export is broken, {REGENERATE}"
+                "the expression basis `face.basis` is not orthonormal: |B^T B - I| = {deviation:.2e} at {at:?} (at most 1e-3 allowed); the face model fit or the export is broken, {REGENERATE}"
             ),
             Error::BadMeanShape { sum_x, sum_y, norm } => write!(
                 f,
-                "`face.mean` must be centred with a positive size (sum x {sum_x:.2e}, sum y {sum_y:.2e}, at most 1e-3; sum |m_i|^2 {norm:.2e}); {REGENERATE}"
+                "the mean shape `face.mean` must be centred with a positive size (sum x {sum_x:.2e}, sum y {sum_y:.2e}, at most 1e-3; sum |m_i|^2 {norm:.2e}); {REGENERATE}"
             ),
             Error::BadModeVariance { index, value } => write!(
                 f,
-                "`face.lambda[{index}]` = {value} is not a positive variance; refit the face model (`training.state`) and {REGENERATE}"
+                "mode variance `face.lambda[{index}]` = {value} is not a positive variance; refit the face model (`training.state`) and {REGENERATE}"
             ),
             Error::BadBoundKnees { index, lo, hi } => write!(
                 f,
@@ -212,7 +212,7 @@ impl fmt::Display for Error {
             ),
             Error::BadBoundMargin { index, value } => write!(
                 f,
-                "`bound.margin[{index}]` = {value} is not positive; {REGENERATE}"
+                "bound softness `bound.margin[{index}]` = {value} is not positive; {REGENERATE}"
             ),
         }
     }

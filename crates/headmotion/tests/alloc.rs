@@ -5,7 +5,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
 use headmotion::landmarks::template_face;
-use headmotion::{CharacterSpec, Crowd, Face, Model, ModelConfig, ModelKind};
+use headmotion::{CharacterSpec, Crowd, Face, Model, ModelConfig, ModelKind, StateKind};
 
 struct Counting;
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);
@@ -33,8 +33,13 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn stepping_allocates_nothing() {
-    for kind in [ModelKind::Rnn, ModelKind::Transformer] {
-        let mut cfg = ModelConfig::cpu(kind);
+    for (kind, state) in [
+        (ModelKind::Rnn, StateKind::Landmarks),
+        (ModelKind::Transformer, StateKind::Landmarks),
+        (ModelKind::Rnn, StateKind::Semantic { modes: 24 }),
+        (ModelKind::Transformer, StateKind::Semantic { modes: 24 }),
+    ] {
+        let mut cfg = ModelConfig::cpu(kind).with_state(state);
         if let ModelConfig::Transformer(t) = &mut cfg {
             t.context = 6;
         }
@@ -58,7 +63,7 @@ fn stepping_allocates_nothing() {
         assert_eq!(
             after - before,
             0,
-            "{kind:?}: {} allocations while stepping",
+            "{kind:?} {state:?}: {} allocations while stepping",
             after - before
         );
     }

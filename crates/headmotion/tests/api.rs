@@ -7,7 +7,7 @@ use std::sync::Arc;
 use headmotion::landmarks::{template_face, FRAME};
 use headmotion::{
     Animator, CharacterSpec, Crowd, Error, Face, Generator, Model, ModelConfig, ModelKind,
-    NoiseSettings,
+    NoiseSettings, StateKind,
 };
 
 fn fixture(name: &str) -> Arc<Model> {
@@ -35,6 +35,21 @@ fn models() -> Vec<(&'static str, Arc<Model>)> {
         (
             "transformer cpu random W8",
             Arc::new(Model::random(small_tf, 6).unwrap()),
+        ),
+        ("rnn semantic fixture", fixture("rnn-semantic.safetensors")),
+        (
+            "transformer semantic fixture",
+            fixture("transformer-semantic.safetensors"),
+        ),
+        (
+            "rnn cpu random semantic K12",
+            Arc::new(
+                Model::random(
+                    ModelConfig::cpu(ModelKind::Rnn).with_state(StateKind::Semantic { modes: 12 }),
+                    7,
+                )
+                .unwrap(),
+            ),
         ),
     ]
 }
@@ -303,4 +318,95 @@ fn crowds_are_send_and_models_are_shareable() {
         .collect();
     let frames: Vec<_> = handles.into_iter().map(|h| h.join().unwrap()).collect();
     assert_ne!(frames[0], frames[1]);
+}
+
+/// Semantic models (SPEC 9.5): frame 0 is the reference, the partner shares the reference pose, the
+/// identity is fixed, engagement is counted and reset, the noise still changes the motion, and the
+/// glam view equals the arrays.
+#[test]
+fn semantic_streams_keep_the_reference_and_count_the_bound() {
+    for name in [
+        "rnn-semantic.safetensors",
+        "transformer-semantic-delta.safetensors",
+    ] {
+        let model = fixture(name);
+        let k = model.state().modes();
+        assert!(model.state().is_semantic() && k > 0, "{name}");
+        assert_eq!(model.config().width(), 4 + k);
+        let face = pixel_face(0.0);
+        let mut a = Animator::new(model.clone(), &face, 3, NoiseSettings::default()).unwrap();
+        for (p, q) in a.frame().iter().zip(face.points()) {
+            assert!(
+                (p[0] - q[0]).abs() < 1e-3 && (p[1] - q[1]).abs() < 1e-3,
+                "{name}: frame 0 is the reference ({p:?} vs {q:?})"
+            );
+        }
+        assert_eq!(a.state().len(), 4 + k);
+        assert!(
+            a.state()[..4].iter().all(|v| v.abs() < 1e-5),
+            "{name}: the reference row starts at the reference pose: {:?}",
+            &a.state()[..4]
+        );
+        let mut engaged_steps = 0;
+        for _ in 0..200 {
+            a.step();
+            let v = a.frame_vec2();
+            for (p, q) in v.iter().zip(a.frame()) {
+                assert_eq!([p.x, p.y], *q);
+            }
+            engaged_steps = a.bound_engaged();
+        }
+        assert!(engaged_steps <= 200);
+        eprintln!("{name}: bound engaged on {engaged_steps} of 200 steps (random-init fixture)");
+        a.reset(3);
+        assert_eq!(a.bound_engaged(), 0, "{name}: reset clears the count");
+
+        // the generator: the partner row is encoded against the character's reference
+        let mut g = Generator::new(model.clone(), 1).unwrap();
+        let r = face.clone().with_face_size(0.45).model_frame();
+        let d = headmotion::noise::Draws::new(&r, 5, NoiseSettings::default());
+        let v0 = [0.0f32; FRAME];
+        g.start_pair(0, [&r, &d.partner], [&v0, &v0], [&r, &r], None);
+        assert_eq!(g.reference_pose(0), g.reference_pose(1));
+        let id1 = g.identity(1).unwrap().to_vec();
+        assert!(
+            g.state(1)[..2].iter().any(|v| v.abs() > 1e-4) || d.shift == [0.0, 0.0],
+            "{name}: the partner starts at its augmentation offset"
+        );
+        for _ in 0..20 {
+            g.step();
+        }
+        assert_eq!(
+            g.identity(1).unwrap(),
+            id1.as_slice(),
+            "no step changes who the face is"
+        );
+
+        // noise changes the motion; no noise is deterministic across seeds
+        let run = |seed: u64, s: NoiseSettings| {
+            let mut a = Animator::new(model.clone(), &face, seed, s).unwrap();
+            (0..30).map(|_| *a.step()).collect::<Vec<_>>()
+        };
+        assert_ne!(
+            run(1, NoiseSettings::default()),
+            run(2, NoiseSettings::default()),
+            "{name}: seeds differ"
+        );
+        assert_eq!(
+            run(1, NoiseSettings::NONE),
+            run(2, NoiseSettings::NONE),
+            "{name}: without noise the seed has no effect"
+        );
+    }
+    // landmark models never engage a bound
+    let mut a = Animator::new(
+        fixture("rnn-gan.safetensors"),
+        &pixel_face(0.0),
+        1,
+        NoiseSettings::default(),
+    )
+    .unwrap();
+    a.step();
+    assert_eq!(a.bound_engaged(), 0);
+    assert_eq!(a.model().state(), StateKind::Landmarks);
 }

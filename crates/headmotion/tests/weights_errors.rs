@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use headmotion::weights::{random_tensors, write, write_raw, TensorSet};
+use headmotion::weights::{random_tensors, write, write_raw, write_raw_with, TensorSet};
 use headmotion::{Dtype, Error, Model, ModelConfig, ModelInfo, ModelKind, RnnConfig};
 
 fn tiny_rnn() -> (ModelInfo, TensorSet) {
@@ -293,5 +293,136 @@ fn error_messages_are_lower_case_and_name_a_fix() {
             s.contains("re-export") || s.contains("use ") || s.contains("pass "),
             "no fix named: {s}"
         );
+    }
+}
+
+fn tiny_semantic(kind: ModelKind) -> (ModelInfo, TensorSet) {
+    let cfg = match kind {
+        ModelKind::Rnn => tiny_rnn().0.config,
+        ModelKind::Transformer => tiny_transformer().0.config,
+    }
+    .with_state(headmotion::StateKind::Semantic { modes: 10 });
+    (ModelInfo::new(cfg), random_tensors(&cfg, 5))
+}
+
+#[test]
+fn semantic_files_load_in_f32_and_f16_with_f32_face_tensors() {
+    for kind in [ModelKind::Rnn, ModelKind::Transformer] {
+        let (info, t) = tiny_semantic(kind);
+        for dtype in [Dtype::F32, Dtype::F16] {
+            let bytes = write(&info, &t, dtype);
+            let m = load_written("sem.safetensors", &bytes).unwrap();
+            assert_eq!(
+                m.info().state(),
+                headmotion::StateKind::Semantic { modes: 10 }
+            );
+            assert_eq!(m.info().modes(), 10);
+            assert_eq!(m.info().dtype, dtype, "the dtype is the network's");
+            let fm = m.face_model().expect("a semantic model has a face model");
+            // face tensors are written and read as F32 even in an f16 file: exact
+            assert_eq!(fm.basis(), t["face.basis"].1.as_slice());
+            assert_eq!(fm.bound_lo(), t["bound.lo"].1.as_slice());
+        }
+        // a version-1 landmark file still loads
+        let (info1, t1) = tiny_rnn();
+        let mut m1 = meta_of(&info1);
+        m1.insert(
+            "config".into(),
+            r#"{"hidden": 6, "mlp": 10, "output": "velocity", "pair_mixing": true}"#.into(),
+        );
+        let m = Model::from_bytes(&write_raw(&m1, &t1, Dtype::F32)).unwrap();
+        assert_eq!(m.state(), headmotion::StateKind::Landmarks);
+        assert!(m.face_model().is_none());
+    }
+}
+
+#[test]
+fn bad_face_models_are_named_errors_that_name_the_fix() {
+    let (info, t) = tiny_semantic(ModelKind::Rnn);
+    let load = |t: &TensorSet| Model::from_bytes(&write(&info, t, Dtype::F32)).unwrap_err();
+    let with = |name: &str, f: &dyn Fn(&mut Vec<f32>)| {
+        let mut t = t.clone();
+        f(&mut t.get_mut(name).unwrap().1);
+        load(&t)
+    };
+    let cases: Vec<(Error, &str)> = vec![
+        (with("face.basis", &|b| b[0] += 0.05), "BasisNotOrthonormal"),
+        (with("face.mean", &|m| m[4] += 0.01), "BadMeanShape"),
+        (with("face.lambda", &|l| l[1] = -1.0), "BadModeVariance"),
+        (with("bound.hi", &|h| h[2] = -10.0), "BadBoundKnees"),
+        (with("bound.margin", &|m| m[7] = 0.0), "BadBoundMargin"),
+        (with("bound.lo", &|l| l[0] = f32::NAN), "NonFinite"),
+    ];
+    for (e, want) in cases {
+        assert!(format!("{e:?}").starts_with(want), "{want}: {e:?}");
+        let s = e.to_string();
+        assert!(s.chars().next().unwrap().is_lowercase(), "{s}");
+        assert!(s.contains("training.export"), "no fix named: {s}");
+    }
+    // shapes follow K and D
+    let mut bad = t.clone();
+    bad.insert("bound.lo".into(), (vec![13], vec![0.0; 13]));
+    assert!(matches!(load(&bad), Error::WrongShape { name, .. } if name == "bound.lo"));
+    let mut bad = t.clone();
+    bad.remove("face.basis");
+    assert!(matches!(load(&bad), Error::MissingTensor { name } if name == "face.basis"));
+    // face tensors stored as F16 are refused
+    let mut meta = meta_of(&info);
+    meta.insert("version".into(), "2".into());
+    meta.insert("state".into(), "semantic".into());
+    let f16 = write_raw_with(&meta, &t, &|n| {
+        if n == "face.basis" {
+            Dtype::F16
+        } else {
+            Dtype::F32
+        }
+    });
+    let e = Model::from_bytes(&f16).unwrap_err();
+    assert!(
+        matches!(&e, Error::FaceModelDtype { name, .. } if name == "face.basis"),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("must be F32"), "{e}");
+    // face tensors in a landmark file are unexpected
+    let (linfo, mut lt) = tiny_rnn();
+    lt.insert("face.mean".into(), t["face.mean"].clone());
+    assert!(matches!(
+        Model::from_bytes(&write(&linfo, &lt, Dtype::F32)),
+        Err(Error::UnexpectedTensor { name }) if name == "face.mean"
+    ));
+}
+
+#[test]
+fn inconsistent_state_metadata_is_named() {
+    let (info, t) = tiny_semantic(ModelKind::Rnn);
+    let base = {
+        let mut m = meta_of(&info);
+        m.insert("version".into(), "2".into());
+        m.insert("state".into(), "semantic".into());
+        m
+    };
+    assert!(Model::from_bytes(&write_raw(&base, &t, Dtype::F32)).is_ok());
+    let cases: Vec<(&str, &str, &str)> = vec![
+        ("version", "1", "state"),       // semantic needs version 2
+        ("state", "landmarks", "state"), // metadata and config disagree
+        ("state", "pixels", "state"),
+        (
+            "config",
+            r#"{"hidden": 6, "mlp": 10, "output": "velocity", "pair_mixing": true, "state": "semantic"}"#,
+            "config",
+        ),
+        (
+            "config",
+            r#"{"hidden": 6, "mlp": 10, "output": "velocity", "pair_mixing": true, "state": "semantic", "modes": 200}"#,
+            "config",
+        ),
+    ];
+    for (key, value, want) in cases {
+        let mut m = base.clone();
+        m.insert(key.into(), value.into());
+        match Model::from_bytes(&write_raw(&m, &t, Dtype::F32)) {
+            Err(Error::BadMetadata { key: k, .. }) => assert_eq!(k, want, "{key}={value}"),
+            other => panic!("{key}={value}: {other:?}"),
+        }
     }
 }
