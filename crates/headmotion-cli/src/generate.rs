@@ -146,6 +146,23 @@ pub fn generate(
     characters: usize,
     settings: NoiseSettings,
 ) -> Result<Vec<Vec<Points>>, Error> {
+    generate_counting(model, model_path, face, seed, frames, characters, settings).map(|(s, _)| s)
+}
+
+/// [`generate`], also returning for each character how many steps engaged the bound of the
+/// semantic state (docs/SPEC.md 9.4; all 0 for landmark models).
+///
+/// # Errors
+/// As [`generate`].
+pub fn generate_counting(
+    model: Arc<Model>,
+    model_path: &Path,
+    face: &Points,
+    seed: u64,
+    frames: usize,
+    characters: usize,
+    settings: NoiseSettings,
+) -> Result<(Vec<Vec<Points>>, Vec<u64>), Error> {
     let wrap = |source| Error::Model {
         path: model_path.to_path_buf(),
         source,
@@ -168,7 +185,8 @@ pub fn generate(
             s.push(*crowd.frame(k));
         }
     }
-    Ok(streams)
+    let engaged = (0..characters).map(|k| crowd.bound_engaged(k)).collect();
+    Ok((streams, engaged))
 }
 
 /// Everything `headmotion generate` does; returns a one-line summary for the terminal.
@@ -182,7 +200,8 @@ pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<String, Er
     let model = load_model(&model_path)?;
     let face = resolve_face(opts.face.as_deref(), opts.face_frame)?;
     let t0 = std::time::Instant::now();
-    let streams = generate(
+    let semantic = model.state().is_semantic();
+    let (streams, engaged) = generate_counting(
         model,
         &model_path,
         &face,
@@ -194,8 +213,18 @@ pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<String, Er
     let secs = t0.elapsed().as_secs_f64();
     crate::export::write_streams(out, &streams)?;
     let steps = (opts.frames * opts.characters) as f64;
+    let bound = if semantic {
+        let total: u64 = engaged.iter().sum();
+        let busiest = engaged.iter().copied().max().unwrap_or(0);
+        format!(
+            "; bound engaged on {total} of {} character-frames (busiest character {busiest}; 0 is healthy)",
+            opts.frames * opts.characters
+        )
+    } else {
+        String::new()
+    };
     Ok(format!(
-        "wrote {} ({} character(s) x {} frames = {:.1} s at 25 fps) with {}; {:.1} us per character-frame",
+        "wrote {} ({} character(s) x {} frames = {:.1} s at 25 fps) with {}; {:.1} us per character-frame{bound}",
         out.display(),
         opts.characters,
         opts.frames,
@@ -216,6 +245,7 @@ pub fn model_info(path: &Path) -> Result<String, Error> {
         .config
         .tensor_shapes()
         .iter()
+        .filter(|(n, _)| !headmotion::weights::is_face_tensor(n))
         .map(|(_, s)| s.iter().product::<usize>())
         .sum();
     let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
@@ -224,8 +254,32 @@ pub fn model_info(path: &Path) -> Result<String, Error> {
     } else {
         info.ablation.join(",")
     };
+    let state = match model.face_model() {
+        None => "landmarks (136 normalised coordinates)".to_string(),
+        Some(fm) => {
+            let (lo, hi) = (fm.bound_lo(), fm.bound_hi());
+            let knee = |j: usize| format!("[{:.3}, {:.3}]", lo[j], hi[j]);
+            // mode knees in units of each mode's standard deviation
+            let sig: Vec<f32> = (0..fm.modes())
+                .map(|j| hi[4 + j].max(-lo[4 + j]) / fm.lambda()[j].sqrt())
+                .collect();
+            let (smin, smax) = sig
+                .iter()
+                .fold((f32::INFINITY, 0.0f32), |a, v| (a.0.min(*v), a.1.max(*v)));
+            format!(
+                "semantic, K = {} modes, D = {}\nbounds:      pose change dx {} dy {} dlog-scale {} droll {} rad; \
+                 modes at {smin:.1}..{smax:.1} sqrt(lambda)",
+                fm.modes(),
+                fm.width(),
+                knee(0),
+                knee(1),
+                knee(2),
+                knee(3),
+            )
+        }
+    };
     Ok(format!(
-        "file:        {}\nkind:        {}\nvariant:     {}\nablation:    {ablation}\nconfig:      {}\n\
+        "file:        {}\nkind:        {}\nvariant:     {}\nablation:    {ablation}\nstate:       {state}\nconfig:      {}\n\
          face_size:   {}\ndtype:       {:?}\nparameters:  {params} ({bytes} bytes on disk)\n\
          cost:        {} multiply-adds per character-frame (x2 rows)\ntrain:       {}",
         path.display(),

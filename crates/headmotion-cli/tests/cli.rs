@@ -467,3 +467,34 @@ fn info_list_and_model_bench() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(String::from_utf8_lossy(&o.stdout).contains("fit in 40 ms"));
 }
+
+/// Version-2 semantic weights: `info` names the state, K and the bound knees; `generate` runs and
+/// reports how often the bound engaged (the parity fixture is random-init, so it is busy).
+#[test]
+fn semantic_models_info_and_generate_report_the_bound() {
+    let model = "tests/fixtures/rnn-semantic.safetensors";
+    let o = run(&["info", model]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("state:       semantic, K = 24 modes, D = 28") && text.contains("bounds:"),
+        "{text}"
+    );
+    let o = run(&["info", "tests/fixtures/rnn-gan.safetensors"]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("state:       landmarks"));
+    let out = tmp("semantic").join("s.npy");
+    let o = run(&[
+        "generate",
+        "--model",
+        model,
+        "--frames",
+        "20",
+        "--characters",
+        "2",
+        "--out",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("bound engaged on"), "{}", stderr(&o));
+    assert!(out.is_file());
+}
