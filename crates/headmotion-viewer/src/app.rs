@@ -162,6 +162,15 @@ impl ViewerApp {
         self.sim.as_ref().map_or(0, Sim::frame_index)
     }
 
+    /// Steps on which the semantic state's bound engaged for the shown character (character 0) since
+    /// the animation (re)started; `None` for landmark models or without an animation.
+    pub fn bound_engaged(&self) -> Option<u64> {
+        self.sim
+            .as_ref()
+            .filter(|s| s.is_semantic())
+            .map(|s| s.bound_engaged(0))
+    }
+
     /// Whether the animation is playing.
     pub fn is_playing(&self) -> bool {
         self.playing
@@ -674,8 +683,12 @@ impl ViewerApp {
         }
         if let Some(m) = &self.model {
             let info = m.info();
+            let state = match info.state() {
+                headmotion::StateKind::Landmarks => "landmark state".to_string(),
+                headmotion::StateKind::Semantic { modes } => format!("semantic state, K = {modes}"),
+            };
             ui.small(format!(
-                "{} / {} ({} MACs per row-step)",
+                "{} / {} / {state} ({} MACs per row-step)",
                 info.kind.as_str(),
                 info.variant.as_str(),
                 m.macs_per_row_step()
@@ -804,6 +817,16 @@ impl ViewerApp {
             self.frame_index(),
             self.frame_index() as f64 / FPS
         ));
+        if let Some(n) = self.bound_engaged() {
+            ui.small(format!(
+                "bound engaged: {n} of {} frames",
+                self.frame_index()
+            ))
+            .on_hover_text(
+                "steps on which the semantic state of character 0 reached its bound \
+                     (docs/SPEC.md 9.4); a healthy model stays at 0",
+            );
+        }
 
         // crowd
         ui.separator();

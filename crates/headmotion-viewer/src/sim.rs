@@ -76,6 +76,17 @@ impl Sim {
         self.crowd.partner(i)
     }
 
+    /// Steps on which the bound of the semantic state engaged for character `i` (0 for landmark
+    /// models; a healthy model stays at 0).
+    pub fn bound_engaged(&self, i: usize) -> u64 {
+        self.crowd.bound_engaged(i)
+    }
+
+    /// Whether the model runs in the semantic state (so the bound count means something).
+    pub fn is_semantic(&self) -> bool {
+        self.crowd.model().state().is_semantic()
+    }
+
     /// Frames generated since the start.
     pub fn frame_index(&self) -> u64 {
         self.frame

@@ -331,3 +331,39 @@ fn without_assets_the_window_says_so() {
     assert!(none.state().error().unwrap().contains("assets"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A version-2 semantic model loads and animates; the bound count of the shown character is on
+/// screen (and absent for landmark models).
+#[test]
+fn semantic_models_animate_and_show_the_bound_count() {
+    let root = tmp("root-semantic");
+    let fx = repo_root().join("tests").join("fixtures");
+    std::fs::create_dir_all(root.join("assets/models")).unwrap();
+    std::fs::create_dir_all(root.join("assets/faces")).unwrap();
+    std::fs::copy(
+        fx.join("rnn-semantic.safetensors"),
+        root.join("assets/models/rnn-semantic.safetensors"),
+    )
+    .unwrap();
+    std::fs::copy(
+        fx.join("reference_face.json"),
+        root.join("assets/faces/reference.json"),
+    )
+    .unwrap();
+    let root = TempRoot(root);
+    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
+    h.run_steps(10);
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+    assert!(h.state().frame_index() >= 5, "the semantic model animates");
+    let n = h
+        .state()
+        .bound_engaged()
+        .expect("a semantic model has a bound count");
+    assert!(n <= h.state().frame_index());
+    assert!(h.query_by_label_contains("bound engaged").is_some());
+    let landmark = fixture_root("semantic-landmark");
+    let mut h = harness(ViewerApp::new(Some(landmark.0.clone())));
+    h.run_steps(3);
+    assert_eq!(h.state().bound_engaged(), None);
+    assert!(h.query_by_label_contains("bound engaged").is_none());
+}
