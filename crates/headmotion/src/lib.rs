@@ -19,14 +19,43 @@
 //! # Ok::<(), headmotion::Error>(())
 //! ```
 //!
+//! Two state kinds (docs/SPEC.md section 9, [`StateKind`]): version-1 files and `state = "landmarks"`
+//! step the 136 normalised coordinates (the paper's graph); `state = "semantic"` (weights format
+//! version 2) steps `[dx, dy, dls, droll, a_1 .. a_K]`, the pose relative to the reference face plus
+//! `K` expression coefficients of the model's [`FaceModel`] ([`state`]), so the identity (who the
+//! face is, its size and shape) is fixed by construction and every coordinate passes a smooth bound
+//! at its measured real range. Both return the same landmark frames; semantic models also count how
+//! often the bound engaged per character ([`Crowd::bound_engaged`]), which a good model almost never
+//! does. Frames are also offered as [`glam::Vec2`] points:
+//!
+//! ```
+//! use std::sync::Arc;
+//! use headmotion::{Animator, Face, Model, ModelConfig, ModelKind, NoiseSettings, StateKind, landmarks};
+//!
+//! // a random semantic model (K = 16 modes); real ones come from `python -m training.export`
+//! let cfg = ModelConfig::cpu(ModelKind::Rnn).with_state(StateKind::Semantic { modes: 16 });
+//! let model = Arc::new(Model::random(cfg, 1)?);
+//! assert_eq!(model.config().width(), 4 + 16);
+//! let face = Face::from_points(&landmarks::template_face())?;
+//! let mut a = Animator::new(model, &face, 7, NoiseSettings::default())?;
+//! a.step();
+//! let points: [headmotion::glam::Vec2; 68] = a.frame_vec2();
+//! assert_eq!([points[30].x, points[30].y], a.frame()[30]);
+//! let (state, busy) = (a.state(), a.bound_engaged()); // 20 floats; steps with the bound engaged
+//! assert!(state.len() == 20 && busy <= 1);
+//! # Ok::<(), headmotion::Error>(())
+//! ```
+//!
 //! Conventions (docs/SPEC.md): points in iBUG/dlib order ([`landmarks`]); frames interleaved
 //! `[x0, y0, x1, y1, ...]`; model space puts the reference face's bounding box centre at (0.5, 0.5) with
 //! size `face_size` ([`Face`]); rows `2i, 2i+1` of a batch are partners ([`Generator`]).
 //!
 //! Layers: [`kernels`] (free functions over slices, each with a naive reference) -> [`weights`] (the
-//! versioned safetensors format) -> [`Model`] (validated packed weights; [`rnn`], [`transformer`]) ->
-//! [`Generator`] (batched model-space stepping, teacher forcing, taps for parity tests) -> [`Crowd`] /
-//! [`Animator`] (faces, seeds, augmentation noise, face coordinates). [`bench`] measures all of it.
+//! versioned safetensors format, versions 1 and 2) -> [`Model`] (validated packed weights; [`rnn`],
+//! [`transformer`], and for semantic models the [`FaceModel`] of [`state`]: alignment, encoding,
+//! decoding, bounds) -> [`Generator`] (batched model-space stepping in the model's state, teacher
+//! forcing, bound counts, taps for parity tests) -> [`Crowd`] / [`Animator`] (faces, seeds,
+//! augmentation noise, face coordinates). [`bench`] measures all of it.
 
 pub mod animator;
 pub mod bench;
