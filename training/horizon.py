@@ -234,19 +234,23 @@ class StateAugment:
 # EMA
 # --------------------------------------------------------------------------------------------------
 class EMA:
-    """``p_ema <- decay p_ema + (1 - decay) p`` after each G update (buffers copied); ``model`` is a
-    deep copy of G in eval mode."""
+    """``p_ema <- d p_ema + (1 - d) p`` after each G update (buffers copied), with the warm-up
+    ``d = min(decay, (1 + n) / (10 + n))`` after ``n`` updates so a short run does not keep its random
+    start; ``model`` is a deep copy of G in eval mode."""
 
     def __init__(self, gen: torch.nn.Module, decay: float):
         self.decay = float(decay)
+        self.n = 0
         self.model = copy.deepcopy(gen).eval()
         for p in self.model.parameters():
             p.requires_grad_(False)
 
     @torch.no_grad()
     def update(self, gen: torch.nn.Module) -> None:
+        self.n += 1
+        d = min(self.decay, (1.0 + self.n) / (10.0 + self.n))
         for pe, p in zip(self.model.parameters(), gen.parameters()):
-            pe.mul_(self.decay).add_(p.detach(), alpha=1.0 - self.decay)
+            pe.mul_(d).add_(p.detach(), alpha=1.0 - d)
         for be, b in zip(self.model.buffers(), gen.buffers()):
             be.copy_(b)
 

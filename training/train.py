@@ -496,7 +496,7 @@ class Trainer:
             "gen_config": {**self.gen_cfg.to_meta(), "kind": cfg.kind, "variant": cfg.variant,
                            "ablation": cfg.ablation, "basis": self.gen_cfg.basis},
             "gen": copy.deepcopy(self.gen.state_dict()),
-            **({"gen_ema": copy.deepcopy(self.ema.model.state_dict())} if self.ema else {}),
+            **({"gen_ema": copy.deepcopy(self.ema.model.state_dict()), "ema_n": self.ema.n} if self.ema else {}),
             "d": copy.deepcopy(self.ds.state_dict()) if self.ds else {},
             "d_config": _jsonable(asdict(d_config(cfg))),
             "opt": {"g": copy.deepcopy(self.opt_g.state_dict()),
@@ -530,6 +530,7 @@ class Trainer:
         self.gen.load_state_dict(ck["gen"])
         if self.ema is not None:
             self.ema.model.load_state_dict(ck.get("gen_ema", ck["gen"]))
+            self.ema.n = int(ck.get("ema_n", 0))
         if self.ds is not None:
             self.ds.load_state_dict(ck["d"])
             self.opt_d.load_state_dict(ck["opt"]["d"])
@@ -631,6 +632,8 @@ class Trainer:
                 bad = True
             else:
                 parts.update(res)
+                if net == "g" and self.ema is not None:
+                    self.ema.update(self.gen)
         self.iter += 1
         self.bad_streak = self.bad_streak + 1 if bad else 0
         if self.bad_streak >= self.cfg.nan_patience:
