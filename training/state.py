@@ -449,6 +449,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--data", default="", help="landmark folder (default: ../shared/data)")
     r.add_argument("--out", default=str(data.ROOT / "reports" / "state"), help="report folder")
     r.add_argument("--modes", type=int, default=DEFAULT_MODES, help="K of the committed face model")
+    r.add_argument("--model", default="", help="a semantic weights file: adds the noise-diversity table (APD "
+                   "across seeds for default, no and maximal noise)")
     return ap
 
 

@@ -167,6 +167,42 @@ def torch_from(a):
     return torch.from_numpy(np.asarray(a, dtype=np.float64))
 
 
+NOISE_SETTINGS = {
+    "default": dict(flip_prob=0.5, rescale_min=0.8, translate=1.0, init_vel=0.01),
+    "none": dict(flip_prob=0.0, rescale_min=1.0, translate=0.0, init_vel=0.0),
+    "maximal": dict(flip_prob=1.0, rescale_min=0.01, translate=1.0, init_vel=1.0),
+}
+"""The viewer's noise sliders at their defaults, all at zero, and all at their extremes."""
+
+
+def noise_diversity(model_path: Path, refs: np.ndarray, seeds: int = 5, frames: int = 250) -> dict:
+    """APD across seeds (metrics.apd, IOD units) of a semantic model's roll-outs for each noise setting,
+    plus the mean bound engagement (steps with the bound engaged, share of frames)."""
+    import torch
+
+    from training import export, models
+
+    gen = export.load(model_path)
+    out = {}
+    for name, kw in NOISE_SETTINGS.items():
+        st = models.NoiseSettings(**kw)
+        gens, engaged = [], []
+        for seed in range(seeds):
+            gens.append(models.generate(gen, refs, frames, st, seed=seed).reshape(len(refs), frames, 68, 2))
+            rng = np.random.default_rng(seed)
+            pairs = [models.make_pair(r, st, rng) for r in refs]
+            f = torch.from_numpy(np.concatenate([p[0] for p in pairs]))[:, None]
+            v = torch.from_numpy(np.concatenate([p[1] for p in pairs]))
+            ref = f[0::2, 0].repeat_interleave(2, 0)
+            with torch.no_grad():
+                stream, _ = gen.begin(f, v, ref=ref)
+                for _ in range(frames):
+                    stream.advance()
+            engaged.append(float(stream.engaged[0::2].float().mean()) / frames)
+        out[name] = {"apd": metrics.apd(np.stack(gens)), "engaged_share": float(np.mean(engaged)), **kw}
+    return out
+
+
 def main(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -205,6 +241,10 @@ def main(args) -> int:
               "knees_lo": fm.lo.tolist(), "knees_hi": fm.hi.tolist(), "margin": fm.margin.tolist(),
               "sqrt_lambda": np.sqrt(fm.lam).tolist(), "fit": {k: v for k, v in fm.meta.items() if k != "ranges"},
               "ranges": fm.meta.get("ranges", {})}
+    if getattr(args, "model", ""):
+        refs = np.stack([_normalised(p)[0] for p in te[:16]]).astype(np.float32)
+        result["noise"] = {"model": str(args.model), "references": len(refs), "seeds": 5, "frames": 250,
+                           "settings": noise_diversity(Path(args.model), refs)}
     (out / "report.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / "report.md").write_text(_markdown(result, fm))
     print(f"wrote {out}/report.md, report.json, modes.png")
@@ -270,4 +310,16 @@ def _markdown(r: dict, fm: state.FaceModel) -> str:
                  f"{e['engaged_refs_every_5s']} | {e['closest_to_knee']:+.3f} |")
     L += ["", "Closest approach: max over frames and coordinates of (distance beyond the knee) / (knee range);",
           "negative means every real value stayed inside by that share of the range."]
+    if "noise" in r:
+        nz = r["noise"]
+        L += ["", "## Inference noise keeps its meaning", "",
+              f"`{nz['model']}` from {nz['references']} test references x {nz['seeds']} seeds x {nz['frames']} frames: "
+              "APD across seeds (metrics.apd, IOD units) and the share of frames on which the reference row's "
+              "bound engaged, for the viewer's noise sliders at their defaults, at zero and at their extremes.", "",
+              "| noise | flip_prob | rescale_min | translate | init_vel | APD | bound engaged |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for name, v in nz["settings"].items():
+            L.append(f"| {name} | {v['flip_prob']} | {v['rescale_min']} | {v['translate']} | {v['init_vel']} | "
+                     f"{v['apd']:.3f} | {100 * v['engaged_share']:.2f}% |")
+        L += ["", "No noise gives APD 0 by construction (both rows are the reference, zero initial velocity, a "
+              "deterministic generator); the default and maximal settings must give APD > 0."]
     return "\n".join(L) + "\n"
