@@ -113,6 +113,7 @@ class GenConfig:
     basis: int = 0              # training only: head emits this many motion-basis coefficients (0 = 136 coordinates)
     state: str = "landmarks"    # "landmarks" (136 free coordinates, v1) or "semantic" (pose + modes, SPEC 9)
     modes: int = 0              # semantic: K expression modes (state width 4 + K); 0 for landmarks
+    leak: float = 1.0           # semantic velocity head: mean reversion S' = S_ref + leak (S - S_ref) + G (1 = none)
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -136,6 +137,11 @@ class GenConfig:
         if (self.state == "semantic") != (self.modes > 0):
             raise ModelConfigError(f"state {self.state!r} with modes={self.modes}: a semantic state needs modes "
                                    ">= 1 (K expression modes), the landmark state modes = 0")
+        if not (isinstance(self.leak, (int, float)) and 0.5 <= float(self.leak) <= 1.0):
+            raise ModelConfigError(f"leak must be a number in [0.5, 1] (1 = plain integration), got {self.leak!r}")
+        if self.leak != 1.0 and (self.state != "semantic" or self.variant == "delta"):
+            raise ModelConfigError("leak (mean-reverting integration) is for the semantic state's velocity head: "
+                                   "use leak 1 for landmark or delta models")
         if self.state == "semantic" and self.basis:
             raise ModelConfigError("the motion basis (basis > 0) is for the landmark state; the semantic state "
                                    "is its own basis: use basis 0")
@@ -167,6 +173,8 @@ class GenConfig:
         meta = {**self.sizes(), "output": self.output, "pair_mixing": self.pair_mixing}
         if self.semantic:
             meta.update(state=self.state, modes=self.modes)
+            if self.leak != 1.0:
+                meta["leak"] = float(self.leak)
         return meta
 
     @property
@@ -195,6 +203,7 @@ class GenConfig:
         pm = meta.get("pair_mixing", True)
         cfg = cls(kind=kind, variant=variant, pair_mixing=pm, basis=int(meta.get("basis", 0)),
                   state=meta.get("state", "landmarks"), modes=int(meta.get("modes", 0)),
+                  leak=float(meta.get("leak", 1.0)),
                   **{n: meta[n] for n in names})
         if cfg.output != output:
             raise ModelConfigError(f"config says output {output!r} but variant {variant!r} implies "
@@ -280,7 +289,12 @@ class Stream:
             tr["x"] = x
         g, self.state = self.gen.step(self.gen.norm_in(x), self.state, self.partner, tr)
         g = self.gen.head_map(g)                                       # (B,D)
-        raw = self.s + g if self.gen.cfg.output == "velocity" else self.s_ref + g
+        if self.gen.cfg.output == "delta":
+            raw = self.s_ref + g
+        elif self.gen.cfg.leak != 1.0:                                  # mean reversion towards the row's start
+            raw = self.s_ref + self.gen.cfg.leak * (self.s - self.s_ref) + g
+        else:
+            raw = self.s + g
         if self.gen.cfg.semantic:
             f = self.gen.face
             s_next, eng = f.bound_state(raw, self.centre)

@@ -69,6 +69,7 @@ from training import state as state_mod
 KINDS = models.KINDS
 PRESETS = ("cpu", "paper", "tiny")
 MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes")
+# (leak_s is model-defining too but has a non-None default flag; a resume keeps the checkpoint's value)
 """Settings that define a run: fixed at the start, taken from the checkpoint on resume."""
 CKPT_VERSION = 1
 
@@ -112,6 +113,7 @@ class TrainConfig:
     ema: float = 0.0              # EMA decay of G's weights (0 = off); validated, checkpointed and exported
     r1: float = 0.0               # R1 penalty weight on real windows (lazy, every 8 D steps; 0 = off)
     val_long_s: float = 0.0       # validation also scores the windows this many seconds into the roll-out
+    leak_s: float = 0.0           # semantic velocity head: mean-reversion time constant (s) towards the start; 0 = none
     threads: int = 1
     out: str = ""
     resume: bool = False
@@ -162,6 +164,9 @@ class TrainConfig:
         if not (0.0 <= self.ema < 1.0) or not (0.0 <= self.r1 <= 1e3) or not (0.0 <= self.val_long_s <= 3600):
             raise TrainError(f"need 0 <= --ema < 1, 0 <= --r1 <= 1000 and 0 <= --val-long-s <= 3600, got "
                              f"{self.ema}, {self.r1}, {self.val_long_s}")
+        if not (0.0 <= self.leak_s <= 600) or (self.leak_s and (self.state != "semantic" or self.variant == "delta")):
+            raise TrainError(f"--leak-s must be in 0..600 s and needs --state semantic with a velocity head "
+                             f"(gan or l2), got {self.leak_s}")
         if not (1.0 <= self.stream_mean_s <= 3600):
             raise TrainError(f"--stream-mean-s must be in 1..3600 seconds, got {self.stream_mean_s}")
         if self.state == "semantic" and not self.standardise:
@@ -189,7 +194,8 @@ def gen_config(cfg: TrainConfig) -> models.GenConfig:
     semantic = cfg.state == "semantic"
     return models.GenConfig.preset(cfg.kind, cfg.preset, variant=cfg.variant,
                                    pair_mixing=cfg.loss_config.pair_mixing, basis=0 if semantic else cfg.basis,
-                                   state=cfg.state, modes=cfg.modes if semantic else 0)
+                                   state=cfg.state, modes=cfg.modes if semantic else 0,
+                                   leak=math.exp(-1.0 / (cfg.leak_s * data.FPS)) if cfg.leak_s else 1.0)
 
 
 def d_config(cfg: TrainConfig) -> models.DConfig:
@@ -1026,6 +1032,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--r1", type=float, default=d["r1"].default, help="R1 penalty weight on real windows (0 = off)")
     ap.add_argument("--val-long-s", type=float, default=d["val_long_s"].default,
                     help="validation also scores the windows this many seconds into each roll-out (0 = off)")
+    ap.add_argument("--leak-s", type=float, default=d["leak_s"].default,
+                    help="semantic velocity head: mean-reverting integration S' = S_0 + r (S - S_0) + G with "
+                         "r = exp(-1 / (LEAK_S * 25)) (0 = plain integration, the paper's)")
     ap.add_argument("--d-steps", type=int, default=d["d_steps"].default,
                     help="discriminator updates per generator update")
     ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")
@@ -1071,7 +1080,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                 progress=not args.no_progress, standardise=not args.no_standardise, d_steps=args.d_steps,
                 face_model=args.face_model, streams=args.streams, stream_mean_s=args.stream_mean_s,
                 slow_d=not args.no_slow_d, augment_d=not args.no_augment_d, ema=args.ema, r1=args.r1,
-                val_long_s=args.val_long_s)
+                val_long_s=args.val_long_s, leak_s=args.leak_s)
     if args.resume:
         if not args.out:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")
@@ -1083,6 +1092,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                                  f"or start a new run in another --out")
             given[k] = saved.get(k, defaults[k].default)
         rest["val_n"], rest["val_frames"] = saved.get("val_n", args.val_n), saved.get("val_frames", args.val_frames)
+        rest["leak_s"] = saved.get("leak_s", args.leak_s)
     else:
         given = {k: (v if v is not None else defaults[k].default) for k, v in given.items()}
     return TrainConfig(out=args.out or "", **given, **rest)

@@ -257,6 +257,7 @@ impl Generator {
         let d = self.d;
         let fm = self.model.face_model();
         let semantic = fm.is_some();
+        let leak = self.model.info().leak;
         for r in 0..self.rows {
             let x = &mut self.x[r * 2 * d..(r + 1) * 2 * d];
             let o = &self.out[r * d..(r + 1) * d];
@@ -279,12 +280,24 @@ impl Generator {
                     }
                 }
                 (head, Some(fm)) => {
-                    let base: &[f32] = match head {
-                        OutputHead::Velocity => prev,
-                        OutputHead::Delta => &self.s_ref[r * d..(r + 1) * d],
-                    };
-                    for i in 0..d {
-                        s[i] = base[i] + o[i];
+                    let sr = &self.s_ref[r * d..(r + 1) * d];
+                    match head {
+                        OutputHead::Velocity if leak != 1.0 => {
+                            // mean reversion towards the row's start (SPEC 9.5)
+                            for i in 0..d {
+                                s[i] = sr[i] + leak * (prev[i] - sr[i]) + o[i];
+                            }
+                        }
+                        OutputHead::Velocity => {
+                            for i in 0..d {
+                                s[i] = prev[i] + o[i];
+                            }
+                        }
+                        OutputHead::Delta => {
+                            for i in 0..d {
+                                s[i] = sr[i] + o[i];
+                            }
+                        }
                     }
                     let engaged = fm.bound_about(s, &self.start_pose[r]);
                     self.engaged_last[r] = engaged;

@@ -426,6 +426,9 @@ pub struct ModelInfo {
     pub train: String,
     /// Storage dtype of the file's tensors.
     pub dtype: Dtype,
+    /// Mean reversion of a semantic velocity head (SPEC 9.5): `S' = S_ref + leak (S - S_ref) + g`;
+    /// `1.0` (the default, and every landmark or delta model) is plain integration. Config key `leak`.
+    pub leak: f32,
 }
 
 impl ModelInfo {
@@ -457,6 +460,7 @@ impl ModelInfo {
             face_size: 0.45,
             train: "{}".into(),
             dtype: Dtype::F32,
+            leak: 1.0,
         }
     }
 }
@@ -656,6 +660,32 @@ fn parse_config(
     Ok(c)
 }
 
+/// The optional `leak` of the config JSON (SPEC 9.5): a number in `[0.5, 1]`, only for a semantic
+/// velocity head; absent means 1 (plain integration).
+fn parse_leak(config_json: &str, config: &ModelConfig) -> Result<f32, Error> {
+    let v: Value = serde_json::from_str(config_json).map_err(|e| Error::BadMetadata {
+        key: "config",
+        problem: format!("not JSON ({e})"),
+    })?;
+    let Some(l) = v.get("leak") else {
+        return Ok(1.0);
+    };
+    let leak = l
+        .as_f64()
+        .filter(|x| x.is_finite() && (0.5..=1.0).contains(x))
+        .ok_or_else(|| Error::BadMetadata {
+            key: "config",
+            problem: format!("`leak` must be a number in [0.5, 1], found {l}"),
+        })? as f32;
+    if leak != 1.0 && (!config.state().is_semantic() || config.output() != OutputHead::Velocity) {
+        return Err(Error::BadMetadata {
+            key: "config",
+            problem: "`leak` is for semantic velocity heads only: re-export without it".into(),
+        });
+    }
+    Ok(leak)
+}
+
 /// Parses and validates a weights file held in memory: metadata, tensor names, shapes, dtypes, finiteness.
 ///
 /// The face-model tensors of a semantic file are checked for shape, F32 storage
@@ -735,6 +765,7 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         }
     }
     let train = m.get("train").cloned().unwrap_or_else(|| "{}".into());
+    let leak = parse_leak(meta(m, "config")?, &config)?;
 
     let expected = config.tensor_shapes();
     let wanted: std::collections::HashSet<&str> =
@@ -806,6 +837,7 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         face_size,
         train,
         dtype: dtype.unwrap_or(Dtype::F32),
+        leak,
     };
     Ok((info, set))
 }

@@ -366,6 +366,12 @@ fn rnn_semantic_f16_weights() {
 }
 
 #[test]
+fn rnn_semantic_mean_reversion() {
+    // config `leak` 0.9 (SPEC 9.5): S' = S_ref + 0.9 (S - S_ref) + g
+    check_fixture("rnn-semantic-leak");
+}
+
+#[test]
 fn transformer_semantic() {
     check_fixture("transformer-semantic");
 }
@@ -514,6 +520,7 @@ fn every_fixture_in_the_folder_is_tested() {
         "rnn-semantic-k3",
         "rnn-semantic-delta",
         "rnn-semantic-f16",
+        "rnn-semantic-leak",
         "transformer-semantic",
         "transformer-semantic-k3",
         "transformer-semantic-delta",
