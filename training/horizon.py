@@ -48,6 +48,7 @@ class HorizonConfig:
     jitter: tuple[float, float, float, float] = (0.02, 0.02, 0.05, 0.05)   # dx, dy, dlog_scale, droll
     ema: float = 0.999           # EMA decay of G's weights (0 = off)
     r1: float = 0.0              # R1 penalty weight on real windows (lazy, every r1_every D steps; 0 = off)
+    w_bound: float = 1.0         # G loss on the squared excess beyond the bound knees (in margins)
     r1_every: int = 8
 
 
@@ -174,10 +175,11 @@ class Cohorts:
         e0 = s.engaged.clone()
         age = c.age
         with parametrize.cached():
-            states = []
+            states, excess = [], []
             for _ in range(self.cfg.window):
                 s.advance()
                 states.append(s.s)
+                excess.append(s.excess)
         win = torch.stack(states, 1)                                    # (B,W,D)
         full = torch.cat([ctx[:, None], win], 1)
         slow = None
@@ -188,7 +190,7 @@ class Cohorts:
         c.history = c.history[-self.cfg.slow_frames:]
         c.age += self.cfg.window
         return {"state": full, "state_vel0": ctx_v, "slow": slow, "age": age,
-                "engaged": float((s.engaged - e0).float().mean())}
+                "engaged": float((s.engaged - e0).float().mean()), "excess": torch.stack(excess, 1).mean()}
 
 
 # --------------------------------------------------------------------------------------------------

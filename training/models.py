@@ -299,6 +299,10 @@ class Stream:
             f = self.gen.face
             s_next, eng = f.bound_state(raw, self.centre)
             self.engaged = self.engaged + eng.long()
+            # how far beyond the knees the raw state went, in margins (differentiable: the bound's tanh
+            # saturates, so training adds this as a loss to bring streams back, training.horizon)
+            u = raw - self.centre
+            self.excess = ((torch.relu(u - f.hi) + torch.relu(f.lo - u)) / f.margin).pow(2).sum(-1)
             p_next = f.decode(s_next, self.ref_pose, self.ident)
             v_next = s_next - self.s
         else:

@@ -674,7 +674,10 @@ class Trainer:
                 term = losses.hinge_g(ds.slow(horizon.slow_features(sl, self.hc.slow_stride), 1))
                 adv = adv + term
                 parts["g_slow"] = float(term.detach())
-            parts["adv"] = parts["g"] = float(adv.detach())
+            parts["adv"] = float(adv.detach())
+            parts["bound_excess"] = float(fake["excess"].detach())
+            adv = adv + self.hc.w_bound * fake["excess"]
+            parts["g"] = float(adv.detach())
             parts["engaged"] = fake["engaged"]
             parts["age_s"] = fake["age"] / data.FPS
             ok = self._update(adv, list(self.gen.parameters()), self.opt_g)
@@ -706,8 +709,8 @@ class Trainer:
             n = ss.shape[0]
             term = losses.hinge_d(both[:n], both[n:])
             loss = loss + term
-            dparts.update(d_slow=float(term.detach()), real_slow=float(both[:n].mean()),
-                          fake_slow=float(both[n:].mean()))
+            dparts.update(d_slow=float(term.detach()), real_slow=float(both[:n].detach().mean()),
+                          fake_slow=float(both[n:].detach().mean()))
         self.d_count += 1
         if self.hc.r1 and self.d_count % self.hc.r1_every == 0:
             pen = horizon.r1_penalty(ds.window, real_f, 1)
