@@ -251,3 +251,25 @@ def test_trainer_runs_in_both_states(tmp_path, fm, ref, st):
     gen, meta = export.load_with_meta(tmp_path / "m.safetensors")
     assert meta["version"] == ("2" if st == "semantic" else "1")
     assert gen.cfg.state == st and gen.cfg.width == (10 if st == "semantic" else 136)
+
+
+def test_mean_reversion_pulls_towards_the_start(tmp_path, fm, ref):
+    with pytest.raises(models.ModelConfigError, match="leak"):
+        models.GenConfig(leak=0.9)                                 # landmark state: no leak
+    cfg = models.GenConfig.preset("suhmo-rnn", "tiny", state="semantic", modes=fm.modes, leak=0.9)
+    g = models.build_generator(cfg, spectral_norm=False).eval()
+    g.set_face_model(fm)
+    with torch.no_grad():                                          # a constant velocity c on mode 1
+        g.out.fc3.weight.zero_()
+        g.out.fc3.bias.zero_()
+        g.out.fc3.bias[4] = 0.001
+    r = torch.from_numpy(ref.astype(np.float32))[None].repeat(2, 1)
+    with torch.no_grad():
+        s, _ = g.begin(r[:, None], torch.zeros(2, 136), ref=r)
+        for _ in range(300):
+            s.advance()
+    # S = S_ref + 0.9 (S - S_ref) + c  ->  S_ref + c / (1 - 0.9)
+    assert float(s.s[0, 4] - s.s_ref[0, 4]) == pytest.approx(0.01, rel=1e-3)
+    export.save(g, tmp_path / "leak.safetensors")
+    back, meta = export.load_with_meta(tmp_path / "leak.safetensors")
+    assert back.cfg.leak == pytest.approx(0.9) and '"leak": 0.9' in meta["config"]

@@ -426,3 +426,27 @@ fn inconsistent_state_metadata_is_named() {
         }
     }
 }
+
+#[test]
+fn mean_reversion_leak_is_read_and_validated() {
+    let (info, t) = tiny_semantic(ModelKind::Rnn);
+    let mut base = meta_of(&info);
+    base.insert("version".into(), "2".into());
+    base.insert("state".into(), "semantic".into());
+    let cfg: serde_json::Value = serde_json::from_str(&base["config"]).unwrap();
+    let with_leak = |leak: serde_json::Value| {
+        let mut c = cfg.clone();
+        c["leak"] = leak;
+        let mut m = base.clone();
+        m.insert("config".into(), c.to_string());
+        Model::from_bytes(&write_raw(&m, &t, Dtype::F32))
+    };
+    assert_eq!(Model::from_bytes(&write_raw(&base, &t, Dtype::F32)).unwrap().info().leak, 1.0);
+    assert_eq!(with_leak(serde_json::json!(0.9)).unwrap().info().leak, 0.9);
+    for bad in [serde_json::json!(0.2), serde_json::json!(1.5), serde_json::json!("x")] {
+        match with_leak(bad.clone()) {
+            Err(Error::BadMetadata { key: "config", problem }) => assert!(problem.contains("leak"), "{problem}"),
+            other => panic!("leak {bad}: {other:?}"),
+        }
+    }
+}
