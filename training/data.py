@@ -691,28 +691,33 @@ class WindowSampler:
 
 
 def eval_windows(pieces: Sequence[Piece], length: int, n: int, seed: int = 0,
-                 face_size: float = FACE_SIZE) -> tuple[np.ndarray, np.ndarray]:
-    """Deterministic evaluation windows: ``(windows (n, length, 68, 2) f32, vel0 (n, 136) f32)``.
+                 face_size: float = FACE_SIZE, persons: bool = False):
+    """Deterministic evaluation windows: ``(windows (n, length, 68, 2) f32, vel0 (n, 136) f32)``, and with
+    ``persons=True`` also the person of each window ``(n,) str`` (for identity retrieval).
 
-    Random piece (probability proportional to its number of offsets), random offset >= 1, normalised from
-    frame 0 of the window only (K = 1), no augmentation; ``vel0 = window_0 - frame_before`` (normalised).
+    THE window-drawing scheme of the project (training validation, evaluation, the frozen transforms):
+    ``n`` pieces drawn at once with probability proportional to their number of offsets, then one random
+    offset >= 1 per window; normalised from frame 0 of the window only (K = 1), no augmentation;
+    ``vel0 = window_0 - frame_before`` (normalised).
     """
     if length < 1 or n < 1:
         raise DataError(f"eval_windows: need length >= 1 and n >= 1, got length={length}, n={n}")
     ok = [p for p in pieces if len(p) >= length + 1]
     if not ok:
-        raise DataError(f"eval_windows: no piece has {length + 1} frames; use a shorter length")
+        raise DataError(f"eval_windows: no piece has {length + 1} frames; use a shorter length or more data")
     rng = np.random.default_rng(seed)
     counts = np.array([len(p) - length for p in ok], dtype=np.float64)
+    pick = rng.choice(len(ok), n, p=counts / counts.sum())
     win = np.empty((n, length, N_POINTS, 2), np.float32)
     vel0 = np.empty((n, 2 * N_POINTS), np.float32)
-    for r in range(n):
-        i = int(rng.choice(len(ok), p=counts / counts.sum()))
+    who = np.empty(n, dtype=object)
+    for r, i in enumerate(pick):
         o = int(rng.integers(1, int(counts[i]) + 1))
         lm = ok[i].landmarks
         ext = normalise(lm[o - 1:o + length], fit_norm(lm[o], face_size))
         win[r], vel0[r] = ext[1:], (ext[1] - ext[0]).reshape(-1)
-    return win, vel0
+        who[r] = ok[i].person
+    return (win, vel0, who.astype(str)) if persons else (win, vel0)
 
 
 # --------------------------------------------------------------------------------------------------

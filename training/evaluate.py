@@ -60,27 +60,15 @@ class EvaluateError(ValueError):
 
 # ------------------------------------------------------------------------------------------ data
 def draw_windows(pieces, length: int, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Evaluation windows and the person of each: ``(windows (n, length, 68, 2) f64, persons (n,) str)``.
-
-    The scheme of ``training.data.eval_windows`` (piece with probability proportional to its offsets,
-    offset >= 1, normalised from frame 0 only); the persons feed the identity-retrieval metric.
-    """
+    """Evaluation windows and the person of each: ``(windows (n, length, 68, 2) f64, persons (n,) str)``,
+    drawn by ``training.data.eval_windows`` (the project's one scheme); a missing length is an EvaluateError."""
     from . import data
 
-    ok = [p for p in pieces if len(p) >= length + 1]
-    if not ok:
-        raise EvaluateError(f"no real piece has {length + 1} frames; use shorter --frames or more data")
-    rng = np.random.default_rng(seed)
-    counts = np.array([len(p) - length for p in ok], np.float64)
-    pick = rng.choice(len(ok), n, p=counts / counts.sum())
-    win = np.empty((n, length, 68, 2))
-    who = np.empty(n, dtype=object)
-    for r, i in enumerate(pick):
-        o = int(rng.integers(1, int(counts[i]) + 1))
-        lm = ok[i].landmarks
-        win[r] = data.normalise(lm[o:o + length], data.fit_norm(lm[o]))
-        who[r] = ok[i].person
-    return win, who.astype(str)
+    try:
+        win, _, who = data.eval_windows(pieces, length, n, seed, persons=True)
+    except data.DataError as e:
+        raise EvaluateError(f"{e} (use shorter --frames or more data)") from e
+    return win.astype(np.float64), who
 
 
 @dataclass
