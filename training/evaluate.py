@@ -35,6 +35,7 @@ from typing import Callable
 import numpy as np
 
 from . import metrics as M
+from . import longeval as L
 from . import procedural as P
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -806,11 +807,92 @@ def write_ladder(out: Path, lad: dict, info: dict) -> None:
     fig.tight_layout(); fig.savefig(out / "ladder.png", dpi=90); plt.close(fig)
 
 
+# ------------------------------------------------------------------------------------- long streams
+LONG_MINUTES = L.MINUTES
+LONG_MAX_MINUTES = 600
+
+
+def long_settings(args) -> L.LongSettings:
+    """The sizes of ``evaluate long`` from its arguments (``--quick`` first, explicit flags win)."""
+    st = L.LongSettings(minutes=L.QUICK_MINUTES, references=8, quick=True) if args.quick else L.LongSettings()
+    if args.minutes is not None:
+        st.minutes = tuple(sorted(set(args.minutes)))
+    if args.references is not None:
+        st.references = args.references
+    if args.seeds is not None:
+        st.seeds = args.seeds
+    st.python_minutes = args.python_minutes
+    if not st.minutes or min(st.minutes) < 1 or max(st.minutes) > LONG_MAX_MINUTES:
+        raise EvaluateError(f"--minutes must lie in 1..{LONG_MAX_MINUTES}, got {list(st.minutes)}")
+    if st.references < 2:
+        raise EvaluateError(f"--references must be >= 2 (FDs need several streams), got {st.references}")
+    if st.seeds < 1 or st.seeds * max(st.minutes) * L.FRAMES_PER_MINUTE > 1_000_000:
+        raise EvaluateError(f"--seeds must be >= 1 and seeds x frames <= 1,000,000 per CLI call "
+                            f"(got {st.seeds} x {max(st.minutes)} min); use fewer --seeds or --minutes")
+    if st.python_minutes < 1:
+        raise EvaluateError(f"--python-minutes must be >= 1, got {st.python_minutes}")
+    return st
+
+
+def default_long_models() -> list[str]:
+    return [f"{p.stem}={p.relative_to(ROOT)}" for d in ("models", "comparison")
+            for p in sorted((ROOT / "assets" / d).glob("*.safetensors"))]
+
+
+def long_source(spec: str, cli_path, python_minutes: int) -> L.Source:
+    """``NAME=PATH`` -> a Source: the Rust CLI for crate models, PyTorch for actor/hitdvae."""
+    name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
+    path = Path(path)
+    if not path.is_file():
+        raise EvaluateError(f"model file {path} not found (pass PATH or NAME=PATH of a .safetensors)")
+    meta = read_weights_meta(path)
+    if meta.get("format") != "headmotion-weights":
+        raise EvaluateError(f"{path} is not a headmotion-weights file (format={meta.get('format')!r}); "
+                            "export it with training.export")
+    info = {"path": str(path), "sha256": M.sha256_file(path), **{k: meta.get(k, "") for k in ("kind", "variant", "version")}}
+    if meta.get("kind") in ("actor", "hitdvae"):
+        row = model_row(spec)
+        return L.python_source(name or path.stem, "model", row.generate, python_minutes,
+                               {**info, "runs_in": "PyTorch (training.vae)"}, batch_refs=True)
+    if cli_path is None:
+        cli_path = L.find_cli()
+    return L.cli_source(name or path.stem, path, Path(cli_path), {**info, "runs_in": "headmotion CLI"})
+
+
+def run_long(args, argv, log) -> int:
+    """``evaluate long``: build the rows, run :func:`training.longeval.run`, write the report."""
+    t_start = time.time()
+    st = long_settings(args)
+    cli = Path(args.cli) if args.cli else None
+    if cli is not None and not cli.is_file():
+        raise EvaluateError(f"--cli {cli} does not exist; build it with `cargo build --release -p headmotion-cli`")
+    specs = default_long_models() if args.models is None else args.models
+    sources = [long_source(sp, cli, st.python_minutes) for sp in specs]
+    names = [b.strip() for b in args.baselines.split(",") if b.strip()]
+    real = load_real(args.data, args.test_data)
+    frozen, amp = load_frozen(lambda: real, log=log)
+    rows = [L.python_source(r.name, "baseline", r.generate, None, r.meta) for r in baseline_rows(names, amp)]
+    rows += sources
+    if len({r.name for r in rows}) != len(rows) or REAL_FLOOR in {r.name for r in rows}:
+        raise EvaluateError("row names must be unique: give models distinct names with NAME=PATH")
+    try:
+        cli_used = cli or L.find_cli()
+    except L.LongEvalError:
+        cli_used = None  # no crate model asked for: strips are then skipped
+    result = L.run(rows, real.test, real.val, frozen, st, log=log)
+    info = {"command": "python -m training.evaluate " + " ".join(argv), "test_data": real.source,
+            "frozen_sha256": M.sha256_file(FROZEN_PATH), "cli": str(cli_used) if cli_used else "not found",
+            "seconds": time.time() - t_start}
+    L.write_report(Path(args.out), result, info, cli_used)
+    log(f"wrote {args.out}/long.md in {time.time() - t_start:.0f} s")
+    return 0
+
+
 # ---------------------------------------------------------------------------------------------- CLI
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m training.evaluate",
                                  description="Score head-motion generators against real data (METRICS.md Tier A/B/C). "
-                                             "Subcommands: report (default), ladder, freeze.")
+                                             "Subcommands: report (default), long, ladder, freeze.")
     sub = ap.add_subparsers(dest="cmd")
     rp = sub.add_parser("report", help="score models and the reference rows, write report.md/json and plots")
     rp.add_argument("--models", nargs="*", default=[], help="weights files (PATH or NAME=PATH), headmotion-weights safetensors")
@@ -838,6 +920,24 @@ def build_parser() -> argparse.ArgumentParser:
     ld.add_argument("--test-data", default=None, help="folder of landmark npz used as real_test (default: the test split of --data)")
     ld.add_argument("--data", default=None, help="data folder for real_train/real_val (default ../shared/data)")
     ld.add_argument("--no-encoder", action="store_true", help="skip Tier B (FMD-E)")
+    lg = sub.add_parser("long", help="free-run long streams (Rust CLI for crate models) and judge minutes 1, 10, 30, 60 "
+                        "against real people (METRICS.md Long-horizon drift); writes long.md/json and plots")
+    lg.add_argument("--models", nargs="*", default=None, metavar="NAME=PATH",
+                    help="weights files (PATH or NAME=PATH); default: every assets/models/*.safetensors and "
+                         "assets/comparison/*.safetensors")
+    lg.add_argument("--minutes", nargs="+", type=int, default=None,
+                    help=f"minutes to judge, each 1..{LONG_MAX_MINUTES} (default {' '.join(map(str, LONG_MINUTES))}; quick 1 10)")
+    lg.add_argument("--references", type=int, default=None, help="real_test reference frames (default 16, quick 8)")
+    lg.add_argument("--seeds", type=int, default=None, help="seeds per reference (default 2)")
+    lg.add_argument("--python-minutes", type=int, default=10,
+                    help="horizon of the Python-only comparison models (PyTorch is slow at 90,000 frames), minutes")
+    lg.add_argument("--baselines", default=",".join(BASELINES), help=f"comma list of reference rows from {','.join(BASELINES)} ('' for none)")
+    lg.add_argument("--quick", action="store_true", help="checkpoint selection: minutes 1 and 10, 8 references x 2 seeds "
+                    "(about a minute per RNN-size model)")
+    lg.add_argument("--cli", default=None, help="the headmotion binary (default target/release/headmotion, then PATH)")
+    lg.add_argument("--out", default="reports/long", help="output folder")
+    lg.add_argument("--test-data", default=None, help="folder of landmark npz used as real_test (default: the test split of --data)")
+    lg.add_argument("--data", default=None, help="data folder for real_val (default ../shared/data)")
     fr = sub.add_parser("freeze", help="refit the frozen Tier A transforms and procedural amplitudes on real_train")
     fr.add_argument("--data", default=None, help="data folder (default ../shared/data)")
     return ap
@@ -857,7 +957,7 @@ def _load_encoder(skip: bool, log):
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] not in ("report", "ladder", "freeze", "-h", "--help"):
+    if not argv or argv[0] not in ("report", "ladder", "freeze", "long", "-h", "--help"):
         argv = ["report"] + argv
     args = build_parser().parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -873,6 +973,8 @@ def main(argv=None) -> int:
         if args.cmd == "freeze":
             freeze(load_real(args.data, None), log=log)
             return 0
+        if args.cmd == "long":
+            return run_long(args, argv, log)
         real = load_real(args.data, args.test_data)
         frozen, amp = load_frozen(lambda: real, log=log)
         enc, enc_sha = _load_encoder(args.no_encoder, log)
@@ -920,7 +1022,7 @@ def main(argv=None) -> int:
         write_report(Path(args.out), result, st, info)
         log(f"wrote {args.out}/report.md in {info['seconds']:.0f} s")
         return 0
-    except (EvaluateError, M.MetricsError, P.ProceduralError) as e:
+    except (EvaluateError, M.MetricsError, P.ProceduralError, L.LongEvalError) as e:
         log(f"error: {e}")
         return 2
     except Exception as e:  # data errors from training.data carry their own fix

@@ -4,6 +4,7 @@
 //! headmotion generate [--model M] [--face F] [--seed S] [--frames N] --out PATH ...
 //! headmotion info [M]
 //! headmotion list
+//! headmotion render --frames IN.npy --out OUT.png|gif
 //! headmotion bench [...]
 //! ```
 //! Run `headmotion <command> --help` for each command's options. Exit codes: 0 success, 1 a
@@ -24,6 +25,7 @@ commands:
   generate   run a model on a face and write the frames (.npy, .json, .csv, .png strip, .gif)
   info       print a model's metadata (kind, variant, sizes, training provenance)
   list       list the shipped models and reference faces
+  render     draw frames of an .npy (T,68,2) or (K,T,68,2) as a .png strip or .gif
   bench      run the generator's step-time benchmarks
   help       print this help, or `help <command>` for one command
 
@@ -65,6 +67,20 @@ default shipped model): kind, variant, ablation, sizes, parameter count, trainin
 
 options:
   -h, --help   print this help";
+
+const RENDER_USAGE: &str = "\
+usage: headmotion render --frames IN.npy --out PATH
+
+Draws landmark frames that were made elsewhere (for example the frames of a long stream picked at
+chosen times) with the project's renderer. IN.npy holds float32 or float64 frames shaped (T,68,2)
+(one character) or (K,T,68,2); .png writes a strip of every frame of the first character (at most
+16, longer inputs are subsampled evenly), .gif an animation at 25 fps (characters in a grid). The
+view is framed on the first frame, as `generate` does.
+
+options:
+  --frames IN.npy    the frames to draw (required)
+  --out PATH         output .png or .gif (required)
+  -h, --help         print this help";
 
 const LIST_USAGE: &str = "\
 usage: headmotion list
@@ -126,6 +142,7 @@ fn run(args: &[String]) -> Result<(), Failure> {
                 Some("generate") => println!("{GENERATE_USAGE}"),
                 Some("info") => println!("{INFO_USAGE}"),
                 Some("list") => println!("{LIST_USAGE}"),
+                Some("render") => println!("{RENDER_USAGE}"),
                 Some("bench") => println!("{}", headmotion_cli::bench::USAGE),
                 _ => println!("{USAGE}"),
             }
@@ -138,12 +155,13 @@ fn run(args: &[String]) -> Result<(), Failure> {
         "generate" => cmd_generate(rest),
         "info" => cmd_info(rest),
         "list" => cmd_list(rest),
+        "render" => cmd_render(rest),
         "bench" => headmotion_cli::bench::run_cli(rest).map_err(|e| match e {
             headmotion_cli::bench::BenchFailure::Usage(m) => Failure::Usage(m),
             headmotion_cli::bench::BenchFailure::Failed(m) => Failure::Failed(m),
         }),
         other => Err(Failure::Usage(format!(
-            "unknown command `{other}`; the commands are generate, info, list, bench (see `headmotion --help`)"
+            "unknown command `{other}`; the commands are generate, info, list, render, bench (see `headmotion --help`)"
         ))),
     }
 }
@@ -314,6 +332,75 @@ fn cmd_generate(args: &[String]) -> Result<(), Failure> {
     };
     let summary = generate::generate_to_file(&options, &out)?;
     eprintln!("{summary}");
+    Ok(())
+}
+
+fn cmd_render(args: &[String]) -> Result<(), Failure> {
+    if wants_help(args) {
+        println!("{RENDER_USAGE}");
+        return Ok(());
+    }
+    let (opts, positional) = parse_options("render", args, &["frames", "out"])?;
+    if let Some(p) = positional.first() {
+        return Err(Failure::Usage(format!(
+            "unexpected argument `{p}`; give the input as --frames IN.npy (see `headmotion render --help`)"
+        )));
+    }
+    let input = get(&opts, "frames").map(PathBuf::from).ok_or_else(|| {
+        Failure::Usage("missing --frames IN.npy (float32 (T,68,2) or (K,T,68,2))".into())
+    })?;
+    let out = get(&opts, "out").map(PathBuf::from).ok_or_else(|| {
+        Failure::Usage("missing --out PATH (.png or .gif)".into())
+    })?;
+    match headmotion_cli::export::Format::from_path(&out).map_err(|e| Failure::Usage(e.to_string()))? {
+        headmotion_cli::export::Format::Png | headmotion_cli::export::Format::Gif => {}
+        _ => {
+            return Err(Failure::Usage(format!(
+                "render writes .png or .gif, not {}; use `generate` for .npy/.json/.csv",
+                out.display()
+            )))
+        }
+    }
+    let bytes = std::fs::read(&input)
+        .map_err(|e| Failure::Failed(format!("cannot read {}: {e}", input.display())))?;
+    let arr = headmotion_cli::npy::parse(&bytes)
+        .map_err(|r| Failure::Failed(format!("{}: {r}", input.display())))?;
+    let (k, t) = match arr.shape.as_slice() {
+        [t, 68, 2] => (1, *t),
+        [k, t, 68, 2] => (*k, *t),
+        other => {
+            return Err(Failure::Failed(format!(
+                "{}: expected frames shaped (T,68,2) or (K,T,68,2), found {other:?}",
+                input.display()
+            )))
+        }
+    };
+    if k == 0 || t == 0 {
+        return Err(Failure::Failed(format!("{}: no frames to draw", input.display())));
+    }
+    if arr.data.iter().any(|v| !v.is_finite()) {
+        return Err(Failure::Failed(format!(
+            "{}: the frames hold NaN/inf; drop those frames before drawing",
+            input.display()
+        )));
+    }
+    let streams: Vec<Vec<headmotion_cli::faces::Points>> = arr
+        .data
+        .chunks_exact(t * 136)
+        .map(|c| {
+            c.chunks_exact(136)
+                .map(|f| {
+                    let mut p = [[0.0f32; 2]; 68];
+                    for (q, xy) in p.iter_mut().zip(f.chunks_exact(2)) {
+                        *q = [xy[0], xy[1]];
+                    }
+                    p
+                })
+                .collect()
+        })
+        .collect();
+    headmotion_cli::export::write_streams(&out, &streams)?;
+    eprintln!("wrote {} ({k} character(s) x {t} frames)", out.display());
     Ok(())
 }
 

@@ -1,0 +1,685 @@
+"""Long-stream evaluation: free-running streams judged against real people at minutes 1, 10, 30 and 60.
+
+``../shared/docs/METRICS.md`` (Long-horizon drift) gives the rules; this module measures them. Run it as
+``python -m training.evaluate long`` (``training.evaluate`` owns the command line and the report).
+
+Streams. Every generator runs free from each of R real_test reference frames (``data.eval_windows``,
+normalised) with S seeds: crate models through the Rust ``headmotion`` CLI (``generate --face ref.npy
+--characters S``, 90,000 frames cost seconds there), the Python-only comparison models and the reference
+rows (static, procedural head bobs) through their Python generators. Only the frames analysed are kept.
+
+At minute m the analysed segment is the ``SEGMENT`` frames (20 s) that end at frame ``1500 m`` after the
+reference. Per segment (all streams pooled):
+
+- ``ftd_8``, ``ftd_20``: window Frechet distances (``metrics.ftd_descriptors``) of the segment's windows vs
+  real_test windows, at equal N (N = the generated window count, the same for every row and the floor);
+- ``speed_ratio``, ``accel_ratio``, ``jerk_ratio``: mean |v|, |a|, |j| in IOD units, gen / real_test;
+- ``pose_<band>``, ``shape_<band>``: Welch power (fs 25, nperseg 250 = 10 s, 50% overlap, linear detrend)
+  in 0.1-0.5, 0.5-2, 2-6 and 6-12.5 Hz, gen / real_test. Pose = head centre x, y / IOD of the reference,
+  log IOD, roll (mean of the 4 per-signal ratios); shape = the canonical (Procrustes-aligned, IOD-scaled)
+  68 points, power summed over coordinates (the non-rigid motion). Real power: the real_test pieces of
+  >= 10 s, each normalised from its first frame;
+- ``pose_in_<q>`` for q in log-scale, roll, translation: share of the segment's frames whose change from
+  the reference (``log IOD_t / IOD_0``, ``roll_t - roll_0``, ``|c_t - c_0| / IOD_0``) lies inside the real
+  99% range of the same change (central 99% for the signed ones, [0, p99] for the translation). Real pieces
+  are short, so the range is the real distribution at the longest lag with at least ``MIN_LAG_PIECES``
+  pieces (capped at 20 s): every minute is compared with that lag;
+- ``shape_fd_ratio``: FD of the change of the 16 frozen PCA shape features from the reference (a_t - a_0:
+  the identity is removed, so 16 references compare fairly with many real people) of the segment's frames
+  vs real_test frame pairs at the longest lag, over the real floor (real_val pairs vs real_test pairs, same N);
+- ``residual_ratio``: Procrustes residual of the identity points (jaw, nose, eye corners) vs the reference,
+  gen / real at the longest lag;
+- ``out_of_frame``: share of frames with any point outside [0, 1]^2 (or not finite);
+- ``bound_engaged``: how often a bound of the semantic state engaged; n/a until a model format reports it.
+
+Pass rules (:data:`RULES`), at every minute: out-of-frame < 1%; 95% of pose changes inside the real 99%
+range (each of the 3); speed ratio and every band ratio in [0.7, 1.4]; shape FD <= 1.5x the real floor
+and (our reading of "shape residual against the real floor") residual <= 1.5x real; and once per row
+FTD-20 at the last minute <= 1.25x minute 1. The floor row scores real_val against real_test the same way.
+"""
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from scipy import signal as ssignal
+
+from . import metrics as M
+
+FPS = 25
+FRAMES_PER_MINUTE = 1500
+MINUTES = (1, 10, 30, 60)
+QUICK_MINUTES = (1, 10)
+SEGMENT = 500          # frames analysed at each minute (the 20 s ending at it)
+NPERSEG = 250          # Welch segment: 10 s, resolution 0.1 Hz
+BANDS = ((0.1, 0.5), (0.5, 2.0), (2.0, 6.0), (6.0, 12.5))
+BAND_NAMES = tuple(f"{lo:g}_{hi:g}" for lo, hi in BANDS)
+POSE_QUANTITIES = ("logscale", "roll", "trans")
+MAX_LAG_S = 20.0
+MIN_LAG_PIECES = 8     # the longest real lag must be reached by at least this many pieces
+REAL_WINDOWS = 600     # real windows of 40 frames for FTD, speed and shape statistics
+SHAPE_STRIDE = 5       # every 5th frame of a segment enters the shape FD
+STRIP_MINUTES = (0, 1, 10, 30, 60)
+SPEED_RANGE = (0.7, 1.4)
+BAND_RANGE = (0.7, 1.4)
+RULES = {
+    "out_of_frame": "share of frames out of [0,1]^2 < 0.01",
+    "pose_in_range": "share of pose changes inside the real 99% range >= 0.95 (log-scale, roll, translation)",
+    "speed_ratio": "speed ratio in [0.7, 1.4]",
+    "bands": "every band-power ratio (pose and non-rigid, 4 bands each) in [0.7, 1.4]",
+    "shape_fd": "shape FD <= 1.5x the real floor",
+    "residual": "Procrustes shape residual <= 1.5x real (at the longest real lag)",
+    "ftd_20_growth": "FTD-20 at the last minute <= 1.25x minute 1",
+}
+
+
+class LongEvalError(ValueError):
+    """Bad settings or inputs of the long-stream evaluation; the message names the fix."""
+
+
+# ------------------------------------------------------------------------------------- statistics
+def _welch(sig: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, T, c) -> freqs (nf,), PSD (N, nf, c) with the long-horizon Welch settings."""
+    nper = min(NPERSEG, sig.shape[1])
+    return ssignal.welch(sig, fs=FPS, nperseg=nper, noverlap=nper // 2, detrend="linear", axis=1)
+
+
+def band_powers(freqs: np.ndarray, psd: np.ndarray) -> np.ndarray:
+    """PSD (nf, ...) -> power per band of :data:`BANDS` (4, ...); the last band includes 12.5 Hz."""
+    out = []
+    for lo, hi in BANDS:
+        sel = (freqs >= lo - 1e-9) & ((freqs < hi - 1e-9) if hi < FPS / 2 else (freqs <= hi + 1e-9))
+        out.append(psd[sel].sum(0))
+    return np.array(out)
+
+
+def pose_signals(x: np.ndarray, iod0: np.ndarray) -> np.ndarray:
+    """(N, T, 68, 2), IOD of each reference (N,) -> (N, T, 4): centre x, y / IOD_0, log IOD, roll (unwrapped)."""
+    c, dist, roll, _ = M.rigid_canonical(x)
+    return np.concatenate([c / iod0[:, None, None], np.log(dist)[..., None],
+                           np.unwrap(roll, axis=1)[..., None]], -1)
+
+
+def pose_change(x: np.ndarray, ref: np.ndarray) -> dict:
+    """Change of every frame (..., T, 68, 2) from its reference (..., 68, 2): log-scale, roll (wrapped to
+    (-pi, pi]) and translation / IOD of the reference, each flattened."""
+    c, dist, roll, _ = M.rigid_canonical(x)
+    c0, d0, r0, _ = M.rigid_canonical(ref)
+    dr = np.angle(np.exp(1j * (roll - r0[..., None])))
+    return {"logscale": np.log(dist / d0[..., None]).ravel(), "roll": dr.ravel(),
+            "trans": (np.linalg.norm(c - c0[..., None, :], axis=-1) / d0[..., None]).ravel()}
+
+
+@dataclass
+class Stats:
+    """What one set of frames contributes to the long-horizon metrics (a segment, or real data)."""
+
+    ftd: dict                 # W -> (n_windows, d) descriptors
+    speed: np.ndarray         # (3,) mean speed, acceleration, jerk (IOD units)
+    pose_band: np.ndarray     # (4 bands, 4 signals) power
+    shape_band: np.ndarray    # (4 bands,) power
+    change: dict              # quantity -> values
+    residual: float           # mean Procrustes residual vs the reference
+    shape_a: np.ndarray       # (M, 16) change of the PCA shape features from the reference
+    out_of_frame: float
+    n_streams: int = 0
+    finite: bool = True
+    info: dict = field(default_factory=dict)
+
+
+def _motion(x: np.ndarray) -> np.ndarray:
+    sp = M.speed_stats(x)
+    return np.array([sp["speed"].mean(), sp["accel"].mean(), sp["jerk"].mean()])
+
+
+def _spectra(x: np.ndarray, iod0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean band powers of pose (4, 4) and non-rigid shape (4,) of sequences x (N, T, 68, 2)."""
+    f, pp = _welch(pose_signals(x, iod0))
+    _, _, _, y = M.rigid_canonical(x)
+    _, ps = _welch(y.reshape(*y.shape[:2], -1))
+    return band_powers(f, pp.mean(0)), band_powers(f, ps.sum(-1).mean(0)), f
+
+
+def out_of_frame_share(x: np.ndarray) -> float:
+    """Share of frames (..., 68, 2) with any point outside [0, 1]^2 or not finite."""
+    with np.errstate(invalid="ignore"):
+        bad = ~((x >= 0) & (x <= 1)).all((-1, -2))
+    return float(bad.mean())
+
+
+def segment_stats(seg: np.ndarray, refs: np.ndarray, frozen: M.FrozenTierA) -> Stats:
+    """Statistics of one minute's segment: seg (N, T, 68, 2) frames of N streams, refs (N, 68, 2) their
+    reference frames. Streams with non-finite frames count as out of frame and are left out of the rest."""
+    seg = M.as_sequences(seg, min_frames=NPERSEG)
+    refs = M.as_points(refs)
+    oof = out_of_frame_share(seg)
+    ok = np.isfinite(seg).all((1, 2, 3))
+    if not ok.any():
+        nan = np.full(4, np.nan)
+        return Stats({8: np.zeros((0, 70)), 20: np.zeros((0, 80))}, np.full(3, np.nan), np.full((4, 4), np.nan),
+                     nan, {q: np.array([np.nan]) for q in POSE_QUANTITIES}, float("nan"), np.zeros((0, M.PCA_K)),
+                     oof, len(seg), False)
+    x, r = seg[ok], refs[ok]
+    f = frozen.features(x)
+    pb, sb, _ = _spectra(x, M.iod(r))
+    return Stats(ftd={w: M.ftd_descriptors(f, w, frozen) for w in (8, 20)}, speed=_motion(x), pose_band=pb,
+                 shape_band=sb, change=pose_change(x, r), residual=float(M.procrustes_residual(x, r[:, None]).mean()),
+                 shape_a=(f[:, ::SHAPE_STRIDE, 4:] - frozen.features(r)[:, None, 4:]).reshape(-1, M.PCA_K), out_of_frame=oof, n_streams=len(seg),
+                 finite=bool(ok.all()))
+
+
+def longest_lag(pieces) -> int:
+    """The longest lag (frames, <= 20 s) that at least :data:`MIN_LAG_PIECES` pieces reach."""
+    lens = sorted((len(p) for p in pieces), reverse=True)
+    if len(lens) < MIN_LAG_PIECES:
+        raise LongEvalError(f"need at least {MIN_LAG_PIECES} real pieces for the pose-change reference, got "
+                            f"{len(lens)}; point --data/--test-data at more clips")
+    return int(min(lens[MIN_LAG_PIECES - 1] - 1, MAX_LAG_S * FPS))
+
+
+def real_stats(pieces, frozen: M.FrozenTierA, lag: int, seed: int = 0) -> Stats:
+    """The same statistics for real pieces: FTD, speed and shape from ``REAL_WINDOWS`` windows of 40 frames
+    (``data.eval_windows``), spectra from the pieces of >= 10 s (each normalised from its first frame),
+    pose changes and residuals of every frame pair ``lag`` frames apart."""
+    from . import data
+
+    win, _ = data.eval_windows(pieces, 40, REAL_WINDOWS, seed)
+    win = win.astype(np.float64)
+    f = frozen.features(win)
+    long = [p for p in pieces if len(p) >= NPERSEG]
+    if not long:
+        raise LongEvalError(f"no real piece reaches {NPERSEG} frames (10 s) for the band powers; "
+                            "point --test-data at longer clips")
+    pbs, sbs, wts = [], [], []
+    for p in long:
+        x = data.normalise(p.landmarks, data.fit_norm(p.landmarks[0])).astype(np.float64)[None]
+        pb, sb, _ = _spectra(x, M.iod(x[:, 0]))
+        n_seg = 1 + (len(p) - NPERSEG) // (NPERSEG // 2)
+        pbs.append(pb); sbs.append(sb); wts.append(n_seg)
+    w = np.array(wts, float) / sum(wts)
+    ch = {q: [] for q in POSE_QUANTITIES}
+    res, da = [], []
+    n_lag = 0
+    for p in pieces:
+        if len(p) <= lag:
+            continue
+        n_lag += 1
+        lm = p.landmarks.astype(np.float64)
+        a, b = lm[:-lag], lm[lag:]
+        for q, v in pose_change(b[:, None], a).items():
+            ch[q].append(v)
+        res.append(M.procrustes_residual(b, a))
+        da.append(frozen.features(b)[:, 4:] - frozen.features(a)[:, 4:])
+    return Stats(ftd={wd: M.ftd_descriptors(f, wd, frozen) for wd in (8, 20)}, speed=_motion(win),
+                 pose_band=np.tensordot(w, np.array(pbs), 1), shape_band=np.tensordot(w, np.array(sbs), 1),
+                 change={q: np.concatenate(v) for q, v in ch.items()}, residual=float(np.concatenate(res).mean()),
+                 shape_a=np.concatenate(da), out_of_frame=out_of_frame_share(win), n_streams=len(win),
+                 info={"pieces": len(pieces), "spectrum_pieces": len(long),
+                       "spectrum_persons": len({p.person for p in long}), "spectrum_seconds": sum(len(p) for p in long) / FPS,
+                       "lag_frames": lag, "lag_pieces": n_lag, "lag_pairs": int(sum(len(v) for v in ch["roll"]))})
+
+
+def change_ranges(real: Stats) -> dict:
+    """Real 99% ranges of the pose changes: central 99% for log-scale and roll, [0, p99] for translation."""
+    out = {q: tuple(float(v) for v in np.percentile(real.change[q], [0.5, 99.5])) for q in ("logscale", "roll")}
+    out["trans"] = (0.0, float(np.percentile(real.change["trans"], 99)))
+    return out
+
+
+def score(s: Stats, real: Stats, floor_shape_fd: float, n_ftd: dict, n_shape: int, seed: int = 0) -> dict:
+    """The metrics of one set of statistics against the real reference (names as in the module doc)."""
+    rng = np.random.default_rng(seed)
+    out = {"out_of_frame": s.out_of_frame, "finite": s.finite, "bound_engaged": None}
+    if not np.isfinite(s.speed).all():
+        for k in ("ftd_8", "ftd_20", "speed_ratio", "accel_ratio", "jerk_ratio", "shape_fd", "shape_fd_ratio",
+                  "residual_ratio", *(f"pose_{b}" for b in BAND_NAMES), *(f"shape_{b}" for b in BAND_NAMES),
+                  *(f"pose_in_{q}" for q in POSE_QUANTITIES), "pose_in_range"):
+            out[k] = float("nan")
+        return out
+    for w in (8, 20):
+        a, b = s.ftd[w], real.ftd[w]
+        n = min(n_ftd[w], len(a), len(b))
+        out[f"ftd_{w}"] = M.frechet_distance(a[rng.choice(len(a), n, replace=False)], b[rng.choice(len(b), n, replace=False)])
+    rs = np.maximum(real.speed, 1e-30)
+    out["speed_ratio"], out["accel_ratio"], out["jerk_ratio"] = (float(v) for v in s.speed / rs)
+    pr = s.pose_band / np.maximum(real.pose_band, 1e-300)
+    sr = s.shape_band / np.maximum(real.shape_band, 1e-300)
+    for i, b in enumerate(BAND_NAMES):
+        out[f"pose_{b}"] = float(pr[i].mean())
+        out[f"shape_{b}"] = float(sr[i])
+    rg = change_ranges(real)
+    for q in POSE_QUANTITIES:
+        v = s.change[q]
+        out[f"pose_in_{q}"] = float(np.mean((v >= rg[q][0]) & (v <= rg[q][1])))
+    out["pose_in_range"] = min(out[f"pose_in_{q}"] for q in POSE_QUANTITIES)
+    out["logscale_p95"] = float(np.percentile(np.abs(s.change["logscale"]), 95))
+    n = min(n_shape, len(s.shape_a), len(real.shape_a))
+    out["shape_fd"] = M.frechet_distance(s.shape_a[rng.choice(len(s.shape_a), n, replace=False)],
+                                         real.shape_a[rng.choice(len(real.shape_a), n, replace=False)])
+    out["shape_fd_ratio"] = out["shape_fd"] / max(floor_shape_fd, 1e-30)
+    out["residual_ratio"] = s.residual / max(real.residual, 1e-30)
+    return out
+
+
+def _inside(v: float, lo: float, hi: float) -> tuple[bool, float]:
+    """(pass, margin): the margin is the distance to the nearer bound, negative outside."""
+    if not np.isfinite(v):
+        return False, float("nan")
+    m = min(v - lo, hi - v)
+    return bool(m >= 0), float(m)
+
+
+def checks(m: dict) -> dict:
+    """Pass and margin of every per-minute rule of :data:`RULES` for one minute's metrics."""
+    out = {}
+    oof = m["out_of_frame"]
+    out["out_of_frame"] = (bool(oof < 0.01), 0.01 - oof)
+    pin = m.get("pose_in_range", float("nan"))
+    out["pose_in_range"] = (bool(np.isfinite(pin) and pin >= 0.95), pin - 0.95)
+    out["speed_ratio"] = _inside(m.get("speed_ratio", float("nan")), *SPEED_RANGE)
+    bands = [_inside(m.get(f"{k}_{b}", float("nan")), *BAND_RANGE) for k in ("pose", "shape") for b in BAND_NAMES]
+    out["bands"] = (all(p for p, _ in bands), min((mg for _, mg in bands), default=float("nan")))
+    for k, key in (("shape_fd", "shape_fd_ratio"), ("residual", "residual_ratio")):
+        v = m.get(key, float("nan"))
+        out[k] = (bool(np.isfinite(v) and v <= 1.5), 1.5 - v)
+    return {k: {"pass": p, "margin": float(mg)} for k, (p, mg) in out.items()}
+
+
+def growth_check(per_minute: dict) -> dict:
+    """FTD-20 at the last minute <= 1.25x minute 1 (per_minute: {minute: metrics})."""
+    ms = sorted(per_minute)
+    a, b = per_minute[ms[0]].get("ftd_20", np.nan), per_minute[ms[-1]].get("ftd_20", np.nan)
+    if len(ms) < 2 or not (np.isfinite(a) and np.isfinite(b)):
+        return {"pass": False, "margin": float("nan"), "ratio": float("nan")}
+    r = b / max(a, 1e-30)
+    return {"pass": bool(r <= 1.25), "margin": float(1.25 - r), "ratio": float(r)}
+
+
+# ------------------------------------------------------------------------------------------ streams
+@dataclass
+class Source:
+    """One row: produces the analysed segments of its streams.
+
+    ``segments(refs (R, 68, 2), seeds S, minutes) -> ({minute: (R*S, SEGMENT, 68, 2)}, strip (len(STRIP
+    minutes present), 68, 2) of stream 0)``; rows are ordered reference-major (r * S + s)."""
+
+    name: str
+    kind: str  # "model" | "baseline"
+    segments: Callable
+    minutes_cap: int | None = None  # longest horizon this row runs (Python-only models)
+    meta: dict = field(default_factory=dict)
+
+
+def _cut(stream: np.ndarray, minutes, with_ref: np.ndarray | None = None) -> tuple[dict, list]:
+    """stream (K, F, 68, 2) of frames 1..F after the reference -> segments per minute and strip frames."""
+    seg = {m: np.asarray(stream[:, m * FRAMES_PER_MINUTE - SEGMENT:m * FRAMES_PER_MINUTE], np.float64) for m in minutes}
+    strip = [np.asarray(stream[0, m * FRAMES_PER_MINUTE - 1], np.float64) for m in STRIP_MINUTES if m in minutes]
+    return seg, strip
+
+
+def _stack(parts: list[dict], minutes) -> dict:
+    return {m: np.concatenate([p[m] for p in parts]) for m in minutes}
+
+
+def python_source(name: str, kind: str, generate: Callable, minutes_cap: int | None = None, meta=None,
+                  batch_refs: bool = False) -> Source:
+    """A row whose ``generate(refs (N, 136), n_frames, seed) -> (N, n_frames, 136)`` runs in Python.
+    Per reference (all seeds at once, seed ``100 + r``) unless ``batch_refs``, to bound memory."""
+
+    def segments(refs, seeds, minutes, progress=None):
+        n = max(minutes) * FRAMES_PER_MINUTE
+        flat = refs.reshape(len(refs), -1)
+        parts, strip = [], None
+        if batch_refs:
+            out = np.asarray(generate(np.repeat(flat, seeds, 0), n, 100), np.float32).reshape(len(refs) * seeds, n, 68, 2)
+            seg, strip = _cut(out, minutes)
+            if progress:
+                progress(len(refs))
+            return seg, [refs[0].astype(np.float64)] + strip
+        for r in range(len(refs)):
+            out = np.asarray(generate(np.repeat(flat[r:r + 1], seeds, 0), n, 100 + r), np.float32).reshape(seeds, n, 68, 2)
+            seg, st = _cut(out, minutes)
+            parts.append(seg)
+            strip = strip if strip is not None else st
+            del out
+            if progress:
+                progress(1)
+        return _stack(parts, minutes), [refs[0].astype(np.float64)] + strip
+
+    return Source(name, kind, segments, minutes_cap, meta or {})
+
+
+def find_cli() -> Path:
+    """The release ``headmotion`` binary of this checkout (or on PATH)."""
+    from .evaluate import ROOT
+
+    for p in (ROOT / "target" / "release" / "headmotion", ROOT / "target" / "debug" / "headmotion"):
+        if p.is_file():
+            return p
+    w = shutil.which("headmotion")
+    if w:
+        return Path(w)
+    raise LongEvalError("the headmotion CLI is not built: run `cargo build --release -p headmotion-cli` "
+                        "(crate models are free-run through it)")
+
+
+def cli_source(name: str, path: Path, cli: Path, meta=None) -> Source:
+    """A crate model free-run through ``headmotion generate`` (one call per reference, S characters with
+    seeds 100 + r*S ..; the next call runs while the previous output is analysed)."""
+
+    def run_one(tmp: Path, r: int, ref: np.ndarray, seeds: int, n: int) -> Path:
+        face, out = tmp / f"ref{r}.npy", tmp / f"out{r}.npy"
+        np.save(face, ref.astype(np.float32))
+        cmd = [str(cli), "generate", "--model", str(path), "--face", str(face), "--seed", str(100 + r * seeds),
+               "--characters", str(seeds), "--frames", str(n), "--out", str(out)]
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        if p.returncode != 0:
+            raise LongEvalError(f"{name}: `{' '.join(cmd)}` failed ({p.returncode}): {p.stderr.strip()}")
+        return out
+
+    def segments(refs, seeds, minutes, progress=None):
+        n = max(minutes) * FRAMES_PER_MINUTE
+        if n * seeds > 1_000_000:
+            raise LongEvalError(f"{n} frames x {seeds} seeds exceeds the CLI's 1,000,000 frames per call; "
+                                "use fewer --seeds or --minutes")
+        parts, strip = [], None
+        with tempfile.TemporaryDirectory(prefix="longeval-") as td, ThreadPoolExecutor(1) as pool:
+            tmp = Path(td)
+            fut = pool.submit(run_one, tmp, 0, refs[0], seeds, n)
+            for r in range(len(refs)):
+                out = fut.result()
+                if r + 1 < len(refs):
+                    fut = pool.submit(run_one, tmp, r + 1, refs[r + 1], seeds, n)
+                a = np.load(out, mmap_mode="r")
+                a = a.reshape(seeds, n, 68, 2)
+                seg, st = _cut(a, minutes)
+                parts.append(seg)
+                strip = strip if strip is not None else st
+                del a
+                out.unlink()
+                if progress:
+                    progress(1)
+        return _stack(parts, minutes), [refs[0].astype(np.float64)] + strip
+
+    return Source(name, "model", segments, None, meta or {})
+
+
+# ------------------------------------------------------------------------------------------- driver
+@dataclass
+class LongSettings:
+    minutes: tuple = MINUTES
+    references: int = 16
+    seeds: int = 2
+    python_minutes: int = 10  # horizon of the Python-only comparison models
+    quick: bool = False
+    seed: int = 0
+
+
+def run(sources: list[Source], test_pieces, val_pieces, frozen: M.FrozenTierA, st: LongSettings,
+        log=print) -> dict:
+    """Free-runs every source and scores it; returns the result dictionary (what long.json holds)."""
+    from tqdm import tqdm
+
+    from . import data
+
+    t0 = time.time()
+    lag = longest_lag(test_pieces)
+    real = real_stats(test_pieces, frozen, lag, seed=st.seed + 11)
+    floor = real_stats(val_pieces, frozen, min(lag, longest_lag(val_pieces)), seed=st.seed + 12)
+    refs = data.eval_windows(test_pieces, 1, st.references, seed=st.seed + 778)[0][:, 0].astype(np.float64)
+    n_streams = st.references * st.seeds
+    n_ftd = {w: n_streams * ((SEGMENT - w) // (w // 2) + 1) for w in (8, 20)}
+    n_shape = n_streams * len(range(0, SEGMENT, SHAPE_STRIDE))
+    fa = floor.shape_a
+    rng = np.random.default_rng(st.seed)
+    ns = min(n_shape, len(fa), len(real.shape_a))
+    floor_fd = M.frechet_distance(fa[rng.choice(len(fa), ns, replace=False)],
+                                  real.shape_a[rng.choice(len(real.shape_a), ns, replace=False)])
+    fl = score(floor, real, floor_fd, n_ftd, n_shape, seed=st.seed)
+    res = {"real (val vs test)": {"kind": "real", "minutes": {str(m): fl for m in st.minutes},
+                                  "checks": {str(m): checks(fl) for m in st.minutes}, "growth": None,
+                                  "horizon_min": None, "seconds": 0.0, "strip": None}}
+    log(f"long: real reference {real.info}; floor {floor.info}; shape-FD floor {floor_fd:.3f} at N {ns}; "
+        f"{time.time() - t0:.0f} s")
+    timing = {"real_s": round(time.time() - t0, 1)}
+    for src in sources:
+        ts = time.time()
+        mins = tuple(m for m in st.minutes if src.minutes_cap is None or m <= src.minutes_cap)
+        if not mins:
+            log(f"long: {src.name}: skipped (its horizon {src.minutes_cap} min is below minute {min(st.minutes)})")
+            continue
+        bar = tqdm(total=st.references, desc=f"{src.name} ({max(mins)} min)", file=sys.stderr, mininterval=5)
+        try:
+            segs, strip = src.segments(refs, st.seeds, mins, progress=bar.update)
+        except Exception as e:  # a broken row must not take the report down
+            bar.close()
+            log(f"warning: {src.name}: generation failed ({type(e).__name__}: {e}); scored as non-finite")
+            segs = {m: np.full((n_streams, SEGMENT, 68, 2), np.nan) for m in mins}
+            strip = None
+        bar.close()
+        tg = time.time() - ts
+        per = {}
+        for m in mins:
+            s = segment_stats(segs[m], np.repeat(refs, st.seeds, 0), frozen)
+            per[m] = score(s, real, floor_fd, n_ftd, n_shape, seed=st.seed + m)
+        res[src.name] = {"kind": src.kind, "meta": src.meta, "horizon_min": max(mins),
+                         "minutes": {str(m): v for m, v in per.items()},
+                         "checks": {str(m): checks(v) for m, v in per.items()},
+                         "growth": growth_check(per) if len(per) > 1 else None,
+                         "generate_s": round(tg, 1), "seconds": round(time.time() - ts, 1),
+                         "strip": None if strip is None else np.stack(strip)}
+        ok = all(c["pass"] for cm in res[src.name]["checks"].values() for c in cm.values())
+        log(f"long: {src.name}: {max(mins)} min in {time.time() - ts:.0f} s (generation {tg:.0f} s); "
+            f"passes every minute rule: {ok}")
+        timing[src.name] = round(time.time() - ts, 1)
+    timing["total_s"] = round(time.time() - t0, 1)
+    return {"rows": res, "timing": timing, "real": real.info, "floor": floor.info, "shape_fd_floor": floor_fd,
+            "ranges": change_ranges(real), "n_ftd": n_ftd, "n_shape": n_shape,
+            "settings": {"minutes": list(st.minutes), "references": st.references, "seeds": st.seeds,
+                         "python_minutes": st.python_minutes, "quick": st.quick, "segment_frames": SEGMENT,
+                         "nperseg": NPERSEG, "bands_hz": [list(b) for b in BANDS]}}
+
+
+def passes(row: dict) -> bool:
+    """Every rule at every minute (and the FTD-20 growth rule when there are two minutes)."""
+    ok = all(c["pass"] for cm in row["checks"].values() for c in cm.values())
+    return ok and (row.get("growth") is None or row["growth"]["pass"])
+
+
+# ------------------------------------------------------------------------------------------- report
+COLUMNS = (("ftd_8", "FTD-8", "fd"), ("ftd_20", "FTD-20", "fd"), ("speed_ratio", "speed", "r"),
+           ("accel_ratio", "acc", "r"), ("jerk_ratio", "jerk", "r"),
+           *((f"pose_{b}", f"pose {b.replace('_', '-')} Hz", "r") for b in BAND_NAMES),
+           *((f"shape_{b}", f"non-rigid {b.replace('_', '-')} Hz", "r") for b in BAND_NAMES),
+           ("pose_in_range", "pose in real 99%", "s"), ("logscale_p95", "abs log-scale p95", "r"),
+           ("shape_fd_ratio", "shape FD / floor", "r"), ("residual_ratio", "residual / real", "r"),
+           ("out_of_frame", "out of frame", "s"), ("bound_engaged", "bound engaged", "s"))
+PLOT_METRICS = (("ftd_20", "FTD-20 (vs real_test windows)", None), ("speed_ratio", "speed ratio", SPEED_RANGE),
+                ("jerk_ratio", "jerk ratio", None), ("pose_0.1_0.5", "pose power 0.1-0.5 Hz ratio", BAND_RANGE),
+                ("pose_6_12.5", "pose power 6-12.5 Hz ratio", BAND_RANGE),
+                ("shape_6_12.5", "non-rigid power 6-12.5 Hz ratio", BAND_RANGE),
+                ("pose_in_range", "share of pose changes in real 99%", (0.95, 1.0)),
+                ("shape_fd_ratio", "shape FD / real floor", (0, 1.5)), ("out_of_frame", "share out of frame", (0, 0.01)))
+
+
+def _cell(v, kind: str) -> str:
+    if v is None:
+        return "n/a"
+    if not np.isfinite(v):
+        return "nan"
+    if kind == "fd":
+        return f"{v:.1f}" if v < 1000 else f"{v:.3g}"
+    if kind == "s":
+        return f"{v:.3f}"
+    return f"{v:.3g}"
+
+
+def _fails(row: dict, minute: str) -> list[str]:
+    return [k for k, c in row["checks"][minute].items() if not c["pass"]]
+
+
+def write_report(out: Path, result: dict, info: dict, cli: Path | None) -> list[Path]:
+    """long.md, long.json and the plots (metric vs minute; strips of frames drawn by ``headmotion render``)."""
+    import json
+
+    out.mkdir(parents=True, exist_ok=True)
+    rows = result["rows"]
+    js = {"meta": info, **{k: v for k, v in result.items() if k != "rows"}, "rules": RULES,
+          "rows": {n: {k: v for k, v in r.items() if k != "strip"} for n, r in rows.items()}}
+    (out / "long.json").write_text(json.dumps(js, indent=1, default=_json) + "\n")
+    plots = [plot_metrics(out, result)]
+    strip = plot_strips(out, result, cli)
+    if strip:
+        plots.append(strip)
+    s = result["settings"]
+    L = ["# Long-stream evaluation", "",
+         f"- command: `{info['command']}`",
+         f"- streams: {s['references']} real_test references x {s['seeds']} seeds per row, free-run for "
+         f"{max(s['minutes'])} min (Python-only comparison models: {s['python_minutes']} min, their stated horizon)"
+         + (" (**--quick**)" if s["quick"] else ""),
+         f"- crate models run through `{info.get('cli', 'headmotion')}`; reference rows and comparison models in Python",
+         f"- real reference: real_test ({result['real']['pieces']} pieces); band powers from its "
+         f"{result['real']['spectrum_pieces']} pieces of >= 10 s ({result['real']['spectrum_seconds']:.0f} s, "
+         f"{result['real']['spectrum_persons']} people); pose changes and residuals at the longest real lag, "
+         f"{result['real']['lag_frames'] / FPS:.1f} s ({result['real']['lag_pieces']} pieces, "
+         f"{result['real']['lag_pairs']} frame pairs)",
+         f"- floor row: real_val scored the same way ({result['floor']['pieces']} pieces; spectra from "
+         f"{result['floor']['spectrum_pieces']} pieces of {result['floor']['spectrum_persons']} people, lag "
+         f"{result['floor']['lag_frames'] / FPS:.1f} s); shape-FD floor (change of the shape features, real_val vs real_test pairs, N "
+         f"{min(result['n_shape'], 10**9)}): {result['shape_fd_floor']:.3f}",
+         f"- real 99% ranges of the change from the reference: log-scale {result['ranges']['logscale'][0]:+.3f}.."
+         f"{result['ranges']['logscale'][1]:+.3f}, roll {np.degrees(result['ranges']['roll'][0]):+.1f}.."
+         f"{np.degrees(result['ranges']['roll'][1]):+.1f} deg, translation 0..{result['ranges']['trans'][1]:.3f} IOD",
+         f"- frozen Tier A sha256 `{info['frozen_sha256']}`",
+         f"- time: {result['timing']['total_s']:.0f} s in all ({json.dumps(result['timing'])})", "",
+         "At minute m the analysed segment is the 20 s (500 frames) ending at frame 1500 m; FTD-8/20 at equal N "
+         f"({result['n_ftd'][8]} / {result['n_ftd'][20]} windows per side). Ratios are generated / real_test "
+         "(ideal 1). Bands: Welch, 10-s segments (0.1 Hz resolution). `bound engaged` stays n/a until a model "
+         "format reports its bounds (the semantic state, weights v2).", "",
+         "## Pass rules (METRICS.md, Long-horizon drift)", ""]
+    L += [f"- `{k}`: {v}" for k, v in RULES.items()]
+    L += ["", "Margins: distance to the nearer bound (positive = inside). `bands` gives the worst of the 8 band ratios.", "",
+          "## Verdict", "", "| row | horizon | passes | failing rules (minutes) |", "|---|---|---|---|"]
+    for n, r in rows.items():
+        fails = {}
+        for m in r["checks"]:
+            for k in _fails(r, m):
+                fails.setdefault(k, []).append(m)
+        g = r.get("growth")
+        if g is not None and not g["pass"]:
+            fails["ftd_20_growth"] = [f"x{g['ratio']:.2f}"]
+        hz = "-" if r.get("horizon_min") is None else f"{r['horizon_min']} min"
+        L.append(f"| {n} | {hz} | {'**yes**' if passes(r) else 'no'} | "
+                 + (", ".join(f"{k} ({', '.join(v)})" for k, v in fails.items()) or "none") + " |")
+    for m in s["minutes"]:
+        mk = str(m)
+        L += ["", f"## Minute {m}", "", "| row | " + " | ".join(c[1] for c in COLUMNS) + " |",
+              "|---|" + "---|" * len(COLUMNS)]
+        for n, r in rows.items():
+            if mk not in r["minutes"]:
+                L.append(f"| {n} | " + " | ".join(["-"] * len(COLUMNS)) + " |")
+                continue
+            v = r["minutes"][mk]
+            L.append(f"| {n} | " + " | ".join(_cell(v.get(k), kind) for k, _, kind in COLUMNS) + " |")
+        L += ["", f"Rules at minute {m}, pass/fail (margin):", "", "| row | " + " | ".join(RULES) + " |",
+              "|---|" + "---|" * len(RULES)]
+        for n, r in rows.items():
+            if mk not in r["checks"]:
+                continue
+            c = r["checks"][mk]
+            cells = [f"{'pass' if c[k]['pass'] else '**fail**'} ({c[k]['margin']:+.3g})" for k in RULES if k in c]
+            g = r.get("growth")
+            cells.append("-" if g is None or m != max(s["minutes"]) else
+                         f"{'pass' if g['pass'] else '**fail**'} ({g['margin']:+.3g})")
+            L.append(f"| {n} | " + " | ".join(cells) + " |")
+    L += ["", "## Plots", ""] + [f"![{p.stem}]({p.name})" for p in plots]
+    (out / "long.md").write_text("\n".join(L) + "\n")
+    return plots
+
+
+def _json(o):
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(type(o).__name__)
+
+
+def plot_metrics(out: Path, result: dict) -> Path:
+    """Each metric against minutes, one line per row, the real floor as a dashed line, the pass band shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = result["rows"]
+    mins = result["settings"]["minutes"]
+    fig, axs = plt.subplots(3, 3, figsize=(15, 11))
+    for ax, (k, title, band) in zip(axs.ravel(), PLOT_METRICS):
+        if band is not None:
+            ax.axhspan(band[0], band[1], color="tab:green", alpha=0.12, label="pass band")
+        for n, r in rows.items():
+            ms = [m for m in mins if str(m) in r["minutes"]]
+            v = [r["minutes"][str(m)].get(k, np.nan) for m in ms]
+            if r["kind"] == "real":
+                ax.axhline(v[0], color="k", ls="--", lw=1.5, label=n)
+                continue
+            ax.plot(ms, v, marker="o", lw=1.2, ls="-" if r["kind"] == "model" else ":", label=n)
+        ax.set_xscale("log"); ax.set_xticks(mins, [str(m) for m in mins]); ax.set_xlabel("minute")
+        ax.set_title(title, fontsize=10)
+        if k in ("ftd_20", "jerk_ratio", "speed_ratio") or k.startswith(("pose_0", "pose_6", "shape_6")):
+            ax.set_yscale("log")
+    axs[0, 0].legend(fontsize=7, loc="best")
+    fig.suptitle("Long streams vs real people (green: pass band; dashed: real_val vs real_test)")
+    fig.tight_layout()
+    p = out / "long_metrics.png"
+    fig.savefig(p, dpi=80); plt.close(fig)
+    return p
+
+
+def plot_strips(out: Path, result: dict, cli: Path | None) -> Path | None:
+    """One strip per row of stream 0 at 0 s, 1, 10, 30, 60 min, drawn by ``headmotion render``; the strips
+    are stacked with labels into long_strips.png (single strips in strips/)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if cli is None:
+        return None
+    d = out / "strips"
+    d.mkdir(exist_ok=True)
+    made = []
+    for n, r in result["rows"].items():
+        st = r.get("strip")
+        if st is None or not np.isfinite(st).all():
+            continue
+        safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in n)
+        npy, png = d / f"{safe}.npy", d / f"{safe}.png"
+        np.save(npy, np.asarray(st, np.float32))
+        p = subprocess.run([str(cli), "render", "--frames", str(npy), "--out", str(png)], capture_output=True, text=True)
+        npy.unlink()
+        if p.returncode == 0:
+            labels = ["0 s"] + [f"{m} min" for m in STRIP_MINUTES[1:] if str(m) in r["minutes"]]
+            made.append((n, png, labels))
+    if not made:
+        return None
+    fig, axs = plt.subplots(len(made), 1, figsize=(10, 1.7 * len(made)), squeeze=False)
+    for ax, (n, png, labels) in zip(axs[:, 0], made):
+        img = plt.imread(png)
+        ax.imshow(img); ax.set_xticks([(i + 0.5) * img.shape[1] / len(labels) for i in range(len(labels))], labels, fontsize=8)
+        ax.set_yticks([]); ax.set_ylabel(n, fontsize=8, rotation=0, ha="right", va="center")
+    fig.tight_layout()
+    p = out / "long_strips.png"
+    fig.savefig(p, dpi=90); plt.close(fig)
+    return p
