@@ -4,6 +4,8 @@ Commands (run from the repository root with the ``.venv`` of ``training/setup.sh
 
     python -m training.evaluate --models A.safetensors name=B.safetensors --frames 40 80 --replicates 10 \\
         --out reports/NAME [--test-data DIR] [--quick] [--tier-c] [--baselines static,procedural,...]
+    python -m training.evaluate long --out reports/NAME [--models NAME=PATH ...] [--minutes 1 10 30 60]
+        [--references 16] [--seeds 2] [--quick]                           # long streams vs real people
     python -m training.evaluate ladder --out reports/ladder [--quick]     # disturbance ladder on real data
     python -m training.evaluate freeze                                    # refit the frozen Tier A transforms
 
@@ -14,8 +16,9 @@ each against the same frames of the real windows, at equal N. The reference rows
 ``real (val vs test)`` (real_val windows scored the same way: the floor), ``static`` (frame 0 repeated) and
 the procedural head bobs of ``training.procedural`` (amplitude-matched to real_train: head only, with a
 talking mouth, with mouth and detector-like jitter). Table values are ``mean +- 1.96 std / sqrt(R)``.
-APD (100 references x 10 generations) and the 60-s drift test (100 references x 3 seeds x 1,500 frames)
-run once per generator; their +- are over references.
+APD (100 references x 10 generations) and the cheap 60-s view of the long-horizon rules (100 references x 3
+seeds x 1,500 frames, the 20 s ending at minute 1 judged against real people by ``training.longeval``, the
+same rules as ``evaluate long``) run once per generator; APD's +- is over references.
 
 Frozen inputs, their sha256 printed with every report: ``assets/eval/frozen_tier_a.npz`` (PCA, z-score and
 FTD stds fitted on real_train), ``assets/eval/procedural_amplitudes.json``,
@@ -294,20 +297,40 @@ def evaluate(rows: list[Row], real: RealData, frozen: M.FrozenTierA, enc, st: Se
     t0 = time.time()
     apd_refs, _ = draw_windows(real.test, 1, st.apd_refs, seed=777)
     drift_refs, _ = draw_windows(real.test, 1, st.drift_refs, seed=778)
-    real_frames, _ = draw_windows(real.test, 41, 300, seed=779)
-    val_frames, _ = draw_windows(real.val, 41, 300, seed=780)
-    fa = frozen.features(val_frames.reshape(-1, 68, 2))[:, 4:]
-    fb = frozen.features(real_frames.reshape(-1, 68, 2))[:, 4:]
-    drift_floor = M.frechet_distance(*M.equal_subsample(fa, fb, 10000, np.random.default_rng(0)))
+    try:
+        lag = L.longest_lag(real.test)
+        lreal = L.real_stats(real.test, frozen, lag, seed=11)
+        lfloor = L.real_stats(real.val, frozen, min(lag, L.longest_lag(real.val)), seed=12)
+    except L.LongEvalError as e:  # too little long real data for the long-horizon reference
+        log(f"warning: the 60-s view is skipped: {e}")
+        lreal = None
+    n_streams = st.drift_refs * st.drift_seeds
+    seg = min(L.SEGMENT, st.drift_frames - 1)
+    n_ftd = {w: n_streams * ((seg - w) // (w // 2) + 1) for w in (8, 20)}
+    n_shape = n_streams * len(range(0, seg, L.SHAPE_STRIDE))
+    drift_floor = float("nan")
+    if lreal is not None:
+        rng = np.random.default_rng(0)
+        ns = min(n_shape, len(lfloor.shape_a), len(lreal.shape_a))
+        drift_floor = M.frechet_distance(lfloor.shape_a[rng.choice(len(lfloor.shape_a), ns, replace=False)],
+                                         lreal.shape_a[rng.choice(len(lreal.shape_a), ns, replace=False)])
+        fl = L.score(lfloor, lreal, drift_floor, n_ftd, n_shape)
+        res[REAL_FLOOR]["drift"] = {"metrics": fl, "checks": L.checks(fl),
+                                    "pass": all(c["pass"] for c in L.checks(fl).values())}
     for r in rows:
         gens = np.stack([safe_generate(r, apd_refs[:, 0], SCORE, seed=s, log=log) for s in range(st.apd_gens)])
         res[r.name]["apd"] = _apd_ci(gens)
-        roll = np.concatenate([np.concatenate([drift_refs[:, :1], safe_generate(r, drift_refs[:, 0], st.drift_frames - 1,
-                                                                                 seed=100 + s, log=log)], 1)
+        if lreal is None:
+            continue
+        roll = np.concatenate([safe_generate(r, drift_refs[:, 0], st.drift_frames - 1, seed=100 + s, log=log)
                                for s in range(st.drift_seeds)])
-        dr = M.drift_curves(roll, frozen, real_frames.reshape(-1, 68, 2), seed=0)
+        m = L.score(L.segment_stats(roll[:, -seg:], np.tile(drift_refs[:, 0], (st.drift_seeds, 1, 1)), frozen),
+                    lreal, drift_floor, n_ftd, n_shape)
+        ck = L.checks(m)
+        dr = {"metrics": m, "checks": ck, "pass": all(c["pass"] for c in ck.values())}
         res[r.name]["drift"] = dr
-        log(f"{r.name}: APD {res[r.name]['apd']['mean']:.4f}, drift pass={dr['pass']} {dr['checks']}")
+        log(f"{r.name}: APD {res[r.name]['apd']['mean']:.4f}, 60-s long-horizon rules pass={dr['pass']} "
+            f"{ {k: c['pass'] for k, c in ck.items()} }")
     timing["apd_drift_s"] = round(time.time() - t0, 1)
     tc = None
     if st.tier_c:
@@ -522,23 +545,25 @@ def write_report(out: Path, result: dict, st: Settings, info: dict) -> None:
                 L.append(f"| {n} | {tc[n]['fid']:.1f} | {tc[n]['t_fid']:.1f} |")
         L.append("")
     L += ["Metric meanings:", ""] + [f"- `{k}` ({v[0]}): {v[1]}" for k, v in METRIC_INFO.items()] + [""]
-    L += ["## Diversity (APD) and 60-s drift", "",
-          "| method | APD (IOD) | out-of-frame max | scale p5..p95 (last bin) | shape FD first -> last bin | speed rel. min..max | pass |",
-          "|---|---|---|---|---|---|---|"]
-    for n in order[1:]:
+    L += ["## Diversity (APD) and the 60-s view of the long-horizon rules", "",
+          "| method | APD (IOD) | speed | worst band ratio | pose in real 99% | shape FD / floor | out of frame | pass |",
+          "|---|---|---|---|---|---|---|---|"]
+    for n in order:
         dr = rows[n].get("drift") or {}
         if not dr:
             continue
-        sr = np.array(dr["speed_rel"], float)
-        srs = f"{np.nanmin(sr):.2f}..{np.nanmax(sr):.2f}" if np.isfinite(sr).any() else "n/a"
-        fails = [k for k, v in dr["checks"].items() if not v]
-        L.append(f"| {n} | {fmt(rows[n].get('apd'), 4)} | {max(dr['out_of_frame']):.3f} | "
-                 f"{dr['scale_p5'][-1]:.2f}..{dr['scale_p95'][-1]:.2f} | {dr['shape_fd'][0]:.2f} -> {dr['shape_fd'][-1]:.2f} | "
-                 f"{srs} | {'yes' if dr['pass'] else 'no: ' + ', '.join(fails)} |")
-    L += ["", f"Drift: {st.drift_refs} references x {st.drift_seeds} seeds x {st.drift_frames} frames; pass = out-of-frame < 1%, "
-          "95% of scales in [0.67, 1.5], shape FD at 60 s <= 2x the first bin, speed ratio in [0.5, 2]. "
-          "A static generator has no speed to compare (n/a fails that check). Shape-FD floor (real_val frames vs "
-          f"real_test frames, 16 PCA shape features): {result.get('drift_shape_fd_floor', float('nan')):.2f}.", "",
+        m = dr["metrics"]
+        bands = [m.get(f"{k}_{b}", np.nan) for k in ("pose", "shape") for b in L.BAND_NAMES]
+        worst = max(bands, key=lambda v: abs(np.log(max(v, 1e-30))) if np.isfinite(v) else np.inf)
+        fails = [k for k, c in dr["checks"].items() if not c["pass"]]
+        L.append(f"| {n} | {fmt(rows[n].get('apd'), 4)} | {m.get('speed_ratio', np.nan):.3g} | {worst:.3g} | "
+                 f"{m.get('pose_in_range', np.nan):.3f} | {m.get('shape_fd_ratio', np.nan):.3g} | {m['out_of_frame']:.3f} | "
+                 f"{'yes' if dr['pass'] else 'no: ' + ', '.join(fails)} |")
+    L += ["", f"60-s view: {st.drift_refs} references x {st.drift_seeds} seeds x {st.drift_frames} frames; the last "
+          f"{seg} frames are judged against real people with the rules of `python -m training.evaluate long` "
+          f"(METRICS.md Long-horizon drift; {', '.join(L.RULES[k] for k in L.RULES if k != 'ftd_20_growth')}). "
+          f"Shape-FD floor (change of the shape features, real_val vs real_test): {result.get('drift_shape_fd_floor', float('nan')):.2f}. "
+          "Minutes 10 to 60: `python -m training.evaluate long`.", "",
           "## Plots", ""]
     L += [f"![{p.stem}]({p.name})" for p in plots]
     (out / "report.md").write_text("\n".join(L) + "\n")
@@ -611,25 +636,6 @@ def make_plots(out: Path, result: dict, st: Settings) -> list[Path]:
         ax.set_title(f"PSD {labels[i]} (last {SCORE} of {t} frames)", fontsize=9); ax.set_xlabel("Hz")
     axs[0].legend(fontsize=7)
     fig.tight_layout(); paths.append(out / "spectra.png"); fig.savefig(paths[-1], dpi=90); plt.close(fig)
-    # drift curves
-    fig, axs = plt.subplots(1, 4, figsize=(16, 4))
-    for n, r in rows.items():
-        dr = r.get("drift")
-        if not dr:
-            continue
-        ts = dr["t_s"]
-        axs[0].plot(ts, dr["out_of_frame"], marker="o", label=n)
-        l, = axs[1].plot(ts, dr["scale_p50"], marker="o", label=n)
-        axs[1].fill_between(ts, dr["scale_p5"], dr["scale_p95"], color=l.get_color(), alpha=0.15)
-        axs[2].plot(ts, dr["shape_fd"], marker="o", label=n)
-        axs[3].plot(ts, dr["speed_rel"], marker="o", label=n)
-    for ax, title in zip(axs, ["share out of frame", "IOD_t / IOD_0 (p5, p50, p95)", "shape FD vs real_test",
-                               "speed / first 5-s bin"]):
-        ax.set_title(title, fontsize=9); ax.set_xlabel("s")
-    axs[0].axhline(0.01, color="r", ls=":"); axs[1].axhline(0.67, color="r", ls=":"); axs[1].axhline(1.5, color="r", ls=":")
-    axs[3].axhline(0.5, color="r", ls=":"); axs[3].axhline(2, color="r", ls=":")
-    axs[0].legend(fontsize=7)
-    fig.tight_layout(); paths.append(out / "drift.png"); fig.savefig(paths[-1], dpi=90); plt.close(fig)
     # strips of frames
     strip_names = [n for n in names if f"{n}|{t}" in cur["strip"]]
     k = 9
@@ -881,7 +887,8 @@ def run_long(args, argv, log) -> int:
         cli_used = None  # no crate model asked for: strips are then skipped
     result = L.run(rows, real.test, real.val, frozen, st, log=log)
     info = {"command": "python -m training.evaluate " + " ".join(argv), "test_data": real.source,
-            "frozen_sha256": M.sha256_file(FROZEN_PATH), "cli": str(cli_used) if cli_used else "not found",
+            "frozen_sha256": M.sha256_file(FROZEN_PATH), "cli": (str(cli_used.resolve().relative_to(ROOT)) if cli_used and cli_used.resolve().is_relative_to(ROOT)
+                    else str(cli_used) if cli_used else "not found"),
             "seconds": time.time() - t_start}
     L.write_report(Path(args.out), result, info, cli_used)
     log(f"wrote {args.out}/long.md in {time.time() - t_start:.0f} s")
@@ -905,9 +912,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "needs training/requirements-tierc.txt; FVD is not implemented)")
     rp.add_argument("--tier-c-clips", type=int, default=32, help="sequences per side for Tier C")
     rp.add_argument("--baselines", default=",".join(BASELINES), help=f"comma list of baseline rows from {','.join(BASELINES)}")
-    rp.add_argument("--drift-refs", type=int, default=None, help="references of the 60-s drift test (default 100, quick 16)")
-    rp.add_argument("--drift-seeds", type=int, default=None, help="seeds per drift reference (default 3, quick 1)")
-    rp.add_argument("--drift-frames", type=int, default=None, help="frames of each drift roll-out (default 1500 = 60 s)")
+    rp.add_argument("--drift-refs", type=int, default=None, help="references of the 60-s view of the long-horizon rules (default 100, quick 16)")
+    rp.add_argument("--drift-seeds", type=int, default=None, help="seeds per 60-s reference (default 3, quick 1)")
+    rp.add_argument("--drift-frames", type=int, default=None, help="frames of each 60-s roll-out incl. the reference (default 1500; >= 251)")
     for p in (rp,):
         p.add_argument("--test-data", default=None, help="folder of landmark npz used as real_test (default: the test split of --data)")
         p.add_argument("--data", default=None, help="data folder for real_train/real_val (default ../shared/data)")
@@ -1002,8 +1009,8 @@ def main(argv=None) -> int:
         for k in ("drift_refs", "drift_seeds", "drift_frames"):
             if getattr(args, k) is not None:
                 setattr(st, k, getattr(args, k))
-        if st.n < 50 or st.drift_refs < 2 or st.drift_seeds < 1 or st.drift_frames < M.DRIFT_BIN:
-            raise EvaluateError(f"need --n >= 50, --drift-refs >= 2, --drift-seeds >= 1, --drift-frames >= {M.DRIFT_BIN}")
+        if st.n < 50 or st.drift_refs < 2 or st.drift_seeds < 1 or st.drift_frames < L.NPERSEG + 1:
+            raise EvaluateError(f"need --n >= 50, --drift-refs >= 2, --drift-seeds >= 1, --drift-frames >= {L.NPERSEG + 1}")
         st.tier_c, st.tier_c_clips = args.tier_c, args.tier_c_clips
         if st.tier_c_clips < 4 or st.tier_c_clips > st.n:
             raise EvaluateError(f"--tier-c-clips must lie in 4..N ({st.n}), got {st.tier_c_clips}")

@@ -634,11 +634,16 @@ def plot_metrics(out: Path, result: dict) -> Path:
             if r["kind"] == "real":
                 ax.axhline(v[0], color="k", ls="--", lw=1.5, label=n)
                 continue
+            if ax.get_yscale() == "log" or k in ("ftd_20", "jerk_ratio", "speed_ratio", "shape_fd_ratio") \
+                    or k.startswith(("pose_0", "pose_6", "shape_6")):
+                v = [max(x, 1.1e-4) if np.isfinite(x) else x for x in v]
             ax.plot(ms, v, marker="o", lw=1.2, ls="-" if r["kind"] == "model" else ":", label=n)
         ax.set_xscale("log"); ax.set_xticks(mins, [str(m) for m in mins]); ax.set_xlabel("minute")
         ax.set_title(title, fontsize=10)
-        if k in ("ftd_20", "jerk_ratio", "speed_ratio") or k.startswith(("pose_0", "pose_6", "shape_6")):
+        if k in ("ftd_20", "jerk_ratio", "speed_ratio", "shape_fd_ratio") or k.startswith(("pose_0", "pose_6", "shape_6")):
             ax.set_yscale("log")
+            if k != "ftd_20":
+                ax.set_ylim(bottom=1e-4)  # static rows sit at ~1e-30: drawn at the bottom edge
     axs[0, 0].legend(fontsize=7, loc="best")
     fig.suptitle("Long streams vs real people (green: pass band; dashed: real_val vs real_test)")
     fig.tight_layout()

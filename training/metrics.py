@@ -12,9 +12,8 @@ Frame features (frozen, fitted on real_train by :func:`fit_frozen`):
     a_t    = PCA_16(vec(Y_t)),  r_t = [c_x, c_y, log IOD_t, roll_t]
     f_t    = ([r_t, a_t] - mean) / std                     (20,)
 
-Metric families (each documented at its function): Frechet distances (FLD-frame, t-FLD, FTD-W, FVMD-LM, the
-shape FD of the drift test), spectra, structure function and kurtosis, diversity and APD, static-ness,
-jitter, long-horizon drift, identity. ``*_ratio`` metrics are ``generated / real`` (ideal 1), distances are
+Metric families (each documented at its function): Frechet distances (FLD-frame, t-FLD, FTD-W, FVMD-LM), spectra, structure function and kurtosis, diversity and APD, static-ness,
+jitter, identity (long-horizon drift: ``training.longeval``). ``*_ratio`` metrics are ``generated / real`` (ideal 1), distances are
 lower-is-better and always reported next to the real-vs-real floor.
 """
 from __future__ import annotations
@@ -34,7 +33,6 @@ FTD_WINDOWS = (8, 20, 40)
 FTD_CHANNELS = 10
 SF_TAUS = (1, 2, 4, 8, 16)
 SPECTRUM_BANDS = ((0.5, 2.0), (2.0, 6.0), (6.0, 12.5))
-DRIFT_BIN = 125  # frames per 5-s bin at 25 fps
 
 RIGHT_EYE = np.arange(36, 42)
 LEFT_EYE = np.arange(42, 48)
@@ -630,69 +628,6 @@ def real_reference_values(real: RealStats) -> dict:
         "identity_residual": real.identity,
         "retrieval_top1": retrieval_top1(real.x[:, -1], real.refs, real.labels),
     }
-
-
-# --------------------------------------------------------------------------------- long-horizon drift
-def drift_curves(rollouts: np.ndarray, frozen: FrozenTierA, real_frames: np.ndarray, seed: int = 0,
-                 bin_frames: int = DRIFT_BIN, max_frames: int = 10000) -> dict:
-    """Long-horizon drift of rollouts (N, T, 68, 2) (frame 0 = the reference) per bin of ``bin_frames``.
-
-    Per bin: ``out_of_frame`` share of frames with > 10% of points outside [0,1]^2; ``scale_p5/p50/p95``
-    of IOD_t / IOD_0; ``shape_fd`` FD of the 16 PCA shape features vs real frames (M, 68, 2); ``speed_rel``
-    mean speed relative to the first bin. ``pass`` checks: out-of-frame < 1%, 95% of scales in
-    [0.67, 1.5], shape FD of the last bin <= 2x the first bin, speed ratios in [0.5, 2].
-    Non-finite frames count as out of frame and are left out of the other statistics.
-    """
-    x = as_sequences(rollouts, min_frames=bin_frames)
-    rng = np.random.default_rng(seed)
-    nb = x.shape[1] // bin_frames
-    i0 = iod(x[:, 0])
-    fin = np.isfinite(x).all((2, 3))  # (N, T)
-    with np.errstate(invalid="ignore"):
-        outside = ((x < 0) | (x > 1)).any(-1).mean(-1) > 0.10
-    outside |= ~fin
-    real_a = frozen.features(as_points(real_frames).reshape(-1, N_POINTS, 2))[:, 4:]
-    sp = np.full(x.shape[:2], np.nan)
-    sp[:, 1:] = np.linalg.norm(np.diff(x, axis=1), axis=-1).mean(-1) / np.maximum(i0, 1e-12)[:, None]
-    keys = ["t_s", "out_of_frame", "scale_p5", "scale_p50", "scale_p95", "scale_in_range", "shape_fd", "speed", "speed_rel"]
-    res = {k: [] for k in keys}
-    for b in range(nb):
-        sl = slice(b * bin_frames, (b + 1) * bin_frames)
-        xb, fb = x[:, sl], fin[:, sl]
-        res["t_s"].append((b + 1) * bin_frames / FPS)
-        res["out_of_frame"].append(float(outside[:, sl].mean()))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sc = (iod(xb) / i0[:, None])[fb]
-        sc = sc[np.isfinite(sc)]
-        if len(sc):
-            p5, p50, p95 = np.percentile(sc, [5, 50, 95])
-            inr = float(np.mean((sc >= 0.67) & (sc <= 1.5)))
-        else:
-            p5 = p50 = p95 = inr = float("nan")
-        res["scale_p5"].append(float(p5)); res["scale_p50"].append(float(p50)); res["scale_p95"].append(float(p95))
-        res["scale_in_range"].append(inr)
-        frames = xb[fb]
-        if len(frames) >= 2 * (PCA_K + 1):
-            ga = frozen.features(frames)[:, 4:]
-            res["shape_fd"].append(frechet_distance(*equal_subsample(ga, real_a, max_frames, rng)))
-        else:
-            res["shape_fd"].append(float("nan"))
-        res["speed"].append(float(np.nanmean(sp[:, sl])) if np.isfinite(sp[:, sl]).any() else float("nan"))
-    s0 = res["speed"][0] if nb else float("nan")
-    res["speed_rel"] = [s / s0 if s0 and s0 > 1e-30 else float("nan") for s in res["speed"]]
-    if nb:
-        sr = np.array(res["speed_rel"])
-        checks = {
-            "out_of_frame_lt_1pct": bool(max(res["out_of_frame"]) < 0.01),
-            "scale_95pct_in_range": bool(np.nanmin(res["scale_in_range"]) >= 0.95) if np.isfinite(res["scale_in_range"]).any() else False,
-            "shape_fd_last_le_2x_first": bool(res["shape_fd"][-1] <= 2 * res["shape_fd"][0]),
-            "speed_rel_in_0.5_2": bool(np.all((sr >= 0.5) & (sr <= 2))) if np.isfinite(sr).all() else False,
-        }
-    else:
-        checks = {}
-    res["checks"] = checks
-    res["pass"] = bool(checks) and all(checks.values())
-    return res
 
 
 # ------------------------------------------------------------------------------- confidence intervals

@@ -113,7 +113,7 @@ def test_cli_end_to_end_on_npz_folder(tmp_path, shared_data):
     out = tmp_path / "rep"
     rc = EV.main(["--quick", "--no-encoder", "--data", str(shared_data), "--test-data", str(test_dir),
                   "--models", f"tiny={model}", "--frames", "40", "--n", "60", "--replicates", "2",
-                  "--drift-refs", "3", "--drift-frames", "250", "--out", str(out)])
+                  "--drift-refs", "3", "--drift-frames", "300", "--out", str(out)])
     assert rc == 0
     js = json.loads((out / "report.json").read_text())
     rows = js["rows"]
@@ -126,7 +126,7 @@ def test_cli_end_to_end_on_npz_folder(tmp_path, shared_data):
     assert js["meta"]["frozen_sha256"] == M.sha256_file(EV.FROZEN_PATH)
     md = (out / "report.md").read_text()
     assert "Table 1" in md and "Table 2" in md and "± " in md and js["meta"]["frozen_sha256"] in md
-    for png in ("head_speed_hist.png", "spectra.png", "drift.png", "frames_strip.png"):
+    for png in ("head_speed_hist.png", "spectra.png", "frames_strip.png"):
         assert (out / png).stat().st_size > 1000
 
 

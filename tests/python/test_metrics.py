@@ -174,24 +174,6 @@ def test_identity_procrustes_and_retrieval():
     assert M.procrustes_residual(moved, shuffled).mean() > 0.01
 
 
-def test_drift_static_passes_scale_and_frame_checks(frozen):
-    real = random_walk(50, 41, seed=5)
-    refs = faces(8, seed=6)
-    roll = np.repeat(refs[:, None], 500, axis=1)
-    d = M.drift_curves(roll, frozen, real.reshape(-1, 68, 2))
-    assert len(d["t_s"]) == 4
-    assert d["checks"]["out_of_frame_lt_1pct"] and d["checks"]["scale_95pct_in_range"]
-    assert not d["checks"]["speed_rel_in_0.5_2"]  # no speed at all: undefined, does not pass
-    # a face that grows out of the frame fails the frame and scale checks
-    grow = 0.5 + (roll - 0.5) * np.linspace(1, 4, 500)[None, :, None, None]
-    g = M.drift_curves(grow, frozen, real.reshape(-1, 68, 2))
-    assert not g["checks"]["out_of_frame_lt_1pct"] and not g["checks"]["scale_95pct_in_range"]
-    nan = roll.copy()
-    nan[:, 300:] = np.nan
-    n = M.drift_curves(nan, frozen, real.reshape(-1, 68, 2))
-    assert n["out_of_frame"][-1] == 1.0 and not n["pass"]
-
-
 def test_nonfinite_generation_scores_nan(frozen):
     real = random_walk(60, 40, seed=7)
     rs = M.real_stats(real, real[:, 0], frozen)

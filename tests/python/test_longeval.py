@@ -1,0 +1,239 @@
+"""Long-horizon metrics (training/longeval.py) on streams whose answer is known, and `evaluate long`'s CLI."""
+import numpy as np
+import pytest
+
+from training import data
+from training import evaluate as EV
+from training import longeval as L
+from training import metrics as M
+
+from test_metrics import faces, random_walk, synthetic_face
+
+
+def _pose(base, tx, ty, ls, roll):
+    """Apply per-frame pose (T,) arrays to one face (68, 2) about its head centre -> (T, 68, 2)."""
+    c = base[27:48].mean(0)
+    q = base - c
+    cos, sin = np.cos(roll)[:, None], np.sin(roll)[:, None]
+    rot = np.stack([cos * q[:, 0] - sin * q[:, 1], sin * q[:, 0] + cos * q[:, 1]], -1)
+    return c + np.stack([tx, ty], -1)[:, None] + np.exp(ls)[:, None, None] * rot
+
+
+def _ou(rng, t, tau_s, amp):
+    """Mean-reverting (Ornstein-Uhlenbeck) signal of t frames with time constant tau_s and std amp."""
+    a = np.exp(-1 / (25 * tau_s))
+    x = np.zeros(t)
+    x[0] = rng.normal(0, amp)
+    e = rng.normal(0, amp * np.sqrt(1 - a * a), t)
+    for i in range(1, t):
+        x[i] = a * x[i - 1] + e[i]
+    return x
+
+
+def _talking(seed, t, jitter=0.0, walk=False):
+    """A 'real-like' head: slow mean-reverting pose and a randomly opening mouth (one face)."""
+    rng = np.random.default_rng(seed)
+    base = synthetic_face(rng, 0.003)
+    if walk:  # a random walk of the pose: no pull back, white-noise steps
+        steps = [np.cumsum(rng.normal(0, s, t)) for s in (0.004, 0.004, 0.004, 0.006)]
+        x = _pose(base, *steps)
+    else:
+        x = _pose(base, _ou(rng, t, 2.0, 0.01), _ou(rng, t, 2.0, 0.008), _ou(rng, t, 3.0, 0.02),
+                  _ou(rng, t, 2.0, 0.03))
+    mouth = 0.01 * np.maximum(0, _ou(rng, t, 0.1, 1.0))  # random opening, a few per second
+    x[:, 55:60, 1] += mouth[:, None]
+    x[:, 65:68, 1] += mouth[:, None]
+    return x + jitter * rng.normal(size=x.shape)
+
+
+def _pieces(seeds, t=600):
+    return [data.Piece(f"p{s}#0", f"p{s}", f"p{s}", 0, (_talking(s, t) * 400).astype(np.float32)) for s in seeds]
+
+
+@pytest.fixture(scope="module")
+def ref():
+    frozen = M.fit_frozen(random_walk(200, 41, seed=1, iod_jitter=0.002))
+    real = L.real_stats(_pieces(range(12)), frozen, L.longest_lag(_pieces(range(12))))
+    floor = L.real_stats(_pieces(range(100, 112)), frozen, real.info["lag_frames"])
+    return frozen, real, floor
+
+
+def _score(streams, ref):
+    frozen, real, floor = ref
+    n = len(streams)
+    rng = np.random.default_rng(0)
+    k = min(len(floor.shape_a), len(real.shape_a), 2000)
+    ffd = M.frechet_distance(floor.shape_a[rng.choice(len(floor.shape_a), k, replace=False)],
+                             real.shape_a[rng.choice(len(real.shape_a), k, replace=False)])
+    # streams (N, T, 68, 2) in model units; segment = the last SEGMENT frames, reference = frame 0
+    seg = streams[:, -L.SEGMENT:]
+    s = L.segment_stats(seg, streams[:, 0], frozen)
+    m = L.score(s, real, ffd, {8: n * 124, 20: n * 49}, 2000)
+    return m, L.checks(m)
+
+
+def _norm(x):
+    return np.stack([data.normalise(s, data.fit_norm(s[0])) for s in x * 400]).astype(np.float64)
+
+
+def test_same_process_passes_every_rule(ref):
+    m, c = _score(_norm(np.stack([_talking(200 + i, 1200) for i in range(12)])), ref)
+    for k in ("out_of_frame", "speed_ratio", "bands", "residual"):
+        assert c[k]["pass"], (k, m)
+    assert 0.8 < m["speed_ratio"] < 1.25 and m["pose_in_range"] > 0.93
+    # measured, not yet right: with 12 streams the shape FD of changes from ONE reference frame per stream
+    # is ~5x the floor of many real frame pairs (few references dominate the FD); see the report notes
+
+
+def test_random_walk_fails_pose_and_band_rules(ref):
+    m, c = _score(_norm(np.stack([_talking(300 + i, 1500, walk=True) for i in range(12)])), ref)
+    assert not c["pose_in_range"]["pass"] and m["pose_in_range"] < 0.9
+    assert not c["bands"]["pass"]
+    assert m["pose_0.1_0.5"] > 1.4 or m["pose_6_12.5"] > 1.4  # no pull back: power where real has none
+
+
+def test_jitter_fails_speed_and_top_band(ref):
+    m, c = _score(_norm(np.stack([_talking(200 + i, 1200, jitter=0.004) for i in range(12)])), ref)
+    assert not c["speed_ratio"]["pass"] and m["speed_ratio"] > 1.4
+    assert m["shape_6_12.5"] > 1.4 and m["pose_6_12.5"] > 1.4 and not c["bands"]["pass"]
+
+
+def test_static_and_out_of_frame_and_nan(ref):
+    x = _norm(np.stack([_talking(200 + i, 600) for i in range(6)]))
+    static = np.repeat(x[:, :1], 600, 1)
+    m, c = _score(static, ref)
+    assert m["speed_ratio"] == 0 and not c["speed_ratio"]["pass"] and c["out_of_frame"]["pass"]
+    assert m["pose_in_range"] == 1.0  # a frozen pose never leaves the real range
+    gone = x.copy()
+    gone[:, 100:] += 2.0
+    m, c = _score(gone, ref)
+    assert m["out_of_frame"] == 1.0 and not c["out_of_frame"]["pass"]
+    bad = x.copy()
+    bad[0, -5] = np.nan
+    m, c = _score(bad, ref)
+    assert 0 < m["out_of_frame"] < 1 and not m["finite"] and np.isfinite(m["speed_ratio"])
+    allbad = np.full_like(x, np.nan)
+    allbad[:, 0] = x[:, 0]
+    m, c = _score(allbad, ref)
+    assert not c["speed_ratio"]["pass"] and np.isnan(m["ftd_20"])
+
+
+def test_growing_face_fails_pose_shape_and_frame(ref):
+    x = _norm(np.stack([_talking(200 + i, 600) for i in range(6)]))
+    grow = 0.5 + (x - 0.5) * np.linspace(1, 2.5, 600)[None, :, None, None]
+    m, c = _score(grow, ref)
+    assert m["logscale_p95"] > 0.6 and not c["pose_in_range"]["pass"] and not c["out_of_frame"]["pass"]
+
+
+def test_band_powers_and_pose_change_known_answers():
+    t = np.arange(1000) / 25
+    f, p = L._welch(np.sin(2 * np.pi * 1.0 * t)[None, :, None])
+    bp = L.band_powers(f, p[0])[:, 0]
+    assert np.argmax(bp) == 1 and bp[1] > 0.95 * bp.sum()  # 1 Hz lies in 0.5-2 Hz
+    f, p = L._welch(np.sin(2 * np.pi * 8.0 * t)[None, :, None])
+    assert np.argmax(L.band_powers(f, p[0])[:, 0]) == 3
+    base = synthetic_face()
+    x = _pose(base, np.full(5, 0.02), np.zeros(5), np.full(5, np.log(1.2)), np.full(5, 0.1))
+    ch = L.pose_change(x[None], base[None])
+    assert np.allclose(ch["logscale"], np.log(1.2)) and np.allclose(ch["roll"], 0.1)
+    assert np.allclose(ch["trans"], 0.02 / M.iod(base))
+
+
+def test_growth_rule_and_margins():
+    g = L.growth_check({1: {"ftd_20": 10.0}, 60: {"ftd_20": 12.0}})
+    assert g["pass"] and g["margin"] == pytest.approx(0.05)
+    assert not L.growth_check({1: {"ftd_20": 10.0}, 60: {"ftd_20": 13.0}})["pass"]
+    assert not L.growth_check({1: {"ftd_20": np.nan}, 10: {"ftd_20": 1.0}})["pass"]
+    ok, mg = L._inside(1.0, 0.7, 1.4)
+    assert ok and mg == pytest.approx(0.3)
+    ok, mg = L._inside(2.0, 0.7, 1.4)
+    assert not ok and mg == pytest.approx(-0.6)
+
+
+def test_too_few_pieces_names_the_fix():
+    with pytest.raises(L.LongEvalError, match="--test-data"):
+        L.longest_lag(_pieces(range(3)))
+
+
+# ------------------------------------------------------------------------------------- real data
+@pytest.fixture(scope="module")
+def real_ref():
+    from conftest import SHARED_DATA
+
+    if not (SHARED_DATA / "clips.tsv").is_file():
+        pytest.skip(f"shared data not found at {SHARED_DATA} (set HEADMOTION_DATA to a folder with clips.tsv)")
+    test, val = data.load_pieces(SHARED_DATA, split="test"), data.load_pieces(SHARED_DATA, split="val")
+    frozen = M.FrozenTierA.load(EV.FROZEN_PATH)
+    real = L.real_stats(test, frozen, L.longest_lag(test), seed=11)
+    floor = L.real_stats(val, frozen, min(real.info["lag_frames"], L.longest_lag(val)), seed=12)
+    held = [p for p in val if len(p) >= L.SEGMENT]
+    x = np.stack([data.normalise(p.landmarks[:L.SEGMENT], data.fit_norm(p.landmarks[0])) for p in held]).astype(np.float64)
+    return frozen, real, floor, x
+
+
+def test_real_held_back_clips_pass_and_jittered_fail(real_ref):
+    frozen, real, floor, x = real_ref
+    n = len(x)
+    k = min(len(floor.shape_a), len(real.shape_a), n * 100)
+    rng = np.random.default_rng(0)
+    ffd = M.frechet_distance(floor.shape_a[rng.choice(len(floor.shape_a), k, replace=False)],
+                             real.shape_a[rng.choice(len(real.shape_a), k, replace=False)])
+    sizes = {8: n * 124, 20: n * 49}
+    m = L.score(L.segment_stats(x, x[:, 0], frozen), real, ffd, sizes, n * 100)
+    c = L.checks(m)
+    # real_val clips of >= 20 s (one person) against real_test: every rule but the band rule passes;
+    # their 2-6 Hz power is 1.5-2x real_test's (person-to-person spread; the report's floor row shows it)
+    # (shape FD: 5 clips = 5 reference frames give an FD far above the floor of many pairs; not asserted)
+    for k_ in ("out_of_frame", "pose_in_range", "speed_ratio", "residual"):
+        assert c[k_]["pass"], (k_, m)
+    for b in ("0.1_0.5", "6_12.5"):
+        assert L.BAND_RANGE[0] <= m[f"pose_{b}"] <= L.BAND_RANGE[1], (b, m)
+    jit = x + np.random.default_rng(1).normal(0, 0.01, x.shape) * M.iod(x[:, :1])[:, :, None, None]
+    mj = L.score(L.segment_stats(jit, x[:, 0], frozen), real, ffd, sizes, n * 100)
+    cj = L.checks(mj)
+    assert not cj["speed_ratio"]["pass"] and mj["speed_ratio"] > 1.4
+    assert mj["shape_6_12.5"] > 1.4 and not cj["bands"]["pass"]
+
+
+# -------------------------------------------------------------------------------------------- CLI
+def test_long_cli_bad_arguments_name_the_fix(tmp_path, shared_data, capsys):
+    base = ["long", "--data", str(shared_data), "--out", str(tmp_path / "o"), "--baselines", "static"]
+    assert EV.main(base + ["--minutes", "0"]) == 2
+    assert EV.main(base + ["--minutes", "1", "--references", "1"]) == 2
+    assert EV.main(base + ["--minutes", "600", "--seeds", "2"]) == 2
+    assert EV.main(base + ["--models", str(tmp_path / "missing.safetensors")]) == 2
+    (tmp_path / "junk.safetensors").write_bytes(b"\x00" * 20)
+    assert EV.main(base + ["--models", str(tmp_path / "junk.safetensors")]) == 2
+    assert EV.main(base + ["--cli", str(tmp_path / "no-such-binary")]) == 2
+    assert EV.main(base + ["--python-minutes", "0"]) == 2
+    err = capsys.readouterr().err
+    for s in ("--minutes", "--references", "fewer --seeds", "not found", "cannot read model weights",
+              "cargo build --release -p headmotion-cli", "--python-minutes"):
+        assert s in err, s
+
+
+def test_long_settings_quick_and_explicit():
+    ap = EV.build_parser()
+    st = EV.long_settings(ap.parse_args(["long", "--quick"]))
+    assert st.minutes == (1, 10) and st.references == 8 and st.seeds == 2 and st.quick
+    st = EV.long_settings(ap.parse_args(["long", "--quick", "--minutes", "30", "1", "--references", "4"]))
+    assert st.minutes == (1, 30) and st.references == 4
+    st = EV.long_settings(ap.parse_args(["long"]))
+    assert st.minutes == (1, 10, 30, 60) and st.references == 16 and st.seeds == 2
+
+
+def test_long_cli_end_to_end_baselines(tmp_path, shared_data):
+    out = tmp_path / "long"
+    rc = EV.main(["long", "--data", str(shared_data), "--models", "--baselines", "static,procedural",
+                  "--minutes", "1", "--references", "2", "--seeds", "1", "--out", str(out)])
+    assert rc == 0
+    import json
+
+    js = json.loads((out / "long.json").read_text())
+    assert set(js["rows"]) == {EV.REAL_FLOOR, "static", "procedural"}
+    st = js["rows"]["static"]
+    assert st["minutes"]["1"]["speed_ratio"] == 0 and not st["checks"]["1"]["speed_ratio"]["pass"]
+    assert st["minutes"]["1"]["bound_engaged"] is None
+    md = (out / "long.md").read_text()
+    assert "python -m training.evaluate long" in md and "n/a" in md and "Minute 1" in md
+    assert (out / "long_metrics.png").stat().st_size > 1000
