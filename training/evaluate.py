@@ -559,6 +559,7 @@ def write_report(out: Path, result: dict, st: Settings, info: dict) -> None:
         L.append(f"| {n} | {fmt(rows[n].get('apd'), 4)} | {m.get('speed_ratio', np.nan):.3g} | {worst:.3g} | "
                  f"{m.get('pose_in_range', np.nan):.3f} | {m.get('shape_fd_ratio', np.nan):.3g} | {m['out_of_frame']:.3f} | "
                  f"{'yes' if dr['pass'] else 'no: ' + ', '.join(fails)} |")
+    seg = min(L.SEGMENT, st.drift_frames - 1)
     L += ["", f"60-s view: {st.drift_refs} references x {st.drift_seeds} seeds x {st.drift_frames} frames; the last "
           f"{seg} frames are judged against real people with the rules of `python -m training.evaluate long` "
           f"(METRICS.md Long-horizon drift; {', '.join(L.RULES[k] for k in L.RULES if k != 'ftd_20_growth')}). "
