@@ -30,7 +30,8 @@ reference. Per segment (all streams pooled):
 - ``residual_ratio``: Procrustes residual of the identity points (jaw, nose, eye corners) vs the reference,
   gen / real at the longest lag;
 - ``out_of_frame``: share of frames with any point outside [0, 1]^2 (or not finite);
-- ``bound_engaged``: how often a bound of the semantic state engaged; n/a until a model format reports it.
+- ``bound_engaged``: share of character-frames on which a bound of the semantic state engaged, over the
+  whole stream (the ``headmotion generate`` count); n/a for landmark models and Python rows.
 
 Pass rules (:data:`RULES`), at every minute: out-of-frame < 1%; 95% of pose changes inside the real 99%
 range (each of the 3); speed ratio and every band ratio in [0.7, 1.4]; shape FD <= 1.5x the real floor
@@ -40,6 +41,7 @@ FTD-20 at the last minute <= 1.25x minute 1. The floor row scores real_val again
 from __future__ import annotations
 
 import shutil
+import re
 import subprocess
 import sys
 import tempfile
@@ -383,7 +385,13 @@ def cli_source(name: str, path: Path, cli: Path, meta=None) -> Source:
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode != 0:
             raise LongEvalError(f"{name}: `{' '.join(cmd)}` failed ({p.returncode}): {p.stderr.strip()}")
+        m = re.search(r"bound engaged on (\d+) of (\d+) character-frames", p.stdout + p.stderr)
+        if m:                                                          # semantic models: the CLI counts it
+            counts["engaged"] += int(m.group(1))
+            counts["frames"] += int(m.group(2))
         return out
+
+    counts = {"engaged": 0, "frames": 0}
 
     def segments(refs, seeds, minutes, progress=None):
         n = max(minutes) * FRAMES_PER_MINUTE
@@ -409,7 +417,9 @@ def cli_source(name: str, path: Path, cli: Path, meta=None) -> Source:
                     progress(1)
         return _stack(parts, minutes), [refs[0].astype(np.float64)] + strip
 
-    return Source(name, "model", segments, None, meta or {})
+    src = Source(name, "model", segments, None, meta or {})
+    src.meta["_bound_counts"] = counts
+    return src
 
 
 # ------------------------------------------------------------------------------------------- driver
@@ -470,7 +480,10 @@ def run(sources: list[Source], test_pieces, val_pieces, frozen: M.FrozenTierA, s
         for m in mins:
             s = segment_stats(segs[m], np.repeat(refs, st.seeds, 0), frozen)
             per[m] = score(s, real, floor_fd, n_ftd, n_shape, seed=st.seed + m)
-        res[src.name] = {"kind": src.kind, "meta": src.meta, "horizon_min": max(mins),
+            bc = src.meta.get("_bound_counts")
+            if bc and bc["frames"]:                                     # share over the whole stream (the CLI's count)
+                per[m]["bound_engaged"] = bc["engaged"] / bc["frames"]
+        res[src.name] = {"kind": src.kind, "meta": {k: v for k, v in src.meta.items() if not k.startswith("_")}, "horizon_min": max(mins),
                          "minutes": {str(m): v for m, v in per.items()},
                          "checks": {str(m): checks(v) for m, v in per.items()},
                          "growth": growth_check(per) if len(per) > 1 else None,
@@ -562,7 +575,8 @@ def write_report(out: Path, result: dict, info: dict, cli: Path | None) -> list[
          f"- time: {result['timing']['total_s']:.0f} s in all ({json.dumps(result['timing'])})", "",
          "At minute m the analysed segment is the 20 s (500 frames) ending at frame 1500 m; FTD-8/20 at equal N "
          f"({result['n_ftd'][8]} / {result['n_ftd'][20]} windows per side). Ratios are generated / real_test "
-         "(ideal 1). Bands: Welch, 10-s segments (0.1 Hz resolution). `bound engaged` stays n/a until a model "
+         "(ideal 1). Bands: Welch, 10-s segments (0.1 Hz resolution). `bound engaged` (semantic models: share of "
+         "character-frames over the whole stream, counted by the crate) is n/a for landmark models and "
          "format reports its bounds (the semantic state, weights v2).", "",
          "## Pass rules (METRICS.md, Long-horizon drift)", ""]
     L += [f"- `{k}`: {v}" for k, v in RULES.items()]

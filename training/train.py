@@ -69,7 +69,8 @@ from training import state as state_mod
 KINDS = models.KINDS
 PRESETS = ("cpu", "paper", "tiny")
 MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes")
-# (leak_s is model-defining too but has a non-None default flag; a resume keeps the checkpoint's value)
+RECIPE_KEYS = ("leak_s", "streams", "stream_mean_s", "slow_d", "augment_d", "ema", "r1", "val_long_s")
+"""Settings a resume keeps from the checkpoint unless the flag is given (``leak_s`` is model-defining)."""
 """Settings that define a run: fixed at the start, taken from the checkpoint on resume."""
 CKPT_VERSION = 1
 
@@ -1095,7 +1096,12 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                                  f"or start a new run in another --out")
             given[k] = saved.get(k, defaults[k].default)
         rest["val_n"], rest["val_frames"] = saved.get("val_n", args.val_n), saved.get("val_frames", args.val_frames)
-        rest["leak_s"] = saved.get("leak_s", args.leak_s)
+        # the long-horizon recipe continues as it was unless a flag says otherwise (flags at their defaults
+        # take the checkpoint's value)
+        defaults_now = TrainConfig()
+        for k in RECIPE_KEYS:
+            if k in saved and rest[k] == getattr(defaults_now, k):
+                rest[k] = saved[k]
     else:
         given = {k: (v if v is not None else defaults[k].default) for k, v in given.items()}
     return TrainConfig(out=args.out or "", **given, **rest)
