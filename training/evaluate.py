@@ -38,7 +38,7 @@ from typing import Callable
 import numpy as np
 
 from . import metrics as M
-from . import longeval as L
+from . import longeval as LE
 from . import procedural as P
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -298,25 +298,25 @@ def evaluate(rows: list[Row], real: RealData, frozen: M.FrozenTierA, enc, st: Se
     apd_refs, _ = draw_windows(real.test, 1, st.apd_refs, seed=777)
     drift_refs, _ = draw_windows(real.test, 1, st.drift_refs, seed=778)
     try:
-        lag = L.longest_lag(real.test)
-        lreal = L.real_stats(real.test, frozen, lag, seed=11)
-        lfloor = L.real_stats(real.val, frozen, min(lag, L.longest_lag(real.val)), seed=12)
-    except L.LongEvalError as e:  # too little long real data for the long-horizon reference
+        lag = LE.longest_lag(real.test)
+        lreal = LE.real_stats(real.test, frozen, lag, seed=11)
+        lfloor = LE.real_stats(real.val, frozen, min(lag, LE.longest_lag(real.val)), seed=12)
+    except LE.LongEvalError as e:  # too little long real data for the long-horizon reference
         log(f"warning: the 60-s view is skipped: {e}")
         lreal = None
     n_streams = st.drift_refs * st.drift_seeds
-    seg = min(L.SEGMENT, st.drift_frames - 1)
+    seg = min(LE.SEGMENT, st.drift_frames - 1)
     n_ftd = {w: n_streams * ((seg - w) // (w // 2) + 1) for w in (8, 20)}
-    n_shape = n_streams * len(range(0, seg, L.SHAPE_STRIDE))
+    n_shape = n_streams * len(range(0, seg, LE.SHAPE_STRIDE))
     drift_floor = float("nan")
     if lreal is not None:
         rng = np.random.default_rng(0)
         ns = min(n_shape, len(lfloor.shape_a), len(lreal.shape_a))
         drift_floor = M.frechet_distance(lfloor.shape_a[rng.choice(len(lfloor.shape_a), ns, replace=False)],
                                          lreal.shape_a[rng.choice(len(lreal.shape_a), ns, replace=False)])
-        fl = L.score(lfloor, lreal, drift_floor, n_ftd, n_shape)
-        res[REAL_FLOOR]["drift"] = {"metrics": fl, "checks": L.checks(fl),
-                                    "pass": all(c["pass"] for c in L.checks(fl).values())}
+        fl = LE.score(lfloor, lreal, drift_floor, n_ftd, n_shape)
+        res[REAL_FLOOR]["drift"] = {"metrics": fl, "checks": LE.checks(fl),
+                                    "pass": all(c["pass"] for c in LE.checks(fl).values())}
     for r in rows:
         gens = np.stack([safe_generate(r, apd_refs[:, 0], SCORE, seed=s, log=log) for s in range(st.apd_gens)])
         res[r.name]["apd"] = _apd_ci(gens)
@@ -324,9 +324,9 @@ def evaluate(rows: list[Row], real: RealData, frozen: M.FrozenTierA, enc, st: Se
             continue
         roll = np.concatenate([safe_generate(r, drift_refs[:, 0], st.drift_frames - 1, seed=100 + s, log=log)
                                for s in range(st.drift_seeds)])
-        m = L.score(L.segment_stats(roll[:, -seg:], np.tile(drift_refs[:, 0], (st.drift_seeds, 1, 1)), frozen),
+        m = LE.score(LE.segment_stats(roll[:, -seg:], np.tile(drift_refs[:, 0], (st.drift_seeds, 1, 1)), frozen),
                     lreal, drift_floor, n_ftd, n_shape)
-        ck = L.checks(m)
+        ck = LE.checks(m)
         dr = {"metrics": m, "checks": ck, "pass": all(c["pass"] for c in ck.values())}
         res[r.name]["drift"] = dr
         log(f"{r.name}: APD {res[r.name]['apd']['mean']:.4f}, 60-s long-horizon rules pass={dr['pass']} "
@@ -553,16 +553,16 @@ def write_report(out: Path, result: dict, st: Settings, info: dict) -> None:
         if not dr:
             continue
         m = dr["metrics"]
-        bands = [m.get(f"{k}_{b}", np.nan) for k in ("pose", "shape") for b in L.BAND_NAMES]
+        bands = [m.get(f"{k}_{b}", np.nan) for k in ("pose", "shape") for b in LE.BAND_NAMES]
         worst = max(bands, key=lambda v: abs(np.log(max(v, 1e-30))) if np.isfinite(v) else np.inf)
         fails = [k for k, c in dr["checks"].items() if not c["pass"]]
         L.append(f"| {n} | {fmt(rows[n].get('apd'), 4)} | {m.get('speed_ratio', np.nan):.3g} | {worst:.3g} | "
                  f"{m.get('pose_in_range', np.nan):.3f} | {m.get('shape_fd_ratio', np.nan):.3g} | {m['out_of_frame']:.3f} | "
                  f"{'yes' if dr['pass'] else 'no: ' + ', '.join(fails)} |")
-    seg = min(L.SEGMENT, st.drift_frames - 1)
+    seg = min(LE.SEGMENT, st.drift_frames - 1)
     L += ["", f"60-s view: {st.drift_refs} references x {st.drift_seeds} seeds x {st.drift_frames} frames; the last "
           f"{seg} frames are judged against real people with the rules of `python -m training.evaluate long` "
-          f"(METRICS.md Long-horizon drift; {', '.join(L.RULES[k] for k in L.RULES if k != 'ftd_20_growth')}). "
+          f"(METRICS.md Long-horizon drift; {', '.join(LE.RULES[k] for k in LE.RULES if k != 'ftd_20_growth')}). "
           f"Shape-FD floor (change of the shape features, real_val vs real_test): {result.get('drift_shape_fd_floor', float('nan')):.2f}. "
           "Minutes 10 to 60: `python -m training.evaluate long`.", "",
           "## Plots", ""]
@@ -815,13 +815,13 @@ def write_ladder(out: Path, lad: dict, info: dict) -> None:
 
 
 # ------------------------------------------------------------------------------------- long streams
-LONG_MINUTES = L.MINUTES
+LONG_MINUTES = LE.MINUTES
 LONG_MAX_MINUTES = 600
 
 
-def long_settings(args) -> L.LongSettings:
+def long_settings(args) -> LE.LongSettings:
     """The sizes of ``evaluate long`` from its arguments (``--quick`` first, explicit flags win)."""
-    st = L.LongSettings(minutes=L.QUICK_MINUTES, references=8, quick=True) if args.quick else L.LongSettings()
+    st = LE.LongSettings(minutes=LE.QUICK_MINUTES, references=8, quick=True) if args.quick else LE.LongSettings()
     if args.minutes is not None:
         st.minutes = tuple(sorted(set(args.minutes)))
     if args.references is not None:
@@ -833,7 +833,7 @@ def long_settings(args) -> L.LongSettings:
         raise EvaluateError(f"--minutes must lie in 1..{LONG_MAX_MINUTES}, got {list(st.minutes)}")
     if st.references < 2:
         raise EvaluateError(f"--references must be >= 2 (FDs need several streams), got {st.references}")
-    if st.seeds < 1 or st.seeds * max(st.minutes) * L.FRAMES_PER_MINUTE > 1_000_000:
+    if st.seeds < 1 or st.seeds * max(st.minutes) * LE.FRAMES_PER_MINUTE > 1_000_000:
         raise EvaluateError(f"--seeds must be >= 1 and seeds x frames <= 1,000,000 per CLI call "
                             f"(got {st.seeds} x {max(st.minutes)} min); use fewer --seeds or --minutes")
     if st.python_minutes < 1:
@@ -846,7 +846,7 @@ def default_long_models() -> list[str]:
             for p in sorted((ROOT / "assets" / d).glob("*.safetensors"))]
 
 
-def long_source(spec: str, cli_path, python_minutes: int) -> L.Source:
+def long_source(spec: str, cli_path, python_minutes: int) -> LE.Source:
     """``NAME=PATH`` -> a Source: the Rust CLI for crate models, PyTorch for actor/hitdvae."""
     name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
     path = Path(path)
@@ -859,11 +859,11 @@ def long_source(spec: str, cli_path, python_minutes: int) -> L.Source:
     info = {"path": str(path), "sha256": M.sha256_file(path), **{k: meta.get(k, "") for k in ("kind", "variant", "version")}}
     if meta.get("kind") in ("actor", "hitdvae"):
         row = model_row(spec)
-        return L.python_source(name or path.stem, "model", row.generate, python_minutes,
+        return LE.python_source(name or path.stem, "model", row.generate, python_minutes,
                                {**info, "runs_in": "PyTorch (training.vae)"}, batch_refs=True)
     if cli_path is None:
-        cli_path = L.find_cli()
-    return L.cli_source(name or path.stem, path, Path(cli_path), {**info, "runs_in": "headmotion CLI"})
+        cli_path = LE.find_cli()
+    return LE.cli_source(name or path.stem, path, Path(cli_path), {**info, "runs_in": "headmotion CLI"})
 
 
 def run_long(args, argv, log) -> int:
@@ -878,20 +878,20 @@ def run_long(args, argv, log) -> int:
     names = [b.strip() for b in args.baselines.split(",") if b.strip()]
     real = load_real(args.data, args.test_data)
     frozen, amp = load_frozen(lambda: real, log=log)
-    rows = [L.python_source(r.name, "baseline", r.generate, None, r.meta) for r in baseline_rows(names, amp)]
+    rows = [LE.python_source(r.name, "baseline", r.generate, None, r.meta) for r in baseline_rows(names, amp)]
     rows += sources
     if len({r.name for r in rows}) != len(rows) or REAL_FLOOR in {r.name for r in rows}:
         raise EvaluateError("row names must be unique: give models distinct names with NAME=PATH")
     try:
-        cli_used = cli or L.find_cli()
-    except L.LongEvalError:
+        cli_used = cli or LE.find_cli()
+    except LE.LongEvalError:
         cli_used = None  # no crate model asked for: strips are then skipped
-    result = L.run(rows, real.test, real.val, frozen, st, log=log)
+    result = LE.run(rows, real.test, real.val, frozen, st, log=log)
     info = {"command": "python -m training.evaluate " + " ".join(argv), "test_data": real.source,
             "frozen_sha256": M.sha256_file(FROZEN_PATH), "cli": (str(cli_used.resolve().relative_to(ROOT)) if cli_used and cli_used.resolve().is_relative_to(ROOT)
                     else str(cli_used) if cli_used else "not found"),
             "seconds": time.time() - t_start}
-    L.write_report(Path(args.out), result, info, cli_used)
+    LE.write_report(Path(args.out), result, info, cli_used)
     log(f"wrote {args.out}/long.md in {time.time() - t_start:.0f} s")
     return 0
 
@@ -1010,8 +1010,8 @@ def main(argv=None) -> int:
         for k in ("drift_refs", "drift_seeds", "drift_frames"):
             if getattr(args, k) is not None:
                 setattr(st, k, getattr(args, k))
-        if st.n < 50 or st.drift_refs < 2 or st.drift_seeds < 1 or st.drift_frames < L.NPERSEG + 1:
-            raise EvaluateError(f"need --n >= 50, --drift-refs >= 2, --drift-seeds >= 1, --drift-frames >= {L.NPERSEG + 1}")
+        if st.n < 50 or st.drift_refs < 2 or st.drift_seeds < 1 or st.drift_frames < LE.NPERSEG + 1:
+            raise EvaluateError(f"need --n >= 50, --drift-refs >= 2, --drift-seeds >= 1, --drift-frames >= {LE.NPERSEG + 1}")
         st.tier_c, st.tier_c_clips = args.tier_c, args.tier_c_clips
         if st.tier_c_clips < 4 or st.tier_c_clips > st.n:
             raise EvaluateError(f"--tier-c-clips must lie in 4..N ({st.n}), got {st.tier_c_clips}")
@@ -1030,7 +1030,7 @@ def main(argv=None) -> int:
         write_report(Path(args.out), result, st, info)
         log(f"wrote {args.out}/report.md in {info['seconds']:.0f} s")
         return 0
-    except (EvaluateError, M.MetricsError, P.ProceduralError, L.LongEvalError) as e:
+    except (EvaluateError, M.MetricsError, P.ProceduralError, LE.LongEvalError) as e:
         log(f"error: {e}")
         return 2
     except Exception as e:  # data errors from training.data carry their own fix
