@@ -69,7 +69,7 @@ from training import state as state_mod
 KINDS = models.KINDS
 PRESETS = ("cpu", "paper", "tiny")
 MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes")
-RECIPE_KEYS = ("leak_s", "streams", "stream_mean_s", "slow_d", "augment_d", "ema", "r1", "val_long_s")
+RECIPE_KEYS = ("leak_s", "streams", "stream_mean_s", "slow_d", "augment_d", "ema", "r1", "val_long_s", "w_bound")
 """Settings a resume keeps from the checkpoint unless the flag is given (``leak_s`` is model-defining)."""
 """Settings that define a run: fixed at the start, taken from the checkpoint on resume."""
 CKPT_VERSION = 1
@@ -115,6 +115,7 @@ class TrainConfig:
     r1: float = 0.0               # R1 penalty weight on real windows (lazy, every 8 D steps; 0 = off)
     val_long_s: float = 0.0       # validation also scores the windows this many seconds into the roll-out
     leak_s: float = 0.0           # semantic velocity head: mean-reversion time constant (s) towards the start; 0 = none
+    w_bound: float = 1.0          # long horizon: weight of the loss on the squared excess beyond the bound knees
     threads: int = 1
     out: str = ""
     resume: bool = False
@@ -168,6 +169,8 @@ class TrainConfig:
         if not (0.0 <= self.leak_s <= 600) or (self.leak_s and (self.state != "semantic" or self.variant == "delta")):
             raise TrainError(f"--leak-s must be in 0..600 s and needs --state semantic with a velocity head "
                              f"(gan or l2), got {self.leak_s}")
+        if not (0.0 <= self.w_bound <= 1e4):
+            raise TrainError(f"--w-bound must be in 0..10000, got {self.w_bound}")
         if not (1.0 <= self.stream_mean_s <= 3600):
             raise TrainError(f"--stream-mean-s must be in 1..3600 seconds, got {self.stream_mean_s}")
         if self.state == "semantic" and not self.standardise:
@@ -447,7 +450,8 @@ class Trainer:
         self.sampler = data.WindowSampler(train_pieces, horizon=cfg.horizon, observed=(1, cfg.observed_max),
                                           augment=True, seed=cfg.seed)
         self.hc = horizon.HorizonConfig(cohorts=cfg.streams, window=cfg.horizon, mean_s=cfg.stream_mean_s,
-                                        slow=cfg.slow_d, augment=cfg.augment_d, ema=cfg.ema, r1=cfg.r1)
+                                        slow=cfg.slow_d, augment=cfg.augment_d, ema=cfg.ema, r1=cfg.r1,
+                                        w_bound=cfg.w_bound)
         self.ema = horizon.EMA(self.gen, cfg.ema) if cfg.ema else None
         self.cohorts = None
         self.ages: list[int] = []
@@ -1033,6 +1037,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="long horizon: no mirror/similarity augmentation of the D inputs")
     ap.add_argument("--ema", type=float, default=d["ema"].default,
                     help="EMA decay of G's weights (0 = off); the EMA generator is validated and exported")
+    ap.add_argument("--w-bound", type=float, default=d["w_bound"].default,
+                    help="long horizon: weight of the G loss on the squared excess beyond the bound knees")
     ap.add_argument("--r1", type=float, default=d["r1"].default, help="R1 penalty weight on real windows (0 = off)")
     ap.add_argument("--val-long-s", type=float, default=d["val_long_s"].default,
                     help="validation also scores the windows this many seconds into each roll-out (0 = off)")
@@ -1084,7 +1090,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                 progress=not args.no_progress, standardise=not args.no_standardise, d_steps=args.d_steps,
                 face_model=args.face_model, streams=args.streams, stream_mean_s=args.stream_mean_s,
                 slow_d=not args.no_slow_d, augment_d=not args.no_augment_d, ema=args.ema, r1=args.r1,
-                val_long_s=args.val_long_s, leak_s=args.leak_s)
+                val_long_s=args.val_long_s, leak_s=args.leak_s, w_bound=args.w_bound)
     if args.resume:
         if not args.out:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")
