@@ -5,7 +5,8 @@
 # then:  .venv/bin/python -m training.ship runs/final/NAME NAME
 # Recipe: persistent stream cohorts (4 x 32 pairs, 40-frame windows with gradients, restarts at a mean age
 # of 60 s), lagged real windows, the slow window D (8 s at 5 fps), mirror/jitter augmentation of every D
-# input, mean-reverting integration (4 s), a loss on the excess beyond the bound knees, EMA 0.999 of G
+# input (which read the state minus its start offset, S - C), mean-reverting integration (4 s), a loss
+# (weight 5) on the excess beyond the bound knees, EMA 0.999 of G
 # (validated and shipped), D learning rate 4e-4 (G 1e-4); checkpoints chosen on the val people by the
 # window score at the start plus the same score 60 s into each stream. L2-only cannot learn from
 # persistent streams (no real continuation): it keeps the classic roll-outs with the same state, leak and EMA.
@@ -16,7 +17,7 @@ export OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE
 out="runs/final/$name"
 resume=()
 [ -f "$out/last.pt" ] && resume=(--resume)
-common=(--state semantic --ema 0.999 --lr-d 4e-4 --val-long-s 60 --val-n 128 --val-every 250 --minutes "$minutes"
+common=(--state semantic --ema 0.999 --lr-d 4e-4 --w-bound 5 --val-long-s 60 --val-n 128 --val-every 250 --minutes "$minutes"
         --out "$out" --no-progress)
 case "$name" in
   suhmo-rnn)         flags=(--kind suhmo-rnn --variant gan --streams 4 --leak-s 4) ;;

@@ -75,6 +75,7 @@ class LaggedSampler:
         pos = np.empty((rows, self.length, 136), np.float32)
         vel0 = np.empty((rows, 136), np.float32)
         ref = np.empty((rows, 136), np.float32)
+        ref_aug = np.empty((rows, 136), np.float32)
         for r in range(rows):
             pc = self.pieces[int(self.rng.choice(len(self.pieces), p=self.p))]
             o = int(self.rng.integers(1, len(pc) - self.length))            # window frames o .. o+length-1
@@ -85,9 +86,25 @@ class LaggedSampler:
             ref[r] = stretch[rf - min(rf, o - 1)].reshape(-1)
             aug = data.augment(stretch, self.rng)
             flat = aug.reshape(len(aug), 136)
+            ref_aug[r] = flat[rf - min(rf, o - 1)]
             pos[r] = flat[-self.length:]
             vel0[r] = flat[-self.length] - flat[-self.length - 1]
-        return {"pos": pos, "vel0": vel0, "ref": ref}
+        return {"pos": pos, "vel0": vel0, "ref": ref, "ref_aug": ref_aug}
+
+
+def real_centred(gen: models.Generator, b: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """States of lagged real windows minus their start offset ``C`` (the pose of the AUGMENTED reference
+    relative to the un-augmented one, zero modes), and their initial velocity: the D's view.
+
+    The generator's state keeps the augmentation's pose offset (a partner starts smaller or shifted), so
+    in ``S`` a drift of the scale looks like a rescaled partner; in ``S - C`` it is a change since the
+    row's own start, which real data bounds tightly at every lag (STATE.md section 1)."""
+    pos, vel0, ref = (torch.from_numpy(b[k]) for k in ("pos", "vel0", "ref"))
+    st, v0 = gen.encode_window(pos, vel0, ref)
+    rp = gen.face.pose(ref)
+    c = gen.face.encode(torch.from_numpy(b["ref_aug"]), rp)
+    c = torch.cat([c[:, :face_state.POSE], torch.zeros_like(c[:, face_state.POSE:])], -1)
+    return st - c[:, None], v0
 
 
 def subsample(x: torch.Tensor, stride: int) -> torch.Tensor:
@@ -189,6 +206,9 @@ class Cohorts:
         c.history.extend(st.detach() for st in states)
         c.history = c.history[-self.cfg.slow_frames:]
         c.age += self.cfg.window
+        centre = s.centre[:, None]                                      # the D sees S - C (real_centred)
+        full = full - centre
+        slow = None if slow is None else slow - centre
         return {"state": full, "state_vel0": ctx_v, "slow": slow, "age": age,
                 "engaged": float((s.engaged - e0).float().mean()), "excess": torch.stack(excess, 1).mean()}
 

@@ -461,6 +461,12 @@ class Trainer:
             self.real_sampler = horizon.LaggedSampler(train_pieces, cfg.horizon + 1,
                                                       int(self.hc.max_lag_s * data.FPS), cfg.seed + 17)
             self.augmenter = horizon.StateAugment(self.gen.face, self.hc) if cfg.augment_d else None
+            with torch.no_grad():                                      # the Ds read S - C: their statistics too
+                rs, rv = horizon.real_centred(self.gen, self.real_sampler.sample(128))
+            stats = models.feature_stats(losses.features(rs, rv))
+            for dd in (self.ds.frame, self.ds.window, self.ds.joint):
+                if dd is not None:
+                    dd.load_feature_stats(stats)
             self.aug_gen = torch.Generator().manual_seed(cfg.seed + 99)
             if cfg.slow_d:
                 dc = d_config(cfg)
@@ -471,8 +477,7 @@ class Trainer:
                                                           int(self.hc.max_lag_s * data.FPS), cfg.seed + 23)
                 b = self.slow_sampler.sample(64)
                 with torch.no_grad():
-                    st, _ = self.gen.encode_window(torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"]),
-                                                   torch.from_numpy(b["ref"]))
+                    st, _ = horizon.real_centred(self.gen, b)
                 self.ds.slow.load_feature_stats(models.feature_stats(horizon.slow_features(st, self.hc.slow_stride)))
         self.opt_d = torch.optim.Adam(self.ds.parameters(), lr=cfg.lr_d, betas=betas) if self.ds else None
         self.validator = None
@@ -697,8 +702,7 @@ class Trainer:
         # D: lagged real windows vs the window just generated (detached)
         b = self.real_sampler.sample(self.cfg.batch_pairs)
         with torch.no_grad():
-            rs, rv = self.gen.encode_window(torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"]),
-                                            torch.from_numpy(b["ref"]))
+            rs, rv = horizon.real_centred(self.gen, b)
             rs, rv = self._aug(rs, rv)
             fs, fv = self._aug(fake["state"].detach(), fake["state_vel0"].detach())
         real_f, fake_f = losses.features(rs, rv), losses.features(fs, fv)
@@ -706,8 +710,7 @@ class Trainer:
         if fake["slow"] is not None:
             bs = self.slow_sampler.sample(self.cfg.batch_pairs)
             with torch.no_grad():
-                ss, sv = self.gen.encode_window(torch.from_numpy(bs["pos"]), torch.from_numpy(bs["vel0"]),
-                                                torch.from_numpy(bs["ref"]))
+                ss, sv = horizon.real_centred(self.gen, bs)
                 ss, _ = self._aug(ss, sv)
                 fsl, _ = self._aug(fake["slow"].detach(), fake["state_vel0"].detach())
             both = ds.slow(horizon.slow_features(torch.cat([ss, fsl]), self.hc.slow_stride), 1)
