@@ -138,8 +138,9 @@ class Cohorts:
     """``cfg.cohorts`` persistent stream batches, advanced round-robin (see the module doc)."""
 
     def __init__(self, gen: models.Generator, sampler: data.WindowSampler, n_pairs: int, cfg: HorizonConfig,
-                 seed: int):
+                 seed: int, device: torch.device | str = "cpu"):
         self.gen, self.sampler, self.n_pairs, self.cfg = gen, sampler, n_pairs, cfg
+        self.device = torch.device(device)                              # where the streams live (G's device)
         self.rng = np.random.default_rng(seed + 4242)
         self.items = [Cohort() for _ in range(cfg.cohorts)]
         self.turn = 0
@@ -150,10 +151,10 @@ class Cohorts:
 
     def _restart(self, c: Cohort) -> None:
         b = self.sampler.sample(self.n_pairs)
-        pos, vel0 = torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"])
+        pos, vel0, ref = (torch.from_numpy(b[key]).to(self.device) for key in ("pos", "vel0", "ref"))
         k = int(b["observed"])
         with torch.no_grad():
-            stream, _ = self.gen.begin(pos[:, :k], vel0, ref=torch.from_numpy(b["ref"]))
+            stream, _ = self.gen.begin(pos[:, :k], vel0, ref=ref)
         c.stream, c.age, c.target = stream, 0, self._target()
         c.history = [st.detach() for st in stream.states]
         c.restarts += 1
@@ -198,7 +199,7 @@ class StateAugment:
     """Mirror (with the point re-indexing, through the face model) and a small similarity jitter, drawn
     per row and applied identically to a window's states (so velocities see the same map)."""
 
-    def __init__(self, face: face_state.FaceState, cfg: HorizonConfig):
+    def __init__(self, face: face_state.FaceState, cfg: HorizonConfig, device: torch.device | str = "cpu"):
         fm = face.model()
         m = fm.mean.reshape(68, 2)
         b = fm.basis.reshape(68, 2, -1)
@@ -207,16 +208,17 @@ class StateAugment:
         pb[:, 0] *= -1
         pm = m[data.MIRROR].copy()
         pm[:, 0] *= -1
-        self.mode_map = torch.from_numpy(fm.basis.T @ pb.reshape(136, -1)).float()      # (K,K)
-        self.mode_off = torch.from_numpy(fm.basis.T @ (pm - m).reshape(-1)).float()      # (K,)
-        self.jitter = torch.tensor(cfg.jitter, dtype=torch.float32)
+        self.mode_map = torch.from_numpy(fm.basis.T @ pb.reshape(136, -1)).float().to(device)      # (K,K)
+        self.mode_off = torch.from_numpy(fm.basis.T @ (pm - m).reshape(-1)).float().to(device)      # (K,)
+        self.jitter = torch.tensor(cfg.jitter, dtype=torch.float32, device=device)
+        self.sign = torch.tensor([-1.0, 1.0, 1.0, -1.0], device=device)   # mirror of dx, dy, dlog_scale, droll
 
     def __call__(self, states: torch.Tensor, v0: torch.Tensor, gen: torch.Generator | None = None):
-        """``states (B, T, D)``, ``v0 (B, D)`` -> augmented copies."""
+        """``states (B, T, D)``, ``v0 (B, D)`` -> augmented copies (``gen`` on the states' device)."""
         b = states.shape[0]
-        flip = torch.rand(b, generator=gen) < 0.5
+        flip = torch.rand(b, generator=gen, device=states.device) < 0.5
         pose, modes = states[..., :4], states[..., 4:]
-        sign = torch.tensor([-1.0, 1.0, 1.0, -1.0])
+        sign = self.sign
         fpose = pose * sign
         fmodes = modes @ self.mode_map.T + self.mode_off
         f = flip[:, None, None]
@@ -225,7 +227,7 @@ class StateAugment:
         vp, vm = v0[..., :4], v0[..., 4:]
         vp = torch.where(flip[:, None], vp * sign, vp)
         vm = torch.where(flip[:, None], vm @ self.mode_map.T, vm)
-        shift = (torch.rand(b, 4, generator=gen) * 2 - 1) * self.jitter
+        shift = (torch.rand(b, 4, generator=gen, device=states.device) * 2 - 1) * self.jitter
         pose = pose + shift[:, None]
         return torch.cat([pose, modes], -1), torch.cat([vp, vm], -1)
 

@@ -488,6 +488,7 @@ class Generator(nn.Module):
                         obj = getattr(obj, part)
                     out[name] = obj.detach().to(torch.float32).contiguous().clone()
                 self._fold_io(out)
+                out = {k: v.cpu() for k, v in out.items()}                # the writers read host memory
                 if self.cfg.semantic:
                     out.update(self.face.export())
         finally:
@@ -1136,10 +1137,11 @@ class ReferenceAnimator:
                  trace: dict | None = None, trace_steps: int = 0):
         settings = settings or NoiseSettings()
         frames, vel0, self.draws = make_pair(ref, settings, np.random.default_rng(seed))
-        self.frames = torch.from_numpy(frames)[:, None]                # (2,1,136)
-        self.vel0 = torch.from_numpy(vel0)                             # (2,136)
+        dev = gen.io_shift.device                                      # the generator's device
+        self.frames = torch.from_numpy(frames)[:, None].to(dev)        # (2,1,136)
+        self.vel0 = torch.from_numpy(vel0).to(dev)                     # (2,136)
         self.gen = gen.eval()
-        self.ref = torch.from_numpy(np.stack([frames[0], frames[0]]))  # (2,136): R for both rows (SPEC 9.5)
+        self.ref = torch.from_numpy(np.stack([frames[0], frames[0]])).to(dev)  # (2,136): R for both rows (SPEC 9.5)
         with torch.no_grad():
             self.stream, _ = gen.begin(self.frames, self.vel0, trace, trace_steps, ref=self.ref)
         self.last_pair = frames
@@ -1147,7 +1149,7 @@ class ReferenceAnimator:
     def step(self) -> np.ndarray:
         with torch.no_grad():
             p = self.stream.advance()                                  # (2,136)
-        self.last_pair = p.numpy().copy()
+        self.last_pair = p.cpu().numpy().copy()
         return self.last_pair[0].copy()
 
 
@@ -1165,8 +1167,9 @@ def generate(gen: Generator, refs, n_frames: int, settings: NoiseSettings | None
         raise ModelConfigError(f"n_frames must be an integer >= 0, got {n_frames!r}")
     rng = np.random.default_rng(seed)
     pairs = [make_pair(face, settings, rng) for face in r]
-    frames = torch.from_numpy(np.concatenate([p[0] for p in pairs]))[:, None]    # (2N,1,136)
-    vel0 = torch.from_numpy(np.concatenate([p[1] for p in pairs]))               # (2N,136)
+    dev = gen.io_shift.device                                                    # the generator's device
+    frames = torch.from_numpy(np.concatenate([p[0] for p in pairs]))[:, None].to(dev)    # (2N,1,136)
+    vel0 = torch.from_numpy(np.concatenate([p[1] for p in pairs])).to(dev)               # (2N,136)
     ref = frames[0::2, 0].repeat_interleave(2, 0)                                # (2N,136): R, R
     was = gen.training
     gen.eval()
@@ -1178,7 +1181,7 @@ def generate(gen: Generator, refs, n_frames: int, settings: NoiseSettings | None
         gen.train(was)
     if not out:
         return np.zeros((r.shape[0], 0, N_COORDS), np.float32)
-    return torch.stack(out, 1).numpy()
+    return torch.stack(out, 1).cpu().numpy()
 
 
 # --------------------------------------------------------------------------------------------------

@@ -292,7 +292,7 @@ class FaceState(torch.nn.Module):
         return FaceModel.from_tensors(self.export())
 
     def export(self) -> dict[str, torch.Tensor]:
-        return {name: getattr(self, buf).detach().float().contiguous().clone() for name, buf in self.EXPORT.items()}
+        return {name: getattr(self, buf).detach().float().cpu().contiguous().clone() for name, buf in self.EXPORT.items()}
 
     def pose(self, x):
         return pose(x, self.mean)

@@ -42,7 +42,17 @@ and both learning rates are halved (the iteration counter keeps counting).
 Resume (``--resume``): reads ``OUT/last.pt`` and continues its iteration count, RNG streams, optimiser
 states, learning-rate scale and best score; the model-defining settings (kind, variant, ablation,
 preset, horizon, seed, data) come from the checkpoint and must not contradict the flags. ``--minutes``
-is the budget of this invocation; ``--max-iters`` is the total iteration count.
+is the budget of this invocation; ``--max-iters`` is the total iteration count. A run may resume on another
+device (checkpoints hold CPU tensors); on the CPU a resumed run is bit-identical to an uninterrupted one.
+
+Device and processes (``training.devices``): ``--device auto|cpu|cuda`` (CLI default ``auto``: CUDA when
+PyTorch sees a GPU, else the CPU; the Python API's ``TrainConfig`` defaults to ``cpu``). Networks, optimiser
+states, stream cohorts and face buffers live on the device; each sampled batch is moved there once and the
+loop reads back only scalar losses. ``torchrun --nproc_per_node N -m training.train ...`` trains with N
+processes: each draws its own data stream (seed + rank; rank 0's is the single-process stream), the
+gradients of every update are averaged over the ranks (``training.devices.average_gradients``), so
+``--batch-pairs`` is per process; rank 0 alone validates and writes checkpoints, logs, plots and the
+export; the checkpoint holds every rank's RNG state, so a resume with the same N continues each stream.
 """
 from __future__ import annotations
 
@@ -62,7 +72,7 @@ import numpy as np
 import torch
 from scipy import fft as sfft
 
-from training import data, losses, models
+from training import data, devices, losses, models
 from training import horizon
 from training import state as state_mod
 
@@ -113,6 +123,7 @@ class TrainConfig:
     r1: float = 0.0               # R1 penalty weight on real windows (lazy, every 8 D steps; 0 = off)
     val_long_s: float = 0.0       # validation also scores the windows this many seconds into the roll-out
     threads: int = 1
+    device: str = "cpu"           # auto | cpu | cuda (training.devices); the CLI's default is auto
     out: str = ""
     resume: bool = False
     val_every: int = 250
@@ -174,6 +185,8 @@ class TrainConfig:
             self.out = str(Path("runs") / f"{self.kind}-{self.variant}-{self.ablation}-{self.preset}-s{self.seed}")
         if self.export and not self.export.endswith(".safetensors"):
             raise TrainError(f"--export {self.export!r} must name a .safetensors file")
+        if self.device not in devices.DEVICES:
+            raise TrainError(f"unknown --device {self.device!r}: use one of {', '.join(devices.DEVICES)}")
 
     @property
     def loss_config(self) -> losses.LossConfig:
@@ -413,9 +426,12 @@ class Trainer:
     def __init__(self, cfg: TrainConfig, train_pieces=None, val_pieces=None, validate: bool = True):
         self.cfg = cfg
         self.lc = cfg.loss_config
+        self.device = devices.resolve(cfg.device)
+        self.dist = devices.init_from_env(self.device)
+        rs = cfg.seed + self.dist.rank          # this process's random streams (rank 0: the single-process ones)
         torch.set_num_threads(cfg.threads)
-        random.seed(cfg.seed)
-        torch.manual_seed(cfg.seed)
+        random.seed(rs)
+        torch.manual_seed(rs)
         if train_pieces is None:
             train_pieces = data.load_pieces(cfg.data_dir, split="train")
         if not train_pieces:
@@ -435,10 +451,11 @@ class Trainer:
         self.ds = build_discriminators(cfg)
         self.io_stats = standardise(self.gen, self.ds, train_pieces, cfg) if cfg.standardise else {}
         quiet_head(self.gen, cfg.head_gain or (1.0 if cfg.standardise else 0.005))
+        self.gen.to(self.device)
         betas = (0.5, 0.999)
         self.opt_g = torch.optim.Adam(self.gen.parameters(), lr=cfg.lr_g, betas=betas)
         self.sampler = data.WindowSampler(train_pieces, horizon=cfg.horizon, observed=(1, cfg.observed_max),
-                                          augment=True, seed=cfg.seed)
+                                          augment=True, seed=rs)
         self.hc = horizon.HorizonConfig(cohorts=cfg.streams, window=cfg.horizon, mean_s=cfg.stream_mean_s,
                                         slow=cfg.slow_d, augment=cfg.augment_d, ema=cfg.ema, r1=cfg.r1)
         self.ema = horizon.EMA(self.gen, cfg.ema) if cfg.ema else None
@@ -446,27 +463,33 @@ class Trainer:
         self.ages: list[int] = []
         self.d_count = 0
         if cfg.streams:
-            self.cohorts = horizon.Cohorts(self.gen, self.sampler, cfg.batch_pairs, self.hc, cfg.seed)
+            self.cohorts = horizon.Cohorts(self.gen, self.sampler, cfg.batch_pairs, self.hc, rs, device=self.device)
             self.real_sampler = horizon.LaggedSampler(train_pieces, cfg.horizon + 1,
-                                                      int(self.hc.max_lag_s * data.FPS), cfg.seed + 17)
-            self.augmenter = horizon.StateAugment(self.gen.face, self.hc) if cfg.augment_d else None
-            self.aug_gen = torch.Generator().manual_seed(cfg.seed + 99)
+                                                      int(self.hc.max_lag_s * data.FPS), rs + 17)
+            self.augmenter = (horizon.StateAugment(self.gen.face, self.hc, device=self.device)
+                              if cfg.augment_d else None)
+            self.aug_gen = torch.Generator(device=self.device).manual_seed(rs + 99)
             if cfg.slow_d:
                 dc = d_config(cfg)
                 sc = models.DConfig(hidden=dc.hidden, frame_hidden=dc.frame_hidden, scales=(10, 20, 40),
                                     width=self.gen_cfg.width)
                 self.ds.slow = models.WindowD(sc)
                 self.slow_sampler = horizon.LaggedSampler(train_pieces, self.hc.slow_frames,
-                                                          int(self.hc.max_lag_s * data.FPS), cfg.seed + 23)
+                                                          int(self.hc.max_lag_s * data.FPS), rs + 23)
                 b = self.slow_sampler.sample(64)
                 with torch.no_grad():
-                    st, _ = self.gen.encode_window(torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"]),
-                                                   torch.from_numpy(b["ref"]))
+                    st, _ = self.gen.encode_window(*self._dev(b, "pos", "vel0", "ref"))
                 self.ds.slow.load_feature_stats(models.feature_stats(horizon.slow_features(st, self.hc.slow_stride)))
+        if self.ds is not None:
+            self.ds.to(self.device)
+        if self.dist.on:                         # every rank starts from rank 0's networks (as DDP does)
+            devices.broadcast(self.gen, self.ds, self.ema.model if self.ema else None)
         self.opt_d = torch.optim.Adam(self.ds.parameters(), lr=cfg.lr_d, betas=betas) if self.ds else None
         self.validator = None
         self.val_note = ""
-        if validate:
+        self._rng_ranks: list | None = None
+        self._ckpt_iter = -1
+        if validate and self.dist.main:          # rank 0 alone validates
             if val_pieces is None:
                 val_pieces = data.load_pieces(cfg.data_dir, split="val")
             if not [p for p in val_pieces if len(p) >= cfg.val_frames + 2]:
@@ -502,8 +525,8 @@ class Trainer:
             "opt": {"g": copy.deepcopy(self.opt_g.state_dict()),
                     "d": copy.deepcopy(self.opt_d.state_dict()) if self.opt_d else {}},
             "iter": self.iter,
-            "rng": {"torch": torch.get_rng_state(), "python": list(_py_state()),
-                    "sampler": _jsonable(self.sampler.rng.bit_generator.state)},
+            "rng": self._rng(),
+            **({"world_size": self.dist.world, "rng_ranks": self._rng_ranks} if self._rng_ranks else {}),
             "lr_scale": self.lr_scale,
             "best_score": self.best_score if math.isfinite(self.best_score) else 1e308,
             "best_iter": self.best_iter,
@@ -512,6 +535,11 @@ class Trainer:
             "train_config": _jsonable(asdict(cfg)),
             "train_info": self.train_info(),
         }
+
+    def _rng(self) -> dict:
+        """This process's random streams (torch, python, the window sampler)."""
+        return {"torch": torch.get_rng_state(), "python": list(_py_state()),
+                "sampler": _jsonable(self.sampler.rng.bit_generator.state)}
 
     def train_info(self) -> dict:
         cfg = self.cfg
@@ -538,9 +566,17 @@ class Trainer:
         self._apply_lr()
         if rng:
             self.iter = int(ck["iter"])
-            torch.set_rng_state(ck["rng"]["torch"])
-            random.setstate(_py_unstate(ck["rng"]["python"]))
-            self.sampler.rng.bit_generator.state = ck["rng"]["sampler"]
+            mine = ck["rng"]
+            if self.dist.rank:                   # another rank: its own streams when the checkpoint has them
+                ranks = ck.get("rng_ranks") or []
+                mine = ranks[self.dist.rank] if len(ranks) == self.dist.world else None
+                if mine is None:
+                    warnings.warn(f"{len(ranks) or 1} rank(s) in the checkpoint, {self.dist.world} now: rank "
+                                  f"{self.dist.rank} starts a fresh data stream")
+            if mine is not None:
+                torch.set_rng_state(mine["torch"])
+                random.setstate(_py_unstate(mine["python"]))
+                self.sampler.rng.bit_generator.state = mine["sampler"]
             b = float(ck.get("best_score", math.inf))
             self.best_score = b if b < 1e300 else math.inf
             self.best_iter = int(ck.get("best_iter", -1))
@@ -560,29 +596,40 @@ class Trainer:
         return _finite_module(self.gen) and _finite_module(self.ds)
 
     def save(self, path: Path) -> bool:
-        """Write a checkpoint atomically; refuses (returns False) when a weight is not finite."""
+        """Write a checkpoint atomically (CPU tensors, whatever the device; ranks other than 0 only keep
+        it in memory for NaN recovery); refuses (returns False) when a weight is not finite."""
         if not self.finite():
             return False
         ck = self.state_dict()
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        torch.save(ck, tmp)
-        os.replace(tmp, path)
+        if self.dist.main:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            torch.save(ck if self.device.type == "cpu" else _to_cpu(ck), tmp)
+            os.replace(tmp, path)
         self._good = ck
         return True
 
     # ---------------------------------------------------------------- steps
+    def _dev(self, b: dict, *keys: str) -> tuple[torch.Tensor, ...]:
+        """Arrays of a sampled batch on the device (the one host-to-device copy of an iteration)."""
+        return tuple(torch.from_numpy(b[k]).to(self.device) for k in keys)
+
     def _batch(self):
         b = self.sampler.sample(self.cfg.batch_pairs)
-        return (torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"]), int(b["observed"]),
-                torch.from_numpy(b["ref"]))
+        pos, vel0, ref = self._dev(b, "pos", "vel0", "ref")
+        return pos, vel0, int(b["observed"]), ref
 
     def _update(self, loss: torch.Tensor, params, opt) -> bool:
-        """Backward, clip, step; False (and no update) when the loss or the gradient is not finite."""
+        """Backward, (average over the ranks,) clip, step; False (and no update) when the loss or the
+        gradient is not finite (on any rank)."""
         opt.zero_grad(set_to_none=True)
-        if not torch.isfinite(loss):
+        finite = bool(torch.isfinite(loss))
+        if not finite and not self.dist.on:
             return False
-        loss.backward()
+        if finite:
+            loss.backward()
+        if self.dist.on and not devices.average_gradients(params, ok=finite):
+            return False
         norm = torch.nn.utils.clip_grad_norm_(params, self.cfg.clip)
         if not torch.isfinite(norm):
             opt.zero_grad(set_to_none=True)
@@ -680,8 +727,7 @@ class Trainer:
         # D: lagged real windows vs the window just generated (detached)
         b = self.real_sampler.sample(self.cfg.batch_pairs)
         with torch.no_grad():
-            rs, rv = self.gen.encode_window(torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"]),
-                                            torch.from_numpy(b["ref"]))
+            rs, rv = self.gen.encode_window(*self._dev(b, "pos", "vel0", "ref"))
             rs, rv = self._aug(rs, rv)
             fs, fv = self._aug(fake["state"].detach(), fake["state_vel0"].detach())
         real_f, fake_f = losses.features(rs, rv), losses.features(fs, fv)
@@ -689,8 +735,7 @@ class Trainer:
         if fake["slow"] is not None:
             bs = self.slow_sampler.sample(self.cfg.batch_pairs)
             with torch.no_grad():
-                ss, sv = self.gen.encode_window(torch.from_numpy(bs["pos"]), torch.from_numpy(bs["vel0"]),
-                                                torch.from_numpy(bs["ref"]))
+                ss, sv = self.gen.encode_window(*self._dev(bs, "pos", "vel0", "ref"))
                 ss, _ = self._aug(ss, sv)
                 fsl, _ = self._aug(fake["slow"].detach(), fake["state_vel0"].detach())
             both = ds.slow(horizon.slow_features(torch.cat([ss, fsl]), self.hc.slow_stride), 1)
@@ -737,6 +782,7 @@ class Trainer:
     # ---------------------------------------------------------------- validation, logs, plots
     def validate(self) -> dict:
         if self.validator is None:
+            self.ages = []
             return {}
         m = self.validator(self.ema.model if self.ema is not None else self.gen)
         m["fd_floor"] = self.validator.fd_floor
@@ -746,12 +792,21 @@ class Trainer:
         return m
 
     def _log(self, rec: dict) -> None:
+        if not self.dist.main:
+            return
         self.out.mkdir(parents=True, exist_ok=True)
         with open(self.out / "log.jsonl", "a") as f:
             f.write(json.dumps(_jsonable(rec)) + "\n")
 
     def checkpoint(self, val: dict | None) -> None:
-        """Save ``last.pt`` (and ``best.pt`` when ``val`` improves the best score), log and plot."""
+        """Save ``last.pt`` (and ``best.pt`` when ``val`` improves the best score), log and plot. Every rank
+        calls it at the same iterations (the RNG states are gathered); rank 0 writes."""
+        self._ckpt_iter = self.iter
+        if self.dist.on:
+            self._rng_ranks = devices.gather(self._rng())
+            if not self.dist.main:
+                self.save(self.out / "last.pt")
+                return
         if val:
             improved = val["score"] < self.best_score
             if improved and self.finite():
@@ -765,6 +820,8 @@ class Trainer:
         plot_log(self.out)
 
     def write_config(self) -> None:
+        if not self.dist.main:
+            return
         self.out.mkdir(parents=True, exist_ok=True)
         cfg = {"train": asdict(self.cfg), "gen_config": self.gen_cfg.to_meta(),
                "d_config": asdict(d_config(self.cfg)) if self.ds else None,
@@ -772,7 +829,8 @@ class Trainer:
                "train_pieces": len(self.sampler.pieces),
                "gen_params": models.count_params(self.gen),
                "d_params": models.count_params(self.ds) if self.ds else 0,
-               "torch": torch.__version__, "val_note": self.val_note}
+               "torch": torch.__version__, "val_note": self.val_note, "device": str(self.device),
+               "world_size": self.dist.world}
         (self.out / "config.json").write_text(json.dumps(_jsonable(cfg), indent=1) + "\n")
 
     # ---------------------------------------------------------------- the loop
@@ -784,14 +842,15 @@ class Trainer:
         budget = cfg.minutes * 60.0
         minutes0 = self.minutes_total
         self._log({"type": "start", "iter": self.iter, "time": time.time(), "resume": cfg.resume,
-                   "gen_params": models.count_params(self.gen), "io": self.gen.io_meta()})
+                   "gen_params": models.count_params(self.gen), "io": self.gen.io_meta(),
+                   "device": str(self.device), "world_size": self.dist.world})
         if self.validator is not None and self.iter == 0:
             self._log({"type": "val_floor", "iter": 0, "fd_floor": self.validator.fd_floor,
                        "note": self.val_note})
         from tqdm import tqdm
 
         total = cfg.max_iters if cfg.max_iters else None
-        bar = tqdm(total=total, initial=self.iter, disable=not cfg.progress, dynamic_ncols=True,
+        bar = tqdm(total=total, initial=self.iter, disable=not (cfg.progress and self.dist.main), dynamic_ncols=True,
                    desc=f"{cfg.kind} {cfg.variant}", unit="it")
         acc: dict[str, list[float]] = {}
         t_log, c_log = time.monotonic(), time.process_time()
@@ -803,7 +862,10 @@ class Trainer:
                 if cfg.max_iters and self.iter >= cfg.max_iters:
                     stop = "max_iters"
                     break
-                if time.monotonic() - t_start > budget:
+                over = time.monotonic() - t_start > budget
+                if self.dist.on:                 # the ranks stop together (rank 0's clock may run ahead)
+                    over = devices.any_rank(over, self.device)
+                if over:
                     break
                 parts = self.step()
                 n_log += 1
@@ -836,12 +898,17 @@ class Trainer:
         finally:
             bar.close()
         self.minutes_total = minutes0 + (time.monotonic() - t_start) / 60.0
-        if not last_val or self.iter % cfg.val_every != 0:
+        if self._ckpt_iter != self.iter:
             last_val = self.validate()
             self.checkpoint(last_val)
         summary = {"type": "end", "iter": self.iter, "stop": stop, "minutes": self.minutes_total,
                    "best_score": self.best_score, "best_iter": self.best_iter, "skipped": self.skipped,
                    "reloads": self.reloads, **{f"final_{k}": v for k, v in last_val.items()}}
+        if self.dist.on:
+            summary.update(world_size=self.dist.world,
+                           rank_weight_spread=devices.weight_spread(self.gen, self.ds))
+            if not self.dist.main:
+                return summary
         if cfg.export:
             summary["export"] = self.export(cfg.export, "f16" if cfg.f16 else "f32")
         self._log(summary)
@@ -858,6 +925,17 @@ class Trainer:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         export.export_checkpoint(src, path, dtype=dtype)
         return src.name
+
+
+def _to_cpu(obj):
+    """A checkpoint dict with every tensor on the CPU (so a GPU run's files load anywhere)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.cpu()
+    if isinstance(obj, dict):
+        return {k: _to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_to_cpu(v) for v in obj)
+    return obj
 
 
 def _py_state():
@@ -1026,6 +1104,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--d-steps", type=int, default=d["d_steps"].default,
                     help="discriminator updates per generator update")
     ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")
+    ap.add_argument("--device", choices=devices.DEVICES, default="auto",
+                    help="where the networks train: auto = cuda when PyTorch sees a GPU, else cpu; under torchrun "
+                         "each process takes the GPU of its LOCAL_RANK (training.devices)")
     ap.add_argument("--out", default=None,
                     help="run folder (default runs/KIND-VARIANT-ABLATION-PRESET-sSEED)")
     ap.add_argument("--resume", action="store_true", help="continue OUT/last.pt")
@@ -1068,7 +1149,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                 progress=not args.no_progress, standardise=not args.no_standardise, d_steps=args.d_steps,
                 face_model=args.face_model, streams=args.streams, stream_mean_s=args.stream_mean_s,
                 slow_d=not args.no_slow_d, augment_d=not args.no_augment_d, ema=args.ema, r1=args.r1,
-                val_long_s=args.val_long_s)
+                val_long_s=args.val_long_s, device=args.device)
     if args.resume:
         if not args.out:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")
@@ -1112,7 +1193,7 @@ def main(argv=None) -> int:
         if cfg.resume:
             trainer.load_state_dict(load_checkpoint(Path(cfg.out) / "last.pt"))
         summary = trainer.run()
-    except (TrainError, data.DataError, models.ModelConfigError, losses.LossConfigError) as e:
+    except (TrainError, data.DataError, models.ModelConfigError, losses.LossConfigError, devices.DeviceError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except Exception as e:  # export errors and friends, with the module's own message
@@ -1122,6 +1203,10 @@ def main(argv=None) -> int:
             print(f"error: {e}", file=sys.stderr)
             return 2
         raise
+    finally:
+        devices.shutdown()
+    if not trainer.dist.main:
+        return 0
     fmt = {k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in summary.items() if k != "type"}
     print("done: " + ", ".join(f"{k}={v}" for k, v in fmt.items()))
     return 0
