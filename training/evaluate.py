@@ -158,8 +158,9 @@ def read_weights_meta(path: Path) -> dict:
         raise EvaluateError(f"cannot read model weights {path}: {e} (pass a headmotion-weights .safetensors)") from e
 
 
-def model_row(spec: str) -> Row:
-    """``path`` or ``name=path`` -> a Row that runs ``training.models.generate`` on ``export.load(path)``."""
+def model_row(spec: str, device="cpu") -> Row:
+    """``path`` or ``name=path`` -> a Row that runs ``training.models.generate`` on ``export.load(path)``
+    (the generator on ``device``; inputs and draws stay on the host, outputs come back to it)."""
     name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
     path = Path(path)
     if not path.is_file():
@@ -172,7 +173,7 @@ def model_row(spec: str) -> Row:
         from . import vae
 
         try:
-            vmodel = vae.load(path)
+            vmodel = vae.load(path).to(device)
         except vae.VaeError as e:
             raise EvaluateError(str(e)) from e
         return Row(name or path.stem, "model", lambda refs, n, seed: vae.generate(vmodel, refs, int(n), seed),
@@ -183,7 +184,7 @@ def model_row(spec: str) -> Row:
     except ImportError as e:
         raise EvaluateError(f"training.export / training.models are not importable ({e}); "
                             "the model rows need them") from e
-    gen = export.load(str(path))
+    gen = export.load(str(path)).to(device)
     settings = models.NoiseSettings()
 
     def run(refs, n, seed):
@@ -833,6 +834,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quick", action="store_true", help="about a minute: N 250, R <= 3, small APD and drift")
     rp.add_argument("--tier-c", action="store_true", help="also the paper's FID and t-FID on a subset (slow on CPU; "
                     "needs training/requirements-tierc.txt; FVD is not implemented)")
+    rp.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                    help="where the model rows generate: auto = cuda when PyTorch sees a GPU, else cpu")
     rp.add_argument("--tier-c-clips", type=int, default=32, help="sequences per side for Tier C")
     rp.add_argument("--baselines", default=",".join(BASELINES), help=f"comma list of baseline rows from {','.join(BASELINES)}")
     rp.add_argument("--drift-refs", type=int, default=None, help="references of the 60-s drift test (default 100, quick 16)")
@@ -922,7 +925,13 @@ def main(argv=None) -> int:
             if not ok:
                 raise EvaluateError(msg)
         names = [b.strip() for b in args.baselines.split(",") if b.strip()]
-        rows = baseline_rows(names, amp) + [model_row(m) for m in args.models]
+        from training import devices
+
+        try:
+            device = devices.resolve(args.device)
+        except devices.DeviceError as e:
+            raise EvaluateError(str(e)) from e
+        rows = baseline_rows(names, amp) + [model_row(m, device) for m in args.models]
         if len({r.name for r in rows}) != len(rows) or REAL_FLOOR in {r.name for r in rows}:
             raise EvaluateError("row names must be unique: give models distinct names with NAME=PATH")
         result = evaluate(rows, real, frozen, enc, st, log=log)

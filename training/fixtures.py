@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from training import data, export, models
+from training import data, devices, export, models
 from training import state
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -168,7 +168,7 @@ def _write_fixture(path: Path, weights: str, inputs: dict, trace: dict, recon: t
                "output.frames": frames, **(semantic or {})}
     if recon is not None and recon.shape[1] > 0:
         tensors["output.recon"] = recon
-    tensors = {k: v.detach().to(torch.float32).contiguous() for k, v in tensors.items()}
+    tensors = {k: v.detach().to(torch.float32).cpu().contiguous() for k, v in tensors.items()}
     for k, v in tensors.items():
         if not torch.isfinite(v).all():
             raise FixtureError(f"fixture {path.name}: {k} is not finite; lower head_scale in FIXTURES")
@@ -220,8 +220,9 @@ def _k3(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, w
     obs = [pair]
     for _ in range(2):                                             # two more observed frames: a drift + jitter
         obs.append(obs[-1] + vel0 + rng.normal(0.0, 0.002, pair.shape))
-    frames_obs = torch.from_numpy(np.stack(obs, 1).astype(np.float32))    # (2,3,136)
-    v0 = torch.from_numpy(vel0)
+    dev = gen.io_shift.device
+    frames_obs = torch.from_numpy(np.stack(obs, 1).astype(np.float32)).to(dev)    # (2,3,136)
+    v0 = torch.from_numpy(vel0).to(dev)
     trace: dict = {}
     ref_t = frames_obs[0:1, 0].repeat(2, 1)                        # (2,136): the reference face for both rows
     with torch.no_grad():
@@ -294,8 +295,9 @@ def _face_norm(ref: np.ndarray, path: Path) -> dict:
     return {k: tuple(v.shape) for k, v in tensors.items()}
 
 
-def write_all(out: Path, data_dir: Path | None = None, quiet: bool = False) -> list[str]:
-    """Write every fixture (and README.md) into ``out``; returns the file names written."""
+def write_all(out: Path, data_dir: Path | None = None, quiet: bool = False, device="cpu") -> list[str]:
+    """Write every fixture (and README.md) into ``out``; returns the file names written. ``device``: where
+    the read-back generators run (the committed fixtures are CPU runs; another device differs by rounding)."""
     out.mkdir(parents=True, exist_ok=True)
     ref = reference_face(out, data_dir)
     threads = torch.get_num_threads()
@@ -304,7 +306,7 @@ def write_all(out: Path, data_dir: Path | None = None, quiet: bool = False) -> l
     try:
         for spec in FIXTURES:
             weights = f"{spec.name}.safetensors"
-            gen = _build(spec, out / weights)
+            gen = _build(spec, out / weights).to(device)
             written.append(weights)
             cases = [(f"{spec.name}.fixture.safetensors", _k1)]
             if spec.k3:
@@ -394,14 +396,14 @@ def _close(a: Path, b: Path, tol: float = 1e-5) -> str | None:
     return None
 
 
-def check(out: Path, data_dir: Path | None = None) -> list[str]:
+def check(out: Path, data_dir: Path | None = None, device="cpu") -> list[str]:
     """Regenerate into a temp folder and compare with ``out``; returns problems (empty: current)."""
     problems, notes = [], []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if (out / REFERENCE).is_file():
             (tmp / REFERENCE).write_bytes((out / REFERENCE).read_bytes())
-        names = write_all(tmp, data_dir, quiet=True)
+        names = write_all(tmp, data_dir, quiet=True, device=device)
         for name in names:
             have, want = out / name, tmp / name
             if not have.is_file():
@@ -424,18 +426,22 @@ def main(argv=None) -> int:
                     help="regenerate into a temp folder and compare with --out instead of writing")
     ap.add_argument("--data", type=Path, default=None,
                     help="shared data folder, only used to make reference_face.json when it is missing")
+    ap.add_argument("--device", choices=("auto", "cpu", "cuda"), default="cpu",
+                    help="where the generators run (default cpu: the Rust parity reference; a GPU run differs "
+                         "by float rounding, which --check tolerates up to 1e-5)")
     args = ap.parse_args(argv)
     try:
+        device = devices.resolve(args.device)
         if args.check:
-            problems = check(args.out, args.data)
+            problems = check(args.out, args.data, device)
             if problems:
                 print("fixtures are NOT current:\n  " + "\n  ".join(problems) +
                       "\nregenerate with `python -m training.fixtures` and commit tests/fixtures/", file=sys.stderr)
                 return 1
             print(f"fixtures in {args.out} are current")
             return 0
-        names = write_all(args.out, args.data)
-    except (FixtureError, export.ExportError, models.ModelConfigError) as e:
+        names = write_all(args.out, args.data, device=device)
+    except (FixtureError, export.ExportError, models.ModelConfigError, devices.DeviceError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     total = sum((args.out / n).stat().st_size for n in names)

@@ -66,6 +66,7 @@ Command line (``python -m training.vae -h``)::
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import os
@@ -349,7 +350,7 @@ class Actor(nn.Module):
     @torch.no_grad()
     def sample_chunk(self, obs: torch.Tensor, horizon: int, gen: torch.Generator | None = None) -> torch.Tensor:
         """Prior sample: ``obs (B, K, 136)`` -> ``(B, horizon, 136)`` with ``z ~ N(0, I)``."""
-        z = torch.randn(obs.shape[0], self.cfg.latent, generator=gen)
+        z = torch.randn(obs.shape[0], self.cfg.latent, generator=gen).to(obs.device)   # CPU draws: same on any device
         return self.decode(z, obs, horizon)
 
 
@@ -445,9 +446,9 @@ class HitDvae(nn.Module):
         per-layer key/value cache (window ``context``)."""
         b, k = obs.shape[:2]
         u_obs = self.features(obs)
-        w = torch.randn(b, self.cfg.latent_w, generator=gen)
+        w = torch.randn(b, self.cfg.latent_w, generator=gen).to(obs.device)     # CPU draws: same on any device
         mu_q, lv_q = self.encode_z(u_obs, w)
-        z_obs = mu_q + (0.5 * lv_q).exp() * torch.randn(mu_q.shape, generator=gen)
+        z_obs = mu_q + (0.5 * lv_q).exp() * torch.randn(mu_q.shape, generator=gen).to(obs.device)
         caches = [dict() for _ in self.trunk.blocks]
         out = []
         p0, prev_p = obs[:, 0], obs[:, -1]
@@ -458,7 +459,7 @@ class HitDvae(nn.Module):
                 prev_u, prev_z, prev_p = u_obs[:, t], z_obs[:, t], obs[:, t]
                 continue
             mu_p, lv_p = self._prior(g)
-            z = mu_p + (0.5 * lv_p).exp() * torch.randn(mu_p.shape, generator=gen)
+            z = mu_p + (0.5 * lv_p).exp() * torch.randn(mu_p.shape, generator=gen).to(obs.device)
             v = self._decode(g, z)
             p = prev_p + v
             out.append(p)
@@ -522,6 +523,7 @@ def generate_from(model: nn.Module, obs, n_frames: int, seed: int = 0, batch: in
     ``(N, n_frames, 136)`` f32, latents from the prior (one ``torch.Generator(seed)``, rows in chunks of
     ``batch``). ACTOR beyond its ``horizon``: chunks conditioned on the re-normalised last frames."""
     o = torch.as_tensor(np.asarray(obs, np.float32))
+    o = o.to(next(model.parameters()).device)                        # the model's device
     if o.ndim != 3 or o.shape[-1] != N_COORDS or o.shape[1] < 1:
         raise VaeError(f"observed frames must be (N, K>=1, 136), got {tuple(o.shape)}")
     n_frames = int(n_frames)
@@ -535,7 +537,7 @@ def generate_from(model: nn.Module, obs, n_frames: int, seed: int = 0, batch: in
                 outs.append(_generate_rows(model, o[i:i + batch], n_frames, gen))
     finally:
         model.train(was)
-    return torch.cat(outs).numpy().astype(np.float32)
+    return torch.cat(outs).cpu().numpy().astype(np.float32)
 
 
 def _generate_rows(model, obs, n_frames, gen):
@@ -657,6 +659,7 @@ class TrainConfig:
     vel_weight: float = 1.0
     clip: float = 1.0
     threads: int = 1
+    device: str = "cpu"           # auto | cpu | cuda (training.devices); the CLI's default is auto
     val_every: int = 200
     val_n: int = 128
     val_frames: int = 80
@@ -689,6 +692,10 @@ class TrainConfig:
             self.out = str(Path("runs") / f"{self.kind}-{self.preset}-s{self.seed}")
         if self.export and not self.export.endswith(".safetensors"):
             raise VaeError(f"--export {self.export!r} must name a .safetensors file")
+        from training import devices
+
+        if self.device not in devices.DEVICES:
+            raise VaeError(f"unknown --device {self.device!r}: use one of {', '.join(devices.DEVICES)}")
 
 
 def model_loss(model, pos: torch.Tensor, k: int, cfg: TrainConfig) -> dict:
@@ -708,10 +715,14 @@ class Trainer:
     """One VAE run: data, model, Adam, validation, checkpoints (``last.pt``/``best.pt``), log, plots."""
 
     def __init__(self, cfg: TrainConfig, train_pieces=None, val_pieces=None):
-        from training import data
+        from training import data, devices
         from training import train as T
 
         self.cfg = cfg
+        try:
+            self.device = devices.resolve(cfg.device)
+        except devices.DeviceError as e:
+            raise VaeError(str(e)) from e
         torch.manual_seed(cfg.seed)
         torch.set_num_threads(cfg.threads)
         d = Path(cfg.data) if cfg.data else data.DEFAULT_DATA_DIR
@@ -720,7 +731,7 @@ class Trainer:
         if not self.train_pieces or not self.val_pieces:
             raise VaeError(f"no usable train/val pieces in {d}: check --data")
         self.vcfg = VaeConfig.preset(cfg.kind, cfg.preset)
-        self.model = build(self.vcfg)
+        self.model = build(self.vcfg).to(self.device)
         self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
         self.sampler = data.WindowSampler(self.train_pieces, horizon=self.vcfg.horizon,
                                           observed=(1, self.vcfg.observed_max), augment=True, seed=cfg.seed)
@@ -743,16 +754,21 @@ class Trainer:
         self.it, self.best, self.cpu_s = ck["iter"], ck["best"], ck.get("cpu_s", 0.0)
         self.sampler.rng = ck["sampler_rng"]
         torch.set_rng_state(ck["torch_rng"])
+        if self.device.type == "cuda" and "cuda_rng" in ck:
+            torch.cuda.set_rng_state(ck["cuda_rng"])
 
     def state(self) -> dict:
         return {"version": CKPT_VERSION, "vae_config": asdict(self.vcfg), "train_config": asdict(self.cfg),
                 "model": self.model.state_dict(), "opt": self.opt.state_dict(), "iter": self.it,
                 "best": self.best, "cpu_s": self.cpu_s, "sampler_rng": self.sampler.rng,
-                "torch_rng": torch.get_rng_state()}
+                "torch_rng": torch.get_rng_state(),
+                **({"cuda_rng": torch.cuda.get_rng_state()} if self.device.type == "cuda" else {})}
 
     def _save(self, name: str):
+        from training import train as T
+
         tmp = self.out / (name + ".tmp")
-        torch.save(self.state(), tmp)
+        torch.save(T._to_cpu(self.state()), tmp)                     # CPU tensors: loads on any machine
         os.replace(tmp, self.out / name)
 
     def log(self, rec: dict):
@@ -761,7 +777,7 @@ class Trainer:
 
     def step(self) -> dict | None:
         b = self.sampler.sample(self.cfg.batch // 2)
-        pos = torch.from_numpy(b["pos"])
+        pos = torch.from_numpy(b["pos"]).to(self.device)             # the one host-to-device copy
         self.model.train()
         parts = model_loss(self.model, pos, int(b["observed"]), self.cfg)
         if not torch.isfinite(parts["loss"]):
@@ -842,7 +858,7 @@ class Trainer:
     def export(self, path: str) -> dict:
         """Exports ``best.pt`` (else the current model) to ``path``."""
         p = self.out / "best.pt"
-        model = self.model
+        model = copy.deepcopy(self.model).cpu()
         if p.is_file():
             model = build(self.vcfg)
             model.load_state_dict(torch.load(p, map_location="cpu", weights_only=False)["model"])
@@ -941,6 +957,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--vel-weight", type=float, default=d["vel_weight"], help="weight of the velocity MSE")
     t.add_argument("--clip", type=float, default=d["clip"], help="gradient-norm clip")
     t.add_argument("--threads", type=int, default=d["threads"], help="torch threads")
+    t.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                   help="auto = cuda when PyTorch sees a GPU, else cpu (training.devices)")
     t.add_argument("--val-every", type=int, default=d["val_every"], help="validate and checkpoint every N iterations")
     t.add_argument("--val-n", type=int, default=d["val_n"], help="validation references")
     t.add_argument("--val-frames", type=int, default=d["val_frames"], help="frames generated per validation reference")
@@ -967,7 +985,7 @@ def main(argv=None) -> int:
                               beta=args.beta, vel_weight=args.vel_weight, clip=args.clip, threads=args.threads,
                               val_every=args.val_every, val_n=args.val_n, val_frames=args.val_frames,
                               log_every=args.log_every, out=args.out, export=args.export, resume=args.resume,
-                              progress=not args.no_progress)
+                              progress=not args.no_progress, device=args.device)
             tr = Trainer(cfg)
             val = tr.run()
             print(f"{cfg.kind}: {tr.it} iterations, {tr.cpu_s / 60:.1f} CPU min, last val {val}")
