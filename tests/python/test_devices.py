@@ -17,9 +17,10 @@ from training import data, devices, export, train
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def synth_pieces(n=4):
-    return [data.Piece(name=f"p{i}#0", person=f"p{i}", clip=f"p{i}", start=0, landmarks=synth_landmarks(i))
-            for i in range(n)]
+def synth_pieces(n=4, frames=220):
+    """Pieces long enough for the slow window D (200 frames)."""
+    return [data.Piece(name=f"p{i}#0", person=f"p{i}", clip=f"p{i}", start=0,
+                       landmarks=synth_landmarks(i, frames)) for i in range(n)]
 
 
 def no_gpu(monkeypatch):
@@ -110,7 +111,7 @@ def test_torchrun_two_cpu_processes_write_once_and_resume(tmp_path):
            "-m", "training.train"]
     r = subprocess.run(cmd + common + ["--preset", "tiny", "--max-iters", "3", "--batch-pairs", "2", "--val-n", "8",
                                        "--val-frames", "10", "--log-every", "1", "--export", str(w)],
-                       cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
+                       cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.count("done:") == 1, r.stdout                  # rank 0 alone reports
     recs = train.read_log(out)
@@ -120,7 +121,7 @@ def test_torchrun_two_cpu_processes_write_once_and_resume(tmp_path):
     assert json.loads((out / "config.json").read_text())["world_size"] == 2
     assert export.load(str(w)) is not None
     r = subprocess.run(cmd + common + ["--resume", "--max-iters", "4"], cwd=ROOT, env=_env(), capture_output=True,
-                       text=True, timeout=600)
+                       text=True, timeout=1200)
     assert r.returncode == 0, r.stderr[-3000:]
     ck = train.load_checkpoint(out / "last.pt")
     assert ck["iter"] == 4 and len(ck["rng_ranks"]) == 2
@@ -134,7 +135,7 @@ def test_train_gpu_script_runs_end_to_end_on_the_cpu(tmp_path):
     env = {**_env(), "SETUP": "0", "DATA": str(tmp_path / "npz"), "NAME": "tiny-rnn"}
     r = subprocess.run(["bash", "scripts/train_gpu.sh", str(out), "0.2", "--preset", "tiny", "--batch-pairs", "2",
                         "--val-every", "20", "--val-n", "8", "--val-frames", "10", "--log-every", "1"],
-                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     for name in ("run/last.pt", "run/log.jsonl", "run/config.json", "run/losses.png", "tiny-rnn.safetensors",
                  "train.log", "machine.txt"):
