@@ -68,7 +68,7 @@ FIXTURES = [
     FixtureSpec("rnn-semantic", "suhmo-rnn", 31, k3=True, head_scale=0.003, semantic=True),
     FixtureSpec("rnn-semantic-delta", "suhmo-rnn", 32, {"variant": "delta"}, head_scale=0.04, semantic=True),
     FixtureSpec("rnn-semantic-f16", "suhmo-rnn", 33, dtype="f16", head_scale=0.003, semantic=True),
-    FixtureSpec("rnn-semantic-leak", "suhmo-rnn", 34, {"leak": 0.9}, head_scale=0.003, semantic=True),
+    FixtureSpec("rnn-semantic-leak", "suhmo-rnn", 34, {"leak": 0.9}, head_scale=0.01, semantic=True),
     FixtureSpec("transformer-semantic", "suhmo-transformer", 41, {"context": 8}, k3=True, head_scale=0.003,
                 semantic=True),
     FixtureSpec("transformer-semantic-delta", "suhmo-transformer", 42, {"variant": "delta", "context": 8},

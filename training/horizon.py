@@ -160,6 +160,9 @@ class Cohorts:
                  seed: int, device: torch.device | str = "cpu"):
         self.gen, self.sampler, self.n_pairs, self.cfg = gen, sampler, n_pairs, cfg
         self.device = torch.device(device)                              # where the streams live (G's device)
+        # the restart schedule: ``seed`` is the run's seed on every rank of a multi-process run (the data
+        # differ per rank through ``sampler``), so every rank restarts on the same iterations and runs the
+        # same number of generator passes (spectral norm's power iteration advances on each one)
         self.rng = np.random.default_rng(seed + 4242)
         self.items = [Cohort() for _ in range(cfg.cohorts)]
         self.turn = 0
@@ -172,7 +175,7 @@ class Cohorts:
         b = self.sampler.sample(self.n_pairs)
         pos, vel0, ref = (torch.from_numpy(b[key]).to(self.device) for key in ("pos", "vel0", "ref"))
         k = int(b["observed"])
-        with torch.no_grad():
+        with torch.no_grad(), parametrize.cached():   # one spectral-norm pass whatever K is (ranks agree)
             stream, _ = self.gen.begin(pos[:, :k], vel0, ref=ref)
         c.stream, c.age, c.target = stream, 0, self._target()
         c.history = [st.detach() for st in stream.states]

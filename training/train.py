@@ -474,7 +474,8 @@ class Trainer:
         self.ages: list[int] = []
         self.d_count = 0
         if cfg.streams:
-            self.cohorts = horizon.Cohorts(self.gen, self.sampler, cfg.batch_pairs, self.hc, rs, device=self.device)
+            self.cohorts = horizon.Cohorts(self.gen, self.sampler, cfg.batch_pairs, self.hc, cfg.seed,
+                                           device=self.device)
             self.real_sampler = horizon.LaggedSampler(train_pieces, cfg.horizon + 1,
                                                       int(self.hc.max_lag_s * data.FPS), rs + 17)
             self.augmenter = (horizon.StateAugment(self.gen.face, self.hc, device=self.device)
