@@ -91,11 +91,10 @@ def _write_npz_folder(folder, n_clips=4, frames=160):
 
 
 def _tiny_model(tmp_path):
-    try:
-        from training import export, models
-    except ImportError:
-        pytest.skip("training.models / training.export not available")
+    # the project's own modules must import: an ImportError fails the test (issue 17), it is no skip
     import torch
+
+    from training import export, models
 
     torch.manual_seed(0)
     gen = models.build_generator(models.GenConfig(kind="suhmo-rnn", hidden=16, mlp=16))
@@ -130,8 +129,10 @@ def test_cli_end_to_end_on_npz_folder(tmp_path, shared_data):
         assert (out / png).stat().st_size > 1000
 
 
-def test_cli_bad_arguments_fail_cleanly(tmp_path, shared_data, capsys):
-    base = ["--no-encoder", "--data", str(shared_data), "--out", str(tmp_path / "o")]
+def test_cli_bad_arguments_fail_cleanly(tmp_path, capsys):
+    # needs no shared data (issue 17): a synthetic npz folder stands in
+    data_dir = _write_npz_folder(tmp_path / "data")
+    base = ["--no-encoder", "--data", str(data_dir), "--out", str(tmp_path / "o")]
     assert EV.main(base + ["--models", str(tmp_path / "missing.safetensors")]) == 2
     (tmp_path / "junk.safetensors").write_bytes(b"\x00" * 20)
     assert EV.main(base + ["--models", str(tmp_path / "junk.safetensors")]) == 2
@@ -174,8 +175,9 @@ def test_rasterise_one_pixel_per_point_by_region():
     assert np.isfinite(EV.rasterise(nan[None, None])).all()
 
 
-def test_tier_c_flag_without_package_names_the_fix(monkeypatch, tmp_path, shared_data, capsys):
+def test_tier_c_flag_without_package_names_the_fix(monkeypatch, tmp_path, capsys):
     monkeypatch.setattr(EV, "inception_path", lambda: None)
-    rc = EV.main(["--no-encoder", "--tier-c", "--data", str(shared_data), "--out", str(tmp_path / "o")])
+    data_dir = _write_npz_folder(tmp_path / "data")
+    rc = EV.main(["--no-encoder", "--tier-c", "--data", str(data_dir), "--out", str(tmp_path / "o")])
     assert rc == 2
     assert "requirements-tierc.txt" in capsys.readouterr().err

@@ -1,15 +1,23 @@
 //! Finding the shipped models and reference faces.
 //!
-//! The project root is the first folder, among the current directory and its parents, the
-//! executable's folder and its parents, and this crate's `CARGO_MANIFEST_DIR/../..`, that holds an
-//! `assets/` or a `tests/fixtures/` folder. Models are every `*.safetensors` in `assets/models/`
-//! (baselines included) whose metadata `kind` is a SUHMo generator (`suhmo-rnn`,
+//! The asset folder is, in this order (the first that applies wins):
+//! 1. an explicit folder: `--assets DIR` on the command line ([`find_root_with`]), else the environment
+//!    variable `HEADMOTION_ASSETS` ([`ASSETS_ENV`]); it must exist (a wrong one is an error, never
+//!    silently replaced);
+//! 2. the nearest ancestor of the current directory, then of the executable's folder, that actually
+//!    holds `assets/models/` (a folder merely called `assets/`, such as a game project's own, is
+//!    passed over);
+//! 3. this crate's source tree (`CARGO_MANIFEST_DIR/../..`), when it is still there.
+//!
+//! A "root" is either a project folder holding `assets/` or an asset folder itself (holding
+//! `models/` and `faces/`), see [`assets_dir`]. Models are every `*.safetensors` in the `models/`
+//! folder (baselines included) whose metadata `kind` is a SUHMo generator (`suhmo-rnn`,
 //! `suhmo-transformer`; other kinds, such as the Python-only comparison models, are skipped
 //! with a note); when there is none, the tiny random test models of `tests/fixtures/`
 //! are listed instead (parity fixtures `*.fixture.safetensors` excluded) with a note saying so.
-//! `assets/models/DEFAULT`, when present, names the default model (its file stem); otherwise the
+//! `models/DEFAULT`, when present, names the default model (its file stem); otherwise the
 //! default is ranked by name (see `default_rank`).
-//! Faces are `assets/faces/*.json|npy` (a shipped `mean*` face first), else
+//! Faces are `faces/*.json|npy` (a shipped `mean*` face first), else
 //! `tests/fixtures/reference_face.json`, plus the built-in mean face when no mean face is shipped.
 
 use std::path::{Path, PathBuf};
@@ -101,12 +109,44 @@ impl FaceEntry {
     }
 }
 
-fn is_root(dir: &Path) -> bool {
-    dir.join("assets").is_dir() || dir.join("tests").join("fixtures").is_dir()
+/// Environment variable naming the asset folder (or a project folder holding `assets/`).
+pub const ASSETS_ENV: &str = "HEADMOTION_ASSETS";
+
+/// The asset folder of a root: `root/assets` for a project folder, `root` itself when it is an asset
+/// folder (holds `models/` but no `assets/models/`).
+pub fn assets_dir(root: &Path) -> PathBuf {
+    let nested = root.join("assets");
+    if !nested.join("models").is_dir() && root.join("models").is_dir() {
+        root.to_path_buf()
+    } else {
+        nested
+    }
 }
 
-/// Find the project root as described in the module doc.
+/// Holds shipped models: `assets/models/` (or `models/` for an asset folder given explicitly).
+fn holds_models(dir: &Path) -> bool {
+    dir.join("assets").join("models").is_dir()
+}
+
+/// Find the root as described in the module doc, with no `--assets` given.
 pub fn find_root() -> Option<PathBuf> {
+    find_root_with(None).ok().flatten()
+}
+
+/// Find the root as described in the module doc; `explicit` is `--assets DIR`.
+///
+/// # Errors
+/// [`Error::BadAssets`] when `explicit` (or `HEADMOTION_ASSETS`) is not a folder holding models or
+/// faces. `Ok(None)` when nothing is found.
+pub fn find_root_with(explicit: Option<&Path>) -> Result<Option<PathBuf>, Error> {
+    let from_env = std::env::var_os(ASSETS_ENV)
+        .filter(|v| !v.is_empty())
+        .map(PathBuf::from);
+    let given = match (explicit, from_env) {
+        (Some(p), _) => Some((p.to_path_buf(), "--assets")),
+        (None, Some(p)) => Some((p, ASSETS_ENV)),
+        (None, None) => None,
+    };
     let mut candidates: Vec<PathBuf> = Vec::new();
     if let Ok(cwd) = std::env::current_dir() {
         candidates.extend(cwd.ancestors().map(Path::to_path_buf));
@@ -116,8 +156,29 @@ pub fn find_root() -> Option<PathBuf> {
             candidates.extend(dir.ancestors().map(Path::to_path_buf));
         }
     }
-    candidates.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(".."));
-    candidates.into_iter().find(|d| is_root(d))
+    let source = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("..");
+    search(given, &candidates, &source)
+}
+
+/// The lookup of the module doc over given places: `given` (an explicit folder and the name of the
+/// flag or variable it came from), the ancestors to try in order, and the source tree.
+fn search(
+    given: Option<(PathBuf, &'static str)>,
+    candidates: &[PathBuf],
+    source: &Path,
+) -> Result<Option<PathBuf>, Error> {
+    if let Some((dir, what)) = given {
+        let a = assets_dir(&dir);
+        if !dir.is_dir() || !(a.join("models").is_dir() || a.join("faces").is_dir()) {
+            return Err(Error::BadAssets { path: dir, what });
+        }
+        return Ok(Some(dir));
+    }
+    if let Some(found) = candidates.iter().find(|d| holds_models(d)) {
+        return Ok(Some(found.clone()));
+    }
+    let source_ok = holds_models(source) || source.join("tests").join("fixtures").is_dir();
+    Ok(source_ok.then(|| source.to_path_buf()))
 }
 
 /// `*.ext` files directly in `dir`, sorted by path; an absent folder gives an empty list.
@@ -203,10 +264,8 @@ pub fn list_models(root: &Path) -> Result<ModelCatalog, Error> {
         });
         v
     };
-    let shipped = to_entries(files_with_ext(
-        &root.join("assets").join("models"),
-        &["safetensors"],
-    ));
+    let models_dir = assets_dir(root).join("models");
+    let shipped = to_entries(files_with_ext(&models_dir, &["safetensors"]));
     let fixtures = if shipped.is_empty() {
         to_entries(files_with_ext(
             &root.join("tests").join("fixtures"),
@@ -227,7 +286,7 @@ pub fn list_models(root: &Path) -> Result<ModelCatalog, Error> {
     });
     if !shipped.is_empty() {
         let mut shipped = shipped;
-        if let Some(name) = default_model_name(&root.join("assets").join("models")) {
+        if let Some(name) = default_model_name(&models_dir) {
             if let Some(i) = shipped.iter().position(|m| m.name == name) {
                 let entry = shipped.remove(i);
                 shipped.insert(0, entry);
@@ -264,7 +323,7 @@ pub fn list_models(root: &Path) -> Result<ModelCatalog, Error> {
 pub fn list_faces(root: Option<&Path>) -> Vec<FaceEntry> {
     let mut out = Vec::new();
     if let Some(root) = root {
-        let shipped = files_with_ext(&root.join("assets").join("faces"), &["json", "npy"]);
+        let shipped = files_with_ext(&assets_dir(root).join("faces"), &["json", "npy"]);
         if shipped.is_empty() {
             let fx = root
                 .join("tests")
@@ -296,6 +355,53 @@ pub fn list_faces(root: Option<&Path>) -> Vec<FaceEntry> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lookup_skips_a_foreign_assets_folder_and_honours_explicit_folders() {
+        // issue 17: a game project has its own assets/ (no models/): it must not be taken for ours
+        let base = tmpdir("lookup");
+        let game = base.join("game");
+        let ours = base.join("hm");
+        std::fs::create_dir_all(game.join("assets/textures")).unwrap();
+        std::fs::create_dir_all(ours.join("assets/models")).unwrap();
+        std::fs::create_dir_all(ours.join("assets/faces")).unwrap();
+        let source = base.join("no-source-tree");
+        let ancestors: Vec<PathBuf> = game
+            .join("src")
+            .ancestors()
+            .map(Path::to_path_buf)
+            .collect();
+        assert_eq!(search(None, &ancestors, &source).unwrap(), None);
+        // the nearest ancestor that holds assets/models wins
+        std::fs::create_dir_all(base.join("assets/models")).unwrap();
+        assert_eq!(
+            search(None, &ancestors, &source).unwrap(),
+            Some(base.clone())
+        );
+        std::fs::create_dir_all(game.join("assets/models")).unwrap();
+        assert_eq!(
+            search(None, &ancestors, &source).unwrap(),
+            Some(game.join("src").parent().unwrap().to_path_buf())
+        );
+        // explicit folders: a project folder or an asset folder itself; a wrong one is an error
+        let explicit = |p: &Path| search(Some((p.to_path_buf(), "--assets")), &ancestors, &source);
+        assert_eq!(explicit(&ours).unwrap(), Some(ours.clone()));
+        assert_eq!(
+            explicit(&ours.join("assets")).unwrap(),
+            Some(ours.join("assets"))
+        );
+        assert_eq!(assets_dir(&ours), ours.join("assets"));
+        assert_eq!(assets_dir(&ours.join("assets")), ours.join("assets"));
+        for bad in [base.join("missing"), game.join("assets/textures")] {
+            let e = explicit(&bad).unwrap_err();
+            assert!(matches!(e, Error::BadAssets { .. }), "{e:?}");
+            assert!(e.to_string().contains("--assets"), "{e}");
+        }
+        // the source tree is the last resort
+        std::fs::create_dir_all(source.join("assets/models")).unwrap();
+        assert_eq!(search(None, &[], &source).unwrap(), Some(source.clone()));
+        std::fs::remove_dir_all(&base).unwrap();
+    }
 
     fn tmpdir(tag: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("hm-assets-{tag}-{}", std::process::id()));

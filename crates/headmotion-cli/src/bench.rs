@@ -14,31 +14,55 @@ use std::time::{Duration, Instant};
 use headmotion::{CharacterSpec, Crowd, Face, ModelKind};
 
 use crate::faces::MEAN_FACE;
-use crate::generate::{load_model, resolve_model};
+use crate::generate::{load_model, resolve_model_in};
 
-/// Help text of `headmotion bench`.
-pub const USAGE: &str = "\
-usage: headmotion bench [--quick] [--presets LIST] [--kinds LIST] [--characters LIST]
-                        [--seconds S] [--late-frame N] [--weights LIST] [--json PATH]
-       headmotion bench --model M [--characters LIST] [--seconds S]
+/// Options of `headmotion bench` (parsed by clap).
+///
+/// Without `--model`: runs the generator's benchmarks (random weights of the cpu/paper presets, one
+/// thread): step time per crowd size, GFLOP/s against the measured single-core sgemm peak (best of
+/// several runs of the linear microkernel, measured before and after the cases), characters animated
+/// per core at 25 fps, and the Transformer's cost early vs late in a stream. With `--model`: times
+/// `Crowd::step` of that model file (or shipped model name) per crowd size.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct BenchArgs {
+    /// A fast smoke run (cpu preset, 1 and 8 characters, 0.1 s per case); other options still apply
+    #[arg(long)]
+    pub quick: bool,
+    /// Comma-separated presets: cpu, paper (default cpu,paper)
+    #[arg(long, value_name = "LIST", value_delimiter = ',', value_parser = ["cpu", "paper"])]
+    pub presets: Option<Vec<String>>,
+    /// Comma-separated kinds: rnn, transformer (default both)
+    #[arg(long, value_name = "LIST", value_delimiter = ',', value_parser = ["rnn", "transformer", "suhmo-rnn", "suhmo-transformer"])]
+    pub kinds: Option<Vec<String>>,
+    /// Comma-separated crowd sizes, each 1 to 4096 (default 1,64,256; with --model 1,16,256)
+    #[arg(long, value_name = "LIST", value_delimiter = ',',
+          value_parser = clap::value_parser!(u64).range(1..=4096))]
+    pub characters: Option<Vec<u64>>,
+    /// Measuring time per case in seconds, 0.01 to 600 (default 1)
+    #[arg(long, value_name = "S", value_parser = seconds)]
+    pub seconds: Option<f64>,
+    /// Frame of the late Transformer measurement, 200 to 1000000 (default 10000)
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(200..=1_000_000))]
+    pub late_frame: Option<u64>,
+    /// Weight storages to time: f32, f16 or f32,f16 (default f32,f16; f16 holds the weights as half
+    /// floats, as the crate does for f16 model files)
+    #[arg(long, value_name = "LIST", value_delimiter = ',', value_parser = ["f32", "f16"])]
+    pub weights: Option<Vec<String>>,
+    /// Also write the report as JSON (crate benchmarks only)
+    #[arg(long, value_name = "PATH")]
+    pub json: Option<PathBuf>,
+    /// Benchmark this model file or shipped model instead
+    #[arg(long, value_name = "M")]
+    pub model: Option<String>,
+}
 
-Without --model: runs the generator's benchmarks (random weights of the cpu/paper presets, one
-thread): step time per crowd size, GFLOP/s against the measured single-core sgemm peak,
-characters animated per core at 25 fps, and the Transformer's cost early vs late in a stream.
-With --model: times Crowd::step of that model file (or shipped model name) per crowd size.
-
-options:
-  --quick              a fast smoke run (cpu preset, 1 and 8 characters, 0.1 s per case)
-  --presets LIST       comma-separated presets: cpu, paper (default cpu,paper)
-  --kinds LIST         comma-separated kinds: rnn, transformer (default both)
-  --characters LIST    comma-separated crowd sizes, each 1 to 4096 (default 1,64,256)
-  --seconds S          measuring time per case, 0.01 to 600 (default 1)
-  --late-frame N       frame of the late Transformer measurement, 200 to 1000000 (default 10000)
-  --weights LIST       weight storages to time: f32, f16 or f32,f16 (default f32,f16; f16 holds the
-                       weights as half floats, as the crate does for f16 model files)
-  --json PATH          also write the report as JSON (crate benchmarks only)
-  --model M            benchmark this model file or shipped model instead
-  -h, --help           print this help";
+fn seconds(s: &str) -> Result<f64, String> {
+    s.trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|v| (0.01..=600.0).contains(v))
+        .ok_or_else(|| "expected a number from 0.01 to 600".to_string())
+}
 
 /// Why `bench` stopped.
 #[derive(Debug)]
@@ -96,130 +120,54 @@ pub fn measure(
     })
 }
 
-/// Parse the arguments of `headmotion bench` and print the table.
+/// Run `headmotion bench` with parsed arguments and print the table; `assets` is `--assets DIR`.
 ///
 /// # Errors
-/// [`BenchFailure::Usage`] for bad arguments, [`BenchFailure::Failed`] when the model fails.
-pub fn run_cli(args: &[String]) -> Result<(), BenchFailure> {
-    if args.iter().any(|a| a == "-h" || a == "--help") {
-        println!("{USAGE}");
-        return Ok(());
+/// [`BenchFailure::Failed`] when the model or the benchmark fails.
+pub fn run(args: &BenchArgs, assets: Option<&std::path::Path>) -> Result<(), BenchFailure> {
+    let mut opts = if args.quick {
+        headmotion::bench::Options::quick()
+    } else {
+        headmotion::bench::Options::default()
+    };
+    opts.json = args.json.clone();
+    if let Some(list) = &args.presets {
+        opts.flat_presets = vec![list[0].clone()];
+        opts.presets = list.clone();
     }
-    let mut model_arg: Option<String> = None;
-    let mut opts = headmotion::bench::Options::default();
-    let mut sizes: Option<Vec<usize>> = None;
-    let mut seconds: Option<f64> = None;
-    let mut it = args.iter();
-    let usage = |m: String| BenchFailure::Usage(m);
-    while let Some(a) = it.next() {
-        let (name, inline) = match a.split_once('=') {
-            Some((n, v)) => (n, Some(v.to_string())),
-            None => (a.as_str(), None),
-        };
-        if name == "--quick" {
-            let q = headmotion::bench::Options::quick();
-            opts = headmotion::bench::Options {
-                json: opts.json.take(),
-                ..q
-            };
-            continue;
-        }
-        let mut value = || {
-            inline
-                .clone()
-                .or_else(|| it.next().cloned())
-                .ok_or_else(|| {
-                    BenchFailure::Usage(format!(
-                        "option `{name}` needs a value; see `headmotion bench --help`"
-                    ))
-                })
-        };
-        match name {
-            "--model" => model_arg = Some(value()?),
-            "--characters" => {
-                let v = value()?;
-                sizes = Some(
-                    v.split(',')
-                        .map(|s| s.trim().parse::<usize>().ok().filter(|n| (1..=4096).contains(n)))
-                        .collect::<Option<Vec<_>>>()
-                        .filter(|l| !l.is_empty())
-                        .ok_or_else(|| {
-                            usage(format!(
-                                "invalid --characters `{v}`: expected comma-separated whole numbers from 1 to 4096"
-                            ))
-                        })?,
-                );
-            }
-            "--seconds" => {
-                let v = value()?;
-                seconds = Some(
-                    v.trim()
-                        .parse::<f64>()
-                        .ok()
-                        .filter(|s| (0.01..=600.0).contains(s))
-                        .ok_or_else(|| {
-                            usage(format!(
-                                "invalid --seconds `{v}`: expected a number from 0.01 to 600"
-                            ))
-                        })?,
-                );
-            }
-            "--presets" => {
-                let v = value()?;
-                let list: Vec<String> = v.split(',').map(|s| s.trim().to_string()).collect();
-                if list.is_empty() || list.iter().any(|p| p != "cpu" && p != "paper") {
-                    return Err(usage(format!(
-                        "invalid --presets `{v}`: use cpu, paper or cpu,paper"
-                    )));
+    if let Some(kinds) = &args.kinds {
+        opts.kinds = kinds
+            .iter()
+            .map(|k| {
+                if k.contains("transformer") {
+                    ModelKind::Transformer
+                } else {
+                    ModelKind::Rnn
                 }
-                opts.flat_presets = vec![list[0].clone()];
-                opts.presets = list;
-            }
-            "--kinds" => {
-                let v = value()?;
-                opts.kinds = v
-                    .split(',')
-                    .map(|k| match k.trim() {
-                        "rnn" | "suhmo-rnn" => Some(ModelKind::Rnn),
-                        "transformer" | "suhmo-transformer" => Some(ModelKind::Transformer),
-                        _ => None,
-                    })
-                    .collect::<Option<Vec<_>>>()
-                    .ok_or_else(|| {
-                        usage(format!(
-                            "invalid --kinds `{v}`: use rnn, transformer or rnn,transformer"
-                        ))
-                    })?;
-            }
-            "--late-frame" => {
-                let v = value()?;
-                opts.late_frame = v.trim().parse::<u64>().ok().filter(|n| (200..=1_000_000).contains(n)).ok_or_else(|| {
-                    usage(format!("invalid --late-frame `{v}`: expected a whole number from 200 to 1000000"))
-                })?;
-            }
-            "--weights" => {
-                let v = value()?;
-                opts.storages = v
-                    .split(',')
-                    .map(|k| match k.trim() {
-                        "f32" => Some(headmotion::WeightStorage::F32),
-                        "f16" => Some(headmotion::WeightStorage::F16),
-                        _ => None,
-                    })
-                    .collect::<Option<Vec<_>>>()
-                    .filter(|l| !l.is_empty())
-                    .ok_or_else(|| {
-                        usage(format!("invalid --weights `{v}`: use f32, f16 or f32,f16"))
-                    })?;
-            }
-            "--json" => opts.json = Some(PathBuf::from(value()?)),
-            other => {
-                return Err(usage(format!(
-                    "unknown option `{other}` for `bench`; see `headmotion bench --help`"
-                )))
-            }
-        }
+            })
+            .collect();
     }
+    if let Some(n) = args.late_frame {
+        opts.late_frame = n;
+    }
+    if let Some(w) = &args.weights {
+        opts.storages = w
+            .iter()
+            .map(|k| {
+                if k == "f16" {
+                    headmotion::WeightStorage::F16
+                } else {
+                    headmotion::WeightStorage::F32
+                }
+            })
+            .collect();
+    }
+    let sizes: Option<Vec<usize>> = args
+        .characters
+        .as_ref()
+        .map(|v| v.iter().map(|&n| n as usize).collect());
+    let seconds = args.seconds;
+    let model_arg = args.model.clone();
     if model_arg.is_none() {
         if let Some(sz) = sizes {
             opts.characters = sz;
@@ -237,8 +185,8 @@ pub fn run_cli(args: &[String]) -> Result<(), BenchFailure> {
     }
     let sizes = sizes.unwrap_or_else(|| vec![1, 16, 256]);
     let seconds = seconds.unwrap_or(1.0);
-    let path =
-        resolve_model(model_arg.as_deref()).map_err(|e| BenchFailure::Failed(e.to_string()))?;
+    let path = resolve_model_in(model_arg.as_deref(), assets)
+        .map_err(|e| BenchFailure::Failed(e.to_string()))?;
     let model = load_model(&path).map_err(|e| BenchFailure::Failed(e.to_string()))?;
     let info = model.info();
     println!(

@@ -53,8 +53,15 @@ pub enum Error {
         /// The shipped names, for the message.
         available: String,
     },
-    /// No `assets/` or `tests/fixtures/` folder was found near the current dir or the executable.
+    /// No folder holding `assets/models/` was found (see [`crate::assets`] for the lookup order).
     NoAssets,
+    /// The folder given with `--assets` or `HEADMOTION_ASSETS` holds no `models/` or `faces/`.
+    BadAssets {
+        /// The folder given.
+        path: PathBuf,
+        /// Where it was given: `--assets` or `HEADMOTION_ASSETS`.
+        what: &'static str,
+    },
     /// No model file was found in `assets/models/` nor in `tests/fixtures/`.
     NoModels {
         /// The project root that was searched.
@@ -102,8 +109,15 @@ impl fmt::Display for Error {
             ),
             Error::NoAssets => write!(
                 f,
-                "cannot find the project's assets/ or tests/fixtures/ folder; run from the repository root \
+                "cannot find a folder holding assets/models (searched the current dir, the executable's \
+                 folder and their parents, and the source tree); pass --assets DIR, set HEADMOTION_ASSETS, \
                  or pass the model and face files explicitly"
+            ),
+            Error::BadAssets { path, what } => write!(
+                f,
+                "{what} {}: not a folder holding models/ or faces/ (nor assets/models); give the \
+                 project folder that holds assets/, or its assets/ folder",
+                path.display()
             ),
             Error::NoModels { root } => write!(
                 f,

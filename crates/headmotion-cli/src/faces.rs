@@ -203,7 +203,23 @@ fn from_array(path: &Path, arr: &npy::NpyArray, frame: Option<usize>) -> Result<
 /// the member is not a valid `.npy`.
 pub fn read_npz_array(path: &Path, name: &str) -> Result<npy::NpyArray, Error> {
     let file = std::fs::File::open(path).map_err(|e| io(path, e))?;
-    let mut zip = zip::ZipArchive::new(file)
+    npz_array_from_reader(file, name, path)
+}
+
+/// [`read_npz_array`] on an `.npz` held in memory; `path` only names the file in errors.
+///
+/// # Errors
+/// As [`read_npz_array`].
+pub fn npz_array_from_bytes(bytes: &[u8], name: &str, path: &Path) -> Result<npy::NpyArray, Error> {
+    npz_array_from_reader(std::io::Cursor::new(bytes), name, path)
+}
+
+fn npz_array_from_reader(
+    reader: impl std::io::Read + std::io::Seek,
+    name: &str,
+    path: &Path,
+) -> Result<npy::NpyArray, Error> {
+    let mut zip = zip::ZipArchive::new(reader)
         .map_err(|e| bad(path, format!("not a valid .npz (zip) file ({e})")))?;
     let member = format!("{name}.npy");
     let mut entry = zip.by_name(&member).map_err(|_| {
@@ -218,10 +234,18 @@ pub fn read_npz_array(path: &Path, name: &str) -> Result<npy::NpyArray, Error> {
             format!("the '{name}' array is larger than 512 MB"),
         ));
     }
-    let mut bytes = Vec::with_capacity(entry.size() as usize);
-    entry
+    // the declared size can lie (a zip bomb): read at most the limit, reserve at most 16 MB up front
+    let mut bytes = Vec::with_capacity(entry.size().min(1 << 24) as usize);
+    (&mut entry)
+        .take(MAX_FILE_BYTES + 1)
         .read_to_end(&mut bytes)
-        .map_err(|e| bad(path, format!("cannot decompress '{member}' ({e})")))?;
+        .map_err(|e| bad(path, format!("cannot decompress '{member}' ({e}); the .npz is damaged, re-save it with np.savez")))?;
+    if bytes.len() as u64 > MAX_FILE_BYTES {
+        return Err(bad(
+            path,
+            format!("the '{name}' array is larger than 512 MB"),
+        ));
+    }
     npy::parse(&bytes).map_err(|r| bad(path, format!("'{member}': {r}")))
 }
 

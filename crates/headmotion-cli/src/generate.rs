@@ -34,6 +34,8 @@ pub struct GenerateOptions {
     pub characters: usize,
     /// Augmentation noise of every character.
     pub settings: NoiseSettings,
+    /// `--assets DIR`: where the shipped models and faces are (`None`: the lookup of [`crate::assets`]).
+    pub assets: Option<PathBuf>,
 }
 
 /// The model file named by `arg`: an existing path, else the stem of a shipped model; `None`
@@ -43,13 +45,21 @@ pub struct GenerateOptions {
 /// [`Error::NoAssets`] / [`Error::NoModels`] when nothing is shipped, [`Error::NotFound`] for an
 /// unknown name.
 pub fn resolve_model(arg: Option<&str>) -> Result<PathBuf, Error> {
+    resolve_model_in(arg, None)
+}
+
+/// [`resolve_model`] with the shipped models looked up under `--assets DIR` when given.
+///
+/// # Errors
+/// As [`resolve_model`], and [`Error::BadAssets`] for an unusable `assets`.
+pub fn resolve_model_in(arg: Option<&str>, assets: Option<&Path>) -> Result<PathBuf, Error> {
     if let Some(a) = arg {
         let p = Path::new(a);
         if p.is_file() || a.ends_with(".safetensors") {
             return Ok(p.to_path_buf());
         }
     }
-    let root = assets::find_root().ok_or(Error::NoAssets)?;
+    let root = assets::find_root_with(assets)?.ok_or(Error::NoAssets)?;
     let catalog = assets::list_models(&root)?;
     match arg {
         None => Ok(catalog.models[0].path.clone()),
@@ -78,6 +88,18 @@ pub fn resolve_model(arg: Option<&str>) -> Result<PathBuf, Error> {
 /// # Errors
 /// As [`faces::load_face`], and [`Error::NotFound`] for an unknown name.
 pub fn resolve_face(arg: Option<&str>, frame: Option<usize>) -> Result<Points, Error> {
+    resolve_face_in(arg, frame, None)
+}
+
+/// [`resolve_face`] with the shipped faces looked up under `--assets DIR` when given.
+///
+/// # Errors
+/// As [`resolve_face`], and [`Error::BadAssets`] for an unusable `assets`.
+pub fn resolve_face_in(
+    arg: Option<&str>,
+    frame: Option<usize>,
+    assets: Option<&Path>,
+) -> Result<Points, Error> {
     if let Some(a) = arg {
         let p = Path::new(a);
         let has_ext = ["json", "npy", "npz"]
@@ -90,7 +112,7 @@ pub fn resolve_face(arg: Option<&str>, frame: Option<usize>) -> Result<Points, E
             return Ok(faces::MEAN_FACE);
         }
     }
-    let list = assets::list_faces(assets::find_root().as_deref());
+    let list = assets::list_faces(assets::find_root_with(assets)?.as_deref());
     let entry = match arg {
         None => &list[0],
         Some(name) => list
@@ -178,9 +200,10 @@ pub fn generate(
 /// [`crate::export::write_streams`].
 pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<String, Error> {
     crate::export::Format::from_path(out)?;
-    let model_path = resolve_model(opts.model.as_deref())?;
+    let assets = opts.assets.as_deref();
+    let model_path = resolve_model_in(opts.model.as_deref(), assets)?;
     let model = load_model(&model_path)?;
-    let face = resolve_face(opts.face.as_deref(), opts.face_frame)?;
+    let face = resolve_face_in(opts.face.as_deref(), opts.face_frame, assets)?;
     let t0 = std::time::Instant::now();
     let streams = generate(
         model,

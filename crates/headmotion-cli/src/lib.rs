@@ -4,7 +4,7 @@
 //!   built-in [`faces::MEAN_FACE`];
 //! - [`assets`]: find the project root, the shipped models and the shipped faces;
 //! - [`export`]: write generated streams as `.npy`, `.json`, `.csv`, `.png` (strip) or `.gif`;
-//! - [`npy`]: a minimal `.npy` reader/writer;
+//! - [`npy`]: `.npy` arrays read and written through the `npyz` crate;
 //! - [`bench`]: the `bench` command (step time through the public API);
 //! - [`generate`]: run a model on a face for a number of frames (the `generate` command).
 //!

@@ -1,14 +1,14 @@
-//! A minimal reader and writer for NumPy `.npy` arrays (format versions 1, 2 and 3).
+//! NumPy `.npy` arrays through the `npyz` crate: reading any real-number array into `f32` and writing
+//! `float32` arrays. (The `.npz` container is a zip of `.npy` members, opened in [`crate::faces`].)
 //!
-//! Only what landmark files need: little-endian `f4`/`f8` (and integer types converted to
-//! `f32`), C order. The header is a Python dict literal such as
-//! `{'descr': '<f4', 'fortran_order': False, 'shape': (68, 2), }`.
-//!
-//! Layout written by [`write_f32`]: magic `\x93NUMPY`, version 1.0, a little-endian `u16`
-//! header length, the header padded with spaces to a multiple of 64 bytes and ended by `\n`,
-//! then the raw `<f4` data in row-major order.
+//! Read: little- or big-endian `f2`/`f4`/`f8`, signed and unsigned integers and booleans (converted to
+//! `f32`), C order only (a Fortran-order array is refused with the fix). Every malformed file is an
+//! error with a reason that says what to do, never a panic.
+//! Written by [`write_f32`]: `<f4`, C order, format version 1.0 (as `np.save`).
 
 use std::io::Write;
+
+use npyz::{DType, TypeChar, WriterBuilder};
 
 /// A decoded array: shape plus data converted to `f32`, row-major.
 #[derive(Debug, Clone, PartialEq)]
@@ -19,203 +19,139 @@ pub struct NpyArray {
     pub data: Vec<f32>,
 }
 
-/// Element types this reader understands.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Dtype {
-    F4,
-    F8,
-    F2,
-    I1,
-    U1,
-    I2,
-    I4,
-    I8,
-}
+/// What to do about an array this reader cannot use.
+const SAVE_AS: &str = "save it with `np.save(path, np.ascontiguousarray(a, dtype=np.float32))`";
 
-impl Dtype {
-    fn size(self) -> usize {
-        match self {
-            Dtype::I1 | Dtype::U1 => 1,
-            Dtype::F2 | Dtype::I2 => 2,
-            Dtype::F4 | Dtype::I4 => 4,
-            Dtype::F8 | Dtype::I8 => 8,
-        }
-    }
-}
-
-/// Parse a complete `.npy` file held in memory. Errors are human-readable reasons.
+/// Parse a complete `.npy` file held in memory. Errors are human-readable reasons that end with a fix.
 pub fn parse(bytes: &[u8]) -> Result<NpyArray, String> {
-    const MAGIC: &[u8] = b"\x93NUMPY";
-    if bytes.len() < 10 || &bytes[..6] != MAGIC {
-        return Err("not a .npy file (the magic bytes \\x93NUMPY are missing)".into());
+    check_header_numbers(bytes)?;
+    let mut cursor = std::io::Cursor::new(bytes);
+    let header = npyz::NpyHeader::from_reader(&mut cursor)
+        .map_err(|e| format!("not a readable .npy file ({e}); {SAVE_AS}"))?;
+    let data_start = cursor.position() as usize;
+    let npy = npyz::NpyFile::with_header(header, &bytes[data_start.min(bytes.len())..]);
+    if npy.order() == npyz::Order::Fortran {
+        return Err(format!("fortran-order arrays are not supported; {SAVE_AS}"));
     }
-    let major = bytes[6];
-    let (header_len, header_start): (usize, usize) = match major {
-        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 => {
-            if bytes.len() < 12 {
-                return Err("truncated .npy header".into());
-            }
-            (
-                u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
-                12,
-            )
-        }
-        v => {
+    let ty = match npy.dtype() {
+        DType::Plain(t) => t,
+        other => {
             return Err(format!(
-                "unsupported .npy format version {v} (expected 1, 2 or 3)"
+                "unsupported .npy dtype {} (a structured array); {SAVE_AS}",
+                other.descr()
             ))
         }
     };
-    let data_start = header_start
-        .checked_add(header_len)
-        .filter(|&e| e <= bytes.len())
-        .ok_or_else(|| "truncated .npy header".to_string())?;
-    let header = std::str::from_utf8(&bytes[header_start..data_start])
-        .map_err(|_| "the .npy header is not text".to_string())?;
-
-    let descr = dict_value(header, "descr").ok_or("the .npy header has no 'descr'")?;
-    let descr = descr.trim().trim_matches(|c| c == '\'' || c == '"');
-    let (endian, code) = descr.split_at(descr.len().min(1));
-    let (little, code) = match endian {
-        "<" | "|" | "=" => (true, code),
-        ">" => (false, code),
-        _ => (true, descr),
+    let size = ty.size_field();
+    let supported = match ty.type_char() {
+        TypeChar::Float => matches!(size, 2 | 4 | 8),
+        TypeChar::Int | TypeChar::Uint => matches!(size, 1 | 2 | 4 | 8),
+        TypeChar::Bool => size == 1,
+        _ => false,
     };
-    if !little && !matches!(code, "i1" | "u1" | "b1") {
-        return Err(format!(
-            "big-endian arrays ({descr}) are not supported; re-save as little-endian"
-        ));
+    if !supported {
+        return Err(format!("unsupported .npy dtype {ty}; {SAVE_AS}"));
     }
-    let dtype = match code {
-        "f4" => Dtype::F4,
-        "f8" => Dtype::F8,
-        "f2" => Dtype::F2,
-        "i1" | "b1" => Dtype::I1,
-        "u1" => Dtype::U1,
-        "i2" => Dtype::I2,
-        "i4" => Dtype::I4,
-        "i8" => Dtype::I8,
-        _ => {
-            return Err(format!(
-                "unsupported .npy dtype {descr:?}; save as float32 or float64"
-            ))
-        }
-    };
-    let fortran =
-        dict_value(header, "fortran_order").ok_or("the .npy header has no 'fortran_order'")?;
-    if fortran.trim().starts_with("True") {
-        return Err(
-            "fortran-order arrays are not supported; save with np.ascontiguousarray".into(),
-        );
-    }
-    let shape_text = dict_value(header, "shape").ok_or("the .npy header has no 'shape'")?;
-    let shape = parse_shape(shape_text)?;
+    let shape: Vec<usize> = npy
+        .shape()
+        .iter()
+        .map(|&d| usize::try_from(d))
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("the .npy shape {:?} is too large; {SAVE_AS}", npy.shape()))?;
     let count = shape
         .iter()
         .try_fold(1usize, |a, &d| a.checked_mul(d))
-        .ok_or("the .npy shape is too large")?;
-    let need = count
-        .checked_mul(dtype.size())
-        .ok_or("the .npy shape is too large")?;
-    let raw = &bytes[data_start..];
-    if raw.len() < need {
+        .ok_or_else(|| format!("the .npy shape {shape:?} is too large; {SAVE_AS}"))?;
+    let need = count.checked_mul(size as usize);
+    let have = bytes.len() - data_start.min(bytes.len());
+    if need.is_none_or(|n| n > have) {
         return Err(format!(
-            "truncated .npy data: shape {shape:?} needs {need} bytes, the file has {}",
-            raw.len()
+            "truncated .npy data: shape {shape:?} of {ty} needs {} bytes, the file has {have}; \
+             the file is cut short, {SAVE_AS}",
+            need.map_or_else(|| "too many".to_string(), |n| n.to_string())
         ));
     }
-    let raw = &raw[..need];
-    let data: Vec<f32> = match dtype {
-        Dtype::F4 => raw
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+    let read = |e: std::io::Error| format!("cannot read the .npy data ({e}); {SAVE_AS}");
+    let data: Vec<f32> = match (ty.type_char(), size) {
+        (TypeChar::Float, 2) => npy
+            .into_vec::<npyz::half::f16>()
+            .map_err(read)?
+            .into_iter()
+            .map(f32::from)
             .collect(),
-        Dtype::F8 => raw
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])) as f32)
-            .collect(),
-        Dtype::F2 => raw
-            .chunks_exact(2)
-            .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
-            .collect(),
-        Dtype::I1 => raw.iter().map(|&b| b as i8 as f32).collect(),
-        Dtype::U1 => raw.iter().map(|&b| b as f32).collect(),
-        Dtype::I2 => raw
-            .chunks_exact(2)
-            .map(|c| i16::from_le_bytes([c[0], c[1]]) as f32)
-            .collect(),
-        Dtype::I4 => raw
-            .chunks_exact(4)
-            .map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f32)
-            .collect(),
-        Dtype::I8 => raw
-            .chunks_exact(8)
-            .map(|c| i64::from_le_bytes(c.try_into().unwrap_or([0; 8])) as f32)
-            .collect(),
+        (TypeChar::Float, 4) => npy.into_vec::<f32>().map_err(read)?,
+        (TypeChar::Float, 8) => convert(npy.into_vec::<f64>().map_err(read)?, |v| v as f32),
+        (TypeChar::Int, 1) => convert(npy.into_vec::<i8>().map_err(read)?, f32::from),
+        (TypeChar::Int, 2) => convert(npy.into_vec::<i16>().map_err(read)?, f32::from),
+        (TypeChar::Int, 4) => convert(npy.into_vec::<i32>().map_err(read)?, |v| v as f32),
+        (TypeChar::Int, _) => convert(npy.into_vec::<i64>().map_err(read)?, |v| v as f32),
+        (TypeChar::Uint, 1) => convert(npy.into_vec::<u8>().map_err(read)?, f32::from),
+        (TypeChar::Uint, 2) => convert(npy.into_vec::<u16>().map_err(read)?, f32::from),
+        (TypeChar::Uint, 4) => convert(npy.into_vec::<u32>().map_err(read)?, |v| v as f32),
+        (TypeChar::Uint, _) => convert(npy.into_vec::<u64>().map_err(read)?, |v| v as f32),
+        _ => convert(npy.into_vec::<bool>().map_err(read)?, |b| {
+            f32::from(u8::from(b))
+        }),
     };
+    if data.len() != count {
+        return Err(format!(
+            "the .npy data holds {} values, its shape {shape:?} needs {count}; {SAVE_AS}",
+            data.len()
+        ));
+    }
     Ok(NpyArray { shape, data })
 }
 
-/// The text after `'key':` in a header dict, up to the next top-level comma.
-fn dict_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
-    let needle_a = format!("'{key}'");
-    let needle_b = format!("\"{key}\"");
-    let at = header.find(&needle_a).or_else(|| header.find(&needle_b))?;
-    let rest = &header[at + key.len() + 2..];
-    let rest = rest.trim_start().strip_prefix(':')?;
-    let mut depth = 0i32;
-    for (i, ch) in rest.char_indices() {
-        match ch {
-            '(' | '[' => depth += 1,
-            ')' | ']' => depth -= 1,
-            ',' | '}' if depth <= 0 => return Some(&rest[..i]),
-            _ => {}
+/// Most decimal digits the header's numbers (outside quoted strings) may hold together: their product,
+/// and so every product `npyz` forms from them (element count, strides), stays below `10^19 < 2^64`.
+const MAX_HEADER_DIGITS: usize = 19;
+
+/// Refuses headers whose numbers could overflow `npyz`'s unchecked shape products (a debug build of
+/// `npyz` panics on `'shape': (99999999999, 99999999999)`; found by the first unit test, see
+/// `fuzz/README.md`). Counts digits outside quotes (at most 19) and inside each quoted string (at most 6:
+/// no dtype this reader takes has a size of more digits).
+fn check_header_numbers(bytes: &[u8]) -> Result<(), String> {
+    let len = match bytes.get(6) {
+        Some(1) if bytes.len() >= 10 => u16::from_le_bytes([bytes[8], bytes[9]]) as usize,
+        Some(2 | 3) if bytes.len() >= 12 => {
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize
+        }
+        _ => return Ok(()), // not a header npyz reads: it reports the error
+    };
+    let start = if bytes[6] == 1 { 10 } else { 12 };
+    let header = &bytes[start.min(bytes.len())..start.saturating_add(len).min(bytes.len())];
+    let (mut digits, mut quote, mut quoted_len) = (0usize, None, 0usize);
+    for &b in header {
+        match quote {
+            Some(q) if b == q => quote = None,
+            Some(_) if b.is_ascii_digit() => {
+                quoted_len += 1;
+                if quoted_len > 6 {
+                    return Err(format!("the .npy header has an oversized dtype; {SAVE_AS}"));
+                }
+            }
+            Some(_) => {}
+            None if b == b'\'' || b == b'"' => {
+                quote = Some(b);
+                quoted_len = 0;
+            }
+            None if b.is_ascii_alphanumeric() && !b.is_ascii_alphabetic() => digits += 1,
+            None => {}
+        }
+        if digits > MAX_HEADER_DIGITS {
+            return Err(format!(
+                "the .npy header's shape is too large (more than {MAX_HEADER_DIGITS} digits); {SAVE_AS}"
+            ));
         }
     }
-    Some(rest)
+    Ok(())
 }
 
-fn parse_shape(text: &str) -> Result<Vec<usize>, String> {
-    let inner = text
-        .trim()
-        .strip_prefix('(')
-        .and_then(|t| t.strip_suffix(')'))
-        .ok_or_else(|| format!("bad .npy shape {text:?}"))?;
-    inner
-        .split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(|s| {
-            s.trim_end_matches('L')
-                .parse::<usize>()
-                .map_err(|_| format!("bad .npy shape {text:?}"))
-        })
-        .collect()
+fn convert<T>(v: Vec<T>, f: impl Fn(T) -> f32) -> Vec<f32> {
+    v.into_iter().map(f).collect()
 }
 
-/// IEEE half to single precision.
-fn f16_to_f32(h: u16) -> f32 {
-    let sign = ((h >> 15) & 1) as u32;
-    let exp = ((h >> 10) & 0x1f) as u32;
-    let frac = (h & 0x3ff) as u32;
-    let bits = if exp == 0 {
-        if frac == 0 {
-            sign << 31
-        } else {
-            // subnormal: value = frac * 2^-24
-            let v = frac as f32 * (1.0 / 16_777_216.0);
-            return if sign == 1 { -v } else { v };
-        }
-    } else if exp == 0x1f {
-        (sign << 31) | 0x7f80_0000 | (frac << 13)
-    } else {
-        (sign << 31) | ((exp + 112) << 23) | (frac << 13)
-    };
-    f32::from_bits(bits)
-}
-
-/// Write `data` with `shape` as a version-1.0 little-endian float32 `.npy`.
+/// Write `data` with `shape` as a little-endian float32 `.npy` (C order).
 ///
 /// `data.len()` must equal the product of `shape`; otherwise an `InvalidInput` error is returned.
 pub fn write_f32(mut out: impl Write, shape: &[usize], data: &[f32]) -> std::io::Result<()> {
@@ -229,39 +165,32 @@ pub fn write_f32(mut out: impl Write, shape: &[usize], data: &[f32]) -> std::io:
             ),
         ));
     }
-    let dims = match shape.len() {
-        1 => format!("({},)", shape[0]),
-        _ => format!(
-            "({})",
-            shape
-                .iter()
-                .map(|d| d.to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
-    };
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {dims}, }}");
-    // magic (6) + version (2) + length (2) + header + '\n' must be a multiple of 64.
-    let total = 10 + header.len() + 1;
-    let pad = (64 - total % 64) % 64;
-    header.extend(std::iter::repeat_n(' ', pad));
-    header.push('\n');
-    let len = u16::try_from(header.len()).map_err(|_| {
-        std::io::Error::new(std::io::ErrorKind::InvalidInput, "npy header too long")
-    })?;
-    out.write_all(b"\x93NUMPY\x01\x00")?;
-    out.write_all(&len.to_le_bytes())?;
-    out.write_all(header.as_bytes())?;
-    let mut buf = Vec::with_capacity(data.len() * 4);
-    for v in data {
-        buf.extend_from_slice(&v.to_le_bytes());
-    }
-    out.write_all(&buf)
+    let dims: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
+    let mut w = npyz::WriteOptions::<f32>::new()
+        .default_dtype()
+        .shape(&dims)
+        .writer(&mut out)
+        .begin_nd()?;
+    w.extend(data.iter().copied())?;
+    w.finish()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An `.npy` file with a hand-written header (as `np.save` lays it out) and raw data.
+    pub(crate) fn npy_with_header(header: &str, data: &[u8]) -> Vec<u8> {
+        let mut h = header.to_string();
+        let pad = (64 - (10 + h.len() + 1) % 64) % 64;
+        h.extend(std::iter::repeat_n(' ', pad));
+        h.push('\n');
+        let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+        bytes.extend_from_slice(&(h.len() as u16).to_le_bytes());
+        bytes.extend_from_slice(h.as_bytes());
+        bytes.extend_from_slice(data);
+        bytes
+    }
 
     #[test]
     fn roundtrip_f32() {
@@ -283,29 +212,43 @@ mod tests {
         let mut bytes = Vec::new();
         write_f32(&mut bytes, &[3], &[1.0, 2.0, 3.0]).unwrap();
         let text = String::from_utf8_lossy(&bytes[10..]);
-        assert!(text.contains("(3,)"), "{text}");
+        assert!(text.contains("(3,") && !text.contains("(3)"), "{text}");
         assert_eq!(parse(&bytes).unwrap().shape, vec![3]);
     }
 
     #[test]
-    fn parses_f8_written_by_numpy() {
+    fn parses_f8_f2_ints_and_big_endian_written_by_numpy() {
         // np.save(f, np.array([[1.5, -2.0]], dtype=np.float64)) — header built by hand the same way.
-        let mut header = "{'descr': '<f8', 'fortran_order': False, 'shape': (1, 2), }".to_string();
-        let pad = (64 - (10 + header.len() + 1) % 64) % 64;
-        header.extend(std::iter::repeat_n(' ', pad));
-        header.push('\n');
-        let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
-        bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
-        bytes.extend_from_slice(header.as_bytes());
-        bytes.extend_from_slice(&1.5f64.to_le_bytes());
-        bytes.extend_from_slice(&(-2.0f64).to_le_bytes());
-        let arr = parse(&bytes).unwrap();
-        assert_eq!(arr.shape, vec![1, 2]);
-        assert_eq!(arr.data, vec![1.5, -2.0]);
+        let mut d = 1.5f64.to_le_bytes().to_vec();
+        d.extend_from_slice(&(-2.0f64).to_le_bytes());
+        let arr = parse(&npy_with_header(
+            "{'descr': '<f8', 'fortran_order': False, 'shape': (1, 2), }",
+            &d,
+        ))
+        .unwrap();
+        assert_eq!((arr.shape, arr.data), (vec![1, 2], vec![1.5, -2.0]));
+        let arr = parse(&npy_with_header(
+            "{'descr': '<f2', 'fortran_order': False, 'shape': (2,), }",
+            &[0x00, 0x3c, 0x00, 0xc0],
+        ))
+        .unwrap();
+        assert_eq!(arr.data, vec![1.0, -2.0]);
+        let arr = parse(&npy_with_header(
+            "{'descr': '>i2', 'fortran_order': False, 'shape': (2,), }",
+            &[0x00, 0x07, 0xff, 0xfe],
+        ))
+        .unwrap();
+        assert_eq!(arr.data, vec![7.0, -2.0]);
+        let arr = parse(&npy_with_header(
+            "{'descr': '|u1', 'fortran_order': False, 'shape': (), }",
+            &[200],
+        ))
+        .unwrap();
+        assert_eq!((arr.shape, arr.data), (vec![], vec![200.0]));
     }
 
     #[test]
-    fn rejects_garbage_and_truncation() {
+    fn rejects_garbage_truncation_and_unsupported_arrays_with_a_fix() {
         assert!(parse(b"hello world, not numpy").is_err());
         let mut bytes = Vec::new();
         write_f32(&mut bytes, &[68, 2], &[0.0; 136]).unwrap();
@@ -313,13 +256,26 @@ mod tests {
         assert!(err.contains("truncated"), "{err}");
         assert!(parse(&bytes[..12]).is_err());
         assert!(write_f32(Vec::new(), &[2, 2], &[0.0; 3]).is_err());
+        for header in [
+            "{'descr': '<f4', 'fortran_order': True, 'shape': (2,), }",
+            "{'descr': '<c8', 'fortran_order': False, 'shape': (1,), }",
+            "{'descr': '|O', 'fortran_order': False, 'shape': (1,), }",
+            "{'descr': [('a', '<f4')], 'fortran_order': False, 'shape': (1,), }",
+            "{'descr': '<f4', 'fortran_order': False, 'shape': (99999999999, 99999999999), }",
+            "{'descr': '\u{e9}f4', 'fortran_order': False, 'shape': (2,), }",
+        ] {
+            let err = parse(&npy_with_header(header, &[0; 16])).unwrap_err();
+            assert!(err.contains("np.save"), "{header}: {err}");
+        }
     }
 
     #[test]
-    fn half_precision() {
-        assert_eq!(f16_to_f32(0x3c00), 1.0);
-        assert_eq!(f16_to_f32(0xc000), -2.0);
-        assert_eq!(f16_to_f32(0x3555), 0.333_251_95);
-        assert!(f16_to_f32(0x7e00).is_nan());
+    fn a_multibyte_character_in_descr_is_an_error_not_a_panic() {
+        // issue 17: the hand-written reader split the descr string at byte 1 and panicked here
+        let bytes = npy_with_header(
+            "{'descr': '\u{e9}', 'fortran_order': False, 'shape': (68, 2), }",
+            &[0; 544],
+        );
+        assert!(parse(&bytes).is_err());
     }
 }

@@ -77,7 +77,7 @@ fn help_and_usage_errors() {
         let o = run(&[cmd, "--help"]);
         assert!(o.status.success(), "{cmd} --help");
         assert!(
-            String::from_utf8_lossy(&o.stdout).contains("usage: headmotion"),
+            String::from_utf8_lossy(&o.stdout).contains(&format!("Usage: headmotion {cmd}")),
             "{cmd}"
         );
     }
@@ -85,7 +85,7 @@ fn help_and_usage_errors() {
     let o = run(&["dance"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(
-        stderr(&o).contains("unknown command `dance`"),
+        stderr(&o).contains("unrecognized subcommand 'dance'"),
         "{}",
         stderr(&o)
     );
@@ -329,11 +329,11 @@ fn bad_arguments_exit_2() {
     for (args, needle) in [
         (
             vec!["generate", "--frames", "0", "--out", o],
-            "out of range",
+            "0 is not in 1..=1000000",
         ),
         (
             vec!["generate", "--frames", "abc", "--out", o],
-            "invalid value `abc` for --frames",
+            "invalid value 'abc' for '--frames <N>'",
         ),
         (vec!["generate", "--frames", "-3", "--out", o], "--frames"),
         (
@@ -352,20 +352,27 @@ fn bad_arguments_exit_2() {
             vec!["generate", "--characters", "1000", "--out", o],
             "--characters",
         ),
-        (vec!["generate", "--frames", "10"], "missing --out"),
+        (vec!["generate", "--frames", "10"], "--out <PATH>"),
         (
             vec!["generate", "--bogus", "1", "--out", o],
-            "unknown option `--bogus`",
+            "unexpected argument '--bogus'",
         ),
-        (vec!["generate", "--out"], "needs a value"),
+        (
+            vec!["generate", "--out"],
+            "a value is required for '--out <PATH>'",
+        ),
         (
             vec!["generate", "--seed", "1", "--seed", "2", "--out", o],
-            "given twice",
+            "'--seed <S>' cannot be used multiple times",
         ),
-        (vec!["generate", "stray", "--out", o], "unexpected argument"),
+        (
+            vec!["generate", "stray", "--out", o],
+            "unexpected argument 'stray'",
+        ),
         (vec!["bench", "--presets", "gpu"], "--presets"),
         (vec!["bench", "--characters", "0"], "--characters"),
-        (vec!["info", "a", "b"], "one model"),
+        (vec!["info", "a", "b"], "unexpected argument 'b'"),
+        (vec!["completions", "tcsh"], "invalid value 'tcsh'"),
     ] {
         let r = run(&args);
         assert_eq!(r.status.code(), Some(2), "{args:?}: {}", stderr(&r));
@@ -421,6 +428,10 @@ fn bad_files_exit_1() {
             "cannot access /no/such/dir/o.npy",
         ),
         (vec!["info", s(&fake_model)], "cannot load model"),
+        (
+            vec!["--assets", "/no/such/assets", "list"],
+            "--assets /no/such/assets",
+        ),
     ] {
         let r = run(&args);
         assert_eq!(r.status.code(), Some(1), "{args:?}: {}", stderr(&r));
@@ -466,4 +477,70 @@ fn info_list_and_model_bench() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(String::from_utf8_lossy(&o.stdout).contains("fit in 40 ms"));
+}
+
+#[test]
+fn asset_lookup_honours_assets_flag_and_env_and_skips_foreign_assets_folders() {
+    // issue 17: a game project's own assets/ folder (no models/) must not be taken for ours
+    let game = tmp("game");
+    std::fs::create_dir_all(game.join("assets/textures")).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_headmotion"))
+        .arg("list")
+        .current_dir(&game)
+        .env_remove("HEADMOTION_ASSETS")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(!text.contains(s(&game)), "took the game's assets/: {text}");
+    assert!(text.contains("(default)"), "{text}");
+    // an explicit asset folder: only its models are listed, by flag or by environment variable
+    let mine = game.join("hm-assets");
+    std::fs::create_dir_all(mine.join("models")).unwrap();
+    std::fs::copy(
+        repo_root().join("tests/fixtures/rnn-gan.safetensors"),
+        mine.join("models/my-model.safetensors"),
+    )
+    .unwrap();
+    for (flag, env) in [(true, None), (false, Some(s(&mine)))] {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_headmotion"));
+        if flag {
+            c.args(["--assets", s(&mine)]);
+        }
+        c.arg("list")
+            .current_dir(&game)
+            .env_remove("HEADMOTION_ASSETS");
+        if let Some(e) = env {
+            c.env("HEADMOTION_ASSETS", e);
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        let text = String::from_utf8_lossy(&o.stdout).into_owned();
+        let models: Vec<&str> = text
+            .lines()
+            .filter(|l| l.contains(".safetensors"))
+            .collect();
+        assert_eq!(models.len(), 1, "{text}");
+        assert!(models[0].contains("my-model"), "{text}");
+    }
+    // a wrong HEADMOTION_ASSETS is an error naming it (exit 1), not silently replaced
+    let o = Command::new(env!("CARGO_BIN_EXE_headmotion"))
+        .arg("list")
+        .env("HEADMOTION_ASSETS", game.join("assets/textures"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("HEADMOTION_ASSETS"), "{}", stderr(&o));
+    std::fs::remove_dir_all(&game).unwrap();
+}
+
+#[test]
+fn completions_are_printed_for_bash() {
+    let o = run(&["completions", "bash"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("headmotion") && text.contains("--frames"),
+        "{text}"
+    );
 }

@@ -215,7 +215,9 @@ fn time_steps(c: &mut Crowd, seconds: f64, min_steps: usize) -> (f64, usize) {
 ///
 /// Errors: an unknown preset, an unwritable JSON path, or state that cannot be allocated.
 pub fn run(opts: &Options) -> Result<Report, Error> {
-    let peak = sgemm_peak_gflops(7);
+    // the peak is the best of several runs, measured before and after the cases (the larger is kept), so
+    // no case is reported against a peak lower than another run of the same kernel reached
+    let peak_before = sgemm_peak_gflops(9);
     let mut cases = Vec::new();
     for preset in &opts.presets {
         for &kind in &opts.kinds {
@@ -239,7 +241,7 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
                         step_s,
                         steps,
                         gflops,
-                        frac_peak: gflops / peak,
+                        frac_peak: gflops,
                         chars_per_core_25fps: n as f64 / (25.0 * step_s),
                     });
                 }
@@ -280,6 +282,10 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
                 late_frame,
             });
         }
+    }
+    let peak = peak_before.max(sgemm_peak_gflops(9));
+    for c in &mut cases {
+        c.frac_peak /= peak;
     }
     let report = Report {
         cpu: cpu_name(),

@@ -92,6 +92,17 @@ pub enum Error {
     },
     /// A parity fixture file is malformed.
     BadFixture(String),
+    /// The network tensors of a weights file are not all stored in one dtype (some F32, some F16).
+    MixedDtype {
+        /// The first tensor read (in SPEC order).
+        first: String,
+        /// Its dtype.
+        first_dtype: crate::weights::Dtype,
+        /// The first tensor stored in another dtype.
+        name: String,
+        /// That tensor's dtype.
+        dtype: crate::weights::Dtype,
+    },
 }
 
 impl fmt::Display for Error {
@@ -138,6 +149,11 @@ impl fmt::Display for Error {
             Error::OutOfMemory { bytes } => write!(
                 f,
                 "cannot allocate {bytes} bytes of generator state; use fewer characters or a model with a shorter context"
+            ),
+            Error::MixedDtype { first, first_dtype, name, dtype } => write!(
+                f,
+                "the weights file mixes dtypes: tensor `{first}` is {first_dtype:?} but `{name}` is {dtype:?}; \
+                 every network tensor must be F32, or every one F16; {REGENERATE} (all f32, or all f16 with `--f16`)"
             ),
             Error::BadFixture(why) => write!(
                 f,

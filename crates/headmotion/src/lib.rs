@@ -45,7 +45,7 @@ pub use animator::{Animator, CharacterSpec, Crowd};
 pub use error::Error;
 pub use face::Face;
 pub use generator::Generator;
-pub use kernels::linear::WeightStorage;
+pub use kernels::linear::{KernelPath, WeightStorage};
 pub use model::Model;
 pub use noise::NoiseSettings;
 pub use weights::{

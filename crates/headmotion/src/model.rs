@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use crate::error::Error;
-use crate::kernels::linear::{self, PackedLinear, WeightStorage};
+use crate::kernels::linear::{self, KernelPath, PackedLinear, WeightStorage};
 use crate::rnn::RnnWeights;
 use crate::transformer::TransformerWeights;
 use crate::weights::{
@@ -96,6 +96,28 @@ impl Model {
             *l = l.with_storage(storage);
         }
         m
+    }
+
+    /// A copy whose linear layers all run on the kernel `path`: [`KernelPath::Portable`] forces the
+    /// portable tile for the whole model whatever the CPU (the reference for the AVX-512 path; the
+    /// parity tests run every fixture both ways). The environment variable
+    /// [`linear::PORTABLE_ENV`] (`HEADMOTION_PORTABLE=1`) does the same for every model of a process.
+    pub fn with_kernel_path(&self, path: KernelPath) -> Model {
+        let mut m = self.clone();
+        let layers = match &mut m.net {
+            Net::Rnn(w) => w.layers_mut(),
+            Net::Transformer(w) => w.layers_mut(),
+        };
+        for l in layers {
+            *l = l.with_path(path);
+        }
+        m
+    }
+
+    /// The kernel path of the linear layers (that of the first layer; [`Model::with_kernel_path`] sets
+    /// them all).
+    pub fn kernel_path(&self) -> KernelPath {
+        self.layers().first().map(|l| l.path()).unwrap_or_default()
     }
 
     /// How the weight matrices are held in memory (the storage of the first layer; all layers share it).

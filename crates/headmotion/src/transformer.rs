@@ -330,16 +330,17 @@ pub fn full_recompute(
     let c = w.config;
     let e = c.embed;
     let naive = |p: &PackedLinear, x: &[f32], n: usize| {
-        let mut wt = vec![0.0; p.outputs * p.inputs];
-        let mut bs = vec![0.0; p.outputs];
-        for o in 0..p.outputs {
+        let (inputs, outputs) = (p.inputs(), p.outputs());
+        let mut wt = vec![0.0; outputs * inputs];
+        let mut bs = vec![0.0; outputs];
+        for o in 0..outputs {
             bs[o] = p.bias(o);
-            for i in 0..p.inputs {
-                wt[o * p.inputs + i] = p.weight(o, i);
+            for i in 0..inputs {
+                wt[o * inputs + i] = p.weight(o, i);
             }
         }
-        let mut y = vec![0.0; n * p.outputs];
-        linear_naive(x, n, &wt, &bs, p.outputs, p.inputs, &mut y);
+        let mut y = vec![0.0; n * outputs];
+        linear_naive(x, n, &wt, &bs, outputs, inputs, &mut y);
         y
     };
     let n = rows * t_len;

@@ -484,16 +484,10 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         key: "variant",
         problem: format!("`{variant_s}` is not one of gan, l2, delta"),
     })?;
-    let ablation_s = m.get("ablation").map(String::as_str).unwrap_or("none");
-    let ablation = if ablation_s == "none" || ablation_s.is_empty() {
-        vec![]
-    } else {
-        ablation_s
-            .split(',')
-            .map(|s| s.trim().to_string())
-            .collect()
-    };
+    check_required_metadata(m)?;
+    let ablation = parse_ablation(meta(m, "ablation")?)?;
     let config = parse_config(kind, meta(m, "config")?)?;
+    check_switches(variant, &ablation, &config)?;
     let norm: Value = serde_json::from_str(meta(m, "norm")?).map_err(|e| Error::BadMetadata {
         key: "norm",
         problem: format!("not JSON ({e})"),
@@ -540,7 +534,7 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
             return Err(Error::UnexpectedTensor { name: n.clone() });
         }
     }
-    let mut dtype = None;
+    let mut dtypes: Vec<(String, Dtype)> = Vec::new();
     let mut set = TensorSet::new();
     for (name, shape) in expected {
         let t = st
@@ -556,15 +550,13 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         let data = t.data();
         let values: Vec<f32> = match t.dtype() {
             safetensors::Dtype::F32 => {
-                dtype.get_or_insert(Dtype::F32);
+                dtypes.push((name.clone(), Dtype::F32));
                 data.chunks_exact(4)
                     .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
                     .collect()
             }
             safetensors::Dtype::F16 => {
-                if dtype != Some(Dtype::F32) {
-                    dtype = Some(Dtype::F16);
-                }
+                dtypes.push((name.clone(), Dtype::F16));
                 data.chunks_exact(2)
                     .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
                     .collect()
@@ -581,6 +573,7 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         }
         set.insert(name, (shape, values));
     }
+    let dtype = network_dtype(&dtypes)?;
     let info = ModelInfo {
         kind,
         variant,
@@ -588,9 +581,99 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         config,
         face_size,
         train,
-        dtype: dtype.unwrap_or(Dtype::F32),
+        dtype,
     };
     Ok((info, set))
+}
+
+/// Metadata keys SPEC 7 requires beyond `format`, `version`, `kind`, `variant`, `config` and `norm`
+/// (which are read where they are parsed).
+const REQUIRED_METADATA: [&str; 3] = ["fps", "landmarks", "ablation"];
+
+/// Ablation names SPEC 5 defines (`training.export.ABLATIONS`).
+const ABLATIONS: [&str; 3] = ["no-window-d", "no-joint-d", "no-pair-g"];
+
+/// Fails with [`Error::BadMetadata`] naming the first of [`REQUIRED_METADATA`] that is absent.
+fn check_required_metadata(m: &std::collections::HashMap<String, String>) -> Result<(), Error> {
+    for key in REQUIRED_METADATA {
+        meta(m, key)?;
+    }
+    Ok(())
+}
+
+/// `none` or a comma list of [`ABLATIONS`], each at most once.
+fn parse_ablation(s: &str) -> Result<Vec<String>, Error> {
+    if s.trim() == "none" {
+        return Ok(vec![]);
+    }
+    let mut out: Vec<String> = Vec::new();
+    for item in s.split(',').map(str::trim) {
+        if !ABLATIONS.contains(&item) {
+            return Err(Error::BadMetadata {
+                key: "ablation",
+                problem: format!(
+                    "`{item}` is not `none` or one of {} (comma list)",
+                    ABLATIONS.join(", ")
+                ),
+            });
+        }
+        if out.iter().any(|a| a == item) {
+            return Err(Error::BadMetadata {
+                key: "ablation",
+                problem: format!("`{item}` is listed twice"),
+            });
+        }
+        out.push(item.to_string());
+    }
+    Ok(out)
+}
+
+/// The switches that SPEC 5 ties together: `no-pair-g` in `ablation` is exactly `pair_mixing = false`,
+/// and `variant = delta` is exactly `output = "delta"`.
+fn check_switches(
+    variant: Variant,
+    ablation: &[String],
+    config: &ModelConfig,
+) -> Result<(), Error> {
+    let no_pair = ablation.iter().any(|a| a == "no-pair-g");
+    if no_pair == config.pair_mixing() {
+        return Err(Error::BadMetadata {
+            key: "ablation",
+            problem: format!(
+                "`{}` disagrees with config `pair_mixing` = {} (`no-pair-g` is exactly pair_mixing = false)",
+                if ablation.is_empty() { "none".to_string() } else { ablation.join(",") },
+                config.pair_mixing()
+            ),
+        });
+    }
+    if (variant == Variant::Delta) != (config.output() == OutputHead::Delta) {
+        return Err(Error::BadMetadata {
+            key: "variant",
+            problem: format!(
+                "`{}` disagrees with config `output` = \"{}\" (variant delta is exactly the delta head)",
+                variant.as_str(),
+                config.output().as_str()
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// The one storage dtype of the network tensors, or [`Error::MixedDtype`] naming the first tensor stored
+/// otherwise (a mixed file would have its f32 weights silently rounded when held as half).
+fn network_dtype(dtypes: &[(String, Dtype)]) -> Result<Dtype, Error> {
+    let Some((first_name, first)) = dtypes.first() else {
+        return Ok(Dtype::F32);
+    };
+    if let Some((name, other)) = dtypes.iter().find(|(_, d)| d != first) {
+        return Err(Error::MixedDtype {
+            first: first_name.clone(),
+            first_dtype: *first,
+            name: name.clone(),
+            dtype: *other,
+        });
+    }
+    Ok(*first)
 }
 
 /// Serialises `tensors` with `info` as a `headmotion-weights` safetensors file, storing `dtype`.

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use headmotion::landmarks::FRAME;
-use headmotion::{Generator, Model};
+use headmotion::{Generator, KernelPath, Model};
 
 const STAGE_TOL: f32 = 1e-5;
 const FRAMES_TOL: f32 = 1e-4;
@@ -151,13 +151,21 @@ fn replay(
     (taps, recon, out)
 }
 
+/// Every fixture runs through both kernel paths: the one this CPU picks (AVX-512 when present) and the
+/// portable tile forced for the whole model ([`KernelPath::Portable`]).
 fn check_fixture(name: &str) {
     let fx = read_fixture(name);
-    let model = Arc::new(
-        Model::load(fixtures_dir().join(&fx.meta["weights"]))
-            .unwrap_or_else(|e| panic!("{name}: {e}")),
-    );
-    let (taps, recon, frames) = replay(model, &fx);
+    let model = Model::load(fixtures_dir().join(&fx.meta["weights"]))
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
+    for path in [KernelPath::Auto, KernelPath::Portable] {
+        let m = model.with_kernel_path(path);
+        assert_eq!(m.kernel_path(), path);
+        check_fixture_with(&format!("{name} ({path:?} kernels)"), &fx, Arc::new(m));
+    }
+}
+
+fn check_fixture_with(name: &str, fx: &Fixture, model: Arc<Model>) {
+    let (taps, recon, frames) = replay(model, fx);
     let stages: Vec<String> = serde_json::from_str(&fx.meta["stages"]).expect("stages JSON");
     assert!(stages.len() >= 10, "{name}: only {} stages", stages.len());
     let mut worst = 0.0f32;
@@ -199,8 +207,7 @@ fn check_fixture(name: &str) {
     }
     let w = assert_close(&format!("{name} output.frames"), &got, want, FRAMES_TOL);
     eprintln!(
-        "{}: {} stages, worst stage error {worst:.2e}, 120-frame error {w:.2e}",
-        fx.name,
+        "{name}: {} stages, worst stage error {worst:.2e}, 120-frame error {w:.2e}",
         stages.len()
     );
 }

@@ -294,3 +294,142 @@ fn error_messages_are_lower_case_and_name_a_fix() {
         );
     }
 }
+
+/// A safetensors file whose tensors named in `f16` are stored as F16 and the others as F32.
+fn write_mixed(meta: &BTreeMap<String, String>, tensors: &TensorSet, f16: &[&str]) -> Vec<u8> {
+    let mut header = serde_json::Map::new();
+    header.insert("__metadata__".into(), serde_json::to_value(meta).unwrap());
+    let mut data = Vec::new();
+    for (name, (shape, values)) in tensors {
+        let start = data.len();
+        let half = f16.contains(&name.as_str());
+        for v in values {
+            if half {
+                data.extend_from_slice(&headmotion::weights::f32_to_f16(*v).to_le_bytes());
+            } else {
+                data.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        header.insert(
+            name.clone(),
+            serde_json::json!({"dtype": if half { "F16" } else { "F32" }, "shape": shape,
+                               "data_offsets": [start, data.len()]}),
+        );
+    }
+    let mut h = serde_json::Value::Object(header).to_string().into_bytes();
+    while h.len() % 8 != 0 {
+        h.push(b' ');
+    }
+    let mut out = (h.len() as u64).to_le_bytes().to_vec();
+    out.extend_from_slice(&h);
+    out.extend_from_slice(&data);
+    out
+}
+
+#[test]
+fn files_that_mix_f32_and_f16_tensors_are_refused_by_name() {
+    // issue 17: a mixed file used to load, and its f32 weights were then rounded to half in memory
+    let (info, t) = tiny_rnn();
+    let m = meta_of(&info);
+    assert!(Model::from_bytes(&write_mixed(&m, &t, &[])).is_ok());
+    let all: Vec<&str> = t.keys().map(String::as_str).collect();
+    assert_eq!(
+        Model::from_bytes(&write_mixed(&m, &t, &all))
+            .unwrap()
+            .info()
+            .dtype,
+        Dtype::F16
+    );
+    let e = Model::from_bytes(&write_mixed(&m, &t, &["out.fc3.weight"])).unwrap_err();
+    assert!(
+        matches!(&e, Error::MixedDtype { name, dtype: Dtype::F16, first_dtype: Dtype::F32, .. } if name == "out.fc3.weight"),
+        "{e:?}"
+    );
+    assert!(
+        e.to_string().contains("out.fc3.weight") && e.to_string().contains("re-export"),
+        "{e}"
+    );
+    // the other way round: an F32 tensor among F16 ones
+    let mostly_half: Vec<&str> = all
+        .iter()
+        .copied()
+        .filter(|n| *n != "lstm.bias_hh")
+        .collect();
+    let e = Model::from_bytes(&write_mixed(&m, &t, &mostly_half)).unwrap_err();
+    assert!(
+        matches!(&e, Error::MixedDtype { name, dtype: Dtype::F32, .. } if name == "lstm.bias_hh"),
+        "{e:?}"
+    );
+}
+
+#[test]
+fn required_metadata_fps_landmarks_ablation_must_be_present() {
+    // issue 17: SPEC 7 marks these as required; they used to be optional
+    let (info, t) = tiny_rnn();
+    for key in ["fps", "landmarks", "ablation"] {
+        let mut m = meta_of(&info);
+        m.remove(key);
+        match Model::from_bytes(&write_raw(&m, &t, Dtype::F32)) {
+            Err(e @ Error::BadMetadata { .. }) => {
+                assert!(matches!(e, Error::BadMetadata { key: k, .. } if k == key));
+                assert!(e.to_string().contains("missing"), "{e}");
+            }
+            other => panic!("without {key}: {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn ablation_must_agree_with_pair_mixing_and_variant_with_output() {
+    let (info, t) = tiny_rnn();
+    let bad = |key: &str, value: &str, want: &str, info: &ModelInfo, t: &TensorSet| {
+        let mut m = meta_of(info);
+        m.insert(key.into(), value.into());
+        match Model::from_bytes(&write_raw(&m, t, Dtype::F32)) {
+            Err(Error::BadMetadata { key: k, .. }) => assert_eq!(k, want, "{key}={value}"),
+            other => panic!("{key}={value}: {other:?}"),
+        }
+    };
+    // pair_mixing = true: `no-pair-g` contradicts it, unknown and repeated names are refused
+    bad("ablation", "no-pair-g", "ablation", &info, &t);
+    bad("ablation", "no-window-d,no-pair-g", "ablation", &info, &t);
+    bad("ablation", "no-such-thing", "ablation", &info, &t);
+    bad("ablation", "no-joint-d,no-joint-d", "ablation", &info, &t);
+    bad("ablation", "", "ablation", &info, &t);
+    // a velocity head cannot be the delta baseline
+    bad("variant", "delta", "variant", &info, &t);
+    let mut m = meta_of(&info);
+    m.insert("ablation".into(), "no-window-d,no-joint-d".into());
+    let ok = Model::from_bytes(&write_raw(&m, &t, Dtype::F32)).unwrap();
+    assert_eq!(ok.info().ablation, ["no-window-d", "no-joint-d"]);
+
+    // pair_mixing = false needs `no-pair-g`
+    let nomix = ModelConfig::Rnn(RnnConfig {
+        hidden: 6,
+        mlp: 10,
+        output: headmotion::OutputHead::Velocity,
+        pair_mixing: false,
+    });
+    let ni = ModelInfo::new(nomix);
+    bad("ablation", "none", "ablation", &ni, &t);
+    let mut m = meta_of(&ni);
+    m.insert("ablation".into(), "no-pair-g".into());
+    assert!(!Model::from_bytes(&write_raw(&m, &t, Dtype::F32))
+        .unwrap()
+        .config()
+        .pair_mixing());
+
+    // a delta head must say variant delta
+    let delta = ModelConfig::Rnn(RnnConfig {
+        hidden: 6,
+        mlp: 10,
+        output: headmotion::OutputHead::Delta,
+        pair_mixing: true,
+    });
+    let di = ModelInfo::new(delta);
+    bad("variant", "gan", "variant", &di, &t);
+    bad("variant", "l2", "variant", &di, &t);
+    let mut m = meta_of(&di);
+    m.insert("variant".into(), "delta".into());
+    assert!(Model::from_bytes(&write_raw(&m, &t, Dtype::F32)).is_ok());
+}

@@ -144,7 +144,15 @@ mod tests {
         assert!((sigmoid(0.3) - 0.574_442_5).abs() < 1e-6);
         assert_eq!(tanh_fast(f32::INFINITY), 1.0);
         assert_eq!(tanh_fast(f32::NEG_INFINITY), -1.0);
-        assert!(exp_fast(f32::NAN).is_nan() || exp_fast(f32::NAN).is_finite());
+        // issue 17: the old check accepted any finite value; NaN must stay NaN as the doc says
+        assert!(exp_fast(f32::NAN).is_nan());
+        assert!(exp_fast(-f32::NAN).is_nan());
+        assert!(sigmoid(f32::NAN).is_nan());
+        assert!(tanh_fast(f32::NAN).is_nan());
+        let mut v = vec![0.5f32; 37];
+        v[20] = f32::NAN;
+        let e: Vec<f32> = v.iter().map(|&x| exp_fast(x)).collect(); // the vectorised loop
+        assert!(e[20].is_nan() && e[19].is_finite());
     }
 
     #[test]

@@ -36,17 +36,48 @@ pub const SMALL_ROWS: usize = 4;
 pub const NP_SMALL: usize = 4;
 
 /// Weights and bias of one `nn.Linear`, packed for [`linear`].
+///
+/// Every field is private: the raw-pointer kernels trust `inputs`, `outputs` and the lengths of the
+/// panels and bias, so the only way to build one is [`PackedLinear::pack`] (which checks the lengths)
+/// and the copies made by [`PackedLinear::with_storage`] / [`PackedLinear::with_path`]. Read the sizes
+/// with [`PackedLinear::inputs`] and [`PackedLinear::outputs`].
+///
+/// ```compile_fail
+/// // issue 17: safe code could grow `inputs` and make `linear` read past the panels
+/// let mut p = headmotion::kernels::linear::PackedLinear::pack(&[1.0; 4], &[0.0; 2], 2, 2);
+/// p.inputs = 1000;
+/// ```
 #[derive(Clone, Debug, PartialEq)]
 pub struct PackedLinear {
     /// Input features.
-    pub inputs: usize,
+    inputs: usize,
     /// Output features.
-    pub outputs: usize,
+    outputs: usize,
     /// `ceil(outputs / 16)` panels of `inputs * 16` weights, f32 or IEEE half.
     panels: Panels,
     /// Bias padded with zeros to `panels * 16`.
     bias: Vec<f32>,
+    /// Which kernel [`linear`] runs on this layer.
+    path: KernelPath,
 }
+
+/// Which kernel implementation [`linear`] uses for a layer.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum KernelPath {
+    /// The fastest path this CPU supports: AVX-512 when detected at run time (and not switched off by
+    /// the environment variable [`PORTABLE_ENV`]), else the portable tile.
+    #[default]
+    Auto,
+    /// Always the portable tile (no `std::arch`), whatever the CPU: the reference for the AVX-512 path
+    /// and the path every non-x86 CPU runs. Its bits differ from AVX-512's (separate multiply and add
+    /// instead of FMA) but not with the batch.
+    Portable,
+}
+
+/// Environment variable that forces the portable kernels for the whole process: `HEADMOTION_PORTABLE=1`
+/// (read once, at the first kernel call) makes [`has_avx512`] false, so every model and every kernel
+/// (linear, LSTM pointwise) takes the portable path. Per model: [`crate::Model::with_kernel_path`].
+pub const PORTABLE_ENV: &str = "HEADMOTION_PORTABLE";
 
 /// How [`PackedLinear`] holds its weights in memory.
 #[derive(Clone, Debug, PartialEq)]
@@ -89,7 +120,31 @@ impl PackedLinear {
             outputs,
             panels: Panels::F32(panels),
             bias,
+            path: KernelPath::Auto,
         }
+    }
+
+    /// Input features (the `in` of `W (out, in)`).
+    pub fn inputs(&self) -> usize {
+        self.inputs
+    }
+
+    /// Output features (the `out` of `W (out, in)`).
+    pub fn outputs(&self) -> usize {
+        self.outputs
+    }
+
+    /// The same layer run by the kernel `path` ([`KernelPath::Portable`] forces the portable tile).
+    pub fn with_path(&self, path: KernelPath) -> PackedLinear {
+        PackedLinear {
+            path,
+            ..self.clone()
+        }
+    }
+
+    /// Which kernel [`linear`] runs on this layer.
+    pub fn path(&self) -> KernelPath {
+        self.path
     }
 
     /// The same layer with its weights held as `storage` (a copy; rounding to half as documented on
@@ -151,7 +206,15 @@ impl PackedLinear {
     }
 
     /// `W[o, i]` (PyTorch layout) read back from the packing.
+    ///
+    /// Panics if `o >= outputs` or `i >= inputs`.
     pub fn weight(&self, o: usize, i: usize) -> f32 {
+        assert!(
+            o < self.outputs && i < self.inputs,
+            "weight({o}, {i}) of a {} x {} layer",
+            self.outputs,
+            self.inputs
+        );
         let k = ((o / LANES) * self.inputs + i) * LANES + o % LANES;
         match &self.panels {
             Panels::F32(v) => v[k],
@@ -160,7 +223,14 @@ impl PackedLinear {
     }
 
     /// `b[o]`.
+    ///
+    /// Panics if `o >= outputs`.
     pub fn bias(&self, o: usize) -> f32 {
+        assert!(
+            o < self.outputs,
+            "bias({o}) of a layer with {} outputs",
+            self.outputs
+        );
         self.bias[o]
     }
 
@@ -193,15 +263,17 @@ pub fn linear_naive(
     }
 }
 
-/// `y = x W^T + b` over `rows` rows, `x (rows, w.inputs)`, `y (rows, w.outputs)`; the fastest path this
-/// CPU supports (AVX-512 when detected at run time, else [`linear_portable`]).
+/// `y = x W^T + b` over `rows` rows, `x (rows, w.inputs())`, `y (rows, w.outputs())`; the fastest path
+/// this CPU supports (AVX-512 when detected at run time, else [`linear_portable`]), unless the layer's
+/// [`KernelPath`] is `Portable`.
 ///
-/// Panics if the slices are shorter than the shapes (callers size their scratch once).
+/// Panics if the slices are shorter than the shapes (callers size their scratch once); never reads or
+/// writes out of bounds, whatever the arguments.
 pub fn linear(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32]) {
     check(x, rows, w, y);
     #[cfg(target_arch = "x86_64")]
     {
-        if has_avx512() {
+        if w.path == KernelPath::Auto && has_avx512() {
             // SAFETY: AVX-512F was detected at run time; the slice lengths were checked above.
             unsafe { blocked(x, rows, w, y, Backend::Avx512) };
             return;
@@ -211,18 +283,19 @@ pub fn linear(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32]) {
     unsafe { blocked(x, rows, w, y, Backend::Portable) };
 }
 
-/// The portable fallback of [`linear`] (same blocking and summation order, no `std::arch`).
+/// The portable fallback of [`linear`] (same blocking and summation order, no `std::arch`), whatever the
+/// layer's [`KernelPath`].
 pub fn linear_portable(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32]) {
     check(x, rows, w, y);
     // SAFETY: lengths checked above.
     unsafe { blocked(x, rows, w, y, Backend::Portable) };
 }
 
-/// True when the AVX-512 kernels run on this CPU.
+/// True when the AVX-512 kernels run: the CPU has AVX-512F and [`PORTABLE_ENV`] is not set to `1`.
 pub fn has_avx512() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::is_x86_feature_detected!("avx512f")
+        std::is_x86_feature_detected!("avx512f") && !portable_forced()
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -230,15 +303,24 @@ pub fn has_avx512() -> bool {
     }
 }
 
+/// Whether `HEADMOTION_PORTABLE=1` (or `true`) is set; read once per process.
+fn portable_forced() -> bool {
+    static FORCED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *FORCED.get_or_init(|| {
+        std::env::var(PORTABLE_ENV).is_ok_and(|v| matches!(v.trim(), "1" | "true" | "yes"))
+    })
+}
+
 fn check(x: &[f32], rows: usize, w: &PackedLinear, y: &[f32]) {
+    // checked products: a huge `rows` must not wrap around and pass the length checks
     assert!(
-        x.len() >= rows * w.inputs,
+        rows.checked_mul(w.inputs).is_some_and(|n| x.len() >= n),
         "linear: x holds {} floats, needs {rows} x {}",
         x.len(),
         w.inputs
     );
     assert!(
-        y.len() >= rows * w.outputs,
+        rows.checked_mul(w.outputs).is_some_and(|n| y.len() >= n),
         "linear: y holds {} floats, needs {rows} x {}",
         y.len(),
         w.outputs
@@ -342,7 +424,26 @@ unsafe fn blocked(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32], backe
     }
 }
 
+/// Runs one tile on `backend`.
+///
+/// # Safety
+/// The pointers of `t` must address an `mr x t.kc` block of `a` (stride `lda`), `ceil(t.n / 16)` panels
+/// of `t.kc` weights, `t.n` bias values and an `mr x t.n` block of `c` (stride `ldc`); the backend must be
+/// supported. Tiles wider than `NP` panels exist only for batches of at most `SMALL_ROWS` rows.
 unsafe fn dispatch(t: Tile, mr: usize, backend: Backend) {
+    // The 3- and 4-panel (wide) tiles are instantiated for at most SMALL_ROWS rows: a wider tile with more
+    // rows would silently compute only the first SMALL_ROWS of them. `blocked` only makes wide tiles when
+    // the whole batch has <= SMALL_ROWS rows.
+    debug_assert!(
+        (1..=MR).contains(&mr) && (t.n <= NP * LANES || mr <= SMALL_ROWS),
+        "tile invariant broken: {mr} rows x {} outputs (wide tiles take at most {SMALL_ROWS} rows)",
+        t.n
+    );
+    debug_assert!(
+        t.n >= 1 && t.n <= NP_SMALL * LANES,
+        "tile of {} outputs",
+        t.n
+    );
     // SAFETY: the caller upholds this function's contract (see its doc).
     unsafe {
         macro_rules! go {
@@ -541,8 +642,14 @@ avx512_tile!(tile_avx512h_3, 3, true);
 #[cfg(target_arch = "x86_64")]
 avx512_tile!(tile_avx512h_4, 4, true);
 
-/// Measures a single-core f32 FMA peak: the `MR x 32` AVX-512 tile (or the portable tile) over
-/// L1-resident data, repeated. Returns GFLOP/s (2 flops per multiply-add), median of `reps` timings.
+/// Measures a single-core f32 FMA peak with a documented method: the `MR x 32` microkernel tile of
+/// [`linear`] (AVX-512: 12 rows x 2 panels = 24 independent FMA chains; else the portable tile) on
+/// L1-resident data (`MR x KC` inputs, `32 x KC` weights), 2,000 tile calls per run, `reps` runs (at
+/// least 3), thread CPU time per run. Returns GFLOP/s (2 flops per multiply-add) of the **fastest** run:
+/// the peak is the best the kernel reached, so a noisy run (another process, a frequency dip) lowers
+/// nothing, and timings of real layers measured against it stay at or below 100% unless the machine
+/// itself got faster between the two measurements (benchmarks measure it before and after and keep
+/// the larger).
 pub fn sgemm_peak_gflops(reps: usize) -> f64 {
     let kc = KC;
     let a = vec![0.5f32; MR * kc];
@@ -563,8 +670,8 @@ pub fn sgemm_peak_gflops(reps: usize) -> f64 {
         Backend::Portable
     };
     let inner = 2000;
-    let mut times = Vec::with_capacity(reps);
-    for _ in 0..reps.max(1) {
+    let mut times = Vec::with_capacity(reps.max(3));
+    for _ in 0..reps.max(3) {
         let t0 = crate::bench::Clock::start();
         for it in 0..inner {
             let t = Tile {
@@ -586,8 +693,10 @@ pub fn sgemm_peak_gflops(reps: usize) -> f64 {
         times.push(t0.elapsed());
         std::hint::black_box(&c);
     }
-    times.sort_by(f64::total_cmp);
-    let t = times[times.len() / 2];
+    let t = times
+        .into_iter()
+        .filter(|t| *t > 0.0)
+        .fold(f64::INFINITY, f64::min);
     (inner * MR * 32 * kc * 2) as f64 / t / 1e9
 }
 
@@ -682,6 +791,75 @@ mod tests {
         assert!(!p.fits_f16());
         let h = p.with_storage(WeightStorage::F16);
         assert!((h.weight(0, 0) - 0.1).abs() < 1e-4 && h.weight(0, 0) != 0.1);
+    }
+
+    #[test]
+    fn a_portable_layer_runs_the_portable_tile_whatever_the_cpu() {
+        let mut rng = SplitMix64::new(9);
+        for &(rows, inputs, outputs) in &[(1, 300, 136), (2, 272, 70), (37, 64, 96)] {
+            let p = PackedLinear::pack(
+                &random(outputs * inputs, &mut rng),
+                &random(outputs, &mut rng),
+                outputs,
+                inputs,
+            );
+            assert_eq!((p.inputs(), p.outputs()), (inputs, outputs));
+            let q = p.with_path(KernelPath::Portable);
+            assert_eq!(
+                (q.path(), p.path()),
+                (KernelPath::Portable, KernelPath::Auto)
+            );
+            let x = random(rows * inputs, &mut rng);
+            let (mut a, mut b) = (vec![0.0; rows * outputs], vec![0.0; rows * outputs]);
+            linear(&x, rows, &q, &mut a);
+            linear_portable(&x, rows, &p, &mut b);
+            assert_eq!(a, b, "{rows}x{inputs}->{outputs}");
+            // half storage keeps the path
+            assert_eq!(
+                q.with_storage(WeightStorage::F16).path(),
+                KernelPath::Portable
+            );
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "linear: x holds")]
+    fn a_row_count_that_overflows_is_refused_not_wrapped() {
+        // rows * inputs wraps to a small number in release builds: the check must not pass
+        let p = PackedLinear::pack(&[1.0; 4], &[0.0; 2], 2, 2);
+        let mut y = vec![0.0; 4];
+        linear(&[1.0; 4], usize::MAX / 2 + 2, &p, &mut y);
+    }
+
+    #[test]
+    #[should_panic(expected = "weight(0, 2)")]
+    fn reading_a_weight_past_the_inputs_panics_instead_of_reading_another_row() {
+        let p = PackedLinear::pack(&[1.0; 4], &[0.0; 2], 2, 2);
+        let _ = p.weight(0, 2);
+    }
+
+    #[cfg(debug_assertions)]
+    #[test]
+    #[should_panic(expected = "tile invariant")]
+    fn a_wide_tile_with_more_than_small_rows_trips_the_debug_assert() {
+        let p = PackedLinear::pack(&vec![0.5; 64 * 8], &[0.0; 64], 64, 8);
+        let (x, mut y) = (vec![1.0f32; MR * 8], vec![0.0f32; MR * 64]);
+        let (bp, _) = p.panel_ptr();
+        let t = Tile {
+            a: x.as_ptr(),
+            lda: 8,
+            b: bp,
+            half: false,
+            bstride: 8 * LANES,
+            kc: 8,
+            c: y.as_mut_ptr(),
+            ldc: 64,
+            n: 64,
+            bias: p.bias.as_ptr(),
+            first: true,
+        };
+        // SAFETY: the buffers hold an MR x 64 x 8 tile; the debug assertion fires before any access.
+        unsafe { dispatch(t, MR, Backend::Portable) };
     }
 
     #[test]
