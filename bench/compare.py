@@ -460,7 +460,7 @@ def evaluate_targets(res: Results, mcases: list[ModelCase], cfg: BenchConfig) ->
                           "unit": "x", "met": ratio >= goal if runtime != "onnxruntime" else ratio > 1.0})
         big = max(cfg.characters)
         cb = case_time(res, m.name, big, "crate")
-        peak = res.crate.get(m.name, {}).get("sgemm_peak_gflops")
+        peak = best_peak(res)
         if cb is not None and peak:
             gflops = 2.0 * m.macs_per_row * 2 * big / (cb * 1e-6) / 1e9
             t.append({"model": m.name, "target": f"{big} characters: >= 70% of sgemm peak", "goal": 0.7,
@@ -470,6 +470,16 @@ def evaluate_targets(res: Results, mcases: list[ModelCase], cfg: BenchConfig) ->
             chars = big / (25.0 * cb * 1e-6)
             t.append({"model": m.name, "target": ">= 1,000 characters at 25 fps per core", "goal": 1000.0,
                       "measured": chars, "unit": "characters", "met": chars >= 1000.0})
+
+
+def best_peak(res) -> float | None:
+    """The sgemm peak every "% of peak" is measured against: the best of all the runs of the crate's
+    documented peak kernel (``headmotion::kernels::linear::sgemm_peak_gflops``, itself the best of
+    several timings) in this comparison, so no target is met against a peak lower than another run
+    measured."""
+    peaks = [c.get("sgemm_peak_gflops") for c in res.crate.values()] + [(res.crate_bench or {}).get("sgemm_peak_gflops")]
+    peaks = [p for p in peaks if p]
+    return max(peaks) if peaks else None
 
 
 def fmt_us(us: float | None) -> str:
@@ -548,12 +558,14 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
     cb = res.crate_bench
     if cb:
         L.append("\n## The crate's own bench (`cargo bench -p headmotion`, random weights, Rust presets)\n")
-        L.append(f"sgemm peak {cb.get('sgemm_peak_gflops', 0):.1f} GFLOP/s (1 thread), avx512 {cb.get('avx512')}.\n")
+        peak = best_peak(res) or cb.get("sgemm_peak_gflops", 0)
+        L.append(f"sgemm peak {peak:.1f} GFLOP/s (1 thread; the best of every run of the peak kernel in this "
+                 f"comparison, this bench process measured {cb.get('sgemm_peak_gflops', 0):.1f}), avx512 {cb.get('avx512')}.\n")
         L.append("| kind | preset | weights in memory | characters | step ms | GFLOP/s | % peak | characters at 25 fps |")
         L.append("|---|---|---|---:|---:|---:|---:|---:|")
         for c in cb.get("cases", []):
             L.append(f"| {c['kind']} | {c['preset']} | {c.get('weights', 'f32')} | {c['characters']} | {c['step_ms_median']:.3f} | "
-                     f"{c['gflops']:.1f} | {100 * c['fraction_of_peak']:.0f}% | {c['characters_per_core_at_25fps']:,.0f} |")
+                     f"{c['gflops']:.1f} | {100 * c['gflops'] / peak:.0f}% | {c['characters_per_core_at_25fps']:,.0f} |")
         for f in cb.get("transformer_flat", []):
             L.append(f"\nTransformer {f['preset']} (context {f['context']}), one pair: frame 100 "
                      f"{f['frame_100_ms']:.3f} ms, frame {f['late_frame']:,} {f['late_frame_ms']:.3f} ms.")

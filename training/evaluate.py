@@ -843,7 +843,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--data", default=None, help="data folder for real_train/real_val (default ../shared/data)")
         p.add_argument("--no-encoder", action="store_true", help="skip Tier B (FMD-E) if its weights are absent")
     ld = sub.add_parser("ladder", help="disturbance ladder on real data: does every metric rise with the disturbance?")
-    ld.add_argument("--out", default="reports/ladder", help="output folder")
+    ld.add_argument("--out", default=str(ROOT / "reports" / "ladder"), help="output folder (default: reports/ladder of the repository)")
     ld.add_argument("--n", type=int, default=400, help="windows per side and replicate")
     ld.add_argument("--replicates", type=int, default=3, help="replicates averaged per level")
     ld.add_argument("--quick", action="store_true", help="N 150 and 1 replicate")

@@ -75,7 +75,8 @@ def draw_landmark_figure(points: np.ndarray, path: Path) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=None, help="data folder (default: the shared real data)")
-    ap.add_argument("--out", default="assets", help="assets folder to write faces/ and landmarks.png into")
+    ap.add_argument("--out", default=str(data.ROOT / "assets"),
+                    help="assets folder to write faces/ and landmarks.png into (default: the repository's assets/)")
     ap.add_argument("--faces", type=int, default=4, help="how many single reference faces to write")
     ap.add_argument("--seed", type=int, default=0, help="seed for choosing the people")
     args = ap.parse_args(argv)

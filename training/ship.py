@@ -7,9 +7,10 @@ a model card per model.
   ``RUN_DIR/log.jsonl``;
 - exports it as f32 and as f16 (``training.export``), rolls both out from the same 64 validation
   references for 200 frames (``models.generate``, same seed) and measures the f16 deviation in units of
-  the reference's inter-ocular distance (IOD). When the mean deviation over frames 1..40 is below
-  ``--f16-tolerance`` IOD the f16 file ships, otherwise the f32 one (autoregressive roll-outs amplify
-  rounding, so the tolerance is checked on the roll-out, not on single layers);
+  the reference's inter-ocular distance (IOD). When the **maximum** deviation over the whole 200-frame
+  roll-out (every reference, frame and point) is below ``--f16-tolerance`` IOD the f16 file ships,
+  otherwise the f32 one (:func:`f16_ok`; autoregressive roll-outs amplify rounding, so the tolerance is
+  checked on the roll-out, not on single layers, and on its worst point, not a mean of early frames);
 - writes ``NAME.safetensors`` and ``NAME.md`` (data and split, preset and sizes, iterations, CPU training
   time, validation metrics over training, the f16 check, licence note).
 """
@@ -36,12 +37,28 @@ def f16_deviation(f32_path: Path, f16_path: Path, refs: np.ndarray, frames: int 
             f"mean_iod_{frames}": float(d.mean()), f"max_iod_{frames}": float(d.max())}
 
 
+#: the roll-out length of the f16 check
+F16_FRAMES = 200
+
+
+def f16_ok(dev: dict, tolerance: float) -> bool:
+    """The shipping rule: f16 when the worst point over the whole roll-out deviates less than ``tolerance``
+    IOD from f32 (``dev`` as returned by :func:`f16_deviation`)."""
+    return dev[f"max_iod_{F16_FRAMES}"] < tolerance
+
+
+def f16_rule_text(tolerance: float) -> str:
+    return (f"f16 ships when the maximum deviation over all {F16_FRAMES} frames, 64 references and 68 points "
+            f"is below {tolerance:g} IOD")
+
+
 def _read_log(run: Path) -> list[dict]:
     p = run / "log.jsonl"
     return [json.loads(l) for l in p.read_text().splitlines() if l.strip()] if p.is_file() else []
 
 
-def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dtype: str) -> str:
+def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dtype: str,
+         tolerance: float = 0.01) -> str:
     info = ck.get("train_info", {})
     tc = ck.get("train_config", {})
     vals = [r for r in log if r.get("type") == "val"]
@@ -68,7 +85,8 @@ def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dt
              + (f" --val-every {tc['val_every']}" if tc.get("val_every", 250) != 250 else "")
              + f" --out runs/{name}` then `python -m training.ship runs/{name} {name}`",
              f"- f16 check (200-frame roll-outs from 64 val references, f16 vs f32, IOD units): "
-             + ", ".join(f"{k} {v:.2e}" for k, v in f16.items()),
+             + ", ".join(f"{k} {v:.2e}" for k, v in f16.items())
+             + f"; rule: {f16_rule_text(tolerance)} -> {shipped_dtype} shipped",
              "", "## Validation during training", "",
              "| iter | score | fd | speed_ratio |", "|---|---|---|---|"]
     for r in vals:
@@ -85,10 +103,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="ship a trained run into assets/models with a model card")
     ap.add_argument("run", type=Path, help="training run folder (holds best.pt and log.jsonl)")
     ap.add_argument("name", help="shipped name, e.g. suhmo-rnn (writes NAME.safetensors and NAME.md)")
-    ap.add_argument("--assets", type=Path, default=Path("assets/models"), help="destination folder")
+    ap.add_argument("--assets", type=Path, default=data.ROOT / "assets" / "models",
+                    help="destination folder (default: the repository's assets/models, whatever the current directory)")
     ap.add_argument("--checkpoint", default="best.pt", help="checkpoint file inside RUN (best.pt or last.pt)")
     ap.add_argument("--f16-tolerance", type=float, default=0.01,
-                    help="ship f16 when the mean f16-vs-f32 roll-out deviation over 40 frames is below this (IOD units)")
+                    help="ship f16 when the maximum f16-vs-f32 deviation over the whole 200-frame roll-out is below "
+                         "this (IOD units)")
     ap.add_argument("--data", default=None, help="data folder for the validation references (default: shared data)")
     args = ap.parse_args(argv)
 
@@ -104,14 +124,15 @@ def main(argv=None) -> int:
         p32, p16 = Path(tmp) / "f32.safetensors", Path(tmp) / "f16.safetensors"
         export.export_checkpoint(ckpt, p32, dtype="f32")
         export.export_checkpoint(ckpt, p16, dtype="f16")
-        dev = f16_deviation(p32, p16, refs)
-        use16 = dev["mean_iod_40"] < args.f16_tolerance
+        dev = f16_deviation(p32, p16, refs, frames=F16_FRAMES)
+        use16 = f16_ok(dev, args.f16_tolerance)
         src = p16 if use16 else p32
         out = args.assets / f"{args.name}.safetensors"
         out.write_bytes(src.read_bytes())
     _, meta = export.load_with_meta(out)
     dtype = "f16" if use16 else "f32"
-    (args.assets / f"{args.name}.md").write_text(card(args.name, meta, ck, _read_log(args.run), dev, dtype))
+    (args.assets / f"{args.name}.md").write_text(card(args.name, meta, ck, _read_log(args.run), dev, dtype,
+                                                             args.f16_tolerance))
     print(f"ship: {out} ({dtype}, {out.stat().st_size / 1e6:.2f} MB); f16 deviation {dev}")
     return 0
 

@@ -141,7 +141,7 @@ class TrainConfig:
             raise TrainError("--basis needs the data statistics of standardisation: drop --no-standardise "
                              "or pass --basis 0")
         if not self.out:
-            self.out = str(Path("runs") / f"{self.kind}-{self.variant}-{self.ablation}-{self.preset}-s{self.seed}")
+            self.out = str(data.ROOT / "runs" / f"{self.kind}-{self.variant}-{self.ablation}-{self.preset}-s{self.seed}")
         if self.export and not self.export.endswith(".safetensors"):
             raise TrainError(f"--export {self.export!r} must name a .safetensors file")
 

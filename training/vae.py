@@ -686,7 +686,7 @@ class TrainConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise VaeError(f"--{name.replace('_', '-')} must be a number >= 0, got {v!r}")
         if not self.out:
-            self.out = str(Path("runs") / f"{self.kind}-{self.preset}-s{self.seed}")
+            self.out = str(Path(__file__).resolve().parents[1] / "runs" / f"{self.kind}-{self.preset}-s{self.seed}")
         if self.export and not self.export.endswith(".safetensors"):
             raise VaeError(f"--export {self.export!r} must name a .safetensors file")
 

@@ -1,0 +1,9 @@
+//! The json face reader on arbitrary text.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| {
+    if let Ok(text) = std::str::from_utf8(data) {
+        let _ = headmotion_cli::faces::parse_json_face(text);
+    }
+});

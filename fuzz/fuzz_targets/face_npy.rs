@@ -1,0 +1,7 @@
+//! The `.npy` reader on arbitrary bytes.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| {
+    let _ = headmotion_cli::npy::parse(data);
+});
