@@ -31,7 +31,12 @@ mkdir -p fuzz/corpus/face_npy fuzz/corpus/face_npz fuzz/corpus/cli_face_file
 "$py" - <<'PY'
 import glob, io, json, os, zipfile
 import numpy as np
-faces = [np.array(json.load(open(f)), dtype=np.float32).reshape(68, 2) for f in sorted(glob.glob("assets/faces/*.json"))]
+def pts(f):
+    v = json.load(open(f))
+    if isinstance(v, dict):
+        v = v.get("points") or v.get("landmarks") or v.get("face")
+    return np.array(v, dtype=np.float32).reshape(68, 2)
+faces = [pts(f) for f in sorted(glob.glob("assets/faces/*.json"))]
 seq = np.stack([faces[0], np.full((68, 2), np.nan, np.float32), faces[1]])          # (3, 68, 2), a NaN frame
 for name, a in {"face": faces[0], "flat": faces[1].reshape(136), "f64": faces[2].astype(np.float64),
                 "seq": seq, "f16": faces[3].astype(np.float16)}.items():

@@ -19,7 +19,7 @@ out=reports/parity/parity.md
     echo
     echo "| fixture | kernels | stages | worst stage error | 120-frame error |"
     echo "|---|---|---|---|---|"
-    sed -n 's/^\(.*\) (\(Auto\|Portable\) kernels): \([0-9]*\) stages, worst stage error \([^,]*\), 120-frame error \(.*\)$/| \1 | \2 | \3 | \4 | \5 |/p' "$log"
+    sed -n 's/^\.*\([^.].*\) (\(Auto\|Portable\) kernels): \([0-9]*\) stages, worst stage error \([^,]*\), 120-frame error \(.*\)$/| \1 | \2 | \3 | \4 | \5 |/p' "$log"
     echo
     awk '/kernels\): [0-9]+ stages/ {s=$(NF-3); f=$NF; sub(",","",s); if (s+0>ms) ms=s+0; if (f+0>mf) mf=f+0}
          END {printf "Worst over all fixtures and both paths: %.1e per stage, %.1e after 120 frames.\n", ms, mf}' "$log"

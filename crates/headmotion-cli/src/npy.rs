@@ -118,7 +118,15 @@ fn check_header_numbers(bytes: &[u8]) -> Result<(), String> {
         }
         _ => return Ok(()), // not a header npyz reads: it reports the error
     };
-    let start = if bytes[6] == 1 { 10 } else { 12 };
+    let start: usize = if bytes[6] == 1 { 10 } else { 12 };
+    // npyz allocates the declared header length before reading it (fuzz finding face_npy/oom-a198442):
+    // a length past the end of the file is a truncated file, refused before any allocation
+    if start.saturating_add(len) > bytes.len() {
+        return Err(format!(
+            "truncated .npy header: it declares {len} bytes, the file has {}; {SAVE_AS}",
+            bytes.len().saturating_sub(start)
+        ));
+    }
     let header = &bytes[start.min(bytes.len())..start.saturating_add(len).min(bytes.len())];
     let (mut digits, mut quote, mut quoted_len) = (0usize, None, 0usize);
     for &b in header {
@@ -267,6 +275,14 @@ mod tests {
             let err = parse(&npy_with_header(header, &[0; 16])).unwrap_err();
             assert!(err.contains("np.save"), "{header}: {err}");
         }
+    }
+
+    #[test]
+    fn a_header_length_past_the_end_is_refused_before_allocating() {
+        // fuzz finding (face_npy, oom): version 3, header length 19.5 MB in a 75-byte file
+        let bytes = include_bytes!("../tests/fuzz_regressions/npy-v3-huge-header-length-oom.npy");
+        let err = parse(bytes).unwrap_err();
+        assert!(err.contains("truncated .npy header"), "{err}");
     }
 
     #[test]
