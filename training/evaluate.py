@@ -4,6 +4,8 @@ Commands (run from the repository root with the ``.venv`` of ``training/setup.sh
 
     python -m training.evaluate --models A.safetensors name=B.safetensors --frames 40 80 --replicates 10 \\
         --out reports/NAME [--test-data DIR] [--quick] [--tier-c] [--baselines static,procedural,...]
+    python -m training.evaluate long --out reports/NAME [--models NAME=PATH ...] [--minutes 1 10 30 60]
+        [--references 16] [--seeds 2] [--quick]                           # long streams vs real people
     python -m training.evaluate ladder --out reports/ladder [--quick]     # disturbance ladder on real data
     python -m training.evaluate freeze                                    # refit the frozen Tier A transforms
 
@@ -14,8 +16,9 @@ each against the same frames of the real windows, at equal N. The reference rows
 ``real (val vs test)`` (real_val windows scored the same way: the floor), ``static`` (frame 0 repeated) and
 the procedural head bobs of ``training.procedural`` (amplitude-matched to real_train: head only, with a
 talking mouth, with mouth and detector-like jitter). Table values are ``mean +- 1.96 std / sqrt(R)``.
-APD (100 references x 10 generations) and the 60-s drift test (100 references x 3 seeds x 1,500 frames)
-run once per generator; their +- are over references.
+APD (100 references x 10 generations) and the cheap 60-s view of the long-horizon rules (100 references x 3
+seeds x 1,500 frames, the 20 s ending at minute 1 judged against real people by ``training.longeval``, the
+same rules as ``evaluate long``) run once per generator; APD's +- is over references.
 
 Frozen inputs, their sha256 printed with every report: ``assets/eval/frozen_tier_a.npz`` (PCA, z-score and
 FTD stds fitted on real_train), ``assets/eval/procedural_amplitudes.json``,
@@ -35,6 +38,7 @@ from typing import Callable
 import numpy as np
 
 from . import metrics as M
+from . import longeval as LE
 from . import procedural as P
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,27 +64,15 @@ class EvaluateError(ValueError):
 
 # ------------------------------------------------------------------------------------------ data
 def draw_windows(pieces, length: int, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Evaluation windows and the person of each: ``(windows (n, length, 68, 2) f64, persons (n,) str)``.
-
-    The scheme of ``training.data.eval_windows`` (piece with probability proportional to its offsets,
-    offset >= 1, normalised from frame 0 only); the persons feed the identity-retrieval metric.
-    """
+    """Evaluation windows and the person of each: ``(windows (n, length, 68, 2) f64, persons (n,) str)``,
+    drawn by ``training.data.eval_windows`` (the project's one scheme); a missing length is an EvaluateError."""
     from . import data
 
-    ok = [p for p in pieces if len(p) >= length + 1]
-    if not ok:
-        raise EvaluateError(f"no real piece has {length + 1} frames; use shorter --frames or more data")
-    rng = np.random.default_rng(seed)
-    counts = np.array([len(p) - length for p in ok], np.float64)
-    pick = rng.choice(len(ok), n, p=counts / counts.sum())
-    win = np.empty((n, length, 68, 2))
-    who = np.empty(n, dtype=object)
-    for r, i in enumerate(pick):
-        o = int(rng.integers(1, int(counts[i]) + 1))
-        lm = ok[i].landmarks
-        win[r] = data.normalise(lm[o:o + length], data.fit_norm(lm[o]))
-        who[r] = ok[i].person
-    return win, who.astype(str)
+    try:
+        win, _, who = data.eval_windows(pieces, length, n, seed, persons=True)
+    except data.DataError as e:
+        raise EvaluateError(f"{e} (use shorter --frames or more data)") from e
+    return win.astype(np.float64), who
 
 
 @dataclass
@@ -158,8 +150,9 @@ def read_weights_meta(path: Path) -> dict:
         raise EvaluateError(f"cannot read model weights {path}: {e} (pass a headmotion-weights .safetensors)") from e
 
 
-def model_row(spec: str) -> Row:
-    """``path`` or ``name=path`` -> a Row that runs ``training.models.generate`` on ``export.load(path)``."""
+def model_row(spec: str, device="cpu") -> Row:
+    """``path`` or ``name=path`` -> a Row that runs ``training.models.generate`` on ``export.load(path)``
+    (the generator on ``device``; inputs and draws stay on the host, outputs come back to it)."""
     name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
     path = Path(path)
     if not path.is_file():
@@ -172,7 +165,7 @@ def model_row(spec: str) -> Row:
         from . import vae
 
         try:
-            vmodel = vae.load(path)
+            vmodel = vae.load(path).to(device)
         except vae.VaeError as e:
             raise EvaluateError(str(e)) from e
         return Row(name or path.stem, "model", lambda refs, n, seed: vae.generate(vmodel, refs, int(n), seed),
@@ -183,7 +176,7 @@ def model_row(spec: str) -> Row:
     except ImportError as e:
         raise EvaluateError(f"training.export / training.models are not importable ({e}); "
                             "the model rows need them") from e
-    gen = export.load(str(path))
+    gen = export.load(str(path)).to(device)
     settings = models.NoiseSettings()
 
     def run(refs, n, seed):
@@ -305,20 +298,40 @@ def evaluate(rows: list[Row], real: RealData, frozen: M.FrozenTierA, enc, st: Se
     t0 = time.time()
     apd_refs, _ = draw_windows(real.test, 1, st.apd_refs, seed=777)
     drift_refs, _ = draw_windows(real.test, 1, st.drift_refs, seed=778)
-    real_frames, _ = draw_windows(real.test, 41, 300, seed=779)
-    val_frames, _ = draw_windows(real.val, 41, 300, seed=780)
-    fa = frozen.features(val_frames.reshape(-1, 68, 2))[:, 4:]
-    fb = frozen.features(real_frames.reshape(-1, 68, 2))[:, 4:]
-    drift_floor = M.frechet_distance(*M.equal_subsample(fa, fb, 10000, np.random.default_rng(0)))
+    try:
+        lag = LE.longest_lag(real.test)
+        lreal = LE.real_stats(real.test, frozen, lag, seed=11)
+        lfloor = LE.real_stats(real.val, frozen, min(lag, LE.longest_lag(real.val)), seed=12)
+    except LE.LongEvalError as e:  # too little long real data for the long-horizon reference
+        log(f"warning: the 60-s view is skipped: {e}")
+        lreal = None
+    n_streams = st.drift_refs * st.drift_seeds
+    seg = min(LE.SEGMENT, st.drift_frames - 1)
+    n_ftd = {w: n_streams * ((seg - w) // (w // 2) + 1) for w in (8, 20)}
+    n_shape = n_streams * len(range(0, seg, LE.SHAPE_STRIDE))
+    drift_floor = float("nan")
+    if lreal is not None:
+        rng = np.random.default_rng(0)
+        ns = min(n_shape, len(lfloor.shape_a), len(lreal.shape_a))
+        drift_floor = M.frechet_distance(lfloor.shape_a[rng.choice(len(lfloor.shape_a), ns, replace=False)],
+                                         lreal.shape_a[rng.choice(len(lreal.shape_a), ns, replace=False)])
+        fl = LE.score(lfloor, lreal, drift_floor, n_ftd, n_shape)
+        res[REAL_FLOOR]["drift"] = {"metrics": fl, "checks": LE.checks(fl),
+                                    "pass": all(c["pass"] for c in LE.checks(fl).values())}
     for r in rows:
         gens = np.stack([safe_generate(r, apd_refs[:, 0], SCORE, seed=s, log=log) for s in range(st.apd_gens)])
         res[r.name]["apd"] = _apd_ci(gens)
-        roll = np.concatenate([np.concatenate([drift_refs[:, :1], safe_generate(r, drift_refs[:, 0], st.drift_frames - 1,
-                                                                                 seed=100 + s, log=log)], 1)
+        if lreal is None:
+            continue
+        roll = np.concatenate([safe_generate(r, drift_refs[:, 0], st.drift_frames - 1, seed=100 + s, log=log)
                                for s in range(st.drift_seeds)])
-        dr = M.drift_curves(roll, frozen, real_frames.reshape(-1, 68, 2), seed=0)
+        m = LE.score(LE.segment_stats(roll[:, -seg:], np.tile(drift_refs[:, 0], (st.drift_seeds, 1, 1)), frozen),
+                    lreal, drift_floor, n_ftd, n_shape)
+        ck = LE.checks(m)
+        dr = {"metrics": m, "checks": ck, "pass": all(c["pass"] for c in ck.values())}
         res[r.name]["drift"] = dr
-        log(f"{r.name}: APD {res[r.name]['apd']['mean']:.4f}, drift pass={dr['pass']} {dr['checks']}")
+        log(f"{r.name}: APD {res[r.name]['apd']['mean']:.4f}, 60-s long-horizon rules pass={dr['pass']} "
+            f"{ {k: c['pass'] for k, c in ck.items()} }")
     timing["apd_drift_s"] = round(time.time() - t0, 1)
     tc = None
     if st.tier_c:
@@ -533,23 +546,26 @@ def write_report(out: Path, result: dict, st: Settings, info: dict) -> None:
                 L.append(f"| {n} | {tc[n]['fid']:.1f} | {tc[n]['t_fid']:.1f} |")
         L.append("")
     L += ["Metric meanings:", ""] + [f"- `{k}` ({v[0]}): {v[1]}" for k, v in METRIC_INFO.items()] + [""]
-    L += ["## Diversity (APD) and 60-s drift", "",
-          "| method | APD (IOD) | out-of-frame max | scale p5..p95 (last bin) | shape FD first -> last bin | speed rel. min..max | pass |",
-          "|---|---|---|---|---|---|---|"]
-    for n in order[1:]:
+    L += ["## Diversity (APD) and the 60-s view of the long-horizon rules", "",
+          "| method | APD (IOD) | speed | worst band ratio | pose in real 99% | shape FD / floor | out of frame | pass |",
+          "|---|---|---|---|---|---|---|---|"]
+    for n in order:
         dr = rows[n].get("drift") or {}
         if not dr:
             continue
-        sr = np.array(dr["speed_rel"], float)
-        srs = f"{np.nanmin(sr):.2f}..{np.nanmax(sr):.2f}" if np.isfinite(sr).any() else "n/a"
-        fails = [k for k, v in dr["checks"].items() if not v]
-        L.append(f"| {n} | {fmt(rows[n].get('apd'), 4)} | {max(dr['out_of_frame']):.3f} | "
-                 f"{dr['scale_p5'][-1]:.2f}..{dr['scale_p95'][-1]:.2f} | {dr['shape_fd'][0]:.2f} -> {dr['shape_fd'][-1]:.2f} | "
-                 f"{srs} | {'yes' if dr['pass'] else 'no: ' + ', '.join(fails)} |")
-    L += ["", f"Drift: {st.drift_refs} references x {st.drift_seeds} seeds x {st.drift_frames} frames; pass = out-of-frame < 1%, "
-          "95% of scales in [0.67, 1.5], shape FD at 60 s <= 2x the first bin, speed ratio in [0.5, 2]. "
-          "A static generator has no speed to compare (n/a fails that check). Shape-FD floor (real_val frames vs "
-          f"real_test frames, 16 PCA shape features): {result.get('drift_shape_fd_floor', float('nan')):.2f}.", "",
+        m = dr["metrics"]
+        bands = [m.get(f"{k}_{b}", np.nan) for k in ("pose", "shape") for b in LE.BAND_NAMES]
+        worst = max(bands, key=lambda v: abs(np.log(max(v, 1e-30))) if np.isfinite(v) else np.inf)
+        fails = [k for k, c in dr["checks"].items() if not c["pass"]]
+        L.append(f"| {n} | {fmt(rows[n].get('apd'), 4)} | {m.get('speed_ratio', np.nan):.3g} | {worst:.3g} | "
+                 f"{m.get('pose_in_range', np.nan):.3f} | {m.get('shape_fd_ratio', np.nan):.3g} | {m['out_of_frame']:.3f} | "
+                 f"{'yes' if dr['pass'] else 'no: ' + ', '.join(fails)} |")
+    seg = min(LE.SEGMENT, st.drift_frames - 1)
+    L += ["", f"60-s view: {st.drift_refs} references x {st.drift_seeds} seeds x {st.drift_frames} frames; the last "
+          f"{seg} frames are judged against real people with the rules of `python -m training.evaluate long` "
+          f"(METRICS.md Long-horizon drift; {', '.join(LE.RULES[k] for k in LE.RULES if k != 'ftd_20_growth')}). "
+          f"Shape-FD floor (change of the shape features, real_val vs real_test): {result.get('drift_shape_fd_floor', float('nan')):.2f}. "
+          "Minutes 10 to 60: `python -m training.evaluate long`.", "",
           "## Plots", ""]
     L += [f"![{p.stem}]({p.name})" for p in plots]
     (out / "report.md").write_text("\n".join(L) + "\n")
@@ -622,25 +638,6 @@ def make_plots(out: Path, result: dict, st: Settings) -> list[Path]:
         ax.set_title(f"PSD {labels[i]} (last {SCORE} of {t} frames)", fontsize=9); ax.set_xlabel("Hz")
     axs[0].legend(fontsize=7)
     fig.tight_layout(); paths.append(out / "spectra.png"); fig.savefig(paths[-1], dpi=90); plt.close(fig)
-    # drift curves
-    fig, axs = plt.subplots(1, 4, figsize=(16, 4))
-    for n, r in rows.items():
-        dr = r.get("drift")
-        if not dr:
-            continue
-        ts = dr["t_s"]
-        axs[0].plot(ts, dr["out_of_frame"], marker="o", label=n)
-        l, = axs[1].plot(ts, dr["scale_p50"], marker="o", label=n)
-        axs[1].fill_between(ts, dr["scale_p5"], dr["scale_p95"], color=l.get_color(), alpha=0.15)
-        axs[2].plot(ts, dr["shape_fd"], marker="o", label=n)
-        axs[3].plot(ts, dr["speed_rel"], marker="o", label=n)
-    for ax, title in zip(axs, ["share out of frame", "IOD_t / IOD_0 (p5, p50, p95)", "shape FD vs real_test",
-                               "speed / first 5-s bin"]):
-        ax.set_title(title, fontsize=9); ax.set_xlabel("s")
-    axs[0].axhline(0.01, color="r", ls=":"); axs[1].axhline(0.67, color="r", ls=":"); axs[1].axhline(1.5, color="r", ls=":")
-    axs[3].axhline(0.5, color="r", ls=":"); axs[3].axhline(2, color="r", ls=":")
-    axs[0].legend(fontsize=7)
-    fig.tight_layout(); paths.append(out / "drift.png"); fig.savefig(paths[-1], dpi=90); plt.close(fig)
     # strips of frames
     strip_names = [n for n in names if f"{n}|{t}" in cur["strip"]]
     k = 9
@@ -818,11 +815,93 @@ def write_ladder(out: Path, lad: dict, info: dict) -> None:
     fig.tight_layout(); fig.savefig(out / "ladder.png", dpi=90); plt.close(fig)
 
 
+# ------------------------------------------------------------------------------------- long streams
+LONG_MINUTES = LE.MINUTES
+LONG_MAX_MINUTES = 600
+
+
+def long_settings(args) -> LE.LongSettings:
+    """The sizes of ``evaluate long`` from its arguments (``--quick`` first, explicit flags win)."""
+    st = LE.LongSettings(minutes=LE.QUICK_MINUTES, references=8, quick=True) if args.quick else LE.LongSettings()
+    if args.minutes is not None:
+        st.minutes = tuple(sorted(set(args.minutes)))
+    if args.references is not None:
+        st.references = args.references
+    if args.seeds is not None:
+        st.seeds = args.seeds
+    st.python_minutes = args.python_minutes
+    if not st.minutes or min(st.minutes) < 1 or max(st.minutes) > LONG_MAX_MINUTES:
+        raise EvaluateError(f"--minutes must lie in 1..{LONG_MAX_MINUTES}, got {list(st.minutes)}")
+    if st.references < 2:
+        raise EvaluateError(f"--references must be >= 2 (FDs need several streams), got {st.references}")
+    if st.seeds < 1 or st.seeds * max(st.minutes) * LE.FRAMES_PER_MINUTE > 1_000_000:
+        raise EvaluateError(f"--seeds must be >= 1 and seeds x frames <= 1,000,000 per CLI call "
+                            f"(got {st.seeds} x {max(st.minutes)} min); use fewer --seeds or --minutes")
+    if st.python_minutes < 1:
+        raise EvaluateError(f"--python-minutes must be >= 1, got {st.python_minutes}")
+    return st
+
+
+def default_long_models() -> list[str]:
+    return [f"{p.stem}={p.relative_to(ROOT)}" for d in ("models", "comparison")
+            for p in sorted((ROOT / "assets" / d).glob("*.safetensors"))]
+
+
+def long_source(spec: str, cli_path, python_minutes: int) -> LE.Source:
+    """``NAME=PATH`` -> a Source: the Rust CLI for crate models, PyTorch for actor/hitdvae."""
+    name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
+    path = Path(path)
+    if not path.is_file():
+        raise EvaluateError(f"model file {path} not found (pass PATH or NAME=PATH of a .safetensors)")
+    meta = read_weights_meta(path)
+    if meta.get("format") != "headmotion-weights":
+        raise EvaluateError(f"{path} is not a headmotion-weights file (format={meta.get('format')!r}); "
+                            "export it with training.export")
+    info = {"path": str(path), "sha256": M.sha256_file(path), **{k: meta.get(k, "") for k in ("kind", "variant", "version")}}
+    if meta.get("kind") in ("actor", "hitdvae"):
+        row = model_row(spec)
+        return LE.python_source(name or path.stem, "model", row.generate, python_minutes,
+                               {**info, "runs_in": "PyTorch (training.vae)"}, batch_refs=True)
+    if cli_path is None:
+        cli_path = LE.find_cli()
+    return LE.cli_source(name or path.stem, path, Path(cli_path), {**info, "runs_in": "headmotion CLI"})
+
+
+def run_long(args, argv, log) -> int:
+    """``evaluate long``: build the rows, run :func:`training.longeval.run`, write the report."""
+    t_start = time.time()
+    st = long_settings(args)
+    cli = Path(args.cli) if args.cli else None
+    if cli is not None and not cli.is_file():
+        raise EvaluateError(f"--cli {cli} does not exist; build it with `cargo build --release -p headmotion-cli`")
+    specs = default_long_models() if args.models is None else args.models
+    sources = [long_source(sp, cli, st.python_minutes) for sp in specs]
+    names = [b.strip() for b in args.baselines.split(",") if b.strip()]
+    real = load_real(args.data, args.test_data)
+    frozen, amp = load_frozen(lambda: real, log=log)
+    rows = [LE.python_source(r.name, "baseline", r.generate, None, r.meta) for r in baseline_rows(names, amp)]
+    rows += sources
+    if len({r.name for r in rows}) != len(rows) or REAL_FLOOR in {r.name for r in rows}:
+        raise EvaluateError("row names must be unique: give models distinct names with NAME=PATH")
+    try:
+        cli_used = cli or LE.find_cli()
+    except LE.LongEvalError:
+        cli_used = None  # no crate model asked for: strips are then skipped
+    result = LE.run(rows, real.test, real.val, frozen, st, log=log)
+    info = {"command": "python -m training.evaluate " + " ".join(argv), "test_data": real.source,
+            "frozen_sha256": M.sha256_file(FROZEN_PATH), "cli": (str(cli_used.resolve().relative_to(ROOT)) if cli_used and cli_used.resolve().is_relative_to(ROOT)
+                    else str(cli_used) if cli_used else "not found"),
+            "seconds": time.time() - t_start}
+    LE.write_report(Path(args.out), result, info, cli_used)
+    log(f"wrote {args.out}/long.md in {time.time() - t_start:.0f} s")
+    return 0
+
+
 # ---------------------------------------------------------------------------------------------- CLI
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m training.evaluate",
                                  description="Score head-motion generators against real data (METRICS.md Tier A/B/C). "
-                                             "Subcommands: report (default), ladder, freeze.")
+                                             "Subcommands: report (default), long, ladder, freeze.")
     sub = ap.add_subparsers(dest="cmd")
     rp = sub.add_parser("report", help="score models and the reference rows, write report.md/json and plots")
     rp.add_argument("--models", nargs="*", default=[], help="weights files (PATH or NAME=PATH), headmotion-weights safetensors")
@@ -833,11 +912,13 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quick", action="store_true", help="about a minute: N 250, R <= 3, small APD and drift")
     rp.add_argument("--tier-c", action="store_true", help="also the paper's FID and t-FID on a subset (slow on CPU; "
                     "needs training/requirements-tierc.txt; FVD is not implemented)")
+    rp.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                    help="where the model rows generate: auto = cuda when PyTorch sees a GPU, else cpu")
     rp.add_argument("--tier-c-clips", type=int, default=32, help="sequences per side for Tier C")
     rp.add_argument("--baselines", default=",".join(BASELINES), help=f"comma list of baseline rows from {','.join(BASELINES)}")
-    rp.add_argument("--drift-refs", type=int, default=None, help="references of the 60-s drift test (default 100, quick 16)")
-    rp.add_argument("--drift-seeds", type=int, default=None, help="seeds per drift reference (default 3, quick 1)")
-    rp.add_argument("--drift-frames", type=int, default=None, help="frames of each drift roll-out (default 1500 = 60 s)")
+    rp.add_argument("--drift-refs", type=int, default=None, help="references of the 60-s view of the long-horizon rules (default 100, quick 16)")
+    rp.add_argument("--drift-seeds", type=int, default=None, help="seeds per 60-s reference (default 3, quick 1)")
+    rp.add_argument("--drift-frames", type=int, default=None, help="frames of each 60-s roll-out incl. the reference (default 1500; >= 251)")
     for p in (rp,):
         p.add_argument("--test-data", default=None, help="folder of landmark npz used as real_test (default: the test split of --data)")
         p.add_argument("--data", default=None, help="data folder for real_train/real_val (default ../shared/data)")
@@ -850,6 +931,24 @@ def build_parser() -> argparse.ArgumentParser:
     ld.add_argument("--test-data", default=None, help="folder of landmark npz used as real_test (default: the test split of --data)")
     ld.add_argument("--data", default=None, help="data folder for real_train/real_val (default ../shared/data)")
     ld.add_argument("--no-encoder", action="store_true", help="skip Tier B (FMD-E)")
+    lg = sub.add_parser("long", help="free-run long streams (Rust CLI for crate models) and judge minutes 1, 10, 30, 60 "
+                        "against real people (METRICS.md Long-horizon drift); writes long.md/json and plots")
+    lg.add_argument("--models", nargs="*", default=None, metavar="NAME=PATH",
+                    help="weights files (PATH or NAME=PATH); default: every assets/models/*.safetensors and "
+                         "assets/comparison/*.safetensors")
+    lg.add_argument("--minutes", nargs="+", type=int, default=None,
+                    help=f"minutes to judge, each 1..{LONG_MAX_MINUTES} (default {' '.join(map(str, LONG_MINUTES))}; quick 1 10)")
+    lg.add_argument("--references", type=int, default=None, help="real_test reference frames (default 16, quick 8)")
+    lg.add_argument("--seeds", type=int, default=None, help="seeds per reference (default 2)")
+    lg.add_argument("--python-minutes", type=int, default=10,
+                    help="horizon of the Python-only comparison models (PyTorch is slow at 90,000 frames), minutes")
+    lg.add_argument("--baselines", default=",".join(BASELINES), help=f"comma list of reference rows from {','.join(BASELINES)} ('' for none)")
+    lg.add_argument("--quick", action="store_true", help="checkpoint selection: minutes 1 and 10, 8 references x 2 seeds "
+                    "(about a minute per RNN-size model)")
+    lg.add_argument("--cli", default=None, help="the headmotion binary (default target/release/headmotion, then PATH)")
+    lg.add_argument("--out", default="reports/long", help="output folder")
+    lg.add_argument("--test-data", default=None, help="folder of landmark npz used as real_test (default: the test split of --data)")
+    lg.add_argument("--data", default=None, help="data folder for real_val (default ../shared/data)")
     fr = sub.add_parser("freeze", help="refit the frozen Tier A transforms and procedural amplitudes on real_train")
     fr.add_argument("--data", default=None, help="data folder (default ../shared/data)")
     return ap
@@ -869,7 +968,7 @@ def _load_encoder(skip: bool, log):
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] not in ("report", "ladder", "freeze", "-h", "--help"):
+    if not argv or argv[0] not in ("report", "ladder", "freeze", "long", "-h", "--help"):
         argv = ["report"] + argv
     args = build_parser().parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -885,6 +984,8 @@ def main(argv=None) -> int:
         if args.cmd == "freeze":
             freeze(load_real(args.data, None), log=log)
             return 0
+        if args.cmd == "long":
+            return run_long(args, argv, log)
         real = load_real(args.data, args.test_data)
         frozen, amp = load_frozen(lambda: real, log=log)
         enc, enc_sha = _load_encoder(args.no_encoder, log)
@@ -912,8 +1013,8 @@ def main(argv=None) -> int:
         for k in ("drift_refs", "drift_seeds", "drift_frames"):
             if getattr(args, k) is not None:
                 setattr(st, k, getattr(args, k))
-        if st.n < 50 or st.drift_refs < 2 or st.drift_seeds < 1 or st.drift_frames < M.DRIFT_BIN:
-            raise EvaluateError(f"need --n >= 50, --drift-refs >= 2, --drift-seeds >= 1, --drift-frames >= {M.DRIFT_BIN}")
+        if st.n < 50 or st.drift_refs < 2 or st.drift_seeds < 1 or st.drift_frames < LE.NPERSEG + 1:
+            raise EvaluateError(f"need --n >= 50, --drift-refs >= 2, --drift-seeds >= 1, --drift-frames >= {LE.NPERSEG + 1}")
         st.tier_c, st.tier_c_clips = args.tier_c, args.tier_c_clips
         if st.tier_c_clips < 4 or st.tier_c_clips > st.n:
             raise EvaluateError(f"--tier-c-clips must lie in 4..N ({st.n}), got {st.tier_c_clips}")
@@ -922,7 +1023,13 @@ def main(argv=None) -> int:
             if not ok:
                 raise EvaluateError(msg)
         names = [b.strip() for b in args.baselines.split(",") if b.strip()]
-        rows = baseline_rows(names, amp) + [model_row(m) for m in args.models]
+        from training import devices
+
+        try:
+            device = devices.resolve(args.device)
+        except devices.DeviceError as e:
+            raise EvaluateError(str(e)) from e
+        rows = baseline_rows(names, amp) + [model_row(m, device) for m in args.models]
         if len({r.name for r in rows}) != len(rows) or REAL_FLOOR in {r.name for r in rows}:
             raise EvaluateError("row names must be unique: give models distinct names with NAME=PATH")
         result = evaluate(rows, real, frozen, enc, st, log=log)
@@ -932,7 +1039,7 @@ def main(argv=None) -> int:
         write_report(Path(args.out), result, st, info)
         log(f"wrote {args.out}/report.md in {info['seconds']:.0f} s")
         return 0
-    except (EvaluateError, M.MetricsError, P.ProceduralError) as e:
+    except (EvaluateError, M.MetricsError, P.ProceduralError, LE.LongEvalError) as e:
         log(f"error: {e}")
         return 2
     except Exception as e:  # data errors from training.data carry their own fix

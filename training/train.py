@@ -42,7 +42,17 @@ and both learning rates are halved (the iteration counter keeps counting).
 Resume (``--resume``): reads ``OUT/last.pt`` and continues its iteration count, RNG streams, optimiser
 states, learning-rate scale and best score; the model-defining settings (kind, variant, ablation,
 preset, horizon, seed, data) come from the checkpoint and must not contradict the flags. ``--minutes``
-is the budget of this invocation; ``--max-iters`` is the total iteration count.
+is the budget of this invocation; ``--max-iters`` is the total iteration count. A run may resume on another
+device (checkpoints hold CPU tensors); on the CPU a resumed run is bit-identical to an uninterrupted one.
+
+Device and processes (``training.devices``): ``--device auto|cpu|cuda`` (CLI default ``auto``: CUDA when
+PyTorch sees a GPU, else the CPU; the Python API's ``TrainConfig`` defaults to ``cpu``). Networks, optimiser
+states, stream cohorts and face buffers live on the device; each sampled batch is moved there once and the
+loop reads back only scalar losses. ``torchrun --nproc_per_node N -m training.train ...`` trains with N
+processes: each draws its own data stream (seed + rank; rank 0's is the single-process stream), the
+gradients of every update are averaged over the ranks (``training.devices.average_gradients``), so
+``--batch-pairs`` is per process; rank 0 alone validates and writes checkpoints, logs, plots and the
+export; the checkpoint holds every rank's RNG state, so a resume with the same N continues each stream.
 """
 from __future__ import annotations
 
@@ -62,11 +72,15 @@ import numpy as np
 import torch
 from scipy import fft as sfft
 
-from training import data, losses, models
+from training import data, devices, losses, models
+from training import horizon
+from training import state as state_mod
 
 KINDS = models.KINDS
 PRESETS = ("cpu", "paper", "tiny")
-MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis")
+MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes")
+RECIPE_KEYS = ("leak_s", "streams", "stream_mean_s", "slow_d", "augment_d", "ema", "r1", "val_long_s", "w_bound")
+"""Settings a resume keeps from the checkpoint unless the flag is given (``leak_s`` is model-defining)."""
 """Settings that define a run: fixed at the start, taken from the checkpoint on resume."""
 CKPT_VERSION = 1
 
@@ -99,8 +113,21 @@ class TrainConfig:
     head_gain: float = 0.0        # initial gain of the LayerNorm before G's head (quiet_head); 0 = auto
     standardise: bool = True      # data-derived input/output standardisation of G and feature standardisation of D
     d_steps: int = 1              # discriminator updates per generator update
-    basis: int = 32               # G head in a motion basis of this many principal velocity directions (0 = off)
+    basis: int = 32               # landmark state: G head in a motion basis of this many principal velocity directions (0 = off)
+    state: str = "semantic"       # generator state: semantic (pose + K modes, SPEC 9) or landmarks (136 coordinates)
+    modes: int = state_mod.DEFAULT_MODES   # semantic: expression modes K
+    face_model: str = ""          # semantic: a face model file (training.state fit); "" = fit on this run's train split
+    streams: int = 0              # long horizon: persistent stream cohorts (0 = classic roll-outs from real windows)
+    stream_mean_s: float = 60.0   # long horizon: mean stream age at restart (s)
+    slow_d: bool = True           # long horizon: the slow window D (8 s at 5 fps)
+    augment_d: bool = True        # long horizon: mirror + similarity jitter of real and fake windows before the Ds
+    ema: float = 0.0              # EMA decay of G's weights (0 = off); validated, checkpointed and exported
+    r1: float = 0.0               # R1 penalty weight on real windows (lazy, every 8 D steps; 0 = off)
+    val_long_s: float = 0.0       # validation also scores the windows this many seconds into the roll-out
+    leak_s: float = 0.0           # semantic velocity head: mean-reversion time constant (s) towards the start; 0 = none
+    w_bound: float = 1.0          # long horizon: weight of the loss on the squared excess beyond the bound knees
     threads: int = 1
+    device: str = "cpu"           # auto | cpu | cuda (training.devices); the CLI's default is auto
     out: str = ""
     resume: bool = False
     val_every: int = 250
@@ -126,7 +153,7 @@ class TrainConfig:
         ints = {"batch_pairs": (1, 4096), "horizon": (1, 1000), "observed_max": (1, 50),
                 "threads": (1, 256), "val_every": (1, 10**9), "val_n": (4, 100000),
                 "val_frames": (2, 100000), "log_every": (1, 10**9), "nan_patience": (1, 10**6),
-                "max_iters": (0, 10**9), "d_steps": (1, 100), "basis": (0, 136)}
+                "max_iters": (0, 10**9), "d_steps": (1, 100), "basis": (0, 136), "streams": (0, 64)}
         for name, (lo, hi) in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
@@ -137,13 +164,38 @@ class TrainConfig:
                 raise TrainError(f"--{name.replace('_', '-')} must be a positive finite number, got {v!r}")
         if not (isinstance(self.minutes, (int, float)) and math.isfinite(self.minutes) and self.minutes > 0):
             raise TrainError(f"--minutes must be a positive number, got {self.minutes!r}")
-        if self.basis and not self.standardise:
+        if self.state not in state_mod.STATE_KINDS:
+            raise TrainError(f"unknown --state {self.state!r}: use one of {', '.join(state_mod.STATE_KINDS)}")
+        if isinstance(self.modes, bool) or not isinstance(self.modes, int) or not 1 <= self.modes <= 100:
+            raise TrainError(f"--modes must be an integer in 1..100, got {self.modes!r}")
+        if self.face_model and not Path(self.face_model).is_file():
+            raise TrainError(f"--face-model {self.face_model} not found: run python -m training.state fit, "
+                             "or drop the flag to fit on the run's train split")
+        if self.streams and (self.state != "semantic" or self.variant == "l2"):
+            raise TrainError("--streams (persistent long-horizon streams) needs --state semantic and an "
+                             "adversarial variant (gan or delta): the L2 loss needs a real continuation")
+        if not (0.0 <= self.ema < 1.0) or not (0.0 <= self.r1 <= 1e3) or not (0.0 <= self.val_long_s <= 3600):
+            raise TrainError(f"need 0 <= --ema < 1, 0 <= --r1 <= 1000 and 0 <= --val-long-s <= 3600, got "
+                             f"{self.ema}, {self.r1}, {self.val_long_s}")
+        if not (0.0 <= self.leak_s <= 600) or (self.leak_s and (self.state != "semantic" or self.variant == "delta")):
+            raise TrainError(f"--leak-s must be in 0..600 s and needs --state semantic with a velocity head "
+                             f"(gan or l2), got {self.leak_s}")
+        if not (0.0 <= self.w_bound <= 1e4):
+            raise TrainError(f"--w-bound must be in 0..10000, got {self.w_bound}")
+        if not (1.0 <= self.stream_mean_s <= 3600):
+            raise TrainError(f"--stream-mean-s must be in 1..3600 seconds, got {self.stream_mean_s}")
+        if self.state == "semantic" and not self.standardise:
+            raise TrainError("the semantic state needs the data statistics of standardisation: drop "
+                             "--no-standardise or use --state landmarks")
+        if self.basis and not self.standardise and self.state == "landmarks":
             raise TrainError("--basis needs the data statistics of standardisation: drop --no-standardise "
                              "or pass --basis 0")
         if not self.out:
             self.out = str(data.ROOT / "runs" / f"{self.kind}-{self.variant}-{self.ablation}-{self.preset}-s{self.seed}")
         if self.export and not self.export.endswith(".safetensors"):
             raise TrainError(f"--export {self.export!r} must name a .safetensors file")
+        if self.device not in devices.DEVICES:
+            raise TrainError(f"unknown --device {self.device!r}: use one of {', '.join(devices.DEVICES)}")
 
     @property
     def loss_config(self) -> losses.LossConfig:
@@ -156,14 +208,17 @@ class TrainConfig:
 
 def gen_config(cfg: TrainConfig) -> models.GenConfig:
     """The generator of a run: the ``kind``/``preset`` sizes, ``variant``, pair mixing per ablation."""
+    semantic = cfg.state == "semantic"
     return models.GenConfig.preset(cfg.kind, cfg.preset, variant=cfg.variant,
-                                   pair_mixing=cfg.loss_config.pair_mixing, basis=cfg.basis)
+                                   pair_mixing=cfg.loss_config.pair_mixing, basis=0 if semantic else cfg.basis,
+                                   state=cfg.state, modes=cfg.modes if semantic else 0,
+                                   leak=math.exp(-1.0 / (cfg.leak_s * data.FPS)) if cfg.leak_s else 1.0)
 
 
 def d_config(cfg: TrainConfig) -> models.DConfig:
     """The discriminators of a run: the ``preset`` sizes, single scale for ``no-window-d``."""
     return models.DConfig.preset(cfg.preset, single_scale=cfg.loss_config.single_scale,
-                                 exhaustive=cfg.d_exhaustive)
+                                 exhaustive=cfg.d_exhaustive, width=gen_config(cfg).width)
 
 
 def build_discriminators(cfg: TrainConfig) -> losses.Discriminators | None:
@@ -234,7 +289,8 @@ def frechet(a: np.ndarray, b: np.ndarray, eps: float = 1e-9) -> float:
 class Validator:
     """The fixed validation set of a run and its score (see the module doc)."""
 
-    def __init__(self, pieces, n: int, frames: int, seed: int):
+    def __init__(self, pieces, n: int, frames: int, seed: int, long_frames: int = 0):
+        self.long_frames = int(long_frames)
         win, _ = data.eval_windows(pieces, length=frames + 1, n=n, seed=seed + 1000)
         self.real = win.reshape(n, frames + 1, 136)                # (N, 1+frames, 136)
         self.refs = self.real[:, 0]
@@ -262,9 +318,15 @@ class Validator:
         return {"score": score, "fd": fd, "speed_ratio": ratio, "finite": 1.0}
 
     def __call__(self, gen: models.Generator) -> dict:
-        out = models.generate(gen, self.refs, self.frames, models.NoiseSettings(), seed=self.seed)
-        seq = np.concatenate([self.refs[:, None], out], 1)
-        return self.score_sequences(seq)
+        out = models.generate(gen, self.refs, self.frames + self.long_frames, models.NoiseSettings(), seed=self.seed)
+        seq = np.concatenate([self.refs[:, None], out[:, :self.frames]], 1)
+        res = self.score_sequences(seq)
+        if self.long_frames:
+            # the same scores on the windows long_frames into the stream (drift, growth, slowing down)
+            late = self.score_sequences(out[:, self.long_frames - 1:])
+            res.update({f"late_{k}": v for k, v in late.items()})
+            res["score"] = res["score"] + late["score"]
+        return res
 
 
 # --------------------------------------------------------------------------------------------------
@@ -321,6 +383,8 @@ def standardise(gen: models.Generator, ds: losses.Discriminators | None, pieces,
                                  seed=cfg.seed + 7919)
     b = sampler.sample(256)
     pos, vel0 = torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"])
+    if gen.cfg.semantic:
+        return _standardise_state(gen, ds, pos, vel0, torch.from_numpy(b["ref"]))
     vel, _ = data.derivatives(pos, vel0)
     centre = float(pos.mean())
     pos_std, vel_std = float(pos.std()), float(vel.std())
@@ -341,6 +405,26 @@ def standardise(gen: models.Generator, ds: losses.Discriminators | None, pieces,
     return gen.io_meta()
 
 
+def _standardise_state(gen: models.Generator, ds, pos, vel0, ref) -> dict:
+    """Semantic state: per-coordinate statistics of real states ``S`` and velocities ``V`` (the step
+    input), of what the head emits (``V``, or ``S_t - S_0`` for the delta head), and of the D features."""
+    with torch.no_grad():
+        st, sv0 = gen.encode_window(pos, vel0, ref)                  # (N,T,D), (N,D)
+    vel, _ = data.derivatives(st, sv0)
+    d = gen.cfg.width
+    flat_s, flat_v = st.reshape(-1, d), vel.reshape(-1, d)
+    target = (st[:, 1:] - st[:, :1]).reshape(-1, d) if gen.cfg.output == "delta" else flat_v
+    shift = torch.cat([flat_s.mean(0), torch.zeros(d)])
+    std = torch.cat([flat_s.std(0), flat_v.std(0)]).clamp_min(1e-6)
+    gen.set_io_vectors(shift, std, target.std(0).clamp_min(1e-6))
+    if ds is not None:
+        stats = models.feature_stats(losses.features(st, sv0))
+        for dd in (ds.frame, ds.window, ds.joint):
+            if dd is not None:
+                dd.load_feature_stats(stats)
+    return gen.io_meta()
+
+
 class Trainer:
     """Networks, optimisers, batches, validation, checkpoints and logs of one run.
 
@@ -352,9 +436,12 @@ class Trainer:
     def __init__(self, cfg: TrainConfig, train_pieces=None, val_pieces=None, validate: bool = True):
         self.cfg = cfg
         self.lc = cfg.loss_config
+        self.device = devices.resolve(cfg.device)
+        self.dist = devices.init_from_env(self.device)
+        rs = cfg.seed + self.dist.rank          # this process's random streams (rank 0: the single-process ones)
         torch.set_num_threads(cfg.threads)
-        random.seed(cfg.seed)
-        torch.manual_seed(cfg.seed)
+        random.seed(rs)
+        torch.manual_seed(rs)
         if train_pieces is None:
             train_pieces = data.load_pieces(cfg.data_dir, split="train")
         if not train_pieces:
@@ -362,17 +449,64 @@ class Trainer:
                              f"(clips.tsv + landmarks/ or *.npz)")
         self.gen_cfg = gen_config(cfg)
         self.gen = models.build_generator(self.gen_cfg)
+        self.face_note = ""
+        if self.gen_cfg.semantic:
+            if cfg.face_model:
+                fm = state_mod.FaceModel.load(cfg.face_model).with_modes(cfg.modes)
+                self.face_note = f"loaded {cfg.face_model}"
+            else:
+                fm = state_mod.fit(train_pieces, modes=cfg.modes, max_modes=max(cfg.modes, 40))
+                self.face_note = "fitted on the train split"
+            self.gen.set_face_model(fm)
         self.ds = build_discriminators(cfg)
         self.io_stats = standardise(self.gen, self.ds, train_pieces, cfg) if cfg.standardise else {}
         quiet_head(self.gen, cfg.head_gain or (1.0 if cfg.standardise else 0.005))
+        self.gen.to(self.device)
         betas = (0.5, 0.999)
         self.opt_g = torch.optim.Adam(self.gen.parameters(), lr=cfg.lr_g, betas=betas)
-        self.opt_d = torch.optim.Adam(self.ds.parameters(), lr=cfg.lr_d, betas=betas) if self.ds else None
         self.sampler = data.WindowSampler(train_pieces, horizon=cfg.horizon, observed=(1, cfg.observed_max),
-                                          augment=True, seed=cfg.seed)
+                                          augment=True, seed=rs)
+        self.hc = horizon.HorizonConfig(cohorts=cfg.streams, window=cfg.horizon, mean_s=cfg.stream_mean_s,
+                                        slow=cfg.slow_d, augment=cfg.augment_d, ema=cfg.ema, r1=cfg.r1,
+                                        w_bound=cfg.w_bound)
+        self.ema = horizon.EMA(self.gen, cfg.ema) if cfg.ema else None
+        self.cohorts = None
+        self.ages: list[int] = []
+        self.d_count = 0
+        if cfg.streams:
+            self.cohorts = horizon.Cohorts(self.gen, self.sampler, cfg.batch_pairs, self.hc, rs, device=self.device)
+            self.real_sampler = horizon.LaggedSampler(train_pieces, cfg.horizon + 1,
+                                                      int(self.hc.max_lag_s * data.FPS), rs + 17)
+            self.augmenter = (horizon.StateAugment(self.gen.face, self.hc, device=self.device)
+                              if cfg.augment_d else None)
+            with torch.no_grad():                                      # the Ds read S - C: their statistics too
+                r_s, r_v = horizon.real_centred(self.gen, self.real_sampler.sample(128))
+            stats = models.feature_stats(losses.features(r_s, r_v))
+            for dd in (self.ds.frame, self.ds.window, self.ds.joint):
+                if dd is not None:
+                    dd.load_feature_stats(stats)
+            self.aug_gen = torch.Generator(device=self.device).manual_seed(rs + 99)
+            if cfg.slow_d:
+                dc = d_config(cfg)
+                sc = models.DConfig(hidden=dc.hidden, frame_hidden=dc.frame_hidden, scales=(10, 20, 40),
+                                    width=self.gen_cfg.width)
+                self.ds.slow = models.WindowD(sc)
+                self.slow_sampler = horizon.LaggedSampler(train_pieces, self.hc.slow_frames,
+                                                          int(self.hc.max_lag_s * data.FPS), rs + 23)
+                b = self.slow_sampler.sample(64)
+                with torch.no_grad():
+                    st, _ = horizon.real_centred(self.gen, b)
+                self.ds.slow.load_feature_stats(models.feature_stats(horizon.slow_features(st, self.hc.slow_stride)))
+        if self.ds is not None:
+            self.ds.to(self.device)
+        if self.dist.on:                         # every rank starts from rank 0's networks (as DDP does)
+            devices.broadcast(self.gen, self.ds, self.ema.model if self.ema else None)
+        self.opt_d = torch.optim.Adam(self.ds.parameters(), lr=cfg.lr_d, betas=betas) if self.ds else None
         self.validator = None
         self.val_note = ""
-        if validate:
+        self._rng_ranks: list | None = None
+        self._ckpt_iter = -1
+        if validate and self.dist.main:          # rank 0 alone validates
             if val_pieces is None:
                 val_pieces = data.load_pieces(cfg.data_dir, split="val")
             if not [p for p in val_pieces if len(p) >= cfg.val_frames + 2]:
@@ -380,7 +514,8 @@ class Trainer:
                                  f"pieces (use a folder with more people or a smaller --val-frames)")
                 warnings.warn(self.val_note)
                 val_pieces = train_pieces
-            self.validator = Validator(val_pieces, cfg.val_n, cfg.val_frames, cfg.seed)
+            self.validator = Validator(val_pieces, cfg.val_n, cfg.val_frames, cfg.seed,
+                                       long_frames=int(cfg.val_long_s * data.FPS))
         self.iter = 0
         self.lr_scale = 1.0
         self.best_score = math.inf
@@ -401,13 +536,14 @@ class Trainer:
             "gen_config": {**self.gen_cfg.to_meta(), "kind": cfg.kind, "variant": cfg.variant,
                            "ablation": cfg.ablation, "basis": self.gen_cfg.basis},
             "gen": copy.deepcopy(self.gen.state_dict()),
+            **({"gen_ema": copy.deepcopy(self.ema.model.state_dict()), "ema_n": self.ema.n} if self.ema else {}),
             "d": copy.deepcopy(self.ds.state_dict()) if self.ds else {},
             "d_config": _jsonable(asdict(d_config(cfg))),
             "opt": {"g": copy.deepcopy(self.opt_g.state_dict()),
                     "d": copy.deepcopy(self.opt_d.state_dict()) if self.opt_d else {}},
             "iter": self.iter,
-            "rng": {"torch": torch.get_rng_state(), "python": list(_py_state()),
-                    "sampler": _jsonable(self.sampler.rng.bit_generator.state)},
+            "rng": self._rng(),
+            **({"world_size": self.dist.world, "rng_ranks": self._rng_ranks} if self._rng_ranks else {}),
             "lr_scale": self.lr_scale,
             "best_score": self.best_score if math.isfinite(self.best_score) else 1e308,
             "best_iter": self.best_iter,
@@ -417,6 +553,11 @@ class Trainer:
             "train_info": self.train_info(),
         }
 
+    def _rng(self) -> dict:
+        """This process's random streams (torch, python, the window sampler)."""
+        return {"torch": torch.get_rng_state(), "python": list(_py_state()),
+                "sampler": _jsonable(self.sampler.rng.bit_generator.state)}
+
     def train_info(self) -> dict:
         cfg = self.cfg
         return {"preset": cfg.preset, "seed": cfg.seed, "iterations": self.iter,
@@ -425,11 +566,16 @@ class Trainer:
                 "best_val_score": self.best_score if math.isfinite(self.best_score) else None,
                 "best_iter": self.best_iter, "batch_pairs": cfg.batch_pairs, "horizon": cfg.horizon,
                 "lr_g": cfg.lr_g * self.lr_scale, "lr_d": cfg.lr_d * self.lr_scale,
-                "kind": cfg.kind, "variant": cfg.variant, "ablation": cfg.ablation}
+                "kind": cfg.kind, "variant": cfg.variant, "ablation": cfg.ablation,
+                "state": cfg.state, **({"modes": cfg.modes, "face_model": self.face_note}
+                                       if cfg.state == "semantic" else {})}
 
     def load_state_dict(self, ck: dict, rng: bool = True) -> None:
         """Restore networks, optimisers and counters (and the RNG streams when ``rng``)."""
         self.gen.load_state_dict(ck["gen"])
+        if self.ema is not None:
+            self.ema.model.load_state_dict(ck.get("gen_ema", ck["gen"]))
+            self.ema.n = int(ck.get("ema_n", 0))
         if self.ds is not None:
             self.ds.load_state_dict(ck["d"])
             self.opt_d.load_state_dict(ck["opt"]["d"])
@@ -438,9 +584,17 @@ class Trainer:
         self._apply_lr()
         if rng:
             self.iter = int(ck["iter"])
-            torch.set_rng_state(ck["rng"]["torch"])
-            random.setstate(_py_unstate(ck["rng"]["python"]))
-            self.sampler.rng.bit_generator.state = ck["rng"]["sampler"]
+            mine = ck["rng"]
+            if self.dist.rank:                   # another rank: its own streams when the checkpoint has them
+                ranks = ck.get("rng_ranks") or []
+                mine = ranks[self.dist.rank] if len(ranks) == self.dist.world else None
+                if mine is None:
+                    warnings.warn(f"{len(ranks) or 1} rank(s) in the checkpoint, {self.dist.world} now: rank "
+                                  f"{self.dist.rank} starts a fresh data stream")
+            if mine is not None:
+                torch.set_rng_state(mine["torch"])
+                random.setstate(_py_unstate(mine["python"]))
+                self.sampler.rng.bit_generator.state = mine["sampler"]
             b = float(ck.get("best_score", math.inf))
             self.best_score = b if b < 1e300 else math.inf
             self.best_iter = int(ck.get("best_iter", -1))
@@ -460,28 +614,40 @@ class Trainer:
         return _finite_module(self.gen) and _finite_module(self.ds)
 
     def save(self, path: Path) -> bool:
-        """Write a checkpoint atomically; refuses (returns False) when a weight is not finite."""
+        """Write a checkpoint atomically (CPU tensors, whatever the device; ranks other than 0 only keep
+        it in memory for NaN recovery); refuses (returns False) when a weight is not finite."""
         if not self.finite():
             return False
         ck = self.state_dict()
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        torch.save(ck, tmp)
-        os.replace(tmp, path)
+        if self.dist.main:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            torch.save(ck if self.device.type == "cpu" else _to_cpu(ck), tmp)
+            os.replace(tmp, path)
         self._good = ck
         return True
 
     # ---------------------------------------------------------------- steps
+    def _dev(self, b: dict, *keys: str) -> tuple[torch.Tensor, ...]:
+        """Arrays of a sampled batch on the device (the one host-to-device copy of an iteration)."""
+        return tuple(torch.from_numpy(b[k]).to(self.device) for k in keys)
+
     def _batch(self):
         b = self.sampler.sample(self.cfg.batch_pairs)
-        return torch.from_numpy(b["pos"]), torch.from_numpy(b["vel0"]), int(b["observed"])
+        pos, vel0, ref = self._dev(b, "pos", "vel0", "ref")
+        return pos, vel0, int(b["observed"]), ref
 
     def _update(self, loss: torch.Tensor, params, opt) -> bool:
-        """Backward, clip, step; False (and no update) when the loss or the gradient is not finite."""
+        """Backward, (average over the ranks,) clip, step; False (and no update) when the loss or the
+        gradient is not finite (on any rank)."""
         opt.zero_grad(set_to_none=True)
-        if not torch.isfinite(loss):
+        finite = bool(torch.isfinite(loss))
+        if not finite and not self.dist.on:
             return False
-        loss.backward()
+        if finite:
+            loss.backward()
+        if self.dist.on and not devices.average_gradients(params, ok=finite):
+            return False
         norm = torch.nn.utils.clip_grad_norm_(params, self.cfg.clip)
         if not torch.isfinite(norm):
             opt.zero_grad(set_to_none=True)
@@ -489,20 +655,22 @@ class Trainer:
         opt.step()
         return True
 
-    def d_step(self, pos: torch.Tensor, vel0: torch.Tensor, k: int) -> dict | None:
-        """One discriminator update on a real batch; None when skipped (non-finite)."""
+    def d_step(self, pos: torch.Tensor, vel0: torch.Tensor, k: int, ref: torch.Tensor | None = None) -> dict | None:
+        """One discriminator update on a real batch; None when skipped (non-finite). ``ref``: each row's
+        window frame 0 before augmentation (the semantic state's reference pose; default frame 0)."""
         with torch.no_grad():
-            fake = self.gen(pos[:, :k], vel0, pos.shape[1] - k)["pos"]
-        loss, parts = losses.discriminator_loss(self.ds, losses.features(pos, vel0),
-                                                losses.features(fake, vel0), k, self.lc)
+            fake = self.gen(pos[:, :k], vel0, pos.shape[1] - k, ref=ref)
+            real_state, real_v0 = self.gen.encode_window(pos, vel0, ref)
+        loss, parts = losses.discriminator_loss(self.ds, losses.features(real_state, real_v0),
+                                                losses.features(fake["state"], fake["state_vel0"]), k, self.lc)
         return parts if self._update(loss, list(self.ds.parameters()), self.opt_d) else None
 
-    def g_step(self, pos: torch.Tensor, vel0: torch.Tensor, k: int) -> dict | None:
+    def g_step(self, pos: torch.Tensor, vel0: torch.Tensor, k: int, ref: torch.Tensor | None = None) -> dict | None:
         """One generator update on a real batch; None when skipped (non-finite)."""
         if self.ds is not None:
             self.ds.requires_grad_(False)
         try:
-            out = self.gen(pos[:, :k], vel0, pos.shape[1] - k)
+            out = self.gen(pos[:, :k], vel0, pos.shape[1] - k, ref=ref)
             loss, parts = losses.generator_loss(out, pos, vel0, k, self.ds, self.lc)
             ok = self._update(loss, list(self.gen.parameters()), self.opt_g)
         finally:
@@ -514,6 +682,8 @@ class Trainer:
         """One iteration (D step then G step, different batches). ``batches``: optional list of
         ``(pos, vel0, K)`` to use instead of sampling (one per step; tests inject bad data this way).
         Returns the loss parts plus ``skipped_d`` / ``skipped_g`` (0 or 1) and ``reloaded``."""
+        if self.cohorts is not None and batches is None:
+            return self.step_persistent()
         batches = list(batches) if batches is not None else None
         nxt = (lambda: batches.pop(0)) if batches else self._batch
         parts: dict = {"skipped_d": 0, "skipped_g": 0, "reloaded": 0}
@@ -526,6 +696,87 @@ class Trainer:
                 bad = True
             else:
                 parts.update(res)
+                if net == "g" and self.ema is not None:
+                    self.ema.update(self.gen)
+        self.iter += 1
+        self.bad_streak = self.bad_streak + 1 if bad else 0
+        if self.bad_streak >= self.cfg.nan_patience:
+            self.recover()
+            parts["reloaded"] = 1
+        return parts
+
+    def _aug(self, states: torch.Tensor, v0: torch.Tensor):
+        if self.augmenter is None:
+            return states, v0
+        return self.augmenter(states, v0, self.aug_gen)
+
+    def step_persistent(self) -> dict:
+        """One long-horizon iteration (training.horizon): a cohort of persistent streams advances a window
+        with gradients and G is updated against every D (the window Ds on it, the slow D on its last 8 s);
+        then the Ds are updated on lagged real windows against that window (detached)."""
+        parts: dict = {"skipped_d": 0, "skipped_g": 0, "reloaded": 0}
+        bad = False
+        ds = self.ds
+        ds.requires_grad_(False)
+        try:
+            fake = self.cohorts.advance()
+            fs, fv = self._aug(fake["state"], fake["state_vel0"])
+            sc = ds.scores(losses.features(fs, fv), 1)
+            adv = fs.new_zeros(())
+            for name, w in losses._weights(self.lc).items():
+                term = losses.hinge_g(sc[name])
+                adv = adv + w * term
+                parts[f"g_{name}"] = float(term.detach())
+            if fake["slow"] is not None:
+                sl, _ = self._aug(fake["slow"], fake["state_vel0"])
+                term = losses.hinge_g(ds.slow(horizon.slow_features(sl, self.hc.slow_stride), 1))
+                adv = adv + term
+                parts["g_slow"] = float(term.detach())
+            parts["adv"] = float(adv.detach())
+            parts["bound_excess"] = float(fake["excess"].detach())
+            adv = adv + self.hc.w_bound * fake["excess"]
+            parts["g"] = float(adv.detach())
+            parts["engaged"] = fake["engaged"]
+            parts["age_s"] = fake["age"] / data.FPS
+            ok = self._update(adv, list(self.gen.parameters()), self.opt_g)
+        finally:
+            ds.requires_grad_(True)
+        if ok and self.ema is not None:
+            self.ema.update(self.gen)
+        if not ok:
+            self._skip("g", parts)
+            bad = True
+        self.ages.append(fake["age"])
+        # D: lagged real windows vs the window just generated (detached)
+        b = self.real_sampler.sample(self.cfg.batch_pairs)
+        with torch.no_grad():
+            rs, rv = horizon.real_centred(self.gen, b)
+            rs, rv = self._aug(rs, rv)
+            fs, fv = self._aug(fake["state"].detach(), fake["state_vel0"].detach())
+        real_f, fake_f = losses.features(rs, rv), losses.features(fs, fv)
+        loss, dparts = losses.discriminator_loss(ds, real_f, fake_f, 1, self.lc)
+        if fake["slow"] is not None:
+            bs = self.slow_sampler.sample(self.cfg.batch_pairs)
+            with torch.no_grad():
+                ss, sv = horizon.real_centred(self.gen, bs)
+                ss, _ = self._aug(ss, sv)
+                fsl, _ = self._aug(fake["slow"].detach(), fake["state_vel0"].detach())
+            both = ds.slow(horizon.slow_features(torch.cat([ss, fsl]), self.hc.slow_stride), 1)
+            n = ss.shape[0]
+            term = losses.hinge_d(both[:n], both[n:])
+            loss = loss + term
+            dparts.update(d_slow=float(term.detach()), real_slow=float(both[:n].detach().mean()),
+                          fake_slow=float(both[n:].detach().mean()))
+        self.d_count += 1
+        if self.hc.r1 and self.d_count % self.hc.r1_every == 0:
+            pen = horizon.r1_penalty(ds.window, real_f, 1)
+            loss = loss + self.hc.r1 * self.hc.r1_every * pen
+            dparts["r1"] = float(pen.detach())
+        if self._update(loss, list(ds.parameters()), self.opt_d):
+            parts.update(dparts)
+        else:
+            self._skip("d", parts)
+            bad = True
         self.iter += 1
         self.bad_streak = self.bad_streak + 1 if bad else 0
         if self.bad_streak >= self.cfg.nan_patience:
@@ -554,18 +805,31 @@ class Trainer:
     # ---------------------------------------------------------------- validation, logs, plots
     def validate(self) -> dict:
         if self.validator is None:
+            self.ages = []
             return {}
-        m = self.validator(self.gen)
+        m = self.validator(self.ema.model if self.ema is not None else self.gen)
         m["fd_floor"] = self.validator.fd_floor
+        if self.ages:
+            m.update(horizon.age_histogram(self.ages))
+            self.ages = []
         return m
 
     def _log(self, rec: dict) -> None:
+        if not self.dist.main:
+            return
         self.out.mkdir(parents=True, exist_ok=True)
         with open(self.out / "log.jsonl", "a") as f:
             f.write(json.dumps(_jsonable(rec)) + "\n")
 
     def checkpoint(self, val: dict | None) -> None:
-        """Save ``last.pt`` (and ``best.pt`` when ``val`` improves the best score), log and plot."""
+        """Save ``last.pt`` (and ``best.pt`` when ``val`` improves the best score), log and plot. Every rank
+        calls it at the same iterations (the RNG states are gathered); rank 0 writes."""
+        self._ckpt_iter = self.iter
+        if self.dist.on:
+            self._rng_ranks = devices.gather(self._rng())
+            if not self.dist.main:
+                self.save(self.out / "last.pt")
+                return
         if val:
             improved = val["score"] < self.best_score
             if improved and self.finite():
@@ -579,6 +843,8 @@ class Trainer:
         plot_log(self.out)
 
     def write_config(self) -> None:
+        if not self.dist.main:
+            return
         self.out.mkdir(parents=True, exist_ok=True)
         cfg = {"train": asdict(self.cfg), "gen_config": self.gen_cfg.to_meta(),
                "d_config": asdict(d_config(self.cfg)) if self.ds else None,
@@ -586,7 +852,8 @@ class Trainer:
                "train_pieces": len(self.sampler.pieces),
                "gen_params": models.count_params(self.gen),
                "d_params": models.count_params(self.ds) if self.ds else 0,
-               "torch": torch.__version__, "val_note": self.val_note}
+               "torch": torch.__version__, "val_note": self.val_note, "device": str(self.device),
+               "world_size": self.dist.world}
         (self.out / "config.json").write_text(json.dumps(_jsonable(cfg), indent=1) + "\n")
 
     # ---------------------------------------------------------------- the loop
@@ -598,14 +865,15 @@ class Trainer:
         budget = cfg.minutes * 60.0
         minutes0 = self.minutes_total
         self._log({"type": "start", "iter": self.iter, "time": time.time(), "resume": cfg.resume,
-                   "gen_params": models.count_params(self.gen), "io": self.gen.io_meta()})
+                   "gen_params": models.count_params(self.gen), "io": self.gen.io_meta(),
+                   "device": str(self.device), "world_size": self.dist.world})
         if self.validator is not None and self.iter == 0:
             self._log({"type": "val_floor", "iter": 0, "fd_floor": self.validator.fd_floor,
                        "note": self.val_note})
         from tqdm import tqdm
 
         total = cfg.max_iters if cfg.max_iters else None
-        bar = tqdm(total=total, initial=self.iter, disable=not cfg.progress, dynamic_ncols=True,
+        bar = tqdm(total=total, initial=self.iter, disable=not (cfg.progress and self.dist.main), dynamic_ncols=True,
                    desc=f"{cfg.kind} {cfg.variant}", unit="it")
         acc: dict[str, list[float]] = {}
         t_log, c_log = time.monotonic(), time.process_time()
@@ -617,7 +885,10 @@ class Trainer:
                 if cfg.max_iters and self.iter >= cfg.max_iters:
                     stop = "max_iters"
                     break
-                if time.monotonic() - t_start > budget:
+                over = time.monotonic() - t_start > budget
+                if self.dist.on:                 # the ranks stop together (rank 0's clock may run ahead)
+                    over = devices.any_rank(over, self.device)
+                if over:
                     break
                 parts = self.step()
                 n_log += 1
@@ -650,12 +921,17 @@ class Trainer:
         finally:
             bar.close()
         self.minutes_total = minutes0 + (time.monotonic() - t_start) / 60.0
-        if not last_val or self.iter % cfg.val_every != 0:
+        if self._ckpt_iter != self.iter:
             last_val = self.validate()
             self.checkpoint(last_val)
         summary = {"type": "end", "iter": self.iter, "stop": stop, "minutes": self.minutes_total,
                    "best_score": self.best_score, "best_iter": self.best_iter, "skipped": self.skipped,
                    "reloads": self.reloads, **{f"final_{k}": v for k, v in last_val.items()}}
+        if self.dist.on:
+            summary.update(world_size=self.dist.world,
+                           rank_weight_spread=devices.weight_spread(self.gen, self.ds))
+            if not self.dist.main:
+                return summary
         if cfg.export:
             summary["export"] = self.export(cfg.export, "f16" if cfg.f16 else "f32")
         self._log(summary)
@@ -672,6 +948,17 @@ class Trainer:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         export.export_checkpoint(src, path, dtype=dtype)
         return src.name
+
+
+def _to_cpu(obj):
+    """A checkpoint dict with every tensor on the CPU (so a GPU run's files load anywhere)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.cpu()
+    if isinstance(obj, dict):
+        return {k: _to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_to_cpu(v) for v in obj)
+    return obj
 
 
 def _py_state():
@@ -815,9 +1102,39 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the generator head emits this many coefficients of a motion basis (principal "
                          f"directions of real velocities; 0 = 136 free coordinates; default {d['basis'].default}); "
                          "folded at export")
+    ap.add_argument("--state", choices=state_mod.STATE_KINDS, default=None,
+                    help="generator state: semantic = head pose + K expression modes with a fixed identity "
+                         "(docs/SPEC.md section 9), landmarks = 136 free coordinates (the paper; v1 files) "
+                         f"(default {d['state'].default})")
+    ap.add_argument("--modes", type=int, default=None,
+                    help=f"semantic state: expression modes K (default {d['modes'].default}, reports/state)")
+    ap.add_argument("--face-model", default=d["face_model"].default,
+                    help="semantic state: face model file (python -m training.state fit); default: fit on "
+                         "this run's train split")
+    ap.add_argument("--streams", type=int, default=d["streams"].default,
+                    help="long horizon: persistent stream cohorts carried across iterations (0 = the classic "
+                         "40-frame roll-outs from real windows; training.horizon)")
+    ap.add_argument("--stream-mean-s", type=float, default=d["stream_mean_s"].default,
+                    help="long horizon: mean stream age (s) at which a cohort restarts (exponential, capped at 300)")
+    ap.add_argument("--no-slow-d", action="store_true", help="long horizon: no slow window D (8 s at 5 fps)")
+    ap.add_argument("--no-augment-d", action="store_true",
+                    help="long horizon: no mirror/similarity augmentation of the D inputs")
+    ap.add_argument("--ema", type=float, default=d["ema"].default,
+                    help="EMA decay of G's weights (0 = off); the EMA generator is validated and exported")
+    ap.add_argument("--w-bound", type=float, default=d["w_bound"].default,
+                    help="long horizon: weight of the G loss on the squared excess beyond the bound knees")
+    ap.add_argument("--r1", type=float, default=d["r1"].default, help="R1 penalty weight on real windows (0 = off)")
+    ap.add_argument("--val-long-s", type=float, default=d["val_long_s"].default,
+                    help="validation also scores the windows this many seconds into each roll-out (0 = off)")
+    ap.add_argument("--leak-s", type=float, default=d["leak_s"].default,
+                    help="semantic velocity head: mean-reverting integration S' = S_0 + r (S - S_0) + G with "
+                         "r = exp(-1 / (LEAK_S * 25)) (0 = plain integration, the paper's)")
     ap.add_argument("--d-steps", type=int, default=d["d_steps"].default,
                     help="discriminator updates per generator update")
     ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")
+    ap.add_argument("--device", choices=devices.DEVICES, default="auto",
+                    help="where the networks train: auto = cuda when PyTorch sees a GPU, else cpu; under torchrun "
+                         "each process takes the GPU of its LOCAL_RANK (training.devices)")
     ap.add_argument("--out", default=None,
                     help="run folder (default runs/KIND-VARIANT-ABLATION-PRESET-sSEED)")
     ap.add_argument("--resume", action="store_true", help="continue OUT/last.pt")
@@ -857,7 +1174,10 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                 threads=args.threads, resume=args.resume, val_every=args.val_every, val_n=args.val_n,
                 val_frames=args.val_frames, log_every=args.log_every, nan_patience=args.nan_patience,
                 export=args.export, f16=args.f16, d_exhaustive=args.d_exhaustive,
-                progress=not args.no_progress, standardise=not args.no_standardise, d_steps=args.d_steps)
+                progress=not args.no_progress, standardise=not args.no_standardise, d_steps=args.d_steps,
+                face_model=args.face_model, streams=args.streams, stream_mean_s=args.stream_mean_s,
+                slow_d=not args.no_slow_d, augment_d=not args.no_augment_d, ema=args.ema, r1=args.r1,
+                val_long_s=args.val_long_s, leak_s=args.leak_s, w_bound=args.w_bound, device=args.device)
     if args.resume:
         if not args.out:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")
@@ -869,6 +1189,12 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                                  f"or start a new run in another --out")
             given[k] = saved.get(k, defaults[k].default)
         rest["val_n"], rest["val_frames"] = saved.get("val_n", args.val_n), saved.get("val_frames", args.val_frames)
+        # the long-horizon recipe continues as it was unless a flag says otherwise (flags at their defaults
+        # take the checkpoint's value)
+        defaults_now = TrainConfig()
+        for k in RECIPE_KEYS:
+            if k in saved and rest[k] == getattr(defaults_now, k):
+                rest[k] = saved[k]
     else:
         given = {k: (v if v is not None else defaults[k].default) for k, v in given.items()}
     return TrainConfig(out=args.out or "", **given, **rest)
@@ -901,7 +1227,7 @@ def main(argv=None) -> int:
         if cfg.resume:
             trainer.load_state_dict(load_checkpoint(Path(cfg.out) / "last.pt"))
         summary = trainer.run()
-    except (TrainError, data.DataError, models.ModelConfigError, losses.LossConfigError) as e:
+    except (TrainError, data.DataError, models.ModelConfigError, losses.LossConfigError, devices.DeviceError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except Exception as e:  # export errors and friends, with the module's own message
@@ -911,6 +1237,10 @@ def main(argv=None) -> int:
             print(f"error: {e}", file=sys.stderr)
             return 2
         raise
+    finally:
+        devices.shutdown()
+    if not trainer.dist.main:
+        return 0
     fmt = {k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in summary.items() if k != "type"}
     print("done: " + ", ".join(f"{k}={v}" for k, v in fmt.items()))
     return 0

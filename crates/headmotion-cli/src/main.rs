@@ -4,6 +4,7 @@
 //! headmotion [--assets DIR] generate [--model M] [--face F] [--seed S] [--frames N] --out PATH ...
 //! headmotion [--assets DIR] info [M]
 //! headmotion [--assets DIR] list
+//! headmotion render --frames IN.npy --out OUT.png|gif
 //! headmotion [--assets DIR] bench [...]
 //! headmotion completions SHELL
 //! ```
@@ -56,6 +57,20 @@ enum Command {
     },
     /// List the shipped models and reference faces
     List,
+    /// Draw frames of an .npy (T,68,2) or (K,T,68,2) as a .png strip or .gif
+    ///
+    /// Draws landmark frames that were made elsewhere (for example the frames of a long stream picked at
+    /// chosen times) with the project's renderer. .png writes a strip of every frame of the first
+    /// character (at most 16, longer inputs are subsampled evenly), .gif an animation at 25 fps
+    /// (characters in a grid). The view is framed on the first frame, as `generate` does.
+    Render {
+        /// The frames to draw: float32 or float64 .npy shaped (T,68,2) or (K,T,68,2)
+        #[arg(long = "frames", value_name = "IN.npy")]
+        frames: PathBuf,
+        /// Output .png or .gif
+        #[arg(long = "out", value_name = "PATH")]
+        out: PathBuf,
+    },
     /// Run the generator's step-time benchmarks
     Bench(BenchArgs),
     /// Print a shell completion script (bash, zsh, fish, elvish, powershell) to stdout
@@ -190,6 +205,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             Ok(())
         }
         Command::List => cmd_list(explicit),
+        Command::Render { frames, out } => cmd_render(frames, out),
         Command::Bench(a) => headmotion_cli::bench::run(&a, explicit).map_err(|e| match e {
             headmotion_cli::bench::BenchFailure::Usage(m) => Failure::Usage(m),
             headmotion_cli::bench::BenchFailure::Failed(m) => Failure::Failed(m),
@@ -249,5 +265,59 @@ fn cmd_list(explicit: Option<&std::path::Path>) -> Result<(), Failure> {
         };
         println!("  {:<28} {place}", f.name);
     }
+    Ok(())
+}
+
+/// `render`: draw frames made elsewhere (an .npy of (T,68,2) or (K,T,68,2)) as a .png strip or a .gif.
+fn cmd_render(input: PathBuf, out: PathBuf) -> Result<(), Failure> {
+    match headmotion_cli::export::Format::from_path(&out).map_err(|e| Failure::Usage(e.to_string()))? {
+        headmotion_cli::export::Format::Png | headmotion_cli::export::Format::Gif => {}
+        _ => {
+            return Err(Failure::Usage(format!(
+                "render writes .png or .gif, not {}; use `generate` for .npy/.json/.csv",
+                out.display()
+            )))
+        }
+    }
+    let bytes = std::fs::read(&input)
+        .map_err(|e| Failure::Failed(format!("cannot read {}: {e}", input.display())))?;
+    let arr = headmotion_cli::npy::parse(&bytes)
+        .map_err(|r| Failure::Failed(format!("{}: {r}", input.display())))?;
+    let (k, t) = match arr.shape.as_slice() {
+        [t, 68, 2] => (1, *t),
+        [k, t, 68, 2] => (*k, *t),
+        other => {
+            return Err(Failure::Failed(format!(
+                "{}: expected frames shaped (T,68,2) or (K,T,68,2), found {other:?}",
+                input.display()
+            )))
+        }
+    };
+    if k == 0 || t == 0 {
+        return Err(Failure::Failed(format!("{}: no frames to draw", input.display())));
+    }
+    if arr.data.iter().any(|v| !v.is_finite()) {
+        return Err(Failure::Failed(format!(
+            "{}: the frames hold NaN/inf; drop those frames before drawing",
+            input.display()
+        )));
+    }
+    let streams: Vec<Vec<headmotion_cli::faces::Points>> = arr
+        .data
+        .chunks_exact(t * 136)
+        .map(|c| {
+            c.chunks_exact(136)
+                .map(|f| {
+                    let mut p = [[0.0f32; 2]; 68];
+                    for (q, xy) in p.iter_mut().zip(f.chunks_exact(2)) {
+                        *q = [xy[0], xy[1]];
+                    }
+                    p
+                })
+                .collect()
+        })
+        .collect();
+    headmotion_cli::export::write_streams(&out, &streams)?;
+    eprintln!("wrote {} ({k} character(s) x {t} frames)", out.display());
     Ok(())
 }
