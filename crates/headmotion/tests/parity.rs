@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use headmotion::landmarks::FRAME;
-use headmotion::{Generator, Model};
+use headmotion::{Generator, KernelPath, Model};
 
 const STAGE_TOL: f32 = 1e-5;
 const FRAMES_TOL: f32 = 1e-4;
@@ -192,12 +192,20 @@ fn replay(model: Arc<Model>, fx: &Fixture) -> Replay {
     }
 }
 
+/// Every fixture runs through both kernel paths: the one this CPU picks (AVX-512 when present) and the
+/// portable tile forced for the whole model ([`KernelPath::Portable`]).
 fn check_fixture(name: &str) {
     let fx = read_fixture(name);
-    let model = Arc::new(
-        Model::load(fixtures_dir().join(&fx.meta["weights"]))
-            .unwrap_or_else(|e| panic!("{name}: {e}")),
-    );
+    let model = Model::load(fixtures_dir().join(&fx.meta["weights"]))
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
+    for path in [KernelPath::Auto, KernelPath::Portable] {
+        let m = model.with_kernel_path(path);
+        assert_eq!(m.kernel_path(), path);
+        check_fixture_with(&format!("{name} ({path:?} kernels)"), &fx, Arc::new(m));
+    }
+}
+
+fn check_fixture_with(name: &str, fx: &Fixture, model: Arc<Model>) {
     let semantic = model.face_model().is_some();
     let probe = model.face_model().cloned();
     let Replay {
@@ -206,7 +214,7 @@ fn check_fixture(name: &str) {
         frames,
         states,
         engaged,
-    } = replay(model, &fx);
+    } = replay(model, fx);
     let stages: Vec<String> = serde_json::from_str(&fx.meta["stages"]).expect("stages JSON");
     assert!(stages.len() >= 10, "{name}: only {} stages", stages.len());
     let mut worst = 0.0f32;
@@ -294,8 +302,7 @@ fn check_fixture(name: &str) {
             format!(", 120-state error {ws:.2e}, bound probe error {wb:.2e}, engaged {engaged:?}");
     }
     eprintln!(
-        "{}: {} stages, worst stage error {worst:.2e}, 120-frame error {w:.2e}{extra}",
-        fx.name,
+        "{name}: {} stages, worst stage error {worst:.2e}, 120-frame error {w:.2e}{extra}",
         stages.len()
     );
 }
