@@ -150,9 +150,9 @@ def read_weights_meta(path: Path) -> dict:
         raise EvaluateError(f"cannot read model weights {path}: {e} (pass a headmotion-weights .safetensors)") from e
 
 
-def model_row(spec: str, device="cpu") -> Row:
-    """``path`` or ``name=path`` -> a Row that runs ``training.models.generate`` on ``export.load(path)``
-    (the generator on ``device``; inputs and draws stay on the host, outputs come back to it)."""
+def model_spec(spec: str) -> tuple[str, Path, dict]:
+    """``PATH`` or ``NAME=PATH`` of a headmotion-weights file -> ``(name or "", path, metadata)``; a missing
+    file or another format is an :class:`EvaluateError` naming the fix."""
     name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
     path = Path(path)
     if not path.is_file():
@@ -161,6 +161,13 @@ def model_row(spec: str, device="cpu") -> Row:
     if meta.get("format") != "headmotion-weights":
         raise EvaluateError(f"{path} is not a headmotion-weights file (format={meta.get('format')!r}); "
                             "export it with training.export")
+    return name, path, meta
+
+
+def model_row(spec: str, device="cpu") -> Row:
+    """``path`` or ``name=path`` -> a Row that runs ``training.models.generate`` on ``export.load(path)``
+    (the generator on ``device``; inputs and draws stay on the host, outputs come back to it)."""
+    name, path, meta = model_spec(spec)
     if meta.get("kind") in ("actor", "hitdvae"):  # the paper's comparison VAEs: training.vae, prior samples
         from . import vae
 
@@ -571,14 +578,7 @@ def write_report(out: Path, result: dict, st: Settings, info: dict) -> None:
     (out / "report.md").write_text("\n".join(L) + "\n")
 
 
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(type(o).__name__)
+_json_default = LE._json   # numpy scalars and arrays, paths
 
 
 # -------------------------------------------------------------------------------------------- plots
@@ -849,14 +849,7 @@ def default_long_models() -> list[str]:
 
 def long_source(spec: str, cli_path, python_minutes: int) -> LE.Source:
     """``NAME=PATH`` -> a Source: the Rust CLI for crate models, PyTorch for actor/hitdvae."""
-    name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
-    path = Path(path)
-    if not path.is_file():
-        raise EvaluateError(f"model file {path} not found (pass PATH or NAME=PATH of a .safetensors)")
-    meta = read_weights_meta(path)
-    if meta.get("format") != "headmotion-weights":
-        raise EvaluateError(f"{path} is not a headmotion-weights file (format={meta.get('format')!r}); "
-                            "export it with training.export")
+    name, path, meta = model_spec(spec)
     info = {"path": str(path), "sha256": M.sha256_file(path), **{k: meta.get(k, "") for k in ("kind", "variant", "version")}}
     if meta.get("kind") in ("actor", "hitdvae"):
         row = model_row(spec)

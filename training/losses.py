@@ -155,6 +155,13 @@ class Discriminators(nn.Module):
         self.window = window
         self.joint = joint
 
+    def load_feature_stats(self, stats: dict[str, torch.Tensor]) -> None:
+        """Load one set of feature statistics (``models.feature_stats``) into every window/frame D (the
+        slow D of the long-horizon recipe reads other features and gets its own)."""
+        for d in (self.frame, self.window, self.joint):
+            if d is not None:
+                d.load_feature_stats(stats)
+
     def scores(self, feats: torch.Tensor, observed: int) -> dict[str, torch.Tensor]:
         """``feats (B, T, 408)`` -> ``{"frame": (B, T-K), "window": (B,), "joint": (B/2,)}``."""
         out = {

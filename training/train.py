@@ -398,10 +398,7 @@ def standardise(gen: models.Generator, ds: losses.Discriminators | None, pieces,
         top = torch.argsort(ev, descending=True)[:gen.cfg.basis]
         gen.set_basis(vec[:, top] * ev[top].clamp_min(0).sqrt() / out_std)
     if ds is not None:
-        stats = models.feature_stats(losses.features(pos, vel0))
-        for d in (ds.frame, ds.window, ds.joint):
-            if d is not None:
-                d.load_feature_stats(stats)
+        ds.load_feature_stats(models.feature_stats(losses.features(pos, vel0)))
     return gen.io_meta()
 
 
@@ -418,10 +415,7 @@ def _standardise_state(gen: models.Generator, ds, pos, vel0, ref) -> dict:
     std = torch.cat([flat_s.std(0), flat_v.std(0)]).clamp_min(1e-6)
     gen.set_io_vectors(shift, std, target.std(0).clamp_min(1e-6))
     if ds is not None:
-        stats = models.feature_stats(losses.features(st, sv0))
-        for dd in (ds.frame, ds.window, ds.joint):
-            if dd is not None:
-                dd.load_feature_stats(stats)
+        ds.load_feature_stats(models.feature_stats(losses.features(st, sv0)))
     return gen.io_meta()
 
 
@@ -482,10 +476,7 @@ class Trainer:
                               if cfg.augment_d else None)
             with torch.no_grad():                                      # the Ds read S - C: their statistics too
                 r_s, r_v = horizon.real_centred(self.gen, self.real_sampler.sample(128))
-            stats = models.feature_stats(losses.features(r_s, r_v))
-            for dd in (self.ds.frame, self.ds.window, self.ds.joint):
-                if dd is not None:
-                    dd.load_feature_stats(stats)
+            self.ds.load_feature_stats(models.feature_stats(losses.features(r_s, r_v)))
             self.aug_gen = torch.Generator(device=self.device).manual_seed(rs + 99)
             if cfg.slow_d:
                 dc = d_config(cfg)
