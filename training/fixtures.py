@@ -69,6 +69,10 @@ FIXTURES = [
     FixtureSpec("rnn-semantic-delta", "suhmo-rnn", 32, {"variant": "delta"}, head_scale=0.04, semantic=True),
     FixtureSpec("rnn-semantic-f16", "suhmo-rnn", 33, dtype="f16", head_scale=0.003, semantic=True),
     FixtureSpec("rnn-semantic-leak", "suhmo-rnn", 34, {"leak": 0.9}, head_scale=0.01, semantic=True),
+    FixtureSpec("rnn-semantic-latent", "suhmo-rnn", 35, {"latent": 3, "latent_hold": 7}, k3=True, head_scale=0.01,
+                semantic=True),
+    FixtureSpec("transformer-semantic-latent", "suhmo-transformer", 43, {"context": 8, "latent": 3, "latent_hold": 7},
+                head_scale=0.01, semantic=True),
     FixtureSpec("transformer-semantic", "suhmo-transformer", 41, {"context": 8}, k3=True, head_scale=0.003,
                 semantic=True),
     FixtureSpec("transformer-semantic-delta", "suhmo-transformer", 42, {"variant": "delta", "context": 8},
@@ -198,6 +202,14 @@ def _semantic_outputs(gen: models.Generator, stream, states: list, ref: torch.Te
             "output.engaged": stream.engaged.float(), **_bound_probe(gen)}
 
 
+def _latent_meta(gen: models.Generator, spec: FixtureSpec) -> dict:
+    """Latent models (SPEC 9.7): the rows' keys ``latent_key(seed, 0 / 1)`` (decimal strings) and amplitude."""
+    if not gen.cfg.latent:
+        return {}
+    keys = [str(int(models.latent_key(spec.seed, r))) for r in range(2)]
+    return {"latent_keys": json.dumps(keys), "latent_scale": str(NOISE.latent)}
+
+
 def _k1(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, weights: str) -> dict:
     trace: dict = {}
     anim = models.ReferenceAnimator(gen, ref, NOISE, seed=spec.seed, trace=trace, trace_steps=TRACE_STEPS)
@@ -210,7 +222,8 @@ def _k1(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, w
     draws = {"flip": d["flip"], "rescale": float(d["rescale"]), "offset": [float(v) for v in d["offset"]],
              "vel": [[float(v) for v in row] for row in d["vel"]]}
     extra = {"seed": str(spec.seed), "noise": json.dumps(asdict(NOISE)), "draws": json.dumps(draws),
-             "about": "ReferenceAnimator run: row 0 the reference face, row 1 its augmented partner"}
+             "about": "ReferenceAnimator run: row 0 the reference face, row 1 its augmented partner",
+             **_latent_meta(gen, spec)}
     return _write_fixture(path, weights, {"frames": anim.frames, "vel0": anim.vel0}, trace, None,
                           torch.stack(frames, 1), 1, extra, _semantic_outputs(gen, anim.stream, states, anim.ref))
 
@@ -226,14 +239,16 @@ def _k3(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, w
     v0 = torch.from_numpy(vel0).to(dev)
     trace: dict = {}
     ref_t = frames_obs[0:1, 0].repeat(2, 1)                        # (2,136): the reference face for both rows
+    keys = np.array([models.latent_key(spec.seed, r) for r in range(2)], np.uint64)
     with torch.no_grad():
-        stream, recon = gen.begin(frames_obs, v0, trace, TRACE_STEPS, ref=ref_t)
+        stream, recon = gen.begin(frames_obs, v0, trace, TRACE_STEPS, ref=ref_t, latent_keys=keys)
         frames, states = [], []
         for _ in range(N_FRAMES):
             frames.append(stream.advance())
             states.append(stream.s.clone())
         frames = torch.stack(frames, 1)
-    extra = {"seed": str(spec.seed), "about": "K = 3 teacher forcing on a drifting, jittered copy of the pair"}
+    extra = {"seed": str(spec.seed), "about": "K = 3 teacher forcing on a drifting, jittered copy of the pair",
+             **_latent_meta(gen, spec)}
     return _write_fixture(path, weights, {"frames": frames_obs, "vel0": v0}, trace, recon, frames, 3, extra,
                           _semantic_outputs(gen, stream, states, ref_t))
 
@@ -353,6 +368,8 @@ def _readme(table, out: Path) -> str:
         "`state_vel`, `engaged` (1/0 per row), `pos` (decoded); `x`/`head`/`velocity` are in state",
         "coordinates; `output.states` (2, 120, D), `output.engaged` (steps with the bound engaged, per row),",
         "`bound.probe_in/out` (the bound on values inside, near and far outside the knees).",
+        "Latent fixtures (`*-latent*`, SPEC 9.7): `step{t}.latent` is the latent appended to the step input;",
+        "the rows' keys are the `latent_keys` metadata (`latent_key(seed, row)`), their amplitude `latent_scale`.",
         "`noise-pair.fixture.safetensors`: Python's partner augmentation for given draws;",
         "`face-norm.fixture.safetensors`: SPEC 2 normalisation of faces in pixels (see their `about`).",
         "",

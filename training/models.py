@@ -114,6 +114,8 @@ class GenConfig:
     state: str = "landmarks"    # "landmarks" (136 free coordinates, v1) or "semantic" (pose + modes, SPEC 9)
     modes: int = 0              # semantic: K expression modes (state width 4 + K); 0 for landmarks
     leak: float = 1.0           # semantic velocity head: mean reversion S' = S_ref + leak (S - S_ref) + G (1 = none)
+    latent: int = 0             # noise at head speed: L latent channels appended to every step input (0 = none)
+    latent_hold: int = 20       # frames between the latent's knots (smoothstep between them; 20 = 0.8 s)
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -145,6 +147,13 @@ class GenConfig:
         if self.state == "semantic" and self.basis:
             raise ModelConfigError("the motion basis (basis > 0) is for the landmark state; the semantic state "
                                    "is its own basis: use basis 0")
+        for name, lo, hi in (("latent", 0, 64), ("latent_hold", 1, 1000)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ModelConfigError(f"{name} must be an integer in {lo}..{hi}, got {v!r}")
+        if self.latent and not self.semantic:
+            raise ModelConfigError("the latent noise input (latent > 0) is for the semantic state (SPEC 9.7): "
+                                   "use latent 0 for landmark models")
 
     @property
     def semantic(self) -> bool:
@@ -155,6 +164,11 @@ class GenConfig:
     def width(self) -> int:
         """State width D: 136 (landmarks) or 4 + K (semantic); the step input is 2 D wide."""
         return face_state.POSE + self.modes if self.semantic else N_COORDS
+
+    @property
+    def step_in(self) -> int:
+        """Width of a step token: ``[S, V]`` (2D) then the latent (L, SPEC 9.7)."""
+        return 2 * self.width + self.latent
 
     @property
     def output(self) -> str:
@@ -175,6 +189,8 @@ class GenConfig:
             meta.update(state=self.state, modes=self.modes)
             if self.leak != 1.0:
                 meta["leak"] = float(self.leak)
+            if self.latent:
+                meta.update(latent=self.latent, latent_hold=self.latent_hold)
         return meta
 
     @property
@@ -203,7 +219,8 @@ class GenConfig:
         pm = meta.get("pair_mixing", True)
         cfg = cls(kind=kind, variant=variant, pair_mixing=pm, basis=int(meta.get("basis", 0)),
                   state=meta.get("state", "landmarks"), modes=int(meta.get("modes", 0)),
-                  leak=float(meta.get("leak", 1.0)),
+                  leak=float(meta.get("leak", 1.0)), latent=int(meta.get("latent", 0)),
+                  latent_hold=int(meta.get("latent_hold", 20)),
                   **{n: meta[n] for n in names})
         if cfg.output != output:
             raise ModelConfigError(f"config says output {output!r} but variant {variant!r} implies "
@@ -249,9 +266,12 @@ class Stream:
     """
 
     def __init__(self, gen: "Generator", p0: torch.Tensor, vel0: torch.Tensor,
-                 trace: dict | None = None, trace_steps: int = 0, ref: torch.Tensor | None = None):
+                 trace: dict | None = None, trace_steps: int = 0, ref: torch.Tensor | None = None,
+                 latent_keys: np.ndarray | None = None, latent_scale: float = 1.0):
         self.gen = gen
         self.t = 0
+        self.latent = (Latent(p0.shape[0], gen.cfg.latent, gen.cfg.latent_hold, p0.device, latent_keys,
+                              latent_scale) if gen.cfg.latent else None)
         self.trace, self.trace_steps = trace, trace_steps
         self.partner = partner_index(p0.shape[0], gen.cfg.pair_mixing, p0.device)
         self.engaged = torch.zeros(p0.shape[0], dtype=torch.long, device=p0.device)
@@ -287,7 +307,13 @@ class Stream:
         x = torch.cat([self.s, self.v], -1)                           # (B,2D)
         if tr is not None:
             tr["x"] = x
-        g, self.state = self.gen.step(self.gen.norm_in(x), self.state, self.partner, tr)
+        xin = self.gen.norm_in(x)
+        if self.latent is not None:                                   # noise at head speed (SPEC 9.7)
+            z = self.latent.at(self.t)                                 # (B,L)
+            if tr is not None:
+                tr["latent"] = z
+            xin = torch.cat([xin, z], -1)
+        g, self.state = self.gen.step(xin, self.state, self.partner, tr)
         g = self.gen.head_map(g)                                       # (B,D)
         if self.gen.cfg.output == "delta":
             raw = self.s_ref + g
@@ -320,6 +346,74 @@ class Stream:
         self.last_state = s_next
         self.t += 1
         return p_next
+
+
+# --------------------------------------------------------------------------------------------------
+# noise at head speed (SPEC 9.7)
+# --------------------------------------------------------------------------------------------------
+_M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
+
+
+def splitmix64(x: np.ndarray) -> np.ndarray:
+    """SplitMix64 finaliser (Steele et al. 2014) of ``uint64`` values, elementwise (wrapping arithmetic)."""
+    with np.errstate(over="ignore"):
+        z = np.asarray(x, np.uint64) + np.uint64(0x9E3779B97F4A7C15)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return z ^ (z >> np.uint64(31))
+
+
+def latent_key(seed: int, row: int) -> np.uint64:
+    """The latent key of row ``row`` of a run seeded ``seed`` (SPEC 9.7; the crate computes the same)."""
+    s = splitmix64(np.array([int(seed) & 0xFFFFFFFFFFFFFFFF], np.uint64))
+    with np.errstate(over="ignore"):
+        return splitmix64(s + np.uint64(row))[0]
+
+
+def latent_normals(keys: np.ndarray, knot: int, channels: int) -> np.ndarray:
+    """Counter-based standard normals ``(B, L)`` f32: knot ``knot`` of rows with ``keys (B,) uint64``
+    (Box-Muller on two SplitMix64 hashes of ``(key, 2 (knot L + c) + {0, 1})``); stateless, so Python
+    and the crate draw the same latent for the same key."""
+    keys = np.asarray(keys, np.uint64)[:, None]
+    idx = np.uint64(knot) * np.uint64(channels) + np.arange(channels, dtype=np.uint64)[None]
+    with np.errstate(over="ignore"):
+        a = splitmix64(keys ^ splitmix64(np.uint64(2) * idx))
+        b = splitmix64(keys ^ splitmix64(np.uint64(2) * idx + np.uint64(1)))
+    u1 = ((a >> np.uint64(11)).astype(np.float64) + 0.5) * 2.0 ** -53
+    u2 = (b >> np.uint64(11)).astype(np.float64) * 2.0 ** -53
+    return (np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)).astype(np.float32)
+
+
+class Latent:
+    """The latent input of a stream: standard-normal knots every ``hold`` frames, eased between them with
+    smoothstep, ``z_t = scale (k_j + w (k_{j+1} - k_j))``, ``j = t // hold``, ``w = u^2 (3 - 2u)``,
+    ``u = (t mod hold) / hold``. Knots come from :func:`latent_normals` of the rows' ``keys`` when given
+    (inference, parity with the crate), else from ``torch.randn`` (training)."""
+
+    def __init__(self, rows: int, channels: int, hold: int, device, keys: np.ndarray | None = None,
+                 scale: float = 1.0):
+        self.rows, self.channels, self.hold, self.device = rows, channels, hold, device
+        self.keys = None if keys is None else np.asarray(keys, np.uint64)
+        if self.keys is not None and self.keys.shape != (rows,):
+            raise ModelConfigError(f"latent keys must be ({rows},) uint64, got {self.keys.shape}")
+        self.scale = float(scale)
+        self.j = 0
+        self.k0, self.k1 = self._knot(0), self._knot(1)
+
+    def _knot(self, j: int) -> torch.Tensor:
+        if self.keys is None:
+            return torch.randn(self.rows, self.channels, device=self.device)
+        return torch.from_numpy(latent_normals(self.keys, j, self.channels)).to(self.device)
+
+    def at(self, t: int) -> torch.Tensor:
+        """The latent ``(B, L)`` of step ``t`` (steps are visited in order)."""
+        j = t // self.hold
+        while self.j < j:
+            self.j += 1
+            self.k0, self.k1 = self.k1, self._knot(self.j + 1)
+        u = (t - j * self.hold) / self.hold
+        w = u * u * (3.0 - 2.0 * u)
+        return self.scale * (self.k0 + w * (self.k1 - self.k0))
 
 
 class _Prefixed:
@@ -514,16 +608,20 @@ class Generator(nn.Module):
         return out
 
     def begin(self, frames_obs: torch.Tensor, vel0: torch.Tensor, trace: dict | None = None,
-              trace_steps: int = 0, ref: torch.Tensor | None = None) -> tuple[Stream, torch.Tensor]:
+              trace_steps: int = 0, ref: torch.Tensor | None = None, latent_keys: np.ndarray | None = None,
+              latent_scale: float = 1.0) -> tuple[Stream, torch.Tensor]:
         """Teacher-force the observed frames: ``frames_obs (B,K,136)``, ``vel0 (B,136)`` ->
         (a :class:`Stream` positioned at frame ``K-1``, ``recon (B,K-1,136)``). ``ref (B,136)``: each
         row's reference face for the semantic state's pose (SPEC 9.5; default frame 0; ignored by the
-        landmark state). The stream's ``states`` list holds the state of every frame so far."""
+        landmark state). ``latent_keys (B,) uint64`` / ``latent_scale``: the latent of a latent model
+        (SPEC 9.7; no keys = ``torch.randn`` knots, as in training). The stream's ``states`` list holds
+        the state of every frame so far."""
         _check_inputs(frames_obs, vel0)
         b, k, _ = frames_obs.shape
         if ref is not None and tuple(ref.shape) != (b, N_COORDS):
             raise ModelConfigError(f"ref must be ({b}, 136) reference faces, got {tuple(ref.shape)}")
-        s = Stream(self, frames_obs[:, 0], vel0, trace, trace_steps, ref=ref)
+        s = Stream(self, frames_obs[:, 0], vel0, trace, trace_steps, ref=ref, latent_keys=latent_keys,
+                   latent_scale=latent_scale)
         s.states = [s.s]
         s.recon_states = []
         recon = []
@@ -605,9 +703,9 @@ class SuhmoRNN(Generator):
             raise ModelConfigError(f"SuhmoRNN needs kind suhmo-rnn, got {cfg.kind}")
         self.cfg = cfg
         h, m = cfg.hidden, cfg.mlp
-        step_in = 2 * cfg.width                                       # X = [S, V]
+        step_in = cfg.step_in                                         # X = [S, V, z]
         self.init = nn.Module()
-        self.init.fc1 = _lin(step_in, 2 * h)
+        self.init.fc1 = _lin(2 * cfg.width, 2 * h)                     # the start token [S, V]
         self.init.fc2 = _lin(2 * h, 2 * h)
         self.lstm = nn.LSTMCell(step_in + h, h)
         self.out = nn.Module()
@@ -741,7 +839,7 @@ class SuhmoTransformer(Generator):
         if cfg.kind != "suhmo-transformer":
             raise ModelConfigError(f"SuhmoTransformer needs kind suhmo-transformer, got {cfg.kind}")
         self.cfg = cfg
-        self.embed = _lin(2 * cfg.width, cfg.embed)
+        self.embed = _lin(cfg.step_in, cfg.embed)
         self.blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.layers))
         self.head = nn.Module()
         self.head.fc1 = _lin(cfg.embed, cfg.head_hidden)
@@ -776,14 +874,20 @@ class SuhmoTransformer(Generator):
             trace["head_fc1"], trace["head_ln"] = a, n
         return g
 
-    def full(self, xs: torch.Tensor) -> torch.Tensor:
-        """Full recomputation with the band mask: raw step inputs ``xs (B,T,272)`` -> head outputs
-        ``(B,T,136)`` (after ``out_scale``); row ``t`` is what :meth:`step` returns at frame ``t`` (the reference for the KV
-        cache, and the causality tests)."""
+    def full(self, xs: torch.Tensor, zs: torch.Tensor | None = None) -> torch.Tensor:
+        """Full recomputation with the band mask: raw step inputs ``xs (B,T,272)`` (and the latent
+        ``zs (B,T,L)`` of a latent model) -> head outputs ``(B,T,136)`` (after ``out_scale``); row ``t``
+        is what :meth:`step` returns at frame ``t`` (the reference for the KV cache, and the causality
+        tests)."""
         b, t, _ = xs.shape
         partner = partner_index(b, self.cfg.pair_mixing, xs.device)
         mask = band_mask(t, t, self.cfg.context, xs.device)
-        x = self.embed(self.norm_in(xs))                               # (B,T,E)
+        xin = self.norm_in(xs)
+        if self.cfg.latent:
+            if zs is None or tuple(zs.shape) != (b, t, self.cfg.latent):
+                raise ModelConfigError(f"a latent model's full() needs zs ({b}, {t}, {self.cfg.latent})")
+            xin = torch.cat([xin, zs], -1)
+        x = self.embed(xin)                                            # (B,T,E)
         for blk in self.blocks:
             sa = blk.self_attn
             x = blk.ln1(x + sa.attend(sa.split(sa.q(x)), sa.split(sa.k(x)), sa.split(sa.v(x)), mask))
@@ -1095,14 +1199,15 @@ class NoiseSettings:
     rescale_min: float = 0.8    # partner rescale factor uniform in [rescale_min, 1]
     translate: float = 1.0      # fraction of the free room used by the partner's translation
     init_vel: float = 0.01      # initial velocity of each row uniform in [-init_vel, init_vel]^2
+    latent: float = 1.0         # amplitude of the latent input of a latent model (SPEC 9.7; 1 = as trained)
 
     def __post_init__(self):
         ok = (0.0 <= self.flip_prob <= 1.0 and 0.0 < self.rescale_min <= 1.0 and 0.0 <= self.translate <= 1.0
-              and 0.0 <= self.init_vel <= 1.0)
+              and 0.0 <= self.init_vel <= 1.0 and 0.0 <= self.latent <= 4.0)
         if not ok:
             raise ModelConfigError(
                 f"noise settings out of range ({asdict(self)}): need flip_prob in [0,1], rescale_min in (0,1], "
-                "translate in [0,1], init_vel in [0,1]")
+                "translate in [0,1], init_vel in [0,1], latent in [0,4]")
 
 
 def _check_ref(ref) -> np.ndarray:
@@ -1160,8 +1265,10 @@ class ReferenceAnimator:
         self.vel0 = torch.from_numpy(vel0).to(dev)                     # (2,136)
         self.gen = gen.eval()
         self.ref = torch.from_numpy(np.stack([frames[0], frames[0]])).to(dev)  # (2,136): R for both rows (SPEC 9.5)
+        keys = np.array([latent_key(seed, 0), latent_key(seed, 1)], np.uint64)
         with torch.no_grad():
-            self.stream, _ = gen.begin(self.frames, self.vel0, trace, trace_steps, ref=self.ref)
+            self.stream, _ = gen.begin(self.frames, self.vel0, trace, trace_steps, ref=self.ref,
+                                       latent_keys=keys, latent_scale=settings.latent)
         self.last_pair = frames
 
     def step(self) -> np.ndarray:
@@ -1193,7 +1300,8 @@ def generate(gen: Generator, refs, n_frames: int, settings: NoiseSettings | None
     gen.eval()
     try:
         with torch.no_grad(), parametrize.cached():
-            stream, _ = gen.begin(frames, vel0, ref=ref)
+            keys = np.array([latent_key(seed, r) for r in range(frames.shape[0])], np.uint64)
+            stream, _ = gen.begin(frames, vel0, ref=ref, latent_keys=keys, latent_scale=settings.latent)
             out = [stream.advance()[0::2] for _ in range(n_frames)]
     finally:
         gen.train(was)

@@ -78,8 +78,10 @@ from training import state as state_mod
 
 KINDS = models.KINDS
 PRESETS = ("cpu", "paper", "tiny")
-MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes")
-RECIPE_KEYS = ("leak_s", "streams", "stream_mean_s", "slow_d", "augment_d", "ema", "r1", "val_long_s", "w_bound")
+MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes",
+              "latent", "latent_hold")
+RECIPE_KEYS = ("leak_s", "streams", "stream_mean_s", "slow_d", "augment_d", "ema", "r1", "val_long_s", "w_bound",
+               "d_jitter")
 """Settings a resume keeps from the checkpoint unless the flag is given (``leak_s`` is model-defining)."""
 """Settings that define a run: fixed at the start, taken from the checkpoint on resume."""
 CKPT_VERSION = 1
@@ -126,6 +128,10 @@ class TrainConfig:
     val_long_s: float = 0.0       # validation also scores the windows this many seconds into the roll-out
     leak_s: float = 0.0           # semantic velocity head: mean-reversion time constant (s) towards the start; 0 = none
     w_bound: float = 1.0          # long horizon: weight of the loss on the squared excess beyond the bound knees
+    latent: int = 0               # semantic state: latent noise channels at head speed (SPEC 9.7; 0 = none)
+    latent_hold: int = 20         # frames between the latent's knots
+    d_jitter: float = 1.0         # long horizon: scale of the similarity jitter of the D inputs (0 = mirror only)
+    init_from: str = ""           # start from this checkpoint's networks (G, EMA, Ds; new latent inputs at 0)
     threads: int = 1
     device: str = "cpu"           # auto | cpu | cuda (training.devices); the CLI's default is auto
     out: str = ""
@@ -182,6 +188,17 @@ class TrainConfig:
                              f"(gan or l2), got {self.leak_s}")
         if not (0.0 <= self.w_bound <= 1e4):
             raise TrainError(f"--w-bound must be in 0..10000, got {self.w_bound}")
+        if isinstance(self.latent, bool) or not isinstance(self.latent, int) or not 0 <= self.latent <= 64 \
+                or isinstance(self.latent_hold, bool) or not isinstance(self.latent_hold, int) \
+                or not 1 <= self.latent_hold <= 1000:
+            raise TrainError(f"--latent must be an integer in 0..64 and --latent-hold in 1..1000, got "
+                             f"{self.latent!r}, {self.latent_hold!r}")
+        if self.latent and self.state != "semantic":
+            raise TrainError("--latent (noise at head speed) needs --state semantic")
+        if not (0.0 <= self.d_jitter <= 10.0):
+            raise TrainError(f"--d-jitter must be in 0..10 (a scale of the default jitter), got {self.d_jitter}")
+        if self.init_from and not Path(self.init_from).is_file():
+            raise TrainError(f"--init-from {self.init_from} not found: pass a run's last.pt or best.pt")
         if not (1.0 <= self.stream_mean_s <= 3600):
             raise TrainError(f"--stream-mean-s must be in 1..3600 seconds, got {self.stream_mean_s}")
         if self.state == "semantic" and not self.standardise:
@@ -212,7 +229,8 @@ def gen_config(cfg: TrainConfig) -> models.GenConfig:
     return models.GenConfig.preset(cfg.kind, cfg.preset, variant=cfg.variant,
                                    pair_mixing=cfg.loss_config.pair_mixing, basis=0 if semantic else cfg.basis,
                                    state=cfg.state, modes=cfg.modes if semantic else 0,
-                                   leak=math.exp(-1.0 / (cfg.leak_s * data.FPS)) if cfg.leak_s else 1.0)
+                                   leak=math.exp(-1.0 / (cfg.leak_s * data.FPS)) if cfg.leak_s else 1.0,
+                                   latent=cfg.latent if semantic else 0, latent_hold=cfg.latent_hold)
 
 
 def d_config(cfg: TrainConfig) -> models.DConfig:
@@ -332,6 +350,67 @@ class Validator:
 # --------------------------------------------------------------------------------------------------
 # the trainer
 # --------------------------------------------------------------------------------------------------
+def _grow(old: torch.Tensor, new: torch.Tensor, at: int) -> torch.Tensor:
+    """``old`` weights into the shape of ``new``: the columns from ``at`` on move right by the width
+    difference and the inserted columns are zero (a new input the old network never read)."""
+    if old.shape == new.shape:
+        return old
+    if old.dim() != 2 or new.dim() != 2 or old.shape[0] != new.shape[0] or new.shape[1] < old.shape[1]:
+        raise TrainError(f"cannot grow a {tuple(old.shape)} weight into {tuple(new.shape)}")
+    extra = new.shape[1] - old.shape[1]
+    out = torch.zeros_like(new)
+    out[:, :at] = old[:, :at]
+    out[:, at + extra:] = old[:, at:]
+    return out
+
+
+def transfer_generator(gen: models.Generator, old: dict) -> list[str]:
+    """Load a generator state ``old`` into ``gen``, growing the input layers by the latent columns
+    ``gen`` has and ``old`` lacks (SPEC 9.7: the latent follows ``[S, V]`` in every step input); spectral
+    norm's right vector gets zeros there too, so the grown generator computes what the old one did.
+    Returns the names that were grown."""
+    cfg = gen.cfg
+    new = gen.state_dict()
+    inserts = {"lstm.weight_ih": 2 * cfg.width, "embed.weight": 2 * cfg.width,
+               "out.fc1.parametrizations.weight.original": cfg.hidden + 2 * cfg.width,
+               "out.fc1.weight": cfg.hidden + 2 * cfg.width}
+    state, grown = {}, []
+    for k, v in new.items():
+        if k not in old:
+            raise TrainError(f"--init-from: the checkpoint has no {k}: it is another kind of model")
+        o = old[k]
+        if o.shape != v.shape:
+            sn_v = k.replace(".parametrizations.weight.0._v", ".parametrizations.weight.original")
+            if k in inserts:
+                o = _grow(o, v, inserts[k])
+                grown.append(k)
+            elif k.endswith("._v") and sn_v in inserts:
+                # spectral norm's right singular vector: zero on the new columns keeps sigma's estimate
+                o = _grow(o[None], v[None], inserts[sn_v])[0]
+            else:
+                raise TrainError(f"--init-from: {k} is {tuple(o.shape)} there, {tuple(v.shape)} here: "
+                                 "only latent input columns can be added")
+        state[k] = o
+    gen.load_state_dict(state)
+    return grown
+
+
+def init_from(trainer: "Trainer", path: str) -> str:
+    """Start ``trainer`` from the networks of checkpoint ``path`` (``--init-from``)."""
+    ck = load_checkpoint(Path(path))
+    grown = transfer_generator(trainer.gen, ck["gen"])
+    if trainer.ema is not None:
+        transfer_generator(trainer.ema.model, ck.get("gen_ema", ck["gen"]))
+        trainer.ema.n = int(ck.get("ema_n", 0))
+    if trainer.ds is not None and ck.get("d"):
+        try:
+            trainer.ds.load_state_dict(ck["d"])
+        except RuntimeError as e:
+            raise TrainError(f"--init-from: the discriminators do not match ({e}); use the same recipe") from e
+    note = f"networks from {path} (iteration {ck.get('iter')})"
+    return note + (f", latent columns added to {', '.join(grown)}" if grown else "")
+
+
 def _finite_module(m: torch.nn.Module | None) -> bool:
     if m is None:
         return True
@@ -462,7 +541,8 @@ class Trainer:
                                           augment=True, seed=rs)
         self.hc = horizon.HorizonConfig(cohorts=cfg.streams, window=cfg.horizon, mean_s=cfg.stream_mean_s,
                                         slow=cfg.slow_d, augment=cfg.augment_d, ema=cfg.ema, r1=cfg.r1,
-                                        w_bound=cfg.w_bound)
+                                        w_bound=cfg.w_bound,
+                                        jitter=tuple(cfg.d_jitter * j for j in horizon.HorizonConfig.jitter))
         self.ema = horizon.EMA(self.gen, cfg.ema) if cfg.ema else None
         self.cohorts = None
         self.ages: list[int] = []
@@ -508,6 +588,7 @@ class Trainer:
                 val_pieces = train_pieces
             self.validator = Validator(val_pieces, cfg.val_n, cfg.val_frames, cfg.seed,
                                        long_frames=int(cfg.val_long_s * data.FPS))
+        self.init_note = init_from(self, cfg.init_from) if cfg.init_from else ""
         self.iter = 0
         self.lr_scale = 1.0
         self.best_score = math.inf
@@ -559,7 +640,8 @@ class Trainer:
                 "best_iter": self.best_iter, "batch_pairs": cfg.batch_pairs, "horizon": cfg.horizon,
                 "lr_g": cfg.lr_g * self.lr_scale, "lr_d": cfg.lr_d * self.lr_scale,
                 "kind": cfg.kind, "variant": cfg.variant, "ablation": cfg.ablation,
-                "state": cfg.state, **({"modes": cfg.modes, "face_model": self.face_note}
+                "state": cfg.state, **({"init_from": self.init_note} if self.init_note else {}),
+                **({"modes": cfg.modes, "face_model": self.face_note}
                                        if cfg.state == "semantic" else {})}
 
     def load_state_dict(self, ck: dict, rng: bool = True) -> None:
@@ -845,6 +927,7 @@ class Trainer:
                "gen_params": models.count_params(self.gen),
                "d_params": models.count_params(self.ds) if self.ds else 0,
                "torch": torch.__version__, "val_note": self.val_note, "device": str(self.device),
+               "init_from": self.init_note,
                "world_size": self.dist.world}
         (self.out / "config.json").write_text(json.dumps(_jsonable(cfg), indent=1) + "\n")
 
@@ -858,7 +941,8 @@ class Trainer:
         minutes0 = self.minutes_total
         self._log({"type": "start", "iter": self.iter, "time": time.time(), "resume": cfg.resume,
                    "gen_params": models.count_params(self.gen), "io": self.gen.io_meta(),
-                   "device": str(self.device), "world_size": self.dist.world})
+                   "device": str(self.device), "world_size": self.dist.world,
+                   **({"init_from": self.init_note} if self.init_note else {})})
         if self.validator is not None and self.iter == 0:
             self._log({"type": "val_floor", "iter": 0, "fd_floor": self.validator.fd_floor,
                        "note": self.val_note})
@@ -1121,6 +1205,17 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--leak-s", type=float, default=d["leak_s"].default,
                     help="semantic velocity head: mean-reverting integration S' = S_0 + r (S - S_0) + G with "
                          "r = exp(-1 / (LEAK_S * 25)) (0 = plain integration, the paper's)")
+    ap.add_argument("--latent", type=int, default=None,
+                    help="semantic state: L latent noise channels appended to G's step input, changing at head "
+                         "speed (SPEC 9.7; default 0 = none, the paper's autonomous generator)")
+    ap.add_argument("--latent-hold", type=int, default=None,
+                    help="frames between the latent's knots (smoothstep between them; default 20 = 0.8 s)")
+    ap.add_argument("--d-jitter", type=float, default=d["d_jitter"].default,
+                    help="long horizon: scale of the similarity jitter of the D inputs (1 = dx, dy 0.02, "
+                         "dlog-scale, droll 0.05; 0 = mirror only, so a constant pose offset stays visible)")
+    ap.add_argument("--init-from", default=d["init_from"].default,
+                    help="start from the networks of this checkpoint (G, its EMA, the Ds; optimisers and "
+                         "counters fresh; latent input columns it lacks start at zero)")
     ap.add_argument("--d-steps", type=int, default=d["d_steps"].default,
                     help="discriminator updates per generator update")
     ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")
@@ -1169,7 +1264,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                 progress=not args.no_progress, standardise=not args.no_standardise, d_steps=args.d_steps,
                 face_model=args.face_model, streams=args.streams, stream_mean_s=args.stream_mean_s,
                 slow_d=not args.no_slow_d, augment_d=not args.no_augment_d, ema=args.ema, r1=args.r1,
-                val_long_s=args.val_long_s, leak_s=args.leak_s, w_bound=args.w_bound, device=args.device)
+                val_long_s=args.val_long_s, leak_s=args.leak_s, w_bound=args.w_bound, device=args.device,
+                d_jitter=args.d_jitter, init_from=args.init_from)
     if args.resume:
         if not args.out:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")

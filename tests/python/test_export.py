@@ -217,7 +217,7 @@ def test_fixture_set_is_complete():
         assert f"{spec.name}.fixture.safetensors" in names
         assert (fixtures.DEFAULT_OUT / f"{spec.name}.safetensors").is_file()
     total = sum(p.stat().st_size for p in fixtures.DEFAULT_OUT.iterdir())
-    assert total < 4e6, f"fixture folder grew to {total / 1e6:.1f} MB"
+    assert total < 5e6, f"fixture folder grew to {total / 1e6:.1f} MB"   # 4.4 MB with the latent fixtures
 
 
 @pytest.mark.parametrize("path", _fixture_files(), ids=lambda p: p.name)

@@ -273,3 +273,63 @@ def test_mean_reversion_pulls_towards_the_start(tmp_path, fm, ref):
     export.save(g, tmp_path / "leak.safetensors")
     back, meta = export.load_with_meta(tmp_path / "leak.safetensors")
     assert back.cfg.leak == pytest.approx(0.9) and '"leak": 0.9' in meta["config"]
+
+
+# ---------------------------------------------------------------------------------------------- latent (SPEC 9.7)
+def test_latent_normals_are_standard_and_counter_based():
+    keys = np.array([models.latent_key(3, r) for r in range(4)], np.uint64)
+    z = np.concatenate([models.latent_normals(keys, j, 8) for j in range(500)])
+    assert z.dtype == np.float32 and abs(float(z.mean())) < 0.05 and abs(float(z.std()) - 1) < 0.05
+    again = models.latent_normals(keys[2:3], 17, 8)
+    assert np.array_equal(again[0], models.latent_normals(keys, 17, 8)[2])   # any knot, any row, on its own
+    assert models.latent_key(3, 0) != models.latent_key(3, 1) != models.latent_key(4, 1)
+
+
+def test_latent_is_eased_between_knots_every_hold_frames():
+    keys = np.array([models.latent_key(0, r) for r in range(2)], np.uint64)
+    lat = models.Latent(2, 3, 5, "cpu", keys, scale=2.0)
+    zs = torch.stack([lat.at(t) for t in range(21)])
+    for j in range(4):                                             # at the knots: 2 x the knot values
+        assert torch.allclose(zs[5 * j], 2 * torch.from_numpy(models.latent_normals(keys, j, 3)))
+    steps = (zs[1:] - zs[:-1]).abs().max()
+    assert float(steps) < 2 * 2 * 4.5 * 0.3                        # smooth: no jump bigger than a knot gap / 2.2
+
+
+def test_latent_config_validation_and_round_trip(tmp_path, fm, ref):
+    with pytest.raises(models.ModelConfigError, match="latent"):
+        models.GenConfig(latent=2)                                 # landmark state: no latent
+    with pytest.raises(models.ModelConfigError, match="latent_hold"):
+        models.GenConfig(state="semantic", modes=4, latent=2, latent_hold=0)
+    for kind in ("suhmo-rnn", "suhmo-transformer"):
+        cfg = models.GenConfig.preset(kind, "tiny", state="semantic", modes=fm.modes, latent=3, latent_hold=7)
+        g = models.build_generator(cfg, spectral_norm=False).eval()
+        g.set_face_model(fm)
+        export.save(g, tmp_path / "lat.safetensors")
+        back, meta = export.load_with_meta(tmp_path / "lat.safetensors")
+        assert back.cfg.latent == 3 and back.cfg.latent_hold == 7 and '"latent": 3' in meta["config"]
+        r = ref[None].astype(np.float32)
+        a = models.generate(g, r, 40, seed=5)
+        assert np.abs(a - models.generate(back, r, 40, seed=5)).max() < 1e-5
+        # the amplitude is a noise control: 0 changes the stream, the same settings replay it
+        quiet = models.generate(g, r, 40, models.NoiseSettings(latent=0.0), seed=5)
+        assert np.abs(a - quiet).max() > 1e-6
+        assert np.array_equal(a, models.generate(g, r, 40, seed=5))
+
+
+def test_init_from_grows_latent_columns_without_changing_the_generator(tmp_path, fm, ref):
+    """``--init-from`` of a latent-free run: the new latent columns start at zero, so the grown generator
+    makes the same frames as the old one until it learns to read the latent."""
+    pieces = synthetic_pieces(fm, ref, n=4, t=120)
+    base = dict(preset="tiny", batch_pairs=2, val_n=8, val_frames=10, progress=False, val_every=1000,
+                log_every=1, modes=6, max_iters=1, horizon=10)
+    tr = train.Trainer(train.TrainConfig(out=str(tmp_path / "a"), **base), pieces, pieces)
+    tr.run()
+    grown = train.Trainer(train.TrainConfig(out=str(tmp_path / "b"), latent=2, latent_hold=5,
+                                            init_from=str(tmp_path / "a" / "last.pt"), **base), pieces, pieces)
+    assert "latent columns added" in grown.init_note and grown.iter == 0
+    r = ref[None].astype(np.float32)
+    a = models.generate(tr.gen, r, 30, seed=2)
+    b = models.generate(grown.gen, r, 30, seed=2)
+    assert grown.gen.cfg.latent == 2 and np.abs(a - b).max() < 1e-6
+    with pytest.raises(train.TrainError, match="init-from"):
+        train.TrainConfig(init_from=str(tmp_path / "missing.pt"), **base)

@@ -126,6 +126,11 @@ struct GenerateArgs {
     #[arg(long, allow_negative_numbers = true, value_name = "V", default_value_t = headmotion::NoiseSettings::default().init_vel,
           value_parser = range_f32(0.0, 0.05))]
     init_vel: f32,
+    /// Amplitude of a latent model's head-speed latent input (0 to 4; 1 = as trained, 0 = none;
+    /// models without a latent ignore it)
+    #[arg(long, allow_negative_numbers = true, value_name = "A", default_value_t = headmotion::NoiseSettings::default().latent,
+          value_parser = range_f32(0.0, 4.0))]
+    latent: f32,
     /// Output file: .npy, .json, .csv, .png or .gif
     #[arg(long, allow_negative_numbers = true, value_name = "PATH", value_parser = output_path)]
     out: PathBuf,
@@ -238,6 +243,7 @@ fn cmd_generate(a: GenerateArgs, assets: Option<PathBuf>) -> Result<(), Failure>
             rescale_min: a.rescale_min,
             translate: a.translate,
             init_vel: a.init_vel,
+            latent: a.latent,
         },
         assets,
     };
@@ -270,7 +276,9 @@ fn cmd_list(explicit: Option<&std::path::Path>) -> Result<(), Failure> {
 
 /// `render`: draw frames made elsewhere (an .npy of (T,68,2) or (K,T,68,2)) as a .png strip or a .gif.
 fn cmd_render(input: PathBuf, out: PathBuf) -> Result<(), Failure> {
-    match headmotion_cli::export::Format::from_path(&out).map_err(|e| Failure::Usage(e.to_string()))? {
+    match headmotion_cli::export::Format::from_path(&out)
+        .map_err(|e| Failure::Usage(e.to_string()))?
+    {
         headmotion_cli::export::Format::Png | headmotion_cli::export::Format::Gif => {}
         _ => {
             return Err(Failure::Usage(format!(
@@ -294,7 +302,10 @@ fn cmd_render(input: PathBuf, out: PathBuf) -> Result<(), Failure> {
         }
     };
     if k == 0 || t == 0 {
-        return Err(Failure::Failed(format!("{}: no frames to draw", input.display())));
+        return Err(Failure::Failed(format!(
+            "{}: no frames to draw",
+            input.display()
+        )));
     }
     if arr.data.iter().any(|v| !v.is_finite()) {
         return Err(Failure::Failed(format!(

@@ -207,6 +207,13 @@ impl ViewerApp {
         self.model.as_ref()
     }
 
+    /// Whether the loaded model reads a latent input (SPEC 9.7; the viewer then shows its amplitude).
+    pub fn model_has_latent(&self) -> bool {
+        self.model
+            .as_ref()
+            .is_some_and(|m| m.config().latent().channels > 0)
+    }
+
     /// Names of the faces in the picker.
     pub fn face_names(&self) -> Vec<String> {
         self.faces.iter().map(|f| f.name.clone()).collect()
@@ -776,6 +783,11 @@ impl ViewerApp {
                     .max_decimals(4),
             )
             .changed();
+        if self.model_has_latent() {
+            changed |= ui
+                .add(egui::Slider::new(&mut s.latent, 0.0..=4.0).text("Latent amplitude"))
+                .changed();
+        }
         if ui.button("Default noise").clicked() {
             s = NoiseSettings::default();
             changed = true;

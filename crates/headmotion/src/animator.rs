@@ -20,6 +20,7 @@ use crate::error::Error;
 use crate::face::Face;
 use crate::generator::Generator;
 use crate::landmarks::{FRAME, N_POINTS};
+use crate::latent::latent_key;
 use crate::model::Model;
 use crate::noise::{Draws, NoiseSettings};
 
@@ -129,6 +130,10 @@ impl Crowd {
             [&reference, &reference],
             None,
         );
+        // the latent of a latent model (SPEC 9.7): rows 0 and 1 of the character's seed
+        let (seed, amp) = (self.chars[i].seed, self.chars[i].settings.latent);
+        self.gen
+            .set_latent(i, [latent_key(seed, 0), latent_key(seed, 1)], amp);
         self.publish(i);
     }
 

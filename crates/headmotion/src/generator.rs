@@ -18,6 +18,10 @@
 //! - `V_{t+1} = S_{t+1} - S_t`; the frame is `decode(S_{t+1}; P_r, I)`;
 //! - every step on which the bound engaged is counted per row ([`Generator::bound_engaged`]).
 //!
+//! Latent models (SPEC 9.7, [`latent`](crate::latent)) append `L` latent channels to every step token:
+//! each row has a key (default [`latent_key`]`(0, row)`, set with [`Generator::set_latent`]) and an
+//! amplitude; the step at frame `t` reads the eased knots of `t`.
+//!
 //! Observed frames are teacher-forced with [`Generator::teacher_force`] after a step: the prediction is
 //! replaced by the real frame's state `S` (the frame itself, or `s(x; P_r)`), with `V = S - S_prev`
 //! (`S_prev` the state the step consumed). Nothing allocates after [`Generator::new`] (taps aside).
@@ -26,6 +30,7 @@ use std::sync::Arc;
 
 use crate::error::{try_zeroed, Error};
 use crate::landmarks::{template_face, FRAME};
+use crate::latent::{ease, latent_key, latent_normals};
 use crate::model::{Model, Net};
 use crate::rnn::RnnState;
 use crate::state::{FaceModel, Pose};
@@ -71,6 +76,17 @@ pub struct Generator {
     engaged: Vec<u64>,
     /// Semantic: whether the bound engaged on the last step, per row.
     engaged_last: Vec<bool>,
+    /// Latent channels `L` and frames per knot (SPEC 9.7; `L = 0`: none).
+    lat: usize,
+    hold: u64,
+    /// Latent: step tokens `(rows, 2D + L)` `[S, V, z]` (empty without a latent).
+    tok: Vec<f32>,
+    /// Latent: each row's key, amplitude, current knot index and knots `k_j`, `k_{j+1}` `(rows, L)`.
+    lat_key: Vec<u64>,
+    lat_scale: Vec<f32>,
+    lat_j: Vec<u64>,
+    lat_k0: Vec<f32>,
+    lat_k1: Vec<f32>,
 }
 
 fn frame_ref(v: &[f32]) -> &[f32; FRAME] {
@@ -96,6 +112,8 @@ impl Generator {
             Net::Transformer(w) => NetState::Transformer(TransformerState::new(w, rows)?),
         };
         let semantic = model.face_model().is_some();
+        let latent = model.config().latent();
+        let lat = latent.channels;
         let mut g = Generator {
             rows,
             d,
@@ -111,6 +129,14 @@ impl Generator {
             identity: try_zeroed(if semantic { rows * FRAME } else { 0 })?,
             engaged: vec![0; rows],
             engaged_last: vec![false; rows],
+            lat,
+            hold: latent.hold.max(1) as u64,
+            tok: try_zeroed(if lat > 0 { rows * (2 * d + lat) } else { 0 })?,
+            lat_key: (0..rows as u64).map(|r| latent_key(0, r)).collect(),
+            lat_scale: vec![1.0; rows],
+            lat_j: vec![0; rows],
+            lat_k0: try_zeroed(rows * lat)?,
+            lat_k1: try_zeroed(rows * lat)?,
             model,
         };
         let start: [f32; FRAME] = if semantic {
@@ -148,6 +174,67 @@ impl Generator {
     /// The face model of a semantic model (`None` for landmarks).
     pub fn face_model(&self) -> Option<&FaceModel> {
         self.model.face_model()
+    }
+
+    /// Latent models (SPEC 9.7): sets the keys and amplitude (`scale`, clamped to `[0, 4]`, NaN = 1) of
+    /// pair `pair`'s latent and restarts it at the pair's current frame. [`Generator::start_pair`] keeps
+    /// the keys and amplitude a pair has (initially `latent_key(0, row)` and 1). No effect without a
+    /// latent. Panics if `pair >= rows / 2`.
+    pub fn set_latent(&mut self, pair: usize, keys: [u64; 2], scale: f32) {
+        let scale = if scale.is_nan() {
+            1.0
+        } else {
+            scale.clamp(0.0, 4.0)
+        };
+        for (k, key) in keys.into_iter().enumerate() {
+            let r = 2 * pair + k;
+            self.lat_key[r] = key;
+            self.lat_scale[r] = scale;
+            self.load_knots(r, self.frame[r] / self.hold);
+        }
+    }
+
+    /// Row `r`'s knots `j` and `j + 1`.
+    fn load_knots(&mut self, r: usize, j: u64) {
+        let l = self.lat;
+        if l == 0 {
+            return;
+        }
+        self.lat_j[r] = j;
+        latent_normals(self.lat_key[r], j, &mut self.lat_k0[r * l..(r + 1) * l]);
+        latent_normals(self.lat_key[r], j + 1, &mut self.lat_k1[r * l..(r + 1) * l]);
+    }
+
+    /// Writes the step tokens `[S, V, z_t]` of every row (latent models).
+    fn fill_tokens(&mut self) {
+        let (d, l) = (self.d, self.lat);
+        let w = 2 * d + l;
+        for r in 0..self.rows {
+            let t = self.frame[r];
+            let j = t / self.hold;
+            if j != self.lat_j[r] {
+                if j == self.lat_j[r] + 1 {
+                    // the usual case: shift the knots and draw one
+                    self.lat_k0[r * l..(r + 1) * l]
+                        .copy_from_slice(&self.lat_k1[r * l..(r + 1) * l]);
+                    self.lat_j[r] = j;
+                    latent_normals(self.lat_key[r], j + 1, &mut self.lat_k1[r * l..(r + 1) * l]);
+                } else {
+                    self.load_knots(r, j);
+                }
+            }
+            let e = ease(t, self.hold);
+            let sc = self.lat_scale[r];
+            let dst = &mut self.tok[r * w..(r + 1) * w];
+            dst[..2 * d].copy_from_slice(&self.x[r * 2 * d..(r + 1) * 2 * d]);
+            let (k0, k1) = (
+                &self.lat_k0[r * l..(r + 1) * l],
+                &self.lat_k1[r * l..(r + 1) * l],
+            );
+            for c in 0..l {
+                dst[2 * d + c] = sc * (k0[c] + e * (k1[c] - k0[c]));
+            }
+        }
     }
 
     /// Starts pair `pair` anew: rows `2 pair` and `2 pair + 1` get frame 0 `frames[k]`, initial landmark
@@ -231,6 +318,8 @@ impl Generator {
             (NetState::Transformer(s), _) => s.reset(r0, 2),
             _ => unreachable!("state built from this model"),
         }
+        self.load_knots(r0, 0);
+        self.load_knots(r0 + 1, 0);
     }
 
     /// One frame for every row (free-running on the current tokens).
@@ -246,10 +335,23 @@ impl Generator {
         if let Some(t) = tap.as_mut() {
             t("x", &self.x);
         }
+        let tokens: &[f32] = if self.lat > 0 {
+            self.fill_tokens();
+            if let Some(t) = tap.as_mut() {
+                let (w, l) = (2 * self.d + self.lat, self.lat);
+                let z: Vec<f32> = (0..self.rows)
+                    .flat_map(|r| self.tok[r * w + w - l..(r + 1) * w].iter().copied())
+                    .collect();
+                t("latent", &z);
+            }
+            &self.tok
+        } else {
+            &self.x
+        };
         match (&mut self.net, &self.model.net) {
-            (NetState::Rnn(s), Net::Rnn(w)) => s.step(w, &self.x, &mut self.out, &mut tap),
+            (NetState::Rnn(s), Net::Rnn(w)) => s.step(w, tokens, &mut self.out, &mut tap),
             (NetState::Transformer(s), Net::Transformer(w)) => {
-                s.step(w, &self.x, &mut self.out, &mut tap)
+                s.step(w, tokens, &mut self.out, &mut tap)
             }
             _ => unreachable!("state built from this model"),
         }

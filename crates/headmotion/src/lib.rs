@@ -64,6 +64,7 @@ pub mod face;
 pub mod generator;
 pub mod kernels;
 pub mod landmarks;
+pub mod latent;
 pub mod model;
 pub mod noise;
 pub mod rnn;
@@ -82,6 +83,6 @@ pub use model::Model;
 pub use noise::NoiseSettings;
 pub use state::{FaceModel, Pose};
 pub use weights::{
-    Dtype, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, StateKind, TransformerConfig,
-    Variant,
+    Dtype, Latent, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, StateKind,
+    TransformerConfig, Variant,
 };

@@ -8,7 +8,8 @@ use crate::rnn::RnnWeights;
 use crate::state::FaceModel;
 use crate::transformer::TransformerWeights;
 use crate::weights::{
-    self, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, StateKind, TransformerConfig,
+    self, Latent, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, StateKind,
+    TransformerConfig,
 };
 
 /// The packed weights of either generator.
@@ -180,6 +181,7 @@ impl ModelConfig {
                 output: OutputHead::Velocity,
                 pair_mixing: true,
                 state: StateKind::Landmarks,
+                latent: Latent::NONE,
             }),
             ModelKind::Transformer => ModelConfig::Transformer(TransformerConfig {
                 embed: 272,
@@ -191,6 +193,7 @@ impl ModelConfig {
                 output: OutputHead::Velocity,
                 pair_mixing: true,
                 state: StateKind::Landmarks,
+                latent: Latent::NONE,
             }),
         }
     }
@@ -205,6 +208,7 @@ impl ModelConfig {
                 output: OutputHead::Velocity,
                 pair_mixing: true,
                 state: StateKind::Landmarks,
+                latent: Latent::NONE,
             }),
             ModelKind::Transformer => ModelConfig::Transformer(TransformerConfig {
                 embed: 64,
@@ -216,6 +220,7 @@ impl ModelConfig {
                 output: OutputHead::Velocity,
                 pair_mixing: true,
                 state: StateKind::Landmarks,
+                latent: Latent::NONE,
             }),
         }
     }

@@ -14,7 +14,7 @@
 use crate::landmarks::{mirror_frame, FRAME, N_POINTS};
 
 /// The augmentation settings of one character. `Default` is SPEC 6: `flip_prob 0.5, rescale_min 0.8,
-/// translate 1.0, init_vel 0.01`.
+/// translate 1.0, init_vel 0.01`, and a latent amplitude of 1 (SPEC 9.7).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NoiseSettings {
     /// Probability that the partner is the mirrored reference, in `[0, 1]`.
@@ -25,6 +25,9 @@ pub struct NoiseSettings {
     pub translate: f32,
     /// Magnitude of the random initial velocity (normalised units per frame), in `[0, 1]`.
     pub init_vel: f32,
+    /// Amplitude of a latent model's latent input (SPEC 9.7), in `[0, 4]`: 1 is what the model was
+    /// trained with, 0 a deterministic stream. Models without a latent ignore it.
+    pub latent: f32,
 }
 
 impl Default for NoiseSettings {
@@ -34,17 +37,19 @@ impl Default for NoiseSettings {
             rescale_min: 0.8,
             translate: 1.0,
             init_vel: 0.01,
+            latent: 1.0,
         }
     }
 }
 
 impl NoiseSettings {
-    /// No randomness at all: no flip, no rescale, no translation, zero initial velocity.
+    /// No randomness at all: no flip, no rescale, no translation, zero initial velocity, no latent.
     pub const NONE: NoiseSettings = NoiseSettings {
         flip_prob: 0.0,
         rescale_min: 1.0,
         translate: 0.0,
         init_vel: 0.0,
+        latent: 0.0,
     };
 
     /// The settings clamped into their documented ranges; NaN fields take the default. Never panics.
@@ -57,6 +62,7 @@ impl NoiseSettings {
             rescale_min: fix(self.rescale_min, d.rescale_min, 0.01, 1.0),
             translate: fix(self.translate, d.translate, 0.0, 1.0),
             init_vel: fix(self.init_vel, d.init_vel, 0.0, 1.0),
+            latent: fix(self.latent, d.latent, 0.0, 4.0),
         }
     }
 }
@@ -196,6 +202,7 @@ mod tests {
             rescale_min: -3.0,
             translate: 1e30,
             init_vel: f32::INFINITY,
+            latent: f32::NAN,
         }
         .sanitized();
         assert_eq!(
@@ -204,7 +211,8 @@ mod tests {
                 flip_prob: 0.5,
                 rescale_min: 0.01,
                 translate: 1.0,
-                init_vel: 1.0
+                init_vel: 1.0,
+                latent: 1.0,
             }
         );
     }

@@ -10,7 +10,8 @@
 //!        out = fc3(y)                                    (rows, M) -> (rows, D): velocity or delta
 //! ```
 //! `D` is the state width (SPEC 9.1): 136 landmark coordinates, or `4 + K` for the semantic state; the
-//! token is `X = [S, V]` (`2D`).
+//! start token is `X_0 = [S, V]` (`2D`), a step token `X_t = [S, V, z]` (`2D + L`, `z` the latent of
+//! SPEC 9.7, `L = 0` without one).
 //! The LSTM gates come from one linear over `[X_t, pool_t, h_t]` with `[W_ih | W_hh]` (see
 //! [`lstm`](crate::kernels::lstm)).
 
@@ -85,7 +86,7 @@ impl RnnWeights {
     /// Packs tensors already validated against `config.tensor_shapes()`.
     pub(crate) fn from_tensors(config: RnnConfig, t: &TensorSet) -> Self {
         let h = config.hidden;
-        let token = 2 * config.state.width();
+        let token = 2 * config.state.width() + config.latent.channels;
         let (w, b) = fuse_weights(
             &t["lstm.weight_ih"].1,
             &t["lstm.weight_hh"].1,
@@ -128,7 +129,7 @@ impl RnnState {
     /// Allocates everything for `rows` rows.
     pub fn new(w: &RnnWeights, rows: usize) -> Result<Self, Error> {
         let (h, m) = (w.config.hidden, w.config.mlp);
-        let token = 2 * w.config.state.width();
+        let token = 2 * w.config.state.width() + w.config.latent.channels;
         Ok(RnnState {
             rows,
             h: try_zeroed(rows * h)?,
@@ -179,7 +180,7 @@ impl RnnState {
         }
     }
 
-    /// One step over all rows: input tokens `x (rows, 2D)`, writes the head output `out (rows, D)`.
+    /// One step over all rows: input tokens `x (rows, 2D + L)`, writes the head output `out (rows, D)`.
     pub fn step(
         &mut self,
         w: &RnnWeights,
@@ -189,7 +190,7 @@ impl RnnState {
     ) {
         let (rows, hh, m) = (self.rows, w.config.hidden, w.config.mlp);
         let d = w.config.state.width();
-        let token = 2 * d;
+        let token = 2 * d + w.config.latent.channels;
         let li = token + 2 * hh;
         if let Some(t) = tap {
             t("pool", &self.pool);

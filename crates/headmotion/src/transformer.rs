@@ -240,7 +240,8 @@ impl TransformerState {
         }
     }
 
-    /// One token per row: input tokens `x (rows, 2D)`, writes the head output `out (rows, D)`.
+    /// One token per row: input tokens `x (rows, 2D + L)` (`L` latent channels, SPEC 9.7), writes the
+    /// head output `out (rows, D)`.
     pub fn step(
         &mut self,
         w: &TransformerWeights,
@@ -319,7 +320,7 @@ impl TransformerState {
 
 /// Reference: the whole graph recomputed over full sequences with naive kernels and a banded causal mask.
 ///
-/// `tokens (rows, T, 2D)` for `rows` rows (pairs `2i, 2i+1`); returns the head outputs `(rows, T, D)`.
+/// `tokens (rows, T, 2D + L)` for `rows` rows (pairs `2i, 2i+1`); returns the head outputs `(rows, T, D)`.
 /// Allocates; for tests only.
 pub fn full_recompute(
     w: &TransformerWeights,
@@ -421,6 +422,7 @@ mod tests {
             output: OutputHead::Velocity,
             pair_mixing,
             state: crate::weights::StateKind::Landmarks,
+            latent: crate::weights::Latent::NONE,
         };
         Arc::new(Model::random(ModelConfig::Transformer(cfg), 17).unwrap())
     }

@@ -177,6 +177,32 @@ pub struct RnnConfig {
     pub pair_mixing: bool,
     /// Landmark or semantic state (sets the width `D`).
     pub state: StateKind,
+    /// Latent input at head speed (SPEC 9.7; `Latent::NONE` for the paper's autonomous generator).
+    pub latent: Latent,
+}
+
+/// The latent input of a semantic model (SPEC 9.7, [`crate::latent`]): `channels` values appended to
+/// every step token, new knots every `hold` frames. Config keys `latent` and `latent_hold`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Latent {
+    /// Latent channels `L` (0 = none).
+    pub channels: usize,
+    /// Frames between knots (1..=1000).
+    pub hold: usize,
+}
+
+impl Latent {
+    /// No latent input.
+    pub const NONE: Latent = Latent {
+        channels: 0,
+        hold: 20,
+    };
+}
+
+impl Default for Latent {
+    fn default() -> Self {
+        Latent::NONE
+    }
 }
 
 /// Sizes of SUHMo-Transformer (`config` metadata of `kind = suhmo-transformer`).
@@ -200,6 +226,8 @@ pub struct TransformerConfig {
     pub pair_mixing: bool,
     /// Landmark or semantic state (sets the width `D`).
     pub state: StateKind,
+    /// Latent input at head speed (SPEC 9.7).
+    pub latent: Latent,
 }
 
 /// The sizes of either kind.
@@ -249,6 +277,19 @@ impl ModelConfig {
         self.state().width()
     }
 
+    /// The latent input (SPEC 9.7).
+    pub fn latent(&self) -> Latent {
+        match self {
+            ModelConfig::Rnn(c) => c.latent,
+            ModelConfig::Transformer(c) => c.latent,
+        }
+    }
+
+    /// Width of a step token `[S, V, z]`: `2 D + L` (the RNN's start token is `[S, V]`, `2 D`).
+    pub fn token(&self) -> usize {
+        2 * self.width() + self.latent().channels
+    }
+
     /// The same sizes with another state kind (for example `ModelConfig::cpu(kind).with_state(..)`).
     pub fn with_state(mut self, state: StateKind) -> ModelConfig {
         match &mut self {
@@ -261,7 +302,7 @@ impl ModelConfig {
     /// The `config` metadata JSON (version 2: with `state` and `modes`).
     pub fn to_json(&self) -> String {
         let (state, modes) = (self.state().as_str(), self.state().modes());
-        let v = match self {
+        let mut v = match self {
             ModelConfig::Rnn(c) => serde_json::json!({
                 "hidden": c.hidden, "mlp": c.mlp, "output": c.output.as_str(), "pair_mixing": c.pair_mixing,
                 "state": state, "modes": modes
@@ -272,6 +313,11 @@ impl ModelConfig {
                 "pair_mixing": c.pair_mixing, "state": state, "modes": modes
             }),
         };
+        let lat = self.latent();
+        if lat.channels > 0 {
+            v["latent"] = lat.channels.into();
+            v["latent_hold"] = lat.hold.into();
+        }
         v.to_string()
     }
 
@@ -279,7 +325,7 @@ impl ModelConfig {
     /// widths of SPEC 9.1), then for the semantic state the face-model tensors (SPEC 9.2).
     pub fn tensor_shapes(&self) -> Vec<(String, Vec<usize>)> {
         let mut v: Vec<(String, Vec<usize>)> = Vec::new();
-        let (d, token) = (self.width(), 2 * self.width());
+        let (d, start, token) = (self.width(), 2 * self.width(), self.token());
         let lin = |v: &mut Vec<(String, Vec<usize>)>, name: &str, out: usize, inp: usize| {
             v.push((format!("{name}.weight"), vec![out, inp]));
             v.push((format!("{name}.bias"), vec![out]));
@@ -287,7 +333,7 @@ impl ModelConfig {
         match self {
             ModelConfig::Rnn(c) => {
                 let (h, m) = (c.hidden, c.mlp);
-                lin(&mut v, "init.fc1", 2 * h, token);
+                lin(&mut v, "init.fc1", 2 * h, start);
                 lin(&mut v, "init.fc2", 2 * h, 2 * h);
                 v.push(("lstm.weight_ih".into(), vec![4 * h, token + h]));
                 v.push(("lstm.weight_hh".into(), vec![4 * h, h]));
@@ -337,7 +383,7 @@ impl ModelConfig {
     /// Multiply-adds per row per generated frame (the init MLP of the RNN is not counted).
     /// The semantic state's encode/decode (`136 K` each) is not counted either.
     pub fn macs_per_row_step(&self) -> usize {
-        let (d, token) = (self.width(), 2 * self.width());
+        let (d, token) = (self.width(), self.token());
         match self {
             ModelConfig::Rnn(c) => {
                 let (h, m) = (c.hidden, c.mlp);
@@ -636,6 +682,7 @@ fn parse_config(
             problem: "`pair_mixing` must be true or false".into(),
         })?;
     let state = parse_state(version, meta_state, &v)?;
+    let latent = parse_latent(&v, state)?;
     let c = match kind {
         ModelKind::Rnn => ModelConfig::Rnn(RnnConfig {
             hidden: json_usize(&v, "hidden")?,
@@ -643,6 +690,7 @@ fn parse_config(
             output,
             pair_mixing,
             state,
+            latent,
         }),
         ModelKind::Transformer => ModelConfig::Transformer(TransformerConfig {
             embed: json_usize(&v, "embed")?,
@@ -654,10 +702,40 @@ fn parse_config(
             output,
             pair_mixing,
             state,
+            latent,
         }),
     };
     c.validate()?;
     Ok(c)
+}
+
+/// The optional `latent` / `latent_hold` of the config JSON (SPEC 9.7): `latent` channels in 0..=64
+/// (absent = 0, no latent), `latent_hold` frames in 1..=1000 (absent = 20); semantic models only.
+fn parse_latent(v: &Value, state: StateKind) -> Result<Latent, Error> {
+    let get = |key: &str, lo: u64, hi: u64, default: u64| -> Result<usize, Error> {
+        match v.get(key) {
+            None => Ok(default as usize),
+            Some(x) => x
+                .as_u64()
+                .filter(|n| (lo..=hi).contains(n))
+                .map(|n| n as usize)
+                .ok_or_else(|| Error::BadMetadata {
+                    key: "config",
+                    problem: format!("`{key}` must be an integer in {lo}..={hi}, found {x}"),
+                }),
+        }
+    };
+    let lat = Latent {
+        channels: get("latent", 0, 64, 0)?,
+        hold: get("latent_hold", 1, 1000, 20)?,
+    };
+    if lat.channels > 0 && !state.is_semantic() {
+        return Err(Error::BadMetadata {
+            key: "config",
+            problem: "`latent` is for semantic models only (SPEC 9.7): re-export without it".into(),
+        });
+    }
+    Ok(lat)
 }
 
 /// The optional `leak` of the config JSON (SPEC 9.5): a number in `[0.5, 1]`, only for a semantic

@@ -224,6 +224,7 @@ fn animator_streams_in_face_coordinates_and_resets() {
         rescale_min: f32::NAN,
         translate: -1.0,
         init_vel: 0.0,
+        latent: 9.0,
     });
     assert_eq!(a.settings(), NoiseSettings::default());
     a.reset(1);
@@ -233,7 +234,8 @@ fn animator_streams_in_face_coordinates_and_resets() {
             flip_prob: 1.0,
             rescale_min: 0.8,
             translate: 0.0,
-            init_vel: 0.0
+            init_vel: 0.0,
+            latent: 4.0,
         }
     );
     let partner_model = *a.partner_model();
@@ -252,6 +254,7 @@ fn extreme_settings_and_long_streams_stay_finite() {
         rescale_min: -1e9,
         translate: 1e9,
         init_vel: 1e9,
+        latent: f32::NEG_INFINITY,
     };
     let mut a = Animator::new(model, &pixel_face(0.0), u64::MAX, extreme).unwrap();
     for _ in 0..2000 {
@@ -409,4 +412,41 @@ fn semantic_streams_keep_the_reference_and_count_the_bound() {
     a.step();
     assert_eq!(a.bound_engaged(), 0);
     assert_eq!(a.model().state(), StateKind::Landmarks);
+}
+
+#[test]
+fn latent_amplitude_changes_the_motion_and_seeds_replay() {
+    // SPEC 9.7: a latent model's head-speed latent is keyed by the seed; its amplitude is a noise control
+    let model = fixture("rnn-semantic-latent.safetensors");
+    assert_eq!(model.config().latent().channels, 3);
+    let run = |seed: u64, latent: f32| -> Vec<[[f32; 2]; 68]> {
+        let settings = NoiseSettings {
+            latent,
+            ..NoiseSettings::default()
+        };
+        let mut a = Animator::new(model.clone(), &pixel_face(0.0), seed, settings).unwrap();
+        (0..60).map(|_| *a.step()).collect()
+    };
+    let base = run(5, 1.0);
+    assert_eq!(base, run(5, 1.0), "same seed and amplitude replay exactly");
+    let quiet = run(5, 0.0);
+    let loud = run(5, 4.0);
+    let dist = |a: &[[[f32; 2]; 68]], b: &[[[f32; 2]; 68]]| -> f32 {
+        a.iter()
+            .zip(b)
+            .flat_map(|(x, y)| x.iter().zip(y.iter()))
+            .map(|(p, q)| (p[0] - q[0]).abs() + (p[1] - q[1]).abs())
+            .sum()
+    };
+    assert!(
+        dist(&base, &quiet) > 0.0,
+        "the latent amplitude reaches the frames"
+    );
+    assert!(
+        dist(&loud, &quiet) > dist(&base, &quiet),
+        "a larger amplitude moves further from none"
+    );
+    assert!(loud
+        .iter()
+        .all(|f| f.iter().all(|p| p[0].is_finite() && p[1].is_finite())));
 }

@@ -136,6 +136,13 @@ fn replay(model: Arc<Model>, fx: &Fixture) -> Replay {
     };
     let mut taps: HashMap<String, Vec<f32>> = HashMap::new();
     let mut gen = Generator::new(model, 1).unwrap();
+    // latent fixtures (SPEC 9.7): the rows' keys and amplitude come with the fixture
+    let latent = fx.meta.get("latent_keys").map(|k| {
+        let keys: Vec<String> = serde_json::from_str(k).expect("latent_keys: a JSON list");
+        let keys: [u64; 2] = [keys[0].parse().unwrap(), keys[1].parse().unwrap()];
+        let scale: f32 = fx.meta["latent_scale"].parse().expect("latent_scale");
+        (keys, scale)
+    });
     {
         let mut tap = |stage: &str, v: &[f32]| {
             let key = if stage.starts_with("encode.") {
@@ -152,6 +159,9 @@ fn replay(model: Arc<Model>, fx: &Fixture) -> Replay {
             [&refs[0], &refs[1]],
             Some(&mut tap),
         );
+    }
+    if let Some((keys, scale)) = latent {
+        gen.set_latent(0, keys, scale);
     }
     let step = |gen: &mut Generator, t: usize, taps: &mut HashMap<String, Vec<f32>>| {
         if t < 2 {
@@ -379,6 +389,39 @@ fn rnn_semantic_mean_reversion() {
 }
 
 #[test]
+fn rnn_semantic_latent() {
+    // config `latent` 3, `latent_hold` 7 (SPEC 9.7): [S, V, z] step tokens, knots every 7 frames
+    check_fixture("rnn-semantic-latent");
+}
+
+#[test]
+fn rnn_semantic_latent_teacher_forced_k3() {
+    check_fixture("rnn-semantic-latent-k3");
+}
+
+#[test]
+fn transformer_semantic_latent() {
+    check_fixture("transformer-semantic-latent");
+}
+
+#[test]
+fn latent_keys_match_python() {
+    // the fixture's keys are training.models.latent_key(seed, row): the crate derives the same
+    for name in ["rnn-semantic-latent", "transformer-semantic-latent"] {
+        let fx = read_fixture(name);
+        let seed: u64 = fx.meta["seed"].parse().unwrap();
+        let keys: Vec<String> = serde_json::from_str(&fx.meta["latent_keys"]).unwrap();
+        for (r, k) in keys.iter().enumerate() {
+            assert_eq!(
+                headmotion::latent::latent_key(seed, r as u64).to_string(),
+                *k,
+                "{name} row {r}"
+            );
+        }
+    }
+}
+
+#[test]
 fn transformer_semantic() {
     check_fixture("transformer-semantic");
 }
@@ -435,6 +478,7 @@ fn noise_pair_matches_python_make_pair() {
             rescale_min: st[1],
             translate: st[2],
             init_vel: st[3],
+            latent: 1.0,
         };
         let flipped = t("draws.flip")[i] > 0.5;
         flips += flipped as usize;
@@ -528,6 +572,9 @@ fn every_fixture_in_the_folder_is_tested() {
         "rnn-semantic-delta",
         "rnn-semantic-f16",
         "rnn-semantic-leak",
+        "rnn-semantic-latent",
+        "rnn-semantic-latent-k3",
+        "transformer-semantic-latent",
         "transformer-semantic",
         "transformer-semantic-k3",
         "transformer-semantic-delta",

@@ -15,6 +15,7 @@ fn tiny_rnn() -> (ModelInfo, TensorSet) {
         output: headmotion::OutputHead::Velocity,
         pair_mixing: true,
         state: headmotion::StateKind::Landmarks,
+        latent: headmotion::Latent::NONE,
     });
     (ModelInfo::new(cfg), random_tensors(&cfg, 3))
 }
@@ -411,6 +412,7 @@ fn ablation_must_agree_with_pair_mixing_and_variant_with_output() {
         output: headmotion::OutputHead::Velocity,
         pair_mixing: false,
         state: headmotion::StateKind::Landmarks,
+        latent: headmotion::Latent::NONE,
     });
     let ni = ModelInfo::new(nomix);
     bad("ablation", "none", "ablation", &ni, &t);
@@ -428,6 +430,7 @@ fn ablation_must_agree_with_pair_mixing_and_variant_with_output() {
         output: headmotion::OutputHead::Delta,
         pair_mixing: true,
         state: headmotion::StateKind::Landmarks,
+        latent: headmotion::Latent::NONE,
     });
     let di = ModelInfo::new(delta);
     bad("variant", "gan", "variant", &di, &t);
@@ -582,12 +585,93 @@ fn mean_reversion_leak_is_read_and_validated() {
         m.insert("config".into(), c.to_string());
         Model::from_bytes(&write_raw(&m, &t, Dtype::F32))
     };
-    assert_eq!(Model::from_bytes(&write_raw(&base, &t, Dtype::F32)).unwrap().info().leak, 1.0);
+    assert_eq!(
+        Model::from_bytes(&write_raw(&base, &t, Dtype::F32))
+            .unwrap()
+            .info()
+            .leak,
+        1.0
+    );
     assert_eq!(with_leak(serde_json::json!(0.9)).unwrap().info().leak, 0.9);
-    for bad in [serde_json::json!(0.2), serde_json::json!(1.5), serde_json::json!("x")] {
+    for bad in [
+        serde_json::json!(0.2),
+        serde_json::json!(1.5),
+        serde_json::json!("x"),
+    ] {
         match with_leak(bad.clone()) {
-            Err(Error::BadMetadata { key: "config", problem }) => assert!(problem.contains("leak"), "{problem}"),
+            Err(Error::BadMetadata {
+                key: "config",
+                problem,
+            }) => assert!(problem.contains("leak"), "{problem}"),
             other => panic!("leak {bad}: {other:?}"),
         }
+    }
+}
+
+#[test]
+fn latent_config_is_read_and_validated() {
+    // SPEC 9.7: `latent` widens every step input by L columns; shapes and ranges are checked
+    let (info, t) = tiny_semantic(ModelKind::Rnn);
+    let mut base = meta_of(&info);
+    base.insert("version".into(), "2".into());
+    base.insert("state".into(), "semantic".into());
+    let cfg: serde_json::Value = serde_json::from_str(&base["config"]).unwrap();
+    let with = |latent: serde_json::Value, hold: serde_json::Value| {
+        let mut c = cfg.clone();
+        c["latent"] = latent;
+        c["latent_hold"] = hold;
+        let mut m = base.clone();
+        m.insert("config".into(), c.to_string());
+        m
+    };
+    // the tensors of a latent-free model do not fit a latent config: a shape error naming the tensor
+    match Model::from_bytes(&write_raw(
+        &with(serde_json::json!(3), serde_json::json!(7)),
+        &t,
+        Dtype::F32,
+    )) {
+        Err(Error::WrongShape { name, .. }) => assert!(
+            name == "lstm.weight_ih" || name == "out.fc1.weight",
+            "{name}"
+        ),
+        other => panic!("latent 3 on latent-free tensors: {other:?}"),
+    }
+    for (l, h) in [
+        (serde_json::json!(65), serde_json::json!(7)),
+        (serde_json::json!(-1), serde_json::json!(7)),
+        (serde_json::json!(2), serde_json::json!(0)),
+        (serde_json::json!("x"), serde_json::json!(7)),
+    ] {
+        match Model::from_bytes(&write_raw(&with(l.clone(), h.clone()), &t, Dtype::F32)) {
+            Err(Error::BadMetadata {
+                key: "config",
+                problem,
+            }) => assert!(problem.contains("latent"), "{problem}"),
+            other => panic!("latent {l} hold {h}: {other:?}"),
+        }
+    }
+    // latent 0 is the plain model
+    let m = Model::from_bytes(&write_raw(
+        &with(serde_json::json!(0), serde_json::json!(20)),
+        &t,
+        Dtype::F32,
+    ))
+    .unwrap();
+    assert_eq!(m.config().latent().channels, 0);
+}
+
+#[test]
+fn latent_on_a_landmark_model_is_refused() {
+    let (info, t) = tiny_rnn();
+    let mut m = meta_of(&info);
+    let mut c: serde_json::Value = serde_json::from_str(&m["config"]).unwrap();
+    c["latent"] = serde_json::json!(2);
+    m.insert("config".into(), c.to_string());
+    match Model::from_bytes(&write_raw(&m, &t, Dtype::F32)) {
+        Err(Error::BadMetadata {
+            key: "config",
+            problem,
+        }) => assert!(problem.contains("semantic"), "{problem}"),
+        other => panic!("latent on landmarks: {other:?}"),
     }
 }
