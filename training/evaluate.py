@@ -880,8 +880,11 @@ def run_long(args, argv, log) -> int:
         cli_used = cli or LE.find_cli()
     except LE.LongEvalError:
         cli_used = None  # no crate model asked for: strips are then skipped
-    result = LE.run(rows, real.test, real.val, frozen, st, log=log)
-    info = {"command": "python -m training.evaluate " + " ".join(argv), "test_data": real.source,
+    judged, other = (real.val, real.test) if args.people == "val" else (real.test, real.val)
+    floor_name = REAL_FLOOR if args.people == "test" else "real (test vs val)"
+    result = LE.run(rows, judged, other, frozen, st, log=log, floor_name=floor_name)
+    info = {"command": "python -m training.evaluate " + " ".join(argv),
+            "test_data": real.source if args.people == "test" else "the val split (checkpoint selection)",
             "frozen_sha256": M.sha256_file(FROZEN_PATH), "cli": (str(cli_used.resolve().relative_to(ROOT)) if cli_used and cli_used.resolve().is_relative_to(ROOT)
                     else str(cli_used) if cli_used else "not found"),
             "seconds": time.time() - t_start}
@@ -938,6 +941,9 @@ def build_parser() -> argparse.ArgumentParser:
     lg.add_argument("--baselines", default=",".join(BASELINES), help=f"comma list of reference rows from {','.join(BASELINES)} ('' for none)")
     lg.add_argument("--quick", action="store_true", help="checkpoint selection: minutes 1 and 10, 8 references x 2 seeds "
                     "(about a minute per RNN-size model)")
+    lg.add_argument("--people", choices=("test", "val"), default="test",
+                    help="whom the streams are judged against: test (reports) or val (checkpoint selection; "
+                         "the floor row is then test vs val)")
     lg.add_argument("--cli", default=None, help="the headmotion binary (default target/release/headmotion, then PATH)")
     lg.add_argument("--out", default="reports/long", help="output folder")
     lg.add_argument("--test-data", default=None, help="folder of landmark npz used as real_test (default: the test split of --data)")
@@ -982,7 +988,8 @@ def main(argv=None) -> int:
         real = load_real(args.data, args.test_data)
         frozen, amp = load_frozen(lambda: real, log=log)
         enc, enc_sha = _load_encoder(args.no_encoder, log)
-        info = {"command": "python -m training.evaluate " + " ".join(argv), "test_data": real.source,
+        info = {"command": "python -m training.evaluate " + " ".join(argv),
+            "test_data": real.source if args.people == "test" else "the val split (checkpoint selection)",
                 "frozen": str(FROZEN_PATH.relative_to(ROOT)), "frozen_sha256": M.sha256_file(FROZEN_PATH),
                 "amplitudes": str(AMP_PATH.relative_to(ROOT)), "amplitudes_sha256": M.sha256_file(AMP_PATH),
                 "encoder": "assets/eval/motion_encoder.safetensors", "encoder_sha256": enc_sha}

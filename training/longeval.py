@@ -434,8 +434,10 @@ class LongSettings:
 
 
 def run(sources: list[Source], test_pieces, val_pieces, frozen: M.FrozenTierA, st: LongSettings,
-        log=print) -> dict:
-    """Free-runs every source and scores it; returns the result dictionary (what long.json holds)."""
+        log=print, floor_name: str = "real (val vs test)") -> dict:
+    """Free-runs every source and scores it; returns the result dictionary (what long.json holds).
+    ``test_pieces`` are the judged people and the references, ``val_pieces`` the floor row (checkpoint
+    selection swaps them: judged on val, floor from test, ``floor_name`` saying so)."""
     from tqdm import tqdm
 
     from . import data
@@ -454,7 +456,7 @@ def run(sources: list[Source], test_pieces, val_pieces, frozen: M.FrozenTierA, s
     floor_fd = M.frechet_distance(fa[rng.choice(len(fa), ns, replace=False)],
                                   real.shape_a[rng.choice(len(real.shape_a), ns, replace=False)])
     fl = score(floor, real, floor_fd, n_ftd, n_shape, seed=st.seed)
-    res = {"real (val vs test)": {"kind": "real", "minutes": {str(m): fl for m in st.minutes},
+    res = {floor_name: {"kind": "real", "minutes": {str(m): fl for m in st.minutes},
                                   "checks": {str(m): checks(fl) for m in st.minutes}, "growth": None,
                                   "horizon_min": None, "seconds": 0.0, "strip": None}}
     log(f"long: real reference {real.info}; floor {floor.info}; shape-FD floor {floor_fd:.3f} at N {ns}; "

@@ -912,9 +912,24 @@ class Trainer:
                        "best_iter": self.best_iter})
             if improved and self.best_iter == self.iter:
                 self.save(self.out / "best.pt")
+            self.snapshot()
         if not self.save(self.out / "last.pt"):
             self._log({"type": "nan", "iter": self.iter, "action": "checkpoint refused (non-finite weights)"})
         plot_log(self.out)
+
+    def snapshot(self) -> Path | None:
+        """``OUT/snapshots/itNNNNNN.pt``: the generator (and its EMA) at this validation, without optimisers
+        or Ds (about 2 MB for the cpu preset), so checkpoints can be chosen afterwards by slower scores
+        (``scripts/select_checkpoint.py``); ``training.export`` and ``training.ship --checkpoint`` read it."""
+        if not self.dist.main or not self.finite():
+            return None
+        ck = {k: v for k, v in self.state_dict().items() if k not in ("opt", "d", "rng", "rng_ranks")}
+        path = self.out / "snapshots" / f"it{self.iter:06d}.pt"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        torch.save(ck if self.device.type == "cpu" else _to_cpu(ck), tmp)
+        os.replace(tmp, path)
+        return path
 
     def write_config(self) -> None:
         if not self.dist.main:

@@ -1,0 +1,112 @@
+"""Checkpoint selection by the long-stream quick score on the val people (issue 16, item 5).
+
+``python scripts/select_checkpoint.py RUN_DIR [--last N] [--out reports/training/select-NAME]``
+
+Every snapshot of the run (``RUN_DIR/snapshots/itNNNNNN.pt``, written at each validation by
+``training.train``; ``best.pt`` and ``last.pt`` when a run has none) is exported (EMA weights, f32) and
+free-run through the crate CLI by ``python -m training.evaluate long --quick --people val``: 8 val
+references x 2 seeds, minutes 1 and 10, judged against the val people (the floor row is test vs val).
+Score per candidate, lower is better, summed over minutes 1 and 10:
+
+    FTD-20 / floor FTD-20  +  |log speed ratio|  +  mean |log band ratio| (pose and non-rigid, 0.1-0.5,
+    0.5-2 and 2-6 Hz: the acceptance bands)
+
+Writes ``select.md`` / ``select.json`` into ``--out`` (with the long report of every candidate) and prints
+the chosen checkpoint; ship it with ``python -m training.ship RUN_DIR NAME --checkpoint PATH``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from training import export  # noqa: E402
+
+BANDS = ("0.1_0.5", "0.5_2", "2_6")
+MINUTES = ("1", "10")
+
+
+def candidates(run: Path, last: int) -> list[Path]:
+    snaps = sorted((run / "snapshots").glob("it*.pt"))
+    if snaps:
+        return snaps[-last:] if last else snaps
+    return [p for p in (run / "best.pt", run / "last.pt") if p.is_file()]
+
+
+def score(row: dict, floor: dict) -> tuple[float, dict]:
+    """The selection score of one long-report row and its parts per minute."""
+    total, parts = 0.0, {}
+    for m in MINUTES:
+        r, f = row["minutes"][m], floor["minutes"][m]
+        ftd = r["ftd_20"] / max(f["ftd_20"], 1e-9)
+        spd = abs(math.log(max(r["speed_ratio"], 1e-9)))
+        bands = [abs(math.log(max(r[f"{k}_{b}"], 1e-9))) for k in ("pose", "shape") for b in BANDS]
+        s = ftd + spd + sum(bands) / len(bands)
+        parts[m] = {"ftd_20": r["ftd_20"], "ftd_20_floor_x": ftd, "speed_ratio": r["speed_ratio"],
+                    "band_log_mean": sum(bands) / len(bands), "score": s}
+        total += s
+    return total, parts
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path, help="training run folder")
+    ap.add_argument("--last", type=int, default=0, help="only the last N snapshots (default all)")
+    ap.add_argument("--out", type=Path, default=None, help="report folder (default reports/training/select-RUNNAME)")
+    ap.add_argument("--cli", default=None, help="the headmotion binary (default: training.evaluate's choice)")
+    args = ap.parse_args(argv)
+    cands = candidates(args.run, args.last)
+    if not cands:
+        print(f"error: {args.run} has no snapshots/, best.pt or last.pt: train it first", file=sys.stderr)
+        return 2
+    out = args.out or ROOT / "reports" / "training" / f"select-{args.run.name}"
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        specs = []
+        for c in cands:
+            p = Path(tmp) / f"{c.stem}.safetensors"
+            export.export_checkpoint(c, p, dtype="f32")
+            specs.append(f"{c.stem}={p}")
+        cmd = [sys.executable, "-m", "training.evaluate", "long", "--quick", "--people", "val", "--baselines", "",
+               "--out", str(out / "long"), "--models", *specs] + (["--cli", args.cli] if args.cli else [])
+        print("select:", " ".join(cmd[1:4]), "...", f"{len(specs)} candidates", flush=True)
+        subprocess.run(cmd, check=True, cwd=ROOT)
+    res = json.loads((out / "long" / "long.json").read_text())
+    rows = res["rows"]
+    floor_name = next(n for n, r in rows.items() if r["kind"] == "real")
+    table = []
+    for c in cands:
+        s, parts = score(rows[c.stem], rows[floor_name])
+        table.append({"checkpoint": str(c.relative_to(ROOT) if c.is_relative_to(ROOT) else c), "score": s,
+                      "minutes": parts, "passes": {m: sum(v["pass"] for v in rows[c.stem]["checks"][m].values())
+                                                   for m in MINUTES}})
+    best = min(table, key=lambda r: r["score"])
+    doc = {"run": str(args.run), "chosen": best["checkpoint"], "rule": __doc__.split("Score per candidate")[1].strip(),
+           "candidates": table}
+    (out / "select.json").write_text(json.dumps(doc, indent=1) + "\n")
+    lines = [f"# Checkpoint selection: {args.run}", "",
+             "Made by `scripts/select_checkpoint.py` (long-stream quick score on the val people, minutes 1 and 10, "
+             "8 references x 2 seeds; lower is better). Score per minute = FTD-20 / floor + |log speed ratio| + "
+             "mean |log band ratio| over the six acceptance bands.", "",
+             "| checkpoint | score | FTD-20 m1 (x floor) | FTD-20 m10 (x floor) | speed m1 | speed m10 | bands m1 | bands m10 | rules passed m1/m10 |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for r in table:
+        a, b = r["minutes"]["1"], r["minutes"]["10"]
+        mark = " **(chosen)**" if r is best else ""
+        lines.append(f"| {Path(r['checkpoint']).name}{mark} | {r['score']:.2f} | {a['ftd_20']:.1f} ({a['ftd_20_floor_x']:.2f}) | "
+                     f"{b['ftd_20']:.1f} ({b['ftd_20_floor_x']:.2f}) | {a['speed_ratio']:.2f} | {b['speed_ratio']:.2f} | "
+                     f"{a['band_log_mean']:.2f} | {b['band_log_mean']:.2f} | {r['passes']['1']}/{r['passes']['10']} |")
+    (out / "select.md").write_text("\n".join(lines) + "\n")
+    print(f"select: chosen {best['checkpoint']} (score {best['score']:.2f}); wrote {out / 'select.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
