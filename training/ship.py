@@ -57,8 +57,68 @@ def _read_log(run: Path) -> list[dict]:
     return [json.loads(l) for l in p.read_text().splitlines() if l.strip()] if p.is_file() else []
 
 
+#: TrainConfig fields that are not flags of ``training.train`` (or say nothing about the result)
+_NOT_FLAGS = {"resume", "progress", "out", "export", "f16", "device", "threads"}
+#: boolean fields whose flag is the negation
+_NEGATED = {"slow_d": "--no-slow-d", "augment_d": "--no-augment-d", "standardise": "--no-standardise"}
+
+
+def command_line(tc: dict, out: str) -> str:
+    """The ``python -m training.train`` command that reproduces a run: every setting of its
+    ``train_config`` that differs from the defaults (``TrainConfig``), flags in field order."""
+    from training import train
+
+    defaults = train.TrainConfig.__dataclass_fields__
+    parts = ["python -m training.train"]
+    for k, f in defaults.items():
+        if k in _NOT_FLAGS or k not in tc:
+            continue
+        v, d = tc[k], f.default
+        if k in ("kind", "variant", "state"):                      # always said, defaults or not
+            parts.append(f"--{k} {v}")
+            continue
+        if v == d or (isinstance(d, float) and isinstance(v, (int, float)) and float(v) == d):
+            continue
+        if k in _NEGATED:
+            if not v:
+                parts.append(_NEGATED[k])
+            continue
+        flag = "--" + k.replace("_", "-")
+        if isinstance(v, bool):
+            if v:
+                parts.append(flag)
+            continue
+        if k == "minutes" or v == "":
+            continue
+        parts.append(f"{flag} {v}")
+    parts.append(f"--out {out}")
+    return " ".join(parts)
+
+
+def lineage(run: Path, tc: dict) -> list[str]:
+    """Lines naming the runs a run continued from (``--init-from``), oldest last, with their commands."""
+    out, seen = [], set()
+    while tc.get("init_from") and tc["init_from"] not in seen:
+        seen.add(tc["init_from"])
+        parent = Path(tc["init_from"]).parent
+        cfg_path = (data.ROOT / parent / "config.json") if not parent.is_absolute() else parent / "config.json"
+        if not cfg_path.is_file():
+            out.append(f"- continued from `{tc['init_from']}` (its run folder is not here)")
+            break
+        cfg = json.loads(cfg_path.read_text())
+        ptc = cfg.get("train", {})
+        plog = _read_log(cfg_path.parent)
+        pend = next((r for r in reversed(plog) if r.get("type") == "val"), {})
+        ck = Path(tc["init_from"]).name
+        out.append(f"- continued from `{tc['init_from']}` ({ck}; that run validated up to iteration "
+                   f"{pend.get('iter', '?')}), made by `{command_line(ptc, str(parent))}`")
+        tc = ptc
+    return out
+
+
 def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dtype: str,
-         tolerance: float = 0.01) -> str:
+         tolerance: float = 0.01, run: Path | None = None, checkpoint: str = "best.pt",
+         plot: str | None = None, selection: str | None = None) -> str:
     info = ck.get("train_info", {})
     tc = ck.get("train_config", {})
     vals = [r for r in log if r.get("type") == "val"]
@@ -84,13 +144,13 @@ def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dt
              f"- iterations: {end.get('iter', info.get('iterations'))} (best at {end.get('best_iter', info.get('best_iter'))}), "
              f"wall-clock {end.get('minutes', info.get('minutes', 0)):.1f} min on a shared 2-core machine"
              + (f", median CPU time per iteration {np.median(cpu):.2f} s" if cpu else ""),
-             f"- reproduce: `python -m training.train --kind {meta['kind']} --variant {meta['variant']} "
-             f"--state {tc.get('state', 'landmarks')} "
-             f"--preset {info.get('preset', tc.get('preset'))} --seed {info.get('seed', tc.get('seed'))} "
-             f"--minutes {tc.get('minutes')}"
-             + (f" --max-iters {tc['max_iters']}" if tc.get("max_iters") else "")
-             + (f" --val-every {tc['val_every']}" if tc.get("val_every", 250) != 250 else "")
-             + f" --out runs/{name}` then `python -m training.ship runs/{name} {name}`",
+             f"- reproduce: `{command_line(tc, str(run) if run else f'runs/{name}')} --minutes MINUTES` "
+             f"(resumable: rerun with `--resume`; this run's budget was {tc.get('minutes')} min per call) then "
+             f"`python -m training.ship {run or f'runs/{name}'} {name}"
+             + (f" --checkpoint {checkpoint}" if checkpoint != "best.pt" else "") + "`",
+             f"- shipped checkpoint: `{checkpoint}` (iteration {ck.get('iter', '?')}, the EMA generator"
+             + (f"; {selection}" if selection else "; the best validation score") + ")",
+             *(lineage(run, tc) if run else []),
              f"- f16 check (200-frame roll-outs from 64 val references, f16 vs f32, IOD units): "
              + ", ".join(f"{k} {v:.2e}" for k, v in f16.items())
              + f"; rule: {f16_rule_text(tolerance)} -> {shipped_dtype} shipped",
@@ -100,6 +160,8 @@ def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dt
         lines.append(f"| {r['iter']} | {r['score']:.4g} | {r['fd']:.4g} | {r['speed_ratio']:.3f} |")
     if vals:
         lines.append(f"\nReal-vs-real floor of the fd score: {vals[0].get('fd_floor', float('nan')):.3g}.")
+    if plot:
+        lines += ["", f"![validation during training]({plot})"]
     lines += ["", "## Licence", "",
               "Trained on third-party research footage (see `../shared/data/README.md`): research and "
               "non-commercial use only.", ""]
@@ -117,6 +179,8 @@ def main(argv=None) -> int:
                     help="ship f16 when the maximum f16-vs-f32 deviation over the whole 200-frame roll-out is below "
                          "this (IOD units)")
     ap.add_argument("--data", default=None, help="data folder for the validation references (default: shared data)")
+    ap.add_argument("--selection", default=None,
+                    help="how the checkpoint was chosen, for the card (e.g. the path of a select.md)")
     args = ap.parse_args(argv)
 
     ckpt = args.run / args.checkpoint
@@ -138,8 +202,15 @@ def main(argv=None) -> int:
         out.write_bytes(src.read_bytes())
     _, meta = export.load_with_meta(out)
     dtype = "f16" if use16 else "f32"
+    plot = None
+    if (args.run / "metrics.png").is_file():                      # the val curve beside the card
+        plot = f"{args.name}-training.png"
+        (args.assets / plot).write_bytes((args.run / "metrics.png").read_bytes())
+    run_rel = args.run.resolve().relative_to(data.ROOT) if args.run.resolve().is_relative_to(data.ROOT) else args.run
     (args.assets / f"{args.name}.md").write_text(card(args.name, meta, ck, _read_log(args.run), dev, dtype,
-                                                             args.f16_tolerance))
+                                                             args.f16_tolerance, run=Path(run_rel),
+                                                             checkpoint=args.checkpoint, plot=plot,
+                                                             selection=args.selection))
     print(f"ship: {out} ({dtype}, {out.stat().st_size / 1e6:.2f} MB); f16 deviation {dev}")
     return 0
 
