@@ -283,6 +283,49 @@ class EMA:
             be.copy_(b)
 
 
+class Moments:
+    """Running real statistics per state dimension and the moment-matching loss of G (``--w-moments``):
+
+    ``speed``: RMS of the per-frame state change; ``spread``: RMS over windows of the std over a window's
+    frames (40 frames) and ``slow_spread`` the same over the slow window (8 s). The loss is the mean over
+    dimensions of ``(log gen - log real)^2`` of each, with the real values averaged over iterations
+    (``decay``) so one batch's noise does not steer G. A direct push against the under-dispersion of a GAN
+    on small data (its streams move at 0.5-0.7 of the real speed with modes at 0.2-0.7 of their real
+    spread, reports/training/round2.md); feature matching of Salimans et al. 2016 in spirit."""
+
+    KEYS = ("speed", "spread", "slow_spread")
+
+    def __init__(self, decay: float = 0.98):
+        self.decay = decay
+        self.real: dict[str, torch.Tensor] = {}
+
+    @staticmethod
+    def stats(states: torch.Tensor, slow: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """Mean squares per dimension (D,) of ``states (B, T, D)`` and ``slow (B, T', D)``."""
+        v = states[:, 1:] - states[:, :-1]
+        out = {"speed": v.pow(2).mean((0, 1)), "spread": states.var(1, unbiased=False).mean(0)}
+        if slow is not None:
+            out["slow_spread"] = slow.var(1, unbiased=False).mean(0)
+        return out
+
+    @torch.no_grad()
+    def update(self, states: torch.Tensor, slow: torch.Tensor | None) -> None:
+        for k, v in self.stats(states, slow).items():
+            old = self.real.get(k)
+            self.real[k] = v.detach().clone() if old is None else self.decay * old + (1 - self.decay) * v.detach()
+
+    def loss(self, states: torch.Tensor, slow: torch.Tensor | None) -> tuple[torch.Tensor, dict]:
+        parts, total = {}, states.new_zeros(())
+        for k, v in self.stats(states, slow).items():
+            if k not in self.real:
+                continue
+            r = (0.5 * (torch.log(v + 1e-12) - torch.log(self.real[k] + 1e-12))).pow(2).mean()   # log RMS ratio^2
+            parts[f"mom_{k}"] = float(r.detach())
+            parts[f"ratio_{k}"] = float(torch.exp(0.5 * (torch.log(v + 1e-12) - torch.log(self.real[k] + 1e-12))).mean().detach())
+            total = total + r
+        return total, parts
+
+
 def r1_penalty(d: torch.nn.Module, feats: torch.Tensor, observed: int) -> torch.Tensor:
     """R1 (Mescheder et al. 2018): ``mean |grad_x D(x)|^2`` on real features."""
     x = feats.detach().requires_grad_(True)

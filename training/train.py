@@ -81,7 +81,7 @@ PRESETS = ("cpu", "paper", "tiny")
 MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes",
               "latent", "latent_hold")
 RECIPE_KEYS = ("leak_s", "streams", "stream_mean_s", "slow_d", "augment_d", "ema", "r1", "val_long_s", "w_bound",
-               "d_jitter")
+               "d_jitter", "w_moments")
 """Settings a resume keeps from the checkpoint unless the flag is given (``leak_s`` is model-defining)."""
 """Settings that define a run: fixed at the start, taken from the checkpoint on resume."""
 CKPT_VERSION = 1
@@ -132,6 +132,7 @@ class TrainConfig:
     latent_hold: int = 20         # frames between the latent's knots
     d_jitter: float = 1.0         # long horizon: scale of the similarity jitter of the D inputs (0 = mirror only)
     init_from: str = ""           # start from this checkpoint's networks (G, EMA, Ds; new latent inputs at 0)
+    w_moments: float = 0.0        # long horizon: weight of the G loss matching real speed and spread per state dim
     threads: int = 1
     device: str = "cpu"           # auto | cpu | cuda (training.devices); the CLI's default is auto
     out: str = ""
@@ -195,6 +196,9 @@ class TrainConfig:
                              f"{self.latent!r}, {self.latent_hold!r}")
         if self.latent and self.state != "semantic":
             raise TrainError("--latent (noise at head speed) needs --state semantic")
+        if not (0.0 <= self.w_moments <= 1e4) or (self.w_moments and not self.streams):
+            raise TrainError(f"--w-moments must be in 0..10000 and needs --streams (the long-horizon path), got "
+                             f"{self.w_moments}")
         if not (0.0 <= self.d_jitter <= 10.0):
             raise TrainError(f"--d-jitter must be in 0..10 (a scale of the default jitter), got {self.d_jitter}")
         if self.init_from and not Path(self.init_from).is_file():
@@ -545,6 +549,7 @@ class Trainer:
                                         jitter=tuple(cfg.d_jitter * j for j in horizon.HorizonConfig.jitter))
         self.ema = horizon.EMA(self.gen, cfg.ema) if cfg.ema else None
         self.cohorts = None
+        self.moments = None
         self.ages: list[int] = []
         self.d_count = 0
         if cfg.streams:
@@ -569,6 +574,16 @@ class Trainer:
                 with torch.no_grad():
                     st, _ = horizon.real_centred(self.gen, b)
                 self.ds.slow.load_feature_stats(models.feature_stats(horizon.slow_features(st, self.hc.slow_stride)))
+            self.moments = horizon.Moments() if cfg.w_moments else None
+            if self.moments is not None:                               # real statistics to start from
+                with torch.no_grad():
+                    r_s, _ = horizon.real_centred(self.gen, self.real_sampler.sample(128))
+                    sl = None
+                    if cfg.slow_d:
+                        sl, _ = horizon.real_centred(self.gen, self.slow_sampler.sample(64))
+                self.moments.decay = 0.0
+                self.moments.update(r_s, sl)
+                self.moments.decay = 0.98
         if self.ds is not None:
             self.ds.to(self.device)
         if self.dist.on:                         # every rank starts from rank 0's networks (as DDP does)
@@ -809,6 +824,10 @@ class Trainer:
             parts["adv"] = float(adv.detach())
             parts["bound_excess"] = float(fake["excess"].detach())
             adv = adv + self.hc.w_bound * fake["excess"]
+            if self.moments is not None:
+                mom, mparts = self.moments.loss(fake["state"], fake["slow"])
+                parts.update(mparts)
+                adv = adv + self.cfg.w_moments * mom
             parts["g"] = float(adv.detach())
             parts["engaged"] = fake["engaged"]
             parts["age_s"] = fake["age"] / data.FPS
@@ -825,6 +844,7 @@ class Trainer:
         b = self.real_sampler.sample(self.cfg.batch_pairs)
         with torch.no_grad():
             rs, rv = horizon.real_centred(self.gen, b)
+            rs_plain = rs
             rs, rv = self._aug(rs, rv)
             fs, fv = self._aug(fake["state"].detach(), fake["state_vel0"].detach())
         real_f, fake_f = losses.features(rs, rv), losses.features(fs, fv)
@@ -833,6 +853,7 @@ class Trainer:
             bs = self.slow_sampler.sample(self.cfg.batch_pairs)
             with torch.no_grad():
                 ss, sv = horizon.real_centred(self.gen, bs)
+                ss_plain = ss
                 ss, _ = self._aug(ss, sv)
                 fsl, _ = self._aug(fake["slow"].detach(), fake["state_vel0"].detach())
             both = ds.slow(horizon.slow_features(torch.cat([ss, fsl]), self.hc.slow_stride), 1)
@@ -841,6 +862,8 @@ class Trainer:
             loss = loss + term
             dparts.update(d_slow=float(term.detach()), real_slow=float(both[:n].detach().mean()),
                           fake_slow=float(both[n:].detach().mean()))
+        if self.moments is not None:
+            self.moments.update(rs_plain, ss_plain if fake["slow"] is not None else None)
         self.d_count += 1
         if self.hc.r1 and self.d_count % self.hc.r1_every == 0:
             pen = horizon.r1_penalty(ds.window, real_f, 1)
@@ -1225,6 +1248,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "speed (SPEC 9.7; default 0 = none, the paper's autonomous generator)")
     ap.add_argument("--latent-hold", type=int, default=None,
                     help="frames between the latent's knots (smoothstep between them; default 20 = 0.8 s)")
+    ap.add_argument("--w-moments", type=float, default=d["w_moments"].default,
+                    help="long horizon: weight of a G loss matching the real speed, window spread and 8-s spread of "
+                         "every state dimension (log-ratio squared; 0 = off)")
     ap.add_argument("--d-jitter", type=float, default=d["d_jitter"].default,
                     help="long horizon: scale of the similarity jitter of the D inputs (1 = dx, dy 0.02, "
                          "dlog-scale, droll 0.05; 0 = mirror only, so a constant pose offset stays visible)")
@@ -1280,7 +1306,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                 face_model=args.face_model, streams=args.streams, stream_mean_s=args.stream_mean_s,
                 slow_d=not args.no_slow_d, augment_d=not args.no_augment_d, ema=args.ema, r1=args.r1,
                 val_long_s=args.val_long_s, leak_s=args.leak_s, w_bound=args.w_bound, device=args.device,
-                d_jitter=args.d_jitter, init_from=args.init_from)
+                d_jitter=args.d_jitter, init_from=args.init_from, w_moments=args.w_moments)
     if args.resume:
         if not args.out:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")

@@ -333,3 +333,22 @@ def test_init_from_grows_latent_columns_without_changing_the_generator(tmp_path,
     assert grown.gen.cfg.latent == 2 and np.abs(a - b).max() < 1e-6
     with pytest.raises(train.TrainError, match="init-from"):
         train.TrainConfig(init_from=str(tmp_path / "missing.pt"), **base)
+
+
+def test_moment_loss_is_zero_on_real_statistics_and_pushes_towards_them():
+    from training import horizon
+
+    g = torch.Generator().manual_seed(0)
+    real = torch.cumsum(torch.randn(16, 41, 6, generator=g), 1) * 0.01
+    slow = torch.cumsum(torch.randn(8, 200, 6, generator=g), 1) * 0.01
+    mom = horizon.Moments(decay=0.0)
+    mom.update(real, slow)
+    loss, parts = mom.loss(real, slow)
+    assert float(loss) < 1e-10 and parts["ratio_speed"] == pytest.approx(1.0)
+    slow_gen = (0.5 * real).requires_grad_(True)                   # half the speed and spread
+    loss, parts = mom.loss(slow_gen, 0.5 * slow)
+    assert parts["ratio_speed"] == pytest.approx(0.5, rel=1e-4) and float(loss) > 0.1
+    loss.backward()
+    gr = slow_gen.grad
+    step = slow_gen - 0.01 * gr / gr.norm() * slow_gen.norm()     # a small gradient step grows the motion
+    assert float(mom.loss(step.detach(), 0.5 * slow)[0]) < float(loss)
