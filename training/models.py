@@ -572,6 +572,27 @@ class Generator(nn.Module):
         out[hw] = (w * o[:, None]).float().contiguous()
         out[hb] = (b * o).float().contiguous()
 
+    def unfold_io(self, out: dict[str, torch.Tensor]) -> None:
+        """The inverse of :meth:`_fold_io` (in place) with this generator's standardisation buffers: the
+        exported tensors ``out`` become the weights that, read through ``norm_in`` and ``head_map``,
+        compute what the exported ones do (``--init-from`` a weights file). Motion bases cannot be undone."""
+        if self.cfg.basis:
+            raise ModelConfigError("a generator with a motion basis cannot be unfolded from exported weights")
+        shift = self.io_shift.double()
+        scale = self.io_scale.double()
+        step_in = 2 * self.cfg.width
+        for wname, col in self._input_layers():
+            bname = wname.replace("weight_ih", "bias_ih").replace(".weight", ".bias")
+            w = out[wname].double().clone()
+            wx = w[:, col:col + step_in] / scale[None, :]
+            b = out[bname].double() + wx @ (shift * scale)
+            w[:, col:col + step_in] = wx
+            out[wname], out[bname] = w.float().contiguous(), b.float().contiguous()
+        hw, hb = self._head_names()
+        o = self.out_scale.double().reshape(-1)
+        out[hw] = (out[hw].double() / o[:, None]).float().contiguous()
+        out[hb] = (out[hb].double() / o).float().contiguous()
+
     def start(self, x0, partner, trace):  # pragma: no cover - abstract
         raise NotImplementedError
 

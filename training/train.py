@@ -57,6 +57,7 @@ export; the checkpoint holds every rank's RNG state, so a resume with the same N
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import json
 import math
@@ -81,7 +82,7 @@ PRESETS = ("cpu", "paper", "tiny")
 MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes",
               "latent", "latent_hold")
 RECIPE_KEYS = ("leak_s", "streams", "stream_mean_s", "slow_d", "augment_d", "ema", "r1", "val_long_s", "w_bound",
-               "d_jitter", "w_moments")
+               "d_jitter", "w_moments", "d_warmup")
 """Settings a resume keeps from the checkpoint unless the flag is given (``leak_s`` is model-defining)."""
 """Settings that define a run: fixed at the start, taken from the checkpoint on resume."""
 CKPT_VERSION = 1
@@ -133,6 +134,7 @@ class TrainConfig:
     d_jitter: float = 1.0         # long horizon: scale of the similarity jitter of the D inputs (0 = mirror only)
     init_from: str = ""           # start from this checkpoint's networks (G, EMA, Ds; new latent inputs at 0)
     w_moments: float = 0.0        # long horizon: weight of the G loss matching real speed and spread per state dim
+    d_warmup: int = 0             # long horizon: first iterations that train the Ds alone (G frozen; for --init-from weights)
     threads: int = 1
     device: str = "cpu"           # auto | cpu | cuda (training.devices); the CLI's default is auto
     out: str = ""
@@ -202,7 +204,11 @@ class TrainConfig:
         if not (0.0 <= self.d_jitter <= 10.0):
             raise TrainError(f"--d-jitter must be in 0..10 (a scale of the default jitter), got {self.d_jitter}")
         if self.init_from and not Path(self.init_from).is_file():
-            raise TrainError(f"--init-from {self.init_from} not found: pass a run's last.pt or best.pt")
+            raise TrainError(f"--init-from {self.init_from} not found: pass a run's last.pt or best.pt, or a "
+                             "shipped weights file (assets/models/NAME.safetensors)")
+        if not (0 <= self.d_warmup <= 100_000) or (self.d_warmup and not self.streams):
+            raise TrainError(f"--d-warmup must be in 0..100000 and needs --streams (the long-horizon path), got "
+                             f"{self.d_warmup}")
         if not (1.0 <= self.stream_mean_s <= 3600):
             raise TrainError(f"--stream-mean-s must be in 1..3600 seconds, got {self.stream_mean_s}")
         if self.state == "semantic" and not self.standardise:
@@ -399,8 +405,80 @@ def transfer_generator(gen: models.Generator, old: dict) -> list[str]:
     return grown
 
 
+def generator_state_from_weights(gen: models.Generator, path: str) -> dict:
+    """The state dict of ``gen`` (a training generator: spectral norm, data standardisation) that computes
+    what the exported weights file ``path`` computes. The file folds the standardisation and ``W / sigma``
+    into its tensors (SPEC 4); its metadata keeps the standardisation (``standardisation_folded``), so the
+    buffers are set from it and the tensors unfolded (:meth:`models.Generator.unfold_io`); each spectral-norm
+    ``original`` takes the unfolded weight, whose largest singular value is 1, so the norm leaves it as it
+    is once the power iteration has converged (:func:`settle_spectral_norm`). The face model comes from
+    the file. Raises :class:`TrainError` naming the fix when the file is another kind of model."""
+    from training import export
+    try:
+        shipped, meta = export.load_with_meta(path)
+    except export.ExportError as e:
+        raise TrainError(f"--init-from: {e}") from e
+    if shipped.cfg.kind != gen.cfg.kind or shipped.cfg.output != gen.cfg.output or shipped.cfg.state != gen.cfg.state:
+        raise TrainError(f"--init-from {path}: a {shipped.cfg.kind} ({shipped.cfg.output}, {shipped.cfg.state} "
+                         f"state) file, the run trains a {gen.cfg.kind} ({gen.cfg.output}, {gen.cfg.state}): pass "
+                         "the matching --kind/--variant/--state")
+    try:
+        io = json.loads(meta.get("train", "{}")).get("standardisation_folded")
+    except json.JSONDecodeError:
+        io = None
+    src = {k: v.clone() for k, v in shipped.state_dict().items()}
+    with torch.no_grad():
+        if io is None:                                             # trained without standardisation
+            for key in models.IO_BUFFERS:
+                getattr(gen, key).fill_(0.0 if key == "io_shift" else 1.0)
+        elif gen.cfg.semantic:
+            d = gen.cfg.width
+            gen.set_io_vectors(torch.tensor(io["shift"] + [0.0] * d), torch.tensor(io["state_std"] + io["vel_std"]),
+                               torch.tensor(io["out_std"]))
+        else:
+            gen.set_io(io["pos_centre"], io["pos_std"], io["vel_std"], io["out_std"])
+    try:
+        gen.unfold_io(src)
+    except (models.ModelConfigError, KeyError) as e:
+        raise TrainError(f"--init-from {path}: {e}") from e
+    state = {}
+    for k, v in gen.state_dict().items():
+        plain = k.replace(".parametrizations.weight.original", ".weight")
+        if k.split(".")[-1] in models.IO_BUFFERS or ".parametrizations.weight.0._" in k:
+            state[k] = v                         # the standardisation set above; power iteration settled later
+        elif plain in src:
+            state[k] = src[plain]                # without the latent columns it lacks: transfer_generator
+        else:
+            raise TrainError(f"--init-from {path}: the file has no tensor for {k}: it was made with other sizes "
+                             "(--preset) or another recipe")
+    return state
+
+
+def settle_spectral_norm(gen: torch.nn.Module, iterations: int = 50) -> None:
+    """Run the spectral-norm power iteration of every parametrised weight until its vectors converge."""
+    was = gen.training
+    gen.train()
+    with torch.no_grad():
+        for m in gen.modules():
+            if torch.nn.utils.parametrize.is_parametrized(m, "weight"):
+                for _ in range(iterations):
+                    m.weight
+    gen.train(was)
+
+
 def init_from(trainer: "Trainer", path: str) -> str:
-    """Start ``trainer`` from the networks of checkpoint ``path`` (``--init-from``)."""
+    """Start ``trainer`` from the networks of checkpoint ``path`` (``--init-from``): a run's checkpoint
+    (G, its EMA and the Ds), or a shipped weights file (G and its EMA; the Ds start fresh, see
+    ``--d-warmup``)."""
+    if path.endswith(".safetensors"):
+        nets = [trainer.gen] + ([trainer.ema.model] if trainer.ema is not None else [])
+        grown = []
+        for net in nets:
+            state = generator_state_from_weights(net, path)
+            grown = transfer_generator(net, state)
+            settle_spectral_norm(net)
+        note = f"generator from the weights file {path} (the discriminators fresh)"
+        return note + (f", latent columns added to {', '.join(grown)}" if grown else "")
     ck = load_checkpoint(Path(path))
     grown = transfer_generator(trainer.gen, ck["gen"])
     if trainer.ema is not None:
@@ -806,9 +884,11 @@ class Trainer:
         parts: dict = {"skipped_d": 0, "skipped_g": 0, "reloaded": 0}
         bad = False
         ds = self.ds
+        warm = self.iter < self.cfg.d_warmup           # the Ds catch up with a generator loaded from weights
         ds.requires_grad_(False)
         try:
-            fake = self.cohorts.advance()
+            with torch.no_grad() if warm else contextlib.nullcontext():
+                fake = self.cohorts.advance()
             fs, fv = self._aug(fake["state"], fake["state_vel0"])
             sc = ds.scores(losses.features(fs, fv), 1)
             adv = fs.new_zeros(())
@@ -831,10 +911,11 @@ class Trainer:
             parts["g"] = float(adv.detach())
             parts["engaged"] = fake["engaged"]
             parts["age_s"] = fake["age"] / data.FPS
-            ok = self._update(adv, list(self.gen.parameters()), self.opt_g)
+            parts["d_warmup"] = int(warm)
+            ok = True if warm else self._update(adv, list(self.gen.parameters()), self.opt_g)
         finally:
             ds.requires_grad_(True)
-        if ok and self.ema is not None:
+        if ok and not warm and self.ema is not None:
             self.ema.update(self.gen)
         if not ok:
             self._skip("g", parts)
@@ -1257,6 +1338,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--init-from", default=d["init_from"].default,
                     help="start from the networks of this checkpoint (G, its EMA, the Ds; optimisers and "
                          "counters fresh; latent input columns it lacks start at zero)")
+    ap.add_argument("--d-warmup", type=int, default=d["d_warmup"].default,
+                    help="long horizon: train the discriminators alone for this many first iterations (G frozen), "
+                         "for a generator started from a weights file (--init-from X.safetensors)")
     ap.add_argument("--d-steps", type=int, default=d["d_steps"].default,
                     help="discriminator updates per generator update")
     ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")
@@ -1306,7 +1390,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                 face_model=args.face_model, streams=args.streams, stream_mean_s=args.stream_mean_s,
                 slow_d=not args.no_slow_d, augment_d=not args.no_augment_d, ema=args.ema, r1=args.r1,
                 val_long_s=args.val_long_s, leak_s=args.leak_s, w_bound=args.w_bound, device=args.device,
-                d_jitter=args.d_jitter, init_from=args.init_from, w_moments=args.w_moments)
+                d_jitter=args.d_jitter, init_from=args.init_from, w_moments=args.w_moments,
+                d_warmup=args.d_warmup)
     if args.resume:
         if not args.out:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")

@@ -335,6 +335,42 @@ def test_init_from_grows_latent_columns_without_changing_the_generator(tmp_path,
         train.TrainConfig(init_from=str(tmp_path / "missing.pt"), **base)
 
 
+def test_init_from_a_weights_file_keeps_the_shipped_generator(tmp_path, fm, ref):
+    """``--init-from X.safetensors``: the folded weights go back into a training generator (identity
+    standardisation, spectral norm settled), with latent columns at zero, so it makes the file's frames;
+    the Ds start fresh and ``--d-warmup`` trains them alone first."""
+    pieces = synthetic_pieces(fm, ref, n=4, t=120)
+    base = dict(preset="tiny", batch_pairs=2, val_n=8, val_frames=10, progress=False, val_every=1000,
+                log_every=1, modes=6, max_iters=1, horizon=10)
+    tr = train.Trainer(train.TrainConfig(out=str(tmp_path / "a"), **base), pieces, pieces)
+    tr.run()
+    train.settle_spectral_norm(tr.gen)            # a long run's vectors have converged; one step's have not
+    export.save(tr.gen, tmp_path / "w.safetensors")
+    grown = train.Trainer(train.TrainConfig(out=str(tmp_path / "b"), latent=2, latent_hold=5,
+                                            init_from=str(tmp_path / "w.safetensors"), **base), pieces, pieces)
+    assert "weights file" in grown.init_note and "latent columns added" in grown.init_note
+    r = ref[None].astype(np.float32)
+    a = models.generate(export.load(tmp_path / "w.safetensors"), r, 30, seed=2)
+    b = models.generate(grown.gen, r, 30, seed=2)
+    c = models.generate(grown.ema.model if grown.ema is not None else grown.gen, r, 30, seed=2)
+    assert np.abs(a - b).max() < 1e-4 and np.abs(a - c).max() < 1e-4
+    with pytest.raises(train.TrainError, match="transformer"):
+        train.Trainer(train.TrainConfig(out=str(tmp_path / "c"), kind="suhmo-transformer",
+                                        init_from=str(tmp_path / "w.safetensors"), **base), pieces, pieces)
+    with pytest.raises(train.TrainError, match="d-warmup"):
+        train.TrainConfig(d_warmup=5, **base)         # the warm-up belongs to the long-horizon path
+    # the warm-up freezes G: its weights do not move while the Ds learn
+    warm = train.Trainer(train.TrainConfig(out=str(tmp_path / "d"), streams=1, d_warmup=2, slow_d=False,
+                                           init_from=str(tmp_path / "w.safetensors"),
+                                           **{**base, "max_iters": 2}), pieces, pieces)
+    before = {k: v.clone() for k, v in warm.gen.state_dict().items() if "_u" not in k and "_v" not in k}
+    dbefore = [p.clone() for p in warm.ds.parameters()]
+    warm.run()
+    after = warm.gen.state_dict()
+    assert all(torch.equal(v, after[k]) for k, v in before.items())
+    assert any(not torch.equal(p, q) for p, q in zip(dbefore, warm.ds.parameters()))
+
+
 def test_moment_loss_is_zero_on_real_statistics_and_pushes_towards_them():
     from training import horizon
 
