@@ -57,6 +57,10 @@ def _read_log(run: Path) -> list[dict]:
     return [json.loads(l) for l in p.read_text().splitlines() if l.strip()] if p.is_file() else []
 
 
+#: the crate's compiled-in copies of the bundled models (crates/headmotion/src/bundled.rs), kept equal to
+#: the shipped files: shipping a bundled model refreshes its copy
+BUNDLED_DIR = data.ROOT / "crates" / "headmotion" / "bundled" / "models"
+
 #: TrainConfig fields that are not flags of ``training.train`` (or say nothing about the result)
 _NOT_FLAGS = {"resume", "progress", "out", "export", "f16", "device", "threads"}
 #: boolean fields whose flag is the negation
@@ -212,6 +216,10 @@ def main(argv=None) -> int:
                                                              checkpoint=args.checkpoint, plot=plot,
                                                              selection=args.selection))
     print(f"ship: {out} ({dtype}, {out.stat().st_size / 1e6:.2f} MB); f16 deviation {dev}")
+    bundled = BUNDLED_DIR / f"{args.name}.safetensors"
+    if bundled.is_file() and args.assets.resolve() == (data.ROOT / "assets" / "models").resolve():
+        bundled.write_bytes(out.read_bytes())          # the crate's compiled-in copy (Model::bundled)
+        print(f"ship: refreshed the bundled copy {bundled.relative_to(data.ROOT)}")
     return 0
 
 

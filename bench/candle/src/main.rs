@@ -270,7 +270,7 @@ fn run() -> Result<serde_json::Value, BenchError> {
             got.extend_from_slice(g.position(1));
         }
         checks.push(json!({"runtime": "crate", "what": format!("{s} free-running frames"), "max_abs_diff": max_diff(&got, &start.torch_pos)}));
-        let peak = headmotion::kernels::linear::sgemm_peak_gflops(7);
+        let peak = headmotion::bench::peak_gflops(7);
         crate_info.insert("sgemm_peak_gflops".into(), json!(peak));
         crate_info.insert("avx512".into(), json!(headmotion::kernels::linear::has_avx512()));
         crate_info.insert("model_bytes".into(), json!(model_bytes));

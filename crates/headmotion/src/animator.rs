@@ -11,6 +11,11 @@
 //! partner starts at the pose offset its augmentation made; each character counts the steps on which
 //! the bound of the state engaged ([`Crowd::bound_engaged`]). Frames are also offered as
 //! [`glam::Vec2`] points ([`Crowd::frame_vec2`]).
+//!
+//! Render rate: [`Crowd::frame_at`] interpolates between the last two 25-fps frames, so a game that
+//! renders at 60-144 Hz draws smooth motion. Cores: [`Crowd::with_threads`] splits the characters into
+//! contiguous shards, each its own batched [`Generator`], stepped on scoped threads; every kernel works
+//! row by row in the same order whatever the batch, so the frames are bit-identical to one thread.
 
 use std::sync::Arc;
 
@@ -53,19 +58,45 @@ struct Character {
     settings: NoiseSettings,
     pending: NoiseSettings,
     frame: [[f32; 2]; N_POINTS],
+    /// The frame before `frame` (face coordinates), for [`Crowd::frame_at`].
+    prev: [[f32; 2]; N_POINTS],
     frame_model: [[f32; 2]; N_POINTS],
     partner: [[f32; 2]; N_POINTS],
     partner_model: [[f32; 2]; N_POINTS],
 }
 
-/// N characters stepped together (rows `2i, 2i+1` of one [`Generator`] are character `i` and its partner).
+/// N characters stepped together (rows `2j, 2j+1` of a shard's [`Generator`] are its character `j` and
+/// the partner; one shard per thread, see [`Crowd::with_threads`]).
 ///
-/// Construction allocates everything; [`Crowd::step`] allocates nothing. `Send`, so a game can step
-/// separate crowds on separate threads.
+/// Construction allocates everything; [`Crowd::step`] allocates nothing (with more than one thread it
+/// spawns scoped threads, one per shard but the first). `Send`, so a game can also step separate crowds
+/// on threads of its own.
 #[derive(Clone, Debug)]
 pub struct Crowd {
-    gen: Generator,
+    /// One batched generator per shard of consecutive characters.
+    shards: Vec<Generator>,
+    /// First character of each shard, plus `chars.len()` at the end.
+    starts: Vec<usize>,
     chars: Vec<Character>,
+}
+
+/// Writes character `c`'s frame (row `2j` of `gen`) and its partner's into `c`.
+fn publish(gen: &Generator, j: usize, c: &mut Character) {
+    c.frame_model = to_points(gen.position(2 * j));
+    c.partner_model = to_points(gen.position(2 * j + 1));
+    for k in 0..N_POINTS {
+        c.frame[k] = c.face.from_model(c.frame_model[k]);
+        c.partner[k] = c.face.from_model(c.partner_model[k]);
+    }
+}
+
+/// Steps one shard and publishes its characters (the work of one thread).
+fn step_shard(gen: &mut Generator, chars: &mut [Character]) {
+    gen.step();
+    for (j, c) in chars.iter_mut().enumerate() {
+        c.prev = c.frame;
+        publish(gen, j, c);
+    }
 }
 
 fn to_points(f: &[f32]) -> [[f32; 2]; N_POINTS] {
@@ -82,11 +113,37 @@ impl Crowd {
     /// Faces given in pixels are re-mapped to the model's `face_size`. Errors: [`Error::EmptyCrowd`],
     /// [`Error::OutOfMemory`] (too many characters for the model's context).
     pub fn new(model: Arc<Model>, specs: Vec<CharacterSpec>) -> Result<Crowd, Error> {
+        Crowd::with_threads(model, specs, 1)
+    }
+
+    /// [`Crowd::new`] stepped on `threads` threads (the calling one and `threads - 1` scoped ones): the
+    /// characters are split into that many contiguous shards of near-equal size (at most one shard per
+    /// character). Frames are bit-identical to one thread. Two threads pay off from about a hundred
+    /// RNN characters (the crate benchmark's `crowd-threads` rows); below that, spawning costs more
+    /// than it saves.
+    ///
+    /// Errors: as [`Crowd::new`], and [`Error::BadArgument`] for `threads == 0`.
+    pub fn with_threads(
+        model: Arc<Model>,
+        specs: Vec<CharacterSpec>,
+        threads: usize,
+    ) -> Result<Crowd, Error> {
         if specs.is_empty() {
             return Err(Error::EmptyCrowd);
         }
+        if threads == 0 {
+            return Err(Error::BadArgument(
+                "threads must be at least 1 (1 = the calling thread only)".into(),
+            ));
+        }
         let face_size = model.info().face_size;
-        let gen = Generator::new(model, specs.len())?;
+        let n = specs.len();
+        let t = threads.min(n);
+        let starts: Vec<usize> = (0..=t).map(|s| s * n / t).collect();
+        let shards = starts
+            .windows(2)
+            .map(|w| Generator::new(Arc::clone(&model), w[1] - w[0]))
+            .collect::<Result<Vec<_>, Error>>()?;
         let chars = specs
             .into_iter()
             .map(|s| {
@@ -97,20 +154,43 @@ impl Crowd {
                     settings,
                     pending: settings,
                     frame: [[0.0; 2]; N_POINTS],
+                    prev: [[0.0; 2]; N_POINTS],
                     frame_model: [[0.0; 2]; N_POINTS],
                     partner: [[0.0; 2]; N_POINTS],
                     partner_model: [[0.0; 2]; N_POINTS],
                 }
             })
             .collect();
-        let mut crowd = Crowd { gen, chars };
+        let mut crowd = Crowd {
+            shards,
+            starts,
+            chars,
+        };
         for i in 0..crowd.chars.len() {
             crowd.restart(i);
         }
         Ok(crowd)
     }
 
+    /// Shard and row pair of character `i`.
+    fn locate(&self, i: usize) -> (usize, usize) {
+        let s = self.starts.partition_point(|&st| st <= i) - 1;
+        (s, i - self.starts[s])
+    }
+
+    fn gen_of(&self, i: usize) -> (&Generator, usize) {
+        let (s, j) = self.locate(i);
+        (&self.shards[s], j)
+    }
+
+    /// Number of threads (shards) [`Crowd::step`] uses.
+    pub fn threads(&self) -> usize {
+        self.shards.len()
+    }
+
     fn restart(&mut self, i: usize) {
+        let (s, j) = self.locate(i);
+        let gen = &mut self.shards[s];
         let c = &mut self.chars[i];
         c.settings = c.pending;
         let reference = c.face.model_frame();
@@ -123,36 +203,64 @@ impl Crowd {
             }
             f
         };
-        self.gen.start_pair(
-            i,
+        gen.start_pair(
+            j,
             [&reference, &d.partner],
             [&vel(d.vel_ref), &vel(d.vel_partner)],
             [&reference, &reference],
             None,
         );
         // the latent of a latent model (SPEC 9.7): rows 0 and 1 of the character's seed
-        let (seed, amp) = (self.chars[i].seed, self.chars[i].settings.latent);
-        self.gen
-            .set_latent(i, [latent_key(seed, 0), latent_key(seed, 1)], amp);
-        self.publish(i);
+        let (seed, amp) = (c.seed, c.settings.latent);
+        gen.set_latent(j, [latent_key(seed, 0), latent_key(seed, 1)], amp);
+        publish(gen, j, c);
+        c.prev = c.frame; // a (re)start has no motion to interpolate
     }
 
-    fn publish(&mut self, i: usize) {
-        let c = &mut self.chars[i];
-        c.frame_model = to_points(self.gen.position(2 * i));
-        c.partner_model = to_points(self.gen.position(2 * i + 1));
-        for k in 0..N_POINTS {
-            c.frame[k] = c.face.from_model(c.frame_model[k]);
-            c.partner[k] = c.face.from_model(c.partner_model[k]);
-        }
-    }
-
-    /// Advances every character by one frame (1/25 s).
+    /// Advances every character by one frame (1/25 s), on [`Crowd::threads`] threads.
     pub fn step(&mut self) {
-        self.gen.step();
-        for i in 0..self.chars.len() {
-            self.publish(i);
+        if self.shards.len() == 1 {
+            step_shard(&mut self.shards[0], &mut self.chars);
+            return;
         }
+        let mut rest: &mut [Character] = &mut self.chars;
+        let mut work = Vec::with_capacity(self.shards.len());
+        for (gen, w) in self.shards.iter_mut().zip(self.starts.windows(2)) {
+            let (mine, tail) = rest.split_at_mut(w[1] - w[0]);
+            rest = tail;
+            work.push((gen, mine));
+        }
+        std::thread::scope(|scope| {
+            let mut it = work.into_iter();
+            let first = it.next();
+            for (gen, chars) in it {
+                scope.spawn(move || step_shard(gen, chars));
+            }
+            if let Some((gen, chars)) = first {
+                step_shard(gen, chars); // the calling thread takes the first shard
+            }
+        });
+    }
+
+    /// Character `i`'s frame at the render time between its last two 25-fps frames, in its face's
+    /// coordinates: `prev + alpha (frame - prev)`, `alpha` in `[0, 1]` (clamped; NaN reads as 1).
+    /// A game that renders at 60-144 Hz steps the crowd from a fixed-timestep accumulator and draws
+    /// `frame_at(i, acc / dt)` ("Fix your timestep", Fiedler 2004): `alpha = 0` is the previous frame,
+    /// `1` the current one ([`Crowd::frame`]). After a (re)start both are the reference.
+    /// Panics if `i >= len()`.
+    pub fn frame_at(&self, i: usize, alpha: f32) -> [[f32; 2]; N_POINTS] {
+        let a = if alpha.is_nan() { 1.0 } else { alpha.clamp(0.0, 1.0) };
+        let c = &self.chars[i];
+        let mut out = c.frame;
+        for (o, (p, f)) in out.iter_mut().zip(c.prev.iter().zip(c.frame.iter())) {
+            *o = [p[0] + a * (f[0] - p[0]), p[1] + a * (f[1] - p[1])];
+        }
+        out
+    }
+
+    /// [`Crowd::frame_at`] as glam points.
+    pub fn frame_at_vec2(&self, i: usize, alpha: f32) -> [Vec2; N_POINTS] {
+        self.frame_at(i, alpha).map(Vec2::from_array)
     }
 
     /// Number of characters.
@@ -190,18 +298,21 @@ impl Crowd {
     /// (SPEC 9.4; always 0 for landmark models). A good model almost never engages it: a busy bound
     /// is a defect of the model to report, not a feature. Panics if `i >= len()`.
     pub fn bound_engaged(&self, i: usize) -> u64 {
-        self.gen.bound_engaged(2 * i)
+        let (g, j) = self.gen_of(i);
+        g.bound_engaged(2 * j)
     }
 
     /// The same count for character `i`'s partner row.
     pub fn partner_bound_engaged(&self, i: usize) -> u64 {
-        self.gen.bound_engaged(2 * i + 1)
+        let (g, j) = self.gen_of(i);
+        g.bound_engaged(2 * j + 1)
     }
 
     /// Character `i`'s current state (`D` floats: the model-space landmarks, or
     /// `[dx, dy, dls, droll, a_1 .. a_K]` for semantic models, see [`state`](crate::state)).
     pub fn state(&self, i: usize) -> &[f32] {
-        self.gen.state(2 * i)
+        let (g, j) = self.gen_of(i);
+        g.state(2 * j)
     }
 
     /// Character `i`'s partner (the augmented copy it is paired with), in the character's face coordinates.
@@ -216,7 +327,8 @@ impl Crowd {
 
     /// Index of character `i`'s current frame (0 = the reference).
     pub fn frame_index(&self, i: usize) -> u64 {
-        self.gen.frame_index(2 * i)
+        let (g, j) = self.gen_of(i);
+        g.frame_index(2 * j)
     }
 
     /// Character `i`'s face.
@@ -250,7 +362,7 @@ impl Crowd {
 
     /// The model.
     pub fn model(&self) -> &Arc<Model> {
-        self.gen.model()
+        self.shards[0].model()
     }
 
     fn check(&self, i: usize) -> Result<(), Error> {
@@ -310,6 +422,12 @@ impl Animator {
     /// The current frame in the face's coordinates as glam points.
     pub fn frame_vec2(&self) -> [Vec2; N_POINTS] {
         self.crowd.frame_vec2(0)
+    }
+
+    /// The frame at `alpha` in `[0, 1]` between the previous and the current frame (see
+    /// [`Crowd::frame_at`]): smooth motion at any render rate.
+    pub fn frame_at(&self, alpha: f32) -> [[f32; 2]; N_POINTS] {
+        self.crowd.frame_at(0, alpha)
     }
 
     /// Steps on which the bound of the semantic state engaged since the last reset (0 for landmark

@@ -162,6 +162,11 @@ fn thread_cpu_seconds() -> Option<f64> {
     None
 }
 
+/// [`sgemm_peak_gflops`] timed by [`Clock`] (thread CPU time where the OS offers it).
+pub fn peak_gflops(reps: usize) -> f64 {
+    sgemm_peak_gflops(reps, Clock::start, Clock::elapsed)
+}
+
 impl Clock {
     /// Starts the stopwatch.
     pub fn start() -> Clock {
@@ -217,7 +222,7 @@ fn time_steps(c: &mut Crowd, seconds: f64, min_steps: usize) -> (f64, usize) {
 pub fn run(opts: &Options) -> Result<Report, Error> {
     // the peak is the best of several runs, measured before and after the cases (the larger is kept), so
     // no case is reported against a peak lower than another run of the same kernel reached
-    let peak_before = sgemm_peak_gflops(9);
+    let peak_before = peak_gflops(9);
     let mut cases = Vec::new();
     for preset in &opts.presets {
         for &kind in &opts.kinds {
@@ -283,7 +288,7 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
             });
         }
     }
-    let peak = peak_before.max(sgemm_peak_gflops(9));
+    let peak = peak_before.max(peak_gflops(9));
     for c in &mut cases {
         c.frac_peak /= peak;
     }

@@ -4,20 +4,21 @@
 //! with the LSTM (SUHMo-RNN) or Transformer (SUHMo-Transformer) generator trained by `training/`.
 //!
 //! ```
-//! use std::sync::Arc;
-//! use headmotion::{Animator, Crowd, CharacterSpec, Face, Model, NoiseSettings, landmarks};
+//! use headmotion::{Animator, Crowd, CharacterSpec, Face, Model, NoiseSettings};
 //!
-//! let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/models/suhmo-rnn.safetensors");
-//! let model = Arc::new(Model::load(path)?);
-//! let face = Face::from_points(&landmarks::template_face())?;
+//! let model = Model::bundled(); // the shipped SUHMo-RNN, compiled in (feature `bundled`)
+//! let face = Face::bundled("face1")?; // or Face::from_points(&your_68_points_in_pixels)?
 //! let mut one = Animator::new(model.clone(), &face, 7, NoiseSettings::default())?;
-//! let next: [[f32; 2]; 68] = *one.step();
+//! let next: [[f32; 2]; 68] = *one.step(); // every step is 1/25 s
 //! let specs = (0..64).map(|seed| CharacterSpec::new(face.clone(), seed)).collect();
-//! let mut crowd = Crowd::new(model, specs)?;
+//! let mut crowd = Crowd::with_threads(model, specs, 2)?; // both cores, the same frames as one
 //! crowd.step();
-//! assert!(crowd.frame(63).iter().chain(&next).all(|p| p[0].is_finite()));
+//! let drawn = crowd.frame_at(63, 0.4); // 40% of the way to the newest frame: render-rate motion
+//! assert!(drawn.iter().chain(&next).all(|p| p[0].is_finite()));
 //! # Ok::<(), headmotion::Error>(())
 //! ```
+//!
+//! Without the `bundled` feature, `Model::load("suhmo-rnn.safetensors")` reads a weights file.
 //!
 //! Two state kinds (docs/SPEC.md section 9, [`StateKind`]): version-1 files and `state = "landmarks"`
 //! step the 136 normalised coordinates (the paper's graph); `state = "semantic"` (weights format
@@ -55,9 +56,12 @@
 //! [`transformer`], and for semantic models the [`FaceModel`] of [`state`]: alignment, encoding,
 //! decoding, bounds) -> [`Generator`] (batched model-space stepping in the model's state, teacher
 //! forcing, bound counts, taps for parity tests) -> [`Crowd`] / [`Animator`] (faces, seeds,
-//! augmentation noise, face coordinates). [`bench`] measures all of it.
+//! augmentation noise, face coordinates). `bench` (cargo feature `bench`) measures all of it.
 
 pub mod animator;
+#[cfg(feature = "bundled")]
+pub mod bundled;
+#[cfg(feature = "bench")]
 pub mod bench;
 pub mod error;
 pub mod face;

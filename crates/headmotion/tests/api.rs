@@ -450,3 +450,74 @@ fn latent_amplitude_changes_the_motion_and_seeds_replay() {
         .iter()
         .all(|f| f.iter().all(|p| p[0].is_finite() && p[1].is_finite())));
 }
+
+#[test]
+fn frame_at_interpolates_between_the_last_two_frames() {
+    let model = fixture("rnn-semantic.safetensors");
+    let mut a = Animator::new(model, &pixel_face(0.0), 3, NoiseSettings::default()).unwrap();
+    let f0 = *a.frame();
+    assert_eq!(a.frame_at(0.3), f0, "after a start both ends are the reference");
+    a.step();
+    a.step();
+    let (prev, cur) = (a.frame_at(0.0), *a.frame());
+    assert_eq!(a.frame_at(1.0), cur);
+    assert_eq!(a.frame_at(f32::NAN), cur);
+    assert_eq!(a.frame_at(-5.0), prev);
+    assert_eq!(a.frame_at(7.0), cur);
+    assert_ne!(prev, cur);
+    let mid = a.frame_at(0.25);
+    for k in 0..68 {
+        for d in 0..2 {
+            let want = prev[k][d] + 0.25 * (cur[k][d] - prev[k][d]);
+            assert!((mid[k][d] - want).abs() <= 1e-4 * (1.0 + want.abs()));
+        }
+    }
+    a.step();
+    assert_eq!(a.frame_at(0.0), cur, "the previous frame is the one before the last step");
+}
+
+#[test]
+fn threads_give_frames_bit_identical_to_one_thread() {
+    let models = [
+        "rnn-semantic-latent.safetensors",
+        "transformer-semantic-latent.safetensors",
+        "rnn-gan.safetensors",
+    ];
+    for name in models {
+        let model = fixture(name);
+        let specs: Vec<CharacterSpec> = (0..7)
+            .map(|i| {
+                let mut s = CharacterSpec::new(pixel_face(i as f32), 100 + i);
+                s.settings.latent = 0.5 + 0.25 * i as f32;
+                s
+            })
+            .collect();
+        let mut one = Crowd::new(model.clone(), specs.clone()).unwrap();
+        let mut three = Crowd::with_threads(model.clone(), specs.clone(), 3).unwrap();
+        let mut many = Crowd::with_threads(model.clone(), specs.clone(), 64).unwrap();
+        assert_eq!((one.threads(), three.threads(), many.threads()), (1, 3, 7));
+        for t in 0..60 {
+            if t == 25 {
+                for c in [&mut one, &mut three, &mut many] {
+                    c.reset(4, 999).unwrap(); // a restart inside a shard of several
+                    c.reset(6, 5).unwrap(); // and in the last one
+                }
+            }
+            one.step();
+            three.step();
+            many.step();
+            for i in 0..7 {
+                assert_eq!(one.frame(i), three.frame(i), "{name} character {i} step {t}");
+                assert_eq!(one.frame(i), many.frame(i), "{name} character {i} step {t}");
+                assert_eq!(one.partner(i), three.partner(i));
+                assert_eq!(one.state(i), three.state(i));
+                assert_eq!(one.frame_at(i, 0.5), three.frame_at(i, 0.5));
+                assert_eq!(one.frame_index(i), many.frame_index(i));
+                assert_eq!(one.bound_engaged(i), three.bound_engaged(i));
+            }
+        }
+    }
+    let model = fixture("rnn-gan.safetensors");
+    let err = Crowd::with_threads(model, vec![CharacterSpec::new(pixel_face(0.0), 0)], 0).unwrap_err();
+    assert!(err.to_string().contains("threads"), "{err}");
+}

@@ -645,12 +645,14 @@ avx512_tile!(tile_avx512h_4, 4, true);
 /// Measures a single-core f32 FMA peak with a documented method: the `MR x 32` microkernel tile of
 /// [`linear`] (AVX-512: 12 rows x 2 panels = 24 independent FMA chains; else the portable tile) on
 /// L1-resident data (`MR x KC` inputs, `32 x KC` weights), 2,000 tile calls per run, `reps` runs (at
-/// least 3), thread CPU time per run. Returns GFLOP/s (2 flops per multiply-add) of the **fastest** run:
+/// least 3), each run timed by `start()` / `elapsed(&started)` seconds (the benchmarks pass their
+/// thread-CPU clock, `bench::Clock`; the kernels themselves time nothing). Returns GFLOP/s (2 flops per
+/// multiply-add) of the **fastest** run:
 /// the peak is the best the kernel reached, so a noisy run (another process, a frequency dip) lowers
 /// nothing, and timings of real layers measured against it stay at or below 100% unless the machine
 /// itself got faster between the two measurements (benchmarks measure it before and after and keep
 /// the larger).
-pub fn sgemm_peak_gflops(reps: usize) -> f64 {
+pub fn sgemm_peak_gflops<T>(reps: usize, start: impl Fn() -> T, elapsed: impl Fn(&T) -> f64) -> f64 {
     let kc = KC;
     let a = vec![0.5f32; MR * kc];
     let vals: Vec<f32> = (0..32 * kc).map(|i| 1e-3 * (i % 7) as f32).collect();
@@ -672,7 +674,7 @@ pub fn sgemm_peak_gflops(reps: usize) -> f64 {
     let inner = 2000;
     let mut times = Vec::with_capacity(reps.max(3));
     for _ in 0..reps.max(3) {
-        let t0 = crate::bench::Clock::start();
+        let t0 = start();
         for it in 0..inner {
             let t = Tile {
                 a: a.as_ptr(),
@@ -690,7 +692,7 @@ pub fn sgemm_peak_gflops(reps: usize) -> f64 {
             // SAFETY: every pointer addresses buffers sized for an MR x 32 x kc tile.
             unsafe { dispatch(t, MR, backend) };
         }
-        times.push(t0.elapsed());
+        times.push(elapsed(&t0));
         std::hint::black_box(&c);
     }
     let t = times
