@@ -36,6 +36,8 @@ pub struct GenerateOptions {
     pub settings: NoiseSettings,
     /// `--assets DIR`: where the shipped models and faces are (`None`: the lookup of [`crate::assets`]).
     pub assets: Option<PathBuf>,
+    /// Drawing style of `.png` and `.gif` output.
+    pub style: headmotion_render::Style,
 }
 
 /// The model file named by `arg`: an existing path, else the stem of a shipped model; `None`
@@ -234,7 +236,7 @@ pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<String, Er
         opts.settings,
     )?;
     let secs = t0.elapsed().as_secs_f64();
-    crate::export::write_streams(out, &streams)?;
+    crate::export::write_streams_styled(out, &streams, &opts.style)?;
     let steps = (opts.frames * opts.characters) as f64;
     let bound = if semantic {
         let total: u64 = engaged.iter().sum();

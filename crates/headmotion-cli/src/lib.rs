@@ -1,22 +1,13 @@
-//! File handling shared by the `headmotion` command-line tool and the viewer.
+//! The `headmotion` command-line tool as a library (its binary is `src/main.rs`):
 //!
-//! - [`faces`]: read a reference face (68 landmarks) from json, npy or a landmark npz, and the
-//!   built-in [`faces::MEAN_FACE`];
-//! - [`assets`]: find the project root, the shipped models and the shipped faces;
-//! - [`export`]: write generated streams as `.npy`, `.json`, `.csv`, `.png` (strip) or `.gif`;
-//! - [`npy`]: `.npy` arrays read and written through the `npyz` crate;
-//! - [`bench`]: the `bench` command (step time through the public API);
-//! - [`generate`]: run a model on a face for a number of frames (the `generate` command).
+//! - [`generate`]: run a model on a face for a number of frames (the `generate` command);
+//! - [`bench`]: the `bench` command (step time through the public API).
 //!
-//! Coordinates, landmark order and frame rate are those of docs/SPEC.md section 1.
+//! The file handling it shares with the viewer lives in the `headmotion-files` crate and is
+//! re-exported here under its old paths ([`assets`], [`draw`], [`error`], [`export`], [`faces`],
+//! [`npy`]), so `headmotion_cli::faces::...` keeps working.
 
-pub mod assets;
 pub mod bench;
-pub mod draw;
-pub mod error;
-pub mod export;
-pub mod faces;
 pub mod generate;
-pub mod npy;
 
-pub use error::Error;
+pub use headmotion_files::{assets, draw, error, export, faces, npy, Error};

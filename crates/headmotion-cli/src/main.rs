@@ -70,6 +70,9 @@ enum Command {
         /// Output .png or .gif
         #[arg(long = "out", value_name = "PATH")]
         out: PathBuf,
+        /// Drawing style: lines, filled, portrait or debug
+        #[arg(long, value_name = "STYLE", default_value = "lines", value_parser = style_name)]
+        style: String,
     },
     /// Run the generator's step-time benchmarks
     Bench(BenchArgs),
@@ -134,6 +137,15 @@ struct GenerateArgs {
     /// Output file: .npy, .json, .csv, .png or .gif
     #[arg(long, allow_negative_numbers = true, value_name = "PATH", value_parser = output_path)]
     out: PathBuf,
+    /// Drawing style of .png and .gif output: lines, filled, portrait (a filled face: skin, eyes
+    /// with irises, brows, lips) or debug
+    #[arg(long, value_name = "STYLE", default_value = "lines", value_parser = style_name)]
+    style: String,
+}
+
+/// A clap value parser for `--style`.
+fn style_name(s: &str) -> Result<String, String> {
+    headmotion_render::Style::named(s).map(|_| s.to_string())
 }
 
 /// A clap value parser for a finite f32 in `lo..=hi`.
@@ -210,7 +222,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             Ok(())
         }
         Command::List => cmd_list(explicit),
-        Command::Render { frames, out } => cmd_render(frames, out),
+        Command::Render { frames, out, style } => cmd_render(frames, out, &style),
         Command::Bench(a) => headmotion_cli::bench::run(&a, explicit).map_err(|e| match e {
             headmotion_cli::bench::BenchFailure::Usage(m) => Failure::Usage(m),
             headmotion_cli::bench::BenchFailure::Failed(m) => Failure::Failed(m),
@@ -246,6 +258,7 @@ fn cmd_generate(a: GenerateArgs, assets: Option<PathBuf>) -> Result<(), Failure>
             latent: a.latent,
         },
         assets,
+        style: headmotion_render::Style::named(&a.style).map_err(Failure::Usage)?,
     };
     let summary = generate::generate_to_file(&options, &a.out)?;
     eprintln!("{summary}");
@@ -275,7 +288,8 @@ fn cmd_list(explicit: Option<&std::path::Path>) -> Result<(), Failure> {
 }
 
 /// `render`: draw frames made elsewhere (an .npy of (T,68,2) or (K,T,68,2)) as a .png strip or a .gif.
-fn cmd_render(input: PathBuf, out: PathBuf) -> Result<(), Failure> {
+fn cmd_render(input: PathBuf, out: PathBuf, style: &str) -> Result<(), Failure> {
+    let style = headmotion_render::Style::named(style).map_err(Failure::Usage)?;
     match headmotion_cli::export::Format::from_path(&out)
         .map_err(|e| Failure::Usage(e.to_string()))?
     {
@@ -328,7 +342,7 @@ fn cmd_render(input: PathBuf, out: PathBuf) -> Result<(), Failure> {
                 .collect()
         })
         .collect();
-    headmotion_cli::export::write_streams(&out, &streams)?;
+    headmotion_cli::export::write_streams_styled(&out, &streams, &style)?;
     eprintln!("wrote {} ({k} character(s) x {t} frames)", out.display());
     Ok(())
 }

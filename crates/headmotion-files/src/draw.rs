@@ -48,11 +48,11 @@ fn render_err(path: &Path, e: headmotion_render::Error) -> Error {
 }
 
 /// A strip of at most [`MAX_STRIP_FRAMES`] evenly spaced frames, 128 px cells.
-pub(crate) fn write_strip(path: &Path, frames: &[Points]) -> Result<(), Error> {
+pub(crate) fn write_strip(path: &Path, frames: &[Points], style: &Style) -> Result<(), Error> {
     let coords = model_window(&frames[0], MODEL_FACE_SIZE);
     let every = frames.len().div_ceil(MAX_STRIP_FRAMES).max(1);
     let refs: Vec<&[[f32; 2]]> = frames.iter().map(|f| f.as_slice()).collect();
-    let img = render_strip(&refs, (128, 128), every, coords, &Style::default())
+    let img = render_strip(&refs, (128, 128), every, coords, style)
         .map_err(|e| render_err(path, e))?;
     save_png(img.as_ref(), path).map_err(|e| render_err(path, e))
 }
@@ -63,14 +63,14 @@ pub fn gif_cell(cols: usize) -> u32 {
 }
 
 /// A 25 fps GIF; several characters are laid out in a grid.
-pub(crate) fn write_gif(path: &Path, streams: &[Vec<Points>]) -> Result<(), Error> {
+pub(crate) fn write_gif(path: &Path, streams: &[Vec<Points>], style: &Style) -> Result<(), Error> {
     let cols = (streams.len() as f64).sqrt().ceil().max(1.0) as usize;
     let rows = streams.len().div_ceil(cols);
     let cell = gif_cell(cols);
-    let style = if cell < 96 {
-        Style::default().with_line_width(1.0)
+    let style = if cell < 96 && style.line_width > 1.0 {
+        style.clone().with_line_width(1.0) // thick lines would swamp small cells
     } else {
-        Style::default()
+        style.clone()
     };
     let coords = model_window(&streams[0][0], MODEL_FACE_SIZE);
     let mut enc = GifEncoder::create(path, &GifOptions::for_style(&style))

@@ -79,6 +79,19 @@ fn check(path: &Path, streams: &[Vec<Points>]) -> Result<usize, Error> {
 /// [`Error::UnknownFormat`], [`Error::Io`] when the file cannot be created or written,
 /// [`Error::Render`] when drawing fails, [`Error::BadFile`] for empty input.
 pub fn write_streams(path: &Path, streams: &[Vec<Points>]) -> Result<(), Error> {
+    write_streams_styled(path, streams, &headmotion_render::Style::default())
+}
+
+/// [`write_streams`] with the drawing style of `.png` strips and `.gif` animations (the CLI's
+/// `--style`; other formats ignore it).
+///
+/// # Errors
+/// As [`write_streams`].
+pub fn write_streams_styled(
+    path: &Path,
+    streams: &[Vec<Points>],
+    style: &headmotion_render::Style,
+) -> Result<(), Error> {
     let format = Format::from_path(path)?;
     let n = check(path, streams)?;
     match format {
@@ -132,8 +145,8 @@ pub fn write_streams(path: &Path, streams: &[Vec<Points>]) -> Result<(), Error> 
             }
             Ok(())
         }),
-        Format::Png => crate::draw::write_strip(path, &streams[0]),
-        Format::Gif => crate::draw::write_gif(path, streams),
+        Format::Png => crate::draw::write_strip(path, &streams[0], style),
+        Format::Gif => crate::draw::write_gif(path, streams, style),
     }
 }
 

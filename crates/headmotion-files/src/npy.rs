@@ -280,7 +280,7 @@ mod tests {
     #[test]
     fn a_header_length_past_the_end_is_refused_before_allocating() {
         // fuzz finding (face_npy, oom): version 3, header length 19.5 MB in a 75-byte file
-        let bytes = include_bytes!("../tests/fuzz_regressions/npy-v3-huge-header-length-oom.npy");
+        let bytes = include_bytes!("../../headmotion-cli/tests/fuzz_regressions/npy-v3-huge-header-length-oom.npy");
         let err = parse(bytes).unwrap_err();
         assert!(err.contains("truncated .npy header"), "{err}");
     }

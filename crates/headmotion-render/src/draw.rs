@@ -1,7 +1,8 @@
 //! Drawing faces into tiny-skia pixmaps: one face ([`draw_face`], [`render_face`]), crowds
 //! ([`render_grid`], [`render_scene`]) and strips of frames ([`render_strip`]).
 //!
-//! Per face: optional fills (outer lips, inner mouth, eyes), then one anti-aliased stroke per
+//! Per face: the optional filled [`Portrait`] (skin, eyes with irises, thick brows, lips), optional
+//! fills (outer lips, inner mouth, eyes), then one anti-aliased stroke per
 //! [`Part`] (all regions of a part in one path, so 5 stroke calls), then optional dots.
 //! Landmarks that are not finite break their polylines (the segments touching them are skipped,
 //! the rest is drawn); segments are clipped to the canvas grown by the ink's reach, so points far
@@ -17,6 +18,7 @@ use crate::regions::{
     regions, Part, Region, INNER_LIPS_REGION, LANDMARKS, LEFT_EYE_REGION, OUTER_LIPS_REGION,
     RIGHT_EYE_REGION,
 };
+use crate::style::Portrait;
 use crate::{Error, Style};
 
 /// Largest canvas side in pixels.
@@ -92,6 +94,9 @@ pub fn draw_face(
         ..Paint::default()
     };
 
+    if let Some(portrait) = &style.portrait {
+        draw_portrait(pixmap, &mapped, &guard, portrait, &mut paint);
+    }
     if style.fill_lips {
         fill_loop(
             pixmap,
@@ -279,6 +284,175 @@ fn fill_loop(
         paint.set_color(color);
         pixmap.fill_path(&path, paint, FillRule::EvenOdd, Transform::identity(), None);
     }
+}
+
+/// Fills the polygon `poly` (even-odd) with `color`, clipped to `guard`, through `mask` if given.
+fn fill_poly(
+    pixmap: &mut PixmapMut<'_>,
+    poly: &[[f64; 2]],
+    guard: &Rect,
+    color: Color,
+    paint: &mut Paint<'_>,
+) {
+    let mut clipped = Vec::new();
+    let pts: &[[f64; 2]] = if poly.iter().all(|p| guard.contains(*p)) {
+        poly
+    } else {
+        clip_polygon(poly, guard, &mut clipped);
+        &clipped
+    };
+    if pts.len() < 3 {
+        return;
+    }
+    let mut pb = PathBuilder::new();
+    for (k, p) in pts.iter().enumerate() {
+        if k == 0 {
+            pb.move_to(p[0] as f32, p[1] as f32);
+        } else {
+            pb.line_to(p[0] as f32, p[1] as f32);
+        }
+    }
+    pb.close();
+    if let Some(path) = pb.finish() {
+        paint.set_color(color);
+        pixmap.fill_path(&path, paint, FillRule::EvenOdd, Transform::identity(), None);
+    }
+}
+
+/// Sutherland-Hodgman: `subject` clipped to the convex polygon `clip` (either winding; an eye loop
+/// is convex up to landmark noise, where the result is a close approximation).
+fn clip_to_convex(subject: &[[f64; 2]], clip: &[[f64; 2]]) -> Vec<[f64; 2]> {
+    let n = clip.len();
+    // the winding of `clip`: positive area = counter-clockwise in these (y-down) coordinates
+    let area: f64 = (0..n)
+        .map(|i| {
+            let (a, b) = (clip[i], clip[(i + 1) % n]);
+            a[0] * b[1] - b[0] * a[1]
+        })
+        .sum();
+    let sign = if area >= 0.0 { 1.0 } else { -1.0 };
+    let mut out = subject.to_vec();
+    for i in 0..n {
+        let (a, b) = (clip[i], clip[(i + 1) % n]);
+        let side = |p: [f64; 2]| sign * ((b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]));
+        let input = std::mem::take(&mut out);
+        let m = input.len();
+        for j in 0..m {
+            let (p, q) = (input[j], input[(j + 1) % m]);
+            let (sp, sq) = (side(p), side(q));
+            if sp >= 0.0 {
+                out.push(p);
+            }
+            if (sp >= 0.0) != (sq >= 0.0) {
+                let t = sp / (sp - sq);
+                out.push([p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])]);
+            }
+        }
+        if out.len() < 3 {
+            return Vec::new();
+        }
+    }
+    out
+}
+
+/// Every landmark of `idx`, or `None` when one is not finite.
+fn pick<const N: usize>(mapped: &[Option<[f64; 2]>; LANDMARKS], idx: [usize; N]) -> Option<[[f64; 2]; N]> {
+    let mut out = [[0.0; 2]; N];
+    for (o, i) in out.iter_mut().zip(idx) {
+        *o = mapped[i]?;
+    }
+    Some(out)
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+/// The filled face of [`Portrait`] (see its documentation for the construction), drawn under the
+/// outlines. Skipped when the landmarks it needs are not finite or the face is degenerate.
+fn draw_portrait(
+    pixmap: &mut PixmapMut<'_>,
+    mapped: &[Option<[f64; 2]>; LANDMARKS],
+    guard: &Rect,
+    p: &Portrait,
+    paint: &mut Paint<'_>,
+) {
+    let Some(all) = pick(mapped, std::array::from_fn::<usize, LANDMARKS, _>(|i| i)) else {
+        return;
+    };
+    let (chin, bridge) = (all[8], all[27]);
+    let axis = dist(chin, bridge);
+    let width = dist(all[0], all[16]);
+    if !(axis > 1e-6 && width > 1e-6) || axis > 1e6 || width > 1e6 {
+        return;
+    }
+    // skin: the jaw, then the brows (left to right on the image: 26 .. 17) lifted up the face axis
+    let up = [(bridge[0] - chin[0]) / axis, (bridge[1] - chin[1]) / axis];
+    let lift = p.forehead as f64 * axis;
+    let mut skin: Vec<[f64; 2]> = all[0..17].to_vec();
+    for i in (17..27).rev() {
+        let b = all[i];
+        // the forehead arcs: more lift at the middle of the brows than at their ends
+        let t = 1.0 - ((i as f64 - 21.5) / 4.5).abs() * 0.35;
+        skin.push([b[0] + up[0] * lift * t, b[1] + up[1] * lift * t]);
+    }
+    fill_poly(pixmap, &skin, guard, p.skin, paint);
+
+    // eyes: white, then the iris and pupil clipped to the eye loop (a closing lid covers them)
+    for eye in [36..42, 42..48] {
+        let loop_pts: Vec<[f64; 2]> = all[eye].to_vec();
+        fill_poly(pixmap, &loop_pts, guard, p.eye_white, paint);
+        let n = loop_pts.len() as f64;
+        let c = loop_pts
+            .iter()
+            .fold([0.0, 0.0], |a, q| [a[0] + q[0] / n, a[1] + q[1] / n]);
+        let r = p.iris_size as f64 * dist(loop_pts[0], loop_pts[3]);
+        for (radius, color) in [(r, p.iris), (r * 0.45, p.pupil)] {
+            if radius < 0.2 {
+                continue;
+            }
+            let circle: Vec<[f64; 2]> = (0..32)
+                .map(|k| {
+                    let a = k as f64 * std::f64::consts::TAU / 32.0;
+                    [c[0] + radius * a.cos(), c[1] + radius * a.sin()]
+                })
+                .collect();
+            let inside = clip_to_convex(&circle, &loop_pts);
+            fill_poly(pixmap, &inside, guard, color, paint);
+        }
+    }
+
+    // brows: thick round strokes
+    let bw = (p.brow_width as f64 * width) as f32;
+    if bw > 0.0 {
+        let mut pb = PathBuilder::new();
+        for brow in [17..22, 22..27] {
+            if !all[brow.clone()].iter().all(|q| guard.contains(*q)) {
+                continue;
+            }
+            for (k, q) in all[brow].iter().enumerate() {
+                if k == 0 {
+                    pb.move_to(q[0] as f32, q[1] as f32);
+                } else {
+                    pb.line_to(q[0] as f32, q[1] as f32);
+                }
+            }
+        }
+        if let Some(path) = pb.finish() {
+            let stroke = Stroke {
+                width: bw,
+                line_cap: LineCap::Round,
+                line_join: LineJoin::Round,
+                ..Stroke::default()
+            };
+            paint.set_color(p.brows);
+            pixmap.stroke_path(&path, paint, &stroke, Transform::identity(), None);
+        }
+    }
+
+    // lips and the open mouth
+    fill_poly(pixmap, &all[48..60], guard, p.lips, paint);
+    fill_poly(pixmap, &all[60..68], guard, p.mouth, paint);
 }
 
 /// One face on a new `width` x `height` canvas of `style.background`.

@@ -70,6 +70,9 @@ impl Palette {
         if style.markers.is_some_and(|r| r > 0.0) {
             all.push(style.marker_color);
         }
+        if let Some(p) = &style.portrait {
+            all.extend([p.skin, p.eye_white, p.iris, p.pupil, p.lips, p.mouth, p.brows]);
+        }
         for c in all {
             let c = opaque_over(c, bg);
             if c != bg && !inks.contains(&c) {

@@ -43,5 +43,5 @@ pub use crate::regions::{
     points_from_interleaved, regions, Part, Region, INNER_LIPS_REGION, LANDMARKS, LEFT_EYE_REGION,
     OUTER_LIPS_REGION, RIGHT_EYE_REGION,
 };
-pub use crate::style::{Style, MAX_STYLE_PX};
+pub use crate::style::{Portrait, Style, MAX_STYLE_PX};
 pub use tiny_skia;

@@ -44,6 +44,60 @@ pub struct Style {
     /// Join the nose base to the nose tip (the loop 30-31-...-35-30) instead of the open
     /// polyline 31-35.
     pub join_nose: bool,
+    /// A filled face under the lines (skin, eye whites with irises, thick brows, lips and the open
+    /// mouth), or `None` for the line drawing alone. See [`Portrait`].
+    pub portrait: Option<Portrait>,
+}
+
+/// The colours and proportions of a filled face, all derived from the 68 points each frame:
+///
+/// - **skin**: the jaw line closed over a forehead arc, the brows lifted along the chin-to-nose-bridge
+///   axis by `forehead` times its length;
+/// - **eyes**: each eye loop filled white, an iris of radius `iris_size` x the eye's width at the loop's
+///   centre and a pupil inside it, both clipped to the loop, so a closing lid covers them (blinks);
+/// - **brows**: stroked `brow_width` x the face width (outer jaw corners 0-16), round caps;
+/// - **lips**: the outer loop filled `lips`, the inner loop (the open mouth) `mouth`.
+///
+/// The style's part colours and line width then draw the outlines on top.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Portrait {
+    /// Skin fill.
+    pub skin: Color,
+    /// Eye white.
+    pub eye_white: Color,
+    /// Iris.
+    pub iris: Color,
+    /// Pupil.
+    pub pupil: Color,
+    /// Lip fill.
+    pub lips: Color,
+    /// Open-mouth fill.
+    pub mouth: Color,
+    /// Brow fill colour (the thick stroke).
+    pub brows: Color,
+    /// Forehead height as a fraction of the chin-to-nose-bridge length (0 to 2).
+    pub forehead: f32,
+    /// Iris radius as a fraction of the eye width (0 to 1).
+    pub iris_size: f32,
+    /// Brow stroke width as a fraction of the face width (0 to 0.2).
+    pub brow_width: f32,
+}
+
+impl Default for Portrait {
+    fn default() -> Self {
+        Portrait {
+            skin: rgb(0xe9, 0xc3, 0xa6),
+            eye_white: rgb(0xf6, 0xf3, 0xee),
+            iris: rgb(0x4a, 0x6f, 0x8c),
+            pupil: rgb(0x14, 0x16, 0x1c),
+            lips: rgb(0xc2, 0x5b, 0x5e),
+            mouth: rgb(0x5a, 0x1e, 0x24),
+            brows: rgb(0x5b, 0x40, 0x2e),
+            forehead: 0.55,
+            iris_size: 0.22,
+            brow_width: 0.035,
+        }
+    }
 }
 
 fn rgb(r: u8, g: u8, b: u8) -> Color {
@@ -67,6 +121,7 @@ impl Default for Style {
             fill_eyes: false,
             fill_lips: false,
             join_nose: true,
+            portrait: None,
         }
     }
 }
@@ -88,6 +143,7 @@ impl Style {
             fill_eyes: false,
             fill_lips: false,
             join_nose: true,
+            portrait: None,
         }
     }
 
@@ -100,6 +156,43 @@ impl Style {
             ..Style::default()
         }
     }
+
+    /// A face a player would look at: the filled [`Portrait`] (skin, eyes with irises, brows, lips)
+    /// with thin darker outlines, on a soft dark background.
+    pub fn portrait() -> Self {
+        Style {
+            background: rgb(0x2b, 0x30, 0x3b),
+            jaw: rgb(0xb8, 0x8c, 0x70),
+            brows: rgb(0x5b, 0x40, 0x2e),
+            nose: rgb(0xb0, 0x84, 0x68),
+            eyes: rgb(0x3a, 0x2a, 0x24),
+            lips: rgb(0x9a, 0x3e, 0x44),
+            line_width: 1.25,
+            portrait: Some(Portrait::default()),
+            ..Style::default()
+        }
+    }
+
+    /// A style by name, as the CLI's `--style` and the viewer's picker spell it: `lines` (the
+    /// default), `filled` (filled eyes and lips), `portrait` (the filled face) or `debug`.
+    ///
+    /// # Errors
+    /// A message naming the choices when `name` is none of them.
+    pub fn named(name: &str) -> Result<Style, String> {
+        match name {
+            "lines" => Ok(Style::default()),
+            "filled" => Ok(Style::filled()),
+            "portrait" => Ok(Style::portrait()),
+            "debug" => Ok(Style::debug()),
+            other => Err(format!(
+                "unknown style {other:?}: use one of {}",
+                Style::NAMES.join(", ")
+            )),
+        }
+    }
+
+    /// The names [`Style::named`] accepts.
+    pub const NAMES: [&'static str; 4] = ["lines", "filled", "portrait", "debug"];
 
     /// The same style with another line width (`0` = hairline).
     pub fn with_line_width(mut self, line_width: f32) -> Self {
@@ -137,6 +230,18 @@ impl Style {
                     field: "markers",
                     value: r,
                 });
+            }
+        }
+        if let Some(p) = &self.portrait {
+            let within = |v: f32, hi: f32| v.is_finite() && (0.0..=hi).contains(&v);
+            for (field, value, hi) in [
+                ("portrait.forehead", p.forehead, 2.0),
+                ("portrait.iris_size", p.iris_size, 1.0),
+                ("portrait.brow_width", p.brow_width, 0.2),
+            ] {
+                if !within(value, hi) {
+                    return Err(Error::InvalidStyle { field, value });
+                }
             }
         }
         Ok(())

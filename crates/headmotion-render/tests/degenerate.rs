@@ -120,6 +120,7 @@ fn infinite_and_huge_points_do_not_panic() {
         Style::default(),
         Style::debug(),
         Style::filled(),
+        Style::portrait(),
         Style::default().with_line_width(0.0),
     ] {
         for (k, &v) in values.iter().enumerate() {
@@ -152,13 +153,35 @@ fn infinite_and_huge_points_do_not_panic() {
 
 #[test]
 fn face_entirely_off_canvas_draws_nothing() {
-    let style = Style::filled();
-    let f: Vec<[f32; 2]> = reference_face()
-        .iter()
-        .map(|p| [p[0] + 50.0, p[1] - 3.0])
-        .collect();
-    let p = render_face(N, N, &f, Coords::Normalised, &style).unwrap();
-    assert_eq!(inked_pixels(&p, &style), 0);
+    for style in [Style::filled(), Style::portrait()] {
+        let f: Vec<[f32; 2]> = reference_face()
+            .iter()
+            .map(|p| [p[0] + 50.0, p[1] - 3.0])
+            .collect();
+        let p = render_face(N, N, &f, Coords::Normalised, &style).unwrap();
+        assert_eq!(inked_pixels(&p, &style), 0);
+    }
+}
+
+#[test]
+fn portrait_proportions_are_checked() {
+    use headmotion_render::Portrait;
+    for (forehead, iris, brow) in [(-0.1, 0.2, 0.03), (0.5, f32::NAN, 0.03), (0.5, 0.2, 0.5)] {
+        let style = Style {
+            portrait: Some(Portrait {
+                forehead,
+                iris_size: iris,
+                brow_width: brow,
+                ..Portrait::default()
+            }),
+            ..Style::portrait()
+        };
+        let e = render_face(N, N, &reference_face(), Coords::Fit, &style).unwrap_err();
+        assert!(e.to_string().contains("portrait."), "{e}");
+    }
+    assert!(Style::named("portrait").unwrap().portrait.is_some());
+    let e = Style::named("cubist").unwrap_err();
+    assert!(e.contains("portrait") && e.contains("lines"), "{e}");
 }
 
 #[test]

@@ -70,6 +70,27 @@ fn default_style() {
 }
 
 #[test]
+fn portrait_style_fit() {
+    check(
+        "portrait_fit",
+        &render_face(128, 128, &reference_face(), Coords::Fit, &Style::portrait()).unwrap(),
+    );
+}
+
+#[test]
+fn portrait_blink_covers_the_irises() {
+    // lids closed: the upper lid points onto the lower ones, so no iris or pupil can show
+    let mut face = reference_face();
+    for (up, down) in [(37, 41), (38, 40), (43, 47), (44, 46)] {
+        face[up] = face[down];
+    }
+    check(
+        "portrait_blink",
+        &render_face(128, 128, &face, Coords::Fit, &Style::portrait()).unwrap(),
+    );
+}
+
+#[test]
 fn debug_style_fit() {
     check(
         "debug_fit",

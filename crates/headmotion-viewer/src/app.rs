@@ -10,9 +10,9 @@ use std::sync::mpsc;
 use std::sync::Arc;
 
 use headmotion::{Face, Model, NoiseSettings};
-use headmotion_cli::assets::{self, FaceEntry, FaceSource, ModelEntry};
-use headmotion_cli::draw::model_window;
-use headmotion_cli::faces::{self, Points};
+use headmotion_files::assets::{self, FaceEntry, FaceSource, ModelEntry};
+use headmotion_files::draw::model_window;
+use headmotion_files::faces::{self, Points};
 use headmotion_render::{draw_face, new_canvas, tiny_skia, Coords, Style, Viewport};
 
 use crate::clock::{FixedStep, FPS};
@@ -66,6 +66,12 @@ pub struct ViewerApp {
     speed: f32,
     clock: FixedStep,
     show_partner: bool,
+    /// Interpolate between the last two frames at the display rate (on displays above 25 Hz).
+    smooth: bool,
+    /// Drawing style, one of `Style::NAMES`.
+    style: &'static str,
+    /// The fraction the canvas was last drawn at (1 = the current frame).
+    drawn_alpha: f32,
     history: SpeedHistory,
     prev: Option<Points>,
     gif_seconds: f32,
@@ -111,6 +117,9 @@ impl ViewerApp {
             speed: 1.0,
             clock: FixedStep::default(),
             show_partner: false,
+            smooth: true,
+            style: "portrait",
+            drawn_alpha: 1.0,
             history: SpeedHistory::new(250),
             prev: None,
             gif_seconds: 4.0,
@@ -130,7 +139,7 @@ impl ViewerApp {
                 None
             }
             Some(Err(e)) => Some(e.to_string()),
-            None => Some(headmotion_cli::Error::NoAssets.to_string()),
+            None => Some(headmotion_files::Error::NoAssets.to_string()),
         };
         // the first face that loads (the built-in mean face always does)
         for i in 0..app.faces.len() {
@@ -440,6 +449,49 @@ impl ViewerApp {
         self.dirty = true;
     }
 
+    /// Pick the drawing style by name (`lines`, `filled`, `portrait`, `debug`); unknown names are
+    /// ignored and return false.
+    pub fn set_style(&mut self, name: &str) -> bool {
+        match Style::NAMES.iter().find(|n| **n == name) {
+            Some(n) => {
+                self.style = n;
+                self.dirty = true;
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// The drawing style's name.
+    pub fn style_name(&self) -> &'static str {
+        self.style
+    }
+
+    /// Interpolate frames to the display rate (see [`ViewerApp::render_alpha`]) or show whole
+    /// 25-fps frames.
+    pub fn set_smooth(&mut self, smooth: bool) {
+        self.smooth = smooth;
+        self.dirty = true;
+    }
+
+    /// Whether frames are interpolated to the display rate.
+    pub fn smooth(&self) -> bool {
+        self.smooth
+    }
+
+    /// The fraction between the previous and the current frame the canvas shows: the clock's
+    /// [`FixedStep::alpha`] while playing smoothly, 1 (the current frame) when paused, when smoothing
+    /// is off, or when the display repaints at 25 Hz or slower (`repaint_dt` seconds between repaints),
+    /// where interpolation would only add a frame of delay.
+    pub fn render_alpha(&self, repaint_dt: f32) -> f32 {
+        let fast = repaint_dt.is_finite() && repaint_dt > 0.0 && (repaint_dt as f64) < 0.9 / FPS;
+        if self.playing && self.smooth && fast {
+            self.clock.alpha()
+        } else {
+            1.0
+        }
+    }
+
     /// Set the playback speed (0.1 to 4).
     pub fn set_speed(&mut self, speed: f32) {
         self.speed = if speed.is_finite() {
@@ -555,7 +607,7 @@ impl ViewerApp {
                 let (tx, rx) = mpsc::channel();
                 self.export_status = Some(format!("writing {} ...", rec.path.display()));
                 std::thread::spawn(move || {
-                    let result = headmotion_cli::export::write_streams(&rec.path, &rec.streams)
+                    let result = headmotion_files::export::write_streams(&rec.path, &rec.streams)
                         .map(|()| {
                             let shown =
                                 std::fs::canonicalize(&rec.path).unwrap_or(rec.path.clone());
@@ -631,6 +683,11 @@ impl ViewerApp {
             }
         }
         self.poll_export();
+        let alpha = self.render_alpha(ui.input(|i| i.stable_dt));
+        if alpha != self.drawn_alpha {
+            self.drawn_alpha = alpha;
+            self.dirty = true;
+        }
 
         egui::Panel::left("controls")
             .default_size(300.0)
@@ -640,7 +697,11 @@ impl ViewerApp {
         egui::CentralPanel::default_margins().show(ui, |ui| self.canvas(ui));
 
         if self.playing && self.sim.is_some() {
-            let wait = self.clock.until_next(self.speed as f64);
+            let mut wait = self.clock.until_next(self.speed as f64);
+            if self.smooth {
+                // about every display frame (vsync caps it): each repaint draws its own fraction
+                wait = wait.min(1.0 / 240.0);
+            }
             ui.ctx()
                 .request_repaint_after(std::time::Duration::from_secs_f64(wait.max(0.002)));
         }
@@ -856,9 +917,11 @@ impl ViewerApp {
         if let Some(sim) = &self.sim {
             match sim.step_secs() {
                 Some(secs) => ui.label(format!(
-                    "step time: {:.3} ms per frame ({:.1} us per character, budget 40 ms)",
+                    "step time: {:.3} ms per frame ({:.1} us per character, {} thread{}, budget 40 ms)",
                     secs * 1e3,
-                    secs * 1e6 / sim.characters() as f64
+                    secs * 1e6 / sim.characters() as f64,
+                    sim.threads(),
+                    if sim.threads() == 1 { "" } else { "s" }
                 )),
                 None => ui.label("step time: (not stepped yet)"),
             };
@@ -867,6 +930,28 @@ impl ViewerApp {
         let mut show = self.show_partner;
         if ui.checkbox(&mut show, "Show partner").changed() {
             self.set_show_partner(show);
+        }
+        let mut style = self.style;
+        egui::ComboBox::from_label("Style")
+            .selected_text(style)
+            .show_ui(ui, |ui| {
+                for n in Style::NAMES {
+                    ui.selectable_value(&mut style, n, n);
+                }
+            });
+        if style != self.style {
+            self.set_style(style);
+        }
+        let mut smooth = self.smooth;
+        if ui
+            .checkbox(&mut smooth, "Smooth (interpolate to the display rate)")
+            .on_hover_text(
+                "The model makes 25 frames a second; on a faster display each repaint draws the \
+                 face between the last two frames (Crowd::frame_at)",
+            )
+            .changed()
+        {
+            self.set_smooth(smooth);
         }
 
         // GIF export
@@ -939,7 +1024,9 @@ impl ViewerApp {
             let t0 = std::time::Instant::now();
             let face_size = self.model.as_ref().map_or(0.45, |m| m.info().face_size);
             let coords = model_window(&self.face_points, face_size);
-            match draw_crowd(sim, px, cols, pair_cols, self.show_partner, coords) {
+            let alpha = self.drawn_alpha;
+            let base = Style::named(self.style).unwrap_or_default();
+            match draw_crowd(sim, px, cols, pair_cols, self.show_partner, coords, alpha, base) {
                 Ok(image) => match &mut self.texture {
                     Some(t) => t.set(image, egui::TextureOptions::LINEAR),
                     None => {
@@ -974,6 +1061,7 @@ impl ViewerApp {
 /// `px` pixels with `cols` square cells per row. Each face is drawn into its own cell pixmap
 /// and copied in, so a face that wanders off (an untrained model) is clipped to its cell and
 /// never paints over, or slows down, the rest of the crowd.
+#[allow(clippy::too_many_arguments)] // one call site; the settings of one drawing
 fn draw_crowd(
     sim: &Sim,
     px: [u32; 2],
@@ -981,14 +1069,18 @@ fn draw_crowd(
     pair_cols: usize,
     partners: bool,
     coords: Coords,
+    alpha: f32,
+    base: Style,
 ) -> Result<egui::ColorImage, headmotion_render::Error> {
     let n = sim.characters();
     let cell = (px[0] / cols.max(1) as u32).max(1);
-    let mut style = Style::default();
+    let mut style = base;
     if cell < 96 {
-        style = style.with_line_width(if cell < 48 { 0.0 } else { 1.0 });
+        let thin = if cell < 48 { 0.0 } else { 1.0 };
+        style = style.clone().with_line_width(style.line_width.min(thin));
     }
     let partner_style = Style {
+        portrait: None, // partners stay dimmed line drawings beside the character
         jaw: dim(style.jaw),
         brows: dim(style.brows),
         nose: dim(style.nose),
@@ -1023,7 +1115,12 @@ fn draw_crowd(
     for i in 0..n {
         let (c, r) = (i % pair_cols, i / pair_cols);
         let c = if partners { 2 * c } else { c };
-        put(&mut canvas, c, r, sim.frame(i), &style)?;
+        let face = if alpha >= 1.0 {
+            *sim.frame(i)
+        } else {
+            sim.frame_at(i, alpha)
+        };
+        put(&mut canvas, c, r, &face, &style)?;
         if partners {
             put(&mut canvas, c + 1, r, sim.partner(i), &partner_style)?;
         }

@@ -75,6 +75,18 @@ impl FixedStep {
         self.acc = 0.0;
     }
 
+    /// Where the current time lies between the last step and the next one due, in `[0, 1]`
+    /// (`acc / dt`): the fraction a renderer interpolates by (`Crowd::frame_at`) to draw smooth
+    /// motion on a display faster than 25 Hz.
+    pub fn alpha(&self) -> f32 {
+        let a = self.acc / self.dt;
+        if a.is_finite() {
+            a.clamp(0.0, 1.0) as f32
+        } else {
+            1.0
+        }
+    }
+
     /// Seconds until the next step is due at playback `speed` (for scheduling a repaint).
     pub fn until_next(&self, speed: f64) -> f64 {
         if !(speed.is_finite() && speed > 0.0) {
@@ -87,6 +99,19 @@ impl FixedStep {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn alpha_is_the_fraction_of_the_frame_period_elapsed() {
+        let mut c = FixedStep::default();
+        assert_eq!(c.alpha(), 0.0);
+        c.advance(0.0, 1.0);
+        c.advance(0.01, 1.0); // a quarter of 40 ms
+        assert!((c.alpha() - 0.25).abs() < 1e-4);
+        assert_eq!(c.advance(0.05, 1.0), 1); // 50 ms: one step, 10 ms left
+        assert!((c.alpha() - 0.25).abs() < 1e-4);
+        c.pause();
+        assert_eq!(c.alpha(), 0.0);
+    }
 
     #[test]
     fn independent_of_repaint_rate() {

@@ -12,6 +12,15 @@ pub const MAX_CHARACTERS: usize = 256;
 /// 68 `[x, y]` points.
 pub type Points = [[f32; 2]; 68];
 
+/// Threads for a crowd of `characters`: one below 32 characters (spawning would cost more than it
+/// saves), otherwise the machine's cores up to 4 (the frames are the same either way).
+pub fn threads_for(characters: usize) -> usize {
+    if characters < 32 {
+        return 1;
+    }
+    std::thread::available_parallelism().map_or(1, |n| n.get().min(4))
+}
+
 /// A crowd plus what it was built from.
 pub struct Sim {
     crowd: Crowd,
@@ -43,7 +52,7 @@ impl Sim {
                 settings,
             })
             .collect();
-        let crowd = Crowd::new(model, specs)?;
+        let crowd = Crowd::with_threads(model, specs, threads_for(characters))?;
         Ok(Sim {
             crowd,
             settings,
@@ -69,6 +78,16 @@ impl Sim {
     /// The current frame of character `i` in the face's coordinates.
     pub fn frame(&self, i: usize) -> &Points {
         self.crowd.frame(i)
+    }
+
+    /// Character `i`'s frame at `alpha` between its last two frames ([`Crowd::frame_at`]).
+    pub fn frame_at(&self, i: usize, alpha: f32) -> Points {
+        self.crowd.frame_at(i, alpha)
+    }
+
+    /// Threads the crowd steps on.
+    pub fn threads(&self) -> usize {
+        self.crowd.threads()
     }
 
     /// The current frame of character `i`'s partner.

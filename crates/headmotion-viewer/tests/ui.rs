@@ -205,7 +205,7 @@ fn a_good_face_file_is_added_and_used() {
     let dir = tmp("good");
     let path = dir.join("pixels.json");
     // the mean face in 640x480 pixel coordinates
-    let pts: Vec<[f32; 2]> = headmotion_cli::faces::MEAN_FACE
+    let pts: Vec<[f32; 2]> = headmotion_files::faces::MEAN_FACE
         .iter()
         .map(|p| [p[0] * 400.0 + 100.0, p[1] * 400.0 + 40.0])
         .collect();
@@ -366,4 +366,27 @@ fn semantic_models_animate_and_show_the_bound_count() {
     h.run_steps(3);
     assert_eq!(h.state().bound_engaged(), None);
     assert!(h.query_by_label_contains("bound engaged").is_none());
+}
+
+#[test]
+fn smooth_playback_interpolates_only_on_fast_displays() {
+    let root = fixture_root("smooth");
+    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
+    h.run_steps(6);
+    assert!(h.state().smooth(), "smoothing is on by default");
+    // the harness repaints at 25 Hz: whole frames, no added delay
+    assert_eq!(h.state().render_alpha(1.0 / 25.0), 1.0);
+    // a 144 Hz display draws the fraction of the frame period elapsed
+    let a = h.state().render_alpha(1.0 / 144.0);
+    assert!((0.0..=1.0).contains(&a), "{a}");
+    assert_eq!(h.state().render_alpha(f32::NAN), 1.0);
+    assert_eq!(h.state().render_alpha(0.0), 1.0);
+    h.get_by_label("Smooth (interpolate to the display rate)").click();
+    h.run_steps(2);
+    assert!(!h.state().smooth());
+    assert_eq!(h.state().render_alpha(1.0 / 144.0), 1.0);
+    h.get_by_label("Pause").click();
+    h.run();
+    h.state_mut().set_smooth(true);
+    assert_eq!(h.state().render_alpha(1.0 / 144.0), 1.0, "paused: the current frame");
 }
