@@ -24,11 +24,22 @@ RUNS = {  # name: (run folder, what changed, started from)
                        "latent iteration 2500"),
     "round1-suhmo-transformer": ("runs/final/suhmo-transformer", "round 1 final recipe, Transformer", "scratch"),
     "transformer-latent": ("runs/round2/transformer-latent", "Transformer: no pose jitter + latent", "round 1 iteration 1250"),
+    # round 3 (a fresh clone has no round-1 checkpoints): the latent recipe from the shipped round-1 weights
+    # files, Ds fresh with 200 D-only iterations first (scripts/train_round3.sh)
+    "round3-rnn-latent": ("runs/round3/rnn-latent", "round 3: the latent recipe from the shipped weights, fresh Ds "
+                          "(--d-warmup 200)", "shipped suhmo-rnn (round 1, iteration 1750)"),
+    "round3-transformer-latent": ("runs/round3/transformer-latent", "round 3: the same, Transformer",
+                                  "shipped suhmo-transformer (round 1, iteration 1250)"),
 }
 
 
+def log_name(name: str) -> str:
+    """The copy of a run's log in reports/training/cmp/."""
+    return f"{name}.jsonl" if name.startswith(("round1", "round3")) else f"round2-{name}.jsonl"
+
+
 def load(name: str) -> list[dict]:
-    p = DIR / "cmp" / f"round2-{name}.jsonl" if not name.startswith("round1") else DIR / "cmp" / f"{name}.jsonl"
+    p = DIR / "cmp" / log_name(name)
     if not p.is_file():
         return []
     return [json.loads(l) for l in p.read_text().splitlines() if l.strip()]
@@ -43,7 +54,7 @@ def main() -> int:
         for name, (run, _, _) in RUNS.items():
             src = ROOT / run / "log.jsonl"
             if src.is_file():
-                dst = DIR / "cmp" / (f"{name}.jsonl" if name.startswith("round1") else f"round2-{name}.jsonl")
+                dst = DIR / "cmp" / log_name(name)
                 shutil.copyfile(src, dst)
     lines = ["# Issue 16, round 2: comparison runs (SUHMo-RNN and SUHMo-Transformer, semantic state)", "",
              "Made by `scripts/round2_report.py` from the runs' logs (copied to `reports/training/cmp/`). Every run: "

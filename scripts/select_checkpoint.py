@@ -1,6 +1,6 @@
 """Checkpoint selection by the long-stream quick score on the val people (issue 16, item 5).
 
-``python scripts/select_checkpoint.py RUN_DIR [--last N] [--out reports/training/select-NAME]``
+``python scripts/select_checkpoint.py RUN_DIR [--last N | --top K] [--out reports/training/select-NAME]``
 
 Every snapshot of the run (``RUN_DIR/snapshots/itNNNNNN.pt``, written at each validation by
 ``training.train``; ``best.pt`` and ``last.pt`` when a run has none) is exported (EMA weights, f32) and
@@ -33,8 +33,28 @@ BANDS = ("0.1_0.5", "0.5_2", "2_6")
 MINUTES = ("1", "10")
 
 
-def candidates(run: Path, last: int) -> list[Path]:
+def val_scores(run: Path) -> dict[int, float]:
+    """Iteration -> the in-training validation score (``log.jsonl`` ``val`` rows)."""
+    out = {}
+    log = run / "log.jsonl"
+    if log.is_file():
+        for line in log.read_text().splitlines():
+            try:
+                r = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if r.get("type") == "val" and "score" in r:
+                out[int(r["iter"])] = float(r["score"])
+    return out
+
+
+def candidates(run: Path, last: int, top: int = 0) -> list[Path]:
     snaps = sorted((run / "snapshots").glob("it*.pt"))
+    if snaps and top:
+        # the K snapshots with the lowest in-training val score: a cheap first cut of a long run
+        vs = val_scores(run)
+        ranked = sorted(snaps, key=lambda p: vs.get(int(p.stem[2:]), math.inf))
+        return sorted(ranked[:top])
     if snaps:
         return snaps[-last:] if last else snaps
     return [p for p in (run / "best.pt", run / "last.pt") if p.is_file()]
@@ -59,10 +79,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path, help="training run folder")
     ap.add_argument("--last", type=int, default=0, help="only the last N snapshots (default all)")
+    ap.add_argument("--top", type=int, default=0,
+                    help="only the K snapshots with the lowest in-training val score (a first cut of a long run)")
     ap.add_argument("--out", type=Path, default=None, help="report folder (default reports/training/select-RUNNAME)")
     ap.add_argument("--cli", default=None, help="the headmotion binary (default: training.evaluate's choice)")
     args = ap.parse_args(argv)
-    cands = candidates(args.run, args.last)
+    cands = candidates(args.run, args.last, args.top)
     if not cands:
         print(f"error: {args.run} has no snapshots/, best.pt or last.pt: train it first", file=sys.stderr)
         return 2
@@ -94,7 +116,8 @@ def main(argv=None) -> int:
     lines = [f"# Checkpoint selection: {args.run}", "",
              "Made by `scripts/select_checkpoint.py` (long-stream quick score on the val people, minutes 1 and 10, "
              "8 references x 2 seeds; lower is better). Score per minute = FTD-20 / floor + |log speed ratio| + "
-             "mean |log band ratio| over the six acceptance bands.", "",
+             "mean |log band ratio| over the six acceptance bands."
+             + (f" Candidates: the {args.top} snapshots with the lowest in-training val score." if args.top else ""), "",
              "| checkpoint | score | FTD-20 m1 (x floor) | FTD-20 m10 (x floor) | speed m1 | speed m10 | bands m1 | bands m10 | rules passed m1/m10 |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in table:

@@ -48,6 +48,14 @@ pub struct BenchArgs {
     /// floats, as the crate does for f16 model files)
     #[arg(long, value_name = "LIST", value_delimiter = ',', value_parser = ["f32", "f16"])]
     pub weights: Option<Vec<String>>,
+    /// Thread counts of the crowd-threads table, each 1 to 64; the first is the baseline (default 1,2)
+    #[arg(long, value_name = "LIST", value_delimiter = ',',
+          value_parser = clap::value_parser!(u64).range(1..=64))]
+    pub threads: Option<Vec<u64>>,
+    /// Crowd sizes of the crowd-threads table, each 1 to 4096 (default 64,256,1024,4096)
+    #[arg(long, value_name = "LIST", value_delimiter = ',',
+          value_parser = clap::value_parser!(u64).range(1..=4096))]
+    pub thread_characters: Option<Vec<u64>>,
     /// Also write the report as JSON (crate benchmarks only)
     #[arg(long, value_name = "PATH")]
     pub json: Option<PathBuf>,
@@ -146,6 +154,12 @@ pub fn run(args: &BenchArgs, assets: Option<&std::path::Path>) -> Result<(), Ben
                 }
             })
             .collect();
+    }
+    if let Some(t) = &args.threads {
+        opts.thread_counts = t.iter().map(|&n| n as usize).collect();
+    }
+    if let Some(c) = &args.thread_characters {
+        opts.thread_characters = c.iter().map(|&n| n as usize).collect();
     }
     if let Some(n) = args.late_frame {
         opts.late_frame = n;

@@ -386,15 +386,26 @@ fn draw_portrait(
     if !(axis > 1e-6 && width > 1e-6) || axis > 1e6 || width > 1e6 {
         return;
     }
-    // skin: the jaw, then the brows (left to right on the image: 26 .. 17) lifted up the face axis
+    // skin: the jaw, closed by a half-ellipse dome from jaw end 16 back to 0 over the forehead: its
+    // axis is the line 0-16, its height the highest brow point above that line plus `forehead` / 2
+    // chin-to-bridge lengths, tilted with the face's own up direction (chin to nose bridge)
     let up = [(bridge[0] - chin[0]) / axis, (bridge[1] - chin[1]) / axis];
-    let lift = p.forehead as f64 * axis;
+    let (l, r) = (all[0], all[16]);
+    let c = [(l[0] + r[0]) / 2.0, (l[1] + r[1]) / 2.0];
+    let half = [(r[0] - l[0]) / 2.0, (r[1] - l[1]) / 2.0];
+    let brow_top = all[17..27]
+        .iter()
+        .map(|q| (q[0] - c[0]) * up[0] + (q[1] - c[1]) * up[1])
+        .fold(0.0f64, f64::max);
+    let dome = brow_top + 0.5 * p.forehead as f64 * axis;
     let mut skin: Vec<[f64; 2]> = all[0..17].to_vec();
-    for i in (17..27).rev() {
-        let b = all[i];
-        // the forehead arcs: more lift at the middle of the brows than at their ends
-        let t = 1.0 - ((i as f64 - 21.5) / 4.5).abs() * 0.35;
-        skin.push([b[0] + up[0] * lift * t, b[1] + up[1] * lift * t]);
+    for k in 1..24 {
+        let t = k as f64 * std::f64::consts::PI / 24.0; // 16 -> 0 through the top
+        let (ct, st) = (t.cos(), t.sin());
+        skin.push([
+            c[0] + half[0] * ct + up[0] * dome * st,
+            c[1] + half[1] * ct + up[1] * dome * st,
+        ]);
     }
     fill_poly(pixmap, &skin, guard, p.skin, paint);
 

@@ -51,8 +51,9 @@ pub struct Style {
 
 /// The colours and proportions of a filled face, all derived from the 68 points each frame:
 ///
-/// - **skin**: the jaw line closed over a forehead arc, the brows lifted along the chin-to-nose-bridge
-///   axis by `forehead` times its length;
+/// - **skin**: the jaw line closed by a half-ellipse dome over the forehead (on the line between the jaw
+///   ends, as high as the highest brow point plus `forehead` / 2 times the chin-to-nose-bridge length,
+///   tilted with the face);
 /// - **eyes**: each eye loop filled white, an iris of radius `iris_size` x the eye's width at the loop's
 ///   centre and a pupil inside it, both clipped to the loop, so a closing lid covers them (blinks);
 /// - **brows**: stroked `brow_width` x the face width (outer jaw corners 0-16), round caps;
@@ -75,7 +76,7 @@ pub struct Portrait {
     pub mouth: Color,
     /// Brow fill colour (the thick stroke).
     pub brows: Color,
-    /// Forehead height as a fraction of the chin-to-nose-bridge length (0 to 2).
+    /// Forehead height above the brows, in chin-to-nose-bridge lengths x 2 (0 to 2).
     pub forehead: f32,
     /// Iris radius as a fraction of the eye width (0 to 1).
     pub iris_size: f32,

@@ -39,6 +39,11 @@ pub struct Options {
     pub json: Option<PathBuf>,
     /// Weight storages to time each case with (f32, and half as an f16 file is held).
     pub storages: Vec<WeightStorage>,
+    /// Crowd sizes of the threads table (`cpu` preset, f32; Transformer crowds up to 1,024); empty: no
+    /// threads table.
+    pub thread_characters: Vec<usize>,
+    /// Thread counts of the threads table ([`Crowd::with_threads`]); the first is the baseline.
+    pub thread_counts: Vec<usize>,
 }
 
 impl Default for Options {
@@ -52,6 +57,8 @@ impl Default for Options {
             flat_presets: vec!["cpu".into()],
             json: None,
             storages: vec![WeightStorage::F32, WeightStorage::F16],
+            thread_characters: vec![64, 256, 1024, 4096],
+            thread_counts: vec![1, 2],
         }
     }
 }
@@ -64,6 +71,7 @@ impl Options {
             characters: vec![1, 8],
             seconds_per_case: 0.1,
             late_frame: 1_000,
+            thread_characters: vec![64],
             ..Options::default()
         }
     }
@@ -90,6 +98,23 @@ pub struct Case {
     pub frac_peak: f64,
     /// Characters one core animates at 25 fps (`characters / (25 * step_s)`).
     pub chars_per_core_25fps: f64,
+}
+
+/// One crowd stepped on several threads ([`Crowd::with_threads`]), timed by the wall clock.
+#[derive(Clone, Debug)]
+pub struct ThreadCase {
+    /// `suhmo-rnn` or `suhmo-transformer`.
+    pub kind: ModelKind,
+    /// Characters.
+    pub characters: usize,
+    /// Threads.
+    pub threads: usize,
+    /// Median wall seconds per crowd step.
+    pub step_s: f64,
+    /// Steps timed.
+    pub steps: usize,
+    /// Wall time of the first thread count's row over this row's.
+    pub speedup: f64,
 }
 
 /// Transformer cost early and late in one pair's stream.
@@ -120,6 +145,8 @@ pub struct Report {
     pub cases: Vec<Case>,
     /// Transformer early/late frame cost.
     pub flat: Vec<Flat>,
+    /// Crowds on several threads.
+    pub threaded: Vec<ThreadCase>,
 }
 
 fn config(kind: ModelKind, preset: &str) -> Result<ModelConfig, Error> {
@@ -201,6 +228,20 @@ fn crowd(model: Arc<Model>, n: usize) -> Result<Crowd, Error> {
             .map(|s| CharacterSpec::new(face.clone(), s as u64))
             .collect(),
     )
+}
+
+/// [`time_steps`] by the wall clock (the other threads' work counts; CPU time of this thread would not).
+fn time_steps_wall(c: &mut Crowd, seconds: f64, min_steps: usize) -> (f64, usize) {
+    let mut times = Vec::new();
+    let budget = Duration::from_secs_f64(seconds);
+    let t0 = Instant::now();
+    while times.len() < min_steps || (t0.elapsed() < budget && times.len() < 100_000) {
+        let t = Instant::now();
+        c.step();
+        times.push(t.elapsed().as_secs_f64());
+    }
+    let n = times.len();
+    (median(times), n)
 }
 
 fn time_steps(c: &mut Crowd, seconds: f64, min_steps: usize) -> (f64, usize) {
@@ -288,6 +329,36 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
             });
         }
     }
+    let mut threaded = Vec::new();
+    for &kind in &opts.kinds {
+        let model = Arc::new(Model::random(config(kind, "cpu")?, 3)?);
+        for &n in &opts.thread_characters {
+            if kind == ModelKind::Transformer && n > 1024 {
+                continue; // 131 KB of KV cache per row: 4,096 characters would need 1 GB
+            }
+            let mut base = None;
+            for &t in &opts.thread_counts {
+                let face = Face::normalised(&template_face())?;
+                let specs = (0..n)
+                    .map(|s| CharacterSpec::new(face.clone(), s as u64))
+                    .collect();
+                let mut c = Crowd::with_threads(model.clone(), specs, t)?;
+                for _ in 0..2 {
+                    c.step();
+                }
+                let (step_s, steps) = time_steps_wall(&mut c, opts.seconds_per_case, 3);
+                let b = *base.get_or_insert(step_s);
+                threaded.push(ThreadCase {
+                    kind,
+                    characters: n,
+                    threads: c.threads(),
+                    step_s,
+                    steps,
+                    speedup: b / step_s,
+                });
+            }
+        }
+    }
     let peak = peak_before.max(peak_gflops(9));
     for c in &mut cases {
         c.frac_peak /= peak;
@@ -298,6 +369,7 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
         sgemm_peak_gflops: peak,
         cases,
         flat,
+        threaded,
     };
     if let Some(path) = &opts.json {
         if let Some(dir) = path.parent() {
@@ -370,6 +442,25 @@ impl Report {
                 c.chars_per_core_25fps
             );
         }
+        if !self.threaded.is_empty() {
+            let _ = writeln!(
+                s,
+                "crowd threads (cpu preset, f32, wall clock):\n{:<18} {:>6} {:>8} {:>11} {:>11} {:>9}",
+                "kind", "chars", "threads", "step ms", "us/char", "speed-up"
+            );
+            for c in &self.threaded {
+                let _ = writeln!(
+                    s,
+                    "{:<18} {:>6} {:>8} {:>11.3} {:>11.2} {:>8.2}x",
+                    c.kind.as_str(),
+                    c.characters,
+                    c.threads,
+                    c.step_s * 1e3,
+                    c.step_s * 1e6 / c.characters as f64,
+                    c.speedup
+                );
+            }
+        }
         for f in &self.flat {
             let _ = writeln!(
                 s,
@@ -408,9 +499,21 @@ impl Report {
                 })
             })
             .collect();
+        let threaded: Vec<_> = self
+            .threaded
+            .iter()
+            .map(|c| {
+                serde_json::json!({
+                    "kind": c.kind.as_str(), "preset": "cpu", "weights": "f32", "characters": c.characters,
+                    "threads": c.threads, "step_ms_median_wall": c.step_s * 1e3, "steps_timed": c.steps,
+                    "speedup_over_first": c.speedup,
+                })
+            })
+            .collect();
         let v = serde_json::json!({
             "cpu": self.cpu, "avx512": self.avx512, "threads": 1,
             "sgemm_peak_gflops": self.sgemm_peak_gflops, "cases": cases, "transformer_flat": flat,
+            "crowd_threads": threaded,
         });
         serde_json::to_string_pretty(&v).unwrap_or_default()
     }
