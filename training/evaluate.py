@@ -988,8 +988,7 @@ def main(argv=None) -> int:
         real = load_real(args.data, args.test_data)
         frozen, amp = load_frozen(lambda: real, log=log)
         enc, enc_sha = _load_encoder(args.no_encoder, log)
-        info = {"command": "python -m training.evaluate " + " ".join(argv),
-            "test_data": real.source if args.people == "test" else "the val split (checkpoint selection)",
+        info = {"command": "python -m training.evaluate " + " ".join(argv), "test_data": real.source,
                 "frozen": str(FROZEN_PATH.relative_to(ROOT)), "frozen_sha256": M.sha256_file(FROZEN_PATH),
                 "amplitudes": str(AMP_PATH.relative_to(ROOT)), "amplitudes_sha256": M.sha256_file(AMP_PATH),
                 "encoder": "assets/eval/motion_encoder.safetensors", "encoder_sha256": enc_sha}

@@ -99,11 +99,30 @@ def command_line(tc: dict, out: str) -> str:
     return " ".join(parts)
 
 
+def _git_last_commit(path: str) -> str | None:
+    """The short hash of the last commit that touched ``path`` (relative to the repository), or None."""
+    import subprocess
+    try:
+        r = subprocess.run(["git", "log", "-1", "--format=%h", "--", path], cwd=data.ROOT, capture_output=True,
+                           text=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return r.stdout.strip() or None
+
+
 def lineage(run: Path, tc: dict) -> list[str]:
     """Lines naming the runs a run continued from (``--init-from``), oldest last, with their commands."""
     out, seen = [], set()
     while tc.get("init_from") and tc["init_from"] not in seen:
         seen.add(tc["init_from"])
+        if tc["init_from"].endswith(".safetensors"):                # a shipped weights file (Ds fresh)
+            commit = _git_last_commit(tc["init_from"])
+            where = (f"the version committed in {commit} (`git show {commit}:{tc['init_from']} > start.safetensors`, "
+                     f"its card beside it in that commit)" if commit else
+                     f"the version of that path in git history (`git log -- {tc['init_from']}`)")
+            out.append(f"- started from the weights file `{tc['init_from']}` as it was when the run began, "
+                       f"{where}; generator only, the discriminators fresh")
+            break
         parent = Path(tc["init_from"]).parent
         cfg_path = (data.ROOT / parent / "config.json") if not parent.is_absolute() else parent / "config.json"
         if not cfg_path.is_file():
