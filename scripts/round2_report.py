@@ -56,12 +56,13 @@ def main() -> int:
             if src.is_file():
                 dst = DIR / "cmp" / log_name(name)
                 shutil.copyfile(src, dst)
-    lines = ["# Issue 16, round 2: comparison runs (SUHMo-RNN and SUHMo-Transformer, semantic state)", "",
+    lines = ["# Issue 16, rounds 2 and 3: comparison runs (SUHMo-RNN and SUHMo-Transformer, semantic state)", "",
              "Made by `scripts/round2_report.py` from the runs' logs (copied to `reports/training/cmp/`). Every run: "
              "the round-1 recipe of `scripts/train_final.sh` (4 persistent stream cohorts, slow D, mirror augmentation, "
              "leak 4 s, bound loss 5, EMA 0.999, lr D 4e-4), started from the checkpoint named below with fresh "
              "optimisers (`--init-from`), 1 thread each, two runs sharing the 2-core machine. Commands: "
-             "`bash scripts/train_round2.sh NAME MINUTES`.", "",
+             "`bash scripts/train_round2.sh NAME MINUTES` (round 2), `bash scripts/train_round3.sh NAME MINUTES` (round 3: "
+             "from the shipped weights files, Ds fresh).", "",
              "Validation (128 val windows, fixed seeds): `fd` is the Frechet distance of motion descriptors of the first "
              "80 generated frames against real val windows (real-vs-real floor about 7), `speed` the speed ratio; "
              "`late` the same 60 s into each stream. Score = fd + late fd + |log speed| + |log late speed|.", "",

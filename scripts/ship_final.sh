@@ -3,7 +3,7 @@
 # Usage: bash scripts/ship_final.sh [ship|eval|gifs|all]   (default all)
 # - ship: runs/final/NAME -> assets/models/NAME.safetensors + NAME.md (training.ship; the EMA generator)
 # - eval: reports/shipped/long.md (python -m training.evaluate long, 16 refs x 2 seeds x 60 min)
-# - gifs: reports/shipped/samples/NAME-{0s,1min,10min,60min}.gif, 4 s each, 4 characters
+# - gifs: reports/shipped/samples/NAME-{0s,1min,10min,60min}.gif, 4 s each, 4 characters, portrait style
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 what="${1:-all}"
@@ -29,7 +29,7 @@ if [ "$what" = gifs ] || [ "$what" = all ]; then
       start="${spec%%:*}"; label="${spec##*:}"
       "$py" -c "import numpy as np, sys; a = np.load(sys.argv[1], mmap_mode='r'); np.save(sys.argv[2], np.ascontiguousarray(a[:, int(sys.argv[3]):int(sys.argv[3]) + 100]))" \
         "$tmp/$n.npy" "$tmp/clip.npy" "$start"
-      "$cli" render --frames "$tmp/clip.npy" --out "reports/shipped/samples/$n-$label.gif" >/dev/null
+      "$cli" render --style portrait --frames "$tmp/clip.npy" --out "reports/shipped/samples/$n-$label.gif" >/dev/null
     done
     rm -f "$tmp/$n.npy"
   done
