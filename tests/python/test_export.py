@@ -235,8 +235,12 @@ def test_fixture_replays(path):
     expected = {"step0", "step1"} | ({"encode"} if gen.cfg.semantic else set())
     assert {s.split(".")[0] for s in stages} == expected
     trace = {}
+    latent = {}
+    if "latent_keys" in meta:                         # latent models (SPEC 9.7): the recorded rows' keys
+        latent = dict(latent_keys=np.array([int(k) for k in json.loads(meta["latent_keys"])], np.uint64),
+                      latent_scale=float(meta["latent_scale"]))
     with torch.no_grad():
-        stream, recon = gen.begin(t["input.frames"], t["input.vel0"], trace, 2, ref=t.get("input.ref"))
+        stream, recon = gen.begin(t["input.frames"], t["input.vel0"], trace, 2, ref=t.get("input.ref"), **latent)
         frames, states = [], []
         for _ in range(120):
             frames.append(stream.advance())
