@@ -258,32 +258,7 @@ fn fill_loop(
             None => return,
         }
     }
-    let poly = &poly[..n];
-    let mut pb = PathBuilder::new();
-    let mut push = |pts: &[[f64; 2]]| {
-        for (k, p) in pts.iter().enumerate() {
-            if k == 0 {
-                pb.move_to(p[0] as f32, p[1] as f32);
-            } else {
-                pb.line_to(p[0] as f32, p[1] as f32);
-            }
-        }
-        pb.close();
-    };
-    if poly.iter().all(|p| guard.contains(*p)) {
-        push(poly);
-    } else {
-        let mut clipped = Vec::new();
-        clip_polygon(poly, guard, &mut clipped);
-        if clipped.len() < 3 {
-            return;
-        }
-        push(&clipped);
-    }
-    if let Some(path) = pb.finish() {
-        paint.set_color(color);
-        pixmap.fill_path(&path, paint, FillRule::EvenOdd, Transform::identity(), None);
-    }
+    fill_poly(pixmap, &poly[..n], guard, color, paint);
 }
 
 /// Fills the polygon `poly` (even-odd) with `color`, clipped to `guard`, through `mask` if given.

@@ -12,8 +12,9 @@ pub const MAX_CHARACTERS: usize = 256;
 /// 68 `[x, y]` points.
 pub type Points = [[f32; 2]; 68];
 
-/// Threads for a crowd of `characters`: one below 32 characters (spawning would cost more than it
-/// saves), otherwise the machine's cores up to 4 (the frames are the same either way).
+/// Threads for a crowd of `characters`: one below 32 characters (a small crowd's step is a fraction of a
+/// millisecond; the thread benchmark starts at 64, reports/bench/threads.md), otherwise the machine's
+/// cores up to 4 (the frames are the same either way).
 pub fn threads_for(characters: usize) -> usize {
     if characters < 32 {
         return 1;

@@ -118,9 +118,9 @@ impl Crowd {
 
     /// [`Crowd::new`] stepped on `threads` threads (the calling one and `threads - 1` scoped ones): the
     /// characters are split into that many contiguous shards of near-equal size (at most one shard per
-    /// character). Frames are bit-identical to one thread. Two threads pay off from about a hundred
-    /// RNN characters (the crate benchmark's `crowd-threads` rows); below that, spawning costs more
-    /// than it saves.
+    /// character). Frames are bit-identical to one thread. Measured (reports/bench/threads.md, shipped
+    /// RNN sizes): 2 threads step 64 characters 1.55x and 256 to 4,096 characters 1.85-2.11x faster than
+    /// one; smaller crowds were not measured.
     ///
     /// Errors: as [`Crowd::new`], and [`Error::BadArgument`] for `threads == 0`.
     pub fn with_threads(

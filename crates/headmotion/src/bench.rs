@@ -221,40 +221,49 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn crowd(model: Arc<Model>, n: usize) -> Result<Crowd, Error> {
+    crowd_threads(model, n, 1)
+}
+
+fn crowd_threads(model: Arc<Model>, n: usize, threads: usize) -> Result<Crowd, Error> {
     let face = Face::normalised(&template_face())?;
-    Crowd::new(
+    Crowd::with_threads(
         model,
         (0..n)
             .map(|s| CharacterSpec::new(face.clone(), s as u64))
             .collect(),
+        threads,
     )
 }
 
-/// [`time_steps`] by the wall clock (the other threads' work counts; CPU time of this thread would not).
-fn time_steps_wall(c: &mut Crowd, seconds: f64, min_steps: usize) -> (f64, usize) {
+/// Median seconds per `c.step()` over at least `min_steps` steps and about `seconds` of wall time,
+/// each step timed by `start()` / `elapsed(&started)`; returns it with the number of steps.
+fn time_steps_by<T>(
+    c: &mut Crowd,
+    seconds: f64,
+    min_steps: usize,
+    start: impl Fn() -> T,
+    elapsed: impl Fn(&T) -> f64,
+) -> (f64, usize) {
     let mut times = Vec::new();
     let budget = Duration::from_secs_f64(seconds);
     let t0 = Instant::now();
     while times.len() < min_steps || (t0.elapsed() < budget && times.len() < 100_000) {
-        let t = Instant::now();
+        let t = start();
         c.step();
-        times.push(t.elapsed().as_secs_f64());
+        times.push(elapsed(&t));
     }
     let n = times.len();
     (median(times), n)
 }
 
+/// Steps timed by this thread's CPU clock ([`Clock`]): other processes sharing the core count less.
 fn time_steps(c: &mut Crowd, seconds: f64, min_steps: usize) -> (f64, usize) {
-    let mut times = Vec::new();
-    let budget = Duration::from_secs_f64(seconds);
-    let t0 = Instant::now();
-    while times.len() < min_steps || (t0.elapsed() < budget && times.len() < 100_000) {
-        let t = Clock::start();
-        c.step();
-        times.push(t.elapsed());
-    }
-    let n = times.len();
-    (median(times), n)
+    time_steps_by(c, seconds, min_steps, Clock::start, Clock::elapsed)
+}
+
+/// Steps timed by the wall clock (the other threads' work counts; this thread's CPU time would not).
+fn time_steps_wall(c: &mut Crowd, seconds: f64, min_steps: usize) -> (f64, usize) {
+    time_steps_by(c, seconds, min_steps, Instant::now, |t| t.elapsed().as_secs_f64())
 }
 
 /// Runs the benchmarks (prints nothing; see [`Report::table`]). Writes `opts.json` if set.
@@ -338,11 +347,7 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
             }
             let mut base = None;
             for &t in &opts.thread_counts {
-                let face = Face::normalised(&template_face())?;
-                let specs = (0..n)
-                    .map(|s| CharacterSpec::new(face.clone(), s as u64))
-                    .collect();
-                let mut c = Crowd::with_threads(model.clone(), specs, t)?;
+                let mut c = crowd_threads(model.clone(), n, t)?;
                 for _ in 0..2 {
                     c.step();
                 }
