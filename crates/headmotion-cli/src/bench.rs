@@ -62,6 +62,11 @@ pub struct BenchArgs {
     /// Benchmark this model file or shipped model instead
     #[arg(long, value_name = "M")]
     pub model: Option<String>,
+    /// With --model: comma-separated RNN block sizes in rows, each 2 to 65536, one table row per size
+    /// and crowd (default: the crate's, `headmotion::rnn::BLOCK_ROWS`; frames are the same for any)
+    #[arg(long, value_name = "LIST", value_delimiter = ',', requires = "model",
+          value_parser = clap::value_parser!(u64).range(2..=65536))]
+    pub block_rows: Option<Vec<u64>>,
 }
 
 fn seconds(s: &str) -> Result<f64, String> {
@@ -94,7 +99,8 @@ pub struct BenchRow {
     pub p95: Duration,
 }
 
-/// Time `Crowd::step` of `model` with `characters` characters for about `seconds`.
+/// Time `Crowd::step` of `model` with `characters` characters for about `seconds` (each step by this
+/// thread's CPU time, [`headmotion::bench::Clock`]).
 ///
 /// # Errors
 /// The generator's error when the crowd cannot be built.
@@ -114,9 +120,10 @@ pub fn measure(
     let mut times = Vec::new();
     let start = Instant::now();
     while times.len() < 5 || (start.elapsed().as_secs_f64() < seconds && times.len() < 1_000_000) {
-        let t0 = Instant::now();
+        // this thread's CPU time: other processes sharing the cores do not count (wall time elsewhere)
+        let t0 = headmotion::bench::Clock::start();
         crowd.step();
-        times.push(t0.elapsed());
+        times.push(Duration::from_secs_f64(t0.elapsed()));
     }
     times.sort();
     let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
@@ -213,27 +220,35 @@ pub fn run(args: &BenchArgs, assets: Option<&std::path::Path>) -> Result<(), Ben
         model.weight_bytes() as f64 / (1 << 20) as f64
     );
     println!(
-        "{:>10} {:>8} {:>12} {:>12} {:>14} {:>16}",
-        "characters", "steps", "median ms", "p95 ms", "us/character", "fit in 40 ms"
+        "{:>10} {:>10} {:>8} {:>12} {:>12} {:>14} {:>16}",
+        "characters", "block rows", "steps", "median ms", "p95 ms", "us/character", "fit in 40 ms"
     );
+    let blocks: Vec<usize> = match &args.block_rows {
+        Some(b) => b.iter().map(|&n| n as usize).collect(),
+        None => vec![model.block_rows()],
+    };
     for n in sizes {
-        let row =
-            measure(model.clone(), n, seconds).map_err(|e| BenchFailure::Failed(e.to_string()))?;
-        let med = row.median.as_secs_f64();
-        let per = med / n as f64;
-        println!(
-            "{:>10} {:>8} {:>12.3} {:>12.3} {:>14.1} {:>16.0}",
-            n,
-            row.steps,
-            med * 1e3,
-            row.p95.as_secs_f64() * 1e3,
-            per * 1e6,
-            if per > 0.0 {
-                0.040 / per
-            } else {
-                f64::INFINITY
-            }
-        );
+        for &b in &blocks {
+            let m = Arc::new(model.with_block_rows(b));
+            let row =
+                measure(m.clone(), n, seconds).map_err(|e| BenchFailure::Failed(e.to_string()))?;
+            let med = row.median.as_secs_f64();
+            let per = med / n as f64;
+            println!(
+                "{:>10} {:>10} {:>8} {:>12.3} {:>12.3} {:>14.1} {:>16.0}",
+                n,
+                m.block_rows(),
+                row.steps,
+                med * 1e3,
+                row.p95.as_secs_f64() * 1e3,
+                per * 1e6,
+                if per > 0.0 {
+                    0.040 / per
+                } else {
+                    f64::INFINITY
+                }
+            );
+        }
     }
     Ok(())
 }

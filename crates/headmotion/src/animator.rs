@@ -249,7 +249,11 @@ impl Crowd {
     /// `1` the current one ([`Crowd::frame`]). After a (re)start both are the reference.
     /// Panics if `i >= len()`.
     pub fn frame_at(&self, i: usize, alpha: f32) -> [[f32; 2]; N_POINTS] {
-        let a = if alpha.is_nan() { 1.0 } else { alpha.clamp(0.0, 1.0) };
+        let a = if alpha.is_nan() {
+            1.0
+        } else {
+            alpha.clamp(0.0, 1.0)
+        };
         let c = &self.chars[i];
         let mut out = c.frame;
         for (o, (p, f)) in out.iter_mut().zip(c.prev.iter().zip(c.frame.iter())) {

@@ -263,7 +263,9 @@ fn time_steps(c: &mut Crowd, seconds: f64, min_steps: usize) -> (f64, usize) {
 
 /// Steps timed by the wall clock (the other threads' work counts; this thread's CPU time would not).
 fn time_steps_wall(c: &mut Crowd, seconds: f64, min_steps: usize) -> (f64, usize) {
-    time_steps_by(c, seconds, min_steps, Instant::now, |t| t.elapsed().as_secs_f64())
+    time_steps_by(c, seconds, min_steps, Instant::now, |t| {
+        t.elapsed().as_secs_f64()
+    })
 }
 
 /// Runs the benchmarks (prints nothing; see [`Report::table`]). Writes `opts.json` if set.

@@ -108,7 +108,7 @@ impl Generator {
         let rows = 2 * pairs;
         let d = model.config().width();
         let net = match &model.net {
-            Net::Rnn(w) => NetState::Rnn(RnnState::new(w, rows)?),
+            Net::Rnn(w) => NetState::Rnn(RnnState::with_block(w, rows, model.block_rows())?),
             Net::Transformer(w) => NetState::Transformer(TransformerState::new(w, rows)?),
         };
         let semantic = model.face_model().is_some();

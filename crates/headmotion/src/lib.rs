@@ -59,10 +59,10 @@
 //! augmentation noise, face coordinates). `bench` (cargo feature `bench`) measures all of it.
 
 pub mod animator;
-#[cfg(feature = "bundled")]
-pub mod bundled;
 #[cfg(feature = "bench")]
 pub mod bench;
+#[cfg(feature = "bundled")]
+pub mod bundled;
 pub mod error;
 pub mod face;
 pub mod generator;

@@ -27,6 +27,8 @@ pub struct Model {
     pub(crate) net: Net,
     /// The face model of a semantic model (SPEC 9.2); `None` for landmark models.
     face: Option<FaceModel>,
+    /// Rows per block of an RNN step ([`crate::rnn::BLOCK_ROWS`] unless [`Model::with_block_rows`]).
+    block_rows: usize,
 }
 
 impl Model {
@@ -74,7 +76,12 @@ impl Model {
             ModelConfig::Rnn(c) => Net::Rnn(RnnWeights::from_tensors(c, t)),
             ModelConfig::Transformer(c) => Net::Transformer(TransformerWeights::from_tensors(c, t)),
         };
-        let model = Model { info, net, face };
+        let model = Model {
+            info,
+            net,
+            face,
+            block_rows: crate::rnn::BLOCK_ROWS,
+        };
         if model.info.dtype == weights::Dtype::F16 && linear::has_avx512() {
             model.with_storage(WeightStorage::F16)
         } else {
@@ -119,6 +126,20 @@ impl Model {
             *l = l.with_path(path);
         }
         m
+    }
+
+    /// This model with RNN steps run in blocks of `rows` rows (rounded up to whole pairs, at least one
+    /// pair; the default is [`crate::rnn::BLOCK_ROWS`]). Frames are bit-identical for every block size;
+    /// only speed changes (the knob `headmotion bench --block-rows` tunes). No effect on Transformers.
+    pub fn with_block_rows(&self, rows: usize) -> Model {
+        let mut m = self.clone();
+        m.block_rows = rows.max(2).next_multiple_of(2);
+        m
+    }
+
+    /// Rows per block of an RNN step (see [`Model::with_block_rows`]).
+    pub fn block_rows(&self) -> usize {
+        self.block_rows
     }
 
     /// The kernel path of the linear layers (that of the first layer; [`Model::with_kernel_path`] sets

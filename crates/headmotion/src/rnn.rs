@@ -109,10 +109,20 @@ impl RnnWeights {
     }
 }
 
-/// Preallocated recurrent state and scratch for `rows` rows.
+/// Rows that one block of [`RnnState::step`] carries through the whole network before the next block
+/// starts (a multiple of 2: whole pairs). A crowd's activations for all rows outgrow the caches (a
+/// 1,024-character crowd holds about 8 MB of gates alone); a block keeps its LSTM inputs, gates and MLP
+/// activations in L1/L2 while each layer's weights stream from L2 once per block. The kernels give every
+/// row the same bits whatever the batch (see [`linear`](crate::kernels::linear)), so blocking changes
+/// speed only. Chosen by `headmotion bench --block-rows` (reports/bench/blocks.md).
+pub const BLOCK_ROWS: usize = 96;
+
+/// Preallocated recurrent state and scratch for `rows` rows (scratch for one block of at most
+/// [`BLOCK_ROWS`] rows).
 #[derive(Clone, Debug)]
 pub struct RnnState {
     rows: usize,
+    block: usize,
     h: Vec<f32>,
     c: Vec<f32>,
     pool: Vec<f32>,
@@ -126,23 +136,37 @@ pub struct RnnState {
 }
 
 impl RnnState {
-    /// Allocates everything for `rows` rows.
+    /// Allocates everything for `rows` rows, stepped in blocks of [`BLOCK_ROWS`].
     pub fn new(w: &RnnWeights, rows: usize) -> Result<Self, Error> {
+        Self::with_block(w, rows, BLOCK_ROWS)
+    }
+
+    /// Allocates everything for `rows` rows, stepped in blocks of `block` rows (rounded up to whole
+    /// pairs; at least one pair). Any block size gives the same bits.
+    pub fn with_block(w: &RnnWeights, rows: usize, block: usize) -> Result<Self, Error> {
         let (h, m) = (w.config.hidden, w.config.mlp);
         let token = 2 * w.config.state.width() + w.config.latent.channels;
+        let block = block.max(2).next_multiple_of(2);
+        let b = rows.min(block);
         Ok(RnnState {
             rows,
+            block,
             h: try_zeroed(rows * h)?,
             c: try_zeroed(rows * h)?,
             pool: try_zeroed(rows * h)?,
-            lstm_in: try_zeroed(rows * (token + 2 * h))?,
-            gates: try_zeroed(rows * 4 * h)?,
-            mlp_in: try_zeroed(rows * (h + token))?,
-            m1: try_zeroed(rows * m)?,
-            m2: try_zeroed(rows * m)?,
-            init_a: try_zeroed(rows * 2 * h)?,
-            init_b: try_zeroed(rows * 2 * h)?,
+            lstm_in: try_zeroed(b * (token + 2 * h))?,
+            gates: try_zeroed(b * 4 * h)?,
+            mlp_in: try_zeroed(b * (h + token))?,
+            m1: try_zeroed(b * m)?,
+            m2: try_zeroed(b * m)?,
+            init_a: try_zeroed(b * 2 * h)?,
+            init_b: try_zeroed(b * 2 * h)?,
         })
+    }
+
+    /// Rows per block of [`RnnState::step`].
+    pub fn block_rows(&self) -> usize {
+        self.block
     }
 
     /// Initial state of rows `row0 .. row0 + n` (whole pairs) from their first tokens `x0 (n, 2D)`.
@@ -155,15 +179,21 @@ impl RnnState {
         tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
     ) {
         let hh = w.config.hidden;
-        let a = &mut self.init_a[..n * 2 * hh];
-        linear(x0, n, &w.init_fc1, a);
-        relu(a);
-        let b = &mut self.init_b[..n * 2 * hh];
-        linear(a, n, &w.init_fc2, b);
-        for r in 0..n {
-            let src = &b[r * 2 * hh..(r + 1) * 2 * hh];
-            self.h[(row0 + r) * hh..(row0 + r + 1) * hh].copy_from_slice(&src[..hh]);
-            self.c[(row0 + r) * hh..(row0 + r + 1) * hh].copy_from_slice(&src[hh..]);
+        let tw = 2 * w.config.state.width();
+        let mut r0 = 0;
+        while r0 < n {
+            let nb = (n - r0).min(self.block);
+            let a = &mut self.init_a[..nb * 2 * hh];
+            linear(&x0[r0 * tw..(r0 + nb) * tw], nb, &w.init_fc1, a);
+            relu(a);
+            let b = &mut self.init_b[..nb * 2 * hh];
+            linear(a, nb, &w.init_fc2, b);
+            for r in 0..nb {
+                let (src, g) = (&b[r * 2 * hh..(r + 1) * 2 * hh], row0 + r0 + r);
+                self.h[g * hh..(g + 1) * hh].copy_from_slice(&src[..hh]);
+                self.c[g * hh..(g + 1) * hh].copy_from_slice(&src[hh..]);
+            }
+            r0 += nb;
         }
         let range = row0 * hh..(row0 + n) * hh;
         pair_max(
@@ -181,6 +211,8 @@ impl RnnState {
     }
 
     /// One step over all rows: input tokens `x (rows, 2D + L)`, writes the head output `out (rows, D)`.
+    /// Rows go through the network in blocks of [`RnnState::block_rows`] (all rows at once when a tap
+    /// listens, so it sees whole-batch stages).
     pub fn step(
         &mut self,
         w: &RnnWeights,
@@ -188,51 +220,108 @@ impl RnnState {
         out: &mut [f32],
         tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
     ) {
-        let (rows, hh, m) = (self.rows, w.config.hidden, w.config.mlp);
+        let rows = self.rows;
+        let d = w.config.state.width();
+        let token = 2 * d + w.config.latent.channels;
+        if let Some(t) = tap {
+            t("pool", &self.pool);
+            if rows > self.block {
+                // a tap wants whole-batch stages: one block of every row, with scratch for it
+                let mut whole = self.clone_with_block(w, rows);
+                whole.step_block(w, x, out, 0, rows, tap);
+                self.h.copy_from_slice(&whole.h);
+                self.c.copy_from_slice(&whole.c);
+                self.pool.copy_from_slice(&whole.pool);
+                return;
+            }
+            return self.step_block(w, x, out, 0, rows, tap);
+        }
+        let mut r0 = 0;
+        while r0 < rows {
+            let nb = (rows - r0).min(self.block);
+            self.step_block(
+                w,
+                &x[r0 * token..(r0 + nb) * token],
+                &mut out[r0 * d..(r0 + nb) * d],
+                r0,
+                nb,
+                &mut None,
+            );
+            r0 += nb;
+        }
+    }
+
+    /// A copy of the recurrent state with scratch for blocks of `block` rows (taps; allocates).
+    fn clone_with_block(&self, w: &RnnWeights, block: usize) -> Self {
+        let mut s = Self::with_block(w, self.rows, block).expect("scratch for a tapped step");
+        s.h.copy_from_slice(&self.h);
+        s.c.copy_from_slice(&self.c);
+        s.pool.copy_from_slice(&self.pool);
+        s
+    }
+
+    /// Rows `r0 .. r0 + n` (whole pairs, `n <= block`): tokens `x (n, 2D + L)`, head output `out (n, D)`.
+    fn step_block(
+        &mut self,
+        w: &RnnWeights,
+        x: &[f32],
+        out: &mut [f32],
+        r0: usize,
+        n: usize,
+        tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
+    ) {
+        let (hh, m) = (w.config.hidden, w.config.mlp);
         let d = w.config.state.width();
         let token = 2 * d + w.config.latent.channels;
         let li = token + 2 * hh;
-        if let Some(t) = tap {
-            t("pool", &self.pool);
-        }
-        for r in 0..rows {
-            let dst = &mut self.lstm_in[r * li..(r + 1) * li];
+        let rs = r0 * hh..(r0 + n) * hh;
+        let (h, c, pool) = (
+            &mut self.h[rs.clone()],
+            &mut self.c[rs.clone()],
+            &mut self.pool[rs],
+        );
+        let lstm_in = &mut self.lstm_in[..n * li];
+        for r in 0..n {
+            let dst = &mut lstm_in[r * li..(r + 1) * li];
             dst[..token].copy_from_slice(&x[r * token..(r + 1) * token]);
-            dst[token..token + hh].copy_from_slice(&self.pool[r * hh..(r + 1) * hh]);
-            dst[token + hh..].copy_from_slice(&self.h[r * hh..(r + 1) * hh]);
+            dst[token..token + hh].copy_from_slice(&pool[r * hh..(r + 1) * hh]);
+            dst[token + hh..].copy_from_slice(&h[r * hh..(r + 1) * hh]);
         }
-        linear(&self.lstm_in, rows, &w.lstm, &mut self.gates);
-        lstm_pointwise(&self.gates, rows, hh, &mut self.c, &mut self.h);
-        pair_max(&self.h, rows, hh, w.config.pair_mixing, &mut self.pool);
+        let gates = &mut self.gates[..n * 4 * hh];
+        linear(lstm_in, n, &w.lstm, gates);
+        lstm_pointwise(gates, n, hh, c, h);
+        pair_max(h, n, hh, w.config.pair_mixing, pool);
         let mi = hh + token;
-        for r in 0..rows {
-            let dst = &mut self.mlp_in[r * mi..(r + 1) * mi];
-            dst[..hh].copy_from_slice(&self.h[r * hh..(r + 1) * hh]);
+        let mlp_in = &mut self.mlp_in[..n * mi];
+        for r in 0..n {
+            let dst = &mut mlp_in[r * mi..(r + 1) * mi];
+            dst[..hh].copy_from_slice(&h[r * hh..(r + 1) * hh]);
             dst[hh..].copy_from_slice(&x[r * token..(r + 1) * token]);
         }
-        linear(&self.mlp_in, rows, &w.out_fc1, &mut self.m1);
+        let (m1, m2) = (&mut self.m1[..n * m], &mut self.m2[..n * m]);
+        linear(mlp_in, n, &w.out_fc1, m1);
         if let Some(t) = tap {
-            t("h", &self.h);
-            t("c", &self.c);
-            t("out_fc1", &self.m1);
+            t("h", h);
+            t("c", c);
+            t("out_fc1", m1);
         }
-        layer_norm(&mut self.m1, None, rows, m, &w.ln1.0, &w.ln1.1, EPS);
+        layer_norm(m1, None, n, m, &w.ln1.0, &w.ln1.1, EPS);
         if let Some(t) = tap {
-            t("out_ln1", &self.m1);
+            t("out_ln1", m1);
         }
-        leaky_relu(&mut self.m1, SLOPE);
-        linear(&self.m1, rows, &w.out_fc2, &mut self.m2);
+        leaky_relu(m1, SLOPE);
+        linear(m1, n, &w.out_fc2, m2);
         if let Some(t) = tap {
-            t("out_fc2", &self.m2);
+            t("out_fc2", m2);
         }
-        layer_norm(&mut self.m2, None, rows, m, &w.ln2.0, &w.ln2.1, EPS);
+        layer_norm(m2, None, n, m, &w.ln2.0, &w.ln2.1, EPS);
         if let Some(t) = tap {
-            t("out_ln2", &self.m2);
+            t("out_ln2", m2);
         }
-        leaky_relu(&mut self.m2, SLOPE);
-        linear(&self.m2, rows, &w.out_fc3, &mut out[..rows * d]);
+        leaky_relu(m2, SLOPE);
+        linear(m2, n, &w.out_fc3, &mut out[..n * d]);
         if let Some(t) = tap {
-            t("head", &out[..rows * d]);
+            t("head", &out[..n * d]);
         }
     }
 }

@@ -459,16 +459,53 @@ impl FaceModel {
         x: &mut [f32; FRAME],
     ) {
         assert_eq!(s.len(), self.width(), "decode: s holds D = 4 + K floats");
+        #[cfg(target_arch = "x86_64")]
+        {
+            if crate::kernels::linear::has_avx512() {
+                // SAFETY: AVX-512F was detected at run time.
+                unsafe { self.decode_avx512(s, reference, identity, x) };
+                return;
+            }
+        }
+        self.decode_impl(s, reference, identity, x);
+    }
+
+    /// [`FaceModel::decode`] compiled for AVX-512 (the same IEEE operations, so the same bits: Rust
+    /// never fuses a multiply and an add on its own).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn decode_avx512(
+        &self,
+        s: &[f32],
+        reference: &Pose,
+        identity: &[f32; FRAME],
+        x: &mut [f32; FRAME],
+    ) {
+        self.decode_impl(s, reference, identity, x);
+    }
+
+    #[inline(always)]
+    fn decode_impl(
+        &self,
+        s: &[f32],
+        reference: &Pose,
+        identity: &[f32; FRAME],
+        x: &mut [f32; FRAME],
+    ) {
         let a = &s[POSE..];
         let c = reference.centre + Vec2::new(s[0], s[1]);
         let rot = Vec2::from_angle(reference.roll + s[3]) * (reference.log_scale + s[2]).exp();
+        // B a over the transposed basis, a mode at a time across all 136 coordinates (vectorises), in
+        // the same order per coordinate as the dot product `sum_j B[r, j] a_j` from 0: the same bits
+        let mut acc = [-0.0f32; FRAME]; // f32 `sum` folds from -0.0
+        for (j, &aj) in a.iter().enumerate() {
+            let b = &self.basis_t[j * FRAME..(j + 1) * FRAME];
+            for (v, &u) in acc.iter_mut().zip(b) {
+                *v += u * aj;
+            }
+        }
         for i in 0..N_POINTS {
-            let bx = &self.basis[2 * i * self.modes..(2 * i + 1) * self.modes];
-            let by = &self.basis[(2 * i + 1) * self.modes..(2 * i + 2) * self.modes];
-            let y = Vec2::new(
-                identity[2 * i] + bx.iter().zip(a).map(|(u, v)| u * v).sum::<f32>(),
-                identity[2 * i + 1] + by.iter().zip(a).map(|(u, v)| u * v).sum::<f32>(),
-            );
+            let y = Vec2::new(identity[2 * i] + acc[2 * i], identity[2 * i + 1] + acc[2 * i + 1]);
             let v = c + rot.rotate(y);
             x[2 * i] = v.x;
             x[2 * i + 1] = v.y;

@@ -456,7 +456,11 @@ fn frame_at_interpolates_between_the_last_two_frames() {
     let model = fixture("rnn-semantic.safetensors");
     let mut a = Animator::new(model, &pixel_face(0.0), 3, NoiseSettings::default()).unwrap();
     let f0 = *a.frame();
-    assert_eq!(a.frame_at(0.3), f0, "after a start both ends are the reference");
+    assert_eq!(
+        a.frame_at(0.3),
+        f0,
+        "after a start both ends are the reference"
+    );
     a.step();
     a.step();
     let (prev, cur) = (a.frame_at(0.0), *a.frame());
@@ -473,7 +477,45 @@ fn frame_at_interpolates_between_the_last_two_frames() {
         }
     }
     a.step();
-    assert_eq!(a.frame_at(0.0), cur, "the previous frame is the one before the last step");
+    assert_eq!(
+        a.frame_at(0.0),
+        cur,
+        "the previous frame is the one before the last step"
+    );
+}
+
+#[test]
+fn rnn_block_sizes_give_frames_bit_identical() {
+    // issue 20: a crowd step carries blocks of rows through the whole network; any block gives the same bits
+    for name in ["rnn-semantic-latent.safetensors", "rnn-gan.safetensors"] {
+        let model = fixture(name);
+        assert_eq!(model.block_rows(), headmotion::rnn::BLOCK_ROWS);
+        assert_eq!(model.with_block_rows(0).block_rows(), 2);
+        assert_eq!(model.with_block_rows(5).block_rows(), 6);
+        let specs: Vec<CharacterSpec> = (0..11)
+            .map(|i| CharacterSpec::new(pixel_face(i as f32), 300 + i))
+            .collect();
+        let mut crowds: Vec<Crowd> = [1usize << 20, 2, 6, 8]
+            .iter()
+            .map(|&b| Crowd::new(Arc::new(model.with_block_rows(b)), specs.clone()).unwrap())
+            .collect();
+        for t in 0..40 {
+            if t == 17 {
+                for c in crowds.iter_mut() {
+                    c.reset(5, 77).unwrap(); // a restart inside a block
+                }
+            }
+            for c in crowds.iter_mut() {
+                c.step();
+            }
+            for i in 0..11 {
+                for c in &crowds[1..] {
+                    assert_eq!(crowds[0].frame(i), c.frame(i), "{name} character {i} step {t}");
+                    assert_eq!(crowds[0].state(i), c.state(i));
+                }
+            }
+        }
+    }
 }
 
 #[test]
@@ -507,7 +549,11 @@ fn threads_give_frames_bit_identical_to_one_thread() {
             three.step();
             many.step();
             for i in 0..7 {
-                assert_eq!(one.frame(i), three.frame(i), "{name} character {i} step {t}");
+                assert_eq!(
+                    one.frame(i),
+                    three.frame(i),
+                    "{name} character {i} step {t}"
+                );
                 assert_eq!(one.frame(i), many.frame(i), "{name} character {i} step {t}");
                 assert_eq!(one.partner(i), three.partner(i));
                 assert_eq!(one.state(i), three.state(i));
@@ -518,6 +564,7 @@ fn threads_give_frames_bit_identical_to_one_thread() {
         }
     }
     let model = fixture("rnn-gan.safetensors");
-    let err = Crowd::with_threads(model, vec![CharacterSpec::new(pixel_face(0.0), 0)], 0).unwrap_err();
+    let err =
+        Crowd::with_threads(model, vec![CharacterSpec::new(pixel_face(0.0), 0)], 0).unwrap_err();
     assert!(err.to_string().contains("threads"), "{err}");
 }

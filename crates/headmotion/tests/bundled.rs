@@ -5,14 +5,17 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use headmotion::{bundled, Animator, Crowd, CharacterSpec, Face, Model, NoiseSettings};
+use headmotion::{bundled, Animator, CharacterSpec, Crowd, Face, Model, NoiseSettings};
 
 #[test]
 fn every_bundled_model_loads_and_animates_every_bundled_face() {
     assert!(bundled::model_names().contains(&bundled::DEFAULT_MODEL));
     for name in bundled::model_names() {
         let m = Model::bundled_named(name).unwrap();
-        assert!(Arc::ptr_eq(&m, &Model::bundled_named(name).unwrap()), "parsed once");
+        assert!(
+            Arc::ptr_eq(&m, &Model::bundled_named(name).unwrap()),
+            "parsed once"
+        );
         for face in bundled::face_names() {
             let f = Face::bundled(face).unwrap();
             assert!(f.is_normalised());
@@ -20,13 +23,21 @@ fn every_bundled_model_loads_and_animates_every_bundled_face() {
             for _ in 0..50 {
                 a.step();
             }
-            assert!(a.frame().iter().all(|p| p[0].is_finite() && p[1].is_finite()));
+            assert!(a
+                .frame()
+                .iter()
+                .all(|p| p[0].is_finite() && p[1].is_finite()));
             assert_ne!(a.frame(), f.points(), "{name} on {face} moves");
         }
     }
     let d = Model::bundled();
-    assert!(Arc::ptr_eq(&d, &Model::bundled_named(bundled::DEFAULT_MODEL).unwrap()));
-    let specs = (0..4).map(|s| CharacterSpec::new(Face::bundled("mean").unwrap(), s)).collect();
+    assert!(Arc::ptr_eq(
+        &d,
+        &Model::bundled_named(bundled::DEFAULT_MODEL).unwrap()
+    ));
+    let specs = (0..4)
+        .map(|s| CharacterSpec::new(Face::bundled("mean").unwrap(), s))
+        .collect();
     Crowd::new(d, specs).unwrap().step();
 }
 
@@ -55,6 +66,9 @@ fn bundled_bytes_are_the_shipped_files() {
     }
     for (name, text) in bundled::FACES {
         let shipped = std::fs::read_to_string(assets.join(format!("faces/{name}.json"))).unwrap();
-        assert_eq!(shipped, *text, "crates/headmotion/bundled/faces/{name}.json differs from assets/faces");
+        assert_eq!(
+            shipped, *text,
+            "crates/headmotion/bundled/faces/{name}.json differs from assets/faces"
+        );
     }
 }

@@ -652,7 +652,11 @@ avx512_tile!(tile_avx512h_4, 4, true);
 /// nothing, and timings of real layers measured against it stay at or below 100% unless the machine
 /// itself got faster between the two measurements (benchmarks measure it before and after and keep
 /// the larger).
-pub fn sgemm_peak_gflops<T>(reps: usize, start: impl Fn() -> T, elapsed: impl Fn(&T) -> f64) -> f64 {
+pub fn sgemm_peak_gflops<T>(
+    reps: usize,
+    start: impl Fn() -> T,
+    elapsed: impl Fn(&T) -> f64,
+) -> f64 {
     let kc = KC;
     let a = vec![0.5f32; MR * kc];
     let vals: Vec<f32> = (0..32 * kc).map(|i| 1e-3 * (i % 7) as f32).collect();
