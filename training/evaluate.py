@@ -309,6 +309,8 @@ def evaluate(rows: list[Row], real: RealData, frozen: M.FrozenTierA, enc, st: Se
         lag = LE.longest_lag(real.test)
         lreal = LE.real_stats(real.test, frozen, lag, seed=11)
         lfloor = LE.real_stats(real.val, frozen, min(lag, LE.longest_lag(real.val)), seed=12)
+        band_pieces = [*real.train, *real.val, *real.test]
+        LE.use_band_reference(lreal, LE.band_reference(band_pieces))
     except LE.LongEvalError as e:  # too little long real data for the long-horizon reference
         log(f"warning: the 60-s view is skipped: {e}")
         lreal = None
@@ -323,6 +325,7 @@ def evaluate(rows: list[Row], real: RealData, frozen: M.FrozenTierA, enc, st: Se
         drift_floor = M.frechet_distance(lfloor.shape_a[rng.choice(len(lfloor.shape_a), ns, replace=False)],
                                          lreal.shape_a[rng.choice(len(lreal.shape_a), ns, replace=False)])
         fl = LE.score(lfloor, lreal, drift_floor, n_ftd, n_shape)
+        fl.update(LE.floor_band_metrics(real.val, band_pieces))
         res[REAL_FLOOR]["drift"] = {"metrics": fl, "checks": LE.checks(fl),
                                     "pass": all(c["pass"] for c in LE.checks(fl).values())}
     for r in rows:
@@ -882,7 +885,8 @@ def run_long(args, argv, log) -> int:
         cli_used = None  # no crate model asked for: strips are then skipped
     judged, other = (real.val, real.test) if args.people == "val" else (real.test, real.val)
     floor_name = REAL_FLOOR if args.people == "test" else "real (test vs val)"
-    result = LE.run(rows, judged, other, frozen, st, log=log, floor_name=floor_name)
+    result = LE.run(rows, judged, other, frozen, st, log=log, floor_name=floor_name,
+                    band_pieces=[*real.train, *real.val, *real.test])
     info = {"command": "python -m training.evaluate " + " ".join(argv),
             "test_data": real.source if args.people == "test" else "the val split (checkpoint selection)",
             "frozen_sha256": M.sha256_file(FROZEN_PATH), "cli": (str(cli_used.resolve().relative_to(ROOT)) if cli_used and cli_used.resolve().is_relative_to(ROOT)

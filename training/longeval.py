@@ -17,8 +17,10 @@ reference. Per segment (all streams pooled):
 - ``pose_<band>``, ``shape_<band>``: Welch power (fs 25, nperseg 250 = 10 s, 50% overlap, linear detrend)
   in 0.1-0.5, 0.5-2, 2-6 and 6-12.5 Hz, gen / real_test. Pose = head centre x, y / IOD of the reference,
   log IOD, roll (mean of the 4 per-signal ratios); shape = the canonical (Procrustes-aligned, IOD-scaled)
-  68 points, power summed over coordinates (the non-rigid motion). Real power: the real_test pieces of
-  >= 10 s, each normalised from its first frame;
+  68 points, power summed over coordinates (the non-rigid motion). Real power (:func:`band_reference`):
+  every real piece of >= 10 s of every split (the test split alone has 3 such people), each normalised
+  from its first frame, each person weighted equally; :func:`band_spread` measures how much real people
+  differ (person-disjoint halves), which the report shows beside every row;
 - ``pose_in_<q>`` for q in log-scale, roll, translation: share of the segment's frames whose change from
   the reference (``log IOD_t / IOD_0``, ``roll_t - roll_0``, ``|c_t - c_0| / IOD_0``) lies inside the real
   99% range of the same change (central 99% for the signed ones, [0, p99] for the translation). Real pieces
@@ -178,6 +180,97 @@ def segment_stats(seg: np.ndarray, refs: np.ndarray, frozen: M.FrozenTierA) -> S
                  finite=bool(ok.all()))
 
 
+def piece_bands(p) -> tuple[np.ndarray, np.ndarray, int]:
+    """Band powers of one real piece (>= 10 s), normalised from its first frame: pose (4, 4), non-rigid
+    shape (4,), and its number of Welch segments (its weight among the pieces of its person)."""
+    from . import data
+
+    x = data.normalise(p.landmarks, data.fit_norm(p.landmarks[0])).astype(np.float64)[None]
+    pb, sb, _ = _spectra(x, M.iod(x[:, 0]))
+    return pb, sb, 1 + (len(p) - NPERSEG) // (NPERSEG // 2)
+
+
+@dataclass
+class BandReference:
+    """Band powers of real people: each person's pieces of >= 10 s pooled (weighted by Welch segments),
+    then every person weighted equally. ``people``: person -> (pose (4, 4), shape (4,), seconds)."""
+
+    pose: np.ndarray
+    shape: np.ndarray
+    people: dict
+    info: dict
+
+
+def band_reference(pieces, exclude_people=()) -> BandReference:
+    """The real band-power reference from every piece of >= 10 s of ``pieces`` (normally all three splits:
+    the test split alone has 5 such pieces of 3 people), leaving out ``exclude_people``."""
+    acc: dict = {}
+    for p in pieces:
+        if len(p) < NPERSEG or p.person in exclude_people:
+            continue
+        pb, sb, n = piece_bands(p)
+        a = acc.setdefault(p.person, [np.zeros((4, 4)), np.zeros(4), 0, 0])
+        a[0] += n * pb; a[1] += n * sb; a[2] += n; a[3] += len(p)
+    if not acc:
+        raise LongEvalError(f"no real piece reaches {NPERSEG} frames (10 s) for the band powers; "
+                            "point --data/--test-data at longer clips")
+    people = {k: (a[0] / a[2], a[1] / a[2], a[3] / FPS) for k, a in sorted(acc.items())}
+    pose = np.mean([v[0] for v in people.values()], 0)
+    shape = np.mean([v[1] for v in people.values()], 0)
+    return BandReference(pose, shape, people, {"band_people": len(people), "band_pieces": sum(
+        1 for p in pieces if len(p) >= NPERSEG and p.person not in exclude_people),
+        "band_seconds": round(sum(v[2] for v in people.values()), 1)})
+
+
+def band_ratios(pose: np.ndarray, shape: np.ndarray, ref_pose: np.ndarray, ref_shape: np.ndarray) -> np.ndarray:
+    """The 8 band ratios the rule judges (pose: mean of the 4 per-signal ratios; shape), as :func:`score`."""
+    pr = (pose / np.maximum(ref_pose, 1e-300)).mean(-1)
+    return np.concatenate([pr, shape / np.maximum(ref_shape, 1e-300)], -1)
+
+
+def band_spread(ref: BandReference, n_splits: int = 2000, seed: int = 0) -> dict:
+    """How far real people differ from each other in band power: random person-disjoint halves of the
+    reference people, the band ratios of one half's mean over the other's. Returns the 5/50/95th
+    percentile of each of the 8 ratios and the share of splits that pass the band rule."""
+    names = list(ref.people)
+    k = len(names)
+    if k < 4:
+        return {"people": k, "splits": 0, "pass_rate": float("nan"), "bands": {}}
+    pose = np.array([ref.people[n][0] for n in names])
+    shape = np.array([ref.people[n][1] for n in names])
+    rng = np.random.default_rng(seed)
+    rs = []
+    for _ in range(n_splits):
+        idx = rng.permutation(k)
+        a, b = idx[:k // 2], idx[k // 2:]
+        rs.append(band_ratios(pose[a].mean(0), shape[a].mean(0), pose[b].mean(0), shape[b].mean(0)))
+    rs = np.array(rs)
+    ok = ((rs >= BAND_RANGE[0]) & (rs <= BAND_RANGE[1])).all(1)
+    keys = [f"pose_{b}" for b in BAND_NAMES] + [f"shape_{b}" for b in BAND_NAMES]
+    return {"people": k, "half": k // 2, "splits": n_splits, "pass_rate": float(ok.mean()),
+            "bands": {key: [float(v) for v in np.percentile(rs[:, i], [5, 50, 95])] for i, key in enumerate(keys)}}
+
+
+def use_band_reference(s: "Stats", ref: BandReference) -> "Stats":
+    """``s`` with its band powers replaced by the reference's (the other statistics stay)."""
+    s.pose_band, s.shape_band = ref.pose, ref.shape
+    s.info = {**s.info, **ref.info}
+    return s
+
+
+def floor_band_metrics(floor_pieces, band_pieces) -> dict:
+    """The floor row's 8 band ratios: its people's band powers against a reference built from every other
+    person of ``band_pieces`` (real vs real, no person on both sides); {} when it has no piece of >= 10 s."""
+    fp = {p.person for p in floor_pieces if len(p) >= NPERSEG}
+    if not fp:
+        return {}
+    mine = band_reference([p for p in floor_pieces if p.person in fp])
+    others = band_reference(band_pieces, exclude_people=fp)
+    r = band_ratios(mine.pose, mine.shape, others.pose, others.shape)
+    keys = [f"pose_{b}" for b in BAND_NAMES] + [f"shape_{b}" for b in BAND_NAMES]
+    return {k: float(v) for k, v in zip(keys, r)}
+
+
 def longest_lag(pieces) -> int:
     """The longest lag (frames, <= 20 s) that at least :data:`MIN_LAG_PIECES` pieces reach."""
     lens = sorted((len(p) for p in pieces), reverse=True)
@@ -196,17 +289,11 @@ def real_stats(pieces, frozen: M.FrozenTierA, lag: int, seed: int = 0) -> Stats:
     win, _ = data.eval_windows(pieces, 40, REAL_WINDOWS, seed)
     win = win.astype(np.float64)
     f = frozen.features(win)
-    long = [p for p in pieces if len(p) >= NPERSEG]
-    if not long:
-        raise LongEvalError(f"no real piece reaches {NPERSEG} frames (10 s) for the band powers; "
-                            "point --test-data at longer clips")
-    pbs, sbs, wts = [], [], []
-    for p in long:
-        x = data.normalise(p.landmarks, data.fit_norm(p.landmarks[0])).astype(np.float64)[None]
-        pb, sb, _ = _spectra(x, M.iod(x[:, 0]))
-        n_seg = 1 + (len(p) - NPERSEG) // (NPERSEG // 2)
-        pbs.append(pb); sbs.append(sb); wts.append(n_seg)
-    w = np.array(wts, float) / sum(wts)
+    try:
+        bref = band_reference(pieces)
+    except LongEvalError:                      # no piece of >= 10 s: the caller gives a band reference
+        bref = BandReference(np.full((4, 4), np.nan), np.full(4, np.nan), {}, {"band_people": 0, "band_pieces": 0,
+                                                                               "band_seconds": 0.0})
     ch = {q: [] for q in POSE_QUANTITIES}
     res, da = [], []
     n_lag = 0
@@ -221,12 +308,10 @@ def real_stats(pieces, frozen: M.FrozenTierA, lag: int, seed: int = 0) -> Stats:
         res.append(M.procrustes_residual(b, a))
         da.append(frozen.features(b)[:, 4:] - frozen.features(a)[:, 4:])
     return Stats(ftd={wd: M.ftd_descriptors(f, wd, frozen) for wd in (8, 20)}, speed=_motion(win),
-                 pose_band=np.tensordot(w, np.array(pbs), 1), shape_band=np.tensordot(w, np.array(sbs), 1),
+                 pose_band=bref.pose, shape_band=bref.shape,
                  change={q: np.concatenate(v) for q, v in ch.items()}, residual=float(np.concatenate(res).mean()),
                  shape_a=np.concatenate(da), out_of_frame=out_of_frame_share(win), n_streams=len(win),
-                 info={"pieces": len(pieces), "spectrum_pieces": len(long),
-                       "spectrum_persons": len({p.person for p in long}), "spectrum_seconds": sum(len(p) for p in long) / FPS,
-                       "lag_frames": lag, "lag_pieces": n_lag, "lag_pairs": int(sum(len(v) for v in ch["roll"]))})
+                 info={"pieces": len(pieces), **bref.info, "lag_frames": lag, "lag_pieces": n_lag, "lag_pairs": int(sum(len(v) for v in ch["roll"]))})
 
 
 def change_ranges(real: Stats) -> dict:
@@ -434,10 +519,12 @@ class LongSettings:
 
 
 def run(sources: list[Source], test_pieces, val_pieces, frozen: M.FrozenTierA, st: LongSettings,
-        log=print, floor_name: str = "real (val vs test)") -> dict:
+        log=print, floor_name: str = "real (val vs test)", band_pieces=None) -> dict:
     """Free-runs every source and scores it; returns the result dictionary (what long.json holds).
     ``test_pieces`` are the judged people and the references, ``val_pieces`` the floor row (checkpoint
-    selection swaps them: judged on val, floor from test, ``floor_name`` saying so)."""
+    selection swaps them: judged on val, floor from test, ``floor_name`` saying so). ``band_pieces``
+    (normally every real split) give the band-power reference (:func:`band_reference`); without them the
+    judged pieces do. The floor row's band ratios compare its people with all the other band people."""
     from tqdm import tqdm
 
     from . import data
@@ -446,6 +533,10 @@ def run(sources: list[Source], test_pieces, val_pieces, frozen: M.FrozenTierA, s
     lag = longest_lag(test_pieces)
     real = real_stats(test_pieces, frozen, lag, seed=st.seed + 11)
     floor = real_stats(val_pieces, frozen, min(lag, longest_lag(val_pieces)), seed=st.seed + 12)
+    band_pieces = list(test_pieces) if band_pieces is None else list(band_pieces)
+    bref = band_reference(band_pieces)
+    use_band_reference(real, bref)
+    spread = band_spread(bref, seed=st.seed)
     refs = data.eval_windows(test_pieces, 1, st.references, seed=st.seed + 778)[0][:, 0].astype(np.float64)
     n_streams = st.references * st.seeds
     n_ftd = {w: n_streams * ((SEGMENT - w) // (w // 2) + 1) for w in (8, 20)}
@@ -456,6 +547,7 @@ def run(sources: list[Source], test_pieces, val_pieces, frozen: M.FrozenTierA, s
     floor_fd = M.frechet_distance(fa[rng.choice(len(fa), ns, replace=False)],
                                   real.shape_a[rng.choice(len(real.shape_a), ns, replace=False)])
     fl = score(floor, real, floor_fd, n_ftd, n_shape, seed=st.seed)
+    fl.update(floor_band_metrics(val_pieces, band_pieces))
     res = {floor_name: {"kind": "real", "minutes": {str(m): fl for m in st.minutes},
                                   "checks": {str(m): checks(fl) for m in st.minutes}, "growth": None,
                                   "horizon_min": None, "seconds": 0.0, "strip": None}}
@@ -497,6 +589,9 @@ def run(sources: list[Source], test_pieces, val_pieces, frozen: M.FrozenTierA, s
         timing[src.name] = round(time.time() - ts, 1)
     timing["total_s"] = round(time.time() - t0, 1)
     return {"rows": res, "timing": timing, "real": real.info, "floor": floor.info, "shape_fd_floor": floor_fd,
+            "band_reference": {"people": {k: {"seconds": v[2], "pose": v[0].mean(-1).tolist(), "shape": v[1].tolist()}
+                                          for k, v in bref.people.items()}, **bref.info},
+            "band_spread": spread,
             "ranges": change_ranges(real), "n_ftd": n_ftd, "n_shape": n_shape,
             "settings": {"minutes": list(st.minutes), "references": st.references, "seeds": st.seeds,
                          "python_minutes": st.python_minutes, "quick": st.quick, "segment_frames": SEGMENT,
@@ -561,15 +656,15 @@ def write_report(out: Path, result: dict, info: dict, cli: Path | None) -> list[
          f"{max(s['minutes'])} min (Python-only comparison models: {s['python_minutes']} min, their stated horizon)"
          + (" (**--quick**)" if s["quick"] else ""),
          f"- crate models run through `{info.get('cli', 'headmotion')}`; reference rows and comparison models in Python",
-         f"- real reference: real_test ({result['real']['pieces']} pieces); band powers from its "
-         f"{result['real']['spectrum_pieces']} pieces of >= 10 s ({result['real']['spectrum_seconds']:.0f} s, "
-         f"{result['real']['spectrum_persons']} people); pose changes and residuals at the longest real lag, "
-         f"{result['real']['lag_frames'] / FPS:.1f} s ({result['real']['lag_pieces']} pieces, "
-         f"{result['real']['lag_pairs']} frame pairs)",
-         f"- floor row: real_val scored the same way ({result['floor']['pieces']} pieces; spectra from "
-         f"{result['floor']['spectrum_pieces']} pieces of {result['floor']['spectrum_persons']} people, lag "
-         f"{result['floor']['lag_frames'] / FPS:.1f} s); shape-FD floor (change of the shape features, real_val vs real_test pairs, N "
-         f"{min(result['n_shape'], 10**9)}): {result['shape_fd_floor']:.3f}",
+         f"- real reference: real_test ({result['real']['pieces']} pieces) for FTD, speed, pose changes and "
+         f"residuals (at the longest real lag, {result['real']['lag_frames'] / FPS:.1f} s: {result['real']['lag_pieces']} "
+         f"pieces, {result['real']['lag_pairs']} frame pairs)",
+         f"- band-power reference: every real piece of >= 10 s of every split ({_band_line(result)}), each person "
+         "weighted equally (see 'How much real people differ' below: the test split alone holds 3 such people)",
+         f"- floor row: real_val scored the same way ({result['floor']['pieces']} pieces, lag "
+         f"{result['floor']['lag_frames'] / FPS:.1f} s); its band ratios: the val people with pieces of >= 10 s "
+         f"({result['floor'].get('band_people', 0)}) against the band reference without them; shape-FD floor (change "
+         f"of the shape features, real_val vs real_test pairs, N {min(result['n_shape'], 10**9)}): {result['shape_fd_floor']:.3f}",
          f"- real 99% ranges of the change from the reference: log-scale {result['ranges']['logscale'][0]:+.3f}.."
          f"{result['ranges']['logscale'][1]:+.3f}, roll {np.degrees(result['ranges']['roll'][0]):+.1f}.."
          f"{np.degrees(result['ranges']['roll'][1]):+.1f} deg, translation 0..{result['ranges']['trans'][1]:.3f} IOD",
@@ -616,9 +711,63 @@ def write_report(out: Path, result: dict, info: dict, cli: Path | None) -> list[
             cells.append("-" if g is None or m != max(s["minutes"]) else
                          f"{'pass' if g['pass'] else '**fail**'} ({g['margin']:+.3g})")
             L.append(f"| {n} | " + " | ".join(cells) + " |")
+    L += _spread_section(result)
     L += ["", "## Plots", ""] + [f"![{p.stem}]({p.name})" for p in plots]
     (out / "long.md").write_text("\n".join(L) + "\n")
     return plots
+
+
+def _band_line(result: dict) -> str:
+    b = result.get("band_reference") or {}
+    return f"{b.get('band_pieces', '?')} pieces, {b.get('band_seconds', 0):.0f} s, {b.get('band_people', '?')} people"
+
+
+def _band_keys() -> list[str]:
+    return [f"pose_{b}" for b in BAND_NAMES] + [f"shape_{b}" for b in BAND_NAMES]
+
+
+def inside_spread(m: dict, spread: dict) -> tuple[int, int]:
+    """How many of a minute's 8 band ratios lie inside the real 5-95% split-half interval (diagnostic)."""
+    bands = spread.get("bands") or {}
+    inside = sum(1 for k in _band_keys() if k in bands and np.isfinite(m.get(k, np.nan))
+                 and bands[k][0] <= m[k] <= bands[k][2])
+    return inside, len(bands)
+
+
+def _spread_section(result: dict) -> list[str]:
+    """The report's account of how much real people differ in band power, and each row against it."""
+    sp = result.get("band_spread") or {}
+    if not sp.get("splits"):
+        return []
+    L = ["", "## How much real people differ in band power", "",
+         f"The band reference holds {sp['people']} people. Split them at random into two person-disjoint halves "
+         f"of {sp['half']} ({sp['splits']} splits) and divide one half's band powers by the other's: the rule's "
+         f"[{BAND_RANGE[0]}, {BAND_RANGE[1]}] holds on all 8 bands in **{100 * sp['pass_rate']:.1f}%** of the splits. "
+         "Real people differ in slow head motion by an order of magnitude (talk-show hosts against read speech), "
+         "so with this much long real data the band rule is stricter than real person-to-person variation; a "
+         "row's band ratios are therefore also shown against the real 5-95% interval of those split-half ratios "
+         "(a diagnostic: the verdict above applies the rule as METRICS.md states it).", "",
+         "| band | real split-half 5% | median | 95% |", "|---|---|---|---|"]
+    for k in _band_keys():
+        lo, md, hi = sp["bands"][k]
+        L.append(f"| {k.replace('shape_', 'non-rigid ').replace('pose_', 'pose ').replace('_', '-')} Hz | "
+                 f"{lo:.2f} | {md:.2f} | {hi:.2f} |")
+    mins = result["settings"]["minutes"]
+    L += ["", "Band ratios inside the real 5-95% split-half interval (of 8), per minute:", "",
+          "| row | " + " | ".join(f"minute {m}" for m in mins) + " |", "|---|" + "---|" * len(mins)]
+    for n, r in result["rows"].items():
+        cells = []
+        for m in mins:
+            v = r["minutes"].get(str(m))
+            if v is None:
+                cells.append("-")
+                continue
+            i, t = inside_spread(v, sp)
+            out = [k for k in _band_keys() if k in sp["bands"] and not (np.isfinite(v.get(k, np.nan))
+                   and sp["bands"][k][0] <= v[k] <= sp["bands"][k][2])]
+            cells.append(f"{i}/{t}" + (f" (out: {', '.join(o.replace('shape_', 'nr ').replace('pose_', 'pose ').replace('_', '-') for o in out)})" if out else ""))
+        L.append(f"| {n} | " + " | ".join(cells) + " |")
+    return L
 
 
 def _json(o):

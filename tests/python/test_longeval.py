@@ -155,6 +155,58 @@ def test_too_few_pieces_names_the_fix():
         L.longest_lag(_pieces(range(3)))
 
 
+def _scaled_piece(seed, person, amp, t=300):
+    """A real-like piece of one person whose motion about the first frame is scaled by ``amp``."""
+    x = _talking(seed, t)
+    x = x[:1] + amp * (x - x[:1])
+    return data.Piece(f"{person}#{seed}", person, person, 0, (x * 400).astype(np.float32))
+
+
+def test_band_reference_weights_people_equally_and_skips_short_pieces():
+    # person a: 5 pieces of one motion, person b: 1 piece of 3x the motion (about 9x the power): the
+    # reference is the mean of the two people, not of the 6 pieces.
+    pa = [_scaled_piece(1, "a", 1.0) for _ in range(5)]
+    pb = [_scaled_piece(1, "b", 3.0)]
+    short = [data.Piece("c#0", "c", "c", 0, (_talking(2, L.NPERSEG - 1) * 400).astype(np.float32))]
+    ref = L.band_reference(pa + pb + short)
+    assert ref.info["band_people"] == 2 and ref.info["band_pieces"] == 6
+    one_a, one_b = L.band_reference(pa[:1]), L.band_reference(pb)
+    np.testing.assert_allclose(ref.shape, (one_a.shape + one_b.shape) / 2, rtol=1e-9)
+    np.testing.assert_allclose(ref.pose, (one_a.pose + one_b.pose) / 2, rtol=1e-9)
+    assert (one_b.shape > 5 * one_a.shape).all()  # so a per-piece mean would differ by far
+    assert "b" not in L.band_reference(pa + pb, exclude_people={"b"}).people
+    with pytest.raises(L.LongEvalError, match="10 s"):
+        L.band_reference(short)
+
+
+def test_band_spread_of_identical_people_passes_and_of_mixed_people_does_not():
+    same = L.band_reference([_scaled_piece(3, f"p{i}", 1.0) for i in range(8)])
+    sp = L.band_spread(same, n_splits=50)
+    assert sp["pass_rate"] == 1.0
+    for lo, md, hi in sp["bands"].values():
+        assert lo == pytest.approx(1.0) and hi == pytest.approx(1.0)
+    # half the people move 1x, half 4x (about 16x the power): only splits with two of each kind per half
+    # pass, C(4,2)^2 / C(8,4) = 36/70 of them; a 3:1 split gives a ratio near (3*16+1)/(16+3) = 2.6
+    mixed = L.band_reference([_scaled_piece(3, f"q{i}", 1.0 if i % 2 else 4.0) for i in range(8)])
+    sm = L.band_spread(mixed, n_splits=400, seed=1)
+    assert sm["pass_rate"] == pytest.approx(36 / 70, abs=0.08)
+    assert sm["bands"]["shape_0.5_2"][2] > 1.4 and sm["bands"]["shape_0.5_2"][0] < 0.7
+    i, t = L.inside_spread({k: 1.0 for k in sm["bands"]}, sm)
+    assert (i, t) == (8, 8)
+    assert L.inside_spread({k: 100.0 for k in sm["bands"]}, sm) == (0, 8)
+
+
+def test_floor_band_metrics_never_puts_a_person_on_both_sides():
+    a = [_scaled_piece(4, "a", 1.0)]
+    others = [_scaled_piece(5, f"o{i}", 2.0) for i in range(3)]
+    m = L.floor_band_metrics(a, a + others)           # a (1x motion) against the others only (2x)
+    ra, ro = L.band_reference(a), L.band_reference(others)
+    want = L.band_ratios(ra.pose, ra.shape, ro.pose, ro.shape)
+    np.testing.assert_allclose([m[k] for k in L._band_keys()], want, rtol=1e-12)
+    assert (want < 0.7).all()                          # 2x the motion: every band well above a's
+    assert L.floor_band_metrics([data.Piece("s#0", "s", "s", 0, a[0].landmarks[:100])], others) == {}
+
+
 # ------------------------------------------------------------------------------------- real data
 @pytest.fixture(scope="module")
 def real_ref():
@@ -166,13 +218,17 @@ def real_ref():
     frozen = M.FrozenTierA.load(EV.FROZEN_PATH)
     real = L.real_stats(test, frozen, L.longest_lag(test), seed=11)
     floor = L.real_stats(val, frozen, min(real.info["lag_frames"], L.longest_lag(val)), seed=12)
+    # the band reference of the reports: every split's people, here without the held-back (val) people
+    train = data.load_pieces(SHARED_DATA, split="train")
+    bref = L.band_reference(train + test, exclude_people={p.person for p in val})
+    L.use_band_reference(real, bref)
     held = [p for p in val if len(p) >= L.SEGMENT]
     x = np.stack([data.normalise(p.landmarks[:L.SEGMENT], data.fit_norm(p.landmarks[0])) for p in held]).astype(np.float64)
-    return frozen, real, floor, x
+    return frozen, real, floor, x, bref
 
 
 def test_real_held_back_clips_pass_and_jittered_fail(real_ref):
-    frozen, real, floor, x = real_ref
+    frozen, real, floor, x, bref = real_ref
     n = len(x)
     k = min(len(floor.shape_a), len(real.shape_a), n * 100)
     rng = np.random.default_rng(0)
@@ -181,13 +237,16 @@ def test_real_held_back_clips_pass_and_jittered_fail(real_ref):
     sizes = {8: n * 124, 20: n * 49}
     m = L.score(L.segment_stats(x, x[:, 0], frozen), real, ffd, sizes, n * 100)
     c = L.checks(m)
-    # real_val clips of >= 20 s (one person) against real_test: every rule but the band rule passes;
-    # their 2-6 Hz power is 1.5-2x real_test's (person-to-person spread; the report's floor row shows it)
+    # real_val clips of >= 20 s (one person) against real_test: every rule but the band rule passes (one
+    # person's slow band is 1.7x the others' mean: person-to-person spread, which the report measures)
     # (shape FD: 5 clips = 5 reference frames give an FD far above the floor of many pairs; not asserted)
     for k_ in ("out_of_frame", "pose_in_range", "speed_ratio", "residual"):
         assert c[k_]["pass"], (k_, m)
-    for b in ("0.1_0.5", "6_12.5"):
-        assert L.BAND_RANGE[0] <= m[f"pose_{b}"] <= L.BAND_RANGE[1], (b, m)
+    # one held-back person's band ratios lie inside the range of the reference people's own ratios
+    people = list(bref.people.values())
+    per = np.array([L.band_ratios(p[0], p[1], bref.pose, bref.shape) for p in people])
+    got = np.array([m[k] for k in L._band_keys()])
+    assert ((got >= per.min(0)) & (got <= per.max(0))).all(), (got, per.min(0), per.max(0))
     jit = x + np.random.default_rng(1).normal(0, 0.01, x.shape) * M.iod(x[:, :1])[:, :, None, None]
     mj = L.score(L.segment_stats(jit, x[:, 0], frozen), real, ffd, sizes, n * 100)
     cj = L.checks(mj)
