@@ -62,11 +62,16 @@ pub struct BenchArgs {
     /// Benchmark this model file or shipped model instead
     #[arg(long, value_name = "M")]
     pub model: Option<String>,
-    /// With --model: comma-separated RNN block sizes in rows, each 2 to 65536, one table row per size
+    /// With --model: comma-separated step block sizes in rows, each 2 to 65536, one table row per size
     /// and crowd (default: the crate's, `headmotion::rnn::BLOCK_ROWS`; frames are the same for any)
     #[arg(long, value_name = "LIST", value_delimiter = ',', requires = "model",
           value_parser = clap::value_parser!(u64).range(2..=65536))]
     pub block_rows: Option<Vec<u64>>,
+    /// With --model: comma-separated KV-cache storages of a Transformer, f32 and/or f16, one table row
+    /// per storage and crowd (default f32; f16 halves the cache and rounds it, see `Model::with_kv_storage`)
+    #[arg(long, value_name = "LIST", value_delimiter = ',', requires = "model",
+          value_parser = ["f32", "f16"])]
+    pub kv: Option<Vec<String>>,
 }
 
 fn seconds(s: &str) -> Result<f64, String> {
@@ -113,9 +118,10 @@ pub fn measure(
     let specs = (0..characters as u64)
         .map(|s| CharacterSpec::new(face.clone(), s))
         .collect();
+    let warm = model.config().steady_state_steps() + 2;
     let mut crowd = Crowd::new(model, specs)?;
-    for _ in 0..3 {
-        crowd.step();
+    for _ in 0..warm {
+        crowd.step(); // the Transformer's KV windows full: its steady state
     }
     let mut times = Vec::new();
     let start = Instant::now();
@@ -219,25 +225,64 @@ pub fn run(args: &BenchArgs, assets: Option<&std::path::Path>) -> Result<(), Ben
         model.storage(),
         model.weight_bytes() as f64 / (1 << 20) as f64
     );
+    let peak = headmotion::bench::peak_gflops(9);
+    let gbps = headmotion::bench::stream_read_gbps(5);
     println!(
-        "{:>10} {:>10} {:>8} {:>12} {:>12} {:>14} {:>16}",
-        "characters", "block rows", "steps", "median ms", "p95 ms", "us/character", "fit in 40 ms"
+        "roofline limits (1 thread): sgemm peak {peak:.1} GFLOP/s, streaming read {gbps:.1} GB/s; \
+         {} bytes of per-row state streamed per row-step (f32 cache)",
+        model.stream_bytes_per_row_step()
+    );
+    println!(
+        "{:>10} {:>10} {:>4} {:>8} {:>12} {:>12} {:>14} {:>16} {:>9} {:>8}",
+        "characters",
+        "block rows",
+        "kv",
+        "steps",
+        "median ms",
+        "p95 ms",
+        "us/character",
+        "fit in 40 ms",
+        "bound",
+        "% limit"
     );
     let blocks: Vec<usize> = match &args.block_rows {
         Some(b) => b.iter().map(|&n| n as usize).collect(),
         None => vec![model.block_rows()],
     };
+    let kvs: Vec<headmotion::KvStorage> = match &args.kv {
+        Some(k) => k
+            .iter()
+            .map(|s| {
+                if s == "f16" {
+                    headmotion::KvStorage::F16
+                } else {
+                    headmotion::KvStorage::F32
+                }
+            })
+            .collect(),
+        None => vec![model.kv_storage()],
+    };
+    let combos: Vec<(usize, headmotion::KvStorage)> = blocks
+        .iter()
+        .flat_map(|&b| kvs.iter().map(move |&k| (b, k)))
+        .collect();
     for n in sizes {
-        for &b in &blocks {
-            let m = Arc::new(model.with_block_rows(b));
+        for &(b, kv) in &combos {
+            let m = Arc::new(model.with_block_rows(b).with_kv_storage(kv));
             let row =
                 measure(m.clone(), n, seconds).map_err(|e| BenchFailure::Failed(e.to_string()))?;
             let med = row.median.as_secs_f64();
             let per = med / n as f64;
+            let r = headmotion::bench::roofline(&m, 2 * n, med, peak, gbps);
             println!(
-                "{:>10} {:>10} {:>8} {:>12.3} {:>12.3} {:>14.1} {:>16.0}",
+                "{:>10} {:>10} {:>4} {:>8} {:>12.3} {:>12.3} {:>14.1} {:>16.0} {:>9} {:>7.1}%",
                 n,
                 m.block_rows(),
+                if kv == headmotion::KvStorage::F16 {
+                    "f16"
+                } else {
+                    "f32"
+                },
                 row.steps,
                 med * 1e3,
                 row.p95.as_secs_f64() * 1e3,
@@ -246,7 +291,13 @@ pub fn run(args: &BenchArgs, assets: Option<&std::path::Path>) -> Result<(), Ben
                     0.040 / per
                 } else {
                     f64::INFINITY
-                }
+                },
+                if r.bandwidth_bound {
+                    "memory"
+                } else {
+                    "compute"
+                },
+                100.0 * r.fraction
             );
         }
     }

@@ -98,6 +98,10 @@ pub struct Case {
     pub frac_peak: f64,
     /// Characters one core animates at 25 fps (`characters / (25 * step_s)`).
     pub chars_per_core_25fps: f64,
+    /// Bytes of per-row state streamed per step, all rows.
+    pub stream_bytes: usize,
+    /// Roofline against the report's peak and bandwidth (set once both are measured).
+    pub roofline: Option<Roofline>,
 }
 
 /// One crowd stepped on several threads ([`Crowd::with_threads`]), timed by the wall clock.
@@ -141,6 +145,8 @@ pub struct Report {
     pub avx512: bool,
     /// Single-core f32 FMA peak of the linear microkernel on L1-resident data.
     pub sgemm_peak_gflops: f64,
+    /// Single-core streaming read bandwidth, GB/s ([`stream_read_gbps`]).
+    pub stream_read_gbps: f64,
     /// Step timings.
     pub cases: Vec<Case>,
     /// Transformer early/late frame cost.
@@ -192,6 +198,61 @@ fn thread_cpu_seconds() -> Option<f64> {
 /// [`sgemm_peak_gflops`] timed by [`Clock`] (thread CPU time where the OS offers it).
 pub fn peak_gflops(reps: usize) -> f64 {
     sgemm_peak_gflops(reps, Clock::start, Clock::elapsed)
+}
+
+/// Bytes of the streaming-read buffer of [`stream_read_gbps`]: 256 MiB, far beyond any cache.
+pub const STREAM_BYTES: usize = 256 << 20;
+
+/// Single-core streaming read bandwidth in GB/s (1e9 bytes), the roofline's memory limit, with a
+/// documented method: one pass summing a [`STREAM_BYTES`] f32 buffer (written once first, so its pages
+/// exist) with 16 independent accumulators (the loop vectorises; far more loads in flight than DRAM
+/// needs), `reps` passes (at least 3), each timed by [`Clock`]; returns the **fastest** pass, as
+/// [`peak_gflops`] does, so a noisy pass lowers nothing.
+pub fn stream_read_gbps(reps: usize) -> f64 {
+    let n = STREAM_BYTES / 4;
+    let buf: Vec<f32> = (0..n).map(|i| (i & 7) as f32).collect();
+    let mut best = f64::INFINITY;
+    let mut sink = 0.0f32;
+    for _ in 0..reps.max(3) {
+        let t = Clock::start();
+        let mut acc = [0.0f32; 16];
+        for c in buf.chunks_exact(16) {
+            for j in 0..16 {
+                acc[j] += c[j];
+            }
+        }
+        sink += acc.iter().sum::<f32>();
+        best = best.min(t.elapsed());
+    }
+    std::hint::black_box(sink);
+    STREAM_BYTES as f64 / best / 1e9
+}
+
+/// The roofline of one timed case: which limit bounds it and how close it comes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Roofline {
+    /// Seconds the arithmetic needs at the sgemm peak.
+    pub compute_s: f64,
+    /// Seconds the streamed per-row state needs at the read bandwidth
+    /// ([`ModelConfig::stream_bytes_per_row_step`]; the weights are shared and cache-resident).
+    pub memory_s: f64,
+    /// `true` when the memory limit is the larger (bandwidth-bound).
+    pub bandwidth_bound: bool,
+    /// The larger limit over the measured time: the fraction of the bounding limit reached.
+    pub fraction: f64,
+}
+
+/// The roofline of a step of `rows` rows of `model` (its KV storage counted) measured at `step_s`
+/// seconds, against `peak_gflops` and `gbps`.
+pub fn roofline(model: &Model, rows: usize, step_s: f64, peak_gflops: f64, gbps: f64) -> Roofline {
+    let compute_s = 2.0 * model.macs_per_row_step() as f64 * rows as f64 / (peak_gflops * 1e9);
+    let memory_s = model.stream_bytes_per_row_step() as f64 * rows as f64 / (gbps * 1e9);
+    Roofline {
+        compute_s,
+        memory_s,
+        bandwidth_bound: memory_s > compute_s,
+        fraction: compute_s.max(memory_s) / step_s,
+    }
 }
 
 impl Clock {
@@ -285,8 +346,8 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
                 let model = Arc::new(base.with_storage(storage));
                 for &n in &opts.characters {
                     let mut c = crowd(model.clone(), n)?;
-                    for _ in 0..2 {
-                        c.step();
+                    for _ in 0..cfg.steady_state_steps() + 2 {
+                        c.step(); // full KV windows: the Transformer's steady state
                     }
                     let (step_s, steps) = time_steps(&mut c, opts.seconds_per_case, 3);
                     let gflops = 2.0 * macs * (2 * n) as f64 / step_s / 1e9;
@@ -300,6 +361,8 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
                         gflops,
                         frac_peak: gflops,
                         chars_per_core_25fps: n as f64 / (25.0 * step_s),
+                        stream_bytes: cfg.stream_bytes_per_row_step() * 2 * n,
+                        roofline: None,
                     });
                 }
             }
@@ -350,7 +413,7 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
             let mut base = None;
             for &t in &opts.thread_counts {
                 let mut c = crowd_threads(model.clone(), n, t)?;
-                for _ in 0..2 {
+                for _ in 0..model.config().steady_state_steps() + 2 {
                     c.step();
                 }
                 let (step_s, steps) = time_steps_wall(&mut c, opts.seconds_per_case, 3);
@@ -367,13 +430,17 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
         }
     }
     let peak = peak_before.max(peak_gflops(9));
+    let gbps = stream_read_gbps(5);
     for c in &mut cases {
         c.frac_peak /= peak;
+        let m = Model::random(config(c.kind, &c.preset)?, 1)?;
+        c.roofline = Some(roofline(&m, 2 * c.characters, c.step_s, peak, gbps));
     }
     let report = Report {
         cpu: cpu_name(),
         avx512: has_avx512(),
         sgemm_peak_gflops: peak,
+        stream_read_gbps: gbps,
         cases,
         flat,
         threaded,
@@ -418,12 +485,12 @@ impl Report {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "cpu: {} | avx512: {} | single-core sgemm peak: {:.1} GFLOP/s (1 thread)",
-            self.cpu, self.avx512, self.sgemm_peak_gflops
+            "cpu: {} | avx512: {} | single-core sgemm peak: {:.1} GFLOP/s, streaming read {:.1} GB/s (1 thread)",
+            self.cpu, self.avx512, self.sgemm_peak_gflops, self.stream_read_gbps
         );
         let _ = writeln!(
             s,
-            "{:<18} {:<6} {:<7} {:>6} {:>11} {:>11} {:>9} {:>7} {:>14}",
+            "{:<18} {:<6} {:<7} {:>6} {:>11} {:>11} {:>9} {:>7} {:>14} {:>9} {:>8}",
             "kind",
             "preset",
             "weights",
@@ -432,12 +499,19 @@ impl Report {
             "us/char",
             "GFLOP/s",
             "% peak",
-            "chars@25fps"
+            "chars@25fps",
+            "bound",
+            "% limit"
         );
         for c in &self.cases {
+            let (bound, frac) = match c.roofline {
+                Some(r) if r.bandwidth_bound => ("memory", 100.0 * r.fraction),
+                Some(r) => ("compute", 100.0 * r.fraction),
+                None => ("-", f64::NAN),
+            };
             let _ = writeln!(
                 s,
-                "{:<18} {:<6} {:<7} {:>6} {:>11.3} {:>11.2} {:>9.1} {:>6.1}% {:>14.0}",
+                "{:<18} {:<6} {:<7} {:>6} {:>11.3} {:>11.2} {:>9.1} {:>6.1}% {:>14.0} {:>9} {:>7.1}%",
                 c.kind.as_str(),
                 c.preset,
                 storage_name(c.storage),
@@ -446,7 +520,9 @@ impl Report {
                 c.step_s * 1e6 / c.characters as f64,
                 c.gflops,
                 100.0 * c.frac_peak,
-                c.chars_per_core_25fps
+                c.chars_per_core_25fps,
+                bound,
+                frac
             );
         }
         if !self.threaded.is_empty() {
@@ -493,6 +569,9 @@ impl Report {
                     "kind": c.kind.as_str(), "preset": c.preset, "weights": storage_name(c.storage), "characters": c.characters, "rows": 2 * c.characters,
                     "step_ms_median": c.step_s * 1e3, "steps_timed": c.steps, "gflops": c.gflops,
                     "fraction_of_peak": c.frac_peak, "characters_per_core_at_25fps": c.chars_per_core_25fps,
+                    "stream_bytes_per_step": c.stream_bytes,
+                    "bound": c.roofline.map(|r| if r.bandwidth_bound { "memory" } else { "compute" }),
+                    "fraction_of_limit": c.roofline.map(|r| r.fraction),
                 })
             })
             .collect();
@@ -519,7 +598,7 @@ impl Report {
             .collect();
         let v = serde_json::json!({
             "cpu": self.cpu, "avx512": self.avx512, "threads": 1,
-            "sgemm_peak_gflops": self.sgemm_peak_gflops, "cases": cases, "transformer_flat": flat,
+            "sgemm_peak_gflops": self.sgemm_peak_gflops, "stream_read_gbps": self.stream_read_gbps, "cases": cases, "transformer_flat": flat,
             "crowd_threads": threaded,
         });
         serde_json::to_string_pretty(&v).unwrap_or_default()

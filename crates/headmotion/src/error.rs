@@ -243,21 +243,27 @@ impl std::error::Error for Error {
     }
 }
 
-/// Allocates `n` zeroed floats (lazily zeroed pages from the allocator), or `Error::OutOfMemory` instead
+/// Allocates `n` zeroed numbers (lazily zeroed pages from the allocator), or `Error::OutOfMemory` instead
 /// of aborting when the allocation is refused.
-pub(crate) fn try_zeroed(n: usize) -> Result<Vec<f32>, Error> {
-    let bytes = n.saturating_mul(std::mem::size_of::<f32>());
+pub(crate) fn try_zeroed<T: Zeroed>(n: usize) -> Result<Vec<T>, Error> {
+    let bytes = n.saturating_mul(std::mem::size_of::<T>());
     if n == 0 {
         return Ok(Vec::new());
     }
-    let layout = std::alloc::Layout::array::<f32>(n).map_err(|_| Error::OutOfMemory { bytes })?;
-    // SAFETY: the layout has a non-zero size; a non-null result is `n` zeroed, aligned f32s owned by the
-    // global allocator with exactly this layout, which is what `Vec::from_raw_parts` requires.
+    let layout = std::alloc::Layout::array::<T>(n).map_err(|_| Error::OutOfMemory { bytes })?;
+    // SAFETY: the layout has a non-zero size; a non-null result is `n` zeroed, aligned `T`s (all-zero
+    // bits are a valid `T`, the promise of `Zeroed`) owned by the global allocator with exactly this
+    // layout, which is what `Vec::from_raw_parts` requires.
     unsafe {
-        let p = std::alloc::alloc_zeroed(layout) as *mut f32;
+        let p = std::alloc::alloc_zeroed(layout) as *mut T;
         if p.is_null() {
             return Err(Error::OutOfMemory { bytes });
         }
         Ok(Vec::from_raw_parts(p, n, n))
     }
 }
+
+/// Plain numbers whose all-zero bit pattern is a valid value (zero), for [`try_zeroed`].
+pub(crate) trait Zeroed: Copy {}
+impl Zeroed for f32 {}
+impl Zeroed for u16 {}

@@ -109,7 +109,12 @@ impl Generator {
         let d = model.config().width();
         let net = match &model.net {
             Net::Rnn(w) => NetState::Rnn(RnnState::with_block(w, rows, model.block_rows())?),
-            Net::Transformer(w) => NetState::Transformer(TransformerState::new(w, rows)?),
+            Net::Transformer(w) => NetState::Transformer(TransformerState::with_options(
+                w,
+                rows,
+                model.kv_storage(),
+                model.block_rows(),
+            )?),
         };
         let semantic = model.face_model().is_some();
         let latent = model.config().latent();

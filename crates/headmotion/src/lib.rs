@@ -82,6 +82,7 @@ pub use face::Face;
 pub use generator::Generator;
 /// The glam version the crate's `Vec2` points come from (re-exported so callers use the same one).
 pub use glam;
+pub use kernels::attention::KvStorage;
 pub use kernels::linear::{KernelPath, WeightStorage};
 pub use model::Model;
 pub use noise::NoiseSettings;

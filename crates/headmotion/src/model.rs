@@ -3,6 +3,7 @@
 use std::path::Path;
 
 use crate::error::Error;
+use crate::kernels::attention::KvStorage;
 use crate::kernels::linear::{self, KernelPath, PackedLinear, WeightStorage};
 use crate::rnn::RnnWeights;
 use crate::state::FaceModel;
@@ -27,8 +28,10 @@ pub struct Model {
     pub(crate) net: Net,
     /// The face model of a semantic model (SPEC 9.2); `None` for landmark models.
     face: Option<FaceModel>,
-    /// Rows per block of an RNN step ([`crate::rnn::BLOCK_ROWS`] unless [`Model::with_block_rows`]).
+    /// Rows per block of a step ([`crate::rnn::BLOCK_ROWS`] unless [`Model::with_block_rows`]).
     block_rows: usize,
+    /// How a Transformer's KV cache holds its values ([`Model::with_kv_storage`]).
+    kv_storage: KvStorage,
 }
 
 impl Model {
@@ -81,6 +84,7 @@ impl Model {
             net,
             face,
             block_rows: crate::rnn::BLOCK_ROWS,
+            kv_storage: KvStorage::F32,
         };
         if model.info.dtype == weights::Dtype::F16 && linear::has_avx512() {
             model.with_storage(WeightStorage::F16)
@@ -128,18 +132,35 @@ impl Model {
         m
     }
 
-    /// This model with RNN steps run in blocks of `rows` rows (rounded up to whole pairs, at least one
-    /// pair; the default is [`crate::rnn::BLOCK_ROWS`]). Frames are bit-identical for every block size;
-    /// only speed changes (the knob `headmotion bench --block-rows` tunes). No effect on Transformers.
+    /// This model with generator steps run in blocks of `rows` rows (rounded up to whole pairs, at least
+    /// one pair; the default is [`crate::rnn::BLOCK_ROWS`] = [`crate::transformer::BLOCK_ROWS`]): a block
+    /// goes through the whole network before the next starts, so its activations stay in cache. Frames
+    /// are bit-identical for every block size; only speed changes (`headmotion bench --block-rows`).
     pub fn with_block_rows(&self, rows: usize) -> Model {
         let mut m = self.clone();
         m.block_rows = rows.max(2).next_multiple_of(2);
         m
     }
 
-    /// Rows per block of an RNN step (see [`Model::with_block_rows`]).
+    /// Rows per block of a generator step (see [`Model::with_block_rows`]).
     pub fn block_rows(&self) -> usize {
         self.block_rows
+    }
+
+    /// This model with a Transformer's KV cache held as `storage` by every generator built from it.
+    /// [`KvStorage::F16`] halves the cache (131 KB to 65 KB per row of the shipped model) and the bytes
+    /// a crowd step streams, which bound large crowds; each cached key and value is rounded to the
+    /// nearest half, so frames move away from f32's (measured in `reports/bench/kv.md`), and the PyTorch
+    /// parity holds only for the default [`KvStorage::F32`]. No effect on RNNs.
+    pub fn with_kv_storage(&self, storage: KvStorage) -> Model {
+        let mut m = self.clone();
+        m.kv_storage = storage;
+        m
+    }
+
+    /// How a Transformer's KV cache holds its values (see [`Model::with_kv_storage`]).
+    pub fn kv_storage(&self) -> KvStorage {
+        self.kv_storage
     }
 
     /// The kernel path of the linear layers (that of the first layer; [`Model::with_kernel_path`] sets
@@ -188,6 +209,16 @@ impl Model {
     /// Multiply-adds per row per generated frame.
     pub fn macs_per_row_step(&self) -> usize {
         self.info.config.macs_per_row_step()
+    }
+
+    /// Bytes of per-row state a step streams with this model's KV storage (see
+    /// [`ModelConfig::stream_bytes_per_row_step`]).
+    pub fn stream_bytes_per_row_step(&self) -> usize {
+        let kv = match self.kv_storage {
+            KvStorage::F32 => 4,
+            KvStorage::F16 => 2,
+        };
+        self.info.config.stream_bytes_per_row_step_kv(kv)
     }
 }
 

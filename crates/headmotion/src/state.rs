@@ -505,7 +505,10 @@ impl FaceModel {
             }
         }
         for i in 0..N_POINTS {
-            let y = Vec2::new(identity[2 * i] + acc[2 * i], identity[2 * i + 1] + acc[2 * i + 1]);
+            let y = Vec2::new(
+                identity[2 * i] + acc[2 * i],
+                identity[2 * i + 1] + acc[2 * i + 1],
+            );
             let v = c + rot.rotate(y);
             x[2 * i] = v.x;
             x[2 * i + 1] = v.y;

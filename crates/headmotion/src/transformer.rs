@@ -18,7 +18,9 @@
 
 use crate::error::{try_zeroed, Error};
 use crate::kernels::activations::leaky_relu;
-use crate::kernels::attention::{attend_cached, attention_naive};
+use crate::kernels::attention::{
+    attend_cached, attend_cached_f16, attention_naive, store_f16, KvStorage,
+};
 use crate::kernels::linear::{linear, linear_naive, PackedLinear};
 use crate::kernels::norm::{layer_norm, layer_norm_naive, EPS};
 use crate::rnn::{lin, ln};
@@ -139,51 +141,135 @@ impl TransformerWeights {
     }
 }
 
-/// Preallocated KV caches and scratch for `rows` rows.
+/// One KV cache array, `(L, rows, W, E)` (layer-major: one attention pass over all rows streams one contiguous block), in its storage precision ([`KvStorage`]).
 #[derive(Clone, Debug)]
-pub struct TransformerState {
-    rows: usize,
-    /// Tokens seen per row (the position of the next token).
-    len: Vec<u64>,
-    /// `(rows, L, W, E)` each.
-    self_k: Vec<f32>,
-    self_v: Vec<f32>,
-    cross_k: Vec<f32>,
-    cross_v: Vec<f32>,
+enum Cache {
+    F32(Vec<f32>),
+    F16(Vec<u16>),
+}
+
+impl Cache {
+    fn new(len: usize, storage: KvStorage) -> Result<Cache, Error> {
+        Ok(match storage {
+            KvStorage::F32 => Cache::F32(try_zeroed(len)?),
+            KvStorage::F16 => Cache::F16(try_zeroed(len)?),
+        })
+    }
+
+    /// Writes `src` at element `at`.
+    fn put(&mut self, at: usize, src: &[f32]) {
+        match self {
+            Cache::F32(v) => v[at..at + src.len()].copy_from_slice(src),
+            Cache::F16(v) => store_f16(src, &mut v[at..at + src.len()]),
+        }
+    }
+}
+
+/// Rows that one block of [`TransformerState::step`] carries through the whole network (whole pairs:
+/// cross attention reads the partner's cache of the same step). As [`crate::rnn::BLOCK_ROWS`], for the
+/// same reason: a block's activations stay in cache.
+pub const BLOCK_ROWS: usize = 96;
+
+/// Per-block activations of a Transformer step.
+#[derive(Clone, Debug, Default)]
+struct Scratch {
     x: Vec<f32>,
     qkv: Vec<f32>,
     att: Vec<f32>,
     tmp: Vec<f32>,
     ff: Vec<f32>,
     head: Vec<f32>,
+}
+
+impl Scratch {
+    fn new(c: &TransformerConfig, n: usize) -> Result<Scratch, Error> {
+        let e = c.embed;
+        Ok(Scratch {
+            x: try_zeroed(n * e)?,
+            qkv: try_zeroed(n * 3 * e)?,
+            att: try_zeroed(n * e)?,
+            tmp: try_zeroed(n * e)?,
+            ff: try_zeroed(n * c.ff)?,
+            head: try_zeroed(n * c.head_hidden)?,
+        })
+    }
+}
+
+/// Preallocated KV caches and scratch for `rows` rows.
+#[derive(Clone, Debug)]
+pub struct TransformerState {
+    rows: usize,
+    /// Rows per block of a step.
+    block: usize,
+    /// Tokens seen per row (the position of the next token).
+    len: Vec<u64>,
+    /// `(L, rows, W, E)` each.
+    self_k: Cache,
+    self_v: Cache,
+    cross_k: Cache,
+    cross_v: Cache,
+    /// Activations of one block.
+    scratch: Scratch,
     scores: Vec<f32>,
+    /// `2 W E` scratch of the portable f16 path (empty for f32 caches).
+    widen: Vec<f32>,
 }
 
 impl TransformerState {
-    /// Allocates caches and scratch for `rows` rows (`OutOfMemory` if the context is too long for them).
+    /// Allocates caches and scratch for `rows` rows (`OutOfMemory` if the context is too long for them),
+    /// f32 caches.
     pub fn new(w: &TransformerWeights, rows: usize) -> Result<Self, Error> {
+        Self::with_storage(w, rows, KvStorage::F32)
+    }
+
+    /// As [`TransformerState::new`] with the KV cache held as `storage`.
+    pub fn with_storage(
+        w: &TransformerWeights,
+        rows: usize,
+        storage: KvStorage,
+    ) -> Result<Self, Error> {
+        Self::with_options(w, rows, storage, BLOCK_ROWS)
+    }
+
+    /// As [`TransformerState::with_storage`], stepped in blocks of `block` rows (rounded up to whole
+    /// pairs); any block gives the same bits.
+    pub fn with_options(
+        w: &TransformerWeights,
+        rows: usize,
+        storage: KvStorage,
+        block: usize,
+    ) -> Result<Self, Error> {
+        let block_rows = block.max(2).next_multiple_of(2);
         let c = &w.config;
         let cache = rows
             .checked_mul(c.layers)
             .and_then(|v| v.checked_mul(c.context))
             .and_then(|v| v.checked_mul(c.embed))
             .ok_or(Error::OutOfMemory { bytes: usize::MAX })?;
-        let e = c.embed;
+        let block = rows.min(block_rows);
         Ok(TransformerState {
             rows,
+            block: block_rows,
             len: vec![0; rows],
-            self_k: try_zeroed(cache)?,
-            self_v: try_zeroed(cache)?,
-            cross_k: try_zeroed(cache)?,
-            cross_v: try_zeroed(cache)?,
-            x: try_zeroed(rows * e)?,
-            qkv: try_zeroed(rows * 3 * e)?,
-            att: try_zeroed(rows * e)?,
-            tmp: try_zeroed(rows * e)?,
-            ff: try_zeroed(rows * c.ff)?,
-            head: try_zeroed(rows * c.head_hidden)?,
-            scores: try_zeroed(c.context)?,
+            self_k: Cache::new(cache, storage)?,
+            self_v: Cache::new(cache, storage)?,
+            cross_k: Cache::new(cache, storage)?,
+            cross_v: Cache::new(cache, storage)?,
+            scratch: Scratch::new(c, block)?,
+            scores: try_zeroed(c.heads * c.context)?,
+            widen: match storage {
+                KvStorage::F32 => Vec::new(),
+                KvStorage::F16 => try_zeroed(2 * c.context * c.embed)?,
+            },
         })
+    }
+
+    /// How the KV cache holds its values.
+    pub fn kv_storage(&self) -> KvStorage {
+        match self.self_k {
+            Cache::F32(_) => KvStorage::F32,
+            Cache::F16(_) => KvStorage::F16,
+        }
     }
 
     /// Empties the caches of rows `row0 .. row0 + n` (a new stream starts at position 0).
@@ -196,52 +282,93 @@ impl TransformerState {
         self.len[row]
     }
 
-    /// Pushes the k, v parts of `self.qkv` into cache `which` (0 self, 1 cross) of layer `l`.
-    fn push(&mut self, l: usize, cfg: &TransformerConfig, cross: bool) {
-        let (e, w, layers) = (cfg.embed, cfg.context, cfg.layers);
-        for r in 0..self.rows {
+    /// Pushes the k, v parts of `self.qkv` (rows `r0 .. r0 + n`, block-local) into cache `cross` of
+    /// layer `l`.
+    fn push(
+        &mut self,
+        qkv: &[f32],
+        l: usize,
+        cfg: &TransformerConfig,
+        cross: bool,
+        r0: usize,
+        n: usize,
+    ) {
+        let (e, w) = (cfg.embed, cfg.context);
+        for i in 0..n {
+            let r = r0 + i;
             let slot = (self.len[r] % w as u64) as usize;
-            let base = ((r * layers + l) * w + slot) * e;
-            let src = &self.qkv[r * 3 * e..(r + 1) * 3 * e];
+            let base = ((l * self.rows + r) * w + slot) * e;
+            let src = &qkv[i * 3 * e..(i + 1) * 3 * e];
             let (kc, vc) = if cross {
                 (&mut self.cross_k, &mut self.cross_v)
             } else {
                 (&mut self.self_k, &mut self.self_v)
             };
-            kc[base..base + e].copy_from_slice(&src[e..2 * e]);
-            vc[base..base + e].copy_from_slice(&src[2 * e..]);
+            kc.put(base, &src[e..2 * e]);
+            vc.put(base, &src[2 * e..]);
         }
     }
 
-    /// Attention of every row's query (in `self.qkv`) over cache `cross` of layer `l` of row `source(r)`.
-    fn attend(&mut self, l: usize, cfg: &TransformerConfig, cross: bool) {
-        let (e, w, layers) = (cfg.embed, cfg.context, cfg.layers);
-        for r in 0..self.rows {
+    /// Attention of the queries of rows `r0 .. r0 + n` (in `self.qkv`, block-local) over cache `cross` of
+    /// layer `l` of row `source(r)` (the partner's for cross attention: whole pairs share a block).
+    #[allow(clippy::too_many_arguments)]
+    fn attend(
+        &mut self,
+        qkv: &[f32],
+        att: &mut [f32],
+        l: usize,
+        cfg: &TransformerConfig,
+        cross: bool,
+        r0: usize,
+        n_rows: usize,
+    ) {
+        let (e, w) = (cfg.embed, cfg.context);
+        for i in 0..n_rows {
+            let r = r0 + i;
             let src = if cross && cfg.pair_mixing { r ^ 1 } else { r };
             let n = (self.len[src] + 1).min(w as u64) as usize;
             let newest = (self.len[src] % w as u64) as usize;
-            let base = (src * layers + l) * w * e;
+            let base = (l * self.rows + src) * w * e;
             let (kc, vc) = if cross {
                 (&self.cross_k, &self.cross_v)
             } else {
                 (&self.self_k, &self.self_v)
             };
-            attend_cached(
-                &self.qkv[r * 3 * e..r * 3 * e + e],
-                &kc[base..base + w * e],
-                &vc[base..base + w * e],
-                w,
-                n,
-                newest,
-                cfg.heads,
-                &mut self.att[r * e..(r + 1) * e],
-                &mut self.scores,
-            );
+            let q = &qkv[i * 3 * e..i * 3 * e + e];
+            let out = &mut att[i * e..(i + 1) * e];
+            match (kc, vc) {
+                (Cache::F32(k), Cache::F32(v)) => attend_cached(
+                    q,
+                    &k[base..base + w * e],
+                    &v[base..base + w * e],
+                    w,
+                    n,
+                    newest,
+                    cfg.heads,
+                    out,
+                    &mut self.scores,
+                ),
+                (Cache::F16(k), Cache::F16(v)) => attend_cached_f16(
+                    q,
+                    &k[base..base + w * e],
+                    &v[base..base + w * e],
+                    w,
+                    n,
+                    newest,
+                    cfg.heads,
+                    out,
+                    &mut self.scores,
+                    &mut self.widen,
+                ),
+                _ => unreachable!("the four caches share one storage"),
+            }
         }
     }
 
     /// One token per row: input tokens `x (rows, 2D + L)` (`L` latent channels, SPEC 9.7), writes the
-    /// head output `out (rows, D)`.
+    /// head output `out (rows, D)`. Rows go through the network in blocks of [`BLOCK_ROWS`] whole pairs
+    /// (all rows at once when a tap listens), so a block's activations stay in cache; every row's bits
+    /// are the same either way.
     pub fn step(
         &mut self,
         w: &TransformerWeights,
@@ -250,71 +377,112 @@ impl TransformerState {
         tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
     ) {
         let cfg = w.config;
-        let (rows, e, d) = (self.rows, cfg.embed, cfg.state.width());
-        let mut xs = std::mem::take(&mut self.x);
-        linear(x, rows, &w.embed, &mut xs);
-        if let Some(t) = tap {
-            t("embed", &xs);
-        }
-        for (l, b) in w.blocks.iter().enumerate() {
-            linear(&xs, rows, &b.self_attn.qkv, &mut self.qkv);
-            self.push(l, &cfg, false);
-            self.attend(l, &cfg, false);
-            linear(&self.att, rows, &b.self_attn.out, &mut self.tmp);
-            if let Some(t) = tap {
-                t(&format!("block{l}.self_attn"), &self.tmp);
-            }
-            layer_norm(&mut xs, Some(&self.tmp), rows, e, &b.ln1.0, &b.ln1.1, EPS);
-            linear(&xs, rows, &b.cross_attn.qkv, &mut self.qkv);
-            self.push(l, &cfg, true);
-            self.attend(l, &cfg, true);
-            linear(&self.att, rows, &b.cross_attn.out, &mut self.tmp);
-            if let Some(t) = tap {
-                t(&format!("block{l}.ln1"), &xs);
-                t(&format!("block{l}.cross_attn"), &self.tmp);
-            }
-            layer_norm(&mut xs, Some(&self.tmp), rows, e, &b.ln2.0, &b.ln2.1, EPS);
-            linear(&xs, rows, &b.ff1, &mut self.ff);
-            if let Some(t) = tap {
-                t(&format!("block{l}.ln2"), &xs);
-                t(&format!("block{l}.ff1"), &self.ff);
-            }
-            leaky_relu(&mut self.ff, SLOPE);
-            linear(&self.ff, rows, &b.ff2, &mut self.tmp);
-            if let Some(t) = tap {
-                t(&format!("block{l}.ff2"), &self.tmp);
-            }
-            layer_norm(&mut xs, Some(&self.tmp), rows, e, &b.ln3.0, &b.ln3.1, EPS);
-            if let Some(t) = tap {
-                t(&format!("block{l}.ln3"), &xs);
+        let (rows, d) = (self.rows, cfg.state.width());
+        let tw = x.len() / rows.max(1);
+        if tap.is_some() && rows > self.block {
+            let mut whole = self.scratch_for(&cfg, rows);
+            std::mem::swap(&mut whole, &mut self.scratch);
+            let block = std::mem::replace(&mut self.block, rows);
+            self.step_block(w, x, out, 0, rows, tap);
+            self.block = block;
+            std::mem::swap(&mut whole, &mut self.scratch);
+        } else if tap.is_some() {
+            self.step_block(w, x, out, 0, rows, tap);
+        } else {
+            let mut r0 = 0;
+            while r0 < rows {
+                let nb = (rows - r0).min(self.block);
+                self.step_block(
+                    w,
+                    &x[r0 * tw..(r0 + nb) * tw],
+                    &mut out[r0 * d..(r0 + nb) * d],
+                    r0,
+                    nb,
+                    &mut None,
+                );
+                r0 += nb;
             }
         }
-        let m = cfg.head_hidden;
-        linear(&xs, rows, &w.head_fc1, &mut self.head);
-        if let Some(t) = tap {
-            t("head_fc1", &self.head);
-        }
-        layer_norm(
-            &mut self.head,
-            None,
-            rows,
-            m,
-            &w.head_ln.0,
-            &w.head_ln.1,
-            EPS,
-        );
-        if let Some(t) = tap {
-            t("head_ln", &self.head);
-        }
-        leaky_relu(&mut self.head, SLOPE);
-        linear(&self.head, rows, &w.head_fc2, &mut out[..rows * d]);
-        if let Some(t) = tap {
-            t("head", &out[..rows * d]);
-        }
-        self.x = xs;
         for v in self.len.iter_mut() {
             *v += 1;
         }
+    }
+
+    /// Scratch for blocks of `n` rows (allocates; the tapped whole-batch step).
+    fn scratch_for(&self, cfg: &TransformerConfig, n: usize) -> Scratch {
+        Scratch::new(cfg, n).expect("scratch for a tapped step")
+    }
+
+    /// Rows `r0 .. r0 + n` (whole pairs, `n <= block`): tokens `x (n, 2D + L)`, head output `out (n, D)`.
+    fn step_block(
+        &mut self,
+        w: &TransformerWeights,
+        x: &[f32],
+        out: &mut [f32],
+        r0: usize,
+        rows: usize,
+        tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
+    ) {
+        let cfg = w.config;
+        let (e, d) = (cfg.embed, cfg.state.width());
+        let mut sc = std::mem::take(&mut self.scratch);
+        let xs = &mut sc.x[..rows * e];
+        linear(x, rows, &w.embed, xs);
+        if let Some(t) = tap {
+            t("embed", xs);
+        }
+        for (l, b) in w.blocks.iter().enumerate() {
+            let (qkv, att) = (&mut sc.qkv[..rows * 3 * e], &mut sc.att[..rows * e]);
+            linear(xs, rows, &b.self_attn.qkv, qkv);
+            self.push(qkv, l, &cfg, false, r0, rows);
+            self.attend(qkv, att, l, &cfg, false, r0, rows);
+            let tmp = &mut sc.tmp[..rows * e];
+            linear(att, rows, &b.self_attn.out, tmp);
+            if let Some(t) = tap {
+                t(&format!("block{l}.self_attn"), tmp);
+            }
+            layer_norm(xs, Some(tmp), rows, e, &b.ln1.0, &b.ln1.1, EPS);
+            linear(xs, rows, &b.cross_attn.qkv, qkv);
+            self.push(qkv, l, &cfg, true, r0, rows);
+            self.attend(qkv, att, l, &cfg, true, r0, rows);
+            linear(att, rows, &b.cross_attn.out, tmp);
+            if let Some(t) = tap {
+                t(&format!("block{l}.ln1"), xs);
+                t(&format!("block{l}.cross_attn"), tmp);
+            }
+            layer_norm(xs, Some(tmp), rows, e, &b.ln2.0, &b.ln2.1, EPS);
+            let ff = &mut sc.ff[..rows * cfg.ff];
+            linear(xs, rows, &b.ff1, ff);
+            if let Some(t) = tap {
+                t(&format!("block{l}.ln2"), xs);
+                t(&format!("block{l}.ff1"), ff);
+            }
+            leaky_relu(ff, SLOPE);
+            linear(ff, rows, &b.ff2, tmp);
+            if let Some(t) = tap {
+                t(&format!("block{l}.ff2"), tmp);
+            }
+            layer_norm(xs, Some(tmp), rows, e, &b.ln3.0, &b.ln3.1, EPS);
+            if let Some(t) = tap {
+                t(&format!("block{l}.ln3"), xs);
+            }
+        }
+        let m = cfg.head_hidden;
+        let head = &mut sc.head[..rows * m];
+        linear(xs, rows, &w.head_fc1, head);
+        if let Some(t) = tap {
+            t("head_fc1", head);
+        }
+        layer_norm(head, None, rows, m, &w.head_ln.0, &w.head_ln.1, EPS);
+        if let Some(t) = tap {
+            t("head_ln", head);
+        }
+        leaky_relu(head, SLOPE);
+        linear(head, rows, &w.head_fc2, &mut out[..rows * d]);
+        if let Some(t) = tap {
+            t("head", &out[..rows * d]);
+        }
+        self.scratch = sc;
     }
 }
 

@@ -398,6 +398,37 @@ impl ModelConfig {
         }
     }
 
+    /// Steps after which a stream is in its steady state: the Transformer's `context` (its KV windows are
+    /// then full, so every later step costs the same), 1 for the RNN. Benchmarks warm up this many.
+    pub fn steady_state_steps(&self) -> usize {
+        match self {
+            ModelConfig::Rnn(_) => 1,
+            ModelConfig::Transformer(c) => c.context,
+        }
+    }
+
+    /// Bytes of per-row state one steady-state step reads and writes, weights excluded (they are shared by
+    /// every row of a crowd and stay in cache at the shipped sizes): the roofline's memory traffic per
+    /// row. RNN: `h`, `c` and the pool read and written, the token read, the head output written (f32).
+    /// Transformer: every layer's self and cross K/V windows read in full (`context` slots of `embed`
+    /// f32 each), the new K/V written, the token read and the output written.
+    pub fn stream_bytes_per_row_step(&self) -> usize {
+        self.stream_bytes_per_row_step_kv(4)
+    }
+
+    /// [`ModelConfig::stream_bytes_per_row_step`] with `kv_bytes` bytes per cached key or value (4 for
+    /// f32, 2 for the f16 cache of [`crate::KvStorage::F16`]).
+    pub fn stream_bytes_per_row_step_kv(&self, kv_bytes: usize) -> usize {
+        let (d, token) = (self.width(), self.token());
+        match self {
+            ModelConfig::Rnn(c) => 4 * (2 * 3 * c.hidden + token + d),
+            ModelConfig::Transformer(c) => {
+                let kv = c.layers * 2 * 2 * c.embed; // layers x (self, cross) x (K, V) x embed
+                kv_bytes * (kv * c.context + kv) + 4 * (token + d)
+            }
+        }
+    }
+
     /// Checks that the sizes are in range (positive, `heads` divides `embed`, bounded, `modes` at most
     /// 132 = 136 minus the 4 similarity directions).
     pub fn validate(&self) -> Result<(), Error> {

@@ -6,8 +6,8 @@ use std::sync::Arc;
 
 use headmotion::landmarks::{template_face, FRAME};
 use headmotion::{
-    Animator, CharacterSpec, Crowd, Error, Face, Generator, Model, ModelConfig, ModelKind,
-    NoiseSettings, StateKind,
+    Animator, CharacterSpec, Crowd, Error, Face, Generator, KvStorage, Model, ModelConfig,
+    ModelKind, NoiseSettings, StateKind,
 };
 
 fn fixture(name: &str) -> Arc<Model> {
@@ -485,9 +485,13 @@ fn frame_at_interpolates_between_the_last_two_frames() {
 }
 
 #[test]
-fn rnn_block_sizes_give_frames_bit_identical() {
+fn block_sizes_give_frames_bit_identical() {
     // issue 20: a crowd step carries blocks of rows through the whole network; any block gives the same bits
-    for name in ["rnn-semantic-latent.safetensors", "rnn-gan.safetensors"] {
+    for name in [
+        "rnn-semantic-latent.safetensors",
+        "rnn-gan.safetensors",
+        "transformer-semantic-latent.safetensors",
+    ] {
         let model = fixture(name);
         assert_eq!(model.block_rows(), headmotion::rnn::BLOCK_ROWS);
         assert_eq!(model.with_block_rows(0).block_rows(), 2);
@@ -510,10 +514,59 @@ fn rnn_block_sizes_give_frames_bit_identical() {
             }
             for i in 0..11 {
                 for c in &crowds[1..] {
-                    assert_eq!(crowds[0].frame(i), c.frame(i), "{name} character {i} step {t}");
+                    assert_eq!(
+                        crowds[0].frame(i),
+                        c.frame(i),
+                        "{name} character {i} step {t}"
+                    );
                     assert_eq!(crowds[0].state(i), c.state(i));
                 }
             }
+        }
+    }
+}
+
+#[test]
+fn f16_kv_cache_stays_close_to_f32_and_only_rounds_the_cache() {
+    // issue 20: KvStorage::F16 rounds every cached key and value to half precision; frames move away
+    // from the f32 cache's only by that rounding (an RNN has no cache: identical frames)
+    let rnn = fixture("rnn-semantic-latent.safetensors");
+    let tr = fixture("transformer-semantic-latent.safetensors");
+    assert_eq!(tr.kv_storage(), KvStorage::F32);
+    assert_eq!(
+        tr.with_kv_storage(KvStorage::F16).kv_storage(),
+        KvStorage::F16
+    );
+    assert!(
+        tr.with_kv_storage(KvStorage::F16)
+            .stream_bytes_per_row_step()
+            < tr.stream_bytes_per_row_step() * 6 / 10
+    );
+    let specs: Vec<CharacterSpec> = (0..4)
+        .map(|i| CharacterSpec::new(pixel_face(i as f32), 40 + i))
+        .collect();
+    for (model, exact) in [(rnn, true), (tr, false)] {
+        let mut a = Crowd::new(model.clone(), specs.clone()).unwrap();
+        let mut b = Crowd::new(
+            Arc::new(model.with_kv_storage(KvStorage::F16)),
+            specs.clone(),
+        )
+        .unwrap();
+        let mut worst = 0.0f32;
+        for _ in 0..60 {
+            a.step();
+            b.step();
+            for i in 0..4 {
+                for (p, q) in a.frame(i).iter().zip(b.frame(i)) {
+                    worst = worst.max((p[0] - q[0]).abs()).max((p[1] - q[1]).abs());
+                }
+            }
+        }
+        if exact {
+            assert_eq!(worst, 0.0);
+        } else {
+            // pixel faces of about 700 px: rounding the cache moves 60 frames by well under a pixel
+            assert!(worst > 0.0 && worst < 0.5, "worst {worst} px");
         }
     }
 }
