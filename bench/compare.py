@@ -470,6 +470,23 @@ def evaluate_targets(res: Results, mcases: list[ModelCase], cfg: BenchConfig) ->
             chars = big / (25.0 * cb * 1e-6)
             t.append({"model": m.name, "target": ">= 1,000 characters at 25 fps per core", "goal": 1000.0,
                       "measured": chars, "unit": "characters", "met": chars >= 1000.0})
+        # issue 20: ahead of every peer at every crowd size, one thread each (the worst ratio over sizes)
+        for runtime in ("torch", "onnxruntime", "candle"):
+            rs = [(case_time(res, m.name, ch, runtime), case_time(res, m.name, ch, "crate"), ch)
+                  for ch in cfg.characters]
+            rs = [(o / c, ch) for o, c, ch in rs if o and c]
+            if rs:
+                worst, at = min(rs)
+                t.append({"model": m.name, "target": f"every crowd size: faster than {runtime} (worst ratio, at "
+                          f"{at} characters)", "goal": 1.0, "measured": worst, "unit": "x", "met": worst > 1.0})
+        if m.kind == "suhmo-transformer" and m.preset == "shipped":
+            f16 = case_time(res, m.name, big, "crate-f16kv")
+            for label, us in (("f32 KV cache", cb), ("f16 KV cache", f16)):
+                if us:
+                    chars = big / (25.0 * us * 1e-6)
+                    t.append({"model": m.name, "target": f">= 2,000 characters at 25 fps per core ({label}, "
+                              f"{big} characters)", "goal": 2000.0, "measured": chars, "unit": "characters",
+                              "met": chars >= 2000.0})
 
 
 def best_peak(res) -> float | None:
@@ -509,8 +526,11 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
                  f"{4 * m.params / 2**20:.1f} |")
     L.append("\n## One frame, 1 thread\n")
     rts = [r for r in RUNTIMES if r in cfg.runtimes]
-    others = [r for r in rts if r != "crate"]
-    cols = ["model", "characters", *rts, *(f"{r}/crate" for r in others), "crate us/char", "crate GFLOP/s"]
+    if any(c["runtime"] == "crate-f16kv" for c in res.cases):
+        rts.insert(1, "crate-f16kv")
+    others = [r for r in rts if r not in ("crate", "crate-f16kv")]
+    cols = ["model", "characters", *rts, *(f"{r}/crate" for r in others), "crate us/char", "crate GFLOP/s",
+            "crate bound", "crate % of limit"]
     L.append("| " + " | ".join(cols) + " |")
     L.append("|---|" + "---:|" * (len(cols) - 1))
     for m in mcases:
@@ -520,8 +540,20 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
             ratios = [f"{times[r] / c:.1f}x" if c and times[r] else "-" for r in others]
             gf = f"{2.0 * m.macs_per_row * 2 * ch / (c * 1e-6) / 1e9:.1f}" if c else "-"
             per = f"{c / ch:.1f}" if c else "-"
+            cc = next((x for x in res.cases if x["model"] == m.name and x["characters"] == ch
+                       and x["runtime"] == "crate"), {})
+            roof = (f"{cc['bound']} | {100 * cc['fraction_of_limit']:.0f}%" if "bound" in cc else "- | -")
             L.append(f"| {m.name} | {ch} | " + " | ".join(fmt_us(times[r]) for r in rts) + " | "
-                     + " | ".join(ratios) + f" | {per} | {gf} |")
+                     + " | ".join(ratios) + f" | {per} | {gf} | {roof} |")
+    gb = [c.get("stream_read_gbps") for c in res.crate.values() if c.get("stream_read_gbps")]
+    if gb:
+        L.append(f"\nRoofline (crate rows): the bound is whichever limit needs longer for the step: its FLOPs at "
+                 f"the sgemm peak ({best_peak(res) or 0:.1f} GFLOP/s) or its streamed per-row state "
+                 f"(`Model::stream_bytes_per_row_step`: the Transformer's KV windows, the RNN's h, c and pool; "
+                 f"the weights are shared by all rows and stay in cache) at the streaming read bandwidth "
+                 f"({max(gb):.1f} GB/s, `headmotion::bench::stream_read_gbps`, best of 5 passes over 256 MiB); "
+                 "% of limit = that time over the measured time (above 100%: the data was in cache, as for one "
+                 "pair). `crate-f16kv`: the same weights with `Model::with_kv_storage(KvStorage::F16)`.")
     two = [c for c in res.cases if c["runtime"] == "onnxruntime-2t"]
     if two:
         L.append("\nONNX Runtime with 2 intra-op threads (wall time, 1 pair; the crate is single-threaded): "

@@ -272,8 +272,17 @@ fn run() -> Result<serde_json::Value, BenchError> {
         checks.push(json!({"runtime": "crate", "what": format!("{s} free-running frames"), "max_abs_diff": max_diff(&got, &start.torch_pos)}));
         let peak = headmotion::bench::peak_gflops(7);
         crate_info.insert("sgemm_peak_gflops".into(), json!(peak));
+        let gbps = headmotion::bench::stream_read_gbps(5);
+        crate_info.insert("stream_read_gbps".into(), json!(gbps));
+        crate_info.insert("stream_bytes_per_row_step".into(), json!(model.stream_bytes_per_row_step()));
         crate_info.insert("avx512".into(), json!(headmotion::kernels::linear::has_avx512()));
         crate_info.insert("model_bytes".into(), json!(model_bytes));
+        // the crate as shipped (f32 KV cache), and for Transformers the f16 KV cache as a second row
+        let mut variants = vec![("crate", model.clone())];
+        if window > 0 {
+            variants.push(("crate-f16kv", Arc::new(model.with_kv_storage(headmotion::KvStorage::F16))));
+        }
+        for (runtime, model) in variants {
         for &chars in &args.chars {
             let live = LIVE.load(Ordering::Relaxed);
             let mut g = start.generator(&model, chars)?;
@@ -297,13 +306,17 @@ fn run() -> Result<serde_json::Value, BenchError> {
                 args.min_steps,
             )?;
             let gflops = 2.0 * macs * (2 * chars) as f64 / (us_cpu * 1e-6) / 1e9;
-            cases.push(json!({"runtime": "crate", "characters": chars, "us_cpu": us_cpu, "us_wall": us_wall, "steps": steps,
+            let roof = headmotion::bench::roofline(&model, 2 * chars, us_cpu * 1e-6, peak, gbps);
+            cases.push(json!({"runtime": runtime, "characters": chars, "us_cpu": us_cpu, "us_wall": us_wall, "steps": steps,
                 "allocations_per_step": allocs, "state_bytes": state_bytes, "gflops": gflops, "fraction_of_peak": gflops / peak,
+                "stream_bytes": model.stream_bytes_per_row_step() * 2 * chars,
+                "bound": if roof.bandwidth_bound { "memory" } else { "compute" }, "fraction_of_limit": roof.fraction,
                 "characters_per_core_at_25fps": chars as f64 / (25.0 * us_cpu * 1e-6)}));
-            if chars == max_chars {
+            if chars == max_chars && runtime == "crate" {
                 crate_info.insert("allocations_per_step".into(), json!(allocs));
                 crate_info.insert("state_bytes_per_character".into(), json!(state_bytes as f64 / chars as f64));
             }
+        }
         }
         if window > 0 {
             let mut g = start.generator(&model, 1)?;
