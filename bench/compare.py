@@ -305,7 +305,7 @@ def export_onnx(case: ModelCase) -> None:
     gen = export.load(case.weights)
     mod, names = step_module(gen)
     _, stream = torch_stream(case, 2, 0)
-    x = torch.cat([stream.p, stream.v], -1).numpy().copy()                 # plain (not inference) tensors
+    x = torch.cat([stream.s, stream.v], -1).numpy().copy()                 # plain (not inference) tensors
     args = (torch.from_numpy(x), torch.from_numpy(stream.partner.numpy().copy()),
             *[torch.from_numpy(a) for a in state_arrays(gen, stream)])
     ins, outs = ["x", "partner", *names], ["x_out", *[n + "_out" for n in names]]
@@ -324,7 +324,7 @@ def time_ort(case: ModelCase, chars: int, cfg: BenchConfig, threads: int = 1) ->
     rows = 2 * chars
     gen, stream = torch_stream(case, rows, cfg.seed)
     mod, names = step_module(gen)
-    x = torch.cat([stream.p, stream.v], -1).numpy().copy()
+    x = torch.cat([stream.s, stream.v], -1).numpy().copy()
     state = state_arrays(gen, stream)
     partner = stream.partner.numpy().astype(np.int64)
     with torch.inference_mode():

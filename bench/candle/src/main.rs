@@ -229,7 +229,8 @@ impl Start {
         for p in 0..chars {
             let (f0, f1) = (arr(&self.frames[2 * p]), arr(&self.frames[2 * p + 1]));
             let (v0, v1) = (arr(&self.vel0[2 * p]), arr(&self.vel0[2 * p + 1]));
-            g.start_pair(p, [&f0, &f1], [&v0, &v1], None);
+            // landmark models (the random-init presets) ignore the reference faces; give frame 0
+            g.start_pair(p, [&f0, &f1], [&v0, &v1], [&f0, &f1], None);
         }
         Ok(g)
     }
