@@ -110,6 +110,9 @@ const MAX_HEADER_DIGITS: usize = 19;
 /// `npyz` panics on `'shape': (99999999999, 99999999999)`; found by the first unit test, see
 /// `fuzz/README.md`). Counts digits outside quotes (at most 19) and inside each quoted string (at most 6:
 /// no dtype this reader takes has a size of more digits).
+/// Deepest bracket nesting accepted in a header (`{'descr': [('x', '<f4', (2,))], ...}` is 4 deep).
+const MAX_HEADER_DEPTH: usize = 4;
+
 fn check_header_numbers(bytes: &[u8]) -> Result<(), String> {
     let len = match bytes.get(6) {
         Some(1) if bytes.len() >= 10 => u16::from_le_bytes([bytes[8], bytes[9]]) as usize,
@@ -129,7 +132,25 @@ fn check_header_numbers(bytes: &[u8]) -> Result<(), String> {
     }
     let header = &bytes[start.min(bytes.len())..start.saturating_add(len).min(bytes.len())];
     let (mut digits, mut quote, mut quoted_len) = (0usize, None, 0usize);
+    let mut depth = 0usize;
     for &b in header {
+        // npyz's header grammar backtracks exponentially on nested brackets (fuzz finding
+        // face_npy/slow-unit-7b58399: 257 bytes of `[[[[...` took 1.5 s, growing with every bracket);
+        // a real header nests at most a dict, a list of fields and a tuple, so deeper is refused here
+        if quote.is_none() {
+            match b {
+                b'(' | b'[' | b'{' => {
+                    depth += 1;
+                    if depth > MAX_HEADER_DEPTH {
+                        return Err(format!(
+                            "malformed .npy header: brackets nested more than {MAX_HEADER_DEPTH} deep; {SAVE_AS}"
+                        ));
+                    }
+                }
+                b')' | b']' | b'}' => depth = depth.saturating_sub(1),
+                _ => {}
+            }
+        }
         match quote {
             Some(q) if b == q => quote = None,
             Some(_) if b.is_ascii_digit() => {
@@ -216,6 +237,29 @@ mod tests {
     }
 
     #[test]
+    fn deeply_nested_headers_are_refused_before_the_backtracking_parser() {
+        // fuzz finding face_npy/slow-unit-7b58399 (a 257-byte header of nested brackets took 1.5 s in
+        // npyz's grammar, exponential in the depth): refused by the pre-scan with a named error
+        let deep = format!(
+            "{{'descr': '<f4', 'fortran_order': False, 'shape': {}2{} }}",
+            "[".repeat(40),
+            "]".repeat(40)
+        );
+        let e = parse(&npy_with_header(&deep, &[])).unwrap_err();
+        assert!(e.contains("nested more than 4 deep"), "{e}");
+        // brackets inside strings do not count, and a structured dtype (depth 4) still reaches npyz,
+        // which names it as unsupported
+        let quoted = "{'descr': '<f4', 'fortran_order': False, 'shape': (1,), 'x': '[[[[[[[['}";
+        assert_eq!(
+            parse(&npy_with_header(quoted, &[0; 4])).unwrap().shape,
+            vec![1]
+        );
+        let structured = "{'descr': [('x', '<f4', (2,))], 'fortran_order': False, 'shape': (1,), }";
+        let e = parse(&npy_with_header(structured, &[0; 8])).unwrap_err();
+        assert!(e.contains("structured"), "{e}");
+    }
+
+    #[test]
     fn one_dim_shape_has_trailing_comma() {
         let mut bytes = Vec::new();
         write_f32(&mut bytes, &[3], &[1.0, 2.0, 3.0]).unwrap();
@@ -280,7 +324,9 @@ mod tests {
     #[test]
     fn a_header_length_past_the_end_is_refused_before_allocating() {
         // fuzz finding (face_npy, oom): version 3, header length 19.5 MB in a 75-byte file
-        let bytes = include_bytes!("../../headmotion-cli/tests/fuzz_regressions/npy-v3-huge-header-length-oom.npy");
+        let bytes = include_bytes!(
+            "../../headmotion-cli/tests/fuzz_regressions/npy-v3-huge-header-length-oom.npy"
+        );
         let err = parse(bytes).unwrap_err();
         assert!(err.contains("truncated .npy header"), "{err}");
     }
