@@ -52,8 +52,8 @@ pub(crate) fn write_strip(path: &Path, frames: &[Points], style: &Style) -> Resu
     let coords = model_window(&frames[0], MODEL_FACE_SIZE);
     let every = frames.len().div_ceil(MAX_STRIP_FRAMES).max(1);
     let refs: Vec<&[[f32; 2]]> = frames.iter().map(|f| f.as_slice()).collect();
-    let img = render_strip(&refs, (128, 128), every, coords, style)
-        .map_err(|e| render_err(path, e))?;
+    let img =
+        render_strip(&refs, (128, 128), every, coords, style).map_err(|e| render_err(path, e))?;
     save_png(img.as_ref(), path).map_err(|e| render_err(path, e))
 }
 

@@ -156,6 +156,26 @@ impl Cache {
         })
     }
 
+    /// Hints the CPU to bring elements `at .. at + n` into the L2 cache (no effect off x86-64).
+    fn prefetch(&self, at: usize, n: usize) {
+        let (ptr, bytes) = match self {
+            Cache::F32(v) => (v[at..at + n].as_ptr() as *const u8, 4 * n),
+            Cache::F16(v) => (v[at..at + n].as_ptr() as *const u8, 2 * n),
+        };
+        #[cfg(target_arch = "x86_64")]
+        for off in (0..bytes).step_by(64) {
+            // SAFETY: a prefetch never faults and reads nothing architecturally; the address lies
+            // inside the slice borrowed above.
+            unsafe {
+                std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T1 }>(
+                    ptr.add(off) as *const i8
+                )
+            };
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (ptr, bytes);
+    }
+
     /// Writes `src` at element `at`.
     fn put(&mut self, at: usize, src: &[f32]) {
         match self {
@@ -326,6 +346,23 @@ impl TransformerState {
         for i in 0..n_rows {
             let r = r0 + i;
             let src = if cross && cfg.pair_mixing { r ^ 1 } else { r };
+            if r + 1 < self.rows {
+                // the next row's window (a few KB, cold in a large crowd) is fetched while this one is
+                // computed: a crowd step otherwise waits on DRAM latency, not bandwidth
+                let next = if cross && cfg.pair_mixing {
+                    (r + 1) ^ 1
+                } else {
+                    r + 1
+                };
+                let nb = (l * self.rows + next) * w * e;
+                let (kc, vc) = if cross {
+                    (&self.cross_k, &self.cross_v)
+                } else {
+                    (&self.self_k, &self.self_v)
+                };
+                kc.prefetch(nb, w * e);
+                vc.prefetch(nb, w * e);
+            }
             let n = (self.len[src] + 1).min(w as u64) as usize;
             let newest = (self.len[src] % w as u64) as usize;
             let base = (l * self.rows + src) * w * e;
