@@ -542,7 +542,9 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
             per = f"{c / ch:.1f}" if c else "-"
             cc = next((x for x in res.cases if x["model"] == m.name and x["characters"] == ch
                        and x["runtime"] == "crate"), {})
-            roof = (f"{cc['bound']} | {100 * cc['fraction_of_limit']:.0f}%" if "bound" in cc else "- | -")
+            fl = cc.get("fraction_of_limit")
+            roof = (f"{cc['bound']} | {100 * fl:.0f}%" if "bound" in cc and fl is not None
+                    else f"{cc['bound']} | -" if "bound" in cc else "- | -")
             L.append(f"| {m.name} | {ch} | " + " | ".join(fmt_us(times[r]) for r in rts) + " | "
                      + " | ".join(ratios) + f" | {per} | {gf} | {roof} |")
     gb = [c.get("stream_read_gbps") for c in res.crate.values() if c.get("stream_read_gbps")]
@@ -552,8 +554,9 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
                  f"(`Model::stream_bytes_per_row_step`: the Transformer's KV windows, the RNN's h, c and pool; "
                  f"the weights are shared by all rows and stay in cache) at the streaming read bandwidth "
                  f"({max(gb):.1f} GB/s, `headmotion::bench::stream_read_gbps`, best of 5 passes over 256 MiB); "
-                 "% of limit = that time over the measured time (above 100%: the data was in cache, as for one "
-                 "pair). `crate-f16kv`: the same weights with `Model::with_kv_storage(KvStorage::F16)`.")
+                 "% of limit = that time over the measured time; `cache`: bandwidth-bound by this count yet "
+                 "faster than DRAM allows, so the state was in cache (small crowds) and no fraction applies. "
+                 "`crate-f16kv`: the same weights with `Model::with_kv_storage(KvStorage::F16)`.")
     two = [c for c in res.cases if c["runtime"] == "onnxruntime-2t"]
     if two:
         L.append("\nONNX Runtime with 2 intra-op threads (wall time, 1 pair; the crate is single-threaded): "

@@ -311,7 +311,7 @@ fn run() -> Result<serde_json::Value, BenchError> {
             cases.push(json!({"runtime": runtime, "characters": chars, "us_cpu": us_cpu, "us_wall": us_wall, "steps": steps,
                 "allocations_per_step": allocs, "state_bytes": state_bytes, "gflops": gflops, "fraction_of_peak": gflops / peak,
                 "stream_bytes": model.stream_bytes_per_row_step() * 2 * chars,
-                "bound": if roof.bandwidth_bound { "memory" } else { "compute" }, "fraction_of_limit": roof.fraction,
+                "bound": roof.label(), "fraction_of_limit": roof.fraction_of_limit(),
                 "characters_per_core_at_25fps": chars as f64 / (25.0 * us_cpu * 1e-6)}));
             if chars == max_chars && runtime == "crate" {
                 crate_info.insert("allocations_per_step".into(), json!(allocs));

@@ -292,12 +292,8 @@ pub fn run(args: &BenchArgs, assets: Option<&std::path::Path>) -> Result<(), Ben
                 } else {
                     f64::INFINITY
                 },
-                if r.bandwidth_bound {
-                    "memory"
-                } else {
-                    "compute"
-                },
-                100.0 * r.fraction
+                r.label(),
+                r.fraction_of_limit().map_or(f64::NAN, |f| 100.0 * f)
             );
         }
     }

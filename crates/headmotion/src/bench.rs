@@ -238,6 +238,10 @@ pub struct Roofline {
     pub memory_s: f64,
     /// `true` when the memory limit is the larger (bandwidth-bound).
     pub bandwidth_bound: bool,
+    /// `true` when bandwidth-bound by this count yet faster than the DRAM bandwidth allows: the streamed
+    /// state was in cache (small crowds), so no DRAM fraction applies ([`Roofline::label`] says
+    /// `cache`).
+    pub in_cache: bool,
     /// The larger limit over the measured time: the fraction of the bounding limit reached.
     pub fraction: f64,
 }
@@ -247,11 +251,32 @@ pub struct Roofline {
 pub fn roofline(model: &Model, rows: usize, step_s: f64, peak_gflops: f64, gbps: f64) -> Roofline {
     let compute_s = 2.0 * model.macs_per_row_step() as f64 * rows as f64 / (peak_gflops * 1e9);
     let memory_s = model.stream_bytes_per_row_step() as f64 * rows as f64 / (gbps * 1e9);
+    let bandwidth_bound = memory_s > compute_s;
+    let fraction = compute_s.max(memory_s) / step_s;
     Roofline {
         compute_s,
         memory_s,
-        bandwidth_bound: memory_s > compute_s,
-        fraction: compute_s.max(memory_s) / step_s,
+        bandwidth_bound,
+        in_cache: bandwidth_bound && fraction > 1.0,
+        fraction,
+    }
+}
+
+impl Roofline {
+    /// `compute`, `memory` (DRAM bandwidth) or `cache` (see [`Roofline::in_cache`]).
+    pub fn label(&self) -> &'static str {
+        if self.in_cache {
+            "cache"
+        } else if self.bandwidth_bound {
+            "memory"
+        } else {
+            "compute"
+        }
+    }
+
+    /// The fraction of the bounding limit reached, `None` when the data was in cache.
+    pub fn fraction_of_limit(&self) -> Option<f64> {
+        (!self.in_cache).then_some(self.fraction)
     }
 }
 
@@ -505,8 +530,10 @@ impl Report {
         );
         for c in &self.cases {
             let (bound, frac) = match c.roofline {
-                Some(r) if r.bandwidth_bound => ("memory", 100.0 * r.fraction),
-                Some(r) => ("compute", 100.0 * r.fraction),
+                Some(r) => (
+                    r.label(),
+                    r.fraction_of_limit().map_or(f64::NAN, |f| 100.0 * f),
+                ),
                 None => ("-", f64::NAN),
             };
             let _ = writeln!(
@@ -570,8 +597,8 @@ impl Report {
                     "step_ms_median": c.step_s * 1e3, "steps_timed": c.steps, "gflops": c.gflops,
                     "fraction_of_peak": c.frac_peak, "characters_per_core_at_25fps": c.chars_per_core_25fps,
                     "stream_bytes_per_step": c.stream_bytes,
-                    "bound": c.roofline.map(|r| if r.bandwidth_bound { "memory" } else { "compute" }),
-                    "fraction_of_limit": c.roofline.map(|r| r.fraction),
+                    "bound": c.roofline.map(|r| r.label()),
+                    "fraction_of_limit": c.roofline.and_then(|r| r.fraction_of_limit()),
                 })
             })
             .collect();
