@@ -134,8 +134,8 @@ fn check_header_numbers(bytes: &[u8]) -> Result<(), String> {
     let (mut digits, mut quote, mut quoted_len) = (0usize, None, 0usize);
     let mut depth = 0usize;
     for &b in header {
-        // npyz's header grammar backtracks exponentially on nested brackets (fuzz finding
-        // face_npy/slow-unit-7b58399: 257 bytes of `[[[[...` took 1.5 s, growing with every bracket);
+        // npyz's header grammar backtracks on nested brackets (fuzz finding face_npy/slow-unit-7b58399:
+        // a 257-byte header of `[[[[...` took 1.5 s in a release build);
         // a real header nests at most a dict, a list of fields and a tuple, so deeper is refused here
         if quote.is_none() {
             match b {
@@ -239,7 +239,7 @@ mod tests {
     #[test]
     fn deeply_nested_headers_are_refused_before_the_backtracking_parser() {
         // fuzz finding face_npy/slow-unit-7b58399 (a 257-byte header of nested brackets took 1.5 s in
-        // npyz's grammar, exponential in the depth): refused by the pre-scan with a named error
+        // npyz's backtracking grammar): refused by the pre-scan with a named error
         let deep = format!(
             "{{'descr': '<f4', 'fortran_order': False, 'shape': {}2{} }}",
             "[".repeat(40),
