@@ -17,12 +17,15 @@ out=reports/parity/parity.md
     echo "Error = max over values of |rust - torch| / (1 + |torch|); tolerances 1e-5 per stage, 1e-4 after 120 frames."
     echo "\`Auto\` is the kernel this CPU picks (AVX-512 when present), \`Portable\` the portable tile forced for the whole model."
     echo
-    echo "| fixture | kernels | stages | worst stage error | 120-frame error |"
-    echo "|---|---|---|---|---|"
-    sed -n 's/^\.*\([^.].*\) (\(Auto\|Portable\) kernels): \([0-9]*\) stages, worst stage error \([^,]*\), 120-frame error \(.*\)$/| \1 | \2 | \3 | \4 | \5 |/p' "$log"
+    echo "| fixture | kernels | stages | worst stage error | 120-frame error | semantic state (120-state error, bound probe, bound engaged per row) |"
+    echo "|---|---|---|---|---|---|"
+    # one row per fixture and path (two tests print the semantic fixtures), in the order printed
+    sed -n 's/^\.*\([^.].*\) (\(Auto\|Portable\) kernels): \([0-9]*\) stages, worst stage error \([^,]*\), 120-frame error \([^,]*\)\(, \(.*\)\)\{0,1\}$/| \1 | \2 | \3 | \4 | \5 | \7 |/p' "$log" \
+        | awk '!seen[$0]++' | sed 's/|  |$/| - |/'
     echo
-    awk '/kernels\): [0-9]+ stages/ {s=$(NF-3); f=$NF; sub(",","",s); if (s+0>ms) ms=s+0; if (f+0>mf) mf=f+0}
-         END {printf "Worst over all fixtures and both paths: %.1e per stage, %.1e after 120 frames.\n", ms, mf}' "$log"
+    sed -n 's/^.* kernels): [0-9]* stages, worst stage error \([^,]*\), 120-frame error \([^,]*\).*$/\1 \2/p' "$log" \
+        | awk '{ if ($1+0 > ms) ms = $1+0; if ($2+0 > mf) mf = $2+0 }
+               END { printf "Worst over all fixtures and both paths: %.1e per stage, %.1e after 120 frames.\n", ms, mf }'
     grep -E "^test result" "$log" | tail -1 | sed 's/^/\n`cargo test --test parity`: /'
 } > "$out"
 rm -f "$log"
