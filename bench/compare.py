@@ -148,7 +148,8 @@ def time_steps(step, seconds: float, min_steps: int, max_steps: int) -> dict:
         step()
         cpu.append(time.thread_time_ns() - c0)
         wall.append(time.perf_counter_ns() - w0)
-    return {"us_cpu": float(np.median(cpu)) / 1e3, "us_wall": float(np.median(wall)) / 1e3, "steps": len(cpu)}
+    return {"us_cpu": float(np.median(cpu)) / 1e3, "us_wall": float(np.median(wall)) / 1e3, "steps": len(cpu),
+            "us_cpu_p10": float(np.percentile(cpu, 10)) / 1e3, "us_cpu_p90": float(np.percentile(cpu, 90)) / 1e3}
 
 
 def macs_per_row(kind: str, s: dict) -> int:
@@ -514,7 +515,8 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
              f"{mach['loadavg_start']}, one thread per runtime; torch {mach['torch']}, onnxruntime "
              f"{mach['onnxruntime']}, candle {mach.get('candle', '-')}.  ")
     L.append("Times: median thread CPU time of one generated frame for every row (a character = one pair = "
-             "2 rows), steady state; ratio = runtime / crate (above 1: the crate is faster).\n")
+             "2 rows), steady state; ratio = runtime / crate (above 1: the crate is faster); spread = 90th over "
+             "10th percentile of the per-step times, the largest of the runtimes in the row.\n")
     L.append(f"Weights files: {cfg.dtype}. " + ("The crate holds f16 weights in half precision in memory (widened "
              "exactly in registers, so its frames equal f32 storage of the same values); PyTorch, ONNX Runtime "
              "and candle widen them to f32 at load and compute in f32 as well.\n" if cfg.dtype == "f16" else "\n"))
@@ -530,7 +532,7 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
         rts.insert(1, "crate-f16kv")
     others = [r for r in rts if r not in ("crate", "crate-f16kv")]
     cols = ["model", "characters", *rts, *(f"{r}/crate" for r in others), "crate us/char", "crate GFLOP/s",
-            "crate bound", "crate % of limit"]
+            "crate bound", "crate % of limit", "spread p90/p10 (worst runtime)"]
     L.append("| " + " | ".join(cols) + " |")
     L.append("|---|" + "---:|" * (len(cols) - 1))
     for m in mcases:
@@ -545,8 +547,11 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
             fl = cc.get("fraction_of_limit")
             roof = (f"{cc['bound']} | {100 * fl:.0f}%" if "bound" in cc and fl is not None
                     else f"{cc['bound']} | -" if "bound" in cc else "- | -")
+            sp = [x["us_cpu_p90"] / x["us_cpu_p10"] for x in res.cases if x["model"] == m.name
+                  and x["characters"] == ch and x["runtime"] in rts and x.get("us_cpu_p10")]
+            spread = f"{max(sp):.2f}" if sp else "-"
             L.append(f"| {m.name} | {ch} | " + " | ".join(fmt_us(times[r]) for r in rts) + " | "
-                     + " | ".join(ratios) + f" | {per} | {gf} | {roof} |")
+                     + " | ".join(ratios) + f" | {per} | {gf} | {roof} | {spread} |")
     gb = [c.get("stream_read_gbps") for c in res.crate.values() if c.get("stream_read_gbps")]
     if gb:
         L.append(f"\nRoofline (crate rows): the bound is whichever limit needs longer for the step: its FLOPs at "

@@ -146,6 +146,16 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// Times `step` like `bench/compare.py` does: at least `min_steps` calls and `seconds` of wall time.
+/// The 10th and 90th percentile of per-step thread CPU times of the last [`time_steps`] call (the
+/// spread the report prints beside the medians).
+static SPREAD: std::sync::Mutex<(f64, f64)> = std::sync::Mutex::new((0.0, 0.0));
+
+fn percentile(v: &[f64], q: f64) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s[((s.len() - 1) as f64 * q).round() as usize]
+}
+
 fn time_steps(mut step: impl FnMut() -> Result<(), BenchError>, seconds: f64, min_steps: usize) -> Result<(f64, f64, usize), BenchError> {
     let (mut cpu, mut wall) = (Vec::new(), Vec::new());
     let t0 = Instant::now();
@@ -156,6 +166,7 @@ fn time_steps(mut step: impl FnMut() -> Result<(), BenchError>, seconds: f64, mi
         wall.push(w.elapsed().as_secs_f64() * 1e6);
     }
     let n = cpu.len();
+    *SPREAD.lock().unwrap() = (percentile(&cpu, 0.1), percentile(&cpu, 0.9));
     Ok((median(cpu), median(wall), n))
 }
 
@@ -308,7 +319,9 @@ fn run() -> Result<serde_json::Value, BenchError> {
             )?;
             let gflops = 2.0 * macs * (2 * chars) as f64 / (us_cpu * 1e-6) / 1e9;
             let roof = headmotion::bench::roofline(&model, 2 * chars, us_cpu * 1e-6, peak, gbps);
+            let (p10, p90) = *SPREAD.lock().unwrap();
             cases.push(json!({"runtime": runtime, "characters": chars, "us_cpu": us_cpu, "us_wall": us_wall, "steps": steps,
+                "us_cpu_p10": p10, "us_cpu_p90": p90,
                 "allocations_per_step": allocs, "state_bytes": state_bytes, "gflops": gflops, "fraction_of_peak": gflops / peak,
                 "stream_bytes": model.stream_bytes_per_row_step() * 2 * chars,
                 "bound": roof.label(), "fraction_of_limit": roof.fraction_of_limit(),
@@ -376,7 +389,9 @@ fn run() -> Result<serde_json::Value, BenchError> {
             }
             let allocs = allocs_per_step(&mut step, 5)?;
             let (us_cpu, us_wall, steps) = time_steps(&mut step, args.seconds, args.min_steps)?;
+            let (p10, p90) = *SPREAD.lock().unwrap();
             cases.push(json!({"runtime": "candle", "characters": chars, "us_cpu": us_cpu, "us_wall": us_wall, "steps": steps,
+                "us_cpu_p10": p10, "us_cpu_p90": p90,
                 "allocations_per_step": allocs}));
             if chars == *args.chars.iter().min().unwrap_or(&1) {
                 crate_info.insert("candle_allocations_per_step".into(), json!(allocs));
