@@ -405,9 +405,10 @@ def run_rust(binary: Path, case: ModelCase, cfg: BenchConfig, runtimes: list[str
 
 
 def run_crate_bench(cfg: BenchConfig) -> dict | None:
-    """``cargo bench -p headmotion --bench step -- --json <out>/generator.json``; its JSON, or None."""
+    """``cargo bench -p headmotion --features bench --bench step -- --json <out>/generator.json``; its JSON, or None."""
     path = (cfg.out / "generator.json").resolve()      # absolute: cargo runs the bench in the crate's folder
-    cmd = [*nice_prefix(), "cargo", "bench", "-p", "headmotion", "--bench", "step", "--", "--json", str(path),
+    cmd = [*nice_prefix(), "cargo", "bench", "-p", "headmotion", "--features", "bench", "--bench", "step", "--",
+           "--json", str(path),
            *cfg.crate_bench_args]
     print(f"running the crate's own bench: {' '.join(cmd)}", flush=True)
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
