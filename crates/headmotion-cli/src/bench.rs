@@ -275,7 +275,7 @@ pub fn run(args: &BenchArgs, assets: Option<&std::path::Path>) -> Result<(), Ben
             let per = med / n as f64;
             let r = headmotion::bench::roofline(&m, 2 * n, med, peak, gbps);
             println!(
-                "{:>10} {:>10} {:>4} {:>8} {:>12.3} {:>12.3} {:>14.1} {:>16.0} {:>9} {:>7.1}%",
+                "{:>10} {:>10} {:>4} {:>8} {:>12.3} {:>12.3} {:>14.1} {:>16.0} {:>9} {:>8}",
                 n,
                 m.block_rows(),
                 if kv == headmotion::KvStorage::F16 {
@@ -293,7 +293,8 @@ pub fn run(args: &BenchArgs, assets: Option<&std::path::Path>) -> Result<(), Ben
                     f64::INFINITY
                 },
                 r.label(),
-                r.fraction_of_limit().map_or(f64::NAN, |f| 100.0 * f)
+                r.fraction_of_limit()
+                    .map_or("-".to_string(), |f| format!("{:.1}%", 100.0 * f))
             );
         }
     }

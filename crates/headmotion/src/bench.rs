@@ -532,13 +532,14 @@ impl Report {
             let (bound, frac) = match c.roofline {
                 Some(r) => (
                     r.label(),
-                    r.fraction_of_limit().map_or(f64::NAN, |f| 100.0 * f),
+                    r.fraction_of_limit()
+                        .map_or("-".to_string(), |f| format!("{:.1}%", 100.0 * f)),
                 ),
-                None => ("-", f64::NAN),
+                None => ("-", "-".to_string()),
             };
             let _ = writeln!(
                 s,
-                "{:<18} {:<6} {:<7} {:>6} {:>11.3} {:>11.2} {:>9.1} {:>6.1}% {:>14.0} {:>9} {:>7.1}%",
+                "{:<18} {:<6} {:<7} {:>6} {:>11.3} {:>11.2} {:>9.1} {:>6.1}% {:>14.0} {:>9} {:>8}",
                 c.kind.as_str(),
                 c.preset,
                 storage_name(c.storage),

@@ -110,13 +110,44 @@ pub fn attend_cached_f16(
         }
     }
     let (wk, wv) = widen[..2 * cap * e].split_at_mut(cap * e);
-    for (d, &h) in wk.iter_mut().zip(&keys[..cap * e]) {
+    load_f16(&keys[..cap * e], wk);
+    load_f16(&values[..cap * e], wv);
+    attend_cached(q, wk, wv, cap, n, newest, heads, out, scores);
+}
+
+/// Widens IEEE halves `src` into `dst` (same length), exactly: `vcvtph2ps` with AVX-512, else
+/// [`f16_to_f32`].
+pub fn load_f16(src: &[u16], dst: &mut [f32]) {
+    assert_eq!(src.len(), dst.len(), "load_f16: lengths");
+    #[cfg(target_arch = "x86_64")]
+    {
+        if super::linear::has_avx512() {
+            // SAFETY: AVX-512F was detected at run time; lengths checked above.
+            unsafe { load_f16_avx512(src, dst) };
+            return;
+        }
+    }
+    for (d, &h) in dst.iter_mut().zip(src) {
         *d = f16_to_f32(h);
     }
-    for (d, &h) in wv.iter_mut().zip(&values[..cap * e]) {
-        *d = f16_to_f32(h);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn load_f16_avx512(src: &[u16], dst: &mut [f32]) {
+    // SAFETY: every access below is inside the two slices of equal length (checked by the caller).
+    unsafe {
+        use std::arch::x86_64::*;
+        let mut i = 0;
+        while i + 16 <= src.len() {
+            let h = _mm256_loadu_si256(src.as_ptr().add(i) as *const __m256i);
+            _mm512_storeu_ps(dst.as_mut_ptr().add(i), _mm512_cvtph_ps(h));
+            i += 16;
+        }
+        for j in i..src.len() {
+            dst[j] = f16_to_f32(src[j]);
+        }
     }
-    attend_impl(q, wk, wv, cap, n, newest, heads, out, scores);
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -586,6 +617,20 @@ mod tests {
             ] {
                 check_ring(storage, t_len, e, heads, window, 7 + t_len as u64);
             }
+        }
+    }
+
+    #[test]
+    fn load_f16_widens_like_the_scalar_conversion() {
+        let src: Vec<u16> = (0..77u16).map(|i| i.wrapping_mul(851)).collect();
+        let mut got = vec![0.0f32; src.len()];
+        load_f16(&src, &mut got);
+        for (g, &h) in got.iter().zip(&src) {
+            let want = f16_to_f32(h);
+            assert!(
+                g.to_bits() == want.to_bits() || (g.is_nan() && want.is_nan()),
+                "{h:#x}"
+            );
         }
     }
 
