@@ -22,7 +22,7 @@ cp "$tmp/run1.txt" reports/bench/threads.txt
 import json, statistics, sys
 from pathlib import Path
 tmp, reps, load, cmd = Path(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4]
-runs = [json.loads((tmp / f"run{r}.json").read_text())["threaded"] for r in range(1, reps + 1)]
+runs = [json.loads((tmp / f"run{r}.json").read_text())["crowd_threads"] for r in range(1, reps + 1)]
 rows = {}
 for run in runs:
     for c in run:
