@@ -65,7 +65,10 @@ from training import export, models  # noqa: E402
 
 #: Our preset names -> ``training.models.PRESETS`` keys ("shipped" is the size the shipped models are
 #: trained at, ``--preset cpu`` of ``training.train``).
-PRESET_KEYS = {"paper": "paper", "shipped": "cpu"}
+PRESET_KEYS = {"paper": "paper", "shipped": "cpu", "v2": None}
+#: ``v2``: the shipped weights files themselves (semantic state, latent noise; assets/models), timed in the
+#: crate and PyTorch only: the ONNX step graph and the candle graphs here have no semantic decode.
+V2_RUNTIMES = ("crate", "torch")
 KIND_SHORT = {"suhmo-rnn": "rnn", "suhmo-transformer": "transformer"}
 RUNTIMES = ("crate", "torch", "onnxruntime", "candle")
 CHECK_STEPS = 8                 # free-running frames compared across runtimes before timing
@@ -199,6 +202,9 @@ def prepare_models(cfg: BenchConfig) -> list[ModelCase]:
     out = []
     for kind in cfg.kinds:
         for preset in cfg.presets:
+            if preset == "v2":
+                out.append(prepare_v2(kind, cfg, frames, vel0))
+                continue
             gcfg = models.GenConfig.preset(kind, PRESET_KEYS[preset])
             stem = f"{KIND_SHORT[kind]}-{preset}"
             case = ModelCase(kind, preset, gcfg.sizes(), cfg.cache / f"{stem}.safetensors",
@@ -217,6 +223,38 @@ def prepare_models(cfg: BenchConfig) -> list[ModelCase]:
                       str(case.start))
             out.append(case)
     return out
+
+
+def v2_macs(c) -> int:
+    """Multiply-adds per row and frame of a shipped (semantic) generator, as the crate counts them."""
+    d, tok = c.width, c.step_in
+    if c.kind == "suhmo-rnn":
+        h, m = c.hidden, c.mlp
+        return 4 * h * (tok + 2 * h) + m * (h + tok) + m * m + d * m
+    e = c.embed
+    return tok * e + c.layers * (8 * e * e + 2 * e * c.ff + 4 * c.context * e) + e * c.head_hidden + c.head_hidden * d
+
+
+def prepare_v2(kind: str, cfg: BenchConfig, frames: np.ndarray, vel0: np.ndarray) -> ModelCase:
+    """The shipped weights file of ``kind`` as a case (no export; its start file as for the others)."""
+    from safetensors.numpy import save_file
+
+    weights = ROOT / "assets" / "models" / f"{kind}.safetensors"
+    if not weights.is_file():
+        raise BenchError(f"{weights} not found: the v2 preset times the shipped weights files")
+    stem = f"{KIND_SHORT[kind]}-v2"
+    gen = export.load(weights)
+    case = ModelCase(kind, "v2", {**gen.cfg.sizes(), "state": gen.cfg.state, "modes": gen.cfg.modes,
+                                  "latent": gen.cfg.latent}, weights,
+                     cfg.cache / f"{stem}.start.safetensors", cfg.cache / f"{stem}.onnx")
+    case.params = models.count_params(gen)
+    case.macs_per_row = v2_macs(gen.cfg)
+    case.window = gen.cfg.context if kind == "suhmo-transformer" else 0
+    with torch.inference_mode():
+        s, _ = gen.begin(torch.from_numpy(frames[:2, None]), torch.from_numpy(vel0[:2]))
+        pos = torch.stack([s.advance() for _ in range(CHECK_STEPS)]).numpy()
+    save_file({"start.frames": frames, "start.vel0": vel0, "torch.pos": np.ascontiguousarray(pos)}, str(case.start))
+    return case
 
 
 # --------------------------------------------------------------------------------------------------
@@ -527,6 +565,11 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
     for m in mcases:
         L.append(f"| {m.name} | {json.dumps(m.sizes)} | {m.params:,} | {m.macs_per_row:,} | "
                  f"{4 * m.params / 2**20:.1f} |")
+    if any(m.preset == "v2" for m in mcases):
+        L.append("`*-v2` rows: the shipped weights files (semantic state, latent noise), timed in the crate and "
+                 "PyTorch eager (`Stream.advance`: the whole step with the bound and the decode); ONNX Runtime and "
+                 "candle are not run on them, because this script's ONNX step graph and candle graphs have no "
+                 "semantic decode.\n")
     L.append("\n## One frame, 1 thread\n")
     rts = [r for r in RUNTIMES if r in cfg.runtimes]
     if any(c["runtime"] == "crate-f16kv" for c in res.cases):
@@ -595,7 +638,10 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
         L.append("| model | runtime | max abs diff vs PyTorch |")
         L.append("|---|---|---:|")
         for c in res.checks:
-            L.append(f"| {c['model']} | {c['runtime']} ({c['what']}) | {c['max_abs_diff']:.2e} |")
+            v2 = c["model"].endswith("-v2")
+            L.append(f"| {c['model']} | {c['runtime']} ({c['what']}) | "
+                     + ("n/a: the latent noise is drawn independently (the parity fixtures replay it) |" if v2
+                        else f"{c['max_abs_diff']:.2e} |"))
     cb = res.crate_bench
     if cb:
         L.append("\n## The crate's own bench (`cargo bench -p headmotion`, random weights, Rust presets)\n")
@@ -648,9 +694,10 @@ def run(cfg: BenchConfig, argv: list[str]) -> Results:
                    "macs_per_row": m.macs_per_row, "weights": str(m.weights)} for m in mcases]
     for m in mcases:
         base = {"model": m.name, "kind": m.kind, "preset": m.preset}
-        if rust_rts:
-            print(f"[{m.name}] rust: {', '.join(rust_rts)}", flush=True)
-            rep = run_rust(binary, m, cfg, rust_rts)
+        rrts = [r for r in rust_rts if m.preset != "v2" or r in V2_RUNTIMES]
+        if rrts:
+            print(f"[{m.name}] rust: {', '.join(rrts)}", flush=True)
+            rep = run_rust(binary, m, cfg, rrts)
             res.machine.setdefault("candle", rep.get("candle_version"))
             for c in rep["cases"]:
                 res.cases.append({**base, **c, "rows": 2 * c["characters"]})
@@ -661,7 +708,7 @@ def run(cfg: BenchConfig, argv: list[str]) -> Results:
             for ch in tqdm(cfg.characters, desc=f"[{m.name}] torch", leave=False):
                 res.cases.append({**base, "runtime": "torch", "characters": ch, "rows": 2 * ch,
                                   **time_torch(m, ch, cfg)})
-        if "onnxruntime" in cfg.runtimes:
+        if "onnxruntime" in cfg.runtimes and m.preset != "v2":
             export_onnx(m)
             for ch in tqdm(cfg.characters, desc=f"[{m.name}] onnxruntime", leave=False):
                 r = time_ort(m, ch, cfg)
@@ -710,7 +757,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=BenchConfig.cache,
                     help="folder for the exported weights, start files and ONNX graphs (default: %(default)s)")
     ap.add_argument("--kinds", default="rnn,transformer", help="comma list of rnn, transformer (default: %(default)s)")
-    ap.add_argument("--presets", default="shipped,paper", help="comma list of shipped, paper (default: %(default)s)")
+    ap.add_argument("--presets", default="shipped,paper", help="comma list of shipped, paper, v2 (the shipped "
+                    "weights files: crate and PyTorch only) (default: %(default)s)")
     ap.add_argument("--chars", default="1,64,256", help="crowd sizes in characters (pairs) (default: %(default)s)")
     ap.add_argument("--seconds", type=float, default=1.0, help="timing budget per case and runtime, seconds (default: %(default)s)")
     ap.add_argument("--runtimes", default=",".join(RUNTIMES), help="comma list of runtimes (default: %(default)s)")
