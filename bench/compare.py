@@ -67,8 +67,8 @@ from training import export, models  # noqa: E402
 #: trained at, ``--preset cpu`` of ``training.train``).
 PRESET_KEYS = {"paper": "paper", "shipped": "cpu", "v2": None}
 #: ``v2``: the shipped weights files themselves (semantic state, latent noise; assets/models), timed in the
-#: crate and PyTorch only: the ONNX step graph and the candle graphs here have no semantic decode.
-V2_RUNTIMES = ("crate", "torch")
+#: crate, PyTorch and ONNX Runtime (``_SemanticStep``); not candle (its graphs here have no semantic decode).
+V2_RUNTIMES = ("crate", "torch", "onnxruntime")
 KIND_SHORT = {"suhmo-rnn": "rnn", "suhmo-transformer": "transformer"}
 RUNTIMES = ("crate", "torch", "onnxruntime", "candle")
 CHECK_STEPS = 8                 # free-running frames compared across runtimes before timing
@@ -325,12 +325,67 @@ class _TransformerStep(torch.nn.Module):
         return tuple(out)
 
 
+class _SemanticStep(torch.nn.Module):
+    """A semantic (v2) generator's whole step, as ``Stream.advance`` without teacher forcing:
+    ``(x, partner, z, s_ref, centre, ref_pose, ident, *state) -> (x_next, pos, *state')`` with
+    ``x = [S, V]``, ``z`` the latent of this step (an input: the crate draws it, ONNX Runtime is given it),
+    the head, the leak or delta update, the bound and the decode to landmarks ``pos (B,136)``."""
+
+    def __init__(self, gen):
+        super().__init__()
+        self.gen = gen
+        self.rnn = isinstance(gen, models.SuhmoRNN)
+
+    def forward(self, x, partner, z, s_ref, centre, ref_pose, ident, *state):
+        gen, d = self.gen, self.gen.cfg.width
+        xin = gen.norm_in(x)
+        if gen.cfg.latent:
+            xin = torch.cat([xin, z], -1)
+        if self.rnn:
+            st = tuple(state)
+        else:
+            base = gen.start(None, None, None)
+            st = [{**b, "sk": state[4 * l], "sv": state[4 * l + 1], "ck": state[4 * l + 2],
+                   "cv": state[4 * l + 3]} for l, b in enumerate(base)]
+        g, new = gen.step(xin, st, partner, None)
+        g = gen.head_map(g)
+        s = x[:, :d]
+        if gen.cfg.output == "delta":
+            raw = s_ref + g
+        elif gen.cfg.leak != 1.0:
+            raw = s_ref + gen.cfg.leak * (s - s_ref) + g
+        else:
+            raw = s + g
+        s_next, _ = gen.face.bound_state(raw, centre)
+        pos = gen.face.decode(s_next, ref_pose, ident)
+        out = [torch.cat([s_next, s_next - s], -1), pos]
+        if self.rnn:
+            out += list(new)
+        else:
+            for dct in new:
+                out += [dct["sk"], dct["sv"], dct["ck"], dct["cv"]]
+        return tuple(out)
+
+
+#: Inputs of the semantic step that stay fixed while timing (bound once for both buffer sets).
+SEMANTIC_CONST = ("z", "s_ref", "centre", "ref_pose", "ident")
+
+
 def step_module(gen) -> tuple[torch.nn.Module, list[str]]:
     """The one-step wrapper of ``gen`` and its state names (inputs; outputs add ``_out``)."""
-    if isinstance(gen, models.SuhmoRNN):
-        return _RnnStep(gen).eval(), ["h", "c", "pool"]
-    names = [f"{n}{l}" for l in range(gen.cfg.layers) for n in ("sk", "sv", "ck", "cv")]
-    return _TransformerStep(gen).eval(), names
+    rnn = isinstance(gen, models.SuhmoRNN)
+    names = ["h", "c", "pool"] if rnn else [f"{n}{l}" for l in range(gen.cfg.layers) for n in ("sk", "sv", "ck", "cv")]
+    if gen.cfg.semantic:
+        return _SemanticStep(gen).eval(), names
+    return (_RnnStep(gen) if rnn else _TransformerStep(gen)).eval(), names
+
+
+def semantic_inputs(gen, stream: models.Stream) -> dict[str, np.ndarray]:
+    """The fixed inputs of :class:`_SemanticStep` for ``stream`` (z: the latent of its current step)."""
+    rows = stream.s.shape[0]
+    z = (stream.latent.at(stream.t) if stream.latent is not None else torch.zeros(rows, 0))
+    return {"z": z.numpy().copy(), "s_ref": stream.s_ref.numpy().copy(), "centre": stream.centre.numpy().copy(),
+            "ref_pose": stream.ref_pose.numpy().copy(), "ident": stream.ident.numpy().copy()}
 
 
 def state_arrays(gen, stream: models.Stream) -> list[np.ndarray]:
@@ -345,9 +400,12 @@ def export_onnx(case: ModelCase) -> None:
     mod, names = step_module(gen)
     _, stream = torch_stream(case, 2, 0)
     x = torch.cat([stream.s, stream.v], -1).numpy().copy()                 # plain (not inference) tensors
+    consts = semantic_inputs(gen, stream) if gen.cfg.semantic else {}
     args = (torch.from_numpy(x), torch.from_numpy(stream.partner.numpy().copy()),
+            *[torch.from_numpy(v) for v in consts.values()],
             *[torch.from_numpy(a) for a in state_arrays(gen, stream)])
-    ins, outs = ["x", "partner", *names], ["x_out", *[n + "_out" for n in names]]
+    ins = ["x", "partner", *consts, *names]
+    outs = ["x_out", *(["pos"] if consts else []), *[n + "_out" for n in names]]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         torch.onnx.export(mod, args, str(case.onnx), input_names=ins, output_names=outs, opset_version=17,
@@ -366,27 +424,35 @@ def time_ort(case: ModelCase, chars: int, cfg: BenchConfig, threads: int = 1) ->
     x = torch.cat([stream.s, stream.v], -1).numpy().copy()
     state = state_arrays(gen, stream)
     partner = stream.partner.numpy().astype(np.int64)
+    consts = semantic_inputs(gen, stream) if gen.cfg.semantic else {}
     with torch.inference_mode():
-        ref = mod(torch.from_numpy(x), stream.partner, *[torch.from_numpy(a) for a in state])
+        ref = mod(torch.from_numpy(x), stream.partner, *[torch.from_numpy(v) for v in consts.values()],
+                  *[torch.from_numpy(a) for a in state])
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
     so.inter_op_num_threads = 1
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     sess = ort.InferenceSession(str(case.onnx), so, providers=["CPUExecutionProvider"])
-    got = sess.run(None, {"x": x, "partner": partner, **dict(zip(names, state))})
+    got = sess.run(None, {"x": x, "partner": partner, **consts, **dict(zip(names, state))})
     diff = max(float(np.abs(a - b.numpy()).max()) for a, b in zip(got, ref))
     # two buffer sets A, B: step even reads A writes B, odd reads B writes A
     sets = [[ort.OrtValue.ortvalue_from_numpy(a.copy()) for a in [x, *state]] for _ in range(2)]
     pv = ort.OrtValue.ortvalue_from_numpy(partner)
+    cv = {k: ort.OrtValue.ortvalue_from_numpy(v) for k, v in consts.items()}
+    pos = ort.OrtValue.ortvalue_from_numpy(np.zeros((rows, models.N_COORDS), np.float32)) if consts else None
     bindings = []
     for src, dst in ((0, 1), (1, 0)):
         b = sess.io_binding()
         b.bind_ortvalue_input("partner", pv)
+        for k, v in cv.items():
+            b.bind_ortvalue_input(k, v)
         for n, v in zip(["x", *names], sets[src]):
             b.bind_ortvalue_input(n, v)
         for n, v in zip(["x", *names], sets[dst]):
             b.bind_ortvalue_output(n + "_out", v)
+        if pos is not None:
+            b.bind_ortvalue_output("pos", pos)
         bindings.append(b)
     ro = ort.RunOptions()
     i = [0]
@@ -566,10 +632,10 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
         L.append(f"| {m.name} | {json.dumps(m.sizes)} | {m.params:,} | {m.macs_per_row:,} | "
                  f"{4 * m.params / 2**20:.1f} |")
     if any(m.preset == "v2" for m in mcases):
-        L.append("`*-v2` rows: the shipped weights files (semantic state, latent noise), timed in the crate and "
-                 "PyTorch eager (`Stream.advance`: the whole step with the bound and the decode); ONNX Runtime and "
-                 "candle are not run on them, because this script's ONNX step graph and candle graphs have no "
-                 "semantic decode.\n")
+        L.append("`*-v2` rows: the shipped weights files (semantic state, latent noise), timed in the crate, "
+                 "PyTorch eager (`Stream.advance`: the whole step with the bound and the decode) and ONNX Runtime "
+                 "(the same step exported, the step's latent given as an input, which the crate draws itself); "
+                 "candle is not run on them (its graphs here have no semantic decode).\n")
     L.append("\n## One frame, 1 thread\n")
     rts = [r for r in RUNTIMES if r in cfg.runtimes]
     if any(c["runtime"] == "crate-f16kv" for c in res.cases):
@@ -638,7 +704,7 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
         L.append("| model | runtime | max abs diff vs PyTorch |")
         L.append("|---|---|---:|")
         for c in res.checks:
-            v2 = c["model"].endswith("-v2")
+            v2 = c["model"].endswith("-v2") and c["runtime"] != "onnxruntime"   # ORT gets the same z
             L.append(f"| {c['model']} | {c['runtime']} ({c['what']}) | "
                      + ("n/a: the latent noise is drawn independently (the parity fixtures replay it) |" if v2
                         else f"{c['max_abs_diff']:.2e} |"))
@@ -708,7 +774,7 @@ def run(cfg: BenchConfig, argv: list[str]) -> Results:
             for ch in tqdm(cfg.characters, desc=f"[{m.name}] torch", leave=False):
                 res.cases.append({**base, "runtime": "torch", "characters": ch, "rows": 2 * ch,
                                   **time_torch(m, ch, cfg)})
-        if "onnxruntime" in cfg.runtimes and m.preset != "v2":
+        if "onnxruntime" in cfg.runtimes:
             export_onnx(m)
             for ch in tqdm(cfg.characters, desc=f"[{m.name}] onnxruntime", leave=False):
                 r = time_ort(m, ch, cfg)
@@ -758,7 +824,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="folder for the exported weights, start files and ONNX graphs (default: %(default)s)")
     ap.add_argument("--kinds", default="rnn,transformer", help="comma list of rnn, transformer (default: %(default)s)")
     ap.add_argument("--presets", default="shipped,paper", help="comma list of shipped, paper, v2 (the shipped "
-                    "weights files: crate and PyTorch only) (default: %(default)s)")
+                    "weights files: crate, PyTorch, ONNX Runtime) (default: %(default)s)")
     ap.add_argument("--chars", default="1,64,256", help="crowd sizes in characters (pairs) (default: %(default)s)")
     ap.add_argument("--seconds", type=float, default=1.0, help="timing budget per case and runtime, seconds (default: %(default)s)")
     ap.add_argument("--runtimes", default=",".join(RUNTIMES), help="comma list of runtimes (default: %(default)s)")
