@@ -194,8 +194,6 @@ def start_inputs(rows: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 def prepare_models(cfg: BenchConfig) -> list[ModelCase]:
     """Exports every (kind, preset) model with ``export.save`` and writes its start file."""
-    from safetensors.numpy import save_file
-
     cfg.cache.mkdir(parents=True, exist_ok=True)
     rows = 2 * max(cfg.characters)
     frames, vel0 = start_inputs(rows, cfg.seed)
@@ -216,13 +214,19 @@ def prepare_models(cfg: BenchConfig) -> list[ModelCase]:
             case.params = models.count_params(gen)
             case.macs_per_row = macs_per_row(kind, case.sizes)
             case.window = case.sizes.get("context", 0)
-            with torch.inference_mode():
-                s, _ = gen.begin(torch.from_numpy(frames[:2, None]), torch.from_numpy(vel0[:2]))
-                pos = torch.stack([s.advance() for _ in range(CHECK_STEPS)]).numpy()    # (S,2,136)
-            save_file({"start.frames": frames, "start.vel0": vel0, "torch.pos": np.ascontiguousarray(pos)},
-                      str(case.start))
+            write_start(gen, case, frames, vel0)
             out.append(case)
     return out
+
+
+def write_start(gen, case: ModelCase, frames: np.ndarray, vel0: np.ndarray) -> None:
+    """The start file of ``case``: the start rows and PyTorch's first ``CHECK_STEPS`` frames of pair 0."""
+    from safetensors.numpy import save_file
+
+    with torch.inference_mode():
+        s, _ = gen.begin(torch.from_numpy(frames[:2, None]), torch.from_numpy(vel0[:2]))
+        pos = torch.stack([s.advance() for _ in range(CHECK_STEPS)]).numpy()    # (S,2,136)
+    save_file({"start.frames": frames, "start.vel0": vel0, "torch.pos": np.ascontiguousarray(pos)}, str(case.start))
 
 
 def v2_macs(c) -> int:
@@ -237,8 +241,6 @@ def v2_macs(c) -> int:
 
 def prepare_v2(kind: str, cfg: BenchConfig, frames: np.ndarray, vel0: np.ndarray) -> ModelCase:
     """The shipped weights file of ``kind`` as a case (no export; its start file as for the others)."""
-    from safetensors.numpy import save_file
-
     weights = ROOT / "assets" / "models" / f"{kind}.safetensors"
     if not weights.is_file():
         raise BenchError(f"{weights} not found: the v2 preset times the shipped weights files")
@@ -250,10 +252,7 @@ def prepare_v2(kind: str, cfg: BenchConfig, frames: np.ndarray, vel0: np.ndarray
     case.params = models.count_params(gen)
     case.macs_per_row = v2_macs(gen.cfg)
     case.window = gen.cfg.context if kind == "suhmo-transformer" else 0
-    with torch.inference_mode():
-        s, _ = gen.begin(torch.from_numpy(frames[:2, None]), torch.from_numpy(vel0[:2]))
-        pos = torch.stack([s.advance() for _ in range(CHECK_STEPS)]).numpy()
-    save_file({"start.frames": frames, "start.vel0": vel0, "torch.pos": np.ascontiguousarray(pos)}, str(case.start))
+    write_start(gen, case, frames, vel0)
     return case
 
 

@@ -33,8 +33,7 @@ load=$(cut -d' ' -f1-3 /proc/loadavg)
     /^model / { next }
     /^roofline limits/ { print ""; print "**" model "**: " substr($0, 1); print ""; next }
     /^characters/ { print "| characters | block rows | kv | steps | median ms | p95 ms | us/character | characters in 40 ms | bound | % limit |"; print "|---:|---:|---|---:|---:|---:|---:|---:|---|---:|"; next }
-    NF >= 9 { if (NF == 9) { $10 = $9; $9 = $8; $8 = $7; $7 = $6; $6 = $5; $5 = $4; $4 = $3; $3 = "-" }
-              printf "| %s | %s | %s | %s | %s | %s | %s | %s | %s | %s |\n", $1, $2, $3, $4, $5, $6, $7, $8, $9, $10 }
+    NF == 10 { printf "| %s | %s | %s | %s | %s | %s | %s | %s | %s | %s |\n", $1, $2, $3, $4, $5, $6, $7, $8, $9, $10 }
   ' "$raw"
 } > "$out"
 echo "wrote $out"

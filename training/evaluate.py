@@ -84,6 +84,10 @@ class RealData:
     test: list
     source: str
 
+    def every(self) -> list:
+        """Every piece of the three splits (the long-stream band reference pools them)."""
+        return [*self.train, *self.val, *self.test]
+
 
 def load_real(data_dir: str | None, test_data: str | None) -> RealData:
     """real_train and real_val from ``data_dir`` (default ../shared/data); real_test from its test split, or
@@ -309,7 +313,7 @@ def evaluate(rows: list[Row], real: RealData, frozen: M.FrozenTierA, enc, st: Se
         lag = LE.longest_lag(real.test)
         lreal = LE.real_stats(real.test, frozen, lag, seed=11)
         lfloor = LE.real_stats(real.val, frozen, min(lag, LE.longest_lag(real.val)), seed=12)
-        band_pieces = [*real.train, *real.val, *real.test]
+        band_pieces = real.every()
         LE.use_band_reference(lreal, LE.band_reference(band_pieces))
     except LE.LongEvalError as e:  # too little long real data for the long-horizon reference
         log(f"warning: the 60-s view is skipped: {e}")
@@ -886,7 +890,7 @@ def run_long(args, argv, log) -> int:
     judged, other = (real.val, real.test) if args.people == "val" else (real.test, real.val)
     floor_name = REAL_FLOOR if args.people == "test" else "real (test vs val)"
     result = LE.run(rows, judged, other, frozen, st, log=log, floor_name=floor_name,
-                    band_pieces=[*real.train, *real.val, *real.test])
+                    band_pieces=real.every())
     info = {"command": "python -m training.evaluate " + " ".join(argv),
             "test_data": real.source if args.people == "test" else "the val split (checkpoint selection)",
             "frozen_sha256": M.sha256_file(FROZEN_PATH), "cli": (str(cli_used.resolve().relative_to(ROOT)) if cli_used and cli_used.resolve().is_relative_to(ROOT)

@@ -66,6 +66,7 @@ SEGMENT = 500          # frames analysed at each minute (the 20 s ending at it)
 NPERSEG = 250          # Welch segment: 10 s, resolution 0.1 Hz
 BANDS = ((0.1, 0.5), (0.5, 2.0), (2.0, 6.0), (6.0, 12.5))
 BAND_NAMES = tuple(f"{lo:g}_{hi:g}" for lo, hi in BANDS)
+BAND_KEYS = tuple(f"{k}_{b}" for k in ("pose", "shape") for b in BAND_NAMES)  # the 8 ratios the band rule judges
 POSE_QUANTITIES = ("logscale", "roll", "trans")
 MAX_LAG_S = 20.0
 MIN_LAG_PIECES = 8     # the longest real lag must be reached by at least this many pieces
@@ -246,9 +247,8 @@ def band_spread(ref: BandReference, n_splits: int = 2000, seed: int = 0) -> dict
         rs.append(band_ratios(pose[a].mean(0), shape[a].mean(0), pose[b].mean(0), shape[b].mean(0)))
     rs = np.array(rs)
     ok = ((rs >= BAND_RANGE[0]) & (rs <= BAND_RANGE[1])).all(1)
-    keys = [f"pose_{b}" for b in BAND_NAMES] + [f"shape_{b}" for b in BAND_NAMES]
     return {"people": k, "half": k // 2, "splits": n_splits, "pass_rate": float(ok.mean()),
-            "bands": {key: [float(v) for v in np.percentile(rs[:, i], [5, 50, 95])] for i, key in enumerate(keys)}}
+            "bands": {key: [float(v) for v in np.percentile(rs[:, i], [5, 50, 95])] for i, key in enumerate(BAND_KEYS)}}
 
 
 def use_band_reference(s: "Stats", ref: BandReference) -> "Stats":
@@ -267,8 +267,7 @@ def floor_band_metrics(floor_pieces, band_pieces) -> dict:
     mine = band_reference([p for p in floor_pieces if p.person in fp])
     others = band_reference(band_pieces, exclude_people=fp)
     r = band_ratios(mine.pose, mine.shape, others.pose, others.shape)
-    keys = [f"pose_{b}" for b in BAND_NAMES] + [f"shape_{b}" for b in BAND_NAMES]
-    return {k: float(v) for k, v in zip(keys, r)}
+    return {k: float(v) for k, v in zip(BAND_KEYS, r)}
 
 
 def longest_lag(pieces) -> int:
@@ -372,7 +371,7 @@ def checks(m: dict) -> dict:
     pin = m.get("pose_in_range", float("nan"))
     out["pose_in_range"] = (bool(np.isfinite(pin) and pin >= 0.95), pin - 0.95)
     out["speed_ratio"] = _inside(m.get("speed_ratio", float("nan")), *SPEED_RANGE)
-    bands = [_inside(m.get(f"{k}_{b}", float("nan")), *BAND_RANGE) for k in ("pose", "shape") for b in BAND_NAMES]
+    bands = [_inside(m.get(k, float("nan")), *BAND_RANGE) for k in BAND_KEYS]
     out["bands"] = (all(p for p, _ in bands), min((mg for _, mg in bands), default=float("nan")))
     for k, key in (("shape_fd", "shape_fd_ratio"), ("residual", "residual_ratio")):
         v = m.get(key, float("nan"))
@@ -722,16 +721,19 @@ def _band_line(result: dict) -> str:
     return f"{b.get('band_pieces', '?')} pieces, {b.get('band_seconds', 0):.0f} s, {b.get('band_people', '?')} people"
 
 
-def _band_keys() -> list[str]:
-    return [f"pose_{b}" for b in BAND_NAMES] + [f"shape_{b}" for b in BAND_NAMES]
+def outside_spread(m: dict, spread: dict) -> list[str]:
+    """The band keys of a minute's metrics that lie outside (or are missing from) the real 5-95%
+    split-half interval of :func:`band_spread`."""
+    bands = spread.get("bands") or {}
+    return [k for k in BAND_KEYS if k in bands
+            and not (np.isfinite(m.get(k, np.nan)) and bands[k][0] <= m[k] <= bands[k][2])]
 
 
 def inside_spread(m: dict, spread: dict) -> tuple[int, int]:
-    """How many of a minute's 8 band ratios lie inside the real 5-95% split-half interval (diagnostic)."""
-    bands = spread.get("bands") or {}
-    inside = sum(1 for k in _band_keys() if k in bands and np.isfinite(m.get(k, np.nan))
-                 and bands[k][0] <= m[k] <= bands[k][2])
-    return inside, len(bands)
+    """How many of a minute's 8 band ratios lie inside the real 5-95% split-half interval (diagnostic),
+    and of how many."""
+    n = len(spread.get("bands") or {})
+    return n - len(outside_spread(m, spread)), n
 
 
 def _spread_section(result: dict) -> list[str]:
@@ -748,7 +750,7 @@ def _spread_section(result: dict) -> list[str]:
          "row's band ratios are therefore also shown against the real 5-95% interval of those split-half ratios "
          "(a diagnostic: the verdict above applies the rule as METRICS.md states it).", "",
          "| band | real split-half 5% | median | 95% |", "|---|---|---|---|"]
-    for k in _band_keys():
+    for k in BAND_KEYS:
         lo, md, hi = sp["bands"][k]
         L.append(f"| {k.replace('shape_', 'non-rigid ').replace('pose_', 'pose ').replace('_', '-')} Hz | "
                  f"{lo:.2f} | {md:.2f} | {hi:.2f} |")
@@ -763,8 +765,7 @@ def _spread_section(result: dict) -> list[str]:
                 cells.append("-")
                 continue
             i, t = inside_spread(v, sp)
-            out = [k for k in _band_keys() if k in sp["bands"] and not (np.isfinite(v.get(k, np.nan))
-                   and sp["bands"][k][0] <= v[k] <= sp["bands"][k][2])]
+            out = outside_spread(v, sp)
             cells.append(f"{i}/{t}" + (f" (out: {', '.join(o.replace('shape_', 'nr ').replace('pose_', 'pose ').replace('_', '-') for o in out)})" if out else ""))
         L.append(f"| {n} | " + " | ".join(cells) + " |")
     return L

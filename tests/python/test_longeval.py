@@ -202,7 +202,7 @@ def test_floor_band_metrics_never_puts_a_person_on_both_sides():
     m = L.floor_band_metrics(a, a + others)           # a (1x motion) against the others only (2x)
     ra, ro = L.band_reference(a), L.band_reference(others)
     want = L.band_ratios(ra.pose, ra.shape, ro.pose, ro.shape)
-    np.testing.assert_allclose([m[k] for k in L._band_keys()], want, rtol=1e-12)
+    np.testing.assert_allclose([m[k] for k in L.BAND_KEYS], want, rtol=1e-12)
     assert (want < 0.7).all()                          # 2x the motion: every band well above a's
     assert L.floor_band_metrics([data.Piece("s#0", "s", "s", 0, a[0].landmarks[:100])], others) == {}
 
@@ -245,7 +245,7 @@ def test_real_held_back_clips_pass_and_jittered_fail(real_ref):
     # one held-back person's band ratios lie inside the range of the reference people's own ratios
     people = list(bref.people.values())
     per = np.array([L.band_ratios(p[0], p[1], bref.pose, bref.shape) for p in people])
-    got = np.array([m[k] for k in L._band_keys()])
+    got = np.array([m[k] for k in L.BAND_KEYS])
     assert ((got >= per.min(0)) & (got <= per.max(0))).all(), (got, per.min(0), per.max(0))
     jit = x + np.random.default_rng(1).normal(0, 0.01, x.shape) * M.iod(x[:, :1])[:, :, None, None]
     mj = L.score(L.segment_stats(jit, x[:, 0], frozen), real, ffd, sizes, n * 100)

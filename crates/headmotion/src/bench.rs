@@ -238,10 +238,6 @@ pub struct Roofline {
     pub memory_s: f64,
     /// `true` when the memory limit is the larger (bandwidth-bound).
     pub bandwidth_bound: bool,
-    /// `true` when bandwidth-bound by this count yet faster than the DRAM bandwidth allows: the streamed
-    /// state was in cache (small crowds), so no DRAM fraction applies ([`Roofline::label`] says
-    /// `cache`).
-    pub in_cache: bool,
     /// The larger limit over the measured time: the fraction of the bounding limit reached.
     pub fraction: f64,
 }
@@ -249,23 +245,35 @@ pub struct Roofline {
 /// The roofline of a step of `rows` rows of `model` (its KV storage counted) measured at `step_s`
 /// seconds, against `peak_gflops` and `gbps`.
 pub fn roofline(model: &Model, rows: usize, step_s: f64, peak_gflops: f64, gbps: f64) -> Roofline {
-    let compute_s = 2.0 * model.macs_per_row_step() as f64 * rows as f64 / (peak_gflops * 1e9);
-    let memory_s = model.stream_bytes_per_row_step() as f64 * rows as f64 / (gbps * 1e9);
+    let flops = 2.0 * model.macs_per_row_step() as f64 * rows as f64;
+    let bytes = model.stream_bytes_per_row_step() as f64 * rows as f64;
+    roofline_of(flops, bytes, step_s, peak_gflops, gbps)
+}
+
+/// The roofline of a step of `flops` arithmetic and `bytes` of streamed state measured at `step_s`.
+pub fn roofline_of(flops: f64, bytes: f64, step_s: f64, peak_gflops: f64, gbps: f64) -> Roofline {
+    let compute_s = flops / (peak_gflops * 1e9);
+    let memory_s = bytes / (gbps * 1e9);
     let bandwidth_bound = memory_s > compute_s;
     let fraction = compute_s.max(memory_s) / step_s;
     Roofline {
         compute_s,
         memory_s,
         bandwidth_bound,
-        in_cache: bandwidth_bound && fraction > 1.0,
         fraction,
     }
 }
 
 impl Roofline {
+    /// Bandwidth-bound by this count yet faster than the DRAM bandwidth allows: the streamed state was
+    /// in cache (small crowds), so no DRAM fraction applies ([`Roofline::label`] says `cache`).
+    pub fn in_cache(&self) -> bool {
+        self.bandwidth_bound && self.fraction > 1.0
+    }
+
     /// `compute`, `memory` (DRAM bandwidth) or `cache` (see [`Roofline::in_cache`]).
     pub fn label(&self) -> &'static str {
-        if self.in_cache {
+        if self.in_cache() {
             "cache"
         } else if self.bandwidth_bound {
             "memory"
@@ -276,7 +284,7 @@ impl Roofline {
 
     /// The fraction of the bounding limit reached, `None` when the data was in cache.
     pub fn fraction_of_limit(&self) -> Option<f64> {
-        (!self.in_cache).then_some(self.fraction)
+        (!self.in_cache()).then_some(self.fraction)
     }
 }
 
@@ -458,8 +466,14 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
     let gbps = stream_read_gbps(5);
     for c in &mut cases {
         c.frac_peak /= peak;
-        let m = Model::random(config(c.kind, &c.preset)?, 1)?;
-        c.roofline = Some(roofline(&m, 2 * c.characters, c.step_s, peak, gbps));
+        let flops = c.gflops * 1e9 * c.step_s;
+        c.roofline = Some(roofline_of(
+            flops,
+            c.stream_bytes as f64,
+            c.step_s,
+            peak,
+            gbps,
+        ));
     }
     let report = Report {
         cpu: cpu_name(),

@@ -150,8 +150,9 @@ impl Model {
     /// This model with a Transformer's KV cache held as `storage` by every generator built from it.
     /// [`KvStorage::F16`] halves the cache (131 KB to 65 KB per row of the shipped model) and the bytes
     /// a crowd step streams, which bound large crowds; each cached key and value is rounded to the
-    /// nearest half, so frames move away from f32's (measured in `reports/bench/kv.md`), and the PyTorch
-    /// parity holds only for the default [`KvStorage::F32`]. No effect on RNNs.
+    /// nearest half, so frames move away from f32's (`tests/api.rs` bounds 60 frames well under a
+    /// pixel; speed: `reports/bench/compare.md`, column `crate-f16kv`), and the PyTorch parity holds only
+    /// for the default [`KvStorage::F32`]. No effect on RNNs.
     pub fn with_kv_storage(&self, storage: KvStorage) -> Model {
         let mut m = self.clone();
         m.kv_storage = storage;

@@ -109,13 +109,51 @@ impl RnnWeights {
     }
 }
 
-/// Rows that one block of [`RnnState::step`] carries through the whole network before the next block
+/// Rows that one block of a generator step carries through the whole network before the next block
 /// starts (a multiple of 2: whole pairs). A crowd's activations for all rows outgrow the caches (a
 /// 1,024-character crowd holds about 8 MB of gates alone); a block keeps its LSTM inputs, gates and MLP
 /// activations in L1/L2 while each layer's weights stream from L2 once per block. The kernels give every
 /// row the same bits whatever the batch (see [`linear`](crate::kernels::linear)), so blocking changes
-/// speed only. Chosen by `headmotion bench --block-rows` (reports/bench/blocks.md).
+/// speed only. 96 was the fastest of 32, 96, 192 and unblocked at 1,024 and 4,096 shipped-RNN characters
+/// (7.8 against 9.2 us per character unblocked at 4,096: `reports/bench/blocks.txt`, from `headmotion
+/// bench --block-rows`). The Transformer uses the same ([`crate::transformer::BLOCK_ROWS`]).
 pub const BLOCK_ROWS: usize = 96;
+
+/// `(first row, rows)` of each block of at most `block` rows covering `0 .. rows`.
+pub(crate) fn row_blocks(rows: usize, block: usize) -> impl Iterator<Item = (usize, usize)> {
+    (0..rows)
+        .step_by(block.max(1))
+        .map(move |r0| (r0, block.min(rows - r0)))
+}
+
+/// Per-block activations of an RNN step (and of the init MLP).
+#[derive(Clone, Debug)]
+struct Scratch {
+    lstm_in: Vec<f32>,
+    gates: Vec<f32>,
+    mlp_in: Vec<f32>,
+    m1: Vec<f32>,
+    m2: Vec<f32>,
+    init_a: Vec<f32>,
+    init_b: Vec<f32>,
+}
+
+impl Scratch {
+    /// Scratch for blocks of `n` rows.
+    fn new(w: &RnnWeights, n: usize) -> Result<Scratch, Error> {
+        let (h, m) = (w.config.hidden, w.config.mlp);
+        let token = 2 * w.config.state.width() + w.config.latent.channels;
+        Ok(Scratch {
+            lstm_in: try_zeroed(n * (token + 2 * h))?,
+            gates: try_zeroed(n * 4 * h)?,
+            mlp_in: try_zeroed(n * (h + token))?,
+            m1: try_zeroed(n * m)?,
+            m2: try_zeroed(n * m)?,
+            init_a: try_zeroed(n * 2 * h)?,
+            init_b: try_zeroed(n * 2 * h)?,
+        })
+    }
+}
 
 /// Preallocated recurrent state and scratch for `rows` rows (scratch for one block of at most
 /// [`BLOCK_ROWS`] rows).
@@ -126,13 +164,7 @@ pub struct RnnState {
     h: Vec<f32>,
     c: Vec<f32>,
     pool: Vec<f32>,
-    lstm_in: Vec<f32>,
-    gates: Vec<f32>,
-    mlp_in: Vec<f32>,
-    m1: Vec<f32>,
-    m2: Vec<f32>,
-    init_a: Vec<f32>,
-    init_b: Vec<f32>,
+    scratch: Scratch,
 }
 
 impl RnnState {
@@ -144,23 +176,15 @@ impl RnnState {
     /// Allocates everything for `rows` rows, stepped in blocks of `block` rows (rounded up to whole
     /// pairs; at least one pair). Any block size gives the same bits.
     pub fn with_block(w: &RnnWeights, rows: usize, block: usize) -> Result<Self, Error> {
-        let (h, m) = (w.config.hidden, w.config.mlp);
-        let token = 2 * w.config.state.width() + w.config.latent.channels;
+        let h = w.config.hidden;
         let block = block.max(2).next_multiple_of(2);
-        let b = rows.min(block);
         Ok(RnnState {
             rows,
             block,
             h: try_zeroed(rows * h)?,
             c: try_zeroed(rows * h)?,
             pool: try_zeroed(rows * h)?,
-            lstm_in: try_zeroed(b * (token + 2 * h))?,
-            gates: try_zeroed(b * 4 * h)?,
-            mlp_in: try_zeroed(b * (h + token))?,
-            m1: try_zeroed(b * m)?,
-            m2: try_zeroed(b * m)?,
-            init_a: try_zeroed(b * 2 * h)?,
-            init_b: try_zeroed(b * 2 * h)?,
+            scratch: Scratch::new(w, rows.min(block))?,
         })
     }
 
@@ -180,20 +204,17 @@ impl RnnState {
     ) {
         let hh = w.config.hidden;
         let tw = 2 * w.config.state.width();
-        let mut r0 = 0;
-        while r0 < n {
-            let nb = (n - r0).min(self.block);
-            let a = &mut self.init_a[..nb * 2 * hh];
+        for (r0, nb) in row_blocks(n, self.block) {
+            let a = &mut self.scratch.init_a[..nb * 2 * hh];
             linear(&x0[r0 * tw..(r0 + nb) * tw], nb, &w.init_fc1, a);
             relu(a);
-            let b = &mut self.init_b[..nb * 2 * hh];
+            let b = &mut self.scratch.init_b[..nb * 2 * hh];
             linear(a, nb, &w.init_fc2, b);
             for r in 0..nb {
                 let (src, g) = (&b[r * 2 * hh..(r + 1) * 2 * hh], row0 + r0 + r);
                 self.h[g * hh..(g + 1) * hh].copy_from_slice(&src[..hh]);
                 self.c[g * hh..(g + 1) * hh].copy_from_slice(&src[hh..]);
             }
-            r0 += nb;
         }
         let range = row0 * hh..(row0 + n) * hh;
         pair_max(
@@ -212,7 +233,7 @@ impl RnnState {
 
     /// One step over all rows: input tokens `x (rows, 2D + L)`, writes the head output `out (rows, D)`.
     /// Rows go through the network in blocks of [`RnnState::block_rows`] (all rows at once when a tap
-    /// listens, so it sees whole-batch stages).
+    /// listens, so it sees whole-batch stages: scratch for every row is allocated for that step).
     pub fn step(
         &mut self,
         w: &RnnWeights,
@@ -225,20 +246,16 @@ impl RnnState {
         let token = 2 * d + w.config.latent.channels;
         if let Some(t) = tap {
             t("pool", &self.pool);
-            if rows > self.block {
-                // a tap wants whole-batch stages: one block of every row, with scratch for it
-                let mut whole = self.clone_with_block(w, rows);
-                whole.step_block(w, x, out, 0, rows, tap);
-                self.h.copy_from_slice(&whole.h);
-                self.c.copy_from_slice(&whole.c);
-                self.pool.copy_from_slice(&whole.pool);
-                return;
+            if rows <= self.block {
+                return self.step_block(w, x, out, 0, rows, tap);
             }
-            return self.step_block(w, x, out, 0, rows, tap);
+            let whole = Scratch::new(w, rows).expect("scratch for a tapped step");
+            let block = std::mem::replace(&mut self.scratch, whole);
+            self.step_block(w, x, out, 0, rows, tap);
+            self.scratch = block;
+            return;
         }
-        let mut r0 = 0;
-        while r0 < rows {
-            let nb = (rows - r0).min(self.block);
+        for (r0, nb) in row_blocks(rows, self.block) {
             self.step_block(
                 w,
                 &x[r0 * token..(r0 + nb) * token],
@@ -247,17 +264,7 @@ impl RnnState {
                 nb,
                 &mut None,
             );
-            r0 += nb;
         }
-    }
-
-    /// A copy of the recurrent state with scratch for blocks of `block` rows (taps; allocates).
-    fn clone_with_block(&self, w: &RnnWeights, block: usize) -> Self {
-        let mut s = Self::with_block(w, self.rows, block).expect("scratch for a tapped step");
-        s.h.copy_from_slice(&self.h);
-        s.c.copy_from_slice(&self.c);
-        s.pool.copy_from_slice(&self.pool);
-        s
     }
 
     /// Rows `r0 .. r0 + n` (whole pairs, `n <= block`): tokens `x (n, 2D + L)`, head output `out (n, D)`.
@@ -280,25 +287,26 @@ impl RnnState {
             &mut self.c[rs.clone()],
             &mut self.pool[rs],
         );
-        let lstm_in = &mut self.lstm_in[..n * li];
+        let sc = &mut self.scratch;
+        let lstm_in = &mut sc.lstm_in[..n * li];
         for r in 0..n {
             let dst = &mut lstm_in[r * li..(r + 1) * li];
             dst[..token].copy_from_slice(&x[r * token..(r + 1) * token]);
             dst[token..token + hh].copy_from_slice(&pool[r * hh..(r + 1) * hh]);
             dst[token + hh..].copy_from_slice(&h[r * hh..(r + 1) * hh]);
         }
-        let gates = &mut self.gates[..n * 4 * hh];
+        let gates = &mut sc.gates[..n * 4 * hh];
         linear(lstm_in, n, &w.lstm, gates);
         lstm_pointwise(gates, n, hh, c, h);
         pair_max(h, n, hh, w.config.pair_mixing, pool);
         let mi = hh + token;
-        let mlp_in = &mut self.mlp_in[..n * mi];
+        let mlp_in = &mut sc.mlp_in[..n * mi];
         for r in 0..n {
             let dst = &mut mlp_in[r * mi..(r + 1) * mi];
             dst[..hh].copy_from_slice(&h[r * hh..(r + 1) * hh]);
             dst[hh..].copy_from_slice(&x[r * token..(r + 1) * token]);
         }
-        let (m1, m2) = (&mut self.m1[..n * m], &mut self.m2[..n * m]);
+        let (m1, m2) = (&mut sc.m1[..n * m], &mut sc.m2[..n * m]);
         linear(mlp_in, n, &w.out_fc1, m1);
         if let Some(t) = tap {
             t("h", h);

@@ -23,7 +23,7 @@ use crate::kernels::attention::{
 };
 use crate::kernels::linear::{linear, linear_naive, PackedLinear};
 use crate::kernels::norm::{layer_norm, layer_norm_naive, EPS};
-use crate::rnn::{lin, ln};
+use crate::rnn::{lin, ln, row_blocks};
 use crate::weights::{TensorSet, TransformerConfig};
 
 /// LeakyReLU slope of the feed-forward and head.
@@ -186,9 +186,9 @@ impl Cache {
 }
 
 /// Rows that one block of [`TransformerState::step`] carries through the whole network (whole pairs:
-/// cross attention reads the partner's cache of the same step). As [`crate::rnn::BLOCK_ROWS`], for the
-/// same reason: a block's activations stay in cache.
-pub const BLOCK_ROWS: usize = 96;
+/// cross attention reads the partner's cache of the same step): [`crate::rnn::BLOCK_ROWS`], for the
+/// same reason.
+pub const BLOCK_ROWS: usize = crate::rnn::BLOCK_ROWS;
 
 /// Per-block activations of a Transformer step.
 #[derive(Clone, Debug, Default)]
@@ -302,6 +302,15 @@ impl TransformerState {
         self.len[row]
     }
 
+    /// The key and value caches of self (`cross` false) or cross attention.
+    fn kv(&self, cross: bool) -> (&Cache, &Cache) {
+        if cross {
+            (&self.cross_k, &self.cross_v)
+        } else {
+            (&self.self_k, &self.self_v)
+        }
+    }
+
     /// Pushes the k, v parts of `self.qkv` (rows `r0 .. r0 + n`, block-local) into cache `cross` of
     /// layer `l`.
     fn push(
@@ -343,63 +352,57 @@ impl TransformerState {
         n_rows: usize,
     ) {
         let (e, w) = (cfg.embed, cfg.context);
+        // scratch out of `self` while the caches are borrowed (moves, no allocation)
+        let (mut scores, mut widen) = (
+            std::mem::take(&mut self.scores),
+            std::mem::take(&mut self.widen),
+        );
         for i in 0..n_rows {
             let r = r0 + i;
-            let src = if cross && cfg.pair_mixing { r ^ 1 } else { r };
+            // the row whose cache row r reads: the partner's for cross attention
+            let source = |r: usize| if cross && cfg.pair_mixing { r ^ 1 } else { r };
+            let src = source(r);
+            let (kc, vc) = self.kv(cross);
             if r + 1 < self.rows {
                 // the next row's window (a few KB, cold in a large crowd) is fetched while this one is
                 // computed: a crowd step otherwise waits on DRAM latency, not bandwidth
-                let next = if cross && cfg.pair_mixing {
-                    (r + 1) ^ 1
-                } else {
-                    r + 1
-                };
-                let nb = (l * self.rows + next) * w * e;
-                let (kc, vc) = if cross {
-                    (&self.cross_k, &self.cross_v)
-                } else {
-                    (&self.self_k, &self.self_v)
-                };
+                let nb = (l * self.rows + source(r + 1)) * w * e;
                 kc.prefetch(nb, w * e);
                 vc.prefetch(nb, w * e);
             }
             let n = (self.len[src] + 1).min(w as u64) as usize;
             let newest = (self.len[src] % w as u64) as usize;
-            let base = (l * self.rows + src) * w * e;
-            let (kc, vc) = if cross {
-                (&self.cross_k, &self.cross_v)
-            } else {
-                (&self.self_k, &self.self_v)
-            };
+            let win = (l * self.rows + src) * w * e..(l * self.rows + src + 1) * w * e;
             let q = &qkv[i * 3 * e..i * 3 * e + e];
             let out = &mut att[i * e..(i + 1) * e];
             match (kc, vc) {
                 (Cache::F32(k), Cache::F32(v)) => attend_cached(
                     q,
-                    &k[base..base + w * e],
-                    &v[base..base + w * e],
+                    &k[win.clone()],
+                    &v[win],
                     w,
                     n,
                     newest,
                     cfg.heads,
                     out,
-                    &mut self.scores,
+                    &mut scores,
                 ),
                 (Cache::F16(k), Cache::F16(v)) => attend_cached_f16(
                     q,
-                    &k[base..base + w * e],
-                    &v[base..base + w * e],
+                    &k[win.clone()],
+                    &v[win],
                     w,
                     n,
                     newest,
                     cfg.heads,
                     out,
-                    &mut self.scores,
-                    &mut self.widen,
+                    &mut scores,
+                    &mut widen,
                 ),
                 _ => unreachable!("the four caches share one storage"),
             }
         }
+        (self.scores, self.widen) = (scores, widen);
     }
 
     /// One token per row: input tokens `x (rows, 2D + L)` (`L` latent channels, SPEC 9.7), writes the
@@ -416,19 +419,18 @@ impl TransformerState {
         let cfg = w.config;
         let (rows, d) = (self.rows, cfg.state.width());
         let tw = x.len() / rows.max(1);
-        if tap.is_some() && rows > self.block {
-            let mut whole = self.scratch_for(&cfg, rows);
-            std::mem::swap(&mut whole, &mut self.scratch);
-            let block = std::mem::replace(&mut self.block, rows);
-            self.step_block(w, x, out, 0, rows, tap);
-            self.block = block;
-            std::mem::swap(&mut whole, &mut self.scratch);
-        } else if tap.is_some() {
-            self.step_block(w, x, out, 0, rows, tap);
+        if tap.is_some() {
+            // a tap sees whole-batch stages: every row in one block, with scratch for it
+            if rows <= self.block {
+                self.step_block(w, x, out, 0, rows, tap);
+            } else {
+                let whole = Scratch::new(&cfg, rows).expect("scratch for a tapped step");
+                let block = std::mem::replace(&mut self.scratch, whole);
+                self.step_block(w, x, out, 0, rows, tap);
+                self.scratch = block;
+            }
         } else {
-            let mut r0 = 0;
-            while r0 < rows {
-                let nb = (rows - r0).min(self.block);
+            for (r0, nb) in row_blocks(rows, self.block) {
                 self.step_block(
                     w,
                     &x[r0 * tw..(r0 + nb) * tw],
@@ -437,17 +439,11 @@ impl TransformerState {
                     nb,
                     &mut None,
                 );
-                r0 += nb;
             }
         }
         for v in self.len.iter_mut() {
             *v += 1;
         }
-    }
-
-    /// Scratch for blocks of `n` rows (allocates; the tapped whole-batch step).
-    fn scratch_for(&self, cfg: &TransformerConfig, n: usize) -> Scratch {
-        Scratch::new(cfg, n).expect("scratch for a tapped step")
     }
 
     /// Rows `r0 .. r0 + n` (whole pairs, `n <= block`): tokens `x (n, 2D + L)`, head output `out (n, D)`.
