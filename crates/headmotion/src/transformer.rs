@@ -19,7 +19,8 @@
 use crate::error::{try_zeroed, Error};
 use crate::kernels::activations::leaky_relu;
 use crate::kernels::attention::{
-    attend_cached, attend_cached_f16, attention_naive, store_f16, KvStorage,
+    attend_blocked, attend_blocked_f16, attend_cached, attend_cached_f16, attention_naive,
+    blocked_cap, blocked_supported, put_blocked_key, store_f16, KvStorage,
 };
 use crate::kernels::linear::{linear, linear_naive, PackedLinear};
 use crate::kernels::norm::{layer_norm, layer_norm_naive, EPS};
@@ -141,7 +142,7 @@ impl TransformerWeights {
     }
 }
 
-/// One KV cache array, `(L, rows, W, E)` (layer-major: one attention pass over all rows streams one contiguous block), in its storage precision ([`KvStorage`]).
+/// One KV cache array, `(L, rows, cap, E)` (layer-major: one attention pass over all rows streams one contiguous block; keys blocked within a window for the AVX-512 kernel, see [`crate::kernels::attention`]), in its storage precision ([`KvStorage`]).
 #[derive(Clone, Debug)]
 enum Cache {
     F32(Vec<f32>),
@@ -181,6 +182,21 @@ impl Cache {
         match self {
             Cache::F32(v) => v[at..at + src.len()].copy_from_slice(src),
             Cache::F16(v) => store_f16(src, &mut v[at..at + src.len()]),
+        }
+    }
+
+    /// Writes key `src` into `slot` of the blocked key window of `cap` slots at element `at`
+    /// ([`crate::kernels::attention::blocked_key_index`]).
+    fn put_blocked(&mut self, at: usize, cap: usize, slot: usize, src: &[f32]) {
+        let n = cap * src.len();
+        match self {
+            Cache::F32(v) => put_blocked_key(src, slot, &mut v[at..at + n]),
+            Cache::F16(v) => {
+                // rounded 16 at a time first (`store_f16`); a blocked window has E <= 128
+                let mut h = [0u16; 128];
+                store_f16(src, &mut h[..src.len()]);
+                put_blocked_key(&h[..src.len()], slot, &mut v[at..at + n])
+            }
         }
     }
 }
@@ -223,7 +239,11 @@ pub struct TransformerState {
     block: usize,
     /// Tokens seen per row (the position of the next token).
     len: Vec<u64>,
-    /// `(L, rows, W, E)` each.
+    /// Keys blocked for the AVX-512 kernel ([`blocked_supported`]), else slot-major.
+    blocked: bool,
+    /// Slots of one row's window: the context `W`, rounded up to whole key blocks when `blocked`.
+    cap: usize,
+    /// `(L, rows, cap, E)` each (keys blocked within a window when `blocked`).
     self_k: Cache,
     self_v: Cache,
     cross_k: Cache,
@@ -261,9 +281,15 @@ impl TransformerState {
     ) -> Result<Self, Error> {
         let block_rows = block.max(2).next_multiple_of(2);
         let c = &w.config;
+        let blocked = blocked_supported(c.embed, c.heads);
+        let cap = if blocked {
+            blocked_cap(c.context)
+        } else {
+            c.context
+        };
         let cache = rows
             .checked_mul(c.layers)
-            .and_then(|v| v.checked_mul(c.context))
+            .and_then(|v| v.checked_mul(cap))
             .and_then(|v| v.checked_mul(c.embed))
             .ok_or(Error::OutOfMemory { bytes: usize::MAX })?;
         let block = rows.min(block_rows);
@@ -271,15 +297,17 @@ impl TransformerState {
             rows,
             block: block_rows,
             len: vec![0; rows],
+            blocked,
+            cap,
             self_k: Cache::new(cache, storage)?,
             self_v: Cache::new(cache, storage)?,
             cross_k: Cache::new(cache, storage)?,
             cross_v: Cache::new(cache, storage)?,
             scratch: Scratch::new(c, block)?,
-            scores: try_zeroed(c.heads * c.context)?,
-            widen: match storage {
-                KvStorage::F32 => Vec::new(),
-                KvStorage::F16 => try_zeroed(2 * c.context * c.embed)?,
+            scores: try_zeroed(c.heads * cap)?,
+            widen: match (storage, blocked) {
+                (KvStorage::F16, false) => try_zeroed(2 * cap * c.embed)?,
+                _ => Vec::new(),
             },
         })
     }
@@ -322,19 +350,23 @@ impl TransformerState {
         r0: usize,
         n: usize,
     ) {
-        let (e, w) = (cfg.embed, cfg.context);
+        let (e, w, cap) = (cfg.embed, cfg.context, self.cap);
         for i in 0..n {
             let r = r0 + i;
             let slot = (self.len[r] % w as u64) as usize;
-            let base = ((l * self.rows + r) * w + slot) * e;
+            let win = (l * self.rows + r) * cap * e;
             let src = &qkv[i * 3 * e..(i + 1) * 3 * e];
             let (kc, vc) = if cross {
                 (&mut self.cross_k, &mut self.cross_v)
             } else {
                 (&mut self.self_k, &mut self.self_v)
             };
-            kc.put(base, &src[e..2 * e]);
-            vc.put(base, &src[2 * e..]);
+            if self.blocked {
+                kc.put_blocked(win, cap, slot, &src[e..2 * e]);
+            } else {
+                kc.put(win + slot * e, &src[e..2 * e]);
+            }
+            vc.put(win + slot * e, &src[2 * e..]);
         }
     }
 
@@ -351,7 +383,7 @@ impl TransformerState {
         r0: usize,
         n_rows: usize,
     ) {
-        let (e, w) = (cfg.embed, cfg.context);
+        let (e, w, cap) = (cfg.embed, cfg.context, self.cap);
         // scratch out of `self` while the caches are borrowed (moves, no allocation)
         let (mut scores, mut widen) = (
             std::mem::take(&mut self.scores),
@@ -366,16 +398,36 @@ impl TransformerState {
             if r + 1 < self.rows {
                 // the next row's window (a few KB, cold in a large crowd) is fetched while this one is
                 // computed: a crowd step otherwise waits on DRAM latency, not bandwidth
-                let nb = (l * self.rows + source(r + 1)) * w * e;
-                kc.prefetch(nb, w * e);
-                vc.prefetch(nb, w * e);
+                let nb = (l * self.rows + source(r + 1)) * cap * e;
+                kc.prefetch(nb, cap * e);
+                vc.prefetch(nb, cap * e);
             }
             let n = (self.len[src] + 1).min(w as u64) as usize;
             let newest = (self.len[src] % w as u64) as usize;
-            let win = (l * self.rows + src) * w * e..(l * self.rows + src + 1) * w * e;
+            let win = (l * self.rows + src) * cap * e..(l * self.rows + src + 1) * cap * e;
             let q = &qkv[i * 3 * e..i * 3 * e + e];
             let out = &mut att[i * e..(i + 1) * e];
             match (kc, vc) {
+                (Cache::F32(k), Cache::F32(v)) if self.blocked => attend_blocked(
+                    q,
+                    &k[win.clone()],
+                    &v[win.clone()],
+                    cap,
+                    n,
+                    cfg.heads,
+                    out,
+                    &mut scores,
+                ),
+                (Cache::F16(k), Cache::F16(v)) if self.blocked => attend_blocked_f16(
+                    q,
+                    &k[win.clone()],
+                    &v[win],
+                    cap,
+                    n,
+                    cfg.heads,
+                    out,
+                    &mut scores,
+                ),
                 (Cache::F32(k), Cache::F32(v)) => attend_cached(
                     q,
                     &k[win.clone()],

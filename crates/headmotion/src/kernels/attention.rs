@@ -8,16 +8,22 @@
 //! heads concatenated in order. The same kernel serves self-attention (keys from the row itself) and the
 //! batch-cross attention of SUHMo-Transformer (keys/values from the partner row's cache of the same layer).
 //!
-//! The cache is a ring of `cap = W` slots per row and layer, `(cap, E)` row-major; position `t` lives in
-//! slot `t % cap`. Keys are visited oldest first, so the cached result is bit-identical to recomputing
-//! the window from a list of the same keys.
+//! The cache is a ring per row and layer; position `t` lives in slot `t % W`. Two layouts:
 //!
-//! Kernels: with AVX-512 and heads of 16 dimensions (the shipped SUHMo-Transformer: E 64, 4 heads) one
-//! head is one register: `q . k` is a multiply and a fixed-order lane reduction, the weighted values
-//! accumulate with FMAs in 4 chains; otherwise a portable loop. The two give slightly different bits
-//! (FMA, reduction order), each deterministic and independent of the batch. The cache holds f32 or, as
-//! [`KvStorage::F16`], IEEE halves (widened exactly in registers): half the bytes a crowd step streams,
-//! which bounds large Transformer crowds (`headmotion bench`'s roofline column).
+//! - **Blocked** ([`attend_blocked`], where [`blocked_supported`]: AVX-512 and heads of 16 dimensions,
+//!   the shipped SUHMo-Transformer's E 64 in 4 heads): the window has [`blocked_cap`] slots (W rounded
+//!   up to blocks of 16); the keys of each block of 16 slots are stored coordinate-major
+//!   ([`blocked_key_index`]), so the scores of 16 slots are one register accumulated by 16 FMAs per
+//!   head, with no horizontal sum per key; values stay slot-major `(cap, E)`. Slots `0 .. n` are the
+//!   window in some order, and softmax does not depend on the order.
+//! - **Slot-major** ([`attend_cached`]): `(W, E)` row-major, keys visited oldest first (the result is
+//!   bit-identical to recomputing the window from a list of the same keys); a portable loop, compiled
+//!   for AVX-512 where the CPU has it.
+//!
+//! The two give slightly different bits (FMA, summation order), each deterministic and independent of
+//! the batch. The cache holds f32 or, as [`KvStorage::F16`], IEEE halves (widened exactly in
+//! registers): half the bytes a crowd step streams, which bounds large Transformer crowds
+//! (`headmotion bench`'s roofline column).
 
 use super::activations::exp_fast;
 use crate::weights::{f16_to_f32, f32_to_f16};
@@ -97,18 +103,6 @@ pub fn attend_cached_f16(
             && e % heads == 0,
         "attend_cached_f16: window"
     );
-    #[cfg(target_arch = "x86_64")]
-    {
-        // SAFETY: AVX-512F detected; every slot index < cap and every head offset < e, and scores
-        // holding heads x cap, checked here and above.
-        if super::linear::has_avx512()
-            && e == heads * 16
-            && scores.len() >= heads * cap
-            && unsafe { attend16_f16(q, keys, values, cap, n, newest, heads, out, scores) }
-        {
-            return;
-        }
-    }
     let (wk, wv) = widen[..2 * cap * e].split_at_mut(cap * e);
     load_f16(&keys[..cap * e], wk);
     load_f16(&values[..cap * e], wv);
@@ -150,181 +144,351 @@ unsafe fn load_f16_avx512(src: &[u16], dst: &mut [f32]) {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+/// Slots per key block of the blocked key layout (one AVX-512 register of f32 scores).
+pub const KEY_BLOCK: usize = 16;
+
+/// Whether the AVX-512 blocked kernel ([`attend_blocked`]) serves `e`-wide queries of `heads` heads on
+/// this CPU: AVX-512F ([`super::linear::has_avx512`]) and heads of 16 dimensions, 1, 2, 4 or 8 of them
+/// (the shipped SUHMo-Transformer: E 64, 4 heads). A cache for it holds its keys blocked
+/// ([`blocked_key_index`]); any other cache is slot-major for [`attend_cached`].
+pub fn blocked_supported(e: usize, heads: usize) -> bool {
+    super::linear::has_avx512() && e == 16 * heads && matches!(heads, 1 | 2 | 4 | 8)
+}
+
+/// Slots of a blocked window of `context` tokens: `context` rounded up to whole key blocks.
+pub fn blocked_cap(context: usize) -> usize {
+    context.next_multiple_of(KEY_BLOCK)
+}
+
+/// Element of coordinate `d` of the key in `slot` in a blocked key window of `e`-wide keys: blocks of
+/// [`KEY_BLOCK`] slots, each `(e, KEY_BLOCK)` (coordinate-major), so the scores of 16 slots are 16 lanes
+/// of one register, accumulated by FMAs without a horizontal sum per key.
+#[inline]
+pub fn blocked_key_index(slot: usize, d: usize, e: usize) -> usize {
+    ((slot / KEY_BLOCK) * e + d) * KEY_BLOCK + slot % KEY_BLOCK
+}
+
+/// Writes key `k (E)` (f32, or already rounded to halves) into `slot` of a blocked key window `keys`
+/// (see [`blocked_key_index`]).
+pub fn put_blocked_key<T: Copy>(k: &[T], slot: usize, keys: &mut [T]) {
+    let e = k.len();
+    for (d, &v) in k.iter().enumerate() {
+        keys[blocked_key_index(slot, d, e)] = v;
+    }
+}
+
+/// Attention of one query over slots `0 .. n` of a blocked window: keys blocked
+/// ([`blocked_key_index`]), values slot-major `(cap, E)`, `cap` a multiple of [`KEY_BLOCK`]. The ring of
+/// the caller puts position `t` in slot `t % W` (`W <= cap` the context), so slots `0 .. n` are exactly
+/// the window whatever the order; softmax does not depend on it.
+///
+/// `q (E)`, `out (E)`, `scores (>= heads cap)` scratch; `1 <= n <= cap`. AVX-512 when
+/// [`blocked_supported`], else a portable loop over the same layout (the reference of the tests).
 #[allow(clippy::too_many_arguments)]
-unsafe fn attend16_f32(
+pub fn attend_blocked(
     q: &[f32],
     keys: &[f32],
     values: &[f32],
     cap: usize,
     n: usize,
-    newest: usize,
     heads: usize,
     out: &mut [f32],
     scores: &mut [f32],
-) -> bool {
-    // SAFETY: the caller's contract (see the function's doc) covers every access below.
-    unsafe {
-        use std::arch::x86_64::*;
-        attend16(
-            q,
-            keys.as_ptr(),
-            values.as_ptr(),
-            cap,
-            n,
-            newest,
-            heads,
-            out,
-            scores,
-            |p| _mm512_loadu_ps(p),
-        )
+) {
+    check_blocked(
+        q.len(),
+        keys.len(),
+        values.len(),
+        cap,
+        n,
+        heads,
+        out.len(),
+        scores.len(),
+    );
+    #[cfg(target_arch = "x86_64")]
+    if blocked_supported(q.len(), heads) {
+        // SAFETY: AVX-512F detected; the window, query, output and scratch lengths checked above.
+        unsafe { attend_blocked_f32_avx512(q, keys, values, cap, n, heads, out, scores) };
+        return;
+    }
+    blocked_portable(q, cap, n, heads, out, scores, |i| keys[i], |i| values[i]);
+}
+
+/// [`attend_blocked`] over a cache of IEEE halves (see [`KvStorage::F16`]), widened exactly in
+/// registers.
+#[allow(clippy::too_many_arguments)]
+pub fn attend_blocked_f16(
+    q: &[f32],
+    keys: &[u16],
+    values: &[u16],
+    cap: usize,
+    n: usize,
+    heads: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+) {
+    check_blocked(
+        q.len(),
+        keys.len(),
+        values.len(),
+        cap,
+        n,
+        heads,
+        out.len(),
+        scores.len(),
+    );
+    #[cfg(target_arch = "x86_64")]
+    if blocked_supported(q.len(), heads) {
+        // SAFETY: AVX-512F detected; the window, query, output and scratch lengths checked above.
+        unsafe { attend_blocked_f16_avx512(q, keys, values, cap, n, heads, out, scores) };
+        return;
+    }
+    let (k, v) = (
+        |i: usize| f16_to_f32(keys[i]),
+        |i: usize| f16_to_f32(values[i]),
+    );
+    blocked_portable(q, cap, n, heads, out, scores, k, v);
+}
+
+#[allow(clippy::too_many_arguments)]
+fn check_blocked(
+    e: usize,
+    nk: usize,
+    nv: usize,
+    cap: usize,
+    n: usize,
+    heads: usize,
+    no: usize,
+    ns: usize,
+) {
+    assert!(
+        heads >= 1
+            && e.is_multiple_of(heads)
+            && cap.is_multiple_of(KEY_BLOCK)
+            && n >= 1
+            && n <= cap
+            && nk >= cap * e
+            && nv >= cap * e
+            && no >= e
+            && ns >= heads * cap,
+        "attend_blocked: window"
+    );
+}
+
+/// The portable loop of [`attend_blocked`]: `key(i)`, `value(i)` read element `i` of the windows.
+#[allow(clippy::too_many_arguments)]
+fn blocked_portable(
+    q: &[f32],
+    cap: usize,
+    n: usize,
+    heads: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+    key: impl Fn(usize) -> f32,
+    value: impl Fn(usize) -> f32,
+) {
+    let e = q.len();
+    let d = e / heads;
+    let scale = 1.0 / (d as f32).sqrt();
+    for h in 0..heads {
+        let sc = &mut scores[h * cap..h * cap + n];
+        for (j, s) in sc.iter_mut().enumerate() {
+            let mut acc = 0.0f32;
+            for (i, &qi) in q.iter().enumerate().take((h + 1) * d).skip(h * d) {
+                acc += qi * key(blocked_key_index(j, i, e));
+            }
+            *s = acc * scale;
+        }
+        let m = sc.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        let mut sum = 0.0;
+        for s in sc.iter_mut() {
+            *s = exp_fast(*s - m);
+            sum += *s;
+        }
+        let inv = 1.0 / sum;
+        for (i, o) in out.iter_mut().enumerate().take((h + 1) * d).skip(h * d) {
+            let mut acc = 0.0;
+            for (j, &s) in sc.iter().enumerate() {
+                acc += s * value(j * e + i);
+            }
+            *o = acc * inv;
+        }
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn attend16_f16(
+unsafe fn attend_blocked_f32_avx512(
+    q: &[f32],
+    keys: &[f32],
+    values: &[f32],
+    cap: usize,
+    n: usize,
+    heads: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let (k, v) = (keys.as_ptr(), values.as_ptr());
+    // SAFETY: the caller's contract (checked by `attend_blocked`) covers every access.
+    unsafe { blocked_heads(q, k, v, cap, n, heads, out, scores, |p| _mm512_loadu_ps(p)) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn attend_blocked_f16_avx512(
     q: &[f32],
     keys: &[u16],
     values: &[u16],
     cap: usize,
     n: usize,
-    newest: usize,
     heads: usize,
     out: &mut [f32],
     scores: &mut [f32],
-) -> bool {
-    // SAFETY: the caller's contract (see the function's doc) covers every access below.
-    unsafe {
-        use std::arch::x86_64::*;
-        attend16(
-            q,
-            keys.as_ptr(),
-            values.as_ptr(),
-            cap,
-            n,
-            newest,
-            heads,
-            out,
-            scores,
-            |p| _mm512_cvtph_ps(_mm256_loadu_si256(p as *const __m256i)),
-        )
-    }
+) {
+    use std::arch::x86_64::*;
+    let (k, v) = (keys.as_ptr(), values.as_ptr());
+    // SAFETY: `blocked_heads` only loads inside the windows (its contract).
+    let load = |p: *const u16| _mm512_cvtph_ps(unsafe { _mm256_loadu_si256(p as *const __m256i) });
+    // SAFETY: the caller's contract (checked by `attend_blocked_f16`) covers every access.
+    unsafe { blocked_heads(q, k, v, cap, n, heads, out, scores, load) }
 }
 
-/// The AVX-512 kernel for heads of 16 dimensions, `E = 16 heads`; `load` widens 16 cached values.
-/// Dispatches to [`attend16h`] for 1, 2, 4 or 8 heads (head-count known at compile time, its
-/// accumulators in registers), else returns false.
+/// Dispatches on the head count (1, 2, 4, 8: [`blocked_supported`]) so [`blocked_h`] keeps its
+/// accumulators in registers. `load` widens 16 cached values; it is defined inside the two
+/// `target_feature` callers, so it inlines with AVX-512 (a closure written elsewhere would not).
 ///
 /// # Safety
-/// AVX-512F; `keys`, `values` hold `cap * E` elements; `q`, `out` `E`; `scores` `>= heads cap`;
-/// `1 <= n <= cap`.
+/// AVX-512F; the lengths of [`check_blocked`]; `heads` one of 1, 2, 4, 8 and `E = 16 heads`.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-unsafe fn attend16<T>(
+unsafe fn blocked_heads<T>(
     q: &[f32],
     keys: *const T,
     values: *const T,
     cap: usize,
     n: usize,
-    newest: usize,
     heads: usize,
-    out: &mut [f32],
-    scores: &mut [f32],
-    load: impl Fn(*const T) -> std::arch::x86_64::__m512,
-) -> bool {
-    // SAFETY: forwarded contract.
-    unsafe {
-        match heads {
-            1 => attend16h::<T, 1>(q, keys, values, cap, n, newest, out, scores, load),
-            2 => attend16h::<T, 2>(q, keys, values, cap, n, newest, out, scores, load),
-            4 => attend16h::<T, 4>(q, keys, values, cap, n, newest, out, scores, load),
-            8 => attend16h::<T, 8>(q, keys, values, cap, n, newest, out, scores, load),
-            _ => return false,
-        }
-    }
-    true
-}
-
-/// [`attend16`] for `H` heads, key-major: each cached slot (`16 H` values, contiguous) is read once
-/// for the scores of every head, and once for the weighted values, so a window streams through
-/// memory in order; one FMA chain per head.
-///
-/// # Safety
-/// As [`attend16`].
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-unsafe fn attend16h<T, const H: usize>(
-    q: &[f32],
-    keys: *const T,
-    values: *const T,
-    cap: usize,
-    n: usize,
-    newest: usize,
     out: &mut [f32],
     scores: &mut [f32],
     load: impl Fn(*const T) -> std::arch::x86_64::__m512,
 ) {
-    // SAFETY: the caller's contract (see the function's doc) covers every access below.
+    // SAFETY: forwarded contract.
+    unsafe {
+        match heads {
+            1 => blocked_h::<T, 1>(q, keys, values, cap, n, out, scores, load),
+            2 => blocked_h::<T, 2>(q, keys, values, cap, n, out, scores, load),
+            4 => blocked_h::<T, 4>(q, keys, values, cap, n, out, scores, load),
+            8 => blocked_h::<T, 8>(q, keys, values, cap, n, out, scores, load),
+            _ => unreachable!("blocked_supported admits 1, 2, 4 or 8 heads"),
+        }
+    }
+}
+
+/// The AVX-512 kernel for `H` heads of 16 dimensions over a blocked window.
+///
+/// Scores: per block of 16 slots and head, 16 FMAs of a broadcast query coordinate with 16 keys'
+/// coordinate (one register of 16 slot scores; blocks in pairs, `2 H` independent chains). Softmax per
+/// head over slots `0 .. n` (vectorised [`exp_fast`], sums in 16 partial lanes, fixed order). Values:
+/// slot-major, one FMA per slot and head with the unnormalised weight, two chains per head (even and
+/// odd slots), the sum times `1 / sum` once at the end.
+///
+/// # Safety
+/// As [`blocked_heads`].
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn blocked_h<T, const H: usize>(
+    q: &[f32],
+    keys: *const T,
+    values: *const T,
+    cap: usize,
+    n: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+    load: impl Fn(*const T) -> std::arch::x86_64::__m512,
+) {
+    // SAFETY: the caller's contract covers every access below: blocks `< n.div_ceil(16) <= cap / 16`,
+    // slots `< n <= cap`, scores `H cap`.
     unsafe {
         use std::arch::x86_64::*;
         let e = 16 * H;
-        let scale = 0.25f32; // 1 / sqrt(16)
-        let first = (newest + cap + 1 - n) % cap;
+        let mut qs = [0.0f32; 128];
+        for (d, v) in qs[..e].iter_mut().enumerate() {
+            *v = q[d] * 0.25; // 1 / sqrt(16), exact
+        }
         let sp = scores.as_mut_ptr();
-        let mut qv = [_mm512_setzero_ps(); H];
-        for (h, v) in qv.iter_mut().enumerate() {
-            *v = _mm512_loadu_ps(q.as_ptr().add(h * 16));
-        }
-        let mut m = [f32::NEG_INFINITY; H];
-        let mut slot = first;
-        for j in 0..n {
-            let kb = keys.add(slot * e);
-            for h in 0..H {
-                let s = _mm512_reduce_add_ps(_mm512_mul_ps(qv[h], load(kb.add(h * 16)))) * scale;
-                *sp.add(h * cap + j) = s;
-                m[h] = m[h].max(s);
-            }
-            slot = if slot + 1 == cap { 0 } else { slot + 1 };
-        }
-        let mut inv = [0.0f32; H];
-        for h in 0..H {
-            let sc = std::slice::from_raw_parts_mut(sp.add(h * cap), n);
-            for v in sc.iter_mut() {
-                *v = exp_fast(*v - m[h]);
-            }
-            let mut acc = [0.0f32; 16];
-            for c in sc.chunks(16) {
-                for (a, &v) in acc.iter_mut().zip(c) {
-                    *a += v;
+        let blocks = n.div_ceil(KEY_BLOCK);
+        let mut b = 0;
+        while b < blocks {
+            let two = b + 1 < blocks;
+            let k0 = keys.add(b * e * KEY_BLOCK);
+            let k1 = if two { k0.add(e * KEY_BLOCK) } else { k0 };
+            let mut a0 = [_mm512_setzero_ps(); H];
+            let mut a1 = [_mm512_setzero_ps(); H];
+            for d in 0..16 {
+                for h in 0..H {
+                    let qv = _mm512_set1_ps(qs[h * 16 + d]);
+                    let off = (h * 16 + d) * KEY_BLOCK;
+                    a0[h] = _mm512_fmadd_ps(qv, load(k0.add(off)), a0[h]);
+                    a1[h] = _mm512_fmadd_ps(qv, load(k1.add(off)), a1[h]);
                 }
             }
-            inv[h] = 1.0 / acc.iter().sum::<f32>();
-        }
-        let mut o = [_mm512_setzero_ps(); H];
-        let mut slot = first;
-        for j in 0..n {
-            let vb = values.add(slot * e);
             for h in 0..H {
-                let a = _mm512_set1_ps(*sp.add(h * cap + j) * inv[h]);
-                o[h] = _mm512_fmadd_ps(a, load(vb.add(h * 16)), o[h]);
+                _mm512_storeu_ps(sp.add(h * cap + b * KEY_BLOCK), a0[h]);
+                if two {
+                    _mm512_storeu_ps(sp.add(h * cap + (b + 1) * KEY_BLOCK), a1[h]);
+                }
             }
-            slot = if slot + 1 == cap { 0 } else { slot + 1 };
+            b += 2;
         }
-        for (h, v) in o.iter().enumerate() {
-            _mm512_storeu_ps(out.as_mut_ptr().add(h * 16), *v);
+        let mut inv = [0.0f32; H];
+        for (h, iv) in inv.iter_mut().enumerate() {
+            let sc = std::slice::from_raw_parts_mut(sp.add(h * cap), n);
+            let m = sc.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+            let mut acc = [0.0f32; 16];
+            for c in sc.chunks_mut(16) {
+                for (a, v) in acc.iter_mut().zip(c.iter_mut()) {
+                    *v = exp_fast(*v - m);
+                    *a += *v;
+                }
+            }
+            *iv = 1.0 / acc.iter().sum::<f32>();
+        }
+        let mut o0 = [_mm512_setzero_ps(); H];
+        let mut o1 = [_mm512_setzero_ps(); H];
+        let mut j = 0;
+        while j + 1 < n {
+            let (v0, v1) = (values.add(j * e), values.add((j + 1) * e));
+            for h in 0..H {
+                let w0 = _mm512_set1_ps(*sp.add(h * cap + j));
+                let w1 = _mm512_set1_ps(*sp.add(h * cap + j + 1));
+                o0[h] = _mm512_fmadd_ps(w0, load(v0.add(h * 16)), o0[h]);
+                o1[h] = _mm512_fmadd_ps(w1, load(v1.add(h * 16)), o1[h]);
+            }
+            j += 2;
+        }
+        if j < n {
+            let v0 = values.add(j * e);
+            for h in 0..H {
+                let w0 = _mm512_set1_ps(*sp.add(h * cap + j));
+                o0[h] = _mm512_fmadd_ps(w0, load(v0.add(h * 16)), o0[h]);
+            }
+        }
+        for h in 0..H {
+            let o = _mm512_mul_ps(_mm512_add_ps(o0[h], o1[h]), _mm512_set1_ps(inv[h]));
+            _mm512_storeu_ps(out.as_mut_ptr().add(h * 16), o);
         }
     }
 }
 
 /// Attention of one query over the `n` newest cached tokens, the newest in slot `newest`.
 ///
-/// `q (E)`, `keys, values (cap, E)`, `out (E)`, `scores (>= cap)` scratch (`>= heads cap` for the
-/// AVX-512 head-16 kernel); `1 <= n <= cap`. With AVX-512: the head-16 kernel (module doc) or the portable loop compiled for AVX-512.
+/// `q (E)`, `keys, values (cap, E)`, `out (E)`, `scores (>= cap)` scratch; `1 <= n <= cap`. With
+/// AVX-512 the portable loop is compiled for AVX-512.
 #[allow(clippy::too_many_arguments)]
 pub fn attend_cached(
     q: &[f32],
@@ -344,15 +508,8 @@ pub fn attend_cached(
     #[cfg(target_arch = "x86_64")]
     {
         if super::linear::has_avx512() {
-            // SAFETY: AVX-512F detected; the window above, the buffers here.
-            let fast = q.len() == heads * 16
-                && out.len() >= q.len()
-                && scores.len() >= heads * cap
-                && unsafe { attend16_f32(q, keys, values, cap, n, newest, heads, out, scores) };
-            if !fast {
-                // SAFETY: AVX-512F was detected at run time.
-                unsafe { attend_avx512(q, keys, values, cap, n, newest, heads, out, scores) };
-            }
+            // SAFETY: AVX-512F was detected at run time.
+            unsafe { attend_avx512(q, keys, values, cap, n, newest, heads, out, scores) };
             return;
         }
     }
@@ -560,7 +717,7 @@ mod tests {
         let cap = window;
         let (mut kc, mut vc) = (vec![0.0f32; cap * e], vec![0.0f32; cap * e]);
         let (mut kh, mut vh) = (vec![0u16; cap * e], vec![0u16; cap * e]);
-        let mut scores = vec![0.0; heads * cap]; // room for the head-16 kernel
+        let mut scores = vec![0.0; heads * cap];
         let mut widen = vec![0.0; 2 * cap * e];
         let mut out = vec![0.0; e];
         for t in 0..t_len {
@@ -603,9 +760,9 @@ mod tests {
     }
 
     #[test]
-    fn head16_kernel_and_f16_cache_match_the_recomputation() {
-        // E = 16 heads takes the AVX-512 head-16 kernel where the CPU has it (1, 2, 4, 8 heads), the
-        // portable loop otherwise; the ring wraps in every case with t_len > window
+    fn slot_major_ring_and_f16_cache_match_the_recomputation() {
+        // the slot-major layout and its portable loop (compiled for AVX-512 where the CPU has it); the
+        // ring wraps in every case with t_len > window
         for storage in [KvStorage::F32, KvStorage::F16] {
             for &(t_len, e, heads, window) in &[
                 (70, 64, 4, 64), // the shipped Transformer's sizes
@@ -616,6 +773,109 @@ mod tests {
                 (9, 12, 3, 4),  // heads of 4: portable (f16: widened to f32 first)
             ] {
                 check_ring(storage, t_len, e, heads, window, 7 + t_len as u64);
+            }
+        }
+    }
+
+    /// As [`check_ring`] for the blocked layout: the ring puts position `t` in slot `t % window` of a
+    /// window of [`blocked_cap`] slots, keys blocked; `portable` runs the portable loop whatever the
+    /// CPU (else the AVX-512 kernel where [`blocked_supported`]).
+    fn check_blocked_ring(
+        storage: KvStorage,
+        portable: bool,
+        (t_len, e, heads, window): (usize, usize, usize, usize),
+        seed: u64,
+    ) {
+        let mut rng = SplitMix64::new(seed);
+        let mut r = |n: usize| (0..n).map(|_| rng.uniform(-2.0, 2.0)).collect::<Vec<f32>>();
+        let (q, mut k, mut v) = (r(t_len * e), r(t_len * e), r(t_len * e));
+        if storage == KvStorage::F16 {
+            for x in k.iter_mut().chain(v.iter_mut()) {
+                *x = f16_to_f32(f32_to_f16(*x));
+            }
+        }
+        let mut want = vec![0.0; t_len * e];
+        attention_naive(&q, &k, &v, t_len, e, heads, window, &mut want);
+        let cap = blocked_cap(window);
+        // stale values in every slot: the kernel must read only slots 0 .. n
+        let (mut kc, mut vc) = (vec![f32::NAN; cap * e], vec![f32::NAN; cap * e]);
+        let (mut kh, mut vh) = (vec![0x7e00u16; cap * e], vec![0x7e00u16; cap * e]);
+        let mut scores = vec![0.0; heads * cap];
+        let mut out = vec![0.0; e];
+        for t in 0..t_len {
+            let slot = t % window;
+            let (ks, vs) = (&k[t * e..(t + 1) * e], &v[t * e..(t + 1) * e]);
+            let n = (t + 1).min(window);
+            let qt = &q[t * e..(t + 1) * e];
+            match storage {
+                KvStorage::F32 => {
+                    put_blocked_key(ks, slot, &mut kc);
+                    vc[slot * e..(slot + 1) * e].copy_from_slice(vs);
+                    if portable {
+                        let (kk, vv) = (|i: usize| kc[i], |i: usize| vc[i]);
+                        blocked_portable(qt, cap, n, heads, &mut out, &mut scores, kk, vv);
+                    } else {
+                        attend_blocked(qt, &kc, &vc, cap, n, heads, &mut out, &mut scores);
+                    }
+                }
+                KvStorage::F16 => {
+                    let mut h = vec![0u16; e];
+                    store_f16(ks, &mut h);
+                    put_blocked_key(&h, slot, &mut kh);
+                    store_f16(vs, &mut vh[slot * e..(slot + 1) * e]);
+                    if portable {
+                        let kk = |i: usize| f16_to_f32(kh[i]);
+                        let vv = |i: usize| f16_to_f32(vh[i]);
+                        blocked_portable(qt, cap, n, heads, &mut out, &mut scores, kk, vv);
+                    } else {
+                        attend_blocked_f16(qt, &kh, &vh, cap, n, heads, &mut out, &mut scores);
+                    }
+                }
+            }
+            for i in 0..e {
+                assert!(
+                    (out[i] - want[t * e + i]).abs() < 2e-5,
+                    "{storage:?} portable {portable} T{t_len} E{e} H{heads} W{window} t{t} i{i}: {} vs {}",
+                    out[i],
+                    want[t * e + i]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn blocked_kernel_matches_the_recomputation() {
+        // the AVX-512 kernel (1, 2, 4, 8 heads of 16 where the CPU has it) and the portable loop over
+        // the same layout; windows that are and are not whole key blocks, every ring wrapping
+        for storage in [KvStorage::F32, KvStorage::F16] {
+            for portable in [false, true] {
+                for (i, &case) in [
+                    (70, 64, 4, 64), // the shipped Transformer's sizes
+                    (45, 64, 4, 20), // 2 blocks, the second partly used
+                    (10, 32, 2, 8),
+                    (5, 16, 1, 3),
+                    (40, 128, 8, 16),
+                    (9, 12, 3, 4), // heads of 4: the portable loop always
+                ]
+                .iter()
+                .enumerate()
+                {
+                    check_blocked_ring(storage, portable, case, 40 + i as u64);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn blocked_key_index_is_a_bijection_of_the_window() {
+        for &(cap, e) in &[(16, 16), (64, 64), (32, 12)] {
+            let mut seen = vec![false; cap * e];
+            for slot in 0..cap {
+                for d in 0..e {
+                    let i = blocked_key_index(slot, d, e);
+                    assert!(!seen[i], "cap {cap} e {e}: slot {slot} d {d} collides");
+                    seen[i] = true;
+                }
             }
         }
     }
