@@ -16,7 +16,9 @@ What it does, in order:
    memory (widened exactly in registers), PyTorch, ONNX Runtime and candle widen them to f32 at load;
 2. writes one start file per model (``start.frames (R,136)``, ``start.vel0 (R,136)``, the rows of the
    largest crowd, and ``torch.pos (S,2,136)``: PyTorch's first ``S`` free-running frames of pair 0) so
-   that the Rust side can check it computes the same motion before it is timed;
+   that the Rust side can check it computes the same motion before it is timed; for the shipped v2
+   files also one semantic step of PyTorch on 2 rows (``step.*``, :func:`semantic_check`), which candle
+   repeats from the same state and inputs (its latent noise is not the crate's or PyTorch's);
 3. PyTorch eager (``Stream.advance`` under ``torch.inference_mode``, ``torch.set_num_threads(1)``);
 4. ONNX Runtime: one generator step exported with ``torch.onnx.export`` (inputs: the token
    ``x (R,272)``, ``partner (R,)`` and the state, RNN ``h, c, pool (R,H)``, Transformer ``sk{l}, sv{l},
@@ -67,8 +69,8 @@ from training import export, models  # noqa: E402
 #: trained at, ``--preset cpu`` of ``training.train``).
 PRESET_KEYS = {"paper": "paper", "shipped": "cpu", "v2": None}
 #: ``v2``: the shipped weights files themselves (semantic state, latent noise; assets/models), timed in the
-#: crate, PyTorch and ONNX Runtime (``_SemanticStep``); not candle (its graphs here have no semantic decode).
-V2_RUNTIMES = ("crate", "torch", "onnxruntime")
+#: crate, PyTorch, ONNX Runtime (``_SemanticStep``) and candle (``net::Semantic`` in bench/candle).
+V2_RUNTIMES = ("crate", "torch", "onnxruntime", "candle")
 KIND_SHORT = {"suhmo-rnn": "rnn", "suhmo-transformer": "transformer"}
 RUNTIMES = ("crate", "torch", "onnxruntime", "candle")
 CHECK_STEPS = 8                 # free-running frames compared across runtimes before timing
@@ -219,14 +221,17 @@ def prepare_models(cfg: BenchConfig) -> list[ModelCase]:
     return out
 
 
-def write_start(gen, case: ModelCase, frames: np.ndarray, vel0: np.ndarray) -> None:
-    """The start file of ``case``: the start rows and PyTorch's first ``CHECK_STEPS`` frames of pair 0."""
+def write_start(gen, case: ModelCase, frames: np.ndarray, vel0: np.ndarray,
+                extra: dict[str, np.ndarray] | None = None) -> None:
+    """The start file of ``case``: the start rows and PyTorch's first ``CHECK_STEPS`` frames of pair 0,
+    plus ``extra`` tensors (the v2 files: :func:`semantic_check`)."""
     from safetensors.numpy import save_file
 
     with torch.inference_mode():
         s, _ = gen.begin(torch.from_numpy(frames[:2, None]), torch.from_numpy(vel0[:2]))
         pos = torch.stack([s.advance() for _ in range(CHECK_STEPS)]).numpy()    # (S,2,136)
-    save_file({"start.frames": frames, "start.vel0": vel0, "torch.pos": np.ascontiguousarray(pos)}, str(case.start))
+    save_file({"start.frames": frames, "start.vel0": vel0, "torch.pos": np.ascontiguousarray(pos),
+               **{k: np.ascontiguousarray(v) for k, v in (extra or {}).items()}}, str(case.start))
 
 
 def v2_macs(c) -> int:
@@ -240,7 +245,8 @@ def v2_macs(c) -> int:
 
 
 def prepare_v2(kind: str, cfg: BenchConfig, frames: np.ndarray, vel0: np.ndarray) -> ModelCase:
-    """The shipped weights file of ``kind`` as a case (no export; its start file as for the others)."""
+    """The shipped weights file of ``kind`` as a case (no export; its start file as for the others, plus
+    PyTorch's one semantic step for candle's check, :func:`semantic_check`)."""
     weights = ROOT / "assets" / "models" / f"{kind}.safetensors"
     if not weights.is_file():
         raise BenchError(f"{weights} not found: the v2 preset times the shipped weights files")
@@ -252,7 +258,7 @@ def prepare_v2(kind: str, cfg: BenchConfig, frames: np.ndarray, vel0: np.ndarray
     case.params = models.count_params(gen)
     case.macs_per_row = v2_macs(gen.cfg)
     case.window = gen.cfg.context if kind == "suhmo-transformer" else 0
-    write_start(gen, case, frames, vel0)
+    write_start(gen, case, frames, vel0, semantic_check(case, cfg.seed))
     return case
 
 
@@ -393,6 +399,33 @@ def state_arrays(gen, stream: models.Stream) -> list[np.ndarray]:
     return [st[k].numpy().copy() for st in stream.state for k in ("sk", "sv", "ck", "cv")]
 
 
+def step_reference(gen, stream: models.Stream) -> dict:
+    """The inputs of :func:`step_module`'s step at ``stream``'s current frame and PyTorch's outputs on
+    them: ``names`` (the state), ``x``, ``consts`` (:func:`semantic_inputs`, semantic models), ``state``
+    (:func:`state_arrays`) and ``ref`` (the module's output tuple)."""
+    mod, names = step_module(gen)
+    x = torch.cat([stream.s, stream.v], -1).numpy().copy()
+    state = state_arrays(gen, stream)
+    consts = semantic_inputs(gen, stream) if gen.cfg.semantic else {}
+    with torch.inference_mode():
+        ref = mod(torch.from_numpy(x), stream.partner, *[torch.from_numpy(v) for v in consts.values()],
+                  *[torch.from_numpy(a) for a in state])
+    return {"names": names, "x": x, "consts": consts, "state": state, "ref": ref}
+
+
+def semantic_check(case: ModelCase, seed: int) -> dict[str, np.ndarray]:
+    """One semantic step of PyTorch (:class:`_SemanticStep`) on 2 rows, for the start file: its inputs
+    ``step.x``, ``step.partner``, ``step.z``, ``step.s_ref``, ``step.centre``, ``step.ref_pose``,
+    ``step.ident``, ``step.<state name>`` (RNN ``h, c, pool``; Transformer ``sk{l}, sv{l}, ck{l}, cv{l}``
+    ``(2,NH,W,hd)``: full windows, as timed) and its outputs ``step.x_out``, ``step.pos``."""
+    gen, stream = torch_stream(case, 2, seed)
+    r = step_reference(gen, stream)
+    return {"step.x": r["x"], "step.partner": stream.partner.numpy().astype(np.int64),
+            **{f"step.{k}": v for k, v in r["consts"].items()},
+            **{f"step.{n}": a for n, a in zip(r["names"], r["state"])},
+            "step.x_out": r["ref"][0].numpy().copy(), "step.pos": r["ref"][1].numpy().copy()}
+
+
 def export_onnx(case: ModelCase) -> None:
     """One generator step to ``case.onnx`` (opset 17, dynamic row count, constants folded)."""
     gen = export.load(case.weights)
@@ -419,14 +452,9 @@ def time_ort(case: ModelCase, chars: int, cfg: BenchConfig, threads: int = 1) ->
 
     rows = 2 * chars
     gen, stream = torch_stream(case, rows, cfg.seed)
-    mod, names = step_module(gen)
-    x = torch.cat([stream.s, stream.v], -1).numpy().copy()
-    state = state_arrays(gen, stream)
+    r = step_reference(gen, stream)
+    names, x, consts, state, ref = r["names"], r["x"], r["consts"], r["state"], r["ref"]
     partner = stream.partner.numpy().astype(np.int64)
-    consts = semantic_inputs(gen, stream) if gen.cfg.semantic else {}
-    with torch.inference_mode():
-        ref = mod(torch.from_numpy(x), stream.partner, *[torch.from_numpy(v) for v in consts.values()],
-                  *[torch.from_numpy(a) for a in state])
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
     so.inter_op_num_threads = 1
@@ -632,9 +660,10 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
                  f"{4 * m.params / 2**20:.1f} |")
     if any(m.preset == "v2" for m in mcases):
         L.append("`*-v2` rows: the shipped weights files (semantic state, latent noise), timed in the crate, "
-                 "PyTorch eager (`Stream.advance`: the whole step with the bound and the decode) and ONNX Runtime "
-                 "(the same step exported, the step's latent given as an input, which the crate draws itself); "
-                 "candle is not run on them (its graphs here have no semantic decode).\n")
+                 "PyTorch eager (`Stream.advance`: the whole step with the bound and the decode), ONNX Runtime "
+                 "(the same step exported, the step's latent given as an input, which the crate draws itself) "
+                 "and candle (the same step with candle ops, `bench/candle/src/net.rs` `Semantic`, a fixed "
+                 "latent; checked on one step from PyTorch's state and inputs).\n")
     L.append("\n## One frame, 1 thread\n")
     rts = [r for r in RUNTIMES if r in cfg.runtimes]
     if any(c["runtime"] == "crate-f16kv" for c in res.cases):
@@ -703,7 +732,8 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
         L.append("| model | runtime | max abs diff vs PyTorch |")
         L.append("|---|---|---:|")
         for c in res.checks:
-            v2 = c["model"].endswith("-v2") and c["runtime"] != "onnxruntime"   # ORT gets the same z
+            # ORT and candle's one-step check get PyTorch's z; free-running frames draw their own latent
+            v2 = c["model"].endswith("-v2") and c["what"] != "one step, same inputs"
             L.append(f"| {c['model']} | {c['runtime']} ({c['what']}) | "
                      + ("n/a: the latent noise is drawn independently (the parity fixtures replay it) |" if v2
                         else f"{c['max_abs_diff']:.2e} |"))
@@ -823,7 +853,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="folder for the exported weights, start files and ONNX graphs (default: %(default)s)")
     ap.add_argument("--kinds", default="rnn,transformer", help="comma list of rnn, transformer (default: %(default)s)")
     ap.add_argument("--presets", default="shipped,paper", help="comma list of shipped, paper, v2 (the shipped "
-                    "weights files: crate, PyTorch, ONNX Runtime) (default: %(default)s)")
+                    "weights files) (default: %(default)s)")
     ap.add_argument("--chars", default="1,64,256", help="crowd sizes in characters (pairs) (default: %(default)s)")
     ap.add_argument("--seconds", type=float, default=1.0, help="timing budget per case and runtime, seconds (default: %(default)s)")
     ap.add_argument("--runtimes", default=",".join(RUNTIMES), help="comma list of runtimes (default: %(default)s)")

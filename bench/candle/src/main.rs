@@ -8,9 +8,14 @@
 //!
 //! - `cases`: `{runtime, characters, us_cpu, us_wall, steps}`: medians of per-step thread CPU time and
 //!   wall time after warm-up; the Transformer in its steady state (full KV windows: the crate steps `W`
-//!   warm-up frames, candle starts from full random windows);
+//!   warm-up frames, candle starts from full random windows); candle on a semantic model steps the
+//!   check rows' inputs tiled to every row with a fixed latent (the RNN from its `init` on them);
 //! - `checks`: max abs difference of the first free-running frames of pair 0 from PyTorch's
-//!   (`torch.pos (S,2,136)` of the start file, same start `start.frames`, `start.vel0 (R,136)`);
+//!   (`torch.pos (S,2,136)` of the start file, same start `start.frames`, `start.vel0 (R,136)`); for a
+//!   semantic (v2) model candle instead runs one step from PyTorch's state and inputs of the start file
+//!   (`step.*`: the latent noise is drawn differently, so free-running frames cannot match) and reports
+//!   the max abs difference of the next token and the landmarks; the crate free-runs with its own
+//!   latent (the report prints n/a);
 //! - `crate`: allocations per step (a counting global allocator), state bytes per character, bytes
 //!   held by the loaded model, the crate's sgemm peak, the Transformer's one-pair frame cost at the
 //!   `--late-frames`, and candle's allocations per step for comparison.
@@ -247,6 +252,42 @@ impl Start {
     }
 }
 
+/// A semantic model's check step from the start file (`bench/compare.py` `semantic_check`): the inputs
+/// of PyTorch's one step on 2 rows (`step.x (2, 2D)`, `step.partner`, `step.z (2, L)`, `step.s_ref`,
+/// `step.centre`, `step.ref_pose`, `step.ident`, the state tensors `step.<name>` of
+/// [`net::Net::state_names`]) and its outputs (`step.x_out (2, 2D)`, `step.pos (2, 136)`).
+#[cfg(feature = "candle")]
+struct SemanticCheck {
+    x: Tensor,
+    partner: Tensor,
+    z: Tensor,
+    rows: net::Rows,
+    state: Vec<Tensor>,
+    x_out: Tensor,
+    pos: Tensor,
+}
+
+#[cfg(feature = "candle")]
+impl SemanticCheck {
+    fn load(path: &PathBuf, net: &net::Net) -> Result<SemanticCheck, BenchError> {
+        let t = candle_core::safetensors::load(path, &Device::Cpu)?;
+        let get = |n: &str| -> Result<Tensor, BenchError> {
+            t.get(&format!("step.{n}")).cloned().ok_or_else(|| BenchError::Args(format!("{}: tensor `step.{n}` missing; re-run bench/compare.py to rewrite it", path.display())))
+        };
+        let rows = net::Rows { s_ref: get("s_ref")?, centre: get("centre")?, ref_pose: get("ref_pose")?, ident: get("ident")? };
+        let state = net.state_names().iter().map(|n| get(n)).collect::<Result<_, _>>()?;
+        Ok(SemanticCheck {
+            x: get("x")?,
+            partner: get("partner")?.to_dtype(candle_core::DType::U32)?,
+            z: get("z")?,
+            rows,
+            state,
+            x_out: get("x_out")?,
+            pos: get("pos")?,
+        })
+    }
+}
+
 fn max_diff(a: &[f32], b: &[f32]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).fold(0.0, f64::max)
 }
@@ -359,29 +400,58 @@ fn run() -> Result<serde_json::Value, BenchError> {
     if want("candle") {
         let net = net::Net::load(&args.weights, model.config())?;
         let pm = model.config().pair_mixing();
-        // same motion as PyTorch (from frame 0, growing windows)
-        let p2 = net::partner(2, pm)?;
-        let mut x = start.tokens(2)?;
-        let mut st = net.start(&x, &p2)?;
-        let mut got = Vec::new();
-        for _ in 0..s {
-            x = net.step(&x, &mut st, &p2)?;
-            got.extend(net::positions(&x, 2)?);
+        // semantic (v2) models: PyTorch's one step on 2 rows, from the start file
+        let semantic = match model.state().is_semantic() {
+            true => Some((net::Semantic::load(&args.weights, model.config())?, SemanticCheck::load(&args.start, &net)?)),
+            false => None,
+        };
+        if let Some((sem, c)) = &semantic {
+            // one step from exactly PyTorch's state and inputs (free-running cannot match: the latent
+            // noise is drawn differently)
+            let mut st = net.state_from(c.state.clone())?;
+            let (x_out, pos) = sem.step(&net, &c.x, &c.z, &c.rows, &mut st, &c.partner)?;
+            let flat = |t: &Tensor| -> Result<Vec<f32>, BenchError> { Ok(t.flatten_all()?.to_vec1()?) };
+            let diff = max_diff(&flat(&x_out)?, &flat(&c.x_out)?).max(max_diff(&flat(&pos)?, &flat(&c.pos)?));
+            checks.push(json!({"runtime": "candle", "what": "one step, same inputs", "max_abs_diff": diff}));
+        } else {
+            // same motion as PyTorch (from frame 0, growing windows)
+            let p2 = net::partner(2, pm)?;
+            let mut x = start.tokens(2)?;
+            let mut st = net.start(&x, &p2)?;
+            let mut got = Vec::new();
+            for _ in 0..s {
+                x = net.step(&x, &mut st, &p2)?;
+                got.extend(net::positions(&x, 2)?);
+            }
+            checks.push(json!({"runtime": "candle", "what": format!("{s} free-running frames"), "max_abs_diff": max_diff(&got, &start.torch_pos)}));
         }
-        checks.push(json!({"runtime": "candle", "what": format!("{s} free-running frames"), "max_abs_diff": max_diff(&got, &start.torch_pos)}));
         for &chars in &args.chars {
             let rows = 2 * chars;
             let partner = net::partner(rows, pm)?;
-            let mut x = start.tokens(rows)?;
+            // semantic: the check rows' inputs tiled to every row (values do not change the cost), a
+            // fixed latent, the RNN from its `init` on those tokens
+            let tiled = match &semantic {
+                Some((_, c)) => Some((c.x.repeat((chars, 1))?, c.z.repeat((chars, 1))?, c.rows.tile(chars)?)),
+                None => None,
+            };
+            let mut x = match &tiled {
+                Some((x, _, _)) => x.clone(),
+                None => start.tokens(rows)?,
+            };
             let mut st = net.start(&x, &partner)?;
-            for _ in 0..2 {
-                x = net.step(&x, &mut st, &partner)?;
+            if tiled.is_none() {
+                for _ in 0..2 {
+                    x = net.step(&x, &mut st, &partner)?;
+                }
             }
             if let (net::Net::Transformer(t), true) = (&net, net.window() > 0) {
                 st = net::State::Transformer(t.full_windows(rows)?);
             }
             let mut step = || -> Result<(), BenchError> {
-                x = net.step(&x, &mut st, &partner)?;
+                x = match (&semantic, &tiled) {
+                    (Some((sem, _)), Some((_, z, r))) => sem.step(&net, &x, z, r, &mut st, &partner)?.0,
+                    _ => net.step(&x, &mut st, &partner)?,
+                };
                 Ok(())
             };
             for _ in 0..2 {

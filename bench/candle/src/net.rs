@@ -4,8 +4,10 @@
 //!
 //! Ports `training.models.SuhmoRNN.step` and `training.models.SuhmoTransformer.step` (the KV-cached
 //! step, self q/k/v and cross k/v projections fused into one matmul each as the Python step does).
-//! Rows `2i, 2i+1` are partners; a step maps the tokens `x (R, 272) = [P, V]` to the next tokens
-//! `[P + V', V']` (velocity head) and updates the state.
+//! Rows `2i, 2i+1` are partners. A landmark model's step ([`Net::step`]) maps the tokens
+//! `x (R, 272) = [P, V]` to the next tokens `[P + V', V']` (velocity head) and updates the state; a
+//! semantic (v2) model's step is [`Semantic::step`]: the same graphs ([`Net::head`]) on `[S, V, z]`,
+//! then the update, the bound and the decode to landmarks.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -13,17 +15,21 @@ use std::path::Path;
 use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::ops::{layer_norm, leaky_relu, sigmoid, softmax_last_dim};
 use candle_nn::Linear;
-use headmotion::{ModelConfig, RnnConfig, TransformerConfig};
+use headmotion::{ModelConfig, OutputHead, RnnConfig, StateKind, TransformerConfig};
 
 const FRAME: usize = 136;
+/// Pose coordinates at the start of a semantic state.
+const POSE: usize = 4;
 
-/// Loads every tensor of a safetensors file as f32 on the CPU.
-fn load(path: &Path) -> Result<HashMap<String, Tensor>> {
-    let mut t = candle_core::safetensors::load(path, &Device::Cpu)?;
+/// Loads every tensor of a safetensors file as f32 on the CPU, and its `__metadata__` strings.
+fn load(path: &Path) -> Result<(HashMap<String, Tensor>, HashMap<String, String>)> {
+    let bytes = std::fs::read(path)?;
+    let mut t = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
     for v in t.values_mut() {
         *v = v.to_dtype(DType::F32)?;
     }
-    Ok(t)
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| candle_core::Error::Msg(format!("{}: {e}", path.display())))?;
+    Ok((t, header.metadata().clone().unwrap_or_default()))
 }
 
 fn get(t: &HashMap<String, Tensor>, name: &str) -> Result<Tensor> {
@@ -111,8 +117,9 @@ impl Rnn {
         Ok(RnnState { h, c, pool })
     }
 
-    /// One frame: LSTMCell on `[x, pool]` (gates i, f, g, o), pair max-pool, deep-output MLP.
-    fn step(&self, x: &Tensor, s: &mut RnnState, partner: &Tensor) -> Result<Tensor> {
+    /// One frame: LSTMCell on `[x, pool]` (gates i, f, g, o), pair max-pool, deep-output MLP; returns
+    /// the head output `(R, D)`.
+    fn head(&self, x: &Tensor, s: &mut RnnState, partner: &Tensor) -> Result<Tensor> {
         let gates = (self.ih.forward(&Tensor::cat(&[x, &s.pool], 1)?)? + self.hh.forward(&s.h)?)?; // (R, 4H)
         let g4 = gates.chunk(4, 1)?;
         let (i, f, g, o) = (sigmoid(&g4[0])?, sigmoid(&g4[1])?, g4[2].tanh()?, sigmoid(&g4[3])?);
@@ -124,7 +131,7 @@ impl Rnn {
         let l2 = leaky_relu(&self.ln2.forward(&self.fc2.forward(&l1)?)?, 0.01)?;
         let out = self.fc3.forward(&l2)?;
         *s = RnnState { h, c, pool };
-        next_tokens(x, &out)
+        Ok(out)
     }
 }
 
@@ -219,7 +226,8 @@ impl Transformer {
         o.reshape((q.dim(0)?, self.c.embed))
     }
 
-    fn step(&self, x: &Tensor, s: &mut TransformerState, partner: &Tensor) -> Result<Tensor> {
+    /// One token per row; returns the head output `(R, D)`.
+    fn head(&self, x: &Tensor, s: &mut TransformerState, partner: &Tensor) -> Result<Tensor> {
         let e = self.c.embed;
         let mut h = self.embed.forward(x)?; // (R, E)
         for (l, b) in self.blocks.iter().enumerate() {
@@ -241,8 +249,7 @@ impl Transformer {
             s.caches[l] = Some([sk, sv, ck, cv]);
         }
         let n = self.head_ln.forward(&self.head_fc1.forward(&h)?)?;
-        let g = self.head_fc2.forward(&leaky_relu(&n, 0.2)?)?;
-        next_tokens(x, &g)
+        self.head_fc2.forward(&leaky_relu(&n, 0.2)?)
     }
 
     /// Full windows of random values (the steady state of an endless stream; values do not change the
@@ -276,9 +283,11 @@ pub enum State {
 }
 
 impl Net {
-    /// Loads the weights file (the sizes come from the crate's parse of its metadata).
+    /// Loads the weights file (the sizes come from the crate's parse of its metadata; the input widths
+    /// from the tensors: `2 D` for the RNN's `init`, the token `2 D + L` for its LSTM and the
+    /// Transformer's `embed`).
     pub fn load(path: &Path, config: &ModelConfig) -> Result<Net> {
-        let t = load(path)?;
+        let (t, _) = load(path)?;
         match config {
             ModelConfig::Rnn(c) => Ok(Net::Rnn(Rnn::new(*c, &t)?)),
             ModelConfig::Transformer(c) => Ok(Net::Transformer(Transformer::new(*c, &t)?)),
@@ -287,7 +296,7 @@ impl Net {
         }
     }
 
-    /// The state at frame 0 for tokens `x0 (R, 272)`.
+    /// The state at frame 0 for the start tokens `x0 (R, 2 D) = [S, V]` (the Transformer starts empty).
     pub fn start(&self, x0: &Tensor, partner: &Tensor) -> Result<State> {
         match self {
             Net::Rnn(n) => Ok(State::Rnn(n.start(x0, partner)?)),
@@ -295,13 +304,43 @@ impl Net {
         }
     }
 
-    /// One frame for every row: returns the next tokens `(R, 272)`.
-    pub fn step(&self, x: &Tensor, s: &mut State, partner: &Tensor) -> Result<Tensor> {
+    /// The network of one frame for every row: the token `x (R, 2 D + L)` (the standardisation is folded
+    /// into the weights) to the head output `(R, D)` (the output scale folded too: velocity or delta
+    /// units), updating the state.
+    pub fn head(&self, x: &Tensor, s: &mut State, partner: &Tensor) -> Result<Tensor> {
         match (self, s) {
-            (Net::Rnn(n), State::Rnn(s)) => n.step(x, s, partner),
-            (Net::Transformer(n), State::Transformer(s)) => n.step(x, s, partner),
+            (Net::Rnn(n), State::Rnn(s)) => n.head(x, s, partner),
+            (Net::Transformer(n), State::Transformer(s)) => n.head(x, s, partner),
             _ => candle_core::bail!("state of the other kind"),
         }
+    }
+
+    /// One frame of a landmark model for every row: the tokens `x (R, 272)` to the next tokens `(R, 272)`.
+    pub fn step(&self, x: &Tensor, s: &mut State, partner: &Tensor) -> Result<Tensor> {
+        next_tokens(x, &self.head(x, s, partner)?)
+    }
+
+    /// The names of the state tensors, in the order of `bench/compare.py` `state_arrays`: the RNN's
+    /// `h, c, pool`, the Transformer's `sk{l}, sv{l}, ck{l}, cv{l}` per layer.
+    pub fn state_names(&self) -> Vec<String> {
+        match self {
+            Net::Rnn(_) => ["h", "c", "pool"].map(String::from).to_vec(),
+            Net::Transformer(n) => (0..n.c.layers).flat_map(|l| ["sk", "sv", "ck", "cv"].map(|k| format!("{k}{l}"))).collect(),
+        }
+    }
+
+    /// A state from its tensors in [`Net::state_names`] order (RNN `(R, H)` each, Transformer
+    /// `(R, NH, n <= W, hd)` each).
+    pub fn state_from(&self, t: Vec<Tensor>) -> Result<State> {
+        if t.len() != self.state_names().len() {
+            candle_core::bail!("{} state tensors given, the model has {}", t.len(), self.state_names().len());
+        }
+        let mut t = t.into_iter();
+        let mut next = || t.next().expect("length checked");
+        Ok(match self {
+            Net::Rnn(_) => State::Rnn(RnnState { h: next(), c: next(), pool: next() }),
+            Net::Transformer(n) => State::Transformer(TransformerState { caches: (0..n.c.layers).map(|_| Some([next(), next(), next(), next()])).collect() }),
+        })
     }
 
     /// The context window (0 for the RNN).
@@ -310,6 +349,114 @@ impl Net {
             Net::Rnn(_) => 0,
             Net::Transformer(n) => n.c.context,
         }
+    }
+}
+
+/// What a semantic (v2) model adds around [`Net::head`] (SPEC 9.5; `bench/compare.py` `_SemanticStep`,
+/// which is `training.models.Stream.advance` without teacher forcing; `training/state.py` `bound`,
+/// `decode`). A token is `x = [S, V] (R, 2 D)`, `D = 4 + K`: the pose change from the row's reference
+/// `(dx, dy, dlog_scale, droll)` and `K` expression coefficients, and its change over the last frame.
+/// One step, with the file's standardisation folded into the weights:
+///
+/// - `g = head([x, z])`, `z (R, L)` the latent of this step, `g (R, D)` in state units;
+/// - `raw = S_ref + leak (S - S_ref) + g` (`leak` of the `config` metadata, 1 = `S + g`), or
+///   `S_ref + g` for a delta head;
+/// - `S' = C + bound(raw - C)`, `C` the row's frame-0 pose offset with zero modes, `bound` the identity
+///   inside `[lo, hi]` and `hi + w tanh((u - hi) / w)` above (mirrored below), per coordinate;
+/// - landmarks `pos = T(ref_pose + S'_pose) (ident + B a')` with `B = face.basis (136, K)`, `a'` the
+///   modes of `S'`, `T` the similarity (centre, `exp` log-scale, roll);
+/// - the next token `[S', S' - S]`.
+pub struct Semantic {
+    modes: usize,
+    output: OutputHead,
+    leak: f64,
+    /// `face.basis^T (K, 136)`.
+    basis_t: Tensor,
+    lo: Tensor,
+    hi: Tensor,
+    margin: Tensor,
+}
+
+/// Each row's constants of a semantic stream (fixed from its start): `s_ref (R, D)` (the frame-0 state),
+/// `centre (R, D)` (the bound's centre `C`), `ref_pose (R, 4)` (absolute reference pose), `ident (R, 136)`
+/// (the identity shape).
+pub struct Rows {
+    /// The frame-0 state.
+    pub s_ref: Tensor,
+    /// The bound's centre.
+    pub centre: Tensor,
+    /// The absolute reference pose `(cx, cy, log_scale, roll)`.
+    pub ref_pose: Tensor,
+    /// The identity shape (aligned, 68 points interleaved).
+    pub ident: Tensor,
+}
+
+impl Rows {
+    /// The rows repeated `n` times (`(R, .)` -> `(n R, .)`, pairs kept together).
+    pub fn tile(&self, n: usize) -> Result<Rows> {
+        let t = |x: &Tensor| x.repeat((n, 1));
+        Ok(Rows { s_ref: t(&self.s_ref)?, centre: t(&self.centre)?, ref_pose: t(&self.ref_pose)?, ident: t(&self.ident)? })
+    }
+}
+
+impl Semantic {
+    /// The face model, bounds and `leak` of a semantic weights file.
+    pub fn load(path: &Path, config: &ModelConfig) -> Result<Semantic> {
+        let StateKind::Semantic { modes } = config.state() else {
+            candle_core::bail!("{} is a landmark model: it has no semantic step", path.display());
+        };
+        let (t, meta) = load(path)?;
+        let json: serde_json::Value = serde_json::from_str(meta.get("config").map_or("{}", String::as_str)).map_err(|e| candle_core::Error::Msg(format!("config metadata: {e}")))?;
+        Ok(Semantic {
+            modes,
+            output: config.output(),
+            leak: json.get("leak").and_then(serde_json::Value::as_f64).unwrap_or(1.0),
+            basis_t: get(&t, "face.basis")?.t()?.contiguous()?,
+            lo: get(&t, "bound.lo")?,
+            hi: get(&t, "bound.hi")?,
+            margin: get(&t, "bound.margin")?,
+        })
+    }
+
+    /// One frame for every row: the token `x (R, 2 D)` and the latent `z (R, L)` to the next token
+    /// `[S', S' - S] (R, 2 D)` and the landmarks `(R, 136)`.
+    pub fn step(&self, net: &Net, x: &Tensor, z: &Tensor, rows: &Rows, s: &mut State, partner: &Tensor) -> Result<(Tensor, Tensor)> {
+        let d = POSE + self.modes;
+        let token = if z.dim(1)? > 0 { Tensor::cat(&[x, z], 1)? } else { x.clone() };
+        let g = net.head(&token, s, partner)?;
+        let s0 = x.narrow(1, 0, d)?;
+        let raw = match self.output {
+            OutputHead::Delta => (&rows.s_ref + g)?,
+            OutputHead::Velocity if self.leak != 1.0 => ((&rows.s_ref + ((&s0 - &rows.s_ref)? * self.leak)?)? + g)?,
+            OutputHead::Velocity => (&s0 + g)?,
+        };
+        let s1 = (self.bound(&(raw - &rows.centre)?)? + &rows.centre)?;
+        let pos = self.decode(&s1, &rows.ref_pose, &rows.ident)?;
+        let v1 = (&s1 - &s0)?;
+        Ok((Tensor::cat(&[&s1, &v1], 1)?, pos))
+    }
+
+    /// The smooth bound of `u (R, D)` at the knees `lo, hi` with softness `margin`.
+    fn bound(&self, u: &Tensor) -> Result<Tensor> {
+        let soft = |v: Tensor| v.broadcast_div(&self.margin)?.tanh()?.broadcast_mul(&self.margin);
+        let up = self.hi.broadcast_add(&soft(u.broadcast_sub(&self.hi)?)?)?;
+        let down = self.lo.broadcast_sub(&soft(self.lo.broadcast_sub(u)?)?)?;
+        let inside = u.broadcast_lt(&self.lo)?.where_cond(&down, u)?;
+        u.broadcast_gt(&self.hi)?.where_cond(&up, &inside)
+    }
+
+    /// Landmarks `(R, 136)` of states `s (R, D)`.
+    fn decode(&self, s: &Tensor, ref_pose: &Tensor, ident: &Tensor) -> Result<Tensor> {
+        let r = s.dim(0)?;
+        let y = (ident + s.narrow(1, POSE, self.modes)?.matmul(&self.basis_t)?)?.reshape((r, FRAME / 2, 2))?;
+        let (yx, yy) = (y.narrow(2, 0, 1)?.squeeze(2)?, y.narrow(2, 1, 1)?.squeeze(2)?); // (R, 68)
+        let p = (ref_pose + s.narrow(1, 0, POSE)?)?; // absolute pose (R, 4)
+        let col = |i: usize| p.narrow(1, i, 1); // (R, 1)
+        let (k, th) = (col(2)?.exp()?, col(3)?);
+        let (cos, sin) = (th.cos()?, th.sin()?);
+        let px = col(0)?.broadcast_add(&k.broadcast_mul(&(yx.broadcast_mul(&cos)? - yy.broadcast_mul(&sin)?)?)?)?;
+        let py = col(1)?.broadcast_add(&k.broadcast_mul(&(yx.broadcast_mul(&sin)? + yy.broadcast_mul(&cos)?)?)?)?;
+        Tensor::stack(&[px, py], 2)?.reshape((r, FRAME))
     }
 }
 
