@@ -73,6 +73,8 @@ PRESET_KEYS = {"paper": "paper", "shipped": "cpu", "v2": None}
 V2_RUNTIMES = ("crate", "torch", "onnxruntime", "candle")
 KIND_SHORT = {"suhmo-rnn": "rnn", "suhmo-transformer": "transformer"}
 RUNTIMES = ("crate", "torch", "onnxruntime", "candle")
+#: The crate's Transformer rows with a smaller KV cache (``Model::with_kv_storage``), beside ``crate``.
+KV_VARIANTS = ("crate-f16kv", "crate-i8kv")
 CHECK_STEPS = 8                 # free-running frames compared across runtimes before timing
 RUST_MANIFEST = ROOT / "bench" / "candle" / "Cargo.toml"
 RUST_TARGET = ROOT / "bench" / "candle" / "target"
@@ -612,9 +614,9 @@ def evaluate_targets(res: Results, mcases: list[ModelCase], cfg: BenchConfig) ->
                 worst, at = min(rs)
                 t.append({"model": m.name, "target": f"every crowd size: faster than {runtime} (worst ratio, at "
                           f"{at} characters)", "goal": 1.0, "measured": worst, "unit": "x", "met": worst > 1.0})
-        if m.kind == "suhmo-transformer" and m.preset == "shipped":
-            f16 = case_time(res, m.name, big, "crate-f16kv")
-            for label, us in (("f32 KV cache", cb), ("f16 KV cache", f16)):
+        if m.kind == "suhmo-transformer" and m.preset in ("shipped", "v2"):
+            for label, us in (("f32 KV cache", cb), *((f"{kv} KV cache", case_time(res, m.name, big, f"crate-{kv}kv"))
+                                                     for kv in ("f16", "i8"))):
                 if us:
                     chars = big / (25.0 * us * 1e-6)
                     t.append({"model": m.name, "target": f">= 2,000 characters at 25 fps per core ({label}, "
@@ -666,9 +668,10 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
                  "latent; checked on one step from PyTorch's state and inputs).\n")
     L.append("\n## One frame, 1 thread\n")
     rts = [r for r in RUNTIMES if r in cfg.runtimes]
-    if any(c["runtime"] == "crate-f16kv" for c in res.cases):
-        rts.insert(1, "crate-f16kv")
-    others = [r for r in rts if r not in ("crate", "crate-f16kv")]
+    for kv in reversed(KV_VARIANTS):
+        if any(c["runtime"] == kv for c in res.cases):
+            rts.insert(1, kv)
+    others = [r for r in rts if r != "crate" and r not in KV_VARIANTS]
     cols = ["model", "characters", *rts, *(f"{r}/crate" for r in others), "crate us/char", "crate GFLOP/s",
             "crate bound", "crate % of limit", "spread p90/p10 (worst runtime)"]
     L.append("| " + " | ".join(cols) + " |")
@@ -699,7 +702,9 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
                  f"({max(gb):.1f} GB/s, `headmotion::bench::stream_read_gbps`, best of 5 passes over 256 MiB); "
                  "% of limit = that time over the measured time; `cache`: bandwidth-bound by this count yet "
                  "faster than DRAM allows, so the state was in cache (small crowds) and no fraction applies. "
-                 "`crate-f16kv`: the same weights with `Model::with_kv_storage(KvStorage::F16)`.")
+                 "`crate-f16kv`, `crate-i8kv`: the same weights with `Model::with_kv_storage(KvStorage::F16)` "
+                 "(keys and values rounded to halves) and `KvStorage::I8` (bytes, a half scale per slot and head; "
+                 "its effect on the motion: `reports/bench/kv_storage.md`).")
     two = [c for c in res.cases if c["runtime"] == "onnxruntime-2t"]
     if two:
         L.append("\nONNX Runtime with 2 intra-op threads (wall time, 1 pair; the crate is single-threaded): "

@@ -330,10 +330,11 @@ fn run() -> Result<serde_json::Value, BenchError> {
         crate_info.insert("stream_bytes_per_row_step".into(), json!(model.stream_bytes_per_row_step()));
         crate_info.insert("avx512".into(), json!(headmotion::kernels::linear::has_avx512()));
         crate_info.insert("model_bytes".into(), json!(model_bytes));
-        // the crate as shipped (f32 KV cache), and for Transformers the f16 KV cache as a second row
+        // the crate as shipped (f32 KV cache), and for Transformers the f16 and i8 KV caches as more rows
         let mut variants = vec![("crate", model.clone())];
         if window > 0 {
             variants.push(("crate-f16kv", Arc::new(model.with_kv_storage(headmotion::KvStorage::F16))));
+            variants.push(("crate-i8kv", Arc::new(model.with_kv_storage(headmotion::KvStorage::I8))));
         }
         for (runtime, model) in variants {
         for &chars in &args.chars {

@@ -67,10 +67,11 @@ pub struct BenchArgs {
     #[arg(long, value_name = "LIST", value_delimiter = ',', requires = "model",
           value_parser = clap::value_parser!(u64).range(2..=65536))]
     pub block_rows: Option<Vec<u64>>,
-    /// With --model: comma-separated KV-cache storages of a Transformer, f32 and/or f16, one table row
-    /// per storage and crowd (default f32; f16 halves the cache and rounds it, see `Model::with_kv_storage`)
+    /// With --model: comma-separated KV-cache storages of a Transformer, f32, f16 and/or i8, one table
+    /// row per storage and crowd (default f32; f16 halves the cache and rounds it, i8 quantises it to
+    /// bytes with a scale per slot and head, see `Model::with_kv_storage`)
     #[arg(long, value_name = "LIST", value_delimiter = ',', requires = "model",
-          value_parser = ["f32", "f16"])]
+          value_parser = ["f32", "f16", "i8"])]
     pub kv: Option<Vec<String>>,
 }
 
@@ -250,15 +251,10 @@ pub fn run(args: &BenchArgs, assets: Option<&std::path::Path>) -> Result<(), Ben
         None => vec![model.block_rows()],
     };
     let kvs: Vec<headmotion::KvStorage> = match &args.kv {
+        // clap admits only the names KvStorage::parse knows
         Some(k) => k
             .iter()
-            .map(|s| {
-                if s == "f16" {
-                    headmotion::KvStorage::F16
-                } else {
-                    headmotion::KvStorage::F32
-                }
-            })
+            .filter_map(|s| headmotion::KvStorage::parse(s))
             .collect(),
         None => vec![model.kv_storage()],
     };
@@ -278,11 +274,7 @@ pub fn run(args: &BenchArgs, assets: Option<&std::path::Path>) -> Result<(), Ben
                 "{:>10} {:>10} {:>4} {:>8} {:>12.3} {:>12.3} {:>14.1} {:>16.0} {:>9} {:>8}",
                 n,
                 m.block_rows(),
-                if kv == headmotion::KvStorage::F16 {
-                    "f16"
-                } else {
-                    "f32"
-                },
+                kv.as_str(),
                 row.steps,
                 med * 1e3,
                 row.p95.as_secs_f64() * 1e3,

@@ -309,7 +309,8 @@ fn clip_to_convex(subject: &[[f64; 2]], clip: &[[f64; 2]]) -> Vec<[f64; 2]> {
     let mut out = subject.to_vec();
     for i in 0..n {
         let (a, b) = (clip[i], clip[(i + 1) % n]);
-        let side = |p: [f64; 2]| sign * ((b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]));
+        let side =
+            |p: [f64; 2]| sign * ((b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]));
         let input = std::mem::take(&mut out);
         let m = input.len();
         for j in 0..m {
@@ -331,7 +332,10 @@ fn clip_to_convex(subject: &[[f64; 2]], clip: &[[f64; 2]]) -> Vec<[f64; 2]> {
 }
 
 /// Every landmark of `idx`, or `None` when one is not finite.
-fn pick<const N: usize>(mapped: &[Option<[f64; 2]>; LANDMARKS], idx: [usize; N]) -> Option<[[f64; 2]; N]> {
+fn pick<const N: usize>(
+    mapped: &[Option<[f64; 2]>; LANDMARKS],
+    idx: [usize; N],
+) -> Option<[[f64; 2]; N]> {
     let mut out = [[0.0; 2]; N];
     for (o, i) in out.iter_mut().zip(idx) {
         *o = mapped[i]?;

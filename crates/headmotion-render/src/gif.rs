@@ -71,7 +71,15 @@ impl Palette {
             all.push(style.marker_color);
         }
         if let Some(p) = &style.portrait {
-            all.extend([p.skin, p.eye_white, p.iris, p.pupil, p.lips, p.mouth, p.brows]);
+            all.extend([
+                p.skin,
+                p.eye_white,
+                p.iris,
+                p.pupil,
+                p.lips,
+                p.mouth,
+                p.brows,
+            ]);
         }
         for c in all {
             let c = opaque_over(c, bg);

@@ -1026,7 +1026,16 @@ impl ViewerApp {
             let coords = model_window(&self.face_points, face_size);
             let alpha = self.drawn_alpha;
             let base = Style::named(self.style).unwrap_or_default();
-            match draw_crowd(sim, px, cols, pair_cols, self.show_partner, coords, alpha, base) {
+            match draw_crowd(
+                sim,
+                px,
+                cols,
+                pair_cols,
+                self.show_partner,
+                coords,
+                alpha,
+                base,
+            ) {
                 Ok(image) => match &mut self.texture {
                     Some(t) => t.set(image, egui::TextureOptions::LINEAR),
                     None => {

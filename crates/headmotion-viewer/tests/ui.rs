@@ -381,12 +381,17 @@ fn smooth_playback_interpolates_only_on_fast_displays() {
     assert!((0.0..=1.0).contains(&a), "{a}");
     assert_eq!(h.state().render_alpha(f32::NAN), 1.0);
     assert_eq!(h.state().render_alpha(0.0), 1.0);
-    h.get_by_label("Smooth (interpolate to the display rate)").click();
+    h.get_by_label("Smooth (interpolate to the display rate)")
+        .click();
     h.run_steps(2);
     assert!(!h.state().smooth());
     assert_eq!(h.state().render_alpha(1.0 / 144.0), 1.0);
     h.get_by_label("Pause").click();
     h.run();
     h.state_mut().set_smooth(true);
-    assert_eq!(h.state().render_alpha(1.0 / 144.0), 1.0, "paused: the current frame");
+    assert_eq!(
+        h.state().render_alpha(1.0 / 144.0),
+        1.0,
+        "paused: the current frame"
+    );
 }

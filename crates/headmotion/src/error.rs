@@ -267,3 +267,4 @@ pub(crate) fn try_zeroed<T: Zeroed>(n: usize) -> Result<Vec<T>, Error> {
 pub(crate) trait Zeroed: Copy {}
 impl Zeroed for f32 {}
 impl Zeroed for u16 {}
+impl Zeroed for i8 {}

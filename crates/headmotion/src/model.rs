@@ -215,11 +215,9 @@ impl Model {
     /// Bytes of per-row state a step streams with this model's KV storage (see
     /// [`ModelConfig::stream_bytes_per_row_step`]).
     pub fn stream_bytes_per_row_step(&self) -> usize {
-        let kv = match self.kv_storage {
-            KvStorage::F32 => 4,
-            KvStorage::F16 => 2,
-        };
-        self.info.config.stream_bytes_per_row_step_kv(kv)
+        self.info
+            .config
+            .stream_bytes_per_row_step_kv(self.kv_storage)
     }
 }
 

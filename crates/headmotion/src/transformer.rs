@@ -19,8 +19,9 @@
 use crate::error::{try_zeroed, Error};
 use crate::kernels::activations::leaky_relu;
 use crate::kernels::attention::{
-    attend_blocked, attend_blocked_f16, attend_cached, attend_cached_f16, attention_naive,
-    blocked_cap, blocked_supported, put_blocked_key, store_f16, KvStorage,
+    attend_blocked, attend_blocked_f16, attend_blocked_i8, attend_cached, attend_cached_f16,
+    attention_naive, blocked_cap, blocked_supported, put_blocked_key, quantize_i8, store_f16,
+    KvStorage,
 };
 use crate::kernels::linear::{linear, linear_naive, PackedLinear};
 use crate::kernels::norm::{layer_norm, layer_norm_naive, EPS};
@@ -142,63 +143,132 @@ impl TransformerWeights {
     }
 }
 
-/// One KV cache array, `(L, rows, cap, E)` (layer-major: one attention pass over all rows streams one contiguous block; keys blocked within a window for the AVX-512 kernel, see [`crate::kernels::attention`]), in its storage precision ([`KvStorage`]).
+/// One KV cache array of `(L, rows)` windows of `cap` slots of `E` values (layer-major: one attention
+/// pass over all rows streams one contiguous block; keys blocked within a window for the AVX-512
+/// kernel, see [`crate::kernels::attention`]), in its storage precision ([`KvStorage`]). Window `w`
+/// (`l rows + r`) holds elements `w cap E ..`; an I8 cache also its half scales `(heads, cap)` at
+/// `w heads cap ..`.
 #[derive(Clone, Debug)]
 enum Cache {
     F32(Vec<f32>),
     F16(Vec<u16>),
+    /// Bytes, their scales, and one slot's quantised values and scales (scratch of a push).
+    I8 {
+        data: Vec<i8>,
+        scales: Vec<u16>,
+        q: Vec<i8>,
+        qs: Vec<u16>,
+    },
 }
 
 impl Cache {
-    fn new(len: usize, storage: KvStorage) -> Result<Cache, Error> {
+    fn new(
+        windows: usize,
+        cap: usize,
+        e: usize,
+        heads: usize,
+        storage: KvStorage,
+    ) -> Result<Cache, Error> {
+        let len = windows
+            .checked_mul(cap)
+            .and_then(|v| v.checked_mul(e))
+            .ok_or(Error::OutOfMemory { bytes: usize::MAX })?;
         Ok(match storage {
             KvStorage::F32 => Cache::F32(try_zeroed(len)?),
             KvStorage::F16 => Cache::F16(try_zeroed(len)?),
+            KvStorage::I8 => Cache::I8 {
+                data: try_zeroed(len)?,
+                scales: try_zeroed(windows * cap * heads)?,
+                q: try_zeroed(e)?,
+                qs: try_zeroed(heads)?,
+            },
         })
     }
 
-    /// Hints the CPU to bring elements `at .. at + n` into the L2 cache (no effect off x86-64).
-    fn prefetch(&self, at: usize, n: usize) {
-        let (ptr, bytes) = match self {
-            Cache::F32(v) => (v[at..at + n].as_ptr() as *const u8, 4 * n),
-            Cache::F16(v) => (v[at..at + n].as_ptr() as *const u8, 2 * n),
+    /// Hints the CPU to bring window `w` (of `cap` slots of `e` values, and its scales) into the L2
+    /// cache (no effect off x86-64).
+    fn prefetch(&self, w: usize, cap: usize, e: usize, heads: usize) {
+        let n = cap * e;
+        let (ptr, bytes, scales) = match self {
+            Cache::F32(v) => (v[w * n..(w + 1) * n].as_ptr() as *const u8, 4 * n, None),
+            Cache::F16(v) => (v[w * n..(w + 1) * n].as_ptr() as *const u8, 2 * n, None),
+            Cache::I8 { data, scales, .. } => {
+                let sc = &scales[w * heads * cap..(w + 1) * heads * cap];
+                (data[w * n..(w + 1) * n].as_ptr() as *const u8, n, Some(sc))
+            }
         };
-        #[cfg(target_arch = "x86_64")]
-        for off in (0..bytes).step_by(64) {
-            // SAFETY: a prefetch never faults and reads nothing architecturally; the address lies
-            // inside the slice borrowed above.
-            unsafe {
-                std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T1 }>(
-                    ptr.add(off) as *const i8
-                )
-            };
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        let _ = (ptr, bytes);
-    }
-
-    /// Writes `src` at element `at`.
-    fn put(&mut self, at: usize, src: &[f32]) {
-        match self {
-            Cache::F32(v) => v[at..at + src.len()].copy_from_slice(src),
-            Cache::F16(v) => store_f16(src, &mut v[at..at + src.len()]),
+        prefetch_bytes(ptr, bytes);
+        if let Some(sc) = scales {
+            prefetch_bytes(sc.as_ptr() as *const u8, 2 * sc.len());
         }
     }
 
-    /// Writes key `src` into `slot` of the blocked key window of `cap` slots at element `at`
-    /// ([`crate::kernels::attention::blocked_key_index`]).
-    fn put_blocked(&mut self, at: usize, cap: usize, slot: usize, src: &[f32]) {
-        let n = cap * src.len();
+    /// Writes `src (E)` into `slot` of window `w`, slot-major (values; keys of an unblocked cache).
+    fn put(&mut self, w: usize, cap: usize, slot: usize, heads: usize, src: &[f32]) {
+        let e = src.len();
+        let at = (w * cap + slot) * e;
         match self {
-            Cache::F32(v) => put_blocked_key(src, slot, &mut v[at..at + n]),
-            Cache::F16(v) => {
-                // rounded 16 at a time first (`store_f16`); a blocked window has E <= 128
-                let mut h = [0u16; 128];
-                store_f16(src, &mut h[..src.len()]);
-                put_blocked_key(&h[..src.len()], slot, &mut v[at..at + n])
+            Cache::F32(v) => v[at..at + e].copy_from_slice(src),
+            Cache::F16(v) => store_f16(src, &mut v[at..at + e]),
+            Cache::I8 {
+                data, scales, qs, ..
+            } => {
+                quantize_i8(src, heads, &mut data[at..at + e], qs);
+                scatter_scales(qs, scales, w, cap, slot);
             }
         }
     }
+
+    /// Writes key `src (E)` into `slot` of the blocked window `w`
+    /// ([`crate::kernels::attention::blocked_key_index`]). A blocked f16 window has `E <= 128`.
+    fn put_blocked(&mut self, w: usize, cap: usize, slot: usize, heads: usize, src: &[f32]) {
+        let e = src.len();
+        let win = w * cap * e..(w + 1) * cap * e;
+        match self {
+            Cache::F32(v) => put_blocked_key(src, slot, &mut v[win]),
+            Cache::F16(v) => {
+                // rounded 16 at a time first (`store_f16`)
+                let mut h = [0u16; 128];
+                store_f16(src, &mut h[..e]);
+                put_blocked_key(&h[..e], slot, &mut v[win])
+            }
+            Cache::I8 {
+                data,
+                scales,
+                q,
+                qs,
+            } => {
+                quantize_i8(src, heads, q, qs);
+                put_blocked_key(q, slot, &mut data[win]);
+                scatter_scales(qs, scales, w, cap, slot);
+            }
+        }
+    }
+}
+
+/// Stores the per-head scales of one slot into window `w`'s `(heads, cap)` scales.
+fn scatter_scales(sc: &[u16], scales: &mut [u16], w: usize, cap: usize, slot: usize) {
+    let base = w * sc.len() * cap;
+    for (h, &v) in sc.iter().enumerate() {
+        scales[base + h * cap + slot] = v;
+    }
+}
+
+/// Hints the CPU to bring `bytes` bytes from `ptr` into the L2 cache, a line at a time (no effect off
+/// x86-64); `ptr .. ptr + bytes` lies inside one live slice.
+fn prefetch_bytes(ptr: *const u8, bytes: usize) {
+    #[cfg(target_arch = "x86_64")]
+    for off in (0..bytes).step_by(64) {
+        // SAFETY: a prefetch never faults and reads nothing architecturally; the address lies inside
+        // the caller's slice.
+        unsafe {
+            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T1 }>(
+                ptr.wrapping_add(off) as *const i8,
+            )
+        };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (ptr, bytes);
 }
 
 /// Rows that one block of [`TransformerState::step`] carries through the whole network (whole pairs:
@@ -281,17 +351,17 @@ impl TransformerState {
     ) -> Result<Self, Error> {
         let block_rows = block.max(2).next_multiple_of(2);
         let c = &w.config;
-        let blocked = blocked_supported(c.embed, c.heads);
+        // I8 caches are always blocked (the portable loop reads that layout too)
+        let blocked = storage == KvStorage::I8 || blocked_supported(c.embed, c.heads);
         let cap = if blocked {
             blocked_cap(c.context)
         } else {
             c.context
         };
-        let cache = rows
+        let windows = rows
             .checked_mul(c.layers)
-            .and_then(|v| v.checked_mul(cap))
-            .and_then(|v| v.checked_mul(c.embed))
             .ok_or(Error::OutOfMemory { bytes: usize::MAX })?;
+        let cache = || Cache::new(windows, cap, c.embed, c.heads, storage);
         let block = rows.min(block_rows);
         Ok(TransformerState {
             rows,
@@ -299,10 +369,10 @@ impl TransformerState {
             len: vec![0; rows],
             blocked,
             cap,
-            self_k: Cache::new(cache, storage)?,
-            self_v: Cache::new(cache, storage)?,
-            cross_k: Cache::new(cache, storage)?,
-            cross_v: Cache::new(cache, storage)?,
+            self_k: cache()?,
+            self_v: cache()?,
+            cross_k: cache()?,
+            cross_v: cache()?,
             scratch: Scratch::new(c, block)?,
             scores: try_zeroed(c.heads * cap)?,
             widen: match (storage, blocked) {
@@ -317,6 +387,7 @@ impl TransformerState {
         match self.self_k {
             Cache::F32(_) => KvStorage::F32,
             Cache::F16(_) => KvStorage::F16,
+            Cache::I8 { .. } => KvStorage::I8,
         }
     }
 
@@ -350,11 +421,11 @@ impl TransformerState {
         r0: usize,
         n: usize,
     ) {
-        let (e, w, cap) = (cfg.embed, cfg.context, self.cap);
+        let (e, w, cap, heads) = (cfg.embed, cfg.context, self.cap, cfg.heads);
         for i in 0..n {
             let r = r0 + i;
             let slot = (self.len[r] % w as u64) as usize;
-            let win = (l * self.rows + r) * cap * e;
+            let win = l * self.rows + r;
             let src = &qkv[i * 3 * e..(i + 1) * 3 * e];
             let (kc, vc) = if cross {
                 (&mut self.cross_k, &mut self.cross_v)
@@ -362,11 +433,11 @@ impl TransformerState {
                 (&mut self.self_k, &mut self.self_v)
             };
             if self.blocked {
-                kc.put_blocked(win, cap, slot, &src[e..2 * e]);
+                kc.put_blocked(win, cap, slot, heads, &src[e..2 * e]);
             } else {
-                kc.put(win + slot * e, &src[e..2 * e]);
+                kc.put(win, cap, slot, heads, &src[e..2 * e]);
             }
-            vc.put(win + slot * e, &src[2 * e..]);
+            vc.put(win, cap, slot, heads, &src[2 * e..]);
         }
     }
 
@@ -398,13 +469,14 @@ impl TransformerState {
             if r + 1 < self.rows {
                 // the next row's window (a few KB, cold in a large crowd) is fetched while this one is
                 // computed: a crowd step otherwise waits on DRAM latency, not bandwidth
-                let nb = (l * self.rows + source(r + 1)) * cap * e;
-                kc.prefetch(nb, cap * e);
-                vc.prefetch(nb, cap * e);
+                let next = l * self.rows + source(r + 1);
+                kc.prefetch(next, cap, e, cfg.heads);
+                vc.prefetch(next, cap, e, cfg.heads);
             }
             let n = (self.len[src] + 1).min(w as u64) as usize;
             let newest = (self.len[src] % w as u64) as usize;
-            let win = (l * self.rows + src) * cap * e..(l * self.rows + src + 1) * cap * e;
+            let wi = l * self.rows + src;
+            let win = wi * cap * e..(wi + 1) * cap * e;
             let q = &qkv[i * 3 * e..i * 3 * e + e];
             let out = &mut att[i * e..(i + 1) * e];
             match (kc, vc) {
@@ -428,6 +500,32 @@ impl TransformerState {
                     out,
                     &mut scores,
                 ),
+                (
+                    Cache::I8 {
+                        data: k,
+                        scales: ks,
+                        ..
+                    },
+                    Cache::I8 {
+                        data: v,
+                        scales: vs,
+                        ..
+                    },
+                ) => {
+                    let sw = wi * cfg.heads * cap..(wi + 1) * cfg.heads * cap;
+                    attend_blocked_i8(
+                        q,
+                        &k[win.clone()],
+                        &ks[sw.clone()],
+                        &v[win],
+                        &vs[sw],
+                        cap,
+                        n,
+                        cfg.heads,
+                        out,
+                        &mut scores,
+                    )
+                }
                 (Cache::F32(k), Cache::F32(v)) => attend_cached(
                     q,
                     &k[win.clone()],

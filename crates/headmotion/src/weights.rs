@@ -413,18 +413,20 @@ impl ModelConfig {
     /// Transformer: every layer's self and cross K/V windows read in full (`context` slots of `embed`
     /// f32 each), the new K/V written, the token read and the output written.
     pub fn stream_bytes_per_row_step(&self) -> usize {
-        self.stream_bytes_per_row_step_kv(4)
+        self.stream_bytes_per_row_step_kv(crate::KvStorage::F32)
     }
 
-    /// [`ModelConfig::stream_bytes_per_row_step`] with `kv_bytes` bytes per cached key or value (4 for
-    /// f32, 2 for the f16 cache of [`crate::KvStorage::F16`]).
-    pub fn stream_bytes_per_row_step_kv(&self, kv_bytes: usize) -> usize {
+    /// [`ModelConfig::stream_bytes_per_row_step`] with the KV cache held as `kv` (the window bytes of
+    /// [`crate::KvStorage::window_bytes`], scales included).
+    pub fn stream_bytes_per_row_step_kv(&self, kv: crate::KvStorage) -> usize {
         let (d, token) = (self.width(), self.token());
         match self {
             ModelConfig::Rnn(c) => 4 * (2 * 3 * c.hidden + token + d),
             ModelConfig::Transformer(c) => {
-                let kv = c.layers * 2 * 2 * c.embed; // layers x (self, cross) x (K, V) x embed
-                kv_bytes * (kv * c.context + kv) + 4 * (token + d)
+                let windows = c.layers * 2 * 2; // layers x (self, cross) x (K, V)
+                let (e, h) = (c.embed, c.heads);
+                windows * (kv.window_bytes(c.context, e, h) + kv.window_bytes(1, e, h))
+                    + 4 * (token + d)
             }
         }
     }

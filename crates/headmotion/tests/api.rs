@@ -527,46 +527,45 @@ fn block_sizes_give_frames_bit_identical() {
 }
 
 #[test]
-fn f16_kv_cache_stays_close_to_f32_and_only_rounds_the_cache() {
-    // issue 20: KvStorage::F16 rounds every cached key and value to half precision; frames move away
-    // from the f32 cache's only by that rounding (an RNN has no cache: identical frames)
+fn reduced_kv_caches_stay_close_to_f32_and_only_round_the_cache() {
+    // issue 20: KvStorage::F16 rounds every cached key and value to half precision, KvStorage::I8
+    // quantises them to bytes with a half scale per slot and head; frames move away from the f32
+    // cache's only by that (an RNN has no cache: identical frames)
     let rnn = fixture("rnn-semantic-latent.safetensors");
     let tr = fixture("transformer-semantic-latent.safetensors");
     assert_eq!(tr.kv_storage(), KvStorage::F32);
-    assert_eq!(
-        tr.with_kv_storage(KvStorage::F16).kv_storage(),
-        KvStorage::F16
-    );
-    assert!(
-        tr.with_kv_storage(KvStorage::F16)
-            .stream_bytes_per_row_step()
-            < tr.stream_bytes_per_row_step() * 6 / 10
-    );
-    let specs: Vec<CharacterSpec> = (0..4)
-        .map(|i| CharacterSpec::new(pixel_face(i as f32), 40 + i))
-        .collect();
-    for (model, exact) in [(rnn, true), (tr, false)] {
-        let mut a = Crowd::new(model.clone(), specs.clone()).unwrap();
-        let mut b = Crowd::new(
-            Arc::new(model.with_kv_storage(KvStorage::F16)),
-            specs.clone(),
-        )
-        .unwrap();
-        let mut worst = 0.0f32;
-        for _ in 0..60 {
-            a.step();
-            b.step();
-            for i in 0..4 {
-                for (p, q) in a.frame(i).iter().zip(b.frame(i)) {
-                    worst = worst.max((p[0] - q[0]).abs()).max((p[1] - q[1]).abs());
+    let f32_bytes = tr.stream_bytes_per_row_step();
+    for (kv, bytes_at_most, px) in [(KvStorage::F16, 0.6, 0.5), (KvStorage::I8, 0.4, 1.0)] {
+        assert_eq!(tr.with_kv_storage(kv).kv_storage(), kv);
+        assert_eq!(KvStorage::parse(kv.as_str()), Some(kv));
+        let b = tr.with_kv_storage(kv).stream_bytes_per_row_step();
+        assert!(
+            (b as f64) < f32_bytes as f64 * bytes_at_most,
+            "{kv:?}: {b} of {f32_bytes} bytes"
+        );
+        let specs: Vec<CharacterSpec> = (0..4)
+            .map(|i| CharacterSpec::new(pixel_face(i as f32), 40 + i))
+            .collect();
+        for (model, exact) in [(rnn.clone(), true), (tr.clone(), false)] {
+            let mut a = Crowd::new(model.clone(), specs.clone()).unwrap();
+            let mut b = Crowd::new(Arc::new(model.with_kv_storage(kv)), specs.clone()).unwrap();
+            let mut worst = 0.0f32;
+            for _ in 0..60 {
+                a.step();
+                b.step();
+                for i in 0..4 {
+                    for (p, q) in a.frame(i).iter().zip(b.frame(i)) {
+                        worst = worst.max((p[0] - q[0]).abs()).max((p[1] - q[1]).abs());
+                    }
                 }
             }
-        }
-        if exact {
-            assert_eq!(worst, 0.0);
-        } else {
-            // pixel faces of about 700 px: rounding the cache moves 60 frames by well under a pixel
-            assert!(worst > 0.0 && worst < 0.5, "worst {worst} px");
+            eprintln!("{kv:?} exact {exact}: worst {worst} px");
+            if exact {
+                assert_eq!(worst, 0.0);
+            } else {
+                // pixel faces of about 700 px: the cache's rounding moves 60 frames by under `px`
+                assert!(worst > 0.0 && worst < px, "{kv:?}: worst {worst} px");
+            }
         }
     }
 }

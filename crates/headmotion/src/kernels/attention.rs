@@ -37,6 +37,119 @@ pub enum KvStorage {
     /// 2 bytes per value (IEEE half): each cached key and value rounded to the nearest half (relative
     /// error at most 2^-11) when it enters the cache; half the memory and half the bytes a step reads.
     F16,
+    /// 1 byte per value plus one IEEE-half scale per slot and head ([`quantize_i8`]: symmetric, the
+    /// head's largest magnitude maps to 127): 1.125 bytes per value for heads of 16, 0.56x the bytes of
+    /// [`KvStorage::F16`]. Each value moves by at most half a step, `max |head| / 254`, far more than
+    /// F16's rounding (its effect on frames: `tests/api.rs`). Always the blocked layout.
+    I8,
+}
+
+impl KvStorage {
+    /// Every storage, in order of size.
+    pub const ALL: [KvStorage; 3] = [KvStorage::F32, KvStorage::F16, KvStorage::I8];
+
+    /// The name `headmotion bench --kv` takes: `f32`, `f16` or `i8`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            KvStorage::F32 => "f32",
+            KvStorage::F16 => "f16",
+            KvStorage::I8 => "i8",
+        }
+    }
+
+    /// The storage named `name` ([`KvStorage::as_str`]), if any.
+    pub fn parse(name: &str) -> Option<KvStorage> {
+        KvStorage::ALL.into_iter().find(|k| k.as_str() == name)
+    }
+
+    /// Bytes of one cached window of `slots` keys (or values) of `e` coordinates in `heads` heads,
+    /// scales included.
+    pub fn window_bytes(self, slots: usize, e: usize, heads: usize) -> usize {
+        match self {
+            KvStorage::F32 => 4 * slots * e,
+            KvStorage::F16 => 2 * slots * e,
+            KvStorage::I8 => slots * e + 2 * slots * heads,
+        }
+    }
+}
+
+/// Quantises one key or value `src (E)` of `heads` heads for [`KvStorage::I8`]: per head, the scale
+/// `s = max |x| / 127` rounded to an IEEE half (`scales[h]`, bits), and `dst = x / s` rounded to the
+/// nearest integer (ties to even) and clamped to `-127 ..= 127` (a head of zeros, or one too small for
+/// a half scale, stores zeros; NaN stores 0). A value then reads back as `dst s`. Magnitudes up to
+/// about 8e6 keep their scale (a half's range times 127); larger ones saturate. Heads of 16 with
+/// AVX-512: one register per head, the same values.
+pub fn quantize_i8(src: &[f32], heads: usize, dst: &mut [i8], scales: &mut [u16]) {
+    let d = src.len() / heads.max(1);
+    assert!(
+        heads >= 1 && d * heads == src.len() && dst.len() == src.len() && scales.len() >= heads,
+        "quantize_i8: lengths"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if d == 16 && super::linear::has_avx512() {
+        // SAFETY: AVX-512F detected; `heads` heads of 16 in `src`, `dst`, `scales >= heads` checked.
+        unsafe { quantize_i8_16_avx512(src, heads, dst, scales) };
+        return;
+    }
+    quantize_i8_portable(src, heads, dst, scales);
+}
+
+/// The portable loop of [`quantize_i8`] (lengths checked by the caller).
+fn quantize_i8_portable(src: &[f32], heads: usize, dst: &mut [i8], scales: &mut [u16]) {
+    let d = src.len() / heads;
+    for h in 0..heads {
+        let (x, q) = (&src[h * d..(h + 1) * d], &mut dst[h * d..(h + 1) * d]);
+        let amax = x.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let bits = f32_to_f16((amax / 127.0).min(65504.0));
+        let sc = f16_to_f32(bits);
+        if sc > 0.0 {
+            scales[h] = bits;
+            let inv = 1.0 / sc;
+            for (o, &v) in q.iter_mut().zip(x) {
+                *o = (v * inv).round_ties_even().clamp(-127.0, 127.0) as i8; // NaN -> 0
+            }
+        } else {
+            q.fill(0);
+            scales[h] = 0;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn quantize_i8_16_avx512(src: &[f32], heads: usize, dst: &mut [i8], scales: &mut [u16]) {
+    use std::arch::x86_64::*;
+    // SAFETY: the caller checked `heads` heads of 16 values in `src` and `dst`, `heads` scales.
+    unsafe {
+        for h in 0..heads {
+            let x = _mm512_loadu_ps(src.as_ptr().add(16 * h));
+            // NaN lanes to 0 first (the portable loop's max skips them and stores them as 0)
+            let x = _mm512_mask_mov_ps(
+                _mm512_setzero_ps(),
+                _mm512_cmp_ps_mask::<_CMP_ORD_Q>(x, x),
+                x,
+            );
+            let amax = _mm512_reduce_max_ps(_mm512_abs_ps(x));
+            let bits = f32_to_f16((amax / 127.0).min(65504.0));
+            let sc = f16_to_f32(bits);
+            let q = if sc > 0.0 {
+                scales[h] = bits;
+                let y = _mm512_mul_ps(x, _mm512_set1_ps(1.0 / sc));
+                let y = _mm512_min_ps(
+                    _mm512_max_ps(y, _mm512_set1_ps(-127.0)),
+                    _mm512_set1_ps(127.0),
+                );
+                let r = _mm512_cvt_roundps_epi32::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
+                    y,
+                );
+                _mm512_cvtsepi32_epi8(r)
+            } else {
+                scales[h] = 0;
+                _mm_setzero_si128()
+            };
+            _mm_storeu_si128(dst.as_mut_ptr().add(16 * h) as *mut __m128i, q);
+        }
+    }
 }
 
 /// Rounds `src` into IEEE halves `dst` (same length): `vcvtps2ph` (nearest even) with AVX-512, else
@@ -211,7 +324,12 @@ pub fn attend_blocked(
         unsafe { attend_blocked_f32_avx512(q, keys, values, cap, n, heads, out, scores) };
         return;
     }
-    blocked_portable(q, cap, n, heads, out, scores, |i| keys[i], |i| values[i]);
+    let e = q.len();
+    let (k, v) = (
+        |j, d| keys[blocked_key_index(j, d, e)],
+        |j, d| values[j * e + d],
+    );
+    blocked_portable(q, cap, n, heads, out, scores, k, v);
 }
 
 /// [`attend_blocked`] over a cache of IEEE halves (see [`KvStorage::F16`]), widened exactly in
@@ -243,10 +361,54 @@ pub fn attend_blocked_f16(
         unsafe { attend_blocked_f16_avx512(q, keys, values, cap, n, heads, out, scores) };
         return;
     }
-    let (k, v) = (
-        |i: usize| f16_to_f32(keys[i]),
-        |i: usize| f16_to_f32(values[i]),
+    let e = q.len();
+    let k = |j, d| f16_to_f32(keys[blocked_key_index(j, d, e)]);
+    let v = |j, d| f16_to_f32(values[j * e + d]);
+    blocked_portable(q, cap, n, heads, out, scores, k, v);
+}
+
+/// [`attend_blocked`] over a [`KvStorage::I8`] cache: `keys`, `values` as for [`attend_blocked`] in
+/// bytes, `kscale`, `vscale (heads, cap)` their half scales ([`quantize_i8`]). The AVX-512 kernel
+/// applies a key's scale to its score and a value's scale to its weight.
+#[allow(clippy::too_many_arguments)]
+pub fn attend_blocked_i8(
+    q: &[f32],
+    keys: &[i8],
+    kscale: &[u16],
+    values: &[i8],
+    vscale: &[u16],
+    cap: usize,
+    n: usize,
+    heads: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+) {
+    check_blocked(
+        q.len(),
+        keys.len(),
+        values.len(),
+        cap,
+        n,
+        heads,
+        out.len(),
+        scores.len(),
     );
+    assert!(
+        kscale.len() >= heads * cap && vscale.len() >= heads * cap,
+        "attend_blocked_i8: scales"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if blocked_supported(q.len(), heads) {
+        // SAFETY: AVX-512F detected; windows, scales, query, output and scratch checked above.
+        unsafe {
+            attend_blocked_i8_avx512(q, keys, kscale, values, vscale, cap, n, heads, out, scores)
+        };
+        return;
+    }
+    let e = q.len();
+    let hd = e / heads;
+    let k = |j, d| keys[blocked_key_index(j, d, e)] as f32 * f16_to_f32(kscale[(d / hd) * cap + j]);
+    let v = |j, d| values[j * e + d] as f32 * f16_to_f32(vscale[(d / hd) * cap + j]);
     blocked_portable(q, cap, n, heads, out, scores, k, v);
 }
 
@@ -275,7 +437,8 @@ fn check_blocked(
     );
 }
 
-/// The portable loop of [`attend_blocked`]: `key(i)`, `value(i)` read element `i` of the windows.
+/// The portable loop of [`attend_blocked`]: `key(slot, d)`, `value(slot, d)` read coordinate `d` of a
+/// slot's key and value.
 #[allow(clippy::too_many_arguments)]
 fn blocked_portable(
     q: &[f32],
@@ -284,8 +447,8 @@ fn blocked_portable(
     heads: usize,
     out: &mut [f32],
     scores: &mut [f32],
-    key: impl Fn(usize) -> f32,
-    value: impl Fn(usize) -> f32,
+    key: impl Fn(usize, usize) -> f32,
+    value: impl Fn(usize, usize) -> f32,
 ) {
     let e = q.len();
     let d = e / heads;
@@ -295,7 +458,7 @@ fn blocked_portable(
         for (j, s) in sc.iter_mut().enumerate() {
             let mut acc = 0.0f32;
             for (i, &qi) in q.iter().enumerate().take((h + 1) * d).skip(h * d) {
-                acc += qi * key(blocked_key_index(j, i, e));
+                acc += qi * key(j, i);
             }
             *s = acc * scale;
         }
@@ -309,7 +472,7 @@ fn blocked_portable(
         for (i, o) in out.iter_mut().enumerate().take((h + 1) * d).skip(h * d) {
             let mut acc = 0.0;
             for (j, &s) in sc.iter().enumerate() {
-                acc += s * value(j * e + i);
+                acc += s * value(j, i);
             }
             *o = acc * inv;
         }
@@ -332,7 +495,11 @@ unsafe fn attend_blocked_f32_avx512(
     use std::arch::x86_64::*;
     let (k, v) = (keys.as_ptr(), values.as_ptr());
     // SAFETY: the caller's contract (checked by `attend_blocked`) covers every access.
-    unsafe { blocked_heads(q, k, v, cap, n, heads, out, scores, |p| _mm512_loadu_ps(p)) }
+    unsafe {
+        blocked_heads(q, k, v, None, cap, n, heads, out, scores, |p| {
+            _mm512_loadu_ps(p)
+        })
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -353,15 +520,46 @@ unsafe fn attend_blocked_f16_avx512(
     // SAFETY: `blocked_heads` only loads inside the windows (its contract).
     let load = |p: *const u16| _mm512_cvtph_ps(unsafe { _mm256_loadu_si256(p as *const __m256i) });
     // SAFETY: the caller's contract (checked by `attend_blocked_f16`) covers every access.
-    unsafe { blocked_heads(q, k, v, cap, n, heads, out, scores, load) }
+    unsafe { blocked_heads(q, k, v, None, cap, n, heads, out, scores, load) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn attend_blocked_i8_avx512(
+    q: &[f32],
+    keys: &[i8],
+    kscale: &[u16],
+    values: &[i8],
+    vscale: &[u16],
+    cap: usize,
+    n: usize,
+    heads: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let (k, v) = (keys.as_ptr(), values.as_ptr());
+    let sc = Some((kscale.as_ptr(), vscale.as_ptr()));
+    // SAFETY: `blocked_heads` only loads inside the windows (its contract).
+    let load = |p: *const i8| {
+        _mm512_cvtepi32_ps(_mm512_cvtepi8_epi32(unsafe {
+            _mm_loadu_si128(p as *const __m128i)
+        }))
+    };
+    // SAFETY: the caller's contract (checked by `attend_blocked_i8`) covers every access.
+    unsafe { blocked_heads(q, k, v, sc, cap, n, heads, out, scores, load) }
 }
 
 /// Dispatches on the head count (1, 2, 4, 8: [`blocked_supported`]) so [`blocked_h`] keeps its
 /// accumulators in registers. `load` widens 16 cached values; it is defined inside the two
 /// `target_feature` callers, so it inlines with AVX-512 (a closure written elsewhere would not).
 ///
+/// `scales`: the key and value half scales `(heads, cap)` of an [`KvStorage::I8`] window, else `None`.
+///
 /// # Safety
-/// AVX-512F; the lengths of [`check_blocked`]; `heads` one of 1, 2, 4, 8 and `E = 16 heads`.
+/// AVX-512F; the lengths of [`check_blocked`] (and `heads cap` scales); `heads` one of 1, 2, 4, 8 and
+/// `E = 16 heads`.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
@@ -369,6 +567,7 @@ unsafe fn blocked_heads<T>(
     q: &[f32],
     keys: *const T,
     values: *const T,
+    scales: Option<(*const u16, *const u16)>,
     cap: usize,
     n: usize,
     heads: usize,
@@ -379,10 +578,10 @@ unsafe fn blocked_heads<T>(
     // SAFETY: forwarded contract.
     unsafe {
         match heads {
-            1 => blocked_h::<T, 1>(q, keys, values, cap, n, out, scores, load),
-            2 => blocked_h::<T, 2>(q, keys, values, cap, n, out, scores, load),
-            4 => blocked_h::<T, 4>(q, keys, values, cap, n, out, scores, load),
-            8 => blocked_h::<T, 8>(q, keys, values, cap, n, out, scores, load),
+            1 => blocked_h::<T, 1>(q, keys, values, scales, cap, n, out, scores, load),
+            2 => blocked_h::<T, 2>(q, keys, values, scales, cap, n, out, scores, load),
+            4 => blocked_h::<T, 4>(q, keys, values, scales, cap, n, out, scores, load),
+            8 => blocked_h::<T, 8>(q, keys, values, scales, cap, n, out, scores, load),
             _ => unreachable!("blocked_supported admits 1, 2, 4 or 8 heads"),
         }
     }
@@ -394,7 +593,9 @@ unsafe fn blocked_heads<T>(
 /// coordinate (one register of 16 slot scores; blocks in pairs, `2 H` independent chains). Softmax per
 /// head over slots `0 .. n` (vectorised [`exp_fast`], sums in 16 partial lanes, fixed order). Values:
 /// slot-major, one FMA per slot and head with the unnormalised weight, two chains per head (even and
-/// odd slots), the sum times `1 / sum` once at the end.
+/// odd slots), the sum times `1 / sum` once at the end. With `scales` (I8): each block's scores times
+/// its keys' scales, each weight times its value's scale (after the sum, which normalises the
+/// unscaled weights).
 ///
 /// # Safety
 /// As [`blocked_heads`].
@@ -405,6 +606,7 @@ unsafe fn blocked_h<T, const H: usize>(
     q: &[f32],
     keys: *const T,
     values: *const T,
+    scales: Option<(*const u16, *const u16)>,
     cap: usize,
     n: usize,
     out: &mut [f32],
@@ -422,6 +624,12 @@ unsafe fn blocked_h<T, const H: usize>(
         }
         let sp = scores.as_mut_ptr();
         let blocks = n.div_ceil(KEY_BLOCK);
+        // running maximum of the valid lanes (slots < n) per head, kept in a register
+        let mut vmax = [_mm512_set1_ps(f32::NEG_INFINITY); H];
+        let valid = |b: usize| -> __mmask16 {
+            let v = (n - b * KEY_BLOCK).min(KEY_BLOCK);
+            ((1u32 << v) - 1) as __mmask16
+        };
         let mut b = 0;
         while b < blocks {
             let two = b + 1 < blocks;
@@ -437,10 +645,22 @@ unsafe fn blocked_h<T, const H: usize>(
                     a1[h] = _mm512_fmadd_ps(qv, load(k1.add(off)), a1[h]);
                 }
             }
+            if let Some((ks, _)) = scales {
+                let scale =
+                    |at: usize| _mm512_cvtph_ps(_mm256_loadu_si256(ks.add(at) as *const __m256i));
+                for h in 0..H {
+                    a0[h] = _mm512_mul_ps(a0[h], scale(h * cap + b * KEY_BLOCK));
+                    if two {
+                        a1[h] = _mm512_mul_ps(a1[h], scale(h * cap + (b + 1) * KEY_BLOCK));
+                    }
+                }
+            }
             for h in 0..H {
                 _mm512_storeu_ps(sp.add(h * cap + b * KEY_BLOCK), a0[h]);
+                vmax[h] = _mm512_mask_max_ps(vmax[h], valid(b), vmax[h], a0[h]);
                 if two {
                     _mm512_storeu_ps(sp.add(h * cap + (b + 1) * KEY_BLOCK), a1[h]);
+                    vmax[h] = _mm512_mask_max_ps(vmax[h], valid(b + 1), vmax[h], a1[h]);
                 }
             }
             b += 2;
@@ -448,7 +668,7 @@ unsafe fn blocked_h<T, const H: usize>(
         let mut inv = [0.0f32; H];
         for (h, iv) in inv.iter_mut().enumerate() {
             let sc = std::slice::from_raw_parts_mut(sp.add(h * cap), n);
-            let m = sc.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+            let m = _mm512_reduce_max_ps(vmax[h]);
             let mut acc = [0.0f32; 16];
             for c in sc.chunks_mut(16) {
                 for (a, v) in acc.iter_mut().zip(c.iter_mut()) {
@@ -457,6 +677,13 @@ unsafe fn blocked_h<T, const H: usize>(
                 }
             }
             *iv = 1.0 / acc.iter().sum::<f32>();
+            if let Some((_, vs)) = scales {
+                for b in 0..blocks {
+                    let at = h * cap + b * KEY_BLOCK;
+                    let s = _mm512_cvtph_ps(_mm256_loadu_si256(vs.add(at) as *const __m256i));
+                    _mm512_storeu_ps(sp.add(at), _mm512_mul_ps(_mm512_loadu_ps(sp.add(at)), s));
+                }
+            }
         }
         let mut o0 = [_mm512_setzero_ps(); H];
         let mut o1 = [_mm512_setzero_ps(); H];
@@ -747,6 +974,7 @@ mod tests {
                         &mut widen,
                     );
                 }
+                KvStorage::I8 => unreachable!("an I8 cache is always blocked"),
             }
             for i in 0..e {
                 assert!(
@@ -794,9 +1022,29 @@ mod tests {
                 *x = f16_to_f32(f32_to_f16(*x));
             }
         }
+        // I8: what the cache holds, slot by slot
+        let (mut k8, mut ks8) = (vec![0i8; t_len * e], vec![0u16; t_len * heads]);
+        let (mut v8, mut vs8) = (vec![0i8; t_len * e], vec![0u16; t_len * heads]);
+        if storage == KvStorage::I8 {
+            let hd = e / heads;
+            for (x, x8, s8) in [(&mut k, &mut k8, &mut ks8), (&mut v, &mut v8, &mut vs8)] {
+                for t in 0..t_len {
+                    let (row, sc) = (
+                        &mut x8[t * e..(t + 1) * e],
+                        &mut s8[t * heads..(t + 1) * heads],
+                    );
+                    quantize_i8(&x[t * e..(t + 1) * e], heads, row, sc);
+                    for i in 0..e {
+                        x[t * e + i] = row[i] as f32 * f16_to_f32(sc[i / hd]);
+                    }
+                }
+            }
+        }
         let mut want = vec![0.0; t_len * e];
         attention_naive(&q, &k, &v, t_len, e, heads, window, &mut want);
         let cap = blocked_cap(window);
+        let (mut ki, mut vi) = (vec![0x55i8; cap * e], vec![0x55i8; cap * e]);
+        let (mut kis, mut vis) = (vec![0x7e00u16; heads * cap], vec![0x7e00u16; heads * cap]);
         // stale values in every slot: the kernel must read only slots 0 .. n
         let (mut kc, mut vc) = (vec![f32::NAN; cap * e], vec![f32::NAN; cap * e]);
         let (mut kh, mut vh) = (vec![0x7e00u16; cap * e], vec![0x7e00u16; cap * e]);
@@ -812,7 +1060,8 @@ mod tests {
                     put_blocked_key(ks, slot, &mut kc);
                     vc[slot * e..(slot + 1) * e].copy_from_slice(vs);
                     if portable {
-                        let (kk, vv) = (|i: usize| kc[i], |i: usize| vc[i]);
+                        let kk = |j, d| kc[blocked_key_index(j, d, e)];
+                        let vv = |j, d| vc[j * e + d];
                         blocked_portable(qt, cap, n, heads, &mut out, &mut scores, kk, vv);
                     } else {
                         attend_blocked(qt, &kc, &vc, cap, n, heads, &mut out, &mut scores);
@@ -824,11 +1073,41 @@ mod tests {
                     put_blocked_key(&h, slot, &mut kh);
                     store_f16(vs, &mut vh[slot * e..(slot + 1) * e]);
                     if portable {
-                        let kk = |i: usize| f16_to_f32(kh[i]);
-                        let vv = |i: usize| f16_to_f32(vh[i]);
+                        let kk = |j, d| f16_to_f32(kh[blocked_key_index(j, d, e)]);
+                        let vv = |j, d| f16_to_f32(vh[j * e + d]);
                         blocked_portable(qt, cap, n, heads, &mut out, &mut scores, kk, vv);
                     } else {
                         attend_blocked_f16(qt, &kh, &vh, cap, n, heads, &mut out, &mut scores);
+                    }
+                }
+                KvStorage::I8 => {
+                    put_blocked_key(&k8[t * e..(t + 1) * e], slot, &mut ki);
+                    vi[slot * e..(slot + 1) * e].copy_from_slice(&v8[t * e..(t + 1) * e]);
+                    for h in 0..heads {
+                        kis[h * cap + slot] = ks8[t * heads + h];
+                        vis[h * cap + slot] = vs8[t * heads + h];
+                    }
+                    if portable {
+                        let hd = e / heads;
+                        let kk = |j, d| {
+                            ki[blocked_key_index(j, d, e)] as f32
+                                * f16_to_f32(kis[(d / hd) * cap + j])
+                        };
+                        let vv = |j, d| vi[j * e + d] as f32 * f16_to_f32(vis[(d / hd) * cap + j]);
+                        blocked_portable(qt, cap, n, heads, &mut out, &mut scores, kk, vv);
+                    } else {
+                        attend_blocked_i8(
+                            qt,
+                            &ki,
+                            &kis,
+                            &vi,
+                            &vis,
+                            cap,
+                            n,
+                            heads,
+                            &mut out,
+                            &mut scores,
+                        );
                     }
                 }
             }
@@ -847,7 +1126,7 @@ mod tests {
     fn blocked_kernel_matches_the_recomputation() {
         // the AVX-512 kernel (1, 2, 4, 8 heads of 16 where the CPU has it) and the portable loop over
         // the same layout; windows that are and are not whole key blocks, every ring wrapping
-        for storage in [KvStorage::F32, KvStorage::F16] {
+        for storage in KvStorage::ALL {
             for portable in [false, true] {
                 for (i, &case) in [
                     (70, 64, 4, 64), // the shipped Transformer's sizes
@@ -861,6 +1140,45 @@ mod tests {
                 .enumerate()
                 {
                     check_blocked_ring(storage, portable, case, 40 + i as u64);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn i8_quantisation_rounds_within_half_a_step_and_both_paths_agree() {
+        let mut rng = SplitMix64::new(9);
+        for &(e, heads) in &[(64, 4), (16, 1), (128, 8), (12, 3)] {
+            for case in 0..40 {
+                let mag = 10f32.powi(case % 13 - 8); // 1e-8 .. 1e4
+                let mut x: Vec<f32> = (0..e).map(|_| rng.uniform(-1.0, 1.0) * mag).collect();
+                match case {
+                    0 => x.fill(0.0),
+                    1 => x[3] = f32::NAN,
+                    2 => x[0] = 3e7, // beyond a half scale's range: saturates
+                    _ => {}
+                }
+                let (mut a, mut sa) = (vec![0i8; e], vec![0u16; heads]);
+                let (mut b, mut sb) = (vec![0i8; e], vec![0u16; heads]);
+                quantize_i8(&x, heads, &mut a, &mut sa);
+                quantize_i8_portable(&x, heads, &mut b, &mut sb);
+                assert_eq!((&a, &sa), (&b, &sb), "e {e} heads {heads} case {case}");
+                let d = e / heads;
+                for h in 0..heads {
+                    let s = f16_to_f32(sa[h]);
+                    let xh = &x[h * d..(h + 1) * d];
+                    let amax = xh.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                    for (i, &v) in xh.iter().enumerate() {
+                        let got = a[h * d + i] as f32 * s;
+                        if v.is_nan() {
+                            assert_eq!(a[h * d + i], 0);
+                        } else if case != 2 && amax / 127.0 > 6.2e-5 {
+                            // normal half scales: off by at most half a step (and the scale's rounding)
+                            assert!((got - v).abs() <= 0.5 * s + amax * 1e-3, "{v} -> {got}");
+                        } else {
+                            assert_ne!(a[h * d + i], i8::MIN); // the clamp keeps -127 ..= 127
+                        }
+                    }
                 }
             }
         }
