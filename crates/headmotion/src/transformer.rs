@@ -410,8 +410,7 @@ impl TransformerState {
         }
     }
 
-    /// Pushes the k, v parts of `self.qkv` (rows `r0 .. r0 + n`, block-local) into cache `cross` of
-    /// layer `l`.
+    /// Pushes the k, v parts of `qkv` (rows `r0 .. r0 + n`, block-local) into cache `cross` of layer `l`.
     fn push(
         &mut self,
         qkv: &[f32],
@@ -441,8 +440,9 @@ impl TransformerState {
         }
     }
 
-    /// Attention of the queries of rows `r0 .. r0 + n` (in `self.qkv`, block-local) over cache `cross` of
-    /// layer `l` of row `source(r)` (the partner's for cross attention: whole pairs share a block).
+    /// Pushes the k, v parts of `qkv` (rows `r0 .. r0 + n`, block-local) into cache `cross` of layer `l`,
+    /// a pair at a time, and attends each row's query over the window of row `source(r)` (the partner's
+    /// for cross attention: whole pairs share a block).
     #[allow(clippy::too_many_arguments)]
     fn attend(
         &mut self,
@@ -462,14 +462,21 @@ impl TransformerState {
         );
         for i in 0..n_rows {
             let r = r0 + i;
+            if i % 2 == 0 {
+                // a pair's new keys and values enter the cache just before the pair attends (cross
+                // attention reads the partner's): their windows were prefetched a pair ahead, so the
+                // writes find their lines in cache
+                let m = (n_rows - i).min(2);
+                self.push(&qkv[i * 3 * e..(i + m) * 3 * e], l, cfg, cross, r, m);
+            }
             // the row whose cache row r reads: the partner's for cross attention
             let source = |r: usize| if cross && cfg.pair_mixing { r ^ 1 } else { r };
             let src = source(r);
             let (kc, vc) = self.kv(cross);
-            if r + 1 < self.rows {
-                // the next row's window (a few KB, cold in a large crowd) is fetched while this one is
-                // computed: a crowd step otherwise waits on DRAM latency, not bandwidth
-                let next = l * self.rows + source(r + 1);
+            if r + 2 < self.rows {
+                // the window of the row a pair ahead (a few KB, cold in a large crowd) is fetched while
+                // this one is computed: a crowd step otherwise waits on DRAM latency, not bandwidth
+                let next = l * self.rows + source(r + 2);
                 kc.prefetch(next, cap, e, cfg.heads);
                 vc.prefetch(next, cap, e, cfg.heads);
             }
@@ -617,7 +624,6 @@ impl TransformerState {
         for (l, b) in w.blocks.iter().enumerate() {
             let (qkv, att) = (&mut sc.qkv[..rows * 3 * e], &mut sc.att[..rows * e]);
             linear(xs, rows, &b.self_attn.qkv, qkv);
-            self.push(qkv, l, &cfg, false, r0, rows);
             self.attend(qkv, att, l, &cfg, false, r0, rows);
             let tmp = &mut sc.tmp[..rows * e];
             linear(att, rows, &b.self_attn.out, tmp);
@@ -626,7 +632,6 @@ impl TransformerState {
             }
             layer_norm(xs, Some(tmp), rows, e, &b.ln1.0, &b.ln1.1, EPS);
             linear(xs, rows, &b.cross_attn.qkv, qkv);
-            self.push(qkv, l, &cfg, true, r0, rows);
             self.attend(qkv, att, l, &cfg, true, r0, rows);
             linear(att, rows, &b.cross_attn.out, tmp);
             if let Some(t) = tap {
