@@ -1,9 +1,8 @@
 #!/usr/bin/env bash
 # Times the shipped weights files (the semantic-state v2 models) in the crate, one thread, for crowds of
-# 1 to 4,096 characters, with the roofline columns, and the Transformer with its KV cache in f32 and f16:
-# reports/bench/shipped.md (+ shipped.txt, the raw tables). bench/compare.py compares runtimes on
-# random-init models of the shipped sizes with the landmark state (its ONNX export has no semantic
-# decode); this is the crate on the files it ships.
+# 1 to 4,096 characters, with the roofline columns, and the Transformer with its KV cache in f32, f16 and
+# i8: reports/bench/shipped.md (+ shipped.txt, the raw tables). bench/compare.py --presets v2 compares
+# runtimes on the same files; this is the crate alone, with every KV storage.
 #
 #   bash scripts/bench_shipped.sh [SECONDS_PER_CASE]      (default 1; run on a quiet machine)
 set -euo pipefail
@@ -18,7 +17,7 @@ load=$(cut -d' ' -f1-3 /proc/loadavg)
   echo "== suhmo-rnn"
   "$bin" bench --model suhmo-rnn --characters 1,64,256,1024,4096 --seconds "$secs"
   echo "== suhmo-transformer"
-  "$bin" bench --model suhmo-transformer --characters 1,64,256,1024,2048 --kv f32,f16 --seconds "$secs"
+  "$bin" bench --model suhmo-transformer --characters 1,64,256,1024,2048,4096 --kv f32,f16,i8 --seconds "$secs"
 } > "$raw"
 {
   echo "# The shipped models in the crate (one thread)"
