@@ -21,7 +21,7 @@ use crate::kernels::activations::leaky_relu;
 use crate::kernels::attention::{
     attend_blocked, attend_blocked_f16, attend_blocked_i8, attend_cached, attend_cached_f16,
     attention_naive, blocked_cap, blocked_supported, put_blocked_key, quantize_i8, store_f16,
-    KvStorage,
+    Ahead, KvStorage,
 };
 use crate::kernels::linear::{linear, linear_naive, PackedLinear};
 use crate::kernels::norm::{layer_norm, layer_norm_naive, EPS};
@@ -200,6 +200,36 @@ impl Cache {
         prefetch_bytes(ptr, bytes);
         if let Some(sc) = scales {
             prefetch_bytes(sc.as_ptr() as *const u8, 2 * sc.len());
+        }
+    }
+
+    /// The blocked kernel's [`Ahead`] for window `w` of this key cache and of the value cache `v` (an I8
+    /// cache's scales, a few lines, are prefetched here).
+    fn ahead(&self, v: &Cache, w: usize, cap: usize, e: usize, heads: usize) -> Ahead {
+        let n = cap * e;
+        let win = w * n..(w + 1) * n;
+        match (self, v) {
+            (Cache::F32(k), Cache::F32(v)) => Ahead::of(&k[win.clone()], &v[win]),
+            (Cache::F16(k), Cache::F16(v)) => Ahead::of(&k[win.clone()], &v[win]),
+            (
+                Cache::I8 {
+                    data: k,
+                    scales: ks,
+                    ..
+                },
+                Cache::I8 {
+                    data: v,
+                    scales: vs,
+                    ..
+                },
+            ) => {
+                let sw = w * heads * cap..(w + 1) * heads * cap;
+                for s in [&ks[sw.clone()], &vs[sw]] {
+                    prefetch_bytes(s.as_ptr() as *const u8, 2 * s.len());
+                }
+                Ahead::of(&k[win.clone()], &v[win])
+            }
+            _ => unreachable!("the four caches share one storage"),
         }
     }
 
@@ -473,13 +503,19 @@ impl TransformerState {
             let source = |r: usize| if cross && cfg.pair_mixing { r ^ 1 } else { r };
             let src = source(r);
             let (kc, vc) = self.kv(cross);
-            if r + 2 < self.rows {
-                // the window of the row a pair ahead (a few KB, cold in a large crowd) is fetched while
-                // this one is computed: a crowd step otherwise waits on DRAM latency, not bandwidth
-                let next = l * self.rows + source(r + 2);
-                kc.prefetch(next, cap, e, cfg.heads);
-                vc.prefetch(next, cap, e, cfg.heads);
-            }
+            // the window of the row a pair ahead (a few KB, cold in a large crowd) is fetched while this
+            // one is computed: a crowd step otherwise waits on DRAM latency, not bandwidth. The blocked
+            // kernel spreads those prefetches over its loops; else they go out here.
+            let next = (r + 2 < self.rows).then(|| l * self.rows + source(r + 2));
+            let ahead = match next {
+                Some(nw) if self.blocked => kc.ahead(vc, nw, cap, e, cfg.heads),
+                Some(nw) => {
+                    kc.prefetch(nw, cap, e, cfg.heads);
+                    vc.prefetch(nw, cap, e, cfg.heads);
+                    Ahead::NONE
+                }
+                None => Ahead::NONE,
+            };
             let n = (self.len[src] + 1).min(w as u64) as usize;
             let newest = (self.len[src] % w as u64) as usize;
             let wi = l * self.rows + src;
@@ -496,6 +532,7 @@ impl TransformerState {
                     cfg.heads,
                     out,
                     &mut scores,
+                    ahead,
                 ),
                 (Cache::F16(k), Cache::F16(v)) if self.blocked => attend_blocked_f16(
                     q,
@@ -506,6 +543,7 @@ impl TransformerState {
                     cfg.heads,
                     out,
                     &mut scores,
+                    ahead,
                 ),
                 (
                     Cache::I8 {
@@ -531,6 +569,7 @@ impl TransformerState {
                         cfg.heads,
                         out,
                         &mut scores,
+                        ahead,
                     )
                 }
                 (Cache::F32(k), Cache::F32(v)) => attend_cached(

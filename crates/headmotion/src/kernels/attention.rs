@@ -290,6 +290,71 @@ pub fn put_blocked_key<T: Copy>(k: &[T], slot: usize, keys: &mut [T]) {
     }
 }
 
+/// The next row's window, which the blocked kernel brings into L2 while it computes this one: its
+/// prefetches go out a few lines per loop iteration instead of in one burst, so the core keeps computing
+/// while they wait on DRAM. [`Ahead::NONE`] for none.
+#[derive(Clone, Copy, Debug)]
+pub struct Ahead {
+    keys: (*const u8, usize),
+    values: (*const u8, usize),
+}
+
+impl Ahead {
+    /// Nothing to fetch.
+    pub const NONE: Ahead = Ahead {
+        keys: (std::ptr::null(), 0),
+        values: (std::ptr::null(), 0),
+    };
+
+    /// The windows `keys` and `values` (any element type).
+    pub fn of<T>(keys: &[T], values: &[T]) -> Ahead {
+        Ahead {
+            keys: (keys.as_ptr() as *const u8, std::mem::size_of_val(keys)),
+            values: (values.as_ptr() as *const u8, std::mem::size_of_val(values)),
+        }
+    }
+}
+
+/// A prefetch cursor over `bytes` from `p`, `per` bytes (whole lines) a call.
+#[cfg(target_arch = "x86_64")]
+struct Fetch {
+    p: *const u8,
+    left: usize,
+    per: usize,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Fetch {
+    /// `(p, bytes)` spread over `calls` calls of [`Fetch::next`].
+    fn new((p, bytes): (*const u8, usize), calls: usize) -> Fetch {
+        let per = bytes.div_ceil(calls.max(1)).next_multiple_of(64);
+        Fetch {
+            p,
+            left: bytes,
+            per,
+        }
+    }
+
+    /// Prefetches the next `per` bytes into L2 (a prefetch never faults; the addresses stay inside the
+    /// window [`Ahead::of`] was given).
+    #[inline(always)]
+    fn next(&mut self) {
+        let mut k = 0;
+        while k < self.per && self.left > 0 {
+            // SAFETY: prefetching reads nothing architecturally and never faults.
+            unsafe {
+                std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T1 }>(
+                    self.p as *const i8,
+                )
+            };
+            let step = self.left.min(64);
+            self.p = self.p.wrapping_add(step);
+            self.left -= step;
+            k += 64;
+        }
+    }
+}
+
 /// Attention of one query over slots `0 .. n` of a blocked window: keys blocked
 /// ([`blocked_key_index`]), values slot-major `(cap, E)`, `cap` a multiple of [`KEY_BLOCK`]. The ring of
 /// the caller puts position `t` in slot `t % W` (`W <= cap` the context), so slots `0 .. n` are exactly
@@ -307,6 +372,7 @@ pub fn attend_blocked(
     heads: usize,
     out: &mut [f32],
     scores: &mut [f32],
+    ahead: Ahead,
 ) {
     check_blocked(
         q.len(),
@@ -321,7 +387,7 @@ pub fn attend_blocked(
     #[cfg(target_arch = "x86_64")]
     if blocked_supported(q.len(), heads) {
         // SAFETY: AVX-512F detected; the window, query, output and scratch lengths checked above.
-        unsafe { attend_blocked_f32_avx512(q, keys, values, cap, n, heads, out, scores) };
+        unsafe { attend_blocked_f32_avx512(q, keys, values, cap, n, heads, out, scores, ahead) };
         return;
     }
     let e = q.len();
@@ -344,6 +410,7 @@ pub fn attend_blocked_f16(
     heads: usize,
     out: &mut [f32],
     scores: &mut [f32],
+    ahead: Ahead,
 ) {
     check_blocked(
         q.len(),
@@ -358,7 +425,7 @@ pub fn attend_blocked_f16(
     #[cfg(target_arch = "x86_64")]
     if blocked_supported(q.len(), heads) {
         // SAFETY: AVX-512F detected; the window, query, output and scratch lengths checked above.
-        unsafe { attend_blocked_f16_avx512(q, keys, values, cap, n, heads, out, scores) };
+        unsafe { attend_blocked_f16_avx512(q, keys, values, cap, n, heads, out, scores, ahead) };
         return;
     }
     let e = q.len();
@@ -382,6 +449,7 @@ pub fn attend_blocked_i8(
     heads: usize,
     out: &mut [f32],
     scores: &mut [f32],
+    ahead: Ahead,
 ) {
     check_blocked(
         q.len(),
@@ -401,7 +469,9 @@ pub fn attend_blocked_i8(
     if blocked_supported(q.len(), heads) {
         // SAFETY: AVX-512F detected; windows, scales, query, output and scratch checked above.
         unsafe {
-            attend_blocked_i8_avx512(q, keys, kscale, values, vscale, cap, n, heads, out, scores)
+            attend_blocked_i8_avx512(
+                q, keys, kscale, values, vscale, cap, n, heads, out, scores, ahead,
+            )
         };
         return;
     }
@@ -491,12 +561,13 @@ unsafe fn attend_blocked_f32_avx512(
     heads: usize,
     out: &mut [f32],
     scores: &mut [f32],
+    ahead: Ahead,
 ) {
     use std::arch::x86_64::*;
     let (k, v) = (keys.as_ptr(), values.as_ptr());
     // SAFETY: the caller's contract (checked by `attend_blocked`) covers every access.
     unsafe {
-        blocked_heads(q, k, v, None, cap, n, heads, out, scores, |p| {
+        blocked_heads(q, k, v, None, cap, n, heads, out, scores, ahead, |p| {
             _mm512_loadu_ps(p)
         })
     }
@@ -514,13 +585,14 @@ unsafe fn attend_blocked_f16_avx512(
     heads: usize,
     out: &mut [f32],
     scores: &mut [f32],
+    ahead: Ahead,
 ) {
     use std::arch::x86_64::*;
     let (k, v) = (keys.as_ptr(), values.as_ptr());
     // SAFETY: `blocked_heads` only loads inside the windows (its contract).
     let load = |p: *const u16| _mm512_cvtph_ps(unsafe { _mm256_loadu_si256(p as *const __m256i) });
     // SAFETY: the caller's contract (checked by `attend_blocked_f16`) covers every access.
-    unsafe { blocked_heads(q, k, v, None, cap, n, heads, out, scores, load) }
+    unsafe { blocked_heads(q, k, v, None, cap, n, heads, out, scores, ahead, load) }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -537,6 +609,7 @@ unsafe fn attend_blocked_i8_avx512(
     heads: usize,
     out: &mut [f32],
     scores: &mut [f32],
+    ahead: Ahead,
 ) {
     use std::arch::x86_64::*;
     let (k, v) = (keys.as_ptr(), values.as_ptr());
@@ -548,7 +621,7 @@ unsafe fn attend_blocked_i8_avx512(
         }))
     };
     // SAFETY: the caller's contract (checked by `attend_blocked_i8`) covers every access.
-    unsafe { blocked_heads(q, k, v, sc, cap, n, heads, out, scores, load) }
+    unsafe { blocked_heads(q, k, v, sc, cap, n, heads, out, scores, ahead, load) }
 }
 
 /// Dispatches on the head count (1, 2, 4, 8: [`blocked_supported`]) so [`blocked_h`] keeps its
@@ -573,15 +646,16 @@ unsafe fn blocked_heads<T>(
     heads: usize,
     out: &mut [f32],
     scores: &mut [f32],
+    ahead: Ahead,
     load: impl Fn(*const T) -> std::arch::x86_64::__m512,
 ) {
     // SAFETY: forwarded contract.
     unsafe {
         match heads {
-            1 => blocked_h::<T, 1>(q, keys, values, scales, cap, n, out, scores, load),
-            2 => blocked_h::<T, 2>(q, keys, values, scales, cap, n, out, scores, load),
-            4 => blocked_h::<T, 4>(q, keys, values, scales, cap, n, out, scores, load),
-            8 => blocked_h::<T, 8>(q, keys, values, scales, cap, n, out, scores, load),
+            1 => blocked_h::<T, 1>(q, keys, values, scales, cap, n, out, scores, ahead, load),
+            2 => blocked_h::<T, 2>(q, keys, values, scales, cap, n, out, scores, ahead, load),
+            4 => blocked_h::<T, 4>(q, keys, values, scales, cap, n, out, scores, ahead, load),
+            8 => blocked_h::<T, 8>(q, keys, values, scales, cap, n, out, scores, ahead, load),
             _ => unreachable!("blocked_supported admits 1, 2, 4 or 8 heads"),
         }
     }
@@ -611,6 +685,7 @@ unsafe fn blocked_h<T, const H: usize>(
     n: usize,
     out: &mut [f32],
     scores: &mut [f32],
+    ahead: Ahead,
     load: impl Fn(*const T) -> std::arch::x86_64::__m512,
 ) {
     // SAFETY: the caller's contract covers every access below: blocks `< n.div_ceil(16) <= cap / 16`,
@@ -630,6 +705,9 @@ unsafe fn blocked_h<T, const H: usize>(
             let v = (n - b * KEY_BLOCK).min(KEY_BLOCK);
             ((1u32 << v) - 1) as __mmask16
         };
+        // the next row's keys over this one's score loop, its values over the value loop
+        let mut fk = Fetch::new(ahead.keys, blocks.div_ceil(2) * 16);
+        let mut fv = Fetch::new(ahead.values, n.div_ceil(2));
         let mut b = 0;
         while b < blocks {
             let two = b + 1 < blocks;
@@ -638,6 +716,7 @@ unsafe fn blocked_h<T, const H: usize>(
             let mut a0 = [_mm512_setzero_ps(); H];
             let mut a1 = [_mm512_setzero_ps(); H];
             for d in 0..16 {
+                fk.next();
                 for h in 0..H {
                     let qv = _mm512_set1_ps(qs[h * 16 + d]);
                     let off = (h * 16 + d) * KEY_BLOCK;
@@ -689,6 +768,7 @@ unsafe fn blocked_h<T, const H: usize>(
         let mut o1 = [_mm512_setzero_ps(); H];
         let mut j = 0;
         while j + 1 < n {
+            fv.next();
             let (v0, v1) = (values.add(j * e), values.add((j + 1) * e));
             for h in 0..H {
                 let w0 = _mm512_set1_ps(*sp.add(h * cap + j));
@@ -699,6 +779,7 @@ unsafe fn blocked_h<T, const H: usize>(
             j += 2;
         }
         if j < n {
+            fv.next();
             let v0 = values.add(j * e);
             for h in 0..H {
                 let w0 = _mm512_set1_ps(*sp.add(h * cap + j));
@@ -1064,7 +1145,17 @@ mod tests {
                         let vv = |j, d| vc[j * e + d];
                         blocked_portable(qt, cap, n, heads, &mut out, &mut scores, kk, vv);
                     } else {
-                        attend_blocked(qt, &kc, &vc, cap, n, heads, &mut out, &mut scores);
+                        attend_blocked(
+                            qt,
+                            &kc,
+                            &vc,
+                            cap,
+                            n,
+                            heads,
+                            &mut out,
+                            &mut scores,
+                            Ahead::NONE,
+                        );
                     }
                 }
                 KvStorage::F16 => {
@@ -1077,7 +1168,17 @@ mod tests {
                         let vv = |j, d| f16_to_f32(vh[j * e + d]);
                         blocked_portable(qt, cap, n, heads, &mut out, &mut scores, kk, vv);
                     } else {
-                        attend_blocked_f16(qt, &kh, &vh, cap, n, heads, &mut out, &mut scores);
+                        attend_blocked_f16(
+                            qt,
+                            &kh,
+                            &vh,
+                            cap,
+                            n,
+                            heads,
+                            &mut out,
+                            &mut scores,
+                            Ahead::NONE,
+                        );
                     }
                 }
                 KvStorage::I8 => {
@@ -1107,6 +1208,7 @@ mod tests {
                             heads,
                             &mut out,
                             &mut scores,
+                            Ahead::NONE,
                         );
                     }
                 }
