@@ -148,11 +148,14 @@ impl Model {
     }
 
     /// This model with a Transformer's KV cache held as `storage` by every generator built from it.
-    /// [`KvStorage::F16`] halves the cache (131 KB to 65 KB per row of the shipped model) and the bytes
-    /// a crowd step streams, which bound large crowds; each cached key and value is rounded to the
-    /// nearest half, so frames move away from f32's (`tests/api.rs` bounds 60 frames well under a
-    /// pixel; speed: `reports/bench/compare.md`, column `crate-f16kv`), and the PyTorch parity holds only
-    /// for the default [`KvStorage::F32`]. No effect on RNNs.
+    /// The bytes a crowd step streams bound large crowds: [`KvStorage::F16`] halves them (131 KB to
+    /// 65 KB per row of the shipped model), [`KvStorage::I8`] takes 37 KB (bytes and a half scale per
+    /// slot and head; fast with heads of 16 and AVX-512, a portable loop elsewhere). Each cached key and
+    /// value is rounded (F16) or quantised (I8), so frames move away from f32's: `tests/api.rs` bounds 60
+    /// frames under 0.5 px (F16) and 1 px (I8) on 700-px faces, and over 10 minutes of 64 characters the
+    /// motion statistics change by 0.7% (F16) and 0.8% (I8), against 8.3% for re-drawing the seeds
+    /// (`reports/bench/kv_storage.md`). Speed: `reports/bench/v2/compare.md`, columns `crate-f16kv`,
+    /// `crate-i8kv`. The PyTorch parity holds only for the default [`KvStorage::F32`]. No effect on RNNs.
     pub fn with_kv_storage(&self, storage: KvStorage) -> Model {
         let mut m = self.clone();
         m.kv_storage = storage;

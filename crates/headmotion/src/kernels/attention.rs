@@ -21,9 +21,10 @@
 //!   for AVX-512 where the CPU has it.
 //!
 //! The two give slightly different bits (FMA, summation order), each deterministic and independent of
-//! the batch. The cache holds f32 or, as [`KvStorage::F16`], IEEE halves (widened exactly in
-//! registers): half the bytes a crowd step streams, which bounds large Transformer crowds
-//! (`headmotion bench`'s roofline column).
+//! the batch. The cache holds f32, or IEEE halves ([`KvStorage::F16`], widened exactly in registers),
+//! or bytes with a half scale per slot and head ([`KvStorage::I8`], blocked layout only): the bytes a
+//! crowd step streams bound large Transformer crowds (`headmotion bench`'s roofline column). The
+//! blocked kernel also fetches the next row's window while it computes ([`Ahead`]).
 
 use super::activations::exp_fast;
 use crate::weights::{f16_to_f32, f32_to_f16};
@@ -40,7 +41,8 @@ pub enum KvStorage {
     /// 1 byte per value plus one IEEE-half scale per slot and head ([`quantize_i8`]: symmetric, the
     /// head's largest magnitude maps to 127): 1.125 bytes per value for heads of 16, 0.56x the bytes of
     /// [`KvStorage::F16`]. Each value moves by at most half a step, `max |head| / 254`, far more than
-    /// F16's rounding (its effect on frames: `tests/api.rs`). Always the blocked layout.
+    /// F16's rounding (its effect on frames: `tests/api.rs`, `reports/bench/kv_storage.md`). Always the
+    /// blocked layout.
     I8,
 }
 
