@@ -38,6 +38,8 @@ pub struct GenerateOptions {
     pub assets: Option<PathBuf>,
     /// Drawing style of `.png` and `.gif` output.
     pub style: headmotion_render::Style,
+    /// KV cache of a Transformer ([`Model::with_kv_storage`]; RNNs ignore it).
+    pub kv: headmotion::KvStorage,
 }
 
 /// The model file named by `arg`: an existing path, else the stem of a shipped model; `None`
@@ -222,7 +224,7 @@ pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<String, Er
     crate::export::Format::from_path(out)?;
     let assets = opts.assets.as_deref();
     let model_path = resolve_model_in(opts.model.as_deref(), assets)?;
-    let model = load_model(&model_path)?;
+    let model = Arc::new(load_model(&model_path)?.with_kv_storage(opts.kv));
     let face = resolve_face_in(opts.face.as_deref(), opts.face_frame, assets)?;
     let t0 = std::time::Instant::now();
     let semantic = model.state().is_semantic();

@@ -141,6 +141,10 @@ struct GenerateArgs {
     /// with irises, brows, lips) or debug
     #[arg(long, value_name = "STYLE", default_value = "lines", value_parser = style_name)]
     style: String,
+    /// KV cache of a Transformer: f32 (default, PyTorch parity), f16 or i8 (smaller and faster for big
+    /// crowds; frames move by the rounding, see `Model::with_kv_storage`); RNNs ignore it
+    #[arg(long, value_name = "KV", default_value = "f32", value_parser = ["f32", "f16", "i8"])]
+    kv: String,
 }
 
 /// A clap value parser for `--style`.
@@ -259,6 +263,8 @@ fn cmd_generate(a: GenerateArgs, assets: Option<PathBuf>) -> Result<(), Failure>
         },
         assets,
         style: headmotion_render::Style::named(&a.style).map_err(Failure::Usage)?,
+        // clap admits only the names KvStorage::parse knows
+        kv: headmotion::KvStorage::parse(&a.kv).unwrap_or_default(),
     };
     let summary = generate::generate_to_file(&options, &a.out)?;
     eprintln!("{summary}");

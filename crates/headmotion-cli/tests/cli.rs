@@ -155,6 +155,55 @@ fn generate_npy_in_face_coordinates_and_deterministic() {
 }
 
 #[test]
+fn generate_with_a_smaller_kv_cache_stays_close_to_f32() {
+    // issue 20: --kv f16 / i8 hold the Transformer's KV cache smaller; frames move by the rounding only
+    let dir = tmp("kv");
+    let mut got = Vec::new();
+    for kv in ["f32", "f16", "i8"] {
+        let p = dir.join(format!("{kv}.npy"));
+        let o = run(&[
+            "generate",
+            "--model",
+            "suhmo-transformer",
+            "--frames",
+            "40",
+            "--kv",
+            kv,
+            "--out",
+            s(&p),
+        ]);
+        assert!(o.status.success(), "{kv}: {}", stderr(&o));
+        got.push(read_npy(&p).data);
+    }
+    for (kv, g) in ["f16", "i8"].iter().zip(&got[1..]) {
+        let worst = got[0]
+            .iter()
+            .zip(g)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        // the shipped faces are in pixels (about 200 px across): well under a pixel over 40 frames
+        assert!(worst > 0.0 && worst < 1.0, "{kv}: {worst} px");
+    }
+    // an RNN has no KV cache: the same frames
+    let (a, b) = (dir.join("rnn32.npy"), dir.join("rnn8.npy"));
+    for (kv, p) in [("f32", &a), ("i8", &b)] {
+        let o = run(&[
+            "generate",
+            "--model",
+            "suhmo-rnn",
+            "--frames",
+            "20",
+            "--kv",
+            kv,
+            "--out",
+            s(p),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+}
+
+#[test]
 fn generate_every_format() {
     let dir = tmp("formats");
     for (ext, magic) in [
@@ -339,6 +388,10 @@ fn bad_arguments_exit_2() {
         (
             vec!["generate", "--out", "x.mp4"],
             "unsupported file extension",
+        ),
+        (
+            vec!["generate", "--kv", "i4", "--out", o],
+            "invalid value 'i4' for '--kv <KV>'",
         ),
         (
             vec!["generate", "--flip-prob", "2", "--out", o],
