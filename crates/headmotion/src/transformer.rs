@@ -19,9 +19,8 @@
 use crate::error::{try_zeroed, Error};
 use crate::kernels::activations::leaky_relu;
 use crate::kernels::attention::{
-    attend_blocked, attend_blocked_f16, attend_blocked_i8, attend_cached, attend_cached_f16,
-    attention_naive, blocked_cap, blocked_supported, put_blocked_key, quantize_i8, store_f16,
-    Ahead, KvStorage,
+    attend_blocked, attend_blocked_i8, attend_cached, attend_cached_f16, attention_naive,
+    blocked_cap, blocked_supported, put_blocked_key, quantize_i8, store_f16, Ahead, KvStorage,
 };
 use crate::kernels::linear::{linear, linear_naive, PackedLinear};
 use crate::kernels::norm::{layer_norm, layer_norm_naive, EPS};
@@ -211,25 +210,14 @@ impl Cache {
         match (self, v) {
             (Cache::F32(k), Cache::F32(v)) => Ahead::of(&k[win.clone()], &v[win]),
             (Cache::F16(k), Cache::F16(v)) => Ahead::of(&k[win.clone()], &v[win]),
-            (
-                Cache::I8 {
-                    data: k,
-                    scales: ks,
-                    ..
-                },
-                Cache::I8 {
-                    data: v,
-                    scales: vs,
-                    ..
-                },
-            ) => {
+            (k, v) => {
+                let (k, ks, v, vs) = i8_pair(k, v).expect("the four caches share one storage");
                 let sw = w * heads * cap..(w + 1) * heads * cap;
                 for s in [&ks[sw.clone()], &vs[sw]] {
                     prefetch_bytes(s.as_ptr() as *const u8, 2 * s.len());
                 }
                 Ahead::of(&k[win.clone()], &v[win])
             }
-            _ => unreachable!("the four caches share one storage"),
         }
     }
 
@@ -273,6 +261,25 @@ impl Cache {
                 scatter_scales(qs, scales, w, cap, slot);
             }
         }
+    }
+}
+
+/// The bytes and scales of a key and a value cache when both are I8.
+fn i8_pair<'a>(k: &'a Cache, v: &'a Cache) -> Option<(&'a [i8], &'a [u16], &'a [i8], &'a [u16])> {
+    match (k, v) {
+        (
+            Cache::I8 {
+                data: k,
+                scales: ks,
+                ..
+            },
+            Cache::I8 {
+                data: v,
+                scales: vs,
+                ..
+            },
+        ) => Some((k, ks, v, vs)),
+        _ => None,
     }
 }
 
@@ -534,7 +541,7 @@ impl TransformerState {
                     &mut scores,
                     ahead,
                 ),
-                (Cache::F16(k), Cache::F16(v)) if self.blocked => attend_blocked_f16(
+                (Cache::F16(k), Cache::F16(v)) if self.blocked => attend_blocked(
                     q,
                     &k[win.clone()],
                     &v[win],
@@ -545,33 +552,6 @@ impl TransformerState {
                     &mut scores,
                     ahead,
                 ),
-                (
-                    Cache::I8 {
-                        data: k,
-                        scales: ks,
-                        ..
-                    },
-                    Cache::I8 {
-                        data: v,
-                        scales: vs,
-                        ..
-                    },
-                ) => {
-                    let sw = wi * cfg.heads * cap..(wi + 1) * cfg.heads * cap;
-                    attend_blocked_i8(
-                        q,
-                        &k[win.clone()],
-                        &ks[sw.clone()],
-                        &v[win],
-                        &vs[sw],
-                        cap,
-                        n,
-                        cfg.heads,
-                        out,
-                        &mut scores,
-                        ahead,
-                    )
-                }
                 (Cache::F32(k), Cache::F32(v)) => attend_cached(
                     q,
                     &k[win.clone()],
@@ -595,7 +575,24 @@ impl TransformerState {
                     &mut scores,
                     &mut widen,
                 ),
-                _ => unreachable!("the four caches share one storage"),
+                (kc, vc) => {
+                    let (k, ks, v, vs) =
+                        i8_pair(kc, vc).expect("the four caches share one storage");
+                    let sw = wi * cfg.heads * cap..(wi + 1) * cfg.heads * cap;
+                    attend_blocked_i8(
+                        q,
+                        &k[win.clone()],
+                        &ks[sw.clone()],
+                        &v[win],
+                        &vs[sw],
+                        cap,
+                        n,
+                        cfg.heads,
+                        out,
+                        &mut scores,
+                        ahead,
+                    )
+                }
             }
         }
         (self.scores, self.widen) = (scores, widen);

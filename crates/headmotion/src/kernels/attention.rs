@@ -357,56 +357,96 @@ impl Fetch {
     }
 }
 
-/// Attention of one query over slots `0 .. n` of a blocked window: keys blocked
-/// ([`blocked_key_index`]), values slot-major `(cap, E)`, `cap` a multiple of [`KEY_BLOCK`]. The ring of
-/// the caller puts position `t` in slot `t % W` (`W <= cap` the context), so slots `0 .. n` are exactly
-/// the window whatever the order; softmax does not depend on it.
-///
-/// `q (E)`, `out (E)`, `scores (>= heads cap)` scratch; `1 <= n <= cap`. AVX-512 when
-/// [`blocked_supported`], else a portable loop over the same layout (the reference of the tests).
-#[allow(clippy::too_many_arguments)]
-pub fn attend_blocked(
-    q: &[f32],
-    keys: &[f32],
-    values: &[f32],
-    cap: usize,
-    n: usize,
-    heads: usize,
-    out: &mut [f32],
-    scores: &mut [f32],
-    ahead: Ahead,
-) {
-    check_blocked(
-        q.len(),
-        keys.len(),
-        values.len(),
-        cap,
-        n,
-        heads,
-        out.len(),
-        scores.len(),
-    );
+/// An element type of an f32 or f16 cache for [`attend_blocked`]: `f32`, or `u16` holding IEEE halves
+/// ([`KvStorage::F16`], widened exactly in registers).
+pub trait CacheElem: Copy + private::Sealed {
+    /// The value as f32 (the portable loop).
+    fn widen(self) -> f32;
+
+    /// The AVX-512 kernel over windows of this type (the caller checked [`blocked_supported`] and the
+    /// lengths of [`attend_blocked`]).
+    ///
+    /// # Safety
+    /// AVX-512F; the lengths of [`attend_blocked`] hold.
     #[cfg(target_arch = "x86_64")]
-    if blocked_supported(q.len(), heads) {
-        // SAFETY: AVX-512F detected; the window, query, output and scratch lengths checked above.
-        unsafe { attend_blocked_f32_avx512(q, keys, values, cap, n, heads, out, scores, ahead) };
-        return;
-    }
-    let e = q.len();
-    let (k, v) = (
-        |j, d| keys[blocked_key_index(j, d, e)],
-        |j, d| values[j * e + d],
+    #[allow(clippy::too_many_arguments)]
+    #[doc(hidden)]
+    unsafe fn kernel(
+        q: &[f32],
+        keys: &[Self],
+        values: &[Self],
+        cap: usize,
+        n: usize,
+        heads: usize,
+        out: &mut [f32],
+        scores: &mut [f32],
+        ahead: Ahead,
     );
-    blocked_portable(q, cap, n, heads, out, scores, k, v);
 }
 
-/// [`attend_blocked`] over a cache of IEEE halves (see [`KvStorage::F16`]), widened exactly in
-/// registers.
+mod private {
+    pub trait Sealed {}
+    impl Sealed for f32 {}
+    impl Sealed for u16 {}
+}
+
+impl CacheElem for f32 {
+    fn widen(self) -> f32 {
+        self
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn kernel(
+        q: &[f32],
+        keys: &[f32],
+        values: &[f32],
+        cap: usize,
+        n: usize,
+        heads: usize,
+        out: &mut [f32],
+        scores: &mut [f32],
+        ahead: Ahead,
+    ) {
+        // SAFETY: forwarded contract.
+        unsafe { attend_blocked_f32_avx512(q, keys, values, cap, n, heads, out, scores, ahead) }
+    }
+}
+
+impl CacheElem for u16 {
+    fn widen(self) -> f32 {
+        f16_to_f32(self)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn kernel(
+        q: &[f32],
+        keys: &[u16],
+        values: &[u16],
+        cap: usize,
+        n: usize,
+        heads: usize,
+        out: &mut [f32],
+        scores: &mut [f32],
+        ahead: Ahead,
+    ) {
+        // SAFETY: forwarded contract.
+        unsafe { attend_blocked_f16_avx512(q, keys, values, cap, n, heads, out, scores, ahead) }
+    }
+}
+
+/// Attention of one query over slots `0 .. n` of a blocked window of an f32 or f16 cache
+/// ([`CacheElem`]): keys blocked ([`blocked_key_index`]), values slot-major `(cap, E)`, `cap` a
+/// multiple of [`KEY_BLOCK`]. The ring of the caller puts position `t` in slot `t % W` (`W <= cap` the
+/// context), so slots `0 .. n` are exactly the window whatever the order; softmax does not depend on it.
+///
+/// `q (E)`, `out (E)`, `scores (>= heads cap)` scratch; `1 <= n <= cap`; `ahead`: the next row's window
+/// to fetch meanwhile. AVX-512 when [`blocked_supported`], else a portable loop over the same layout
+/// (the reference of the tests).
 #[allow(clippy::too_many_arguments)]
-pub fn attend_blocked_f16(
+pub fn attend_blocked<T: CacheElem>(
     q: &[f32],
-    keys: &[u16],
-    values: &[u16],
+    keys: &[T],
+    values: &[T],
     cap: usize,
     n: usize,
     heads: usize,
@@ -427,12 +467,12 @@ pub fn attend_blocked_f16(
     #[cfg(target_arch = "x86_64")]
     if blocked_supported(q.len(), heads) {
         // SAFETY: AVX-512F detected; the window, query, output and scratch lengths checked above.
-        unsafe { attend_blocked_f16_avx512(q, keys, values, cap, n, heads, out, scores, ahead) };
+        unsafe { T::kernel(q, keys, values, cap, n, heads, out, scores, ahead) };
         return;
     }
     let e = q.len();
-    let k = |j, d| f16_to_f32(keys[blocked_key_index(j, d, e)]);
-    let v = |j, d| f16_to_f32(values[j * e + d]);
+    let k = |j: usize, d: usize| keys[blocked_key_index(j, d, e)].widen();
+    let v = |j: usize, d: usize| values[j * e + d].widen();
     blocked_portable(q, cap, n, heads, out, scores, k, v);
 }
 
@@ -1170,7 +1210,7 @@ mod tests {
                         let vv = |j, d| f16_to_f32(vh[j * e + d]);
                         blocked_portable(qt, cap, n, heads, &mut out, &mut scores, kk, vv);
                     } else {
-                        attend_blocked_f16(
+                        attend_blocked(
                             qt,
                             &kh,
                             &vh,
