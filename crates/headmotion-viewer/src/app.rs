@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::sync::Arc;
 
-use headmotion::{Face, Model, NoiseSettings};
+use headmotion::{Face, KvStorage, Model, NoiseSettings};
 use headmotion_files::assets::{self, FaceEntry, FaceSource, ModelEntry};
 use headmotion_files::draw::model_window;
 use headmotion_files::faces::{self, Points};
@@ -61,6 +61,8 @@ pub struct ViewerApp {
     seed_source: u64,
     settings: NoiseSettings,
     characters: usize,
+    /// KV cache of a Transformer's crowd (`Model::with_kv_storage`; RNNs have none).
+    kv: KvStorage,
     sim: Option<Sim>,
     playing: bool,
     speed: f32,
@@ -112,6 +114,7 @@ impl ViewerApp {
             seed_source: 0x5eed,
             settings: NoiseSettings::default(),
             characters: 1,
+            kv: KvStorage::F32,
             sim: None,
             playing: true,
             speed: 1.0,
@@ -295,6 +298,27 @@ impl ViewerApp {
     /// Restart the animation from the reference face with the current seed and settings.
     pub fn restart(&mut self) {
         self.rebuild();
+    }
+
+    /// The KV cache storage a Transformer's crowd runs with.
+    pub fn kv_storage(&self) -> KvStorage {
+        self.kv
+    }
+
+    /// Run Transformer crowds with their KV cache held as `kv` (restarts the animation when it changes;
+    /// RNNs have no cache and animate the same).
+    pub fn set_kv_storage(&mut self, kv: KvStorage) {
+        if kv != self.kv {
+            self.kv = kv;
+            self.rebuild();
+        }
+    }
+
+    /// Whether the model in use is a Transformer (the KV-cache picker applies).
+    pub fn model_is_transformer(&self) -> bool {
+        self.model
+            .as_ref()
+            .is_some_and(|m| m.info().kind == headmotion::ModelKind::Transformer)
     }
 
     /// Pick model `i` of the picker; on failure the previous model stays and the error is shown.
@@ -563,6 +587,11 @@ impl ViewerApp {
             return;
         };
         let face = face.with_face_size(model.info().face_size);
+        let model = if self.kv == KvStorage::F32 {
+            model
+        } else {
+            Arc::new(model.with_kv_storage(self.kv))
+        };
         match Sim::new(model, &face, self.seed, self.settings, self.characters) {
             Ok(sim) => {
                 self.prev = Some(*sim.frame(0));
@@ -926,6 +955,23 @@ impl ViewerApp {
                 None => ui.label("step time: (not stepped yet)"),
             };
             ui.small(format!("draw time: {:.2} ms", self.render_secs * 1e3));
+        }
+        if self.model_is_transformer() {
+            let mut kv = self.kv;
+            egui::ComboBox::from_label("KV cache")
+                .selected_text(kv.as_str())
+                .show_ui(ui, |ui| {
+                    for k in KvStorage::ALL {
+                        ui.selectable_value(&mut kv, k, k.as_str());
+                    }
+                })
+                .response
+                .on_hover_text(
+                    "how the Transformer holds its attention cache: f32 (as trained, PyTorch parity), \
+                     f16 or i8 (smaller and faster for big crowds; frames move by the rounding, \
+                     reports/bench/kv_storage.md); restarts the animation",
+                );
+            self.set_kv_storage(kv);
         }
         let mut show = self.show_partner;
         if ui.checkbox(&mut show, "Show partner").changed() {

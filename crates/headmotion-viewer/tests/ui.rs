@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use egui::accesskit::Role;
 use egui_kittest::kittest::Queryable;
 use egui_kittest::Harness;
+use headmotion::KvStorage;
 use headmotion_viewer::ViewerApp;
 
 /// The repository root (holds `assets/` and `tests/fixtures/`).
@@ -230,6 +231,54 @@ fn a_good_face_file_is_added_and_used() {
         f[30]
     );
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn transformer_kv_cache_picker_restarts_and_animates() {
+    let root = fixture_root("kv");
+    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
+    // the picker is shown for Transformers only
+    let names = h.state().model_names();
+    let tr = names
+        .iter()
+        .find(|n| n.contains("transformer"))
+        .unwrap()
+        .clone();
+    let rnn = names.iter().find(|n| n.contains("rnn")).unwrap().clone();
+    h.get_by_role_and_label(Role::ComboBox, "Model").click();
+    h.run();
+    h.get_by_label(&rnn).click();
+    h.run_steps(3);
+    assert!(!h.state().model_is_transformer());
+    assert!(
+        h.query_by_label("KV cache").is_none(),
+        "no KV picker for an RNN"
+    );
+    h.get_by_role_and_label(Role::ComboBox, "Model").click();
+    h.run();
+    h.get_by_label(&tr).click();
+    h.run_steps(3);
+    assert!(h.state().model_is_transformer());
+    assert_eq!(h.state().kv_storage(), KvStorage::F32);
+    h.run_steps(5);
+    let f32_frames = h.state().frame_index();
+    assert!(f32_frames >= 3);
+    // choosing i8 restarts the animation, which then plays on
+    h.get_by_role_and_label(Role::ComboBox, "KV cache").click();
+    h.run();
+    h.get_by_label("i8").click();
+    h.run_steps(2);
+    assert_eq!(h.state().kv_storage(), KvStorage::I8);
+    assert!(h.state().frame_index() < f32_frames, "restarted");
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+    h.run_steps(6);
+    assert!(h.state().frame_index() >= 3, "animates with the i8 cache");
+    assert!(h
+        .state()
+        .frame(0)
+        .unwrap()
+        .iter()
+        .all(|p| p[0].is_finite() && p[1].is_finite()));
 }
 
 #[test]
