@@ -803,11 +803,12 @@ mod tests {
     use crate::weights::{ModelConfig, OutputHead};
     use std::sync::Arc;
 
-    fn model(context: usize, pair_mixing: bool) -> Arc<Model> {
+    /// A random Transformer of `heads` heads of `embed / heads` dimensions.
+    fn model(context: usize, pair_mixing: bool, embed: usize, heads: usize) -> Arc<Model> {
         let cfg = TransformerConfig {
-            embed: 12,
+            embed,
             layers: 2,
-            heads: 3,
+            heads,
             ff: 20,
             head_hidden: 16,
             context,
@@ -820,83 +821,100 @@ mod tests {
     }
 
     /// Steps 2 pairs with the KV cache, teacher-forcing a fixed random token sequence, and compares every
-    /// head output with the full banded recomputation, inside and beyond the window.
+    /// head output with the full banded recomputation, inside and beyond the window. Heads of 4 take
+    /// the slot-major cache; heads of 16 the blocked one where the CPU has AVX-512 (windows of whole key
+    /// blocks and not), the slot-major one elsewhere; I8 is always blocked. F16 and I8 within their
+    /// rounding (measured worst: 2.9e-4 and 5.7e-3 relative; the bounds leave 5-7x).
     #[test]
     fn kv_cache_equals_full_recomputation() {
-        for (context, mixing) in [(64, true), (5, true), (5, false)] {
-            let m = model(context, mixing);
-            let Net::Transformer(w) = &m.net else {
-                unreachable!()
-            };
-            let (rows, t_len) = (4, 23);
-            let mut rng = crate::noise::SplitMix64::new(3);
-            let pos: Vec<f32> = (0..rows * t_len * FRAME)
-                .map(|_| rng.uniform(0.3, 0.7))
-                .collect();
-            let vel0: Vec<f32> = (0..rows * FRAME)
-                .map(|_| rng.uniform(-0.01, 0.01))
-                .collect();
-            // tokens [P_t, V_t] with V_t = P_t - P_{t-1}, V_0 = vel0
-            let mut tokens = vec![0.0; rows * t_len * TOKEN];
-            for r in 0..rows {
-                for t in 0..t_len {
-                    let p = &pos[(r * t_len + t) * FRAME..(r * t_len + t + 1) * FRAME];
-                    let dst = &mut tokens[(r * t_len + t) * TOKEN..(r * t_len + t + 1) * TOKEN];
-                    dst[..FRAME].copy_from_slice(p);
-                    for i in 0..FRAME {
-                        dst[FRAME + i] = if t == 0 {
-                            vel0[r * FRAME + i]
-                        } else {
-                            p[i] - pos[(r * t_len + t - 1) * FRAME + i]
-                        };
-                    }
-                }
-            }
-            let want = full_recompute(w, &tokens, rows, t_len);
-            let mut g = Generator::new(m.clone(), rows / 2).unwrap();
-            for pair in 0..rows / 2 {
-                let f = |r: usize| -> [f32; FRAME] {
-                    pos[r * t_len * FRAME..(r * t_len + 1) * FRAME]
-                        .try_into()
-                        .unwrap()
+        for (context, mixing, embed, heads) in [
+            (64, true, 12, 3),
+            (5, true, 12, 3),
+            (5, false, 12, 3),
+            (16, true, 32, 2),
+            (20, true, 32, 2),
+            (7, false, 64, 4),
+        ] {
+            for (kv, tol) in [
+                (KvStorage::F32, 2e-5),
+                (KvStorage::F16, 2e-3),
+                (KvStorage::I8, 3e-2),
+            ] {
+                let m = Arc::new(model(context, mixing, embed, heads).with_kv_storage(kv));
+                let Net::Transformer(w) = &m.net else {
+                    unreachable!()
                 };
-                let v = |r: usize| -> [f32; FRAME] {
-                    vel0[r * FRAME..(r + 1) * FRAME].try_into().unwrap()
-                };
-                g.start_pair(
-                    pair,
-                    [&f(2 * pair), &f(2 * pair + 1)],
-                    [&v(2 * pair), &v(2 * pair + 1)],
-                    [&f(2 * pair), &f(2 * pair)],
-                    None,
-                );
-            }
-            for t in 0..t_len {
-                let mut heads = vec![0.0f32; rows * FRAME];
-                {
-                    let mut tap = |stage: &str, v: &[f32]| {
-                        if stage == "head" {
-                            heads.copy_from_slice(v);
-                        }
-                    };
-                    g.step_tapped(Some(&mut tap));
-                }
+                let (rows, t_len) = (4, 23);
+                let mut rng = crate::noise::SplitMix64::new(3);
+                let pos: Vec<f32> = (0..rows * t_len * FRAME)
+                    .map(|_| rng.uniform(0.3, 0.7))
+                    .collect();
+                let vel0: Vec<f32> = (0..rows * FRAME)
+                    .map(|_| rng.uniform(-0.01, 0.01))
+                    .collect();
+                // tokens [P_t, V_t] with V_t = P_t - P_{t-1}, V_0 = vel0
+                let mut tokens = vec![0.0; rows * t_len * TOKEN];
                 for r in 0..rows {
-                    for i in 0..FRAME {
-                        let (a, b) = (heads[r * FRAME + i], want[(r * t_len + t) * FRAME + i]);
-                        assert!(
-                            (a - b).abs() <= 2e-5 * (1.0 + b.abs()),
-                            "W{context} mix {mixing} row {r} t {t} i {i}: {a} vs {b}"
-                        );
+                    for t in 0..t_len {
+                        let p = &pos[(r * t_len + t) * FRAME..(r * t_len + t + 1) * FRAME];
+                        let dst = &mut tokens[(r * t_len + t) * TOKEN..(r * t_len + t + 1) * TOKEN];
+                        dst[..FRAME].copy_from_slice(p);
+                        for i in 0..FRAME {
+                            dst[FRAME + i] = if t == 0 {
+                                vel0[r * FRAME + i]
+                            } else {
+                                p[i] - pos[(r * t_len + t - 1) * FRAME + i]
+                            };
+                        }
                     }
                 }
-                if t + 1 < t_len {
-                    let real: Vec<f32> = (0..rows)
-                        .flat_map(|r| {
-                            pos[(r * t_len + t + 1) * FRAME..(r * t_len + t + 2) * FRAME].to_vec()
-                        })
-                        .collect();
-                    g.teacher_force(&real).unwrap();
+                let want = full_recompute(w, &tokens, rows, t_len);
+                let mut g = Generator::new(m.clone(), rows / 2).unwrap();
+                for pair in 0..rows / 2 {
+                    let f = |r: usize| -> [f32; FRAME] {
+                        pos[r * t_len * FRAME..(r * t_len + 1) * FRAME]
+                            .try_into()
+                            .unwrap()
+                    };
+                    let v = |r: usize| -> [f32; FRAME] {
+                        vel0[r * FRAME..(r + 1) * FRAME].try_into().unwrap()
+                    };
+                    g.start_pair(
+                        pair,
+                        [&f(2 * pair), &f(2 * pair + 1)],
+                        [&v(2 * pair), &v(2 * pair + 1)],
+                        [&f(2 * pair), &f(2 * pair)],
+                        None,
+                    );
+                }
+                for t in 0..t_len {
+                    let mut heads = vec![0.0f32; rows * FRAME];
+                    {
+                        let mut tap = |stage: &str, v: &[f32]| {
+                            if stage == "head" {
+                                heads.copy_from_slice(v);
+                            }
+                        };
+                        g.step_tapped(Some(&mut tap));
+                    }
+                    for r in 0..rows {
+                        for i in 0..FRAME {
+                            let (a, b) = (heads[r * FRAME + i], want[(r * t_len + t) * FRAME + i]);
+                            assert!(
+                            (a - b).abs() <= tol * (1.0 + b.abs()),
+                            "{kv:?} W{context} mix {mixing} E{embed} row {r} t {t} i {i}: {a} vs {b}"
+                        );
+                        }
+                    }
+                    if t + 1 < t_len {
+                        let real: Vec<f32> = (0..rows)
+                            .flat_map(|r| {
+                                pos[(r * t_len + t + 1) * FRAME..(r * t_len + t + 2) * FRAME]
+                                    .to_vec()
+                            })
+                            .collect();
+                        g.teacher_force(&real).unwrap();
+                    }
                 }
             }
         }
