@@ -132,11 +132,15 @@ unsafe fn quantize_i8_16_avx512(src: &[f32], heads: usize, dst: &mut [i8], scale
                 x,
             );
             let amax = _mm512_reduce_max_ps(_mm512_abs_ps(x));
-            let bits = f32_to_f16((amax / 127.0).min(65504.0));
-            let sc = f16_to_f32(bits);
-            let q = if sc > 0.0 {
+            // the scale rounded to a half in registers (`vcvtps2ph`, nearest even: f32_to_f16's bits)
+            let half = _mm512_cvtps_ph::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
+                _mm512_set1_ps((amax / 127.0).min(65504.0)),
+            );
+            let bits = _mm256_extract_epi16::<0>(half) as u16;
+            let sc = _mm512_cvtph_ps(half);
+            let q = if bits != 0 {
                 scales[h] = bits;
-                let y = _mm512_mul_ps(x, _mm512_set1_ps(1.0 / sc));
+                let y = _mm512_mul_ps(x, _mm512_div_ps(_mm512_set1_ps(1.0), sc));
                 let y = _mm512_min_ps(
                     _mm512_max_ps(y, _mm512_set1_ps(-127.0)),
                     _mm512_set1_ps(127.0),
