@@ -19,8 +19,9 @@
 use crate::error::{try_zeroed, Error};
 use crate::kernels::activations::leaky_relu;
 use crate::kernels::attention::{
-    attend_blocked, attend_blocked_i8, attend_cached, attend_cached_f16, attention_naive,
-    blocked_cap, blocked_supported, put_blocked_key, quantize_i8, store_f16, Ahead, KvStorage,
+    attend_blocked, attend_blocked_i8, attend_cached, attend_cached_f16, attend_cached_i8,
+    attention_naive, blocked_cap, blocked_supported, put_blocked_key, quantize_i8, store_f16,
+    Ahead, KvStorage,
 };
 use crate::kernels::linear::{linear, linear_naive, PackedLinear};
 use crate::kernels::norm::{layer_norm, layer_norm_naive, EPS};
@@ -388,8 +389,7 @@ impl TransformerState {
     ) -> Result<Self, Error> {
         let block_rows = block.max(2).next_multiple_of(2);
         let c = &w.config;
-        // I8 caches are always blocked (the portable loop reads that layout too)
-        let blocked = storage == KvStorage::I8 || blocked_supported(c.embed, c.heads);
+        let blocked = blocked_supported(c.embed, c.heads);
         let cap = if blocked {
             blocked_cap(c.context)
         } else {
@@ -413,7 +413,7 @@ impl TransformerState {
             scratch: Scratch::new(c, block)?,
             scores: try_zeroed(c.heads * cap)?,
             widen: match (storage, blocked) {
-                (KvStorage::F16, false) => try_zeroed(2 * cap * c.embed)?,
+                (KvStorage::F16 | KvStorage::I8, false) => try_zeroed(2 * cap * c.embed)?,
                 _ => Vec::new(),
             },
         })
@@ -579,19 +579,26 @@ impl TransformerState {
                     let (k, ks, v, vs) =
                         i8_pair(kc, vc).expect("the four caches share one storage");
                     let sw = wi * cfg.heads * cap..(wi + 1) * cfg.heads * cap;
-                    attend_blocked_i8(
-                        q,
-                        &k[win.clone()],
-                        &ks[sw.clone()],
-                        &v[win],
-                        &vs[sw],
-                        cap,
-                        n,
-                        cfg.heads,
-                        out,
-                        &mut scores,
-                        ahead,
-                    )
+                    let (k, ks, v, vs) = (&k[win.clone()], &ks[sw.clone()], &v[win], &vs[sw]);
+                    if self.blocked {
+                        attend_blocked_i8(
+                            q,
+                            k,
+                            ks,
+                            v,
+                            vs,
+                            cap,
+                            n,
+                            cfg.heads,
+                            out,
+                            &mut scores,
+                            ahead,
+                        )
+                    } else {
+                        let h = cfg.heads;
+                        let sc = &mut scores;
+                        attend_cached_i8(q, k, ks, v, vs, w, n, newest, h, out, sc, &mut widen)
+                    }
                 }
             }
         }

@@ -22,7 +22,7 @@
 //!
 //! The two give slightly different bits (FMA, summation order), each deterministic and independent of
 //! the batch. The cache holds f32, or IEEE halves ([`KvStorage::F16`], widened exactly in registers),
-//! or bytes with a half scale per slot and head ([`KvStorage::I8`], blocked layout only): the bytes a
+//! or bytes with a half scale per slot and head ([`KvStorage::I8`]): the bytes a
 //! crowd step streams bound large Transformer crowds (`headmotion bench`'s roofline column). The
 //! blocked kernel also fetches the next row's window while it computes ([`Ahead`]).
 
@@ -41,8 +41,9 @@ pub enum KvStorage {
     /// 1 byte per value plus one IEEE-half scale per slot and head ([`quantize_i8`]: symmetric, the
     /// head's largest magnitude maps to 127): 1.125 bytes per value for heads of 16, 0.56x the bytes of
     /// [`KvStorage::F16`]. Each value moves by at most half a step, `max |head| / 254`, far more than
-    /// F16's rounding (its effect on frames: `tests/api.rs`, `reports/bench/kv_storage.md`). Always the
-    /// blocked layout.
+    /// F16's rounding (its effect on frames: `tests/api.rs`, `reports/bench/kv_storage.md`). Where the
+    /// blocked kernel does not serve the heads, the window is dequantised to f32 before the slot-major
+    /// loop, as F16 is widened.
     I8,
 }
 
@@ -226,6 +227,61 @@ pub fn attend_cached_f16(
     load_f16(&keys[..cap * e], wk);
     load_f16(&values[..cap * e], wv);
     attend_cached(q, wk, wv, cap, n, newest, heads, out, scores);
+}
+
+/// [`attend_cached`] over a slot-major [`KvStorage::I8`] cache (heads that the blocked kernel does not
+/// serve): `keys`, `values (cap, E)` bytes, `kscale`, `vscale (heads, cap)` their half scales
+/// ([`quantize_i8`]); `widen (>= 2 cap E)` scratch the window is dequantised into first.
+#[allow(clippy::too_many_arguments)]
+pub fn attend_cached_i8(
+    q: &[f32],
+    keys: &[i8],
+    kscale: &[u16],
+    values: &[i8],
+    vscale: &[u16],
+    cap: usize,
+    n: usize,
+    newest: usize,
+    heads: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+    widen: &mut [f32],
+) {
+    let e = q.len();
+    assert!(
+        n >= 1
+            && n <= cap
+            && keys.len() >= cap * e
+            && values.len() >= cap * e
+            && kscale.len() >= heads * cap
+            && vscale.len() >= heads * cap
+            && widen.len() >= 2 * cap * e
+            && heads >= 1
+            && e.is_multiple_of(heads),
+        "attend_cached_i8: window"
+    );
+    let (wk, wv) = widen[..2 * cap * e].split_at_mut(cap * e);
+    dequantize_i8(&keys[..cap * e], kscale, heads, cap, wk);
+    dequantize_i8(&values[..cap * e], vscale, heads, cap, wv);
+    attend_cached(q, wk, wv, cap, n, newest, heads, out, scores);
+}
+
+/// Slot-major bytes `src (cap, E)` with half scales `(heads, cap)` to f32 `dst (cap, E)`:
+/// `dst[j, d] = src[j, d] scale[d / (E / heads), j]` ([`quantize_i8`]).
+fn dequantize_i8(src: &[i8], scales: &[u16], heads: usize, cap: usize, dst: &mut [f32]) {
+    let e = src.len() / cap;
+    let hd = e / heads;
+    for (j, (s, d)) in src.chunks_exact(e).zip(dst.chunks_exact_mut(e)).enumerate() {
+        for h in 0..heads {
+            let sc = f16_to_f32(scales[h * cap + j]);
+            for (o, &v) in d[h * hd..(h + 1) * hd]
+                .iter_mut()
+                .zip(&s[h * hd..(h + 1) * hd])
+            {
+                *o = v as f32 * sc;
+            }
+        }
+    }
 }
 
 /// Widens IEEE halves `src` into `dst` (same length), exactly: `vcvtph2ps` with AVX-512, else
@@ -1066,9 +1122,29 @@ mod tests {
                 *x = f16_to_f32(f32_to_f16(*x)); // what the cache holds
             }
         }
+        // I8: what the cache holds, token by token
+        let hd = e / heads;
+        let (mut k8, mut ks8) = (vec![0i8; t_len * e], vec![0u16; t_len * heads]);
+        let (mut v8, mut vs8) = (vec![0i8; t_len * e], vec![0u16; t_len * heads]);
+        if storage == KvStorage::I8 {
+            for (x, x8, s8) in [(&mut k, &mut k8, &mut ks8), (&mut v, &mut v8, &mut vs8)] {
+                for t in 0..t_len {
+                    let (row, sc) = (
+                        &mut x8[t * e..(t + 1) * e],
+                        &mut s8[t * heads..(t + 1) * heads],
+                    );
+                    quantize_i8(&x[t * e..(t + 1) * e], heads, row, sc);
+                    for i in 0..e {
+                        x[t * e + i] = row[i] as f32 * f16_to_f32(sc[i / hd]);
+                    }
+                }
+            }
+        }
         let mut want = vec![0.0; t_len * e];
         attention_naive(&q, &k, &v, t_len, e, heads, window, &mut want);
         let cap = window;
+        let (mut ki, mut vi) = (vec![0i8; cap * e], vec![0i8; cap * e]);
+        let (mut kis, mut vis) = (vec![0u16; heads * cap], vec![0u16; heads * cap]);
         let (mut kc, mut vc) = (vec![0.0f32; cap * e], vec![0.0f32; cap * e]);
         let (mut kh, mut vh) = (vec![0u16; cap * e], vec![0u16; cap * e]);
         let mut scores = vec![0.0; heads * cap];
@@ -1101,7 +1177,16 @@ mod tests {
                         &mut widen,
                     );
                 }
-                KvStorage::I8 => unreachable!("an I8 cache is always blocked"),
+                KvStorage::I8 => {
+                    ki[slot * e..(slot + 1) * e].copy_from_slice(&k8[t * e..(t + 1) * e]);
+                    vi[slot * e..(slot + 1) * e].copy_from_slice(&v8[t * e..(t + 1) * e]);
+                    for h in 0..heads {
+                        kis[h * cap + slot] = ks8[t * heads + h];
+                        vis[h * cap + slot] = vs8[t * heads + h];
+                    }
+                    let (o, sc, wd) = (&mut out, &mut scores, &mut widen);
+                    attend_cached_i8(qt, &ki, &kis, &vi, &vis, cap, n, slot, heads, o, sc, wd);
+                }
             }
             for i in 0..e {
                 assert!(
@@ -1115,10 +1200,10 @@ mod tests {
     }
 
     #[test]
-    fn slot_major_ring_and_f16_cache_match_the_recomputation() {
-        // the slot-major layout and its portable loop (compiled for AVX-512 where the CPU has it); the
-        // ring wraps in every case with t_len > window
-        for storage in [KvStorage::F32, KvStorage::F16] {
+    fn slot_major_ring_and_f16_and_i8_caches_match_the_recomputation() {
+        // the slot-major layout and its portable loop (compiled for AVX-512 where the CPU has it), f16
+        // widened and i8 dequantised first; the ring wraps in every case with t_len > window
+        for storage in KvStorage::ALL {
             for &(t_len, e, heads, window) in &[
                 (70, 64, 4, 64), // the shipped Transformer's sizes
                 (10, 32, 2, 8),
