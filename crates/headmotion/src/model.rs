@@ -150,7 +150,8 @@ impl Model {
     /// This model with a Transformer's KV cache held as `storage` by every generator built from it.
     /// The bytes a crowd step streams bound large crowds: [`KvStorage::F16`] halves them (131 KB to
     /// 65 KB per row of the shipped model), [`KvStorage::I8`] takes 37 KB (bytes and a half scale per
-    /// slot and head; fast with heads of 16 and AVX-512, a portable loop elsewhere). Each cached key and
+    /// slot and head; read by the AVX-512 kernel with heads of 16, else dequantised to f32 a window at
+    /// a time). Each cached key and
     /// value is rounded (F16) or quantised (I8), so frames move away from f32's: `tests/api.rs` bounds 60
     /// frames under 0.5 px (F16) and 1 px (I8) on 700-px faces, and over 10 minutes of 64 characters the
     /// motion statistics change by 0.7% (F16) and 0.8% (I8), against 8.3% for re-drawing the seeds
