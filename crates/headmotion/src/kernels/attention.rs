@@ -1104,6 +1104,31 @@ mod tests {
         }
     }
 
+    /// Replaces the tokens `x (T, E)` by what a `storage` cache holds of them (F16: rounded to halves,
+    /// I8: quantised and read back); returns the I8 bytes and half scales `(T, heads)` (empty else).
+    fn as_cached(storage: KvStorage, x: &mut [f32], e: usize, heads: usize) -> (Vec<i8>, Vec<u16>) {
+        let t_len = x.len() / e;
+        let (mut x8, mut s8) = (Vec::new(), Vec::new());
+        match storage {
+            KvStorage::F32 => {}
+            KvStorage::F16 => x.iter_mut().for_each(|v| *v = f16_to_f32(f32_to_f16(*v))),
+            KvStorage::I8 => {
+                (x8, s8) = (vec![0i8; t_len * e], vec![0u16; t_len * heads]);
+                for t in 0..t_len {
+                    let (row, sc) = (
+                        &mut x8[t * e..(t + 1) * e],
+                        &mut s8[t * heads..(t + 1) * heads],
+                    );
+                    quantize_i8(&x[t * e..(t + 1) * e], heads, row, sc);
+                    for i in 0..e {
+                        x[t * e + i] = row[i] as f32 * f16_to_f32(sc[i / (e / heads)]);
+                    }
+                }
+            }
+        }
+        (x8, s8)
+    }
+
     /// Rolls a ring cache of `t_len` tokens through `attend` (f32 or f16 storage) and compares every
     /// step with the naive recomputation over the stored (for f16: rounded) keys and values.
     fn check_ring(
@@ -1117,29 +1142,8 @@ mod tests {
         let mut rng = SplitMix64::new(seed);
         let mut r = |n: usize| (0..n).map(|_| rng.uniform(-2.0, 2.0)).collect::<Vec<f32>>();
         let (q, mut k, mut v) = (r(t_len * e), r(t_len * e), r(t_len * e));
-        if storage == KvStorage::F16 {
-            for x in k.iter_mut().chain(v.iter_mut()) {
-                *x = f16_to_f32(f32_to_f16(*x)); // what the cache holds
-            }
-        }
-        // I8: what the cache holds, token by token
-        let hd = e / heads;
-        let (mut k8, mut ks8) = (vec![0i8; t_len * e], vec![0u16; t_len * heads]);
-        let (mut v8, mut vs8) = (vec![0i8; t_len * e], vec![0u16; t_len * heads]);
-        if storage == KvStorage::I8 {
-            for (x, x8, s8) in [(&mut k, &mut k8, &mut ks8), (&mut v, &mut v8, &mut vs8)] {
-                for t in 0..t_len {
-                    let (row, sc) = (
-                        &mut x8[t * e..(t + 1) * e],
-                        &mut s8[t * heads..(t + 1) * heads],
-                    );
-                    quantize_i8(&x[t * e..(t + 1) * e], heads, row, sc);
-                    for i in 0..e {
-                        x[t * e + i] = row[i] as f32 * f16_to_f32(sc[i / hd]);
-                    }
-                }
-            }
-        }
+        let (k8, ks8) = as_cached(storage, &mut k, e, heads);
+        let (v8, vs8) = as_cached(storage, &mut v, e, heads);
         let mut want = vec![0.0; t_len * e];
         attention_naive(&q, &k, &v, t_len, e, heads, window, &mut want);
         let cap = window;
@@ -1229,29 +1233,8 @@ mod tests {
         let mut rng = SplitMix64::new(seed);
         let mut r = |n: usize| (0..n).map(|_| rng.uniform(-2.0, 2.0)).collect::<Vec<f32>>();
         let (q, mut k, mut v) = (r(t_len * e), r(t_len * e), r(t_len * e));
-        if storage == KvStorage::F16 {
-            for x in k.iter_mut().chain(v.iter_mut()) {
-                *x = f16_to_f32(f32_to_f16(*x));
-            }
-        }
-        // I8: what the cache holds, slot by slot
-        let (mut k8, mut ks8) = (vec![0i8; t_len * e], vec![0u16; t_len * heads]);
-        let (mut v8, mut vs8) = (vec![0i8; t_len * e], vec![0u16; t_len * heads]);
-        if storage == KvStorage::I8 {
-            let hd = e / heads;
-            for (x, x8, s8) in [(&mut k, &mut k8, &mut ks8), (&mut v, &mut v8, &mut vs8)] {
-                for t in 0..t_len {
-                    let (row, sc) = (
-                        &mut x8[t * e..(t + 1) * e],
-                        &mut s8[t * heads..(t + 1) * heads],
-                    );
-                    quantize_i8(&x[t * e..(t + 1) * e], heads, row, sc);
-                    for i in 0..e {
-                        x[t * e + i] = row[i] as f32 * f16_to_f32(sc[i / hd]);
-                    }
-                }
-            }
-        }
+        let (k8, ks8) = as_cached(storage, &mut k, e, heads);
+        let (v8, vs8) = as_cached(storage, &mut v, e, heads);
         let mut want = vec![0.0; t_len * e];
         attention_naive(&q, &k, &v, t_len, e, heads, window, &mut want);
         let cap = blocked_cap(window);
