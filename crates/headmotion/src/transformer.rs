@@ -19,9 +19,9 @@
 use crate::error::{try_zeroed, Error};
 use crate::kernels::activations::leaky_relu;
 use crate::kernels::attention::{
-    attend_blocked, attend_blocked_i8, attend_cached, attend_cached_f16, attend_cached_i8,
-    attention_naive, blocked_cap, blocked_supported, put_blocked_key, quantize_i8, store_f16,
-    Ahead, KvStorage,
+    attend_blocked, attend_blocked_i8, attend_cached, attention_naive, blocked_cap,
+    blocked_supported, dequantize_i8, load_f16, put_blocked_key, quantize_i8, store_f16, Ahead,
+    KvStorage,
 };
 use crate::kernels::linear::{linear, linear_naive, PackedLinear};
 use crate::kernels::norm::{layer_norm, layer_norm_naive, EPS};
@@ -222,6 +222,31 @@ impl Cache {
         }
     }
 
+    /// Window `w` of a slot-major cache as f32 (`cap` slots of `e` values): the cache itself for F32,
+    /// else widened (F16) or dequantised (I8) into `scratch (cap e)`.
+    fn window_f32<'a>(
+        &'a self,
+        w: usize,
+        cap: usize,
+        e: usize,
+        heads: usize,
+        scratch: &'a mut [f32],
+    ) -> &'a [f32] {
+        let win = w * cap * e..(w + 1) * cap * e;
+        match self {
+            Cache::F32(v) => &v[win],
+            Cache::F16(v) => {
+                load_f16(&v[win], scratch);
+                scratch
+            }
+            Cache::I8 { data, scales, .. } => {
+                let sc = &scales[w * heads * cap..(w + 1) * heads * cap];
+                dequantize_i8(&data[win], sc, heads, cap, scratch);
+                scratch
+            }
+        }
+    }
+
     /// Writes `src (E)` into `slot` of window `w`, slot-major (values; keys of an unblocked cache).
     fn put(&mut self, w: usize, cap: usize, slot: usize, heads: usize, src: &[f32]) {
         let e = src.len();
@@ -359,7 +384,7 @@ pub struct TransformerState {
     /// Activations of one block.
     scratch: Scratch,
     scores: Vec<f32>,
-    /// `2 W E` scratch of the portable f16 path (empty for f32 caches).
+    /// `2 W E` scratch a slot-major f16 or i8 window is widened into (empty otherwise).
     widen: Vec<f32>,
 }
 
@@ -529,76 +554,32 @@ impl TransformerState {
             let win = wi * cap * e..(wi + 1) * cap * e;
             let q = &qkv[i * 3 * e..i * 3 * e + e];
             let out = &mut att[i * e..(i + 1) * e];
+            let h = cfg.heads;
+            if !self.blocked {
+                // f16 and i8 windows widened to f32 first (`widen` is empty for f32 caches)
+                let half = widen.len() / 2;
+                let (wk, wv) = widen.split_at_mut(half);
+                let (k, v) = (
+                    kc.window_f32(wi, cap, e, h, wk),
+                    vc.window_f32(wi, cap, e, h, wv),
+                );
+                attend_cached(q, k, v, w, n, newest, h, out, &mut scores);
+                continue;
+            }
+            let sc = &mut scores;
             match (kc, vc) {
-                (Cache::F32(k), Cache::F32(v)) if self.blocked => attend_blocked(
-                    q,
-                    &k[win.clone()],
-                    &v[win.clone()],
-                    cap,
-                    n,
-                    cfg.heads,
-                    out,
-                    &mut scores,
-                    ahead,
-                ),
-                (Cache::F16(k), Cache::F16(v)) if self.blocked => attend_blocked(
-                    q,
-                    &k[win.clone()],
-                    &v[win],
-                    cap,
-                    n,
-                    cfg.heads,
-                    out,
-                    &mut scores,
-                    ahead,
-                ),
-                (Cache::F32(k), Cache::F32(v)) => attend_cached(
-                    q,
-                    &k[win.clone()],
-                    &v[win],
-                    w,
-                    n,
-                    newest,
-                    cfg.heads,
-                    out,
-                    &mut scores,
-                ),
-                (Cache::F16(k), Cache::F16(v)) => attend_cached_f16(
-                    q,
-                    &k[win.clone()],
-                    &v[win],
-                    w,
-                    n,
-                    newest,
-                    cfg.heads,
-                    out,
-                    &mut scores,
-                    &mut widen,
-                ),
+                (Cache::F32(k), Cache::F32(v)) => {
+                    attend_blocked(q, &k[win.clone()], &v[win], cap, n, h, out, sc, ahead)
+                }
+                (Cache::F16(k), Cache::F16(v)) => {
+                    attend_blocked(q, &k[win.clone()], &v[win], cap, n, h, out, sc, ahead)
+                }
                 (kc, vc) => {
                     let (k, ks, v, vs) =
                         i8_pair(kc, vc).expect("the four caches share one storage");
-                    let sw = wi * cfg.heads * cap..(wi + 1) * cfg.heads * cap;
+                    let sw = wi * h * cap..(wi + 1) * h * cap;
                     let (k, ks, v, vs) = (&k[win.clone()], &ks[sw.clone()], &v[win], &vs[sw]);
-                    if self.blocked {
-                        attend_blocked_i8(
-                            q,
-                            k,
-                            ks,
-                            v,
-                            vs,
-                            cap,
-                            n,
-                            cfg.heads,
-                            out,
-                            &mut scores,
-                            ahead,
-                        )
-                    } else {
-                        let h = cfg.heads;
-                        let sc = &mut scores;
-                        attend_cached_i8(q, k, ks, v, vs, w, n, newest, h, out, sc, &mut widen)
-                    }
+                    attend_blocked_i8(q, k, ks, v, vs, cap, n, h, out, sc, ahead)
                 }
             }
         }

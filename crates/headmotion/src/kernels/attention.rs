@@ -196,80 +196,20 @@ unsafe fn store_f16_avx512(src: &[f32], dst: &mut [u16]) {
     }
 }
 
-/// [`attend_cached`] over a cache of IEEE halves (see [`KvStorage::F16`]); `widen (>= 2 cap E)` is
-/// scratch for the portable path, which widens the window to f32 first.
-#[allow(clippy::too_many_arguments)]
-pub fn attend_cached_f16(
-    q: &[f32],
-    keys: &[u16],
-    values: &[u16],
-    cap: usize,
-    n: usize,
-    newest: usize,
-    heads: usize,
-    out: &mut [f32],
-    scores: &mut [f32],
-    widen: &mut [f32],
-) {
-    let e = q.len();
-    assert!(
-        n >= 1
-            && n <= cap
-            && keys.len() >= cap * e
-            && values.len() >= cap * e
-            && out.len() >= e
-            && scores.len() >= cap
-            && heads >= 1
-            && e % heads == 0,
-        "attend_cached_f16: window"
-    );
-    let (wk, wv) = widen[..2 * cap * e].split_at_mut(cap * e);
-    load_f16(&keys[..cap * e], wk);
-    load_f16(&values[..cap * e], wv);
-    attend_cached(q, wk, wv, cap, n, newest, heads, out, scores);
-}
-
-/// [`attend_cached`] over a slot-major [`KvStorage::I8`] cache (heads that the blocked kernel does not
-/// serve): `keys`, `values (cap, E)` bytes, `kscale`, `vscale (heads, cap)` their half scales
-/// ([`quantize_i8`]); `widen (>= 2 cap E)` scratch the window is dequantised into first.
-#[allow(clippy::too_many_arguments)]
-pub fn attend_cached_i8(
-    q: &[f32],
-    keys: &[i8],
-    kscale: &[u16],
-    values: &[i8],
-    vscale: &[u16],
-    cap: usize,
-    n: usize,
-    newest: usize,
-    heads: usize,
-    out: &mut [f32],
-    scores: &mut [f32],
-    widen: &mut [f32],
-) {
-    let e = q.len();
-    assert!(
-        n >= 1
-            && n <= cap
-            && keys.len() >= cap * e
-            && values.len() >= cap * e
-            && kscale.len() >= heads * cap
-            && vscale.len() >= heads * cap
-            && widen.len() >= 2 * cap * e
-            && heads >= 1
-            && e.is_multiple_of(heads),
-        "attend_cached_i8: window"
-    );
-    let (wk, wv) = widen[..2 * cap * e].split_at_mut(cap * e);
-    dequantize_i8(&keys[..cap * e], kscale, heads, cap, wk);
-    dequantize_i8(&values[..cap * e], vscale, heads, cap, wv);
-    attend_cached(q, wk, wv, cap, n, newest, heads, out, scores);
-}
-
 /// Slot-major bytes `src (cap, E)` with half scales `(heads, cap)` to f32 `dst (cap, E)`:
-/// `dst[j, d] = src[j, d] scale[d / (E / heads), j]` ([`quantize_i8`]).
-fn dequantize_i8(src: &[i8], scales: &[u16], heads: usize, cap: usize, dst: &mut [f32]) {
-    let e = src.len() / cap;
+/// `dst[j, d] = src[j, d] scale[d / (E / heads), j]` ([`quantize_i8`]). A slot-major
+/// [`KvStorage::I8`] window is read this way before [`attend_cached`], as [`load_f16`] widens an F16
+/// one.
+pub fn dequantize_i8(src: &[i8], scales: &[u16], heads: usize, cap: usize, dst: &mut [f32]) {
+    let e = src.len() / cap.max(1);
+    assert!(
+        heads >= 1
+            && e.is_multiple_of(heads)
+            && e * cap == src.len()
+            && dst.len() == src.len()
+            && scales.len() >= heads * cap,
+        "dequantize_i8: lengths"
+    );
     let hd = e / heads;
     for (j, (s, d)) in src.chunks_exact(e).zip(dst.chunks_exact_mut(e)).enumerate() {
         for h in 0..heads {
@@ -1168,18 +1108,10 @@ mod tests {
                 KvStorage::F16 => {
                     store_f16(ks, &mut kh[slot * e..(slot + 1) * e]);
                     store_f16(vs, &mut vh[slot * e..(slot + 1) * e]);
-                    attend_cached_f16(
-                        qt,
-                        &kh,
-                        &vh,
-                        cap,
-                        n,
-                        slot,
-                        heads,
-                        &mut out,
-                        &mut scores,
-                        &mut widen,
-                    );
+                    let (wk, wv) = widen.split_at_mut(cap * e);
+                    load_f16(&kh, wk);
+                    load_f16(&vh, wv);
+                    attend_cached(qt, wk, wv, cap, n, slot, heads, &mut out, &mut scores);
                 }
                 KvStorage::I8 => {
                     ki[slot * e..(slot + 1) * e].copy_from_slice(&k8[t * e..(t + 1) * e]);
@@ -1188,8 +1120,10 @@ mod tests {
                         kis[h * cap + slot] = ks8[t * heads + h];
                         vis[h * cap + slot] = vs8[t * heads + h];
                     }
-                    let (o, sc, wd) = (&mut out, &mut scores, &mut widen);
-                    attend_cached_i8(qt, &ki, &kis, &vi, &vis, cap, n, slot, heads, o, sc, wd);
+                    let (wk, wv) = widen.split_at_mut(cap * e);
+                    dequantize_i8(&ki, &kis, heads, cap, wk);
+                    dequantize_i8(&vi, &vis, heads, cap, wv);
+                    attend_cached(qt, wk, wv, cap, n, slot, heads, &mut out, &mut scores);
                 }
             }
             for i in 0..e {
