@@ -77,6 +77,13 @@ FIXTURES = [
                 semantic=True),
     FixtureSpec("transformer-semantic-delta", "suhmo-transformer", 42, {"variant": "delta", "context": 8},
                 head_scale=0.04, semantic=True),
+    # the shipped Transformer's head sizes (E 64 in 4 heads of 16: the blocked AVX-512 / AVX2 kernels)
+    # with a context of 20 (two key blocks, the second partly used; the ring wraps within 120 frames)
+    FixtureSpec("transformer-e64", "suhmo-transformer", 24, {"embed": 64, "heads": 4, "ff": 32, "context": 20},
+                head_scale=0.003),
+    FixtureSpec("transformer-semantic-e64", "suhmo-transformer", 44,
+                {"embed": 64, "heads": 4, "ff": 32, "context": 20, "latent": 8, "latent_hold": 20},
+                k3=True, head_scale=0.01, semantic=True),
 ]
 FACE_MODEL = ROOT / "assets" / "state" / "face_model.safetensors"
 """The committed face model (``python -m training.state fit``) the semantic fixtures use."""

@@ -323,12 +323,13 @@ fn run() -> Result<serde_json::Value, BenchError> {
             got.extend_from_slice(g.position(1));
         }
         checks.push(json!({"runtime": "crate", "what": format!("{s} free-running frames"), "max_abs_diff": max_diff(&got, &start.torch_pos)}));
-        let peak = headmotion::bench::peak_gflops(7);
+        let peak = headmotion::bench::peak_gflops(headmotion::KernelPath::Auto, 7);
         crate_info.insert("sgemm_peak_gflops".into(), json!(peak));
         let gbps = headmotion::bench::stream_read_gbps(5);
         crate_info.insert("stream_read_gbps".into(), json!(gbps));
         crate_info.insert("stream_bytes_per_row_step".into(), json!(model.stream_bytes_per_row_step()));
         crate_info.insert("avx512".into(), json!(headmotion::kernels::linear::has_avx512()));
+        crate_info.insert("kernels".into(), json!(headmotion::KernelPath::Auto.resolve().as_str()));
         crate_info.insert("model_bytes".into(), json!(model_bytes));
         // the crate as shipped (f32 KV cache), and for Transformers the f16 and i8 KV caches as more rows
         let mut variants = vec![("crate", model.clone())];

@@ -73,6 +73,28 @@ pub struct BenchArgs {
     #[arg(long, value_name = "LIST", value_delimiter = ',', requires = "model",
           value_parser = ["f32", "f16", "i8"])]
     pub kv: Option<Vec<String>>,
+    /// Kernel path: auto (the fastest this CPU has, or HEADMOTION_KERNELS), avx512, avx2 or portable;
+    /// an AVX-512 machine can time the AVX2 path this way
+    #[arg(long, value_name = "PATH", value_parser = ["auto", "avx512", "avx2", "portable"])]
+    pub kernels: Option<String>,
+}
+
+/// The kernel path `--kernels` names, refused when this CPU cannot run it.
+fn kernel_path(arg: Option<&str>) -> Result<headmotion::KernelPath, BenchFailure> {
+    let p = arg
+        .and_then(headmotion::KernelPath::parse)
+        .unwrap_or_default();
+    if !p.is_supported() {
+        return Err(BenchFailure::Usage(format!(
+            "--kernels {p}: this CPU cannot run the {p} kernels; use one of {} (or auto)",
+            headmotion::KernelPath::supported()
+                .iter()
+                .map(|p| p.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )));
+    }
+    Ok(p)
 }
 
 fn seconds(s: &str) -> Result<f64, String> {
@@ -153,6 +175,8 @@ pub fn run(args: &BenchArgs, assets: Option<&std::path::Path>) -> Result<(), Ben
         headmotion::bench::Options::default()
     };
     opts.json = args.json.clone();
+    let path = kernel_path(args.kernels.as_deref())?;
+    opts.path = path;
     if let Some(list) = &args.presets {
         opts.flat_presets = vec![list[0].clone()];
         opts.presets = list.clone();
@@ -215,18 +239,22 @@ pub fn run(args: &BenchArgs, assets: Option<&std::path::Path>) -> Result<(), Ben
     let seconds = seconds.unwrap_or(1.0);
     let path = resolve_model_in(model_arg.as_deref(), assets)
         .map_err(|e| BenchFailure::Failed(e.to_string()))?;
-    let model = load_model(&path).map_err(|e| BenchFailure::Failed(e.to_string()))?;
+    let model = load_model(&path)
+        .map_err(|e| BenchFailure::Failed(e.to_string()))?;
+    let model = Arc::new(model.with_kernel_path(opts.path));
     let info = model.info();
     println!(
-        "model {} ({} / {}, {} multiply-adds per row-step, weights held as {:?}, {:.1} MiB), one thread",
+        "model {} ({} / {}, {} multiply-adds per row-step, weights held as {:?}, {:.1} MiB), one thread, {} kernels on {}",
         path.display(),
         info.kind.as_str(),
         info.variant.as_str(),
         model.macs_per_row_step(),
         model.storage(),
-        model.weight_bytes() as f64 / (1 << 20) as f64
+        model.weight_bytes() as f64 / (1 << 20) as f64,
+        opts.path.resolve(),
+        headmotion::bench::cpu_name()
     );
-    let peak = headmotion::bench::peak_gflops(9);
+    let peak = headmotion::bench::peak_gflops(opts.path, 9);
     let gbps = headmotion::bench::stream_read_gbps(5);
     println!(
         "roofline limits (1 thread): sgemm peak {peak:.1} GFLOP/s, streaming read {gbps:.1} GB/s; \

@@ -14,10 +14,11 @@
 //!
 //! Render rate: [`Crowd::frame_at`] interpolates between the last two 25-fps frames, so a game that
 //! renders at 60-144 Hz draws smooth motion. Cores: [`Crowd::with_threads`] splits the characters into
-//! contiguous shards, each its own batched [`Generator`], stepped on scoped threads; every kernel works
-//! row by row in the same order whatever the batch, so the frames are bit-identical to one thread.
+//! contiguous shards, each its own batched [`Generator`], stepped on the crowd's persistent worker
+//! threads (started once, at construction); every kernel works row by row in the same order whatever
+//! the batch, so the frames are bit-identical to one thread.
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use glam::Vec2;
 
@@ -28,6 +29,7 @@ use crate::landmarks::{FRAME, N_POINTS};
 use crate::latent::latent_key;
 use crate::model::Model;
 use crate::noise::{Draws, NoiseSettings};
+use crate::pool::Pool;
 
 /// One character of a [`Crowd`]: its reference face, seed and augmentation settings.
 #[derive(Clone, Debug)]
@@ -68,16 +70,30 @@ struct Character {
 /// N characters stepped together (rows `2j, 2j+1` of a shard's [`Generator`] are its character `j` and
 /// the partner; one shard per thread, see [`Crowd::with_threads`]).
 ///
-/// Construction allocates everything; [`Crowd::step`] allocates nothing (with more than one thread it
-/// spawns scoped threads, one per shard but the first). `Send`, so a game can also step separate crowds
-/// on threads of its own.
-#[derive(Clone, Debug)]
+/// Construction allocates everything and starts the worker threads (one per shard but the first);
+/// [`Crowd::step`] hands the shards to them and spawns nothing (it allocates a few pointers per step
+/// when it has workers). `Send`, so a game can also step separate crowds on threads of its own. A clone
+/// starts workers of its own.
+#[derive(Debug)]
 pub struct Crowd {
     /// One batched generator per shard of consecutive characters.
     shards: Vec<Generator>,
     /// First character of each shard, plus `chars.len()` at the end.
     starts: Vec<usize>,
     chars: Vec<Character>,
+    /// Workers for shards `1 ..` (none with one shard).
+    pool: Pool,
+}
+
+impl Clone for Crowd {
+    fn clone(&self) -> Self {
+        Crowd {
+            shards: self.shards.clone(),
+            starts: self.starts.clone(),
+            chars: self.chars.clone(),
+            pool: Pool::new(self.shards.len() - 1),
+        }
+    }
 }
 
 /// Writes character `c`'s frame (row `2j` of `gen`) and its partner's into `c`.
@@ -116,11 +132,11 @@ impl Crowd {
         Crowd::with_threads(model, specs, 1)
     }
 
-    /// [`Crowd::new`] stepped on `threads` threads (the calling one and `threads - 1` scoped ones): the
-    /// characters are split into that many contiguous shards of near-equal size (at most one shard per
-    /// character). Frames are bit-identical to one thread. Measured (reports/bench/threads.md, shipped
-    /// RNN sizes): 2 threads step 64 characters 1.55x and 256 to 4,096 characters 1.85-2.11x faster than
-    /// one; smaller crowds were not measured.
+    /// [`Crowd::new`] stepped on `threads` threads (the calling one and `threads - 1` persistent
+    /// workers started here): the characters are split into that many contiguous shards of near-equal
+    /// size (at most one shard per character). Frames are bit-identical to one thread. A worker the OS
+    /// refuses to start is counted ([`Crowd::threads_refused`]) and its shard steps on the calling
+    /// thread: fewer threads, the same frames, never a panic. Speed-ups: `reports/bench/threads.md`.
     ///
     /// Errors: as [`Crowd::new`], and [`Error::BadArgument`] for `threads == 0`.
     pub fn with_threads(
@@ -161,10 +177,12 @@ impl Crowd {
                 }
             })
             .collect();
+        let pool = Pool::new(shards.len() - 1);
         let mut crowd = Crowd {
             shards,
             starts,
             chars,
+            pool,
         };
         for i in 0..crowd.chars.len() {
             crowd.restart(i);
@@ -183,9 +201,15 @@ impl Crowd {
         (&self.shards[s], j)
     }
 
-    /// Number of threads (shards) [`Crowd::step`] uses.
+    /// Number of shards, the threads [`Crowd::step`] asks for (the calling thread and one worker per
+    /// shard but the first; fewer run when the OS refused some, [`Crowd::threads_refused`]).
     pub fn threads(&self) -> usize {
         self.shards.len()
+    }
+
+    /// Worker threads the OS refused to start (their shards step on the calling thread).
+    pub fn threads_refused(&self) -> usize {
+        self.pool.refused()
     }
 
     fn restart(&mut self, i: usize) {
@@ -228,17 +252,15 @@ impl Crowd {
         for (gen, w) in self.shards.iter_mut().zip(self.starts.windows(2)) {
             let (mine, tail) = rest.split_at_mut(w[1] - w[0]);
             rest = tail;
-            work.push((gen, mine));
+            // one lock per shard, taken once by the one job that steps it (never contended)
+            work.push(Mutex::new((gen, mine)));
         }
-        std::thread::scope(|scope| {
-            let mut it = work.into_iter();
-            let first = it.next();
-            for (gen, chars) in it {
-                scope.spawn(move || step_shard(gen, chars));
-            }
-            if let Some((gen, chars)) = first {
-                step_shard(gen, chars); // the calling thread takes the first shard
-            }
+        let n = work.len();
+        // the calling thread takes the first shard, worker k the shard k + 1
+        self.pool.run(n, &|i| {
+            let mut w = work[i].lock().unwrap_or_else(|e| e.into_inner());
+            let (gen, chars) = &mut *w;
+            step_shard(gen, chars);
         });
     }
 

@@ -15,7 +15,8 @@ use crate::animator::{CharacterSpec, Crowd};
 use crate::error::Error;
 use crate::face::Face;
 use crate::kernels::linear::WeightStorage;
-use crate::kernels::linear::{has_avx512, sgemm_peak_gflops};
+use crate::kernels::cpu::{fma_peak_gflops, KernelPath};
+use crate::kernels::linear::sgemm_peak_gflops;
 use crate::landmarks::template_face;
 use crate::model::Model;
 use crate::weights::{ModelConfig, ModelKind};
@@ -44,6 +45,8 @@ pub struct Options {
     pub thread_characters: Vec<usize>,
     /// Thread counts of the threads table ([`Crowd::with_threads`]); the first is the baseline.
     pub thread_counts: Vec<usize>,
+    /// The kernel path every model runs ([`Model::with_kernel_path`]; `Auto`: the process default).
+    pub path: KernelPath,
 }
 
 impl Default for Options {
@@ -59,6 +62,7 @@ impl Default for Options {
             storages: vec![WeightStorage::F32, WeightStorage::F16],
             thread_characters: vec![64, 256, 1024, 4096],
             thread_counts: vec![1, 2],
+            path: KernelPath::Auto,
         }
     }
 }
@@ -141,10 +145,15 @@ pub struct Flat {
 pub struct Report {
     /// CPU model name.
     pub cpu: String,
-    /// Whether the AVX-512 kernels ran.
+    /// The kernel path that ran (resolved: never `Auto`).
+    pub path: KernelPath,
+    /// Whether the AVX-512 kernels ran (`path == Avx512`).
     pub avx512: bool,
     /// Single-core f32 FMA peak of the linear microkernel on L1-resident data.
     pub sgemm_peak_gflops: f64,
+    /// Single-core f32 FMA throughput of a register-only loop on the same path
+    /// ([`fma_peak_gflops`]): the core's ceiling, against which the microkernel's peak is judged.
+    pub fma_peak_gflops: f64,
     /// Single-core streaming read bandwidth, GB/s ([`stream_read_gbps`]).
     pub stream_read_gbps: f64,
     /// Step timings.
@@ -195,9 +204,14 @@ fn thread_cpu_seconds() -> Option<f64> {
     None
 }
 
-/// [`sgemm_peak_gflops`] timed by [`Clock`] (thread CPU time where the OS offers it).
-pub fn peak_gflops(reps: usize) -> f64 {
-    sgemm_peak_gflops(reps, Clock::start, Clock::elapsed)
+/// [`sgemm_peak_gflops`] on `path` timed by [`Clock`] (thread CPU time where the OS offers it).
+pub fn peak_gflops(path: KernelPath, reps: usize) -> f64 {
+    sgemm_peak_gflops(path, reps, Clock::start, Clock::elapsed)
+}
+
+/// [`fma_peak_gflops`] on `path` timed by [`Clock`].
+pub fn core_fma_gflops(path: KernelPath, reps: usize) -> f64 {
+    fma_peak_gflops(path, reps, Clock::start, Clock::elapsed)
 }
 
 /// Bytes of the streaming-read buffer of [`stream_read_gbps`]: 256 MiB, far beyond any cache.
@@ -368,12 +382,13 @@ fn time_steps_wall(c: &mut Crowd, seconds: f64, min_steps: usize) -> (f64, usize
 pub fn run(opts: &Options) -> Result<Report, Error> {
     // the peak is the best of several runs, measured before and after the cases (the larger is kept), so
     // no case is reported against a peak lower than another run of the same kernel reached
-    let peak_before = peak_gflops(9);
+    let path = opts.path.resolve();
+    let peak_before = peak_gflops(path, 9);
     let mut cases = Vec::new();
     for preset in &opts.presets {
         for &kind in &opts.kinds {
             let cfg = config(kind, preset)?;
-            let base = Model::random(cfg, 1)?;
+            let base = Model::random(cfg, 1)?.with_kernel_path(path);
             let macs = cfg.macs_per_row_step() as f64;
             for &storage in &opts.storages {
                 let model = Arc::new(base.with_storage(storage));
@@ -409,7 +424,7 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
                 ModelConfig::Transformer(t) => t.context,
                 ModelConfig::Rnn(_) => 0,
             };
-            let model = Arc::new(Model::random(cfg, 2)?);
+            let model = Arc::new(Model::random(cfg, 2)?.with_kernel_path(path));
             let mut c = crowd(model, 1)?;
             let window = 50usize;
             let at = |c: &mut Crowd, frame: u64| {
@@ -438,7 +453,7 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
     }
     let mut threaded = Vec::new();
     for &kind in &opts.kinds {
-        let model = Arc::new(Model::random(config(kind, "cpu")?, 3)?);
+        let model = Arc::new(Model::random(config(kind, "cpu")?, 3)?.with_kernel_path(path));
         for &n in &opts.thread_characters {
             if kind == ModelKind::Transformer && n > 1024 {
                 continue; // 131 KB of KV cache per row: 4,096 characters would need 1 GB
@@ -462,7 +477,8 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
             }
         }
     }
-    let peak = peak_before.max(peak_gflops(9));
+    let peak = peak_before.max(peak_gflops(path, 9));
+    let fma = core_fma_gflops(path, 5);
     let gbps = stream_read_gbps(5);
     for c in &mut cases {
         c.frac_peak /= peak;
@@ -477,8 +493,10 @@ pub fn run(opts: &Options) -> Result<Report, Error> {
     }
     let report = Report {
         cpu: cpu_name(),
-        avx512: has_avx512(),
+        path,
+        avx512: path == KernelPath::Avx512,
         sgemm_peak_gflops: peak,
+        fma_peak_gflops: fma,
         stream_read_gbps: gbps,
         cases,
         flat,
@@ -506,7 +524,8 @@ fn storage_name(s: WeightStorage) -> &'static str {
     }
 }
 
-fn cpu_name() -> String {
+/// The CPU model name (`/proc/cpuinfo`; `unknown` elsewhere), printed beside every benchmark.
+pub fn cpu_name() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
         .ok()
         .and_then(|s| {
@@ -524,8 +543,8 @@ impl Report {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "cpu: {} | avx512: {} | single-core sgemm peak: {:.1} GFLOP/s, streaming read {:.1} GB/s (1 thread)",
-            self.cpu, self.avx512, self.sgemm_peak_gflops, self.stream_read_gbps
+            "cpu: {} | kernels: {} | single-core sgemm peak: {:.1} GFLOP/s ({:.0}% of the core's register-only FMA loop, {:.1} GFLOP/s), streaming read {:.1} GB/s (1 thread)",
+            self.cpu, self.path, self.sgemm_peak_gflops, 100.0 * self.sgemm_peak_gflops / self.fma_peak_gflops, self.fma_peak_gflops, self.stream_read_gbps
         );
         let _ = writeln!(
             s,
@@ -639,8 +658,8 @@ impl Report {
             })
             .collect();
         let v = serde_json::json!({
-            "cpu": self.cpu, "avx512": self.avx512, "threads": 1,
-            "sgemm_peak_gflops": self.sgemm_peak_gflops, "stream_read_gbps": self.stream_read_gbps, "cases": cases, "transformer_flat": flat,
+            "cpu": self.cpu, "kernels": self.path.as_str(), "avx512": self.avx512, "threads": 1,
+            "sgemm_peak_gflops": self.sgemm_peak_gflops, "fma_peak_gflops": self.fma_peak_gflops, "stream_read_gbps": self.stream_read_gbps, "cases": cases, "transformer_flat": flat,
             "crowd_threads": threaded,
         });
         serde_json::to_string_pretty(&v).unwrap_or_default()

@@ -362,6 +362,7 @@ impl Generator {
         }
         let head = self.model.info().config.output();
         let d = self.d;
+        let path = self.model.kernel_path();
         let fm = self.model.face_model();
         let semantic = fm.is_some();
         let leak = self.model.info().leak;
@@ -420,7 +421,7 @@ impl Generator {
                 Some(fm) => {
                     let id = frame_ref(&self.identity[r * FRAME..(r + 1) * FRAME]);
                     let p: &mut [f32; FRAME] = p.try_into().expect("a 136-float frame");
-                    fm.decode(s, &self.ref_pose[r], id, p);
+                    fm.decode_on(s, &self.ref_pose[r], id, p, path);
                 }
             }
             self.frame[r] += 1;

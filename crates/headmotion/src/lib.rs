@@ -71,6 +71,7 @@ pub mod landmarks;
 pub mod latent;
 pub mod model;
 pub mod noise;
+mod pool;
 pub mod rnn;
 pub mod state;
 pub mod transformer;

@@ -4,7 +4,7 @@ use std::path::Path;
 
 use crate::error::Error;
 use crate::kernels::attention::KvStorage;
-use crate::kernels::linear::{self, KernelPath, PackedLinear, WeightStorage};
+use crate::kernels::linear::{KernelPath, PackedLinear, WeightStorage};
 use crate::rnn::RnnWeights;
 use crate::state::FaceModel;
 use crate::transformer::TransformerWeights;
@@ -86,7 +86,9 @@ impl Model {
             block_rows: crate::rnn::BLOCK_ROWS,
             kv_storage: KvStorage::F32,
         };
-        if model.info.dtype == weights::Dtype::F16 && linear::has_avx512() {
+        if model.info.dtype == weights::Dtype::F16
+            && matches!(KernelPath::Auto.resolve(), KernelPath::Avx512 | KernelPath::Avx2)
+        {
             model.with_storage(WeightStorage::F16)
         } else {
             model
@@ -103,7 +105,7 @@ impl Model {
     /// A copy whose weight matrices are held as `storage` (biases, LayerNorms and all arithmetic stay
     /// f32). `F16` halves the bytes streamed per step, which is what bounds one or two characters of
     /// the paper sizes; it is exact for weights loaded from an f16 file and rounds f32 weights to the
-    /// nearest half otherwise. Without AVX-512, half weights are widened in software (slower).
+    /// nearest half otherwise. On the portable path half weights are widened in software (slower).
     pub fn with_storage(&self, storage: WeightStorage) -> Model {
         let mut m = self.clone();
         let layers = match &mut m.net {
@@ -116,10 +118,13 @@ impl Model {
         m
     }
 
-    /// A copy whose linear layers all run on the kernel `path`: [`KernelPath::Portable`] forces the
-    /// portable tile for the whole model whatever the CPU (the reference for the AVX-512 path; the
-    /// parity tests run every fixture both ways). The environment variable
-    /// [`linear::PORTABLE_ENV`] (`HEADMOTION_PORTABLE=1`) does the same for every model of a process.
+    /// A copy whose kernels all run on `path` (linear layers, LSTM cell, LayerNorm, attention, decode):
+    /// [`KernelPath::Portable`] forces the portable code whatever the CPU (the reference of the other
+    /// paths; the parity tests run every fixture through every path the CPU has), and an AVX-512
+    /// machine can run (and time) the AVX2 path. A path the CPU lacks steps down to the best one
+    /// below it ([`KernelPath::resolve`]). The environment variable
+    /// [`crate::kernels::cpu::KERNELS_ENV`] (`HEADMOTION_KERNELS=avx512|avx2|portable`) sets what
+    /// [`KernelPath::Auto`] means for every model of a process.
     pub fn with_kernel_path(&self, path: KernelPath) -> Model {
         let mut m = self.clone();
         let layers = match &mut m.net {
@@ -168,10 +173,14 @@ impl Model {
         self.kv_storage
     }
 
-    /// The kernel path of the linear layers (that of the first layer; [`Model::with_kernel_path`] sets
-    /// them all).
+    /// The kernel path this model was given ([`Model::with_kernel_path`]; `Auto` by default). What runs
+    /// is its [`KernelPath::resolve`].
     pub fn kernel_path(&self) -> KernelPath {
-        self.layers().first().map(|l| l.path()).unwrap_or_default()
+        // one layer's path (`with_kernel_path` sets them all); no allocation: the step reads it
+        match &self.net {
+            Net::Rnn(w) => w.path(),
+            Net::Transformer(w) => w.path(),
+        }
     }
 
     /// How the weight matrices are held in memory (the storage of the first layer; all layers share it).

@@ -67,6 +67,11 @@ impl RnnWeights {
     }
 
     /// Every packed layer.
+    /// The kernel path of the layers (all share it: [`crate::Model::with_kernel_path`]).
+    pub(crate) fn path(&self) -> crate::kernels::cpu::KernelPath {
+        self.lstm.path()
+    }
+
     pub(crate) fn layers(&self) -> Vec<&PackedLinear> {
         vec![
             &self.init_fc1,
@@ -297,7 +302,7 @@ impl RnnState {
         }
         let gates = &mut sc.gates[..n * 4 * hh];
         linear(lstm_in, n, &w.lstm, gates);
-        lstm_pointwise(gates, n, hh, c, h);
+        lstm_pointwise(gates, n, hh, c, h, w.lstm.path());
         pair_max(h, n, hh, w.config.pair_mixing, pool);
         let mi = hh + token;
         let mlp_in = &mut sc.mlp_in[..n * mi];
@@ -313,7 +318,7 @@ impl RnnState {
             t("c", c);
             t("out_fc1", m1);
         }
-        layer_norm(m1, None, n, m, &w.ln1.0, &w.ln1.1, EPS);
+        layer_norm(m1, None, n, m, &w.ln1.0, &w.ln1.1, EPS, w.out_fc1.path());
         if let Some(t) = tap {
             t("out_ln1", m1);
         }
@@ -322,7 +327,7 @@ impl RnnState {
         if let Some(t) = tap {
             t("out_fc2", m2);
         }
-        layer_norm(m2, None, n, m, &w.ln2.0, &w.ln2.1, EPS);
+        layer_norm(m2, None, n, m, &w.ln2.0, &w.ln2.1, EPS, w.out_fc1.path());
         if let Some(t) = tap {
             t("out_ln2", m2);
         }

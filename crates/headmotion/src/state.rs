@@ -24,6 +24,7 @@
 use glam::Vec2;
 
 use crate::error::Error;
+use crate::kernels::cpu::KernelPath;
 use crate::landmarks::{FRAME, N_POINTS};
 use crate::weights::TensorSet;
 
@@ -450,7 +451,8 @@ impl FaceModel {
 
     /// Decodes a state `s = [dx, dy, dls, dth, a]` of a row with reference pose `reference` and
     /// identity `identity` (SPEC 9.3) into the frame `x`: `y = I + B a`, `k = exp(ls_r + dls)`,
-    /// `t = th_r + dth`, `x_i = (cx_r + dx, cy_r + dy) + k R(t) y_i`. Panics if `s.len() != D`.
+    /// `t = th_r + dth`, `x_i = (cx_r + dx, cy_r + dy) + k R(t) y_i`. Panics if `s.len() != D`. On the
+    /// process default kernel path ([`FaceModel::decode_on`] for another).
     pub fn decode(
         &self,
         s: &[f32],
@@ -458,23 +460,46 @@ impl FaceModel {
         identity: &[f32; FRAME],
         x: &mut [f32; FRAME],
     ) {
-        assert_eq!(s.len(), self.width(), "decode: s holds D = 4 + K floats");
-        #[cfg(target_arch = "x86_64")]
-        {
-            if crate::kernels::linear::has_avx512() {
-                // SAFETY: AVX-512F was detected at run time.
-                unsafe { self.decode_avx512(s, reference, identity, x) };
-                return;
-            }
-        }
-        self.decode_impl(s, reference, identity, x);
+        self.decode_on(s, reference, identity, x, KernelPath::Auto)
     }
 
-    /// [`FaceModel::decode`] compiled for AVX-512 (the same IEEE operations, so the same bits: Rust
-    /// never fuses a multiply and an add on its own).
+    /// [`FaceModel::decode`] compiled for the instruction set of `path` (the same IEEE operations on
+    /// every path, so the same bits: Rust never fuses a multiply and an add on its own).
+    pub fn decode_on(
+        &self,
+        s: &[f32],
+        reference: &Pose,
+        identity: &[f32; FRAME],
+        x: &mut [f32; FRAME],
+        path: KernelPath,
+    ) {
+        assert_eq!(s.len(), self.width(), "decode: s holds D = 4 + K floats");
+        match path.resolve() {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the path resolved to AVX-512, so the CPU has AVX-512F.
+            KernelPath::Avx512 => unsafe { self.decode_avx512(s, reference, identity, x) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the path resolved to AVX2, so the CPU has AVX2 and FMA.
+            KernelPath::Avx2 => unsafe { self.decode_avx2(s, reference, identity, x) },
+            _ => self.decode_impl(s, reference, identity, x),
+        }
+    }
+
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     unsafe fn decode_avx512(
+        &self,
+        s: &[f32],
+        reference: &Pose,
+        identity: &[f32; FRAME],
+        x: &mut [f32; FRAME],
+    ) {
+        self.decode_impl(s, reference, identity, x);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn decode_avx2(
         &self,
         s: &[f32],
         reference: &Pose,

@@ -23,7 +23,7 @@ use crate::kernels::attention::{
     blocked_supported, dequantize_i8, load_f16, put_blocked_key, quantize_i8, store_f16, Ahead,
     KvStorage,
 };
-use crate::kernels::linear::{linear, linear_naive, PackedLinear};
+use crate::kernels::linear::{linear, linear_naive, KernelPath, PackedLinear};
 use crate::kernels::norm::{layer_norm, layer_norm_naive, EPS};
 use crate::rnn::{lin, ln, row_blocks};
 use crate::weights::{TensorSet, TransformerConfig};
@@ -92,6 +92,11 @@ impl TransformerWeights {
     }
 
     /// Every packed layer.
+    /// The kernel path of the layers (all share it: [`crate::Model::with_kernel_path`]).
+    pub(crate) fn path(&self) -> crate::kernels::cpu::KernelPath {
+        self.embed.path()
+    }
+
     pub(crate) fn layers(&self) -> Vec<&PackedLinear> {
         let mut v = vec![&self.embed, &self.head_fc1, &self.head_fc2];
         for b in &self.blocks {
@@ -231,12 +236,13 @@ impl Cache {
         e: usize,
         heads: usize,
         scratch: &'a mut [f32],
+        path: KernelPath,
     ) -> &'a [f32] {
         let win = w * cap * e..(w + 1) * cap * e;
         match self {
             Cache::F32(v) => &v[win],
             Cache::F16(v) => {
-                load_f16(&v[win], scratch);
+                load_f16(&v[win], scratch, path);
                 scratch
             }
             Cache::I8 { data, scales, .. } => {
@@ -248,16 +254,25 @@ impl Cache {
     }
 
     /// Writes `src (E)` into `slot` of window `w`, slot-major (values; keys of an unblocked cache).
-    fn put(&mut self, w: usize, cap: usize, slot: usize, heads: usize, src: &[f32]) {
+    #[allow(clippy::too_many_arguments)]
+    fn put(
+        &mut self,
+        w: usize,
+        cap: usize,
+        slot: usize,
+        heads: usize,
+        src: &[f32],
+        path: KernelPath,
+    ) {
         let e = src.len();
         let at = (w * cap + slot) * e;
         match self {
             Cache::F32(v) => v[at..at + e].copy_from_slice(src),
-            Cache::F16(v) => store_f16(src, &mut v[at..at + e]),
+            Cache::F16(v) => store_f16(src, &mut v[at..at + e], path),
             Cache::I8 {
                 data, scales, qs, ..
             } => {
-                quantize_i8(src, heads, &mut data[at..at + e], qs);
+                quantize_i8(src, heads, &mut data[at..at + e], qs, path);
                 scatter_scales(qs, scales, w, cap, slot);
             }
         }
@@ -265,7 +280,16 @@ impl Cache {
 
     /// Writes key `src (E)` into `slot` of the blocked window `w`
     /// ([`crate::kernels::attention::blocked_key_index`]). A blocked f16 window has `E <= 128`.
-    fn put_blocked(&mut self, w: usize, cap: usize, slot: usize, heads: usize, src: &[f32]) {
+    #[allow(clippy::too_many_arguments)]
+    fn put_blocked(
+        &mut self,
+        w: usize,
+        cap: usize,
+        slot: usize,
+        heads: usize,
+        src: &[f32],
+        path: KernelPath,
+    ) {
         let e = src.len();
         let win = w * cap * e..(w + 1) * cap * e;
         match self {
@@ -273,7 +297,7 @@ impl Cache {
             Cache::F16(v) => {
                 // rounded 16 at a time first (`store_f16`)
                 let mut h = [0u16; 128];
-                store_f16(src, &mut h[..e]);
+                store_f16(src, &mut h[..e], path);
                 put_blocked_key(&h[..e], slot, &mut v[win])
             }
             Cache::I8 {
@@ -282,7 +306,7 @@ impl Cache {
                 q,
                 qs,
             } => {
-                quantize_i8(src, heads, q, qs);
+                quantize_i8(src, heads, q, qs, path);
                 put_blocked_key(q, slot, &mut data[win]);
                 scatter_scales(qs, scales, w, cap, slot);
             }
@@ -372,8 +396,11 @@ pub struct TransformerState {
     block: usize,
     /// Tokens seen per row (the position of the next token).
     len: Vec<u64>,
-    /// Keys blocked for the AVX-512 kernel ([`blocked_supported`]), else slot-major.
+    /// Keys blocked for the AVX-512 / AVX2 kernel ([`blocked_supported`]), else slot-major.
     blocked: bool,
+    /// The kernel path every kernel of a step runs (the weights' path, resolved when the state was
+    /// built: it also fixed the cache layout).
+    path: KernelPath,
     /// Slots of one row's window: the context `W`, rounded up to whole key blocks when `blocked`.
     cap: usize,
     /// `(L, rows, cap, E)` each (keys blocked within a window when `blocked`).
@@ -414,7 +441,8 @@ impl TransformerState {
     ) -> Result<Self, Error> {
         let block_rows = block.max(2).next_multiple_of(2);
         let c = &w.config;
-        let blocked = blocked_supported(c.embed, c.heads);
+        let path = w.embed.path().resolve();
+        let blocked = blocked_supported(c.embed, c.heads, path);
         let cap = if blocked {
             blocked_cap(c.context)
         } else {
@@ -430,6 +458,7 @@ impl TransformerState {
             block: block_rows,
             len: vec![0; rows],
             blocked,
+            path,
             cap,
             self_k: cache()?,
             self_v: cache()?,
@@ -494,11 +523,11 @@ impl TransformerState {
                 (&mut self.self_k, &mut self.self_v)
             };
             if self.blocked {
-                kc.put_blocked(win, cap, slot, heads, &src[e..2 * e]);
+                kc.put_blocked(win, cap, slot, heads, &src[e..2 * e], self.path);
             } else {
-                kc.put(win, cap, slot, heads, &src[e..2 * e]);
+                kc.put(win, cap, slot, heads, &src[e..2 * e], self.path);
             }
-            vc.put(win, cap, slot, heads, &src[2 * e..]);
+            vc.put(win, cap, slot, heads, &src[2 * e..], self.path);
         }
     }
 
@@ -560,26 +589,28 @@ impl TransformerState {
                 let half = widen.len() / 2;
                 let (wk, wv) = widen.split_at_mut(half);
                 let (k, v) = (
-                    kc.window_f32(wi, cap, e, h, wk),
-                    vc.window_f32(wi, cap, e, h, wv),
+                    kc.window_f32(wi, cap, e, h, wk, self.path),
+                    vc.window_f32(wi, cap, e, h, wv, self.path),
                 );
-                attend_cached(q, k, v, w, n, newest, h, out, &mut scores);
+                attend_cached(q, k, v, w, n, newest, h, out, &mut scores, self.path);
                 continue;
             }
             let sc = &mut scores;
             match (kc, vc) {
                 (Cache::F32(k), Cache::F32(v)) => {
-                    attend_blocked(q, &k[win.clone()], &v[win], cap, n, h, out, sc, ahead)
+                    let (k, v) = (&k[win.clone()], &v[win]);
+                    attend_blocked(q, k, v, cap, n, h, out, sc, ahead, self.path)
                 }
                 (Cache::F16(k), Cache::F16(v)) => {
-                    attend_blocked(q, &k[win.clone()], &v[win], cap, n, h, out, sc, ahead)
+                    let (k, v) = (&k[win.clone()], &v[win]);
+                    attend_blocked(q, k, v, cap, n, h, out, sc, ahead, self.path)
                 }
                 (kc, vc) => {
                     let (k, ks, v, vs) =
                         i8_pair(kc, vc).expect("the four caches share one storage");
                     let sw = wi * h * cap..(wi + 1) * h * cap;
                     let (k, ks, v, vs) = (&k[win.clone()], &ks[sw.clone()], &v[win], &vs[sw]);
-                    attend_blocked_i8(q, k, ks, v, vs, cap, n, h, out, sc, ahead)
+                    attend_blocked_i8(q, k, ks, v, vs, cap, n, h, out, sc, ahead, self.path)
                 }
             }
         }
@@ -654,7 +685,7 @@ impl TransformerState {
             if let Some(t) = tap {
                 t(&format!("block{l}.self_attn"), tmp);
             }
-            layer_norm(xs, Some(tmp), rows, e, &b.ln1.0, &b.ln1.1, EPS);
+            layer_norm(xs, Some(tmp), rows, e, &b.ln1.0, &b.ln1.1, EPS, self.path);
             linear(xs, rows, &b.cross_attn.qkv, qkv);
             self.attend(qkv, att, l, &cfg, true, r0, rows);
             linear(att, rows, &b.cross_attn.out, tmp);
@@ -662,7 +693,7 @@ impl TransformerState {
                 t(&format!("block{l}.ln1"), xs);
                 t(&format!("block{l}.cross_attn"), tmp);
             }
-            layer_norm(xs, Some(tmp), rows, e, &b.ln2.0, &b.ln2.1, EPS);
+            layer_norm(xs, Some(tmp), rows, e, &b.ln2.0, &b.ln2.1, EPS, self.path);
             let ff = &mut sc.ff[..rows * cfg.ff];
             linear(xs, rows, &b.ff1, ff);
             if let Some(t) = tap {
@@ -674,7 +705,7 @@ impl TransformerState {
             if let Some(t) = tap {
                 t(&format!("block{l}.ff2"), tmp);
             }
-            layer_norm(xs, Some(tmp), rows, e, &b.ln3.0, &b.ln3.1, EPS);
+            layer_norm(xs, Some(tmp), rows, e, &b.ln3.0, &b.ln3.1, EPS, self.path);
             if let Some(t) = tap {
                 t(&format!("block{l}.ln3"), xs);
             }
@@ -685,7 +716,7 @@ impl TransformerState {
         if let Some(t) = tap {
             t("head_fc1", head);
         }
-        layer_norm(head, None, rows, m, &w.head_ln.0, &w.head_ln.1, EPS);
+        layer_norm(head, None, rows, m, &w.head_ln.0, &w.head_ln.1, EPS, self.path);
         if let Some(t) = tap {
             t("head_ln", head);
         }

@@ -202,16 +202,17 @@ fn replay(model: Arc<Model>, fx: &Fixture) -> Replay {
     }
 }
 
-/// Every fixture runs through both kernel paths: the one this CPU picks (AVX-512 when present) and the
-/// portable tile forced for the whole model ([`KernelPath::Portable`]).
+/// Every fixture runs through every kernel path this CPU has ([`KernelPath::supported`]: AVX-512,
+/// AVX2 + FMA, portable), each forced for the whole model; the worst error per path is printed
+/// (`cargo test --test parity -- --nocapture`).
 fn check_fixture(name: &str) {
     let fx = read_fixture(name);
     let model = Model::load(fixtures_dir().join(&fx.meta["weights"]))
         .unwrap_or_else(|e| panic!("{name}: {e}"));
-    for path in [KernelPath::Auto, KernelPath::Portable] {
+    for path in KernelPath::supported() {
         let m = model.with_kernel_path(path);
         assert_eq!(m.kernel_path(), path);
-        check_fixture_with(&format!("{name} ({path:?} kernels)"), &fx, Arc::new(m));
+        check_fixture_with(&format!("{name} ({path} kernels)"), &fx, Arc::new(m));
     }
 }
 
@@ -436,6 +437,23 @@ fn transformer_semantic_delta() {
     check_fixture("transformer-semantic-delta");
 }
 
+/// The shipped head sizes (E 64 in 4 heads of 16): the blocked AVX-512 / AVX2 attention kernels against
+/// PyTorch, a context of 20 (two key blocks, the second partly used) that wraps within the 120 frames.
+#[test]
+fn transformer_e64() {
+    check_fixture("transformer-e64");
+}
+
+#[test]
+fn transformer_semantic_e64_latent() {
+    check_fixture("transformer-semantic-e64");
+}
+
+#[test]
+fn transformer_semantic_e64_latent_teacher_forced_k3() {
+    check_fixture("transformer-semantic-e64-k3");
+}
+
 /// Every fixture whose weights are semantic is replayed, including ones added after this list was
 /// written (so a new semantic fixture is compared stage by stage without editing this file).
 #[test]
@@ -578,6 +596,9 @@ fn every_fixture_in_the_folder_is_tested() {
         "transformer-semantic",
         "transformer-semantic-k3",
         "transformer-semantic-delta",
+        "transformer-e64",
+        "transformer-semantic-e64",
+        "transformer-semantic-e64-k3",
         "noise-pair",
         "face-norm",
     ];
@@ -615,7 +636,10 @@ fn model_info_matches_the_fixture_metadata() {
 fn half_weight_storage_is_exact_for_f16_files_and_close_for_f32_files() {
     use headmotion::WeightStorage;
     let f16 = Model::load(fixtures_dir().join("rnn-f16.safetensors")).unwrap();
-    if headmotion::kernels::linear::has_avx512() {
+    if matches!(
+        KernelPath::Auto.resolve(),
+        KernelPath::Avx512 | KernelPath::Avx2
+    ) {
         assert_eq!(
             f16.storage(),
             WeightStorage::F16,

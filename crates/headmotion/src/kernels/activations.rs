@@ -92,6 +92,10 @@ pub fn tanh_fast(x: f32) -> f32 {
 /// `pool = max(h[2i], h[2i+1])` elementwise. With `pair_mixing = false` each row is its own partner
 /// (`pool = h`). `h, pool (rows, n)`, `rows` even when mixing.
 pub fn pair_max(h: &[f32], rows: usize, n: usize, pair_mixing: bool, pool: &mut [f32]) {
+    assert!(
+        super::holds(h.len(), rows, n) && super::holds(pool.len(), rows, n),
+        "pair_max: slices shorter than rows x n"
+    );
     if !pair_mixing {
         pool[..rows * n].copy_from_slice(&h[..rows * n]);
         return;

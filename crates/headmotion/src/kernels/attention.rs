@@ -27,6 +27,7 @@
 //! blocked kernel also fetches the next row's window while it computes ([`Ahead`]).
 
 use super::activations::exp_fast;
+use super::cpu::KernelPath;
 use crate::weights::{f16_to_f32, f32_to_f16};
 
 /// How a KV cache holds its keys and values.
@@ -80,24 +81,33 @@ impl KvStorage {
 /// `s = max |x| / 127` rounded to an IEEE half (`scales[h]`, bits), and `dst = x / s` rounded to the
 /// nearest integer (ties to even) and clamped to `-127 ..= 127` (a head of zeros, or one too small for
 /// a half scale, stores zeros; NaN stores 0). A value then reads back as `dst s`. Magnitudes up to
-/// about 8e6 keep their scale (a half's range times 127); larger ones saturate. Heads of 16 with
-/// AVX-512: one register per head, the same values.
-pub fn quantize_i8(src: &[f32], heads: usize, dst: &mut [i8], scales: &mut [u16]) {
+/// about 8e6 keep their scale (a half's range times 127); larger ones saturate. Heads of 16 on the
+/// AVX-512 path: one register per head, the same values; the AVX2 path compiles the portable loop.
+pub fn quantize_i8(src: &[f32], heads: usize, dst: &mut [i8], scales: &mut [u16], path: KernelPath) {
     let d = src.len() / heads.max(1);
     assert!(
         heads >= 1 && d * heads == src.len() && dst.len() == src.len() && scales.len() >= heads,
         "quantize_i8: lengths"
     );
-    #[cfg(target_arch = "x86_64")]
-    if d == 16 && super::linear::has_avx512() {
-        // SAFETY: AVX-512F detected; `heads` heads of 16 in `src`, `dst`, `scales >= heads` checked.
-        unsafe { quantize_i8_16_avx512(src, heads, dst, scales) };
-        return;
+    match path.resolve() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: AVX-512F (the resolved path); `heads` heads of 16 in `src`, `dst`, `scales >= heads`.
+        KernelPath::Avx512 if d == 16 => unsafe { quantize_i8_16_avx512(src, heads, dst, scales) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the path resolved to AVX2, so the CPU has AVX2 and FMA.
+        KernelPath::Avx2 => unsafe { quantize_i8_avx2(src, heads, dst, scales) },
+        _ => quantize_i8_portable(src, heads, dst, scales),
     }
-    quantize_i8_portable(src, heads, dst, scales);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn quantize_i8_avx2(src: &[f32], heads: usize, dst: &mut [i8], scales: &mut [u16]) {
+    quantize_i8_portable(src, heads, dst, scales)
 }
 
 /// The portable loop of [`quantize_i8`] (lengths checked by the caller).
+#[inline(always)]
 fn quantize_i8_portable(src: &[f32], heads: usize, dst: &mut [i8], scales: &mut [u16]) {
     let d = src.len() / heads;
     for h in 0..heads {
@@ -159,20 +169,41 @@ unsafe fn quantize_i8_16_avx512(src: &[f32], heads: usize, dst: &mut [i8], scale
     }
 }
 
-/// Rounds `src` into IEEE halves `dst` (same length): `vcvtps2ph` (nearest even) with AVX-512, else
-/// [`f32_to_f16`] (nearest even too; NaN payloads may differ).
-pub fn store_f16(src: &[f32], dst: &mut [u16]) {
+/// Rounds `src` into IEEE halves `dst` (same length): `vcvtps2ph` (nearest even) on the AVX-512 and
+/// AVX2 (F16C) paths, else [`f32_to_f16`] (nearest even too; NaN payloads may differ).
+pub fn store_f16(src: &[f32], dst: &mut [u16], path: KernelPath) {
     assert_eq!(src.len(), dst.len(), "store_f16: lengths");
-    #[cfg(target_arch = "x86_64")]
-    {
-        if super::linear::has_avx512() {
-            // SAFETY: AVX-512F was detected at run time; lengths checked above.
-            unsafe { store_f16_avx512(src, dst) };
-            return;
+    match path.resolve() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the path resolved to AVX-512 (the CPU has it); lengths checked above.
+        KernelPath::Avx512 => unsafe { store_f16_avx512(src, dst) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the path resolved to AVX2 (the CPU has AVX2, FMA and F16C); lengths checked above.
+        KernelPath::Avx2 => unsafe { store_f16_avx2(src, dst) },
+        _ => {
+            for (d, &v) in dst.iter_mut().zip(src) {
+                *d = f32_to_f16(v);
+            }
         }
     }
-    for (d, &v) in dst.iter_mut().zip(src) {
-        *d = f32_to_f16(v);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,f16c")]
+unsafe fn store_f16_avx2(src: &[f32], dst: &mut [u16]) {
+    // SAFETY: every access below is inside the two slices of equal length (checked by the caller).
+    unsafe {
+        use std::arch::x86_64::*;
+        let mut i = 0;
+        while i + 8 <= src.len() {
+            // imm 0: round to nearest even (F16C takes 3 rounding bits, no exception-suppress flag)
+            let h = _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(_mm256_loadu_ps(src.as_ptr().add(i)));
+            _mm_storeu_si128(dst.as_mut_ptr().add(i) as *mut __m128i, h);
+            i += 8;
+        }
+        for j in i..src.len() {
+            dst[j] = f32_to_f16(src[j]);
+        }
     }
 }
 
@@ -205,9 +236,9 @@ pub fn dequantize_i8(src: &[i8], scales: &[u16], heads: usize, cap: usize, dst: 
     assert!(
         heads >= 1
             && e.is_multiple_of(heads)
-            && e * cap == src.len()
+            && e.checked_mul(cap) == Some(src.len())
             && dst.len() == src.len()
-            && scales.len() >= heads * cap,
+            && super::holds(scales.len(), heads, cap),
         "dequantize_i8: lengths"
     );
     let hd = e / heads;
@@ -224,20 +255,40 @@ pub fn dequantize_i8(src: &[i8], scales: &[u16], heads: usize, cap: usize, dst: 
     }
 }
 
-/// Widens IEEE halves `src` into `dst` (same length), exactly: `vcvtph2ps` with AVX-512, else
-/// [`f16_to_f32`].
-pub fn load_f16(src: &[u16], dst: &mut [f32]) {
+/// Widens IEEE halves `src` into `dst` (same length), exactly: `vcvtph2ps` on the AVX-512 and AVX2
+/// (F16C) paths, else [`f16_to_f32`].
+pub fn load_f16(src: &[u16], dst: &mut [f32], path: KernelPath) {
     assert_eq!(src.len(), dst.len(), "load_f16: lengths");
-    #[cfg(target_arch = "x86_64")]
-    {
-        if super::linear::has_avx512() {
-            // SAFETY: AVX-512F was detected at run time; lengths checked above.
-            unsafe { load_f16_avx512(src, dst) };
-            return;
+    match path.resolve() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the path resolved to AVX-512 (the CPU has it); lengths checked above.
+        KernelPath::Avx512 => unsafe { load_f16_avx512(src, dst) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the path resolved to AVX2 (the CPU has AVX2, FMA and F16C); lengths checked above.
+        KernelPath::Avx2 => unsafe { load_f16_avx2(src, dst) },
+        _ => {
+            for (d, &h) in dst.iter_mut().zip(src) {
+                *d = f16_to_f32(h);
+            }
         }
     }
-    for (d, &h) in dst.iter_mut().zip(src) {
-        *d = f16_to_f32(h);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,f16c")]
+unsafe fn load_f16_avx2(src: &[u16], dst: &mut [f32]) {
+    // SAFETY: every access below is inside the two slices of equal length (checked by the caller).
+    unsafe {
+        use std::arch::x86_64::*;
+        let mut i = 0;
+        while i + 8 <= src.len() {
+            let h = _mm_loadu_si128(src.as_ptr().add(i) as *const __m128i);
+            _mm256_storeu_ps(dst.as_mut_ptr().add(i), _mm256_cvtph_ps(h));
+            i += 8;
+        }
+        for j in i..src.len() {
+            dst[j] = f16_to_f32(src[j]);
+        }
     }
 }
 
@@ -262,12 +313,14 @@ unsafe fn load_f16_avx512(src: &[u16], dst: &mut [f32]) {
 /// Slots per key block of the blocked key layout (one AVX-512 register of f32 scores).
 pub const KEY_BLOCK: usize = 16;
 
-/// Whether the AVX-512 blocked kernel ([`attend_blocked`]) serves `e`-wide queries of `heads` heads on
-/// this CPU: AVX-512F ([`super::linear::has_avx512`]) and heads of 16 dimensions, 1, 2, 4 or 8 of them
-/// (the shipped SUHMo-Transformer: E 64, 4 heads). A cache for it holds its keys blocked
-/// ([`blocked_key_index`]); any other cache is slot-major for [`attend_cached`].
-pub fn blocked_supported(e: usize, heads: usize) -> bool {
-    super::linear::has_avx512() && e == 16 * heads && matches!(heads, 1 | 2 | 4 | 8)
+/// Whether the blocked kernel ([`attend_blocked`]) serves `e`-wide queries of `heads` heads on `path`
+/// (resolved): AVX-512 or AVX2, and heads of 16 dimensions, 1, 2, 4 or 8 of them (the shipped
+/// SUHMo-Transformer: E 64, 4 heads). A cache for it holds its keys blocked ([`blocked_key_index`]);
+/// any other cache is slot-major for [`attend_cached`].
+pub fn blocked_supported(e: usize, heads: usize, path: KernelPath) -> bool {
+    matches!(path.resolve(), KernelPath::Avx512 | KernelPath::Avx2)
+        && e == 16 * heads
+        && matches!(heads, 1 | 2 | 4 | 8)
 }
 
 /// Slots of a blocked window of `context` tokens: `context` rounded up to whole key blocks.
@@ -382,6 +435,25 @@ pub trait CacheElem: Copy + private::Sealed {
         scores: &mut [f32],
         ahead: Ahead,
     );
+
+    /// The AVX2 kernel over windows of this type (same contract, AVX2 + FMA + F16C).
+    ///
+    /// # Safety
+    /// AVX2, FMA and F16C; the lengths of [`attend_blocked`] hold.
+    #[cfg(target_arch = "x86_64")]
+    #[allow(clippy::too_many_arguments)]
+    #[doc(hidden)]
+    unsafe fn kernel_avx2(
+        q: &[f32],
+        keys: &[Self],
+        values: &[Self],
+        cap: usize,
+        n: usize,
+        heads: usize,
+        out: &mut [f32],
+        scores: &mut [f32],
+        ahead: Ahead,
+    );
 }
 
 mod private {
@@ -410,6 +482,22 @@ impl CacheElem for f32 {
         // SAFETY: forwarded contract.
         unsafe { attend_blocked_f32_avx512(q, keys, values, cap, n, heads, out, scores, ahead) }
     }
+
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn kernel_avx2(
+        q: &[f32],
+        keys: &[f32],
+        values: &[f32],
+        cap: usize,
+        n: usize,
+        heads: usize,
+        out: &mut [f32],
+        scores: &mut [f32],
+        ahead: Ahead,
+    ) {
+        // SAFETY: forwarded contract.
+        unsafe { attend_blocked_f32_avx2(q, keys, values, cap, n, heads, out, scores, ahead) }
+    }
 }
 
 impl CacheElem for u16 {
@@ -432,6 +520,22 @@ impl CacheElem for u16 {
         // SAFETY: forwarded contract.
         unsafe { attend_blocked_f16_avx512(q, keys, values, cap, n, heads, out, scores, ahead) }
     }
+
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn kernel_avx2(
+        q: &[f32],
+        keys: &[u16],
+        values: &[u16],
+        cap: usize,
+        n: usize,
+        heads: usize,
+        out: &mut [f32],
+        scores: &mut [f32],
+        ahead: Ahead,
+    ) {
+        // SAFETY: forwarded contract.
+        unsafe { attend_blocked_f16_avx2(q, keys, values, cap, n, heads, out, scores, ahead) }
+    }
 }
 
 /// Attention of one query over slots `0 .. n` of a blocked window of an f32 or f16 cache
@@ -440,8 +544,8 @@ impl CacheElem for u16 {
 /// context), so slots `0 .. n` are exactly the window whatever the order; softmax does not depend on it.
 ///
 /// `q (E)`, `out (E)`, `scores (>= heads cap)` scratch; `1 <= n <= cap`; `ahead`: the next row's window
-/// to fetch meanwhile. AVX-512 when [`blocked_supported`], else a portable loop over the same layout
-/// (the reference of the tests).
+/// to fetch meanwhile. The AVX-512 or AVX2 kernel (the same bits) when [`blocked_supported`] on
+/// `path`, else a portable loop over the same layout (the reference of the tests).
 #[allow(clippy::too_many_arguments)]
 pub fn attend_blocked<T: CacheElem>(
     q: &[f32],
@@ -453,6 +557,7 @@ pub fn attend_blocked<T: CacheElem>(
     out: &mut [f32],
     scores: &mut [f32],
     ahead: Ahead,
+    path: KernelPath,
 ) {
     check_blocked(
         q.len(),
@@ -465,9 +570,16 @@ pub fn attend_blocked<T: CacheElem>(
         scores.len(),
     );
     #[cfg(target_arch = "x86_64")]
-    if blocked_supported(q.len(), heads) {
-        // SAFETY: AVX-512F detected; the window, query, output and scratch lengths checked above.
-        unsafe { T::kernel(q, keys, values, cap, n, heads, out, scores, ahead) };
+    if blocked_supported(q.len(), heads, path) {
+        // SAFETY: the resolved path's instructions exist on this CPU; the window, query, output and
+        // scratch lengths were checked above.
+        unsafe {
+            if path.resolve() == KernelPath::Avx512 {
+                T::kernel(q, keys, values, cap, n, heads, out, scores, ahead)
+            } else {
+                T::kernel_avx2(q, keys, values, cap, n, heads, out, scores, ahead)
+            }
+        };
         return;
     }
     let e = q.len();
@@ -492,6 +604,7 @@ pub fn attend_blocked_i8(
     out: &mut [f32],
     scores: &mut [f32],
     ahead: Ahead,
+    path: KernelPath,
 ) {
     check_blocked(
         q.len(),
@@ -504,16 +617,23 @@ pub fn attend_blocked_i8(
         scores.len(),
     );
     assert!(
-        kscale.len() >= heads * cap && vscale.len() >= heads * cap,
+        super::holds(kscale.len(), heads, cap) && super::holds(vscale.len(), heads, cap),
         "attend_blocked_i8: scales"
     );
     #[cfg(target_arch = "x86_64")]
-    if blocked_supported(q.len(), heads) {
-        // SAFETY: AVX-512F detected; windows, scales, query, output and scratch checked above.
+    if blocked_supported(q.len(), heads, path) {
+        // SAFETY: the resolved path's instructions exist on this CPU; windows, scales, query, output
+        // and scratch checked above.
         unsafe {
-            attend_blocked_i8_avx512(
-                q, keys, kscale, values, vscale, cap, n, heads, out, scores, ahead,
-            )
+            if path.resolve() == KernelPath::Avx512 {
+                attend_blocked_i8_avx512(
+                    q, keys, kscale, values, vscale, cap, n, heads, out, scores, ahead,
+                )
+            } else {
+                attend_blocked_i8_avx2(
+                    q, keys, kscale, values, vscale, cap, n, heads, out, scores, ahead,
+                )
+            }
         };
         return;
     }
@@ -535,16 +655,18 @@ fn check_blocked(
     no: usize,
     ns: usize,
 ) {
+    // checked products: huge sizes must not wrap around and pass with short slices (the AVX-512
+    // kernel trusts these lengths)
     assert!(
         heads >= 1
             && e.is_multiple_of(heads)
             && cap.is_multiple_of(KEY_BLOCK)
             && n >= 1
             && n <= cap
-            && nk >= cap * e
-            && nv >= cap * e
+            && super::holds(nk, cap, e)
+            && super::holds(nv, cap, e)
             && no >= e
-            && ns >= heads * cap,
+            && super::holds(ns, heads, cap),
         "attend_blocked: window"
     );
 }
@@ -835,10 +957,308 @@ unsafe fn blocked_h<T, const H: usize>(
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn attend_blocked_f32_avx2(
+    q: &[f32],
+    keys: &[f32],
+    values: &[f32],
+    cap: usize,
+    n: usize,
+    heads: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+    ahead: Ahead,
+) {
+    use std::arch::x86_64::*;
+    let (k, v) = (keys.as_ptr(), values.as_ptr());
+    // SAFETY: `blocked_avx2` only loads 16 values inside the windows (its contract).
+    let load = |p: *const f32| unsafe { (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8))) };
+    // SAFETY: the caller's contract (checked by `attend_blocked`) covers every access.
+    unsafe { blocked_avx2_heads(q, k, v, None, cap, n, heads, out, scores, ahead, load) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn attend_blocked_f16_avx2(
+    q: &[f32],
+    keys: &[u16],
+    values: &[u16],
+    cap: usize,
+    n: usize,
+    heads: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+    ahead: Ahead,
+) {
+    use std::arch::x86_64::*;
+    let (k, v) = (keys.as_ptr(), values.as_ptr());
+    // SAFETY: `blocked_avx2` only loads 16 values inside the windows (its contract).
+    let load = |p: *const u16| unsafe {
+        (
+            _mm256_cvtph_ps(_mm_loadu_si128(p as *const __m128i)),
+            _mm256_cvtph_ps(_mm_loadu_si128(p.add(8) as *const __m128i)),
+        )
+    };
+    // SAFETY: the caller's contract (checked by `attend_blocked`) covers every access.
+    unsafe { blocked_avx2_heads(q, k, v, None, cap, n, heads, out, scores, ahead, load) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn attend_blocked_i8_avx2(
+    q: &[f32],
+    keys: &[i8],
+    kscale: &[u16],
+    values: &[i8],
+    vscale: &[u16],
+    cap: usize,
+    n: usize,
+    heads: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+    ahead: Ahead,
+) {
+    use std::arch::x86_64::*;
+    let (k, v) = (keys.as_ptr(), values.as_ptr());
+    let sc = Some((kscale.as_ptr(), vscale.as_ptr()));
+    // SAFETY: `blocked_avx2` only loads 16 values inside the windows (its contract).
+    let load = |p: *const i8| unsafe {
+        let b = _mm_loadu_si128(p as *const __m128i);
+        (
+            _mm256_cvtepi32_ps(_mm256_cvtepi8_epi32(b)),
+            _mm256_cvtepi32_ps(_mm256_cvtepi8_epi32(_mm_srli_si128::<8>(b))),
+        )
+    };
+    // SAFETY: the caller's contract (checked by `attend_blocked_i8`) covers every access.
+    unsafe { blocked_avx2_heads(q, k, v, sc, cap, n, heads, out, scores, ahead, load) }
+}
+
+/// AVX2 form of [`blocked_heads`]: heads in groups of two (one for a single head), so a group's
+/// accumulators fit the 16 ymm registers. `load` widens 16 cached values into two registers.
+///
+/// # Safety
+/// AVX2, FMA and F16C; otherwise as [`blocked_heads`].
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn blocked_avx2_heads<T>(
+    q: &[f32],
+    keys: *const T,
+    values: *const T,
+    scales: Option<(*const u16, *const u16)>,
+    cap: usize,
+    n: usize,
+    heads: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+    ahead: Ahead,
+    load: impl Fn(*const T) -> (std::arch::x86_64::__m256, std::arch::x86_64::__m256),
+) {
+    let e = 16 * heads;
+    let blocks = n.div_ceil(KEY_BLOCK);
+    let groups = heads.div_ceil(2);
+    // the next row's keys over the score loops, its values over the value loops (all groups)
+    let mut fk = Fetch::new(ahead.keys, groups * blocks.div_ceil(2) * 16);
+    let mut fv = Fetch::new(ahead.values, groups * n.div_ceil(2));
+    // SAFETY: forwarded contract; each group addresses heads `h0 .. h0 + G < heads`.
+    unsafe {
+        if heads == 1 {
+            blocked_g_avx2::<T, 1>(
+                q, keys, values, scales, cap, n, e, 0, out, scores, &mut fk, &mut fv, &load,
+            );
+        } else {
+            for g in 0..groups {
+                blocked_g_avx2::<T, 2>(
+                    q,
+                    keys,
+                    values,
+                    scales,
+                    cap,
+                    n,
+                    e,
+                    2 * g,
+                    out,
+                    scores,
+                    &mut fk,
+                    &mut fv,
+                    &load,
+                );
+            }
+        }
+    }
+}
+
+/// The AVX2 kernel for heads `h0 .. h0 + G` of 16 dimensions over a blocked window of `E`-wide keys:
+/// per lane exactly the operations of [`blocked_h`] (one block of 16 slot scores is two ymm registers;
+/// scores from the same FMA chain over the 16 coordinates, the same softmax loop, values in the same
+/// two chains per head, even and odd slots), so the bits equal the AVX-512 kernel's.
+///
+/// # Safety
+/// As [`blocked_avx2_heads`], with `h0 + G <= heads` and `e = 16 heads`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn blocked_g_avx2<T, const G: usize>(
+    q: &[f32],
+    keys: *const T,
+    values: *const T,
+    scales: Option<(*const u16, *const u16)>,
+    cap: usize,
+    n: usize,
+    e: usize,
+    h0: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+    fk: &mut Fetch,
+    fv: &mut Fetch,
+    load: &impl Fn(*const T) -> (std::arch::x86_64::__m256, std::arch::x86_64::__m256),
+) {
+    // SAFETY: the caller's contract covers every access below: blocks `< n.div_ceil(16) <= cap / 16`,
+    // slots `< n <= cap`, scores `heads cap`, heads `h0 .. h0 + G`.
+    unsafe {
+        use std::arch::x86_64::*;
+        let mut qs = [[0.0f32; 16]; G];
+        for (i, qh) in qs.iter_mut().enumerate() {
+            for (d, v) in qh.iter_mut().enumerate() {
+                *v = q[(h0 + i) * 16 + d] * 0.25; // 1 / sqrt(16), exact
+            }
+        }
+        let sp = scores.as_mut_ptr();
+        let blocks = n.div_ceil(KEY_BLOCK);
+        let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        // lanes of block `b`'s half `hi` that hold slots < n (all ones), for the running maximum
+        let valid = |b: usize, hi: usize| {
+            let v = (n - b * KEY_BLOCK).min(KEY_BLOCK) as i32 - 8 * hi as i32;
+            _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(v), lane))
+        };
+        let mut vmax = [[_mm256_set1_ps(f32::NEG_INFINITY); 2]; G];
+        let mut b = 0;
+        while b < blocks {
+            let two = b + 1 < blocks;
+            let k0 = keys.add(b * e * KEY_BLOCK);
+            let k1 = if two { k0.add(e * KEY_BLOCK) } else { k0 };
+            let mut a0 = [[_mm256_setzero_ps(); 2]; G];
+            let mut a1 = [[_mm256_setzero_ps(); 2]; G];
+            for d in 0..16 {
+                fk.next();
+                for i in 0..G {
+                    let qv = _mm256_set1_ps(qs[i][d]);
+                    let off = ((h0 + i) * 16 + d) * KEY_BLOCK;
+                    let (l0, u0) = load(k0.add(off));
+                    let (l1, u1) = load(k1.add(off));
+                    a0[i][0] = _mm256_fmadd_ps(qv, l0, a0[i][0]);
+                    a0[i][1] = _mm256_fmadd_ps(qv, u0, a0[i][1]);
+                    a1[i][0] = _mm256_fmadd_ps(qv, l1, a1[i][0]);
+                    a1[i][1] = _mm256_fmadd_ps(qv, u1, a1[i][1]);
+                }
+            }
+            if let Some((ks, _)) = scales {
+                let scale = |at: usize, hi: usize| {
+                    _mm256_cvtph_ps(_mm_loadu_si128(ks.add(at + 8 * hi) as *const __m128i))
+                };
+                for i in 0..G {
+                    let h = h0 + i;
+                    for hi in 0..2 {
+                        a0[i][hi] = _mm256_mul_ps(a0[i][hi], scale(h * cap + b * KEY_BLOCK, hi));
+                        if two {
+                            a1[i][hi] =
+                                _mm256_mul_ps(a1[i][hi], scale(h * cap + (b + 1) * KEY_BLOCK, hi));
+                        }
+                    }
+                }
+            }
+            for i in 0..G {
+                let h = h0 + i;
+                for hi in 0..2 {
+                    _mm256_storeu_ps(sp.add(h * cap + b * KEY_BLOCK + 8 * hi), a0[i][hi]);
+                    let m = _mm256_max_ps(vmax[i][hi], a0[i][hi]);
+                    vmax[i][hi] = _mm256_blendv_ps(vmax[i][hi], m, valid(b, hi));
+                    if two {
+                        _mm256_storeu_ps(sp.add(h * cap + (b + 1) * KEY_BLOCK + 8 * hi), a1[i][hi]);
+                        let m = _mm256_max_ps(vmax[i][hi], a1[i][hi]);
+                        vmax[i][hi] = _mm256_blendv_ps(vmax[i][hi], m, valid(b + 1, hi));
+                    }
+                }
+            }
+            b += 2;
+        }
+        let mut inv = [0.0f32; G];
+        for (i, iv) in inv.iter_mut().enumerate() {
+            let h = h0 + i;
+            let sc = std::slice::from_raw_parts_mut(sp.add(h * cap), n);
+            let mut lanes = [0.0f32; 16];
+            _mm256_storeu_ps(lanes.as_mut_ptr(), vmax[i][0]);
+            _mm256_storeu_ps(lanes.as_mut_ptr().add(8), vmax[i][1]);
+            let m = lanes.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+            let mut acc = [0.0f32; 16];
+            for c in sc.chunks_mut(16) {
+                for (a, v) in acc.iter_mut().zip(c.iter_mut()) {
+                    *v = exp_fast(*v - m);
+                    *a += *v;
+                }
+            }
+            *iv = 1.0 / acc.iter().sum::<f32>();
+            if let Some((_, vs)) = scales {
+                for b in 0..blocks {
+                    for hi in 0..2 {
+                        let at = h * cap + b * KEY_BLOCK + 8 * hi;
+                        let s = _mm256_cvtph_ps(_mm_loadu_si128(vs.add(at) as *const __m128i));
+                        _mm256_storeu_ps(sp.add(at), _mm256_mul_ps(_mm256_loadu_ps(sp.add(at)), s));
+                    }
+                }
+            }
+        }
+        let mut o0 = [[_mm256_setzero_ps(); 2]; G];
+        let mut o1 = [[_mm256_setzero_ps(); 2]; G];
+        let mut j = 0;
+        while j + 1 < n {
+            fv.next();
+            let (v0, v1) = (values.add(j * e), values.add((j + 1) * e));
+            for i in 0..G {
+                let h = h0 + i;
+                let w0 = _mm256_set1_ps(*sp.add(h * cap + j));
+                let w1 = _mm256_set1_ps(*sp.add(h * cap + j + 1));
+                let (l0, u0) = load(v0.add(h * 16));
+                let (l1, u1) = load(v1.add(h * 16));
+                o0[i][0] = _mm256_fmadd_ps(w0, l0, o0[i][0]);
+                o0[i][1] = _mm256_fmadd_ps(w0, u0, o0[i][1]);
+                o1[i][0] = _mm256_fmadd_ps(w1, l1, o1[i][0]);
+                o1[i][1] = _mm256_fmadd_ps(w1, u1, o1[i][1]);
+            }
+            j += 2;
+        }
+        if j < n {
+            fv.next();
+            let v0 = values.add(j * e);
+            for i in 0..G {
+                let h = h0 + i;
+                let w0 = _mm256_set1_ps(*sp.add(h * cap + j));
+                let (l0, u0) = load(v0.add(h * 16));
+                o0[i][0] = _mm256_fmadd_ps(w0, l0, o0[i][0]);
+                o0[i][1] = _mm256_fmadd_ps(w0, u0, o0[i][1]);
+            }
+        }
+        for i in 0..G {
+            let h = h0 + i;
+            for hi in 0..2 {
+                let o = _mm256_mul_ps(
+                    _mm256_add_ps(o0[i][hi], o1[i][hi]),
+                    _mm256_set1_ps(inv[i]),
+                );
+                _mm256_storeu_ps(out.as_mut_ptr().add(h * 16 + 8 * hi), o);
+            }
+        }
+    }
+}
+
 /// Attention of one query over the `n` newest cached tokens, the newest in slot `newest`.
 ///
-/// `q (E)`, `keys, values (cap, E)`, `out (E)`, `scores (>= cap)` scratch; `1 <= n <= cap`. With
-/// AVX-512 the portable loop is compiled for AVX-512.
+/// `q (E)`, `keys, values (cap, E)`, `out (E)`, `scores (>= cap)` scratch; `1 <= n <= cap`. One
+/// portable loop, compiled for the instruction set of `path` (the same bits on every path).
 #[allow(clippy::too_many_arguments)]
 pub fn attend_cached(
     q: &[f32],
@@ -850,19 +1270,48 @@ pub fn attend_cached(
     heads: usize,
     out: &mut [f32],
     scores: &mut [f32],
+    path: KernelPath,
 ) {
     assert!(
-        n >= 1 && n <= cap && keys.len() >= cap * q.len() && values.len() >= cap * q.len(),
+        n >= 1
+            && n <= cap
+            && super::holds(keys.len(), cap, q.len())
+            && super::holds(values.len(), cap, q.len())
+            && scores.len() >= n
+            && out.len() >= q.len()
+            && heads >= 1
+            && q.len().is_multiple_of(heads),
         "attend_cached: window"
     );
-    #[cfg(target_arch = "x86_64")]
-    {
-        if super::linear::has_avx512() {
-            // SAFETY: AVX-512F was detected at run time.
-            unsafe { attend_avx512(q, keys, values, cap, n, newest, heads, out, scores) };
-            return;
-        }
+    match path.resolve() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the path resolved to AVX-512, so the CPU has AVX-512F.
+        KernelPath::Avx512 => unsafe {
+            attend_avx512(q, keys, values, cap, n, newest, heads, out, scores)
+        },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the path resolved to AVX2, so the CPU has AVX2 and FMA.
+        KernelPath::Avx2 => unsafe {
+            attend_avx2(q, keys, values, cap, n, newest, heads, out, scores)
+        },
+        _ => attend_impl(q, keys, values, cap, n, newest, heads, out, scores),
     }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn attend_avx2(
+    q: &[f32],
+    keys: &[f32],
+    values: &[f32],
+    cap: usize,
+    n: usize,
+    newest: usize,
+    heads: usize,
+    out: &mut [f32],
+    scores: &mut [f32],
+) {
     attend_impl(q, keys, values, cap, n, newest, heads, out, scores);
 }
 
@@ -942,7 +1391,7 @@ fn attend_impl(
 }
 
 /// Dot product with 8 partial sums (vectorises), fixed reduction order.
-#[inline]
+#[inline(always)]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 8];
     let mut ca = a.chunks_exact(8);
@@ -1023,22 +1472,28 @@ mod tests {
                 kc[slot * e..(slot + 1) * e].copy_from_slice(&k[t * e..(t + 1) * e]);
                 vc[slot * e..(slot + 1) * e].copy_from_slice(&v[t * e..(t + 1) * e]);
                 let n = (t + 1).min(cap);
-                attend_cached(
-                    &q[t * e..(t + 1) * e],
-                    &kc,
-                    &vc,
-                    cap,
-                    n,
-                    slot,
-                    heads,
-                    &mut out,
-                    &mut scores,
-                );
-                for i in 0..e {
-                    assert!(
-                        (out[i] - want[t * e + i]).abs() < 1e-5,
-                        "T{t_len} E{e} W{window} t{t} i{i}"
+                let mut first = None;
+                for path in KernelPath::supported() {
+                    attend_cached(
+                        &q[t * e..(t + 1) * e],
+                        &kc,
+                        &vc,
+                        cap,
+                        n,
+                        slot,
+                        heads,
+                        &mut out,
+                        &mut scores,
+                        path,
                     );
+                    for i in 0..e {
+                        assert!(
+                            (out[i] - want[t * e + i]).abs() < 1e-5,
+                            "{path} T{t_len} E{e} W{window} t{t} i{i}"
+                        );
+                    }
+                    // one portable loop compiled per path: the same bits on every path
+                    assert_eq!(first.get_or_insert_with(|| out.clone()), &out, "{path}");
                 }
             }
         }
@@ -1059,7 +1514,7 @@ mod tests {
                         &mut x8[t * e..(t + 1) * e],
                         &mut s8[t * heads..(t + 1) * heads],
                     );
-                    quantize_i8(&x[t * e..(t + 1) * e], heads, row, sc);
+                    quantize_i8(&x[t * e..(t + 1) * e], heads, row, sc, KernelPath::Auto);
                     for i in 0..e {
                         x[t * e + i] = row[i] as f32 * f16_to_f32(sc[i / (e / heads)]);
                     }
@@ -1071,8 +1526,10 @@ mod tests {
 
     /// Rolls a ring cache of `t_len` tokens through `attend` (f32 or f16 storage) and compares every
     /// step with the naive recomputation over the stored (for f16: rounded) keys and values.
+    #[allow(clippy::too_many_arguments)]
     fn check_ring(
         storage: KvStorage,
+        path: KernelPath,
         t_len: usize,
         e: usize,
         heads: usize,
@@ -1103,15 +1560,15 @@ mod tests {
                 KvStorage::F32 => {
                     kc[slot * e..(slot + 1) * e].copy_from_slice(ks);
                     vc[slot * e..(slot + 1) * e].copy_from_slice(vs);
-                    attend_cached(qt, &kc, &vc, cap, n, slot, heads, &mut out, &mut scores);
+                    attend_cached(qt, &kc, &vc, cap, n, slot, heads, &mut out, &mut scores, path);
                 }
                 KvStorage::F16 => {
-                    store_f16(ks, &mut kh[slot * e..(slot + 1) * e]);
-                    store_f16(vs, &mut vh[slot * e..(slot + 1) * e]);
+                    store_f16(ks, &mut kh[slot * e..(slot + 1) * e], path);
+                    store_f16(vs, &mut vh[slot * e..(slot + 1) * e], path);
                     let (wk, wv) = widen.split_at_mut(cap * e);
-                    load_f16(&kh, wk);
-                    load_f16(&vh, wv);
-                    attend_cached(qt, wk, wv, cap, n, slot, heads, &mut out, &mut scores);
+                    load_f16(&kh, wk, path);
+                    load_f16(&vh, wv, path);
+                    attend_cached(qt, wk, wv, cap, n, slot, heads, &mut out, &mut scores, path);
                 }
                 KvStorage::I8 => {
                     ki[slot * e..(slot + 1) * e].copy_from_slice(&k8[t * e..(t + 1) * e]);
@@ -1123,13 +1580,13 @@ mod tests {
                     let (wk, wv) = widen.split_at_mut(cap * e);
                     dequantize_i8(&ki, &kis, heads, cap, wk);
                     dequantize_i8(&vi, &vis, heads, cap, wv);
-                    attend_cached(qt, wk, wv, cap, n, slot, heads, &mut out, &mut scores);
+                    attend_cached(qt, wk, wv, cap, n, slot, heads, &mut out, &mut scores, path);
                 }
             }
             for i in 0..e {
                 assert!(
                     (out[i] - want[t * e + i]).abs() < 2e-5,
-                    "{storage:?} T{t_len} E{e} H{heads} W{window} t{t} i{i}: {} vs {}",
+                    "{storage:?} {path} T{t_len} E{e} H{heads} W{window} t{t} i{i}: {} vs {}",
                     out[i],
                     want[t * e + i]
                 );
@@ -1150,20 +1607,26 @@ mod tests {
                 (12, 48, 3, 5), // 3 heads of 16: no const-head kernel, the portable loop
                 (9, 12, 3, 4),  // heads of 4: portable (f16: widened to f32 first)
             ] {
-                check_ring(storage, t_len, e, heads, window, 7 + t_len as u64);
+                for path in KernelPath::supported() {
+                    check_ring(storage, path, t_len, e, heads, window, 7 + t_len as u64);
+                }
             }
         }
     }
 
     /// As [`check_ring`] for the blocked layout: the ring puts position `t` in slot `t % window` of a
-    /// window of [`blocked_cap`] slots, keys blocked; `portable` runs the portable loop whatever the
-    /// CPU (else the AVX-512 kernel where [`blocked_supported`]).
+    /// window of [`blocked_cap`] slots, keys blocked; `path` `None` runs the portable loop itself,
+    /// else [`attend_blocked`] on that path (the AVX-512 or AVX2 kernel where [`blocked_supported`]).
+    /// Returns every step's output.
     fn check_blocked_ring(
         storage: KvStorage,
-        portable: bool,
+        path: Option<KernelPath>,
         (t_len, e, heads, window): (usize, usize, usize, usize),
         seed: u64,
-    ) {
+    ) -> Vec<f32> {
+        let portable = path.is_none();
+        let path = path.unwrap_or(KernelPath::Portable);
+        let mut outs = Vec::with_capacity(t_len * e);
         let mut rng = SplitMix64::new(seed);
         let mut r = |n: usize| (0..n).map(|_| rng.uniform(-2.0, 2.0)).collect::<Vec<f32>>();
         let (q, mut k, mut v) = (r(t_len * e), r(t_len * e), r(t_len * e));
@@ -1203,14 +1666,15 @@ mod tests {
                             &mut out,
                             &mut scores,
                             Ahead::NONE,
+                            path,
                         );
                     }
                 }
                 KvStorage::F16 => {
                     let mut h = vec![0u16; e];
-                    store_f16(ks, &mut h);
+                    store_f16(ks, &mut h, path);
                     put_blocked_key(&h, slot, &mut kh);
-                    store_f16(vs, &mut vh[slot * e..(slot + 1) * e]);
+                    store_f16(vs, &mut vh[slot * e..(slot + 1) * e], path);
                     if portable {
                         let kk = |j, d| f16_to_f32(kh[blocked_key_index(j, d, e)]);
                         let vv = |j, d| f16_to_f32(vh[j * e + d]);
@@ -1226,6 +1690,7 @@ mod tests {
                             &mut out,
                             &mut scores,
                             Ahead::NONE,
+                            path,
                         );
                     }
                 }
@@ -1257,6 +1722,7 @@ mod tests {
                             &mut out,
                             &mut scores,
                             Ahead::NONE,
+                            path,
                         );
                     }
                 }
@@ -1264,33 +1730,90 @@ mod tests {
             for i in 0..e {
                 assert!(
                     (out[i] - want[t * e + i]).abs() < 2e-5,
-                    "{storage:?} portable {portable} T{t_len} E{e} H{heads} W{window} t{t} i{i}: {} vs {}",
+                    "{storage:?} portable {portable} {path} T{t_len} E{e} H{heads} W{window} t{t} i{i}: {} vs {}",
                     out[i],
                     want[t * e + i]
                 );
             }
+            outs.extend_from_slice(&out);
         }
+        outs
     }
 
     #[test]
     fn blocked_kernel_matches_the_recomputation() {
-        // the AVX-512 kernel (1, 2, 4, 8 heads of 16 where the CPU has it) and the portable loop over
-        // the same layout; windows that are and are not whole key blocks, every ring wrapping
+        // the AVX-512 and AVX2 kernels (1, 2, 4, 8 heads of 16 where the CPU has them) and the
+        // portable loop over the same layout; windows that are and are not whole key blocks, every
+        // ring wrapping. The two SIMD kernels give the same bits.
+        let paths: Vec<Option<KernelPath>> = KernelPath::supported()
+            .into_iter()
+            .map(Some)
+            .chain([None])
+            .collect();
         for storage in KvStorage::ALL {
-            for portable in [false, true] {
-                for (i, &case) in [
+            for (i, &case) in [
                     (70, 64, 4, 64), // the shipped Transformer's sizes
                     (45, 64, 4, 20), // 2 blocks, the second partly used
                     (10, 32, 2, 8),
                     (5, 16, 1, 3),
                     (40, 128, 8, 16),
-                    (9, 12, 3, 4), // heads of 4: the portable loop always
-                ]
-                .iter()
-                .enumerate()
-                {
-                    check_blocked_ring(storage, portable, case, 40 + i as u64);
+                (9, 12, 3, 4), // heads of 4: the portable loop always
+            ]
+            .iter()
+            .enumerate()
+            {
+                let mut simd: Option<Vec<f32>> = None;
+                for &path in &paths {
+                    let out = check_blocked_ring(storage, path, case, 40 + i as u64);
+                    if path.is_some_and(|p| blocked_supported(case.1, case.2, p)) {
+                        let first = simd.get_or_insert_with(|| out.clone());
+                        assert!(
+                            first.iter().zip(&out).all(|(a, b)| a.to_bits() == b.to_bits()),
+                            "{storage:?} {case:?}: {path:?} bits differ from the other SIMD kernel"
+                        );
+                    }
                 }
+            }
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "attend_blocked: window")]
+    fn a_blocked_window_whose_sizes_overflow_is_refused_not_wrapped() {
+        // heads 2 x cap 2^63 wraps to 0 in release builds: empty slices must not pass
+        let cap = 1usize << 63;
+        let (mut out, mut scores) = (vec![0.0f32; 32], vec![]);
+        attend_blocked::<f32>(&[0.0; 32], &[], &[], cap, 1, 2, &mut out, &mut scores, Ahead::NONE, KernelPath::Auto);
+    }
+
+    #[test]
+    fn overflowing_sizes_are_refused_on_every_path_and_storage() {
+        let cap = 1usize << 63;
+        for path in KernelPath::supported() {
+            let f32_case = std::panic::catch_unwind(|| {
+                let (mut out, mut scores) = (vec![0.0f32; 32], vec![]);
+                attend_blocked::<f32>(&[0.0; 32], &[], &[], cap, 1, 2, &mut out, &mut scores, Ahead::NONE, path);
+            });
+            let f16_case = std::panic::catch_unwind(|| {
+                let (mut out, mut scores) = (vec![0.0f32; 32], vec![]);
+                attend_blocked::<u16>(&[0.0; 32], &[], &[], cap, 1, 2, &mut out, &mut scores, Ahead::NONE, path);
+            });
+            let i8_case = std::panic::catch_unwind(|| {
+                let (mut out, mut scores) = (vec![0.0f32; 32], vec![0.0f32; 64]);
+                // windows long enough for a 16-slot cap, scales claimed for 2^63 slots
+                let (k, v) = (vec![0i8; 16 * 32], vec![0i8; 16 * 32]);
+                attend_blocked_i8(&[0.0; 32], &k, &[], &v, &[], cap, 1, 2, &mut out, &mut scores, Ahead::NONE, path);
+            });
+            let cached = std::panic::catch_unwind(|| {
+                let (mut out, mut scores) = (vec![0.0f32; 32], vec![0.0f32; 4]);
+                attend_cached(&[0.0; 32], &[], &[], 1 << 60, 1, 0, 2, &mut out, &mut scores, path);
+            });
+            let deq = std::panic::catch_unwind(|| {
+                let mut dst = vec![0.0f32; 32];
+                dequantize_i8(&[0i8; 32], &[], 2, 1 << 63, &mut dst);
+            });
+            for (what, r) in [("f32", f32_case), ("f16", f16_case), ("i8", i8_case), ("cached", cached), ("dequantize", deq)] {
+                assert!(r.is_err(), "{path} {what}: overflowing sizes were accepted");
             }
         }
     }
@@ -1310,9 +1833,11 @@ mod tests {
                 }
                 let (mut a, mut sa) = (vec![0i8; e], vec![0u16; heads]);
                 let (mut b, mut sb) = (vec![0i8; e], vec![0u16; heads]);
-                quantize_i8(&x, heads, &mut a, &mut sa);
                 quantize_i8_portable(&x, heads, &mut b, &mut sb);
-                assert_eq!((&a, &sa), (&b, &sb), "e {e} heads {heads} case {case}");
+                for path in KernelPath::supported() {
+                    quantize_i8(&x, heads, &mut a, &mut sa, path);
+                    assert_eq!((&a, &sa), (&b, &sb), "{path} e {e} heads {heads} case {case}");
+                }
                 let d = e / heads;
                 for h in 0..heads {
                     let s = f16_to_f32(sa[h]);
@@ -1351,14 +1876,16 @@ mod tests {
     #[test]
     fn load_f16_widens_like_the_scalar_conversion() {
         let src: Vec<u16> = (0..77u16).map(|i| i.wrapping_mul(851)).collect();
-        let mut got = vec![0.0f32; src.len()];
-        load_f16(&src, &mut got);
-        for (g, &h) in got.iter().zip(&src) {
-            let want = f16_to_f32(h);
-            assert!(
-                g.to_bits() == want.to_bits() || (g.is_nan() && want.is_nan()),
-                "{h:#x}"
-            );
+        for path in KernelPath::supported() {
+            let mut got = vec![0.0f32; src.len()];
+            load_f16(&src, &mut got, path);
+            for (g, &h) in got.iter().zip(&src) {
+                let want = f16_to_f32(h);
+                assert!(
+                    g.to_bits() == want.to_bits() || (g.is_nan() && want.is_nan()),
+                    "{path} {h:#x}"
+                );
+            }
         }
     }
 
@@ -1368,10 +1895,12 @@ mod tests {
         let src: Vec<f32> = (0..77)
             .map(|i| rng.uniform(-1.0, 1.0) * 10f32.powi(i % 9 - 4))
             .collect();
-        let mut got = vec![0u16; src.len()];
-        store_f16(&src, &mut got);
-        for (g, &x) in got.iter().zip(&src) {
-            assert_eq!(*g, f32_to_f16(x), "{x}");
+        for path in KernelPath::supported() {
+            let mut got = vec![0u16; src.len()];
+            store_f16(&src, &mut got, path);
+            for (g, &x) in got.iter().zip(&src) {
+                assert_eq!(*g, f32_to_f16(x), "{path} {x}");
+            }
         }
     }
 }

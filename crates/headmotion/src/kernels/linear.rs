@@ -3,22 +3,25 @@
 //! Shapes: `x (rows, in)`, `W (out, in)` row-major exactly as PyTorch's `nn.Linear.weight`,
 //! `b (out)`, `y (rows, out)`; `y[r, o] = b[o] + sum_i x[r, i] * W[o, i]`.
 //!
-//! The optimised kernel works on weights packed once at load ([`PackedLinear`]): panels of 16 outputs,
-//! `panel[p][i][j] = W[16p + j, i]`, zero-padded past `out`. Its microkernel keeps an `MR x 32` tile of
-//! `y` in registers (AVX-512: 12 rows x 2 panels = 24 accumulators) and adds `x[r, i] * panel[i]` for
-//! `i = 0, 1, ...` in order, blocked BLIS-style over inputs (`KC`), outputs (`NC`) and rows (`MC`) so a weight
-//! sliver is reused across every row of a crowd from L1 while the batch streams through L2. Batches of at
-//! most [`SMALL_ROWS`] rows (one or two pairs: weight-streaming bound) use a `rows x 64` tile instead, for
-//! more independent FMA chains and memory streams.
+//! The optimised kernels work on weights packed once at load ([`PackedLinear`]): panels of 16 outputs,
+//! `panel[p][i][j] = W[16p + j, i]`, zero-padded past `out`. The microkernel keeps a tile of `y` in
+//! registers and adds `x[r, i] * panel[i]` for `i = 0, 1, ...` in order, blocked BLIS-style over inputs
+//! (`KC`), outputs (`NC`) and rows (`MC`) so a weight sliver is reused across every row of a crowd from
+//! L1 while the batch streams through L2. AVX-512 (32 zmm registers): `MR x 32` tiles, 12 rows x 2
+//! panels = 24 accumulators; batches of at most [`SMALL_ROWS`] rows (one or two pairs:
+//! weight-streaming bound) use a `rows x 64` tile instead, for more independent FMA chains and memory
+//! streams. AVX2 + FMA (16 ymm registers): each of those tiles is cut into `6 x 16` tiles (12
+//! accumulators, two weight registers and a broadcast: the shape of BLIS's Haswell kernel) or, for at
+//! most 3 rows, `3 x 32` ones. Half weights are widened in registers (`vcvtph2ps`; F16C on AVX2).
 //!
-//! **Bit-identity across batches.** Every output element is one chain of fused multiply-adds
-//! `acc = fma(x[r, i], W[o, i], acc)` for `i = 0..in` starting from `b[o]`, whatever the number of rows,
-//! the tile a row falls in or the blocking (partial sums are stored and reloaded as f32, which is exact).
-//! So a character's frames do not depend on who else shares the batch. The portable fallback (no
-//! AVX-512) uses the same order with separate multiply and add, so its bits differ from the AVX-512 path,
-//! but it is equally batch-independent.
+//! **Bit-identity across batches and SIMD paths.** Every output element is one chain of fused
+//! multiply-adds `acc = fma(x[r, i], W[o, i], acc)` for `i = 0..in` starting from `b[o]`, whatever the
+//! number of rows, the tile a row falls in or the blocking (partial sums are stored and reloaded as
+//! f32, which is exact). So a character's frames do not depend on who else shares the batch, and the
+//! AVX-512 and AVX2 paths give the same bits. The portable fallback uses the same order with separate
+//! multiply and add, so its bits differ, but it is equally batch-independent.
 
-/// Output lanes per panel (one AVX-512 register of f32).
+/// Output lanes per panel (one AVX-512 register of f32, two AVX2 registers).
 pub const LANES: usize = 16;
 /// Rows per microkernel tile.
 pub const MR: usize = 12;
@@ -61,23 +64,7 @@ pub struct PackedLinear {
     path: KernelPath,
 }
 
-/// Which kernel implementation [`linear`] uses for a layer.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
-pub enum KernelPath {
-    /// The fastest path this CPU supports: AVX-512 when detected at run time (and not switched off by
-    /// the environment variable [`PORTABLE_ENV`]), else the portable tile.
-    #[default]
-    Auto,
-    /// Always the portable tile (no `std::arch`), whatever the CPU: the reference for the AVX-512 path
-    /// and the path every non-x86 CPU runs. Its bits differ from AVX-512's (separate multiply and add
-    /// instead of FMA) but not with the batch.
-    Portable,
-}
-
-/// Environment variable that forces the portable kernels for the whole process: `HEADMOTION_PORTABLE=1`
-/// (read once, at the first kernel call) makes [`has_avx512`] false, so every model and every kernel
-/// (linear, LSTM pointwise) takes the portable path. Per model: [`crate::Model::with_kernel_path`].
-pub const PORTABLE_ENV: &str = "HEADMOTION_PORTABLE";
+pub use super::cpu::{KernelPath, PORTABLE_ENV};
 
 /// How [`PackedLinear`] holds its weights in memory.
 #[derive(Clone, Debug, PartialEq)]
@@ -263,24 +250,15 @@ pub fn linear_naive(
     }
 }
 
-/// `y = x W^T + b` over `rows` rows, `x (rows, w.inputs())`, `y (rows, w.outputs())`; the fastest path
-/// this CPU supports (AVX-512 when detected at run time, else [`linear_portable`]), unless the layer's
-/// [`KernelPath`] is `Portable`.
+/// `y = x W^T + b` over `rows` rows, `x (rows, w.inputs())`, `y (rows, w.outputs())`, on the layer's
+/// [`KernelPath`] (resolved: `Auto` is the process default, a path the CPU lacks steps down).
 ///
 /// Panics if the slices are shorter than the shapes (callers size their scratch once); never reads or
 /// writes out of bounds, whatever the arguments.
 pub fn linear(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32]) {
     check(x, rows, w, y);
-    #[cfg(target_arch = "x86_64")]
-    {
-        if w.path == KernelPath::Auto && has_avx512() {
-            // SAFETY: AVX-512F was detected at run time; the slice lengths were checked above.
-            unsafe { blocked(x, rows, w, y, Backend::Avx512) };
-            return;
-        }
-    }
-    // SAFETY: the portable tile uses no special instructions; lengths checked above.
-    unsafe { blocked(x, rows, w, y, Backend::Portable) };
+    // SAFETY: the path is resolved (the CPU has its instructions); the slice lengths were checked above.
+    unsafe { blocked(x, rows, w, y, w.path.resolve()) };
 }
 
 /// The portable fallback of [`linear`] (same blocking and summation order, no `std::arch`), whatever the
@@ -288,27 +266,13 @@ pub fn linear(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32]) {
 pub fn linear_portable(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32]) {
     check(x, rows, w, y);
     // SAFETY: lengths checked above.
-    unsafe { blocked(x, rows, w, y, Backend::Portable) };
+    unsafe { blocked(x, rows, w, y, KernelPath::Portable) };
 }
 
-/// True when the AVX-512 kernels run: the CPU has AVX-512F and [`PORTABLE_ENV`] is not set to `1`.
+/// True when `Auto` runs the AVX-512 kernels: the CPU has AVX-512F and the environment
+/// ([`super::cpu::KERNELS_ENV`], [`PORTABLE_ENV`]) does not choose another path.
 pub fn has_avx512() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::is_x86_feature_detected!("avx512f") && !portable_forced()
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
-/// Whether `HEADMOTION_PORTABLE=1` (or `true`) is set; read once per process.
-fn portable_forced() -> bool {
-    static FORCED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *FORCED.get_or_init(|| {
-        std::env::var(PORTABLE_ENV).is_ok_and(|v| matches!(v.trim(), "1" | "true" | "yes"))
-    })
+    KernelPath::Auto.resolve() == KernelPath::Avx512
 }
 
 fn check(x: &[f32], rows: usize, w: &PackedLinear, y: &[f32]) {
@@ -325,13 +289,6 @@ fn check(x: &[f32], rows: usize, w: &PackedLinear, y: &[f32]) {
         y.len(),
         w.outputs
     );
-}
-
-#[derive(Clone, Copy, PartialEq)]
-enum Backend {
-    #[cfg(target_arch = "x86_64")]
-    Avx512,
-    Portable,
 }
 
 /// One microkernel call: rows `mr` starting at `a` (row stride `lda`), inputs `k0..k0+kc`, panels
@@ -356,8 +313,9 @@ struct Tile {
 /// `NP`-panel by `MR`-row tiles.
 ///
 /// # Safety
-/// `x` and `y` must hold `rows * w.inputs` and `rows * w.outputs` floats; the backend must be supported.
-unsafe fn blocked(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32], backend: Backend) {
+/// `x` and `y` must hold `rows * w.inputs` and `rows * w.outputs` floats; `backend` must be a concrete
+/// path the CPU supports (resolved).
+unsafe fn blocked(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32], backend: KernelPath) {
     // SAFETY: the caller upholds this function's contract (see its doc).
     unsafe {
         let (inputs, outputs) = (w.inputs, w.outputs);
@@ -430,7 +388,7 @@ unsafe fn blocked(x: &[f32], rows: usize, w: &PackedLinear, y: &mut [f32], backe
 /// The pointers of `t` must address an `mr x t.kc` block of `a` (stride `lda`), `ceil(t.n / 16)` panels
 /// of `t.kc` weights, `t.n` bias values and an `mr x t.n` block of `c` (stride `ldc`); the backend must be
 /// supported. Tiles wider than `NP` panels exist only for batches of at most `SMALL_ROWS` rows.
-unsafe fn dispatch(t: Tile, mr: usize, backend: Backend) {
+unsafe fn dispatch(t: Tile, mr: usize, backend: KernelPath) {
     // The 3- and 4-panel (wide) tiles are instantiated for at most SMALL_ROWS rows: a wider tile with more
     // rows would silently compute only the first SMALL_ROWS of them. `blocked` only makes wide tiles when
     // the whole batch has <= SMALL_ROWS rows.
@@ -489,17 +447,19 @@ unsafe fn dispatch(t: Tile, mr: usize, backend: Backend) {
         }
         match backend {
             #[cfg(target_arch = "x86_64")]
-            Backend::Avx512 if !t.half => {
+            KernelPath::Avx512 if !t.half => {
                 by_panels!(tile_avx512_1, tile_avx512_2, tile_avx512_3, tile_avx512_4)
             }
             #[cfg(target_arch = "x86_64")]
-            Backend::Avx512 => by_panels!(
+            KernelPath::Avx512 => by_panels!(
                 tile_avx512h_1,
                 tile_avx512h_2,
                 tile_avx512h_3,
                 tile_avx512h_4
             ),
-            Backend::Portable => go!(tile_portable),
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx2 => dispatch_avx2(t, mr),
+            _ => go!(tile_portable),
         }
     }
 }
@@ -642,8 +602,184 @@ avx512_tile!(tile_avx512h_3, 3, true);
 #[cfg(target_arch = "x86_64")]
 avx512_tile!(tile_avx512h_4, 4, true);
 
-/// Measures a single-core f32 FMA peak with a documented method: the `MR x 32` microkernel tile of
-/// [`linear`] (AVX-512: 12 rows x 2 panels = 24 independent FMA chains; else the portable tile) on
+/// AVX2 tiles of a [`dispatch`] tile: 16 ymm registers hold a `6 x 16` tile (12 accumulators, two
+/// weight registers and a broadcast: the BLIS Haswell shape) or, for at most 3 rows, `3 x 32`.
+/// The tile `t` is cut into those along rows and panels; every output keeps its one FMA chain over
+/// the inputs in order, so the bits equal the AVX-512 tiles' (same `fma(x, w, acc)` per input).
+///
+/// # Safety
+/// As [`dispatch`], and the CPU has AVX2 and FMA (and F16C for half weights).
+#[cfg(target_arch = "x86_64")]
+unsafe fn dispatch_avx2(t: Tile, mr: usize) {
+    // SAFETY: each sub-tile addresses a part of `t`'s blocks (rows `r0 .. r0 + rows`, panels
+    // `p .. p + np`), so the caller's contract covers it.
+    unsafe {
+        let esize = if t.half { 2 } else { 4 };
+        let panels = t.n.div_ceil(LANES);
+        let sub = |r0: usize, p: usize, np: usize| Tile {
+            a: t.a.add(r0 * t.lda),
+            b: t.b.add(p * t.bstride * esize),
+            c: t.c.add(r0 * t.ldc + p * LANES),
+            n: (t.n - p * LANES).min(np * LANES),
+            bias: t.bias.add(p * LANES),
+            ..t
+        };
+        macro_rules! rows6 {
+            ($f:ident, $t:expr, $r:expr) => {
+                match $r {
+                    1 => $f::<1>($t),
+                    2 => $f::<2>($t),
+                    3 => $f::<3>($t),
+                    4 => $f::<4>($t),
+                    5 => $f::<5>($t),
+                    _ => $f::<6>($t),
+                }
+            };
+        }
+        macro_rules! rows3 {
+            ($f:ident, $t:expr, $r:expr) => {
+                match $r {
+                    1 => $f::<1>($t),
+                    2 => $f::<2>($t),
+                    _ => $f::<3>($t),
+                }
+            };
+        }
+        if mr <= 3 && panels >= 2 {
+            let mut p = 0;
+            while p < panels {
+                let st = sub(0, p, 2);
+                if p + 1 < panels {
+                    if t.half {
+                        rows3!(tile_avx2h_2, st, mr)
+                    } else {
+                        rows3!(tile_avx2_2, st, mr)
+                    }
+                } else if t.half {
+                    rows3!(tile_avx2h_1, st, mr)
+                } else {
+                    rows3!(tile_avx2_1, st, mr)
+                }
+                p += 2;
+            }
+            return;
+        }
+        for p in 0..panels {
+            let mut r0 = 0;
+            while r0 < mr {
+                let r = (mr - r0).min(6);
+                let st = sub(r0, p, 1);
+                if t.half {
+                    rows6!(tile_avx2h_1, st, r)
+                } else {
+                    rows6!(tile_avx2_1, st, r)
+                }
+                r0 += r;
+            }
+        }
+    }
+}
+
+/// Lane mask of the first `valid` of 8 lanes (for `vmaskmovps`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn mask8(valid: usize) -> std::arch::x86_64::__m256i {
+    use std::arch::x86_64::*;
+    let v = valid.min(8) as i32;
+    // lane j is active (all ones) when j < v
+    _mm256_cmpgt_epi32(_mm256_set1_epi32(v), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7))
+}
+
+#[cfg(target_arch = "x86_64")]
+macro_rules! avx2_tile {
+    ($name:ident, $np:expr, $half:expr) => {
+        /// AVX2 tile: `R` rows x `$np` panels (two ymm registers per panel), weights f32 or half
+        /// widened with `vcvtph2ps` (F16C) when `$half`.
+        #[target_feature(enable = "avx2,fma,f16c")]
+        unsafe fn $name<const R: usize>(t: Tile) {
+            // SAFETY: the caller upholds this function's contract (see `dispatch_avx2`).
+            unsafe {
+                use std::arch::x86_64::*;
+                const P: usize = $np;
+                const V: usize = 2 * P; // ymm registers per row
+                let mut mask = [_mm256_setzero_si256(); V];
+                let mut full = [false; V];
+                for (v, m) in mask.iter_mut().enumerate() {
+                    let valid = t.n.saturating_sub(v * 8).min(8);
+                    *m = mask8(valid);
+                    full[v] = valid == 8;
+                }
+                let load = |p: *const f32, v: usize| {
+                    if full[v] {
+                        _mm256_loadu_ps(p)
+                    } else {
+                        _mm256_maskload_ps(p, mask[v])
+                    }
+                };
+                let mut acc = [[_mm256_setzero_ps(); V]; R];
+                for r in 0..R {
+                    for v in 0..V {
+                        acc[r][v] = if t.first {
+                            load(t.bias.add(v * 8), v)
+                        } else {
+                            load(t.c.add(r * t.ldc + v * 8), v)
+                        };
+                    }
+                }
+                let mut a = t.a;
+                let mut b = t.b as *const f32;
+                let mut bh = t.b as *const u16;
+                for _ in 0..t.kc {
+                    let mut bv = [_mm256_setzero_ps(); V];
+                    for p in 0..P {
+                        if $half {
+                            let h = bh.add(p * t.bstride);
+                            bv[2 * p] = _mm256_cvtph_ps(_mm_loadu_si128(h as *const __m128i));
+                            bv[2 * p + 1] =
+                                _mm256_cvtph_ps(_mm_loadu_si128(h.add(8) as *const __m128i));
+                        } else {
+                            bv[2 * p] = _mm256_loadu_ps(b.add(p * t.bstride));
+                            bv[2 * p + 1] = _mm256_loadu_ps(b.add(p * t.bstride + 8));
+                        }
+                    }
+                    for r in 0..R {
+                        let xv = _mm256_broadcast_ss(&*a.add(r * t.lda));
+                        for v in 0..V {
+                            acc[r][v] = _mm256_fmadd_ps(xv, bv[v], acc[r][v]);
+                        }
+                    }
+                    a = a.add(1);
+                    b = b.add(LANES);
+                    bh = bh.add(LANES);
+                }
+                for r in 0..R {
+                    for v in 0..V {
+                        let p = t.c.add(r * t.ldc + v * 8);
+                        if full[v] {
+                            _mm256_storeu_ps(p, acc[r][v]);
+                        } else {
+                            _mm256_maskstore_ps(p, mask[v], acc[r][v]);
+                        }
+                    }
+                }
+            }
+        }
+    };
+}
+
+#[cfg(target_arch = "x86_64")]
+avx2_tile!(tile_avx2_1, 1, false);
+#[cfg(target_arch = "x86_64")]
+avx2_tile!(tile_avx2_2, 2, false);
+#[cfg(target_arch = "x86_64")]
+avx2_tile!(tile_avx2h_1, 1, true);
+#[cfg(target_arch = "x86_64")]
+avx2_tile!(tile_avx2h_2, 2, true);
+
+/// Measures a single-core f32 FMA peak of the GEMM microkernel on `path` with a documented method: the
+/// `MR x 32` tile of [`linear`] (AVX-512: 12 rows x 2 panels = 24 independent FMA chains; AVX2: four
+/// 6 x 16 tiles of 12 chains each; else the portable tile) on
 /// L1-resident data (`MR x KC` inputs, `32 x KC` weights), 2,000 tile calls per run, `reps` runs (at
 /// least 3), each run timed by `start()` / `elapsed(&started)` seconds (the benchmarks pass their
 /// thread-CPU clock, `bench::Clock`; the kernels themselves time nothing). Returns GFLOP/s (2 flops per
@@ -653,6 +789,7 @@ avx512_tile!(tile_avx512h_4, 4, true);
 /// itself got faster between the two measurements (benchmarks measure it before and after and keep
 /// the larger).
 pub fn sgemm_peak_gflops<T>(
+    path: KernelPath,
     reps: usize,
     start: impl Fn() -> T,
     elapsed: impl Fn(&T) -> f64,
@@ -663,18 +800,7 @@ pub fn sgemm_peak_gflops<T>(
     let w = PackedLinear::pack(&vals, &[0.0; 32], 32, kc);
     let (bp, _) = w.panel_ptr();
     let mut c = vec![0.0f32; MR * 32];
-    let backend = if has_avx512() {
-        #[cfg(target_arch = "x86_64")]
-        {
-            Backend::Avx512
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            Backend::Portable
-        }
-    } else {
-        Backend::Portable
-    };
+    let backend = path.resolve();
     let inner = 2000;
     let mut times = Vec::with_capacity(reps.max(3));
     for _ in 0..reps.max(3) {
@@ -734,18 +860,27 @@ mod tests {
             let mut want = vec![0.0; rows * outputs];
             linear_naive(&x, rows, &w, &b, outputs, inputs, &mut want);
             let p = PackedLinear::pack(&w, &b, outputs, inputs);
-            let mut got = vec![f32::NAN; rows * outputs];
-            linear(&x, rows, &p, &mut got);
+            let tol = 1e-5 * (inputs as f32).sqrt() * 4.0;
+            let mut fma: Option<Vec<f32>> = None;
+            for path in KernelPath::supported() {
+                let mut got = vec![f32::NAN; rows * outputs];
+                linear(&x, rows, &p.with_path(path), &mut got);
+                for i in 0..want.len() {
+                    assert!(
+                        (got[i] - want[i]).abs() <= tol,
+                        "{path} {rows}x{inputs}->{outputs} at {i}: {} vs {}",
+                        got[i],
+                        want[i]
+                    );
+                }
+                // AVX-512 and AVX2 run the same FMA chain per output: the same bits
+                if path != KernelPath::Portable {
+                    assert_eq!(fma.get_or_insert_with(|| got.clone()), &got, "{path}");
+                }
+            }
             let mut port = vec![f32::NAN; rows * outputs];
             linear_portable(&x, rows, &p, &mut port);
-            let tol = 1e-5 * (inputs as f32).sqrt() * 4.0;
             for i in 0..want.len() {
-                assert!(
-                    (got[i] - want[i]).abs() <= tol,
-                    "{rows}x{inputs}->{outputs} at {i}: {} vs {}",
-                    got[i],
-                    want[i]
-                );
                 assert!(
                     (port[i] - want[i]).abs() <= tol,
                     "portable {rows}x{inputs}->{outputs} at {i}"
@@ -780,9 +915,11 @@ mod tests {
             assert!(h.bytes() < p.bytes());
             let x = random(rows * inputs, &mut rng);
             let (mut a, mut b) = (vec![0.0; rows * outputs], vec![0.0; rows * outputs]);
-            linear(&x, rows, &p, &mut a);
-            linear(&x, rows, &h, &mut b);
-            assert_eq!(a, b, "{rows}x{inputs}->{outputs}");
+            for path in KernelPath::supported() {
+                linear(&x, rows, &p.with_path(path), &mut a);
+                linear(&x, rows, &h.with_path(path), &mut b);
+                assert_eq!(a, b, "{path} {rows}x{inputs}->{outputs}");
+            }
             linear_portable(&x, rows, &p, &mut a);
             linear_portable(&x, rows, &h, &mut b);
             assert_eq!(a, b, "portable {rows}x{inputs}->{outputs}");
@@ -838,6 +975,15 @@ mod tests {
     }
 
     #[test]
+    fn the_microkernel_peak_is_positive_on_every_path() {
+        let now = std::time::Instant::now;
+        for path in KernelPath::supported() {
+            let g = sgemm_peak_gflops(path, 3, now, |t: &std::time::Instant| t.elapsed().as_secs_f64());
+            assert!(g.is_finite() && g > 0.0, "{path}: {g}");
+        }
+    }
+
+    #[test]
     #[should_panic(expected = "weight(0, 2)")]
     fn reading_a_weight_past_the_inputs_panics_instead_of_reading_another_row() {
         let p = PackedLinear::pack(&[1.0; 4], &[0.0; 2], 2, 2);
@@ -865,7 +1011,7 @@ mod tests {
             first: true,
         };
         // SAFETY: the buffers hold an MR x 64 x 8 tile; the debug assertion fires before any access.
-        unsafe { dispatch(t, MR, Backend::Portable) };
+        unsafe { dispatch(t, MR, KernelPath::Portable) };
     }
 
     #[test]
@@ -880,12 +1026,25 @@ mod tests {
         );
         let rows = 131;
         let x = random(rows * inputs, &mut rng);
-        let mut all = vec![0.0; rows * outputs];
-        linear(&x, rows, &w, &mut all);
-        for r in [0, 5, 12, 95, 96, 130] {
-            let mut one = vec![0.0; outputs];
-            linear(&x[r * inputs..(r + 1) * inputs], 1, &w, &mut one);
-            assert_eq!(one, all[r * outputs..(r + 1) * outputs], "row {r}");
+        for path in KernelPath::supported() {
+            let w = w.with_path(path);
+            let mut all = vec![0.0; rows * outputs];
+            linear(&x, rows, &w, &mut all);
+            for r in [0, 5, 12, 95, 96, 130] {
+                for n in [1, 2, 3, 4, 7] {
+                    // row r as the first of a batch of n (rows past the end wrap to the start)
+                    let xs: Vec<f32> = (0..n)
+                        .flat_map(|i| x[((r + i) % rows) * inputs..][..inputs].to_vec())
+                        .collect();
+                    let mut some = vec![0.0; n * outputs];
+                    linear(&xs, n, &w, &mut some);
+                    assert_eq!(
+                        some[..outputs],
+                        all[r * outputs..(r + 1) * outputs],
+                        "{path} row {r} in a batch of {n}"
+                    );
+                }
+            }
         }
     }
 }

@@ -9,6 +9,7 @@
 //! input `[x, h]` and weights `[W_ih | W_hh]` (bias `b_ih + b_hh`), then [`lstm_pointwise`].
 
 use super::activations::{sigmoid, tanh_fast};
+use super::cpu::KernelPath;
 
 /// Concatenates PyTorch's `weight_ih (4H, I)` and `weight_hh (4H, H)` into `(4H, I + H)` and sums the
 /// biases, so one linear over `[x, h]` gives the gate pre-activations.
@@ -32,22 +33,33 @@ pub fn fuse_weights(
 }
 
 /// The pointwise part of the cell: from `gates (rows, 4H)` and `c (rows, H)` (updated in place) writes
-/// `h (rows, H)`. Uses the library-free [`sigmoid`] and [`tanh_fast`], vectorised with AVX-512 when the
-/// CPU has it (the same IEEE operations either way, so the same bits).
-pub fn lstm_pointwise(gates: &[f32], rows: usize, hidden: usize, c: &mut [f32], h: &mut [f32]) {
+/// `h (rows, H)`. Uses the library-free [`sigmoid`] and [`tanh_fast`], compiled for the instruction set
+/// of `path` (resolved; the same IEEE operations on every path, so the same bits).
+pub fn lstm_pointwise(
+    gates: &[f32],
+    rows: usize,
+    hidden: usize,
+    c: &mut [f32],
+    h: &mut [f32],
+    path: KernelPath,
+) {
     assert!(
-        gates.len() >= rows * 4 * hidden && c.len() >= rows * hidden && h.len() >= rows * hidden,
+        hidden
+            .checked_mul(4)
+            .is_some_and(|g| super::holds(gates.len(), rows, g))
+            && super::holds(c.len(), rows, hidden)
+            && super::holds(h.len(), rows, hidden),
         "lstm_pointwise: short slices"
     );
-    #[cfg(target_arch = "x86_64")]
-    {
-        if super::linear::has_avx512() {
-            // SAFETY: AVX-512F was detected at run time.
-            unsafe { pointwise_avx512(gates, rows, hidden, c, h) };
-            return;
-        }
+    match path.resolve() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the path resolved to AVX-512, so the CPU has AVX-512F.
+        KernelPath::Avx512 => unsafe { pointwise_avx512(gates, rows, hidden, c, h) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the path resolved to AVX2, so the CPU has AVX2 and FMA.
+        KernelPath::Avx2 => unsafe { pointwise_avx2(gates, rows, hidden, c, h) },
+        _ => pointwise_impl(gates, rows, hidden, c, h),
     }
-    pointwise_impl(gates, rows, hidden, c, h);
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -59,6 +71,12 @@ unsafe fn pointwise_avx512(
     c: &mut [f32],
     h: &mut [f32],
 ) {
+    pointwise_impl(gates, rows, hidden, c, h);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn pointwise_avx2(gates: &[f32], rows: usize, hidden: usize, c: &mut [f32], h: &mut [f32]) {
     pointwise_impl(gates, rows, hidden, c, h);
 }
 
@@ -137,6 +155,13 @@ mod tests {
     use crate::noise::SplitMix64;
 
     #[test]
+    #[should_panic(expected = "lstm_pointwise: short slices")]
+    fn overflowing_sizes_are_refused_not_wrapped() {
+        let (mut c, mut h) = (vec![], vec![]);
+        lstm_pointwise(&[], 1 << 62, 4, &mut c, &mut h, KernelPath::Auto);
+    }
+
+    #[test]
     fn fused_lstm_matches_the_reference_cell() {
         let mut rng = SplitMix64::new(9);
         for &(rows, inputs, hidden) in &[(1, 3, 2), (4, 20, 17), (6, 272, 40)] {
@@ -163,15 +188,24 @@ mod tests {
                 xin[rr * (inputs + hidden) + inputs..(rr + 1) * (inputs + hidden)]
                     .copy_from_slice(&h0[rr * hidden..(rr + 1) * hidden]);
             }
-            let mut gates = vec![0.0; rows * 4 * hidden];
-            linear(&xin, rows, &p, &mut gates);
-            let (mut h, mut c) = (vec![0.0; rows * hidden], c0.clone());
-            lstm_pointwise(&gates, rows, hidden, &mut c, &mut h);
-            for i in 0..h.len() {
-                assert!(
-                    (h[i] - h_ref[i]).abs() < 1e-5 && (c[i] - c_ref[i]).abs() < 1e-5,
-                    "{rows},{inputs},{hidden} at {i}"
-                );
+            let mut first: Option<(Vec<f32>, Vec<f32>)> = None;
+            for path in KernelPath::supported() {
+                let p = p.with_path(path);
+                let mut gates = vec![0.0; rows * 4 * hidden];
+                linear(&xin, rows, &p, &mut gates);
+                let (mut h, mut c) = (vec![0.0; rows * hidden], c0.clone());
+                lstm_pointwise(&gates, rows, hidden, &mut c, &mut h, path);
+                for i in 0..h.len() {
+                    assert!(
+                        (h[i] - h_ref[i]).abs() < 1e-5 && (c[i] - c_ref[i]).abs() < 1e-5,
+                        "{path}: {rows},{inputs},{hidden} at {i}"
+                    );
+                }
+                // the pointwise part gives the same bits on every path (same gates in)
+                let (mut h2, mut c2) = (vec![0.0; rows * hidden], c0.clone());
+                lstm_pointwise(&gates, rows, hidden, &mut c2, &mut h2, KernelPath::Portable);
+                assert_eq!((&h, &c), (&h2, &c2), "{path}: pointwise bits differ from portable");
+                first.get_or_insert((h, c));
             }
         }
     }

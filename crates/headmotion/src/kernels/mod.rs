@@ -3,7 +3,8 @@
 //!
 //! | module | kernel | shapes |
 //! |---|---|---|
-//! | [`linear`] | `y = x W^T + b` over batched rows (AVX-512 with a portable fallback) | `x (rows, in)`, `W (out, in)` |
+//! | [`cpu`] | which instruction set runs: [`cpu::KernelPath`] (AVX-512, AVX2 + FMA, portable), detected at run time | - |
+//! | [`linear`] | `y = x W^T + b` over batched rows (AVX-512, AVX2 + FMA and portable tiles) | `x (rows, in)`, `W (out, in)` |
 //! | [`lstm`] | LSTM cell, PyTorch gate order i, f, g, o | `gates (rows, 4H)`, `h, c (rows, H)` |
 //! | [`attention`] | multi-head attention over a causal windowed KV cache | `q (E)`, cache `(W, E)` |
 //! | [`norm`] | LayerNorm (optionally fused with a residual add) | `x (rows, n)` |
@@ -12,7 +13,15 @@
 
 pub mod activations;
 pub mod attention;
+pub mod cpu;
 pub mod fpenv;
 pub mod linear;
 pub mod lstm;
 pub mod norm;
+
+/// Whether a slice of `len` elements holds `a * b` of them; a product that overflows `usize` holds in
+/// no slice (kernel preconditions use this, so huge sizes cannot wrap around to a short length).
+#[inline]
+pub(crate) fn holds(len: usize, a: usize, b: usize) -> bool {
+    a.checked_mul(b).is_some_and(|n| len >= n)
+}

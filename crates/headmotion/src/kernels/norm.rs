@@ -3,6 +3,8 @@
 //! For each row `x (n)`: `mu = mean(x)`, `var = mean((x - mu)^2)` (biased), and
 //! `y = (x - mu) / sqrt(var + eps) * w + b`. Shapes: `x, y (rows, n)`, `w, b (n)`.
 
+use super::cpu::KernelPath;
+
 /// PyTorch's default LayerNorm epsilon, used by every norm of both generators.
 pub const EPS: f32 = 1e-5;
 
@@ -28,7 +30,7 @@ pub fn layer_norm_naive(
 }
 
 /// Sums with 16 independent partial sums (vectorises), then a fixed pairwise reduction.
-#[inline]
+#[inline(always)]
 fn sum16(v: &[f32]) -> f32 {
     let mut acc = [0.0f32; 16];
     let mut chunks = v.chunks_exact(16);
@@ -51,7 +53,9 @@ fn sum16(v: &[f32]) -> f32 {
 }
 
 /// LayerNorm in place over `rows` rows of `n`, optionally adding a residual first:
-/// `x = LN(x + residual)` (`residual (rows, n)`), as the post-LN Transformer blocks do.
+/// `x = LN(x + residual)` (`residual (rows, n)`), as the post-LN Transformer blocks do. Compiled for the
+/// instruction set of `path` (resolved); the same IEEE operations, so the same bits, on every path.
+#[allow(clippy::too_many_arguments)]
 pub fn layer_norm(
     x: &mut [f32],
     residual: Option<&[f32]>,
@@ -60,11 +64,64 @@ pub fn layer_norm(
     w: &[f32],
     b: &[f32],
     eps: f32,
+    path: KernelPath,
 ) {
     assert!(
-        x.len() >= rows * n && w.len() >= n && b.len() >= n,
+        super::holds(x.len(), rows, n)
+            && residual.is_none_or(|r| super::holds(r.len(), rows, n))
+            && w.len() >= n
+            && b.len() >= n,
         "layer_norm: slices shorter than rows x n"
     );
+    match path.resolve() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the path resolved to AVX-512, so the CPU has AVX-512F.
+        KernelPath::Avx512 => unsafe { layer_norm_avx512(x, residual, rows, n, w, b, eps) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the path resolved to AVX2, so the CPU has AVX2 and FMA.
+        KernelPath::Avx2 => unsafe { layer_norm_avx2(x, residual, rows, n, w, b, eps) },
+        _ => layer_norm_impl(x, residual, rows, n, w, b, eps),
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn layer_norm_avx512(
+    x: &mut [f32],
+    residual: Option<&[f32]>,
+    rows: usize,
+    n: usize,
+    w: &[f32],
+    b: &[f32],
+    eps: f32,
+) {
+    layer_norm_impl(x, residual, rows, n, w, b, eps)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn layer_norm_avx2(
+    x: &mut [f32],
+    residual: Option<&[f32]>,
+    rows: usize,
+    n: usize,
+    w: &[f32],
+    b: &[f32],
+    eps: f32,
+) {
+    layer_norm_impl(x, residual, rows, n, w, b, eps)
+}
+
+#[inline(always)]
+fn layer_norm_impl(
+    x: &mut [f32],
+    residual: Option<&[f32]>,
+    rows: usize,
+    n: usize,
+    w: &[f32],
+    b: &[f32],
+    eps: f32,
+) {
     for r in 0..rows {
         let xr = &mut x[r * n..(r + 1) * n];
         if let Some(res) = residual {
@@ -99,6 +156,12 @@ mod tests {
     use crate::noise::SplitMix64;
 
     #[test]
+    #[should_panic(expected = "layer_norm: slices shorter")]
+    fn overflowing_sizes_are_refused_not_wrapped() {
+        layer_norm(&mut [], None, 1 << 62, 8, &[0.0; 8], &[0.0; 8], EPS, KernelPath::Auto);
+    }
+
+    #[test]
     fn layer_norm_matches_reference_on_random_shapes() {
         let mut rng = SplitMix64::new(11);
         for &(rows, n) in &[(1, 1), (3, 7), (5, 16), (4, 1000), (2, 33)] {
@@ -109,15 +172,20 @@ mod tests {
             let sum: Vec<f32> = x.iter().zip(&res).map(|(a, c)| a + c).collect();
             let mut want = vec![0.0; rows * n];
             layer_norm_naive(&sum, rows, n, &w, &b, EPS, &mut want);
-            let mut got = x.clone();
-            layer_norm(&mut got, Some(&res), rows, n, &w, &b, EPS);
-            for i in 0..want.len() {
-                assert!(
-                    (got[i] - want[i]).abs() < 1e-4,
-                    "{rows}x{n} at {i}: {} vs {}",
-                    got[i],
-                    want[i]
-                );
+            let mut portable = x.clone();
+            layer_norm(&mut portable, Some(&res), rows, n, &w, &b, EPS, KernelPath::Portable);
+            for path in KernelPath::supported() {
+                let mut got = x.clone();
+                layer_norm(&mut got, Some(&res), rows, n, &w, &b, EPS, path);
+                for i in 0..want.len() {
+                    assert!(
+                        (got[i] - want[i]).abs() < 1e-4,
+                        "{path} {rows}x{n} at {i}: {} vs {}",
+                        got[i],
+                        want[i]
+                    );
+                }
+                assert_eq!(got, portable, "{path}: the same bits on every path");
             }
         }
     }
