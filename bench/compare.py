@@ -104,6 +104,7 @@ class BenchConfig:
     late_frames: tuple[int, ...] = (100, 1000, 10000)
     ort_two_threads: bool = True
     dtype: str = "f16"              # weights file dtype (the shipped models are f16)
+    kernels: str = "auto"           # the crate's kernel path (HEADMOTION_KERNELS); the peers choose their own
 
     def __post_init__(self):
         bad = [k for k in self.kinds if k not in models.KINDS]
@@ -112,6 +113,8 @@ class BenchConfig:
         bad = [p for p in self.presets if p not in PRESET_KEYS]
         if bad:
             raise BenchError(f"unknown preset {bad[0]!r}: use {', '.join(PRESET_KEYS)}")
+        if self.kernels not in ("auto", "avx512", "avx2", "portable"):
+            raise BenchError(f"unknown kernel path {self.kernels!r}: use auto, avx512, avx2 or portable")
         if self.dtype not in ("f16", "f32"):
             raise BenchError(f"unknown dtype {self.dtype!r}: use f16 or f32")
         bad = [r for r in self.runtimes if r not in RUNTIMES]
@@ -527,7 +530,7 @@ def run_rust(binary: Path, case: ModelCase, cfg: BenchConfig, runtimes: list[str
            "--chars", ",".join(map(str, cfg.characters)), "--seconds", str(cfg.seconds),
            "--min-steps", str(cfg.min_steps), "--runtimes", ",".join(runtimes),
            "--late-frames", ",".join(map(str, cfg.late_frames))]
-    env = {**os.environ, "RAYON_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "RAYON_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "HEADMOTION_KERNELS": cfg.kernels}
     r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     if r.returncode != 0:
         raise BenchError(f"{binary.name} failed on {case.name} (exit {r.returncode}): {r.stderr.strip()[-800:]}")
@@ -544,7 +547,8 @@ def run_crate_bench(cfg: BenchConfig) -> dict | None:
            "--json", str(path),
            *cfg.crate_bench_args]
     print(f"running the crate's own bench: {' '.join(cmd)}", flush=True)
-    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True,
+                       env={**os.environ, "HEADMOTION_KERNELS": cfg.kernels})
     if r.returncode != 0:
         print(f"warning: the crate bench failed (exit {r.returncode}): {r.stderr.strip()[-500:]}", file=sys.stderr)
         return None
@@ -648,6 +652,14 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
     L.append(f"Machine: {mach['cpu']}, {mach['cores']} cores (shared), load average at start "
              f"{mach['loadavg_start']}, one thread per runtime; torch {mach['torch']}, onnxruntime "
              f"{mach['onnxruntime']}, candle {mach.get('candle', '-')}.  ")
+    info = next(iter(res.crate.values()), {}) if res.crate else {}
+    if info.get("kernels"):
+        fma = info.get("fma_peak_gflops")
+        L.append(f"Crate kernel path: **{info['kernels']}** (`--kernels {cfg.kernels}`, CPU {info.get('cpu', mach['cpu'])}); "
+                 f"its sgemm microkernel peak {info.get('sgemm_peak_gflops', 0):.1f} GFLOP/s"
+                 + (f", {100 * info['sgemm_peak_gflops'] / fma:.0f}% of the core's register-only FMA loop "
+                    f"({fma:.1f} GFLOP/s)" if fma else "")
+                 + ". PyTorch, ONNX Runtime and candle run as they are (their own instruction-set choice).  ")
     L.append("Times: median thread CPU time of one generated frame for every row (a character = one pair = "
              "2 rows), steady state; ratio = runtime / crate (above 1: the crate is faster); spread = 90th over "
              "10th percentile of the per-step times, the largest of the runtimes in the row.\n")
@@ -866,6 +878,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="smoke run: shipped sizes, 1 and 8 characters, 0.2 s per case, crate bench --quick")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random weights and start frames (default: %(default)s)")
+    ap.add_argument("--kernels", default="auto", choices=("auto", "avx512", "avx2", "portable"),
+                    help="the crate's kernel path (HEADMOTION_KERNELS; an AVX-512 machine can time avx2); the other "
+                         "runtimes keep their own instruction-set choice (default: %(default)s)")
     ap.add_argument("--dtype", default="f16", choices=("f16", "f32"),
                     help="dtype of the weights files every runtime reads (default: %(default)s, as the shipped "
                          "models; the crate keeps f16 weights half in memory, the others widen them to f32)")
@@ -886,7 +901,7 @@ def main(argv: list[str] | None = None) -> int:
                           presets=tuple(p.strip() for p in args.presets.split(",") if p.strip()),
                           characters=chars, seconds=args.seconds, seed=args.seed,
                           runtimes=tuple(r.strip() for r in args.runtimes.split(",") if r.strip()),
-                          crate_bench=not args.no_crate_bench, dtype=args.dtype)
+                          crate_bench=not args.no_crate_bench, dtype=args.dtype, kernels=args.kernels)
         if args.quick:
             cfg = BenchConfig(**{**asdict(cfg), "presets": ("shipped",), "characters": (1, 8), "seconds": 0.2,
                                  "crate_bench_args": ("--quick",), "late_frames": (100, 1000)})

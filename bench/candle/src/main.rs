@@ -330,6 +330,8 @@ fn run() -> Result<serde_json::Value, BenchError> {
         crate_info.insert("stream_bytes_per_row_step".into(), json!(model.stream_bytes_per_row_step()));
         crate_info.insert("avx512".into(), json!(headmotion::kernels::linear::has_avx512()));
         crate_info.insert("kernels".into(), json!(headmotion::KernelPath::Auto.resolve().as_str()));
+        crate_info.insert("cpu".into(), json!(headmotion::bench::cpu_name()));
+        crate_info.insert("fma_peak_gflops".into(), json!(headmotion::bench::core_fma_gflops(headmotion::KernelPath::Auto, 5)));
         crate_info.insert("model_bytes".into(), json!(model_bytes));
         // the crate as shipped (f32 KV cache), and for Transformers the f16 and i8 KV caches as more rows
         let mut variants = vec![("crate", model.clone())];
