@@ -946,11 +946,12 @@ impl ViewerApp {
         if let Some(sim) = &self.sim {
             match sim.step_secs() {
                 Some(secs) => ui.label(format!(
-                    "step time: {:.3} ms per frame ({:.1} us per character, {} thread{}, budget 40 ms)",
+                    "step time: {:.3} ms per frame ({:.1} us per character, {} thread{}, {} kernels, budget 40 ms)",
                     secs * 1e3,
                     secs * 1e6 / sim.characters() as f64,
                     sim.threads(),
-                    if sim.threads() == 1 { "" } else { "s" }
+                    if sim.threads() == 1 { "" } else { "s" },
+                    headmotion::KernelPath::Auto.resolve()
                 )),
                 None => ui.label("step time: (not stepped yet)"),
             };
