@@ -628,3 +628,33 @@ fn semantic_models_info_and_generate_report_the_bound() {
     assert!(stderr(&o).contains("bound engaged on"), "{}", stderr(&o));
     assert!(out.is_file());
 }
+
+#[test]
+fn bench_names_the_kernel_path_and_refuses_one_the_cpu_lacks() {
+    let fixture = repo_root().join("tests/fixtures/rnn-gan.safetensors");
+    let base = ["bench", "--model", s(&fixture), "--characters", "1", "--seconds", "0.01"];
+    // the process default from the environment, and --kernels, both reach every kernel
+    let o = Command::new(env!("CARGO_BIN_EXE_headmotion"))
+        .args(base)
+        .current_dir(repo_root())
+        .env("HEADMOTION_KERNELS", "portable")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("portable kernels on"), "{:?}", o);
+    for path in headmotion::KernelPath::supported() {
+        let o = run(&[&base[..], &["--kernels", path.as_str()]].concat());
+        assert!(o.status.success(), "{path}: {}", stderr(&o));
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(out.contains(&format!("{path} kernels on")), "{path}: {out}");
+    }
+    for path in headmotion::KernelPath::CONCRETE {
+        if path.is_supported() {
+            continue;
+        }
+        let o = run(&[&base[..], &["--kernels", path.as_str()]].concat());
+        assert_eq!(o.status.code(), Some(2), "{path}: {}", stderr(&o));
+        let e = stderr(&o);
+        assert!(e.contains("this CPU cannot run") && e.contains("portable"), "{e}");
+    }
+}
