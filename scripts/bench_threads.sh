@@ -22,14 +22,17 @@ cp "$tmp/run1.txt" reports/bench/threads.txt
 import json, statistics, sys
 from pathlib import Path
 tmp, reps, load, cmd = Path(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4]
-runs = [json.loads((tmp / f"run{r}.json").read_text())["crowd_threads"] for r in range(1, reps + 1)]
+docs = [json.loads((tmp / f"run{r}.json").read_text()) for r in range(1, reps + 1)]
+runs = [d["crowd_threads"] for d in docs]
+cpu, kernels = docs[0].get("cpu", "?"), docs[0].get("kernels", "?")
 rows = {}
 for run in runs:
     for c in run:
         rows.setdefault((c["kind"], c["characters"], c["threads"]), []).append(c["step_ms_median_wall"])
 L = ["# Crowd threads", "",
      f"`target/release/headmotion {cmd}` run {reps} times by `bash scripts/bench_threads.sh {reps}` on this "
-     f"2-core machine (load average at the start {load}). Step time = wall-clock median per crowd step within a "
+     f"2-core machine ({cpu}, {kernels} kernels; load average at the start {load}). Workers are started once per "
+     "crowd (`Crowd::with_threads`), not per step. Step time = wall-clock median per crowd step within a "
      f"run; the table gives the median over the {reps} runs and the range. Speed-up = 1-thread median / "
      "2-thread median. Frames are bit-identical for any thread count (`crates/headmotion/tests/api.rs`, "
      "`threads_give_frames_bit_identical_to_one_thread`). Random weights of the shipped `cpu` sizes, f32. "
