@@ -228,3 +228,33 @@ mod tests {
         assert_eq!(again.load(Ordering::Relaxed), 3);
     }
 }
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+
+    /// `cargo test -p headmotion --lib pool::timing -- --ignored --nocapture`: the round trip of one
+    /// empty job on a worker (what a crowd step pays per shard beyond its work).
+    #[test]
+    #[ignore]
+    fn round_trip_of_an_empty_job() {
+        let mut pool = Pool::new(1);
+        let mut t = Vec::new();
+        for _ in 0..2000 {
+            let t0 = std::time::Instant::now();
+            pool.run(2, &|_| {});
+            t.push(t0.elapsed().as_secs_f64() * 1e6);
+        }
+        t.sort_by(f64::total_cmp);
+        eprintln!("round trip: median {:.1} us, p90 {:.1} us", t[1000], t[1800]);
+        let mut t = Vec::new();
+        for _ in 0..200 {
+            let t0 = std::time::Instant::now();
+            pool.run(2, &|_| {});
+            t.push(t0.elapsed().as_secs_f64() * 1e6);
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        t.sort_by(f64::total_cmp);
+        eprintln!("after 5 ms idle: median {:.1} us, p90 {:.1} us", t[100], t[180]);
+    }
+}
