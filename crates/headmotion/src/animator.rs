@@ -63,6 +63,8 @@ struct Character {
     frame_model: [[f32; 2]; N_POINTS],
     partner: [[f32; 2]; N_POINTS],
     partner_model: [[f32; 2]; N_POINTS],
+    /// Restarts because the character's state turned non-finite ([`Crowd::restarts`]).
+    restarts: u64,
 }
 
 /// N characters stepped together (rows `2j, 2j+1` of a shard's [`Generator`] are its character `j` and
@@ -90,13 +92,52 @@ fn publish(gen: &Generator, j: usize, c: &mut Character) {
     }
 }
 
-/// Steps one shard and publishes its characters (the work of one thread).
+/// Steps one shard and publishes its characters (the work of one thread). A character whose state or
+/// frame (in model space or in its face's coordinates) is no longer finite restarts from its
+/// reference and counts it, so no NaN or infinity leaves the crate.
 fn step_shard(gen: &mut Generator, chars: &mut [Character]) {
     gen.step();
     for (j, c) in chars.iter_mut().enumerate() {
         c.prev = c.frame;
         publish(gen, j, c);
+        let finite = |f: &[[f32; 2]; N_POINTS]| f.iter().flatten().all(|v| v.is_finite());
+        if !(gen.row_is_finite(2 * j)
+            && gen.row_is_finite(2 * j + 1)
+            && finite(&c.frame)
+            && finite(&c.partner))
+        {
+            c.restarts += 1;
+            restart_character(gen, j, c);
+        }
     }
+}
+
+/// Starts character `c` (pair `j` of `gen`) anew from its reference face with its seed and pending
+/// settings, and publishes its frame 0.
+fn restart_character(gen: &mut Generator, j: usize, c: &mut Character) {
+    c.settings = c.pending;
+    let reference = c.face.model_frame();
+    let d = Draws::new(&reference, c.seed, c.settings);
+    let vel = |v: [f32; 2]| {
+        let mut f = [0.0f32; FRAME];
+        for k in 0..N_POINTS {
+            f[2 * k] = v[0];
+            f[2 * k + 1] = v[1];
+        }
+        f
+    };
+    gen.start_pair(
+        j,
+        [&reference, &d.partner],
+        [&vel(d.vel_ref), &vel(d.vel_partner)],
+        [&reference, &reference],
+        None,
+    );
+    // the latent of a latent model (SPEC 9.7): rows 0 and 1 of the character's seed
+    let (seed, amp) = (c.seed, c.settings.latent);
+    gen.set_latent(j, [latent_key(seed, 0), latent_key(seed, 1)], amp);
+    publish(gen, j, c);
+    c.prev = c.frame; // a (re)start has no motion to interpolate
 }
 
 fn to_points(f: &[f32]) -> [[f32; 2]; N_POINTS] {
@@ -158,6 +199,7 @@ impl Crowd {
                     frame_model: [[0.0; 2]; N_POINTS],
                     partner: [[0.0; 2]; N_POINTS],
                     partner_model: [[0.0; 2]; N_POINTS],
+                    restarts: 0,
                 }
             })
             .collect();
@@ -190,31 +232,7 @@ impl Crowd {
 
     fn restart(&mut self, i: usize) {
         let (s, j) = self.locate(i);
-        let gen = &mut self.shards[s];
-        let c = &mut self.chars[i];
-        c.settings = c.pending;
-        let reference = c.face.model_frame();
-        let d = Draws::new(&reference, c.seed, c.settings);
-        let vel = |v: [f32; 2]| {
-            let mut f = [0.0f32; FRAME];
-            for k in 0..N_POINTS {
-                f[2 * k] = v[0];
-                f[2 * k + 1] = v[1];
-            }
-            f
-        };
-        gen.start_pair(
-            j,
-            [&reference, &d.partner],
-            [&vel(d.vel_ref), &vel(d.vel_partner)],
-            [&reference, &reference],
-            None,
-        );
-        // the latent of a latent model (SPEC 9.7): rows 0 and 1 of the character's seed
-        let (seed, amp) = (c.seed, c.settings.latent);
-        gen.set_latent(j, [latent_key(seed, 0), latent_key(seed, 1)], amp);
-        publish(gen, j, c);
-        c.prev = c.frame; // a (re)start has no motion to interpolate
+        restart_character(&mut self.shards[s], j, &mut self.chars[i]);
     }
 
     /// Advances every character by one frame (1/25 s), on [`Crowd::threads`] threads.
@@ -304,6 +322,15 @@ impl Crowd {
     pub fn bound_engaged(&self, i: usize) -> u64 {
         let (g, j) = self.gen_of(i);
         g.bound_engaged(2 * j)
+    }
+
+    /// How many times character `i` restarted from its reference because its state or frame turned
+    /// non-finite (NaN or infinity: an unstable model, or extreme weights that the load-time roll-out
+    /// did not reach), since the crowd was built; [`Crowd::reset`] does not clear it. The frames a crowd
+    /// returns are always finite; any count above 0 is a defect of the model to report. Panics if
+    /// `i >= len()`.
+    pub fn restarts(&self, i: usize) -> u64 {
+        self.chars[i].restarts
     }
 
     /// The same count for character `i`'s partner row.
@@ -438,6 +465,11 @@ impl Animator {
     /// models); see [`Crowd::bound_engaged`].
     pub fn bound_engaged(&self) -> u64 {
         self.crowd.bound_engaged(0)
+    }
+
+    /// Restarts because the state turned non-finite (see [`Crowd::restarts`]).
+    pub fn restarts(&self) -> u64 {
+        self.crowd.restarts(0)
     }
 
     /// The current state (see [`Crowd::state`]).

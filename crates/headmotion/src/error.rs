@@ -79,8 +79,69 @@ pub enum Error {
         /// Flat index of the first bad value.
         index: usize,
     },
-    /// A face (reference landmarks) cannot be used: non-finite, degenerate or out of range.
+    /// A face (reference landmarks) cannot be used: non-finite, too large or out of range.
     BadFace(String),
+    /// A face's 68 points all (nearly) coincide, for example an all-zero face (a detector that found
+    /// no face often writes zeros).
+    CoincidentFace {
+        /// The larger side of the points' bounding box.
+        span: f32,
+    },
+    /// A face's points lie (nearly) on a line: the spread across its thinnest direction is below
+    /// [`crate::face::MIN_FLATNESS`] of the spread along its widest (no real face is that flat; every
+    /// frame of it would engage the bound).
+    FlatFace {
+        /// Standard deviation across the thinnest direction over that along the widest (0 = collinear).
+        flatness: f32,
+    },
+    /// A weights file is larger than [`crate::model::MAX_MODEL_BYTES`] (checked from the file's
+    /// metadata before reading).
+    FileTooLarge {
+        /// The file.
+        path: PathBuf,
+        /// Its size in bytes.
+        bytes: u64,
+        /// The largest size read.
+        limit: u64,
+    },
+    /// A weights path names something other than a regular file (a directory, a device such as
+    /// `/dev/zero`, a pipe).
+    NotAFile {
+        /// The path.
+        path: PathBuf,
+    },
+    /// The safetensors header lists more tensors than any model of the format has
+    /// ([`crate::weights::MAX_TENSORS`]).
+    TooManyTensors {
+        /// Entries counted so far (the count stops at the first one past the limit).
+        count: usize,
+        /// The most any valid file holds.
+        max: usize,
+    },
+    /// The safetensors header names the same tensor twice (the format's reader would keep only the
+    /// last one silently).
+    DuplicateTensor {
+        /// The tensor's name.
+        name: String,
+    },
+    /// The model's roll-out from the mean face is not finite: a NaN or infinity appeared within the
+    /// [`crate::model::ROLLOUT_FRAMES`] frames run once at load (finite but extreme weights, such as
+    /// every weight 1e30).
+    DivergentRollout {
+        /// The first frame (1-based) with a non-finite value.
+        frame: usize,
+        /// The frames of the check.
+        frames: usize,
+    },
+    /// A Transformer's KV cache for this many rows and this context cannot be allocated.
+    ContextTooLarge {
+        /// The model's context window in tokens.
+        context: usize,
+        /// Rows (two per character).
+        rows: usize,
+        /// Bytes one of its four caches needs (saturated at `usize::MAX`).
+        bytes: usize,
+    },
     /// A crowd was built with no characters.
     EmptyCrowd,
     /// A character index or batch size is out of range, or an input slice has the wrong length.
@@ -191,6 +252,41 @@ impl fmt::Display for Error {
                 "tensor `{name}` holds a NaN or infinite value at flat index {index}; the training diverged or the file is corrupt, {REGENERATE} from a finite checkpoint"
             ),
             Error::BadFace(why) => write!(f, "unusable face: {why}"),
+            Error::CoincidentFace { span } => write!(
+                f,
+                "unusable face: all 68 points coincide (they span {span:e} units; an all-zero face means no face was found); pass the 68 landmarks of a real face"
+            ),
+            Error::FlatFace { flatness } => write!(
+                f,
+                "unusable face: the 68 points lie on a line (thinnest spread / widest = {flatness:.1e}, at least {} needed); pass the 68 (x, y) landmarks of a real face in iBUG order, not one coordinate twice",
+                crate::face::MIN_FLATNESS
+            ),
+            Error::FileTooLarge { path, bytes, limit } => write!(
+                f,
+                "`{}` is {bytes} bytes, larger than the {limit} bytes a weights file may have; check the path (weights are written by `python -m training.export`)",
+                path.display()
+            ),
+            Error::NotAFile { path } => write!(
+                f,
+                "`{}` is not a regular file (a directory or a device); pass the path of a `.safetensors` weights file",
+                path.display()
+            ),
+            Error::TooManyTensors { count, max } => write!(
+                f,
+                "the safetensors header lists {count} or more tensors, but a headmotion model has at most {max}; the file is corrupt or not a headmotion weights file, {REGENERATE}"
+            ),
+            Error::DuplicateTensor { name } => write!(
+                f,
+                "the safetensors header names tensor `{name}` twice; the file is corrupt, {REGENERATE}"
+            ),
+            Error::DivergentRollout { frame, frames } => write!(
+                f,
+                "the model's {frames}-frame roll-out from the mean face is not finite (NaN or infinity at frame {frame}): the weights are finite but extreme or the training diverged; {REGENERATE} from a checkpoint whose roll-outs are finite"
+            ),
+            Error::ContextTooLarge { context, rows, bytes } => write!(
+                f,
+                "cannot allocate the Transformer's KV cache: context {context} tokens x {rows} rows needs {bytes} bytes per cache (four caches); use a model with a shorter `context` or fewer characters"
+            ),
             Error::EmptyCrowd => write!(f, "a crowd needs at least one character; pass a non-empty list of `CharacterSpec`"),
             Error::BadArgument(why) => write!(f, "bad argument: {why}"),
             Error::OutOfMemory { bytes } => write!(

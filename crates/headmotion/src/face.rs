@@ -25,6 +25,35 @@ pub struct Face {
     identity: bool,
 }
 
+/// The least [`flatness`] a face may have: its spread across its thinnest direction at least 5% of
+/// that along its widest (a real face, even in profile, is above 0.3; the template face is 0.8).
+pub const MIN_FLATNESS: f32 = 0.05;
+
+/// `sqrt(l_min / l_max)` of the points' 2x2 covariance (in f64): the standard deviation across the
+/// thinnest direction over that along the widest; 0 for collinear points, 1 for a round cloud.
+pub fn flatness(points: &[[f32; 2]; N_POINTS]) -> f32 {
+    let n = N_POINTS as f64;
+    let (mut mx, mut my) = (0.0f64, 0.0f64);
+    for p in points {
+        mx += p[0] as f64 / n;
+        my += p[1] as f64 / n;
+    }
+    let (mut a, mut b, mut c) = (0.0f64, 0.0f64, 0.0f64);
+    for p in points {
+        let (x, y) = (p[0] as f64 - mx, p[1] as f64 - my);
+        a += x * x;
+        b += x * y;
+        c += y * y;
+    }
+    let half = (a + c) / 2.0;
+    let r = (((a - c) / 2.0).powi(2) + b * b).sqrt();
+    let (lmax, lmin) = (half + r, (half - r).max(0.0));
+    if !(lmax > 0.0) {
+        return 0.0;
+    }
+    (lmin / lmax).sqrt() as f32
+}
+
 fn validate(points: &[[f32; 2]; N_POINTS]) -> Result<([f32; 2], f32), Error> {
     if let Some(i) = points
         .iter()
@@ -49,15 +78,17 @@ fn validate(points: &[[f32; 2]; N_POINTS]) -> Result<([f32; 2], f32), Error> {
         .max(hi[0].abs())
         .max(hi[1].abs())
         .max(1e-30);
+    if size <= 1e-6 * magnitude || size < 1e-12 {
+        return Err(Error::CoincidentFace { span: size });
+    }
     if !size.is_finite() || !(DEFAULT_FACE_SIZE / size).is_normal() {
         return Err(Error::BadFace(format!(
             "the points span {size} units, too large to map; pass coordinates below 1e30"
         )));
     }
-    if size <= 1e-6 * magnitude || size < 1e-12 {
-        return Err(Error::BadFace(format!(
-            "the points span {size} units (all points nearly coincide); pass a real face of 68 distinct landmarks"
-        )));
+    let flatness = flatness(points);
+    if !(flatness >= MIN_FLATNESS) {
+        return Err(Error::FlatFace { flatness });
     }
     let centre = [lo[0] * 0.5 + hi[0] * 0.5, lo[1] * 0.5 + hi[1] * 0.5];
     Ok((centre, size))
@@ -66,7 +97,9 @@ fn validate(points: &[[f32; 2]; N_POINTS]) -> Result<([f32; 2], f32), Error> {
 impl Face {
     /// A face in pixel (or any) coordinates, normalised with the default face size 0.45.
     ///
-    /// Errors: [`Error::BadFace`] if a point is non-finite or all points (nearly) coincide.
+    /// Errors: [`Error::BadFace`] if a point is non-finite or the points span more than f32 can map,
+    /// [`Error::CoincidentFace`] if all points (nearly) coincide (an all-zero face),
+    /// [`Error::FlatFace`] if they lie (nearly) on a line ([`MIN_FLATNESS`]).
     pub fn from_points(points: &[[f32; 2]; N_POINTS]) -> Result<Face, Error> {
         let (centre, size) = validate(points)?;
         Ok(Face {
@@ -80,7 +113,7 @@ impl Face {
 
     /// A face already in model space (every coordinate in `[0, 1]`): the identity mapping.
     ///
-    /// Errors: [`Error::BadFace`] if a point is non-finite, outside `[0, 1]` or all points coincide.
+    /// Errors: as [`Face::from_points`], and [`Error::BadFace`] if a point is outside `[0, 1]`.
     pub fn normalised(points: &[[f32; 2]; N_POINTS]) -> Result<Face, Error> {
         let (centre, size) = validate(points)?;
         if let Some(i) = points
@@ -192,11 +225,14 @@ mod tests {
         assert!(matches!(Face::from_points(&p), Err(Error::BadFace(_))));
         assert!(matches!(
             Face::from_points(&[[5.0, 5.0]; N_POINTS]),
-            Err(Error::BadFace(_))
+            Err(Error::CoincidentFace { .. })
         ));
+        let e = Face::from_points(&[[0.0, 0.0]; N_POINTS]).unwrap_err();
+        assert!(matches!(e, Error::CoincidentFace { .. }), "{e:?}");
+        assert!(e.to_string().contains("coincide"), "{e}");
         assert!(matches!(
             Face::from_points(&[[1e38, -1e38]; N_POINTS]),
-            Err(Error::BadFace(_))
+            Err(Error::CoincidentFace { .. })
         ));
         let mut q = template_face();
         q[0][0] = 1.5;
@@ -205,5 +241,23 @@ mod tests {
         big[0] = [-3e38, 0.0];
         big[1] = [3e38, 0.0];
         assert!(Face::from_points(&big).is_err(), "width overflows");
+    }
+
+    #[test]
+    fn collinear_and_flat_faces_are_flat_face_errors() {
+        let t = template_face();
+        assert!(flatness(&t) > 0.5, "{}", flatness(&t));
+        // all 68 points on a line, along an axis and on a diagonal
+        let line: [[f32; 2]; N_POINTS] = std::array::from_fn(|i| [i as f32 * 3.0, 40.0]);
+        let diag: [[f32; 2]; N_POINTS] = std::array::from_fn(|i| [i as f32, 2.0 * i as f32 + 1.0]);
+        // the template squashed to 1% of its height: near-zero area
+        let squashed = t.map(|p| [p[0] * 500.0, 300.0 + p[1] * 5.0]);
+        for (what, p) in [("line", line), ("diagonal", diag), ("squashed", squashed)] {
+            let e = Face::from_points(&p).unwrap_err();
+            assert!(matches!(e, Error::FlatFace { .. }), "{what}: {e:?}");
+            assert!(e.to_string().contains("on a line"), "{e}");
+        }
+        // the same squashed to 20% is a (strange) face, accepted
+        assert!(Face::from_points(&t.map(|p| [p[0] * 500.0, p[1] * 100.0])).is_ok());
     }
 }

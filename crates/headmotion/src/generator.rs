@@ -525,8 +525,40 @@ impl Generator {
         self.engaged_last[r]
     }
 
+    /// Whether row `r`'s state, velocity and landmark frame are all finite. Nothing in a generator
+    /// checks it by itself: a [`Crowd`](crate::Crowd) restarts a character whose row is not finite.
+    pub fn row_is_finite(&self, r: usize) -> bool {
+        let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+        finite(&self.x[r * 2 * self.d..(r + 1) * 2 * self.d]) && finite(self.position(r))
+    }
+
     /// Frame index of row `r`'s current positions (0 after a start).
     pub fn frame_index(&self, r: usize) -> u64 {
         self.frame[r]
     }
+}
+
+/// Runs one pair of `model` for `frames` steps from the mean face (the face model's mean for semantic
+/// models, the [`template_face`] for landmark models, both rows at rest) and returns the first frame
+/// (1-based) whose state, velocity or landmarks hold a NaN or infinity, `None` when all are finite
+/// ([`Model::from_bytes`] refuses the model then).
+pub(crate) fn first_nonfinite_frame(
+    model: &Arc<Model>,
+    frames: usize,
+) -> Result<Option<usize>, Error> {
+    let points: [[f32; 2]; crate::landmarks::N_POINTS] = match model.face_model() {
+        Some(fm) => fm.mean().map(|p| [p.x, p.y]),
+        None => template_face(),
+    };
+    let face = crate::Face::from_points(&points)?.with_face_size(model.info().face_size);
+    let start = face.model_frame();
+    let mut g = Generator::new(Arc::clone(model), 1)?;
+    g.start_pair(0, [&start, &start], [&[0.0; FRAME]; 2], [&start, &start], None);
+    for t in 1..=frames {
+        g.step();
+        if !(g.row_is_finite(0) && g.row_is_finite(1)) {
+            return Ok(Some(t));
+        }
+    }
+    Ok(None)
 }

@@ -1,6 +1,7 @@
 //! [`Model`]: validated weights of one generator, shareable between any number of animators and crowds.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use crate::error::Error;
 use crate::kernels::attention::KvStorage;
@@ -12,6 +13,12 @@ use crate::weights::{
     self, Latent, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, StateKind,
     TransformerConfig,
 };
+
+/// The largest weights file [`Model::load`] reads (256 MiB; the paper-size models are 30-60 MB in f32).
+pub const MAX_MODEL_BYTES: u64 = 256 << 20;
+
+/// Frames of the roll-out from the mean face that [`Model::from_bytes`] runs once and requires finite.
+pub const ROLLOUT_FRAMES: usize = 200;
 
 /// The packed weights of either generator.
 #[derive(Clone, Debug)]
@@ -37,36 +44,76 @@ pub struct Model {
 impl Model {
     /// Loads a `headmotion-weights` safetensors file (SPEC 7; version 1 or 2, SPEC 9).
     ///
-    /// Errors: [`Error::Io`] if unreadable, then every error of [`Model::from_bytes`].
+    /// Errors: [`Error::Io`] if unreadable, [`Error::NotAFile`] for a directory or device (a symlink to
+    /// `/dev/zero` included), [`Error::FileTooLarge`] above [`MAX_MODEL_BYTES`] (both from the file's
+    /// metadata, before reading), then every error of [`Model::from_bytes`].
     pub fn load(path: impl AsRef<Path>) -> Result<Model, Error> {
+        use std::io::Read;
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+        let io = |source| Error::Io {
             path: path.to_path_buf(),
             source,
-        })?;
+        };
+        let too_large = |bytes| Error::FileTooLarge {
+            path: path.to_path_buf(),
+            bytes,
+            limit: MAX_MODEL_BYTES,
+        };
+        let meta = std::fs::metadata(path).map_err(io)?;
+        if !meta.is_file() {
+            return Err(Error::NotAFile {
+                path: path.to_path_buf(),
+            });
+        }
+        if meta.len() > MAX_MODEL_BYTES {
+            return Err(too_large(meta.len()));
+        }
+        // the file may grow after the metadata was read: read at most one byte past the limit
+        let mut bytes = Vec::with_capacity(meta.len() as usize);
+        std::fs::File::open(path)
+            .and_then(|f| f.take(MAX_MODEL_BYTES + 1).read_to_end(&mut bytes))
+            .map_err(io)?;
+        if bytes.len() as u64 > MAX_MODEL_BYTES {
+            return Err(too_large(bytes.len() as u64));
+        }
         Model::from_bytes(&bytes)
     }
 
-    /// Parses and validates weights held in memory.
+    /// Parses and validates weights held in memory, then runs the model once for [`ROLLOUT_FRAMES`]
+    /// frames from the mean face (one character: the face model's mean for semantic models, the
+    /// [`template_face`](crate::landmarks::template_face) for landmark models) and requires every
+    /// state and frame of it to be finite.
     ///
     /// Weight storage: an f16 file stays in half precision in memory when the CPU has AVX-512
     /// (widened in registers, exactly, so frames are bit-identical to f32 storage at half the bytes
     /// streamed per step); otherwise, and for f32 files, weights are f32. [`Model::with_storage`]
     /// changes it.
     ///
-    /// Errors: [`Error::Corrupt`] (not safetensors, truncated), [`Error::WrongFormat`],
+    /// Errors: [`Error::Corrupt`] (not safetensors, truncated), [`Error::TooManyTensors`],
+    /// [`Error::DuplicateTensor`], [`Error::WrongFormat`],
     /// [`Error::WrongVersion`], [`Error::WrongKind`], [`Error::BadMetadata`] (variant, config sizes, norm),
     /// [`Error::MissingTensor`], [`Error::UnexpectedTensor`], [`Error::WrongShape`], [`Error::WrongDtype`],
     /// [`Error::NonFinite`]; for semantic files also the face-model errors of [`FaceModel::new`]
     /// ([`Error::FaceModelDtype`], [`Error::BasisNotOrthonormal`], [`Error::BadMeanShape`],
-    /// [`Error::BadModeVariance`], [`Error::BadBoundKnees`], [`Error::BadBoundMargin`]).
+    /// [`Error::BadModeVariance`], [`Error::BadBoundKnees`], [`Error::BadBoundMargin`]); then
+    /// [`Error::DivergentRollout`] when the roll-out is not finite, and [`Error::ContextTooLarge`] /
+    /// [`Error::OutOfMemory`] when even one character's state cannot be allocated.
     pub fn from_bytes(bytes: &[u8]) -> Result<Model, Error> {
         let (info, tensors, face) = weights::read_model(bytes)?;
-        Ok(Model::from_tensors(info, &tensors, face))
+        let model = Arc::new(Model::from_tensors(info, &tensors, face));
+        if let Some(frame) = crate::generator::first_nonfinite_frame(&model, ROLLOUT_FRAMES)? {
+            return Err(Error::DivergentRollout {
+                frame,
+                frames: ROLLOUT_FRAMES,
+            });
+        }
+        // the roll-out's generator is gone, so this is the only reference
+        Ok(Arc::try_unwrap(model).unwrap_or_else(|shared| (*shared).clone()))
     }
 
     /// A model with seeded random weights of the right shapes (benchmarks and tests; it moves, but not
-    /// like a head). A semantic config gets a random valid face model ([`FaceModel::random`]).
+    /// like a head). A semantic config gets a random valid face model ([`FaceModel::random`]). No
+    /// roll-out check (a [`Crowd`](crate::Crowd) still restarts a character that turns non-finite).
     pub fn random(config: ModelConfig, seed: u64) -> Result<Model, Error> {
         config.validate()?;
         let tensors = weights::random_tensors(&config, seed);

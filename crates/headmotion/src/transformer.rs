@@ -420,10 +420,21 @@ impl TransformerState {
         } else {
             c.context
         };
-        let windows = rows
-            .checked_mul(c.layers)
-            .ok_or(Error::OutOfMemory { bytes: usize::MAX })?;
-        let cache = || Cache::new(windows, cap, c.embed, c.heads, storage);
+        // a cache holds `rows * layers` windows of `cap` slots: name the context when it does not fit
+        let too_large = || Error::ContextTooLarge {
+            context: c.context,
+            rows,
+            bytes: rows
+                .saturating_mul(c.layers)
+                .saturating_mul(storage.window_bytes(cap, c.embed, c.heads)),
+        };
+        let windows = rows.checked_mul(c.layers).ok_or_else(too_large)?;
+        let cache = || {
+            Cache::new(windows, cap, c.embed, c.heads, storage).map_err(|e| match e {
+                Error::OutOfMemory { .. } => too_large(),
+                other => other,
+            })
+        };
         let block = rows.min(block_rows);
         Ok(TransformerState {
             rows,

@@ -462,7 +462,7 @@ impl ModelConfig {
             }
             ModelConfig::Transformer(c) => {
                 check("embed", c.embed, 8192)?;
-                check("layers", c.layers, 64)?;
+                check("layers", c.layers, MAX_LAYERS)?;
                 check("heads", c.heads, 256)?;
                 check("ff", c.ff, 65536)?;
                 check("head_hidden", c.head_hidden, 65536)?;
@@ -797,12 +797,70 @@ fn parse_leak(config_json: &str, config: &ModelConfig) -> Result<f32, Error> {
     Ok(leak)
 }
 
+/// Most layers of a Transformer config ([`ModelConfig::validate`]).
+const MAX_LAYERS: usize = 64;
+
+/// The most tensors a valid file holds: the deepest Transformer ([`MAX_LAYERS`] blocks of 26 tensors,
+/// the embedding's 2 and the head's 6) plus the face model's 6 (SPEC 4.2, 9.2). [`read`] refuses a
+/// header listing more before parsing it ([`Error::TooManyTensors`]).
+pub const MAX_TENSORS: usize = 2 + 26 * MAX_LAYERS + 6 + FACE_TENSORS.len();
+
+/// Walks the safetensors header's top-level keys once, holding only the names seen: refuses a name
+/// listed twice ([`Error::DuplicateTensor`]; the safetensors reader keeps the last silently) and more
+/// than [`MAX_TENSORS`] entries ([`Error::TooManyTensors`], stopping there, so a header of millions of
+/// empty tensors costs neither the time nor the memory of parsing it). Anything else wrong with the
+/// header is left to the safetensors reader, which names it ([`Error::Corrupt`]).
+fn scan_header(bytes: &[u8]) -> Result<(), Error> {
+    use serde::de::{Deserializer as _, IgnoredAny, MapAccess, Visitor};
+    struct Keys<'a>(&'a mut Option<Error>);
+    impl<'de> Visitor<'de> for Keys<'_> {
+        type Value = ();
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("a JSON object")
+        }
+        fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<(), A::Error> {
+            let mut seen = std::collections::HashSet::new();
+            while let Some(key) = map.next_key::<String>()? {
+                map.next_value::<IgnoredAny>()?;
+                if key == "__metadata__" {
+                    continue;
+                }
+                if seen.len() == MAX_TENSORS {
+                    *self.0 = Some(Error::TooManyTensors {
+                        count: MAX_TENSORS + 1,
+                        max: MAX_TENSORS,
+                    });
+                    return Err(serde::de::Error::custom("too many tensors"));
+                }
+                if let Some(name) = seen.replace(key) {
+                    *self.0 = Some(Error::DuplicateTensor { name });
+                    return Err(serde::de::Error::custom("duplicate tensor"));
+                }
+            }
+            Ok(())
+        }
+    }
+    let Some(len) = bytes.first_chunk::<8>().map(|b| u64::from_le_bytes(*b)) else {
+        return Ok(());
+    };
+    let Some(header) = usize::try_from(len)
+        .ok()
+        .and_then(|n| bytes.get(8..8usize.checked_add(n)?))
+    else {
+        return Ok(());
+    };
+    let mut found = None;
+    let _ = serde_json::Deserializer::from_slice(header).deserialize_map(Keys(&mut found));
+    found.map_or(Ok(()), Err)
+}
+
 /// Parses and validates a weights file held in memory: metadata, tensor names, shapes, dtypes, finiteness.
 ///
 /// The face-model tensors of a semantic file are checked for shape, F32 storage
 /// ([`Error::FaceModelDtype`]) and finiteness here; their invariants (orthonormal basis, centred mean,
 /// positive variances, ordered knees, positive margins) by [`read_model`] / [`FaceModel::new`].
 pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
+    scan_header(bytes)?;
     let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
         .map_err(|e| Error::Corrupt(e.to_string()))?;
     let st =
@@ -1223,6 +1281,17 @@ fn config_hidden(c: &ModelConfig) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn max_tensors_is_the_deepest_semantic_transformer() {
+        let mut cfg = crate::ModelConfig::cpu(ModelKind::Transformer)
+            .with_state(StateKind::Semantic { modes: 8 });
+        if let ModelConfig::Transformer(t) = &mut cfg {
+            t.layers = MAX_LAYERS;
+        }
+        cfg.validate().unwrap();
+        assert_eq!(cfg.tensor_shapes().len(), MAX_TENSORS);
+    }
 
     #[test]
     fn f16_round_trips_and_special_values() {
