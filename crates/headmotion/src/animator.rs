@@ -9,8 +9,9 @@
 //!
 //! Semantic models (SPEC 9.5): the partner's reference face is the character's reference too, so the
 //! partner starts at the pose offset its augmentation made; each character counts the steps on which
-//! the bound of the state engaged ([`Crowd::bound_engaged`]). Frames are also offered as
-//! [`glam::Vec2`] points ([`Crowd::frame_vec2`]).
+//! the bound of the state engaged ([`Crowd::bound_engaged`]). A character whose state or frame turns
+//! non-finite restarts from its reference and counts it ([`Crowd::restarts`]), so every frame returned
+//! is finite. Frames are also offered as [`glam::Vec2`] points ([`Crowd::frame_vec2`]).
 //!
 //! Render rate: [`Crowd::frame_at`] interpolates between the last two 25-fps frames, so a game that
 //! renders at 60-144 Hz draws smooth motion. Cores: [`Crowd::with_threads`] splits the characters into
@@ -152,7 +153,7 @@ impl Crowd {
     /// Builds a crowd and draws each character's partner and initial velocities.
     ///
     /// Faces given in pixels are re-mapped to the model's `face_size`. Errors: [`Error::EmptyCrowd`],
-    /// [`Error::OutOfMemory`] (too many characters for the model's context).
+    /// [`Error::ContextTooLarge`] / [`Error::OutOfMemory`] (too many characters for the model's context).
     pub fn new(model: Arc<Model>, specs: Vec<CharacterSpec>) -> Result<Crowd, Error> {
         Crowd::with_threads(model, specs, 1)
     }

@@ -286,7 +286,7 @@ fn bad_arguments_are_errors() {
         g.teacher_force(&[0.0; 3]),
         Err(Error::BadArgument(_))
     ));
-    // a huge context for many characters is an allocation error, not an abort
+    // a huge context for many characters is an allocation error naming the context, not an abort
     let mut cfg = ModelConfig::cpu(ModelKind::Transformer);
     if let ModelConfig::Transformer(t) = &mut cfg {
         t.context = 1 << 20;
@@ -297,7 +297,11 @@ fn bad_arguments_are_errors() {
         .collect();
     assert!(matches!(
         Crowd::new(huge, specs),
-        Err(Error::OutOfMemory { .. })
+        Err(Error::ContextTooLarge {
+            context: 1048576,
+            rows: 8192,
+            ..
+        })
     ));
 }
 
