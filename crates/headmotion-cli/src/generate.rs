@@ -8,13 +8,15 @@ use headmotion::{CharacterSpec, Crowd, Face, Model, NoiseSettings};
 
 use crate::assets::{self, FaceSource};
 use crate::error::Error;
+use crate::export::{Order, StreamWriter};
 use crate::faces::{self, Points};
 
 /// Most frames per character.
 pub const MAX_FRAMES: usize = 1_000_000;
 /// Most characters.
 pub const MAX_CHARACTERS: usize = 256;
-/// Most frames over all characters (each frame is 544 bytes in memory).
+/// Most frames over all characters (544 bytes each in a `.npy`; [`generate_to_file`] holds at most
+/// [`BUFFER_FRAMES`] of them in memory).
 pub const MAX_TOTAL_FRAMES: usize = 1_000_000;
 
 /// What to generate.
@@ -157,12 +159,92 @@ pub fn load_model(path: &Path) -> Result<Arc<Model>, Error> {
         })
 }
 
+/// Frames a multi-character run holds in memory at most while writing a file whose order is by
+/// character (`.npy`, `.json`, `.csv`, `.png`): 65,536 frames, 36 MB. Characters are generated in
+/// groups that fit (a character's frames do not depend on who shares its batch); a group of one
+/// writes each frame as it comes.
+pub const BUFFER_FRAMES: usize = 1 << 16;
+
+/// What a run counted per character.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Counts {
+    /// Steps on which the bound of the semantic state engaged (docs/SPEC.md 9.4; 0 for landmark
+    /// models), since the character's last restart.
+    pub engaged: Vec<u64>,
+    /// Restarts after the character's state turned non-finite ([`Crowd::restarts`]).
+    pub restarts: Vec<u64>,
+}
+
+/// Runs `characters` characters (seed `seed + k`) for `frames` frames each and hands every frame to
+/// `sink` in `order`, holding at most [`BUFFER_FRAMES`] frames (`budget` frames in all for
+/// [`Order::ByCharacter`]; `ByFrame` holds none).
+#[allow(clippy::too_many_arguments)]
+fn run_streams(
+    model: &Arc<Model>,
+    face: &Face,
+    seed: u64,
+    frames: usize,
+    characters: usize,
+    settings: NoiseSettings,
+    order: Order,
+    budget: usize,
+    mut sink: impl FnMut(&Points) -> Result<(), Error>,
+    wrap: &dyn Fn(headmotion::Error) -> Error,
+) -> Result<Counts, Error> {
+    let crowd_of = |first: usize, n: usize| {
+        let specs = (first..first + n)
+            .map(|k| CharacterSpec {
+                face: face.clone(),
+                seed: seed.wrapping_add(k as u64),
+                settings,
+            })
+            .collect();
+        Crowd::new(Arc::clone(model), specs).map_err(wrap)
+    };
+    let mut counts = Counts::default();
+    let mut count = |crowd: &Crowd| {
+        for k in 0..crowd.len() {
+            counts.engaged.push(crowd.bound_engaged(k));
+            counts.restarts.push(crowd.restarts(k));
+        }
+    };
+    let group = match order {
+        Order::ByFrame => characters,
+        Order::ByCharacter => (budget / frames.max(1)).clamp(1, characters.max(1)),
+    };
+    for first in (0..characters).step_by(group) {
+        let n = group.min(characters - first);
+        let mut crowd = crowd_of(first, n)?;
+        if order == Order::ByFrame || n == 1 {
+            for _ in 0..frames {
+                crowd.step();
+                for k in 0..n {
+                    sink(crowd.frame(k))?;
+                }
+            }
+        } else {
+            let mut held = vec![[[0.0f32; 2]; 68]; n * frames];
+            for t in 0..frames {
+                crowd.step();
+                for k in 0..n {
+                    held[k * frames + t] = *crowd.frame(k);
+                }
+            }
+            held.iter().try_for_each(&mut sink)?;
+        }
+        count(&crowd);
+    }
+    Ok(counts)
+}
+
 /// Run `model` on `face` for `frames` frames per character; character `k` has seed
 /// `seed + k`. Returns `streams[k][t]` in the face's own coordinates: `t = 0` is the first
-/// generated frame (the step after the reference face, which is not included).
+/// generated frame (the step after the reference face, which is not included). Every frame is
+/// finite (a character whose state turns non-finite restarts from the face, see
+/// [`generate_counting`]). Holds every frame in memory: [`generate_to_file`] writes as it goes.
 ///
 /// # Errors
-/// [`Error::Model`] when the face or the characters are refused by the generator.
+/// [`Error::Generate`] when the face or the characters are refused by the generator.
 pub fn generate(
     model: Arc<Model>,
     model_path: &Path,
@@ -175,8 +257,8 @@ pub fn generate(
     generate_counting(model, model_path, face, seed, frames, characters, settings).map(|(s, _)| s)
 }
 
-/// [`generate`], also returning for each character how many steps engaged the bound of the
-/// semantic state (docs/SPEC.md 9.4; all 0 for landmark models).
+/// [`generate`], also returning what each character counted: steps that engaged the bound of the
+/// semantic state and restarts after a non-finite state.
 ///
 /// # Errors
 /// As [`generate`].
@@ -188,61 +270,104 @@ pub fn generate_counting(
     frames: usize,
     characters: usize,
     settings: NoiseSettings,
-) -> Result<(Vec<Vec<Points>>, Vec<u64>), Error> {
-    let wrap = |source| Error::Model {
+) -> Result<(Vec<Vec<Points>>, Counts), Error> {
+    let wrap = |source| Error::Generate {
         path: model_path.to_path_buf(),
         source,
     };
     let face = Face::from_points(face).map_err(wrap)?;
-    let specs: Vec<CharacterSpec> = (0..characters as u64)
-        .map(|k| CharacterSpec {
-            face: face.clone(),
-            seed: seed.wrapping_add(k),
-            settings,
-        })
-        .collect();
-    let mut crowd = Crowd::new(model, specs).map_err(wrap)?;
-    let mut streams: Vec<Vec<Points>> = (0..characters)
-        .map(|_| Vec::with_capacity(frames))
-        .collect();
-    for _ in 0..frames {
-        crowd.step();
-        for (k, s) in streams.iter_mut().enumerate() {
-            s.push(*crowd.frame(k));
-        }
-    }
-    let engaged = (0..characters).map(|k| crowd.bound_engaged(k)).collect();
-    Ok((streams, engaged))
+    let mut all = Vec::with_capacity(frames.saturating_mul(characters).min(BUFFER_FRAMES));
+    let counts = run_streams(
+        &model,
+        &face,
+        seed,
+        frames,
+        characters,
+        settings,
+        Order::ByCharacter,
+        usize::MAX,
+        |f| {
+            all.push(*f);
+            Ok(())
+        },
+        &wrap,
+    )?;
+    let streams = all.chunks(frames.max(1)).map(<[Points]>::to_vec).collect();
+    Ok((streams, counts))
 }
 
-/// Everything `headmotion generate` does; returns a one-line summary for the terminal.
+/// What [`generate_to_file`] did.
+#[derive(Debug, Clone)]
+pub struct Generated {
+    /// A one-line summary for the terminal.
+    pub summary: String,
+    /// The model file used.
+    pub model: PathBuf,
+    /// What each character counted.
+    pub counts: Counts,
+}
+
+impl Generated {
+    /// [`Error::Restarted`] when some character restarted after a non-finite state (the file was
+    /// written; the CLI reports it and exits 1).
+    pub fn unstable(&self) -> Option<Error> {
+        let restarts: u64 = self.counts.restarts.iter().sum();
+        (restarts > 0).then(|| Error::Restarted {
+            path: self.model.clone(),
+            restarts,
+            characters: self.counts.restarts.iter().filter(|&&r| r > 0).count(),
+        })
+    }
+}
+
+/// Everything `headmotion generate` does: resolves and loads the model and face, creates the output
+/// (so an unwritable path fails before any generating), then writes the frames as they are generated
+/// (memory stays bounded by [`BUFFER_FRAMES`] frames whatever `--frames`). On a failure after the
+/// output was created, the incomplete file is removed.
 ///
 /// # Errors
 /// Any of [`resolve_model`], [`resolve_face`], [`load_model`], [`generate`],
-/// [`crate::export::write_streams`].
-pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<String, Error> {
+/// [`crate::export::StreamWriter`].
+pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<Generated, Error> {
     crate::export::Format::from_path(out)?;
     let assets = opts.assets.as_deref();
     let model_path = resolve_model_in(opts.model.as_deref(), assets)?;
     let model = Arc::new(load_model(&model_path)?.with_kv_storage(opts.kv));
-    let face = resolve_face_in(opts.face.as_deref(), opts.face_frame, assets)?;
+    let points = resolve_face_in(opts.face.as_deref(), opts.face_frame, assets)?;
+    let wrap = |source| Error::Generate {
+        path: model_path.clone(),
+        source,
+    };
+    let face = Face::from_points(&points).map_err(wrap)?;
+    let mut writer = StreamWriter::create(out, opts.characters, opts.frames, &opts.style)?;
     let t0 = std::time::Instant::now();
     let semantic = model.state().is_semantic();
-    let (streams, engaged) = generate_counting(
-        model,
-        &model_path,
+    let order = writer.order();
+    let counts = run_streams(
+        &model,
         &face,
         opts.seed,
         opts.frames,
         opts.characters,
         opts.settings,
-    )?;
+        order,
+        BUFFER_FRAMES,
+        |f| writer.push(f),
+        &wrap,
+    )
+    .and_then(|counts| writer.finish().map(|()| counts));
+    let counts = match counts {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = std::fs::remove_file(out); // incomplete
+            return Err(e);
+        }
+    };
     let secs = t0.elapsed().as_secs_f64();
-    crate::export::write_streams_styled(out, &streams, &opts.style)?;
     let steps = (opts.frames * opts.characters) as f64;
     let bound = if semantic {
-        let total: u64 = engaged.iter().sum();
-        let busiest = engaged.iter().copied().max().unwrap_or(0);
+        let total: u64 = counts.engaged.iter().sum();
+        let busiest = counts.engaged.iter().copied().max().unwrap_or(0);
         format!(
             "; bound engaged on {total} of {} character-frames (busiest character {busiest}; 0 is healthy)",
             opts.frames * opts.characters
@@ -250,15 +375,21 @@ pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<String, Er
     } else {
         String::new()
     };
-    Ok(format!(
-        "wrote {} ({} character(s) x {} frames = {:.1} s at 25 fps) with {}; {:.1} us per character-frame{bound}",
+    let restarts: u64 = counts.restarts.iter().sum();
+    let summary = format!(
+        "wrote {} ({} character(s) x {} frames = {:.1} s at 25 fps) with {}; {:.1} us per character-frame{bound}; {restarts} restart(s) after a non-finite state (0 is healthy)",
         out.display(),
         opts.characters,
         opts.frames,
         opts.frames as f64 / 25.0,
         model_path.display(),
         secs * 1e6 / steps.max(1.0),
-    ))
+    );
+    Ok(Generated {
+        summary,
+        model: model_path,
+        counts,
+    })
 }
 
 /// A multi-line description of a model file's metadata.

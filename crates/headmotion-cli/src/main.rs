@@ -266,9 +266,12 @@ fn cmd_generate(a: GenerateArgs, assets: Option<PathBuf>) -> Result<(), Failure>
         // clap admits only the names KvStorage::parse knows
         kv: headmotion::KvStorage::parse(&a.kv).unwrap_or_default(),
     };
-    let summary = generate::generate_to_file(&options, &a.out)?;
-    eprintln!("{summary}");
-    Ok(())
+    let done = generate::generate_to_file(&options, &a.out)?;
+    eprintln!("{}", done.summary);
+    match done.unstable() {
+        Some(e) => Err(e.into()),
+        None => Ok(()),
+    }
 }
 
 fn cmd_list(explicit: Option<&std::path::Path>) -> Result<(), Failure> {

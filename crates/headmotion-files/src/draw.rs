@@ -7,7 +7,6 @@ use headmotion_render::{
 };
 
 use crate::error::Error;
-use crate::export::MAX_STRIP_FRAMES;
 use crate::faces::Points;
 
 /// Face size in model space (docs/SPEC.md section 2, the metadata default).
@@ -47,10 +46,14 @@ fn render_err(path: &Path, e: headmotion_render::Error) -> Error {
     }
 }
 
-/// A strip of at most [`MAX_STRIP_FRAMES`] evenly spaced frames, 128 px cells.
-pub(crate) fn write_strip(path: &Path, frames: &[Points], style: &Style) -> Result<(), Error> {
+/// A strip of frames `0, every, 2 every, ...` of `frames`, 128 px cells.
+pub(crate) fn write_strip(
+    path: &Path,
+    frames: &[Points],
+    every: usize,
+    style: &Style,
+) -> Result<(), Error> {
     let coords = model_window(&frames[0], MODEL_FACE_SIZE);
-    let every = frames.len().div_ceil(MAX_STRIP_FRAMES).max(1);
     let refs: Vec<&[[f32; 2]]> = frames.iter().map(|f| f.as_slice()).collect();
     let img =
         render_strip(&refs, (128, 128), every, coords, style).map_err(|e| render_err(path, e))?;
@@ -62,33 +65,74 @@ pub fn gif_cell(cols: usize) -> u32 {
     (512 / cols.max(1) as u32).clamp(48, 256)
 }
 
-/// A 25 fps GIF; several characters are laid out in a grid.
-pub(crate) fn write_gif(path: &Path, streams: &[Vec<Points>], style: &Style) -> Result<(), Error> {
-    let cols = (streams.len() as f64).sqrt().ceil().max(1.0) as usize;
-    let rows = streams.len().div_ceil(cols);
-    let cell = gif_cell(cols);
-    let style = if cell < 96 && style.line_width > 1.0 {
-        style.clone().with_line_width(1.0) // thick lines would swamp small cells
-    } else {
-        style.clone()
-    };
-    let coords = model_window(&streams[0][0], MODEL_FACE_SIZE);
-    let mut enc = GifEncoder::create(path, &GifOptions::for_style(&style))
-        .map_err(|e| render_err(path, e))?;
-    for t in 0..streams[0].len() {
-        let faces: Vec<&[[f32; 2]]> = streams.iter().map(|s| s[t].as_slice()).collect();
+/// A 25 fps GIF being written: several characters are laid out in a grid, one picture per frame
+/// encoded as soon as every character's frame has arrived (the view is framed on the first frame of
+/// character 0).
+pub(crate) struct GifSink {
+    enc: GifEncoder<std::io::BufWriter<std::fs::File>>,
+    style: Style,
+    cols: usize,
+    rows: usize,
+    cell: u32,
+    coords: Option<Coords>,
+    /// The frames of the picture being gathered, one per character.
+    step: Vec<Points>,
+    characters: usize,
+}
+
+impl GifSink {
+    /// Creates the file for `characters` characters.
+    pub(crate) fn create(path: &Path, characters: usize, style: &Style) -> Result<GifSink, Error> {
+        let cols = (characters as f64).sqrt().ceil().max(1.0) as usize;
+        let rows = characters.div_ceil(cols);
+        let cell = gif_cell(cols);
+        let style = if cell < 96 && style.line_width > 1.0 {
+            style.clone().with_line_width(1.0) // thick lines would swamp small cells
+        } else {
+            style.clone()
+        };
+        let enc = GifEncoder::create(path, &GifOptions::for_style(&style))
+            .map_err(|e| render_err(path, e))?;
+        Ok(GifSink {
+            enc,
+            style,
+            cols,
+            rows,
+            cell,
+            coords: None,
+            step: Vec::with_capacity(characters),
+            characters,
+        })
+    }
+
+    /// The next character's frame (characters in order, frame after frame).
+    pub(crate) fn push(&mut self, path: &Path, frame: &Points) -> Result<(), Error> {
+        let coords = *self
+            .coords
+            .get_or_insert_with(|| model_window(frame, MODEL_FACE_SIZE));
+        self.step.push(*frame);
+        if self.step.len() < self.characters {
+            return Ok(());
+        }
+        let faces: Vec<&[[f32; 2]]> = self.step.iter().map(|f| f.as_slice()).collect();
         let img = render_grid(
-            cell * cols as u32,
-            cell * rows as u32,
+            self.cell * self.cols as u32,
+            self.cell * self.rows as u32,
             &faces,
-            Some(cols as u32),
+            Some(self.cols as u32),
             coords,
-            &style,
+            &self.style,
         )
         .map_err(|e| render_err(path, e))?;
-        enc.push(img.as_ref()).map_err(|e| render_err(path, e))?;
+        self.enc.push(img.as_ref()).map_err(|e| render_err(path, e))?;
+        self.step.clear();
+        Ok(())
     }
-    enc.finish().map(|_| ()).map_err(|e| render_err(path, e))
+
+    /// Completes the file.
+    pub(crate) fn finish(self, path: &Path) -> Result<(), Error> {
+        self.enc.finish().map(|_| ()).map_err(|e| render_err(path, e))
+    }
 }
 
 #[cfg(test)]

@@ -74,6 +74,39 @@ pub enum Error {
         /// The generator's own error.
         source: headmotion::Error,
     },
+    /// A face file is larger than [`crate::faces::MAX_FACE_FILE_BYTES`] (from its metadata, before
+    /// reading), or an npz array would decompress to more.
+    TooLarge {
+        /// The file.
+        path: PathBuf,
+        /// Its size (or the array's) in bytes.
+        bytes: u64,
+        /// The most read.
+        limit: u64,
+    },
+    /// A face path names a directory or a device (a symlink to `/dev/zero`), not a regular file.
+    NotAFile {
+        /// The path.
+        path: PathBuf,
+    },
+    /// The model loaded but the generator refused the run (the face, or the state of this many
+    /// characters, for example a Transformer context too large to allocate).
+    Generate {
+        /// The model file.
+        path: PathBuf,
+        /// The generator's own error.
+        source: headmotion::Error,
+    },
+    /// Characters restarted from their reference face because their state turned non-finite (NaN or
+    /// infinity): the output holds finite frames, but the model is unstable.
+    Restarted {
+        /// The model file.
+        path: PathBuf,
+        /// Restarts over all characters.
+        restarts: u64,
+        /// Characters that restarted at least once.
+        characters: usize,
+    },
     /// Drawing or encoding an image failed.
     Render {
         /// The output file.
@@ -126,6 +159,24 @@ impl fmt::Display for Error {
                 root.display()
             ),
             Error::Model { path, source } => write!(f, "cannot load model {}: {source}", path.display()),
+            Error::TooLarge { path, bytes, limit } => write!(
+                f,
+                "{}: {bytes} bytes is larger than the {limit} bytes a face file may hold; pass a face file (68 landmarks, or a clip's landmark sequence)",
+                path.display()
+            ),
+            Error::NotAFile { path } => write!(
+                f,
+                "{}: not a regular file (a directory or a device); pass a .json, .npy or .npz face file",
+                path.display()
+            ),
+            Error::Generate { path, source } => {
+                write!(f, "cannot generate with model {}: {source}", path.display())
+            }
+            Error::Restarted { path, restarts, characters } => write!(
+                f,
+                "model {}: {characters} character(s) restarted {restarts} time(s) from the reference face because their state turned non-finite (NaN or infinity); the frames written are finite but jump back at each restart: the model is unstable, use another model or re-export it from a checkpoint whose roll-outs stay finite",
+                path.display()
+            ),
             Error::Render { path, reason } => write!(f, "cannot write {}: {reason}", path.display()),
         }
     }
@@ -135,7 +186,7 @@ impl std::error::Error for Error {
     fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
         match self {
             Error::Io { source, .. } => Some(source),
-            Error::Model { source, .. } => Some(source),
+            Error::Model { source, .. } | Error::Generate { source, .. } => Some(source),
             _ => None,
         }
     }

@@ -61,6 +61,204 @@ impl Format {
     }
 }
 
+/// The order a [`StreamWriter`] takes frames in ([`StreamWriter::order`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Order {
+    /// Every frame of character 0, then of character 1, ... (`.npy`, `.json`, `.csv`, `.png`).
+    ByCharacter,
+    /// Frame 0 of every character, then frame 1 of every character, ... (`.gif`: one picture per frame).
+    ByFrame,
+}
+
+/// Writes `characters` streams of `frames` frames each to a file as they are generated, so memory
+/// stays bounded whatever the length: [`StreamWriter::create`] creates the file (and writes the
+/// `.npy` header, the `.json` opening or the `.csv` header), [`StreamWriter::push`] takes the frames
+/// one at a time in [`StreamWriter::order`], [`StreamWriter::finish`] completes the file.
+///
+/// A `.png` strip keeps only the frames it draws; a `.gif` encodes each frame's picture as it comes.
+pub struct StreamWriter {
+    path: std::path::PathBuf,
+    characters: usize,
+    frames: usize,
+    /// Frames pushed so far, over all characters.
+    pushed: usize,
+    sink: Sink,
+}
+
+enum Sink {
+    Npy(npyz::NpyWriter<f32, BufWriter<std::fs::File>>),
+    Json(BufWriter<std::fs::File>),
+    Csv(BufWriter<std::fs::File>),
+    Png {
+        style: headmotion_render::Style,
+        every: usize,
+        kept: Vec<Points>,
+    },
+    Gif(Box<crate::draw::GifSink>),
+}
+
+impl StreamWriter {
+    /// Creates `path` (truncating an existing file) for `characters` streams of `frames` frames in the
+    /// format its extension names; `style` draws `.png` and `.gif` output.
+    ///
+    /// # Errors
+    /// [`Error::UnknownFormat`]; [`Error::Io`] when the file cannot be created (a directory, a
+    /// missing folder) or its header not written; [`Error::BadFile`] for zero characters or frames.
+    pub fn create(
+        path: &Path,
+        characters: usize,
+        frames: usize,
+        style: &headmotion_render::Style,
+    ) -> Result<StreamWriter, Error> {
+        let format = Format::from_path(path)?;
+        if characters == 0 || frames == 0 {
+            return Err(crate::error::bad(
+                path,
+                "nothing to write: the streams are empty or of unequal length",
+            ));
+        }
+        let create = || {
+            std::fs::File::create(path)
+                .map(BufWriter::new)
+                .map_err(|e| io(path, e))
+        };
+        let sink = match format {
+            Format::Npy => {
+                let shape: Vec<usize> = if characters == 1 {
+                    vec![frames, 68, 2]
+                } else {
+                    vec![characters, frames, 68, 2]
+                };
+                Sink::Npy(crate::npy::begin_f32(create()?, &shape).map_err(|e| io(path, e))?)
+            }
+            Format::Json => {
+                let mut w = create()?;
+                write!(
+                    w,
+                    "{{\"fps\":25,\"landmarks\":68,\"characters\":{characters},\"frames\":{frames},\"streams\":["
+                )
+                .map_err(|e| io(path, e))?;
+                Sink::Json(w)
+            }
+            Format::Csv => {
+                let mut w = create()?;
+                let mut header = String::from("character,frame");
+                for i in 0..68 {
+                    header.push_str(&format!(",x{i},y{i}"));
+                }
+                writeln!(w, "{header}").map_err(|e| io(path, e))?;
+                Sink::Csv(w)
+            }
+            Format::Png => {
+                create()?; // fails now, not after generating, when the path cannot be written
+                Sink::Png {
+                    style: style.clone(),
+                    every: frames.div_ceil(MAX_STRIP_FRAMES).max(1),
+                    kept: Vec::new(),
+                }
+            }
+            Format::Gif => Sink::Gif(Box::new(crate::draw::GifSink::create(
+                path, characters, style,
+            )?)),
+        };
+        Ok(StreamWriter {
+            path: path.to_path_buf(),
+            characters,
+            frames,
+            pushed: 0,
+            sink,
+        })
+    }
+
+    /// The order [`StreamWriter::push`] takes frames in.
+    pub fn order(&self) -> Order {
+        match self.sink {
+            Sink::Gif(_) => Order::ByFrame,
+            _ => Order::ByCharacter,
+        }
+    }
+
+    /// Appends the next frame (in [`StreamWriter::order`]).
+    ///
+    /// # Errors
+    /// [`Error::Io`] when writing fails, [`Error::Render`] when drawing fails, [`Error::BadFile`]
+    /// when more frames are pushed than the file was created for.
+    pub fn push(&mut self, frame: &Points) -> Result<(), Error> {
+        let (n, total) = (self.frames, self.characters * self.frames);
+        if self.pushed == total {
+            return Err(crate::error::bad(
+                &self.path,
+                format!("more frames than the {total} the file was created for"),
+            ));
+        }
+        let (k, t) = match self.order() {
+            Order::ByCharacter => (self.pushed / n, self.pushed % n),
+            Order::ByFrame => (self.pushed % self.characters, self.pushed / self.characters),
+        };
+        let path = &self.path;
+        match &mut self.sink {
+            Sink::Npy(w) => frame
+                .iter()
+                .flatten()
+                .try_for_each(|v| w.push(v))
+                .map_err(|e| io(path, e))?,
+            Sink::Json(w) => {
+                let open = match (k, t) {
+                    (0, 0) => "[",
+                    (_, 0) => ",[",
+                    _ => ",",
+                };
+                w.write_all(open.as_bytes())
+                    .and_then(|()| serde_json::to_writer(&mut *w, frame.as_slice()).map_err(std::io::Error::other))
+                    .and_then(|()| if t + 1 == n { w.write_all(b"]") } else { Ok(()) })
+                    .map_err(|e| io(path, e))?;
+            }
+            Sink::Csv(w) => {
+                let mut row = format!("{k},{t}");
+                for p in frame {
+                    use std::fmt::Write as _;
+                    let _ = write!(row, ",{},{}", p[0], p[1]);
+                }
+                writeln!(w, "{row}").map_err(|e| io(path, e))?;
+            }
+            Sink::Png { every, kept, .. } => {
+                if k == 0 && t % *every == 0 {
+                    kept.push(*frame);
+                }
+            }
+            Sink::Gif(g) => g.push(path, frame)?,
+        }
+        self.pushed += 1;
+        Ok(())
+    }
+
+    /// Completes the file.
+    ///
+    /// # Errors
+    /// [`Error::BadFile`] when fewer frames were pushed than the file was created for; [`Error::Io`]
+    /// / [`Error::Render`] when writing fails.
+    pub fn finish(self) -> Result<(), Error> {
+        let total = self.characters * self.frames;
+        let path = &self.path;
+        if self.pushed != total {
+            return Err(crate::error::bad(
+                path,
+                format!("only {} of the {total} frames were written", self.pushed),
+            ));
+        }
+        match self.sink {
+            Sink::Npy(w) => w.finish().map_err(|e| io(path, e)),
+            Sink::Json(mut w) => w
+                .write_all(b"]}\n")
+                .and_then(|()| w.flush())
+                .map_err(|e| io(path, e)),
+            Sink::Csv(mut w) => w.flush().map_err(|e| io(path, e)),
+            Sink::Png { style, kept, .. } => crate::draw::write_strip(path, &kept, 1, &style),
+            Sink::Gif(g) => g.finish(path),
+        }
+    }
+}
+
 /// Check that every stream has the same, non-zero length.
 fn check(path: &Path, streams: &[Vec<Points>]) -> Result<usize, Error> {
     let n = streams.first().map_or(0, Vec::len);
@@ -83,7 +281,7 @@ pub fn write_streams(path: &Path, streams: &[Vec<Points>]) -> Result<(), Error> 
 }
 
 /// [`write_streams`] with the drawing style of `.png` strips and `.gif` animations (the CLI's
-/// `--style`; other formats ignore it).
+/// `--style`; other formats ignore it). Streams already in memory go through a [`StreamWriter`].
 ///
 /// # Errors
 /// As [`write_streams`].
@@ -92,72 +290,24 @@ pub fn write_streams_styled(
     streams: &[Vec<Points>],
     style: &headmotion_render::Style,
 ) -> Result<(), Error> {
-    let format = Format::from_path(path)?;
+    Format::from_path(path)?;
     let n = check(path, streams)?;
-    match format {
-        Format::Npy => {
-            let k = streams.len();
-            let data: Vec<f32> = streams
-                .iter()
-                .flatten()
-                .flatten()
-                .flatten()
-                .copied()
-                .collect();
-            let shape: Vec<usize> = if k == 1 {
-                vec![n, 68, 2]
-            } else {
-                vec![k, n, 68, 2]
-            };
-            with_file(path, |w| crate::npy::write_f32(w, &shape, &data))
-        }
-        Format::Json => {
-            let nested: Vec<Vec<&[[f32; 2]]>> = streams
-                .iter()
-                .map(|s| s.iter().map(|f| f.as_slice()).collect())
-                .collect();
-            let doc = serde_json::json!({
-                "fps": 25,
-                "landmarks": 68,
-                "characters": streams.len(),
-                "frames": n,
-                "streams": nested,
-            });
-            with_file(path, |w| {
-                serde_json::to_writer(&mut *w, &doc).map_err(std::io::Error::other)?;
-                w.write_all(b"\n")
-            })
-        }
-        Format::Csv => with_file(path, |w| {
-            let mut header = String::from("character,frame");
-            for i in 0..68 {
-                header.push_str(&format!(",x{i},y{i}"));
+    let mut w = StreamWriter::create(path, streams.len(), n, style)?;
+    match w.order() {
+        Order::ByCharacter => {
+            for f in streams.iter().flatten() {
+                w.push(f)?;
             }
-            writeln!(w, "{header}")?;
-            for (k, s) in streams.iter().enumerate() {
-                for (t, f) in s.iter().enumerate() {
-                    write!(w, "{k},{t}")?;
-                    for p in f {
-                        write!(w, ",{},{}", p[0], p[1])?;
-                    }
-                    writeln!(w)?;
+        }
+        Order::ByFrame => {
+            for t in 0..n {
+                for s in streams {
+                    w.push(&s[t])?;
                 }
             }
-            Ok(())
-        }),
-        Format::Png => crate::draw::write_strip(path, &streams[0], style),
-        Format::Gif => crate::draw::write_gif(path, streams, style),
+        }
     }
-}
-
-fn with_file(
-    path: &Path,
-    f: impl FnOnce(&mut BufWriter<std::fs::File>) -> std::io::Result<()>,
-) -> Result<(), Error> {
-    let file = std::fs::File::create(path).map_err(|e| io(path, e))?;
-    let mut w = BufWriter::new(file);
-    f(&mut w).map_err(|e| io(path, e))?;
-    w.flush().map_err(|e| io(path, e))
+    w.finish()
 }
 
 #[cfg(test)]

@@ -41,14 +41,17 @@ pub const MEAN_FACE: Points = [
     [0.5308, 0.5840], [0.5081, 0.5874], [0.4856, 0.5855],
 ];
 
-/// Largest face file read into memory (a long clip's npz is a few MB).
-const MAX_FILE_BYTES: u64 = 512 * 1024 * 1024;
+/// Largest face file read (json, npy or npz, checked from the file's metadata before reading) and
+/// largest array decompressed from an npz: 16 MiB, 30,000 frames of a `(T, 68, 2)` float32 sequence
+/// (20 minutes at 25 fps; the longest clip of the shared data is 2.7 MB).
+pub const MAX_FACE_FILE_BYTES: u64 = 16 << 20;
 
 /// Load a face from `path` by extension; `frame` picks a frame of a sequence file (npz or a
 /// `(T, 68, 2)` npy). For single-face files `frame` must be `None` or `Some(0)`.
 ///
 /// # Errors
-/// [`Error::Io`] when the file cannot be read, [`Error::UnknownFormat`] for another extension,
+/// [`Error::Io`] when the file cannot be read, [`Error::NotAFile`] for a directory or device,
+/// [`Error::TooLarge`] above [`MAX_FACE_FILE_BYTES`], [`Error::UnknownFormat`] for another extension,
 /// [`Error::BadFile`] for malformed content or non-finite points, [`Error::NoFace`] when no frame
 /// of a sequence has a face, [`Error::BadFaceFrame`] when `frame` is out of range or has NaNs.
 pub fn load_face(path: &Path, frame: Option<usize>) -> Result<Points, Error> {
@@ -59,7 +62,8 @@ pub fn load_face(path: &Path, frame: Option<usize>) -> Result<Points, Error> {
         .unwrap_or_default();
     match ext.as_str() {
         "json" => {
-            let text = std::fs::read_to_string(path).map_err(|e| io(path, e))?;
+            let text = String::from_utf8(read_limited(path)?)
+                .map_err(|_| bad(path, "not valid json (the file is not UTF-8 text)"))?;
             let pts = parse_json_face(&text).map_err(|r| bad(path, r))?;
             single(path, pts, frame)
         }
@@ -79,18 +83,41 @@ pub fn load_face(path: &Path, frame: Option<usize>) -> Result<Points, Error> {
     }
 }
 
-fn read_limited(path: &Path) -> Result<Vec<u8>, Error> {
+/// Fails with [`Error::NotAFile`] for a directory or device (a symlink to `/dev/zero` included) and
+/// [`Error::TooLarge`] above [`MAX_FACE_FILE_BYTES`], from the metadata alone; returns the open file.
+fn open_limited(path: &Path) -> Result<std::fs::File, Error> {
     let meta = std::fs::metadata(path).map_err(|e| io(path, e))?;
     if !meta.is_file() {
-        return Err(bad(path, "is not a regular file"));
+        return Err(Error::NotAFile {
+            path: path.to_path_buf(),
+        });
     }
-    if meta.len() > MAX_FILE_BYTES {
-        return Err(bad(
-            path,
-            "file is larger than 512 MB; this is not a face file",
-        ));
+    if meta.len() > MAX_FACE_FILE_BYTES {
+        return Err(Error::TooLarge {
+            path: path.to_path_buf(),
+            bytes: meta.len(),
+            limit: MAX_FACE_FILE_BYTES,
+        });
     }
-    std::fs::read(path).map_err(|e| io(path, e))
+    std::fs::File::open(path).map_err(|e| io(path, e))
+}
+
+/// The whole file, after [`open_limited`]'s checks (reading at most one byte past the limit, in case
+/// the file grew since).
+fn read_limited(path: &Path) -> Result<Vec<u8>, Error> {
+    let mut bytes = Vec::new();
+    open_limited(path)?
+        .take(MAX_FACE_FILE_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| io(path, e))?;
+    if bytes.len() as u64 > MAX_FACE_FILE_BYTES {
+        return Err(Error::TooLarge {
+            path: path.to_path_buf(),
+            bytes: bytes.len() as u64,
+            limit: MAX_FACE_FILE_BYTES,
+        });
+    }
+    Ok(bytes)
 }
 
 fn single(path: &Path, pts: Points, frame: Option<usize>) -> Result<Points, Error> {
@@ -202,8 +229,7 @@ fn from_array(path: &Path, arr: &npy::NpyArray, frame: Option<usize>) -> Result<
 /// [`Error::Io`] when unreadable, [`Error::BadFile`] when it is not a zip, has no such member, or
 /// the member is not a valid `.npy`.
 pub fn read_npz_array(path: &Path, name: &str) -> Result<npy::NpyArray, Error> {
-    let file = std::fs::File::open(path).map_err(|e| io(path, e))?;
-    npz_array_from_reader(file, name, path)
+    npz_array_from_reader(open_limited(path)?, name, path)
 }
 
 /// [`read_npz_array`] on an `.npz` held in memory; `path` only names the file in errors.
@@ -228,23 +254,22 @@ fn npz_array_from_reader(
             format!("the .npz has no '{name}' array; expected the shared landmark format"),
         )
     })?;
-    if entry.size() > MAX_FILE_BYTES {
-        return Err(bad(
-            path,
-            format!("the '{name}' array is larger than 512 MB"),
-        ));
+    let too_large = |bytes| Error::TooLarge {
+        path: path.to_path_buf(),
+        bytes,
+        limit: MAX_FACE_FILE_BYTES,
+    };
+    if entry.size() > MAX_FACE_FILE_BYTES {
+        return Err(too_large(entry.size()));
     }
     // the declared size can lie (a zip bomb): read at most the limit, reserve at most 16 MB up front
     let mut bytes = Vec::with_capacity(entry.size().min(1 << 24) as usize);
     (&mut entry)
-        .take(MAX_FILE_BYTES + 1)
+        .take(MAX_FACE_FILE_BYTES + 1)
         .read_to_end(&mut bytes)
         .map_err(|e| bad(path, format!("cannot decompress '{member}' ({e}); the .npz is damaged, re-save it with np.savez")))?;
-    if bytes.len() as u64 > MAX_FILE_BYTES {
-        return Err(bad(
-            path,
-            format!("the '{name}' array is larger than 512 MB"),
-        ));
+    if bytes.len() as u64 > MAX_FACE_FILE_BYTES {
+        return Err(too_large(bytes.len() as u64));
     }
     npy::parse(&bytes).map_err(|r| bad(path, format!("'{member}': {r}")))
 }

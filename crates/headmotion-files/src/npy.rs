@@ -194,14 +194,23 @@ pub fn write_f32(mut out: impl Write, shape: &[usize], data: &[f32]) -> std::io:
             ),
         ));
     }
-    let dims: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
-    let mut w = npyz::WriteOptions::<f32>::new()
-        .default_dtype()
-        .shape(&dims)
-        .writer(&mut out)
-        .begin_nd()?;
+    let mut w = begin_f32(&mut out, shape)?;
     w.extend(data.iter().copied())?;
     w.finish()
+}
+
+/// Writes the header of a C-order float32 `.npy` of `shape` to `out` and returns the writer that
+/// takes its values one by one ([`npyz::NpyWriter::push`]; `finish` checks the count).
+///
+/// # Errors
+/// When writing the header fails.
+pub fn begin_f32<W: Write>(out: W, shape: &[usize]) -> std::io::Result<npyz::NpyWriter<f32, W>> {
+    let dims: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
+    npyz::WriteOptions::<f32>::new()
+        .default_dtype()
+        .shape(&dims)
+        .writer(out)
+        .begin_nd()
 }
 
 #[cfg(test)]
