@@ -859,12 +859,28 @@ impl ViewerApp {
         let mut changed = false;
         changed |= ui
             .add(egui::Slider::new(&mut s.flip_prob, 0.0..=1.0).text("Partner flip probability"))
+            .on_hover_text(
+                "Each character is generated together with a partner: an augmented copy of its face \
+                 whose motion is mixed into the character's own (SUHMo's pair mixing). This is the \
+                 chance that the partner is the mirror image of the face; a different draw gives a \
+                 different stream of motion, not a mirrored face on screen.",
+            )
             .changed();
         changed |= ui
             .add(egui::Slider::new(&mut s.rescale_min, 0.1..=1.0).text("Rescale minimum"))
+            .on_hover_text(
+                "The partner is scaled by a random factor between this value and 1: lower values \
+                 make partners more unlike the face, and the character's motion more varied between \
+                 seeds (1 = the partner keeps the face's size).",
+            )
             .changed();
         changed |= ui
             .add(egui::Slider::new(&mut s.translate, 0.0..=1.0).text("Translation range"))
+            .on_hover_text(
+                "How much of the free room around the face the partner may be moved into (0 = the \
+                 partner sits where the face is). Moves the partner only; the character's face starts \
+                 where you placed it.",
+            )
             .changed();
         changed |= ui
             .add(
@@ -872,10 +888,19 @@ impl ViewerApp {
                     .text("Initial velocity")
                     .max_decimals(4),
             )
+            .on_hover_text(
+                "The largest random speed (face widths per frame) the face and its partner start with: \
+                 0 starts from rest, larger values start with a nudge in a random direction.",
+            )
             .changed();
         if self.model_has_latent() {
             changed |= ui
                 .add(egui::Slider::new(&mut s.latent, 0.0..=4.0).text("Latent amplitude"))
+                .on_hover_text(
+                    "Scale of the random latent the model reads every step (its source of variety \
+                     over time): 1 is what it was trained with, 0 a deterministic stream, above 1 \
+                     livelier and less natural motion.",
+                )
                 .changed();
         }
         if ui.button("Default noise").clicked() {
@@ -910,6 +935,9 @@ impl ViewerApp {
                     .text("Playback speed")
                     .logarithmic(true),
             )
+            .on_hover_text(
+                "Plays the 25 fps animation faster or slower; the motion itself does not change.",
+            )
             .changed()
         {
             self.set_speed(speed);
@@ -938,6 +966,10 @@ impl ViewerApp {
                 egui::Slider::new(&mut n, 1..=MAX_CHARACTERS)
                     .text("Characters")
                     .logarithmic(true),
+            )
+            .on_hover_text(
+                "How many characters are animated together (one batched crowd step); the step time \
+                 below shows what that costs on this CPU.",
             )
             .changed()
         {

@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use egui::accesskit::Role;
+use egui_kittest::kittest::NodeT as _;
 use egui_kittest::kittest::Queryable;
 use egui_kittest::Harness;
 use headmotion::KvStorage;
@@ -138,6 +139,28 @@ fn noise_sliders_change_the_animator_settings() {
         h.state().live_settings().unwrap(),
         headmotion::NoiseSettings::default()
     );
+}
+
+#[test]
+fn every_slider_explains_itself_on_hover() {
+    let root = fixture_root("tooltips");
+    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
+    for (slider, says) in [
+        ("Partner flip probability", "mirror image"),
+        ("Rescale minimum", "scaled by a random factor"),
+        ("Translation range", "free room"),
+        ("Initial velocity", "random speed"),
+        ("Playback speed", "25 fps"),
+        ("Characters", "batched crowd step"),
+    ] {
+        // the tooltip text is the slider's accessible description (what a hover shows)
+        let node = h.get_by_role_and_label(Role::Slider, slider);
+        let text = node.accesskit_node().description().unwrap_or_default();
+        assert!(
+            text.contains(says),
+            "`{slider}` has no tooltip saying `{says}`: {text:?}"
+        );
+    }
 }
 
 #[test]
