@@ -134,7 +134,10 @@ impl Model {
             kv_storage: KvStorage::F32,
         };
         if model.info.dtype == weights::Dtype::F16
-            && matches!(KernelPath::Auto.resolve(), KernelPath::Avx512 | KernelPath::Avx2)
+            && matches!(
+                KernelPath::Auto.resolve(),
+                KernelPath::Avx512 | KernelPath::Avx2
+            )
         {
             model.with_storage(WeightStorage::F16)
         } else {

@@ -51,9 +51,7 @@ impl Pool {
     /// A pool of up to `n` workers. A worker the OS refuses to start is counted in
     /// [`Pool::refused`], never a panic.
     pub(crate) fn new(n: usize) -> Pool {
-        Pool::with_spawner(n, |name, f| {
-            std::thread::Builder::new().name(name).spawn(f)
-        })
+        Pool::with_spawner(n, |name, f| std::thread::Builder::new().name(name).spawn(f))
     }
 
     /// [`Pool::new`] with the thread spawner given (tests refuse some spawns).
@@ -132,7 +130,10 @@ impl Pool {
         for k in sent {
             // a worker that died mid-job cannot report: its `report` sender is dropped and `recv`
             // returns, so this never waits forever
-            let done = self.workers[k].done.get_mut().unwrap_or_else(|e| e.into_inner());
+            let done = self.workers[k]
+                .done
+                .get_mut()
+                .unwrap_or_else(|e| e.into_inner());
             match done.recv() {
                 Ok(Ok(())) => {}
                 Ok(Err(p)) => panic = panic.or(Some(p)),
@@ -220,7 +221,11 @@ mod tests {
             })
         }));
         assert!(r.is_err());
-        assert_eq!(finished.load(Ordering::Relaxed), 2, "the other jobs finished first");
+        assert_eq!(
+            finished.load(Ordering::Relaxed),
+            2,
+            "the other jobs finished first"
+        );
         let again = AtomicUsize::new(0);
         pool.run(3, &|_| {
             again.fetch_add(1, Ordering::Relaxed);
@@ -246,7 +251,10 @@ mod timing {
             t.push(t0.elapsed().as_secs_f64() * 1e6);
         }
         t.sort_by(f64::total_cmp);
-        eprintln!("round trip: median {:.1} us, p90 {:.1} us", t[1000], t[1800]);
+        eprintln!(
+            "round trip: median {:.1} us, p90 {:.1} us",
+            t[1000], t[1800]
+        );
         let mut t = Vec::new();
         for _ in 0..200 {
             let t0 = std::time::Instant::now();
@@ -255,6 +263,9 @@ mod timing {
             std::thread::sleep(std::time::Duration::from_millis(5));
         }
         t.sort_by(f64::total_cmp);
-        eprintln!("after 5 ms idle: median {:.1} us, p90 {:.1} us", t[100], t[180]);
+        eprintln!(
+            "after 5 ms idle: median {:.1} us, p90 {:.1} us",
+            t[100], t[180]
+        );
     }
 }

@@ -727,7 +727,16 @@ impl TransformerState {
         if let Some(t) = tap {
             t("head_fc1", head);
         }
-        layer_norm(head, None, rows, m, &w.head_ln.0, &w.head_ln.1, EPS, self.path);
+        layer_norm(
+            head,
+            None,
+            rows,
+            m,
+            &w.head_ln.0,
+            &w.head_ln.1,
+            EPS,
+            self.path,
+        );
         if let Some(t) = tap {
             t("head_ln", head);
         }

@@ -83,7 +83,13 @@ impl KvStorage {
 /// a half scale, stores zeros; NaN stores 0). A value then reads back as `dst s`. Magnitudes up to
 /// about 8e6 keep their scale (a half's range times 127); larger ones saturate. Heads of 16 on the
 /// AVX-512 path: one register per head, the same values; the AVX2 path compiles the portable loop.
-pub fn quantize_i8(src: &[f32], heads: usize, dst: &mut [i8], scales: &mut [u16], path: KernelPath) {
+pub fn quantize_i8(
+    src: &[f32],
+    heads: usize,
+    dst: &mut [i8],
+    scales: &mut [u16],
+    path: KernelPath,
+) {
     let d = src.len() / heads.max(1);
     assert!(
         heads >= 1 && d * heads == src.len() && dst.len() == src.len() && scales.len() >= heads,
@@ -197,7 +203,8 @@ unsafe fn store_f16_avx2(src: &[f32], dst: &mut [u16]) {
         let mut i = 0;
         while i + 8 <= src.len() {
             // imm 0: round to nearest even (F16C takes 3 rounding bits, no exception-suppress flag)
-            let h = _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(_mm256_loadu_ps(src.as_ptr().add(i)));
+            let h =
+                _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(_mm256_loadu_ps(src.as_ptr().add(i)));
             _mm_storeu_si128(dst.as_mut_ptr().add(i) as *mut __m128i, h);
             i += 8;
         }
@@ -1245,10 +1252,7 @@ unsafe fn blocked_g_avx2<T, const G: usize>(
         for i in 0..G {
             let h = h0 + i;
             for hi in 0..2 {
-                let o = _mm256_mul_ps(
-                    _mm256_add_ps(o0[i][hi], o1[i][hi]),
-                    _mm256_set1_ps(inv[i]),
-                );
+                let o = _mm256_mul_ps(_mm256_add_ps(o0[i][hi], o1[i][hi]), _mm256_set1_ps(inv[i]));
                 _mm256_storeu_ps(out.as_mut_ptr().add(h * 16 + 8 * hi), o);
             }
         }
@@ -1560,7 +1564,18 @@ mod tests {
                 KvStorage::F32 => {
                     kc[slot * e..(slot + 1) * e].copy_from_slice(ks);
                     vc[slot * e..(slot + 1) * e].copy_from_slice(vs);
-                    attend_cached(qt, &kc, &vc, cap, n, slot, heads, &mut out, &mut scores, path);
+                    attend_cached(
+                        qt,
+                        &kc,
+                        &vc,
+                        cap,
+                        n,
+                        slot,
+                        heads,
+                        &mut out,
+                        &mut scores,
+                        path,
+                    );
                 }
                 KvStorage::F16 => {
                     store_f16(ks, &mut kh[slot * e..(slot + 1) * e], path);
@@ -1752,11 +1767,11 @@ mod tests {
             .collect();
         for storage in KvStorage::ALL {
             for (i, &case) in [
-                    (70, 64, 4, 64), // the shipped Transformer's sizes
-                    (45, 64, 4, 20), // 2 blocks, the second partly used
-                    (10, 32, 2, 8),
-                    (5, 16, 1, 3),
-                    (40, 128, 8, 16),
+                (70, 64, 4, 64), // the shipped Transformer's sizes
+                (45, 64, 4, 20), // 2 blocks, the second partly used
+                (10, 32, 2, 8),
+                (5, 16, 1, 3),
+                (40, 128, 8, 16),
                 (9, 12, 3, 4), // heads of 4: the portable loop always
             ]
             .iter()
@@ -1768,7 +1783,10 @@ mod tests {
                     if path.is_some_and(|p| blocked_supported(case.1, case.2, p)) {
                         let first = simd.get_or_insert_with(|| out.clone());
                         assert!(
-                            first.iter().zip(&out).all(|(a, b)| a.to_bits() == b.to_bits()),
+                            first
+                                .iter()
+                                .zip(&out)
+                                .all(|(a, b)| a.to_bits() == b.to_bits()),
                             "{storage:?} {case:?}: {path:?} bits differ from the other SIMD kernel"
                         );
                     }
@@ -1783,7 +1801,18 @@ mod tests {
         // heads 2 x cap 2^63 wraps to 0 in release builds: empty slices must not pass
         let cap = 1usize << 63;
         let (mut out, mut scores) = (vec![0.0f32; 32], vec![]);
-        attend_blocked::<f32>(&[0.0; 32], &[], &[], cap, 1, 2, &mut out, &mut scores, Ahead::NONE, KernelPath::Auto);
+        attend_blocked::<f32>(
+            &[0.0; 32],
+            &[],
+            &[],
+            cap,
+            1,
+            2,
+            &mut out,
+            &mut scores,
+            Ahead::NONE,
+            KernelPath::Auto,
+        );
     }
 
     #[test]
@@ -1792,27 +1821,79 @@ mod tests {
         for path in KernelPath::supported() {
             let f32_case = std::panic::catch_unwind(|| {
                 let (mut out, mut scores) = (vec![0.0f32; 32], vec![]);
-                attend_blocked::<f32>(&[0.0; 32], &[], &[], cap, 1, 2, &mut out, &mut scores, Ahead::NONE, path);
+                attend_blocked::<f32>(
+                    &[0.0; 32],
+                    &[],
+                    &[],
+                    cap,
+                    1,
+                    2,
+                    &mut out,
+                    &mut scores,
+                    Ahead::NONE,
+                    path,
+                );
             });
             let f16_case = std::panic::catch_unwind(|| {
                 let (mut out, mut scores) = (vec![0.0f32; 32], vec![]);
-                attend_blocked::<u16>(&[0.0; 32], &[], &[], cap, 1, 2, &mut out, &mut scores, Ahead::NONE, path);
+                attend_blocked::<u16>(
+                    &[0.0; 32],
+                    &[],
+                    &[],
+                    cap,
+                    1,
+                    2,
+                    &mut out,
+                    &mut scores,
+                    Ahead::NONE,
+                    path,
+                );
             });
             let i8_case = std::panic::catch_unwind(|| {
                 let (mut out, mut scores) = (vec![0.0f32; 32], vec![0.0f32; 64]);
                 // windows long enough for a 16-slot cap, scales claimed for 2^63 slots
                 let (k, v) = (vec![0i8; 16 * 32], vec![0i8; 16 * 32]);
-                attend_blocked_i8(&[0.0; 32], &k, &[], &v, &[], cap, 1, 2, &mut out, &mut scores, Ahead::NONE, path);
+                attend_blocked_i8(
+                    &[0.0; 32],
+                    &k,
+                    &[],
+                    &v,
+                    &[],
+                    cap,
+                    1,
+                    2,
+                    &mut out,
+                    &mut scores,
+                    Ahead::NONE,
+                    path,
+                );
             });
             let cached = std::panic::catch_unwind(|| {
                 let (mut out, mut scores) = (vec![0.0f32; 32], vec![0.0f32; 4]);
-                attend_cached(&[0.0; 32], &[], &[], 1 << 60, 1, 0, 2, &mut out, &mut scores, path);
+                attend_cached(
+                    &[0.0; 32],
+                    &[],
+                    &[],
+                    1 << 60,
+                    1,
+                    0,
+                    2,
+                    &mut out,
+                    &mut scores,
+                    path,
+                );
             });
             let deq = std::panic::catch_unwind(|| {
                 let mut dst = vec![0.0f32; 32];
                 dequantize_i8(&[0i8; 32], &[], 2, 1 << 63, &mut dst);
             });
-            for (what, r) in [("f32", f32_case), ("f16", f16_case), ("i8", i8_case), ("cached", cached), ("dequantize", deq)] {
+            for (what, r) in [
+                ("f32", f32_case),
+                ("f16", f16_case),
+                ("i8", i8_case),
+                ("cached", cached),
+                ("dequantize", deq),
+            ] {
                 assert!(r.is_err(), "{path} {what}: overflowing sizes were accepted");
             }
         }
@@ -1836,7 +1917,11 @@ mod tests {
                 quantize_i8_portable(&x, heads, &mut b, &mut sb);
                 for path in KernelPath::supported() {
                     quantize_i8(&x, heads, &mut a, &mut sa, path);
-                    assert_eq!((&a, &sa), (&b, &sb), "{path} e {e} heads {heads} case {case}");
+                    assert_eq!(
+                        (&a, &sa),
+                        (&b, &sb),
+                        "{path} e {e} heads {heads} case {case}"
+                    );
                 }
                 let d = e / heads;
                 for h in 0..heads {

@@ -87,9 +87,7 @@ impl KernelPath {
             self
         };
         match p {
-            KernelPath::Avx512 if !KernelPath::Avx512.is_supported() => {
-                KernelPath::Avx2.resolve()
-            }
+            KernelPath::Avx512 if !KernelPath::Avx512.is_supported() => KernelPath::Avx2.resolve(),
             KernelPath::Avx2 if !KernelPath::Avx2.is_supported() => KernelPath::Portable,
             KernelPath::Auto => KernelPath::Portable, // process_default never returns Auto
             p => p,
@@ -264,10 +262,16 @@ mod tests {
     fn names_round_trip_and_resolution_never_runs_a_missing_path() {
         for p in [KernelPath::Auto].into_iter().chain(KernelPath::CONCRETE) {
             assert_eq!(KernelPath::parse(p.as_str()), Some(p));
-            assert_eq!(KernelPath::parse(&format!(" {} ", p.as_str().to_uppercase())), Some(p));
+            assert_eq!(
+                KernelPath::parse(&format!(" {} ", p.as_str().to_uppercase())),
+                Some(p)
+            );
             let r = p.resolve();
             assert_ne!(r, KernelPath::Auto);
-            assert!(r.is_supported(), "{p} resolved to {r}, which this CPU lacks");
+            assert!(
+                r.is_supported(),
+                "{p} resolved to {r}, which this CPU lacks"
+            );
         }
         assert_eq!(KernelPath::parse("sse9"), None);
         assert_eq!(KernelPath::Portable.resolve(), KernelPath::Portable);
@@ -284,7 +288,9 @@ mod tests {
     fn the_fma_peak_is_positive_on_every_path() {
         let now = std::time::Instant::now;
         for p in KernelPath::supported() {
-            let g = fma_peak_gflops(p, 3, now, |t: &std::time::Instant| t.elapsed().as_secs_f64());
+            let g = fma_peak_gflops(p, 3, now, |t: &std::time::Instant| {
+                t.elapsed().as_secs_f64()
+            });
             assert!(g.is_finite() && g > 0.0, "{p}: {g}");
         }
     }

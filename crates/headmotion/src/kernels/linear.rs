@@ -688,7 +688,10 @@ unsafe fn mask8(valid: usize) -> std::arch::x86_64::__m256i {
     use std::arch::x86_64::*;
     let v = valid.min(8) as i32;
     // lane j is active (all ones) when j < v
-    _mm256_cmpgt_epi32(_mm256_set1_epi32(v), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7))
+    _mm256_cmpgt_epi32(
+        _mm256_set1_epi32(v),
+        _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+    )
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -978,7 +981,9 @@ mod tests {
     fn the_microkernel_peak_is_positive_on_every_path() {
         let now = std::time::Instant::now;
         for path in KernelPath::supported() {
-            let g = sgemm_peak_gflops(path, 3, now, |t: &std::time::Instant| t.elapsed().as_secs_f64());
+            let g = sgemm_peak_gflops(path, 3, now, |t: &std::time::Instant| {
+                t.elapsed().as_secs_f64()
+            });
             assert!(g.is_finite() && g > 0.0, "{path}: {g}");
         }
     }

@@ -204,7 +204,11 @@ mod tests {
                 // the pointwise part gives the same bits on every path (same gates in)
                 let (mut h2, mut c2) = (vec![0.0; rows * hidden], c0.clone());
                 lstm_pointwise(&gates, rows, hidden, &mut c2, &mut h2, KernelPath::Portable);
-                assert_eq!((&h, &c), (&h2, &c2), "{path}: pointwise bits differ from portable");
+                assert_eq!(
+                    (&h, &c),
+                    (&h2, &c2),
+                    "{path}: pointwise bits differ from portable"
+                );
                 first.get_or_insert((h, c));
             }
         }

@@ -158,7 +158,16 @@ mod tests {
     #[test]
     #[should_panic(expected = "layer_norm: slices shorter")]
     fn overflowing_sizes_are_refused_not_wrapped() {
-        layer_norm(&mut [], None, 1 << 62, 8, &[0.0; 8], &[0.0; 8], EPS, KernelPath::Auto);
+        layer_norm(
+            &mut [],
+            None,
+            1 << 62,
+            8,
+            &[0.0; 8],
+            &[0.0; 8],
+            EPS,
+            KernelPath::Auto,
+        );
     }
 
     #[test]
@@ -173,7 +182,16 @@ mod tests {
             let mut want = vec![0.0; rows * n];
             layer_norm_naive(&sum, rows, n, &w, &b, EPS, &mut want);
             let mut portable = x.clone();
-            layer_norm(&mut portable, Some(&res), rows, n, &w, &b, EPS, KernelPath::Portable);
+            layer_norm(
+                &mut portable,
+                Some(&res),
+                rows,
+                n,
+                &w,
+                &b,
+                EPS,
+                KernelPath::Portable,
+            );
             for path in KernelPath::supported() {
                 let mut got = x.clone();
                 layer_norm(&mut got, Some(&res), rows, n, &w, &b, EPS, path);
