@@ -111,6 +111,14 @@ impl Face {
         })
     }
 
+    /// [`Face::from_points`] from glam points (the type the frames are also offered as,
+    /// [`crate::Crowd::frame_vec2`]).
+    ///
+    /// Errors: as [`Face::from_points`].
+    pub fn from_vec2(points: &[glam::Vec2; N_POINTS]) -> Result<Face, Error> {
+        Face::from_points(&points.map(|p| p.to_array()))
+    }
+
     /// A face already in model space (every coordinate in `[0, 1]`): the identity mapping.
     ///
     /// Errors: as [`Face::from_points`], and [`Error::BadFace`] if a point is outside `[0, 1]`.

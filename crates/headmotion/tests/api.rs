@@ -624,3 +624,14 @@ fn threads_give_frames_bit_identical_to_one_thread() {
         Crowd::with_threads(model, vec![CharacterSpec::new(pixel_face(0.0), 0)], 0).unwrap_err();
     assert!(err.to_string().contains("threads"), "{err}");
 }
+
+#[test]
+fn a_face_from_glam_points_is_the_face_from_arrays() {
+    let pts = headmotion::landmarks::template_face();
+    let v = pts.map(headmotion::glam::Vec2::from_array);
+    let (a, b) = (Face::from_points(&pts).unwrap(), Face::from_vec2(&v).unwrap());
+    assert_eq!(a.points(), b.points());
+    assert_eq!(a.mapping(), b.mapping());
+    let bad = v.map(|_| headmotion::glam::Vec2::ZERO);
+    assert!(Face::from_vec2(&bad).is_err(), "an all-zero face is refused");
+}
