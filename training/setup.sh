@@ -15,4 +15,6 @@ if [ ! -x .venv/bin/python ]; then
   "$uv_bin" venv --python "$py" .venv
 fi
 "$uv_bin" pip install --python .venv/bin/python -r training/requirements.txt
+# `training` importable from any folder (pyproject.toml; editable, so the repository's files are used)
+"$uv_bin" pip install --python .venv/bin/python --no-deps -e .
 .venv/bin/python -c "import torch, numpy, dlib, av; print('setup: ok, torch', torch.__version__, 'dlib', dlib.__version__)"
