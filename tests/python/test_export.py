@@ -62,7 +62,9 @@ def test_standardisation_is_folded(tmp_path, kind, variant):
     meta = export.save(gen, tmp_path / "w.safetensors")
     back = export.load(tmp_path / "w.safetensors")
     assert back.io_meta() == {"pos_centre": 0.0, "pos_std": 1.0, "vel_std": 1.0, "out_std": 1.0, "basis": 0}
-    assert torch.allclose(run(back), ref, atol=2e-6, rtol=0)
+    # folding rescales the weights, so the float rounding differs: 2.3e-6 on an AMD EPYC's PyTorch kernels
+    # (1.2e-7 to 3e-7 for the other cases), well below the 1e-4 the standardisation itself makes
+    assert torch.allclose(run(back), ref, atol=1e-5, rtol=0)
     assert json.loads(meta["train"])["standardisation_folded"]["vel_std"] == pytest.approx(0.0045)
     plain = trained_like(kind, variant=variant)                      # same weights, identity standardisation
     assert not torch.allclose(run(plain), ref, atol=1e-4)            # so the standardisation mattered
@@ -217,7 +219,8 @@ def test_fixture_set_is_complete():
         assert f"{spec.name}.fixture.safetensors" in names
         assert (fixtures.DEFAULT_OUT / f"{spec.name}.safetensors").is_file()
     total = sum(p.stat().st_size for p in fixtures.DEFAULT_OUT.iterdir())
-    assert total < 5e6, f"fixture folder grew to {total / 1e6:.1f} MB"   # 4.4 MB with the latent fixtures
+    # 4.4 MB with the latent fixtures, 5.7 MB with the shipped Transformer head sizes (E 64, 1.3 MB)
+    assert total < 6.5e6, f"fixture folder grew to {total / 1e6:.1f} MB"
 
 
 @pytest.mark.parametrize("path", _fixture_files(), ids=lambda p: p.name)
