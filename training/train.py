@@ -135,6 +135,7 @@ class TrainConfig:
     init_from: str = ""           # start from this checkpoint's networks (G, EMA, Ds; new latent inputs at 0)
     w_moments: float = 0.0        # long horizon: weight of the G loss matching real speed and spread per state dim
     d_warmup: int = 0             # long horizon: first iterations that train the Ds alone (G frozen; for --init-from weights)
+    init_optim: bool = False      # --init-from a checkpoint: also take its Adam states (G and D) when they fit
     threads: int = 1
     device: str = "cpu"           # auto | cpu | cuda (training.devices); the CLI's default is auto
     out: str = ""
@@ -490,7 +491,31 @@ def init_from(trainer: "Trainer", path: str) -> str:
         except RuntimeError as e:
             raise TrainError(f"--init-from: the discriminators do not match ({e}); use the same recipe") from e
     note = f"networks from {path} (iteration {ck.get('iter')})"
+    if trainer.cfg.init_optim:
+        note += ", " + _init_optimisers(trainer, ck, grown)
     return note + (f", latent columns added to {', '.join(grown)}" if grown else "")
+
+
+def _init_optimisers(trainer: "Trainer", ck: dict, grown) -> str:
+    """``--init-optim``: the Adam states of checkpoint ``ck`` (a branching point such as
+    ``checkpoints-shared/rnn-warmup.pt``: G, D, EMA and optimisers after a D warm-up), so every arm branched
+    from it continues the same optimiser moments. A network whose parameters changed shape (grown latent
+    columns, another recipe's Ds) keeps a fresh optimiser; the note says which were taken."""
+    taken = []
+    opt = ck.get("opt") or {}
+    pairs = [("g", trainer.opt_g, not grown), ("d", trainer.opt_d, trainer.ds is not None and bool(ck.get("d")))]
+    for name, o, fits in pairs:
+        if o is None or not fits or not opt.get(name):
+            continue
+        try:
+            o.load_state_dict(opt[name])
+        except (ValueError, RuntimeError, KeyError):
+            continue
+        taken.append(name.upper())
+    for o, lr in ((trainer.opt_g, trainer.cfg.lr_g), (trainer.opt_d, trainer.cfg.lr_d)):
+        for g in (o.param_groups if o is not None else []):
+            g["lr"] = lr     # the learning rates are this run's, not the checkpoint's
+    return f"optimiser states of {', '.join(taken) or 'none'} taken"
 
 
 def _finite_module(m: torch.nn.Module | None) -> bool:
@@ -1341,6 +1366,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--d-warmup", type=int, default=d["d_warmup"].default,
                     help="long horizon: train the discriminators alone for this many first iterations (G frozen), "
                          "for a generator started from a weights file (--init-from X.safetensors)")
+    ap.add_argument("--init-optim", action="store_true",
+                    help="with --init-from a checkpoint: also continue its Adam states (G, D) where they fit")
     ap.add_argument("--d-steps", type=int, default=d["d_steps"].default,
                     help="discriminator updates per generator update")
     ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")
@@ -1391,7 +1418,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                 slow_d=not args.no_slow_d, augment_d=not args.no_augment_d, ema=args.ema, r1=args.r1,
                 val_long_s=args.val_long_s, leak_s=args.leak_s, w_bound=args.w_bound, device=args.device,
                 d_jitter=args.d_jitter, init_from=args.init_from, w_moments=args.w_moments,
-                d_warmup=args.d_warmup)
+                d_warmup=args.d_warmup, init_optim=args.init_optim)
     if args.resume:
         if not args.out:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")

@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Issue 27 (a two-rate SUHMo): the shared branching point and the arms branched from it.
+#   bash scripts/train_issue27.sh warmup          the discriminators warmed up once (200 iterations, G frozen)
+#                                                 against the shipped SUHMo-RNN with the round-3 recipe
+#                                                 (scripts/train_round3.sh rnn-latent); its last.pt is copied to
+#                                                 checkpoints-shared/rnn-warmup.pt (G, D, EMA, optimisers), committed.
+#   bash scripts/train_issue27.sh control SEED MINUTES
+#                                                 the control arm: the round-3 recipe unchanged, branched from
+#                                                 checkpoints-shared/rnn-warmup.pt (networks and Adam states,
+#                                                 --init-optim), this seed, no further D warm-up.
+# A run resumes from runs/issue27/NAME/last.pt when it exists, else from checkpoints-shared/NAME-last.pt (the
+# committed checkpoint of an unfinished run: a fresh clone keeps no ignored file), else starts.
+# One thread (OMP_NUM_THREADS=1): the machine's other core belongs to someone else.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+export OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE
+py=.venv/bin/python
+recipe=(--kind suhmo-rnn --variant gan --state semantic --streams 4 --leak-s 4 --ema 0.999 --lr-d 4e-4 --w-bound 5
+        --val-long-s 60 --val-n 128 --val-every 250 --face-model assets/state/face_model.safetensors
+        --d-jitter 0 --latent 8 --latent-hold 20 --no-progress --threads 1)
+case "${1:-}" in
+  warmup)
+    out=runs/issue27/rnn-warmup
+    $py -m training.train "${recipe[@]}" --seed 0 --init-from assets/models/suhmo-rnn.safetensors \
+        --d-warmup 200 --max-iters 200 --minutes 60 --out "$out"
+    cp "$out/last.pt" checkpoints-shared/rnn-warmup.pt
+    ls -l checkpoints-shared/rnn-warmup.pt ;;
+  control)
+    seed="$2"; minutes="$3"; name="control-s$seed"; out="runs/issue27/$name"
+    if [ ! -f "$out/last.pt" ] && [ -f "checkpoints-shared/$name-last.pt" ]; then
+      mkdir -p "$out"; cp "checkpoints-shared/$name-last.pt" "$out/last.pt"
+    fi
+    if [ -f "$out/last.pt" ]; then
+      exec $py -m training.train --out "$out" --resume --minutes "$minutes" --no-progress --lr-d 4e-4 --threads 1
+    fi
+    exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/rnn-warmup.pt \
+        --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" ;;
+  *) echo "usage: $0 warmup | control SEED MINUTES" >&2; exit 2 ;;
+esac
