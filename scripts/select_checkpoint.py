@@ -8,8 +8,13 @@ free-run through the crate CLI by ``python -m training.evaluate long --quick --p
 references x 2 seeds, minutes 1 and 10, judged against the val people (the floor row is test vs val).
 Score per candidate, lower is better, summed over minutes 1 and 10:
 
-    FTD-20 / floor FTD-20  +  |log speed ratio|  +  mean |log band ratio| (pose and non-rigid, 0.1-0.5,
-    0.5-2 and 2-6 Hz: the acceptance bands)
+    FTD-20 / floor FTD-20  +  |log speed ratio|  +  band distance: the mean over the band-rule cells of
+    0.1-0.5, 0.5-2 and 2-6 Hz (pooled pose and non-rigid, x, y, log-scale, roll, the leading modes) of how
+    far, in log units, the median stream lies outside the real people's interquartile range (0 inside;
+    METRICS.md Long-horizon drift)
+
+The table also gives the mean score of the candidates (``--last 3``: the mean of the last 3 EMA
+checkpoints, the arms' comparison score of issue 27).
 
 Writes ``select.md`` / ``select.json`` into ``--out`` (with the long report of every candidate) and prints
 the chosen checkpoint; ship it with ``python -m training.ship RUN_DIR NAME --checkpoint PATH``.
@@ -60,6 +65,22 @@ def candidates(run: Path, last: int, top: int = 0) -> list[Path]:
     return [p for p in (run / "best.pt", run / "last.pt") if p.is_file()]
 
 
+def band_distances(r: dict) -> list[float]:
+    """Per band-rule cell of the acceptance bands: log distance of the median stream outside the real
+    interquartile range (0 inside); a minute without the band rule (an old long.json) falls back to
+    |log mean ratio| of pose and non-rigid."""
+    cells = r.get("band_rule")
+    if not cells:
+        return [abs(math.log(max(r[f"{k}_{b}"], 1e-9))) for k in ("pose", "shape") for b in BANDS]
+    out = []
+    for key, c in cells.items():
+        if not key.endswith(tuple("_" + b for b in BANDS)):
+            continue
+        v = max(c["value"], 1e-9) if c["value"] == c["value"] else 1e-9
+        out.append(max(0.0, math.log(max(c["q25"], 1e-12) / v), math.log(v / max(c["q75"], 1e-12))))
+    return out
+
+
 def score(row: dict, floor: dict) -> tuple[float, dict]:
     """The selection score of one long-report row and its parts per minute."""
     total, parts = 0.0, {}
@@ -67,10 +88,10 @@ def score(row: dict, floor: dict) -> tuple[float, dict]:
         r, f = row["minutes"][m], floor["minutes"][m]
         ftd = r["ftd_20"] / max(f["ftd_20"], 1e-9)
         spd = abs(math.log(max(r["speed_ratio"], 1e-9)))
-        bands = [abs(math.log(max(r[f"{k}_{b}"], 1e-9))) for k in ("pose", "shape") for b in BANDS]
+        bands = band_distances(r)
         s = ftd + spd + sum(bands) / len(bands)
         parts[m] = {"ftd_20": r["ftd_20"], "ftd_20_floor_x": ftd, "speed_ratio": r["speed_ratio"],
-                    "band_log_mean": sum(bands) / len(bands), "score": s}
+                    "band_distance": sum(bands) / len(bands), "score": s}
         total += s
     return total, parts
 
@@ -110,13 +131,16 @@ def main(argv=None) -> int:
                       "minutes": parts, "passes": {m: sum(v["pass"] for v in rows[c.stem]["checks"][m].values())
                                                    for m in MINUTES}})
     best = min(table, key=lambda r: r["score"])
+    mean = sum(r["score"] for r in table) / len(table)
     doc = {"run": str(args.run), "chosen": best["checkpoint"], "rule": __doc__.split("Score per candidate")[1].strip(),
-           "candidates": table}
+           "mean_score": mean, "candidates": table}
     (out / "select.json").write_text(json.dumps(doc, indent=1) + "\n")
     lines = [f"# Checkpoint selection: {args.run}", "",
              "Made by `scripts/select_checkpoint.py` (long-stream quick score on the val people, minutes 1 and 10, "
              "8 references x 2 seeds; lower is better). Score per minute = FTD-20 / floor + |log speed ratio| + "
-             "mean |log band ratio| over the six acceptance bands."
+             "band distance (mean over the band-rule cells of 0.1-0.5, 0.5-2 and 2-6 Hz of the log distance of the "
+             f"median stream outside the real people's interquartile range, 0 inside). Mean over the {len(table)} "
+             f"candidates: **{mean:.2f}**."
              + (f" Candidates: the {args.top} snapshots with the lowest in-training val score." if args.top else ""), "",
              "| checkpoint | score | FTD-20 m1 (x floor) | FTD-20 m10 (x floor) | speed m1 | speed m10 | bands m1 | bands m10 | rules passed m1/m10 |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
@@ -125,7 +149,7 @@ def main(argv=None) -> int:
         mark = " **(chosen)**" if r is best else ""
         lines.append(f"| {Path(r['checkpoint']).name}{mark} | {r['score']:.2f} | {a['ftd_20']:.1f} ({a['ftd_20_floor_x']:.2f}) | "
                      f"{b['ftd_20']:.1f} ({b['ftd_20_floor_x']:.2f}) | {a['speed_ratio']:.2f} | {b['speed_ratio']:.2f} | "
-                     f"{a['band_log_mean']:.2f} | {b['band_log_mean']:.2f} | {r['passes']['1']}/{r['passes']['10']} |")
+                     f"{a['band_distance']:.2f} | {b['band_distance']:.2f} | {r['passes']['1']}/{r['passes']['10']} |")
     (out / "select.md").write_text("\n".join(lines) + "\n")
     print(f"select: chosen {best['checkpoint']} (score {best['score']:.2f}); wrote {out / 'select.md'}")
     return 0

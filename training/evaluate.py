@@ -88,17 +88,23 @@ class RealData:
         """Every piece of the three splits (the long-stream band reference pools them)."""
         return [*self.train, *self.val, *self.test]
 
+    def outside_train(self) -> set:
+        """The people outside real_train (the band rule is also reported against them alone)."""
+        train = {p.person for p in self.train}
+        return {p.person for p in (*self.val, *self.test) if p.person not in train}
+
 
 def load_real(data_dir: str | None, test_data: str | None) -> RealData:
     """real_train and real_val from ``data_dir`` (default ../shared/data); real_test from its test split, or
     every clip of ``test_data`` when that is another folder of landmark npz."""
     from . import data
 
-    d = Path(data_dir) if data_dir else data.DEFAULT_DATA_DIR
+    d = data_dir or None                           # None: the default folders (data.data_folders)
     train = data.load_pieces(d, split="train")
     val = data.load_pieces(d, split="val")
-    if test_data is None or Path(test_data).resolve() == d.resolve():
-        test, src = data.load_pieces(d, split="test"), f"{d} (test split)"
+    folders = {f.resolve() for f in data.data_folders(d)}
+    if test_data is None or Path(test_data).resolve() in folders:
+        test, src = data.load_pieces(d, split="test"), f"{data.describe_data(d)} (test split)"
     else:
         test, src = data.load_pieces(test_data, split=None), f"{test_data} (every clip)"
     for name, ps in (("train", train), ("val", val), ("test", test)):
@@ -314,7 +320,11 @@ def evaluate(rows: list[Row], real: RealData, frozen: M.FrozenTierA, enc, st: Se
         lreal = LE.real_stats(real.test, frozen, lag, seed=11)
         lfloor = LE.real_stats(real.val, frozen, min(lag, LE.longest_lag(real.val)), seed=12)
         band_pieces = real.every()
-        LE.use_band_reference(lreal, LE.band_reference(band_pieces))
+        try:
+            oref = LE.band_reference(band_pieces, frozen=frozen, only_people=real.outside_train())
+        except LE.LongEvalError:
+            oref = None
+        LE.use_band_reference(lreal, LE.band_reference(band_pieces, frozen=frozen), oref)
     except LE.LongEvalError as e:  # too little long real data for the long-horizon reference
         log(f"warning: the 60-s view is skipped: {e}")
         lreal = None
@@ -329,7 +339,7 @@ def evaluate(rows: list[Row], real: RealData, frozen: M.FrozenTierA, enc, st: Se
         drift_floor = M.frechet_distance(lfloor.shape_a[rng.choice(len(lfloor.shape_a), ns, replace=False)],
                                          lreal.shape_a[rng.choice(len(lreal.shape_a), ns, replace=False)])
         fl = LE.score(lfloor, lreal, drift_floor, n_ftd, n_shape)
-        fl.update(LE.floor_band_metrics(real.val, band_pieces))
+        fl.update(LE.floor_band_metrics(real.val, band_pieces, frozen, real.outside_train()))
         res[REAL_FLOOR]["drift"] = {"metrics": fl, "checks": LE.checks(fl),
                                     "pass": all(c["pass"] for c in LE.checks(fl).values())}
     for r in rows:
@@ -561,8 +571,8 @@ def write_report(out: Path, result: dict, st: Settings, info: dict) -> None:
         L.append("")
     L += ["Metric meanings:", ""] + [f"- `{k}` ({v[0]}): {v[1]}" for k, v in METRIC_INFO.items()] + [""]
     L += ["## Diversity (APD) and the 60-s view of the long-horizon rules", "",
-          "| method | APD (IOD) | speed | worst band ratio | pose in real 99% | shape FD / floor | out of frame | pass |",
-          "|---|---|---|---|---|---|---|---|"]
+          "| method | APD (IOD) | speed | bands inside real IQR (all / outside train) | worst mean band ratio | pose in real 99% | shape FD / floor | out of frame | pass |",
+          "|---|---|---|---|---|---|---|---|---|"]
     for n in order:
         dr = rows[n].get("drift") or {}
         if not dr:
@@ -571,7 +581,9 @@ def write_report(out: Path, result: dict, st: Settings, info: dict) -> None:
         bands = [m.get(f"{k}_{b}", np.nan) for k in ("pose", "shape") for b in LE.BAND_NAMES]
         worst = max(bands, key=lambda v: abs(np.log(max(v, 1e-30))) if np.isfinite(v) else np.inf)
         fails = [k for k, c in dr["checks"].items() if not c["pass"]]
-        L.append(f"| {n} | {fmt(rows[n].get('apd'), 4)} | {m.get('speed_ratio', np.nan):.3g} | {worst:.3g} | "
+        iq = [m.get(k) for k in ("band_rule_summary", "band_rule_outside_train_summary")]
+        iqr = " / ".join(f"{x['inside']}/{x['total']}" for x in iq if x) or "n/a"
+        L.append(f"| {n} | {fmt(rows[n].get('apd'), 4)} | {m.get('speed_ratio', np.nan):.3g} | {iqr} | {worst:.3g} | "
                  f"{m.get('pose_in_range', np.nan):.3f} | {m.get('shape_fd_ratio', np.nan):.3g} | {m['out_of_frame']:.3f} | "
                  f"{'yes' if dr['pass'] else 'no: ' + ', '.join(fails)} |")
     seg = min(LE.SEGMENT, st.drift_frames - 1)
@@ -579,7 +591,10 @@ def write_report(out: Path, result: dict, st: Settings, info: dict) -> None:
           f"{seg} frames are judged against real people with the rules of `python -m training.evaluate long` "
           f"(METRICS.md Long-horizon drift; {', '.join(LE.RULES[k] for k in LE.RULES if k != 'ftd_20_growth')}). "
           f"Shape-FD floor (change of the shape features, real_val vs real_test): {result.get('drift_shape_fd_floor', float('nan')):.2f}. "
-          "Minutes 10 to 60: `python -m training.evaluate long`.", "",
+          "Minutes 10 to 60: `python -m training.evaluate long`. `bands inside real IQR`: of the 40 band cells (pooled "
+          "pose and non-rigid, x, y, log-scale, roll and the 4 leading modes, 4 bands each), how many have the median "
+          "over the streams inside the real people's interquartile range (all people with pieces of >= 10 s / the "
+          "people outside train); `worst mean band ratio` (generated mean / mean real person) is a diagnostic.", "",
           "## Plots", ""]
     L += [f"![{p.stem}]({p.name})" for p in plots]
     (out / "report.md").write_text("\n".join(L) + "\n")
@@ -854,10 +869,16 @@ def default_long_models() -> list[str]:
             for p in sorted((ROOT / "assets" / d).glob("*.safetensors"))]
 
 
-def long_source(spec: str, cli_path, python_minutes: int) -> LE.Source:
-    """``NAME=PATH`` -> a Source: the Rust CLI for crate models, PyTorch for actor/hitdvae."""
+def long_source(spec: str, cli_path, python_minutes: int, python: bool = False) -> LE.Source:
+    """``NAME=PATH`` -> a Source: the Rust CLI for crate models, PyTorch for actor/hitdvae (and for crate
+    models with ``python``: ``training.models.generate``, the reference inference of SPEC.md section 6, for a
+    machine without the built CLI; no bound count then)."""
     name, path, meta = model_spec(spec)
     info = {"path": str(path), "sha256": M.sha256_file(path), **{k: meta.get(k, "") for k in ("kind", "variant", "version")}}
+    if python and meta.get("kind") not in ("actor", "hitdvae"):
+        row = model_row(spec)
+        return LE.python_source(name or path.stem, "model", row.generate, None,
+                               {**info, "runs_in": "PyTorch (training.models.generate, --python)"}, batch_refs=True)
     if meta.get("kind") in ("actor", "hitdvae"):
         row = model_row(spec)
         return LE.python_source(name or path.stem, "model", row.generate, python_minutes,
@@ -875,7 +896,7 @@ def run_long(args, argv, log) -> int:
     if cli is not None and not cli.is_file():
         raise EvaluateError(f"--cli {cli} does not exist; build it with `cargo build --release -p headmotion-cli`")
     specs = default_long_models() if args.models is None else args.models
-    sources = [long_source(sp, cli, st.python_minutes) for sp in specs]
+    sources = [long_source(sp, cli, st.python_minutes, python=args.python) for sp in specs]
     names = [b.strip() for b in args.baselines.split(",") if b.strip()]
     real = load_real(args.data, args.test_data)
     frozen, amp = load_frozen(lambda: real, log=log)
@@ -890,12 +911,12 @@ def run_long(args, argv, log) -> int:
     judged, other = (real.val, real.test) if args.people == "val" else (real.test, real.val)
     floor_name = REAL_FLOOR if args.people == "test" else "real (test vs val)"
     result = LE.run(rows, judged, other, frozen, st, log=log, floor_name=floor_name,
-                    band_pieces=real.every())
+                    band_pieces=real.every(), outside_people=real.outside_train())
     info = {"command": "python -m training.evaluate " + " ".join(argv),
             "test_data": real.source if args.people == "test" else "the val split (checkpoint selection)",
             "frozen_sha256": M.sha256_file(FROZEN_PATH), "cli": (str(cli_used.resolve().relative_to(ROOT)) if cli_used and cli_used.resolve().is_relative_to(ROOT)
                     else str(cli_used) if cli_used else "not found"),
-            "seconds": time.time() - t_start}
+            "seconds": time.time() - t_start, "python": bool(args.python)}
     LE.write_report(Path(args.out), result, info, cli_used)
     log(f"wrote {args.out}/long.md in {time.time() - t_start:.0f} s")
     return 0
@@ -952,6 +973,9 @@ def build_parser() -> argparse.ArgumentParser:
     lg.add_argument("--people", choices=("test", "val"), default="test",
                     help="whom the streams are judged against: test (reports) or val (checkpoint selection; "
                          "the floor row is then test vs val)")
+    lg.add_argument("--python", action="store_true",
+                    help="run crate models through PyTorch (training.models.generate) instead of the headmotion CLI "
+                         "(slower; no bound count)")
     lg.add_argument("--cli", default=None, help="the headmotion binary (default target/release/headmotion, then PATH)")
     lg.add_argument("--out", default="reports/long", help="output folder")
     lg.add_argument("--test-data", default=None, help="folder of landmark npz used as real_test (default: the test split of --data)")

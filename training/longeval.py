@@ -66,7 +66,10 @@ SEGMENT = 500          # frames analysed at each minute (the 20 s ending at it)
 NPERSEG = 250          # Welch segment: 10 s, resolution 0.1 Hz
 BANDS = ((0.1, 0.5), (0.5, 2.0), (2.0, 6.0), (6.0, 12.5))
 BAND_NAMES = tuple(f"{lo:g}_{hi:g}" for lo, hi in BANDS)
-BAND_KEYS = tuple(f"{k}_{b}" for k in ("pose", "shape") for b in BAND_NAMES)  # the 8 ratios the band rule judges
+BAND_KEYS = tuple(f"{k}_{b}" for k in ("pose", "shape") for b in BAND_NAMES)  # the 8 mean ratios (diagnostics)
+POSE_SIGNALS = ("x", "y", "logscale", "roll")
+LEAD_MODES = 4         # the leading frozen Tier A shape modes judged one by one by the band rule
+BAND_RULE_BANDS = BAND_NAMES
 POSE_QUANTITIES = ("logscale", "roll", "trans")
 MAX_LAG_S = 20.0
 MIN_LAG_PIECES = 8     # the longest real lag must be reached by at least this many pieces
@@ -79,7 +82,8 @@ RULES = {
     "out_of_frame": "share of frames out of [0,1]^2 < 0.01",
     "pose_in_range": "share of pose changes inside the real 99% range >= 0.95 (log-scale, roll, translation)",
     "speed_ratio": "speed ratio in [0.7, 1.4]",
-    "bands": "every band-power ratio (pose and non-rigid, 4 bands each) in [0.7, 1.4]",
+    "bands": "every band (pooled pose and non-rigid, and per signal: x, y, log-scale, roll, the leading modes; "
+             "4 bands each): the median over the streams inside the real people's interquartile range",
     "shape_fd": "shape FD <= 1.5x the real floor",
     "residual": "Procrustes shape residual <= 1.5x real (at the longest real lag)",
     "ftd_20_growth": "FTD-20 at the last minute <= 1.25x minute 1",
@@ -138,6 +142,8 @@ class Stats:
     n_streams: int = 0
     finite: bool = True
     info: dict = field(default_factory=dict)
+    stream_bands: np.ndarray | None = None   # (N, 4 bands, S) per-stream powers (generated segments)
+    rules: dict = field(default_factory=dict)  # real: "all" / "outside_train" -> BandRule (the band rule)
 
 
 def _motion(x: np.ndarray) -> np.ndarray:
@@ -145,12 +151,38 @@ def _motion(x: np.ndarray) -> np.ndarray:
     return np.array([sp["speed"].mean(), sp["accel"].mean(), sp["jerk"].mean()])
 
 
-def _spectra(x: np.ndarray, iod0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean band powers of pose (4, 4) and non-rigid shape (4,) of sequences x (N, T, 68, 2)."""
-    f, pp = _welch(pose_signals(x, iod0))
-    _, _, _, y = M.rigid_canonical(x)
+def signal_names(n_modes: int) -> tuple:
+    """The columns of :func:`stream_band_powers`: x, y, log-scale, roll, non-rigid, mode1..n_modes."""
+    return POSE_SIGNALS + ("nonrigid",) + tuple(f"mode{i + 1}" for i in range(n_modes))
+
+
+def group_names(n_modes: int) -> tuple:
+    """What the band rule judges, per band: pooled pose, pooled non-rigid, then every signal alone."""
+    return ("pose", "nonrigid") + POSE_SIGNALS + tuple(f"mode{i + 1}" for i in range(n_modes))
+
+
+def stream_band_powers(x: np.ndarray, iod0: np.ndarray, frozen: "M.FrozenTierA | None" = None) -> np.ndarray:
+    """Band powers of every sequence x (N, T, 68, 2) on its own: (N, 4 bands, S) with the columns of
+    :func:`signal_names` (pose x, y / IOD of the reference, log IOD, roll; the non-rigid motion, power
+    summed over the 136 canonical coordinates; the first :data:`LEAD_MODES` frozen Tier A shape modes, when
+    ``frozen`` is given). Welch with the long-horizon settings (:func:`_welch`)."""
+    c, dist, roll, y = M.rigid_canonical(x)
+    pose = np.concatenate([c / iod0[:, None, None], np.log(dist)[..., None], np.unwrap(roll, axis=1)[..., None]], -1)
+    f, pp = _welch(pose)
     _, ps = _welch(y.reshape(*y.shape[:2], -1))
-    return band_powers(f, pp.mean(0)), band_powers(f, ps.sum(-1).mean(0)), f
+    cols = [pp, ps.sum(-1, keepdims=True)]
+    if frozen is not None:
+        a = frozen.features_from(c, dist, roll, y)[..., 4:4 + LEAD_MODES]
+        cols.append(_welch(a)[1])
+    psd = np.concatenate(cols, -1)                        # (N, nf, S)
+    return np.moveaxis(band_powers(f, np.moveaxis(psd, 1, 0)), 0, 1)
+
+
+def _spectra(x: np.ndarray, iod0: np.ndarray, frozen=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean band powers of pose (4, 4) and non-rigid shape (4,) of sequences x (N, T, 68, 2), and the
+    per-sequence powers of :func:`stream_band_powers` (N, 4, S)."""
+    raw = stream_band_powers(x, iod0, frozen)
+    return raw[:, :, :4].mean(0), raw[:, :, 4].mean(0), raw
 
 
 def out_of_frame_share(x: np.ndarray) -> float:
@@ -174,53 +206,121 @@ def segment_stats(seg: np.ndarray, refs: np.ndarray, frozen: M.FrozenTierA) -> S
                      oof, len(seg), False)
     x, r = seg[ok], refs[ok]
     f = frozen.features(x)
-    pb, sb, _ = _spectra(x, M.iod(r))
-    return Stats(ftd={w: M.ftd_descriptors(f, w, frozen) for w in (8, 20)}, speed=_motion(x), pose_band=pb,
+    pb, sb, raw = _spectra(x, M.iod(r), frozen)
+    return Stats(stream_bands=raw, ftd={w: M.ftd_descriptors(f, w, frozen) for w in (8, 20)}, speed=_motion(x), pose_band=pb,
                  shape_band=sb, change=pose_change(x, r), residual=float(M.procrustes_residual(x, r[:, None]).mean()),
                  shape_a=(f[:, ::SHAPE_STRIDE, 4:] - frozen.features(r)[:, None, 4:]).reshape(-1, M.PCA_K), out_of_frame=oof, n_streams=len(seg),
                  finite=bool(ok.all()))
 
 
-def piece_bands(p) -> tuple[np.ndarray, np.ndarray, int]:
-    """Band powers of one real piece (>= 10 s), normalised from its first frame: pose (4, 4), non-rigid
-    shape (4,), and its number of Welch segments (its weight among the pieces of its person)."""
+def piece_bands(p, frozen=None) -> tuple[np.ndarray, int]:
+    """Band powers of one real piece (>= 10 s), normalised from its first frame: (4 bands, S) with the
+    columns of :func:`signal_names` (modes only with ``frozen``), and its number of Welch segments (its
+    weight among the pieces of its person)."""
     from . import data
 
     x = data.normalise(p.landmarks, data.fit_norm(p.landmarks[0])).astype(np.float64)[None]
-    pb, sb, _ = _spectra(x, M.iod(x[:, 0]))
-    return pb, sb, 1 + (len(p) - NPERSEG) // (NPERSEG // 2)
+    return stream_band_powers(x, M.iod(x[:, 0]), frozen)[0], 1 + (len(p) - NPERSEG) // (NPERSEG // 2)
 
 
 @dataclass
 class BandReference:
     """Band powers of real people: each person's pieces of >= 10 s pooled (weighted by Welch segments),
-    then every person weighted equally. ``people``: person -> (pose (4, 4), shape (4,), seconds)."""
+    then every person weighted equally. ``people``: person -> (pose (4, 4), shape (4,), seconds);
+    ``raw``: person -> (4, S) every column of :func:`signal_names`; ``n_modes``: modes among them."""
 
     pose: np.ndarray
     shape: np.ndarray
     people: dict
     info: dict
+    raw: dict = field(default_factory=dict)
+    n_modes: int = 0
 
 
-def band_reference(pieces, exclude_people=()) -> BandReference:
+def band_reference(pieces, exclude_people=(), frozen=None, only_people=None) -> BandReference:
     """The real band-power reference from every piece of >= 10 s of ``pieces`` (normally all three splits:
-    the test split alone has 5 such pieces of 3 people), leaving out ``exclude_people``."""
+    the test split alone has 5 such pieces of 3 people), leaving out ``exclude_people`` (and, with
+    ``only_people``, everyone else). With ``frozen`` the leading shape modes are measured too."""
     acc: dict = {}
+    used = 0
     for p in pieces:
-        if len(p) < NPERSEG or p.person in exclude_people:
+        if len(p) < NPERSEG or p.person in exclude_people or (only_people is not None and p.person not in only_people):
             continue
-        pb, sb, n = piece_bands(p)
-        a = acc.setdefault(p.person, [np.zeros((4, 4)), np.zeros(4), 0, 0])
-        a[0] += n * pb; a[1] += n * sb; a[2] += n; a[3] += len(p)
+        raw, n = piece_bands(p, frozen)
+        a = acc.setdefault(p.person, [np.zeros_like(raw), 0, 0])
+        a[0] += n * raw; a[1] += n; a[2] += len(p)
+        used += 1
     if not acc:
         raise LongEvalError(f"no real piece reaches {NPERSEG} frames (10 s) for the band powers; "
                             "point --data/--test-data at longer clips")
-    people = {k: (a[0] / a[2], a[1] / a[2], a[3] / FPS) for k, a in sorted(acc.items())}
+    raw = {k: a[0] / a[1] for k, a in sorted(acc.items())}
+    people = {k: (r[:, :4], r[:, 4], acc[k][2] / FPS) for k, r in raw.items()}
     pose = np.mean([v[0] for v in people.values()], 0)
     shape = np.mean([v[1] for v in people.values()], 0)
-    return BandReference(pose, shape, people, {"band_people": len(people), "band_pieces": sum(
-        1 for p in pieces if len(p) >= NPERSEG and p.person not in exclude_people),
-        "band_seconds": round(sum(v[2] for v in people.values()), 1)})
+    return BandReference(pose, shape, people, {"band_people": len(people), "band_pieces": used,
+                                               "band_seconds": round(sum(v[2] for v in people.values()), 1)},
+                         raw, LEAD_MODES if frozen is not None else 0)
+
+
+def group_values(raw: np.ndarray, mean_raw: np.ndarray) -> np.ndarray:
+    """Powers (..., 4, S) -> the band rule's values (..., 4, G) of :func:`group_names`, each in units of
+    the mean real person's power (``mean_raw`` (4, S)): pooled pose = the mean of the 4 pose signals' ratios
+    (the pooled ratio of :func:`score`), pooled non-rigid, then x, y, log-scale, roll and the modes alone."""
+    r = raw / np.maximum(mean_raw, 1e-300)
+    return np.concatenate([r[..., :4].mean(-1, keepdims=True), r[..., 4:5], r[..., :4], r[..., 5:]], -1)
+
+
+@dataclass
+class BandRule:
+    """The band rule of METRICS.md (Long-horizon drift): a value passes a band and signal when it lies inside
+    the interquartile range of the real people's values (every person weighted equally, each the mean of
+    their pieces). Values are in units of the mean real person's power (``mean_raw``)."""
+
+    groups: tuple
+    mean_raw: np.ndarray      # (4, S) the equal-weight mean over people
+    q25: np.ndarray           # (4, G)
+    q75: np.ndarray           # (4, G)
+    people: tuple
+    values: np.ndarray        # (P, 4, G) every person's values
+
+    def judge(self, v: np.ndarray) -> dict:
+        """values (4, G) -> {"GROUP_BAND": {"value", "q25", "q75", "pass"}}."""
+        out = {}
+        for i, b in enumerate(BAND_RULE_BANDS):
+            for j, g in enumerate(self.groups):
+                x = float(v[i, j])
+                out[f"{g}_{b}"] = {"value": x, "q25": float(self.q25[i, j]), "q75": float(self.q75[i, j]),
+                                   "pass": bool(np.isfinite(x) and self.q25[i, j] <= x <= self.q75[i, j])}
+        return out
+
+    def judge_streams(self, stream_bands: np.ndarray) -> dict:
+        """Per-stream powers (N, 4, S) -> :meth:`judge` of their median over the streams."""
+        return self.judge(np.median(group_values(stream_bands, self.mean_raw), axis=0))
+
+
+def band_rule(ref: BandReference) -> BandRule:
+    """The :class:`BandRule` of a reference: quartiles over its people of :func:`group_values`."""
+    names = list(ref.raw)
+    raws = np.array([ref.raw[n] for n in names])
+    mean_raw = raws.mean(0)
+    vals = group_values(raws, mean_raw)
+    q25, q75 = np.percentile(vals, [25, 75], axis=0)
+    return BandRule(group_names(ref.n_modes), mean_raw, q25, q75, tuple(names), vals)
+
+
+def rule_summary(cells: dict) -> dict:
+    """{"people", "cells", "inside", "total", "pass", "margin"}: margin = the smallest log distance of a value
+    to the nearer quartile (positive inside; ``-inf`` for a zero or non-finite value)."""
+    ms = []
+    for c in cells.values():
+        v, lo, hi = c["value"], c["q25"], c["q75"]
+        if not (np.isfinite(v) and v > 0 and lo > 0):
+            ms.append(-np.inf)
+            continue
+        ms.append(min(np.log(v / lo), np.log(hi / v)))
+    inside = sum(c["pass"] for c in cells.values())
+    return {"inside": int(inside), "total": len(cells), "pass": inside == len(cells),
+            "margin": float(min(ms)) if ms else float("nan")}
 
 
 def band_ratios(pose: np.ndarray, shape: np.ndarray, ref_pose: np.ndarray, ref_shape: np.ndarray) -> np.ndarray:
@@ -251,23 +351,51 @@ def band_spread(ref: BandReference, n_splits: int = 2000, seed: int = 0) -> dict
             "bands": {key: [float(v) for v in np.percentile(rs[:, i], [5, 50, 95])] for i, key in enumerate(BAND_KEYS)}}
 
 
-def use_band_reference(s: "Stats", ref: BandReference) -> "Stats":
-    """``s`` with its band powers replaced by the reference's (the other statistics stay)."""
+def use_band_reference(s: "Stats", ref: BandReference, outside: BandReference | None = None) -> "Stats":
+    """``s`` with its band powers replaced by the reference's (the other statistics stay) and its band
+    rules set: ``all`` from ``ref``, ``outside_train`` from ``outside`` (the people outside train) when given."""
     s.pose_band, s.shape_band = ref.pose, ref.shape
     s.info = {**s.info, **ref.info}
+    s.rules = {"all": band_rule(ref)}
+    if outside is not None and len(outside.raw) >= 2:
+        s.rules["outside_train"] = band_rule(outside)
+        s.info = {**s.info, "band_people_outside_train": len(outside.raw)}
     return s
 
 
-def floor_band_metrics(floor_pieces, band_pieces) -> dict:
-    """The floor row's 8 band ratios: its people's band powers against a reference built from every other
-    person of ``band_pieces`` (real vs real, no person on both sides); {} when it has no piece of >= 10 s."""
+def _judge_people(mine: BandReference, rule: BandRule) -> dict:
+    """The median over ``mine``'s people of their band values (against ``rule``'s mean person), judged."""
+    raws = np.array([mine.raw[n] for n in mine.raw])[..., :rule.mean_raw.shape[-1]]
+    return rule.judge(np.median(group_values(raws, rule.mean_raw), axis=0))
+
+
+def floor_band_metrics(floor_pieces, band_pieces, frozen=None, outside_people=None) -> dict:
+    """The floor row's band metrics: its people's band powers against a reference built from every other
+    person of ``band_pieces`` (real vs real, no person on both sides): the 8 mean ratios (diagnostics) and
+    the band rule (``band_rule``: the median over the floor people inside the other people's interquartile
+    range), also against the other people outside train (``outside_people``); {} when it has no piece of
+    >= 10 s."""
     fp = {p.person for p in floor_pieces if len(p) >= NPERSEG}
     if not fp:
         return {}
-    mine = band_reference([p for p in floor_pieces if p.person in fp])
-    others = band_reference(band_pieces, exclude_people=fp)
+    mine = band_reference([p for p in floor_pieces if p.person in fp], frozen=frozen)
+    others = band_reference(band_pieces, exclude_people=fp, frozen=frozen)
     r = band_ratios(mine.pose, mine.shape, others.pose, others.shape)
-    return {k: float(v) for k, v in zip(BAND_KEYS, r)}
+    out = {k: float(v) for k, v in zip(BAND_KEYS, r)}
+    cells = _judge_people(mine, band_rule(others))
+    out.update(band_rule=cells, band_rule_summary={**rule_summary(cells), "people": len(others.raw),
+                                                   "floor_people": len(mine.raw)})
+    if outside_people is not None:
+        try:
+            oth = band_reference(band_pieces, exclude_people=fp, frozen=frozen, only_people=set(outside_people))
+        except LongEvalError:
+            oth = None
+        if oth is not None and len(oth.raw) >= 2:
+            cells = _judge_people(mine, band_rule(oth))
+            out.update(band_rule_outside_train=cells,
+                       band_rule_outside_train_summary={**rule_summary(cells), "people": len(oth.raw),
+                                                        "floor_people": len(mine.raw)})
+    return out
 
 
 def longest_lag(pieces) -> int:
@@ -289,7 +417,7 @@ def real_stats(pieces, frozen: M.FrozenTierA, lag: int, seed: int = 0) -> Stats:
     win = win.astype(np.float64)
     f = frozen.features(win)
     try:
-        bref = band_reference(pieces)
+        bref = band_reference(pieces, frozen=frozen)
     except LongEvalError:                      # no piece of >= 10 s: the caller gives a band reference
         bref = BandReference(np.full((4, 4), np.nan), np.full(4, np.nan), {}, {"band_people": 0, "band_pieces": 0,
                                                                                "band_seconds": 0.0})
@@ -306,7 +434,8 @@ def real_stats(pieces, frozen: M.FrozenTierA, lag: int, seed: int = 0) -> Stats:
             ch[q].append(v)
         res.append(M.procrustes_residual(b, a))
         da.append(frozen.features(b)[:, 4:] - frozen.features(a)[:, 4:])
-    return Stats(ftd={wd: M.ftd_descriptors(f, wd, frozen) for wd in (8, 20)}, speed=_motion(win),
+    return Stats(rules={"all": band_rule(bref)} if bref.raw else {},
+                 ftd={wd: M.ftd_descriptors(f, wd, frozen) for wd in (8, 20)}, speed=_motion(win),
                  pose_band=bref.pose, shape_band=bref.shape,
                  change={q: np.concatenate(v) for q, v in ch.items()}, residual=float(np.concatenate(res).mean()),
                  shape_a=np.concatenate(da), out_of_frame=out_of_frame_share(win), n_streams=len(win),
@@ -352,6 +481,12 @@ def score(s: Stats, real: Stats, floor_shape_fd: float, n_ftd: dict, n_shape: in
                                          real.shape_a[rng.choice(len(real.shape_a), n, replace=False)])
     out["shape_fd_ratio"] = out["shape_fd"] / max(floor_shape_fd, 1e-30)
     out["residual_ratio"] = s.residual / max(real.residual, 1e-30)
+    if s.stream_bands is not None:
+        for name, rule in real.rules.items():
+            key = "band_rule" if name == "all" else f"band_rule_{name}"
+            cells = rule.judge_streams(s.stream_bands[..., :rule.mean_raw.shape[-1]])
+            out[key] = cells
+            out[f"{key}_summary"] = {**rule_summary(cells), "people": len(rule.people)}
     return out
 
 
@@ -371,8 +506,12 @@ def checks(m: dict) -> dict:
     pin = m.get("pose_in_range", float("nan"))
     out["pose_in_range"] = (bool(np.isfinite(pin) and pin >= 0.95), pin - 0.95)
     out["speed_ratio"] = _inside(m.get("speed_ratio", float("nan")), *SPEED_RANGE)
-    bands = [_inside(m.get(k, float("nan")), *BAND_RANGE) for k in BAND_KEYS]
-    out["bands"] = (all(p for p, _ in bands), min((mg for _, mg in bands), default=float("nan")))
+    if "band_rule_summary" in m:     # METRICS.md: median over the streams inside the real people's IQR
+        bs = m["band_rule_summary"]
+        out["bands"] = (bool(bs["pass"]), bs["margin"])
+    else:                            # no per-stream powers (a hand-made metrics dict): the old ratio range
+        bands = [_inside(m.get(k, float("nan")), *BAND_RANGE) for k in BAND_KEYS]
+        out["bands"] = (all(p for p, _ in bands), min((mg for _, mg in bands), default=float("nan")))
     for k, key in (("shape_fd", "shape_fd_ratio"), ("residual", "residual_ratio")):
         v = m.get(key, float("nan"))
         out[k] = (bool(np.isfinite(v) and v <= 1.5), 1.5 - v)
@@ -518,12 +657,13 @@ class LongSettings:
 
 
 def run(sources: list[Source], test_pieces, val_pieces, frozen: M.FrozenTierA, st: LongSettings,
-        log=print, floor_name: str = "real (val vs test)", band_pieces=None) -> dict:
+        log=print, floor_name: str = "real (val vs test)", band_pieces=None, outside_people=None) -> dict:
     """Free-runs every source and scores it; returns the result dictionary (what long.json holds).
     ``test_pieces`` are the judged people and the references, ``val_pieces`` the floor row (checkpoint
     selection swaps them: judged on val, floor from test, ``floor_name`` saying so). ``band_pieces``
     (normally every real split) give the band-power reference (:func:`band_reference`); without them the
-    judged pieces do. The floor row's band ratios compare its people with all the other band people."""
+    judged pieces do. The floor row's band ratios compare its people with all the other band people.
+    ``outside_people`` (the people outside train) give the second band rule reported beside all people."""
     from tqdm import tqdm
 
     from . import data
@@ -533,8 +673,14 @@ def run(sources: list[Source], test_pieces, val_pieces, frozen: M.FrozenTierA, s
     real = real_stats(test_pieces, frozen, lag, seed=st.seed + 11)
     floor = real_stats(val_pieces, frozen, min(lag, longest_lag(val_pieces)), seed=st.seed + 12)
     band_pieces = list(test_pieces) if band_pieces is None else list(band_pieces)
-    bref = band_reference(band_pieces)
-    use_band_reference(real, bref)
+    bref = band_reference(band_pieces, frozen=frozen)
+    oref = None
+    if outside_people is not None:
+        try:
+            oref = band_reference(band_pieces, frozen=frozen, only_people=set(outside_people))
+        except LongEvalError:
+            oref = None
+    use_band_reference(real, bref, oref)
     spread = band_spread(bref, seed=st.seed)
     refs = data.eval_windows(test_pieces, 1, st.references, seed=st.seed + 778)[0][:, 0].astype(np.float64)
     n_streams = st.references * st.seeds
@@ -546,7 +692,7 @@ def run(sources: list[Source], test_pieces, val_pieces, frozen: M.FrozenTierA, s
     floor_fd = M.frechet_distance(fa[rng.choice(len(fa), ns, replace=False)],
                                   real.shape_a[rng.choice(len(real.shape_a), ns, replace=False)])
     fl = score(floor, real, floor_fd, n_ftd, n_shape, seed=st.seed)
-    fl.update(floor_band_metrics(val_pieces, band_pieces))
+    fl.update(floor_band_metrics(val_pieces, band_pieces, frozen, outside_people))
     res = {floor_name: {"kind": "real", "minutes": {str(m): fl for m in st.minutes},
                                   "checks": {str(m): checks(fl) for m in st.minutes}, "growth": None,
                                   "horizon_min": None, "seconds": 0.0, "strip": None}}
@@ -591,10 +737,18 @@ def run(sources: list[Source], test_pieces, val_pieces, frozen: M.FrozenTierA, s
             "band_reference": {"people": {k: {"seconds": v[2], "pose": v[0].mean(-1).tolist(), "shape": v[1].tolist()}
                                           for k, v in bref.people.items()}, **bref.info},
             "band_spread": spread,
+            "band_rules": {k: rule_json(r) for k, r in real.rules.items()},
             "ranges": change_ranges(real), "n_ftd": n_ftd, "n_shape": n_shape,
             "settings": {"minutes": list(st.minutes), "references": st.references, "seeds": st.seeds,
                          "python_minutes": st.python_minutes, "quick": st.quick, "segment_frames": SEGMENT,
                          "nperseg": NPERSEG, "bands_hz": [list(b) for b in BANDS]}}
+
+
+def rule_json(rule: BandRule) -> dict:
+    """What long.json keeps of a band rule: its people, groups and quartiles (x the mean person)."""
+    return {"people": list(rule.people), "groups": list(rule.groups), "bands": list(BAND_RULE_BANDS),
+            "q25": rule.q25.tolist(), "q75": rule.q75.tolist(), "mean_raw": rule.mean_raw.tolist(),
+            "columns": list(signal_names(rule.mean_raw.shape[-1] - 5))}
 
 
 def passes(row: dict) -> bool:
@@ -654,7 +808,9 @@ def write_report(out: Path, result: dict, info: dict, cli: Path | None) -> list[
          f"- streams: {s['references']} real_test references x {s['seeds']} seeds per row, free-run for "
          f"{max(s['minutes'])} min (Python-only comparison models: {s['python_minutes']} min, their stated horizon)"
          + (" (**--quick**)" if s["quick"] else ""),
-         f"- crate models run through `{info.get('cli', 'headmotion')}`; reference rows and comparison models in Python",
+         (f"- crate models run in PyTorch (`training.models.generate`, `--python`: no bound count); reference rows and "
+          "comparison models in Python" if info.get("python") else
+          f"- crate models run through `{info.get('cli', 'headmotion')}`; reference rows and comparison models in Python"),
          f"- real reference: real_test ({result['real']['pieces']} pieces) for FTD, speed, pose changes and "
          f"residuals (at the longest real lag, {result['real']['lag_frames'] / FPS:.1f} s: {result['real']['lag_pieces']} "
          f"pieces, {result['real']['lag_pairs']} frame pairs)",
@@ -710,10 +866,80 @@ def write_report(out: Path, result: dict, info: dict, cli: Path | None) -> list[
             cells.append("-" if g is None or m != max(s["minutes"]) else
                          f"{'pass' if g['pass'] else '**fail**'} ({g['margin']:+.3g})")
             L.append(f"| {n} | " + " | ".join(cells) + " |")
+    L += band_rule_section(result)
     L += _spread_section(result)
     L += ["", "## Plots", ""] + [f"![{p.stem}]({p.name})" for p in plots]
     (out / "long.md").write_text("\n".join(L) + "\n")
     return plots
+
+
+GROUP_LABELS = {"pose": "pose", "nonrigid": "non-rigid", "x": "x", "y": "y", "logscale": "log-scale", "roll": "roll"}
+
+
+def _glabel(g: str) -> str:
+    return GROUP_LABELS.get(g, g.replace("mode", "mode "))
+
+
+def band_rule_section(result: dict) -> list[str]:
+    """The band rule of METRICS.md: per minute, every row's median over its streams of each band and
+    signal (x the mean real person), bold where it lies outside the real people's interquartile range, the
+    quartiles above; then how many cells pass against all people and against the people outside train."""
+    rules = result.get("band_rules") or {}
+    if "all" not in rules:
+        return []
+    ra = rules["all"]
+    groups, bands = ra["groups"], ra["bands"]
+    mins = result["settings"]["minutes"]
+    ro = rules.get("outside_train")
+    L = ["", "## Band rule (METRICS.md): the median stream inside the real people's interquartile range", "",
+         f"Each real person with pieces of >= 10 s ({len(ra['people'])} people: every split) is the mean of their pieces "
+         "(Welch 10-s segments, each piece normalised from its first frame); every person weighs the same. A "
+         "band and signal passes when the median over a row's streams (each stream's 20-s segment at that "
+         "minute) lies inside the people's 25-75% range. Values are in units of the mean real person's power "
+         "(the mean ratios of the tables above are diagnostics). Pooled pose = the mean over x, y, log-scale "
+         "and roll of the per-signal ratios; non-rigid = the canonical shape's power summed over coordinates; "
+         "modes = the leading frozen Tier A shape modes. The floor row is the median over its people (the "
+         "judged split's other side) against the other people."
+         + (f" Beside it, the same rule against the {len(ro['people'])} people outside train." if ro else ""), ""]
+    hdr = "| row | band | " + " | ".join(_glabel(g) for g in groups) + " |"
+    sep = "|---|---|" + "---|" * len(groups)
+    for m in mins:
+        L += [f"### Minute {m}", "", hdr, sep]
+        for i, b in enumerate(bands):
+            L.append(f"| *real IQR* | {b.replace('_', '-')} Hz | " + " | ".join(
+                f"{ra['q25'][i][j]:.2g}-{ra['q75'][i][j]:.2g}" for j in range(len(groups))) + " |")
+        for n, r in result["rows"].items():
+            v = r["minutes"].get(str(m)) or {}
+            cells = v.get("band_rule")
+            if not cells:
+                continue
+            for b in bands:
+                row = []
+                for g in groups:
+                    c = cells.get(f"{g}_{b}")
+                    if c is None:
+                        row.append("-")
+                        continue
+                    t = _cell(c["value"], "r")
+                    row.append(t if c["pass"] else f"**{t}**")
+                L.append(f"| {n} | {b.replace('_', '-')} Hz | " + " | ".join(row) + " |")
+        L.append("")
+    L += ["Cells inside the interquartile range, per minute (all people / people outside train):", "",
+          "| row | " + " | ".join(f"minute {m}" for m in mins) + " |", "|---|" + "---|" * len(mins)]
+    for n, r in result["rows"].items():
+        cells = []
+        for m in mins:
+            v = r["minutes"].get(str(m)) or {}
+            a, o = v.get("band_rule_summary"), v.get("band_rule_outside_train_summary")
+            if a is None:
+                cells.append("-")
+                continue
+            t = f"{a['inside']}/{a['total']}" + (" pass" if a["pass"] else "")
+            if o is not None:
+                t += f" / {o['inside']}/{o['total']}" + (" pass" if o["pass"] else "")
+            cells.append(t)
+        L.append(f"| {n} | " + " | ".join(cells) + " |")
+    return L
 
 
 def _band_line(result: dict) -> str:

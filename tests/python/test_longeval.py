@@ -78,9 +78,12 @@ def _norm(x):
 
 def test_same_process_passes_every_rule(ref):
     m, c = _score(_norm(np.stack([_talking(200 + i, 1200) for i in range(12)])), ref)
-    for k in ("out_of_frame", "speed_ratio", "bands", "residual"):
+    for k in ("out_of_frame", "speed_ratio", "residual"):
         assert c[k]["pass"], (k, m)
     assert 0.8 < m["speed_ratio"] < 1.25 and m["pose_in_range"] > 0.93
+    # the band rule is not asserted here: these 12 real people are one process, so their interquartile
+    # range is only the estimation noise of one person's mean (e.g. pose 2-6 Hz 0.95-1.03); real people
+    # differ by an order of magnitude (test_band_rule_typical_person_passes_still_and_lively_fail)
     # measured, not yet right: with 12 streams the shape FD of changes from ONE reference frame per stream
     # is ~5x the floor of many real frame pairs (few references dominate the FD); see the report notes
 
@@ -207,6 +210,114 @@ def test_floor_band_metrics_never_puts_a_person_on_both_sides():
     assert L.floor_band_metrics([data.Piece("s#0", "s", "s", 0, a[0].landmarks[:100])], others) == {}
 
 
+def _hand_reference(ks, n_modes=L.LEAD_MODES):
+    """A BandReference whose person i has power ks[i] x a fixed base in every band and signal."""
+    base = np.arange(1, 4 * (5 + n_modes) + 1, dtype=float).reshape(4, 5 + n_modes)
+    raw = {f"p{i}": k * base for i, k in enumerate(ks)}
+    people = {n: (r[:, :4], r[:, 4], 10.0) for n, r in raw.items()}
+    return L.BandReference(np.mean([v[0] for v in people.values()], 0), np.mean([v[1] for v in people.values()], 0),
+                           people, {}, raw, n_modes), base
+
+
+def test_band_rule_known_quartiles():
+    # people at 1..8 x a base: in units of the mean person (4.5) the quartiles are 2.75/4.5 and 6.25/4.5
+    ref, base = _hand_reference(np.arange(1, 9))
+    rule = L.band_rule(ref)
+    assert rule.groups == ("pose", "nonrigid", "x", "y", "logscale", "roll", "mode1", "mode2", "mode3", "mode4")
+    np.testing.assert_allclose(rule.q25, 2.75 / 4.5)
+    np.testing.assert_allclose(rule.q75, 6.25 / 4.5)
+    # streams at 3, 4, 5 and 100 x the base: the median (4.5 x) is the mean person: every cell passes
+    streams = np.array([k * base for k in (3, 4, 5, 100)])
+    cells = rule.judge_streams(streams)
+    assert len(cells) == 40 and all(c["pass"] for c in cells.values())
+    np.testing.assert_allclose([c["value"] for c in cells.values()], 1.0)
+    sm = L.rule_summary(cells)
+    assert sm["pass"] and sm["margin"] == pytest.approx(np.log(6.25 / 4.5))
+    # 2 x the base is stiller than three quarters of the people: fails, margin log(2/2.75)
+    cells = rule.judge_streams(np.array([2 * base] * 3))
+    assert not any(c["pass"] for c in cells.values())
+    assert L.rule_summary(cells)["margin"] == pytest.approx(np.log(2 / 2.75))
+    # only the slow x band too large: one cell (and the pooled pose, the mean of 4 signals: (7+3)/4 = 2.5 x) fails
+    s = 4.5 * base.copy()
+    s[0, 0] *= 7
+    cells = rule.judge(L.group_values(s, rule.mean_raw))
+    bad = sorted(k for k, c in cells.items() if not c["pass"])
+    assert bad == ["pose_0.1_0.5", "x_0.1_0.5"] and cells["pose_0.1_0.5"]["value"] == pytest.approx(2.5)
+    assert L.rule_summary(cells)["margin"] == -np.inf or L.rule_summary(cells)["margin"] < 0
+    # a frozen stream (zero power) fails with margin -inf
+    assert L.rule_summary(rule.judge_streams(np.zeros((2, 4, 9))))["margin"] == -np.inf
+
+
+def test_stream_band_powers_known_answer():
+    # a face whose head centre sways 0.3 Hz in x by A IOD: Welch (sum of the PSD bins, 0.1 Hz apart) puts
+    # A^2 / 2 / 0.1 into x's 0.1-0.5 Hz band, nothing into y or roll; a 1 Hz mouth movement lands in the
+    # non-rigid 0.5-2 Hz band only
+    base = synthetic_face()
+    t = np.arange(1000) / 25
+    iod = M.iod(base)
+    a = 0.05
+    x = _pose(base, a * iod * np.sin(2 * np.pi * 0.3 * t), np.zeros(1000), np.zeros(1000), np.zeros(1000))
+    x[:, 55:60, 1] += 0.02 * iod * (1 + np.sin(2 * np.pi * 1.0 * t))[:, None]
+    raw = L.stream_band_powers(x[None], np.array([iod]))[0]
+    assert raw.shape == (4, 5) and L.signal_names(0) == ("x", "y", "logscale", "roll", "nonrigid")
+    assert raw[0, 0] == pytest.approx(a * a / 2 / 0.1, rel=0.05)
+    assert raw[1:, 0].sum() < 0.01 * raw[0, 0] and raw[:, 3].sum() < 1e-3 * raw[0, 0]
+    assert raw[1, 4] > 0.95 * raw[:, 4].sum()
+
+
+def _hetero_pieces(amps, seed0, t=600):
+    return [_scaled_piece(seed0 + i, f"h{seed0}-{i}", a, t) for i, a in enumerate(amps)]
+
+
+@pytest.fixture(scope="module")
+def hetero():
+    # 16 people whose motion spans 0.3x to 3x (0.1x to 9x the power), like real people
+    frozen = M.fit_frozen(random_walk(200, 41, seed=1, iod_jitter=0.002))
+    pieces = _hetero_pieces(np.geomspace(0.3, 3.0, 16), 1000)
+    real = L.real_stats(pieces, frozen, L.longest_lag(pieces))
+    return frozen, real, pieces
+
+
+def test_band_rule_typical_person_passes_still_and_lively_fail(hetero):
+    frozen, real, pieces = hetero
+
+    def rule_of(amp):
+        x = np.stack([_scaled_piece(2000 + i, "m", amp, 600).landmarks for i in range(12)]).astype(np.float64)
+        x = np.stack([data.normalise(s, data.fit_norm(s[0])) for s in x])
+        s = L.segment_stats(x[:, -L.SEGMENT:], x[:, 0], frozen)
+        m = L.score(s, real, 1.0, {8: 100, 20: 100}, 500)
+        return m, L.checks(m)["bands"]
+    m, c = rule_of(np.sqrt(0.3 * 3.0))          # the typical (median) person
+    assert c["pass"], {k: v for k, v in m["band_rule"].items() if not v["pass"]}
+    assert m["band_rule_summary"]["people"] == 16
+    m, c = rule_of(0.3)                          # as still as the stillest person: below the 25th percentile
+    assert not c["pass"] and not m["band_rule"]["pose_0.1_0.5"]["pass"]
+    assert m["band_rule"]["pose_0.1_0.5"]["value"] < m["band_rule"]["pose_0.1_0.5"]["q25"]
+    m, c = rule_of(3.0)
+    assert not c["pass"] and m["band_rule"]["nonrigid_0.5_2"]["value"] > m["band_rule"]["nonrigid_0.5_2"]["q75"]
+
+
+def test_floor_row_band_rule_and_people_outside_train(hetero):
+    frozen, real, pieces = hetero
+    # the floor people: 5 typical people (0.7x..1.4x, 60-s pieces): their median person is typical
+    floor = _hetero_pieces(np.geomspace(0.7, 1.4, 5), 3000, t=1500)
+    out_people = {p.person for p in pieces[::2]} | {p.person for p in floor}
+    fm = L.floor_band_metrics(floor, pieces + floor, frozen, out_people)
+    assert fm["band_rule_summary"]["pass"] and fm["band_rule_summary"]["floor_people"] == 5
+    assert fm["band_rule_summary"]["people"] == 16                 # the floor people are not in the reference
+    assert fm["band_rule_outside_train_summary"]["people"] == 8
+    # a floor of still people fails
+    still = L.floor_band_metrics(_hetero_pieces([0.3] * 3, 4000), pieces, frozen)
+    assert not still["band_rule_summary"]["pass"]
+    # a model judged against all people and against the people outside train
+    oref = L.band_reference(pieces, frozen=frozen, only_people=out_people)
+    L.use_band_reference(real, L.band_reference(pieces, frozen=frozen), oref)
+    x = np.stack([data.normalise(p.landmarks, data.fit_norm(p.landmarks[0])) for p in floor]).astype(np.float64)
+    m = L.score(L.segment_stats(x[:, -L.SEGMENT:], x[:, 0], frozen), real, 1.0, {8: 100, 20: 100}, 500)
+    assert m["band_rule_summary"]["people"] == 16 and m["band_rule_outside_train_summary"]["people"] == 8
+    assert set(m["band_rule_outside_train"]) == set(m["band_rule"])
+
+
 # ------------------------------------------------------------------------------------- real data
 @pytest.fixture(scope="module")
 def real_ref():
@@ -296,3 +407,11 @@ def test_long_cli_end_to_end_baselines(tmp_path, shared_data):
     md = (out / "long.md").read_text()
     assert "python -m training.evaluate long" in md and "n/a" in md and "Minute 1" in md
     assert (out / "long_metrics.png").stat().st_size > 1000
+    # the band rule: a static face has no power in any band, so every one of the 40 cells fails; the rule's
+    # people and the people outside train are reported, and the floor row has its own verdict
+    br = st["minutes"]["1"]["band_rule_summary"]
+    assert br["inside"] == 0 and br["total"] == 40 and not st["checks"]["1"]["bands"]["pass"]
+    assert st["minutes"]["1"]["band_rule_outside_train_summary"]["people"] < br["people"]
+    assert set(js["band_rules"]) == {"all", "outside_train"} and len(js["band_rules"]["all"]["people"]) == br["people"]
+    assert "band_rule_summary" in js["rows"][EV.REAL_FLOOR]["minutes"]["1"]
+    assert "interquartile range" in md and "real IQR" in md
