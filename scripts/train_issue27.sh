@@ -10,6 +10,10 @@
 #                                                 --init-optim), this seed, no further D warm-up.
 # A run resumes from runs/issue27/NAME/last.pt when it exists, else from checkpoints-shared/NAME-last.pt (the
 # committed checkpoint of an unfinished run: a fresh clone keeps no ignored file), else starts.
+# The control keeps the round-3 data too: ../shared/data alone (--data pins it; the default data is now
+# ../shared/data + ../shared/data-long). control-s1 started before that default changed, with data "" in its
+# checkpoint: its committed checkpoint has train_config.data set to ../shared/data (see the report), so a
+# resume reads the same single folder.
 # One thread (OMP_NUM_THREADS=1): the machine's other core belongs to someone else.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -34,6 +38,6 @@ case "${1:-}" in
       exec $py -m training.train --out "$out" --resume --minutes "$minutes" --no-progress --lr-d 4e-4 --threads 1
     fi
     exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/rnn-warmup.pt \
-        --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" ;;
+        --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" --data ../shared/data ;;
   *) echo "usage: $0 warmup | control SEED MINUTES" >&2; exit 2 ;;
 esac

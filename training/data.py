@@ -40,6 +40,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DATA_DIR = Path(os.environ.get("HEADMOTION_DATA", ROOT.parent / "shared" / "data"))
 """The shared real data folder: ``$HEADMOTION_DATA`` or ``<repo>/../shared/data``."""
+DEFAULT_LONG_DIR = Path(os.environ.get("HEADMOTION_DATA_LONG", ROOT.parent / "shared" / "data-long"))
+"""The long real clips (15-71 s, 6 people, all in train): ``$HEADMOTION_DATA_LONG`` or
+``<repo>/../shared/data-long``. The default data (no ``--data``) is both folders (:func:`data_folders`)."""
 SPLITS_FILE = ROOT / "training" / "splits.json"
 """The committed person-disjoint split of the shared data (``python -m training.data split``)."""
 FPS = 25
@@ -361,8 +364,41 @@ class ClipEntry:
     fps: float | None = None   # override of the npz fps (FPS_OVERRIDES), None = trust the npz
 
 
-def list_clips(data_dir: str | os.PathLike | None = None) -> list[ClipEntry]:
-    """The clips of a data folder.
+def data_folders(data_dir=None) -> list[Path]:
+    """The folders a data setting names: ``None`` or ``""`` -> the default data, :data:`DEFAULT_DATA_DIR`
+    and :data:`DEFAULT_LONG_DIR` (when it holds a ``clips.tsv``); a string with ``os.pathsep`` (``a:b``) or
+    a list -> each folder; any other path -> that folder alone (``--data ../shared/data`` pins the old
+    single-folder data, as the issue-27 control runs do)."""
+    if data_dir is None or (isinstance(data_dir, str) and not data_dir):
+        return [DEFAULT_DATA_DIR] + ([DEFAULT_LONG_DIR] if (DEFAULT_LONG_DIR / "clips.tsv").is_file() else [])
+    if isinstance(data_dir, (list, tuple)):
+        return [Path(d) for d in data_dir]
+    if isinstance(data_dir, str) and os.pathsep in data_dir:
+        return [Path(d) for d in data_dir.split(os.pathsep) if d]
+    return [Path(data_dir)]
+
+
+def describe_data(data_dir=None) -> str:
+    """The folders of a data setting, for logs and reports (``shared/data + shared/data-long``)."""
+    return " + ".join("/".join(Path(d).resolve().parts[-2:]) for d in data_folders(data_dir))
+
+
+def list_clips(data_dir=None) -> list[ClipEntry]:
+    """The clips of the data folders of ``data_dir`` (:func:`data_folders`; default both shared folders),
+    in folder order; a clip name met twice raises :class:`DataError`."""
+    out: list[ClipEntry] = []
+    seen: set[str] = set()
+    for d in data_folders(data_dir):
+        for e in _list_folder(d):
+            if e.clip in seen:
+                raise DataError(f"clip {e.clip} is in two data folders ({d}); give each folder once")
+            seen.add(e.clip)
+            out.append(e)
+    return out
+
+
+def _list_folder(data_dir: str | os.PathLike | None = None) -> list[ClipEntry]:
+    """The clips of one data folder.
 
     With ``clips.tsv`` (the shared layout): one entry per row, npz at ``landmarks/<clip>.npz`` (or
     ``<clip>.npz`` directly below the folder). Without it: every ``*.npz`` below the folder is a clip named
@@ -438,6 +474,29 @@ def make_splits(entries: Sequence[ClipEntry], fractions: dict[str, float] | None
         "persons": {s: sorted(v) for s, v in persons.items()},
         "clips": {s: sorted(c for p in v for c in clips[p]) for s, v in persons.items()},
     }
+
+
+def extend_splits(sp: dict, entries: Sequence[ClipEntry], to: str = "train") -> dict:
+    """The split file ``sp`` with every person of ``entries`` it does not hold added to split ``to`` (every
+    existing assignment kept: the shipped models were trained and tested on it; a fresh :func:`make_splits`
+    would reshuffle everyone). Seconds and clips are recounted from ``entries``; ``added`` lists who was
+    added to which split."""
+    table = {p: s for s, ps in sp["persons"].items() for p in ps}
+    secs: dict[str, float] = {}
+    clips: dict[str, list[str]] = {}
+    for e in entries:
+        secs[e.person] = secs.get(e.person, 0.0) + (e.seconds if math.isfinite(e.seconds) else 0.0)
+        clips.setdefault(e.person, []).append(e.clip)
+    new = sorted(p for p in secs if p not in table)
+    persons = {s: sorted([*ps, *(new if s == to else [])]) for s, ps in sp["persons"].items()}
+    out = {**sp, "persons": persons,
+           "seconds": {s: round(sum(secs.get(p, 0.0) for p in ps), 2) for s, ps in persons.items()},
+           "clips": {s: sorted(c for p in ps for c in clips.get(p, [])) for s, ps in persons.items()}}
+    if new:
+        out["added"] = [*sp.get("added", []), {"split": to, "persons": new,
+                                               "method": "people absent from the split file, added without "
+                                                         "moving anyone (data.extend_splits)"}]
+    return out
 
 
 def _split_for(entries: Sequence[ClipEntry], splits_file: Path | None) -> dict[str, str]:
@@ -1071,7 +1130,7 @@ def write_stats(data_dir: str | os.PathLike | None, out_dir: str | os.PathLike, 
     for s in SPLIT_NAMES:
         stats[s], pooled[s] = split_stats(per[s])
     stats["all"], _ = split_stats(allp)
-    result = {"data": str(Path(data_dir or DEFAULT_DATA_DIR)), "min_frames": min_frames,
+    result = {"data": describe_data(data_dir), "min_frames": min_frames,
               "cleaning": {k: v for k, v in asdict(rep).items() if k != "dropped"}, "splits": stats}
     (out / "stats.json").write_text(json.dumps(result, indent=1) + "\n")
 
@@ -1099,7 +1158,7 @@ def write_stats(data_dir: str | os.PathLike | None, out_dir: str | os.PathLike, 
         pngs.append(name)
 
     lines = ["# Dataset statistics", "",
-             f"Data: `{Path(data_dir or DEFAULT_DATA_DIR)}`, cleaned 25 fps pieces of at least {min_frames} "
+             f"Data: `{describe_data(data_dir)}`, cleaned 25 fps pieces of at least {min_frames} "
              f"frames; split by person (`training/splits.json`). Regenerate with "
              f"`python -m training.data stats`.", "",
              "| split | seconds | people | clips | pieces | speed median (IOD/s) | speed p95 | roll p5..p95 (deg) "
@@ -1128,9 +1187,12 @@ def write_stats(data_dir: str | os.PathLike | None, out_dir: str | os.PathLike, 
 # --------------------------------------------------------------------------------------------------
 def _cmd_split(args: argparse.Namespace) -> int:
     entries = list_clips(args.data)
-    sp = make_splits(entries, seed=args.seed)
-    sp["data"] = Path(args.data or DEFAULT_DATA_DIR).name
     out = Path(args.out)
+    if out.is_file() and not args.fresh:       # keep every assignment; new people go to train
+        sp = extend_splits(json.loads(out.read_text()), entries)
+    else:
+        sp = make_splits(entries, seed=args.seed)
+    sp["data"] = " + ".join(Path(d).name for d in data_folders(args.data))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(sp, indent=1) + "\n")
     total = sum(sp["seconds"].values()) or 1.0
@@ -1199,19 +1261,23 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("split", help="write the deterministic person-disjoint train/val/test split file")
     p.add_argument("--data", default=None, help="data folder (clips.tsv + landmarks/, or any folder of npz); "
-                                                "default $HEADMOTION_DATA or ../shared/data")
+                                                "default ../shared/data + ../shared/data-long ($HEADMOTION_DATA, $HEADMOTION_DATA_LONG); "
+                                                "several folders joined with ':'")
     p.add_argument("--out", default=str(SPLITS_FILE), help="split file to write (default training/splits.json)")
     p.add_argument("--seed", type=int, default=SPLIT_SEED, help="seed of the person order (default 0)")
+    p.add_argument("--fresh", action="store_true",
+                   help="recompute every assignment (make_splits) instead of keeping the file's and adding new "
+                        "people to train")
     p.set_defaults(fn=_cmd_split)
 
     p = sub.add_parser("stats", help="per-split statistics report (stats.md, stats.json, histogram PNGs)")
-    p.add_argument("--data", default=None, help="data folder (default $HEADMOTION_DATA or ../shared/data)")
+    p.add_argument("--data", default=None, help="data folder(s) (default ../shared/data + ../shared/data-long; 'a:b' for several)")
     p.add_argument("--out", default=str(ROOT / "reports" / "data"), help="output folder (default reports/data)")
     p.add_argument("--min-frames", type=int, default=46, help="drop pieces shorter than this at 25 fps")
     p.set_defaults(fn=_cmd_stats)
 
     p = sub.add_parser("clean", help="clean a data folder and report what was interpolated, split and removed")
-    p.add_argument("--data", default=None, help="data folder (default $HEADMOTION_DATA or ../shared/data)")
+    p.add_argument("--data", default=None, help="data folder(s) (default ../shared/data + ../shared/data-long; 'a:b' for several)")
     p.add_argument("--split", default=None, choices=SPLIT_NAMES, help="only this split (default all clips)")
     p.add_argument("--min-frames", type=int, default=46, help="drop pieces shorter than this at 25 fps")
     p.add_argument("--jump", type=float, default=CleanConfig.jump,

@@ -103,7 +103,7 @@ class TrainConfig:
     variant: str = "gan"
     ablation: str = "none"
     preset: str = "cpu"
-    data: str = ""                   # "" = data.DEFAULT_DATA_DIR
+    data: str = ""                   # "" = the default data: ../shared/data + ../shared/data-long (data.data_folders)
     seed: int = 0
     minutes: float = 25.0
     max_iters: int = 0               # 0 = no limit (the wall-clock budget stops the run)
@@ -230,8 +230,9 @@ class TrainConfig:
         return losses.LossConfig(variant=self.variant, ablation=self.ablation)
 
     @property
-    def data_dir(self) -> Path:
-        return Path(self.data) if self.data else data.DEFAULT_DATA_DIR
+    def data_dir(self) -> Path | None:
+        """The data setting for ``data.load_pieces`` (None = the default folders, both shared ones)."""
+        return Path(self.data) if self.data and os.pathsep not in self.data else (self.data or None)
 
 
 def gen_config(cfg: TrainConfig) -> models.GenConfig:
@@ -625,7 +626,7 @@ class Trainer:
         if train_pieces is None:
             train_pieces = data.load_pieces(cfg.data_dir, split="train")
         if not train_pieces:
-            raise TrainError(f"no training pieces in {cfg.data_dir}: point --data at a folder of landmark npz "
+            raise TrainError(f"no training pieces in {data.describe_data(cfg.data_dir)}: point --data at a folder of landmark npz "
                              f"(clips.tsv + landmarks/ or *.npz)")
         self.gen_cfg = gen_config(cfg)
         self.gen = models.build_generator(self.gen_cfg)
@@ -752,7 +753,7 @@ class Trainer:
     def train_info(self) -> dict:
         cfg = self.cfg
         return {"preset": cfg.preset, "seed": cfg.seed, "iterations": self.iter,
-                "minutes": round(self.minutes_total, 3), "data": "/".join(cfg.data_dir.resolve().parts[-2:]),
+                "minutes": round(self.minutes_total, 3), "data": data.describe_data(cfg.data_dir),
                 "split": "train", "val_split": "val" if not self.val_note else "train",
                 "best_val_score": self.best_score if math.isfinite(self.best_score) else None,
                 "best_iter": self.best_iter, "batch_pairs": cfg.batch_pairs, "horizon": cfg.horizon,
@@ -1066,7 +1067,7 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         cfg = {"train": asdict(self.cfg), "gen_config": self.gen_cfg.to_meta(),
                "d_config": asdict(d_config(self.cfg)) if self.ds else None,
-               "loss_config": asdict(self.lc), "data_dir": str(self.cfg.data_dir),
+               "loss_config": asdict(self.lc), "data_dir": data.describe_data(self.cfg.data_dir),
                "train_pieces": len(self.sampler.pieces),
                "gen_params": models.count_params(self.gen),
                "d_params": models.count_params(self.ds) if self.ds else 0,
@@ -1298,7 +1299,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="model sizes (generator and discriminators): cpu, paper or tiny (default cpu)")
     ap.add_argument("--data", default=None,
                     help=f"data folder: clips.tsv + landmarks/ or any folder of landmark npz "
-                         f"(default {data.DEFAULT_DATA_DIR})")
+                         f"(default {data.DEFAULT_DATA_DIR} + {data.DEFAULT_LONG_DIR}; several folders joined "
+                         f"with '{os.pathsep}')")
     ap.add_argument("--seed", type=int, default=None, help="seed of every random stream (default 0)")
     ap.add_argument("--minutes", type=float, default=d["minutes"].default,
                     help="wall-clock budget of this invocation; stops cleanly, saves and exports")

@@ -725,7 +725,7 @@ class Trainer:
             raise VaeError(str(e)) from e
         torch.manual_seed(cfg.seed)
         torch.set_num_threads(cfg.threads)
-        d = Path(cfg.data) if cfg.data else data.DEFAULT_DATA_DIR
+        d = cfg.data or None                 # None: the default folders (data.data_folders)
         self.train_pieces = train_pieces if train_pieces is not None else data.load_pieces(d, split="train")
         self.val_pieces = val_pieces if val_pieces is not None else data.load_pieces(d, split="val")
         if not self.train_pieces or not self.val_pieces:
@@ -801,7 +801,7 @@ class Trainer:
         return {"kind": self.cfg.kind, "preset": self.cfg.preset, "seed": self.cfg.seed, "iterations": self.it,
                 "cpu_minutes": round(self.cpu_s / 60, 2), "batch": self.cfg.batch, "lr": self.cfg.lr,
                 "beta": self.cfg.beta, "vel_weight": self.cfg.vel_weight, "best_score": self.best,
-                "data": str(self.cfg.data or "../shared/data"), "split": "train (val for selection)",
+                "data": data.describe_data(self.cfg.data or None), "split": "train (val for selection)",
                 "params": count_params(self.model)}
 
     def run(self) -> dict:

@@ -10,6 +10,7 @@ sys.path.insert(0, str(ROOT))
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 SHARED_DATA = Path(os.environ.get("HEADMOTION_DATA", ROOT.parent / "shared" / "data"))
+SHARED_DATA_LONG = Path(os.environ.get("HEADMOTION_DATA_LONG", ROOT.parent / "shared" / "data-long"))
 
 
 @pytest.fixture
@@ -18,3 +19,13 @@ def shared_data():
     if not (SHARED_DATA / "clips.tsv").is_file():
         pytest.skip(f"shared data not found at {SHARED_DATA} (set HEADMOTION_DATA to a folder with clips.tsv)")
     return SHARED_DATA
+
+
+@pytest.fixture
+def shared_data_both():
+    """Both shared folders (../shared/data and the long clips of ../shared/data-long), or a skip naming the
+    missing one."""
+    for d, env in ((SHARED_DATA, "HEADMOTION_DATA"), (SHARED_DATA_LONG, "HEADMOTION_DATA_LONG")):
+        if not (d / "clips.tsv").is_file():
+            pytest.skip(f"shared data not found at {d} (set {env} to a folder with clips.tsv)")
+    return SHARED_DATA, SHARED_DATA_LONG

@@ -217,27 +217,82 @@ def test_splits_deterministic_and_disjoint(tmp_path):
         assert abs(a["seconds"][s] / total - f) < 0.05
 
 
-def test_committed_split_file_matches_shared_data(shared_data):
+def test_extend_splits_keeps_every_assignment_and_adds_to_train(tmp_path):
+    old = [data.ClipEntry(f"c{i}", tmp_path / f"c{i}.npz", f"p{i % 23}", 10.0 + i) for i in range(60)]
+    sp = data.make_splits(old)
+    new = [data.ClipEntry(f"n{i}", tmp_path / f"n{i}.npz", f"q{i}", 40.0) for i in range(3)]
+    ext = data.extend_splits(sp, old + new)
+    for s in data.SPLIT_NAMES:
+        assert set(sp["persons"][s]) <= set(ext["persons"][s])
+    assert set(ext["persons"]["train"]) - set(sp["persons"]["train"]) == {"q0", "q1", "q2"}
+    assert ext["seconds"]["train"] == pytest.approx(sp["seconds"]["train"] + 120.0)
+    assert ext["seconds"]["val"] == sp["seconds"]["val"] and {"n0", "n1", "n2"} <= set(ext["clips"]["train"])
+    assert ext["added"][0]["persons"] == ["q0", "q1", "q2"]
+    assert data.extend_splits(ext, old + new)["persons"] == ext["persons"]   # idempotent
+
+
+def test_data_folders_default_both_explicit_one_and_lists(tmp_path, monkeypatch):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d, clips in ((a, ["x", "y"]), (b, ["z"])):
+        d.mkdir()
+        (d / "clips.tsv").write_text("clip\tperson\tsec\n" + "".join(f"{c}\tP{c}\t10\n" for c in clips))
+    monkeypatch.setattr(data, "DEFAULT_DATA_DIR", a)
+    monkeypatch.setattr(data, "DEFAULT_LONG_DIR", b)
+    assert data.data_folders(None) == [a, b] and data.data_folders("") == [a, b]
+    assert data.data_folders(str(a)) == [a] and data.data_folders(f"{a}:{b}") == [a, b]
+    assert [e.clip for e in data.list_clips()] == ["x", "y", "z"]
+    assert [e.clip for e in data.list_clips(a)] == ["x", "y"]
+    monkeypatch.setattr(data, "DEFAULT_LONG_DIR", tmp_path / "missing")
+    assert data.data_folders(None) == [a]
+    with pytest.raises(data.DataError, match="two data folders"):
+        data.list_clips([a, a])
+
+
+def test_committed_split_file_matches_shared_data(shared_data_both):
+    """The committed split, pinned over both folders: the people of ../shared/data keep the assignment a
+    fresh make_splits of that folder gives (the one the shipped models were trained and tested on); the
+    people of ../shared/data-long are all in train; every person is in exactly one split."""
+    old_dir, long_dir = shared_data_both
     sp = json.loads(data.SPLITS_FILE.read_text())
-    entries = data.list_clips(shared_data)
-    fresh = data.make_splits(entries)
-    assert sp["persons"] == fresh["persons"], "rerun `python -m training.data split`"
-    people = {e.person for e in entries}
-    assert set().union(*map(set, sp["persons"].values())) == people
-    total = sum(sp["seconds"].values())
+    old = data.list_clips(old_dir)
+    fresh = data.make_splits(old)
+    long_people = {e.person for e in data.list_clips(long_dir)}
+    assert len(long_people) == 6
+    for s in data.SPLIT_NAMES:
+        mine = set(sp["persons"][s]) - (long_people if s == "train" else set())
+        assert mine == set(fresh["persons"][s]), f"{s}: an existing assignment moved"
+    assert long_people <= set(sp["persons"]["train"])
+    people = [set(v) for v in sp["persons"].values()]
+    assert sum(map(len, people)) == len(set().union(*people))       # nobody in two splits
+    both = data.list_clips(None)
+    assert set().union(*people) == {e.person for e in both}
+    secs = {s: sum(e.seconds for e in both if e.person in sp["persons"][s]) for s in data.SPLIT_NAMES}
+    for s in data.SPLIT_NAMES:
+        assert sp["seconds"][s] == pytest.approx(secs[s], abs=0.05)
+    # the old folder's own fractions are what make_splits aimed at
+    total = sum(fresh["seconds"].values())
     for s, f in data.SPLIT_FRACTIONS.items():
-        assert abs(sp["seconds"][s] / total - f) < 0.03
+        assert abs(fresh["seconds"][s] / total - f) < 0.03
 
 
-def test_load_pieces_shared(shared_data):
+def test_load_pieces_shared(shared_data_both):
+    old_dir, long_dir = shared_data_both
     rep = data.CleanReport()
-    allp = data.load_pieces(shared_data, report=rep)
-    assert rep.clips == 138 and len(allp) > 100
+    allp = data.load_pieces(None, report=rep)                       # the default: both folders
+    assert rep.clips == 138 + 6 and len(allp) > 100
     assert rep.seconds_kept > 0.95 * rep.seconds_in
-    per = {s: data.load_pieces(shared_data, split=s) for s in data.SPLIT_NAMES}
+    assert len(data.load_pieces(old_dir)) < len(allp)               # an explicit folder is that folder alone
+    per = {s: data.load_pieces(None, split=s) for s in data.SPLIT_NAMES}
     people = [{p.person for p in v} for v in per.values()]
     assert not (people[0] & people[1]) and not (people[0] & people[2]) and not (people[1] & people[2])
     assert sum(len(v) for v in per.values()) == len(allp)
+    long_people = {e.person for e in data.list_clips(long_dir)}
+    assert long_people <= people[0]                                  # the long clips' people train
+    long_pieces = [p for p in per["train"] if p.person in long_people]
+    assert max(len(p) for p in long_pieces) >= 55 * data.FPS        # two of them are over 55 s
+    # val and test are what they were before the long clips came
+    for s in ("val", "test"):
+        assert [p.name for p in per[s]] == [p.name for p in data.load_pieces(old_dir, split=s)]
     for p in allp:
         assert len(p) >= 46 and np.isfinite(p.landmarks).all() and p.landmarks.dtype == np.float32
 

@@ -371,6 +371,30 @@ def test_init_from_a_weights_file_keeps_the_shipped_generator(tmp_path, fm, ref)
     assert any(not torch.equal(p, q) for p, q in zip(dbefore, warm.ds.parameters()))
 
 
+def test_init_optim_branches_with_the_checkpoints_adam_states(tmp_path, fm, ref):
+    """``--init-from CK --init-optim`` (issue 27's arms branched from one G+D checkpoint): networks and the
+    Adam moments of G and D come from the checkpoint, the learning rates are the new run's; without the
+    flag the optimisers start fresh."""
+    pieces = synthetic_pieces(fm, ref, n=4, t=120)
+    base = dict(preset="tiny", batch_pairs=2, val_n=8, val_frames=10, progress=False, val_every=1000,
+                log_every=1, modes=6, max_iters=2, horizon=10, streams=1, slow_d=False)
+    a = train.Trainer(train.TrainConfig(out=str(tmp_path / "a"), **base), pieces, pieces)
+    a.run()
+    ck = train.load_checkpoint(tmp_path / "a" / "last.pt")
+    b = train.Trainer(train.TrainConfig(out=str(tmp_path / "b"), init_from=str(tmp_path / "a" / "last.pt"),
+                                        init_optim=True, seed=1, lr_d=3e-4, **base), pieces, pieces)
+    assert "optimiser states of G, D taken" in b.init_note and b.iter == 0
+    for opt, saved in ((b.opt_g, ck["opt"]["g"]), (b.opt_d, ck["opt"]["d"])):
+        st = opt.state_dict()["state"]
+        assert st and all(torch.equal(st[k]["exp_avg"], saved["state"][k]["exp_avg"]) for k in saved["state"])
+    assert all(g["lr"] == 3e-4 for g in b.opt_d.param_groups)
+    c = train.Trainer(train.TrainConfig(out=str(tmp_path / "c"), init_from=str(tmp_path / "a" / "last.pt"),
+                                        **base), pieces, pieces)
+    assert "optimiser" not in c.init_note and not c.opt_d.state_dict()["state"]
+    b.run()                                          # and it trains from there
+    assert b.iter == 2
+
+
 def test_moment_loss_is_zero_on_real_statistics_and_pushes_towards_them():
     from training import horizon
 
