@@ -104,6 +104,8 @@ def main(argv=None) -> int:
                     help="only the K snapshots with the lowest in-training val score (a first cut of a long run)")
     ap.add_argument("--out", type=Path, default=None, help="report folder (default reports/training/select-RUNNAME)")
     ap.add_argument("--cli", default=None, help="the headmotion binary (default: training.evaluate's choice)")
+    ap.add_argument("--python", action="store_true",
+                    help="free-run the candidates in PyTorch (evaluate long --python) where no CLI is built")
     args = ap.parse_args(argv)
     cands = candidates(args.run, args.last, args.top)
     if not cands:
@@ -118,7 +120,8 @@ def main(argv=None) -> int:
             export.export_checkpoint(c, p, dtype="f32")
             specs.append(f"{c.stem}={p}")
         cmd = [sys.executable, "-m", "training.evaluate", "long", "--quick", "--people", "val", "--baselines", "",
-               "--out", str(out / "long"), "--models", *specs] + (["--cli", args.cli] if args.cli else [])
+               "--out", str(out / "long"), "--models", *specs] + (["--cli", args.cli] if args.cli else []) \
+            + (["--python"] if args.python else [])
         print("select:", " ".join(cmd[1:4]), "...", f"{len(specs)} candidates", flush=True)
         subprocess.run(cmd, check=True, cwd=ROOT)
     res = json.loads((out / "long" / "long.json").read_text())
