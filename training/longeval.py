@@ -308,6 +308,21 @@ def band_rule(ref: BandReference) -> BandRule:
     return BandRule(group_names(ref.n_modes), mean_raw, q25, q75, tuple(names), vals)
 
 
+def leave_one_out(ref: BandReference) -> dict:
+    """Every person of ``ref`` against the band rule of the other people (METRICS.md: the
+    leave-one-person-out range): person -> {"inside", "total"}; how far one real person is from passing."""
+    out = {}
+    for n in ref.raw:
+        others = BandReference(ref.pose, ref.shape, {k: v for k, v in ref.people.items() if k != n}, {},
+                               {k: v for k, v in ref.raw.items() if k != n}, ref.n_modes)
+        if len(others.raw) < 2:
+            continue
+        rule = band_rule(others)
+        cells = rule.judge(group_values(ref.raw[n], rule.mean_raw))
+        out[n] = {"inside": int(sum(c["pass"] for c in cells.values())), "total": len(cells)}
+    return out
+
+
 def rule_summary(cells: dict) -> dict:
     """{"people", "cells", "inside", "total", "pass", "margin"}: margin = the smallest log distance of a value
     to the nearer quartile (positive inside; ``-inf`` for a zero or non-finite value)."""
@@ -738,6 +753,7 @@ def run(sources: list[Source], test_pieces, val_pieces, frozen: M.FrozenTierA, s
                                           for k, v in bref.people.items()}, **bref.info},
             "band_spread": spread,
             "band_rules": {k: rule_json(r) for k, r in real.rules.items()},
+            "band_leave_one_out": leave_one_out(bref),
             "ranges": change_ranges(real), "n_ftd": n_ftd, "n_shape": n_shape,
             "settings": {"minutes": list(st.minutes), "references": st.references, "seeds": st.seeds,
                          "python_minutes": st.python_minutes, "quick": st.quick, "segment_frames": SEGMENT,
@@ -832,7 +848,9 @@ def write_report(out: Path, result: dict, info: dict, cli: Path | None) -> list[
          "format reports its bounds (the semantic state, weights v2).", "",
          "## Pass rules (METRICS.md, Long-horizon drift)", ""]
     L += [f"- `{k}`: {v}" for k, v in RULES.items()]
-    L += ["", "Margins: distance to the nearer bound (positive = inside). `bands` gives the worst of the 8 band ratios.", "",
+    L += ["", "Margins: distance to the nearer bound (positive = inside). `bands`: the smallest log distance of a band "
+          "cell (the median stream) to the nearer quartile of the real people (see 'Band rule' below; -inf for a "
+          "frozen row).", "",
           "## Verdict", "", "| row | horizon | passes | failing rules (minutes) |", "|---|---|---|---|"]
     for n, r in rows.items():
         fails = {}
@@ -924,6 +942,15 @@ def band_rule_section(result: dict) -> list[str]:
                     row.append(t if c["pass"] else f"**{t}**")
                 L.append(f"| {n} | {b.replace('_', '-')} Hz | " + " | ".join(row) + " |")
         L.append("")
+    loo = result.get("band_leave_one_out") or {}
+    if loo:
+        ins = sorted(v["inside"] for v in loo.values())
+        tot = next(iter(loo.values()))["total"]
+        L += [f"Leave one person out (each of the {len(loo)} people against the other people's quartiles): cells "
+              f"inside per person median {ins[len(ins) // 2]}/{tot}, range {ins[0]}-{ins[-1]}; "
+              f"{sum(i == tot for i in ins)} people pass every cell. One real person is not a typical person: a "
+              "single person sits outside the middle half on about half the cells; the rule asks a model for the "
+              "median over its streams, a typical person.", ""]
     L += ["Cells inside the interquartile range, per minute (all people / people outside train):", "",
           "| row | " + " | ".join(f"minute {m}" for m in mins) + " |", "|---|" + "---|" * len(mins)]
     for n, r in result["rows"].items():
@@ -969,12 +996,11 @@ def _spread_section(result: dict) -> list[str]:
         return []
     L = ["", "## How much real people differ in band power", "",
          f"The band reference holds {sp['people']} people. Split them at random into two person-disjoint halves "
-         f"of {sp['half']} ({sp['splits']} splits) and divide one half's band powers by the other's: the rule's "
-         f"[{BAND_RANGE[0]}, {BAND_RANGE[1]}] holds on all 8 bands in **{100 * sp['pass_rate']:.1f}%** of the splits. "
-         "Real people differ in slow head motion by an order of magnitude (talk-show hosts against read speech), "
-         "so with this much long real data the band rule is stricter than real person-to-person variation; a "
-         "row's band ratios are therefore also shown against the real 5-95% interval of those split-half ratios "
-         "(a diagnostic: the verdict above applies the rule as METRICS.md states it).", "",
+         f"of {sp['half']} ({sp['splits']} splits) and divide one half's band powers by the other's: the former "
+         f"ratio rule [{BAND_RANGE[0]}, {BAND_RANGE[1]}] holds on all 8 pooled bands in **{100 * sp['pass_rate']:.1f}%** "
+         "of the splits. Real people differ in slow head motion by an order of magnitude (talk-show hosts against "
+         "read speech), which is why the band rule now asks where a row sits among the people (the interquartile "
+         "rule above) instead of a ratio of means; the mean ratios and this split-half spread stay as diagnostics.", "",
          "| band | real split-half 5% | median | 95% |", "|---|---|---|---|"]
     for k in BAND_KEYS:
         lo, md, hi = sp["bands"][k]

@@ -246,6 +246,10 @@ def test_band_rule_known_quartiles():
     assert L.rule_summary(cells)["margin"] == -np.inf or L.rule_summary(cells)["margin"] < 0
     # a frozen stream (zero power) fails with margin -inf
     assert L.rule_summary(rule.judge_streams(np.zeros((2, 4, 9))))["margin"] == -np.inf
+    # leave one out: the stillest and the liveliest person fall outside the others' quartiles everywhere,
+    # the middle people inside everywhere (others 1..3, 5..8 -> quartiles 2.5 and 6.5 x base)
+    loo = L.leave_one_out(ref)
+    assert loo["p0"]["inside"] == 0 and loo["p7"]["inside"] == 0 and loo["p3"]["inside"] == 40
 
 
 def test_stream_band_powers_known_answer():
