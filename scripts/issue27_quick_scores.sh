@@ -9,7 +9,8 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 export OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE
 for name in "$@"; do
-  tmp=$(mktemp -d)
+  tmp=runs/issue27-select              # ignored; a stable name for the reports
+  rm -rf "${tmp:?}/$name"
   mkdir -p "$tmp/$name/snapshots"
   case "$name" in
     rnn-warmup) cp checkpoints-shared/rnn-warmup.pt "$tmp/$name/snapshots/it000200.pt" ;;
@@ -17,5 +18,4 @@ for name in "$@"; do
   esac
   .venv/bin/python scripts/select_checkpoint.py "$tmp/$name" --last 3 --python \
       --out "reports/training/issue27/select-$name"
-  rm -rf "$tmp"
 done
