@@ -729,7 +729,7 @@ class Trainer:
         self.train_pieces = train_pieces if train_pieces is not None else data.load_pieces(d, split="train")
         self.val_pieces = val_pieces if val_pieces is not None else data.load_pieces(d, split="val")
         if not self.train_pieces or not self.val_pieces:
-            raise VaeError(f"no usable train/val pieces in {d}: check --data")
+            raise VaeError(f"no usable train/val pieces in {data.describe_data(d)}: check --data")
         self.vcfg = VaeConfig.preset(cfg.kind, cfg.preset)
         self.model = build(self.vcfg).to(self.device)
         self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
@@ -798,6 +798,8 @@ class Trainer:
         return res | {"fd_floor": v.fd_floor}
 
     def train_info(self) -> dict:
+        from training import data
+
         return {"kind": self.cfg.kind, "preset": self.cfg.preset, "seed": self.cfg.seed, "iterations": self.it,
                 "cpu_minutes": round(self.cpu_s / 60, 2), "batch": self.cfg.batch, "lr": self.cfg.lr,
                 "beta": self.cfg.beta, "vel_weight": self.cfg.vel_weight, "best_score": self.best,
@@ -947,7 +949,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     t.add_argument("--kind", choices=KINDS, default=d["kind"], help="which comparison model")
     t.add_argument("--preset", choices=("cpu", "tiny"), default=d["preset"], help="model sizes")
-    t.add_argument("--data", default=d["data"], help="data folder (default ../shared/data)")
+    t.add_argument("--data", default=d["data"], help="data folder(s) (default ../shared/data + ../shared/data-long)")
     t.add_argument("--seed", type=int, default=d["seed"], help="seed of every random stream")
     t.add_argument("--minutes", type=float, default=d["minutes"], help="wall-clock budget of this invocation")
     t.add_argument("--max-iters", type=int, default=d["max_iters"], help="stop at this iteration (0 = no limit)")
