@@ -8,6 +8,9 @@
 #                                                 the control arm: the round-3 recipe unchanged, branched from
 #                                                 checkpoints-shared/rnn-warmup.pt (networks and Adam states,
 #                                                 --init-optim), this seed, no further D warm-up.
+#   bash scripts/train_issue27.sh bothdata SEED MINUTES
+#                                                 item 2 alone: the control with the default data, ../shared/data
+#                                                 + ../shared/data-long (the slow D's real pool gets the long clips).
 # A run resumes from runs/issue27/NAME/last.pt when it exists, else from checkpoints-shared/NAME-last.pt (the
 # committed checkpoint of an unfinished run: a fresh clone keeps no ignored file), else starts.
 # The control keeps the round-3 data too: ../shared/data alone (--data pins it; the default data is now
@@ -29,8 +32,9 @@ case "${1:-}" in
         --d-warmup 200 --max-iters 200 --minutes 60 --out "$out"
     cp "$out/last.pt" checkpoints-shared/rnn-warmup.pt
     ls -l checkpoints-shared/rnn-warmup.pt ;;
-  control)
-    seed="$2"; minutes="$3"; name="control-s$seed"; out="runs/issue27/$name"
+  control|bothdata)
+    seed="$2"; minutes="$3"; name="$1-s$seed"; out="runs/issue27/$name"
+    data=(--data ../shared/data); [ "$1" = bothdata ] && data=()
     if [ ! -f "$out/last.pt" ] && [ -f "checkpoints-shared/$name-last.pt" ]; then
       mkdir -p "$out"; cp "checkpoints-shared/$name-last.pt" "$out/last.pt"
     fi
@@ -38,6 +42,6 @@ case "${1:-}" in
       exec $py -m training.train --out "$out" --resume --minutes "$minutes" --no-progress --lr-d 4e-4 --threads 1
     fi
     exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/rnn-warmup.pt \
-        --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" --data ../shared/data ;;
-  *) echo "usage: $0 warmup | control SEED MINUTES" >&2; exit 2 ;;
+        --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" "${data[@]}" ;;
+  *) echo "usage: $0 warmup | control SEED MINUTES | bothdata SEED MINUTES" >&2; exit 2 ;;
 esac
