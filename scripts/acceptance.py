@@ -5,7 +5,9 @@ For each SUHMo row: beats L2-only, Delta and the procedural head bob (every proc
 FTD-20 and FVMD-LM at 40 generated frames with non-overlapping 95% CIs; speed ratio in [0.8, 1.25];
 every long-horizon rule of METRICS.md (judged against real people at minutes 1, 10, 30 and 60, from the
 ``long.json`` of ``python -m training.evaluate long``; the old check against the model's own first 5 s is
-gone)."""
+gone). The band rule is the interquartile rule of METRICS.md (the median stream inside the real people's
+25-75% range, per band and signal); the lines give the cells inside against all people and against the
+people outside train."""
 import json
 import sys
 
@@ -22,7 +24,12 @@ def long_lines(row: dict | None) -> tuple[bool, list[str]]:
     for minute, checks in row["checks"].items():
         bad = [f"{k} {c['margin']:+.3g}" for k, c in checks.items() if not c["pass"]]
         ok = ok and not bad
-        out.append(f"- minute {minute}: {'pass' if not bad else '**fail**: ' + ', '.join(bad)}")
+        m = row.get("minutes", {}).get(minute, {})
+        iq = [m.get(k) for k in ("band_rule_summary", "band_rule_outside_train_summary")]
+        bands = (f" (band cells inside the real people's interquartile range: {iq[0]['inside']}/{iq[0]['total']}"
+                 + (f"; against the people outside train {iq[1]['inside']}/{iq[1]['total']}" if iq[1] else "") + ")"
+                 if iq[0] else "")
+        out.append(f"- minute {minute}: {'pass' if not bad else '**fail**: ' + ', '.join(bad)}{bands}")
     g = row.get("growth")
     if g is not None:
         ok = ok and g["pass"]
