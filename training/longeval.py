@@ -19,8 +19,14 @@ reference. Per segment (all streams pooled):
   log IOD, roll (mean of the 4 per-signal ratios); shape = the canonical (Procrustes-aligned, IOD-scaled)
   68 points, power summed over coordinates (the non-rigid motion). Real power (:func:`band_reference`):
   every real piece of >= 10 s of every split (the test split alone has 3 such people), each normalised
-  from its first frame, each person weighted equally; :func:`band_spread` measures how much real people
-  differ (person-disjoint halves), which the report shows beside every row;
+  from its first frame, each person weighted equally; these mean ratios are diagnostics, as is
+  :func:`band_spread` (how much real people differ, person-disjoint halves);
+- ``band_rule`` (METRICS.md, the band rule): per band and signal (pooled pose and non-rigid, x, y,
+  log-scale, roll, the :data:`LEAD_MODES` leading frozen shape modes: 40 cells) the median over the streams
+  of each stream's own power (:func:`stream_band_powers`), in units of the mean real person, with the real
+  people's 25th and 75th percentiles (:class:`BandRule`; every person the mean of their pieces, weighing the
+  same); ``band_rule_outside_train`` the same against the people outside train; ``*_summary`` counts the
+  cells inside;
 - ``pose_in_<q>`` for q in log-scale, roll, translation: share of the segment's frames whose change from
   the reference (``log IOD_t / IOD_0``, ``roll_t - roll_0``, ``|c_t - c_0| / IOD_0``) lies inside the real
   99% range of the same change (central 99% for the signed ones, [0, p99] for the translation). Real pieces
@@ -36,7 +42,8 @@ reference. Per segment (all streams pooled):
   whole stream (the ``headmotion generate`` count); n/a for landmark models and Python rows.
 
 Pass rules (:data:`RULES`), at every minute: out-of-frame < 1%; 95% of pose changes inside the real 99%
-range (each of the 3); speed ratio and every band ratio in [0.7, 1.4]; shape FD <= 1.5x the real floor
+range (each of the 3); speed ratio in [0.7, 1.4]; every band cell inside the real people's interquartile
+range (``band_rule``; the floor row: the median of its people against the other people); shape FD <= 1.5x the real floor
 and (our reading of "shape residual against the real floor") residual <= 1.5x real; and once per row
 FTD-20 at the last minute <= 1.25x minute 1. The floor row scores real_val against real_test the same way.
 """
