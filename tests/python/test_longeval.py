@@ -419,3 +419,19 @@ def test_long_cli_end_to_end_baselines(tmp_path, shared_data):
     assert set(js["band_rules"]) == {"all", "outside_train"} and len(js["band_rules"]["all"]["people"]) == br["people"]
     assert "band_rule_summary" in js["rows"][EV.REAL_FLOOR]["minutes"]["1"]
     assert "interquartile range" in md and "real IQR" in md
+
+
+def test_long_cli_python_runs_a_crate_model_in_pytorch(tmp_path, shared_data):
+    # --python: a crate model free-runs through training.models.generate (no headmotion CLI needed)
+    out = tmp_path / "long"
+    model = EV.ROOT / "assets" / "models" / "suhmo-rnn.safetensors"
+    rc = EV.main(["long", "--python", "--models", f"rnn={model}", "--baselines", "", "--minutes", "1",
+                  "--references", "2", "--seeds", "1", "--out", str(out)])
+    assert rc == 0
+    import json
+
+    js = json.loads((out / "long.json").read_text())
+    row = js["rows"]["rnn"]
+    assert row["meta"]["runs_in"].startswith("PyTorch") and row["minutes"]["1"]["bound_engaged"] is None
+    assert 0.3 < row["minutes"]["1"]["speed_ratio"] < 3 and row["minutes"]["1"]["band_rule_summary"]["total"] == 40
+    assert "run in PyTorch" in (out / "long.md").read_text()
