@@ -103,7 +103,7 @@ class TrainConfig:
     variant: str = "gan"
     ablation: str = "none"
     preset: str = "cpu"
-    data: str = ""                   # "" = data.DEFAULT_DATA_DIR
+    data: str = ""                   # "" = the default data: ../shared/data + ../shared/data-long (data.data_folders)
     seed: int = 0
     minutes: float = 25.0
     max_iters: int = 0               # 0 = no limit (the wall-clock budget stops the run)
@@ -135,6 +135,7 @@ class TrainConfig:
     init_from: str = ""           # start from this checkpoint's networks (G, EMA, Ds; new latent inputs at 0)
     w_moments: float = 0.0        # long horizon: weight of the G loss matching real speed and spread per state dim
     d_warmup: int = 0             # long horizon: first iterations that train the Ds alone (G frozen; for --init-from weights)
+    init_optim: bool = False      # --init-from a checkpoint: also take its Adam states (G and D) when they fit
     threads: int = 1
     device: str = "cpu"           # auto | cpu | cuda (training.devices); the CLI's default is auto
     out: str = ""
@@ -229,8 +230,9 @@ class TrainConfig:
         return losses.LossConfig(variant=self.variant, ablation=self.ablation)
 
     @property
-    def data_dir(self) -> Path:
-        return Path(self.data) if self.data else data.DEFAULT_DATA_DIR
+    def data_dir(self) -> Path | None:
+        """The data setting for ``data.load_pieces`` (None = the default folders, both shared ones)."""
+        return Path(self.data) if self.data and os.pathsep not in self.data else (self.data or None)
 
 
 def gen_config(cfg: TrainConfig) -> models.GenConfig:
@@ -490,7 +492,31 @@ def init_from(trainer: "Trainer", path: str) -> str:
         except RuntimeError as e:
             raise TrainError(f"--init-from: the discriminators do not match ({e}); use the same recipe") from e
     note = f"networks from {path} (iteration {ck.get('iter')})"
+    if trainer.cfg.init_optim:
+        note += ", " + _init_optimisers(trainer, ck, grown)
     return note + (f", latent columns added to {', '.join(grown)}" if grown else "")
+
+
+def _init_optimisers(trainer: "Trainer", ck: dict, grown) -> str:
+    """``--init-optim``: the Adam states of checkpoint ``ck`` (a branching point such as
+    ``checkpoints-shared/rnn-warmup.pt``: G, D, EMA and optimisers after a D warm-up), so every arm branched
+    from it continues the same optimiser moments. A network whose parameters changed shape (grown latent
+    columns, another recipe's Ds) keeps a fresh optimiser; the note says which were taken."""
+    taken = []
+    opt = ck.get("opt") or {}
+    pairs = [("g", trainer.opt_g, not grown), ("d", trainer.opt_d, trainer.ds is not None and bool(ck.get("d")))]
+    for name, o, fits in pairs:
+        if o is None or not fits or not opt.get(name):
+            continue
+        try:
+            o.load_state_dict(opt[name])
+        except (ValueError, RuntimeError, KeyError):
+            continue
+        taken.append(name.upper())
+    for o, lr in ((trainer.opt_g, trainer.cfg.lr_g), (trainer.opt_d, trainer.cfg.lr_d)):
+        for g in (o.param_groups if o is not None else []):
+            g["lr"] = lr     # the learning rates are this run's, not the checkpoint's
+    return f"optimiser states of {', '.join(taken) or 'none'} taken"
 
 
 def _finite_module(m: torch.nn.Module | None) -> bool:
@@ -600,7 +626,7 @@ class Trainer:
         if train_pieces is None:
             train_pieces = data.load_pieces(cfg.data_dir, split="train")
         if not train_pieces:
-            raise TrainError(f"no training pieces in {cfg.data_dir}: point --data at a folder of landmark npz "
+            raise TrainError(f"no training pieces in {data.describe_data(cfg.data_dir)}: point --data at a folder of landmark npz "
                              f"(clips.tsv + landmarks/ or *.npz)")
         self.gen_cfg = gen_config(cfg)
         self.gen = models.build_generator(self.gen_cfg)
@@ -727,7 +753,7 @@ class Trainer:
     def train_info(self) -> dict:
         cfg = self.cfg
         return {"preset": cfg.preset, "seed": cfg.seed, "iterations": self.iter,
-                "minutes": round(self.minutes_total, 3), "data": "/".join(cfg.data_dir.resolve().parts[-2:]),
+                "minutes": round(self.minutes_total, 3), "data": data.describe_data(cfg.data_dir),
                 "split": "train", "val_split": "val" if not self.val_note else "train",
                 "best_val_score": self.best_score if math.isfinite(self.best_score) else None,
                 "best_iter": self.best_iter, "batch_pairs": cfg.batch_pairs, "horizon": cfg.horizon,
@@ -1041,7 +1067,7 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         cfg = {"train": asdict(self.cfg), "gen_config": self.gen_cfg.to_meta(),
                "d_config": asdict(d_config(self.cfg)) if self.ds else None,
-               "loss_config": asdict(self.lc), "data_dir": str(self.cfg.data_dir),
+               "loss_config": asdict(self.lc), "data_dir": data.describe_data(self.cfg.data_dir),
                "train_pieces": len(self.sampler.pieces),
                "gen_params": models.count_params(self.gen),
                "d_params": models.count_params(self.ds) if self.ds else 0,
@@ -1273,7 +1299,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="model sizes (generator and discriminators): cpu, paper or tiny (default cpu)")
     ap.add_argument("--data", default=None,
                     help=f"data folder: clips.tsv + landmarks/ or any folder of landmark npz "
-                         f"(default {data.DEFAULT_DATA_DIR})")
+                         f"(default {data.DEFAULT_DATA_DIR} + {data.DEFAULT_LONG_DIR}; several folders joined "
+                         f"with '{os.pathsep}')")
     ap.add_argument("--seed", type=int, default=None, help="seed of every random stream (default 0)")
     ap.add_argument("--minutes", type=float, default=d["minutes"].default,
                     help="wall-clock budget of this invocation; stops cleanly, saves and exports")
@@ -1341,6 +1368,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--d-warmup", type=int, default=d["d_warmup"].default,
                     help="long horizon: train the discriminators alone for this many first iterations (G frozen), "
                          "for a generator started from a weights file (--init-from X.safetensors)")
+    ap.add_argument("--init-optim", action="store_true",
+                    help="with --init-from a checkpoint: also continue its Adam states (G, D) where they fit")
     ap.add_argument("--d-steps", type=int, default=d["d_steps"].default,
                     help="discriminator updates per generator update")
     ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")
@@ -1391,7 +1420,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                 slow_d=not args.no_slow_d, augment_d=not args.no_augment_d, ema=args.ema, r1=args.r1,
                 val_long_s=args.val_long_s, leak_s=args.leak_s, w_bound=args.w_bound, device=args.device,
                 d_jitter=args.d_jitter, init_from=args.init_from, w_moments=args.w_moments,
-                d_warmup=args.d_warmup)
+                d_warmup=args.d_warmup, init_optim=args.init_optim)
     if args.resume:
         if not args.out:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")
