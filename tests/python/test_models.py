@@ -398,10 +398,13 @@ def test_reference_animator_matches_generate_and_forward(kind):
     assert np.array_equal(anim.draws["partner"], anim.frames[1, 0].numpy())
     batch = models.generate(gen, np.stack([ref, ref_face() * 0.9 + 0.05]), 15, seed=5)
     assert batch.shape == (2, 15, 136)
-    assert np.allclose(batch[0], frames, atol=1e-6)
+    # a batch of 2 runs other GEMM kernels than a batch of 1 (rounding differs, by CPU too: 1.9e-6 on an
+    # AMD EPYC): positions integrate it, so the tolerance is a few ulps of the largest coordinate per step
+    tol = 1e-6 * max(1.0, float(np.abs(frames).max()))
+    assert np.allclose(batch[0], frames, atol=tol)
     with torch.no_grad():
         fwd = gen(anim.frames, anim.vel0, 15)["pos"][0, 1:].numpy()
-    assert np.allclose(fwd, frames, atol=1e-6)
+    assert np.allclose(fwd, frames, atol=tol)
     # different seeds, different draws and motion
     other = models.generate(gen, ref[None], 15, seed=6)
     assert np.abs(other[0] - frames).max() > 1e-5
