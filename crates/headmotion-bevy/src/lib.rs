@@ -198,24 +198,27 @@ fn points(frame: [[f32; 2]; 68]) -> [Vec2; 68] {
 
 /// Entities that lost their [`HeadMotion`] leave their batch; empty batches are dropped.
 fn forget_removed(mut removed: RemovedComponents<HeadMotion>, mut crowds: ResMut<HeadMotionCrowds>) {
-    let mut any = false;
     for e in removed.read() {
         if let Some((b, i)) = crowds.index.remove(&e) {
             let batch = &mut crowds.batches[b];
             batch.entities[i] = None;
             batch.live -= 1;
-            any = true;
         }
     }
-    if any && crowds.batches.iter().any(|b| b.live == 0) {
-        let c = &mut *crowds;
-        c.batches.retain(|b| b.live > 0);
-        c.index.clear();
-        for (b, batch) in c.batches.iter().enumerate() {
-            for (i, e) in batch.entities.iter().enumerate() {
-                if let Some(e) = e {
-                    c.index.insert(*e, (b, i));
-                }
+    drop_empty(&mut crowds);
+}
+
+/// Drops the batches no entity is left in (so they are not stepped) and re-indexes the rest.
+fn drop_empty(crowds: &mut HeadMotionCrowds) {
+    if crowds.batches.iter().all(|b| b.live > 0) {
+        return;
+    }
+    crowds.batches.retain(|b| b.live > 0);
+    crowds.index.clear();
+    for (b, batch) in crowds.batches.iter().enumerate() {
+        for (i, e) in batch.entities.iter().enumerate() {
+            if let Some(e) = e {
+                crowds.index.insert(*e, (b, i));
             }
         }
     }
@@ -296,6 +299,7 @@ fn apply_changes(
         let _ = c.set_settings(i, hm.noise);
         let _ = c.reset(i, hm.seed);
     }
+    drop_empty(&mut crowds); // every entity of a batch may have moved out
 }
 
 /// Advances every batch by the whole 25-fps frames the fixed clock has accumulated.

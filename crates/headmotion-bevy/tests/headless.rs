@@ -125,3 +125,37 @@ fn despawn_change_and_late_arrivals() {
     assert_eq!((crowds.batches(), crowds.characters()), (1, 2));
     assert!(crowds.crowd_of(b).is_some() && crowds.crowd_of(late).is_none());
 }
+
+#[test]
+fn a_batch_emptied_by_changes_or_despawns_is_dropped() {
+    let mut app = app(1);
+    let (f1, f2) = (Face::bundled("face1").unwrap(), Face::bundled("face2").unwrap());
+    let ents: Vec<Entity> = (0..3)
+        .map(|s| app.world_mut().spawn(HeadMotion::new(f1.clone(), s)).id())
+        .collect();
+    app.update();
+    assert_eq!(app.world().resource::<HeadMotionCrowds>().batches(), 1);
+    // every entity of the batch changes its face: they move to a new batch, the old one is dropped
+    for &e in &ents {
+        app.world_mut().get_mut::<HeadMotion>(e).unwrap().face = f2.clone();
+    }
+    for _ in 0..3 {
+        app.update();
+    }
+    let crowds = app.world().resource::<HeadMotionCrowds>();
+    assert_eq!((crowds.batches(), crowds.characters()), (1, 3), "the emptied batch is gone");
+    let (crowd, _) = crowds.crowd_of(ents[0]).unwrap();
+    assert_eq!(crowd.len(), 3);
+    assert_eq!(crowd.face(0).points(), f2.points());
+    for _ in 0..20 {
+        app.update();
+    }
+    assert!(app.world().get::<Landmarks>(ents[2]).unwrap().frame > 0, "the new batch steps");
+    // all despawned: nothing is left to step
+    for e in ents {
+        app.world_mut().despawn(e);
+    }
+    app.update();
+    let crowds = app.world().resource::<HeadMotionCrowds>();
+    assert_eq!((crowds.batches(), crowds.characters()), (0, 0));
+}
