@@ -24,7 +24,7 @@ seed() {  # seed TARGET FILE...
     shift_target=$1; shift
     for f in "$@"; do cp -f "$f" "fuzz/corpus/$shift_target/seed-$(basename "$f")"; done
 }
-seed weights tests/fixtures/*-*.safetensors assets/models/suhmo-transformer.safetensors
+seed weights tests/fixtures/*-*.safetensors assets/models/suhmo-rnn.safetensors assets/models/suhmo-transformer.safetensors
 rm -f fuzz/corpus/weights/seed-*.fixture.safetensors
 seed face_json assets/faces/*.json tests/fixtures/reference_face.json
 mkdir -p fuzz/corpus/face_npy fuzz/corpus/face_npz fuzz/corpus/cli_face_file
@@ -54,7 +54,7 @@ PY
 mkdir -p fuzz/logs
 for t in "${targets[@]}"; do
     max_len=8192
-    [ "$t" = weights ] && max_len=131072
+    [ "$t" = weights ] && max_len=2097152   # the shipped models (1.2 MB and 0.5 MB) are seeds
     echo "== $t: ${secs}s"
     (cd fuzz && nice -n 19 cargo +nightly fuzz run "$t" "corpus/$t" -- \
         -max_total_time="$secs" -max_len="$max_len" -jobs=1 -workers=1 -rss_limit_mb=2048 \

@@ -1,4 +1,5 @@
-//! `Model::from_bytes` on arbitrary bytes: every input is a model or a named error, never a panic.
+//! `Model::from_bytes` on arbitrary bytes: every input is a model or a named error, never a panic, and a
+//! model that loads hands out finite frames only.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 
@@ -12,7 +13,15 @@ fuzz_target!(|data: &[u8]| {
             1,
             headmotion::NoiseSettings::default(),
         ) {
-            let _ = a.step();
+            // no NaN or infinity leaves the crate: a state that turns non-finite restarts the
+            // character (counted), so every frame handed out is finite
+            for _ in 0..3 {
+                let f = a.step();
+                assert!(
+                    f.iter().flatten().all(|v| v.is_finite()),
+                    "a loaded model produced a non-finite frame"
+                );
+            }
         }
     }
 });
