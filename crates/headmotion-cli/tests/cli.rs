@@ -2,36 +2,13 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 
 use headmotion_cli::faces::MEAN_FACE;
 use headmotion_cli::npy;
 
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("..")
-}
-
-fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_headmotion"))
-        .args(args)
-        .current_dir(repo_root())
-        .output()
-        .expect("the binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hm-cli-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+mod common;
+use common::{repo_root, run, s, stderr, tmp};
 
 /// A landmark npz in the shared data format: `landmarks` (T, 68, 2) float32 plus `detected`.
 fn write_npz(path: &Path, frames: &[Option<[[f32; 2]; 68]>]) {

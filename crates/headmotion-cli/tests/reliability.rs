@@ -2,38 +2,14 @@
 //! cannot be written, faces that are not files or not faces; and the streaming writer gives the same
 //! frames as generating in memory.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 use std::sync::Arc;
 
 use headmotion::weights;
 use headmotion_cli::{generate, npy};
 
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("..")
-}
-
-fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_headmotion"))
-        .args(args)
-        .current_dir(repo_root())
-        .output()
-        .expect("the binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hm-cli-rel-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+mod common;
+use common::{repo_root, run, s, stderr, tmp};
 
 const FIXTURE: &str = "tests/fixtures/rnn-gan.safetensors";
 
@@ -49,7 +25,7 @@ fn write_model(path: &Path, f: impl Fn(&str) -> f32) {
 
 #[test]
 fn extreme_weights_are_refused_at_load_and_nothing_is_written() {
-    let dir = tmp("1e30");
+    let dir = tmp("rel-1e30");
     let model = dir.join("1e30.safetensors");
     write_model(&model, |_| 1e30);
     let out = dir.join("o.json");
@@ -65,7 +41,7 @@ fn extreme_weights_are_refused_at_load_and_nothing_is_written() {
 
 #[test]
 fn a_model_that_diverges_late_restarts_writes_finite_frames_and_exits_1() {
-    let dir = tmp("late");
+    let dir = tmp("rel-late");
     let model = dir.join("late.safetensors");
     // constant velocity 1e36 per frame: finite through the load check, infinite near frame 341
     write_model(&model, |n| if n == "out.fc3.bias" { 1e36 } else { 0.0 });
@@ -94,7 +70,7 @@ fn a_model_that_diverges_late_restarts_writes_finite_frames_and_exits_1() {
 
 #[test]
 fn an_unwritable_output_fails_before_generating() {
-    let dir = tmp("outdir");
+    let dir = tmp("rel-outdir");
     let as_dir = dir.join("x.json");
     std::fs::create_dir_all(&as_dir).unwrap();
     for out in [as_dir.clone(), dir.join("no/such/dir/o.npy")] {
@@ -110,7 +86,7 @@ fn an_unwritable_output_fails_before_generating() {
 
 #[test]
 fn faces_that_are_not_files_too_large_or_degenerate_are_named_errors() {
-    let dir = tmp("faces");
+    let dir = tmp("rel-faces");
     let big = dir.join("big.json");
     std::fs::File::create(&big)
         .unwrap()
@@ -152,7 +128,7 @@ fn streamed_files_hold_the_frames_generated_in_memory() {
     // 3 characters x 30,000 frames: more than BUFFER_FRAMES, so characters go in groups (2, then 1)
     let frames = 30_000;
     assert!(3 * frames > generate::BUFFER_FRAMES && 2 * frames <= generate::BUFFER_FRAMES);
-    let dir = tmp("stream");
+    let dir = tmp("rel-stream");
     let model = Arc::new(headmotion::Model::load(repo_root().join(FIXTURE)).unwrap());
     let face = headmotion_cli::faces::MEAN_FACE;
     let streams = generate::generate(

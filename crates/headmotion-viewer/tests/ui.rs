@@ -144,7 +144,7 @@ fn noise_sliders_change_the_animator_settings() {
 #[test]
 fn every_slider_explains_itself_on_hover() {
     let root = fixture_root("tooltips");
-    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
+    let h = harness(ViewerApp::new(Some(root.0.clone())));
     for (slider, says) in [
         ("Partner flip probability", "mirror image"),
         ("Rescale minimum", "scaled by a random factor"),
