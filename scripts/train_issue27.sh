@@ -8,6 +8,12 @@
 #                                                 the control arm: the round-3 recipe unchanged, branched from
 #                                                 checkpoints-shared/rnn-warmup.pt (networks and Adam states,
 #                                                 --init-optim), this seed, no further D warm-up.
+#   bash scripts/train_issue27.sh slow SEED MINUTES
+#                                                 item 4: the slow layer in the loop (assets/state/slow_layer.safetensors,
+#                                                 gain 0.6, SPEC 9.8): the Ds judge slow layer + G; both data folders.
+#   bash scripts/train_issue27.sh slowfix SEED MINUTES
+#                                                 item 4: "slow" plus the slow D repaired: its real windows drawn with
+#                                                 every person weighing the same (--slow-d-people), its G loss x2 (--w-slow 2).
 #   bash scripts/train_issue27.sh bothdata SEED MINUTES
 #                                                 item 2 alone: the control with the default data, ../shared/data
 #                                                 + ../shared/data-long (the slow D's real pool gets the long clips).
@@ -32,9 +38,11 @@ case "${1:-}" in
         --d-warmup 200 --max-iters 200 --minutes 60 --out "$out"
     cp "$out/last.pt" checkpoints-shared/rnn-warmup.pt
     ls -l checkpoints-shared/rnn-warmup.pt ;;
-  control|bothdata)
+  control|bothdata|slow|slowfix)
     seed="$2"; minutes="$3"; name="$1-s$seed"; out="runs/issue27/$name"
-    data=(--data ../shared/data); [ "$1" = bothdata ] && data=()
+    data=(--data ../shared/data); [ "$1" != control ] && data=()
+    [ "$1" = slow ] && data+=(--slow assets/state/slow_layer.safetensors)
+    [ "$1" = slowfix ] && data+=(--slow assets/state/slow_layer.safetensors --slow-d-people --w-slow 2)
     if [ ! -f "$out/last.pt" ] && [ -f "checkpoints-shared/$name-last.pt" ]; then
       mkdir -p "$out"; cp "checkpoints-shared/$name-last.pt" "$out/last.pt"
     fi
@@ -43,5 +51,5 @@ case "${1:-}" in
     fi
     exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/rnn-warmup.pt \
         --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" "${data[@]}" ;;
-  *) echo "usage: $0 warmup | control SEED MINUTES | bothdata SEED MINUTES" >&2; exit 2 ;;
+  *) echo "usage: $0 warmup | {control|bothdata|slow|slowfix} SEED MINUTES" >&2; exit 2 ;;
 esac

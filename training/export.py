@@ -142,7 +142,7 @@ def save(gen: models.Generator, path, dtype: str = "f32", variant: str | None = 
     for name, t in gen.export_tensors().items():
         if not torch.isfinite(t).all():
             raise ExportError(f"tensor {name} has NaN/inf values: export an earlier (good) checkpoint")
-        if name.startswith(("face.", "bound.")):                     # the face model stays F32 (SPEC 9.2)
+        if name.startswith(("face.", "bound.", "slow.")):            # face model, slow layer stay F32 (SPEC 9.2, 9.8)
             tensors[name] = t.to(torch.float32)
             continue
         if dtype == "f16" and t.abs().max() > 65504.0:
@@ -150,7 +150,8 @@ def save(gen: models.Generator, path, dtype: str = "f32", variant: str | None = 
         tensors[name] = t.to(torch_dtype)
     meta = {
         "format": FORMAT, "version": VERSION, "kind": cfg.kind, "variant": variant, "ablation": abl,
-        "config": json.dumps(cfg.to_meta()), "norm": json.dumps({"face_size": FACE_SIZE}),
+        "config": json.dumps({**cfg.to_meta(), **(gen.slow_layer.config() if gen.slow_layer is not None else {})}),
+        "norm": json.dumps({"face_size": FACE_SIZE}),
         "fps": "25", "landmarks": "68", "train": train,
     }
     if cfg.semantic:
@@ -203,6 +204,8 @@ def load_with_meta(path) -> tuple[models.Generator, dict[str, str]]:
     if cfg.semantic:
         for name, buf in FACE_EXPORT.items():
             expected[name] = expected.pop(f"face.{buf}")
+    from training import slow as slow_mod
+    slow_t = {k: tensors.pop(k) for k in list(tensors) if k.startswith("slow.")}
     names = set(tensors)
     if names != set(expected):
         missing, extra = sorted(set(expected) - names), sorted(names - set(expected))
@@ -220,6 +223,11 @@ def load_with_meta(path) -> tuple[models.Generator, dict[str, str]]:
         try:
             gen.face.model().validate()
         except Exception as e:
+            raise ExportError(f"{path}: {e}") from e
+    if slow_t:
+        try:
+            gen.set_slow_layer(slow_mod.SlowLayer.from_tensors(slow_t, config))
+        except (slow_mod.SlowError, models.ModelConfigError) as e:
             raise ExportError(f"{path}: {e}") from e
     return gen.eval(), meta
 
@@ -253,6 +261,12 @@ def export_checkpoint(checkpoint, out, dtype: str = "f32") -> dict[str, str]:
         gen.load_state_dict(state)
     except RuntimeError as e:
         raise ExportError(f"{checkpoint}: generator weights do not fit its config ({e})") from e
+    if ck.get("slow_layer"):                       # SPEC 9.8: the run's slow layer goes into the file
+        from training import slow as slow_mod
+        try:
+            gen.set_slow_layer(slow_mod.SlowLayer.from_tensors(ck["slow_layer"]["tensors"], ck["slow_layer"]["config"]))
+        except (slow_mod.SlowError, models.ModelConfigError, KeyError) as e:
+            raise ExportError(f"{checkpoint}: its slow layer is unusable ({e})") from e
     info = dict(ck.get("train_info") or {})
     info.setdefault("checkpoint", checkpoint.name)
     if ck.get("gen_ema"):

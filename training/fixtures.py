@@ -55,6 +55,7 @@ class FixtureSpec:
     k3: bool = False
     head_scale: float = 0.004     # multiplies the final layer's weight and bias
     semantic: bool = False        # the semantic state (SPEC 9) with the committed face model
+    slow: float = 0.0             # a seeded slow layer (SPEC 9.8) with this gain; 0 = none
 
 
 FIXTURES = [
@@ -84,6 +85,11 @@ FIXTURES = [
     FixtureSpec("transformer-semantic-e64", "suhmo-transformer", 44,
                 {"embed": 64, "heads": 4, "ff": 32, "context": 20, "latent": 8, "latent_hold": 20},
                 k3=True, head_scale=0.01, semantic=True),
+    # the slow layer (SPEC 9.8): a seeded stable VAR(2) over the pose and 8 modes, a knot every 3 frames
+    FixtureSpec("rnn-semantic-slow", "suhmo-rnn", 36, {"latent": 3, "latent_hold": 7}, k3=True, head_scale=0.01,
+                semantic=True, slow=1.5),
+    FixtureSpec("transformer-semantic-slow", "suhmo-transformer", 46, {"context": 8}, head_scale=0.01,
+                semantic=True, slow=1.5),
 ]
 FACE_MODEL = ROOT / "assets" / "state" / "face_model.safetensors"
 """The committed face model (``python -m training.state fit``) the semantic fixtures use."""
@@ -150,6 +156,20 @@ def reference_face(out: Path, data_dir: Path | None = None) -> np.ndarray:
 # --------------------------------------------------------------------------------------------------
 # generation
 # --------------------------------------------------------------------------------------------------
+def fixture_slow_layer(seed: int, gain: float, dims: int = 12, hold: int = 3):
+    """A seeded stable slow layer (SPEC 9.8) for fixtures: VAR(2) ``A_1 = 0.9 I + noise``, ``A_2 = -0.1 I``,
+    innovations of a few thousandths (the pose and mode scale), one knot every ``hold`` frames."""
+    from training import slow
+
+    rng = np.random.default_rng(seed + 500)
+    a = np.stack([0.9 * np.eye(dims) + 0.03 * rng.standard_normal((dims, dims)), -0.1 * np.eye(dims)])
+    q = np.diag(rng.uniform(1e-5, 1e-4, dims))
+    var = slow.VarModel(a, q, tuple(f"s{i}" for i in range(dims)), rate=25 // hold)
+    layer = slow.SlowLayer.from_var(var, gain)
+    layer.hold = hold
+    return layer
+
+
 def _build(spec: FixtureSpec, path: Path) -> models.Generator:
     """Seeded tiny generator, spectral norm folded, final layer scaled, written and read back."""
     torch.manual_seed(spec.seed)
@@ -168,6 +188,8 @@ def _build(spec: FixtureSpec, path: Path) -> models.Generator:
     with torch.no_grad():
         last.weight.mul_(spec.head_scale)
         last.bias.mul_(spec.head_scale)
+    if spec.slow:
+        gen.set_slow_layer(fixture_slow_layer(spec.seed, spec.slow))
     info = {"purpose": "parity fixture (random init, not trained)", "preset": "tiny", "seed": spec.seed,
             "head_scale": spec.head_scale}
     export.save(gen, path, dtype=spec.dtype, ablation=spec.ablation, train_info=info)
@@ -217,6 +239,14 @@ def _latent_meta(gen: models.Generator, spec: FixtureSpec) -> dict:
     return {"latent_keys": json.dumps(keys), "latent_scale": str(NOISE.latent)}
 
 
+def _slow_meta(spec: FixtureSpec) -> dict:
+    """Slow-layer models (SPEC 9.8): the amplitude ``a`` of the run; keys follow the latent keys."""
+    if not spec.slow:
+        return {}
+    keys = [str(int(models.latent_key(spec.seed, r))) for r in range(2)]
+    return {"slow_scale": str(NOISE.slow), "latent_keys": json.dumps(keys)}
+
+
 def _k1(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, weights: str) -> dict:
     trace: dict = {}
     anim = models.ReferenceAnimator(gen, ref, NOISE, seed=spec.seed, trace=trace, trace_steps=TRACE_STEPS)
@@ -224,13 +254,14 @@ def _k1(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, w
     for _ in range(N_FRAMES):
         anim.step()
         frames.append(torch.from_numpy(anim.last_pair))
-        states.append(anim.stream.s.clone())
+        states.append(anim.stream.shown.clone())
     d = anim.draws
     draws = {"flip": d["flip"], "rescale": float(d["rescale"]), "offset": [float(v) for v in d["offset"]],
              "vel": [[float(v) for v in row] for row in d["vel"]]}
-    extra = {"seed": str(spec.seed), "noise": json.dumps(asdict(NOISE)), "draws": json.dumps(draws),
+    noise = {k: v for k, v in asdict(NOISE).items() if k != "slow" or spec.slow}
+    extra = {"seed": str(spec.seed), "noise": json.dumps(noise), "draws": json.dumps(draws),
              "about": "ReferenceAnimator run: row 0 the reference face, row 1 its augmented partner",
-             **_latent_meta(gen, spec)}
+             **_latent_meta(gen, spec), **_slow_meta(spec)}
     return _write_fixture(path, weights, {"frames": anim.frames, "vel0": anim.vel0}, trace, None,
                           torch.stack(frames, 1), 1, extra, _semantic_outputs(gen, anim.stream, states, anim.ref))
 
@@ -252,10 +283,10 @@ def _k3(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, w
         frames, states = [], []
         for _ in range(N_FRAMES):
             frames.append(stream.advance())
-            states.append(stream.s.clone())
+            states.append(stream.shown.clone())
         frames = torch.stack(frames, 1)
     extra = {"seed": str(spec.seed), "about": "K = 3 teacher forcing on a drifting, jittered copy of the pair",
-             **_latent_meta(gen, spec)}
+             **_latent_meta(gen, spec), **_slow_meta(spec)}
     return _write_fixture(path, weights, {"frames": frames_obs, "vel0": v0}, trace, recon, frames, 3, extra,
                           _semantic_outputs(gen, stream, states, ref_t))
 
@@ -377,6 +408,10 @@ def _readme(table, out: Path) -> str:
         "`bound.probe_in/out` (the bound on values inside, near and far outside the knees).",
         "Latent fixtures (`*-latent*`, SPEC 9.7): `step{t}.latent` is the latent appended to the step input;",
         "the rows' keys are the `latent_keys` metadata (`latent_key(seed, row)`), their amplitude `latent_scale`.",
+        "Slow-layer fixtures (`*-slow*`, SPEC 9.8: `slow.*` tensors, config `slow_hold` / `slow_gain`): per traced",
+        "step `slow` (the offset o_{t+1}) and `shown` (the bounded sum the frame shows; `state` is the token's own",
+        "state), `output.states` are the shown states; the amplitude is the `slow_scale` metadata, the keys the",
+        "`latent_keys` metadata.",
         "`noise-pair.fixture.safetensors`: Python's partner augmentation for given draws;",
         "`face-norm.fixture.safetensors`: SPEC 2 normalisation of faces in pixels (see their `about`).",
         "",

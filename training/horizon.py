@@ -58,9 +58,12 @@ class HorizonConfig:
 class LaggedSampler:
     """Pairs of real windows ``(2n, 1 + length, 136)`` (the frame before the window first), normalised at a
     reference frame ``lag`` frames before the window start (``lag`` uniform in ``0..max_lag`` within the
-    piece) and augmented as one stretch; ``ref (2n, 136)`` is the un-augmented reference frame."""
+    piece) and augmented as one stretch; ``ref (2n, 136)`` is the un-augmented reference frame. Windows are
+    drawn uniformly over all windows of all pieces, or with ``by_person`` every person weighing the same
+    (uniform over that person's windows), so a person with one long clip does not fill the pool."""
 
-    def __init__(self, pieces, length: int, max_lag: int, seed: int, face_size: float = data.FACE_SIZE):
+    def __init__(self, pieces, length: int, max_lag: int, seed: int, face_size: float = data.FACE_SIZE,
+                 by_person: bool = False):
         self.length, self.max_lag, self.face_size = int(length), int(max_lag), face_size
         self.pieces = [p for p in pieces if len(p) >= self.length + 2]
         if not self.pieces:
@@ -68,6 +71,10 @@ class LaggedSampler:
                                  "use a shorter window or more data")
         self.rng = np.random.default_rng(seed)
         n = np.array([len(p) - self.length - 1 for p in self.pieces], dtype=np.float64)
+        if by_person:
+            who = [p.person for p in self.pieces]
+            per = {w: sum(k for k, v in zip(n, who) if v == w) for w in set(who)}
+            n = np.array([k / per[w] for k, w in zip(n, who)])
         self.p = n / n.sum()
 
     def sample(self, n_pairs: int) -> dict:
@@ -129,7 +136,7 @@ def slow_features(states: torch.Tensor, stride: int) -> torch.Tensor:
 def detach_stream(s: models.Stream) -> None:
     """Cut the graph of a stream in place (truncated back-propagation); the Transformer's fused projection
     weights are rebuilt from the current parameters (they would otherwise hold the old ones)."""
-    for name in ("s", "v", "s_ref", "last_state", "ref_pose", "ident", "centre"):
+    for name in ("s", "v", "s_ref", "shown", "shown_v", "last_state", "ref_pose", "ident", "centre"):
         if hasattr(s, name) and isinstance(getattr(s, name), torch.Tensor):
             setattr(s, name, getattr(s, name).detach())
     st = s.state
@@ -140,6 +147,8 @@ def detach_stream(s: models.Stream) -> None:
         s.state = [{**f, **{k: v.detach() for k, v in old.items() if k in ("sk", "sv", "ck", "cv")}}
                    for f, old in zip(fresh, st)]
     s.engaged = s.engaged.detach()
+    if getattr(s, "slow", None) is not None:
+        s.slow.detach()
 
 
 class Cohort:
@@ -193,14 +202,14 @@ class Cohorts:
         s = c.stream
         s.gen = self.gen
         detach_stream(s)
-        ctx, ctx_v = s.s, s.v
+        ctx, ctx_v = s.shown, s.shown_v          # what the frames show (the slow layer's sum, SPEC 9.8)
         e0 = s.engaged.clone()
         age = c.age
         with parametrize.cached():
             states, excess = [], []
             for _ in range(self.cfg.window):
                 s.advance()
-                states.append(s.s)
+                states.append(s.shown)
                 excess.append(s.excess)
         win = torch.stack(states, 1)                                    # (B,W,D)
         full = torch.cat([ctx[:, None], win], 1)

@@ -267,9 +267,14 @@ class Stream:
 
     def __init__(self, gen: "Generator", p0: torch.Tensor, vel0: torch.Tensor,
                  trace: dict | None = None, trace_steps: int = 0, ref: torch.Tensor | None = None,
-                 latent_keys: np.ndarray | None = None, latent_scale: float = 1.0):
+                 latent_keys: np.ndarray | None = None, latent_scale: float = 1.0, slow_scale: float = 1.0):
         self.gen = gen
         self.t = 0
+        # the slow layer (SPEC 9.8): its offset is added to the state before the bound; keys follow the
+        # latent's (a model without a latent still keys its slow layer by the rows' latent keys)
+        layer = getattr(gen, "slow_layer", None)
+        self.slow = (layer.stream(p0.shape[0], gen.cfg.width, p0.device, latent_keys, slow_scale)
+                     if layer is not None and gen.cfg.semantic and slow_scale > 0 else None)
         self.latent = (Latent(p0.shape[0], gen.cfg.latent, gen.cfg.latent_hold, p0.device, latent_keys,
                               latent_scale) if gen.cfg.latent else None)
         self.trace, self.trace_steps = trace, trace_steps
@@ -290,6 +295,7 @@ class Stream:
             s0, v0 = p0, vel0
         self.s_ref = s0
         self.s, self.v = s0, v0                                                 # (B,D) each
+        self.shown, self.shown_v = s0, v0        # the state the frame shows (S + o with a slow layer) and its velocity
         self.last_state = s0
         self.state = gen.start(gen.norm_in(torch.cat([self.s, self.v], -1)), self.partner, self._tr())
 
@@ -321,29 +327,38 @@ class Stream:
             raw = self.s_ref + self.gen.cfg.leak * (self.s - self.s_ref) + g
         else:
             raw = self.s + g
+        o = self.slow.at(self.t + 1) if self.slow is not None else None     # SPEC 9.8: o_{t+1}
         if self.gen.cfg.semantic:
             f = self.gen.face
-            s_next, eng = f.bound_state(raw, self.centre)
+            tot = raw if o is None else raw + o
+            shown, eng = f.bound_state(tot, self.centre)
             self.engaged = self.engaged + eng.long()
             # how far beyond the knees the raw state went, in margins (differentiable: the bound's tanh
             # saturates, so training adds this as a loss to bring streams back, training.horizon)
-            u = raw - self.centre
+            u = tot - self.centre
             self.excess = ((torch.relu(u - f.hi) + torch.relu(f.lo - u)) / f.margin).pow(2).sum(-1)
-            p_next = f.decode(s_next, self.ref_pose, self.ident)
+            p_next = f.decode(shown, self.ref_pose, self.ident)
+            s_next = shown if o is None else shown - o
             v_next = s_next - self.s
         else:
             s_next, eng, p_next = raw, None, raw
+            shown = s_next
             v_next = g if self.gen.cfg.output == "velocity" else s_next - self.s     # SPEC 4 exactly
         if tr is not None:
             tr["head"], tr["velocity"], tr["pos"] = g, v_next, p_next
             if eng is not None:
                 tr["state"], tr["state_vel"], tr["engaged"] = s_next, v_next, eng.float()
+            if o is not None:
+                tr["slow"], tr["shown"] = o, shown
         if teacher is None:
             self.s, self.v = s_next, v_next
         else:
-            st = self.encode(teacher)
+            shown = self.encode(teacher)
+            st = shown if o is None else shown - o
             self.s, self.v = st, st - self.s
-        self.last_state = s_next
+        self.shown_v = shown - self.shown
+        self.shown = shown
+        self.last_state = shown
         self.t += 1
         return p_next
 
@@ -468,6 +483,17 @@ class Generator(nn.Module):
         if not self.cfg.semantic:
             raise ModelConfigError("set_face_model needs a generator built with state='semantic'")
         self.face.load_model(fm)
+
+    slow_layer = None
+    """The slow layer (SPEC 9.8, ``training.slow.SlowLayer``) or None; not a parameter (fitted, not trained)."""
+
+    def set_slow_layer(self, layer) -> None:
+        """Add (or with None remove) the slow layer: its offset is added to every new state before the bound."""
+        if layer is not None:
+            if not self.cfg.semantic:
+                raise ModelConfigError("the slow layer (SPEC 9.8) needs a generator built with state='semantic'")
+            layer.validate(self.cfg.width)
+        self.slow_layer = layer
 
     def head_map(self, g: torch.Tensor) -> torch.Tensor:
         """Head output ``(..., head_out)`` -> velocity (or delta) ``(..., 136)``: through the motion basis
@@ -624,13 +650,15 @@ class Generator(nn.Module):
                 out = {k: v.cpu() for k, v in out.items()}                # the writers read host memory
                 if self.cfg.semantic:
                     out.update(self.face.export())
+                if self.slow_layer is not None:
+                    out.update(self.slow_layer.tensors())
         finally:
             self.train(was)
         return out
 
     def begin(self, frames_obs: torch.Tensor, vel0: torch.Tensor, trace: dict | None = None,
               trace_steps: int = 0, ref: torch.Tensor | None = None, latent_keys: np.ndarray | None = None,
-              latent_scale: float = 1.0) -> tuple[Stream, torch.Tensor]:
+              latent_scale: float = 1.0, slow_scale: float = 1.0) -> tuple[Stream, torch.Tensor]:
         """Teacher-force the observed frames: ``frames_obs (B,K,136)``, ``vel0 (B,136)`` ->
         (a :class:`Stream` positioned at frame ``K-1``, ``recon (B,K-1,136)``). ``ref (B,136)``: each
         row's reference face for the semantic state's pose (SPEC 9.5; default frame 0; ignored by the
@@ -642,14 +670,14 @@ class Generator(nn.Module):
         if ref is not None and tuple(ref.shape) != (b, N_COORDS):
             raise ModelConfigError(f"ref must be ({b}, 136) reference faces, got {tuple(ref.shape)}")
         s = Stream(self, frames_obs[:, 0], vel0, trace, trace_steps, ref=ref, latent_keys=latent_keys,
-                   latent_scale=latent_scale)
-        s.states = [s.s]
+                   latent_scale=latent_scale, slow_scale=slow_scale)
+        s.states = [s.shown]
         s.recon_states = []
         recon = []
         for t in range(1, k):
             recon.append(s.advance(teacher=frames_obs[:, t]))
             s.recon_states.append(s.last_state)
-            s.states.append(s.s)
+            s.states.append(s.shown)
         rec = torch.stack(recon, 1) if recon else frames_obs.new_zeros(b, 0, N_COORDS)
         return s, rec
 
@@ -668,7 +696,7 @@ class Generator(nn.Module):
             gen, states = [], list(s.states)
             for _ in range(horizon):
                 gen.append(s.advance())
-                states.append(s.s)
+                states.append(s.shown)
         pos = torch.cat([frames_obs, torch.stack(gen, 1)], 1) if gen else frames_obs
         out = {"pos": pos, "recon": rec, "state": torch.stack(states, 1), "engaged": s.engaged}
         out["state_vel0"] = v0 if v0 is not None else self.state_vel0(frames_obs[:, 0], vel0, ref)
@@ -1221,14 +1249,15 @@ class NoiseSettings:
     translate: float = 1.0      # fraction of the free room used by the partner's translation
     init_vel: float = 0.01      # initial velocity of each row uniform in [-init_vel, init_vel]^2
     latent: float = 1.0         # amplitude of the latent input of a latent model (SPEC 9.7; 1 = as trained)
+    slow: float = 1.0           # amplitude of the slow layer (SPEC 9.8; 1 = as the file says, 0 = off)
 
     def __post_init__(self):
         ok = (0.0 <= self.flip_prob <= 1.0 and 0.0 < self.rescale_min <= 1.0 and 0.0 <= self.translate <= 1.0
-              and 0.0 <= self.init_vel <= 1.0 and 0.0 <= self.latent <= 4.0)
+              and 0.0 <= self.init_vel <= 1.0 and 0.0 <= self.latent <= 4.0 and 0.0 <= self.slow <= 4.0)
         if not ok:
             raise ModelConfigError(
                 f"noise settings out of range ({asdict(self)}): need flip_prob in [0,1], rescale_min in (0,1], "
-                "translate in [0,1], init_vel in [0,1], latent in [0,4]")
+                "translate in [0,1], init_vel in [0,1], latent in [0,4], slow in [0,4]")
 
 
 def _check_ref(ref) -> np.ndarray:
@@ -1289,7 +1318,7 @@ class ReferenceAnimator:
         keys = np.array([latent_key(seed, 0), latent_key(seed, 1)], np.uint64)
         with torch.no_grad():
             self.stream, _ = gen.begin(self.frames, self.vel0, trace, trace_steps, ref=self.ref,
-                                       latent_keys=keys, latent_scale=settings.latent)
+                                       latent_keys=keys, latent_scale=settings.latent, slow_scale=settings.slow)
         self.last_pair = frames
 
     def step(self) -> np.ndarray:
@@ -1322,7 +1351,7 @@ def generate(gen: Generator, refs, n_frames: int, settings: NoiseSettings | None
     try:
         with torch.no_grad(), parametrize.cached():
             keys = np.array([latent_key(seed, r) for r in range(frames.shape[0])], np.uint64)
-            stream, _ = gen.begin(frames, vel0, ref=ref, latent_keys=keys, latent_scale=settings.latent)
+            stream, _ = gen.begin(frames, vel0, ref=ref, latent_keys=keys, latent_scale=settings.latent, slow_scale=settings.slow)
             out = [stream.advance()[0::2] for _ in range(n_frames)]
     finally:
         gen.train(was)

@@ -82,7 +82,7 @@ PRESETS = ("cpu", "paper", "tiny")
 MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes",
               "latent", "latent_hold")
 RECIPE_KEYS = ("leak_s", "streams", "stream_mean_s", "slow_d", "augment_d", "ema", "r1", "val_long_s", "w_bound",
-               "d_jitter", "w_moments", "d_warmup")
+               "d_jitter", "w_moments", "d_warmup", "slow", "slow_gain", "w_slow", "slow_d_people")
 """Settings a resume keeps from the checkpoint unless the flag is given (``leak_s`` is model-defining)."""
 """Settings that define a run: fixed at the start, taken from the checkpoint on resume."""
 CKPT_VERSION = 1
@@ -136,6 +136,10 @@ class TrainConfig:
     w_moments: float = 0.0        # long horizon: weight of the G loss matching real speed and spread per state dim
     d_warmup: int = 0             # long horizon: first iterations that train the Ds alone (G frozen; for --init-from weights)
     init_optim: bool = False      # --init-from a checkpoint: also take its Adam states (G and D) when they fit
+    slow: str = ""                # semantic: a slow layer file (training.slow fit; SPEC 9.8) added before the bound; "" = none
+    slow_gain: float = -1.0       # the slow layer's amplitude (< 0 = the file's)
+    w_slow: float = 1.0           # long horizon: weight of the slow D's term in G's loss
+    slow_d_people: bool = False   # long horizon: the slow D's real windows drawn with every person weighing the same
     threads: int = 1
     device: str = "cpu"           # auto | cpu | cuda (training.devices); the CLI's default is auto
     out: str = ""
@@ -204,6 +208,13 @@ class TrainConfig:
                              f"{self.w_moments}")
         if not (0.0 <= self.d_jitter <= 10.0):
             raise TrainError(f"--d-jitter must be in 0..10 (a scale of the default jitter), got {self.d_jitter}")
+        if self.slow and not Path(self.slow).is_file():
+            raise TrainError(f"--slow {self.slow} not found: run python -m training.slow fit (writes "
+                             "assets/state/slow_layer.safetensors)")
+        if self.slow and self.state != "semantic":
+            raise TrainError("--slow needs the semantic state (--state semantic)")
+        if self.slow_gain > 4.0:
+            raise TrainError(f"--slow-gain must be at most 4 (or < 0 for the file's), got {self.slow_gain}")
         if self.init_from and not Path(self.init_from).is_file():
             raise TrainError(f"--init-from {self.init_from} not found: pass a run's last.pt or best.pt, or a "
                              "shipped weights file (assets/models/NAME.safetensors)")
@@ -639,6 +650,15 @@ class Trainer:
                 fm = state_mod.fit(train_pieces, modes=cfg.modes, max_modes=max(cfg.modes, 40))
                 self.face_note = "fitted on the train split"
             self.gen.set_face_model(fm)
+        self.slow_note = ""
+        if cfg.slow:
+            from training import slow as slow_mod
+            try:
+                layer = slow_mod.SlowLayer.load(cfg.slow, cfg.slow_gain if cfg.slow_gain >= 0 else None)
+                self.gen.set_slow_layer(layer)
+            except (slow_mod.SlowError, models.ModelConfigError) as e:
+                raise TrainError(f"--slow {cfg.slow}: {e}") from e
+            self.slow_note = f"{cfg.slow} (gain {layer.gain:g}, VAR({layer.order}) over {layer.dims} coordinates)"
         self.ds = build_discriminators(cfg)
         self.io_stats = standardise(self.gen, self.ds, train_pieces, cfg) if cfg.standardise else {}
         quiet_head(self.gen, cfg.head_gain or (1.0 if cfg.standardise else 0.005))
@@ -673,7 +693,8 @@ class Trainer:
                                     width=self.gen_cfg.width)
                 self.ds.slow = models.WindowD(sc)
                 self.slow_sampler = horizon.LaggedSampler(train_pieces, self.hc.slow_frames,
-                                                          int(self.hc.max_lag_s * data.FPS), rs + 23)
+                                                          int(self.hc.max_lag_s * data.FPS), rs + 23,
+                                                          by_person=cfg.slow_d_people)
                 b = self.slow_sampler.sample(64)
                 with torch.no_grad():
                     st, _ = horizon.real_centred(self.gen, b)
@@ -743,6 +764,8 @@ class Trainer:
             "reloads": self.reloads,
             "train_config": _jsonable(asdict(cfg)),
             "train_info": self.train_info(),
+            **({"slow_layer": {"tensors": self.gen.slow_layer.tensors(), "config": self.gen.slow_layer.config()}}
+               if self.gen.slow_layer is not None else {}),
         }
 
     def _rng(self) -> dict:
@@ -761,7 +784,8 @@ class Trainer:
                 "kind": cfg.kind, "variant": cfg.variant, "ablation": cfg.ablation,
                 "state": cfg.state, **({"init_from": self.init_note} if self.init_note else {}),
                 **({"modes": cfg.modes, "face_model": self.face_note}
-                                       if cfg.state == "semantic" else {})}
+                                       if cfg.state == "semantic" else {}),
+                **({"slow_layer": self.slow_note} if getattr(self, "slow_note", "") else {})}
 
     def load_state_dict(self, ck: dict, rng: bool = True) -> None:
         """Restore networks, optimisers and counters (and the RNG streams when ``rng``)."""
@@ -925,7 +949,7 @@ class Trainer:
             if fake["slow"] is not None:
                 sl, _ = self._aug(fake["slow"], fake["state_vel0"])
                 term = losses.hinge_g(ds.slow(horizon.slow_features(sl, self.hc.slow_stride), 1))
-                adv = adv + term
+                adv = adv + self.cfg.w_slow * term
                 parts["g_slow"] = float(term.detach())
             parts["adv"] = float(adv.detach())
             parts["bound_excess"] = float(fake["excess"].detach())
@@ -1368,6 +1392,16 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--d-warmup", type=int, default=d["d_warmup"].default,
                     help="long horizon: train the discriminators alone for this many first iterations (G frozen), "
                          "for a generator started from a weights file (--init-from X.safetensors)")
+    ap.add_argument("--slow", default=d["slow"].default,
+                    help="semantic: add this slow layer (python -m training.slow fit) to the state before the bound; "
+                         "the discriminators judge the sum (SPEC 9.8)")
+    ap.add_argument("--slow-gain", type=float, default=d["slow_gain"].default,
+                    help="the slow layer's amplitude (default: the file's)")
+    ap.add_argument("--w-slow", type=float, default=d["w_slow"].default,
+                    help="long horizon: weight of the slow D in G's loss (default 1)")
+    ap.add_argument("--slow-d-people", action="store_true",
+                    help="long horizon: draw the slow D's real windows with every person weighing the same "
+                         "(default: every window of every piece the same)")
     ap.add_argument("--init-optim", action="store_true",
                     help="with --init-from a checkpoint: also continue its Adam states (G, D) where they fit")
     ap.add_argument("--d-steps", type=int, default=d["d_steps"].default,
@@ -1420,7 +1454,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                 slow_d=not args.no_slow_d, augment_d=not args.no_augment_d, ema=args.ema, r1=args.r1,
                 val_long_s=args.val_long_s, leak_s=args.leak_s, w_bound=args.w_bound, device=args.device,
                 d_jitter=args.d_jitter, init_from=args.init_from, w_moments=args.w_moments,
-                d_warmup=args.d_warmup, init_optim=args.init_optim)
+                d_warmup=args.d_warmup, init_optim=args.init_optim, slow=args.slow, slow_gain=args.slow_gain,
+                w_slow=args.w_slow, slow_d_people=args.slow_d_people)
     if args.resume:
         if not args.out:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")

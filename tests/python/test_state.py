@@ -412,3 +412,118 @@ def test_moment_loss_is_zero_on_real_statistics_and_pushes_towards_them():
     gr = slow_gen.grad
     step = slow_gen - 0.01 * gr / gr.norm() * slow_gen.norm()     # a small gradient step grows the motion
     assert float(mom.loss(step.detach(), 0.5 * slow)[0]) < float(loss)
+
+
+# ---------------------------------------------------------------------------------------------- slow layer (SPEC 9.8)
+def _slow_layer(dims=6, gain=0.8, hold=5, seed=0):
+    from training import slow
+    rng = np.random.default_rng(seed)
+    a = np.stack([0.9 * np.eye(dims) + 0.02 * rng.standard_normal((dims, dims)), -0.1 * np.eye(dims)])
+    var = slow.VarModel(a, np.diag(np.linspace(1e-4, 4e-4, dims)), tuple(f"s{i}" for i in range(dims)),
+                        rate=25 // hold)
+    return slow.SlowLayer.from_var(var, gain)
+
+
+def test_slow_layer_starts_stationary_and_at_zero_offset():
+    """``slow.init`` is the Cholesky factor of the stacked stationary covariance: knots drawn from it stay
+    at that covariance; the offset of frame 0 is exactly zero and keyed streams are reproducible."""
+    from training import slow
+    layer = _slow_layer()
+    sig = layer.init.astype(np.float64) @ layer.init.T.astype(np.float64)
+    st = layer.stream(4000, 10, keys=np.arange(4000, dtype=np.uint64))
+    assert float(st.at(0).abs().max()) == 0.0
+    z = torch.stack(st.hist, 1).reshape(4000, -1).double().numpy()
+    np.testing.assert_allclose(np.cov(z.T), sig, atol=0.08 * np.abs(sig).max())
+    for _ in range(60):                                              # 60 knots later: still stationary
+        st.at(st.j * layer.hold + layer.hold)
+    np.testing.assert_allclose(np.var(st.hist[0].double().numpy(), 0), np.diag(sig)[:6], rtol=0.1)
+    a = layer.stream(2, 10, keys=np.array([7, 8], np.uint64))
+    b = layer.stream(2, 10, keys=np.array([7, 8], np.uint64))
+    oa = torch.stack([a.at(t) for t in range(40)])
+    ob = torch.stack([b.at(t) for t in range(40)])
+    assert torch.equal(oa, ob) and float((oa[:, 0] - oa[:, 1]).abs().max()) > 0
+    assert float(oa[:, :, 6:].abs().max()) == 0.0                     # coordinates beyond S stay still
+    # linear between knots: frame 2 of 5 is 40% of the way from z_0 to z_1
+    np.testing.assert_allclose(oa[2].numpy(), 0.4 * oa[5].numpy(), rtol=1e-5, atol=1e-9)
+    with pytest.raises(slow.SlowError, match="re-fit"):
+        slow.SlowLayer(layer.a[:, :3], layer.chol, layer.init)
+    with pytest.raises(slow.SlowError, match="fewer modes"):
+        layer.validate(width=4)
+
+
+def test_slow_layer_band_power_matches_the_fitted_spectrum():
+    """The layer's offsets at 25 fps carry the VAR's analytic 0.1-0.5 Hz power (linear interpolation
+    loses a little of it near 0.5 Hz), for a synthetic layer and the committed fit; the committed fit
+    (band-limited data) keeps almost nothing above 1 Hz."""
+    from scipy import signal as ssignal
+    from training import slow
+    for layer in (_slow_layer(gain=1.0), slow.SlowLayer.load(gain=1.0)):
+        d = layer.dims
+        st = layer.stream(32, d, keys=np.arange(32, dtype=np.uint64))
+        o = torch.stack([st.at(t) for t in range(25 * 400)], 1).double().numpy()
+        f, p = ssignal.welch(o, fs=25, nperseg=2000, axis=1)      # 80 s: little leakage from below 0.1 Hz
+        sel = (f >= 0.1) & (f < 0.5)
+        sim = p[:, sel].mean(0).sum(0) * (f[1] - f[0])
+        ana = slow.var_psd(layer.var(), f[sel]).sum(0) * (f[1] - f[0])
+        np.testing.assert_allclose(sim, ana, rtol=0.12)
+    hi = p[:, f >= 1.0].mean(0).sum(0) / p.mean(0).sum(0)
+    assert hi.max() < 0.02
+
+
+def test_slow_layer_in_the_stream_export_and_gain_zero(tmp_path, fm, ref):
+    """The offset is added before the bound and the token keeps G's own state; the frame shows the sum;
+    amplitude 0 gives the model without the layer bit for bit; the layer round-trips through the weights
+    file (F32, config keys) and through ``training.slow attach``."""
+    from training import slow
+    g = _semantic_gen(fm).eval()
+    r = ref[None].astype(np.float32)
+    plain = models.generate(g, r, 30, seed=2)
+    layer = _slow_layer(gain=2.0)
+    g.set_slow_layer(layer)
+    off = models.generate(g, r, 30, models.NoiseSettings(slow=0.0), seed=2)
+    on = models.generate(g, r, 30, seed=2)
+    assert np.array_equal(plain, off) and np.abs(on - plain).max() > 1e-3
+    with torch.no_grad():
+        fr, v0 = torch.from_numpy(np.stack([r[0], r[0]]))[:, None], torch.zeros(2, 136)
+        keys = np.array([models.latent_key(2, 0), models.latent_key(2, 1)], np.uint64)
+        s, _ = g.begin(fr, v0, ref=fr[:, 0], latent_keys=keys)
+        o_ref = layer.stream(2, g.cfg.width, keys=keys)
+        for t in range(12):
+            s.advance()
+            o = o_ref.at(t + 1)
+            assert torch.allclose(s.shown, s.s + o, atol=1e-6) or int(s.engaged.sum()) > 0
+    path = tmp_path / "m.safetensors"
+    meta = export.save(g, path)
+    assert '"slow_hold": 5' in meta["config"] and '"slow_gain": 2.0' in meta["config"]
+    back = export.load(path)
+    assert back.slow_layer is not None and back.slow_layer.gain == 2.0
+    np.testing.assert_array_equal(back.slow_layer.a, layer.a)
+    np.testing.assert_allclose(models.generate(back, r, 30, seed=2), on, atol=1e-5)
+    g.set_slow_layer(None)
+    export.save(g, tmp_path / "plain.safetensors")
+    assert export.load(tmp_path / "plain.safetensors").slow_layer is None
+    slow.attach(tmp_path / "plain.safetensors", tmp_path / "att.safetensors", layer)
+    np.testing.assert_allclose(models.generate(export.load(tmp_path / "att.safetensors"), r, 30, seed=2), on, atol=1e-5)
+    tensors, meta = export._read(path)
+    tensors["slow.a"] = tensors["slow.a"] * 50
+    export.write_safetensors(path, tensors, meta)
+    with pytest.raises(export.ExportError, match="re-fit"):
+        export.load(path)
+
+
+def test_trainer_trains_with_the_slow_layer_and_exports_it(tmp_path, fm, ref):
+    pieces = synthetic_pieces(fm, ref, n=4, t=220)
+    _slow_layer(dims=6, gain=0.5).save(tmp_path / "slow.safetensors")
+    cfg = train.TrainConfig(preset="tiny", batch_pairs=2, val_n=8, val_frames=10, out=str(tmp_path / "run"),
+                            progress=False, val_every=1000, log_every=1, modes=6, max_iters=2, horizon=10,
+                            streams=1, slow_d=True, slow_d_people=True, w_slow=2.0,
+                            slow=str(tmp_path / "slow.safetensors"), export=str(tmp_path / "m.safetensors"))
+    tr = train.Trainer(cfg, pieces, pieces)
+    assert tr.gen.slow_layer is not None and tr.ema is None or tr.ema.model.slow_layer is not None
+    tr.run()
+    back = export.load(tmp_path / "m.safetensors")
+    assert back.slow_layer is not None and back.slow_layer.gain == 0.5
+    ck = train.load_checkpoint(tmp_path / "run" / "last.pt")
+    assert ck["train_config"]["slow"].endswith("slow.safetensors") and "slow_layer" in ck
+    with pytest.raises(train.TrainError, match="training.slow fit"):
+        train.TrainConfig(slow=str(tmp_path / "nope.safetensors"))
