@@ -239,15 +239,17 @@ def test_fixture_replays(path):
     assert {s.split(".")[0] for s in stages} == expected
     trace = {}
     latent = {}
-    if "latent_keys" in meta:                         # latent models (SPEC 9.7): the recorded rows' keys
+    if "latent_keys" in meta:                         # latent / slow models (SPEC 9.7-9.8): the rows' keys
         latent = dict(latent_keys=np.array([int(k) for k in json.loads(meta["latent_keys"])], np.uint64),
-                      latent_scale=float(meta["latent_scale"]))
+                      latent_scale=float(meta.get("latent_scale", 1.0)),
+                      slow_scale=float(meta.get("slow_scale", 1.0)))
+    assert (gen.slow_layer is not None) == ("slow_scale" in meta)
     with torch.no_grad():
         stream, recon = gen.begin(t["input.frames"], t["input.vel0"], trace, 2, ref=t.get("input.ref"), **latent)
         frames, states = [], []
         for _ in range(120):
             frames.append(stream.advance())
-            states.append(stream.s)
+            states.append(stream.shown)
         frames = torch.stack(frames, 1)
     if gen.cfg.semantic:
         assert torch.allclose(torch.stack(states, 1), t["output.states"], atol=1e-5, rtol=0)
