@@ -417,9 +417,11 @@ def fit_layer(lead: int = LEAD_MODES, gain: float = DEFAULT_GAIN, log=print) -> 
     return layer
 
 
-def attach(src, out, layer: SlowLayer) -> dict:
+def attach(src, out, layer: SlowLayer, static: bool = False) -> dict:
     """Copy weights file ``src`` to ``out`` with ``layer`` added (its tensors and config keys; the model's
-    networks unchanged: the open-loop sum, not a model trained with the layer)."""
+    networks unchanged: the open-loop sum, not a model trained with the layer). ``static``: also zero the
+    generator's last layer, so its head emits 0 and the face moves by the slow layer alone (the evaluation
+    row "slow layer alone on a static face")."""
     from training import export
 
     gen, meta = export.load_with_meta(src)
@@ -427,11 +429,16 @@ def attach(src, out, layer: SlowLayer) -> dict:
         raise SlowError(f"{src} is a landmark-state model: the slow layer needs a semantic model")
     layer.validate(gen.cfg.width)
     gen.set_slow_layer(layer)
+    if static:
+        last = gen.out.fc3 if gen.cfg.kind == "suhmo-rnn" else gen.head.fc2
+        with torch.no_grad():
+            last.weight.zero_()
+            last.bias.zero_()
     try:
         train = json.loads(meta.get("train", "{}"))
     except json.JSONDecodeError:
         train = {}
-    train["slow_layer"] = {"attached": True, "gain": layer.gain, **{k: v for k, v in layer.info.items()
+    train["slow_layer"] = {"attached": True, "gain": layer.gain, "static": bool(static), **{k: v for k, v in layer.info.items()
                                                                       if k in ("people", "rows", "data")}}
     tensors, _ = export._read(src)
     f16 = any(t.dtype == torch.float16 for k, t in tensors.items() if not k.startswith(("face.", "bound.")))
@@ -599,6 +606,8 @@ def main(argv=None) -> int:
     a.add_argument("out")
     a.add_argument("--layer", default=str(DEFAULT_PATH))
     a.add_argument("--gain", type=float, default=None, help="override the layer's amplitude")
+    a.add_argument("--static", action="store_true",
+                   help="zero the generator's head: the face moves by the slow layer alone")
     args = ap.parse_args(argv)
     from training import export
     try:
@@ -608,7 +617,7 @@ def main(argv=None) -> int:
             p = fit_layer(args.modes, args.gain).save(args.out)
             print(f"slow: wrote {p}")
         else:
-            attach(args.src, args.out, SlowLayer.load(args.layer, args.gain))
+            attach(args.src, args.out, SlowLayer.load(args.layer, args.gain), static=args.static)
             print(f"slow: wrote {args.out}")
     except (SlowError, data.DataError, state_mod.StateError, export.ExportError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -504,6 +504,11 @@ def test_slow_layer_in_the_stream_export_and_gain_zero(tmp_path, fm, ref):
     assert export.load(tmp_path / "plain.safetensors").slow_layer is None
     slow.attach(tmp_path / "plain.safetensors", tmp_path / "att.safetensors", layer)
     np.testing.assert_allclose(models.generate(export.load(tmp_path / "att.safetensors"), r, 30, seed=2), on, atol=1e-5)
+    slow.attach(tmp_path / "plain.safetensors", tmp_path / "static.safetensors", layer, static=True)
+    st = export.load(tmp_path / "static.safetensors")                 # the slow layer alone on a still face
+    still = models.generate(st, r, 30, models.NoiseSettings(slow=0.0), seed=2)
+    assert np.array_equal(still, np.repeat(still[:, :1], 30, 1))
+    assert np.abs(models.generate(st, r, 30, seed=2) - still).max() > 1e-3
     tensors, meta = export._read(path)
     tensors["slow.a"] = tensors["slow.a"] * 50
     export.write_safetensors(path, tensors, meta)
