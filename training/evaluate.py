@@ -160,9 +160,35 @@ def read_weights_meta(path: Path) -> dict:
         raise EvaluateError(f"cannot read model weights {path}: {e} (pass a headmotion-weights .safetensors)") from e
 
 
+SPEC_OPTIONS = {"slow": float, "latent": float, "prefill": int}
+"""``NAME=PATH@slow=0,prefill=16``: per-row inference options of a crate model (the slow layer's and the
+latent's amplitude, ``training.models.NoiseSettings``; ``prefill``: observe the pair that many times before
+frame 1, an experiment on the Transformer's start). Python rows only (``--python`` for ``evaluate long``)."""
+
+
+def split_options(spec: str) -> tuple[str, dict]:
+    """``SPEC@k=v,k=v`` -> ``(SPEC, {k: v})`` with the keys of :data:`SPEC_OPTIONS`."""
+    if "@" not in spec:
+        return spec, {}
+    base, _, opts = spec.rpartition("@")
+    out = {}
+    for kv in filter(None, opts.split(",")):
+        k, eq, v = kv.partition("=")
+        if not eq or k not in SPEC_OPTIONS:
+            raise EvaluateError(f"model option {kv!r} in {spec!r}: use NAME=PATH@key=value with keys "
+                                f"{', '.join(SPEC_OPTIONS)}")
+        try:
+            out[k] = SPEC_OPTIONS[k](v)
+        except ValueError as e:
+            raise EvaluateError(f"model option {kv!r} in {spec!r}: {v!r} is not a {SPEC_OPTIONS[k].__name__}") from e
+    return base, out
+
+
 def model_spec(spec: str) -> tuple[str, Path, dict]:
     """``PATH`` or ``NAME=PATH`` of a headmotion-weights file -> ``(name or "", path, metadata)``; a missing
-    file or another format is an :class:`EvaluateError` naming the fix."""
+    file or another format is an :class:`EvaluateError` naming the fix (options after ``@`` are dropped:
+    :func:`split_options`)."""
+    spec, _ = split_options(spec)
     name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
     path = Path(path)
     if not path.is_file():
@@ -194,15 +220,21 @@ def model_row(spec: str, device="cpu") -> Row:
         raise EvaluateError(f"training.export / training.models are not importable ({e}); "
                             "the model rows need them") from e
     gen = export.load(str(path)).to(device)
-    settings = models.NoiseSettings()
+    _, opts = split_options(spec)
+    prefill = opts.pop("prefill", 1)
+    try:
+        settings = models.NoiseSettings(**opts)
+    except models.ModelConfigError as e:
+        raise EvaluateError(f"{spec}: {e}") from e
 
     def run(refs, n, seed):
         import torch
 
         torch.manual_seed(seed)
-        return models.generate(gen, np.asarray(refs, np.float32), int(n), settings, seed)
+        return models.generate(gen, np.asarray(refs, np.float32), int(n), settings, seed, prefill=prefill)
 
     return Row(name or path.stem, "model", run, {"path": str(path), "sha256": M.sha256_file(path),
+                                               **({"options": split_options(spec)[1]} if "@" in spec else {}),
                                                **{k: meta.get(k, "") for k in ("kind", "variant", "ablation", "config")}})
 
 
@@ -883,6 +915,8 @@ def long_source(spec: str, cli_path, python_minutes: int, python: bool = False) 
         row = model_row(spec)
         return LE.python_source(name or path.stem, "model", row.generate, python_minutes,
                                {**info, "runs_in": "PyTorch (training.vae)"}, batch_refs=True)
+    if split_options(spec)[1]:
+        raise EvaluateError(f"{spec}: row options (@...) run in PyTorch only: pass --python")
     if cli_path is None:
         cli_path = LE.find_cli()
     return LE.cli_source(name or path.stem, path, Path(cli_path), {**info, "runs_in": "headmotion CLI"})

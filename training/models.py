@@ -1329,11 +1329,13 @@ class ReferenceAnimator:
 
 
 def generate(gen: Generator, refs, n_frames: int, settings: NoiseSettings | None = None,
-             seed: int = 0) -> np.ndarray:
+             seed: int = 0, prefill: int = 1) -> np.ndarray:
     """Batched reference inference: ``refs (N,136)`` normalised -> ``(N, n_frames, 136)`` f32, the frames
     ``1..n_frames`` generated after each reference (frame 0 itself is not included). Each reference gets
     its own partner and initial velocities, drawn in order from one ``default_rng(seed)`` with
-    :func:`make_pair` (so reference ``0`` matches ``ReferenceAnimator(gen, refs[0], settings, seed)``)."""
+    :func:`make_pair` (so reference ``0`` matches ``ReferenceAnimator(gen, refs[0], settings, seed)``).
+    ``prefill`` > 1 (an experiment on the start, not the SPEC's inference): the pair is observed that many
+    times (teacher forced, still), so a Transformer's window holds ``prefill`` tokens before frame 1."""
     settings = settings or NoiseSettings()
     r = np.asarray(refs, dtype=np.float32)
     if r.ndim != 2 or r.shape[1] != N_COORDS or r.shape[0] < 1:
@@ -1351,7 +1353,8 @@ def generate(gen: Generator, refs, n_frames: int, settings: NoiseSettings | None
     try:
         with torch.no_grad(), parametrize.cached():
             keys = np.array([latent_key(seed, r) for r in range(frames.shape[0])], np.uint64)
-            stream, _ = gen.begin(frames, vel0, ref=ref, latent_keys=keys, latent_scale=settings.latent, slow_scale=settings.slow)
+            obs = frames.repeat(1, int(prefill), 1) if prefill > 1 else frames
+            stream, _ = gen.begin(obs, vel0, ref=ref, latent_keys=keys, latent_scale=settings.latent, slow_scale=settings.slow)
             out = [stream.advance()[0::2] for _ in range(n_frames)]
     finally:
         gen.train(was)

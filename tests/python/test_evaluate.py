@@ -181,3 +181,13 @@ def test_tier_c_flag_without_package_names_the_fix(monkeypatch, tmp_path, capsys
     rc = EV.main(["--no-encoder", "--tier-c", "--data", str(data_dir), "--out", str(tmp_path / "o")])
     assert rc == 2
     assert "requirements-tierc.txt" in capsys.readouterr().err
+
+
+def test_model_spec_options_parse_and_name_the_fix():
+    from training import evaluate as E
+    assert E.split_options("a=b.safetensors@slow=0,prefill=16") == ("a=b.safetensors", {"slow": 0.0, "prefill": 16})
+    assert E.split_options("a=b.safetensors") == ("a=b.safetensors", {})
+    with pytest.raises(E.EvaluateError, match="keys slow, latent, prefill"):
+        E.split_options("a=b.safetensors@speed=2")
+    with pytest.raises(E.EvaluateError, match="not a int"):
+        E.split_options("a=b.safetensors@prefill=x")
