@@ -159,6 +159,10 @@ def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dt
               f"fixed by construction; face model {info.get('face_model', 'fitted on the train split')}; bounds at "
               f"the measured real ranges (reports/state)" if tc.get("state") == "semantic" else
               "- state: landmarks (136 free coordinates, the paper)"),
+             *([f"- slow layer (docs/SPEC.md 9.8, our addition to the paper): `{tc['slow']}` "
+                f"(gain {tc.get('slow_gain') if (tc.get('slow_gain') or -1) >= 0 else 'of the file'}), added to the state "
+                "before the bound in training and inference; the discriminators judged the sum; `--slow 0` (CLI) or "
+                "the viewer's slow slider at 0 turns it off"] if tc.get("slow") else []),
              f"- recipe: standardised G inputs/outputs and D features {'on' if tc.get('standardise', False) else 'off'}, "
              + (f"motion-basis head k = {tc.get('basis', 0) or 'off (136 coordinates)'}, "
                 if tc.get("state", "landmarks") == "landmarks" else "per-coordinate state standardisation, ")
