@@ -14,6 +14,9 @@
 #   bash scripts/train_issue27.sh slowfix SEED MINUTES
 #                                                 item 4: "slow" plus the slow D repaired: its real windows drawn with
 #                                                 every person weighing the same (--slow-d-people), its G loss x2 (--w-slow 2).
+#   bash scripts/train_issue27.sh tfslow SEED MINUTES
+#                                                 item 7: SUHMo-Transformer from its shipped weights, slow layer in the
+#                                                 loop, streams restarted every 20 s on average (more onsets).
 #   bash scripts/train_issue27.sh bothdata SEED MINUTES
 #                                                 item 2 alone: the control with the default data, ../shared/data
 #                                                 + ../shared/data-long (the slow D's real pool gets the long clips).
@@ -51,5 +54,18 @@ case "${1:-}" in
     fi
     exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/rnn-warmup.pt \
         --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" "${data[@]}" ;;
-  *) echo "usage: $0 warmup | {control|bothdata|slow|slowfix} SEED MINUTES" >&2; exit 2 ;;
+  tfslow)
+    # item 7: the SUHMo-Transformer fine-tuned from its shipped weights with the slow layer in the loop and
+    # streams restarted 3x as often (mean age 20 s: more onset windows), the round-3 recipe otherwise
+    seed="$2"; minutes="$3"; name="tfslow-s$seed"; out="runs/issue27/$name"
+    if [ ! -f "$out/last.pt" ] && [ -f "checkpoints-shared/$name-last.pt" ]; then
+      mkdir -p "$out"; cp "checkpoints-shared/$name-last.pt" "$out/last.pt"
+    fi
+    if [ -f "$out/last.pt" ]; then
+      exec $py -m training.train --out "$out" --resume --minutes "$minutes" --no-progress --lr-d 4e-4 --threads 1
+    fi
+    tf=("${recipe[@]}"); tf[1]=suhmo-transformer
+    exec $py -m training.train "${tf[@]}" --seed "$seed" --init-from assets/models/suhmo-transformer.safetensors \
+        --d-warmup 200 --stream-mean-s 20 --slow assets/state/slow_layer.safetensors --minutes "$minutes" --out "$out" ;;
+  *) echo "usage: $0 warmup | {control|bothdata|slow|slowfix|tfslow} SEED MINUTES" >&2; exit 2 ;;
 esac
