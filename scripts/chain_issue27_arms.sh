@@ -24,7 +24,9 @@ for arm in $arms; do
   ls "$out/snapshots/"*.pt | sort | tail -3 | xargs -I{} cp {} "checkpoints-shared/$name-snapshots/"
   cp "$out/log.jsonl" "$out/config.json" "reports/training/issue27/$name/"
   cp "$out"/*.png "reports/training/issue27/$name/" 2>/dev/null || true
-  ( echo 19 > /proc/self/autogroup 2>/dev/null; nice -n 19 bash scripts/issue27_quick_scores.sh "$name" \
-      > "logs/score-$name.log" 2>&1 ) &
+  # its own session (autogroup) at a lower priority than the next training: renicing this script's own
+  # autogroup would slow the training too
+  setsid bash -c 'echo 5 > /proc/self/autogroup 2>/dev/null; exec bash scripts/issue27_quick_scores.sh "$0"' "$name" \
+      > "logs/score-$name.log" 2>&1 &
 done
 wait
