@@ -436,8 +436,19 @@ pub fn model_info(path: &Path) -> Result<String, Error> {
             )
         }
     };
+    let slow = match model.slow_layer() {
+        None => "none".to_string(),
+        Some(w) => format!(
+            "VAR order P = {}, on the first S = {} state coordinates, one knot every {} frames ({:.1} per second), gain {}",
+            w.order(),
+            w.width(),
+            info.slow.hold,
+            25.0 / info.slow.hold as f64,
+            info.slow.gain
+        ),
+    };
     Ok(format!(
-        "file:        {}\nkind:        {}\nvariant:     {}\nablation:    {ablation}\nstate:       {state}\nconfig:      {}\n\
+        "file:        {}\nkind:        {}\nvariant:     {}\nablation:    {ablation}\nstate:       {state}\nslow layer:  {slow}\nconfig:      {}\n\
          face_size:   {}\ndtype:       {:?}\nparameters:  {params} ({bytes} bytes on disk)\n\
          cost:        {} multiply-adds per character-frame (x2 rows)\ntrain:       {}",
         path.display(),

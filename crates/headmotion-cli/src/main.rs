@@ -134,6 +134,11 @@ struct GenerateArgs {
     #[arg(long, allow_negative_numbers = true, value_name = "A", default_value_t = headmotion::NoiseSettings::default().latent,
           value_parser = range_f32(0.0, 4.0))]
     latent: f32,
+    /// Amplitude of the slow sway layer (0 = off, 1 = as trained, up to 4); models without one
+    /// ignore it
+    #[arg(long, allow_negative_numbers = true, value_name = "A", default_value_t = headmotion::NoiseSettings::default().slow,
+          value_parser = range_f32(0.0, 4.0))]
+    slow: f32,
     /// Output file: .npy, .json, .csv, .png or .gif
     #[arg(long, allow_negative_numbers = true, value_name = "PATH", value_parser = output_path)]
     out: PathBuf,
@@ -260,6 +265,7 @@ fn cmd_generate(a: GenerateArgs, assets: Option<PathBuf>) -> Result<(), Failure>
             translate: a.translate,
             init_vel: a.init_vel,
             latent: a.latent,
+            slow: a.slow,
         },
         assets,
         style: headmotion_render::Style::named(&a.style).map_err(Failure::Usage)?,

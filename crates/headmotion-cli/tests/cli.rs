@@ -609,7 +609,15 @@ fn semantic_models_info_and_generate_report_the_bound() {
 #[test]
 fn bench_names_the_kernel_path_and_refuses_one_the_cpu_lacks() {
     let fixture = repo_root().join("tests/fixtures/rnn-gan.safetensors");
-    let base = ["bench", "--model", s(&fixture), "--characters", "1", "--seconds", "0.01"];
+    let base = [
+        "bench",
+        "--model",
+        s(&fixture),
+        "--characters",
+        "1",
+        "--seconds",
+        "0.01",
+    ];
     // the process default from the environment, and --kernels, both reach every kernel
     let o = Command::new(env!("CARGO_BIN_EXE_headmotion"))
         .args(base)
@@ -618,7 +626,11 @@ fn bench_names_the_kernel_path_and_refuses_one_the_cpu_lacks() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(String::from_utf8_lossy(&o.stdout).contains("portable kernels on"), "{:?}", o);
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("portable kernels on"),
+        "{:?}",
+        o
+    );
     for path in headmotion::KernelPath::supported() {
         let o = run(&[&base[..], &["--kernels", path.as_str()]].concat());
         assert!(o.status.success(), "{path}: {}", stderr(&o));
@@ -632,6 +644,9 @@ fn bench_names_the_kernel_path_and_refuses_one_the_cpu_lacks() {
         let o = run(&[&base[..], &["--kernels", path.as_str()]].concat());
         assert_eq!(o.status.code(), Some(2), "{path}: {}", stderr(&o));
         let e = stderr(&o);
-        assert!(e.contains("this CPU cannot run") && e.contains("portable"), "{e}");
+        assert!(
+            e.contains("this CPU cannot run") && e.contains("portable"),
+            "{e}"
+        );
     }
 }

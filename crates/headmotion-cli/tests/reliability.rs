@@ -29,10 +29,21 @@ fn extreme_weights_are_refused_at_load_and_nothing_is_written() {
     let model = dir.join("1e30.safetensors");
     write_model(&model, |_| 1e30);
     let out = dir.join("o.json");
-    let o = run(&["generate", "--model", s(&model), "--face", "mean", "--out", s(&out)]);
+    let o = run(&[
+        "generate",
+        "--model",
+        s(&model),
+        "--face",
+        "mean",
+        "--out",
+        s(&out),
+    ]);
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     let err = stderr(&o);
-    assert!(err.contains("200-frame roll-out") && err.contains("not finite"), "{err}");
+    assert!(
+        err.contains("200-frame roll-out") && err.contains("not finite"),
+        "{err}"
+    );
     assert!(!out.exists(), "no output for a refused model");
     let o = run(&["info", s(&model)]);
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
@@ -46,11 +57,22 @@ fn a_model_that_diverges_late_restarts_writes_finite_frames_and_exits_1() {
     // constant velocity 1e36 per frame: finite through the load check, infinite near frame 341
     write_model(&model, |n| if n == "out.fc3.bias" { 1e36 } else { 0.0 });
     let out = dir.join("o.json");
-    let args = ["generate", "--model", s(&model), "--face", "mean", "--frames", "400"];
+    let args = [
+        "generate",
+        "--model",
+        s(&model),
+        "--face",
+        "mean",
+        "--frames",
+        "400",
+    ];
     let o = run(&[&args[..], &["--out", s(&out)]].concat());
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     let err = stderr(&o);
-    assert!(err.contains("; 1 restart(s) after a non-finite state"), "{err}");
+    assert!(
+        err.contains("; 1 restart(s) after a non-finite state"),
+        "{err}"
+    );
     assert!(err.contains("1 character(s) restarted 1 time(s)"), "{err}");
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
     let values: Vec<f64> = v["streams"][0]
@@ -60,9 +82,23 @@ fn a_model_that_diverges_late_restarts_writes_finite_frames_and_exits_1() {
         .flat_map(|f| f.as_array().unwrap().iter())
         .flat_map(|p| p.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()))
         .collect();
-    assert_eq!(values.len(), 400 * 136, "every value a finite number (JSON has no NaN)");
+    assert_eq!(
+        values.len(),
+        400 * 136,
+        "every value a finite number (JSON has no NaN)"
+    );
     // a healthy model reports 0 and exits 0
-    let o = run(&["generate", "--model", FIXTURE, "--face", "mean", "--frames", "50", "--out", s(&out)]);
+    let o = run(&[
+        "generate",
+        "--model",
+        FIXTURE,
+        "--face",
+        "mean",
+        "--frames",
+        "50",
+        "--out",
+        s(&out),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("; 0 restart(s)"), "{}", stderr(&o));
     std::fs::remove_dir_all(&dir).unwrap();
@@ -75,7 +111,15 @@ fn an_unwritable_output_fails_before_generating() {
     std::fs::create_dir_all(&as_dir).unwrap();
     for out in [as_dir.clone(), dir.join("no/such/dir/o.npy")] {
         let t0 = std::time::Instant::now();
-        let o = run(&["generate", "--model", FIXTURE, "--frames", "1000000", "--out", s(&out)]);
+        let o = run(&[
+            "generate",
+            "--model",
+            FIXTURE,
+            "--frames",
+            "1000000",
+            "--out",
+            s(&out),
+        ]);
         assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
         assert!(stderr(&o).contains("cannot access"), "{}", stderr(&o));
         // generating a million frames first takes far longer than this
@@ -93,11 +137,17 @@ fn faces_that_are_not_files_too_large_or_degenerate_are_named_errors() {
         .set_len(headmotion_cli::faces::MAX_FACE_FILE_BYTES + 1)
         .unwrap();
     let zeros = dir.join("zeros.json");
-    std::fs::write(&zeros, serde_json::to_string(&vec![[0.0, 0.0]; 68]).unwrap()).unwrap();
+    std::fs::write(
+        &zeros,
+        serde_json::to_string(&vec![[0.0, 0.0]; 68]).unwrap(),
+    )
+    .unwrap();
     let as_dir = dir.join("folder.json");
     std::fs::create_dir_all(&as_dir).unwrap();
     let line = dir.join("line.json");
-    let pts: Vec<[f32; 2]> = (0..68).map(|i| [i as f32 * 4.0, 100.0 + i as f32 * 2.0]).collect();
+    let pts: Vec<[f32; 2]> = (0..68)
+        .map(|i| [i as f32 * 4.0, 100.0 + i as f32 * 2.0])
+        .collect();
     std::fs::write(&line, serde_json::to_string(&pts).unwrap()).unwrap();
     let mut cases = vec![
         (big, "larger than the 16777216 bytes"),
@@ -114,9 +164,28 @@ fn faces_that_are_not_files_too_large_or_degenerate_are_named_errors() {
     let out = dir.join("o.npy");
     for (face, needle) in cases {
         let t0 = std::time::Instant::now();
-        let o = run(&["generate", "--model", FIXTURE, "--face", s(&face), "--out", s(&out)]);
-        assert_eq!(o.status.code(), Some(1), "{}: {}", face.display(), stderr(&o));
-        assert!(stderr(&o).contains(needle), "{}: {}", face.display(), stderr(&o));
+        let o = run(&[
+            "generate",
+            "--model",
+            FIXTURE,
+            "--face",
+            s(&face),
+            "--out",
+            s(&out),
+        ]);
+        assert_eq!(
+            o.status.code(),
+            Some(1),
+            "{}: {}",
+            face.display(),
+            stderr(&o)
+        );
+        assert!(
+            stderr(&o).contains(needle),
+            "{}: {}",
+            face.display(),
+            stderr(&o)
+        );
         assert!(t0.elapsed().as_secs_f64() < 10.0);
         assert!(!out.exists());
     }
@@ -143,37 +212,89 @@ fn streamed_files_hold_the_frames_generated_in_memory() {
     .unwrap();
     let out = dir.join("o.npy");
     let f = frames.to_string();
-    let o = run(&["generate", "--model", FIXTURE, "--face", "mean", "--frames", &f, "--characters", "3", "--out", s(&out)]);
+    let o = run(&[
+        "generate",
+        "--model",
+        FIXTURE,
+        "--face",
+        "mean",
+        "--frames",
+        &f,
+        "--characters",
+        "3",
+        "--out",
+        s(&out),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let arr = npy::parse(&std::fs::read(&out).unwrap()).unwrap();
     assert_eq!(arr.shape, vec![3, frames, 68, 2]);
-    let expected: Vec<f32> = streams.iter().flatten().flatten().flatten().copied().collect();
-    assert!(arr.data == expected, "the streamed npy equals the in-memory frames");
+    let expected: Vec<f32> = streams
+        .iter()
+        .flatten()
+        .flatten()
+        .flatten()
+        .copied()
+        .collect();
+    assert!(
+        arr.data == expected,
+        "the streamed npy equals the in-memory frames"
+    );
     // json and csv carry the same numbers (a short run: 3 x 40)
     let short = &streams.iter().map(|s| s[..40].to_vec()).collect::<Vec<_>>();
     for ext in ["json", "csv"] {
         let out = dir.join(format!("o.{ext}"));
-        let o = run(&["generate", "--model", FIXTURE, "--face", "mean", "--frames", "40", "--characters", "3", "--out", s(&out)]);
+        let o = run(&[
+            "generate",
+            "--model",
+            FIXTURE,
+            "--face",
+            "mean",
+            "--frames",
+            "40",
+            "--characters",
+            "3",
+            "--out",
+            s(&out),
+        ]);
         assert!(o.status.success(), "{}", stderr(&o));
         let text = std::fs::read_to_string(&out).unwrap();
         let got: Vec<f32> = if ext == "json" {
             let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-            assert_eq!((v["characters"].as_u64(), v["frames"].as_u64()), (Some(3), Some(40)));
+            assert_eq!(
+                (v["characters"].as_u64(), v["frames"].as_u64()),
+                (Some(3), Some(40))
+            );
             v["streams"]
                 .as_array()
                 .unwrap()
                 .iter()
                 .flat_map(|s| s.as_array().unwrap().iter())
                 .flat_map(|f| f.as_array().unwrap().iter())
-                .flat_map(|p| p.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32))
+                .flat_map(|p| {
+                    p.as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|x| x.as_f64().unwrap() as f32)
+                })
                 .collect()
         } else {
             text.lines()
                 .skip(1)
-                .flat_map(|l| l.split(',').skip(2).map(|x| x.parse::<f32>().unwrap()).collect::<Vec<_>>())
+                .flat_map(|l| {
+                    l.split(',')
+                        .skip(2)
+                        .map(|x| x.parse::<f32>().unwrap())
+                        .collect::<Vec<_>>()
+                })
                 .collect()
         };
-        let want: Vec<f32> = short.iter().flatten().flatten().flatten().copied().collect();
+        let want: Vec<f32> = short
+            .iter()
+            .flatten()
+            .flatten()
+            .flatten()
+            .copied()
+            .collect();
         assert!(got == want, "{ext}");
     }
     std::fs::remove_dir_all(&dir).unwrap();

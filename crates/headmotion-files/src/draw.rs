@@ -124,14 +124,19 @@ impl GifSink {
             &self.style,
         )
         .map_err(|e| render_err(path, e))?;
-        self.enc.push(img.as_ref()).map_err(|e| render_err(path, e))?;
+        self.enc
+            .push(img.as_ref())
+            .map_err(|e| render_err(path, e))?;
         self.step.clear();
         Ok(())
     }
 
     /// Completes the file.
     pub(crate) fn finish(self, path: &Path) -> Result<(), Error> {
-        self.enc.finish().map(|_| ()).map_err(|e| render_err(path, e))
+        self.enc
+            .finish()
+            .map(|_| ())
+            .map_err(|e| render_err(path, e))
     }
 }
 

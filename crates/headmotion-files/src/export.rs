@@ -209,8 +209,17 @@ impl StreamWriter {
                     _ => ",",
                 };
                 w.write_all(open.as_bytes())
-                    .and_then(|()| serde_json::to_writer(&mut *w, frame.as_slice()).map_err(std::io::Error::other))
-                    .and_then(|()| if t + 1 == n { w.write_all(b"]") } else { Ok(()) })
+                    .and_then(|()| {
+                        serde_json::to_writer(&mut *w, frame.as_slice())
+                            .map_err(std::io::Error::other)
+                    })
+                    .and_then(|()| {
+                        if t + 1 == n {
+                            w.write_all(b"]")
+                        } else {
+                            Ok(())
+                        }
+                    })
                     .map_err(|e| io(path, e))?;
             }
             Sink::Csv(w) => {

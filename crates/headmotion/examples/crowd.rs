@@ -8,7 +8,9 @@ use headmotion::{CharacterSpec, Crowd, Face, Model};
 fn main() -> Result<(), headmotion::Error> {
     let model = Model::bundled();
     let face = Face::bundled("mean")?;
-    let specs = (0..64).map(|seed| CharacterSpec::new(face.clone(), seed)).collect();
+    let specs = (0..64)
+        .map(|seed| CharacterSpec::new(face.clone(), seed))
+        .collect();
     let mut crowd = Crowd::with_threads(model, specs, 2)?; // frames are the same on any thread count
     let (model_dt, render_dt) = (1.0 / 25.0, 1.0 / 60.0);
     let (mut acc, mut steps, mut busy) = (0.0f64, 0u32, 0.0f64);

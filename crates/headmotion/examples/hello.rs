@@ -9,7 +9,10 @@ fn main() -> Result<(), headmotion::Error> {
     for frame in 1..=50 {
         let points = animator.step(); // one frame = 1/25 s, in the face's own coordinates
         let nose = points[30]; // landmark 31 of the 68-point scheme: the nose tip
-        println!("frame {frame:2}: nose tip at ({:.4}, {:.4})", nose[0], nose[1]);
+        println!(
+            "frame {frame:2}: nose tip at ({:.4}, {:.4})",
+            nose[0], nose[1]
+        );
     }
     Ok(())
 }

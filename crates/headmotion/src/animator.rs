@@ -150,9 +150,11 @@ fn restart_character(gen: &mut Generator, j: usize, c: &mut Character) {
         [&reference, &reference],
         None,
     );
-    // the latent of a latent model (SPEC 9.7): rows 0 and 1 of the character's seed
+    // the latent keys (SPEC 9.7): rows 0 and 1 of the character's seed; they also key a slow layer
+    // (SPEC 9.8), which restarts from them at frame 0
     let (seed, amp) = (c.seed, c.settings.latent);
     gen.set_latent(j, [latent_key(seed, 0), latent_key(seed, 1)], amp);
+    gen.set_slow(j, c.settings.slow);
     publish(gen, j, c);
     c.prev = c.frame; // a (re)start has no motion to interpolate
 }
@@ -363,7 +365,8 @@ impl Crowd {
     }
 
     /// Character `i`'s current state (`D` floats: the model-space landmarks, or
-    /// `[dx, dy, dls, droll, a_1 .. a_K]` for semantic models, see [`state`](crate::state)).
+    /// `[dx, dy, dls, droll, a_1 .. a_K]` for semantic models, see [`state`](crate::state)), as shown:
+    /// with a slow model's sway added ([`Generator::state`]).
     pub fn state(&self, i: usize) -> &[f32] {
         let (g, j) = self.gen_of(i);
         g.state(2 * j)

@@ -153,8 +153,8 @@ pub enum Error {
     },
     /// A parity fixture file is malformed.
     BadFixture(String),
-    /// A face-model tensor (`face.*`, `bound.*`, SPEC 9.2) is not stored as F32 (they stay F32 even in
-    /// an f16 file).
+    /// A face-model tensor (`face.*`, `bound.*`, SPEC 9.2) or a slow-layer tensor (`slow.*`, SPEC 9.8) is
+    /// not stored as F32 (they stay F32 even in an f16 file).
     FaceModelDtype {
         /// The tensor's name.
         name: String,
@@ -198,6 +198,30 @@ pub enum Error {
         /// The state coordinate.
         index: usize,
         /// The margin.
+        value: f32,
+    },
+    /// Only some of the slow layer's three tensors (`slow.a`, `slow.chol`, `slow.init`, SPEC 9.8) are in
+    /// the file: a slow layer needs all three, a model without one none.
+    SlowLayerIncomplete {
+        /// The first of the three that is missing.
+        missing: &'static str,
+    },
+    /// The slow layer's sizes are out of range: the order `P` (first dimension of `slow.a`) must be in
+    /// `1..=4` and its width `S` in `1..=D` (the state width), SPEC 9.8.
+    SlowLayerSize {
+        /// `P`.
+        order: usize,
+        /// `S`.
+        width: usize,
+        /// `D`, the model's state width.
+        state_width: usize,
+    },
+    /// A slow-layer coefficient `slow.a` exceeds [`crate::slow::MAX_COEFFICIENT`] in magnitude (no
+    /// stable sway layer has one that large; the fit diverged or the file is corrupt).
+    SlowCoefficient {
+        /// Flat index into `slow.a (P, S, S)`.
+        index: usize,
+        /// The value.
         value: f32,
     },
     /// The network tensors of a weights file are not all stored in one dtype (some F32, some F16).
@@ -304,7 +328,20 @@ impl fmt::Display for Error {
             ),
             Error::FaceModelDtype { name, found } => write!(
                 f,
-                "face-model tensor `{name}` is stored as {found}, but face and bound tensors must be F32 even in an f16 file; {REGENERATE}"
+                "tensor `{name}` is stored as {found}, but face, bound and slow-layer tensors must be F32 even in an f16 file; {REGENERATE}"
+            ),
+            Error::SlowLayerIncomplete { missing } => write!(
+                f,
+                "the slow layer is incomplete: `{missing}` is missing (a slow layer needs all three of `slow.a`, `slow.chol`, `slow.init`, or none); {REGENERATE}, or remove the `slow.*` tensors to drop the layer"
+            ),
+            Error::SlowLayerSize { order, width, state_width } => write!(
+                f,
+                "the slow layer's sizes are out of range: order P = {order} (1..=4 allowed) and width S = {width} (1..={state_width}, the state width, allowed) from `slow.a (P, S, S)`; refit the slow layer (`training.slow`) with a smaller order or width and {REGENERATE}"
+            ),
+            Error::SlowCoefficient { index, value } => write!(
+                f,
+                "slow-layer coefficient `slow.a` at flat index {index} is {value}, above the {} a stable sway layer can have; the fit diverged or the file is corrupt, refit the slow layer (`training.slow`) and {REGENERATE}",
+                crate::slow::MAX_COEFFICIENT
             ),
             Error::BasisNotOrthonormal { deviation, at } => write!(
                 f,

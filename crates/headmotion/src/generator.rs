@@ -22,9 +22,16 @@
 //! each row has a key (default [`latent_key`]`(0, row)`, set with [`Generator::set_latent`]) and an
 //! amplitude; the step at frame `t` reads the eased knots of `t`.
 //!
+//! Slow layer (SPEC 9.8, [`slow`](crate::slow)): a model with one adds each row's slow offset `o_{t+1}`
+//! (amplitude `a` per pair, [`Generator::set_slow`]; keys from the row's latent key) to the pre-bound
+//! state `R` above and shows `T = C + bound(R + o_{t+1} - C)`: the frame is `decode(T)`, the bound and
+//! its count act on `T`, while the token keeps `S_{t+1} = T - o_{t+1}` and `V_{t+1} = S_{t+1} - S_t`.
+//! [`Generator::state`] is the shown state `T`, [`Generator::token_state`] the token's `S`. With `a = 0`
+//! or no layer, every frame is bit-identical to the plain step.
+//!
 //! Observed frames are teacher-forced with [`Generator::teacher_force`] after a step: the prediction is
-//! replaced by the real frame's state `S` (the frame itself, or `s(x; P_r)`), with `V = S - S_prev`
-//! (`S_prev` the state the step consumed). Nothing allocates after [`Generator::new`] (taps aside).
+//! replaced by the real frame's state `S` (the frame itself, or `s(x; P_r)`, minus the slow offset
+//! `o_{t+1}` of a slow model), with `V = S - S_prev` (`S_prev` the state the step consumed). Nothing allocates after [`Generator::new`] (taps aside).
 
 use std::sync::Arc;
 
@@ -33,6 +40,7 @@ use crate::landmarks::{template_face, FRAME};
 use crate::latent::{ease, latent_key, latent_normals};
 use crate::model::{Model, Net};
 use crate::rnn::RnnState;
+use crate::slow::SlowState;
 use crate::state::{FaceModel, Pose};
 use crate::transformer::TransformerState;
 use crate::weights::OutputHead;
@@ -87,6 +95,12 @@ pub struct Generator {
     lat_j: Vec<u64>,
     lat_k0: Vec<f32>,
     lat_k1: Vec<f32>,
+    /// Slow layer (SPEC 9.8; `None` without one): every row's process, its amplitude `a`, the offset
+    /// `o` of its current frame `(rows, D)` (0 beyond `S`) and its shown state `T` `(rows, D)`.
+    slow: Option<SlowState>,
+    slow_scale: Vec<f32>,
+    slow_off: Vec<f32>,
+    shown: Vec<f32>,
 }
 
 fn frame_ref(v: &[f32]) -> &[f32; FRAME] {
@@ -119,6 +133,11 @@ impl Generator {
         let semantic = model.face_model().is_some();
         let latent = model.config().latent();
         let lat = latent.channels;
+        let slow = match model.slow_layer() {
+            Some(w) => Some(SlowState::new(w, model.info().slow.hold, rows)?),
+            None => None,
+        };
+        let slow_rows = if slow.is_some() { rows * d } else { 0 };
         let mut g = Generator {
             rows,
             d,
@@ -142,6 +161,10 @@ impl Generator {
             lat_j: vec![0; rows],
             lat_k0: try_zeroed(rows * lat)?,
             lat_k1: try_zeroed(rows * lat)?,
+            slow,
+            slow_scale: vec![1.0; rows],
+            slow_off: try_zeroed(slow_rows)?,
+            shown: try_zeroed(slow_rows)?,
             model,
         };
         let start: [f32; FRAME] = if semantic {
@@ -181,22 +204,47 @@ impl Generator {
         self.model.face_model()
     }
 
-    /// Latent models (SPEC 9.7): sets the keys and amplitude (`scale`, clamped to `[0, 4]`, NaN = 1) of
-    /// pair `pair`'s latent and restarts it at the pair's current frame. [`Generator::start_pair`] keeps
-    /// the keys and amplitude a pair has (initially `latent_key(0, row)` and 1). No effect without a
-    /// latent. Panics if `pair >= rows / 2`.
+    /// Sets the latent keys of pair `pair`'s rows and the amplitude of their latent (`scale`, clamped
+    /// to `[0, 4]`, NaN = 1). Latent models (SPEC 9.7) restart their latent at the pair's current
+    /// frame. The keys also key a slow layer (SPEC 9.8): at frame 0 (right after
+    /// [`Generator::start_pair`]) the layer restarts from the new keys, as if started with them; later
+    /// its process continues and only the knots not drawn yet use them. [`Generator::start_pair`]
+    /// keeps the keys and amplitude a pair has (initially `latent_key(0, row)` and 1). Panics if
+    /// `pair >= rows / 2`.
     pub fn set_latent(&mut self, pair: usize, keys: [u64; 2], scale: f32) {
-        let scale = if scale.is_nan() {
-            1.0
-        } else {
-            scale.clamp(0.0, 4.0)
-        };
+        let scale = sanitize_scale(scale);
         for (k, key) in keys.into_iter().enumerate() {
             let r = 2 * pair + k;
             self.lat_key[r] = key;
             self.lat_scale[r] = scale;
             self.load_knots(r, self.frame[r] / self.hold);
+            if let (Some(st), Some(w)) = (self.slow.as_mut(), self.model.slow_layer()) {
+                if self.frame[r] == 0 {
+                    st.start(w, r, key);
+                } else {
+                    st.rekey(r, key);
+                }
+            }
         }
+    }
+
+    /// Sets the amplitude `a` of pair `pair`'s slow layer (SPEC 9.8; `scale` clamped to `[0, 4]`, NaN =
+    /// 1; 0 = off, 1 = as trained), used from the next step on. [`Generator::start_pair`] keeps it
+    /// (initially 1). No effect without a slow layer. Panics if `pair >= rows / 2`.
+    pub fn set_slow(&mut self, pair: usize, scale: f32) {
+        let scale = sanitize_scale(scale);
+        self.slow_scale[2 * pair] = scale;
+        self.slow_scale[2 * pair + 1] = scale;
+    }
+
+    /// The slow amplitude `a` of row `r` ([`Generator::set_slow`]).
+    pub fn slow_scale(&self, r: usize) -> f32 {
+        self.slow_scale[r]
+    }
+
+    /// Whether the model has a slow layer (SPEC 9.8).
+    pub fn has_slow(&self) -> bool {
+        self.slow.is_some()
     }
 
     /// Row `r`'s knots `j` and `j + 1`.
@@ -250,6 +298,8 @@ impl Generator {
     /// `P_r = P(refs[k])`, `S_0 = s(x_0; P_r)`, `V_0 = S_0 - s(x_0 - v_0; P_r)`, `I = y(x_0) - B a(x_0)`,
     /// `S_ref = S_0`. At inference the partner row's reference is the character's reference face.
     ///
+    /// A slow layer restarts from the rows' current latent keys (its offset of frame 0 is 0).
+    ///
     /// Taps (semantic): `encode.ref_pose (2, 4)`, `encode.state0 (2, D)`, `encode.vel0 (2, D)`,
     /// `encode.identity (2, 136)`; then the RNN's `h0`, `c0`, `pool0`.
     ///
@@ -296,6 +346,11 @@ impl Generator {
             self.frame[r] = 0;
             self.engaged[r] = 0;
             self.engaged_last[r] = false;
+            if let (Some(st), Some(w)) = (self.slow.as_mut(), self.model.slow_layer()) {
+                st.start(w, r, self.lat_key[r]);
+                self.slow_off[r * d..(r + 1) * d].fill(0.0);
+                self.shown[r * d..(r + 1) * d].copy_from_slice(&self.x[r * 2 * d..r * 2 * d + d]);
+            }
         }
         if let (Some(t), Some(_)) = (tap.as_mut(), fm) {
             let rows = |f: &dyn Fn(usize) -> Vec<f32>| [f(r0), f(r0 + 1)].concat();
@@ -333,8 +388,10 @@ impl Generator {
     }
 
     /// [`Generator::step`] reporting labelled intermediate activations to `tap`: `x` (the tokens), the
-    /// network's stages, `head`, then `state (rows, D)` and `state_vel (rows, D)` (also under `velocity`),
-    /// `pos (rows, 136)` (the landmark frames) and, for semantic models, `engaged (rows)` (1 or 0).
+    /// network's stages, `head`, then `state (rows, D)` and `state_vel (rows, D)` (the token's), the head
+    /// output under `velocity`, for a slow model `slow (rows, D)` (the offset `o_{t+1}`) and `shown
+    /// (rows, D)` (`T`), `pos (rows, 136)` (the landmark frames) and, for semantic models, `engaged
+    /// (rows)` (1 or 0).
     pub fn step_tapped(&mut self, mut tap: Tap<'_>) {
         let _ftz = crate::kernels::fpenv::FlushDenormals::new(); // subnormals are slow; restored on return
         if let Some(t) = tap.as_mut() {
@@ -366,6 +423,8 @@ impl Generator {
         let fm = self.model.face_model();
         let semantic = fm.is_some();
         let leak = self.model.info().leak;
+        let slow_w = self.model.slow_layer();
+        let slow_gain = self.model.info().slow.gain;
         for r in 0..self.rows {
             let x = &mut self.x[r * 2 * d..(r + 1) * 2 * d];
             let o = &self.out[r * d..(r + 1) * d];
@@ -407,9 +466,33 @@ impl Generator {
                             }
                         }
                     }
+                    // slow layer (SPEC 9.8): T = C + bound(R + o - C), the token keeps T - o
+                    let mut on = false;
+                    if let (Some(st), Some(w)) = (self.slow.as_mut(), slow_w) {
+                        let scale = self.slow_scale[r] * slow_gain;
+                        let off = &mut self.slow_off[r * d..(r + 1) * d];
+                        st.offset(w, r, self.frame[r] + 1, scale, off);
+                        on = scale != 0.0;
+                        if on {
+                            for i in 0..w.width() {
+                                s[i] += off[i];
+                            }
+                        } else {
+                            off.fill(0.0); // so teacher forcing subtracts an exact +0
+                        }
+                    }
                     let engaged = fm.bound_about(s, &self.start_pose[r]);
                     self.engaged_last[r] = engaged;
                     self.engaged[r] += engaged as u64;
+                    if let Some(w) = slow_w {
+                        self.shown[r * d..(r + 1) * d].copy_from_slice(s);
+                        if on {
+                            let off = &self.slow_off[r * d..(r + 1) * d];
+                            for i in 0..w.width() {
+                                s[i] -= off[i];
+                            }
+                        }
+                    }
                     for i in 0..d {
                         vel[i] = s[i] - prev[i];
                     }
@@ -421,7 +504,12 @@ impl Generator {
                 Some(fm) => {
                     let id = frame_ref(&self.identity[r * FRAME..(r + 1) * FRAME]);
                     let p: &mut [f32; FRAME] = p.try_into().expect("a 136-float frame");
-                    fm.decode_on(s, &self.ref_pose[r], id, p, path);
+                    let shown = if slow_w.is_some() {
+                        &self.shown[r * d..(r + 1) * d]
+                    } else {
+                        &*s
+                    };
+                    fm.decode_on(shown, &self.ref_pose[r], id, p, path);
                 }
             }
             self.frame[r] += 1;
@@ -430,6 +518,10 @@ impl Generator {
             self.tap_token_half(0, "state", t);
             self.tap_token_half(d, "state_vel", t);
             t("velocity", &self.out[..self.rows * d]);
+            if self.slow.is_some() {
+                t("slow", &self.slow_off);
+                t("shown", &self.shown);
+            }
             if semantic {
                 for r in 0..self.rows {
                     self.out[r] = if self.engaged_last[r] { 1.0 } else { 0.0 };
@@ -451,8 +543,9 @@ impl Generator {
     }
 
     /// Replaces the prediction of the last step by real frames `frames (rows, 136)` (teacher forcing):
-    /// `S = frames` (landmarks) or `S = s(x; P_r)` (semantic), `V = S - S_prev` with `S_prev` the state
-    /// the last step consumed; the row's landmark frame becomes the real one.
+    /// `S = frames` (landmarks) or `S = s(x; P_r)` (semantic; minus the slow offset `o_{t+1}` of the
+    /// current frame for a slow model, whose shown state becomes `s(x; P_r)`), `V = S - S_prev` with
+    /// `S_prev` the state the last step consumed; the row's landmark frame becomes the real one.
     ///
     /// Errors: [`Error::BadArgument`] if `frames` is not `rows * 136` long.
     pub fn teacher_force(&mut self, frames: &[f32]) -> Result<(), Error> {
@@ -479,6 +572,13 @@ impl Generator {
                 }
                 Some(fm) => {
                     fm.encode(f, &self.ref_pose[r], s);
+                    if self.slow.is_some() {
+                        self.shown[r * d..(r + 1) * d].copy_from_slice(s);
+                        // an exact +0 beyond S and while the layer is off
+                        for (si, o) in s.iter_mut().zip(&self.slow_off[r * d..(r + 1) * d]) {
+                            *si -= o;
+                        }
+                    }
                     for i in 0..d {
                         v[i] = s[i] - prev[i];
                     }
@@ -495,9 +595,27 @@ impl Generator {
         &self.pos[r * FRAME..(r + 1) * FRAME]
     }
 
-    /// Current state `S` of row `r` (`D` floats; the landmark frame itself for landmark models).
+    /// Current state of row `r` as shown (`D` floats; the landmark frame itself for landmark models):
+    /// the token's state `S`, or for a slow model `T = S + o` (SPEC 9.8), the state the frame decodes.
     pub fn state(&self, r: usize) -> &[f32] {
+        if self.slow.is_some() {
+            &self.shown[r * self.d..(r + 1) * self.d]
+        } else {
+            self.token_state(r)
+        }
+    }
+
+    /// The state `S` of row `r`'s current token (`D` floats): [`Generator::state`] without the slow
+    /// offset (the same without a slow layer).
+    pub fn token_state(&self, r: usize) -> &[f32] {
         &self.x[r * 2 * self.d..r * 2 * self.d + self.d]
+    }
+
+    /// The slow offset `o` of row `r`'s current frame (`D` floats, 0 beyond `S`); `None` without a slow
+    /// layer.
+    pub fn slow_offset(&self, r: usize) -> Option<&[f32]> {
+        self.slow.as_ref()?;
+        Some(&self.slow_off[r * self.d..(r + 1) * self.d])
     }
 
     /// Current velocity `V` of row `r` in state coordinates (`D` floats; landmark velocities for
@@ -530,12 +648,23 @@ impl Generator {
     /// checks it by itself: a [`Crowd`](crate::Crowd) restarts a character whose row is not finite.
     pub fn row_is_finite(&self, r: usize) -> bool {
         let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
-        finite(&self.x[r * 2 * self.d..(r + 1) * 2 * self.d]) && finite(self.position(r))
+        finite(&self.x[r * 2 * self.d..(r + 1) * 2 * self.d])
+            && finite(self.position(r))
+            && finite(self.shown.get(r * self.d..(r + 1) * self.d).unwrap_or(&[]))
     }
 
     /// Frame index of row `r`'s current positions (0 after a start).
     pub fn frame_index(&self, r: usize) -> u64 {
         self.frame[r]
+    }
+}
+
+/// `scale` clamped to `[0, 4]`, NaN = 1 (the latent and slow amplitudes).
+fn sanitize_scale(scale: f32) -> f32 {
+    if scale.is_nan() {
+        1.0
+    } else {
+        scale.clamp(0.0, 4.0)
     }
 }
 
@@ -554,7 +683,13 @@ pub(crate) fn first_nonfinite_frame(
     let face = crate::Face::from_points(&points)?.with_face_size(model.info().face_size);
     let start = face.model_frame();
     let mut g = Generator::new(Arc::clone(model), 1)?;
-    g.start_pair(0, [&start, &start], [&[0.0; FRAME]; 2], [&start, &start], None);
+    g.start_pair(
+        0,
+        [&start, &start],
+        [&[0.0; FRAME]; 2],
+        [&start, &start],
+        None,
+    );
     for t in 1..=frames {
         g.step();
         if !(g.row_is_finite(0) && g.row_is_finite(1)) {

@@ -73,6 +73,7 @@ pub mod model;
 pub mod noise;
 mod pool;
 pub mod rnn;
+pub mod slow;
 pub mod state;
 pub mod transformer;
 pub mod weights;
@@ -87,6 +88,7 @@ pub use kernels::attention::KvStorage;
 pub use kernels::linear::{KernelPath, WeightStorage};
 pub use model::Model;
 pub use noise::NoiseSettings;
+pub use slow::{SlowConfig, SlowWeights};
 pub use state::{FaceModel, Pose};
 pub use weights::{
     Dtype, Latent, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, StateKind,

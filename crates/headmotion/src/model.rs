@@ -7,6 +7,7 @@ use crate::error::Error;
 use crate::kernels::attention::KvStorage;
 use crate::kernels::linear::{KernelPath, PackedLinear, WeightStorage};
 use crate::rnn::RnnWeights;
+use crate::slow::{SlowConfig, SlowWeights};
 use crate::state::FaceModel;
 use crate::transformer::TransformerWeights;
 use crate::weights::{
@@ -35,6 +36,8 @@ pub struct Model {
     pub(crate) net: Net,
     /// The face model of a semantic model (SPEC 9.2); `None` for landmark models.
     face: Option<FaceModel>,
+    /// The slow layer of a semantic model that has one (SPEC 9.8).
+    slow: Option<SlowWeights>,
     /// Rows per block of a step ([`crate::rnn::BLOCK_ROWS`] unless [`Model::with_block_rows`]).
     block_rows: usize,
     /// How a Transformer's KV cache holds its values ([`Model::with_kv_storage`]).
@@ -95,12 +98,15 @@ impl Model {
     /// [`Error::MissingTensor`], [`Error::UnexpectedTensor`], [`Error::WrongShape`], [`Error::WrongDtype`],
     /// [`Error::NonFinite`]; for semantic files also the face-model errors of [`FaceModel::new`]
     /// ([`Error::FaceModelDtype`], [`Error::BasisNotOrthonormal`], [`Error::BadMeanShape`],
-    /// [`Error::BadModeVariance`], [`Error::BadBoundKnees`], [`Error::BadBoundMargin`]); then
+    /// [`Error::BadModeVariance`], [`Error::BadBoundKnees`], [`Error::BadBoundMargin`]) and the slow
+    /// layer's ([`Error::SlowLayerIncomplete`], [`Error::SlowLayerSize`], [`Error::SlowCoefficient`],
+    /// [`Error::WrongShape`], [`Error::NonFinite`], [`Error::FaceModelDtype`]); then
     /// [`Error::DivergentRollout`] when the roll-out is not finite, and [`Error::ContextTooLarge`] /
     /// [`Error::OutOfMemory`] when even one character's state cannot be allocated.
     pub fn from_bytes(bytes: &[u8]) -> Result<Model, Error> {
         let (info, tensors, face) = weights::read_model(bytes)?;
-        let model = Arc::new(Model::from_tensors(info, &tensors, face));
+        let slow = SlowWeights::from_tensors(&tensors, info.config.width())?;
+        let model = Arc::new(Model::from_tensors(info, &tensors, face, slow));
         if let Some(frame) = crate::generator::first_nonfinite_frame(&model, ROLLOUT_FRAMES)? {
             return Err(Error::DivergentRollout {
                 frame,
@@ -118,10 +124,66 @@ impl Model {
         config.validate()?;
         let tensors = weights::random_tensors(&config, seed);
         let face = weights::face_model_of(&config, &tensors)?;
-        Ok(Model::from_tensors(ModelInfo::new(config), &tensors, face))
+        Ok(Model::from_tensors(
+            ModelInfo::new(config),
+            &tensors,
+            face,
+            None,
+        ))
     }
 
-    fn from_tensors(info: ModelInfo, t: &weights::TensorSet, face: Option<FaceModel>) -> Model {
+    /// A copy with the slow layer `slow` (SPEC 9.8; `None` removes it) stepped with `config` (frames
+    /// per knot, gain): what a file with the `slow.*` tensors and the config keys `slow_hold` /
+    /// `slow_gain` loads as (tests build one with [`SlowWeights::random`]).
+    ///
+    /// Errors: [`Error::SlowLayerSize`] when the model is not semantic or the layer is wider than its
+    /// state; [`Error::BadMetadata`] (key `config`) when `config.hold` is not in 1..=1000 or
+    /// `config.gain` not in `[0, 4]`.
+    pub fn with_slow_layer(
+        &self,
+        slow: Option<SlowWeights>,
+        config: SlowConfig,
+    ) -> Result<Model, Error> {
+        if let Some(w) = &slow {
+            let d = if self.face.is_some() {
+                self.config().width()
+            } else {
+                0
+            };
+            if w.width() > d {
+                return Err(Error::SlowLayerSize {
+                    order: w.order(),
+                    width: w.width(),
+                    state_width: d,
+                });
+            }
+        }
+        if !(1..=crate::slow::MAX_HOLD).contains(&config.hold)
+            || !(0.0..=crate::slow::MAX_GAIN).contains(&config.gain)
+        {
+            return Err(Error::BadMetadata {
+                key: "config",
+                problem: format!(
+                    "`slow_hold` = {} must be in 1..={} and `slow_gain` = {} in [0, {}]",
+                    config.hold,
+                    crate::slow::MAX_HOLD,
+                    config.gain,
+                    crate::slow::MAX_GAIN
+                ),
+            });
+        }
+        let mut m = self.clone();
+        m.slow = slow;
+        m.info.slow = config;
+        Ok(m)
+    }
+
+    fn from_tensors(
+        info: ModelInfo,
+        t: &weights::TensorSet,
+        face: Option<FaceModel>,
+        slow: Option<SlowWeights>,
+    ) -> Model {
         let net = match info.config {
             ModelConfig::Rnn(c) => Net::Rnn(RnnWeights::from_tensors(c, t)),
             ModelConfig::Transformer(c) => Net::Transformer(TransformerWeights::from_tensors(c, t)),
@@ -130,6 +192,7 @@ impl Model {
             info,
             net,
             face,
+            slow,
             block_rows: crate::rnn::BLOCK_ROWS,
             kv_storage: KvStorage::F32,
         };
@@ -268,6 +331,12 @@ impl Model {
     /// The face model (mean, basis, variances, bounds) of a semantic model; `None` for landmarks.
     pub fn face_model(&self) -> Option<&FaceModel> {
         self.face.as_ref()
+    }
+
+    /// The slow layer (SPEC 9.8) of a semantic model that has one; its frames per knot and gain are
+    /// [`ModelInfo::slow`].
+    pub fn slow_layer(&self) -> Option<&SlowWeights> {
+        self.slow.as_ref()
     }
 
     /// Multiply-adds per row per generated frame.

@@ -14,7 +14,8 @@
 use crate::landmarks::{mirror_frame, FRAME, N_POINTS};
 
 /// The augmentation settings of one character. `Default` is SPEC 6: `flip_prob 0.5, rescale_min 0.8,
-/// translate 1.0, init_vel 0.01`, and a latent amplitude of 1 (SPEC 9.7).
+/// translate 1.0, init_vel 0.01`, a latent amplitude of 1 (SPEC 9.7) and a slow-layer amplitude of 1
+/// (SPEC 9.8).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NoiseSettings {
     /// Probability that the partner is the mirrored reference, in `[0, 1]`.
@@ -28,6 +29,9 @@ pub struct NoiseSettings {
     /// Amplitude of a latent model's latent input (SPEC 9.7), in `[0, 4]`: 1 is what the model was
     /// trained with, 0 a deterministic stream. Models without a latent ignore it.
     pub latent: f32,
+    /// Amplitude `a` of a slow model's sway layer (SPEC 9.8), in `[0, 4]`: 1 is as trained, 0 turns it
+    /// off (frames bit-identical to the model without it). Models without one ignore it.
+    pub slow: f32,
 }
 
 impl Default for NoiseSettings {
@@ -38,18 +42,21 @@ impl Default for NoiseSettings {
             translate: 1.0,
             init_vel: 0.01,
             latent: 1.0,
+            slow: 1.0,
         }
     }
 }
 
 impl NoiseSettings {
-    /// No randomness at all: no flip, no rescale, no translation, zero initial velocity, no latent.
+    /// No randomness at all: no flip, no rescale, no translation, zero initial velocity, no latent, no
+    /// slow sway.
     pub const NONE: NoiseSettings = NoiseSettings {
         flip_prob: 0.0,
         rescale_min: 1.0,
         translate: 0.0,
         init_vel: 0.0,
         latent: 0.0,
+        slow: 0.0,
     };
 
     /// The settings clamped into their documented ranges; NaN fields take the default. Never panics.
@@ -63,6 +70,7 @@ impl NoiseSettings {
             translate: fix(self.translate, d.translate, 0.0, 1.0),
             init_vel: fix(self.init_vel, d.init_vel, 0.0, 1.0),
             latent: fix(self.latent, d.latent, 0.0, 4.0),
+            slow: fix(self.slow, d.slow, 0.0, 4.0),
         }
     }
 }
@@ -203,6 +211,7 @@ mod tests {
             translate: 1e30,
             init_vel: f32::INFINITY,
             latent: f32::NAN,
+            slow: f32::NAN,
         }
         .sanitized();
         assert_eq!(
@@ -213,6 +222,7 @@ mod tests {
                 translate: 1.0,
                 init_vel: 1.0,
                 latent: 1.0,
+                slow: 1.0,
             }
         );
     }

@@ -5,7 +5,9 @@
 //! (`train` JSON). Network tensors are F32 or F16 and named exactly as the PyTorch state dict of
 //! `training.models` (SPEC 4), with the widths of SPEC 9.1 (`D = 136` for landmarks, `4 + K` for the
 //! semantic state); a semantic file also holds the six face-model tensors of SPEC 9.2 (`face.mean`,
-//! `face.basis`, `face.lambda`, `bound.lo`, `bound.hi`, `bound.margin`), always F32.
+//! `face.basis`, `face.lambda`, `bound.lo`, `bound.hi`, `bound.margin`), always F32, and optionally the
+//! three tensors of a slow layer (SPEC 9.8, [`crate::slow`]: `slow.a`, `slow.chol`, `slow.init`, all or
+//! none, always F32) with the config keys `slow_hold` and `slow_gain`.
 //!
 //! [`read`] validates everything once: header, metadata, the exact set of tensor names, every shape and
 //! dtype, that every value is finite, and the face model's invariants ([`FaceModel::new`]). [`write`]
@@ -18,6 +20,7 @@ use serde_json::Value;
 
 use crate::error::Error;
 use crate::landmarks::{FRAME, N_POINTS};
+use crate::slow::{self, SlowConfig, SlowWeights};
 use crate::state::{FaceModel, MAX_MODES, POSE};
 
 /// The `format` metadata value.
@@ -84,6 +87,12 @@ pub const FACE_TENSORS: [&str; 6] = [
 /// True for a face-model tensor name (always F32).
 pub fn is_face_tensor(name: &str) -> bool {
     FACE_TENSORS.contains(&name)
+}
+
+/// True for a tensor stored as F32 even in an f16 file: the face model's (SPEC 9.2) and the slow
+/// layer's (SPEC 9.8).
+pub fn is_f32_tensor(name: &str) -> bool {
+    is_face_tensor(name) || slow::is_slow_tensor(name)
 }
 
 /// Which generator graph (`kind` metadata).
@@ -508,6 +517,9 @@ pub struct ModelInfo {
     /// Mean reversion of a semantic velocity head (SPEC 9.5): `S' = S_ref + leak (S - S_ref) + g`;
     /// `1.0` (the default, and every landmark or delta model) is plain integration. Config key `leak`.
     pub leak: f32,
+    /// The slow layer's config keys `slow_hold` and `slow_gain` (SPEC 9.8; defaults when absent). Only
+    /// used when the file holds the slow layer's tensors ([`crate::Model::slow_layer`]).
+    pub slow: SlowConfig,
 }
 
 impl ModelInfo {
@@ -540,6 +552,7 @@ impl ModelInfo {
             train: "{}".into(),
             dtype: Dtype::F32,
             leak: 1.0,
+            slow: SlowConfig::default(),
         }
     }
 }
@@ -797,13 +810,48 @@ fn parse_leak(config_json: &str, config: &ModelConfig) -> Result<f32, Error> {
     Ok(leak)
 }
 
+/// The optional `slow_hold` / `slow_gain` of the config JSON (SPEC 9.8): `slow_hold` an integer in
+/// 1..=1000 (absent = 5), `slow_gain` a number in `[0, 4]` (absent = 1).
+fn parse_slow(config_json: &str) -> Result<SlowConfig, Error> {
+    let v: Value = serde_json::from_str(config_json).map_err(|e| Error::BadMetadata {
+        key: "config",
+        problem: format!("not JSON ({e})"),
+    })?;
+    let mut c = SlowConfig::default();
+    if let Some(h) = v.get("slow_hold") {
+        c.hold = h
+            .as_u64()
+            .filter(|n| (1..=slow::MAX_HOLD as u64).contains(n))
+            .ok_or_else(|| Error::BadMetadata {
+                key: "config",
+                problem: format!(
+                    "`slow_hold` must be an integer in 1..={}, found {h}",
+                    slow::MAX_HOLD
+                ),
+            })? as usize;
+    }
+    if let Some(g) = v.get("slow_gain") {
+        c.gain = g
+            .as_f64()
+            .filter(|x| x.is_finite() && (0.0..=slow::MAX_GAIN as f64).contains(x))
+            .ok_or_else(|| Error::BadMetadata {
+                key: "config",
+                problem: format!(
+                    "`slow_gain` must be a number in [0, {}], found {g}",
+                    slow::MAX_GAIN
+                ),
+            })? as f32;
+    }
+    Ok(c)
+}
+
 /// Most layers of a Transformer config ([`ModelConfig::validate`]).
 const MAX_LAYERS: usize = 64;
 
 /// The most tensors a valid file holds: the deepest Transformer ([`MAX_LAYERS`] blocks of 26 tensors,
-/// the embedding's 2 and the head's 6) plus the face model's 6 (SPEC 4.2, 9.2). [`read`] refuses a
-/// header listing more before parsing it ([`Error::TooManyTensors`]).
-pub const MAX_TENSORS: usize = 2 + 26 * MAX_LAYERS + 6 + FACE_TENSORS.len();
+/// the embedding's 2 and the head's 6) plus the face model's 6 and the slow layer's 3 (SPEC 4.2, 9.2,
+/// 9.8). [`read`] refuses a header listing more before parsing it ([`Error::TooManyTensors`]).
+pub const MAX_TENSORS: usize = 2 + 26 * MAX_LAYERS + 6 + FACE_TENSORS.len() + slow::TENSORS.len();
 
 /// Walks the safetensors header's top-level keys once, holding only the names seen: refuses a name
 /// listed twice ([`Error::DuplicateTensor`]; the safetensors reader keeps the last silently) and more
@@ -929,14 +977,16 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
     }
     let train = m.get("train").cloned().unwrap_or_else(|| "{}".into());
     let leak = parse_leak(meta(m, "config")?, &config)?;
+    let slow = parse_slow(meta(m, "config")?)?;
 
     let expected = config.tensor_shapes();
     let wanted: std::collections::HashSet<&str> =
         expected.iter().map(|(n, _)| n.as_str()).collect();
     let mut names: Vec<String> = st.names().into_iter().map(|s| s.to_string()).collect();
     names.sort();
+    let semantic = config.state().is_semantic();
     for n in &names {
-        if !wanted.contains(n.as_str()) {
+        if !wanted.contains(n.as_str()) && !(semantic && slow::is_slow_tensor(n)) {
             return Err(Error::UnexpectedTensor { name: n.clone() });
         }
     }
@@ -991,6 +1041,8 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         set.insert(name, (shape, values));
     }
     let dtype = network_dtype(&dtypes)?;
+    read_slow_tensors(&st, &mut set)?;
+    SlowWeights::from_tensors(&set, config.width())?;
     let info = ModelInfo {
         kind,
         variant,
@@ -1000,8 +1052,36 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         train,
         dtype,
         leak,
+        slow,
     };
     Ok((info, set))
+}
+
+/// Reads the slow layer's tensors of a semantic file into `set`, those present (F32 only, finite, any
+/// shape: [`SlowWeights::from_tensors`] checks the set and the shapes).
+fn read_slow_tensors(st: &safetensors::SafeTensors, set: &mut TensorSet) -> Result<(), Error> {
+    for name in slow::TENSORS {
+        let Ok(t) = st.tensor(name) else { continue };
+        if t.dtype() != safetensors::Dtype::F32 {
+            return Err(Error::FaceModelDtype {
+                name: name.into(),
+                found: format!("{:?}", t.dtype()),
+            });
+        }
+        let values: Vec<f32> = t
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        if let Some(index) = values.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite {
+                name: name.into(),
+                index,
+            });
+        }
+        set.insert(name.into(), (t.shape().to_vec(), values));
+    }
+    Ok(())
 }
 
 /// [`read`], then the face model of a semantic file built and validated ([`FaceModel::new`]); `None`
@@ -1127,7 +1207,9 @@ fn network_dtype(dtypes: &[(String, Dtype)]) -> Result<Dtype, Error> {
 }
 
 /// Serialises `tensors` with `info` as a version-2 `headmotion-weights` safetensors file, storing the
-/// network tensors as `dtype` and the face-model tensors as F32.
+/// network tensors as `dtype` and the face-model and slow-layer tensors as F32. The config JSON gets
+/// `leak` when it is not 1 and `slow_hold` / `slow_gain` when `tensors` hold a slow layer or
+/// `info.slow` is not the default.
 ///
 /// Tensors are written in name order; no validation (so tests can write deliberately broken files).
 pub fn write(info: &ModelInfo, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
@@ -1145,7 +1227,16 @@ pub fn write(info: &ModelInfo, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
             info.ablation.join(",")
         },
     );
-    meta.insert("config", info.config.to_json());
+    let mut config: Value =
+        serde_json::from_str(&info.config.to_json()).unwrap_or_else(|_| serde_json::json!({}));
+    if info.leak != 1.0 {
+        config["leak"] = serde_json::json!(info.leak);
+    }
+    if info.slow != SlowConfig::default() || tensors.keys().any(|n| slow::is_slow_tensor(n)) {
+        config["slow_hold"] = info.slow.hold.into();
+        config["slow_gain"] = serde_json::json!(info.slow.gain);
+    }
+    meta.insert("config", config.to_string());
     meta.insert(
         "norm",
         serde_json::json!({ "face_size": info.face_size }).to_string(),
@@ -1162,10 +1253,10 @@ pub fn write(info: &ModelInfo, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
 
 /// Serialises tensors with arbitrary string metadata (the safetensors layout: 8-byte little-endian header
 /// length, JSON header padded with spaces to 8 bytes, then the data). Network tensors are stored as
-/// `dtype`, face-model tensors ([`FACE_TENSORS`]) as F32.
+/// `dtype`, face-model and slow-layer tensors ([`is_f32_tensor`]) as F32.
 pub fn write_raw(meta: &BTreeMap<String, String>, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
     write_raw_with(meta, tensors, &|name| {
-        if is_face_tensor(name) {
+        if is_f32_tensor(name) {
             Dtype::F32
         } else {
             dtype
@@ -1290,7 +1381,7 @@ mod tests {
             t.layers = MAX_LAYERS;
         }
         cfg.validate().unwrap();
-        assert_eq!(cfg.tensor_shapes().len(), MAX_TENSORS);
+        assert_eq!(cfg.tensor_shapes().len() + slow::TENSORS.len(), MAX_TENSORS);
     }
 
     #[test]

@@ -225,6 +225,7 @@ fn animator_streams_in_face_coordinates_and_resets() {
         translate: -1.0,
         init_vel: 0.0,
         latent: 9.0,
+        slow: -2.0,
     });
     assert_eq!(a.settings(), NoiseSettings::default());
     a.reset(1);
@@ -236,6 +237,7 @@ fn animator_streams_in_face_coordinates_and_resets() {
             translate: 0.0,
             init_vel: 0.0,
             latent: 4.0,
+            slow: 0.0,
         }
     );
     let partner_model = *a.partner_model();
@@ -255,6 +257,7 @@ fn extreme_settings_and_long_streams_stay_finite() {
         translate: 1e9,
         init_vel: 1e9,
         latent: f32::NEG_INFINITY,
+        slow: f32::INFINITY,
     };
     let mut a = Animator::new(model, &pixel_face(0.0), u64::MAX, extreme).unwrap();
     for _ in 0..2000 {
@@ -629,9 +632,15 @@ fn threads_give_frames_bit_identical_to_one_thread() {
 fn a_face_from_glam_points_is_the_face_from_arrays() {
     let pts = headmotion::landmarks::template_face();
     let v = pts.map(headmotion::glam::Vec2::from_array);
-    let (a, b) = (Face::from_points(&pts).unwrap(), Face::from_vec2(&v).unwrap());
+    let (a, b) = (
+        Face::from_points(&pts).unwrap(),
+        Face::from_vec2(&v).unwrap(),
+    );
     assert_eq!(a.points(), b.points());
     assert_eq!(a.mapping(), b.mapping());
     let bad = v.map(|_| headmotion::glam::Vec2::ZERO);
-    assert!(Face::from_vec2(&bad).is_err(), "an all-zero face is refused");
+    assert!(
+        Face::from_vec2(&bad).is_err(),
+        "an all-zero face is refused"
+    );
 }

@@ -497,6 +497,7 @@ fn noise_pair_matches_python_make_pair() {
             translate: st[2],
             init_vel: st[3],
             latent: 1.0,
+            slow: 1.0,
         };
         let flipped = t("draws.flip")[i] > 0.5;
         flips += flipped as usize;

@@ -12,8 +12,12 @@ use headmotion::{
 };
 
 fn fixture_bytes(name: &str) -> Vec<u8> {
-    std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures").join(name))
-        .unwrap()
+    std::fs::read(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../tests/fixtures")
+            .join(name),
+    )
+    .unwrap()
 }
 
 /// A fixture's info and tensors with every network tensor value replaced by `f(name, index)`.
@@ -50,7 +54,10 @@ fn every_weight_1e30_is_refused_by_the_load_time_roll_out() {
             "{name}: {e:?}"
         );
         let msg = e.to_string();
-        assert!(msg.contains("200-frame roll-out") && msg.contains("not finite"), "{msg}");
+        assert!(
+            msg.contains("200-frame roll-out") && msg.contains("not finite"),
+            "{msg}"
+        );
         // the unmodified file loads
         Model::from_bytes(&fixture_bytes(name)).unwrap();
     }
@@ -74,13 +81,18 @@ fn a_character_that_diverges_after_the_load_check_restarts_and_is_counted() {
     // finite for the 200 frames of the load check, infinite from frame ~341
     let model = constant_velocity_model(1e36);
     let face = Face::normalised(&landmarks::template_face()).unwrap();
-    let specs = (0..3).map(|s| CharacterSpec::new(face.clone(), s)).collect();
+    let specs = (0..3)
+        .map(|s| CharacterSpec::new(face.clone(), s))
+        .collect();
     let mut crowd = Crowd::new(Arc::clone(&model), specs).unwrap();
     for t in 1..=1000 {
         crowd.step();
         for i in 0..crowd.len() {
             let finite = |f: &[[f32; 2]; 68]| f.iter().flatten().all(|v| v.is_finite());
-            assert!(finite(crowd.frame(i)) && finite(crowd.partner(i)), "frame {t}");
+            assert!(
+                finite(crowd.frame(i)) && finite(crowd.partner(i)),
+                "frame {t}"
+            );
             assert!(finite(&crowd.frame_at(i, 0.5)), "frame {t}");
             assert!(crowd.state(i).iter().all(|v| v.is_finite()), "frame {t}");
         }
@@ -143,9 +155,17 @@ fn with_header_entries(bytes: &[u8], f: impl Fn(Vec<String>) -> Vec<String>) -> 
 fn duplicate_tensor_keys_are_refused() {
     let bytes = fixture_bytes("rnn-gan.safetensors");
     let dup = with_header_entries(&bytes, |mut e| {
-        let bias = e.iter().find(|s| s.starts_with("\"out.fc3.bias\"")).unwrap().clone();
+        let bias = e
+            .iter()
+            .find(|s| s.starts_with("\"out.fc3.bias\""))
+            .unwrap()
+            .clone();
         // the same name again, pointing at another tensor's bytes
-        let other = e.iter().find(|s| s.starts_with("\"out.fc2.bias\"")).unwrap().clone();
+        let other = e
+            .iter()
+            .find(|s| s.starts_with("\"out.fc2.bias\""))
+            .unwrap()
+            .clone();
         e.push(other.replacen("out.fc2.bias", "out.fc3.bias", 1));
         assert_ne!(bias, e[e.len() - 1]);
         e
@@ -164,7 +184,11 @@ fn duplicate_tensor_keys_are_refused() {
 fn headers_with_more_tensors_than_any_model_are_refused_quickly() {
     let bytes = fixture_bytes("rnn-gan.safetensors");
     // (tensors in all, refused?): one past the limit, a 12 MB header, exactly the limit
-    for (total, refused) in [(MAX_TENSORS + 1, true), (200_000, true), (MAX_TENSORS, false)] {
+    for (total, refused) in [
+        (MAX_TENSORS + 1, true),
+        (200_000, true),
+        (MAX_TENSORS, false),
+    ] {
         let t0 = std::time::Instant::now();
         let many = with_header_entries(&bytes, |mut e| {
             let have = e.len() - 1; // minus __metadata__
@@ -176,13 +200,22 @@ fn headers_with_more_tensors_than_any_model_are_refused_quickly() {
         let e = Model::from_bytes(&many).unwrap_err();
         if refused {
             assert!(
-                matches!(e, Error::TooManyTensors { max: MAX_TENSORS, .. }),
+                matches!(
+                    e,
+                    Error::TooManyTensors {
+                        max: MAX_TENSORS,
+                        ..
+                    }
+                ),
                 "{total}: {e:?}"
             );
             assert!(e.to_string().contains("at most"), "{e}");
             assert!(t0.elapsed().as_secs_f64() < 5.0, "{:?}", t0.elapsed());
         } else {
-            assert!(matches!(e, Error::UnexpectedTensor { .. }), "{total}: {e:?}");
+            assert!(
+                matches!(e, Error::UnexpectedTensor { .. }),
+                "{total}: {e:?}"
+            );
         }
     }
 }
@@ -234,6 +267,15 @@ fn a_kv_cache_that_cannot_be_allocated_names_the_context() {
     let model = Arc::new(Model::random(cfg, 1).unwrap());
     // 2^25 rows x 2^20 slots x 8 floats: a petabyte per cache
     let e = Generator::new(model, 1 << 24).unwrap_err();
-    assert!(matches!(e, Error::ContextTooLarge { context: 1048576, .. }), "{e:?}");
+    assert!(
+        matches!(
+            e,
+            Error::ContextTooLarge {
+                context: 1048576,
+                ..
+            }
+        ),
+        "{e:?}"
+    );
     assert!(e.to_string().contains("context 1048576"), "{e}");
 }
