@@ -469,7 +469,7 @@ impl Generator {
                     // slow layer (SPEC 9.8): T = C + bound(R + o - C), the token keeps T - o
                     let mut on = false;
                     if let (Some(st), Some(w)) = (self.slow.as_mut(), slow_w) {
-                        let scale = self.slow_scale[r] * slow_gain;
+                        let scale = (self.slow_scale[r] as f64 * slow_gain as f64) as f32;
                         let off = &mut self.slow_off[r * d..(r + 1) * d];
                         st.offset(w, r, self.frame[r] + 1, scale, off);
                         on = scale != 0.0;

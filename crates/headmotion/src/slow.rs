@@ -16,9 +16,10 @@
 //! lower Cholesky factor of the innovation covariance (`slow.chol (S, S)`), `L0` that of the stationary
 //! covariance of the stacked state (`slow.init (P S, P S)`), `A_p` the coefficients (`slow.a (P, S,
 //! S)`), `g_0` the file's gain (`slow_gain`) and `a` the noise setting `slow` (0 = off). `o_0 = 0`, so
-//! frame 0 is the reference face. Arithmetic is f32; every sum runs in index order (`sum_p sum_c
-//! A_p[i, c] z_{j-p}[c]`, then `sum_c L[i, c] n[c]`, then the two added); the matrices are used in
-//! full (the upper triangles of `L` and `L0` are zero in an exported file).
+//! frame 0 is the reference face. Arithmetic is f32 (the factor `a g_0` is their product in f64,
+//! rounded once); a knot is accumulated as `training.slow.SlowStream` does it, `L n + A_1 z_{j-1} +
+//! .. + A_P z_{j-P}`, each matrix-vector product a sum in index order; the matrices are used in full
+//! (the upper triangles of `L` and `L0` are zero in an exported file).
 //!
 //! The generator ([`Generator`](crate::Generator)) adds `o_{t+1}` to the pre-bound state `R` of SPEC
 //! 9.5 and shows `T = C + bound(R + o_{t+1} - C)`; the token keeps `S_{t+1} = T - o_{t+1}`.
@@ -491,28 +492,29 @@ impl SlowState {
         self.newest[r]
     }
 
-    /// Draws row `r`'s next knot: `z_j = sum_p A_p z_{j-p} + L n(k_s, j)`.
+    /// Draws row `r`'s next knot: `z_j = L n(k_s, j) + A_1 z_{j-1} + .. + A_P z_{j-P}` (in that order).
     pub fn advance(&mut self, w: &SlowWeights, r: usize) {
         let (p, s) = (self.order, self.width);
         let j = self.newest[r] + 1;
         latent_normals(self.key[r], j as u64, &mut self.innov);
         let base = r * (p + 1) * s;
-        // slot of z_j holds z_{j-P-1}, which no sum reads: write into the scratch first
+        // (the slot of z_j holds z_{j-P-1}, which no sum reads; the scratch keeps the loop simple)
         for i in 0..s {
-            let mut acc = 0.0f32;
+            let lr = &w.chol[i * s..(i + 1) * s];
+            let mut z = 0.0f32;
+            for (lv, nv) in lr.iter().zip(&self.innov) {
+                z += lv * nv;
+            }
             for lag in 1..=p {
                 let src = base + self.slot(j - lag as i64) * s;
                 let ar = &w.a[((lag - 1) * s + i) * s..((lag - 1) * s + i + 1) * s];
+                let mut acc = 0.0f32;
                 for (c, av) in ar.iter().enumerate() {
                     acc += av * self.ring[src + c];
                 }
+                z += acc;
             }
-            let lr = &w.chol[i * s..(i + 1) * s];
-            let mut noise = 0.0f32;
-            for (lv, nv) in lr.iter().zip(&self.innov) {
-                noise += lv * nv;
-            }
-            self.stacked[i] = acc + noise;
+            self.stacked[i] = z;
         }
         let dst = base + self.slot(j) * s;
         self.ring[dst..dst + s].copy_from_slice(&self.stacked[..s]);
@@ -594,18 +596,10 @@ mod tests {
             st.knot(0, -1).unwrap().to_vec(),
         );
         for i in 0..3 {
-            let mut acc = 0.0f32;
-            for c in 0..3 {
-                acc += w.a()[i * 3 + c] * z0[c];
-            }
-            for c in 0..3 {
-                acc += w.a()[9 + i * 3 + c] * zm1[c];
-            }
-            let mut noise = 0.0f32;
-            for c in 0..3 {
-                noise += w.chol()[i * 3 + c] * n[c];
-            }
-            assert_eq!(st.knot(0, 1).unwrap()[i], acc + noise);
+            let dot =
+                |m: &[f32], v: &[f32]| (0..3).fold(0.0f32, |acc, c| acc + m[i * 3 + c] * v[c]);
+            let want = dot(w.chol(), &n) + dot(w.a(), &z0) + dot(&w.a()[9..], &zm1);
+            assert_eq!(st.knot(0, 1).unwrap()[i], want);
         }
         let z1 = st.knot(0, 1).unwrap().to_vec();
         for t in 1..5u64 {

@@ -140,9 +140,17 @@ fn replay(model: Arc<Model>, fx: &Fixture) -> Replay {
     let latent = fx.meta.get("latent_keys").map(|k| {
         let keys: Vec<String> = serde_json::from_str(k).expect("latent_keys: a JSON list");
         let keys: [u64; 2] = [keys[0].parse().unwrap(), keys[1].parse().unwrap()];
-        let scale: f32 = fx.meta["latent_scale"].parse().expect("latent_scale");
+        // a slow fixture without a latent has keys (they key the slow layer, SPEC 9.8) but no amplitude
+        let scale: f32 = fx
+            .meta
+            .get("latent_scale")
+            .map_or(1.0, |s| s.parse().expect("latent_scale"));
         (keys, scale)
     });
+    let slow_scale: Option<f32> = fx
+        .meta
+        .get("slow_scale")
+        .map(|s| s.parse().expect("slow_scale"));
     {
         let mut tap = |stage: &str, v: &[f32]| {
             let key = if stage.starts_with("encode.") {
@@ -162,6 +170,9 @@ fn replay(model: Arc<Model>, fx: &Fixture) -> Replay {
     }
     if let Some((keys, scale)) = latent {
         gen.set_latent(0, keys, scale);
+    }
+    if let Some(a) = slow_scale {
+        gen.set_slow(0, a);
     }
     let step = |gen: &mut Generator, t: usize, taps: &mut HashMap<String, Vec<f32>>| {
         if t < 2 {
@@ -454,6 +465,48 @@ fn transformer_semantic_e64_latent_teacher_forced_k3() {
     check_fixture("transformer-semantic-e64-k3");
 }
 
+/// A slow-layer fixture (SPEC 9.8): its weights hold the layer, it traces `slow` and `shown` for
+/// both steps, and then it replays like every semantic fixture (every kernel path).
+fn check_slow_fixture(name: &str) {
+    let fx = read_fixture(name);
+    let model = Model::load(fixtures_dir().join(&fx.meta["weights"])).unwrap();
+    let w = model
+        .slow_layer()
+        .expect("a slow fixture's weights hold the slow layer");
+    assert!(w.width() <= model.config().width() && (1..=4).contains(&w.order()));
+    let stages: Vec<String> = serde_json::from_str(&fx.meta["stages"]).unwrap();
+    for t in 0..2 {
+        for s in ["slow", "shown", "state"] {
+            assert!(
+                stages.contains(&format!("step{t}.{s}")),
+                "{name}: stage step{t}.{s} missing"
+            );
+        }
+    }
+    assert!(fx.meta.contains_key("slow_scale"), "{name}: slow_scale");
+    // the layer moves the face: the first traced offsets are not all zero
+    let o = &fx.tensors["step1.slow"].1;
+    assert!(o.iter().any(|v| *v != 0.0), "{name}: o_2 is zero");
+    check_fixture(name);
+}
+
+#[test]
+fn rnn_semantic_slow() {
+    // a VAR(2) on 12 coordinates, a knot every 3 frames, gain 1.5, and a latent (keys shared)
+    check_slow_fixture("rnn-semantic-slow");
+}
+
+#[test]
+fn rnn_semantic_slow_teacher_forced_k3() {
+    check_slow_fixture("rnn-semantic-slow-k3");
+}
+
+#[test]
+fn transformer_semantic_slow() {
+    // no latent: the slow layer is keyed by the rows' latent keys all the same
+    check_slow_fixture("transformer-semantic-slow");
+}
+
 /// Every fixture whose weights are semantic is replayed, including ones added after this list was
 /// written (so a new semantic fixture is compared stage by stage without editing this file).
 #[test]
@@ -600,6 +653,9 @@ fn every_fixture_in_the_folder_is_tested() {
         "transformer-e64",
         "transformer-semantic-e64",
         "transformer-semantic-e64-k3",
+        "rnn-semantic-slow",
+        "rnn-semantic-slow-k3",
+        "transformer-semantic-slow",
         "noise-pair",
         "face-norm",
     ];
