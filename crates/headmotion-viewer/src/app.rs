@@ -226,6 +226,13 @@ impl ViewerApp {
             .is_some_and(|m| m.config().latent().channels > 0)
     }
 
+    /// Whether the loaded model has a slow sway layer (SPEC 9.8; the viewer then enables its slider).
+    pub fn model_has_slow(&self) -> bool {
+        self.model
+            .as_ref()
+            .is_some_and(|m| m.slow_layer().is_some())
+    }
+
     /// Names of the faces in the picker.
     pub fn face_names(&self) -> Vec<String> {
         self.faces.iter().map(|f| f.name.clone()).collect()
@@ -903,6 +910,31 @@ impl ViewerApp {
                 )
                 .changed();
         }
+        // the slow sway layer (SPEC 9.8): disabled, and says so, for a model without one
+        let has_slow = self.model_has_slow();
+        let (slow_label, slow_tip) = if has_slow {
+            (
+                "Slow sway",
+                "Amplitude of the model's slow sway layer: a slow random drift of the head pose and \
+                 expression (periods of 2-10 s, the sway real heads have) added before the bound. \
+                 1 is as the model was made, 0 turns it off, above 1 sways more.",
+            )
+        } else {
+            (
+                "Slow sway (model has none)",
+                "Amplitude of a slow sway layer (a slow random drift of the head at periods of \
+                 2-10 s): this model has none, so the slider does nothing. Models exported with a \
+                 slow layer (`python -m training.slow attach`) enable it.",
+            )
+        };
+        changed |= ui
+            .add_enabled(
+                has_slow,
+                egui::Slider::new(&mut s.slow, 0.0..=4.0).text(slow_label),
+            )
+            .on_hover_text(slow_tip)
+            .on_disabled_hover_text(slow_tip)
+            .changed();
         if ui.button("Default noise").clicked() {
             s = NoiseSettings::default();
             changed = true;

@@ -150,6 +150,7 @@ fn every_slider_explains_itself_on_hover() {
         ("Rescale minimum", "scaled by a random factor"),
         ("Translation range", "free room"),
         ("Initial velocity", "random speed"),
+        ("Slow sway (model has none)", "has none"),
         ("Playback speed", "25 fps"),
         ("Characters", "batched crowd step"),
     ] {
@@ -161,6 +162,32 @@ fn every_slider_explains_itself_on_hover() {
             "`{slider}` has no tooltip saying `{says}`: {text:?}"
         );
     }
+}
+
+#[test]
+fn slow_sway_slider_drives_a_slow_model() {
+    // a model with a slow layer (SPEC 9.8) enables the slider; its value reaches the animator
+    let root = fixture_root("slow");
+    let fx = repo_root().join("tests").join("fixtures");
+    for m in std::fs::read_dir(root.0.join("assets/models")).unwrap() {
+        std::fs::remove_file(m.unwrap().path()).unwrap();
+    }
+    std::fs::copy(
+        fx.join("rnn-semantic-slow.safetensors"),
+        root.0.join("assets/models/rnn-semantic-slow.safetensors"),
+    )
+    .unwrap();
+    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
+    assert!(h.state().model_has_slow(), "{:?}", h.state().error());
+    let node = h.get_by_role_and_label(Role::Slider, "Slow sway");
+    let text = node.accesskit_node().description().unwrap_or_default();
+    assert!(text.contains("slow random drift"), "{text:?}");
+    assert!(!node.accesskit_node().is_disabled());
+    node.set_value_accesskit(0.5);
+    h.step();
+    assert_eq!(h.state().live_settings().unwrap().slow, 0.5);
+    h.run_steps(5);
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
 }
 
 #[test]
