@@ -399,6 +399,7 @@ fn bad_arguments_exit_2() {
             vec!["generate", "stray", "--out", o],
             "unexpected argument 'stray'",
         ),
+        (vec!["generate", "--slow", "4.5", "--out", o], "--slow"),
         (vec!["bench", "--presets", "gpu"], "--presets"),
         (vec!["bench", "--characters", "0"], "--characters"),
         (vec!["info", "a", "b"], "unexpected argument 'b'"),
@@ -604,6 +605,50 @@ fn semantic_models_info_and_generate_report_the_bound() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("bound engaged on"), "{}", stderr(&o));
     assert!(out.is_file());
+}
+
+/// A model with a slow sway layer (SPEC 9.8): `info` describes it, `--slow` sets its amplitude (0 = off).
+#[test]
+fn slow_layer_info_and_amplitude() {
+    let model = "tests/fixtures/rnn-semantic-slow.safetensors";
+    let o = run(&["info", model]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("slow layer:  VAR order P = 2, on the first S = 12 state coordinates, one knot every 3 frames")
+            && text.contains("gain 1.5"),
+        "{text}"
+    );
+    let o = run(&["info", "tests/fixtures/rnn-semantic.safetensors"]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("slow layer:  none"));
+    let help = run(&["generate", "--help"]);
+    assert!(
+        String::from_utf8_lossy(&help.stdout).contains("slow sway layer (0 = off, 1 = as trained"),
+        "{}",
+        String::from_utf8_lossy(&help.stdout)
+    );
+    let dir = tmp("slow");
+    let gen = |a: &str| {
+        let out = dir.join(format!("slow-{a}.npy"));
+        let o = run(&[
+            "generate",
+            "--model",
+            model,
+            "--frames",
+            "30",
+            "--slow",
+            a,
+            "--out",
+            s(&out),
+        ]);
+        assert!(o.status.success(), "--slow {a}: {}", stderr(&o));
+        std::fs::read(&out).unwrap()
+    };
+    let (off, on, loud) = (gen("0"), gen("1"), gen("2"));
+    assert_ne!(off, on, "the layer moves the face");
+    assert_ne!(on, loud);
+    assert_eq!(on, gen("1"), "seeded: the same bytes again");
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
