@@ -27,7 +27,10 @@
 //! face is, its size and shape) is fixed by construction and every coordinate passes a smooth bound
 //! at its measured real range. Both return the same landmark frames; semantic models also count how
 //! often the bound engaged per character ([`Crowd::bound_engaged`]), which a good model almost never
-//! does. Frames are also offered as [`glam::Vec2`] points:
+//! does. A semantic model may also carry a slow sway layer ([`slow`], SPEC 9.8): a small VAR process
+//! at 5 knots per second per row, added to the state before the bound, whose amplitude is the noise
+//! setting [`NoiseSettings::slow`] (0 = off, frames bit-identical to the model without it). Frames are
+//! also offered as [`glam::Vec2`] points:
 //!
 //! ```
 //! use std::sync::Arc;
@@ -54,9 +57,9 @@
 //! Layers: [`kernels`] (free functions over slices, each with a naive reference) -> [`weights`] (the
 //! versioned safetensors format, versions 1 and 2) -> [`Model`] (validated packed weights; [`rnn`],
 //! [`transformer`], and for semantic models the [`FaceModel`] of [`state`]: alignment, encoding,
-//! decoding, bounds) -> [`Generator`] (batched model-space stepping in the model's state, teacher
-//! forcing, bound counts, taps for parity tests) -> [`Crowd`] / [`Animator`] (faces, seeds,
-//! augmentation noise, face coordinates). `bench` (cargo feature `bench`) measures all of it.
+//! decoding, bounds; and an optional [`slow`] layer) -> [`Generator`] (batched model-space stepping
+//! in the model's state, teacher forcing, bound counts, taps for parity tests) -> [`Crowd`] /
+//! [`Animator`] (faces, seeds, augmentation noise, face coordinates). `bench` (cargo feature `bench`) measures all of it.
 
 pub mod animator;
 #[cfg(feature = "bench")]

@@ -768,8 +768,9 @@ mod tests {
             .collect();
         for lag in 1..=p {
             let e = C((om * lag as f64).cos(), -(om * lag as f64).sin());
-            for k in 0..s * s {
-                m[k] = m[k].sub(e.scale(w.a()[(lag - 1) * s * s + k] as f64));
+            let a = &w.a()[(lag - 1) * s * s..lag * s * s];
+            for (mk, ak) in m.iter_mut().zip(a) {
+                *mk = mk.sub(e.scale(*ak as f64));
             }
         }
         let h = inverse(m, s);

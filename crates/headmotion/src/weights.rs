@@ -986,7 +986,8 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
     names.sort();
     let semantic = config.state().is_semantic();
     for n in &names {
-        if !wanted.contains(n.as_str()) && !(semantic && slow::is_slow_tensor(n)) {
+        let optional = semantic && slow::is_slow_tensor(n);
+        if !(wanted.contains(n.as_str()) || optional) {
             return Err(Error::UnexpectedTensor { name: n.clone() });
         }
     }

@@ -45,17 +45,25 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn stepping_allocates_nothing() {
-    for (kind, state) in [
-        (ModelKind::Rnn, StateKind::Landmarks),
-        (ModelKind::Transformer, StateKind::Landmarks),
-        (ModelKind::Rnn, StateKind::Semantic { modes: 24 }),
-        (ModelKind::Transformer, StateKind::Semantic { modes: 24 }),
+    for (kind, state, slow) in [
+        (ModelKind::Rnn, StateKind::Landmarks, false),
+        (ModelKind::Transformer, StateKind::Landmarks, false),
+        (ModelKind::Rnn, StateKind::Semantic { modes: 24 }, false),
+        (ModelKind::Transformer, StateKind::Semantic { modes: 24 }, false),
+        // a slow layer (SPEC 9.8) steps in its preallocated state too (a knot every 2 frames)
+        (ModelKind::Rnn, StateKind::Semantic { modes: 24 }, true),
     ] {
         let mut cfg = ModelConfig::cpu(kind).with_state(state);
         if let ModelConfig::Transformer(t) = &mut cfg {
             t.context = 6;
         }
-        let model = Arc::new(Model::random(cfg, 1).unwrap());
+        let mut model = Model::random(cfg, 1).unwrap();
+        if slow {
+            let layer = headmotion::SlowWeights::random(3, 8, 1);
+            let config = headmotion::SlowConfig { hold: 2, gain: 1.0 };
+            model = model.with_slow_layer(Some(layer), config).unwrap();
+        }
+        let model = Arc::new(model);
         let face = Face::normalised(&template_face()).unwrap();
         let mut crowd = Crowd::new(
             model,
@@ -75,7 +83,7 @@ fn stepping_allocates_nothing() {
         assert_eq!(
             after - before,
             0,
-            "{kind:?} {state:?}: {} allocations while stepping",
+            "{kind:?} {state:?} slow {slow}: {} allocations while stepping",
             after - before
         );
     }

@@ -176,10 +176,10 @@ fn frame_zero_is_unchanged_and_the_shown_state_is_the_token_plus_the_offset() {
                 off[6..].iter().all(|v| *v == 0.0),
                 "only S = 6 coordinates move"
             );
-            for i in 0..d {
+            for (i, o) in off.iter().enumerate() {
                 let (tv, sv) = (g.state(r)[i], g.token_state(r)[i]);
                 assert!(
-                    (tv - (sv + off[i])).abs() <= 1e-6,
+                    (tv - (sv + o)).abs() <= 1e-6,
                     "T = S + o at t {t}, {i}"
                 );
             }
