@@ -49,7 +49,11 @@ fn stepping_allocates_nothing() {
         (ModelKind::Rnn, StateKind::Landmarks, false),
         (ModelKind::Transformer, StateKind::Landmarks, false),
         (ModelKind::Rnn, StateKind::Semantic { modes: 24 }, false),
-        (ModelKind::Transformer, StateKind::Semantic { modes: 24 }, false),
+        (
+            ModelKind::Transformer,
+            StateKind::Semantic { modes: 24 },
+            false,
+        ),
         // a slow layer (SPEC 9.8) steps in its preallocated state too (a knot every 2 frames)
         (ModelKind::Rnn, StateKind::Semantic { modes: 24 }, true),
     ] {

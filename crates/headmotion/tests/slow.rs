@@ -178,10 +178,7 @@ fn frame_zero_is_unchanged_and_the_shown_state_is_the_token_plus_the_offset() {
             );
             for (i, o) in off.iter().enumerate() {
                 let (tv, sv) = (g.state(r)[i], g.token_state(r)[i]);
-                assert!(
-                    (tv - (sv + o)).abs() <= 1e-6,
-                    "T = S + o at t {t}, {i}"
-                );
+                assert!((tv - (sv + o)).abs() <= 1e-6, "T = S + o at t {t}, {i}");
             }
             moved = moved.max(off[0].abs());
         }
