@@ -315,7 +315,42 @@ pub fn run(args: &BenchArgs, assets: Option<&std::path::Path>) -> Result<(), Ben
                 r.fraction_of_limit()
                     .map_or("-".to_string(), |f| format!("{:.1}%", 100.0 * f))
             );
+            if let Some(us) = slow_alone_us(&m, 2 * n, seconds.min(1.0)) {
+                println!(
+                    "{:>10} slow layer alone (SPEC 9.8): {:.3} us per character-step, {:.2}% of this step",
+                    "",
+                    us,
+                    100.0 * us / (per * 1e6)
+                );
+            }
         }
     }
     Ok(())
+}
+
+/// CPU time (us) per character-step of `model`'s slow layer alone (SPEC 9.8: knots and offsets of
+/// `rows` rows at amplitude 1, what [`headmotion::Generator::step`] adds), or `None` without one.
+fn slow_alone_us(model: &headmotion::Model, rows: usize, seconds: f64) -> Option<f64> {
+    let w = model.slow_layer()?;
+    let d = model.config().width();
+    let mut st = headmotion::slow::SlowState::new(w, model.info().slow.hold, rows).ok()?;
+    for r in 0..rows {
+        st.start(w, r, headmotion::latent::latent_key(0, r as u64));
+    }
+    let mut out = vec![0.0f32; d];
+    let (mut t, mut sink, mut spent) = (1u64, 0.0f32, 0.0f64);
+    let start = Instant::now();
+    while t < 20 || (start.elapsed().as_secs_f64() < seconds && t < 10_000_000) {
+        let c = headmotion::bench::Clock::start(); // 64 steps per reading: the clock costs about a microsecond
+        for _ in 0..64 {
+            for r in 0..rows {
+                st.offset(w, r, t, 1.0, &mut out);
+                sink += out[0];
+            }
+            t += 1;
+        }
+        spent += c.elapsed();
+    }
+    std::hint::black_box(sink);
+    Some(spent / (t - 1) as f64 / (rows as f64 / 2.0) * 1e6)
 }
