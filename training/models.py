@@ -251,6 +251,26 @@ def partner_index(batch: int, pair_mixing: bool, device=None) -> torch.Tensor:
 # --------------------------------------------------------------------------------------------------
 # generators: shared rollout
 # --------------------------------------------------------------------------------------------------
+def check_origins(gen: "Generator", mode_origin: float, bound_origin: float) -> tuple[float, float]:
+    """Validate the two origin options of a semantic stream (issue 27 item 5; both 0 = SPEC 9.5 exactly).
+
+    - ``mode_origin`` m in [0, 1]: the generator's own mode coordinates are ``a - m a_0`` (``a_0`` the row's
+      start coefficients): 0 = measured from the mean face (as trained, today), 1 = from the row's own start,
+      so every face enters the generator as if it were the mean face. The frame shows ``a``.
+    - ``bound_origin`` b in [0, 1]: the bound's centre is ``C = [S_0 pose, b a_0]`` instead of
+      ``[S_0 pose, 0]``, so the mode knees bound ``a - b a_0``.
+    """
+    vals = []
+    for name, v in (("mode_origin", mode_origin), ("bound_origin", bound_origin)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= float(v) <= 1.0:
+            raise ModelConfigError(f"{name} must be a number in [0, 1] (0 = today's behaviour), got {v!r}")
+        vals.append(float(v))
+    if any(vals) and not gen.cfg.semantic:
+        raise ModelConfigError("mode_origin / bound_origin need a semantic model (state = \"semantic\"); "
+                               "leave them 0 for a landmark model")
+    return vals[0], vals[1]
+
+
 class Stream:
     """The autoregressive state of one batch of pairs: the current state ``S (B,D)``, its velocity ``V``,
     the row's frame-0 state ``S_ref`` (delta head), the model state, the frame index ``t``. With the
@@ -263,13 +283,19 @@ class Stream:
     the next input is the real frame (teacher forcing), else the prediction. Labelled activations of
     the first ``trace_steps`` steps go into ``trace`` as ``step{t}.{stage}`` (the semantic encoding of
     the start as ``encode.{ref_pose,state0,vel0,identity}``).
+
+    ``mode_origin`` and ``bound_origin`` (:func:`check_origins`; default 0 = SPEC 9.5): where the generator's
+    mode coordinates and the bound's mode centre start. With ``mode_origin`` the generator's token ``S``
+    is the shown state minus ``origin = [0, m a_0]``; ``shown`` (and ``last_state``) stay absolute.
     """
 
     def __init__(self, gen: "Generator", p0: torch.Tensor, vel0: torch.Tensor,
                  trace: dict | None = None, trace_steps: int = 0, ref: torch.Tensor | None = None,
-                 latent_keys: np.ndarray | None = None, latent_scale: float = 1.0, slow_scale: float = 1.0):
+                 latent_keys: np.ndarray | None = None, latent_scale: float = 1.0, slow_scale: float = 1.0,
+                 mode_origin: float = 0.0, bound_origin: float = 0.0):
         self.gen = gen
         self.t = 0
+        mode_origin, bound_origin = check_origins(gen, mode_origin, bound_origin)
         # the slow layer (SPEC 9.8): its offset is added to the state before the bound; keys follow the
         # latent's (a model without a latent still keys its slow layer by the rows' latent keys)
         layer = getattr(gen, "slow_layer", None)
@@ -286,15 +312,22 @@ class Stream:
             s0 = f.encode(p0, self.ref_pose)                                   # (B,D)
             self.ident = f.identity(p0)                                        # (B,136)
             v0 = s0 - f.encode(p0 - vel0, self.ref_pose)
-            self.centre = torch.cat([s0[:, :face_state.POSE], torch.zeros_like(s0[:, face_state.POSE:])], -1)
+            a0 = s0[:, face_state.POSE:]
+            self.centre = torch.cat([s0[:, :face_state.POSE],
+                                     bound_origin * a0 if bound_origin else torch.zeros_like(a0)], -1)
+            # mode origin (issue 27 item 5, off by default): the generator reads and writes the modes
+            # relative to this share of the row's own start coefficients; the frame shows origin + token
+            self.origin = (torch.cat([torch.zeros_like(s0[:, :face_state.POSE]), mode_origin * a0], -1)
+                           if mode_origin else None)
             if trace is not None:
                 for name, val in (("ref_pose", self.ref_pose), ("state0", s0), ("vel0", v0),
                                   ("identity", self.ident)):
                     trace[f"encode.{name}"] = val.detach().clone()
         else:
             s0, v0 = p0, vel0
-        self.s_ref = s0
-        self.s, self.v = s0, v0                                                 # (B,D) each
+            self.origin = None
+        self.s_ref = s0 if self.origin is None else s0 - self.origin           # the generator's own coordinates
+        self.s, self.v = self.s_ref, v0                                         # (B,D) each
         self.shown, self.shown_v = s0, v0        # the state the frame shows (S + o with a slow layer) and its velocity
         self.last_state = s0
         self.state = gen.start(gen.norm_in(torch.cat([self.s, self.v], -1)), self.partner, self._tr())
@@ -331,6 +364,8 @@ class Stream:
         if self.gen.cfg.semantic:
             f = self.gen.face
             tot = raw if o is None else raw + o
+            if self.origin is not None:
+                tot = tot + self.origin
             shown, eng = f.bound_state(tot, self.centre)
             self.engaged = self.engaged + eng.long()
             # how far beyond the knees the raw state went, in margins (differentiable: the bound's tanh
@@ -339,6 +374,8 @@ class Stream:
             self.excess = ((torch.relu(u - f.hi) + torch.relu(f.lo - u)) / f.margin).pow(2).sum(-1)
             p_next = f.decode(shown, self.ref_pose, self.ident)
             s_next = shown if o is None else shown - o
+            if self.origin is not None:
+                s_next = s_next - self.origin
             v_next = s_next - self.s
         else:
             s_next, eng, p_next = raw, None, raw
@@ -355,6 +392,8 @@ class Stream:
         else:
             shown = self.encode(teacher)
             st = shown if o is None else shown - o
+            if self.origin is not None:
+                st = st - self.origin
             self.s, self.v = st, st - self.s
         self.shown_v = shown - self.shown
         self.shown = shown
@@ -658,19 +697,21 @@ class Generator(nn.Module):
 
     def begin(self, frames_obs: torch.Tensor, vel0: torch.Tensor, trace: dict | None = None,
               trace_steps: int = 0, ref: torch.Tensor | None = None, latent_keys: np.ndarray | None = None,
-              latent_scale: float = 1.0, slow_scale: float = 1.0) -> tuple[Stream, torch.Tensor]:
+              latent_scale: float = 1.0, slow_scale: float = 1.0, mode_origin: float = 0.0,
+              bound_origin: float = 0.0) -> tuple[Stream, torch.Tensor]:
         """Teacher-force the observed frames: ``frames_obs (B,K,136)``, ``vel0 (B,136)`` ->
         (a :class:`Stream` positioned at frame ``K-1``, ``recon (B,K-1,136)``). ``ref (B,136)``: each
         row's reference face for the semantic state's pose (SPEC 9.5; default frame 0; ignored by the
         landmark state). ``latent_keys (B,) uint64`` / ``latent_scale``: the latent of a latent model
         (SPEC 9.7; no keys = ``torch.randn`` knots, as in training). The stream's ``states`` list holds
-        the state of every frame so far."""
+        the state of every frame so far. ``mode_origin``, ``bound_origin``: see :func:`check_origins`."""
         _check_inputs(frames_obs, vel0)
         b, k, _ = frames_obs.shape
         if ref is not None and tuple(ref.shape) != (b, N_COORDS):
             raise ModelConfigError(f"ref must be ({b}, 136) reference faces, got {tuple(ref.shape)}")
         s = Stream(self, frames_obs[:, 0], vel0, trace, trace_steps, ref=ref, latent_keys=latent_keys,
-                   latent_scale=latent_scale, slow_scale=slow_scale)
+                   latent_scale=latent_scale, slow_scale=slow_scale, mode_origin=mode_origin,
+                   bound_origin=bound_origin)
         s.states = [s.shown]
         s.recon_states = []
         recon = []
@@ -1307,7 +1348,8 @@ class ReferenceAnimator:
     inputs. ``step()`` returns the reference row's next frame ``(136,)`` f32; ``last_pair`` both rows."""
 
     def __init__(self, gen: Generator, ref, settings: NoiseSettings | None = None, seed: int = 0,
-                 trace: dict | None = None, trace_steps: int = 0):
+                 trace: dict | None = None, trace_steps: int = 0, mode_origin: float = 0.0,
+                 bound_origin: float = 0.0):
         settings = settings or NoiseSettings()
         frames, vel0, self.draws = make_pair(ref, settings, np.random.default_rng(seed))
         dev = gen.io_shift.device                                      # the generator's device
@@ -1318,7 +1360,8 @@ class ReferenceAnimator:
         keys = np.array([latent_key(seed, 0), latent_key(seed, 1)], np.uint64)
         with torch.no_grad():
             self.stream, _ = gen.begin(self.frames, self.vel0, trace, trace_steps, ref=self.ref,
-                                       latent_keys=keys, latent_scale=settings.latent, slow_scale=settings.slow)
+                                       latent_keys=keys, latent_scale=settings.latent, slow_scale=settings.slow,
+                                       mode_origin=mode_origin, bound_origin=bound_origin)
         self.last_pair = frames
 
     def step(self) -> np.ndarray:
@@ -1329,11 +1372,12 @@ class ReferenceAnimator:
 
 
 def generate(gen: Generator, refs, n_frames: int, settings: NoiseSettings | None = None,
-             seed: int = 0) -> np.ndarray:
+             seed: int = 0, mode_origin: float = 0.0, bound_origin: float = 0.0) -> np.ndarray:
     """Batched reference inference: ``refs (N,136)`` normalised -> ``(N, n_frames, 136)`` f32, the frames
     ``1..n_frames`` generated after each reference (frame 0 itself is not included). Each reference gets
     its own partner and initial velocities, drawn in order from one ``default_rng(seed)`` with
-    :func:`make_pair` (so reference ``0`` matches ``ReferenceAnimator(gen, refs[0], settings, seed)``)."""
+    :func:`make_pair` (so reference ``0`` matches ``ReferenceAnimator(gen, refs[0], settings, seed)``).
+    ``mode_origin``, ``bound_origin``: see :func:`check_origins` (default 0: SPEC 9.5, the Rust crate)."""
     settings = settings or NoiseSettings()
     r = np.asarray(refs, dtype=np.float32)
     if r.ndim != 2 or r.shape[1] != N_COORDS or r.shape[0] < 1:
@@ -1351,7 +1395,8 @@ def generate(gen: Generator, refs, n_frames: int, settings: NoiseSettings | None
     try:
         with torch.no_grad(), parametrize.cached():
             keys = np.array([latent_key(seed, r) for r in range(frames.shape[0])], np.uint64)
-            stream, _ = gen.begin(frames, vel0, ref=ref, latent_keys=keys, latent_scale=settings.latent, slow_scale=settings.slow)
+            stream, _ = gen.begin(frames, vel0, ref=ref, latent_keys=keys, latent_scale=settings.latent,
+                                  slow_scale=settings.slow, mode_origin=mode_origin, bound_origin=bound_origin)
             out = [stream.advance()[0::2] for _ in range(n_frames)]
     finally:
         gen.train(was)
