@@ -2,12 +2,13 @@
 
 ``python scripts/issue27_unusual_report.py [--dir reports/issue27/unusual-faces]``
 
-Reads ``measure.json`` (``scripts/issue27_unusual_faces.py``; plus the rows of ``extra/measure.json``, a second
-run in parallel), ``refs.npz`` and the kept frames
+Reads ``measure.json`` (``scripts/issue27_unusual_faces.py``; plus the rows of ``extra*/measure.json``, further
+runs with their own ``--out``), ``refs.npz`` and the kept frames
 ``frames_today.npz`` / ``frames_modes_from_a0.npz``; writes ``unusual_faces.png`` (the drift of modes 1 and 2
 towards the mean face over 10 minutes per group, today and with the fix, and a turned face at minute 0, 1
 and 10), ``tables.md`` (every row and group of measure.json), which report.md quotes, and
-``real_logscale.json`` (the real |log-scale| p95 at the same lag per split).
+``real_logscale.json`` (the real |log-scale| p95 at the same lag per split, the real mean mode change) and
+``numbers.json`` (every number of the report in one file: the merged rows and the real references).
 """
 from __future__ import annotations
 
@@ -92,7 +93,7 @@ def per_ref(res: dict, row: str) -> list[str]:
     r = res["rows"].get(row)
     if r is None:
         return []
-    L = [f"Per reference, `{row}` (both seeds, all kept frames): pose in the train 99% range, abs log-scale p95, "
+    L = [f"Per reference, `{row}` (both seeds, all kept frames): pose in the real 99% range (test split ranges), abs log-scale p95, "
          "a_1..3 / sigma at the start and the mean at the end.", "",
          "| reference | group | pose in 99% (test) | log-scale / roll / trans in (test) | abs log-scale p95 | a1..3 / sigma start | a1..3 / sigma end | engaged |",
          "|" + "---|" * 8]
@@ -121,6 +122,21 @@ def real_logscale(lag: int) -> dict:
                 people.add(p.person)
         v = np.abs(np.concatenate(v))
         out[name] = {"p95": float(np.percentile(v, 95)), "people": len(people), "pairs": int(len(v))}
+    # the mean change of a_1..3 / sigma 20 s apart (every split, every person weighing the same): where real
+    # faces go on average (0 = no common direction)
+    from training import data
+    from training import state as S
+
+    fm = S.FaceModel.load()
+    per = {}
+    for p in real.every():
+        if len(p) > 500:
+            a = fm.encode_seq(data.normalise(p.landmarks, data.fit_norm(p.landmarks[0])).reshape(len(p), -1)[None]
+                              .astype(np.float64))[0][:, S.POSE:S.POSE + 3] / np.sqrt(fm.lam[:3])
+            per.setdefault(p.person, []).append(a[500:] - a[:-500])
+    m = np.array([np.concatenate(v).mean(0) for v in per.values()])
+    out["mean_mode_change_20s"] = {"mean": [float(x) for x in m.mean(0)], "people": len(per),
+                                   "sd_over_people": [float(x) for x in m.std(0)]}
     return out
 
 
@@ -132,6 +148,46 @@ def aligned(p, ref):
     k = np.vdot(ac, rc) / np.vdot(ac, ac)
     z = k * ac + r.mean()
     return np.stack([z.real, z.imag], -1)
+
+
+def knees(d: Path) -> list[str]:
+    """How near the bound's mode knees each group's references start: the largest |a_k| / sqrt(lambda_k) over
+    the 24 modes, and the largest a_k / knee_k (the knee on a_k's side; 1 = at the knee)."""
+    sys.path.insert(0, str(ROOT))
+    from training import state as S
+
+    fm = S.FaceModel.load()
+    z = np.load(d / "refs.npz")
+    a = z["a"]
+    sig = np.abs(a) / np.sqrt(fm.lam)
+    lo, hi = fm.lo[S.POSE:], fm.hi[S.POSE:]
+    frac = np.where(a >= 0, a / hi, a / lo)
+    L = ["| group | references | largest abs(a_k) / sigma_k (mode) | largest a_k / knee_k (mode) |", "|---|---|---|---|"]
+    knees.data = {}
+    for g in ("unusual", "synthetic", "typical"):
+        m = z["group"] == g
+        i, j = np.unravel_index(np.argmax(sig[m]), sig[m].shape)
+        i2, j2 = np.unravel_index(np.argmax(frac[m]), frac[m].shape)
+        knees.data[g] = {"max_sigma": float(sig[m][i, j]), "mode": int(j + 1), "ref": str(z["name"][m][i]),
+                         "max_knee_share": float(frac[m][i2, j2]), "knee_mode": int(j2 + 1), "knee_ref": str(z["name"][m][i2])}
+        L.append(f"| {g} | {int(m.sum())} | {sig[m][i, j]:.2f} (mode {j + 1}, {z['name'][m][i]}) | "
+                 f"{frac[m][i2, j2]:.2f} (mode {j2 + 1}, {z['name'][m][i2]}) |")
+    return L
+
+
+def spread(res: dict) -> list[str]:
+    """How much the faces still differ at the end: the spread over references of a_1..3 / sigma at the start
+    and at the end of the stream (mean of 2 seeds), and the mean end value (where the faces go)."""
+    L = ["| row | sd over references of a1 / a2 / a3 (sigma) at the start | ... at the end | mean at the end | "
+         "mean of end - start |", "|---|---|---|---|---|"]
+    for row, r in res["rows"].items():
+        if r.get("minutes", 10) != 10:
+            continue
+        a0 = np.array([v["a0_sigma"] for v in r["refs"].values()])
+        a1 = np.array([v["a_end_sigma"] for v in r["refs"].values()])
+        L.append(f"| {row} | {fmt(list(a0.std(0)))} | {fmt(list(a1.std(0)))} | {fmt(list(a1.mean(0)))} | "
+                 f"{fmt(list((a1 - a0).mean(0)))} |")
+    return L
 
 
 def figure(res: dict, d: Path) -> Path:
@@ -222,10 +278,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     d = Path(args.dir)
     res = json.loads((d / "measure.json").read_text())
-    extra = d / "extra" / "measure.json"           # rows measured by a second, parallel run (same references)
-    if extra.exists():
+    res["commands"] = [res["command"]]
+    for extra in sorted(d.glob("extra*/measure.json")):   # rows of further runs (same references, own --out)
         ex = json.loads(extra.read_text())
-        res["commands"] = [res["command"], ex["command"]]
+        res["commands"].append(ex["command"])
         res["rows"].update(ex["rows"])
     png = figure(res, d)
     cache = d / "real_logscale.json"
@@ -234,6 +290,7 @@ def main(argv=None) -> int:
         rl = {"lag_frames": res["lag_frames"], "splits": real_logscale(res["lag_frames"])}
         cache.write_text(json.dumps(rl, indent=1) + "\n")
     rl = rl["splits"]
+    mc = rl.pop("mean_mode_change_20s", None)
     L = ["# Tables (written by `python scripts/issue27_unusual_report.py` from measure.json)", "",
          "Measured by " + ", ".join(f"`{c}`" for c in res.get("commands", [res["command"]])) + ". Real 99% ranges of the change from the reference at the longest lag "
          f"({res['lag_frames']} frames): test split (longeval's) {json.dumps({k: [round(x, 3) for x in v] for k, v in res['real_ranges'].items()})}; "
@@ -241,11 +298,19 @@ def main(argv=None) -> int:
          f"Real residual at that lag {res['real_residual']:.4f} IOD.", "",
          "Real abs log-scale p95 at that lag (real_logscale.json): " + "; ".join(
              f"{k} {v['p95']:.3f} ({v['people']} people)" for k, v in rl.items()), "",
+         ("Real mean change of a1 / a2 / a3 (sigma) 20 s later, every person weighing the same "
+          f"({mc['people']} people with pieces > 20 s): {fmt(mc['mean'])} (sd over people {fmt(mc['sd_over_people'])})"
+          if mc else ""), "",
          "Real pull (slope of a(t+L) - a(t) on a(t), modes 1-3; every split's pieces): " + "; ".join(
              f"{k}: {fmt(v['slope'])} ({v['pairs']} pairs)" for k, v in res["real_pull"]["all people"].items()), "",
          "## Whole streams (all kept frames)", "", *tables(res), "", "## The last 20 s of the 10-minute rows", "",
-         *last_minute(res), "", "## Per reference", "", *per_ref(res, "today"), "", *per_ref(res, "modes from a0"), ""]
+         *last_minute(res), "", "## Where the faces go (10-minute rows, every reference)", "", *spread(res), "",
+         "## How near the mode knees the references start", "", *knees(d), "",
+         "## Per reference", "", *per_ref(res, "today"), "", *per_ref(res, "modes from a0/2"), "", *per_ref(res, "modes from a0"), ""]
     (d / "tables.md").write_text("\n".join(L) + "\n")
+    # every number in one file: the merged rows, the real references, the knee approach
+    allnum = {**res, "real_logscale": rl, "real_mean_mode_change_20s": mc, "knees": knees.data}
+    (d / "numbers.json").write_text(json.dumps(allnum) + "\n")
     print(f"wrote {png} and {d / 'tables.md'}")
     return 0
 

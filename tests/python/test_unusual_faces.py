@@ -168,3 +168,18 @@ def test_shift_mode_adds_two_sigma_to_one_mode(fm, ref, refs_script):
     m = (fm.mean.reshape(68, 2) * 1.5 + 0.5).reshape(-1)
     assert refs_script.mahalanobis(fm, refs_script.coefficients(fm, m[None]))[0] == pytest.approx(0.0, abs=1e-9)
     assert refs_script.mahalanobis(fm, np.sqrt(fm.lam)[None] * 3.0)[0] == pytest.approx(3.0 * np.sqrt(fm.modes))
+
+
+def test_measure_helpers_known_answers(fm, ref, refs_script):
+    spec = importlib.util.spec_from_file_location("issue27_unusual_faces", ROOT / "scripts" / "issue27_unusual_faces.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rng = np.random.default_rng(0)
+    a0 = rng.normal(size=(50, 3))
+    np.testing.assert_allclose(mod.slope(a0, -a0), [-1, -1, -1])           # every face goes to one face
+    np.testing.assert_allclose(mod.slope(a0, np.zeros_like(a0)), [0, 0, 0], atol=1e-12)   # keeps its face
+    np.testing.assert_allclose(mod.slope(a0, -0.5 * a0 + 0.3), [-0.5] * 3)  # an offset does not change it
+    faces = np.stack([_shifted(fm, ref, j, s, refs_script) for j in range(3) for s in (-2.0, 2.0)])
+    cands = faces.reshape(-1, 68, 2).astype(np.float64)
+    assert mod.nearest_is_own(cands, cands, np.arange(len(cands))).all()
+    assert not mod.nearest_is_own(cands, cands, (np.arange(len(cands)) + 1) % len(cands)).any()
