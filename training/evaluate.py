@@ -160,10 +160,12 @@ def read_weights_meta(path: Path) -> dict:
         raise EvaluateError(f"cannot read model weights {path}: {e} (pass a headmotion-weights .safetensors)") from e
 
 
-SPEC_OPTIONS = {"slow": float, "latent": float, "prefill": int}
+SPEC_OPTIONS = {"slow": float, "latent": float, "prefill": int, "mode_origin": float, "bound_origin": float}
 """``NAME=PATH@slow=0,prefill=16``: per-row inference options of a crate model (the slow layer's and the
 latent's amplitude, ``training.models.NoiseSettings``; ``prefill``: observe the pair that many times before
-frame 1, an experiment on the Transformer's start). Python rows only (``--python`` for ``evaluate long``)."""
+frame 1, an experiment on the Transformer's start; ``mode_origin`` / ``bound_origin``: where the generator's
+modes and the bound's mode centre start, ``training.models.check_origins``). Python rows only (``--python``
+for ``evaluate long``)."""
 
 
 def split_options(spec: str) -> tuple[str, dict]:
@@ -222,6 +224,7 @@ def model_row(spec: str, device="cpu") -> Row:
     gen = export.load(str(path)).to(device)
     _, opts = split_options(spec)
     prefill = opts.pop("prefill", 1)
+    origins = {k: opts.pop(k) for k in ("mode_origin", "bound_origin") if k in opts}
     try:
         settings = models.NoiseSettings(**opts)
     except models.ModelConfigError as e:
@@ -231,7 +234,7 @@ def model_row(spec: str, device="cpu") -> Row:
         import torch
 
         torch.manual_seed(seed)
-        return models.generate(gen, np.asarray(refs, np.float32), int(n), settings, seed, prefill=prefill)
+        return models.generate(gen, np.asarray(refs, np.float32), int(n), settings, seed, prefill=prefill, **origins)
 
     return Row(name or path.stem, "model", run, {"path": str(path), "sha256": M.sha256_file(path),
                                                **({"options": split_options(spec)[1]} if "@" in spec else {}),

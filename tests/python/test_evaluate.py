@@ -187,7 +187,7 @@ def test_model_spec_options_parse_and_name_the_fix():
     from training import evaluate as E
     assert E.split_options("a=b.safetensors@slow=0,prefill=16") == ("a=b.safetensors", {"slow": 0.0, "prefill": 16})
     assert E.split_options("a=b.safetensors") == ("a=b.safetensors", {})
-    with pytest.raises(E.EvaluateError, match="keys slow, latent, prefill"):
+    with pytest.raises(E.EvaluateError, match="keys slow, latent, prefill, mode_origin"):
         E.split_options("a=b.safetensors@speed=2")
     with pytest.raises(E.EvaluateError, match="not a int"):
         E.split_options("a=b.safetensors@prefill=x")
