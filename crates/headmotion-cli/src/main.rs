@@ -266,6 +266,7 @@ fn cmd_generate(a: GenerateArgs, assets: Option<PathBuf>) -> Result<(), Failure>
             init_vel: a.init_vel,
             latent: a.latent,
             slow: a.slow,
+            mode_origin: 0.0,
         },
         assets,
         style: headmotion_render::Style::named(&a.style).map_err(Failure::Usage)?,

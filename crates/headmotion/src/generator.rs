@@ -29,6 +29,12 @@
 //! [`Generator::state`] is the shown state `T`, [`Generator::token_state`] the token's `S`. With `a = 0`
 //! or no layer, every frame is bit-identical to the plain step.
 //!
+//! Mode origin (SPEC 9.5, optional; [`Generator::set_mode_origin`], `m` in `[0, 1]`, default 0): a
+//! semantic row's origin is `O = [0, 0, 0, 0, m a_0]` (`a_0 = S_0[4..]`, its own start coefficients). The
+//! tokens are measured from it: the start token is `[S_0 - O, V_0]`, `S_ref = S_0 - O`, a step shows
+//! `T = C + bound(R + o_{t+1} + O - C)` and keeps the token `S_{t+1} = T - o_{t+1} - O`; teacher forcing
+//! sets `S = s(x; P_r) - o_{t+1} - O`. With `m = 0` every frame is bit-identical to the rules above.
+//!
 //! Observed frames are teacher-forced with [`Generator::teacher_force`] after a step: the prediction is
 //! replaced by the real frame's state `S` (the frame itself, or `s(x; P_r)`, minus the slow offset
 //! `o_{t+1}` of a slow model), with `V = S - S_prev` (`S_prev` the state the step consumed). Nothing allocates after [`Generator::new`] (taps aside).
@@ -101,6 +107,11 @@ pub struct Generator {
     slow_scale: Vec<f32>,
     slow_off: Vec<f32>,
     shown: Vec<f32>,
+    /// Mode origin (SPEC 9.5): each row's setting `m` (applied at its next start) and, for semantic
+    /// models, its origin `O` `(rows, D)` (pose zeros) and whether it is on (`m != 0` at the start).
+    mode_origin: Vec<f32>,
+    origin: Vec<f32>,
+    origin_on: Vec<bool>,
 }
 
 fn frame_ref(v: &[f32]) -> &[f32; FRAME] {
@@ -138,6 +149,8 @@ impl Generator {
             None => None,
         };
         let slow_rows = if slow.is_some() { rows * d } else { 0 };
+        // the shown state `T`: with a slow layer or a mode origin it differs from the token's `S`
+        let shown_rows = if semantic { rows * d } else { 0 };
         let mut g = Generator {
             rows,
             d,
@@ -164,7 +177,10 @@ impl Generator {
             slow,
             slow_scale: vec![1.0; rows],
             slow_off: try_zeroed(slow_rows)?,
-            shown: try_zeroed(slow_rows)?,
+            shown: try_zeroed(shown_rows)?,
+            mode_origin: vec![0.0; rows],
+            origin: try_zeroed(shown_rows)?,
+            origin_on: vec![false; rows],
             model,
         };
         let start: [f32; FRAME] = if semantic {
@@ -237,6 +253,21 @@ impl Generator {
         self.slow_scale[2 * pair + 1] = scale;
     }
 
+    /// Sets the mode origin `m` of pair `pair` (SPEC 9.5; clamped to `[0, 1]`, NaN = 0; 0 = as trained,
+    /// 1 = the modes measured from the row's own start). The origin depends on the start, so the setting
+    /// takes effect at the pair's next [`Generator::start_pair`] (which keeps it; initially 0): changing it
+    /// mid-stream changes nothing until then. Landmark models ignore it. Panics if `pair >= rows / 2`.
+    pub fn set_mode_origin(&mut self, pair: usize, m: f32) {
+        let m = if m.is_nan() { 0.0 } else { m.clamp(0.0, 1.0) };
+        self.mode_origin[2 * pair] = m;
+        self.mode_origin[2 * pair + 1] = m;
+    }
+
+    /// The mode origin setting `m` of row `r` ([`Generator::set_mode_origin`]).
+    pub fn mode_origin(&self, r: usize) -> f32 {
+        self.mode_origin[r]
+    }
+
     /// The slow amplitude `a` of row `r` ([`Generator::set_slow`]).
     pub fn slow_scale(&self, r: usize) -> f32 {
         self.slow_scale[r]
@@ -298,7 +329,9 @@ impl Generator {
     /// `P_r = P(refs[k])`, `S_0 = s(x_0; P_r)`, `V_0 = S_0 - s(x_0 - v_0; P_r)`, `I = y(x_0) - B a(x_0)`,
     /// `S_ref = S_0`. At inference the partner row's reference is the character's reference face.
     ///
-    /// A slow layer restarts from the rows' current latent keys (its offset of frame 0 is 0).
+    /// A slow layer restarts from the rows' current latent keys (its offset of frame 0 is 0). With a mode
+    /// origin `m` ([`Generator::set_mode_origin`]) a semantic row's token is `[S_0 - O, V_0]` and
+    /// `S_ref = S_0 - O`, `O = [0, 0, 0, 0, m S_0[4..]]`; `encode.state0` taps `S_0` itself.
     ///
     /// Taps (semantic): `encode.ref_pose (2, 4)`, `encode.state0 (2, D)`, `encode.vel0 (2, D)`,
     /// `encode.identity (2, 136)`; then the RNN's `h0`, `c0`, `pool0`.
@@ -338,6 +371,17 @@ impl Generator {
                     fm.identity(frames[k], id);
                     self.ref_pose[r] = pr;
                     self.start_pose[r] = [s[0], s[1], s[2], s[3]];
+                    self.shown[r * d..(r + 1) * d].copy_from_slice(s);
+                    let m = self.mode_origin[r];
+                    let og = &mut self.origin[r * d..(r + 1) * d];
+                    og.fill(0.0);
+                    self.origin_on[r] = m != 0.0;
+                    if m != 0.0 {
+                        for i in 4..d {
+                            og[i] = m * s[i];
+                            s[i] -= og[i];
+                        }
+                    }
                 }
             }
             self.s_ref[r * d..(r + 1) * d].copy_from_slice(&x[..d]);
@@ -349,7 +393,6 @@ impl Generator {
             if let (Some(st), Some(w)) = (self.slow.as_mut(), self.model.slow_layer()) {
                 st.start(w, r, self.lat_key[r]);
                 self.slow_off[r * d..(r + 1) * d].fill(0.0);
-                self.shown[r * d..(r + 1) * d].copy_from_slice(&self.x[r * 2 * d..r * 2 * d + d]);
             }
         }
         if let (Some(t), Some(_)) = (tap.as_mut(), fm) {
@@ -360,7 +403,7 @@ impl Generator {
             );
             t(
                 "encode.state0",
-                &rows(&|r| self.x[r * 2 * d..r * 2 * d + d].to_vec()),
+                &rows(&|r| self.shown[r * d..(r + 1) * d].to_vec()),
             );
             t(
                 "encode.vel0",
@@ -481,16 +524,29 @@ impl Generator {
                             off.fill(0.0); // so teacher forcing subtracts an exact +0
                         }
                     }
+                    // mode origin (SPEC 9.5): T = C + bound(R + o + O - C), the token keeps T - o - O
+                    let og = &self.origin[r * d..(r + 1) * d];
+                    let origin_on = self.origin_on[r];
+                    if origin_on {
+                        for i in 4..d {
+                            s[i] += og[i];
+                        }
+                    }
                     let engaged = fm.bound_about(s, &self.start_pose[r]);
                     self.engaged_last[r] = engaged;
                     self.engaged[r] += engaged as u64;
+                    self.shown[r * d..(r + 1) * d].copy_from_slice(s);
                     if let Some(w) = slow_w {
-                        self.shown[r * d..(r + 1) * d].copy_from_slice(s);
                         if on {
                             let off = &self.slow_off[r * d..(r + 1) * d];
                             for i in 0..w.width() {
                                 s[i] -= off[i];
                             }
+                        }
+                    }
+                    if origin_on {
+                        for i in 4..d {
+                            s[i] -= og[i];
                         }
                     }
                     for i in 0..d {
@@ -504,11 +560,7 @@ impl Generator {
                 Some(fm) => {
                     let id = frame_ref(&self.identity[r * FRAME..(r + 1) * FRAME]);
                     let p: &mut [f32; FRAME] = p.try_into().expect("a 136-float frame");
-                    let shown = if slow_w.is_some() {
-                        &self.shown[r * d..(r + 1) * d]
-                    } else {
-                        &*s
-                    };
+                    let shown = &self.shown[r * d..(r + 1) * d];
                     fm.decode_on(shown, &self.ref_pose[r], id, p, path);
                 }
             }
@@ -520,6 +572,8 @@ impl Generator {
             t("velocity", &self.out[..self.rows * d]);
             if self.slow.is_some() {
                 t("slow", &self.slow_off);
+            }
+            if self.slow.is_some() || self.origin_on.iter().any(|&o| o) {
                 t("shown", &self.shown);
             }
             if semantic {
@@ -544,7 +598,7 @@ impl Generator {
 
     /// Replaces the prediction of the last step by real frames `frames (rows, 136)` (teacher forcing):
     /// `S = frames` (landmarks) or `S = s(x; P_r)` (semantic; minus the slow offset `o_{t+1}` of the
-    /// current frame for a slow model, whose shown state becomes `s(x; P_r)`), `V = S - S_prev` with
+    /// current frame for a slow model and the mode origin `O`; the shown state becomes `s(x; P_r)`), `V = S - S_prev` with
     /// `S_prev` the state the last step consumed; the row's landmark frame becomes the real one.
     ///
     /// Errors: [`Error::BadArgument`] if `frames` is not `rows * 136` long.
@@ -572,11 +626,17 @@ impl Generator {
                 }
                 Some(fm) => {
                     fm.encode(f, &self.ref_pose[r], s);
+                    self.shown[r * d..(r + 1) * d].copy_from_slice(s);
                     if self.slow.is_some() {
-                        self.shown[r * d..(r + 1) * d].copy_from_slice(s);
                         // an exact +0 beyond S and while the layer is off
                         for (si, o) in s.iter_mut().zip(&self.slow_off[r * d..(r + 1) * d]) {
                             *si -= o;
+                        }
+                    }
+                    if self.origin_on[r] {
+                        let og = &self.origin[r * d..(r + 1) * d];
+                        for i in 4..d {
+                            s[i] -= og[i];
                         }
                     }
                     for i in 0..d {
@@ -596,9 +656,10 @@ impl Generator {
     }
 
     /// Current state of row `r` as shown (`D` floats; the landmark frame itself for landmark models):
-    /// the token's state `S`, or for a slow model `T = S + o` (SPEC 9.8), the state the frame decodes.
+    /// for semantic models the shown state `T` the frame decodes: the token's `S`, or `T = S + o + O`
+    /// with a slow layer (SPEC 9.8) or a mode origin (SPEC 9.5).
     pub fn state(&self, r: usize) -> &[f32] {
-        if self.slow.is_some() {
+        if !self.shown.is_empty() {
             &self.shown[r * self.d..(r + 1) * self.d]
         } else {
             self.token_state(r)
@@ -606,7 +667,7 @@ impl Generator {
     }
 
     /// The state `S` of row `r`'s current token (`D` floats): [`Generator::state`] without the slow
-    /// offset (the same without a slow layer).
+    /// offset and the mode origin (the same without either).
     pub fn token_state(&self, r: usize) -> &[f32] {
         &self.x[r * 2 * self.d..r * 2 * self.d + self.d]
     }

@@ -32,6 +32,11 @@ pub struct NoiseSettings {
     /// Amplitude `a` of a slow model's sway layer (SPEC 9.8), in `[0, 4]`: 1 is as trained, 0 turns it
     /// off (frames bit-identical to the model without it). Models without one ignore it.
     pub slow: f32,
+    /// Mode origin `m` of a semantic model (SPEC 9.5), in `[0, 1]`: the share of the face's own start
+    /// coefficients the generator measures the expression modes from. 0 is as trained (today's frames
+    /// exactly), 0.5 keeps unusual faces themselves. It takes effect when a character (re)starts.
+    /// Landmark models ignore it.
+    pub mode_origin: f32,
 }
 
 impl Default for NoiseSettings {
@@ -43,6 +48,7 @@ impl Default for NoiseSettings {
             init_vel: 0.01,
             latent: 1.0,
             slow: 1.0,
+            mode_origin: 0.0,
         }
     }
 }
@@ -57,6 +63,7 @@ impl NoiseSettings {
         init_vel: 0.0,
         latent: 0.0,
         slow: 0.0,
+        mode_origin: 0.0,
     };
 
     /// The settings clamped into their documented ranges; NaN fields take the default. Never panics.
@@ -71,6 +78,7 @@ impl NoiseSettings {
             init_vel: fix(self.init_vel, d.init_vel, 0.0, 1.0),
             latent: fix(self.latent, d.latent, 0.0, 4.0),
             slow: fix(self.slow, d.slow, 0.0, 4.0),
+            mode_origin: fix(self.mode_origin, d.mode_origin, 0.0, 1.0),
         }
     }
 }
@@ -212,6 +220,7 @@ mod tests {
             init_vel: f32::INFINITY,
             latent: f32::NAN,
             slow: f32::NAN,
+            mode_origin: f32::NAN,
         }
         .sanitized();
         assert_eq!(
@@ -223,8 +232,19 @@ mod tests {
                 init_vel: 1.0,
                 latent: 1.0,
                 slow: 1.0,
+                mode_origin: 0.0,
             }
         );
+        let s = NoiseSettings {
+            mode_origin: 7.0,
+            ..NoiseSettings::default()
+        };
+        assert_eq!(s.sanitized().mode_origin, 1.0);
+        let s = NoiseSettings {
+            mode_origin: -1.0,
+            ..NoiseSettings::default()
+        };
+        assert_eq!(s.sanitized().mode_origin, 0.0);
     }
 
     #[test]

@@ -551,6 +551,7 @@ fn noise_pair_matches_python_make_pair() {
             init_vel: st[3],
             latent: 1.0,
             slow: 1.0,
+            mode_origin: 0.0,
         };
         let flipped = t("draws.flip")[i] > 0.5;
         flips += flipped as usize;

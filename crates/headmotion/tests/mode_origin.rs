@@ -1,0 +1,199 @@
+//! The mode origin (SPEC 9.5, issue 27 item 5): `m = 0` is today bit for bit (with and without a slow
+//! layer, in the generator and the animator), the first token's modes are `(1 - m) a_0`, the shown state
+//! stays absolute, teacher forcing subtracts the origin, and the setting applies at the next start.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use headmotion::landmarks::{template_face, FRAME};
+use headmotion::{Animator, Face, Generator, Model, NoiseSettings, SlowConfig, SlowWeights};
+
+fn fixture(name: &str) -> Arc<Model> {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures")
+        .join(name);
+    Arc::new(Model::load(p).unwrap())
+}
+
+fn with_slow(base: &Model) -> Arc<Model> {
+    Arc::new(
+        base.with_slow_layer(
+            Some(SlowWeights::random(2, 6, 3)),
+            SlowConfig { hold: 5, gain: 1.0 },
+        )
+        .unwrap(),
+    )
+}
+
+fn face() -> Face {
+    let p = template_face().map(|q| [q[0] * 720.0 + 100.0, q[1] * 540.0 + 40.0]);
+    Face::from_points(&p).unwrap()
+}
+
+/// A face away from the mean: the template with its mouth stretched, so `a_0 != 0`.
+fn unusual() -> [f32; FRAME] {
+    let mut f = face().model_frame();
+    for k in 48..68 {
+        f[2 * k] = 0.5 + (f[2 * k] - 0.5) * 1.3;
+        f[2 * k + 1] += 0.02;
+    }
+    f
+}
+
+fn start(model: &Arc<Model>, m: Option<f32>) -> Generator {
+    let mut g = Generator::new(model.clone(), 1).unwrap();
+    if let Some(m) = m {
+        g.set_mode_origin(0, m);
+    }
+    let f = unusual();
+    g.start_pair(0, [&f, &f], [&[0.0; FRAME]; 2], [&f, &f], None);
+    g
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+/// Every row's frame, shown state, token and velocity for `n` steps, as bits.
+fn trace(g: &mut Generator, n: usize) -> Vec<Vec<u32>> {
+    let mut out = Vec::new();
+    for _ in 0..n {
+        g.step();
+        for r in 0..2 {
+            let mut v = bits(g.position(r));
+            v.extend(bits(g.state(r)));
+            v.extend(bits(g.token_state(r)));
+            v.extend(bits(g.velocity(r)));
+            out.push(v);
+        }
+    }
+    out
+}
+
+const BASES: [&str; 4] = [
+    "rnn-semantic.safetensors",
+    "rnn-semantic-leak.safetensors",
+    "rnn-semantic-delta.safetensors",
+    "transformer-semantic.safetensors",
+];
+
+#[test]
+fn zero_is_bit_identical_to_today_with_and_without_a_slow_layer() {
+    for name in BASES {
+        let base = fixture(name);
+        for model in [base.clone(), with_slow(&base)] {
+            let today = trace(&mut start(&model, None), 60);
+            assert_eq!(today, trace(&mut start(&model, Some(0.0)), 60), "{name}");
+            assert_eq!(
+                today,
+                trace(&mut start(&model, Some(f32::NAN)), 60),
+                "{name}"
+            );
+            assert_eq!(today, trace(&mut start(&model, Some(-3.0)), 60), "{name}");
+        }
+        // the animator: the default settings have m = 0
+        let settings = NoiseSettings::default();
+        assert_eq!(settings.mode_origin, 0.0);
+        let run = |s: NoiseSettings| {
+            let mut a = Animator::new(base.clone(), &face(), 5, s).unwrap();
+            (0..40)
+                .map(|_| a.step().iter().flatten().map(|v| v.to_bits()).collect())
+                .collect::<Vec<Vec<u32>>>()
+        };
+        let off = run(settings);
+        assert_eq!(off, run(settings), "{name}: replays");
+        let half = run(NoiseSettings {
+            mode_origin: 0.5,
+            ..settings
+        });
+        assert_ne!(off, half, "{name}: m = 0.5 changes the stream");
+    }
+}
+
+#[test]
+fn the_first_token_holds_the_modes_relative_to_the_origin() {
+    for name in BASES {
+        let model = fixture(name);
+        let today = start(&model, None);
+        let a0 = today.token_state(0).to_vec();
+        assert!(a0[4..].iter().any(|v| v.abs() > 1e-3), "{name}: a_0 = 0");
+        for m in [0.5f32, 1.0] {
+            let g = start(&model, Some(m));
+            assert_eq!(g.mode_origin(0), m);
+            for r in 0..2 {
+                let s0 = today.token_state(r);
+                let tok = g.token_state(r);
+                assert_eq!(&tok[..4], &s0[..4], "{name}: the pose part is unchanged");
+                for i in 4..tok.len() {
+                    assert_eq!(tok[i], s0[i] - m * s0[i], "{name} m {m} mode {i}");
+                    if m == 1.0 {
+                        assert_eq!(tok[i], 0.0);
+                    }
+                }
+                // the shown state and the frame stay absolute, the velocity is unchanged
+                assert_eq!(bits(g.state(r)), bits(s0), "{name}");
+                assert_eq!(bits(g.position(r)), bits(today.position(r)));
+                assert_eq!(bits(g.velocity(r)), bits(today.velocity(r)));
+            }
+        }
+    }
+}
+
+#[test]
+fn steps_show_token_plus_origin_and_teacher_forcing_subtracts_it() {
+    let base = fixture("rnn-semantic.safetensors");
+    for model in [base.clone(), with_slow(&base)] {
+        let mut g = start(&model, Some(1.0));
+        let a0: Vec<f32> = g.state(0).to_vec();
+        for _ in 0..5 {
+            g.step();
+            for r in 0..2 {
+                let (t, s) = (g.state(r), g.token_state(r));
+                let o = g.slow_offset(r).map(<[f32]>::to_vec);
+                for i in 0..t.len() {
+                    let oi = o.as_ref().map_or(0.0, |o| o[i]);
+                    let og = if i >= 4 { a0[i] } else { 0.0 };
+                    assert_eq!(s[i], t[i] - oi - og, "row {r} coordinate {i}");
+                }
+            }
+        }
+        // teacher-forcing the start frame itself: the token's modes are a_0 - o - a_0
+        let f = unusual();
+        let real: Vec<f32> = [f, f].concat();
+        g.teacher_force(&real).unwrap();
+        for r in 0..2 {
+            let s = g.token_state(r);
+            assert_eq!(bits(g.state(r)), bits(&a0), "the shown state is s(x)");
+            let o = g.slow_offset(r).map(<[f32]>::to_vec);
+            for i in 4..s.len() {
+                let oi = o.as_ref().map_or(0.0, |o| o[i]);
+                assert_eq!(s[i], a0[i] - oi - a0[i]);
+            }
+        }
+    }
+}
+
+#[test]
+fn the_setting_applies_at_the_next_start() {
+    let model = fixture("rnn-semantic.safetensors");
+    let mut g = start(&model, None);
+    let mut today = start(&model, None);
+    g.set_mode_origin(0, 1.0);
+    assert_eq!(
+        trace(&mut g, 10),
+        trace(&mut today, 10),
+        "mid-stream: nothing yet"
+    );
+    let f = unusual();
+    g.start_pair(0, [&f, &f], [&[0.0; FRAME]; 2], [&f, &f], None);
+    assert!(g.token_state(0)[4..].iter().all(|v| *v == 0.0));
+    // landmark models ignore it
+    let lm = fixture("rnn-gan.safetensors");
+    let run = |m: f32| {
+        let mut g = Generator::new(lm.clone(), 1).unwrap();
+        g.set_mode_origin(0, m);
+        g.start_pair(0, [&f, &f], [&[0.0; FRAME]; 2], [&f, &f], None);
+        trace(&mut g, 10)
+    };
+    assert_eq!(run(0.0), run(1.0));
+}
