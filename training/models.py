@@ -387,6 +387,8 @@ class Stream:
                 tr["state"], tr["state_vel"], tr["engaged"] = s_next, v_next, eng.float()
             if o is not None:
                 tr["slow"], tr["shown"] = o, shown
+            elif self.origin is not None:
+                tr["shown"] = shown
         if teacher is None:
             self.s, self.v = s_next, v_next
         else:

@@ -219,8 +219,9 @@ def test_fixture_set_is_complete():
         assert f"{spec.name}.fixture.safetensors" in names
         assert (fixtures.DEFAULT_OUT / f"{spec.name}.safetensors").is_file()
     total = sum(p.stat().st_size for p in fixtures.DEFAULT_OUT.iterdir())
-    # 4.4 MB with the latent fixtures, 5.7 MB with the shipped Transformer head sizes (E 64, 1.3 MB)
-    assert total < 6.5e6, f"fixture folder grew to {total / 1e6:.1f} MB"
+    # 4.4 MB with the latent fixtures, 5.7 MB with the shipped Transformer head sizes (E 64, 1.3 MB),
+    # 6.6 MB with the slow and mode-origin fixtures (rnn-semantic-origin: 0.23 MB)
+    assert total < 7e6, f"fixture folder grew to {total / 1e6:.1f} MB"
 
 
 @pytest.mark.parametrize("path", _fixture_files(), ids=lambda p: p.name)
@@ -244,6 +245,8 @@ def test_fixture_replays(path):
                       latent_scale=float(meta.get("latent_scale", 1.0)),
                       slow_scale=float(meta.get("slow_scale", 1.0)))
     assert (gen.slow_layer is not None) == ("slow_scale" in meta)
+    if "mode_origin" in meta:                         # the mode origin (SPEC 9.5, issue 27 item 5)
+        latent["mode_origin"] = float(meta["mode_origin"])
     with torch.no_grad():
         stream, recon = gen.begin(t["input.frames"], t["input.vel0"], trace, 2, ref=t.get("input.ref"), **latent)
         frames, states = [], []

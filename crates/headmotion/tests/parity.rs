@@ -151,6 +151,10 @@ fn replay(model: Arc<Model>, fx: &Fixture) -> Replay {
         .meta
         .get("slow_scale")
         .map(|s| s.parse().expect("slow_scale"));
+    // mode-origin fixtures (SPEC 9.5): the setting applies at the start, so it is set before it
+    if let Some(m) = fx.meta.get("mode_origin") {
+        gen.set_mode_origin(0, m.parse().expect("mode_origin"));
+    }
     {
         let mut tap = |stage: &str, v: &[f32]| {
             let key = if stage.starts_with("encode.") {
@@ -507,6 +511,28 @@ fn transformer_semantic_slow() {
     check_slow_fixture("transformer-semantic-slow");
 }
 
+#[test]
+fn rnn_semantic_mode_origin() {
+    // m = 0.5 on a leaky RNN: the tokens are measured from half the start's coefficients
+    let fx = read_fixture("rnn-semantic-origin");
+    let m: f32 = fx.meta["mode_origin"].parse().unwrap();
+    assert!(m > 0.0 && m <= 1.0, "mode_origin {m}");
+    let stages: Vec<String> = serde_json::from_str(&fx.meta["stages"]).unwrap();
+    for t in 0..2 {
+        for s in ["shown", "state"] {
+            assert!(stages.contains(&format!("step{t}.{s}")), "step{t}.{s}");
+        }
+    }
+    // the first token's modes are (1 - m) a_0, the traced start state a_0 itself
+    let s0 = &fx.tensors["encode.state0"].1;
+    let x = &fx.tensors["step0.x"].1;
+    let d = s0.len() / 2;
+    for i in 4..d {
+        assert!((x[i] - (s0[i] - m * s0[i])).abs() < 1e-6, "mode {i}");
+    }
+    check_fixture("rnn-semantic-origin");
+}
+
 /// Every fixture whose weights are semantic is replayed, including ones added after this list was
 /// written (so a new semantic fixture is compared stage by stage without editing this file).
 #[test]
@@ -657,6 +683,7 @@ fn every_fixture_in_the_folder_is_tested() {
         "rnn-semantic-slow",
         "rnn-semantic-slow-k3",
         "transformer-semantic-slow",
+        "rnn-semantic-origin",
         "noise-pair",
         "face-norm",
     ];
