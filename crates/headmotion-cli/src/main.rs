@@ -139,6 +139,11 @@ struct GenerateArgs {
     #[arg(long, allow_negative_numbers = true, value_name = "A", default_value_t = headmotion::NoiseSettings::default().slow,
           value_parser = range_f32(0.0, 4.0))]
     slow: f32,
+    /// Read the expression modes from this share of the face's own (0 = as trained, 0.5 keeps unusual
+    /// faces themselves); landmark models ignore it
+    #[arg(long, allow_negative_numbers = true, value_name = "M", default_value_t = headmotion::NoiseSettings::default().mode_origin,
+          value_parser = range_f32(0.0, 1.0))]
+    mode_origin: f32,
     /// Output file: .npy, .json, .csv, .png or .gif
     #[arg(long, allow_negative_numbers = true, value_name = "PATH", value_parser = output_path)]
     out: PathBuf,
@@ -266,7 +271,7 @@ fn cmd_generate(a: GenerateArgs, assets: Option<PathBuf>) -> Result<(), Failure>
             init_vel: a.init_vel,
             latent: a.latent,
             slow: a.slow,
-            mode_origin: 0.0,
+            mode_origin: a.mode_origin,
         },
         assets,
         style: headmotion_render::Style::named(&a.style).map_err(Failure::Usage)?,

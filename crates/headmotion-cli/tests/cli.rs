@@ -400,6 +400,10 @@ fn bad_arguments_exit_2() {
             "unexpected argument 'stray'",
         ),
         (vec!["generate", "--slow", "4.5", "--out", o], "--slow"),
+        (
+            vec!["generate", "--mode-origin", "1.5", "--out", o],
+            "--mode-origin",
+        ),
         (vec!["bench", "--presets", "gpu"], "--presets"),
         (vec!["bench", "--characters", "0"], "--characters"),
         (vec!["info", "a", "b"], "unexpected argument 'b'"),
@@ -648,6 +652,42 @@ fn slow_layer_info_and_amplitude() {
     assert_ne!(off, on, "the layer moves the face");
     assert_ne!(on, loud);
     assert_eq!(on, gen("1"), "seeded: the same bytes again");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `--mode-origin` (SPEC 9.5, issue 27 item 5): 0 is the default's bytes, 0.5 moves a semantic face,
+/// a landmark model ignores it.
+#[test]
+fn mode_origin_flag() {
+    let help = run(&["generate", "--help"]);
+    assert!(
+        String::from_utf8_lossy(&help.stdout)
+            .contains("Read the expression modes from this share of the face's own"),
+        "{}",
+        String::from_utf8_lossy(&help.stdout)
+    );
+    let dir = tmp("mode-origin");
+    let gen = |model: &str, m: Option<&str>| {
+        let out = dir.join(format!("{}-{m:?}.npy", model.len()));
+        let mut args = vec!["generate", "--model", model, "--frames", "30"];
+        if let Some(m) = m {
+            args.extend(["--mode-origin", m]);
+        }
+        args.extend(["--out", s(&out)]);
+        let o = run(&args);
+        assert!(o.status.success(), "--mode-origin {m:?}: {}", stderr(&o));
+        std::fs::read(&out).unwrap()
+    };
+    let sem = "tests/fixtures/rnn-semantic.safetensors";
+    let today = gen(sem, None);
+    assert_eq!(today, gen(sem, Some("0")), "0 is today");
+    assert_ne!(today, gen(sem, Some("0.5")), "0.5 moves the face");
+    let lm = "tests/fixtures/rnn-gan.safetensors";
+    assert_eq!(
+        gen(lm, None),
+        gen(lm, Some("1")),
+        "landmark models ignore it"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
