@@ -40,7 +40,7 @@ for k in ("rnn", "transformer"):
 L = ["# The slow layer's cost in a crowd step", "",
      f"`bash scripts/bench_slow.sh`: `headmotion bench --model` on the shipped files and on the same files with the fitted "
      f"slow layer attached (`training.slow attach`), one thread, medians of 5 alternating runs of 2 s each. CPU: {cpu}; "
-     f"load average at the end {' '.join(out['load'])}; kernel path auto.", "",
+     f"kernel path AVX2 (auto on this CPU); load average at the end {' '.join(out['load'])}; kernel path auto.", "",
      "| model | characters | crowd step without (us) | with the slow layer (us) | added |", "|---|---:|---:|---:|---:|"]
 for r in out["rows"]:
     L.append(f"| {r['model']} | {r['characters']} | {r['plain_us']:.1f} | {r['slow_us']:.1f} | {100 * r['overhead']:+.1f}% |")
