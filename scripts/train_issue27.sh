@@ -14,6 +14,11 @@
 #   bash scripts/train_issue27.sh slowfix SEED MINUTES
 #                                                 item 4: "slow" plus the slow D repaired: its real windows drawn with
 #                                                 every person weighing the same (--slow-d-people), its G loss x2 (--w-slow 2).
+#   bash scripts/train_issue27.sh slowmo SEED MINUTES
+#                                                 items 4 + 5 (session 3): "slow" trained with the mode origin 0.5
+#                                                 (--mode-origin: G reads the modes from half of each face's own start;
+#                                                 the file keeps the key) and the moments loss (--w-moments 2: the real
+#                                                 speed and spread per state dimension, against the speed dropouts).
 #   bash scripts/train_issue27.sh tfslow SEED MINUTES
 #                                                 item 7: SUHMo-Transformer from its shipped weights, slow layer in the
 #                                                 loop, streams restarted every 20 s on average (more onsets).
@@ -41,10 +46,11 @@ case "${1:-}" in
         --d-warmup 200 --max-iters 200 --minutes 60 --out "$out"
     cp "$out/last.pt" checkpoints-shared/rnn-warmup.pt
     ls -l checkpoints-shared/rnn-warmup.pt ;;
-  control|bothdata|slow|slowfix)
+  control|bothdata|slow|slowfix|slowmo)
     seed="$2"; minutes="$3"; name="$1-s$seed"; out="runs/issue27/$name"
     data=(--data ../shared/data); [ "$1" != control ] && data=()
     [ "$1" = slow ] && data+=(--slow assets/state/slow_layer.safetensors)
+    [ "$1" = slowmo ] && data+=(--slow assets/state/slow_layer.safetensors --mode-origin 0.5 --w-moments 2)
     [ "$1" = slowfix ] && data+=(--slow assets/state/slow_layer.safetensors --slow-d-people --w-slow 2)
     if [ ! -f "$out/last.pt" ] && [ -f "checkpoints-shared/$name-last.pt" ]; then
       mkdir -p "$out"; cp "checkpoints-shared/$name-last.pt" "$out/last.pt"
@@ -67,5 +73,5 @@ case "${1:-}" in
     tf=("${recipe[@]}"); tf[1]=suhmo-transformer
     exec $py -m training.train "${tf[@]}" --seed "$seed" --init-from assets/models/suhmo-transformer.safetensors \
         --d-warmup 200 --stream-mean-s 20 --slow assets/state/slow_layer.safetensors --minutes "$minutes" --out "$out" ;;
-  *) echo "usage: $0 warmup | {control|bothdata|slow|slowfix|tfslow} SEED MINUTES" >&2; exit 2 ;;
+  *) echo "usage: $0 warmup | {control|bothdata|slow|slowfix|slowmo|tfslow} SEED MINUTES" >&2; exit 2 ;;
 esac

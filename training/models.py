@@ -116,6 +116,7 @@ class GenConfig:
     leak: float = 1.0           # semantic velocity head: mean reversion S' = S_ref + leak (S - S_ref) + G (1 = none)
     latent: int = 0             # noise at head speed: L latent channels appended to every step input (0 = none)
     latent_hold: int = 20       # frames between the latent's knots (smoothstep between them; 20 = 0.8 s)
+    mode_origin: float = 0.0    # semantic: the mode origin m the model was trained with (SPEC 9.5; 0 = none)
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -154,6 +155,11 @@ class GenConfig:
         if self.latent and not self.semantic:
             raise ModelConfigError("the latent noise input (latent > 0) is for the semantic state (SPEC 9.7): "
                                    "use latent 0 for landmark models")
+        m = self.mode_origin
+        if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0.0 <= float(m) <= 1.0:
+            raise ModelConfigError(f"mode_origin must be a number in [0, 1] (0 = none), got {m!r}")
+        if m and not self.semantic:
+            raise ModelConfigError("mode_origin is for the semantic state (SPEC 9.5): use 0 for landmark models")
 
     @property
     def semantic(self) -> bool:
@@ -191,6 +197,8 @@ class GenConfig:
                 meta["leak"] = float(self.leak)
             if self.latent:
                 meta.update(latent=self.latent, latent_hold=self.latent_hold)
+            if self.mode_origin:
+                meta["mode_origin"] = float(self.mode_origin)
         return meta
 
     @property
@@ -221,6 +229,7 @@ class GenConfig:
                   state=meta.get("state", "landmarks"), modes=int(meta.get("modes", 0)),
                   leak=float(meta.get("leak", 1.0)), latent=int(meta.get("latent", 0)),
                   latent_hold=int(meta.get("latent_hold", 20)),
+                  mode_origin=meta.get("mode_origin", 0.0),
                   **{n: meta[n] for n in names})
         if cfg.output != output:
             raise ModelConfigError(f"config says output {output!r} but variant {variant!r} implies "
@@ -251,8 +260,9 @@ def partner_index(batch: int, pair_mixing: bool, device=None) -> torch.Tensor:
 # --------------------------------------------------------------------------------------------------
 # generators: shared rollout
 # --------------------------------------------------------------------------------------------------
-def check_origins(gen: "Generator", mode_origin: float, bound_origin: float) -> tuple[float, float]:
+def check_origins(gen: "Generator", mode_origin: float | None, bound_origin: float) -> tuple[float, float]:
     """Validate the two origin options of a semantic stream (issue 27 item 5; both 0 = SPEC 9.5 exactly).
+    ``mode_origin`` None is the model's own (``gen.cfg.mode_origin``, the file's config key; 0 when absent).
 
     - ``mode_origin`` m in [0, 1]: the generator's own mode coordinates are ``a - m a_0`` (``a_0`` the row's
       start coefficients): 0 = measured from the mean face (as trained, today), 1 = from the row's own start,
@@ -260,6 +270,8 @@ def check_origins(gen: "Generator", mode_origin: float, bound_origin: float) -> 
     - ``bound_origin`` b in [0, 1]: the bound's centre is ``C = [S_0 pose, b a_0]`` instead of
       ``[S_0 pose, 0]``, so the mode knees bound ``a - b a_0``.
     """
+    if mode_origin is None:
+        mode_origin = float(gen.cfg.mode_origin)
     vals = []
     for name, v in (("mode_origin", mode_origin), ("bound_origin", bound_origin)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= float(v) <= 1.0:
@@ -292,7 +304,7 @@ class Stream:
     def __init__(self, gen: "Generator", p0: torch.Tensor, vel0: torch.Tensor,
                  trace: dict | None = None, trace_steps: int = 0, ref: torch.Tensor | None = None,
                  latent_keys: np.ndarray | None = None, latent_scale: float = 1.0, slow_scale: float = 1.0,
-                 mode_origin: float = 0.0, bound_origin: float = 0.0):
+                 mode_origin: float | None = None, bound_origin: float = 0.0):
         self.gen = gen
         self.t = 0
         mode_origin, bound_origin = check_origins(gen, mode_origin, bound_origin)
@@ -699,7 +711,7 @@ class Generator(nn.Module):
 
     def begin(self, frames_obs: torch.Tensor, vel0: torch.Tensor, trace: dict | None = None,
               trace_steps: int = 0, ref: torch.Tensor | None = None, latent_keys: np.ndarray | None = None,
-              latent_scale: float = 1.0, slow_scale: float = 1.0, mode_origin: float = 0.0,
+              latent_scale: float = 1.0, slow_scale: float = 1.0, mode_origin: float | None = None,
               bound_origin: float = 0.0) -> tuple[Stream, torch.Tensor]:
         """Teacher-force the observed frames: ``frames_obs (B,K,136)``, ``vel0 (B,136)`` ->
         (a :class:`Stream` positioned at frame ``K-1``, ``recon (B,K-1,136)``). ``ref (B,136)``: each
@@ -1350,7 +1362,7 @@ class ReferenceAnimator:
     inputs. ``step()`` returns the reference row's next frame ``(136,)`` f32; ``last_pair`` both rows."""
 
     def __init__(self, gen: Generator, ref, settings: NoiseSettings | None = None, seed: int = 0,
-                 trace: dict | None = None, trace_steps: int = 0, mode_origin: float = 0.0,
+                 trace: dict | None = None, trace_steps: int = 0, mode_origin: float | None = None,
                  bound_origin: float = 0.0):
         settings = settings or NoiseSettings()
         frames, vel0, self.draws = make_pair(ref, settings, np.random.default_rng(seed))
@@ -1374,7 +1386,7 @@ class ReferenceAnimator:
 
 
 def generate(gen: Generator, refs, n_frames: int, settings: NoiseSettings | None = None,
-             seed: int = 0, prefill: int = 1, mode_origin: float = 0.0, bound_origin: float = 0.0) -> np.ndarray:
+             seed: int = 0, prefill: int = 1, mode_origin: float | None = None, bound_origin: float = 0.0) -> np.ndarray:
     """Batched reference inference: ``refs (N,136)`` normalised -> ``(N, n_frames, 136)`` f32, the frames
     ``1..n_frames`` generated after each reference (frame 0 itself is not included). Each reference gets
     its own partner and initial velocities, drawn in order from one ``default_rng(seed)`` with

@@ -80,7 +80,7 @@ from training import state as state_mod
 KINDS = models.KINDS
 PRESETS = ("cpu", "paper", "tiny")
 MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes",
-              "latent", "latent_hold")
+              "latent", "latent_hold", "mode_origin")
 RECIPE_KEYS = ("leak_s", "streams", "stream_mean_s", "slow_d", "augment_d", "ema", "r1", "val_long_s", "w_bound",
                "d_jitter", "w_moments", "d_warmup", "slow", "slow_gain", "w_slow", "slow_d_people")
 """Settings a resume keeps from the checkpoint unless the flag is given (``leak_s`` is model-defining)."""
@@ -131,6 +131,7 @@ class TrainConfig:
     w_bound: float = 1.0          # long horizon: weight of the loss on the squared excess beyond the bound knees
     latent: int = 0               # semantic state: latent noise channels at head speed (SPEC 9.7; 0 = none)
     latent_hold: int = 20         # frames between the latent's knots
+    mode_origin: float = 0.0      # semantic: G reads the modes from this share of the row's start (SPEC 9.5)
     d_jitter: float = 1.0         # long horizon: scale of the similarity jitter of the D inputs (0 = mirror only)
     init_from: str = ""           # start from this checkpoint's networks (G, EMA, Ds; new latent inputs at 0)
     w_moments: float = 0.0        # long horizon: weight of the G loss matching real speed and spread per state dim
@@ -203,6 +204,10 @@ class TrainConfig:
                              f"{self.latent!r}, {self.latent_hold!r}")
         if self.latent and self.state != "semantic":
             raise TrainError("--latent (noise at head speed) needs --state semantic")
+        if isinstance(self.mode_origin, bool) or not isinstance(self.mode_origin, (int, float)) \
+                or not 0.0 <= float(self.mode_origin) <= 1.0 or (self.mode_origin and self.state != "semantic"):
+            raise TrainError(f"--mode-origin must be a number in [0, 1] and needs --state semantic, got "
+                             f"{self.mode_origin!r}")
         if not (0.0 <= self.w_moments <= 1e4) or (self.w_moments and not self.streams):
             raise TrainError(f"--w-moments must be in 0..10000 and needs --streams (the long-horizon path), got "
                              f"{self.w_moments}")
@@ -253,7 +258,8 @@ def gen_config(cfg: TrainConfig) -> models.GenConfig:
                                    pair_mixing=cfg.loss_config.pair_mixing, basis=0 if semantic else cfg.basis,
                                    state=cfg.state, modes=cfg.modes if semantic else 0,
                                    leak=math.exp(-1.0 / (cfg.leak_s * data.FPS)) if cfg.leak_s else 1.0,
-                                   latent=cfg.latent if semantic else 0, latent_hold=cfg.latent_hold)
+                                   latent=cfg.latent if semantic else 0, latent_hold=cfg.latent_hold,
+                                   mode_origin=cfg.mode_origin if semantic else 0.0)
 
 
 def d_config(cfg: TrainConfig) -> models.DConfig:
@@ -1380,6 +1386,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "speed (SPEC 9.7; default 0 = none, the paper's autonomous generator)")
     ap.add_argument("--latent-hold", type=int, default=None,
                     help="frames between the latent's knots (smoothstep between them; default 20 = 0.8 s)")
+    ap.add_argument("--mode-origin", type=float, default=None,
+                    help="semantic: the generator reads the expression modes from this share of each face's own "
+                         "start coefficients (SPEC 9.5, in [0, 1]; default 0 = from the mean face); the weights "
+                         "file keeps it, so the crate runs the model as trained")
     ap.add_argument("--w-moments", type=float, default=d["w_moments"].default,
                     help="long horizon: weight of a G loss matching the real speed, window spread and 8-s spread of "
                          "every state dimension (log-ratio squared; 0 = off)")
