@@ -160,12 +160,15 @@ def read_weights_meta(path: Path) -> dict:
         raise EvaluateError(f"cannot read model weights {path}: {e} (pass a headmotion-weights .safetensors)") from e
 
 
-SPEC_OPTIONS = {"slow": float, "latent": float, "prefill": int, "mode_origin": float, "bound_origin": float}
+SPEC_OPTIONS = {"slow": float, "latent": float, "prefill": int, "mode_origin": float, "bound_origin": float,
+                "activity": float, "activity_between": float, "activity_within": float, "activity_tau": float}
 """``NAME=PATH@slow=0,prefill=16``: per-row inference options of a crate model (the slow layer's and the
 latent's amplitude, ``training.models.NoiseSettings``; ``prefill``: observe the pair that many times before
 frame 1, an experiment on the Transformer's start; ``mode_origin`` / ``bound_origin``: where the generator's
-modes and the bound's mode centre start, ``training.models.check_origins``). Python rows only (``--python``
-for ``evaluate long``)."""
+modes and the bound's mode centre start, ``training.models.check_origins``; ``activity``: the activity
+envelope's amplitude, and ``activity_between / activity_within / activity_tau``: its config keys set on the
+loaded model, SPEC 9.9, an experiment before they go into a file). Python rows only (``--python`` for
+``evaluate long``)."""
 
 
 def split_options(spec: str) -> tuple[str, dict]:
@@ -225,6 +228,14 @@ def model_row(spec: str, device="cpu") -> Row:
     _, opts = split_options(spec)
     prefill = opts.pop("prefill", 1)
     origins = {k: opts.pop(k) for k in ("mode_origin", "bound_origin") if k in opts}
+    act = {k: opts.pop(k) for k in ("activity_between", "activity_within", "activity_tau") if k in opts}
+    if act:
+        from dataclasses import replace
+
+        try:
+            gen.cfg = replace(gen.cfg, **act)
+        except models.ModelConfigError as e:
+            raise EvaluateError(f"{spec}: {e}") from e
     try:
         settings = models.NoiseSettings(**opts)
     except models.ModelConfigError as e:

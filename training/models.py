@@ -117,6 +117,9 @@ class GenConfig:
     latent: int = 0             # noise at head speed: L latent channels appended to every step input (0 = none)
     latent_hold: int = 20       # frames between the latent's knots (smoothstep between them; 20 = 0.8 s)
     mode_origin: float = 0.0    # semantic: the mode origin m the model was trained with (SPEC 9.5; 0 = none)
+    activity_between: float = 0.0   # semantic: activity (SPEC 9.9): log-sd of a row's motion level (0 = none)
+    activity_within: float = 0.0    # semantic: activity: log-sd of the slowly varying motion level in time
+    activity_tau: float = 2.0       # semantic: activity: time constant of the level's variation, seconds
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -160,11 +163,23 @@ class GenConfig:
             raise ModelConfigError(f"mode_origin must be a number in [0, 1] (0 = none), got {m!r}")
         if m and not self.semantic:
             raise ModelConfigError("mode_origin is for the semantic state (SPEC 9.5): use 0 for landmark models")
+        for name, lo, hi in (("activity_between", 0.0, 2.0), ("activity_within", 0.0, 2.0), ("activity_tau", 0.04, 600.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= float(v) <= hi:
+                raise ModelConfigError(f"{name} must be a number in [{lo:g}, {hi:g}], got {v!r}")
+        if self.has_activity and (not self.semantic or self.output != "velocity"):
+            raise ModelConfigError("the activity envelope (activity_between / activity_within > 0, SPEC 9.9) is for "
+                                   "semantic models with a velocity head: set both to 0")
 
     @property
     def semantic(self) -> bool:
         """True for the pose + modes state (SPEC 9)."""
         return self.state == "semantic"
+
+    @property
+    def has_activity(self) -> bool:
+        """True when the model has an activity envelope (SPEC 9.9)."""
+        return bool(self.activity_between or self.activity_within)
 
     @property
     def width(self) -> int:
@@ -199,6 +214,9 @@ class GenConfig:
                 meta.update(latent=self.latent, latent_hold=self.latent_hold)
             if self.mode_origin:
                 meta["mode_origin"] = float(self.mode_origin)
+            if self.has_activity:
+                meta.update(activity_between=float(self.activity_between),
+                            activity_within=float(self.activity_within), activity_tau=float(self.activity_tau))
         return meta
 
     @property
@@ -230,6 +248,8 @@ class GenConfig:
                   leak=float(meta.get("leak", 1.0)), latent=int(meta.get("latent", 0)),
                   latent_hold=int(meta.get("latent_hold", 20)),
                   mode_origin=meta.get("mode_origin", 0.0),
+                  activity_between=meta.get("activity_between", 0.0),
+                  activity_within=meta.get("activity_within", 0.0), activity_tau=meta.get("activity_tau", 2.0),
                   **{n: meta[n] for n in names})
         if cfg.output != output:
             raise ModelConfigError(f"config says output {output!r} but variant {variant!r} implies "
@@ -304,7 +324,7 @@ class Stream:
     def __init__(self, gen: "Generator", p0: torch.Tensor, vel0: torch.Tensor,
                  trace: dict | None = None, trace_steps: int = 0, ref: torch.Tensor | None = None,
                  latent_keys: np.ndarray | None = None, latent_scale: float = 1.0, slow_scale: float = 1.0,
-                 mode_origin: float | None = None, bound_origin: float = 0.0):
+                 mode_origin: float | None = None, bound_origin: float = 0.0, activity_scale: float = 1.0):
         self.gen = gen
         self.t = 0
         mode_origin, bound_origin = check_origins(gen, mode_origin, bound_origin)
@@ -315,6 +335,8 @@ class Stream:
                      if layer is not None and gen.cfg.semantic and slow_scale > 0 else None)
         self.latent = (Latent(p0.shape[0], gen.cfg.latent, gen.cfg.latent_hold, p0.device, latent_keys,
                               latent_scale) if gen.cfg.latent else None)
+        self.activity = (Activity(gen.cfg, p0.shape[0], p0.device, latent_keys, activity_scale)
+                         if gen.cfg.has_activity and activity_scale > 0 else None)
         self.trace, self.trace_steps = trace, trace_steps
         self.partner = partner_index(p0.shape[0], gen.cfg.pair_mixing, p0.device)
         self.engaged = torch.zeros(p0.shape[0], dtype=torch.long, device=p0.device)
@@ -366,6 +388,11 @@ class Stream:
             xin = torch.cat([xin, z], -1)
         g, self.state = self.gen.step(xin, self.state, self.partner, tr)
         g = self.gen.head_map(g)                                       # (B,D)
+        if self.activity is not None:                                 # SPEC 9.9: the row's motion level
+            e = self.activity.at(self.t + 1)
+            g = g * e
+            if tr is not None:
+                tr["activity"] = e
         if self.gen.cfg.output == "delta":
             raw = self.s_ref + g
         elif self.gen.cfg.leak != 1.0:                                  # mean reversion towards the row's start
@@ -482,6 +509,56 @@ class Latent:
         u = (t - j * self.hold) / self.hold
         w = u * u * (3.0 - 2.0 * u)
         return self.scale * (self.k0 + w * (self.k1 - self.k0))
+
+
+ACTIVITY_DOMAIN = 0xAC71F17E5EED0003
+"""Row key of the activity envelope: ``k_a = mix(k ^ ACTIVITY_DOMAIN)``, ``k`` the row's latent key (SPEC 9.9)."""
+ACTIVITY_GAIN_RANGE = (0.1, 4.0)
+"""The activity gain is clamped into this range (a row never freezes and never runs away)."""
+
+
+class Activity:
+    """The activity envelope of a stream (SPEC 9.9, our addition to the paper): a positive gain ``e_t`` per
+    row that multiplies the generator's velocity increment, so a character moves more in some stretches
+    (bursts of nods and turns) and less in others, and characters differ in how much they move, as real
+    people do (per piece, the 1-frame roll increments' std spreads with a log-sd of 0.45-0.62; within a
+    piece the increments' excess kurtosis is 2-4; the generator alone gives every stream the same level).
+
+    ``e_t = clamp(exp(a (sb m + sw u_t) - a^2 (sb^2 + sw^2) / 2), 0.1, 4)`` (the mean gain stays near 1):
+    ``m ~ N(0, 1)`` the row's level, ``u`` an AR(1) at 25 fps with time constant ``tau`` (``rho =
+    exp(-1 / (25 tau))``), stationary from the start (``u_0 ~ N(0, 1)``), ``u_t = rho u_{t-1} +
+    sqrt(1 - rho^2) n_t``; ``sb, sw, tau`` the config keys ``activity_between / activity_within /
+    activity_tau``, ``a`` the noise setting ``activity`` (0 = off). Draws: :func:`latent_normals` of the key
+    ``k_a``: knot 0 channels 0, 1 are ``m``, ``u_0``; knot ``t >= 1`` channel 0 is ``n_t``. Without keys
+    (training) ``torch.randn``. Arithmetic in f64, the gain rounded to f32."""
+
+    def __init__(self, cfg: GenConfig, rows: int, device, keys: np.ndarray | None = None, scale: float = 1.0):
+        self.rows, self.device = rows, torch.device(device or "cpu")
+        self.keys = None if keys is None else np.array([int(splitmix64(np.array([int(k) ^ ACTIVITY_DOMAIN],
+                                                                                  np.uint64))[0])
+                                                        for k in np.asarray(keys, np.uint64)], np.uint64)
+        a = float(scale)
+        self.sb, self.sw = a * float(cfg.activity_between), a * float(cfg.activity_within)
+        self.rho = math.exp(-1.0 / (float(cfg.activity_tau) * data.FPS))
+        self.inn = math.sqrt(1.0 - self.rho * self.rho)
+        self.bias = 0.5 * (self.sb ** 2 + self.sw ** 2)
+        first = self._normals(0, 2)
+        self.level, self.u = first[:, 0], first[:, 1]
+        self.t = 0
+
+    def _normals(self, knot: int, channels: int) -> np.ndarray:
+        if self.keys is None:
+            return torch.randn(self.rows, channels, dtype=torch.float64).numpy()
+        return latent_normals(self.keys, knot, channels).astype(np.float64)
+
+    def at(self, t: int) -> torch.Tensor:
+        """The gain ``(B, 1)`` f32 that scales the increment producing frame ``t >= 1`` (visited in order)."""
+        while self.t < t:
+            self.t += 1
+            self.u = self.rho * self.u + self.inn * self._normals(self.t, 1)[:, 0]
+        e = np.exp(self.sb * self.level + self.sw * self.u - self.bias)
+        e = np.clip(e, *ACTIVITY_GAIN_RANGE).astype(np.float32)
+        return torch.from_numpy(e[:, None]).to(self.device)
 
 
 class _Prefixed:
@@ -712,7 +789,7 @@ class Generator(nn.Module):
     def begin(self, frames_obs: torch.Tensor, vel0: torch.Tensor, trace: dict | None = None,
               trace_steps: int = 0, ref: torch.Tensor | None = None, latent_keys: np.ndarray | None = None,
               latent_scale: float = 1.0, slow_scale: float = 1.0, mode_origin: float | None = None,
-              bound_origin: float = 0.0) -> tuple[Stream, torch.Tensor]:
+              bound_origin: float = 0.0, activity_scale: float = 1.0) -> tuple[Stream, torch.Tensor]:
         """Teacher-force the observed frames: ``frames_obs (B,K,136)``, ``vel0 (B,136)`` ->
         (a :class:`Stream` positioned at frame ``K-1``, ``recon (B,K-1,136)``). ``ref (B,136)``: each
         row's reference face for the semantic state's pose (SPEC 9.5; default frame 0; ignored by the
@@ -725,7 +802,7 @@ class Generator(nn.Module):
             raise ModelConfigError(f"ref must be ({b}, 136) reference faces, got {tuple(ref.shape)}")
         s = Stream(self, frames_obs[:, 0], vel0, trace, trace_steps, ref=ref, latent_keys=latent_keys,
                    latent_scale=latent_scale, slow_scale=slow_scale, mode_origin=mode_origin,
-                   bound_origin=bound_origin)
+                   bound_origin=bound_origin, activity_scale=activity_scale)
         s.states = [s.shown]
         s.recon_states = []
         recon = []
@@ -1305,14 +1382,16 @@ class NoiseSettings:
     init_vel: float = 0.01      # initial velocity of each row uniform in [-init_vel, init_vel]^2
     latent: float = 1.0         # amplitude of the latent input of a latent model (SPEC 9.7; 1 = as trained)
     slow: float = 1.0           # amplitude of the slow layer (SPEC 9.8; 1 = as the file says, 0 = off)
+    activity: float = 1.0       # amplitude of the activity envelope (SPEC 9.9; 1 = as the file says, 0 = off)
 
     def __post_init__(self):
         ok = (0.0 <= self.flip_prob <= 1.0 and 0.0 < self.rescale_min <= 1.0 and 0.0 <= self.translate <= 1.0
-              and 0.0 <= self.init_vel <= 1.0 and 0.0 <= self.latent <= 4.0 and 0.0 <= self.slow <= 4.0)
+              and 0.0 <= self.init_vel <= 1.0 and 0.0 <= self.latent <= 4.0 and 0.0 <= self.slow <= 4.0
+              and 0.0 <= self.activity <= 4.0)
         if not ok:
             raise ModelConfigError(
                 f"noise settings out of range ({asdict(self)}): need flip_prob in [0,1], rescale_min in (0,1], "
-                "translate in [0,1], init_vel in [0,1], latent in [0,4], slow in [0,4]")
+                "translate in [0,1], init_vel in [0,1], latent in [0,4], slow in [0,4], activity in [0,4]")
 
 
 def _check_ref(ref) -> np.ndarray:
@@ -1413,7 +1492,8 @@ def generate(gen: Generator, refs, n_frames: int, settings: NoiseSettings | None
             keys = np.array([latent_key(seed, r) for r in range(frames.shape[0])], np.uint64)
             obs = frames.repeat(1, int(prefill), 1) if prefill > 1 else frames
             stream, _ = gen.begin(obs, vel0, ref=ref, latent_keys=keys, latent_scale=settings.latent,
-                                  slow_scale=settings.slow, mode_origin=mode_origin, bound_origin=bound_origin)
+                                  slow_scale=settings.slow, mode_origin=mode_origin, bound_origin=bound_origin,
+                                  activity_scale=settings.activity)
             out = [stream.advance()[0::2] for _ in range(n_frames)]
     finally:
         gen.train(was)
