@@ -2,6 +2,7 @@
 a model card per model.
 
 ``python -m training.ship RUN_DIR NAME [--assets assets/models] [--f16-tolerance 0.01]``
+``python -m training.ship compose BASE.safetensors NAME [--slow FILE] [--mode-origin M] [--activity B W TAU]``
 
 - reads ``RUN_DIR/best.pt`` (the checkpoint chosen on the validation split by ``training.train``) and
   ``RUN_DIR/log.jsonl``;
@@ -13,6 +14,12 @@ a model card per model.
   checked on the roll-out, not on single layers, and on its worst point, not a mean of early frames);
 - writes ``NAME.safetensors`` and ``NAME.md`` (data and split, preset and sizes, iterations, CPU training
   time, validation metrics over training, the f16 check, licence note).
+
+``compose`` (issue 27, the two-rate SUHMo): ships a shipped generator unchanged (its tensors bit for bit)
+with the parts that are not trained with it: the slow layer (``training.slow fit``, SPEC 9.8), the mode
+origin (SPEC 9.5) and the activity envelope (SPEC 9.9) as config keys. Its card is the base card (the
+generator's training is still true) with the sizes line updated and a section on the added parts and
+the exact command.
 """
 from __future__ import annotations
 
@@ -195,8 +202,142 @@ def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dt
     return "\n".join(lines)
 
 
+def compose(base: Path, out: Path, slow: str | None = None, slow_gain: float | None = None,
+            mode_origin: float | None = None, activity: tuple[float, float, float] | None = None) -> dict:
+    """Write ``out``: the generator of weights file ``base`` unchanged, plus the slow layer of file ``slow``
+    (gain ``slow_gain`` or the file's), the config key ``mode_origin`` and the activity keys ``(between,
+    within, tau)``. Returns the new file's metadata. Errors name the fix (:class:`ShipError`)."""
+    from dataclasses import replace
+
+    from training import slow as slow_mod
+
+    if not base.is_file():
+        raise ShipError(f"compose: base weights {base} not found (pass a shipped .safetensors)")
+    try:
+        gen, meta = export.load_with_meta(base)
+    except Exception as e:          # noqa: BLE001 - the loader's own message says what is wrong
+        raise ShipError(f"compose: cannot load {base}: {e}") from e
+    if not gen.cfg.semantic:
+        raise ShipError(f"compose: {base} is a landmark-state model; the two-rate parts need a semantic model")
+    updates = {}
+    if mode_origin is not None:
+        updates["mode_origin"] = float(mode_origin)
+    if activity is not None:
+        updates.update(activity_between=float(activity[0]), activity_within=float(activity[1]),
+                       activity_tau=float(activity[2]))
+    try:
+        gen.cfg = replace(gen.cfg, **updates)
+        if slow:
+            layer = slow_mod.SlowLayer.load(slow, slow_gain)
+            layer.validate(gen.cfg.width)
+            gen.set_slow_layer(layer)
+    except (models.ModelConfigError, slow_mod.SlowError) as e:
+        raise ShipError(f"compose: {e}") from e
+    try:
+        train = json.loads(meta.get("train", "{}"))
+    except json.JSONDecodeError:
+        train = {}
+    train["composed"] = {"base": str(base), "base_sha256": metrics.sha256_file(base), **updates,
+                         **({"slow_layer": slow, "slow_gain": gen.slow_layer.gain} if slow else {})}
+    tensors, _ = export._read(base)
+    f16 = any(t.dtype == torch.float16 for k, t in tensors.items() if not k.startswith(("face.", "bound.", "slow.")))
+    new = export.save(gen, out, dtype="f16" if f16 else "f32", variant=meta.get("variant"),
+                      ablation=meta.get("ablation", "none"), train_info=train)
+    back, _ = export._read(out)
+    changed = [k for k, t in tensors.items() if not k.startswith("slow.") and not torch.equal(t, back[k])]
+    if changed:
+        raise ShipError(f"compose: the generator's tensors changed on the way ({', '.join(changed[:3])}); "
+                        "this is a bug, please report it")
+    return new
+
+
+def composed_card(base_card: str, name: str, meta: dict, command: str, parts: list[str]) -> str:
+    """The card of a composed file: ``base_card`` (the generator's own card) with its title, weights and
+    sizes lines updated and a section on the added parts."""
+    lines = base_card.splitlines()
+    if "## Two-rate parts (added at ship time, issue 27)" in lines:          # a composed base: its parts go
+        i = lines.index("## Two-rate parts (added at ship time, issue 27)")
+        j = next((k for k in range(i, len(lines)) if lines[k].startswith("## Validation during training")), len(lines))
+        lines = lines[:i] + ["## Validation during training"] + lines[j + 1:]
+    out = []
+    for line in lines:
+        if line.startswith("# "):
+            line = f"# {name}"
+        elif line.startswith("- sizes (`config`): "):
+            rest = line.split("; preset", 1)
+            line = f"- sizes (`config`): `{meta['config']}`" + (f"; preset{rest[1]}" if len(rest) == 2 else "")
+        elif line.startswith("- weights: "):
+            line = line.replace(line.split("`")[1], f"{name}.safetensors", 1)
+        out.append(line)
+        if line.startswith("## Validation during training"):
+            out[-1:] = ["## Two-rate parts (added at ship time, issue 27)", "",
+                        "The generator's tensors are those of the base file, bit for bit (checked when composing); the "
+                        "parts below are not trained with it: they add to its stream in the order of docs/SPEC.md.", "",
+                        *parts, f"- made by `{command}`", "", "## Validation during training (the generator's run)"]
+    return "\n".join(out) + ("\n" if not out[-1] == "" else "")
+
+
+class ShipError(ValueError):
+    """A shipping input that cannot work; the message names the fix."""
+
+
+def compose_main(argv) -> int:
+    ap = argparse.ArgumentParser(prog="python -m training.ship compose",
+                                 description="ship a generator unchanged with the two-rate parts (issue 27)")
+    ap.add_argument("base", type=Path, help="the generator's weights file (its card NAME.md beside it)")
+    ap.add_argument("name", help="shipped name (writes NAME.safetensors and NAME.md into --assets)")
+    ap.add_argument("--assets", type=Path, default=data.ROOT / "assets" / "models")
+    ap.add_argument("--slow", default=None, help="slow layer file (python -m training.slow fit), SPEC 9.8")
+    ap.add_argument("--slow-gain", type=float, default=None, help="its amplitude (default: the file's)")
+    ap.add_argument("--mode-origin", type=float, default=None, help="config key mode_origin in [0, 1], SPEC 9.5")
+    ap.add_argument("--activity", type=float, nargs=3, metavar=("BETWEEN", "WITHIN", "TAU"), default=None,
+                    help="activity envelope config keys (log-sds and time constant in s), SPEC 9.9")
+    ap.add_argument("--note", action="append", default=[], help="a line for the card (why these parts; repeatable)")
+    args = ap.parse_args(argv)
+    base_card = args.base.with_suffix(".md")
+    card_text = base_card.read_text() if base_card.is_file() else f"# {args.name}\n\n## Validation during training\n"
+    out = args.assets / f"{args.name}.safetensors"
+    args.assets.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp_out = Path(tmp) / "composed.safetensors"
+        try:
+            meta = compose(args.base, tmp_out, args.slow, args.slow_gain, args.mode_origin,
+                           tuple(args.activity) if args.activity else None)
+        except ShipError as e:
+            raise SystemExit(f"ship: {e}")
+        out.write_bytes(tmp_out.read_bytes())
+    parts = []
+    if args.slow:
+        parts.append(f"- slow layer (SPEC 9.8, our addition to the paper): `{args.slow}` (gain "
+                     f"{args.slow_gain if args.slow_gain is not None else 'of the file'}), added to the state before the "
+                     "bound; `--slow 0` (CLI) or the viewer's slow slider at 0 turns it off")
+    if args.mode_origin is not None:
+        parts.append(f"- mode origin {args.mode_origin:g} (SPEC 9.5): the generator reads the expression modes from "
+                     "this share of each face's own start, so faces unlike the mean face stay themselves")
+    if args.activity:
+        b, w, tau = args.activity
+        parts.append(f"- activity envelope (SPEC 9.9, our addition to the paper): level log-sd {b:g} between "
+                     f"characters, {w:g} within a stream, time constant {tau:g} s; the noise setting `activity` 0 "
+                     "turns it off")
+    parts += [f"- {n}" for n in args.note]
+    cmd = "python -m training.ship compose " + " ".join(a if " " not in a else repr(a) for a in argv)
+    (args.assets / f"{args.name}.md").write_text(composed_card(card_text, args.name, meta, cmd, parts))
+    print(f"ship: {out} ({out.stat().st_size / 1e6:.2f} MB), composed from {args.base}")
+    bundled = BUNDLED_DIR / f"{args.name}.safetensors"
+    if bundled.is_file() and args.assets.resolve() == (data.ROOT / "assets" / "models").resolve():
+        bundled.write_bytes(out.read_bytes())
+        print(f"ship: refreshed the bundled copy {bundled.relative_to(data.ROOT)}")
+    return 0
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description="ship a trained run into assets/models with a model card")
+    import sys
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["compose"]:
+        return compose_main(argv[1:])
+    ap = argparse.ArgumentParser(description="ship a trained run into assets/models with a model card "
+                                             "(or: python -m training.ship compose --help)")
     ap.add_argument("run", type=Path, help="training run folder (holds best.pt and log.jsonl)")
     ap.add_argument("name", help="shipped name, e.g. suhmo-rnn (writes NAME.safetensors and NAME.md)")
     ap.add_argument("--assets", type=Path, default=data.ROOT / "assets" / "models",
