@@ -524,7 +524,8 @@ class Activity:
     people do (per piece, the 1-frame roll increments' std spreads with a log-sd of 0.45-0.62; within a
     piece the increments' excess kurtosis is 2-4; the generator alone gives every stream the same level).
 
-    ``e_t = clamp(exp(a (sb m + sw u_t) - a^2 (sb^2 + sw^2) / 2), 0.1, 4)`` (the mean gain stays near 1):
+    ``e_t = clamp(exp(a (sb m + sw u_t) - a^2 sw^2), 0.1, 4)`` (the median row's mean squared gain is 1, so
+    the median stream keeps the generator's power per band; rows differ in level by ``exp(a sb m)``):
     ``m ~ N(0, 1)`` the row's level, ``u`` an AR(1) at 25 fps with time constant ``tau`` (``rho =
     exp(-1 / (25 tau))``), stationary from the start (``u_0 ~ N(0, 1)``), ``u_t = rho u_{t-1} +
     sqrt(1 - rho^2) n_t``; ``sb, sw, tau`` the config keys ``activity_between / activity_within /
@@ -541,7 +542,7 @@ class Activity:
         self.sb, self.sw = a * float(cfg.activity_between), a * float(cfg.activity_within)
         self.rho = math.exp(-1.0 / (float(cfg.activity_tau) * data.FPS))
         self.inn = math.sqrt(1.0 - self.rho * self.rho)
-        self.bias = 0.5 * (self.sb ** 2 + self.sw ** 2)
+        self.bias = self.sw ** 2
         first = self._normals(0, 2)
         self.level, self.u = first[:, 0], first[:, 1]
         self.t = 0

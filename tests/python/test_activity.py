@@ -69,8 +69,8 @@ def test_amplitude_zero_is_the_model_without_an_envelope(fm, ref):
 
 
 def test_gain_statistics_match_the_process():
-    """Mean gain near 1, the per-row level's log-sd = activity_between, the within part an AR(1) with
-    rho = exp(-1 / (25 tau)), every row on its own (counter-based), inside the clamp."""
+    """The per-row level's log-sd = activity_between, the within part an AR(1) with rho = exp(-1 / (25 tau)),
+    every row on its own (counter-based), inside the clamp; without a between part the mean squared gain is 1."""
     cfg = models.GenConfig.preset("suhmo-rnn", "tiny", state="semantic", modes=4, activity_between=0.4,
                                   activity_within=0.3, activity_tau=0.5)
     keys = np.array([models.latent_key(9, r) for r in range(400)], np.uint64)
@@ -78,7 +78,10 @@ def test_gain_statistics_match_the_process():
     e = torch.cat([act.at(t) for t in range(1, 501)], 1).double().numpy()   # (rows, frames)
     lo, hi = models.ACTIVITY_GAIN_RANGE
     assert e.min() >= lo and e.max() <= hi
-    assert abs(e.mean() - 1.0) < 0.05
+    flat = models.Activity(models.GenConfig.preset("suhmo-rnn", "tiny", state="semantic", modes=4,
+                                                   activity_within=0.3, activity_tau=0.5), 400, "cpu", keys)
+    e2 = torch.cat([flat.at(t) for t in range(1, 501)], 1).double().numpy() ** 2
+    assert abs(e2.mean() - 1.0) < 0.05
     le = np.log(e)
     assert abs(le.mean(1).std() - math.hypot(0.4, 0.3 * math.sqrt(2 * 0.5 * 25 / 500))) < 0.06
     w = le - le.mean(1, keepdims=True)
