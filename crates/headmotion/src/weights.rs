@@ -520,6 +520,10 @@ pub struct ModelInfo {
     /// The slow layer's config keys `slow_hold` and `slow_gain` (SPEC 9.8; defaults when absent). Only
     /// used when the file holds the slow layer's tensors ([`crate::Model::slow_layer`]).
     pub slow: SlowConfig,
+    /// The mode origin `m` the model was trained with (SPEC 9.5; config key `mode_origin`, a number
+    /// in `[0, 1]`, absent = 0; semantic models only): the origin every stream of the model uses unless
+    /// [`NoiseSettings::mode_origin`](crate::NoiseSettings::mode_origin) overrides it.
+    pub mode_origin: f32,
 }
 
 impl ModelInfo {
@@ -553,6 +557,7 @@ impl ModelInfo {
             dtype: Dtype::F32,
             leak: 1.0,
             slow: SlowConfig::default(),
+            mode_origin: 0.0,
         }
     }
 }
@@ -810,6 +815,33 @@ fn parse_leak(config_json: &str, config: &ModelConfig) -> Result<f32, Error> {
     Ok(leak)
 }
 
+/// The optional `mode_origin` of the config JSON (SPEC 9.5): the trained mode origin `m`, a number in
+/// `[0, 1]`, only for a semantic model; absent means 0 (the modes measured from the mean face).
+fn parse_mode_origin(config_json: &str, config: &ModelConfig) -> Result<f32, Error> {
+    let v: Value = serde_json::from_str(config_json).map_err(|e| Error::BadMetadata {
+        key: "config",
+        problem: format!("not JSON ({e})"),
+    })?;
+    let Some(x) = v.get("mode_origin") else {
+        return Ok(0.0);
+    };
+    let m = x
+        .as_f64()
+        .filter(|m| m.is_finite() && (0.0..=1.0).contains(m))
+        .ok_or_else(|| Error::BadMetadata {
+            key: "config",
+            problem: format!("`mode_origin` must be a number in [0, 1] (0 = none), found {x}"),
+        })? as f32;
+    if m != 0.0 && !config.state().is_semantic() {
+        return Err(Error::BadMetadata {
+            key: "config",
+            problem: "`mode_origin` is for semantic models only (SPEC 9.5): re-export without it"
+                .into(),
+        });
+    }
+    Ok(m)
+}
+
 /// The optional `slow_hold` / `slow_gain` of the config JSON (SPEC 9.8): `slow_hold` an integer in
 /// 1..=1000 (absent = 5), `slow_gain` a number in `[0, 4]` (absent = 1).
 fn parse_slow(config_json: &str) -> Result<SlowConfig, Error> {
@@ -978,6 +1010,7 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
     let train = m.get("train").cloned().unwrap_or_else(|| "{}".into());
     let leak = parse_leak(meta(m, "config")?, &config)?;
     let slow = parse_slow(meta(m, "config")?)?;
+    let mode_origin = parse_mode_origin(meta(m, "config")?, &config)?;
 
     let expected = config.tensor_shapes();
     let wanted: std::collections::HashSet<&str> =
@@ -1054,6 +1087,7 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         dtype,
         leak,
         slow,
+        mode_origin,
     };
     Ok((info, set))
 }
@@ -1209,8 +1243,8 @@ fn network_dtype(dtypes: &[(String, Dtype)]) -> Result<Dtype, Error> {
 
 /// Serialises `tensors` with `info` as a version-2 `headmotion-weights` safetensors file, storing the
 /// network tensors as `dtype` and the face-model and slow-layer tensors as F32. The config JSON gets
-/// `leak` when it is not 1 and `slow_hold` / `slow_gain` when `tensors` hold a slow layer or
-/// `info.slow` is not the default.
+/// `leak` when it is not 1, `mode_origin` when it is not 0 and `slow_hold` / `slow_gain` when `tensors`
+/// hold a slow layer or `info.slow` is not the default.
 ///
 /// Tensors are written in name order; no validation (so tests can write deliberately broken files).
 pub fn write(info: &ModelInfo, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
@@ -1232,6 +1266,9 @@ pub fn write(info: &ModelInfo, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
         serde_json::from_str(&info.config.to_json()).unwrap_or_else(|_| serde_json::json!({}));
     if info.leak != 1.0 {
         config["leak"] = serde_json::json!(info.leak);
+    }
+    if info.mode_origin != 0.0 {
+        config["mode_origin"] = serde_json::json!(info.mode_origin);
     }
     if info.slow != SlowConfig::default() || tensors.keys().any(|n| slow::is_slow_tensor(n)) {
         config["slow_hold"] = info.slow.hold.into();

@@ -608,6 +608,91 @@ fn mean_reversion_leak_is_read_and_validated() {
     }
 }
 
+/// `info`'s metadata with the config key `mode_origin` set to `m` (version 2; semantic when asked).
+fn with_mode_origin(
+    info: &ModelInfo,
+    semantic: bool,
+    m: serde_json::Value,
+) -> BTreeMap<String, String> {
+    let mut meta = meta_of(info);
+    if semantic {
+        meta.insert("version".into(), "2".into());
+        meta.insert("state".into(), "semantic".into());
+    }
+    let mut c: serde_json::Value = serde_json::from_str(&meta["config"]).unwrap();
+    c["mode_origin"] = m;
+    meta.insert("config".into(), c.to_string());
+    meta
+}
+
+#[test]
+fn mode_origin_is_read_and_validated() {
+    // SPEC 9.5: the model's trained mode origin, a number in [0, 1], absent = 0
+    let (info, t) = tiny_semantic(ModelKind::Rnn);
+    let load = |m: serde_json::Value| {
+        Model::from_bytes(&write_raw(
+            &with_mode_origin(&info, true, m),
+            &t,
+            Dtype::F32,
+        ))
+    };
+    let mut base = meta_of(&info);
+    base.insert("version".into(), "2".into());
+    base.insert("state".into(), "semantic".into());
+    let plain = Model::from_bytes(&write_raw(&base, &t, Dtype::F32)).unwrap();
+    assert_eq!(plain.info().mode_origin, 0.0, "absent = 0");
+    for (v, want) in [(0.0, 0.0f32), (0.5, 0.5), (1.0, 1.0), (0.25, 0.25)] {
+        assert_eq!(load(serde_json::json!(v)).unwrap().info().mode_origin, want);
+    }
+    assert_eq!(load(serde_json::json!(1)).unwrap().info().mode_origin, 1.0);
+    for bad in [
+        serde_json::json!(-0.1),
+        serde_json::json!(1.5),
+        serde_json::json!("0.5"),
+        serde_json::json!(true),
+        serde_json::json!(null),
+        serde_json::json!([0.5]),
+    ] {
+        match load(bad.clone()) {
+            Err(Error::BadMetadata {
+                key: "config",
+                problem,
+            }) => assert!(
+                problem.contains("`mode_origin` must be a number in [0, 1]"),
+                "{problem}"
+            ),
+            other => panic!("mode_origin {bad}: {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn mode_origin_on_a_landmark_model_is_refused() {
+    let (info, t) = tiny_rnn();
+    let load = |m: serde_json::Value| {
+        Model::from_bytes(&write_raw(
+            &with_mode_origin(&info, false, m),
+            &t,
+            Dtype::F32,
+        ))
+    };
+    match load(serde_json::json!(0.5)) {
+        Err(Error::BadMetadata {
+            key: "config",
+            problem,
+        }) => assert!(
+            problem.contains("semantic models only") && problem.contains("re-export without it"),
+            "{problem}"
+        ),
+        other => panic!("mode_origin on landmarks: {other:?}"),
+    }
+    // 0 is no origin: harmless on any model
+    assert_eq!(
+        load(serde_json::json!(0.0)).unwrap().info().mode_origin,
+        0.0
+    );
+}
+
 #[test]
 fn latent_config_is_read_and_validated() {
     // SPEC 9.7: `latent` widens every step input by L columns; shapes and ranges are checked
