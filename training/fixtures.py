@@ -56,7 +56,6 @@ class FixtureSpec:
     head_scale: float = 0.004     # multiplies the final layer's weight and bias
     semantic: bool = False        # the semantic state (SPEC 9) with the committed face model
     slow: float = 0.0             # a seeded slow layer (SPEC 9.8) with this gain; 0 = none
-    mode_origin: float = 0.0      # the run's mode origin m (SPEC 9.5, issue 27 item 5); 0 = none
 
 
 FIXTURES = [
@@ -91,9 +90,10 @@ FIXTURES = [
                 semantic=True, slow=1.5),
     FixtureSpec("transformer-semantic-slow", "suhmo-transformer", 46, {"context": 8}, head_scale=0.01,
                 semantic=True, slow=1.5),
-    # the mode origin (SPEC 9.5, issue 27 item 5): tokens measured from half the row's start coefficients
-    FixtureSpec("rnn-semantic-origin", "suhmo-rnn", 37, {"leak": 0.9}, head_scale=0.01, semantic=True,
-                mode_origin=0.5),
+    # the mode origin (SPEC 9.5, issue 27 item 5): tokens measured from half the row's start coefficients;
+    # the weights carry it (config key `mode_origin`) and the run uses the model's own (no setting)
+    FixtureSpec("rnn-semantic-origin", "suhmo-rnn", 37, {"leak": 0.9, "mode_origin": 0.5}, head_scale=0.01,
+                semantic=True),
 ]
 FACE_MODEL = ROOT / "assets" / "state" / "face_model.safetensors"
 """The committed face model (``python -m training.state fit``) the semantic fixtures use."""
@@ -251,15 +251,15 @@ def _slow_meta(spec: FixtureSpec) -> dict:
     return {"slow_scale": str(NOISE.slow), "latent_keys": json.dumps(keys)}
 
 
-def _origin_meta(spec: FixtureSpec) -> dict:
-    """Mode-origin runs (SPEC 9.5): the setting ``m`` of the run."""
-    return {"mode_origin": str(spec.mode_origin)} if spec.mode_origin else {}
+def _origin_meta(gen: models.Generator) -> dict:
+    """Mode-origin models (SPEC 9.5): the ``m`` of the run, the model's own (its config key ``mode_origin``;
+    the run passes no setting, so a replay with the default gets it)."""
+    return {"mode_origin": str(gen.cfg.mode_origin)} if gen.cfg.mode_origin else {}
 
 
 def _k1(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, weights: str) -> dict:
     trace: dict = {}
-    anim = models.ReferenceAnimator(gen, ref, NOISE, seed=spec.seed, trace=trace, trace_steps=TRACE_STEPS,
-                                    mode_origin=spec.mode_origin)
+    anim = models.ReferenceAnimator(gen, ref, NOISE, seed=spec.seed, trace=trace, trace_steps=TRACE_STEPS)
     frames, states = [], []
     for _ in range(N_FRAMES):
         anim.step()
@@ -271,7 +271,7 @@ def _k1(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, w
     noise = {k: v for k, v in asdict(NOISE).items() if k != "slow" or spec.slow}
     extra = {"seed": str(spec.seed), "noise": json.dumps(noise), "draws": json.dumps(draws),
              "about": "ReferenceAnimator run: row 0 the reference face, row 1 its augmented partner",
-             **_latent_meta(gen, spec), **_slow_meta(spec), **_origin_meta(spec)}
+             **_latent_meta(gen, spec), **_slow_meta(spec), **_origin_meta(gen)}
     return _write_fixture(path, weights, {"frames": anim.frames, "vel0": anim.vel0}, trace, None,
                           torch.stack(frames, 1), 1, extra, _semantic_outputs(gen, anim.stream, states, anim.ref))
 
@@ -422,9 +422,10 @@ def _readme(table, out: Path) -> str:
         "step `slow` (the offset o_{t+1}) and `shown` (the bounded sum the frame shows; `state` is the token's own",
         "state), `output.states` are the shown states; the amplitude is the `slow_scale` metadata, the keys the",
         "`latent_keys` metadata.",
-        "Mode-origin fixtures (`*-origin*`, SPEC 9.5, issue 27 item 5): the run's setting is the `mode_origin`",
-        "metadata m; per traced step `state` is the token (measured from the origin `[0, m a_0]`) and `shown` the",
-        "bounded state the frame shows, `encode.state0` and `output.states` are absolute.",
+        "Mode-origin fixtures (`*-origin*`, SPEC 9.5, issue 27 item 5): the weights carry m as their config key",
+        "`mode_origin` and the run passes no setting (the model's own), recorded as the `mode_origin` metadata;",
+        "per traced step `state` is the token (measured from the origin `[0, m a_0]`) and `shown` the bounded",
+        "state the frame shows, `encode.state0` and `output.states` are absolute.",
         "`noise-pair.fixture.safetensors`: Python's partner augmentation for given draws;",
         "`face-norm.fixture.safetensors`: SPEC 2 normalisation of faces in pixels (see their `about`).",
         "",

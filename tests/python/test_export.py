@@ -245,8 +245,8 @@ def test_fixture_replays(path):
                       latent_scale=float(meta.get("latent_scale", 1.0)),
                       slow_scale=float(meta.get("slow_scale", 1.0)))
     assert (gen.slow_layer is not None) == ("slow_scale" in meta)
-    if "mode_origin" in meta:                         # the mode origin (SPEC 9.5, issue 27 item 5)
-        latent["mode_origin"] = float(meta["mode_origin"])
+    # the mode origin (SPEC 9.5, issue 27 item 5): the weights' own config key; the replay passes none
+    assert float(meta.get("mode_origin", 0.0)) == gen.cfg.mode_origin
     with torch.no_grad():
         stream, recon = gen.begin(t["input.frames"], t["input.vel0"], trace, 2, ref=t.get("input.ref"), **latent)
         frames, states = [], []

@@ -151,9 +151,14 @@ fn replay(model: Arc<Model>, fx: &Fixture) -> Replay {
         .meta
         .get("slow_scale")
         .map(|s| s.parse().expect("slow_scale"));
-    // mode-origin fixtures (SPEC 9.5): the setting applies at the start, so it is set before it
+    // mode-origin fixtures (SPEC 9.5): `mode_origin` is the m the run used. The generator starts with
+    // the model's own (its config key), so a keyed model replays with no setting at all; only another
+    // m (an override) is set, before the start it applies at
     if let Some(m) = fx.meta.get("mode_origin") {
-        gen.set_mode_origin(0, m.parse().expect("mode_origin"));
+        let m: f32 = m.parse().expect("mode_origin");
+        if m != gen.mode_origin(0) {
+            gen.set_mode_origin(0, m);
+        }
     }
     {
         let mut tap = |stage: &str, v: &[f32]| {
