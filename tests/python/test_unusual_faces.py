@@ -1,14 +1,16 @@
 """Issue 27 item 5 (faces unlike the mean face): the stream options ``mode_origin`` / ``bound_origin`` of
 ``training.models`` (default 0 = SPEC 9.5) and the reference-set helpers of scripts/issue27_unusual_refs.py,
 with known answers on tiny generators."""
+import dataclasses
 import importlib.util
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from training import fixtures, models, state
+from training import export, fixtures, models, state
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -151,6 +153,66 @@ def test_mode_origin_with_a_slow_layer_keeps_the_shown_state(fm, ref, refs_scrip
             s.advance()
             o = s.slow.at(s.t)
             torch.testing.assert_close(s.s, s.shown - o - s.origin, atol=1e-6, rtol=0)
+
+
+def _keyed(fm, m=0.5, leak=0.9):
+    """A tiny semantic generator trained (config) with mode origin ``m`` and the same weights with the
+    config's 0 (no key)."""
+    cfg = models.GenConfig.preset("suhmo-rnn", "tiny", state="semantic", modes=fm.modes, leak=leak, mode_origin=m)
+    torch.manual_seed(3)
+    g = models.build_generator(cfg, spectral_norm=False).eval()
+    g.set_face_model(fm)
+    with torch.no_grad():                                           # a visibly moving head
+        g.out.fc3.weight.mul_(0.01)
+        g.out.fc3.bias.mul_(0.01)
+    plain = models.build_generator(dataclasses.replace(cfg, mode_origin=0.0), spectral_norm=False).eval()
+    plain.load_state_dict(g.state_dict())
+    plain.set_face_model(fm)
+    return g, plain
+
+
+def test_mode_origin_config_round_trips_through_the_file(fm, tmp_path):
+    """GenConfig.mode_origin is the file config key ``mode_origin`` (absent = 0, SPEC 9.5)."""
+    g, plain = _keyed(fm)
+    meta = g.cfg.to_meta()
+    assert meta["mode_origin"] == 0.5 and "mode_origin" not in plain.cfg.to_meta()
+    assert models.GenConfig.from_meta(meta, kind=g.cfg.kind) == g.cfg
+    assert models.GenConfig.from_meta(plain.cfg.to_meta(), kind=g.cfg.kind).mode_origin == 0.0
+    for gen, want in ((g, 0.5), (plain, None)):
+        path = tmp_path / f"m{want}.safetensors"
+        export.save(gen, path)
+        back, file_meta = export.load_with_meta(path)
+        assert json.loads(file_meta["config"]).get("mode_origin") == want
+        assert back.cfg.mode_origin == (want or 0.0) and back.cfg.to_meta() == gen.cfg.to_meta()
+
+
+def test_a_keyed_model_streams_with_its_own_origin(fm, ref, refs_script):
+    """Every stream of a model trained with m = 0.5 uses it by default: the same as the weights at config 0
+    with ``mode_origin=0.5`` passed; an explicit 0 is the key-less model's default."""
+    g, plain = _keyed(fm)
+    turned = _shifted(fm, ref, 0, 2.0, refs_script)
+    refs = np.stack([ref, turned])
+    own = models.generate(g, refs, 40, seed=2)
+    assert np.array_equal(own, models.generate(plain, refs, 40, seed=2, mode_origin=0.5))
+    assert np.array_equal(models.generate(g, refs, 40, seed=2, mode_origin=0.0), models.generate(plain, refs, 40, seed=2))
+    assert not np.array_equal(own, models.generate(plain, refs, 40, seed=2))
+    fr = torch.from_numpy(np.stack([turned, turned]))[:, None]
+    with torch.no_grad():
+        s, _ = g.begin(fr, torch.zeros(2, 136))
+    assert s.origin is not None
+    torch.testing.assert_close(s.origin[:, state.POSE:], 0.5 * s.shown[:, state.POSE:], atol=1e-7, rtol=0)
+
+
+def test_mode_origin_on_a_landmark_config_is_refused():
+    with pytest.raises(models.ModelConfigError, match="semantic"):
+        models.GenConfig.preset("suhmo-rnn", "tiny", mode_origin=0.5)
+    meta = {**models.GenConfig.preset("suhmo-rnn", "tiny").to_meta(), "mode_origin": 0.5}
+    with pytest.raises(models.ModelConfigError, match="semantic"):
+        models.GenConfig.from_meta(meta, kind="suhmo-rnn")
+    assert models.GenConfig.preset("suhmo-rnn", "tiny", mode_origin=0.0).mode_origin == 0.0
+    for bad in (-0.1, 1.5, True, "0.5"):
+        with pytest.raises(models.ModelConfigError, match="mode_origin"):
+            models.GenConfig.preset("suhmo-rnn", "tiny", state="semantic", modes=8, mode_origin=bad)
 
 
 def test_shift_mode_adds_two_sigma_to_one_mode(fm, ref, refs_script):
