@@ -139,11 +139,11 @@ struct GenerateArgs {
     #[arg(long, allow_negative_numbers = true, value_name = "A", default_value_t = headmotion::NoiseSettings::default().slow,
           value_parser = range_f32(0.0, 4.0))]
     slow: f32,
-    /// Read the expression modes from this share of the face's own (0 = as trained, 0.5 keeps unusual
-    /// faces themselves); landmark models ignore it
-    #[arg(long, allow_negative_numbers = true, value_name = "M", default_value_t = headmotion::NoiseSettings::default().mode_origin,
-          value_parser = range_f32(0.0, 1.0))]
-    mode_origin: f32,
+    /// Read the expression modes from this share of the face's own (0 to 1; 0.5 keeps unusual faces
+    /// themselves). Absent = the model's own mode origin, the one it was trained with (0 for a model
+    /// without one, see `headmotion info`); landmark models ignore it
+    #[arg(long, allow_negative_numbers = true, value_name = "M", value_parser = range_f32(0.0, 1.0))]
+    mode_origin: Option<f32>,
     /// Output file: .npy, .json, .csv, .png or .gif
     #[arg(long, allow_negative_numbers = true, value_name = "PATH", value_parser = output_path)]
     out: PathBuf,

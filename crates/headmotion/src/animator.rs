@@ -135,8 +135,10 @@ fn restart_character(gen: &mut Generator, j: usize, c: &mut Character) {
     c.settings = c.pending;
     let reference = c.face.model_frame();
     let d = Draws::new(&reference, c.seed, c.settings);
-    // the mode origin (SPEC 9.5) depends on the start, so it is set before it
-    gen.set_mode_origin(j, c.settings.mode_origin);
+    // the mode origin (SPEC 9.5) depends on the start, so it is set before it: the setting's override
+    // or the model's own
+    let m = c.settings.mode_origin_or(gen.model().info().mode_origin);
+    gen.set_mode_origin(j, m);
     let vel = |v: [f32; 2]| {
         let mut f = [0.0f32; FRAME];
         for k in 0..N_POINTS {

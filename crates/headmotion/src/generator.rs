@@ -29,8 +29,9 @@
 //! [`Generator::state`] is the shown state `T`, [`Generator::token_state`] the token's `S`. With `a = 0`
 //! or no layer, every frame is bit-identical to the plain step.
 //!
-//! Mode origin (SPEC 9.5, optional; [`Generator::set_mode_origin`], `m` in `[0, 1]`, default 0): a
-//! semantic row's origin is `O = [0, 0, 0, 0, m a_0]` (`a_0 = S_0[4..]`, its own start coefficients). The
+//! Mode origin (SPEC 9.5, optional; [`Generator::set_mode_origin`], `m` in `[0, 1]`, default the
+//! model's own, [`ModelInfo::mode_origin`](crate::weights::ModelInfo::mode_origin), 0 for a file
+//! without the config key): a semantic row's origin is `O = [0, 0, 0, 0, m a_0]` (`a_0 = S_0[4..]`, its own start coefficients). The
 //! tokens are measured from it: the start token is `[S_0 - O, V_0]`, `S_ref = S_0 - O`, a step shows
 //! `T = C + bound(R + o_{t+1} + O - C)` and keeps the token `S_{t+1} = T - o_{t+1} - O`; teacher forcing
 //! sets `S = s(x; P_r) - o_{t+1} - O`. With `m = 0` every frame is bit-identical to the rules above.
@@ -107,7 +108,7 @@ pub struct Generator {
     slow_scale: Vec<f32>,
     slow_off: Vec<f32>,
     shown: Vec<f32>,
-    /// Mode origin (SPEC 9.5): each row's setting `m` (applied at its next start) and, for semantic
+    /// Mode origin (SPEC 9.5): each row's `m` (initially the model's own, applied at its next start) and, for semantic
     /// models, its origin `O` `(rows, D)` (pose zeros) and whether it is on (`m != 0` at the start).
     mode_origin: Vec<f32>,
     origin: Vec<f32>,
@@ -178,7 +179,7 @@ impl Generator {
             slow_scale: vec![1.0; rows],
             slow_off: try_zeroed(slow_rows)?,
             shown: try_zeroed(shown_rows)?,
-            mode_origin: vec![0.0; rows],
+            mode_origin: vec![model.info().mode_origin; rows],
             origin: try_zeroed(shown_rows)?,
             origin_on: vec![false; rows],
             model,
@@ -253,12 +254,18 @@ impl Generator {
         self.slow_scale[2 * pair + 1] = scale;
     }
 
-    /// Sets the mode origin `m` of pair `pair` (SPEC 9.5; clamped to `[0, 1]`, NaN = 0; 0 = as trained,
-    /// 1 = the modes measured from the row's own start). The origin depends on the start, so the setting
-    /// takes effect at the pair's next [`Generator::start_pair`] (which keeps it; initially 0): changing it
-    /// mid-stream changes nothing until then. Landmark models ignore it. Panics if `pair >= rows / 2`.
+    /// Sets the mode origin `m` of pair `pair` (SPEC 9.5; clamped to `[0, 1]`, NaN = the model's own;
+    /// 0 = the modes measured from the mean face, 1 = from the row's own start). The origin depends on
+    /// the start, so the setting takes effect at the pair's next [`Generator::start_pair`] (which keeps
+    /// it; initially the model's own, [`ModelInfo::mode_origin`](crate::weights::ModelInfo::mode_origin)):
+    /// changing it mid-stream changes nothing until then. Landmark models ignore it. Panics if
+    /// `pair >= rows / 2`.
     pub fn set_mode_origin(&mut self, pair: usize, m: f32) {
-        let m = if m.is_nan() { 0.0 } else { m.clamp(0.0, 1.0) };
+        let m = if m.is_nan() {
+            self.model.info().mode_origin
+        } else {
+            m.clamp(0.0, 1.0)
+        };
         self.mode_origin[2 * pair] = m;
         self.mode_origin[2 * pair + 1] = m;
     }

@@ -14,8 +14,8 @@
 use crate::landmarks::{mirror_frame, FRAME, N_POINTS};
 
 /// The augmentation settings of one character. `Default` is SPEC 6: `flip_prob 0.5, rescale_min 0.8,
-/// translate 1.0, init_vel 0.01`, a latent amplitude of 1 (SPEC 9.7) and a slow-layer amplitude of 1
-/// (SPEC 9.8).
+/// translate 1.0, init_vel 0.01`, a latent amplitude of 1 (SPEC 9.7), a slow-layer amplitude of 1
+/// (SPEC 9.8) and the model's own mode origin (SPEC 9.5).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NoiseSettings {
     /// Probability that the partner is the mirrored reference, in `[0, 1]`.
@@ -33,10 +33,12 @@ pub struct NoiseSettings {
     /// off (frames bit-identical to the model without it). Models without one ignore it.
     pub slow: f32,
     /// Mode origin `m` of a semantic model (SPEC 9.5), in `[0, 1]`: the share of the face's own start
-    /// coefficients the generator measures the expression modes from. 0 is as trained (today's frames
-    /// exactly), 0.5 keeps unusual faces themselves. It takes effect when a character (re)starts.
-    /// Landmark models ignore it.
-    pub mode_origin: f32,
+    /// coefficients the generator measures the expression modes from. `None` (the default) is the
+    /// model's own, the one it was trained with (its config key `mode_origin`,
+    /// [`ModelInfo::mode_origin`](crate::weights::ModelInfo::mode_origin); 0 when absent); `Some(m)`
+    /// overrides it (0 = the modes measured from the mean face, 0.5 keeps unusual faces themselves). It
+    /// takes effect when a character (re)starts. Landmark models ignore it.
+    pub mode_origin: Option<f32>,
 }
 
 impl Default for NoiseSettings {
@@ -48,14 +50,14 @@ impl Default for NoiseSettings {
             init_vel: 0.01,
             latent: 1.0,
             slow: 1.0,
-            mode_origin: 0.0,
+            mode_origin: None,
         }
     }
 }
 
 impl NoiseSettings {
     /// No randomness at all: no flip, no rescale, no translation, zero initial velocity, no latent, no
-    /// slow sway.
+    /// slow sway. The mode origin is the model's own (not a source of randomness).
     pub const NONE: NoiseSettings = NoiseSettings {
         flip_prob: 0.0,
         rescale_min: 1.0,
@@ -63,10 +65,18 @@ impl NoiseSettings {
         init_vel: 0.0,
         latent: 0.0,
         slow: 0.0,
-        mode_origin: 0.0,
+        mode_origin: None,
     };
 
-    /// The settings clamped into their documented ranges; NaN fields take the default. Never panics.
+    /// The mode origin a stream runs with (SPEC 9.5): the override [`NoiseSettings::mode_origin`]
+    /// (sanitized) or, when it is `None`, `model`: the model's own
+    /// ([`ModelInfo::mode_origin`](crate::weights::ModelInfo::mode_origin)).
+    pub fn mode_origin_or(&self, model: f32) -> f32 {
+        self.sanitized().mode_origin.unwrap_or(model)
+    }
+
+    /// The settings clamped into their documented ranges; NaN fields take the default (a NaN mode
+    /// origin is `None`, the model's own). Never panics.
     pub fn sanitized(self) -> Self {
         let d = NoiseSettings::default();
         let fix =
@@ -78,7 +88,10 @@ impl NoiseSettings {
             init_vel: fix(self.init_vel, d.init_vel, 0.0, 1.0),
             latent: fix(self.latent, d.latent, 0.0, 4.0),
             slow: fix(self.slow, d.slow, 0.0, 4.0),
-            mode_origin: fix(self.mode_origin, d.mode_origin, 0.0, 1.0),
+            mode_origin: self
+                .mode_origin
+                .filter(|m| !m.is_nan())
+                .map(|m| m.clamp(0.0, 1.0)),
         }
     }
 }
@@ -220,7 +233,7 @@ mod tests {
             init_vel: f32::INFINITY,
             latent: f32::NAN,
             slow: f32::NAN,
-            mode_origin: f32::NAN,
+            mode_origin: Some(f32::NAN),
         }
         .sanitized();
         assert_eq!(
@@ -232,19 +245,32 @@ mod tests {
                 init_vel: 1.0,
                 latent: 1.0,
                 slow: 1.0,
-                mode_origin: 0.0,
+                mode_origin: None,
             }
         );
-        let s = NoiseSettings {
-            mode_origin: 7.0,
+        let with = |m: Option<f32>| NoiseSettings {
+            mode_origin: m,
             ..NoiseSettings::default()
         };
-        assert_eq!(s.sanitized().mode_origin, 1.0);
-        let s = NoiseSettings {
-            mode_origin: -1.0,
+        assert_eq!(with(Some(7.0)).sanitized().mode_origin, Some(1.0));
+        assert_eq!(with(Some(-1.0)).sanitized().mode_origin, Some(0.0));
+        assert_eq!(with(Some(0.25)).sanitized().mode_origin, Some(0.25));
+        assert_eq!(with(None).sanitized().mode_origin, None);
+        assert_eq!(NoiseSettings::default().mode_origin, None);
+        assert_eq!(NoiseSettings::NONE.mode_origin, None);
+    }
+
+    #[test]
+    fn the_mode_origin_is_the_models_unless_overridden() {
+        let with = |m: Option<f32>| NoiseSettings {
+            mode_origin: m,
             ..NoiseSettings::default()
         };
-        assert_eq!(s.sanitized().mode_origin, 0.0);
+        assert_eq!(with(None).mode_origin_or(0.5), 0.5);
+        assert_eq!(with(Some(f32::NAN)).mode_origin_or(0.5), 0.5);
+        assert_eq!(with(Some(0.0)).mode_origin_or(0.5), 0.0);
+        assert_eq!(with(Some(3.0)).mode_origin_or(0.5), 1.0);
+        assert_eq!(with(Some(0.25)).mode_origin_or(0.0), 0.25);
     }
 
     #[test]

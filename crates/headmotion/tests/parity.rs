@@ -518,10 +518,19 @@ fn transformer_semantic_slow() {
 
 #[test]
 fn rnn_semantic_mode_origin() {
-    // m = 0.5 on a leaky RNN: the tokens are measured from half the start's coefficients
+    // m = 0.5 on a leaky RNN: the tokens are measured from half the start's coefficients. The weights
+    // carry m as their config key `mode_origin`, so the replay runs with the default (no setting)
     let fx = read_fixture("rnn-semantic-origin");
     let m: f32 = fx.meta["mode_origin"].parse().unwrap();
     assert!(m > 0.0 && m <= 1.0, "mode_origin {m}");
+    let model = Arc::new(Model::load(fixtures_dir().join(&fx.meta["weights"])).unwrap());
+    assert_eq!(model.info().mode_origin, m, "the weights' own mode origin");
+    let gen = Generator::new(model, 1).unwrap();
+    assert_eq!(
+        [gen.mode_origin(0), gen.mode_origin(1)],
+        [m, m],
+        "the default is the model's"
+    );
     let stages: Vec<String> = serde_json::from_str(&fx.meta["stages"]).unwrap();
     for t in 0..2 {
         for s in ["shown", "state"] {
@@ -582,7 +591,7 @@ fn noise_pair_matches_python_make_pair() {
             init_vel: st[3],
             latent: 1.0,
             slow: 1.0,
-            mode_origin: 0.0,
+            mode_origin: None,
         };
         let flipped = t("draws.flip")[i] > 0.5;
         flips += flipped as usize;
