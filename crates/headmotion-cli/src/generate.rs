@@ -392,6 +392,20 @@ pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<Generated,
     })
 }
 
+/// The `mode origin:` line of [`model_info`] (SPEC 9.5): the share `m` of a face's own start
+/// coefficients the model measures the expression modes from, its config key `mode_origin` (what every
+/// stream uses unless `--mode-origin` overrides it).
+fn mode_origin_line(model: &headmotion::Model) -> String {
+    let m = model.info().mode_origin;
+    if model.face_model().is_none() {
+        "none (landmark model)".to_string()
+    } else if m == 0.0 {
+        "0 (modes measured from the mean face; --mode-origin overrides it)".to_string()
+    } else {
+        format!("{m} (of the face's own start coefficients; --mode-origin overrides it)")
+    }
+}
+
 /// A multi-line description of a model file's metadata.
 ///
 /// # Errors
@@ -447,8 +461,9 @@ pub fn model_info(path: &Path) -> Result<String, Error> {
             info.slow.gain
         ),
     };
+    let origin = mode_origin_line(&model);
     Ok(format!(
-        "file:        {}\nkind:        {}\nvariant:     {}\nablation:    {ablation}\nstate:       {state}\nslow layer:  {slow}\nconfig:      {}\n\
+        "file:        {}\nkind:        {}\nvariant:     {}\nablation:    {ablation}\nstate:       {state}\nslow layer:  {slow}\nmode origin: {origin}\nconfig:      {}\n\
          face_size:   {}\ndtype:       {:?}\nparameters:  {params} ({bytes} bytes on disk)\n\
          cost:        {} multiply-adds per character-frame (x2 rows)\ntrain:       {}",
         path.display(),

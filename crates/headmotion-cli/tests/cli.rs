@@ -655,16 +655,16 @@ fn slow_layer_info_and_amplitude() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// `--mode-origin` (SPEC 9.5, issue 27 item 5): 0 is the default's bytes, 0.5 moves a semantic face,
-/// a landmark model ignores it.
+/// `--mode-origin` (SPEC 9.5, issue 27 item 5): absent is the model's own (its config key; 0 for a file
+/// without it), 0.5 moves a semantic face, a landmark model ignores it; `info` prints the model's own.
 #[test]
 fn mode_origin_flag() {
     let help = run(&["generate", "--help"]);
+    let text = String::from_utf8_lossy(&help.stdout);
     assert!(
-        String::from_utf8_lossy(&help.stdout)
-            .contains("Read the expression modes from this share of the face's own"),
-        "{}",
-        String::from_utf8_lossy(&help.stdout)
+        text.contains("Read the expression modes from this share of the face's own")
+            && text.contains("Absent = the model's own mode origin"),
+        "{text}"
     );
     let dir = tmp("mode-origin");
     let gen = |model: &str, m: Option<&str>| {
@@ -688,7 +688,22 @@ fn mode_origin_flag() {
         gen(lm, Some("1")),
         "landmark models ignore it"
     );
+    // a model trained with m = 0.5 (config key `mode_origin`) runs with it unless the flag overrides it
+    let keyed = "tests/fixtures/rnn-semantic-origin.safetensors";
+    let own = gen(keyed, None);
+    assert_eq!(own, gen(keyed, Some("0.5")), "absent = the model's 0.5");
+    assert_ne!(own, gen(keyed, Some("0")), "0 overrides it");
     std::fs::remove_dir_all(&dir).unwrap();
+    for (model, line) in [
+        (keyed, "mode origin: 0.5 "),
+        (sem, "mode origin: 0 "),
+        (lm, "mode origin: none (landmark model)"),
+    ] {
+        let o = run(&["info", model]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(text.contains(line), "{model}: no `{line}` in\n{text}");
+    }
 }
 
 #[test]
