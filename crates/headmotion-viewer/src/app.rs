@@ -233,6 +233,49 @@ impl ViewerApp {
             .is_some_and(|m| m.slow_layer().is_some())
     }
 
+    /// The loaded model's own mode origin (SPEC 9.5, its config key `mode_origin`; 0 without one) for a
+    /// semantic model, `None` for a landmark model or none loaded (the viewer then disables its slider).
+    pub fn model_mode_origin(&self) -> Option<f32> {
+        self.model
+            .as_ref()
+            .filter(|m| m.state().is_semantic())
+            .map(|m| m.info().mode_origin)
+    }
+
+    /// The "Mode origin" slider (SPEC 9.5) on `s`: it shows the override, or the model's own while there
+    /// is none, and moving it sets the override. Disabled, and says so, for a landmark model. True when
+    /// it changed `s`.
+    fn mode_origin_slider(&self, ui: &mut egui::Ui, s: &mut NoiseSettings) -> bool {
+        let own = self.model_mode_origin();
+        let (label, tip) = if own.is_some() {
+            (
+                "Mode origin",
+                "Share of the face's own expression the model measures from: higher keeps unusual \
+                 faces themselves (0 = from the mean face). Starts at the model's own value, the one \
+                 it was trained with; takes effect when a character restarts.",
+            )
+        } else {
+            (
+                "Mode origin (landmark model)",
+                "Share of the face's own expression a semantic model measures from: a landmark model \
+                 has no expression modes, so the slider does nothing.",
+            )
+        };
+        let mut m = s.mode_origin.or(own).unwrap_or(0.0);
+        let changed = ui
+            .add_enabled(
+                own.is_some(),
+                egui::Slider::new(&mut m, 0.0..=1.0).text(label),
+            )
+            .on_hover_text(tip)
+            .on_disabled_hover_text(tip)
+            .changed();
+        if changed {
+            s.mode_origin = Some(m);
+        }
+        changed
+    }
+
     /// Names of the faces in the picker.
     pub fn face_names(&self) -> Vec<String> {
         self.faces.iter().map(|f| f.name.clone()).collect()
@@ -935,6 +978,7 @@ impl ViewerApp {
             .on_hover_text(slow_tip)
             .on_disabled_hover_text(slow_tip)
             .changed();
+        changed |= self.mode_origin_slider(ui, &mut s);
         if ui.button("Default noise").clicked() {
             s = NoiseSettings::default();
             changed = true;

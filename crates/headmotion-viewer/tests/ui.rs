@@ -151,6 +151,7 @@ fn every_slider_explains_itself_on_hover() {
         ("Translation range", "free room"),
         ("Initial velocity", "random speed"),
         ("Slow sway (model has none)", "has none"),
+        ("Mode origin (landmark model)", "no expression modes"),
         ("Playback speed", "25 fps"),
         ("Characters", "batched crowd step"),
     ] {
@@ -188,6 +189,62 @@ fn slow_sway_slider_drives_a_slow_model() {
     assert_eq!(h.state().live_settings().unwrap().slow, 0.5);
     h.run_steps(5);
     assert!(h.state().error().is_none(), "{:?}", h.state().error());
+}
+
+#[test]
+fn mode_origin_slider_starts_at_the_models_own_and_overrides_it() {
+    // a semantic model trained with m = 0.5 (config key `mode_origin`, SPEC 9.5): the slider starts
+    // there, moving it overrides the model's own, "Default noise" goes back to it
+    let root = fixture_root("origin");
+    let fx = repo_root().join("tests").join("fixtures");
+    for m in std::fs::read_dir(root.0.join("assets/models")).unwrap() {
+        std::fs::remove_file(m.unwrap().path()).unwrap();
+    }
+    std::fs::copy(
+        fx.join("rnn-semantic-origin.safetensors"),
+        root.0.join("assets/models/rnn-semantic-origin.safetensors"),
+    )
+    .unwrap();
+    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
+    assert_eq!(
+        h.state().model_mode_origin(),
+        Some(0.5),
+        "{:?}",
+        h.state().error()
+    );
+    assert_eq!(h.state().live_settings().unwrap().mode_origin, None);
+    let node = h.get_by_role_and_label(Role::Slider, "Mode origin");
+    let text = node.accesskit_node().description().unwrap_or_default();
+    assert!(
+        text.contains("keeps unusual faces themselves")
+            && text.contains("takes effect when a character restarts"),
+        "{text:?}"
+    );
+    assert!(!node.accesskit_node().is_disabled());
+    assert_eq!(node.accesskit_node().numeric_value(), Some(0.5));
+    node.set_value_accesskit(0.0);
+    h.step();
+    assert_eq!(h.state().live_settings().unwrap().mode_origin, Some(0.0));
+    h.run();
+    let node = h.get_by_role_and_label(Role::Slider, "Mode origin");
+    assert_eq!(node.accesskit_node().numeric_value(), Some(0.0));
+    h.get_by_label("Default noise").click();
+    h.step();
+    assert_eq!(h.state().live_settings().unwrap().mode_origin, None);
+    h.run();
+    let node = h.get_by_role_and_label(Role::Slider, "Mode origin");
+    assert_eq!(node.accesskit_node().numeric_value(), Some(0.5));
+    h.run_steps(5);
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+}
+
+#[test]
+fn mode_origin_slider_is_disabled_for_a_landmark_model() {
+    let root = fixture_root("origin-landmarks");
+    let h = harness(ViewerApp::new(Some(root.0.clone())));
+    assert_eq!(h.state().model_mode_origin(), None);
+    let node = h.get_by_role_and_label(Role::Slider, "Mode origin (landmark model)");
+    assert!(node.accesskit_node().is_disabled());
 }
 
 #[test]
