@@ -530,7 +530,8 @@ class Activity:
     exp(-1 / (25 tau))``), stationary from the start (``u_0 ~ N(0, 1)``), ``u_t = rho u_{t-1} +
     sqrt(1 - rho^2) n_t``; ``sb, sw, tau`` the config keys ``activity_between / activity_within /
     activity_tau``, ``a`` the noise setting ``activity`` (0 = off). Draws: :func:`latent_normals` of the key
-    ``k_a``: knot 0 channels 0, 1 are ``m``, ``u_0``; knot ``t >= 1`` channel 0 is ``n_t``. Without keys
+    ``k_a`` with 2 channels: knot 0 channels 0, 1 are ``m``, ``u_0``; knot ``t >= 1`` channel 0 is ``n_t``
+    (channel 1 unused, so no draw is shared). Without keys
     (training) ``torch.randn``. Arithmetic in f64, the gain rounded to f32."""
 
     def __init__(self, cfg: GenConfig, rows: int, device, keys: np.ndarray | None = None, scale: float = 1.0):
@@ -556,7 +557,7 @@ class Activity:
         """The gain ``(B, 1)`` f32 that scales the increment producing frame ``t >= 1`` (visited in order)."""
         while self.t < t:
             self.t += 1
-            self.u = self.rho * self.u + self.inn * self._normals(self.t, 1)[:, 0]
+            self.u = self.rho * self.u + self.inn * self._normals(self.t, 2)[:, 0]
         e = np.exp(self.sb * self.level + self.sw * self.u - self.bias)
         e = np.clip(e, *ACTIVITY_GAIN_RANGE).astype(np.float32)
         return torch.from_numpy(e[:, None]).to(self.device)
