@@ -19,6 +19,10 @@
 #                                                 (--mode-origin: G reads the modes from half of each face's own start;
 #                                                 the file keeps the key) and the moments loss (--w-moments 2: the real
 #                                                 speed and spread per state dimension, against the speed dropouts).
+#   bash scripts/train_issue27.sh twofull SEED MINUTES
+#                                                 session 3: every two-rate part in the loop: the slow layer, the mode
+#                                                 origin 1 and the activity envelope 0.6,0.8,1 (SPEC 9.9), so the Ds
+#                                                 judge what ships (training.ship compose adds the same parts open loop).
 #   bash scripts/train_issue27.sh tfslow SEED MINUTES
 #                                                 item 7: SUHMo-Transformer from its shipped weights, slow layer in the
 #                                                 loop, streams restarted every 20 s on average (more onsets).
@@ -46,11 +50,12 @@ case "${1:-}" in
         --d-warmup 200 --max-iters 200 --minutes 60 --out "$out"
     cp "$out/last.pt" checkpoints-shared/rnn-warmup.pt
     ls -l checkpoints-shared/rnn-warmup.pt ;;
-  control|bothdata|slow|slowfix|slowmo)
+  control|bothdata|slow|slowfix|slowmo|twofull)
     seed="$2"; minutes="$3"; name="$1-s$seed"; out="runs/issue27/$name"
     data=(--data ../shared/data); [ "$1" != control ] && data=()
     [ "$1" = slow ] && data+=(--slow assets/state/slow_layer.safetensors)
     [ "$1" = slowmo ] && data+=(--slow assets/state/slow_layer.safetensors --mode-origin 0.5 --w-moments 2)
+    [ "$1" = twofull ] && data+=(--slow assets/state/slow_layer.safetensors --mode-origin 1.0 --activity 0.6,0.8,1)
     [ "$1" = slowfix ] && data+=(--slow assets/state/slow_layer.safetensors --slow-d-people --w-slow 2)
     if [ ! -f "$out/last.pt" ] && [ -f "checkpoints-shared/$name-last.pt" ]; then
       mkdir -p "$out"; cp "checkpoints-shared/$name-last.pt" "$out/last.pt"
@@ -73,5 +78,5 @@ case "${1:-}" in
     tf=("${recipe[@]}"); tf[1]=suhmo-transformer
     exec $py -m training.train "${tf[@]}" --seed "$seed" --init-from assets/models/suhmo-transformer.safetensors \
         --d-warmup 200 --stream-mean-s 20 --slow assets/state/slow_layer.safetensors --minutes "$minutes" --out "$out" ;;
-  *) echo "usage: $0 warmup | {control|bothdata|slow|slowfix|slowmo|tfslow} SEED MINUTES" >&2; exit 2 ;;
+  *) echo "usage: $0 warmup | {control|bothdata|slow|slowfix|slowmo|twofull|tfslow} SEED MINUTES" >&2; exit 2 ;;
 esac

@@ -80,7 +80,7 @@ from training import state as state_mod
 KINDS = models.KINDS
 PRESETS = ("cpu", "paper", "tiny")
 MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes",
-              "latent", "latent_hold", "mode_origin")
+              "latent", "latent_hold", "mode_origin", "activity")
 RECIPE_KEYS = ("leak_s", "streams", "stream_mean_s", "slow_d", "augment_d", "ema", "r1", "val_long_s", "w_bound",
                "d_jitter", "w_moments", "d_warmup", "slow", "slow_gain", "w_slow", "slow_d_people")
 """Settings a resume keeps from the checkpoint unless the flag is given (``leak_s`` is model-defining)."""
@@ -132,6 +132,7 @@ class TrainConfig:
     latent: int = 0               # semantic state: latent noise channels at head speed (SPEC 9.7; 0 = none)
     latent_hold: int = 20         # frames between the latent's knots
     mode_origin: float = 0.0      # semantic: G reads the modes from this share of the row's start (SPEC 9.5)
+    activity: str = ""            # semantic: activity envelope "BETWEEN,WITHIN,TAU" in the loop (SPEC 9.9); "" = none
     d_jitter: float = 1.0         # long horizon: scale of the similarity jitter of the D inputs (0 = mirror only)
     init_from: str = ""           # start from this checkpoint's networks (G, EMA, Ds; new latent inputs at 0)
     w_moments: float = 0.0        # long horizon: weight of the G loss matching real speed and spread per state dim
@@ -208,6 +209,13 @@ class TrainConfig:
                 or not 0.0 <= float(self.mode_origin) <= 1.0 or (self.mode_origin and self.state != "semantic"):
             raise TrainError(f"--mode-origin must be a number in [0, 1] and needs --state semantic, got "
                              f"{self.mode_origin!r}")
+        if self.activity:
+            if self.state != "semantic":
+                raise TrainError("--activity (the activity envelope, SPEC 9.9) needs --state semantic")
+            try:
+                models.GenConfig(state="semantic", modes=max(self.modes, 1), **activity_keys(self.activity))
+            except models.ModelConfigError as e:
+                raise TrainError(f"--activity {self.activity}: {e}") from e
         if not (0.0 <= self.w_moments <= 1e4) or (self.w_moments and not self.streams):
             raise TrainError(f"--w-moments must be in 0..10000 and needs --streams (the long-horizon path), got "
                              f"{self.w_moments}")
@@ -259,7 +267,19 @@ def gen_config(cfg: TrainConfig) -> models.GenConfig:
                                    state=cfg.state, modes=cfg.modes if semantic else 0,
                                    leak=math.exp(-1.0 / (cfg.leak_s * data.FPS)) if cfg.leak_s else 1.0,
                                    latent=cfg.latent if semantic else 0, latent_hold=cfg.latent_hold,
-                                   mode_origin=cfg.mode_origin if semantic else 0.0)
+                                   mode_origin=cfg.mode_origin if semantic else 0.0,
+                                   **(activity_keys(cfg.activity) if semantic else {}))
+
+
+def activity_keys(text: str) -> dict:
+    """``"B,W,TAU"`` (``--activity``) -> the GenConfig keys of the activity envelope (SPEC 9.9); "" -> {}."""
+    if not text:
+        return {}
+    try:
+        b, w, tau = (float(x) for x in str(text).split(","))
+    except ValueError as e:
+        raise TrainError(f"--activity must be BETWEEN,WITHIN,TAU (three numbers, e.g. 0.6,0.8,1), got {text!r}") from e
+    return {"activity_between": b, "activity_within": w, "activity_tau": tau}
 
 
 def d_config(cfg: TrainConfig) -> models.DConfig:
@@ -1390,6 +1410,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="semantic: the generator reads the expression modes from this share of each face's own "
                          "start coefficients (SPEC 9.5, in [0, 1]; default 0 = from the mean face); the weights "
                          "file keeps it, so the crate runs the model as trained")
+    ap.add_argument("--activity", default=None,
+                    help="semantic: the activity envelope BETWEEN,WITHIN,TAU in the loop (SPEC 9.9: log-sds of a "
+                         "row's motion level between rows and in time, its time constant in s; default none); the "
+                         "weights file keeps it")
     ap.add_argument("--w-moments", type=float, default=d["w_moments"].default,
                     help="long horizon: weight of a G loss matching the real speed, window spread and 8-s spread of "
                          "every state dimension (log-ratio squared; 0 = off)")
