@@ -72,6 +72,7 @@ CONFIGS = {
     "modes from a0": {"mode_origin": 1.0},
     "modes from a0/2": {"mode_origin": 0.5},
     "modes from a0 + bound on a0": {"mode_origin": 1.0, "bound_origin": 1.0},
+    "as shipped": {"mode_origin": None},          # the model's own settings (its config keys; with --model)
 }
 # the plan: (config, with the slow layer, minutes). The CPU share of this machine is small (two training runs
 # own the cores), so the main rows run 10 min and the screening rows 2 min (the pull settles within 20 s).
@@ -246,6 +247,9 @@ def main(argv=None) -> int:
     ap.add_argument("--configs", default="plan", help="plan (PLAN: main rows 10 min, screening rows 2 min), "
                     "all, or comma-separated names of CONFIGS (each --minutes long, with and without the slow layer)")
     ap.add_argument("--no-slow", action="store_true", help="skip the rows with the slow layer")
+    ap.add_argument("--model", default=str(MODEL),
+                    help="the model of the rows without the slow layer (default: the shipped SUHMo-RNN); with "
+                         "--configs 'as shipped' a composed file runs with its own slow layer, origin and activity")
     ap.add_argument("--out", default=str(OUT))
     ap.add_argument("--refs", default=str(OUT / "refs.npz"))
     ap.add_argument("--keep-strip", action="store_true", help="save the kept frames of 'today' and the fix")
@@ -281,7 +285,7 @@ def main(argv=None) -> int:
               "real_logscale_p95": {"test": float(np.percentile(np.abs(rs.change["logscale"]), 95))},
               "real_pull": {"all people": real_pull(fm, real.every(), lags), "test": real_pull(fm, real.test, lags)},
               "rows": {}}
-    base = export.load(str(MODEL))
+    base = export.load(str(args.model))
     slowm = export.load(str(SLOW_MODEL)) if not args.no_slow and SLOW_MODEL.exists() else None
     if args.configs == "plan":
         todo = [p for p in PLAN if slowm is not None or not p[1]]
@@ -305,7 +309,8 @@ def main(argv=None) -> int:
         settings = models.NoiseSettings(**cfg.get("noise", {}))
         rr = np.repeat(refs["refs"], SEEDS, 0)
         if not checked:                                            # the loop is models.generate's
-            a = models.generate(gen, rr, 50, settings, SEED, cfg.get("mode_origin", 0.0), cfg.get("bound_origin", 0.0))
+            a = models.generate(gen, rr, 50, settings, SEED, mode_origin=cfg.get("mode_origin", 0.0),
+                                bound_origin=cfg.get("bound_origin", 0.0))
             b = run_streams(gen, rr, 50, settings, SEED, cfg.get("mode_origin", 0.0), cfg.get("bound_origin", 0.0), 1)
             assert np.array_equal(a.reshape(b["x"].shape), b["x"]), "loop differs from models.generate"
             checked = True
