@@ -38,13 +38,19 @@ pub fn latent_key(seed: u64, row: u64) -> u64 {
 pub fn latent_normals(key: u64, knot: u64, out: &mut [f32]) {
     let l = out.len() as u64;
     for (c, o) in out.iter_mut().enumerate() {
-        let i = knot.wrapping_mul(l).wrapping_add(c as u64);
-        let a = splitmix64(key ^ splitmix64(i.wrapping_mul(2)));
-        let b = splitmix64(key ^ splitmix64(i.wrapping_mul(2).wrapping_add(1)));
-        let u1 = ((a >> 11) as f64 + 0.5) * (1.0 / (1u64 << 53) as f64);
-        let u2 = (b >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
-        *o = ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32;
+        *o = latent_normal(key, knot.wrapping_mul(l).wrapping_add(c as u64));
     }
+}
+
+/// The `i`-th standard normal of the row with `key` (`i = j L + c`: channel `c` of knot `j` of an
+/// `L`-channel draw, so [`latent_normals`] is this for `i = j L .. j L + L - 1`).
+#[inline]
+pub fn latent_normal(key: u64, i: u64) -> f32 {
+    let a = splitmix64(key ^ splitmix64(i.wrapping_mul(2)));
+    let b = splitmix64(key ^ splitmix64(i.wrapping_mul(2).wrapping_add(1)));
+    let u1 = ((a >> 11) as f64 + 0.5) * (1.0 / (1u64 << 53) as f64);
+    let u2 = (b >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
+    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
 }
 
 /// The smoothstep weight of step `t` between knots `t / hold` and `t / hold + 1`.

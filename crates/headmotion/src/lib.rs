@@ -61,6 +61,7 @@
 //! in the model's state, teacher forcing, bound counts, taps for parity tests) -> [`Crowd`] /
 //! [`Animator`] (faces, seeds, augmentation noise, face coordinates). `bench` (cargo feature `bench`) measures all of it.
 
+pub mod activity;
 pub mod animator;
 #[cfg(feature = "bench")]
 pub mod bench;
@@ -81,6 +82,7 @@ pub mod state;
 pub mod transformer;
 pub mod weights;
 
+pub use activity::ActivityConfig;
 pub use animator::{Animator, CharacterSpec, Crowd};
 pub use error::Error;
 pub use face::Face;

@@ -7,6 +7,7 @@ use crate::error::Error;
 use crate::kernels::attention::KvStorage;
 use crate::kernels::linear::{KernelPath, PackedLinear, WeightStorage};
 use crate::rnn::RnnWeights;
+use crate::activity::ActivityConfig;
 use crate::slow::{SlowConfig, SlowWeights};
 use crate::state::FaceModel;
 use crate::transformer::TransformerWeights;
@@ -175,6 +176,19 @@ impl Model {
         let mut m = self.clone();
         m.slow = slow;
         m.info.slow = config;
+        Ok(m)
+    }
+
+    /// A copy with the activity envelope `config` (SPEC 9.9; [`ActivityConfig::NONE`] removes it): what a
+    /// file with the config keys `activity_between` / `activity_within` / `activity_tau` loads as.
+    ///
+    /// Errors: [`Error::BadMetadata`] (key `config`) when a value is out of its range or the envelope is
+    /// on for a landmark model or a delta head.
+    pub fn with_activity(&self, config: ActivityConfig) -> Result<Model, Error> {
+        config.validate()?;
+        weights::check_activity_head(&config, &self.info.config)?;
+        let mut m = self.clone();
+        m.info.activity = config;
         Ok(m)
     }
 

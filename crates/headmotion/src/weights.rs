@@ -7,7 +7,9 @@
 //! semantic state); a semantic file also holds the six face-model tensors of SPEC 9.2 (`face.mean`,
 //! `face.basis`, `face.lambda`, `bound.lo`, `bound.hi`, `bound.margin`), always F32, and optionally the
 //! three tensors of a slow layer (SPEC 9.8, [`crate::slow`]: `slow.a`, `slow.chol`, `slow.init`, all or
-//! none, always F32) with the config keys `slow_hold` and `slow_gain`.
+//! none, always F32) with the config keys `slow_hold` and `slow_gain`. Config keys of semantic
+//! models also give the mode origin (`mode_origin`, SPEC 9.5) and the activity envelope
+//! (`activity_between`, `activity_within`, `activity_tau`, SPEC 9.9, [`crate::activity`]).
 //!
 //! [`read`] validates everything once: header, metadata, the exact set of tensor names, every shape and
 //! dtype, that every value is finite, and the face model's invariants ([`FaceModel::new`]). [`write`]
@@ -18,6 +20,7 @@ use std::collections::BTreeMap;
 
 use serde_json::Value;
 
+use crate::activity::{self, ActivityConfig};
 use crate::error::Error;
 use crate::landmarks::{FRAME, N_POINTS};
 use crate::slow::{self, SlowConfig, SlowWeights};
@@ -524,6 +527,10 @@ pub struct ModelInfo {
     /// in `[0, 1]`, absent = 0; semantic models only): the origin every stream of the model uses unless
     /// [`NoiseSettings::mode_origin`](crate::NoiseSettings::mode_origin) overrides it.
     pub mode_origin: f32,
+    /// The activity envelope's config keys `activity_between`, `activity_within`, `activity_tau` (SPEC
+    /// 9.9; [`ActivityConfig::NONE`] when absent, semantic velocity heads only): a per-row gain on the
+    /// head output when [`ActivityConfig::is_on`].
+    pub activity: ActivityConfig,
 }
 
 impl ModelInfo {
@@ -558,6 +565,7 @@ impl ModelInfo {
             leak: 1.0,
             slow: SlowConfig::default(),
             mode_origin: 0.0,
+            activity: ActivityConfig::NONE,
         }
     }
 }
@@ -842,6 +850,52 @@ fn parse_mode_origin(config_json: &str, config: &ModelConfig) -> Result<f32, Err
     Ok(m)
 }
 
+/// The optional `activity_between` / `activity_within` / `activity_tau` of the config JSON (SPEC 9.9):
+/// numbers in `[0, 2]`, `[0, 2]` (absent = 0) and `[0.04, 600]` (absent = 2); an envelope (either
+/// log-sd nonzero) only for a semantic velocity head.
+fn parse_activity(config_json: &str, config: &ModelConfig) -> Result<ActivityConfig, Error> {
+    let v: Value = serde_json::from_str(config_json).map_err(|e| Error::BadMetadata {
+        key: "config",
+        problem: format!("not JSON ({e})"),
+    })?;
+    let get = |key: &str, lo: f64, hi: f64, default: f64| -> Result<f64, Error> {
+        match v.get(key) {
+            None => Ok(default),
+            Some(x) => x
+                .as_f64()
+                .filter(|n| (lo..=hi).contains(n))
+                .ok_or_else(|| activity::range_error(key, lo, hi, &x.to_string())),
+        }
+    };
+    let a = ActivityConfig {
+        between: get("activity_between", 0.0, activity::MAX_LOG_SD, 0.0)?,
+        within: get("activity_within", 0.0, activity::MAX_LOG_SD, 0.0)?,
+        tau: get(
+            "activity_tau",
+            activity::TAU_RANGE.0,
+            activity::TAU_RANGE.1,
+            activity::DEFAULT_TAU,
+        )?,
+    };
+    check_activity_head(&a, config)?;
+    Ok(a)
+}
+
+/// An envelope that is on needs a semantic velocity head (SPEC 9.9).
+///
+/// Errors: [`Error::BadMetadata`] (key `config`) naming the fix.
+pub(crate) fn check_activity_head(a: &ActivityConfig, config: &ModelConfig) -> Result<(), Error> {
+    if a.is_on() && (!config.state().is_semantic() || config.output() != OutputHead::Velocity) {
+        return Err(Error::BadMetadata {
+            key: "config",
+            problem: "the activity envelope (`activity_between` / `activity_within` > 0, SPEC 9.9) is \
+                      for semantic models with a velocity head: set both to 0 (or re-export without them)"
+                .into(),
+        });
+    }
+    Ok(())
+}
+
 /// The optional `slow_hold` / `slow_gain` of the config JSON (SPEC 9.8): `slow_hold` an integer in
 /// 1..=1000 (absent = 5), `slow_gain` a number in `[0, 4]` (absent = 1).
 fn parse_slow(config_json: &str) -> Result<SlowConfig, Error> {
@@ -1011,6 +1065,7 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
     let leak = parse_leak(meta(m, "config")?, &config)?;
     let slow = parse_slow(meta(m, "config")?)?;
     let mode_origin = parse_mode_origin(meta(m, "config")?, &config)?;
+    let activity = parse_activity(meta(m, "config")?, &config)?;
 
     let expected = config.tensor_shapes();
     let wanted: std::collections::HashSet<&str> =
@@ -1088,6 +1143,7 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         leak,
         slow,
         mode_origin,
+        activity,
     };
     Ok((info, set))
 }
@@ -1243,8 +1299,9 @@ fn network_dtype(dtypes: &[(String, Dtype)]) -> Result<Dtype, Error> {
 
 /// Serialises `tensors` with `info` as a version-2 `headmotion-weights` safetensors file, storing the
 /// network tensors as `dtype` and the face-model and slow-layer tensors as F32. The config JSON gets
-/// `leak` when it is not 1, `mode_origin` when it is not 0 and `slow_hold` / `slow_gain` when `tensors`
-/// hold a slow layer or `info.slow` is not the default.
+/// `leak` when it is not 1, `mode_origin` when it is not 0, `slow_hold` / `slow_gain` when `tensors`
+/// hold a slow layer or `info.slow` is not the default, and `activity_between` / `activity_within` /
+/// `activity_tau` when the envelope is on ([`ActivityConfig::is_on`]).
 ///
 /// Tensors are written in name order; no validation (so tests can write deliberately broken files).
 pub fn write(info: &ModelInfo, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
@@ -1273,6 +1330,11 @@ pub fn write(info: &ModelInfo, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
     if info.slow != SlowConfig::default() || tensors.keys().any(|n| slow::is_slow_tensor(n)) {
         config["slow_hold"] = info.slow.hold.into();
         config["slow_gain"] = serde_json::json!(info.slow.gain);
+    }
+    if info.activity.is_on() {
+        config["activity_between"] = serde_json::json!(info.activity.between);
+        config["activity_within"] = serde_json::json!(info.activity.within);
+        config["activity_tau"] = serde_json::json!(info.activity.tau);
     }
     meta.insert("config", config.to_string());
     meta.insert(

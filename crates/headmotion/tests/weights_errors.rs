@@ -760,3 +760,188 @@ fn latent_on_a_landmark_model_is_refused() {
         other => panic!("latent on landmarks: {other:?}"),
     }
 }
+
+/// `info`'s metadata (version 2, semantic when asked) with the config keys `keys` set.
+fn with_config_keys(
+    info: &ModelInfo,
+    semantic: bool,
+    keys: &[(&str, serde_json::Value)],
+) -> BTreeMap<String, String> {
+    let mut meta = meta_of(info);
+    meta.insert("version".into(), "2".into());
+    if semantic {
+        meta.insert("state".into(), "semantic".into());
+    }
+    let mut c: serde_json::Value = serde_json::from_str(&meta["config"]).unwrap();
+    for (k, v) in keys {
+        c[*k] = v.clone();
+    }
+    meta.insert("config".into(), c.to_string());
+    meta
+}
+
+#[test]
+fn activity_envelope_keys_are_read_validated_and_written_back() {
+    // SPEC 9.9: activity_between / activity_within in [0, 2] (absent 0), activity_tau in [0.04, 600]
+    // (absent 2); the writer emits the three only when the envelope is on
+    use headmotion::ActivityConfig;
+    let (info, t) = tiny_semantic(ModelKind::Rnn);
+    let load = |keys: &[(&str, serde_json::Value)]| {
+        Model::from_bytes(&write_raw(
+            &with_config_keys(&info, true, keys),
+            &t,
+            Dtype::F32,
+        ))
+    };
+    assert_eq!(load(&[]).unwrap().info().activity, ActivityConfig::NONE);
+    let keyed = load(&[
+        ("activity_between", serde_json::json!(0.5)),
+        ("activity_within", serde_json::json!(0.7)),
+        ("activity_tau", serde_json::json!(0.3)),
+    ])
+    .unwrap();
+    let want = ActivityConfig {
+        between: 0.5,
+        within: 0.7,
+        tau: 0.3,
+    };
+    assert_eq!(keyed.info().activity, want);
+    // one log-sd alone is an envelope; integers are numbers; tau defaults to 2
+    let within = load(&[("activity_within", serde_json::json!(1))]).unwrap();
+    assert_eq!(
+        within.info().activity,
+        ActivityConfig {
+            within: 1.0,
+            ..ActivityConfig::NONE
+        }
+    );
+    // the writer: the keys round-trip exactly (f64), and a model without an envelope writes none
+    let mut info2 = info.clone();
+    info2.activity = want;
+    let bytes = write(&info2, &t, Dtype::F32);
+    assert_eq!(
+        Model::from_bytes(&bytes).unwrap().info().activity,
+        want,
+        "round trip"
+    );
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let config = header.metadata().as_ref().unwrap()["config"].clone();
+    assert!(
+        config.contains("\"activity_within\":0.7") && config.contains("\"activity_tau\":0.3"),
+        "{config}"
+    );
+    info2.activity = ActivityConfig {
+        tau: 5.0,
+        ..ActivityConfig::NONE
+    };
+    let bytes = write(&info2, &t, Dtype::F32);
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    assert!(
+        !header.metadata().as_ref().unwrap()["config"].contains("activity"),
+        "an envelope that is off is not written"
+    );
+    for (key, bad) in [
+        ("activity_between", serde_json::json!(-0.1)),
+        ("activity_between", serde_json::json!(2.5)),
+        ("activity_within", serde_json::json!("0.5")),
+        ("activity_within", serde_json::json!(true)),
+        ("activity_within", serde_json::json!(null)),
+        ("activity_tau", serde_json::json!(0.0)),
+        ("activity_tau", serde_json::json!(0.01)),
+        ("activity_tau", serde_json::json!(601)),
+        ("activity_tau", serde_json::json!([2.0])),
+    ] {
+        match load(&[
+            ("activity_within", serde_json::json!(0.5)),
+            (key, bad.clone()),
+        ]) {
+            Err(e @ Error::BadMetadata { key: "config", .. }) => {
+                let s = e.to_string();
+                assert!(
+                    s.contains(&format!("`{key}` must be a number in [")),
+                    "{key} {bad}: {s}"
+                );
+                assert!(s.contains("training.export"), "no fix named: {s}");
+            }
+            other => panic!("{key} = {bad}: {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn activity_envelope_on_a_landmark_or_delta_model_is_refused() {
+    let on = [
+        ("activity_between", serde_json::json!(0.3)),
+        ("activity_tau", serde_json::json!(1.0)),
+    ];
+    let check = |r: Result<Model, Error>, what: &str| match r {
+        Err(e @ Error::BadMetadata { key: "config", .. }) => {
+            let s = e.to_string();
+            assert!(
+                s.contains("semantic models with a velocity head") && s.contains("set both to 0"),
+                "{what}: {s}"
+            );
+        }
+        other => panic!("{what}: {other:?}"),
+    };
+    let (lm, lt) = tiny_rnn();
+    check(
+        Model::from_bytes(&write_raw(
+            &with_config_keys(&lm, false, &on),
+            &lt,
+            Dtype::F32,
+        )),
+        "landmarks",
+    );
+    // a semantic delta head
+    let cfg = match tiny_rnn().0.config {
+        ModelConfig::Rnn(mut c) => {
+            c.output = headmotion::OutputHead::Delta;
+            ModelConfig::Rnn(c)
+        }
+        other => other,
+    }
+    .with_state(headmotion::StateKind::Semantic { modes: 10 });
+    let (di, dt) = (ModelInfo::new(cfg), random_tensors(&cfg, 6));
+    let mut meta = with_config_keys(&di, true, &on);
+    meta.insert("variant".into(), "delta".into());
+    check(
+        Model::from_bytes(&write_raw(&meta, &dt, Dtype::F32)),
+        "delta",
+    );
+    // both log-sds 0 is no envelope: harmless on any model (tau is still range-checked)
+    let off = [
+        ("activity_between", serde_json::json!(0.0)),
+        ("activity_within", serde_json::json!(0)),
+        ("activity_tau", serde_json::json!(3.0)),
+    ];
+    let m = Model::from_bytes(&write_raw(
+        &with_config_keys(&lm, false, &off),
+        &lt,
+        Dtype::F32,
+    ))
+    .unwrap();
+    assert!(!m.info().activity.is_on());
+    assert!(Model::from_bytes(&write_raw(
+        &with_config_keys(&lm, false, &[("activity_tau", serde_json::json!(0.0))]),
+        &lt,
+        Dtype::F32,
+    ))
+    .is_err());
+    // the in-memory builder checks the same
+    let sem = Model::random(tiny_semantic(ModelKind::Rnn).0.config, 1).unwrap();
+    let act = headmotion::ActivityConfig {
+        between: 0.3,
+        within: 0.2,
+        tau: 1.0,
+    };
+    assert_eq!(sem.with_activity(act).unwrap().info().activity, act);
+    assert!(sem
+        .with_activity(headmotion::ActivityConfig { tau: 0.0, ..act })
+        .is_err());
+    let lmodel = Model::random(lm.config, 1).unwrap();
+    assert!(matches!(
+        lmodel.with_activity(act),
+        Err(Error::BadMetadata { key: "config", .. })
+    ));
+}
