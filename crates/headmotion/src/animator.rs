@@ -155,10 +155,11 @@ fn restart_character(gen: &mut Generator, j: usize, c: &mut Character) {
         None,
     );
     // the latent keys (SPEC 9.7): rows 0 and 1 of the character's seed; they also key a slow layer
-    // (SPEC 9.8), which restarts from them at frame 0
+    // (SPEC 9.8) and an activity envelope (SPEC 9.9), which restart from them at frame 0
     let (seed, amp) = (c.seed, c.settings.latent);
     gen.set_latent(j, [latent_key(seed, 0), latent_key(seed, 1)], amp);
     gen.set_slow(j, c.settings.slow);
+    gen.set_activity(j, c.settings.activity);
     publish(gen, j, c);
     c.prev = c.frame; // a (re)start has no motion to interpolate
 }

@@ -29,6 +29,12 @@
 //! [`Generator::state`] is the shown state `T`, [`Generator::token_state`] the token's `S`. With `a = 0`
 //! or no layer, every frame is bit-identical to the plain step.
 //!
+//! Activity envelope (SPEC 9.9, [`activity`](crate::activity)): a model with one multiplies each row's
+//! head output `g` of the step producing frame `t + 1` by the row's gain `e_{t+1}` (amplitude `a` per
+//! pair, [`Generator::set_activity`]; keys from the row's latent key) before the update above, so
+//! `S_{t+1} = C + bound(S_t + e_{t+1} g - C)` (with the leak, slow layer and origin as they are). With
+//! `a = 0` or no envelope, every frame is bit-identical to the plain step.
+//!
 //! Mode origin (SPEC 9.5, optional; [`Generator::set_mode_origin`], `m` in `[0, 1]`, default the
 //! model's own, [`ModelInfo::mode_origin`](crate::weights::ModelInfo::mode_origin), 0 for a file
 //! without the config key): a semantic row's origin is `O = [0, 0, 0, 0, m a_0]` (`a_0 = S_0[4..]`, its own start coefficients). The
@@ -42,6 +48,7 @@
 
 use std::sync::Arc;
 
+use crate::activity::ActivityState;
 use crate::error::{try_zeroed, Error};
 use crate::landmarks::{template_face, FRAME};
 use crate::latent::{ease, latent_key, latent_normals};
@@ -113,6 +120,11 @@ pub struct Generator {
     mode_origin: Vec<f32>,
     origin: Vec<f32>,
     origin_on: Vec<bool>,
+    /// Activity envelope (SPEC 9.9; `None` without one): every row's process, its amplitude `a` and the
+    /// gain `e` of its last step (1 after a start).
+    activity: Option<ActivityState>,
+    act_scale: Vec<f32>,
+    act_gain: Vec<f32>,
 }
 
 fn frame_ref(v: &[f32]) -> &[f32; FRAME] {
@@ -150,6 +162,8 @@ impl Generator {
             None => None,
         };
         let slow_rows = if slow.is_some() { rows * d } else { 0 };
+        let act = model.info().activity;
+        let activity = act.is_on().then(|| ActivityState::new(act, rows));
         // the shown state `T`: with a slow layer or a mode origin it differs from the token's `S`
         let shown_rows = if semantic { rows * d } else { 0 };
         let mut g = Generator {
@@ -182,6 +196,9 @@ impl Generator {
             mode_origin: vec![model.info().mode_origin; rows],
             origin: try_zeroed(shown_rows)?,
             origin_on: vec![false; rows],
+            activity,
+            act_scale: vec![1.0; rows],
+            act_gain: vec![1.0; rows],
             model,
         };
         let start: [f32; FRAME] = if semantic {
@@ -223,9 +240,9 @@ impl Generator {
 
     /// Sets the latent keys of pair `pair`'s rows and the amplitude of their latent (`scale`, clamped
     /// to `[0, 4]`, NaN = 1). Latent models (SPEC 9.7) restart their latent at the pair's current
-    /// frame. The keys also key a slow layer (SPEC 9.8): at frame 0 (right after
-    /// [`Generator::start_pair`]) the layer restarts from the new keys, as if started with them; later
-    /// its process continues and only the knots not drawn yet use them. [`Generator::start_pair`]
+    /// frame. The keys also key a slow layer (SPEC 9.8) and an activity envelope (SPEC 9.9): at frame 0
+    /// (right after [`Generator::start_pair`]) they restart from the new keys, as if started with them;
+    /// later their processes continue and only the draws not made yet use them. [`Generator::start_pair`]
     /// keeps the keys and amplitude a pair has (initially `latent_key(0, row)` and 1). Panics if
     /// `pair >= rows / 2`.
     pub fn set_latent(&mut self, pair: usize, keys: [u64; 2], scale: f32) {
@@ -242,7 +259,47 @@ impl Generator {
                     st.rekey(r, key);
                 }
             }
+            if let Some(st) = self.activity.as_mut() {
+                if self.frame[r] == 0 {
+                    st.start(r, key);
+                } else {
+                    st.rekey(r, key);
+                }
+            }
         }
+    }
+
+    /// Sets the amplitude `a` of pair `pair`'s activity envelope (SPEC 9.9; `scale` clamped to `[0, 4]`,
+    /// NaN = 1; 0 = off, 1 = as trained). It takes effect at once: the next step's gain uses it (the
+    /// rows' level and AR(1) do not depend on `a`, so the gains from then on are those of a stream
+    /// started with it). [`Generator::start_pair`] keeps it (initially 1). No effect without an
+    /// envelope. Panics if `pair >= rows / 2`.
+    pub fn set_activity(&mut self, pair: usize, scale: f32) {
+        let scale = sanitize_scale(scale);
+        self.act_scale[2 * pair] = scale;
+        self.act_scale[2 * pair + 1] = scale;
+    }
+
+    /// The activity amplitude `a` of row `r` ([`Generator::set_activity`]).
+    pub fn activity_scale(&self, r: usize) -> f32 {
+        self.act_scale[r]
+    }
+
+    /// Whether the model has an activity envelope (SPEC 9.9).
+    pub fn has_activity(&self) -> bool {
+        self.activity.is_some()
+    }
+
+    /// The activity gain `e` row `r`'s last step multiplied its head output by (1 after a start and for
+    /// `a = 0`); `None` without an envelope.
+    pub fn activity_gain(&self, r: usize) -> Option<f32> {
+        self.activity.as_ref()?;
+        Some(self.act_gain[r])
+    }
+
+    /// The activity envelope's per-row process (SPEC 9.9; `None` without one).
+    pub fn activity_state(&self) -> Option<&ActivityState> {
+        self.activity.as_ref()
     }
 
     /// Sets the amplitude `a` of pair `pair`'s slow layer (SPEC 9.8; `scale` clamped to `[0, 4]`, NaN =
@@ -336,7 +393,8 @@ impl Generator {
     /// `P_r = P(refs[k])`, `S_0 = s(x_0; P_r)`, `V_0 = S_0 - s(x_0 - v_0; P_r)`, `I = y(x_0) - B a(x_0)`,
     /// `S_ref = S_0`. At inference the partner row's reference is the character's reference face.
     ///
-    /// A slow layer restarts from the rows' current latent keys (its offset of frame 0 is 0). With a mode
+    /// A slow layer and an activity envelope restart from the rows' current latent keys (the slow offset
+    /// of frame 0 is 0). With a mode
     /// origin `m` ([`Generator::set_mode_origin`]) a semantic row's token is `[S_0 - O, V_0]` and
     /// `S_ref = S_0 - O`, `O = [0, 0, 0, 0, m S_0[4..]]`; `encode.state0` taps `S_0` itself.
     ///
@@ -401,6 +459,10 @@ impl Generator {
                 st.start(w, r, self.lat_key[r]);
                 self.slow_off[r * d..(r + 1) * d].fill(0.0);
             }
+            if let Some(st) = self.activity.as_mut() {
+                st.start(r, self.lat_key[r]);
+                self.act_gain[r] = 1.0;
+            }
         }
         if let (Some(t), Some(_)) = (tap.as_mut(), fm) {
             let rows = |f: &dyn Fn(usize) -> Vec<f32>| [f(r0), f(r0 + 1)].concat();
@@ -441,7 +503,8 @@ impl Generator {
     /// network's stages, `head`, then `state (rows, D)` and `state_vel (rows, D)` (the token's), the head
     /// output under `velocity`, for a slow model `slow (rows, D)` (the offset `o_{t+1}`) and `shown
     /// (rows, D)` (`T`), `pos (rows, 136)` (the landmark frames) and, for semantic models, `engaged
-    /// (rows)` (1 or 0).
+    /// (rows)` (1 or 0). A model with an activity envelope taps, right after the network's `head`, `head`
+    /// again with the gain applied (`e g`, what Python traces as `head`) and `activity (rows)` (`e_{t+1}`).
     pub fn step_tapped(&mut self, mut tap: Tap<'_>) {
         let _ftz = crate::kernels::fpenv::FlushDenormals::new(); // subnormals are slow; restored on return
         if let Some(t) = tap.as_mut() {
@@ -466,6 +529,9 @@ impl Generator {
                 s.step(w, tokens, &mut self.out, &mut tap)
             }
             _ => unreachable!("state built from this model"),
+        }
+        if self.activity.is_some() {
+            self.apply_activity(&mut tap);
         }
         let head = self.model.info().config.output();
         let d = self.d;
@@ -590,6 +656,30 @@ impl Generator {
                 t("engaged", &self.out[..self.rows]);
             }
             t("pos", &self.pos);
+        }
+    }
+
+    /// The activity envelope (SPEC 9.9): multiplies every row's head output `g` by its gain `e_{t+1}`
+    /// (rows with `a = 0` keep `g` as it is; their process still moves on), then taps `head` and
+    /// `activity`.
+    fn apply_activity(&mut self, tap: &mut Tap<'_>) {
+        let Some(st) = self.activity.as_mut() else {
+            return;
+        };
+        let d = self.d;
+        for r in 0..self.rows {
+            let a = self.act_scale[r];
+            let e = st.gain(r, self.frame[r] + 1, a);
+            self.act_gain[r] = e;
+            if a != 0.0 {
+                for g in &mut self.out[r * d..(r + 1) * d] {
+                    *g *= e;
+                }
+            }
+        }
+        if let Some(t) = tap.as_mut() {
+            t("head", &self.out[..self.rows * d]);
+            t("activity", &self.act_gain);
         }
     }
 
@@ -727,7 +817,7 @@ impl Generator {
     }
 }
 
-/// `scale` clamped to `[0, 4]`, NaN = 1 (the latent and slow amplitudes).
+/// `scale` clamped to `[0, 4]`, NaN = 1 (the latent, slow and activity amplitudes).
 fn sanitize_scale(scale: f32) -> f32 {
     if scale.is_nan() {
         1.0

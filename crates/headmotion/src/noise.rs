@@ -15,7 +15,7 @@ use crate::landmarks::{mirror_frame, FRAME, N_POINTS};
 
 /// The augmentation settings of one character. `Default` is SPEC 6: `flip_prob 0.5, rescale_min 0.8,
 /// translate 1.0, init_vel 0.01`, a latent amplitude of 1 (SPEC 9.7), a slow-layer amplitude of 1
-/// (SPEC 9.8) and the model's own mode origin (SPEC 9.5).
+/// (SPEC 9.8), an activity amplitude of 1 (SPEC 9.9) and the model's own mode origin (SPEC 9.5).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NoiseSettings {
     /// Probability that the partner is the mirrored reference, in `[0, 1]`.
@@ -32,6 +32,10 @@ pub struct NoiseSettings {
     /// Amplitude `a` of a slow model's sway layer (SPEC 9.8), in `[0, 4]`: 1 is as trained, 0 turns it
     /// off (frames bit-identical to the model without it). Models without one ignore it.
     pub slow: f32,
+    /// Amplitude `a` of a model's activity envelope (SPEC 9.9), in `[0, 4]`: how much characters differ
+    /// in liveliness and move in bursts; 1 is as shipped, 0 turns it off (frames bit-identical to the
+    /// model without it). Models without one ignore it.
+    pub activity: f32,
     /// Mode origin `m` of a semantic model (SPEC 9.5), in `[0, 1]`: the share of the face's own start
     /// coefficients the generator measures the expression modes from. `None` (the default) is the
     /// model's own, the one it was trained with (its config key `mode_origin`,
@@ -50,6 +54,7 @@ impl Default for NoiseSettings {
             init_vel: 0.01,
             latent: 1.0,
             slow: 1.0,
+            activity: 1.0,
             mode_origin: None,
         }
     }
@@ -57,7 +62,7 @@ impl Default for NoiseSettings {
 
 impl NoiseSettings {
     /// No randomness at all: no flip, no rescale, no translation, zero initial velocity, no latent, no
-    /// slow sway. The mode origin is the model's own (not a source of randomness).
+    /// slow sway, no activity envelope. The mode origin is the model's own (not a source of randomness).
     pub const NONE: NoiseSettings = NoiseSettings {
         flip_prob: 0.0,
         rescale_min: 1.0,
@@ -65,6 +70,7 @@ impl NoiseSettings {
         init_vel: 0.0,
         latent: 0.0,
         slow: 0.0,
+        activity: 0.0,
         mode_origin: None,
     };
 
@@ -88,6 +94,7 @@ impl NoiseSettings {
             init_vel: fix(self.init_vel, d.init_vel, 0.0, 1.0),
             latent: fix(self.latent, d.latent, 0.0, 4.0),
             slow: fix(self.slow, d.slow, 0.0, 4.0),
+            activity: fix(self.activity, d.activity, 0.0, 4.0),
             mode_origin: self
                 .mode_origin
                 .filter(|m| !m.is_nan())
@@ -233,6 +240,7 @@ mod tests {
             init_vel: f32::INFINITY,
             latent: f32::NAN,
             slow: f32::NAN,
+            activity: f32::NAN,
             mode_origin: Some(f32::NAN),
         }
         .sanitized();
@@ -245,9 +253,20 @@ mod tests {
                 init_vel: 1.0,
                 latent: 1.0,
                 slow: 1.0,
+                activity: 1.0,
                 mode_origin: None,
             }
         );
+        let act = |a: f32| {
+            NoiseSettings {
+                activity: a,
+                ..NoiseSettings::default()
+            }
+            .sanitized()
+            .activity
+        };
+        assert_eq!((act(9.0), act(-1.0), act(0.5)), (4.0, 0.0, 0.5));
+        assert_eq!(NoiseSettings::NONE.activity, 0.0);
         let with = |m: Option<f32>| NoiseSettings {
             mode_origin: m,
             ..NoiseSettings::default()

@@ -226,6 +226,7 @@ fn animator_streams_in_face_coordinates_and_resets() {
         init_vel: 0.0,
         latent: 9.0,
         slow: -2.0,
+        activity: 7.5,
         mode_origin: Some(f32::NAN),
     });
     assert_eq!(a.settings(), NoiseSettings::default());
@@ -239,6 +240,7 @@ fn animator_streams_in_face_coordinates_and_resets() {
             init_vel: 0.0,
             latent: 4.0,
             slow: 0.0,
+            activity: 4.0,
             mode_origin: None,
         }
     );
@@ -260,6 +262,7 @@ fn extreme_settings_and_long_streams_stay_finite() {
         init_vel: 1e9,
         latent: f32::NEG_INFINITY,
         slow: f32::INFINITY,
+        activity: f32::INFINITY,
         mode_origin: Some(f32::INFINITY),
     };
     let mut a = Animator::new(model, &pixel_face(0.0), u64::MAX, extreme).unwrap();
