@@ -94,6 +94,11 @@ FIXTURES = [
     # the weights carry it (config key `mode_origin`) and the run uses the model's own (no setting)
     FixtureSpec("rnn-semantic-origin", "suhmo-rnn", 37, {"leak": 0.9, "mode_origin": 0.5}, head_scale=0.01,
                 semantic=True),
+    # the activity envelope (SPEC 9.9): a per-row gain on the head output (a fast tau, so the 120 frames see
+    # it vary), on a leaky RNN with a latent and a slow layer (the gain acts before both)
+    FixtureSpec("rnn-semantic-activity", "suhmo-rnn", 38,
+                {"leak": 0.95, "latent": 3, "latent_hold": 7, "activity_between": 0.5, "activity_within": 0.7,
+                 "activity_tau": 0.3}, head_scale=0.01, semantic=True, slow=1.5),
 ]
 FACE_MODEL = ROOT / "assets" / "state" / "face_model.safetensors"
 """The committed face model (``python -m training.state fit``) the semantic fixtures use."""
@@ -251,6 +256,20 @@ def _slow_meta(spec: FixtureSpec) -> dict:
     return {"slow_scale": str(NOISE.slow), "latent_keys": json.dumps(keys)}
 
 
+def _activity_meta(gen: models.Generator, spec: FixtureSpec) -> dict:
+    """Activity-envelope models (SPEC 9.9): the amplitude ``a`` of the run; keys follow the latent keys."""
+    if not gen.cfg.has_activity:
+        return {}
+    keys = [str(int(models.latent_key(spec.seed, r))) for r in range(2)]
+    return {"activity_scale": str(NOISE.activity), "latent_keys": json.dumps(keys)}
+
+
+def _noise_meta(gen: models.Generator, spec: FixtureSpec) -> dict:
+    """The settings of a K = 1 run, without the amplitudes of parts the model lacks (slow layer, activity)."""
+    drop = {k for k, has in (("slow", spec.slow), ("activity", gen.cfg.has_activity)) if not has}
+    return {k: v for k, v in asdict(NOISE).items() if k not in drop}
+
+
 def _origin_meta(gen: models.Generator) -> dict:
     """Mode-origin models (SPEC 9.5): the ``m`` of the run, the model's own (its config key ``mode_origin``;
     the run passes no setting, so a replay with the default gets it)."""
@@ -268,10 +287,9 @@ def _k1(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, w
     d = anim.draws
     draws = {"flip": d["flip"], "rescale": float(d["rescale"]), "offset": [float(v) for v in d["offset"]],
              "vel": [[float(v) for v in row] for row in d["vel"]]}
-    noise = {k: v for k, v in asdict(NOISE).items() if k != "slow" or spec.slow}
-    extra = {"seed": str(spec.seed), "noise": json.dumps(noise), "draws": json.dumps(draws),
+    extra = {"seed": str(spec.seed), "noise": json.dumps(_noise_meta(gen, spec)), "draws": json.dumps(draws),
              "about": "ReferenceAnimator run: row 0 the reference face, row 1 its augmented partner",
-             **_latent_meta(gen, spec), **_slow_meta(spec), **_origin_meta(gen)}
+             **_latent_meta(gen, spec), **_slow_meta(spec), **_origin_meta(gen), **_activity_meta(gen, spec)}
     return _write_fixture(path, weights, {"frames": anim.frames, "vel0": anim.vel0}, trace, None,
                           torch.stack(frames, 1), 1, extra, _semantic_outputs(gen, anim.stream, states, anim.ref))
 
@@ -296,7 +314,7 @@ def _k3(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, w
             states.append(stream.shown.clone())
         frames = torch.stack(frames, 1)
     extra = {"seed": str(spec.seed), "about": "K = 3 teacher forcing on a drifting, jittered copy of the pair",
-             **_latent_meta(gen, spec), **_slow_meta(spec)}
+             **_latent_meta(gen, spec), **_slow_meta(spec), **_activity_meta(gen, spec)}
     return _write_fixture(path, weights, {"frames": frames_obs, "vel0": v0}, trace, recon, frames, 3, extra,
                           _semantic_outputs(gen, stream, states, ref_t))
 
@@ -426,6 +444,9 @@ def _readme(table, out: Path) -> str:
         "`mode_origin` and the run passes no setting (the model's own), recorded as the `mode_origin` metadata;",
         "per traced step `state` is the token (measured from the origin `[0, m a_0]`) and `shown` the bounded",
         "state the frame shows, `encode.state0` and `output.states` are absolute.",
+        "Activity fixtures (`*-activity*`, SPEC 9.9: config `activity_between` / `activity_within` / `activity_tau`):",
+        "per traced step `activity` (2, 1), the gain e_{t+1} of each row, and `head` with the gain applied; the",
+        "amplitude is the `activity_scale` metadata, the keys the `latent_keys` metadata.",
         "`noise-pair.fixture.safetensors`: Python's partner augmentation for given draws;",
         "`face-norm.fixture.safetensors`: SPEC 2 normalisation of faces in pixels (see their `about`).",
         "",

@@ -220,7 +220,8 @@ def test_fixture_set_is_complete():
         assert (fixtures.DEFAULT_OUT / f"{spec.name}.safetensors").is_file()
     total = sum(p.stat().st_size for p in fixtures.DEFAULT_OUT.iterdir())
     # 4.4 MB with the latent fixtures, 5.7 MB with the shipped Transformer head sizes (E 64, 1.3 MB),
-    # 6.6 MB with the slow and mode-origin fixtures (rnn-semantic-origin: 0.23 MB)
+    # 6.6 MB with the slow and mode-origin fixtures (rnn-semantic-origin: 0.23 MB), 6.8 MB with the activity
+    # envelope's (rnn-semantic-activity: 0.23 MB)
     assert total < 7e6, f"fixture folder grew to {total / 1e6:.1f} MB"
 
 
@@ -243,8 +244,10 @@ def test_fixture_replays(path):
     if "latent_keys" in meta:                         # latent / slow models (SPEC 9.7-9.8): the rows' keys
         latent = dict(latent_keys=np.array([int(k) for k in json.loads(meta["latent_keys"])], np.uint64),
                       latent_scale=float(meta.get("latent_scale", 1.0)),
-                      slow_scale=float(meta.get("slow_scale", 1.0)))
+                      slow_scale=float(meta.get("slow_scale", 1.0)),
+                      activity_scale=float(meta.get("activity_scale", 1.0)))
     assert (gen.slow_layer is not None) == ("slow_scale" in meta)
+    assert gen.cfg.has_activity == ("activity_scale" in meta)      # the activity envelope (SPEC 9.9)
     # the mode origin (SPEC 9.5, issue 27 item 5): the weights' own config key; the replay passes none
     assert float(meta.get("mode_origin", 0.0)) == gen.cfg.mode_origin
     with torch.no_grad():

@@ -151,6 +151,10 @@ fn replay(model: Arc<Model>, fx: &Fixture) -> Replay {
         .meta
         .get("slow_scale")
         .map(|s| s.parse().expect("slow_scale"));
+    let activity_scale: Option<f32> = fx
+        .meta
+        .get("activity_scale")
+        .map(|s| s.parse().expect("activity_scale"));
     // mode-origin fixtures (SPEC 9.5): `mode_origin` is the m the run used. The generator starts with
     // the model's own (its config key), so a keyed model replays with no setting at all; only another
     // m (an override) is set, before the start it applies at
@@ -182,6 +186,9 @@ fn replay(model: Arc<Model>, fx: &Fixture) -> Replay {
     }
     if let Some(a) = slow_scale {
         gen.set_slow(0, a);
+    }
+    if let Some(a) = activity_scale {
+        gen.set_activity(0, a);
     }
     let step = |gen: &mut Generator, t: usize, taps: &mut HashMap<String, Vec<f32>>| {
         if t < 2 {
@@ -547,6 +554,45 @@ fn rnn_semantic_mode_origin() {
     check_fixture("rnn-semantic-origin");
 }
 
+/// The activity-envelope fixture (SPEC 9.9): its weights carry the three config keys, it traces
+/// `activity` for both steps, and Python's gains are what [`headmotion::activity::ActivityState`]
+/// computes from the fixture's keys (bit for bit); then it replays like every semantic fixture.
+#[test]
+fn rnn_semantic_activity() {
+    use headmotion::activity::ActivityState;
+    let name = "rnn-semantic-activity";
+    let fx = read_fixture(name);
+    let model = Model::load(fixtures_dir().join(&fx.meta["weights"])).unwrap();
+    let cfg = model.info().activity;
+    assert!(cfg.is_on(), "{name}: the weights carry the envelope");
+    assert_eq!(
+        (cfg.between, cfg.within, cfg.tau),
+        (0.5, 0.7, 0.3),
+        "the config keys as Python wrote them"
+    );
+    let a: f32 = fx.meta["activity_scale"].parse().unwrap();
+    let keys: Vec<String> = serde_json::from_str(&fx.meta["latent_keys"]).unwrap();
+    let mut st = ActivityState::new(cfg, 2);
+    for (r, k) in keys.iter().enumerate() {
+        st.start(r, k.parse().unwrap());
+    }
+    let stages: Vec<String> = serde_json::from_str(&fx.meta["stages"]).unwrap();
+    for t in 0..2u64 {
+        let stage = format!("step{t}.activity");
+        assert!(stages.contains(&stage), "{name}: stage {stage} missing");
+        let (shape, want) = &fx.tensors[&stage];
+        assert_eq!(shape, &vec![2, 1], "{stage}");
+        let got: Vec<f32> = (0..2).map(|r| st.gain(r, t + 1, a)).collect();
+        assert_eq!(
+            got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            want.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            "{stage}: got {got:?}, Python {want:?}"
+        );
+        assert!(want.iter().all(|e| *e != 1.0), "{stage}: the gain is on");
+    }
+    check_fixture(name);
+}
+
 /// Every fixture whose weights are semantic is replayed, including ones added after this list was
 /// written (so a new semantic fixture is compared stage by stage without editing this file).
 #[test]
@@ -591,6 +637,7 @@ fn noise_pair_matches_python_make_pair() {
             init_vel: st[3],
             latent: 1.0,
             slow: 1.0,
+            activity: 1.0,
             mode_origin: None,
         };
         let flipped = t("draws.flip")[i] > 0.5;
@@ -698,6 +745,7 @@ fn every_fixture_in_the_folder_is_tested() {
         "rnn-semantic-slow-k3",
         "transformer-semantic-slow",
         "rnn-semantic-origin",
+        "rnn-semantic-activity",
         "noise-pair",
         "face-norm",
     ];
