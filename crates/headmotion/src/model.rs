@@ -3,11 +3,11 @@
 use std::path::Path;
 use std::sync::Arc;
 
+use crate::activity::ActivityConfig;
 use crate::error::Error;
 use crate::kernels::attention::KvStorage;
 use crate::kernels::linear::{KernelPath, PackedLinear, WeightStorage};
 use crate::rnn::RnnWeights;
-use crate::activity::ActivityConfig;
 use crate::slow::{SlowConfig, SlowWeights};
 use crate::state::FaceModel;
 use crate::transformer::TransformerWeights;
