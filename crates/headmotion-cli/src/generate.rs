@@ -406,6 +406,20 @@ fn mode_origin_line(model: &headmotion::Model) -> String {
     }
 }
 
+/// The `activity:` line of [`model_info`] (SPEC 9.9): the envelope's config keys `activity_between`,
+/// `activity_within`, `activity_tau`, or `none`.
+fn activity_line(model: &headmotion::Model) -> String {
+    let a = model.info().activity;
+    if !a.is_on() {
+        return "none".to_string();
+    }
+    format!(
+        "between {} within {} tau {} s (log-sds of the level between characters and within a stream, \
+         its time constant; --activity scales it)",
+        a.between, a.within, a.tau
+    )
+}
+
 /// A multi-line description of a model file's metadata.
 ///
 /// # Errors
@@ -462,8 +476,9 @@ pub fn model_info(path: &Path) -> Result<String, Error> {
         ),
     };
     let origin = mode_origin_line(&model);
+    let activity = activity_line(&model);
     Ok(format!(
-        "file:        {}\nkind:        {}\nvariant:     {}\nablation:    {ablation}\nstate:       {state}\nslow layer:  {slow}\nmode origin: {origin}\nconfig:      {}\n\
+        "file:        {}\nkind:        {}\nvariant:     {}\nablation:    {ablation}\nstate:       {state}\nslow layer:  {slow}\nmode origin: {origin}\nactivity:    {activity}\nconfig:      {}\n\
          face_size:   {}\ndtype:       {:?}\nparameters:  {params} ({bytes} bytes on disk)\n\
          cost:        {} multiply-adds per character-frame (x2 rows)\ntrain:       {}",
         path.display(),

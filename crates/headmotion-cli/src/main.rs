@@ -139,6 +139,11 @@ struct GenerateArgs {
     #[arg(long, allow_negative_numbers = true, value_name = "A", default_value_t = headmotion::NoiseSettings::default().slow,
           value_parser = range_f32(0.0, 4.0))]
     slow: f32,
+    /// Amplitude of the activity envelope, SPEC 9.9: 1 as shipped, 0 off (up to 4); models without
+    /// one ignore it
+    #[arg(long, allow_negative_numbers = true, value_name = "A", default_value_t = headmotion::NoiseSettings::default().activity,
+          value_parser = range_f32(0.0, 4.0))]
+    activity: f32,
     /// Read the expression modes from this share of the face's own (0 to 1; 0.5 keeps unusual faces
     /// themselves). Absent = the model's own mode origin, the one it was trained with (0 for a model
     /// without one, see `headmotion info`); landmark models ignore it
@@ -271,6 +276,7 @@ fn cmd_generate(a: GenerateArgs, assets: Option<PathBuf>) -> Result<(), Failure>
             init_vel: a.init_vel,
             latent: a.latent,
             slow: a.slow,
+            activity: a.activity,
             mode_origin: a.mode_origin,
         },
         assets,

@@ -655,6 +655,69 @@ fn slow_layer_info_and_amplitude() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// A model with an activity envelope (SPEC 9.9): `info` prints its three config keys (`none` without
+/// one), `--activity` sets its amplitude (0 = the frames of the model without it), models without one
+/// ignore it.
+#[test]
+fn activity_envelope_info_and_amplitude() {
+    let model = "tests/fixtures/rnn-semantic-activity.safetensors";
+    let o = run(&["info", model]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("activity:    between 0.5 within 0.7 tau 0.3 s"),
+        "{text}"
+    );
+    let o = run(&["info", "tests/fixtures/rnn-semantic.safetensors"]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("activity:    none"));
+    let help = run(&["generate", "--help"]);
+    let text = String::from_utf8_lossy(&help.stdout);
+    assert!(
+        text.contains("Amplitude of the activity envelope, SPEC 9.9: 1 as shipped, 0 off"),
+        "{text}"
+    );
+    let dir = tmp("activity");
+    let gen = |model: &str, a: &str| {
+        let out = dir.join(format!("act-{}-{a}.npy", model.len()));
+        let o = run(&[
+            "generate",
+            "--model",
+            model,
+            "--frames",
+            "30",
+            "--activity",
+            a,
+            "--out",
+            s(&out),
+        ]);
+        assert!(o.status.success(), "--activity {a}: {}", stderr(&o));
+        std::fs::read(&out).unwrap()
+    };
+    let (off, on, loud) = (gen(model, "0"), gen(model, "1"), gen(model, "2"));
+    assert_ne!(off, on, "the envelope changes the motion");
+    assert_ne!(on, loud);
+    assert_eq!(on, gen(model, "1"), "seeded: the same bytes again");
+    let plain = "tests/fixtures/rnn-semantic.safetensors";
+    assert_eq!(
+        gen(plain, "0"),
+        gen(plain, "3"),
+        "models without one ignore it"
+    );
+    let o = run(&[
+        "generate",
+        "--model",
+        model,
+        "--frames",
+        "5",
+        "--activity",
+        "5",
+        "--out",
+        s(&dir.join("x.npy")),
+    ]);
+    assert!(!o.status.success(), "--activity 5 is out of range");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// `--mode-origin` (SPEC 9.5, issue 27 item 5): absent is the model's own (its config key; 0 for a file
 /// without it), 0.5 moves a semantic face, a landmark model ignores it; `info` prints the model's own.
 #[test]
