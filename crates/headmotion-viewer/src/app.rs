@@ -233,6 +233,13 @@ impl ViewerApp {
             .is_some_and(|m| m.slow_layer().is_some())
     }
 
+    /// Whether the loaded model has an activity envelope (SPEC 9.9; the viewer then enables its slider).
+    pub fn model_has_activity(&self) -> bool {
+        self.model
+            .as_ref()
+            .is_some_and(|m| m.info().activity.is_on())
+    }
+
     /// The loaded model's own mode origin (SPEC 9.5, its config key `mode_origin`; 0 without one) for a
     /// semantic model, `None` for a landmark model or none loaded (the viewer then disables its slider).
     pub fn model_mode_origin(&self) -> Option<f32> {
@@ -240,6 +247,33 @@ impl ViewerApp {
             .as_ref()
             .filter(|m| m.state().is_semantic())
             .map(|m| m.info().mode_origin)
+    }
+
+    /// The "Activity" slider (SPEC 9.9) on `s.activity` (0..4): the amplitude of the model's activity
+    /// envelope. Disabled, and says so, for a model without one. True when it changed `s`.
+    fn activity_slider(&self, ui: &mut egui::Ui, s: &mut NoiseSettings) -> bool {
+        let has = self.model_has_activity();
+        let (label, tip) = if has {
+            (
+                "Activity",
+                "How much characters differ in liveliness and move in bursts: 0 = every character \
+                 moves evenly, 1 = as shipped, above 1 the differences and bursts grow.",
+            )
+        } else {
+            (
+                "Activity (model has none)",
+                "How much characters differ in liveliness and move in bursts (0 = every character \
+                 moves evenly, 1 = as shipped): this model has no activity envelope, so the slider \
+                 does nothing.",
+            )
+        };
+        ui.add_enabled(
+            has,
+            egui::Slider::new(&mut s.activity, 0.0..=4.0).text(label),
+        )
+        .on_hover_text(tip)
+        .on_disabled_hover_text(tip)
+        .changed()
     }
 
     /// The "Mode origin" slider (SPEC 9.5) on `s`: it shows the override, or the model's own while there
@@ -978,6 +1012,7 @@ impl ViewerApp {
             .on_hover_text(slow_tip)
             .on_disabled_hover_text(slow_tip)
             .changed();
+        changed |= self.activity_slider(ui, &mut s);
         changed |= self.mode_origin_slider(ui, &mut s);
         if ui.button("Default noise").clicked() {
             s = NoiseSettings::default();

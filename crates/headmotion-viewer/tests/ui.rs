@@ -151,6 +151,7 @@ fn every_slider_explains_itself_on_hover() {
         ("Translation range", "free room"),
         ("Initial velocity", "random speed"),
         ("Slow sway (model has none)", "has none"),
+        ("Activity (model has none)", "no activity envelope"),
         ("Mode origin (landmark model)", "no expression modes"),
         ("Playback speed", "25 fps"),
         ("Characters", "batched crowd step"),
@@ -189,6 +190,57 @@ fn slow_sway_slider_drives_a_slow_model() {
     assert_eq!(h.state().live_settings().unwrap().slow, 0.5);
     h.run_steps(5);
     assert!(h.state().error().is_none(), "{:?}", h.state().error());
+}
+
+#[test]
+fn activity_slider_drives_a_model_with_an_envelope() {
+    // a model with an activity envelope (SPEC 9.9) enables the slider at 1; its value reaches the
+    // animator, "Default noise" brings 1 back
+    let root = fixture_root("activity");
+    let fx = repo_root().join("tests").join("fixtures");
+    for m in std::fs::read_dir(root.0.join("assets/models")).unwrap() {
+        std::fs::remove_file(m.unwrap().path()).unwrap();
+    }
+    std::fs::copy(
+        fx.join("rnn-semantic-activity.safetensors"),
+        root.0
+            .join("assets/models/rnn-semantic-activity.safetensors"),
+    )
+    .unwrap();
+    let mut h = harness(ViewerApp::new(Some(root.0.clone())));
+    assert!(h.state().model_has_activity(), "{:?}", h.state().error());
+    let node = h.get_by_role_and_label(Role::Slider, "Activity");
+    let text = node.accesskit_node().description().unwrap_or_default();
+    assert!(
+        text.contains("differ in liveliness and move in bursts")
+            && text.contains("0 = every character moves evenly")
+            && text.contains("1 = as shipped"),
+        "{text:?}"
+    );
+    assert!(!node.accesskit_node().is_disabled());
+    assert_eq!(node.accesskit_node().numeric_value(), Some(1.0));
+    node.set_value_accesskit(0.0);
+    h.step();
+    assert_eq!(h.state().live_settings().unwrap().activity, 0.0);
+    h.run_steps(3);
+    h.get_by_role_and_label(Role::Slider, "Activity")
+        .set_value_accesskit(2.5);
+    h.step();
+    assert_eq!(h.state().live_settings().unwrap().activity, 2.5);
+    h.get_by_label("Default noise").click();
+    h.step();
+    assert_eq!(h.state().live_settings().unwrap().activity, 1.0);
+    h.run_steps(5);
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+}
+
+#[test]
+fn activity_slider_is_disabled_for_a_model_without_an_envelope() {
+    let root = fixture_root("activity-none");
+    let h = harness(ViewerApp::new(Some(root.0.clone())));
+    assert!(!h.state().model_has_activity());
+    let node = h.get_by_role_and_label(Role::Slider, "Activity (model has none)");
+    assert!(node.accesskit_node().is_disabled());
 }
 
 #[test]
