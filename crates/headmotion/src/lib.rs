@@ -29,8 +29,10 @@
 //! often the bound engaged per character ([`Crowd::bound_engaged`]), which a good model almost never
 //! does. A semantic model may also carry a slow sway layer ([`slow`], SPEC 9.8): a small VAR process
 //! at 5 knots per second per row, added to the state before the bound, whose amplitude is the noise
-//! setting [`NoiseSettings::slow`] (0 = off, frames bit-identical to the model without it). Frames are
-//! also offered as [`glam::Vec2`] points:
+//! setting [`NoiseSettings::slow`] (0 = off, frames bit-identical to the model without it), and an
+//! activity envelope ([`activity`], SPEC 9.9): a per-row gain on a velocity head's output, so
+//! characters differ in liveliness and move in bursts, scaled by [`NoiseSettings::activity`] (0 = off,
+//! likewise bit-identical). Frames are also offered as [`glam::Vec2`] points:
 //!
 //! ```
 //! use std::sync::Arc;
@@ -57,7 +59,7 @@
 //! Layers: [`kernels`] (free functions over slices, each with a naive reference) -> [`weights`] (the
 //! versioned safetensors format, versions 1 and 2) -> [`Model`] (validated packed weights; [`rnn`],
 //! [`transformer`], and for semantic models the [`FaceModel`] of [`state`]: alignment, encoding,
-//! decoding, bounds; and an optional [`slow`] layer) -> [`Generator`] (batched model-space stepping
+//! decoding, bounds; and an optional [`slow`] layer and [`activity`] envelope) -> [`Generator`] (batched model-space stepping
 //! in the model's state, teacher forcing, bound counts, taps for parity tests) -> [`Crowd`] /
 //! [`Animator`] (faces, seeds, augmentation noise, face coordinates). `bench` (cargo feature `bench`) measures all of it.
 
