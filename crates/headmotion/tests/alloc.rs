@@ -54,7 +54,8 @@ fn stepping_allocates_nothing() {
             StateKind::Semantic { modes: 24 },
             false,
         ),
-        // a slow layer (SPEC 9.8) steps in its preallocated state too (a knot every 2 frames)
+        // a slow layer (SPEC 9.8) and an activity envelope (SPEC 9.9) step in their preallocated
+        // state too (a knot every 2 frames)
         (ModelKind::Rnn, StateKind::Semantic { modes: 24 }, true),
     ] {
         let mut cfg = ModelConfig::cpu(kind).with_state(state);
@@ -66,6 +67,12 @@ fn stepping_allocates_nothing() {
             let layer = headmotion::SlowWeights::random(3, 8, 1);
             let config = headmotion::SlowConfig { hold: 2, gain: 1.0 };
             model = model.with_slow_layer(Some(layer), config).unwrap();
+            let act = headmotion::ActivityConfig {
+                between: 0.5,
+                within: 0.7,
+                tau: 0.3,
+            };
+            model = model.with_activity(act).unwrap();
         }
         let model = Arc::new(model);
         let face = Face::normalised(&template_face()).unwrap();
