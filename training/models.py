@@ -1456,7 +1456,8 @@ class ReferenceAnimator:
         with torch.no_grad():
             self.stream, _ = gen.begin(self.frames, self.vel0, trace, trace_steps, ref=self.ref,
                                        latent_keys=keys, latent_scale=settings.latent, slow_scale=settings.slow,
-                                       mode_origin=mode_origin, bound_origin=bound_origin)
+                                       mode_origin=mode_origin, bound_origin=bound_origin,
+                                       activity_scale=settings.activity)
         self.last_pair = frames
 
     def step(self) -> np.ndarray:

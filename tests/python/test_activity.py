@@ -66,6 +66,11 @@ def test_amplitude_zero_is_the_model_without_an_envelope(fm, ref):
     on = models.generate(g, r, 40, seed=3)
     assert np.abs(on - off).max() > 1e-6
     assert np.array_equal(on, models.generate(g, r, 40, seed=3))        # a seed replays
+    # the reference animator follows the same setting
+    quiet = models.ReferenceAnimator(g, ref, models.NoiseSettings(activity=0.0), seed=3)
+    plain_anim = models.ReferenceAnimator(plain, ref, models.NoiseSettings(), seed=3)
+    for _ in range(10):
+        assert np.array_equal(quiet.step(), plain_anim.step())
 
 
 def test_gain_statistics_match_the_process():
