@@ -320,6 +320,10 @@ def compose_main(argv) -> int:
                      f"characters, {w:g} within a stream, time constant {tau:g} s; the noise setting `activity` 0 "
                      "turns it off")
     parts += [f"- {n}" for n in args.note]
+    commit = _git_last_commit(str(args.base))
+    if commit:
+        parts.append(f"- base generator: `{args.base}` as committed in {commit} (`git show {commit}:{args.base}`), sha256 "
+                     f"{json.loads(meta['train'])['composed']['base_sha256']}; its tensors are unchanged here")
     cmd = "python -m training.ship compose " + " ".join(a if " " not in a else repr(a) for a in argv)
     (args.assets / f"{args.name}.md").write_text(composed_card(card_text, args.name, meta, cmd, parts))
     print(f"ship: {out} ({out.stat().st_size / 1e6:.2f} MB), composed from {args.base}")
