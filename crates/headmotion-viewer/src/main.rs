@@ -11,10 +11,13 @@ use headmotion_viewer::ViewerApp;
 
 /// The value after `flag` as a number in `lo..=hi`, or a message naming the fix.
 fn number(flag: &str, v: Option<std::ffi::OsString>, lo: f32, hi: f32) -> Result<f32, String> {
-    let s = v.ok_or_else(|| format!("{flag} needs a number in [{lo}, {hi}]; see `viewer --help`"))?;
+    let s =
+        v.ok_or_else(|| format!("{flag} needs a number in [{lo}, {hi}]; see `viewer --help`"))?;
     match s.to_str().and_then(|t| t.parse::<f32>().ok()) {
         Some(x) if (lo..=hi).contains(&x) => Ok(x),
-        _ => Err(format!("{flag} {s:?}: give a number in [{lo}, {hi}]; see `viewer --help`")),
+        _ => Err(format!(
+            "{flag} {s:?}: give a number in [{lo}, {hi}]; see `viewer --help`"
+        )),
     }
 }
 
@@ -40,7 +43,11 @@ fn main() -> ExitCode {
                 }
             },
             Some(flag @ ("--slow" | "--activity" | "--characters")) => {
-                let (lo, hi) = if flag == "--characters" { (1.0, 64.0) } else { (0.0, 4.0) };
+                let (lo, hi) = if flag == "--characters" {
+                    (1.0, 64.0)
+                } else {
+                    (0.0, 4.0)
+                };
                 match number(flag, args.next(), lo, hi) {
                     Ok(x) if flag == "--slow" => slow = Some(x),
                     Ok(x) if flag == "--activity" => activity = Some(x),
