@@ -23,6 +23,11 @@
 #                                                 session 3: every two-rate part in the loop: the slow layer, the mode
 #                                                 origin 1 and the activity envelope 0.6,0.8,1 (SPEC 9.9), so the Ds
 #                                                 judge what ships (training.ship compose adds the same parts open loop).
+#   bash scripts/train_issue27.sh twofullmom SEED MINUTES
+#                                                 session 3: twofull continued (networks and Adam states of
+#                                                 checkpoints-shared/twofull-s1-last.pt) with the moments loss
+#                                                 (--w-moments 2: real speed, window and 8-s spread per state
+#                                                 dimension), against twofull's translation drift.
 #   bash scripts/train_issue27.sh tfslow SEED MINUTES
 #                                                 item 7: SUHMo-Transformer from its shipped weights, slow layer in the
 #                                                 loop, streams restarted every 20 s on average (more onsets).
@@ -65,6 +70,17 @@ case "${1:-}" in
     fi
     exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/rnn-warmup.pt \
         --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" "${data[@]}" ;;
+  twofullmom)
+    seed="$2"; minutes="$3"; name="twofullmom-s$seed"; out="runs/issue27/$name"
+    if [ ! -f "$out/last.pt" ] && [ -f "checkpoints-shared/$name-last.pt" ]; then
+      mkdir -p "$out"; cp "checkpoints-shared/$name-last.pt" "$out/last.pt"
+    fi
+    if [ -f "$out/last.pt" ]; then
+      exec $py -m training.train --out "$out" --resume --minutes "$minutes" --no-progress --lr-d 4e-4 --threads 1
+    fi
+    exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/twofull-s1-last.pt \
+        --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" --slow assets/state/slow_layer.safetensors \
+        --mode-origin 1.0 --activity 0.6,0.8,1 --w-moments 2 ;;
   tfslow)
     # item 7: the SUHMo-Transformer fine-tuned from its shipped weights with the slow layer in the loop and
     # streams restarted 3x as often (mean age 20 s: more onset windows), the round-3 recipe otherwise
@@ -78,5 +94,5 @@ case "${1:-}" in
     tf=("${recipe[@]}"); tf[1]=suhmo-transformer
     exec $py -m training.train "${tf[@]}" --seed "$seed" --init-from assets/models/suhmo-transformer.safetensors \
         --d-warmup 200 --stream-mean-s 20 --slow assets/state/slow_layer.safetensors --minutes "$minutes" --out "$out" ;;
-  *) echo "usage: $0 warmup | {control|bothdata|slow|slowfix|slowmo|twofull|tfslow} SEED MINUTES" >&2; exit 2 ;;
+  *) echo "usage: $0 warmup | {control|bothdata|slow|slowfix|slowmo|twofull|twofullmom|tfslow} SEED MINUTES" >&2; exit 2 ;;
 esac
