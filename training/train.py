@@ -1,4 +1,4 @@
-"""Train SUHMo generators (and the L2-only / Delta baselines and the ablations) on CPU.
+"""Train SUHMo generators (and the L2-only / Delta baselines and the ablations) on the CPU or a GPU.
 
 ``python -m training.train -h`` lists every flag. One run = one output folder (``--out``):
 
@@ -1335,7 +1335,8 @@ class _Help(argparse.ArgumentDefaultsHelpFormatter):
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m training.train",
-                                 description="Train a SUHMo generator (or a baseline / ablation) on CPU.",
+                                 description="Train a SUHMo generator (or a baseline / ablation) on the CPU, or on CUDA "
+                                             "when PyTorch sees a GPU (--device; torchrun for several processes).",
                                  formatter_class=_Help)
     d = TrainConfig.__dataclass_fields__
     ap.add_argument("--kind", choices=KINDS, default=None,
