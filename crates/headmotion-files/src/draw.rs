@@ -39,10 +39,15 @@ pub fn model_window(reference: &Points, face_size: f32) -> Coords {
     }
 }
 
+/// The renderer's error as this crate's: its I/O error already names the file, so it becomes an
+/// [`Error::Write`] (the path said once); the others are worded after `cannot write PATH:`.
 fn render_err(path: &Path, e: headmotion_render::Error) -> Error {
-    Error::Render {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
+    match e {
+        headmotion_render::Error::Io { source, .. } => crate::error::write_err(path, source),
+        e => Error::Render {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        },
     }
 }
 

@@ -9,9 +9,17 @@ use std::path::PathBuf;
 #[derive(Debug)]
 #[non_exhaustive]
 pub enum Error {
-    /// A file could not be opened, read or written.
+    /// A file could not be opened or read.
     Io {
         /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// An output file could not be created or written (a missing folder, a directory, no permission, a
+    /// full disk).
+    Write {
+        /// The output file.
         path: PathBuf,
         /// What the OS said.
         source: std::io::Error,
@@ -120,6 +128,24 @@ impl fmt::Display for Error {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Error::Io { path, source } => write!(f, "cannot access {}: {source}", path.display()),
+            Error::Write { path, source } => {
+                write!(f, "cannot write {}: {source}; ", path.display())?;
+                let folder = path.parent().filter(|d| !d.as_os_str().is_empty());
+                match (source.kind(), folder) {
+                    (std::io::ErrorKind::NotFound, Some(d)) => write!(
+                        f,
+                        "create the folder {} first, or write somewhere else",
+                        d.display()
+                    ),
+                    (std::io::ErrorKind::PermissionDenied, _) => {
+                        write!(f, "write to a folder you may write to")
+                    }
+                    (std::io::ErrorKind::IsADirectory, _) => {
+                        write!(f, "that is a folder: add a file name (for example out.npy)")
+                    }
+                    _ => write!(f, "check that the folder exists, is writable and has free space"),
+                }
+            }
             Error::BadFile { path, reason } => write!(f, "{}: {reason}", path.display()),
             Error::UnknownFormat { path, expected } => write!(
                 f,
@@ -154,11 +180,12 @@ impl fmt::Display for Error {
             ),
             Error::NoModels { root } => write!(
                 f,
-                "no model (*.safetensors) in {0}/assets/models nor {0}/tests/fixtures; train or export one \
-                 (see training/) or pass --model PATH",
+                "no model (*.safetensors) in {0}/assets/models nor {0}/tests/fixtures; put the shipped \
+                 models in an assets/models/ folder and pass --assets DIR (or set HEADMOTION_ASSETS), or \
+                 pass --model PATH",
                 root.display()
             ),
-            Error::Model { path, source } => write!(f, "cannot load model {}: {source}", path.display()),
+            Error::Model { path, source } => model_message(f, path, source),
             Error::TooLarge { path, bytes, limit } => write!(
                 f,
                 "{}: {bytes} bytes is larger than the {limit} bytes a face file may hold; pass a face file (68 landmarks, or a clip's landmark sequence)",
@@ -185,10 +212,60 @@ impl fmt::Display for Error {
 impl std::error::Error for Error {
     fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
         match self {
-            Error::Io { source, .. } => Some(source),
+            Error::Io { source, .. } | Error::Write { source, .. } => Some(source),
             Error::Model { source, .. } | Error::Generate { source, .. } => Some(source),
             _ => None,
         }
+    }
+}
+
+/// The fix the generator crate names for a bad weights file (re-export it with the training code),
+/// which a user who did not train the model cannot apply: [`model_message`] replaces it.
+const REEXPORT: &str =
+    "re-export it with `python -m training.export` (see `python -m training.export --help`)";
+
+/// What [`Error::Model`] says: the path once (the generator's errors that name the file are worded
+/// here), and fixes for someone who uses the shipped models rather than trains them.
+fn model_message(
+    f: &mut fmt::Formatter<'_>,
+    path: &std::path::Path,
+    source: &headmotion::Error,
+) -> fmt::Result {
+    let p = path.display();
+    const SHIPPED: &str =
+        "the shipped models live in assets/models/ (`headmotion list` names them; a name such as \
+         `suhmo-rnn` works as well as a path)";
+    match source {
+        headmotion::Error::Io { source, .. } => {
+            write!(f, "cannot load model {p}: {source}; check the path: {SHIPPED}")
+        }
+        headmotion::Error::NotAFile { .. } => write!(
+            f,
+            "cannot load model {p}: not a regular file (a directory or a device); pass a .safetensors \
+             weights file: {SHIPPED}"
+        ),
+        headmotion::Error::FileTooLarge { bytes, limit, .. } => write!(
+            f,
+            "cannot load model {p}: {bytes} bytes is larger than the {limit} bytes a weights file may \
+             have, so it is not one; check the path: {SHIPPED}"
+        ),
+        other => {
+            let why = other.to_string().replace(
+                REEXPORT,
+                "replace the file (copy the shipped one again, or use another model: \
+                 `headmotion list`); a model you trained yourself is re-exported with \
+                 `python -m training.export`",
+            );
+            write!(f, "cannot load model {p}: {why}")
+        }
+    }
+}
+
+/// Shorthand for a write error on the output `path`.
+pub(crate) fn write_err(path: &std::path::Path, source: std::io::Error) -> Error {
+    Error::Write {
+        path: path.to_path_buf(),
+        source,
     }
 }
 
@@ -205,5 +282,68 @@ pub(crate) fn bad(path: &std::path::Path, reason: impl Into<String>) -> Error {
     Error::BadFile {
         path: path.to_path_buf(),
         reason: reason.into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn count(hay: &str, needle: &str) -> usize {
+        hay.matches(needle).count()
+    }
+
+    #[test]
+    fn write_errors_name_the_path_once_and_the_fix() {
+        let path = Path::new("/no/such/dir/o.npy");
+        let e = write_err(path, std::io::Error::from(std::io::ErrorKind::NotFound)).to_string();
+        assert_eq!(count(&e, "/no/such/dir/o.npy"), 1, "{e}");
+        assert!(e.starts_with("cannot write /no/such/dir/o.npy: "), "{e}");
+        assert!(e.contains("create the folder /no/such/dir first"), "{e}");
+        let e = write_err(
+            path,
+            std::io::Error::from(std::io::ErrorKind::PermissionDenied),
+        );
+        assert!(e.to_string().contains("a folder you may write to"), "{e}");
+        // the renderer's own I/O error already names the file: it is not wrapped in a second one
+        let gif = std::env::temp_dir()
+            .join(format!("hm-files-{}-none", std::process::id()))
+            .join("o.gif");
+        let streams = vec![vec![crate::faces::MEAN_FACE; 2]];
+        let e = crate::export::write_streams(&gif, &streams)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(count(&e, "o.gif"), 1, "{e}");
+        assert_eq!(count(&e, "cannot write"), 1, "{e}");
+    }
+
+    #[test]
+    fn model_errors_name_the_path_once_and_no_python_for_shipped_users() {
+        let missing = Path::new("/no/such/model.safetensors");
+        let e = Error::Model {
+            path: missing.to_path_buf(),
+            source: headmotion::Model::load(missing).unwrap_err(),
+        }
+        .to_string();
+        assert_eq!(count(&e, "model.safetensors"), 1, "{e}");
+        assert!(e.contains("assets/models/") && !e.contains("python"), "{e}");
+        let dir = std::env::temp_dir();
+        let e = Error::Model {
+            path: dir.clone(),
+            source: headmotion::Model::load(&dir).unwrap_err(),
+        }
+        .to_string();
+        assert_eq!(count(&e, &dir.display().to_string()), 1, "{e}");
+        // a corrupt file: the fix for a game developer first, the training command only for a model
+        // the user trained (the generator's wording is replaced; this fails if it drifts)
+        let e = Error::Model {
+            path: "m.safetensors".into(),
+            source: headmotion::Model::from_bytes(&[7u8; 100]).unwrap_err(),
+        }
+        .to_string();
+        assert!(e.contains("copy the shipped one again"), "{e}");
+        assert_eq!(count(&e, "python"), 1, "{e}");
+        assert!(e.contains("a model you trained yourself"), "{e}");
     }
 }

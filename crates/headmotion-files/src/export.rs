@@ -12,7 +12,7 @@
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
-use crate::error::{io, Error};
+use crate::error::{write_err, Error};
 use crate::faces::Points;
 
 /// Most frames drawn in a `.png` strip; longer sequences are subsampled evenly.
@@ -102,7 +102,7 @@ impl StreamWriter {
     /// format its extension names; `style` draws `.png` and `.gif` output.
     ///
     /// # Errors
-    /// [`Error::UnknownFormat`]; [`Error::Io`] when the file cannot be created (a directory, a
+    /// [`Error::UnknownFormat`]; [`Error::Write`] when the file cannot be created (a directory, a
     /// missing folder) or its header not written; [`Error::BadFile`] for zero characters or frames.
     pub fn create(
         path: &Path,
@@ -120,7 +120,7 @@ impl StreamWriter {
         let create = || {
             std::fs::File::create(path)
                 .map(BufWriter::new)
-                .map_err(|e| io(path, e))
+                .map_err(|e| write_err(path, e))
         };
         let sink = match format {
             Format::Npy => {
@@ -129,7 +129,7 @@ impl StreamWriter {
                 } else {
                     vec![characters, frames, 68, 2]
                 };
-                Sink::Npy(crate::npy::begin_f32(create()?, &shape).map_err(|e| io(path, e))?)
+                Sink::Npy(crate::npy::begin_f32(create()?, &shape).map_err(|e| write_err(path, e))?)
             }
             Format::Json => {
                 let mut w = create()?;
@@ -137,7 +137,7 @@ impl StreamWriter {
                     w,
                     "{{\"fps\":25,\"landmarks\":68,\"characters\":{characters},\"frames\":{frames},\"streams\":["
                 )
-                .map_err(|e| io(path, e))?;
+                .map_err(|e| write_err(path, e))?;
                 Sink::Json(w)
             }
             Format::Csv => {
@@ -146,7 +146,7 @@ impl StreamWriter {
                 for i in 0..68 {
                     header.push_str(&format!(",x{i},y{i}"));
                 }
-                writeln!(w, "{header}").map_err(|e| io(path, e))?;
+                writeln!(w, "{header}").map_err(|e| write_err(path, e))?;
                 Sink::Csv(w)
             }
             Format::Png => {
@@ -181,7 +181,7 @@ impl StreamWriter {
     /// Appends the next frame (in [`StreamWriter::order`]).
     ///
     /// # Errors
-    /// [`Error::Io`] when writing fails, [`Error::Render`] when drawing fails, [`Error::BadFile`]
+    /// [`Error::Write`] when writing fails, [`Error::Render`] when drawing fails, [`Error::BadFile`]
     /// when more frames are pushed than the file was created for.
     pub fn push(&mut self, frame: &Points) -> Result<(), Error> {
         let (n, total) = (self.frames, self.characters * self.frames);
@@ -201,7 +201,7 @@ impl StreamWriter {
                 .iter()
                 .flatten()
                 .try_for_each(|v| w.push(v))
-                .map_err(|e| io(path, e))?,
+                .map_err(|e| write_err(path, e))?,
             Sink::Json(w) => {
                 let open = match (k, t) {
                     (0, 0) => "[",
@@ -220,7 +220,7 @@ impl StreamWriter {
                             Ok(())
                         }
                     })
-                    .map_err(|e| io(path, e))?;
+                    .map_err(|e| write_err(path, e))?;
             }
             Sink::Csv(w) => {
                 let mut row = format!("{k},{t}");
@@ -228,7 +228,7 @@ impl StreamWriter {
                     use std::fmt::Write as _;
                     let _ = write!(row, ",{},{}", p[0], p[1]);
                 }
-                writeln!(w, "{row}").map_err(|e| io(path, e))?;
+                writeln!(w, "{row}").map_err(|e| write_err(path, e))?;
             }
             Sink::Png { every, kept, .. } => {
                 if k == 0 && t % *every == 0 {
@@ -244,7 +244,7 @@ impl StreamWriter {
     /// Completes the file.
     ///
     /// # Errors
-    /// [`Error::BadFile`] when fewer frames were pushed than the file was created for; [`Error::Io`]
+    /// [`Error::BadFile`] when fewer frames were pushed than the file was created for; [`Error::Write`]
     /// / [`Error::Render`] when writing fails.
     pub fn finish(self) -> Result<(), Error> {
         let total = self.characters * self.frames;
@@ -256,12 +256,12 @@ impl StreamWriter {
             ));
         }
         match self.sink {
-            Sink::Npy(w) => w.finish().map_err(|e| io(path, e)),
+            Sink::Npy(w) => w.finish().map_err(|e| write_err(path, e)),
             Sink::Json(mut w) => w
                 .write_all(b"]}\n")
                 .and_then(|()| w.flush())
-                .map_err(|e| io(path, e)),
-            Sink::Csv(mut w) => w.flush().map_err(|e| io(path, e)),
+                .map_err(|e| write_err(path, e)),
+            Sink::Csv(mut w) => w.flush().map_err(|e| write_err(path, e)),
             Sink::Png { style, kept, .. } => crate::draw::write_strip(path, &kept, 1, &style),
             Sink::Gif(g) => g.finish(path),
         }
@@ -283,7 +283,7 @@ fn check(path: &Path, streams: &[Vec<Points>]) -> Result<usize, Error> {
 /// Write `streams` to `path` in the format its extension names.
 ///
 /// # Errors
-/// [`Error::UnknownFormat`], [`Error::Io`] when the file cannot be created or written,
+/// [`Error::UnknownFormat`], [`Error::Write`] when the file cannot be created or written,
 /// [`Error::Render`] when drawing fails, [`Error::BadFile`] for empty input.
 pub fn write_streams(path: &Path, streams: &[Vec<Points>]) -> Result<(), Error> {
     write_streams_styled(path, streams, &headmotion_render::Style::default())
