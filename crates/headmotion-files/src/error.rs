@@ -141,7 +141,7 @@ impl fmt::Display for Error {
                         write!(f, "write to a folder you may write to")
                     }
                     (std::io::ErrorKind::IsADirectory, _) => {
-                        write!(f, "that is a folder: add a file name (for example out.npy)")
+                        write!(f, "a folder has that name: pick another file name")
                     }
                     _ => write!(f, "check that the folder exists, is writable and has free space"),
                 }
