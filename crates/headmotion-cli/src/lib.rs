@@ -1,7 +1,8 @@
 //! The `headmotion` command-line tool as a library (its binary is `src/main.rs`):
 //!
 //! - [`generate`]: run a model on a face for a number of frames (the `generate` command);
-//! - [`bench`]: the `bench` command (step time through the public API).
+//! - [`bench`]: the `bench` command (step time through the public API);
+//! - [`progress`]: the progress line of long `generate` and `render` runs.
 //!
 //! The file handling it shares with the viewer lives in the `headmotion-files` crate and is
 //! re-exported here under its old paths ([`assets`], [`draw`], [`error`], [`export`], [`faces`],
@@ -9,5 +10,6 @@
 
 pub mod bench;
 pub mod generate;
+pub mod progress;
 
 pub use headmotion_files::{assets, draw, error, export, faces, npy, Error};
