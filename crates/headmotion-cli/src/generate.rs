@@ -24,7 +24,8 @@ pub const MAX_TOTAL_FRAMES: usize = 1_000_000;
 pub struct GenerateOptions {
     /// Model path or shipped name; `None` = the default shipped model.
     pub model: Option<String>,
-    /// Face path, shipped name or `mean`; `None` = the first shipped face.
+    /// Face path, shipped name or `mean`; `None` = `mean`, the average face (the shipped
+    /// `assets/faces/mean.json`, else the built-in copy).
     pub face: Option<String>,
     /// Frame of a sequence face file.
     pub face_frame: Option<usize>,
@@ -88,8 +89,8 @@ pub fn resolve_model_in(arg: Option<&str>, assets: Option<&Path>) -> Result<Path
 }
 
 /// The face named by `arg`: an existing path (or one with a face extension), `mean`, or the
-/// name of a shipped face; `None` picks the first shipped face (the mean face when none is
-/// shipped).
+/// name of a shipped face; `None` picks `mean`, the average face (a shipped `mean*` face, else the
+/// built-in [`faces::MEAN_FACE`]).
 ///
 /// # Errors
 /// As [`faces::load_face`], and [`Error::NotFound`] for an unknown name.
@@ -329,6 +330,19 @@ impl Generated {
 /// Any of [`resolve_model`], [`resolve_face`], [`load_model`], [`generate`],
 /// [`crate::export::StreamWriter`].
 pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<Generated, Error> {
+    generate_to_file_with_progress(opts, out, &mut |_| {})
+}
+
+/// [`generate_to_file`], calling `progress(n)` as each `n` more frames (of `frames x characters`)
+/// are written: the CLI's progress line ([`crate::progress`]).
+///
+/// # Errors
+/// As [`generate_to_file`].
+pub fn generate_to_file_with_progress(
+    opts: &GenerateOptions,
+    out: &Path,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Generated, Error> {
     crate::export::Format::from_path(out)?;
     let assets = opts.assets.as_deref();
     let model_path = resolve_model_in(opts.model.as_deref(), assets)?;
@@ -352,7 +366,11 @@ pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<Generated,
         opts.settings,
         order,
         BUFFER_FRAMES,
-        |f| writer.push(f),
+        |f| {
+            writer.push(f)?;
+            progress(1);
+            Ok(())
+        },
         &wrap,
     )
     .and_then(|counts| writer.finish().map(|()| counts));
@@ -392,6 +410,23 @@ pub fn generate_to_file(opts: &GenerateOptions, out: &Path) -> Result<Generated,
     })
 }
 
+/// The licence line of [`model_info`] for the shipped models (their cards in `assets/models/*.md` say
+/// it).
+pub const RESEARCH_LICENCE: &str =
+    "weights trained on third-party research footage: research and non-commercial use only";
+
+/// The licence of a model file: [`RESEARCH_LICENCE`] when the model card beside it (`NAME.md`) says
+/// non-commercial, or when its `train` metadata names training data (`data`: a model trained on the
+/// project's footage); `None` otherwise (the random-init test fixtures).
+fn licence(path: &Path, train: Option<&serde_json::Value>) -> Option<&'static str> {
+    let card = path.with_extension("md");
+    let card_says = std::fs::metadata(&card).is_ok_and(|m| m.is_file() && m.len() < 1 << 20)
+        && std::fs::read_to_string(&card)
+            .is_ok_and(|t| t.to_ascii_lowercase().contains("non-commercial"));
+    let trained = train.and_then(|t| t.get("data")).is_some();
+    (card_says || trained).then_some(RESEARCH_LICENCE)
+}
+
 /// The `mode origin:` line of [`model_info`] (SPEC 9.5): the share `m` of a face's own start
 /// coefficients the model measures the expression modes from, its config key `mode_origin` (what every
 /// stream uses unless `--mode-origin` overrides it).
@@ -420,11 +455,45 @@ fn activity_line(model: &headmotion::Model) -> String {
     )
 }
 
-/// A multi-line description of a model file's metadata.
-///
-/// # Errors
-/// [`Error::Model`] when the file cannot be loaded.
-pub fn model_info(path: &Path) -> Result<String, Error> {
+/// The network sizes of [`model_info`]'s `sizes:` line.
+fn network_sizes(config: &headmotion::ModelConfig) -> String {
+    match config {
+        headmotion::ModelConfig::Rnn(c) => format!("LSTM hidden {}, MLP {}", c.hidden, c.mlp),
+        headmotion::ModelConfig::Transformer(c) => format!(
+            "{} layers of width {}, {} heads, feed-forward {}, head MLP {}, context {} frames",
+            c.layers, c.embed, c.heads, c.ff, c.head_hidden, c.context
+        ),
+    }
+}
+
+/// Bytes as `1.2 MB`, `494 kB` or `812 bytes`.
+fn size_on_disk(bytes: u64) -> String {
+    match bytes {
+        b if b >= 1_000_000 => format!("{:.1} MB", b as f64 / 1e6),
+        b if b >= 1_000 => format!("{:.0} kB", b as f64 / 1e3),
+        b => format!("{b} bytes"),
+    }
+}
+
+/// An f32 as JSON, by its shortest decimal (`0.6`, not `0.6000000238418579`); `null` when not finite.
+fn num(v: f32) -> serde_json::Value {
+    format!("{v}")
+        .parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite())
+        .map_or(serde_json::Value::Null, serde_json::Value::from)
+}
+
+/// What [`model_info`] and [`model_info_json`] read from a model file.
+struct Described {
+    model: Arc<Model>,
+    path: PathBuf,
+    bytes: u64,
+    params: usize,
+    train: Option<serde_json::Value>,
+}
+
+fn describe(path: &Path) -> Result<Described, Error> {
     let model = load_model(path)?;
     let info = model.info();
     let params: usize = info
@@ -435,6 +504,28 @@ pub fn model_info(path: &Path) -> Result<String, Error> {
         .map(|(_, s)| s.iter().product::<usize>())
         .sum();
     let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+    let train = (!info.train.trim().is_empty()).then(|| {
+        serde_json::from_str(&info.train)
+            .unwrap_or_else(|_| serde_json::Value::String(info.train.clone()))
+    });
+    Ok(Described {
+        model,
+        path: path.to_path_buf(),
+        bytes,
+        params,
+        train,
+    })
+}
+
+/// A short description of a model file for a person (`headmotion info`): file, kind, sizes, state,
+/// slow layer, mode origin, activity envelope, latent, dtype and licence; [`model_info_json`] has
+/// everything.
+///
+/// # Errors
+/// [`Error::Model`] when the file cannot be loaded.
+pub fn model_info(path: &Path) -> Result<String, Error> {
+    let d = describe(path)?;
+    let (model, info) = (&d.model, d.model.info());
     let ablation = if info.ablation.is_empty() {
         "none".to_string()
     } else {
@@ -442,32 +533,16 @@ pub fn model_info(path: &Path) -> Result<String, Error> {
     };
     let state = match model.face_model() {
         None => "landmarks (136 normalised coordinates)".to_string(),
-        Some(fm) => {
-            let (lo, hi) = (fm.bound_lo(), fm.bound_hi());
-            let knee = |j: usize| format!("[{:.3}, {:.3}]", lo[j], hi[j]);
-            // mode knees in units of each mode's standard deviation
-            let sig: Vec<f32> = (0..fm.modes())
-                .map(|j| hi[4 + j].max(-lo[4 + j]) / fm.lambda()[j].sqrt())
-                .collect();
-            let (smin, smax) = sig
-                .iter()
-                .fold((f32::INFINITY, 0.0f32), |a, v| (a.0.min(*v), a.1.max(*v)));
-            format!(
-                "semantic, K = {} modes, D = {}\nbounds:      pose change dx {} dy {} dlog-scale {} droll {} rad; \
-                 modes at {smin:.1}..{smax:.1} sqrt(lambda)",
-                fm.modes(),
-                fm.width(),
-                knee(0),
-                knee(1),
-                knee(2),
-                knee(3),
-            )
-        }
+        Some(fm) => format!(
+            "semantic, K = {} modes, D = {} (pose and expression modes, bounded)",
+            fm.modes(),
+            fm.width()
+        ),
     };
     let slow = match model.slow_layer() {
         None => "none".to_string(),
         Some(w) => format!(
-            "VAR order P = {}, on the first S = {} state coordinates, one knot every {} frames ({:.1} per second), gain {}",
+            "VAR order P = {}, on the first S = {} state coordinates, one knot every {} frames ({:.1} per second), gain {}; --slow scales it",
             w.order(),
             w.width(),
             info.slow.hold,
@@ -475,19 +550,134 @@ pub fn model_info(path: &Path) -> Result<String, Error> {
             info.slow.gain
         ),
     };
-    let origin = mode_origin_line(&model);
-    let activity = activity_line(&model);
-    Ok(format!(
-        "file:        {}\nkind:        {}\nvariant:     {}\nablation:    {ablation}\nstate:       {state}\nslow layer:  {slow}\nmode origin: {origin}\nactivity:    {activity}\nconfig:      {}\n\
-         face_size:   {}\ndtype:       {:?}\nparameters:  {params} ({bytes} bytes on disk)\n\
-         cost:        {} multiply-adds per character-frame (x2 rows)\ntrain:       {}",
-        path.display(),
-        info.kind.as_str(),
-        info.variant.as_str(),
-        info.config.to_json(),
-        info.face_size,
-        info.dtype,
-        info.config.macs_per_row_step(),
-        info.train,
-    ))
+    let lat = info.config.latent();
+    let latent = if lat.channels == 0 {
+        "none".to_string()
+    } else {
+        format!(
+            "{} channels, a new knot every {} frames ({:.1} s); --latent scales it",
+            lat.channels,
+            lat.hold,
+            lat.hold as f64 / 25.0
+        )
+    };
+    let mut lines = vec![
+        (
+            "file",
+            format!("{} ({})", path.display(), size_on_disk(d.bytes)),
+        ),
+        (
+            "kind",
+            format!(
+                "{}, variant {}, ablation {ablation}, {} head",
+                info.kind.as_str(),
+                info.variant.as_str(),
+                info.config.output().as_str()
+            ),
+        ),
+        (
+            "sizes",
+            format!(
+                "{}; {} parameters, {} multiply-adds per character-frame",
+                network_sizes(&info.config),
+                crate::progress::grouped(d.params as u64),
+                crate::progress::grouped(info.config.macs_per_row_step() as u64)
+            ),
+        ),
+        ("state", state),
+        ("slow layer", slow),
+        ("mode origin", mode_origin_line(model)),
+        ("activity", activity_line(model)),
+        ("latent", latent),
+        ("dtype", format!("{:?}", info.dtype)),
+    ];
+    match licence(path, d.train.as_ref()) {
+        Some(l) => lines.push(("licence", l.to_string())),
+        None => {
+            if let Some(p) = d.train.as_ref().and_then(|t| t.get("purpose")?.as_str()) {
+                lines.push(("note", p.to_string()));
+            }
+        }
+    }
+    lines.push((
+        "more",
+        "`headmotion info --json` prints everything (state bounds, config, training provenance)"
+            .to_string(),
+    ));
+    Ok(lines
+        .iter()
+        .map(|(k, v)| format!("{:<13}{v}", format!("{k}:")))
+        .collect::<Vec<_>>()
+        .join("\n"))
+}
+
+/// Everything a model file says, as one JSON object (`headmotion info --json`): the summary's facts
+/// as numbers, the state bounds, the `config` and `train` metadata (parsed; `train` verbatim as a
+/// string when it is not JSON, `null` when absent) and the licence (`null` when none is stated).
+///
+/// # Errors
+/// [`Error::Model`] when the file cannot be loaded.
+pub fn model_info_json(path: &Path) -> Result<serde_json::Value, Error> {
+    use serde_json::{json, Value};
+    let d = describe(path)?;
+    let (model, info) = (&d.model, d.model.info());
+    let state = match model.face_model() {
+        None => json!({"kind": "landmarks", "width": 136}),
+        Some(fm) => {
+            let (lo, hi) = (fm.bound_lo(), fm.bound_hi());
+            // mode knees in units of each mode's standard deviation
+            let sig: Vec<Value> = (0..fm.modes())
+                .map(|j| num(hi[4 + j].max(-lo[4 + j]) / fm.lambda()[j].sqrt()))
+                .collect();
+            json!({
+                "kind": "semantic",
+                "modes": fm.modes(),
+                "width": fm.width(),
+                "bounds": {
+                    "coordinates": ["dx", "dy", "dlog_scale", "droll", "modes..."],
+                    "lo": lo.iter().copied().map(num).collect::<Vec<_>>(),
+                    "hi": hi.iter().copied().map(num).collect::<Vec<_>>(),
+                    "mode_knees_in_sd": sig,
+                },
+            })
+        }
+    };
+    let slow = model.slow_layer().map_or(Value::Null, |w| {
+        json!({"order": w.order(), "width": w.width(), "hold": info.slow.hold, "gain": num(info.slow.gain)})
+    });
+    let a = info.activity;
+    let activity = if a.is_on() {
+        json!({"between": a.between, "within": a.within, "tau": a.tau})
+    } else {
+        Value::Null
+    };
+    let lat = info.config.latent();
+    let latent = if lat.channels == 0 {
+        Value::Null
+    } else {
+        json!({"channels": lat.channels, "hold": lat.hold})
+    };
+    let config: Value = serde_json::from_str(&info.config.to_json())
+        .unwrap_or_else(|_| Value::String(info.config.to_json()));
+    Ok(json!({
+        "file": path.display().to_string(),
+        "bytes": d.bytes,
+        "kind": info.kind.as_str(),
+        "variant": info.variant.as_str(),
+        "ablation": info.ablation,
+        "output": info.config.output().as_str(),
+        "state": state,
+        "slow_layer": slow,
+        "mode_origin": model.face_model().map_or(Value::Null, |_| num(info.mode_origin)),
+        "activity": activity,
+        "latent": latent,
+        "leak": num(info.leak),
+        "config": config,
+        "face_size": num(info.face_size),
+        "dtype": format!("{:?}", info.dtype),
+        "parameters": d.params,
+        "multiply_adds_per_character_frame": info.config.macs_per_row_step(),
+        "licence": licence(&d.path, d.train.as_ref()),
+        "train": d.train.clone().unwrap_or(Value::Null),
+    }))
 }

@@ -2,15 +2,16 @@
 //!
 //! ```text
 //! headmotion [--assets DIR] generate [--model M] [--face F] [--seed S] [--frames N] --out PATH ...
-//! headmotion [--assets DIR] info [M]
+//! headmotion [--assets DIR] info [M] [--json]
 //! headmotion [--assets DIR] list
-//! headmotion render --frames IN.npy --out OUT.png|gif
+//! headmotion render --input IN.npy --out OUT.png|gif
 //! headmotion [--assets DIR] bench [...]
 //! headmotion completions SHELL
 //! ```
 //! The arguments are parsed by clap (derive); run `headmotion <command> --help` for each command's
 //! options. Exit codes: 0 success, 1 a failure reading or writing files or loading a model, 2 bad
-//! command-line arguments.
+//! command-line arguments. Long `generate` and `render` runs draw a progress line on stderr when it is
+//! a terminal ([`headmotion_cli::progress`]).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -19,6 +20,7 @@ use clap::{CommandFactory, Parser, Subcommand};
 
 use headmotion_cli::bench::BenchArgs;
 use headmotion_cli::generate::{self, GenerateOptions};
+use headmotion_cli::progress::Progress;
 use headmotion_cli::{assets, Error};
 
 /// headmotion: endless natural head motion from one still face (SUHMo, 68 landmarks, 25 fps)
@@ -48,14 +50,23 @@ enum Command {
     /// coordinates (pixels if the face was given in pixels). The output format follows the extension
     /// of PATH: .npy (float32 (N,68,2), or (K,N,68,2) with --characters K > 1), .json, .csv, .png (a
     /// strip of frames of the first character) or .gif (25 fps, characters in a grid).
+    #[command(after_help = GENERATE_EXAMPLES)]
     Generate(GenerateArgs),
-    /// Print a model's metadata (kind, variant, sizes, training provenance)
+    /// Describe a model: kind, sizes, state, slow layer, activity, latent, licence
+    ///
+    /// Prints a short summary for a person; --json prints everything the file says (state bounds,
+    /// config, training provenance) as one JSON object on stdout.
+    #[command(after_help = INFO_EXAMPLES)]
     Info {
-        /// Model file (.safetensors) or the name of a shipped model (default: the default model)
+        /// Model file (.safetensors) or the name of a shipped model (default: the shipped default, marked in `headmotion list`)
         #[arg(value_name = "M")]
         model: Option<String>,
+        /// Print the full metadata as JSON instead of the summary
+        #[arg(long)]
+        json: bool,
     },
     /// List the shipped models and reference faces
+    #[command(after_help = LIST_EXAMPLES)]
     List,
     /// Draw frames of an .npy (T,68,2) or (K,T,68,2) as a .png strip or .gif
     ///
@@ -63,10 +74,12 @@ enum Command {
     /// chosen times) with the project's renderer. .png writes a strip of every frame of the first
     /// character (at most 16, longer inputs are subsampled evenly), .gif an animation at 25 fps
     /// (characters in a grid). The view is framed on the first frame, as `generate` does.
+    #[command(after_help = RENDER_EXAMPLES)]
     Render {
         /// The frames to draw: float32 or float64 .npy shaped (T,68,2) or (K,T,68,2)
-        #[arg(long = "frames", value_name = "IN.npy")]
-        frames: PathBuf,
+        // `--frames` is the old name, kept (hidden) so scripts keep working
+        #[arg(long = "input", alias = "frames", value_name = "IN.npy")]
+        input: PathBuf,
         /// Output .png or .gif
         #[arg(long = "out", value_name = "PATH")]
         out: PathBuf,
@@ -75,13 +88,47 @@ enum Command {
         style: String,
     },
     /// Run the generator's step-time benchmarks
+    #[command(after_help = BENCH_EXAMPLES)]
     Bench(BenchArgs),
     /// Print a shell completion script (bash, zsh, fish, elvish, powershell) to stdout
+    #[command(after_help = COMPLETIONS_EXAMPLES)]
     Completions {
         /// The shell
         shell: clap_complete::Shell,
     },
 }
+
+const GENERATE_EXAMPLES: &str = "\
+Examples:
+  headmotion generate --frames 250 --out clip.npy
+  headmotion generate --face assets/faces/face1.json --characters 16 --frames 100 --out crowd.gif
+  headmotion generate --model suhmo-transformer --style portrait --seed 7 --out face.gif";
+
+const INFO_EXAMPLES: &str = "\
+Examples:
+  headmotion info
+  headmotion info suhmo-transformer
+  headmotion info assets/models/suhmo-rnn.safetensors --json > suhmo-rnn.json";
+
+const LIST_EXAMPLES: &str = "\
+Examples:
+  headmotion list
+  headmotion --assets path/to/assets list";
+
+const RENDER_EXAMPLES: &str = "\
+Examples:
+  headmotion render --input frames.npy --out strip.png
+  headmotion render --input crowd.npy --style portrait --out crowd.gif";
+
+const BENCH_EXAMPLES: &str = "\
+Examples:
+  headmotion bench --quick
+  headmotion bench --model suhmo-rnn --characters 1,16,256";
+
+const COMPLETIONS_EXAMPLES: &str = "\
+Examples:
+  headmotion completions bash > headmotion.bash
+  headmotion completions zsh > _headmotion";
 
 /// Options of `generate`.
 #[derive(clap::Args, Debug)]
@@ -91,7 +138,8 @@ struct GenerateArgs {
     #[arg(long, allow_negative_numbers = true, value_name = "M")]
     model: Option<String>,
     /// Reference face: a .json (68 [x,y] or {"points": [...]}), a .npy (68,2), a landmark .npz of the
-    /// shared data format, the name of a shipped face, or `mean` (default: the first shipped face)
+    /// shared data format, the name of a shipped face (`headmotion list`), or `mean`, the average face
+    /// (default: `mean`)
     #[arg(long, allow_negative_numbers = true, value_name = "F")]
     face: Option<String>,
     /// Frame of an .npz / (T,68,2) .npy to use as the face (default: the first frame with a face)
@@ -235,13 +283,18 @@ fn run(cli: Cli) -> Result<(), Failure> {
     let explicit = cli.assets.as_deref();
     match cli.command {
         Command::Generate(a) => cmd_generate(a, explicit.map(PathBuf::from)),
-        Command::Info { model } => {
+        Command::Info { model, json } => {
             let path = generate::resolve_model_in(model.as_deref(), explicit)?;
-            println!("{}", generate::model_info(&path)?);
-            Ok(())
+            if json {
+                let v = generate::model_info_json(&path)?;
+                // serialising a Value cannot fail
+                print_out(&serde_json::to_string_pretty(&v).unwrap_or_default())
+            } else {
+                print_out(&generate::model_info(&path)?)
+            }
         }
         Command::List => cmd_list(explicit),
-        Command::Render { frames, out, style } => cmd_render(frames, out, &style),
+        Command::Render { input, out, style } => cmd_render(input, out, &style),
         Command::Bench(a) => headmotion_cli::bench::run(&a, explicit).map_err(|e| match e {
             headmotion_cli::bench::BenchFailure::Usage(m) => Failure::Usage(m),
             headmotion_cli::bench::BenchFailure::Failed(m) => Failure::Failed(m),
@@ -284,7 +337,10 @@ fn cmd_generate(a: GenerateArgs, assets: Option<PathBuf>) -> Result<(), Failure>
         // clap admits only the names KvStorage::parse knows
         kv: headmotion::KvStorage::parse(&a.kv).unwrap_or_default(),
     };
-    let done = generate::generate_to_file(&options, &a.out)?;
+    let mut progress = Progress::on_stderr("generate", (frames * characters) as u64);
+    let done = generate::generate_to_file_with_progress(&options, &a.out, &mut |n| progress.add(n));
+    progress.finish();
+    let done = done?;
     eprintln!("{}", done.summary);
     match done.unstable() {
         Some(e) => Err(e.into()),
@@ -293,25 +349,40 @@ fn cmd_generate(a: GenerateArgs, assets: Option<PathBuf>) -> Result<(), Failure>
 }
 
 fn cmd_list(explicit: Option<&std::path::Path>) -> Result<(), Failure> {
+    use std::fmt::Write as _;
     let root = assets::find_root_with(explicit)?.ok_or(Error::NoAssets)?;
     let catalog = assets::list_models(&root)?;
-    println!("models ({}):", root.display());
+    let mut text = format!("models ({}):\n", root.display());
     for (i, m) in catalog.models.iter().enumerate() {
         let tag = if i == 0 { "  (default)" } else { "" };
-        println!("  {:<28} {}{tag}", m.name, m.path.display());
+        let _ = writeln!(text, "  {:<28} {}{tag}", m.name, m.path.display());
     }
     if let Some(note) = &catalog.note {
-        println!("  note: {note}");
+        let _ = writeln!(text, "  note: {note}");
     }
-    println!("faces:");
-    for f in assets::list_faces(Some(&root)) {
+    text.push_str("faces:\n");
+    for (i, f) in assets::list_faces(Some(&root)).iter().enumerate() {
         let place = match &f.source {
             assets::FaceSource::File(p) => p.display().to_string(),
             assets::FaceSource::BuiltinMean => "built in (`--face mean`)".into(),
         };
-        println!("  {:<28} {place}", f.name);
+        let tag = if i == 0 { "  (default)" } else { "" };
+        let _ = writeln!(text, "  {:<28} {place}{tag}", f.name);
     }
-    Ok(())
+    print_out(text.trim_end())
+}
+
+/// Prints `text` and a newline on stdout; a closed pipe (`headmotion info --json | head`) ends the
+/// output quietly instead of panicking.
+fn print_out(text: &str) -> Result<(), Failure> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}").and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(Failure::Failed(format!("cannot write to stdout: {e}")))
+        }
+        _ => Ok(()),
+    }
 }
 
 /// `render`: draw frames made elsewhere (an .npy of (T,68,2) or (K,T,68,2)) as a .png strip or a .gif.
@@ -369,7 +440,46 @@ fn cmd_render(input: PathBuf, out: PathBuf, style: &str) -> Result<(), Failure> 
                 .collect()
         })
         .collect();
-    headmotion_cli::export::write_streams_styled(&out, &streams, &style)?;
+    write_with_progress(&out, &streams, &style)?;
     eprintln!("wrote {} ({k} character(s) x {t} frames)", out.display());
     Ok(())
+}
+
+/// [`headmotion_cli::export::write_streams_styled`] through a [`StreamWriter`], counting the frames
+/// on a progress line (a long `.gif` takes a while to draw).
+///
+/// [`StreamWriter`]: headmotion_cli::export::StreamWriter
+fn write_with_progress(
+    out: &std::path::Path,
+    streams: &[Vec<headmotion_cli::faces::Points>],
+    style: &headmotion_render::Style,
+) -> Result<(), Error> {
+    use headmotion_cli::export::{Order, StreamWriter};
+    let (k, t) = (streams.len(), streams.first().map_or(0, Vec::len));
+    let mut w = StreamWriter::create(out, k, t, style)?;
+    let mut progress = Progress::on_stderr("render", (k * t) as u64);
+    let result = (|| {
+        match w.order() {
+            Order::ByCharacter => {
+                for f in streams.iter().flatten() {
+                    w.push(f)?;
+                    progress.add(1);
+                }
+            }
+            Order::ByFrame => {
+                for i in 0..t {
+                    for s in streams {
+                        w.push(&s[i])?;
+                        progress.add(1);
+                    }
+                }
+            }
+        }
+        w.finish()
+    })();
+    progress.finish();
+    if result.is_err() {
+        let _ = std::fs::remove_file(out); // created above, incomplete
+    }
+    result
 }

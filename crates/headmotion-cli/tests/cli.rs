@@ -50,14 +50,29 @@ fn help_and_usage_errors() {
     for cmd in ["generate", "info", "list", "bench"] {
         assert!(out.contains(cmd), "{out}");
     }
-    for cmd in ["generate", "info", "list", "bench"] {
-        let o = run(&[cmd, "--help"]);
-        assert!(o.status.success(), "{cmd} --help");
-        assert!(
-            String::from_utf8_lossy(&o.stdout).contains(&format!("Usage: headmotion {cmd}")),
-            "{cmd}"
-        );
+    for cmd in ["generate", "info", "list", "render", "bench", "completions"] {
+        for flag in ["--help", "-h"] {
+            let o = run(&[cmd, flag]);
+            assert!(o.status.success(), "{cmd} {flag}");
+            let text = String::from_utf8_lossy(&o.stdout);
+            assert!(text.contains(&format!("Usage: headmotion {cmd}")), "{cmd}");
+            // issue 31: 1-3 example command lines after the options
+            let examples = text.split("Examples:\n").nth(1).unwrap_or_default();
+            let lines = examples
+                .lines()
+                .filter(|l| l.trim_start().starts_with("headmotion "))
+                .count();
+            assert!((1..=3).contains(&lines), "{cmd} {flag}: {text}");
+            assert!(examples.contains(cmd), "{cmd} {flag}: {text}");
+        }
     }
+    // the default face is named: `mean`
+    let o = run(&["generate", "--help"]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("(default: `mean`)") && !text.contains("first shipped"),
+        "{text}"
+    );
     assert_eq!(run(&[]).status.code(), Some(2));
     let o = run(&["dance"]);
     assert_eq!(o.status.code(), Some(2));
@@ -460,7 +475,7 @@ fn bad_files_exit_1() {
         ),
         (
             vec!["generate", "--out", "/no/such/dir/o.npy"],
-            "cannot access /no/such/dir/o.npy",
+            "cannot write /no/such/dir/o.npy",
         ),
         (vec!["info", s(&fake_model)], "cannot load model"),
         (
@@ -481,7 +496,15 @@ fn info_list_and_model_bench() {
     let o = run(&["info"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = String::from_utf8_lossy(&o.stdout);
-    for key in ["kind:", "variant:", "config:", "parameters:"] {
+    for key in [
+        "file:",
+        "kind:",
+        "sizes:",
+        "parameters",
+        "state:",
+        "latent:",
+        "dtype:",
+    ] {
         assert!(text.contains(key), "{text}");
     }
     let o = run(&["list"]);
@@ -589,9 +612,13 @@ fn semantic_models_info_and_generate_report_the_bound() {
     assert!(o.status.success(), "{}", stderr(&o));
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(
-        text.contains("state:       semantic, K = 24 modes, D = 28") && text.contains("bounds:"),
+        text.contains("state:       semantic, K = 24 modes, D = 28"),
         "{text}"
     );
+    let o = run(&["info", model, "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["state"]["modes"], 24);
+    assert_eq!(v["state"]["bounds"]["lo"].as_array().unwrap().len(), 28);
     let o = run(&["info", "tests/fixtures/rnn-gan.safetensors"]);
     assert!(String::from_utf8_lossy(&o.stdout).contains("state:       landmarks"));
     let out = tmp("semantic").join("s.npy");
@@ -812,4 +839,182 @@ fn bench_names_the_kernel_path_and_refuses_one_the_cpu_lacks() {
             "{e}"
         );
     }
+}
+
+/// Issue 31: `info` is a short summary with the licence line of a trained model; `info --json` is
+/// everything, as valid JSON on stdout.
+#[test]
+fn info_is_short_and_info_json_has_everything() {
+    let o = run(&["info", "suhmo-rnn"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(text.len() < 1500, "{} bytes:\n{text}", text.len());
+    assert!(!text.contains("train:") && !text.contains('{'), "{text}");
+    assert!(
+        text.contains(
+            "licence:     weights trained on third-party research footage: research and non-commercial use only"
+        ),
+        "{text}"
+    );
+    for key in [
+        "slow layer:",
+        "mode origin:",
+        "activity:",
+        "latent:      8 channels",
+    ] {
+        assert!(text.contains(key), "{key}: {text}");
+    }
+    let o = run(&["info", "suhmo-rnn", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(o.stderr.is_empty(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("valid JSON");
+    assert_eq!(v["kind"], "suhmo-rnn");
+    assert!(v["train"].is_object(), "the training provenance, parsed");
+    assert!(v["config"]["hidden"].is_u64());
+    assert!(v["licence"].as_str().unwrap().contains("non-commercial"));
+    assert!(v["parameters"].as_u64().unwrap() > 0);
+    // a random-init test fixture states no licence
+    let o = run(&["info", "tests/fixtures/rnn-gan.safetensors"]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        !text.contains("licence:") && text.contains("not trained"),
+        "{text}"
+    );
+    let o = run(&["info", "tests/fixtures/rnn-gan.safetensors", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["licence"].is_null() && v["slow_layer"].is_null(), "{v}");
+    assert_eq!(v["state"]["kind"], "landmarks");
+}
+
+/// Issue 31: an error prints its path once and names the fix (no "cannot write X: cannot write X").
+#[test]
+fn output_errors_name_the_path_once() {
+    let dir = tmp("errors-once");
+    let frames = dir.join("f.npy");
+    let o = run(&["generate", "--frames", "3", "--out", s(&frames)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let missing = dir.join("missing");
+    for ext in ["npy", "json", "csv", "png", "gif"] {
+        let out = missing.join(format!("o.{ext}"));
+        for args in [
+            vec!["generate", "--frames", "3", "--out", s(&out)],
+            vec!["render", "--input", s(&frames), "--out", s(&out)],
+        ] {
+            if args[0] == "render" && !matches!(ext, "png" | "gif") {
+                continue;
+            }
+            let o = run(&args);
+            assert_eq!(o.status.code(), Some(1), "{args:?}: {}", stderr(&o));
+            let e = stderr(&o);
+            assert_eq!(e.matches(s(&out)).count(), 1, "{args:?}: {e}");
+            assert_eq!(e.matches("cannot write").count(), 1, "{args:?}: {e}");
+            assert_eq!(e.lines().count(), 1, "{args:?}: {e}");
+            assert!(
+                e.contains(&format!("create the folder {} first", missing.display())),
+                "{args:?}: {e}"
+            );
+        }
+    }
+    assert!(!missing.exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Issue 31: a missing model points at the shipped models, not at the training code.
+#[test]
+fn model_messages_point_at_the_shipped_models_not_python() {
+    let dir = tmp("shipped-msg");
+    let o = run(&["info", "/no/such/model.safetensors"]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    assert_eq!(e.matches("/no/such/model.safetensors").count(), 1, "{e}");
+    assert!(e.contains("assets/models/") && !e.contains("python"), "{e}");
+    // an asset folder without models
+    std::fs::create_dir_all(dir.join("models")).unwrap();
+    std::fs::create_dir_all(dir.join("faces")).unwrap();
+    let o = run(&["--assets", s(&dir), "info"]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    assert!(
+        e.contains("--model PATH") && !e.contains("python") && !e.contains("train"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Issue 31: `render --input` (the old `--frames` still works, hidden from the help).
+#[test]
+fn render_takes_input_and_still_the_old_frames_flag() {
+    let dir = tmp("render-input");
+    let frames = dir.join("f.npy");
+    let o = run(&[
+        "generate",
+        "--frames",
+        "6",
+        "--characters",
+        "2",
+        "--out",
+        s(&frames),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for (flag, out) in [("--input", "a.png"), ("--frames", "b.gif")] {
+        let out = dir.join(out);
+        let o = run(&["render", flag, s(&frames), "--out", s(&out)]);
+        assert!(o.status.success(), "{flag}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains("2 character(s) x 6 frames"),
+            "{}",
+            stderr(&o)
+        );
+        assert!(std::fs::metadata(&out).unwrap().len() > 100);
+    }
+    let o = run(&[
+        "render",
+        "--input",
+        s(&frames),
+        "--frames",
+        s(&frames),
+        "--out",
+        "x.png",
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "one flag, given twice: {}",
+        stderr(&o)
+    );
+    let help = String::from_utf8_lossy(&run(&["render", "--help"]).stdout).into_owned();
+    assert!(
+        help.contains("--input <IN.npy>") && !help.contains("--frames"),
+        "{help}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Issue 31: the progress line is drawn only on a terminal; a long run with stderr piped (as here)
+/// prints the one-line summary alone.
+#[test]
+fn no_progress_line_without_a_terminal() {
+    let dir = tmp("progress");
+    let out = dir.join("long.npy");
+    let o = run(&[
+        "generate",
+        "--model",
+        "tests/fixtures/rnn-gan.safetensors",
+        "--frames",
+        "12000",
+        "--out",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(
+        !e.contains('\r') && !e.contains("frames/s") && !e.contains('\x1b'),
+        "{e:?}"
+    );
+    assert_eq!(e.lines().count(), 1, "{e}");
+    let strip = dir.join("long.png");
+    let o = run(&["render", "--input", s(&out), "--out", s(&strip)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(stderr(&o).lines().count(), 1, "{}", stderr(&o));
+    std::fs::remove_dir_all(&dir).unwrap();
 }

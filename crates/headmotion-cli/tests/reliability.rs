@@ -121,7 +121,7 @@ fn an_unwritable_output_fails_before_generating() {
             s(&out),
         ]);
         assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
-        assert!(stderr(&o).contains("cannot access"), "{}", stderr(&o));
+        assert!(stderr(&o).contains("cannot write"), "{}", stderr(&o));
         // generating a million frames first takes far longer than this
         assert!(t0.elapsed().as_secs_f64() < 10.0, "{:?}", t0.elapsed());
     }
