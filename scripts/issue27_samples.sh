@@ -13,7 +13,7 @@ for spec in 0:0s 1500:1min 15000:10min 90000:60min; do
   start="${spec%%:*}"; label="${spec##*:}"
   .venv/bin/python -c "import numpy as np, sys; a = np.load(sys.argv[1], mmap_mode='r'); np.save(sys.argv[2], np.ascontiguousarray(a[:, int(sys.argv[3]):int(sys.argv[3]) + 100]))" \
     "$tmp/s.npy" "$tmp/clip.npy" "$start"
-  "$cli" render --style portrait --frames "$tmp/clip.npy" --out "$out/$(basename "${face%.json}")-seed$seed-slow$slow-$label.gif" >/dev/null
+  "$cli" render --style portrait --input "$tmp/clip.npy" --out "$out/$(basename "${face%.json}")-seed$seed-slow$slow-$label.gif" >/dev/null
 done
 rm -rf "$tmp"
 ls "$out"

@@ -29,7 +29,7 @@ if [ "$what" = gifs ] || [ "$what" = all ]; then
       start="${spec%%:*}"; label="${spec##*:}"
       "$py" -c "import numpy as np, sys; a = np.load(sys.argv[1], mmap_mode='r'); np.save(sys.argv[2], np.ascontiguousarray(a[:, int(sys.argv[3]):int(sys.argv[3]) + 100]))" \
         "$tmp/$n.npy" "$tmp/clip.npy" "$start"
-      "$cli" render --style portrait --frames "$tmp/clip.npy" --out "reports/shipped/samples/$n-$label.gif" >/dev/null
+      "$cli" render --style portrait --input "$tmp/clip.npy" --out "reports/shipped/samples/$n-$label.gif" >/dev/null
     done
     rm -f "$tmp/$n.npy"
   done
