@@ -76,7 +76,7 @@ impl Progress {
             return;
         }
         let elapsed = now - self.start;
-        if !self.drawn && !(elapsed >= GRACE && self.is_long(elapsed.as_secs_f64())) {
+        if !self.drawn && (elapsed < GRACE || !self.is_long(elapsed.as_secs_f64())) {
             return;
         }
         self.last = Some(now);
@@ -112,11 +112,7 @@ impl Drop for Progress {
 
 /// The progress line: `generate: 120,000 / 1,000,000 frames (12%), 41,300 frames/s, 0:21 left`.
 pub fn line(label: &str, done: u64, total: u64, elapsed: f64) -> String {
-    let pct = if total == 0 {
-        100
-    } else {
-        done.saturating_mul(100) / total
-    };
+    let pct = done.saturating_mul(100).checked_div(total).unwrap_or(100);
     let mut s = format!(
         "{label}: {} / {} frames ({pct}%)",
         grouped(done),
@@ -136,7 +132,7 @@ pub(crate) fn grouped(n: u64) -> String {
     let digits = n.to_string();
     let mut out = String::with_capacity(digits.len() + digits.len() / 3);
     for (i, c) in digits.chars().enumerate() {
-        if i > 0 && (digits.len() - i) % 3 == 0 {
+        if i > 0 && (digits.len() - i).is_multiple_of(3) {
             out.push(',');
         }
         out.push(c);
