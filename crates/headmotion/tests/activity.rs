@@ -3,22 +3,14 @@
 //! key and frame (so teacher forcing and a changed amplitude keep its clock), keys restart it at frame 0
 //! and re-key it later, and its statistics are those of the process.
 
-use std::path::PathBuf;
+mod common;
+use common::{face, fixture, frame_bits, run, start_template_pair};
+
 use std::sync::Arc;
 
 use headmotion::activity::{activity_key, ActivityState};
-use headmotion::landmarks::{template_face, FRAME};
 use headmotion::latent::latent_key;
-use headmotion::{
-    ActivityConfig, Animator, CharacterSpec, Crowd, Face, Generator, Model, NoiseSettings,
-};
-
-fn fixture(name: &str) -> Arc<Model> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/fixtures")
-        .join(name);
-    Arc::new(Model::load(p).unwrap())
-}
+use headmotion::{ActivityConfig, CharacterSpec, Crowd, Generator, Model, NoiseSettings};
 
 const ACT: ActivityConfig = ActivityConfig {
     between: 0.45,
@@ -28,28 +20,6 @@ const ACT: ActivityConfig = ActivityConfig {
 
 fn with_activity(base: &Model, config: ActivityConfig) -> Arc<Model> {
     Arc::new(base.with_activity(config).unwrap())
-}
-
-fn face() -> Face {
-    let p = template_face().map(|q| [q[0] * 720.0 + 100.0, q[1] * 540.0 + 40.0]);
-    Face::from_points(&p).unwrap()
-}
-
-fn bits(f: &[[f32; 2]; 68]) -> Vec<u32> {
-    f.iter().flatten().map(|v| v.to_bits()).collect()
-}
-
-/// `n` frames and states of an animator, as bits.
-fn run(model: &Arc<Model>, seed: u64, settings: NoiseSettings, n: usize) -> Vec<Vec<u32>> {
-    let mut a = Animator::new(model.clone(), &face(), seed, settings).unwrap();
-    let mut out = vec![bits(a.frame())];
-    for _ in 0..n {
-        a.step();
-        let mut v = bits(a.frame());
-        v.extend(a.state().iter().map(|x| x.to_bits()));
-        out.push(v);
-    }
-    out
 }
 
 fn activity(a: f32) -> NoiseSettings {
@@ -105,13 +75,6 @@ fn amplitude_zero_is_bit_identical_to_the_model_without_an_envelope() {
 }
 
 /// Starts pair 0 of `g` at the template face (partner shifted), both rows' reference the template.
-fn start(g: &mut Generator) -> ([f32; FRAME], [f32; FRAME]) {
-    let x0: [f32; FRAME] = std::array::from_fn(|i| template_face()[i / 2][i % 2]);
-    let x1: [f32; FRAME] = std::array::from_fn(|i| x0[i] + if i % 2 == 0 { 0.01 } else { 0.0 });
-    let v: [f32; FRAME] = std::array::from_fn(|i| if i % 2 == 0 { 0.002 } else { -0.001 });
-    g.start_pair(0, [&x0, &x1], [&v, &v], [&x0, &x0], None);
-    (x0, x1)
-}
 
 fn same_bits(p: &[f32], q: &[f32]) -> bool {
     p.iter()
@@ -126,8 +89,8 @@ fn teacher_forcing_with_amplitude_zero_is_bit_identical_too() {
         let mut a = Generator::new(base.clone(), 1).unwrap();
         let mut b = Generator::new(with_activity(&base, ACT), 1).unwrap();
         b.set_activity(0, 0.0);
-        let (x0, x1) = start(&mut a);
-        start(&mut b);
+        let (x0, x1) = start_template_pair(&mut a);
+        start_template_pair(&mut b);
         for t in 0..60 {
             a.step();
             b.step();
@@ -159,7 +122,7 @@ fn the_gain_multiplies_the_head_output_before_the_update() {
     let model = with_activity(&base, ACT);
     let d = model.config().width();
     let mut g = Generator::new(model, 1).unwrap();
-    start(&mut g);
+    start_template_pair(&mut g);
     assert_eq!(g.activity_gain(0), Some(1.0), "1 after a start");
     let (mut seen, mut free) = ([f32::NAN; 2], 0);
     for t in 1..=30u64 {
@@ -211,9 +174,9 @@ fn the_gain_depends_on_key_and_frame_only_and_the_amplitude_applies_at_once() {
     let mut one = Generator::new(model.clone(), 1).unwrap();
     let mut late = Generator::new(model.clone(), 1).unwrap();
     let mut forced = Generator::new(model.clone(), 1).unwrap();
-    let (x0, x1) = start(&mut one);
-    start(&mut late);
-    start(&mut forced);
+    let (x0, x1) = start_template_pair(&mut one);
+    start_template_pair(&mut late);
+    start_template_pair(&mut forced);
     late.set_activity(0, 0.0);
     assert_eq!(late.activity_scale(1), 0.0);
     let real: Vec<f32> = x0.iter().chain(&x1).copied().collect();
@@ -242,7 +205,7 @@ fn the_gain_depends_on_key_and_frame_only_and_the_amplitude_applies_at_once() {
     // the gains are ActivityState's for the rows' default keys
     let mut st = ActivityState::new(ACT, 2);
     let mut g = Generator::new(model.clone(), 1).unwrap();
-    start(&mut g);
+    start_template_pair(&mut g);
     g.set_activity(0, 2.0);
     for t in 1..=20u64 {
         g.step();
@@ -263,7 +226,7 @@ fn latent_keys_restart_the_envelope_at_frame_zero_and_rekey_it_later() {
     let model = with_activity(&fixture("rnn-semantic-latent.safetensors"), ACT);
     let keys = [latent_key(8, 0), latent_key(8, 1)];
     let mut a = Generator::new(model.clone(), 1).unwrap();
-    start(&mut a);
+    start_template_pair(&mut a);
     a.set_latent(0, keys, 1.0);
     let mut want = ActivityState::new(ACT, 2);
     want.start(1, keys[1]);
@@ -321,7 +284,11 @@ fn seeds_replay_characters_differ_and_threads_agree() {
         two.step();
     }
     for i in 0..4 {
-        assert_eq!(bits(one.frame(i)), bits(two.frame(i)), "character {i}");
+        assert_eq!(
+            frame_bits(one.frame(i)),
+            frame_bits(two.frame(i)),
+            "character {i}"
+        );
     }
 }
 

@@ -4,34 +4,15 @@
 //! file's config key `mode_origin` is the model's own m: the default of every stream, which the setting
 //! overrides.
 
+mod common;
+use common::{bits, face, fixture, with_slow};
+
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use headmotion::landmarks::{template_face, FRAME};
+use headmotion::landmarks::FRAME;
 use headmotion::weights::{self, ModelInfo, TensorSet};
-use headmotion::{Animator, Face, Generator, Model, NoiseSettings, SlowConfig, SlowWeights};
-
-fn fixture(name: &str) -> Arc<Model> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/fixtures")
-        .join(name);
-    Arc::new(Model::load(p).unwrap())
-}
-
-fn with_slow(base: &Model) -> Arc<Model> {
-    Arc::new(
-        base.with_slow_layer(
-            Some(SlowWeights::random(2, 6, 3)),
-            SlowConfig { hold: 5, gain: 1.0 },
-        )
-        .unwrap(),
-    )
-}
-
-fn face() -> Face {
-    let p = template_face().map(|q| [q[0] * 720.0 + 100.0, q[1] * 540.0 + 40.0]);
-    Face::from_points(&p).unwrap()
-}
+use headmotion::{Animator, Generator, Model, NoiseSettings};
 
 /// A face away from the mean: the template with its mouth stretched, so `a_0 != 0`.
 fn unusual() -> [f32; FRAME] {
@@ -51,10 +32,6 @@ fn start(model: &Arc<Model>, m: Option<f32>) -> Generator {
     let f = unusual();
     g.start_pair(0, [&f, &f], [&[0.0; FRAME]; 2], [&f, &f], None);
     g
-}
-
-fn bits(v: &[f32]) -> Vec<u32> {
-    v.iter().map(|x| x.to_bits()).collect()
 }
 
 /// Every row's frame, shown state, token and velocity for `n` steps, as bits.
@@ -84,7 +61,7 @@ const BASES: [&str; 4] = [
 fn zero_is_bit_identical_to_today_with_and_without_a_slow_layer() {
     for name in BASES {
         let base = fixture(name);
-        for model in [base.clone(), with_slow(&base)] {
+        for model in [base.clone(), with_slow(&base, 3)] {
             let today = trace(&mut start(&model, None), 60);
             assert_eq!(today, trace(&mut start(&model, Some(0.0)), 60), "{name}");
             assert_eq!(
@@ -151,7 +128,7 @@ fn the_first_token_holds_the_modes_relative_to_the_origin() {
 #[test]
 fn steps_show_token_plus_origin_and_teacher_forcing_subtracts_it() {
     let base = fixture("rnn-semantic.safetensors");
-    for model in [base.clone(), with_slow(&base)] {
+    for model in [base.clone(), with_slow(&base, 3)] {
         let mut g = start(&model, Some(1.0));
         let a0: Vec<f32> = g.state(0).to_vec();
         for _ in 0..5 {

@@ -2,55 +2,19 @@
 //! model without it bit for bit, frame 0 is unchanged, keys replay, the shown state is the token's
 //! plus the offset, teacher forcing subtracts it, and bad files are refused by name.
 
-use std::path::PathBuf;
+mod common;
+use common::{face, fixture, frame_bits, run, start_template_pair, with_slow};
+
 use std::sync::Arc;
 
-use headmotion::landmarks::{template_face, FRAME};
 use headmotion::slow::{self, SlowState};
 use headmotion::weights::{random_tensors, write, write_raw_with, TensorSet};
 use headmotion::{
-    Animator, CharacterSpec, Crowd, Dtype, Error, Face, Generator, Model, ModelConfig, ModelInfo,
+    Animator, CharacterSpec, Crowd, Dtype, Error, Generator, Model, ModelConfig, ModelInfo,
     ModelKind, NoiseSettings, SlowConfig, SlowWeights, StateKind,
 };
 
-fn fixture(name: &str) -> Arc<Model> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/fixtures")
-        .join(name);
-    Arc::new(Model::load(p).unwrap())
-}
-
 /// `base` with a random stable slow layer of order 2 on the first 6 coordinates, 5 frames per knot.
-fn with_slow(base: &Model, seed: u64) -> Arc<Model> {
-    Arc::new(
-        base.with_slow_layer(
-            Some(SlowWeights::random(2, 6, seed)),
-            SlowConfig { hold: 5, gain: 1.0 },
-        )
-        .unwrap(),
-    )
-}
-
-fn face() -> Face {
-    let p = template_face().map(|q| [q[0] * 720.0 + 100.0, q[1] * 540.0 + 40.0]);
-    Face::from_points(&p).unwrap()
-}
-
-fn bits(f: &[[f32; 2]; 68]) -> Vec<u32> {
-    f.iter().flatten().map(|v| v.to_bits()).collect()
-}
-
-fn run(model: &Arc<Model>, seed: u64, settings: NoiseSettings, n: usize) -> Vec<Vec<u32>> {
-    let mut a = Animator::new(model.clone(), &face(), seed, settings).unwrap();
-    let mut out = vec![bits(a.frame())];
-    for _ in 0..n {
-        a.step();
-        let mut v = bits(a.frame());
-        v.extend(a.state().iter().map(|x| x.to_bits()));
-        out.push(v);
-    }
-    out
-}
 
 const BASES: [&str; 4] = [
     "rnn-semantic.safetensors",
@@ -96,13 +60,6 @@ fn amplitude_zero_is_bit_identical_to_the_model_without_a_slow_layer() {
 }
 
 /// Starts pair 0 of `g` at the template face (partner shifted), both rows' reference the template.
-fn start(g: &mut Generator) -> ([f32; FRAME], [f32; FRAME]) {
-    let x0: [f32; FRAME] = std::array::from_fn(|i| template_face()[i / 2][i % 2]);
-    let x1: [f32; FRAME] = std::array::from_fn(|i| x0[i] + if i % 2 == 0 { 0.01 } else { 0.0 });
-    let v: [f32; FRAME] = std::array::from_fn(|i| if i % 2 == 0 { 0.002 } else { -0.001 });
-    g.start_pair(0, [&x0, &x1], [&v, &v], [&x0, &x0], None);
-    (x0, x1)
-}
 
 #[test]
 fn teacher_forcing_with_amplitude_zero_is_bit_identical_too() {
@@ -112,8 +69,8 @@ fn teacher_forcing_with_amplitude_zero_is_bit_identical_too() {
         let mut a = Generator::new(base.clone(), 1).unwrap();
         let mut b = Generator::new(slow, 1).unwrap();
         b.set_slow(0, 0.0);
-        let (x0, x1) = start(&mut a);
-        start(&mut b);
+        let (x0, x1) = start_template_pair(&mut a);
+        start_template_pair(&mut b);
         for t in 0..60 {
             a.step();
             b.step();
@@ -144,8 +101,8 @@ fn frame_zero_is_unchanged_and_the_shown_state_is_the_token_plus_the_offset() {
     let d = fm.width();
     let mut g = Generator::new(model, 1).unwrap();
     let mut plain = Generator::new(base, 1).unwrap();
-    let (x0, x1) = start(&mut g);
-    start(&mut plain);
+    let (x0, x1) = start_template_pair(&mut g);
+    start_template_pair(&mut plain);
     for r in 0..2 {
         assert_eq!(g.position(r), plain.position(r), "frame 0 row {r}");
         assert_eq!(g.state(r), plain.state(r), "S_0 row {r}");
@@ -220,13 +177,17 @@ fn seeds_replay_rows_differ_and_the_amplitude_scales_the_offset() {
         two.step();
     }
     for i in 0..4 {
-        assert_eq!(bits(one.frame(i)), bits(two.frame(i)), "character {i}");
+        assert_eq!(
+            frame_bits(one.frame(i)),
+            frame_bits(two.frame(i)),
+            "character {i}"
+        );
     }
     // the offset is linear in the amplitude: a = 2 is exactly twice a = 1
     let mut g1 = Generator::new(model.clone(), 1).unwrap();
     let mut g2 = Generator::new(model.clone(), 1).unwrap();
-    start(&mut g1);
-    start(&mut g2);
+    start_template_pair(&mut g1);
+    start_template_pair(&mut g2);
     g2.set_slow(0, 2.0);
     assert_eq!(g2.slow_scale(1), 2.0);
     g1.step();
@@ -251,7 +212,7 @@ fn latent_keys_restart_the_layer_at_frame_zero_and_rekey_it_later() {
     ];
     // set_latent right after start_pair: as if started with the keys
     let mut a = Generator::new(model.clone(), 1).unwrap();
-    start(&mut a);
+    start_template_pair(&mut a);
     a.set_latent(0, keys, 1.0);
     let mut reference = SlowState::new(&w, 5, 2).unwrap();
     reference.start(&w, 1, keys[1]);
