@@ -458,6 +458,12 @@ def splitmix64(x: np.ndarray) -> np.ndarray:
         return z ^ (z >> np.uint64(31))
 
 
+def domain_keys(keys, domain: int) -> np.ndarray:
+    """The keys ``mix(k ^ domain)`` of rows with latent keys ``keys (B,) uint64``: one independent key per
+    row for each optional process (the slow layer, SPEC 9.8; the activity envelope, 9.9)."""
+    return splitmix64(np.asarray(keys, np.uint64) ^ np.uint64(domain))
+
+
 def latent_key(seed: int, row: int) -> np.uint64:
     """The latent key of row ``row`` of a run seeded ``seed`` (SPEC 9.7; the crate computes the same)."""
     s = splitmix64(np.array([int(seed) & 0xFFFFFFFFFFFFFFFF], np.uint64))
@@ -536,9 +542,7 @@ class Activity:
 
     def __init__(self, cfg: GenConfig, rows: int, device, keys: np.ndarray | None = None, scale: float = 1.0):
         self.rows, self.device = rows, torch.device(device or "cpu")
-        self.keys = None if keys is None else np.array([int(splitmix64(np.array([int(k) ^ ACTIVITY_DOMAIN],
-                                                                                  np.uint64))[0])
-                                                        for k in np.asarray(keys, np.uint64)], np.uint64)
+        self.keys = None if keys is None else domain_keys(keys, ACTIVITY_DOMAIN)
         a = float(scale)
         self.sb, self.sw = a * float(cfg.activity_between), a * float(cfg.activity_within)
         self.rho = math.exp(-1.0 / (float(cfg.activity_tau) * data.FPS))

@@ -219,7 +219,9 @@ def _mix(x: int) -> int:
 
 def slow_keys(keys) -> np.ndarray:
     """Slow-layer keys ``mix(k ^ SLOW_DOMAIN)`` of rows with latent keys ``keys (B,) uint64``."""
-    return np.array([_mix(int(k) ^ SLOW_DOMAIN) for k in np.asarray(keys, np.uint64)], np.uint64)
+    from training import models
+
+    return models.domain_keys(keys, SLOW_DOMAIN)
 
 
 @dataclass

@@ -29,3 +29,21 @@ def shared_data_both():
         if not (d / "clips.tsv").is_file():
             pytest.skip(f"shared data not found at {d} (set {env} to a folder with clips.tsv)")
     return SHARED_DATA, SHARED_DATA_LONG
+
+
+@pytest.fixture(scope="session")
+def fm():
+    """The committed face model (assets/state/face_model.safetensors)."""
+    from training import state
+
+    return state.FaceModel.load(state.DEFAULT_PATH)
+
+
+@pytest.fixture(scope="session")
+def ref():
+    """The fixtures' reference face, normalised, f32 (a test module may override it, e.g. in f64)."""
+    import numpy as np
+
+    from training import fixtures
+
+    return fixtures.reference_face(fixtures.DEFAULT_OUT).astype(np.float32)

@@ -9,16 +9,6 @@ import torch
 from training import export, fixtures, models, state
 
 
-@pytest.fixture(scope="module")
-def fm():
-    return state.FaceModel.load(state.DEFAULT_PATH)
-
-
-@pytest.fixture(scope="module")
-def ref():
-    return fixtures.reference_face(fixtures.DEFAULT_OUT).astype(np.float32)
-
-
 def _gen(fm, head=None, **act):
     cfg = models.GenConfig.preset("suhmo-rnn", "tiny", state="semantic", modes=fm.modes, **act)
     g = models.build_generator(cfg, spectral_norm=False).eval()

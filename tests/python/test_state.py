@@ -9,11 +9,6 @@ from training import data, export, fixtures, models, state, train
 
 
 @pytest.fixture(scope="module")
-def fm():
-    return state.FaceModel.load(state.DEFAULT_PATH)
-
-
-@pytest.fixture(scope="module")
 def ref():
     return fixtures.reference_face(fixtures.DEFAULT_OUT).astype(np.float64)
 

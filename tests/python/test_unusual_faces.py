@@ -16,16 +16,6 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def fm():
-    return state.FaceModel.load(state.DEFAULT_PATH)
-
-
-@pytest.fixture(scope="module")
-def ref():
-    return fixtures.reference_face(fixtures.DEFAULT_OUT).astype(np.float32)
-
-
-@pytest.fixture(scope="module")
 def refs_script():
     spec = importlib.util.spec_from_file_location("issue27_unusual_refs", ROOT / "scripts" / "issue27_unusual_refs.py")
     mod = importlib.util.module_from_spec(spec)
