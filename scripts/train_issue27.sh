@@ -48,6 +48,17 @@ py=.venv/bin/python
 recipe=(--kind suhmo-rnn --variant gan --state semantic --streams 4 --leak-s 4 --ema 0.999 --lr-d 4e-4 --w-bound 5
         --val-long-s 60 --val-n 128 --val-every 250 --face-model assets/state/face_model.safetensors
         --d-jitter 0 --latent 8 --latent-hold 20 --no-progress --threads 1)
+# Resumes run NAME in OUT for MINUTES when it has a checkpoint (its own last.pt, else the committed
+# checkpoints-shared/NAME-last.pt of an unfinished run); returns only when there is none.
+resume_if_started() {
+  local name="$1" out="$2" minutes="$3"
+  if [ ! -f "$out/last.pt" ] && [ -f "checkpoints-shared/$name-last.pt" ]; then
+    mkdir -p "$out"; cp "checkpoints-shared/$name-last.pt" "$out/last.pt"
+  fi
+  if [ -f "$out/last.pt" ]; then
+    exec $py -m training.train --out "$out" --resume --minutes "$minutes" --no-progress --lr-d 4e-4 --threads 1
+  fi
+}
 case "${1:-}" in
   warmup)
     out=runs/issue27/rnn-warmup
@@ -62,22 +73,12 @@ case "${1:-}" in
     [ "$1" = slowmo ] && data+=(--slow assets/state/slow_layer.safetensors --mode-origin 0.5 --w-moments 2)
     [ "$1" = twofull ] && data+=(--slow assets/state/slow_layer.safetensors --mode-origin 1.0 --activity 0.6,0.8,1)
     [ "$1" = slowfix ] && data+=(--slow assets/state/slow_layer.safetensors --slow-d-people --w-slow 2)
-    if [ ! -f "$out/last.pt" ] && [ -f "checkpoints-shared/$name-last.pt" ]; then
-      mkdir -p "$out"; cp "checkpoints-shared/$name-last.pt" "$out/last.pt"
-    fi
-    if [ -f "$out/last.pt" ]; then
-      exec $py -m training.train --out "$out" --resume --minutes "$minutes" --no-progress --lr-d 4e-4 --threads 1
-    fi
+    resume_if_started "$name" "$out" "$minutes"
     exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/rnn-warmup.pt \
         --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" "${data[@]}" ;;
   twofullmom)
     seed="$2"; minutes="$3"; name="twofullmom-s$seed"; out="runs/issue27/$name"
-    if [ ! -f "$out/last.pt" ] && [ -f "checkpoints-shared/$name-last.pt" ]; then
-      mkdir -p "$out"; cp "checkpoints-shared/$name-last.pt" "$out/last.pt"
-    fi
-    if [ -f "$out/last.pt" ]; then
-      exec $py -m training.train --out "$out" --resume --minutes "$minutes" --no-progress --lr-d 4e-4 --threads 1
-    fi
+    resume_if_started "$name" "$out" "$minutes"
     exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/twofull-s1-last.pt \
         --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" --slow assets/state/slow_layer.safetensors \
         --mode-origin 1.0 --activity 0.6,0.8,1 --w-moments 2 ;;
@@ -85,12 +86,7 @@ case "${1:-}" in
     # item 7: the SUHMo-Transformer fine-tuned from its shipped weights with the slow layer in the loop and
     # streams restarted 3x as often (mean age 20 s: more onset windows), the round-3 recipe otherwise
     seed="$2"; minutes="$3"; name="tfslow-s$seed"; out="runs/issue27/$name"
-    if [ ! -f "$out/last.pt" ] && [ -f "checkpoints-shared/$name-last.pt" ]; then
-      mkdir -p "$out"; cp "checkpoints-shared/$name-last.pt" "$out/last.pt"
-    fi
-    if [ -f "$out/last.pt" ]; then
-      exec $py -m training.train --out "$out" --resume --minutes "$minutes" --no-progress --lr-d 4e-4 --threads 1
-    fi
+    resume_if_started "$name" "$out" "$minutes"
     tf=("${recipe[@]}"); tf[1]=suhmo-transformer
     exec $py -m training.train "${tf[@]}" --seed "$seed" --init-from assets/models/suhmo-transformer.safetensors \
         --d-warmup 200 --stream-mean-s 20 --slow assets/state/slow_layer.safetensors --minutes "$minutes" --out "$out" ;;
