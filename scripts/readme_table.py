@@ -7,7 +7,7 @@ real people's interquartile range at that minute)."""
 import json
 import sys
 
-ROWS_SKIP = ("-noslow", "-noact", "-round3")
+ROWS_SKIP = ("-noslow", "-noact", "-round3", "-composition")
 
 
 def fmt(c: dict) -> str:
