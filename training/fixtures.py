@@ -91,9 +91,10 @@ FIXTURES = [
     FixtureSpec("transformer-semantic-slow", "suhmo-transformer", 46, {"context": 8}, head_scale=0.01,
                 semantic=True, slow=1.5),
     # the mode origin (SPEC 9.5, issue 27 item 5): tokens measured from half the row's start coefficients;
-    # the weights carry it (config key `mode_origin`) and the run uses the model's own (no setting)
-    FixtureSpec("rnn-semantic-origin", "suhmo-rnn", 37, {"leak": 0.9, "mode_origin": 0.5}, head_scale=0.01,
-                semantic=True),
+    # the weights carry it (config key `mode_origin`) and the run uses the model's own (no setting); the
+    # log-scale coordinate has its own leak (config key `leak_scale`, SPEC 9.5)
+    FixtureSpec("rnn-semantic-origin", "suhmo-rnn", 37, {"leak": 0.9, "leak_scale": 0.8, "mode_origin": 0.5},
+                head_scale=0.01, semantic=True),
     # the activity envelope (SPEC 9.9): a per-row gain on the head output (a fast tau, so the 120 frames see
     # it vary), on a leaky RNN with a latent and a slow layer (the gain acts before both)
     FixtureSpec("rnn-semantic-activity", "suhmo-rnn", 38,

@@ -114,6 +114,7 @@ class GenConfig:
     state: str = "landmarks"    # "landmarks" (136 free coordinates, v1) or "semantic" (pose + modes, SPEC 9)
     modes: int = 0              # semantic: K expression modes (state width 4 + K); 0 for landmarks
     leak: float = 1.0           # semantic velocity head: mean reversion S' = S_ref + leak (S - S_ref) + G (1 = none)
+    leak_scale: float | None = None  # semantic velocity head: the log-scale coordinate's own leak (None = leak)
     latent: int = 0             # noise at head speed: L latent channels appended to every step input (0 = none)
     latent_hold: int = 20       # frames between the latent's knots (smoothstep between them; 20 = 0.8 s)
     mode_origin: float = 0.0    # semantic: the mode origin m the model was trained with (SPEC 9.5; 0 = none)
@@ -148,6 +149,13 @@ class GenConfig:
         if self.leak != 1.0 and (self.state != "semantic" or self.variant == "delta"):
             raise ModelConfigError("leak (mean-reverting integration) is for the semantic state's velocity head: "
                                    "use leak 1 for landmark or delta models")
+        ls = self.leak_scale
+        if ls is not None:
+            if isinstance(ls, bool) or not isinstance(ls, (int, float)) or not 0.5 <= float(ls) <= 1.0:
+                raise ModelConfigError(f"leak_scale must be a number in [0.5, 1] (absent = leak), got {ls!r}")
+            if self.state != "semantic" or self.variant == "delta":
+                raise ModelConfigError("leak_scale (the log-scale coordinate's mean reversion) is for the semantic "
+                                       "state's velocity head: leave it out for landmark or delta models")
         if self.state == "semantic" and self.basis:
             raise ModelConfigError("the motion basis (basis > 0) is for the landmark state; the semantic state "
                                    "is its own basis: use basis 0")
@@ -175,6 +183,16 @@ class GenConfig:
     def semantic(self) -> bool:
         """True for the pose + modes state (SPEC 9)."""
         return self.state == "semantic"
+
+    def leak_vector(self) -> torch.Tensor | None:
+        """Per-coordinate mean-reversion factors ``(D,)`` (float64) of a velocity head, or None when every
+        coordinate integrates plainly (SPEC 9.5: ``leak`` for all, ``leak_scale`` for the log-scale)."""
+        ls = self.leak if self.leak_scale is None else float(self.leak_scale)
+        if self.leak == 1.0 and ls == 1.0:
+            return None
+        v = torch.full((self.width,), float(self.leak), dtype=torch.float64)
+        v[2] = ls
+        return v
 
     @property
     def has_activity(self) -> bool:
@@ -210,6 +228,8 @@ class GenConfig:
             meta.update(state=self.state, modes=self.modes)
             if self.leak != 1.0:
                 meta["leak"] = float(self.leak)
+            if self.leak_scale is not None:
+                meta["leak_scale"] = float(self.leak_scale)
             if self.latent:
                 meta.update(latent=self.latent, latent_hold=self.latent_hold)
             if self.mode_origin:
@@ -245,7 +265,8 @@ class GenConfig:
         pm = meta.get("pair_mixing", True)
         cfg = cls(kind=kind, variant=variant, pair_mixing=pm, basis=int(meta.get("basis", 0)),
                   state=meta.get("state", "landmarks"), modes=int(meta.get("modes", 0)),
-                  leak=float(meta.get("leak", 1.0)), latent=int(meta.get("latent", 0)),
+                  leak=float(meta.get("leak", 1.0)), leak_scale=meta.get("leak_scale"),
+                  latent=int(meta.get("latent", 0)),
                   latent_hold=int(meta.get("latent_hold", 20)),
                   mode_origin=meta.get("mode_origin", 0.0),
                   activity_between=meta.get("activity_between", 0.0),
@@ -362,6 +383,8 @@ class Stream:
             self.origin = None
         self.s_ref = s0 if self.origin is None else s0 - self.origin           # the generator's own coordinates
         self.s, self.v = self.s_ref, v0                                         # (B,D) each
+        lv = gen.cfg.leak_vector() if gen.cfg.leak_scale is not None else None   # the log-scale's own leak
+        self.leak_vec = lv.to(dtype=s0.dtype, device=s0.device) if lv is not None else None
         self.shown, self.shown_v = s0, v0        # the state the frame shows (S + o with a slow layer) and its velocity
         self.last_state = s0
         self.state = gen.start(gen.norm_in(torch.cat([self.s, self.v], -1)), self.partner, self._tr())
@@ -395,6 +418,8 @@ class Stream:
                 tr["activity"] = e
         if self.gen.cfg.output == "delta":
             raw = self.s_ref + g
+        elif self.leak_vec is not None:                                 # per-coordinate mean reversion
+            raw = self.s_ref + self.leak_vec * (self.s - self.s_ref) + g
         elif self.gen.cfg.leak != 1.0:                                  # mean reversion towards the row's start
             raw = self.s_ref + self.gen.cfg.leak * (self.s - self.s_ref) + g
         else:

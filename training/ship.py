@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import tempfile
 from pathlib import Path
 
@@ -203,10 +204,12 @@ def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dt
 
 
 def compose(base: Path, out: Path, slow: str | None = None, slow_gain: float | None = None,
-            mode_origin: float | None = None, activity: tuple[float, float, float] | None = None) -> dict:
+            mode_origin: float | None = None, activity: tuple[float, float, float] | None = None,
+            leak_scale_s: float | None = None) -> dict:
     """Write ``out``: the generator of weights file ``base`` unchanged, plus the slow layer of file ``slow``
     (gain ``slow_gain`` or the file's), the config key ``mode_origin`` and the activity keys ``(between,
-    within, tau)``. Returns the new file's metadata. Errors name the fix (:class:`ShipError`)."""
+    within, tau)``, and the log-scale coordinate's own mean reversion (config key ``leak_scale``, from the
+    time constant ``leak_scale_s`` in seconds, SPEC 9.5). Returns the new file's metadata. Errors name the fix (:class:`ShipError`)."""
     from dataclasses import replace
 
     from training import slow as slow_mod
@@ -225,6 +228,10 @@ def compose(base: Path, out: Path, slow: str | None = None, slow_gain: float | N
     if activity is not None:
         updates.update(activity_between=float(activity[0]), activity_within=float(activity[1]),
                        activity_tau=float(activity[2]))
+    if leak_scale_s is not None:
+        if not 0.04 <= leak_scale_s <= 600:
+            raise ShipError(f"compose: --leak-scale-s must be a time constant in [0.04, 600] s, got {leak_scale_s:g}")
+        updates["leak_scale"] = math.exp(-1.0 / (leak_scale_s * data.FPS))
     try:
         gen.cfg = replace(gen.cfg, **updates)
         if slow:
@@ -292,6 +299,8 @@ def compose_main(argv) -> int:
     ap.add_argument("--mode-origin", type=float, default=None, help="config key mode_origin in [0, 1], SPEC 9.5")
     ap.add_argument("--activity", type=float, nargs=3, metavar=("BETWEEN", "WITHIN", "TAU"), default=None,
                     help="activity envelope config keys (log-sds and time constant in s), SPEC 9.9")
+    ap.add_argument("--leak-scale-s", type=float, default=None,
+                    help="the log-scale coordinate's own mean-reversion time constant in s (config key leak_scale, SPEC 9.5)")
     ap.add_argument("--note", action="append", default=[], help="a line for the card (why these parts; repeatable)")
     args = ap.parse_args(argv)
     base_card = args.base.with_suffix(".md")
@@ -302,7 +311,7 @@ def compose_main(argv) -> int:
         tmp_out = Path(tmp) / "composed.safetensors"
         try:
             meta = compose(args.base, tmp_out, args.slow, args.slow_gain, args.mode_origin,
-                           tuple(args.activity) if args.activity else None)
+                           tuple(args.activity) if args.activity else None, args.leak_scale_s)
         except ShipError as e:
             raise SystemExit(f"ship: {e}")
         out.write_bytes(tmp_out.read_bytes())
@@ -319,6 +328,10 @@ def compose_main(argv) -> int:
         parts.append(f"- activity envelope (SPEC 9.9, our addition to the paper): level log-sd {b:g} between "
                      f"characters, {w:g} within a stream, time constant {tau:g} s; the noise setting `activity` 0 "
                      "turns it off")
+    if args.leak_scale_s is not None:
+        parts.append(f"- log-scale mean reversion (SPEC 9.5, our addition): the face's size returns to its start with time "
+                     f"constant {args.leak_scale_s:g} s (config key `leak_scale`), the other coordinates keep the "
+                     "generator's own; the slow layer, added after it, carries the slow size changes")
     parts += [f"- {n}" for n in args.note]
     commit = _git_last_commit(str(args.base))
     if commit:

@@ -80,7 +80,7 @@ from training import state as state_mod
 KINDS = models.KINDS
 PRESETS = ("cpu", "paper", "tiny")
 MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes",
-              "latent", "latent_hold", "mode_origin", "activity")
+              "latent", "latent_hold", "mode_origin", "activity", "leak_scale_s")
 RECIPE_KEYS = ("leak_s", "streams", "stream_mean_s", "slow_d", "augment_d", "ema", "r1", "val_long_s", "w_bound",
                "d_jitter", "w_moments", "d_warmup", "slow", "slow_gain", "w_slow", "slow_d_people")
 """Settings a resume keeps from the checkpoint unless the flag is given (``leak_s`` is model-defining)."""
@@ -133,6 +133,7 @@ class TrainConfig:
     latent_hold: int = 20         # frames between the latent's knots
     mode_origin: float = 0.0      # semantic: G reads the modes from this share of the row's start (SPEC 9.5)
     activity: str = ""            # semantic: activity envelope "BETWEEN,WITHIN,TAU" in the loop (SPEC 9.9); "" = none
+    leak_scale_s: float = 0.0     # semantic velocity head: the log-scale's own mean-reversion time constant (s); 0 = leak_s's
     d_jitter: float = 1.0         # long horizon: scale of the similarity jitter of the D inputs (0 = mirror only)
     init_from: str = ""           # start from this checkpoint's networks (G, EMA, Ds; new latent inputs at 0)
     w_moments: float = 0.0        # long horizon: weight of the G loss matching real speed and spread per state dim
@@ -196,6 +197,11 @@ class TrainConfig:
         if not (0.0 <= self.leak_s <= 600) or (self.leak_s and (self.state != "semantic" or self.variant == "delta")):
             raise TrainError(f"--leak-s must be in 0..600 s and needs --state semantic with a velocity head "
                              f"(gan or l2), got {self.leak_s}")
+        ls = self.leak_scale_s
+        if isinstance(ls, bool) or not isinstance(ls, (int, float)) or not 0.0 <= float(ls) <= 600 or (
+                ls and (self.state != "semantic" or self.variant == "delta")):
+            raise TrainError(f"--leak-scale-s must be in 0..600 s and needs --state semantic with a velocity head "
+                             f"(gan or l2), got {ls!r}")
         if not (0.0 <= self.w_bound <= 1e4):
             raise TrainError(f"--w-bound must be in 0..10000, got {self.w_bound}")
         if isinstance(self.latent, bool) or not isinstance(self.latent, int) or not 0 <= self.latent <= 64 \
@@ -266,6 +272,8 @@ def gen_config(cfg: TrainConfig) -> models.GenConfig:
                                    pair_mixing=cfg.loss_config.pair_mixing, basis=0 if semantic else cfg.basis,
                                    state=cfg.state, modes=cfg.modes if semantic else 0,
                                    leak=math.exp(-1.0 / (cfg.leak_s * data.FPS)) if cfg.leak_s else 1.0,
+                                   leak_scale=(math.exp(-1.0 / (cfg.leak_scale_s * data.FPS))
+                                               if cfg.leak_scale_s and semantic else None),
                                    latent=cfg.latent if semantic else 0, latent_hold=cfg.latent_hold,
                                    mode_origin=cfg.mode_origin if semantic else 0.0,
                                    **(activity_keys(cfg.activity) if semantic else {}))
@@ -1415,6 +1423,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="semantic: the activity envelope BETWEEN,WITHIN,TAU in the loop (SPEC 9.9: log-sds of a "
                          "row's motion level between rows and in time, its time constant in s; default none); the "
                          "weights file keeps it")
+    ap.add_argument("--leak-scale-s", type=float, default=None,
+                    help="semantic velocity head: the log-scale coordinate's own mean-reversion time constant in s "
+                         "(config key leak_scale, SPEC 9.5; default 0 = the --leak-s of every coordinate)")
     ap.add_argument("--w-moments", type=float, default=d["w_moments"].default,
                     help="long horizon: weight of a G loss matching the real speed, window spread and 8-s spread of "
                          "every state dimension (log-ratio squared; 0 = off)")

@@ -672,6 +672,7 @@ pub fn model_info_json(path: &Path) -> Result<serde_json::Value, Error> {
         "activity": activity,
         "latent": latent,
         "leak": num(info.leak),
+        "leak_scale": info.leak_scale.map_or(Value::Null, num),
         "config": config,
         "face_size": num(info.face_size),
         "dtype": format!("{:?}", info.dtype),

@@ -539,6 +539,8 @@ impl Generator {
         let fm = self.model.face_model();
         let semantic = fm.is_some();
         let leak = self.model.info().leak;
+        // the log-scale coordinate's own mean reversion (SPEC 9.5; absent = `leak`)
+        let leak_scale = self.model.info().leak_scale.unwrap_or(leak);
         let slow_w = self.model.slow_layer();
         let slow_gain = self.model.info().slow.gain;
         for r in 0..self.rows {
@@ -565,10 +567,12 @@ impl Generator {
                 (head, Some(fm)) => {
                     let sr = &self.s_ref[r * d..(r + 1) * d];
                     match head {
-                        OutputHead::Velocity if leak != 1.0 => {
-                            // mean reversion towards the row's start (SPEC 9.5)
+                        OutputHead::Velocity if leak != 1.0 || leak_scale != 1.0 => {
+                            // mean reversion towards the row's start (SPEC 9.5); coordinate 2 is the
+                            // log-scale, with its own factor
                             for i in 0..d {
-                                s[i] = sr[i] + leak * (prev[i] - sr[i]) + o[i];
+                                let r = if i == 2 { leak_scale } else { leak };
+                                s[i] = sr[i] + r * (prev[i] - sr[i]) + o[i];
                             }
                         }
                         OutputHead::Velocity => {

@@ -520,6 +520,9 @@ pub struct ModelInfo {
     /// Mean reversion of a semantic velocity head (SPEC 9.5): `S' = S_ref + leak (S - S_ref) + g`;
     /// `1.0` (the default, and every landmark or delta model) is plain integration. Config key `leak`.
     pub leak: f32,
+    /// The log-scale coordinate's own mean reversion (SPEC 9.5, config key `leak_scale`, a number in
+    /// `[0.5, 1]`; `None` when absent: the log-scale uses [`leak`](Self::leak) like every coordinate).
+    pub leak_scale: Option<f32>,
     /// The slow layer's config keys `slow_hold` and `slow_gain` (SPEC 9.8; defaults when absent). Only
     /// used when the file holds the slow layer's tensors ([`crate::Model::slow_layer`]).
     pub slow: SlowConfig,
@@ -563,6 +566,7 @@ impl ModelInfo {
             train: "{}".into(),
             dtype: Dtype::F32,
             leak: 1.0,
+            leak_scale: None,
             slow: SlowConfig::default(),
             mode_origin: 0.0,
             activity: ActivityConfig::NONE,
@@ -797,30 +801,35 @@ fn parse_latent(v: &Value, state: StateKind) -> Result<Latent, Error> {
     Ok(lat)
 }
 
-/// The optional `leak` of the config JSON (SPEC 9.5): a number in `[0.5, 1]`, only for a semantic
-/// velocity head; absent means 1 (plain integration).
-fn parse_leak(config_json: &str, config: &ModelConfig) -> Result<f32, Error> {
+/// The optional `leak` and `leak_scale` of the config JSON (SPEC 9.5): numbers in `[0.5, 1]`, only for a
+/// semantic velocity head; `leak` absent means 1 (plain integration), `leak_scale` absent means `None`
+/// (the log-scale coordinate uses `leak`).
+fn parse_leak(config_json: &str, config: &ModelConfig) -> Result<(f32, Option<f32>), Error> {
     let v: Value = serde_json::from_str(config_json).map_err(|e| Error::BadMetadata {
         key: "config",
         problem: format!("not JSON ({e})"),
     })?;
-    let Some(l) = v.get("leak") else {
-        return Ok(1.0);
+    let factor = |key: &str| -> Result<Option<f32>, Error> {
+        let Some(l) = v.get(key) else {
+            return Ok(None);
+        };
+        let x = l
+            .as_f64()
+            .filter(|x| x.is_finite() && (0.5..=1.0).contains(x))
+            .ok_or_else(|| Error::BadMetadata {
+                key: "config",
+                problem: format!("`{key}` must be a number in [0.5, 1], found {l}"),
+            })? as f32;
+        if x != 1.0 && (!config.state().is_semantic() || config.output() != OutputHead::Velocity)
+        {
+            return Err(Error::BadMetadata {
+                key: "config",
+                problem: format!("`{key}` is for semantic velocity heads only: re-export without it"),
+            });
+        }
+        Ok(Some(x))
     };
-    let leak = l
-        .as_f64()
-        .filter(|x| x.is_finite() && (0.5..=1.0).contains(x))
-        .ok_or_else(|| Error::BadMetadata {
-            key: "config",
-            problem: format!("`leak` must be a number in [0.5, 1], found {l}"),
-        })? as f32;
-    if leak != 1.0 && (!config.state().is_semantic() || config.output() != OutputHead::Velocity) {
-        return Err(Error::BadMetadata {
-            key: "config",
-            problem: "`leak` is for semantic velocity heads only: re-export without it".into(),
-        });
-    }
-    Ok(leak)
+    Ok((factor("leak")?.unwrap_or(1.0), factor("leak_scale")?))
 }
 
 /// The optional `mode_origin` of the config JSON (SPEC 9.5): the trained mode origin `m`, a number in
@@ -1062,7 +1071,7 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         }
     }
     let train = m.get("train").cloned().unwrap_or_else(|| "{}".into());
-    let leak = parse_leak(meta(m, "config")?, &config)?;
+    let (leak, leak_scale) = parse_leak(meta(m, "config")?, &config)?;
     let slow = parse_slow(meta(m, "config")?)?;
     let mode_origin = parse_mode_origin(meta(m, "config")?, &config)?;
     let activity = parse_activity(meta(m, "config")?, &config)?;
@@ -1141,6 +1150,7 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         train,
         dtype,
         leak,
+        leak_scale,
         slow,
         mode_origin,
         activity,
@@ -1323,6 +1333,9 @@ pub fn write(info: &ModelInfo, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
         serde_json::from_str(&info.config.to_json()).unwrap_or_else(|_| serde_json::json!({}));
     if info.leak != 1.0 {
         config["leak"] = serde_json::json!(info.leak);
+    }
+    if let Some(ls) = info.leak_scale {
+        config["leak_scale"] = serde_json::json!(ls);
     }
     if info.mode_origin != 0.0 {
         config["mode_origin"] = serde_json::json!(info.mode_origin);

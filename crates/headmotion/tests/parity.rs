@@ -526,12 +526,18 @@ fn transformer_semantic_slow() {
 #[test]
 fn rnn_semantic_mode_origin() {
     // m = 0.5 on a leaky RNN: the tokens are measured from half the start's coefficients. The weights
-    // carry m as their config key `mode_origin`, so the replay runs with the default (no setting)
+    // carry m as their config key `mode_origin`, so the replay runs with the default (no setting). The
+    // log-scale coordinate has its own leak (config key `leak_scale` 0.8 beside `leak` 0.9, SPEC 9.5)
     let fx = read_fixture("rnn-semantic-origin");
     let m: f32 = fx.meta["mode_origin"].parse().unwrap();
     assert!(m > 0.0 && m <= 1.0, "mode_origin {m}");
     let model = Arc::new(Model::load(fixtures_dir().join(&fx.meta["weights"])).unwrap());
     assert_eq!(model.info().mode_origin, m, "the weights' own mode origin");
+    assert_eq!(
+        (model.info().leak, model.info().leak_scale),
+        (0.9, Some(0.8)),
+        "the log-scale's own leak"
+    );
     let gen = Generator::new(model, 1).unwrap();
     assert_eq!(
         [gen.mode_origin(0), gen.mode_origin(1)],
