@@ -28,6 +28,12 @@
 #                                                 checkpoints-shared/twofull-s1-last.pt) with the moments loss
 #                                                 (--w-moments 2: real speed, window and 8-s spread per state
 #                                                 dimension), against twofull's translation drift.
+#   bash scripts/train_issue27.sh twoleak SEED MINUTES
+#                                                 session 4: twofullmom continued (networks and Adam states of
+#                                                 checkpoints-shared/twofullmom-s1-last.pt) with the log-scale's own
+#                                                 mean reversion in the loop (--leak-scale-s 1, config key leak_scale,
+#                                                 SPEC 9.5): its faces shrank by up to 19% over minutes (|log-scale|
+#                                                 p95 3.5x real); open loop the leak fixes the size but worsens shape FD.
 #   bash scripts/train_issue27.sh tfslow SEED MINUTES
 #                                                 item 7: SUHMo-Transformer from its shipped weights, slow layer in the
 #                                                 loop, streams restarted every 20 s on average (more onsets).
@@ -82,6 +88,12 @@ case "${1:-}" in
     exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/twofull-s1-last.pt \
         --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" --slow assets/state/slow_layer.safetensors \
         --mode-origin 1.0 --activity 0.6,0.8,1 --w-moments 2 ;;
+  twoleak)
+    seed="$2"; minutes="$3"; name="twoleak-s$seed"; out="runs/issue27/$name"
+    resume_if_started "$name" "$out" "$minutes"
+    exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/twofullmom-s1-last.pt \
+        --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" --slow assets/state/slow_layer.safetensors \
+        --mode-origin 1.0 --activity 0.6,0.8,1 --w-moments 2 --leak-scale-s 1 ;;
   tfslow)
     # item 7: the SUHMo-Transformer fine-tuned from its shipped weights with the slow layer in the loop and
     # streams restarted 3x as often (mean age 20 s: more onset windows), the round-3 recipe otherwise
@@ -90,5 +102,5 @@ case "${1:-}" in
     tf=("${recipe[@]}"); tf[1]=suhmo-transformer
     exec $py -m training.train "${tf[@]}" --seed "$seed" --init-from assets/models/suhmo-transformer.safetensors \
         --d-warmup 200 --stream-mean-s 20 --slow assets/state/slow_layer.safetensors --minutes "$minutes" --out "$out" ;;
-  *) echo "usage: $0 warmup | {control|bothdata|slow|slowfix|slowmo|twofull|twofullmom|tfslow} SEED MINUTES" >&2; exit 2 ;;
+  *) echo "usage: $0 warmup | {control|bothdata|slow|slowfix|slowmo|twofull|twofullmom|twoleak|tfslow} SEED MINUTES" >&2; exit 2 ;;
 esac
