@@ -707,12 +707,8 @@ fn parse_state(version: &str, meta_state: Option<&str>, v: &Value) -> Result<Sta
     }
 }
 
-fn parse_config(
-    kind: ModelKind,
-    s: &str,
-    version: &str,
-    meta_state: Option<&str>,
-) -> Result<ModelConfig, Error> {
+/// The metadata `config`, parsed once for [`parse_config`] and the optional keys after it.
+fn config_json(s: &str) -> Result<Value, Error> {
     let v: Value = serde_json::from_str(s).map_err(|e| Error::BadMetadata {
         key: "config",
         problem: format!("not JSON ({e})"),
@@ -723,6 +719,43 @@ fn parse_config(
             problem: "must be a JSON object".into(),
         });
     }
+    Ok(v)
+}
+
+/// The optional number `key` of the config JSON: `default` when absent, else a finite number in
+/// `[lo, hi]` ([`activity::range_error`] otherwise).
+fn config_number(v: &Value, key: &str, lo: f64, hi: f64, default: f64) -> Result<f64, Error> {
+    match v.get(key) {
+        None => Ok(default),
+        Some(x) => x
+            .as_f64()
+            .filter(|n| n.is_finite() && (lo..=hi).contains(n))
+            .ok_or_else(|| activity::range_error(key, lo, hi, &x.to_string())),
+    }
+}
+
+/// The optional integer `key` of the config JSON: `default` when absent, else an integer in
+/// `lo..=hi`.
+fn config_integer(v: &Value, key: &str, lo: u64, hi: u64, default: u64) -> Result<usize, Error> {
+    match v.get(key) {
+        None => Ok(default as usize),
+        Some(x) => x
+            .as_u64()
+            .filter(|n| (lo..=hi).contains(n))
+            .map(|n| n as usize)
+            .ok_or_else(|| Error::BadMetadata {
+                key: "config",
+                problem: format!("`{key}` must be an integer in {lo}..={hi}, found {x}"),
+            }),
+    }
+}
+
+fn parse_config(
+    kind: ModelKind,
+    v: &Value,
+    version: &str,
+    meta_state: Option<&str>,
+) -> Result<ModelConfig, Error> {
     let output = match v.get("output").and_then(Value::as_str) {
         Some("velocity") => OutputHead::Velocity,
         Some("delta") => OutputHead::Delta,
@@ -740,24 +773,24 @@ fn parse_config(
             key: "config",
             problem: "`pair_mixing` must be true or false".into(),
         })?;
-    let state = parse_state(version, meta_state, &v)?;
-    let latent = parse_latent(&v, state)?;
+    let state = parse_state(version, meta_state, v)?;
+    let latent = parse_latent(v, state)?;
     let c = match kind {
         ModelKind::Rnn => ModelConfig::Rnn(RnnConfig {
-            hidden: json_usize(&v, "hidden")?,
-            mlp: json_usize(&v, "mlp")?,
+            hidden: json_usize(v, "hidden")?,
+            mlp: json_usize(v, "mlp")?,
             output,
             pair_mixing,
             state,
             latent,
         }),
         ModelKind::Transformer => ModelConfig::Transformer(TransformerConfig {
-            embed: json_usize(&v, "embed")?,
-            layers: json_usize(&v, "layers")?,
-            heads: json_usize(&v, "heads")?,
-            ff: json_usize(&v, "ff")?,
-            head_hidden: json_usize(&v, "head_hidden")?,
-            context: json_usize(&v, "context")?,
+            embed: json_usize(v, "embed")?,
+            layers: json_usize(v, "layers")?,
+            heads: json_usize(v, "heads")?,
+            ff: json_usize(v, "ff")?,
+            head_hidden: json_usize(v, "head_hidden")?,
+            context: json_usize(v, "context")?,
             output,
             pair_mixing,
             state,
@@ -771,22 +804,9 @@ fn parse_config(
 /// The optional `latent` / `latent_hold` of the config JSON (SPEC 9.7): `latent` channels in 0..=64
 /// (absent = 0, no latent), `latent_hold` frames in 1..=1000 (absent = 20); semantic models only.
 fn parse_latent(v: &Value, state: StateKind) -> Result<Latent, Error> {
-    let get = |key: &str, lo: u64, hi: u64, default: u64| -> Result<usize, Error> {
-        match v.get(key) {
-            None => Ok(default as usize),
-            Some(x) => x
-                .as_u64()
-                .filter(|n| (lo..=hi).contains(n))
-                .map(|n| n as usize)
-                .ok_or_else(|| Error::BadMetadata {
-                    key: "config",
-                    problem: format!("`{key}` must be an integer in {lo}..={hi}, found {x}"),
-                }),
-        }
-    };
     let lat = Latent {
-        channels: get("latent", 0, 64, 0)?,
-        hold: get("latent_hold", 1, 1000, 20)?,
+        channels: config_integer(v, "latent", 0, 64, 0)?,
+        hold: config_integer(v, "latent_hold", 1, 1000, 20)?,
     };
     if lat.channels > 0 && !state.is_semantic() {
         return Err(Error::BadMetadata {
@@ -799,21 +819,8 @@ fn parse_latent(v: &Value, state: StateKind) -> Result<Latent, Error> {
 
 /// The optional `leak` of the config JSON (SPEC 9.5): a number in `[0.5, 1]`, only for a semantic
 /// velocity head; absent means 1 (plain integration).
-fn parse_leak(config_json: &str, config: &ModelConfig) -> Result<f32, Error> {
-    let v: Value = serde_json::from_str(config_json).map_err(|e| Error::BadMetadata {
-        key: "config",
-        problem: format!("not JSON ({e})"),
-    })?;
-    let Some(l) = v.get("leak") else {
-        return Ok(1.0);
-    };
-    let leak = l
-        .as_f64()
-        .filter(|x| x.is_finite() && (0.5..=1.0).contains(x))
-        .ok_or_else(|| Error::BadMetadata {
-            key: "config",
-            problem: format!("`leak` must be a number in [0.5, 1], found {l}"),
-        })? as f32;
+fn parse_leak(v: &Value, config: &ModelConfig) -> Result<f32, Error> {
+    let leak = config_number(v, "leak", 0.5, 1.0, 1.0)? as f32;
     if leak != 1.0 && (!config.state().is_semantic() || config.output() != OutputHead::Velocity) {
         return Err(Error::BadMetadata {
             key: "config",
@@ -825,21 +832,8 @@ fn parse_leak(config_json: &str, config: &ModelConfig) -> Result<f32, Error> {
 
 /// The optional `mode_origin` of the config JSON (SPEC 9.5): the trained mode origin `m`, a number in
 /// `[0, 1]`, only for a semantic model; absent means 0 (the modes measured from the mean face).
-fn parse_mode_origin(config_json: &str, config: &ModelConfig) -> Result<f32, Error> {
-    let v: Value = serde_json::from_str(config_json).map_err(|e| Error::BadMetadata {
-        key: "config",
-        problem: format!("not JSON ({e})"),
-    })?;
-    let Some(x) = v.get("mode_origin") else {
-        return Ok(0.0);
-    };
-    let m = x
-        .as_f64()
-        .filter(|m| m.is_finite() && (0.0..=1.0).contains(m))
-        .ok_or_else(|| Error::BadMetadata {
-            key: "config",
-            problem: format!("`mode_origin` must be a number in [0, 1] (0 = none), found {x}"),
-        })? as f32;
+fn parse_mode_origin(v: &Value, config: &ModelConfig) -> Result<f32, Error> {
+    let m = config_number(v, "mode_origin", 0.0, 1.0, 0.0)? as f32;
     if m != 0.0 && !config.state().is_semantic() {
         return Err(Error::BadMetadata {
             key: "config",
@@ -853,24 +847,12 @@ fn parse_mode_origin(config_json: &str, config: &ModelConfig) -> Result<f32, Err
 /// The optional `activity_between` / `activity_within` / `activity_tau` of the config JSON (SPEC 9.9):
 /// numbers in `[0, 2]`, `[0, 2]` (absent = 0) and `[0.04, 600]` (absent = 2); an envelope (either
 /// log-sd nonzero) only for a semantic velocity head.
-fn parse_activity(config_json: &str, config: &ModelConfig) -> Result<ActivityConfig, Error> {
-    let v: Value = serde_json::from_str(config_json).map_err(|e| Error::BadMetadata {
-        key: "config",
-        problem: format!("not JSON ({e})"),
-    })?;
-    let get = |key: &str, lo: f64, hi: f64, default: f64| -> Result<f64, Error> {
-        match v.get(key) {
-            None => Ok(default),
-            Some(x) => x
-                .as_f64()
-                .filter(|n| (lo..=hi).contains(n))
-                .ok_or_else(|| activity::range_error(key, lo, hi, &x.to_string())),
-        }
-    };
+fn parse_activity(v: &Value, config: &ModelConfig) -> Result<ActivityConfig, Error> {
     let a = ActivityConfig {
-        between: get("activity_between", 0.0, activity::MAX_LOG_SD, 0.0)?,
-        within: get("activity_within", 0.0, activity::MAX_LOG_SD, 0.0)?,
-        tau: get(
+        between: config_number(v, "activity_between", 0.0, activity::MAX_LOG_SD, 0.0)?,
+        within: config_number(v, "activity_within", 0.0, activity::MAX_LOG_SD, 0.0)?,
+        tau: config_number(
+            v,
             "activity_tau",
             activity::TAU_RANGE.0,
             activity::TAU_RANGE.1,
@@ -898,37 +880,12 @@ pub(crate) fn check_activity_head(a: &ActivityConfig, config: &ModelConfig) -> R
 
 /// The optional `slow_hold` / `slow_gain` of the config JSON (SPEC 9.8): `slow_hold` an integer in
 /// 1..=1000 (absent = 5), `slow_gain` a number in `[0, 4]` (absent = 1).
-fn parse_slow(config_json: &str) -> Result<SlowConfig, Error> {
-    let v: Value = serde_json::from_str(config_json).map_err(|e| Error::BadMetadata {
-        key: "config",
-        problem: format!("not JSON ({e})"),
-    })?;
-    let mut c = SlowConfig::default();
-    if let Some(h) = v.get("slow_hold") {
-        c.hold = h
-            .as_u64()
-            .filter(|n| (1..=slow::MAX_HOLD as u64).contains(n))
-            .ok_or_else(|| Error::BadMetadata {
-                key: "config",
-                problem: format!(
-                    "`slow_hold` must be an integer in 1..={}, found {h}",
-                    slow::MAX_HOLD
-                ),
-            })? as usize;
-    }
-    if let Some(g) = v.get("slow_gain") {
-        c.gain = g
-            .as_f64()
-            .filter(|x| x.is_finite() && (0.0..=slow::MAX_GAIN as f64).contains(x))
-            .ok_or_else(|| Error::BadMetadata {
-                key: "config",
-                problem: format!(
-                    "`slow_gain` must be a number in [0, {}], found {g}",
-                    slow::MAX_GAIN
-                ),
-            })? as f32;
-    }
-    Ok(c)
+fn parse_slow(v: &Value) -> Result<SlowConfig, Error> {
+    let d = SlowConfig::default();
+    Ok(SlowConfig {
+        hold: config_integer(v, "slow_hold", 1, slow::MAX_HOLD as u64, d.hold as u64)?,
+        gain: config_number(v, "slow_gain", 0.0, slow::MAX_GAIN.into(), d.gain.into())? as f32,
+    })
 }
 
 /// Most layers of a Transformer config ([`ModelConfig::validate`]).
@@ -1020,12 +977,8 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
     })?;
     check_required_metadata(m)?;
     let ablation = parse_ablation(meta(m, "ablation")?)?;
-    let config = parse_config(
-        kind,
-        meta(m, "config")?,
-        &version,
-        m.get("state").map(String::as_str),
-    )?;
+    let cfg = config_json(meta(m, "config")?)?;
+    let config = parse_config(kind, &cfg, &version, m.get("state").map(String::as_str))?;
     check_switches(variant, &ablation, &config)?;
     let norm: Value = serde_json::from_str(meta(m, "norm")?).map_err(|e| Error::BadMetadata {
         key: "norm",
@@ -1062,10 +1015,10 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         }
     }
     let train = m.get("train").cloned().unwrap_or_else(|| "{}".into());
-    let leak = parse_leak(meta(m, "config")?, &config)?;
-    let slow = parse_slow(meta(m, "config")?)?;
-    let mode_origin = parse_mode_origin(meta(m, "config")?, &config)?;
-    let activity = parse_activity(meta(m, "config")?, &config)?;
+    let leak = parse_leak(&cfg, &config)?;
+    let slow = parse_slow(&cfg)?;
+    let mode_origin = parse_mode_origin(&cfg, &config)?;
+    let activity = parse_activity(&cfg, &config)?;
 
     let expected = config.tensor_shapes();
     let wanted: std::collections::HashSet<&str> =
