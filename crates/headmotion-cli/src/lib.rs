@@ -2,7 +2,8 @@
 //!
 //! - [`generate`]: run a model on a face for a number of frames (the `generate` command);
 //! - [`bench`]: the `bench` command (step time through the public API);
-//! - [`progress`]: the progress line of long `generate` and `render` runs.
+//! - [`progress`]: the progress line of long `generate` and `render` runs;
+//! - [`render`]: the `render` command's reading step (an `.npy` of frames as streams to draw).
 //!
 //! The file handling it shares with the viewer lives in the `headmotion-files` crate and is
 //! re-exported here under its old paths ([`assets`], [`draw`], [`error`], [`export`], [`faces`],
@@ -11,5 +12,6 @@
 pub mod bench;
 pub mod generate;
 pub mod progress;
+pub mod render;
 
 pub use headmotion_files::{assets, draw, error, export, faces, npy, Error};

@@ -401,45 +401,9 @@ fn cmd_render(input: PathBuf, out: PathBuf, style: &str) -> Result<(), Failure> 
     }
     let bytes = std::fs::read(&input)
         .map_err(|e| Failure::Failed(format!("cannot read {}: {e}", input.display())))?;
-    let arr = headmotion_cli::npy::parse(&bytes)
+    let streams = headmotion_cli::render::frames_from_npy(&bytes)
         .map_err(|r| Failure::Failed(format!("{}: {r}", input.display())))?;
-    let (k, t) = match arr.shape.as_slice() {
-        [t, 68, 2] => (1, *t),
-        [k, t, 68, 2] => (*k, *t),
-        other => {
-            return Err(Failure::Failed(format!(
-                "{}: expected frames shaped (T,68,2) or (K,T,68,2), found {other:?}",
-                input.display()
-            )))
-        }
-    };
-    if k == 0 || t == 0 {
-        return Err(Failure::Failed(format!(
-            "{}: no frames to draw",
-            input.display()
-        )));
-    }
-    if arr.data.iter().any(|v| !v.is_finite()) {
-        return Err(Failure::Failed(format!(
-            "{}: the frames hold NaN/inf; drop those frames before drawing",
-            input.display()
-        )));
-    }
-    let streams: Vec<Vec<headmotion_cli::faces::Points>> = arr
-        .data
-        .chunks_exact(t * 136)
-        .map(|c| {
-            c.chunks_exact(136)
-                .map(|f| {
-                    let mut p = [[0.0f32; 2]; 68];
-                    for (q, xy) in p.iter_mut().zip(f.chunks_exact(2)) {
-                        *q = [xy[0], xy[1]];
-                    }
-                    p
-                })
-                .collect()
-        })
-        .collect();
+    let (k, t) = (streams.len(), streams[0].len());
     write_with_progress(&out, &streams, &style)?;
     eprintln!("wrote {} ({k} character(s) x {t} frames)", out.display());
     Ok(())
