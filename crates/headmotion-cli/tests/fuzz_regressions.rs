@@ -1,6 +1,6 @@
 //! Every input in `tests/fuzz_regressions/` (crash inputs of the fuzz campaign, `fuzz/README.md`, and the
-//! panics found while writing it) goes through each face reader and the CLI's `--face PATH` path: each
-//! must give a face or a named error that names the file, never a panic.
+//! panics found while writing it) goes through each face reader, the CLI's `--face PATH` path and its
+//! `render --input` path: each must give a face (frames that draw) or a named error, never a panic.
 
 use std::path::{Path, PathBuf};
 
@@ -24,6 +24,15 @@ fn regression_inputs_never_panic_any_reader() {
         let bytes = std::fs::read(&input).unwrap();
         let _ = headmotion_cli::npy::parse(&bytes);
         let _ = headmotion_cli::faces::npz_array_from_bytes(&bytes, "landmarks", &input);
+        if let Ok(streams) = headmotion_cli::render::frames_from_npy(&bytes) {
+            for ext in ["png", "gif"] {
+                let out = tmp.join(format!("render.{ext}"));
+                for name in headmotion_render::Style::NAMES {
+                    let style = headmotion_render::Style::named(name).unwrap();
+                    let _ = headmotion_cli::export::write_streams_styled(&out, &streams, &style);
+                }
+            }
+        }
         if let Ok(text) = std::str::from_utf8(&bytes) {
             let _ = headmotion_cli::faces::parse_json_face(text);
         }

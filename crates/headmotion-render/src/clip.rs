@@ -18,6 +18,16 @@ impl Rect {
     pub(crate) fn contains(&self, p: [f64; 2]) -> bool {
         p[0] >= self.x0 && p[0] <= self.x1 && p[1] >= self.y0 && p[1] <= self.y1
     }
+
+    /// `p` moved into the rectangle. The clipped ends of a segment (and the vertices of a clipped
+    /// polygon) lie on or in it up to rounding, and that rounding grows with the segment's length:
+    /// between two points 1e31 and 1e13 off the same side, `a + t (b - a)` cannot tell the far end
+    /// from the rectangle's edge. Clamping keeps what reaches the rasteriser inside whatever the
+    /// input.
+    #[inline]
+    pub(crate) fn clamp(&self, p: [f64; 2]) -> [f64; 2] {
+        [p[0].clamp(self.x0, self.x1), p[1].clamp(self.y0, self.y1)]
+    }
 }
 
 /// Liang-Barsky: the part `[t0, t1]` (`0 <= t0 <= t1 <= 1`) of the segment `a + t (b - a)` that
@@ -100,6 +110,9 @@ pub(crate) fn clip_polygon(poly: &[[f64; 2]], r: &Rect, out: &mut Vec<[f64; 2]>)
         if out.is_empty() {
             return;
         }
+    }
+    for p in out.iter_mut() {
+        *p = r.clamp(*p);
     }
 }
 

@@ -230,8 +230,9 @@ fn add_polyline(
             pen = None;
             continue;
         };
-        let ca = if t0 > 0.0 { lerp(a, b, t0) } else { a };
-        let cb = if t1 < 1.0 { lerp(a, b, t1) } else { b };
+        // clamped: the clip's rounding can leave an end (even an unclipped one, t = 1) far outside
+        let ca = guard.clamp(if t0 > 0.0 { lerp(a, b, t0) } else { a });
+        let cb = guard.clamp(if t1 < 1.0 { lerp(a, b, t1) } else { b });
         if t0 > 0.0 || pen != Some(a) {
             pb.move_to(ca[0] as f32, ca[1] as f32);
         }

@@ -151,6 +151,39 @@ fn infinite_and_huge_points_do_not_panic() {
     }
 }
 
+/// Fuzz finding (`cli_render`, fuzz/README.md): two neighbouring points far off the same side at very
+/// different distances (the outer lip's 48 at y = -6.4e31, 49 at y = -9.6e12). The segment between them
+/// misses the canvas, but in f64 `a.y - y0 == a.y`, so the clip returned `t0 = t1 = 1` and the far end
+/// itself (-9.6e12) went to tiny-skia, whose stroke filler then panicked (`alpha_runs.rs`: unwrap on
+/// `None` in a release build, `walk_edges`' assertion in a debug one).
+#[test]
+fn far_neighbours_on_one_side_never_reach_the_rasteriser() {
+    let face = reference_face();
+    for (near, far) in [
+        (-9.574085e12f32, -6.368118e31f32),
+        (-1e10, -1e30),
+        (1e12, 3e33),
+    ] {
+        for (i, j) in [(48, 49), (49, 48), (0, 1), (36, 37)] {
+            for axis in [0, 1] {
+                let mut f = face.clone();
+                f[i][axis] = far;
+                f[j][axis] = near;
+                for style in [
+                    Style::default(),
+                    Style::filled(),
+                    Style::portrait(),
+                    Style::debug(),
+                ] {
+                    for n in [96, 256] {
+                        render_grid(n, n, &[&f], Some(1), Coords::Normalised, &style).unwrap();
+                    }
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn face_entirely_off_canvas_draws_nothing() {
     for style in [Style::filled(), Style::portrait()] {
