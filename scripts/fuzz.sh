@@ -4,7 +4,8 @@
 #   bash scripts/fuzz.sh [SECONDS_PER_TARGET] [TARGET ...]      (default 600 s, every target)
 #
 # Targets (fuzz/fuzz_targets/): weights (Model::from_bytes), face_json, face_npy, face_npz (the face
-# readers), cli_face_file (the CLI's --face PATH resolution for json/npy/npz). Seed corpora are built
+# readers), cli_face_file (the CLI's --face PATH resolution for json/npy/npz), cli_render (the CLI's
+# render --input IN.npy --out OUT.png|gif --style S). Seed corpora are built
 # from the repository's own files (tests/fixtures and assets/ models and faces, plus small landmark
 # .npy/.npz written here with numpy from assets/faces) into fuzz/corpus/TARGET (not committed). Each
 # run's libFuzzer log goes to fuzz/logs/TARGET.log; crashes land in fuzz/artifacts/TARGET/. Every crash
@@ -15,7 +16,7 @@ cd "$(dirname "$0")/.."
 secs=${1:-600}
 shift || true
 targets=("$@")
-[ ${#targets[@]} -eq 0 ] && targets=(weights face_json face_npy face_npz cli_face_file)
+[ ${#targets[@]} -eq 0 ] && targets=(weights face_json face_npy face_npz cli_face_file cli_render)
 py=.venv/bin/python
 [ -x "$py" ] || py=python3
 
@@ -24,10 +25,10 @@ seed() {  # seed TARGET FILE...
     shift_target=$1; shift
     for f in "$@"; do cp -f "$f" "fuzz/corpus/$shift_target/seed-$(basename "$f")"; done
 }
-seed weights tests/fixtures/*-*.safetensors assets/models/suhmo-rnn.safetensors assets/models/suhmo-transformer.safetensors
+seed weights tests/fixtures/*-*.safetensors assets/models/*.safetensors   # every shipped model (0.5-1.2 MB)
 rm -f fuzz/corpus/weights/seed-*.fixture.safetensors
 seed face_json assets/faces/*.json tests/fixtures/reference_face.json
-mkdir -p fuzz/corpus/face_npy fuzz/corpus/face_npz fuzz/corpus/cli_face_file
+mkdir -p fuzz/corpus/face_npy fuzz/corpus/face_npz fuzz/corpus/cli_face_file fuzz/corpus/cli_render
 "$py" - <<'PY'
 import glob, io, json, os, zipfile
 import numpy as np
@@ -50,6 +51,14 @@ for name, kw, comp in [("plain", dict(landmarks=seq), False),
 for i, d in enumerate(["face_json", "face_npy", "face_npz"]):
     for f in sorted(glob.glob(f"fuzz/corpus/{d}/seed-*"))[:3]:
         open(f"fuzz/corpus/cli_face_file/seed-{i}-{os.path.basename(f)}", "wb").write(bytes([i]) + open(f, "rb").read())
+# the render target: first byte selects .png/.gif (bit 0) and the style (bits 1-2), then frames as .npy
+frames = {"one": np.stack(faces[:3]), "crowd": np.stack([np.stack(faces[:2]), np.stack(faces[2:4])]),
+          "f16": np.stack(faces[:2]).astype(np.float16), "f64": np.stack(faces[1:3]).astype(np.float64)}
+for sel, (name, a) in enumerate(frames.items()):
+    buf = io.BytesIO()
+    np.save(buf, a)
+    for b in (2 * sel, 2 * sel + 1):
+        open(f"fuzz/corpus/cli_render/seed-{b}-{name}.npy", "wb").write(bytes([b]) + buf.getvalue())
 PY
 mkdir -p fuzz/logs
 for t in "${targets[@]}"; do
