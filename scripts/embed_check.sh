@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# Issue 18's embedding checks, outside the repository:
-#   1. a fresh cargo project in a temporary folder that depends on crates/headmotion by path runs
-#      Model::bundled(), a 64-character Crowd on 2 threads and interpolated frames, with no file path;
+# The embedding checks, outside the repository:
+#   1. a fresh cargo project in a temporary folder that depends on crates/headmotion by path (feature
+#      `bundled`) runs Model::bundled(), a 64-character Crowd on 2 threads and interpolated frames,
+#      with no file path;
 #   2. `cargo package -p headmotion`, then the packaged crate alone (unpacked elsewhere, no workspace,
-#      no assets/) builds and runs its doc example and its bundled-model tests.
+#      no assets/) builds and runs its doc example and its bundled-model tests (`--features bundled`:
+#      the self dev-dependency that turns it on in the repository is not packaged).
 # Usage: bash scripts/embed_check.sh [fresh|package|all]   (default all). Prints the time each part took.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -21,7 +23,7 @@ version = "0.1.0"
 edition = "2021"
 
 [dependencies]
-headmotion = { path = "$root/crates/headmotion" }
+headmotion = { path = "$root/crates/headmotion", features = ["bundled"] }
 
 [profile.dev.package.headmotion]
 opt-level = 3
@@ -61,6 +63,6 @@ if [ "$what" = package ] || [ "$what" = all ]; then
   tar -xzf "$crate" -C "$work"
   src=$(ls -d "$work"/headmotion-*/ | head -1)
   echo "packaged: $(basename "$crate") ($(du -h "$crate" | cut -f1))"
-  (cd "$src" && cargo test --quiet --doc && cargo test --quiet --test bundled)
+  (cd "$src" && cargo test --quiet --features bundled --doc && cargo test --quiet --features bundled --test bundled)
   echo "embed_check package: $(( $(date +%s) - start )) s"
 fi

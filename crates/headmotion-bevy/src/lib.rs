@@ -1,6 +1,10 @@
 //! Bevy plugin for [`headmotion`]: add [`HeadMotionPlugin`], spawn entities with a [`HeadMotion`]
 //! component (face, seed, noise, optionally a model), and read their [`Landmarks`] every frame.
 //!
+//! The example uses the shipped models and faces (feature `bundled`, opt-in: they are for research
+//! and non-commercial use only, while the code is MIT OR Apache-2.0). Without it, give the plugin
+//! weights of your own: `HeadMotionPlugin::new(Model::load("my-model.safetensors")?)`.
+//!
 //! ```no_run
 //! use bevy::prelude::*;
 //! use headmotion::Face;
@@ -85,9 +89,10 @@ impl HeadMotion {
         self
     }
 
-    /// The same head on its own model.
-    pub fn with_model(mut self, model: Arc<Model>) -> Self {
-        self.model = Some(model);
+    /// The same head on its own model (a [`Model`] or an `Arc<Model>`). Heads spawned together batch
+    /// into one crowd when they share the model: pass clones of one `Arc<Model>`.
+    pub fn with_model(mut self, model: impl Into<Arc<Model>>) -> Self {
+        self.model = Some(model.into());
         self
     }
 }
@@ -103,11 +108,11 @@ pub struct Landmarks {
     pub alpha: f32,
 }
 
-/// Adds the stepping and writing systems. `Default`: the crate's bundled model, 1 thread, fixed rate
-/// set to 25 Hz.
+/// Adds the stepping and writing systems. [`HeadMotionPlugin::new`]: your model, 1 thread, fixed rate
+/// set to 25 Hz; `Default` (feature `bundled`): the same on the crate's bundled model.
 #[derive(Clone)]
 pub struct HeadMotionPlugin {
-    /// The model of every [`HeadMotion`] without one of its own (default: [`Model::bundled`]).
+    /// The model of every [`HeadMotion`] without one of its own (`Default`: `Model::bundled()`).
     pub model: Arc<Model>,
     /// Threads per batch ([`Crowd::with_threads`]; frames are the same for any count).
     pub threads: usize,
@@ -116,13 +121,22 @@ pub struct HeadMotionPlugin {
     pub set_fixed_rate: bool,
 }
 
-impl Default for HeadMotionPlugin {
-    fn default() -> Self {
+impl HeadMotionPlugin {
+    /// The plugin on `model` (a [`Model`] or an `Arc<Model>`), 1 thread, fixed rate set to 25 Hz.
+    pub fn new(model: impl Into<Arc<Model>>) -> Self {
         HeadMotionPlugin {
-            model: Model::bundled(),
+            model: model.into(),
             threads: 1,
             set_fixed_rate: true,
         }
+    }
+}
+
+/// The plugin on the bundled SUHMo-RNN (feature `bundled`: research and non-commercial use only).
+#[cfg(feature = "bundled")]
+impl Default for HeadMotionPlugin {
+    fn default() -> Self {
+        HeadMotionPlugin::new(Model::bundled())
     }
 }
 

@@ -1,12 +1,18 @@
-//! The shipped models and reference faces compiled into the crate (cargo feature `bundled`, on by
+//! The shipped models and reference faces compiled into the crate (cargo feature `bundled`, off by
 //! default), so a game needs no file path: [`Model::bundled`] is the default shipped generator,
 //! [`Model::bundled_named`] any bundled one, [`Face::bundled`] a shipped reference face.
+//!
+//! **Licence:** the crate's code is MIT OR Apache-2.0, but these weights and faces are derived from
+//! third-party research footage (YouTube-derived research datasets, MEAD, LRS2/3, GRID, FGNet) and are
+//! for research and non-commercial use only. Turn the feature on to try the crate
+//! (`headmotion = { ..., features = ["bundled"] }`); a game that ships commercially leaves it off and
+//! loads weights of its own with [`Model::load`].
 //!
 //! The bytes are copies of `assets/models/*.safetensors` and `assets/faces/*.json` kept inside this
 //! crate's folder (`bundled/`), so `cargo package -p headmotion` carries them; `training/ship.py`
 //! refreshes them when it ships a bundled model, and a test checks they equal the shipped files
-//! whenever the repository is around. Weights are the shipped dtype (SUHMo-RNN f32, 1.2 MB, because
-//! its f16 copy drifts past the 200-frame rule of SPEC 7; SUHMo-Transformer f16, 0.5 MB).
+//! whenever the repository is around. Weights are the shipped dtype, f32 for both (their f16 copies
+//! drift past the 200-frame rule of SPEC 7): SUHMo-RNN 1.2 MB, SUHMo-Transformer 0.5 MB.
 
 use std::sync::{Arc, OnceLock};
 

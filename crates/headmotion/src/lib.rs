@@ -3,7 +3,11 @@
 //! From one still face (68 landmarks) the crate generates an endless, natural landmark stream at 25 fps
 //! with the LSTM (SUHMo-RNN) or Transformer (SUHMo-Transformer) generator trained by `training/`.
 //!
+//! With the opt-in feature `bundled` (`headmotion = { ..., features = ["bundled"] }`) the shipped
+//! models and faces are compiled in (module `bundled`), so a game needs no file path:
+//!
 //! ```
+//! # #[cfg(feature = "bundled")] {
 //! use headmotion::{Animator, Crowd, CharacterSpec, Face, Model, NoiseSettings};
 //!
 //! let model = Model::bundled(); // the shipped SUHMo-RNN, compiled in (feature `bundled`)
@@ -15,10 +19,14 @@
 //! crowd.step();
 //! let drawn = crowd.frame_at(63, 0.4); // 40% of the way to the newest frame: render-rate motion
 //! assert!(drawn.iter().chain(&next).all(|p| p[0].is_finite()));
+//! # }
 //! # Ok::<(), headmotion::Error>(())
 //! ```
 //!
-//! Without the `bundled` feature, `Model::load("suhmo-rnn.safetensors")` reads a weights file.
+//! **Licence of the weights:** the crate's code is MIT OR Apache-2.0, but the bundled weights and
+//! reference faces are derived from third-party research footage and are for research and
+//! non-commercial use only. Without the feature (the default) none of them is compiled in, and
+//! `Model::load("my-model.safetensors")` reads a weights file of your own.
 //!
 //! Two state kinds (docs/SPEC.md section 9, [`StateKind`]): version-1 files and `state = "landmarks"`
 //! step the 136 normalised coordinates (the paper's graph); `state = "semantic"` (weights format
