@@ -7,12 +7,9 @@ fuzz_target!(|data: &[u8]| {
     if let Ok(model) = headmotion::Model::from_bytes(data) {
         // a model that loads must also run: one animator step on the template face
         let face = headmotion::Face::from_points(&headmotion::landmarks::template_face()).unwrap();
-        if let Ok(mut a) = headmotion::Animator::new(
-            std::sync::Arc::new(model),
-            &face,
-            1,
-            headmotion::NoiseSettings::default(),
-        ) {
+        if let Ok(mut a) =
+            headmotion::Animator::new(model, &face, 1, headmotion::NoiseSettings::default())
+        {
             // no NaN or infinity leaves the crate: a state that turns non-finite restarts the
             // character (counted), so every frame handed out is finite
             for _ in 0..3 {

@@ -239,8 +239,9 @@ pub fn run(args: &BenchArgs, assets: Option<&std::path::Path>) -> Result<(), Ben
     let seconds = seconds.unwrap_or(1.0);
     let path = resolve_model_in(model_arg.as_deref(), assets)
         .map_err(|e| BenchFailure::Failed(e.to_string()))?;
-    let model = load_model(&path).map_err(|e| BenchFailure::Failed(e.to_string()))?;
-    let model = Arc::new(model.with_kernel_path(opts.path));
+    let model = load_model(&path)
+        .map_err(|e| BenchFailure::Failed(e.to_string()))?
+        .with_kernel_path(opts.path);
     let info = model.info();
     println!(
         "model {} ({} / {}, {} multiply-adds per row-step, weights held as {:?}, {:.1} MiB), one thread, {} kernels on {}",

@@ -151,13 +151,11 @@ pub fn resolve_face_in(
 ///
 /// # Errors
 /// [`Error::Model`] with the generator's reason.
-pub fn load_model(path: &Path) -> Result<Arc<Model>, Error> {
-    Model::load(path)
-        .map(Arc::new)
-        .map_err(|source| Error::Model {
-            path: path.to_path_buf(),
-            source,
-        })
+pub fn load_model(path: &Path) -> Result<Model, Error> {
+    Model::load(path).map_err(|source| Error::Model {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Frames a multi-character run holds in memory at most while writing a file whose order is by
@@ -346,6 +344,7 @@ pub fn generate_to_file_with_progress(
     crate::export::Format::from_path(out)?;
     let assets = opts.assets.as_deref();
     let model_path = resolve_model_in(opts.model.as_deref(), assets)?;
+    // shared by the groups of characters run_streams builds (one copy of the weights)
     let model = Arc::new(load_model(&model_path)?.with_kv_storage(opts.kv));
     let points = resolve_face_in(opts.face.as_deref(), opts.face_frame, assets)?;
     let wrap = |source| Error::Generate {
@@ -486,7 +485,7 @@ fn num(v: f32) -> serde_json::Value {
 
 /// What [`model_info`] and [`model_info_json`] read from a model file.
 struct Described {
-    model: Arc<Model>,
+    model: Model,
     path: PathBuf,
     bytes: u64,
     params: usize,

@@ -14,7 +14,6 @@
 //!   row differs from f32's by less than that changes the motion by less than re-drawing it does.
 //!
 //! Prints a markdown table and writes it to `--out`; asserts nothing.
-use std::sync::Arc;
 
 use headmotion::{bundled, CharacterSpec, Crowd, Face, KvStorage, Model};
 
@@ -108,7 +107,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     ];
     let mut crowds: Vec<Crowd> = runs
         .iter()
-        .map(|&(_, kv, seed0)| Crowd::new(Arc::new(model.with_kv_storage(kv)), specs(seed0)))
+        .map(|&(_, kv, seed0)| Crowd::new(model.with_kv_storage(kv), specs(seed0)))
         .collect::<Result<_, _>>()?;
     let iod0: Vec<f64> = (0..chars).map(|i| iod(crowds[0].frame(i))).collect();
     let checkpoints = [FPS, 10 * FPS, 60 * FPS, frames];

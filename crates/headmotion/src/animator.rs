@@ -175,9 +175,11 @@ fn to_points(f: &[f32]) -> [[f32; 2]; N_POINTS] {
 impl Crowd {
     /// Builds a crowd and draws each character's partner and initial velocities.
     ///
-    /// Faces given in pixels are re-mapped to the model's `face_size`. Errors: [`Error::EmptyCrowd`],
-    /// [`Error::ContextTooLarge`] / [`Error::OutOfMemory`] (too many characters for the model's context).
-    pub fn new(model: Arc<Model>, specs: Vec<CharacterSpec>) -> Result<Crowd, Error> {
+    /// `model` is a [`Model`] (moved in) or an `Arc<Model>` (shared: crowds and animators built from
+    /// clones of one `Arc` hold one copy of the weights). Faces given in pixels are re-mapped to the
+    /// model's `face_size`. Errors: [`Error::EmptyCrowd`], [`Error::ContextTooLarge`] /
+    /// [`Error::OutOfMemory`] (too many characters for the model's context).
+    pub fn new(model: impl Into<Arc<Model>>, specs: Vec<CharacterSpec>) -> Result<Crowd, Error> {
         Crowd::with_threads(model, specs, 1)
     }
 
@@ -189,10 +191,11 @@ impl Crowd {
     ///
     /// Errors: as [`Crowd::new`], and [`Error::BadArgument`] for `threads == 0`.
     pub fn with_threads(
-        model: Arc<Model>,
+        model: impl Into<Arc<Model>>,
         specs: Vec<CharacterSpec>,
         threads: usize,
     ) -> Result<Crowd, Error> {
+        let model: Arc<Model> = model.into();
         if specs.is_empty() {
             return Err(Error::EmptyCrowd);
         }
@@ -445,11 +448,12 @@ pub struct Animator {
 }
 
 impl Animator {
-    /// An animator for `face` with its seed and augmentation settings (sanitized).
+    /// An animator for `face` with its seed and augmentation settings (sanitized); `model` is a
+    /// [`Model`] or an `Arc<Model>`, as for [`Crowd::new`].
     ///
     /// Errors: [`Error::OutOfMemory`] if the model's state cannot be allocated.
     pub fn new(
-        model: Arc<Model>,
+        model: impl Into<Arc<Model>>,
         face: &Face,
         seed: u64,
         settings: NoiseSettings,

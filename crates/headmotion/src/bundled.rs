@@ -14,7 +14,7 @@
 //! whenever the repository is around. Weights are the shipped dtype, f32 for both (their f16 copies
 //! drift past the 200-frame rule of SPEC 7): SUHMo-RNN 1.2 MB, SUHMo-Transformer 0.5 MB.
 
-use std::sync::{Arc, OnceLock};
+use std::sync::OnceLock;
 
 use crate::error::Error;
 use crate::face::Face;
@@ -45,7 +45,8 @@ pub const FACES: &[(&str, &str)] = &[
     ("mean", include_str!("../bundled/faces/mean.json")),
 ];
 
-static CACHE: [OnceLock<Result<Arc<Model>, String>>; 2] = [OnceLock::new(), OnceLock::new()];
+/// Each bundled model parsed (and its roll-out checked) once per process; callers get clones.
+static CACHE: [OnceLock<Result<Model, String>>; 2] = [OnceLock::new(), OnceLock::new()];
 
 /// Names of the bundled models.
 pub fn model_names() -> Vec<&'static str> {
@@ -57,13 +58,9 @@ pub fn face_names() -> Vec<&'static str> {
     FACES.iter().map(|f| f.0).collect()
 }
 
-fn model_at(i: usize) -> Result<Arc<Model>, Error> {
+fn model_at(i: usize) -> Result<Model, Error> {
     CACHE[i]
-        .get_or_init(|| {
-            Model::from_bytes(MODELS[i].1)
-                .map(Arc::new)
-                .map_err(|e| e.to_string())
-        })
+        .get_or_init(|| Model::from_bytes(MODELS[i].1).map_err(|e| e.to_string()))
         .clone()
         .map_err(|why| {
             Error::BadArgument(format!(
@@ -79,21 +76,23 @@ struct FaceFile {
 }
 
 impl Model {
-    /// The default shipped generator ([`DEFAULT_MODEL`]), parsed once per process and shared.
+    /// The default shipped generator ([`DEFAULT_MODEL`]): a [`Model`] like [`Model::load`]'s, parsed
+    /// once per process (later calls copy the parsed weights, 1.2 MB, instead of parsing again).
+    /// Research and non-commercial use only (see the [module docs](self)).
     ///
     /// The bytes are fixed at compile time and checked by the crate's tests, so this cannot fail on a
     /// build of this crate; it panics only if the bundled file itself was replaced by a broken one.
-    pub fn bundled() -> Arc<Model> {
+    pub fn bundled() -> Model {
         match Model::bundled_named(DEFAULT_MODEL) {
             Ok(m) => m,
             Err(e) => panic!("{e}"),
         }
     }
 
-    /// A bundled model by name ([`model_names`]), parsed once per process and shared.
+    /// A bundled model by name ([`model_names`]), parsed once per process like [`Model::bundled`].
     ///
     /// Errors: [`Error::BadArgument`] naming the bundled models when `name` is not one of them.
-    pub fn bundled_named(name: &str) -> Result<Arc<Model>, Error> {
+    pub fn bundled_named(name: &str) -> Result<Model, Error> {
         match MODELS.iter().position(|m| m.0 == name) {
             Some(i) => model_at(i),
             None => Err(Error::BadArgument(format!(

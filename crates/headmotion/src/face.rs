@@ -112,10 +112,16 @@ impl Face {
     }
 
     /// [`Face::from_points`] from glam points (the type the frames are also offered as,
-    /// [`crate::Crowd::frame_vec2`]).
+    /// [`crate::Crowd::frame_vec2`]): a slice (a `Vec<Vec2>` or a `[Vec2; 68]`) of 68 points.
     ///
-    /// Errors: as [`Face::from_points`].
-    pub fn from_vec2(points: &[glam::Vec2; N_POINTS]) -> Result<Face, Error> {
+    /// Errors: [`Error::BadFace`] if there are not 68 points, then as [`Face::from_points`].
+    pub fn from_vec2(points: &[glam::Vec2]) -> Result<Face, Error> {
+        let points: &[glam::Vec2; N_POINTS] = points.try_into().map_err(|_| {
+            Error::BadFace(format!(
+                "{} points given; pass the {N_POINTS} points of the iBUG/dlib scheme",
+                points.len()
+            ))
+        })?;
         Face::from_points(&points.map(|p| p.to_array()))
     }
 

@@ -136,8 +136,10 @@ impl Generator {
     /// (landmark models) or at the [`template_face`] with zero velocity (semantic models, whose encoder
     /// needs a real face); call [`Generator::start_pair`] to start real streams.
     ///
-    /// Errors: [`Error::BadArgument`] for zero pairs, [`Error::OutOfMemory`] when the state does not fit.
-    pub fn new(model: Arc<Model>, pairs: usize) -> Result<Generator, Error> {
+    /// `model` is a [`Model`] or an `Arc<Model>`. Errors: [`Error::BadArgument`] for zero pairs,
+    /// [`Error::OutOfMemory`] when the state does not fit.
+    pub fn new(model: impl Into<Arc<Model>>, pairs: usize) -> Result<Generator, Error> {
+        let model: Arc<Model> = model.into();
         if pairs == 0 || pairs > (1 << 24) {
             return Err(Error::BadArgument(format!(
                 "a generator needs 1..=16777216 pairs, got {pairs}"

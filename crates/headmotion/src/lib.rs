@@ -43,12 +43,11 @@
 //! likewise bit-identical). Frames are also offered as [`glam::Vec2`] points:
 //!
 //! ```
-//! use std::sync::Arc;
 //! use headmotion::{Animator, Face, Model, ModelConfig, ModelKind, NoiseSettings, StateKind, landmarks};
 //!
 //! // a random semantic model (K = 16 modes); real ones come from `python -m training.export`
 //! let cfg = ModelConfig::cpu(ModelKind::Rnn).with_state(StateKind::Semantic { modes: 16 });
-//! let model = Arc::new(Model::random(cfg, 1)?);
+//! let model = Model::random(cfg, 1)?; // a Model, as from Model::load: Animator::new takes it as is
 //! assert_eq!(model.config().width(), 4 + 16);
 //! let face = Face::from_points(&landmarks::template_face())?;
 //! let mut a = Animator::new(model, &face, 7, NoiseSettings::default())?;

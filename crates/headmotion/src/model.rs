@@ -29,8 +29,11 @@ pub(crate) enum Net {
     Transformer(TransformerWeights),
 }
 
-/// A loaded generator: metadata plus validated, packed weights. Immutable; share it with `Arc<Model>`
-/// (it is `Send + Sync`). Built by [`Model::load`], [`Model::from_bytes`] or [`Model::random`].
+/// A loaded generator: metadata plus validated, packed weights. Immutable and `Send + Sync`. Built by
+/// [`Model::load`], [`Model::from_bytes`], [`Model::random`] (and `Model::bundled` with the feature
+/// `bundled`), changed by the `with_*` builders: all return a `Model`. [`Crowd::new`](crate::Crowd::new),
+/// [`Animator::new`](crate::Animator::new) and [`Generator::new`](crate::Generator::new) take it as it
+/// is (moved in) or as an `Arc<Model>`, to share one copy of the weights between several of them.
 #[derive(Clone, Debug)]
 pub struct Model {
     info: ModelInfo,

@@ -514,7 +514,7 @@ fn block_sizes_give_frames_bit_identical() {
             .collect();
         let mut crowds: Vec<Crowd> = [1usize << 20, 2, 6, 8]
             .iter()
-            .map(|&b| Crowd::new(Arc::new(model.with_block_rows(b)), specs.clone()).unwrap())
+            .map(|&b| Crowd::new(model.with_block_rows(b), specs.clone()).unwrap())
             .collect();
         for t in 0..40 {
             if t == 17 {
@@ -561,7 +561,7 @@ fn reduced_kv_caches_stay_close_to_f32_and_only_round_the_cache() {
             .collect();
         for (model, exact) in [(rnn.clone(), true), (tr.clone(), false)] {
             let mut a = Crowd::new(model.clone(), specs.clone()).unwrap();
-            let mut b = Crowd::new(Arc::new(model.with_kv_storage(kv)), specs.clone()).unwrap();
+            let mut b = Crowd::new(model.with_kv_storage(kv), specs.clone()).unwrap();
             let mut worst = 0.0f32;
             for _ in 0..60 {
                 a.step();
@@ -648,5 +648,37 @@ fn a_face_from_glam_points_is_the_face_from_arrays() {
     assert!(
         Face::from_vec2(&bad).is_err(),
         "an all-zero face is refused"
+    );
+    let from_vec: Vec<_> = v.to_vec();
+    assert_eq!(Face::from_vec2(&from_vec).unwrap().points(), a.points());
+    for n in [0, 67, 69] {
+        let pts = vec![headmotion::glam::Vec2::ONE; n];
+        let e = Face::from_vec2(&pts).unwrap_err();
+        assert!(matches!(e, Error::BadFace(_)), "{e:?}");
+        let msg = e.to_string();
+        assert!(
+            msg.contains(&format!("{n} points")) && msg.contains("68"),
+            "{msg}"
+        );
+    }
+}
+
+#[test]
+fn models_from_load_and_the_builders_go_into_crowds_as_they_are() {
+    // Model::load, Model::random and every with_* builder return a Model; Crowd, Animator and
+    // Generator take it as it is or as an Arc<Model>, and both give the same frames
+    let path =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/rnn-gan.safetensors");
+    let model = Model::load(path).unwrap().with_block_rows(8);
+    let face = Face::from_points(&headmotion::landmarks::template_face()).unwrap();
+    let shared = Arc::new(model.clone());
+    let mut a = Animator::new(model, &face, 4, NoiseSettings::default()).unwrap();
+    let mut b = Animator::new(Arc::clone(&shared), &face, 4, NoiseSettings::default()).unwrap();
+    for _ in 0..5 {
+        assert_eq!(a.step(), b.step());
+    }
+    assert!(
+        Arc::ptr_eq(b.model(), &shared),
+        "an Arc is shared, not copied"
     );
 }

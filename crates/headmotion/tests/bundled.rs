@@ -3,7 +3,6 @@
 #![cfg(feature = "bundled")]
 
 use std::path::Path;
-use std::sync::Arc;
 
 use headmotion::{bundled, Animator, CharacterSpec, Crowd, Face, Model, NoiseSettings};
 
@@ -12,10 +11,6 @@ fn every_bundled_model_loads_and_animates_every_bundled_face() {
     assert!(bundled::model_names().contains(&bundled::DEFAULT_MODEL));
     for name in bundled::model_names() {
         let m = Model::bundled_named(name).unwrap();
-        assert!(
-            Arc::ptr_eq(&m, &Model::bundled_named(name).unwrap()),
-            "parsed once"
-        );
         for face in bundled::face_names() {
             let f = Face::bundled(face).unwrap();
             assert!(f.is_normalised());
@@ -30,15 +25,34 @@ fn every_bundled_model_loads_and_animates_every_bundled_face() {
             assert_ne!(a.frame(), f.points(), "{name} on {face} moves");
         }
     }
-    let d = Model::bundled();
-    assert!(Arc::ptr_eq(
-        &d,
-        &Model::bundled_named(bundled::DEFAULT_MODEL).unwrap()
-    ));
-    let specs = (0..4)
+    let specs: Vec<_> = (0..4)
         .map(|s| CharacterSpec::new(Face::bundled("mean").unwrap(), s))
         .collect();
-    Crowd::new(d, specs).unwrap().step();
+    let mut a = Crowd::new(Model::bundled(), specs.clone()).unwrap();
+    let named = Model::bundled_named(bundled::DEFAULT_MODEL).unwrap();
+    let mut b = Crowd::new(named, specs).unwrap();
+    for _ in 0..5 {
+        a.step();
+        b.step();
+    }
+    for i in 0..4 {
+        assert_eq!(
+            a.frame(i),
+            b.frame(i),
+            "Model::bundled() is the default model"
+        );
+    }
+}
+
+#[test]
+fn bundled_models_are_models_like_loaded_ones() {
+    // the same type as Model::load and the builders: no Arc to unwrap, a Model moves into a crowd
+    let m: Model = Model::bundled_named("suhmo-transformer")
+        .unwrap()
+        .with_kv_storage(headmotion::KvStorage::F16);
+    let face = Face::bundled("face1").unwrap();
+    let mut a = Animator::new(m, &face, 1, NoiseSettings::default()).unwrap();
+    assert!(a.step().iter().all(|p| p[0].is_finite()));
 }
 
 #[test]

@@ -282,7 +282,7 @@ fn files_with_a_slow_layer_round_trip_in_f32_and_f16() {
             );
             assert_eq!(m.info().slow, info.slow);
             assert_eq!(m.info().dtype, dtype);
-            let mut a = Animator::new(Arc::new(m), &face(), 1, NoiseSettings::default()).unwrap();
+            let mut a = Animator::new(m, &face(), 1, NoiseSettings::default()).unwrap();
             for _ in 0..20 {
                 assert!(a.step().iter().flatten().all(|v| v.is_finite()));
             }
