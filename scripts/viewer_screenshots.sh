@@ -5,7 +5,7 @@
 #
 # usage: scripts/viewer_screenshots.sh [OUT_DIR]      (default reports/screenshots)
 # env:   PROFILE=release|dev (default dev)  WAIT=seconds before the first shot (default 10)
-#        VIEWER_ARGS="--root DIR"           CHARACTERS is not an option: use the UI.
+#        VIEWER_ARGS="--assets DIR --model NAME --face NAME --characters N"   (see `viewer --help`)
 set -euo pipefail
 
 cd "$(dirname "$0")/.."

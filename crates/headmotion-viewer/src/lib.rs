@@ -14,8 +14,12 @@
 //!   characters and the measured step time; "Show partner"; "Export GIF" of the next N seconds;
 //!   a live plot of head speed ([`plot`]).
 //! - Errors (a bad file, a model that does not load) are shown in the window; nothing panics.
+//! - The command line ([`args::Args`], clap): `--assets`, `--model`, `--face` as in the `headmotion`
+//!   CLI, and the starting values of some sliders; a bad name or file is an [`args::Error`] printed
+//!   before the window opens.
 
 pub mod app;
+pub mod args;
 pub mod clock;
 pub mod plot;
 pub mod sim;
