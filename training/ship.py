@@ -160,7 +160,8 @@ def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dt
              f"- sizes (`config`): `{meta['config']}`; preset `{info.get('preset', tc.get('preset'))}`",
              f"- weights: `{name}.safetensors`, {shipped_dtype}, format `{meta['format']}` v{meta['version']}",
              f"- data: `{tc.get('data') or info.get('data') or '../shared/data (default)'}`, train split of "
-             f"`training/splits.json` (by person); checkpoint chosen on the val split",
+             f"`training/splits.json` (by person); "
+             + ("checkpoint as stated below" if selection else "checkpoint chosen on the val split"),
              f"- seed {info.get('seed', tc.get('seed'))}, batch {tc.get('batch_pairs')} pairs, horizon "
              f"{tc.get('horizon')}, observed 1..{tc.get('observed_max')}, lr G {tc.get('lr_g')} / D {tc.get('lr_d')}",
              (f"- state: semantic (docs/SPEC.md section 9): head pose + {tc.get('modes')} expression modes, identity "
