@@ -19,8 +19,9 @@ How it is run: ``RULES`` below classifies each command by the first pattern that
   command is skipped with the reason.
 
 A command no rule matches fails the check (file:line and the command are printed): a new doc command
-must be classified here. ``cargo run --release`` is run as a debug build (``--release`` dropped, so it
-reuses the build of ``cargo test``; say ``--release`` to keep it). Commands run from the repository
+must be classified here. ``cargo run --release`` is run in the dev profile (``--release`` dropped: it
+reuses the dependencies ``cargo test`` compiled instead of a release build of everything; only the
+workspace's crates build once more, without the tests' ``bundled`` feature; ``--release`` keeps it). Commands run from the repository
 root, one after another in document order, with a timeout (``--timeout``, default 600 s); what they write
 goes to a temporary folder instead of the repository (``--out``/``--export`` values, ``> FILE``
 redirects and the output folders a rule names), and a later command that reads such a file (e.g. the
@@ -257,7 +258,7 @@ def mode_text(cmd: Command, rule: Rule | None, release: bool) -> str:
         return f"skip: {rule.why}"
     parts = [rule.why] if rule.mode == "smoke" else []
     if not release and cmd.text.startswith("cargo run --release "):
-        parts.append("debug build (--release dropped: reuses cargo test's build)")
+        parts.append("dev build (--release dropped: cargo test's dependencies)")
     return ("smoke: " + "; ".join(parts)) if parts else "as written"
 
 
