@@ -369,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--list", action="store_true", help="print each command's classification, run nothing")
     ap.add_argument("-k", dest="only", default="", help="only the commands whose text contains this")
     ap.add_argument("--timeout", type=float, default=600, help="seconds per command (default 600)")
-    ap.add_argument("--release", action="store_true", help="keep `cargo run --release` (default: debug)")
+    ap.add_argument("--release", action="store_true", help="keep `cargo run --release` (default: the dev profile)")
     ap.add_argument("--keep", action="store_true", help="keep the temporary folder of the outputs")
     args = ap.parse_args(argv)
     files = [Path(a).resolve() for a in args.files] or [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
