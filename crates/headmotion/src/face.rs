@@ -48,7 +48,7 @@ pub fn flatness(points: &[[f32; 2]; N_POINTS]) -> f32 {
     let half = (a + c) / 2.0;
     let r = (((a - c) / 2.0).powi(2) + b * b).sqrt();
     let (lmax, lmin) = (half + r, (half - r).max(0.0));
-    if !(lmax > 0.0) {
+    if lmax.is_nan() || lmax <= 0.0 {
         return 0.0;
     }
     (lmin / lmax).sqrt() as f32
@@ -87,7 +87,7 @@ fn validate(points: &[[f32; 2]; N_POINTS]) -> Result<([f32; 2], f32), Error> {
         )));
     }
     let flatness = flatness(points);
-    if !(flatness >= MIN_FLATNESS) {
+    if flatness.is_nan() || flatness < MIN_FLATNESS {
         return Err(Error::FlatFace { flatness });
     }
     let centre = [lo[0] * 0.5 + hi[0] * 0.5, lo[1] * 0.5 + hi[1] * 0.5];

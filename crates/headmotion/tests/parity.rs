@@ -36,7 +36,7 @@ fn assert_close(label: &str, got: &[f32], want: &[f32], tol: f32) -> f32 {
     for (i, (g, w)) in got.iter().zip(want).enumerate() {
         let d = (g - w).abs();
         let rel = d / (1.0 + w.abs());
-        if !(rel <= worst) || !g.is_finite() {
+        if rel.is_nan() || worst.is_nan() || rel > worst || !g.is_finite() {
             worst = if g.is_finite() { rel } else { f32::INFINITY };
             at = i;
         }
