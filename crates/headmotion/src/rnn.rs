@@ -16,6 +16,7 @@
 //! [`lstm`](crate::kernels::lstm)).
 
 use crate::error::{try_zeroed, Error};
+use crate::generator::Tap;
 use crate::kernels::activations::{leaky_relu, pair_max, relu};
 use crate::kernels::linear::{linear, PackedLinear};
 use crate::kernels::lstm::{fuse_weights, lstm_pointwise};
@@ -205,7 +206,7 @@ impl RnnState {
         x0: &[f32],
         row0: usize,
         n: usize,
-        tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
+        tap: &mut Tap<'_>,
     ) {
         let hh = w.config.hidden;
         let tw = 2 * w.config.state.width();
@@ -244,7 +245,7 @@ impl RnnState {
         w: &RnnWeights,
         x: &[f32],
         out: &mut [f32],
-        tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
+        tap: &mut Tap<'_>,
     ) {
         let rows = self.rows;
         let d = w.config.state.width();
@@ -280,7 +281,7 @@ impl RnnState {
         out: &mut [f32],
         r0: usize,
         n: usize,
-        tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
+        tap: &mut Tap<'_>,
     ) {
         let (hh, m) = (w.config.hidden, w.config.mlp);
         let d = w.config.state.width();

@@ -17,6 +17,7 @@
 //! [`full_recompute`]), and a frame costs the same at frame 100 and at frame 10,000.
 
 use crate::error::{try_zeroed, Error};
+use crate::generator::Tap;
 use crate::kernels::activations::leaky_relu;
 use crate::kernels::attention::{
     attend_blocked, attend_blocked_i8, attend_cached, attention_naive, blocked_cap,
@@ -314,8 +315,11 @@ impl Cache {
     }
 }
 
+/// Key bytes, key scales, value bytes and value scales of an I8 key and value cache.
+type I8Pair<'a> = (&'a [i8], &'a [u16], &'a [i8], &'a [u16]);
+
 /// The bytes and scales of a key and a value cache when both are I8.
-fn i8_pair<'a>(k: &'a Cache, v: &'a Cache) -> Option<(&'a [i8], &'a [u16], &'a [i8], &'a [u16])> {
+fn i8_pair<'a>(k: &'a Cache, v: &'a Cache) -> Option<I8Pair<'a>> {
     match (k, v) {
         (
             Cache::I8 {
@@ -637,7 +641,7 @@ impl TransformerState {
         w: &TransformerWeights,
         x: &[f32],
         out: &mut [f32],
-        tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
+        tap: &mut Tap<'_>,
     ) {
         let cfg = w.config;
         let (rows, d) = (self.rows, cfg.state.width());
@@ -677,7 +681,7 @@ impl TransformerState {
         out: &mut [f32],
         r0: usize,
         rows: usize,
-        tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
+        tap: &mut Tap<'_>,
     ) {
         let cfg = w.config;
         let (e, d) = (cfg.embed, cfg.state.width());
