@@ -59,6 +59,8 @@ use crate::state::{FaceModel, Pose};
 use crate::transformer::TransformerState;
 use crate::weights::OutputHead;
 
+// One per generator, matched once per step: boxing the larger variant would only add an indirection.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug)]
 enum NetState {
     Rnn(RnnState),

@@ -23,6 +23,8 @@ pub const MAX_MODEL_BYTES: u64 = 256 << 20;
 pub const ROLLOUT_FRAMES: usize = 200;
 
 /// The packed weights of either generator.
+// One per model (shared behind an `Arc`), matched once per step: boxing would only add an indirection.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug)]
 pub(crate) enum Net {
     Rnn(RnnWeights),
