@@ -140,6 +140,8 @@ unsafe fn quantize_i8_16_avx512(src: &[f32], heads: usize, dst: &mut [i8], scale
     use std::arch::x86_64::*;
     // SAFETY: the caller checked `heads` heads of 16 values in `src` and `dst`, `heads` scales.
     unsafe {
+        // hot kernel: `h` also offsets the raw `src`/`dst` pointers, so the head index stays explicit
+        #[allow(clippy::needless_range_loop)]
         for h in 0..heads {
             let x = _mm512_loadu_ps(src.as_ptr().add(16 * h));
             // NaN lanes to 0 first (the portable loop's max skips them and stores them as 0)
@@ -952,6 +954,8 @@ unsafe fn blocked_h<T, const H: usize>(
         if j < n {
             fv.next();
             let v0 = values.add(j * e);
+            // hot kernel: `h` also offsets the value and score pointers, as in the two-slot loop above
+            #[allow(clippy::needless_range_loop)]
             for h in 0..H {
                 let w0 = _mm512_set1_ps(*sp.add(h * cap + j));
                 o0[h] = _mm512_fmadd_ps(w0, load(v0.add(h * 16)), o0[h]);
@@ -1150,6 +1154,8 @@ unsafe fn blocked_g_avx2<T, const G: usize>(
             let k1 = if two { k0.add(e * KEY_BLOCK) } else { k0 };
             let mut a0 = [[_mm256_setzero_ps(); 2]; G];
             let mut a1 = [[_mm256_setzero_ps(); 2]; G];
+            // hot kernel: `d` also offsets the key pointers, so the index stays explicit
+            #[allow(clippy::needless_range_loop)]
             for d in 0..16 {
                 fk.next();
                 for i in 0..G {
@@ -1241,6 +1247,8 @@ unsafe fn blocked_g_avx2<T, const G: usize>(
         if j < n {
             fv.next();
             let v0 = values.add(j * e);
+            // hot kernel: `i` also gives the head `h0 + i`, as in the two-slot loop above
+            #[allow(clippy::needless_range_loop)]
             for i in 0..G {
                 let h = h0 + i;
                 let w0 = _mm256_set1_ps(*sp.add(h * cap + j));
@@ -1366,6 +1374,8 @@ fn attend_impl(
     for h in 0..heads {
         let qh = &q[h * d..(h + 1) * d];
         let mut m = f32::NEG_INFINITY;
+        // hot portable kernel: `j` also picks the key's slot; the loop is left as written
+        #[allow(clippy::needless_range_loop)]
         for j in 0..n {
             let slot = slot(j);
             let kh = &keys[slot * e + h * d..slot * e + (h + 1) * d];
@@ -1383,6 +1393,8 @@ fn attend_impl(
         let inv = 1.0 / sum;
         let oh = &mut out[h * d..(h + 1) * d];
         oh.fill(0.0);
+        // hot portable kernel: `j` also picks the value's slot; the loop is left as written
+        #[allow(clippy::needless_range_loop)]
         for j in 0..n {
             let slot = slot(j);
             let a = scores[j] * inv;
@@ -1416,6 +1428,8 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 ///
 /// `q (T, E)` queries; `k, v (T, E)` keys/values (the same row for self-attention, the partner's for
 /// cross attention); position `t` attends to `s` in `max(0, t-W+1) ..= t`. Writes `out (T, E)`.
+// the reference takes the same flat (q, k, v, sizes, out) arguments as the kernels it checks
+#[allow(clippy::too_many_arguments)]
 pub fn attention_naive(
     q: &[f32],
     k: &[f32],
