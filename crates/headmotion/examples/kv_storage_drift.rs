@@ -129,7 +129,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         for k in (0..checkpoints.len()).filter(|&k| checkpoints[k] == t) {
             for r in 0..runs.len() {
                 let mut s = 0.0;
-                for i in 0..chars {
+                for (i, &iod) in iod0.iter().enumerate() {
                     let (a, b) = (crowds[0].frame(i), crowds[r].frame(i));
                     let d: f64 = a
                         .iter()
@@ -138,7 +138,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                             (((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)) as f64).sqrt()
                         })
                         .sum();
-                    s += d / 68.0 / iod0[i];
+                    s += d / 68.0 / iod;
                 }
                 div[r][k] = 100.0 * s / chars as f64;
             }

@@ -74,8 +74,6 @@ fn amplitude_zero_is_bit_identical_to_the_model_without_an_envelope() {
     }
 }
 
-/// Starts pair 0 of `g` at the template face (partner shifted), both rows' reference the template.
-
 fn same_bits(p: &[f32], q: &[f32]) -> bool {
     p.iter()
         .map(|v| v.to_bits())

@@ -14,8 +14,6 @@ use headmotion::{
     ModelKind, NoiseSettings, SlowConfig, SlowWeights, StateKind,
 };
 
-/// `base` with a random stable slow layer of order 2 on the first 6 coordinates, 5 frames per knot.
-
 const BASES: [&str; 4] = [
     "rnn-semantic.safetensors",
     "rnn-semantic-leak.safetensors",

@@ -319,7 +319,7 @@ fn write_mixed(meta: &BTreeMap<String, String>, tensors: &TensorSet, f16: &[&str
         );
     }
     let mut h = serde_json::Value::Object(header).to_string().into_bytes();
-    while h.len() % 8 != 0 {
+    while !h.len().is_multiple_of(8) {
         h.push(b' ');
     }
     let mut out = (h.len() as u64).to_le_bytes().to_vec();

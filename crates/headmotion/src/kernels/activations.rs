@@ -157,7 +157,7 @@ mod tests {
         assert!(exp_fast(-f32::NAN).is_nan());
         assert!(sigmoid(f32::NAN).is_nan());
         assert!(tanh_fast(f32::NAN).is_nan());
-        let mut v = vec![0.5f32; 37];
+        let mut v = [0.5f32; 37];
         v[20] = f32::NAN;
         let e: Vec<f32> = v.iter().map(|&x| exp_fast(x)).collect(); // the vectorised loop
         assert!(e[20].is_nan() && e[19].is_finite());
