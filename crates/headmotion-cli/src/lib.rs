@@ -1,7 +1,7 @@
 //! The `headmotion` command-line tool as a library (its binary is `src/main.rs`):
 //!
 //! - [`generate`]: run a model on a face for a number of frames (the `generate` command);
-//! - [`bench`]: the `bench` command (step time through the public API);
+//! - [`mod@bench`]: the `bench` command (step time through the public API);
 //! - [`progress`]: the progress line of long `generate` and `render` runs;
 //! - [`render`]: the `render` command's reading step (an `.npy` of frames as streams to draw).
 //!

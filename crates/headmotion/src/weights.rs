@@ -12,7 +12,7 @@
 //! (`activity_between`, `activity_within`, `activity_tau`, SPEC 9.9, [`crate::activity`]).
 //!
 //! [`read`] validates everything once: header, metadata, the exact set of tensor names, every shape and
-//! dtype, that every value is finite, and the face model's invariants ([`FaceModel::new`]). [`write`]
+//! dtype, that every value is finite, and the face model's invariants ([`FaceModel::new`]). [`write()`]
 //! produces the same format, version 2 (used by tests, benches and
 //! [`Model::random`](crate::Model::random)).
 
@@ -903,9 +903,10 @@ fn parse_slow(v: &Value) -> Result<SlowConfig, Error> {
 /// Most layers of a Transformer config ([`ModelConfig::validate`]).
 const MAX_LAYERS: usize = 64;
 
-/// The most tensors a valid file holds: the deepest Transformer ([`MAX_LAYERS`] blocks of 26 tensors,
-/// the embedding's 2 and the head's 6) plus the face model's 6 and the slow layer's 3 (SPEC 4.2, 9.2,
-/// 9.8). [`read`] refuses a header listing more before parsing it ([`Error::TooManyTensors`]).
+/// The most tensors a valid file holds: the deepest Transformer (64 blocks of 26 tensors, the most
+/// layers [`ModelConfig::validate`] accepts; the embedding's 2 and the head's 6) plus the face model's
+/// 6 and the slow layer's 3 (SPEC 4.2, 9.2, 9.8). [`read`] refuses a header listing more before parsing
+/// it ([`Error::TooManyTensors`]).
 pub const MAX_TENSORS: usize = 2 + 26 * MAX_LAYERS + 6 + FACE_TENSORS.len() + slow::TENSORS.len();
 
 /// Walks the safetensors header's top-level keys once, holding only the names seen: refuses a name
