@@ -200,14 +200,7 @@ impl RnnState {
     }
 
     /// Initial state of rows `row0 .. row0 + n` (whole pairs) from their first tokens `x0 (n, 2D)`.
-    pub fn init(
-        &mut self,
-        w: &RnnWeights,
-        x0: &[f32],
-        row0: usize,
-        n: usize,
-        tap: &mut Tap<'_>,
-    ) {
+    pub fn init(&mut self, w: &RnnWeights, x0: &[f32], row0: usize, n: usize, tap: &mut Tap<'_>) {
         let hh = w.config.hidden;
         let tw = 2 * w.config.state.width();
         for (r0, nb) in row_blocks(n, self.block) {
@@ -240,13 +233,7 @@ impl RnnState {
     /// One step over all rows: input tokens `x (rows, 2D + L)`, writes the head output `out (rows, D)`.
     /// Rows go through the network in blocks of [`RnnState::block_rows`] (all rows at once when a tap
     /// listens, so it sees whole-batch stages: scratch for every row is allocated for that step).
-    pub fn step(
-        &mut self,
-        w: &RnnWeights,
-        x: &[f32],
-        out: &mut [f32],
-        tap: &mut Tap<'_>,
-    ) {
+    pub fn step(&mut self, w: &RnnWeights, x: &[f32], out: &mut [f32], tap: &mut Tap<'_>) {
         let rows = self.rows;
         let d = w.config.state.width();
         let token = 2 * d + w.config.latent.channels;

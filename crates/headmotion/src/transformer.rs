@@ -636,13 +636,7 @@ impl TransformerState {
     /// head output `out (rows, D)`. Rows go through the network in blocks of [`BLOCK_ROWS`] whole pairs
     /// (all rows at once when a tap listens), so a block's activations stay in cache; every row's bits
     /// are the same either way.
-    pub fn step(
-        &mut self,
-        w: &TransformerWeights,
-        x: &[f32],
-        out: &mut [f32],
-        tap: &mut Tap<'_>,
-    ) {
+    pub fn step(&mut self, w: &TransformerWeights, x: &[f32], out: &mut [f32], tap: &mut Tap<'_>) {
         let cfg = w.config;
         let (rows, d) = (self.rows, cfg.state.width());
         let tw = x.len() / rows.max(1);

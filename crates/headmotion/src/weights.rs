@@ -830,11 +830,12 @@ fn parse_leak(v: &Value, config: &ModelConfig) -> Result<(f32, Option<f32>), Err
             return Ok(None);
         }
         let x = config_number(v, key, 0.5, 1.0, 1.0)? as f32;
-        if x != 1.0 && (!config.state().is_semantic() || config.output() != OutputHead::Velocity)
-        {
+        if x != 1.0 && (!config.state().is_semantic() || config.output() != OutputHead::Velocity) {
             return Err(Error::BadMetadata {
                 key: "config",
-                problem: format!("`{key}` is for semantic velocity heads only: re-export without it"),
+                problem: format!(
+                    "`{key}` is for semantic velocity heads only: re-export without it"
+                ),
             });
         }
         Ok(Some(x))

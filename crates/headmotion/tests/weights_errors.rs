@@ -615,7 +615,10 @@ fn mean_reversion_leak_is_read_and_validated() {
         m.insert("config".into(), c.to_string());
         Model::from_bytes(&write_raw(&m, &t, Dtype::F32))
     };
-    assert_eq!(with_leak(serde_json::json!(0.9)).unwrap().info().leak_scale, None);
+    assert_eq!(
+        with_leak(serde_json::json!(0.9)).unwrap().info().leak_scale,
+        None
+    );
     let model = with_both(serde_json::json!(0.96)).unwrap();
     assert_eq!(
         (model.info().leak, model.info().leak_scale),
