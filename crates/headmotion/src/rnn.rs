@@ -16,6 +16,7 @@
 //! [`lstm`](crate::kernels::lstm)).
 
 use crate::error::{try_zeroed, Error};
+use crate::generator::Tap;
 use crate::kernels::activations::{leaky_relu, pair_max, relu};
 use crate::kernels::linear::{linear, PackedLinear};
 use crate::kernels::lstm::{fuse_weights, lstm_pointwise};
@@ -199,14 +200,7 @@ impl RnnState {
     }
 
     /// Initial state of rows `row0 .. row0 + n` (whole pairs) from their first tokens `x0 (n, 2D)`.
-    pub fn init(
-        &mut self,
-        w: &RnnWeights,
-        x0: &[f32],
-        row0: usize,
-        n: usize,
-        tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
-    ) {
+    pub fn init(&mut self, w: &RnnWeights, x0: &[f32], row0: usize, n: usize, tap: &mut Tap<'_>) {
         let hh = w.config.hidden;
         let tw = 2 * w.config.state.width();
         for (r0, nb) in row_blocks(n, self.block) {
@@ -239,13 +233,7 @@ impl RnnState {
     /// One step over all rows: input tokens `x (rows, 2D + L)`, writes the head output `out (rows, D)`.
     /// Rows go through the network in blocks of [`RnnState::block_rows`] (all rows at once when a tap
     /// listens, so it sees whole-batch stages: scratch for every row is allocated for that step).
-    pub fn step(
-        &mut self,
-        w: &RnnWeights,
-        x: &[f32],
-        out: &mut [f32],
-        tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
-    ) {
+    pub fn step(&mut self, w: &RnnWeights, x: &[f32], out: &mut [f32], tap: &mut Tap<'_>) {
         let rows = self.rows;
         let d = w.config.state.width();
         let token = 2 * d + w.config.latent.channels;
@@ -280,7 +268,7 @@ impl RnnState {
         out: &mut [f32],
         r0: usize,
         n: usize,
-        tap: &mut Option<&mut dyn FnMut(&str, &[f32])>,
+        tap: &mut Tap<'_>,
     ) {
         let (hh, m) = (w.config.hidden, w.config.mlp);
         let d = w.config.state.width();

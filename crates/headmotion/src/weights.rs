@@ -12,7 +12,7 @@
 //! (`activity_between`, `activity_within`, `activity_tau`, SPEC 9.9, [`crate::activity`]).
 //!
 //! [`read`] validates everything once: header, metadata, the exact set of tensor names, every shape and
-//! dtype, that every value is finite, and the face model's invariants ([`FaceModel::new`]). [`write`]
+//! dtype, that every value is finite, and the face model's invariants ([`FaceModel::new`]). [`write()`]
 //! produces the same format, version 2 (used by tests, benches and
 //! [`Model::random`](crate::Model::random)).
 
@@ -830,11 +830,12 @@ fn parse_leak(v: &Value, config: &ModelConfig) -> Result<(f32, Option<f32>), Err
             return Ok(None);
         }
         let x = config_number(v, key, 0.5, 1.0, 1.0)? as f32;
-        if x != 1.0 && (!config.state().is_semantic() || config.output() != OutputHead::Velocity)
-        {
+        if x != 1.0 && (!config.state().is_semantic() || config.output() != OutputHead::Velocity) {
             return Err(Error::BadMetadata {
                 key: "config",
-                problem: format!("`{key}` is for semantic velocity heads only: re-export without it"),
+                problem: format!(
+                    "`{key}` is for semantic velocity heads only: re-export without it"
+                ),
             });
         }
         Ok(Some(x))
@@ -903,9 +904,10 @@ fn parse_slow(v: &Value) -> Result<SlowConfig, Error> {
 /// Most layers of a Transformer config ([`ModelConfig::validate`]).
 const MAX_LAYERS: usize = 64;
 
-/// The most tensors a valid file holds: the deepest Transformer ([`MAX_LAYERS`] blocks of 26 tensors,
-/// the embedding's 2 and the head's 6) plus the face model's 6 and the slow layer's 3 (SPEC 4.2, 9.2,
-/// 9.8). [`read`] refuses a header listing more before parsing it ([`Error::TooManyTensors`]).
+/// The most tensors a valid file holds: the deepest Transformer (64 blocks of 26 tensors, the most
+/// layers [`ModelConfig::validate`] accepts; the embedding's 2 and the head's 6) plus the face model's
+/// 6 and the slow layer's 3 (SPEC 4.2, 9.2, 9.8). [`read`] refuses a header listing more before parsing
+/// it ([`Error::TooManyTensors`]).
 pub const MAX_TENSORS: usize = 2 + 26 * MAX_LAYERS + 6 + FACE_TENSORS.len() + slow::TENSORS.len();
 
 /// Walks the safetensors header's top-level keys once, holding only the names seen: refuses a name
@@ -1367,7 +1369,7 @@ pub fn write_raw_with(
         );
     }
     let mut h = Value::Object(header).to_string().into_bytes();
-    while h.len() % 8 != 0 {
+    while !h.len().is_multiple_of(8) {
         h.push(b' ');
     }
     let mut out = Vec::with_capacity(8 + h.len() + data.len());

@@ -319,7 +319,7 @@ fn write_mixed(meta: &BTreeMap<String, String>, tensors: &TensorSet, f16: &[&str
         );
     }
     let mut h = serde_json::Value::Object(header).to_string().into_bytes();
-    while h.len() % 8 != 0 {
+    while !h.len().is_multiple_of(8) {
         h.push(b' ');
     }
     let mut out = (h.len() as u64).to_le_bytes().to_vec();
@@ -615,7 +615,10 @@ fn mean_reversion_leak_is_read_and_validated() {
         m.insert("config".into(), c.to_string());
         Model::from_bytes(&write_raw(&m, &t, Dtype::F32))
     };
-    assert_eq!(with_leak(serde_json::json!(0.9)).unwrap().info().leak_scale, None);
+    assert_eq!(
+        with_leak(serde_json::json!(0.9)).unwrap().info().leak_scale,
+        None
+    );
     let model = with_both(serde_json::json!(0.96)).unwrap();
     assert_eq!(
         (model.info().leak, model.info().leak_scale),
