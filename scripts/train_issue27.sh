@@ -34,6 +34,10 @@
 #                                                 mean reversion in the loop (--leak-scale-s 1, config key leak_scale,
 #                                                 SPEC 9.5): its faces shrank by up to 19% over minutes (|log-scale|
 #                                                 p95 3.5x real); open loop the leak fixes the size but worsens shape FD.
+#   bash scripts/train_issue27.sh twospeed SEED MINUTES
+#                                                 session 5: twoleak continued (checkpoints-shared/twoleak-s1-last.pt)
+#                                                 with the moments loss 4x stronger (--w-moments 8): twoleak's shown
+#                                                 frames move at 0.65-0.68x the test people's speed (CLI, 128 streams).
 #   bash scripts/train_issue27.sh tfslow SEED MINUTES
 #                                                 item 7: SUHMo-Transformer from its shipped weights, slow layer in the
 #                                                 loop, streams restarted every 20 s on average (more onsets).
@@ -94,6 +98,12 @@ case "${1:-}" in
     exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/twofullmom-s1-last.pt \
         --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" --slow assets/state/slow_layer.safetensors \
         --mode-origin 1.0 --activity 0.6,0.8,1 --w-moments 2 --leak-scale-s 1 ;;
+  twospeed)
+    seed="$2"; minutes="$3"; name="twospeed-s$seed"; out="runs/issue27/$name"
+    resume_if_started "$name" "$out" "$minutes"
+    exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/twoleak-s1-last.pt \
+        --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" --slow assets/state/slow_layer.safetensors \
+        --mode-origin 1.0 --activity 0.6,0.8,1 --w-moments 8 --leak-scale-s 1 ;;
   tfslow)
     # item 7: the SUHMo-Transformer fine-tuned from its shipped weights with the slow layer in the loop and
     # streams restarted 3x as often (mean age 20 s: more onset windows), the round-3 recipe otherwise
@@ -102,5 +112,5 @@ case "${1:-}" in
     tf=("${recipe[@]}"); tf[1]=suhmo-transformer
     exec $py -m training.train "${tf[@]}" --seed "$seed" --init-from assets/models/suhmo-transformer.safetensors \
         --d-warmup 200 --stream-mean-s 20 --slow assets/state/slow_layer.safetensors --minutes "$minutes" --out "$out" ;;
-  *) echo "usage: $0 warmup | {control|bothdata|slow|slowfix|slowmo|twofull|twofullmom|twoleak|tfslow} SEED MINUTES" >&2; exit 2 ;;
+  *) echo "usage: $0 warmup | {control|bothdata|slow|slowfix|slowmo|twofull|twofullmom|twoleak|twospeed|tfslow} SEED MINUTES" >&2; exit 2 ;;
 esac
