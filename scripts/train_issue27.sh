@@ -86,24 +86,18 @@ case "${1:-}" in
     resume_if_started "$name" "$out" "$minutes"
     exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/rnn-warmup.pt \
         --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" "${data[@]}" ;;
-  twofullmom)
-    seed="$2"; minutes="$3"; name="twofullmom-s$seed"; out="runs/issue27/$name"
+  twofullmom|twoleak|twospeed)
+    # each continues the previous arm's last checkpoint (networks and Adam states), every part in the loop
+    seed="$2"; minutes="$3"; name="$1-s$seed"; out="runs/issue27/$name"
+    case "$1" in
+      twofullmom) from=twofull-s1;    extra=(--w-moments 2) ;;
+      twoleak)    from=twofullmom-s1; extra=(--w-moments 2 --leak-scale-s 1) ;;
+      twospeed)   from=twoleak-s1;    extra=(--w-moments 8 --leak-scale-s 1) ;;
+    esac
     resume_if_started "$name" "$out" "$minutes"
-    exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/twofull-s1-last.pt \
+    exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from "checkpoints-shared/$from-last.pt" \
         --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" --slow assets/state/slow_layer.safetensors \
-        --mode-origin 1.0 --activity 0.6,0.8,1 --w-moments 2 ;;
-  twoleak)
-    seed="$2"; minutes="$3"; name="twoleak-s$seed"; out="runs/issue27/$name"
-    resume_if_started "$name" "$out" "$minutes"
-    exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/twofullmom-s1-last.pt \
-        --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" --slow assets/state/slow_layer.safetensors \
-        --mode-origin 1.0 --activity 0.6,0.8,1 --w-moments 2 --leak-scale-s 1 ;;
-  twospeed)
-    seed="$2"; minutes="$3"; name="twospeed-s$seed"; out="runs/issue27/$name"
-    resume_if_started "$name" "$out" "$minutes"
-    exec $py -m training.train "${recipe[@]}" --seed "$seed" --init-from checkpoints-shared/twoleak-s1-last.pt \
-        --init-optim --d-warmup 0 --minutes "$minutes" --out "$out" --slow assets/state/slow_layer.safetensors \
-        --mode-origin 1.0 --activity 0.6,0.8,1 --w-moments 8 --leak-scale-s 1 ;;
+        --mode-origin 1.0 --activity 0.6,0.8,1 "${extra[@]}" ;;
   tfslow)
     # item 7: the SUHMo-Transformer fine-tuned from its shipped weights with the slow layer in the loop and
     # streams restarted 3x as often (mean age 20 s: more onset windows), the round-3 recipe otherwise

@@ -383,7 +383,7 @@ class Stream:
             self.origin = None
         self.s_ref = s0 if self.origin is None else s0 - self.origin           # the generator's own coordinates
         self.s, self.v = self.s_ref, v0                                         # (B,D) each
-        lv = gen.cfg.leak_vector() if gen.cfg.leak_scale is not None else None   # the log-scale's own leak
+        lv = gen.cfg.leak_vector()                      # mean reversion per coordinate (None: plain integration)
         self.leak_vec = lv.to(dtype=s0.dtype, device=s0.device) if lv is not None else None
         self.shown, self.shown_v = s0, v0        # the state the frame shows (S + o with a slow layer) and its velocity
         self.last_state = s0
@@ -418,10 +418,8 @@ class Stream:
                 tr["activity"] = e
         if self.gen.cfg.output == "delta":
             raw = self.s_ref + g
-        elif self.leak_vec is not None:                                 # per-coordinate mean reversion
+        elif self.leak_vec is not None:                                 # mean reversion towards the row's start
             raw = self.s_ref + self.leak_vec * (self.s - self.s_ref) + g
-        elif self.gen.cfg.leak != 1.0:                                  # mean reversion towards the row's start
-            raw = self.s_ref + self.gen.cfg.leak * (self.s - self.s_ref) + g
         else:
             raw = self.s + g
         o = self.slow.at(self.t + 1) if self.slow is not None else None     # SPEC 9.8: o_{t+1}

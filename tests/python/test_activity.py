@@ -7,17 +7,9 @@ import pytest
 import torch
 
 from training import export, fixtures, models, state
+from tiny_models import tiny_semantic
 
 
-def _gen(fm, head=None, **act):
-    cfg = models.GenConfig.preset("suhmo-rnn", "tiny", state="semantic", modes=fm.modes, **act)
-    g = models.build_generator(cfg, spectral_norm=False).eval()
-    g.set_face_model(fm)
-    if head is not None:
-        with torch.no_grad():
-            g.out.fc3.weight.zero_()
-            g.out.fc3.bias.copy_(torch.as_tensor(head, dtype=torch.float32))
-    return g
 
 
 ACT = dict(activity_between=0.45, activity_within=0.6, activity_tau=1.0)
@@ -34,21 +26,21 @@ def test_config_is_validated_and_round_trips(tmp_path, fm, ref):
         models.GenConfig(state="semantic", modes=4, variant="delta", activity_within=0.5)
     with pytest.raises(models.ModelConfigError, match="activity"):
         models.NoiseSettings(activity=5.0)
-    g = _gen(fm, **ACT)
+    g = tiny_semantic(fm, **ACT)
     export.save(g, tmp_path / "act.safetensors")
     back, meta = export.load_with_meta(tmp_path / "act.safetensors")
     assert (back.cfg.activity_between, back.cfg.activity_within, back.cfg.activity_tau) == (0.45, 0.6, 1.0)
     assert '"activity_within": 0.6' in meta["config"]
     r = ref[None]
     assert np.abs(models.generate(g, r, 30, seed=2) - models.generate(back, r, 30, seed=2)).max() < 1e-5
-    plain = _gen(fm)
+    plain = tiny_semantic(fm)
     export.save(plain, tmp_path / "plain.safetensors")
     assert "activity" not in export.load_with_meta(tmp_path / "plain.safetensors")[1]["config"]
 
 
 def test_amplitude_zero_is_the_model_without_an_envelope(fm, ref):
-    g = _gen(fm, **ACT)
-    plain = _gen(fm)
+    g = tiny_semantic(fm, **ACT)
+    plain = tiny_semantic(fm)
     plain.load_state_dict(g.state_dict())
     r = np.stack([ref, ref[::-1].copy()])
     off = models.generate(g, r, 40, models.NoiseSettings(activity=0.0), seed=3)
@@ -92,7 +84,7 @@ def test_a_constant_head_moves_by_the_gain_times_the_head(fm, ref):
     far away), e_t the stream's own gain."""
     head = np.zeros(4 + fm.modes, np.float32)
     head[0] = 2e-4
-    g = _gen(fm, head=head, **ACT)
+    g = tiny_semantic(fm, head=head, **ACT)
     s, _ = g.begin(torch.from_numpy(np.stack([ref, ref]))[:, None], torch.zeros(2, 136),
                    latent_keys=np.array([models.latent_key(1, r) for r in range(2)], np.uint64))
     gains = models.Activity(g.cfg, 2, "cpu", np.array([models.latent_key(1, r) for r in range(2)], np.uint64))

@@ -5,18 +5,9 @@ import pytest
 import torch
 
 from training import export, models, state
+from tiny_models import tiny_semantic
 
 
-def _gen(fm, leak=0.9, leak_scale=None, head=None):
-    cfg = models.GenConfig.preset("suhmo-rnn", "tiny", state="semantic", modes=fm.modes, leak=leak,
-                                  leak_scale=leak_scale)
-    g = models.build_generator(cfg, spectral_norm=False).eval()
-    g.set_face_model(fm)
-    if head is not None:
-        with torch.no_grad():
-            g.out.fc3.weight.zero_()
-            g.out.fc3.bias.copy_(torch.as_tensor(head, dtype=torch.float32))
-    return g
 
 
 STILL = models.NoiseSettings(flip_prob=0, rescale_min=1, translate=0, init_vel=0)
@@ -34,8 +25,8 @@ def test_leak_scale_is_validated():
 
 def test_absent_key_is_the_plain_leak_bit_for_bit(fm, ref):
     """leak_scale None and leak_scale = leak give the same bytes (the vector path changes nothing)."""
-    a = _gen(fm, leak=0.9)
-    b = _gen(fm, leak=0.9, leak_scale=0.9)
+    a = tiny_semantic(fm, leak=0.9)
+    b = tiny_semantic(fm, leak=0.9, leak_scale=0.9)
     b.load_state_dict(a.state_dict())
     assert np.array_equal(models.generate(a, ref[None], 40, seed=3), models.generate(b, ref[None], 40, seed=3))
     assert a.cfg.leak_vector() is not None and "leak_scale" not in a.cfg.to_meta()
@@ -47,7 +38,7 @@ def test_log_scale_settles_at_its_own_leak(fm, ref):
     c = np.zeros(fm.modes + state.POSE, np.float32)
     c[0], c[2] = 0.0002, 0.001
     t = 300
-    g = _gen(fm, leak=0.95, leak_scale=0.8, head=c)
+    g = tiny_semantic(fm, leak=0.95, leak_scale=0.8, head=c)
     x = models.generate(g, ref[None], t, STILL, seed=1)
     s = fm.encode_seq(x.astype(np.float64), ref=ref[None].astype(np.float64))[0, -1]
     assert s[2] == pytest.approx(c[2] * (1 - 0.8 ** t) / (1 - 0.8), rel=1e-3)
@@ -55,7 +46,7 @@ def test_log_scale_settles_at_its_own_leak(fm, ref):
 
 
 def test_weights_file_round_trip(fm, tmp_path):
-    g = _gen(fm, leak=0.99, leak_scale=0.96)
+    g = tiny_semantic(fm, leak=0.99, leak_scale=0.96)
     p = tmp_path / "m.safetensors"
     export.save(g, p)
     back = export.load(p)

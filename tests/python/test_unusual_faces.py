@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from training import export, fixtures, models, state
+from tiny_models import tiny_semantic
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -23,16 +24,6 @@ def refs_script():
     return mod
 
 
-def _gen(fm, leak=1.0, head=None, kind="suhmo-rnn"):
-    """A tiny semantic generator; with ``head`` (D,) its head output is that constant (zero weights)."""
-    cfg = models.GenConfig.preset(kind, "tiny", state="semantic", modes=fm.modes, leak=leak)
-    g = models.build_generator(cfg, spectral_norm=False).eval()
-    g.set_face_model(fm)
-    if head is not None:
-        with torch.no_grad():
-            g.out.fc3.weight.zero_()
-            g.out.fc3.bias.copy_(torch.as_tensor(head, dtype=torch.float32))
-    return g
 
 
 def _shifted(fm, ref, mode, sigmas, refs_script):
@@ -40,7 +31,7 @@ def _shifted(fm, ref, mode, sigmas, refs_script):
 
 
 def test_defaults_are_spec_9_5(fm, ref):
-    g = _gen(fm)
+    g = tiny_semantic(fm)
     r = ref[None]
     a = models.generate(g, r, 30, seed=4)
     assert np.array_equal(a, models.generate(g, r, 30, seed=4, mode_origin=0.0, bound_origin=0.0))
@@ -49,7 +40,7 @@ def test_defaults_are_spec_9_5(fm, ref):
 
 
 def test_options_are_validated(fm, ref):
-    g = _gen(fm)
+    g = tiny_semantic(fm)
     for bad in (-0.1, 1.5, True, "1"):
         with pytest.raises(models.ModelConfigError, match="mode_origin"):
             models.generate(g, ref[None], 2, mode_origin=bad)
@@ -65,7 +56,7 @@ def test_mode_origin_feeds_the_generator_relative_modes(fm, ref, refs_script):
     """With mode_origin = 1 the generator's first token holds modes a_0 - a_0 = 0 whatever the face; with
     m = 0.5 half of a_0; the pose part and the shown state are unchanged."""
     turned = _shifted(fm, ref, 0, 2.0, refs_script)
-    g = _gen(fm)
+    g = tiny_semantic(fm)
     fr = torch.from_numpy(np.stack([turned, turned]))[:, None]
     out = {}
     for m in (0.0, 0.5, 1.0):
@@ -89,7 +80,7 @@ def test_mode_origin_is_a_change_of_coordinates_for_a_constant_head(fm, ref, ref
     c = np.zeros(fm.modes + state.POSE, np.float32)
     c[state.POSE + 1] = 0.0005                                      # pitch
     c[0] = 0.0002
-    g = _gen(fm, leak=leak, head=c)
+    g = tiny_semantic(fm, leak=leak, head=c)
     turned = _shifted(fm, ref, 0, 2.0, refs_script)
     none = models.NoiseSettings(flip_prob=0, rescale_min=1, translate=0, init_vel=0)
     a = models.generate(g, turned[None], 200, none, seed=1)
@@ -110,7 +101,7 @@ def test_bound_origin_centres_the_mode_knees_on_the_start(fm, ref, refs_script):
     a_ref = fm.encode_seq(ref[None, None].astype(np.float64))[0, 0, state.POSE] / np.sqrt(fm.lam[0])
     face = _shifted(fm, ref, 0, float(beyond - a_ref), refs_script)
     assert fm.encode_seq(face[None, None].astype(np.float64))[0, 0, state.POSE] > fm.hi[state.POSE]
-    g = _gen(fm, head=np.zeros(fm.modes + state.POSE, np.float32))
+    g = tiny_semantic(fm, head=np.zeros(fm.modes + state.POSE, np.float32))
     fr = torch.from_numpy(np.stack([face, face]))[:, None]
     for b, engaged, moved in ((0.0, 20, True), (1.0, 0, False)):
         with torch.no_grad():
@@ -131,7 +122,7 @@ def test_mode_origin_with_a_slow_layer_keeps_the_shown_state(fm, ref, refs_scrip
     identity unchanged."""
     from training import slow
 
-    g = _gen(fm, head=np.zeros(fm.modes + state.POSE, np.float32))
+    g = tiny_semantic(fm, head=np.zeros(fm.modes + state.POSE, np.float32))
     s_dim = 6
     var = slow.VarModel(0.9 * np.eye(s_dim)[None], 1e-6 * np.eye(s_dim), tuple(f"c{i}" for i in range(s_dim)))
     g.set_slow_layer(slow.SlowLayer.from_var(var, 1.0))

@@ -593,50 +593,42 @@ fn mean_reversion_leak_is_read_and_validated() {
         1.0
     );
     assert_eq!(with_leak(serde_json::json!(0.9)).unwrap().info().leak, 0.9);
-    for bad in [
-        serde_json::json!(0.2),
-        serde_json::json!(1.5),
-        serde_json::json!("x"),
-    ] {
-        match with_leak(bad.clone()) {
-            Err(Error::BadMetadata {
-                key: "config",
-                problem,
-            }) => assert!(problem.contains("leak"), "{problem}"),
-            other => panic!("leak {bad}: {other:?}"),
-        }
-    }
     // the log-scale coordinate's own leak (config key `leak_scale`, absent = None = `leak`)
-    let with_both = |ls: serde_json::Value| {
-        let mut c = cfg.clone();
-        c["leak"] = serde_json::json!(0.99);
-        c["leak_scale"] = ls;
-        let mut m = base.clone();
-        m.insert("config".into(), c.to_string());
-        Model::from_bytes(&write_raw(&m, &t, Dtype::F32))
+    let load = |keys: &[(&str, serde_json::Value)]| {
+        Model::from_bytes(&write_raw(
+            &with_config_keys(&info, true, keys),
+            &t,
+            Dtype::F32,
+        ))
     };
     assert_eq!(
         with_leak(serde_json::json!(0.9)).unwrap().info().leak_scale,
         None
     );
-    let model = with_both(serde_json::json!(0.96)).unwrap();
+    let model = load(&[
+        ("leak", serde_json::json!(0.99)),
+        ("leak_scale", serde_json::json!(0.96)),
+    ])
+    .unwrap();
     assert_eq!(
         (model.info().leak, model.info().leak_scale),
         (0.99, Some(0.96))
     );
     let (back, _) = headmotion::weights::read(&write(model.info(), &t, Dtype::F32)).unwrap();
     assert_eq!(back.leak_scale, Some(0.96), "the writer keeps the key");
-    for bad in [
-        serde_json::json!(0.2),
-        serde_json::json!(1.5),
-        serde_json::json!("x"),
-    ] {
-        match with_both(bad.clone()) {
-            Err(Error::BadMetadata {
-                key: "config",
-                problem,
-            }) => assert!(problem.contains("`leak_scale` must be"), "{problem}"),
-            other => panic!("leak_scale {bad}: {other:?}"),
+    for key in ["leak", "leak_scale"] {
+        for bad in [
+            serde_json::json!(0.2),
+            serde_json::json!(1.5),
+            serde_json::json!("x"),
+        ] {
+            match load(&[("leak", serde_json::json!(0.99)), (key, bad.clone())]) {
+                Err(Error::BadMetadata {
+                    key: "config",
+                    problem,
+                }) => assert!(problem.contains(&format!("`{key}` must be")), "{problem}"),
+                other => panic!("{key} {bad}: {other:?}"),
+            }
         }
     }
 }
