@@ -82,7 +82,7 @@ PRESETS = ("cpu", "paper", "tiny")
 MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes",
               "latent", "latent_hold", "mode_origin", "activity", "leak_scale_s")
 RECIPE_KEYS = ("leak_s", "streams", "stream_mean_s", "slow_d", "augment_d", "ema", "r1", "val_long_s", "w_bound",
-               "d_jitter", "w_moments", "d_warmup", "slow", "slow_gain", "w_slow", "slow_d_people")
+               "d_jitter", "w_moments", "d_warmup", "init_fresh_d", "slow", "slow_gain", "w_slow", "slow_d_people")
 """Settings a resume keeps from the checkpoint unless the flag is given (``leak_s`` is model-defining)."""
 """Settings that define a run: fixed at the start, taken from the checkpoint on resume."""
 CKPT_VERSION = 1
@@ -139,6 +139,7 @@ class TrainConfig:
     w_moments: float = 0.0        # long horizon: weight of the G loss matching real speed and spread per state dim
     d_warmup: int = 0             # long horizon: first iterations that train the Ds alone (G frozen; for --init-from weights)
     init_optim: bool = False      # --init-from a checkpoint: also take its Adam states (G and D) when they fit
+    init_fresh_d: bool = False    # --init-from a checkpoint: take only G (and its EMA, Adam state); the Ds start fresh
     slow: str = ""                # semantic: a slow layer file (training.slow fit; SPEC 9.8) added before the bound; "" = none
     slow_gain: float = -1.0       # the slow layer's amplitude (< 0 = the file's)
     w_slow: float = 1.0           # long horizon: weight of the slow D's term in G's loss
@@ -531,12 +532,15 @@ def init_from(trainer: "Trainer", path: str) -> str:
     if trainer.ema is not None:
         transfer_generator(trainer.ema.model, ck.get("gen_ema", ck["gen"]))
         trainer.ema.n = int(ck.get("ema_n", 0))
-    if trainer.ds is not None and ck.get("d"):
+    fresh_d = trainer.cfg.init_fresh_d
+    if trainer.ds is not None and ck.get("d") and not fresh_d:
         try:
             trainer.ds.load_state_dict(ck["d"])
         except RuntimeError as e:
             raise TrainError(f"--init-from: the discriminators do not match ({e}); use the same recipe") from e
-    note = f"networks from {path} (iteration {ck.get('iter')})"
+    note = f"{'the generator' if fresh_d else 'networks'} from {path} (iteration {ck.get('iter')})"
+    if fresh_d:
+        note += " (the discriminators fresh)"
     if trainer.cfg.init_optim:
         note += ", " + _init_optimisers(trainer, ck, grown)
     return note + (f", latent columns added to {', '.join(grown)}" if grown else "")
@@ -549,7 +553,8 @@ def _init_optimisers(trainer: "Trainer", ck: dict, grown) -> str:
     columns, another recipe's Ds) keeps a fresh optimiser; the note says which were taken."""
     taken = []
     opt = ck.get("opt") or {}
-    pairs = [("g", trainer.opt_g, not grown), ("d", trainer.opt_d, trainer.ds is not None and bool(ck.get("d")))]
+    pairs = [("g", trainer.opt_g, not grown), ("d", trainer.opt_d,
+                                              trainer.ds is not None and bool(ck.get("d")) and not trainer.cfg.init_fresh_d)]
     for name, o, fits in pairs:
         if o is None or not fits or not opt.get(name):
             continue
@@ -1435,6 +1440,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--init-from", default=d["init_from"].default,
                     help="start from the networks of this checkpoint (G, its EMA, the Ds; optimisers and "
                          "counters fresh; latent input columns it lacks start at zero)")
+    ap.add_argument("--init-fresh-d", action="store_true",
+                    help="with --init-from a checkpoint: take only its generator (G, EMA and, with --init-optim, G's "
+                         "Adam state); the discriminators start fresh (a shared generator warm-up for D ablations)")
     ap.add_argument("--d-warmup", type=int, default=d["d_warmup"].default,
                     help="long horizon: train the discriminators alone for this many first iterations (G frozen), "
                          "for a generator started from a weights file (--init-from X.safetensors)")
@@ -1500,8 +1508,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                 slow_d=not args.no_slow_d, augment_d=not args.no_augment_d, ema=args.ema, r1=args.r1,
                 val_long_s=args.val_long_s, leak_s=args.leak_s, w_bound=args.w_bound, device=args.device,
                 d_jitter=args.d_jitter, init_from=args.init_from, w_moments=args.w_moments,
-                d_warmup=args.d_warmup, init_optim=args.init_optim, slow=args.slow, slow_gain=args.slow_gain,
-                w_slow=args.w_slow, slow_d_people=args.slow_d_people)
+                d_warmup=args.d_warmup, init_optim=args.init_optim, init_fresh_d=args.init_fresh_d, slow=args.slow,
+                slow_gain=args.slow_gain, w_slow=args.w_slow, slow_d_people=args.slow_d_people)
     if args.resume:
         if not args.out:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")
