@@ -390,6 +390,35 @@ def test_init_optim_branches_with_the_checkpoints_adam_states(tmp_path, fm, ref)
     assert b.iter == 2
 
 
+def test_init_fresh_d_takes_the_generator_and_builds_the_arms_own_discriminators(tmp_path, fm, ref):
+    """``--init-from CK --init-fresh-d`` (the ablations' shared generator warm-up): G and its EMA come
+    from the checkpoint, the Ds are new ones of the run's own structure (a single-scale or jointless D
+    for the D ablations), so they need not match the checkpoint's; without the flag they must."""
+    pieces = synthetic_pieces(fm, ref, n=4, t=120)
+    base = dict(preset="tiny", batch_pairs=2, val_n=8, val_frames=10, progress=False, val_every=1000,
+                log_every=1, modes=6, max_iters=2, horizon=10, streams=1, slow_d=False)
+    a = train.Trainer(train.TrainConfig(out=str(tmp_path / "a"), **base), pieces, pieces)
+    a.run()
+    ck = str(tmp_path / "a" / "last.pt")
+    with pytest.raises(train.TrainError, match="discriminators do not match"):
+        train.Trainer(train.TrainConfig(out=str(tmp_path / "b"), init_from=ck, ablation="no-joint-d", **base),
+                      pieces, pieces)
+    for abl in ("no-joint-d", "no-window-d", "none"):
+        fresh = train.Trainer(train.TrainConfig(out=str(tmp_path / abl), init_from=ck, init_fresh_d=True,
+                                                init_optim=True, ablation=abl, seed=3, **base), pieces, pieces)
+        assert "discriminators fresh" in fresh.init_note and "optimiser states of G taken" in fresh.init_note
+        assert (fresh.ds.joint is None) == (abl == "no-joint-d")
+        gen = a.gen.state_dict()
+        assert all(torch.equal(v, gen[k]) for k, v in fresh.gen.state_dict().items())
+        mine = fresh.ds.state_dict()
+        theirs = a.ds.state_dict()
+        assert any(k not in theirs or mine[k].shape != theirs[k].shape or not torch.equal(mine[k], theirs[k])
+                   for k in mine)
+        assert not fresh.opt_d.state_dict()["state"]
+    fresh.run()
+    assert fresh.iter == 2
+
+
 def test_moment_loss_is_zero_on_real_statistics_and_pushes_towards_them():
     from training import horizon
 

@@ -12,6 +12,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::animator::{CharacterSpec, Crowd};
+use crate::config::{ModelConfig, ModelKind};
 use crate::error::Error;
 use crate::face::Face;
 use crate::kernels::cpu::{fma_peak_gflops, KernelPath};
@@ -19,7 +20,6 @@ use crate::kernels::linear::sgemm_peak_gflops;
 use crate::kernels::linear::WeightStorage;
 use crate::landmarks::template_face;
 use crate::model::Model;
-use crate::weights::{ModelConfig, ModelKind};
 
 /// What to measure.
 #[derive(Clone, Debug)]

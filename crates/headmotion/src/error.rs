@@ -229,11 +229,11 @@ pub enum Error {
         /// The first tensor read (in SPEC order).
         first: String,
         /// Its dtype.
-        first_dtype: crate::weights::Dtype,
+        first_dtype: crate::kernels::codec::Dtype,
         /// The first tensor stored in another dtype.
         name: String,
         /// That tensor's dtype.
-        dtype: crate::weights::Dtype,
+        dtype: crate::kernels::codec::Dtype,
     },
 }
 
@@ -253,7 +253,7 @@ impl fmt::Display for Error {
             Error::WrongVersion { found } => write!(
                 f,
                 "weights format version `{found}` is not supported (this crate reads versions {}); {REGENERATE}",
-                crate::weights::READ_VERSIONS.join(" and ")
+                crate::limits::READ_VERSIONS.join(" and ")
             ),
             Error::WrongKind { found } => write!(
                 f,
@@ -283,7 +283,7 @@ impl fmt::Display for Error {
             Error::FlatFace { flatness } => write!(
                 f,
                 "unusable face: the 68 points lie on a line (thinnest spread / widest = {flatness:.1e}, at least {} needed); pass the 68 (x, y) landmarks of a real face in iBUG order, not one coordinate twice",
-                crate::face::MIN_FLATNESS
+                crate::limits::MIN_FLATNESS
             ),
             Error::FileTooLarge { path, bytes, limit } => write!(
                 f,
@@ -341,7 +341,7 @@ impl fmt::Display for Error {
             Error::SlowCoefficient { index, value } => write!(
                 f,
                 "slow-layer coefficient `slow.a` at flat index {index} is {value}, above the {} a stable sway layer can have; the fit diverged or the file is corrupt, refit the slow layer (`training.slow`) and {REGENERATE}",
-                crate::slow::MAX_COEFFICIENT
+                crate::limits::MAX_COEFFICIENT
             ),
             Error::BasisNotOrthonormal { deviation, at } => write!(
                 f,
@@ -376,28 +376,10 @@ impl std::error::Error for Error {
     }
 }
 
-/// Allocates `n` zeroed numbers (lazily zeroed pages from the allocator), or `Error::OutOfMemory` instead
-/// of aborting when the allocation is refused.
-pub(crate) fn try_zeroed<T: Zeroed>(n: usize) -> Result<Vec<T>, Error> {
-    let bytes = n.saturating_mul(std::mem::size_of::<T>());
-    if n == 0 {
-        return Ok(Vec::new());
-    }
-    let layout = std::alloc::Layout::array::<T>(n).map_err(|_| Error::OutOfMemory { bytes })?;
-    // SAFETY: the layout has a non-zero size; a non-null result is `n` zeroed, aligned `T`s (all-zero
-    // bits are a valid `T`, the promise of `Zeroed`) owned by the global allocator with exactly this
-    // layout, which is what `Vec::from_raw_parts` requires.
-    unsafe {
-        let p = std::alloc::alloc_zeroed(layout) as *mut T;
-        if p.is_null() {
-            return Err(Error::OutOfMemory { bytes });
-        }
-        Ok(Vec::from_raw_parts(p, n, n))
+pub(crate) use crate::alloc::try_zeroed;
+
+impl From<crate::alloc::OutOfMemory> for Error {
+    fn from(e: crate::alloc::OutOfMemory) -> Error {
+        Error::OutOfMemory { bytes: e.bytes }
     }
 }
-
-/// Plain numbers whose all-zero bit pattern is a valid value (zero), for [`try_zeroed`].
-pub(crate) trait Zeroed: Copy {}
-impl Zeroed for f32 {}
-impl Zeroed for u16 {}
-impl Zeroed for i8 {}

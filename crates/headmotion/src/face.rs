@@ -25,9 +25,7 @@ pub struct Face {
     identity: bool,
 }
 
-/// The least [`flatness`] a face may have: its spread across its thinnest direction at least 5% of
-/// that along its widest (a real face, even in profile, is above 0.3; the template face is 0.8).
-pub const MIN_FLATNESS: f32 = 0.05;
+pub use crate::limits::MIN_FLATNESS;
 
 /// `sqrt(l_min / l_max)` of the points' 2x2 covariance (in f64): the standard deviation across the
 /// thinnest direction over that along the widest; 0 for collinear points, 1 for a round cloud.

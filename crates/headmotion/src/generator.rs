@@ -49,6 +49,7 @@
 use std::sync::Arc;
 
 use crate::activity::ActivityState;
+use crate::config::OutputHead;
 use crate::error::{try_zeroed, Error};
 use crate::landmarks::{template_face, FRAME};
 use crate::latent::{ease, latent_key, latent_normals};
@@ -57,7 +58,6 @@ use crate::rnn::RnnState;
 use crate::slow::SlowState;
 use crate::state::{FaceModel, Pose};
 use crate::transformer::TransformerState;
-use crate::weights::OutputHead;
 
 // One per generator, matched once per step: boxing the larger variant would only add an indirection.
 #[allow(clippy::large_enum_variant)]
@@ -67,8 +67,7 @@ enum NetState {
     Transformer(TransformerState),
 }
 
-/// A tap receives `(stage, values (rows, n))` after each labelled stage of a step.
-pub type Tap<'a> = Option<&'a mut dyn FnMut(&str, &[f32])>;
+pub use crate::layers::Tap;
 
 /// Batched model-space stepper for `2 * pairs` rows.
 #[derive(Clone, Debug)]
@@ -832,35 +831,4 @@ fn sanitize_scale(scale: f32) -> f32 {
     } else {
         scale.clamp(0.0, 4.0)
     }
-}
-
-/// Runs one pair of `model` for `frames` steps from the mean face (the face model's mean for semantic
-/// models, the [`template_face`] for landmark models, both rows at rest) and returns the first frame
-/// (1-based) whose state, velocity or landmarks hold a NaN or infinity, `None` when all are finite
-/// ([`Model::from_bytes`] refuses the model then).
-pub(crate) fn first_nonfinite_frame(
-    model: &Arc<Model>,
-    frames: usize,
-) -> Result<Option<usize>, Error> {
-    let points: [[f32; 2]; crate::landmarks::N_POINTS] = match model.face_model() {
-        Some(fm) => fm.mean().map(|p| [p.x, p.y]),
-        None => template_face(),
-    };
-    let face = crate::Face::from_points(&points)?.with_face_size(model.info().face_size);
-    let start = face.model_frame();
-    let mut g = Generator::new(Arc::clone(model), 1)?;
-    g.start_pair(
-        0,
-        [&start, &start],
-        [&[0.0; FRAME]; 2],
-        [&start, &start],
-        None,
-    );
-    for t in 1..=frames {
-        g.step();
-        if !(g.row_is_finite(0) && g.row_is_finite(1)) {
-            return Ok(Some(t));
-        }
-    }
-    Ok(None)
 }

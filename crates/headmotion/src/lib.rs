@@ -63,48 +63,62 @@
 //! `[x0, y0, x1, y1, ...]`; model space puts the reference face's bounding box centre at (0.5, 0.5) with
 //! size `face_size` ([`Face`]); rows `2i, 2i+1` of a batch are partners ([`Generator`]).
 //!
-//! Layers: [`kernels`] (free functions over slices, each with a naive reference) -> [`weights`] (the
-//! versioned safetensors format, versions 1 and 2) -> [`Model`] (validated packed weights; [`rnn`],
-//! [`transformer`], and for semantic models the [`FaceModel`] of [`state`]: alignment, encoding,
-//! decoding, bounds; and an optional [`slow`] layer and [`activity`] envelope) -> [`Generator`] (batched model-space stepping
-//! in the model's state, teacher forcing, bound counts, taps for parity tests) -> [`Crowd`] /
-//! [`Animator`] (faces, seeds, augmentation noise, face coordinates). `bench` (cargo feature `bench`) measures all of it.
+//! Layers, each importing only those below it (`python scripts/import_graph.py` draws the graph and
+//! finds no circle): [`landmarks`], [`limits`], [`latent`] and the allocation helpers at the bottom ->
+//! [`kernels`] (free functions over slices, each with a naive reference; the number [`kernels::codec`]s,
+//! the [`kernels::kv_cache`] layout, CPU detection in [`kernels::cpu`]) -> [`Error`] -> [`tensors`],
+//! [`noise`], [`activity`], [`slow`] and [`state`] (the [`FaceModel`]: alignment, encoding, decoding,
+//! bounds) -> [`config`] (what a model is: kinds, sizes, the cost model, [`ModelInfo`]) -> [`format`](mod@format)
+//! (the versioned safetensors file, versions 1 and 2; [`weights`] keeps the former combined module)
+//! -> [`rnn`], [`transformer`] -> [`Model`] (validated packed weights) -> [`Generator`] (batched
+//! model-space stepping in the model's state, teacher forcing, bound counts, taps for parity tests;
+//! [`Model::load`] sits above it, since the load runs one roll-out) -> [`Crowd`] / [`Animator`]
+//! (faces, seeds, augmentation noise, face coordinates). `bench` (cargo feature `bench`) measures
+//! all of it.
 
 pub mod activity;
+mod alloc;
 pub mod animator;
 #[cfg(feature = "bench")]
 pub mod bench;
 #[cfg(feature = "bundled")]
 pub mod bundled;
+pub mod config;
 pub mod error;
 pub mod face;
+pub mod format;
 pub mod generator;
 pub mod kernels;
 pub mod landmarks;
 pub mod latent;
+mod layers;
+pub mod limits;
+mod load;
 pub mod model;
 pub mod noise;
 mod pool;
 pub mod rnn;
 pub mod slow;
 pub mod state;
+pub mod tensors;
 pub mod transformer;
 pub mod weights;
 
 pub use activity::ActivityConfig;
 pub use animator::{Animator, CharacterSpec, Crowd};
+pub use config::{
+    Latent, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, StateKind, TransformerConfig,
+    Variant,
+};
 pub use error::Error;
 pub use face::Face;
 pub use generator::Generator;
 /// The glam version the crate's `Vec2` points come from (re-exported so callers use the same one).
 pub use glam;
-pub use kernels::attention::KvStorage;
+pub use kernels::codec::Dtype;
+pub use kernels::kv_cache::KvStorage;
 pub use kernels::linear::{KernelPath, WeightStorage};
 pub use model::Model;
 pub use noise::NoiseSettings;
 pub use slow::{SlowConfig, SlowWeights};
 pub use state::{FaceModel, Pose};
-pub use weights::{
-    Dtype, Latent, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, StateKind,
-    TransformerConfig, Variant,
-};

@@ -1,20 +1,19 @@
 //! [`Model`]: validated weights of one generator, shareable between any number of animators and crowds.
 
-use std::path::Path;
-use std::sync::Arc;
-
 use crate::activity::ActivityConfig;
+use crate::config::{
+    Latent, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, StateKind, TransformerConfig,
+};
 use crate::error::Error;
-use crate::kernels::attention::KvStorage;
+use crate::format;
+use crate::kernels::codec::Dtype;
+use crate::kernels::kv_cache::KvStorage;
 use crate::kernels::linear::{KernelPath, PackedLinear, WeightStorage};
 use crate::rnn::RnnWeights;
 use crate::slow::{SlowConfig, SlowWeights};
 use crate::state::FaceModel;
+use crate::tensors::TensorSet;
 use crate::transformer::TransformerWeights;
-use crate::weights::{
-    self, Latent, ModelConfig, ModelInfo, ModelKind, OutputHead, RnnConfig, StateKind,
-    TransformerConfig,
-};
 
 /// The largest weights file [`Model::load`] reads (256 MiB; the paper-size models are 30-60 MB in f32).
 pub const MAX_MODEL_BYTES: u64 = 256 << 20;
@@ -51,85 +50,13 @@ pub struct Model {
 }
 
 impl Model {
-    /// Loads a `headmotion-weights` safetensors file (SPEC 7; version 1 or 2, SPEC 9).
-    ///
-    /// Errors: [`Error::Io`] if unreadable, [`Error::NotAFile`] for a directory or device (a symlink to
-    /// `/dev/zero` included), [`Error::FileTooLarge`] above [`MAX_MODEL_BYTES`] (both from the file's
-    /// metadata, before reading), then every error of [`Model::from_bytes`].
-    pub fn load(path: impl AsRef<Path>) -> Result<Model, Error> {
-        use std::io::Read;
-        let path = path.as_ref();
-        let io = |source| Error::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        let too_large = |bytes| Error::FileTooLarge {
-            path: path.to_path_buf(),
-            bytes,
-            limit: MAX_MODEL_BYTES,
-        };
-        let meta = std::fs::metadata(path).map_err(io)?;
-        if !meta.is_file() {
-            return Err(Error::NotAFile {
-                path: path.to_path_buf(),
-            });
-        }
-        if meta.len() > MAX_MODEL_BYTES {
-            return Err(too_large(meta.len()));
-        }
-        // the file may grow after the metadata was read: read at most one byte past the limit
-        let mut bytes = Vec::with_capacity(meta.len() as usize);
-        std::fs::File::open(path)
-            .and_then(|f| f.take(MAX_MODEL_BYTES + 1).read_to_end(&mut bytes))
-            .map_err(io)?;
-        if bytes.len() as u64 > MAX_MODEL_BYTES {
-            return Err(too_large(bytes.len() as u64));
-        }
-        Model::from_bytes(&bytes)
-    }
-
-    /// Parses and validates weights held in memory, then runs the model once for [`ROLLOUT_FRAMES`]
-    /// frames from the mean face (one character: the face model's mean for semantic models, the
-    /// [`template_face`](crate::landmarks::template_face) for landmark models) and requires every
-    /// state and frame of it to be finite.
-    ///
-    /// Weight storage: an f16 file stays in half precision in memory when the CPU has AVX-512
-    /// (widened in registers, exactly, so frames are bit-identical to f32 storage at half the bytes
-    /// streamed per step); otherwise, and for f32 files, weights are f32. [`Model::with_storage`]
-    /// changes it.
-    ///
-    /// Errors: [`Error::Corrupt`] (not safetensors, truncated), [`Error::TooManyTensors`],
-    /// [`Error::DuplicateTensor`], [`Error::WrongFormat`],
-    /// [`Error::WrongVersion`], [`Error::WrongKind`], [`Error::BadMetadata`] (variant, config sizes, norm),
-    /// [`Error::MissingTensor`], [`Error::UnexpectedTensor`], [`Error::WrongShape`], [`Error::WrongDtype`],
-    /// [`Error::NonFinite`]; for semantic files also the face-model errors of [`FaceModel::new`]
-    /// ([`Error::FaceModelDtype`], [`Error::BasisNotOrthonormal`], [`Error::BadMeanShape`],
-    /// [`Error::BadModeVariance`], [`Error::BadBoundKnees`], [`Error::BadBoundMargin`]) and the slow
-    /// layer's ([`Error::SlowLayerIncomplete`], [`Error::SlowLayerSize`], [`Error::SlowCoefficient`],
-    /// [`Error::WrongShape`], [`Error::NonFinite`], [`Error::FaceModelDtype`]); then
-    /// [`Error::DivergentRollout`] when the roll-out is not finite, and [`Error::ContextTooLarge`] /
-    /// [`Error::OutOfMemory`] when even one character's state cannot be allocated.
-    pub fn from_bytes(bytes: &[u8]) -> Result<Model, Error> {
-        let (info, tensors, face) = weights::read_model(bytes)?;
-        let slow = SlowWeights::from_tensors(&tensors, info.config.width())?;
-        let model = Arc::new(Model::from_tensors(info, &tensors, face, slow));
-        if let Some(frame) = crate::generator::first_nonfinite_frame(&model, ROLLOUT_FRAMES)? {
-            return Err(Error::DivergentRollout {
-                frame,
-                frames: ROLLOUT_FRAMES,
-            });
-        }
-        // the roll-out's generator is gone, so this is the only reference
-        Ok(Arc::try_unwrap(model).unwrap_or_else(|shared| (*shared).clone()))
-    }
-
     /// A model with seeded random weights of the right shapes (benchmarks and tests; it moves, but not
     /// like a head). A semantic config gets a random valid face model ([`FaceModel::random`]). No
     /// roll-out check (a [`Crowd`](crate::Crowd) still restarts a character that turns non-finite).
     pub fn random(config: ModelConfig, seed: u64) -> Result<Model, Error> {
         config.validate()?;
-        let tensors = weights::random_tensors(&config, seed);
-        let face = weights::face_model_of(&config, &tensors)?;
+        let tensors = format::random_tensors(&config, seed);
+        let face = format::face_model_of(&config, &tensors)?;
         Ok(Model::from_tensors(
             ModelInfo::new(config),
             &tensors,
@@ -191,15 +118,15 @@ impl Model {
     /// on for a landmark model or a delta head.
     pub fn with_activity(&self, config: ActivityConfig) -> Result<Model, Error> {
         config.validate()?;
-        weights::check_activity_head(&config, &self.info.config)?;
+        format::check_activity_head(&config, &self.info.config)?;
         let mut m = self.clone();
         m.info.activity = config;
         Ok(m)
     }
 
-    fn from_tensors(
+    pub(crate) fn from_tensors(
         info: ModelInfo,
-        t: &weights::TensorSet,
+        t: &TensorSet,
         face: Option<FaceModel>,
         slow: Option<SlowWeights>,
     ) -> Model {
@@ -215,7 +142,7 @@ impl Model {
             block_rows: crate::rnn::BLOCK_ROWS,
             kv_storage: KvStorage::F32,
         };
-        if model.info.dtype == weights::Dtype::F16
+        if model.info.dtype == Dtype::F16
             && matches!(
                 KernelPath::Auto.resolve(),
                 KernelPath::Avx512 | KernelPath::Avx2

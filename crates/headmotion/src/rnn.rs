@@ -15,13 +15,14 @@
 //! The LSTM gates come from one linear over `[X_t, pool_t, h_t]` with `[W_ih | W_hh]` (see
 //! [`lstm`](crate::kernels::lstm)).
 
+use crate::config::RnnConfig;
 use crate::error::{try_zeroed, Error};
-use crate::generator::Tap;
 use crate::kernels::activations::{leaky_relu, pair_max, relu};
 use crate::kernels::linear::{linear, PackedLinear};
 use crate::kernels::lstm::{fuse_weights, lstm_pointwise};
 use crate::kernels::norm::{layer_norm, EPS};
-use crate::weights::{RnnConfig, TensorSet};
+use crate::layers::{lin, ln, row_blocks, Tap};
+use crate::tensors::TensorSet;
 
 /// LeakyReLU slope of the deep-output MLP.
 pub const SLOPE: f32 = 0.01;
@@ -39,19 +40,6 @@ pub struct RnnWeights {
     out_fc2: PackedLinear,
     ln2: (Vec<f32>, Vec<f32>),
     out_fc3: PackedLinear,
-}
-
-pub(crate) fn lin(t: &TensorSet, name: &str) -> PackedLinear {
-    let (ws, w) = &t[&format!("{name}.weight")];
-    let (_, b) = &t[&format!("{name}.bias")];
-    PackedLinear::pack(w, b, ws[0], ws[1])
-}
-
-pub(crate) fn ln(t: &TensorSet, name: &str) -> (Vec<f32>, Vec<f32>) {
-    (
-        t[&format!("{name}.weight")].1.clone(),
-        t[&format!("{name}.bias")].1.clone(),
-    )
 }
 
 impl RnnWeights {
@@ -115,22 +103,7 @@ impl RnnWeights {
     }
 }
 
-/// Rows that one block of a generator step carries through the whole network before the next block
-/// starts (a multiple of 2: whole pairs). A crowd's activations for all rows outgrow the caches (a
-/// 1,024-character crowd holds about 8 MB of gates alone); a block keeps its LSTM inputs, gates and MLP
-/// activations in L1/L2 while each layer's weights stream from L2 once per block. The kernels give every
-/// row the same bits whatever the batch (see [`linear`](crate::kernels::linear)), so blocking changes
-/// speed only. 96 was the fastest of 32, 96, 192 and unblocked at 1,024 and 4,096 shipped-RNN characters
-/// (7.8 against 9.2 us per character unblocked at 4,096: `reports/bench/blocks.txt`, from `headmotion
-/// bench --block-rows`). The Transformer uses the same ([`crate::transformer::BLOCK_ROWS`]).
-pub const BLOCK_ROWS: usize = 96;
-
-/// `(first row, rows)` of each block of at most `block` rows covering `0 .. rows`.
-pub(crate) fn row_blocks(rows: usize, block: usize) -> impl Iterator<Item = (usize, usize)> {
-    (0..rows)
-        .step_by(block.max(1))
-        .map(move |r0| (r0, block.min(rows - r0)))
-}
+pub use crate::layers::BLOCK_ROWS;
 
 /// Per-block activations of an RNN step (and of the init MLP).
 #[derive(Clone, Debug)]

@@ -26,7 +26,7 @@ use glam::Vec2;
 use crate::error::Error;
 use crate::kernels::cpu::KernelPath;
 use crate::landmarks::{FRAME, N_POINTS};
-use crate::weights::TensorSet;
+use crate::tensors::TensorSet;
 
 /// Pose coordinates at the front of a semantic state: `dx, dy, dls, droll`.
 pub const POSE: usize = 4;

@@ -16,18 +16,17 @@
 //! the same numbers as recomputing the whole sequence with a banded causal mask (tested against
 //! [`full_recompute`]), and a frame costs the same at frame 100 and at frame 10,000.
 
+use crate::config::TransformerConfig;
 use crate::error::{try_zeroed, Error};
-use crate::generator::Tap;
 use crate::kernels::activations::leaky_relu;
 use crate::kernels::attention::{
-    attend_blocked, attend_blocked_i8, attend_cached, attention_naive, blocked_cap,
-    blocked_supported, dequantize_i8, load_f16, put_blocked_key, quantize_i8, store_f16, Ahead,
-    KvStorage,
+    attend_blocked, attend_blocked_i8, attend_cached, attention_naive,
 };
+use crate::kernels::kv_cache::{blocked_cap, blocked_supported, i8_pair, Ahead, Cache, KvStorage};
 use crate::kernels::linear::{linear, linear_naive, KernelPath, PackedLinear};
 use crate::kernels::norm::{layer_norm, layer_norm_naive, EPS};
-use crate::rnn::{lin, ln, row_blocks};
-use crate::weights::{TensorSet, TransformerConfig};
+use crate::layers::{lin, ln, row_blocks, Tap};
+use crate::tensors::TensorSet;
 
 /// LeakyReLU slope of the feed-forward and head.
 pub const SLOPE: f32 = 0.2;
@@ -149,223 +148,10 @@ impl TransformerWeights {
     }
 }
 
-/// One KV cache array of `(L, rows)` windows of `cap` slots of `E` values (layer-major: one attention
-/// pass over all rows streams one contiguous block; keys blocked within a window for the AVX-512
-/// kernel, see [`crate::kernels::attention`]), in its storage precision ([`KvStorage`]). Window `w`
-/// (`l rows + r`) holds elements `w cap E ..`; an I8 cache also its half scales `(heads, cap)` at
-/// `w heads cap ..`.
-#[derive(Clone, Debug)]
-enum Cache {
-    F32(Vec<f32>),
-    F16(Vec<u16>),
-    /// Bytes, their scales, and one slot's quantised values and scales (scratch of a push).
-    I8 {
-        data: Vec<i8>,
-        scales: Vec<u16>,
-        q: Vec<i8>,
-        qs: Vec<u16>,
-    },
-}
-
-impl Cache {
-    fn new(
-        windows: usize,
-        cap: usize,
-        e: usize,
-        heads: usize,
-        storage: KvStorage,
-    ) -> Result<Cache, Error> {
-        let len = windows
-            .checked_mul(cap)
-            .and_then(|v| v.checked_mul(e))
-            .ok_or(Error::OutOfMemory { bytes: usize::MAX })?;
-        Ok(match storage {
-            KvStorage::F32 => Cache::F32(try_zeroed(len)?),
-            KvStorage::F16 => Cache::F16(try_zeroed(len)?),
-            KvStorage::I8 => Cache::I8 {
-                data: try_zeroed(len)?,
-                scales: try_zeroed(windows * cap * heads)?,
-                q: try_zeroed(e)?,
-                qs: try_zeroed(heads)?,
-            },
-        })
-    }
-
-    /// Hints the CPU to bring window `w` (of `cap` slots of `e` values, and its scales) into the L2
-    /// cache (no effect off x86-64).
-    fn prefetch(&self, w: usize, cap: usize, e: usize, heads: usize) {
-        let n = cap * e;
-        let (ptr, bytes, scales) = match self {
-            Cache::F32(v) => (v[w * n..(w + 1) * n].as_ptr() as *const u8, 4 * n, None),
-            Cache::F16(v) => (v[w * n..(w + 1) * n].as_ptr() as *const u8, 2 * n, None),
-            Cache::I8 { data, scales, .. } => {
-                let sc = &scales[w * heads * cap..(w + 1) * heads * cap];
-                (data[w * n..(w + 1) * n].as_ptr() as *const u8, n, Some(sc))
-            }
-        };
-        prefetch_bytes(ptr, bytes);
-        if let Some(sc) = scales {
-            prefetch_bytes(sc.as_ptr() as *const u8, 2 * sc.len());
-        }
-    }
-
-    /// The blocked kernel's [`Ahead`] for window `w` of this key cache and of the value cache `v` (an I8
-    /// cache's scales, a few lines, are prefetched here).
-    fn ahead(&self, v: &Cache, w: usize, cap: usize, e: usize, heads: usize) -> Ahead {
-        let n = cap * e;
-        let win = w * n..(w + 1) * n;
-        match (self, v) {
-            (Cache::F32(k), Cache::F32(v)) => Ahead::of(&k[win.clone()], &v[win]),
-            (Cache::F16(k), Cache::F16(v)) => Ahead::of(&k[win.clone()], &v[win]),
-            (k, v) => {
-                let (k, ks, v, vs) = i8_pair(k, v).expect("the four caches share one storage");
-                let sw = w * heads * cap..(w + 1) * heads * cap;
-                for s in [&ks[sw.clone()], &vs[sw]] {
-                    prefetch_bytes(s.as_ptr() as *const u8, 2 * s.len());
-                }
-                Ahead::of(&k[win.clone()], &v[win])
-            }
-        }
-    }
-
-    /// Window `w` of a slot-major cache as f32 (`cap` slots of `e` values): the cache itself for F32,
-    /// else widened (F16) or dequantised (I8) into `scratch (cap e)`.
-    fn window_f32<'a>(
-        &'a self,
-        w: usize,
-        cap: usize,
-        e: usize,
-        heads: usize,
-        scratch: &'a mut [f32],
-        path: KernelPath,
-    ) -> &'a [f32] {
-        let win = w * cap * e..(w + 1) * cap * e;
-        match self {
-            Cache::F32(v) => &v[win],
-            Cache::F16(v) => {
-                load_f16(&v[win], scratch, path);
-                scratch
-            }
-            Cache::I8 { data, scales, .. } => {
-                let sc = &scales[w * heads * cap..(w + 1) * heads * cap];
-                dequantize_i8(&data[win], sc, heads, cap, scratch);
-                scratch
-            }
-        }
-    }
-
-    /// Writes `src (E)` into `slot` of window `w`, slot-major (values; keys of an unblocked cache).
-    #[allow(clippy::too_many_arguments)]
-    fn put(
-        &mut self,
-        w: usize,
-        cap: usize,
-        slot: usize,
-        heads: usize,
-        src: &[f32],
-        path: KernelPath,
-    ) {
-        let e = src.len();
-        let at = (w * cap + slot) * e;
-        match self {
-            Cache::F32(v) => v[at..at + e].copy_from_slice(src),
-            Cache::F16(v) => store_f16(src, &mut v[at..at + e], path),
-            Cache::I8 {
-                data, scales, qs, ..
-            } => {
-                quantize_i8(src, heads, &mut data[at..at + e], qs, path);
-                scatter_scales(qs, scales, w, cap, slot);
-            }
-        }
-    }
-
-    /// Writes key `src (E)` into `slot` of the blocked window `w`
-    /// ([`crate::kernels::attention::blocked_key_index`]). A blocked f16 window has `E <= 128`.
-    #[allow(clippy::too_many_arguments)]
-    fn put_blocked(
-        &mut self,
-        w: usize,
-        cap: usize,
-        slot: usize,
-        heads: usize,
-        src: &[f32],
-        path: KernelPath,
-    ) {
-        let e = src.len();
-        let win = w * cap * e..(w + 1) * cap * e;
-        match self {
-            Cache::F32(v) => put_blocked_key(src, slot, &mut v[win]),
-            Cache::F16(v) => {
-                // rounded 16 at a time first (`store_f16`)
-                let mut h = [0u16; 128];
-                store_f16(src, &mut h[..e], path);
-                put_blocked_key(&h[..e], slot, &mut v[win])
-            }
-            Cache::I8 {
-                data,
-                scales,
-                q,
-                qs,
-            } => {
-                quantize_i8(src, heads, q, qs, path);
-                put_blocked_key(q, slot, &mut data[win]);
-                scatter_scales(qs, scales, w, cap, slot);
-            }
-        }
-    }
-}
-
-/// Key bytes, key scales, value bytes and value scales of an I8 key and value cache.
-type I8Pair<'a> = (&'a [i8], &'a [u16], &'a [i8], &'a [u16]);
-
-/// The bytes and scales of a key and a value cache when both are I8.
-fn i8_pair<'a>(k: &'a Cache, v: &'a Cache) -> Option<I8Pair<'a>> {
-    match (k, v) {
-        (
-            Cache::I8 {
-                data: k,
-                scales: ks,
-                ..
-            },
-            Cache::I8 {
-                data: v,
-                scales: vs,
-                ..
-            },
-        ) => Some((k, ks, v, vs)),
-        _ => None,
-    }
-}
-
-/// Stores the per-head scales of one slot into window `w`'s `(heads, cap)` scales.
-fn scatter_scales(sc: &[u16], scales: &mut [u16], w: usize, cap: usize, slot: usize) {
-    let base = w * sc.len() * cap;
-    for (h, &v) in sc.iter().enumerate() {
-        scales[base + h * cap + slot] = v;
-    }
-}
-
-/// Hints the CPU to bring `bytes` bytes from `ptr` into the L2 cache, a line at a time (no effect off
-/// x86-64); `ptr .. ptr + bytes` lies inside one live slice.
-fn prefetch_bytes(ptr: *const u8, bytes: usize) {
-    #[cfg(target_arch = "x86_64")]
-    for off in (0..bytes).step_by(64) {
-        // SAFETY: a prefetch never faults and reads nothing architecturally; the address lies inside
-        // the caller's slice.
-        unsafe {
-            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T1 }>(
-                ptr.wrapping_add(off) as *const i8,
-            )
-        };
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = (ptr, bytes);
-}
-
 /// Rows that one block of [`TransformerState::step`] carries through the whole network (whole pairs:
 /// cross attention reads the partner's cache of the same step): [`crate::rnn::BLOCK_ROWS`], for the
 /// same reason.
-pub const BLOCK_ROWS: usize = crate::rnn::BLOCK_ROWS;
+pub const BLOCK_ROWS: usize = crate::layers::BLOCK_ROWS;
 
 /// Per-block activations of a Transformer step.
 #[derive(Clone, Debug, Default)]
@@ -461,12 +247,7 @@ impl TransformerState {
                 .saturating_mul(storage.window_bytes(cap, c.embed, c.heads)),
         };
         let windows = rows.checked_mul(c.layers).ok_or_else(too_large)?;
-        let cache = || {
-            Cache::new(windows, cap, c.embed, c.heads, storage).map_err(|e| match e {
-                Error::OutOfMemory { .. } => too_large(),
-                other => other,
-            })
-        };
+        let cache = || Cache::new(windows, cap, c.embed, c.heads, storage).map_err(|_| too_large());
         let block = rows.min(block_rows);
         Ok(TransformerState {
             rows,
@@ -834,10 +615,10 @@ pub fn full_recompute(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::{ModelConfig, OutputHead};
     use crate::generator::Generator;
     use crate::landmarks::{FRAME, TOKEN};
     use crate::model::{Model, Net};
-    use crate::weights::{ModelConfig, OutputHead};
     use std::sync::Arc;
 
     /// A random Transformer of `heads` heads of `embed / heads` dimensions.
@@ -851,8 +632,8 @@ mod tests {
             context,
             output: OutputHead::Velocity,
             pair_mixing,
-            state: crate::weights::StateKind::Landmarks,
-            latent: crate::weights::Latent::NONE,
+            state: crate::config::StateKind::Landmarks,
+            latent: crate::config::Latent::NONE,
         };
         Arc::new(Model::random(ModelConfig::Transformer(cfg), 17).unwrap())
     }

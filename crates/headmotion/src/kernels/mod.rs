@@ -7,14 +7,18 @@
 //! | [`linear`] | `y = x W^T + b` over batched rows (AVX-512, AVX2 + FMA and portable tiles) | `x (rows, in)`, `W (out, in)` |
 //! | [`lstm`] | LSTM cell, PyTorch gate order i, f, g, o | `gates (rows, 4H)`, `h, c (rows, H)` |
 //! | [`attention`] | multi-head attention over a causal windowed KV cache | `q (E)`, cache `(W, E)` |
+//! | [`kv_cache`] | the KV cache: storage (f32, f16, i8), the blocked key layout, prefetch of the next window | `(L rows, cap, E)` |
+//! | [`codec`] | IEEE half <-> f32 (scalar, F16C, AVX-512), the i8 form of a cache entry, tensor dtypes | any |
 //! | [`norm`] | LayerNorm (optionally fused with a residual add) | `x (rows, n)` |
 //! | [`activations`] | ReLU, LeakyReLU, sigmoid, pair max-pool | any |
 //! | [`fpenv`] | flush-to-zero guard for a step (subnormals are slow on x86) | - |
 
 pub mod activations;
 pub mod attention;
+pub mod codec;
 pub mod cpu;
 pub mod fpenv;
+pub mod kv_cache;
 pub mod linear;
 pub mod lstm;
 pub mod norm;
