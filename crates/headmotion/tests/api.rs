@@ -499,7 +499,7 @@ fn frame_at_interpolates_between_the_last_two_frames() {
 
 #[test]
 fn block_sizes_give_frames_bit_identical() {
-    // issue 20: a crowd step carries blocks of rows through the whole network; any block gives the same bits
+    // a crowd step carries blocks of rows through the whole network; any block gives the same bits
     for name in [
         "rnn-semantic-latent.safetensors",
         "rnn-gan.safetensors",
@@ -541,7 +541,7 @@ fn block_sizes_give_frames_bit_identical() {
 
 #[test]
 fn reduced_kv_caches_stay_close_to_f32_and_only_round_the_cache() {
-    // issue 20: KvStorage::F16 rounds every cached key and value to half precision, KvStorage::I8
+    // KvStorage::F16 rounds every cached key and value to half precision, KvStorage::I8
     // quantises them to bytes with a half scale per slot and head; frames move away from the f32
     // cache's only by that (an RNN has no cache: identical frames)
     let rnn = fixture("rnn-semantic-latent.safetensors");

@@ -1,4 +1,4 @@
-//! The mode origin (SPEC 9.5, issue 27 item 5): `m = 0` is today bit for bit (with and without a slow
+//! The mode origin (SPEC 9.5): `m = 0` is today bit for bit (with and without a slow
 //! layer, in the generator and the animator), the first token's modes are `(1 - m) a_0`, the shown state
 //! stays absolute, teacher forcing subtracts the origin, and the setting applies at the next start. A
 //! file's config key `mode_origin` is the model's own m: the default of every stream, which the setting

@@ -1,4 +1,4 @@
-//! Hostile inputs (issue 29): extreme but finite weights, a model that diverges only after the load
+//! Hostile inputs: extreme but finite weights, a model that diverges only after the load
 //! check, duplicate and countless tensors, files that are not files, a context too large to allocate.
 //! Every case is a named error or a counted restart, and no non-finite frame leaves the crate.
 

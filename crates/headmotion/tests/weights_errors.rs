@@ -330,7 +330,7 @@ fn write_mixed(meta: &BTreeMap<String, String>, tensors: &TensorSet, f16: &[&str
 
 #[test]
 fn files_that_mix_f32_and_f16_tensors_are_refused_by_name() {
-    // issue 17: a mixed file used to load, and its f32 weights were then rounded to half in memory
+    // a mixed file is refused (loading it would round its f32 weights to half in memory)
     let (info, t) = tiny_rnn();
     let m = meta_of(&info);
     assert!(Model::from_bytes(&write_mixed(&m, &t, &[])).is_ok());
@@ -366,7 +366,7 @@ fn files_that_mix_f32_and_f16_tensors_are_refused_by_name() {
 
 #[test]
 fn required_metadata_fps_landmarks_ablation_must_be_present() {
-    // issue 17: SPEC 7 marks these as required; they used to be optional
+    // SPEC 7 marks these as required
     let (info, t) = tiny_rnn();
     for key in ["fps", "landmarks", "ablation"] {
         let mut m = meta_of(&info);

@@ -152,7 +152,7 @@ mod tests {
         assert!((sigmoid(0.3) - 0.574_442_5).abs() < 1e-6);
         assert_eq!(tanh_fast(f32::INFINITY), 1.0);
         assert_eq!(tanh_fast(f32::NEG_INFINITY), -1.0);
-        // issue 17: the old check accepted any finite value; NaN must stay NaN as the doc says
+        // any finite value must not pass for NaN: NaN stays NaN, as the doc says
         assert!(exp_fast(f32::NAN).is_nan());
         assert!(exp_fast(-f32::NAN).is_nan());
         assert!(sigmoid(f32::NAN).is_nan());

@@ -46,7 +46,7 @@ pub const NP_SMALL: usize = 4;
 /// with [`PackedLinear::inputs`] and [`PackedLinear::outputs`].
 ///
 /// ```compile_fail
-/// // issue 17: safe code could grow `inputs` and make `linear` read past the panels
+/// // safe code cannot grow `inputs` and make `linear` read past the panels
 /// let mut p = headmotion::kernels::linear::PackedLinear::pack(&[1.0; 4], &[0.0; 2], 2, 2);
 /// p.inputs = 1000;
 /// ```
