@@ -10,7 +10,8 @@
 #                                                warm-up's generator (G and its EMA; the Ds fresh, built for the
 #                                                arm), D_WARM iterations of the Ds alone, then ARM_ITERS
 #                                                iterations of G and D; exports its best val checkpoint.
-#   bash scripts/ablations.sh queue              every arm x seeds 1 2 3 not yet finished, JOBS at a time.
+#   bash scripts/ablations.sh queue              every arm x seeds 1 2 3 not yet finished (start one runner per
+#                                                core: they share the list)
 # Every run resumes from its own last.pt. One thread per run (OMP_NUM_THREADS=1).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -21,7 +22,6 @@ PILOT_ITERS=${PILOT_ITERS:-1500}
 WARM_ITER=${WARM_ITER:-500}
 D_WARM=${D_WARM:-100}
 ARM_ITERS=${ARM_ITERS:-500}
-JOBS=${JOBS:-1}
 recipe=(--kind suhmo-rnn --variant gan --state semantic --streams 4 --leak-s 4 --lr-d 4e-4 --w-bound 5
         --val-long-s 60 --val-n 128 --val-every 100 --face-model assets/state/face_model.safetensors
         --d-jitter 0 --latent 8 --latent-hold 20 --no-progress --threads 1 --minutes 600)
@@ -46,10 +46,20 @@ case "${1:-}" in
     exec $py -m training.train "${recipe[@]}" --ema 0.99 --ablation "$abl" --seed "$seed" --init-from "$warm" \
         --init-fresh-d --d-warmup "$D_WARM" --max-iters "$total" --out "$out" --export "$out/$name.safetensors" ;;
   queue)
-    todo=()
+    # every arm x seed not yet exported, in order; several runners may share the list (start one per
+    # core): each arm is claimed by the runner that takes it (runs/ablations/.claims/NAME holds its
+    # process id; a dead runner's claim is taken over)
+    mkdir -p "$root/.claims"
     for seed in 1 2 3; do for arm in full no-window-d no-joint-d no-pair-g; do
-      [ -f "$root/$arm-s$seed/$arm-s$seed.safetensors" ] || todo+=("$arm $seed")
-    done; done
-    printf '%s\n' "${todo[@]}" | xargs -P "$JOBS" -L 1 bash -c 'bash "$0" arm "$1" "$2" > "'$root'/$1-s$2.log" 2>&1' "$0" ;;
+      name="$arm-s$seed"; claim="$root/.claims/$name"
+      [ -f "$root/$name/$name.safetensors" ] && continue
+      if ! mkdir "$claim" 2>/dev/null; then
+        owner=$(cat "$claim/pid" 2>/dev/null || echo 0)
+        if [ "$owner" != 0 ] && kill -0 "$owner" 2>/dev/null; then continue; fi
+      fi
+      echo $$ > "$claim/pid"
+      echo "$(date -u +%FT%TZ) $name" >&2
+      bash "$0" arm "$arm" "$seed" > "$root/$name.log" 2>&1 || echo "$name failed (see $root/$name.log)" >&2
+    done; done ;;
   *) echo "usage: $0 pilot | arm {full|no-window-d|no-joint-d|no-pair-g} SEED | queue" >&2; exit 2 ;;
 esac
