@@ -57,8 +57,24 @@ def run_name(arm: str, seed: int) -> str:
 
 
 def weights_path(runs: Path, arm: str, seed: int) -> Path:
+    """The arm's exported final generator (``last.pt`` at the budget, its EMA), made by :func:`export_final`."""
     name = run_name(arm, seed)
-    return runs / name / f"{name}.safetensors"
+    return runs / name / f"{name}-final.safetensors"
+
+
+def export_final(runs: Path, arm: str, seed: int) -> Path:
+    """Exports ``RUN/last.pt`` (the EMA generator at the end of the budget) unless done; returns the file.
+
+    The final checkpoint, not the best validation one (``best.pt``, which the run exported itself): at
+    this budget the validations scatter by a factor of two between neighbours, so a best-of-six choice
+    adds selection noise and may pick the first validation, the shared warm-up's generator itself."""
+    from training import export
+
+    out = weights_path(runs, arm, seed)
+    last = runs / run_name(arm, seed) / "last.pt"
+    if not out.is_file() or out.stat().st_mtime < last.stat().st_mtime:
+        export.export_checkpoint(last, out)
+    return out
 
 
 def student_t(df: int) -> float:
@@ -95,10 +111,14 @@ def verdict(w: dict) -> str:
 
 def evaluate(runs: Path, out: Path, replicates: int, n: int, frames: list[int], reuse: bool) -> dict:
     """``training.evaluate report`` on every arm's weights (once; ``reuse`` keeps an earlier report.json)."""
-    missing = [run_name(a, s) for a in ARMS for s in SEEDS if not weights_path(runs, a, s).is_file()]
+    missing = [run_name(a, s) for a in ARMS for s in SEEDS
+               if not (runs / run_name(a, s) / f"{run_name(a, s)}.safetensors").is_file()]
     if missing:
         raise AblationError(f"no exported weights for {', '.join(missing)}: run `bash scripts/ablations.sh queue` "
                             f"(it resumes unfinished arms) and wait for it to finish")
+    for a in ARMS:
+        for s in SEEDS:
+            export_final(runs, a, s)
     report = out / "eval" / "report.json"
     if not (reuse and report.is_file()):
         cmd = [sys.executable, "-m", "training.evaluate", "report", "--models",
@@ -220,8 +240,10 @@ def write_report(out: Path, rep: dict, agg: dict, cl: list[dict], frames: list[i
          f"- Every arm: the pilot's generator (and its EMA) at iteration {budget['WARM_ITER']}, fresh "
          f"discriminators of the arm's own structure (`--init-fresh-d`), {budget['D_WARM']} iterations of the "
          f"Ds alone (G frozen), then {budget['ARM_ITERS']} iterations of G and D with the arm's switch; EMA 0.99 "
-         "(time constant 100 iterations, so the exported generator is the arm's own); the exported weights are "
-         "the best validation checkpoint of the arm. So the switch governs the second half of a 1,000-"
+         "(time constant 100 iterations, so the exported generator is the arm's own); every arm is scored "
+         "with its final checkpoint (`last.pt`, the EMA generator at the end of the budget), not its best "
+         "validation one: the validations scatter by up to 2x between neighbours (the curves), so a best-of-6 "
+         "choice would add selection noise and could pick the first validation, the warm-up itself. So the switch governs the second half of a 1,000-"
          "iteration generator budget; the shared warm-up was trained with every switch on (for `no-pair-g` "
          "that is a generator that learnt with pair mixing for its first half).",
          "- 3 seeds per arm (seeds 1-3: the Ds' initialisation, the batches, the noise). The Transformer arms "
@@ -303,13 +325,14 @@ def report(args) -> int:
 
 
 def ship(args) -> int:
-    """Seed 1 of every arm through ``training.ship`` into ``assets/ablations/`` (weights and card)."""
+    """Seed 1 of every arm through ``training.ship`` (its final checkpoint, as scored) into ``assets/ablations/``."""
     runs = Path(args.runs)
     for arm in ARMS:
         run = runs / run_name(arm, args.seed)
-        if not (run / "best.pt").is_file():
-            raise AblationError(f"{run}/best.pt is missing: run `bash scripts/ablations.sh queue` first")
-        cmd = [sys.executable, "-m", "training.ship", str(run), f"ablation-{arm}", "--assets", str(args.assets)]
+        if not (run / "last.pt").is_file():
+            raise AblationError(f"{run}/last.pt is missing: run `bash scripts/ablations.sh queue` first")
+        cmd = [sys.executable, "-m", "training.ship", str(run), f"ablation-{arm}", "--assets", str(args.assets),
+               "--checkpoint", "last.pt"]
         print("+", " ".join(cmd), flush=True)
         subprocess.run(cmd, check=True, cwd=ROOT)
     return 0
