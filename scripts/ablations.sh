@@ -5,7 +5,8 @@
 #   bash scripts/ablations.sh pilot              the full arm from scratch (seed 0), validated every 100
 #                                                iterations up to PILOT_ITERS (default 1500): where its val
 #                                                score flattens sets the budget; its snapshot at WARM_ITER is
-#                                                the shared generator warm-up of every arm.
+#                                                the shared generator warm-up of every arm (the one the
+#                                                reported arms used: checkpoints-shared/ablations-warmup-it000500.pt).
 #   bash scripts/ablations.sh arm ARM SEED       one arm: full | no-window-d | no-joint-d | no-pair-g, from the
 #                                                warm-up's generator (G and its EMA; the Ds fresh, built for the
 #                                                arm), D_WARM iterations of the Ds alone, then ARM_ITERS
@@ -18,7 +19,7 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 export OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE
 py=.venv/bin/python
 root=runs/ablations
-PILOT_ITERS=${PILOT_ITERS:-1500}
+PILOT_ITERS=${PILOT_ITERS:-1500}   # the reported pilot was stopped after its validation at 1,000
 WARM_ITER=${WARM_ITER:-500}
 D_WARM=${D_WARM:-100}
 ARM_ITERS=${ARM_ITERS:-500}
@@ -40,7 +41,9 @@ case "${1:-}" in
     if [ -f "$out/last.pt" ]; then
       exec $py -m training.train --out "$out" --resume --max-iters "$total" --minutes 600 --no-progress --threads 1
     fi
+    # the pilot's snapshot; on a fresh clone the committed copy of the one the reported arms used
     warm=$(printf "%s/pilot/snapshots/it%06d.pt" "$root" "$WARM_ITER")
+    [ -f "$warm" ] || warm=$(printf "checkpoints-shared/ablations-warmup-it%06d.pt" "$WARM_ITER")
     [ -f "$warm" ] || { echo "no warm-up $warm: run 'bash scripts/ablations.sh pilot' first" >&2; exit 1; }
     # EMA 0.99 (time constant 100 iterations): the exported EMA generator is the arm's own, not the warm-up's
     exec $py -m training.train "${recipe[@]}" --ema 0.99 --ablation "$abl" --seed "$seed" --init-from "$warm" \
