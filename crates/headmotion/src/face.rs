@@ -8,12 +8,14 @@
 //! ```
 //! This is SPEC 2 with the reference face as the single observed frame (K = 1). A face built with
 //! [`Face::normalised`] is already in model space and uses the identity mapping.
+//!
+//! The model's unit square seen in the face's coordinates ([`Face::model_window`], or
+//! [`model_window`] for points that are not a checked face) is the square of side `s / face_size`
+//! centred on `(cx, cy)`: drawing frames through it shows the motion at the model's scale.
 
 use crate::error::Error;
-use crate::landmarks::{FRAME, N_POINTS};
-
-/// The default model-space face size (`norm.face_size` of SPEC 7).
-pub const DEFAULT_FACE_SIZE: f32 = 0.45;
+pub use crate::landmarks::DEFAULT_FACE_SIZE;
+use crate::landmarks::{Points, FRAME, N_POINTS};
 
 /// 68 reference points plus the mapping between their coordinates and model space.
 #[derive(Clone, Debug, PartialEq)]
@@ -63,15 +65,8 @@ fn validate(points: &[[f32; 2]; N_POINTS]) -> Result<([f32; 2], f32), Error> {
             "point {i} is NaN or infinite; pass 68 finite (x, y) points"
         )));
     }
-    let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
-    for p in points {
-        for a in 0..2 {
-            lo[a] = lo[a].min(p[a]);
-            hi[a] = hi[a].max(p[a]);
-        }
-    }
-    let (w, h) = (hi[0] - lo[0], hi[1] - lo[1]);
-    let size = w.max(h);
+    let (lo, hi) = bounds(points);
+    let (centre, size) = centre_and_size(lo, hi);
     let magnitude = lo[0]
         .abs()
         .max(lo[1].abs())
@@ -90,8 +85,46 @@ fn validate(points: &[[f32; 2]; N_POINTS]) -> Result<([f32; 2], f32), Error> {
     if flatness.is_nan() || flatness < MIN_FLATNESS {
         return Err(Error::FlatFace { flatness });
     }
-    let centre = [lo[0] * 0.5 + hi[0] * 0.5, lo[1] * 0.5 + hi[1] * 0.5];
     Ok((centre, size))
+}
+
+/// The bounding box of `points`, `(lo, hi)` per axis; NaN coordinates are passed over (an axis
+/// without a number keeps `lo = f32::MAX`, `hi = f32::MIN`).
+fn bounds(points: &Points) -> ([f32; 2], [f32; 2]) {
+    let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
+    for p in points {
+        for a in 0..2 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    (lo, hi)
+}
+
+/// The centre `(cx, cy)` and the larger side `s` of the box `(lo, hi)` (SPEC 2).
+fn centre_and_size(lo: [f32; 2], hi: [f32; 2]) -> ([f32; 2], f32) {
+    let centre = [lo[0] * 0.5 + hi[0] * 0.5, lo[1] * 0.5 + hi[1] * 0.5];
+    (centre, (hi[0] - lo[0]).max(hi[1] - lo[1]))
+}
+
+/// `[left, top, side]` of the square of side `size / face_size` (`face_size` at least 1e-3) centred
+/// on `centre`; `None` unless the side is finite and positive.
+fn window(centre: [f32; 2], size: f32, face_size: f32) -> Option<[f32; 3]> {
+    let side = size / face_size.max(1e-3);
+    if !(side.is_finite() && side > 0.0) {
+        return None;
+    }
+    Some([centre[0] - side / 2.0, centre[1] - side / 2.0, side])
+}
+
+/// [`Face::model_window`] of a face on `points` mapped with `face_size`, without the checks of
+/// [`Face::from_points`]: for drawing frames as they come (a stream framed on its first frame).
+/// NaN coordinates are passed over; `None` when the points span nothing or too much to map
+/// (`face_size` is taken as at least 1e-3).
+pub fn model_window(points: &Points, face_size: f32) -> Option<[f32; 3]> {
+    let (lo, hi) = bounds(points);
+    let (centre, size) = centre_and_size(lo, hi);
+    window(centre, size, face_size)
 }
 
 impl Face {
@@ -176,6 +209,23 @@ impl Face {
         }
     }
 
+    /// The larger side `s` of the points' bounding box, in the face's coordinates (SPEC 2).
+    pub fn size(&self) -> f32 {
+        self.size
+    }
+
+    /// The model's unit square in the face's coordinates, `[left, top, side]`: the square of side
+    /// `s / face_size` centred on the bounding box's centre, so frames drawn through it move at the
+    /// model's scale with the reference face covering `face_size` of the side; `[0, 0, 1]` for a
+    /// normalised face. `None` when the side overflows f32 (a face of about 1e35 units or more).
+    pub fn model_window(&self) -> Option<[f32; 3]> {
+        if self.identity {
+            Some([0.0, 0.0, 1.0])
+        } else {
+            window(self.centre, self.size, self.face_size)
+        }
+    }
+
     /// A point in the face's coordinates to model space.
     pub fn to_model(&self, p: [f32; 2]) -> [f32; 2] {
         let (cx, cy, s) = self.mapping();
@@ -229,6 +279,23 @@ mod tests {
             let back = face.from_model(face.to_model(*p));
             assert!((back[0] - p[0]).abs() < 1e-3 && (back[1] - p[1]).abs() < 1e-3);
         }
+    }
+
+    #[test]
+    fn model_window_is_the_unit_square_mapped_back() {
+        let px = template_face().map(|p| [p[0] * 640.0 + 13.0, p[1] * 480.0 - 7.0]);
+        let face = Face::from_points(&px).unwrap().with_face_size(0.6);
+        let [x, y, side] = face.model_window().unwrap();
+        assert_eq!(model_window(&px, 0.6), Some([x, y, side]));
+        let (lo, hi) = (face.from_model([0.0, 0.0]), face.from_model([1.0, 1.0]));
+        for (a, b) in [(x, lo[0]), (y, lo[1]), (x + side, hi[0]), (y + side, hi[1])] {
+            assert!((a - b).abs() < 1e-3, "{a} {b}");
+        }
+        assert!((face.size() * face.mapping().2 - 0.6).abs() < 1e-6);
+        let unit = Face::normalised(&template_face()).unwrap();
+        assert_eq!(unit.model_window(), Some([0.0, 0.0, 1.0]));
+        assert_eq!(model_window(&[[1.0, 1.0]; N_POINTS], 0.45), None);
+        assert_eq!(model_window(&[[f32::NAN, 1.0]; N_POINTS], 0.45), None);
     }
 
     #[test]

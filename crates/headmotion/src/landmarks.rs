@@ -8,6 +8,14 @@ pub const FRAME: usize = 2 * N_POINTS;
 pub const TOKEN: usize = 2 * FRAME;
 /// Frames per second of every stream.
 pub const FPS: f32 = 25.0;
+/// The default model-space face size (`norm.face_size` of SPEC 7): the side of the reference face's
+/// bounding box in model space, where the model's unit square is the whole view.
+pub const DEFAULT_FACE_SIZE: f32 = 0.45;
+/// Most characters the command line and the viewer animate together (the crate itself sets no limit).
+pub const MAX_CHARACTERS: usize = 256;
+
+/// One face: 68 `[x, y]` points in iBUG/dlib order.
+pub type Points = [[f32; 2]; N_POINTS];
 
 /// Mirror permutation (an involution): a horizontally flipped face is `x -> 1 - x`, then
 /// `new[i] = old[MIRROR[i]]`. Identical to `training.data.MIRROR`.
