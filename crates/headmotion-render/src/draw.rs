@@ -1,5 +1,5 @@
 //! Drawing faces into tiny-skia pixmaps: one face ([`draw_face`], [`render_face`]), crowds
-//! ([`render_grid`], [`render_scene`]) and strips of frames ([`render_strip`]).
+//! ([`render_grid`], [`render_scene`], [`render_crowd`]) and strips of frames ([`render_strip`]).
 //!
 //! Per face: the optional filled [`Portrait`] (skin, eyes with irises, thick brows, lips), optional
 //! fills (outer lips, inner mouth, eyes), then one anti-aliased stroke per
@@ -9,10 +9,12 @@
 //! off the canvas draw the visible part of their segments and nothing else.
 
 use tiny_skia::{
-    Color, FillRule, LineCap, LineJoin, Paint, PathBuilder, Pixmap, PixmapMut, Stroke, Transform,
+    Color, FillRule, LineCap, LineJoin, Paint, PathBuilder, Pixmap, PixmapMut, PixmapPaint, Stroke,
+    Transform,
 };
 
 use crate::clip::{clip_polygon, clip_segment, lerp, Rect};
+use crate::layout::{CrowdLayout, Grid};
 use crate::mapping::{Coords, Mapping, Viewport};
 use crate::regions::{
     regions, Part, Region, INNER_LIPS_REGION, LANDMARKS, LEFT_EYE_REGION, OUTER_LIPS_REGION,
@@ -469,7 +471,7 @@ pub fn render_face(
 }
 
 /// A crowd: `faces` laid out row by row in a grid of equal cells on a `width` x `height`
-/// canvas. `cols` defaults to `ceil(sqrt(n))`; rows are `ceil(n / cols)`. Each face is mapped
+/// canvas. `cols` defaults to `ceil(sqrt(n))` ([`Grid::square`]); rows are `ceil(n / cols)`. Each face is mapped
 /// into its cell with `coords`. No faces give an empty canvas of the background colour.
 ///
 /// # Errors
@@ -483,17 +485,16 @@ pub fn render_grid(
     coords: Coords,
     style: &Style,
 ) -> Result<Pixmap, Error> {
-    let cols = match cols {
+    let grid = match cols {
         Some(0) => return Err(Error::InvalidGrid),
-        Some(c) => c as usize,
-        None => (faces.len() as f64).sqrt().ceil().max(1.0) as usize,
+        Some(c) => Grid::with_cols(faces.len(), c as usize),
+        None => Grid::square(faces.len()),
     };
-    let rows = faces.len().div_ceil(cols).max(1);
     let mut p = new_canvas(width, height, style.background)?;
-    let cw = width as f32 / cols as f32;
-    let ch = height as f32 / rows as f32;
+    let cw = width as f32 / grid.cols as f32;
+    let ch = height as f32 / grid.rows as f32;
     for (i, face) in faces.iter().enumerate() {
-        let (c, r) = (i % cols, i / cols);
+        let (c, r) = grid.cell(i);
         let vp = Viewport::new(c as f32 * cw, r as f32 * ch, cw, ch);
         draw_face(&mut p.as_mut(), face, coords, vp, style).map_err(|e| e.in_face(i))?;
     }
@@ -517,6 +518,52 @@ pub fn render_scene(
         draw_face(&mut p.as_mut(), face, coords, *vp, style).map_err(|e| e.in_face(i))?;
     }
     Ok(p)
+}
+
+/// A crowd on screen ([`CrowdLayout`]): `characters[i]` drawn into its [`CrowdLayout::cell`] and, with partners, `partners[i]` (when
+/// given) beside it in [`Style::dimmed`], on a canvas of [`CrowdLayout::canvas_size`] in
+/// `style.background`. Lines thin in small cells ([`Style::for_cell`]). Each face is drawn into a
+/// cell-sized tile that is then copied in, so a face that wanders off (an untrained model) is
+/// clipped to its cell and never paints over, or slows down, the rest of the crowd.
+///
+/// # Errors
+/// As [`new_canvas`] (a zero `cell`: [`Error::EmptyCanvas`]); a face's error from [`draw_face`]
+/// wrapped in [`Error::Face`] with its character's index.
+pub fn render_crowd(
+    layout: &CrowdLayout,
+    cell: u32,
+    characters: &[&[[f32; 2]]],
+    partners: &[&[[f32; 2]]],
+    coords: Coords,
+    style: &Style,
+) -> Result<Pixmap, Error> {
+    let [width, height] = layout.canvas_size(cell);
+    let style = style.for_cell(cell);
+    let partner_style = style.dimmed();
+    let mut canvas = new_canvas(width, height, style.background)?;
+    let mut tile = new_canvas(cell, cell, style.background)?;
+    let paint = PixmapPaint::default();
+    let mut put = |(col, row): (usize, usize), face: &[[f32; 2]], st: &Style| {
+        tile.fill(st.background);
+        draw_face(
+            &mut tile.as_mut(),
+            face,
+            coords,
+            Viewport::full(cell, cell),
+            st,
+        )?;
+        let (x, y) = ((col as u32 * cell) as i32, (row as u32 * cell) as i32);
+        canvas.draw_pixmap(x, y, tile.as_ref(), &paint, Transform::identity(), None);
+        Ok::<(), Error>(())
+    };
+    for (i, face) in characters.iter().enumerate() {
+        let (c, r) = layout.cell(i);
+        put((c, r), face, &style).map_err(|e| e.in_face(i))?;
+        if let Some(partner) = partners.get(i).filter(|_| layout.partners) {
+            put((c + 1, r), partner, &partner_style).map_err(|e| e.in_face(i))?;
+        }
+    }
+    Ok(canvas)
 }
 
 /// Frames `0, every, 2 every, ...` side by side in one row, each in a `frame_size`

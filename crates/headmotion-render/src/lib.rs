@@ -15,6 +15,8 @@
 //! - Coordinates: x right, y down. [`Coords`] says what the numbers mean (model space, pixels
 //!   of a source image, fit the face, or an explicit source rectangle); [`Viewport`] is the target
 //!   rectangle; the aspect ratio is always kept (letterboxed).
+//! - Crowds: [`Grid`] and [`CrowdLayout`] lay faces out ([`render_grid`], [`render_crowd`]);
+//!   [`CrowdGif`] writes a crowd's animation picture by picture, [`save_strip`] a strip of frames.
 //! - Regions ([`regions`]): jaw and brows as polylines, nose bridge and base, eyes and lips
 //!   as closed loops, one colour per [`Part`] ([`Style`]).
 //! - Bad input never panics: non-finite points break their polylines, points far off the
@@ -23,20 +25,24 @@
 mod clip;
 mod draw;
 mod error;
+mod export;
 mod gif;
+mod layout;
 mod mapping;
 mod png;
 mod regions;
 mod style;
 
 pub use crate::draw::{
-    draw_face, new_canvas, render_face, render_grid, render_scene, render_strip, MAX_PIXELS,
-    MAX_SIDE,
+    draw_face, new_canvas, render_crowd, render_face, render_grid, render_scene, render_strip,
+    MAX_PIXELS, MAX_SIDE,
 };
 pub use crate::error::Error;
+pub use crate::export::{save_strip, CrowdGif, STRIP_CELL};
 pub use crate::gif::{
     write_gif, write_gif_with, GifEncoder, GifOptions, GifPalette, Palette, DEFAULT_FPS,
 };
+pub use crate::layout::{CrowdLayout, Grid};
 pub use crate::mapping::{Coords, Viewport, FIT_MARGIN};
 pub use crate::png::{save_png, to_rgba8, write_png};
 pub use crate::regions::{

@@ -55,12 +55,18 @@ impl Coords {
         for f in frames {
             b.extend(f);
         }
-        match b.fit_square() {
+        Coords::from_square(b.fit_square().map(|s| s.map(|v| v as f32)))
+    }
+
+    /// The [`Coords::Source`] square `[left, top, side]`, or [`Coords::Normalised`] for `None`: the
+    /// form of `headmotion::Face::model_window` (the model's unit square in the face's coordinates).
+    pub fn from_square(square: Option<[f32; 3]>) -> Coords {
+        match square {
             Some([x, y, side]) => Coords::Source {
-                x: x as f32,
-                y: y as f32,
-                width: side as f32,
-                height: side as f32,
+                x,
+                y,
+                width: side,
+                height: side,
             },
             None => Coords::Normalised,
         }

@@ -201,6 +201,34 @@ impl Style {
         self
     }
 
+    /// The style for faces drawn in `cell`-pixel cells: below 96 px the lines are at most 1 px wide,
+    /// below 48 px plain hairlines, so thick lines do not swamp small faces; otherwise unchanged.
+    pub fn for_cell(&self, cell: u32) -> Style {
+        let thin = if cell < 48 { 0.0 } else { 1.0 };
+        if cell < 96 && self.line_width > thin {
+            self.clone().with_line_width(thin)
+        } else {
+            self.clone()
+        }
+    }
+
+    /// The same lines at 60% brightness without the [`Portrait`] fill: a character's partner drawn
+    /// beside it (the background is unchanged).
+    pub fn dimmed(&self) -> Style {
+        let dim = |c: Color| {
+            Color::from_rgba(c.red() * 0.6, c.green() * 0.6, c.blue() * 0.6, 1.0).unwrap_or(c)
+        };
+        Style {
+            portrait: None,
+            jaw: dim(self.jaw),
+            brows: dim(self.brows),
+            nose: dim(self.nose),
+            eyes: dim(self.eyes),
+            lips: dim(self.lips),
+            ..self.clone()
+        }
+    }
+
     /// The colour of one part.
     pub fn color(&self, part: Part) -> Color {
         match part {

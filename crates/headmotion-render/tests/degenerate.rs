@@ -5,8 +5,8 @@ mod common;
 use common::reference_face;
 use headmotion_render::tiny_skia::{Pixmap, PixmapMut};
 use headmotion_render::{
-    draw_face, new_canvas, render_face, render_grid, render_scene, render_strip, Coords, Error,
-    Style, Viewport, MAX_SIDE,
+    draw_face, new_canvas, render_crowd, render_face, render_grid, render_scene, render_strip,
+    Coords, CrowdLayout, Error, Style, Viewport, MAX_SIDE,
 };
 
 const N: u32 = 96;
@@ -366,6 +366,41 @@ fn grid_and_strip_arguments_are_checked() {
     assert!(matches!(e, Error::NoFrames), "{e}");
     let strip = render_strip(&[&face, &face, &face], (N, 50), 2, Coords::Normalised, &s).unwrap();
     assert_eq!((strip.width(), strip.height()), (2 * N, 50));
+}
+
+#[test]
+fn crowd_faces_are_clipped_to_their_cells() {
+    let face = reference_face();
+    let off: Vec<[f32; 2]> = face.iter().map(|p| [p[0] + 0.8, p[1]]).collect();
+    let (s, cell) = (Style::default(), 64);
+    let layout = CrowdLayout::new(2, true);
+    let draw = |first: &[[f32; 2]]| {
+        render_crowd(
+            &layout,
+            cell,
+            &[first, &face],
+            &[&face, &face],
+            Coords::Normalised,
+            &s,
+        )
+        .unwrap()
+    };
+    let (wanders, stays) = (draw(&off), draw(&face));
+    assert_eq!((stays.width(), stays.height()), (4 * cell, cell));
+    let cells = |p: &Pixmap, x0: u32| -> Vec<_> {
+        (0..p.height())
+            .flat_map(|y| (x0..p.width()).map(move |x| (x, y)))
+            .map(|(x, y)| p.pixel(x, y))
+            .collect()
+    };
+    assert_eq!(
+        cells(&wanders, cell),
+        cells(&stays, cell),
+        "the partner's cell is untouched"
+    );
+    assert_ne!(cells(&wanders, 0), cells(&stays, 0));
+    let e = render_crowd(&layout, 0, &[&face], &[], Coords::Normalised, &s).unwrap_err();
+    assert!(matches!(e, Error::EmptyCanvas { .. }), "{e}");
 }
 
 #[test]
