@@ -3,44 +3,37 @@
 //! Each call of [`ViewerApp::ui`] reads the time, lets the [`FixedStep`] clock decide how many
 //! 25 fps steps are due (none while paused), steps the crowd, draws the current frames with
 //! `headmotion-render` into a texture and lays out the controls around it.
+//!
+//! The window is made of panels, one module of `app/` with its `ui()` each, in this order down the
+//! left column: `source` (model, face, seed), `noise` (the augmentation-noise sliders), `playback`,
+//! `crowd` (characters, KV cache, drawing), `export` (the GIF export, a struct with its own state)
+//! and the head-speed plot ([`crate::plot`]); `canvas` fills the rest of the window.
+
+mod canvas;
+mod crowd;
+mod export;
+mod noise;
+mod playback;
+mod source;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::mpsc;
 use std::sync::Arc;
 
+use headmotion::landmarks::{Points, MAX_CHARACTERS};
+use headmotion::latent::splitmix64;
 use headmotion::{Face, KvStorage, Model, NoiseSettings};
 use headmotion_files::assets::{self, FaceEntry, FaceSource, ModelEntry};
-use headmotion_files::draw::model_window;
-use headmotion_files::faces::{self, Points};
-use headmotion_render::{draw_face, new_canvas, tiny_skia, Coords, Style, Viewport};
+use headmotion_render::{Coords, Style};
 
+use self::export::GifExport;
+pub use self::export::{MAX_GIF_CHARACTERS, MAX_GIF_SECONDS};
 use crate::clock::{FixedStep, FPS};
-use crate::plot::{face_size, SpeedHistory};
-use crate::sim::{Sim, MAX_CHARACTERS};
+use crate::plot::SpeedHistory;
+use crate::sim::Sim;
 
-/// Most characters recorded into an exported GIF (the first ones of the crowd).
-pub const MAX_GIF_CHARACTERS: usize = 16;
-/// Longest GIF export, seconds.
-pub const MAX_GIF_SECONDS: f32 = 60.0;
 /// Most wall time spent stepping the animation in one UI frame, seconds.
 const STEP_BUDGET_SECS: f64 = 0.035;
-/// Largest side of the animation canvas, pixels.
-const MAX_CANVAS: f32 = 1024.0;
-
-/// A GIF being recorded from the live animation.
-struct Recording {
-    path: PathBuf,
-    target: usize,
-    streams: Vec<Vec<Points>>,
-}
-
-/// Where the GIF export stands.
-enum ExportState {
-    Idle,
-    Recording(Recording),
-    Writing(mpsc::Receiver<Result<String, String>>),
-}
 
 /// The viewer: model and face pickers, noise sliders, playback, crowd mode, partner, GIF export
 /// and the head-speed plot. See the crate doc for the controls.
@@ -54,7 +47,8 @@ pub struct ViewerApp {
     faces: Vec<FaceEntry>,
     face_idx: usize,
     face: Option<Face>,
-    face_points: Points,
+    /// The model's unit square in the reference face's coordinates: what the canvas shows.
+    view: Coords,
     face_path: String,
     model_path: String,
     seed: u64,
@@ -76,10 +70,7 @@ pub struct ViewerApp {
     drawn_alpha: f32,
     history: SpeedHistory,
     prev: Option<Points>,
-    gif_seconds: f32,
-    gif_path: String,
-    export: ExportState,
-    export_status: Option<String>,
+    export: GifExport,
     error: Option<String>,
     texture: Option<egui::TextureHandle>,
     dirty: bool,
@@ -107,7 +98,7 @@ impl ViewerApp {
             faces: assets::list_faces(root.as_deref()),
             face_idx: 0,
             face: None,
-            face_points: faces::MEAN_FACE,
+            view: Coords::Normalised,
             face_path: String::new(),
             model_path: String::new(),
             seed: 0,
@@ -125,10 +116,7 @@ impl ViewerApp {
             drawn_alpha: 1.0,
             history: SpeedHistory::new(250),
             prev: None,
-            gif_seconds: 4.0,
-            gif_path: "headmotion.gif".into(),
-            export: ExportState::Idle,
-            export_status: None,
+            export: GifExport::new(),
             error: None,
             texture: None,
             dirty: true,
@@ -249,67 +237,6 @@ impl ViewerApp {
             .map(|m| m.info().mode_origin)
     }
 
-    /// The "Activity" slider (SPEC 9.9) on `s.activity` (0..4): the amplitude of the model's activity
-    /// envelope. Disabled, and says so, for a model without one. True when it changed `s`.
-    fn activity_slider(&self, ui: &mut egui::Ui, s: &mut NoiseSettings) -> bool {
-        let has = self.model_has_activity();
-        let (label, tip) = if has {
-            (
-                "Activity",
-                "How much characters differ in liveliness and move in bursts: 0 = every character \
-                 moves evenly, 1 = as shipped, above 1 the differences and bursts grow.",
-            )
-        } else {
-            (
-                "Activity (model has none)",
-                "How much characters differ in liveliness and move in bursts (0 = every character \
-                 moves evenly, 1 = as shipped): this model has no activity envelope, so the slider \
-                 does nothing.",
-            )
-        };
-        ui.add_enabled(
-            has,
-            egui::Slider::new(&mut s.activity, 0.0..=4.0).text(label),
-        )
-        .on_hover_text(tip)
-        .on_disabled_hover_text(tip)
-        .changed()
-    }
-
-    /// The "Mode origin" slider (SPEC 9.5) on `s`: it shows the override, or the model's own while there
-    /// is none, and moving it sets the override. Disabled, and says so, for a landmark model. True when
-    /// it changed `s`.
-    fn mode_origin_slider(&self, ui: &mut egui::Ui, s: &mut NoiseSettings) -> bool {
-        let own = self.model_mode_origin();
-        let (label, tip) = if own.is_some() {
-            (
-                "Mode origin",
-                "Share of the face's own expression the model measures from: higher keeps unusual \
-                 faces themselves (0 = from the mean face). Starts at the model's own value, the one \
-                 it was trained with; takes effect when a character restarts.",
-            )
-        } else {
-            (
-                "Mode origin (landmark model)",
-                "Share of the face's own expression a semantic model measures from: a landmark model \
-                 has no expression modes, so the slider does nothing.",
-            )
-        };
-        let mut m = s.mode_origin.or(own).unwrap_or(0.0);
-        let changed = ui
-            .add_enabled(
-                own.is_some(),
-                egui::Slider::new(&mut m, 0.0..=1.0).text(label),
-            )
-            .on_hover_text(tip)
-            .on_disabled_hover_text(tip)
-            .changed();
-        if changed {
-            s.mode_origin = Some(m);
-        }
-        changed
-    }
-
     /// Names of the faces in the picker.
     pub fn face_names(&self) -> Vec<String> {
         self.faces.iter().map(|f| f.name.clone()).collect()
@@ -334,7 +261,7 @@ impl ViewerApp {
 
     /// The GIF export's last message, if any.
     pub fn export_status(&self) -> Option<&str> {
-        self.export_status.as_deref()
+        self.export.status()
     }
 
     /// The current frame of character `i` (`None` without a model or out of range).
@@ -467,14 +394,12 @@ impl ViewerApp {
         let Some(entry) = self.faces.get(i).cloned() else {
             return false;
         };
-        let loaded = entry.load().map_err(|e| e.to_string()).and_then(|pts| {
-            Face::from_points(&pts)
-                .map(|f| (pts, f))
-                .map_err(|e| format!("{}: {e}", entry.name))
-        });
+        let loaded = entry
+            .load()
+            .map_err(|e| e.to_string())
+            .and_then(|pts| Face::from_points(&pts).map_err(|e| format!("{}: {e}", entry.name)));
         match loaded {
-            Ok((pts, face)) => {
-                self.face_points = pts;
+            Ok(face) => {
                 self.face = Some(face);
                 self.face_idx = i;
                 self.error = None;
@@ -532,7 +457,7 @@ impl ViewerApp {
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos() as u64);
         self.seed_source = self.seed_source.wrapping_add(nanos | 1);
-        let mut s = splitmix(self.seed_source) % 1_000_000;
+        let mut s = splitmix64(self.seed_source) % 1_000_000;
         if s == self.seed {
             s = (s + 1) % 1_000_000;
         }
@@ -612,49 +537,10 @@ impl ViewerApp {
     /// Start recording the next `seconds` of the animation into a GIF at `path` (`.gif` added
     /// when missing). The file is written in the background once the frames are in.
     pub fn start_export(&mut self, seconds: f32, path: &str) {
-        if matches!(self.export, ExportState::Writing(_)) {
-            self.export_status = Some("a GIF is still being written; wait for it".into());
-            return;
+        let characters = self.sim.as_ref().map(Sim::characters);
+        if let Err(e) = self.export.start(seconds, path, characters) {
+            self.error = Some(e);
         }
-        if self.sim.is_none() {
-            self.error = Some("no animation to export: load a model first".into());
-            return;
-        }
-        let path = path.trim();
-        if path.is_empty() {
-            self.error = Some("type a file name for the GIF first".into());
-            return;
-        }
-        let mut path = PathBuf::from(path);
-        if !path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("gif"))
-        {
-            path.as_mut_os_string().push(".gif");
-        }
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            if !dir.is_dir() {
-                self.error = Some(format!(
-                    "cannot write {}: folder {} does not exist",
-                    path.display(),
-                    dir.display()
-                ));
-                return;
-            }
-        }
-        let seconds = if seconds.is_finite() {
-            seconds.clamp(0.04, MAX_GIF_SECONDS)
-        } else {
-            4.0
-        };
-        let target = ((seconds as f64 * FPS).round() as usize).max(1);
-        let k = self.characters().min(MAX_GIF_CHARACTERS);
-        self.export = ExportState::Recording(Recording {
-            path,
-            target,
-            streams: vec![Vec::with_capacity(target); k],
-        });
-        self.export_status = Some(format!("recording 0/{target} frames"));
     }
 
     fn rebuild(&mut self) {
@@ -663,14 +549,12 @@ impl ViewerApp {
         self.prev = None;
         self.dirty = true;
         self.clock.pause();
-        if let ExportState::Recording(_) = self.export {
-            self.export = ExportState::Idle;
-            self.export_status = Some("GIF recording cancelled by the restart".into());
-        }
+        self.export.cancel();
         let (Some(model), Some(face)) = (self.model.clone(), self.face.clone()) else {
             return;
         };
         let face = face.with_face_size(model.info().face_size);
+        self.view = Coords::from_square(face.model_window());
         let model = if self.kv == KvStorage::F32 {
             model
         } else {
@@ -687,7 +571,7 @@ impl ViewerApp {
 
     fn step_sim(&mut self, steps: usize) {
         let Some(sim) = self.sim.as_mut() else { return };
-        let size = face_size(&self.face_points);
+        let size = self.face.as_ref().map_or(0.0, Face::size);
         for _ in 0..steps {
             sim.step();
             let cur = *sim.frame(0);
@@ -695,85 +579,23 @@ impl ViewerApp {
                 self.history.push_frames(prev, &cur, size);
             }
             self.prev = Some(cur);
-            if let ExportState::Recording(rec) = &mut self.export {
-                for (i, s) in rec.streams.iter_mut().enumerate() {
-                    s.push(*sim.frame(i));
-                }
-            }
+            self.export.record(|i| *sim.frame(i));
             self.dirty = true;
         }
-        let done =
-            matches!(&self.export, ExportState::Recording(r) if r.streams[0].len() >= r.target);
-        if let ExportState::Recording(rec) = &self.export {
-            if !done {
-                self.export_status = Some(format!(
-                    "recording {}/{} frames",
-                    rec.streams[0].len(),
-                    rec.target
-                ));
-            }
-        }
-        if done {
-            if let ExportState::Recording(rec) =
-                std::mem::replace(&mut self.export, ExportState::Idle)
-            {
-                let (tx, rx) = mpsc::channel();
-                self.export_status = Some(format!("writing {} ...", rec.path.display()));
-                std::thread::spawn(move || {
-                    let result = headmotion_files::export::write_streams(&rec.path, &rec.streams)
-                        .map(|()| {
-                            let shown =
-                                std::fs::canonicalize(&rec.path).unwrap_or(rec.path.clone());
-                            format!(
-                                "exported {} ({} frames, {} character(s))",
-                                shown.display(),
-                                rec.target,
-                                rec.streams.len()
-                            )
-                        })
-                        .map_err(|e| e.to_string());
-                    let _ = tx.send(result);
-                });
-                self.export = ExportState::Writing(rx);
-            }
-        }
+        self.export.after_steps();
     }
 
     /// Block until a GIF being written is done (tests and shutdown). Returns the final message.
     pub fn wait_for_export(&mut self) -> Option<String> {
-        if let ExportState::Writing(rx) = &self.export {
-            let msg = match rx.recv() {
-                Ok(Ok(m)) => m,
-                Ok(Err(e)) => {
-                    self.error = Some(e.clone());
-                    e
-                }
-                Err(_) => "the GIF writer stopped unexpectedly".into(),
-            };
-            self.export = ExportState::Idle;
-            self.export_status = Some(msg);
+        if let Some(e) = self.export.wait() {
+            self.error = Some(e);
         }
-        self.export_status.clone()
+        self.export.status().map(str::to_string)
     }
 
     fn poll_export(&mut self) {
-        if let ExportState::Writing(rx) = &self.export {
-            match rx.try_recv() {
-                Ok(Ok(m)) => {
-                    self.export_status = Some(m);
-                    self.export = ExportState::Idle;
-                }
-                Ok(Err(e)) => {
-                    self.export_status = Some("GIF export failed".into());
-                    self.error = Some(e);
-                    self.export = ExportState::Idle;
-                }
-                Err(mpsc::TryRecvError::Empty) => {}
-                Err(mpsc::TryRecvError::Disconnected) => {
-                    self.export_status = Some("the GIF writer stopped unexpectedly".into());
-                    self.export = ExportState::Idle;
-                }
-            }
+        if let Some(e) = self.export.poll() {
+            self.error = Some(e);
         }
     }
 
@@ -807,7 +629,7 @@ impl ViewerApp {
             .show(ui, |ui| {
                 egui::ScrollArea::vertical().show(ui, |ui| self.controls(ui));
             });
-        egui::CentralPanel::default_margins().show(ui, |ui| self.canvas(ui));
+        egui::CentralPanel::default_margins().show(ui, |ui| canvas::ui(self, ui));
 
         if self.playing && self.sim.is_some() {
             let mut wait = self.clock.until_next(self.speed as f64);
@@ -818,12 +640,13 @@ impl ViewerApp {
             ui.ctx()
                 .request_repaint_after(std::time::Duration::from_secs_f64(wait.max(0.002)));
         }
-        if matches!(self.export, ExportState::Writing(_)) {
+        if self.export.is_writing() {
             ui.ctx()
                 .request_repaint_after(std::time::Duration::from_millis(50));
         }
     }
 
+    /// The left column: the title, the error and asset lines, then the panels.
     fn controls(&mut self, ui: &mut egui::Ui) {
         ui.heading("headmotion");
         if let Some(err) = self.error.clone() {
@@ -841,505 +664,23 @@ impl ViewerApp {
             ui.colored_label(ui.visuals().warn_fg_color, note);
         }
         ui.separator();
-
-        // model picker
-        let current = self
-            .models
-            .get(self.model_idx)
-            .map_or("(none)".to_string(), |m| m.name.clone());
-        let mut pick = None;
-        egui::ComboBox::from_label("Model")
-            .selected_text(current)
-            .show_ui(ui, |ui| {
-                for (i, m) in self.models.iter().enumerate() {
-                    if ui.selectable_label(i == self.model_idx, &m.name).clicked() {
-                        pick = Some(i);
-                    }
-                }
-            });
-        if let Some(i) = pick {
-            if i != self.model_idx || self.model.is_none() {
-                self.select_model(i);
-            }
-        }
-        if let Some(m) = &self.model {
-            let info = m.info();
-            let state = match info.state() {
-                headmotion::StateKind::Landmarks => "landmark state".to_string(),
-                headmotion::StateKind::Semantic { modes } => format!("semantic state, K = {modes}"),
-            };
-            ui.small(format!(
-                "{} / {} / {state} ({} MACs per row-step)",
-                info.kind.as_str(),
-                info.variant.as_str(),
-                m.macs_per_row_step()
-            ));
-        }
-        ui.horizontal(|ui| {
-            let label = ui.label("Model file");
-            ui.add(
-                egui::TextEdit::singleline(&mut self.model_path)
-                    .desired_width(120.0)
-                    .hint_text("path.safetensors"),
-            )
-            .labelled_by(label.id);
-            if ui.button("Load model").clicked() {
-                let p = self.model_path.clone();
-                self.load_model_file(&p);
-            }
-        });
-
-        // face picker
+        source::ui(self, ui);
         ui.separator();
-        let mut pick = None;
-        egui::ComboBox::from_label("Reference face")
-            .selected_text(self.face_name().to_string())
-            .show_ui(ui, |ui| {
-                for (i, f) in self.faces.iter().enumerate() {
-                    if ui.selectable_label(i == self.face_idx, &f.name).clicked() {
-                        pick = Some(i);
-                    }
-                }
-            });
-        if let Some(i) = pick {
-            if i != self.face_idx {
-                self.select_face(i);
-            }
-        }
-        ui.horizontal(|ui| {
-            let label = ui.label("Face file");
-            ui.add(
-                egui::TextEdit::singleline(&mut self.face_path)
-                    .desired_width(120.0)
-                    .hint_text(".json / .npy / .npz"),
-            )
-            .labelled_by(label.id);
-            if ui.button("Load face").clicked() {
-                let p = self.face_path.clone();
-                self.load_face_file(&p);
-            }
-        });
-
-        // seed
-        ui.horizontal(|ui| {
-            let label = ui.label("Seed");
-            let mut seed = self.seed;
-            if ui
-                .add(egui::DragValue::new(&mut seed).range(0..=u32::MAX as u64))
-                .labelled_by(label.id)
-                .changed()
-            {
-                self.set_seed(seed);
-            }
-            if ui.button("New seed").clicked() {
-                self.new_seed();
-            }
-        });
-
-        // augmentation noise
+        noise::ui(self, ui);
         ui.separator();
-        ui.label("Augmentation noise (restarts the animation)");
-        let mut s = self.settings;
-        let mut changed = false;
-        changed |= ui
-            .add(egui::Slider::new(&mut s.flip_prob, 0.0..=1.0).text("Partner flip probability"))
-            .on_hover_text(
-                "Each character is generated together with a partner: an augmented copy of its face \
-                 whose motion is mixed into the character's own (SUHMo's pair mixing). This is the \
-                 chance that the partner is the mirror image of the face; a different draw gives a \
-                 different stream of motion, not a mirrored face on screen.",
-            )
-            .changed();
-        changed |= ui
-            .add(egui::Slider::new(&mut s.rescale_min, 0.1..=1.0).text("Rescale minimum"))
-            .on_hover_text(
-                "The partner is scaled by a random factor between this value and 1: lower values \
-                 make partners more unlike the face, and the character's motion more varied between \
-                 seeds (1 = the partner keeps the face's size).",
-            )
-            .changed();
-        changed |= ui
-            .add(egui::Slider::new(&mut s.translate, 0.0..=1.0).text("Translation range"))
-            .on_hover_text(
-                "How much of the free room around the face the partner may be moved into (0 = the \
-                 partner sits where the face is). Moves the partner only; the character's face starts \
-                 where you placed it.",
-            )
-            .changed();
-        changed |= ui
-            .add(
-                egui::Slider::new(&mut s.init_vel, 0.0..=0.05)
-                    .text("Initial velocity")
-                    .max_decimals(4),
-            )
-            .on_hover_text(
-                "The largest random speed (face widths per frame) the face and its partner start with: \
-                 0 starts from rest, larger values start with a nudge in a random direction.",
-            )
-            .changed();
-        if self.model_has_latent() {
-            changed |= ui
-                .add(egui::Slider::new(&mut s.latent, 0.0..=4.0).text("Latent amplitude"))
-                .on_hover_text(
-                    "Scale of the random latent the model reads every step (its source of variety \
-                     over time): 1 is what it was trained with, 0 a deterministic stream, above 1 \
-                     livelier and less natural motion.",
-                )
-                .changed();
-        }
-        // the slow sway layer (SPEC 9.8): disabled, and says so, for a model without one
-        let has_slow = self.model_has_slow();
-        let (slow_label, slow_tip) = if has_slow {
-            (
-                "Slow sway",
-                "Amplitude of the model's slow sway layer: a slow random drift of the head pose and \
-                 expression (periods of 2-10 s, the sway real heads have) added before the bound. \
-                 1 is as the model was made, 0 turns it off, above 1 sways more.",
-            )
-        } else {
-            (
-                "Slow sway (model has none)",
-                "Amplitude of a slow sway layer (a slow random drift of the head at periods of \
-                 2-10 s): this model has none, so the slider does nothing. Models exported with a \
-                 slow layer (`python -m training.slow attach`) enable it.",
-            )
-        };
-        changed |= ui
-            .add_enabled(
-                has_slow,
-                egui::Slider::new(&mut s.slow, 0.0..=4.0).text(slow_label),
-            )
-            .on_hover_text(slow_tip)
-            .on_disabled_hover_text(slow_tip)
-            .changed();
-        changed |= self.activity_slider(ui, &mut s);
-        changed |= self.mode_origin_slider(ui, &mut s);
-        if ui.button("Default noise").clicked() {
-            s = NoiseSettings::default();
-            changed = true;
-        }
-        if changed {
-            self.set_settings(s);
-        }
-
-        // playback
+        playback::ui(self, ui);
         ui.separator();
-        ui.horizontal(|ui| {
-            if self.playing {
-                if ui.button("Pause").clicked() {
-                    self.set_playing(false);
-                }
-            } else if ui.button("Play").clicked() {
-                self.set_playing(true);
-            }
-            if ui.button("Step").clicked() {
-                self.single_step();
-            }
-            if ui.button("Restart").clicked() {
-                self.restart();
-            }
-        });
-        let mut speed = self.speed;
-        if ui
-            .add(
-                egui::Slider::new(&mut speed, 0.1..=4.0)
-                    .text("Playback speed")
-                    .logarithmic(true),
-            )
-            .on_hover_text(
-                "Plays the 25 fps animation faster or slower; the motion itself does not change.",
-            )
-            .changed()
-        {
-            self.set_speed(speed);
-        }
-        ui.label(format!(
-            "frame {} ({:.1} s)",
-            self.frame_index(),
-            self.frame_index() as f64 / FPS
-        ));
-        if let Some(n) = self.bound_engaged() {
-            ui.small(format!(
-                "bound engaged: {n} of {} frames",
-                self.frame_index()
-            ))
-            .on_hover_text(
-                "steps on which the semantic state of character 0 reached its bound \
-                     (docs/SPEC.md 9.4); a healthy model stays at 0",
-            );
-        }
-
-        // crowd
+        crowd::ui(self, ui);
         ui.separator();
-        let mut n = self.characters;
-        if ui
-            .add(
-                egui::Slider::new(&mut n, 1..=MAX_CHARACTERS)
-                    .text("Characters")
-                    .logarithmic(true),
-            )
-            .on_hover_text(
-                "How many characters are animated together (one batched crowd step); the step time \
-                 below shows what that costs on this CPU.",
-            )
-            .changed()
-        {
-            self.set_characters(n);
+        let characters = self.sim.as_ref().map(Sim::characters);
+        if let Some(e) = self.export.ui(ui, self.playing, characters) {
+            self.error = Some(e);
         }
-        if let Some(sim) = &self.sim {
-            match sim.step_secs() {
-                Some(secs) => ui.label(format!(
-                    "step time: {:.3} ms per frame ({:.1} us per character, {} thread{}, {} kernels, budget 40 ms)",
-                    secs * 1e3,
-                    secs * 1e6 / sim.characters() as f64,
-                    sim.threads(),
-                    if sim.threads() == 1 { "" } else { "s" },
-                    headmotion::KernelPath::Auto.resolve()
-                )),
-                None => ui.label("step time: (not stepped yet)"),
-            };
-            ui.small(format!("draw time: {:.2} ms", self.render_secs * 1e3));
-        }
-        if self.model_is_transformer() {
-            let mut kv = self.kv;
-            egui::ComboBox::from_label("KV cache")
-                .selected_text(kv.as_str())
-                .show_ui(ui, |ui| {
-                    for k in KvStorage::ALL {
-                        ui.selectable_value(&mut kv, k, k.as_str());
-                    }
-                })
-                .response
-                .on_hover_text(
-                    "how the Transformer holds its attention cache: f32 (as trained, PyTorch parity), \
-                     f16 or i8 (smaller and faster for big crowds; frames move by the rounding, \
-                     reports/bench/kv_storage.md); restarts the animation",
-                );
-            self.set_kv_storage(kv);
-        }
-        let mut show = self.show_partner;
-        if ui.checkbox(&mut show, "Show partner").changed() {
-            self.set_show_partner(show);
-        }
-        let mut style = self.style;
-        egui::ComboBox::from_label("Style")
-            .selected_text(style)
-            .show_ui(ui, |ui| {
-                for n in Style::NAMES {
-                    ui.selectable_value(&mut style, n, n);
-                }
-            });
-        if style != self.style {
-            self.set_style(style);
-        }
-        let mut smooth = self.smooth;
-        if ui
-            .checkbox(&mut smooth, "Smooth (interpolate to the display rate)")
-            .on_hover_text(
-                "The model makes 25 frames a second; on a faster display each repaint draws the \
-                 face between the last two frames (Crowd::frame_at)",
-            )
-            .changed()
-        {
-            self.set_smooth(smooth);
-        }
-
-        // GIF export
-        ui.separator();
-        ui.horizontal(|ui| {
-            let label = ui.label("GIF seconds");
-            ui.add(
-                egui::DragValue::new(&mut self.gif_seconds)
-                    .range(0.04..=MAX_GIF_SECONDS)
-                    .speed(0.1),
-            )
-            .labelled_by(label.id);
-        });
-        ui.horizontal(|ui| {
-            let label = ui.label("GIF path");
-            ui.add(egui::TextEdit::singleline(&mut self.gif_path).desired_width(150.0))
-                .labelled_by(label.id);
-        });
-        let busy = !matches!(self.export, ExportState::Idle);
-        if ui
-            .add_enabled(!busy, egui::Button::new("Export GIF"))
-            .clicked()
-        {
-            let (secs, path) = (self.gif_seconds, self.gif_path.clone());
-            self.start_export(secs, &path);
-        }
-        if let Some(status) = &self.export_status {
-            let hint = if matches!(self.export, ExportState::Recording(_)) && !self.playing {
-                " (press Play)"
-            } else {
-                ""
-            };
-            ui.small(format!("{status}{hint}"));
-        }
-
-        // head speed plot
         ui.separator();
         ui.label("Head speed (face sizes per second, last 10 s)");
         let w = ui.available_width().clamp(120.0, 280.0);
         self.history.show(ui, egui::vec2(w, 60.0), 0.2);
     }
-
-    fn canvas(&mut self, ui: &mut egui::Ui) {
-        let Some(sim) = &self.sim else {
-            ui.centered_and_justified(|ui| {
-                ui.label("no animation: pick a model and a face (see the error on the left)")
-            });
-            return;
-        };
-        let n = sim.characters();
-        let pair_cols = (n as f64).sqrt().ceil().max(1.0) as usize;
-        let rows = n.div_ceil(pair_cols);
-        let cols = if self.show_partner {
-            2 * pair_cols
-        } else {
-            pair_cols
-        };
-        let avail = ui.available_size() - egui::vec2(0.0, 20.0);
-        let cell = (avail.x / cols as f32)
-            .min(avail.y / rows as f32)
-            .min(MAX_CANVAS / cols.max(rows) as f32)
-            .max(8.0)
-            .floor() as u32;
-        let px = [cell * cols as u32, cell * rows as u32];
-        if px != self.canvas_px {
-            self.canvas_px = px;
-            self.dirty = true;
-        }
-        if self.dirty || self.texture.is_none() {
-            let t0 = std::time::Instant::now();
-            let face_size = self.model.as_ref().map_or(0.45, |m| m.info().face_size);
-            let coords = model_window(&self.face_points, face_size);
-            let alpha = self.drawn_alpha;
-            let base = Style::named(self.style).unwrap_or_default();
-            match draw_crowd(
-                sim,
-                px,
-                cols,
-                pair_cols,
-                self.show_partner,
-                coords,
-                alpha,
-                base,
-            ) {
-                Ok(image) => match &mut self.texture {
-                    Some(t) => t.set(image, egui::TextureOptions::LINEAR),
-                    None => {
-                        self.texture = Some(ui.ctx().load_texture(
-                            "animation",
-                            image,
-                            egui::TextureOptions::LINEAR,
-                        ))
-                    }
-                },
-                Err(e) => self.error = Some(format!("cannot draw the frame: {e}")),
-            }
-            self.render_secs = t0.elapsed().as_secs_f64();
-            self.dirty = false;
-        }
-        ui.label(format!(
-            "{} | {} | seed {} | {} character(s){}",
-            self.model_name().unwrap_or("-"),
-            self.face_name(),
-            self.seed,
-            n,
-            if self.show_partner { " + partners" } else { "" }
-        ));
-        if let Some(tex) = &self.texture {
-            let size = egui::vec2(px[0] as f32, px[1] as f32);
-            ui.add(egui::Image::new((tex.id(), size)).alt_text("animated face landmarks"));
-        }
-    }
-}
-
-/// Draw every character (and its partner in the next cell when `partners`) into a canvas of
-/// `px` pixels with `cols` square cells per row. Each face is drawn into its own cell pixmap
-/// and copied in, so a face that wanders off (an untrained model) is clipped to its cell and
-/// never paints over, or slows down, the rest of the crowd.
-#[allow(clippy::too_many_arguments)] // one call site; the settings of one drawing
-fn draw_crowd(
-    sim: &Sim,
-    px: [u32; 2],
-    cols: usize,
-    pair_cols: usize,
-    partners: bool,
-    coords: Coords,
-    alpha: f32,
-    base: Style,
-) -> Result<egui::ColorImage, headmotion_render::Error> {
-    let n = sim.characters();
-    let cell = (px[0] / cols.max(1) as u32).max(1);
-    let mut style = base;
-    if cell < 96 {
-        let thin = if cell < 48 { 0.0 } else { 1.0 };
-        style = style.clone().with_line_width(style.line_width.min(thin));
-    }
-    let partner_style = Style {
-        portrait: None, // partners stay dimmed line drawings beside the character
-        jaw: dim(style.jaw),
-        brows: dim(style.brows),
-        nose: dim(style.nose),
-        eyes: dim(style.eyes),
-        lips: dim(style.lips),
-        ..style.clone()
-    };
-    let mut canvas = new_canvas(px[0], px[1], style.background)?;
-    let mut tile = new_canvas(cell, cell, style.background)?;
-    let paint = tiny_skia::PixmapPaint::default();
-    let mut put =
-        |canvas: &mut tiny_skia::Pixmap, col: usize, row: usize, face: &Points, st: &Style| {
-            tile.fill(st.background);
-            draw_face(
-                &mut tile.as_mut(),
-                face,
-                coords,
-                Viewport::full(cell, cell),
-                st,
-            )?;
-            let (x, y) = ((col as u32 * cell) as i32, (row as u32 * cell) as i32);
-            canvas.draw_pixmap(
-                x,
-                y,
-                tile.as_ref(),
-                &paint,
-                tiny_skia::Transform::identity(),
-                None,
-            );
-            Ok::<(), headmotion_render::Error>(())
-        };
-    for i in 0..n {
-        let (c, r) = (i % pair_cols, i / pair_cols);
-        let c = if partners { 2 * c } else { c };
-        let face = if alpha >= 1.0 {
-            *sim.frame(i)
-        } else {
-            sim.frame_at(i, alpha)
-        };
-        put(&mut canvas, c, r, &face, &style)?;
-        if partners {
-            put(&mut canvas, c + 1, r, sim.partner(i), &partner_style)?;
-        }
-    }
-    Ok(egui::ColorImage::from_rgba_premultiplied(
-        [px[0] as usize, px[1] as usize],
-        canvas.data(),
-    ))
-}
-
-/// One SplitMix64 output for `x` (a well-mixed hash; not cryptographic).
-fn splitmix(x: u64) -> u64 {
-    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-fn dim(c: tiny_skia::Color) -> tiny_skia::Color {
-    tiny_skia::Color::from_rgba(c.red() * 0.6, c.green() * 0.6, c.blue() * 0.6, 1.0).unwrap_or(c)
 }
 
 /// eframe glue: the window calls [`ViewerApp::ui`] every frame.

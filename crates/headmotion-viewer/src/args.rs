@@ -5,9 +5,9 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use clap::Parser;
+use headmotion::landmarks::MAX_CHARACTERS;
 use headmotion_files::assets;
 
-use crate::sim::MAX_CHARACTERS;
 use crate::ViewerApp;
 
 const EXAMPLES: &str = "\

@@ -12,8 +12,8 @@
 //! A long stall (a dragged window, a breakpoint) would otherwise be caught up all at once, so a
 //! single repaint takes at most [`FixedStep::max_steps`] steps and drops the rest of the backlog.
 
-/// Frames per second of every model (docs/SPEC.md section 1).
-pub const FPS: f64 = 25.0;
+/// Frames per second of every model ([`headmotion::landmarks::FPS`]), as the clock's `f64`.
+pub const FPS: f64 = headmotion::landmarks::FPS as f64;
 
 /// The fixed-step accumulator described in the module doc.
 #[derive(Debug, Clone)]

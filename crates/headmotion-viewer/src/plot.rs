@@ -10,7 +10,7 @@
 
 use std::collections::VecDeque;
 
-use crate::clock::FPS;
+use headmotion::landmarks::{Points, FPS};
 
 /// The last [`SpeedHistory::capacity`] head speeds of one character.
 #[derive(Debug, Clone)]
@@ -56,7 +56,7 @@ impl SpeedHistory {
 
     /// Append the speed between two frames (see the module doc); a non-finite result (a NaN
     /// point, a zero face size) is stored as 0.
-    pub fn push_frames(&mut self, prev: &[[f32; 2]; 68], cur: &[[f32; 2]; 68], face_size: f32) {
+    pub fn push_frames(&mut self, prev: &Points, cur: &Points, face_size: f32) {
         self.push(head_speed(prev, cur, face_size));
     }
 
@@ -111,25 +111,13 @@ impl SpeedHistory {
 }
 
 /// Head speed between two frames, in face sizes per second (module doc).
-pub fn head_speed(prev: &[[f32; 2]; 68], cur: &[[f32; 2]; 68], face_size: f32) -> f32 {
+pub fn head_speed(prev: &Points, cur: &Points, face_size: f32) -> f32 {
     let sum: f32 = prev
         .iter()
         .zip(cur)
         .map(|(a, b)| ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt())
         .sum();
-    sum / 68.0 * FPS as f32 / face_size
-}
-
-/// Side of the bounding box of a face (`max(width, height)`), as in docs/SPEC.md section 2.
-pub fn face_size(points: &[[f32; 2]; 68]) -> f32 {
-    let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
-    for p in points {
-        for a in 0..2 {
-            lo[a] = lo[a].min(p[a]);
-            hi[a] = hi[a].max(p[a]);
-        }
-    }
-    (hi[0] - lo[0]).max(hi[1] - lo[1])
+    sum / 68.0 * FPS / face_size
 }
 
 #[cfg(test)]

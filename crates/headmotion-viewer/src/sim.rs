@@ -4,13 +4,8 @@
 use std::sync::Arc;
 use std::time::Instant;
 
+use headmotion::landmarks::{Points, MAX_CHARACTERS};
 use headmotion::{CharacterSpec, Crowd, Face, Model, NoiseSettings};
-
-/// Most characters of crowd mode.
-pub const MAX_CHARACTERS: usize = 256;
-
-/// 68 `[x, y]` points.
-pub type Points = [[f32; 2]; 68];
 
 /// Threads for a crowd of `characters`: one below 32 characters (a small crowd's step is a fraction of a
 /// millisecond; the thread benchmark starts at 64, reports/bench/threads.md), otherwise the machine's
