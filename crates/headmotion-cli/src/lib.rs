@@ -6,12 +6,12 @@
 //! - [`render`]: the `render` command's reading step (an `.npy` of frames as streams to draw).
 //!
 //! The file handling it shares with the viewer lives in the `headmotion-files` crate and is
-//! re-exported here under its old paths ([`assets`], [`draw`], [`error`], [`export`], [`faces`],
-//! [`npy`]), so `headmotion_cli::faces::...` keeps working.
+//! re-exported here under its old paths ([`assets`], [`error`], [`export`], [`faces`], [`npy`]), so
+//! `headmotion_cli::faces::...` keeps working.
 
 pub mod bench;
 pub mod generate;
 pub mod progress;
 pub mod render;
 
-pub use headmotion_files::{assets, draw, error, export, faces, npy, Error};
+pub use headmotion_files::{assets, error, export, faces, npy, Error};

@@ -269,6 +269,18 @@ pub(crate) fn write_err(path: &std::path::Path, source: std::io::Error) -> Error
     }
 }
 
+/// The renderer's error on `path` as this crate's: its I/O error already names the file, so it
+/// becomes an [`Error::Write`] (the path said once); the others are worded after `cannot write PATH:`.
+pub(crate) fn render_err(path: &std::path::Path, e: headmotion_render::Error) -> Error {
+    match e {
+        headmotion_render::Error::Io { source, .. } => write_err(path, source),
+        e => Error::Render {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        },
+    }
+}
+
 /// Shorthand for an I/O error on `path`.
 pub(crate) fn io(path: &std::path::Path, source: std::io::Error) -> Error {
     Error::Io {

@@ -12,7 +12,11 @@
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
-use crate::error::{write_err, Error};
+use headmotion::face::model_window;
+use headmotion::landmarks::{DEFAULT_FACE_SIZE, FPS};
+use headmotion_render::{save_strip, Coords, CrowdGif};
+
+use crate::error::{render_err, write_err, Error};
 use crate::faces::Points;
 
 /// Most frames drawn in a `.png` strip; longer sequences are subsampled evenly.
@@ -94,7 +98,19 @@ enum Sink {
         every: usize,
         kept: Vec<Points>,
     },
-    Gif(Box<crate::draw::GifSink>),
+    Gif {
+        gif: Box<CrowdGif<BufWriter<std::fs::File>>>,
+        /// The view, framed on the first frame of character 0.
+        coords: Option<Coords>,
+        /// The frames of the picture being gathered, one per character.
+        step: Vec<Points>,
+    },
+}
+
+/// The view of a drawn stream: the model's unit square of a face whose reference is `first` (the
+/// stream's first frame), at the default face size; the unit square itself when that is degenerate.
+fn stream_view(first: &Points) -> Coords {
+    Coords::from_square(model_window(first, DEFAULT_FACE_SIZE))
 }
 
 impl StreamWriter {
@@ -135,7 +151,7 @@ impl StreamWriter {
                 let mut w = create()?;
                 write!(
                     w,
-                    "{{\"fps\":25,\"landmarks\":68,\"characters\":{characters},\"frames\":{frames},\"streams\":["
+                    "{{\"fps\":{FPS},\"landmarks\":68,\"characters\":{characters},\"frames\":{frames},\"streams\":["
                 )
                 .map_err(|e| write_err(path, e))?;
                 Sink::Json(w)
@@ -157,9 +173,13 @@ impl StreamWriter {
                     kept: Vec::new(),
                 }
             }
-            Format::Gif => Sink::Gif(Box::new(crate::draw::GifSink::create(
-                path, characters, style,
-            )?)),
+            Format::Gif => Sink::Gif {
+                gif: Box::new(
+                    CrowdGif::create(path, characters, style).map_err(|e| render_err(path, e))?,
+                ),
+                coords: None,
+                step: Vec::with_capacity(characters),
+            },
         };
         Ok(StreamWriter {
             path: path.to_path_buf(),
@@ -173,7 +193,7 @@ impl StreamWriter {
     /// The order [`StreamWriter::push`] takes frames in.
     pub fn order(&self) -> Order {
         match self.sink {
-            Sink::Gif(_) => Order::ByFrame,
+            Sink::Gif { .. } => Order::ByFrame,
             _ => Order::ByCharacter,
         }
     }
@@ -235,7 +255,15 @@ impl StreamWriter {
                     kept.push(*frame);
                 }
             }
-            Sink::Gif(g) => g.push(path, frame)?,
+            Sink::Gif { gif, coords, step } => {
+                let coords = *coords.get_or_insert_with(|| stream_view(frame));
+                step.push(*frame);
+                if step.len() == self.characters {
+                    let faces: Vec<&[[f32; 2]]> = step.iter().map(|f| f.as_slice()).collect();
+                    gif.push(&faces, coords).map_err(|e| render_err(path, e))?;
+                    step.clear();
+                }
+            }
         }
         self.pushed += 1;
         Ok(())
@@ -262,8 +290,12 @@ impl StreamWriter {
                 .and_then(|()| w.flush())
                 .map_err(|e| write_err(path, e)),
             Sink::Csv(mut w) => w.flush().map_err(|e| write_err(path, e)),
-            Sink::Png { style, kept, .. } => crate::draw::write_strip(path, &kept, 1, &style),
-            Sink::Gif(g) => g.finish(path),
+            Sink::Png { style, kept, .. } => {
+                let frames: Vec<&[[f32; 2]]> = kept.iter().map(|f| f.as_slice()).collect();
+                save_strip(path, &frames, stream_view(&kept[0]), &style)
+                    .map_err(|e| render_err(path, e))
+            }
+            Sink::Gif { gif, .. } => gif.finish().map(|_| ()).map_err(|e| render_err(path, e)),
         }
     }
 }
@@ -323,6 +355,28 @@ pub fn write_streams_styled(
 mod tests {
     use super::*;
     use crate::faces::MEAN_FACE;
+
+    #[test]
+    fn window_of_a_normalised_face_is_the_unit_square() {
+        match stream_view(&MEAN_FACE) {
+            Coords::Source {
+                x,
+                y,
+                width,
+                height,
+            } => {
+                assert!(x.abs() < 2e-3 && y.abs() < 2e-3, "{x} {y}");
+                assert!((width - 1.0).abs() < 3e-3 && (height - width).abs() < 1e-6);
+            }
+            other => panic!("{other:?}"),
+        }
+        let pixels: Points = MEAN_FACE.map(|p| [p[0] * 256.0 + 10.0, p[1] * 256.0]);
+        match stream_view(&pixels) {
+            Coords::Source { width, .. } => assert!((width - 256.0).abs() < 1.0),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(stream_view(&[[1.0, 1.0]; 68]), Coords::Normalised);
+    }
 
     #[test]
     fn format_by_extension() {

@@ -16,8 +16,7 @@ use std::path::Path;
 use crate::error::{bad, io, Error};
 use crate::npy;
 
-/// 68 `[x, y]` points in iBUG order.
-pub type Points = [[f32; 2]; 68];
+pub use headmotion::landmarks::Points;
 
 /// The mean face of the shared real data set: every clip's frames normalised (docs/SPEC.md
 /// section 2: bounding-box centre at (0.5, 0.5), size 0.45), averaged per clip, then averaged
@@ -289,17 +288,11 @@ mod tests {
 
     #[test]
     fn mean_face_is_normalised() {
-        let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
-        for p in &MEAN_FACE {
-            for a in 0..2 {
-                lo[a] = lo[a].min(p[a]);
-                hi[a] = hi[a].max(p[a]);
-            }
-        }
-        let size = (hi[0] - lo[0]).max(hi[1] - lo[1]);
+        let face = headmotion::Face::from_points(&MEAN_FACE).unwrap();
+        let (size, (cx, cy, _)) = (face.size(), face.mapping());
         assert!((size - 0.45).abs() < 1e-3, "size {size}");
-        assert!(((lo[0] + hi[0]) / 2.0 - 0.5).abs() < 1e-3);
-        assert!(((lo[1] + hi[1]) / 2.0 - 0.5).abs() < 1e-3);
+        assert!((cx - 0.5).abs() < 1e-3);
+        assert!((cy - 0.5).abs() < 1e-3);
         // chin (8) below the nose tip (30) below the eyes (36, 45); subject's right eye is image-left
         assert!(MEAN_FACE[8][1] > MEAN_FACE[30][1] && MEAN_FACE[30][1] > MEAN_FACE[36][1]);
         assert!(MEAN_FACE[36][0] < MEAN_FACE[45][0]);

@@ -4,14 +4,14 @@
 //! - [`faces`]: read a reference face (68 landmarks) from json, npy or a landmark npz, and the
 //!   built-in [`faces::MEAN_FACE`];
 //! - [`assets`]: find the project root, the shipped models and the shipped faces;
-//! - [`export`]: write generated streams as `.npy`, `.json`, `.csv`, `.png` (strip) or `.gif`;
-//! - [`draw`]: the strip and GIF drawings of [`export`] and the model-space window of a face;
+//! - [`export`]: write generated streams as `.npy`, `.json`, `.csv`, `.png` (strip) or `.gif` (the
+//!   pictures drawn by `headmotion-render`, framed on the model window of `headmotion::face`);
 //! - [`npy`]: `.npy` arrays read and written through the `npyz` crate.
 //!
-//! Coordinates, landmark order and frame rate are those of docs/SPEC.md section 1.
+//! Coordinates, landmark order and frame rate are those of docs/SPEC.md section 1
+//! (`headmotion::landmarks`).
 
 pub mod assets;
-pub mod draw;
 pub mod error;
 pub mod export;
 pub mod faces;
