@@ -53,8 +53,8 @@ use bevy::prelude::*;
 pub use headmotion;
 use headmotion::{CharacterSpec, Crowd, Face, Model, NoiseSettings};
 
-/// Frames per second of every model (docs/SPEC.md section 1).
-pub const FPS: f64 = 25.0;
+/// Frames per second of every model ([`headmotion::landmarks::FPS`]), as the clock's `f64`.
+pub const FPS: f64 = headmotion::landmarks::FPS as f64;
 const DT: f64 = 1.0 / FPS;
 /// Most model steps taken in one `FixedUpdate` (a stalled game does not catch up all at once).
 const MAX_STEPS: usize = 8;

@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use headmotion::landmarks::FPS;
 use headmotion::{CharacterSpec, Crowd, Face, Model, NoiseSettings};
 
 use crate::assets::{self, FaceSource};
@@ -13,8 +14,8 @@ use crate::faces::{self, Points};
 
 /// Most frames per character.
 pub const MAX_FRAMES: usize = 1_000_000;
-/// Most characters.
-pub const MAX_CHARACTERS: usize = 256;
+/// Most characters (the viewer's limit too).
+pub use headmotion::landmarks::MAX_CHARACTERS;
 /// Most frames over all characters (544 bytes each in a `.npy`; [`generate_to_file`] holds at most
 /// [`BUFFER_FRAMES`] of them in memory).
 pub const MAX_TOTAL_FRAMES: usize = 1_000_000;
@@ -398,7 +399,7 @@ pub fn generate_to_file_with_progress(
         out.display(),
         opts.characters,
         opts.frames,
-        opts.frames as f64 / 25.0,
+        opts.frames as f64 / FPS as f64,
         model_path.display(),
         secs * 1e6 / steps.max(1.0),
     );
@@ -545,7 +546,7 @@ pub fn model_info(path: &Path) -> Result<String, Error> {
             w.order(),
             w.width(),
             info.slow.hold,
-            25.0 / info.slow.hold as f64,
+            FPS as f64 / info.slow.hold as f64,
             info.slow.gain
         ),
     };
@@ -557,7 +558,7 @@ pub fn model_info(path: &Path) -> Result<String, Error> {
             "{} channels, a new knot every {} frames ({:.1} s); --latent scales it",
             lat.channels,
             lat.hold,
-            lat.hold as f64 / 25.0
+            lat.hold as f64 / FPS as f64
         )
     };
     let mut lines = vec![

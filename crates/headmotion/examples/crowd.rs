@@ -3,7 +3,7 @@
 //! `cargo run --release --example crowd -p headmotion` (built, not run, by `cargo test`).
 use std::time::Instant;
 
-use headmotion::{CharacterSpec, Crowd, Face, Model};
+use headmotion::{landmarks, CharacterSpec, Crowd, Face, Model};
 
 fn main() -> Result<(), headmotion::Error> {
     let model = Model::bundled();
@@ -12,7 +12,7 @@ fn main() -> Result<(), headmotion::Error> {
         .map(|seed| CharacterSpec::new(face.clone(), seed))
         .collect();
     let mut crowd = Crowd::with_threads(model, specs, 2)?; // frames are the same on any thread count
-    let (model_dt, render_dt) = (1.0 / 25.0, 1.0 / 60.0);
+    let (model_dt, render_dt) = (1.0 / landmarks::FPS as f64, 1.0 / 60.0);
     let (mut acc, mut steps, mut busy) = (0.0f64, 0u32, 0.0f64);
     for _render_frame in 0..300 {
         // five seconds of a 60 Hz game loop

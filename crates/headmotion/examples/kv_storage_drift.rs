@@ -15,9 +15,10 @@
 //!
 //! Prints a markdown table and writes it to `--out`; asserts nothing.
 
-use headmotion::{bundled, CharacterSpec, Crowd, Face, KvStorage, Model};
+use headmotion::{bundled, landmarks, CharacterSpec, Crowd, Face, KvStorage, Model};
 
-const FPS: usize = 25;
+/// Frames per second ([`landmarks::FPS`]), counted in frames.
+const FPS: usize = landmarks::FPS as usize;
 
 /// Per-character running statistics of a stream.
 #[derive(Clone, Default)]
