@@ -15,8 +15,8 @@ N sequences per side, R replicates) and aggregates per arm over the seeds: a see
 the R replicates; an arm's value is the mean over its seeds with a 95% interval from the seed-to-seed spread
 (Student t, seeds - 1 degrees of freedom), so the interval holds training variance and evaluation noise
 together. A claim of the paper is *reproduced* when the difference ablation - full (a distance: positive
-means the switch helps) has a 95% Welch interval above 0, *contradicted* when it lies below 0, and
-*inconclusive* otherwise.
+means the switch helps) has a 95% Welch interval above 0, *not reproduced* when it lies below 0 (the
+ablation is better), and *inconclusive* otherwise.
 """
 from __future__ import annotations
 
@@ -43,9 +43,11 @@ TABLE3 = ("t_fld", "fvmd_lm", "spectrum_lsd_db", "speed_ratio", "accel_ratio", "
           "roll_kurtosis", "retrieval_top1")
 #: metrics whose ideal is 1 (a ratio to real) or a real value, not 0: judged by |log| or left to the reader
 RATIOS = ("speed_ratio", "accel_ratio", "diversity_ratio")
+#: the distances of Table 3 that the pair-mixing claims are judged on too (the ratios have no direction)
+TABLE3_DISTANCES = ("t_fld", "fvmd_lm", "spectrum_lsd_db")
 CLAIMS = (("no-window-d", "the multi-scale window D helps at every chunk length (most on 10-20 frames)", TABLE2),
-          ("no-joint-d", "pair mixing in D (the joint D) helps", TABLE2),
-          ("no-pair-g", "pair mixing in G helps", TABLE2))
+          ("no-joint-d", "pair mixing in D (the joint D) helps", TABLE2 + TABLE3_DISTANCES),
+          ("no-pair-g", "pair mixing in G helps", TABLE2 + TABLE3_DISTANCES))
 
 
 class AblationError(RuntimeError):
@@ -106,7 +108,9 @@ def welch(a: list[float], b: list[float]) -> dict:
 
 
 def verdict(w: dict) -> str:
-    return "reproduced" if w["lo"] > 0 else ("contradicted" if w["hi"] < 0 else "inconclusive")
+    """``reproduced`` (the ablation worse, interval above 0), ``not reproduced`` (the ablation better,
+    interval below 0) or ``inconclusive``."""
+    return "reproduced" if w["lo"] > 0 else ("not reproduced" if w["hi"] < 0 else "inconclusive")
 
 
 def evaluate(runs: Path, out: Path, replicates: int, n: int, frames: list[int], reuse: bool) -> dict:
@@ -225,8 +229,31 @@ def training_rows(runs: Path) -> list[dict]:
     return out
 
 
+def claim_summaries(cl: list[dict], frames: list[int]) -> dict:
+    """One sentence per claim: its overall verdict, the counts and which way the ablation leans."""
+    summaries = {}
+    for arm, text, _ in CLAIMS:
+        mine = [c for c in cl if c["ablation"] == arm]
+        counts = {v: sum(c["verdict"] == v for c in mine) for v in ("reproduced", "inconclusive", "not reproduced")}
+        mean_rel = float(np.mean([c["rel"] for c in mine]))
+        better = sum(c["diff"] < 0 for c in mine)
+        overall = ("reproduced" if counts["reproduced"] == len(mine) else
+                   "not reproduced" if counts["not reproduced"] and not counts["reproduced"] else
+                   "partly reproduced" if counts["reproduced"] else "inconclusive")
+        lean = (f"the ablation is on average {100 * -mean_rel:.0f}% better than the full arm (the paper's "
+                "direction is worse)" if mean_rel < 0 else
+                f"the ablation is on average {100 * mean_rel:.0f}% worse than the full arm (the paper's direction)")
+        summaries[arm] = (f"- **{text}** ({arm}): {overall} at this budget: of {len(mine)} comparisons "
+              f"({', '.join(sorted(set(c['metric'] for c in mine), key=lambda m: (*TABLE2, *TABLE3).index(m)))} "
+              f"at {' and '.join(map(str, frames))} frames) {counts['reproduced']} reproduced, "
+              f"{counts['not reproduced']} not reproduced, {counts['inconclusive']} inconclusive; {lean}, and "
+              f"better in {better} of {len(mine)}.")
+    return summaries
+
+
 def write_report(out: Path, rep: dict, agg: dict, cl: list[dict], frames: list[int], settings: dict,
                  runs: Path, budget: dict) -> None:
+    summaries = claim_summaries(cl, frames)
     L = ["# The paper's ablations at one equal budget", "",
          "Made by `python -m training.ablations report` from the runs of `scripts/ablations.sh` "
          f"({', '.join(f'{k}={v}' for k, v in budget.items())}).", "",
@@ -267,6 +294,11 @@ def write_report(out: Path, rep: dict, agg: dict, cl: list[dict], frames: list[i
               for r in rows]
         L += [""]
     L += ["![validation curves](val_curves.png)", ""]
+    ratios = ", ".join(f"{m} {agg['arms']['full'][t][m]['mean'] / agg['real'][t][m]:.1f}x" for t in frames[:1]
+                       for m in TABLE2)
+    L += [f"How far this budget is from a finished model: the full arm's {ratios} the real floor at {frames[0]} "
+          "frames (the shipped SUHMo-RNN, trained for hours: 1.7x, 1.2x, 1.4x), so these are the paper's "
+          "switches early in training, judged with their training variance.", ""]
     for title, metrics in (("Table 2: the window metric by chunk length (paper Table 2; FVD is not "
                             "implemented here, FTD-40 is its analogue)", TABLE2),
                            ("Table 3: dynamics (paper Table 3)", TABLE3)):
@@ -278,6 +310,8 @@ def write_report(out: Path, rep: dict, agg: dict, cl: list[dict], frames: list[i
             for arm in ARMS:
                 L += [f"| {arm}: {ARM_TEXT[arm]} | " + " | ".join(fmt(agg['arms'][arm][t][m]) for m in metrics) + " |"]
             L += [""]
+        L += ([summaries["no-window-d"], ""] if metrics == TABLE2 else
+              [summaries["no-joint-d"], summaries["no-pair-g"], ""])
     L += ["## The paper's claims at this budget", "",
           "Difference = ablation - full on a distance (positive: the switch helps), with its 95% Welch interval "
           "over the 3 + 3 seeds, and relative to the full arm.", "",
@@ -289,17 +323,7 @@ def write_report(out: Path, rep: dict, agg: dict, cl: list[dict], frames: list[i
               f"{abl['mean']:.3g} | {c['diff']:+.3g} [{c['lo']:+.3g}, {c['hi']:+.3g}] | {100 * c['rel']:+.0f}% | "
               f"**{c['verdict']}** |"]
     L += [""]
-    for arm, text, _ in CLAIMS:
-        mine = [c for c in cl if c["ablation"] == arm]
-        counts = {v: sum(c["verdict"] == v for c in mine) for v in ("reproduced", "inconclusive", "contradicted")}
-        mean_rel = float(np.mean([c["rel"] for c in mine]))
-        overall = ("reproduced" if counts["reproduced"] == len(mine) else
-                   "contradicted" if counts["contradicted"] and not counts["reproduced"] else
-                   "partly reproduced" if counts["reproduced"] else "inconclusive")
-        L += [f"- **{text}** ({arm}): {overall} at this budget: {counts['reproduced']} of {len(mine)} "
-              f"chunk-length comparisons reproduced, {counts['contradicted']} contradicted, "
-              f"{counts['inconclusive']} inconclusive; the ablation is on average {100 * mean_rel:+.0f}% from the "
-              "full arm (positive: worse than full, as the paper says)."]
+    L += [summaries[arm] for arm, _, _ in CLAIMS]
     L += [""]
     (out / "README.md").write_text("\n".join(L) + "\n")
 

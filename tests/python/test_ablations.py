@@ -26,7 +26,7 @@ def fake_report(shift: dict) -> dict:
 def test_welch_and_verdicts():
     w = A.welch([1.0, 1.1, 0.9], [2.0, 2.1, 1.9])
     assert w["diff"] == pytest.approx(1.0) and w["lo"] > 0 and A.verdict(w) == "reproduced"
-    assert A.verdict(A.welch([2.0, 2.1, 1.9], [1.0, 1.1, 0.9])) == "contradicted"
+    assert A.verdict(A.welch([2.0, 2.1, 1.9], [1.0, 1.1, 0.9])) == "not reproduced"
     assert A.verdict(A.welch([1.0, 3.0, 2.0], [2.0, 1.0, 3.0])) == "inconclusive"
     s = A.seed_stats([1.0, 2.0, 3.0])
     assert s["mean"] == 2.0 and s["ci95"] == pytest.approx(4.303 * 1.0 / np.sqrt(3), rel=1e-3)
@@ -37,8 +37,8 @@ def test_claims_follow_the_arms_and_the_report_is_written(tmp_path):
     agg = A.aggregate(rep, [40, 80])
     cl = A.claims(agg, [40, 80])
     by = {arm: {c["verdict"] for c in cl if c["ablation"] == arm} for arm in ("no-window-d", "no-joint-d", "no-pair-g")}
-    assert by["no-window-d"] == {"reproduced"} and by["no-pair-g"] == {"contradicted"}
-    assert by["no-joint-d"] <= {"inconclusive", "reproduced", "contradicted"}
+    assert by["no-window-d"] == {"reproduced"} and by["no-pair-g"] == {"not reproduced"}
+    assert by["no-joint-d"] <= {"inconclusive", "reproduced", "not reproduced"}
     runs = tmp_path / "runs"
     for arm in A.ARMS:
         for s in A.SEEDS:
@@ -52,7 +52,7 @@ def test_claims_follow_the_arms_and_the_report_is_written(tmp_path):
     A.write_report(out, rep, agg, cl, [40, 80], {"replicates": 5, "n": 600}, runs,
                    {"WARM_ITER": 500, "D_WARM": 100, "ARM_ITERS": 500})
     text = (out / "README.md").read_text()
-    assert "**reproduced**" in text and "**contradicted**" in text and "| full-s1 | 600 |" in text
+    assert "**reproduced**" in text and "**not reproduced**" in text and "| full-s1 | 600 |" in text
     A.plot_curves(A.val_curves(runs), out / "val_curves.png")
     assert (out / "val_curves.png").stat().st_size > 1000
 

@@ -49,8 +49,8 @@ pub const GAIN_RANGE: (f64, f64) = (0.1, 4.0);
 /// The largest amplitude `a` (the noise setting `activity`).
 pub const MAX_AMPLITUDE: f32 = 4.0;
 
-/// Frames per second of the AR(1) (the generators' rate).
-const FPS: f64 = 25.0;
+/// Frames per second of the AR(1) (the generators' rate, [`crate::landmarks::FPS`]).
+const FPS: f64 = crate::landmarks::FPS as f64;
 
 /// Draws per knot (`L = 2`: knot 0 gives `m` and `u_0`, knot `t >= 1` gives `n_t` in channel 0).
 const CHANNELS: u64 = 2;

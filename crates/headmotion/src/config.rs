@@ -496,7 +496,7 @@ impl ModelInfo {
         self.config.state().modes()
     }
 
-    /// Info for a model built in memory (`variant gan`, no ablation, `face_size 0.45`).
+    /// Info for a model built in memory (`variant gan`, no ablation, `face_size` [`DEFAULT_FACE_SIZE`](crate::landmarks::DEFAULT_FACE_SIZE)).
     pub fn new(config: ModelConfig) -> Self {
         ModelInfo {
             kind: config.kind(),
@@ -511,7 +511,7 @@ impl ModelInfo {
                 vec!["no-pair-g".into()]
             },
             config,
-            face_size: 0.45,
+            face_size: crate::landmarks::DEFAULT_FACE_SIZE,
             train: "{}".into(),
             dtype: Dtype::F32,
             leak: 1.0,

@@ -442,7 +442,7 @@ pub fn read(bytes: &[u8]) -> Result<(ModelInfo, TensorSet), Error> {
         if fps
             .trim()
             .parse::<f32>()
-            .map(|f| (f - 25.0).abs() > 1e-3)
+            .map(|f| (f - crate::landmarks::FPS).abs() > 1e-3)
             .unwrap_or(true)
         {
             return Err(Error::BadMetadata {
@@ -735,7 +735,7 @@ pub fn write(info: &ModelInfo, tensors: &TensorSet, dtype: Dtype) -> Vec<u8> {
         "norm",
         serde_json::json!({ "face_size": info.face_size }).to_string(),
     );
-    meta.insert("fps", "25".into());
+    meta.insert("fps", crate::landmarks::FPS.to_string());
     meta.insert("landmarks", "68".into());
     meta.insert("train", info.train.clone());
     write_raw(
