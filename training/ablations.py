@@ -356,7 +356,10 @@ def ship(args) -> int:
         if not (run / "last.pt").is_file():
             raise AblationError(f"{run}/last.pt is missing: run `bash scripts/ablations.sh queue` first")
         cmd = [sys.executable, "-m", "training.ship", str(run), f"ablation-{arm}", "--assets", str(args.assets),
-               "--checkpoint", "last.pt"]
+               "--checkpoint", "last.pt", "--selection",
+               "the final checkpoint at the equal budget, as the ablation study scores every arm "
+               "(reports/ablations/README.md); the warm-up it continued is committed as "
+               "checkpoints-shared/ablations-warmup-it000500.pt"]
         print("+", " ".join(cmd), flush=True)
         subprocess.run(cmd, check=True, cwd=ROOT)
     return 0
