@@ -220,9 +220,9 @@ def model_row(spec: str, device="cpu") -> Row:
                    {"path": str(path), "sha256": M.sha256_file(path),
                     **{k: meta.get(k, "") for k in ("kind", "variant", "ablation", "config")}})
     try:
-        from . import export, models
+        from . import export, model_config, reference
     except ImportError as e:
-        raise EvaluateError(f"training.export / training.models are not importable ({e}); "
+        raise EvaluateError(f"training.export / training.reference are not importable ({e}); "
                             "the model rows need them") from e
     gen = export.load(str(path)).to(device)
     _, opts = split_options(spec)
@@ -234,18 +234,18 @@ def model_row(spec: str, device="cpu") -> Row:
 
         try:
             gen.cfg = replace(gen.cfg, **act)
-        except models.ModelConfigError as e:
+        except model_config.ModelConfigError as e:
             raise EvaluateError(f"{spec}: {e}") from e
     try:
-        settings = models.NoiseSettings(**opts)
-    except models.ModelConfigError as e:
+        settings = reference.NoiseSettings(**opts)
+    except model_config.ModelConfigError as e:
         raise EvaluateError(f"{spec}: {e}") from e
 
     def run(refs, n, seed):
         import torch
 
         torch.manual_seed(seed)
-        return models.generate(gen, np.asarray(refs, np.float32), int(n), settings, seed, prefill=prefill, **origins)
+        return reference.generate(gen, np.asarray(refs, np.float32), int(n), settings, seed, prefill=prefill, **origins)
 
     return Row(name or path.stem, "model", run, {"path": str(path), "sha256": M.sha256_file(path),
                                                **({"options": split_options(spec)[1]} if "@" in spec else {}),

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import torch
 
-from training import models
+from training import generators, model_config, slow_layer
 from training.state import FaceState
 
 FACE_EXPORT = FaceState.EXPORT
@@ -104,7 +104,7 @@ def write_safetensors(path, tensors: dict[str, torch.Tensor], metadata: dict[str
         raise ExportError(f"cannot write {path}: {e}; check the folder exists and is writable") from e
 
 
-def save(gen: models.Generator, path, dtype: str = "f32", variant: str | None = None,
+def save(gen: generators.Generator, path, dtype: str = "f32", variant: str | None = None,
          ablation="none", train_info: dict | None = None) -> dict[str, str]:
     """Write ``gen`` as a version-1 weights file; returns the metadata written.
 
@@ -112,14 +112,14 @@ def save(gen: models.Generator, path, dtype: str = "f32", variant: str | None = 
     a comma list or a sequence of names (``no-pair-g`` must match ``gen.cfg.pair_mixing = False``);
     ``train_info``: JSON-serialisable provenance. Refuses non-finite weights and f16 overflow.
     """
-    if not isinstance(gen, models.Generator):
+    if not isinstance(gen, generators.Generator):
         raise ExportError(f"save needs a SuhmoRNN or SuhmoTransformer, got {type(gen).__name__}")
     if dtype not in _DTYPES:
         raise ExportError(f"unknown dtype {dtype!r}: use f32 or f16")
     cfg = gen.cfg
     variant = variant or cfg.variant
-    if variant not in models.VARIANTS:
-        raise ExportError(f"unknown variant {variant!r}: use one of {', '.join(models.VARIANTS)}")
+    if variant not in model_config.VARIANTS:
+        raise ExportError(f"unknown variant {variant!r}: use one of {', '.join(model_config.VARIANTS)}")
     if ("delta" if variant == "delta" else "velocity") != cfg.output:
         raise ExportError(f"variant {variant} does not match the generator's {cfg.output} head: pass the "
                           f"variant it was built with ({cfg.variant})")
@@ -175,7 +175,7 @@ def _read(path) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
     return tensors, meta
 
 
-def load_with_meta(path) -> tuple[models.Generator, dict[str, str]]:
+def load_with_meta(path) -> tuple[generators.Generator, dict[str, str]]:
     """Read a weights file: ``(generator in eval mode, f32, no spectral norm; metadata)``. Every tensor
     name, shape and dtype is checked; each problem is an :class:`ExportError` naming the fix."""
     tensors, meta = _read(path)
@@ -194,17 +194,16 @@ def load_with_meta(path) -> tuple[models.Generator, dict[str, str]]:
     except json.JSONDecodeError as e:
         raise ExportError(f"{path}: metadata 'config' is not JSON ({e}): re-export the weights") from e
     try:
-        cfg = models.GenConfig.from_meta(config, kind=meta.get("kind"), variant=meta.get("variant"))
-    except models.ModelConfigError as e:
+        cfg = model_config.GenConfig.from_meta(config, kind=meta.get("kind"), variant=meta.get("variant"))
+    except model_config.ModelConfigError as e:
         raise ExportError(f"{path}: {e}") from e
     if cfg.state != st:
         raise ExportError(f"{path}: metadata state {st!r} but config state {cfg.state!r}: re-export the weights")
-    gen = models.build_generator(cfg, spectral_norm=False)
-    expected = {k: tuple(v.shape) for k, v in gen.state_dict().items() if k not in models.IO_KEYS}
+    gen = generators.build_generator(cfg, spectral_norm=False)
+    expected = {k: tuple(v.shape) for k, v in gen.state_dict().items() if k not in generators.IO_KEYS}
     if cfg.semantic:
         for name, buf in FACE_EXPORT.items():
             expected[name] = expected.pop(f"face.{buf}")
-    from training import slow as slow_mod
     slow_t = {k: tensors.pop(k) for k in list(tensors) if k.startswith("slow.")}
     names = set(tensors)
     if names != set(expected):
@@ -226,13 +225,13 @@ def load_with_meta(path) -> tuple[models.Generator, dict[str, str]]:
             raise ExportError(f"{path}: {e}") from e
     if slow_t:
         try:
-            gen.set_slow_layer(slow_mod.SlowLayer.from_tensors(slow_t, config))
-        except (slow_mod.SlowError, models.ModelConfigError) as e:
+            gen.set_slow_layer(slow_layer.SlowLayer.from_tensors(slow_t, config))
+        except (slow_layer.SlowError, model_config.ModelConfigError) as e:
             raise ExportError(f"{path}: {e}") from e
     return gen.eval(), meta
 
 
-def load(path) -> models.Generator:
+def load(path) -> generators.Generator:
     """:func:`load_with_meta` without the metadata."""
     return load_with_meta(path)[0]
 
@@ -251,21 +250,20 @@ def export_checkpoint(checkpoint, out, dtype: str = "f32") -> dict[str, str]:
         raise ExportError(f"{checkpoint} lacks 'gen_config'/'gen': pass a checkpoint written by training.train")
     gc = dict(ck["gen_config"])
     try:
-        cfg = models.GenConfig.from_meta(gc)
-    except models.ModelConfigError as e:
+        cfg = model_config.GenConfig.from_meta(gc)
+    except model_config.ModelConfigError as e:
         raise ExportError(f"{checkpoint}: {e}") from e
     state = ck.get("gen_ema") or ck["gen"]        # the EMA generator when the run kept one (what validation scored)
     sn = any("parametrizations" in k for k in state)
-    gen = models.build_generator(cfg, spectral_norm=sn)
+    gen = generators.build_generator(cfg, spectral_norm=sn)
     try:
         gen.load_state_dict(state)
     except RuntimeError as e:
         raise ExportError(f"{checkpoint}: generator weights do not fit its config ({e})") from e
     if ck.get("slow_layer"):                       # SPEC 9.8: the run's slow layer goes into the file
-        from training import slow as slow_mod
         try:
-            gen.set_slow_layer(slow_mod.SlowLayer.from_tensors(ck["slow_layer"]["tensors"], ck["slow_layer"]["config"]))
-        except (slow_mod.SlowError, models.ModelConfigError, KeyError) as e:
+            gen.set_slow_layer(slow_layer.SlowLayer.from_tensors(ck["slow_layer"]["tensors"], ck["slow_layer"]["config"]))
+        except (slow_layer.SlowError, model_config.ModelConfigError, KeyError) as e:
             raise ExportError(f"{checkpoint}: its slow layer is unusable ({e})") from e
     info = dict(ck.get("train_info") or {})
     info.setdefault("checkpoint", checkpoint.name)
@@ -283,7 +281,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         meta = export_checkpoint(args.checkpoint, args.out, "f16" if args.f16 else "f32")
-    except (ExportError, models.ModelConfigError) as e:
+    except (ExportError, model_config.ModelConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     size = Path(args.out).stat().st_size

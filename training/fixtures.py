@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from training import data, devices, export, models
+from training import data, devices, export, generators, model_config, prng, reference, slow_layer
 from training import state
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -103,7 +103,7 @@ FIXTURES = [
 ]
 FACE_MODEL = ROOT / "assets" / "state" / "face_model.safetensors"
 """The committed face model (``python -m training.state fit``) the semantic fixtures use."""
-NOISE = models.NoiseSettings()
+NOISE = reference.NoiseSettings()
 
 
 class FixtureError(RuntimeError):
@@ -169,18 +169,16 @@ def reference_face(out: Path, data_dir: Path | None = None) -> np.ndarray:
 def fixture_slow_layer(seed: int, gain: float, dims: int = 12, hold: int = 3):
     """A seeded stable slow layer (SPEC 9.8) for fixtures: VAR(2) ``A_1 = 0.9 I + noise``, ``A_2 = -0.1 I``,
     innovations of a few thousandths (the pose and mode scale), one knot every ``hold`` frames."""
-    from training import slow
-
     rng = np.random.default_rng(seed + 500)
     a = np.stack([0.9 * np.eye(dims) + 0.03 * rng.standard_normal((dims, dims)), -0.1 * np.eye(dims)])
     q = np.diag(rng.uniform(1e-5, 1e-4, dims))
-    var = slow.VarModel(a, q, tuple(f"s{i}" for i in range(dims)), rate=25 // hold)
-    layer = slow.SlowLayer.from_var(var, gain)
+    var = slow_layer.VarModel(a, q, tuple(f"s{i}" for i in range(dims)), rate=25 // hold)
+    layer = slow_layer.SlowLayer.from_var(var, gain)
     layer.hold = hold
     return layer
 
 
-def _build(spec: FixtureSpec, path: Path) -> models.Generator:
+def _build(spec: FixtureSpec, path: Path) -> generators.Generator:
     """Seeded tiny generator, spectral norm folded, final layer scaled, written and read back."""
     torch.manual_seed(spec.seed)
     overrides = dict(spec.overrides)
@@ -188,11 +186,11 @@ def _build(spec: FixtureSpec, path: Path) -> models.Generator:
     if spec.semantic:
         fm = state.FaceModel.load(FACE_MODEL)
         overrides.update(state="semantic", modes=fm.modes)
-    cfg = models.GenConfig.preset(spec.kind, "tiny", **overrides)
-    trained = models.build_generator(cfg)                          # as training builds it (SN on)
+    cfg = model_config.GenConfig.preset(spec.kind, "tiny", **overrides)
+    trained = generators.build_generator(cfg)                          # as training builds it (SN on)
     if fm is not None:
         trained.set_face_model(fm)
-    gen = models.build_generator(cfg, spectral_norm=False)
+    gen = generators.build_generator(cfg, spectral_norm=False)
     gen.load_state_dict(trained.export_tensors())
     last = gen.out.fc3 if spec.kind == "suhmo-rnn" else gen.head.fc2
     with torch.no_grad():
@@ -222,7 +220,7 @@ def _write_fixture(path: Path, weights: str, inputs: dict, trace: dict, recon: t
     return {k: tuple(v.shape) for k, v in tensors.items()}
 
 
-def _bound_probe(gen: models.Generator) -> dict:
+def _bound_probe(gen: generators.Generator) -> dict:
     """``bound.probe_in (N, D)``: values inside, at, just outside and far outside every knee; ``probe_out``
     what :func:`training.state.bound` makes of them."""
     f = gen.face
@@ -234,18 +232,18 @@ def _bound_probe(gen: models.Generator) -> dict:
     return {"bound.probe_in": probe, "bound.probe_out": out}
 
 
-def _semantic_outputs(gen: models.Generator, stream, states: list, ref: torch.Tensor) -> dict:
+def _semantic_outputs(gen: generators.Generator, stream, states: list, ref: torch.Tensor) -> dict:
     if not gen.cfg.semantic:
         return {}
     return {"input.ref": ref, "output.states": torch.stack(states, 1),
             "output.engaged": stream.engaged.float(), **_bound_probe(gen)}
 
 
-def _latent_meta(gen: models.Generator, spec: FixtureSpec) -> dict:
+def _latent_meta(gen: generators.Generator, spec: FixtureSpec) -> dict:
     """Latent models (SPEC 9.7): the rows' keys ``latent_key(seed, 0 / 1)`` (decimal strings) and amplitude."""
     if not gen.cfg.latent:
         return {}
-    keys = [str(int(models.latent_key(spec.seed, r))) for r in range(2)]
+    keys = [str(int(prng.latent_key(spec.seed, r))) for r in range(2)]
     return {"latent_keys": json.dumps(keys), "latent_scale": str(NOISE.latent)}
 
 
@@ -253,33 +251,33 @@ def _slow_meta(spec: FixtureSpec) -> dict:
     """Slow-layer models (SPEC 9.8): the amplitude ``a`` of the run; keys follow the latent keys."""
     if not spec.slow:
         return {}
-    keys = [str(int(models.latent_key(spec.seed, r))) for r in range(2)]
+    keys = [str(int(prng.latent_key(spec.seed, r))) for r in range(2)]
     return {"slow_scale": str(NOISE.slow), "latent_keys": json.dumps(keys)}
 
 
-def _activity_meta(gen: models.Generator, spec: FixtureSpec) -> dict:
+def _activity_meta(gen: generators.Generator, spec: FixtureSpec) -> dict:
     """Activity-envelope models (SPEC 9.9): the amplitude ``a`` of the run; keys follow the latent keys."""
     if not gen.cfg.has_activity:
         return {}
-    keys = [str(int(models.latent_key(spec.seed, r))) for r in range(2)]
+    keys = [str(int(prng.latent_key(spec.seed, r))) for r in range(2)]
     return {"activity_scale": str(NOISE.activity), "latent_keys": json.dumps(keys)}
 
 
-def _noise_meta(gen: models.Generator, spec: FixtureSpec) -> dict:
+def _noise_meta(gen: generators.Generator, spec: FixtureSpec) -> dict:
     """The settings of a K = 1 run, without the amplitudes of parts the model lacks (slow layer, activity)."""
     drop = {k for k, has in (("slow", spec.slow), ("activity", gen.cfg.has_activity)) if not has}
     return {k: v for k, v in asdict(NOISE).items() if k not in drop}
 
 
-def _origin_meta(gen: models.Generator) -> dict:
+def _origin_meta(gen: generators.Generator) -> dict:
     """Mode-origin models (SPEC 9.5): the ``m`` of the run, the model's own (its config key ``mode_origin``;
     the run passes no setting, so a replay with the default gets it)."""
     return {"mode_origin": str(gen.cfg.mode_origin)} if gen.cfg.mode_origin else {}
 
 
-def _k1(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, weights: str) -> dict:
+def _k1(gen: generators.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, weights: str) -> dict:
     trace: dict = {}
-    anim = models.ReferenceAnimator(gen, ref, NOISE, seed=spec.seed, trace=trace, trace_steps=TRACE_STEPS)
+    anim = reference.ReferenceAnimator(gen, ref, NOISE, seed=spec.seed, trace=trace, trace_steps=TRACE_STEPS)
     frames, states = [], []
     for _ in range(N_FRAMES):
         anim.step()
@@ -295,8 +293,8 @@ def _k1(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, w
                           torch.stack(frames, 1), 1, extra, _semantic_outputs(gen, anim.stream, states, anim.ref))
 
 
-def _k3(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, weights: str) -> dict:
-    pair, vel0, _ = models.make_pair(ref, NOISE, np.random.default_rng(spec.seed))
+def _k3(gen: generators.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, weights: str) -> dict:
+    pair, vel0, _ = reference.make_pair(ref, NOISE, np.random.default_rng(spec.seed))
     rng = np.random.default_rng(spec.seed + 1000)
     obs = [pair]
     for _ in range(2):                                             # two more observed frames: a drift + jitter
@@ -306,7 +304,7 @@ def _k3(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, w
     v0 = torch.from_numpy(vel0).to(dev)
     trace: dict = {}
     ref_t = frames_obs[0:1, 0].repeat(2, 1)                        # (2,136): the reference face for both rows
-    keys = np.array([models.latent_key(spec.seed, r) for r in range(2)], np.uint64)
+    keys = np.array([prng.latent_key(spec.seed, r) for r in range(2)], np.uint64)
     with torch.no_grad():
         stream, recon = gen.begin(frames_obs, v0, trace, TRACE_STEPS, ref=ref_t, latent_keys=keys)
         frames, states = [], []
@@ -323,7 +321,7 @@ def _k3(gen: models.Generator, spec: FixtureSpec, ref: np.ndarray, path: Path, w
 def _noise_pair(ref: np.ndarray, path: Path) -> dict:
     """``noise-pair.fixture.safetensors``: Python's partner augmentation (SPEC 6) for given draws, so the
     Rust augmentation can be compared with it draw for draw (the RNGs differ by design)."""
-    cases = [(s, models.NoiseSettings(flip_prob=fp, rescale_min=rm, translate=tr, init_vel=iv))
+    cases = [(s, reference.NoiseSettings(flip_prob=fp, rescale_min=rm, translate=tr, init_vel=iv))
              for s, (fp, rm, tr, iv) in enumerate([(0.5, 0.8, 1.0, 0.01), (1.0, 0.5, 1.0, 0.05),
                                                    (0.0, 1.0, 0.0, 0.0), (1.0, 0.01, 0.3, 1.0),
                                                    (0.5, 0.9, 0.7, 0.02), (1.0, 0.8, 1.0, 0.01)])]
@@ -331,7 +329,7 @@ def _noise_pair(ref: np.ndarray, path: Path) -> dict:
                            "partner", "vel0")}
     for seed, st in cases:
         rng = np.random.default_rng(100 + seed)
-        frames, vel0, d = models.make_pair(ref, st, rng)
+        frames, vel0, d = reference.make_pair(ref, st, rng)
         rng = np.random.default_rng(100 + seed)                    # replay to recover the translation uniforms
         rng.random(); rng.uniform(st.rescale_min, 1.0)
         u = rng.random(2)
@@ -456,7 +454,7 @@ def _readme(table, out: Path) -> str:
     ]
     for spec, fname, shapes in table:
         ov = dict(spec.overrides, **({"state": "semantic", "modes": state.DEFAULT_MODES} if spec.semantic else {}))
-        cfg = models.GenConfig.preset(spec.kind, "tiny", **ov)
+        cfg = model_config.GenConfig.preset(spec.kind, "tiny", **ov)
         k = shapes["input.frames"][1]
         lines.append(f"| `{fname}` | `{spec.name}.safetensors` | {spec.kind} {cfg.variant} | "
                      f"`{json.dumps(cfg.to_meta())}` | {spec.dtype} | {k} |")
@@ -537,7 +535,7 @@ def main(argv=None) -> int:
             print(f"fixtures in {args.out} are current")
             return 0
         names = write_all(args.out, args.data, device=device)
-    except (FixtureError, export.ExportError, models.ModelConfigError, devices.DeviceError) as e:
+    except (FixtureError, export.ExportError, model_config.ModelConfigError, devices.DeviceError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     total = sum((args.out / n).stat().st_size for n in names)

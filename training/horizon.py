@@ -28,7 +28,8 @@ import numpy as np
 import torch
 from torch.nn.utils import parametrize
 
-from training import data, models
+from training import data, generators
+from training.stream import Stream
 from training import state as face_state
 
 
@@ -99,7 +100,7 @@ class LaggedSampler:
         return {"pos": pos, "vel0": vel0, "ref": ref, "ref_aug": ref_aug}
 
 
-def real_centred(gen: models.Generator, b: dict) -> tuple[torch.Tensor, torch.Tensor]:
+def real_centred(gen: generators.Generator, b: dict) -> tuple[torch.Tensor, torch.Tensor]:
     """States of lagged real windows minus their start offset ``C`` (the pose of the AUGMENTED reference
     relative to the un-augmented one, zero modes), and their initial velocity: the D's view.
 
@@ -133,7 +134,7 @@ def slow_features(states: torch.Tensor, stride: int) -> torch.Tensor:
 # --------------------------------------------------------------------------------------------------
 # persistent streams
 # --------------------------------------------------------------------------------------------------
-def detach_stream(s: models.Stream) -> None:
+def detach_stream(s: Stream) -> None:
     """Cut the graph of a stream in place (truncated back-propagation); the Transformer's fused projection
     weights are rebuilt from the current parameters (they would otherwise hold the old ones)."""
     for name in ("s", "v", "s_ref", "shown", "shown_v", "last_state", "ref_pose", "ident", "centre"):
@@ -155,7 +156,7 @@ class Cohort:
     """One batch of persistent streams: the stream, its age (frames), target age, slow-D history."""
 
     def __init__(self):
-        self.stream: models.Stream | None = None
+        self.stream: Stream | None = None
         self.age = 0
         self.target = 0
         self.history: list[torch.Tensor] = []                           # detached states (B, D), oldest first
@@ -165,7 +166,7 @@ class Cohort:
 class Cohorts:
     """``cfg.cohorts`` persistent stream batches, advanced round-robin (see the module doc)."""
 
-    def __init__(self, gen: models.Generator, sampler: data.WindowSampler, n_pairs: int, cfg: HorizonConfig,
+    def __init__(self, gen: generators.Generator, sampler: data.WindowSampler, n_pairs: int, cfg: HorizonConfig,
                  seed: int, device: torch.device | str = "cpu"):
         self.gen, self.sampler, self.n_pairs, self.cfg = gen, sampler, n_pairs, cfg
         self.device = torch.device(device)                              # where the streams live (G's device)

@@ -156,7 +156,7 @@ class Discriminators(nn.Module):
         self.joint = joint
 
     def load_feature_stats(self, stats: dict[str, torch.Tensor]) -> None:
-        """Load one set of feature statistics (``models.feature_stats``) into every window/frame D (the
+        """Load one set of feature statistics (``discriminators.feature_stats``) into every window/frame D (the
         slow D of the long-horizon recipe reads other features and gets its own)."""
         for d in (self.frame, self.window, self.joint):
             if d is not None:

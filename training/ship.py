@@ -7,7 +7,7 @@ a model card per model.
 - reads ``RUN_DIR/best.pt`` (the checkpoint chosen on the validation split by ``training.train``) and
   ``RUN_DIR/log.jsonl``;
 - exports it as f32 and as f16 (``training.export``), rolls both out from the same 64 validation
-  references for 200 frames (``models.generate``, same seed) and measures the f16 deviation in units of
+  references for 200 frames (``reference.generate``, same seed) and measures the f16 deviation in units of
   the reference's inter-ocular distance (IOD). When the **maximum** deviation over the whole 200-frame
   roll-out (every reference, frame and point) is below ``--f16-tolerance`` IOD the f16 file ships,
   otherwise the f32 one (:func:`f16_ok`; autoregressive roll-outs amplify rounding, so the tolerance is
@@ -32,13 +32,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from training import data, export, metrics, models
+from training import data, export, metrics, model_config, reference
 
 
 def f16_deviation(f32_path: Path, f16_path: Path, refs: np.ndarray, frames: int = 200, seed: int = 0) -> dict:
     """Mean and max |f16 - f32| point deviation in IOD units over the first 40 and all ``frames`` frames."""
-    a = models.generate(export.load(f32_path), refs, frames, models.NoiseSettings(), seed).reshape(len(refs), frames, 68, 2)
-    b = models.generate(export.load(f16_path), refs, frames, models.NoiseSettings(), seed).reshape(len(refs), frames, 68, 2)
+    a = reference.generate(export.load(f32_path), refs, frames, reference.NoiseSettings(), seed).reshape(len(refs), frames, 68, 2)
+    b = reference.generate(export.load(f16_path), refs, frames, reference.NoiseSettings(), seed).reshape(len(refs), frames, 68, 2)
     iod = metrics.iod(refs.reshape(-1, 68, 2))[:, None, None]
     d = np.linalg.norm(a - b, axis=-1) / iod
     return {"mean_iod_40": float(d[:, :40].mean()), "max_iod_40": float(d[:, :40].max()),
@@ -213,7 +213,7 @@ def compose(base: Path, out: Path, slow: str | None = None, slow_gain: float | N
     time constant ``leak_scale_s`` in seconds, SPEC 9.5). Returns the new file's metadata. Errors name the fix (:class:`ShipError`)."""
     from dataclasses import replace
 
-    from training import slow as slow_mod
+    from training import slow_layer
 
     if not base.is_file():
         raise ShipError(f"compose: base weights {base} not found (pass a shipped .safetensors)")
@@ -236,10 +236,10 @@ def compose(base: Path, out: Path, slow: str | None = None, slow_gain: float | N
     try:
         gen.cfg = replace(gen.cfg, **updates)
         if slow:
-            layer = slow_mod.SlowLayer.load(slow, slow_gain)
+            layer = slow_layer.SlowLayer.load(slow, slow_gain)
             layer.validate(gen.cfg.width)
             gen.set_slow_layer(layer)
-    except (models.ModelConfigError, slow_mod.SlowError) as e:
+    except (model_config.ModelConfigError, slow_layer.SlowError) as e:
         raise ShipError(f"compose: {e}") from e
     try:
         train = json.loads(meta.get("train", "{}"))

@@ -14,7 +14,7 @@ outside); how often it engages is counted, and a good model almost never touches
 - Torch functions (batched, differentiable, used by the generators, training and the fixtures):
   :func:`pose`, :func:`encode`, :func:`identity`, :func:`decode`, :func:`bound`.
 - ``python -m training.state fit`` fits the model and writes ``assets/state/face_model.safetensors``;
-  ``python -m training.state report`` writes ``reports/state/`` (K chosen and why, reconstruction error
+  ``python -m training.state_report`` writes ``reports/state/`` (K chosen and why, reconstruction error
   on the val and test people against the detector's re-extraction noise, the modes figure, the ranges,
   bound engagement on real test streams).
 
@@ -445,22 +445,12 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--modes", type=int, default=DEFAULT_MODES, help="K, the expression modes kept")
     f.add_argument("--max-modes", type=int, default=40, help="modes computed before choosing K")
     f.add_argument("--out", default=str(DEFAULT_PATH), help="output safetensors file")
-    r = sub.add_parser("report", help="write reports/state (K, reconstruction, modes figure, ranges, bounds)")
-    r.add_argument("--data", default="", help="landmark folder (default: ../shared/data)")
-    r.add_argument("--out", default=str(data.ROOT / "reports" / "state"), help="report folder")
-    r.add_argument("--modes", type=int, default=DEFAULT_MODES, help="K of the committed face model")
-    r.add_argument("--model", default="", help="a semantic weights file: adds the noise-diversity table (APD "
-                   "across seeds for default, no and maximal noise)")
     return ap
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if args.cmd == "fit":
-        return _cmd_fit(args)
-    from training import state_report
-
-    return state_report.main(args)
+    return _cmd_fit(args)
 
 
 if __name__ == "__main__":

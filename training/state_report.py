@@ -1,6 +1,6 @@
-"""``python -m training.state report``: the semantic state's report (``reports/state/``).
+"""``python -m training.state_report``: the semantic state's report (``reports/state/``).
 
-What it measures (issue 14, docs/SPEC.md section 9), all on the shared data's person-disjoint splits:
+What it measures (docs/SPEC.md section 9), all on the shared data's person-disjoint splits:
 
 - K: reconstruction error of real val and test frames through encode and decode (each piece relative
   to its first frame: ``decode(encode(x_t; P(x_0)); P(x_0), I(x_0))``), mean and p99 in % of the
@@ -14,7 +14,9 @@ What it measures (issue 14, docs/SPEC.md section 9), all on the shared data's pe
 """
 from __future__ import annotations
 
+import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -180,17 +182,17 @@ def noise_diversity(model_path: Path, refs: np.ndarray, seeds: int = 5, frames: 
     plus the mean bound engagement (steps with the bound engaged, share of frames)."""
     import torch
 
-    from training import export, models
+    from training import export, reference
 
     gen = export.load(model_path)
     out = {}
     for name, kw in NOISE_SETTINGS.items():
-        st = models.NoiseSettings(**kw)
+        st = reference.NoiseSettings(**kw)
         gens, engaged = [], []
         for seed in range(seeds):
-            gens.append(models.generate(gen, refs, frames, st, seed=seed).reshape(len(refs), frames, 68, 2))
+            gens.append(reference.generate(gen, refs, frames, st, seed=seed).reshape(len(refs), frames, 68, 2))
             rng = np.random.default_rng(seed)
-            pairs = [models.make_pair(r, st, rng) for r in refs]
+            pairs = [reference.make_pair(r, st, rng) for r in refs]
             f = torch.from_numpy(np.concatenate([p[0] for p in pairs]))[:, None]
             v = torch.from_numpy(np.concatenate([p[1] for p in pairs]))
             ref = f[0::2, 0].repeat_interleave(2, 0)
@@ -203,7 +205,19 @@ def noise_diversity(model_path: Path, refs: np.ndarray, seeds: int = 5, frames: 
     return out
 
 
-def main(args) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m training.state_report",
+                                 description="write reports/state (K, reconstruction, modes figure, ranges, bounds)")
+    ap.add_argument("--data", default="", help="landmark folder (default: ../shared/data)")
+    ap.add_argument("--out", default=str(data.ROOT / "reports" / "state"), help="report folder")
+    ap.add_argument("--modes", type=int, default=state.DEFAULT_MODES, help="K of the committed face model")
+    ap.add_argument("--model", default="", help="a semantic weights file: adds the noise-diversity table (APD "
+                    "across seeds for default, no and maximal noise)")
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     tr = data.load_pieces(args.data or None, split="train")
@@ -254,7 +268,7 @@ def main(args) -> int:
 def _markdown(r: dict, fm: state.FaceModel) -> str:
     names = list(state.POSE_NAMES) + [f"a{k + 1}" for k in range(fm.modes)]
     L = ["# The semantic state: face model, reconstruction, bounds", "",
-         "Made by `python -m training.state report` (fit: `python -m training.state fit`, the committed",
+         "Made by `python -m training.state_report` (fit: `python -m training.state fit`, the committed",
          "`assets/state/face_model.safetensors`); docs/SPEC.md section 9 defines every quantity.", "",
          f"Fit: train split only, {r['fit'].get('frames')} frames of {r['fit'].get('pieces')} pieces, "
          f"{r['fit'].get('people')} people, plus their mirror images (training flips faces). Errors are",
@@ -323,3 +337,7 @@ def _markdown(r: dict, fm: state.FaceModel) -> str:
         L += ["", "No noise gives APD 0 by construction (both rows are the reference, zero initial velocity, a "
               "deterministic generator); the default and maximal settings must give APD > 0."]
     return "\n".join(L) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())

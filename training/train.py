@@ -23,7 +23,7 @@ measurements that chose them).
 
 Validation (every ``--val-every`` iterations and at the end): ``--val-n`` fixed windows of the val
 split (``data.eval_windows``, normalised from their first frame), one reference frame each, rolled out
-``--val-frames`` frames with the reference inference of SPEC.md section 6 (``models.generate``: augmented
+``--val-frames`` frames with the reference inference of SPEC.md section 6 (``reference.generate``: augmented
 partner, random initial velocity, default noise, fixed seed). Metrics, on the reference frame plus the
 roll-out, generated vs real:
 
@@ -73,11 +73,11 @@ import numpy as np
 import torch
 from scipy import fft as sfft
 
-from training import data, devices, losses, models
+from training import data, devices, discriminators, generators, losses, model_config, reference
 from training import horizon
 from training import state as state_mod
 
-KINDS = models.KINDS
+KINDS = model_config.KINDS
 PRESETS = ("cpu", "paper", "tiny")
 MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes",
               "latent", "latent_hold", "mode_origin", "activity", "leak_scale_s")
@@ -220,8 +220,8 @@ class TrainConfig:
             if self.state != "semantic":
                 raise TrainError("--activity (the activity envelope, SPEC 9.9) needs --state semantic")
             try:
-                models.GenConfig(state="semantic", modes=max(self.modes, 1), **activity_keys(self.activity))
-            except models.ModelConfigError as e:
+                model_config.GenConfig(state="semantic", modes=max(self.modes, 1), **activity_keys(self.activity))
+            except model_config.ModelConfigError as e:
                 raise TrainError(f"--activity {self.activity}: {e}") from e
         if not (0.0 <= self.w_moments <= 1e4) or (self.w_moments and not self.streams):
             raise TrainError(f"--w-moments must be in 0..10000 and needs --streams (the long-horizon path), got "
@@ -266,10 +266,10 @@ class TrainConfig:
         return Path(self.data) if self.data and os.pathsep not in self.data else (self.data or None)
 
 
-def gen_config(cfg: TrainConfig) -> models.GenConfig:
+def gen_config(cfg: TrainConfig) -> model_config.GenConfig:
     """The generator of a run: the ``kind``/``preset`` sizes, ``variant``, pair mixing per ablation."""
     semantic = cfg.state == "semantic"
-    return models.GenConfig.preset(cfg.kind, cfg.preset, variant=cfg.variant,
+    return model_config.GenConfig.preset(cfg.kind, cfg.preset, variant=cfg.variant,
                                    pair_mixing=cfg.loss_config.pair_mixing, basis=0 if semantic else cfg.basis,
                                    state=cfg.state, modes=cfg.modes if semantic else 0,
                                    leak=math.exp(-1.0 / (cfg.leak_s * data.FPS)) if cfg.leak_s else 1.0,
@@ -291,9 +291,9 @@ def activity_keys(text: str) -> dict:
     return {"activity_between": b, "activity_within": w, "activity_tau": tau}
 
 
-def d_config(cfg: TrainConfig) -> models.DConfig:
+def d_config(cfg: TrainConfig) -> discriminators.DConfig:
     """The discriminators of a run: the ``preset`` sizes, single scale for ``no-window-d``."""
-    return models.DConfig.preset(cfg.preset, single_scale=cfg.loss_config.single_scale,
+    return discriminators.DConfig.preset(cfg.preset, single_scale=cfg.loss_config.single_scale,
                                  exhaustive=cfg.d_exhaustive, width=gen_config(cfg).width)
 
 
@@ -303,8 +303,8 @@ def build_discriminators(cfg: TrainConfig) -> losses.Discriminators | None:
     if not lc.adversarial:
         return None
     dc = d_config(cfg)
-    return losses.Discriminators(models.FrameD(dc), models.WindowD(dc),
-                                 models.JointWindowD(dc) if lc.joint else None)
+    return losses.Discriminators(discriminators.FrameD(dc), discriminators.WindowD(dc),
+                                 discriminators.JointWindowD(dc) if lc.joint else None)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -393,8 +393,8 @@ class Validator:
             score = math.inf
         return {"score": score, "fd": fd, "speed_ratio": ratio, "finite": 1.0}
 
-    def __call__(self, gen: models.Generator) -> dict:
-        out = models.generate(gen, self.refs, self.frames + self.long_frames, models.NoiseSettings(), seed=self.seed)
+    def __call__(self, gen: generators.Generator) -> dict:
+        out = reference.generate(gen, self.refs, self.frames + self.long_frames, reference.NoiseSettings(), seed=self.seed)
         seq = np.concatenate([self.refs[:, None], out[:, :self.frames]], 1)
         res = self.score_sequences(seq)
         if self.long_frames:
@@ -422,7 +422,7 @@ def _grow(old: torch.Tensor, new: torch.Tensor, at: int) -> torch.Tensor:
     return out
 
 
-def transfer_generator(gen: models.Generator, old: dict) -> list[str]:
+def transfer_generator(gen: generators.Generator, old: dict) -> list[str]:
     """Load a generator state ``old`` into ``gen``, growing the input layers by the latent columns
     ``gen`` has and ``old`` lacks (SPEC 9.7: the latent follows ``[S, V]`` in every step input); spectral
     norm's right vector gets zeros there too, so the grown generator computes what the old one did.
@@ -453,11 +453,11 @@ def transfer_generator(gen: models.Generator, old: dict) -> list[str]:
     return grown
 
 
-def generator_state_from_weights(gen: models.Generator, path: str) -> dict:
+def generator_state_from_weights(gen: generators.Generator, path: str) -> dict:
     """The state dict of ``gen`` (a training generator: spectral norm, data standardisation) that computes
     what the exported weights file ``path`` computes. The file folds the standardisation and ``W / sigma``
     into its tensors (SPEC 4); its metadata keeps the standardisation (``standardisation_folded``), so the
-    buffers are set from it and the tensors unfolded (:meth:`models.Generator.unfold_io`); each spectral-norm
+    buffers are set from it and the tensors unfolded (:meth:`generators.Generator.unfold_io`); each spectral-norm
     ``original`` takes the unfolded weight, whose largest singular value is 1, so the norm leaves it as it
     is once the power iteration has converged (:func:`settle_spectral_norm`). The face model comes from
     the file. Raises :class:`TrainError` naming the fix when the file is another kind of model."""
@@ -477,7 +477,7 @@ def generator_state_from_weights(gen: models.Generator, path: str) -> dict:
     src = {k: v.clone() for k, v in shipped.state_dict().items()}
     with torch.no_grad():
         if io is None:                                             # trained without standardisation
-            for key in models.IO_BUFFERS:
+            for key in generators.IO_BUFFERS:
                 getattr(gen, key).fill_(0.0 if key == "io_shift" else 1.0)
         elif gen.cfg.semantic:
             d = gen.cfg.width
@@ -487,12 +487,12 @@ def generator_state_from_weights(gen: models.Generator, path: str) -> dict:
             gen.set_io(io["pos_centre"], io["pos_std"], io["vel_std"], io["out_std"])
     try:
         gen.unfold_io(src)
-    except (models.ModelConfigError, KeyError) as e:
+    except (model_config.ModelConfigError, KeyError) as e:
         raise TrainError(f"--init-from {path}: {e}") from e
     state = {}
     for k, v in gen.state_dict().items():
         plain = k.replace(".parametrizations.weight.original", ".weight")
-        if k.split(".")[-1] in models.IO_BUFFERS or ".parametrizations.weight.0._" in k:
+        if k.split(".")[-1] in generators.IO_BUFFERS or ".parametrizations.weight.0._" in k:
             state[k] = v                         # the standardisation set above; power iteration settled later
         elif plain in src:
             state[k] = src[plain]                # without the latent columns it lacks: transfer_generator
@@ -609,13 +609,13 @@ def quiet_head(gen: torch.nn.Module, gain: float) -> None:
         last.bias.zero_()   # default init is uniform +-1/sqrt(M): a constant drift of ~0.05 per frame
 
 
-def standardise(gen: models.Generator, ds: losses.Discriminators | None, pieces, cfg: "TrainConfig") -> dict:
+def standardise(gen: generators.Generator, ds: losses.Discriminators | None, pieces, cfg: "TrainConfig") -> dict:
     """Set G's input/output standardisation and every D's feature standardisation from real training
     windows (512 rows of a sampler with its own seed, so the training batches are not disturbed).
 
     G: positions ``(P - mean) / std`` and velocities ``V / std`` (scalars over all coordinates), head
     output in units of the velocity spread (``delta`` head: the spread of ``P_t - P_0``). D: per-channel
-    mean and per-block spread of ``[P, V, A]`` (``models._Scaled``). Returns the numbers (logged)."""
+    mean and per-block spread of ``[P, V, A]`` (``discriminators._Scaled``). Returns the numbers (logged)."""
     sampler = data.WindowSampler(pieces, horizon=cfg.horizon, observed=(1, cfg.observed_max), augment=True,
                                  seed=cfg.seed + 7919)
     b = sampler.sample(256)
@@ -630,16 +630,16 @@ def standardise(gen: models.Generator, ds: losses.Discriminators | None, pieces,
     gen.set_io(centre, pos_std, vel_std, out_std)
     if gen.cfg.basis:
         # principal directions of the (uncentred) second moment, each scaled by its spread
-        t = target.reshape(-1, models.N_COORDS).double()
+        t = target.reshape(-1, model_config.N_COORDS).double()
         ev, vec = torch.linalg.eigh(t.T @ t / len(t))
         top = torch.argsort(ev, descending=True)[:gen.cfg.basis]
         gen.set_basis(vec[:, top] * ev[top].clamp_min(0).sqrt() / out_std)
     if ds is not None:
-        ds.load_feature_stats(models.feature_stats(losses.features(pos, vel0)))
+        ds.load_feature_stats(discriminators.feature_stats(losses.features(pos, vel0)))
     return gen.io_meta()
 
 
-def _standardise_state(gen: models.Generator, ds, pos, vel0, ref) -> dict:
+def _standardise_state(gen: generators.Generator, ds, pos, vel0, ref) -> dict:
     """Semantic state: per-coordinate statistics of real states ``S`` and velocities ``V`` (the step
     input), of what the head emits (``V``, or ``S_t - S_0`` for the delta head), and of the D features."""
     with torch.no_grad():
@@ -652,7 +652,7 @@ def _standardise_state(gen: models.Generator, ds, pos, vel0, ref) -> dict:
     std = torch.cat([flat_s.std(0), flat_v.std(0)]).clamp_min(1e-6)
     gen.set_io_vectors(shift, std, target.std(0).clamp_min(1e-6))
     if ds is not None:
-        ds.load_feature_stats(models.feature_stats(losses.features(st, sv0)))
+        ds.load_feature_stats(discriminators.feature_stats(losses.features(st, sv0)))
     return gen.io_meta()
 
 
@@ -679,7 +679,7 @@ class Trainer:
             raise TrainError(f"no training pieces in {data.describe_data(cfg.data_dir)}: point --data at a folder of landmark npz "
                              f"(clips.tsv + landmarks/ or *.npz)")
         self.gen_cfg = gen_config(cfg)
-        self.gen = models.build_generator(self.gen_cfg)
+        self.gen = generators.build_generator(self.gen_cfg)
         self.face_note = ""
         if self.gen_cfg.semantic:
             if cfg.face_model:
@@ -691,11 +691,11 @@ class Trainer:
             self.gen.set_face_model(fm)
         self.slow_note = ""
         if cfg.slow:
-            from training import slow as slow_mod
+            from training import slow_layer
             try:
-                layer = slow_mod.SlowLayer.load(cfg.slow, cfg.slow_gain if cfg.slow_gain >= 0 else None)
+                layer = slow_layer.SlowLayer.load(cfg.slow, cfg.slow_gain if cfg.slow_gain >= 0 else None)
                 self.gen.set_slow_layer(layer)
-            except (slow_mod.SlowError, models.ModelConfigError) as e:
+            except (slow_layer.SlowError, model_config.ModelConfigError) as e:
                 raise TrainError(f"--slow {cfg.slow}: {e}") from e
             self.slow_note = f"{cfg.slow} (gain {layer.gain:g}, VAR({layer.order}) over {layer.dims} coordinates)"
         self.ds = build_discriminators(cfg)
@@ -724,20 +724,20 @@ class Trainer:
                               if cfg.augment_d else None)
             with torch.no_grad():                                      # the Ds read S - C: their statistics too
                 r_s, r_v = horizon.real_centred(self.gen, self.real_sampler.sample(128))
-            self.ds.load_feature_stats(models.feature_stats(losses.features(r_s, r_v)))
+            self.ds.load_feature_stats(discriminators.feature_stats(losses.features(r_s, r_v)))
             self.aug_gen = torch.Generator(device=self.device).manual_seed(rs + 99)
             if cfg.slow_d:
                 dc = d_config(cfg)
-                sc = models.DConfig(hidden=dc.hidden, frame_hidden=dc.frame_hidden, scales=(10, 20, 40),
+                sc = discriminators.DConfig(hidden=dc.hidden, frame_hidden=dc.frame_hidden, scales=(10, 20, 40),
                                     width=self.gen_cfg.width)
-                self.ds.slow = models.WindowD(sc)
+                self.ds.slow = discriminators.WindowD(sc)
                 self.slow_sampler = horizon.LaggedSampler(train_pieces, self.hc.slow_frames,
                                                           int(self.hc.max_lag_s * data.FPS), rs + 23,
                                                           by_person=cfg.slow_d_people)
                 b = self.slow_sampler.sample(64)
                 with torch.no_grad():
                     st, _ = horizon.real_centred(self.gen, b)
-                self.ds.slow.load_feature_stats(models.feature_stats(horizon.slow_features(st, self.hc.slow_stride)))
+                self.ds.slow.load_feature_stats(discriminators.feature_stats(horizon.slow_features(st, self.hc.slow_stride)))
             self.moments = horizon.Moments() if cfg.w_moments else None
             if self.moments is not None:                               # real statistics to start from
                 with torch.no_grad():
@@ -1132,8 +1132,8 @@ class Trainer:
                "d_config": asdict(d_config(self.cfg)) if self.ds else None,
                "loss_config": asdict(self.lc), "data_dir": data.describe_data(self.cfg.data_dir),
                "train_pieces": len(self.sampler.pieces),
-               "gen_params": models.count_params(self.gen),
-               "d_params": models.count_params(self.ds) if self.ds else 0,
+               "gen_params": generators.count_params(self.gen),
+               "d_params": generators.count_params(self.ds) if self.ds else 0,
                "torch": torch.__version__, "val_note": self.val_note, "device": str(self.device),
                "init_from": self.init_note,
                "world_size": self.dist.world}
@@ -1148,7 +1148,7 @@ class Trainer:
         budget = cfg.minutes * 60.0
         minutes0 = self.minutes_total
         self._log({"type": "start", "iter": self.iter, "time": time.time(), "resume": cfg.resume,
-                   "gen_params": models.count_params(self.gen), "io": self.gen.io_meta(),
+                   "gen_params": generators.count_params(self.gen), "io": self.gen.io_meta(),
                    "device": str(self.device), "world_size": self.dist.world,
                    **({"init_from": self.init_note} if self.init_note else {})})
         if self.validator is not None and self.iter == 0:
@@ -1559,7 +1559,7 @@ def main(argv=None) -> int:
         if cfg.resume:
             trainer.load_state_dict(load_checkpoint(Path(cfg.out) / "last.pt"))
         summary = trainer.run()
-    except (TrainError, data.DataError, models.ModelConfigError, losses.LossConfigError, devices.DeviceError) as e:
+    except (TrainError, data.DataError, model_config.ModelConfigError, losses.LossConfigError, devices.DeviceError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except Exception as e:  # export errors and friends, with the module's own message
