@@ -28,6 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from training import data, export, models, slow  # noqa: E402
 from training import evaluate as EV  # noqa: E402
+from training import long_report  # noqa: E402
 from training import longeval as LE  # noqa: E402
 from training import state as S  # noqa: E402
 
@@ -94,7 +95,7 @@ def main(argv=None) -> int:
                     m["bound_engaged"] = float(np.mean(v))
     info = {"command": "python scripts/issue27_slow_open_loop.py", "test_data": "the val split (judged people)",
             "frozen_sha256": LE.M.sha256_file(EV.FROZEN_PATH), "cli": "none (PyTorch)", "python": True}
-    LE.write_report(Path(args.out), result, info, None)
+    long_report.write_report(Path(args.out), result, info, None)
     print(f"wrote {args.out}/long.md")
     return 0
 

@@ -23,6 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 from training import export, models  # noqa: E402
 from training import evaluate as EV  # noqa: E402
+from training import long_report  # noqa: E402
 from training import longeval as LE  # noqa: E402
 
 
@@ -55,7 +56,7 @@ def main(argv=None) -> int:
     result = LE.run(rows, real.test, real.val, frozen, st, band_pieces=real.every(), outside_people=real.outside_train())
     info = {"command": "python scripts/issue27_unusual_longeval.py" + (" --full --out " + args.out if args.full else ""), "test_data": "the test split",
             "frozen_sha256": LE.M.sha256_file(EV.FROZEN_PATH), "cli": "none (PyTorch)", "python": True}
-    LE.write_report(Path(args.out), result, info, None)
+    long_report.write_report(Path(args.out), result, info, None)
     print(f"wrote {args.out}/long.md")
     return 0
 

@@ -38,6 +38,7 @@ from typing import Callable
 import numpy as np
 
 from . import metrics as M
+from . import long_report as LR
 from . import longeval as LE
 from . import procedural as P
 
@@ -646,7 +647,7 @@ def write_report(out: Path, result: dict, st: Settings, info: dict) -> None:
     (out / "report.md").write_text("\n".join(L) + "\n")
 
 
-_json_default = LE._json   # numpy scalars and arrays, paths
+_json_default = LR._json   # numpy scalars and arrays, paths
 
 
 # -------------------------------------------------------------------------------------------- plots
@@ -965,7 +966,7 @@ def run_long(args, argv, log) -> int:
             "frozen_sha256": M.sha256_file(FROZEN_PATH), "cli": (str(cli_used.resolve().relative_to(ROOT)) if cli_used and cli_used.resolve().is_relative_to(ROOT)
                     else str(cli_used) if cli_used else "not found"),
             "seconds": time.time() - t_start, "python": bool(args.python)}
-    LE.write_report(Path(args.out), result, info, cli_used)
+    LR.write_report(Path(args.out), result, info, cli_used)
     log(f"wrote {args.out}/long.md in {time.time() - t_start:.0f} s")
     return 0
 

@@ -4,6 +4,7 @@ import pytest
 
 from training import data
 from training import evaluate as EV
+from training import long_report as LR
 from training import longeval as L
 from training import metrics as M
 
@@ -194,9 +195,9 @@ def test_band_spread_of_identical_people_passes_and_of_mixed_people_does_not():
     sm = L.band_spread(mixed, n_splits=400, seed=1)
     assert sm["pass_rate"] == pytest.approx(36 / 70, abs=0.08)
     assert sm["bands"]["shape_0.5_2"][2] > 1.4 and sm["bands"]["shape_0.5_2"][0] < 0.7
-    i, t = L.inside_spread({k: 1.0 for k in sm["bands"]}, sm)
+    i, t = LR.inside_spread({k: 1.0 for k in sm["bands"]}, sm)
     assert (i, t) == (8, 8)
-    assert L.inside_spread({k: 100.0 for k in sm["bands"]}, sm) == (0, 8)
+    assert LR.inside_spread({k: 100.0 for k in sm["bands"]}, sm) == (0, 8)
 
 
 def test_floor_band_metrics_never_puts_a_person_on_both_sides():
