@@ -6,7 +6,7 @@ behind the moments-loss diagnosis in reports/issue27/session4.md F).
 checkpoints-shared/twospeed-s1-snapshots/it001989.pt with ``python -m training.export``), every frame encoded
 into the semantic state relative to its frame 0. Prints the RMS per-frame change per coordinate as a ratio to
 the train people's (pieces > 4 s, each piece weighing the same), its mean over all coordinates (what the training
-log's ``ratio_speed`` reports, ``horizon.Moments``) and the landmark speed ratio (``metrics.speed_stats``, what the
+log's ``ratio_speed`` reports, ``losses.Moments``) and the landmark speed ratio (``metrics.speed_stats``, what the
 evaluation measures).
 """
 from __future__ import annotations

@@ -1,5 +1,6 @@
-"""Long-horizon training (issue 16, ../shared/docs/STATE.md sections 3-4): persistent generator streams,
-the slow window discriminator, augmentation in state space and the EMA generator.
+"""Long-horizon training (../shared/docs/STATE.md sections 3-4): persistent generator streams, the real
+windows the discriminators compare them with, augmentation in state space and the EMA generator (the
+objectives of the recipe, the slow D's features and the moments loss are in ``training.losses``).
 
 - :class:`Cohorts`: ``C`` batches of generator streams carried across iterations. Each iteration one
   cohort advances ``window`` frames WITH gradients (truncated back-propagation: the stream is detached
@@ -12,7 +13,7 @@ the slow window discriminator, augmentation in state space and the EMA generator
   sees is "change since the reference" for real and generated windows alike (a generated window at
   age 60 s is compared with real windows 0-20 s after their reference; real pose change is stationary
   over those lags, STATE.md section 1).
-- :func:`subsample`: the slow D reads ``slow_frames`` (8 s) at ``slow_stride`` (5 fps) = 40 samples,
+- the slow D reads ``slow_frames`` (8 s) at ``slow_stride`` (5 fps) = 40 samples (``losses.slow_features``),
   the band (0.1-2 Hz) where real head motion keeps most of its power.
 - :class:`StateAugment`: differentiable augmentation of real and fake state windows alike (mirror via
   the face model's mode map, small similarity jitter).
@@ -114,21 +115,6 @@ def real_centred(gen: generators.Generator, b: dict) -> tuple[torch.Tensor, torc
     c = gen.face.encode(ref_aug, rp)
     c = torch.cat([c[:, :face_state.POSE], torch.zeros_like(c[:, face_state.POSE:])], -1)
     return st - c[:, None], v0
-
-
-def subsample(x: torch.Tensor, stride: int) -> torch.Tensor:
-    """``(B, T, F)`` -> every ``stride``-th frame counted from the last one (so the newest frame is kept)."""
-    t = x.shape[1]
-    idx = torch.arange(t - 1, -1, -stride, device=x.device).flip(0)
-    return x[:, idx]
-
-
-def slow_features(states: torch.Tensor, stride: int) -> torch.Tensor:
-    """Features of a slow window: the state subsampled, its velocity and acceleration at that rate."""
-    s = subsample(states, stride)
-    v = torch.cat([torch.zeros_like(s[:, :1]), s[:, 1:] - s[:, :-1]], 1)
-    a = torch.cat([torch.zeros_like(v[:, :1]), v[:, 1:] - v[:, :-1]], 1)
-    return torch.cat([s, v, a], -1)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -291,57 +277,6 @@ class EMA:
             pe.mul_(d).add_(p.detach(), alpha=1.0 - d)
         for be, b in zip(self.model.buffers(), gen.buffers()):
             be.copy_(b)
-
-
-class Moments:
-    """Running real statistics per state dimension and the moment-matching loss of G (``--w-moments``):
-
-    ``speed``: RMS of the per-frame state change; ``spread``: RMS over windows of the std over a window's
-    frames (40 frames) and ``slow_spread`` the same over the slow window (8 s). The loss is the mean over
-    dimensions of ``(log gen - log real)^2`` of each, with the real values averaged over iterations
-    (``decay``) so one batch's noise does not steer G. A direct push against the under-dispersion of a GAN
-    on small data (its streams move at 0.5-0.7 of the real speed with modes at 0.2-0.7 of their real
-    spread, reports/training/round2.md); feature matching of Salimans et al. 2016 in spirit."""
-
-    KEYS = ("speed", "spread", "slow_spread")
-
-    def __init__(self, decay: float = 0.98):
-        self.decay = decay
-        self.real: dict[str, torch.Tensor] = {}
-
-    @staticmethod
-    def stats(states: torch.Tensor, slow: torch.Tensor | None) -> dict[str, torch.Tensor]:
-        """Mean squares per dimension (D,) of ``states (B, T, D)`` and ``slow (B, T', D)``."""
-        v = states[:, 1:] - states[:, :-1]
-        out = {"speed": v.pow(2).mean((0, 1)), "spread": states.var(1, unbiased=False).mean(0)}
-        if slow is not None:
-            out["slow_spread"] = slow.var(1, unbiased=False).mean(0)
-        return out
-
-    @torch.no_grad()
-    def update(self, states: torch.Tensor, slow: torch.Tensor | None) -> None:
-        for k, v in self.stats(states, slow).items():
-            old = self.real.get(k)
-            self.real[k] = v.detach().clone() if old is None else self.decay * old + (1 - self.decay) * v.detach()
-
-    def loss(self, states: torch.Tensor, slow: torch.Tensor | None) -> tuple[torch.Tensor, dict]:
-        parts, total = {}, states.new_zeros(())
-        for k, v in self.stats(states, slow).items():
-            if k not in self.real:
-                continue
-            r = (0.5 * (torch.log(v + 1e-12) - torch.log(self.real[k] + 1e-12))).pow(2).mean()   # log RMS ratio^2
-            parts[f"mom_{k}"] = float(r.detach())
-            parts[f"ratio_{k}"] = float(torch.exp(0.5 * (torch.log(v + 1e-12) - torch.log(self.real[k] + 1e-12))).mean().detach())
-            total = total + r
-        return total, parts
-
-
-def r1_penalty(d: torch.nn.Module, feats: torch.Tensor, observed: int) -> torch.Tensor:
-    """R1 (Mescheder et al. 2018): ``mean |grad_x D(x)|^2`` on real features."""
-    x = feats.detach().requires_grad_(True)
-    score = d(x, observed)
-    (g,) = torch.autograd.grad(score.sum(), x, create_graph=True)
-    return g.pow(2).sum(tuple(range(1, g.dim()))).mean()
 
 
 def age_histogram(ages: list[int]) -> dict:

@@ -36,6 +36,17 @@ Ablations (comma list, recorded in the weights metadata):
 - ``no-joint-d``: the joint D is dropped (``w_J`` term absent in both objectives);
 - ``no-pair-g``: the generator runs without pair mixing (``GenConfig.pair_mixing = False``); losses
   unchanged.
+
+Persistent streams (``training.horizon``, ``--streams``): G is scored on a window of its own endless
+streams (``K = 1``: the context frame, then the window), the Ds on lagged real windows against it::
+
+    L_G = sum_D w_D L_G(D)(window) + w_slow L_G(D_slow)(8-s window at 5 fps)
+        + w_bound * excess                           (mean squared excess beyond the bound knees, in margins)
+        + w_moments * L_mom                          (:class:`Moments`: log-RMS ratios of speed and spreads)
+    L_D = sum_D L_D(D) + L_D(D_slow) + r1 * R1(D_W)  (R1 lazily, every ``r1_every`` D steps)
+
+(:func:`stream_generator_loss`, :func:`stream_discriminator_loss`). The slow D reads
+:func:`slow_features` (the state subsampled at 5 fps, its velocity and acceleration at that rate).
 """
 from __future__ import annotations
 
@@ -253,3 +264,133 @@ def generator_loss(out: dict[str, torch.Tensor], real_pos: torch.Tensor, vel0: t
         parts["adv"] = float(adv.detach())
     parts["g"] = float(total.detach())
     return total, parts
+
+
+# --------------------------------------------------------------------------------------------------
+# persistent streams (training.horizon)
+# --------------------------------------------------------------------------------------------------
+def subsample(x: torch.Tensor, stride: int) -> torch.Tensor:
+    """``(B, T, F)`` -> every ``stride``-th frame counted from the last one (so the newest frame is kept)."""
+    t = x.shape[1]
+    idx = torch.arange(t - 1, -1, -stride, device=x.device).flip(0)
+    return x[:, idx]
+
+
+def slow_features(states: torch.Tensor, stride: int) -> torch.Tensor:
+    """Features of a slow window: the state subsampled, its velocity and acceleration at that rate."""
+    s = subsample(states, stride)
+    v = torch.cat([torch.zeros_like(s[:, :1]), s[:, 1:] - s[:, :-1]], 1)
+    a = torch.cat([torch.zeros_like(v[:, :1]), v[:, 1:] - v[:, :-1]], 1)
+    return torch.cat([s, v, a], -1)
+
+
+class Moments:
+    """Running real statistics per state dimension and the moment-matching loss of G (``--w-moments``):
+
+    ``speed``: RMS of the per-frame state change; ``spread``: RMS over windows of the std over a window's
+    frames (40 frames) and ``slow_spread`` the same over the slow window (8 s). The loss is the mean over
+    dimensions of ``(log gen - log real)^2`` of each, with the real values averaged over iterations
+    (``decay``) so one batch's noise does not steer G. It pushes against the under-dispersion of a GAN on
+    small data (measured: streams at 0.5-0.7 of the real speed, modes at 0.2-0.7 of their real spread,
+    ``reports/training/round2.md``); feature matching of Salimans et al. 2016 in spirit."""
+
+    KEYS = ("speed", "spread", "slow_spread")
+
+    def __init__(self, decay: float = 0.98):
+        self.decay = decay
+        self.real: dict[str, torch.Tensor] = {}
+
+    @staticmethod
+    def stats(states: torch.Tensor, slow: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """Mean squares per dimension (D,) of ``states (B, T, D)`` and ``slow (B, T', D)``."""
+        v = states[:, 1:] - states[:, :-1]
+        out = {"speed": v.pow(2).mean((0, 1)), "spread": states.var(1, unbiased=False).mean(0)}
+        if slow is not None:
+            out["slow_spread"] = slow.var(1, unbiased=False).mean(0)
+        return out
+
+    @torch.no_grad()
+    def update(self, states: torch.Tensor, slow: torch.Tensor | None) -> None:
+        for k, v in self.stats(states, slow).items():
+            old = self.real.get(k)
+            self.real[k] = v.detach().clone() if old is None else self.decay * old + (1 - self.decay) * v.detach()
+
+    def loss(self, states: torch.Tensor, slow: torch.Tensor | None) -> tuple[torch.Tensor, dict]:
+        parts, total = {}, states.new_zeros(())
+        for k, v in self.stats(states, slow).items():
+            if k not in self.real:
+                continue
+            r = (0.5 * (torch.log(v + 1e-12) - torch.log(self.real[k] + 1e-12))).pow(2).mean()   # log RMS ratio^2
+            parts[f"mom_{k}"] = float(r.detach())
+            parts[f"ratio_{k}"] = float(torch.exp(0.5 * (torch.log(v + 1e-12) - torch.log(self.real[k] + 1e-12))).mean().detach())
+            total = total + r
+        return total, parts
+
+
+def r1_penalty(d: torch.nn.Module, feats: torch.Tensor, observed: int) -> torch.Tensor:
+    """R1 (Mescheder et al. 2018): ``mean |grad_x D(x)|^2`` on real features."""
+    x = feats.detach().requires_grad_(True)
+    score = d(x, observed)
+    (g,) = torch.autograd.grad(score.sum(), x, create_graph=True)
+    return g.pow(2).sum(tuple(range(1, g.dim()))).mean()
+
+
+def stream_generator_loss(ds: Discriminators, window: torch.Tensor, window_v0: torch.Tensor,
+                          slow: torch.Tensor | None, excess: torch.Tensor, cfg: LossConfig, slow_stride: int,
+                          w_slow: float, w_bound: float, moments: Moments | None = None, w_moments: float = 0.0,
+                          raw: tuple[torch.Tensor, torch.Tensor | None] | None = None
+                          ) -> tuple[torch.Tensor, dict[str, float]]:
+    """The generator objective of the persistent-stream recipe (module doc) for one cohort window.
+
+    ``window (B, 1+W, D)`` / ``window_v0 (B, D)``: the stream window as every D sees it (augmented);
+    ``slow (B, slow_frames, D)`` (augmented) or None while the stream is younger; ``excess``: the window's
+    mean squared excess beyond the bound knees; ``raw``: the un-augmented ``(window, slow)`` that
+    :class:`Moments` compares with real statistics. Returns the scalar loss and the float parts
+    ``g_frame``, ``g_window``, ``g_joint``, ``g_slow``, ``adv``, ``bound_excess``, ``mom_*``, ``ratio_*``, ``g``.
+    """
+    sc = ds.scores(features(window, window_v0), 1)
+    adv = window.new_zeros(())
+    parts: dict[str, float] = {}
+    for name, w in _weights(cfg).items():
+        term = hinge_g(sc[name])
+        adv = adv + w * term
+        parts[f"g_{name}"] = float(term.detach())
+    if slow is not None:
+        term = hinge_g(ds.slow(slow_features(slow, slow_stride), 1))
+        adv = adv + w_slow * term
+        parts["g_slow"] = float(term.detach())
+    parts["adv"] = float(adv.detach())
+    parts["bound_excess"] = float(excess.detach())
+    adv = adv + w_bound * excess
+    if moments is not None:
+        mom, mparts = moments.loss(*raw)
+        parts.update(mparts)
+        adv = adv + w_moments * mom
+    parts["g"] = float(adv.detach())
+    return adv, parts
+
+
+def stream_discriminator_loss(ds: Discriminators, real: torch.Tensor, real_v0: torch.Tensor, fake: torch.Tensor,
+                              fake_v0: torch.Tensor, slow_real: torch.Tensor | None, slow_fake: torch.Tensor | None,
+                              cfg: LossConfig, slow_stride: int, r1: float = 0.0
+                              ) -> tuple[torch.Tensor, dict[str, float]]:
+    """The discriminator objective of the persistent-stream recipe (module doc): lagged real windows
+    ``real (B, 1+W, D)`` against the stream window ``fake`` (detached), both as the Ds see them; the slow D
+    on ``slow_real`` against ``slow_fake`` when the stream has a slow window; ``r1 > 0`` adds ``r1`` times
+    the R1 penalty of the window D on the real windows (the caller passes the lazy weight on the steps it
+    is due). Returns the scalar loss and the parts of :func:`discriminator_loss` plus ``d_slow``,
+    ``real_slow``, ``fake_slow`` and ``r1``."""
+    real_f, fake_f = features(real, real_v0), features(fake, fake_v0)
+    loss, parts = discriminator_loss(ds, real_f, fake_f, 1, cfg)
+    if slow_fake is not None:
+        both = ds.slow(slow_features(torch.cat([slow_real, slow_fake]), slow_stride), 1)
+        n = slow_real.shape[0]
+        term = hinge_d(both[:n], both[n:])
+        loss = loss + term
+        parts.update(d_slow=float(term.detach()), real_slow=float(both[:n].detach().mean()),
+                     fake_slow=float(both[n:].detach().mean()))
+    if r1:
+        pen = r1_penalty(ds.window, real_f, 1)
+        loss = loss + r1 * pen
+        parts["r1"] = float(pen.detach())
+    return loss, parts

@@ -737,8 +737,8 @@ class Trainer:
                 b = self.slow_sampler.sample(64)
                 with torch.no_grad():
                     st, _ = horizon.real_centred(self.gen, b)
-                self.ds.slow.load_feature_stats(discriminators.feature_stats(horizon.slow_features(st, self.hc.slow_stride)))
-            self.moments = horizon.Moments() if cfg.w_moments else None
+                self.ds.slow.load_feature_stats(discriminators.feature_stats(losses.slow_features(st, self.hc.slow_stride)))
+            self.moments = losses.Moments() if cfg.w_moments else None
             if self.moments is not None:                               # real statistics to start from
                 with torch.no_grad():
                     r_s, _ = horizon.real_centred(self.gen, self.real_sampler.sample(128))
@@ -969,7 +969,8 @@ class Trainer:
     def step_persistent(self) -> dict:
         """One long-horizon iteration (training.horizon): a cohort of persistent streams advances a window
         with gradients and G is updated against every D (the window Ds on it, the slow D on its last 8 s);
-        then the Ds are updated on lagged real windows against that window (detached)."""
+        then the Ds are updated on lagged real windows against that window (detached). The objectives:
+        ``losses.stream_generator_loss`` and ``losses.stream_discriminator_loss``."""
         parts: dict = {"skipped_d": 0, "skipped_g": 0, "reloaded": 0}
         bad = False
         ds = self.ds
@@ -979,25 +980,11 @@ class Trainer:
             with torch.no_grad() if warm else contextlib.nullcontext():
                 fake = self.cohorts.advance()
             fs, fv = self._aug(fake["state"], fake["state_vel0"])
-            sc = ds.scores(losses.features(fs, fv), 1)
-            adv = fs.new_zeros(())
-            for name, w in losses._weights(self.lc).items():
-                term = losses.hinge_g(sc[name])
-                adv = adv + w * term
-                parts[f"g_{name}"] = float(term.detach())
-            if fake["slow"] is not None:
-                sl, _ = self._aug(fake["slow"], fake["state_vel0"])
-                term = losses.hinge_g(ds.slow(horizon.slow_features(sl, self.hc.slow_stride), 1))
-                adv = adv + self.cfg.w_slow * term
-                parts["g_slow"] = float(term.detach())
-            parts["adv"] = float(adv.detach())
-            parts["bound_excess"] = float(fake["excess"].detach())
-            adv = adv + self.hc.w_bound * fake["excess"]
-            if self.moments is not None:
-                mom, mparts = self.moments.loss(fake["state"], fake["slow"])
-                parts.update(mparts)
-                adv = adv + self.cfg.w_moments * mom
-            parts["g"] = float(adv.detach())
+            sl = self._aug(fake["slow"], fake["state_vel0"])[0] if fake["slow"] is not None else None
+            adv, gparts = losses.stream_generator_loss(
+                ds, fs, fv, sl, fake["excess"], self.lc, self.hc.slow_stride, self.cfg.w_slow, self.hc.w_bound,
+                self.moments, self.cfg.w_moments, (fake["state"], fake["slow"]))
+            parts.update(gparts)
             parts["engaged"] = fake["engaged"]
             parts["age_s"] = fake["age"] / data.FPS
             parts["d_warmup"] = int(warm)
@@ -1013,32 +1000,22 @@ class Trainer:
         # D: lagged real windows vs the window just generated (detached)
         b = self.real_sampler.sample(self.cfg.batch_pairs)
         with torch.no_grad():
-            rs, rv = horizon.real_centred(self.gen, b)
-            rs_plain = rs
-            rs, rv = self._aug(rs, rv)
+            rs_plain, rv = horizon.real_centred(self.gen, b)
+            rs, rv = self._aug(rs_plain, rv)
             fs, fv = self._aug(fake["state"].detach(), fake["state_vel0"].detach())
-        real_f, fake_f = losses.features(rs, rv), losses.features(fs, fv)
-        loss, dparts = losses.discriminator_loss(ds, real_f, fake_f, 1, self.lc)
+        ss_plain = ss = fsl = None
         if fake["slow"] is not None:
             bs = self.slow_sampler.sample(self.cfg.batch_pairs)
             with torch.no_grad():
-                ss, sv = horizon.real_centred(self.gen, bs)
-                ss_plain = ss
-                ss, _ = self._aug(ss, sv)
+                ss_plain, sv = horizon.real_centred(self.gen, bs)
+                ss, _ = self._aug(ss_plain, sv)
                 fsl, _ = self._aug(fake["slow"].detach(), fake["state_vel0"].detach())
-            both = ds.slow(horizon.slow_features(torch.cat([ss, fsl]), self.hc.slow_stride), 1)
-            n = ss.shape[0]
-            term = losses.hinge_d(both[:n], both[n:])
-            loss = loss + term
-            dparts.update(d_slow=float(term.detach()), real_slow=float(both[:n].detach().mean()),
-                          fake_slow=float(both[n:].detach().mean()))
-        if self.moments is not None:
-            self.moments.update(rs_plain, ss_plain if fake["slow"] is not None else None)
         self.d_count += 1
-        if self.hc.r1 and self.d_count % self.hc.r1_every == 0:
-            pen = horizon.r1_penalty(ds.window, real_f, 1)
-            loss = loss + self.hc.r1 * self.hc.r1_every * pen
-            dparts["r1"] = float(pen.detach())
+        r1_due = self.hc.r1 and self.d_count % self.hc.r1_every == 0
+        loss, dparts = losses.stream_discriminator_loss(ds, rs, rv, fs, fv, ss, fsl, self.lc, self.hc.slow_stride,
+                                                        self.hc.r1 * self.hc.r1_every if r1_due else 0.0)
+        if self.moments is not None:
+            self.moments.update(rs_plain, ss_plain)
         if self._update(loss, list(ds.parameters()), self.opt_d):
             parts.update(dparts)
         else:

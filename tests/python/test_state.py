@@ -420,12 +420,12 @@ def test_init_fresh_d_takes_the_generator_and_builds_the_arms_own_discriminators
 
 
 def test_moment_loss_is_zero_on_real_statistics_and_pushes_towards_them():
-    from training import horizon
+    from training import losses
 
     g = torch.Generator().manual_seed(0)
     real = torch.cumsum(torch.randn(16, 41, 6, generator=g), 1) * 0.01
     slow = torch.cumsum(torch.randn(8, 200, 6, generator=g), 1) * 0.01
-    mom = horizon.Moments(decay=0.0)
+    mom = losses.Moments(decay=0.0)
     mom.update(real, slow)
     loss, parts = mom.loss(real, slow)
     assert float(loss) < 1e-10 and parts["ratio_speed"] == pytest.approx(1.0)
