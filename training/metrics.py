@@ -225,31 +225,32 @@ def frechet_from_stats(mu1, s1, mu2, s2, eps: float = 1e-10) -> float:
     """Stable symmetric Frechet distance between Gaussians, float64.
 
     ``S1h = sqrt(S1 + eps I)`` by eigh; ``M = S1h S2 S1h``;
-    ``FD = |mu1 - mu2|^2 + tr S1 + tr S2 - 2 sum sqrt(eigvalsh(M))`` (negative eigenvalues clipped to 0).
-    Returns NaN when any input is not finite.
+    ``FD = |mu1 - mu2|^2 + tr S1 + tr S2 - 2 sum sqrt(eigvalsh(M))`` (negative eigenvalues clipped to 0,
+    the result clipped at 0). Returns NaN when any input is not finite.
     """
     mu1, mu2 = np.atleast_1d(np.asarray(mu1, np.float64)), np.atleast_1d(np.asarray(mu2, np.float64))
     s1, s2 = np.atleast_2d(np.asarray(s1, np.float64)), np.atleast_2d(np.asarray(s2, np.float64))
     if not all_finite(mu1, mu2, s1, s2):
         return float("nan")
-    d = len(mu1)
-    w, v = np.linalg.eigh(s1 + eps * np.eye(d))
+    w, v = np.linalg.eigh(s1 + eps * np.eye(len(mu1)))
     s1h = (v * np.sqrt(np.clip(w, 0, None))) @ v.T
     m = s1h @ s2 @ s1h
     ev = np.linalg.eigvalsh((m + m.T) / 2)
-    fd = float(np.sum((mu1 - mu2) ** 2) + np.trace(s1) + np.trace(s2) - 2 * np.sum(np.sqrt(np.clip(ev, 0, None))))
+    d = mu1 - mu2
+    fd = float(d @ d + np.trace(s1) + np.trace(s2) - 2 * np.sum(np.sqrt(np.clip(ev, 0, None))))
     return max(fd, 0.0)
 
 
-def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """FD between two sample sets (n1, d) and (n2, d) (``np.cov`` with N-1). Biased by O(d/N): compare
-    only at equal N with N >= 10-20 d. NaN when a set is not finite or has fewer than 2 samples."""
+def frechet_distance(a: np.ndarray, b: np.ndarray, eps: float = 1e-10) -> float:
+    """FD between two sample sets (n1, d) and (n2, d) (``np.cov`` with N-1; ``eps``: see
+    :func:`frechet_from_stats`; the training validation passes 1e-9). Biased by O(d/N): compare only at
+    equal N with N >= 10-20 d. NaN when a set is not finite or has fewer than 2 samples."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1]:
         raise MetricsError(f"frechet_distance needs two (n, d) arrays with equal d, got {a.shape} and {b.shape}")
     if len(a) < 2 or len(b) < 2 or not all_finite(a, b):
         return float("nan")
-    return frechet_from_stats(a.mean(0), np.cov(a, rowvar=False), b.mean(0), np.cov(b, rowvar=False))
+    return frechet_from_stats(a.mean(0), np.cov(a, rowvar=False), b.mean(0), np.cov(b, rowvar=False), eps)
 
 
 def equal_subsample(a: np.ndarray, b: np.ndarray, cap: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
