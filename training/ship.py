@@ -78,9 +78,9 @@ _NEGATED = {"slow_d": "--no-slow-d", "augment_d": "--no-augment-d", "standardise
 def command_line(tc: dict, out: str) -> str:
     """The ``python -m training.train`` command that reproduces a run: every setting of its
     ``train_config`` that differs from the defaults (``TrainConfig``), flags in field order."""
-    from training import train
+    from training import train_config
 
-    defaults = train.TrainConfig.__dataclass_fields__
+    defaults = train_config.TrainConfig.__dataclass_fields__
     parts = ["python -m training.train"]
     for k, f in defaults.items():
         if k in _NOT_FLAGS or k not in tc:
