@@ -6,7 +6,9 @@ import pytest
 
 from training import encoder as E
 from training import evaluate as EV
+from training import ladder as LD
 from training import metrics as M
+from training import tier_c
 
 from test_metrics import faces, random_walk
 
@@ -15,24 +17,24 @@ def test_disturb_level_zero_is_identity_and_levels_act():
     x = random_walk(6, 40, seed=0)
     rng = np.random.default_rng(0)
     for kind, lv in (("amplitude_shrink", 1.0), ("smoothing_sigma", 0.0), ("noise_iod", 0.0), ("shuffle_block", 40)):
-        assert np.allclose(EV.disturb(x, kind, lv, rng), x), kind
-    shrunk = EV.disturb(x, "amplitude_shrink", 0.0, rng)
+        assert np.allclose(LD.disturb(x, kind, lv, rng), x), kind
+    shrunk = LD.disturb(x, "amplitude_shrink", 0.0, rng)
     assert np.allclose(shrunk, x[:, :1].repeat(40, 1))
-    sh = EV.disturb(x, "shuffle_block", 1, rng)
+    sh = LD.disturb(x, "shuffle_block", 1, rng)
     assert np.allclose(np.sort(sh[..., 0], axis=1), np.sort(x[..., 0], axis=1))  # a permutation of frames
     assert not np.allclose(sh, x)
-    sm = EV.disturb(x, "smoothing_sigma", 4.0, rng)
+    sm = LD.disturb(x, "smoothing_sigma", 4.0, rng)
     assert np.abs(np.diff(sm, axis=1)).mean() < np.abs(np.diff(x, axis=1)).mean()
     with pytest.raises(EV.EvaluateError):
-        EV.disturb(x, "nope", 1, rng)
+        LD.disturb(x, "nope", 1, rng)
 
 
 def test_badness():
-    assert EV.badness("ftd_8", 3.0, {}) == 3.0
-    assert EV.badness("speed_ratio", 2.0, {}) == pytest.approx(np.log(2))
-    assert EV.badness("speed_ratio", 0.5, {}) == pytest.approx(np.log(2))
-    assert EV.badness("roll_kurtosis", 5.0, {"roll_kurtosis": {"mean": 12.0}}) == 7.0
-    assert EV.badness("ftd_8", float("nan"), {}) == float("inf")
+    assert LD.badness("ftd_8", 3.0, {}) == 3.0
+    assert LD.badness("speed_ratio", 2.0, {}) == pytest.approx(np.log(2))
+    assert LD.badness("speed_ratio", 0.5, {}) == pytest.approx(np.log(2))
+    assert LD.badness("roll_kurtosis", 5.0, {"roll_kurtosis": {"mean": 12.0}}) == 7.0
+    assert LD.badness("ftd_8", float("nan"), {}) == float("inf")
 
 
 def test_corruptions_keep_shape_and_change_motion():
@@ -160,7 +162,7 @@ def test_ladder_small_subset_rises(shared_data):
 
 def test_rasterise_one_pixel_per_point_by_region():
     f = faces(1, seed=0, jitter=0.0)[0]
-    img = EV.rasterise(f[None, None])
+    img = tier_c.rasterise(f[None, None])
     assert img.shape == (1, 1, 3, 224, 224)
     px = np.floor(f * 224).astype(int)
     for ch, idx in ((0, range(0, 17)), (1, range(17, 48)), (2, range(48, 68))):
@@ -169,14 +171,14 @@ def test_rasterise_one_pixel_per_point_by_region():
             assert img[0, 0, ch, px[i, 1], px[i, 0]] == 1.0
     out = f.copy()
     out[0] = [1.5, -0.2]  # outside the frame: dropped, not wrapped
-    assert EV.rasterise(out[None, None])[0, 0, 0].sum() == img[0, 0, 0].sum() - 1
+    assert tier_c.rasterise(out[None, None])[0, 0, 0].sum() == img[0, 0, 0].sum() - 1
     nan = f.copy()
     nan[5] = np.nan
-    assert np.isfinite(EV.rasterise(nan[None, None])).all()
+    assert np.isfinite(tier_c.rasterise(nan[None, None])).all()
 
 
 def test_tier_c_flag_without_package_names_the_fix(monkeypatch, tmp_path, capsys):
-    monkeypatch.setattr(EV, "inception_path", lambda: None)
+    monkeypatch.setattr(tier_c, "inception_path", lambda: None)
     data_dir = _write_npz_folder(tmp_path / "data")
     rc = EV.main(["--no-encoder", "--tier-c", "--data", str(data_dir), "--out", str(tmp_path / "o")])
     assert rc == 2
