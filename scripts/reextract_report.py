@@ -5,7 +5,7 @@ landmarks: the figure the README quotes ("extraction matches the shared landmark
 
 Clips: one clip from each of N source repositories (in name order) whose reference detection rate is 1.0
 and that last 2-10 s (a deterministic choice; ``--clip NAME`` picks explicitly, repeatable). Each is run through
-``training.data.extract_video`` at the video's own frame rate (``fps=0``, so frames align with the
+``training.extract.extract_video`` at the video's own frame rate (``fps=0``, so frames align with the
 reference) with otherwise default settings (those of the reference extraction). Error per frame: mean
 distance of the 68 points to the reference's, over the reference's inter-ocular distance (outer eye
 corners 36-45), on frames where both have a face. Writes ``reextract.md`` and ``reextract.json``.
@@ -25,7 +25,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from training import data  # noqa: E402
+from training import data, extract  # noqa: E402
 
 
 def pick_clips(data_dir: Path, n: int) -> list[str]:
@@ -46,7 +46,7 @@ def pick_clips(data_dir: Path, n: int) -> list[str]:
 def compare(data_dir: Path, clip: str) -> dict:
     ref = np.load(data_dir / "landmarks" / (clip + ".npz"))
     t0 = time.time()
-    got = data.extract_video(data_dir / "videos" / clip, data.ExtractConfig(fps=0))
+    got = extract.extract_video(data_dir / "videos" / clip, extract.ExtractConfig(fps=0))
     secs = time.time() - t0
     a, b = np.asarray(ref["landmarks"], np.float64), np.asarray(got["landmarks"], np.float64)
     t = min(len(a), len(b))
@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     cmd = "python scripts/reextract_report.py " + " ".join(argv if argv is not None else sys.argv[1:])
     (a.out / "reextract.json").write_text(json.dumps({"command": cmd.strip(), "clips": rows}, indent=1) + "\n")
     L = ["# Re-extraction against the shared reference landmarks", "",
-         f"Command: `{cmd.strip()}`. Each clip's video re-extracted with `training.data.extract_video` "
+         f"Command: `{cmd.strip()}`. Each clip's video re-extracted with `training.extract.extract_video` "
          "(dlib HOG detection on a 320-px copy every 4th frame, 68-point shape predictor; the video's own frame "
          "rate) and compared with `landmarks/<clip>.npz` frame by frame: mean point distance over the "
          "reference's inter-ocular distance (outer eye corners), frames where both found a face.", "",

@@ -1,22 +1,17 @@
-"""The real head-motion dataset: extraction, cleaning, normalisation, splits, windows and statistics.
+"""The real head-motion dataset: cleaning, data folders, splits, training and evaluation windows, statistics.
 
-One file for the whole path from video to training windows (docs/SPEC.md sections 1-3 are the contract):
+The path from video to training windows (docs/SPEC.md sections 1-3 are the contract), by module:
 
-- ``extract``: video -> 68 dlib landmarks per frame, in the npz format of the shared reference
-  (``landmarks`` (T,68,2) float32 pixels with NaN where no face, ``detected`` int8, ``det_score`` float32,
-  ``fps``, ``size`` (w,h), ``repo``, ``path``, ``blob``);
-- ``load_clip`` / ``clean_clip`` / ``load_pieces``: npz -> cleaned 25 fps pieces (short glitches and gaps
-  interpolated, split at discontinuities and long gaps, short pieces dropped) for ANY folder of such npz;
-- ``fit_norm`` / ``normalise`` / ``denormalise``: the one causal, invertible pixel <-> model mapping
-  (SPEC.md section 2);
-- ``derivatives``: velocities and accelerations, THE function used for real and generated sequences;
-- ``flip`` / ``augment`` / ``WindowSampler`` / ``eval_windows``: training pairs and evaluation windows;
-- ``make_splits`` / ``stats``: person-disjoint splits and the per-split statistics report.
+- ``training.extract``: video -> 68 dlib landmarks per frame, in the npz format of the shared reference;
+- here: ``load_clip`` / ``clean_clip`` / ``load_pieces``: npz -> cleaned 25 fps pieces (short glitches and
+  gaps interpolated, split at discontinuities and long gaps, short pieces dropped) for ANY folder of such
+  npz; ``make_splits``: person-disjoint splits; ``WindowSampler`` / ``eval_windows``: training pairs and
+  evaluation windows; ``write_stats``: the per-split statistics report;
+- ``training.landmarks`` (re-exported here): ``fit_norm`` / ``normalise`` / ``denormalise``, the one
+  causal, invertible pixel <-> model mapping (SPEC.md section 2); ``derivatives``, velocities and
+  accelerations, THE function used for real and generated sequences; ``flip`` / ``augment``.
 
 Command line (``python -m training.data -h``): ``extract``, ``clean``, ``split``, ``stats``.
-
-Detected codes (same as the shared reference): 1 detected, 2 tracked from the last detection,
-0 detection ran and failed (box tracked), -1 no face (landmarks NaN).
 """
 from __future__ import annotations
 
@@ -30,9 +25,14 @@ import sys
 import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
+
+from training import extract
+from training.landmarks import (  # noqa: F401  (the model-space conventions, re-exported: data.normalise, ...)
+    FACE_SIZE, FPS, MIRROR, N_POINTS, REGIONS, DataError, NormParams, augment, denormalise, derivatives, fit_norm,
+    flip, normalise)
 
 # --------------------------------------------------------------------------------------------------
 # constants
@@ -45,11 +45,6 @@ DEFAULT_LONG_DIR = Path(os.environ.get("HEADMOTION_DATA_LONG", ROOT.parent / "sh
 ``<repo>/../shared/data-long``. The default data (no ``--data``) is both folders (:func:`data_folders`)."""
 SPLITS_FILE = ROOT / "training" / "splits.json"
 """The committed person-disjoint split of the shared data (``python -m training.data split``)."""
-FPS = 25
-"""Frame rate of every piece, window and model (SPEC.md section 1)."""
-N_POINTS = 68
-FACE_SIZE = 0.45
-"""Default normalised face size (SPEC.md section 2, weights metadata ``norm.face_size``)."""
 SPLIT_NAMES = ("train", "val", "test")
 SPLIT_FRACTIONS = {"train": 0.70, "val": 0.15, "test": 0.15}
 SPLIT_SEED = 0
@@ -62,42 +57,7 @@ FPS_OVERRIDES = {
 }
 """Clips (as named in ``clips.tsv``) whose container frame rate is wrong: clip -> true fps."""
 
-REGIONS: dict[str, np.ndarray] = {
-    "jaw": np.arange(0, 17),
-    "right_brow": np.arange(17, 22),
-    "left_brow": np.arange(22, 27),
-    "nose_bridge": np.arange(27, 31),
-    "nose_base": np.arange(31, 36),
-    "right_eye": np.arange(36, 42),
-    "left_eye": np.arange(42, 48),
-    "outer_lips": np.arange(48, 60),
-    "inner_lips": np.arange(60, 68),
-}
-"""iBUG/dlib 68-point regions ("right" = the subject's right = image left), SPEC.md section 1."""
-
-
-def _mirror_permutation() -> np.ndarray:
-    """Point i of a horizontally flipped face is point ``MIRROR[i]`` of the original (an involution)."""
-    pairs = [(i, 16 - i) for i in range(8)]                       # jaw 0..16, chin 8 fixed
-    pairs += [(17 + i, 26 - i) for i in range(5)]                 # brows 17-21 <-> 26-22
-    pairs += [(31, 35), (32, 34)]                                 # nose base, 33 fixed; bridge fixed
-    pairs += [(36, 45), (37, 44), (38, 43), (39, 42), (40, 47), (41, 46)]  # eyes
-    pairs += [(48, 54), (49, 53), (50, 52), (55, 59), (56, 58)]   # outer lips, 51 and 57 fixed
-    pairs += [(60, 64), (61, 63), (65, 67)]                       # inner lips, 62 and 66 fixed
-    m = np.arange(N_POINTS)
-    for a, b in pairs:
-        m[a], m[b] = b, a
-    return m
-
-
-MIRROR: np.ndarray = _mirror_permutation()
-"""Mirror permutation (68,): a flipped face is ``x -> 1 - x`` then ``new[i] = old[MIRROR[i]]``."""
-
 NPZ_KEYS = ("landmarks", "detected", "det_score", "fps", "size", "repo", "path", "blob")
-
-
-class DataError(ValueError):
-    """Bad data or arguments: the message says what was wrong and how to fix it."""
 
 
 # --------------------------------------------------------------------------------------------------
@@ -555,140 +515,8 @@ def load_pieces(data_dir: str | os.PathLike | None = None, split: str | None = N
 
 
 # --------------------------------------------------------------------------------------------------
-# normalisation (SPEC.md section 2)
-# --------------------------------------------------------------------------------------------------
-@dataclass
-class NormParams:
-    """Constants of the causal normalisation: ``u = 0.5 + (x - cx) * scale`` (same for y with cy)."""
-
-    cx: float
-    cy: float
-    scale: float
-    face_size: float = FACE_SIZE
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-
-def fit_norm(obs_px: np.ndarray, face_size: float = FACE_SIZE) -> NormParams:
-    """Fit the normalisation on the observed frames only.
-
-    obs_px (K, 68, 2) or (68, 2) pixels, K >= 1. Per frame the bounding box of the 68 points gives a centre
-    (bx, by) and size max(w, h); cx, cy = mean centre, s = mean size, scale = face_size / s.
-    """
-    obs = np.asarray(obs_px, dtype=np.float64)
-    if obs.ndim == 2:
-        obs = obs[None]
-    if obs.ndim != 3 or obs.shape[1:] != (N_POINTS, 2) or obs.shape[0] < 1:
-        raise DataError(f"fit_norm needs observed frames of shape (K>=1, 68, 2), got {obs.shape}")
-    if not np.isfinite(obs).all():
-        raise DataError("fit_norm: observed frames contain NaN/inf; clean the clip first (load_pieces)")
-    if not (math.isfinite(face_size) and face_size > 0):
-        raise DataError(f"face_size must be a positive number, got {face_size}")
-    lo, hi = obs.min(axis=1), obs.max(axis=1)            # (K, 2)
-    centre = (lo + hi) / 2.0
-    s = float(np.max(hi - lo, axis=1).mean())
-    if not s > 1e-9:
-        raise DataError("fit_norm: the observed face has zero size (all points equal); check the landmarks")
-    return NormParams(cx=float(centre[:, 0].mean()), cy=float(centre[:, 1].mean()), scale=face_size / s,
-                      face_size=float(face_size))
-
-
-def normalise(seq_px: np.ndarray, params: NormParams) -> np.ndarray:
-    """(..., 68, 2) pixels -> model space: ``0.5 + (p - c) * scale``. float32 out."""
-    seq = np.asarray(seq_px, dtype=np.float64)
-    c = np.array([params.cx, params.cy])
-    return (0.5 + (seq - c) * params.scale).astype(np.float32)
-
-
-def denormalise(seq_norm: np.ndarray, params: NormParams) -> np.ndarray:
-    """(..., 68, 2) model space -> pixels: ``c + (u - 0.5) / scale``. float32 out."""
-    seq = np.asarray(seq_norm, dtype=np.float64)
-    c = np.array([params.cx, params.cy])
-    return (c + (seq - 0.5) / params.scale).astype(np.float32)
-
-
-# --------------------------------------------------------------------------------------------------
-# derivatives (SPEC.md section 3)
-# --------------------------------------------------------------------------------------------------
-def derivatives(pos, vel0):
-    """Velocities and accelerations: THE function for real and generated sequences.
-
-    pos (..., T, 136), vel0 (..., 136) numpy arrays or torch tensors (the same type comes back):
-    ``vel_0 = vel0``, ``vel_t = pos_t - pos_{t-1}``; ``acc_0 = 0``, ``acc_t = vel_t - vel_{t-1}``.
-    """
-    if isinstance(pos, np.ndarray):
-        vel0 = np.asarray(vel0, dtype=pos.dtype)
-        vel = np.concatenate([vel0[..., None, :], pos[..., 1:, :] - pos[..., :-1, :]], axis=-2)
-        acc = np.concatenate([np.zeros_like(vel[..., :1, :]), vel[..., 1:, :] - vel[..., :-1, :]], axis=-2)
-        return vel, acc
-    import torch
-
-    if not isinstance(pos, torch.Tensor):
-        raise DataError(f"derivatives: pos must be a numpy array or a torch tensor, got {type(pos).__name__}")
-    vel0 = torch.as_tensor(vel0, dtype=pos.dtype, device=pos.device)
-    vel = torch.cat([vel0.unsqueeze(-2), pos[..., 1:, :] - pos[..., :-1, :]], dim=-2)
-    acc = torch.cat([torch.zeros_like(vel[..., :1, :]), vel[..., 1:, :] - vel[..., :-1, :]], dim=-2)
-    return vel, acc
-
-
-# --------------------------------------------------------------------------------------------------
 # flip, augmentation, windows
 # --------------------------------------------------------------------------------------------------
-def flip(seq):
-    """Mirror in normalised coordinates: ``x -> 1 - x`` then re-index with :data:`MIRROR`.
-
-    seq (..., 68, 2) or (..., 136), numpy or torch; the same shape and type come back.
-    """
-    flat = seq.shape[-1] == 2 * N_POINTS
-    if not flat and tuple(seq.shape[-2:]) != (N_POINTS, 2):
-        raise DataError(f"flip needs (..., 68, 2) or (..., 136), got {tuple(seq.shape)}")
-    s = seq.reshape(*seq.shape[:-1], N_POINTS, 2) if flat else seq
-    if isinstance(s, np.ndarray):
-        out = s[..., MIRROR, :].copy()
-    else:
-        import torch
-
-        out = s[..., torch.as_tensor(MIRROR, device=s.device), :].clone()
-    out[..., 0] = 1.0 - out[..., 0]
-    return out.reshape(seq.shape) if flat else out
-
-
-def _window_room(seq: np.ndarray, lim: float = 0.99) -> tuple[np.ndarray, np.ndarray]:
-    """Per-axis translation room (lo, hi) that keeps every point of seq (..., 68, 2) in [0, lim]."""
-    pts = seq.reshape(-1, 2)
-    mn, mx = pts.min(axis=0), pts.max(axis=0)
-    return -mn, lim - mx      # allowed offsets: [-mn, lim - mx] (empty where mn < 0 or mx > lim)
-
-
-def augment(seq: np.ndarray, rng: np.random.Generator, rescale: tuple[float, float] = (0.7, 1.0),
-            translate: bool = True, flip_prob: float = 0.5) -> np.ndarray:
-    """One augmentation, constant over the sequence (SUHMO.md section 2). seq (T, 68, 2) normalised.
-
-    1. rescale about (0.5, 0.5) by a factor uniform in ``rescale``;
-    2. mirror (:func:`flip`) with probability ``flip_prob``;
-    3. translate by an offset uniform, per axis, in the room that keeps the whole sequence inside
-       [0, 0.99]^2 (no translation on an axis where the sequence does not fit).
-    Flipping before translating (the brief lists it after) is the same distribution of faces and motions
-    and keeps the [0, 0.99] guarantee (x -> 1 - x would map 0.99 to 0.01 but 0 to 1).
-    """
-    lo, hi = float(rescale[0]), float(rescale[1])
-    if not (0 < lo <= hi) or not (0 <= flip_prob <= 1):
-        raise DataError(f"augment: need 0 < rescale[0] <= rescale[1] and 0 <= flip_prob <= 1, "
-                        f"got rescale={rescale}, flip_prob={flip_prob}")
-    out = np.asarray(seq, dtype=np.float64)
-    f = rng.uniform(lo, hi)
-    out = 0.5 + (out - 0.5) * f
-    if rng.random() < flip_prob:
-        out = flip(out)
-    if translate:
-        rlo, rhi = _window_room(out)
-        u = rng.random(2)
-        off = np.where(rhi >= rlo, rlo + u * (rhi - rlo), 0.0)
-        out = out + off
-    return out.astype(np.float32)
-
-
 class WindowSampler:
     """Random training pairs of windows from cleaned pieces.
 
@@ -781,290 +609,6 @@ def eval_windows(pieces: Sequence[Piece], length: int, n: int, seed: int = 0,
         win[r], vel0[r] = ext[1:], (ext[1] - ext[0]).reshape(-1)
         who[r] = ok[i].person
     return (win, vel0, who.astype(str)) if persons else (win, vel0)
-
-
-# --------------------------------------------------------------------------------------------------
-# extraction: video -> npz (dlib HOG detector + 68-point shape predictor)
-# --------------------------------------------------------------------------------------------------
-VIDEO_EXTS = (".mp4", ".mov", ".webm", ".mpg", ".mpeg", ".avi", ".mkv", ".m4v", ".flv", ".wmv", ".ts")
-
-
-@dataclass
-class ExtractConfig:
-    """Settings of :func:`extract_video` (defaults reproduce the shared reference extraction)."""
-
-    detect_every: int = 4       # run the face detector on every K-th output frame, carry the box between
-    detect_width: int = 320     # the detector sees a grayscale copy resized to this width (up or down)
-    face: str = "largest"       # "largest" face at each detection, or an integer id: faces numbered left to
-                                # right at the first detection, then followed by overlap
-    fps: float = 25.0           # output frame rate (nearest-timestamp resampling); 0 = the video's own rate
-    upsample: int = 0           # detector upsampling passes (0 as the reference; 1 finds smaller faces)
-
-
-def predictor_path() -> Path:
-    """The 68-point model file of ``face-recognition-models`` (found without importing the package, whose
-    ``__init__`` needs ``pkg_resources``)."""
-    import importlib.util
-
-    spec = importlib.util.find_spec("face_recognition_models")
-    if spec is None or not spec.submodule_search_locations:
-        raise DataError("face-recognition-models is not installed; run `bash training/setup.sh` "
-                        "(or pip install face-recognition-models)")
-    f = Path(list(spec.submodule_search_locations)[0]) / "models" / "shape_predictor_68_face_landmarks.dat"
-    if not f.is_file():
-        raise DataError(f"{f} is missing; reinstall face-recognition-models")
-    return f
-
-
-def git_blob_sha1(path: Path) -> str:
-    """The git blob id of a file (``git hash-object``), as stored in the shared npz ``blob`` key."""
-    h = hashlib.sha1()
-    h.update(f"blob {path.stat().st_size}\0".encode())
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def _iou(a, b) -> float:
-    ix = max(0, min(a.right(), b.right()) - max(a.left(), b.left()))
-    iy = max(0, min(a.bottom(), b.bottom()) - max(a.top(), b.top()))
-    inter = ix * iy
-    union = a.area() + b.area() - inter
-    return inter / union if union > 0 else 0.0
-
-
-class _Models:
-    """dlib detector and shape predictor, loaded once per process."""
-
-    _cache: "tuple | None" = None
-
-    @classmethod
-    def get(cls):
-        if cls._cache is None:
-            try:
-                import dlib
-            except ImportError as e:
-                raise DataError("dlib is not installed; run `bash training/setup.sh` (pip install dlib-bin)") from e
-            cls._cache = (dlib, dlib.get_frontal_face_detector(), dlib.shape_predictor(str(predictor_path())))
-        return cls._cache
-
-
-def _frames(path: Path, fps: float):
-    """Yield ``(frame_index, rgb (H, W, 3) uint8)`` resampled to ``fps`` by nearest timestamp (every decoded
-    frame when fps == 0). Also returns the stream rate through the first yielded item ``(-1, rate)``."""
-    import av
-
-    with av.open(str(path)) as container:
-        if not container.streams.video:
-            raise DataError(f"{path}: no video stream")
-        stream = container.streams.video[0]
-        stream.thread_type = "AUTO"
-        rate = float(stream.average_rate or stream.guessed_rate or stream.base_rate or 25)
-        yield -1, rate
-        if fps <= 0:
-            for i, fr in enumerate(container.decode(stream)):
-                yield i, fr.to_ndarray(format="rgb24")
-            return
-        prev = None          # (time, frame)
-        t0 = None
-        k = 0
-        for i, fr in enumerate(container.decode(stream)):
-            t = float(fr.time) if fr.time is not None else i / rate
-            if t0 is None:
-                t0 = t
-            t -= t0
-            while True:
-                target = k / fps
-                if t < target:          # this frame is before the target: keep it as the candidate
-                    break
-                if prev is not None and abs(prev[0] - target) <= abs(t - target):
-                    yield k, prev[1].to_ndarray(format="rgb24")
-                else:
-                    yield k, fr.to_ndarray(format="rgb24")
-                k += 1
-            prev = (t, fr)
-        if prev is not None and k / fps <= prev[0] + 0.5 / rate:   # the last frame still covers a target
-            yield k, prev[1].to_ndarray(format="rgb24")
-
-
-def _check_extract_config(cfg: ExtractConfig) -> int | None:
-    """Validate ``cfg``; returns the face id (None for "largest")."""
-    if cfg.detect_every < 1 or cfg.detect_width < 32 or cfg.upsample < 0:
-        raise DataError(f"need --detect-every >= 1, --detect-width >= 32 and --upsample >= 0, got "
-                        f"{cfg.detect_every}, {cfg.detect_width}, {cfg.upsample}")
-    if not (math.isfinite(cfg.fps) and 0 <= cfg.fps <= 240):
-        raise DataError(f"--fps must be 0 (keep the video's frames) or a rate up to 240, got {cfg.fps}")
-    if cfg.face == "largest":
-        return None
-    try:
-        face_id = int(cfg.face)
-    except ValueError as e:
-        raise DataError(f"--face must be 'largest' or a face number (0 = leftmost), got {cfg.face!r}") from e
-    if face_id < 0:
-        raise DataError(f"--face id must be >= 0, got {face_id}")
-    return face_id
-
-
-def extract_video(path: str | os.PathLike, cfg: ExtractConfig | None = None, progress: bool = False) -> dict:
-    """68 landmarks per frame of one video, as the npz dict of the shared format.
-
-    Every ``detect_every``-th output frame, dlib's HOG frontal face detector runs on a grayscale copy
-    resized to ``detect_width`` px wide; the chosen face's box (mapped back by truncation to integer
-    pixels) is carried to the following frames until the next detection; dlib's 68-point shape predictor
-    runs on the full-resolution grayscale frame in that box. ``detected``: 1 detected, 2 carried, 0 the
-    detection ran and found no (matching) face so the old box was carried, -1 no box yet (landmarks NaN).
-    A decoding error part-way keeps the frames read so far (``error`` in the result says so); a video that
-    cannot be opened raises :class:`DataError`.
-    """
-    from PIL import Image
-
-    cfg = cfg or ExtractConfig()
-    face_id = _check_extract_config(cfg)
-    dlib, detector, predictor = _Models.get()
-    path = Path(path)
-    lms: list[np.ndarray] = []
-    det: list[int] = []
-    scores: list[float] = []
-    size = (0, 0)
-    rate = 0.0
-    box = None
-    error = ""
-    it = _frames(path, cfg.fps)
-    bar = None
-    try:
-        _, rate = next(it)
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(desc=path.name[:30], unit="frame", leave=False)
-        for n, rgb in it:
-            h, w = rgb.shape[:2]
-            size = (w, h)
-            gray_img = Image.fromarray(rgb).convert("L")
-            gray = np.asarray(gray_img)
-            code, score = (2 if box is not None else -1), float("nan")
-            if n % cfg.detect_every == 0:
-                s = cfg.detect_width / w
-                small = np.asarray(gray_img.resize((cfg.detect_width, max(1, int(round(h * s)))), Image.BILINEAR))
-                rects, sc, _ = detector.run(small, cfg.upsample, 0)
-                boxes = [dlib.rectangle(int(r.left() / s), int(r.top() / s), int(r.right() / s), int(r.bottom() / s))
-                         for r in rects]
-                pick = None
-                if boxes:
-                    if face_id is None:
-                        pick = max(range(len(boxes)), key=lambda j: boxes[j].area())
-                    elif box is None:
-                        order = sorted(range(len(boxes)), key=lambda j: boxes[j].left())
-                        pick = order[face_id] if face_id < len(order) else None
-                    else:
-                        j = max(range(len(boxes)), key=lambda j: _iou(boxes[j], box))
-                        pick = j if _iou(boxes[j], box) > 0.2 else None
-                if pick is not None:
-                    box, code, score = boxes[pick], 1, float(sc[pick])
-                elif box is not None:
-                    code = 0
-            if box is not None:
-                shp = predictor(gray, box)
-                lms.append(np.array([(shp.part(i).x, shp.part(i).y) for i in range(N_POINTS)], np.float32))
-            else:
-                lms.append(np.full((N_POINTS, 2), np.nan, np.float32))
-            det.append(code)
-            scores.append(score)
-            if bar is not None:
-                bar.update(1)
-    except DataError:
-        raise
-    except Exception as e:  # av.error.*, OSError ...
-        if not lms:
-            raise DataError(f"{path}: cannot decode ({type(e).__name__}: {e}); convert it with ffmpeg to mp4") from e
-        error = f"decoding stopped after {len(lms)} frames ({type(e).__name__}: {e})"
-    finally:
-        if bar is not None:
-            bar.close()
-    if not lms:
-        raise DataError(f"{path}: no frames decoded; check the file plays (ffprobe) or convert it to mp4")
-    return {
-        "landmarks": np.stack(lms).astype(np.float32),
-        "detected": np.array(det, np.int8),
-        "det_score": np.array(scores, np.float32),
-        "fps": np.float64(cfg.fps if cfg.fps > 0 else rate),
-        "size": np.array(size, np.int64),
-        "error": error,
-    }
-
-
-@dataclass
-class ExtractReport:
-    """What :func:`extract_folder` wrote, flagged and skipped."""
-
-    written: list[str] = field(default_factory=list)
-    failed: dict[str, str] = field(default_factory=dict)          # video -> why it could not be read
-    faceless: dict[str, int] = field(default_factory=dict)        # video -> frames without a face
-    failed_detections: dict[str, int] = field(default_factory=dict)  # video -> detections that found nothing
-    truncated: dict[str, str] = field(default_factory=dict)       # video -> decoding error part-way
-
-    def summary(self) -> str:
-        lines = [f"{len(self.written)} videos extracted, {len(self.failed)} unreadable, "
-                 f"{len(self.faceless)} with frames without a face, {len(self.truncated)} truncated"]
-        lines += [f"  unreadable: {k}: {v}" for k, v in self.failed.items()]
-        lines += [f"  no face in {v} frames: {k}" for k, v in self.faceless.items()]
-        lines += [f"  truncated: {k}: {v}" for k, v in self.truncated.items()]
-        return "\n".join(lines)
-
-
-def find_videos(video_dir: Path) -> list[Path]:
-    """Video files below ``video_dir`` (or the file itself), sorted."""
-    if video_dir.is_file():
-        return [video_dir]
-    if not video_dir.is_dir():
-        raise DataError(f"{video_dir} does not exist; pass a folder of videos or one video file")
-    return sorted(p for p in video_dir.rglob("*") if p.is_file() and p.suffix.lower() in VIDEO_EXTS)
-
-
-def extract_folder(video_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: ExtractConfig | None = None,
-                   videos: Sequence[str | os.PathLike] | None = None, repo: str = "", overwrite: bool = False,
-                   progress: bool = True) -> ExtractReport:
-    """Extract every video below ``video_dir`` (or only ``videos``, paths relative to it) into
-    ``out_dir/<relative path>.npz``. Unreadable videos and faceless frames never abort: they are flagged in
-    the returned report (also written to ``out_dir/extract_report.json``)."""
-    cfg = cfg or ExtractConfig()
-    vdir, odir = Path(video_dir), Path(out_dir)
-    _check_extract_config(cfg)
-    files = [vdir / v for v in videos] if videos is not None else find_videos(vdir)
-    if not files:
-        raise DataError(f"no videos ({', '.join(VIDEO_EXTS)}) found below {vdir}")
-    base = vdir if vdir.is_dir() else vdir.parent
-    rep = ExtractReport()
-    from tqdm import tqdm
-
-    for f in tqdm(files, desc="extract", unit="video", disable=not progress):
-        rel = f.relative_to(base).as_posix() if f.is_relative_to(base) else f.name
-        out = odir / (rel + ".npz")
-        if out.is_file() and not overwrite:
-            rep.written.append(rel)
-            continue
-        try:
-            res = extract_video(f, cfg, progress=progress)
-            blob = git_blob_sha1(f)
-        except (DataError, OSError) as e:
-            rep.failed[rel] = str(e)
-            continue
-        if res["error"]:
-            rep.truncated[rel] = res["error"]
-        nf = int((res["detected"] < 0).sum())
-        if nf:
-            rep.faceless[rel] = nf
-        fd = int((res["detected"] == 0).sum())
-        if fd:
-            rep.failed_detections[rel] = fd
-        out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(out, landmarks=res["landmarks"], detected=res["detected"], det_score=res["det_score"],
-                 fps=res["fps"], size=res["size"], repo=np.str_(repo), path=np.str_(rel), blob=np.str_(blob))
-        rep.written.append(rel)
-    odir.mkdir(parents=True, exist_ok=True)
-    (odir / "extract_report.json").write_text(json.dumps({"config": asdict(cfg), **asdict(rep)}, indent=1) + "\n")
-    return rep
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1223,9 +767,9 @@ def _cmd_clean(args: argparse.Namespace) -> int:
 
 
 def _cmd_extract(args: argparse.Namespace) -> int:
-    cfg = ExtractConfig(detect_every=args.detect_every, detect_width=args.detect_width, face=args.face,
-                        fps=args.fps, upsample=args.upsample)
-    rep = extract_folder(args.video_dir, args.out_dir, cfg, repo=args.repo, overwrite=args.overwrite)
+    cfg = extract.ExtractConfig(detect_every=args.detect_every, detect_width=args.detect_width, face=args.face,
+                                fps=args.fps, upsample=args.upsample)
+    rep = extract.extract_folder(args.video_dir, args.out_dir, cfg, repo=args.repo, overwrite=args.overwrite)
     print(rep.summary())
     print(f"report: {Path(args.out_dir) / 'extract_report.json'}")
     return 1 if rep.failed and not rep.written else 0

@@ -6,7 +6,7 @@ import warnings
 import numpy as np
 import pytest
 
-from training import data
+from training import data, extract
 
 
 def synthetic_face(rng, t=100, cx=120.0, cy=100.0, size=80.0, speed=0.5):
@@ -417,8 +417,8 @@ def test_extraction_matches_shared_reference(shared_data, tmp_path):
     pytest.importorskip("dlib")
     pytest.importorskip("av")
     # the reference was made at each clip's own frame rate: compare like with like (fps=0)
-    cfg = data.ExtractConfig(fps=0)
-    rep = data.extract_folder(shared_data / "videos", tmp_path, cfg, videos=EXTRACT_CLIPS, progress=False)
+    cfg = extract.ExtractConfig(fps=0)
+    rep = extract.extract_folder(shared_data / "videos", tmp_path, cfg, videos=EXTRACT_CLIPS, progress=False)
     assert rep.written == EXTRACT_CLIPS and not rep.failed
     errs = []
     for c in EXTRACT_CLIPS:
@@ -442,7 +442,7 @@ def test_extraction_resamples_and_flags_bad_videos(shared_data, tmp_path):
     (vids / "broken.mp4").write_bytes(b"\x00" * 1000)      # unreadable: flagged, never aborts
     src = shared_data / "videos" / EXTRACT_CLIPS[0]         # 29.97 fps, 61 frames (2.035 s)
     (vids / "radio.mp4").write_bytes(src.read_bytes())
-    rep = data.extract_folder(vids, tmp_path / "out", data.ExtractConfig(fps=25), progress=False)
+    rep = extract.extract_folder(vids, tmp_path / "out", extract.ExtractConfig(fps=25), progress=False)
     assert "broken.mp4" in rep.failed and rep.written == ["radio.mp4"]
     assert json.loads((tmp_path / "out" / "extract_report.json").read_text())["failed"]
     clip = data.load_clip(tmp_path / "out" / "radio.mp4.npz")
@@ -494,9 +494,9 @@ def test_extraction_picks_faces_by_size_or_id(shared_data, tmp_path):
     out.close()
     xs = {}
     for face in ("largest", "0", "1"):
-        r = data.extract_video(path, data.ExtractConfig(face=face, detect_width=640))
+        r = extract.extract_video(path, extract.ExtractConfig(face=face, detect_width=640))
         assert (r["detected"] >= 1).all()
         xs[face] = float(r["landmarks"][..., 0].mean())
     assert xs["largest"] == xs["0"] and xs["0"] < 512 < xs["1"]
     with pytest.raises(data.DataError, match="face"):
-        data.extract_video(path, data.ExtractConfig(face="left"))
+        extract.extract_video(path, extract.ExtractConfig(face="left"))
