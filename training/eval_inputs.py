@@ -179,7 +179,7 @@ def model_row(spec: str, device="cpu") -> Row:
     (the generator on ``device``; inputs and draws stay on the host, outputs come back to it)."""
     name, path, meta = model_spec(spec)
     if meta.get("kind") in ("actor", "hitdvae"):  # the paper's comparison VAEs: training.vae, prior samples
-        from . import vae
+        from . import vae_models as vae
 
         try:
             vmodel = vae.load(path).to(device)

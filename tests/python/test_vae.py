@@ -7,6 +7,7 @@ import torch
 
 from training import data, export, models
 from training import vae as V
+from training import vae_models as VM
 
 
 def tiny(kind, seed=0):
@@ -93,12 +94,12 @@ def test_actor_chunks_continue_from_the_last_frames():
 
 def test_renorm_round_trip_and_identity_on_a_normalised_face():
     x = batch(3, 5).reshape(3, 5, 136)
-    c, s = V.renorm_params(x)
-    assert torch.allclose(V._unapply(V._apply(x, c, s), c, s), x, atol=1e-6)
+    c, s = VM.renorm_params(x)
+    assert torch.allclose(VM._unapply(VM._apply(x, c, s), c, s), x, atol=1e-6)
     win, _ = data.eval_windows([data.Piece("p#0", "p", "p", 0, _pixels(60))], 1, 1, seed=0)
     ref = torch.from_numpy(win.reshape(1, 1, 136))
-    c, s = V.renorm_params(ref)
-    assert torch.allclose(V._apply(ref, c, s), ref, atol=1e-5)
+    c, s = VM.renorm_params(ref)
+    assert torch.allclose(VM._apply(ref, c, s), ref, atol=1e-5)
 
 
 def test_kv_cache_equals_full_recomputation():
