@@ -327,8 +327,8 @@ class ClipEntry:
 def data_folders(data_dir=None) -> list[Path]:
     """The folders a data setting names: ``None`` or ``""`` -> the default data, :data:`DEFAULT_DATA_DIR`
     and :data:`DEFAULT_LONG_DIR` (when it holds a ``clips.tsv``); a string with ``os.pathsep`` (``a:b``) or
-    a list -> each folder; any other path -> that folder alone (``--data ../shared/data`` pins the old
-    single-folder data, as the issue-27 control runs do)."""
+    a list -> each folder; any other path -> that folder alone (``--data ../shared/data`` pins the one shared
+    folder without the long clips)."""
     if data_dir is None or (isinstance(data_dir, str) and not data_dir):
         return [DEFAULT_DATA_DIR] + ([DEFAULT_LONG_DIR] if (DEFAULT_LONG_DIR / "clips.tsv").is_file() else [])
     if isinstance(data_dir, (list, tuple)):

@@ -90,7 +90,7 @@ FIXTURES = [
                 semantic=True, slow=1.5),
     FixtureSpec("transformer-semantic-slow", "suhmo-transformer", 46, {"context": 8}, head_scale=0.01,
                 semantic=True, slow=1.5),
-    # the mode origin (SPEC 9.5, issue 27 item 5): tokens measured from half the row's start coefficients;
+    # the mode origin (SPEC 9.5): tokens measured from half the row's start coefficients;
     # the weights carry it (config key `mode_origin`) and the run uses the model's own (no setting); the
     # log-scale coordinate has its own leak (config key `leak_scale`, SPEC 9.5)
     FixtureSpec("rnn-semantic-origin", "suhmo-rnn", 37, {"leak": 0.9, "leak_scale": 0.8, "mode_origin": 0.5},

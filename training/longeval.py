@@ -531,7 +531,7 @@ def checks(m: dict) -> dict:
     if "band_rule_summary" in m:     # METRICS.md: median over the streams inside the real people's IQR
         bs = m["band_rule_summary"]
         out["bands"] = (bool(bs["pass"]), bs["margin"])
-    else:                            # no per-stream powers (a hand-made metrics dict): the old ratio range
+    else:                            # no per-stream powers (a hand-made metrics dict): the mean ratio range
         bands = [_inside(m.get(k, float("nan")), *BAND_RANGE) for k in BAND_KEYS]
         out["bands"] = (all(p for p, _ in bands), min((mg for _, mg in bands), default=float("nan")))
     for k, key in (("shape_fd", "shape_fd_ratio"), ("residual", "residual_ratio")):

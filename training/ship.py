@@ -15,7 +15,7 @@ a model card per model.
 - writes ``NAME.safetensors`` and ``NAME.md`` (data and split, preset and sizes, iterations, CPU training
   time, validation metrics over training, the f16 check, licence note).
 
-``compose`` (issue 27, the two-rate SUHMo): ships a shipped generator unchanged (its tensors bit for bit)
+``compose`` (the two-rate SUHMo): ships a shipped generator unchanged (its tensors bit for bit)
 with the parts that are not trained with it: the slow layer (``training.slow fit``, SPEC 9.8), the mode
 origin (SPEC 9.5) and the activity envelope (SPEC 9.9) as config keys. Its card is the base card (the
 generator's training is still true) with the sizes line updated and a section on the added parts and
@@ -291,7 +291,7 @@ class ShipError(ValueError):
 
 def compose_main(argv) -> int:
     ap = argparse.ArgumentParser(prog="python -m training.ship compose",
-                                 description="ship a generator unchanged with the two-rate parts (issue 27)")
+                                 description="ship a generator unchanged with the two-rate parts")
     ap.add_argument("base", type=Path, help="the generator's weights file (its card NAME.md beside it)")
     ap.add_argument("name", help="shipped name (writes NAME.safetensors and NAME.md into --assets)")
     ap.add_argument("--assets", type=Path, default=data.ROOT / "assets" / "models")

@@ -20,11 +20,11 @@ from training.prng import domain_keys, latent_normals
 
 
 def check_origins(gen: "Generator", mode_origin: float | None, bound_origin: float) -> tuple[float, float]:
-    """Validate the two origin options of a semantic stream (issue 27 item 5; both 0 = SPEC 9.5 exactly).
+    """Validate the two origin options of a semantic stream (both 0 = SPEC 9.5 exactly).
     ``mode_origin`` None is the model's own (``gen.cfg.mode_origin``, the file's config key; 0 when absent).
 
     - ``mode_origin`` m in [0, 1]: the generator's own mode coordinates are ``a - m a_0`` (``a_0`` the row's
-      start coefficients): 0 = measured from the mean face (as trained, today), 1 = from the row's own start,
+      start coefficients): 0 = measured from the mean face (the default), 1 = from the row's own start,
       so every face enters the generator as if it were the mean face. The frame shows ``a``.
     - ``bound_origin`` b in [0, 1]: the bound's centre is ``C = [S_0 pose, b a_0]`` instead of
       ``[S_0 pose, 0]``, so the mode knees bound ``a - b a_0``.
@@ -34,7 +34,7 @@ def check_origins(gen: "Generator", mode_origin: float | None, bound_origin: flo
     vals = []
     for name, v in (("mode_origin", mode_origin), ("bound_origin", bound_origin)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= float(v) <= 1.0:
-            raise ModelConfigError(f"{name} must be a number in [0, 1] (0 = today's behaviour), got {v!r}")
+            raise ModelConfigError(f"{name} must be a number in [0, 1] (0 = from the mean face, SPEC 9.5), got {v!r}")
         vals.append(float(v))
     if any(vals) and not gen.cfg.semantic:
         raise ModelConfigError("mode_origin / bound_origin need a semantic model (state = \"semantic\"); "
@@ -88,7 +88,7 @@ class Stream:
             a0 = s0[:, face_state.POSE:]
             self.centre = torch.cat([s0[:, :face_state.POSE],
                                      bound_origin * a0 if bound_origin else torch.zeros_like(a0)], -1)
-            # mode origin (issue 27 item 5, off by default): the generator reads and writes the modes
+            # mode origin (off by default): the generator reads and writes the modes
             # relative to this share of the row's own start coefficients; the frame shows origin + token
             self.origin = (torch.cat([torch.zeros_like(s0[:, :face_state.POSE]), mode_origin * a0], -1)
                            if mode_origin else None)

@@ -14,8 +14,8 @@
 
 One iteration = ``--d-steps`` D steps then one G step, each on its own batch (default D:G 1:1; the
 L2-only variant has only the G step). G and the Ds see standardised coordinates (``standardise``:
-statistics of real training windows; folded into the exported weights; ``--no-standardise`` is the
-raw-coordinate behaviour of the first shipped models). Adam betas (0.5, 0.999), gradient-norm clip 1.0 for each network.
+statistics of real training windows; folded into the exported weights; ``--no-standardise`` feeds them
+raw coordinates). Adam betas (0.5, 0.999), gradient-norm clip 1.0 for each network.
 
 Default learning rates: the paper's (G 2e-5, D 1e-5) are tuned for 50k+ iterations at batch 50; our CPU
 budget gives ~2-5k iterations, so the defaults are G 1e-4, D 1e-4 (see the report for the short-run

@@ -290,7 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="initial weight of the LayerNorm that feeds the generator head (0 < gain <= 1, 0 = auto: "
                          "1 with standardisation, 0.005 with --no-standardise); see training.train.quiet_head")
     ap.add_argument("--no-standardise", action="store_true",
-                    help="feed G and the Ds raw coordinates (the behaviour before standardisation; see "
+                    help="feed G and the Ds raw coordinates (no data statistics; see "
                          "training.train.standardise)")
     ap.add_argument("--basis", type=int, default=None,
                     help="the generator head emits this many coefficients of a motion basis (principal "
