@@ -7,7 +7,7 @@ a model card per model.
 - reads ``RUN_DIR/best.pt`` (the checkpoint chosen on the validation split by ``training.train``) and
   ``RUN_DIR/log.jsonl``;
 - exports it as f32 and as f16 (``training.export``), rolls both out from the same 64 validation
-  references for 200 frames (``models.generate``, same seed) and measures the f16 deviation in units of
+  references for 200 frames (``reference.generate``, same seed) and measures the f16 deviation in units of
   the reference's inter-ocular distance (IOD). When the **maximum** deviation over the whole 200-frame
   roll-out (every reference, frame and point) is below ``--f16-tolerance`` IOD the f16 file ships,
   otherwise the f32 one (:func:`f16_ok`; autoregressive roll-outs amplify rounding, so the tolerance is
@@ -15,7 +15,7 @@ a model card per model.
 - writes ``NAME.safetensors`` and ``NAME.md`` (data and split, preset and sizes, iterations, CPU training
   time, validation metrics over training, the f16 check, licence note).
 
-``compose`` (issue 27, the two-rate SUHMo): ships a shipped generator unchanged (its tensors bit for bit)
+``compose`` (the two-rate SUHMo): ships a shipped generator unchanged (its tensors bit for bit)
 with the parts that are not trained with it: the slow layer (``training.slow fit``, SPEC 9.8), the mode
 origin (SPEC 9.5) and the activity envelope (SPEC 9.9) as config keys. Its card is the base card (the
 generator's training is still true) with the sizes line updated and a section on the added parts and
@@ -32,13 +32,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from training import data, export, metrics, models
+from training import data, export, metrics, model_config, reference
 
 
 def f16_deviation(f32_path: Path, f16_path: Path, refs: np.ndarray, frames: int = 200, seed: int = 0) -> dict:
     """Mean and max |f16 - f32| point deviation in IOD units over the first 40 and all ``frames`` frames."""
-    a = models.generate(export.load(f32_path), refs, frames, models.NoiseSettings(), seed).reshape(len(refs), frames, 68, 2)
-    b = models.generate(export.load(f16_path), refs, frames, models.NoiseSettings(), seed).reshape(len(refs), frames, 68, 2)
+    a = reference.generate(export.load(f32_path), refs, frames, reference.NoiseSettings(), seed).reshape(len(refs), frames, 68, 2)
+    b = reference.generate(export.load(f16_path), refs, frames, reference.NoiseSettings(), seed).reshape(len(refs), frames, 68, 2)
     iod = metrics.iod(refs.reshape(-1, 68, 2))[:, None, None]
     d = np.linalg.norm(a - b, axis=-1) / iod
     return {"mean_iod_40": float(d[:, :40].mean()), "max_iod_40": float(d[:, :40].max()),
@@ -78,9 +78,9 @@ _NEGATED = {"slow_d": "--no-slow-d", "augment_d": "--no-augment-d", "standardise
 def command_line(tc: dict, out: str) -> str:
     """The ``python -m training.train`` command that reproduces a run: every setting of its
     ``train_config`` that differs from the defaults (``TrainConfig``), flags in field order."""
-    from training import train
+    from training import train_config
 
-    defaults = train.TrainConfig.__dataclass_fields__
+    defaults = train_config.TrainConfig.__dataclass_fields__
     parts = ["python -m training.train"]
     for k, f in defaults.items():
         if k in _NOT_FLAGS or k not in tc:
@@ -213,7 +213,7 @@ def compose(base: Path, out: Path, slow: str | None = None, slow_gain: float | N
     time constant ``leak_scale_s`` in seconds, SPEC 9.5). Returns the new file's metadata. Errors name the fix (:class:`ShipError`)."""
     from dataclasses import replace
 
-    from training import slow as slow_mod
+    from training import slow_layer
 
     if not base.is_file():
         raise ShipError(f"compose: base weights {base} not found (pass a shipped .safetensors)")
@@ -236,10 +236,10 @@ def compose(base: Path, out: Path, slow: str | None = None, slow_gain: float | N
     try:
         gen.cfg = replace(gen.cfg, **updates)
         if slow:
-            layer = slow_mod.SlowLayer.load(slow, slow_gain)
+            layer = slow_layer.SlowLayer.load(slow, slow_gain)
             layer.validate(gen.cfg.width)
             gen.set_slow_layer(layer)
-    except (models.ModelConfigError, slow_mod.SlowError) as e:
+    except (model_config.ModelConfigError, slow_layer.SlowError) as e:
         raise ShipError(f"compose: {e}") from e
     try:
         train = json.loads(meta.get("train", "{}"))
@@ -291,7 +291,7 @@ class ShipError(ValueError):
 
 def compose_main(argv) -> int:
     ap = argparse.ArgumentParser(prog="python -m training.ship compose",
-                                 description="ship a generator unchanged with the two-rate parts (issue 27)")
+                                 description="ship a generator unchanged with the two-rate parts")
     ap.add_argument("base", type=Path, help="the generator's weights file (its card NAME.md beside it)")
     ap.add_argument("name", help="shipped name (writes NAME.safetensors and NAME.md into --assets)")
     ap.add_argument("--assets", type=Path, default=data.ROOT / "assets" / "models")

@@ -14,25 +14,20 @@
 
 One iteration = ``--d-steps`` D steps then one G step, each on its own batch (default D:G 1:1; the
 L2-only variant has only the G step). G and the Ds see standardised coordinates (``standardise``:
-statistics of real training windows; folded into the exported weights; ``--no-standardise`` is the
-raw-coordinate behaviour of the first shipped models). Adam betas (0.5, 0.999), gradient-norm clip 1.0 for each network.
+statistics of real training windows; folded into the exported weights; ``--no-standardise`` feeds them
+raw coordinates). Adam betas (0.5, 0.999), gradient-norm clip 1.0 for each network.
 
 Default learning rates: the paper's (G 2e-5, D 1e-5) are tuned for 50k+ iterations at batch 50; our CPU
 budget gives ~2-5k iterations, so the defaults are G 1e-4, D 1e-4 (see the report for the short-run
 measurements that chose them).
 
-Validation (every ``--val-every`` iterations and at the end): ``--val-n`` fixed windows of the val
-split (``data.eval_windows``, normalised from their first frame), one reference frame each, rolled out
-``--val-frames`` frames with the reference inference of SPEC.md section 6 (``models.generate``: augmented
-partner, random initial velocity, default noise, fixed seed). Metrics, on the reference frame plus the
-roll-out, generated vs real:
+Validation (every ``--val-every`` iterations and at the end; ``training.validation``): fixed val windows
+rolled out with the reference inference; ``score = fd + |ln speed_ratio|`` selects ``best.pt``.
 
-- ``speed_ratio`` = mean |p_t - p_{t-1}| (over points and frames) of generated / of real (ideal 1);
-- ``fd``: Frechet distance of per-window descriptors (``window_descriptors``: DCT-II coefficients 1..8
-  of the head-centre trajectory, 1..4 of the log face size, per-region log mean / log std of point speed
-  and log mean non-rigid speed), z-scored with the real windows' mean and std;
-- ``score = fd + |ln speed_ratio|`` (lower is better; ``inf`` when the roll-out is not finite) selects
-  ``best.pt``. ``fd_floor`` (logged once): the same FD between two disjoint halves of the real windows.
+The parts of a run live in their own modules: the settings and flags in ``training.train_config``, the
+losses (the classic and the persistent-stream objectives) in ``training.losses``, the persistent streams in
+``training.horizon``, starting from a checkpoint or weights file (``--init-from``) in
+``training.warm_start``; this module holds the loop, the checkpoints, the logs and ``main``.
 
 NaN survival: a step whose loss or gradient norm is not finite is skipped (no optimiser update) and
 counted (``skip`` in the bar, ``nan`` lines in the log); after ``--nan-patience`` consecutive iterations
@@ -56,7 +51,6 @@ export; the checkpoint holds every rank's RNG state, so a resume with the same N
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import copy
 import json
@@ -66,509 +60,26 @@ import random
 import sys
 import time
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
-from scipy import fft as sfft
 
-from training import data, devices, losses, models
-from training import horizon
+from training import data, devices, discriminators, generators, horizon, losses, model_config
 from training import state as state_mod
+from training.train_config import (  # noqa: F401  (TrainConfig, build_parser: the API of this module too)
+    TrainConfig, TrainError, build_discriminators, build_parser, config_from_args, d_config, gen_config,
+    load_checkpoint)
+from training.validation import Validator
+from training.warm_start import init_from, settle_spectral_norm  # noqa: F401
 
-KINDS = models.KINDS
-PRESETS = ("cpu", "paper", "tiny")
-MODEL_KEYS = ("kind", "variant", "ablation", "preset", "horizon", "seed", "data", "basis", "state", "modes",
-              "latent", "latent_hold", "mode_origin", "activity", "leak_scale_s")
-RECIPE_KEYS = ("leak_s", "streams", "stream_mean_s", "slow_d", "augment_d", "ema", "r1", "val_long_s", "w_bound",
-               "d_jitter", "w_moments", "d_warmup", "init_fresh_d", "slow", "slow_gain", "w_slow", "slow_d_people")
-"""Settings a resume keeps from the checkpoint unless the flag is given (``leak_s`` is model-defining)."""
-"""Settings that define a run: fixed at the start, taken from the checkpoint on resume."""
 CKPT_VERSION = 1
-
-
-class TrainError(ValueError):
-    """A training setting or file that cannot work; the message names the fix."""
-
-
-# --------------------------------------------------------------------------------------------------
-# configuration
-# --------------------------------------------------------------------------------------------------
-@dataclass
-class TrainConfig:
-    """Every setting of a run (the CLI flags; see ``build_parser`` for their help)."""
-
-    kind: str = "suhmo-rnn"
-    variant: str = "gan"
-    ablation: str = "none"
-    preset: str = "cpu"
-    data: str = ""                   # "" = the default data: ../shared/data + ../shared/data-long (data.data_folders)
-    seed: int = 0
-    minutes: float = 25.0
-    max_iters: int = 0               # 0 = no limit (the wall-clock budget stops the run)
-    batch_pairs: int = 32
-    horizon: int = 40
-    observed_max: int = 5            # observed frames K uniform in 1..observed_max per batch
-    lr_g: float = 1e-4
-    lr_d: float = 1e-4
-    clip: float = 1.0
-    head_gain: float = 0.0        # initial gain of the LayerNorm before G's head (quiet_head); 0 = auto
-    standardise: bool = True      # data-derived input/output standardisation of G and feature standardisation of D
-    d_steps: int = 1              # discriminator updates per generator update
-    basis: int = 32               # landmark state: G head in a motion basis of this many principal velocity directions (0 = off)
-    state: str = "semantic"       # generator state: semantic (pose + K modes, SPEC 9) or landmarks (136 coordinates)
-    modes: int = state_mod.DEFAULT_MODES   # semantic: expression modes K
-    face_model: str = ""          # semantic: a face model file (training.state fit); "" = fit on this run's train split
-    streams: int = 0              # long horizon: persistent stream cohorts (0 = classic roll-outs from real windows)
-    stream_mean_s: float = 60.0   # long horizon: mean stream age at restart (s)
-    slow_d: bool = True           # long horizon: the slow window D (8 s at 5 fps)
-    augment_d: bool = True        # long horizon: mirror + similarity jitter of real and fake windows before the Ds
-    ema: float = 0.0              # EMA decay of G's weights (0 = off); validated, checkpointed and exported
-    r1: float = 0.0               # R1 penalty weight on real windows (lazy, every 8 D steps; 0 = off)
-    val_long_s: float = 0.0       # validation also scores the windows this many seconds into the roll-out
-    leak_s: float = 0.0           # semantic velocity head: mean-reversion time constant (s) towards the start; 0 = none
-    w_bound: float = 1.0          # long horizon: weight of the loss on the squared excess beyond the bound knees
-    latent: int = 0               # semantic state: latent noise channels at head speed (SPEC 9.7; 0 = none)
-    latent_hold: int = 20         # frames between the latent's knots
-    mode_origin: float = 0.0      # semantic: G reads the modes from this share of the row's start (SPEC 9.5)
-    activity: str = ""            # semantic: activity envelope "BETWEEN,WITHIN,TAU" in the loop (SPEC 9.9); "" = none
-    leak_scale_s: float = 0.0     # semantic velocity head: the log-scale's own mean-reversion time constant (s); 0 = leak_s's
-    d_jitter: float = 1.0         # long horizon: scale of the similarity jitter of the D inputs (0 = mirror only)
-    init_from: str = ""           # start from this checkpoint's networks (G, EMA, Ds; new latent inputs at 0)
-    w_moments: float = 0.0        # long horizon: weight of the G loss matching real speed and spread per state dim
-    d_warmup: int = 0             # long horizon: first iterations that train the Ds alone (G frozen; for --init-from weights)
-    init_optim: bool = False      # --init-from a checkpoint: also take its Adam states (G and D) when they fit
-    init_fresh_d: bool = False    # --init-from a checkpoint: take only G (and its EMA, Adam state); the Ds start fresh
-    slow: str = ""                # semantic: a slow layer file (training.slow fit; SPEC 9.8) added before the bound; "" = none
-    slow_gain: float = -1.0       # the slow layer's amplitude (< 0 = the file's)
-    w_slow: float = 1.0           # long horizon: weight of the slow D's term in G's loss
-    slow_d_people: bool = False   # long horizon: the slow D's real windows drawn with every person weighing the same
-    threads: int = 1
-    device: str = "cpu"           # auto | cpu | cuda (training.devices); the CLI's default is auto
-    out: str = ""
-    resume: bool = False
-    val_every: int = 250
-    val_n: int = 256
-    val_frames: int = 80
-    log_every: int = 10
-    nan_patience: int = 10
-    export: str = ""
-    f16: bool = False
-    d_exhaustive: bool = False
-    progress: bool = True
-
-    def __post_init__(self):
-        if self.kind not in KINDS:
-            raise TrainError(f"unknown --kind {self.kind!r}: use one of {', '.join(KINDS)}")
-        if self.preset not in PRESETS:
-            raise TrainError(f"unknown --preset {self.preset!r}: use one of {', '.join(PRESETS)}")
-        try:
-            lc = losses.LossConfig(variant=self.variant, ablation=self.ablation)
-        except losses.LossConfigError as e:
-            raise TrainError(str(e)) from e
-        self.ablation = losses.ablation_string(lc.ablation)
-        ints = {"batch_pairs": (1, 4096), "horizon": (1, 1000), "observed_max": (1, 50),
-                "threads": (1, 256), "val_every": (1, 10**9), "val_n": (4, 100000),
-                "val_frames": (2, 100000), "log_every": (1, 10**9), "nan_patience": (1, 10**6),
-                "max_iters": (0, 10**9), "d_steps": (1, 100), "basis": (0, 136), "streams": (0, 64)}
-        for name, (lo, hi) in ints.items():
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                raise TrainError(f"--{name.replace('_', '-')} must be an integer in {lo}..{hi}, got {v!r}")
-        for name in ("lr_g", "lr_d", "clip"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= 1e3):
-                raise TrainError(f"--{name.replace('_', '-')} must be a positive finite number, got {v!r}")
-        if not (isinstance(self.minutes, (int, float)) and math.isfinite(self.minutes) and self.minutes > 0):
-            raise TrainError(f"--minutes must be a positive number, got {self.minutes!r}")
-        if self.state not in state_mod.STATE_KINDS:
-            raise TrainError(f"unknown --state {self.state!r}: use one of {', '.join(state_mod.STATE_KINDS)}")
-        if isinstance(self.modes, bool) or not isinstance(self.modes, int) or not 1 <= self.modes <= 100:
-            raise TrainError(f"--modes must be an integer in 1..100, got {self.modes!r}")
-        if self.face_model and not Path(self.face_model).is_file():
-            raise TrainError(f"--face-model {self.face_model} not found: run python -m training.state fit, "
-                             "or drop the flag to fit on the run's train split")
-        if self.streams and (self.state != "semantic" or self.variant == "l2"):
-            raise TrainError("--streams (persistent long-horizon streams) needs --state semantic and an "
-                             "adversarial variant (gan or delta): the L2 loss needs a real continuation")
-        if not (0.0 <= self.ema < 1.0) or not (0.0 <= self.r1 <= 1e3) or not (0.0 <= self.val_long_s <= 3600):
-            raise TrainError(f"need 0 <= --ema < 1, 0 <= --r1 <= 1000 and 0 <= --val-long-s <= 3600, got "
-                             f"{self.ema}, {self.r1}, {self.val_long_s}")
-        if not (0.0 <= self.leak_s <= 600) or (self.leak_s and (self.state != "semantic" or self.variant == "delta")):
-            raise TrainError(f"--leak-s must be in 0..600 s and needs --state semantic with a velocity head "
-                             f"(gan or l2), got {self.leak_s}")
-        ls = self.leak_scale_s
-        if isinstance(ls, bool) or not isinstance(ls, (int, float)) or not 0.0 <= float(ls) <= 600 or (
-                ls and (self.state != "semantic" or self.variant == "delta")):
-            raise TrainError(f"--leak-scale-s must be in 0..600 s and needs --state semantic with a velocity head "
-                             f"(gan or l2), got {ls!r}")
-        if not (0.0 <= self.w_bound <= 1e4):
-            raise TrainError(f"--w-bound must be in 0..10000, got {self.w_bound}")
-        if isinstance(self.latent, bool) or not isinstance(self.latent, int) or not 0 <= self.latent <= 64 \
-                or isinstance(self.latent_hold, bool) or not isinstance(self.latent_hold, int) \
-                or not 1 <= self.latent_hold <= 1000:
-            raise TrainError(f"--latent must be an integer in 0..64 and --latent-hold in 1..1000, got "
-                             f"{self.latent!r}, {self.latent_hold!r}")
-        if self.latent and self.state != "semantic":
-            raise TrainError("--latent (noise at head speed) needs --state semantic")
-        if isinstance(self.mode_origin, bool) or not isinstance(self.mode_origin, (int, float)) \
-                or not 0.0 <= float(self.mode_origin) <= 1.0 or (self.mode_origin and self.state != "semantic"):
-            raise TrainError(f"--mode-origin must be a number in [0, 1] and needs --state semantic, got "
-                             f"{self.mode_origin!r}")
-        if self.activity:
-            if self.state != "semantic":
-                raise TrainError("--activity (the activity envelope, SPEC 9.9) needs --state semantic")
-            try:
-                models.GenConfig(state="semantic", modes=max(self.modes, 1), **activity_keys(self.activity))
-            except models.ModelConfigError as e:
-                raise TrainError(f"--activity {self.activity}: {e}") from e
-        if not (0.0 <= self.w_moments <= 1e4) or (self.w_moments and not self.streams):
-            raise TrainError(f"--w-moments must be in 0..10000 and needs --streams (the long-horizon path), got "
-                             f"{self.w_moments}")
-        if not (0.0 <= self.d_jitter <= 10.0):
-            raise TrainError(f"--d-jitter must be in 0..10 (a scale of the default jitter), got {self.d_jitter}")
-        if self.slow and not Path(self.slow).is_file():
-            raise TrainError(f"--slow {self.slow} not found: run python -m training.slow fit (writes "
-                             "assets/state/slow_layer.safetensors)")
-        if self.slow and self.state != "semantic":
-            raise TrainError("--slow needs the semantic state (--state semantic)")
-        if self.slow_gain > 4.0:
-            raise TrainError(f"--slow-gain must be at most 4 (or < 0 for the file's), got {self.slow_gain}")
-        if self.init_from and not Path(self.init_from).is_file():
-            raise TrainError(f"--init-from {self.init_from} not found: pass a run's last.pt or best.pt, or a "
-                             "shipped weights file (assets/models/NAME.safetensors)")
-        if not (0 <= self.d_warmup <= 100_000) or (self.d_warmup and not self.streams):
-            raise TrainError(f"--d-warmup must be in 0..100000 and needs --streams (the long-horizon path), got "
-                             f"{self.d_warmup}")
-        if not (1.0 <= self.stream_mean_s <= 3600):
-            raise TrainError(f"--stream-mean-s must be in 1..3600 seconds, got {self.stream_mean_s}")
-        if self.state == "semantic" and not self.standardise:
-            raise TrainError("the semantic state needs the data statistics of standardisation: drop "
-                             "--no-standardise or use --state landmarks")
-        if self.basis and not self.standardise and self.state == "landmarks":
-            raise TrainError("--basis needs the data statistics of standardisation: drop --no-standardise "
-                             "or pass --basis 0")
-        if not self.out:
-            self.out = str(data.ROOT / "runs" / f"{self.kind}-{self.variant}-{self.ablation}-{self.preset}-s{self.seed}")
-        if self.export and not self.export.endswith(".safetensors"):
-            raise TrainError(f"--export {self.export!r} must name a .safetensors file")
-        if self.device not in devices.DEVICES:
-            raise TrainError(f"unknown --device {self.device!r}: use one of {', '.join(devices.DEVICES)}")
-
-    @property
-    def loss_config(self) -> losses.LossConfig:
-        return losses.LossConfig(variant=self.variant, ablation=self.ablation)
-
-    @property
-    def data_dir(self) -> Path | None:
-        """The data setting for ``data.load_pieces`` (None = the default folders, both shared ones)."""
-        return Path(self.data) if self.data and os.pathsep not in self.data else (self.data or None)
-
-
-def gen_config(cfg: TrainConfig) -> models.GenConfig:
-    """The generator of a run: the ``kind``/``preset`` sizes, ``variant``, pair mixing per ablation."""
-    semantic = cfg.state == "semantic"
-    return models.GenConfig.preset(cfg.kind, cfg.preset, variant=cfg.variant,
-                                   pair_mixing=cfg.loss_config.pair_mixing, basis=0 if semantic else cfg.basis,
-                                   state=cfg.state, modes=cfg.modes if semantic else 0,
-                                   leak=math.exp(-1.0 / (cfg.leak_s * data.FPS)) if cfg.leak_s else 1.0,
-                                   leak_scale=(math.exp(-1.0 / (cfg.leak_scale_s * data.FPS))
-                                               if cfg.leak_scale_s and semantic else None),
-                                   latent=cfg.latent if semantic else 0, latent_hold=cfg.latent_hold,
-                                   mode_origin=cfg.mode_origin if semantic else 0.0,
-                                   **(activity_keys(cfg.activity) if semantic else {}))
-
-
-def activity_keys(text: str) -> dict:
-    """``"B,W,TAU"`` (``--activity``) -> the GenConfig keys of the activity envelope (SPEC 9.9); "" -> {}."""
-    if not text:
-        return {}
-    try:
-        b, w, tau = (float(x) for x in str(text).split(","))
-    except ValueError as e:
-        raise TrainError(f"--activity must be BETWEEN,WITHIN,TAU (three numbers, e.g. 0.6,0.8,1), got {text!r}") from e
-    return {"activity_between": b, "activity_within": w, "activity_tau": tau}
-
-
-def d_config(cfg: TrainConfig) -> models.DConfig:
-    """The discriminators of a run: the ``preset`` sizes, single scale for ``no-window-d``."""
-    return models.DConfig.preset(cfg.preset, single_scale=cfg.loss_config.single_scale,
-                                 exhaustive=cfg.d_exhaustive, width=gen_config(cfg).width)
-
-
-def build_discriminators(cfg: TrainConfig) -> losses.Discriminators | None:
-    """Frame D, marginal window D and (unless ``no-joint-d``) joint window D; None for ``l2``."""
-    lc = cfg.loss_config
-    if not lc.adversarial:
-        return None
-    dc = d_config(cfg)
-    return losses.Discriminators(models.FrameD(dc), models.WindowD(dc),
-                                 models.JointWindowD(dc) if lc.joint else None)
-
-
-# --------------------------------------------------------------------------------------------------
-# validation metrics (numpy)
-# --------------------------------------------------------------------------------------------------
-REGION_SLICES = {"jaw": slice(0, 17), "brows": slice(17, 27), "nose": slice(27, 36),
-                 "eyes": slice(36, 48), "mouth": slice(48, 68)}
-_EPS = 1e-5
-
-
-def window_descriptors(seq: np.ndarray) -> np.ndarray:
-    """Per-window motion descriptors: ``seq (N, T, 136 or 68x2)`` normalised -> ``(N, 35)`` float64.
-
-    - head centre ``c_t`` (mean of the 68 points) minus its window mean, orthonormal DCT-II along time,
-      coefficients 1..8 of x and y (16);
-    - ``log(size_t / mean size)`` (bounding-box ``max(w, h)``), DCT coefficients 1..4 (4);
-    - per region (jaw, brows, nose, eyes, mouth) of point speed ``|p_t - p_{t-1}|``: ``log(mean + eps)``,
-      ``log(std over time of the region mean + eps)``, and the log mean of the non-rigid speed (point
-      velocity minus the mean velocity of all 68 points) (15). ``eps = 1e-5``.
-    """
-    x = np.asarray(seq, dtype=np.float64)
-    n, t = x.shape[:2]
-    x = x.reshape(n, t, 68, 2)
-    kc = min(8, t - 1)
-    c = x.mean(2)
-    c = c - c.mean(1, keepdims=True)
-    dc = sfft.dct(c, type=2, norm="ortho", axis=1)[:, 1:1 + kc].reshape(n, -1)
-    dc = np.pad(dc, ((0, 0), (0, 16 - dc.shape[1])))
-    size = np.maximum(np.ptp(x[..., 0], axis=2), np.ptp(x[..., 1], axis=2))
-    ls = np.log(np.maximum(size, 1e-9))
-    ls = ls - ls.mean(1, keepdims=True)
-    ks = min(4, t - 1)
-    ds = sfft.dct(ls, type=2, norm="ortho", axis=1)[:, 1:1 + ks]
-    ds = np.pad(ds, ((0, 0), (0, 4 - ds.shape[1])))
-    v = np.diff(x, axis=1)                                   # (N, T-1, 68, 2)
-    sp = np.linalg.norm(v, axis=-1)                          # (N, T-1, 68)
-    nr = np.linalg.norm(v - v.mean(2, keepdims=True), axis=-1)
-    reg = []
-    for sl in REGION_SLICES.values():
-        r = sp[:, :, sl].mean(2)                             # (N, T-1)
-        reg += [np.log(r.mean(1) + _EPS), np.log(r.std(1) + _EPS), np.log(nr[:, :, sl].mean((1, 2)) + _EPS)]
-    return np.concatenate([dc, ds, np.stack(reg, 1)], 1)
-
-
-def frechet(a: np.ndarray, b: np.ndarray, eps: float = 1e-9) -> float:
-    """Frechet distance between the Gaussians fitted to rows of ``a (N, d)`` and ``b (M, d)`` (float64,
-    symmetric stable form: ``|mu_a - mu_b|^2 + tr Sa + tr Sb - 2 sum sqrt(eig(Sa^1/2 Sb Sa^1/2))``)."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    mu = a.mean(0) - b.mean(0)
-    sa, sb = np.atleast_2d(np.cov(a, rowvar=False)), np.atleast_2d(np.cov(b, rowvar=False))
-    w, q = np.linalg.eigh(sa + eps * np.eye(len(sa)))
-    half = (q * np.sqrt(np.maximum(w, 0.0))) @ q.T
-    m = half @ sb @ half
-    tr = np.sqrt(np.maximum(np.linalg.eigvalsh((m + m.T) / 2), 0.0)).sum()
-    return float(mu @ mu + np.trace(sa) + np.trace(sb) - 2.0 * tr)
-
-
-class Validator:
-    """The fixed validation set of a run and its score (see the module doc)."""
-
-    def __init__(self, pieces, n: int, frames: int, seed: int, long_frames: int = 0):
-        self.long_frames = int(long_frames)
-        win, _ = data.eval_windows(pieces, length=frames + 1, n=n, seed=seed + 1000)
-        self.real = win.reshape(n, frames + 1, 136)                # (N, 1+frames, 136)
-        self.refs = self.real[:, 0]
-        self.frames, self.seed = frames, seed + 2000
-        d = window_descriptors(self.real)
-        self.mu, self.sd = d.mean(0), d.std(0) + 1e-6
-        self.real_desc = (d - self.mu) / self.sd
-        self.real_speed = float(np.abs(np.diff(self.real.reshape(n, frames + 1, 68, 2), axis=1)).sum(-1).mean())
-        h = n // 2
-        self.fd_floor = frechet(self.real_desc[:h], self.real_desc[h:2 * h])
-
-    def score_sequences(self, gen_seq: np.ndarray) -> dict:
-        """``gen_seq (N, 1+frames, 136)`` -> ``{score, fd, speed_ratio, finite}``."""
-        n = gen_seq.shape[0]
-        if not np.isfinite(gen_seq).all():
-            return {"score": math.inf, "fd": math.inf, "speed_ratio": math.nan, "finite": 0.0}
-        g = gen_seq.reshape(n, -1, 68, 2)
-        speed = float(np.abs(np.diff(g, axis=1)).sum(-1).mean())
-        ratio = speed / max(self.real_speed, 1e-12)
-        desc = (window_descriptors(gen_seq) - self.mu) / self.sd
-        fd = frechet(desc, self.real_desc)
-        score = fd + abs(math.log(max(ratio, 1e-12)))
-        if not math.isfinite(score):
-            score = math.inf
-        return {"score": score, "fd": fd, "speed_ratio": ratio, "finite": 1.0}
-
-    def __call__(self, gen: models.Generator) -> dict:
-        out = models.generate(gen, self.refs, self.frames + self.long_frames, models.NoiseSettings(), seed=self.seed)
-        seq = np.concatenate([self.refs[:, None], out[:, :self.frames]], 1)
-        res = self.score_sequences(seq)
-        if self.long_frames:
-            # the same scores on the windows long_frames into the stream (drift, growth, slowing down)
-            late = self.score_sequences(out[:, self.long_frames - 1:])
-            res.update({f"late_{k}": v for k, v in late.items()})
-            res["score"] = res["score"] + late["score"]
-        return res
 
 
 # --------------------------------------------------------------------------------------------------
 # the trainer
 # --------------------------------------------------------------------------------------------------
-def _grow(old: torch.Tensor, new: torch.Tensor, at: int) -> torch.Tensor:
-    """``old`` weights into the shape of ``new``: the columns from ``at`` on move right by the width
-    difference and the inserted columns are zero (a new input the old network never read)."""
-    if old.shape == new.shape:
-        return old
-    if old.dim() != 2 or new.dim() != 2 or old.shape[0] != new.shape[0] or new.shape[1] < old.shape[1]:
-        raise TrainError(f"cannot grow a {tuple(old.shape)} weight into {tuple(new.shape)}")
-    extra = new.shape[1] - old.shape[1]
-    out = torch.zeros_like(new)
-    out[:, :at] = old[:, :at]
-    out[:, at + extra:] = old[:, at:]
-    return out
-
-
-def transfer_generator(gen: models.Generator, old: dict) -> list[str]:
-    """Load a generator state ``old`` into ``gen``, growing the input layers by the latent columns
-    ``gen`` has and ``old`` lacks (SPEC 9.7: the latent follows ``[S, V]`` in every step input); spectral
-    norm's right vector gets zeros there too, so the grown generator computes what the old one did.
-    Returns the names that were grown."""
-    cfg = gen.cfg
-    new = gen.state_dict()
-    inserts = {"lstm.weight_ih": 2 * cfg.width, "embed.weight": 2 * cfg.width,
-               "out.fc1.parametrizations.weight.original": cfg.hidden + 2 * cfg.width,
-               "out.fc1.weight": cfg.hidden + 2 * cfg.width}
-    state, grown = {}, []
-    for k, v in new.items():
-        if k not in old:
-            raise TrainError(f"--init-from: the checkpoint has no {k}: it is another kind of model")
-        o = old[k]
-        if o.shape != v.shape:
-            sn_v = k.replace(".parametrizations.weight.0._v", ".parametrizations.weight.original")
-            if k in inserts:
-                o = _grow(o, v, inserts[k])
-                grown.append(k)
-            elif k.endswith("._v") and sn_v in inserts:
-                # spectral norm's right singular vector: zero on the new columns keeps sigma's estimate
-                o = _grow(o[None], v[None], inserts[sn_v])[0]
-            else:
-                raise TrainError(f"--init-from: {k} is {tuple(o.shape)} there, {tuple(v.shape)} here: "
-                                 "only latent input columns can be added")
-        state[k] = o
-    gen.load_state_dict(state)
-    return grown
-
-
-def generator_state_from_weights(gen: models.Generator, path: str) -> dict:
-    """The state dict of ``gen`` (a training generator: spectral norm, data standardisation) that computes
-    what the exported weights file ``path`` computes. The file folds the standardisation and ``W / sigma``
-    into its tensors (SPEC 4); its metadata keeps the standardisation (``standardisation_folded``), so the
-    buffers are set from it and the tensors unfolded (:meth:`models.Generator.unfold_io`); each spectral-norm
-    ``original`` takes the unfolded weight, whose largest singular value is 1, so the norm leaves it as it
-    is once the power iteration has converged (:func:`settle_spectral_norm`). The face model comes from
-    the file. Raises :class:`TrainError` naming the fix when the file is another kind of model."""
-    from training import export
-    try:
-        shipped, meta = export.load_with_meta(path)
-    except export.ExportError as e:
-        raise TrainError(f"--init-from: {e}") from e
-    if shipped.cfg.kind != gen.cfg.kind or shipped.cfg.output != gen.cfg.output or shipped.cfg.state != gen.cfg.state:
-        raise TrainError(f"--init-from {path}: a {shipped.cfg.kind} ({shipped.cfg.output}, {shipped.cfg.state} "
-                         f"state) file, the run trains a {gen.cfg.kind} ({gen.cfg.output}, {gen.cfg.state}): pass "
-                         "the matching --kind/--variant/--state")
-    try:
-        io = json.loads(meta.get("train", "{}")).get("standardisation_folded")
-    except json.JSONDecodeError:
-        io = None
-    src = {k: v.clone() for k, v in shipped.state_dict().items()}
-    with torch.no_grad():
-        if io is None:                                             # trained without standardisation
-            for key in models.IO_BUFFERS:
-                getattr(gen, key).fill_(0.0 if key == "io_shift" else 1.0)
-        elif gen.cfg.semantic:
-            d = gen.cfg.width
-            gen.set_io_vectors(torch.tensor(io["shift"] + [0.0] * d), torch.tensor(io["state_std"] + io["vel_std"]),
-                               torch.tensor(io["out_std"]))
-        else:
-            gen.set_io(io["pos_centre"], io["pos_std"], io["vel_std"], io["out_std"])
-    try:
-        gen.unfold_io(src)
-    except (models.ModelConfigError, KeyError) as e:
-        raise TrainError(f"--init-from {path}: {e}") from e
-    state = {}
-    for k, v in gen.state_dict().items():
-        plain = k.replace(".parametrizations.weight.original", ".weight")
-        if k.split(".")[-1] in models.IO_BUFFERS or ".parametrizations.weight.0._" in k:
-            state[k] = v                         # the standardisation set above; power iteration settled later
-        elif plain in src:
-            state[k] = src[plain]                # without the latent columns it lacks: transfer_generator
-        else:
-            raise TrainError(f"--init-from {path}: the file has no tensor for {k}: it was made with other sizes "
-                             "(--preset) or another recipe")
-    return state
-
-
-def settle_spectral_norm(gen: torch.nn.Module, iterations: int = 50) -> None:
-    """Run the spectral-norm power iteration of every parametrised weight until its vectors converge."""
-    was = gen.training
-    gen.train()
-    with torch.no_grad():
-        for m in gen.modules():
-            if torch.nn.utils.parametrize.is_parametrized(m, "weight"):
-                for _ in range(iterations):
-                    m.weight
-    gen.train(was)
-
-
-def init_from(trainer: "Trainer", path: str) -> str:
-    """Start ``trainer`` from the networks of checkpoint ``path`` (``--init-from``): a run's checkpoint
-    (G, its EMA and the Ds), or a shipped weights file (G and its EMA; the Ds start fresh, see
-    ``--d-warmup``)."""
-    if path.endswith(".safetensors"):
-        nets = [trainer.gen] + ([trainer.ema.model] if trainer.ema is not None else [])
-        grown = []
-        for net in nets:
-            state = generator_state_from_weights(net, path)
-            grown = transfer_generator(net, state)
-            settle_spectral_norm(net)
-        note = f"generator from the weights file {path} (the discriminators fresh)"
-        return note + (f", latent columns added to {', '.join(grown)}" if grown else "")
-    ck = load_checkpoint(Path(path))
-    grown = transfer_generator(trainer.gen, ck["gen"])
-    if trainer.ema is not None:
-        transfer_generator(trainer.ema.model, ck.get("gen_ema", ck["gen"]))
-        trainer.ema.n = int(ck.get("ema_n", 0))
-    fresh_d = trainer.cfg.init_fresh_d
-    if trainer.ds is not None and ck.get("d") and not fresh_d:
-        try:
-            trainer.ds.load_state_dict(ck["d"])
-        except RuntimeError as e:
-            raise TrainError(f"--init-from: the discriminators do not match ({e}); use the same recipe") from e
-    note = f"{'the generator' if fresh_d else 'networks'} from {path} (iteration {ck.get('iter')})"
-    if fresh_d:
-        note += " (the discriminators fresh)"
-    if trainer.cfg.init_optim:
-        note += ", " + _init_optimisers(trainer, ck, grown)
-    return note + (f", latent columns added to {', '.join(grown)}" if grown else "")
-
-
-def _init_optimisers(trainer: "Trainer", ck: dict, grown) -> str:
-    """``--init-optim``: the Adam states of checkpoint ``ck`` (a branching point such as
-    ``checkpoints-shared/rnn-warmup.pt``: G, D, EMA and optimisers after a D warm-up), so every arm branched
-    from it continues the same optimiser moments. A network whose parameters changed shape (grown latent
-    columns, another recipe's Ds) keeps a fresh optimiser; the note says which were taken."""
-    taken = []
-    opt = ck.get("opt") or {}
-    pairs = [("g", trainer.opt_g, not grown), ("d", trainer.opt_d,
-                                              trainer.ds is not None and bool(ck.get("d")) and not trainer.cfg.init_fresh_d)]
-    for name, o, fits in pairs:
-        if o is None or not fits or not opt.get(name):
-            continue
-        try:
-            o.load_state_dict(opt[name])
-        except (ValueError, RuntimeError, KeyError):
-            continue
-        taken.append(name.upper())
-    for o, lr in ((trainer.opt_g, trainer.cfg.lr_g), (trainer.opt_d, trainer.cfg.lr_d)):
-        for g in (o.param_groups if o is not None else []):
-            g["lr"] = lr     # the learning rates are this run's, not the checkpoint's
-    return f"optimiser states of {', '.join(taken) or 'none'} taken"
-
-
 def _finite_module(m: torch.nn.Module | None) -> bool:
     if m is None:
         return True
@@ -609,13 +120,13 @@ def quiet_head(gen: torch.nn.Module, gain: float) -> None:
         last.bias.zero_()   # default init is uniform +-1/sqrt(M): a constant drift of ~0.05 per frame
 
 
-def standardise(gen: models.Generator, ds: losses.Discriminators | None, pieces, cfg: "TrainConfig") -> dict:
+def standardise(gen: generators.Generator, ds: losses.Discriminators | None, pieces, cfg: "TrainConfig") -> dict:
     """Set G's input/output standardisation and every D's feature standardisation from real training
     windows (512 rows of a sampler with its own seed, so the training batches are not disturbed).
 
     G: positions ``(P - mean) / std`` and velocities ``V / std`` (scalars over all coordinates), head
     output in units of the velocity spread (``delta`` head: the spread of ``P_t - P_0``). D: per-channel
-    mean and per-block spread of ``[P, V, A]`` (``models._Scaled``). Returns the numbers (logged)."""
+    mean and per-block spread of ``[P, V, A]`` (``discriminators._Scaled``). Returns the numbers (logged)."""
     sampler = data.WindowSampler(pieces, horizon=cfg.horizon, observed=(1, cfg.observed_max), augment=True,
                                  seed=cfg.seed + 7919)
     b = sampler.sample(256)
@@ -630,16 +141,16 @@ def standardise(gen: models.Generator, ds: losses.Discriminators | None, pieces,
     gen.set_io(centre, pos_std, vel_std, out_std)
     if gen.cfg.basis:
         # principal directions of the (uncentred) second moment, each scaled by its spread
-        t = target.reshape(-1, models.N_COORDS).double()
+        t = target.reshape(-1, model_config.N_COORDS).double()
         ev, vec = torch.linalg.eigh(t.T @ t / len(t))
         top = torch.argsort(ev, descending=True)[:gen.cfg.basis]
         gen.set_basis(vec[:, top] * ev[top].clamp_min(0).sqrt() / out_std)
     if ds is not None:
-        ds.load_feature_stats(models.feature_stats(losses.features(pos, vel0)))
+        ds.load_feature_stats(discriminators.feature_stats(losses.features(pos, vel0)))
     return gen.io_meta()
 
 
-def _standardise_state(gen: models.Generator, ds, pos, vel0, ref) -> dict:
+def _standardise_state(gen: generators.Generator, ds, pos, vel0, ref) -> dict:
     """Semantic state: per-coordinate statistics of real states ``S`` and velocities ``V`` (the step
     input), of what the head emits (``V``, or ``S_t - S_0`` for the delta head), and of the D features."""
     with torch.no_grad():
@@ -652,7 +163,7 @@ def _standardise_state(gen: models.Generator, ds, pos, vel0, ref) -> dict:
     std = torch.cat([flat_s.std(0), flat_v.std(0)]).clamp_min(1e-6)
     gen.set_io_vectors(shift, std, target.std(0).clamp_min(1e-6))
     if ds is not None:
-        ds.load_feature_stats(models.feature_stats(losses.features(st, sv0)))
+        ds.load_feature_stats(discriminators.feature_stats(losses.features(st, sv0)))
     return gen.io_meta()
 
 
@@ -679,7 +190,7 @@ class Trainer:
             raise TrainError(f"no training pieces in {data.describe_data(cfg.data_dir)}: point --data at a folder of landmark npz "
                              f"(clips.tsv + landmarks/ or *.npz)")
         self.gen_cfg = gen_config(cfg)
-        self.gen = models.build_generator(self.gen_cfg)
+        self.gen = generators.build_generator(self.gen_cfg)
         self.face_note = ""
         if self.gen_cfg.semantic:
             if cfg.face_model:
@@ -691,11 +202,11 @@ class Trainer:
             self.gen.set_face_model(fm)
         self.slow_note = ""
         if cfg.slow:
-            from training import slow as slow_mod
+            from training import slow_layer
             try:
-                layer = slow_mod.SlowLayer.load(cfg.slow, cfg.slow_gain if cfg.slow_gain >= 0 else None)
+                layer = slow_layer.SlowLayer.load(cfg.slow, cfg.slow_gain if cfg.slow_gain >= 0 else None)
                 self.gen.set_slow_layer(layer)
-            except (slow_mod.SlowError, models.ModelConfigError) as e:
+            except (slow_layer.SlowError, model_config.ModelConfigError) as e:
                 raise TrainError(f"--slow {cfg.slow}: {e}") from e
             self.slow_note = f"{cfg.slow} (gain {layer.gain:g}, VAR({layer.order}) over {layer.dims} coordinates)"
         self.ds = build_discriminators(cfg)
@@ -724,21 +235,21 @@ class Trainer:
                               if cfg.augment_d else None)
             with torch.no_grad():                                      # the Ds read S - C: their statistics too
                 r_s, r_v = horizon.real_centred(self.gen, self.real_sampler.sample(128))
-            self.ds.load_feature_stats(models.feature_stats(losses.features(r_s, r_v)))
+            self.ds.load_feature_stats(discriminators.feature_stats(losses.features(r_s, r_v)))
             self.aug_gen = torch.Generator(device=self.device).manual_seed(rs + 99)
             if cfg.slow_d:
                 dc = d_config(cfg)
-                sc = models.DConfig(hidden=dc.hidden, frame_hidden=dc.frame_hidden, scales=(10, 20, 40),
+                sc = discriminators.DConfig(hidden=dc.hidden, frame_hidden=dc.frame_hidden, scales=(10, 20, 40),
                                     width=self.gen_cfg.width)
-                self.ds.slow = models.WindowD(sc)
+                self.ds.slow = discriminators.WindowD(sc)
                 self.slow_sampler = horizon.LaggedSampler(train_pieces, self.hc.slow_frames,
                                                           int(self.hc.max_lag_s * data.FPS), rs + 23,
                                                           by_person=cfg.slow_d_people)
                 b = self.slow_sampler.sample(64)
                 with torch.no_grad():
                     st, _ = horizon.real_centred(self.gen, b)
-                self.ds.slow.load_feature_stats(models.feature_stats(horizon.slow_features(st, self.hc.slow_stride)))
-            self.moments = horizon.Moments() if cfg.w_moments else None
+                self.ds.slow.load_feature_stats(discriminators.feature_stats(losses.slow_features(st, self.hc.slow_stride)))
+            self.moments = losses.Moments() if cfg.w_moments else None
             if self.moments is not None:                               # real statistics to start from
                 with torch.no_grad():
                     r_s, _ = horizon.real_centred(self.gen, self.real_sampler.sample(128))
@@ -969,7 +480,8 @@ class Trainer:
     def step_persistent(self) -> dict:
         """One long-horizon iteration (training.horizon): a cohort of persistent streams advances a window
         with gradients and G is updated against every D (the window Ds on it, the slow D on its last 8 s);
-        then the Ds are updated on lagged real windows against that window (detached)."""
+        then the Ds are updated on lagged real windows against that window (detached). The objectives:
+        ``losses.stream_generator_loss`` and ``losses.stream_discriminator_loss``."""
         parts: dict = {"skipped_d": 0, "skipped_g": 0, "reloaded": 0}
         bad = False
         ds = self.ds
@@ -979,25 +491,11 @@ class Trainer:
             with torch.no_grad() if warm else contextlib.nullcontext():
                 fake = self.cohorts.advance()
             fs, fv = self._aug(fake["state"], fake["state_vel0"])
-            sc = ds.scores(losses.features(fs, fv), 1)
-            adv = fs.new_zeros(())
-            for name, w in losses._weights(self.lc).items():
-                term = losses.hinge_g(sc[name])
-                adv = adv + w * term
-                parts[f"g_{name}"] = float(term.detach())
-            if fake["slow"] is not None:
-                sl, _ = self._aug(fake["slow"], fake["state_vel0"])
-                term = losses.hinge_g(ds.slow(horizon.slow_features(sl, self.hc.slow_stride), 1))
-                adv = adv + self.cfg.w_slow * term
-                parts["g_slow"] = float(term.detach())
-            parts["adv"] = float(adv.detach())
-            parts["bound_excess"] = float(fake["excess"].detach())
-            adv = adv + self.hc.w_bound * fake["excess"]
-            if self.moments is not None:
-                mom, mparts = self.moments.loss(fake["state"], fake["slow"])
-                parts.update(mparts)
-                adv = adv + self.cfg.w_moments * mom
-            parts["g"] = float(adv.detach())
+            sl = self._aug(fake["slow"], fake["state_vel0"])[0] if fake["slow"] is not None else None
+            adv, gparts = losses.stream_generator_loss(
+                ds, fs, fv, sl, fake["excess"], self.lc, self.hc.slow_stride, self.cfg.w_slow, self.hc.w_bound,
+                self.moments, self.cfg.w_moments, (fake["state"], fake["slow"]))
+            parts.update(gparts)
             parts["engaged"] = fake["engaged"]
             parts["age_s"] = fake["age"] / data.FPS
             parts["d_warmup"] = int(warm)
@@ -1013,32 +511,22 @@ class Trainer:
         # D: lagged real windows vs the window just generated (detached)
         b = self.real_sampler.sample(self.cfg.batch_pairs)
         with torch.no_grad():
-            rs, rv = horizon.real_centred(self.gen, b)
-            rs_plain = rs
-            rs, rv = self._aug(rs, rv)
+            rs_plain, rv = horizon.real_centred(self.gen, b)
+            rs, rv = self._aug(rs_plain, rv)
             fs, fv = self._aug(fake["state"].detach(), fake["state_vel0"].detach())
-        real_f, fake_f = losses.features(rs, rv), losses.features(fs, fv)
-        loss, dparts = losses.discriminator_loss(ds, real_f, fake_f, 1, self.lc)
+        ss_plain = ss = fsl = None
         if fake["slow"] is not None:
             bs = self.slow_sampler.sample(self.cfg.batch_pairs)
             with torch.no_grad():
-                ss, sv = horizon.real_centred(self.gen, bs)
-                ss_plain = ss
-                ss, _ = self._aug(ss, sv)
+                ss_plain, sv = horizon.real_centred(self.gen, bs)
+                ss, _ = self._aug(ss_plain, sv)
                 fsl, _ = self._aug(fake["slow"].detach(), fake["state_vel0"].detach())
-            both = ds.slow(horizon.slow_features(torch.cat([ss, fsl]), self.hc.slow_stride), 1)
-            n = ss.shape[0]
-            term = losses.hinge_d(both[:n], both[n:])
-            loss = loss + term
-            dparts.update(d_slow=float(term.detach()), real_slow=float(both[:n].detach().mean()),
-                          fake_slow=float(both[n:].detach().mean()))
-        if self.moments is not None:
-            self.moments.update(rs_plain, ss_plain if fake["slow"] is not None else None)
         self.d_count += 1
-        if self.hc.r1 and self.d_count % self.hc.r1_every == 0:
-            pen = horizon.r1_penalty(ds.window, real_f, 1)
-            loss = loss + self.hc.r1 * self.hc.r1_every * pen
-            dparts["r1"] = float(pen.detach())
+        r1_due = self.hc.r1 and self.d_count % self.hc.r1_every == 0
+        loss, dparts = losses.stream_discriminator_loss(ds, rs, rv, fs, fv, ss, fsl, self.lc, self.hc.slow_stride,
+                                                        self.hc.r1 * self.hc.r1_every if r1_due else 0.0)
+        if self.moments is not None:
+            self.moments.update(rs_plain, ss_plain)
         if self._update(loss, list(ds.parameters()), self.opt_d):
             parts.update(dparts)
         else:
@@ -1132,8 +620,8 @@ class Trainer:
                "d_config": asdict(d_config(self.cfg)) if self.ds else None,
                "loss_config": asdict(self.lc), "data_dir": data.describe_data(self.cfg.data_dir),
                "train_pieces": len(self.sampler.pieces),
-               "gen_params": models.count_params(self.gen),
-               "d_params": models.count_params(self.ds) if self.ds else 0,
+               "gen_params": generators.count_params(self.gen),
+               "d_params": generators.count_params(self.ds) if self.ds else 0,
                "torch": torch.__version__, "val_note": self.val_note, "device": str(self.device),
                "init_from": self.init_note,
                "world_size": self.dist.world}
@@ -1148,7 +636,7 @@ class Trainer:
         budget = cfg.minutes * 60.0
         minutes0 = self.minutes_total
         self._log({"type": "start", "iter": self.iter, "time": time.time(), "resume": cfg.resume,
-                   "gen_params": models.count_params(self.gen), "io": self.gen.io_meta(),
+                   "gen_params": generators.count_params(self.gen), "io": self.gen.io_meta(),
                    "device": str(self.device), "world_size": self.dist.world,
                    **({"init_from": self.init_note} if self.init_note else {})})
         if self.validator is not None and self.iter == 0:
@@ -1337,214 +825,6 @@ def plot_log(out: str | os.PathLike) -> list[Path]:
 # --------------------------------------------------------------------------------------------------
 # command line
 # --------------------------------------------------------------------------------------------------
-class _Help(argparse.ArgumentDefaultsHelpFormatter):
-    """Shows ``(default: X)`` except for flags whose default is resolved later (None) or empty."""
-
-    def _get_help_string(self, action):
-        if action.default in (None, "", False) or action.default is argparse.SUPPRESS:
-            return action.help
-        return super()._get_help_string(action)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m training.train",
-                                 description="Train a SUHMo generator (or a baseline / ablation) on the CPU, or on CUDA "
-                                             "when PyTorch sees a GPU (--device; torchrun for several processes).",
-                                 formatter_class=_Help)
-    d = TrainConfig.__dataclass_fields__
-    ap.add_argument("--kind", choices=KINDS, default=None,
-                    help=f"generator kind (default {d['kind'].default}; on --resume: the checkpoint's)")
-    ap.add_argument("--variant", choices=losses.VARIANTS, default=None,
-                    help="gan = SUHMo (adversarial + 0.01 MSE + 0.001 recon), l2 = L2-only baseline, "
-                         "delta = Delta-based baseline (default gan)")
-    ap.add_argument("--ablation", default=None,
-                    help="none or a comma list of " + ", ".join(losses.ABLATIONS) + " (default none)")
-    ap.add_argument("--preset", choices=PRESETS, default=None,
-                    help="model sizes (generator and discriminators): cpu, paper or tiny (default cpu)")
-    ap.add_argument("--data", default=None,
-                    help=f"data folder: clips.tsv + landmarks/ or any folder of landmark npz "
-                         f"(default {data.DEFAULT_DATA_DIR} + {data.DEFAULT_LONG_DIR}; several folders joined "
-                         f"with '{os.pathsep}')")
-    ap.add_argument("--seed", type=int, default=None, help="seed of every random stream (default 0)")
-    ap.add_argument("--minutes", type=float, default=d["minutes"].default,
-                    help="wall-clock budget of this invocation; stops cleanly, saves and exports")
-    ap.add_argument("--max-iters", type=int, default=d["max_iters"].default,
-                    help="stop at this total iteration count (0 = only the wall-clock budget)")
-    ap.add_argument("--batch-pairs", type=int, default=d["batch_pairs"].default,
-                    help="pairs per batch (rows = 2 x pairs)")
-    ap.add_argument("--horizon", type=int, default=None, help="generated frames per training window (default 40)")
-    ap.add_argument("--observed-max", type=int, default=d["observed_max"].default,
-                    help="observed frames K are drawn uniformly in 1..this per batch")
-    ap.add_argument("--lr-g", type=float, default=d["lr_g"].default, help="generator Adam learning rate")
-    ap.add_argument("--lr-d", type=float, default=d["lr_d"].default, help="discriminator Adam learning rate")
-    ap.add_argument("--clip", type=float, default=d["clip"].default, help="gradient-norm clip of each network")
-    ap.add_argument("--head-gain", type=float, default=d["head_gain"].default,
-                    help="initial weight of the LayerNorm that feeds the generator head (0 < gain <= 1, 0 = auto: "
-                         "1 with standardisation, 0.005 with --no-standardise); see training.train.quiet_head")
-    ap.add_argument("--no-standardise", action="store_true",
-                    help="feed G and the Ds raw coordinates (the behaviour before standardisation; see "
-                         "training.train.standardise)")
-    ap.add_argument("--basis", type=int, default=None,
-                    help="the generator head emits this many coefficients of a motion basis (principal "
-                         f"directions of real velocities; 0 = 136 free coordinates; default {d['basis'].default}); "
-                         "folded at export")
-    ap.add_argument("--state", choices=state_mod.STATE_KINDS, default=None,
-                    help="generator state: semantic = head pose + K expression modes with a fixed identity "
-                         "(docs/SPEC.md section 9), landmarks = 136 free coordinates (the paper; v1 files) "
-                         f"(default {d['state'].default})")
-    ap.add_argument("--modes", type=int, default=None,
-                    help=f"semantic state: expression modes K (default {d['modes'].default}, reports/state)")
-    ap.add_argument("--face-model", default=d["face_model"].default,
-                    help="semantic state: face model file (python -m training.state fit); default: fit on "
-                         "this run's train split")
-    ap.add_argument("--streams", type=int, default=d["streams"].default,
-                    help="long horizon: persistent stream cohorts carried across iterations (0 = the classic "
-                         "40-frame roll-outs from real windows; training.horizon)")
-    ap.add_argument("--stream-mean-s", type=float, default=d["stream_mean_s"].default,
-                    help="long horizon: mean stream age (s) at which a cohort restarts (exponential, capped at 300)")
-    ap.add_argument("--no-slow-d", action="store_true", help="long horizon: no slow window D (8 s at 5 fps)")
-    ap.add_argument("--no-augment-d", action="store_true",
-                    help="long horizon: no mirror/similarity augmentation of the D inputs")
-    ap.add_argument("--ema", type=float, default=d["ema"].default,
-                    help="EMA decay of G's weights (0 = off); the EMA generator is validated and exported")
-    ap.add_argument("--w-bound", type=float, default=d["w_bound"].default,
-                    help="long horizon: weight of the G loss on the squared excess beyond the bound knees")
-    ap.add_argument("--r1", type=float, default=d["r1"].default, help="R1 penalty weight on real windows (0 = off)")
-    ap.add_argument("--val-long-s", type=float, default=d["val_long_s"].default,
-                    help="validation also scores the windows this many seconds into each roll-out (0 = off)")
-    ap.add_argument("--leak-s", type=float, default=d["leak_s"].default,
-                    help="semantic velocity head: mean-reverting integration S' = S_0 + r (S - S_0) + G with "
-                         "r = exp(-1 / (LEAK_S * 25)) (0 = plain integration, the paper's)")
-    ap.add_argument("--latent", type=int, default=None,
-                    help="semantic state: L latent noise channels appended to G's step input, changing at head "
-                         "speed (SPEC 9.7; default 0 = none, the paper's autonomous generator)")
-    ap.add_argument("--latent-hold", type=int, default=None,
-                    help="frames between the latent's knots (smoothstep between them; default 20 = 0.8 s)")
-    ap.add_argument("--mode-origin", type=float, default=None,
-                    help="semantic: the generator reads the expression modes from this share of each face's own "
-                         "start coefficients (SPEC 9.5, in [0, 1]; default 0 = from the mean face); the weights "
-                         "file keeps it, so the crate runs the model as trained")
-    ap.add_argument("--activity", default=None,
-                    help="semantic: the activity envelope BETWEEN,WITHIN,TAU in the loop (SPEC 9.9: log-sds of a "
-                         "row's motion level between rows and in time, its time constant in s; default none); the "
-                         "weights file keeps it")
-    ap.add_argument("--leak-scale-s", type=float, default=None,
-                    help="semantic velocity head: the log-scale coordinate's own mean-reversion time constant in s "
-                         "(config key leak_scale, SPEC 9.5; default 0 = the --leak-s of every coordinate)")
-    ap.add_argument("--w-moments", type=float, default=d["w_moments"].default,
-                    help="long horizon: weight of a G loss matching the real speed, window spread and 8-s spread of "
-                         "every state dimension (log-ratio squared; 0 = off)")
-    ap.add_argument("--d-jitter", type=float, default=d["d_jitter"].default,
-                    help="long horizon: scale of the similarity jitter of the D inputs (1 = dx, dy 0.02, "
-                         "dlog-scale, droll 0.05; 0 = mirror only, so a constant pose offset stays visible)")
-    ap.add_argument("--init-from", default=d["init_from"].default,
-                    help="start from the networks of this checkpoint (G, its EMA, the Ds; optimisers and "
-                         "counters fresh; latent input columns it lacks start at zero)")
-    ap.add_argument("--init-fresh-d", action="store_true",
-                    help="with --init-from a checkpoint: take only its generator (G, EMA and, with --init-optim, G's "
-                         "Adam state); the discriminators start fresh (a shared generator warm-up for D ablations)")
-    ap.add_argument("--d-warmup", type=int, default=d["d_warmup"].default,
-                    help="long horizon: train the discriminators alone for this many first iterations (G frozen), "
-                         "for a generator started from a weights file (--init-from X.safetensors)")
-    ap.add_argument("--slow", default=d["slow"].default,
-                    help="semantic: add this slow layer (python -m training.slow fit) to the state before the bound; "
-                         "the discriminators judge the sum (SPEC 9.8)")
-    ap.add_argument("--slow-gain", type=float, default=d["slow_gain"].default,
-                    help="the slow layer's amplitude (default: the file's)")
-    ap.add_argument("--w-slow", type=float, default=d["w_slow"].default,
-                    help="long horizon: weight of the slow D in G's loss (default 1)")
-    ap.add_argument("--slow-d-people", action="store_true",
-                    help="long horizon: draw the slow D's real windows with every person weighing the same "
-                         "(default: every window of every piece the same)")
-    ap.add_argument("--init-optim", action="store_true",
-                    help="with --init-from a checkpoint: also continue its Adam states (G, D) where they fit")
-    ap.add_argument("--d-steps", type=int, default=d["d_steps"].default,
-                    help="discriminator updates per generator update")
-    ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")
-    ap.add_argument("--device", choices=devices.DEVICES, default="auto",
-                    help="where the networks train: auto = cuda when PyTorch sees a GPU, else cpu; under torchrun "
-                         "each process takes the GPU of its LOCAL_RANK (training.devices)")
-    ap.add_argument("--out", default=None,
-                    help="run folder (default runs/KIND-VARIANT-ABLATION-PRESET-sSEED)")
-    ap.add_argument("--resume", action="store_true", help="continue OUT/last.pt")
-    ap.add_argument("--val-every", type=int, default=d["val_every"].default,
-                    help="validate and checkpoint every N iterations")
-    ap.add_argument("--val-n", type=int, default=d["val_n"].default, help="validation windows")
-    ap.add_argument("--val-frames", type=int, default=d["val_frames"].default,
-                    help="frames generated after each validation reference")
-    ap.add_argument("--log-every", type=int, default=d["log_every"].default,
-                    help="write a log.jsonl train record every N iterations")
-    ap.add_argument("--nan-patience", type=int, default=d["nan_patience"].default,
-                    help="after N consecutive iterations with a skipped (non-finite) step, reload the last "
-                         "good checkpoint and halve the learning rates")
-    ap.add_argument("--export", default="", help="write the best checkpoint to this .safetensors at the end")
-    ap.add_argument("--f16", action="store_true", help="export float16 tensors (default float32)")
-    ap.add_argument("--d-exhaustive", action="store_true",
-                    help="window D enumerates every width and start (authors' code) instead of sampling")
-    ap.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
-    ap.add_argument("--mkldnn", action="store_true",
-                    help="keep PyTorch's oneDNN kernels on (default off: the native LSTM is faster here)")
-    return ap
-
-
-def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    """TrainConfig from parsed flags; with ``--resume`` the run-defining settings come from the checkpoint."""
-    given = {k: getattr(args, k) for k in MODEL_KEYS}
-    if given["data"] is not None:
-        given["data"] = str(given["data"])
-    if given["ablation"] is not None:
-        try:
-            given["ablation"] = losses.ablation_string(losses.parse_ablation(given["ablation"]))
-        except losses.LossConfigError as e:
-            raise TrainError(str(e)) from e
-    defaults = TrainConfig.__dataclass_fields__
-    rest = dict(minutes=args.minutes, max_iters=args.max_iters, batch_pairs=args.batch_pairs,
-                observed_max=args.observed_max, lr_g=args.lr_g, lr_d=args.lr_d, clip=args.clip, head_gain=args.head_gain,
-                threads=args.threads, resume=args.resume, val_every=args.val_every, val_n=args.val_n,
-                val_frames=args.val_frames, log_every=args.log_every, nan_patience=args.nan_patience,
-                export=args.export, f16=args.f16, d_exhaustive=args.d_exhaustive,
-                progress=not args.no_progress, standardise=not args.no_standardise, d_steps=args.d_steps,
-                face_model=args.face_model, streams=args.streams, stream_mean_s=args.stream_mean_s,
-                slow_d=not args.no_slow_d, augment_d=not args.no_augment_d, ema=args.ema, r1=args.r1,
-                val_long_s=args.val_long_s, leak_s=args.leak_s, w_bound=args.w_bound, device=args.device,
-                d_jitter=args.d_jitter, init_from=args.init_from, w_moments=args.w_moments,
-                d_warmup=args.d_warmup, init_optim=args.init_optim, init_fresh_d=args.init_fresh_d, slow=args.slow,
-                slow_gain=args.slow_gain, w_slow=args.w_slow, slow_d_people=args.slow_d_people)
-    if args.resume:
-        if not args.out:
-            raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")
-        ck = load_checkpoint(Path(args.out) / "last.pt")
-        saved = ck.get("train_config", {})
-        for k in MODEL_KEYS:
-            if given[k] is not None and str(given[k]) != str(saved.get(k)):
-                raise TrainError(f"--{k} {given[k]} contradicts the checkpoint ({saved.get(k)}): drop the flag "
-                                 f"or start a new run in another --out")
-            given[k] = saved.get(k, defaults[k].default)
-        rest["val_n"], rest["val_frames"] = saved.get("val_n", args.val_n), saved.get("val_frames", args.val_frames)
-        # the long-horizon recipe continues as it was unless a flag says otherwise (flags at their defaults
-        # take the checkpoint's value)
-        defaults_now = TrainConfig()
-        for k in RECIPE_KEYS:
-            if k in saved and rest[k] == getattr(defaults_now, k):
-                rest[k] = saved[k]
-    else:
-        given = {k: (v if v is not None else defaults[k].default) for k, v in given.items()}
-    return TrainConfig(out=args.out or "", **given, **rest)
-
-
-def load_checkpoint(path: Path) -> dict:
-    """A checkpoint written by :class:`Trainer` (``torch.load(weights_only=True)``)."""
-    if not path.is_file():
-        raise TrainError(f"no checkpoint at {path}: start without --resume or pass the run's --out")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise TrainError(f"cannot read {path} ({e}): it is not a training checkpoint; start a new run") from e
-    if not isinstance(ck, dict) or "gen" not in ck or "train_config" not in ck:
-        raise TrainError(f"{path} is not a checkpoint of training.train (no 'gen'/'train_config')")
-    return ck
-
-
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", str(max(1, args.threads)))
@@ -1559,7 +839,7 @@ def main(argv=None) -> int:
         if cfg.resume:
             trainer.load_state_dict(load_checkpoint(Path(cfg.out) / "last.pt"))
         summary = trainer.run()
-    except (TrainError, data.DataError, models.ModelConfigError, losses.LossConfigError, devices.DeviceError) as e:
+    except (TrainError, data.DataError, model_config.ModelConfigError, losses.LossConfigError, devices.DeviceError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except Exception as e:  # export errors and friends, with the module's own message
