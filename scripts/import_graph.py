@@ -70,8 +70,12 @@ def rust_graph(src: Path) -> dict[str, set[str]]:
         parent = name.rsplit("::", 1)[0] if "::" in name else ""
         targets = [m.group(1) for m in re.finditer(r"\bcrate((?:::\w+)+)", code)]
         targets = [t[2:] for t in targets]
-        for m in re.finditer(r"\bsuper((?:::\w+)+)", code):
-            targets.append((parent + "::" if parent else "") + m.group(1)[2:])
+        for m in re.finditer(r"(?<!::)\bsuper((?:::\w+)+)", code):
+            # `super::super::x` climbs one module per `super`
+            base, rest = name.split("::")[:-1], m.group(1)[2:].split("::")
+            while rest and rest[0] == "super":
+                base, rest = base[:-1], rest[1:]
+            targets.append("::".join(base + rest))
         for m in re.finditer(r"\buse\s+crate::\{([^}]*)\}", code):
             targets += [t.strip() for t in m.group(1).split(",") if t.strip()]
         for t in targets:
