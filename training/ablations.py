@@ -213,6 +213,19 @@ def plot_curves(curves: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def pilot_text(runs: Path, warm: int) -> str:
+    """The pilot's val score at the warm-up iteration and its range after it, in words."""
+    pts = val_curves(runs).get("pilot", [])
+    at = [sc for it, sc, _, _ in pts if it == warm]
+    after = [sc for it, sc, _, _ in pts if it > warm]
+    if not at or not after:
+        return "no pilot log here"
+    first = pts[0]
+    return (f"from {first[1]:,.0f} at iteration {first[0]} to {at[0]:,.0f}, then between "
+            f"{min(after):,.0f} and {max(after):,.0f} without falling further up to iteration "
+            f"{max(it for it, *_ in pts):,}, where it was stopped")
+
+
 def training_rows(runs: Path) -> list[dict]:
     out = []
     for a in ARMS:
@@ -263,7 +276,8 @@ def write_report(out: Path, rep: dict, agg: dict, cl: list[dict], frames: list[i
          "D jitter 0, both data folders (train people); no two-rate parts (no slow layer, no activity "
          "envelope, no mode origin). The frame D and the long-horizon slow D (8 s at 5 fps) stay in every arm.",
          f"- Pilot: the full arm from scratch (seed 0) validated every 100 iterations; its val score falls "
-         f"until iteration {budget['WARM_ITER']} and then scatters without trend (the plot): that sets the budget.",
+         f"until iteration {budget['WARM_ITER']} ({pilot_text(runs, budget['WARM_ITER'])}; the plot): that sets the "
+         "budget.",
          f"- Every arm: the pilot's generator (and its EMA) at iteration {budget['WARM_ITER']}, fresh "
          f"discriminators of the arm's own structure (`--init-fresh-d`), {budget['D_WARM']} iterations of the "
          f"Ds alone (G frozen), then {budget['ARM_ITERS']} iterations of G and D with the arm's switch; EMA 0.99 "
