@@ -10,7 +10,7 @@
 #   bash scripts/ablations.sh arm ARM SEED       one arm: full | no-window-d | no-joint-d | no-pair-g, from the
 #                                                warm-up's generator (G and its EMA; the Ds fresh, built for the
 #                                                arm), D_WARM iterations of the Ds alone, then ARM_ITERS
-#                                                iterations of G and D; exports its best val checkpoint.
+#                                                iterations of G and D (training.ablations scores its last.pt).
 #   bash scripts/ablations.sh queue              every arm x seeds 1 2 3 not yet finished (start one runner per
 #                                                core: they share the list)
 # Every run resumes from its own last.pt. One thread per run (OMP_NUM_THREADS=1).
@@ -47,15 +47,15 @@ case "${1:-}" in
     [ -f "$warm" ] || { echo "no warm-up $warm: run 'bash scripts/ablations.sh pilot' first" >&2; exit 1; }
     # EMA 0.99 (time constant 100 iterations): the exported EMA generator is the arm's own, not the warm-up's
     exec $py -m training.train "${recipe[@]}" --ema 0.99 --ablation "$abl" --seed "$seed" --init-from "$warm" \
-        --init-fresh-d --d-warmup "$D_WARM" --max-iters "$total" --out "$out" --export "$out/$name.safetensors" ;;
+        --init-fresh-d --d-warmup "$D_WARM" --max-iters "$total" --out "$out" ;;
   queue)
-    # every arm x seed not yet exported, in order; several runners may share the list (start one per
+    # every arm x seed whose run has not ended (no `end` record in its log), in order; several runners may share the list (start one per
     # core): each arm is claimed by the runner that takes it (runs/ablations/.claims/NAME holds its
     # process id; a dead runner's claim is taken over)
     mkdir -p "$root/.claims"
     for seed in 1 2 3; do for arm in full no-window-d no-joint-d no-pair-g; do
       name="$arm-s$seed"; claim="$root/.claims/$name"
-      [ -f "$root/$name/$name.safetensors" ] && continue
+      grep -qs '"type": "end"' "$root/$name/log.jsonl" && continue
       if ! mkdir "$claim" 2>/dev/null; then
         owner=$(cat "$claim/pid" 2>/dev/null || echo 0)
         if [ "$owner" != 0 ] && kill -0 "$owner" 2>/dev/null; then continue; fi

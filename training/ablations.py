@@ -41,8 +41,6 @@ TABLE2 = ("ftd_8", "ftd_20", "ftd_40")
 #: the paper's Table 3 (pair mixing): sequence and dynamics metrics
 TABLE3 = ("t_fld", "fvmd_lm", "spectrum_lsd_db", "speed_ratio", "accel_ratio", "diversity_ratio",
           "roll_kurtosis", "retrieval_top1")
-#: metrics whose ideal is 1 (a ratio to real) or a real value, not 0: judged by |log| or left to the reader
-RATIOS = ("speed_ratio", "accel_ratio", "diversity_ratio")
 #: the distances of Table 3 that the pair-mixing claims are judged on too (the ratios have no direction)
 TABLE3_DISTANCES = ("t_fld", "fvmd_lm", "spectrum_lsd_db")
 CLAIMS = (("no-window-d", "the multi-scale window D helps at every chunk length (most on 10-20 frames)", TABLE2),
@@ -56,6 +54,12 @@ class AblationError(RuntimeError):
 
 def run_name(arm: str, seed: int) -> str:
     return f"{arm}-s{seed}"
+
+
+def finished(runs: Path, arm: str, seed: int) -> bool:
+    """Whether the run ended (its log holds the ``end`` record that ``training.train`` writes last)."""
+    log = runs / run_name(arm, seed) / "log.jsonl"
+    return log.is_file() and any(json.loads(line).get("type") == "end" for line in log.read_text().splitlines())
 
 
 def weights_path(runs: Path, arm: str, seed: int) -> Path:
@@ -115,10 +119,9 @@ def verdict(w: dict) -> str:
 
 def evaluate(runs: Path, out: Path, replicates: int, n: int, frames: list[int], reuse: bool) -> dict:
     """``training.evaluate report`` on every arm's weights (once; ``reuse`` keeps an earlier report.json)."""
-    missing = [run_name(a, s) for a in ARMS for s in SEEDS
-               if not (runs / run_name(a, s) / f"{run_name(a, s)}.safetensors").is_file()]
+    missing = [run_name(a, s) for a in ARMS for s in SEEDS if not finished(runs, a, s)]
     if missing:
-        raise AblationError(f"no exported weights for {', '.join(missing)}: run `bash scripts/ablations.sh queue` "
+        raise AblationError(f"unfinished arms {', '.join(missing)}: run `bash scripts/ablations.sh queue` "
                             f"(it resumes unfinished arms) and wait for it to finish")
     for a in ARMS:
         for s in SEEDS:
@@ -264,7 +267,7 @@ def claim_summaries(cl: list[dict], frames: list[int]) -> dict:
     return summaries
 
 
-def write_report(out: Path, rep: dict, agg: dict, cl: list[dict], frames: list[int], settings: dict,
+def write_report(out: Path, agg: dict, cl: list[dict], frames: list[int], settings: dict,
                  runs: Path, budget: dict) -> None:
     summaries = claim_summaries(cl, frames)
     L = ["# The paper's ablations at one equal budget", "",
@@ -352,7 +355,7 @@ def report(args) -> int:
     plot_curves(val_curves(runs), out / "val_curves.png")
     budget = {"WARM_ITER": args.warm_iter, "D_WARM": args.d_warm, "ARM_ITERS": args.arm_iters}
     settings = {"replicates": args.replicates, "n": args.n}
-    write_report(out, rep, agg, cl, frames, settings, runs, budget)
+    write_report(out, agg, cl, frames, settings, runs, budget)
     (out / "ablations.json").write_text(json.dumps({"settings": settings, "budget": budget, "frames": frames,
                                                     "arms": {a: {str(t): v for t, v in d.items()}
                                                              for a, d in agg["arms"].items()},

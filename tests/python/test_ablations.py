@@ -49,7 +49,7 @@ def test_claims_follow_the_arms_and_the_report_is_written(tmp_path):
                 {"type": "end", "iter": 600, "minutes": 9.5, "best_iter": 600, "best_score": 800.0})) + "\n")
     out = tmp_path / "out"
     out.mkdir()
-    A.write_report(out, rep, agg, cl, [40, 80], {"replicates": 5, "n": 600}, runs,
+    A.write_report(out, agg, cl, [40, 80], {"replicates": 5, "n": 600}, runs,
                    {"WARM_ITER": 500, "D_WARM": 100, "ARM_ITERS": 500})
     text = (out / "README.md").read_text()
     assert "**reproduced**" in text and "**not reproduced**" in text and "| full-s1 | 600 |" in text

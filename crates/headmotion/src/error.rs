@@ -376,8 +376,6 @@ impl std::error::Error for Error {
     }
 }
 
-pub(crate) use crate::alloc::try_zeroed;
-
 impl From<crate::alloc::OutOfMemory> for Error {
     fn from(e: crate::alloc::OutOfMemory) -> Error {
         Error::OutOfMemory { bytes: e.bytes }

@@ -49,8 +49,9 @@
 use std::sync::Arc;
 
 use crate::activity::ActivityState;
+use crate::alloc::try_zeroed;
 use crate::config::OutputHead;
-use crate::error::{try_zeroed, Error};
+use crate::error::Error;
 use crate::landmarks::{template_face, FRAME};
 use crate::latent::{ease, latent_key, latent_normals};
 use crate::model::{Model, Net};

@@ -15,8 +15,9 @@
 //! The LSTM gates come from one linear over `[X_t, pool_t, h_t]` with `[W_ih | W_hh]` (see
 //! [`lstm`](crate::kernels::lstm)).
 
+use crate::alloc::try_zeroed;
 use crate::config::RnnConfig;
-use crate::error::{try_zeroed, Error};
+use crate::error::Error;
 use crate::kernels::activations::{leaky_relu, pair_max, relu};
 use crate::kernels::linear::{linear, PackedLinear};
 use crate::kernels::lstm::{fuse_weights, lstm_pointwise};

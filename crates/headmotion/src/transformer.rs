@@ -16,8 +16,9 @@
 //! the same numbers as recomputing the whole sequence with a banded causal mask (tested against
 //! [`full_recompute`]), and a frame costs the same at frame 100 and at frame 10,000.
 
+use crate::alloc::try_zeroed;
 use crate::config::TransformerConfig;
-use crate::error::{try_zeroed, Error};
+use crate::error::Error;
 use crate::kernels::activations::leaky_relu;
 use crate::kernels::attention::{
     attend_blocked, attend_blocked_i8, attend_cached, attention_naive,
