@@ -69,42 +69,11 @@ def _read_log(run: Path) -> list[dict]:
 #: the shipped files: shipping a bundled model refreshes its copy
 BUNDLED_DIR = data.ROOT / "crates" / "headmotion" / "bundled" / "models"
 
-#: TrainConfig fields that are not flags of ``training.train`` (or say nothing about the result)
-_NOT_FLAGS = {"resume", "progress", "out", "export", "f16", "device", "threads"}
-#: boolean fields whose flag is the negation
-_NEGATED = {"slow_d": "--no-slow-d", "augment_d": "--no-augment-d", "standardise": "--no-standardise"}
-
-
 def command_line(tc: dict, out: str) -> str:
-    """The ``python -m training.train`` command that reproduces a run: every setting of its
-    ``train_config`` that differs from the defaults (``TrainConfig``), flags in field order."""
+    """The ``python -m training.train`` command that reproduces a run (``train_config.command_args``)."""
     from training import train_config
 
-    defaults = train_config.TrainConfig.__dataclass_fields__
-    parts = ["python -m training.train"]
-    for k, f in defaults.items():
-        if k in _NOT_FLAGS or k not in tc:
-            continue
-        v, d = tc[k], f.default
-        if k in ("kind", "variant", "state"):                      # always said, defaults or not
-            parts.append(f"--{k} {v}")
-            continue
-        if v == d or (isinstance(d, float) and isinstance(v, (int, float)) and float(v) == d):
-            continue
-        if k in _NEGATED:
-            if not v:
-                parts.append(_NEGATED[k])
-            continue
-        flag = "--" + k.replace("_", "-")
-        if isinstance(v, bool):
-            if v:
-                parts.append(flag)
-            continue
-        if k == "minutes" or v == "":
-            continue
-        parts.append(f"{flag} {v}")
-    parts.append(f"--out {out}")
-    return " ".join(parts)
+    return " ".join(["python -m training.train", *train_config.command_args(tc, out)])
 
 
 def _git_last_commit(path: str) -> str | None:

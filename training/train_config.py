@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import torch
@@ -33,68 +33,116 @@ class TrainError(ValueError):
 # --------------------------------------------------------------------------------------------------
 # configuration
 # --------------------------------------------------------------------------------------------------
+MISSING_CLI = object()
+"""Sentinel of :func:`_opt`: the flag defaults to the field's own default."""
+
+
+def _opt(default, help: str, *, flag: str = "", choices=None, cli_default=MISSING_CLI, metavar=None):
+    """A :class:`TrainConfig` field and its command-line flag (``--name-with-dashes`` unless ``flag`` says
+    otherwise; a ``--no-...`` flag of a boolean that defaults to True stores False). ``cli_default`` is the
+    flag's own default where it differs from the field's (``--device auto``); the settings of
+    :data:`MODEL_KEYS` default to None on the command line, resolved from the checkpoint on ``--resume``."""
+    meta = {"help": help, "flag": flag, "choices": choices, "cli_default": cli_default, "metavar": metavar}
+    return field(default=default, metadata=meta)
+
+
 @dataclass
 class TrainConfig:
-    """Every setting of a run (the CLI flags; see ``build_parser`` for their help)."""
+    """Every setting of a run: its fields are the flags of ``python -m training.train`` (:func:`build_parser` is
+    generated from them) and the keys of a recipe stage (``training/recipes/NAME.toml``)."""
 
-    kind: str = "suhmo-rnn"
-    variant: str = "gan"
-    ablation: str = "none"
-    preset: str = "cpu"
-    data: str = ""                   # "" = the default data: ../shared/data + ../shared/data-long (data.data_folders)
-    seed: int = 0
-    minutes: float = 25.0
-    max_iters: int = 0               # 0 = no limit (the wall-clock budget stops the run)
-    batch_pairs: int = 32
-    horizon: int = 40
-    observed_max: int = 5            # observed frames K uniform in 1..observed_max per batch
-    lr_g: float = 1e-4
-    lr_d: float = 1e-4
-    clip: float = 1.0
-    head_gain: float = 0.0        # initial gain of the LayerNorm before G's head (quiet_head); 0 = auto
-    standardise: bool = True      # data-derived input/output standardisation of G and feature standardisation of D
-    d_steps: int = 1              # discriminator updates per generator update
-    basis: int = 32               # landmark state: G head in a motion basis of this many principal velocity directions (0 = off)
-    state: str = "semantic"       # generator state: semantic (pose + K modes, SPEC 9) or landmarks (136 coordinates)
-    modes: int = state_mod.DEFAULT_MODES   # semantic: expression modes K
-    face_model: str = ""          # semantic: a face model file (training.state fit); "" = fit on this run's train split
-    streams: int = 0              # long horizon: persistent stream cohorts (0 = classic roll-outs from real windows)
-    stream_mean_s: float = 60.0   # long horizon: mean stream age at restart (s)
-    slow_d: bool = True           # long horizon: the slow window D (8 s at 5 fps)
-    augment_d: bool = True        # long horizon: mirror + similarity jitter of real and fake windows before the Ds
-    ema: float = 0.0              # EMA decay of G's weights (0 = off); validated, checkpointed and exported
-    r1: float = 0.0               # R1 penalty weight on real windows (lazy, every 8 D steps; 0 = off)
-    val_long_s: float = 0.0       # validation also scores the windows this many seconds into the roll-out
-    leak_s: float = 0.0           # semantic velocity head: mean-reversion time constant (s) towards the start; 0 = none
-    w_bound: float = 1.0          # long horizon: weight of the loss on the squared excess beyond the bound knees
-    latent: int = 0               # semantic state: latent noise channels at head speed (SPEC 9.7; 0 = none)
-    latent_hold: int = 20         # frames between the latent's knots
-    mode_origin: float = 0.0      # semantic: G reads the modes from this share of the row's start (SPEC 9.5)
-    activity: str = ""            # semantic: activity envelope "BETWEEN,WITHIN,TAU" in the loop (SPEC 9.9); "" = none
-    leak_scale_s: float = 0.0     # semantic velocity head: the log-scale's own mean-reversion time constant (s); 0 = leak_s's
-    d_jitter: float = 1.0         # long horizon: scale of the similarity jitter of the D inputs (0 = mirror only)
-    init_from: str = ""           # start from this checkpoint's networks (G, EMA, Ds; new latent inputs at 0)
-    w_moments: float = 0.0        # long horizon: weight of the G loss matching real speed and spread per state dim
-    d_warmup: int = 0             # long horizon: first iterations that train the Ds alone (G frozen; for --init-from weights)
-    init_optim: bool = False      # --init-from a checkpoint: also take its Adam states (G and D) when they fit
-    init_fresh_d: bool = False    # --init-from a checkpoint: take only G (and its EMA, Adam state); the Ds start fresh
-    slow: str = ""                # semantic: a slow layer file (training.slow fit; SPEC 9.8) added before the bound; "" = none
-    slow_gain: float = -1.0       # the slow layer's amplitude (< 0 = the file's)
-    w_slow: float = 1.0           # long horizon: weight of the slow D's term in G's loss
-    slow_d_people: bool = False   # long horizon: the slow D's real windows drawn with every person weighing the same
-    threads: int = 1
-    device: str = "cpu"           # auto | cpu | cuda (training.devices); the CLI's default is auto
-    out: str = ""
-    resume: bool = False
-    val_every: int = 250
-    val_n: int = 256
-    val_frames: int = 80
-    log_every: int = 10
-    nan_patience: int = 10
-    export: str = ""
-    f16: bool = False
-    d_exhaustive: bool = False
-    progress: bool = True
+    kind: str = _opt("suhmo-rnn", "generator kind", choices=KINDS)
+    variant: str = _opt("gan", "gan = SUHMo (adversarial + 0.01 MSE + 0.001 recon), l2 = L2-only baseline, "
+                               "delta = Delta-based baseline", choices=losses.VARIANTS)
+    ablation: str = _opt("none", "none or a comma list of " + ", ".join(losses.ABLATIONS))
+    preset: str = _opt("cpu", "model sizes (generator and discriminators): cpu, paper or tiny", choices=PRESETS)
+    data: str = _opt("", f"data folder: clips.tsv + landmarks/ or any folder of landmark npz (\"\" = "
+                         f"{data.DEFAULT_DATA_DIR} + {data.DEFAULT_LONG_DIR}; several folders joined with "
+                         f"'{os.pathsep}')")
+    seed: int = _opt(0, "seed of every random stream")
+    minutes: float = _opt(25.0, "wall-clock budget of this invocation; stops cleanly, saves and exports")
+    max_iters: int = _opt(0, "stop at this total iteration count (0 = only the wall-clock budget)")
+    batch_pairs: int = _opt(32, "pairs per batch (rows = 2 x pairs)")
+    horizon: int = _opt(40, "generated frames per training window")
+    observed_max: int = _opt(5, "observed frames K are drawn uniformly in 1..this per batch")
+    lr_g: float = _opt(1e-4, "generator Adam learning rate")
+    lr_d: float = _opt(1e-4, "discriminator Adam learning rate")
+    clip: float = _opt(1.0, "gradient-norm clip of each network")
+    head_gain: float = _opt(0.0, "initial weight of the LayerNorm that feeds the generator head (0 < gain <= 1, "
+                                 "0 = auto: 1 with standardisation, 0.005 with --no-standardise); see "
+                                 "training.train.quiet_head")
+    standardise: bool = _opt(True, "feed G and the Ds raw coordinates (no data statistics; see "
+                                   "training.train.standardise)", flag="--no-standardise")
+    d_steps: int = _opt(1, "discriminator updates per generator update")
+    basis: int = _opt(32, "the generator head emits this many coefficients of a motion basis (principal directions "
+                          "of real velocities; 0 = 136 free coordinates); folded at export")
+    state: str = _opt("semantic", "generator state: semantic = head pose + K expression modes with a fixed identity "
+                                  "(docs/SPEC.md section 9), landmarks = 136 free coordinates (the paper; v1 files)",
+                      choices=state_mod.STATE_KINDS)
+    modes: int = _opt(state_mod.DEFAULT_MODES, "semantic state: expression modes K (reports/state)")
+    face_model: str = _opt("", "semantic state: face model file (python -m training.state fit); default: fit on "
+                               "this run's train split")
+    streams: int = _opt(0, "long horizon: persistent stream cohorts carried across iterations (0 = the classic "
+                           "40-frame roll-outs from real windows; training.horizon)")
+    stream_mean_s: float = _opt(60.0, "long horizon: mean stream age (s) at which a cohort restarts (exponential, "
+                                      "capped at 300)")
+    slow_d: bool = _opt(True, "long horizon: no slow window D (8 s at 5 fps)", flag="--no-slow-d")
+    augment_d: bool = _opt(True, "long horizon: no mirror/similarity augmentation of the D inputs",
+                           flag="--no-augment-d")
+    ema: float = _opt(0.0, "EMA decay of G's weights (0 = off); the EMA generator is validated and exported")
+    r1: float = _opt(0.0, "R1 penalty weight on real windows (lazy, every 8 D steps; 0 = off)")
+    val_long_s: float = _opt(0.0, "validation also scores the windows this many seconds into each roll-out "
+                                  "(0 = off)")
+    leak_s: float = _opt(0.0, "semantic velocity head: mean-reverting integration S' = S_0 + r (S - S_0) + G with "
+                              "r = exp(-1 / (LEAK_S * 25)) (0 = plain integration, the paper's)")
+    w_bound: float = _opt(1.0, "long horizon: weight of the G loss on the squared excess beyond the bound knees")
+    latent: int = _opt(0, "semantic state: L latent noise channels appended to G's step input, changing at head "
+                          "speed (SPEC 9.7; 0 = none, the paper's autonomous generator)")
+    latent_hold: int = _opt(20, "frames between the latent's knots (smoothstep between them; 20 = 0.8 s)")
+    mode_origin: float = _opt(0.0, "semantic: the generator reads the expression modes from this share of each "
+                                   "face's own start coefficients (SPEC 9.5, in [0, 1]; 0 = from the mean face); the "
+                                   "weights file keeps it, so the crate runs the model as trained")
+    activity: str = _opt("", "semantic: the activity envelope BETWEEN,WITHIN,TAU in the loop (SPEC 9.9: log-sds of "
+                             "a row's motion level between rows and in time, its time constant in s; \"\" = none); "
+                             "the weights file keeps it")
+    leak_scale_s: float = _opt(0.0, "semantic velocity head: the log-scale coordinate's own mean-reversion time "
+                                    "constant in s (config key leak_scale, SPEC 9.5; 0 = the --leak-s of every "
+                                    "coordinate)")
+    d_jitter: float = _opt(1.0, "long horizon: scale of the similarity jitter of the D inputs (1 = dx, dy 0.02, "
+                                "dlog-scale, droll 0.05; 0 = mirror only, so a constant pose offset stays visible)")
+    init_from: str = _opt("", "start from the networks of this checkpoint (G, its EMA, the Ds; optimisers and "
+                              "counters fresh; latent input columns it lacks start at zero), or of a shipped "
+                              "weights file (G only)")
+    w_moments: float = _opt(0.0, "long horizon: weight of a G loss matching the real speed, window spread and 8-s "
+                                 "spread of every state dimension (log-ratio squared; 0 = off)")
+    d_warmup: int = _opt(0, "long horizon: train the discriminators alone for this many first iterations (G "
+                            "frozen), for a generator started from a weights file (--init-from X.safetensors)")
+    init_optim: bool = _opt(False, "with --init-from a checkpoint: also continue its Adam states (G, D) where they fit")
+    init_fresh_d: bool = _opt(False, "with --init-from a checkpoint: take only its generator (G, EMA and, with "
+                                     "--init-optim, G's Adam state); the discriminators start fresh (a shared "
+                                     "generator warm-up for D ablations)")
+    slow: str = _opt("", "semantic: add this slow layer (python -m training.slow fit) to the state before the bound; "
+                         "the discriminators judge the sum (SPEC 9.8)")
+    slow_gain: float = _opt(-1.0, "the slow layer's amplitude (< 0 = the file's)")
+    w_slow: float = _opt(1.0, "long horizon: weight of the slow D in G's loss")
+    slow_d_people: bool = _opt(False, "long horizon: draw the slow D's real windows with every person weighing the "
+                                      "same (default: every window of every piece the same)")
+    threads: int = _opt(1, "torch.set_num_threads")
+    device: str = _opt("cpu", "where the networks train: auto = cuda when PyTorch sees a GPU, else cpu; under "
+                              "torchrun each process takes the GPU of its LOCAL_RANK (training.devices)",
+                       choices=devices.DEVICES, cli_default="auto")
+    out: str = _opt("", "run folder (default runs/KIND-VARIANT-ABLATION-PRESET-sSEED)", cli_default=None)
+    resume: bool = _opt(False, "continue OUT/last.pt")
+    val_every: int = _opt(250, "validate and checkpoint every N iterations")
+    val_n: int = _opt(256, "validation windows")
+    val_frames: int = _opt(80, "frames generated after each validation reference")
+    log_every: int = _opt(10, "write a log.jsonl train record every N iterations")
+    nan_patience: int = _opt(10, "after N consecutive iterations with a skipped (non-finite) step, reload the last "
+                                 "good checkpoint and halve the learning rates")
+    export: str = _opt("", "write the best checkpoint to this .safetensors at the end")
+    f16: bool = _opt(False, "export float16 tensors (default float32)")
+    d_exhaustive: bool = _opt(False, "window D enumerates every width and start (authors' code) instead of sampling")
+    progress: bool = _opt(True, "no tqdm progress bar", flag="--no-progress")
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -254,142 +302,31 @@ class _Help(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
+def flag_of(f) -> str:
+    """The command-line flag of a :class:`TrainConfig` field."""
+    return f.metadata.get("flag") or "--" + f.name.replace("_", "-")
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``training.train``, generated from :class:`TrainConfig`'s fields (one flag each, its help
+    and choices from the field's metadata) plus ``--mkldnn`` (a process setting, not part of a run)."""
     ap = argparse.ArgumentParser(prog="python -m training.train",
                                  description="Train a SUHMo generator (or a baseline / ablation) on the CPU, or on CUDA "
                                              "when PyTorch sees a GPU (--device; torchrun for several processes).",
                                  formatter_class=_Help)
-    d = TrainConfig.__dataclass_fields__
-    ap.add_argument("--kind", choices=KINDS, default=None,
-                    help=f"generator kind (default {d['kind'].default}; on --resume: the checkpoint's)")
-    ap.add_argument("--variant", choices=losses.VARIANTS, default=None,
-                    help="gan = SUHMo (adversarial + 0.01 MSE + 0.001 recon), l2 = L2-only baseline, "
-                         "delta = Delta-based baseline (default gan)")
-    ap.add_argument("--ablation", default=None,
-                    help="none or a comma list of " + ", ".join(losses.ABLATIONS) + " (default none)")
-    ap.add_argument("--preset", choices=PRESETS, default=None,
-                    help="model sizes (generator and discriminators): cpu, paper or tiny (default cpu)")
-    ap.add_argument("--data", default=None,
-                    help=f"data folder: clips.tsv + landmarks/ or any folder of landmark npz "
-                         f"(default {data.DEFAULT_DATA_DIR} + {data.DEFAULT_LONG_DIR}; several folders joined "
-                         f"with '{os.pathsep}')")
-    ap.add_argument("--seed", type=int, default=None, help="seed of every random stream (default 0)")
-    ap.add_argument("--minutes", type=float, default=d["minutes"].default,
-                    help="wall-clock budget of this invocation; stops cleanly, saves and exports")
-    ap.add_argument("--max-iters", type=int, default=d["max_iters"].default,
-                    help="stop at this total iteration count (0 = only the wall-clock budget)")
-    ap.add_argument("--batch-pairs", type=int, default=d["batch_pairs"].default,
-                    help="pairs per batch (rows = 2 x pairs)")
-    ap.add_argument("--horizon", type=int, default=None, help="generated frames per training window (default 40)")
-    ap.add_argument("--observed-max", type=int, default=d["observed_max"].default,
-                    help="observed frames K are drawn uniformly in 1..this per batch")
-    ap.add_argument("--lr-g", type=float, default=d["lr_g"].default, help="generator Adam learning rate")
-    ap.add_argument("--lr-d", type=float, default=d["lr_d"].default, help="discriminator Adam learning rate")
-    ap.add_argument("--clip", type=float, default=d["clip"].default, help="gradient-norm clip of each network")
-    ap.add_argument("--head-gain", type=float, default=d["head_gain"].default,
-                    help="initial weight of the LayerNorm that feeds the generator head (0 < gain <= 1, 0 = auto: "
-                         "1 with standardisation, 0.005 with --no-standardise); see training.train.quiet_head")
-    ap.add_argument("--no-standardise", action="store_true",
-                    help="feed G and the Ds raw coordinates (no data statistics; see "
-                         "training.train.standardise)")
-    ap.add_argument("--basis", type=int, default=None,
-                    help="the generator head emits this many coefficients of a motion basis (principal "
-                         f"directions of real velocities; 0 = 136 free coordinates; default {d['basis'].default}); "
-                         "folded at export")
-    ap.add_argument("--state", choices=state_mod.STATE_KINDS, default=None,
-                    help="generator state: semantic = head pose + K expression modes with a fixed identity "
-                         "(docs/SPEC.md section 9), landmarks = 136 free coordinates (the paper; v1 files) "
-                         f"(default {d['state'].default})")
-    ap.add_argument("--modes", type=int, default=None,
-                    help=f"semantic state: expression modes K (default {d['modes'].default}, reports/state)")
-    ap.add_argument("--face-model", default=d["face_model"].default,
-                    help="semantic state: face model file (python -m training.state fit); default: fit on "
-                         "this run's train split")
-    ap.add_argument("--streams", type=int, default=d["streams"].default,
-                    help="long horizon: persistent stream cohorts carried across iterations (0 = the classic "
-                         "40-frame roll-outs from real windows; training.horizon)")
-    ap.add_argument("--stream-mean-s", type=float, default=d["stream_mean_s"].default,
-                    help="long horizon: mean stream age (s) at which a cohort restarts (exponential, capped at 300)")
-    ap.add_argument("--no-slow-d", action="store_true", help="long horizon: no slow window D (8 s at 5 fps)")
-    ap.add_argument("--no-augment-d", action="store_true",
-                    help="long horizon: no mirror/similarity augmentation of the D inputs")
-    ap.add_argument("--ema", type=float, default=d["ema"].default,
-                    help="EMA decay of G's weights (0 = off); the EMA generator is validated and exported")
-    ap.add_argument("--w-bound", type=float, default=d["w_bound"].default,
-                    help="long horizon: weight of the G loss on the squared excess beyond the bound knees")
-    ap.add_argument("--r1", type=float, default=d["r1"].default, help="R1 penalty weight on real windows (0 = off)")
-    ap.add_argument("--val-long-s", type=float, default=d["val_long_s"].default,
-                    help="validation also scores the windows this many seconds into each roll-out (0 = off)")
-    ap.add_argument("--leak-s", type=float, default=d["leak_s"].default,
-                    help="semantic velocity head: mean-reverting integration S' = S_0 + r (S - S_0) + G with "
-                         "r = exp(-1 / (LEAK_S * 25)) (0 = plain integration, the paper's)")
-    ap.add_argument("--latent", type=int, default=None,
-                    help="semantic state: L latent noise channels appended to G's step input, changing at head "
-                         "speed (SPEC 9.7; default 0 = none, the paper's autonomous generator)")
-    ap.add_argument("--latent-hold", type=int, default=None,
-                    help="frames between the latent's knots (smoothstep between them; default 20 = 0.8 s)")
-    ap.add_argument("--mode-origin", type=float, default=None,
-                    help="semantic: the generator reads the expression modes from this share of each face's own "
-                         "start coefficients (SPEC 9.5, in [0, 1]; default 0 = from the mean face); the weights "
-                         "file keeps it, so the crate runs the model as trained")
-    ap.add_argument("--activity", default=None,
-                    help="semantic: the activity envelope BETWEEN,WITHIN,TAU in the loop (SPEC 9.9: log-sds of a "
-                         "row's motion level between rows and in time, its time constant in s; default none); the "
-                         "weights file keeps it")
-    ap.add_argument("--leak-scale-s", type=float, default=None,
-                    help="semantic velocity head: the log-scale coordinate's own mean-reversion time constant in s "
-                         "(config key leak_scale, SPEC 9.5; default 0 = the --leak-s of every coordinate)")
-    ap.add_argument("--w-moments", type=float, default=d["w_moments"].default,
-                    help="long horizon: weight of a G loss matching the real speed, window spread and 8-s spread of "
-                         "every state dimension (log-ratio squared; 0 = off)")
-    ap.add_argument("--d-jitter", type=float, default=d["d_jitter"].default,
-                    help="long horizon: scale of the similarity jitter of the D inputs (1 = dx, dy 0.02, "
-                         "dlog-scale, droll 0.05; 0 = mirror only, so a constant pose offset stays visible)")
-    ap.add_argument("--init-from", default=d["init_from"].default,
-                    help="start from the networks of this checkpoint (G, its EMA, the Ds; optimisers and "
-                         "counters fresh; latent input columns it lacks start at zero)")
-    ap.add_argument("--init-fresh-d", action="store_true",
-                    help="with --init-from a checkpoint: take only its generator (G, EMA and, with --init-optim, G's "
-                         "Adam state); the discriminators start fresh (a shared generator warm-up for D ablations)")
-    ap.add_argument("--d-warmup", type=int, default=d["d_warmup"].default,
-                    help="long horizon: train the discriminators alone for this many first iterations (G frozen), "
-                         "for a generator started from a weights file (--init-from X.safetensors)")
-    ap.add_argument("--slow", default=d["slow"].default,
-                    help="semantic: add this slow layer (python -m training.slow fit) to the state before the bound; "
-                         "the discriminators judge the sum (SPEC 9.8)")
-    ap.add_argument("--slow-gain", type=float, default=d["slow_gain"].default,
-                    help="the slow layer's amplitude (default: the file's)")
-    ap.add_argument("--w-slow", type=float, default=d["w_slow"].default,
-                    help="long horizon: weight of the slow D in G's loss (default 1)")
-    ap.add_argument("--slow-d-people", action="store_true",
-                    help="long horizon: draw the slow D's real windows with every person weighing the same "
-                         "(default: every window of every piece the same)")
-    ap.add_argument("--init-optim", action="store_true",
-                    help="with --init-from a checkpoint: also continue its Adam states (G, D) where they fit")
-    ap.add_argument("--d-steps", type=int, default=d["d_steps"].default,
-                    help="discriminator updates per generator update")
-    ap.add_argument("--threads", type=int, default=d["threads"].default, help="torch.set_num_threads")
-    ap.add_argument("--device", choices=devices.DEVICES, default="auto",
-                    help="where the networks train: auto = cuda when PyTorch sees a GPU, else cpu; under torchrun "
-                         "each process takes the GPU of its LOCAL_RANK (training.devices)")
-    ap.add_argument("--out", default=None,
-                    help="run folder (default runs/KIND-VARIANT-ABLATION-PRESET-sSEED)")
-    ap.add_argument("--resume", action="store_true", help="continue OUT/last.pt")
-    ap.add_argument("--val-every", type=int, default=d["val_every"].default,
-                    help="validate and checkpoint every N iterations")
-    ap.add_argument("--val-n", type=int, default=d["val_n"].default, help="validation windows")
-    ap.add_argument("--val-frames", type=int, default=d["val_frames"].default,
-                    help="frames generated after each validation reference")
-    ap.add_argument("--log-every", type=int, default=d["log_every"].default,
-                    help="write a log.jsonl train record every N iterations")
-    ap.add_argument("--nan-patience", type=int, default=d["nan_patience"].default,
-                    help="after N consecutive iterations with a skipped (non-finite) step, reload the last "
-                         "good checkpoint and halve the learning rates")
-    ap.add_argument("--export", default="", help="write the best checkpoint to this .safetensors at the end")
-    ap.add_argument("--f16", action="store_true", help="export float16 tensors (default float32)")
-    ap.add_argument("--d-exhaustive", action="store_true",
-                    help="window D enumerates every width and start (authors' code) instead of sampling")
-    ap.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+    for f in fields(TrainConfig):
+        m, name = f.metadata, flag_of(f)
+        if isinstance(f.default, bool):
+            action = "store_false" if name.startswith("--no-") else "store_true"
+            ap.add_argument(name, dest=f.name, action=action, help=m["help"])
+            continue
+        help_ = m["help"]
+        default = m["cli_default"] if m["cli_default"] is not MISSING_CLI else f.default
+        if f.name in MODEL_KEYS:             # resolved later: the field's default, or the checkpoint's on --resume
+            default = None
+            help_ += f" (default {f.default if f.default != '' else 'none'}; on --resume: the checkpoint's)"
+        ap.add_argument(name, dest=f.name, type=type(f.default), default=default, choices=m["choices"],
+                        help=help_)
     ap.add_argument("--mkldnn", action="store_true",
                     help="keep PyTorch's oneDNN kernels on (default off: the native LSTM is faster here)")
     return ap
@@ -397,47 +334,67 @@ def build_parser() -> argparse.ArgumentParser:
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """TrainConfig from parsed flags; with ``--resume`` the run-defining settings come from the checkpoint."""
-    given = {k: getattr(args, k) for k in MODEL_KEYS}
-    if given["data"] is not None:
-        given["data"] = str(given["data"])
+    values = {f.name: getattr(args, f.name) for f in fields(TrainConfig)}
+    given = {k: values.pop(k) for k in MODEL_KEYS}
     if given["ablation"] is not None:
         try:
             given["ablation"] = losses.ablation_string(losses.parse_ablation(given["ablation"]))
         except losses.LossConfigError as e:
             raise TrainError(str(e)) from e
-    defaults = TrainConfig.__dataclass_fields__
-    rest = dict(minutes=args.minutes, max_iters=args.max_iters, batch_pairs=args.batch_pairs,
-                observed_max=args.observed_max, lr_g=args.lr_g, lr_d=args.lr_d, clip=args.clip, head_gain=args.head_gain,
-                threads=args.threads, resume=args.resume, val_every=args.val_every, val_n=args.val_n,
-                val_frames=args.val_frames, log_every=args.log_every, nan_patience=args.nan_patience,
-                export=args.export, f16=args.f16, d_exhaustive=args.d_exhaustive,
-                progress=not args.no_progress, standardise=not args.no_standardise, d_steps=args.d_steps,
-                face_model=args.face_model, streams=args.streams, stream_mean_s=args.stream_mean_s,
-                slow_d=not args.no_slow_d, augment_d=not args.no_augment_d, ema=args.ema, r1=args.r1,
-                val_long_s=args.val_long_s, leak_s=args.leak_s, w_bound=args.w_bound, device=args.device,
-                d_jitter=args.d_jitter, init_from=args.init_from, w_moments=args.w_moments,
-                d_warmup=args.d_warmup, init_optim=args.init_optim, init_fresh_d=args.init_fresh_d, slow=args.slow,
-                slow_gain=args.slow_gain, w_slow=args.w_slow, slow_d_people=args.slow_d_people)
-    if args.resume:
-        if not args.out:
+    values["out"] = values["out"] or ""
+    defaults = {f.name: f.default for f in fields(TrainConfig)}
+    if values["resume"]:
+        if not values["out"]:
             raise TrainError("--resume needs --out RUN_FOLDER (the folder holding last.pt)")
-        ck = load_checkpoint(Path(args.out) / "last.pt")
+        ck = load_checkpoint(Path(values["out"]) / "last.pt")
         saved = ck.get("train_config", {})
         for k in MODEL_KEYS:
             if given[k] is not None and str(given[k]) != str(saved.get(k)):
                 raise TrainError(f"--{k} {given[k]} contradicts the checkpoint ({saved.get(k)}): drop the flag "
                                  f"or start a new run in another --out")
-            given[k] = saved.get(k, defaults[k].default)
-        rest["val_n"], rest["val_frames"] = saved.get("val_n", args.val_n), saved.get("val_frames", args.val_frames)
+            given[k] = saved.get(k, defaults[k])
+        values["val_n"] = saved.get("val_n", values["val_n"])
+        values["val_frames"] = saved.get("val_frames", values["val_frames"])
         # the long-horizon recipe continues as it was unless a flag says otherwise (flags at their defaults
         # take the checkpoint's value)
-        defaults_now = TrainConfig()
         for k in RECIPE_KEYS:
-            if k in saved and rest[k] == getattr(defaults_now, k):
-                rest[k] = saved[k]
+            if k in saved and values[k] == defaults[k]:
+                values[k] = saved[k]
     else:
-        given = {k: (v if v is not None else defaults[k].default) for k, v in given.items()}
-    return TrainConfig(out=args.out or "", **given, **rest)
+        given = {k: (v if v is not None else defaults[k]) for k, v in given.items()}
+    return TrainConfig(**given, **values)
+
+
+#: fields that are not part of what a run computes (where it writes, how it reports, which hardware), left out of
+#: a reproducing command line and of the recipe-vs-card comparison
+NOT_RECIPE = ("resume", "progress", "out", "export", "f16", "device", "threads")
+#: fields a reproducing command line always names, even at their defaults
+ALWAYS_SAID = ("kind", "variant", "state")
+
+
+def command_args(tc: dict, out: str | None = None) -> list[str]:
+    """The ``training.train`` flags that reproduce a run's ``train_config`` (a dict, as checkpoints store it):
+    every setting that differs from the defaults, in field order, ``minutes`` and :data:`NOT_RECIPE` left out,
+    then ``--out OUT`` when given. ``build_parser`` parses them back to the same settings."""
+    args: list[str] = []
+    for f in fields(TrainConfig):
+        k, d = f.name, f.default
+        if k in NOT_RECIPE or k == "minutes" or k not in tc:
+            continue
+        v = tc[k]
+        if k in ALWAYS_SAID:
+            args += [flag_of(f), str(v)]
+            continue
+        if v == d or (isinstance(d, float) and isinstance(v, (int, float)) and float(v) == d) or v == "":
+            continue
+        if isinstance(d, bool):
+            if bool(v) != d:
+                args.append(flag_of(f))
+            continue
+        args += [flag_of(f), str(v)]
+    if out is not None:
+        args += ["--out", out]
+    return args
 
 
 def load_checkpoint(path: Path) -> dict:
