@@ -103,9 +103,12 @@ RULES: list[Rule] = [
     Rule(r"^\.venv/bin/python -m training\.train .*--minutes ", "smoke",
          "one-minute budget (--minutes 1), run folder in the temp folder",
          subs=((r"--minutes \S+", "--minutes 1"), (r"$", " --out {scratch}/train-run")), needs=("data",)),
-    Rule(r"^bash scripts/train_gpu\.sh ", "smoke",
-         "SETUP=0 and --help appended: the script runs up to its training step, which prints its help",
-         subs=((r"^", "SETUP=0 "),), help=True, outputs=(1,)),
+    Rule(r"^\.venv/bin/python -m training\.pipeline \S+ status(\s+#.*)?$", "run"),
+    Rule(r"^\.venv/bin/python -m training\.pipeline \S+ train( |$)", "smoke",
+         "--dry-run: prints every training command of the plan, runs none",
+         subs=((r"^(.*?)(\s+#.*)?$", r"\1 --dry-run"),)),
+    Rule(r"^\.venv/bin/python -m training\.pipeline \S+ (select|ship|eval)( |$)", "smoke",
+         "--help: ships into assets/models or scores for minutes", help=True),
 ]
 
 OUTPUT_FLAGS = ("--out", "--export")

@@ -1,14 +1,14 @@
 """The paper's ablations (its Tables 2 and 3) at one equal budget: the arms, their scores and the verdicts.
 
-    bash scripts/ablations.sh pilot            # the full arm from scratch: where its val score flattens
-    bash scripts/ablations.sh queue            # four arms x 3 seeds from the pilot's snapshot (one runner per core)
-    python -m training.ablations report        # scores every arm, writes reports/ablations/
-    python -m training.ablations ship          # the seed-1 weights of each arm into assets/ablations/
+    python -m training.pipeline ablations train --stage pilot   # the full arm from scratch: where its val score flattens
+    python -m training.pipeline ablations train   # four arms x 3 seeds from the pilot's snapshot (one runner per core)
+    python -m training.ablations report        # scores every arm, writes reports/ablations/ (= pipeline ablations eval)
+    python -m training.ablations ship          # the seed-1 weights of each arm into assets/ablations/ (= pipeline ablations ship)
 
 Arms (``ARMS``): ``full`` (SUHMo-RNN), ``no-window-d`` (the marginal and joint window Ds score one window, the
 whole 40-frame sequence, instead of the multi-scale windows), ``no-joint-d`` (no pair D: one-sample D) and
 ``no-pair-g`` (no pair mixing in G: one-sample G). Every arm runs the same recipe from the same generator
-(``scripts/ablations.sh``); the frame D and the long-horizon slow D stay in every arm.
+(the recipe ``training/recipes/ablations.toml``); the frame D and the long-horizon slow D stay in every arm.
 
 ``report`` runs ``python -m training.evaluate report`` once on every arm's exported weights (the test people,
 N sequences per side, R replicates) and aggregates per arm over the seeds: a seed's value is its mean over
@@ -121,7 +121,7 @@ def evaluate(runs: Path, out: Path, replicates: int, n: int, frames: list[int], 
     """``training.evaluate report`` on every arm's weights (once; ``reuse`` keeps an earlier report.json)."""
     missing = [run_name(a, s) for a in ARMS for s in SEEDS if not finished(runs, a, s)]
     if missing:
-        raise AblationError(f"unfinished arms {', '.join(missing)}: run `bash scripts/ablations.sh queue` "
+        raise AblationError(f"unfinished arms {', '.join(missing)}: run `python -m training.pipeline ablations train` "
                             f"(it resumes unfinished arms) and wait for it to finish")
     for a in ARMS:
         for s in SEEDS:
@@ -271,7 +271,7 @@ def write_report(out: Path, agg: dict, cl: list[dict], frames: list[int], settin
                  runs: Path, budget: dict) -> None:
     summaries = claim_summaries(cl, frames)
     L = ["# The paper's ablations at one equal budget", "",
-         "Made by `python -m training.ablations report` from the runs of `scripts/ablations.sh` "
+         "Made by `python -m training.ablations report` from the runs of `training/recipes/ablations.toml` "
          f"({', '.join(f'{k}={v}' for k, v in budget.items())}).", "",
          "## What was trained", "",
          "- Recipe (every arm): SUHMo-RNN, `cpu` preset, semantic state (24 modes, the shipped face model), "
@@ -293,10 +293,10 @@ def write_report(out: Path, agg: dict, cl: list[dict], frames: list[int], settin
          "- 3 seeds per arm (seeds 1-3: the Ds' initialisation, the batches, the noise). The Transformer arms "
          "of the paper's Table 3 were not run: the 2-core machine's budget went to 3 seeds of the RNN.", "",
          "Commands:", "", "```",
-         f"WARM_ITER={budget['WARM_ITER']} D_WARM={budget['D_WARM']} ARM_ITERS={budget['ARM_ITERS']} "
-         "bash scripts/ablations.sh pilot",
-         f"WARM_ITER={budget['WARM_ITER']} D_WARM={budget['D_WARM']} ARM_ITERS={budget['ARM_ITERS']} "
-         "bash scripts/ablations.sh queue   # one runner per core",
+         f"python -m training.pipeline ablations train --stage pilot   # stopped after iteration 1,000; the arms "
+         f"start from its snapshot at {budget['WARM_ITER']}",
+         f"python -m training.pipeline ablations train   # one runner per core: {budget['D_WARM']} iterations of the "
+         f"Ds alone, then {budget['ARM_ITERS']} of G and D",
          f"python -m training.ablations report --replicates {settings['replicates']} --n {settings['n']}",
          "```", "",
          f"Evaluation: `training.evaluate report` on the test people, N = {settings['n']} sequences per side, "
@@ -371,7 +371,7 @@ def ship(args) -> int:
     for arm in ARMS:
         run = runs / run_name(arm, args.seed)
         if not (run / "last.pt").is_file():
-            raise AblationError(f"{run}/last.pt is missing: run `bash scripts/ablations.sh queue` first")
+            raise AblationError(f"{run}/last.pt is missing: run `python -m training.pipeline ablations train` first")
         cmd = [sys.executable, "-m", "training.ship", str(run), f"ablation-{arm}", "--assets", str(args.assets),
                "--checkpoint", "last.pt", "--selection",
                "the final checkpoint at the equal budget, as the ablation study scores every arm "
@@ -386,7 +386,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m training.ablations", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     rp = sub.add_parser("report", help="score every arm and write the tables, the claims and the val curves")
-    rp.add_argument("--runs", default=str(ROOT / "runs" / "ablations"), help="the runs of scripts/ablations.sh")
+    rp.add_argument("--runs", default=str(ROOT / "runs" / "ablations"), help="the runs of training/recipes/ablations.toml")
     rp.add_argument("--out", default=str(ROOT / "reports" / "ablations"))
     rp.add_argument("--replicates", type=int, default=5, help="evaluation replicates R per model (>= 5)")
     rp.add_argument("--n", type=int, default=600, help="sequences per side and replicate")

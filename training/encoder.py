@@ -36,6 +36,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from . import landmarks
 from . import metrics as M
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -98,7 +99,7 @@ def encoder_inputs(x: np.ndarray, frozen: M.FrozenTierA, f: np.ndarray | None = 
 
 
 # ------------------------------------------------------------------------------------- corruptions
-def _normalise_windows(ext: np.ndarray, face_size: float = 0.45) -> np.ndarray:
+def _normalise_windows(ext: np.ndarray, face_size: float = landmarks.FACE_SIZE) -> np.ndarray:
     """SPEC.md section 2 with K = 1, vectorised: ext (B, T, 68, 2) pixels normalised from frame 0."""
     f0 = ext[:, 0]
     lo, hi = f0.min(1), f0.max(1)

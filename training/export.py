@@ -36,7 +36,7 @@ from pathlib import Path
 
 import torch
 
-from training import generators, model_config, slow_layer
+from training import generators, landmarks, model_config, slow_layer
 from training.state import FaceState
 
 FACE_EXPORT = FaceState.EXPORT
@@ -45,7 +45,7 @@ FORMAT = "headmotion-weights"
 VERSION = "1"
 VERSION_SEMANTIC = "2"
 READ_VERSIONS = ("1", "2")
-FACE_SIZE = 0.45
+FACE_SIZE = landmarks.FACE_SIZE
 ABLATIONS = ("no-window-d", "no-joint-d", "no-pair-g")
 _DTYPES = {"f32": (torch.float32, "F32"), "f16": (torch.float16, "F16")}
 _ST_DTYPES = {torch.float32: "F32", torch.float16: "F16"}

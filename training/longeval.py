@@ -63,10 +63,11 @@ from typing import Callable
 import numpy as np
 from scipy import signal as ssignal
 
+from . import landmarks
 from . import metrics as M
 
-FPS = 25
-FRAMES_PER_MINUTE = 1500
+FPS = landmarks.FPS
+FRAMES_PER_MINUTE = 60 * FPS
 MINUTES = (1, 10, 30, 60)
 QUICK_MINUTES = (1, 10)
 SEGMENT = 500          # frames analysed at each minute (the 20 s ending at it)

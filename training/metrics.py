@@ -26,7 +26,9 @@ import numpy as np
 from scipy import fft as sfft
 from scipy import signal as ssignal
 
-FPS = 25.0
+from training import landmarks
+
+FPS = float(landmarks.FPS)
 N_POINTS = 68
 PCA_K = 16
 FTD_WINDOWS = (8, 20, 40)

@@ -118,7 +118,7 @@ def lineage(run: Path, tc: dict) -> list[str]:
 
 def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dtype: str,
          tolerance: float = 0.01, run: Path | None = None, checkpoint: str = "best.pt",
-         plot: str | None = None, selection: str | None = None) -> str:
+         plot: str | None = None, selection: str | None = None, recipe: str | None = None) -> str:
     info = ck.get("train_info", {})
     tc = ck.get("train_config", {})
     vals = [r for r in log if r.get("type") == "val"]
@@ -128,6 +128,7 @@ def card(name: str, meta: dict, ck: dict, log: list[dict], f16: dict, shipped_dt
              f"- kind: `{meta['kind']}`, variant: `{meta['variant']}`, ablation: `{meta['ablation']}`",
              f"- sizes (`config`): `{meta['config']}`; preset `{info.get('preset', tc.get('preset'))}`",
              f"- weights: `{name}.safetensors`, {shipped_dtype}, format `{meta['format']}` v{meta['version']}",
+             *([recipe_line(recipe)] if recipe else []),
              f"- data: `{tc.get('data') or info.get('data') or '../shared/data (default)'}`, train split of "
              f"`training/splits.json` (by person); "
              + ("checkpoint as stated below" if selection else "checkpoint chosen on the val split"),
@@ -254,6 +255,15 @@ def composed_card(base_card: str, name: str, meta: dict, command: str, parts: li
     return "\n".join(out) + ("\n" if not out[-1] == "" else "")
 
 
+def recipe_line(recipe: str) -> str:
+    """The card line that cites the recipe (``RECIPE`` = ``training/recipes/NAME.toml:STAGE``)."""
+    path, _, stage = recipe.partition(":")
+    name = Path(path).stem
+    return (f"- recipe file: `{path}`" + (f", stage `{stage}`" if stage else "")
+            + f" (every stage of the chain that made this file; `python -m training.pipeline {name} "
+              "train|select|ship|eval`)")
+
+
 class ShipError(ValueError):
     """A shipping input that cannot work; the message names the fix."""
 
@@ -272,6 +282,7 @@ def compose_main(argv) -> int:
     ap.add_argument("--leak-scale-s", type=float, default=None,
                     help="the log-scale coordinate's own mean-reversion time constant in s (config key leak_scale, SPEC 9.5)")
     ap.add_argument("--note", action="append", default=[], help="a line for the card (why these parts; repeatable)")
+    ap.add_argument("--recipe", default=None, help="the recipe the card cites: training/recipes/NAME.toml[:STAGE]")
     args = ap.parse_args(argv)
     base_card = args.base.with_suffix(".md")
     card_text = base_card.read_text() if base_card.is_file() else f"# {args.name}\n\n## Validation during training\n"
@@ -303,6 +314,8 @@ def compose_main(argv) -> int:
                      f"constant {args.leak_scale_s:g} s (config key `leak_scale`), the other coordinates keep the "
                      "generator's own; the slow layer, added after it, carries the slow size changes")
     parts += [f"- {n}" for n in args.note]
+    if args.recipe:
+        parts.append(recipe_line(args.recipe))
     commit = _git_last_commit(str(args.base))
     if commit:
         parts.append(f"- base generator: `{args.base}` as committed in {commit} (`git show {commit}:{args.base}`), sha256 "
@@ -336,6 +349,7 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default=None, help="data folder for the validation references (default: shared data)")
     ap.add_argument("--selection", default=None,
                     help="how the checkpoint was chosen, for the card (e.g. the path of a select.md)")
+    ap.add_argument("--recipe", default=None, help="the recipe the card cites: training/recipes/NAME.toml[:STAGE]")
     args = ap.parse_args(argv)
 
     ckpt = args.run / args.checkpoint
@@ -349,8 +363,13 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         p32, p16 = Path(tmp) / "f32.safetensors", Path(tmp) / "f16.safetensors"
         export.export_checkpoint(ckpt, p32, dtype="f32")
-        export.export_checkpoint(ckpt, p16, dtype="f16")
-        dev = f16_deviation(p32, p16, refs, frames=F16_FRAMES)
+        try:
+            export.export_checkpoint(ckpt, p16, dtype="f16")
+            dev = f16_deviation(p32, p16, refs, frames=F16_FRAMES)
+        except export.ExportError as e:          # a tensor beyond the f16 range: f32 ships, the card says inf
+            print(f"ship: no f16 file ({e}); f32 ships")
+            dev = dict.fromkeys(("mean_iod_40", "max_iod_40", f"mean_iod_{F16_FRAMES}", f"max_iod_{F16_FRAMES}"),
+                                math.inf)
         use16 = f16_ok(dev, args.f16_tolerance)
         src = p16 if use16 else p32
         out = args.assets / f"{args.name}.safetensors"
@@ -365,7 +384,7 @@ def main(argv=None) -> int:
     (args.assets / f"{args.name}.md").write_text(card(args.name, meta, ck, _read_log(args.run), dev, dtype,
                                                              args.f16_tolerance, run=Path(run_rel),
                                                              checkpoint=args.checkpoint, plot=plot,
-                                                             selection=args.selection))
+                                                             selection=args.selection, recipe=args.recipe))
     print(f"ship: {out} ({dtype}, {out.stat().st_size / 1e6:.2f} MB); f16 deviation {dev}")
     bundled = BUNDLED_DIR / f"{args.name}.safetensors"
     if bundled.is_file() and args.assets.resolve() == (data.ROOT / "assets" / "models").resolve():

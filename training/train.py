@@ -601,7 +601,7 @@ class Trainer:
     def snapshot(self) -> Path | None:
         """``OUT/snapshots/itNNNNNN.pt``: the generator (and its EMA) at this validation, without optimisers
         or Ds (about 2 MB for the cpu preset), so checkpoints can be chosen afterwards by slower scores
-        (``scripts/select_checkpoint.py``); ``training.export`` and ``training.ship --checkpoint`` read it."""
+        (``python -m training.select``); ``training.export`` and ``training.ship --checkpoint`` read it."""
         if not self.dist.main or not self.finite():
             return None
         ck = {k: v for k, v in self.state_dict().items() if k not in ("opt", "d", "rng", "rng_ranks")}

@@ -58,5 +58,5 @@ def test_claims_follow_the_arms_and_the_report_is_written(tmp_path):
 
 
 def test_missing_arms_name_the_command(tmp_path):
-    with pytest.raises(A.AblationError, match="scripts/ablations.sh queue"):
+    with pytest.raises(A.AblationError, match="training.pipeline ablations train"):
         A.evaluate(tmp_path, tmp_path / "out", 5, 600, [40], reuse=False)

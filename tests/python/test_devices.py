@@ -1,6 +1,6 @@
 """Device choice and multi-process training (training.devices): ``--device`` errors, two gloo ranks that
-stay bit-identical, the torchrun command line (rank 0 alone writes, resume), and scripts/train_gpu.sh
-end to end on the CPU with a tiny budget. Synthetic pieces stand in for the data (test_train's face)."""
+stay bit-identical and the torchrun command line (rank 0 alone writes, resume); a recipe run end to end
+(``training.pipeline``, its machine.txt and train.log) is in test_recipes.py. Synthetic pieces stand in for the data (test_train's face)."""
 import json
 import os
 import subprocess
@@ -126,21 +126,3 @@ def test_torchrun_two_cpu_processes_write_once_and_resume(tmp_path):
     ck = train.load_checkpoint(out / "last.pt")
     assert ck["iter"] == 4 and len(ck["rng_ranks"]) == 2
     assert train.read_log(out)[-1]["rank_weight_spread"] == 0.0
-
-
-# ---------------------------------------------------------------------------------------------- scripts/train_gpu.sh
-def test_train_gpu_script_runs_end_to_end_on_the_cpu(tmp_path):
-    write_npz_folder(tmp_path / "npz", frames=200)
-    out = tmp_path / "gpu-run"
-    env = {**_env(), "SETUP": "0", "DATA": str(tmp_path / "npz"), "NAME": "tiny-rnn"}
-    r = subprocess.run(["bash", "scripts/train_gpu.sh", str(out), "0.2", "--preset", "tiny", "--batch-pairs", "2",
-                        "--val-every", "20", "--val-n", "8", "--val-frames", "10", "--log-every", "1"],
-                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=1200)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
-    for name in ("run/last.pt", "run/log.jsonl", "run/config.json", "run/losses.png", "tiny-rnn.safetensors",
-                 "train.log", "machine.txt"):
-        assert (out / name).is_file(), name
-    assert "device: cpu" in (out / "machine.txt").read_text()
-    end = train.read_log(out / "run")[-1]
-    assert end["type"] == "end" and end["stop"] == "budget" and end["iter"] >= 1
-    assert export.load(str(out / "tiny-rnn.safetensors")) is not None

@@ -1,6 +1,6 @@
-"""Checkpoint selection by the long-stream quick score on the val people (issue 16, item 5).
+"""Checkpoint selection by the long-stream quick score on the val people (a recipe stage's ``select = "long"``).
 
-``python scripts/select_checkpoint.py RUN_DIR [--last N | --top K] [--out reports/training/select-NAME]``
+``python -m training.select RUN_DIR [--last N | --top K] [--out reports/training/select-NAME]``
 
 Every snapshot of the run (``RUN_DIR/snapshots/itNNNNNN.pt``, written at each validation by
 ``training.train``; ``best.pt`` and ``last.pt`` when a run has none) is exported (EMA weights, f32) and
@@ -14,7 +14,7 @@ Score per candidate, lower is better, summed over minutes 1 and 10:
     METRICS.md Long-horizon drift)
 
 The table also gives the mean score of the candidates (``--last 3``: the mean of the last 3 EMA
-checkpoints, the arms' comparison score of issue 27).
+checkpoints, a comparison score of runs).
 
 Writes ``select.md`` / ``select.json`` into ``--out`` (with the long report of every candidate) and prints
 the chosen checkpoint; ship it with ``python -m training.ship RUN_DIR NAME --checkpoint PATH``.
@@ -29,10 +29,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from training import export
 
-from training import export  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 BANDS = ("0.1_0.5", "0.5_2", "2_6")
 MINUTES = ("1", "10")
@@ -97,7 +96,7 @@ def score(row: dict, floor: dict) -> tuple[float, dict]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m training.select", description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path, help="training run folder")
     ap.add_argument("--last", type=int, default=0, help="only the last N snapshots (default all)")
     ap.add_argument("--top", type=int, default=0,
@@ -139,7 +138,7 @@ def main(argv=None) -> int:
            "mean_score": mean, "candidates": table}
     (out / "select.json").write_text(json.dumps(doc, indent=1) + "\n")
     lines = [f"# Checkpoint selection: {args.run}", "",
-             "Made by `scripts/select_checkpoint.py` (long-stream quick score on the val people, minutes 1 and 10, "
+             "Made by `python -m training.select` (long-stream quick score on the val people, minutes 1 and 10, "
              "8 references x 2 seeds; lower is better). Score per minute = FTD-20 / floor + |log speed ratio| + "
              "band distance (mean over the band-rule cells of 0.1-0.5, 0.5-2 and 2-6 Hz of the log distance of the "
              f"median stream outside the real people's interquartile range, 0 inside). Mean over the {len(table)} "

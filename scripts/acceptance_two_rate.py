@@ -1,5 +1,5 @@
-"""Issue 27's acceptance checks (the two-rate SUHMo), with margins, from an evaluation report and a long-stream
-report: ``python scripts/acceptance27.py REPORT.json LONG.json [--rnn NAME] [--transformer NAME] > OUT.md``.
+"""The two-rate SUHMo's acceptance checks, with margins, from an evaluation report and a long-stream
+report: ``python scripts/acceptance_two_rate.py REPORT.json LONG.json [--rnn NAME] [--transformer NAME] > OUT.md``.
 
 Rows are found by name in both files (default ``suhmo-rnn`` / ``suhmo-transformer``). The rules, as the issue
 states them (test split, 40 and 80 generated frames, mean +- 95% CI over replicates; a win needs the model's
@@ -138,7 +138,7 @@ def main(argv=None) -> int:
     out = ["# Acceptance (issue 27: the two-rate SUHMo)", "",
            f"From `{a.report}` (40 and 80 generated frames, mean +- 95% CI; a win needs the model's upper CI bound "
            f"below the rival's lower bound) and `{a.long}` (long streams, minutes 1-60). Written by "
-           "`python scripts/acceptance27.py`.", ""]
+           "`python scripts/acceptance_two_rate.py`.", ""]
     total = 0
     if a.rnn in rows:
         t, f1 = wins(rows, a.rnn, RIVALS_RNN, ("ftd_8", "ftd_20", "ftd_40", "fvmd_lm"))

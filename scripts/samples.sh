@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Sample GIFs of one model at 0 s, 1, 10 and 60 minutes (4 s each, 4 characters, portrait style) through the
 # release CLI, with the slow layer at amplitude SLOW (default 1; 0 = off).
-# Usage: bash scripts/issue27_samples.sh MODEL.safetensors OUT_DIR [FACE] [SEED] [SLOW]
+# Usage: bash scripts/samples.sh MODEL.safetensors OUT_DIR [FACE] [SEED] [SLOW]
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 model="$1"; out="$2"; face="${3:-mean}"; seed="${4:-3}"; slow="${5:-1}"

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 27 item 8: every report of the shipped models, in order (test split):
+# Every report of the shipped models, in order (test split):
 #   1. reports/shipped/report.md   short windows (40 and 80 frames, N = 600, R = 5), with and without each part
 #   2. reports/shipped/long.md     60-minute streams through the release CLI (the crate's draws and bound counts),
 #      and reports/shipped/long-128/ the SUHMo rows with 128 streams (16 references x 8 seeds)
@@ -9,7 +9,7 @@
 # The previous SUHMo-RNN (the round-3 generator with the slow layer, mode origin and activity added open loop,
 # shipped in commit 82569f0) is read from git into runs/issue27/cand/ (ignored) as a comparison row, and so is
 # its round-3 generator (all parts off).
-# Usage: bash scripts/issue27_ship_reports.sh [STEP ...]   (steps 1 2 3 4; default all; step 2 needs
+# Usage: bash scripts/shipped_reports.sh [STEP ...]   (steps 1 2 3 4; default all; step 2 needs
 #        `cargo build --release -p headmotion-cli` first)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -41,8 +41,8 @@ for s in "${steps[@]}"; do
          suhmo-rnn-noact=$rnn@activity=0 suhmo-rnn-composition=$comp \
          suhmo-rnn-round3=$comp@slow=0,activity=0,mode_origin=0 "slow-alone=$alone@activity=0" \
          suhmo-transformer=$tf --baselines static,procedural --out reports/shipped/parts ;;
-    4) $py scripts/acceptance27.py reports/shipped/report.json reports/shipped/long.json > reports/shipped/acceptance.md
-       $py scripts/acceptance27.py reports/shipped/report.json reports/shipped/long-128/long.json > reports/shipped/long-128/acceptance.md
+    4) $py scripts/acceptance_two_rate.py reports/shipped/report.json reports/shipped/long.json > reports/shipped/acceptance.md
+       $py scripts/acceptance_two_rate.py reports/shipped/report.json reports/shipped/long-128/long.json > reports/shipped/long-128/acceptance.md
        $py scripts/readme_table.py reports/shipped/report.json reports/shipped/long.json ;;
     *) echo "unknown step $s (use 1 2 3 4)" >&2; exit 2 ;;
   esac
