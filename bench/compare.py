@@ -17,8 +17,9 @@ What it does, in order:
 2. writes one start file per model (``start.frames (R,136)``, ``start.vel0 (R,136)``, the rows of the
    largest crowd, and ``torch.pos (S,2,136)``: PyTorch's first ``S`` free-running frames of pair 0) so
    that the Rust side can check it computes the same motion before it is timed; for the shipped v2
-   files also one semantic step of PyTorch on 2 rows (``step.*``, :func:`semantic_check`), which candle
-   repeats from the same state and inputs (its latent noise is not the crate's or PyTorch's);
+   files also ``CHECK_CHAIN`` steps of PyTorch's ``Stream.advance`` on 2 keyed rows (``step.*``,
+   :func:`semantic_check`: the start state, every step's draws, the results), which candle repeats
+   from the same state with the same draws (its own noise would not be the crate's or PyTorch's);
 3. PyTorch eager (``Stream.advance`` under ``torch.inference_mode``, ``torch.set_num_threads(1)``;
    this and step 4 are ``bench/python_runtimes.py``);
 4. ONNX Runtime: one generator step exported with ``torch.onnx.export`` (inputs: the token
@@ -26,7 +27,10 @@ What it does, in order:
    ck{l}, cv{l} (R,NH,W,hd)`` full windows; outputs: the next token ``[P+V', V']`` and the new state),
    run on ``CPUExecutionProvider`` with ``intra_op_num_threads=1`` through IOBinding (two bound buffer
    sets swapped every step, so no copies in Python), and with 2 threads for one pair as a note; the
-   ORT outputs are checked against PyTorch on the same inputs;
+   ORT outputs are checked against PyTorch on the same inputs; the v2 files' step is the whole semantic
+   step of ``bench/semantic_step.py`` (activity gain, slow offset, bound, decode; the step's draws as
+   inputs) plus the slow layer's knot graph, run before the step on every ``slow_hold``-th frame, and
+   the check chains ``CHECK_CHAIN`` steps against ``Stream.advance``;
 5. the crate and candle in ``bench/candle`` (a separate Cargo workspace, so the root ``cargo test``
    never builds candle): ``headmotion::Generator::step`` and a candle port of the same graphs, with a
    counting allocator (allocations per step, state bytes per character), the Transformer frame cost
@@ -64,14 +68,16 @@ from tqdm import tqdm  # noqa: E402
 
 from training import export, models  # noqa: E402
 
-from python_runtimes import (  # noqa: E402  (bench/ is this script's folder, first on sys.path)
-    export_onnx, start_inputs, step_reference, time_ort, time_torch, torch_stream)
+import semantic_step  # noqa: E402  (bench/ is this script's folder, first on sys.path)
+from python_runtimes import (  # noqa: E402
+    CHECK_CHAIN, export_onnx, keyed_stream, start_inputs, time_ort, time_torch)
 
 #: Our preset names -> ``training.models.PRESETS`` keys ("shipped" is the size the shipped models are
 #: trained at, ``--preset cpu`` of ``training.train``).
 PRESET_KEYS = {"paper": "paper", "shipped": "cpu", "v2": None}
-#: ``v2``: the shipped weights files themselves (semantic state, latent noise; assets/models), timed in the
-#: crate, PyTorch, ONNX Runtime (``_SemanticStep``) and candle (``net::Semantic`` in bench/candle).
+#: ``v2``: the shipped weights files themselves (semantic state, latent noise, slow layer, activity envelope;
+#: assets/models), timed in the crate, PyTorch, ONNX Runtime (``semantic_step.SemanticStep`` and
+#: ``SlowKnot``) and candle (``net::Semantic`` in bench/candle).
 V2_RUNTIMES = ("crate", "torch", "onnxruntime", "candle")
 KIND_SHORT = {"suhmo-rnn": "rnn", "suhmo-transformer": "transformer"}
 RUNTIMES = ("crate", "torch", "onnxruntime", "candle")
@@ -215,7 +221,7 @@ def v2_macs(c) -> int:
 
 def prepare_v2(kind: str, cfg: BenchConfig, frames: np.ndarray, vel0: np.ndarray) -> ModelCase:
     """The shipped weights file of ``kind`` as a case (no export; its start file as for the others, plus
-    PyTorch's one semantic step for candle's check, :func:`semantic_check`)."""
+    PyTorch's semantic steps for candle's check, :func:`semantic_check`)."""
     weights = ROOT / "assets" / "models" / f"{kind}.safetensors"
     if not weights.is_file():
         raise BenchError(f"{weights} not found: the v2 preset times the shipped weights files")
@@ -232,16 +238,18 @@ def prepare_v2(kind: str, cfg: BenchConfig, frames: np.ndarray, vel0: np.ndarray
 
 
 def semantic_check(case: ModelCase, seed: int) -> dict[str, np.ndarray]:
-    """One semantic step of PyTorch (:class:`_SemanticStep`) on 2 rows, for the start file: its inputs
-    ``step.x``, ``step.partner``, ``step.z``, ``step.s_ref``, ``step.centre``, ``step.ref_pose``,
-    ``step.ident``, ``step.<state name>`` (RNN ``h, c, pool``; Transformer ``sk{l}, sv{l}, ck{l}, cv{l}``
-    ``(2,NH,W,hd)``: full windows, as timed) and its outputs ``step.x_out``, ``step.pos``."""
-    gen, stream = torch_stream(case, 2, seed)
-    r = step_reference(gen, stream)
-    return {"step.x": r["x"], "step.partner": stream.partner.numpy().astype(np.int64),
-            **{f"step.{k}": v for k, v in r["consts"].items()},
-            **{f"step.{n}": a for n, a in zip(r["names"], r["state"])},
-            "step.x_out": r["ref"][0].numpy().copy(), "step.pos": r["ref"][1].numpy().copy()}
+    """``CHECK_CHAIN`` steps of PyTorch's ``Stream.advance`` on 2 keyed rows
+    (:func:`semantic_step.semantic_reference`), for the start file: the inputs at the first step
+    (``step.<name>`` of :func:`semantic_step.stream_values`: ``x``, ``partner``, the rows' constants,
+    ``origin``, the slow layer's ``z0``, ``knots``, ``t`` (i64), the activity's ``level``, ``u`` (f64),
+    the network state, Transformer windows full as timed), the draws of every step stacked (``step.z (K, 2,
+    L)``, ``step.act_n (K, 2, 1)`` f64, ``step.slow_n (K, 2, S)``) and the results ``step.x_out (K, 2, 2D)``,
+    ``step.pos (K, 2, 136)``."""
+    gen, stream = keyed_stream(case, 2, seed)
+    r = semantic_step.semantic_reference(gen, stream, CHECK_CHAIN)
+    draws = {k: np.stack([d[k] for d in r["draws"]]) for k in r["draws"][0]}
+    return {**{f"step.{k}": v for k, v in r["values"].items()}, **{f"step.{k}": v for k, v in draws.items()},
+            "step.x_out": r["x_out"], "step.pos": r["pos"]}
 
 
 # --------------------------------------------------------------------------------------------------
@@ -416,11 +424,15 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
         L.append(f"| {m.name} | {json.dumps(m.sizes)} | {m.params:,} | {m.macs_per_row:,} | "
                  f"{4 * m.params / 2**20:.1f} |")
     if any(m.preset == "v2" for m in mcases):
-        L.append("`*-v2` rows: the shipped weights files (semantic state, latent noise), timed in the crate, "
-                 "PyTorch eager (`Stream.advance`: the whole step with the bound and the decode), ONNX Runtime "
-                 "(the same step exported, the step's latent given as an input, which the crate draws itself) "
-                 "and candle (the same step with candle ops, `bench/candle/src/net.rs` `Semantic`, a fixed "
-                 "latent; checked on one step from PyTorch's state and inputs).\n")
+        L.append("`*-v2` rows: the shipped weights files (semantic state, latent noise, slow layer SPEC 9.8, "
+                 "activity envelope SPEC 9.9), timed in the crate, PyTorch eager (`Stream.advance`: the whole "
+                 "step, its noise drawn with `torch.randn`), ONNX Runtime (the same step exported, "
+                 "`bench/semantic_step.py`: activity gain, slow offset, bound, decode; the slow layer's knot "
+                 "advance a second graph run on every `slow_hold`-th frame; the step's draws given as inputs, "
+                 "which the crate draws itself) and candle (the same step with candle ops, "
+                 "`bench/candle/src/net.rs` `Semantic`, the knot advance inside it; fixed draws). ORT and candle "
+                 f"are checked on {CHECK_CHAIN} chained steps of `Stream.advance` from its state with its draws "
+                 "(a knot advance included).\n")
     L.append("\n## One frame, 1 thread\n")
     rts = [r for r in RUNTIMES if r in cfg.runtimes]
     for kv in reversed(KV_VARIANTS):
@@ -492,8 +504,8 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
         L.append("| model | runtime | max abs diff vs PyTorch |")
         L.append("|---|---|---:|")
         for c in res.checks:
-            # ORT and candle's one-step check get PyTorch's z; free-running frames draw their own latent
-            v2 = c["model"].endswith("-v2") and c["what"] != "one step, same inputs"
+            # ORT's and candle's checks get PyTorch's draws; the crate's free-running frames draw their own
+            v2 = c["model"].endswith("-v2") and not c.get("same_inputs")
             L.append(f"| {c['model']} | {c['runtime']} ({c['what']}) | "
                      + ("n/a: the latent noise is drawn independently (the parity fixtures replay it) |" if v2
                         else f"{c['max_abs_diff']:.2e} |"))
@@ -566,15 +578,17 @@ def run(cfg: BenchConfig, argv: list[str]) -> Results:
         if "onnxruntime" in cfg.runtimes:
             export_onnx(m)
             for ch in tqdm(cfg.characters, desc=f"[{m.name}] onnxruntime", leave=False):
-                r = time_ort(m, ch, cfg)
+                r = time_ort(m, ch, cfg, check=ch == min(cfg.characters))
                 res.cases.append({**base, "runtime": "onnxruntime", "characters": ch, "rows": 2 * ch, **r})
-                if ch == min(cfg.characters):
-                    res.checks.append({"model": m.name, "runtime": "onnxruntime", "what": "one step, same inputs",
+                if "max_abs_diff_vs_torch" in r:
+                    what = (f"{CHECK_CHAIN} steps, same start and draws" if m.preset == "v2"
+                            else "one step, same inputs")
+                    res.checks.append({"model": m.name, "runtime": "onnxruntime", "what": what, "same_inputs": True,
                                        "max_abs_diff": r["max_abs_diff_vs_torch"]})
             if cfg.ort_two_threads:
                 ch = min(cfg.characters)
                 res.cases.append({**base, "runtime": "onnxruntime-2t", "characters": ch, "rows": 2 * ch,
-                                  **time_ort(m, ch, cfg, threads=2)})
+                                  **time_ort(m, ch, cfg, threads=2, check=False)})
         print(summary_lines(res, m, cfg), flush=True)
         write_report(res, mcases[:mcases.index(m) + 1], cfg)          # partial results survive a stop
     if cfg.crate_bench:

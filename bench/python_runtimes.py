@@ -1,8 +1,10 @@
 """The Python runtimes of ``bench/compare.py``: the start rows (the shipped mean face, seeded shifts and
 velocities), PyTorch eager (``Stream.advance`` under ``torch.inference_mode``) and ONNX Runtime (one generator
-step exported with ``torch.onnx.export`` and run through IOBinding with two buffer sets swapped every step),
-each timed by :func:`time_steps` (median thread CPU time per step). ``bench/compare.py`` (which puts the
-repository on ``sys.path`` and pins one thread before importing this) drives them.
+step exported with ``torch.onnx.export`` and run through IOBinding with two buffer sets swapped every step;
+for a semantic model the whole step of ``bench/semantic_step.py`` and, on every ``slow_hold``-th frame, the
+slow layer's knot graph before it), each timed by :func:`time_steps` (median thread CPU time per step).
+``bench/compare.py`` (which puts the repository on ``sys.path`` and pins one thread before importing this)
+drives them.
 """
 from __future__ import annotations
 
@@ -14,7 +16,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from training import export, models
+from training import export, models, prng
+
+import semantic_step  # noqa: E402  (bench/, on sys.path beside this file)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -79,11 +83,14 @@ def fill_windows(gen: models.Generator, stream: models.Stream, rows: int, seed: 
             st[key] = torch.randn(shape, generator=g) * 0.5
 
 
-def torch_stream(case: ModelCase, rows: int, seed: int):
+def torch_stream(case: ModelCase, rows: int, seed: int, keys: np.ndarray | None = None):
+    """``case``'s generator and a stream of ``rows`` start rows three frames in (the Transformer's windows
+    then replaced by full random ones, :func:`fill_windows`); ``keys``: the rows' latent keys (None: the
+    latent, slow layer and activity draw with ``torch.randn``, as PyTorch is timed)."""
     gen = export.load(case.weights)
     frames, vel0 = start_inputs(rows, seed)
     with torch.inference_mode():
-        stream, _ = gen.begin(torch.from_numpy(frames[:, None]), torch.from_numpy(vel0))
+        stream, _ = gen.begin(torch.from_numpy(frames[:, None]), torch.from_numpy(vel0), latent_keys=keys)
         for _ in range(2):
             stream.advance()
         fill_windows(gen, stream, rows, seed)
@@ -131,143 +138,103 @@ class _TransformerStep(torch.nn.Module):
         return tuple(out)
 
 
-class _SemanticStep(torch.nn.Module):
-    """A semantic (v2) generator's whole step, as ``Stream.advance`` without teacher forcing:
-    ``(x, partner, z, s_ref, centre, ref_pose, ident, *state) -> (x_next, pos, *state')`` with
-    ``x = [S, V]``, ``z`` the latent of this step (an input: the crate draws it, ONNX Runtime is given it),
-    the head, the leak or delta update, the bound and the decode to landmarks ``pos (B,136)``."""
-
-    def __init__(self, gen):
-        super().__init__()
-        self.gen = gen
-        self.rnn = isinstance(gen, models.SuhmoRNN)
-
-    def forward(self, x, partner, z, s_ref, centre, ref_pose, ident, *state):
-        gen, d = self.gen, self.gen.cfg.width
-        xin = gen.norm_in(x)
-        if gen.cfg.latent:
-            xin = torch.cat([xin, z], -1)
-        if self.rnn:
-            st = tuple(state)
-        else:
-            base = gen.start(None, None, None)
-            st = [{**b, "sk": state[4 * l], "sv": state[4 * l + 1], "ck": state[4 * l + 2],
-                   "cv": state[4 * l + 3]} for l, b in enumerate(base)]
-        g, new = gen.step(xin, st, partner, None)
-        g = gen.head_map(g)
-        s = x[:, :d]
-        if gen.cfg.output == "delta":
-            raw = s_ref + g
-        elif gen.cfg.leak != 1.0:
-            raw = s_ref + gen.cfg.leak * (s - s_ref) + g
-        else:
-            raw = s + g
-        s_next, _ = gen.face.bound_state(raw, centre)
-        pos = gen.face.decode(s_next, ref_pose, ident)
-        out = [torch.cat([s_next, s_next - s], -1), pos]
-        if self.rnn:
-            out += list(new)
-        else:
-            for dct in new:
-                out += [dct["sk"], dct["sv"], dct["ck"], dct["cv"]]
-        return tuple(out)
-
-
-#: Inputs of the semantic step that stay fixed while timing (bound once for both buffer sets).
-SEMANTIC_CONST = ("z", "s_ref", "centre", "ref_pose", "ident")
-
-
 def step_module(gen) -> tuple[torch.nn.Module, list[str]]:
-    """The one-step wrapper of ``gen`` and its state names (inputs; outputs add ``_out``)."""
+    """The one-step wrapper of a landmark model ``gen`` and its state names (inputs; outputs add ``_out``);
+    semantic models: :func:`semantic_step.step_modules`."""
     rnn = isinstance(gen, models.SuhmoRNN)
-    names = ["h", "c", "pool"] if rnn else [f"{n}{l}" for l in range(gen.cfg.layers) for n in ("sk", "sv", "ck", "cv")]
-    if gen.cfg.semantic:
-        return _SemanticStep(gen).eval(), names
-    return (_RnnStep(gen) if rnn else _TransformerStep(gen)).eval(), names
-
-
-def semantic_inputs(gen, stream: models.Stream) -> dict[str, np.ndarray]:
-    """The fixed inputs of :class:`_SemanticStep` for ``stream`` (z: the latent of its current step)."""
-    rows = stream.s.shape[0]
-    z = (stream.latent.at(stream.t) if stream.latent is not None else torch.zeros(rows, 0))
-    return {"z": z.numpy().copy(), "s_ref": stream.s_ref.numpy().copy(), "centre": stream.centre.numpy().copy(),
-            "ref_pose": stream.ref_pose.numpy().copy(), "ident": stream.ident.numpy().copy()}
-
-
-def state_arrays(gen, stream: models.Stream) -> list[np.ndarray]:
-    if isinstance(gen, models.SuhmoRNN):
-        return [t.numpy().copy() for t in stream.state]
-    return [st[k].numpy().copy() for st in stream.state for k in ("sk", "sv", "ck", "cv")]
+    return (_RnnStep(gen) if rnn else _TransformerStep(gen)).eval(), semantic_step.state_names(gen)
 
 
 def step_reference(gen, stream: models.Stream) -> dict:
-    """The inputs of :func:`step_module`'s step at ``stream``'s current frame and PyTorch's outputs on
-    them: ``names`` (the state), ``x``, ``consts`` (:func:`semantic_inputs`, semantic models), ``state``
-    (:func:`state_arrays`) and ``ref`` (the module's output tuple)."""
+    """The inputs of a landmark model's :func:`step_module` step at ``stream``'s current frame and PyTorch's
+    outputs on them: ``names`` (the state), ``x``, ``state`` (its arrays) and ``ref`` (the output tuple)."""
     mod, names = step_module(gen)
     x = torch.cat([stream.s, stream.v], -1).numpy().copy()
-    state = state_arrays(gen, stream)
-    consts = semantic_inputs(gen, stream) if gen.cfg.semantic else {}
+    state = semantic_step.net_arrays(gen, stream)
     with torch.inference_mode():
-        ref = mod(torch.from_numpy(x), stream.partner, *[torch.from_numpy(v) for v in consts.values()],
-                  *[torch.from_numpy(a) for a in state])
-    return {"names": names, "x": x, "consts": consts, "state": state, "ref": ref}
+        ref = mod(torch.from_numpy(x), stream.partner, *[torch.from_numpy(a) for a in state])
+    return {"names": names, "x": x, "state": state, "ref": ref}
+
+
+def _onnx_export(mod: torch.nn.Module, args: tuple, path: Path, ins: list[str], outs: list[str],
+                 fixed_rows: tuple[str, ...] = ()) -> None:
+    """``torch.onnx.export`` of ``mod`` on ``args`` (opset 17, constants folded), every input and output with
+    a dynamic row axis except those named in ``fixed_rows``."""
+    axes = {n: {0: "rows"} for n in ins + outs if n not in fixed_rows}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(mod, args, str(path), input_names=ins, output_names=outs, opset_version=17,
+                          dynamic_axes=axes, dynamo=False, do_constant_folding=True)
+
+
+def knot_path(case: ModelCase) -> Path:
+    """Where a semantic model's knot graph (:class:`semantic_step.SlowKnot`) is written beside ``case.onnx``."""
+    return case.onnx.with_name(case.onnx.stem + ".knot.onnx")
 
 
 def export_onnx(case: ModelCase) -> None:
-    """One generator step to ``case.onnx`` (opset 17, dynamic row count, constants folded)."""
+    """One generator step to ``case.onnx`` (opset 17, dynamic row count, constants folded); for a semantic
+    model with a slow layer also its knot advance to :func:`knot_path`."""
     gen = export.load(case.weights)
-    mod, names = step_module(gen)
     _, stream = torch_stream(case, 2, 0)
-    x = torch.cat([stream.s, stream.v], -1).numpy().copy()                 # plain (not inference) tensors
-    consts = semantic_inputs(gen, stream) if gen.cfg.semantic else {}
-    args = (torch.from_numpy(x), torch.from_numpy(stream.partner.numpy().copy()),
-            *[torch.from_numpy(v) for v in consts.values()],
-            *[torch.from_numpy(a) for a in state_arrays(gen, stream)])
-    ins = ["x", "partner", *consts, *names]
-    outs = ["x_out", *(["pos"] if consts else []), *[n + "_out" for n in names]]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(mod, args, str(case.onnx), input_names=ins, output_names=outs, opset_version=17,
-                          dynamic_axes={n: {0: "rows"} for n in ins + outs}, dynamo=False,
-                          do_constant_folding=True)
+    if not gen.cfg.semantic:
+        mod, names = step_module(gen)
+        x = torch.cat([stream.s, stream.v], -1).numpy().copy()                # plain (not inference) tensors
+        args = (torch.from_numpy(x), torch.from_numpy(stream.partner.numpy().copy()),
+                *[torch.from_numpy(a) for a in semantic_step.net_arrays(gen, stream)])
+        _onnx_export(mod, args, case.onnx, ["x", "partner", *names], ["x_out", *[n + "_out" for n in names]])
+        return
+    mod, knot, layout = semantic_step.step_modules(gen)
+    v = {**semantic_step.stream_values(gen, stream, layout), **semantic_step.step_draws(stream, layout)}
+    _onnx_export(mod, tuple(torch.from_numpy(v[n]) for n in layout.inputs), case.onnx, layout.inputs,
+                 layout.outputs, fixed_rows=("t", "t_out"))
+    if knot is not None:
+        _onnx_export(knot, (torch.from_numpy(v["knots"]), torch.from_numpy(v["slow_n"])), knot_path(case),
+                     ["knots", "slow_n"], ["knots_out"])
 
 
-def time_ort(case: ModelCase, chars: int, cfg: BenchConfig, threads: int = 1) -> dict:
-    """Median time of one ORT step for ``2 * chars`` rows; also the max abs difference of its outputs
-    from PyTorch eager on the same inputs."""
+def ort_session(path: Path, threads: int):
+    """An ONNX Runtime session of ``path`` on ``CPUExecutionProvider``, ``threads`` intra-op threads,
+    sequential, every graph optimisation on."""
     import onnxruntime as ort
 
-    rows = 2 * chars
-    gen, stream = torch_stream(case, rows, cfg.seed)
-    r = step_reference(gen, stream)
-    names, x, consts, state, ref = r["names"], r["x"], r["consts"], r["state"], r["ref"]
-    partner = stream.partner.numpy().astype(np.int64)
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
     so.inter_op_num_threads = 1
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    sess = ort.InferenceSession(str(case.onnx), so, providers=["CPUExecutionProvider"])
-    got = sess.run(None, {"x": x, "partner": partner, **consts, **dict(zip(names, state))})
-    diff = max(float(np.abs(a - b.numpy()).max()) for a, b in zip(got, ref))
+    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+
+
+def time_ort(case: ModelCase, chars: int, cfg: BenchConfig, threads: int = 1, check: bool = True) -> dict:
+    """Median time of one ORT step for ``2 * chars`` rows; with ``check`` also the max abs difference of its
+    outputs from PyTorch on the same inputs (``max_abs_diff_vs_torch``; semantic models:
+    :func:`time_ort_semantic`)."""
+    if export.load(case.weights).cfg.semantic:
+        return time_ort_semantic(case, chars, cfg, threads, check)
+    import onnxruntime as ort
+
+    rows = 2 * chars
+    gen, stream = torch_stream(case, rows, cfg.seed)
+    r = step_reference(gen, stream)
+    names, x, state, ref = r["names"], r["x"], r["state"], r["ref"]
+    partner = stream.partner.numpy().astype(np.int64)
+    sess = ort_session(case.onnx, threads)
+    diff = None
+    if check:
+        got = sess.run(None, {"x": x, "partner": partner, **dict(zip(names, state))})
+        diff = max(float(np.abs(a - b.numpy()).max()) for a, b in zip(got, ref))
     # two buffer sets A, B: step even reads A writes B, odd reads B writes A
     sets = [[ort.OrtValue.ortvalue_from_numpy(a.copy()) for a in [x, *state]] for _ in range(2)]
     pv = ort.OrtValue.ortvalue_from_numpy(partner)
-    cv = {k: ort.OrtValue.ortvalue_from_numpy(v) for k, v in consts.items()}
-    pos = ort.OrtValue.ortvalue_from_numpy(np.zeros((rows, models.N_COORDS), np.float32)) if consts else None
     bindings = []
     for src, dst in ((0, 1), (1, 0)):
         b = sess.io_binding()
         b.bind_ortvalue_input("partner", pv)
-        for k, v in cv.items():
-            b.bind_ortvalue_input(k, v)
         for n, v in zip(["x", *names], sets[src]):
             b.bind_ortvalue_input(n, v)
         for n, v in zip(["x", *names], sets[dst]):
             b.bind_ortvalue_output(n + "_out", v)
-        if pos is not None:
-            b.bind_ortvalue_output("pos", pos)
         bindings.append(b)
     ro = ort.RunOptions()
     i = [0]
@@ -276,9 +243,117 @@ def time_ort(case: ModelCase, chars: int, cfg: BenchConfig, threads: int = 1) ->
         sess.run_with_iobinding(bindings[i[0] & 1], ro)
         i[0] += 1
 
+    return _time_ort_steps(step, cfg, diff, threads)
+
+
+def _time_ort_steps(step, cfg: BenchConfig, diff: float | None, threads: int) -> dict:
+    """:func:`time_steps` of ``step`` after 3 warm-up calls, with the check's ``diff`` and ``threads``."""
     for _ in range(3):
         step()
     r = time_steps(step, cfg.seconds, cfg.min_steps, cfg.max_steps)
-    r["max_abs_diff_vs_torch"] = diff
+    if diff is not None:
+        r["max_abs_diff_vs_torch"] = diff
     r["threads"] = threads
     return r
+
+
+#: Steps of the semantic same-motion checks: more than one knot interval (``slow_hold`` 5 in the shipped
+#: files), so every check includes a knot advance.
+CHECK_CHAIN = 7
+
+
+def keyed_stream(case: ModelCase, rows: int, seed: int):
+    """:func:`torch_stream` with counter-based latent keys (``prng.latent_key(seed, row)``), so every draw of
+    the latent, the activity and the slow layer is known (the same-motion checks)."""
+    return torch_stream(case, rows, seed, keys=np.array([prng.latent_key(seed, r) for r in range(rows)], np.uint64))
+
+
+def ort_runners(sess, knot_sess):
+    """:func:`semantic_step.run_chain`'s ``step`` and ``knot`` for ONNX Runtime sessions."""
+    outs = [o.name for o in sess.get_outputs()]
+    ins = [i.name for i in sess.get_inputs()]
+
+    def step(feeds):
+        return dict(zip(outs, sess.run(None, {n: feeds[n] for n in ins})))
+
+    def knot(knots, slow_n):
+        return knot_sess.run(None, {"knots": knots, "slow_n": slow_n})[0]
+
+    return step, knot
+
+
+def ort_semantic_check(case: ModelCase, rows: int, seed: int, threads: int = 1) -> float:
+    """Max abs difference of :data:`CHECK_CHAIN` chained ORT steps (knot advances included) from
+    ``Stream.advance`` on the same start, state and draws (``rows`` keyed rows)."""
+    gen, stream = keyed_stream(case, rows, seed)
+    ref = semantic_step.semantic_reference(gen, stream, CHECK_CHAIN)
+    knot = ort_session(knot_path(case), threads) if ref["layout"].knots else None
+    got = semantic_step.run_chain(*ort_runners(ort_session(case.onnx, threads), knot), ref)
+    return semantic_step.chain_diff(ref, got)
+
+
+def time_ort_semantic(case: ModelCase, chars: int, cfg: BenchConfig, threads: int = 1, check: bool = True) -> dict:
+    """Median time of one semantic ORT step for ``2 * chars`` rows: the step graph through IOBinding (two
+    buffer sets of the token, ``t``, ``u`` and the network state, swapped every step) and, on the frames
+    :func:`semantic_step.knot_due` names, the knot graph first (its two knot buffers swapped too: four
+    prebuilt bindings of the step, no Python copies); the draws are bound once. With ``check`` also
+    :func:`ort_semantic_check` on these rows."""
+    import onnxruntime as ort
+
+    rows = 2 * chars
+    diff = ort_semantic_check(case, rows, cfg.seed, threads) if check else None
+    gen, stream = torch_stream(case, rows, cfg.seed)
+    layout = semantic_step.semantic_layout(gen)
+    v = {**semantic_step.stream_values(gen, stream, layout),
+         **semantic_step.step_draws(stream, layout, np.random.default_rng(cfg.seed))}
+    sess = ort_session(case.onnx, threads)
+    swapped = ["x", *layout.carried, *layout.state]
+    ov = lambda a: ort.OrtValue.ortvalue_from_numpy(np.ascontiguousarray(a))        # noqa: E731
+    sets = [[ov(v[n].copy()) for n in swapped] for _ in range(2)]
+    fixed = {n: ov(v[n]) for n in ["partner", *layout.fixed]}
+    knots = [ov(v["knots"].copy()) for _ in range(2)] if layout.knots else [None]
+    pos = ov(np.zeros((rows, models.N_COORDS), np.float32))
+    bindings = [_semantic_binding(sess, fixed, k, sets[src], sets[1 - src], swapped, pos)
+                for k in knots for src in (0, 1)]
+    ro = ort.RunOptions()
+    knot_step = _knot_bindings(knot_path(case), threads, knots, ov(v["slow_n"])) if layout.knots else None
+    i, kp, t0 = [0], [0], int(stream.t)
+
+    def step():
+        if semantic_step.knot_due(layout, t0 + i[0]):
+            knot_step[kp[0]]()
+            kp[0] ^= 1
+        sess.run_with_iobinding(bindings[2 * kp[0] + (i[0] & 1)], ro)
+        i[0] += 1
+
+    return _time_ort_steps(step, cfg, diff, threads)
+
+
+def _semantic_binding(sess, fixed: dict, knots, src: list, dst: list, swapped: list[str], pos):
+    """One IOBinding of the semantic step: the fixed inputs, the knot buffer ``knots`` (None: no slow
+    layer), the swapped inputs from ``src`` and their outputs into ``dst``, the landmarks into ``pos``."""
+    b = sess.io_binding()
+    for n, val in fixed.items():
+        b.bind_ortvalue_input(n, val)
+    if knots is not None:
+        b.bind_ortvalue_input("knots", knots)
+    for n, a, c in zip(swapped, src, dst):
+        b.bind_ortvalue_input(n, a)
+        b.bind_ortvalue_output(n + "_out", c)
+    b.bind_ortvalue_output("pos", pos)
+    return b
+
+
+def _knot_bindings(path: Path, threads: int, knots: list, slow_n) -> list:
+    """Two calls of the knot graph: the first reads ``knots[0]`` and writes ``knots[1]``, the second the
+    reverse; ``slow_n`` (the innovations) bound once."""
+    import onnxruntime as ort
+
+    sess, ro, calls = ort_session(path, threads), ort.RunOptions(), []
+    for src in (0, 1):
+        b = sess.io_binding()
+        b.bind_ortvalue_input("knots", knots[src])
+        b.bind_ortvalue_input("slow_n", slow_n)
+        b.bind_ortvalue_output("knots_out", knots[1 - src])
+        calls.append(lambda b=b: sess.run_with_iobinding(b, ro))
+    return calls
