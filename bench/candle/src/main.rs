@@ -9,13 +9,15 @@
 //! - `cases`: `{runtime, characters, us_cpu, us_wall, steps}`: medians of per-step thread CPU time and
 //!   wall time after warm-up; the Transformer in its steady state (full KV windows: the crate steps `W`
 //!   warm-up frames, candle starts from full random windows); candle on a semantic model steps the
-//!   check rows' inputs tiled to every row with a fixed latent (the RNN from its `init` on them);
+//!   check rows' inputs tiled to every row with the first check step's draws held fixed (latent,
+//!   activity innovation, knot innovations; the RNN from its `init` on them), its step the whole
+//!   semantic step of `net::Semantic` (the slow layer's knot advance on every `slow_hold`-th frame);
 //! - `checks`: max abs difference of the first free-running frames of pair 0 from PyTorch's
 //!   (`torch.pos (S,2,136)` of the start file, same start `start.frames`, `start.vel0 (R,136)`); for a
-//!   semantic (v2) model candle instead runs one step from PyTorch's state and inputs of the start file
-//!   (`step.*`: the latent noise is drawn differently, so free-running frames cannot match) and reports
-//!   the max abs difference of the next token and the landmarks; the crate free-runs with its own
-//!   latent (the report prints n/a);
+//!   semantic (v2) model candle instead chains the steps of PyTorch's `Stream.advance` in the start file
+//!   (`step.*`: the same state and draws; free-running frames cannot match, the noise is drawn
+//!   differently) and reports the max abs difference of the tokens and the landmarks over all of them;
+//!   the crate free-runs with its own noise (the report prints n/a);
 //! - `crate`: allocations per step (a counting global allocator), state bytes per character, bytes
 //!   held by the loaded model, the crate's sgemm peak, the Transformer's one-pair frame cost at the
 //!   `--late-frames`, and candle's allocations per step for comparison.
@@ -252,17 +254,25 @@ impl Start {
     }
 }
 
-/// A semantic model's check step from the start file (`bench/compare.py` `semantic_check`): the inputs
-/// of PyTorch's one step on 2 rows (`step.x (2, 2D)`, `step.partner`, `step.z (2, L)`, `step.s_ref`,
-/// `step.centre`, `step.ref_pose`, `step.ident`, the state tensors `step.<name>` of
-/// [`net::Net::state_names`]) and its outputs (`step.x_out (2, 2D)`, `step.pos (2, 136)`).
+/// A semantic model's check from the start file (`bench/compare.py` `semantic_check`): PyTorch's
+/// `Stream.advance` on 2 keyed rows for `K` steps. The inputs at its first step (`step.x (2, 2D)`,
+/// `step.partner`, the rows' constants `step.s_ref`, `step.centre`, `step.ref_pose`, `step.ident`, and
+/// as the model has them `step.origin`, `step.z0`, `step.level`, the carry `step.t`, `step.knots`,
+/// `step.u`, the state tensors `step.<name>` of [`net::Net::state_names`]), every step's draws
+/// (`step.z (K, 2, L)`, `step.act_n (K, 2, 1)`, `step.slow_n (K, 2, S)`) and its results
+/// (`step.x_out (K, 2, 2D)`, `step.pos (K, 2, 136)`).
 #[cfg(feature = "candle")]
 struct SemanticCheck {
     x: Tensor,
     partner: Tensor,
-    z: Tensor,
     rows: net::Rows,
+    t: u64,
+    knots: Option<Tensor>,
+    u: Option<Tensor>,
     state: Vec<Tensor>,
+    z: Tensor,
+    act_n: Option<Tensor>,
+    slow_n: Option<Tensor>,
     x_out: Tensor,
     pos: Tensor,
 }
@@ -271,20 +281,59 @@ struct SemanticCheck {
 impl SemanticCheck {
     fn load(path: &PathBuf, net: &net::Net) -> Result<SemanticCheck, BenchError> {
         let t = candle_core::safetensors::load(path, &Device::Cpu)?;
+        let opt = |n: &str| t.get(&format!("step.{n}")).cloned();
         let get = |n: &str| -> Result<Tensor, BenchError> {
-            t.get(&format!("step.{n}")).cloned().ok_or_else(|| BenchError::Args(format!("{}: tensor `step.{n}` missing; re-run bench/compare.py to rewrite it", path.display())))
+            opt(n).ok_or_else(|| BenchError::Args(format!("{}: tensor `step.{n}` missing; re-run bench/compare.py to rewrite it", path.display())))
         };
-        let rows = net::Rows { s_ref: get("s_ref")?, centre: get("centre")?, ref_pose: get("ref_pose")?, ident: get("ident")? };
+        let rows = net::Rows { s_ref: get("s_ref")?, centre: get("centre")?, ref_pose: get("ref_pose")?, ident: get("ident")?, origin: opt("origin"), z0: opt("z0"), level: opt("level") };
         let state = net.state_names().iter().map(|n| get(n)).collect::<Result<_, _>>()?;
+        let frame = match opt("t") {
+            Some(t) => t.flatten_all()?.to_vec1::<i64>()?.first().copied().unwrap_or(0).max(0) as u64,
+            None => 0,
+        };
         Ok(SemanticCheck {
             x: get("x")?,
             partner: get("partner")?.to_dtype(candle_core::DType::U32)?,
-            z: get("z")?,
             rows,
+            t: frame,
+            knots: opt("knots"),
+            u: opt("u"),
             state,
+            z: get("z")?,
+            act_n: opt("act_n"),
+            slow_n: opt("slow_n"),
             x_out: get("x_out")?,
             pos: get("pos")?,
         })
+    }
+
+    /// The number of steps `K`.
+    fn steps(&self) -> Result<usize, BenchError> {
+        Ok(self.z.dim(0)?)
+    }
+
+    /// The carry at the first step.
+    fn carry(&self) -> net::Carry {
+        net::Carry { t: self.t, knots: self.knots.clone(), u: self.u.clone() }
+    }
+
+    /// The draws of step `k`.
+    fn draws(&self, k: usize) -> Result<net::Draws, BenchError> {
+        let at = |x: &Option<Tensor>| x.as_ref().map(|x| x.get(k)).transpose();
+        Ok(net::Draws { z: self.z.get(k)?, act_n: at(&self.act_n)?, slow_n: at(&self.slow_n)? })
+    }
+
+    /// The max abs difference of candle's `K` chained steps (from the first step's state, with every
+    /// step's draws) from PyTorch's tokens and landmarks.
+    fn max_diff(&self, sem: &net::Semantic, net: &net::Net) -> Result<f64, BenchError> {
+        let flat = |t: &Tensor| -> Result<Vec<f32>, BenchError> { Ok(t.flatten_all()?.to_vec1()?) };
+        let (mut st, mut carry, mut x, mut diff) = (net.state_from(self.state.clone())?, self.carry(), self.x.clone(), 0.0f64);
+        for k in 0..self.steps()? {
+            let (x1, pos) = sem.step(net, &x, &self.draws(k)?, &self.rows, &mut carry, &mut st, &self.partner)?;
+            diff = diff.max(max_diff(&flat(&x1)?, &flat(&self.x_out.get(k)?)?)).max(max_diff(&flat(&pos)?, &flat(&self.pos.get(k)?)?));
+            x = x1;
+        }
+        Ok(diff)
     }
 }
 
@@ -404,19 +453,16 @@ fn run() -> Result<serde_json::Value, BenchError> {
     if want("candle") {
         let net = net::Net::load(&args.weights, model.config())?;
         let pm = model.config().pair_mixing();
-        // semantic (v2) models: PyTorch's one step on 2 rows, from the start file
+        // semantic (v2) models: PyTorch's steps on 2 rows, from the start file
         let semantic = match model.state().is_semantic() {
             true => Some((net::Semantic::load(&args.weights, model.config())?, SemanticCheck::load(&args.start, &net)?)),
             false => None,
         };
         if let Some((sem, c)) = &semantic {
-            // one step from exactly PyTorch's state and inputs (free-running cannot match: the latent
-            // noise is drawn differently)
-            let mut st = net.state_from(c.state.clone())?;
-            let (x_out, pos) = sem.step(&net, &c.x, &c.z, &c.rows, &mut st, &c.partner)?;
-            let flat = |t: &Tensor| -> Result<Vec<f32>, BenchError> { Ok(t.flatten_all()?.to_vec1()?) };
-            let diff = max_diff(&flat(&x_out)?, &flat(&c.x_out)?).max(max_diff(&flat(&pos)?, &flat(&c.pos)?));
-            checks.push(json!({"runtime": "candle", "what": "one step, same inputs", "max_abs_diff": diff}));
+            // chained steps from exactly PyTorch's state with its draws (free-running cannot match: the
+            // noise is drawn differently), the knot advance and the activity included
+            let what = format!("{} steps, same start and draws", c.steps()?);
+            checks.push(json!({"runtime": "candle", "what": what, "same_inputs": true, "max_abs_diff": c.max_diff(sem, &net)?}));
         } else {
             // same motion as PyTorch (from frame 0, growing windows)
             let p2 = net::partner(2, pm)?;
@@ -432,14 +478,14 @@ fn run() -> Result<serde_json::Value, BenchError> {
         for &chars in &args.chars {
             let rows = 2 * chars;
             let partner = net::partner(rows, pm)?;
-            // semantic: the check rows' inputs tiled to every row (values do not change the cost), a
-            // fixed latent, the RNN from its `init` on those tokens
+            // semantic: the check rows' inputs and first draws tiled to every row (values do not change
+            // the cost), the RNN from its `init` on those tokens
             let tiled = match &semantic {
-                Some((_, c)) => Some((c.x.repeat((chars, 1))?, c.z.repeat((chars, 1))?, c.rows.tile(chars)?)),
+                Some((_, c)) => Some((c.x.repeat((chars, 1))?, c.draws(0)?.tile(chars)?, c.rows.tile(chars)?)),
                 None => None,
             };
             let mut x = match &tiled {
-                Some((x, _, _)) => x.clone(),
+                Some((x, ..)) => x.clone(),
                 None => start.tokens(rows)?,
             };
             let mut st = net.start(&x, &partner)?;
@@ -451,9 +497,10 @@ fn run() -> Result<serde_json::Value, BenchError> {
             if let (net::Net::Transformer(t), true) = (&net, net.window() > 0) {
                 st = net::State::Transformer(t.full_windows(rows)?);
             }
+            let mut carry = semantic.as_ref().map(|(_, c)| c.carry().tile(chars)).transpose()?;
             let mut step = || -> Result<(), BenchError> {
-                x = match (&semantic, &tiled) {
-                    (Some((sem, _)), Some((_, z, r))) => sem.step(&net, &x, z, r, &mut st, &partner)?.0,
+                x = match (&semantic, &tiled, carry.as_mut()) {
+                    (Some((sem, _)), Some((_, d, r)), Some(c)) => sem.step(&net, &x, d, r, c, &mut st, &partner)?.0,
                     _ => net.step(&x, &mut st, &partner)?,
                 };
                 Ok(())

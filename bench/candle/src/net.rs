@@ -7,7 +7,8 @@
 //! Rows `2i, 2i+1` are partners. A landmark model's step ([`Net::step`]) maps the tokens
 //! `x (R, 272) = [P, V]` to the next tokens `[P + V', V']` (velocity head) and updates the state; a
 //! semantic (v2) model's step is [`Semantic::step`]: the same graphs ([`Net::head`]) on `[S, V, z]`,
-//! then the update, the bound and the decode to landmarks.
+//! the activity gain, the update, the slow layer's offset (and its knot advance every `slow_hold`
+//! frames), the bound and the decode to landmarks.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -352,34 +353,44 @@ impl Net {
     }
 }
 
-/// What a semantic (v2) model adds around [`Net::head`] (SPEC 9.5; `bench/compare.py` `_SemanticStep`,
-/// which is `training.models.Stream.advance` without teacher forcing; `training/state.py` `bound`,
-/// `decode`). A token is `x = [S, V] (R, 2 D)`, `D = 4 + K`: the pose change from the row's reference
-/// `(dx, dy, dlog_scale, droll)` and `K` expression coefficients, and its change over the last frame.
-/// One step, with the file's standardisation folded into the weights:
+/// What a semantic (v2) model adds around [`Net::head`] (SPEC 9.5, 9.8, 9.9; `bench/semantic_step.py`
+/// `SemanticStep`, which is `training.stream.Stream.advance` without teacher forcing; `training/state.py`
+/// `bound`, `decode`). A token is `x = [S, V] (R, 2 D)`, `D = 4 + K`: the pose change from the row's
+/// reference `(dx, dy, dlog_scale, droll)` and `K` expression coefficients, and its change over the last
+/// frame. One step at frame `t`, with the file's standardisation folded into the weights:
 ///
+/// - the slow layer's next knot first when frame `t + 1` starts a knot interval ([`Slow::advance`]);
 /// - `g = head([x, z])`, `z (R, L)` the latent of this step, `g (R, D)` in state units;
-/// - `raw = S_ref + leak (S - S_ref) + g` (`leak` of the `config` metadata, 1 = `S + g`), or
-///   `S_ref + g` for a delta head;
-/// - `S' = C + bound(raw - C)`, `C` the row's frame-0 pose offset with zero modes, `bound` the identity
-///   inside `[lo, hi]` and `hi + w tanh((u - hi) / w)` above (mirrored below), per coordinate;
-/// - landmarks `pos = T(ref_pose + S'_pose) (ident + B a')` with `B = face.basis (136, K)`, `a'` the
-///   modes of `S'`, `T` the similarity (centre, `exp` log-scale, roll);
-/// - the next token `[S', S' - S]`.
+/// - the activity gain `e` of frame `t + 1` ([`Activity::gain`]), `g <- e g`;
+/// - `raw = S_ref + leak (S - S_ref) + g` (`leak` per coordinate: the `config` metadata's `leak`, and
+///   `leak_scale` for the log-scale; 1 = `S + g`), or `S_ref + g` for a delta head;
+/// - `T = C + bound(raw + o + O - C)`, `o` the slow offset of frame `t + 1` ([`Slow::offset`]), `O` the
+///   row's mode origin, `C` the row's frame-0 pose offset with zero modes, `bound` the identity inside
+///   `[lo, hi]` and `hi + w tanh((u - hi) / w)` above (mirrored below), per coordinate;
+/// - landmarks `pos = T(ref_pose + T_pose) (ident + B a)` with `B = face.basis (136, K)`, `a` the modes
+///   of `T`, `T(.)` the similarity (centre, `exp` log-scale, roll);
+/// - the next token `[S', S' - S]`, `S' = T - o - O`.
+///
+/// The noise (the latent, the activity's innovation, the knot's innovations) is given ([`Draws`]), as
+/// ONNX Runtime is given it: the crate and PyTorch draw their own.
 pub struct Semantic {
     modes: usize,
     output: OutputHead,
-    leak: f64,
+    /// Per-coordinate mean reversion `(D,)` (`None`: plain integration).
+    leak: Option<Tensor>,
     /// `face.basis^T (K, 136)`.
     basis_t: Tensor,
     lo: Tensor,
     hi: Tensor,
     margin: Tensor,
+    slow: Option<Slow>,
+    activity: Option<Activity>,
 }
 
 /// Each row's constants of a semantic stream (fixed from its start): `s_ref (R, D)` (the frame-0 state),
 /// `centre (R, D)` (the bound's centre `C`), `ref_pose (R, 4)` (absolute reference pose), `ident (R, 136)`
-/// (the identity shape).
+/// (the identity shape), and where the model has them the mode origin `origin (R, D)`, the slow layer's
+/// `z0 (R, S)` and the activity level `level (R, 1)` (f64).
 pub struct Rows {
     /// The frame-0 state.
     pub s_ref: Tensor,
@@ -389,50 +400,237 @@ pub struct Rows {
     pub ref_pose: Tensor,
     /// The identity shape (aligned, 68 points interleaved).
     pub ident: Tensor,
+    /// The mode origin `O` (`mode_origin`).
+    pub origin: Option<Tensor>,
+    /// The slow layer's first knot `z_0`.
+    pub z0: Option<Tensor>,
+    /// The activity level `m` (f64).
+    pub level: Option<Tensor>,
+}
+
+/// `t` repeated `n` times along its first axis (`(R, ..)` -> `(n R, ..)`, pairs kept together).
+pub fn tile(t: &Tensor, n: usize) -> Result<Tensor> {
+    let mut reps = vec![1; t.rank()];
+    reps[0] = n;
+    t.repeat(reps)
 }
 
 impl Rows {
-    /// The rows repeated `n` times (`(R, .)` -> `(n R, .)`, pairs kept together).
+    /// The rows repeated `n` times.
     pub fn tile(&self, n: usize) -> Result<Rows> {
-        let t = |x: &Tensor| x.repeat((n, 1));
-        Ok(Rows { s_ref: t(&self.s_ref)?, centre: t(&self.centre)?, ref_pose: t(&self.ref_pose)?, ident: t(&self.ident)? })
+        let opt = |x: &Option<Tensor>| x.as_ref().map(|x| tile(x, n)).transpose();
+        Ok(Rows {
+            s_ref: tile(&self.s_ref, n)?,
+            centre: tile(&self.centre, n)?,
+            ref_pose: tile(&self.ref_pose, n)?,
+            ident: tile(&self.ident, n)?,
+            origin: opt(&self.origin)?,
+            z0: opt(&self.z0)?,
+            level: opt(&self.level)?,
+        })
     }
 }
 
+/// The noise of one step for every row: the latent `z (R, L)`, the activity's innovation `act_n (R, 1)`
+/// (f64) of frame `t + 1`, the innovations `slow_n (R, S)` of the knot a step draws when one is due.
+pub struct Draws {
+    /// The latent of this step.
+    pub z: Tensor,
+    /// The activity's innovation (models with an envelope).
+    pub act_n: Option<Tensor>,
+    /// The next knot's innovations (models with a slow layer).
+    pub slow_n: Option<Tensor>,
+}
+
+impl Draws {
+    /// The draws repeated `n` times.
+    pub fn tile(&self, n: usize) -> Result<Draws> {
+        let opt = |x: &Option<Tensor>| x.as_ref().map(|x| tile(x, n)).transpose();
+        Ok(Draws { z: tile(&self.z, n)?, act_n: opt(&self.act_n)?, slow_n: opt(&self.slow_n)? })
+    }
+}
+
+/// What a semantic stream carries from step to step besides the token and the network state: the frame
+/// `t`, the slow layer's newest knots `knots (R, P + 1, S) = [z_{j+1}, z_j, ..]` (`j = t / hold`) and
+/// the activity's AR(1) `u (R, 1)` (f64, at frame `t`).
+pub struct Carry {
+    /// The frame the next step consumes.
+    pub t: u64,
+    /// The newest knots (models with a slow layer).
+    pub knots: Option<Tensor>,
+    /// The AR(1) value (models with an envelope).
+    pub u: Option<Tensor>,
+}
+
+impl Carry {
+    /// The carry repeated `n` times (the frame kept).
+    pub fn tile(&self, n: usize) -> Result<Carry> {
+        let opt = |x: &Option<Tensor>| x.as_ref().map(|x| tile(x, n)).transpose();
+        Ok(Carry { t: self.t, knots: opt(&self.knots)?, u: opt(&self.u)? })
+    }
+}
+
+/// The slow layer (SPEC 9.8, `training.slow_layer.SlowStream`): a VAR(P) over state coordinates `0..S`
+/// with a knot every `hold` frames, linearly interpolated; amplitude 1 (the file's gain `g_0`).
+pub struct Slow {
+    hold: u64,
+    gain: f64,
+    width: usize,
+    order: usize,
+    /// `L^T (S, S)`, the innovations' Cholesky factor transposed.
+    chol_t: Tensor,
+    /// `A_p^T (S, S)` for `p = 1..P`.
+    a_t: Vec<Tensor>,
+}
+
+impl Slow {
+    /// The layer of a weights file's tensors (`slow.a (P, S, S)`, `slow.chol (S, S)`) and its `config`
+    /// metadata (`slow_hold`, absent = 5; `slow_gain`, absent = 1); `None` without the tensors.
+    fn load(t: &HashMap<String, Tensor>, json: &serde_json::Value) -> Result<Option<Slow>> {
+        let (Some(a), Some(chol)) = (t.get("slow.a"), t.get("slow.chol")) else {
+            return Ok(None);
+        };
+        let (order, width, _) = a.dims3()?;
+        let a_t = (0..order).map(|p| a.get(p)?.t()?.contiguous()).collect::<Result<_>>()?;
+        let num = |k: &str, d: f64| json.get(k).and_then(serde_json::Value::as_f64).unwrap_or(d);
+        let hold = num("slow_hold", 5.0);
+        if !(1.0..=1000.0).contains(&hold) {
+            candle_core::bail!("slow_hold {hold} is not in 1..=1000: re-export the weights");
+        }
+        Ok(Some(Slow { hold: hold as u64, gain: num("slow_gain", 1.0), width, order, chol_t: chol.t()?.contiguous()?, a_t }))
+    }
+
+    /// Whether the step of frame `t` draws the next knot first (frame `t + 1` starts an interval).
+    pub fn due(&self, t: u64) -> bool {
+        (t + 1) % self.hold == 0
+    }
+
+    /// The next knots: `z_{j+2} = slow_n L^T + z_{j+1} A_1^T + .. + z_{j+2-P} A_P^T` (`SlowStream._draw`'s
+    /// order) in front, the oldest dropped.
+    pub fn advance(&self, knots: &Tensor, slow_n: &Tensor) -> Result<Tensor> {
+        let mut z = slow_n.matmul(&self.chol_t)?;
+        for (p, a) in self.a_t.iter().enumerate() {
+            z = (z + knots.narrow(1, p, 1)?.squeeze(1)?.contiguous()?.matmul(a)?)?;
+        }
+        Tensor::cat(&[&z.unsqueeze(1)?, &knots.narrow(1, 0, self.order)?], 1)
+    }
+
+    /// The offset `o = g_0 (z_j + w (z_{j+1} - z_j) - z_0)` of frame `t1` (`w = (t1 mod hold) / hold`),
+    /// padded with zeros to `(R, d)`.
+    pub fn offset(&self, knots: &Tensor, z0: &Tensor, t1: u64, d: usize) -> Result<Tensor> {
+        let w = (t1 % self.hold) as f64 / self.hold as f64;
+        let (zn, zj) = (knots.narrow(1, 0, 1)?.squeeze(1)?, knots.narrow(1, 1, 1)?.squeeze(1)?);
+        let o = (((&zj + ((zn - &zj)? * w)?)? - z0)? * self.gain)?;
+        match d - self.width {
+            0 => Ok(o),
+            pad => o.pad_with_zeros(1, 0, pad),
+        }
+    }
+}
+
+/// The activity envelope (SPEC 9.9, `training.stream.Activity`), amplitude 1: `u' = rho u + sqrt(1 -
+/// rho^2) n`, `e = clamp(exp(s_b m + s_w u' - s_w^2), 0.1, 4)` in f64, rounded to f32.
+pub struct Activity {
+    rho: f64,
+    inn: f64,
+    between: f64,
+    within: f64,
+}
+
+impl Activity {
+    /// The envelope of the `config` metadata (`activity_between`, `activity_within`, absent = 0;
+    /// `activity_tau`, absent = 2 s); `None` when both log-sds are 0.
+    fn load(json: &serde_json::Value) -> Option<Activity> {
+        let num = |k: &str, d: f64| json.get(k).and_then(serde_json::Value::as_f64).unwrap_or(d);
+        let (between, within, tau) = (num("activity_between", 0.0), num("activity_within", 0.0), num("activity_tau", 2.0));
+        if between == 0.0 && within == 0.0 {
+            return None;
+        }
+        let rho = (-1.0 / (tau * 25.0)).exp();
+        Some(Activity { rho, inn: (1.0 - rho * rho).sqrt(), between, within })
+    }
+
+    /// `(e (R, 1) f32, u' (R, 1) f64)`: the AR(1) `u (R, 1)` moved on by the innovation `n` and the gain of
+    /// a row with level `m`.
+    pub fn gain(&self, u: &Tensor, n: &Tensor, m: &Tensor) -> Result<(Tensor, Tensor)> {
+        let u1 = ((u * self.rho)? + (n * self.inn)?)?;
+        let log = (((m * self.between)? + (&u1 * self.within)?)? - self.within * self.within)?;
+        let e = log.exp()?.clamp(0.1, 4.0)?;
+        Ok((e.to_dtype(DType::F32)?, u1))
+    }
+}
+
+/// `x`, or the error naming what a semantic step of this model needs.
+fn need<'a>(x: Option<&'a Tensor>, what: &str) -> Result<&'a Tensor> {
+    x.ok_or_else(|| candle_core::Error::Msg(format!("the model's semantic step needs `{what}`; re-run bench/compare.py to rewrite the start file")))
+}
+
 impl Semantic {
-    /// The face model, bounds and `leak` of a semantic weights file.
+    /// The face model, bounds, leak, slow layer and activity envelope of a semantic weights file.
     pub fn load(path: &Path, config: &ModelConfig) -> Result<Semantic> {
         let StateKind::Semantic { modes } = config.state() else {
             candle_core::bail!("{} is a landmark model: it has no semantic step", path.display());
         };
         let (t, meta) = load(path)?;
         let json: serde_json::Value = serde_json::from_str(meta.get("config").map_or("{}", String::as_str)).map_err(|e| candle_core::Error::Msg(format!("config metadata: {e}")))?;
+        let num = |k: &str| json.get(k).and_then(serde_json::Value::as_f64);
+        let leak = num("leak").unwrap_or(1.0);
+        let leak_scale = num("leak_scale").unwrap_or(leak);
+        let leak = match (config.output(), leak != 1.0 || leak_scale != 1.0) {
+            (OutputHead::Velocity, true) => {
+                let mut v = vec![leak as f32; POSE + modes];
+                v[2] = leak_scale as f32; // the log-scale coordinate
+                Some(Tensor::from_vec(v, POSE + modes, &Device::Cpu)?)
+            }
+            _ => None,
+        };
         Ok(Semantic {
             modes,
             output: config.output(),
-            leak: json.get("leak").and_then(serde_json::Value::as_f64).unwrap_or(1.0),
+            leak,
             basis_t: get(&t, "face.basis")?.t()?.contiguous()?,
             lo: get(&t, "bound.lo")?,
             hi: get(&t, "bound.hi")?,
             margin: get(&t, "bound.margin")?,
+            slow: Slow::load(&t, &json)?,
+            activity: Activity::load(&json),
         })
     }
 
-    /// One frame for every row: the token `x (R, 2 D)` and the latent `z (R, L)` to the next token
-    /// `[S', S' - S] (R, 2 D)` and the landmarks `(R, 136)`.
-    pub fn step(&self, net: &Net, x: &Tensor, z: &Tensor, rows: &Rows, s: &mut State, partner: &Tensor) -> Result<(Tensor, Tensor)> {
+    /// One frame for every row: the token `x (R, 2 D)` and the step's draws to the next token `[S', S'
+    /// - S] (R, 2 D)` and the landmarks `(R, 136)`; `carry` moves one frame on.
+    #[allow(clippy::too_many_arguments)]
+    pub fn step(&self, net: &Net, x: &Tensor, draws: &Draws, rows: &Rows, carry: &mut Carry, s: &mut State, partner: &Tensor) -> Result<(Tensor, Tensor)> {
         let d = POSE + self.modes;
+        if let Some(sl) = self.slow.as_ref().filter(|sl| sl.due(carry.t)) {
+            carry.knots = Some(sl.advance(need(carry.knots.as_ref(), "knots")?, need(draws.slow_n.as_ref(), "slow_n")?)?);
+        }
+        let z = &draws.z;
         let token = if z.dim(1)? > 0 { Tensor::cat(&[x, z], 1)? } else { x.clone() };
-        let g = net.head(&token, s, partner)?;
+        let mut g = net.head(&token, s, partner)?;
+        if let Some(act) = &self.activity {
+            let (e, u1) = act.gain(need(carry.u.as_ref(), "u")?, need(draws.act_n.as_ref(), "act_n")?, need(rows.level.as_ref(), "level")?)?;
+            g = g.broadcast_mul(&e)?;
+            carry.u = Some(u1);
+        }
         let s0 = x.narrow(1, 0, d)?;
-        let raw = match self.output {
-            OutputHead::Delta => (&rows.s_ref + g)?,
-            OutputHead::Velocity if self.leak != 1.0 => ((&rows.s_ref + ((&s0 - &rows.s_ref)? * self.leak)?)? + g)?,
-            OutputHead::Velocity => (&s0 + g)?,
+        let raw = match (self.output, &self.leak) {
+            (OutputHead::Delta, _) => (&rows.s_ref + g)?,
+            (OutputHead::Velocity, Some(l)) => ((&rows.s_ref + (&s0 - &rows.s_ref)?.broadcast_mul(l)?)? + g)?,
+            (OutputHead::Velocity, None) => (&s0 + g)?,
         };
-        let s1 = (self.bound(&(raw - &rows.centre)?)? + &rows.centre)?;
-        let pos = self.decode(&s1, &rows.ref_pose, &rows.ident)?;
+        let o = match &self.slow {
+            Some(sl) => Some(sl.offset(need(carry.knots.as_ref(), "knots")?, need(rows.z0.as_ref(), "z0")?, carry.t + 1, d)?),
+            None => None,
+        };
+        let add = |a: Tensor, b: &Option<Tensor>| b.as_ref().map_or(Ok(a.clone()), |b| &a + b);
+        let sub = |a: Tensor, b: &Option<Tensor>| b.as_ref().map_or(Ok(a.clone()), |b| &a - b);
+        let tot = add(add(raw, &o)?, &rows.origin)?;
+        let shown = (self.bound(&(tot - &rows.centre)?)? + &rows.centre)?;
+        let pos = self.decode(&shown, &rows.ref_pose, &rows.ident)?;
+        let s1 = sub(sub(shown, &o)?, &rows.origin)?;
         let v1 = (&s1 - &s0)?;
+        carry.t += 1;
         Ok((Tensor::cat(&[&s1, &v1], 1)?, pos))
     }
 
