@@ -499,6 +499,7 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
         cand = {n: c.get("candle_allocations_per_step") for n, c in res.crate.items() if c.get("candle_allocations_per_step")}
         if cand:
             L.append("\ncandle allocations per step (1 pair): " + ", ".join(f"{n} {v:.0f}" for n, v in cand.items()) + ".")
+    L += parts_table(res)
     if res.checks:
         L.append("\n## Same motion (checked before timing)\n")
         L.append("| model | runtime | max abs diff vs PyTorch |")
@@ -524,6 +525,30 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
             L.append(f"\nTransformer {f['preset']} (context {f['context']}), one pair: frame 100 "
                      f"{f['frame_100_ms']:.3f} ms, frame {f['late_frame']:,} {f['late_frame_ms']:.3f} ms.")
     return "\n".join(L) + "\n"
+
+
+def parts_table(res: Results) -> list[str]:
+    """The crate's slow layer (SPEC 9.8) and activity envelope (SPEC 9.9), each timed alone beside the crate
+    step they belong to (``bench/candle`` ``slow_alone_us``, ``activity_alone_us``), as markdown lines; none
+    when no crate row has them."""
+    rows = [c for c in res.cases if c["runtime"] == "crate"
+            and (c.get("slow_us_per_character") is not None or c.get("activity_us_per_character") is not None)]
+    if not rows:
+        return []
+    L = ["\n## The crate's slow layer and activity envelope alone\n",
+         "Each timed alone for the crowd's rows (CPU time over blocks of 64 frames: the slow layer's offset every "
+         "frame and its knot every `slow_hold` frames, the activity's AR(1) and gain every frame), per "
+         "character-step, and as a share of the crate's step (median) beside it.\n",
+         "| model | characters | crate step us/char | slow layer us/char | share | activity us/char | share |",
+         "|---|---:|---:|---:|---:|---:|---:|"]
+    for c in rows:
+        step = c["us_cpu"] / c["characters"]
+        cells = []
+        for key in ("slow_us_per_character", "activity_us_per_character"):
+            v = c.get(key)
+            cells += [f"{v:.3f}", f"{100 * v / step:.1f}%"] if v is not None else ["-", "-"]
+        L.append(f"| {c['model']} | {c['characters']} | {step:.2f} | " + " | ".join(cells) + " |")
+    return L
 
 
 def machine_info() -> dict:

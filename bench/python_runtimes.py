@@ -28,7 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 # --------------------------------------------------------------------------------------------------
 def time_steps(step, seconds: float, min_steps: int, max_steps: int) -> dict:
     """Calls ``step()`` until ``seconds`` of wall time and ``min_steps`` calls have passed; returns the
-    median thread-CPU and wall microseconds per call."""
+    median thread-CPU and wall microseconds per call, the 10th and 90th percentile and the mean of the CPU
+    times (the mean includes the rare steps a median leaves out: the slow layer's knot advance)."""
     cpu, wall = [], []
     t_end = time.perf_counter() + seconds
     while len(cpu) < min_steps or (time.perf_counter() < t_end and len(cpu) < max_steps):
@@ -37,7 +38,8 @@ def time_steps(step, seconds: float, min_steps: int, max_steps: int) -> dict:
         cpu.append(time.thread_time_ns() - c0)
         wall.append(time.perf_counter_ns() - w0)
     return {"us_cpu": float(np.median(cpu)) / 1e3, "us_wall": float(np.median(wall)) / 1e3, "steps": len(cpu),
-            "us_cpu_p10": float(np.percentile(cpu, 10)) / 1e3, "us_cpu_p90": float(np.percentile(cpu, 90)) / 1e3}
+            "us_cpu_p10": float(np.percentile(cpu, 10)) / 1e3, "us_cpu_p90": float(np.percentile(cpu, 90)) / 1e3,
+            "us_cpu_mean": float(np.mean(cpu)) / 1e3}
 
 
 # --------------------------------------------------------------------------------------------------

@@ -155,7 +155,9 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Times `step` like `bench/compare.py` does: at least `min_steps` calls and `seconds` of wall time.
 /// The 10th and 90th percentile of per-step thread CPU times of the last [`time_steps`] call (the
 /// spread the report prints beside the medians).
-static SPREAD: std::sync::Mutex<(f64, f64)> = std::sync::Mutex::new((0.0, 0.0));
+/// Also their mean (which includes the rare steps a median leaves out, such as the slow layer's knot
+/// advance every `slow_hold` frames).
+static SPREAD: std::sync::Mutex<(f64, f64, f64)> = std::sync::Mutex::new((0.0, 0.0, 0.0));
 
 fn percentile(v: &[f64], q: f64) -> f64 {
     let mut s = v.to_vec();
@@ -173,7 +175,7 @@ fn time_steps(mut step: impl FnMut() -> Result<(), BenchError>, seconds: f64, mi
         wall.push(w.elapsed().as_secs_f64() * 1e6);
     }
     let n = cpu.len();
-    *SPREAD.lock().unwrap() = (percentile(&cpu, 0.1), percentile(&cpu, 0.9));
+    *SPREAD.lock().unwrap() = (percentile(&cpu, 0.1), percentile(&cpu, 0.9), cpu.iter().sum::<f64>() / n as f64);
     Ok((median(cpu), median(wall), n))
 }
 
@@ -337,6 +339,54 @@ impl SemanticCheck {
     }
 }
 
+/// CPU time (us) per character-step of `f(t)` (one frame `t` of `rows` rows), over blocks of 64 frames
+/// (the clock costs about a microsecond) for at least `seconds` and 640 frames.
+fn per_character_us(rows: usize, seconds: f64, mut f: impl FnMut(u64)) -> f64 {
+    let (mut t, mut spent, start) = (1u64, 0.0f64, Instant::now());
+    while t < 640 || (start.elapsed().as_secs_f64() < seconds && t < 10_000_000) {
+        let c = Clock::start();
+        for _ in 0..64 {
+            f(t);
+            t += 1;
+        }
+        spent += c.elapsed();
+    }
+    spent / (t - 1) as f64 / (rows as f64 / 2.0) * 1e6
+}
+
+/// The crate's slow layer alone (SPEC 9.8: `SlowState::offset` of `rows` rows every frame at the file's
+/// gain, its knot drawn every `slow_hold` frames), us per character-step; `None` without one.
+fn slow_alone_us(model: &Model, rows: usize, seconds: f64) -> Option<f64> {
+    let w = model.slow_layer()?;
+    let mut st = headmotion::slow::SlowState::new(w, model.info().slow.hold, rows).ok()?;
+    let (scale, mut out, mut sink) = (model.info().slow.gain, vec![0.0f32; model.config().width()], 0.0f32);
+    let us = per_character_us(rows, seconds, |t| {
+        for r in 0..rows {
+            st.offset(w, r, t, scale, &mut out);
+            sink += out[0];
+        }
+    });
+    std::hint::black_box(sink);
+    Some(us)
+}
+
+/// The crate's activity envelope alone (SPEC 9.9: `ActivityState::gain` of `rows` rows every frame,
+/// amplitude 1), us per character-step; `None` without one.
+fn activity_alone_us(model: &Model, rows: usize, seconds: f64) -> Option<f64> {
+    let cfg = model.info().activity;
+    if !cfg.is_on() {
+        return None;
+    }
+    let (mut st, mut sink) = (headmotion::activity::ActivityState::new(cfg, rows), 0.0f32);
+    let us = per_character_us(rows, seconds, |t| {
+        for r in 0..rows {
+            sink += st.gain(r, t, 1.0);
+        }
+    });
+    std::hint::black_box(sink);
+    Some(us)
+}
+
 fn max_diff(a: &[f32], b: &[f32]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).fold(0.0, f64::max)
 }
@@ -413,13 +463,20 @@ fn run() -> Result<serde_json::Value, BenchError> {
             )?;
             let gflops = 2.0 * macs * (2 * chars) as f64 / (us_cpu * 1e-6) / 1e9;
             let roof = headmotion::bench::roofline(&model, 2 * chars, us_cpu * 1e-6, peak, gbps);
-            let (p10, p90) = *SPREAD.lock().unwrap();
+            let (p10, p90, mean) = *SPREAD.lock().unwrap();
             cases.push(json!({"runtime": runtime, "characters": chars, "us_cpu": us_cpu, "us_wall": us_wall, "steps": steps,
-                "us_cpu_p10": p10, "us_cpu_p90": p90,
+                "us_cpu_p10": p10, "us_cpu_p90": p90, "us_cpu_mean": mean,
                 "allocations_per_step": allocs, "state_bytes": state_bytes, "gflops": gflops, "fraction_of_peak": gflops / peak,
                 "stream_bytes": model.stream_bytes_per_row_step() * 2 * chars,
                 "bound": roof.label(), "fraction_of_limit": roof.fraction_of_limit(),
                 "characters_per_core_at_25fps": chars as f64 / (25.0 * us_cpu * 1e-6)}));
+            if runtime == "crate" {
+                // what the slow layer and the activity envelope add to this step, each timed alone
+                let case = cases.last_mut().and_then(|c| c.as_object_mut()).expect("just pushed");
+                let secs = args.seconds.min(0.5);
+                case.insert("slow_us_per_character".into(), json!(slow_alone_us(&model, 2 * chars, secs)));
+                case.insert("activity_us_per_character".into(), json!(activity_alone_us(&model, 2 * chars, secs)));
+            }
             if chars == max_chars && runtime == "crate" {
                 crate_info.insert("allocations_per_step".into(), json!(allocs));
                 crate_info.insert("state_bytes_per_character".into(), json!(state_bytes as f64 / chars as f64));
@@ -510,9 +567,9 @@ fn run() -> Result<serde_json::Value, BenchError> {
             }
             let allocs = allocs_per_step(&mut step, 5)?;
             let (us_cpu, us_wall, steps) = time_steps(&mut step, args.seconds, args.min_steps)?;
-            let (p10, p90) = *SPREAD.lock().unwrap();
+            let (p10, p90, mean) = *SPREAD.lock().unwrap();
             cases.push(json!({"runtime": "candle", "characters": chars, "us_cpu": us_cpu, "us_wall": us_wall, "steps": steps,
-                "us_cpu_p10": p10, "us_cpu_p90": p90,
+                "us_cpu_p10": p10, "us_cpu_p90": p90, "us_cpu_mean": mean,
                 "allocations_per_step": allocs}));
             if chars == *args.chars.iter().min().unwrap_or(&1) {
                 crate_info.insert("candle_allocations_per_step".into(), json!(allocs));
