@@ -89,7 +89,10 @@ impl std::fmt::Display for BenchError {
             BenchError::Args(m) => write!(f, "{m}"),
             BenchError::Crate(e) => write!(f, "headmotion: {e}"),
             #[cfg(feature = "candle")]
-            BenchError::Candle(e) => write!(f, "candle: {e} (re-run bench/compare.py to rewrite the weights and start files)"),
+            BenchError::Candle(e) => write!(
+                f,
+                "candle: {e} (re-run bench/compare.py to rewrite the weights and start files)"
+            ),
         }
     }
 }
@@ -119,32 +122,70 @@ struct Args {
 
 fn parse_args() -> Result<Args, BenchError> {
     let argv: Vec<String> = std::env::args().skip(1).collect();
-    let value = |flag: &str| argv.iter().position(|a| a == flag).and_then(|i| argv.get(i + 1)).cloned();
+    let value = |flag: &str| {
+        argv.iter()
+            .position(|a| a == flag)
+            .and_then(|i| argv.get(i + 1))
+            .cloned()
+    };
     let list = |flag: &str, default: &str| -> Result<Vec<u64>, BenchError> {
         value(flag)
             .unwrap_or_else(|| default.into())
             .split(',')
             .filter(|s| !s.is_empty())
-            .map(|s| s.trim().parse::<u64>().map_err(|_| BenchError::Args(format!("{flag} needs a comma list of integers, got `{s}`"))))
+            .map(|s| {
+                s.trim().parse::<u64>().map_err(|_| {
+                    BenchError::Args(format!("{flag} needs a comma list of integers, got `{s}`"))
+                })
+            })
             .collect()
     };
-    let weights = value("--weights").ok_or_else(|| BenchError::Args("missing --weights FILE.safetensors".into()))?;
-    let start = value("--start").ok_or_else(|| BenchError::Args("missing --start FILE (written by bench/compare.py)".into()))?;
-    let chars: Vec<usize> = list("--chars", "1,64,256")?.into_iter().map(|c| c as usize).collect();
+    let weights = value("--weights")
+        .ok_or_else(|| BenchError::Args("missing --weights FILE.safetensors".into()))?;
+    let start = value("--start").ok_or_else(|| {
+        BenchError::Args("missing --start FILE (written by bench/compare.py)".into())
+    })?;
+    let chars: Vec<usize> = list("--chars", "1,64,256")?
+        .into_iter()
+        .map(|c| c as usize)
+        .collect();
     if chars.is_empty() || chars.iter().any(|&c| c == 0 || c > 4096) {
-        return Err(BenchError::Args("--chars needs crowd sizes in 1..=4096".into()));
+        return Err(BenchError::Args(
+            "--chars needs crowd sizes in 1..=4096".into(),
+        ));
     }
-    let seconds: f64 = value("--seconds").unwrap_or_else(|| "1".into()).parse().map_err(|_| BenchError::Args("--seconds needs a number".into()))?;
+    let seconds: f64 = value("--seconds")
+        .unwrap_or_else(|| "1".into())
+        .parse()
+        .map_err(|_| BenchError::Args("--seconds needs a number".into()))?;
     if !(0.001..=600.0).contains(&seconds) {
         return Err(BenchError::Args("--seconds must be in 0.001..=600".into()));
     }
-    let min_steps = list("--min-steps", "5")?.first().copied().unwrap_or(5).max(1) as usize;
-    let runtimes: Vec<String> = value("--runtimes").unwrap_or_else(|| "crate,candle".into()).split(',').map(|s| s.trim().to_string()).collect();
+    let min_steps = list("--min-steps", "5")?
+        .first()
+        .copied()
+        .unwrap_or(5)
+        .max(1) as usize;
+    let runtimes: Vec<String> = value("--runtimes")
+        .unwrap_or_else(|| "crate,candle".into())
+        .split(',')
+        .map(|s| s.trim().to_string())
+        .collect();
     if let Some(r) = runtimes.iter().find(|r| *r != "crate" && *r != "candle") {
-        return Err(BenchError::Args(format!("unknown runtime `{r}`: use crate, candle")));
+        return Err(BenchError::Args(format!(
+            "unknown runtime `{r}`: use crate, candle"
+        )));
     }
     let late_frames = list("--late-frames", "100,1000,10000")?;
-    Ok(Args { weights: weights.into(), start: start.into(), chars, seconds, min_steps, runtimes, late_frames })
+    Ok(Args {
+        weights: weights.into(),
+        start: start.into(),
+        chars,
+        seconds,
+        min_steps,
+        runtimes,
+        late_frames,
+    })
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -165,7 +206,11 @@ fn percentile(v: &[f64], q: f64) -> f64 {
     s[((s.len() - 1) as f64 * q).round() as usize]
 }
 
-fn time_steps(mut step: impl FnMut() -> Result<(), BenchError>, seconds: f64, min_steps: usize) -> Result<(f64, f64, usize), BenchError> {
+fn time_steps(
+    mut step: impl FnMut() -> Result<(), BenchError>,
+    seconds: f64,
+    min_steps: usize,
+) -> Result<(f64, f64, usize), BenchError> {
     let (mut cpu, mut wall) = (Vec::new(), Vec::new());
     let t0 = Instant::now();
     while cpu.len() < min_steps || (t0.elapsed().as_secs_f64() < seconds && cpu.len() < 20_000) {
@@ -175,12 +220,19 @@ fn time_steps(mut step: impl FnMut() -> Result<(), BenchError>, seconds: f64, mi
         wall.push(w.elapsed().as_secs_f64() * 1e6);
     }
     let n = cpu.len();
-    *SPREAD.lock().unwrap() = (percentile(&cpu, 0.1), percentile(&cpu, 0.9), cpu.iter().sum::<f64>() / n as f64);
+    *SPREAD.lock().unwrap() = (
+        percentile(&cpu, 0.1),
+        percentile(&cpu, 0.9),
+        cpu.iter().sum::<f64>() / n as f64,
+    );
     Ok((median(cpu), median(wall), n))
 }
 
 /// Allocations per call of `step`, averaged over `n` calls.
-fn allocs_per_step(mut step: impl FnMut() -> Result<(), BenchError>, n: usize) -> Result<f64, BenchError> {
+fn allocs_per_step(
+    mut step: impl FnMut() -> Result<(), BenchError>,
+    n: usize,
+) -> Result<f64, BenchError> {
     let a0 = ALLOCS.load(Ordering::Relaxed);
     for _ in 0..n {
         step()?;
@@ -198,15 +250,27 @@ struct Start {
 
 impl Start {
     fn load(path: &PathBuf) -> Result<Start, BenchError> {
-        let bad = |why: String| BenchError::Args(format!("{}: {why}; re-run bench/compare.py to rewrite it", path.display()));
+        let bad = |why: String| {
+            BenchError::Args(format!(
+                "{}: {why}; re-run bench/compare.py to rewrite it",
+                path.display()
+            ))
+        };
         let bytes = std::fs::read(path).map_err(|e| bad(format!("cannot read ({e})")))?;
-        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("not safetensors ({e})")))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes)
+            .map_err(|e| bad(format!("not safetensors ({e})")))?;
         let get = |n: &str| -> Result<(Vec<usize>, Vec<f32>), BenchError> {
-            let t = st.tensor(n).map_err(|_| bad(format!("tensor `{n}` missing")))?;
+            let t = st
+                .tensor(n)
+                .map_err(|_| bad(format!("tensor `{n}` missing")))?;
             if t.dtype() != safetensors::Dtype::F32 {
                 return Err(bad(format!("tensor `{n}` is not F32")));
             }
-            let v = t.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            let v = t
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
             Ok((t.shape().to_vec(), v))
         };
         let rows = |n: &str| -> Result<Vec<Vec<f32>>, BenchError> {
@@ -219,9 +283,16 @@ impl Start {
         let (frames, vel0) = (rows("start.frames")?, rows("start.vel0")?);
         let (pshape, torch_pos) = get("torch.pos")?;
         if frames.len() != vel0.len() || pshape.len() != 3 || pshape[1] != 2 || pshape[2] != 136 {
-            return Err(bad(format!("start.vel0 or torch.pos (S, 2, 136) has the wrong shape ({pshape:?})")));
+            return Err(bad(format!(
+                "start.vel0 or torch.pos (S, 2, 136) has the wrong shape ({pshape:?})"
+            )));
         }
-        Ok(Start { frames, vel0, torch_pos, check_steps: pshape[0] })
+        Ok(Start {
+            frames,
+            vel0,
+            torch_pos,
+            check_steps: pshape[0],
+        })
     }
 
     fn rows(&self) -> usize {
@@ -285,12 +356,35 @@ impl SemanticCheck {
         let t = candle_core::safetensors::load(path, &Device::Cpu)?;
         let opt = |n: &str| t.get(&format!("step.{n}")).cloned();
         let get = |n: &str| -> Result<Tensor, BenchError> {
-            opt(n).ok_or_else(|| BenchError::Args(format!("{}: tensor `step.{n}` missing; re-run bench/compare.py to rewrite it", path.display())))
+            opt(n).ok_or_else(|| {
+                BenchError::Args(format!(
+                    "{}: tensor `step.{n}` missing; re-run bench/compare.py to rewrite it",
+                    path.display()
+                ))
+            })
         };
-        let rows = net::Rows { s_ref: get("s_ref")?, centre: get("centre")?, ref_pose: get("ref_pose")?, ident: get("ident")?, origin: opt("origin"), z0: opt("z0"), level: opt("level") };
-        let state = net.state_names().iter().map(|n| get(n)).collect::<Result<_, _>>()?;
+        let rows = net::Rows {
+            s_ref: get("s_ref")?,
+            centre: get("centre")?,
+            ref_pose: get("ref_pose")?,
+            ident: get("ident")?,
+            origin: opt("origin"),
+            z0: opt("z0"),
+            level: opt("level"),
+        };
+        let state = net
+            .state_names()
+            .iter()
+            .map(|n| get(n))
+            .collect::<Result<_, _>>()?;
         let frame = match opt("t") {
-            Some(t) => t.flatten_all()?.to_vec1::<i64>()?.first().copied().unwrap_or(0).max(0) as u64,
+            Some(t) => t
+                .flatten_all()?
+                .to_vec1::<i64>()?
+                .first()
+                .copied()
+                .unwrap_or(0)
+                .max(0) as u64,
             None => 0,
         };
         Ok(SemanticCheck {
@@ -316,23 +410,46 @@ impl SemanticCheck {
 
     /// The carry at the first step.
     fn carry(&self) -> net::Carry {
-        net::Carry { t: self.t, knots: self.knots.clone(), u: self.u.clone() }
+        net::Carry {
+            t: self.t,
+            knots: self.knots.clone(),
+            u: self.u.clone(),
+        }
     }
 
     /// The draws of step `k`.
     fn draws(&self, k: usize) -> Result<net::Draws, BenchError> {
         let at = |x: &Option<Tensor>| x.as_ref().map(|x| x.get(k)).transpose();
-        Ok(net::Draws { z: self.z.get(k)?, act_n: at(&self.act_n)?, slow_n: at(&self.slow_n)? })
+        Ok(net::Draws {
+            z: self.z.get(k)?,
+            act_n: at(&self.act_n)?,
+            slow_n: at(&self.slow_n)?,
+        })
     }
 
     /// The max abs difference of candle's `K` chained steps (from the first step's state, with every
     /// step's draws) from PyTorch's tokens and landmarks.
     fn max_diff(&self, sem: &net::Semantic, net: &net::Net) -> Result<f64, BenchError> {
         let flat = |t: &Tensor| -> Result<Vec<f32>, BenchError> { Ok(t.flatten_all()?.to_vec1()?) };
-        let (mut st, mut carry, mut x, mut diff) = (net.state_from(self.state.clone())?, self.carry(), self.x.clone(), 0.0f64);
+        let (mut st, mut carry, mut x, mut diff) = (
+            net.state_from(self.state.clone())?,
+            self.carry(),
+            self.x.clone(),
+            0.0f64,
+        );
         for k in 0..self.steps()? {
-            let (x1, pos) = sem.step(net, &x, &self.draws(k)?, &self.rows, &mut carry, &mut st, &self.partner)?;
-            diff = diff.max(max_diff(&flat(&x1)?, &flat(&self.x_out.get(k)?)?)).max(max_diff(&flat(&pos)?, &flat(&self.pos.get(k)?)?));
+            let (x1, pos) = sem.step(
+                net,
+                &x,
+                &self.draws(k)?,
+                &self.rows,
+                &mut carry,
+                &mut st,
+                &self.partner,
+            )?;
+            diff = diff
+                .max(max_diff(&flat(&x1)?, &flat(&self.x_out.get(k)?)?))
+                .max(max_diff(&flat(&pos)?, &flat(&self.pos.get(k)?)?));
             x = x1;
         }
         Ok(diff)
@@ -359,7 +476,11 @@ fn per_character_us(rows: usize, seconds: f64, mut f: impl FnMut(u64)) -> f64 {
 fn slow_alone_us(model: &Model, rows: usize, seconds: f64) -> Option<f64> {
     let w = model.slow_layer()?;
     let mut st = headmotion::slow::SlowState::new(w, model.info().slow.hold, rows).ok()?;
-    let (scale, mut out, mut sink) = (model.info().slow.gain, vec![0.0f32; model.config().width()], 0.0f32);
+    let (scale, mut out, mut sink) = (
+        model.info().slow.gain,
+        vec![0.0f32; model.config().width()],
+        0.0f32,
+    );
     let us = per_character_us(rows, seconds, |t| {
         for r in 0..rows {
             st.offset(w, r, t, scale, &mut out);
@@ -388,7 +509,10 @@ fn activity_alone_us(model: &Model, rows: usize, seconds: f64) -> Option<f64> {
 }
 
 fn max_diff(a: &[f32], b: &[f32]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).fold(0.0, f64::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs() as f64)
+        .fold(0.0, f64::max)
 }
 
 fn run() -> Result<serde_json::Value, BenchError> {
@@ -426,62 +550,96 @@ fn run() -> Result<serde_json::Value, BenchError> {
         crate_info.insert("sgemm_peak_gflops".into(), json!(peak));
         let gbps = headmotion::bench::stream_read_gbps(5);
         crate_info.insert("stream_read_gbps".into(), json!(gbps));
-        crate_info.insert("stream_bytes_per_row_step".into(), json!(model.stream_bytes_per_row_step()));
-        crate_info.insert("avx512".into(), json!(headmotion::kernels::linear::has_avx512()));
-        crate_info.insert("kernels".into(), json!(headmotion::KernelPath::Auto.resolve().as_str()));
+        crate_info.insert(
+            "stream_bytes_per_row_step".into(),
+            json!(model.stream_bytes_per_row_step()),
+        );
+        crate_info.insert(
+            "avx512".into(),
+            json!(headmotion::kernels::linear::has_avx512()),
+        );
+        crate_info.insert(
+            "kernels".into(),
+            json!(headmotion::KernelPath::Auto.resolve().as_str()),
+        );
         crate_info.insert("cpu".into(), json!(headmotion::bench::cpu_name()));
-        crate_info.insert("fma_peak_gflops".into(), json!(headmotion::bench::core_fma_gflops(headmotion::KernelPath::Auto, 5)));
+        crate_info.insert(
+            "fma_peak_gflops".into(),
+            json!(headmotion::bench::core_fma_gflops(
+                headmotion::KernelPath::Auto,
+                5
+            )),
+        );
         crate_info.insert("model_bytes".into(), json!(model_bytes));
         // the crate as shipped (f32 KV cache), and for Transformers the f16 and i8 KV caches as more rows
         let mut variants = vec![("crate", model.clone())];
         if window > 0 {
-            variants.push(("crate-f16kv", Arc::new(model.with_kv_storage(headmotion::KvStorage::F16))));
-            variants.push(("crate-i8kv", Arc::new(model.with_kv_storage(headmotion::KvStorage::I8))));
+            variants.push((
+                "crate-f16kv",
+                Arc::new(model.with_kv_storage(headmotion::KvStorage::F16)),
+            ));
+            variants.push((
+                "crate-i8kv",
+                Arc::new(model.with_kv_storage(headmotion::KvStorage::I8)),
+            ));
         }
         for (runtime, model) in variants {
-        for &chars in &args.chars {
-            let live = LIVE.load(Ordering::Relaxed);
-            let mut g = start.generator(&model, chars)?;
-            let state_bytes = LIVE.load(Ordering::Relaxed) - live;
-            for _ in 0..window + 2 {
-                g.step();
-            }
-            let allocs = allocs_per_step(
-                || {
+            for &chars in &args.chars {
+                let live = LIVE.load(Ordering::Relaxed);
+                let mut g = start.generator(&model, chars)?;
+                let state_bytes = LIVE.load(Ordering::Relaxed) - live;
+                for _ in 0..window + 2 {
                     g.step();
-                    Ok(())
-                },
-                10,
-            )?;
-            let (us_cpu, us_wall, steps) = time_steps(
-                || {
-                    g.step();
-                    Ok(())
-                },
-                args.seconds,
-                args.min_steps,
-            )?;
-            let gflops = 2.0 * macs * (2 * chars) as f64 / (us_cpu * 1e-6) / 1e9;
-            let roof = headmotion::bench::roofline(&model, 2 * chars, us_cpu * 1e-6, peak, gbps);
-            let (p10, p90, mean) = *SPREAD.lock().unwrap();
-            cases.push(json!({"runtime": runtime, "characters": chars, "us_cpu": us_cpu, "us_wall": us_wall, "steps": steps,
+                }
+                let allocs = allocs_per_step(
+                    || {
+                        g.step();
+                        Ok(())
+                    },
+                    10,
+                )?;
+                let (us_cpu, us_wall, steps) = time_steps(
+                    || {
+                        g.step();
+                        Ok(())
+                    },
+                    args.seconds,
+                    args.min_steps,
+                )?;
+                let gflops = 2.0 * macs * (2 * chars) as f64 / (us_cpu * 1e-6) / 1e9;
+                let roof =
+                    headmotion::bench::roofline(&model, 2 * chars, us_cpu * 1e-6, peak, gbps);
+                let (p10, p90, mean) = *SPREAD.lock().unwrap();
+                cases.push(json!({"runtime": runtime, "characters": chars, "us_cpu": us_cpu, "us_wall": us_wall, "steps": steps,
                 "us_cpu_p10": p10, "us_cpu_p90": p90, "us_cpu_mean": mean,
                 "allocations_per_step": allocs, "state_bytes": state_bytes, "gflops": gflops, "fraction_of_peak": gflops / peak,
                 "stream_bytes": model.stream_bytes_per_row_step() * 2 * chars,
                 "bound": roof.label(), "fraction_of_limit": roof.fraction_of_limit(),
                 "characters_per_core_at_25fps": chars as f64 / (25.0 * us_cpu * 1e-6)}));
-            if runtime == "crate" {
-                // what the slow layer and the activity envelope add to this step, each timed alone
-                let case = cases.last_mut().and_then(|c| c.as_object_mut()).expect("just pushed");
-                let secs = args.seconds.min(0.5);
-                case.insert("slow_us_per_character".into(), json!(slow_alone_us(&model, 2 * chars, secs)));
-                case.insert("activity_us_per_character".into(), json!(activity_alone_us(&model, 2 * chars, secs)));
+                if runtime == "crate" {
+                    // what the slow layer and the activity envelope add to this step, each timed alone
+                    let case = cases
+                        .last_mut()
+                        .and_then(|c| c.as_object_mut())
+                        .expect("just pushed");
+                    let secs = args.seconds.min(0.5);
+                    case.insert(
+                        "slow_us_per_character".into(),
+                        json!(slow_alone_us(&model, 2 * chars, secs)),
+                    );
+                    case.insert(
+                        "activity_us_per_character".into(),
+                        json!(activity_alone_us(&model, 2 * chars, secs)),
+                    );
+                }
+                if chars == max_chars && runtime == "crate" {
+                    crate_info.insert("allocations_per_step".into(), json!(allocs));
+                    crate_info.insert(
+                        "state_bytes_per_character".into(),
+                        json!(state_bytes as f64 / chars as f64),
+                    );
+                }
             }
-            if chars == max_chars && runtime == "crate" {
-                crate_info.insert("allocations_per_step".into(), json!(allocs));
-                crate_info.insert("state_bytes_per_character".into(), json!(state_bytes as f64 / chars as f64));
-            }
-        }
         }
         if window > 0 {
             let mut g = start.generator(&model, 1)?;
@@ -504,7 +662,9 @@ fn run() -> Result<serde_json::Value, BenchError> {
 
     #[cfg(not(feature = "candle"))]
     if want("candle") {
-        return Err(BenchError::Args("built without candle: build with the default features".into()));
+        return Err(BenchError::Args(
+            "built without candle: build with the default features".into(),
+        ));
     }
     #[cfg(feature = "candle")]
     if want("candle") {
@@ -512,7 +672,10 @@ fn run() -> Result<serde_json::Value, BenchError> {
         let pm = model.config().pair_mixing();
         // semantic (v2) models: PyTorch's steps on 2 rows, from the start file
         let semantic = match model.state().is_semantic() {
-            true => Some((net::Semantic::load(&args.weights, model.config())?, SemanticCheck::load(&args.start, &net)?)),
+            true => Some((
+                net::Semantic::load(&args.weights, model.config())?,
+                SemanticCheck::load(&args.start, &net)?,
+            )),
             false => None,
         };
         if let Some((sem, c)) = &semantic {
@@ -538,7 +701,11 @@ fn run() -> Result<serde_json::Value, BenchError> {
             // semantic: the check rows' inputs and first draws tiled to every row (values do not change
             // the cost), the RNN from its `init` on those tokens
             let tiled = match &semantic {
-                Some((_, c)) => Some((c.x.repeat((chars, 1))?, c.draws(0)?.tile(chars)?, c.rows.tile(chars)?)),
+                Some((_, c)) => Some((
+                    c.x.repeat((chars, 1))?,
+                    c.draws(0)?.tile(chars)?,
+                    c.rows.tile(chars)?,
+                )),
                 None => None,
             };
             let mut x = match &tiled {
@@ -554,10 +721,15 @@ fn run() -> Result<serde_json::Value, BenchError> {
             if let (net::Net::Transformer(t), true) = (&net, net.window() > 0) {
                 st = net::State::Transformer(t.full_windows(rows)?);
             }
-            let mut carry = semantic.as_ref().map(|(_, c)| c.carry().tile(chars)).transpose()?;
+            let mut carry = semantic
+                .as_ref()
+                .map(|(_, c)| c.carry().tile(chars))
+                .transpose()?;
             let mut step = || -> Result<(), BenchError> {
                 x = match (&semantic, &tiled, carry.as_mut()) {
-                    (Some((sem, _)), Some((_, d, r)), Some(c)) => sem.step(&net, &x, d, r, c, &mut st, &partner)?.0,
+                    (Some((sem, _)), Some((_, d, r)), Some(c)) => {
+                        sem.step(&net, &x, d, r, c, &mut st, &partner)?.0
+                    }
                     _ => net.step(&x, &mut st, &partner)?,
                 };
                 Ok(())

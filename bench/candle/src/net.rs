@@ -29,16 +29,22 @@ fn load(path: &Path) -> Result<(HashMap<String, Tensor>, HashMap<String, String>
     for v in t.values_mut() {
         *v = v.to_dtype(DType::F32)?;
     }
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| candle_core::Error::Msg(format!("{}: {e}", path.display())))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+        .map_err(|e| candle_core::Error::Msg(format!("{}: {e}", path.display())))?;
     Ok((t, header.metadata().clone().unwrap_or_default()))
 }
 
 fn get(t: &HashMap<String, Tensor>, name: &str) -> Result<Tensor> {
-    t.get(name).cloned().ok_or_else(|| candle_core::Error::Msg(format!("tensor `{name}` missing: re-export the weights")))
+    t.get(name).cloned().ok_or_else(|| {
+        candle_core::Error::Msg(format!("tensor `{name}` missing: re-export the weights"))
+    })
 }
 
 fn linear(t: &HashMap<String, Tensor>, name: &str) -> Result<Linear> {
-    Ok(Linear::new(get(t, &format!("{name}.weight"))?, Some(get(t, &format!("{name}.bias"))?)))
+    Ok(Linear::new(
+        get(t, &format!("{name}.weight"))?,
+        Some(get(t, &format!("{name}.bias"))?),
+    ))
 }
 
 /// LayerNorm weights (`eps = 1e-5`).
@@ -49,7 +55,10 @@ struct Norm {
 
 impl Norm {
     fn new(t: &HashMap<String, Tensor>, name: &str) -> Result<Norm> {
-        Ok(Norm { w: get(t, &format!("{name}.weight"))?, b: get(t, &format!("{name}.bias"))? })
+        Ok(Norm {
+            w: get(t, &format!("{name}.weight"))?,
+            b: get(t, &format!("{name}.bias"))?,
+        })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -65,7 +74,9 @@ fn next_tokens(x: &Tensor, g: &Tensor) -> Result<Tensor> {
 
 /// `(rows,)` u32: the partner of each row (`i ^ 1` with pair mixing, else `i`).
 pub fn partner(rows: usize, pair_mixing: bool) -> Result<Tensor> {
-    let idx: Vec<u32> = (0..rows as u32).map(|i| if pair_mixing { i ^ 1 } else { i }).collect();
+    let idx: Vec<u32> = (0..rows as u32)
+        .map(|i| if pair_mixing { i ^ 1 } else { i })
+        .collect();
     Tensor::from_vec(idx, rows, &Device::Cpu)
 }
 
@@ -123,7 +134,12 @@ impl Rnn {
     fn head(&self, x: &Tensor, s: &mut RnnState, partner: &Tensor) -> Result<Tensor> {
         let gates = (self.ih.forward(&Tensor::cat(&[x, &s.pool], 1)?)? + self.hh.forward(&s.h)?)?; // (R, 4H)
         let g4 = gates.chunk(4, 1)?;
-        let (i, f, g, o) = (sigmoid(&g4[0])?, sigmoid(&g4[1])?, g4[2].tanh()?, sigmoid(&g4[3])?);
+        let (i, f, g, o) = (
+            sigmoid(&g4[0])?,
+            sigmoid(&g4[1])?,
+            g4[2].tanh()?,
+            sigmoid(&g4[3])?,
+        );
         let c = ((f * &s.c)? + (i * g)?)?;
         let h = (o * c.tanh()?)?;
         let pool = h.maximum(&h.index_select(partner, 0)?)?;
@@ -166,8 +182,14 @@ pub struct TransformerState {
 }
 
 fn fused(t: &HashMap<String, Tensor>, prefix: &str, parts: &[&str]) -> Result<Linear> {
-    let w: Vec<Tensor> = parts.iter().map(|p| get(t, &format!("{prefix}.{p}.weight"))).collect::<Result<_>>()?;
-    let b: Vec<Tensor> = parts.iter().map(|p| get(t, &format!("{prefix}.{p}.bias"))).collect::<Result<_>>()?;
+    let w: Vec<Tensor> = parts
+        .iter()
+        .map(|p| get(t, &format!("{prefix}.{p}.weight")))
+        .collect::<Result<_>>()?;
+    let b: Vec<Tensor> = parts
+        .iter()
+        .map(|p| get(t, &format!("{prefix}.{p}.bias")))
+        .collect::<Result<_>>()?;
     Ok(Linear::new(Tensor::cat(&w, 0)?, Some(Tensor::cat(&b, 0)?)))
 }
 
@@ -213,7 +235,8 @@ impl Transformer {
         };
         let n = full.dim(2)?;
         if n > self.c.context {
-            full.narrow(2, n - self.c.context, self.c.context)?.contiguous()
+            full.narrow(2, n - self.c.context, self.c.context)?
+                .contiguous()
         } else {
             Ok(full)
         }
@@ -235,13 +258,25 @@ impl Transformer {
             let old = s.caches[l].as_ref();
             let qkv = b.qkv.forward(&h)?; // (R, 3E)
             let q = self.split(&qkv.narrow(1, 0, e)?.contiguous()?)?;
-            let sk = self.push(old.map(|c| &c[0]), self.split(&qkv.narrow(1, e, e)?.contiguous()?)?)?;
-            let sv = self.push(old.map(|c| &c[1]), self.split(&qkv.narrow(1, 2 * e, e)?.contiguous()?)?)?;
+            let sk = self.push(
+                old.map(|c| &c[0]),
+                self.split(&qkv.narrow(1, e, e)?.contiguous()?)?,
+            )?;
+            let sv = self.push(
+                old.map(|c| &c[1]),
+                self.split(&qkv.narrow(1, 2 * e, e)?.contiguous()?)?,
+            )?;
             let a = b.self_out.forward(&self.attend(&q, &sk, &sv)?)?;
             let h1 = b.ln1.forward(&(&h + a)?)?;
             let kv = b.cross_kv.forward(&h1.index_select(partner, 0)?)?; // partner's keys/values (R, 2E)
-            let ck = self.push(old.map(|c| &c[2]), self.split(&kv.narrow(1, 0, e)?.contiguous()?)?)?;
-            let cv = self.push(old.map(|c| &c[3]), self.split(&kv.narrow(1, e, e)?.contiguous()?)?)?;
+            let ck = self.push(
+                old.map(|c| &c[2]),
+                self.split(&kv.narrow(1, 0, e)?.contiguous()?)?,
+            )?;
+            let cv = self.push(
+                old.map(|c| &c[3]),
+                self.split(&kv.narrow(1, e, e)?.contiguous()?)?,
+            )?;
             let cq = self.split(&b.cross_q.forward(&h1)?)?;
             let c = b.cross_out.forward(&self.attend(&cq, &ck, &cv)?)?;
             let h2 = b.ln2.forward(&(&h1 + c)?)?;
@@ -301,7 +336,9 @@ impl Net {
     pub fn start(&self, x0: &Tensor, partner: &Tensor) -> Result<State> {
         match self {
             Net::Rnn(n) => Ok(State::Rnn(n.start(x0, partner)?)),
-            Net::Transformer(n) => Ok(State::Transformer(TransformerState { caches: (0..n.c.layers).map(|_| None).collect() })),
+            Net::Transformer(n) => Ok(State::Transformer(TransformerState {
+                caches: (0..n.c.layers).map(|_| None).collect(),
+            })),
         }
     }
 
@@ -326,7 +363,9 @@ impl Net {
     pub fn state_names(&self) -> Vec<String> {
         match self {
             Net::Rnn(_) => ["h", "c", "pool"].map(String::from).to_vec(),
-            Net::Transformer(n) => (0..n.c.layers).flat_map(|l| ["sk", "sv", "ck", "cv"].map(|k| format!("{k}{l}"))).collect(),
+            Net::Transformer(n) => (0..n.c.layers)
+                .flat_map(|l| ["sk", "sv", "ck", "cv"].map(|k| format!("{k}{l}")))
+                .collect(),
         }
     }
 
@@ -334,13 +373,25 @@ impl Net {
     /// `(R, NH, n <= W, hd)` each).
     pub fn state_from(&self, t: Vec<Tensor>) -> Result<State> {
         if t.len() != self.state_names().len() {
-            candle_core::bail!("{} state tensors given, the model has {}", t.len(), self.state_names().len());
+            candle_core::bail!(
+                "{} state tensors given, the model has {}",
+                t.len(),
+                self.state_names().len()
+            );
         }
         let mut t = t.into_iter();
         let mut next = || t.next().expect("length checked");
         Ok(match self {
-            Net::Rnn(_) => State::Rnn(RnnState { h: next(), c: next(), pool: next() }),
-            Net::Transformer(n) => State::Transformer(TransformerState { caches: (0..n.c.layers).map(|_| Some([next(), next(), next(), next()])).collect() }),
+            Net::Rnn(_) => State::Rnn(RnnState {
+                h: next(),
+                c: next(),
+                pool: next(),
+            }),
+            Net::Transformer(n) => State::Transformer(TransformerState {
+                caches: (0..n.c.layers)
+                    .map(|_| Some([next(), next(), next(), next()]))
+                    .collect(),
+            }),
         })
     }
 
@@ -446,7 +497,11 @@ impl Draws {
     /// The draws repeated `n` times.
     pub fn tile(&self, n: usize) -> Result<Draws> {
         let opt = |x: &Option<Tensor>| x.as_ref().map(|x| tile(x, n)).transpose();
-        Ok(Draws { z: tile(&self.z, n)?, act_n: opt(&self.act_n)?, slow_n: opt(&self.slow_n)? })
+        Ok(Draws {
+            z: tile(&self.z, n)?,
+            act_n: opt(&self.act_n)?,
+            slow_n: opt(&self.slow_n)?,
+        })
     }
 }
 
@@ -466,7 +521,11 @@ impl Carry {
     /// The carry repeated `n` times (the frame kept).
     pub fn tile(&self, n: usize) -> Result<Carry> {
         let opt = |x: &Option<Tensor>| x.as_ref().map(|x| tile(x, n)).transpose();
-        Ok(Carry { t: self.t, knots: opt(&self.knots)?, u: opt(&self.u)? })
+        Ok(Carry {
+            t: self.t,
+            knots: opt(&self.knots)?,
+            u: opt(&self.u)?,
+        })
     }
 }
 
@@ -491,13 +550,22 @@ impl Slow {
             return Ok(None);
         };
         let (order, width, _) = a.dims3()?;
-        let a_t = (0..order).map(|p| a.get(p)?.t()?.contiguous()).collect::<Result<_>>()?;
+        let a_t = (0..order)
+            .map(|p| a.get(p)?.t()?.contiguous())
+            .collect::<Result<_>>()?;
         let num = |k: &str, d: f64| json.get(k).and_then(serde_json::Value::as_f64).unwrap_or(d);
         let hold = num("slow_hold", 5.0);
         if !(1.0..=1000.0).contains(&hold) {
             candle_core::bail!("slow_hold {hold} is not in 1..=1000: re-export the weights");
         }
-        Ok(Some(Slow { hold: hold as u64, gain: num("slow_gain", 1.0), width, order, chol_t: chol.t()?.contiguous()?, a_t }))
+        Ok(Some(Slow {
+            hold: hold as u64,
+            gain: num("slow_gain", 1.0),
+            width,
+            order,
+            chol_t: chol.t()?.contiguous()?,
+            a_t,
+        }))
     }
 
     /// Whether the step of frame `t` draws the next knot first (frame `t + 1` starts an interval).
@@ -519,7 +587,10 @@ impl Slow {
     /// padded with zeros to `(R, d)`.
     pub fn offset(&self, knots: &Tensor, z0: &Tensor, t1: u64, d: usize) -> Result<Tensor> {
         let w = (t1 % self.hold) as f64 / self.hold as f64;
-        let (zn, zj) = (knots.narrow(1, 0, 1)?.squeeze(1)?, knots.narrow(1, 1, 1)?.squeeze(1)?);
+        let (zn, zj) = (
+            knots.narrow(1, 0, 1)?.squeeze(1)?,
+            knots.narrow(1, 1, 1)?.squeeze(1)?,
+        );
         let o = (((&zj + ((zn - &zj)? * w)?)? - z0)? * self.gain)?;
         match d - self.width {
             0 => Ok(o),
@@ -542,12 +613,21 @@ impl Activity {
     /// `activity_tau`, absent = 2 s); `None` when both log-sds are 0.
     fn load(json: &serde_json::Value) -> Option<Activity> {
         let num = |k: &str, d: f64| json.get(k).and_then(serde_json::Value::as_f64).unwrap_or(d);
-        let (between, within, tau) = (num("activity_between", 0.0), num("activity_within", 0.0), num("activity_tau", 2.0));
+        let (between, within, tau) = (
+            num("activity_between", 0.0),
+            num("activity_within", 0.0),
+            num("activity_tau", 2.0),
+        );
         if between == 0.0 && within == 0.0 {
             return None;
         }
         let rho = (-1.0 / (tau * 25.0)).exp();
-        Some(Activity { rho, inn: (1.0 - rho * rho).sqrt(), between, within })
+        Some(Activity {
+            rho,
+            inn: (1.0 - rho * rho).sqrt(),
+            between,
+            within,
+        })
     }
 
     /// `(e (R, 1) f32, u' (R, 1) f64)`: the AR(1) `u (R, 1)` moved on by the innovation `n` and the gain of
@@ -569,10 +649,15 @@ impl Semantic {
     /// The face model, bounds, leak, slow layer and activity envelope of a semantic weights file.
     pub fn load(path: &Path, config: &ModelConfig) -> Result<Semantic> {
         let StateKind::Semantic { modes } = config.state() else {
-            candle_core::bail!("{} is a landmark model: it has no semantic step", path.display());
+            candle_core::bail!(
+                "{} is a landmark model: it has no semantic step",
+                path.display()
+            );
         };
         let (t, meta) = load(path)?;
-        let json: serde_json::Value = serde_json::from_str(meta.get("config").map_or("{}", String::as_str)).map_err(|e| candle_core::Error::Msg(format!("config metadata: {e}")))?;
+        let json: serde_json::Value =
+            serde_json::from_str(meta.get("config").map_or("{}", String::as_str))
+                .map_err(|e| candle_core::Error::Msg(format!("config metadata: {e}")))?;
         let num = |k: &str| json.get(k).and_then(serde_json::Value::as_f64);
         let leak = num("leak").unwrap_or(1.0);
         let leak_scale = num("leak_scale").unwrap_or(leak);
@@ -600,27 +685,54 @@ impl Semantic {
     /// One frame for every row: the token `x (R, 2 D)` and the step's draws to the next token `[S', S'
     /// - S] (R, 2 D)` and the landmarks `(R, 136)`; `carry` moves one frame on.
     #[allow(clippy::too_many_arguments)]
-    pub fn step(&self, net: &Net, x: &Tensor, draws: &Draws, rows: &Rows, carry: &mut Carry, s: &mut State, partner: &Tensor) -> Result<(Tensor, Tensor)> {
+    pub fn step(
+        &self,
+        net: &Net,
+        x: &Tensor,
+        draws: &Draws,
+        rows: &Rows,
+        carry: &mut Carry,
+        s: &mut State,
+        partner: &Tensor,
+    ) -> Result<(Tensor, Tensor)> {
         let d = POSE + self.modes;
         if let Some(sl) = self.slow.as_ref().filter(|sl| sl.due(carry.t)) {
-            carry.knots = Some(sl.advance(need(carry.knots.as_ref(), "knots")?, need(draws.slow_n.as_ref(), "slow_n")?)?);
+            carry.knots = Some(sl.advance(
+                need(carry.knots.as_ref(), "knots")?,
+                need(draws.slow_n.as_ref(), "slow_n")?,
+            )?);
         }
         let z = &draws.z;
-        let token = if z.dim(1)? > 0 { Tensor::cat(&[x, z], 1)? } else { x.clone() };
+        let token = if z.dim(1)? > 0 {
+            Tensor::cat(&[x, z], 1)?
+        } else {
+            x.clone()
+        };
         let mut g = net.head(&token, s, partner)?;
         if let Some(act) = &self.activity {
-            let (e, u1) = act.gain(need(carry.u.as_ref(), "u")?, need(draws.act_n.as_ref(), "act_n")?, need(rows.level.as_ref(), "level")?)?;
+            let (e, u1) = act.gain(
+                need(carry.u.as_ref(), "u")?,
+                need(draws.act_n.as_ref(), "act_n")?,
+                need(rows.level.as_ref(), "level")?,
+            )?;
             g = g.broadcast_mul(&e)?;
             carry.u = Some(u1);
         }
         let s0 = x.narrow(1, 0, d)?;
         let raw = match (self.output, &self.leak) {
             (OutputHead::Delta, _) => (&rows.s_ref + g)?,
-            (OutputHead::Velocity, Some(l)) => ((&rows.s_ref + (&s0 - &rows.s_ref)?.broadcast_mul(l)?)? + g)?,
+            (OutputHead::Velocity, Some(l)) => {
+                ((&rows.s_ref + (&s0 - &rows.s_ref)?.broadcast_mul(l)?)? + g)?
+            }
             (OutputHead::Velocity, None) => (&s0 + g)?,
         };
         let o = match &self.slow {
-            Some(sl) => Some(sl.offset(need(carry.knots.as_ref(), "knots")?, need(rows.z0.as_ref(), "z0")?, carry.t + 1, d)?),
+            Some(sl) => Some(sl.offset(
+                need(carry.knots.as_ref(), "knots")?,
+                need(rows.z0.as_ref(), "z0")?,
+                carry.t + 1,
+                d,
+            )?),
             None => None,
         };
         let add = |a: Tensor, b: &Option<Tensor>| b.as_ref().map_or(Ok(a.clone()), |b| &a + b);
@@ -636,7 +748,11 @@ impl Semantic {
 
     /// The smooth bound of `u (R, D)` at the knees `lo, hi` with softness `margin`.
     fn bound(&self, u: &Tensor) -> Result<Tensor> {
-        let soft = |v: Tensor| v.broadcast_div(&self.margin)?.tanh()?.broadcast_mul(&self.margin);
+        let soft = |v: Tensor| {
+            v.broadcast_div(&self.margin)?
+                .tanh()?
+                .broadcast_mul(&self.margin)
+        };
         let up = self.hi.broadcast_add(&soft(u.broadcast_sub(&self.hi)?)?)?;
         let down = self.lo.broadcast_sub(&soft(self.lo.broadcast_sub(u)?)?)?;
         let inside = u.broadcast_lt(&self.lo)?.where_cond(&down, u)?;
@@ -646,19 +762,33 @@ impl Semantic {
     /// Landmarks `(R, 136)` of states `s (R, D)`.
     fn decode(&self, s: &Tensor, ref_pose: &Tensor, ident: &Tensor) -> Result<Tensor> {
         let r = s.dim(0)?;
-        let y = (ident + s.narrow(1, POSE, self.modes)?.matmul(&self.basis_t)?)?.reshape((r, FRAME / 2, 2))?;
-        let (yx, yy) = (y.narrow(2, 0, 1)?.squeeze(2)?, y.narrow(2, 1, 1)?.squeeze(2)?); // (R, 68)
+        let y = (ident + s.narrow(1, POSE, self.modes)?.matmul(&self.basis_t)?)?.reshape((
+            r,
+            FRAME / 2,
+            2,
+        ))?;
+        let (yx, yy) = (
+            y.narrow(2, 0, 1)?.squeeze(2)?,
+            y.narrow(2, 1, 1)?.squeeze(2)?,
+        ); // (R, 68)
         let p = (ref_pose + s.narrow(1, 0, POSE)?)?; // absolute pose (R, 4)
         let col = |i: usize| p.narrow(1, i, 1); // (R, 1)
         let (k, th) = (col(2)?.exp()?, col(3)?);
         let (cos, sin) = (th.cos()?, th.sin()?);
-        let px = col(0)?.broadcast_add(&k.broadcast_mul(&(yx.broadcast_mul(&cos)? - yy.broadcast_mul(&sin)?)?)?)?;
-        let py = col(1)?.broadcast_add(&k.broadcast_mul(&(yx.broadcast_mul(&sin)? + yy.broadcast_mul(&cos)?)?)?)?;
+        let px = col(0)?.broadcast_add(
+            &k.broadcast_mul(&(yx.broadcast_mul(&cos)? - yy.broadcast_mul(&sin)?)?)?,
+        )?;
+        let py = col(1)?.broadcast_add(
+            &k.broadcast_mul(&(yx.broadcast_mul(&sin)? + yy.broadcast_mul(&cos)?)?)?,
+        )?;
         Tensor::stack(&[px, py], 2)?.reshape((r, FRAME))
     }
 }
 
 /// Rows `0..2` of `t (R, 272)`'s positions, flattened.
 pub fn positions(t: &Tensor, rows: usize) -> Result<Vec<f32>> {
-    t.narrow(0, 0, rows)?.narrow(D::Minus1, 0, FRAME)?.flatten_all()?.to_vec1()
+    t.narrow(0, 0, rows)?
+        .narrow(D::Minus1, 0, FRAME)?
+        .flatten_all()?
+        .to_vec1()
 }
