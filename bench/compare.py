@@ -507,9 +507,9 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
         for c in res.checks:
             # ORT's and candle's checks get PyTorch's draws; the crate's free-running frames draw their own
             v2 = c["model"].endswith("-v2") and not c.get("same_inputs")
+            na = "n/a: the noise (latent, activity, slow knots) is drawn independently (the parity fixtures replay it)"
             L.append(f"| {c['model']} | {c['runtime']} ({c['what']}) | "
-                     + ("n/a: the latent noise is drawn independently (the parity fixtures replay it) |" if v2
-                        else f"{c['max_abs_diff']:.2e} |"))
+                     + (f"{na} |" if v2 else f"{c['max_abs_diff']:.2e} |"))
     cb = res.crate_bench
     if cb:
         L.append("\n## The crate's own bench (`cargo bench -p headmotion`, random weights, Rust presets)\n")
