@@ -570,7 +570,7 @@ impl Slow {
 
     /// Whether the step of frame `t` draws the next knot first (frame `t + 1` starts an interval).
     pub fn due(&self, t: u64) -> bool {
-        (t + 1) % self.hold == 0
+        (t + 1).is_multiple_of(self.hold)
     }
 
     /// The next knots: `z_{j+2} = slow_n L^T + z_{j+1} A_1^T + .. + z_{j+2-P} A_P^T` (`SlowStream._draw`'s
