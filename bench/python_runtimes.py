@@ -295,31 +295,39 @@ def ort_semantic_check(case: ModelCase, rows: int, seed: int, threads: int = 1) 
 
 
 def time_ort_semantic(case: ModelCase, chars: int, cfg: BenchConfig, threads: int = 1, check: bool = True) -> dict:
-    """Median time of one semantic ORT step for ``2 * chars`` rows: the step graph through IOBinding (two
-    buffer sets of the token, ``t``, ``u`` and the network state, swapped every step) and, on the frames
-    :func:`semantic_step.knot_due` names, the knot graph first (its two knot buffers swapped too: four
-    prebuilt bindings of the step, no Python copies); the draws are bound once. With ``check`` also
-    :func:`ort_semantic_check` on these rows."""
-    import onnxruntime as ort
-
+    """Median time of one semantic ORT step (:func:`ort_semantic_loop`) for ``2 * chars`` rows, its draws
+    seeded normals bound once; with ``check`` also :func:`ort_semantic_check` on these rows."""
     rows = 2 * chars
     diff = ort_semantic_check(case, rows, cfg.seed, threads) if check else None
     gen, stream = torch_stream(case, rows, cfg.seed)
     layout = semantic_step.semantic_layout(gen)
     v = {**semantic_step.stream_values(gen, stream, layout),
          **semantic_step.step_draws(stream, layout, np.random.default_rng(cfg.seed))}
+    step, _ = ort_semantic_loop(case, layout, v, int(stream.t), threads)
+    return _time_ort_steps(step, cfg, diff, threads)
+
+
+def ort_semantic_loop(case: ModelCase, layout, v: dict[str, np.ndarray], t0: int, threads: int = 1):
+    """The timed ORT semantic step from the inputs ``v`` at frame ``t0`` (:func:`semantic_step.stream_values`
+    and one :func:`semantic_step.step_draws`, held fixed): the step graph through IOBinding (two buffer sets
+    of the token, ``t``, ``u`` and the network state, swapped every step) and, on the frames
+    :func:`semantic_step.knot_due` names, the knot graph first (its two knot buffers swapped too: four
+    prebuilt bindings of the step, no Python copies). Returns ``(step, outputs)``: ``step()`` runs one
+    frame, ``outputs()`` gives the last step's next token and landmarks as arrays."""
+    import onnxruntime as ort
+
     sess = ort_session(case.onnx, threads)
     swapped = ["x", *layout.carried, *layout.state]
     ov = lambda a: ort.OrtValue.ortvalue_from_numpy(np.ascontiguousarray(a))        # noqa: E731
     sets = [[ov(v[n].copy()) for n in swapped] for _ in range(2)]
     fixed = {n: ov(v[n]) for n in ["partner", *layout.fixed]}
     knots = [ov(v["knots"].copy()) for _ in range(2)] if layout.knots else [None]
-    pos = ov(np.zeros((rows, models.N_COORDS), np.float32))
+    pos = ov(np.zeros((v["x"].shape[0], models.N_COORDS), np.float32))
     bindings = [_semantic_binding(sess, fixed, k, sets[src], sets[1 - src], swapped, pos)
                 for k in knots for src in (0, 1)]
     ro = ort.RunOptions()
     knot_step = _knot_bindings(knot_path(case), threads, knots, ov(v["slow_n"])) if layout.knots else None
-    i, kp, t0 = [0], [0], int(stream.t)
+    i, kp = [0], [0]
 
     def step():
         if semantic_step.knot_due(layout, t0 + i[0]):
@@ -328,7 +336,10 @@ def time_ort_semantic(case: ModelCase, chars: int, cfg: BenchConfig, threads: in
         sess.run_with_iobinding(bindings[2 * kp[0] + (i[0] & 1)], ro)
         i[0] += 1
 
-    return _time_ort_steps(step, cfg, diff, threads)
+    def outputs() -> tuple[np.ndarray, np.ndarray]:
+        return sets[i[0] & 1][0].numpy().copy(), pos.numpy().copy()
+
+    return step, outputs
 
 
 def _semantic_binding(sess, fixed: dict, knots, src: list, dst: list, swapped: list[str], pos):

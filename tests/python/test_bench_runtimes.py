@@ -84,3 +84,27 @@ def test_semantic_check_file_holds_the_chain(tmp_path):
     assert t["step.t"].dtype == np.int64 and t["step.u"].dtype == np.float64
     assert t["step.x_out"].shape[0] == k and t["step.pos"].shape == (k, 2, 136)
     assert np.isfinite(t["step.pos"]).all()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_timed_iobinding_loop_computes_the_chain(kind, tmp_path):
+    """The loop ORT is timed with (buffers swapped every step, the knot graph's two knot buffers, four
+    bindings) gives, after 12 steps with two knot advances, what the PyTorch graphs give on the same fixed
+    draws."""
+    pytest.importorskip("onnxruntime")
+    case = _case(kind, tmp_path)
+    pr.export_onnx(case)
+    gen, stream = pr.torch_stream(case, 4, 0)
+    lay = ss.semantic_layout(gen)
+    v = {**ss.stream_values(gen, stream, lay), **ss.step_draws(stream, lay, np.random.default_rng(0))}
+    step, outputs = pr.ort_semantic_loop(case, lay, v, stream.t)
+    steps = 12
+    for _ in range(steps):
+        step()
+    draws = ("z", "act_n", "slow_n")
+    ref = {"layout": lay, "t": stream.t, "values": {n: a for n, a in v.items() if n not in draws},
+           "draws": [{n: v[n] for n in draws}] * steps}
+    xs, ps = ss.run_chain(*ss.torch_runners(*ss.step_modules(gen)[:2]), ref)
+    assert sum(ss.knot_due(lay, stream.t + i) for i in range(steps)) >= 2
+    x, pos = outputs()
+    assert np.abs(x - xs[-1]).max() <= 1e-5 and np.abs(pos - ps[-1]).max() <= 1e-5
