@@ -272,7 +272,8 @@ def write_report(out: Path, agg: dict, cl: list[dict], frames: list[int], settin
     summaries = claim_summaries(cl, frames)
     L = ["# The paper's ablations at one equal budget", "",
          "Made by `python -m training.ablations report` from the runs of `training/recipes/ablations.toml` "
-         f"({', '.join(f'{k}={v}' for k, v in budget.items())}).", "",
+         f"(the warm-up: the pilot at iteration {budget['WARM_ITER']}; every arm {budget['D_WARM']} iterations of the "
+         f"Ds alone, then {budget['ARM_ITERS']} of G and D).", "",
          "## What was trained", "",
          "- Recipe (every arm): SUHMo-RNN, `cpu` preset, semantic state (24 modes, the shipped face model), "
          "persistent streams (4 cohorts), mean reversion 4 s, latent 8 (hold 20), EMA, lr D 4e-4, bound loss 5, "
