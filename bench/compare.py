@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import subprocess
@@ -113,6 +114,7 @@ class BenchConfig:
     ort_two_threads: bool = True
     dtype: str = "f16"              # weights file dtype (the shipped models are f16)
     kernels: str = "auto"           # the crate's kernel path (HEADMOTION_KERNELS); the peers choose their own
+    rounds: int = 1                 # every runtime timed once per round; a case reports its median round
 
     def __post_init__(self):
         bad = [k for k in self.kinds if k not in models.KINDS]
@@ -128,6 +130,8 @@ class BenchConfig:
         bad = [r for r in self.runtimes if r not in RUNTIMES]
         if bad:
             raise BenchError(f"unknown runtime {bad[0]!r}: use {', '.join(RUNTIMES)}")
+        if not 1 <= self.rounds <= 25:
+            raise BenchError(f"--rounds must be in 1..25, got {self.rounds}")
         if not self.characters or any(c < 1 or c > 4096 for c in self.characters):
             raise BenchError(f"characters must be 1..4096 each, got {self.characters}")
         if not 0.01 <= self.seconds <= 60:
@@ -324,6 +328,7 @@ class Results:
     crate: dict = field(default_factory=dict)       # per model: allocations, memory, sgemm, late frames
     crate_bench: dict | None = None
     targets: list = field(default_factory=list)
+    rounds: list = field(default_factory=list)      # every round's cases (``--rounds``); ``cases`` holds their medians
 
 
 def case_time(res: Results, model: str, chars: int, runtime: str) -> float | None:
@@ -460,6 +465,8 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
             spread = f"{max(sp):.2f}" if sp else "-"
             L.append(f"| {m.name} | {ch} | " + " | ".join(fmt_us(times[r]) for r in rts) + " | "
                      + " | ".join(ratios) + f" | {per} | {gf} | {roof} | {spread} |")
+    if cfg.rounds > 1:
+        L += rounds_table(res, mcases, cfg, others)
     gb = [c.get("stream_read_gbps") for c in res.crate.values() if c.get("stream_read_gbps")]
     if gb:
         L.append(f"\nRoofline (crate rows): the bound is whichever limit needs longer for the step: its FLOPs at "
@@ -527,6 +534,29 @@ def markdown(res: Results, mcases: list[ModelCase], cfg: BenchConfig) -> str:
     return "\n".join(L) + "\n"
 
 
+def rounds_table(res: Results, mcases: list[ModelCase], cfg: BenchConfig, others: list[str]) -> list[str]:
+    """Every round's ratio runtime / crate (the rounds pair up by number), and the worst of them."""
+    def round_us(model, ch, rt):
+        return {c["round"]: c["us_cpu"] for c in res.rounds
+                if c["model"] == model and c["characters"] == ch and c["runtime"] == rt}
+
+    L = [f"\nThe times above are each case's median of {cfg.rounds} rounds (every runtime timed once per round, "
+         "the rounds one after the other, odd rounds with the Python runtimes first). The ratio in every round:\n",
+         "| model | characters | " + " | ".join(f"{r}/crate per round" for r in others)
+         + " | worst ratio |", "|---|---:|" + "---|" * len(others) + "---:|"]
+    for m in mcases:
+        for ch in cfg.characters:
+            crate = round_us(m.name, ch, "crate")
+            cells, worst = [], math.inf
+            for r in others:
+                peer = round_us(m.name, ch, r)
+                rs = [peer[k] / crate[k] for k in sorted(crate) if k in peer and crate[k]]
+                worst = min([worst, *rs])
+                cells.append(" / ".join(f"{x:.2f}" for x in rs) or "-")
+            L.append(f"| {m.name} | {ch} | " + " | ".join(cells) + f" | {worst:.2f}x |")
+    return L
+
+
 def parts_table(res: Results) -> list[str]:
     """The crate's slow layer (SPEC 9.8) and activity envelope (SPEC 9.9), each timed alone beside the crate
     step they belong to (``bench/candle`` ``slow_alone_us``, ``activity_alone_us``), as markdown lines; none
@@ -570,6 +600,76 @@ def machine_info() -> dict:
             "onnxruntime": onnxruntime.__version__, "python": platform.python_version(), "threads": 1}
 
 
+def time_model(res: Results, m: ModelCase, cfg: BenchConfig, binary, rust_rts: list[str], rnd: int) -> None:
+    """One round of model ``m``: every runtime timed once at every crowd size, into ``res.rounds`` (round
+    ``rnd``; odd rounds run the Python runtimes first, so a drift of the machine's speed does not always
+    favour the same runtime). The cross-runtime checks and the crate's own figures come from round 0."""
+    base = {"model": m.name, "kind": m.kind, "preset": m.preset, "round": rnd}
+    rrts = [r for r in rust_rts if m.preset != "v2" or r in V2_RUNTIMES]
+    first = rnd == 0
+
+    def rust():
+        if not rrts:
+            return
+        print(f"[{m.name}] round {rnd + 1}/{cfg.rounds} rust: {', '.join(rrts)}", flush=True)
+        rep = run_rust(binary, m, cfg, rrts)
+        res.machine.setdefault("candle", rep.get("candle_version"))
+        for c in rep["cases"]:
+            res.rounds.append({**base, **c, "rows": 2 * c["characters"]})
+        if first:
+            for ch in rep.get("checks", []):
+                res.checks.append({"model": m.name, **ch})
+            res.crate[m.name] = rep.get("crate", {})
+        else:                          # the ceilings are the best any round reached (a round can hit a slow spell)
+            info = res.crate.setdefault(m.name, {})
+            for key in CEILINGS:
+                new = rep.get("crate", {}).get(key)
+                if new is not None:
+                    info[key] = max(info.get(key) or 0.0, new)
+
+    def python():
+        if "torch" in cfg.runtimes:
+            for ch in tqdm(cfg.characters, desc=f"[{m.name}] round {rnd + 1} torch", leave=False):
+                res.rounds.append({**base, "runtime": "torch", "characters": ch, "rows": 2 * ch,
+                                   **time_torch(m, ch, cfg)})
+        if "onnxruntime" in cfg.runtimes:
+            export_onnx(m)
+            for ch in tqdm(cfg.characters, desc=f"[{m.name}] round {rnd + 1} onnxruntime", leave=False):
+                r = time_ort(m, ch, cfg, check=first and ch == min(cfg.characters))
+                res.rounds.append({**base, "runtime": "onnxruntime", "characters": ch, "rows": 2 * ch, **r})
+                if "max_abs_diff_vs_torch" in r:
+                    what = (f"{CHECK_CHAIN} steps, same start and draws" if m.preset == "v2"
+                            else "one step, same inputs")
+                    res.checks.append({"model": m.name, "runtime": "onnxruntime", "what": what, "same_inputs": True,
+                                       "max_abs_diff": r["max_abs_diff_vs_torch"]})
+            if cfg.ort_two_threads and first:
+                ch = min(cfg.characters)
+                res.rounds.append({**base, "runtime": "onnxruntime-2t", "characters": ch, "rows": 2 * ch,
+                                   **time_ort(m, ch, cfg, threads=2, check=False)})
+
+    for part in ((rust, python) if rnd % 2 == 0 else (python, rust)):
+        part()
+
+
+#: the crate's measured ceilings (``bench/candle`` per call): the GEMM microkernel's peak, the register-only FMA loop
+#: and the streaming read bandwidth; with ``--rounds`` each is the best of every round's measurement
+CEILINGS = ("sgemm_peak_gflops", "fma_peak_gflops", "stream_read_gbps")
+
+
+def median_rounds(rounds: list[dict]) -> list[dict]:
+    """One case per (model, runtime, characters): the round with the median ``us_cpu`` (the lower middle one
+    of an even count), with every round's ``us_cpu`` in ``rounds_us_cpu``."""
+    groups: dict[tuple, list[dict]] = {}
+    for c in rounds:
+        groups.setdefault((c["model"], c["runtime"], c["characters"]), []).append(c)
+    out = []
+    for cs in groups.values():
+        ranked = sorted(cs, key=lambda c: c["us_cpu"])
+        mid = ranked[(len(ranked) - 1) // 2]
+        out.append({**mid, "rounds_us_cpu": [c["us_cpu"] for c in cs]})
+    return out
+
+
 def run(cfg: BenchConfig, argv: list[str]) -> Results:
     torch.set_num_threads(1)
     try:
@@ -585,35 +685,9 @@ def run(cfg: BenchConfig, argv: list[str]) -> Results:
     res.models = [{"name": m.name, "kind": m.kind, "preset": m.preset, "sizes": m.sizes, "params": m.params,
                    "macs_per_row": m.macs_per_row, "weights": str(m.weights)} for m in mcases]
     for m in mcases:
-        base = {"model": m.name, "kind": m.kind, "preset": m.preset}
-        rrts = [r for r in rust_rts if m.preset != "v2" or r in V2_RUNTIMES]
-        if rrts:
-            print(f"[{m.name}] rust: {', '.join(rrts)}", flush=True)
-            rep = run_rust(binary, m, cfg, rrts)
-            res.machine.setdefault("candle", rep.get("candle_version"))
-            for c in rep["cases"]:
-                res.cases.append({**base, **c, "rows": 2 * c["characters"]})
-            for ch in rep.get("checks", []):
-                res.checks.append({"model": m.name, **ch})
-            res.crate[m.name] = rep.get("crate", {})
-        if "torch" in cfg.runtimes:
-            for ch in tqdm(cfg.characters, desc=f"[{m.name}] torch", leave=False):
-                res.cases.append({**base, "runtime": "torch", "characters": ch, "rows": 2 * ch,
-                                  **time_torch(m, ch, cfg)})
-        if "onnxruntime" in cfg.runtimes:
-            export_onnx(m)
-            for ch in tqdm(cfg.characters, desc=f"[{m.name}] onnxruntime", leave=False):
-                r = time_ort(m, ch, cfg, check=ch == min(cfg.characters))
-                res.cases.append({**base, "runtime": "onnxruntime", "characters": ch, "rows": 2 * ch, **r})
-                if "max_abs_diff_vs_torch" in r:
-                    what = (f"{CHECK_CHAIN} steps, same start and draws" if m.preset == "v2"
-                            else "one step, same inputs")
-                    res.checks.append({"model": m.name, "runtime": "onnxruntime", "what": what, "same_inputs": True,
-                                       "max_abs_diff": r["max_abs_diff_vs_torch"]})
-            if cfg.ort_two_threads:
-                ch = min(cfg.characters)
-                res.cases.append({**base, "runtime": "onnxruntime-2t", "characters": ch, "rows": 2 * ch,
-                                  **time_ort(m, ch, cfg, threads=2, check=False)})
+        for rnd in range(cfg.rounds):
+            time_model(res, m, cfg, binary, rust_rts, rnd)
+        res.cases = median_rounds(res.rounds)
         print(summary_lines(res, m, cfg), flush=True)
         write_report(res, mcases[:mcases.index(m) + 1], cfg)          # partial results survive a stop
     if cfg.crate_bench:
@@ -666,6 +740,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dtype", default="f16", choices=("f16", "f32"),
                     help="dtype of the weights files every runtime reads (default: %(default)s, as the shipped "
                          "models; the crate keeps f16 weights half in memory, the others widen them to f32)")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="time every runtime this many times, in alternating order, and report each case's median "
+                         "round (a shared machine's speed drifts over minutes; default: %(default)s)")
     args = ap.parse_args(argv)
     kinds = {"rnn": "suhmo-rnn", "transformer": "suhmo-transformer", **{k: k for k in models.KINDS}}
     try:
@@ -683,7 +760,8 @@ def main(argv: list[str] | None = None) -> int:
                           presets=tuple(p.strip() for p in args.presets.split(",") if p.strip()),
                           characters=chars, seconds=args.seconds, seed=args.seed,
                           runtimes=tuple(r.strip() for r in args.runtimes.split(",") if r.strip()),
-                          crate_bench=not args.no_crate_bench, dtype=args.dtype, kernels=args.kernels)
+                          crate_bench=not args.no_crate_bench, dtype=args.dtype, kernels=args.kernels,
+                          rounds=args.rounds)
         if args.quick:
             cfg = BenchConfig(**{**asdict(cfg), "presets": ("shipped",), "characters": (1, 8), "seconds": 0.2,
                                  "crate_bench_args": ("--quick",), "late_frames": (100, 1000)})
