@@ -108,3 +108,20 @@ def test_timed_iobinding_loop_computes_the_chain(kind, tmp_path):
     assert sum(ss.knot_due(lay, stream.t + i) for i in range(steps)) >= 2
     x, pos = outputs()
     assert np.abs(x - xs[-1]).max() <= 1e-5 and np.abs(pos - ps[-1]).max() <= 1e-5
+
+
+def test_rounds_report_the_median_round_and_every_rounds_ratio():
+    m = compare.ModelCase("suhmo-rnn", "v2", {}, Path("w"), Path("s"), Path("o"))
+    rounds = [{"model": m.name, "runtime": rt, "characters": 8, "round": r, "us_cpu": us}
+              for rt, times in (("crate", (10.0, 30.0, 20.0)), ("onnxruntime", (15.0, 33.0, 18.0)))
+              for r, us in enumerate(times)]
+    cases = {c["runtime"]: c for c in compare.median_rounds(rounds)}
+    assert cases["crate"]["us_cpu"] == 20.0 and cases["crate"]["round"] == 2
+    assert cases["crate"]["rounds_us_cpu"] == [10.0, 30.0, 20.0]
+    assert cases["onnxruntime"]["us_cpu"] == 18.0
+    res = compare.Results(machine={}, config={}, rounds=rounds, cases=list(cases.values()))
+    cfg = compare.BenchConfig(characters=(8,), rounds=3, runtimes=("crate", "onnxruntime"))
+    table = "\n".join(compare.rounds_table(res, [m], cfg, ["onnxruntime"]))
+    assert f"| {m.name} | 8 | 1.50 / 1.10 / 0.90 | 0.90x |" in table, table     # the worst round is named, not hidden
+    with pytest.raises(compare.BenchError, match="--rounds"):
+        compare.BenchConfig(rounds=0)
