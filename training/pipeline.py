@@ -362,6 +362,9 @@ def train(recipe: Recipe, opts: TrainOptions, stage_name: str | None = None) -> 
     for seed, _, st, run in order:
         if not _ensure(recipe, st, None if seed < 0 else seed, run, opts):
             left += 1
+    if opts.dry_run:
+        print(f"pipeline: dry run: {left} run(s) of {recipe.name} would train (the commands above); nothing ran")
+        return 0
     if left:
         print(f"pipeline: {left} run(s) of {recipe.name} not finished; rerun the same command to continue "
               f"(python -m training.pipeline {recipe.name} status)")
@@ -397,6 +400,8 @@ def _ensure(recipe: Recipe, stage: Stage, seed: int | None, run: Path, opts: Tra
                 raise PipelineError(f"{src.name} finished but has no {stage.take} for {stage.name}: its run "
                                     f"{_rel(src_run)} lacks it (a snapshot is written at every validation)")
         start = _rel(start)
+    if opts.dry_run:                          # a plan: no claim, no folder
+        return _train_stage(recipe, stage, seed, run, start, opts)
     with _Claim(run) as mine:
         if not mine:
             print(f"pipeline: {stage.name}: another runner trains {_rel(run)}; skipped")

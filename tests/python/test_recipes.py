@@ -184,10 +184,11 @@ def test_finished_reads_the_log_budget_and_max_iters(tmp_path):
 def test_a_fresh_clone_trains_the_last_stage_from_its_committed_start(tmp_path, capsys):
     recipe = pipeline.load_recipe("suhmo-rnn")
     opts = pipeline.TrainOptions(minutes=1.0, runs=tmp_path, dry_run=True)
-    assert pipeline.train(recipe, opts) == 3
+    assert pipeline.train(recipe, opts) == 0, "a dry run prints the plan and succeeds"
     out = capsys.readouterr().out
     assert "twoleak: start at 0.0 of 30 min, this call 1.00 min, from checkpoints-shared/twofullmom-s1-last.pt" in out
     assert "--init-from checkpoints-shared/twofullmom-s1-last.pt" in out and "--leak-scale-s 1.0" in out
+    assert "1 run(s) of suhmo-rnn would train" in out and not list(tmp_path.iterdir()), "a dry run writes nothing"
     opts.from_scratch = True                  # without the committed starts the whole chain is needed, from round 1
     pipeline.train(recipe, opts)
     assert "round1: start at 0.0 of 35 min" in capsys.readouterr().out
