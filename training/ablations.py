@@ -377,7 +377,7 @@ def ship(args) -> int:
                "--checkpoint", "last.pt", "--selection",
                "the final checkpoint at the equal budget, as the ablation study scores every arm "
                "(reports/ablations/README.md); the warm-up it continued is committed as "
-               "checkpoints-shared/ablations-warmup-it000500.pt"]
+               "checkpoints-shared/ablations-warmup-it000500.pt", "--recipe", f"training/recipes/ablations.toml:{arm}"]
         print("+", " ".join(cmd), flush=True)
         subprocess.run(cmd, check=True, cwd=ROOT)
     return 0

@@ -123,6 +123,8 @@ def test_the_ablations_recipe_reproduces_the_shipped_arms(arm):
         got["data"] = ""
     assert differences(pipeline.settings(recipe.stage(arm), 1), got) == {}
     assert got["init_from"].endswith("it000500.pt")
+    assert "recipe file: `training/recipes/ablations.toml`, stage `" + arm + "`" in card, "the card cites its recipe"
+    assert "recipe file: `training/recipes/ablations.toml`, stage `" + arm + "`" in card, "the card cites its recipe"
 
 
 # ---------------------------------------------------------------------------------------------- the pipeline
