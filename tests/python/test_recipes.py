@@ -29,7 +29,9 @@ def card_config(card: str) -> tuple[dict, str]:
     m = re.search(r"- reproduce: `python -m training\.train (.*?) --minutes MINUTES`", card)
     assert m, "the card has no reproduce line"
     args = train_config.build_parser().parse_args(shlex.split(m.group(1)) + ["--minutes", "1"])
+    start, args.init_from = args.init_from, ""       # a run folder's checkpoint need not be here (a fresh clone)
     tc = {f.name: getattr(train_config.config_from_args(args), f.name) for f in fields(train_config.TrainConfig)}
+    tc["init_from"] = start
     data_line = re.search(r"- data: `([^`]*)`", card).group(1)
     if "(default)" in data_line:          # the default of that day, one folder, as written by training.ship
         tc["data"] = data_line.replace(" (default)", "")
