@@ -541,7 +541,7 @@ def rounds_table(res: Results, mcases: list[ModelCase], cfg: BenchConfig, others
                 if c["model"] == model and c["characters"] == ch and c["runtime"] == rt}
 
     L = [f"\nThe times above are each case's median of {cfg.rounds} rounds (every runtime timed once per round, "
-         "the rounds one after the other, odd rounds with the Python runtimes first). The ratio in every round:\n",
+         "the rounds one after the other, every second round with the Python runtimes first). The ratio in every round:\n",
          "| model | characters | " + " | ".join(f"{r}/crate per round" for r in others)
          + " | worst ratio |", "|---|---:|" + "---|" * len(others) + "---:|"]
     for m in mcases:
@@ -602,7 +602,7 @@ def machine_info() -> dict:
 
 def time_model(res: Results, m: ModelCase, cfg: BenchConfig, binary, rust_rts: list[str], rnd: int) -> None:
     """One round of model ``m``: every runtime timed once at every crowd size, into ``res.rounds`` (round
-    ``rnd``; odd rounds run the Python runtimes first, so a drift of the machine's speed does not always
+    ``rnd``; every second round runs the Python runtimes first, so a drift of the machine's speed does not always
     favour the same runtime). The cross-runtime checks and the crate's own figures come from round 0."""
     base = {"model": m.name, "kind": m.kind, "preset": m.preset, "round": rnd}
     rrts = [r for r in rust_rts if m.preset != "v2" or r in V2_RUNTIMES]

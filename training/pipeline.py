@@ -31,6 +31,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from training import train_config
+from training.train import read_log
 
 ROOT = Path(__file__).resolve().parent.parent
 RECIPES = ROOT / "training" / "recipes"
@@ -215,22 +216,10 @@ def runs_of(recipe: Recipe, stage: Stage, runs: Path | None = None) -> list[tupl
     return [(None, root / stage.name)]
 
 
-def _log(run: Path) -> list[dict]:
-    p = run / "log.jsonl"
-    out = []
-    if p.is_file():
-        for line in p.read_text().splitlines():
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
-    return out
-
-
 def progress(run: Path) -> dict:
     """How far a run is: ``started`` (a last.pt), ``iter``, ``minutes`` (its total wall clock) and the last
     call's ``stop`` (budget, max_iters, interrupted; None while running or killed)."""
-    recs = _log(run)
+    recs = read_log(run)
     timed = [r for r in recs if "minutes" in r]
     end = next((r for r in reversed(recs) if r.get("type") == "end"), None)
     last = recs[-1] if recs else {}
@@ -272,15 +261,18 @@ def output_of(recipe: Recipe, stage: Stage, take: str, runs: Path | None = None)
     return out
 
 
-def committed_start(stage: Stage, run: Path) -> Path | None:
+def committed_start(stage: Stage, run: Path, write: bool = True) -> Path | None:
     """The committed copy of ``stage``'s start: a file in the repository, or ``git:COMMIT:PATH`` written out of
-    git into the run folder (None when neither is there, e.g. a shallow clone)."""
+    git into the run folder (None when neither is there, e.g. a shallow clone; ``write=False``: the reference
+    itself, as a path relative to the repository, for a plan)."""
     ref = stage.start_file
     if not ref:
         return None
     if not ref.startswith("git:"):
         p = ROOT / ref
         return p if p.is_file() else None
+    if not write:
+        return ROOT / ref
     _, commit, path = ref.split(":", 2)
     out = run / f"start-{commit}-{Path(path).name}"
     if not out.is_file():
@@ -387,14 +379,12 @@ def _ensure(recipe: Recipe, stage: Stage, seed: int | None, run: Path, opts: Tra
         src = recipe.stage(stage.start_from)
         start = output_of(recipe, src, stage.take, opts.runs)
         if start is None and not opts.from_scratch:
-            start = committed_start(stage, run)
+            start = committed_start(stage, run, write=not opts.dry_run)
         if start is None:
             (_, src_run), = runs_of(recipe, src, opts.runs)
-            if opts.dry_run:
-                print(f"pipeline: {stage.name} needs {src.name} first ({_rel(src_run)})")
-                return _ensure(recipe, src, None, src_run, opts) and False
+            print(f"pipeline: {stage.name} needs {src.name} first ({_rel(src_run)})")
             if not _ensure(recipe, src, None, src_run, opts):
-                return False
+                return False                  # (a dry run: the plan of src is printed, this stage waits on it)
             start = output_of(recipe, src, stage.take, opts.runs)
             if start is None:
                 raise PipelineError(f"{src.name} finished but has no {stage.take} for {stage.name}: its run "

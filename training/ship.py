@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from training import data, export, metrics, model_config, reference
+from training.train import read_log
 
 
 def f16_deviation(f32_path: Path, f16_path: Path, refs: np.ndarray, frames: int = 200, seed: int = 0) -> dict:
@@ -58,11 +59,6 @@ def f16_ok(dev: dict, tolerance: float) -> bool:
 def f16_rule_text(tolerance: float) -> str:
     return (f"f16 ships when the maximum deviation over all {F16_FRAMES} frames, 64 references and 68 points "
             f"is below {tolerance:g} IOD")
-
-
-def _read_log(run: Path) -> list[dict]:
-    p = run / "log.jsonl"
-    return [json.loads(l) for l in p.read_text().splitlines() if l.strip()] if p.is_file() else []
 
 
 #: the crate's compiled-in copies of the bundled models (crates/headmotion/src/bundled.rs), kept equal to
@@ -107,7 +103,7 @@ def lineage(run: Path, tc: dict) -> list[str]:
             break
         cfg = json.loads(cfg_path.read_text())
         ptc = cfg.get("train", {})
-        plog = _read_log(cfg_path.parent)
+        plog = read_log(cfg_path.parent)
         pend = next((r for r in reversed(plog) if r.get("type") == "val"), {})
         ck = Path(tc["init_from"]).name
         out.append(f"- continued from `{tc['init_from']}` ({ck}; that run validated up to iteration "
@@ -381,7 +377,7 @@ def main(argv=None) -> int:
         plot = f"{args.name}-training.png"
         (args.assets / plot).write_bytes((args.run / "metrics.png").read_bytes())
     run_rel = args.run.resolve().relative_to(data.ROOT) if args.run.resolve().is_relative_to(data.ROOT) else args.run
-    (args.assets / f"{args.name}.md").write_text(card(args.name, meta, ck, _read_log(args.run), dev, dtype,
+    (args.assets / f"{args.name}.md").write_text(card(args.name, meta, ck, read_log(args.run), dev, dtype,
                                                              args.f16_tolerance, run=Path(run_rel),
                                                              checkpoint=args.checkpoint, plot=plot,
                                                              selection=args.selection, recipe=args.recipe))

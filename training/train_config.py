@@ -37,12 +37,12 @@ MISSING_CLI = object()
 """Sentinel of :func:`_opt`: the flag defaults to the field's own default."""
 
 
-def _opt(default, help: str, *, flag: str = "", choices=None, cli_default=MISSING_CLI, metavar=None):
+def _opt(default, help: str, *, flag: str = "", choices=None, cli_default=MISSING_CLI):
     """A :class:`TrainConfig` field and its command-line flag (``--name-with-dashes`` unless ``flag`` says
     otherwise; a ``--no-...`` flag of a boolean that defaults to True stores False). ``cli_default`` is the
     flag's own default where it differs from the field's (``--device auto``); the settings of
     :data:`MODEL_KEYS` default to None on the command line, resolved from the checkpoint on ``--resume``."""
-    meta = {"help": help, "flag": flag, "choices": choices, "cli_default": cli_default, "metavar": metavar}
+    meta = {"help": help, "flag": flag, "choices": choices, "cli_default": cli_default}
     return field(default=default, metadata=meta)
 
 
